@@ -1,0 +1,6 @@
+"""``python -m ppnn``: the command line."""
+
+from ppnn.cli import main
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""One module per ``python -m ppnn`` command (see :mod:`ppnn.cli`)."""
