@@ -1,0 +1,51 @@
+"""Train: train a PPNN on the selected data set with a live loss curve; saved as a model folder."""
+
+from __future__ import annotations
+
+import streamlit as st
+
+from ppnn.app_support import panels, shell, training_ui
+from ppnn.app_support.uploads import safe_stem
+
+ctx = shell.page_setup("train", "Train a PPNN", show=("dataset",))
+
+path = panels.ensure_dataset_ui(ctx)
+if path is None:
+    st.stop()
+
+st.markdown(f"Training data: **{ctx.dataset.label}**. The model is saved under "
+            f"`{ctx.settings.model_dir}/<name>` with `model.safetensors`, `meta.json` (provenance, recipe, "
+            "validation loss) and `history.json`; an existing model is never replaced.")
+with st.form("train_form"):
+    c1, c2, c3, c4 = st.columns(4)
+    recipe = c1.selectbox("Recipe", ["fast", "paper"], key="train_recipe",
+                          help="fast: batch 2048, one-cycle lr, early stopping (CPU); paper: the study's settings")
+    epochs = c2.number_input("Epochs (max)", min_value=1, max_value=1000, step=1, key="train_epochs")
+    seed = c3.number_input("Seed", min_value=0, max_value=2**31 - 1, step=1, key="train_seed")
+    max_tracks = c4.number_input("Max tracks (0 = all)", min_value=0, max_value=10_000_000, step=10_000,
+                                 value=0, key="train_max_tracks")
+    default_name = f"ppnn-{safe_stem(path.stem)}-{recipe}-s{int(seed)}"
+    name = st.text_input("Model name", placeholder=default_name, key="train_name")
+    go_train = st.form_submit_button("Train")
+
+if go_train:
+    out_dir = ctx.settings.model_dir / safe_stem(name or default_name, default=default_name)
+    bar = st.progress(0.0, text="Preparing training data ...")
+    chart = st.empty()
+    live = training_ui.LiveHistory(total_epochs=int(epochs))
+
+    def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
+        live.add(epoch, train_loss, val_loss)
+        bar.progress(min(epoch / int(epochs), 1.0),
+                     text=f"epoch {epoch} / {int(epochs)}: train {train_loss:.4g}, validation {val_loss:.4g}")
+        fig = live.figure()
+        if fig is not None:
+            chart.plotly_chart(fig, key=f"train_live_{epoch}")
+
+    with panels.user_errors("training"):
+        saved, summary = training_ui.train_model(path, out_dir, recipe=recipe, epochs=int(epochs), seed=int(seed),
+                                                 max_tracks=int(max_tracks) or None, on_epoch=on_epoch)
+        bar.progress(1.0, text="done")
+        st.success(f"Saved model **{saved.name}** (best epoch {summary['best_epoch']}, validation RMSE "
+                   f"{summary['val_rmse_mm']:.3f} mm, {summary['train_time_s']:.1f} s). "
+                   "Pick it in the sidebar; see its curve on the Training history page.")

@@ -1,0 +1,42 @@
+"""Analysis layer: every figure of the study as a pure function.
+
+One module per figure family; each takes arrays and returns a tidy
+``pandas.DataFrame`` of what is plotted, plus a pure ``..._figure(df) ->
+plotly.graph_objects.Figure`` builder (no Streamlit):
+
+========================  =====================  =========================================
+module                    study label            functions
+========================  =====================  =========================================
+``rmse``                  fig:rmse               rmse_vs_depth_table, rmse_vs_depth_figure
+``history``               fig:PPNN-hist          history_table, history_figure
+``deviations``            fig:delta              deviation_tables, deviation_figure
+``error_vs_deviation``    fig:delta_error        error_vs_deviation_table, ..._figure
+``delta_rmse``            fig:delta_RMSE         delta_rmse_tables, delta_rmse_figure
+``examples``              fig:examples           pick_tracks_by_quantile, examples_table, ..._figure
+``second_derivative``     fig:second_der         second_derivative_tables, ..._figure
+``slab``                  fig:230mev             slab_reduction_table, slab_figure
+``timing``                sec:times              timing_table, timing_figure
+========================  =====================  =========================================
+
+``evaluation`` holds the per-data-set cache (:class:`Evaluation`,
+:func:`evaluate_trackset`), ``export`` the PNG/SVG/PDF/CSV export, ``report`` the
+headless report, ``stats`` the statistics helpers, ``style`` colours and labels.
+Modules are imported on use (``from ppnn.analysis import rmse``).
+"""
+
+__all__ = [
+    "delta_rmse",
+    "deviations",
+    "error_vs_deviation",
+    "evaluation",
+    "examples",
+    "export",
+    "history",
+    "report",
+    "rmse",
+    "second_derivative",
+    "slab",
+    "stats",
+    "style",
+    "timing",
+]

@@ -1,0 +1,162 @@
+"""Example tracks by delta-RMSE quantile (the study's ``fig:examples``).
+
+Among the tracks where PPNN beats MLP (``delta = RMSE(PPNN) - RMSE(MLP) < 0``),
+tracks are ranked by improvement (``-delta``, smallest first) and split into
+groups by rank: 10 quantiles (figure a), or quartiles with the last quartile (the
+largest improvements) split in two halves (figure b, fractions 0-25-50-75-87.5-100
+%).  One track per group is drawn at random with a seeded generator, and its true
+path is shown with the MLP and PPNN estimates in the x-z plane.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+
+from ppnn.analysis import style
+from ppnn.errors import PPNNError
+
+__all__ = ["group_fractions", "quantile_groups", "pick_tracks_by_quantile", "examples_table", "examples_figure"]
+
+QUARTILES_SPLIT = "quartiles-split"
+
+
+def group_fractions(n_quantiles: int | str = 10) -> np.ndarray:
+    """Rank-fraction edges of the groups: ``linspace(0, 1, n+1)`` or the split quartiles."""
+    if n_quantiles == QUARTILES_SPLIT:
+        return np.array([0.0, 0.25, 0.5, 0.75, 0.875, 1.0])
+    if isinstance(n_quantiles, str) or int(n_quantiles) < 1:
+        raise PPNNError(f"n_quantiles must be a positive int or {QUARTILES_SPLIT!r}, got {n_quantiles!r}")
+    return np.linspace(0.0, 1.0, int(n_quantiles) + 1)
+
+
+def quantile_groups(delta_rmse: np.ndarray, n_quantiles: int | str = 10) -> np.ndarray:
+    """Group number of each track, ``-1`` for tracks with ``delta >= 0`` or NaN.
+
+    Parameters
+    ----------
+    delta_rmse : (N,) RMSE(PPNN) - RMSE(MLP), mm
+    n_quantiles : int or ``"quartiles-split"``
+
+    Returns
+    -------
+    (N,) int64: group 0 holds the smallest improvements, the last group the largest.
+    """
+    d = np.asarray(delta_rmse, dtype=np.float64).ravel()
+    edges = group_fractions(n_quantiles)
+    groups = np.full(d.size, -1, dtype=np.int64)
+    neg = np.flatnonzero(np.isfinite(d) & (d < 0))
+    m = neg.size
+    if m == 0:
+        return groups
+    order = np.argsort(-d[neg], kind="stable")  # improvement ascending
+    rank = np.empty(m, dtype=np.int64)
+    rank[order] = np.arange(m)
+    groups[neg] = np.searchsorted(edges[1:-1], rank / m, side="right")
+    return groups
+
+
+def pick_tracks_by_quantile(delta_rmse: np.ndarray, n_quantiles: int | str = 10, seed: int = 0) -> np.ndarray:
+    """One random track (index into ``delta_rmse``) from each quantile group.
+
+    Parameters
+    ----------
+    delta_rmse : (N,) per-track RMSE(PPNN) - RMSE(MLP), mm
+    n_quantiles : 10 (deciles) or ``"quartiles-split"`` (5 groups)
+    seed : seed of the draw (the same seed gives the same tracks)
+
+    Returns
+    -------
+    (G,) int64 indices, group order (smallest improvement first).
+
+    Raises
+    ------
+    PPNNError
+        When a group is empty (fewer improved tracks than groups).
+    """
+    groups = quantile_groups(delta_rmse, n_quantiles)
+    n_groups = len(group_fractions(n_quantiles)) - 1
+    members = np.flatnonzero(groups >= 0)
+    counts = np.bincount(groups[members], minlength=n_groups)
+    if np.any(counts == 0):
+        raise PPNNError(
+            f"pick_tracks_by_quantile: {members.size} tracks with delta-RMSE < 0 cannot fill {n_groups} groups "
+            f"(empty groups: {np.flatnonzero(counts == 0).tolist()})"
+        )
+    order = members[np.argsort(groups[members], kind="stable")]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rng = np.random.default_rng(seed)
+    return order[starts + rng.integers(0, counts)].astype(np.int64)
+
+
+def examples_table(
+    z_mm: np.ndarray,
+    indices: Sequence[int],
+    true_x_mm: np.ndarray,
+    paths_mm: Mapping[str, np.ndarray],
+    *,
+    delta_rmse: np.ndarray | None = None,
+    group_labels: Sequence[str] | None = None,
+) -> pd.DataFrame:
+    """Tidy paths of the picked tracks.
+
+    Parameters
+    ----------
+    z_mm : (P,) depths
+    indices : (G,) track indices (for labelling)
+    true_x_mm : (G, P) true paths
+    paths_mm : ``{method: (G, P)}`` estimated paths
+    delta_rmse : (G,) delta of each picked track (optional column)
+    group_labels : (G,) group names (default ``"Q1".."QG"``)
+
+    Returns
+    -------
+    DataFrame ``group, track, delta_rmse_mm, method ("true"|...), z_mm, x_mm``.
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    idx = np.asarray(indices, dtype=np.int64)
+    g = idx.size
+    labels = list(group_labels) if group_labels is not None else [f"Q{i + 1}" for i in range(g)]
+    dl = np.full(g, np.nan) if delta_rmse is None else np.asarray(delta_rmse, dtype=np.float64)
+    frames = []
+    for method, arr in {"true": true_x_mm, **dict(paths_mm)}.items():
+        a = np.asarray(arr, dtype=np.float64)
+        if a.shape != (g, z.size):
+            raise PPNNError(f"examples_table: {method} paths have shape {a.shape}, expected {(g, z.size)}")
+        frames.append(pd.DataFrame({
+            "group": np.repeat(labels, z.size), "track": np.repeat(idx, z.size),
+            "delta_rmse_mm": np.repeat(dl, z.size), "method": method,
+            "z_mm": np.tile(z, g), "x_mm": a.ravel(),
+        }))
+    return pd.concat(frames, ignore_index=True)
+
+
+def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks where PPNN beats MLP",
+                    n_cols: int = 5) -> go.Figure:
+    """Small multiples: one panel per group, true path (black) with estimates."""
+    groups = list(dict.fromkeys(df["group"]))
+    n_cols = min(n_cols, max(len(groups), 1))
+    n_rows = math.ceil(len(groups) / n_cols)
+    titles = []
+    for grp in groups:
+        r = df[df["group"] == grp].iloc[0]
+        titles.append(f"{grp}: track {int(r['track'])}, dRMSE {r['delta_rmse_mm']:.2f} mm")
+    fig = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=titles, horizontal_spacing=0.04,
+                        vertical_spacing=0.12)
+    for i, grp in enumerate(groups):
+        row, col = i // n_cols + 1, i % n_cols + 1
+        for method, g in df[df["group"] == grp].groupby("method", sort=False):
+            fig.add_trace(go.Scatter(x=g["z_mm"].to_numpy(), y=g["x_mm"].to_numpy(), mode="lines",
+                                     line=dict(color=style.method_color(method), width=2 if method == "true" else 1.5,
+                                               dash="solid" if method == "true" else "dash"),
+                                     name=style.method_label(method), legendgroup=method, showlegend=(i == 0)),
+                          row=row, col=col)
+        fig.update_xaxes(title_text="z (mm)" if row == n_rows else None, row=row, col=col)
+        fig.update_yaxes(title_text="x (mm)" if col == 1 else None, row=row, col=col)
+    fig.update_annotations(font_size=10)
+    return style.apply_layout(fig, title=title, width=300 * n_cols, height=320 * n_rows + 80)

@@ -1,0 +1,422 @@
+"""Assemble every figure of the study from evaluations, and write the report folder.
+
+:func:`build_report` turns :class:`ReportInputs` (evaluations per data set, the
+track sets for the example/second-derivative figures, model histories, benchmark
+result) into a list of :class:`ppnn.analysis.export.FigureExport` plus the key
+numbers; a figure whose inputs are missing is listed in ``skipped`` with the
+reason instead.  :func:`write_report` exports them (PNG/SVG/PDF/CSV) and writes
+``index.md``, ``index.html`` and ``key_numbers.json``.
+
+Figure ids (from the study's labels): ``fig-rmse``, ``fig-ppnn-hist``,
+``fig-delta``, ``fig-delta-error-a`` (dtheta), ``fig-delta-error-b`` (dx),
+``fig-delta-rmse``, ``fig-examples-a`` (10 quantiles), ``fig-examples-b``
+(quartiles, last split), ``fig-second-der``, ``fig-230mev``, ``sec-times``.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ppnn.analysis import (
+    delta_rmse as dr,
+    deviations as dv,
+    error_vs_deviation as evd,
+    examples as ex,
+    history as hi,
+    rmse as rm,
+    second_derivative as sd,
+    slab as sl,
+    timing as tm,
+)
+from ppnn.analysis.evaluation import Evaluation
+from ppnn.analysis.export import FigureExport, check_export_available, export_all
+from ppnn.errors import PPNNError
+
+__all__ = ["ReportInputs", "ReportResult", "build_report", "write_report", "FIGURE_TITLES"]
+
+FIGURE_TITLES: dict[str, str] = {
+    "fig-rmse": "RMSE vs depth, EM and full physics, sigma cuts (fig:rmse)",
+    "fig-ppnn-hist": "PPNN training history (fig:PPNN-hist)",
+    "fig-delta": "Deviation distributions with Gaussian fits (fig:delta)",
+    "fig-delta-error-a": "Per-track RMSE vs dtheta (fig:delta_error a)",
+    "fig-delta-error-b": "Per-track RMSE vs dx (fig:delta_error b)",
+    "fig-delta-rmse": "RMSE(PPNN) - RMSE(MLP) outside/inside the 1 sigma cut (fig:delta_RMSE)",
+    "fig-examples-a": "Example tracks, 10 quantiles of delta-RMSE < 0 (fig:examples a)",
+    "fig-examples-b": "Example tracks, quartiles with the last split (fig:examples b)",
+    "fig-second-der": "Second derivative per delta-RMSE quartile (fig:second_der)",
+    "fig-230mev": "Water vs slab phantom at 230 MeV (fig:230mev)",
+    "sec-times": "Execution time per method (sec:times)",
+}
+
+
+@dataclass
+class ReportInputs:
+    """What the report is made from; every field may be missing.
+
+    Attributes
+    ----------
+    evaluations : ``{dataset: Evaluation}``; names used: ``water200_em``,
+        ``water200_full`` (fig-rmse, fig-delta; full also for the per-track
+        figures), ``water230_full``, ``slab230_full`` (fig-230mev)
+    tracks : ``{dataset: TrackSet}`` (true paths for examples / second derivative)
+    estimators : ``{dataset: {method: PathEstimator}}`` (example paths)
+    histories : ``{model name: history DataFrame}``
+    bench : benchmark result dict (sec-times)
+    skipped : reasons already known (e.g. a model file missing) ``{figure id: reason}``
+    em_dataset, full_dataset, water230_dataset, slab_dataset : data set names
+    """
+
+    evaluations: dict[str, Evaluation] = field(default_factory=dict)
+    tracks: dict[str, Any] = field(default_factory=dict)
+    estimators: dict[str, dict[str, Any]] = field(default_factory=dict)
+    histories: dict[str, pd.DataFrame] = field(default_factory=dict)
+    bench: dict | None = None
+    skipped: dict[str, str] = field(default_factory=dict)
+    em_dataset: str = "water200_em"
+    full_dataset: str = "water200_full"
+    water230_dataset: str = "water230_full"
+    slab_dataset: str = "slab230_full"
+
+
+@dataclass
+class ReportResult:
+    """Figures, key numbers (JSON-able), and the figures skipped with reasons."""
+
+    items: list[FigureExport]
+    key_numbers: dict
+    skipped: dict[str, str]
+
+
+def _records(df: pd.DataFrame) -> list[dict]:
+    out = []
+    for row in df.to_dict(orient="records"):
+        out.append({k: (None if isinstance(v, float) and not math.isfinite(v) else
+                        (v.item() if isinstance(v, np.generic) else v)) for k, v in row.items()})
+    return out
+
+
+def _need(inputs: ReportInputs, ds: str, methods: Sequence[str] = ()) -> Evaluation:
+    ev = inputs.evaluations.get(ds)
+    if ev is None:
+        raise PPNNError(f"data set {ds!r} was not evaluated")
+    missing = [m for m in methods if m not in ev.methods]
+    if missing:
+        raise PPNNError(f"data set {ds!r} lacks method(s) {missing} (evaluated: {list(ev.methods)})")
+    return ev
+
+
+def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.0, 2.0, 3.0), seed: int = 0,
+                 direction: str = "both") -> ReportResult:
+    """Build every figure whose inputs exist (see module docstring)."""
+    items: list[FigureExport] = []
+    keys: dict[str, Any] = {"seed": seed, "ks": [k for k in ks], "direction": direction}
+    skipped = dict(inputs.skipped)
+
+    def attempt(fid: str, fn) -> None:
+        if fid in skipped:
+            return
+        try:
+            fn()
+        except PPNNError as exc:
+            skipped[fid] = str(exc)
+
+    # 1. RMSE vs depth
+    def f_rmse():
+        evs = [inputs.evaluations[d] for d in (inputs.em_dataset, inputs.full_dataset) if d in inputs.evaluations]
+        if not evs:
+            raise PPNNError(f"neither {inputs.em_dataset!r} nor {inputs.full_dataset!r} was evaluated")
+        df = pd.concat([e.rmse_vs_depth(ks) for e in evs], ignore_index=True)
+        summ = rm.rmse_summary(df)
+        overlay = (inputs.em_dataset, "ppnn", None) if (inputs.em_dataset in inputs.evaluations and
+                                                        "ppnn" in inputs.evaluations[inputs.em_dataset].methods) else None
+        fig = rm.rmse_vs_depth_figure(df, overlay=overlay, title=FIGURE_TITLES["fig-rmse"])
+        items.append(FigureExport("fig-rmse", fig, {"": df, "summary": summ}))
+        keys["rmse_summary"] = _records(summ)
+
+    attempt("fig-rmse", f_rmse)
+
+    # 2. training history
+    def f_hist():
+        if not inputs.histories:
+            raise PPNNError("no model with a training history was found")
+        frames = []
+        for name, h in inputs.histories.items():
+            h = h.copy()
+            h.insert(0, "model", name)
+            frames.append(h)
+        df = pd.concat(frames, ignore_index=True)
+        import plotly.graph_objects as go
+
+        fig = go.Figure()
+        for (model, split), g in df.groupby(["model", "split"], sort=False):
+            fig.add_trace(go.Scatter(x=g["epoch"].to_numpy(), y=g["loss"].to_numpy(), mode="lines",
+                                     name=f"{model} {split}", line=dict(dash="solid" if split == "train" else "dash")))
+        fig.update_yaxes(type="log", title_text="loss (MSE)")
+        fig.update_xaxes(title_text="epoch")
+        from ppnn.analysis.style import apply_layout
+
+        apply_layout(fig, title=FIGURE_TITLES["fig-ppnn-hist"])
+        items.append(FigureExport("fig-ppnn-hist", fig, {"": df}))
+        last = df.groupby(["model", "split"], sort=False)["loss"].last().reset_index()
+        keys["final_loss"] = _records(last)
+
+    attempt("fig-ppnn-hist", f_hist)
+
+    # 3. deviation distributions
+    def f_delta():
+        samples = {}
+        for d in (inputs.em_dataset, inputs.full_dataset):
+            if d in inputs.evaluations:
+                pr = inputs.evaluations[d].projections(direction)
+                samples[d] = {"dtheta_rad": pr["dtheta_rad"], "dx_mm": pr["dx_mm"]}
+        if not samples:
+            raise PPNNError("no EM or full-physics data set was evaluated")
+        hist, summ = dv.deviation_tables(samples)
+        fig = dv.deviation_figure(hist, summ, title=FIGURE_TITLES["fig-delta"])
+        items.append(FigureExport("fig-delta", fig, {"": hist, "fits": summ}))
+        keys["deviation_fits"] = _records(summ)
+        return summ
+
+    attempt("fig-delta", f_delta)
+
+    # 4-7: per-track figures on the full-physics data set
+    def per_track():
+        ev = _need(inputs, inputs.full_dataset, ("mlp", "ppnn"))
+        pr = ev.projections(direction)
+        return ev, pr
+
+    fit_cache: dict[str, Any] = {}
+
+    def fits_of(pr) -> dict:
+        if not fit_cache:
+            from ppnn.analysis.stats import fit_gaussian
+
+            fit_cache["dtheta_rad"] = fit_gaussian(pr["dtheta_rad"])
+            fit_cache["dx_mm"] = fit_gaussian(pr["dx_mm"])
+        return fit_cache
+
+    def f_delta_error():
+        ev, pr = per_track()
+        fits = fits_of(pr)
+        rm_ = {m: pr["rmse"][m] for m in ("mlp", "ppnn")}
+        for fid, var in (("fig-delta-error-a", "dtheta_rad"), ("fig-delta-error-b", "dx_mm")):
+            f = fits[var]
+            df = evd.error_vs_deviation_table(pr[var], rm_, variable=var, mu=f.mu, sigma=f.sigma)
+            fig = evd.error_vs_deviation_figure(df, title=FIGURE_TITLES[fid])
+            items.append(FigureExport(fid, fig, {"": df}))
+            keys.setdefault("fraction_outside_1sigma", {})[var] = f.fraction_outside(pr[var], 1.0)
+
+    attempt("fig-delta-error-a", f_delta_error)
+    if "fig-delta-error-a" in skipped:
+        skipped.setdefault("fig-delta-error-b", skipped["fig-delta-error-a"])
+
+    delta_cache: dict[str, np.ndarray] = {}
+
+    def f_delta_rmse():
+        ev, pr = per_track()
+        f = fits_of(pr)["dtheta_rad"]
+        delta = dr.delta_rmse(pr["rmse"]["ppnn"], pr["rmse"]["mlp"])
+        delta_cache["delta"] = delta
+        hist, summ = dr.delta_rmse_tables(delta, pr["dtheta_rad"], mu=f.mu, sigma=f.sigma, k=1.0)
+        fig = dr.delta_rmse_figure(hist, title=FIGURE_TITLES["fig-delta-rmse"])
+        items.append(FigureExport("fig-delta-rmse", fig, {"": hist, "summary": summ}))
+        keys["delta_rmse_summary"] = _records(summ)
+
+    attempt("fig-delta-rmse", f_delta_rmse)
+
+    def true_paths(pr, idx: np.ndarray) -> np.ndarray:
+        ts = inputs.tracks.get(inputs.full_dataset)
+        if ts is None:
+            raise PPNNError(f"the track set {inputs.full_dataset!r} is not loaded (true paths needed)")
+        tid, dirn = pr["index"][idx], pr["direction"][idx]
+        out = np.empty((idx.size, ts.z_mm.size), dtype=np.float64)
+        for d, arr in ((0, ts.x_mm), (1, ts.y_mm)):
+            sel = dirn == d
+            if sel.any():
+                rows = tid[sel]
+                order = np.argsort(rows)
+                tmp = np.asarray(arr[np.sort(rows)], dtype=np.float64)
+                vals = np.empty_like(tmp)
+                vals[order] = tmp
+                out[sel] = vals
+        return out
+
+    def f_examples():
+        ev, pr = per_track()
+        ests = inputs.estimators.get(inputs.full_dataset)
+        if not ests or not all(m in ests for m in ("mlp", "ppnn")):
+            raise PPNNError(f"the MLP and PPNN estimators for {inputs.full_dataset!r} are not loaded")
+        ts = inputs.tracks.get(inputs.full_dataset)
+        if ts is None:
+            raise PPNNError(f"the track set {inputs.full_dataset!r} is not loaded (true paths needed)")
+        delta = delta_cache.get("delta")
+        if delta is None:
+            delta = dr.delta_rmse(pr["rmse"]["ppnn"], pr["rmse"]["mlp"])
+        for fid, scheme in (("fig-examples-a", 10), ("fig-examples-b", ex.QUARTILES_SPLIT)):
+            idx = ex.pick_tracks_by_quantile(delta, scheme, seed=seed)
+            truth = true_paths(pr, idx)
+            tid, dirn = pr["index"][idx], pr["direction"][idx]
+            th_in = np.where(dirn == 0, np.asarray(ts.theta_in_rad)[tid], np.asarray(ts.phi_in_rad)[tid])
+            th_out = np.where(dirn == 0, np.asarray(ts.theta_out_rad)[tid], np.asarray(ts.phi_out_rad)[tid])
+            paths = {m: np.asarray(ests[m].predict(truth[:, 0], th_in, truth[:, -1], th_out), dtype=np.float64)
+                     for m in ("mlp", "ppnn")}
+            labels = ([f"decile {i + 1}" for i in range(10)] if scheme == 10 else
+                      ["Q1", "Q2", "Q3", "Q4a", "Q4b"])
+            df = ex.examples_table(ev.z_mm, idx, truth, paths, delta_rmse=delta[idx], group_labels=labels)
+            # rows: methods (true, mlp, ppnn) x groups x planes
+            df["direction"] = np.tile(np.repeat(np.where(dirn == 0, "x", "y"), ev.z_mm.size), 3)
+            fig = ex.examples_figure(df, title=FIGURE_TITLES[fid])
+            items.append(FigureExport(fid, fig, {"": df}))
+
+    attempt("fig-examples-a", f_examples)
+    if "fig-examples-a" in skipped:
+        skipped.setdefault("fig-examples-b", skipped["fig-examples-a"])
+
+    def f_second():
+        ev, pr = per_track()
+        delta = delta_cache.get("delta")
+        if delta is None:
+            delta = dr.delta_rmse(pr["rmse"]["ppnn"], pr["rmse"]["mlp"])
+        groups = ex.quantile_groups(delta, 4)
+        sel = np.flatnonzero(groups >= 0)
+        if sel.size == 0:
+            raise PPNNError("no track has delta-RMSE < 0")
+        truth = true_paths(pr, sel)
+        d2, zmax = sd.second_derivative_tables(ev.z_mm, truth, groups[sel], group_labels=["Q1", "Q2", "Q3", "Q4"])
+        fig = sd.second_derivative_figure(d2, zmax, title=FIGURE_TITLES["fig-second-der"])
+        items.append(FigureExport("fig-second-der", fig, {"": d2, "zmax": zmax}))
+        keys["second_derivative_scheme"] = sd.SCHEME
+
+    attempt("fig-second-der", f_second)
+
+    # 8. slab
+    def f_slab():
+        w = _need(inputs, inputs.water230_dataset, ("mlp", "ppnn"))
+        s = _need(inputs, inputs.slab_dataset, ("mlp", "ppnn"))
+        cuts = (None, 3.0)
+        df = pd.concat([w.rmse_vs_depth(cuts, ("mlp", "ppnn")), s.rmse_vs_depth(cuts, ("mlp", "ppnn"))],
+                       ignore_index=True)
+        reps = {**w.rmse_replicates(cuts, ("mlp", "ppnn")), **s.rmse_replicates(cuts, ("mlp", "ppnn"))}
+        red = sl.slab_reduction_table(df, replicates=reps)
+        summ = sl.slab_summary(red)
+        fig = sl.slab_figure(df[df["cut"] == "no cut"], red, title=FIGURE_TITLES["fig-230mev"])
+        items.append(FigureExport("fig-230mev", fig, {"": df, "reduction": red, "summary": summ}))
+        keys["slab_summary"] = _records(summ)
+
+    attempt("fig-230mev", f_slab)
+
+    # 9. timing
+    def f_time():
+        df = tm.timing_table(inputs.bench)
+        fig = tm.timing_figure(df, title=FIGURE_TITLES["sec-times"])
+        items.append(FigureExport("sec-times", fig, {"": df}))
+        keys["timing"] = _records(df)
+        if inputs.bench is None:
+            keys["timing_note"] = "no benchmark result given: the study's numbers only"
+
+    attempt("sec-times", f_time)
+    return ReportResult(items=items, key_numbers=keys, skipped=skipped)
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _md_table(df: pd.DataFrame, float_fmt: str = "{:.4g}") -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for row in df.itertuples(index=False):
+        cells = [float_fmt.format(v) if isinstance(v, float) else str(v) for v in row]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_report(result: ReportResult, out_dir: str | os.PathLike, *,
+                 formats: Sequence[str] | None = None, meta: Mapping | None = None) -> list[Path]:
+    """Export figures and tables, then write ``index.md``, ``index.html``, ``key_numbers.json``.
+
+    ``formats=None`` means PNG/SVG/PDF when static export is available here, else
+    CSV only (the index says why).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    note = None
+    if formats is None:
+        note = check_export_available()
+        formats = () if note else ("png", "svg", "pdf")
+    written = export_all(result.items, out, formats=formats, zip_name="figures.zip" if result.items else None)
+    keys = dict(result.key_numbers)
+    keys["skipped"] = result.skipped
+    keys["meta"] = dict(meta or {})
+    if note:
+        keys["image_export"] = f"skipped: {note}"
+    _atomic_text(out / "key_numbers.json", json.dumps(keys, indent=2, default=str))
+    md = ["# PPNN Studio report", ""]
+    if meta:
+        md += ["## Provenance", ""] + [f"- {k}: {v}" for k, v in meta.items()] + [""]
+    if note:
+        md += [f"> Images not exported: {note}. Tables (CSV) are written.", ""]
+    md += ["## Key numbers", ""]
+    tables = {it.figure_id: it.tables for it in result.items}
+    for fid, label, name in (("fig-rmse", "Mean RMSE over interior planes per method and cut", "summary"),
+                             ("fig-delta", "Deviation fits and fractions outside the cuts", "fits"),
+                             ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
+                             ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
+                             ("sec-times", "Execution time", "")):
+        if fid in tables and name in tables[fid]:
+            md += [f"### {label}", "", _md_table(tables[fid][name]), ""]
+    md += ["## Figures", ""]
+    for it in result.items:
+        md += [f"### {FIGURE_TITLES.get(it.figure_id, it.figure_id)}", ""]
+        if "png" in formats:
+            md += [f"![{it.figure_id}]({it.figure_id}.png)", ""]
+        files = [f"{it.figure_id}.{f}" for f in formats] + [
+            (f"{it.figure_id}.csv" if not s else f"{it.figure_id}-{s}.csv") for s in it.tables]
+        md += ["Files: " + ", ".join(f"[{f}]({f})" for f in files), ""]
+    if result.skipped:
+        md += ["## Skipped figures", ""] + [f"- {fid}: {why}" for fid, why in result.skipped.items()] + [""]
+    _atomic_text(out / "index.md", "\n".join(md))
+    # HTML: same content
+    h = ["<!doctype html><html><head><meta charset='utf-8'><title>PPNN Studio report</title>",
+         "<style>body{font-family:sans-serif;max-width:1300px;margin:auto}table{border-collapse:collapse}"
+         "td,th{border:1px solid #ccc;padding:2px 6px;font-size:12px}img{max-width:100%}</style></head><body>",
+         "<h1>PPNN Studio report</h1>"]
+    if meta:
+        h.append("<h2>Provenance</h2><ul>" + "".join(f"<li>{html.escape(str(k))}: {html.escape(str(v))}</li>"
+                                                    for k, v in meta.items()) + "</ul>")
+    if note:
+        h.append(f"<p><b>Images not exported:</b> {html.escape(note)}</p>")
+    h.append("<h2>Key numbers</h2>")
+    for fid, label, name in (("fig-rmse", "Mean RMSE over interior planes per method and cut", "summary"),
+                             ("fig-delta", "Deviation fits and fractions outside the cuts", "fits"),
+                             ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
+                             ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
+                             ("sec-times", "Execution time", "")):
+        if fid in tables and name in tables[fid]:
+            h.append(f"<h3>{html.escape(label)}</h3>" + tables[fid][name].to_html(index=False, float_format="%.4g"))
+    h.append("<h2>Figures</h2>")
+    for it in result.items:
+        h.append(f"<h3>{html.escape(FIGURE_TITLES.get(it.figure_id, it.figure_id))}</h3>")
+        if "png" in formats:
+            h.append(f"<img src='{it.figure_id}.png' alt='{it.figure_id}'>")
+        files = [f"{it.figure_id}.{f}" for f in formats] + [
+            (f"{it.figure_id}.csv" if not s else f"{it.figure_id}-{s}.csv") for s in it.tables]
+        h.append("<p>" + " ".join(f"<a href='{f}'>{f}</a>" for f in files) + "</p>")
+    if result.skipped:
+        h.append("<h2>Skipped figures</h2><ul>" + "".join(
+            f"<li>{html.escape(fid)}: {html.escape(why)}</li>" for fid, why in result.skipped.items()) + "</ul>")
+    h.append("</body></html>")
+    _atomic_text(out / "index.html", "\n".join(h))
+    return written + [out / "index.md", out / "index.html", out / "key_numbers.json"]

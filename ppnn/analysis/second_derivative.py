@@ -1,0 +1,171 @@
+"""Second derivative of the true tracks per delta-RMSE quartile (the study's ``fig:second_der``).
+
+Finite-difference scheme: the three-point central second difference on the
+scoring planes,
+
+    d2x/dz2 (z_i) = 2 [ (x_{i+1} - x_i) / h_+  -  (x_i - x_{i-1}) / h_- ] / (h_+ + h_-),
+    h_+ = z_{i+1} - z_i,  h_- = z_i - z_{i-1},
+
+evaluated at the interior planes ``z_1 .. z_{P-2}`` (no value at entrance/exit).
+On the uniform 1 mm grid it is ``(x_{i+1} - 2 x_i + x_{i-1}) / (1 mm)^2``; it is
+exact for a parabola.  Units: mm / mm^2 = 1/mm.
+
+Figure (a): distribution of all ``d2x/dz2`` values of the tracks of each group
+(normalised to the fraction of values per group).  Figure (b): distribution of
+the depth at which ``|d2x/dz2|`` is largest, one entry per track.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+
+from ppnn.analysis import style
+from ppnn.errors import PPNNError
+
+__all__ = ["SCHEME", "second_derivative", "second_derivative_tables", "second_derivative_figure"]
+
+SCHEME = "central second difference (3-point, non-uniform form) at interior planes; 1 mm grid: (x[i+1]-2x[i]+x[i-1])/h^2"
+
+
+def second_derivative(z_mm: np.ndarray, x_mm: np.ndarray) -> np.ndarray:
+    """``d2x/dz2`` at the interior planes (see module docstring for the scheme).
+
+    Parameters
+    ----------
+    z_mm : (P,) strictly increasing depths, P >= 3
+    x_mm : (N, P) or (P,) positions, mm
+
+    Returns
+    -------
+    (N, P-2) (or (P-2,)) float64, 1/mm, at ``z_mm[1:-1]``.
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    x = np.asarray(x_mm, dtype=np.float64)
+    if z.ndim != 1 or z.size < 3 or np.any(np.diff(z) <= 0):
+        raise PPNNError("second_derivative: z_mm must be strictly increasing with at least 3 planes")
+    if x.shape[-1] != z.size:
+        raise PPNNError(f"second_derivative: x has {x.shape[-1]} planes, z has {z.size}")
+    hm = z[1:-1] - z[:-2]
+    hp = z[2:] - z[1:-1]
+    return 2.0 * ((x[..., 2:] - x[..., 1:-1]) / hp - (x[..., 1:-1] - x[..., :-2]) / hm) / (hp + hm)
+
+
+def second_derivative_tables(
+    z_mm: np.ndarray,
+    true_x_mm: np.ndarray,
+    groups: np.ndarray,
+    *,
+    group_labels: Sequence[str] | None = None,
+    n_bins: int = 200,
+    value_range: tuple[float, float] | None = None,
+    depth_bin_mm: float = 5.0,
+    chunk: int = 20_000,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Histograms of ``d2x/dz2`` and of the depth of ``max |d2x/dz2|`` per group.
+
+    Parameters
+    ----------
+    z_mm : (P,) depths
+    true_x_mm : (N, P) true paths (any array-like supporting row slicing)
+    groups : (N,) int group per track (``-1``: not used), e.g.
+        :func:`ppnn.analysis.examples.quantile_groups` with 4 quartiles
+    group_labels : names of groups 0..G-1 (default ``"Q1".."QG"``)
+    n_bins : bins of the d2x/dz2 histogram
+    value_range : its range (default: symmetric, the largest ``|d2x/dz2|``)
+    depth_bin_mm : bin width of the depth histogram
+    chunk : tracks per block
+
+    Returns
+    -------
+    d2 : DataFrame ``group, bin_lo, bin_hi, bin_center, count, count_err,
+        fraction, fraction_err`` (``fraction = count / values in group``).
+    zmax : DataFrame ``group, bin_lo, bin_hi, bin_center, count, count_err,
+        fraction, fraction_err`` in depth (mm).
+    Both carry ``attrs["scheme"]``; ``d2`` counts out-of-range values in
+    ``attrs["n_outside"]``.
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    g = np.asarray(groups, dtype=np.int64).ravel()
+    n_groups = int(g.max()) + 1 if g.size and g.max() >= 0 else 0
+    if n_groups == 0:
+        raise PPNNError("second_derivative_tables: no track belongs to a group")
+    labels = list(group_labels) if group_labels is not None else [f"Q{i + 1}" for i in range(n_groups)]
+    if len(labels) < n_groups:
+        raise PPNNError(f"second_derivative_tables: {len(labels)} labels for {n_groups} groups")
+    rows = np.flatnonzero(g >= 0)
+    if value_range is None:
+        amax = 0.0
+        for s in range(0, rows.size, chunk):
+            r = rows[s : s + chunk]
+            amax = max(amax, float(np.nanmax(np.abs(second_derivative(z, np.asarray(true_x_mm[r]))))))
+        amax = amax if amax > 0 else 1.0
+        value_range = (-amax, amax)
+    edges = np.linspace(value_range[0], value_range[1], n_bins + 1)
+    zi = z[1:-1]
+    zedges = np.arange(np.floor(zi[0] / depth_bin_mm) * depth_bin_mm, zi[-1] + depth_bin_mm, depth_bin_mm)
+    if zedges[-1] < zi[-1]:
+        zedges = np.append(zedges, zedges[-1] + depth_bin_mm)
+    hcount = np.zeros((n_groups, n_bins), dtype=np.int64)
+    zcount = np.zeros((n_groups, zedges.size - 1), dtype=np.int64)
+    n_vals = np.zeros(n_groups, dtype=np.int64)
+    n_outside = 0
+    for s in range(0, rows.size, chunk):
+        r = rows[s : s + chunk]
+        d2 = second_derivative(z, np.asarray(true_x_mm[r]))
+        gr = g[r]
+        # 2-D histogram (group x value bin) in one pass
+        b = np.searchsorted(edges, d2, side="right") - 1
+        b[d2 == edges[-1]] = n_bins - 1
+        ok = (b >= 0) & (b < n_bins)
+        n_outside += int(d2.size - ok.sum())
+        gg = np.broadcast_to(gr[:, None], d2.shape)
+        hcount += np.bincount((gg[ok] * n_bins + b[ok]), minlength=n_groups * n_bins).reshape(n_groups, n_bins)
+        n_vals += np.bincount(gr, minlength=n_groups) * d2.shape[1]
+        zm = zi[np.argmax(np.abs(d2), axis=1)]
+        zb = np.clip(np.searchsorted(zedges, zm, side="right") - 1, 0, zedges.size - 2)
+        zcount += np.bincount(gr * (zedges.size - 1) + zb, minlength=n_groups * (zedges.size - 1)).reshape(
+            n_groups, zedges.size - 1)
+    n_tracks = np.bincount(g[rows], minlength=n_groups)
+
+    def frame(counts: np.ndarray, e: np.ndarray, totals: np.ndarray) -> pd.DataFrame:
+        out = []
+        for i in range(n_groups):
+            c = counts[i].astype(np.float64)
+            tot = max(int(totals[i]), 1)
+            out.append(pd.DataFrame({
+                "group": labels[i], "bin_lo": e[:-1], "bin_hi": e[1:], "bin_center": 0.5 * (e[:-1] + e[1:]),
+                "count": counts[i], "count_err": np.sqrt(c), "fraction": c / tot, "fraction_err": np.sqrt(c) / tot,
+            }))
+        return pd.concat(out, ignore_index=True)
+
+    d2df = frame(hcount, edges, n_vals)
+    zdf = frame(zcount, zedges, n_tracks)
+    for df in (d2df, zdf):
+        df.attrs["scheme"] = SCHEME
+    d2df.attrs["n_outside"] = n_outside
+    return d2df, zdf
+
+
+def second_derivative_figure(d2: pd.DataFrame, zmax: pd.DataFrame, *,
+                             title: str | None = "Second derivative of the true tracks") -> go.Figure:
+    """(a) d2x/dz2 distribution per group (log y); (b) depth of max |d2x/dz2|."""
+    fig = make_subplots(rows=1, cols=2, subplot_titles=["d2x/dz2 per delta-RMSE quartile",
+                                                        "depth of max |d2x/dz2|"])
+    for i, (grp, g) in enumerate(d2.groupby("group", sort=False)):
+        c = style.DATASET_COLORS[i % len(style.DATASET_COLORS)]
+        fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=g["fraction"].to_numpy(), mode="lines",
+                                 line=dict(color=c, shape="hvh"), name=str(grp), legendgroup=str(grp)), row=1, col=1)
+        h = zmax[zmax["group"] == grp]
+        fig.add_trace(go.Scatter(x=h["bin_center"].to_numpy(), y=h["fraction"].to_numpy(), mode="lines",
+                                 line=dict(color=c, shape="hvh"), name=f"{grp} depth", legendgroup=str(grp),
+                                 showlegend=False), row=1, col=2)
+    fig.update_xaxes(title_text="d2x/dz2 (1/mm)", row=1, col=1)
+    fig.update_xaxes(title_text="z of max |d2x/dz2| (mm)", row=1, col=2)
+    fig.update_yaxes(title_text="fraction of values", type="log", row=1, col=1)
+    fig.update_yaxes(title_text="fraction of tracks", row=1, col=2)
+    return style.apply_layout(fig, title=title, width=1200)

@@ -1,0 +1,88 @@
+"""Shared figure style: one colour per method, one dash per cut, plain-text labels.
+
+Labels avoid LaTeX so that static export needs no MathJax (kaleido runs offline).
+"""
+
+from __future__ import annotations
+
+import plotly.graph_objects as go
+
+__all__ = [
+    "METHOD_COLORS",
+    "METHOD_LABELS",
+    "CUT_DASHES",
+    "DATASET_COLORS",
+    "method_color",
+    "method_label",
+    "cut_dash",
+    "cut_label",
+    "apply_layout",
+    "rgba",
+]
+
+METHOD_COLORS: dict[str, str] = {
+    "mlp": "#1f77b4",
+    "mlp-reference": "#17becf",
+    "ppnn": "#d62728",
+    "slp": "#7f7f7f",
+    "csp": "#2ca02c",
+    "true": "#000000",
+}
+METHOD_LABELS: dict[str, str] = {
+    "mlp": "MLP",
+    "mlp-reference": "MLP (reference)",
+    "ppnn": "PPNN",
+    "slp": "SLP",
+    "csp": "CSP",
+    "true": "true path",
+}
+#: dash per sigma cut (None = no cut); the study: solid = all, dotted/dashed = cuts
+CUT_DASHES: dict[float | None, str] = {None: "solid", 1.0: "dot", 2.0: "dashdot", 3.0: "dash"}
+DATASET_COLORS: list[str] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+_FALLBACK = ["#9467bd", "#ff7f0e", "#8c564b", "#e377c2", "#bcbd22"]
+
+
+def method_color(method: str) -> str:
+    """Colour of a method (stable fallback for unknown names)."""
+    if method in METHOD_COLORS:
+        return METHOD_COLORS[method]
+    return _FALLBACK[sum(map(ord, method)) % len(_FALLBACK)]
+
+
+def method_label(method: str) -> str:
+    """Display label of a method."""
+    return METHOD_LABELS.get(method, method)
+
+
+def cut_dash(k: float | None) -> str:
+    """Line dash for a sigma cut ``k`` (None = no cut)."""
+    if k is None or k != k:  # None or NaN
+        return "solid"
+    return CUT_DASHES.get(float(k), "longdash")
+
+
+def cut_label(k: float | None) -> str:
+    """``"no cut"`` or ``"2 sigma"`` (plain text, export-safe)."""
+    if k is None or k != k:
+        return "no cut"
+    return f"{float(k):g} sigma"
+
+
+def rgba(hex_color: str, alpha: float) -> str:
+    """``#rrggbb`` -> ``rgba(r,g,b,alpha)`` (for error bands)."""
+    h = hex_color.lstrip("#")
+    r, g, b = (int(h[i : i + 2], 16) for i in (0, 2, 4))
+    return f"rgba({r},{g},{b},{alpha})"
+
+
+def apply_layout(fig: go.Figure, *, title: str | None = None, width: int = 900, height: int = 560) -> go.Figure:
+    """Common layout: white template, legend, size for export."""
+    fig.update_layout(
+        template="plotly_white",
+        title=title,
+        width=width,
+        height=height,
+        legend=dict(font=dict(size=11)),
+        margin=dict(l=70, r=70, t=60 if title else 30, b=60),
+    )
+    return fig

@@ -1,0 +1,113 @@
+"""Session-state defaults and the global sigma-cut choice (no Streamlit import).
+
+Key prefixes: ``g_`` global (sidebar, shared by every page), then one prefix
+per page: ``home_``, ``data_``, ``models_``, ``rmse_``, ``dev_``, ``err_``,
+``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``. Widget keys
+of the global sidebar are ``_w_`` + the persistent key: Streamlit drops the
+state of a widget that a page run does not draw, so the persistent value lives
+under a plain key and is copied into the widget key on every page.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import MutableMapping
+from typing import Any
+
+from ppnn.errors import PPNNError
+
+__all__ = [
+    "CUT_CHOICES",
+    "METHODS",
+    "METHOD_LABELS",
+    "PAGE_PREFIXES",
+    "SESSION_DEFAULTS",
+    "cut_k_from_choice",
+    "cut_label",
+    "init_session_state",
+    "widget_key",
+]
+
+#: sidebar cut options: no cut, 1/2/3 sigma, or a free k
+CUT_CHOICES: tuple[str, ...] = ("none", "1", "2", "3", "free")
+
+#: estimator names of the contract (``make_estimator``), in display order
+METHODS: tuple[str, ...] = ("mlp", "ppnn", "slp", "csp")
+METHOD_LABELS: dict[str, str] = {"mlp": "MLP", "ppnn": "PPNN", "slp": "SLP", "csp": "CSP"}
+
+PAGE_PREFIXES: tuple[str, ...] = (
+    "g_", "home_", "data_", "models_", "rmse_", "dev_", "err_", "drmse_", "d2_",
+    "slab_", "time_", "hist_", "train_",
+)
+
+SESSION_DEFAULTS: dict[str, Any] = {
+    # global sidebar
+    "g_dataset": None,          # data set key (see discovery.DatasetEntry.key); None: first default
+    "g_model": None,            # model folder name; None: first compatible model
+    "g_methods": ["mlp", "ppnn"],
+    "g_cut_choice": "none",
+    "g_cut_k": 2.5,             # used when g_cut_choice == "free"
+    "g_figures": {},            # figure registry (registry.FigureRegistry.as_state)
+    # pages
+    "data_sim_phantom": "water",
+    "data_sim_energy_MeV": 200.0,
+    "data_sim_physics": "full",
+    "data_sim_protons": 20_000,
+    "data_sim_seed": 1,
+    "data_n_tracks_shown": 5,
+    "rmse_show_bands": True,
+    "rmse_compare_cuts": False,
+    "dev_variable": "dtheta",
+    "err_variable": "dtheta",
+    "err_bin_dtheta_mrad": 1.0,
+    "err_bin_dx_mm": 1.0,
+    "drmse_mode": "deciles",
+    "drmse_seed": 0,
+    "drmse_index": 0,
+    "drmse_pick": "quantile",
+    "d2_seed": 0,
+    "time_n_tracks": 10_000,
+    "train_recipe": "fast",
+    "train_epochs": 5,
+    "train_seed": 0,
+    "train_name": "",
+}
+
+
+def widget_key(key: str) -> str:
+    """The widget key that mirrors persistent session key ``key``."""
+    return "_w_" + key
+
+
+def init_session_state(state: MutableMapping[str, Any], defaults: dict[str, Any] | None = None) -> None:
+    """Set every missing key of ``defaults`` (deep-copied, so lists are not shared)."""
+    for key, value in (SESSION_DEFAULTS if defaults is None else defaults).items():
+        if key not in state:
+            state[key] = copy.deepcopy(value)
+
+
+def cut_k_from_choice(choice: str, free_k: float) -> float | None:
+    """Number of sigmas of the cut: None (keep all), 1, 2, 3 or ``free_k``.
+
+    Raises
+    ------
+    PPNNError
+        Unknown choice, or a free k that is not positive.
+    """
+    if choice not in CUT_CHOICES:
+        raise PPNNError(f"sigma cut: expected one of {CUT_CHOICES}, found {choice!r}")
+    if choice == "none":
+        return None
+    if choice == "free":
+        k = float(free_k)
+        if not k > 0:
+            raise PPNNError(f"sigma cut k: expected > 0, found {free_k!r}")
+        return k
+    return float(choice)
+
+
+def cut_label(k: float | None) -> str:
+    """Human label of a cut: ``'no cut'`` or ``'2σ cut'`` / ``'2.5σ cut'``."""
+    if k is None:
+        return "no cut"
+    return f"{k:g}σ cut"

@@ -1,0 +1,529 @@
+"""Optimised kernels for path estimation at (or near) the memory bandwidth.
+
+Everything here computes *the same function* as an owner's estimator
+(:class:`ppnn.estimators.mlp.MLPEstimator`, :class:`ppnn.estimators.ppnn_estimator.PPNNEstimator`)
+and writes straight into a preallocated (N, P) output; ``tests/test_bench.py``
+checks the equality.  numba ``parallel=True`` kernels, one track per iteration
+in blocks of tracks, each track's output row written once (no temporaries of
+size N x P).
+
+* :func:`fill_parallel` - the memory bound: every thread fills its rows.
+* :class:`FastMLPEstimator` (``mlp-numba``) - the MLP for a fixed geometry is a
+  linear map of (x_in, theta_in, x_out, theta_out); 4 FMAs per output value in
+  float64, stored as the output dtype.
+* :class:`FusedPPNN` (``ppnn-fused``) - the PPNN forward pass fused per track
+  (activations stay in L1), float32 like torch.
+* :class:`PiecewiseLinearPPNN` (``ppnn-pwl``) - a ReLU network of the two inputs
+  (dx, dtheta) is piecewise affine in them: every activation pattern is a convex
+  polygon of the input plane on which the 199 outputs are ``c + a0 dx + a1 dtheta``.
+  A grid over the input domain (with a finer sub-grid in cells that a region
+  boundary crosses) maps a track to its region; a cell is used only where all its
+  corners have the same activation pattern, which (the regions being convex)
+  proves the whole cell lies in that region.  Tracks outside the grid or in a
+  mixed sub-cell fall back to the fused exact forward pass.  Cost per track: a
+  table look-up and 3 x 199 multiply-adds - the same bound as the MLP.
+
+Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = [
+    "fill_parallel",
+    "mlp_apply",
+    "FastMLPEstimator",
+    "dense_weights",
+    "FusedPPNN",
+    "PiecewiseLinearPPNN",
+]
+
+_BLOCK = 1024  # tracks per parallel work item (a block's output rows: ~0.8 MB float32)
+
+
+# ----------------------------------------------------------------------------- memory bound
+@njit(parallel=True, cache=True)
+def _fill(out, value):  # pragma: no cover - compiled
+    n = out.shape[0]
+    p = out.shape[1]
+    nb = (n + _BLOCK - 1) // _BLOCK
+    for b in prange(nb):
+        for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+            for k in range(p):
+                out[i, k] = value
+
+
+def fill_parallel(out: np.ndarray, value: float = 0.0) -> np.ndarray:
+    """Fill a C-contiguous 2-D array with ``value`` using all numba threads.
+
+    The store-bandwidth reference for the benchmarks (every estimator must at
+    least write its (N, P) output once).
+    """
+    if out.ndim != 2 or not out.flags.c_contiguous:
+        raise ValueError(f"fill_parallel: expected a C-contiguous 2-D array, got shape {out.shape}")
+    _fill(out, out.dtype.type(value))
+    return out
+
+
+# ----------------------------------------------------------------------------- MLP
+@njit(parallel=True, cache=True)
+def _mlp_kernel(op, x_in, th_in, x_out, th_out, out):  # pragma: no cover - compiled
+    n = out.shape[0]
+    p = out.shape[1]
+    nb = (n + _BLOCK - 1) // _BLOCK
+    a0 = op[0]
+    a1 = op[1]
+    a2 = op[2]
+    a3 = op[3]
+    for b in prange(nb):
+        for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+            x0 = np.float64(x_in[i])
+            t0 = np.float64(th_in[i])
+            x1 = np.float64(x_out[i])
+            t1 = np.float64(th_out[i])
+            for k in range(p):
+                out[i, k] = a0[k] * x0 + a1[k] * t0 + a2[k] * x1 + a3[k] * t1
+
+
+def _check_io(arrays, out, p: int, default_dtype=np.float32):
+    arrays = [np.ascontiguousarray(a) for a in arrays]
+    n = arrays[0].shape[0] if arrays[0].ndim == 1 else -1
+    for name, a in zip(("x_in_mm", "theta_in_rad", "x_out_mm", "theta_out_rad"), arrays):
+        if a.ndim != 1 or a.shape[0] != n:
+            raise ValueError(f"{name}: expected shape (N,) = ({n},), got {a.shape}")
+    if out is None:
+        out = np.empty((n, p), dtype=default_dtype)
+    elif out.shape != (n, p) or out.dtype not in (np.float32, np.float64) or not out.flags.c_contiguous:
+        raise ValueError(
+            f"out: expected a C-contiguous float32/float64 array of shape ({n}, {p}), "
+            f"got {out.dtype} {out.shape}"
+        )
+    return arrays, out
+
+
+def mlp_apply(operator: np.ndarray, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad,
+              *, out: np.ndarray | None = None) -> np.ndarray:
+    """Apply a (4, P) linear path operator: ``out[i, j] = [x_in, th_in, x_out, th_out]_i @ op[:, j]``.
+
+    Parameters
+    ----------
+    operator : (4, P) float64
+        E.g. :func:`ppnn.estimators.mlp.mlp_operator` (columns 0 and P-1 select the
+        measured endpoints exactly).
+    x_in_mm, theta_in_rad, x_out_mm, theta_out_rad : (N,)
+    out : (N, P) float32/float64 C-contiguous, optional (default float32).
+    """
+    op = np.ascontiguousarray(operator, dtype=np.float64)
+    if op.ndim != 2 or op.shape[0] != 4:
+        raise ValueError(f"operator: expected shape (4, P), got {op.shape}")
+    arrays, out = _check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, op.shape[1])
+    if out.shape[0]:
+        _mlp_kernel(op, *arrays, out)
+    return out
+
+
+class FastMLPEstimator:
+    """MLP (Schulte 2008) as a numba kernel over the owner's (4, P) operator.
+
+    Same operator as :class:`ppnn.estimators.mlp.MLPEstimator` (so the same paths),
+    evaluated in float64 per value and stored straight into ``out`` (default float32).
+
+    Parameters
+    ----------
+    z_mm : (P,) plane depths, mm.
+    coefficients : MLPCoefficients
+    """
+
+    name = "mlp-numba"
+
+    def __init__(self, z_mm: np.ndarray, coefficients) -> None:
+        from ppnn.estimators.mlp import mlp_operator
+
+        self.z_mm = np.asarray(z_mm, dtype=np.float64)
+        self.coefficients = coefficients
+        self.operator = np.ascontiguousarray(mlp_operator(self.z_mm, coefficients))  # (4, P)
+
+    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
+        """(N,) inputs -> (N, P) MLP positions in mm (float32 unless ``out`` is float64)."""
+        return mlp_apply(self.operator, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, out=out)
+
+    def metadata(self) -> dict:
+        """Method and MLP coefficients (MeV^-2 mm^-k)."""
+        return {"method": self.name, "mlp_coefficients": self.coefficients.to_json_dict(),
+                "log_factor": self.coefficients.log_factor}
+
+
+# ----------------------------------------------------------------------------- PPNN weights
+def dense_weights(net) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Weights of a :class:`ppnn.estimators.ppnn_net.PPNN` folded with its normalisation.
+
+    Returns float64 lists ``W[l]`` (in_l, out_l) and ``b[l]`` (out_l,) such that
+    ``offsets_mm = L(...relu(L(features)))`` with ``L(h) = h @ W + b``: the input
+    normalisation is folded into the first layer and the output de-normalisation
+    (``* out_std + out_mean``) into the last.  Features are raw (mm, rad).
+    """
+    layers = list(net.layers)
+    ws = [layer.weight.detach().double().numpy().T.copy() for layer in layers]  # (in, out)
+    bs = [layer.bias.detach().double().numpy().copy() for layer in layers]
+    in_mean = net.in_mean.detach().double().numpy()
+    in_std = net.in_std.detach().double().numpy()
+    out_mean = net.out_mean.detach().double().numpy()
+    out_std = net.out_std.detach().double().numpy()
+    ws[0] = ws[0] / in_std[:, None]
+    bs[0] = bs[0] - in_mean @ ws[0]
+    ws[-1] = ws[-1] * out_std[None, :]
+    bs[-1] = bs[-1] * out_std + out_mean
+    return ws, bs
+
+
+def _feature_columns(features: tuple[str, ...]) -> np.ndarray:
+    """Feature codes for the kernels: 0 dx, 1 dtheta, 2 theta_in, 3 theta_out."""
+    codes = {"dx": 0, "dtheta": 1, "theta_in": 2, "theta_out": 3}
+    try:
+        return np.array([codes[f] for f in features], dtype=np.int64)
+    except KeyError as exc:
+        raise ValueError(f"unknown PPNN feature {exc.args[0]!r}; expected one of {list(codes)}") from None
+
+
+@njit(inline="always")
+def _feature(code, x0, t0, x1, t1):  # pragma: no cover - compiled
+    if code == 0:
+        return x1 - x0
+    if code == 1:
+        return t1 - t0
+    if code == 2:
+        return t0
+    return t1
+
+
+@njit(cache=True)
+def _forward_row(ws, bs, codes, x0, t0, x1, t1, h, g, out, i):  # pragma: no cover - compiled
+    """Dense ReLU forward pass of one track into out[i, 1:-1] (+ x0); h, g scratch."""
+    nl = len(ws)
+    w = ws[0]
+    for k in range(w.shape[1]):
+        h[k] = bs[0][k]
+    for j in range(w.shape[0]):
+        f = _feature(codes[j], x0, t0, x1, t1)
+        for k in range(w.shape[1]):
+            h[k] += f * w[j, k]
+    width = w.shape[1]
+    for layer in range(1, nl):
+        w = ws[layer]
+        b = bs[layer]
+        for k in range(w.shape[1]):
+            g[k] = b[k]
+        for j in range(width):
+            a = h[j]
+            if a > 0:  # ReLU of the previous layer; a zero activation adds nothing
+                for k in range(w.shape[1]):
+                    g[k] += a * w[j, k]
+        width = w.shape[1]
+        for k in range(width):
+            h[k] = g[k]
+    for k in range(width):
+        out[i, k + 1] = h[k] + x0
+
+
+@njit(parallel=True, cache=True)
+def _fused_kernel(ws, bs, codes, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+    n = out.shape[0]
+    p = out.shape[1]
+    wmax = 1
+    for w in ws:
+        wmax = max(wmax, w.shape[1])
+    nb = (n + _BLOCK - 1) // _BLOCK
+    for b in prange(nb):
+        h = np.empty(wmax, dtype=ws[0].dtype)
+        g = np.empty(wmax, dtype=ws[0].dtype)
+        for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+            x0 = x_in[i]
+            x1 = x_out[i]
+            out[i, 0] = x0
+            out[i, p - 1] = x1
+            _forward_row(ws, bs, codes, x0, th_in[i], x1, th_out[i], h, g, out, i)
+
+
+class FusedPPNN:
+    """PPNN forward pass fused per track in a numba kernel (float32, as torch).
+
+    Parameters
+    ----------
+    net : ppnn.estimators.ppnn_net.PPNN
+    features : tuple of str
+        The model's input features (e.g. ``("dx", "dtheta")``).
+    z_mm : (P,) plane depths, mm (P = n_outputs + 2).
+    """
+
+    name = "ppnn-fused"
+
+    def __init__(self, net, features, z_mm) -> None:
+        ws, bs = dense_weights(net)
+        self.z_mm = np.asarray(z_mm, dtype=np.float64)
+        if ws[-1].shape[1] != self.z_mm.size - 2:
+            raise ValueError(f"z_mm: expected {ws[-1].shape[1] + 2} planes for this network, got {self.z_mm.size}")
+        self.features = tuple(features)
+        self._codes = _feature_columns(self.features)
+        # the numba tuple must be homogeneous: all float32 C-contiguous 2-D / 1-D arrays
+        self._ws = tuple(np.ascontiguousarray(w, dtype=np.float32) for w in ws)
+        self._bs = tuple(np.ascontiguousarray(b, dtype=np.float32) for b in bs)
+
+    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
+        """(N,) inputs -> (N, P) positions in mm (endpoints = measured)."""
+        arrays, out = _check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
+        arrays = [a.astype(np.float32, copy=False) for a in arrays]
+        if out.shape[0]:
+            _fused_kernel(self._ws, self._bs, self._codes, *arrays, out)
+        return out
+
+    def metadata(self) -> dict:
+        """Method name and kernel description."""
+        return {"method": self.name, "kernel": "numba fused dense forward, float32"}
+
+
+# ----------------------------------------------------------------------------- PPNN piecewise affine
+def _patterns(ws, bs, f: np.ndarray) -> np.ndarray:
+    """Packed ReLU activation patterns (M, bytes) of raw feature points f (M, F), float64."""
+    h = f
+    bits = []
+    for w, b in zip(ws[:-1], bs[:-1]):
+        z = h @ w + b
+        on = z > 0
+        bits.append(on)
+        h = np.where(on, z, 0.0)
+    return np.packbits(np.concatenate(bits, axis=1), axis=1)
+
+
+def _mix64(v: np.ndarray) -> np.ndarray:
+    """splitmix64 finaliser (uint64, wrapping)."""
+    v = (v ^ (v >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    v = (v ^ (v >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return v ^ (v >> np.uint64(31))
+
+
+def _hash_patterns(packed: np.ndarray) -> np.ndarray:
+    """64-bit hash (M,) uint64 of packed patterns (M, bytes)."""
+    m, nb = packed.shape
+    words = np.zeros((m, (nb + 7) // 8 * 8), dtype=np.uint8)
+    words[:, :nb] = packed
+    words = words.view(np.uint64)
+    h = np.full(m, 0x9E3779B97F4A7C15, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for j in range(words.shape[1]):
+            h = _mix64(h ^ _mix64(words[:, j] + np.uint64(j + 1)))
+    return h
+
+
+def _region_ids(packed: np.ndarray, table: dict[int, int], store: list[np.ndarray]) -> np.ndarray:
+    """Map packed patterns to region ids, adding new ones to ``table``/``store``."""
+    keys = _hash_patterns(packed)
+    uniq, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    ids = np.empty(len(uniq), dtype=np.int64)
+    for u_i, key in enumerate(uniq.tolist()):
+        rid = table.get(key)
+        if rid is None:
+            rid = len(table)
+            table[key] = rid
+            store.append(packed[first[u_i]])
+        ids[u_i] = rid
+    return ids[inverse.ravel()]
+
+
+def _affine_maps(ws, bs, patterns: np.ndarray) -> np.ndarray:
+    """Affine output maps (R, F+1, n_out) float64 of the regions with packed ``patterns``.
+
+    Row 0 is the constant, rows 1..F the slopes per raw feature.
+    """
+    widths = [w.shape[1] for w in ws[:-1]]
+    on = np.unpackbits(patterns, axis=1)[:, : sum(widths)].astype(bool)
+    r = len(patterns)
+    nf = ws[0].shape[0]
+    # affine form of the current layer: A (R, F, width), c (R, width)
+    a = np.broadcast_to(ws[0], (r, *ws[0].shape)).copy()
+    c = np.broadcast_to(bs[0], (r, bs[0].size)).copy()
+    start = 0
+    for layer in range(1, len(ws)):
+        m = on[:, start:start + widths[layer - 1]]
+        start += widths[layer - 1]
+        a = a * m[:, None, :]
+        c = c * m
+        a = a @ ws[layer]
+        c = c @ ws[layer] + bs[layer]
+    maps = np.empty((r, nf + 1, ws[-1].shape[1]))
+    maps[:, 0] = c
+    maps[:, 1:] = a
+    return maps
+
+
+@njit(parallel=True, cache=True)
+def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, x_in, th_in, x_out, th_out, out,
+                fallback):  # pragma: no cover - compiled
+    """Region look-up and affine evaluation; marks tracks needing the dense pass."""
+    n = out.shape[0]
+    p = out.shape[1]
+    no = p - 2
+    nb = (n + _BLOCK - 1) // _BLOCK
+    for b in prange(nb):
+        for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+            x0 = x_in[i]
+            t0 = th_in[i]
+            x1 = x_out[i]
+            t1 = th_out[i]
+            out[i, 0] = x0
+            out[i, p - 1] = x1
+            f0 = _feature(codes[0], x0, t0, x1, t1)
+            f1 = _feature(codes[1], x0, t0, x1, t1)
+            u0 = (np.float64(f0) - lo[0]) * inv_h[0]
+            u1 = (np.float64(f1) - lo[1]) * inv_h[1]
+            rid = -1
+            if u0 >= 0.0 and u1 >= 0.0 and u0 < g and u1 < g:
+                i0 = int(u0)
+                i1 = int(u1)
+                t = table[i0, i1]
+                if t >= 0:
+                    rid = t
+                elif t <= -2:
+                    j0 = min(int((u0 - i0) * s), s - 1)
+                    j1 = min(int((u1 - i1) * s), s - 1)
+                    rid = sub[-t - 2, j0, j1]
+            if rid >= 0:
+                fallback[i] = 0
+                c = maps[rid, 0]
+                a0 = maps[rid, 1]
+                a1 = maps[rid, 2]
+                for k in range(no):
+                    out[i, k + 1] = x0 + c[k] + a0[k] * f0 + a1[k] * f1
+            else:
+                fallback[i] = 1
+
+
+class PiecewiseLinearPPNN:
+    """Exact piecewise-affine evaluation of a 2-input ReLU PPNN (see module docstring).
+
+    Parameters
+    ----------
+    net : ppnn.estimators.ppnn_net.PPNN with exactly two input features.
+    features : tuple of str (e.g. ``("dx", "dtheta")``).
+    z_mm : (P,) plane depths, mm.
+    grid : int
+        Cells per axis of the coarse grid over the input domain.
+    subgrid : int
+        Sub-cells per axis in each coarse cell that a region boundary crosses.
+    half_width_sigma : float
+        Domain: ``in_mean +- half_width_sigma * in_std`` of each feature (the
+        network's stored normalisation); tracks outside use the exact fallback.
+    """
+
+    name = "ppnn-pwl"
+
+    def __init__(self, net, features, z_mm, *, grid: int = 256, subgrid: int = 16,
+                 half_width_sigma: float = 6.0, block_points: int = 262_144) -> None:
+        self.features = tuple(features)
+        if len(self.features) != 2:
+            raise ValueError(f"PiecewiseLinearPPNN: needs exactly 2 input features, got {self.features}")
+        if grid < 1 or subgrid < 1:
+            raise ValueError(f"PiecewiseLinearPPNN: grid and subgrid must be >= 1, got {grid}, {subgrid}")
+        self._fused = FusedPPNN(net, features, z_mm)
+        self.z_mm = self._fused.z_mm
+        ws, bs = dense_weights(net)
+        mean = net.in_mean.detach().double().numpy()
+        std = net.in_std.detach().double().numpy()
+        lo = mean - half_width_sigma * std
+        hi = mean + half_width_sigma * std
+        self.grid, self.subgrid = int(grid), int(subgrid)
+        self._lo = lo.astype(np.float64)
+        self._inv_h = (grid / (hi - lo)).astype(np.float64)
+        self.domain = [(float(a), float(b)) for a, b in zip(lo, hi)]
+        table: dict[int, int] = {}
+        store: list[np.ndarray] = []
+
+        def ids_of(points: np.ndarray) -> np.ndarray:
+            out = np.empty(len(points), dtype=np.int64)
+            for s in range(0, len(points), block_points):
+                out[s:s + block_points] = _region_ids(_patterns(ws, bs, points[s:s + block_points]), table, store)
+            return out
+
+        # coarse corners
+        ax0 = np.linspace(lo[0], hi[0], grid + 1)
+        ax1 = np.linspace(lo[1], hi[1], grid + 1)
+        c0, c1 = np.meshgrid(ax0, ax1, indexing="ij")
+        cid = ids_of(np.stack([c0.ravel(), c1.ravel()], axis=1)).reshape(grid + 1, grid + 1)
+        same = ((cid[:-1, :-1] == cid[1:, :-1]) & (cid[:-1, :-1] == cid[:-1, 1:])
+                & (cid[:-1, :-1] == cid[1:, 1:]))
+        coarse = np.where(same, cid[:-1, :-1], -1).astype(np.int32)
+        mixed = np.argwhere(~same)
+        sub = np.full((len(mixed), subgrid, subgrid), -1, dtype=np.int32)
+        h0 = (hi[0] - lo[0]) / grid
+        h1 = (hi[1] - lo[1]) / grid
+        frac = np.linspace(0.0, 1.0, subgrid + 1)
+        f0, f1 = np.meshgrid(frac, frac, indexing="ij")
+        per_cell = (subgrid + 1) ** 2
+        cells_per_block = max(1, block_points // per_cell)
+        for s in range(0, len(mixed), cells_per_block):
+            cells = mixed[s:s + cells_per_block]
+            p0 = lo[0] + (cells[:, 0, None, None] + f0[None]) * h0
+            p1 = lo[1] + (cells[:, 1, None, None] + f1[None]) * h1
+            sid = ids_of(np.stack([p0.ravel(), p1.ravel()], axis=1)).reshape(len(cells), subgrid + 1, subgrid + 1)
+            ok = ((sid[:, :-1, :-1] == sid[:, 1:, :-1]) & (sid[:, :-1, :-1] == sid[:, :-1, 1:])
+                  & (sid[:, :-1, :-1] == sid[:, 1:, 1:]))
+            sub[s:s + len(cells)] = np.where(ok, sid[:, :-1, :-1], -1)
+        coarse[mixed[:, 0], mixed[:, 1]] = -2 - np.arange(len(mixed), dtype=np.int32)
+        # keep only regions used by some uniform (sub-)cell; renumber densely
+        used = np.unique(np.concatenate([coarse[coarse >= 0], sub[sub >= 0]]))
+        remap = np.full(len(store), -1, dtype=np.int32)
+        remap[used] = np.arange(len(used), dtype=np.int32)
+        coarse = np.where(coarse >= 0, remap[np.maximum(coarse, 0)], coarse).astype(np.int32)
+        sub = np.where(sub >= 0, remap[np.maximum(sub, 0)], -1).astype(np.int32)
+        pats = np.array([store[k] for k in used], dtype=np.uint8).reshape(len(used), -1)
+        maps = _affine_maps(ws, bs, pats) if len(used) else np.zeros((0, 3, ws[-1].shape[1]))
+        self._table = np.ascontiguousarray(coarse)
+        self._sub = np.ascontiguousarray(sub) if len(sub) else np.full((1, subgrid, subgrid), -1, np.int32)
+        self._maps = np.ascontiguousarray(maps, dtype=np.float32)  # (R, 3, P-2)
+        self.n_regions = int(len(used))
+        self.n_mixed_cells = int(len(mixed))
+        self._net = net
+        self.batch_size = 65_536
+        self.last_fallback_fraction = float("nan")
+
+    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
+        """(N,) inputs -> (N, P) positions in mm (endpoints = measured).
+
+        Sets :attr:`last_fallback_fraction` (tracks evaluated by the dense fallback,
+        the owner's torch forward pass on the gathered tracks).
+        """
+        arrays, out = _check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
+        arrays = [a.astype(np.float32, copy=False) for a in arrays]
+        n = out.shape[0]
+        if n:
+            fallback = np.empty(n, dtype=np.uint8)
+            _pwl_kernel(self._fused._codes, self._lo, self._inv_h, self.grid, self.subgrid,
+                        self._table, self._sub, self._maps, *arrays, out, fallback)
+            idx = np.flatnonzero(fallback)
+            self.last_fallback_fraction = idx.size / n
+            if idx.size:
+                self._dense(arrays, idx, out)
+        return out
+
+    def _dense(self, arrays, idx: np.ndarray, out: np.ndarray) -> None:
+        """Exact dense pass (torch, batched, float32) for the tracks ``idx``."""
+        import torch
+
+        from ppnn.estimators.ppnn_net import feature_matrix
+
+        with torch.inference_mode():
+            for s in range(0, idx.size, self.batch_size):
+                rows = idx[s:s + self.batch_size]
+                sel = [a[rows] for a in arrays]
+                f = feature_matrix(self.features, *sel)  # (B, F) float32
+                offsets = self._net.predict(torch.from_numpy(f)).numpy()  # (B, P-2) mm
+                out[rows, 1:-1] = offsets + sel[0][:, None]
+
+    def metadata(self) -> dict:
+        """Method name, grid, number of regions and the last fallback fraction."""
+        return {"method": self.name, "grid": self.grid, "subgrid": self.subgrid,
+                "domain": self.domain, "n_regions": self.n_regions,
+                "n_mixed_cells": self.n_mixed_cells,
+                "last_fallback_fraction": self.last_fallback_fraction,
+                "map_bytes": int(self._maps.nbytes)}
