@@ -20,7 +20,7 @@ size N x P).
   boundary crosses) maps a track to its region; a cell is used only where all its
   corners have the same activation pattern, which (the regions being convex)
   proves the whole cell lies in that region.  Tracks outside the grid or in a
-  mixed sub-cell fall back to the fused exact forward pass.  Cost per track: a
+  mixed sub-cell fall back to the network itself (torch, gathered, batched).  Cost per track: a
   table look-up and 3 x 199 multiply-adds - the same bound as the MLP.
 
 Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).

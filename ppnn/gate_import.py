@@ -35,7 +35,8 @@ about 1 GB).
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,25 +118,35 @@ def _resolve(keys: Sequence[str], where: str) -> tuple[dict[str, str], str, str 
     return found, particle, ("RunID" if "RunID" in keyset else None)
 
 
-def _open_trees(path: Path, tree: str | None) -> list[tuple[str, Any]]:
+@contextmanager
+def _open_trees(path: Path, tree: str | None) -> Iterator[list[tuple[str, Any]]]:
+    """The (name, tree) pairs of a ROOT file, closed on exit."""
     import uproot
 
     if not path.exists():
         raise TrackSetError(f"{path}: no such file")
     try:
         f = uproot.open(path)
-        if tree is not None:
-            if tree not in f:
-                raise TrackSetError(f"{path}: no tree named {tree!r} (trees: {', '.join(f.keys(cycle=False)) or 'none'})")
-            return [(tree, f[tree])]
-        names = [k for k, c in f.classnames(cycle=False).items() if c in ("TTree", "ROOT::RNTuple")]
-        if not names:
-            raise TrackSetError(f"{path}: contains no TTree (keys: {', '.join(f.keys(cycle=False)) or 'none'})")
-        return [(n, f[n]) for n in names]
-    except TrackSetError:
-        raise
     except Exception as exc:  # noqa: BLE001 - uproot raises many types for bad files
         raise TrackSetError(f"{path}: not a readable ROOT file (not ROOT, or truncated): {type(exc).__name__}: {exc}") from None
+    try:
+        try:
+            if tree is not None:
+                if tree not in f:
+                    raise TrackSetError(f"{path}: no tree named {tree!r} (trees: {', '.join(f.keys(cycle=False)) or 'none'})")
+                trees = [(tree, f[tree])]
+            else:
+                names = [k for k, c in f.classnames(cycle=False).items() if c in ("TTree", "ROOT::RNTuple")]
+                if not names:
+                    raise TrackSetError(f"{path}: contains no TTree (keys: {', '.join(f.keys(cycle=False)) or 'none'})")
+                trees = [(n, f[n]) for n in names]
+        except TrackSetError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise TrackSetError(f"{path}: not a readable ROOT file (not ROOT, or truncated): {type(exc).__name__}: {exc}") from None
+        yield trees
+    finally:
+        f.close()
 
 
 def read_phasespace_hits(root_paths: Sequence[str | os.PathLike], *, tree: str | None = None, step_size: str = "50 MB") -> _Hits:
@@ -147,21 +158,9 @@ def read_phasespace_hits(root_paths: Sequence[str | os.PathLike], *, tree: str |
     parts: dict[str, list[np.ndarray]] = {k: [] for k in _Hits.__dataclass_fields__}
     for p in root_paths:
         path = Path(p)
-        for tname, t in _open_trees(path, tree):
-            where = f"{path}:{tname}"
-            try:
-                keys = list(t.keys())
-            except Exception as exc:  # noqa: BLE001
-                raise TrackSetError(f"{where}: cannot list branches: {exc}") from None
-            names, particle, run = _resolve(keys, where)
-            wanted = sorted({*names.values(), particle, *([run] if run else [])})
-            try:
-                for batch in t.iterate(wanted, step_size=step_size, library="np"):
-                    _add_batch(batch, names, particle, run, where, parts)
-            except TrackSetError:
-                raise
-            except Exception as exc:  # noqa: BLE001 - truncated baskets, decompression errors
-                raise TrackSetError(f"{where}: cannot read the tree (truncated or damaged file?): {type(exc).__name__}: {exc}") from None
+        with _open_trees(path, tree) as trees:
+            for tname, t in trees:
+                _read_tree(t, f"{path}:{tname}", step_size, parts)
     if not parts["event"]:
         raise TrackSetError("no phase-space trees were read")
     zv, zinv = np.unique(np.concatenate(parts.pop("z_values")), return_inverse=True)
@@ -169,6 +168,24 @@ def read_phasespace_hits(root_paths: Sequence[str | os.PathLike], *, tree: str |
     hits = _Hits(**{k: np.concatenate(v) for k, v in parts.items()})
     hits.z_values, hits.z_counts = zv, zc
     return hits
+
+
+def _read_tree(t: Any, where: str, step_size: str, parts: dict) -> None:
+    try:
+        keys = list(t.keys())
+    except Exception as exc:  # noqa: BLE001
+        raise TrackSetError(f"{where}: cannot list branches: {exc}") from None
+    names, particle, run = _resolve(keys, where)
+    wanted = sorted({*names.values(), particle, *([run] if run else [])})
+    try:
+        for batch in t.iterate(wanted, step_size=step_size, library="np"):
+            _add_batch(batch, names, particle, run, where, parts)
+    except TrackSetError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - truncated baskets, decompression errors
+        raise TrackSetError(
+            f"{where}: cannot read the tree (truncated or damaged file?): {type(exc).__name__}: {exc}"
+        ) from None
 
 
 def _add_batch(batch: dict, names: dict[str, str], particle: str, run: str | None, where: str, parts: dict) -> None:

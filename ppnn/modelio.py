@@ -312,12 +312,18 @@ def read_meta(model_dir: str | os.PathLike) -> dict:
 
 
 def _sniff_pickle(path: Path) -> str | None:
-    """Name the pickle-like format of ``path`` or None."""
+    """Name the pickle-like format of ``path`` or None (the file is only inspected)."""
+    size = path.stat().st_size
     with open(path, "rb") as f:
-        head = f.read(16)
-    if head.startswith(b"PK\x03\x04"):
+        head = f.read(2)
+        f.seek(max(size - 1, 0))
+        tail = f.read(1)
+    if head == b"PK":
         return "a zip archive (torch.save format, which holds a pickle)"
-    if head[:1] == b"\x80" or head[:1] in (b"(", b"c", b"]", b"}"):
+    # every pickle ends with the STOP opcode "."; protocol >= 2 starts with PROTO (0x80, 2..5),
+    # protocols 0/1 typically start with MARK "(", GLOBAL "c", EMPTY_LIST "]" or EMPTY_DICT "}"
+    if tail == b"." and ((head[:1] == b"\x80" and head[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05"))
+                         or head[:1] in (b"(", b"c", b"]", b"}")):
         return "a Python pickle"
     return None
 

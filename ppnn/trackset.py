@@ -323,7 +323,7 @@ def _check_beta(a: Any, n_planes: int, where: str = "") -> np.ndarray | None:
 
 
 # --------------------------------------------------------------------------- in memory
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # eq=False: arrays have no truth value; identity semantics
 class TrackSet:
     """N proton tracks at P scoring planes (see module docstring; units mm, MeV, rad).
 
@@ -388,6 +388,8 @@ class TrackSet:
         """
         if not isinstance(index, slice):
             index = np.asarray(index)
+            if index.size == 0:
+                index = index.astype(np.int64)
             if index.dtype == bool and index.shape != (self.n_tracks,):
                 raise TrackSetError(f"subset: boolean mask has shape {index.shape}, expected ({self.n_tracks},)")
             if index.dtype.kind not in "biu":
@@ -495,12 +497,23 @@ def _temp_path(path: Path) -> Path:
     return Path(tmp)
 
 
+def _default_mode(path: Path) -> int:
+    """Permissions for the final file: the replaced file's, else 0o666 minus the umask."""
+    try:
+        return path.stat().st_mode & 0o777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
 def _finish(tmp: Path, path: Path) -> None:
     fd = os.open(tmp, os.O_RDONLY)
     try:
         os.fsync(fd)
     finally:
         os.close(fd)
+    os.chmod(tmp, _default_mode(path))  # mkstemp makes 0o600 files
     os.replace(tmp, path)
 
 

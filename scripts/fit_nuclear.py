@@ -3,8 +3,9 @@
 
 Developer tool, not run by the tests. It reads the ICRU 63 evaluated tables for protons
 on 16O as distributed with MCsquare (``O_inel.dat``, ``O_el.dat``; default folder
-``/work/shared/physics/icru63_oxygen``) and writes ``ppnn/nuclear_params.py``: numbers
-only, so that a fresh clone works without the tables (which must not be committed).
+``../shared/physics/icru63_oxygen`` beside the checkout) and writes
+``ppnn/nuclear_params.py``: numbers only, so that a fresh clone works without the
+tables (which must not be committed).
 
 Usage::
 
@@ -45,7 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_DATA = Path("/work/shared/physics/icru63_oxygen")
+# The tables lie beside the checkout (../shared/physics/icru63_oxygen), never inside it.
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "physics" / "icru63_oxygen"
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "ppnn" / "nuclear_params.py"
 
 # Angles (degrees) of the DDX columns in O_inel.dat (header of each block).
@@ -256,7 +258,9 @@ def _fmt(a: np.ndarray, digits: int = 5) -> str:
     """Python literal of a (nested) array, compact."""
     a = np.asarray(a)
     if a.ndim == 1:
-        return "[" + ", ".join(f"{v:.{digits}g}" for v in a) + "]"
+        vals = [f"{v:.{digits}g}" for v in a]
+        lines = [", ".join(vals[i : i + 10]) for i in range(0, len(vals), 10)]
+        return "[" + ",\n  ".join(lines) + "]"
     inner = ",\n ".join(_fmt(r, digits) for r in a)
     return "[\n " + inner + "]"
 
@@ -335,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "import numpy as np",
         "",
-        "__all__ = [" + ", ".join(f'"{k}"' for k in d) + "]",
+        "__all__ = [\n" + "".join(f'    "{k}",\n' for k in d) + "]",
         "",
     ]
     for k, v in d.items():

@@ -4,6 +4,7 @@ independent formulas (Letaw 1983, Rutherford, two-body kinematics) and its own I
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -17,7 +18,13 @@ from ppnn.errors import PhysicsConfigError
 
 M_P = 938.27208816  # CODATA 2018
 WATER = SimpleNamespace(density_g_cm3=1.0, mass_fractions={"H": 0.111894, "O": 0.888106})
-ICRU_DIR = Path("/work/shared/physics/icru63_oxygen")
+# ICRU 63 tables (not in the repository): beside the checkout as ../shared/physics/...
+ICRU_DIR = Path(
+    os.environ.get(
+        "PPNN_ICRU63_DIR",
+        Path(__file__).resolve().parents[2] / "shared" / "physics" / "icru63_oxygen",
+    )
+)
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +85,8 @@ def test_o_elastic_angular_distribution_200MeV():
     np.testing.assert_allclose(d, [0.81, 0.33, 0.083, 0.0125], rtol=0.10)
     # sigma above 10 deg from the model equals the integral of its own density
     fine = np.deg2rad(np.linspace(10.0, 180.0, 20001))
-    integ = np.trapezoid(2 * np.pi * np.sin(fine) * N.o_elastic_dsigma_domega_b_sr(200.0, fine), fine)
+    dens = N.o_elastic_dsigma_domega_b_sr(200.0, fine)
+    integ = np.trapezoid(2 * np.pi * np.sin(fine) * dens, fine)
     assert N.o_elastic_cross_section_mb(200.0, math.radians(10.0)) == pytest.approx(
         integ * 1e3, rel=0.02
     )
@@ -206,11 +214,13 @@ def test_elastic_recoil_conserves_four_momentum():
 def test_tables_shapes_and_sanity(water_tables):
     t = water_tables
     K = t.energy_grid_MeV.size
-    assert t.energy_grid_MeV[0] == pytest.approx(1.0) and t.energy_grid_MeV[-1] == pytest.approx(300.0)
+    assert t.energy_grid_MeV[0] == pytest.approx(1.0)
+    assert t.energy_grid_MeV[-1] == pytest.approx(300.0)
     assert np.allclose(np.diff(np.log(t.energy_grid_MeV)), np.log(300.0) / (K - 1))
     for a in t:
         assert a.dtype == np.float64 and np.all(np.isfinite(a))
-    assert t.macro_nonel_per_mm.shape == t.macro_el_per_mm.shape == t.macro_pp_per_mm.shape == (1, K)
+    for a in (t.macro_nonel_per_mm, t.macro_el_per_mm, t.macro_pp_per_mm):
+        assert a.shape == (1, K)
     J = t.nonel_eps_edges.size - 1
     assert t.nonel_theta_icdf_rad.shape[:2] == (K, J)
     assert np.all((t.nonel_p_prob >= 0) & (t.nonel_p_prob <= 1))
@@ -249,7 +259,9 @@ def _sample_nonel_many(T, us, grid, p_prob, eps_icdf, edges, th_icdf):
     eps = np.zeros(n)
     th = np.zeros(n)
     for i in range(n):
-        a, e, t = N.sample_nonelastic(T, us[i, 0], us[i, 1], us[i, 2], grid, p_prob, eps_icdf, edges, th_icdf)
+        a, e, t = N.sample_nonelastic(
+            T, us[i, 0], us[i, 1], us[i, 2], grid, p_prob, eps_icdf, edges, th_icdf
+        )
         alive[i] = a
         eps[i] = e / T
         th[i] = t
@@ -300,7 +312,9 @@ def test_elastic_sampler_matches_icdf_and_kinematics(tables_200):
     t = tables_200
     rng = np.random.default_rng(12)
     us = rng.random(100_000)
-    out = _sample_el_many(200.0, us, t.energy_grid_MeV, t.el_theta_icdf_rad, t.el_target_mass_MeV[0])
+    out = _sample_el_many(
+        200.0, us, t.energy_grid_MeV, t.el_theta_icdf_rad, t.el_target_mass_MeV[0]
+    )
     th = out[:, 1]
     # stored CM quantiles converted to the lab must match the sampled lab angles
     cm = P.EL_NUC_THETA_CM_ICDF_RAD[int(np.flatnonzero(P.EL_ENERGY_MEV == 200.0)[0])]
@@ -322,17 +336,24 @@ def test_sampling_between_grid_energies_is_continuous(water_tables):
     assert lo[1] == pytest.approx(hi[1], rel=1e-6) and lo[2] == pytest.approx(hi[2], rel=1e-6)
 
 
-@pytest.mark.skipif(not ICRU_DIR.is_dir(), reason="ICRU 63 tables not available here")
-def test_committed_params_are_up_to_date(tmp_path):
-    """Regenerate the parameters from the ICRU 63 files and compare with the committed ones."""
+def _load_fit_script():
+    """Import scripts/fit_nuclear.py (a developer tool, not part of the package)."""
     import importlib.util
     import sys
 
-    root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("fit_nuclear", root / "scripts" / "fit_nuclear.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fit_nuclear"] = mod
-    spec.loader.exec_module(mod)
+    path = Path(__file__).resolve().parents[1] / "scripts" / "fit_nuclear.py"
+    if "fit_nuclear" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("fit_nuclear", path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["fit_nuclear"] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules["fit_nuclear"]
+
+
+@pytest.mark.skipif(not ICRU_DIR.is_dir(), reason="ICRU 63 tables not available here")
+def test_committed_params_are_up_to_date(tmp_path):
+    """Regenerate the parameters from the ICRU 63 files and compare with the committed ones."""
+    mod = _load_fit_script()
     out = tmp_path / "params.py"
     assert mod.main(["--data", str(ICRU_DIR), "--out", str(out)]) == 0
     ns: dict = {}
@@ -346,14 +367,7 @@ def test_leading_proton_model_agrees_with_brute_force_monte_carlo():
     """Independent check of the analytic leading-proton construction: draw the events
     (fast proton with prob. P_f from the DDX above T/2, Poisson slow protons from the DDX
     below T/2, the multiplicity deficit in the lowest bin), take the most energetic."""
-    import importlib.util
-    import sys
-
-    root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("fit_nuclear_mc", root / "scripts" / "fit_nuclear.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["fit_nuclear_mc"] = mod
-    spec.loader.exec_module(mod)
+    mod = _load_fit_script()
     blocks = {b["T"]: b for b in mod.parse_inel(ICRU_DIR / "O_inel.dat")}
     rng = np.random.default_rng(2026)
     for T in (100.0, 200.0):
@@ -367,7 +381,8 @@ def test_leading_proton_model_agrees_with_brute_force_monte_carlo():
         w = 0.5 * (g[1:] + g[:-1]) * np.diff(x)
         fast = mid >= 0.5
         deficit = max(pr["mult"] - w.sum(), 0.0)
-        w_s = np.where(fast, 0.0, w) + np.where(mid <= e_rows[1], deficit * np.diff(x) / e_rows[1], 0.0)
+        low = np.where(mid <= e_rows[1], deficit * np.diff(x) / e_rows[1], 0.0)
+        w_s = np.where(fast, 0.0, w) + low
         w_f = np.where(fast, w, 0.0)
         P_f, M_s = w_f.sum(), w_s.sum()
         n = 200_000

@@ -356,3 +356,11 @@ def test_synthetic_nuclear_tracks_are_marked_and_wider() -> None:
     assert t.theta_out_rad[nuc].std() > 1.3 * t.theta_out_rad[~nuc].std()
     assert t.energy_out_MeV[nuc].mean() < t.energy_out_MeV[~nuc].mean() - 10
     assert math.isclose(t.z_mm[-1], 200.0)
+
+
+def test_written_file_has_normal_permissions(good_file: Path) -> None:
+    import os
+
+    umask = os.umask(0)
+    os.umask(umask)
+    assert good_file.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0o600

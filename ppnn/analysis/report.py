@@ -234,22 +234,12 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
 
     attempt("fig-delta-rmse", f_delta_rmse)
 
-    def true_paths(pr, idx: np.ndarray) -> np.ndarray:
+    def true_paths(pr, idx: np.ndarray | None = None) -> "_ProjectionRows | np.ndarray":
         ts = inputs.tracks.get(inputs.full_dataset)
         if ts is None:
             raise PPNNError(f"the track set {inputs.full_dataset!r} is not loaded (true paths needed)")
-        tid, dirn = pr["index"][idx], pr["direction"][idx]
-        out = np.empty((idx.size, ts.z_mm.size), dtype=np.float64)
-        for d, arr in ((0, ts.x_mm), (1, ts.y_mm)):
-            sel = dirn == d
-            if sel.any():
-                rows = tid[sel]
-                order = np.argsort(rows)
-                tmp = np.asarray(arr[np.sort(rows)], dtype=np.float64)
-                vals = np.empty_like(tmp)
-                vals[order] = tmp
-                out[sel] = vals
-        return out
+        rows = _ProjectionRows(ts, pr["index"], pr["direction"])
+        return rows if idx is None else rows[idx]
 
     def f_examples():
         ev, pr = per_track()
@@ -288,11 +278,10 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
         if delta is None:
             delta = dr.delta_rmse(pr["rmse"]["ppnn"], pr["rmse"]["mlp"])
         groups = ex.quantile_groups(delta, 4)
-        sel = np.flatnonzero(groups >= 0)
-        if sel.size == 0:
+        if not np.any(groups >= 0):
             raise PPNNError("no track has delta-RMSE < 0")
-        truth = true_paths(pr, sel)
-        d2, zmax = sd.second_derivative_tables(ev.z_mm, truth, groups[sel], group_labels=["Q1", "Q2", "Q3", "Q4"])
+        truth = true_paths(pr)  # lazy: rows fetched in chunks (bounded memory)
+        d2, zmax = sd.second_derivative_tables(ev.z_mm, truth, groups, group_labels=["Q1", "Q2", "Q3", "Q4"])
         fig = sd.second_derivative_figure(d2, zmax, title=FIGURE_TITLES["fig-second-der"])
         items.append(FigureExport("fig-second-der", fig, {"": d2, "zmax": zmax}))
         keys["second_derivative_scheme"] = sd.SCHEME
@@ -326,6 +315,30 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
 
     attempt("sec-times", f_time)
     return ReportResult(items=items, key_numbers=keys, skipped=skipped)
+
+
+class _ProjectionRows:
+    """Row access to true paths of projections (x rows for direction 0, y for 1).
+
+    ``rows[sel]`` returns a float32 ``(len(sel), P)`` array; nothing is copied
+    until asked, so callers can stream over many projections in chunks.
+    """
+
+    def __init__(self, ts: Any, index: np.ndarray, direction: np.ndarray) -> None:
+        self.ts, self.index, self.direction = ts, np.asarray(index), np.asarray(direction)
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    def __getitem__(self, sel) -> np.ndarray:
+        tid = np.atleast_1d(self.index[sel])
+        dirn = np.atleast_1d(self.direction[sel])
+        out = np.empty((tid.size, np.asarray(self.ts.z_mm).size), dtype=np.float32)
+        for d, arr in ((0, self.ts.x_mm), (1, self.ts.y_mm)):
+            m = dirn == d
+            if m.any():
+                out[m] = np.asarray(arr[tid[m]], dtype=np.float32)
+        return out
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -387,7 +400,7 @@ def write_report(result: ReportResult, out_dir: str | os.PathLike, *,
         md += ["Files: " + ", ".join(f"[{f}]({f})" for f in files), ""]
     if result.skipped:
         md += ["## Skipped figures", ""] + [f"- {fid}: {why}" for fid, why in result.skipped.items()] + [""]
-    _atomic_text(out / "index.md", "\n".join(md))
+    _atomic_text(out / "index.md", "\n".join(md) + "\n")
     # HTML: same content
     h = ["<!doctype html><html><head><meta charset='utf-8'><title>PPNN Studio report</title>",
          "<style>body{font-family:sans-serif;max-width:1300px;margin:auto}table{border-collapse:collapse}"

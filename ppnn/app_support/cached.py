@@ -169,35 +169,56 @@ def estimators(file: Stamp, model_dir: Stamp | None) -> tuple[dict[str, Any], di
     return out, missing
 
 
-@st.cache_resource(max_entries=12, show_spinner=False)
+@st.cache_resource(show_spinner=False)
+def _evaluation_store():
+    """The process-wide store of per-method evaluations (12 entries, about 15 MB each at 400 k tracks)."""
+    from ppnn.app_support.store import BoundedStore
+
+    return BoundedStore(max_items=12)
+
+
+def has_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int) -> bool:
+    """Whether ``method_evaluation`` would return at once."""
+    return (file, model_dir if method == "ppnn" else None, method, int(n_boot)) in _evaluation_store()
+
+
 def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
-                      _progress: Callable[[int, int], None] | None = None):
+                      progress: Callable[[int, int], None] | None = None):
     """``ppnn.analysis.evaluation.evaluate_trackset`` of one method on a data set (shared, never mutated).
 
-    One entry per (data set, model, method): adding a method to the display
-    evaluates only that method; the per-method evaluations share score, bins and
-    bootstrap weights (same seed, same fits) and are merged by
+    One entry per (data set, model, method) in a bounded store: adding a method to
+    the display evaluates only that method; the per-method evaluations share
+    score, bins and bootstrap weights (same seed, same fits) and are merged by
     :func:`ppnn.app_support.evalmerge.merge_evaluations`.
     """
-    from ppnn.analysis.evaluation import evaluate_trackset
-    from ppnn.trackset import read_trackset
+    key = (file, model_dir if method == "ppnn" else None, method, int(n_boot))
 
-    ests, missing = estimators(file, model_dir)
-    if method not in ests:
-        from ppnn.errors import PPNNError
+    def build():
+        from ppnn.analysis.evaluation import evaluate_trackset
+        from ppnn.trackset import read_trackset
 
-        raise PPNNError(f"{method.upper()}: {missing.get(method, 'not available')}")
-    ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
-    return evaluate_trackset(ts, {method: ests[method]}, dataset=Path(file[0]).stem, seed=0,
-                             n_boot=int(n_boot), progress=_progress)
+        ests, missing = estimators(file, model_dir)
+        if method not in ests:
+            from ppnn.errors import PPNNError
+
+            raise PPNNError(f"{method.upper()}: {missing.get(method, 'not available')}")
+        ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
+        return evaluate_trackset(ts, {method: ests[method]}, dataset=Path(file[0]).stem, seed=0,
+                                 n_boot=int(n_boot), progress=progress)
+
+    return _evaluation_store().get_or_create(key, build)
 
 
-@st.cache_resource(max_entries=8, show_spinner=False)
 def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int):
-    """The merged evaluation of ``methods`` (each must be in ``method_evaluation``'s cache already)."""
+    """The merged evaluation of ``methods`` (stored too, so figure caches see one object)."""
     from ppnn.app_support.evalmerge import merge_evaluations
 
-    return merge_evaluations([method_evaluation(file, model_dir, m, n_boot) for m in methods])
+    key = ("merged", file, model_dir, tuple(methods), int(n_boot))
+    return _evaluation_store().get_or_create(
+        key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot) for m in methods]))
+
+
+__all__ += ["has_evaluation"]
 
 
 # ---------------------------------------------------------------- figures (bounded st.cache_data)

@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from ppnn.app_support.settings import AppSettings
+from ppnn.app_support.settings import REPO_ROOT, AppSettings
 
 __all__ = [
+    "PRIMARY_DATASET",
     "DatasetEntry",
     "ModelEntry",
     "default_dataset_names",
@@ -28,6 +29,8 @@ __all__ = [
 ]
 
 #: names of the contract (docs/CONTRACTS.md) in case ppnn.datasets has not landed
+#: the data set of the home page's first figure (the study's 200 MeV water, full physics)
+PRIMARY_DATASET = "water200_full"
 _CONTRACT_DEFAULTS: tuple[str, ...] = ("water200_full", "water200_em", "water230_full", "slab230_full")
 
 
@@ -92,7 +95,8 @@ def default_dataset_names(settings: AppSettings) -> tuple[str, ...]:
         names = _CONTRACT_DEFAULTS
     if settings.dataset_names:
         names = tuple(n for n in settings.dataset_names if n in names) or names
-    return names
+    # the primary data set (the study's main case) first: it is the app's default pick
+    return tuple(sorted(names, key=lambda n: n != PRIMARY_DATASET))
 
 
 def default_dataset_path(name: str, settings: AppSettings) -> Path:
@@ -210,3 +214,15 @@ def dataset_meta(path: Path) -> dict[str, Any]:
 
 
 __all__ += ["dataset_meta"]
+
+
+def list_bench_results(root: Path = REPO_ROOT) -> list[Path]:
+    """Benchmark result files (``bench/**/*.json``), newest first."""
+    folder = root / "bench"
+    if not folder.is_dir():
+        return []
+    return sorted((p for p in folder.rglob("*.json") if not p.name.startswith(".")),
+                  key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+__all__ += ["list_bench_results", "REPO_ROOT"]

@@ -239,6 +239,9 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
     for m in wanted:
         if m in missing:
             continue
+        if cached.has_evaluation(file, model_dir, m, n_boot):
+            done.append(m)
+            continue
         slot = st.empty()
 
         def cb(d, n, slot=slot, m=m):
@@ -247,7 +250,7 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
                                "(once; cached for every cut and page)")
 
         try:
-            cached.method_evaluation(file, model_dir, m, n_boot, _progress=cb)
+            cached.method_evaluation(file, model_dir, m, n_boot, progress=cb)
             done.append(m)
         except PPNNError as exc:
             missing[m] = str(exc)

@@ -79,14 +79,14 @@ def _load_dataset(name: str, args: argparse.Namespace, n_rows: int | None, progr
     """Track set ``name`` (first ``n_rows``), or raise with the reason."""
     from ppnn.errors import PPNNError
 
+    path = Path(args.data_dir) / f"{name}.h5"
+    if args.no_simulate and not path.exists():
+        raise PPNNError(f"data set {name!r} not cached at {path} and --no-simulate given")
     try:
         from ppnn.datasets import ensure_dataset
         from ppnn.trackset import read_trackset
     except ImportError as exc:
         raise PPNNError(f"the data-set module is not available ({exc})") from None
-    path = Path(args.data_dir) / f"{name}.h5"
-    if args.no_simulate and not path.exists():
-        raise PPNNError(f"data set {name!r} not cached at {path} and --no-simulate given")
     bar, cb = _progress_bar(f"simulate {name}", progress)
     try:
         path = ensure_dataset(name, data_dir=args.data_dir, progress=cb)

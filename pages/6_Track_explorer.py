@@ -1,0 +1,50 @@
+"""Delta-RMSE distribution and the track explorer (fig:delta_RMSE, fig:examples)."""
+
+from __future__ import annotations
+
+import streamlit as st
+
+from ppnn.app_support import cached, panels, shell
+
+ctx = shell.page_setup("drmse", "Delta-RMSE and example tracks")
+res = panels.evaluation_ui(ctx, require=("mlp", "ppnn"))
+if res is None:
+    st.stop()
+k_angle = ctx.cut_k or 1.0
+
+tab_dist, tab_quant, tab_index = st.tabs(["Delta-RMSE distribution", "Tracks by quantile", "Any track"])
+with tab_dist:
+    st.caption(f"RMSE(PPNN) − RMSE(MLP) per track (x projection) outside and inside the {k_angle:g}σ cut in "
+               "dtheta (sidebar cut; 1σ when none).")
+    with panels.user_errors("delta-RMSE"):
+        hist, fig, summary = cached.delta_rmse_fig(res.keys, res.ev, float(k_angle), "x", None)
+        panels.show_figure("delta-rmse", fig, hist, page="drmse", title="Delta-RMSE")
+        st.dataframe(summary, hide_index=True)
+
+with tab_quant:
+    c1, c2, c3 = st.columns([2, 1, 1])
+    mode = c1.radio("Groups", ["deciles", "quartiles-split"], horizontal=True, key="drmse_mode",
+                    format_func=lambda m: {"deciles": "10 quantiles",
+                                           "quartiles-split": "quartiles, last split in two"}[m])
+    seed = c2.number_input("Seed", min_value=0, max_value=2**31 - 1, step=1, key="drmse_seed")
+    if c3.button("Re-draw", key="drmse_redraw", help="A new random track per quantile"):
+        st.session_state["drmse_seed"] = int(seed) + 1
+        st.rerun()
+    st.caption("Among tracks where PPNN beats MLP (delta < 0) and kept by the sidebar cut, ranked by "
+               "improvement; one random track per group.")
+    with panels.user_errors("example tracks"):
+        nq = 10 if mode == "deciles" else "quartiles-split"
+        df, fig, idx = cached.examples_fig(res.keys, res.ev, res.file, res.model_dir, ctx.methods, nq, int(seed),
+                                           ctx.cut_k)
+        panels.show_figure(f"example-tracks-{mode}", fig, df, page="drmse", title="Example tracks")
+        st.caption("Track indices: " + ", ".join(str(int(i)) for i in idx) + " (open one under 'Any track').")
+
+with tab_index:
+    n = res.ev.n_tracks
+    index = st.number_input(f"Track index (0 … {n - 1})", min_value=0, max_value=n - 1, step=1, key="drmse_index")
+    with panels.user_errors("track"):
+        df, fig, rmse = cached.track_fig(res.keys, res.ev, res.file, res.model_dir,
+                                         tuple(dict.fromkeys(("mlp", "ppnn", "slp", "csp"))), int(index))
+        panels.show_figure("track", fig, df, page="drmse", title=f"Track {int(index)}")
+        st.markdown("**Per-track RMSE (interior planes)**")
+        st.dataframe(rmse, hide_index=True)
