@@ -12,7 +12,8 @@ if ctx.model is None:
     st.stop()
 m = ctx.model
 with panels.user_errors(f"model {m.name}"):
-    df, fig = cached.history_fig(cached.model_stamp(m.path))
+    log_y = st.toggle("Log scale", value=True, key="hist_log_y")
+    df, fig = cached.history_fig(cached.model_stamp(m.path), log_y)
     panels.show_figure(f"training-history-{m.name}", fig, df, page="hist", title="Training history")
     train = m.meta.get("training") or {}
     val = m.meta.get("validation") or {}

@@ -2,24 +2,23 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import streamlit as st
 
 from ppnn.app_support import cached, discovery, panels, shell
 
 ctx = shell.page_setup("time", "Execution time", show=())
-files = discovery.list_bench_results()
+files = discovery.list_bench_results(ctx.settings.bench_dir)
+by_name = {str(p.relative_to(ctx.settings.bench_dir)): p for p in files}
 choice = None
-if files:
-    names = [str(p.relative_to(discovery.REPO_ROOT)) if p.is_relative_to(discovery.REPO_ROOT) else str(p)
-             for p in files]
-    choice = st.selectbox("Benchmark result", names, key="time_file")
+if by_name:
+    choice = st.selectbox("Benchmark result", list(by_name), key="time_file",
+                          help=f"JSON results of `python -m ppnn bench` under {ctx.settings.bench_dir}")
 else:
-    st.info("No benchmark result found (run `python -m ppnn bench`; results are JSON under bench/). "
+    st.info(f"No benchmark result in {ctx.settings.bench_dir} (run `python -m ppnn bench`). "
             "Showing the study's numbers only.")
+include_study = st.toggle("Include the study's numbers (PPNN 0.47 s, MLP 7.11 s on 1.6 M tracks)",
+                          value=True, key="time_include_study", disabled=not by_name)
 with panels.user_errors("execution time"):
-    stamp = cached.stamp(Path(discovery.REPO_ROOT / choice)) if choice else None
-    df, fig = cached.timing_fig(stamp)
+    df, fig = cached.timing_fig(cached.stamp(by_name[choice]) if choice else None, include_study or not by_name)
     panels.show_figure("execution-time", fig, df, page="time", title="Execution time")
     st.dataframe(df, hide_index=True)

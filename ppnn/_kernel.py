@@ -147,6 +147,8 @@ def transport_kernel(
         st, un = _uniform(st)
         eta = -math.log(un)  # mean free paths to the next discrete event
         ok = True
+        spare = 0.0  # unused second normal of the last polar-method pair (5 normals per step)
+        have_spare = False
         j = 0  # index of the next stop
         while j < n_stops:
             m = stop_mat[j]
@@ -163,14 +165,13 @@ def transport_kernel(
             if k < 0:
                 k = 0
             f = le - k
-            r0 = stab[m, k]
-            r1 = stab[m, k + 1]
-            s0 = r0[0] + f * (r1[0] - r0[0])
-            ds0 = r0[1] + f * (r1[1] - r0[1])
-            t0 = r0[2] + f * (r1[2] - r0[2])
-            dt0 = r0[3] + f * (r1[3] - r0[3])
-            kap = r0[4] + f * (r1[4] - r0[4])
-            sig = r0[5] + f * (r1[5] - r0[5])
+            g = 1.0 - f
+            s0 = g * stab[m, k, 0] + f * stab[m, k + 1, 0]
+            ds0 = g * stab[m, k, 1] + f * stab[m, k + 1, 1]
+            t0 = g * stab[m, k, 2] + f * stab[m, k + 1, 2]
+            dt0 = g * stab[m, k, 3] + f * stab[m, k + 1, 3]
+            kap = g * stab[m, k, 4] + f * stab[m, k + 1, 4]
+            sig = g * stab[m, k, 5] + f * stab[m, k + 1, 5]
             s = s_geo
             s_lim = 0.1 * e / s0
             if s_lim < 0.01:
@@ -198,7 +199,12 @@ def transport_kernel(
             a = math.sqrt(tdm * s)
             d1 = a * g2
             d2 = a * g3
-            st, g5, g6 = _normal2(st)
+            if have_spare:
+                g5 = spare
+                have_spare = False
+            else:
+                st, g5, spare = _normal2(st)
+                have_spare = True
             l1 = s * a * (0.5 * g2 + 0.5 * _INV_SQRT3 * g4)
             l2 = s * a * (0.5 * g3 + 0.5 * _INV_SQRT3 * g5)
             # local frame e1 = (w, 0, -u)/h, e2 = d x e1

@@ -41,6 +41,10 @@ class Check:
     passed: bool
     source: str
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "simulated", float(self.simulated))
+        object.__setattr__(self, "passed", bool(self.passed))
+
     def to_json_dict(self) -> dict:
         return asdict(self)
 

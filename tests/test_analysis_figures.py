@@ -33,7 +33,9 @@ def test_deviation_fits_give_sigma_and_gaussian_fractions_outside():
     assert h["gauss_count"].sum() == pytest.approx(100_000, rel=0.02)
     fig = deviation_figure(hist, summ)
     hist_traces = [t for t in fig.data if "Gaussian" not in t.name]
-    assert np.array_equal(np.asarray(hist_traces[0].y), hist[hist["variable"] == "dtheta_rad"]["count"].to_numpy())
+    # drawn on a log axis: empty bins become gaps (NaN), the table keeps 0
+    drawn = np.nan_to_num(np.asarray(hist_traces[0].y, dtype=float), nan=0.0)
+    assert np.array_equal(drawn, hist[hist["variable"] == "dtheta_rad"]["count"].to_numpy())
 
 
 def test_error_vs_deviation_bins_keep_empty_bins_and_errors():
@@ -51,7 +53,9 @@ def test_error_vs_deviation_bins_keep_empty_bins_and_errors():
     assert np.allclose(pp["rmse_mean_mm"], 2.0) and np.allclose(pp["rmse_sem_mm"], 0.0, atol=1e-12)
     fig = error_vs_deviation_figure(df)
     named = {t.name: t for t in fig.data}
-    assert np.array_equal(np.asarray(named["tracks per bin"].y), mlp["n"].to_numpy().astype(float))
+    drawn_n = np.nan_to_num(np.asarray(named["tracks per bin"].y, dtype=float), nan=0.0)
+    assert np.array_equal(drawn_n, mlp["n"].to_numpy().astype(float))
+    assert np.allclose(np.asarray(named["MLP RMSE"].error_y.array), np.nan_to_num(mlp["rmse_sem_mm"].to_numpy()))
     assert np.allclose(np.asarray(named["MLP RMSE"].y), mlp["rmse_mean_mm"].to_numpy(), equal_nan=True)
     assert fig.layout.yaxis.type == "log" and fig.layout.yaxis2.type == "log"
     # dtheta default width: sigma / 4
@@ -71,7 +75,7 @@ def test_delta_rmse_groups_and_poisson_errors():
     assert np.allclose(h["count_err"], np.sqrt(h["count"]))
     fig = delta_rmse_figure(hist)
     line = [t for t in fig.data if t.name.startswith("outside the")][0]
-    assert np.array_equal(np.asarray(line.y), h["count"].to_numpy().astype(float))
+    assert np.array_equal(np.nan_to_num(np.asarray(line.y, dtype=float)), h["count"].to_numpy().astype(float))
 
 
 def test_pick_tracks_one_per_quantile_reproducibly():

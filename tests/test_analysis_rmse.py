@@ -157,3 +157,14 @@ def test_array_table_needs_score_for_cuts_and_checks_shapes():
     df = rmse_vs_depth_table(np.arange(5.0), {"m": 4 * sq}, np.linspace(0, 3, 10), ks=(None, 1.5), n_boot=0)
     assert np.allclose(df["rmse_mm"], 2.0)
     assert df[df["cut"] == "1.5 sigma"]["n_kept"].iloc[0] == 5
+
+
+def test_separate_evaluations_share_bootstrap_weights():
+    """Evaluating methods one at a time (as the app does) gives the same replicates as together."""
+    ts = _tracks(n=2500, seed=9)
+    a, b = _Line(ts.z_mm), _Line(ts.z_mm, bend=30.0)
+    both = evaluate_trackset(ts, {"a": a, "b": b}, seed=5, n_boot=12, chunk=900)
+    only_b = evaluate_trackset(ts, {"b": b}, seed=5, n_boot=12, chunk=2500)
+    assert np.array_equal(both.boot_count, only_b.boot_count)
+    assert np.allclose(both.boot_sq_sum["b"], only_b.boot_sq_sum["b"], rtol=1e-6)
+    assert np.allclose(both.rmse_curve("b", 2.0)[3], only_b.rmse_curve("b", 2.0)[3], rtol=1e-6)

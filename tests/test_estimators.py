@@ -190,3 +190,22 @@ def test_predict_xy_uses_endpoints_only():
     a = predict_xy(est, f)
     b = reconstruct(ts, est)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_ppnn_through_registry_and_evaluate(track_file, tmp_path):
+    torch = pytest.importorskip("torch")
+    from ppnn.estimators.ppnn_net import PPNN, PPNNConfig
+    from ppnn.modelio import save_model
+
+    net = PPNN(PPNNConfig(), generator=torch.Generator().manual_seed(0)).eval()
+    d = tmp_path / "model"
+    save_model(d, net, z_mm=Z, energy_MeV=200.0, phantom={"name": "water"}, physics="synthetic")
+    est = make_estimator("ppnn", Z, energy_MeV=200.0, model_dir=str(d))
+    assert est.name == "ppnn"
+    with pytest.raises(PPNNError):
+        make_estimator("ppnn", Z, energy_MeV=230.0, model_dir=str(d))
+    out = tmp_path / "e.json"
+    assert main(["evaluate", "--tracks", str(track_file), "--methods", "mlp,ppnn", "--model", str(d),
+                 "--n-boot", "20", "--json", str(out), "--no-progress"]) == 0
+    res = json.loads(out.read_text())
+    assert set(res["methods"]) == {"mlp", "ppnn"} and res["cut"]["fraction_kept"] == 1.0

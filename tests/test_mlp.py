@@ -112,6 +112,18 @@ def test_fast_on_irregular_grid_and_odd_chunks():
     assert np.array_equal(est.predict_interior(*tracks), est.predict(*tracks)[:, 1:-1])
 
 
+@pytest.mark.parametrize("backend,threads", [("blas", 1), ("numba", 1), ("numba", 3)])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_backends_agree(backend, threads, dtype):
+    tracks = realistic_tracks(20_000, 8)
+    est = MLPEstimator(Z, C200, dtype=dtype, backend=backend, threads=threads)
+    ref = MLPReferenceEstimator(Z, C200).predict(*tracks)
+    got = est.predict(*tracks)
+    assert got.dtype == dtype and est.metadata()["backend"] == backend
+    assert np.abs(got - ref).max() < (1e-6 if dtype == np.float64 else 1e-5)
+    assert np.array_equal(got[:, 0], tracks[0].astype(dtype))
+
+
 def conditioned_mean(z: np.ndarray, j: int, coeffs: MLPCoefficients, y_in, y_out) -> np.ndarray:
     """Brute-force Gaussian conditioning at plane j (independent of the closed forms).
 

@@ -120,10 +120,14 @@ def delta_rmse_figure(hist: pd.DataFrame, *, title: str | None = "RMSE(PPNN) - R
         x = g["bin_center"].to_numpy()
         y = g["count"].to_numpy().astype(np.float64)
         e = g["count_err"].to_numpy()
-        fig.add_trace(go.Scatter(x=np.concatenate([x, x[::-1]]), y=np.concatenate([y + e, np.clip(y - e, 0, None)[::-1]]),
+        floor = float(np.min(y[y > 0])) / 2 if np.any(y > 0) else 0.5
+        lo_band = np.clip(y - e, floor, None) if log_y else np.clip(y - e, 0, None)
+        hi_band = np.where(y > 0, y + e, floor) if log_y else y + e
+        fig.add_trace(go.Scatter(x=np.concatenate([x, x[::-1]]), y=np.concatenate([hi_band, lo_band[::-1]]),
                                  fill="toself", fillcolor=style.rgba(c, 0.25), line=dict(width=0), hoverinfo="skip",
                                  showlegend=False, name=f"{group} error"))
-        fig.add_trace(go.Scatter(x=x, y=y, mode="lines", line=dict(color=c, shape="hvh", width=2),
+        fig.add_trace(go.Scatter(x=x, y=style.log_safe(y) if log_y else y, mode="lines",
+                                 line=dict(color=c, shape="hvh", width=2),
                                  name=f"{group} the {k:g} sigma cut in dtheta"))
     fig.add_vline(x=0.0, line=dict(color="black", width=1, dash="dot"))
     fig.update_xaxes(title_text="RMSE(PPNN) - RMSE(MLP) per track (mm)")

@@ -125,10 +125,14 @@ def deviation_figure(
                 continue
             s = summary[(summary["dataset"] == ds) & (summary["variable"] == var)].iloc[0]
             c = colors[ds]
-            fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=g["count"].to_numpy(), mode="lines",
+            y = style.log_safe(g["count"]) if log_y else g["count"].to_numpy()
+            fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=y, mode="lines",
                                      line=dict(color=c, shape="hvh", width=2), name=f"{ds} {var}",
                                      legendgroup=ds), row=1, col=col)
-            fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=g["gauss_count"].to_numpy(), mode="lines",
+            gc = g["gauss_count"].to_numpy().copy()
+            if log_y:
+                gc[gc < 0.1] = np.nan  # the curve far below one track per bin is not informative
+            fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=gc, mode="lines",
                                      line=dict(color=c, dash="dot", width=1.5),
                                      name=f"{ds} {var} Gaussian fit (sigma = {s['sigma']:.4g} +- {s['sigma_err']:.2g})",
                                      legendgroup=ds), row=1, col=col)
@@ -137,6 +141,8 @@ def deviation_figure(
                     fig.add_vline(x=float(s["mu"] + sign * k * s["sigma"]), line=dict(color=c, width=1, dash="dash"),
                                   opacity=0.6, row=1, col=col)
         fig.update_xaxes(title_text=VARIABLE_LABELS.get(var, var), row=1, col=col)
-        fig.update_yaxes(type="log" if log_y else "linear", row=1, col=col)
+        counts = hist[hist["variable"] == var]["count"]
+        fig.update_yaxes(type="log" if log_y else "linear", row=1, col=col,
+                         range=style.log_range(counts, pad_decades=0.2) if log_y else None)
     fig.update_yaxes(title_text="tracks per bin", row=1, col=1)
     return style.apply_layout(fig, title=title, width=max(700, 560 * len(variables)))

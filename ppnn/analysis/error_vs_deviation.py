@@ -109,7 +109,7 @@ def error_vs_deviation_figure(
     title: str | None = None,
 ) -> go.Figure:
     """Counts per bin (left log axis, black, Poisson band) and mean per-track RMSE
-    per method (right log axis, coloured, +-sem band); vertical cut lines at
+    per method (right log axis, coloured, +-sem error bars); vertical cut lines at
     ``mu +- k sigma``."""
     mu = df.attrs.get("mu", 0.0) if mu is None else mu
     sigma = df.attrs.get("sigma") if sigma is None else sigma
@@ -120,20 +120,21 @@ def error_vs_deviation_figure(
     x = first["bin_center"].to_numpy()
     n = first["n"].to_numpy().astype(np.float64)
     ne = first["n_err"].to_numpy()
-    fig.add_trace(go.Scatter(x=np.concatenate([x, x[::-1]]), y=np.concatenate([n + ne, np.clip(n - ne, 0, None)[::-1]]),
+    # Poisson band of the counts (n > 0 bins; floor 0.5 on the log axis)
+    fig.add_trace(go.Scatter(x=np.concatenate([x, x[::-1]]),
+                             y=np.concatenate([np.where(n > 0, n + ne, 0.5), np.clip(n - ne, 0.5, None)[::-1]]),
                              fill="toself", fillcolor="rgba(0,0,0,0.2)", line=dict(width=0), hoverinfo="skip",
                              showlegend=False, name="tracks per bin +- sqrt(n)"), secondary_y=False)
-    fig.add_trace(go.Scatter(x=x, y=n, mode="lines", line=dict(color="black", shape="hvh", width=1.5),
+    fig.add_trace(go.Scatter(x=x, y=style.log_safe(n), mode="lines", line=dict(color="black", shape="hvh", width=1.5),
                              name="tracks per bin"), secondary_y=False)
     for method, g in df.groupby("method", sort=False):
         c = style.method_color(method)
         xm = g["bin_center"].to_numpy()
         m = g["rmse_mean_mm"].to_numpy()
-        e = g["rmse_sem_mm"].to_numpy()
-        fig.add_trace(go.Scatter(x=np.concatenate([xm, xm[::-1]]), y=np.concatenate([m + e, (m - e)[::-1]]),
-                                 fill="toself", fillcolor=style.rgba(c, 0.2), line=dict(width=0), hoverinfo="skip",
-                                 showlegend=False, name=f"{style.method_label(method)} +- sem"), secondary_y=True)
+        e = np.nan_to_num(g["rmse_sem_mm"].to_numpy(), nan=0.0)
+        # +-sem as error bars: empty bins (NaN) leave gaps instead of a broken band
         fig.add_trace(go.Scatter(x=xm, y=m, mode="lines+markers", marker=dict(size=4), line=dict(color=c, width=2),
+                                 error_y=dict(type="data", array=e, color=style.rgba(c, 0.6), thickness=1, width=0),
                                  name=f"{style.method_label(method)} RMSE"), secondary_y=True)
     if sigma is not None and np.isfinite(sigma):
         for k in ks:
@@ -141,6 +142,7 @@ def error_vs_deviation_figure(
                 fig.add_vline(x=float(mu + sign * k * sigma), line=dict(color="#444444", width=1,
                               dash="dot" if k == 1 else "dash"))
     fig.update_xaxes(title_text=VARIABLE_LABELS.get(variable, variable))
-    fig.update_yaxes(title_text="tracks per bin", type="log", secondary_y=False)
+    fig.update_yaxes(title_text="tracks per bin", type="log", secondary_y=False,
+                     range=style.log_range(n, floor=0.5, pad_decades=0.2))
     fig.update_yaxes(title_text="per-track RMSE (mm)", type="log", secondary_y=True)
     return style.apply_layout(fig, title=title or f"RMSE vs {variable}")

@@ -18,11 +18,18 @@ tracks.  Design (bounded memory, any cut in well under a second):
   divided by their count: exact for any ``k`` on the grid (multiples of
   ``score_step``, default 0.05) and rounded down to the grid otherwise
   (``k_effective`` is reported).
-* **bootstrap** (Poisson bootstrap over tracks, ``n_boot`` replicates, seeded;
-  the same weights for every method, so replicates are paired): per bin the
-  weighted sums (J+1, B, P) float32 and weight totals (J+1, B).  Sums are additive
-  over bins, so the band for any cut costs one sum too.
-  Memory with the defaults (J+1 = 201, B = 64, P = 201): 10.3 MB per method.
+* **bootstrap** (Poisson bootstrap, ``n_boot`` replicates, seeded, percentile
+  interval).  Inside each score bin the tracks are dealt, in track order, into
+  ``G = n_groups`` bootstrap groups (rank within the bin mod G); the group sums of
+  squared errors are i.i.d., so Poisson(1) weights on the groups resample the
+  tracks (exactly the per-track Poisson bootstrap when a bin holds <= G tracks;
+  the same idea as ``ppnn.metrics.RMSEAccumulator``).  The weights are shared by
+  all methods, so replicates are paired (for differences and reductions).  Stored
+  per bin: replicate sums (J+1, B, P) float32 and weight totals (J+1, B); sums are
+  additive over bins, so the band for any cut costs one sum too.  Build cost
+  O(N P) plus O((J+1) B G P) once; memory with the defaults (J+1 = 201, B = 64,
+  P = 201): 10.3 MB per method (plus a transient (J+1) G P float64 = 20.7 MB per
+  method during the build).
 
 Total for 400 k tracks and 4 methods: about 12 MB of per-track RMSE, 8 MB of
 deviations, 42 MB of bootstrap sums.
@@ -254,6 +261,7 @@ def evaluate_trackset(
     score_step: float = 0.05,
     score_max: float = 10.0,
     fits: Mapping[str, Any] | None = None,
+    n_groups: int = 64,
     chunk: int = 20_000,
     progress: Callable[[int, int], None] | None = None,
 ) -> Evaluation:
@@ -272,6 +280,7 @@ def evaluate_trackset(
     ci : band level
     score_step, score_max : the score grid (cuts exact at multiples of ``score_step``)
     fits : cut-variable fits to use (e.g. from another data set); default: fitted here
+    n_groups : bootstrap groups per score bin (see module docstring)
     chunk : tracks per block (memory ~ chunk x P x 4 B x a few arrays)
     progress : ``callback(done, total)``
 
@@ -305,11 +314,19 @@ def evaluate_trackset(
     methods = tuple(estimators)
     rmse_x = {m: np.empty(n, dtype=np.float32) for m in methods}
     rmse_y = {m: np.empty(n, dtype=np.float32) for m in methods}
-    bin_sq = {m: np.zeros((nbins, p), dtype=np.float64) for m in methods}
-    boot_sq = {m: np.zeros((nbins, max(n_boot, 0), p), dtype=np.float32) for m in methods}
+    if n_groups < 1:
+        raise PPNNError(f"n_groups must be >= 1, got {n_groups!r}")
+    g_n = int(n_groups)
     bin_count = np.bincount(bins_all, minlength=nbins).astype(np.int64)
-    boot_count = np.zeros((nbins, max(n_boot, 0)), dtype=np.float64)
-    rng = np.random.default_rng(seed)
+    # bootstrap group of each track: its rank within its score bin (track order) mod G
+    order_all = np.argsort(bins_all, kind="stable")
+    first = np.concatenate([[0], np.cumsum(bin_count)[:-1]])
+    rank = np.empty(n, dtype=np.int64)
+    rank[order_all] = np.arange(n) - first[bins_all[order_all]]
+    key_all = bins_all.astype(np.int64) * g_n + rank % g_n
+    del order_all, rank
+    group_n = np.bincount(key_all, minlength=nbins * g_n).reshape(nbins, g_n).astype(np.float64)
+    group_sq = {m: np.zeros((nbins * g_n, p), dtype=np.float64) for m in methods}
     interior = slice(1, p - 1) if p > 2 else slice(None)
     th_in, th_out = np.asarray(ts.theta_in_rad), np.asarray(ts.theta_out_rad)
     ph_in, ph_out = np.asarray(ts.phi_in_rad), np.asarray(ts.phi_out_rad)
@@ -320,15 +337,11 @@ def evaluate_trackset(
         e = min(n, s + chunk)
         xt = np.asarray(x_all[s:e], dtype=np.float32)
         yt = np.asarray(y_all[s:e], dtype=np.float32)
-        b = bins_all[s:e]
-        order = np.argsort(b, kind="stable")
-        bs = b[order]
-        starts = np.flatnonzero(np.r_[True, bs[1:] != bs[:-1]])
-        ubins = bs[starts]
-        w = poisson_bootstrap_weights(e - s, n_boot, rng) if n_boot > 0 else None
-        if w is not None:
-            w_sorted = np.ascontiguousarray(w[:, order])  # (B, n) C order: BLAS on column blocks
-            boot_count[ubins] += np.add.reduceat(w_sorted, starts, axis=1).T
+        kc = key_all[s:e]
+        order = np.argsort(kc, kind="stable")
+        ks_ = kc[order]
+        starts = np.flatnonzero(np.r_[True, ks_[1:] != ks_[:-1]])
+        ukeys = ks_[starts]
         for m, est in estimators.items():
             kw = {}
             if getattr(est, "accepts_energy", False) and e_in is not None:  # CSP uses the energies
@@ -342,20 +355,28 @@ def evaluate_trackset(
             rmse_x[m][s:e] = np.sqrt(ex[:, interior].mean(axis=1))
             rmse_y[m][s:e] = np.sqrt(ey[:, interior].mean(axis=1))
             sq = 0.5 * (ex + ey)
-            sq_sorted = sq[order]
-            bin_sq[m][ubins] += np.add.reduceat(sq_sorted, starts, axis=0, dtype=np.float64)
-            if w is not None:
-                ends = np.r_[starts[1:], bs.size]
-                for j, a, c in zip(ubins, starts, ends):
-                    boot_sq[m][j] += w_sorted[:, a:c] @ sq_sorted[a:c]
+            group_sq[m][ukeys] += np.add.reduceat(sq[order], starts, axis=0, dtype=np.float64)
         if progress is not None:
             progress(e, n)
+    # Poisson(1) weight per (bin, group) and replicate, shared by all methods (paired)
+    rng = np.random.default_rng(seed)
+    w = poisson_bootstrap_weights(nbins * g_n, max(n_boot, 0), rng).astype(np.float64)
+    w = w.reshape(max(n_boot, 0), nbins, g_n).transpose(1, 0, 2)  # (J+1, B, G)
+    boot_count = np.einsum("jbg,jg->jb", w, group_n)
+    bin_sq, boot_sq = {}, {}
+    for m in methods:
+        gs = group_sq.pop(m).reshape(nbins, g_n, p)
+        bin_sq[m] = gs.sum(axis=1)
+        boot_sq[m] = np.matmul(w, gs).astype(np.float32)  # (J+1, B, P)
+        del gs
     meta = {
         "seed": int(seed), "n_boot": int(n_boot), "ci": float(ci), "score_step": float(score_step),
         "score_max": float(score_max), "chunk": int(chunk), "n_tracks": n, "methods": list(methods),
         "cut_variables": list(fits), "build_seconds": time.perf_counter() - t0,
         "estimators": {m: _safe_meta(est) for m, est in estimators.items()},
-        "bootstrap": "Poisson(1) weights per track, paired across methods",
+        "n_groups": g_n,
+        "bootstrap": "Poisson(1) weights on bootstrap groups (rank within score bin mod n_groups), "
+                     "paired across methods",
     }
     if dataset is None:
         tm = getattr(ts, "meta", None)

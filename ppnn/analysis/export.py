@@ -20,7 +20,7 @@ import shutil
 import tempfile
 import warnings
 import zipfile
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -191,7 +191,3 @@ def zip_bytes(items: Iterable[FigureExport], *, formats: Sequence[str] = IMAGE_F
                     zf.writestr(f"{it.figure_id}.{fmt}", figure_bytes(it.figure, fmt, scale=scale))
     return buf.getvalue()
 
-
-def tables_of(item: FigureExport) -> Mapping[str, pd.DataFrame]:
-    """The tables of an export item (convenience)."""
-    return item.tables

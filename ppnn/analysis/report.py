@@ -32,7 +32,6 @@ from ppnn.analysis import (
     deviations as dv,
     error_vs_deviation as evd,
     examples as ex,
-    history as hi,
     rmse as rm,
     second_derivative as sd,
     slab as sl,

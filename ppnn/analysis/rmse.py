@@ -52,15 +52,14 @@ def squared_error_per_depth(
     -------
     (N, P) float64 array, mm^2
     """
+    if pred_y is not None and true_y is not None:
+        from ppnn.metrics import squared_error_per_track  # the shared definition
+
+        return squared_error_per_track(pred_x, pred_y, true_x, true_y)
     ex = np.asarray(pred_x, dtype=np.float64) - np.asarray(true_x, dtype=np.float64)
     if ex.ndim != 2:
         raise PPNNError(f"pred_x must be (N, P), got shape {ex.shape}")
-    if pred_y is None or true_y is None:
-        return ex * ex
-    ey = np.asarray(pred_y, dtype=np.float64) - np.asarray(true_y, dtype=np.float64)
-    if ey.shape != ex.shape:
-        raise PPNNError(f"pred_y/true_y have shape {ey.shape}, expected {ex.shape}")
-    return 0.5 * (ex * ex + ey * ey)
+    return ex * ex
 
 
 def rmse_depth_with_ci(

@@ -76,7 +76,8 @@ def second_derivative_tables(
         :func:`ppnn.analysis.examples.quantile_groups` with 4 quartiles
     group_labels : names of groups 0..G-1 (default ``"Q1".."QG"``)
     n_bins : bins of the d2x/dz2 histogram
-    value_range : its range (default: symmetric, the largest ``|d2x/dz2|``)
+    value_range : its range (default: symmetric, 1.5 x the 99.9 % quantile of
+        ``|d2x/dz2|`` over the first block; values outside are counted)
     depth_bin_mm : bin width of the depth histogram
     chunk : tracks per block
 
@@ -99,10 +100,12 @@ def second_derivative_tables(
         raise PPNNError(f"second_derivative_tables: {len(labels)} labels for {n_groups} groups")
     rows = np.flatnonzero(g >= 0)
     if value_range is None:
-        amax = 0.0
-        for s in range(0, rows.size, chunk):
-            r = rows[s : s + chunk]
-            amax = max(amax, float(np.nanmax(np.abs(second_derivative(z, np.asarray(true_x_mm[r]))))))
+        # 1.5 x the 99.9 % quantile of |d2x/dz2| over the first block of tracks: a few
+        # single-scattering kinks would otherwise squeeze the distribution into one bin;
+        # the values outside are counted (attrs["n_outside"]), not dropped silently
+        sample = np.abs(second_derivative(z, np.asarray(true_x_mm[rows[:chunk]])))
+        sample = sample[np.isfinite(sample)]
+        amax = 1.5 * float(np.quantile(sample, 0.999)) if sample.size else 1.0
         amax = amax if amax > 0 else 1.0
         value_range = (-amax, amax)
     edges = np.linspace(value_range[0], value_range[1], n_bins + 1)
@@ -158,12 +161,16 @@ def second_derivative_figure(d2: pd.DataFrame, zmax: pd.DataFrame, *,
                                                         "depth of max |d2x/dz2|"])
     for i, (grp, g) in enumerate(d2.groupby("group", sort=False)):
         c = style.DATASET_COLORS[i % len(style.DATASET_COLORS)]
-        fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=g["fraction"].to_numpy(), mode="lines",
+        fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=style.log_safe(g["fraction"]), mode="lines",
                                  line=dict(color=c, shape="hvh"), name=str(grp), legendgroup=str(grp)), row=1, col=1)
         h = zmax[zmax["group"] == grp]
         fig.add_trace(go.Scatter(x=h["bin_center"].to_numpy(), y=h["fraction"].to_numpy(), mode="lines",
                                  line=dict(color=c, shape="hvh"), name=f"{grp} depth", legendgroup=str(grp),
                                  showlegend=False), row=1, col=2)
+    n_out = d2.attrs.get("n_outside")
+    if n_out:
+        fig.add_annotation(text=f"{n_out} values outside the range", xref="x domain", yref="y domain",
+                           x=0.98, y=0.98, showarrow=False, font=dict(size=10))
     fig.update_xaxes(title_text="d2x/dz2 (1/mm)", row=1, col=1)
     fig.update_xaxes(title_text="z of max |d2x/dz2| (mm)", row=1, col=2)
     fig.update_yaxes(title_text="fraction of values", type="log", row=1, col=1)

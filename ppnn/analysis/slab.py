@@ -121,5 +121,12 @@ def slab_figure(rmse_df: pd.DataFrame, reduction: pd.DataFrame, *,
                                  line=dict(color=c), name=f"{ds}: reduction, {cut}"), row=1, col=2)
     fig.update_xaxes(title_text="depth z (mm)")
     fig.update_yaxes(title_text="RMSE (mm)", row=1, col=1)
+    # near the exit RMSE_MLP -> 0 and the ratio is unstable: show at most -100 .. 100 %
+    r = reduction["reduction_pct"].to_numpy()
+    r = r[np.isfinite(r)]
+    if r.size:
+        lo, hi = max(float(r.min()), -100.0), min(float(r.max()), 100.0)
+        pad = 0.05 * max(hi - lo, 1.0)
+        fig.update_yaxes(range=[lo - pad, hi + pad], row=1, col=2)
     fig.update_yaxes(title_text="reduction (%)", row=1, col=2)
     return style.apply_layout(fig, title=title, width=1200)

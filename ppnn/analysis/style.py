@@ -5,6 +5,7 @@ Labels avoid LaTeX so that static export needs no MathJax (kaleido runs offline)
 
 from __future__ import annotations
 
+import numpy as np
 import plotly.graph_objects as go
 
 __all__ = [
@@ -18,6 +19,8 @@ __all__ = [
     "cut_label",
     "apply_layout",
     "rgba",
+    "log_safe",
+    "log_range",
 ]
 
 METHOD_COLORS: dict[str, str] = {
@@ -73,6 +76,27 @@ def rgba(hex_color: str, alpha: float) -> str:
     h = hex_color.lstrip("#")
     r, g, b = (int(h[i : i + 2], 16) for i in (0, 2, 4))
     return f"rgba({r},{g},{b},{alpha})"
+
+
+def log_safe(y) -> "np.ndarray":
+    """Copy of ``y`` with non-positive / non-finite values as NaN (gaps on a log axis).
+
+    Only for drawing: the tables keep the zeros.
+    """
+    a = np.asarray(y, dtype=np.float64).copy()
+    a[~(np.isfinite(a) & (a > 0))] = np.nan
+    return a
+
+
+def log_range(*arrays, floor: float | None = None, pad_decades: float = 0.3) -> list[float] | None:
+    """``[log10 lo, log10 hi]`` covering the positive finite values (plotly log-axis range)."""
+    vals = [np.asarray(a, dtype=np.float64).ravel() for a in arrays]
+    v = np.concatenate(vals) if vals else np.zeros(0)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size == 0:
+        return None
+    lo = float(v.min()) if floor is None else max(float(v.min()), floor)
+    return [np.log10(lo) - pad_decades, np.log10(float(v.max())) + pad_decades]
 
 
 def apply_layout(fig: go.Figure, *, title: str | None = None, width: int = 900, height: int = 560) -> go.Figure:

@@ -284,15 +284,15 @@ def slab_fig(keys: tuple, _evs: tuple, k: float | None):
 
 
 @st.cache_data(max_entries=8, show_spinner=False)
-def timing_fig(bench_file: Stamp | None):
+def timing_fig(bench_file: Stamp | None, include_study: bool = True):
     import json
 
     bench = json.loads(Path(bench_file[0]).read_text()) if bench_file else None
-    return views.timing_view(bench)
+    return views.timing_view(bench, include_study=include_study)
 
 
 @st.cache_data(max_entries=16, show_spinner=False)
-def history_fig(model_dir: Stamp):
+def history_fig(model_dir: Stamp, log_y: bool = True):
     import json
 
     d = Path(model_dir[0])
@@ -302,7 +302,7 @@ def history_fig(model_dir: Stamp):
     if hist_path.is_file():
         raw = json.loads(hist_path.read_text())
         history = raw.get("history", raw.get("epochs")) if isinstance(raw, dict) else raw
-    return views.history_view(meta, history)
+    return views.history_view(meta, history, log_y=log_y)
 
 
 __all__ += ["rmse_fig", "deviation_fig", "error_vs_deviation_fig", "delta_rmse_fig", "examples_fig",

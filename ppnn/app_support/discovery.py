@@ -216,9 +216,8 @@ def dataset_meta(path: Path) -> dict[str, Any]:
 __all__ += ["dataset_meta"]
 
 
-def list_bench_results(root: Path = REPO_ROOT) -> list[Path]:
-    """Benchmark result files (``bench/**/*.json``), newest first."""
-    folder = root / "bench"
+def list_bench_results(folder: Path) -> list[Path]:
+    """Benchmark result files (``folder/**/*.json``), newest first."""
     if not folder.is_dir():
         return []
     return sorted((p for p in folder.rglob("*.json") if not p.name.startswith(".")),

@@ -10,6 +10,7 @@
                            ``server.maxUploadSize`` in ``.streamlit/config.toml``).
 ``PPNN_APP_MAX_POINTS``    most points drawn per scatter-like trace (default 20000).
 ``PPNN_APP_DATASETS``      comma list of default data sets shown (default: all).
+``PPNN_APP_BENCH_DIR``     benchmark results folder (default ``bench``; ``*.json``).
 ``PPNN_APP_N_BOOT``        bootstrap replicates of the RMSE bands (default 32; 0: none).
 =========================  ==========================================================
 """
@@ -65,6 +66,8 @@ class AppSettings:
         Default data sets to offer (None: all of ``DEFAULT_DATASETS``).
     n_boot : int
         Bootstrap replicates for the RMSE bands (0: no bands).
+    bench_dir : Path
+        Folder searched (recursively) for benchmark result ``*.json`` files.
     """
 
     data_dir: Path
@@ -74,6 +77,7 @@ class AppSettings:
     max_plot_points: int = 20_000
     dataset_names: tuple[str, ...] | None = field(default=None)
     n_boot: int = 32
+    bench_dir: Path = REPO_ROOT / "bench"
 
     def __post_init__(self) -> None:
         if self.protons is not None and self.protons < 100:
@@ -99,4 +103,5 @@ class AppSettings:
             max_plot_points=int(_int_env(env, "PPNN_APP_MAX_POINTS", 20_000, 100)),
             dataset_names=names or None,
             n_boot=int(_int_env(env, "PPNN_APP_N_BOOT", 32, 0)),
+            bench_dir=_dir_env(env, "PPNN_APP_BENCH_DIR", "bench"),
         )

@@ -203,15 +203,18 @@ def slab_view(evs: Sequence[Any], k: float | None) -> tuple[pd.DataFrame, Any, p
     return red, slab_figure(rmse_df, red), slab_summary(red)
 
 
-def timing_view(bench: Mapping | None) -> tuple[pd.DataFrame, Any]:
+def timing_view(bench: Mapping | None, *, include_study: bool = True) -> tuple[pd.DataFrame, Any]:
     """Execution time per method from a benchmark result (plus the study's numbers)."""
     from ppnn.analysis.timing import timing_figure, timing_table
 
-    df = timing_table(bench)
+    if bench is None and not include_study:
+        include_study = True  # nothing else to show
+    df = timing_table(bench, include_study=include_study)
     return df, timing_figure(df)
 
 
-def history_view(meta: Mapping, history: Sequence[Mapping] | None = None) -> tuple[pd.DataFrame, Any]:
+def history_view(meta: Mapping, history: Sequence[Mapping] | None = None, *,
+                 log_y: bool = True) -> tuple[pd.DataFrame, Any]:
     """Training history of a model from its ``meta.json`` (or ``history.json`` rows)."""
     from ppnn.analysis.history import history_figure, history_from_meta, history_table
 
@@ -221,4 +224,4 @@ def history_view(meta: Mapping, history: Sequence[Mapping] | None = None) -> tup
                            h["epoch"].to_numpy() if "epoch" in h else None)
     else:
         df = history_from_meta(meta)
-    return df, history_figure(df)
+    return df, history_figure(df, log_y=log_y)

@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--protons", type=int, default=None, metavar="N",
-                        help="use the first N tracks of each data set (default: all; --quick: 20000)")
+                        help="N primaries per data set: the first N tracks of a cached default set, else a "
+                             "smaller simulation with the same seed (default: the full sets; --quick: 20000)")
     parser.add_argument("--quick", action="store_true",
                         help="small and fast: 20000 tracks per data set, 16 bootstrap replicates")
     parser.add_argument("--data-dir", default="data/tracks", help="track-set cache (default data/tracks)")
@@ -75,25 +76,52 @@ def _progress_bar(desc: str, enabled: bool):
     return bar, cb
 
 
-def _load_dataset(name: str, args: argparse.Namespace, n_rows: int | None, progress: bool):
-    """Track set ``name`` (first ``n_rows``), or raise with the reason."""
+def _load_dataset(name: str, args: argparse.Namespace, n_protons: int | None, progress: bool):
+    """Track set ``name``, or raise with the reason.
+
+    Without ``n_protons``: the default data set (``ensure_dataset``: simulated and
+    cached when missing).  With ``n_protons``: the first ``n_protons`` tracks of
+    the cached default set when it exists, else a smaller simulation of the same
+    set-up and seed with ``n_protons`` primaries, cached as
+    ``<data-dir>/<name>-n<N>.h5``.
+    """
+    import dataclasses
+
     from ppnn.errors import PPNNError
 
-    path = Path(args.data_dir) / f"{name}.h5"
-    if args.no_simulate and not path.exists():
-        raise PPNNError(f"data set {name!r} not cached at {path} and --no-simulate given")
     try:
-        from ppnn.datasets import ensure_dataset
+        from ppnn.datasets import DEFAULT_DATASETS, dataset_path, ensure_dataset
         from ppnn.trackset import read_trackset
     except ImportError as exc:
         raise PPNNError(f"the data-set module is not available ({exc})") from None
+    path = dataset_path(name, args.data_dir)
+    small = Path(args.data_dir) / f"{name}-n{n_protons}.h5"
+    if path.exists() and n_protons is not None:
+        with_rows = slice(0, n_protons)
+        return read_trackset(path, rows=with_rows) if _n_tracks(path) > n_protons else read_trackset(path)
+    if n_protons is not None and small.exists():
+        return read_trackset(small)
+    if args.no_simulate:
+        raise PPNNError(f"data set {name!r} not cached at {path} and --no-simulate given")
     bar, cb = _progress_bar(f"simulate {name}", progress)
     try:
-        path = ensure_dataset(name, data_dir=args.data_dir, progress=cb)
+        if n_protons is None:
+            path = ensure_dataset(name, data_dir=args.data_dir, progress=cb)
+        else:
+            from ppnn.transport import simulate_to_file
+
+            config = dataclasses.replace(DEFAULT_DATASETS[name], n_protons=int(n_protons))
+            path = simulate_to_file(config, small, progress=cb)
     finally:
         bar.close()
-    rows = None if n_rows is None else slice(0, n_rows)
-    return read_trackset(path, rows=rows)
+    return read_trackset(path)
+
+
+def _n_tracks(path: Path) -> int:
+    from ppnn.trackset import open_trackset
+
+    with open_trackset(path) as r:
+        return int(r.n_tracks)
 
 
 def _estimators(ts, name: str, methods: list[str], args: argparse.Namespace) -> tuple[dict, dict]:

@@ -56,7 +56,7 @@ def make_estimator(method: str, z_mm: np.ndarray, *, energy_MeV: float,
         raise PPNNError("method ppnn: a model directory is required (--model DIR)")
     from ppnn.estimators.ppnn_estimator import PPNNEstimator  # torch, lazily
 
-    return PPNNEstimator(model_dir, z_mm)
+    return PPNNEstimator(model_dir, z_mm, energy_MeV=energy_MeV)
 
 
 def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,

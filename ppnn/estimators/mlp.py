@@ -2,8 +2,9 @@
 
 For a fixed geometry the MLP position at depth z is linear in the four measured
 numbers (x_in, theta_in, x_out, theta_out).  This module builds that (4, P)
-operator once (float64) and applies it to N tracks as one (N, 4) @ (4, P) BLAS
-matrix product per cache-sized chunk, written straight into the output array.
+operator once (float64) and applies it to N tracks, writing each output row once
+straight into the output array: a compiled numba row kernel (default; threads
+over row blocks) or one (c, 4) @ (4, P) BLAS product per cache-sized chunk.
 
 Scattering moments (Schulte eqs. 8-10, u = depth from the entrance, mm):
 
@@ -24,9 +25,16 @@ Angles enter as slopes (small-angle approximation of the formalism).
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from math import comb
 
 import numpy as np
+
+try:  # the default kernel; BLAS (numpy matmul) is the fallback
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is in requirements.txt
+    njit = None
 
 from ppnn.errors import PhysicsConfigError
 from ppnn.estimators.base import check_inputs, check_z, chunk_rows, prepare_out
@@ -153,6 +161,19 @@ def mlp_posterior_sigma_mm(z_mm: np.ndarray, coeffs: MLPCoefficients) -> np.ndar
     return out
 
 
+def _apply_rows_py(x0, x1, x2, x3, op, out, s0, s1):  # pragma: no cover - compiled
+    """out[i, j] = x0[i] op[0, j] + x1[i] op[1, j] + x2[i] op[2, j] + x3[i] op[3, j], rows s0..s1."""
+    m0, m1, m2, m3 = op[0], op[1], op[2], op[3]
+    for i in range(s0, s1):
+        a0, a1, a2, a3 = x0[i], x1[i], x2[i], x3[i]
+        o = out[i]
+        for j in range(op.shape[1]):
+            o[j] = a0 * m0[j] + a1 * m1[j] + a2 * m2[j] + a3 * m3[j]
+
+
+_apply_rows = njit(nogil=True, cache=True)(_apply_rows_py) if njit is not None else None
+
+
 class MLPEstimator:
     """Fast MLP: precomputed (4, P) operator applied with one BLAS product per chunk.
 
@@ -162,15 +183,32 @@ class MLPEstimator:
     coefficients : MLPCoefficients (MeV^-2 mm^-k).
     dtype : default output dtype when ``out`` is not given (float64; float32 is
         about twice as fast and exact to ~1e-5 mm at 100 mm offsets).
+    backend : "numba" (default when numba is installed): a compiled row kernel
+        (4 multiply-adds per output value, each output row written once, the loop
+        over planes SIMD-vectorised), run on ``threads`` threads over contiguous
+        row blocks; "blas": one (c, 4) @ (4, P) numpy/BLAS product per ~1 MiB
+        chunk.  Both compute the same sums in the output dtype.
+    threads : threads of the numba backend (default ``os.cpu_count()``).
     """
 
     name = "mlp"
 
     def __init__(self, z_mm: np.ndarray, coefficients: MLPCoefficients,
-                 dtype: type = np.float64) -> None:
+                 dtype: type = np.float64, *, backend: str | None = None,
+                 threads: int | None = None) -> None:
         self.z_mm = check_z(z_mm)
+        if backend is None:
+            backend = "numba" if _apply_rows is not None else "blas"
+        if backend not in ("numba", "blas") or (backend == "numba" and _apply_rows is None):
+            raise PhysicsConfigError(f"backend: expected 'numba' (needs numba) or 'blas', got {backend!r}")
+        self.backend = backend
+        self.threads = int(threads or os.cpu_count() or 1)
+        if self.threads < 1:
+            raise PhysicsConfigError(f"threads: expected >= 1, got {threads}")
         self.coefficients = coefficients
         self.dtype = np.dtype(dtype)
+        #: output bytes per BLAS call: ~1 MiB keeps the chunk in L2 (measured best on 2 cores)
+        self.chunk_bytes = 1 << 20
         self.operator = mlp_operator(self.z_mm, coefficients)          # (4, P) float64
         self._ops = {
             (np.dtype(np.float64), False): np.ascontiguousarray(self.operator),
@@ -189,7 +227,18 @@ class MLPEstimator:
         p = self.z_mm.size - (2 if interior else 0)
         out = prepare_out(out, n, p, self.dtype)
         op = self._op(out.dtype, interior)
-        step = chunk_rows(p, out.dtype.itemsize)
+        if self.backend == "numba" and out.flags.c_contiguous and n > 0:
+            xs = [np.ascontiguousarray(a, dtype=out.dtype) for a in (x_in, th_in, x_out, th_out)]
+            nt = max(1, min(self.threads, n // 4096))
+            bounds = np.linspace(0, n, nt + 1).astype(np.int64)
+            if nt == 1:
+                _apply_rows(*xs, op, out, 0, n)
+            else:
+                with ThreadPoolExecutor(nt) as pool:
+                    list(pool.map(lambda i: _apply_rows(*xs, op, out, bounds[i], bounds[i + 1]),
+                                  range(nt)))
+            return out
+        step = chunk_rows(p, out.dtype.itemsize, self.chunk_bytes)
         buf = np.empty((min(step, max(n, 1)), 4), dtype=out.dtype)
         direct = out.flags.c_contiguous
         for s in range(0, n, step):
@@ -221,4 +270,4 @@ class MLPEstimator:
     def metadata(self) -> dict:
         """Method, coefficients (MeV^-2 mm^-k) and whether the log factor was used."""
         return {"method": self.name, "mlp_coefficients": self.coefficients.to_json_dict(),
-                "log_factor": self.coefficients.log_factor}
+                "log_factor": self.coefficients.log_factor, "backend": self.backend}

@@ -1,0 +1,437 @@
+"""The Streamlit app: every page under AppTest on small default data, plus its helpers.
+
+The app reads ``PPNN_APP_*`` environment variables (see ``docs/app.md``): here the
+default data sets are simulated with ``PPNN_APP_PROTONS`` primaries into a
+temporary folder, and the models folder is a temporary copy of the shipped
+models (or, where none is shipped yet, tiny models trained in the fixture), so
+no test writes into ``data/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ppnn.app_support import discovery, evalmerge, registry, sampling, settings, state, uploads
+from ppnn.errors import ModelError, PPNNError, TrackSetError
+
+ROOT = Path(__file__).resolve().parents[1]
+APP = str(ROOT / "app.py")
+PROTONS = 4000
+PAGES = sorted((p.name for p in (ROOT / "pages").glob("*.py")), key=lambda n: int(n.split("_")[0]))
+
+
+# ------------------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="session")
+def app_env(tmp_path_factory):
+    """Environment of the app under test: small default data, temporary data and model folders."""
+    from ppnn.app_support.testenv import prepare_app_env
+
+    env = prepare_app_env(tmp_path_factory.mktemp("ppnn_app"), protons=PROTONS, n_boot=8)
+    mp = pytest.MonkeyPatch()
+    for k, v in env.items():
+        mp.setenv(k, v)
+    yield settings.AppSettings.from_env()
+    mp.undo()
+
+
+def _run(page: str | None = None, state_: dict | None = None, timeout: float = 240):
+    from streamlit.testing.v1 import AppTest
+
+    at = AppTest.from_file(APP, default_timeout=timeout)
+    for k, v in (state_ or {}).items():
+        at.session_state[k] = v
+    at.run()
+    if page:
+        at.switch_page(f"pages/{page}").run()
+    return at
+
+
+def _assert_clean(at) -> None:
+    assert not at.exception, [e.value for e in at.exception]
+    assert not at.error, [e.value for e in at.error]
+
+
+def _spec(at, i: int = 0) -> str:
+    charts = at.get("plotly_chart")
+    assert len(charts) > i, f"expected at least {i + 1} plotly charts, found {len(charts)}"
+    return charts[i].proto.spec
+
+
+def _texts(at) -> str:
+    return "\n".join(str(e.value) for kind in ("markdown", "caption", "info", "warning", "success")
+                     for e in getattr(at, kind))
+
+
+# ------------------------------------------------------------------------------------------ every page
+FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_"))]
+
+
+def test_home_renders_rmse_figure(app_env):
+    at = _run()
+    _assert_clean(at)
+    fig = json.loads(_spec(at))
+    assert fig["data"], "the home figure has no traces"
+    assert "RMSE" in json.dumps(fig["layout"])
+
+
+@pytest.mark.parametrize("page_file", PAGES)
+def test_page_runs_without_exception(app_env, page_file):
+    page = page_file
+    at = _run(page)
+    _assert_clean(at)
+    if page in FIGURE_PAGES:
+        assert at.get("plotly_chart"), f"{page} shows no figure"
+        assert at.get("download_button"), f"{page} offers no export"
+
+
+def test_cut_change_changes_home_figure(app_env):
+    at = _run()
+    before = _spec(at)
+    at.radio(key="_w_g_cut_choice").set_value("1").run()
+    _assert_clean(at)
+    assert st_state(at, "g_cut_choice") == "1"
+    assert _spec(at) != before
+
+
+def st_state(at, key):
+    return at.session_state[key]
+
+
+def test_cut_persists_across_pages(app_env):
+    at = _run()
+    at.radio(key="_w_g_cut_choice").set_value("2").run()
+    at.switch_page("pages/3_RMSE_vs_depth.py").run()
+    _assert_clean(at)
+    assert at.radio(key="_w_g_cut_choice").value == "2"
+    assert "2 sigma" in _spec(at)
+
+
+def test_free_k_cut(app_env):
+    at = _run("3_RMSE_vs_depth.py")
+    at.radio(key="_w_g_cut_choice").set_value("free").run()
+    at.number_input(key="_w_g_cut_k").set_value(1.5).run()
+    _assert_clean(at)
+    assert "1.5 sigma" in _spec(at)
+
+
+def test_method_change_changes_rmse_figure(app_env):
+    at = _run("3_RMSE_vs_depth.py")
+    before = json.loads(_spec(at))
+    at.multiselect(key="_w_g_methods").set_value(["mlp", "ppnn", "slp"]).run()
+    _assert_clean(at)
+    after = json.loads(_spec(at))
+    names = {t.get("name") for t in after["data"]}
+    assert any("SLP" in str(n) for n in names), names
+    assert len(after["data"]) > len(before["data"])
+
+
+def test_rmse_all_cuts_toggle(app_env):
+    at = _run("3_RMSE_vs_depth.py")
+    n_before = len(json.loads(_spec(at))["data"])
+    at.toggle(key="rmse_compare_cuts").set_value(True).run()
+    _assert_clean(at)
+    assert len(json.loads(_spec(at))["data"]) > n_before
+
+
+def test_deviation_projection_changes_figure(app_env):
+    at = _run("4_Deviation_distributions.py")
+    before = _spec(at)
+    at.radio(key="dev_direction").set_value("y").run()
+    _assert_clean(at)
+    assert _spec(at) != before
+
+
+def test_error_vs_deviation_variable_changes_figure(app_env):
+    at = _run("5_Error_vs_deviation.py")
+    before = _spec(at)
+    at.radio(key="err_variable_kind").set_value("position").run()
+    _assert_clean(at)
+    assert _spec(at) != before
+
+
+def test_track_explorer_redraw_and_index(app_env):
+    at = _run("6_Track_explorer.py")
+    _assert_clean(at)
+    picked = [c.value for c in at.caption if str(c.value).startswith("Track indices")]
+    at.number_input(key="drmse_seed").set_value(7).run()
+    _assert_clean(at)
+    picked2 = [c.value for c in at.caption if str(c.value).startswith("Track indices")]
+    assert picked and picked2 and picked != picked2
+    track_before = _spec(at, 2)
+    at.number_input(key="drmse_index").set_value(3).run()
+    _assert_clean(at)
+    assert _spec(at, 2) != track_before
+    rmse_tables = [df.value for df in at.dataframe if "rmse_x_mm" in getattr(df.value, "columns", [])]
+    assert rmse_tables and {"mlp", "ppnn"} <= set(rmse_tables[0]["method"])
+
+
+def test_second_derivative_cut_changes_figure(app_env):
+    at = _run("7_Second_derivative.py")
+    before = _spec(at)
+    at.radio(key="_w_g_cut_choice").set_value("2").run()
+    _assert_clean(at)
+    assert _spec(at) != before
+
+
+def test_slab_cut_changes_figure(app_env):
+    at = _run("8_Slab_phantom.py")
+    before = _spec(at)
+    at.radio(key="_w_g_cut_choice").set_value("3").run()
+    _assert_clean(at)
+    assert _spec(at) != before
+
+
+def test_execution_time_toggle(app_env):
+    at = _run("9_Execution_time.py")
+    before = _spec(at)
+    at.toggle(key="time_include_study").set_value(False).run()
+    _assert_clean(at)
+    assert _spec(at) != before
+
+
+def test_training_history_log_toggle(app_env):
+    at = _run("10_Training_history.py")
+    before = _spec(at)
+    at.toggle(key="hist_log_y").set_value(False).run()
+    _assert_clean(at)
+    assert _spec(at) != before
+
+
+def test_data_preview_slider_changes_figure(app_env):
+    at = _run("1_Data.py")
+    n_before = len(json.loads(_spec(at))["data"])
+    at.slider(key="data_n_tracks_shown").set_value(9).run()
+    _assert_clean(at)
+    assert len(json.loads(_spec(at))["data"]) == 9 != n_before
+
+
+def test_data_upload_broken_file_shows_error(app_env):
+    at = _run("1_Data.py")
+    before = sorted(p.name for p in app_env.data_dir.iterdir())
+    at.file_uploader(key="data_upload_file").set_value(("broken.h5", b"not an hdf5 file at all", "application/x-hdf5"))
+    at.run()
+    assert not at.exception
+    errors = [str(e.value) for e in at.error]
+    assert errors and "expected an HDF5" in errors[0]
+    assert sorted(p.name for p in app_env.data_dir.iterdir()) == before
+
+
+def test_data_upload_valid_trackset_is_selected(app_env, tmp_path):
+    from ppnn.synthetic import make_synthetic_trackset
+    from ppnn.trackset import write_trackset
+
+    src = write_trackset(tmp_path / "mine.h5", make_synthetic_trackset(300, seed=3))
+    at = _run("1_Data.py")
+    at.file_uploader(key="data_upload_file").set_value(("mine.h5", src.read_bytes(), "application/x-hdf5"))
+    at.run()
+    _assert_clean(at)
+    assert any("Saved as mine" in str(s.value) for s in at.success)
+    assert at.session_state["g_dataset"].startswith("file:mine")
+    (app_env.data_dir / at.session_state["g_dataset"][5:]).unlink()
+
+
+def test_models_page_refuses_broken_model(app_env):
+    at = _run("2_Models.py")
+    _assert_clean(at)
+    at.file_uploader(key="models_upload_files").set_value([
+        ("model.safetensors", b"\x80\x04junk-pickle", "application/octet-stream"),
+        ("meta.json", b"{\"energy_MeV\": 200}", "application/json"),
+    ])
+    at.run()
+    assert not at.exception
+    assert at.error and "safetensors" in str(at.error[0].value)
+
+
+def test_train_page_trains_and_saves(app_env):
+    at = _run("11_Train.py")
+    _assert_clean(at)
+    at.number_input(key="train_epochs").set_value(1)
+    at.text_input(key="train_name").set_value("ppnn-apptest")
+    form_buttons = [b for b in at.button if "Train" in str(b.label)]
+    form_buttons[0].click().run()
+    _assert_clean(at)
+    saved = app_env.model_dir / "ppnn-apptest"
+    assert (saved / "meta.json").is_file() and (saved / "model.safetensors").is_file()
+    meta = json.loads((saved / "meta.json").read_text())
+    assert meta["energy_MeV"] == pytest.approx(200.0)
+    assert at.get("plotly_chart"), "no live loss curve"
+    # training again under the same name is refused, the saved model is untouched
+    mtime = (saved / "model.safetensors").stat().st_mtime_ns
+    form_buttons = [b for b in at.button if "Train" in str(b.label)]
+    form_buttons[0].click().run()
+    assert at.error and "already exists" in str(at.error[0].value)
+    assert (saved / "model.safetensors").stat().st_mtime_ns == mtime
+    shutil.rmtree(saved)
+
+
+# ------------------------------------------------------------------------------------------ helpers
+def test_cut_choice():
+    assert state.cut_k_from_choice("none", 2.5) is None
+    assert state.cut_k_from_choice("2", 9.0) == 2.0
+    assert state.cut_k_from_choice("free", 2.5) == 2.5
+    with pytest.raises(PPNNError, match="sigma cut k: expected > 0"):
+        state.cut_k_from_choice("free", 0.0)
+    with pytest.raises(PPNNError, match="sigma cut: expected one of"):
+        state.cut_k_from_choice("4", 1.0)
+
+
+def test_session_defaults_are_prefixed_and_not_shared():
+    assert all(k.startswith(state.PAGE_PREFIXES) for k in state.SESSION_DEFAULTS)
+    a, b = {}, {"g_cut_choice": "3"}
+    state.init_session_state(a)
+    state.init_session_state(b)
+    assert b["g_cut_choice"] == "3"  # an existing value is kept
+    a["g_methods"].append("slp")
+    assert b["g_methods"] == ["mlp", "ppnn"]  # defaults are copied, not shared
+
+
+def test_settings_from_env_errors_name_the_variable():
+    s = settings.AppSettings.from_env({"PPNN_APP_PROTONS": "5000", "PPNN_APP_DATA_DIR": "/x/tracks"})
+    assert s.protons == 5000 and s.data_dir == Path("/x/tracks")
+    with pytest.raises(PPNNError, match="PPNN_APP_MAX_UPLOAD_MB: expected an integer"):
+        settings.AppSettings.from_env({"PPNN_APP_MAX_UPLOAD_MB": "lots"})
+    with pytest.raises(PPNNError, match="PPNN_APP_PROTONS: expected >= 100"):
+        settings.AppSettings.from_env({"PPNN_APP_PROTONS": "5"})
+
+
+def test_default_dataset_path_carries_size(tmp_path):
+    s = settings.AppSettings(data_dir=tmp_path, model_dir=tmp_path, protons=5000)
+    assert discovery.default_dataset_path("water200_full", s).name == "water200_full-n5000.h5"
+    full = dataclasses.replace(s, protons=None)
+    assert discovery.default_dataset_path("water200_full", full).name == "water200_full.h5"
+    # size-tagged default files are not listed again as user files
+    (tmp_path / "water200_full-n5000.h5").write_bytes(b"x")
+    (tmp_path / "mine.h5").write_bytes(b"x")
+    (tmp_path / ".upload-1.h5.part").write_bytes(b"x")
+    files = [d.label for d in discovery.list_datasets(s) if d.kind == "file"]
+    assert files == ["mine.h5"]
+
+
+def test_upload_size_limit_and_suffix():
+    with pytest.raises(uploads.UploadError, match="over the upload limit of 1 MB"):
+        uploads.check_upload("a.h5", 2 * 2**20, allowed_suffixes=(".h5",), max_bytes=2**20)
+    with pytest.raises(uploads.UploadError, match="expected a name ending in .h5"):
+        uploads.check_upload("a.txt", 10, allowed_suffixes=(".h5",), max_bytes=2**20)
+    with pytest.raises(uploads.UploadError, match="empty"):
+        uploads.check_upload("a.h5", 0, allowed_suffixes=(".h5",), max_bytes=2**20)
+
+
+def test_upload_trackset_validated_never_overwrites(tmp_path):
+    from ppnn.synthetic import make_synthetic_trackset
+    from ppnn.trackset import read_trackset, write_trackset
+
+    src = write_trackset(tmp_path / "src" / "t.h5", make_synthetic_trackset(200, seed=1))
+    dest = tmp_path / "tracks"
+    data = src.read_bytes()
+    first = uploads.ingest_trackset("my tracks.h5", data, dest, max_bytes=2**30)
+    assert first.name == "my_tracks.h5" and read_trackset(first).n_tracks == 200
+    second = uploads.ingest_trackset("my tracks.h5", data, dest, max_bytes=2**30)
+    assert second.name == "my_tracks-1.h5"
+    assert first.read_bytes() == data
+    with pytest.raises(uploads.UploadError, match="expected an HDF5 track set"):
+        uploads.ingest_trackset("x.h5", b"GARBAGE" * 10, dest, max_bytes=2**30)
+    with pytest.raises(TrackSetError, match="x.h5"):
+        uploads.ingest_trackset("x.h5", uploads.HDF5_SIGNATURE + b"\0" * 100, dest, max_bytes=2**30)
+    with pytest.raises(uploads.UploadError, match="ROOT file"):
+        uploads.ingest_trackset("x.h5", b"root" + b"\0" * 100, dest, max_bytes=2**30)
+    assert sorted(p.name for p in dest.iterdir()) == ["my_tracks-1.h5", "my_tracks.h5"]
+
+
+def test_upload_model_validation(tmp_path, app_env):
+    good = next(m for m in discovery.list_models(app_env.model_dir) if m.error is None)
+    w = (good.path / "model.safetensors").read_bytes()
+    meta = (good.path / "meta.json").read_bytes()
+    dest = tmp_path / "models"
+    with pytest.raises(uploads.UploadError, match="exactly two files"):
+        uploads.ingest_model([("model.safetensors", w)], dest, max_bytes=2**30)
+    with pytest.raises(uploads.UploadError, match="invalid JSON"):
+        uploads.ingest_model([("model.safetensors", w), ("meta.json", b"{nope")], dest, max_bytes=2**30)
+    with pytest.raises(uploads.UploadError, match="'z_mm' is missing"):
+        uploads.ingest_model([("model.safetensors", w), ("meta.json", b'{"energy_MeV": 200}')], dest,
+                             max_bytes=2**30)
+    with pytest.raises(uploads.UploadError, match="safetensors header"):
+        uploads.ingest_model([("model.safetensors", b"\x10\0\0\0\0\0\0\0{bad json....."), ("meta.json", meta)],
+                             dest, max_bytes=2**30)
+    # weights that do not match the metadata's sha256 are refused by load_model
+    tampered = bytearray(w)
+    tampered[-1] ^= 0xFF
+    with pytest.raises(ModelError):
+        uploads.ingest_model([("model.safetensors", bytes(tampered)), ("meta.json", meta)], dest, max_bytes=2**30)
+    assert not [p for p in dest.iterdir() if not p.name.startswith(".")]
+    saved = uploads.ingest_model([("w.safetensors", w), ("meta.json", meta)], dest, max_bytes=2**30)
+    again = uploads.ingest_model([("w.safetensors", w), ("meta.json", meta)], dest, max_bytes=2**30)
+    assert saved != again and (saved / "model.safetensors").read_bytes() == w
+    assert not [p for p in dest.iterdir() if p.name.startswith(".")], "staging folder left behind"
+
+
+def test_model_compatibility_refuses_other_energy_and_flags_phantom():
+    z = np.linspace(0.0, 200.0, 201)
+    m = discovery.ModelEntry(name="m", path=Path("."), meta={"energy_MeV": 200.0, "z_mm": z.tolist(),
+                                                            "phantom": {"name": "water"}})
+    assert discovery.model_compatibility(m, energy_MeV=200.0, z_mm=z, phantom_name="water") == (True, [])
+    ok, notes = discovery.model_compatibility(m, energy_MeV=230.0, z_mm=z, phantom_name="water")
+    assert not ok and "230" in notes[0]
+    ok, notes = discovery.model_compatibility(m, energy_MeV=200.0, z_mm=z[:101], phantom_name="water")
+    assert not ok and "data set has 101" in notes[0]
+    ok, notes = discovery.model_compatibility(m, energy_MeV=200.0, z_mm=z, phantom_name="slab")
+    assert ok and "slab" in notes[0]
+
+
+def test_merged_evaluation_equals_joint_evaluation():
+    import pandas as pd
+
+    from ppnn.analysis.evaluation import evaluate_trackset
+    from ppnn.estimators import make_estimator
+    from ppnn.synthetic import make_synthetic_trackset
+
+    ts = make_synthetic_trackset(1500, seed=2, nuclear_fraction=0.05)
+    est = {m: make_estimator(m, ts.z_mm, energy_MeV=200.0) for m in ("mlp", "slp")}
+    kw = dict(dataset="syn", n_boot=6, seed=4)
+    joint = evaluate_trackset(ts, est, **kw)
+    merged = evalmerge.merge_evaluations([evaluate_trackset(ts, {m: e}, **kw) for m, e in est.items()])
+    assert merged.methods == ("mlp", "slp")
+    for k in (None, 1.0, 2.5):
+        pd.testing.assert_frame_equal(merged.rmse_vs_depth(ks=(k,)), joint.rmse_vs_depth(ks=(k,)))
+    other = evaluate_trackset(ts, {"slp": est["slp"]}, dataset="syn", n_boot=6, seed=5)
+    with pytest.raises(PPNNError, match="differs"):
+        evalmerge.merge_evaluations([joint, other])
+
+
+def test_figure_registry_is_bounded_and_replaces():
+    reg: dict = {}
+    for i in range(5):
+        registry.register_figure(reg, f"Fig {i}", title="t", figure=None, table=None, page="p", max_items=3)
+    assert list(reg) == ["fig-2", "fig-3", "fig-4"]
+    registry.register_figure(reg, "Fig 3", title="new", figure=None, table=None, page="p", max_items=3)
+    assert list(reg) == ["fig-2", "fig-4", "fig-3"] and reg["fig-3"].title == "new"
+
+
+def test_subsample_indices():
+    idx = sampling.subsample_indices(1000, 100, seed=1)
+    assert idx.size == 100 and np.all(np.diff(idx) > 0) and idx.max() < 1000
+    assert np.array_equal(idx, sampling.subsample_indices(1000, 100, seed=1))
+    assert np.array_equal(sampling.subsample_indices(50, 100), np.arange(50))
+
+
+def test_streamlit_config_is_offline_safe():
+    import tomllib
+
+    cfg = tomllib.loads((ROOT / ".streamlit" / "config.toml").read_text())
+    assert cfg["server"]["headless"] is True
+    assert cfg["server"]["address"] == "127.0.0.1"
+    assert cfg["browser"]["gatherUsageStats"] is False
+
+
+def test_pages_do_not_compute():
+    """Pages call app_support only: no numpy, no estimator, no analysis import in a page."""
+    for page in [ROOT / "app.py", *sorted((ROOT / "pages").glob("*.py"))]:
+        src = page.read_text()
+        for forbidden in ("import numpy", "from ppnn.analysis", "from ppnn.estimators", "import torch"):
+            assert forbidden not in src, f"{page.name} imports {forbidden!r}"
+
