@@ -52,6 +52,6 @@ res = panels.evaluation_ui(ctx)
 if res is not None:
     with panels.user_errors("RMSE vs depth"):
         df, fig, summary = cached.rmse_fig((res.keys,), (res.ev,), (ctx.cut_k,), ctx.methods, True)
-        panels.show_figure("home-rmse-vs-depth", fig, df, page="home", title="RMSE vs depth")
+        panels.show_figure("fig-rmse-home", fig, df, page="home", title="RMSE vs depth", summary=summary)
         st.dataframe(summary, hide_index=True)
     st.caption("Change the cut or the methods in the sidebar; more figures on the pages listed above.")

@@ -31,12 +31,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.cold:
         os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="ppnn-numba-")
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    import numba
 
     from ppnn.phantom import water_phantom
     from ppnn.transport import SimulationConfig, build_kernel_tables, run_chunk, simulate
 
-    res: dict = {"threads": numba.get_num_threads(), "cpu_count": os.cpu_count(), "planes": 201,
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
+    print(f"load average before the run: {load:.2f} on {os.cpu_count()} CPUs (other processes slow the wall-clock rates)")
+    from ppnn.transport import _n_threads
+
+    res: dict = {"load_average_1min": load, "threads": _n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
                  "protons": args.protons, "cold_cache": args.cold}  # fmt: skip
     t0 = time.perf_counter()
     simulate(SimulationConfig(water_phantom(), 200.0, "full", 200, 1))
@@ -45,17 +51,21 @@ def main(argv: list[str] | None = None) -> int:
     for phys in ("em", "full"):
         cfg = SimulationConfig(water_phantom(), 200.0, phys, args.protons, 7, chunk_size=200_000)
         t0 = time.perf_counter()
+        c0 = time.process_time()
         ts = simulate(cfg)
         dt = time.perf_counter() - t0
+        cpu = time.process_time() - c0
         tables = build_kernel_tables(cfg)
         n_k = min(args.protons, 200_000)
         t1 = time.perf_counter()
         run_chunk(cfg, tables, 0, n_k)
         dk = time.perf_counter() - t1
         res[phys] = {"simulate_protons_per_s": args.protons / dt, "kernel_protons_per_s": n_k / dk,
-                     "seconds": dt, "kept": ts.n_tracks}  # fmt: skip
+                     "seconds": dt, "cpu_seconds": cpu, "protons_per_cpu_s": args.protons / cpu,
+                     "kept": ts.n_tracks}  # fmt: skip
         print(f"{phys:4s}: simulate() {args.protons / dt:10,.0f} protons/s ({dt:.1f} s for {args.protons}, "
-              f"{ts.n_tracks} kept); kernel alone {n_k / dk:10,.0f} protons/s")
+              f"{ts.n_tracks} kept); kernel alone {n_k / dk:10,.0f} protons/s; "
+              f"{args.protons / cpu:,.0f} protons per CPU-second")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
     return 0

@@ -30,7 +30,7 @@ for d in others:
 ks = (None, 1.0, 2.0, 3.0) if compare else (ctx.cut_k,)
 with panels.user_errors("RMSE vs depth"):
     df, fig, summary = cached.rmse_fig(tuple(keys), tuple(evs), ks, ctx.methods, bands)
-    panels.show_figure("rmse-vs-depth", fig, df, page="rmse", title="RMSE vs depth")
+    panels.show_figure("fig-rmse", fig, df, page="rmse", title="RMSE vs depth", summary=summary)
     st.markdown("**Mean RMSE over the interior planes**")
     st.dataframe(summary, hide_index=True)
     st.caption(f"{res.ev.n_tracks:,} tracks in {res.dataset_label}; cut variables: exit energy, dtheta, dphi "

@@ -24,6 +24,14 @@ else:
 ks = tuple(sorted({1.0, 3.0} | ({ctx.cut_k} if ctx.cut_k else set())))
 with panels.user_errors("error vs deviation"):
     df, fig, info = cached.error_vs_deviation_fig(res.keys, res.ev, variable, ctx.methods, bin_width, ks, direction)
-    panels.show_figure(f"error-vs-{variable}-{direction}", fig, df, page="err", title="Error vs deviation")
+    panels.show_figure(f"fig-delta-error-{'a' if variable == 'angle' else 'b'}-{direction}", fig, df, page="err", title="Error vs deviation")
     st.caption(f"{info['n']:,} projections; fitted mu = {info['mu']:.4g}, sigma = {info['sigma']:.4g}; "
                "vertical lines at mu ± k sigma. The sidebar cut is marked, not applied (the figure spans all deviations).")
+
+if st.toggle("Per-track scatter", key="err_show_scatter",
+             help="Every projection's RMSE against its deviation (subsampled for the browser)"):
+    with panels.user_errors("per-track scatter"):
+        sdf, sfig, note = cached.rmse_scatter_fig(res.keys, res.ev, variable, ctx.methods, direction,
+                                                  ctx.settings.max_plot_points)
+        panels.show_figure(f"rmse-scatter-{variable}-{direction}", sfig, sdf, page="err",
+                           title="Per-track RMSE vs deviation", note=note)

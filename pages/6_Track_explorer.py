@@ -18,7 +18,7 @@ with tab_dist:
                "dtheta (sidebar cut; 1σ when none).")
     with panels.user_errors("delta-RMSE"):
         hist, fig, summary = cached.delta_rmse_fig(res.keys, res.ev, float(k_angle), "x", None)
-        panels.show_figure("delta-rmse", fig, hist, page="drmse", title="Delta-RMSE")
+        panels.show_figure("fig-delta-rmse", fig, hist, page="drmse", title="Delta-RMSE", summary=summary)
         st.dataframe(summary, hide_index=True)
 
 with tab_quant:
@@ -36,7 +36,7 @@ with tab_quant:
         nq = 10 if mode == "deciles" else "quartiles-split"
         df, fig, idx = cached.examples_fig(res.keys, res.ev, res.file, res.model_dir, ctx.methods, nq, int(seed),
                                            ctx.cut_k)
-        panels.show_figure(f"example-tracks-{mode}", fig, df, page="drmse", title="Example tracks")
+        panels.show_figure(f"fig-examples-{'a' if mode == 'deciles' else 'b'}", fig, df, page="drmse", title="Example tracks")
         st.caption("Track indices: " + ", ".join(str(int(i)) for i in idx) + " (open one under 'Any track').")
 
 with tab_index:
@@ -45,6 +45,6 @@ with tab_index:
     with panels.user_errors("track"):
         df, fig, rmse = cached.track_fig(res.keys, res.ev, res.file, res.model_dir,
                                          tuple(dict.fromkeys(("mlp", "ppnn", "slp", "csp"))), int(index))
-        panels.show_figure("track", fig, df, page="drmse", title=f"Track {int(index)}")
+        panels.show_figure(f"track-{int(index)}", fig, df, page="drmse", title=f"Track {int(index)}")
         st.markdown("**Per-track RMSE (interior planes)**")
         st.dataframe(rmse, hide_index=True)

@@ -15,6 +15,6 @@ st.caption("Three-point central second difference d2x/dz2 at the interior planes
            "where |d2x/dz2| is largest.")
 with panels.user_errors("second derivative"):
     d2, fig, zmax = cached.second_derivative_fig(res.keys, res.ev, res.file, ctx.cut_k)
-    panels.show_figure("second-derivative", fig, d2, page="d2", title="Second derivative")
+    panels.show_figure("fig-second-der", fig, d2, page="d2", title="Second derivative")
     with st.expander("Depth of the maximum |d2x/dz2| (table)"):
         st.dataframe(zmax, hide_index=True)

@@ -22,6 +22,6 @@ for n in need:
     results.append(r)
 with panels.user_errors("slab comparison"):
     red, fig, summary = cached.slab_fig(tuple(r.keys for r in results), tuple(r.ev for r in results), ctx.cut_k)
-    panels.show_figure("slab-phantom", fig, red, page="slab", title="Water vs slab phantom")
+    panels.show_figure("fig-230mev", fig, red, page="slab", title="Water vs slab phantom", summary=summary)
     st.markdown("**Reduction of the RMSE by PPNN over MLP (interior planes)**")
     st.dataframe(summary, hide_index=True)

@@ -1,6 +1,8 @@
 """Numba kernel of the condensed-history proton transport (internal; see :mod:`ppnn.transport`).
 
-One proton per ``prange`` iteration; every proton has its own SplitMix64
+A serial, GIL-free (``nogil``) loop over protons; :func:`ppnn.transport.run_chunk`
+runs it on slices of a chunk in a thread pool (one thread per core; a serial
+kernel compiles in half the time of a ``parallel=True`` one).  Every proton has its own SplitMix64
 random stream seeded by ``mix64(mix64(seed) ^ (global_index * C))``, so results
 depend only on (seed, global proton index): not on threads or chunking.
 
@@ -32,7 +34,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange, uint64
+from numba import njit, uint64
 
 from ppnn.nuclear import sample_nonelastic, sample_o_elastic, sample_pp_elastic
 
@@ -83,6 +85,50 @@ def _normal2(st):
             return st, a * f, b * f
 
 
+def _ziggurat_tables(c: int = 128, r: float = 3.442619855899, v: float = 9.91256303526217e-3):
+    """Marsaglia-Tsang ziggurat for the standard normal, 128 layers (Doornik 2005, "An improved
+    ziggurat method to generate normal random samples"): layer abscissae x (c+1,) and ratios x[i+1]/x[i]."""
+    x = np.zeros(c + 1)
+    x[0] = v / math.exp(-0.5 * r * r)
+    x[1] = r
+    for k in range(2, c):
+        x[k] = math.sqrt(-2.0 * math.log(v / x[k - 1] + math.exp(-0.5 * x[k - 1] ** 2)))
+    x[c] = 0.0
+    return x, x[1:] / x[:-1]
+
+
+_ZIG_X, _ZIG_R = _ziggurat_tables()
+_ZIG_TAIL = 3.442619855899
+
+
+@njit(inline="always", cache=True)
+def _normal(st):
+    """(new state, n): one standard normal (ziggurat; one 64-bit draw in 98.8 % of calls)."""
+    while True:
+        st = st + _GOLDEN
+        z = _mix64(st)
+        k = int(z & uint64(127))
+        u = ((z >> uint64(11)) + 0.5) * (2.0 / 9007199254740992.0) - 1.0
+        if abs(u) < _ZIG_R[k]:
+            return st, u * _ZIG_X[k]
+        if k == 0:
+            # tail beyond r (Marsaglia 1964)
+            while True:
+                st, u1 = _uniform(st)
+                st, u2 = _uniform(st)
+                a = math.log(u1) / _ZIG_TAIL
+                b = math.log(u2)
+                if -2.0 * b >= a * a:
+                    break
+            return st, (a - _ZIG_TAIL) if u < 0.0 else (_ZIG_TAIL - a)
+        xx = u * _ZIG_X[k]
+        f0 = math.exp(-0.5 * (_ZIG_X[k] * _ZIG_X[k] - xx * xx))
+        f1 = math.exp(-0.5 * (_ZIG_X[k + 1] * _ZIG_X[k + 1] - xx * xx))
+        st, u3 = _uniform(st)
+        if f1 + u3 * (f0 - f1) < 1.0:
+            return st, xx
+
+
 @njit(inline="always", cache=True)
 def _rotate(u, v, w, ct, st_, cphi, sphi):
     """Rotate direction (u, v, w) by polar angle (cos ct, sin st_) and azimuth (cphi, sphi)."""
@@ -100,7 +146,7 @@ def _rotate(u, v, w, ct, st_, cphi, sphi):
     return un * n, vn * n, wn * n
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def transport_kernel(
     seed, index0, n, e0, spot_sigma, div_sigma,
     stop_z, stop_plane, stop_mat,
@@ -116,7 +162,7 @@ def transport_kernel(
     n_stops = stop_z.shape[0]
     kmax = stab.shape[1] - 2
     seed_mix = _mix64(uint64(seed) + _GOLDEN)
-    for i in prange(n):
+    for i in range(n):
         st = _mix64(seed_mix ^ (uint64(index0 + i) * _C_IDX))
         # --- initial state
         x = 0.0
@@ -147,8 +193,6 @@ def transport_kernel(
         st, un = _uniform(st)
         eta = -math.log(un)  # mean free paths to the next discrete event
         ok = True
-        spare = 0.0  # unused second normal of the last polar-method pair (5 normals per step)
-        have_spare = False
         j = 0  # index of the next stop
         while j < n_stops:
             m = stop_mat[j]
@@ -179,10 +223,12 @@ def transport_kernel(
             if s > s_lim:
                 s = s_lim
             event = False
-            if sig * s > eta:
+            if sig > 0.0 and sig * s > eta:
                 s = eta / sig
                 event = True
             eta -= sig * s
+            if eta < 0.0:  # rounding (fused multiply-add) guard
+                eta = 0.0
             # --- mid-step quantities by linear extrapolation in E
             de = -0.5 * s0 * s
             sm = s0 + ds0 * de
@@ -190,21 +236,18 @@ def transport_kernel(
             if tdm < 0.0:
                 tdm = 0.0
             # --- energy loss + straggling
-            st, g1, g2 = _normal2(st)
+            st, g1 = _normal(st)
             e_new = e - sm * s + math.sqrt(kap * s) * g1
             if e_new > e:
                 e_new = e
             # --- multiple scattering (frame: direction at the step start)
-            st, g3, g4 = _normal2(st)
+            st, g2 = _normal(st)
+            st, g3 = _normal(st)
+            st, g4 = _normal(st)
+            st, g5 = _normal(st)
             a = math.sqrt(tdm * s)
             d1 = a * g2
             d2 = a * g3
-            if have_spare:
-                g5 = spare
-                have_spare = False
-            else:
-                st, g5, spare = _normal2(st)
-                have_spare = True
             l1 = s * a * (0.5 * g2 + 0.5 * _INV_SQRT3 * g4)
             l2 = s * a * (0.5 * g3 + 0.5 * _INV_SQRT3 * g5)
             # local frame e1 = (w, 0, -u)/h, e2 = d x e1
@@ -230,20 +273,22 @@ def transport_kernel(
             if e < _E_CUT:
                 ok = False
                 break
-            if not event:
+            if not event and s >= s_geo:
                 # full geometric step: we are on the stop
-                if s >= s_geo:
-                    z = stop_z[j]
-                    p = stop_plane[j]
-                    if p >= 0:
-                        x_out[i, p] = x
-                        y_out[i, p] = y
-                        e_plane[i, p] = e
-                    j += 1
+                z = stop_z[j]
+                p = stop_plane[j]
+                if p >= 0:
+                    x_out[i, p] = x
+                    y_out[i, p] = y
+                    e_plane[i, p] = e
+                j += 1
+                continue
+            # a shortened step ends before the stop (the lateral offsets may move z by ~1e-6 mm)
+            if z > stop_z[j] - 1e-9:
+                z = stop_z[j] - 1e-9
+            if not event:
                 continue
             # --- discrete event at the step end
-            if z >= stop_z[j]:
-                z = stop_z[j] - 1e-9
             le = (math.log(e) - ln_e0) * inv_dln_e
             k = int(le)
             if k > kmax:
@@ -311,12 +356,12 @@ def transport_kernel(
             en_out[i] = 0.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def mean_inv_beta2p2_kernel(e_plane, alive, m_p):
     """(P,) sum over alive rows of 1/(beta^2 p^2) at each plane, MeV^-2 (divide by the count)."""
     n, p_count = e_plane.shape
     out = np.zeros(p_count)
-    for p in prange(p_count):
+    for p in range(p_count):
         acc = 0.0
         for i in range(n):
             if alive[i]:

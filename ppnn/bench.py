@@ -135,6 +135,11 @@ class BenchConfig:
         Tracks on which each method's paths are compared with its reference.
     first_touch : bool
         Also time each fast method once into a fresh allocation (page faults).
+    budget_s : float
+        Time budget per method: a method whose warm-up call takes w seconds gets
+        ``max(1, budget_s // w)`` repeats at most (the count is recorded).
+    pwl_grid, pwl_subgrid : int
+        Grid of ``ppnn-pwl`` (:class:`ppnn.fastpath.PiecewiseLinearPPNN`).
     """
 
     n_tracks: int = 1_600_000
@@ -150,6 +155,9 @@ class BenchConfig:
     simulator_physics: str = "full"
     check_tracks: int = 20_000
     first_touch: bool = True
+    budget_s: float = 60.0
+    pwl_grid: int = 256
+    pwl_subgrid: int = 8
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -246,10 +254,21 @@ def _args(data: dict[str, np.ndarray], rows: slice | None = None) -> tuple[np.nd
 
 
 # ----------------------------------------------------------------------------- timing helpers
-def time_repeats(fn: Callable[[], Any], repeats: int, *, warmup: int = 1) -> Timing:
-    """Time ``fn()`` ``repeats`` times with ``time.perf_counter`` after ``warmup`` calls."""
+def time_repeats(fn: Callable[[], Any], repeats: int, *, warmup: int = 1,
+                 budget_s: float | None = None) -> Timing:
+    """Time ``fn()`` ``repeats`` times with ``time.perf_counter`` after ``warmup`` calls.
+
+    ``budget_s``: if the (last) warm-up call took ``w`` seconds, at most
+    ``max(1, budget_s // w)`` repeats are made (slow methods get fewer repeats;
+    the count made is ``len(Timing.times_s)``).
+    """
+    w = 0.0
     for _ in range(warmup):
+        t0 = time.perf_counter()
         fn()
+        w = time.perf_counter() - t0
+    if budget_s is not None and w > 0:
+        repeats = max(1, min(repeats, int(budget_s // w)))
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -481,7 +500,7 @@ def build_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
         from ppnn.fastpath import PiecewiseLinearPPNN
 
         t0 = time.perf_counter()
-        est = PiecewiseLinearPPNN(net, features, z)
+        est = PiecewiseLinearPPNN(net, features, z, grid=cfg.pwl_grid, subgrid=cfg.pwl_subgrid)
         build_s = time.perf_counter() - t0
         info = {"model": desc, "build_s": build_s}
         return BenchMethod(name, est.predict, info,
@@ -598,8 +617,9 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
         try:
             bm = build_method(name, cfg, cache=cache)
             entry.update(bm.info)
-            t = time_repeats(lambda: bm.predict(*_args(data), out=out), cfg.repeats)
+            t = time_repeats(lambda: bm.predict(*_args(data), out=out), cfg.repeats, budget_s=cfg.budget_s)
             entry.update(t.to_dict())
+            entry["repeats"] = len(t.times_s)
             entry["ratio_to_memory_bound"] = t.median_s / bound
             entry["tracks_per_s"] = n / t.median_s
             if bm.after is not None:

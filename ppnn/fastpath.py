@@ -19,9 +19,11 @@ size N x P).
   A grid over the input domain (with a finer sub-grid in cells that a region
   boundary crosses) maps a track to its region; a cell is used only where all its
   corners have the same activation pattern, which (the regions being convex)
-  proves the whole cell lies in that region.  Tracks outside the grid or in a
-  mixed sub-cell fall back to the network itself (torch, gathered, batched).  Cost per track: a
-  table look-up and 3 x 199 multiply-adds - the same bound as the MLP.
+  proves the whole cell lies in that region.  In a mixed sub-cell the track is
+  tested against the corners' regions (every hidden unit's pre-activation is an
+  affine function of the inputs inside a region: 168 sign tests); tracks outside
+  the grid or in no candidate region fall back to the fused dense forward pass.  Cost per track: a table look-up and 3 x 199 multiply-adds
+  - the same bound as the MLP.
 
 Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
 """
@@ -246,6 +248,22 @@ def _fused_kernel(ws, bs, codes, x_in, th_in, x_out, th_out, out):  # pragma: no
             _forward_row(ws, bs, codes, x0, th_in[i], x1, th_out[i], h, g, out, i)
 
 
+@njit(parallel=True, cache=True)
+def _fused_rows_kernel(ws, bs, codes, rows, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+    """Fused forward pass of the tracks ``rows`` only (interior columns)."""
+    wmax = 1
+    for w in ws:
+        wmax = max(wmax, w.shape[1])
+    m = rows.size
+    nb = (m + 63) // 64
+    for b in prange(nb):
+        h = np.empty(wmax, dtype=ws[0].dtype)
+        g = np.empty(wmax, dtype=ws[0].dtype)
+        for q in range(b * 64, min(m, (b + 1) * 64)):
+            i = rows[q]
+            _forward_row(ws, bs, codes, x_in[i], th_in[i], x_out[i], th_out[i], h, g, out, i)
+
+
 class FusedPPNN:
     """PPNN forward pass fused per track in a numba kernel (float32, as torch).
 
@@ -331,36 +349,60 @@ def _region_ids(packed: np.ndarray, table: dict[int, int], store: list[np.ndarra
     return ids[inverse.ravel()]
 
 
-def _affine_maps(ws, bs, patterns: np.ndarray) -> np.ndarray:
-    """Affine output maps (R, F+1, n_out) float64 of the regions with packed ``patterns``.
+def _affine_maps(ws, bs, patterns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Affine forms of the regions with packed ``patterns`` (R, bytes).
 
-    Row 0 is the constant, rows 1..F the slopes per raw feature.
+    Returns ``maps`` (R, F+1, n_out): output offsets (mm) = maps[:, 0] + sum_f
+    maps[:, 1+f] * feature_f; ``pre`` (R, F+1, H): every hidden unit's
+    pre-activation as the same kind of affine form; ``on`` (R, H) bool: the
+    pattern (which units are active).  All float64.
     """
     widths = [w.shape[1] for w in ws[:-1]]
     on = np.unpackbits(patterns, axis=1)[:, : sum(widths)].astype(bool)
     r = len(patterns)
     nf = ws[0].shape[0]
-    # affine form of the current layer: A (R, F, width), c (R, width)
+    pre = np.empty((r, nf + 1, sum(widths)))
+    # affine form of the current layer's pre-activation: A (R, F, width), c (R, width)
     a = np.broadcast_to(ws[0], (r, *ws[0].shape)).copy()
     c = np.broadcast_to(bs[0], (r, bs[0].size)).copy()
     start = 0
     for layer in range(1, len(ws)):
-        m = on[:, start:start + widths[layer - 1]]
-        start += widths[layer - 1]
-        a = a * m[:, None, :]
-        c = c * m
-        a = a @ ws[layer]
-        c = c @ ws[layer] + bs[layer]
+        wd = widths[layer - 1]
+        pre[:, 0, start:start + wd] = c
+        pre[:, 1:, start:start + wd] = a
+        m = on[:, start:start + wd]
+        start += wd
+        a = (a * m[:, None, :]) @ ws[layer]
+        c = (c * m) @ ws[layer] + bs[layer]
     maps = np.empty((r, nf + 1, ws[-1].shape[1]))
     maps[:, 0] = c
     maps[:, 1:] = a
-    return maps
+    return maps, pre, on
+
+
+@njit(cache=True)
+def _in_region(pre, on, r, f0, f1):  # pragma: no cover - compiled
+    """True if the point (f0, f1) has region r's activation pattern (float64 test)."""
+    c = pre[r, 0]
+    a0 = pre[r, 1]
+    a1 = pre[r, 2]
+    o = on[r]
+    for u in range(c.size):
+        z = c[u] + a0[u] * f0 + a1[u] * f1
+        if (z > 0.0) != (o[u] != 0) and abs(z) > 1e-9:
+            return False
+    return True
 
 
 @njit(parallel=True, cache=True)
-def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, x_in, th_in, x_out, th_out, out,
+def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, pre, on, x_in, th_in, x_out, th_out, out,
                 fallback):  # pragma: no cover - compiled
-    """Region look-up and affine evaluation; marks tracks needing the dense pass."""
+    """Region look-up and affine evaluation; marks tracks needing the dense pass.
+
+    ``table`` (g, g): region id of a uniform coarse cell, or -(k+2) for mixed cell k;
+    ``sub`` (n_mixed, s, s, 4): [r, -2, -2, -2] for a uniform sub-cell, else the
+    distinct corner regions (candidates, -1 padded) tested with :func:`_in_region`.
+    """
     n = out.shape[0]
     p = out.shape[1]
     no = p - 2
@@ -375,8 +417,10 @@ def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, x_in, th_in, x_out, th
             out[i, p - 1] = x1
             f0 = _feature(codes[0], x0, t0, x1, t1)
             f1 = _feature(codes[1], x0, t0, x1, t1)
-            u0 = (np.float64(f0) - lo[0]) * inv_h[0]
-            u1 = (np.float64(f1) - lo[1]) * inv_h[1]
+            d0 = np.float64(f0)
+            d1 = np.float64(f1)
+            u0 = (d0 - lo[0]) * inv_h[0]
+            u1 = (d1 - lo[1]) * inv_h[1]
             rid = -1
             if u0 >= 0.0 and u1 >= 0.0 and u0 < g and u1 < g:
                 i0 = int(u0)
@@ -384,10 +428,17 @@ def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, x_in, th_in, x_out, th
                 t = table[i0, i1]
                 if t >= 0:
                     rid = t
-                elif t <= -2:
+                else:
                     j0 = min(int((u0 - i0) * s), s - 1)
                     j1 = min(int((u1 - i1) * s), s - 1)
-                    rid = sub[-t - 2, j0, j1]
+                    cand = sub[-t - 2, j0, j1]
+                    if cand[1] == -2:
+                        rid = cand[0]
+                    else:
+                        for q in range(4):
+                            if cand[q] >= 0 and _in_region(pre, on, cand[q], d0, d1):
+                                rid = cand[q]
+                                break
             if rid >= 0:
                 fallback[i] = 0
                 c = maps[rid, 0]
@@ -418,8 +469,8 @@ class PiecewiseLinearPPNN:
 
     name = "ppnn-pwl"
 
-    def __init__(self, net, features, z_mm, *, grid: int = 256, subgrid: int = 16,
-                 half_width_sigma: float = 6.0, block_points: int = 262_144) -> None:
+    def __init__(self, net, features, z_mm, *, grid: int = 256, subgrid: int = 8,
+                 half_width_sigma: float = 5.0, block_points: int = 65_536) -> None:
         self.features = tuple(features)
         if len(self.features) != 2:
             raise ValueError(f"PiecewiseLinearPPNN: needs exactly 2 input features, got {self.features}")
@@ -454,7 +505,7 @@ class PiecewiseLinearPPNN:
                 & (cid[:-1, :-1] == cid[1:, 1:]))
         coarse = np.where(same, cid[:-1, :-1], -1).astype(np.int32)
         mixed = np.argwhere(~same)
-        sub = np.full((len(mixed), subgrid, subgrid), -1, dtype=np.int32)
+        sub = np.full((max(len(mixed), 1), subgrid, subgrid, 4), -1, dtype=np.int32)
         h0 = (hi[0] - lo[0]) / grid
         h1 = (hi[1] - lo[1]) / grid
         frac = np.linspace(0.0, 1.0, subgrid + 1)
@@ -466,32 +517,31 @@ class PiecewiseLinearPPNN:
             p0 = lo[0] + (cells[:, 0, None, None] + f0[None]) * h0
             p1 = lo[1] + (cells[:, 1, None, None] + f1[None]) * h1
             sid = ids_of(np.stack([p0.ravel(), p1.ravel()], axis=1)).reshape(len(cells), subgrid + 1, subgrid + 1)
-            ok = ((sid[:, :-1, :-1] == sid[:, 1:, :-1]) & (sid[:, :-1, :-1] == sid[:, :-1, 1:])
-                  & (sid[:, :-1, :-1] == sid[:, 1:, 1:]))
-            sub[s:s + len(cells)] = np.where(ok, sid[:, :-1, :-1], -1)
+            corners = np.stack([sid[:, :-1, :-1], sid[:, 1:, :-1], sid[:, :-1, 1:], sid[:, 1:, 1:]], axis=-1)
+            corners = -np.sort(-corners, axis=-1)                     # descending
+            dup = np.zeros(corners.shape, dtype=bool)
+            dup[..., 1:] = corners[..., 1:] == corners[..., :-1]
+            cand = np.where(dup, -1, corners)
+            cand = -np.sort(-cand, axis=-1)                           # distinct first, -1 padding last
+            uniform = cand[..., 1] == -1
+            cand[uniform, 1:] = -2
+            sub[s:s + len(cells)] = cand
         coarse[mixed[:, 0], mixed[:, 1]] = -2 - np.arange(len(mixed), dtype=np.int32)
-        # keep only regions used by some uniform (sub-)cell; renumber densely
-        used = np.unique(np.concatenate([coarse[coarse >= 0], sub[sub >= 0]]))
-        remap = np.full(len(store), -1, dtype=np.int32)
-        remap[used] = np.arange(len(used), dtype=np.int32)
-        coarse = np.where(coarse >= 0, remap[np.maximum(coarse, 0)], coarse).astype(np.int32)
-        sub = np.where(sub >= 0, remap[np.maximum(sub, 0)], -1).astype(np.int32)
-        pats = np.array([store[k] for k in used], dtype=np.uint8).reshape(len(used), -1)
-        maps = _affine_maps(ws, bs, pats) if len(used) else np.zeros((0, 3, ws[-1].shape[1]))
+        pats = np.array(store, dtype=np.uint8).reshape(len(store), -1)
+        maps, pre, on = _affine_maps(ws, bs, pats)
         self._table = np.ascontiguousarray(coarse)
-        self._sub = np.ascontiguousarray(sub) if len(sub) else np.full((1, subgrid, subgrid), -1, np.int32)
+        self._sub = np.ascontiguousarray(sub)
         self._maps = np.ascontiguousarray(maps, dtype=np.float32)  # (R, 3, P-2)
-        self.n_regions = int(len(used))
+        self._pre = np.ascontiguousarray(pre, dtype=np.float64)    # (R, 3, H)
+        self._on = np.ascontiguousarray(on, dtype=np.int8)         # (R, H)
+        self.n_regions = int(len(store))
         self.n_mixed_cells = int(len(mixed))
-        self._net = net
-        self.batch_size = 65_536
         self.last_fallback_fraction = float("nan")
 
     def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
         """(N,) inputs -> (N, P) positions in mm (endpoints = measured).
 
-        Sets :attr:`last_fallback_fraction` (tracks evaluated by the dense fallback,
-        the owner's torch forward pass on the gathered tracks).
+        Sets :attr:`last_fallback_fraction` (tracks evaluated by the dense fallback).
         """
         arrays, out = _check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
         arrays = [a.astype(np.float32, copy=False) for a in arrays]
@@ -499,7 +549,7 @@ class PiecewiseLinearPPNN:
         if n:
             fallback = np.empty(n, dtype=np.uint8)
             _pwl_kernel(self._fused._codes, self._lo, self._inv_h, self.grid, self.subgrid,
-                        self._table, self._sub, self._maps, *arrays, out, fallback)
+                        self._table, self._sub, self._maps, self._pre, self._on, *arrays, out, fallback)
             idx = np.flatnonzero(fallback)
             self.last_fallback_fraction = idx.size / n
             if idx.size:
@@ -507,18 +557,12 @@ class PiecewiseLinearPPNN:
         return out
 
     def _dense(self, arrays, idx: np.ndarray, out: np.ndarray) -> None:
-        """Exact dense pass (torch, batched, float32) for the tracks ``idx``."""
-        import torch
+        """Exact dense pass (fused numba float32 forward) for the tracks ``idx``.
 
-        from ppnn.estimators.ppnn_net import feature_matrix
-
-        with torch.inference_mode():
-            for s in range(0, idx.size, self.batch_size):
-                rows = idx[s:s + self.batch_size]
-                sel = [a[rows] for a in arrays]
-                f = feature_matrix(self.features, *sel)  # (B, F) float32
-                offsets = self._net.predict(torch.from_numpy(f)).numpy()  # (B, P-2) mm
-                out[rows, 1:-1] = offsets + sel[0][:, None]
+        (A torch pass here, alternating with the numba kernel, costs ~30 us per track
+        on 2 cores from the two thread pools' spin-waits.)"""
+        f = self._fused
+        _fused_rows_kernel(f._ws, f._bs, f._codes, idx.astype(np.int64), *arrays, out)
 
     def metadata(self) -> dict:
         """Method name, grid, number of regions and the last fallback fraction."""
@@ -526,4 +570,5 @@ class PiecewiseLinearPPNN:
                 "domain": self.domain, "n_regions": self.n_regions,
                 "n_mixed_cells": self.n_mixed_cells,
                 "last_fallback_fraction": self.last_fallback_fraction,
-                "map_bytes": int(self._maps.nbytes)}
+                "table_bytes": int(self._maps.nbytes + self._pre.nbytes + self._on.nbytes
+                                   + self._sub.nbytes + self._table.nbytes)}

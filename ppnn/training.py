@@ -15,8 +15,11 @@ Recipes (:data:`RECIPES`):
 * ``paper``: the study's settings, Adam at a fixed lr 1e-5, batch 32, 1000 epochs,
   no early stopping (meant for a GPU; about 80 s/epoch on a K80 in the study).
 * ``fast``: the default for a 2-core CPU: batch 2048, Adam with a one-cycle
-  schedule (peak lr 3e-3), 40 epochs, early stopping with patience 8; data held
-  as contiguous float32 tensors, shuffled by an index permutation per epoch.
+  schedule (peak lr 3e-3), 40 epochs, one torch thread; data held as contiguous
+  float32 tensors, shuffled by an index permutation per epoch.
+
+Early stopping (``patience``) and a time limit are available for every recipe;
+the best validation epoch's weights are always restored.
 """
 
 from __future__ import annotations
@@ -49,8 +52,12 @@ __all__ = [
 
 #: recipe presets; every value can be overridden in TrainConfig.from_recipe
 RECIPES: dict[str, dict[str, Any]] = {
-    "fast": dict(epochs=40, batch_size=2048, lr=3e-3, schedule="onecycle", patience=8),
-    "paper": dict(epochs=1000, batch_size=32, lr=1e-5, schedule="constant", patience=None),
+    # one-cycle is its own stopping rule (its last, low-lr epochs give the best loss), so no
+    # early stopping by default; one thread: on a 2-core machine with other busy processes two
+    # torch threads were 6-15x slower per step than one (measured, docs/ppnn.md)
+    "fast": dict(epochs=40, batch_size=2048, lr=3e-3, schedule="onecycle", patience=None, num_threads=1),
+    # the study: Adam, lr 1e-5, batch 32, 1000 epochs, no early stopping mentioned
+    "paper": dict(epochs=1000, batch_size=32, lr=1e-5, schedule="constant", patience=None, num_threads=None),
 }
 SCHEDULES: tuple[str, ...] = ("constant", "onecycle", "cosine", "plateau")
 
@@ -90,6 +97,7 @@ class TrainConfig:
         Hidden layer widths (the study's: 24, 48, 96).
     num_threads : int or None
         torch CPU threads during training (None: torch's default); restored afterwards.
+        The fast recipe uses 1 (robust on a shared 2-core machine).
     device : str
         torch device ("cpu"; "cuda" if available, for the paper recipe).
     eval_batch_size : int
@@ -97,11 +105,11 @@ class TrainConfig:
     """
 
     recipe: str = "fast"
-    epochs: int = RECIPES["fast"]["epochs"]
-    batch_size: int = RECIPES["fast"]["batch_size"]
-    lr: float = RECIPES["fast"]["lr"]
-    schedule: str = RECIPES["fast"]["schedule"]
-    patience: int | None = RECIPES["fast"]["patience"]
+    epochs: int = 40
+    batch_size: int = 2048
+    lr: float = 3e-3
+    schedule: str = "onecycle"
+    patience: int | None = None
     min_delta: float = 1e-4
     time_limit_s: float | None = None
     val_fraction: float = 0.2
@@ -109,7 +117,7 @@ class TrainConfig:
     max_tracks: int | None = None
     features: tuple[str, ...] = ("dx", "dtheta")
     hidden: tuple[int, ...] = (24, 48, 96)
-    num_threads: int | None = None
+    num_threads: int | None = 1
     device: str = "cpu"
     eval_batch_size: int = 65_536
 
@@ -147,11 +155,12 @@ class TrainConfig:
 
     @classmethod
     def from_recipe(cls, recipe: str = "fast", **overrides: Any) -> TrainConfig:
-        """Preset ``recipe`` with ``overrides`` (``None`` values are ignored)."""
+        """Preset ``recipe`` with ``overrides`` applied as given (``patience=None`` turns
+        early stopping off; leave a key out to keep the recipe's value)."""
         if recipe not in RECIPES:
             raise PPNNError(f"TrainConfig.recipe: unknown recipe {recipe!r}; expected one of {list(RECIPES)}")
         values = dict(RECIPES[recipe])
-        values.update({k: v for k, v in overrides.items() if v is not None})
+        values.update(overrides)
         return cls(recipe=recipe, **values)
 
     def to_json_dict(self) -> dict:
@@ -418,7 +427,7 @@ def train(
         The network with the weights of the best validation epoch restored.
     """
     import torch
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     from ppnn.estimators.ppnn_net import PPNN, PPNNConfig, feature_matrix
 

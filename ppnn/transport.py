@@ -19,6 +19,7 @@ import math
 import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -249,6 +250,15 @@ def build_kernel_tables(config: SimulationConfig) -> KernelTables:
     )  # fmt: skip
 
 
+def _n_threads() -> int:
+    """Worker threads: ``PPNN_THREADS`` or ``NUMBA_NUM_THREADS`` if set, else the CPU count."""
+    for var in ("PPNN_THREADS", "NUMBA_NUM_THREADS"):
+        v = os.environ.get(var)
+        if v and v.isdigit() and int(v) > 0:
+            return int(v)
+    return max(1, os.cpu_count() or 1)
+
+
 def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: int) -> dict[str, np.ndarray]:
     """Transport protons ``index0 .. index0+n-1``; returns all rows plus ``alive`` and ``inv_b2p2_sum`` (P,)."""
     from ppnn._kernel import mean_inv_beta2p2_kernel, transport_kernel
@@ -268,17 +278,27 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
         "alive": np.empty(n, np.bool_),
     }
     nu = tables.nuc
-    transport_kernel(
-        np.uint64(config.seed), np.int64(index0), n, float(config.energy_MeV),
-        float(config.spot_sigma_mm), float(config.divergence_sigma_rad),
-        tables.stop_z, tables.stop_plane, tables.stop_mat,
-        tables.ln_e0, tables.inv_dln_e, tables.stab, tables.etab, tables.tail_r2, tables.tail_k,
-        tables.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
-        nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"],
-        out["x_mm"], out["y_mm"], out["e_plane"], out["theta_in_rad"], out["phi_in_rad"],
-        out["theta_out_rad"], out["phi_out_rad"], out["energy_in_MeV"], out["energy_out_MeV"],
-        out["nuclear"], out["alive"],
-    )  # fmt: skip
+
+    def work(lo: int, hi: int) -> None:
+        transport_kernel(
+            np.uint64(config.seed), np.int64(index0 + lo), hi - lo, float(config.energy_MeV),
+            float(config.spot_sigma_mm), float(config.divergence_sigma_rad),
+            tables.stop_z, tables.stop_plane, tables.stop_mat,
+            tables.ln_e0, tables.inv_dln_e, tables.stab, tables.etab, tables.tail_r2, tables.tail_k,
+            tables.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
+            nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"],
+            *(out[k][lo:hi] for k in ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "theta_out_rad",
+                                      "phi_out_rad", "energy_in_MeV", "energy_out_MeV", "nuclear", "alive")),
+        )  # fmt: skip
+
+    threads = _n_threads()
+    if threads == 1 or n < 2000:
+        work(0, n)
+    else:
+        # 4 pieces per thread balance the load; results do not depend on the split
+        edges = np.linspace(0, n, 4 * threads + 1).astype(int)
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            list(pool.map(work, edges[:-1], edges[1:]))
     out["inv_b2p2_sum"] = mean_inv_beta2p2_kernel(out["e_plane"], out["alive"], PROTON_MASS_MeV)
     return out
 
@@ -314,11 +334,12 @@ def _iterate(config: SimulationConfig, progress: Progress):
             n = min(config.chunk_size, config.n_protons - done)
             out = run_chunk(config, tables, done, n)
             alive = out["alive"]
-            rows = {k: out[k][alive] for k in _FIELDS}
+            n_alive = int(alive.sum())
+            rows = {k: out[k] if n_alive == n else out[k][alive] for k in _FIELDS}  # no copy if all exit
             done += n
             if fn is not None:
                 fn(done, config.n_protons)
-            yield tables, rows, out["inv_b2p2_sum"], int(alive.sum())
+            yield tables, rows, out["inv_b2p2_sum"], n_alive
     finally:
         if bar is not None:
             bar.close()

@@ -52,7 +52,8 @@ def affine_baseline(data, seed: int, val_fraction: float) -> dict:
 
 
 def run_recipe(data, recipe: str, budget_s: float, seed: int, threads: int | None, device: str) -> dict:
-    cfg = TrainConfig.from_recipe(recipe, seed=seed, time_limit_s=budget_s, num_threads=threads, device=device)
+    extra = {} if threads is None else {"num_threads": threads}  # default: the recipe's threads
+    cfg = TrainConfig.from_recipe(recipe, seed=seed, time_limit_s=budget_s, device=device, **extra)
     t0 = time.perf_counter()
     result = train(data, cfg, progress=True)
     return {

@@ -435,3 +435,15 @@ def test_pages_do_not_compute():
         for forbidden in ("import numpy", "from ppnn.analysis", "from ppnn.estimators", "import torch"):
             assert forbidden not in src, f"{page.name} imports {forbidden!r}"
 
+
+
+def test_error_scatter_is_subsampled_and_says_so(app_env, monkeypatch):
+    monkeypatch.setenv("PPNN_APP_MAX_POINTS", "500")
+    at = _run("5_Error_vs_deviation.py")
+    at.toggle(key="err_show_scatter").set_value(True).run()
+    _assert_clean(at)
+    assert len(at.get("plotly_chart")) == 2
+    notes = [str(c.value) for c in at.caption if "projections per method" in str(c.value)]
+    assert notes and notes[0].startswith("showing 250 of")
+    fig = json.loads(_spec(at, 1))
+    assert fig["data"], "scatter has no traces"

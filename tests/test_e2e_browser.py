@@ -61,7 +61,8 @@ def app_url(tmp_path_factory):
     """Base URL of a ``streamlit run app.py`` subprocess on a free loopback port (stopped at the end)."""
     from ppnn.app_support.testenv import prepare_app_env
 
-    root = tmp_path_factory.mktemp("ppnn_e2e")
+    # PPNN_APP_TEST_ROOT: reuse a prepared folder between runs (development aid); default a fresh one
+    root = Path(os.environ.get("PPNN_APP_TEST_ROOT") or tmp_path_factory.mktemp("ppnn_e2e"))
     env = dict(os.environ) | prepare_app_env(root, protons=4000, n_boot=8)
     port = _free_port()
     log = open(root / "streamlit.log", "wb")
@@ -122,12 +123,14 @@ def _goto(page, url: str) -> None:
     page.wait_for_selector(CHART, state="visible")
 
 
+#: JSON of the names and y data of every trace of the first plotly chart (plotly 7 sends arrays
+#: as {"dtype", "bdata"} specs, which stringify as they are)
+_TRACES_JS = ("JSON.stringify(Array.from((document.querySelector('div.stPlotlyChart .js-plotly-plot') || {}).data"
+              " || []).map(t => [t.name, t.y]))")
+
+
 def _trace_y(page) -> str:
-    """JSON of the y data of every trace of the first plotly chart."""
-    return page.evaluate(
-        "() => JSON.stringify(Array.from(document.querySelector('div.stPlotlyChart .js-plotly-plot').data"
-        " || []).map(t => Array.from(t.y || [])))"
-    )
+    return page.evaluate("() => " + _TRACES_JS)
 
 
 def test_home_renders_plotly_chart(app, app_url):
@@ -140,12 +143,9 @@ def test_cut_changes_rmse_figure(app, app_url):
     _goto(app, app_url + "/RMSE_vs_depth")
     before = _trace_y(app)
     app.locator("section[data-testid='stSidebar']").get_by_text("1σ", exact=True).click()
-    app.wait_for_function(
-        "(before) => { const g = document.querySelector('div.stPlotlyChart .js-plotly-plot');"
-        " return g && g.data && JSON.stringify(Array.from(g.data).map(t => Array.from(t.y || []))) !== before; }",
-        arg=before,
-    )
-    assert _trace_y(app) != before
+    app.wait_for_function("(before) => " + _TRACES_JS + " !== before && " + _TRACES_JS + " !== '[]'", arg=before)
+    after = _trace_y(app)
+    assert after != before and "1 sigma" in after
 
 
 def test_track_explorer_draws_a_track(app, app_url):
@@ -153,7 +153,7 @@ def test_track_explorer_draws_a_track(app, app_url):
     app.get_by_role("tab", name="Any track").click()
     app.wait_for_function(
         "() => Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot')).some(g =>"
-        " g.layout && g.layout.title && String(g.layout.title.text || '').startsWith('Track ')"
+        " g.layout && g.layout.title && /Track [0-9]+/.test(String(g.layout.title.text || ''))"
         " && g.data.some(t => String(t.name || '').toLowerCase().includes('true')))"
     )
 
@@ -182,3 +182,23 @@ def test_broken_upload_shows_error_and_app_keeps_working(app, app_url, tmp_path)
     # the app still works: another page renders its figure
     _goto(app, app_url + "/RMSE_vs_depth")
     assert app.locator(CHART).count() >= 1
+
+
+def test_zip_exports_every_figure_of_the_session(app, app_url, tmp_path):
+    import zipfile
+
+    _goto(app, app_url)
+    zip_button = app.locator("section[data-testid='stSidebar']").get_by_role("button", name="figures (zip)")
+    zip_button.wait_for(state="visible")
+    with app.expect_download() as dl:
+        zip_button.click()
+    path = tmp_path / "figures.zip"
+    dl.value.save_as(path)
+    with zipfile.ZipFile(path) as zf:
+        names = set(zf.namelist())
+        assert {"fig-rmse-home.png", "fig-rmse-home.svg", "fig-rmse-home.pdf", "fig-rmse-home.csv"} <= names
+        assert zf.read("fig-rmse-home.png")[:8] == PNG_SIGNATURE
+        assert zf.read("fig-rmse-home.pdf")[:5] == b"%PDF-"
+        assert b"<svg" in zf.read("fig-rmse-home.svg")[:2000]
+        header = zf.read("fig-rmse-home.csv").decode().splitlines()[0]
+        assert "rmse_mm" in header and "z_mm" in header

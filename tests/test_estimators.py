@@ -209,3 +209,33 @@ def test_ppnn_through_registry_and_evaluate(track_file, tmp_path):
                  "--n-boot", "20", "--json", str(out), "--no-progress"]) == 0
     res = json.loads(out.read_text())
     assert set(res["methods"]) == {"mlp", "ppnn"} and res["cut"]["fraction_kept"] == 1.0
+
+
+def test_csp_backends_agree():
+    x_in, th_in, x_out, th_out = tracks(3000, 11)
+    e_in, e_out = np.full(3000, 200.0), np.random.default_rng(0).uniform(70, 100, 3000)
+    a = CSPEstimator(Z, 200.0, backend="numba", threads=2).predict(
+        x_in, th_in, x_out, th_out, energy_in_MeV=e_in, energy_out_MeV=e_out)
+    out = np.empty((3000, Z.size), dtype=np.float32)
+    b = CSPEstimator(Z, 200.0, backend="numpy").predict(
+        x_in, th_in, x_out, th_out, energy_in_MeV=e_in, energy_out_MeV=e_out, out=out)
+    assert b is out and np.abs(a - b).max() < 1e-5
+
+
+def test_calibration_policy_slab_uses_230MeV_water():
+    from ppnn.estimators.mlp_coefficients import coefficients_for, water_230MeV
+
+    slab = {"name": "slab", "slabs": [{"material": "G4_WATER", "thickness_mm": 20.0},
+                                      {"material": "Skull", "thickness_mm": 70.0}]}
+    c, note = coefficients_for(230.0, phantom=slab)
+    assert c == water_230MeV() and "built-in" in note
+    # no built-in set at 180 MeV: a water track set is fitted from its own table ...
+    water = {"name": "water", "slabs": [{"material": "G4_WATER", "thickness_mm": 200.0}]}
+    f = water_230MeV().evaluate(Z)
+    c2, note2 = coefficients_for(180.0, phantom=water, z_mm=Z, mean_inv_beta2p2_MeV2=f)
+    assert c2.a == pytest.approx(water_230MeV().a, rel=1e-6) and "fitted" in note2
+    # ... but a slab set is refused
+    with pytest.raises(PhysicsConfigError, match="calibrate-mlp"):
+        coefficients_for(180.0, phantom=slab, z_mm=Z, mean_inv_beta2p2_MeV2=f)
+    with pytest.raises(PPNNError, match="energy_MeV"):
+        make_estimator("csp", Z)

@@ -41,7 +41,9 @@ def test_recipes_follow_the_study_and_validate():
     # the study: Adam, lr fixed at 1e-5, batch 32, 1000 epochs, 80/20 split
     assert (paper.batch_size, paper.lr, paper.epochs, paper.schedule, paper.val_fraction) == (32, 1e-5, 1000, "constant", 0.2)
     assert paper.patience is None
-    assert TrainConfig.from_recipe("fast", lr=None, epochs=3).epochs == 3
+    fast = TrainConfig.from_recipe("fast", epochs=3)
+    assert (fast.epochs, fast.lr, fast.batch_size) == (3, 3e-3, 2048)
+    assert TrainConfig.from_recipe("paper", patience=5).patience == 5
     with pytest.raises(PPNNError, match="TrainConfig.recipe"):
         TrainConfig.from_recipe("slow")
     with pytest.raises(PPNNError, match="TrainConfig.batch_size"):
@@ -173,3 +175,23 @@ def test_train_to_dir_refuses_existing_model(tmp_path, data):
     out, _ = train_to_dir(data, tmp_path / "m", TrainConfig.from_recipe("fast", **TINY | {"epochs": 1}), progress=False)
     with pytest.raises(PPNNError, match="already exists"):
         train_to_dir(data, out, TrainConfig.from_recipe("fast", **TINY | {"epochs": 1}), progress=False)
+
+
+def test_compare_recipes_script_writes_both_curves(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "compare_recipes.py"
+    spec = importlib.util.spec_from_file_location("compare_recipes", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "recipes.json"
+    assert mod.main(["--synthetic", "300", "--budget-s", "1.5", "--threads", "1", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    fast, paper = report["runs"]["fast"], report["runs"]["paper"]
+    assert fast["config"]["batch_size"] == 2048 and paper["config"]["batch_size"] == 32
+    assert len(fast["history"]) == fast["epochs_run"] >= 1
+    assert paper["stopped"] == "time_limit" and paper["epochs_run"] < 1000
+    comp = report["comparison"]
+    assert comp["fast_over_paper"] == pytest.approx(fast["best_val_loss"] / paper["best_val_loss"])
+    assert 0 < report["affine_lstsq_baseline"]["val_loss"] < 1.5

@@ -28,6 +28,26 @@ def full_chunk() -> dict[str, np.ndarray]:
     return run_chunk(cfg, build_kernel_tables(cfg), 0, cfg.n_protons)
 
 
+def test_in_kernel_normal_generator() -> None:
+    from numba import njit, uint64
+
+    from ppnn._kernel import _normal
+
+    @njit
+    def draw(n, seed):
+        st = uint64(seed)
+        out = np.empty(n)
+        for i in range(n):
+            st, out[i] = _normal(st)
+        return out
+
+    g = draw(1_000_000, 12345)
+    assert abs(g.mean()) < 0.005 and abs(g.var() - 1.0) < 0.005
+    assert np.mean(np.abs(g) > 3.0) == pytest.approx(0.0026998, rel=0.05)  # 2 Phi(-3)
+    assert np.mean(np.abs(g) > 1.0) == pytest.approx(0.3173105, rel=0.005)  # 2 Phi(-1)
+    assert np.max(np.abs(g)) > 4.0  # the tail beyond the ziggurat base (r = 3.44) is sampled
+
+
 def test_planes_every_mm_and_slab_faces() -> None:
     z = plane_depths_mm(200.0, 1.0)
     assert z.size == 201 and z[0] == 0.0 and z[-1] == 200.0
@@ -94,6 +114,17 @@ def test_reproducible_for_a_seed_and_independent_of_chunking() -> None:
     assert not np.array_equal(a.x_mm[:, -1][:100], c.x_mm[:, -1][:100])
 
 
+def test_independent_of_thread_count(monkeypatch) -> None:
+    cfg = _cfg(physics="full", n_protons=4000, seed=9)
+    monkeypatch.setenv("PPNN_THREADS", "1")
+    a = simulate(cfg)
+    monkeypatch.setenv("PPNN_THREADS", "3")
+    b = simulate(cfg)
+    np.testing.assert_array_equal(a.x_mm, b.x_mm)
+    np.testing.assert_array_equal(a.energy_out_MeV, b.energy_out_MeV)
+    np.testing.assert_array_equal(a.nuclear, b.nuclear)
+
+
 def test_exit_widths_match_reference_em() -> None:
     # REFERENCE.md 3: sigma_x 3.51-3.60 mm, sigma_theta 38.3-38.5 mrad (EM, 200 MeV, 200 mm water)
     ts = simulate(_cfg(n_protons=20_000, seed=11))
@@ -103,6 +134,21 @@ def test_exit_widths_match_reference_em() -> None:
     assert 38.3e-3 * 0.97 <= st <= 38.5e-3 * 1.03
     assert np.mean(ts.energy_out_MeV) == pytest.approx(87.3, abs=0.5)  # CSDA, I = 78 eV
     assert np.std(ts.energy_out_MeV) == pytest.approx(2.1, rel=0.12)  # Bohr, thick absorber
+
+
+def test_slab_phantom_energy_follows_csda_through_each_material() -> None:
+    from ppnn.materials import get_material
+    from ppnn.stopping import csda_energy_after_MeV
+
+    ph = slab_phantom()
+    e_ref = 230.0
+    for slab in ph.slabs:  # independent CSDA integration slab by slab (range tables)
+        e_ref = float(csda_energy_after_MeV(e_ref, slab.thickness_mm, get_material(slab.material)))
+    ts = simulate(_cfg(phantom=ph, energy_MeV=230.0, n_protons=3000))
+    # straggling and scattering detours lower the mean by a few tenths of an MeV
+    assert e_ref - 0.8 < float(np.mean(ts.energy_out_MeV)) < e_ref
+    # bone scatters more than water: exit width above the 230 MeV water value (about 3 mm)
+    assert fit_core_gaussian(ts.x_mm[:, -1]).sigma > 3.8
 
 
 def test_beam_spot_and_divergence() -> None:

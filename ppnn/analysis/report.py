@@ -350,7 +350,8 @@ def _md_table(df: pd.DataFrame, float_fmt: str = "{:.4g}") -> str:
     cols = list(df.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for row in df.itertuples(index=False):
-        cells = [float_fmt.format(v) if isinstance(v, float) else str(v) for v in row]
+        cells = [("" if not math.isfinite(v) else float_fmt.format(v)) if isinstance(v, float) else str(v)
+                 for v in row]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -307,3 +307,11 @@ def history_fig(model_dir: Stamp, log_y: bool = True):
 
 __all__ += ["rmse_fig", "deviation_fig", "error_vs_deviation_fig", "delta_rmse_fig", "examples_fig",
             "track_fig", "second_derivative_fig", "slab_fig", "timing_fig", "history_fig"]
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def rmse_scatter_fig(keys: tuple, _ev, variable: str, methods: tuple, direction: str, max_points: int):
+    return views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
+
+
+__all__ += ["rmse_scatter_fig"]

@@ -35,7 +35,8 @@ def zip_bytes(records: list[registry.FigureRecord]) -> bytes:
     """All registered figures (PNG, SVG, PDF, CSV each) in one zip, via the analysis export."""
     from ppnn.analysis import export as ax
 
-    items = [ax.FigureExport(figure_id=rec.name, figure=rec.figure, tables={"": rec.table}) for rec in records]
+    items = [ax.FigureExport(figure_id=rec.name, figure=rec.figure, tables={"": rec.table, **rec.extra_tables})
+             for rec in records]
     return ax.zip_bytes(items)
 
 
@@ -58,7 +59,7 @@ def _lazy(fn, *args):
 
 
 def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None = None,
-                note: str | None = None, height: int | None = None) -> None:
+                note: str | None = None, height: int | None = None, summary: Any = None) -> None:
     """Draw ``fig``, then PNG / SVG / PDF / CSV download buttons, and register it for the zip.
 
     Parameters
@@ -72,6 +73,8 @@ def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None
         Page prefix, for widget keys.
     note : str, optional
         Caption under the figure (e.g. "showing 20 000 of 400 000 points").
+    summary : pandas.DataFrame, optional
+        A summary table exported with the figure in the zip (``<name>-summary.csv``).
     """
     slug = registry.figure_slug(name)
     if height:
@@ -89,7 +92,8 @@ def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None
         "⬇ CSV", data=_lazy(lambda t: t.to_csv(index=False).encode(), table), file_name=f"{slug}.csv",
         mime=_MIME["csv"], key=f"{page}_dl_{slug}_csv", on_click="ignore",
     )
-    registry.register_figure(_registry(), name, title=title or name, figure=fig, table=table, page=page)
+    registry.register_figure(_registry(), name, title=title or name, figure=fig, table=table, page=page,
+                             extra_tables={"summary": summary} if summary is not None else None)
 
 
 def sidebar_export_all() -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import MutableMapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 __all__ = ["FigureRecord", "figure_slug", "register_figure", "registered_figures"]
@@ -25,6 +25,7 @@ class FigureRecord:
     figure: Any  # plotly.graph_objects.Figure
     table: Any  # pandas.DataFrame
     page: str
+    extra_tables: dict = field(default_factory=dict)  # suffix -> DataFrame (e.g. "summary")
 
 
 def figure_slug(text: str) -> str:
@@ -42,9 +43,11 @@ def register_figure(
     table: Any,
     page: str,
     max_items: int = 40,
+    extra_tables: dict | None = None,
 ) -> FigureRecord:
     """Store (or replace) figure ``name``; drop the oldest records beyond ``max_items``."""
-    rec = FigureRecord(name=figure_slug(name), title=title, figure=figure, table=table, page=page)
+    rec = FigureRecord(name=figure_slug(name), title=title, figure=figure, table=table, page=page,
+                       extra_tables=dict(extra_tables or {}))
     registry.pop(rec.name, None)
     registry[rec.name] = rec
     while len(registry) > max_items:

@@ -225,3 +225,39 @@ def history_view(meta: Mapping, history: Sequence[Mapping] | None = None, *,
     else:
         df = history_from_meta(meta)
     return df, history_figure(df, log_y=log_y)
+
+
+def rmse_scatter_view(ev: Any, variable: str, methods: Sequence[str], *, direction: str = "x",
+                      max_points: int = 20_000, seed: int = 0) -> tuple[pd.DataFrame, Any, str]:
+    """Per-track RMSE against the deviation, one point per projection, subsampled for the browser.
+
+    Returns ``(table of the drawn points, figure, note saying how many are drawn)``.
+    """
+    import plotly.graph_objects as go
+
+    from ppnn.analysis import style
+    from ppnn.app_support.sampling import subsample_indices
+
+    proj = ev.projections(direction)
+    var = {"angle": "dtheta_rad", "position": "dx_mm"}[variable]
+    ms = _methods(ev, methods)
+    n = int(proj[var].size)
+    per_method = max(100, int(max_points) // max(len(ms), 1))
+    idx = subsample_indices(n, per_method, seed=seed)
+    frames = [pd.DataFrame({"method": m, "track": proj["index"][idx], var: proj[var][idx],
+                            "rmse_mm": proj["rmse"][m][idx]}) for m in ms]
+    df = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=["method", "track", var, "rmse_mm"])
+    fig = go.Figure()
+    for m in ms:
+        d = df[df["method"] == m]
+        fig.add_trace(go.Scatter(x=d[var], y=d["rmse_mm"], mode="markers", name=style.method_label(m),
+                                 marker=dict(size=3, opacity=0.5, color=style.method_color(m))))
+    fig.update_layout(xaxis_title=var.replace("_rad", " (rad)").replace("_mm", " (mm)"),
+                      yaxis_title="per-track RMSE (mm)", yaxis_type="log", template="plotly_white",
+                      title="Per-track RMSE vs deviation", height=420)
+    note = (f"showing {idx.size:,} of {n:,} projections per method (uniform random subsample, seed {seed}) "
+            "so the browser stays responsive" if idx.size < n else f"all {n:,} projections")
+    return df, fig, note
+
+
+__all__ += ["rmse_scatter_view"]

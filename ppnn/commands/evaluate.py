@@ -56,7 +56,7 @@ def evaluate_file(tracks: str, methods: list[str], *, model: str | None = None,
             for k in cut_fields:
                 cols[k].append(ch[k])
         cols = {k: np.concatenate(v) if v else np.zeros(0, np.float32) for k, v in cols.items()}
-        sc = SigmaCut.fit_tracks(cols) if (cut is not None and n >= 10) else None
+        sc = SigmaCut.fit_tracks(cols) if cut is not None else None
         keep = sc.mask_tracks(cut, cols) if sc is not None else np.ones(n, dtype=bool)
         del cols
         ests, notes = {}, {}

@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracks", required=True, help="training track-set HDF5 file")
     parser.add_argument("--out", required=True, help="model directory to write, e.g. data/models/ppnn-water200-full")
     parser.add_argument("--recipe", choices=["fast", "paper"], default="fast",
-                        help="fast: batch 2048, one-cycle Adam peak lr 3e-3, 40 epochs, patience 8 (CPU); "
+                        help="fast: batch 2048, one-cycle Adam peak lr 3e-3, 40 epochs, 1 thread (CPU); "
                              "paper: the study's batch 32, Adam lr 1e-5, 1000 epochs (GPU)")
     parser.add_argument("--epochs", type=int, default=None, help="maximum epochs (recipe default)")
     parser.add_argument("--batch-size", type=int, default=None, help="samples per step (recipe default)")
@@ -27,11 +27,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the split, initial weights and shuffling")
     parser.add_argument("--max-tracks", type=int, default=None, help="use only the first N tracks")
     parser.add_argument("--patience", type=int, default=None,
-                        help="early stopping: epochs without a better val loss (recipe default; 0 = off)")
+                        help="early stopping: epochs without a better val loss (default off; 0 = off)")
     parser.add_argument("--time-limit-s", type=float, default=None, help="stop before an epoch would end past this")
     parser.add_argument("--features", default=None,
                         help="comma-separated inputs from dx,dtheta,theta_in,theta_out (default: the study's dx,dtheta)")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (fast recipe: 1; paper: torch's default)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu; cuda for the paper recipe)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing model directory")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -42,15 +43,14 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.training import TrainConfig, train_to_dir
 
     overrides = dict(
-        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, schedule=args.schedule, seed=args.seed,
-        max_tracks=args.max_tracks, time_limit_s=args.time_limit_s, num_threads=args.threads, device=args.device,
+        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, schedule=args.schedule,
+        max_tracks=args.max_tracks, time_limit_s=args.time_limit_s, num_threads=args.threads,
         features=tuple(f.strip() for f in args.features.split(",") if f.strip()) if args.features else None,
     )
-    config = TrainConfig.from_recipe(args.recipe, **overrides)
+    overrides = {k: v for k, v in overrides.items() if v is not None}  # unset options: recipe values
     if args.patience is not None:
-        from dataclasses import replace
-
-        config = replace(config, patience=None if args.patience == 0 else args.patience)
+        overrides["patience"] = None if args.patience == 0 else args.patience
+    config = TrainConfig.from_recipe(args.recipe, seed=args.seed, device=args.device, **overrides)
     out_dir, result = train_to_dir(args.tracks, args.out, config, progress=not args.quiet, overwrite=args.overwrite)
     summary = {
         "model_dir": str(out_dir),

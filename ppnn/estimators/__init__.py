@@ -31,20 +31,23 @@ ESTIMATORS: dict[str, str] = {
 }
 
 
-def make_estimator(method: str, z_mm: np.ndarray, *, energy_MeV: float,
+def make_estimator(method: str, z_mm: np.ndarray, *, energy_MeV: float | None = None,
                    model_dir: str | None = None,
                    mlp_coefficients: MLPCoefficients | None = None,
                    dtype: Any = np.float64) -> PathEstimator:
     """Build the estimator ``method`` for plane depths ``z_mm`` (mm) and beam energy (MeV).
 
     MLP methods use ``mlp_coefficients`` or else the built-in water set for the
-    energy (200 or 230 MeV); ``ppnn`` needs ``model_dir``.  ``dtype`` is the default
+    energy (200 or 230 MeV); ``ppnn`` needs ``model_dir`` (and checks ``energy_MeV``
+    against the model when given).  ``dtype`` is the default
     output dtype of ``mlp``.
     """
     if method not in ESTIMATORS:
         raise PPNNError(f"method: expected one of {', '.join(ESTIMATORS)}, got {method!r}")
     if method == "slp":
         return SLPEstimator(z_mm)
+    if energy_MeV is None and method != "ppnn":
+        raise PPNNError(f"method {method}: energy_MeV (the beam energy) is required")
     if method == "csp":
         return CSPEstimator(z_mm, energy_MeV)
     if method in ("mlp", "mlp-reference"):

@@ -13,7 +13,7 @@ R0 = CSDA range in water of the beam energy, WEPL the water-equivalent path leng
 of the track: R(E_in) - R(E_out) from the CSDA range table when energies are
 given, else the fixed ``wepl_mm`` of the estimator (default: the geometric
 thickness, i.e. a water phantom).  The curve is sampled at the plane depths by
-solving z(t) = z_j for t (Newton's method on the cubic z(t), started at the
+solving z(t) = z_j for t (4 Newton steps on the cubic z(t), started at the
 linear fraction; z(t) is monotone for |theta| < 60 deg and Lambda in (0.5, 1.5)).
 |P1 - P0| is the distance in the (z, x) plane of this direction (the 3-D
 distance differs by < 1e-3 relative for pCT angles).
@@ -25,7 +25,16 @@ interpolation).  Which one was used is in :meth:`CSPEstimator.metadata`.
 
 from __future__ import annotations
 
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is in requirements.txt
+    njit = None
 
 from ppnn.errors import PhysicsConfigError
 from ppnn.estimators.base import check_inputs, check_z, chunk_rows, prepare_out
@@ -83,6 +92,46 @@ def lambda_factors(wepl_mm: np.ndarray, r0_mm: float) -> tuple[np.ndarray, np.nd
     return 1.01 + 0.43 * q, 0.99 - 0.46 * q
 
 
+def _csp_rows_py(x_in, th_in, x_out, th_out, lam0, lam1, z, out, s0, s1, iters):  # pragma: no cover
+    """Compiled per-track CSP: Hermite curve sampled at z(t) = z_j (Newton), rows s0..s1.
+
+    The loops over planes are innermost (Newton iterations outside them) so that
+    they SIMD-vectorise."""
+    p = z.size
+    length = z[p - 1] - z[0]
+    m = p - 2
+    target = np.empty(m)
+    frac = np.empty(m)
+    for j in range(m):
+        target[j] = z[j + 1] - z[0]
+        frac[j] = target[j] / length
+    t = np.empty(m)
+    for i in range(s0, s1):
+        xa, xb = x_in[i], x_out[i]
+        d = math.sqrt(length * length + (xb - xa) * (xb - xa))
+        t0z, t0x = lam0[i] * d * math.cos(th_in[i]), lam0[i] * d * math.sin(th_in[i])
+        t1z, t1x = lam1[i] * d * math.cos(th_out[i]), lam1[i] * d * math.sin(th_out[i])
+        c1, c2, c3 = t0z, 3 * length - 2 * t0z - t1z, -2 * length + t0z + t1z
+        for j in range(m):
+            t[j] = frac[j]
+        for _ in range(iters):
+            for j in range(m):
+                tj = t[j]
+                t[j] = tj - (((c3 * tj + c2) * tj + c1) * tj - target[j]) / ((3 * c3 * tj + 2 * c2) * tj + c1)
+        o = out[i]
+        o[0] = xa
+        o[p - 1] = xb
+        for j in range(m):
+            tj = min(max(t[j], 0.0), 1.0)
+            t2 = tj * tj
+            t3 = t2 * tj
+            o[j + 1] = ((2 * t3 - 3 * t2 + 1) * xa + (t3 - 2 * t2 + tj) * t0x
+                        + (-2 * t3 + 3 * t2) * xb + (t3 - t2) * t1x)
+
+
+_csp_rows = njit(nogil=True, cache=True)(_csp_rows_py) if njit is not None else None
+
+
 class CSPEstimator:
     """Cubic spline path with Collins-Fekete Lambda factors.
 
@@ -91,14 +140,23 @@ class CSPEstimator:
     z_mm : (P,) plane depths in mm.
     energy_MeV : beam kinetic energy (MeV), sets R0.
     wepl_mm : WEPL used when ``predict`` gets no energies (default: the thickness).
-    newton_iterations : iterations solving z(t) = z_j (6 reach 1e-12 mm).
+    newton_iterations : iterations solving z(t) = z_j (4 reach 1e-13 mm even at
+        0.15 rad and WEPL = 0.9 R0; 3 reach 4e-8 mm).
+    backend : "numba" (default when installed; compiled per-track kernel on
+        ``threads`` threads) or "numpy" (vectorised over chunks of tracks).
     """
 
     name = "csp"
     accepts_energy = True
 
     def __init__(self, z_mm: np.ndarray, energy_MeV: float, wepl_mm: float | None = None,
-                 newton_iterations: int = 6) -> None:
+                 newton_iterations: int = 4, *, backend: str | None = None,
+                 threads: int | None = None) -> None:
+        backend = backend or ("numba" if _csp_rows is not None else "numpy")
+        if backend not in ("numba", "numpy") or (backend == "numba" and _csp_rows is None):
+            raise PhysicsConfigError(f"backend: expected 'numba' (needs numba) or 'numpy', got {backend!r}")
+        self.backend = backend
+        self.threads = int(threads or os.cpu_count() or 1)
         self.z_mm = check_z(z_mm)
         if not (np.isfinite(energy_MeV) and energy_MeV > 0):
             raise PhysicsConfigError(f"energy_MeV: expected a positive energy, got {energy_MeV}")
@@ -133,6 +191,23 @@ class CSPEstimator:
         else:
             wepl = np.full(n, self.wepl_mm)
         lam0, lam1 = lambda_factors(wepl, self.r0_mm)
+        if self.backend == "numba" and n > 0:
+            xs = [np.ascontiguousarray(a, dtype=np.float64) for a in (x_in, th_in, x_out, th_out)]
+            target = out if out.flags.c_contiguous else np.empty((n, p), dtype=out.dtype)
+            nt = max(1, min(self.threads, n // 1024))
+            b = np.linspace(0, n, nt + 1).astype(np.int64)
+
+            def work(k: int) -> None:
+                _csp_rows(*xs, lam0, lam1, self.z_mm, target, b[k], b[k + 1], self.newton_iterations)
+
+            if nt == 1:
+                work(0)
+            else:
+                with ThreadPoolExecutor(nt) as pool:
+                    list(pool.map(work, range(nt)))
+            if target is not out:
+                out[...] = target
+            return out
         z0, z1 = self.z_mm[0], self.z_mm[-1]
         zz = self.z_mm[None, 1:-1]
         frac = (zz - z0) / (z1 - z0)
@@ -170,4 +245,5 @@ class CSPEstimator:
         """Method, R0, range table and the default WEPL."""
         return {"method": self.name, "energy_MeV": self.energy_MeV, "r0_mm": self.r0_mm,
                 "range_table": self.range_table, "default_wepl_mm": self.wepl_mm,
+                "backend": self.backend,
                 "lambda": "Collins-Fekete et al. 2015: 1.01+0.43 q, 0.99-0.46 q, q=(WEPL/R0)^2"}

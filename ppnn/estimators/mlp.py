@@ -46,6 +46,7 @@ __all__ = [
     "mlp_operator",
     "mlp_posterior_sigma_mm",
     "check_geometry",
+    "apply_operator",
 ]
 
 
@@ -174,6 +175,42 @@ def _apply_rows_py(x0, x1, x2, x3, op, out, s0, s1):  # pragma: no cover - compi
 _apply_rows = njit(nogil=True, cache=True)(_apply_rows_py) if njit is not None else None
 
 
+def apply_operator(op: np.ndarray, x_in: np.ndarray, th_in: np.ndarray, x_out: np.ndarray,
+                   th_out: np.ndarray, out: np.ndarray, *, backend: str = "numba",
+                   threads: int = 1, chunk_bytes: int = 1 << 20) -> np.ndarray:
+    """out = [x_in, th_in, x_out, th_out] @ op for a linear estimator; returns ``out``.
+
+    op : (4, P') C-contiguous in ``out.dtype``; inputs (N,); out (N, P') preallocated.
+    """
+    n, p = out.shape
+    if backend == "numba" and _apply_rows is not None and out.flags.c_contiguous and n > 0:
+        xs = [np.ascontiguousarray(a, dtype=out.dtype) for a in (x_in, th_in, x_out, th_out)]
+        nt = max(1, min(threads, n // 4096))
+        bounds = np.linspace(0, n, nt + 1).astype(np.int64)
+        if nt == 1:
+            _apply_rows(*xs, op, out, 0, n)
+        else:
+            with ThreadPoolExecutor(nt) as pool:
+                list(pool.map(lambda i: _apply_rows(*xs, op, out, bounds[i], bounds[i + 1]),
+                              range(nt)))
+        return out
+    step = chunk_rows(p, out.dtype.itemsize, chunk_bytes)
+    buf = np.empty((min(step, max(n, 1)), 4), dtype=out.dtype)
+    direct = out.flags.c_contiguous
+    for s in range(0, n, step):
+        e = min(n, s + step)
+        xb = buf[: e - s]
+        xb[:, 0] = x_in[s:e]
+        xb[:, 1] = th_in[s:e]
+        xb[:, 2] = x_out[s:e]
+        xb[:, 3] = th_out[s:e]
+        if direct:
+            np.matmul(xb, op, out=out[s:e])
+        else:
+            out[s:e] = xb @ op
+    return out
+
+
 class MLPEstimator:
     """Fast MLP: precomputed (4, P) operator applied with one BLAS product per chunk.
 
@@ -227,32 +264,8 @@ class MLPEstimator:
         p = self.z_mm.size - (2 if interior else 0)
         out = prepare_out(out, n, p, self.dtype)
         op = self._op(out.dtype, interior)
-        if self.backend == "numba" and out.flags.c_contiguous and n > 0:
-            xs = [np.ascontiguousarray(a, dtype=out.dtype) for a in (x_in, th_in, x_out, th_out)]
-            nt = max(1, min(self.threads, n // 4096))
-            bounds = np.linspace(0, n, nt + 1).astype(np.int64)
-            if nt == 1:
-                _apply_rows(*xs, op, out, 0, n)
-            else:
-                with ThreadPoolExecutor(nt) as pool:
-                    list(pool.map(lambda i: _apply_rows(*xs, op, out, bounds[i], bounds[i + 1]),
-                                  range(nt)))
-            return out
-        step = chunk_rows(p, out.dtype.itemsize, self.chunk_bytes)
-        buf = np.empty((min(step, max(n, 1)), 4), dtype=out.dtype)
-        direct = out.flags.c_contiguous
-        for s in range(0, n, step):
-            e = min(n, s + step)
-            xb = buf[: e - s]
-            xb[:, 0] = x_in[s:e]
-            xb[:, 1] = th_in[s:e]
-            xb[:, 2] = x_out[s:e]
-            xb[:, 3] = th_out[s:e]
-            if direct:
-                np.matmul(xb, op, out=out[s:e])
-            else:
-                out[s:e] = xb @ op
-        return out
+        return apply_operator(op, x_in, th_in, x_out, th_out, out, backend=self.backend,
+                              threads=self.threads, chunk_bytes=self.chunk_bytes)
 
     def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *,
                 out: np.ndarray | None = None) -> np.ndarray:

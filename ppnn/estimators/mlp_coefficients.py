@@ -13,7 +13,7 @@ quoted per cm (MeV^-2 cm^-k); :meth:`MLPCoefficients.from_per_cm` converts with
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
