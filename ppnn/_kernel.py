@@ -361,11 +361,9 @@ def mean_inv_beta2p2_kernel(e_plane, alive, m_p):
     """(P,) sum over alive rows of 1/(beta^2 p^2) at each plane, MeV^-2 (divide by the count)."""
     n, p_count = e_plane.shape
     out = np.zeros(p_count)
-    for p in range(p_count):
-        acc = 0.0
-        for i in range(n):
-            if alive[i]:
+    for i in range(n):  # row-major: contiguous reads
+        if alive[i]:
+            for p in range(p_count):
                 t = np.float64(e_plane[i, p])
-                acc += (t + m_p) ** 2 / (t * (t + 2.0 * m_p)) ** 2
-        out[p] = acc
+                out[p] += (t + m_p) ** 2 / (t * (t + 2.0 * m_p)) ** 2
     return out

@@ -84,7 +84,8 @@ class TrainConfig:
     min_delta : float
         Relative improvement of val_loss that counts as new best.
     time_limit_s : float or None
-        Do not start an epoch that would end after this many seconds of training.
+        Do not start an epoch that would end after this many seconds of training; an
+        epoch running past it is cut (checked every 256 steps; its ``samples`` < the split).
     val_fraction : float
         Fraction of tracks held out for validation (the study: 0.2).
     seed : int
@@ -494,7 +495,12 @@ def train(
             net.train()
             acc = torch.zeros(n_out, dtype=torch.float32, device=device)
             perm = torch.randperm(n_tr, generator=gen).to(device)
-            for s in range(0, n_tr, config.batch_size):
+            n_seen = n_tr
+            for step, s in enumerate(range(0, n_tr, config.batch_size)):
+                if (config.time_limit_s is not None and step and step % 256 == 0
+                        and time.perf_counter() - t_train > config.time_limit_s):
+                    n_seen, stopped = s, "time_limit"  # a partial epoch (long epochs of small batches)
+                    break
                 idx = perm[s : s + config.batch_size]
                 sq = (net(x_tr[idx]) - y_tr[idx]).square()  # (B, O)
                 loss = sq.mean()
@@ -504,8 +510,8 @@ def train(
                 if sched is not None:
                     sched.step()
                 acc += sq.detach().sum(0)
-            train_loss = float(acc.sum()) / (n_tr * n_out)
-            train_mm2 = float((acc.double() * out_var).sum()) / (n_tr * n_out)
+            train_loss = float(acc.sum()) / (n_seen * n_out)
+            train_mm2 = float((acc.double() * out_var).sum()) / (n_seen * n_out)
             val_loss, val_mm2 = evaluate()
             if plateau is not None:
                 plateau.step(val_loss)
@@ -518,6 +524,7 @@ def train(
                     "val_mse_mm2": val_mm2,
                     "lr": opt.param_groups[0]["lr"],
                     "time_s": round(time.perf_counter() - t_train, 3),
+                    "samples": int(n_seen),
                 }
             )
             bar.set_postfix(train=f"{train_loss:.4g}", val=f"{val_loss:.4g}", val_mm2=f"{val_mm2:.4g}")
@@ -532,6 +539,8 @@ def train(
                 bad_epochs += 1
             if on_epoch is not None and on_epoch(epoch, train_loss, val_loss) is False:
                 stopped = "callback"
+                break
+            if stopped == "time_limit":
                 break
             if config.patience is not None and bad_epochs >= config.patience:
                 stopped = "early_stopping"

@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 PAGES = [  # (url path, file name, extra action)
-    ("", "home", None),
+    ("", "home", None),  # the default page (pages/0_Home.py)
     ("Data", "data", None),
     ("RMSE_vs_depth", "rmse-vs-depth", None),
     ("Deviation_distributions", "deviation-distributions", None),

@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 APP = str(ROOT / "app.py")
 PROTONS = 4000
 PAGES = sorted((p.name for p in (ROOT / "pages").glob("*.py")), key=lambda n: int(n.split("_")[0]))
+HOME = "0_Home.py"
 
 
 # ------------------------------------------------------------------------------------------ fixtures
@@ -70,6 +71,12 @@ def _texts(at) -> str:
 
 # ------------------------------------------------------------------------------------------ every page
 FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_"))]
+
+
+def test_navigation_lists_every_page():
+    """app.py declares the navigation from state.PAGE_TABLE: every file in pages/ is in it."""
+    assert sorted(f for f, *_ in state.PAGE_TABLE) == sorted(PAGES)
+    assert state.PAGE_TABLE[0][0] == HOME
 
 
 def test_home_renders_rmse_figure(app_env):
@@ -447,3 +454,46 @@ def test_error_scatter_is_subsampled_and_says_so(app_env, monkeypatch):
     assert notes and notes[0].startswith("showing 250 of")
     fig = json.loads(_spec(at, 1))
     assert fig["data"], "scatter has no traces"
+
+
+def _gate_root_bytes(tmp_path: Path, n_events: int = 30, n_planes: int = 11) -> bytes:
+    """A minimal GATE phase space: straight protons crossing planes 10 mm apart (one tree)."""
+    import uproot
+
+    rng = np.random.default_rng(0)
+    ev = np.repeat(np.arange(n_events), n_planes)
+    plane = np.tile(np.arange(n_planes), n_events)
+    slope = np.repeat(rng.normal(0.0, 0.01, n_events), n_planes)
+    z = 10.0 * plane
+    b = {
+        "EventID": ev.astype(np.int32), "TrackID": np.ones(ev.size, np.int32),
+        "ParentID": np.zeros(ev.size, np.int32), "PDGCode": np.full(ev.size, 2212, np.int32),
+        "KineticEnergy": (200.0 - 0.5 * plane).astype(np.float64),
+        "PrePosition_X": slope * z, "PrePosition_Y": 0.5 * slope * z, "PrePosition_Z": z - 50.0,
+        "Direction_X": slope / np.sqrt(1 + 1.25 * slope**2), "Direction_Y": 0.5 * slope / np.sqrt(1 + 1.25 * slope**2),
+        "Direction_Z": 1 / np.sqrt(1 + 1.25 * slope**2),
+    }
+    path = tmp_path / "phsp.root"
+    with uproot.recreate(path) as f:
+        f.mktree("PhaseSpace", {k: v.dtype for k, v in b.items()})
+        f["PhaseSpace"].extend(b)
+    return path.read_bytes()
+
+
+def test_data_upload_gate_root(app_env, tmp_path):
+    at = _run("1_Data.py")
+    at.file_uploader(key="data_upload_file").set_value(("run1.root", b"just text, not ROOT", "application/octet-stream"))
+    at.run()
+    assert not at.exception
+    assert at.error and "expected a ROOT file" in str(at.error[0].value)
+    at.file_uploader(key="data_upload_file").set_value(("run1.root", _gate_root_bytes(tmp_path),
+                                                        "application/octet-stream"))
+    at.run()
+    _assert_clean(at)
+    assert any("Saved as gate-run1" in str(s.value) for s in at.success), [s.value for s in at.success]
+    saved = app_env.data_dir / at.session_state["g_dataset"][5:]
+    from ppnn.trackset import read_trackset
+
+    ts = read_trackset(saved)
+    assert ts.n_tracks == 30 and ts.meta.source == "gate-import"
+    saved.unlink()

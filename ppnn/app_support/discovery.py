@@ -225,3 +225,15 @@ def list_bench_results(folder: Path) -> list[Path]:
 
 
 __all__ += ["list_bench_results", "REPO_ROOT"]
+
+
+def dataset_label(path: Path) -> str:
+    """Name shown in figures: the default data set's name (size tag dropped) or the file stem."""
+    stem = Path(path).stem
+    for n in _CONTRACT_DEFAULTS:
+        if _is_default_file(Path(path), (n,)):
+            return n
+    return stem
+
+
+__all__ += ["dataset_label"]

@@ -17,6 +17,7 @@ from typing import Any
 from ppnn.errors import PPNNError
 
 __all__ = [
+    "PAGE_TABLE",
     "CUT_CHOICES",
     "METHODS",
     "METHOD_LABELS",
@@ -27,6 +28,22 @@ __all__ = [
     "init_session_state",
     "widget_key",
 ]
+
+#: the app's pages: (file in pages/, title, icon, navigation section); the first is the default
+PAGE_TABLE: tuple[tuple[str, str, str, str], ...] = (
+    ("0_Home.py", "Home", ":material/home:", "Start"),
+    ("1_Data.py", "Data", ":material/database:", "Start"),
+    ("2_Models.py", "Models", ":material/neurology:", "Start"),
+    ("3_RMSE_vs_depth.py", "RMSE vs depth", ":material/show_chart:", "Figures"),
+    ("4_Deviation_distributions.py", "Deviation distributions", ":material/bar_chart:", "Figures"),
+    ("5_Error_vs_deviation.py", "Error vs deviation", ":material/scatter_plot:", "Figures"),
+    ("6_Track_explorer.py", "Track explorer", ":material/timeline:", "Figures"),
+    ("7_Second_derivative.py", "Second derivative", ":material/functions:", "Figures"),
+    ("8_Slab_phantom.py", "Slab phantom", ":material/layers:", "Figures"),
+    ("9_Execution_time.py", "Execution time", ":material/timer:", "Figures"),
+    ("10_Training_history.py", "Training history", ":material/history:", "PPNN"),
+    ("11_Train.py", "Train", ":material/model_training:", "PPNN"),
+)
 
 #: sidebar cut options: no cut, 1/2/3 sigma, or a free k
 CUT_CHOICES: tuple[str, ...] = ("none", "1", "2", "3", "free")

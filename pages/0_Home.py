@@ -1,0 +1,51 @@
+"""Home: what the app does, the data sets and models found, and a first figure."""
+
+from __future__ import annotations
+
+import streamlit as st
+
+from ppnn.app_support import cached, panels, shell
+
+ctx = shell.page_setup("home", "PPNN Studio", icon="🧭")
+st.markdown(
+    "Proton path reconstruction for proton CT: a proton's path through a phantom estimated from its entry and "
+    "exit measurements by the **Most Likely Path** (MLP, Schulte et al. 2008) and by a small neural network, "
+    "the **PPNN** (Ackernley, Casse, Cristoforetti). Simulate or upload track sets, compare the methods with "
+    "sigma cuts, explore single tracks, train a network and export every figure (PNG, SVG, PDF, CSV)."
+)
+
+left, right = st.columns(2)
+with left:
+    st.markdown("**Data sets**")
+    rows = []
+    for d in ctx.datasets:
+        n = "not generated yet"
+        if d.exists:
+            try:
+                n = f'{cached.dataset_meta(cached.stamp(d.path))["n_tracks"]:,}'
+            except (ValueError, OSError):
+                n = "unreadable"
+        rows.append({"data set": d.key if d.kind == "default" else d.label, "kind": d.kind,
+                     "tracks": n})
+    st.dataframe(rows, hide_index=True)
+    missing = [d for d in ctx.datasets if d.kind == "default" and not d.exists]
+    if missing and st.button(f"Generate the {len(missing)} missing default data sets", key="home_generate_all"):
+        for d in missing:
+            panels.ensure_dataset_ui(ctx, d)
+        st.rerun()
+with right:
+    st.markdown("**PPNN models**")
+    st.dataframe([{"model": m.name, "energy (MeV)": m.energy_MeV, "phantom": m.phantom_name,
+                   "physics": m.meta.get("physics")} for m in ctx.models] or [{"model": "none found"}],
+                 hide_index=True)
+    size = f"{ctx.settings.protons:,} protons each (PPNN_APP_PROTONS)" if ctx.settings.protons else "library sizes"
+    st.caption(f"Data: {ctx.settings.data_dir} ({size}); models: {ctx.settings.model_dir}.")
+
+st.subheader(f"RMSE vs depth: {ctx.dataset.label if ctx.dataset else '-'}, {ctx.cut_label}")
+res = panels.evaluation_ui(ctx)
+if res is not None:
+    with panels.user_errors("RMSE vs depth"):
+        df, fig, summary = cached.rmse_fig((res.keys,), (res.ev,), (ctx.cut_k,), ctx.methods, True)
+        panels.show_figure("fig-rmse-home", fig, df, page="home", title="RMSE vs depth", summary=summary)
+        st.dataframe(summary, hide_index=True)
+    st.caption("Change the cut or the methods in the sidebar; more figures on the pages listed above.")
