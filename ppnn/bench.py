@@ -66,6 +66,7 @@ __all__ = [
     "build_method",
     "run_benchmark",
     "format_table",
+    "markdown_table",
     "write_json",
     "peak_rss_MB",
     "measure_peak_rss",
@@ -90,18 +91,19 @@ ALL_METHODS: dict[str, str] = {
     "ppnn": "PPNN, torch float32 batched inference_mode (owner: ppnn.estimators.ppnn_estimator)",
     "mlp-numba": "MLP operator, numba parallel kernel straight into out (ppnn.fastpath)",
     "ppnn-pwl": "PPNN evaluated exactly as a piecewise-affine map of (dx, dtheta) (ppnn.fastpath)",
+    "ppnn-batch16k": "PPNN, owner's estimator with batch_size=16384 (activations stay in L2)",
     "ppnn-fused": "PPNN forward pass fused per track, numba float32 (ppnn.fastpath)",
     "ppnn-bf16": "PPNN torch bfloat16 autocast (precision study only)",
 }
 
 DEFAULT_METHODS: tuple[str, ...] = (
-    "mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-bf16",
+    "mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-batch16k", "ppnn-bf16",
 )
 
 #: reference each method's paths are compared against (max |difference| in mm)
 _REFERENCE: dict[str, str] = {
     "mlp": "mlp-reference", "mlp-numba": "mlp-reference", "ppnn-pwl": "ppnn",
-    "ppnn-fused": "ppnn", "ppnn-bf16": "ppnn",
+    "ppnn-fused": "ppnn", "ppnn-bf16": "ppnn", "ppnn-batch16k": "ppnn",
 }
 
 
@@ -399,35 +401,48 @@ def environment_info() -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- memory bound
+def _fill_variants(out: np.ndarray) -> dict[str, Callable[[], Any]]:
+    """The ways of filling ``out`` whose fastest is the memory bound."""
+    from ppnn.fastpath import fill_parallel
+
+    return {
+        "numpy-fill": lambda: out.__setitem__(Ellipsis, 0),
+        "copyto-scalar": lambda: np.copyto(out, out.dtype.type(1.0)),
+        "numba-parallel-fill": lambda: fill_parallel(out, 0.0),
+    }
+
+
+def _first_touch(shape: tuple[int, ...], dtype: Any, repeats: int) -> dict[str, Any]:
+    """``np.empty`` + parallel fill of a fresh buffer (page faults included)."""
+    from ppnn.fastpath import fill_parallel
+
+    def fresh() -> None:
+        buf = np.empty(shape, dtype=dtype)
+        fill_parallel(buf, 0.0)
+        del buf
+
+    d = time_repeats(fresh, repeats, warmup=0).to_dict()
+    d["variant"] = "np.empty + numba-parallel-fill"
+    return d
+
+
 def memory_bound(out: np.ndarray, repeats: int, *, first_touch: bool = True) -> dict[str, Any]:
     """Time filling ``out`` (warm) by several means; the fastest median is the bound.
 
     Variants: ``numpy-fill`` (``out[...] = 0``), ``copyto-scalar``
     (``np.copyto(out, 1.0)``), ``numba-parallel-fill`` (all numba threads).
     ``first_touch``: also ``np.empty`` + fill of a fresh buffer of the same shape
-    (the page faults of a naive run).
+    (the page faults of a naive run).  (:func:`run_benchmark` times the same
+    variants interleaved with the methods.)
     """
-    from ppnn.fastpath import fill_parallel
-
-    variants = {
-        "numpy-fill": lambda: out.__setitem__(Ellipsis, 0),
-        "copyto-scalar": lambda: np.copyto(out, out.dtype.type(1.0)),
-        "numba-parallel-fill": lambda: fill_parallel(out, 0.0),
-    }
-    timings = {name: time_repeats(fn, repeats) for name, fn in variants.items()}
+    timings = {name: time_repeats(fn, repeats) for name, fn in _fill_variants(out).items()}
     best = min(timings, key=lambda k: timings[k].median_s)
     res: dict[str, Any] = dict(timings[best].to_dict())
     res.update({"variant": best, "bytes": int(out.nbytes),
                 "GB_per_s": out.nbytes / timings[best].median_s / 1e9,
                 "variants": {k: v.to_dict() for k, v in timings.items()}})
     if first_touch:
-        def fresh() -> None:
-            buf = np.empty(out.shape, dtype=out.dtype)
-            fill_parallel(buf, 0.0)
-            del buf
-
-        res["first_touch"] = time_repeats(fresh, max(1, min(repeats, 3)), warmup=0).to_dict()
-        res["first_touch"]["variant"] = "np.empty + numba-parallel-fill"
+        res["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(repeats, 3)))
     return res
 
 
@@ -463,6 +478,8 @@ def _loaded_ppnn(cfg: BenchConfig):
 
 def build_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> BenchMethod:
     """The timed callable for ``name`` (raises on a missing dependency/model)."""
+    if name not in ALL_METHODS:
+        raise PPNNError(f"method {name!r}: not known to the benchmark (known: {', '.join(ALL_METHODS)})")
     cache = {} if cache is None else cache
     z = cfg.z_mm
     if name in ("slp", "csp", "mlp", "mlp-reference"):
@@ -480,7 +497,7 @@ def build_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
     if "ppnn" not in cache:
         cache["ppnn"] = _loaded_ppnn(cfg)
     loaded, net, features, desc = cache["ppnn"]
-    if name == "ppnn":
+    if name in ("ppnn", "ppnn-batch16k"):
         from ppnn.estimators.ppnn_estimator import PPNNEstimator
 
         if loaded is None:
@@ -489,7 +506,7 @@ def build_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
             loaded = LoadedModel(net=net, meta={"model_id": "random-init", "energy_MeV": cfg.energy_MeV,
                                                 "architecture": {"features": list(features)}},
                                  z_mm=z, path=Path("."))
-        est = PPNNEstimator(loaded)
+        est = PPNNEstimator(loaded) if name == "ppnn" else PPNNEstimator(loaded, batch_size=16_384)
         return BenchMethod(name, est.predict, {"model": desc, "batch_size": est.batch_size})
     if name == "ppnn-fused":
         from ppnn.fastpath import FusedPPNN
@@ -603,34 +620,79 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
     res.update(environment_info())
     res["threads"] = cfg.threads if cfg.threads is not None else threads.get("numba")
     res["threads_in_effect"] = threads
-    say("memory bound (filling the output buffer)")
     out[...] = 0  # first touch outside every timing
-    res["memory_bound"] = memory_bound(out, cfg.repeats, first_touch=cfg.first_touch)
-    bound = res["memory_bound"]["median_s"]
     m_check = min(n, cfg.check_tracks)
     check_out: dict[str, np.ndarray] = {}
     cache: dict[str, Any] = {}
     methods: dict[str, Any] = {}
+    built: dict[str, BenchMethod] = {}
+    quota: dict[str, int] = {}
+    times: dict[str, list[float]] = {}
+    fills = _fill_variants(out)
     for name in cfg.methods:
-        say(f"method {name}")
+        say(f"build + warm-up {name}")
         entry: dict[str, Any] = {"description": ALL_METHODS[name]}
+        methods[name] = entry
         try:
             bm = build_method(name, cfg, cache=cache)
             entry.update(bm.info)
-            t = time_repeats(lambda: bm.predict(*_args(data), out=out), cfg.repeats, budget_s=cfg.budget_s)
-            entry.update(t.to_dict())
-            entry["repeats"] = len(t.times_s)
-            entry["ratio_to_memory_bound"] = t.median_s / bound
-            entry["tracks_per_s"] = n / t.median_s
+            t0 = time.perf_counter()
+            bm.predict(*_args(data), out=out)
+            w = time.perf_counter() - t0
+            entry["warmup_s"] = w
+            built[name] = bm
+            quota[name] = max(1, min(cfg.repeats, int(cfg.budget_s // w))) if w > 0 else cfg.repeats
+            times[name] = []
+        except Exception as exc:  # noqa: BLE001 - a missing part must not stop the others
+            entry["error"] = f"{type(exc).__name__}: {exc}"
+    for fn in fills.values():
+        fn()  # warm-up
+    fill_times: dict[str, list[float]] = {k: [] for k in fills}
+    # round robin: every repeat times the fills and each method once, so that load
+    # from other processes is shared alike by the bound and the methods
+    for r in range(cfg.repeats):
+        say(f"round {r + 1}/{cfg.repeats}")
+        for k, fn in fills.items():
+            t0 = time.perf_counter()
+            fn()
+            fill_times[k].append(time.perf_counter() - t0)
+        for name, bm in built.items():
+            if len(times[name]) >= quota[name]:
+                continue
+            try:
+                t0 = time.perf_counter()
+                bm.predict(*_args(data), out=out)
+                times[name].append(time.perf_counter() - t0)
+            except Exception as exc:  # noqa: BLE001
+                methods[name]["error"] = f"{type(exc).__name__}: {exc}"
+    mb_t = {k: Timing(tuple(v)) for k, v in fill_times.items()}
+    best = min(mb_t, key=lambda k: mb_t[k].median_s)
+    mb: dict[str, Any] = dict(mb_t[best].to_dict())
+    mb.update({"variant": best, "bytes": int(out.nbytes), "GB_per_s": out.nbytes / mb_t[best].median_s / 1e9,
+               "variants": {k: v.to_dict() for k, v in mb_t.items()},
+               "definition": "fastest median among the fill variants, timed in the same rounds as the methods"})
+    if cfg.first_touch:
+        mb["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(cfg.repeats, 3)))
+    res["memory_bound"] = mb
+    bound = mb["median_s"]
+    for name, bm in built.items():
+        entry = methods[name]
+        if "error" in entry or not times[name]:
+            continue
+        t = Timing(tuple(times[name]))
+        entry.update(t.to_dict())
+        entry["repeats"] = len(t.times_s)
+        entry["ratio_to_memory_bound"] = t.median_s / bound
+        entry["tracks_per_s"] = n / t.median_s
+        try:
             if bm.after is not None:
                 entry.update(_jsonable(bm.after()))
             rows = slice(0, m_check)
             check_out[name] = np.array(bm.predict(*_args(data, rows), out=None), dtype=np.float64)
             if cfg.first_touch and name in ("mlp", "mlp-numba", "ppnn-pwl"):
                 entry["first_touch_s"] = time_repeats(lambda: bm.predict(*_args(data)), 1, warmup=0).min_s
-        except Exception as exc:  # noqa: BLE001 - a missing part must not stop the others
+        except Exception as exc:  # noqa: BLE001
             entry["error"] = f"{type(exc).__name__}: {exc}"
-        methods[name] = entry
     del out
     for name, entry in methods.items():
         ref = _REFERENCE.get(name)
@@ -651,6 +713,7 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
         say("peak RSS, one subprocess per method")
         res["peak_rss"] = measure_peak_rss(cfg)
     res["study"] = STUDY_TIMES
+    res["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     res["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return res
 
@@ -701,6 +764,33 @@ def format_table(res: dict[str, Any]) -> str:
     lines.append(f"study ({st['machine']}, 1.6 M tracks): PPNN {st['ppnn_s']} s, optimised MLP "
                  f"{st['mlp_optimised_s']} s")
     return "\n".join(lines)
+
+
+def markdown_table(res: dict[str, Any]) -> str:
+    """The results as a Markdown table (docs, README, report)."""
+    mb = res["memory_bound"]
+    rss = res.get("peak_rss", {})
+
+    def rss_of(name: str) -> str:
+        r = rss.get(name, {})
+        return f"{r['peak_rss_MB']:.0f}" if "peak_rss_MB" in r else "-"
+
+    rows = ["| method | min s | median s | max s | x memory bound | Mtracks/s | max dev (mm) | peak RSS (MB) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
+            f"| memory bound ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s) | {mb['min_s']:.3f} | {mb['median_s']:.3f} "
+            f"| {mb['max_s']:.3f} | 1.00 | {res['n_tracks'] / mb['median_s'] / 1e6:.1f} | - | {rss_of('floor')} |"]
+    if "first_touch" in mb:
+        ft = mb["first_touch"]
+        rows.append(f"| first touch (fresh np.empty + fill) | {ft['min_s']:.3f} | {ft['median_s']:.3f} | "
+                    f"{ft['max_s']:.3f} | {ft['median_s'] / mb['median_s']:.2f} | - | - | - |")
+    for name, e in res["methods"].items():
+        if "error" in e:
+            rows.append(f"| {name} | n/a | n/a | n/a | n/a | n/a | {e['error'][:60]} | - |")
+            continue
+        dev = f"{e['max_abs_dev_mm']:.1e} vs {e['reference']}" if "max_abs_dev_mm" in e else "-"
+        rows.append(f"| {name} | {e['min_s']:.3f} | {e['median_s']:.3f} | {e['max_s']:.3f} | "
+                    f"{e['ratio_to_memory_bound']:.2f} | {e['tracks_per_s'] / 1e6:.2f} | {dev} | {rss_of(name)} |")
+    return "\n".join(rows)
 
 
 def write_json(res: dict[str, Any], path: str | os.PathLike) -> Path:
@@ -781,8 +871,8 @@ def measure_peak_rss(cfg: BenchConfig, methods: Sequence[str] | None = None,
         d = json.loads(proc.stdout.strip().splitlines()[-1])
         peak = d["peak"].get("VmHWM_MB", d["peak"]["ru_maxrss_MB"])
         floor = d["floor"].get("VmHWM_MB", d["floor"]["ru_maxrss_MB"])
-        res[name] = {"peak_rss_MB": peak, "floor_MB": floor, "overhead_MB": peak - floor,
-                     "ru_maxrss_MB": d["peak"]["ru_maxrss_MB"]}
+        # VmHWM: ru_maxrss of a fork+exec child can carry the parent's high-water mark
+        res[name] = {"peak_rss_MB": peak, "floor_MB": floor, "overhead_MB": peak - floor}
     res["note"] = (f"{cfg.n_tracks} tracks, one projection, float32 output "
                    f"{cfg.n_tracks * cfg.z_mm.size * 4 / 1e6:.0f} MB; fresh process per method")
     return res

@@ -465,6 +465,16 @@ class PiecewiseLinearPPNN:
     half_width_sigma : float
         Domain: ``in_mean +- half_width_sigma * in_std`` of each feature (the
         network's stored normalisation); tracks outside use the exact fallback.
+    block_points : int
+        Grid points evaluated per block at construction (bounds its memory).
+
+    Notes
+    -----
+    Activation patterns are identified by a 64-bit hash of their bits (a collision
+    between two of the few thousand patterns has probability ~1e-12).  Patterns
+    at grid corners are evaluated in float64; a float32 track on the far side of a
+    boundary within rounding of a corner gets the neighbouring region's map, which
+    agrees there (the network is continuous).
     """
 
     name = "ppnn-pwl"

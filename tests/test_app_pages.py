@@ -85,6 +85,9 @@ def test_home_renders_rmse_figure(app_env):
     fig = json.loads(_spec(at))
     assert fig["data"], "the home figure has no traces"
     assert "RMSE" in json.dumps(fig["layout"])
+    labels = [b.proto.label for b in at.get("download_button")]
+    assert {"⬇ PNG", "⬇ SVG", "⬇ PDF", "⬇ CSV"} <= set(labels)
+    assert any("figures (zip)" in lab for lab in labels), labels  # already on the first run
 
 
 @pytest.mark.parametrize("page_file", PAGES)

@@ -203,8 +203,8 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
 
             raise PPNNError(f"{method.upper()}: {missing.get(method, 'not available')}")
         ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
-        return evaluate_trackset(ts, {method: ests[method]}, dataset=discovery.dataset_label(Path(file[0])), seed=0,
-                                 n_boot=int(n_boot), progress=progress)
+        return evaluate_trackset(ts, {method: ests[method]}, dataset=discovery.dataset_label(Path(file[0])),
+                                 seed=0, n_boot=int(n_boot), progress=progress)
 
     return _evaluation_store().get_or_create(key, build)
 

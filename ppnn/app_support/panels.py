@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -82,7 +83,7 @@ def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None
     st.plotly_chart(fig, key=f"{page}_chart_{slug}", config={"displaylogo": False})
     if note:
         st.caption(note)
-    cols = st.columns(4)
+    cols = st.columns([1, 1, 1, 1, 6])
     for col, fmt in zip(cols[:3], ("png", "svg", "pdf")):
         col.download_button(
             f"⬇ {fmt.upper()}", data=_lazy(figure_bytes, fig, fmt), file_name=f"{slug}.{fmt}",
@@ -94,20 +95,39 @@ def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None
     )
     registry.register_figure(_registry(), name, title=title or name, figure=fig, table=table, page=page,
                              extra_tables={"summary": summary} if summary is not None else None)
+    _draw_zip_button()
+
+
+#: per script-run thread: the sidebar slot of the zip button (refreshed when a figure registers)
+_RUN = threading.local()
+
+
+def _draw_zip_button() -> None:
+    slot = getattr(_RUN, "zip_slot", None)
+    if slot is None:
+        return
+    records = registry.registered_figures(_registry())
+    _RUN.zip_draws = getattr(_RUN, "zip_draws", 0) + 1
+    if not records:
+        slot.caption("Figures you open are collected here for a zip export.")
+        return
+    slot.download_button(
+        f"⬇ All {len(records)} figures (zip)", data=_lazy(zip_bytes, records),
+        file_name="ppnn-figures.zip", mime="application/zip", key=f"g_dl_zip_{_RUN.zip_draws}",
+        on_click="ignore", help="PNG, SVG, PDF and CSV of every figure shown in this session",
+    )
 
 
 def sidebar_export_all() -> None:
-    """Sidebar button: every figure of this session (PNG, SVG, PDF, CSV) as one zip."""
-    records = registry.registered_figures(_registry())
+    """Sidebar button: every figure of this session (PNG, SVG, PDF, CSV) as one zip.
+
+    Drawn into a placeholder that :func:`show_figure` refreshes, so a figure shown
+    for the first time is in the zip without another rerun.
+    """
     st.sidebar.divider()
-    if not records:
-        st.sidebar.caption("Figures you open are collected here for a zip export.")
-        return
-    st.sidebar.download_button(
-        f"⬇ All {len(records)} figures (zip)", data=_lazy(zip_bytes, records),
-        file_name="ppnn-figures.zip", mime="application/zip", key="g_dl_zip", on_click="ignore",
-        help="PNG, SVG, PDF and CSV of every figure shown in this session",
-    )
+    _RUN.zip_slot = st.sidebar.empty()
+    _RUN.zip_draws = 0
+    _draw_zip_button()
 
 
 @contextlib.contextmanager

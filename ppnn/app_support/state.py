@@ -29,20 +29,22 @@ __all__ = [
     "widget_key",
 ]
 
-#: the app's pages: (file in pages/, title, icon, navigation section); the first is the default
+#: the app's pages: (file in pages/, title, icon, navigation section); the first is the default.
+#: Icons are emoji on purpose: a ':material/...:' page icon makes the browser fetch the favicon
+#: from fonts.gstatic.com (the app must not leave loopback).
 PAGE_TABLE: tuple[tuple[str, str, str, str], ...] = (
-    ("0_Home.py", "Home", ":material/home:", "Start"),
-    ("1_Data.py", "Data", ":material/database:", "Start"),
-    ("2_Models.py", "Models", ":material/neurology:", "Start"),
-    ("3_RMSE_vs_depth.py", "RMSE vs depth", ":material/show_chart:", "Figures"),
-    ("4_Deviation_distributions.py", "Deviation distributions", ":material/bar_chart:", "Figures"),
-    ("5_Error_vs_deviation.py", "Error vs deviation", ":material/scatter_plot:", "Figures"),
-    ("6_Track_explorer.py", "Track explorer", ":material/timeline:", "Figures"),
-    ("7_Second_derivative.py", "Second derivative", ":material/functions:", "Figures"),
-    ("8_Slab_phantom.py", "Slab phantom", ":material/layers:", "Figures"),
-    ("9_Execution_time.py", "Execution time", ":material/timer:", "Figures"),
-    ("10_Training_history.py", "Training history", ":material/history:", "PPNN"),
-    ("11_Train.py", "Train", ":material/model_training:", "PPNN"),
+    ("0_Home.py", "Home", "🏠", "Start"),
+    ("1_Data.py", "Data", "🗄️", "Start"),
+    ("2_Models.py", "Models", "🧠", "Start"),
+    ("3_RMSE_vs_depth.py", "RMSE vs depth", "📈", "Figures"),
+    ("4_Deviation_distributions.py", "Deviation distributions", "📊", "Figures"),
+    ("5_Error_vs_deviation.py", "Error vs deviation", "🎯", "Figures"),
+    ("6_Track_explorer.py", "Track explorer", "🧭", "Figures"),
+    ("7_Second_derivative.py", "Second derivative", "📐", "Figures"),
+    ("8_Slab_phantom.py", "Slab phantom", "🧱", "Figures"),
+    ("9_Execution_time.py", "Execution time", "⏱️", "Figures"),
+    ("10_Training_history.py", "Training history", "📉", "PPNN"),
+    ("11_Train.py", "Train", "🏋️", "PPNN"),
 )
 
 #: sidebar cut options: no cut, 1/2/3 sigma, or a free k
