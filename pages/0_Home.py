@@ -28,11 +28,6 @@ with left:
         rows.append({"data set": d.key if d.kind == "default" else d.label, "kind": d.kind,
                      "tracks": n})
     st.dataframe(rows, hide_index=True)
-    missing = [d for d in ctx.datasets if d.kind == "default" and not d.exists]
-    if missing and st.button(f"Generate the {len(missing)} missing default data sets", key="home_generate_all"):
-        for d in missing:
-            panels.ensure_dataset_ui(ctx, d)
-        st.rerun()
 with right:
     st.markdown("**PPNN models**")
     st.dataframe([{"model": m.name, "energy (MeV)": m.energy_MeV, "phantom": m.phantom_name,
@@ -49,3 +44,11 @@ if res is not None:
         panels.show_figure("fig-rmse-home", fig, df, page="home", title="RMSE vs depth", summary=summary)
         st.dataframe(summary, hide_index=True)
     st.caption("Change the cut or the methods in the sidebar; more figures on the pages listed above.")
+
+# On a fresh clone: generate the remaining default data sets now (once; the figure above is already shown).
+# Leaving the page interrupts this; a page that needs a missing set generates it itself.
+missing = [d for d in ctx.datasets if d.kind == "default" and not d.exists]
+if missing:
+    st.caption(f"Preparing the other default data sets for the other pages ({len(missing)} to simulate, once).")
+    if all(panels.ensure_dataset_ui(ctx, d) is not None for d in missing):
+        st.rerun()  # refresh the table above

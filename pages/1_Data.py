@@ -7,6 +7,9 @@ import streamlit as st
 from ppnn.app_support import cached, panels, previews, shell, uploads
 
 ctx = shell.page_setup("data", "Data", show=("dataset",))
+flash = st.session_state.pop("data_flash", None)
+if flash:
+    st.success(flash)
 
 tab_summary, tab_sim, tab_upload = st.tabs(["Summary", "Simulate", "Upload"])
 
@@ -33,7 +36,8 @@ with tab_sim:
             path = cached.simulate_custom(phantom=phantom, energy_MeV=energy, physics=physics,
                                           n_protons=int(protons), seed=int(seed), settings=ctx.settings, progress=cb)
             st.session_state["g_dataset"] = f"file:{path.name}"
-            st.success(f"Simulated {path.name}; it is now the selected data set.")
+            st.session_state["data_flash"] = f"Simulated {path.name}; it is now the selected data set."
+            st.rerun()  # the sidebar and the summary pick the new file up
         bar.empty()
 
 # ------------------------------------------------------------------ upload
@@ -65,6 +69,7 @@ with tab_upload:
                                                    max_bytes=ctx.settings.max_upload_bytes)
                 done[token] = ("ok", path.name)
                 st.session_state["g_dataset"] = f"file:{path.name}"
+                st.rerun()  # the sidebar and the summary pick the new file up
             except Exception as exc:  # any failure is the file's fault here: report, never a traceback
                 msg = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"
                 done[token] = ("error", msg)

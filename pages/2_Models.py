@@ -57,6 +57,7 @@ if files:
             path = uploads.ingest_model([(f.name, f.getvalue()) for f in files], ctx.settings.model_dir,
                                         max_bytes=ctx.settings.max_upload_bytes)
             done[token] = ("ok", path.name)
+            st.rerun()  # the table above lists the new model
         except Exception as exc:  # any failure is the upload's fault: a message, never a traceback
             done[token] = ("error", str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}")
     status, msg = done[token]

@@ -36,7 +36,8 @@ with tab_quant:
         nq = 10 if mode == "deciles" else "quartiles-split"
         df, fig, idx = cached.examples_fig(res.keys, res.ev, res.file, res.model_dir, ctx.methods, nq, int(seed),
                                            ctx.cut_k)
-        panels.show_figure(f"fig-examples-{'a' if mode == 'deciles' else 'b'}", fig, df, page="drmse", title="Example tracks")
+        fig_id = f"fig-examples-{'a' if mode == 'deciles' else 'b'}"
+        panels.show_figure(fig_id, fig, df, page="drmse", title="Example tracks")
         st.caption("Track indices: " + ", ".join(str(int(i)) for i in idx) + " (open one under 'Any track').")
 
 with tab_index:

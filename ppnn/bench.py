@@ -21,8 +21,9 @@ JSON schema written by :func:`run_benchmark` / :func:`write_json`::
      "cpu_model", "numpy_version", "torch_version", "numba_version", "blas": {...},
      "env": {"OPENBLAS_CORETYPE": ..., ...}, "seed", "input": {...spreads...},
      "memory_bound": {"min_s", "median_s", "max_s", "variant", "bytes", "GB_per_s",
-                      "variants": {name: timing}, "first_touch": timing},
+                      "variants": {name: timing}, "regular_store": timing, "first_touch": timing},
      "methods": {name: {"min_s", "median_s", "max_s", "times_s", "ratio_to_memory_bound",
+                        "ratio_to_regular_store_bound",
                         "tracks_per_s", "description", "reference", "max_abs_dev_mm",
                         "first_touch_s"?, "error"?, ...}},
      "simulator": {"protons_per_s", "n_protons", "tracks_kept", "physics", ...} | {"error"},
@@ -401,15 +402,54 @@ def environment_info() -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- memory bound
+def _libc_memset():
+    ctypes = _ctypes()
+    try:
+        fn = ctypes.CDLL(None).memset
+    except (OSError, AttributeError):  # pragma: no cover - non-glibc platform
+        return None
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t]
+    fn.restype = ctypes.c_void_p
+    return fn
+
+
+def _memset_threads(out: np.ndarray, threads: int) -> Callable[[], Any] | None:
+    """Zero ``out`` with libc ``memset`` (non-temporal stores for large sizes) in
+    ``threads`` slices; ctypes releases the GIL, so the slices run in parallel."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    memset = _libc_memset()
+    if memset is None or not out.flags.c_contiguous:
+        return None
+    base, nbytes = out.ctypes.data, out.nbytes
+    step = (nbytes // threads) // 4096 * 4096
+    parts = [(base + i * step, step if i < threads - 1 else nbytes - i * step) for i in range(threads)]
+    if threads == 1:
+        return lambda: memset(base, 0, nbytes)
+    pool = ThreadPoolExecutor(threads)
+
+    def run() -> None:
+        list(pool.map(lambda a: memset(a[0], 0, a[1]), parts))
+
+    return run
+
+
 def _fill_variants(out: np.ndarray) -> dict[str, Callable[[], Any]]:
     """The ways of filling ``out`` whose fastest is the memory bound."""
+    import numba
+
     from ppnn.fastpath import fill_parallel
 
-    return {
+    v: dict[str, Callable[[], Any]] = {
         "numpy-fill": lambda: out.__setitem__(Ellipsis, 0),
         "copyto-scalar": lambda: np.copyto(out, out.dtype.type(1.0)),
         "numba-parallel-fill": lambda: fill_parallel(out, 0.0),
     }
+    for t in sorted({1, numba.get_num_threads()}):
+        fn = _memset_threads(out, t)
+        if fn is not None:
+            v[f"libc-memset-{t}thread{'s' if t > 1 else ''}"] = fn
+    return v
 
 
 def _first_touch(shape: tuple[int, ...], dtype: Any, repeats: int) -> dict[str, Any]:
@@ -430,7 +470,8 @@ def memory_bound(out: np.ndarray, repeats: int, *, first_touch: bool = True) -> 
     """Time filling ``out`` (warm) by several means; the fastest median is the bound.
 
     Variants: ``numpy-fill`` (``out[...] = 0``), ``copyto-scalar``
-    (``np.copyto(out, 1.0)``), ``numba-parallel-fill`` (all numba threads).
+    (``np.copyto(out, 1.0)``), ``numba-parallel-fill`` (all numba threads),
+    ``libc-memset-*`` (glibc memset, streaming stores for large sizes; 1 and all threads).
     ``first_touch``: also ``np.empty`` + fill of a fresh buffer of the same shape
     (the page faults of a naive run).  (:func:`run_benchmark` times the same
     variants interleaved with the methods.)
@@ -671,6 +712,11 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
     mb.update({"variant": best, "bytes": int(out.nbytes), "GB_per_s": out.nbytes / mb_t[best].median_s / 1e9,
                "variants": {k: v.to_dict() for k, v in mb_t.items()},
                "definition": "fastest median among the fill variants, timed in the same rounds as the methods"})
+    regular = [k for k in mb_t if not k.startswith("libc-memset")]
+    best_regular = min(regular, key=lambda k: mb_t[k].median_s)
+    mb["regular_store"] = {"variant": best_regular, **mb_t[best_regular].to_dict(),
+                           "note": "fastest fill without streaming (non-temporal) stores: what a kernel "
+                                   "writing with ordinary stores (numpy, numba, BLAS) can reach"}
     if cfg.first_touch:
         mb["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(cfg.repeats, 3)))
     res["memory_bound"] = mb
@@ -683,6 +729,7 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
         entry.update(t.to_dict())
         entry["repeats"] = len(t.times_s)
         entry["ratio_to_memory_bound"] = t.median_s / bound
+        entry["ratio_to_regular_store_bound"] = t.median_s / mb["regular_store"]["median_s"]
         entry["tracks_per_s"] = n / t.median_s
         try:
             if bm.after is not None:
@@ -724,7 +771,7 @@ def format_table(res: dict[str, Any]) -> str:
     lines = [
         f"CPU {res.get('cpu_model')}, threads {res.get('threads')}, N = {res['n_tracks']} tracks x "
         f"{res['n_planes']} planes float32 ({mb['bytes'] / 1e9:.2f} GB), repeats {res['repeats']}",
-        f"{'method':<16}{'min s':>9}{'median s':>10}{'max s':>9}{'x bound':>9}{'Mtracks/s':>11}"
+        f"{'method':<16}{'min s':>9}{'median s':>10}{'max s':>9}{'x bound':>9}{'x reg.':>8}{'Mtracks/s':>11}"
         f"{'max dev mm':>12}{'peak RSS MB':>13}",
     ]
     rss = res.get("peak_rss", {})
@@ -733,9 +780,13 @@ def format_table(res: dict[str, Any]) -> str:
         r = rss.get(name, {})
         return f"{r['peak_rss_MB']:.0f}" if "peak_rss_MB" in r else "-"
 
+    reg = mb.get("regular_store", mb)
     lines.append(f"{'memory bound':<16}{mb['min_s']:>9.4f}{mb['median_s']:>10.4f}{mb['max_s']:>9.4f}"
-                 f"{1.0:>9.2f}{res['n_tracks'] / mb['median_s'] / 1e6:>11.1f}{'':>12}{rss_of('floor'):>13}"
-                 f"   ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s)")
+                 f"{1.0:>9.2f}{mb['median_s'] / reg['median_s']:>8.2f}{res['n_tracks'] / mb['median_s'] / 1e6:>11.1f}"
+                 f"{'':>12}{rss_of('floor'):>13}   ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s)")
+    if "regular_store" in mb:
+        lines.append(f"{'  regular store':<16}{reg['min_s']:>9.4f}{reg['median_s']:>10.4f}{reg['max_s']:>9.4f}"
+                     f"{reg['median_s'] / mb['median_s']:>9.2f}{1.0:>8.2f}   ({reg['variant']})")
     if "first_touch" in mb:
         ft = mb["first_touch"]
         lines.append(f"{'  first touch':<16}{ft['min_s']:>9.4f}{ft['median_s']:>10.4f}{ft['max_s']:>9.4f}"
@@ -746,7 +797,8 @@ def format_table(res: dict[str, Any]) -> str:
             continue
         dev = f"{e['max_abs_dev_mm']:.2e}" if "max_abs_dev_mm" in e else "-"
         lines.append(f"{name:<16}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
-                     f"{e['ratio_to_memory_bound']:>9.2f}{e['tracks_per_s'] / 1e6:>11.2f}{dev:>12}{rss_of(name):>13}")
+                     f"{e['ratio_to_memory_bound']:>9.2f}{e.get('ratio_to_regular_store_bound', float('nan')):>8.2f}"
+                     f"{e['tracks_per_s'] / 1e6:>11.2f}{dev:>12}{rss_of(name):>13}")
     sim = res.get("simulator")
     if sim:
         if "error" in sim:
@@ -775,21 +827,28 @@ def markdown_table(res: dict[str, Any]) -> str:
         r = rss.get(name, {})
         return f"{r['peak_rss_MB']:.0f}" if "peak_rss_MB" in r else "-"
 
-    rows = ["| method | min s | median s | max s | x memory bound | Mtracks/s | max dev (mm) | peak RSS (MB) |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|",
+    reg = mb.get("regular_store", mb)
+    rows = ["| method | min s | median s | max s | x memory bound | x regular-store fill | Mtracks/s "
+            "| max dev (mm) | peak RSS (MB) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
             f"| memory bound ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s) | {mb['min_s']:.3f} | {mb['median_s']:.3f} "
-            f"| {mb['max_s']:.3f} | 1.00 | {res['n_tracks'] / mb['median_s'] / 1e6:.1f} | - | {rss_of('floor')} |"]
+            f"| {mb['max_s']:.3f} | 1.00 | {mb['median_s'] / reg['median_s']:.2f} "
+            f"| {res['n_tracks'] / mb['median_s'] / 1e6:.1f} | - | {rss_of('floor')} |"]
+    if "regular_store" in mb:
+        rows.append(f"| regular-store fill ({reg['variant']}) | {reg['min_s']:.3f} | {reg['median_s']:.3f} "
+                    f"| {reg['max_s']:.3f} | {reg['median_s'] / mb['median_s']:.2f} | 1.00 | - | - | - |")
     if "first_touch" in mb:
         ft = mb["first_touch"]
         rows.append(f"| first touch (fresh np.empty + fill) | {ft['min_s']:.3f} | {ft['median_s']:.3f} | "
-                    f"{ft['max_s']:.3f} | {ft['median_s'] / mb['median_s']:.2f} | - | - | - |")
+                    f"{ft['max_s']:.3f} | {ft['median_s'] / mb['median_s']:.2f} | - | - | - | - |")
     for name, e in res["methods"].items():
         if "error" in e:
-            rows.append(f"| {name} | n/a | n/a | n/a | n/a | n/a | {e['error'][:60]} | - |")
+            rows.append(f"| {name} | n/a | n/a | n/a | n/a | n/a | n/a | {e['error'][:60]} | - |")
             continue
         dev = f"{e['max_abs_dev_mm']:.1e} vs {e['reference']}" if "max_abs_dev_mm" in e else "-"
         rows.append(f"| {name} | {e['min_s']:.3f} | {e['median_s']:.3f} | {e['max_s']:.3f} | "
-                    f"{e['ratio_to_memory_bound']:.2f} | {e['tracks_per_s'] / 1e6:.2f} | {dev} | {rss_of(name)} |")
+                    f"{e['ratio_to_memory_bound']:.2f} | {e.get('ratio_to_regular_store_bound', float('nan')):.2f} "
+                    f"| {e['tracks_per_s'] / 1e6:.2f} | {dev} | {rss_of(name)} |")
     return "\n".join(rows)
 
 

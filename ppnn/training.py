@@ -96,6 +96,9 @@ class TrainConfig:
         Network inputs (the study's: dx, dtheta).
     hidden : tuple of int
         Hidden layer widths (the study's: 24, 48, 96).
+    linear_baseline : bool
+        Add a least-squares linear map of the inputs to the de-normalised output
+        (see :class:`ppnn.estimators.ppnn_net.PPNNConfig`); False is the study's form.
     num_threads : int or None
         torch CPU threads during training (None: torch's default); restored afterwards.
         The fast recipe uses 1 (robust on a shared 2-core machine).
@@ -118,6 +121,7 @@ class TrainConfig:
     max_tracks: int | None = None
     features: tuple[str, ...] = ("dx", "dtheta")
     hidden: tuple[int, ...] = (24, 48, 96)
+    linear_baseline: bool = False
     num_threads: int | None = 1
     device: str = "cpu"
     eval_batch_size: int = 65_536
@@ -449,17 +453,30 @@ def train(
         x_tr, y_tr = feats[train_idx], data.offsets_mm[train_idx]  # (S_tr, F), (S_tr, O) copies
         x_va, y_va = feats[val_idx], data.offsets_mm[val_idx]
         in_mean, in_std = _stats(x_tr)
+        for a in (x_tr, x_va):
+            a -= in_mean.astype(np.float32)
+            a /= in_std.astype(np.float32)
+        out_linear = None
+        if config.linear_baseline:
+            # least-squares linear map of the normalised inputs (mean 0) to the offsets
+            xd = x_tr.astype(np.float64)
+            out_linear = np.linalg.solve(xd.T @ xd, xd.T @ (y_tr - y_tr.mean(axis=0)))  # (F, O) mm
+            for a, b in ((y_tr, x_tr), (y_va, x_va)):
+                a -= (b @ out_linear.astype(np.float32))
         out_mean, out_std = _stats(y_tr)
-        for a, m, s in ((x_tr, in_mean, in_std), (x_va, in_mean, in_std), (y_tr, out_mean, out_std), (y_va, out_mean, out_std)):
-            a -= m.astype(np.float32)
-            a /= s.astype(np.float32)
+        for a in (y_tr, y_va):
+            a -= out_mean.astype(np.float32)
+            a /= out_std.astype(np.float32)
         x_tr, y_tr, x_va, y_va = (torch.from_numpy(a).to(device) for a in (x_tr, y_tr, x_va, y_va))
         out_var = torch.from_numpy(out_std**2).to(device)  # (O,) float64, mm^2
 
         gen = torch.Generator().manual_seed(int(config.seed))
-        net_cfg = PPNNConfig(features=config.features, hidden=config.hidden, n_outputs=len(data.z_mm) - 2)
+        net_cfg = PPNNConfig(features=config.features, hidden=config.hidden, n_outputs=len(data.z_mm) - 2,
+                             linear_baseline=config.linear_baseline)
         net = PPNN(net_cfg, generator=gen)
         net.set_normalisation(*(torch.from_numpy(v.astype(np.float32)) for v in (in_mean, in_std, out_mean, out_std)))
+        if out_linear is not None:
+            net.set_linear_baseline(torch.from_numpy(out_linear.astype(np.float32)))
         net.to(device)
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
         n_tr, n_out = x_tr.shape[0], y_tr.shape[1]

@@ -52,13 +52,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--root", default="/tmp/ppnn-screenshots", help="folder for the prepared environment")
     ap.add_argument("--real-data", action="store_true", help="use data/ of the repository")
     ap.add_argument("--out", default=str(ROOT / "docs" / "screenshots"))
+    ap.add_argument("--train-epochs", type=int, default=20,
+                    help="epochs of stand-in models where no model is shipped in data/models")
     args = ap.parse_args(argv)
 
     env = dict(os.environ)
     if not args.real_data:
         from ppnn.app_support.testenv import prepare_app_env
 
-        env |= prepare_app_env(Path(args.root), protons=args.protons, n_boot=16,
+        env |= prepare_app_env(Path(args.root), protons=args.protons, n_boot=16, train_epochs=args.train_epochs,
                                datasets=("water200_full", "water200_em", "water230_full", "slab230_full"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -86,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
             for path, name, tab in PAGES:
                 page.goto(f"{url}/{path}")
                 page.wait_for_selector("[data-testid='stApp']")
-                if name not in ("train",):
+                if name == "train":
+                    page.get_by_role("button", name="Train").wait_for(state="visible")
+                else:
                     page.wait_for_selector("div.stPlotlyChart .js-plotly-plot .main-svg")
                 if tab:
                     page.get_by_role("tab", name=tab).click()

@@ -500,3 +500,70 @@ def test_data_upload_gate_root(app_env, tmp_path):
     ts = read_trackset(saved)
     assert ts.n_tracks == 30 and ts.meta.source == "gate-import"
     saved.unlink()
+
+
+def test_bounded_store_is_lru_and_bounded():
+    from ppnn.app_support.store import BoundedStore
+
+    s = BoundedStore(max_items=2)
+    calls = []
+    make = lambda v: (lambda: calls.append(v) or v)  # noqa: E731
+    assert s.get_or_create("a", make(1)) == 1
+    assert s.get_or_create("b", make(2)) == 2
+    assert s.get_or_create("a", make(99)) == 1  # cached: factory not called
+    s.get_or_create("c", make(3))  # evicts the least recently used ("b")
+    assert "b" not in s and "a" in s and "c" in s and len(s) == 2
+    assert calls == [1, 2, 3]
+    with pytest.raises(ValueError, match="max_items"):
+        BoundedStore(0)
+
+
+def test_data_simulate_form_creates_and_selects_a_data_set(app_env):
+    at = _run("1_Data.py")
+    at.number_input(key="data_sim_protons").set_value(500)
+    at.number_input(key="data_sim_seed").set_value(11)
+    [b for b in at.button if str(b.label) == "Simulate"][0].click().run()
+    _assert_clean(at)
+    name = "sim-water200MeV-full-n500-s11.h5"
+    assert at.session_state["g_dataset"] == f"file:{name}"
+    assert any(name in str(s.value) for s in at.success)
+    from ppnn.trackset import open_trackset
+
+    with open_trackset(app_env.data_dir / name) as r:
+        assert r.meta.protons_simulated == 500 and r.meta.seed == 11 and r.meta.physics == "full"
+    assert any(name in str(m.value) for m in at.subheader)  # the summary shows the new data set
+    (app_env.data_dir / name).unlink()
+
+
+def test_models_page_upload_flags_other_energy(app_env):
+    m230 = next(m for m in discovery.list_models(app_env.model_dir) if m.energy_MeV == 230.0)
+    before = {m.name for m in discovery.list_models(app_env.model_dir)}
+    at = _run("2_Models.py")  # data set: water200_full (200 MeV)
+    at.file_uploader(key="models_upload_files").set_value([
+        ("weights.safetensors", (m230.path / "model.safetensors").read_bytes(), "application/octet-stream"),
+        ("meta.json", (m230.path / "meta.json").read_bytes(), "application/json"),
+    ])
+    at.run()
+    _assert_clean(at)
+    assert any("Saved as model" in str(s.value) for s in at.success)
+    warnings = [str(w.value) for w in at.warning]
+    assert any("does not fit" in w and "230" in w for w in warnings), warnings
+    new = {m.name for m in discovery.list_models(app_env.model_dir)} - before
+    assert len(new) == 1
+    shutil.rmtree(app_env.model_dir / new.pop())
+
+
+def test_model_follows_data_set_until_picked(app_env):
+    models = {m.name: m for m in discovery.list_models(app_env.model_dir)}
+    at = _run()
+    m = models[at.session_state["g_model"]]
+    assert m.energy_MeV == 200.0 and m.meta.get("physics") == "full"
+    at.selectbox(key="_w_g_dataset").set_value("water230_full").run()
+    _assert_clean(at)
+    assert models[at.session_state["g_model"]].energy_MeV == 230.0
+    # an explicit pick is kept; a pick that does not fit the data set is refused with a warning
+    other = next(n for n, e in models.items() if e.energy_MeV == 200.0)
+    at.selectbox(key="_w_g_model").set_value(other).run()
+    assert at.session_state["g_model"] == other
+    assert any("refused for this data set" in str(w.value) and "230" in str(w.value) for w in at.warning)
+    assert not at.exception

@@ -148,7 +148,11 @@ def test_fill_and_memory_bound():
     fill_parallel(out, 2.5)
     assert np.all(out == 2.5)
     res = memory_bound(out, 2)
-    assert set(res["variants"]) == {"numpy-fill", "copyto-scalar", "numba-parallel-fill"}
+    assert {"numpy-fill", "copyto-scalar", "numba-parallel-fill"} <= set(res["variants"])
+    out[...] = 1.0
+    fn = __import__("ppnn.bench", fromlist=["_memset_threads"])._memset_threads(out, 2)
+    fn()
+    assert np.all(out == 0.0)  # the memset variant really writes every byte
     assert res["variant"] in res["variants"] and res["bytes"] == out.nbytes
     assert res["min_s"] <= res["median_s"] <= res["max_s"]
     assert "first_touch" in res

@@ -20,20 +20,36 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
-from ppnn.app_support import discovery
+from ppnn.app_support import discovery, views
 from ppnn.app_support.discovery import DatasetEntry
 from ppnn.app_support.settings import AppSettings
 
 __all__ = [
     "Stamp",
     "stamp",
+    "model_stamp",
     "ensure_dataset",
     "simulate_custom",
     "summary",
-    "trackset",
+    "dataset_meta",
     "first_tracks",
     "model",
-    "dataset_meta",
+    "EVALUATED_METHODS",
+    "estimators",
+    "has_evaluation",
+    "method_evaluation",
+    "merged_evaluation",
+    "rmse_fig",
+    "deviation_fig",
+    "error_vs_deviation_fig",
+    "delta_rmse_fig",
+    "examples_fig",
+    "track_fig",
+    "second_derivative_fig",
+    "slab_fig",
+    "timing_fig",
+    "history_fig",
+    "rmse_scatter_fig",
 ]
 
 Stamp = tuple[str, int, int]
@@ -108,14 +124,6 @@ def dataset_meta(file: Stamp) -> dict[str, Any]:
     return discovery.dataset_meta(Path(file[0]))
 
 
-@st.cache_resource(max_entries=2, show_spinner="Reading track set ...")
-def trackset(file: Stamp):
-    """The whole track set in memory (shared, read-only)."""
-    from ppnn.trackset import read_trackset
-
-    return read_trackset(file[0])
-
-
 @st.cache_data(max_entries=16, show_spinner=False)
 def first_tracks(file: Stamp, n: int) -> dict[str, np.ndarray]:
     """``z_mm``, ``x_mm``, ``y_mm`` and ``nuclear`` of the first ``n`` tracks (for a preview)."""
@@ -138,10 +146,6 @@ def model(model_dir: Stamp):
 #: methods evaluated once per (data set, model); the sidebar only filters what is shown
 EVALUATED_METHODS: tuple[str, ...] = ("mlp", "ppnn", "slp", "csp")
 
-__all__ += ["EVALUATED_METHODS", "EvalKey", "estimators", "evaluation", "model_stamp"]
-
-#: (track-set stamp, model stamp or None)
-EvalKey = tuple[Stamp, Stamp | None]
 
 
 @st.cache_resource(max_entries=4, show_spinner=False)
@@ -218,13 +222,11 @@ def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, 
         key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot) for m in methods]))
 
 
-__all__ += ["has_evaluation"]
 
 
 # ---------------------------------------------------------------- figures (bounded st.cache_data)
 # ``keys`` identifies the evaluation(s) (file stamps, model stamp, methods, n_boot);
 # the evaluation objects themselves are passed unhashed as ``_evs``.
-from ppnn.app_support import views  # noqa: E402
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
@@ -239,8 +241,9 @@ def deviation_fig(keys: tuple, _evs: tuple, ks: tuple, direction: str):
 
 @st.cache_data(max_entries=64, show_spinner=False)
 def error_vs_deviation_fig(keys: tuple, _ev, variable: str, methods: tuple, bin_width: float | None,
-                           ks: tuple, direction: str):
-    return views.error_vs_deviation_view(_ev, variable, methods, bin_width=bin_width, ks=ks, direction=direction)
+                           ks: tuple, direction: str, range_sigmas: float | None = None):
+    return views.error_vs_deviation_view(_ev, variable, methods, bin_width=bin_width, ks=ks, direction=direction,
+                                         range_sigmas=range_sigmas)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
@@ -305,8 +308,6 @@ def history_fig(model_dir: Stamp, log_y: bool = True):
     return views.history_view(meta, history, log_y=log_y)
 
 
-__all__ += ["rmse_fig", "deviation_fig", "error_vs_deviation_fig", "delta_rmse_fig", "examples_fig",
-            "track_fig", "second_derivative_fig", "slab_fig", "timing_fig", "history_fig"]
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
@@ -314,4 +315,3 @@ def rmse_scatter_fig(keys: tuple, _ev, variable: str, methods: tuple, direction:
     return views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
 
 
-__all__ += ["rmse_scatter_fig"]

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ppnn.app_support.settings import REPO_ROOT, AppSettings
+from ppnn.app_support.settings import AppSettings
 
 __all__ = [
     "PRIMARY_DATASET",
@@ -216,15 +216,24 @@ def dataset_meta(path: Path) -> dict[str, Any]:
 __all__ += ["dataset_meta"]
 
 
+def _is_timing_result(path: Path) -> bool:
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and isinstance(d.get("methods"), dict)
+
+
 def list_bench_results(folder: Path) -> list[Path]:
-    """Benchmark result files (``folder/**/*.json``), newest first."""
+    """Timing results of ``ppnn bench`` (``folder/**/*.json`` holding a ``methods`` mapping), newest first."""
     if not folder.is_dir():
         return []
-    return sorted((p for p in folder.rglob("*.json") if not p.name.startswith(".")),
-                  key=lambda p: p.stat().st_mtime, reverse=True)
+    found = [p for p in folder.rglob("*.json") if not p.name.startswith(".") and _is_timing_result(p)]
+    return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
 
 
-__all__ += ["list_bench_results", "REPO_ROOT"]
+__all__ += ["list_bench_results"]
 
 
 def dataset_label(path: Path) -> str:
@@ -237,3 +246,23 @@ def dataset_label(path: Path) -> str:
 
 
 __all__ += ["dataset_label"]
+
+
+def rank_models(models: Sequence[ModelEntry], dmeta: Mapping[str, Any]) -> list[ModelEntry]:
+    """The models usable on a data set (see :func:`model_compatibility`), best first.
+
+    Order: same physics and same phantom, then same physics, then the rest; ties by name.
+    ``dmeta`` is :func:`dataset_meta` of the data set.
+    """
+    usable = []
+    for m in models:
+        ok, _ = model_compatibility(m, energy_MeV=dmeta.get("energy_MeV"), z_mm=dmeta.get("z_mm"),
+                                    phantom_name=dmeta.get("phantom_name"))
+        if ok:
+            same_physics = str(m.meta.get("physics")) == str(dmeta.get("physics"))
+            same_phantom = m.phantom_name == dmeta.get("phantom_name")
+            usable.append(((not same_physics, not same_phantom, m.name), m))
+    return [m for _, m in sorted(usable, key=lambda t: t[0])]
+
+
+__all__ += ["rank_models"]

@@ -11,6 +11,7 @@ import contextlib
 import logging
 import threading
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from typing import Any
 
 import streamlit as st
@@ -18,7 +19,18 @@ import streamlit as st
 from ppnn.app_support import registry
 from ppnn.errors import PPNNError
 
-__all__ = ["show_figure", "sidebar_export_all", "user_errors", "figure_bytes", "zip_bytes"]
+__all__ = [
+    "EvalResult",
+    "show_figure",
+    "sidebar_export_all",
+    "user_errors",
+    "figure_bytes",
+    "zip_bytes",
+    "progress_bar",
+    "ensure_dataset_ui",
+    "resolve_model",
+    "evaluation_ui",
+]
 
 _LOG = logging.getLogger("ppnn.app")
 
@@ -183,9 +195,6 @@ def ensure_dataset_ui(ctx, entry=None):
 
 
 # ---------------------------------------------------------------- evaluation of the picked data set
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
-
 
 @dataclass(frozen=True)
 class EvalResult:
@@ -202,31 +211,27 @@ class EvalResult:
 
 
 def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
-    """The sidebar model if it fits the data set, else the first model that does.
+    """The sidebar model if it fits the data set, else the best model that does.
 
     A model for another energy or plane grid is refused (with a warning naming
     both); one trained on another phantom is used but flagged.
     """
     from ppnn.app_support import discovery
 
-    def fits(m):
-        return discovery.model_compatibility(m, energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"],
-                                             phantom_name=dmeta["phantom_name"])
-
+    ranked = discovery.rank_models(ctx.models, dmeta)
     chosen = ctx.model
-    if chosen is not None:
-        ok, notes = fits(chosen)
-        if ok:
-            if notes and not quiet:
-                st.caption(f"⚠ PPNN model {chosen.name}: " + "; ".join(notes))
-            return chosen
-        alt = [m for m in ctx.models if fits(m)[0]]
-        if not quiet:
-            st.warning(f"PPNN model **{chosen.name}** refused for this data set: " + "; ".join(notes)
-                       + (f". Using **{alt[0].name}** instead." if alt else ". No compatible model: PPNN not shown."))
-        return alt[0] if alt else None
-    alt = [m for m in ctx.models if fits(m)[0]]
-    return alt[0] if alt else None
+    if chosen is None:
+        return ranked[0] if ranked else None
+    ok, notes = discovery.model_compatibility(chosen, energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"],
+                                              phantom_name=dmeta["phantom_name"])
+    if ok:
+        if notes and not quiet:
+            st.caption(f"⚠ PPNN model {chosen.name}: " + "; ".join(notes))
+        return chosen
+    if not quiet:
+        st.warning(f"PPNN model **{chosen.name}** refused for this data set: " + "; ".join(notes)
+                   + (f". Using **{ranked[0].name}** instead." if ranked else ". No compatible model: PPNN not shown."))
+    return ranked[0] if ranked else None
 
 
 def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):

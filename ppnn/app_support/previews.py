@@ -11,7 +11,8 @@ import plotly.graph_objects as go
 __all__ = ["track_preview", "summary_table"]
 
 
-def track_preview(z_mm: np.ndarray, x_mm: np.ndarray, *, title: str = "First tracks (x vs depth)") -> tuple[pd.DataFrame, go.Figure]:
+def track_preview(z_mm: np.ndarray, x_mm: np.ndarray, *,
+                  title: str = "First tracks (x vs depth)") -> tuple[pd.DataFrame, go.Figure]:
     """Tidy table and figure of a few true paths: ``x_mm`` (n, P) against ``z_mm`` (P,)."""
     z = np.asarray(z_mm, dtype=float)
     x = np.asarray(x_mm, dtype=float)

@@ -65,6 +65,21 @@ def _sync(key: str) -> None:
     st.session_state[key] = st.session_state[state.widget_key(key)]
 
 
+def _pick_model() -> None:
+    _sync("g_model")
+    st.session_state["g_model_user"] = True
+
+
+def _best_model(models: Sequence[ModelEntry], dataset: DatasetEntry) -> ModelEntry | None:
+    from ppnn.app_support import cached
+
+    try:
+        ranked = discovery.rank_models(models, cached.dataset_meta(cached.stamp(dataset.path)))
+    except (ValueError, OSError):  # unreadable file: the page says why
+        return None
+    return ranked[0] if ranked else None
+
+
 def _persistent(key: str, options: Sequence | None = None):
     """Copy persistent ``key`` into its widget key (fixing a value no longer offered)."""
     value = st.session_state.get(key)
@@ -95,8 +110,14 @@ def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageConte
     if "model" in show:
         if models:
             names = list(by_model)
-            sb.selectbox("PPNN model", names, help="Model folder under data/models (Models page: upload)",
-                         **_persistent("g_model", names))
+            if not st.session_state.get("g_model_user") and dataset is not None and dataset.exists:
+                best = _best_model(models, dataset)  # follow the data set until the user picks a model
+                if best is not None:
+                    st.session_state["g_model"] = best.name
+            kw = _persistent("g_model", names)
+            kw["on_change"], kw["args"] = _pick_model, ()
+            sb.selectbox("PPNN model", names, help="Model folder under data/models (Models page: upload). "
+                         "Follows the data set (energy, physics) until you pick one.", **kw)
             model = by_model.get(st.session_state["g_model"])
         else:
             sb.caption("No PPNN model found in " + str(settings.model_dir))

@@ -30,21 +30,21 @@ __all__ = [
 ]
 
 #: the app's pages: (file in pages/, title, icon, navigation section); the first is the default.
-#: Icons are emoji on purpose: a ':material/...:' page icon makes the browser fetch the favicon
-#: from fonts.gstatic.com (the app must not leave loopback).
-PAGE_TABLE: tuple[tuple[str, str, str, str], ...] = (
-    ("0_Home.py", "Home", "🏠", "Start"),
-    ("1_Data.py", "Data", "🗄️", "Start"),
-    ("2_Models.py", "Models", "🧠", "Start"),
-    ("3_RMSE_vs_depth.py", "RMSE vs depth", "📈", "Figures"),
-    ("4_Deviation_distributions.py", "Deviation distributions", "📊", "Figures"),
-    ("5_Error_vs_deviation.py", "Error vs deviation", "🎯", "Figures"),
-    ("6_Track_explorer.py", "Track explorer", "🧭", "Figures"),
-    ("7_Second_derivative.py", "Second derivative", "📐", "Figures"),
-    ("8_Slab_phantom.py", "Slab phantom", "🧱", "Figures"),
-    ("9_Execution_time.py", "Execution time", "⏱️", "Figures"),
-    ("10_Training_history.py", "Training history", "📉", "PPNN"),
-    ("11_Train.py", "Train", "🏋️", "PPNN"),
+#: No icons: a ':material/...:' page icon makes the browser fetch the favicon from
+#: fonts.gstatic.com (the app must not leave loopback), and emoji need an emoji font.
+PAGE_TABLE: tuple[tuple[str, str, str | None, str], ...] = (
+    ("0_Home.py", "Home", None, "Start"),
+    ("1_Data.py", "Data", None, "Start"),
+    ("2_Models.py", "Models", None, "Start"),
+    ("3_RMSE_vs_depth.py", "RMSE vs depth", None, "Figures"),
+    ("4_Deviation_distributions.py", "Deviation distributions", None, "Figures"),
+    ("5_Error_vs_deviation.py", "Error vs deviation", None, "Figures"),
+    ("6_Track_explorer.py", "Track explorer", None, "Figures"),
+    ("7_Second_derivative.py", "Second derivative", None, "Figures"),
+    ("8_Slab_phantom.py", "Slab phantom", None, "Figures"),
+    ("9_Execution_time.py", "Execution time", None, "Figures"),
+    ("10_Training_history.py", "Training history", None, "PPNN"),
+    ("11_Train.py", "Train", None, "PPNN"),
 )
 
 #: sidebar cut options: no cut, 1/2/3 sigma, or a free k
@@ -62,7 +62,8 @@ PAGE_PREFIXES: tuple[str, ...] = (
 SESSION_DEFAULTS: dict[str, Any] = {
     # global sidebar
     "g_dataset": None,          # data set key (see discovery.DatasetEntry.key); None: first default
-    "g_model": None,            # model folder name; None: first compatible model
+    "g_model": None,            # model folder name; None: the best model for the data set
+    "g_model_user": False,      # True once the user picked a model (then it no longer follows the data set)
     "g_methods": ["mlp", "ppnn"],
     "g_cut_choice": "none",
     "g_cut_k": 2.5,             # used when g_cut_choice == "free"
@@ -78,7 +79,8 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "rmse_compare_cuts": False,
     "dev_variable": "dtheta",
     "err_variable": "dtheta",
-    "err_bin_dtheta_mrad": 1.0,
+    "err_bin_dtheta_mrad": 0.0,  # 0: automatic (sigma / 4)
+    "err_range_sigmas": 10.0,
     "err_bin_dx_mm": 1.0,
     "drmse_mode": "deciles",
     "drmse_seed": 0,

@@ -22,7 +22,7 @@ __all__ = ["prepare_app_env"]
 
 def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
                     datasets: tuple[str, ...] = ("water200_full", "water230_full"),
-                    bench: dict | None = None) -> dict[str, str]:
+                    bench: dict | None = None, train_epochs: int = 2) -> dict[str, str]:
     """Prepare ``root`` and return the environment variables for the app.
 
     Parameters
@@ -38,6 +38,8 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
     bench : dict, optional
         A benchmark result written to ``bench/timing.json`` (format of
         :mod:`ppnn.analysis.timing`); by default a small illustrative one is written.
+    train_epochs : int
+        Epochs of the stand-in models trained where no model is shipped (2: fast, poor).
     """
     root = Path(root)
     env = {
@@ -73,7 +75,8 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
         path = discovery.default_dataset_path(name, s)
         if not path.exists():
             simulate_to_file(dataclasses.replace(DEFAULT_DATASETS[name], n_protons=int(protons)), path)
-        train_to_dir(path, s.model_dir / f"ppnn-small-{name}", TrainConfig.from_recipe("fast", epochs=2, seed=0),
+        train_to_dir(path, s.model_dir / f"ppnn-small-{name}",
+                     TrainConfig.from_recipe("fast", epochs=int(train_epochs), seed=0),
                      progress=False)
         have.add(energy)
 

@@ -77,8 +77,12 @@ def deviation_view(evs: Sequence[Any], ks: Sequence[float], *, direction: str = 
 
 def error_vs_deviation_view(ev: Any, variable: str, methods: Sequence[str], *, bin_width: float | None,
                             ks: Sequence[float] = (1.0, 3.0), direction: str = "x",
-                            ) -> tuple[pd.DataFrame, Any, dict]:
-    """Per-track RMSE binned by ``'angle'`` (dtheta/dphi) or ``'position'`` (dx/dy) deviation."""
+                            range_sigmas: float | None = None) -> tuple[pd.DataFrame, Any, dict]:
+    """Per-track RMSE binned by ``'angle'`` (dtheta/dphi) or ``'position'`` (dx/dy) deviation.
+
+    ``range_sigmas``: bin ``mu +- range_sigmas * sigma`` of the core fit (None: all values);
+    projections outside are counted in the table's ``attrs`` (under/overflow).
+    """
     from ppnn.analysis.error_vs_deviation import error_vs_deviation_figure, error_vs_deviation_table
 
     proj = ev.projections(direction)
@@ -89,10 +93,14 @@ def error_vs_deviation_view(ev: Any, variable: str, methods: Sequence[str], *, b
     ms = _methods(ev, methods)
     if not ms:
         raise PPNNError("error vs deviation: none of the selected methods is evaluated on this data set")
+    vr = None
+    if range_sigmas:
+        vr = (float(fit.mu) - range_sigmas * float(fit.sigma), float(fit.mu) + range_sigmas * float(fit.sigma))
     df = error_vs_deviation_table(values, {m: proj["rmse"][m] for m in ms}, variable=var, bin_width=bin_width,
-                                  mu=float(fit.mu), sigma=float(fit.sigma), ks=tuple(ks))
+                                  value_range=vr, mu=float(fit.mu), sigma=float(fit.sigma), ks=tuple(ks))
     fig = error_vs_deviation_figure(df, mu=float(fit.mu), sigma=float(fit.sigma), ks=tuple(ks))
-    return df, fig, {"mu": float(fit.mu), "sigma": float(fit.sigma), "n": int(values.size)}
+    return df, fig, {"mu": float(fit.mu), "sigma": float(fit.sigma), "n": int(values.size),
+                     "n_underflow": int(df.attrs.get("n_underflow", 0)), "n_overflow": int(df.attrs.get("n_overflow", 0))}
 
 
 def per_track_delta(ev: Any, k: float | None = None, direction: str = "x") -> np.ndarray:

@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit-s", type=float, default=None, help="stop before an epoch would end past this")
     parser.add_argument("--features", default=None,
                         help="comma-separated inputs from dx,dtheta,theta_in,theta_out (default: the study's dx,dtheta)")
+    parser.add_argument("--linear-baseline", action="store_true",
+                        help="add a least-squares linear map of the inputs to the output (this project's "
+                        "option; default off = the study's network form)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (fast recipe: 1; paper: torch's default)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu; cuda for the paper recipe)")
@@ -48,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
         features=tuple(f.strip() for f in args.features.split(",") if f.strip()) if args.features else None,
     )
     overrides = {k: v for k, v in overrides.items() if v is not None}  # unset options: recipe values
+    if args.linear_baseline:
+        overrides["linear_baseline"] = True
     if args.patience is not None:
         overrides["patience"] = None if args.patience == 0 else args.patience
     config = TrainConfig.from_recipe(args.recipe, seed=args.seed, device=args.device, **overrides)

@@ -44,11 +44,21 @@ class PPNNConfig:
         Widths of the hidden dense layers (each followed by a ReLU). The study: 24, 48, 96.
     n_outputs : int
         Interior planes predicted, P - 2 (the study: 201 planes at 1 mm -> 199).
+    linear_baseline : bool
+        False (the study): the network output, de-normalised, is the offset.
+        True (this project's option): a fixed linear map of the normalised inputs,
+        fitted by least squares on the training split and stored with the
+        normalisation (tensor ``out_linear`` (n_inputs, n_outputs), mm), is added to
+        the de-normalised output, so the dense layers (unchanged: 24, 48, 96, 199)
+        learn only the non-linear remainder.  Near the exit plane the offset is an
+        almost exact linear function of (dx, dtheta); the study's form leaves a
+        ~0.03 mm floor there (documented in docs/ppnn.md).
     """
 
     features: tuple[str, ...] = ("dx", "dtheta")
     hidden: tuple[int, ...] = (24, 48, 96)
     n_outputs: int = 199
+    linear_baseline: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "features", tuple(self.features))
@@ -80,6 +90,7 @@ class PPNNConfig:
             "hidden": list(self.hidden),
             "n_outputs": int(self.n_outputs),
             "activation": "relu after every hidden layer, none after the output layer",
+            "linear_baseline": bool(self.linear_baseline),
         }
 
     @classmethod
@@ -90,6 +101,7 @@ class PPNNConfig:
                 features=tuple(d["features"]),
                 hidden=tuple(d["hidden"]),
                 n_outputs=int(d["n_outputs"]),
+                linear_baseline=bool(d.get("linear_baseline", False)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, ModelError):
@@ -109,6 +121,8 @@ class PPNN(nn.Module):
         self.register_buffer("in_std", torch.ones(config.n_inputs))
         self.register_buffer("out_mean", torch.zeros(config.n_outputs))
         self.register_buffer("out_std", torch.ones(config.n_outputs))
+        if config.linear_baseline:
+            self.register_buffer("out_linear", torch.zeros(config.n_inputs, config.n_outputs))
         self.reset_parameters(generator)
 
     @torch.no_grad()
@@ -136,6 +150,16 @@ class PPNN(nn.Module):
                 raise ModelError(f"normalisation {name}: every entry must be > 0")
             buf.copy_(value)
 
+    @torch.no_grad()
+    def set_linear_baseline(self, out_linear: torch.Tensor) -> None:
+        """Set the (n_inputs, n_outputs) linear map (mm per normalised input unit)."""
+        if not self.config.linear_baseline:
+            raise ModelError("set_linear_baseline: this PPNN was built with linear_baseline=False")
+        value = torch.as_tensor(out_linear, dtype=self.out_linear.dtype)
+        if value.shape != self.out_linear.shape:
+            raise ModelError(f"out_linear: expected shape {tuple(self.out_linear.shape)}, got {tuple(value.shape)}")
+        self.out_linear.copy_(value)
+
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         """Normalised features (B, n_inputs) -> normalised offsets (B, n_outputs)."""
         for layer in self.layers[:-1]:
@@ -146,7 +170,10 @@ class PPNN(nn.Module):
     def predict(self, features: torch.Tensor) -> torch.Tensor:
         """Raw features (B, n_inputs) in mm / rad -> offsets x(z_k) - x_in (B, n_outputs) in mm."""
         u = (features - self.in_mean) / self.in_std  # (B, n_inputs)
-        return self(u) * self.out_std + self.out_mean  # (B, n_outputs)
+        y = self(u) * self.out_std + self.out_mean  # (B, n_outputs)
+        if self.config.linear_baseline:
+            y = torch.addmm(y, u, self.out_linear)  # + (B, n_inputs) @ (n_inputs, n_outputs)
+        return y
 
 
 def count_parameters(net: nn.Module) -> int:
