@@ -6,6 +6,9 @@ import streamlit as st
 
 from ppnn.app_support import cached, panels, shell
 
+#: tracks histogrammed by default (a seeded subsample; the toggle uses all)
+D2_MAX_TRACKS = 10_000
+
 ctx = shell.page_setup("d2", "Second derivative")
 res = panels.evaluation_ui(ctx, require=("mlp", "ppnn"))
 if res is None:
@@ -13,8 +16,11 @@ if res is None:
 st.caption("Three-point central second difference d2x/dz2 at the interior planes of the true tracks "
            "(1/mm), grouped by quartile of delta-RMSE < 0 among tracks kept by the sidebar cut; right: the depth "
            "where |d2x/dz2| is largest.")
+all_tracks = st.toggle("Use every track (slower on large data sets)", key="d2_all_tracks",
+                       help=f"Off: a seeded random {D2_MAX_TRACKS:,} of the grouped tracks")
 with panels.user_errors("second derivative"):
-    d2, fig, zmax = cached.second_derivative_fig(res.keys, res.ev, res.file, ctx.cut_k)
-    panels.show_figure("fig-second-der", fig, d2, page="d2", title="Second derivative")
+    d2, fig, zmax, note = cached.second_derivative_fig(res.keys, res.ev, res.file, ctx.cut_k,
+                                                       None if all_tracks else D2_MAX_TRACKS)
+    panels.show_figure("fig-second-der", fig, d2, page="d2", title="Second derivative", note=note)
     with st.expander("Depth of the maximum |d2x/dz2| (table)"):
         st.dataframe(zmax, hide_index=True)

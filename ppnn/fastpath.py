@@ -30,6 +30,10 @@ Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -43,6 +47,19 @@ __all__ = [
 ]
 
 _BLOCK = 1024  # tracks per parallel work item (a block's output rows: ~0.8 MB float32)
+_CHUNK = 4     # blocks handed out per scheduling step (dynamic: robust to a busy core)
+
+
+@contextmanager
+def _dynamic_schedule() -> Iterator[None]:
+    """Hand out prange work in chunks of _CHUNK blocks instead of one static range per
+    thread: on a loaded machine a static split waits for the slowest thread (measured
+    here: 0.47-0.90 s -> 0.40 s for the 1.6 M-track MLP)."""
+    old = numba.set_parallel_chunksize(_CHUNK)
+    try:
+        yield
+    finally:
+        numba.set_parallel_chunksize(old)
 
 
 # ----------------------------------------------------------------------------- memory bound
@@ -65,7 +82,8 @@ def fill_parallel(out: np.ndarray, value: float = 0.0) -> np.ndarray:
     """
     if out.ndim != 2 or not out.flags.c_contiguous:
         raise ValueError(f"fill_parallel: expected a C-contiguous 2-D array, got shape {out.shape}")
-    _fill(out, out.dtype.type(value))
+    with _dynamic_schedule():
+        _fill(out, out.dtype.type(value))
     return out
 
 
@@ -122,7 +140,8 @@ def mlp_apply(operator: np.ndarray, x_in_mm, theta_in_rad, x_out_mm, theta_out_r
         raise ValueError(f"operator: expected shape (4, P), got {op.shape}")
     arrays, out = _check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, op.shape[1])
     if out.shape[0]:
-        _mlp_kernel(op, *arrays, out)
+        with _dynamic_schedule():
+            _mlp_kernel(op, *arrays, out)
     return out
 
 
@@ -293,7 +312,8 @@ class FusedPPNN:
         arrays, out = _check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
         arrays = [a.astype(np.float32, copy=False) for a in arrays]
         if out.shape[0]:
-            _fused_kernel(self._ws, self._bs, self._codes, *arrays, out)
+            with _dynamic_schedule():
+                _fused_kernel(self._ws, self._bs, self._codes, *arrays, out)
         return out
 
     def metadata(self) -> dict:
@@ -558,8 +578,9 @@ class PiecewiseLinearPPNN:
         n = out.shape[0]
         if n:
             fallback = np.empty(n, dtype=np.uint8)
-            _pwl_kernel(self._fused._codes, self._lo, self._inv_h, self.grid, self.subgrid,
-                        self._table, self._sub, self._maps, self._pre, self._on, *arrays, out, fallback)
+            with _dynamic_schedule():
+                _pwl_kernel(self._fused._codes, self._lo, self._inv_h, self.grid, self.subgrid,
+                            self._table, self._sub, self._maps, self._pre, self._on, *arrays, out, fallback)
             idx = np.flatnonzero(fallback)
             self.last_fallback_fraction = idx.size / n
             if idx.size:
@@ -572,7 +593,8 @@ class PiecewiseLinearPPNN:
         (A torch pass here, alternating with the numba kernel, costs ~30 us per track
         on 2 cores from the two thread pools' spin-waits.)"""
         f = self._fused
-        _fused_rows_kernel(f._ws, f._bs, f._codes, idx.astype(np.int64), *arrays, out)
+        with _dynamic_schedule():
+            _fused_rows_kernel(f._ws, f._bs, f._codes, idx.astype(np.int64), *arrays, out)
 
     def metadata(self) -> dict:
         """Method name, grid, number of regions and the last fallback fraction."""

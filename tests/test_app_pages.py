@@ -262,6 +262,7 @@ def test_train_page_trains_and_saves(app_env):
     at = _run("11_Train.py")
     _assert_clean(at)
     at.number_input(key="train_epochs").set_value(1)
+    at.number_input(key="train_protons").set_value(2000)
     at.text_input(key="train_name").set_value("ppnn-apptest")
     form_buttons = [b for b in at.button if "Train" in str(b.label)]
     form_buttons[0].click().run()
@@ -270,6 +271,11 @@ def test_train_page_trains_and_saves(app_env):
     assert (saved / "meta.json").is_file() and (saved / "model.safetensors").is_file()
     meta = json.loads((saved / "meta.json").read_text())
     assert meta["energy_MeV"] == pytest.approx(200.0)
+    # trained on a fresh simulation with a training seed, not on the evaluation set
+    from ppnn.datasets import DEFAULT_DATASETS, TRAINING_SEED_BASE
+
+    assert meta["training_data"]["seed"] == TRAINING_SEED_BASE + 0 != DEFAULT_DATASETS["water200_full"].seed
+    assert "train-water200_full-n2000-s0" in str(meta["training_data"].get("file"))
     assert at.get("plotly_chart"), "no live loss curve"
     # training again under the same name is refused, the saved model is untouched
     mtime = (saved / "model.safetensors").stat().st_mtime_ns
@@ -278,6 +284,7 @@ def test_train_page_trains_and_saves(app_env):
     assert at.error and "already exists" in str(at.error[0].value)
     assert (saved / "model.safetensors").stat().st_mtime_ns == mtime
     shutil.rmtree(saved)
+    (app_env.data_dir / "train-water200_full-n2000-s0.h5").unlink()
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -567,3 +574,30 @@ def test_model_follows_data_set_until_picked(app_env):
     assert at.session_state["g_model"] == other
     assert any("refused for this data set" in str(w.value) and "230" in str(w.value) for w in at.warning)
     assert not at.exception
+
+
+def test_second_derivative_all_tracks_toggle(app_env):
+    at = _run("7_Second_derivative.py")
+    at.toggle(key="d2_all_tracks").set_value(True).run()
+    _assert_clean(at)
+    notes = [str(c.value) for c in at.caption if str(c.value).startswith(("all ", "histograms of"))]
+    assert notes and notes[0].startswith("all ")
+
+
+def test_second_derivative_view_subsamples_and_says_so():
+    from ppnn.analysis.evaluation import evaluate_trackset
+    from ppnn.app_support import views
+    from ppnn.estimators import make_estimator
+    from ppnn.synthetic import make_synthetic_trackset
+
+    ts = make_synthetic_trackset(3000, seed=4, nuclear_fraction=0.1)
+    # two different estimators stand in for MLP and PPNN: only their per-track difference matters here
+    est = {"mlp": make_estimator("mlp", ts.z_mm, energy_MeV=200.0), "ppnn": make_estimator("slp", ts.z_mm,
+                                                                                         energy_MeV=200.0)}
+    ev = evaluate_trackset(ts, est, dataset="syn", n_boot=0)
+    n_improved = int((views.per_track_delta(ev) < 0).sum())
+    assert n_improved > 500
+    d2, _, zmax, note = views.second_derivative_view(ev, ts.x_mm, max_tracks=500)
+    assert note.startswith("histograms of a random 500 of the") and f"{n_improved:,}" in note
+    _, _, _, note_all = views.second_derivative_view(ev, ts.x_mm)
+    assert note_all == f"all {n_improved:,} tracks with delta-RMSE < 0"

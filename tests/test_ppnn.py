@@ -176,3 +176,43 @@ def test_trained_ppnn_approaches_gaussian_optimum():
     ppnn_mse = np.mean((pred[:, 1:-1] - (data.offsets_mm[va] + data.pos_in_mm[va, None])) ** 2)
     assert ppnn_mse < 1.05 * lin_mse
     assert ppnn_mse == pytest.approx(result.best_val_mse_mm2, rel=1e-3)
+
+
+def test_linear_baseline_is_applied_saved_and_loaded(tmp_path):
+    """The optional linear baseline adds u @ out_linear to the de-normalised output,
+    and survives a save/load round trip (meta.json records it)."""
+    g = torch.Generator().manual_seed(7)
+    net = PPNN(PPNNConfig(linear_baseline=True), generator=g)
+    net.set_normalisation(torch.tensor([0.1, -0.01]), torch.tensor([3.0, 0.05]),
+                          torch.randn(199, generator=g), torch.rand(199, generator=g) + 0.1)
+    b = torch.randn(2, 199, generator=g)
+    net.set_linear_baseline(b)
+    net.eval()
+    f = torch.randn(11, 2, generator=g)
+    u = (f - net.in_mean) / net.in_std
+    expected = net(u) * net.out_std + net.out_mean + u @ b
+    np.testing.assert_allclose(net.predict(f).numpy(), expected.detach().numpy(), rtol=1e-5, atol=1e-5)
+    d = tmp_path / "lb"
+    save_model(d, net, z_mm=Z_MM, energy_MeV=200.0, phantom={"name": "water"}, physics="synthetic")
+    assert json.loads((d / "meta.json").read_text())["architecture"]["linear_baseline"] is True
+    loaded = load_model(d)
+    np.testing.assert_array_equal(loaded.net.predict(f).numpy(), net.predict(f).numpy())
+    with pytest.raises(ModelError, match="linear_baseline=False"):
+        PPNN(PPNNConfig()).set_linear_baseline(b)
+
+
+def test_linear_baseline_training_reaches_gaussian_optimum_quickly():
+    """With the least-squares baseline, 3 epochs already sit at the affine optimum of
+    Gaussian tracks (the network learns only the non-linear remainder)."""
+    from ppnn.training import TrainConfig, split_tracks, train, training_data_from_trackset
+
+    ts = make_synthetic_trackset(6000, seed=12)
+    data = training_data_from_trackset(ts)
+    cfg = TrainConfig.from_recipe("fast", epochs=3, batch_size=512, seed=4, num_threads=1, linear_baseline=True)
+    result = train(data, cfg, progress=False)
+    tr, va, _, _ = split_tracks(data.n_tracks, 2, 0.2, 4)
+    x = np.stack([np.ones(len(tr)), data.pos_out_mm[tr] - data.pos_in_mm[tr], data.ang_out_rad[tr] - data.ang_in_rad[tr]], 1)
+    coef, *_ = np.linalg.lstsq(x, data.offsets_mm[tr].astype(np.float64), rcond=None)
+    xv = np.stack([np.ones(len(va)), data.pos_out_mm[va] - data.pos_in_mm[va], data.ang_out_rad[va] - data.ang_in_rad[va]], 1)
+    lin_mse = np.mean((data.offsets_mm[va] - xv @ coef) ** 2)
+    assert result.best_val_mse_mm2 < 1.02 * lin_mse

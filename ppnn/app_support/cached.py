@@ -30,6 +30,7 @@ __all__ = [
     "model_stamp",
     "ensure_dataset",
     "simulate_custom",
+    "simulate_training_set",
     "summary",
     "dataset_meta",
     "first_tracks",
@@ -45,6 +46,7 @@ __all__ = [
     "delta_rmse_fig",
     "examples_fig",
     "track_fig",
+    "true_x",
     "second_derivative_fig",
     "slab_fig",
     "timing_fig",
@@ -108,6 +110,21 @@ def simulate_custom(*, phantom: str, energy_MeV: float, physics: str, n_protons:
         return path
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     return Path(simulate_to_file(config, path, progress=progress or False))
+
+
+def simulate_training_set(name: str, *, n_protons: int, seed: int, settings: AppSettings,
+                          progress: Callable[[int, int], None] | None = None) -> Path:
+    """A training set for default data set ``name``: ``ppnn.datasets.training_config(name, n, seed)``
+    (same set-up, seeds disjoint from the evaluation sets), simulated into
+    ``train-<name>-n<N>-s<seed>.h5`` (an existing one is reused)."""
+    from ppnn.datasets import training_config
+    from ppnn.transport import simulate_to_file
+
+    path = settings.data_dir / f"train-{name}-n{int(n_protons)}-s{int(seed)}.h5"
+    if path.is_file():
+        return path
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    return Path(simulate_to_file(training_config(name, int(n_protons), int(seed)), path, progress=progress or False))
 
 
 @st.cache_data(max_entries=16, show_spinner=False)
@@ -272,13 +289,20 @@ def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: t
     return views.single_track_view(_ev, rows, ests, methods, int(index))
 
 
-@st.cache_data(max_entries=8, show_spinner="Computing second derivatives ...")
-def second_derivative_fig(keys: tuple, _ev, file: Stamp, k: float | None):
+@st.cache_resource(max_entries=1, show_spinner="Reading the true tracks ...")
+def true_x(file: Stamp) -> np.ndarray:
+    """(N, P) true x of every track of a file (one file kept; shared, read-only)."""
     from ppnn.trackset import open_trackset
 
     with open_trackset(file[0]) as reader:
         x = reader.read_fields(slice(0, reader.n_tracks), ("x_mm",))["x_mm"]
-    return views.second_derivative_view(_ev, x, k=k)
+    x.setflags(write=False)
+    return x
+
+
+@st.cache_data(max_entries=16, show_spinner="Computing second derivatives ...")
+def second_derivative_fig(keys: tuple, _ev, file: Stamp, k: float | None, max_tracks: int | None):
+    return views.second_derivative_view(_ev, true_x(file), k=k, max_tracks=max_tracks)
 
 
 @st.cache_data(max_entries=16, show_spinner=False)

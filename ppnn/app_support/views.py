@@ -183,15 +183,27 @@ def single_track_view(ev: Any, rows: Any, estimators: Mapping[str, Any], methods
     return df, fig, rmse
 
 
-def second_derivative_view(ev: Any, true_x_mm: Any, *, k: float | None = None,
-                           ) -> tuple[pd.DataFrame, Any, pd.DataFrame]:
-    """d2x/dz2 per delta-RMSE quartile and the depth of its maximum: ``(d2, figure, zmax)``."""
+def second_derivative_view(ev: Any, true_x_mm: Any, *, k: float | None = None, max_tracks: int | None = None,
+                           seed: int = 0) -> tuple[pd.DataFrame, Any, pd.DataFrame, str]:
+    """d2x/dz2 per delta-RMSE quartile and the depth of its maximum: ``(d2, figure, zmax, note)``.
+
+    The quartiles are formed on all tracks (kept by the cut); with ``max_tracks`` the
+    histograms use a seeded uniform subsample of the grouped tracks (the note says so),
+    which keeps the page responsive on 400 k tracks.
+    """
     from ppnn.analysis.examples import quantile_groups
     from ppnn.analysis.second_derivative import second_derivative_figure, second_derivative_tables
+    from ppnn.app_support.sampling import subsample_indices
 
     groups = quantile_groups(per_track_delta(ev, k, "x"), 4)
-    d2, zmax = second_derivative_tables(ev.z_mm, true_x_mm, groups)
-    return d2, second_derivative_figure(d2, zmax), zmax
+    members = np.flatnonzero(groups >= 0)
+    note = f"all {members.size:,} tracks with delta-RMSE < 0"
+    if max_tracks is not None and members.size > max_tracks:
+        members = members[subsample_indices(members.size, int(max_tracks), seed=seed)]
+        note = (f"histograms of a random {members.size:,} of the {int((groups >= 0).sum()):,} tracks with "
+                f"delta-RMSE < 0 (seed {seed}; quartiles from all of them)")
+    d2, zmax = second_derivative_tables(ev.z_mm, np.asarray(true_x_mm)[members], groups[members])
+    return d2, second_derivative_figure(d2, zmax), zmax, note
 
 
 def slab_view(evs: Sequence[Any], k: float | None) -> tuple[pd.DataFrame, Any, pd.DataFrame]:
