@@ -584,8 +584,7 @@ def _bf16_predict(net, features):
             for s in range(0, n, batch):
                 e = min(n, s + batch)
                 f = torch.from_numpy(feature_matrix(features, x_in[s:e], th_in[s:e], x_out[s:e], th_out[s:e]))
-                u = (f - net.in_mean) / net.in_std
-                y = net(u).float() * net.out_std + net.out_mean
+                y = net.predict(f).float()  # the network's own predict (normalisation, linear baseline)
                 np.add(y.numpy(), x_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
         return out
 

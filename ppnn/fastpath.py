@@ -42,6 +42,7 @@ __all__ = [
     "mlp_apply",
     "FastMLPEstimator",
     "dense_weights",
+    "linear_skip",
     "FusedPPNN",
     "PiecewiseLinearPPNN",
 ]
@@ -199,6 +200,23 @@ def dense_weights(net) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return ws, bs
 
 
+def linear_skip(net) -> tuple[np.ndarray, np.ndarray]:
+    """The optional linear baseline of a PPNN (``config.linear_baseline``) in raw features.
+
+    ``offsets += ((f - in_mean) / in_std) @ out_linear = f @ W + b``; returns float64
+    ``W`` (F, n_out) and ``b`` (n_out,), zeros when the network has none.
+    """
+    n_in = net.in_mean.numel()
+    n_out = net.out_mean.numel()
+    if not getattr(net.config, "linear_baseline", False):
+        return np.zeros((n_in, n_out)), np.zeros(n_out)
+    lin = net.out_linear.detach().double().numpy()
+    in_mean = net.in_mean.detach().double().numpy()
+    in_std = net.in_std.detach().double().numpy()
+    w = lin / in_std[:, None]
+    return w, -(in_mean @ w)
+
+
 def _feature_columns(features: tuple[str, ...]) -> np.ndarray:
     """Feature codes for the kernels: 0 dx, 1 dtheta, 2 theta_in, 3 theta_out."""
     codes = {"dx": 0, "dtheta": 1, "theta_in": 2, "theta_out": 3}
@@ -220,8 +238,8 @@ def _feature(code, x0, t0, x1, t1):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _forward_row(ws, bs, codes, x0, t0, x1, t1, h, g, out, i):  # pragma: no cover - compiled
-    """Dense ReLU forward pass of one track into out[i, 1:-1] (+ x0); h, g scratch."""
+def _forward_row(ws, bs, lw, lb, codes, x0, t0, x1, t1, h, g, out, i):  # pragma: no cover - compiled
+    """Dense ReLU forward pass (+ linear skip lw, lb) of one track into out[i, 1:-1] (+ x0)."""
     nl = len(ws)
     w = ws[0]
     for k in range(w.shape[1]):
@@ -244,12 +262,16 @@ def _forward_row(ws, bs, codes, x0, t0, x1, t1, h, g, out, i):  # pragma: no cov
         width = w.shape[1]
         for k in range(width):
             h[k] = g[k]
+    for j in range(lw.shape[0]):
+        f = _feature(codes[j], x0, t0, x1, t1)
+        for k in range(width):
+            h[k] += f * lw[j, k]
     for k in range(width):
-        out[i, k + 1] = h[k] + x0
+        out[i, k + 1] = h[k] + lb[k] + x0
 
 
 @njit(parallel=True, cache=True)
-def _fused_kernel(ws, bs, codes, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+def _fused_kernel(ws, bs, lw, lb, codes, x_in, th_in, x_out, th_out, out):  # pragma: no cover
     n = out.shape[0]
     p = out.shape[1]
     wmax = 1
@@ -264,11 +286,11 @@ def _fused_kernel(ws, bs, codes, x_in, th_in, x_out, th_out, out):  # pragma: no
             x1 = x_out[i]
             out[i, 0] = x0
             out[i, p - 1] = x1
-            _forward_row(ws, bs, codes, x0, th_in[i], x1, th_out[i], h, g, out, i)
+            _forward_row(ws, bs, lw, lb, codes, x0, th_in[i], x1, th_out[i], h, g, out, i)
 
 
 @njit(parallel=True, cache=True)
-def _fused_rows_kernel(ws, bs, codes, rows, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+def _fused_rows_kernel(ws, bs, lw, lb, codes, rows, x_in, th_in, x_out, th_out, out):  # pragma: no cover
     """Fused forward pass of the tracks ``rows`` only (interior columns)."""
     wmax = 1
     for w in ws:
@@ -280,7 +302,7 @@ def _fused_rows_kernel(ws, bs, codes, rows, x_in, th_in, x_out, th_out, out):  #
         g = np.empty(wmax, dtype=ws[0].dtype)
         for q in range(b * 64, min(m, (b + 1) * 64)):
             i = rows[q]
-            _forward_row(ws, bs, codes, x_in[i], th_in[i], x_out[i], th_out[i], h, g, out, i)
+            _forward_row(ws, bs, lw, lb, codes, x_in[i], th_in[i], x_out[i], th_out[i], h, g, out, i)
 
 
 class FusedPPNN:
@@ -306,6 +328,9 @@ class FusedPPNN:
         # the numba tuple must be homogeneous: all float32 C-contiguous 2-D / 1-D arrays
         self._ws = tuple(np.ascontiguousarray(w, dtype=np.float32) for w in ws)
         self._bs = tuple(np.ascontiguousarray(b, dtype=np.float32) for b in bs)
+        lw, lb = linear_skip(net)
+        self._lw = np.ascontiguousarray(lw, dtype=np.float32)
+        self._lb = np.ascontiguousarray(lb, dtype=np.float32)
 
     def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
         """(N,) inputs -> (N, P) positions in mm (endpoints = measured)."""
@@ -313,7 +338,7 @@ class FusedPPNN:
         arrays = [a.astype(np.float32, copy=False) for a in arrays]
         if out.shape[0]:
             with _dynamic_schedule():
-                _fused_kernel(self._ws, self._bs, self._codes, *arrays, out)
+                _fused_kernel(self._ws, self._bs, self._lw, self._lb, self._codes, *arrays, out)
         return out
 
     def metadata(self) -> dict:
@@ -559,6 +584,9 @@ class PiecewiseLinearPPNN:
         coarse[mixed[:, 0], mixed[:, 1]] = -2 - np.arange(len(mixed), dtype=np.int32)
         pats = np.array(store, dtype=np.uint8).reshape(len(store), -1)
         maps, pre, on = _affine_maps(ws, bs, pats)
+        lw, lb = linear_skip(net)  # the linear baseline adds to every region's map
+        maps[:, 0] += lb
+        maps[:, 1:] += lw[None]
         self._table = np.ascontiguousarray(coarse)
         self._sub = np.ascontiguousarray(sub)
         self._maps = np.ascontiguousarray(maps, dtype=np.float32)  # (R, 3, P-2)
@@ -594,7 +622,7 @@ class PiecewiseLinearPPNN:
         on 2 cores from the two thread pools' spin-waits.)"""
         f = self._fused
         with _dynamic_schedule():
-            _fused_rows_kernel(f._ws, f._bs, f._codes, idx.astype(np.int64), *arrays, out)
+            _fused_rows_kernel(f._ws, f._bs, f._lw, f._lb, f._codes, idx.astype(np.int64), *arrays, out)
 
     def metadata(self) -> dict:
         """Method name, grid, number of regions and the last fallback fraction."""

@@ -271,3 +271,21 @@ def test_stream_synthetic_is_seeded_and_complete():
     assert sums[0] == sums[1]
     with pytest.raises(PPNNError, match="chunk_size"):
         stream_synthetic(10, est, chunk_size=0, progress=False)
+
+
+def test_fastpath_ppnn_with_linear_baseline_equals_owner(data):
+    """Networks with the owner's optional linear skip (``linear_baseline``) too."""
+    from ppnn.estimators.ppnn_net import PPNN, PPNNConfig
+
+    g = torch.Generator().manual_seed(8)
+    m = PPNN(PPNNConfig(linear_baseline=True), generator=g).eval()
+    with torch.no_grad():
+        for layer in m.layers:
+            layer.bias.copy_(0.3 * torch.randn(layer.bias.shape, generator=g))
+        m.out_linear.copy_(torch.randn(m.out_linear.shape, generator=g))
+    m.set_normalisation(torch.tensor([0.1, 0.0]), torch.tensor([3.6, 0.0385]),
+                        torch.zeros(199), torch.full((199,), 1.5))
+    owner = _owner_ppnn(m).predict(*_args(data))
+    assert np.max(np.abs(FusedPPNN(m, ("dx", "dtheta"), Z).predict(*_args(data)) - owner)) < 1e-4
+    pwl = PiecewiseLinearPPNN(m, ("dx", "dtheta"), Z, grid=48, subgrid=4)
+    assert np.max(np.abs(pwl.predict(*_args(data)) - owner)) < 1e-4
