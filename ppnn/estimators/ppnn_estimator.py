@@ -50,7 +50,7 @@ class PPNNEstimator:
         energy_MeV: float | None = None,
         thickness_mm: float | None = None,
         num_threads: int | None = None,
-        batch_size: int = 262_144,
+        batch_size: int = 16_384,
     ) -> None:
         from ppnn.modelio import LoadedModel, load_model
 
