@@ -17,7 +17,6 @@ Units: mm, rad, MeV.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -29,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ppnn.errors import PPNNError
+from ppnn.paths_io import create_paths_datasets
 
 __all__ = [
     "StreamStats",
@@ -179,14 +179,7 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
         fields = ["x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad"]
         try:
             with h5py.File(tmp, "w") as h5:
-                h5.attrs["format"] = "ppnn-paths"
-                h5.attrs["format_version"] = 1
-                h5.attrs["metadata_json"] = json.dumps(meta)
-                h5.create_dataset("z_mm", data=r.z_mm).attrs["units"] = "mm"
-                rows = max(1, min(n, 4096))
-                dx = h5.create_dataset("x_pred_mm", (n, p), dtype=dtype, chunks=(rows, p))
-                dy = h5.create_dataset("y_pred_mm", (n, p), dtype=dtype, chunks=(rows, p))
-                dx.attrs["units"] = dy.attrs["units"] = "mm"
+                dx, dy = create_paths_datasets(h5, r.z_mm, n, dtype, meta)
                 start = 0
                 t0 = time.perf_counter()
                 for chunk in r.iter_chunks(step, fields):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -52,6 +51,7 @@ def build_estimator(method: str, z_mm, meta, *, model: str | None = None,
 def run(args: argparse.Namespace) -> int:
     """Write PATHS.h5 (x_pred_mm, y_pred_mm (N, P), z_mm, metadata JSON attribute); returns 0."""
     import h5py
+    from ppnn.paths_io import create_paths_datasets
     import numpy as np
     from tqdm import tqdm
 
@@ -79,14 +79,7 @@ def run(args: argparse.Namespace) -> int:
                    desc=f"reconstruct {args.method}")
         try:
             with h5py.File(tmp, "w") as h5:
-                h5.attrs["format"] = "ppnn-paths"
-                h5.attrs["format_version"] = 1
-                h5.attrs["metadata_json"] = json.dumps(meta)
-                h5.create_dataset("z_mm", data=r.z_mm).attrs["units"] = "mm"
-                rows = max(1, min(n, 4096))
-                dx = h5.create_dataset("x_pred_mm", (n, p), dtype=dtype, chunks=(rows, p))
-                dy = h5.create_dataset("y_pred_mm", (n, p), dtype=dtype, chunks=(rows, p))
-                dx.attrs["units"] = dy.attrs["units"] = "mm"
+                dx, dy = create_paths_datasets(h5, r.z_mm, n, dtype, meta)
                 start = 0
                 fields = ["x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad",
                           "phi_out_rad", "energy_in_MeV", "energy_out_MeV"]
