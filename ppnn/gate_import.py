@@ -45,6 +45,7 @@ import numpy as np
 
 from ppnn import __version__
 from ppnn.errors import TrackSetError
+from ppnn.scattering import inv_beta2p2_MeV2
 from ppnn.trackset import (
     NUCLEAR_NONE,
     NUCLEAR_NONELASTIC,
@@ -56,8 +57,6 @@ from ppnn.trackset import (
 __all__ = ["BRANCH_CANDIDATES", "PROTON_PDG", "import_gate_phasespace", "read_phasespace_hits"]
 
 PROTON_PDG = 2212  #: PDG Monte Carlo code of the proton (PDG review, "Monte Carlo particle numbering")
-# Proton rest energy, MeV (CODATA 2018: 938.27208816 MeV)
-_PROTON_MASS_MeV = 938.27208816
 
 #: role -> accepted branch names, in order of preference
 BRANCH_CANDIDATES: dict[str, tuple[str, ...]] = {
@@ -238,12 +237,6 @@ def _find_planes(
     return rep[keep], new_id[cluster[inv]]
 
 
-def _inv_beta2p2(t: np.ndarray) -> np.ndarray:
-    """1/(beta^2 p^2) = (T + m)^2 / [T (T + 2m)]^2, MeV^-2 (REFERENCE.md section 3)."""
-    m = _PROTON_MASS_MeV
-    return (t + m) ** 2 / (t * (t + 2 * m)) ** 2
-
-
 def _interp_matrix(z_in: np.ndarray, z_out: np.ndarray) -> np.ndarray:
     """(P_in, P_out) matrix W with values_out = values_in @ W (linear interpolation in z)."""
     j = np.clip(np.searchsorted(z_in, z_out, side="right") - 1, 0, z_in.size - 2)
@@ -397,7 +390,7 @@ def import_gate_phasespace(
                 f"z_planes_mm must be a 1-D array within the recorded planes [0, {z_in[-1]:.3f}] mm "
                 f"(relative to the entrance plane at z = {z_abs[0]:.3f} mm)"
             )
-    beta_in = np.mean(_inv_beta2p2(np.maximum(hits.energy[src].astype(np.float64), 1e-6)), axis=0)
+    beta_in = np.mean(inv_beta2p2_MeV2(np.maximum(hits.energy[src].astype(np.float64), 1e-6)), axis=0)
     if z_out.shape == z_in.shape and np.allclose(z_out, z_in, rtol=0, atol=1e-9):
         x, y, beta = hits.x[src], hits.y[src], beta_in
     else:

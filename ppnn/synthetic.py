@@ -17,12 +17,11 @@ import numpy as np
 
 from ppnn import __version__
 from ppnn.errors import PhysicsConfigError
+from ppnn.scattering import inv_beta2p2_MeV2
 from ppnn.trackset import NUCLEAR_NONE, NUCLEAR_NONELASTIC, TrackSet, TrackSetMeta
 
 __all__ = ["make_synthetic_trackset", "bragg_kleeman_energy_MeV", "inv_beta2p2_MeV2"]
 
-# Proton rest energy, MeV (CODATA 2018: 938.27208816 MeV)
-PROTON_MASS_MeV = 938.27208816
 # Bragg-Kleeman R = alpha E^p for water: alpha = 0.0022 cm MeV^-p, p = 1.77
 # (Bortfeld 1997, Med. Phys. 24, 2024); gives R(200 MeV) = 26.0 cm vs PSTAR 25.96 cm.
 _BK_ALPHA_MM = 0.022
@@ -39,13 +38,6 @@ def bragg_kleeman_energy_MeV(energy_MeV: float, depth_mm: np.ndarray) -> np.ndar
     r0 = _BK_ALPHA_MM * energy_MeV**_BK_P
     rem = np.maximum(r0 - np.asarray(depth_mm, dtype=np.float64), 0.0)
     return (rem / _BK_ALPHA_MM) ** (1.0 / _BK_P)
-
-
-def inv_beta2p2_MeV2(kinetic_MeV: np.ndarray) -> np.ndarray:
-    """1/(beta^2 p^2) = (T + m)^2 / [T (T + 2m)]^2 in MeV^-2 (REFERENCE.md sec. 3)."""
-    t = np.asarray(kinetic_MeV, dtype=np.float64)
-    m = PROTON_MASS_MeV
-    return (t + m) ** 2 / (t * (t + 2 * m)) ** 2
 
 
 def make_synthetic_trackset(
