@@ -96,6 +96,14 @@ class ReportResult:
     skipped: dict[str, str]
 
 
+
+#: (figure id, heading, table name) of the tables shown under "Key numbers" in the index
+_KEY_TABLES = (("fig-rmse", "Mean RMSE over interior planes per method and cut", "summary"),
+               ("fig-delta", "Deviation fits and fractions outside the cuts", "fits"),
+               ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
+               ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
+               ("sec-times", "Execution time", ""))
+
 def _records(df: pd.DataFrame) -> list[dict]:
     out = []
     for row in df.to_dict(orient="records"):
@@ -383,11 +391,7 @@ def write_report(result: ReportResult, out_dir: str | os.PathLike, *,
         md += [f"> Images not exported: {note}. Tables (CSV) are written.", ""]
     md += ["## Key numbers", ""]
     tables = {it.figure_id: it.tables for it in result.items}
-    for fid, label, name in (("fig-rmse", "Mean RMSE over interior planes per method and cut", "summary"),
-                             ("fig-delta", "Deviation fits and fractions outside the cuts", "fits"),
-                             ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
-                             ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
-                             ("sec-times", "Execution time", "")):
+    for fid, label, name in _KEY_TABLES:
         if fid in tables and name in tables[fid]:
             md += [f"### {label}", "", _md_table(tables[fid][name]), ""]
     md += ["## Figures", ""]
@@ -412,11 +416,7 @@ def write_report(result: ReportResult, out_dir: str | os.PathLike, *,
     if note:
         h.append(f"<p><b>Images not exported:</b> {html.escape(note)}</p>")
     h.append("<h2>Key numbers</h2>")
-    for fid, label, name in (("fig-rmse", "Mean RMSE over interior planes per method and cut", "summary"),
-                             ("fig-delta", "Deviation fits and fractions outside the cuts", "fits"),
-                             ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
-                             ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
-                             ("sec-times", "Execution time", "")):
+    for fid, label, name in _KEY_TABLES:
         if fid in tables and name in tables[fid]:
             h.append(f"<h3>{html.escape(label)}</h3>" + tables[fid][name].to_html(index=False, float_format="%.4g"))
     h.append("<h2>Figures</h2>")
