@@ -96,13 +96,13 @@ class ReportResult:
     skipped: dict[str, str]
 
 
-
 #: (figure id, heading, table name) of the tables shown under "Key numbers" in the index
 _KEY_TABLES = (("fig-rmse", "Mean RMSE over interior planes per method and cut", "summary"),
                ("fig-delta", "Deviation fits and fractions outside the cuts", "fits"),
                ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
                ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
                ("sec-times", "Execution time", ""))
+
 
 def _records(df: pd.DataFrame) -> list[dict]:
     out = []
