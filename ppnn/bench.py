@@ -48,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from ppnn.jsonable import to_jsonable
 from ppnn.errors import PPNNError
 
 __all__ = [
@@ -527,13 +528,13 @@ def build_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
         from ppnn.estimators import make_estimator
 
         est = make_estimator(name, z, energy_MeV=cfg.energy_MeV)
-        return BenchMethod(name, est.predict, {"metadata": _jsonable(est.metadata())})
+        return BenchMethod(name, est.predict, {"metadata": to_jsonable(est.metadata())})
     if name == "mlp-numba":
         from ppnn.estimators.mlp_coefficients import builtin_coefficients
         from ppnn.fastpath import FastMLPEstimator
 
         est = FastMLPEstimator(z, builtin_coefficients(cfg.energy_MeV))
-        return BenchMethod(name, est.predict, {"metadata": _jsonable(est.metadata())})
+        return BenchMethod(name, est.predict, {"metadata": to_jsonable(est.metadata())})
     # PPNN variants share one loaded network
     if "ppnn" not in cache:
         cache["ppnn"] = _loaded_ppnn(cfg)
@@ -591,20 +592,6 @@ def _bf16_predict(net, features):
     return predict
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
-        return obj
-    return str(obj)
-
-
 # ----------------------------------------------------------------------------- simulator
 def time_simulator(cfg: BenchConfig, repeats: int) -> dict[str, Any]:
     """Protons per second of :func:`ppnn.transport.simulate` (water, cfg geometry).
@@ -651,7 +638,7 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
     out = np.empty((n, p), dtype=np.float32)
     res: dict[str, Any] = {"schema": "ppnn-bench/1", "n_tracks": n, "n_planes": p,
                            "n_interior_points": p - 2, "repeats": cfg.repeats,
-                           "config": _jsonable(asdict(cfg)), "seed": cfg.seed,
+                           "config": to_jsonable(asdict(cfg)), "seed": cfg.seed,
                            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                            "output": "float32 (N, P) preallocated, one projection (x, theta)",
                            "input": {"x_in": "uniform +-50 mm", "theta_in_sigma_rad": 0.002,
@@ -732,7 +719,7 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
         entry["tracks_per_s"] = n / t.median_s
         try:
             if bm.after is not None:
-                entry.update(_jsonable(bm.after()))
+                entry.update(to_jsonable(bm.after()))
             rows = slice(0, m_check)
             check_out[name] = np.array(bm.predict(*_args(data, rows), out=None), dtype=np.float64)
             if cfg.first_touch and name in ("mlp", "mlp-numba", "ppnn-pwl"):
@@ -858,7 +845,7 @@ def write_json(res: dict[str, Any], path: str | os.PathLike) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as fh:
-            json.dump(_jsonable(res), fh, indent=2)
+            json.dump(to_jsonable(res), fh, indent=2)
             fh.write("\n")
         os.replace(tmp, path)
     except BaseException:
@@ -909,7 +896,7 @@ def measure_peak_rss(cfg: BenchConfig, methods: Sequence[str] | None = None,
     ``predict`` (libraries, model and buffers loaded), ``overhead_MB`` = peak - floor.
     """
     names = ["floor", *(methods if methods is not None else cfg.methods)]
-    spec_cfg = _jsonable(asdict(cfg))
+    spec_cfg = to_jsonable(asdict(cfg))
     root = str(Path(__file__).resolve().parents[1])
     env = dict(os.environ)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")

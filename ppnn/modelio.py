@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ppnn.jsonable import to_jsonable
 from ppnn.errors import ModelError
 
 __all__ = [
@@ -110,22 +111,6 @@ class LoadedModel:
 
 
 # --------------------------------------------------------------------------- helpers
-def _jsonable(obj: Any) -> Any:
-    """Plain JSON types; non-finite floats become None."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 def _sha256(path: Path) -> str:
@@ -259,10 +244,10 @@ def save_model(
             "weights_sha256": sha,
         }
         with open(tmp / META_FILE, "w") as f:
-            json.dump(_jsonable(meta), f, indent=1, allow_nan=False)
+            json.dump(to_jsonable(meta), f, indent=1, allow_nan=False)
         if history is not None:
             with open(tmp / HISTORY_FILE, "w") as f:
-                json.dump(_jsonable(history), f, indent=1, allow_nan=False)
+                json.dump(to_jsonable(history), f, indent=1, allow_nan=False)
         for f in tmp.iterdir():
             os.chmod(f, 0o644)
         if out_dir.exists():

@@ -214,10 +214,10 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
 
 
 def _safe_meta(est: Any) -> Any:
-    from ppnn.bench import _jsonable
+    from ppnn.jsonable import to_jsonable
 
     try:
-        return _jsonable(est.metadata())
+        return to_jsonable(est.metadata())
     except Exception:  # noqa: BLE001 - metadata is informative only
         return {"method": getattr(est, "name", "?")}
 
