@@ -1,8 +1,8 @@
 """PPNN Studio: the entry point of the Streamlit app (``streamlit run app.py``).
 
 It only declares the navigation. Every page in ``pages/`` is self-contained: it
-starts with ``ppnn.app_support.shell.page_setup``, which initialises the session
-state (``ppnn.app_support.state.SESSION_DEFAULTS``) and draws the global sidebar,
+starts with ``ppnn.app.shell.page_setup``, which initialises the session
+state (``ppnn.app.state.SESSION_DEFAULTS``) and draws the global sidebar,
 so a page also works when Streamlit runs it directly (``AppTest.switch_page``, or
 a first request to a page URL, which Streamlit serves from the ``pages/`` folder).
 Pages only gather widget values, call cached library functions and show results.
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support.state import PAGE_TABLE
+from ppnn.app.state import PAGE_TABLE
 
 navigation = st.navigation(
     {

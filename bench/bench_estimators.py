@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_estimators.py --sizes 100000,1600000 --repeats 5 \
         --json-dir bench/results
 
-Each size runs :func:`ppnn.bench.run_benchmark` (same seeded synthetic inputs for
+Each size runs :func:`ppnn.bench.harness.run_benchmark` (same seeded synthetic inputs for
 all methods) and prints the table; ``--json-dir`` writes ``estimators_N.json``.
 The simulator is timed once (with the largest size) unless ``--sim-protons 0``.
 """
@@ -14,9 +14,8 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ppnn.bench import DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json  # noqa: E402
+from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

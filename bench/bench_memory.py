@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_memory.py --tracks 1600000 [--json bench/results/memory.json]
 
-Each method runs in a fresh subprocess (:func:`ppnn.bench.measure_peak_rss`):
+Each method runs in a fresh subprocess (:func:`ppnn.bench.harness.measure_peak_rss`):
 it builds the estimator, generates the inputs, allocates and touches the (N, P)
 float32 output (the "floor": VmHWM just before predicting), calls ``predict``
 once and reads VmHWM from /proc/self/status (and ru_maxrss).  ``floor`` alone is
@@ -13,12 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ppnn.bench import DEFAULT_METHODS, BenchConfig, measure_peak_rss, write_json  # noqa: E402
+from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, measure_peak_rss, write_json  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -30,17 +29,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.cold:
         os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="ppnn-numba-")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-    from ppnn.phantom import water_phantom
-    from ppnn.transport import SimulationConfig, build_kernel_tables, run_chunk, simulate
+    from ppnn.sim.phantom import water_phantom
+    from ppnn.sim.transport import SimulationConfig, build_kernel_tables, run_chunk, simulate
 
     try:
         load = os.getloadavg()[0]
     except OSError:
         load = float("nan")
     print(f"load average before the run: {load:.2f} on {os.cpu_count()} CPUs (other processes slow the wall-clock rates)")
-    from ppnn.transport import _n_threads
+    from ppnn.sim.transport import _n_threads
 
     res: dict = {"load_average_1min": load, "threads": _n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
                  "protons": args.protons, "cold_cache": args.cold}  # fmt: skip

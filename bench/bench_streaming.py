@@ -11,9 +11,9 @@ Two honest measurements, each in a fresh subprocess (so peak RSS is its own):
   generator's time is reported apart from the estimator's.  The default chunk
   (10^6 tracks: two 804 MB buffers) is larger than the 300 MB L3 cache, so the
   stores really go to DRAM.
-* ``file``: a synthetic measurement track set (``ppnn.trackset`` format, written
+* ``file``: a synthetic measurement track set (``ppnn.io.trackset`` format, written
   chunk by chunk) reconstructed to a paths file by
-  :func:`ppnn.streaming.reconstruct_file` (read, predict x and y, write).
+  :func:`ppnn.reco.pipeline.reconstruct_file` (read, predict x and y, write).
 
 Prints tracks/s and peak RSS (VmHWM) per run.
 """
@@ -29,7 +29,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 
 def _default_model() -> str | None:
@@ -40,8 +39,9 @@ def _default_model() -> str | None:
 def _case(spec: dict) -> dict:
     import numpy as np
 
-    from ppnn.bench import set_threads
-    from ppnn.streaming import make_stream_estimator, reconstruct_file, stream_synthetic
+    from ppnn.bench.harness import set_threads
+    from ppnn.bench.streaming import stream_synthetic
+    from ppnn.reco.pipeline import make_stream_estimator, reconstruct_file
 
     set_threads(spec.get("threads"))
     z = np.linspace(0.0, 200.0, 201)
@@ -85,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)
-    from ppnn.bench import cpu_model, write_json
-    from ppnn.streaming import write_synthetic_trackset
+    from ppnn.bench.harness import cpu_model, write_json
+    from ppnn.bench.streaming import write_synthetic_trackset
 
     model = a.model or _default_model()
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]

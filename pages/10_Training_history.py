@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support import cached, panels, shell
+from ppnn.app import cached, panels, shell
 
 ctx = shell.page_setup("hist", "Training history", show=("model",))
 if ctx.model is None:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support import cached, panels, shell, training_ui
-from ppnn.app_support.uploads import safe_stem
+from ppnn.app import cached, panels, shell, training_ui
+from ppnn.app.uploads import safe_stem
 
 ctx = shell.page_setup("train", "Train a PPNN", show=("dataset",))
 

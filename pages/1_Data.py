@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support import cached, panels, previews, shell, uploads
+from ppnn.app import cached, panels, previews, shell, uploads
 
 ctx = shell.page_setup("data", "Data", show=("dataset",))
 flash = st.session_state.pop("data_flash", None)

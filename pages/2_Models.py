@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support import cached, discovery, panels, shell, uploads
+from ppnn.app import cached, discovery, panels, shell, uploads
 
 ctx = shell.page_setup("models", "Models", show=("dataset", "model"))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support import cached, panels, shell
+from ppnn.app import cached, panels, shell
 
 #: tracks histogrammed by default (a seeded subsample; the toggle uses all)
 D2_MAX_TRACKS = 10_000

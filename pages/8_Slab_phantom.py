@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support import cached, panels, shell
+from ppnn.app import cached, panels, shell
 
 ctx = shell.page_setup("slab", "Slab phantom (230 MeV)", show=("cut",))
 by_name = {d.default_name: d for d in ctx.datasets if d.default_name}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app_support import cached, discovery, panels, shell
+from ppnn.app import cached, discovery, panels, shell
 
 ctx = shell.page_setup("time", "Execution time", show=())
 files = discovery.list_bench_results(ctx.settings.bench_dir)

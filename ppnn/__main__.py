@@ -1,6 +1,6 @@
 """``python -m ppnn``: the command line."""
 
-from ppnn.cli import main
+from ppnn.cli.main import main
 
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())

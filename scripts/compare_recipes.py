@@ -30,9 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ppnn.training import TrainConfig, load_training_data, split_tracks, train, training_data_from_trackset  # noqa: E402
+from ppnn.nn.training import TrainConfig, load_training_data, split_tracks, train, training_data_from_trackset  # noqa: E402
 
 
 def affine_baseline(data, seed: int, val_fraction: float) -> dict:
@@ -76,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--tracks", help="track-set HDF5 file")
-    src.add_argument("--synthetic", type=int, help="use N synthetic Gaussian tracks (ppnn.synthetic)")
+    src.add_argument("--synthetic", type=int, help="use N synthetic Gaussian tracks (ppnn.sim.synthetic)")
     ap.add_argument("--max-tracks", type=int, default=None)
     ap.add_argument("--budget-s", type=float, default=600.0, help="training time budget per recipe, s")
     ap.add_argument("--seed", type=int, default=0)
@@ -90,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.tracks:
         data = load_training_data(args.tracks, max_tracks=args.max_tracks)
     else:
-        from ppnn.synthetic import make_synthetic_trackset
+        from ppnn.sim.synthetic import make_synthetic_trackset
 
         data = training_data_from_trackset(make_synthetic_trackset(args.synthetic, seed=args.seed, nuclear_fraction=0.15),
                                            file="synthetic")

@@ -4,12 +4,12 @@
 Developer tool, not run by the tests. It reads the ICRU 63 evaluated tables for protons
 on 16O as distributed with MCsquare (``O_inel.dat``, ``O_el.dat``; default folder
 ``../shared/physics/icru63_oxygen`` beside the checkout) and writes
-``ppnn/nuclear_params.py``: numbers only, so that a fresh clone works without the
+``ppnn/physics/nuclear_params.py``: numbers only, so that a fresh clone works without the
 tables (which must not be committed).
 
 Usage::
 
-    python scripts/fit_nuclear.py [--data DIR] [--out ppnn/nuclear_params.py]
+    python scripts/fit_nuclear.py [--data DIR] [--out ppnn/physics/nuclear_params.py]
 
 What is derived (see docs/nuclear.md):
 
@@ -59,7 +59,7 @@ EPS_EDGES = np.array([0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0])  # J = 6 bins of T'/
 def quantile_levels(n_lin: int, n_tail: int) -> np.ndarray:
     """Probability levels of the stored inverse CDFs: uniform on [0, 0.9), then
     log-spaced towards 1 (1 - 0.1 ... 1 - 1e-4, then 1) so that tails are resolved
-    with few numbers; ppnn.nuclear resamples them to uniform levels."""
+    with few numbers; ppnn.physics.nuclear resamples them to uniform levels."""
     lin = np.linspace(0.0, 0.9, n_lin, endpoint=False)
     tail = 1.0 - 0.1 * np.logspace(0.0, -3.0, n_tail)
     return np.concatenate([lin, tail, [1.0]])

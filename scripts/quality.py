@@ -5,7 +5,7 @@ For each (data set, model) pair it prints, without cut and with 1/2/3 sigma cuts
 (exit energy, dtheta and dphi within k sigma of a core Gaussian fit): the fraction
 kept, RMSE per depth of MLP and PPNN (x and y pooled), the largest ratio
 PPNN/MLP over 10-190 mm, the MLP peak RMSE and its depth.  Uses only library
-functions (ppnn.estimators, ppnn.cuts, ppnn.metrics).
+functions (ppnn.reco.registry, ppnn.eval.cuts, ppnn.eval.metrics).
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ import json
 
 import numpy as np
 
-from ppnn.cuts import SigmaCut
-from ppnn.datasets import ensure_dataset
-from ppnn.estimators import make_estimator, reconstruct
-from ppnn.metrics import rmse_per_depth
-from ppnn.trackset import read_trackset
+from ppnn.eval.cuts import SigmaCut
+from ppnn.sim.datasets import ensure_dataset
+from ppnn.reco.registry import make_estimator, reconstruct
+from ppnn.eval.metrics import rmse_per_depth
+from ppnn.io.trackset import read_trackset
 
 CASES = [
     ("water200_em", "data/models/ppnn-water200-full"),

@@ -1,9 +1,9 @@
 """Screenshots of the main app pages into docs/screenshots/ (headless Debian chromium).
 
-    .venv/bin/python scripts/screenshots.py [--protons 20000] [--root /tmp/ppnn-shots] [--real-data]
+    .venv/bin/python -m scripts.screenshots [--protons 20000] [--root /tmp/ppnn-shots] [--real-data]
 
 Starts ``streamlit run app.py`` on a free loopback port against a small prepared
-environment (``ppnn.app_support.testenv.prepare_app_env``; ``--real-data`` uses
+environment (``tests.appenv.prepare_app_env``; ``--real-data`` uses
 the repository's ``data/`` instead), opens each page, waits for its figures and
 saves ``docs/screenshots/<page>.png``. Every request outside loopback is aborted.
 """
@@ -21,7 +21,6 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 PAGES = [  # (url path, file name, extra action)
     ("", "home", None),  # the default page (pages/0_Home.py)
@@ -58,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
 
     env = dict(os.environ)
     if not args.real_data:
-        from ppnn.app_support.testenv import prepare_app_env
+        from tests.appenv import prepare_app_env
 
         env |= prepare_app_env(Path(args.root), protons=args.protons, n_boot=16, train_epochs=args.train_epochs,
                                datasets=("water200_full", "water200_em", "water230_full", "slab230_full"))

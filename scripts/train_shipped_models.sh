@@ -5,7 +5,7 @@
 #   ppnn-water230-full  230 MeV, 200 mm water, full physics   (used on the slab phantom, as the study did)
 #   ppnn-water200-em    200 MeV, 200 mm water, EM-only physics (for comparison)
 #
-# Training tracks come from ppnn.datasets.training_config(name, n_protons, seed): the same
+# Training tracks come from ppnn.sim.datasets.training_config(name, n_protons, seed): the same
 # set-up as the evaluation data set `name` but with a seed of the training family
 # (TRAINING_SEED_BASE + seed), so a model is never evaluated on the protons it was trained on.
 # About 400k tracks reach the exit for each (the fast recipe's design point; 800k samples x and y).
@@ -39,8 +39,8 @@ for spec in "${MODELS[@]}"; do
     t0=$(date +%s)
     "$PY" - "$name" "$protons" "$SEED" "$tracks" <<'PYEOF'
 import sys
-from ppnn.datasets import training_config
-from ppnn.transport import simulate_to_file
+from ppnn.sim.datasets import training_config
+from ppnn.sim.transport import simulate_to_file
 name, protons, seed, out = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
 simulate_to_file(training_config(name, protons, seed), out, progress=True)
 PYEOF

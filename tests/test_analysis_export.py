@@ -11,7 +11,7 @@ import plotly.graph_objects as go
 import pytest
 
 from ppnn.analysis.export import FigureExport, check_export_available, export_all, zip_bytes
-from ppnn.errors import PPNNError
+from ppnn.core.errors import PPNNError
 
 _REASON = check_export_available()
 

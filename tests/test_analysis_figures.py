@@ -12,9 +12,9 @@ from ppnn.analysis.examples import examples_figure, examples_table, pick_tracks_
 from ppnn.analysis.history import history_figure, history_from_meta, history_table
 from ppnn.analysis.second_derivative import second_derivative, second_derivative_tables
 from ppnn.analysis.slab import percentage_reduction, slab_reduction_table
-from ppnn.analysis.rmse import rmse_curve_frame
+from ppnn.eval.rmse_tables import rmse_curve_frame
 from ppnn.analysis.timing import timing_figure, timing_table
-from ppnn.errors import ModelError, PPNNError
+from ppnn.core.errors import ModelError, PPNNError
 
 import pandas as pd
 

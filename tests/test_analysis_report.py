@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 
-from ppnn.analysis.evaluation import evaluate_trackset
+from ppnn.eval.evaluation import evaluate_trackset
 from ppnn.analysis.history import history_table
 from ppnn.analysis.report import ReportInputs, build_report, write_report
 
@@ -74,7 +74,7 @@ def test_build_and_write_report_tables_only(tmp_path):
 
 
 def test_report_command_degrades_gracefully(tmp_path, capsys):
-    from ppnn.commands import report
+    from ppnn.cli import report
 
     parser = argparse.ArgumentParser()
     report.add_arguments(parser)

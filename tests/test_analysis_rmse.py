@@ -7,15 +7,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ppnn.analysis.evaluation import evaluate_trackset
-from ppnn.analysis.rmse import (
+from ppnn.eval.evaluation import evaluate_trackset
+from ppnn.analysis.rmse import rmse_vs_depth_figure
+from ppnn.eval.rmse_tables import (
     rmse_depth_with_ci,
     rmse_summary,
-    rmse_vs_depth_figure,
     rmse_vs_depth_table,
     squared_error_per_depth,
 )
-from ppnn.errors import PPNNError
+from ppnn.core.errors import PPNNError
 
 
 class _Line:

@@ -1,4 +1,4 @@
-"""Statistics helpers of the analysis layer against analytic expectations."""
+"""Statistics helpers (histograms, binned statistics, bootstrap) against analytic expectations."""
 
 from __future__ import annotations
 
@@ -6,43 +6,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ppnn.analysis.stats import (
+from ppnn.eval.stats import (
     binned_stats,
-    fit_gaussian,
     histogram_with_errors,
     percentile_ci,
     poisson_bootstrap_weights,
     uniform_edges,
 )
-from ppnn.errors import PPNNError
-
-
-def test_gaussian_fit_recovers_sigma_and_mean():
-    rng = np.random.default_rng(1)
-    v = rng.normal(0.5, 2.0, 200_000)
-    f = fit_gaussian(v)
-    assert abs(f.sigma - 2.0) < 4 * f.sigma_err + 1e-3
-    assert abs(f.sigma - 2.0) / 2.0 < 0.01
-    assert abs(f.mu - 0.5) < 4 * f.mu_err
-    # the quoted uncertainty has the size expected for a core fit (sigma / sqrt(2 n) order)
-    assert 0.3 * 2.0 / np.sqrt(2 * v.size) < f.sigma_err < 5 * 2.0 / np.sqrt(2 * v.size)
-    assert f.chi2 / f.ndof < 2.0
-
-
-def test_gaussian_fit_ignores_exponential_tails():
-    rng = np.random.default_rng(2)
-    core = rng.normal(0.0, 1.0, 100_000)
-    tail = rng.laplace(0.0, 6.0, 5_000)  # 5 % wide tails, as nuclear events
-    f = fit_gaussian(np.concatenate([core, tail]))
-    assert abs(f.sigma - 1.0) < 0.05
-    assert np.std(np.concatenate([core, tail])) > 1.5  # a plain std would be far off
-
-
-def test_gaussian_fit_errors():
-    with pytest.raises(PPNNError, match="at least 10"):
-        fit_gaussian(np.array([1.0, np.nan, 2.0]))
-    with pytest.raises(PPNNError, match="zero spread"):
-        fit_gaussian(np.ones(100))
+from ppnn.core.errors import PPNNError
 
 
 def test_histogram_keeps_every_bin_and_counts_what_falls_out():

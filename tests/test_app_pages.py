@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppnn.app_support import discovery, evalmerge, registry, sampling, settings, state, uploads
-from ppnn.errors import ModelError, PPNNError, TrackSetError
+from ppnn.app import discovery, evalmerge, registry, sampling, settings, state, uploads
+from ppnn.core.errors import ModelError, PPNNError, TrackSetError
 
 ROOT = Path(__file__).resolve().parents[1]
 APP = str(ROOT / "app.py")
@@ -31,7 +31,7 @@ HOME = "0_Home.py"
 @pytest.fixture(scope="session")
 def app_env(tmp_path_factory):
     """Environment of the app under test: small default data, temporary data and model folders."""
-    from ppnn.app_support.testenv import prepare_app_env
+    from appenv import prepare_app_env
 
     env = prepare_app_env(tmp_path_factory.mktemp("ppnn_app"), protons=PROTONS, n_boot=8)
     mp = pytest.MonkeyPatch()
@@ -233,8 +233,8 @@ def test_data_upload_broken_file_shows_error(app_env):
 
 
 def test_data_upload_valid_trackset_is_selected(app_env, tmp_path):
-    from ppnn.synthetic import make_synthetic_trackset
-    from ppnn.trackset import write_trackset
+    from ppnn.sim.synthetic import make_synthetic_trackset
+    from ppnn.io.trackset import write_trackset
 
     src = write_trackset(tmp_path / "mine.h5", make_synthetic_trackset(300, seed=3))
     at = _run("1_Data.py")
@@ -272,7 +272,7 @@ def test_train_page_trains_and_saves(app_env):
     meta = json.loads((saved / "meta.json").read_text())
     assert meta["energy_MeV"] == pytest.approx(200.0)
     # trained on a fresh simulation with a training seed, not on the evaluation set
-    from ppnn.datasets import DEFAULT_DATASETS, TRAINING_SEED_BASE
+    from ppnn.sim.datasets import DEFAULT_DATASETS, TRAINING_SEED_BASE
 
     assert meta["training_data"]["seed"] == TRAINING_SEED_BASE + 0 != DEFAULT_DATASETS["water200_full"].seed
     assert "train-water200_full-n2000-s0" in str(meta["training_data"].get("file"))
@@ -340,8 +340,8 @@ def test_upload_size_limit_and_suffix():
 
 
 def test_upload_trackset_validated_never_overwrites(tmp_path):
-    from ppnn.synthetic import make_synthetic_trackset
-    from ppnn.trackset import read_trackset, write_trackset
+    from ppnn.sim.synthetic import make_synthetic_trackset
+    from ppnn.io.trackset import read_trackset, write_trackset
 
     src = write_trackset(tmp_path / "src" / "t.h5", make_synthetic_trackset(200, seed=1))
     dest = tmp_path / "tracks"
@@ -403,9 +403,9 @@ def test_model_compatibility_refuses_other_energy_and_flags_phantom():
 def test_merged_evaluation_equals_joint_evaluation():
     import pandas as pd
 
-    from ppnn.analysis.evaluation import evaluate_trackset
-    from ppnn.estimators import make_estimator
-    from ppnn.synthetic import make_synthetic_trackset
+    from ppnn.eval.evaluation import evaluate_trackset
+    from ppnn.reco.registry import make_estimator
+    from ppnn.sim.synthetic import make_synthetic_trackset
 
     ts = make_synthetic_trackset(1500, seed=2, nuclear_fraction=0.05)
     est = {m: make_estimator(m, ts.z_mm, energy_MeV=200.0) for m in ("mlp", "slp")}
@@ -449,7 +449,7 @@ def test_pages_do_not_compute():
     """Pages call app_support only: no numpy, no estimator, no analysis import in a page."""
     for page in [ROOT / "app.py", *sorted((ROOT / "pages").glob("*.py"))]:
         src = page.read_text()
-        for forbidden in ("import numpy", "from ppnn.analysis", "from ppnn.estimators", "import torch"):
+        for forbidden in ("import numpy", "from ppnn.analysis", "from ppnn.reco.registry", "import torch"):
             assert forbidden not in src, f"{page.name} imports {forbidden!r}"
 
 
@@ -502,7 +502,7 @@ def test_data_upload_gate_root(app_env, tmp_path):
     _assert_clean(at)
     assert any("Saved as gate-run1" in str(s.value) for s in at.success), [s.value for s in at.success]
     saved = app_env.data_dir / at.session_state["g_dataset"][5:]
-    from ppnn.trackset import read_trackset
+    from ppnn.io.trackset import read_trackset
 
     ts = read_trackset(saved)
     assert ts.n_tracks == 30 and ts.meta.source == "gate-import"
@@ -510,7 +510,7 @@ def test_data_upload_gate_root(app_env, tmp_path):
 
 
 def test_bounded_store_is_lru_and_bounded():
-    from ppnn.app_support.store import BoundedStore
+    from ppnn.app.store import BoundedStore
 
     s = BoundedStore(max_items=2)
     calls = []
@@ -534,7 +534,7 @@ def test_data_simulate_form_creates_and_selects_a_data_set(app_env):
     name = "sim-water200MeV-full-n500-s11.h5"
     assert at.session_state["g_dataset"] == f"file:{name}"
     assert any(name in str(s.value) for s in at.success)
-    from ppnn.trackset import open_trackset
+    from ppnn.io.trackset import open_trackset
 
     with open_trackset(app_env.data_dir / name) as r:
         assert r.meta.protons_simulated == 500 and r.meta.seed == 11 and r.meta.physics == "full"
@@ -585,10 +585,10 @@ def test_second_derivative_all_tracks_toggle(app_env):
 
 
 def test_second_derivative_view_subsamples_and_says_so():
-    from ppnn.analysis.evaluation import evaluate_trackset
-    from ppnn.app_support import views
-    from ppnn.estimators import make_estimator
-    from ppnn.synthetic import make_synthetic_trackset
+    from ppnn.eval.evaluation import evaluate_trackset
+    from ppnn.app import views
+    from ppnn.reco.registry import make_estimator
+    from ppnn.sim.synthetic import make_synthetic_trackset
 
     ts = make_synthetic_trackset(3000, seed=4, nuclear_fraction=0.1)
     # two different estimators stand in for MLP and PPNN: only their per-track difference matters here

@@ -12,7 +12,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from ppnn.bench import (  # noqa: E402
+from ppnn.bench.harness import (  # noqa: E402
     ALL_METHODS,
     BenchConfig,
     build_method,
@@ -23,16 +23,12 @@ from ppnn.bench import (  # noqa: E402
     synthetic_measurements,
     write_json,
 )
-from ppnn.errors import PPNNError  # noqa: E402
-from ppnn.estimators import make_estimator  # noqa: E402
-from ppnn.estimators.mlp_coefficients import builtin_coefficients  # noqa: E402
-from ppnn.fastpath import (  # noqa: E402
-    FastMLPEstimator,
-    FusedPPNN,
-    PiecewiseLinearPPNN,
-    fill_parallel,
-    mlp_apply,
-)
+from ppnn.core.errors import PPNNError  # noqa: E402
+from ppnn.reco.registry import make_estimator  # noqa: E402
+from ppnn.reco.mlp_coefficients import builtin_coefficients  # noqa: E402
+from ppnn.core.parallel import fill_parallel  # noqa: E402
+from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN  # noqa: E402
+from ppnn.reco.mlp_numba import FastMLPEstimator, mlp_apply  # noqa: E402
 
 Z = np.linspace(0.0, 200.0, 201)  # the study's planes, mm
 
@@ -51,7 +47,7 @@ def net():
     """A PPNN of the study's shape with random weights *and biases*, so that ReLU
     boundaries cross the data domain everywhere (harder for the piecewise form
     than zero-bias initialisation, whose boundaries all meet at the origin)."""
-    from ppnn.estimators.ppnn_net import PPNN, PPNNConfig
+    from ppnn.nn.network import PPNN, PPNNConfig
 
     g = torch.Generator().manual_seed(3)
     m = PPNN(PPNNConfig(), generator=g).eval()
@@ -64,8 +60,8 @@ def net():
 
 
 def _owner_ppnn(net):
-    from ppnn.estimators.ppnn_estimator import PPNNEstimator
-    from ppnn.modelio import LoadedModel
+    from ppnn.reco.ppnn_estimator import PPNNEstimator
+    from ppnn.nn.modelio import LoadedModel
 
     loaded = LoadedModel(net=net, meta={"model_id": "test", "energy_MeV": 200.0,
                                         "architecture": {"features": ["dx", "dtheta"]}},
@@ -124,7 +120,7 @@ def test_piecewise_fallback_outside_grid_is_exact(net):
 
 def test_piecewise_region_maps_equal_network_at_random_points(net):
     """Independent check of the affine maps: torch float64 forward at region interiors."""
-    from ppnn.fastpath import _affine_maps, _patterns, dense_weights
+    from ppnn.nn.pwl import _affine_maps, _patterns, dense_weights
 
     ws, bs = dense_weights(net)
     rng = np.random.default_rng(5)
@@ -150,7 +146,7 @@ def test_fill_and_memory_bound():
     res = memory_bound(out, 2)
     assert {"numpy-fill", "copyto-scalar", "numba-parallel-fill"} <= set(res["variants"])
     out[...] = 1.0
-    fn = __import__("ppnn.bench", fromlist=["_memset_threads"])._memset_threads(out, 2)
+    fn = __import__("ppnn.bench.harness", fromlist=["_memset_threads"])._memset_threads(out, 2)
     fn()
     assert np.all(out == 0.0)  # the memset variant really writes every byte
     assert res["variant"] in res["variants"] and res["bytes"] == out.nbytes
@@ -188,7 +184,7 @@ def test_benchmark_tiny_run_writes_required_json(tmp_path):
 
 
 def test_cli_bench_writes_json(tmp_path, capsys):
-    from ppnn.cli import main
+    from ppnn.cli.main import main
 
     out = tmp_path / "b.json"
     rc = main(["bench", "--tracks", "1000", "--repeats", "1", "--methods", "mlp,mlp-numba,slp",
@@ -233,8 +229,9 @@ def test_peak_rss_subprocess(tmp_path):
 def test_reconstruct_file_streams_equal_to_in_memory(tmp_path):
     import h5py
 
-    from ppnn.streaming import reconstruct_file, write_synthetic_trackset
-    from ppnn.trackset import read_trackset
+    from ppnn.bench.streaming import write_synthetic_trackset
+    from ppnn.reco.pipeline import reconstruct_file
+    from ppnn.io.trackset import read_trackset
 
     src = write_synthetic_trackset(tmp_path / "syn.h5", 2500, seed=4, chunk_size=1000, progress=False)
     seen: list[int] = []
@@ -254,7 +251,7 @@ def test_reconstruct_file_streams_equal_to_in_memory(tmp_path):
 
 
 def test_stream_synthetic_is_seeded_and_complete():
-    from ppnn.streaming import stream_synthetic
+    from ppnn.bench.streaming import stream_synthetic
 
     est = FastMLPEstimator(Z, builtin_coefficients(200.0))
     sums = []
@@ -275,7 +272,7 @@ def test_stream_synthetic_is_seeded_and_complete():
 
 def test_fastpath_ppnn_with_linear_baseline_equals_owner(data):
     """Networks with the owner's optional linear skip (``linear_baseline``) too."""
-    from ppnn.estimators.ppnn_net import PPNN, PPNNConfig
+    from ppnn.nn.network import PPNN, PPNNConfig
 
     g = torch.Generator().manual_seed(8)
     m = PPNN(PPNNConfig(linear_baseline=True), generator=g).eval()

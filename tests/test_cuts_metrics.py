@@ -1,4 +1,4 @@
-"""Core Gaussian fits, sigma cuts, RMSE per depth and bootstrap CIs."""
+"""Sigma cuts, RMSE per depth and bootstrap CIs."""
 
 from __future__ import annotations
 
@@ -7,37 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from ppnn.cuts import SigmaCut, fit_core_gaussian, sigma_cut_mask
-from ppnn.errors import PPNNError
-from ppnn.metrics import RMSEAccumulator, bootstrap_rmse_ci, per_track_rmse, rmse_per_depth
-
-
-def test_core_fit_pure_gaussian_and_errors():
-    rng = np.random.default_rng(0)
-    fits = [fit_core_gaussian(rng.normal(3.0, 2.0, 4000)) for _ in range(200)]
-    mu = np.array([f.mu for f in fits])
-    sig = np.array([f.sigma for f in fits])
-    assert abs(mu.mean() - 3.0) < 4 * mu.std() / math.sqrt(200)
-    assert abs(sig.mean() - 2.0) < 0.01
-    # the quoted uncertainties match the scatter of repeated fits (within 15 %)
-    assert np.mean([f.mu_err for f in fits]) == pytest.approx(mu.std(), rel=0.15)
-    assert np.mean([f.sigma_err for f in fits]) == pytest.approx(sig.std(), rel=0.15)
-
-
-def test_core_fit_ignores_an_exponential_tail():
-    rng = np.random.default_rng(1)
-    core = rng.normal(0.0, 1.0, 200_000)
-    tail = rng.laplace(0.0, 4.0, 10_000)          # 5 % exponential tail, 4x wider
-    v = np.concatenate([core, tail])
-    f = fit_core_gaussian(v)
-    assert f.sigma == pytest.approx(1.0, rel=0.03)
-    assert abs(f.mu) < 0.01
-    assert np.std(v) > 1.3                           # a plain std would be far off
-
-
-def test_core_fit_errors():
-    with pytest.raises(PPNNError, match="at least 10 finite values"):
-        fit_core_gaussian(np.array([1.0, 2.0, np.nan]))
+from ppnn.eval.cuts import SigmaCut, sigma_cut_mask
+from ppnn.core.errors import PPNNError
+from ppnn.eval.metrics import RMSEAccumulator, bootstrap_rmse_ci, per_track_rmse, rmse_per_depth
 
 
 def gaussian_tracks(n: int, seed: int):

@@ -59,7 +59,7 @@ def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 60.0) -> 
 @pytest.fixture(scope="session")
 def app_url(tmp_path_factory):
     """Base URL of a ``streamlit run app.py`` subprocess on a free loopback port (stopped at the end)."""
-    from ppnn.app_support.testenv import prepare_app_env
+    from appenv import prepare_app_env
 
     # PPNN_APP_TEST_ROOT: reuse a prepared folder between runs (development aid); default a fresh one
     root = Path(os.environ.get("PPNN_APP_TEST_ROOT") or tmp_path_factory.mktemp("ppnn_e2e"))

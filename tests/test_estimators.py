@@ -10,12 +10,12 @@ import h5py
 import numpy as np
 import pytest
 
-from ppnn.cli import main
-from ppnn.errors import PhysicsConfigError, PPNNError
-from ppnn.estimators import ESTIMATORS, make_estimator, predict_xy, reconstruct
-from ppnn.estimators.csp import CSPEstimator, _pstar_range_mm, csda_range_water_mm, lambda_factors
-from ppnn.estimators.mlp_coefficients import schulte_200MeV_water
-from ppnn.estimators.slp import SLPEstimator
+from ppnn.cli.main import main
+from ppnn.core.errors import PhysicsConfigError, PPNNError
+from ppnn.reco.registry import ESTIMATORS, make_estimator, predict_xy, reconstruct
+from ppnn.reco.csp import CSPEstimator, _pstar_range_mm, csda_range_water_mm, lambda_factors
+from ppnn.reco.mlp_coefficients import schulte_200MeV_water
+from ppnn.reco.slp import SLPEstimator
 
 Z = np.linspace(0.0, 200.0, 201)
 
@@ -101,13 +101,13 @@ def test_registry_and_errors():
 
 
 def test_estimators_import_without_torch():
-    code = "import sys, ppnn.estimators; print('torch' in sys.modules)"
+    code = "import sys, ppnn.reco.registry; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
 
 def synthetic(n: int = 400, seed: int = 5):
-    from ppnn.synthetic import make_synthetic_trackset
+    from ppnn.sim.synthetic import make_synthetic_trackset
 
     return make_synthetic_trackset(n, seed=seed, nuclear_fraction=0.2)
 
@@ -125,7 +125,7 @@ def test_reconstruct_trackset():
 
 @pytest.fixture(scope="module")
 def track_file(tmp_path_factory):
-    from ppnn.trackset import write_trackset
+    from ppnn.io.trackset import write_trackset
 
     path = tmp_path_factory.mktemp("tracks") / "syn.h5"
     write_trackset(path, synthetic(900, 7))
@@ -134,7 +134,7 @@ def track_file(tmp_path_factory):
 
 @pytest.mark.parametrize("method", ["slp", "csp", "mlp", "mlp-reference"])
 def test_reconstruct_command(track_file, tmp_path, method):
-    from ppnn.trackset import read_trackset
+    from ppnn.io.trackset import read_trackset
 
     out = tmp_path / "paths.h5"
     assert main(["reconstruct", "--tracks", str(track_file), "--method", method, "--out", str(out),
@@ -194,8 +194,8 @@ def test_predict_xy_uses_endpoints_only():
 
 def test_ppnn_through_registry_and_evaluate(track_file, tmp_path):
     torch = pytest.importorskip("torch")
-    from ppnn.estimators.ppnn_net import PPNN, PPNNConfig
-    from ppnn.modelio import save_model
+    from ppnn.nn.network import PPNN, PPNNConfig
+    from ppnn.nn.modelio import save_model
 
     net = PPNN(PPNNConfig(), generator=torch.Generator().manual_seed(0)).eval()
     d = tmp_path / "model"
@@ -223,7 +223,7 @@ def test_csp_backends_agree():
 
 
 def test_calibration_policy_slab_uses_230MeV_water():
-    from ppnn.estimators.mlp_coefficients import coefficients_for, water_230MeV
+    from ppnn.reco.mlp_coefficients import coefficients_for, water_230MeV
 
     slab = {"name": "slab", "slabs": [{"material": "G4_WATER", "thickness_mm": 20.0},
                                       {"material": "Skull", "thickness_mm": 70.0}]}

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import uproot
 
-from ppnn.cli import main
-from ppnn.errors import TrackSetError
-from ppnn.gate_import import import_gate_phasespace
-from ppnn.synthetic import bragg_kleeman_energy_MeV, make_synthetic_trackset
-from ppnn.trackset import NUCLEAR_NONE, NUCLEAR_NONELASTIC, read_trackset
+from ppnn.cli.main import main
+from ppnn.core.errors import TrackSetError
+from ppnn.io.gate import import_gate_phasespace
+from ppnn.sim.synthetic import bragg_kleeman_energy_MeV, make_synthetic_trackset
+from ppnn.io.trackset import NUCLEAR_NONE, NUCLEAR_NONELASTIC, read_trackset
 
 Z0_MM = -100.0  # GATE frame: phantom centred at the origin, beam along +z
 N_EVENTS, P_IN, SPACING_MM = 40, 21, 10.0

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from ppnn.errors import PhysicsConfigError
-from ppnn.materials import MATERIALS, Material, get_material, tsai_X0_g_cm2
-from ppnn.phantom import Phantom, Slab, get_phantom, slab_phantom, water_phantom
+from ppnn.core.errors import PhysicsConfigError
+from ppnn.physics.materials import MATERIALS, Material, get_material, tsai_X0_g_cm2
+from ppnn.sim.phantom import Phantom, Slab, get_phantom, slab_phantom, water_phantom
 
 
 @pytest.mark.parametrize(

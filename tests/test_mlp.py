@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from ppnn.errors import PhysicsConfigError, TrackSetError
-from ppnn.estimators.mlp import MLPEstimator, mlp_operator, mlp_posterior_sigma_mm
-from ppnn.estimators.mlp_coefficients import (
+from ppnn.core.errors import PhysicsConfigError, TrackSetError
+from ppnn.reco.mlp import MLPEstimator, mlp_operator, mlp_posterior_sigma_mm
+from ppnn.reco.mlp_coefficients import (
     SCHULTE_200MEV_WATER_PER_CM,
     MLPCoefficients,
     builtin_coefficients,
@@ -16,7 +16,7 @@ from ppnn.estimators.mlp_coefficients import (
     schulte_200MeV_water,
     water_230MeV,
 )
-from ppnn.estimators.mlp_reference import MLPReferenceEstimator
+from ppnn.reco.mlp_reference import MLPReferenceEstimator
 
 Z = np.linspace(0.0, 200.0, 201)
 C200 = schulte_200MeV_water()

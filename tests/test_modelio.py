@@ -14,9 +14,9 @@ torch = pytest.importorskip("torch")
 
 from safetensors.torch import save_file  # noqa: E402
 
-from ppnn.errors import ModelError  # noqa: E402
-from ppnn.estimators.ppnn_net import PPNN, PPNNConfig  # noqa: E402
-from ppnn.modelio import META_FILE, WEIGHTS_FILE, load_model, read_meta, save_model  # noqa: E402
+from ppnn.core.errors import ModelError  # noqa: E402
+from ppnn.nn.network import PPNN, PPNNConfig  # noqa: E402
+from ppnn.nn.modelio import META_FILE, WEIGHTS_FILE, load_model, read_meta, save_model  # noqa: E402
 
 Z_MM = np.linspace(0.0, 200.0, 201)
 

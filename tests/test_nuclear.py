@@ -1,4 +1,4 @@
-"""Tests of the nuclear model (ppnn.nuclear) against ICRU 63 / REFERENCE.md numbers,
+"""Tests of the nuclear model (ppnn.physics.nuclear) against ICRU 63 / REFERENCE.md numbers,
 independent formulas (Letaw 1983, Rutherford, two-body kinematics) and its own ICDFs."""
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from numba import njit
 
-from ppnn import nuclear as N
-from ppnn import nuclear_params as P
-from ppnn.errors import PhysicsConfigError
+from ppnn.physics import nuclear as N
+from ppnn.physics import nuclear_params as P
+from ppnn.core.errors import PhysicsConfigError
 
 M_P = 938.27208816  # CODATA 2018
 WATER = SimpleNamespace(density_g_cm3=1.0, mass_fractions={"H": 0.111894, "O": 0.888106})

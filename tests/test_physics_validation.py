@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from ppnn.physics_validation import checks_to_json, format_table, run_validation, to_markdown
+from ppnn.sim.validation import checks_to_json, format_table, run_validation, to_markdown
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +33,7 @@ def test_outputs(checks, tmp_path) -> None:
 
 
 def test_cli_rejects_too_few_protons(capsys) -> None:
-    from ppnn.cli import main
+    from ppnn.cli.main import main
 
     assert main(["validate-physics", "--protons", "10"]) == 2
     assert "--protons must be >= 1000" in capsys.readouterr().err

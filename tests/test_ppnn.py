@@ -10,11 +10,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from ppnn.errors import ModelError  # noqa: E402
-from ppnn.estimators.ppnn_estimator import PPNNEstimator  # noqa: E402
-from ppnn.estimators.ppnn_net import PPNN, PPNNConfig, count_parameters, feature_matrix  # noqa: E402
-from ppnn.modelio import LoadedModel, load_model, save_model  # noqa: E402
-from ppnn.synthetic import make_synthetic_trackset  # noqa: E402
+from ppnn.core.errors import ModelError  # noqa: E402
+from ppnn.reco.ppnn_estimator import PPNNEstimator  # noqa: E402
+from ppnn.nn.network import PPNN, PPNNConfig, count_parameters, feature_matrix  # noqa: E402
+from ppnn.nn.modelio import LoadedModel, load_model, save_model  # noqa: E402
+from ppnn.sim.synthetic import make_synthetic_trackset  # noqa: E402
 
 Z_MM = np.linspace(0.0, 200.0, 201)
 
@@ -157,7 +157,7 @@ def test_estimator_rejects_bad_inputs(model_dir):
 def test_trained_ppnn_approaches_gaussian_optimum():
     """On Gaussian random-walk tracks the conditional mean of the path is linear in
     (dx, dtheta): a trained PPNN must come close to the least-squares affine fit."""
-    from ppnn.training import TrainConfig, split_tracks, train, training_data_from_trackset
+    from ppnn.nn.training import TrainConfig, split_tracks, train, training_data_from_trackset
 
     ts = make_synthetic_trackset(8000, seed=11)
     data = training_data_from_trackset(ts)
@@ -204,7 +204,7 @@ def test_linear_baseline_is_applied_saved_and_loaded(tmp_path):
 def test_linear_baseline_training_reaches_gaussian_optimum_quickly():
     """With the least-squares baseline, 3 epochs already sit at the affine optimum of
     Gaussian tracks (the network learns only the non-linear remainder)."""
-    from ppnn.training import TrainConfig, split_tracks, train, training_data_from_trackset
+    from ppnn.nn.training import TrainConfig, split_tracks, train, training_data_from_trackset
 
     ts = make_synthetic_trackset(6000, seed=12)
     data = training_data_from_trackset(ts)

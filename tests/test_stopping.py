@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ppnn.materials import get_material
-from ppnn.scattering import inv_beta2p2_MeV2, momentum_MeV, pv_MeV, scattering_power_rad2_per_mm
-from ppnn.stopping import (
+from ppnn.physics.materials import get_material
+from ppnn.physics.scattering import inv_beta2p2_MeV2, momentum_MeV, pv_MeV, scattering_power_rad2_per_mm
+from ppnn.physics.stopping import (
     bethe_mass_stopping_MeV_cm2_g,
     bohr_kappa_MeV2_per_mm,
     csda_energy_after_MeV,

@@ -12,9 +12,9 @@ import h5py
 import numpy as np
 import pytest
 
-from ppnn.errors import TrackSetError
-from ppnn.synthetic import make_synthetic_trackset
-from ppnn.trackset import (
+from ppnn.core.errors import TrackSetError
+from ppnn.sim.synthetic import make_synthetic_trackset
+from ppnn.io.trackset import (
     NUCLEAR_ELASTIC,
     NUCLEAR_NONE,
     NUCLEAR_NONELASTIC,

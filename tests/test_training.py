@@ -10,11 +10,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from ppnn.errors import PPNNError  # noqa: E402
-from ppnn.estimators.ppnn_estimator import PPNNEstimator  # noqa: E402
-from ppnn.modelio import HISTORY_FILE, load_model, read_meta  # noqa: E402
-from ppnn.synthetic import make_synthetic_trackset  # noqa: E402
-from ppnn.training import (  # noqa: E402
+from ppnn.core.errors import PPNNError  # noqa: E402
+from ppnn.reco.ppnn_estimator import PPNNEstimator  # noqa: E402
+from ppnn.nn.modelio import HISTORY_FILE, load_model, read_meta  # noqa: E402
+from ppnn.sim.synthetic import make_synthetic_trackset  # noqa: E402
+from ppnn.nn.training import (  # noqa: E402
     TrainConfig,
     split_tracks,
     train,
@@ -81,7 +81,7 @@ def test_val_loss_in_mm2_equals_estimator_error_on_validation_tracks(data):
     cfg = TrainConfig.from_recipe("fast", **TINY, seed=2)
     result = train(data, cfg, progress=False)
     _, va, _, _ = split_tracks(data.n_tracks, 2, cfg.val_fraction, cfg.seed)
-    from ppnn.modelio import LoadedModel
+    from ppnn.nn.modelio import LoadedModel
 
     est = PPNNEstimator(LoadedModel(net=result.net, meta={"model_id": "t"}, z_mm=data.z_mm, path=None))
     pred = est.predict(data.pos_in_mm[va], data.ang_in_rad[va], data.pos_out_mm[va], data.ang_out_rad[va],
@@ -145,8 +145,8 @@ def test_max_tracks_uses_the_first_tracks(data):
 
 
 def test_cli_trains_and_writes_a_loadable_model(tmp_path, ts, capsys):
-    from ppnn.cli import main
-    from ppnn.trackset import write_trackset
+    from ppnn.cli.main import main
+    from ppnn.io.trackset import write_trackset
 
     tracks = write_trackset(tmp_path / "train.h5", ts)
     out = tmp_path / "models" / "ppnn-synthetic"

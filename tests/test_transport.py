@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ppnn.cuts import fit_core_gaussian
-from ppnn.errors import PhysicsConfigError
-from ppnn.phantom import Phantom, Slab, slab_phantom, water_phantom
-from ppnn.trackset import NUCLEAR_ELASTIC, NUCLEAR_NONE, NUCLEAR_NONELASTIC, TrackSet, read_trackset
-from ppnn.transport import SimulationConfig, build_kernel_tables, plane_depths_mm, run_chunk, simulate, simulate_to_file
+from ppnn.eval.cuts import fit_core_gaussian
+from ppnn.core.errors import PhysicsConfigError
+from ppnn.sim.phantom import Phantom, Slab, slab_phantom, water_phantom
+from ppnn.io.trackset import NUCLEAR_ELASTIC, NUCLEAR_NONE, NUCLEAR_NONELASTIC, TrackSet, read_trackset
+from ppnn.sim.transport import SimulationConfig, build_kernel_tables, plane_depths_mm, run_chunk, simulate, simulate_to_file
 
 WATER = water_phantom(200.0)
 
@@ -31,7 +31,7 @@ def full_chunk() -> dict[str, np.ndarray]:
 def test_in_kernel_normal_generator() -> None:
     from numba import njit, uint64
 
-    from ppnn._kernel import _normal
+    from ppnn.sim._kernel import _normal
 
     @njit
     def draw(n, seed):
@@ -137,8 +137,8 @@ def test_exit_widths_match_reference_em() -> None:
 
 
 def test_slab_phantom_energy_follows_csda_through_each_material() -> None:
-    from ppnn.materials import get_material
-    from ppnn.stopping import csda_energy_after_MeV
+    from ppnn.physics.materials import get_material
+    from ppnn.physics.stopping import csda_energy_after_MeV
 
     ph = slab_phantom()
     e_ref = 230.0
@@ -185,7 +185,7 @@ def test_simulate_to_file_round_trip(tmp_path) -> None:
 
 
 def test_cli_simulate_and_errors(tmp_path, capsys) -> None:
-    from ppnn.cli import main
+    from ppnn.cli.main import main
 
     out = tmp_path / "w.h5"
     rc = main(["simulate", "--phantom", "water", "--thickness-mm", "50", "--energy-MeV", "150", "--physics", "em",
@@ -206,7 +206,7 @@ def test_cli_simulate_and_errors(tmp_path, capsys) -> None:
 
 
 def test_datasets_seeds_and_cache(tmp_path, monkeypatch) -> None:
-    import ppnn.datasets as ds
+    import ppnn.sim.datasets as ds
 
     seeds = [c.seed for c in ds.DEFAULT_DATASETS.values()]
     assert len(set(seeds)) == 4

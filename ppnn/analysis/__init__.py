@@ -18,9 +18,9 @@ module                    study label            functions
 ``timing``                sec:times              timing_table, timing_figure
 ========================  =====================  =========================================
 
-``evaluation`` holds the per-data-set cache (:class:`Evaluation`,
-:func:`evaluate_trackset`), ``export`` the PNG/SVG/PDF/CSV export, ``report`` the
-headless report, ``stats`` the statistics helpers, ``style`` colours and labels.
+The numbers behind the figures come from :mod:`ppnn.eval` (the evaluation, the cuts,
+the RMSE tables, the statistics); ``export`` holds the PNG/SVG/PDF/CSV export,
+``report`` the headless report, ``style`` colours and labels.
 Modules are imported on use (``from ppnn.analysis import rmse``).
 """
 
@@ -28,7 +28,6 @@ __all__ = [
     "delta_rmse",
     "deviations",
     "error_vs_deviation",
-    "evaluation",
     "examples",
     "export",
     "history",
@@ -36,7 +35,6 @@ __all__ = [
     "rmse",
     "second_derivative",
     "slab",
-    "stats",
     "style",
     "timing",
 ]

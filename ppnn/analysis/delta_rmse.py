@@ -12,8 +12,8 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from ppnn.analysis import style
-from ppnn.analysis.stats import histogram_with_errors
-from ppnn.errors import PPNNError
+from ppnn.eval.stats import histogram_with_errors
+from ppnn.core.errors import PPNNError
 
 __all__ = ["delta_rmse", "delta_rmse_tables", "delta_rmse_figure"]
 
@@ -76,7 +76,7 @@ def delta_rmse_tables(
     if bin_width_mm is None:
         edges = np.linspace(value_range[0], value_range[1], 101)
     else:
-        from ppnn.analysis.stats import uniform_edges
+        from ppnn.eval.stats import uniform_edges
 
         edges = uniform_edges(value_range[0], value_range[1], bin_width_mm)
     outside = np.abs(dev - mu) > k * sigma

@@ -2,8 +2,8 @@
 
 Variables: ``dtheta = theta_out - theta_in`` (rad) and ``dx = x_out - x_in`` (mm),
 one distribution per data set (EM and full physics).  Each is fitted with a
-Gaussian on its core (:func:`ppnn.analysis.stats.fit_gaussian`: histogram fit with
-Poisson errors, parameter errors from the covariance); the curve is drawn in
+Gaussian (:func:`ppnn.core.gaussian.fit_gaussian`, the project's one fit: the core
+fit of the sigma cuts, or the rms of the whole distribution); the curve is drawn in
 counts per bin of the plotted histogram, the cut positions ``mu +- k sigma`` are
 marked, and the fraction of tracks outside each cut is reported.
 """
@@ -18,8 +18,9 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from ppnn.analysis import style
-from ppnn.analysis.stats import GaussianFit, fit_gaussian, gaussian, histogram_with_errors
-from ppnn.errors import PPNNError
+from ppnn.core.gaussian import GaussianFit, fit_gaussian
+from ppnn.eval.stats import histogram_with_errors
+from ppnn.core.errors import PPNNError
 
 __all__ = ["VARIABLE_LABELS", "deviation_tables", "deviation_figure"]
 
@@ -40,6 +41,7 @@ def deviation_tables(
     range_sigmas: float = 10.0,
     ranges: Mapping[str, tuple[float, float]] | None = None,
     fits: Mapping[str, Mapping[str, GaussianFit]] | None = None,
+    sigma: str = "core",
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Histograms, fitted curves and fit summary of the deviation variables.
 
@@ -53,6 +55,7 @@ def deviation_tables(
         around the mean of the fitted means.
     ranges : explicit ``{variable: (lo, hi)}`` overriding the default range.
     fits : precomputed fits ``{dataset: {variable: GaussianFit}}`` (else fitted here).
+    sigma : ``"core"`` or ``"rms"``, the fit made where ``fits`` has none.
 
     Returns
     -------
@@ -71,7 +74,7 @@ def deviation_tables(
     for ds, d in samples.items():
         for var, values in d.items():
             f = None if fits is None else fits.get(ds, {}).get(var)
-            fitted[(ds, var)] = f if f is not None else fit_gaussian(values)
+            fitted[(ds, var)] = f if f is not None else fit_gaussian(values, sigma)
     hist_frames, rows = [], []
     for var in variables:
         fs = [fitted[(ds, var)] for ds in samples if var in samples[ds]]
@@ -90,10 +93,14 @@ def deviation_tables(
             h = histogram_with_errors(d[var], edges)
             h.insert(0, "variable", var)
             h.insert(0, "dataset", ds)
-            h["gauss_count"] = gaussian(h["bin_center"].to_numpy(), f.amplitude * width / f.bin_width, f.mu, f.sigma)
+            h["gauss_count"] = f.counts_per_bin(h["bin_center"].to_numpy(), width)
+            core = np.abs(h["bin_center"].to_numpy() - f.mu) < min(f.window_sigma, range_sigmas) * f.sigma
+            resid = (h["count"].to_numpy()[core] - h["gauss_count"].to_numpy()[core]) / np.sqrt(
+                np.maximum(h["count"].to_numpy()[core], 1.0))
             hist_frames.append(h)
-            row = {"dataset": ds, "variable": var, "n": f.n, "mu": f.mu, "mu_err": f.mu_err,
-                   "sigma": f.sigma, "sigma_err": f.sigma_err, "chi2": f.chi2, "ndof": f.ndof}
+            row = {"dataset": ds, "variable": var, "n": f.n_total, "fit": f.method, "mu": f.mu, "mu_err": f.mu_err,
+                   "sigma": f.sigma, "sigma_err": f.sigma_err, "chi2": float(np.sum(resid**2)),
+                   "ndof": int(core.sum()) - 2}
             for k in ks:
                 row[f"frac_outside_{k:g}sigma"] = f.fraction_outside(d[var], k)
             row.update(n_underflow=h.attrs["n_underflow"], n_overflow=h.attrs["n_overflow"],

@@ -2,7 +2,7 @@
 
 For each track (projection) the RMSE in one transverse direction is
 ``sqrt(mean_p (u_pred - u_true)^2)`` over the interior planes (see
-:mod:`ppnn.analysis.evaluation`).  Tracks are binned by ``dtheta`` (rad) or by
+:mod:`ppnn.eval.evaluation`).  Tracks are binned by ``dtheta`` (rad) or by
 ``dx`` (mm); in each bin the plotted value is the mean per-track RMSE with its
 standard error ``std / sqrt(n)``; the track count per bin has a Poisson error
 ``sqrt(n)``.  Empty bins are kept (n = 0, RMSE NaN); tracks outside the range
@@ -20,8 +20,8 @@ from plotly.subplots import make_subplots
 
 from ppnn.analysis import style
 from ppnn.analysis.deviations import VARIABLE_LABELS
-from ppnn.analysis.stats import binned_stats, uniform_edges
-from ppnn.errors import PPNNError
+from ppnn.eval.stats import binned_stats, uniform_edges
+from ppnn.core.errors import PPNNError
 
 __all__ = ["default_bin_width", "error_vs_deviation_table", "error_vs_deviation_figure"]
 

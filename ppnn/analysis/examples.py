@@ -19,7 +19,7 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from ppnn.analysis import style
-from ppnn.errors import PPNNError
+from ppnn.core.errors import PPNNError
 
 __all__ = ["group_fractions", "quantile_groups", "pick_tracks_by_quantile", "examples_table", "examples_figure"]
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import pandas as pd
 import plotly.graph_objects as go
 
-from ppnn.errors import PPNNError
+from ppnn.core.errors import PPNNError
 
 __all__ = [
     "IMAGE_FORMATS",

@@ -9,7 +9,7 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from ppnn.analysis import style
-from ppnn.errors import ModelError, PPNNError
+from ppnn.core.errors import ModelError, PPNNError
 
 __all__ = ["history_table", "history_from_meta", "history_from_model_dir", "history_figure"]
 

@@ -37,9 +37,11 @@ from ppnn.analysis import (
     slab as sl,
     timing as tm,
 )
-from ppnn.analysis.evaluation import Evaluation
+from ppnn.eval.evaluation import Evaluation
+from ppnn.eval.rmse_tables import rmse_summary
 from ppnn.analysis.export import FigureExport, check_export_available, export_all
-from ppnn.errors import PPNNError
+from ppnn.core.errors import PPNNError
+from ppnn.core.gaussian import fit_gaussian
 
 __all__ = ["ReportInputs", "ReportResult", "build_report", "write_report", "FIGURE_TITLES"]
 
@@ -143,7 +145,7 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
         if not evs:
             raise PPNNError(f"neither {inputs.em_dataset!r} nor {inputs.full_dataset!r} was evaluated")
         df = pd.concat([e.rmse_vs_depth(ks) for e in evs], ignore_index=True)
-        summ = rm.rmse_summary(df)
+        summ = rmse_summary(df)
         overlay = (inputs.em_dataset, "ppnn", None) if (inputs.em_dataset in inputs.evaluations and
                                                         "ppnn" in inputs.evaluations[inputs.em_dataset].methods) else None
         fig = rm.rmse_vs_depth_figure(df, overlay=overlay, title=FIGURE_TITLES["fig-rmse"])
@@ -206,8 +208,6 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
 
     def fits_of(pr) -> dict:
         if not fit_cache:
-            from ppnn.analysis.stats import fit_gaussian
-
             fit_cache["dtheta_rad"] = fit_gaussian(pr["dtheta_rad"])
             fit_cache["dx_mm"] = fit_gaussian(pr["dx_mm"])
         return fit_cache

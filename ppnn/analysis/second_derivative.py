@@ -25,7 +25,7 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from ppnn.analysis import style
-from ppnn.errors import PPNNError
+from ppnn.core.errors import PPNNError
 
 __all__ = ["SCHEME", "second_derivative", "second_derivative_tables", "second_derivative_figure"]
 

@@ -7,7 +7,7 @@ of the RMSE by PPNN over MLP at each depth,
 
 NaN where RMSE_MLP = 0 (entrance and exit planes, exact by construction).  With
 paired bootstrap replicates (same resampled tracks for both methods, as
-:class:`ppnn.analysis.evaluation.Evaluation` keeps) the reduction gets a
+:class:`ppnn.eval.evaluation.Evaluation` keeps) the reduction gets a
 percentile interval.
 """
 
@@ -21,8 +21,8 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from ppnn.analysis import style
-from ppnn.analysis.stats import percentile_ci
-from ppnn.errors import PPNNError
+from ppnn.eval.stats import percentile_ci
+from ppnn.core.errors import PPNNError
 
 __all__ = ["percentage_reduction", "slab_reduction_table", "slab_summary", "slab_figure"]
 
@@ -47,7 +47,7 @@ def slab_reduction_table(
 
     Parameters
     ----------
-    rmse_df : a :func:`ppnn.analysis.rmse.rmse_vs_depth_table` frame holding
+    rmse_df : a :func:`ppnn.eval.rmse_tables.rmse_vs_depth_table` frame holding
         ``ref`` and ``new`` for each data set (e.g. "water230_full", "slab230_full")
     ref, new : methods (reduction of ``new`` over ``ref``)
     replicates : optional ``{(dataset, method, cut): (B, P) bootstrap RMSE

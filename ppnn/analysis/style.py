@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 import plotly.graph_objects as go
 
+from ppnn.eval.cuts import cut_label  # re-exported: the figures' cut labels
+
 __all__ = [
     "METHOD_COLORS",
     "METHOD_LABELS",
@@ -62,13 +64,6 @@ def cut_dash(k: float | None) -> str:
     if k is None or k != k:  # None or NaN
         return "solid"
     return CUT_DASHES.get(float(k), "longdash")
-
-
-def cut_label(k: float | None) -> str:
-    """``"no cut"`` or ``"2 sigma"`` (plain text, export-safe)."""
-    if k is None or k != k:
-        return "no cut"
-    return f"{float(k):g} sigma"
 
 
 def rgba(hex_color: str, alpha: float) -> str:

@@ -1,6 +1,6 @@
 """Execution time per method (the study's section ``sec:times``).
 
-Input: the benchmark result (``ppnn.bench``), a dict shaped like
+Input: the benchmark result (``ppnn.bench.harness``), a dict shaped like
 ``{"n_tracks": N, "repeats": R, "memory_bound": {...}, "methods": {name:
 {"min_s", "median_s", "max_s", "ratio_to_memory_bound", ["n_tracks"]}}}``.  The
 table adds the study's numbers for comparison: PPNN 0.47 +- 0.01 s and the
@@ -18,7 +18,7 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from ppnn.analysis import style
-from ppnn.errors import PPNNError
+from ppnn.core.errors import PPNNError
 
 __all__ = ["STUDY_TIMES", "timing_table", "timing_figure"]
 

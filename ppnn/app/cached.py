@@ -1,0 +1,341 @@
+"""Bounded Streamlit caches around library calls (the only place pages reach the library).
+
+* ``st.cache_resource`` (shared, never copied, never mutated): track sets,
+  loaded models, :class:`ppnn.eval.evaluation.Evaluation` objects.
+* ``st.cache_data`` (copied per call) with ``max_entries``: summaries and
+  figure tables, keyed on the file stamp (path, mtime, size) and widget values.
+
+Cached functions never read widgets; objects that cannot be hashed are passed
+as ``_arguments`` together with a hashable key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import streamlit as st
+
+from ppnn.app import discovery, views
+from ppnn.app.discovery import DatasetEntry
+from ppnn.app.settings import AppSettings
+
+__all__ = [
+    "Stamp",
+    "stamp",
+    "model_stamp",
+    "ensure_dataset",
+    "simulate_custom",
+    "simulate_training_set",
+    "summary",
+    "dataset_meta",
+    "first_tracks",
+    "model",
+    "EVALUATED_METHODS",
+    "estimators",
+    "has_evaluation",
+    "method_evaluation",
+    "merged_evaluation",
+    "rmse_fig",
+    "deviation_fig",
+    "error_vs_deviation_fig",
+    "delta_rmse_fig",
+    "examples_fig",
+    "track_fig",
+    "true_x",
+    "second_derivative_fig",
+    "slab_fig",
+    "timing_fig",
+    "history_fig",
+    "rmse_scatter_fig",
+]
+
+Stamp = tuple[str, int, int]
+
+
+def stamp(path: Path) -> Stamp:
+    """(path, mtime_ns, size): a cache key that changes when the file does."""
+    st_ = os.stat(path)
+    return (str(path), st_.st_mtime_ns, st_.st_size)
+
+
+def model_stamp(model_dir: Path) -> Stamp:
+    """Stamp of a model folder, from its ``meta.json`` and weights."""
+    meta = os.stat(model_dir / "meta.json")
+    weights = model_dir / "model.safetensors"
+    size = os.stat(weights).st_size if weights.exists() else 0
+    return (str(model_dir), meta.st_mtime_ns, meta.st_size + size)
+
+
+# ---------------------------------------------------------------- data sets
+def ensure_dataset(entry: DatasetEntry, settings: AppSettings,
+                   progress: Callable[[int, int], None] | None = None) -> Path:
+    """The data set's file, generating a default data set with the simulator if missing.
+
+    With ``PPNN_APP_PROTONS`` set, the default configuration is simulated with that
+    many primaries (``ppnn.sim.transport.simulate_to_file``) into a size-tagged file;
+    otherwise ``ppnn.sim.datasets.ensure_dataset`` (the library's sizes and path).
+    """
+    if entry.exists:
+        return entry.path
+    if entry.kind != "default" or entry.default_name is None:
+        raise FileNotFoundError(f"data set file {entry.path} does not exist")
+    from ppnn.sim import datasets
+
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    if settings.protons is None:
+        return Path(datasets.ensure_dataset(entry.default_name, data_dir=str(settings.data_dir), progress=progress))
+    from ppnn.sim.transport import simulate_to_file
+
+    config = dataclasses.replace(datasets.DEFAULT_DATASETS[entry.default_name], n_protons=int(settings.protons))
+    return Path(simulate_to_file(config, entry.path, progress=progress or False))
+
+
+def simulate_custom(*, phantom: str, energy_MeV: float, physics: str, n_protons: int, seed: int,
+                    settings: AppSettings, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Simulate a user-configured data set into ``sim-...h5`` (an existing one is reused:
+    the simulation is deterministic for its configuration and seed)."""
+    from ppnn.sim.phantom import get_phantom
+    from ppnn.sim.transport import SimulationConfig, simulate_to_file
+
+    config = SimulationConfig(phantom=get_phantom(phantom), energy_MeV=float(energy_MeV), physics=physics,
+                              n_protons=int(n_protons), seed=int(seed))
+    name = f"sim-{phantom}{energy_MeV:g}MeV-{physics}-n{int(n_protons)}-s{int(seed)}.h5"
+    path = settings.data_dir / name
+    if path.is_file():
+        return path
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    return Path(simulate_to_file(config, path, progress=progress or False))
+
+
+def simulate_training_set(name: str, *, n_protons: int, seed: int, settings: AppSettings,
+                          progress: Callable[[int, int], None] | None = None) -> Path:
+    """A training set for default data set ``name``: ``ppnn.sim.datasets.training_config(name, n, seed)``
+    (same set-up, seeds disjoint from the evaluation sets), simulated into
+    ``train-<name>-n<N>-s<seed>.h5`` (an existing one is reused)."""
+    from ppnn.sim.datasets import training_config
+    from ppnn.sim.transport import simulate_to_file
+
+    path = settings.data_dir / f"train-{name}-n{int(n_protons)}-s{int(seed)}.h5"
+    if path.is_file():
+        return path
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    return Path(simulate_to_file(training_config(name, int(n_protons), int(seed)), path, progress=progress or False))
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def summary(file: Stamp) -> dict[str, Any]:
+    """``ppnn.io.trackset.summarize_trackset`` (chunked) of a file."""
+    from ppnn.io.trackset import summarize_trackset
+
+    return summarize_trackset(file[0])
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def dataset_meta(file: Stamp) -> dict[str, Any]:
+    """Energy, phantom, planes of a file from its attributes only."""
+    return discovery.dataset_meta(Path(file[0]))
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def first_tracks(file: Stamp, n: int) -> dict[str, np.ndarray]:
+    """``z_mm``, ``x_mm``, ``y_mm`` and ``nuclear`` of the first ``n`` tracks (for a preview)."""
+    from ppnn.io.trackset import read_trackset
+
+    ts = read_trackset(file[0], rows=slice(0, int(n)))
+    return {"z_mm": ts.z_mm, "x_mm": ts.x_mm, "y_mm": ts.y_mm, "nuclear": ts.nuclear}
+
+
+# ---------------------------------------------------------------- models
+@st.cache_resource(max_entries=4, show_spinner="Loading model ...")
+def model(model_dir: Stamp):
+    """``ppnn.nn.modelio.load_model`` (in eval mode; shared, never mutated)."""
+    from ppnn.nn.modelio import load_model
+
+    return load_model(model_dir[0])
+
+
+# ---------------------------------------------------------------- estimators and evaluation
+#: methods evaluated once per (data set, model); the sidebar only filters what is shown
+EVALUATED_METHODS: tuple[str, ...] = ("mlp", "ppnn", "slp", "csp")
+
+
+
+@st.cache_resource(max_entries=4, show_spinner=False)
+def estimators(file: Stamp, model_dir: Stamp | None) -> tuple[dict[str, Any], dict[str, str]]:
+    """``ppnn.reco.registry.make_estimator`` for every method that can be built for the data set.
+
+    Returns ``({method: estimator}, {method: why it is missing})``. PPNN is built only
+    when a model is given (``make_estimator`` / ``load_model`` refuse another
+    energy or plane grid, and the reason is reported).
+    """
+    from ppnn.reco.registry import make_estimator
+
+    meta = discovery.dataset_meta(Path(file[0]))
+    out: dict[str, Any] = {}
+    missing: dict[str, str] = {}
+    for m in EVALUATED_METHODS:
+        if m == "ppnn" and model_dir is None:
+            missing[m] = "no compatible PPNN model selected"
+            continue
+        try:
+            out[m] = make_estimator(m, meta["z_mm"], energy_MeV=meta["energy_MeV"],
+                                    model_dir=model_dir[0] if m == "ppnn" and model_dir else None)
+        except (ValueError, ImportError, OSError, KeyError) as exc:  # PPNNError is a ValueError
+            missing[m] = str(exc)
+    return out, missing
+
+
+@st.cache_resource(show_spinner=False)
+def _evaluation_store():
+    """The process-wide store of per-method evaluations (12 entries, about 15 MB each at 400 k tracks)."""
+    from ppnn.app.store import BoundedStore
+
+    return BoundedStore(max_items=12)
+
+
+def has_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int) -> bool:
+    """Whether ``method_evaluation`` would return at once."""
+    return (file, model_dir if method == "ppnn" else None, method, int(n_boot)) in _evaluation_store()
+
+
+def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
+                      progress: Callable[[int, int], None] | None = None):
+    """``ppnn.eval.evaluation.evaluate_trackset`` of one method on a data set (shared, never mutated).
+
+    One entry per (data set, model, method) in a bounded store: adding a method to
+    the display evaluates only that method; the per-method evaluations share
+    score, bins and bootstrap weights (same seed, same fits) and are merged by
+    :func:`ppnn.app.evalmerge.merge_evaluations`.
+    """
+    key = (file, model_dir if method == "ppnn" else None, method, int(n_boot))
+
+    def build():
+        from ppnn.eval.evaluation import evaluate_trackset
+        from ppnn.io.trackset import read_trackset
+
+        ests, missing = estimators(file, model_dir)
+        if method not in ests:
+            from ppnn.core.errors import PPNNError
+
+            raise PPNNError(f"{method.upper()}: {missing.get(method, 'not available')}")
+        ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
+        return evaluate_trackset(ts, {method: ests[method]}, dataset=discovery.dataset_label(Path(file[0])),
+                                 seed=0, n_boot=int(n_boot), progress=progress)
+
+    return _evaluation_store().get_or_create(key, build)
+
+
+def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int):
+    """The merged evaluation of ``methods`` (stored too, so figure caches see one object)."""
+    from ppnn.app.evalmerge import merge_evaluations
+
+    key = ("merged", file, model_dir, tuple(methods), int(n_boot))
+    return _evaluation_store().get_or_create(
+        key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot) for m in methods]))
+
+
+
+
+# ---------------------------------------------------------------- figures (bounded st.cache_data)
+# ``keys`` identifies the evaluation(s) (file stamps, model stamp, methods, n_boot);
+# the evaluation objects themselves are passed unhashed as ``_evs``.
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def rmse_fig(keys: tuple, _evs: tuple, ks: tuple, methods: tuple, bands: bool):
+    return views.rmse_view(list(_evs), ks, methods, bands=bands)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def deviation_fig(keys: tuple, _evs: tuple, ks: tuple, direction: str):
+    return views.deviation_view(list(_evs), ks, direction=direction)
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def error_vs_deviation_fig(keys: tuple, _ev, variable: str, methods: tuple, bin_width: float | None,
+                           ks: tuple, direction: str, range_sigmas: float | None = None):
+    return views.error_vs_deviation_view(_ev, variable, methods, bin_width=bin_width, ks=ks, direction=direction,
+                                         range_sigmas=range_sigmas)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def delta_rmse_fig(keys: tuple, _ev, k: float, direction: str, bin_width_mm: float | None):
+    return views.delta_rmse_view(_ev, k, direction=direction, bin_width_mm=bin_width_mm)
+
+
+def _rows_reader(file: Stamp):
+    from ppnn.io.trackset import read_trackset
+
+    return lambda idx: read_trackset(file[0], rows=np.asarray(idx))
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple,
+                 n_quantiles: int | str, seed: int, k: float | None):
+    ests, _ = estimators(file, model_dir)
+    return views.example_tracks_view(_ev, _rows_reader(file), ests, methods, n_quantiles=n_quantiles,
+                                     seed=seed, k=k)
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple, index: int):
+    ests, _ = estimators(file, model_dir)
+    rows = _rows_reader(file)(np.array([int(index)]))
+    return views.single_track_view(_ev, rows, ests, methods, int(index))
+
+
+@st.cache_resource(max_entries=1, show_spinner="Reading the true tracks ...")
+def true_x(file: Stamp) -> np.ndarray:
+    """(N, P) true x of every track of a file (one file kept; shared, read-only)."""
+    from ppnn.io.trackset import open_trackset
+
+    with open_trackset(file[0]) as reader:
+        x = reader.read_fields(slice(0, reader.n_tracks), ("x_mm",))["x_mm"]
+    x.setflags(write=False)
+    return x
+
+
+@st.cache_data(max_entries=16, show_spinner="Computing second derivatives ...")
+def second_derivative_fig(keys: tuple, _ev, file: Stamp, k: float | None, max_tracks: int | None):
+    return views.second_derivative_view(_ev, true_x(file), k=k, max_tracks=max_tracks)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def slab_fig(keys: tuple, _evs: tuple, k: float | None):
+    return views.slab_view(list(_evs), k)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def timing_fig(bench_file: Stamp | None, include_study: bool = True):
+    import json
+
+    bench = json.loads(Path(bench_file[0]).read_text()) if bench_file else None
+    return views.timing_view(bench, include_study=include_study)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def history_fig(model_dir: Stamp, log_y: bool = True):
+    import json
+
+    d = Path(model_dir[0])
+    meta = json.loads((d / "meta.json").read_text())
+    hist_path = d / "history.json"
+    history = None
+    if hist_path.is_file():
+        raw = json.loads(hist_path.read_text())
+        history = raw.get("history", raw.get("epochs")) if isinstance(raw, dict) else raw
+    return views.history_view(meta, history, log_y=log_y)
+
+
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def rmse_scatter_fig(keys: tuple, _ev, variable: str, methods: tuple, direction: str, max_points: int):
+    return views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
+
+

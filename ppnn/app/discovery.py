@@ -1,0 +1,268 @@
+"""Find track sets and models on disk, and check a model against a data set.
+
+Reads only file names, HDF5 attributes (through :func:`ppnn.io.trackset.open_trackset`)
+and ``meta.json``; it never loads weights or track arrays.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ppnn.app.settings import AppSettings
+
+__all__ = [
+    "PRIMARY_DATASET",
+    "DatasetEntry",
+    "ModelEntry",
+    "default_dataset_names",
+    "default_dataset_path",
+    "list_datasets",
+    "list_models",
+    "model_compatibility",
+]
+
+#: names of the contract (docs/CONTRACTS.md) in case ppnn.sim.datasets has not landed
+#: the data set of the home page's first figure (the study's 200 MeV water, full physics)
+PRIMARY_DATASET = "water200_full"
+_CONTRACT_DEFAULTS: tuple[str, ...] = ("water200_full", "water200_em", "water230_full", "slab230_full")
+
+
+@dataclass(frozen=True)
+class DatasetEntry:
+    """A data set the app can use.
+
+    Attributes
+    ----------
+    key : str
+        Stable identifier for pickers: the default name, or ``file:<file name>``.
+    label : str
+        What the picker shows.
+    path : Path
+        The HDF5 file (may not exist yet for a default data set).
+    kind : str
+        ``'default'`` (generated from ``DEFAULT_DATASETS``) or ``'file'``.
+    default_name : str or None
+        Name in ``DEFAULT_DATASETS`` for a default data set.
+    """
+
+    key: str
+    label: str
+    path: Path
+    kind: str
+    default_name: str | None = None
+
+    @property
+    def exists(self) -> bool:
+        return self.path.is_file()
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """A model folder: ``meta`` parsed from ``meta.json`` or ``error`` saying why not."""
+
+    name: str
+    path: Path
+    meta: dict = field(default_factory=dict)
+    error: str | None = None
+
+    @property
+    def energy_MeV(self) -> float | None:
+        value = self.meta.get("energy_MeV")
+        return float(value) if isinstance(value, (int, float)) else None
+
+    @property
+    def phantom_name(self) -> str | None:
+        ph = self.meta.get("phantom")
+        if isinstance(ph, Mapping):
+            return str(ph.get("name")) if ph.get("name") is not None else None
+        return str(ph) if ph is not None else None
+
+
+def default_dataset_names(settings: AppSettings) -> tuple[str, ...]:
+    """Default data set names offered by the app (``PPNN_APP_DATASETS`` or all)."""
+    try:
+        from ppnn.sim.datasets import DEFAULT_DATASETS
+
+        names = tuple(DEFAULT_DATASETS)
+    except ImportError:
+        names = _CONTRACT_DEFAULTS
+    if settings.dataset_names:
+        names = tuple(n for n in settings.dataset_names if n in names) or names
+    # the primary data set (the study's main case) first: it is the app's default pick
+    return tuple(sorted(names, key=lambda n: n != PRIMARY_DATASET))
+
+
+def default_dataset_path(name: str, settings: AppSettings) -> Path:
+    """Where the app keeps default data set ``name``.
+
+    With ``PPNN_APP_PROTONS`` set the file name carries the size
+    (``water200_full-n5000.h5``) so small test data never shadows the full one.
+    """
+    if settings.protons is None:
+        return settings.data_dir / f"{name}.h5"
+    return settings.data_dir / f"{name}-n{settings.protons}.h5"
+
+
+def _is_default_file(path: Path, names: Iterable[str]) -> bool:
+    stem = path.stem
+    for n in names:
+        if stem == n or (stem.startswith(n + "-n") and stem[len(n) + 2 :].isdigit()):
+            return True
+    return False
+
+
+def list_datasets(settings: AppSettings) -> list[DatasetEntry]:
+    """Default data sets (existing or not) followed by every other ``*.h5`` in the data folder."""
+    names = default_dataset_names(settings)
+    entries = []
+    for n in names:
+        path = default_dataset_path(n, settings)
+        entries.append(DatasetEntry(key=n, label=n if path.is_file() else f"{n} (not generated yet)",
+                                    path=path, kind="default", default_name=n))
+    all_defaults = names + _CONTRACT_DEFAULTS
+    if settings.data_dir.is_dir():
+        for path in sorted(settings.data_dir.glob("*.h5")):
+            if path.name.startswith(".") or _is_default_file(path, all_defaults):
+                continue
+            entries.append(DatasetEntry(key=f"file:{path.name}", label=path.name, path=path, kind="file"))
+    return entries
+
+
+def list_models(model_dir: Path) -> list[ModelEntry]:
+    """Every sub-folder of ``model_dir`` with a ``meta.json`` (hidden staging folders skipped)."""
+    out: list[ModelEntry] = []
+    if not model_dir.is_dir():
+        return out
+    for sub in sorted(p for p in model_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        meta_path = sub / "meta.json"
+        if not meta_path.is_file():
+            continue
+        try:
+            meta = json.loads(meta_path.read_text())
+            if not isinstance(meta, dict):
+                raise ValueError("meta.json is not a JSON object")
+            out.append(ModelEntry(name=sub.name, path=sub, meta=meta))
+        except (OSError, ValueError) as exc:
+            out.append(ModelEntry(name=sub.name, path=sub, error=f"meta.json unreadable: {exc}"))
+    return out
+
+
+def model_compatibility(
+    model: ModelEntry,
+    *,
+    energy_MeV: float | None,
+    z_mm: Sequence[float] | np.ndarray | None,
+    phantom_name: str | None = None,
+) -> tuple[bool, list[str]]:
+    """Whether ``model`` may be applied to a data set, and why not / what to flag.
+
+    Returns
+    -------
+    usable : bool
+        False when the energy (0.1 %) or the plane depths (1 um) differ: such a
+        model is refused (``ppnn.nn.modelio.load_model`` would refuse it too).
+    notes : list of str
+        Reasons for refusal, and warnings (other phantom) that do not refuse.
+    """
+    notes: list[str] = []
+    usable = True
+    if model.error:
+        return False, [model.error]
+    e_model = model.energy_MeV
+    if energy_MeV is not None and e_model is not None and not math.isclose(e_model, energy_MeV, rel_tol=1e-3):
+        usable = False
+        notes.append(f"trained at {e_model:g} MeV, data set is {energy_MeV:g} MeV")
+    z_model = model.meta.get("z_mm")
+    if z_mm is not None and isinstance(z_model, list):
+        zm = np.asarray(z_model, dtype=float)
+        zd = np.asarray(z_mm, dtype=float)
+        if zm.shape != zd.shape:
+            usable = False
+            notes.append(f"model has {zm.size} planes, data set has {zd.size}")
+        elif not np.allclose(zm, zd, atol=1e-3, rtol=0):
+            usable = False
+            notes.append(f"plane depths differ (model 0..{zm[-1]:g} mm, data 0..{zd[-1]:g} mm)")
+    if phantom_name and model.phantom_name and model.phantom_name != phantom_name:
+        notes.append(f"trained on phantom {model.phantom_name!r}, data set phantom is {phantom_name!r}")
+    return usable, notes
+
+
+def dataset_meta(path: Path) -> dict[str, Any]:
+    """Light metadata of a track set (energy, phantom name, z_mm, counts) from its attributes."""
+    from ppnn.io.trackset import open_trackset
+
+    with open_trackset(path) as reader:
+        meta = reader.meta
+        phantom = meta.phantom if isinstance(meta.phantom, Mapping) else {}
+        return {
+            "energy_MeV": float(meta.energy_MeV),
+            "phantom_name": phantom.get("name"),
+            "physics": meta.physics,
+            "z_mm": np.asarray(reader.z_mm, dtype=float),
+            "n_tracks": int(reader.n_tracks),
+            "n_planes": int(reader.n_planes),
+            "source": meta.source,
+            "seed": meta.seed,
+        }
+
+
+__all__ += ["dataset_meta"]
+
+
+def _is_timing_result(path: Path) -> bool:
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+    except (OSError, ValueError):
+        return False
+    return isinstance(d, dict) and isinstance(d.get("methods"), dict)
+
+
+def list_bench_results(folder: Path) -> list[Path]:
+    """Timing results of ``ppnn bench`` (``folder/**/*.json`` holding a ``methods`` mapping), newest first."""
+    if not folder.is_dir():
+        return []
+    found = [p for p in folder.rglob("*.json") if not p.name.startswith(".") and _is_timing_result(p)]
+    return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
+
+
+__all__ += ["list_bench_results"]
+
+
+def dataset_label(path: Path) -> str:
+    """Name shown in figures: the default data set's name (size tag dropped) or the file stem."""
+    stem = Path(path).stem
+    for n in _CONTRACT_DEFAULTS:
+        if _is_default_file(Path(path), (n,)):
+            return n
+    return stem
+
+
+__all__ += ["dataset_label"]
+
+
+def rank_models(models: Sequence[ModelEntry], dmeta: Mapping[str, Any]) -> list[ModelEntry]:
+    """The models usable on a data set (see :func:`model_compatibility`), best first.
+
+    Order: same physics and same phantom, then same physics, then the rest; ties by name.
+    ``dmeta`` is :func:`dataset_meta` of the data set.
+    """
+    usable = []
+    for m in models:
+        ok, _ = model_compatibility(m, energy_MeV=dmeta.get("energy_MeV"), z_mm=dmeta.get("z_mm"),
+                                    phantom_name=dmeta.get("phantom_name"))
+        if ok:
+            same_physics = str(m.meta.get("physics")) == str(dmeta.get("physics"))
+            same_phantom = m.phantom_name == dmeta.get("phantom_name")
+            usable.append(((not same_physics, not same_phantom, m.name), m))
+    return [m for _, m in sorted(usable, key=lambda t: t[0])]
+
+
+__all__ += ["rank_models"]

@@ -1,0 +1,298 @@
+"""Streamlit building blocks shared by the pages: a figure with its export buttons,
+the zip export of every figure of the session, and user-facing error display.
+
+Static images (PNG, SVG, PDF) are produced lazily: the download buttons get a
+callable, so Kaleido runs only when a user clicks, and a re-render stays fast.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import streamlit as st
+
+from ppnn.app import registry
+from ppnn.core.errors import PPNNError
+
+__all__ = [
+    "EvalResult",
+    "show_figure",
+    "sidebar_export_all",
+    "user_errors",
+    "figure_bytes",
+    "zip_bytes",
+    "progress_bar",
+    "ensure_dataset_ui",
+    "resolve_model",
+    "evaluation_ui",
+]
+
+_LOG = logging.getLogger("ppnn.app")
+
+_MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf", "csv": "text/csv"}
+
+
+def figure_bytes(fig: Any, fmt: str) -> bytes:
+    """The figure as ``fmt`` (``png``/``svg``/``pdf``) bytes, via the analysis export."""
+    from ppnn.analysis import export as ax
+
+    return ax.figure_bytes(fig, fmt)
+
+
+def zip_bytes(records: list[registry.FigureRecord]) -> bytes:
+    """All registered figures (PNG, SVG, PDF, CSV each) in one zip, via the analysis export."""
+    from ppnn.analysis import export as ax
+
+    items = [ax.FigureExport(figure_id=rec.name, figure=rec.figure, tables={"": rec.table, **rec.extra_tables})
+             for rec in records]
+    return ax.zip_bytes(items)
+
+
+def _registry() -> dict:
+    reg = st.session_state.get("g_figures")
+    if not isinstance(reg, dict):
+        reg = st.session_state["g_figures"] = {}
+    return reg
+
+
+def _lazy(fn, *args):
+    def call() -> bytes:
+        try:
+            return fn(*args)
+        except Exception:  # a failed export must not kill the session; the log keeps the cause
+            _LOG.exception("export failed")
+            raise
+
+    return call
+
+
+def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None = None,
+                note: str | None = None, height: int | None = None, summary: Any = None) -> None:
+    """Draw ``fig``, then PNG / SVG / PDF / CSV download buttons, and register it for the zip.
+
+    Parameters
+    ----------
+    name : str
+        Figure name (file names ``<name>.png`` ...; unique within the session).
+    fig : plotly.graph_objects.Figure
+    table : pandas.DataFrame
+        The data behind the figure (the CSV).
+    page : str
+        Page prefix, for widget keys.
+    note : str, optional
+        Caption under the figure (e.g. "showing 20 000 of 400 000 points").
+    summary : pandas.DataFrame, optional
+        A summary table exported with the figure in the zip (``<name>-summary.csv``).
+    """
+    slug = registry.figure_slug(name)
+    if height:
+        fig.update_layout(height=height)
+    st.plotly_chart(fig, key=f"{page}_chart_{slug}", config={"displaylogo": False})
+    if note:
+        st.caption(note)
+    cols = st.columns([1, 1, 1, 1, 6])
+    for col, fmt in zip(cols[:3], ("png", "svg", "pdf")):
+        col.download_button(
+            f"⬇ {fmt.upper()}", data=_lazy(figure_bytes, fig, fmt), file_name=f"{slug}.{fmt}",
+            mime=_MIME[fmt], key=f"{page}_dl_{slug}_{fmt}", on_click="ignore",
+        )
+    cols[3].download_button(
+        "⬇ CSV", data=_lazy(lambda t: t.to_csv(index=False).encode(), table), file_name=f"{slug}.csv",
+        mime=_MIME["csv"], key=f"{page}_dl_{slug}_csv", on_click="ignore",
+    )
+    registry.register_figure(_registry(), name, title=title or name, figure=fig, table=table, page=page,
+                             extra_tables={"summary": summary} if summary is not None else None)
+    _draw_zip_button()
+
+
+#: per script-run thread: the sidebar slot of the zip button (refreshed when a figure registers)
+_RUN = threading.local()
+
+
+def _draw_zip_button() -> None:
+    slot = getattr(_RUN, "zip_slot", None)
+    if slot is None:
+        return
+    records = registry.registered_figures(_registry())
+    _RUN.zip_draws = getattr(_RUN, "zip_draws", 0) + 1
+    if not records:
+        slot.caption("Figures you open are collected here for a zip export.")
+        return
+    slot.download_button(
+        f"⬇ All {len(records)} figures (zip)", data=_lazy(zip_bytes, records),
+        file_name="ppnn-figures.zip", mime="application/zip", key=f"g_dl_zip_{_RUN.zip_draws}",
+        on_click="ignore", help="PNG, SVG, PDF and CSV of every figure shown in this session",
+    )
+
+
+def sidebar_export_all() -> None:
+    """Sidebar button: every figure of this session (PNG, SVG, PDF, CSV) as one zip.
+
+    Drawn into a placeholder that :func:`show_figure` refreshes, so a figure shown
+    for the first time is in the zip without another rerun.
+    """
+    st.sidebar.divider()
+    _RUN.zip_slot = st.sidebar.empty()
+    _RUN.zip_draws = 0
+    _draw_zip_button()
+
+
+@contextlib.contextmanager
+def user_errors(what: str = "") -> Iterator[None]:
+    """Show library errors as messages in the page, never as a traceback.
+
+    ``PPNNError`` (and ``ValueError``/``OSError`` from file handling) become
+    ``st.error``; a library part that has not landed (``ImportError``) becomes
+    ``st.info``. The rest of the ``with`` block is skipped.
+    """
+    try:
+        yield
+    except PPNNError as exc:
+        st.error(f"{what + ': ' if what else ''}{exc}")
+    except ImportError as exc:
+        st.info(f"{what + ': ' if what else ''}this part of the library is not available yet ({exc})")
+    except (ValueError, OSError) as exc:
+        _LOG.exception("user error")
+        st.error(f"{what + ': ' if what else ''}{type(exc).__name__}: {exc}")
+
+
+def progress_bar(text: str):
+    """A ``st.progress`` bar and a ``callback(done, total)`` that moves it."""
+    bar = st.progress(0.0, text=text)
+
+    def callback(done: int, total: int) -> None:
+        frac = min(max(done / total, 0.0), 1.0) if total else 0.0
+        bar.progress(frac, text=f"{text} {done:,} / {total:,}")
+
+    return bar, callback
+
+
+def ensure_dataset_ui(ctx, entry=None):
+    """The picked (or given) data set's path; a missing default set is simulated with a progress bar.
+
+    Returns None (after showing why) when there is no usable data set.
+    """
+    from ppnn.app import cached
+
+    entry = entry or ctx.dataset
+    if entry is None:
+        st.warning("No data set: simulate or upload one on the Data page.")
+        return None
+    if entry.exists:
+        return entry.path
+    n = f"{ctx.settings.protons:,} protons" if ctx.settings.protons else "default size"
+    bar, cb = progress_bar(f"Simulating data set {entry.default_name} ({n}, cached under {ctx.settings.data_dir}):")
+    path = None
+    with user_errors(f"simulating {entry.default_name}"):
+        path = cached.ensure_dataset(entry, ctx.settings, progress=cb)
+    bar.empty()
+    return path
+
+
+# ---------------------------------------------------------------- evaluation of the picked data set
+
+@dataclass(frozen=True)
+class EvalResult:
+    """The evaluation a figure page works on, and where it came from."""
+
+    ev: Any
+    keys: tuple          # hashable identity for st.cache_data (file, model, methods, n_boot)
+    file: tuple          # track-set stamp
+    model_dir: tuple | None
+    model_name: str | None
+    dataset_label: str
+    meta: dict
+    missing: dict = field(default_factory=dict)
+
+
+def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
+    """The sidebar model if it fits the data set, else the best model that does.
+
+    A model for another energy or plane grid is refused (with a warning naming
+    both); one trained on another phantom is used but flagged.
+    """
+    from ppnn.app import discovery
+
+    ranked = discovery.rank_models(ctx.models, dmeta)
+    chosen = ctx.model
+    if chosen is None:
+        return ranked[0] if ranked else None
+    ok, notes = discovery.model_compatibility(chosen, energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"],
+                                              phantom_name=dmeta["phantom_name"])
+    if ok:
+        if notes and not quiet:
+            st.caption(f"⚠ PPNN model {chosen.name}: " + "; ".join(notes))
+        return chosen
+    if not quiet:
+        st.warning(f"PPNN model **{chosen.name}** refused for this data set: " + "; ".join(notes)
+                   + (f". Using **{ranked[0].name}** instead." if ranked else ". No compatible model: PPNN not shown."))
+    return ranked[0] if ranked else None
+
+
+def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
+    """Generate (if needed) and evaluate a data set; returns an :class:`EvalResult` or None.
+
+    Each method is evaluated once per (data set, model) with a progress bar and
+    cached (``cached.method_evaluation``); later cut or method changes reuse it.
+    ``require`` lists methods the page cannot do without (their absence is shown).
+    """
+    from ppnn.app import cached, state
+
+    entry = entry or ctx.dataset
+    path = ensure_dataset_ui(ctx, entry)
+    if path is None:
+        return None
+    file = cached.stamp(path)
+    try:
+        dmeta = cached.dataset_meta(file)
+    except (PPNNError, OSError) as exc:
+        st.error(f"data set {path.name}: {exc}")
+        return None
+    m_entry = model if model is not None else resolve_model(ctx, dmeta)
+    model_dir = cached.model_stamp(m_entry.path) if m_entry is not None else None
+    wanted = list(dict.fromkeys([*(methods if methods is not None else ctx.methods), *require]))
+    wanted = [m for m in state.METHODS if m in wanted]
+    missing = None
+    with user_errors("building estimators"):
+        _, missing = cached.estimators(file, model_dir)
+    if missing is None:
+        return None
+    missing = dict(missing)
+    n_boot = ctx.settings.n_boot
+    done = []
+    for m in wanted:
+        if m in missing:
+            continue
+        if cached.has_evaluation(file, model_dir, m, n_boot):
+            done.append(m)
+            continue
+        slot = st.empty()
+
+        def cb(d, n, slot=slot, m=m):
+            slot.progress(min(d / n, 1.0) if n else 0.0,
+                          text=f"Evaluating {state.METHOD_LABELS[m]} on {entry.label}: {d:,} / {n:,} tracks "
+                               "(once; cached for every cut and page)")
+
+        try:
+            cached.method_evaluation(file, model_dir, m, n_boot, progress=cb)
+            done.append(m)
+        except PPNNError as exc:
+            missing[m] = str(exc)
+        slot.empty()
+    for m in wanted:
+        if m in missing:
+            (st.warning if m in require else st.caption)(f"{state.METHOD_LABELS[m]} not shown: {missing[m]}")
+    if not done:
+        st.warning("None of the selected methods can be evaluated on this data set.")
+        return None
+    if any(m not in done for m in require):
+        return None
+    ev = cached.merged_evaluation(file, model_dir, tuple(done), n_boot)
+    return EvalResult(ev=ev, keys=(file, model_dir, tuple(done), n_boot), file=file, model_dir=model_dir,
+                      model_name=m_entry.name if m_entry else None, dataset_label=entry.label, meta=dmeta,
+                      missing=missing)

@@ -1,0 +1,164 @@
+"""Page set-up shared by ``app.py`` and every page: session defaults and the global sidebar.
+
+Every page starts with ``ctx = page_setup("rmse", "RMSE vs depth")``. The sidebar
+(one sigma-cut control, methods, data set and model pickers, the zip export of
+all figures) is drawn by the same function on every page, so it looks and
+behaves the same everywhere. Persistent values live under ``g_*`` keys; the
+widgets use ``_w_g_*`` keys and copy their value back on change (Streamlit drops
+the state of widgets that a page run does not draw).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import streamlit as st
+
+from ppnn.app import discovery, state
+from ppnn.app.discovery import DatasetEntry, ModelEntry
+from ppnn.app.settings import AppSettings
+
+__all__ = ["PageContext", "page_setup", "get_settings"]
+
+
+@dataclass(frozen=True)
+class PageContext:
+    """What a page needs from the global sidebar.
+
+    Attributes
+    ----------
+    settings : AppSettings
+    datasets, models : list
+        Everything on disk (models with readable ``meta.json``).
+    dataset : DatasetEntry or None
+        The picked data set (may not be generated yet: see ``cached.ensure_dataset``).
+    model : ModelEntry or None
+        The picked PPNN model.
+    methods : tuple of str
+        Methods to show (``'mlp'``, ``'ppnn'``, ``'slp'``, ``'csp'``).
+    cut_k : float or None
+        Sigma cut (None: no cut).
+    """
+
+    settings: AppSettings
+    datasets: list[DatasetEntry]
+    models: list[ModelEntry]
+    dataset: DatasetEntry | None
+    model: ModelEntry | None
+    methods: tuple[str, ...]
+    cut_k: float | None
+    page: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def cut_label(self) -> str:
+        return state.cut_label(self.cut_k)
+
+
+def get_settings() -> AppSettings:
+    """Settings from the environment (read each run: cheap, and tests change them)."""
+    return AppSettings.from_env()
+
+
+def _sync(key: str) -> None:
+    st.session_state[key] = st.session_state[state.widget_key(key)]
+
+
+def _pick_model() -> None:
+    _sync("g_model")
+    st.session_state["g_model_user"] = True
+
+
+def _best_model(models: Sequence[ModelEntry], dataset: DatasetEntry) -> ModelEntry | None:
+    from ppnn.app import cached
+
+    try:
+        ranked = discovery.rank_models(models, cached.dataset_meta(cached.stamp(dataset.path)))
+    except (ValueError, OSError):  # unreadable file: the page says why
+        return None
+    return ranked[0] if ranked else None
+
+
+def _persistent(key: str, options: Sequence | None = None):
+    """Copy persistent ``key`` into its widget key (fixing a value no longer offered)."""
+    value = st.session_state.get(key)
+    if options is not None:
+        opts = list(options)
+        if isinstance(value, list):
+            value = [v for v in value if v in opts]
+        elif value not in opts:
+            value = opts[0] if opts else None
+        st.session_state[key] = value
+    st.session_state[state.widget_key(key)] = value
+    return {"key": state.widget_key(key), "on_change": _sync, "args": (key,)}
+
+
+def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageContext:
+    datasets = discovery.list_datasets(settings)
+    models = [m for m in discovery.list_models(settings.model_dir) if m.error is None]
+    by_key = {d.key: d for d in datasets}
+    by_model = {m.name: m for m in models}
+    sb = st.sidebar
+    dataset = model = None
+    if "dataset" in show and datasets:
+        keys = list(by_key)
+        sb.selectbox("Data set", keys, format_func=lambda k: by_key[k].label,
+                     help="Track set to analyse (Data page: simulate or upload more)",
+                     **_persistent("g_dataset", keys))
+        dataset = by_key.get(st.session_state["g_dataset"])
+    if "model" in show:
+        if models:
+            names = list(by_model)
+            if not st.session_state.get("g_model_user") and dataset is not None and dataset.exists:
+                best = _best_model(models, dataset)  # follow the data set until the user picks a model
+                if best is not None:
+                    st.session_state["g_model"] = best.name
+            kw = _persistent("g_model", names)
+            kw["on_change"], kw["args"] = _pick_model, ()
+            sb.selectbox("PPNN model", names, help="Model folder under data/models (Models page: upload). "
+                         "Follows the data set (energy, physics) until you pick one.", **kw)
+            model = by_model.get(st.session_state["g_model"])
+        else:
+            sb.caption("No PPNN model found in " + str(settings.model_dir))
+    methods: tuple[str, ...] = tuple(st.session_state.get("g_methods") or ())
+    if "methods" in show:
+        sb.multiselect("Methods", list(state.METHODS), format_func=lambda m: state.METHOD_LABELS[m],
+                       help="Path estimators to show", **_persistent("g_methods", state.METHODS))
+        methods = tuple(m for m in state.METHODS if m in st.session_state["g_methods"])
+    cut_k = None
+    if "cut" in show:
+        sb.radio("Sigma cut", list(state.CUT_CHOICES), horizontal=True,
+                 format_func=lambda c: {"none": "none", "free": "free k"}.get(c, f"{c}σ"),
+                 help="Keep tracks within k sigma of the core Gaussian fits of energy_out, "
+                      "dtheta and dphi (applies to every page)",
+                 **_persistent("g_cut_choice", state.CUT_CHOICES))
+        if st.session_state["g_cut_choice"] == "free":
+            sb.number_input("k (sigmas)", min_value=0.1, max_value=10.0, step=0.1, **_persistent("g_cut_k"))
+        cut_k = state.cut_k_from_choice(st.session_state["g_cut_choice"], st.session_state["g_cut_k"])
+    return PageContext(settings=settings, datasets=datasets, models=models, dataset=dataset, model=model,
+                       methods=methods, cut_k=cut_k, page=page)
+
+
+def page_setup(page: str, title: str, *, show: Sequence[str] = ("dataset", "model", "methods", "cut"),
+               icon: str = "🔬") -> PageContext:
+    """Configure the page, initialise session state, draw the global sidebar and the title.
+
+    Parameters
+    ----------
+    page : str
+        Page prefix without the underscore (``'rmse'``), used in widget keys.
+    title : str
+        Page title.
+    show : sequence of str
+        Which global controls this page uses.
+    """
+    st.set_page_config(page_title=f"{title} · PPNN Studio", page_icon=icon, layout="wide")
+    state.init_session_state(st.session_state)
+    settings = get_settings()
+    ctx = _sidebar(settings, page, show)
+    from ppnn.app import panels  # late import: panels imports cached which imports shell users
+
+    panels.sidebar_export_all()
+    st.title(title)
+    return ctx

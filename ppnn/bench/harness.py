@@ -1,0 +1,908 @@
+"""Benchmarks of every path estimator side by side against the memory bound.
+
+One run times, on the same seeded synthetic entry/exit measurements of N tracks
+(P = 201 planes: entrance, 199 interior points, exit), each estimator's
+``predict(x_in, theta_in, x_out, theta_out, out=buffer)`` into the same
+preallocated float32 (N, P) buffer, and the *memory bound*: the fastest way of
+filling that buffer (numpy fill, ``np.copyto`` of a scalar, a numba parallel
+fill).  Every estimator must write its output at least once, so
+``ratio_to_memory_bound = median(method) / median(memory bound)`` is >= ~1.
+
+Timings are of one projection (x with theta); a full track set is twice that
+(x and y).  First touch (a fresh ``np.empty`` whose pages fault in while being
+written) is timed separately from warm buffers.
+
+Functions here are importable (the app's execution-time page and the report use
+them); ``python -m ppnn bench`` is the command line (:mod:`ppnn.cli.bench`).
+
+JSON schema written by :func:`run_benchmark` / :func:`write_json`::
+
+    {"schema": "ppnn-bench/1", "n_tracks", "n_planes", "repeats", "threads",
+     "cpu_model", "numpy_version", "torch_version", "numba_version", "blas": {...},
+     "env": {"OPENBLAS_CORETYPE": ..., ...}, "seed", "input": {...spreads...},
+     "memory_bound": {"min_s", "median_s", "max_s", "variant", "bytes", "GB_per_s",
+                      "variants": {name: timing}, "regular_store": timing, "first_touch": timing},
+     "methods": {name: {"min_s", "median_s", "max_s", "times_s", "ratio_to_memory_bound",
+                        "ratio_to_regular_store_bound",
+                        "tracks_per_s", "description", "reference", "max_abs_dev_mm",
+                        "first_touch_s"?, "error"?, ...}},
+     "simulator": {"protons_per_s", "n_protons", "tracks_kept", "physics", ...} | {"error"},
+     "peak_rss": {name: {"peak_rss_MB", "floor_MB", "overhead_MB"}} (optional),
+     "study": {...the study's figures...}}
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ppnn.core.jsonable import to_jsonable
+from ppnn.core.errors import PPNNError
+from ppnn.core.resources import peak_rss_MB
+
+__all__ = [
+    "STUDY_TIMES",
+    "ALL_METHODS",
+    "DEFAULT_METHODS",
+    "BenchConfig",
+    "Timing",
+    "BenchMethod",
+    "synthetic_measurements",
+    "time_repeats",
+    "set_threads",
+    "blas_info",
+    "environment_info",
+    "cpu_model",
+    "memory_bound",
+    "build_method",
+    "run_benchmark",
+    "format_table",
+    "markdown_table",
+    "write_json",
+    "peak_rss_MB",
+    "measure_peak_rss",
+]
+
+#: The study's execution-time comparison (section "Execution time comparison"):
+#: 1.6 M tracks, 10 repeats, CPU of an Azure Standard NC6 machine.
+STUDY_TIMES: dict[str, Any] = {
+    "n_tracks": 1_600_000,
+    "ppnn_s": 0.47, "ppnn_err_s": 0.01,
+    "mlp_optimised_s": 7.11, "mlp_optimised_err_s": 0.08,
+    "machine": "Azure Standard NC6 (CPU)",
+    "note": "MLP after McAllister et al. 2009 ported to numpy; PPNN in PyTorch",
+}
+
+#: every method the harness knows (owner estimators and the fastpath kernels)
+ALL_METHODS: dict[str, str] = {
+    "slp": "straight line (owner: ppnn.reco.slp)",
+    "csp": "cubic spline, Collins-Fekete Lambdas (owner: ppnn.reco.csp)",
+    "mlp": "MLP, 4 x P operator with BLAS matmul (owner: ppnn.reco.mlp)",
+    "mlp-reference": "MLP, per-depth formula vectorised over protons (owner: ppnn.reco.mlp_reference)",
+    "ppnn": "PPNN, torch float32 batched inference_mode (owner: ppnn.reco.ppnn_estimator)",
+    "mlp-numba": "MLP operator, numba parallel kernel straight into out (ppnn.reco.mlp_numba / ppnn.nn.pwl)",
+    "ppnn-pwl": "PPNN evaluated exactly as a piecewise-affine map of (dx, dtheta) (ppnn.reco.mlp_numba / ppnn.nn.pwl)",
+    "ppnn-batch16k": "PPNN, owner's estimator with batch_size=16384 (activations stay in L2)",
+    "ppnn-fused": "PPNN forward pass fused per track, numba float32 (ppnn.reco.mlp_numba / ppnn.nn.pwl)",
+    "ppnn-bf16": "PPNN torch bfloat16 autocast (precision study only)",
+}
+
+DEFAULT_METHODS: tuple[str, ...] = (
+    "mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-batch16k", "ppnn-bf16",
+)
+
+#: reference each method's paths are compared against (max |difference| in mm)
+_REFERENCE: dict[str, str] = {
+    "mlp": "mlp-reference", "mlp-numba": "mlp-reference", "ppnn-pwl": "ppnn",
+    "ppnn-fused": "ppnn", "ppnn-bf16": "ppnn", "ppnn-batch16k": "ppnn",
+}
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What one benchmark run measures.
+
+    Parameters
+    ----------
+    n_tracks : int
+        Tracks N (one projection each).
+    repeats : int
+        Timed repeats per method (after one untimed warm-up call).
+    methods : tuple of str
+        Names from :data:`ALL_METHODS`.
+    threads : int or None
+        Threads for numba, torch and BLAS; None keeps the libraries' defaults.
+    seed : int
+        Seed of the synthetic measurements.
+    energy_MeV, thickness_mm, plane_spacing_mm : float
+        Geometry: planes ``z = 0, spacing, ..., thickness`` (mm) and beam energy (MeV).
+    model_dir : str or None
+        PPNN model; None: ``data/models/ppnn-water200-full`` if present, else a
+        randomly initialised PPNN of the study's architecture (timing only: the cost
+        of dense inference does not depend on the weights; ``ppnn-pwl`` does, see docs).
+    simulator_protons : int
+        Primaries for the simulator timing (0 skips it).
+    simulator_physics : str
+        ``"em"`` or ``"full"``.
+    check_tracks : int
+        Tracks on which each method's paths are compared with its reference.
+    first_touch : bool
+        Also time each fast method once into a fresh allocation (page faults).
+    budget_s : float
+        Time budget per method: a method whose warm-up call takes w seconds gets
+        ``max(1, budget_s // w)`` repeats at most (the count is recorded).
+    pwl_grid, pwl_subgrid : int
+        Grid of ``ppnn-pwl`` (:class:`ppnn.nn.pwl.PiecewiseLinearPPNN`).
+    """
+
+    n_tracks: int = 1_600_000
+    repeats: int = 5
+    methods: tuple[str, ...] = DEFAULT_METHODS
+    threads: int | None = None
+    seed: int = 20240601
+    energy_MeV: float = 200.0
+    thickness_mm: float = 200.0
+    plane_spacing_mm: float = 1.0
+    model_dir: str | None = None
+    simulator_protons: int = 20_000
+    simulator_physics: str = "full"
+    check_tracks: int = 20_000
+    first_touch: bool = True
+    budget_s: float = 60.0
+    pwl_grid: int = 256
+    pwl_subgrid: int = 8
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "methods", tuple(self.methods))
+        if int(self.n_tracks) < 1:
+            raise PPNNError(f"BenchConfig.n_tracks: must be >= 1, got {self.n_tracks}")
+        if int(self.repeats) < 1:
+            raise PPNNError(f"BenchConfig.repeats: must be >= 1, got {self.repeats}")
+        if self.threads is not None and int(self.threads) < 1:
+            raise PPNNError(f"BenchConfig.threads: must be >= 1 or None, got {self.threads}")
+        unknown = [m for m in self.methods if m not in ALL_METHODS]
+        if unknown:
+            raise PPNNError(f"BenchConfig.methods: unknown {unknown}; expected some of {list(ALL_METHODS)}")
+        if not (self.thickness_mm > 0 and self.plane_spacing_mm > 0 and self.energy_MeV > 0):
+            raise PPNNError("BenchConfig.thickness_mm, plane_spacing_mm, energy_MeV: must be > 0")
+        if self.simulator_physics not in ("em", "full"):
+            raise PPNNError(f"BenchConfig.simulator_physics: expected 'em' or 'full', got {self.simulator_physics!r}")
+        if int(self.simulator_protons) < 0 or int(self.check_tracks) < 1:
+            raise PPNNError("BenchConfig.simulator_protons must be >= 0 and check_tracks >= 1")
+
+    @property
+    def z_mm(self) -> np.ndarray:
+        """Plane depths (P,) in mm, entrance and exit included."""
+        n = int(round(self.thickness_mm / self.plane_spacing_mm))
+        return np.linspace(0.0, self.thickness_mm, n + 1)
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Wall-clock seconds of repeated calls."""
+
+    times_s: tuple[float, ...]
+
+    @property
+    def min_s(self) -> float:
+        return min(self.times_s)
+
+    @property
+    def median_s(self) -> float:
+        return float(statistics.median(self.times_s))
+
+    @property
+    def max_s(self) -> float:
+        return max(self.times_s)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"min_s", "median_s", "max_s", "times_s"}``."""
+        return {"min_s": self.min_s, "median_s": self.median_s, "max_s": self.max_s,
+                "times_s": list(self.times_s)}
+
+
+@dataclass
+class BenchMethod:
+    """A timed callable ``predict(x_in, theta_in, x_out, theta_out, out=...)`` and its notes."""
+
+    name: str
+    predict: Callable[..., np.ndarray]
+    info: dict[str, Any] = field(default_factory=dict)
+    after: Callable[[], dict[str, Any]] | None = None  # extra figures after a call
+
+
+# ----------------------------------------------------------------------------- inputs
+def synthetic_measurements(n_tracks: int, *, seed: int, thickness_mm: float = 200.0,
+                           field_half_width_mm: float = 50.0, divergence_rad: float = 0.002,
+                           sigma_theta_rad: float = 0.0385, sigma_x_mm: float = 3.60,
+                           correlation: float = 0.80) -> dict[str, np.ndarray]:
+    """Seeded entry/exit measurements (N,) float32 with realistic spreads.
+
+    Entry positions uniform over +-``field_half_width_mm``, entry angles normal
+    (``divergence_rad``); the exit deviates from the straight projection by a
+    correlated Gaussian pair (angle sigma 38.5 mrad, position sigma 3.60 mm,
+    correlation 0.80: 200 MeV after 200 mm water, Schulte 2008 eq. 8 as in
+    shared/physics/REFERENCE.md section 3).
+
+    Returns ``{"x_in_mm", "theta_in_rad", "x_out_mm", "theta_out_rad"}``.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(n_tracks)
+    x_in = rng.uniform(-field_half_width_mm, field_half_width_mm, n)
+    th_in = rng.normal(0.0, divergence_rad, n)
+    u = rng.standard_normal((2, n))
+    dth = sigma_theta_rad * u[0]
+    dx = sigma_x_mm * (correlation * u[0] + np.sqrt(1.0 - correlation**2) * u[1])
+    return {
+        "x_in_mm": x_in.astype(np.float32),
+        "theta_in_rad": th_in.astype(np.float32),
+        "x_out_mm": (x_in + thickness_mm * np.tan(th_in) + dx).astype(np.float32),
+        "theta_out_rad": (th_in + dth).astype(np.float32),
+    }
+
+
+def _args(data: dict[str, np.ndarray], rows: slice | None = None) -> tuple[np.ndarray, ...]:
+    keys = ("x_in_mm", "theta_in_rad", "x_out_mm", "theta_out_rad")
+    return tuple(data[k] if rows is None else data[k][rows] for k in keys)
+
+
+# ----------------------------------------------------------------------------- timing helpers
+def time_repeats(fn: Callable[[], Any], repeats: int, *, warmup: int = 1,
+                 budget_s: float | None = None) -> Timing:
+    """Time ``fn()`` ``repeats`` times with ``time.perf_counter`` after ``warmup`` calls.
+
+    ``budget_s``: if the (last) warm-up call took ``w`` seconds, at most
+    ``max(1, budget_s // w)`` repeats are made (slow methods get fewer repeats;
+    the count made is ``len(Timing.times_s)``).
+    """
+    w = 0.0
+    for _ in range(warmup):
+        t0 = time.perf_counter()
+        fn()
+        w = time.perf_counter() - t0
+    if budget_s is not None and w > 0:
+        repeats = max(1, min(repeats, int(budget_s // w)))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return Timing(tuple(times))
+
+
+def set_threads(n: int | None) -> dict[str, Any]:
+    """Set numba, torch and BLAS thread counts to ``n`` (None: leave). Returns what is in effect."""
+    info: dict[str, Any] = {}
+    try:
+        import numba
+
+        if n is not None:
+            numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
+        info["numba"] = numba.get_num_threads()
+    except ImportError:  # pragma: no cover - numba is a dependency
+        pass
+    if "torch" in sys.modules or n is not None:
+        try:
+            import torch
+
+            if n is not None:
+                torch.set_num_threads(int(n))
+            info["torch"] = torch.get_num_threads()
+        except ImportError:  # pragma: no cover
+            pass
+    if n is not None:
+        try:
+            from threadpoolctl import threadpool_limits
+
+            threadpool_limits(int(n))
+            info["blas_via"] = "threadpoolctl"
+        except ImportError:
+            fn = _openblas_fn("scipy_openblas_set_num_threads64_") or _openblas_fn("scipy_goto_set_num_threads64_")
+            if fn is not None:
+                fn.argtypes = [_ctypes().c_int]
+                fn(int(n))
+                info["blas_via"] = "ctypes openblas_set_num_threads"
+    return info
+
+
+def _ctypes():
+    import ctypes
+
+    return ctypes
+
+
+def _openblas_lib():
+    """numpy's bundled OpenBLAS as a ctypes CDLL (None if not found)."""
+    ctypes = _ctypes()
+    libdir = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+    for lib in sorted(libdir.glob("libscipy_openblas*.so*")):
+        try:
+            return ctypes.CDLL(str(lib))
+        except OSError:  # pragma: no cover
+            continue
+    return None
+
+
+def _openblas_fn(name: str):
+    lib = _openblas_lib()
+    return getattr(lib, name, None) if lib is not None else None
+
+
+def blas_info() -> dict[str, Any]:
+    """numpy's BLAS: threadpoolctl's report if installed, else OpenBLAS's own (ctypes)."""
+    try:
+        from threadpoolctl import threadpool_info
+
+        return {"source": "threadpoolctl", "libraries": [
+            {k: v for k, v in d.items() if k in ("internal_api", "version", "architecture",
+                                                  "num_threads", "threading_layer", "prefix")}
+            for d in threadpool_info()]}
+    except ImportError:
+        pass
+    out: dict[str, Any] = {"source": "ctypes (threadpoolctl not installed)"}
+    ctypes = _ctypes()
+    for key, name in (("architecture", "scipy_openblas_get_corename64_"),
+                      ("config", "scipy_openblas_get_config64_")):
+        fn = _openblas_fn(name)
+        if fn is not None:
+            fn.restype = ctypes.c_char_p
+            out[key] = fn().decode()
+    fn = _openblas_fn("scipy_openblas_get_num_threads64_")
+    if fn is not None:
+        fn.restype = ctypes.c_int
+        out["num_threads"] = int(fn())
+    return out
+
+
+def cpu_model() -> str:
+    """The CPU's ``model name`` from /proc/cpuinfo (platform.processor() elsewhere)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:  # pragma: no cover
+        pass
+    return platform.processor() or "unknown"
+
+
+def environment_info() -> dict[str, Any]:
+    """CPU, core count, library versions, BLAS kernel and thread-related environment."""
+    import numba
+
+    info: dict[str, Any] = {
+        "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "python_version": platform.python_version(),
+        "numpy_version": np.__version__,
+        "numba_version": numba.__version__,
+        "blas": blas_info(),
+        "env": {k: os.environ.get(k) for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE",
+                                                 "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                                 "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")},
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+    }
+    try:
+        import torch
+
+        info["torch_version"] = torch.__version__
+        info["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    except ImportError:  # pragma: no cover
+        info["torch_version"] = None
+    return info
+
+
+# ----------------------------------------------------------------------------- memory bound
+def _libc_memset():
+    ctypes = _ctypes()
+    try:
+        fn = ctypes.CDLL(None).memset
+    except (OSError, AttributeError):  # pragma: no cover - non-glibc platform
+        return None
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_size_t]
+    fn.restype = ctypes.c_void_p
+    return fn
+
+
+def _memset_threads(out: np.ndarray, threads: int) -> Callable[[], Any] | None:
+    """Zero ``out`` with libc ``memset`` (non-temporal stores for large sizes) in
+    ``threads`` slices; ctypes releases the GIL, so the slices run in parallel."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    memset = _libc_memset()
+    if memset is None or not out.flags.c_contiguous:
+        return None
+    base, nbytes = out.ctypes.data, out.nbytes
+    step = (nbytes // threads) // 4096 * 4096
+    parts = [(base + i * step, step if i < threads - 1 else nbytes - i * step) for i in range(threads)]
+    if threads == 1:
+        return lambda: memset(base, 0, nbytes)
+    pool = ThreadPoolExecutor(threads)
+
+    def run() -> None:
+        list(pool.map(lambda a: memset(a[0], 0, a[1]), parts))
+
+    return run
+
+
+def _fill_variants(out: np.ndarray) -> dict[str, Callable[[], Any]]:
+    """The ways of filling ``out`` whose fastest is the memory bound."""
+    import numba
+
+    from ppnn.core.parallel import fill_parallel
+
+    v: dict[str, Callable[[], Any]] = {
+        "numpy-fill": lambda: out.__setitem__(Ellipsis, 0),
+        "copyto-scalar": lambda: np.copyto(out, out.dtype.type(1.0)),
+        "numba-parallel-fill": lambda: fill_parallel(out, 0.0),
+    }
+    for t in sorted({1, numba.get_num_threads()}):
+        fn = _memset_threads(out, t)
+        if fn is not None:
+            v[f"libc-memset-{t}thread{'s' if t > 1 else ''}"] = fn
+    return v
+
+
+def _first_touch(shape: tuple[int, ...], dtype: Any, repeats: int) -> dict[str, Any]:
+    """``np.empty`` + parallel fill of a fresh buffer (page faults included)."""
+    from ppnn.core.parallel import fill_parallel
+
+    def fresh() -> None:
+        buf = np.empty(shape, dtype=dtype)
+        fill_parallel(buf, 0.0)
+        del buf
+
+    d = time_repeats(fresh, repeats, warmup=0).to_dict()
+    d["variant"] = "np.empty + numba-parallel-fill"
+    return d
+
+
+def memory_bound(out: np.ndarray, repeats: int, *, first_touch: bool = True) -> dict[str, Any]:
+    """Time filling ``out`` (warm) by several means; the fastest median is the bound.
+
+    Variants: ``numpy-fill`` (``out[...] = 0``), ``copyto-scalar``
+    (``np.copyto(out, 1.0)``), ``numba-parallel-fill`` (all numba threads),
+    ``libc-memset-*`` (glibc memset, streaming stores for large sizes; 1 and all threads).
+    ``first_touch``: also ``np.empty`` + fill of a fresh buffer of the same shape
+    (the page faults of a naive run).  (:func:`run_benchmark` times the same
+    variants interleaved with the methods.)
+    """
+    timings = {name: time_repeats(fn, repeats) for name, fn in _fill_variants(out).items()}
+    best = min(timings, key=lambda k: timings[k].median_s)
+    res: dict[str, Any] = dict(timings[best].to_dict())
+    res.update({"variant": best, "bytes": int(out.nbytes),
+                "GB_per_s": out.nbytes / timings[best].median_s / 1e9,
+                "variants": {k: v.to_dict() for k, v in timings.items()}})
+    if first_touch:
+        res["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(repeats, 3)))
+    return res
+
+
+# ----------------------------------------------------------------------------- methods
+def _default_model_dir(cfg: BenchConfig) -> str | None:
+    if cfg.model_dir is not None:
+        return cfg.model_dir
+    root = Path(__file__).resolve().parents[2]  # the repository (data/models)
+    name = "ppnn-water230-full" if abs(cfg.energy_MeV - 230.0) < 1e-6 else "ppnn-water200-full"
+    cand = root / "data" / "models" / name
+    return str(cand) if (cand / "meta.json").exists() else None
+
+
+def _loaded_ppnn(cfg: BenchConfig):
+    """(net, features, description) of the configured model, or a random-init PPNN."""
+    model_dir = _default_model_dir(cfg)
+    if model_dir is not None:
+        from ppnn.nn.modelio import load_model
+
+        m = load_model(Path(model_dir), expect_z_mm=cfg.z_mm)
+        return m, m.net, tuple(m.features), f"model {m.model_id}"
+    import torch
+
+    from ppnn.nn.network import PPNN, PPNNConfig
+
+    gen = torch.Generator().manual_seed(cfg.seed)
+    net = PPNN(PPNNConfig(n_outputs=cfg.z_mm.size - 2), generator=gen).eval()
+    # spreads of the synthetic inputs as normalisation, so the grid covers the data
+    net.set_normalisation(torch.tensor([0.0, 0.0]), torch.tensor([3.6, 0.0385]),
+                          torch.zeros(cfg.z_mm.size - 2), torch.ones(cfg.z_mm.size - 2))
+    return None, net, ("dx", "dtheta"), "random-init PPNN (no model found; timing only)"
+
+
+def build_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> BenchMethod:
+    """The timed callable for ``name`` (raises on a missing dependency/model)."""
+    if name not in ALL_METHODS:
+        raise PPNNError(f"method {name!r}: not known to the benchmark (known: {', '.join(ALL_METHODS)})")
+    cache = {} if cache is None else cache
+    z = cfg.z_mm
+    if name in ("slp", "csp", "mlp", "mlp-reference"):
+        from ppnn.reco.registry import make_estimator
+
+        est = make_estimator(name, z, energy_MeV=cfg.energy_MeV)
+        return BenchMethod(name, est.predict, {"metadata": to_jsonable(est.metadata())})
+    if name == "mlp-numba":
+        from ppnn.reco.mlp_coefficients import builtin_coefficients
+        from ppnn.reco.mlp_numba import FastMLPEstimator
+
+        est = FastMLPEstimator(z, builtin_coefficients(cfg.energy_MeV))
+        return BenchMethod(name, est.predict, {"metadata": to_jsonable(est.metadata())})
+    # PPNN variants share one loaded network
+    if "ppnn" not in cache:
+        cache["ppnn"] = _loaded_ppnn(cfg)
+    loaded, net, features, desc = cache["ppnn"]
+    if name in ("ppnn", "ppnn-batch16k"):
+        from ppnn.reco.ppnn_estimator import PPNNEstimator
+
+        if loaded is None:
+            from ppnn.nn.modelio import LoadedModel
+
+            loaded = LoadedModel(net=net, meta={"model_id": "random-init", "energy_MeV": cfg.energy_MeV,
+                                                "architecture": {"features": list(features)}},
+                                 z_mm=z, path=Path("."))
+        est = PPNNEstimator(loaded) if name == "ppnn" else PPNNEstimator(loaded, batch_size=16_384)
+        return BenchMethod(name, est.predict, {"model": desc, "batch_size": est.batch_size})
+    if name == "ppnn-fused":
+        from ppnn.nn.pwl import FusedPPNN
+
+        est = FusedPPNN(net, features, z)
+        return BenchMethod(name, est.predict, {"model": desc})
+    if name == "ppnn-pwl":
+        from ppnn.nn.pwl import PiecewiseLinearPPNN
+
+        t0 = time.perf_counter()
+        est = PiecewiseLinearPPNN(net, features, z, grid=cfg.pwl_grid, subgrid=cfg.pwl_subgrid)
+        build_s = time.perf_counter() - t0
+        info = {"model": desc, "build_s": build_s}
+        return BenchMethod(name, est.predict, info,
+                           after=lambda: {k: v for k, v in est.metadata().items() if k != "method"})
+    if name == "ppnn-bf16":
+        return BenchMethod(name, _bf16_predict(net, features), {"model": desc,
+                                                                 "note": "torch.autocast bfloat16 on CPU"})
+    raise PPNNError(f"method {name!r}: not known to the benchmark")
+
+
+def _bf16_predict(net, features):
+    import torch
+
+    from ppnn.nn.network import feature_matrix
+
+    def predict(x_in, th_in, x_out, th_out, *, out=None, batch=262_144):
+        n = len(x_in)
+        if out is None:
+            out = np.empty((n, len(features) and net.config.n_outputs + 2), dtype=np.float32)
+        out[:, 0] = x_in
+        out[:, -1] = x_out
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            for s in range(0, n, batch):
+                e = min(n, s + batch)
+                f = torch.from_numpy(feature_matrix(features, x_in[s:e], th_in[s:e], x_out[s:e], th_out[s:e]))
+                y = net.predict(f).float()  # the network's own predict (normalisation, linear baseline)
+                np.add(y.numpy(), x_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
+        return out
+
+    return predict
+
+
+# ----------------------------------------------------------------------------- simulator
+def time_simulator(cfg: BenchConfig, repeats: int) -> dict[str, Any]:
+    """Protons per second of :func:`ppnn.sim.transport.simulate` (water, cfg geometry).
+
+    One untimed warm-up with 2 % of the protons (JIT compilation) first.
+    """
+    from ppnn.sim.phantom import water_phantom
+    from ppnn.sim.transport import SimulationConfig, simulate
+
+    def config(n: int) -> Any:
+        return SimulationConfig(phantom=water_phantom(cfg.thickness_mm), energy_MeV=cfg.energy_MeV,
+                                physics=cfg.simulator_physics, n_protons=n, seed=cfg.seed,
+                                plane_spacing_mm=cfg.plane_spacing_mm)
+
+    simulate(config(max(200, cfg.simulator_protons // 50)))
+    kept: list[int] = []
+
+    def run() -> None:
+        kept.append(simulate(config(cfg.simulator_protons)).n_tracks)
+
+    t = time_repeats(run, repeats, warmup=0)
+    res = t.to_dict()
+    res.update({"n_protons": cfg.simulator_protons, "tracks_kept": kept[-1], "physics": cfg.simulator_physics,
+                "protons_per_s": cfg.simulator_protons / t.median_s,
+                "energy_MeV": cfg.energy_MeV, "thickness_mm": cfg.thickness_mm})
+    return res
+
+
+# ----------------------------------------------------------------------------- main entry
+def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = None,
+                  peak_rss: bool = False) -> dict[str, Any]:
+    """Run the benchmark described by ``cfg``; returns the JSON-able result (schema above).
+
+    ``progress(message)`` is called before each step.  Methods whose dependency
+    or model is missing get ``{"error": message}`` instead of timings.
+    ``peak_rss``: also run :func:`measure_peak_rss` (one subprocess per method).
+    """
+    say = progress or (lambda msg: None)
+    threads = set_threads(cfg.threads)
+    z = cfg.z_mm
+    n, p = int(cfg.n_tracks), z.size
+    say(f"inputs: {n} tracks x {p} planes (seed {cfg.seed})")
+    data = synthetic_measurements(n, seed=cfg.seed, thickness_mm=cfg.thickness_mm)
+    out = np.empty((n, p), dtype=np.float32)
+    res: dict[str, Any] = {"schema": "ppnn-bench/1", "n_tracks": n, "n_planes": p,
+                           "n_interior_points": p - 2, "repeats": cfg.repeats,
+                           "config": to_jsonable(asdict(cfg)), "seed": cfg.seed,
+                           "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                           "output": "float32 (N, P) preallocated, one projection (x, theta)",
+                           "input": {"x_in": "uniform +-50 mm", "theta_in_sigma_rad": 0.002,
+                                     "exit_sigma_x_mm": 3.60, "exit_sigma_theta_rad": 0.0385,
+                                     "correlation": 0.80}}
+    res.update(environment_info())
+    res["threads"] = cfg.threads if cfg.threads is not None else threads.get("numba")
+    res["threads_in_effect"] = threads
+    out[...] = 0  # first touch outside every timing
+    m_check = min(n, cfg.check_tracks)
+    check_out: dict[str, np.ndarray] = {}
+    cache: dict[str, Any] = {}
+    methods: dict[str, Any] = {}
+    built: dict[str, BenchMethod] = {}
+    quota: dict[str, int] = {}
+    times: dict[str, list[float]] = {}
+    fills = _fill_variants(out)
+    for name in cfg.methods:
+        say(f"build + warm-up {name}")
+        entry: dict[str, Any] = {"description": ALL_METHODS[name]}
+        methods[name] = entry
+        try:
+            bm = build_method(name, cfg, cache=cache)
+            entry.update(bm.info)
+            t0 = time.perf_counter()
+            bm.predict(*_args(data), out=out)
+            w = time.perf_counter() - t0
+            entry["warmup_s"] = w
+            built[name] = bm
+            quota[name] = max(1, min(cfg.repeats, int(cfg.budget_s // w))) if w > 0 else cfg.repeats
+            times[name] = []
+        except Exception as exc:  # noqa: BLE001 - a missing part must not stop the others
+            entry["error"] = f"{type(exc).__name__}: {exc}"
+    for fn in fills.values():
+        fn()  # warm-up
+    fill_times: dict[str, list[float]] = {k: [] for k in fills}
+    # round robin: every repeat times the fills and each method once, so that load
+    # from other processes is shared alike by the bound and the methods
+    for r in range(cfg.repeats):
+        say(f"round {r + 1}/{cfg.repeats}")
+        for k, fn in fills.items():
+            t0 = time.perf_counter()
+            fn()
+            fill_times[k].append(time.perf_counter() - t0)
+        for name, bm in built.items():
+            if len(times[name]) >= quota[name]:
+                continue
+            try:
+                t0 = time.perf_counter()
+                bm.predict(*_args(data), out=out)
+                times[name].append(time.perf_counter() - t0)
+            except Exception as exc:  # noqa: BLE001
+                methods[name]["error"] = f"{type(exc).__name__}: {exc}"
+    mb_t = {k: Timing(tuple(v)) for k, v in fill_times.items()}
+    best = min(mb_t, key=lambda k: mb_t[k].median_s)
+    mb: dict[str, Any] = dict(mb_t[best].to_dict())
+    mb.update({"variant": best, "bytes": int(out.nbytes), "GB_per_s": out.nbytes / mb_t[best].median_s / 1e9,
+               "variants": {k: v.to_dict() for k, v in mb_t.items()},
+               "definition": "fastest median among the fill variants, timed in the same rounds as the methods"})
+    regular = [k for k in mb_t if not k.startswith("libc-memset")]
+    best_regular = min(regular, key=lambda k: mb_t[k].median_s)
+    mb["regular_store"] = {"variant": best_regular, **mb_t[best_regular].to_dict(),
+                           "note": "fastest fill without streaming (non-temporal) stores: what a kernel "
+                                   "writing with ordinary stores (numpy, numba, BLAS) can reach"}
+    if cfg.first_touch:
+        mb["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(cfg.repeats, 3)))
+    res["memory_bound"] = mb
+    bound = mb["median_s"]
+    for name, bm in built.items():
+        entry = methods[name]
+        if "error" in entry or not times[name]:
+            continue
+        t = Timing(tuple(times[name]))
+        entry.update(t.to_dict())
+        entry["repeats"] = len(t.times_s)
+        entry["ratio_to_memory_bound"] = t.median_s / bound
+        entry["ratio_to_regular_store_bound"] = t.median_s / mb["regular_store"]["median_s"]
+        entry["tracks_per_s"] = n / t.median_s
+        try:
+            if bm.after is not None:
+                entry.update(to_jsonable(bm.after()))
+            rows = slice(0, m_check)
+            check_out[name] = np.array(bm.predict(*_args(data, rows), out=None), dtype=np.float64)
+            if cfg.first_touch and name in ("mlp", "mlp-numba", "ppnn-pwl"):
+                entry["first_touch_s"] = time_repeats(lambda: bm.predict(*_args(data)), 1, warmup=0).min_s
+        except Exception as exc:  # noqa: BLE001
+            entry["error"] = f"{type(exc).__name__}: {exc}"
+    del out
+    for name, entry in methods.items():
+        ref = _REFERENCE.get(name)
+        if ref is None or name not in check_out:
+            continue
+        entry["reference"] = ref
+        if ref in check_out:
+            entry["max_abs_dev_mm"] = float(np.max(np.abs(check_out[name] - check_out[ref])))
+            entry["check_tracks"] = m_check
+    res["methods"] = methods
+    if cfg.simulator_protons > 0:
+        say(f"simulator ({cfg.simulator_protons} protons, {cfg.simulator_physics})")
+        try:
+            res["simulator"] = time_simulator(cfg, max(1, min(cfg.repeats, 3)))
+        except Exception as exc:  # noqa: BLE001
+            res["simulator"] = {"error": f"{type(exc).__name__}: {exc}"}
+    if peak_rss:
+        say("peak RSS, one subprocess per method")
+        res["peak_rss"] = measure_peak_rss(cfg)
+    res["study"] = STUDY_TIMES
+    res["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    res["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return res
+
+
+def format_table(res: dict[str, Any]) -> str:
+    """Printable table: memory bound, each method's times and ratio to the bound."""
+    mb = res["memory_bound"]
+    lines = [
+        f"CPU {res.get('cpu_model')}, threads {res.get('threads')}, N = {res['n_tracks']} tracks x "
+        f"{res['n_planes']} planes float32 ({mb['bytes'] / 1e9:.2f} GB), repeats {res['repeats']}",
+        f"{'method':<16}{'min s':>9}{'median s':>10}{'max s':>9}{'x bound':>9}{'x reg.':>8}{'Mtracks/s':>11}"
+        f"{'max dev mm':>12}{'peak RSS MB':>13}",
+    ]
+    rss = res.get("peak_rss", {})
+
+    def rss_of(name: str) -> str:
+        r = rss.get(name, {})
+        return f"{r['peak_rss_MB']:.0f}" if "peak_rss_MB" in r else "-"
+
+    reg = mb.get("regular_store", mb)
+    lines.append(f"{'memory bound':<16}{mb['min_s']:>9.4f}{mb['median_s']:>10.4f}{mb['max_s']:>9.4f}"
+                 f"{1.0:>9.2f}{mb['median_s'] / reg['median_s']:>8.2f}{res['n_tracks'] / mb['median_s'] / 1e6:>11.1f}"
+                 f"{'':>12}{rss_of('floor'):>13}   ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s)")
+    if "regular_store" in mb:
+        lines.append(f"{'  regular store':<16}{reg['min_s']:>9.4f}{reg['median_s']:>10.4f}{reg['max_s']:>9.4f}"
+                     f"{reg['median_s'] / mb['median_s']:>9.2f}{1.0:>8.2f}   ({reg['variant']})")
+    if "first_touch" in mb:
+        ft = mb["first_touch"]
+        lines.append(f"{'  first touch':<16}{ft['min_s']:>9.4f}{ft['median_s']:>10.4f}{ft['max_s']:>9.4f}"
+                     f"{ft['median_s'] / mb['median_s']:>9.2f}")
+    for name, e in res["methods"].items():
+        if "error" in e:
+            lines.append(f"{name:<16}  n/a: {e['error'][:90]}")
+            continue
+        dev = f"{e['max_abs_dev_mm']:.2e}" if "max_abs_dev_mm" in e else "-"
+        lines.append(f"{name:<16}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
+                     f"{e['ratio_to_memory_bound']:>9.2f}{e.get('ratio_to_regular_store_bound', float('nan')):>8.2f}"
+                     f"{e['tracks_per_s'] / 1e6:>11.2f}{dev:>12}{rss_of(name):>13}")
+    sim = res.get("simulator")
+    if sim:
+        if "error" in sim:
+            lines.append(f"simulator: n/a: {sim['error'][:100]}")
+        else:
+            lines.append(f"simulator ({sim['physics']}, {sim['n_protons']} protons): median {sim['median_s']:.2f} s, "
+                         f"{sim['protons_per_s']:.0f} protons/s")
+    ms = res["methods"]
+    if all(k in ms and "median_s" in ms[k] for k in ("mlp", "mlp-reference")):
+        lines.append(f"mlp-reference / mlp = {ms['mlp-reference']['median_s'] / ms['mlp']['median_s']:.1f}x")
+    if all(k in ms and "median_s" in ms[k] for k in ("mlp-numba", "mlp-reference")):
+        lines.append(f"mlp-reference / mlp-numba = "
+                     f"{ms['mlp-reference']['median_s'] / ms['mlp-numba']['median_s']:.1f}x")
+    st = res.get("study", STUDY_TIMES)
+    lines.append(f"study ({st['machine']}, 1.6 M tracks): PPNN {st['ppnn_s']} s, optimised MLP "
+                 f"{st['mlp_optimised_s']} s")
+    return "\n".join(lines)
+
+
+def markdown_table(res: dict[str, Any]) -> str:
+    """The results as a Markdown table (docs, README, report)."""
+    mb = res["memory_bound"]
+    rss = res.get("peak_rss", {})
+
+    def rss_of(name: str) -> str:
+        r = rss.get(name, {})
+        return f"{r['peak_rss_MB']:.0f}" if "peak_rss_MB" in r else "-"
+
+    reg = mb.get("regular_store", mb)
+    rows = ["| method | min s | median s | max s | x memory bound | x regular-store fill | Mtracks/s "
+            "| max dev (mm) | peak RSS (MB) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+            f"| memory bound ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s) | {mb['min_s']:.3f} | {mb['median_s']:.3f} "
+            f"| {mb['max_s']:.3f} | 1.00 | {mb['median_s'] / reg['median_s']:.2f} "
+            f"| {res['n_tracks'] / mb['median_s'] / 1e6:.1f} | - | {rss_of('floor')} |"]
+    if "regular_store" in mb:
+        rows.append(f"| regular-store fill ({reg['variant']}) | {reg['min_s']:.3f} | {reg['median_s']:.3f} "
+                    f"| {reg['max_s']:.3f} | {reg['median_s'] / mb['median_s']:.2f} | 1.00 | - | - | - |")
+    if "first_touch" in mb:
+        ft = mb["first_touch"]
+        rows.append(f"| first touch (fresh np.empty + fill) | {ft['min_s']:.3f} | {ft['median_s']:.3f} | "
+                    f"{ft['max_s']:.3f} | {ft['median_s'] / mb['median_s']:.2f} | - | - | - | - |")
+    for name, e in res["methods"].items():
+        if "error" in e:
+            rows.append(f"| {name} | n/a | n/a | n/a | n/a | n/a | n/a | {e['error'][:60]} | - |")
+            continue
+        dev = f"{e['max_abs_dev_mm']:.1e} vs {e['reference']}" if "max_abs_dev_mm" in e else "-"
+        rows.append(f"| {name} | {e['min_s']:.3f} | {e['median_s']:.3f} | {e['max_s']:.3f} | "
+                    f"{e['ratio_to_memory_bound']:.2f} | {e.get('ratio_to_regular_store_bound', float('nan')):.2f} "
+                    f"| {e['tracks_per_s'] / 1e6:.2f} | {dev} | {rss_of(name)} |")
+    return "\n".join(rows)
+
+
+def write_json(res: dict[str, Any], path: str | os.PathLike) -> Path:
+    """Write ``res`` as JSON atomically (temp file in the same folder, then os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(to_jsonable(res), fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+# ----------------------------------------------------------------------------- peak RSS
+def _rss_child(spec_json: str) -> None:
+    """Subprocess body: build inputs + output, record the floor, predict once, print peaks."""
+    spec = json.loads(spec_json)
+    cfg = BenchConfig(**{**spec["config"], "methods": tuple(spec["config"]["methods"])})
+    name = spec["method"]
+    set_threads(cfg.threads)
+    bm = build_method(name, cfg) if name != "floor" else None
+    data = synthetic_measurements(cfg.n_tracks, seed=cfg.seed, thickness_mm=cfg.thickness_mm)
+    out = np.empty((cfg.n_tracks, cfg.z_mm.size), dtype=np.float32)
+    out[...] = 0
+    floor = peak_rss_MB()
+    if bm is not None:
+        bm.predict(*_args(data), out=out)
+    peak = peak_rss_MB()
+    print(json.dumps({"floor": floor, "peak": peak}))
+
+
+def measure_peak_rss(cfg: BenchConfig, methods: Sequence[str] | None = None,
+                     timeout_s: float = 900.0) -> dict[str, Any]:
+    """Peak RSS (MB) of one ``predict`` on ``cfg.n_tracks`` tracks, each method in a fresh process.
+
+    ``floor`` is a process holding only the inputs and the (touched) output buffer;
+    each method's ``floor_MB`` is its own process's high-water mark just before
+    ``predict`` (libraries, model and buffers loaded), ``overhead_MB`` = peak - floor.
+    """
+    names = ["floor", *(methods if methods is not None else cfg.methods)]
+    spec_cfg = to_jsonable(asdict(cfg))
+    env = dict(os.environ)
+    res: dict[str, Any] = {}
+    for name in names:
+        spec = json.dumps({"config": spec_cfg, "method": name})
+        code = "import sys, ppnn.bench.harness as b; b._rss_child(sys.argv[1])"
+        try:
+            proc = subprocess.run([sys.executable, "-c", code, spec], capture_output=True, text=True,
+                                  timeout=timeout_s, env=env)
+        except subprocess.TimeoutExpired:
+            res[name] = {"error": f"timed out after {timeout_s} s"}
+            continue
+        if proc.returncode != 0:
+            res[name] = {"error": (proc.stderr.strip().splitlines() or ["failed"])[-1][:300]}
+            continue
+        d = json.loads(proc.stdout.strip().splitlines()[-1])
+        peak = d["peak"].get("VmHWM_MB", d["peak"]["ru_maxrss_MB"])
+        floor = d["floor"].get("VmHWM_MB", d["floor"]["ru_maxrss_MB"])
+        # VmHWM: ru_maxrss of a fork+exec child can carry the parent's high-water mark
+        res[name] = {"peak_rss_MB": peak, "floor_MB": floor, "overhead_MB": peak - floor}
+    res["note"] = (f"{cfg.n_tracks} tracks, one projection, float32 output "
+                   f"{cfg.n_tracks * cfg.z_mm.size * 4 / 1e6:.0f} MB; fresh process per method")
+    return res

@@ -1,0 +1,91 @@
+"""Command-line entry point: ``python -m ppnn <command> ...``.
+
+Each command lives in its own module ``ppnn.cli.<name>`` that defines
+
+* ``HELP: str`` - one line shown in ``python -m ppnn --help``;
+* ``add_arguments(parser: argparse.ArgumentParser) -> None``;
+* ``run(args: argparse.Namespace) -> int`` - the exit status.
+
+Commands are imported lazily so that ``--help`` stays fast and a heavy import
+(torch, plotly) is paid only by the command that needs it.  User errors are
+raised as :class:`ppnn.core.errors.PPNNError` (or ``ValueError``) and printed as one
+line on stderr with exit status 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from ppnn import __version__
+
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+#: command name -> module implementing it
+COMMANDS: dict[str, str] = {
+    "simulate": "ppnn.cli.simulate",
+    "validate-physics": "ppnn.cli.validate_physics",
+    "import-gate": "ppnn.cli.import_gate",
+    "summary": "ppnn.cli.summary",
+    "calibrate-mlp": "ppnn.cli.calibrate_mlp",
+    "train": "ppnn.cli.train",
+    "reconstruct": "ppnn.cli.reconstruct",
+    "evaluate": "ppnn.cli.evaluate",
+    "report": "ppnn.cli.report",
+    "bench": "ppnn.cli.bench",
+}
+
+
+def _load(name: str):
+    try:
+        return importlib.import_module(COMMANDS[name])
+    except ModuleNotFoundError as exc:  # a command whose module is not there yet
+        if exc.name == COMMANDS[name]:
+            return None
+        raise
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Build the argument parser; only ``command``'s module is imported."""
+    parser = argparse.ArgumentParser(
+        prog="python -m ppnn",
+        description="PPNN Studio: proton path reconstruction for pCT (units: mm, MeV, rad).",
+    )
+    parser.add_argument("--version", action="version", version=f"ppnn {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        if command is not None and name != command:
+            sub.add_parser(name)
+            continue
+        mod = _load(name)
+        help_ = getattr(mod, "HELP", "(not available)") if mod else "(not available)"
+        p = sub.add_parser(name, help=help_.replace("%", "%%"), description=help_.replace("%", "%%"))
+        if mod is not None:
+            mod.add_arguments(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    from ppnn.core.errors import PPNNError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command not in COMMANDS:
+        command = None
+    parser = build_parser(command)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    mod = _load(args.command)
+    if mod is None:
+        print(f"ppnn: command {args.command!r} is not available in this build", file=sys.stderr)
+        return 2
+    try:
+        return int(mod.run(args) or 0)
+    except (PPNNError, ValueError, FileNotFoundError) as exc:
+        print(f"ppnn {args.command}: error: {exc}", file=sys.stderr)
+        return 2

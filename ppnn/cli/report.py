@@ -1,0 +1,230 @@
+"""``python -m ppnn report --out DIR``: every figure and table of the study, headless.
+
+Uses the default data sets (``ppnn.sim.datasets.ensure_dataset``: simulated and cached
+when missing), the shipped PPNN models (``data/models/<name>``) and the built-in
+MLP coefficients; evaluates each data set once (:func:`ppnn.eval.evaluation.
+evaluate_trackset`), builds the figures (:func:`ppnn.analysis.report.build_report`)
+and writes PNG/SVG/PDF, CSV, ``index.md``, ``index.html`` and ``key_numbers.json``.
+A figure whose inputs are missing (no model, no data set, no chromium) is skipped
+with the reason in the index and on stderr; the command still succeeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["HELP", "add_arguments", "run", "DATASET_MODELS"]
+
+HELP = "regenerate every figure and table of the study (PNG/SVG/PDF/CSV + index.html) headlessly"
+
+#: data set -> PPNN model directory name.  The study evaluates the network trained on
+#: full physics (QGSP_BIC) at 200 MeV on both test sets, and a 230 MeV network on the
+#: water and slab phantoms.
+DATASET_MODELS: dict[str, str] = {
+    "water200_em": "ppnn-water200-full",
+    "water200_full": "ppnn-water200-full",
+    "water230_full": "ppnn-water230-full",
+    "slab230_full": "ppnn-water230-full",
+}
+FIGURES_OF: dict[str, tuple[str, ...]] = {
+    "water200_em": ("fig-rmse", "fig-delta"),
+    "water200_full": ("fig-rmse", "fig-delta", "fig-delta-error-a", "fig-delta-error-b", "fig-delta-rmse",
+                      "fig-examples-a", "fig-examples-b", "fig-second-der"),
+    "water230_full": ("fig-230mev",),
+    "slab230_full": ("fig-230mev",),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the command's options."""
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--protons", type=int, default=None, metavar="N",
+                        help="N primaries per data set: the first N tracks of a cached default set, else a "
+                             "smaller simulation with the same seed (default: the full sets; --quick: 20000)")
+    parser.add_argument("--quick", action="store_true",
+                        help="small and fast: 20000 tracks per data set, 16 bootstrap replicates")
+    parser.add_argument("--data-dir", default="data/tracks", help="track-set cache (default data/tracks)")
+    parser.add_argument("--model-dir", default="data/models", help="shipped models (default data/models)")
+    parser.add_argument("--datasets", default=",".join(DATASET_MODELS),
+                        help="comma-separated data sets to use (default: all four)")
+    parser.add_argument("--methods", default="mlp,ppnn",
+                        help="estimators (default mlp,ppnn; slp, csp, mlp-reference on request)")
+    parser.add_argument("--n-boot", type=int, default=None, help="bootstrap replicates (default 64, --quick 16)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of bootstrap and example picks")
+    parser.add_argument("--bench", metavar="BENCH.json", help="benchmark result (ppnn bench) for sec-times")
+    parser.add_argument("--formats", default="auto",
+                        help="image formats: auto (png,svg,pdf when chromium is found), none, or a list")
+    parser.add_argument("--no-simulate", action="store_true", help="never simulate a missing data set")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _progress_bar(desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    bar = tqdm(total=0, desc=desc, unit="track", file=sys.stderr, disable=not enabled, leave=False)
+
+    def cb(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    return bar, cb
+
+
+def _load_dataset(name: str, args: argparse.Namespace, n_protons: int | None, progress: bool):
+    """Track set ``name``, or raise with the reason.
+
+    Without ``n_protons``: the default data set (``ensure_dataset``: simulated and
+    cached when missing).  With ``n_protons``: the first ``n_protons`` tracks of
+    the cached default set when it exists, else a smaller simulation of the same
+    set-up and seed with ``n_protons`` primaries, cached as
+    ``<data-dir>/<name>-n<N>.h5``.
+    """
+    import dataclasses
+
+    from ppnn.core.errors import PPNNError
+
+    try:
+        from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_path, ensure_dataset
+        from ppnn.io.trackset import read_trackset
+    except ImportError as exc:
+        raise PPNNError(f"the data-set module is not available ({exc})") from None
+    path = dataset_path(name, args.data_dir)
+    small = Path(args.data_dir) / f"{name}-n{n_protons}.h5"
+    if path.exists() and n_protons is not None:
+        with_rows = slice(0, n_protons)
+        return read_trackset(path, rows=with_rows) if _n_tracks(path) > n_protons else read_trackset(path)
+    if n_protons is not None and small.exists():
+        return read_trackset(small)
+    if args.no_simulate:
+        raise PPNNError(f"data set {name!r} not cached at {path} and --no-simulate given")
+    bar, cb = _progress_bar(f"simulate {name}", progress)
+    try:
+        if n_protons is None:
+            path = ensure_dataset(name, data_dir=args.data_dir, progress=cb)
+        else:
+            from ppnn.sim.transport import simulate_to_file
+
+            config = dataclasses.replace(DEFAULT_DATASETS[name], n_protons=int(n_protons))
+            path = simulate_to_file(config, small, progress=cb)
+    finally:
+        bar.close()
+    return read_trackset(path)
+
+
+def _n_tracks(path: Path) -> int:
+    from ppnn.io.trackset import open_trackset
+
+    with open_trackset(path) as r:
+        return int(r.n_tracks)
+
+
+def _estimators(ts, name: str, methods: list[str], args: argparse.Namespace) -> tuple[dict, dict]:
+    """``({method: estimator}, {method: reason skipped})``."""
+    from ppnn.core.errors import PPNNError
+    from ppnn.reco.registry import make_estimator
+
+    ests, why = {}, {}
+    energy = float(ts.meta.energy_MeV)
+    for m in methods:
+        model_dir = None
+        if m == "ppnn":
+            model_dir = Path(args.model_dir) / DATASET_MODELS.get(name, "")
+            if not (model_dir / "model.safetensors").is_file():
+                why[m] = f"PPNN model {model_dir} not found"
+                continue
+        try:
+            ests[m] = make_estimator(m, ts.z_mm, energy_MeV=energy, model_dir=None if model_dir is None else str(model_dir))
+        except (PPNNError, FileNotFoundError) as exc:
+            why[m] = f"{m}: {exc}"
+    return ests, why
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the report; returns 0 when the report folder was written."""
+    from ppnn import __version__
+    from ppnn.eval.evaluation import evaluate_trackset
+    from ppnn.analysis.history import history_from_model_dir
+    from ppnn.analysis.report import ReportInputs, build_report, write_report
+    from ppnn.core.errors import PPNNError
+
+    t0 = time.perf_counter()
+    progress = not args.no_progress
+    n_rows = args.protons if args.protons is not None else (20_000 if args.quick else None)
+    if n_rows is not None and n_rows < 100:
+        raise PPNNError(f"--protons must be at least 100, got {n_rows}")
+    n_boot = args.n_boot if args.n_boot is not None else (16 if args.quick else 64)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    datasets = [d.strip() for d in args.datasets.split(",") if d.strip()]
+    unknown = [d for d in datasets if d not in DATASET_MODELS]
+    if unknown:
+        raise PPNNError(f"--datasets: unknown {unknown}; expected some of {', '.join(DATASET_MODELS)}")
+    if args.formats == "auto":
+        formats = None
+    elif args.formats == "none":
+        formats = ()
+    else:
+        formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
+    inputs = ReportInputs()
+    notes: dict[str, str] = {}
+    for name in datasets:
+        try:
+            ts = _load_dataset(name, args, n_rows, progress)
+        except (PPNNError, OSError) as exc:
+            notes[name] = str(exc)
+            print(f"ppnn report: skipping data set {name}: {exc}", file=sys.stderr)
+            continue
+        ests, why = _estimators(ts, name, methods, args)
+        for m, reason in why.items():
+            print(f"ppnn report: {name}: no {m}: {reason}", file=sys.stderr)
+            notes[f"{name}/{m}"] = reason
+        if not ests:
+            continue
+        bar, cb = _progress_bar(f"evaluate {name}", progress)
+        try:
+            inputs.evaluations[name] = evaluate_trackset(ts, ests, dataset=name, seed=args.seed, n_boot=n_boot,
+                                                         progress=cb)
+        finally:
+            bar.close()
+        if name == inputs.full_dataset:
+            inputs.tracks[name] = ts
+            inputs.estimators[name] = ests
+    # why figures are missing: the first data-set problem that explains it
+    for name, figs in FIGURES_OF.items():
+        reason = notes.get(name) or notes.get(f"{name}/ppnn")
+        if reason is None and name not in datasets:
+            reason = f"data set {name} not requested (--datasets)"
+        if reason:
+            for fid in figs:
+                if fid == "fig-rmse" or fid == "fig-delta":
+                    continue  # these use whichever of EM / full exists
+                inputs.skipped.setdefault(fid, reason)
+    for model in sorted(set(DATASET_MODELS.values())):
+        try:
+            inputs.histories[model] = history_from_model_dir(Path(args.model_dir) / model)
+        except PPNNError as exc:
+            notes[f"history/{model}"] = str(exc)
+    if not inputs.histories:
+        inputs.skipped["fig-ppnn-hist"] = "; ".join(v for k, v in notes.items() if k.startswith("history/")) or \
+            "no model history found"
+    if args.bench:
+        try:
+            inputs.bench = json.loads(Path(args.bench).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise PPNNError(f"--bench {args.bench}: cannot read benchmark JSON ({exc})") from None
+    result = build_report(inputs, seed=args.seed)
+    meta = {"ppnn_version": __version__, "seed": args.seed, "n_boot": n_boot,
+            "tracks_per_dataset": n_rows if n_rows is not None else "all", "methods": ",".join(methods),
+            "datasets": ",".join(f"{k} ({v.n_tracks} tracks)" for k, v in inputs.evaluations.items()) or "none",
+            "bench": args.bench or "none (study numbers only)"}
+    written = write_report(result, args.out, formats=formats, meta=meta)
+    for fid, why in result.skipped.items():
+        print(f"ppnn report: skipped {fid}: {why}", file=sys.stderr)
+    print(f"ppnn report: {len(result.items)} figures, {len(written)} files in {args.out} "
+          f"({time.perf_counter() - t0:.1f} s); open {Path(args.out) / 'index.html'}")
+    return 0

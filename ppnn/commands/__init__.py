@@ -1,1 +1,0 @@
-"""One module per ``python -m ppnn`` command (see :mod:`ppnn.cli`)."""

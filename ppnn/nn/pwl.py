@@ -1,0 +1,491 @@
+"""Optimised kernels for path estimation at (or near) the memory bandwidth.
+
+Everything here computes *the same function* as an owner's estimator
+(:class:`ppnn.reco.mlp.MLPEstimator`, :class:`ppnn.reco.ppnn_estimator.PPNNEstimator`)
+and writes straight into a preallocated (N, P) output; ``tests/test_bench.py``
+checks the equality.  numba ``parallel=True`` kernels, one track per iteration
+in blocks of tracks, each track's output row written once (no temporaries of
+size N x P).
+
+* :class:`FusedPPNN` (``ppnn-fused``) - the PPNN forward pass fused per track
+  (activations stay in L1), float32 like torch.
+* :class:`PiecewiseLinearPPNN` (``ppnn-pwl``) - a ReLU network of the two inputs
+  (dx, dtheta) is piecewise affine in them: every activation pattern is a convex
+  polygon of the input plane on which the 199 outputs are ``c + a0 dx + a1 dtheta``.
+  A grid over the input domain (with a finer sub-grid in cells that a region
+  boundary crosses) maps a track to its region; a cell is used only where all its
+  corners have the same activation pattern, which (the regions being convex)
+  proves the whole cell lies in that region.  In a mixed sub-cell the track is
+  tested against the corners' regions (every hidden unit's pre-activation is an
+  affine function of the inputs inside a region: 168 sign tests); tracks outside
+  the grid or in no candidate region fall back to the fused dense forward pass.  Cost per track: a table look-up and 3 x 199 multiply-adds
+  - the same bound as the MLP.
+
+Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
+"""
+
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ppnn.core.parallel import BLOCK, check_io, dynamic_schedule
+
+__all__ = ["dense_weights", "linear_skip", "FusedPPNN", "PiecewiseLinearPPNN"]
+
+
+def dense_weights(net) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Weights of a :class:`ppnn.nn.network.PPNN` folded with its normalisation.
+
+    Returns float64 lists ``W[l]`` (in_l, out_l) and ``b[l]`` (out_l,) such that
+    ``offsets_mm = L(...relu(L(features)))`` with ``L(h) = h @ W + b``: the input
+    normalisation is folded into the first layer and the output de-normalisation
+    (``* out_std + out_mean``) into the last.  Features are raw (mm, rad).
+    """
+    layers = list(net.layers)
+    ws = [layer.weight.detach().double().numpy().T.copy() for layer in layers]  # (in, out)
+    bs = [layer.bias.detach().double().numpy().copy() for layer in layers]
+    in_mean = net.in_mean.detach().double().numpy()
+    in_std = net.in_std.detach().double().numpy()
+    out_mean = net.out_mean.detach().double().numpy()
+    out_std = net.out_std.detach().double().numpy()
+    ws[0] = ws[0] / in_std[:, None]
+    bs[0] = bs[0] - in_mean @ ws[0]
+    ws[-1] = ws[-1] * out_std[None, :]
+    bs[-1] = bs[-1] * out_std + out_mean
+    return ws, bs
+
+
+def linear_skip(net) -> tuple[np.ndarray, np.ndarray]:
+    """The optional linear baseline of a PPNN (``config.linear_baseline``) in raw features.
+
+    ``offsets += ((f - in_mean) / in_std) @ out_linear = f @ W + b``; returns float64
+    ``W`` (F, n_out) and ``b`` (n_out,), zeros when the network has none.
+    """
+    n_in = net.in_mean.numel()
+    n_out = net.out_mean.numel()
+    if not getattr(net.config, "linear_baseline", False):
+        return np.zeros((n_in, n_out)), np.zeros(n_out)
+    lin = net.out_linear.detach().double().numpy()
+    in_mean = net.in_mean.detach().double().numpy()
+    in_std = net.in_std.detach().double().numpy()
+    w = lin / in_std[:, None]
+    return w, -(in_mean @ w)
+
+
+def _feature_columns(features: tuple[str, ...]) -> np.ndarray:
+    """Feature codes for the kernels: 0 dx, 1 dtheta, 2 theta_in, 3 theta_out."""
+    codes = {"dx": 0, "dtheta": 1, "theta_in": 2, "theta_out": 3}
+    try:
+        return np.array([codes[f] for f in features], dtype=np.int64)
+    except KeyError as exc:
+        raise ValueError(f"unknown PPNN feature {exc.args[0]!r}; expected one of {list(codes)}") from None
+
+
+@njit(inline="always")
+def _feature(code, x0, t0, x1, t1):  # pragma: no cover - compiled
+    if code == 0:
+        return x1 - x0
+    if code == 1:
+        return t1 - t0
+    if code == 2:
+        return t0
+    return t1
+
+
+@njit(cache=True)
+def _forward_row(ws, bs, lw, lb, codes, x0, t0, x1, t1, h, g, out, i):  # pragma: no cover - compiled
+    """Dense ReLU forward pass (+ linear skip lw, lb) of one track into out[i, 1:-1] (+ x0)."""
+    nl = len(ws)
+    w = ws[0]
+    for k in range(w.shape[1]):
+        h[k] = bs[0][k]
+    for j in range(w.shape[0]):
+        f = _feature(codes[j], x0, t0, x1, t1)
+        for k in range(w.shape[1]):
+            h[k] += f * w[j, k]
+    width = w.shape[1]
+    for layer in range(1, nl):
+        w = ws[layer]
+        b = bs[layer]
+        for k in range(w.shape[1]):
+            g[k] = b[k]
+        for j in range(width):
+            a = h[j]
+            if a > 0:  # ReLU of the previous layer; a zero activation adds nothing
+                for k in range(w.shape[1]):
+                    g[k] += a * w[j, k]
+        width = w.shape[1]
+        for k in range(width):
+            h[k] = g[k]
+    for j in range(lw.shape[0]):
+        f = _feature(codes[j], x0, t0, x1, t1)
+        for k in range(width):
+            h[k] += f * lw[j, k]
+    for k in range(width):
+        out[i, k + 1] = h[k] + lb[k] + x0
+
+
+@njit(parallel=True, cache=True)
+def _fused_kernel(ws, bs, lw, lb, codes, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+    n = out.shape[0]
+    p = out.shape[1]
+    wmax = 1
+    for w in ws:
+        wmax = max(wmax, w.shape[1])
+    nb = (n + BLOCK - 1) // BLOCK
+    for b in prange(nb):
+        h = np.empty(wmax, dtype=ws[0].dtype)
+        g = np.empty(wmax, dtype=ws[0].dtype)
+        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
+            x0 = x_in[i]
+            x1 = x_out[i]
+            out[i, 0] = x0
+            out[i, p - 1] = x1
+            _forward_row(ws, bs, lw, lb, codes, x0, th_in[i], x1, th_out[i], h, g, out, i)
+
+
+@njit(parallel=True, cache=True)
+def _fused_rows_kernel(ws, bs, lw, lb, codes, rows, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+    """Fused forward pass of the tracks ``rows`` only (interior columns)."""
+    wmax = 1
+    for w in ws:
+        wmax = max(wmax, w.shape[1])
+    m = rows.size
+    nb = (m + 63) // 64
+    for b in prange(nb):
+        h = np.empty(wmax, dtype=ws[0].dtype)
+        g = np.empty(wmax, dtype=ws[0].dtype)
+        for q in range(b * 64, min(m, (b + 1) * 64)):
+            i = rows[q]
+            _forward_row(ws, bs, lw, lb, codes, x_in[i], th_in[i], x_out[i], th_out[i], h, g, out, i)
+
+
+class FusedPPNN:
+    """PPNN forward pass fused per track in a numba kernel (float32, as torch).
+
+    Parameters
+    ----------
+    net : ppnn.nn.network.PPNN
+    features : tuple of str
+        The model's input features (e.g. ``("dx", "dtheta")``).
+    z_mm : (P,) plane depths, mm (P = n_outputs + 2).
+    """
+
+    name = "ppnn-fused"
+
+    def __init__(self, net, features, z_mm) -> None:
+        ws, bs = dense_weights(net)
+        self.z_mm = np.asarray(z_mm, dtype=np.float64)
+        if ws[-1].shape[1] != self.z_mm.size - 2:
+            raise ValueError(f"z_mm: expected {ws[-1].shape[1] + 2} planes for this network, got {self.z_mm.size}")
+        self.features = tuple(features)
+        self._codes = _feature_columns(self.features)
+        # the numba tuple must be homogeneous: all float32 C-contiguous 2-D / 1-D arrays
+        self._ws = tuple(np.ascontiguousarray(w, dtype=np.float32) for w in ws)
+        self._bs = tuple(np.ascontiguousarray(b, dtype=np.float32) for b in bs)
+        lw, lb = linear_skip(net)
+        self._lw = np.ascontiguousarray(lw, dtype=np.float32)
+        self._lb = np.ascontiguousarray(lb, dtype=np.float32)
+
+    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
+        """(N,) inputs -> (N, P) positions in mm (endpoints = measured)."""
+        arrays, out = check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
+        arrays = [a.astype(np.float32, copy=False) for a in arrays]
+        if out.shape[0]:
+            with dynamic_schedule():
+                _fused_kernel(self._ws, self._bs, self._lw, self._lb, self._codes, *arrays, out)
+        return out
+
+    def metadata(self) -> dict:
+        """Method name and kernel description."""
+        return {"method": self.name, "kernel": "numba fused dense forward, float32"}
+
+
+# ----------------------------------------------------------------------------- PPNN piecewise affine
+def _patterns(ws, bs, f: np.ndarray) -> np.ndarray:
+    """Packed ReLU activation patterns (M, bytes) of raw feature points f (M, F), float64."""
+    h = f
+    bits = []
+    for w, b in zip(ws[:-1], bs[:-1]):
+        z = h @ w + b
+        on = z > 0
+        bits.append(on)
+        h = np.where(on, z, 0.0)
+    return np.packbits(np.concatenate(bits, axis=1), axis=1)
+
+
+def _mix64(v: np.ndarray) -> np.ndarray:
+    """splitmix64 finaliser (uint64, wrapping)."""
+    v = (v ^ (v >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    v = (v ^ (v >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return v ^ (v >> np.uint64(31))
+
+
+def _hash_patterns(packed: np.ndarray) -> np.ndarray:
+    """64-bit hash (M,) uint64 of packed patterns (M, bytes)."""
+    m, nb = packed.shape
+    words = np.zeros((m, (nb + 7) // 8 * 8), dtype=np.uint8)
+    words[:, :nb] = packed
+    words = words.view(np.uint64)
+    h = np.full(m, 0x9E3779B97F4A7C15, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        for j in range(words.shape[1]):
+            h = _mix64(h ^ _mix64(words[:, j] + np.uint64(j + 1)))
+    return h
+
+
+def _region_ids(packed: np.ndarray, table: dict[int, int], store: list[np.ndarray]) -> np.ndarray:
+    """Map packed patterns to region ids, adding new ones to ``table``/``store``."""
+    keys = _hash_patterns(packed)
+    uniq, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    ids = np.empty(len(uniq), dtype=np.int64)
+    for u_i, key in enumerate(uniq.tolist()):
+        rid = table.get(key)
+        if rid is None:
+            rid = len(table)
+            table[key] = rid
+            store.append(packed[first[u_i]])
+        ids[u_i] = rid
+    return ids[inverse.ravel()]
+
+
+def _affine_maps(ws, bs, patterns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Affine forms of the regions with packed ``patterns`` (R, bytes).
+
+    Returns ``maps`` (R, F+1, n_out): output offsets (mm) = maps[:, 0] + sum_f
+    maps[:, 1+f] * feature_f; ``pre`` (R, F+1, H): every hidden unit's
+    pre-activation as the same kind of affine form; ``on`` (R, H) bool: the
+    pattern (which units are active).  All float64.
+    """
+    widths = [w.shape[1] for w in ws[:-1]]
+    on = np.unpackbits(patterns, axis=1)[:, : sum(widths)].astype(bool)
+    r = len(patterns)
+    nf = ws[0].shape[0]
+    pre = np.empty((r, nf + 1, sum(widths)))
+    # affine form of the current layer's pre-activation: A (R, F, width), c (R, width)
+    a = np.broadcast_to(ws[0], (r, *ws[0].shape)).copy()
+    c = np.broadcast_to(bs[0], (r, bs[0].size)).copy()
+    start = 0
+    for layer in range(1, len(ws)):
+        wd = widths[layer - 1]
+        pre[:, 0, start:start + wd] = c
+        pre[:, 1:, start:start + wd] = a
+        m = on[:, start:start + wd]
+        start += wd
+        a = (a * m[:, None, :]) @ ws[layer]
+        c = (c * m) @ ws[layer] + bs[layer]
+    maps = np.empty((r, nf + 1, ws[-1].shape[1]))
+    maps[:, 0] = c
+    maps[:, 1:] = a
+    return maps, pre, on
+
+
+@njit(cache=True)
+def _in_region(pre, on, r, f0, f1):  # pragma: no cover - compiled
+    """True if the point (f0, f1) has region r's activation pattern (float64 test)."""
+    c = pre[r, 0]
+    a0 = pre[r, 1]
+    a1 = pre[r, 2]
+    o = on[r]
+    for u in range(c.size):
+        z = c[u] + a0[u] * f0 + a1[u] * f1
+        if (z > 0.0) != (o[u] != 0) and abs(z) > 1e-9:
+            return False
+    return True
+
+
+@njit(parallel=True, cache=True)
+def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, pre, on, x_in, th_in, x_out, th_out, out,
+                fallback):  # pragma: no cover - compiled
+    """Region look-up and affine evaluation; marks tracks needing the dense pass.
+
+    ``table`` (g, g): region id of a uniform coarse cell, or -(k+2) for mixed cell k;
+    ``sub`` (n_mixed, s, s, 4): [r, -2, -2, -2] for a uniform sub-cell, else the
+    distinct corner regions (candidates, -1 padded) tested with :func:`_in_region`.
+    """
+    n = out.shape[0]
+    p = out.shape[1]
+    no = p - 2
+    nb = (n + BLOCK - 1) // BLOCK
+    for b in prange(nb):
+        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
+            x0 = x_in[i]
+            t0 = th_in[i]
+            x1 = x_out[i]
+            t1 = th_out[i]
+            out[i, 0] = x0
+            out[i, p - 1] = x1
+            f0 = _feature(codes[0], x0, t0, x1, t1)
+            f1 = _feature(codes[1], x0, t0, x1, t1)
+            d0 = np.float64(f0)
+            d1 = np.float64(f1)
+            u0 = (d0 - lo[0]) * inv_h[0]
+            u1 = (d1 - lo[1]) * inv_h[1]
+            rid = -1
+            if u0 >= 0.0 and u1 >= 0.0 and u0 < g and u1 < g:
+                i0 = int(u0)
+                i1 = int(u1)
+                t = table[i0, i1]
+                if t >= 0:
+                    rid = t
+                else:
+                    j0 = min(int((u0 - i0) * s), s - 1)
+                    j1 = min(int((u1 - i1) * s), s - 1)
+                    cand = sub[-t - 2, j0, j1]
+                    if cand[1] == -2:
+                        rid = cand[0]
+                    else:
+                        for q in range(4):
+                            if cand[q] >= 0 and _in_region(pre, on, cand[q], d0, d1):
+                                rid = cand[q]
+                                break
+            if rid >= 0:
+                fallback[i] = 0
+                c = maps[rid, 0]
+                a0 = maps[rid, 1]
+                a1 = maps[rid, 2]
+                for k in range(no):
+                    out[i, k + 1] = x0 + c[k] + a0[k] * f0 + a1[k] * f1
+            else:
+                fallback[i] = 1
+
+
+class PiecewiseLinearPPNN:
+    """Exact piecewise-affine evaluation of a 2-input ReLU PPNN (see module docstring).
+
+    Parameters
+    ----------
+    net : ppnn.nn.network.PPNN with exactly two input features.
+    features : tuple of str (e.g. ``("dx", "dtheta")``).
+    z_mm : (P,) plane depths, mm.
+    grid : int
+        Cells per axis of the coarse grid over the input domain.
+    subgrid : int
+        Sub-cells per axis in each coarse cell that a region boundary crosses.
+    half_width_sigma : float
+        Domain: ``in_mean +- half_width_sigma * in_std`` of each feature (the
+        network's stored normalisation); tracks outside use the exact fallback.
+    block_points : int
+        Grid points evaluated per block at construction (bounds its memory).
+
+    Notes
+    -----
+    Activation patterns are identified by a 64-bit hash of their bits (a collision
+    between two of the few thousand patterns has probability ~1e-12).  Patterns
+    at grid corners are evaluated in float64; a float32 track on the far side of a
+    boundary within rounding of a corner gets the neighbouring region's map, which
+    agrees there (the network is continuous).
+    """
+
+    name = "ppnn-pwl"
+
+    def __init__(self, net, features, z_mm, *, grid: int = 256, subgrid: int = 8,
+                 half_width_sigma: float = 5.0, block_points: int = 65_536) -> None:
+        self.features = tuple(features)
+        if len(self.features) != 2:
+            raise ValueError(f"PiecewiseLinearPPNN: needs exactly 2 input features, got {self.features}")
+        if grid < 1 or subgrid < 1:
+            raise ValueError(f"PiecewiseLinearPPNN: grid and subgrid must be >= 1, got {grid}, {subgrid}")
+        self._fused = FusedPPNN(net, features, z_mm)
+        self.z_mm = self._fused.z_mm
+        ws, bs = dense_weights(net)
+        mean = net.in_mean.detach().double().numpy()
+        std = net.in_std.detach().double().numpy()
+        lo = mean - half_width_sigma * std
+        hi = mean + half_width_sigma * std
+        self.grid, self.subgrid = int(grid), int(subgrid)
+        self._lo = lo.astype(np.float64)
+        self._inv_h = (grid / (hi - lo)).astype(np.float64)
+        self.domain = [(float(a), float(b)) for a, b in zip(lo, hi)]
+        table: dict[int, int] = {}
+        store: list[np.ndarray] = []
+
+        def ids_of(points: np.ndarray) -> np.ndarray:
+            out = np.empty(len(points), dtype=np.int64)
+            for s in range(0, len(points), block_points):
+                out[s:s + block_points] = _region_ids(_patterns(ws, bs, points[s:s + block_points]), table, store)
+            return out
+
+        # coarse corners
+        ax0 = np.linspace(lo[0], hi[0], grid + 1)
+        ax1 = np.linspace(lo[1], hi[1], grid + 1)
+        c0, c1 = np.meshgrid(ax0, ax1, indexing="ij")
+        cid = ids_of(np.stack([c0.ravel(), c1.ravel()], axis=1)).reshape(grid + 1, grid + 1)
+        same = ((cid[:-1, :-1] == cid[1:, :-1]) & (cid[:-1, :-1] == cid[:-1, 1:])
+                & (cid[:-1, :-1] == cid[1:, 1:]))
+        coarse = np.where(same, cid[:-1, :-1], -1).astype(np.int32)
+        mixed = np.argwhere(~same)
+        sub = np.full((max(len(mixed), 1), subgrid, subgrid, 4), -1, dtype=np.int32)
+        h0 = (hi[0] - lo[0]) / grid
+        h1 = (hi[1] - lo[1]) / grid
+        frac = np.linspace(0.0, 1.0, subgrid + 1)
+        f0, f1 = np.meshgrid(frac, frac, indexing="ij")
+        per_cell = (subgrid + 1) ** 2
+        cells_per_block = max(1, block_points // per_cell)
+        for s in range(0, len(mixed), cells_per_block):
+            cells = mixed[s:s + cells_per_block]
+            p0 = lo[0] + (cells[:, 0, None, None] + f0[None]) * h0
+            p1 = lo[1] + (cells[:, 1, None, None] + f1[None]) * h1
+            sid = ids_of(np.stack([p0.ravel(), p1.ravel()], axis=1)).reshape(len(cells), subgrid + 1, subgrid + 1)
+            corners = np.stack([sid[:, :-1, :-1], sid[:, 1:, :-1], sid[:, :-1, 1:], sid[:, 1:, 1:]], axis=-1)
+            corners = -np.sort(-corners, axis=-1)                     # descending
+            dup = np.zeros(corners.shape, dtype=bool)
+            dup[..., 1:] = corners[..., 1:] == corners[..., :-1]
+            cand = np.where(dup, -1, corners)
+            cand = -np.sort(-cand, axis=-1)                           # distinct first, -1 padding last
+            uniform = cand[..., 1] == -1
+            cand[uniform, 1:] = -2
+            sub[s:s + len(cells)] = cand
+        coarse[mixed[:, 0], mixed[:, 1]] = -2 - np.arange(len(mixed), dtype=np.int32)
+        pats = np.array(store, dtype=np.uint8).reshape(len(store), -1)
+        maps, pre, on = _affine_maps(ws, bs, pats)
+        lw, lb = linear_skip(net)  # the linear baseline adds to every region's map
+        maps[:, 0] += lb
+        maps[:, 1:] += lw[None]
+        self._table = np.ascontiguousarray(coarse)
+        self._sub = np.ascontiguousarray(sub)
+        self._maps = np.ascontiguousarray(maps, dtype=np.float32)  # (R, 3, P-2)
+        self._pre = np.ascontiguousarray(pre, dtype=np.float64)    # (R, 3, H)
+        self._on = np.ascontiguousarray(on, dtype=np.int8)         # (R, H)
+        self.n_regions = int(len(store))
+        self.n_mixed_cells = int(len(mixed))
+        self.last_fallback_fraction = float("nan")
+
+    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
+        """(N,) inputs -> (N, P) positions in mm (endpoints = measured).
+
+        Sets :attr:`last_fallback_fraction` (tracks evaluated by the dense fallback).
+        """
+        arrays, out = check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
+        arrays = [a.astype(np.float32, copy=False) for a in arrays]
+        n = out.shape[0]
+        if n:
+            fallback = np.empty(n, dtype=np.uint8)
+            with dynamic_schedule():
+                _pwl_kernel(self._fused._codes, self._lo, self._inv_h, self.grid, self.subgrid,
+                            self._table, self._sub, self._maps, self._pre, self._on, *arrays, out, fallback)
+            idx = np.flatnonzero(fallback)
+            self.last_fallback_fraction = idx.size / n
+            if idx.size:
+                self._dense(arrays, idx, out)
+        return out
+
+    def _dense(self, arrays, idx: np.ndarray, out: np.ndarray) -> None:
+        """Exact dense pass (fused numba float32 forward) for the tracks ``idx``.
+
+        (A torch pass here, alternating with the numba kernel, costs ~30 us per track
+        on 2 cores from the two thread pools' spin-waits.)"""
+        f = self._fused
+        with dynamic_schedule():
+            _fused_rows_kernel(f._ws, f._bs, f._lw, f._lb, f._codes, idx.astype(np.int64), *arrays, out)
+
+    def metadata(self) -> dict:
+        """Method name, grid, number of regions and the last fallback fraction."""
+        return {"method": self.name, "grid": self.grid, "subgrid": self.subgrid,
+                "domain": self.domain, "n_regions": self.n_regions,
+                "n_mixed_cells": self.n_mixed_cells,
+                "last_fallback_fraction": self.last_fallback_fraction,
+                "table_bytes": int(self._maps.nbytes + self._pre.nbytes + self._on.nbytes
+                                   + self._sub.nbytes + self._table.nbytes)}

@@ -1,0 +1,262 @@
+"""Materials of the phantoms: composition, density, mean excitation energy, X0.
+
+Each :class:`Material` carries its elemental mass fractions, density (g/cm3),
+mean excitation energy I (eV) and radiation length X0 (mm); derived
+quantities (electrons per unit mass Z/A, Gottschalk's scattering length X_S,
+per-element number densities) are properties computed from the composition.
+
+Sources (see ``../shared/physics/REFERENCE.md`` section 2):
+
+* ``G4_WATER``: Geant4 ``G4NistMaterialBuilder.cc`` (I = 78 eV, ICRU 90);
+* ``Skull``: OpenGATE ``GateMaterials.db`` (density 1.61 g/cm3, no I-value
+  given: we use Bragg additivity of ln I as Geant4 does, see
+  :func:`bragg_I_eV`, which gives 92.7 eV);
+* ``BONE_CORTICAL_ICRU49``: NIST "Bone, Cortical (ICRP)" as used by PSTAR /
+  ICRU 49 (1.85 g/cm3, I = 106.4 eV);
+* ``G4_BONE_CORTICAL_ICRP``: Geant4 (ICRU 46 composition, 1.92 g/cm3, 110 eV);
+* ``G4_Galactic``: Geant4's vacuum-like hydrogen gas (1e-25 g/cm3, 21.8 eV).
+
+X0 is computed with the Tsai formula (PDG, "Passage of particles through
+matter", eq. 34.26 with Lrad, Lrad' and the Coulomb correction f(Z)); it
+reproduces water's 36.08 cm.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from ppnn.core.errors import PhysicsConfigError
+
+__all__ = [
+    "ELEMENTS",
+    "Element",
+    "Material",
+    "MATERIALS",
+    "get_material",
+    "bragg_I_eV",
+    "tsai_X0_g_cm2",
+    "AVOGADRO_PER_MOL",
+]
+
+#: Avogadro constant, 1/mol (exact, SI 2019)
+AVOGADRO_PER_MOL = 6.02214076e23
+#: fine-structure constant (CODATA 2018)
+ALPHA = 7.2973525693e-3
+#: classical electron radius, cm (CODATA 2018)
+R_E_CM = 2.8179403262e-13
+
+
+@dataclass(frozen=True)
+class Element:
+    """A chemical element: symbol, Z, molar mass A (g/mol), I-value in compounds (eV)."""
+
+    symbol: str
+    Z: int
+    A_g_mol: float
+    I_eV: float
+
+
+# Molar masses: IUPAC 2013 standard atomic weights (abridged).
+# I-values: elemental values of ICRU Report 37 (1984) as tabulated by Geant4
+# (G4NistMaterialBuilder: H 19.2, C 81, N 82, O 95, Na 149, Mg 156, P 173,
+# S 180, Ca 191, Zn 330 eV).  Geant4 (hence GATE) computes the I-value of a
+# material defined without one (GATE's Skull) by Bragg additivity of these.
+ELEMENTS: Mapping[str, Element] = MappingProxyType(
+    {
+        "H": Element("H", 1, 1.008, 19.2),
+        "C": Element("C", 6, 12.011, 81.0),
+        "N": Element("N", 7, 14.007, 82.0),
+        "O": Element("O", 8, 15.999, 95.0),
+        "Na": Element("Na", 11, 22.990, 149.0),
+        "Mg": Element("Mg", 12, 24.305, 156.0),
+        "P": Element("P", 15, 30.974, 173.0),
+        "S": Element("S", 16, 32.06, 180.0),
+        "Ca": Element("Ca", 20, 40.078, 191.0),
+        "Zn": Element("Zn", 30, 65.38, 330.0),
+    }
+)
+
+
+def _check_fractions(name: str, fractions: Mapping[str, float]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for sym, w in fractions.items():
+        if sym not in ELEMENTS:
+            raise PhysicsConfigError(f"Material {name!r}: unknown element {sym!r} in mass_fractions")
+        w = float(w)
+        if not (math.isfinite(w) and w > 0):
+            raise PhysicsConfigError(f"Material {name!r}: mass fraction of {sym} must be > 0, got {w}")
+        out[sym] = w
+    total = sum(out.values())
+    if not out or abs(total - 1.0) > 0.01:
+        raise PhysicsConfigError(f"Material {name!r}: mass_fractions must sum to 1 (+-1 %), got {total:.4f}")
+    return {k: v / total for k, v in out.items()}  # renormalised
+
+
+def bragg_I_eV(mass_fractions: Mapping[str, float]) -> float:
+    """Mean excitation energy of a compound by Bragg additivity of ln I (eV).
+
+    ``ln I = sum_i w_i (Z_i/A_i) ln I_i / sum_i w_i (Z_i/A_i)`` (ICRU 37 eq. 2.1.5)
+    with the elemental I-values of :data:`ELEMENTS` (as Geant4 does for a
+    material without an explicit I-value; GATE's Skull gives 92.7 eV).
+    """
+    num = den = 0.0
+    for sym, w in mass_fractions.items():
+        el = ELEMENTS[sym]
+        zw = w * el.Z / el.A_g_mol
+        num += zw * math.log(el.I_eV)
+        den += zw
+    return math.exp(num / den)
+
+
+def _tsai_inv_X0_element(el: Element) -> float:
+    """1/X0 of one element, cm2/g (Tsai 1974, PDG eq. 34.26)."""
+    z = el.Z
+    # Lrad, Lrad' (PDG table 34.2 for Z <= 4, else the Thomas-Fermi forms)
+    table = {1: (5.31, 6.144), 2: (4.79, 5.621), 3: (4.74, 5.805), 4: (4.71, 5.924)}
+    if z in table:
+        lrad, lrad_p = table[z]
+    else:
+        lrad, lrad_p = math.log(184.15 * z ** (-1 / 3)), math.log(1194.0 * z ** (-2 / 3))
+    a2 = (ALPHA * z) ** 2
+    f = a2 * (1 / (1 + a2) + 0.20206 - 0.0369 * a2 + 0.0083 * a2**2 - 0.002 * a2**3)
+    # 4 alpha r_e^2 N_A = 1/(716.408 g cm^-2) (PDG)
+    return (z * z * (lrad - f) + z * lrad_p) / (716.408 * el.A_g_mol)
+
+
+def tsai_X0_g_cm2(mass_fractions: Mapping[str, float]) -> float:
+    """Radiation length of a mixture, g/cm2: ``1/X0 = sum_i w_i / X0_i`` (Tsai)."""
+    return 1.0 / sum(w * _tsai_inv_X0_element(ELEMENTS[s]) for s, w in mass_fractions.items())
+
+
+def _inv_XS_element(el: Element) -> float:
+    """1/X_S of one element, cm2/g: Gottschalk 2010 (arXiv:0908.1413) eq. for the
+    scattering length, ``1/(rho X_S) = alpha N_A r_e^2 (Z^2/A) [2 ln(33219 (A Z)^(-1/3)) - 1]``."""
+    z, a = el.Z, el.A_g_mol
+    return ALPHA * AVOGADRO_PER_MOL * R_E_CM**2 * z * z / a * (2 * math.log(33219.0 * (a * z) ** (-1 / 3)) - 1)
+
+
+@dataclass(frozen=True)
+class Material:
+    """A homogeneous material.
+
+    Parameters
+    ----------
+    name : str
+        Geant4/GATE name (``G4_WATER``, ``Skull``, ...).
+    density_g_cm3 : float > 0
+        Mass density, g/cm3.
+    I_eV : float > 0
+        Mean excitation energy, eV (Bethe formula).
+    mass_fractions : dict[str, float]
+        Element symbol -> mass fraction (renormalised to sum 1).
+    X0_mm : float > 0
+        Radiation length, mm (Tsai formula unless a reference value is given).
+    """
+
+    name: str
+    density_g_cm3: float
+    I_eV: float
+    mass_fractions: Mapping[str, float] = field(default_factory=dict)
+    X0_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise PhysicsConfigError(f"Material.name must be a non-empty str, got {self.name!r}")
+        for fname in ("density_g_cm3", "I_eV"):
+            v = float(getattr(self, fname))
+            if not (math.isfinite(v) and v > 0):
+                raise PhysicsConfigError(f"Material {self.name!r}: {fname} must be > 0, got {v}")
+            object.__setattr__(self, fname, v)
+        fr = _check_fractions(self.name, self.mass_fractions)
+        object.__setattr__(self, "mass_fractions", MappingProxyType(fr))
+        x0 = float(self.X0_mm)
+        if x0 == 0.0:
+            x0 = 10.0 * tsai_X0_g_cm2(fr) / self.density_g_cm3
+        if not (math.isfinite(x0) and x0 > 0):
+            raise PhysicsConfigError(f"Material {self.name!r}: X0_mm must be > 0, got {x0}")
+        object.__setattr__(self, "X0_mm", x0)
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.density_g_cm3, self.I_eV, tuple(sorted(self.mass_fractions.items())), self.X0_mm))
+
+    @property
+    def Z_over_A(self) -> float:
+        """Mean Z/A, mol/g (electrons per unit mass / N_A)."""
+        return sum(w * ELEMENTS[s].Z / ELEMENTS[s].A_g_mol for s, w in self.mass_fractions.items())
+
+    @property
+    def electron_density_per_mm3(self) -> float:
+        """Electrons per mm3."""
+        return self.density_g_cm3 * self.Z_over_A * AVOGADRO_PER_MOL * 1e-3
+
+    def atom_density_per_mm3(self) -> dict[str, float]:
+        """Atoms per mm3 of each element."""
+        return {
+            s: self.density_g_cm3 * w / ELEMENTS[s].A_g_mol * AVOGADRO_PER_MOL * 1e-3
+            for s, w in self.mass_fractions.items()
+        }
+
+    @property
+    def scattering_length_mm(self) -> float:
+        """Gottschalk's scattering length X_S, mm (46.88 g/cm2 for water)."""
+        inv = sum(w * _inv_XS_element(ELEMENTS[s]) for s, w in self.mass_fractions.items())
+        return 10.0 / (inv * self.density_g_cm3)
+
+    def with_I(self, I_eV: float) -> Material:
+        """Copy with another mean excitation energy (e.g. PSTAR's 75 eV water)."""
+        return Material(self.name, self.density_g_cm3, I_eV, dict(self.mass_fractions), self.X0_mm)
+
+    def to_json_dict(self) -> dict:
+        """JSON-able description."""
+        return {
+            "name": self.name,
+            "density_g_cm3": self.density_g_cm3,
+            "I_eV": self.I_eV,
+            "mass_fractions": dict(self.mass_fractions),
+            "X0_mm": self.X0_mm,
+        }
+
+
+_SKULL_FRACTIONS = {
+    # OpenGATE GateMaterials.db, "Skull"
+    "H": 0.050, "C": 0.212, "N": 0.040, "O": 0.435, "Na": 0.001,
+    "Mg": 0.002, "P": 0.081, "S": 0.003, "Ca": 0.176,
+}  # fmt: skip
+
+MATERIALS: Mapping[str, Material] = MappingProxyType(
+    {
+        # Geant4 G4NistMaterialBuilder; X0 = 36.08 cm (Geant4 / PDG)
+        "G4_WATER": Material("G4_WATER", 1.0, 78.0, {"H": 0.111894, "O": 0.888106}, 360.8),
+        # OpenGATE GateMaterials.db; I by Bragg additivity (92.7 eV); X0 18.00 cm (Tsai)
+        "Skull": Material("Skull", 1.61, bragg_I_eV(_SKULL_FRACTIONS), _SKULL_FRACTIONS, 180.0),
+        # NIST / ICRU 49 "Bone, Cortical (ICRP)"; X0 14.82 cm (Tsai)
+        "BONE_CORTICAL_ICRU49": Material(
+            "BONE_CORTICAL_ICRU49", 1.85, 106.4,
+            {"H": 0.047234, "C": 0.144330, "N": 0.041990, "O": 0.446096, "Mg": 0.0022,
+             "P": 0.104970, "S": 0.00315, "Ca": 0.209930, "Zn": 0.0001},
+            148.2,
+        ),  # fmt: skip
+        # Geant4 G4_BONE_CORTICAL_ICRP (ICRU 46 composition); X0 14.06 cm (Tsai)
+        "G4_BONE_CORTICAL_ICRP": Material(
+            "G4_BONE_CORTICAL_ICRP", 1.92, 110.0,
+            {"H": 0.034, "C": 0.155, "N": 0.042, "O": 0.435, "Na": 0.001, "Mg": 0.002,
+             "P": 0.103, "S": 0.003, "Ca": 0.225},
+            140.6,
+        ),  # fmt: skip
+        # Geant4 G4_Galactic: H gas, 1e-25 g/cm3, I = 21.8 eV (X0 from Tsai)
+        "G4_Galactic": Material("G4_Galactic", 1e-25, 21.8, {"H": 1.0}),
+    }
+)
+
+
+def get_material(name: str) -> Material:
+    """Material by name; unknown name -> :class:`PhysicsConfigError` listing the known ones."""
+    try:
+        return MATERIALS[name]
+    except (KeyError, TypeError):
+        raise PhysicsConfigError(
+            f"unknown material {name!r}; known materials: {', '.join(MATERIALS)}"
+        ) from None

@@ -1,0 +1,154 @@
+"""PPNN path estimator: the trained network behind the :class:`PathEstimator` protocol.
+
+One projection at a time (x with theta, y with phi: call :meth:`PPNNEstimator.predict`
+twice, as the study reconstructs both with the same network).  Inference runs in
+batches under ``torch.inference_mode`` on the CPU in float32; the endpoint
+columns of the result are the measured entry and exit positions.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ppnn.core.errors import ModelError
+
+__all__ = ["PPNNEstimator"]
+
+
+class PPNNEstimator:
+    """Proton path from a trained PPNN.
+
+    Parameters
+    ----------
+    model : path or LoadedModel
+        A model directory (see :mod:`ppnn.nn.modelio`) or an already loaded model.
+    z_mm : array (P,), optional
+        Plane depths (mm) of the tracks to reconstruct; a model for other planes is
+        refused with :class:`ModelError`. Default: the model's planes.
+    energy_MeV : float, optional
+        Beam energy of the tracks; a model trained at another energy is refused.
+    thickness_mm : float, optional
+        Phantom thickness of the tracks; a model for another thickness is refused.
+    num_threads : int, optional
+        torch CPU threads used during :meth:`predict` (restored afterwards).
+        Default: leave torch's setting.
+    batch_size : int
+        Protons per forward pass (bounds the temporary memory: about
+        ``batch_size * P * 4`` bytes).
+    """
+
+    name = "ppnn"
+
+    def __init__(
+        self,
+        model,
+        z_mm: np.ndarray | None = None,
+        *,
+        energy_MeV: float | None = None,
+        thickness_mm: float | None = None,
+        num_threads: int | None = None,
+        batch_size: int = 16_384,
+    ) -> None:
+        from ppnn.nn.modelio import LoadedModel, load_model
+
+        if isinstance(model, LoadedModel):
+            # re-check expectations against the loaded meta without re-reading files
+            from ppnn.nn.modelio import _check_expectations
+
+            _check_expectations(model.meta, model.z_mm, model.path, energy_MeV, z_mm, thickness_mm)
+            self.model = model
+        elif isinstance(model, (str, os.PathLike)):
+            self.model = load_model(
+                Path(model), expect_energy_MeV=energy_MeV, expect_z_mm=z_mm, expect_thickness_mm=thickness_mm
+            )
+        else:
+            raise ModelError(f"PPNNEstimator: model must be a directory path or LoadedModel, got {type(model).__name__}")
+        if batch_size < 1:
+            raise ModelError(f"PPNNEstimator.batch_size: must be >= 1, got {batch_size}")
+        if num_threads is not None and num_threads < 1:
+            raise ModelError(f"PPNNEstimator.num_threads: must be >= 1, got {num_threads}")
+        # the tracks' depths when given (equal to the model's within 1 um), else the model's
+        self.z_mm = np.asarray(self.model.z_mm if z_mm is None else z_mm, dtype=np.float64)
+        self.num_threads = num_threads
+        self.batch_size = int(batch_size)
+
+    @classmethod
+    def from_dir(cls, model_dir, **kwargs) -> PPNNEstimator:
+        """Same as ``PPNNEstimator(model_dir, **kwargs)``."""
+        return cls(model_dir, **kwargs)
+
+    def predict(
+        self,
+        x_in_mm: np.ndarray,
+        theta_in_rad: np.ndarray,
+        x_out_mm: np.ndarray,
+        theta_out_rad: np.ndarray,
+        *,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Positions at every plane.
+
+        Parameters
+        ----------
+        x_in_mm, theta_in_rad, x_out_mm, theta_out_rad : array (N,)
+            Entry/exit position (mm) and projected angle (rad) of one projection.
+        out : numpy.ndarray (N, P), optional
+            Preallocated float32 or float64 output, filled in place.
+
+        Returns
+        -------
+        numpy.ndarray (N, P)
+            x in mm at ``z_mm``; column 0 is ``x_in_mm``, column P-1 is ``x_out_mm``
+            (float32 unless ``out`` is given).
+        """
+        import torch
+
+        from ppnn.reco.base import check_inputs, prepare_out
+        from ppnn.nn.network import feature_matrix
+
+        x_in, th_in, x_out, th_out = check_inputs(x_in_mm, theta_in_rad, x_out_mm, theta_out_rad)
+        n = x_in.shape[0]
+        out = prepare_out(out, n, len(self.z_mm), np.dtype(np.float32))
+        out[:, 0] = x_in
+        out[:, -1] = x_out
+        if n == 0:
+            return out
+
+        net = self.model.net
+        features = self.model.features
+        old_threads = torch.get_num_threads()
+        if self.num_threads is not None:
+            torch.set_num_threads(self.num_threads)
+        try:
+            with torch.inference_mode():
+                for s in range(0, n, self.batch_size):
+                    e = min(n, s + self.batch_size)
+                    f = feature_matrix(features, x_in[s:e], th_in[s:e], x_out[s:e], th_out[s:e])  # (B, F) f32
+                    offsets = net.predict(torch.from_numpy(f)).numpy()  # (B, P-2) mm from x_in
+                    np.add(offsets, x_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
+        finally:
+            if self.num_threads is not None:
+                torch.set_num_threads(old_threads)
+        return out
+
+    def metadata(self) -> dict:
+        """JSON-able description: method, model id, training provenance, validation loss."""
+        meta = self.model.meta
+        return {
+            "method": self.name,
+            "model_id": self.model.model_id,
+            "model_dir": str(self.model.path),
+            "weights_sha256": meta.get("weights_sha256"),
+            "energy_MeV": meta.get("energy_MeV"),
+            "phantom": meta.get("phantom"),
+            "physics": meta.get("physics"),
+            "architecture": meta.get("architecture"),
+            "n_planes": len(self.z_mm),
+            "training_data": meta.get("training_data", {}),
+            "training": meta.get("training", {}),
+            "validation": meta.get("validation", {}),
+            "software_version": meta.get("software_version"),
+        }

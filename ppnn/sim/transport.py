@@ -1,0 +1,431 @@
+"""Condensed-history Monte Carlo of protons through slab phantoms (the study's set-up).
+
+A mono-energetic pencil beam enters at z = 0 along +z; each proton is
+transported in 3-D (continuous Bethe energy loss with Bohr straggling,
+Gottschalk differential-Moliere multiple scattering with a Rutherford tail,
+and in ``physics="full"`` the nuclear stage of :mod:`ppnn.physics.nuclear`) by the
+numba kernel :func:`ppnn.sim._kernel.transport_kernel`.  Steps never cross a
+scoring plane or a slab face.  Only protons that reach the exit plane are
+kept, as in the study.  See ``docs/simulator.md``.
+
+Determinism: proton ``i`` (global index over the run) draws from its own
+random stream seeded by ``(seed, i)``, so the output does not depend on the
+number of threads or on ``chunk_size``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from ppnn import __version__
+from ppnn.sim.beam import Beam
+from ppnn.core.errors import PhysicsConfigError
+from ppnn.physics.materials import Material, get_material
+from ppnn.sim.phantom import Phantom
+from ppnn.physics.scattering import ES_MeV, K_TAIL, scattering_power_rad2_per_mm, tail_r2_over_hbarc2_per_MeV2, tail_rate_per_mm
+from ppnn.physics.stopping import PROTON_MASS_MeV, bohr_kappa_MeV2_per_mm, stopping_power_MeV_per_mm
+
+__all__ = [
+    "SimulationConfig",
+    "KernelTables",
+    "build_kernel_tables",
+    "plane_depths_mm",
+    "simulate",
+    "simulate_to_file",
+    "run_chunk",
+]
+
+Progress = bool | Callable[[int, int], None]
+_N_GRID = 2048  # ln E grid points of the kernel tables
+_E_GRID_MIN_MeV = 0.5
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """A simulation run.
+
+    Parameters
+    ----------
+    phantom : Phantom
+        Slabs along z.
+    energy_MeV : float > 0
+        Beam kinetic energy, MeV (at most 1000).
+    physics : {"em", "full"}
+        ``"em"``: electromagnetic only; ``"full"``: plus nuclear interactions.
+    n_protons : int > 0
+        Primaries to start.
+    seed : int >= 0
+        Seed of all random streams.
+    plane_spacing_mm : float > 0
+        Scoring-plane spacing, mm (planes at 0, d, 2d, ... and at the exit face).
+    spot_sigma_mm, divergence_sigma_rad : float >= 0
+        Beam spot and angular spread (Gaussian sigmas per projection).
+    chunk_size : int > 0
+        Protons per kernel call (bounds memory: about 2.4 kB per proton at 201 planes).
+    """
+
+    phantom: Phantom
+    energy_MeV: float
+    physics: Literal["em", "full"] = "em"
+    n_protons: int = 10_000
+    seed: int = 1
+    plane_spacing_mm: float = 1.0
+    spot_sigma_mm: float = 0.0
+    divergence_sigma_rad: float = 0.0
+    chunk_size: int = 200_000
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.phantom, Phantom):
+            raise PhysicsConfigError(f"SimulationConfig.phantom must be a Phantom, got {type(self.phantom).__name__}")
+        beam = Beam(self.energy_MeV, self.spot_sigma_mm, self.divergence_sigma_rad)  # validates the beam fields
+        if beam.energy_MeV > 1000.0:
+            raise PhysicsConfigError(f"SimulationConfig.energy_MeV must be <= 1000 MeV, got {beam.energy_MeV}")
+        object.__setattr__(self, "energy_MeV", beam.energy_MeV)
+        object.__setattr__(self, "spot_sigma_mm", beam.spot_sigma_mm)
+        object.__setattr__(self, "divergence_sigma_rad", beam.divergence_sigma_rad)
+        if self.physics not in ("em", "full"):
+            raise PhysicsConfigError(f"SimulationConfig.physics must be 'em' or 'full', got {self.physics!r}")
+        for name in ("n_protons", "chunk_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+                raise PhysicsConfigError(f"SimulationConfig.{name} must be a positive int, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or not 0 <= self.seed < 2**63:
+            raise PhysicsConfigError(f"SimulationConfig.seed must be an int in [0, 2^63), got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+        try:
+            d = float(self.plane_spacing_mm)
+        except (TypeError, ValueError):
+            raise PhysicsConfigError(f"SimulationConfig.plane_spacing_mm must be a number, got {self.plane_spacing_mm!r}") from None
+        if not (math.isfinite(d) and d > 0):
+            raise PhysicsConfigError(f"SimulationConfig.plane_spacing_mm must be > 0 mm, got {self.plane_spacing_mm!r}")
+        object.__setattr__(self, "plane_spacing_mm", d)
+        if self.phantom.thickness_mm / d > 100_000:
+            raise PhysicsConfigError(f"SimulationConfig.plane_spacing_mm {d} gives more than 100000 planes")
+
+    @property
+    def beam(self) -> Beam:
+        """The :class:`Beam` of this run."""
+        return Beam(self.energy_MeV, self.spot_sigma_mm, self.divergence_sigma_rad)
+
+    def to_json_dict(self) -> dict:
+        """JSON-able description (stored in track-set metadata ``extra``)."""
+        return {
+            "phantom": self.phantom.to_json_dict(),
+            "energy_MeV": self.energy_MeV,
+            "physics": self.physics,
+            "n_protons": self.n_protons,
+            "seed": self.seed,
+            "plane_spacing_mm": self.plane_spacing_mm,
+            "spot_sigma_mm": self.spot_sigma_mm,
+            "divergence_sigma_rad": self.divergence_sigma_rad,
+            "chunk_size": self.chunk_size,
+        }
+
+
+def plane_depths_mm(thickness_mm: float, spacing_mm: float) -> np.ndarray:
+    """(P,) plane depths 0, d, 2d, ... with the exit face as the last plane, mm."""
+    n = int(math.floor(thickness_mm / spacing_mm + 1e-9))
+    z = np.arange(n + 1, dtype=np.float64) * spacing_mm
+    if thickness_mm - z[-1] > 1e-9 * max(1.0, thickness_mm):
+        z = np.append(z, thickness_mm)
+    else:
+        z[-1] = thickness_mm
+    return z
+
+
+@dataclass(frozen=True)
+class KernelTables:
+    """Everything the kernel needs, as numpy arrays (see :mod:`ppnn.sim._kernel`)."""
+
+    z_mm: np.ndarray  # (P,) planes
+    stop_z: np.ndarray  # (n_stops,) step stops: planes after 0 and slab faces
+    stop_plane: np.ndarray  # (n_stops,) int64 plane index or -1
+    stop_mat: np.ndarray  # (n_stops,) int64 material index of the interval ending at the stop
+    ln_e0: float
+    inv_dln_e: float
+    stab: np.ndarray  # (n_mat, K, 6) per-step quantities (see ppnn.sim._kernel)
+    etab: np.ndarray  # (n_mat, K, 4) discrete-event cross sections, 1/mm
+    tail_r2: np.ndarray  # (n_mat,) <r^2>/(hbar c)^2, MeV^-2
+    tail_k: float  # theta_c * pv = K_TAIL * E_s, MeV
+    use_nuclear: bool
+    nuc: dict = field(default_factory=dict)
+    materials: tuple[Material, ...] = ()
+
+
+def _dummy_nuclear(n_mat: int) -> dict:
+    return {
+        "energy_grid_MeV": np.array([1.0, 1000.0]),
+        "nonel_p_prob": np.zeros(2),
+        "nonel_eps_icdf": np.zeros((2, 2)),
+        "nonel_eps_edges": np.array([0.0, 1.0]),
+        "nonel_theta_icdf_rad": np.zeros((2, 1, 2)),
+        "el_theta_icdf_rad": np.zeros((2, 2)),
+        "el_target_mass_MeV": np.ones(n_mat),
+    }
+
+
+def _nuclear_tables(materials: tuple[Material, ...], grid_MeV: np.ndarray) -> tuple[np.ndarray, dict]:
+    """(n_mat, K, 3) macroscopic nonel/el/pp cross sections on ``grid_MeV`` and the sampling arrays."""
+    try:
+        from ppnn.physics.nuclear import build_nuclear_tables
+    except ImportError as exc:  # pragma: no cover - nuclear.py is part of the package
+        raise PhysicsConfigError(f"physics='full' needs ppnn.physics.nuclear, which failed to import: {exc}") from None
+    nt = build_nuclear_tables(materials)
+    g = np.asarray(nt.energy_grid_MeV, dtype=np.float64)
+    lg = np.log(g)
+    sig = np.empty((len(materials), grid_MeV.size, 3))
+    for q, name in enumerate(("macro_nonel_per_mm", "macro_el_per_mm", "macro_pp_per_mm")):
+        a = np.asarray(getattr(nt, name), dtype=np.float64)
+        for m in range(len(materials)):
+            sig[m, :, q] = np.interp(np.log(grid_MeV), lg, a[m])
+    arrays = {
+        "energy_grid_MeV": np.ascontiguousarray(g),
+        "nonel_p_prob": np.ascontiguousarray(nt.nonel_p_prob, dtype=np.float64),
+        "nonel_eps_icdf": np.ascontiguousarray(nt.nonel_eps_icdf, dtype=np.float64),
+        "nonel_eps_edges": np.ascontiguousarray(nt.nonel_eps_edges, dtype=np.float64),
+        "nonel_theta_icdf_rad": np.ascontiguousarray(nt.nonel_theta_icdf_rad, dtype=np.float64),
+        "el_theta_icdf_rad": np.ascontiguousarray(nt.el_theta_icdf_rad, dtype=np.float64),
+        "el_target_mass_MeV": np.ascontiguousarray(nt.el_target_mass_MeV, dtype=np.float64),
+    }
+    return sig, arrays
+
+
+def build_kernel_tables(config: SimulationConfig) -> KernelTables:
+    """Tabulate stopping, straggling, scattering and discrete-event rates for ``config``."""
+    ph = config.phantom
+    names = ph.material_names
+    mats = tuple(get_material(n) for n in names)
+    z = plane_depths_mm(ph.thickness_mm, config.plane_spacing_mm)
+    faces = ph.boundaries_mm[1:]
+    stops = np.unique(np.concatenate([z[1:], faces]))
+    # merge stops closer than 1e-9 mm (a face on a plane)
+    keep = np.concatenate([[True], np.diff(stops) > 1e-9])
+    stops = stops[keep]
+    stop_plane = np.full(stops.size, -1, dtype=np.int64)
+    idx = np.searchsorted(stops, z[1:] - 1e-9)
+    stop_plane[idx] = np.arange(1, z.size)
+    stops[idx] = z[1:]
+    slab_of = np.searchsorted(ph.boundaries_mm[1:], stops - 1e-6)  # interval (prev, stop] lies in this slab
+    slab_of = np.minimum(slab_of, len(ph.slabs) - 1)
+    stop_mat = np.array([names.index(ph.slabs[s].material) for s in slab_of], dtype=np.int64)
+
+    e_max = max(1.1 * config.energy_MeV, 10.0)
+    grid = np.geomspace(_E_GRID_MIN_MeV, e_max, _N_GRID)
+    ln_e0 = math.log(grid[0])
+    dln = math.log(grid[1] / grid[0])
+    etab = np.zeros((len(mats), _N_GRID, 4))
+    stab = np.zeros((len(mats), _N_GRID, 6))
+    pv = grid * (grid + 2 * PROTON_MASS_MeV) / (grid + PROTON_MASS_MeV)
+    for m, mat in enumerate(mats):
+        s_ = stopping_power_MeV_per_mm(grid, mat)
+        t_ = scattering_power_rad2_per_mm(grid, config.energy_MeV, mat)
+        stab[m, :, 0] = s_
+        stab[m, :, 1] = np.gradient(s_, grid)
+        stab[m, :, 2] = t_
+        stab[m, :, 3] = np.gradient(t_, grid)
+        stab[m, :, 4] = bohr_kappa_MeV2_per_mm(grid, mat)
+        # no tail where theta_c would exceed 0.5 rad (low energies: small-angle form invalid)
+        etab[m, :, 0] = np.where(K_TAIL * ES_MeV / pv < 0.5, tail_rate_per_mm(mat), 0.0)
+    use_nuclear = config.physics == "full"
+    if use_nuclear:
+        sig, nuc = _nuclear_tables(mats, grid)
+        etab[:, :, 1:4] = sig
+    else:
+        nuc = _dummy_nuclear(len(mats))
+    stab[:, :, 5] = etab.sum(axis=2)
+    tail_r2 = np.array([tail_r2_over_hbarc2_per_MeV2(m) for m in mats])
+    return KernelTables(
+        z, stops, stop_plane, stop_mat, ln_e0, 1.0 / dln, np.ascontiguousarray(stab), np.ascontiguousarray(etab), tail_r2,
+        K_TAIL * ES_MeV, use_nuclear, nuc, mats,
+    )  # fmt: skip
+
+
+def _n_threads() -> int:
+    """Worker threads: ``PPNN_THREADS`` or ``NUMBA_NUM_THREADS`` if set, else the CPU count."""
+    for var in ("PPNN_THREADS", "NUMBA_NUM_THREADS"):
+        v = os.environ.get(var)
+        if v and v.isdigit() and int(v) > 0:
+            return int(v)
+    return max(1, os.cpu_count() or 1)
+
+
+def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: int) -> dict[str, np.ndarray]:
+    """Transport protons ``index0 .. index0+n-1``; returns all rows plus ``alive`` and ``inv_b2p2_sum`` (P,)."""
+    from ppnn.sim._kernel import mean_inv_beta2p2_kernel, transport_kernel
+
+    p = tables.z_mm.size
+    out = {
+        "x_mm": np.empty((n, p), np.float32),
+        "y_mm": np.empty((n, p), np.float32),
+        "e_plane": np.empty((n, p), np.float32),
+        "theta_in_rad": np.empty(n, np.float32),
+        "phi_in_rad": np.empty(n, np.float32),
+        "theta_out_rad": np.empty(n, np.float32),
+        "phi_out_rad": np.empty(n, np.float32),
+        "energy_in_MeV": np.empty(n, np.float32),
+        "energy_out_MeV": np.empty(n, np.float32),
+        "nuclear": np.empty(n, np.int8),
+        "alive": np.empty(n, np.bool_),
+    }
+    nu = tables.nuc
+
+    def work(lo: int, hi: int) -> None:
+        transport_kernel(
+            np.uint64(config.seed), np.int64(index0 + lo), hi - lo, float(config.energy_MeV),
+            float(config.spot_sigma_mm), float(config.divergence_sigma_rad),
+            tables.stop_z, tables.stop_plane, tables.stop_mat,
+            tables.ln_e0, tables.inv_dln_e, tables.stab, tables.etab, tables.tail_r2, tables.tail_k,
+            tables.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
+            nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"],
+            *(out[k][lo:hi] for k in ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "theta_out_rad",
+                                      "phi_out_rad", "energy_in_MeV", "energy_out_MeV", "nuclear", "alive")),
+        )  # fmt: skip
+
+    threads = _n_threads()
+    if threads == 1 or n < 2000:
+        work(0, n)
+    else:
+        # 4 pieces per thread balance the load; results do not depend on the split
+        edges = np.linspace(0, n, 4 * threads + 1).astype(int)
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            list(pool.map(work, edges[:-1], edges[1:]))
+    out["inv_b2p2_sum"] = mean_inv_beta2p2_kernel(out["e_plane"], out["alive"], PROTON_MASS_MeV)
+    return out
+
+
+_FIELDS = ("x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad",
+           "energy_in_MeV", "energy_out_MeV", "nuclear")  # fmt: skip
+
+
+def _progress_fn(progress: Progress, total: int):
+    if callable(progress):
+        return progress, None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="p", unit_scale=True, desc="simulate", leave=False)
+        last = [0]
+
+        def upd(done: int, _total: int) -> None:
+            bar.update(done - last[0])
+            last[0] = done
+
+        return upd, bar
+    return None, None
+
+
+def _iterate(config: SimulationConfig, progress: Progress):
+    """Yield (kept-rows dict, n_started, inv_b2p2 sum, n_alive, nuclear counts) per chunk."""
+    tables = build_kernel_tables(config)
+    fn, bar = _progress_fn(progress, config.n_protons)
+    try:
+        done = 0
+        while done < config.n_protons:
+            n = min(config.chunk_size, config.n_protons - done)
+            out = run_chunk(config, tables, done, n)
+            alive = out["alive"]
+            n_alive = int(alive.sum())
+            rows = {k: out[k] if n_alive == n else out[k][alive] for k in _FIELDS}  # no copy if all exit
+            done += n
+            if fn is not None:
+                fn(done, config.n_protons)
+            yield tables, rows, out["inv_b2p2_sum"], n_alive
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _meta(config: SimulationConfig, n_kept: int, codes: np.ndarray, seconds: float):
+    from ppnn.io.trackset import TrackSetMeta
+
+    extra = {
+        "simulation": config.to_json_dict(),
+        "beam": config.beam.to_json_dict(),
+        "protons_kept": int(n_kept),
+        "fraction_kept": n_kept / config.n_protons,
+        "nuclear_code_counts": {str(c): int(v) for c, v in enumerate(codes)},
+        "wall_time_s": round(seconds, 3),
+        "model": "ppnn condensed history: Bethe + Bohr straggling, Gottschalk T_dM + Rutherford tail"
+        + (", ICRU 63 nuclear stage" if config.physics == "full" else ""),
+    }
+    return TrackSetMeta(
+        phantom=config.phantom.to_json_dict(),
+        energy_MeV=config.energy_MeV,
+        physics=config.physics,
+        seed=config.seed,
+        protons_simulated=config.n_protons,
+        software_version=__version__,
+        source="ppnn-simulator",
+        extra=extra,
+    )
+
+
+def _too_few(config: SimulationConfig) -> PhysicsConfigError:
+    return PhysicsConfigError(
+        f"0 of {config.n_protons} protons reached the exit plane at {config.phantom.thickness_mm:g} mm: "
+        f"energy_MeV={config.energy_MeV:g} is too low to traverse the phantom '{config.phantom.name}'"
+    )
+
+
+def simulate(config: SimulationConfig, *, progress: Progress = False):
+    """Run ``config`` in memory; returns a :class:`ppnn.io.trackset.TrackSet` of the protons that reached the exit.
+
+    Raises
+    ------
+    PhysicsConfigError
+        If no proton reaches the exit plane (the message says how many did: 0).
+    """
+    from ppnn.io.trackset import TrackSet
+
+    t0 = time.perf_counter()
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in _FIELDS}
+    acc = None
+    n_alive = 0
+    z = None
+    for tables, rows, s, na in _iterate(config, progress):
+        z = tables.z_mm
+        for k in _FIELDS:
+            parts[k].append(rows[k])
+        acc = s if acc is None else acc + s
+        n_alive += na
+    if n_alive == 0:
+        raise _too_few(config)
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
+    codes = np.bincount(cat["nuclear"], minlength=3)
+    meta = _meta(config, n_alive, codes, time.perf_counter() - t0)
+    return TrackSet(z_mm=z, meta=meta, mean_inv_beta2p2_MeV2=acc / n_alive, **cat)
+
+
+def simulate_to_file(config: SimulationConfig, path: str | os.PathLike, *, progress: Progress = False) -> Path:
+    """Run ``config`` chunk by chunk into the track-set file ``path`` (atomic; memory O(chunk_size))."""
+    from ppnn.io.trackset import TrackSetWriter
+
+    t0 = time.perf_counter()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta0 = _meta(config, 0, np.zeros(3, np.int64), 0.0)
+    z = plane_depths_mm(config.phantom.thickness_mm, config.plane_spacing_mm)
+    codes = np.zeros(3, np.int64)
+    acc = np.zeros(z.size)
+    n_alive = 0
+    with TrackSetWriter(path, z, meta0) as wr:
+        for _tables, rows, s, na in _iterate(config, progress):
+            wr.append(rows)
+            codes += np.bincount(rows["nuclear"], minlength=3)
+            acc += s
+            n_alive += na
+        if n_alive == 0:
+            raise _too_few(config)
+        meta = _meta(config, n_alive, codes, time.perf_counter() - t0)
+        wr.close({"extra": meta.extra}, mean_inv_beta2p2_MeV2=acc / n_alive)
+    return path
