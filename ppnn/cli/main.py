@@ -9,7 +9,9 @@ Each command lives in its own module ``ppnn.cli.<name>`` that defines
 Commands are imported lazily so that ``--help`` stays fast and a heavy import
 (torch, plotly) is paid only by the command that needs it.  User errors are
 raised as :class:`ppnn.core.errors.PPNNError` (or ``ValueError``) and printed as one
-line on stderr with exit status 2, never as a traceback.
+line on stderr with exit status 2, never as a traceback.  Paths are checked at the
+top of each command by :mod:`ppnn.cli.paths`; an ``OSError`` (h5py errors included)
+that still escapes is the last resort, printed the same way with its text flattened.
 """
 
 from __future__ import annotations
@@ -86,6 +88,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(mod.run(args) or 0)
-    except (PPNNError, ValueError, FileNotFoundError) as exc:
-        print(f"ppnn {args.command}: error: {exc}", file=sys.stderr)
+    except (PPNNError, ValueError, OSError) as exc:  # h5py errors are OSError subclasses
+        print(f"ppnn {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+
+
+def _one_line(exc: BaseException) -> str:
+    """Last-resort message of an error a command did not check for: one line, multi-line text flattened."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        text = f"{exc.filename}: {exc.strerror}"
+        if exc.filename2 is not None:
+            text += f" ({exc.filename2})"
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(text.split())

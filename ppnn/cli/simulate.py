@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run"]
 
 HELP = "simulate protons through a water or slab phantom and write an HDF5 track set"
@@ -33,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.sim.transport import SimulationConfig, simulate_to_file
     from ppnn.io.trackset import open_trackset
 
+    paths.output_file(args.out, option="--out")
     if args.thickness_mm is not None and args.phantom == "water" and not args.thickness_mm > 0:
         from ppnn.core.errors import PhysicsConfigError
 

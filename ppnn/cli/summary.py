@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run", "format_summary"]
 
 HELP = "summarise a track-set file (chunked: works on files larger than memory)"
@@ -49,8 +51,12 @@ def format_summary(s: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Print the summary; returns 0."""
+    from ppnn.core.errors import PPNNError
     from ppnn.io.trackset import summarize_trackset
 
-    s = summarize_trackset(args.file, chunk_size=args.chunk_size)
+    if args.chunk_size < 1:
+        raise PPNNError(f"--chunk-size: expected >= 1, got {args.chunk_size}")
+    path = paths.input_file(args.file, kind="trackset")
+    s = summarize_trackset(path, chunk_size=args.chunk_size)
     print(json.dumps(s, indent=2) if args.json else format_summary(s))
     return 0

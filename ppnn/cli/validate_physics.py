@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run"]
 
 HELP = "validate the simulator against PSTAR, Gottschalk/Highland and ICRU 63 reference values"
@@ -28,6 +30,9 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.core.errors import PhysicsConfigError
     from ppnn.sim.validation import checks_to_json, format_table, run_validation, write_markdown
 
+    for option, value in (("--json", args.json), ("--write-docs", args.write_docs)):
+        if value is not None:
+            paths.output_file(value, option=option)
     if args.protons < 1000:
         raise PhysicsConfigError(f"--protons must be >= 1000 for meaningful statistics, got {args.protons}")
     t0 = time.perf_counter()
