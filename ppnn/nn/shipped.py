@@ -1,0 +1,244 @@
+"""The PPNN models shipped in ``data/models`` and THE rule that picks one for a track set.
+
+The CLI (``reconstruct --method ppnn`` and ``evaluate`` without ``--model``) and the
+app's sidebar default both call :func:`select_shipped_model`, so the choice is the
+same everywhere.  Only ``meta.json`` is read (no torch, no weights): the chosen
+model is validated in full when it is loaded (:func:`ppnn.nn.modelio.load_model`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ppnn.core.errors import ModelError, PPNNError
+from ppnn.nn.modelio import LEGACY_WEIGHTS_FILE, META_FILE, WEIGHTS_FILE, read_meta
+
+__all__ = [
+    "SHIPPED_MODELS_DIR",
+    "ARCHS",
+    "list_shipped_models",
+    "select_shipped_model",
+    "physics_class",
+    "phantom_key",
+    "describe_shipped_model",
+]
+
+#: ``<repo>/data/models``: the models that come with the project (ppnn/nn/shipped.py -> parents[2] is the repo)
+SHIPPED_MODELS_DIR: Path = Path(__file__).resolve().parents[2] / "data" / "models"
+
+#: ``arch`` values: "ppnn" = any PPNN, this project's linear-baseline form preferred;
+#: "ppnn-study" = only the study's network form (no linear baseline, the ``-study`` models)
+ARCHS: tuple[str, ...] = ("ppnn", "ppnn-study")
+
+_E_RTOL = 1e-3  # energies agree to 0.1 % (as ppnn.nn.modelio.load_model)
+_Z_ATOL_MM = 1e-3  # plane depths agree within 1 um (as ppnn.nn.modelio.load_model)
+_T_ATOL_MM = 1e-3  # slab thicknesses agree within 1 um
+
+
+def physics_class(physics: str) -> str:
+    """``"em"`` for an electromagnetic-only track set, else ``"full"``.
+
+    Only the label ``"em"`` (any case, surrounding blanks ignored) means EM-only;
+    everything else - ``"full"``, GATE imports such as ``"gate:QGSP_BIC"``, free
+    text - is treated as full physics, which is what a measured or fully
+    simulated set contains.
+    """
+    return "em" if str(physics).strip().lower() == "em" else "full"
+
+
+def phantom_key(phantom: dict | None) -> tuple:
+    """Comparable form of a phantom description: its slabs ``((material, thickness_mm), ...)``.
+
+    Falls back to ``("name", <name>)`` when the description has no slab list.
+    Thicknesses are rounded to 1 um.
+    """
+    if not isinstance(phantom, dict):
+        return ("unknown",)
+    slabs = phantom.get("slabs")
+    if isinstance(slabs, list) and slabs:
+        try:
+            return tuple((str(s["material"]), round(float(s["thickness_mm"]) / _T_ATOL_MM)) for s in slabs)
+        except (KeyError, TypeError, ValueError):
+            pass
+    return ("name", str(phantom.get("name")))
+
+
+def _is_water(phantom: dict | None) -> bool:
+    key = phantom_key(phantom)
+    return bool(key) and all(isinstance(s, tuple) and s[0] == "G4_WATER" for s in key)
+
+
+def _phantom_name(phantom: dict | None) -> str:
+    return str(phantom.get("name", "unnamed")) if isinstance(phantom, dict) else "unknown"
+
+
+def _summary(path: Path, meta: dict) -> dict[str, Any]:
+    z = np.asarray(meta["z_mm"], dtype=np.float64)
+    arch = meta.get("architecture") or {}
+    linear = bool(arch.get("linear_baseline", False))
+    validation = meta.get("validation") or {}
+    return {
+        "name": path.name,
+        "path": path,
+        "model_id": meta.get("model_id"),
+        "energy_MeV": float(meta["energy_MeV"]),
+        "physics": str(meta["physics"]),
+        "phantom": meta.get("phantom"),
+        "n_planes": int(z.size),
+        "z_first_mm": float(z[0]) if z.size else None,
+        "z_last_mm": float(z[-1]) if z.size else None,
+        "plane_spacing_mm": meta.get("plane_spacing_mm"),
+        "linear_baseline": linear,
+        "arch": "ppnn" if linear else "ppnn-study",
+        "features": list(arch.get("features", [])),
+        "validation_rmse_mm": validation.get("rmse_mm"),
+        "created_utc": meta.get("created_utc"),
+        "z_mm": z,
+    }
+
+
+def list_shipped_models(models_dir: Path | None = None) -> list[dict]:
+    """Summaries of the usable models in ``models_dir`` (default :data:`SHIPPED_MODELS_DIR`).
+
+    A usable model is a sub-directory with a valid ``meta.json`` (as
+    :func:`ppnn.nn.modelio.read_meta` checks it) and a weights file; other entries
+    (``TRAINING_LOG.md``, half-written ``.tmp`` folders, broken models) are left out.
+
+    Returns
+    -------
+    list of dict, sorted by name, each with: ``name``, ``path`` (Path), ``model_id``,
+    ``energy_MeV`` (MeV), ``physics``, ``phantom`` (dict), ``n_planes``, ``z_first_mm``,
+    ``z_last_mm``, ``plane_spacing_mm`` (mm), ``linear_baseline`` (bool), ``arch``
+    (``"ppnn"`` with the linear baseline, ``"ppnn-study"`` without), ``features``,
+    ``validation_rmse_mm`` (mm or None), ``created_utc`` and ``z_mm`` ((P,) array, mm).
+    An empty list when the folder does not exist.
+    """
+    root = Path(SHIPPED_MODELS_DIR if models_dir is None else models_dir)
+    if not root.is_dir():
+        return []
+    out = []
+    for d in sorted(root.iterdir()):
+        if not d.is_dir() or d.name.startswith(".") or not (d / META_FILE).is_file():
+            continue
+        if not ((d / WEIGHTS_FILE).is_file() or (d / LEGACY_WEIGHTS_FILE).is_file()):
+            continue
+        try:
+            out.append(_summary(d, read_meta(d)))
+        except (PPNNError, OSError, KeyError, TypeError, ValueError):
+            continue
+    return out
+
+
+def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, physics: str,
+                         models_dir: Path | None = None, arch: str = "ppnn") -> Path:
+    """The shipped model for a track set; THE rule for the CLI and the app.
+
+    A model fits when
+
+    1. its beam energy equals ``energy_MeV`` (within 0.1 %);
+    2. its plane grid equals ``z_mm`` (same number of planes, depths within 1 um);
+    3. its phantom equals ``phantom`` (same slabs: materials and thicknesses).  When
+       no model of that phantom exists, a model trained on water is used instead -
+       the study applies its water-trained 230 MeV network to the slab phantom, and
+       so do we (:func:`describe_shipped_model` says so);
+    4. its physics is ``"em"`` for an EM-only set (``physics_class(physics) == "em"``)
+       and ``"full"`` for every other set (full physics, GATE imports).
+
+    Among the fitting models, ``arch="ppnn"`` prefers this project's linear-baseline
+    form (the models without ``-study``, ``architecture.linear_baseline`` true: lower
+    validation loss, see ``data/models/TRAINING_LOG.md``) and takes a study-form model
+    only when no linear-baseline model fits; ``arch="ppnn-study"`` takes only the
+    study's form (the ``-study`` models).  Ties are broken by name.
+
+    Parameters
+    ----------
+    energy_MeV : beam kinetic energy of the track set, MeV
+    z_mm : (P,) plane depths of the track set, mm
+    phantom : the track set's phantom description (``TrackSetMeta.phantom``)
+    physics : the track set's physics label (``TrackSetMeta.physics``)
+    models_dir : folder of model directories (default :data:`SHIPPED_MODELS_DIR`)
+    arch : ``"ppnn"`` or ``"ppnn-study"`` (see above)
+
+    Returns
+    -------
+    Path of the chosen model directory.
+
+    Raises
+    ------
+    ModelError
+        No model fits; the message names the first criterion no model meets and what
+        the folder offers.
+    """
+    if arch not in ARCHS:
+        raise ModelError(f"arch must be one of {', '.join(ARCHS)}, got {arch!r}")
+    root = Path(SHIPPED_MODELS_DIR if models_dir is None else models_dir)
+    z = np.asarray(z_mm, dtype=np.float64).ravel()
+    energy = float(energy_MeV)
+    want_physics = physics_class(physics)
+    models = list_shipped_models(root)
+    what = (f"{energy:g} MeV, {z.size} planes {z[0]:g}-{z[-1]:g} mm, phantom {_phantom_name(phantom)}, "
+            f"{want_physics} physics" if z.size else f"{energy:g} MeV")
+    if not models:
+        raise ModelError(f"no shipped PPNN model for {what}: {root} holds no model directories")
+
+    def avail(key) -> str:
+        return ", ".join(sorted({key(m) for m in models}))
+
+    c = [m for m in models if math.isclose(m["energy_MeV"], energy, rel_tol=_E_RTOL)]
+    if not c:
+        raise ModelError(f"no shipped PPNN model for {what}: no model at {energy:g} MeV "
+                         f"(shipped: {avail(lambda m: format(m['energy_MeV'], 'g') + ' MeV')}); "
+                         f"train one (ppnn train) or pass --model")
+    c = [m for m in c if m["z_mm"].size == z.size and float(np.max(np.abs(m["z_mm"] - z))) <= _Z_ATOL_MM]
+    if not c:
+        raise ModelError(f"no shipped PPNN model for {what}: no {energy:g} MeV model has this plane grid "
+                         f"(shipped grids: {avail(_grid)}); train one (ppnn train) or pass --model")
+    key = phantom_key(phantom)
+    same = [m for m in c if phantom_key(m["phantom"]) == key]
+    c = same or [m for m in c if _is_water(m["phantom"])]
+    if not c:
+        raise ModelError(f"no shipped PPNN model for {what}: no {energy:g} MeV model for phantom "
+                         f"{_phantom_name(phantom)} nor for water; train one (ppnn train) or pass --model")
+    c2 = [m for m in c if physics_class(m["physics"]) == want_physics]
+    if not c2:
+        raise ModelError(f"no shipped PPNN model for {what}: the {energy:g} MeV models are "
+                         f"{_avail_of(c, 'physics')} physics only; train one (ppnn train) or pass --model")
+    if arch == "ppnn-study":
+        c3 = [m for m in c2 if not m["linear_baseline"]]
+        if not c3:
+            raise ModelError(f"no shipped PPNN model for {what} in the study's form (no linear baseline); "
+                             f"use arch 'ppnn' or pass --model")
+    else:
+        c3 = [m for m in c2 if m["linear_baseline"]] or c2
+    return sorted(c3, key=lambda m: m["name"])[0]["path"]
+
+
+def _avail_of(models: list[dict], field: str) -> str:
+    """Comma-separated distinct values of ``field`` over ``models`` (for messages)."""
+    return ", ".join(sorted({str(m[field]) for m in models}))
+
+
+def _grid(m: dict) -> str:
+    return f"{m['n_planes']} planes {m['z_first_mm']:g}-{m['z_last_mm']:g} mm"
+
+
+def describe_shipped_model(model_dir: str | os.PathLike, *, phantom: dict | None = None) -> str:
+    """One line naming a model and what it was trained on, e.g. for ``using shipped model ...``.
+
+    With ``phantom`` (the track set's) it adds a note when the model was trained on
+    another phantom (the water fallback of :func:`select_shipped_model`).
+    """
+    d = Path(model_dir)
+    m = _summary(d, read_meta(d))
+    form = "linear-baseline form" if m["linear_baseline"] else "study form"
+    text = (f"{m['name']} ({m['energy_MeV']:g} MeV, {m['physics']} physics, phantom "
+            f"{_phantom_name(m['phantom'])}, {m['n_planes']} planes, {form})")
+    if phantom is not None and phantom_key(phantom) != phantom_key(m["phantom"]):
+        text += (f"; trained on {_phantom_name(m['phantom'])}, applied to phantom {_phantom_name(phantom)} "
+                 f"as the study does (no shipped model for that phantom)")
+    return text
