@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run"]
 
 HELP = "benchmark path estimators (N tracks x 199 interior points) against the memory bound; JSON + table"
@@ -36,6 +38,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the table, write JSON if asked."""
     from ppnn.bench.harness import BenchConfig, format_table, run_benchmark, write_json
 
+    if args.json_out is not None:
+        paths.output_file(args.json_out, option="--json")
+    if args.model is not None:
+        paths.model_dir(args.model, option="--model")
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = BenchConfig(n_tracks=args.tracks, repeats=args.repeats, methods=methods, threads=args.threads,
                       seed=args.seed, energy_MeV=args.energy, thickness_mm=args.thickness,

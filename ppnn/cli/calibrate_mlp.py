@@ -7,6 +7,8 @@ import json
 import os
 from pathlib import Path
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run"]
 
 HELP = "fit the MLP 1/(beta^2 p^2) polynomial (5 mm steps, as the study) from a water track set"
@@ -30,6 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.core.errors import TrackSetError
     from ppnn.io.trackset import open_trackset
 
+    paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    out = paths.output_file(args.out, option="--out")
     with open_trackset(args.tracks) as r:
         z, f, meta = r.z_mm, r.mean_inv_beta2p2_MeV2, r.meta
     if f is None:
@@ -51,7 +55,6 @@ def run(args: argparse.Namespace) -> int:
     }
     if not all(s.get("material") == "G4_WATER" for s in slabs):
         doc["warning"] = "phantom is not pure water: the MLP formalism assumes water"
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     tmp.write_text(json.dumps(doc, indent=2), encoding="utf-8")

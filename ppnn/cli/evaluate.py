@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run", "evaluate_file"]
 
 HELP = "RMSE per depth (x, y pooled) of path estimators on a track set, with sigma cuts and 95 % CIs"
@@ -17,7 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
     parser.add_argument("--tracks", required=True, metavar="F.h5", help="track-set file with true paths")
     parser.add_argument("--methods", required=True, help="comma-separated: slp,csp,mlp,mlp-reference,ppnn")
-    parser.add_argument("--model", metavar="DIR", help="PPNN model directory")
+    parser.add_argument("--model", metavar="DIR",
+                        help="PPNN model directory (default: the shipped model that fits the tracks)")
     parser.add_argument("--mlp-coeffs", metavar="COEFFS.json", help="MLP coefficients (calibrate-mlp)")
     parser.add_argument("--no-log-factor", action="store_true", help="MLP without (1+0.038 ln(L/X0))^2")
     parser.add_argument("--cut", default="none", choices=["none", "1", "2", "3"],
@@ -104,10 +107,16 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate and write the JSON atomically; prints a short table; returns 0."""
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     cut = None if args.cut == "none" else float(args.cut)
-    res = evaluate_file(args.tracks, methods, model=args.model, mlp_coeffs=args.mlp_coeffs,
+    tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    if args.mlp_coeffs is not None:
+        paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
+    out = paths.output_file(args.json, option="--json")
+    model = args.model
+    if "ppnn" in methods or model is not None:
+        model = str(paths.model_or_shipped(model, tracks, command="evaluate"))
+    res = evaluate_file(str(tracks), methods, model=model, mlp_coeffs=args.mlp_coeffs,
                         log_factor=not args.no_log_factor, cut=cut, n_boot=args.n_boot,
                         seed=args.seed, chunk_size=args.chunk_size, progress=not args.no_progress)
-    out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     tmp.write_text(json.dumps(res, indent=1), encoding="utf-8")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run"]
 
 HELP = "import GATE 10 PhaseSpaceActor ROOT files (planes through the phantom) as a track set"
@@ -38,6 +40,9 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.core.errors import TrackSetError
     from ppnn.io.gate import import_gate_phasespace
 
+    for f in args.root:
+        paths.input_file(f, option="--root", kind="root")
+    paths.output_file(args.out, option="--out")
     if args.energy_MeV is not None and not args.energy_MeV > 0:
         raise TrackSetError(f"--energy-MeV must be > 0, got {args.energy_MeV}")
     ts = import_gate_phasespace(

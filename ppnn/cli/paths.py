@@ -13,7 +13,10 @@ that stops here leaves the disk exactly as it was.
 * :func:`model_dir` - a PPNN model directory (``meta.json`` and weights);
 * :func:`output_file` - a file name that can be written atomically (its folder
   exists or can be created, is a folder, and is writable);
-* :func:`output_dir` - a folder that exists or can be created.
+* :func:`output_dir` - a folder that exists or can be created;
+* :func:`model_or_shipped` - the ``--model`` given, checked, or else the shipped
+  model that fits the track set (:func:`ppnn.nn.shipped.select_shipped_model`),
+  named in one line on stderr.
 
 Readability is tested by opening the file and reading its first bytes, not by
 ``os.access``: a process running as root with ``CAP_DAC_OVERRIDE`` reads a
@@ -26,6 +29,7 @@ import errno
 import json
 import os
 import stat
+import sys
 from pathlib import Path
 
 from ppnn.core.errors import PPNNError
@@ -39,6 +43,7 @@ __all__ = [
     "model_dir",
     "output_file",
     "output_dir",
+    "model_or_shipped",
 ]
 
 #: first 8 bytes of an HDF5 file without a user block (HDF5 File Format Specification, "Superblock")
@@ -266,3 +271,33 @@ def _stat_out(p: Path, option: str | None) -> os.stat_result | None:
         if exc.errno == errno.EACCES:
             raise PPNNError(f"{_where(p, option)}: permission denied (a folder on the way is not searchable)") from None
         raise PPNNError(f"{_where(p, option)}: cannot stat: {one_line(exc.strerror or exc)}") from None
+
+
+def model_or_shipped(model: str | os.PathLike | None, tracks: str | os.PathLike, *, command: str,
+                     option: str = "--model") -> Path:
+    """``model`` checked by :func:`model_dir`, or the shipped model that fits ``tracks``.
+
+    Without ``model``, the track set's metadata (energy, plane depths, phantom,
+    physics) goes to :func:`ppnn.nn.shipped.select_shipped_model`, and the choice is
+    printed as one line on stderr (``ppnn <command>: using shipped model ...``).
+    ``tracks`` must already have been checked by :func:`input_file`.
+
+    Raises
+    ------
+    PPNNError
+        The given directory is not a model, or no shipped model fits (the
+        :class:`ppnn.core.errors.ModelError` names what did not match).
+    """
+    if model is not None:
+        return model_dir(model, option=option)
+    # ppnn.io / ppnn.nn load h5py; imported here so that --help stays light
+    from ppnn.io.trackset import open_trackset
+    from ppnn.nn.shipped import describe_shipped_model, select_shipped_model
+
+    with open_trackset(tracks) as r:
+        z, meta = r.z_mm, r.meta
+    chosen = select_shipped_model(energy_MeV=meta.energy_MeV, z_mm=z, phantom=meta.phantom,
+                                  physics=meta.physics)
+    print(f"ppnn {command}: using shipped model {describe_shipped_model(chosen, phantom=meta.phantom)}",
+          file=sys.stderr)
+    return chosen

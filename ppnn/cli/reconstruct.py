@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run", "build_estimator"]
 
 HELP = "predict the paths (x and y at every plane) of a track set with slp|csp|mlp|mlp-reference|ppnn"
@@ -18,7 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("--tracks", required=True, metavar="F.h5", help="track-set file")
     parser.add_argument("--method", required=True, choices=list(ESTIMATORS), help="path estimator")
-    parser.add_argument("--model", metavar="DIR", help="PPNN model directory (method ppnn)")
+    parser.add_argument("--model", metavar="DIR",
+                        help="PPNN model directory (method ppnn; default: the shipped model that fits the tracks)")
     parser.add_argument("--mlp-coeffs", metavar="COEFFS.json",
                         help="MLP coefficients from calibrate-mlp (default: built-in set for the energy)")
     parser.add_argument("--no-log-factor", action="store_true", help="MLP without (1+0.038 ln(L/X0))^2")
@@ -62,19 +65,25 @@ def run(args: argparse.Namespace) -> int:
 
     if args.chunk_size < 1:
         raise PPNNError(f"--chunk-size: expected >= 1, got {args.chunk_size}")
+    tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    if args.mlp_coeffs is not None:
+        paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
+    out = paths.output_file(args.out, option="--out")
+    model = args.model
+    if args.method == "ppnn" or model is not None:
+        model = str(paths.model_or_shipped(model, tracks, command="reconstruct"))
     dtype = np.dtype(args.dtype)
-    out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     with open_trackset(args.tracks) as r:
-        est, note = build_estimator(args.method, r.z_mm, r.meta, model=args.model,
+        est, note = build_estimator(args.method, r.z_mm, r.meta, model=model,
                                     mlp_coeffs=args.mlp_coeffs, log_factor=not args.no_log_factor,
                                     mean_inv_beta2p2_MeV2=r.mean_inv_beta2p2_MeV2, dtype=dtype)
         n, p = r.n_tracks, r.n_planes
         meta = {"method": args.method, "estimator": est.metadata(), "mlp_calibration": note,
                 "tracks_file": str(args.tracks), "n_tracks": n, "energy_MeV": r.meta.energy_MeV,
                 "phantom": r.meta.phantom, "software_version": __version__,
-                "model_dir": args.model}
+                "model_dir": model}
         bar = tqdm(total=n, unit="track", file=sys.stderr, disable=args.no_progress,
                    desc=f"reconstruct {args.method}")
         try:

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run", "DATASET_MODELS"]
 
 HELP = "regenerate every figure and table of the study (PNG/SVG/PDF/CSV + index.html) headlessly"
@@ -154,6 +156,12 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.core.errors import PPNNError
 
     t0 = time.perf_counter()
+    paths.output_dir(args.out, option="--out")
+    paths.output_dir(args.data_dir, option="--data-dir")  # a cache: simulated sets are written there
+    if args.model_dir != "data/models" or Path(args.model_dir).exists():  # the default may be absent
+        paths.input_dir(args.model_dir, option="--model-dir")
+    if args.bench:
+        paths.input_file(args.bench, option="--bench", kind="json")
     progress = not args.no_progress
     n_rows = args.protons if args.protons is not None else (20_000 if args.quick else None)
     if n_rows is not None and n_rows < 100:

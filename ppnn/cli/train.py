@@ -7,6 +7,8 @@ import json
 import math
 import sys
 
+from ppnn.cli import paths
+
 __all__ = ["HELP", "add_arguments", "run"]
 
 HELP = "train a PPNN (x and y samples of one network) on a track-set file"
@@ -45,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     """Train, save, print a JSON summary on stdout; exit status 0."""
     from ppnn.nn.training import TrainConfig, train_to_dir
 
+    paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    paths.output_dir(args.out, option="--out")
     overrides = dict(
         epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, schedule=args.schedule,
         max_tracks=args.max_tracks, time_limit_s=args.time_limit_s, num_threads=args.threads,
