@@ -41,6 +41,7 @@ __all__ = [
     "FORMAT_VERSION",
     "PER_TRACK_FIELDS",
     "TRACK_FIELDS",
+    "OPTIONAL_TRACK_FIELDS",
     "UNITS",
     "TrackSetMeta",
     "TrackSet",
@@ -52,6 +53,7 @@ __all__ = [
     "summarize_trackset",
     "concat_tracksets",
     "tracks_from_arrays",
+    "require_interior_truth",
 ]
 
 NUCLEAR_NONE = 0  #: no nuclear interaction on the track
@@ -65,7 +67,11 @@ NUCLEAR_CODES: dict[int, str] = {
 }
 
 FORMAT_NAME = "ppnn-trackset"  #: value of the file attribute ``format``
-FORMAT_VERSION = 1  #: value of the file attribute ``format_version``
+#: newest value of the file attribute ``format_version``.  1: the original layout; 2: adds
+#: the optional per-track datasets :data:`OPTIONAL_TRACK_FIELDS` and the file attribute
+#: ``interior_truth``.  Writers record the lowest version a file needs (a file using
+#: nothing of version 2 is written as version 1); readers accept 1..FORMAT_VERSION.
+FORMAT_VERSION = 2
 
 #: per-track (N,) float32 fields
 _SCALAR_FIELDS = (
@@ -82,6 +88,13 @@ _ENERGY_FIELDS = _SCALAR_FIELDS[4:]
 TRACK_FIELDS: tuple[str, ...] = ("x_mm", "y_mm", *_SCALAR_FIELDS, "nuclear")
 #: the (N,) fields (everything but the positions)
 PER_TRACK_FIELDS: tuple[str, ...] = (*_SCALAR_FIELDS, "nuclear")
+#: optional (N,) fields (format version 2): name -> (dtype on disk, ``units``).  Absent
+#: from a file means unknown; a writer stores them when every appended chunk has them.
+OPTIONAL_TRACK_FIELDS: dict[str, tuple[type, str]] = {
+    "run_id": (np.int32, "1"),  # GATE RunID: the run (projection) the track belongs to
+    "event_id": (np.int64, "1"),  # GATE EventID within its run
+    "angle_rad": (np.float32, "rad"),  # projection angle of the track's run
+}
 
 #: dataset -> value of its ``units`` attribute
 UNITS: dict[str, str] = {
@@ -96,6 +109,7 @@ UNITS: dict[str, str] = {
     "energy_out_MeV": "MeV",
     "nuclear": "1",
     "mean_inv_beta2p2_MeV2": "MeV^-2",
+    **{k: u for k, (_, u) in OPTIONAL_TRACK_FIELDS.items()},
 }
 
 _HALF_PI = 0.5 * math.pi
@@ -126,6 +140,11 @@ class TrackSetMeta:
         ``"ppnn-simulator"``, ``"gate-import"``, ``"synthetic"``, ...
     extra : dict
         JSON-able free metadata (beam, timing, nuclear statistics, ...).
+    interior_truth : bool
+        True: ``x_mm``/``y_mm`` at the interior planes are the true path (simulations,
+        GATE runs with planes through the phantom).  False: only the entrance and exit
+        planes are measurements and nothing is known in between (a two-plane GATE
+        scan); figures that compare paths with the truth refuse such a set.
     """
 
     phantom: dict
@@ -136,6 +155,7 @@ class TrackSetMeta:
     software_version: str
     source: str = "ppnn-simulator"
     extra: dict = field(default_factory=dict)
+    interior_truth: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.phantom, Mapping):
@@ -169,12 +189,21 @@ class TrackSetMeta:
                 raise TrackSetError(f"TrackSetMeta.{name} must be JSON-serialisable: {exc}") from None
         object.__setattr__(self, "phantom", dict(self.phantom))
         object.__setattr__(self, "extra", dict(self.extra))
+        if not isinstance(self.interior_truth, (bool, np.bool_)):
+            raise TrackSetError(f"TrackSetMeta.interior_truth must be a bool, got {self.interior_truth!r}")
+        object.__setattr__(self, "interior_truth", bool(self.interior_truth))
 
-    def to_attrs(self) -> dict[str, Any]:
-        """HDF5 file attributes (seed omitted when None)."""
+    def to_attrs(self, format_version: int | None = None) -> dict[str, Any]:
+        """HDF5 file attributes (seed omitted when None; ``interior_truth`` only when False).
+
+        ``format_version`` defaults to the lowest version these metadata need (2 when
+        ``interior_truth`` is False, else 1); a writer storing optional fields passes 2.
+        """
+        needed = 1 if self.interior_truth else 2
+        version = needed if format_version is None else max(int(format_version), needed)
         attrs: dict[str, Any] = {
             "format": FORMAT_NAME,
-            "format_version": np.int64(FORMAT_VERSION),
+            "format_version": np.int64(version),
             "phantom": json.dumps(self.phantom, sort_keys=True),
             "energy_MeV": np.float64(self.energy_MeV),
             "physics": self.physics,
@@ -183,6 +212,8 @@ class TrackSetMeta:
             "source": self.source,
             "extra": json.dumps(self.extra, sort_keys=True),
         }
+        if not self.interior_truth:
+            attrs["interior_truth"] = np.int8(0)
         if self.seed is not None:
             attrs["seed"] = np.int64(self.seed)
         return attrs
@@ -218,6 +249,7 @@ class TrackSetMeta:
                 software_version=str(get("software_version")),
                 source=str(attrs.get("source", "unknown")),
                 extra=get_json("extra") if "extra" in attrs else {},
+                interior_truth=bool(int(attrs.get("interior_truth", 1))),  # absent (version 1): True
             )
         except TrackSetError as exc:
             msg = str(exc)
@@ -311,6 +343,50 @@ def _coerce_fields(fields: Mapping[str, Any], n_planes: int, where: str = "", ro
     return out
 
 
+def _coerce_optional(name: str, a: Any, n: int, where: str = "", row0: int = 0) -> np.ndarray | None:
+    """Check one :data:`OPTIONAL_TRACK_FIELDS` array: (n,), integer ids >= 0 or finite angles."""
+    if a is None:
+        return None
+    dtype, _ = OPTIONAL_TRACK_FIELDS[name]
+    raw = np.asarray(a)
+    if raw.shape != (n,):
+        raise TrackSetError(f"{where}{name} must have shape ({n},) like the other per-track fields, got {raw.shape}")
+    if np.dtype(dtype).kind == "i":
+        if raw.dtype.kind not in "iu":
+            raise TrackSetError(f"{where}{name} must be an integer array, got dtype {raw.dtype}")
+        if raw.size and int(raw.min()) < 0:
+            i = int(np.argmin(raw))
+            raise TrackSetError(f"{where}{name} has a negative value {int(raw[i])} at row {row0 + i}")
+    else:
+        if raw.dtype.kind not in "fiu":
+            raise TrackSetError(f"{where}{name} must be a float array, got dtype {raw.dtype}")
+        fin = np.isfinite(raw)
+        if not fin.all():
+            raise TrackSetError(f"{where}{name} contains NaN or inf (row {row0 + int(np.argmin(fin))})")
+    return raw.astype(dtype, copy=False)
+
+
+def require_interior_truth(source: Any, what: str) -> None:
+    """Raise a one-line :class:`TrackSetError` when ``source`` has no true interior path.
+
+    Parameters
+    ----------
+    source : TrackSet, TrackSetReader or TrackSetMeta
+        The track set (its ``meta.interior_truth`` is read; a path is named if known).
+    what : str
+        What needs the truth, e.g. ``"evaluate (RMSE against the true path)"``.
+    """
+    meta = source if isinstance(source, TrackSetMeta) else getattr(source, "meta", None)
+    if meta is None or meta.interior_truth:
+        return
+    where = f"{source.path}: " if getattr(source, "path", None) is not None else ""
+    raise TrackSetError(
+        f"{where}{what} needs the true path between the planes, but this track set "
+        f"({meta.source}) holds only entrance and exit measurements; reconstruct it on a depth "
+        f"grid instead (python -m ppnn reconstruct --depth-step-mm D)"
+    )
+
+
 def _check_beta(a: Any, n_planes: int, where: str = "") -> np.ndarray | None:
     if a is None:
         return None
@@ -345,6 +421,9 @@ class TrackSet:
     nuclear: np.ndarray
     meta: TrackSetMeta
     mean_inv_beta2p2_MeV2: np.ndarray | None = None
+    run_id: np.ndarray | None = None  # (N,) int32, optional (see OPTIONAL_TRACK_FIELDS)
+    event_id: np.ndarray | None = None  # (N,) int64, optional
+    angle_rad: np.ndarray | None = None  # (N,) float32, optional
 
     def __post_init__(self) -> None:
         if not isinstance(self.meta, TrackSetMeta):
@@ -354,6 +433,9 @@ class TrackSet:
         fields = _coerce_fields({k: getattr(self, k) for k in TRACK_FIELDS}, z.size, "TrackSet.")
         for k, v in fields.items():
             object.__setattr__(self, k, v)
+        n = fields["x_mm"].shape[0]
+        for k in OPTIONAL_TRACK_FIELDS:
+            object.__setattr__(self, k, _coerce_optional(k, getattr(self, k), n, "TrackSet."))
         object.__setattr__(
             self, "mean_inv_beta2p2_MeV2", _check_beta(self.mean_inv_beta2p2_MeV2, z.size, "TrackSet.")
         )
@@ -380,6 +462,15 @@ class TrackSet:
         """The per-track arrays by name (views, not copies)."""
         return {k: getattr(self, k) for k in TRACK_FIELDS}
 
+    def optional_fields(self) -> dict[str, np.ndarray]:
+        """The :data:`OPTIONAL_TRACK_FIELDS` this set has, by name (views)."""
+        return {k: getattr(self, k) for k in OPTIONAL_TRACK_FIELDS if getattr(self, k) is not None}
+
+    @property
+    def has_interior_truth(self) -> bool:
+        """True when the interior planes hold the true path (``meta.interior_truth`` and P > 2)."""
+        return self.meta.interior_truth and self.n_planes > 2
+
     def subset(self, index: slice | np.ndarray | Sequence[int]) -> TrackSet:
         """Tracks selected by a slice, an integer index array or a boolean mask (N,).
 
@@ -394,7 +485,8 @@ class TrackSet:
                 raise TrackSetError(f"subset: boolean mask has shape {index.shape}, expected ({self.n_tracks},)")
             if index.dtype.kind not in "biu":
                 raise TrackSetError(f"subset: index must be a slice, integers or a boolean mask, got {index.dtype}")
-        return dataclasses.replace(self, **{k: v[index] for k, v in self.fields().items()})
+        parts = {**self.fields(), **self.optional_fields()}
+        return dataclasses.replace(self, **{k: v[index] for k, v in parts.items()})
 
 
 def tracks_from_arrays(
@@ -460,7 +552,7 @@ def concat_tracksets(tracksets: Sequence[TrackSet]) -> TrackSet:
     for i, ts in enumerate(parts[1:], 1):
         if ts.z_mm.shape != first.z_mm.shape or not np.allclose(ts.z_mm, first.z_mm, rtol=0, atol=1e-9):
             raise TrackSetError(f"concat_tracksets: part {i} has different z_mm planes than part 0")
-        for name in ("energy_MeV", "phantom", "physics"):
+        for name in ("energy_MeV", "phantom", "physics", "interior_truth"):
             if getattr(ts.meta, name) != getattr(first.meta, name):
                 raise TrackSetError(
                     f"concat_tracksets: part {i} has {name}={getattr(ts.meta, name)!r}, "
@@ -478,6 +570,13 @@ def concat_tracksets(tracksets: Sequence[TrackSet]) -> TrackSet:
         if w.sum() > 0:
             beta = np.average(np.stack([ts.mean_inv_beta2p2_MeV2 for ts in parts]), axis=0, weights=w)
     cat = {k: np.concatenate([getattr(ts, k) for ts in parts]) for k in TRACK_FIELDS}
+    for k in OPTIONAL_TRACK_FIELDS:
+        have = [getattr(ts, k) is not None for ts in parts]
+        if all(have):
+            cat[k] = np.concatenate([getattr(ts, k) for ts in parts])
+        elif any(have):
+            raise TrackSetError(f"concat_tracksets: the optional field {k!r} is in parts "
+                                f"{[i for i, h in enumerate(have) if h]} but not in the others")
     return TrackSet(z_mm=first.z_mm, meta=meta, mean_inv_beta2p2_MeV2=beta, **cat)
 
 
@@ -556,8 +655,10 @@ class TrackSetWriter:
         self._beta: np.ndarray | None = None
         self._tmp = _temp_path(self.path)
         self._closed = False
+        self._optional: tuple[str, ...] | None = None  # optional fields, fixed by the first non-empty chunk
         p = self.z_mm.size
         opts: dict[str, Any] = {"compression": compression} if compression else {}
+        self._opts = opts
         try:
             self._h5 = h5py.File(self._tmp, "w")
             ds = self._h5.create_dataset("z_mm", data=self.z_mm)
@@ -576,20 +677,38 @@ class TrackSetWriter:
             raise
 
     def append(self, chunk: TrackSet | Mapping[str, Any]) -> None:
-        """Append tracks: a :class:`TrackSet` or a mapping with the :data:`TRACK_FIELDS` arrays."""
+        """Append tracks: a :class:`TrackSet` or a mapping with the :data:`TRACK_FIELDS` arrays.
+
+        Optional fields (:data:`OPTIONAL_TRACK_FIELDS`) are stored when the first
+        non-empty chunk has them; every later chunk must then have the same ones.
+        """
         if self._closed:
             raise TrackSetError(f"{self.path}: writer is closed")
+        where = f"{self.path}: appended chunk: "
         if isinstance(chunk, TrackSet):
             if chunk.z_mm.shape != self.z_mm.shape or not np.allclose(chunk.z_mm, self.z_mm, rtol=0, atol=1e-9):
                 raise TrackSetError(f"{self.path}: appended track set has different z_mm planes")
-            fields = chunk.fields()
+            fields = {**chunk.fields(), **chunk.optional_fields()}
         else:
-            fields = _coerce_fields(chunk, self.z_mm.size, f"{self.path}: appended chunk: ", self.n_tracks)
+            fields = _coerce_fields(chunk, self.z_mm.size, where, self.n_tracks)
+            m = fields["x_mm"].shape[0]
+            for k in OPTIONAL_TRACK_FIELDS:
+                if chunk.get(k) is not None:
+                    fields[k] = _coerce_optional(k, chunk[k], m, where, self.n_tracks)
         n = fields["x_mm"].shape[0]
         if n == 0:
             return
+        have = tuple(k for k in OPTIONAL_TRACK_FIELDS if k in fields)
+        if self._optional is None:
+            self._optional = have
+            for k in have:
+                d = self._h5.create_dataset(k, shape=(0,), maxshape=(None,), chunks=(65_536,),
+                                            dtype=OPTIONAL_TRACK_FIELDS[k][0], **self._opts)
+                d.attrs["units"] = UNITS[k]
+        elif have != self._optional:
+            raise TrackSetError(f"{where}has optional fields {list(have)}, the first chunk had {list(self._optional)}")
         n0 = self.n_tracks
-        for name in TRACK_FIELDS:
+        for name in (*TRACK_FIELDS, *have):
             d = self._h5[name]
             d.resize(n0 + n, axis=0)
             d[n0 : n0 + n] = fields[name]
@@ -628,7 +747,7 @@ class TrackSetWriter:
             if self._beta is not None:
                 ds = self._h5.create_dataset("mean_inv_beta2p2_MeV2", data=self._beta)
                 ds.attrs["units"] = UNITS["mean_inv_beta2p2_MeV2"]
-            for k, v in self.meta.to_attrs().items():
+            for k, v in self.meta.to_attrs(2 if self._optional else None).items():
                 self._h5.attrs[k] = v
             self._h5.close()
             _finish(self._tmp, self.path)
@@ -748,20 +867,47 @@ class TrackSetReader:
         self.mean_inv_beta2p2_MeV2 = (
             _check_beta(h5["mean_inv_beta2p2_MeV2"][()], p, where) if "mean_inv_beta2p2_MeV2" in h5 else None
         )
+        optional = []
+        for name in OPTIONAL_TRACK_FIELDS:
+            if name not in h5:
+                continue
+            d = h5[name]
+            if not isinstance(d, h5py.Dataset) or d.shape != (n,):
+                raise TrackSetError(f"{where}dataset {name!r} must have shape ({n},) like the other per-track fields")
+            want_kind = "iu" if np.dtype(OPTIONAL_TRACK_FIELDS[name][0]).kind == "i" else "f"
+            if d.dtype.kind not in want_kind:
+                raise TrackSetError(f"{where}dataset {name!r} has dtype {d.dtype}")
+            units = d.attrs.get("units")
+            units = units.decode() if isinstance(units, bytes) else units
+            if units != UNITS[name]:
+                raise TrackSetError(f"{where}dataset {name!r} has units {units!r}, expected {UNITS[name]!r}")
+            optional.append(name)
+        #: the optional fields present in the file
+        self.optional_fields: tuple[str, ...] = tuple(optional)
 
     # -- reading
     def _read_field(self, name: str, rows: slice | np.ndarray) -> np.ndarray:
         d = self._h5[name]
         a = d[rows] if isinstance(rows, slice) else _take_rows(d, rows)
+        if name in OPTIONAL_TRACK_FIELDS:
+            return a.astype(OPTIONAL_TRACK_FIELDS[name][0], copy=False)
         return a.astype(np.int8 if name == "nuclear" else np.float32, copy=False)
 
     def read_fields(self, rows: slice | np.ndarray, fields: Sequence[str] | None = None, *, row0: int = 0) -> dict[str, np.ndarray]:
-        """Validated arrays of ``fields`` (default: all) for ``rows`` (slice or sorted-or-not int index)."""
+        """Validated arrays of ``fields`` (default: :data:`TRACK_FIELDS`) for ``rows`` (slice or int index).
+
+        Optional fields present in the file (:attr:`optional_fields`) may be asked for by name.
+        """
         names = TRACK_FIELDS if fields is None else tuple(fields)
         out = {}
         for name in names:
+            if name in OPTIONAL_TRACK_FIELDS and name in self.optional_fields:
+                a = self._read_field(name, rows)
+                out[name] = _coerce_optional(name, a, a.shape[0], f"{self.path}: ", row0)
+                continue
             if name not in TRACK_FIELDS:
-                raise TrackSetError(f"{self.path}: unknown field {name!r} (fields: {', '.join(TRACK_FIELDS)})")
+                known = ", ".join((*TRACK_FIELDS, *self.optional_fields))
+                raise TrackSetError(f"{self.path}: unknown field {name!r} (fields in this file: {known})")
             a = self._read_field(name, rows)
             _check_values(name, a, f"{self.path}: ", row0)
             out[name] = a
@@ -783,7 +929,7 @@ class TrackSetReader:
         """Read tracks (all, a slice, an int index array or a boolean mask) as a :class:`TrackSet`."""
         sel = _normalise_rows(rows, self.n_tracks, self.path)
         row0 = sel.start if isinstance(sel, slice) else 0
-        fields = self.read_fields(sel, row0=row0)
+        fields = self.read_fields(sel, (*TRACK_FIELDS, *self.optional_fields), row0=row0)
         return TrackSet(z_mm=self.z_mm, meta=self.meta, mean_inv_beta2p2_MeV2=self.mean_inv_beta2p2_MeV2, **fields)
 
     def close(self) -> None:
@@ -891,12 +1037,15 @@ def summarize_trackset(path: str | os.PathLike, *, chunk_size: int = 100_000) ->
         ``fraction_kept`` (None if protons_simulated is 0), ``phantom``,
         ``energy_in_MeV`` / ``energy_out_MeV`` / ``theta_out_rad`` /
         ``phi_out_rad`` / ``x_out_mm`` / ``y_out_mm`` stats (mean, std, min, max),
-        ``nuclear_counts`` and ``nuclear_fractions`` by code name, ``has_mean_inv_beta2p2``.
+        ``nuclear_counts`` and ``nuclear_fractions`` by code name, ``has_mean_inv_beta2p2``,
+        ``interior_truth``, ``optional_fields`` and ``n_runs`` (distinct ``run_id``; None
+        without ``run_id``).
     """
     stats_names = ("energy_in_MeV", "energy_out_MeV", "theta_out_rad", "phi_out_rad")
     with open_trackset(path) as r:
         mom = {k: _Moments() for k in (*stats_names, "x_out_mm", "y_out_mm")}
         counts = np.zeros(256, dtype=np.int64)
+        runs: set[int] = set()
         p = r.n_planes
         for start in range(0, r.n_tracks, int(chunk_size)):
             sl = slice(start, min(start + int(chunk_size), r.n_tracks))
@@ -908,6 +1057,8 @@ def summarize_trackset(path: str | os.PathLike, *, chunk_size: int = 100_000) ->
                 _check_values(k, col, f"{r.path}: ", start)
                 mom[out].add(col)
             counts += np.bincount(block["nuclear"].astype(np.int64), minlength=256)[:256]
+            if "run_id" in r.optional_fields:
+                runs.update(np.unique(r.read_fields(sl, ("run_id",), row0=start)["run_id"]).tolist())
         n = r.n_tracks
         ps = r.meta.protons_simulated
         return {
@@ -926,6 +1077,9 @@ def summarize_trackset(path: str | os.PathLike, *, chunk_size: int = 100_000) ->
             "nuclear_counts": {name: int(counts[c]) for c, name in NUCLEAR_CODES.items()},
             "nuclear_fractions": {name: (float(counts[c]) / n if n else None) for c, name in NUCLEAR_CODES.items()},
             "has_mean_inv_beta2p2": r.mean_inv_beta2p2_MeV2 is not None,
+            "interior_truth": r.meta.interior_truth,
+            "optional_fields": list(r.optional_fields),
+            "n_runs": len(runs) if "run_id" in r.optional_fields else None,
             "software_version": r.meta.software_version,
             "extra": r.meta.extra,
         }
