@@ -21,7 +21,6 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ import h5py
 import numpy as np
 
 from ppnn.core.errors import TrackSetError
+from ppnn.io.atomic import PendingFile
 
 __all__ = [
     "NUCLEAR_NONE",
@@ -586,34 +586,11 @@ def _chunk_rows(n_planes: int) -> int:
     return int(max(64, min(4096, (1 << 20) // (4 * max(1, n_planes)))))
 
 
-def _temp_path(path: Path) -> Path:
+def _pending(path: Path) -> PendingFile:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        return PendingFile(path)
     except OSError as exc:
         raise TrackSetError(f"{path}: cannot create a file in {path.parent}: {exc}") from None
-    os.close(fd)
-    return Path(tmp)
-
-
-def _default_mode(path: Path) -> int:
-    """Permissions for the final file: the replaced file's, else 0o666 minus the umask."""
-    try:
-        return path.stat().st_mode & 0o777
-    except OSError:
-        umask = os.umask(0)
-        os.umask(umask)
-        return 0o666 & ~umask
-
-
-def _finish(tmp: Path, path: Path) -> None:
-    fd = os.open(tmp, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.chmod(tmp, _default_mode(path))  # mkstemp makes 0o600 files
-    os.replace(tmp, path)
 
 
 class TrackSetWriter:
@@ -653,7 +630,8 @@ class TrackSetWriter:
         self.meta = meta
         self.n_tracks = 0
         self._beta: np.ndarray | None = None
-        self._tmp = _temp_path(self.path)
+        self._pending = _pending(self.path)
+        self._tmp = self._pending.tmp
         self._closed = False
         self._optional: tuple[str, ...] | None = None  # optional fields, fixed by the first non-empty chunk
         p = self.z_mm.size
@@ -750,7 +728,7 @@ class TrackSetWriter:
             for k, v in self.meta.to_attrs(2 if self._optional else None).items():
                 self._h5.attrs[k] = v
             self._h5.close()
-            _finish(self._tmp, self.path)
+            self._pending.commit()
         except BaseException:
             self.abort()
             raise
@@ -766,10 +744,7 @@ class TrackSetWriter:
                 h5.close()
             except Exception:  # noqa: BLE001 - best effort while cleaning up
                 pass
-        try:
-            self._tmp.unlink()
-        except FileNotFoundError:
-            pass
+        self._pending.discard()
 
     def __enter__(self) -> TrackSetWriter:
         return self
