@@ -162,7 +162,8 @@ def _check_trackset(p: Path, where: str) -> None:
         msg = one_line(exc)
         if "not a readable HDF5" in msg:  # h5py could not open it although the signature is there
             raise PPNNError(f"{where}: truncated or corrupt HDF5 file (h5py cannot open it)") from None
-        raise PPNNError(msg if msg.startswith(str(p)) else f"{where}: {msg}") from None
+        raise PPNNError(f"{option} {msg}" if option and msg.startswith(str(p)) else
+                        msg if msg.startswith(str(p)) else f"{where}: {msg}") from None
     except OSError as exc:  # h5py errors are OSError subclasses
         raise PPNNError(f"{where}: truncated or corrupt HDF5 file ({one_line(exc)})") from None
 
