@@ -22,7 +22,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -406,8 +406,13 @@ def simulate(config: SimulationConfig, *, progress: Progress = False):
     return TrackSet(z_mm=z, meta=meta, mean_inv_beta2p2_MeV2=acc / n_alive, **cat)
 
 
-def simulate_to_file(config: SimulationConfig, path: str | os.PathLike, *, progress: Progress = False) -> Path:
-    """Run ``config`` chunk by chunk into the track-set file ``path`` (atomic; memory O(chunk_size))."""
+def simulate_to_file(config: SimulationConfig, path: str | os.PathLike, *, progress: Progress = False,
+                     extra: dict[str, Any] | None = None) -> Path:
+    """Run ``config`` chunk by chunk into the track-set file ``path`` (atomic; memory O(chunk_size)).
+
+    ``extra`` is merged into the file's ``extra`` metadata (e.g. the physics fingerprint
+    of :func:`ppnn.sim.datasets.physics_fingerprint`).
+    """
     from ppnn.io.trackset import TrackSetWriter
 
     t0 = time.perf_counter()
@@ -427,5 +432,5 @@ def simulate_to_file(config: SimulationConfig, path: str | os.PathLike, *, progr
         if n_alive == 0:
             raise _too_few(config)
         meta = _meta(config, n_alive, codes, time.perf_counter() - t0)
-        wr.close({"extra": meta.extra}, mean_inv_beta2p2_MeV2=acc / n_alive)
+        wr.close({"extra": {**meta.extra, **dict(extra or {})}}, mean_inv_beta2p2_MeV2=acc / n_alive)
     return path
