@@ -30,6 +30,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+import uproot
 
 from ppnn.cli.main import COMMANDS, main
 from ppnn.io.paths import create_paths_datasets
@@ -120,7 +121,10 @@ def files(tmp_path_factory) -> dict[str, Path]:
     f["coeffs"] = d / "coeffs.json"
     f["coeffs"].write_text(json.dumps({"a": [1.0, 2.0]}))
     f["root"] = d / "run.root"
-    f["root"].write_bytes(b"root" + bytes(60))  # a ROOT signature (enough to reach the next check)
+    with uproot.recreate(f["root"]) as rf:  # a real ROOT file (its content matters only past the checks)
+        rf["PhaseSpace"] = {"KineticEnergy": np.linspace(1.0, 200.0, 2000)}
+    raw_root = f["root"].read_bytes()
+    (d / "truncated.root").write_bytes(raw_root[: len(raw_root) // 2])
     for ext in ("h5", "json", "md"):  # existing outputs that must stay byte-identical
         (d / f"previous.{ext}").write_bytes(f"previous output {ext}\n".encode())
     f["prev_dir"] = d / "previous_dir"
@@ -156,6 +160,7 @@ BAD: dict[str, tuple[str, tuple[str, ...]]] = {
     "no_weights": ("model_no_weights", ("model.safetensors is missing",)),
     "not_json": ("notes.txt", ("not valid JSON",)),
     "not_root": ("tracks.h5", ("not a ROOT file",)),
+    "truncated_root": ("truncated.root", ("truncated ROOT file",)),
     "missing_dir": ("no_such_dir", ("no such directory",)),
     "under_file_dir": ("afile/sub", ("afile is a file, not a directory",)),
     "out_under_file": ("afile/out.h5", ("afile is a file, not a directory",)),
@@ -168,7 +173,7 @@ SLOT_BAD: dict[str, tuple[str, ...]] = {
     "tracks": ("missing", "dir", "under_file", "unreadable", "not_hdf5", "truncated", "paths_file"),
     "model": ("missing_dir", "file", "under_file_dir", "no_weights"),
     "json": ("missing", "dir", "unreadable", "not_json"),
-    "root": ("missing", "dir", "unreadable", "not_root"),
+    "root": ("missing", "dir", "unreadable", "not_root", "truncated_root"),
     "out_file": ("dir", "out_under_file", "out_not_writable"),
     "out_dir": ("file", "under_file_dir", "outdir_not_writable"),
     "in_dir": ("missing_dir", "file", "under_file_dir"),

@@ -129,16 +129,20 @@ def input_file(path: str | os.PathLike, *, option: str | None = None, kind: str 
         raise PPNNError(f"{where}: is a directory, expected a file")
     if not stat.S_ISREG(st.st_mode):
         raise PPNNError(f"{where}: not a regular file")
-    head = _read_head(p, option, 8)
+    head = _read_head(p, option, 20)
     if kind in ("hdf5", "trackset"):
-        if head != HDF5_SIGNATURE:
+        if head[:8] != HDF5_SIGNATURE:
             raise PPNNError(f"{where}: not an HDF5 file (no HDF5 signature at byte 0)"
                             + (" - expected a ppnn track-set file" if kind == "trackset" else ""))
         if kind == "trackset":
-            _check_trackset(p, where)
+            _check_trackset(p, where, option)
     elif kind == "root":
         if head[:4] != ROOT_SIGNATURE:
             raise PPNNError(f"{where}: not a ROOT file (does not start with 'root')")
+        end = _root_end(head)
+        if end is None or st.st_size < end:
+            raise PPNNError(f"{where}: truncated ROOT file ({st.st_size} bytes, its header says "
+                            f"{'at least 20' if end is None else end})")
     elif kind == "json":
         if st.st_size > _MAX_JSON_BYTES:
             raise PPNNError(f"{where}: {st.st_size} bytes is too large for a JSON input")
@@ -151,7 +155,22 @@ def input_file(path: str | os.PathLike, *, option: str | None = None, kind: str 
     return p
 
 
-def _check_trackset(p: Path, where: str) -> None:
+def _root_end(head: bytes) -> int | None:
+    """fEND of a ROOT file header: the byte just past the last record (None: header too short).
+
+    ROOT's TFile header (ROOT reference guide, class TFile, "Format of the file header"):
+    bytes 0-3 "root", 4-7 fVersion, 8-11 fBEGIN, then fEND as a 4-byte big-endian
+    integer, or 8 bytes when fVersion >= 1000000 (large files).
+    """
+    if len(head) < 16:
+        return None
+    version = int.from_bytes(head[4:8], "big")
+    if version >= 1_000_000:
+        return int.from_bytes(head[12:20], "big") if len(head) >= 20 else None
+    return int.from_bytes(head[12:16], "big")
+
+
+def _check_trackset(p: Path, where: str, option: str | None) -> None:
     # module-level import would load h5py for every command, --help included
     from ppnn.io.trackset import open_trackset
 
