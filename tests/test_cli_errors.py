@@ -23,6 +23,7 @@ import json
 import os
 import shutil
 import stat
+import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -307,3 +308,11 @@ def test_main_names_the_file_of_an_os_error(monkeypatch, capsys) -> None:
     monkeypatch.setattr(summary, "run", boom)
     assert main(["summary", "x.h5"]) == 2
     assert capsys.readouterr().err == "ppnn summary: error: f.txt/sub: Not a directory\n"
+
+
+def test_console_entry_point_exit_status_and_one_line(files) -> None:
+    """The real ``python -m ppnn`` process (one subprocess: the exit status must reach the shell)."""
+    proc = subprocess.run([sys.executable, "-m", "ppnn", "summary", str(files["adir"])], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr == f"ppnn summary: error: {files['adir']}: is a directory, expected a file\n"
