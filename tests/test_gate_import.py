@@ -1,4 +1,6 @@
-"""GATE phase-space import on ROOT files written here by uproot with GATE 10 branch names."""
+"""GATE import, planes through the phantom: ROOT files written here by uproot in GATE 10 / GATE 9
+layouts, values checked against the true paths the test wrote (see ``tests/gatefiles.py`` for the
+two-plane protonct layouts)."""
 
 from __future__ import annotations
 
@@ -10,9 +12,9 @@ import uproot
 
 from ppnn.cli.main import main
 from ppnn.core.errors import TrackSetError
-from ppnn.io.gate import import_gate_phasespace
+from ppnn.io.gate import GateImportWarning, import_gate_phasespace
+from ppnn.io.trackset import NUCLEAR_ELASTIC, NUCLEAR_NONE, NUCLEAR_NONELASTIC, read_trackset
 from ppnn.sim.synthetic import bragg_kleeman_energy_MeV, make_synthetic_trackset
-from ppnn.io.trackset import NUCLEAR_NONE, NUCLEAR_NONELASTIC, read_trackset
 
 Z0_MM = -100.0  # GATE frame: phantom centred at the origin, beam along +z
 N_EVENTS, P_IN, SPACING_MM = 40, 21, 10.0
@@ -76,20 +78,22 @@ class Truth:
 
     def branches(self, sel: np.ndarray, *, pos: str = "PrePosition", direction: str = "Direction",
                  float_t=np.float64, names: bool = False, drop: str | None = None) -> dict[str, np.ndarray]:
+        """GATE 10 branches (``pos="", direction="d"``: GATE 9's X, Y, Z, dX, dY, dZ)."""
         c = {k: v[sel] for k, v in self.cols.items()}
         tx, ty = np.tan(c["th"]), np.tan(c["ph"])
         norm = np.sqrt(1 + tx**2 + ty**2) * c["sign"]
+        sep = "_" if pos else ""
         b = {
             "EventID": c["event"].astype(np.int32),
             "TrackID": c["track"].astype(np.int32),
             "ParentID": c["parent"].astype(np.int32),
             "KineticEnergy": c["e"].astype(float_t),
-            f"{pos}_X": c["x"].astype(float_t),
-            f"{pos}_Y": c["y"].astype(float_t),
-            f"{pos}_Z": (Z0_MM + SPACING_MM * c["plane"]).astype(float_t),
-            f"{direction}_X": (tx / norm).astype(float_t),
-            f"{direction}_Y": (ty / norm).astype(float_t),
-            f"{direction}_Z": (1 / norm).astype(float_t),
+            f"{pos}{sep}X": c["x"].astype(float_t),
+            f"{pos}{sep}Y": c["y"].astype(float_t),
+            f"{pos}{sep}Z": (Z0_MM + SPACING_MM * c["plane"]).astype(float_t),
+            f"{direction}{sep}X": (tx / norm).astype(float_t),
+            f"{direction}{sep}Y": (ty / norm).astype(float_t),
+            f"{direction}{sep}Z": (1 / norm).astype(float_t),
         }
         if names:
             b["ParticleName"] = np.array([{2212: "proton", 11: "e-", 2112: "neutron"}[p] for p in c["pdg"]])
@@ -101,6 +105,7 @@ class Truth:
 
 
 def _write_tree(path: Path, trees: dict[str, dict[str, np.ndarray]]) -> Path:
+    """Write ``{tree: {branch: array}}`` with the arrays' dtypes."""
     with uproot.recreate(path) as f:
         for name, b in trees.items():
             f.mktree(name, {k: ("string" if v.dtype.kind == "U" else v.dtype) for k, v in b.items()})
@@ -119,9 +124,11 @@ def one_tree(tmp_path: Path, truth: Truth) -> Path:
     return _write_tree(tmp_path / "phsp.root", {"PhaseSpace": truth.branches(every)})
 
 
-def _check_against_truth(ts, truth: Truth, *, atol: float) -> None:
-    k = truth.kept
+def _check_against_truth(ts, truth: Truth, *, atol: float, kept: np.ndarray | None = None) -> None:
+    k = truth.kept if kept is None else kept
     assert ts.n_tracks == k.size
+    np.testing.assert_array_equal(ts.event_id, truth.event_ids[k])
+    assert ts.meta.interior_truth and ts.has_interior_truth
     np.testing.assert_allclose(ts.z_mm, truth.z_rel, atol=1e-9)
     np.testing.assert_allclose(ts.x_mm, truth.x[k], atol=atol)
     np.testing.assert_allclose(ts.y_mm, truth.y[k], atol=atol)
@@ -145,7 +152,9 @@ def test_one_tree_for_all_planes(one_tree: Path, truth: Truth, tmp_path: Path) -
     np.testing.assert_array_equal(back.x_mm, ts.x_mm)
     assert back.meta.source == "gate-import" and back.meta.physics == "gate:QGSP_BIC"
     assert back.meta.protons_simulated == N_EVENTS  # every event has its primary on the entrance plane
-    assert back.meta.extra["entrance_z_mm"] == pytest.approx(Z0_MM)
+    assert back.meta.extra["entrance_w_mm"] == pytest.approx(Z0_MM) and back.meta.extra["beam_axis"] == "+z"
+    assert back.run_id is None and back.angle_rad is None  # no RunID branch: no run per track
+    np.testing.assert_array_equal(back.event_id, truth.event_ids[truth.kept])
     assert back.meta.extra["exiting_secondaries"] == len(NONEL) + 1
 
 
@@ -197,12 +206,75 @@ def test_cli_import_then_summary(one_tree: Path, tmp_path: Path, capsys) -> None
 def test_missing_branch(tmp_path: Path, truth: Truth) -> None:
     b = truth.branches(np.arange(200), drop="Direction_Z")
     path = _write_tree(tmp_path / "nodir.root", {"PhaseSpace": b})
-    with pytest.raises(TrackSetError, match=r"nodir\.root:PhaseSpace: branch for uz missing: expected one of PreDirection_Z"):
+    with pytest.raises(TrackSetError, match=r"nodir\.root:PhaseSpace: direction branches missing: expected PreDirection_X"):
         import_gate_phasespace(path, None)
-    b = truth.branches(np.arange(200), drop="PDGCode")
-    path = _write_tree(tmp_path / "nopdg.root", {"PhaseSpace": b})
-    with pytest.raises(TrackSetError, match="particle type missing"):
+    b = truth.branches(np.arange(200), drop="TrackID")
+    path = _write_tree(tmp_path / "notrack.root", {"PhaseSpace": b})
+    with pytest.raises(TrackSetError, match=r"notrack\.root:PhaseSpace: branch for the track missing: expected TrackID"):
         import_gate_phasespace(path, None)
+
+
+# ------------------------------------------------------------------ GATE 10 as written: no ParentID, no PDGCode
+def test_gate10_without_parent_and_particle_branches(tmp_path: Path, truth: Truth) -> None:
+    """The protonct attribute set on many planes: a proton filter instead of a particle branch, no ParentID.
+
+    The primary is TrackID 1; a secondary's planes before its first one come from the primary, so the
+    NONEL events (primary on planes 0..8, secondary from 9) are complete; the CHAIN event (1 on 0..4,
+    an unrecorded intermediate on 5..8) is dropped with a warning naming the first missing plane.
+    """
+    c = truth.cols
+    protons = np.flatnonzero(c["pdg"] == 2212)
+    b = truth.branches(protons, pos="Position", direction="Direction")
+    del b["ParentID"], b["PDGCode"]
+    b = {"RunID": np.zeros(protons.size, np.int32), **b, "LocalTime": np.zeros(protons.size)}
+    path = _write_tree(tmp_path / "PhaseSpace.root", {"PhaseSpace": b})
+    with pytest.warns(GateImportWarning, match=r"dropped 1 of 36 exiting protons .*first missing: plane 5 \(w = -50 mm"):
+        ts = import_gate_phasespace(path, None, energy_MeV=200.0)
+    kept = np.array([i for i in truth.kept if i != CHAIN])
+    # the low-energy secondary (TrackID 2) and the backward one on the exit plane are not chosen: same truth
+    _check_against_truth(ts, truth, atol=2e-5, kept=kept)
+    assert ts.meta.extra["tracks_filled_from_primary"] == len(NONEL)
+    assert any("no ParentID: the primary is TrackID 1" in n for n in ts.meta.extra["notes"])
+    np.testing.assert_array_equal(ts.run_id, 0)
+
+
+def test_stray_depths_are_dropped_with_a_warning(tmp_path: Path, truth: Truth) -> None:
+    every = np.arange(truth.cols["event"].size)
+    b = truth.branches(every)
+    extra = truth.branches(np.flatnonzero(truth.cols["plane"] == 3)[:2])
+    extra["PrePosition_Z"][:] = 37.5  # two entries between the planes (a plane-volume boundary, say)
+    merged = {k: np.concatenate([b[k], extra[k]]) for k in b}
+    path = _write_tree(tmp_path / "stray.root", {"PhaseSpace": merged})
+    with pytest.warns(GateImportWarning, match=r"ignored 2 proton entries at 1 stray depth\(s\).*w = 37\.5 mm \(2\)"):
+        ts = import_gate_phasespace(path, None, energy_MeV=200.0, min_plane_fraction=0.1)
+    _check_against_truth(ts, truth, atol=2e-5)
+
+
+# ------------------------------------------------------------------ GATE 9 PhaseSpace tree
+def test_gate9_float32_tree_with_pdg_and_nuclear_flags(tmp_path: Path, truth: Truth) -> None:
+    """GATE 9 names and dtypes (float32 Ekine, X, dX ..., int64 PDGCode, int32 NuclearProcess):
+    a primary flagged hadElastic (1) gets code 1, one flagged inelastic (2) code 2."""
+    every = np.arange(truth.cols["event"].size)
+    b = truth.branches(every, pos="", direction="d", float_t=np.float32)
+    b["Ekine"] = b.pop("KineticEnergy")
+    b["PDGCode"] = b["PDGCode"].astype(np.int64)  # GATE 9 writes a long
+    b["RunID"] = np.zeros(every.size, np.int32)
+    elastic, inelastic = 20, 21  # kept events whose primary exits
+    nuc = np.zeros(every.size, np.int32)
+    ev = truth.cols["event"]
+    nuc[(ev == truth.event_ids[elastic]) & (truth.cols["plane"] >= 11)] = 1
+    nuc[(ev == truth.event_ids[inelastic]) & (truth.cols["plane"] >= 15)] = 2
+    b["NuclearProcess"], b["Order"] = nuc, (nuc > 0).astype(np.int32)
+    b["CreatorProcess"] = np.where(truth.cols["parent"] == 0, 0, 2).astype(np.int32)
+    path = _write_tree(tmp_path / "gate9.root", {"PhaseSpace": b})
+    ts = import_gate_phasespace(path, None, energy_MeV=200.0)
+    k = truth.kept
+    np.testing.assert_allclose(ts.x_mm, truth.x[k], atol=2e-4)
+    np.testing.assert_allclose(ts.theta_out_rad, truth.th[k, -1], atol=2e-4)
+    expected = np.where(np.isin(k, [*NONEL, CHAIN, inelastic]), NUCLEAR_NONELASTIC,
+                        np.where(k == elastic, NUCLEAR_ELASTIC, NUCLEAR_NONE))
+    np.testing.assert_array_equal(ts.nuclear, expected)
+    assert ts.meta.extra["branches"]["nuclear"] == "NuclearProcess"
 
 
 def test_truncated_root_file(one_tree: Path) -> None:
@@ -232,7 +304,7 @@ def test_no_proton_reaches_the_exit(tmp_path: Path, truth: Truth) -> None:
     c = truth.cols
     sel = np.flatnonzero((c["plane"] < P_IN - 1) | (c["pdg"] != 2212))
     path = _write_tree(tmp_path / "stopped.root", {"PhaseSpace": truth.branches(sel)})
-    with pytest.raises(TrackSetError, match=r"no proton reaches the last plane \(z = 100\.000 mm\)"):
+    with pytest.raises(TrackSetError, match=r"no proton reaches the last plane going forward along the beam axis \+z \(plane 20 \(w = 100 mm"):
         import_gate_phasespace(path, None, energy_MeV=200.0)
 
 
