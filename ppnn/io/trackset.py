@@ -94,7 +94,25 @@ OPTIONAL_TRACK_FIELDS: dict[str, tuple[type, str]] = {
     "run_id": (np.int32, "1"),  # GATE RunID: the run (projection) the track belongs to
     "event_id": (np.int64, "1"),  # GATE EventID within its run
     "angle_rad": (np.float32, "rad"),  # projection angle of the track's run
+    # what a scanner measures (ppnn.sim.scanner; docs/scanner.md): tracker lines extrapolated
+    # to the entrance (z = 0) and exit faces, the energy detector reading, and that reading
+    # corrected to the exit face by the mean loss in the downstream planes
+    "x_in_meas_mm": (np.float32, "mm"),
+    "y_in_meas_mm": (np.float32, "mm"),
+    "theta_in_meas_rad": (np.float32, "rad"),
+    "phi_in_meas_rad": (np.float32, "rad"),
+    "x_out_meas_mm": (np.float32, "mm"),
+    "y_out_meas_mm": (np.float32, "mm"),
+    "theta_out_meas_rad": (np.float32, "rad"),
+    "phi_out_meas_rad": (np.float32, "rad"),
+    "energy_meas_MeV": (np.float32, "MeV"),
+    "energy_out_meas_MeV": (np.float32, "MeV"),
+    # (N, K) tracker hits in beam order (K planes: meta.extra["scanner_plane_z_mm"])
+    "x_hits_mm": (np.float32, "mm"),
+    "y_hits_mm": (np.float32, "mm"),
 }
+#: the optional fields of shape (N, K) rather than (N,)
+_OPTIONAL_2D = frozenset({"x_hits_mm", "y_hits_mm"})
 
 #: dataset -> value of its ``units`` attribute
 UNITS: dict[str, str] = {
@@ -349,7 +367,10 @@ def _coerce_optional(name: str, a: Any, n: int, where: str = "", row0: int = 0) 
         return None
     dtype, _ = OPTIONAL_TRACK_FIELDS[name]
     raw = np.asarray(a)
-    if raw.shape != (n,):
+    if name in _OPTIONAL_2D:
+        if raw.ndim != 2 or raw.shape[0] != n:
+            raise TrackSetError(f"{where}{name} must have shape ({n}, K) (one column per tracker plane), got {raw.shape}")
+    elif raw.shape != (n,):
         raise TrackSetError(f"{where}{name} must have shape ({n},) like the other per-track fields, got {raw.shape}")
     if np.dtype(dtype).kind == "i":
         if raw.dtype.kind not in "iu":
@@ -424,6 +445,19 @@ class TrackSet:
     run_id: np.ndarray | None = None  # (N,) int32, optional (see OPTIONAL_TRACK_FIELDS)
     event_id: np.ndarray | None = None  # (N,) int64, optional
     angle_rad: np.ndarray | None = None  # (N,) float32, optional
+    # a scanner's measurement (ppnn.sim.scanner), optional: (N,) float32, hits (N, K)
+    x_in_meas_mm: np.ndarray | None = None
+    y_in_meas_mm: np.ndarray | None = None
+    theta_in_meas_rad: np.ndarray | None = None
+    phi_in_meas_rad: np.ndarray | None = None
+    x_out_meas_mm: np.ndarray | None = None
+    y_out_meas_mm: np.ndarray | None = None
+    theta_out_meas_rad: np.ndarray | None = None
+    phi_out_meas_rad: np.ndarray | None = None
+    energy_meas_MeV: np.ndarray | None = None
+    energy_out_meas_MeV: np.ndarray | None = None
+    x_hits_mm: np.ndarray | None = None
+    y_hits_mm: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.meta, TrackSetMeta):
@@ -680,11 +714,16 @@ class TrackSetWriter:
         if self._optional is None:
             self._optional = have
             for k in have:
-                d = self._h5.create_dataset(k, shape=(0,), maxshape=(None,), chunks=(65_536,),
+                tail = tuple(np.shape(fields[k])[1:])  # () or (K,) for the (N, K) hits
+                chunks = (65_536,) if not tail else (_chunk_rows(tail[0]), *tail)
+                d = self._h5.create_dataset(k, shape=(0, *tail), maxshape=(None, *tail), chunks=chunks,
                                             dtype=OPTIONAL_TRACK_FIELDS[k][0], **self._opts)
                 d.attrs["units"] = UNITS[k]
         elif have != self._optional:
             raise TrackSetError(f"{where}has optional fields {list(have)}, the first chunk had {list(self._optional)}")
+        for k in have:
+            if tuple(np.shape(fields[k])[1:]) != self._h5[k].shape[1:]:
+                raise TrackSetError(f"{where}{k} has shape {np.shape(fields[k])}, the first chunk had (N, {self._h5[k].shape[1]})")
         n0 = self.n_tracks
         for name in (*TRACK_FIELDS, *have):
             d = self._h5[name]
@@ -847,8 +886,10 @@ class TrackSetReader:
             if name not in h5:
                 continue
             d = h5[name]
-            if not isinstance(d, h5py.Dataset) or d.shape != (n,):
-                raise TrackSetError(f"{where}dataset {name!r} must have shape ({n},) like the other per-track fields")
+            ndim = 2 if name in _OPTIONAL_2D else 1
+            if not isinstance(d, h5py.Dataset) or d.ndim != ndim or d.shape[0] != n:
+                want = f"({n}, K)" if ndim == 2 else f"({n},)"
+                raise TrackSetError(f"{where}dataset {name!r} must have shape {want} like the other per-track fields")
             want_kind = "iu" if np.dtype(OPTIONAL_TRACK_FIELDS[name][0]).kind == "i" else "f"
             if d.dtype.kind not in want_kind:
                 raise TrackSetError(f"{where}dataset {name!r} has dtype {d.dtype}")

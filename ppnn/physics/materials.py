@@ -72,9 +72,11 @@ ELEMENTS: Mapping[str, Element] = MappingProxyType(
         "O": Element("O", 8, 15.999, 95.0),
         "Na": Element("Na", 11, 22.990, 149.0),
         "Mg": Element("Mg", 12, 24.305, 156.0),
+        "Si": Element("Si", 14, 28.085, 173.0),  # tracker planes (ppnn.sim.scanner); Geant4 G4_Si I = 173 eV
         "P": Element("P", 15, 30.974, 173.0),
         "S": Element("S", 16, 32.06, 180.0),
         "Ca": Element("Ca", 20, 40.078, 191.0),
+        "Ar": Element("Ar", 18, 39.948, 188.0),  # air of tracker gaps (ppnn.sim.scanner); ICRU 37 / Geant4
         "Zn": Element("Zn", 30, 65.38, 330.0),
     }
 )

@@ -11,6 +11,12 @@ kept, as in the study.  See ``docs/simulator.md``.
 Determinism: proton ``i`` (global index over the run) draws from its own
 random stream seeded by ``(seed, i)``, so the output does not depend on the
 number of threads or on ``chunk_size``.
+
+A :class:`ppnn.sim.scanner.Scanner` (``SimulationConfig.scanner``) adds the beam
+shape, tracker planes and an energy detector around the phantom, with their own
+random streams: the scanner ``ideal`` (or none) runs exactly the study's set-up and
+gives the same tracks bit for bit.  A non-ideal scanner adds the measured fields
+(:data:`MEASURED_FIELDS`) to the output; see ``docs/scanner.md``.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from ppnn.sim.beam import Beam
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.materials import Material, get_material
 from ppnn.sim.phantom import Phantom
+from ppnn.sim.scanner import BEAM_KINDS, Scanner, TRACKER_MATERIALS, energy_before_MeV, extrapolate_to_surface, scanner_material
 from ppnn.physics.scattering import ES_MeV, K_TAIL, scattering_power_rad2_per_mm, tail_r2_over_hbarc2_per_MeV2, tail_rate_per_mm
 from ppnn.physics.stopping import PROTON_MASS_MeV, bohr_kappa_MeV2_per_mm, stopping_power_MeV_per_mm
 
@@ -42,6 +49,8 @@ __all__ = [
     "simulate",
     "simulate_to_file",
     "run_chunk",
+    "MEASURED_FIELDS",
+    "HIT_FIELDS",
 ]
 
 Progress = bool | Callable[[int, int], None]
@@ -71,6 +80,10 @@ class SimulationConfig:
         Beam spot and angular spread (Gaussian sigmas per projection).
     chunk_size : int > 0
         Protons per kernel call (bounds memory: about 2.4 kB per proton at 201 planes).
+    scanner : Scanner or None
+        Tracker planes, energy detector and beam shape (:mod:`ppnn.sim.scanner`); None or
+        an ideal scanner: the study's set-up.  A scanner with a ``beam`` needs
+        ``spot_sigma_mm = divergence_sigma_rad = 0`` here (the beam is given in one place).
     """
 
     phantom: Phantom
@@ -82,6 +95,7 @@ class SimulationConfig:
     spot_sigma_mm: float = 0.0
     divergence_sigma_rad: float = 0.0
     chunk_size: int = 200_000
+    scanner: Scanner | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.phantom, Phantom):
@@ -111,6 +125,21 @@ class SimulationConfig:
         object.__setattr__(self, "plane_spacing_mm", d)
         if self.phantom.thickness_mm / d > 100_000:
             raise PhysicsConfigError(f"SimulationConfig.plane_spacing_mm {d} gives more than 100000 planes")
+        if self.scanner is not None:
+            if not isinstance(self.scanner, Scanner):
+                raise PhysicsConfigError(
+                    f"SimulationConfig.scanner must be a Scanner or None, got {type(self.scanner).__name__}"
+                )
+            if self.scanner.beam is not None and (self.spot_sigma_mm > 0 or self.divergence_sigma_rad > 0):
+                raise PhysicsConfigError(
+                    f"SimulationConfig: scanner {self.scanner.name!r} defines the beam; "
+                    "spot_sigma_mm and divergence_sigma_rad must be 0 (give the beam in one place)"
+                )
+
+    @property
+    def scanner_active(self) -> bool:
+        """True when a non-ideal scanner is simulated (measured fields are recorded)."""
+        return self.scanner is not None and not self.scanner.is_ideal
 
     @property
     def beam(self) -> Beam:
@@ -129,6 +158,7 @@ class SimulationConfig:
             "spot_sigma_mm": self.spot_sigma_mm,
             "divergence_sigma_rad": self.divergence_sigma_rad,
             "chunk_size": self.chunk_size,
+            **({} if self.scanner is None else {"scanner": self.scanner.to_json_dict()}),
         }
 
 
@@ -160,6 +190,7 @@ class KernelTables:
     use_nuclear: bool
     nuc: dict = field(default_factory=dict)
     materials: tuple[Material, ...] = ()
+    scan: dict = field(default_factory=dict)  # scanner stages (see _scanner_tables); empty: none
 
 
 def _dummy_nuclear(n_mat: int) -> dict:
@@ -244,10 +275,55 @@ def build_kernel_tables(config: SimulationConfig) -> KernelTables:
         nuc = _dummy_nuclear(len(mats))
     stab[:, :, 5] = etab.sum(axis=2)
     tail_r2 = np.array([tail_r2_over_hbarc2_per_MeV2(m) for m in mats])
+    scan = _scanner_tables(config, grid) if config.scanner_active else {}
     return KernelTables(
         z, stops, stop_plane, stop_mat, ln_e0, 1.0 / dln, np.ascontiguousarray(stab), np.ascontiguousarray(etab), tail_r2,
-        K_TAIL * ES_MeV, use_nuclear, nuc, mats,
+        K_TAIL * ES_MeV, use_nuclear, nuc, mats, scan,
     )  # fmt: skip
+
+
+def _scanner_tables(config: SimulationConfig, grid: np.ndarray) -> dict:
+    """Arrays of the scanner stages: planes per side, stopping/straggling of their materials, the beam."""
+    sc = config.scanner
+    names = sorted({p.material for p in (*sc.upstream, *sc.downstream)} | {"G4_AIR"})
+    ttab = np.zeros((len(names), grid.size, 2))
+    for m, name in enumerate(names):
+        mat = scanner_material(name)
+        ttab[m, :, 0] = stopping_power_MeV_per_mm(grid, mat)
+        ttab[m, :, 1] = bohr_kappa_MeV2_per_mm(grid, mat)
+    L = config.phantom.thickness_mm
+
+    def side(planes, up: bool) -> dict:
+        return {
+            "z": np.array([-p.distance_mm if up else L + p.distance_mm for p in planes], dtype=np.float64),
+            "sigma": np.array([p.sigma_p_mm for p in planes], dtype=np.float64),
+            "t": np.array([p.thickness_mm for p in planes], dtype=np.float64),
+            "xx0": np.array([p.radiation_lengths for p in planes], dtype=np.float64),
+            "m": np.array([names.index(p.material) for p in planes], dtype=np.int64),
+        }
+
+    beam = sc.beam
+    if beam is None:  # the config's pencil beam, sampled in the scanner's stream
+        kind, spot, div, fx, fy, src, spots, e_sig = 0, config.spot_sigma_mm, config.divergence_sigma_rad, 0.0, 0.0, 1.0, np.zeros((1, 2)), 0.0
+    else:
+        kind = BEAM_KINDS.index(beam.kind)
+        spot, div, fx, fy = beam.spot_sigma_mm, beam.divergence_sigma_rad, beam.field_x_mm, beam.field_y_mm
+        src = beam.source_distance_mm if beam.kind == "cone" else 1.0
+        spots = np.ascontiguousarray(beam.spots_mm())
+        e_sig = beam.energy_sigma_MeV(config.energy_MeV)
+    return {
+        "up": side(sc.upstream, True),
+        "down": side(sc.downstream, False),
+        "ttab": np.ascontiguousarray(ttab),
+        "air": sc.gap == "air",
+        "air_x0_mm": TRACKER_MATERIALS["G4_AIR"].X0_mm,
+        "air_m": names.index("G4_AIR"),
+        "beam": (int(kind), float(spot), float(div), float(fx), float(fy), float(src), spots),
+        "e_sigma_MeV": float(e_sig),
+        "det": (sc.energy_detector.resolution_percent / 100.0, sc.energy_detector.resolution_MeV),
+        # the upstream stage runs when it changes something: planes, or a beam of the scanner
+        "use_upstream": bool(sc.upstream) or beam is not None,
+    }
 
 
 def _n_threads() -> int:
@@ -260,7 +336,12 @@ def _n_threads() -> int:
 
 
 def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: int) -> dict[str, np.ndarray]:
-    """Transport protons ``index0 .. index0+n-1``; returns all rows plus ``alive`` and ``inv_b2p2_sum`` (P,)."""
+    """Transport protons ``index0 .. index0+n-1``; returns all rows plus ``alive`` and ``inv_b2p2_sum`` (P,).
+
+    With an active scanner the rows also hold the raw scanner outputs ``hits_x_mm``,
+    ``hits_y_mm`` (n, K), ``energy_det_MeV``, ``energy_meas_MeV`` and the derived
+    :data:`MEASURED_FIELDS`; ``alive`` then means "reached the energy detector".
+    """
     from ppnn.sim._kernel import mean_inv_beta2p2_kernel, transport_kernel
 
     p = tables.z_mm.size
@@ -278,11 +359,25 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
         "alive": np.empty(n, np.bool_),
     }
     nu = tables.nuc
+    sc = tables.scan
+    use_up = bool(sc) and sc["use_upstream"]
+    init = np.empty((n if use_up else 0, 6), np.float64)
+    if sc:
+        ku, kd = sc["up"]["z"].size, sc["down"]["z"].size
+        extra = {
+            "hits_up_x": np.zeros((n, ku), np.float64), "hits_up_y": np.zeros((n, ku), np.float64),
+            "hits_down_x": np.zeros((n, kd), np.float64), "hits_down_y": np.zeros((n, kd), np.float64),
+            "alive_up": np.ones(n, np.bool_), "alive_down": np.ones(n, np.bool_),
+            "energy_det_MeV": np.zeros(n, np.float64), "energy_meas_MeV": np.zeros(n, np.float64),
+        }
 
     def work(lo: int, hi: int) -> None:
+        if use_up:
+            _upstream(config, tables, index0 + lo, hi - lo, init[lo:hi], extra["hits_up_x"][lo:hi],
+                      extra["hits_up_y"][lo:hi], extra["alive_up"][lo:hi])
         transport_kernel(
             np.uint64(config.seed), np.int64(index0 + lo), hi - lo, float(config.energy_MeV),
-            float(config.spot_sigma_mm), float(config.divergence_sigma_rad),
+            float(config.spot_sigma_mm), float(config.divergence_sigma_rad), use_up, init[lo:hi],
             tables.stop_z, tables.stop_plane, tables.stop_mat,
             tables.ln_e0, tables.inv_dln_e, tables.stab, tables.etab, tables.tail_r2, tables.tail_k,
             tables.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
@@ -290,6 +385,10 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
             *(out[k][lo:hi] for k in ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "theta_out_rad",
                                       "phi_out_rad", "energy_in_MeV", "energy_out_MeV", "nuclear", "alive")),
         )  # fmt: skip
+        if sc:
+            if use_up:
+                out["alive"][lo:hi] &= extra["alive_up"][lo:hi]
+            _downstream(config, tables, index0 + lo, out, extra, lo, hi)
 
     threads = _n_threads()
     if threads == 1 or n < 2000:
@@ -299,8 +398,94 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
         edges = np.linspace(0, n, 4 * threads + 1).astype(int)
         with ThreadPoolExecutor(max_workers=threads) as pool:
             list(pool.map(work, edges[:-1], edges[1:]))
+    if sc:
+        out.update(_measured(config, tables, out, extra))
     out["inv_b2p2_sum"] = mean_inv_beta2p2_kernel(out["e_plane"], out["alive"], PROTON_MASS_MeV)
     return out
+
+
+def _upstream(config: SimulationConfig, tables: KernelTables, index0: int, n: int, init: np.ndarray,
+              hx: np.ndarray, hy: np.ndarray, alive: np.ndarray) -> None:
+    from ppnn.sim._kernel import scanner_upstream_kernel
+
+    sc = tables.scan
+    up = sc["up"]
+    kind, spot, div, fx, fy, src, spots = sc["beam"]
+    scanner_upstream_kernel(
+        np.uint64(config.seed), np.int64(index0), n, float(config.energy_MeV), sc["e_sigma_MeV"],
+        kind, spot, div, fx, fy, src, spots,
+        up["z"], up["sigma"], up["t"], up["xx0"], up["m"],
+        sc["air"], sc["air_x0_mm"], sc["air_m"], sc["ttab"], tables.ln_e0, tables.inv_dln_e,
+        init, hx, hy, alive,
+    )  # fmt: skip
+
+
+def _downstream(config: SimulationConfig, tables: KernelTables, index0: int, out: dict, extra: dict,
+                lo: int, hi: int) -> None:
+    from ppnn.sim._kernel import scanner_downstream_kernel
+
+    sc = tables.scan
+    dn = sc["down"]
+    alive_down = extra["alive_down"][lo:hi]
+    scanner_downstream_kernel(
+        np.uint64(config.seed), np.int64(index0), hi - lo, float(tables.z_mm[-1]),
+        out["x_mm"][lo:hi, -1], out["y_mm"][lo:hi, -1], out["theta_out_rad"][lo:hi], out["phi_out_rad"][lo:hi],
+        out["energy_out_MeV"][lo:hi], out["alive"][lo:hi],
+        dn["z"], dn["sigma"], dn["t"], dn["xx0"], dn["m"],
+        sc["air"], sc["air_x0_mm"], sc["air_m"], sc["ttab"], tables.ln_e0, tables.inv_dln_e, *sc["det"],
+        extra["hits_down_x"][lo:hi], extra["hits_down_y"][lo:hi], extra["energy_det_MeV"][lo:hi],
+        extra["energy_meas_MeV"][lo:hi], alive_down,
+    )  # fmt: skip
+    out["alive"][lo:hi] &= alive_down
+
+
+#: (N,) fields a non-ideal scanner adds: its measurement extrapolated to the phantom surfaces
+#: (``_in`` at z = 0, ``_out`` at the exit face) and the energy detector reading (raw, and
+#: corrected to the exit face by the mean loss in the downstream planes and air)
+MEASURED_FIELDS: tuple[str, ...] = (
+    "x_in_meas_mm", "y_in_meas_mm", "theta_in_meas_rad", "phi_in_meas_rad",
+    "x_out_meas_mm", "y_out_meas_mm", "theta_out_meas_rad", "phi_out_meas_rad",
+    "energy_meas_MeV", "energy_out_meas_MeV",
+)  # fmt: skip
+#: (N, K) tracker hits in beam order (upstream planes, then downstream), mm
+HIT_FIELDS: tuple[str, ...] = ("x_hits_mm", "y_hits_mm")
+
+
+def _measured(config: SimulationConfig, tables: KernelTables, out: dict, extra: dict) -> dict[str, np.ndarray]:
+    """What the scanner measures, from the raw stage outputs (vectorised over the chunk)."""
+    sc_cfg = config.scanner
+    sc = tables.scan
+    L = float(tables.z_mm[-1])
+    res: dict[str, np.ndarray] = {}
+    for tag, planes, key, surface, col in (("in", sc_cfg.upstream, "up", 0.0, 0),
+                                           ("out", sc_cfg.downstream, "down", L, -1)):
+        for axis, angle in (("x", "theta"), ("y", "phi")):
+            if planes:
+                pos, ang = extrapolate_to_surface(sc[key]["z"], extra[f"hits_{key}_{axis}"], surface,
+                                                  sc[key]["sigma"])
+            else:  # no planes on this side: the true surface values
+                pos = out[f"{axis}_mm"][:, col]
+                ang = out[f"{angle}_{tag}_rad"]
+            res[f"{axis}_{tag}_meas_mm"] = np.asarray(pos, dtype=np.float32)
+            res[f"{angle}_{tag}_meas_rad"] = np.asarray(ang, dtype=np.float32)
+    e_meas = extra["energy_meas_MeV"]
+    res["energy_meas_MeV"] = e_meas.astype(np.float32)
+    # back to the exit face: the air between the last plane and the face, then the planes
+    e = e_meas.copy()
+    planes = sc_cfg.downstream
+    if sc["air"] and planes:
+        gaps = np.diff(np.concatenate([[0.0], [p.distance_mm for p in planes]]))
+        air = TRACKER_MATERIALS["G4_AIR"]
+        for k in range(len(planes) - 1, -1, -1):
+            e = energy_before_MeV((planes[k],), e)
+            e = e + stopping_power_MeV_per_mm(np.maximum(e, 1.0), air) * gaps[k]
+    else:
+        e = energy_before_MeV(planes, e)
+    res["energy_out_meas_MeV"] = np.where(e_meas > 0, e, 0.0).astype(np.float32)
+    res["x_hits_mm"] = np.concatenate([extra["hits_up_x"], extra["hits_down_x"]], axis=1).astype(np.float32)
+    res["y_hits_mm"] = np.concatenate([extra["hits_up_y"], extra["hits_down_y"]], axis=1).astype(np.float32)
+    res["energy_det_MeV"] = extra["energy_det_MeV"]
+    return res
 
 
 _FIELDS = ("x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad",
@@ -335,7 +520,8 @@ def _iterate(config: SimulationConfig, progress: Progress):
             out = run_chunk(config, tables, done, n)
             alive = out["alive"]
             n_alive = int(alive.sum())
-            rows = {k: out[k] if n_alive == n else out[k][alive] for k in _FIELDS}  # no copy if all exit
+            names = _FIELDS + (MEASURED_FIELDS + HIT_FIELDS if tables.scan else ())
+            rows = {k: out[k] if n_alive == n else out[k][alive] for k in names}  # no copy if all exit
             done += n
             if fn is not None:
                 fn(done, config.n_protons)
@@ -358,6 +544,12 @@ def _meta(config: SimulationConfig, n_kept: int, codes: np.ndarray, seconds: flo
         "model": "ppnn condensed history: Bethe + Bohr straggling, Gottschalk T_dM + Rutherford tail"
         + (", ICRU 63 nuclear stage" if config.physics == "full" else ""),
     }
+    if config.scanner is not None:
+        extra["scanner"] = config.scanner.to_json_dict()
+        extra["scanner_plane_z_mm"] = config.scanner.plane_z_mm(config.phantom.thickness_mm).tolist()
+        if config.scanner_active:
+            extra["scanner_model"] = ("tracker planes: thin scatterers (Highland, PDG 2022 eq. 34.15) + Bethe/Bohr; "
+                                      "hits + sigma_p Gaussian; lines through the hits extrapolated to the faces")
     return TrackSetMeta(
         phantom=config.phantom.to_json_dict(),
         energy_MeV=config.energy_MeV,
@@ -388,13 +580,14 @@ def simulate(config: SimulationConfig, *, progress: Progress = False):
     from ppnn.io.trackset import TrackSet
 
     t0 = time.perf_counter()
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in _FIELDS}
+    names = _FIELDS + (MEASURED_FIELDS + HIT_FIELDS if config.scanner_active else ())
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in names}
     acc = None
     n_alive = 0
     z = None
     for tables, rows, s, na in _iterate(config, progress):
         z = tables.z_mm
-        for k in _FIELDS:
+        for k in names:
             parts[k].append(rows[k])
         acc = s if acc is None else acc + s
         n_alive += na
