@@ -289,3 +289,25 @@ def test_scanner_file_round_trip_and_determinism(tmp_path) -> None:
     th_air = float(highland_theta0_rad(50.0 / 303.9e3, float(ts.energy_out_MeV.mean())))
     want = math.hypot(sc.downstream[0].sigma_p_mm, 50.0 * th_air / math.sqrt(3))
     assert np.std(ts.x_hits_mm[:, 2] - pred) == pytest.approx(want, rel=0.1)
+
+
+def test_cli_simulate_scanner(tmp_path, capsys) -> None:
+    from ppnn.cli.main import main
+
+    base = ["simulate", "--thickness-mm", "50", "--energy-MeV", "150", "--physics", "em", "--protons", "300",
+            "--seed", "2", "--no-progress"]  # fmt: skip
+    outs = {}
+    for tag, extra in (("none", []), ("ideal", ["--scanner", "ideal"]), ("si", ["--scanner", "silicon-strip"])):
+        outs[tag] = tmp_path / f"{tag}.h5"
+        assert main([*base, *extra, "--out", str(outs[tag])]) == 0
+    a, b, c = (read_trackset(outs[k]) for k in ("none", "ideal", "si"))
+    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in _FIELDS)
+    assert not b.optional_fields() and c.x_hits_mm.shape == (c.n_tracks, 4)
+    (tmp_path / "bad.toml").write_text("gap = 'water'\n")
+    for arg, msg in (("nope", "neither a shipped scanner"), (str(tmp_path / "bad.toml"), "gap must be one of"),
+                     (str(tmp_path / "missing.json"), "no such file")):
+        capsys.readouterr()
+        assert main([*base, "--scanner", arg, "--out", str(tmp_path / "bad.h5")]) == 2
+        err = capsys.readouterr().err
+        assert msg in err and err.count("\n") == 1
+    assert not (tmp_path / "bad.h5").exists()

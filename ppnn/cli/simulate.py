@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--divergence-rad", type=float, default=0.0, help="beam divergence sigma, rad (default 0)")
     parser.add_argument("--plane-spacing-mm", type=float, default=1.0, help="scoring-plane spacing, mm (default 1)")
     parser.add_argument("--chunk-size", type=int, default=200_000, help="protons per chunk (default 200000)")
+    parser.add_argument("--scanner", default=None, metavar="FILE_OR_NAME",
+                        help="scanner: ideal | silicon-strip | thick-tracker or a .toml/.json file (default: none, "
+                             "the study's set-up; see docs/scanner.md)")
     parser.add_argument("--out", required=True, metavar="FILE.h5", help="output track-set file")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -41,6 +44,9 @@ def run(args: argparse.Namespace) -> int:
 
         raise PhysicsConfigError(f"--thickness-mm must be > 0 mm, got {args.thickness_mm:g}")
     phantom = get_phantom(args.phantom, thickness_mm=args.thickness_mm)
+    from ppnn.sim.scanner import load_scanner
+
+    scanner = None if getattr(args, "scanner", None) is None else load_scanner(args.scanner)
     config = SimulationConfig(
         phantom=phantom,
         energy_MeV=args.energy_MeV,
@@ -51,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         spot_sigma_mm=args.spot_sigma_mm,
         divergence_sigma_rad=args.divergence_rad,
         chunk_size=args.chunk_size,
+        scanner=scanner,
     )
     t0 = time.perf_counter()
     path = simulate_to_file(config, args.out, progress=not args.no_progress)
