@@ -5,6 +5,7 @@ from __future__ import annotations
 import streamlit as st
 
 from ppnn.app import cached, panels, shell
+from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("home", "PPNN Studio", icon="🧭")
 st.markdown(
@@ -14,31 +15,39 @@ st.markdown(
     "sigma cuts, explore single tracks, train a network and export every figure (PNG, SVG, PDF, CSV)."
 )
 
-left, right = st.columns(2)
-with left:
-    st.markdown("**Data sets**")
+
+def dataset_rows() -> list[dict]:
+    """One row per data set, read from the disk now (the table is drawn again after a generation)."""
     rows = []
     for d in ctx.datasets:
-        n = "not generated yet"
+        n = "outdated (simulated again when used)" if d.stale else "not generated yet"
         if d.exists:
             try:
                 n = f'{cached.dataset_meta(cached.stamp(d.path))["n_tracks"]:,}'
             except (ValueError, OSError):
                 n = "unreadable"
-        rows.append({"data set": d.key if d.kind == "default" else d.label, "kind": d.kind,
-                     "tracks": n})
-    st.dataframe(rows, hide_index=True)
+        rows.append({"data set": d.key if d.kind == "default" else d.label, "kind": d.kind, "tracks": n})
+    return rows
+
+
+left, right = st.columns(2)
+with left:
+    st.markdown("**Data sets**")
+    table = st.empty()
+    table.dataframe(dataset_rows(), hide_index=True)
 with right:
     st.markdown("**PPNN models**")
     st.dataframe([{"model": m.name, "energy (MeV)": m.energy_MeV, "phantom": m.phantom_name,
                    "physics": m.meta.get("physics")} for m in ctx.models] or [{"model": "none found"}],
                  hide_index=True)
     size = f"{ctx.settings.protons:,} protons each (PPNN_APP_PROTONS)" if ctx.settings.protons else "library sizes"
-    st.caption(f"Data: {ctx.settings.data_dir} ({size}); models: {ctx.settings.model_dir}.")
+    st.caption(f"Data: {display_path(ctx.settings.data_dir)} ({size}); "
+               f"models: {display_path(ctx.settings.model_dir)}.")
 
 st.subheader(f"RMSE vs depth: {ctx.dataset.label if ctx.dataset else '-'}, {ctx.cut_label}")
 res = panels.evaluation_ui(ctx)
 if res is not None:
+    table.dataframe(dataset_rows(), hide_index=True)  # the set may have been simulated just now
     with panels.user_errors("RMSE vs depth"):
         df, fig, summary = cached.rmse_fig((res.keys,), (res.ev,), (ctx.cut_k,), ctx.methods, True)
         panels.show_figure("fig-rmse-home", fig, df, page="home", title="RMSE vs depth", summary=summary)
@@ -50,5 +59,11 @@ if res is not None:
 missing = [d for d in ctx.datasets if d.kind == "default" and not d.exists]
 if missing:
     st.caption(f"Preparing the other default data sets for the other pages ({len(missing)} to simulate, once).")
-    if all(panels.ensure_dataset_ui(ctx, d) is not None for d in missing):
-        st.rerun()  # refresh the table above
+    done = 0
+    for d in missing:
+        if panels.ensure_dataset_ui(ctx, d) is None:
+            break  # the reason is shown; no rerun loop
+        done += 1
+        table.dataframe(dataset_rows(), hide_index=True)
+    if done == len(missing):
+        st.rerun()  # the sidebar's data-set labels follow the files

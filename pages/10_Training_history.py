@@ -5,10 +5,11 @@ from __future__ import annotations
 import streamlit as st
 
 from ppnn.app import cached, panels, shell
+from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("hist", "Training history", show=("model",))
 if ctx.model is None:
-    st.info(f"No model in {ctx.settings.model_dir}: train one on the Train page.")
+    st.info(f"No model in {display_path(ctx.settings.model_dir)}: train one on the Train page.")
     st.stop()
 m = ctx.model
 with panels.user_errors(f"model {m.name}"):

@@ -6,6 +6,7 @@ import streamlit as st
 
 from ppnn.app import cached, panels, shell, training_ui
 from ppnn.app.uploads import safe_stem
+from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("train", "Train a PPNN", show=("dataset",))
 
@@ -13,7 +14,7 @@ path = panels.ensure_dataset_ui(ctx)
 if path is None:
     st.stop()
 
-st.markdown(f"The model is saved under `{ctx.settings.model_dir}/<name>` with `model.safetensors`, `meta.json` "
+st.markdown(f"The model is saved under `{display_path(ctx.settings.model_dir)}/<name>` with `model.safetensors`, `meta.json` "
             "(provenance, recipe, validation loss) and `history.json`; an existing model is never replaced.")
 fresh_possible = ctx.dataset.kind == "default"
 if not fresh_possible:
@@ -29,8 +30,9 @@ with st.form("train_form"):
     n_train = st.number_input("Protons of the fresh training simulation", min_value=1_000, max_value=5_000_000,
                               step=10_000, key="train_protons")
     c1, c2, c3, c4 = st.columns(4)
-    recipe = c1.selectbox("Recipe", ["fast", "paper"], key="train_recipe",
-                          help="fast: batch 2048, one-cycle lr, early stopping (CPU); paper: the study's settings")
+    recipe = c1.selectbox("Recipe", list(training_ui.RECIPE_HELP), key="train_recipe",
+                          help="; ".join(f"{k}: {v}" for k, v in training_ui.RECIPE_HELP.items())
+                          + ". The best validation epoch's weights are kept.")
     epochs = c2.number_input("Epochs (max)", min_value=1, max_value=1000, step=1, key="train_epochs")
     seed = c3.number_input("Seed", min_value=0, max_value=2**31 - 1, step=1, key="train_seed")
     max_tracks = c4.number_input("Max tracks (0 = all)", min_value=0, max_value=10_000_000, step=10_000,

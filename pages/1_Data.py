@@ -5,6 +5,7 @@ from __future__ import annotations
 import streamlit as st
 
 from ppnn.app import cached, panels, previews, shell, uploads
+from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("data", "Data", show=("dataset",))
 flash = st.session_state.pop("data_flash", None)
@@ -17,7 +18,7 @@ tab_summary, tab_sim, tab_upload = st.tabs(["Summary", "Simulate", "Upload"])
 with tab_sim:
     st.markdown("Simulate a data set with the built-in condensed-history Monte Carlo "
                 "(deterministic for its configuration and seed; cached under "
-                f"`{ctx.settings.data_dir}`).")
+                f"`{display_path(ctx.settings.data_dir)}`).")
     with st.form("data_sim_form"):
         c1, c2, c3 = st.columns(3)
         phantom = c1.selectbox("Phantom", ["water", "slab"], key="data_sim_phantom",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import streamlit as st
 
 from ppnn.app import cached, discovery, panels, shell, uploads
+from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("models", "Models", show=("dataset", "model"))
 
@@ -35,12 +36,12 @@ if rows:
                + (f" ({dmeta['energy_MeV']:g} MeV, {dmeta['n_planes']} planes)" if dmeta else ""))
     st.dataframe(rows, hide_index=True)
 else:
-    st.info(f"No model folders in {ctx.settings.model_dir}. Train one on the Train page or upload one below.")
+    st.info(f"No model folders in {display_path(ctx.settings.model_dir)}. Train one on the Train page or upload one below.")
 
 st.subheader("Upload a model")
 st.markdown("Two files: the weights `*.safetensors` and the metadata `meta.json` written by "
             "`ppnn train` (weights are never unpickled). The model is validated before it is saved "
-            f"under `{ctx.settings.model_dir}`; an existing folder is never replaced.")
+            f"under `{display_path(ctx.settings.model_dir)}`; an existing folder is never replaced.")
 files = st.file_uploader("Model files", type=["safetensors", "json"], accept_multiple_files=True,
                          key="models_upload_files")
 done = st.session_state.setdefault("models_upload_done", {})

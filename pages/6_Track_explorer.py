@@ -27,9 +27,9 @@ with tab_quant:
                     format_func=lambda m: {"deciles": "10 quantiles",
                                            "quartiles-split": "quartiles, last split in two"}[m])
     seed = c2.number_input("Seed", min_value=0, max_value=2**31 - 1, step=1, key="drmse_seed")
-    if c3.button("Re-draw", key="drmse_redraw", help="A new random track per quantile"):
-        st.session_state["drmse_seed"] = int(seed) + 1
-        st.rerun()
+    # a callback runs before the widgets of the next run exist, so it may set the seed widget's value
+    c3.button("Re-draw", key="drmse_redraw", help="A new random track per quantile (seed + 1)",
+              on_click=panels.increment_state, args=("drmse_seed", 2**31 - 1))
     st.caption("Among tracks where PPNN beats MLP (delta < 0) and kept by the sidebar cut, ranked by "
                "improvement; one random track per group.")
     with panels.user_errors("example tracks"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import streamlit as st
 
 from ppnn.app import cached, discovery, panels, shell
+from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("time", "Execution time", show=())
 files = discovery.list_bench_results(ctx.settings.bench_dir)
@@ -12,9 +13,9 @@ by_name = {str(p.relative_to(ctx.settings.bench_dir)): p for p in files}
 choice = None
 if by_name:
     choice = st.selectbox("Benchmark result", list(by_name), key="time_file",
-                          help=f"JSON results of `python -m ppnn bench` under {ctx.settings.bench_dir}")
+                          help=f"JSON results of `python -m ppnn bench` under {display_path(ctx.settings.bench_dir)}")
 else:
-    st.info(f"No benchmark result in {ctx.settings.bench_dir} (run `python -m ppnn bench`). "
+    st.info(f"No benchmark result in {display_path(ctx.settings.bench_dir)} (run `python -m ppnn bench`). "
             "Showing the study's numbers only.")
 include_study = st.toggle("Include the study's numbers (PPNN 0.47 s, MLP 7.11 s on 1.6 M tracks)",
                           value=True, key="time_include_study", disabled=not by_name)

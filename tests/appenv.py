@@ -1,21 +1,23 @@
 """A small, self-contained app environment (tests, screenshots, demos).
 
 :func:`prepare_app_env` fills a folder with small default data sets (simulated
-with ``protons`` primaries), a copy of the shipped models (or 2-epoch models
-trained on the small sets where none is shipped for 200 / 230 MeV), and a
-benchmark result, and returns the ``PPNN_APP_*`` environment that points the
-app at it. Nothing under ``data/`` is written.
+with ``protons`` primaries by ``ppnn.sim.datasets.ensure_dataset``, so they carry
+the physics fingerprint the app checks), a copy of the shipped models (or 2-epoch
+models trained on the small sets where none is shipped for 200 / 230 MeV), and a
+benchmark result, and returns the ``PPNN_APP_*`` environment that points the app
+at it. Nothing under ``data/`` is written.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 from pathlib import Path
 
 from ppnn.app import discovery
 from ppnn.app.settings import REPO_ROOT, AppSettings
+from ppnn.nn.training import TrainConfig, train_to_dir
+from ppnn.sim.datasets import DEFAULT_DATASETS, ensure_dataset
 
 __all__ = ["prepare_app_env"]
 
@@ -52,33 +54,21 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
     s = AppSettings.from_env(env)
     for d in (s.data_dir, s.model_dir, s.bench_dir):
         d.mkdir(parents=True, exist_ok=True)
-
-    from ppnn.sim.datasets import DEFAULT_DATASETS
-    from ppnn.sim.transport import simulate_to_file
-
     for name in datasets:
-        path = discovery.default_dataset_path(name, s)
-        if not path.exists():
-            simulate_to_file(dataclasses.replace(DEFAULT_DATASETS[name], n_protons=int(protons)), path)
+        ensure_dataset(name, s.data_dir, n_protons=int(protons))
 
     shipped = [m for m in discovery.list_models(REPO_ROOT / "data" / "models") if m.error is None]
     for m in shipped:
         if not (s.model_dir / m.name).exists():
             shutil.copytree(m.path, s.model_dir / m.name)
     have = {m.energy_MeV for m in discovery.list_models(s.model_dir) if m.error is None}
-    from ppnn.nn.training import TrainConfig, train_to_dir
-
     for name in ("water200_full", "water230_full"):
-        energy = float(DEFAULT_DATASETS[name].energy_MeV)
-        if energy in have:
+        if float(DEFAULT_DATASETS[name].energy_MeV) in have:
             continue
-        path = discovery.default_dataset_path(name, s)
-        if not path.exists():
-            simulate_to_file(dataclasses.replace(DEFAULT_DATASETS[name], n_protons=int(protons)), path)
+        path = ensure_dataset(name, s.data_dir, n_protons=int(protons))
         train_to_dir(path, s.model_dir / f"ppnn-small-{name}",
-                     TrainConfig.from_recipe("fast", epochs=int(train_epochs), seed=0),
-                     progress=False)
-        have.add(energy)
+                     TrainConfig.from_recipe("fast", epochs=int(train_epochs), seed=0), progress=False)
+        have.add(float(DEFAULT_DATASETS[name].energy_MeV))
 
     result = bench or {
         "n_tracks": 100_000, "repeats": 3, "note": "illustrative numbers written by prepare_app_env",

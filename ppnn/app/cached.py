@@ -12,6 +12,7 @@ as ``_arguments`` together with a hashable key.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -22,7 +23,17 @@ import streamlit as st
 
 from ppnn.app import discovery, views
 from ppnn.app.discovery import DatasetEntry
+from ppnn.app.evalmerge import merge_evaluations
 from ppnn.app.settings import AppSettings
+from ppnn.app.store import BoundedStore
+from ppnn.core.errors import PPNNError
+from ppnn.eval.evaluation import evaluate_trackset
+from ppnn.io.trackset import open_trackset, read_trackset, summarize_trackset
+from ppnn.nn.modelio import load_model
+from ppnn.reco.registry import estimator_for_tracks
+from ppnn.sim import datasets
+from ppnn.sim.phantom import get_phantom
+from ppnn.sim.transport import SimulationConfig, simulate_to_file
 
 __all__ = [
     "Stamp",
@@ -36,6 +47,7 @@ __all__ = [
     "first_tracks",
     "model",
     "EVALUATED_METHODS",
+    "Estimators",
     "estimators",
     "has_evaluation",
     "method_evaluation",
@@ -74,33 +86,24 @@ def model_stamp(model_dir: Path) -> Stamp:
 # ---------------------------------------------------------------- data sets
 def ensure_dataset(entry: DatasetEntry, settings: AppSettings,
                    progress: Callable[[int, int], None] | None = None) -> Path:
-    """The data set's file, generating a default data set with the simulator if missing.
+    """The data set's file, simulating a default data set if it is missing or stale.
 
-    With ``PPNN_APP_PROTONS`` set, the default configuration is simulated with that
-    many primaries (``ppnn.sim.transport.simulate_to_file``) into a size-tagged file;
-    otherwise ``ppnn.sim.datasets.ensure_dataset`` (the library's sizes and path).
+    ``ppnn.sim.datasets.ensure_dataset`` (keyed on the configuration and the physics
+    fingerprint), with ``PPNN_APP_PROTONS`` primaries into a size-tagged file when set.
     """
     if entry.exists:
         return entry.path
     if entry.kind != "default" or entry.default_name is None:
         raise FileNotFoundError(f"data set file {entry.path} does not exist")
-    from ppnn.sim import datasets
-
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    if settings.protons is None:
-        return Path(datasets.ensure_dataset(entry.default_name, data_dir=str(settings.data_dir), progress=progress))
-    from ppnn.sim.transport import simulate_to_file
-
-    config = dataclasses.replace(datasets.DEFAULT_DATASETS[entry.default_name], n_protons=int(settings.protons))
-    return Path(simulate_to_file(config, entry.path, progress=progress or False))
+    return Path(datasets.ensure_dataset(entry.default_name, settings.data_dir, progress=progress,
+                                        n_protons=settings.protons))
 
 
 def simulate_custom(*, phantom: str, energy_MeV: float, physics: str, n_protons: int, seed: int,
                     settings: AppSettings, progress: Callable[[int, int], None] | None = None) -> Path:
     """Simulate a user-configured data set into ``sim-...h5`` (an existing one is reused:
     the simulation is deterministic for its configuration and seed)."""
-    from ppnn.sim.phantom import get_phantom
-    from ppnn.sim.transport import SimulationConfig, simulate_to_file
 
     config = SimulationConfig(phantom=get_phantom(phantom), energy_MeV=float(energy_MeV), physics=physics,
                               n_protons=int(n_protons), seed=int(seed))
@@ -117,20 +120,17 @@ def simulate_training_set(name: str, *, n_protons: int, seed: int, settings: App
     """A training set for default data set ``name``: ``ppnn.sim.datasets.training_config(name, n, seed)``
     (same set-up, seeds disjoint from the evaluation sets), simulated into
     ``train-<name>-n<N>-s<seed>.h5`` (an existing one is reused)."""
-    from ppnn.sim.datasets import training_config
-    from ppnn.sim.transport import simulate_to_file
 
     path = settings.data_dir / f"train-{name}-n{int(n_protons)}-s{int(seed)}.h5"
     if path.is_file():
         return path
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    return Path(simulate_to_file(training_config(name, int(n_protons), int(seed)), path, progress=progress or False))
+    return Path(simulate_to_file(datasets.training_config(name, int(n_protons), int(seed)), path, progress=progress or False))
 
 
 @st.cache_data(max_entries=16, show_spinner=False)
 def summary(file: Stamp) -> dict[str, Any]:
     """``ppnn.io.trackset.summarize_trackset`` (chunked) of a file."""
-    from ppnn.io.trackset import summarize_trackset
 
     return summarize_trackset(file[0])
 
@@ -144,7 +144,6 @@ def dataset_meta(file: Stamp) -> dict[str, Any]:
 @st.cache_data(max_entries=16, show_spinner=False)
 def first_tracks(file: Stamp, n: int) -> dict[str, np.ndarray]:
     """``z_mm``, ``x_mm``, ``y_mm`` and ``nuclear`` of the first ``n`` tracks (for a preview)."""
-    from ppnn.io.trackset import read_trackset
 
     ts = read_trackset(file[0], rows=slice(0, int(n)))
     return {"z_mm": ts.z_mm, "x_mm": ts.x_mm, "y_mm": ts.y_mm, "nuclear": ts.nuclear}
@@ -154,7 +153,6 @@ def first_tracks(file: Stamp, n: int) -> dict[str, np.ndarray]:
 @st.cache_resource(max_entries=4, show_spinner="Loading model ...")
 def model(model_dir: Stamp):
     """``ppnn.nn.modelio.load_model`` (in eval mode; shared, never mutated)."""
-    from ppnn.nn.modelio import load_model
 
     return load_model(model_dir[0])
 
@@ -164,36 +162,57 @@ def model(model_dir: Stamp):
 EVALUATED_METHODS: tuple[str, ...] = ("mlp", "ppnn", "slp", "csp")
 
 
+@dataclasses.dataclass(frozen=True)
+class Estimators:
+    """The estimators of one (data set, model) and what could not be built.
+
+    Attributes
+    ----------
+    built : dict
+        method -> estimator.
+    missing : dict
+        method -> why it is not available (shown on the page).
+    notes : dict
+        method -> which calibration it uses (the MLP: ``coefficients_for``'s note).
+    """
+
+    built: dict[str, Any]
+    missing: dict[str, str]
+    notes: dict[str, str]
+
 
 @st.cache_resource(max_entries=4, show_spinner=False)
-def estimators(file: Stamp, model_dir: Stamp | None) -> tuple[dict[str, Any], dict[str, str]]:
-    """``ppnn.reco.registry.make_estimator`` for every method that can be built for the data set.
+def estimators(file: Stamp, model_dir: Stamp | None) -> Estimators:
+    """``ppnn.reco.registry.estimator_for_tracks`` for every method of :data:`EVALUATED_METHODS`.
 
-    Returns ``({method: estimator}, {method: why it is missing})``. PPNN is built only
-    when a model is given (``make_estimator`` / ``load_model`` refuse another
-    energy or plane grid, and the reason is reported).
+    The MLP follows the library's calibration policy for the set (its energy, phantom,
+    planes and recorded mean 1/(beta^2 p^2): the same as the CLI, so any simulated
+    energy and phantom is calibrated); PPNN is built only when a model is given
+    (``make_estimator`` / ``load_model`` refuse another energy or plane grid, and the
+    reason is reported).
     """
-    from ppnn.reco.registry import make_estimator
-
-    meta = discovery.dataset_meta(Path(file[0]))
-    out: dict[str, Any] = {}
+    built: dict[str, Any] = {}
     missing: dict[str, str] = {}
-    for m in EVALUATED_METHODS:
-        if m == "ppnn" and model_dir is None:
-            missing[m] = "no compatible PPNN model selected"
-            continue
-        try:
-            out[m] = make_estimator(m, meta["z_mm"], energy_MeV=meta["energy_MeV"],
-                                    model_dir=model_dir[0] if m == "ppnn" and model_dir else None)
-        except (ValueError, ImportError, OSError, KeyError) as exc:  # PPNNError is a ValueError
-            missing[m] = str(exc)
-    return out, missing
+    notes: dict[str, str] = {}
+    with open_trackset(file[0]) as tracks:
+        for m in EVALUATED_METHODS:
+            if m == "ppnn" and model_dir is None:
+                missing[m] = "no compatible PPNN model selected"
+                continue
+            try:
+                built[m], note = estimator_for_tracks(m, tracks, model=model(model_dir) if m == "ppnn" else None)
+            except (PPNNError, OSError) as exc:  # the data set's or the model's fault: said on the page
+                missing[m] = str(exc)
+                continue
+            if m == "mlp":
+                coeffs = built[m].coefficients
+                notes[m] = f"MLP calibration: {note} ({coeffs.source})"
+    return Estimators(built=built, missing=missing, notes=notes)
 
 
 @st.cache_resource(show_spinner=False)
 def _evaluation_store():
     """The process-wide store of per-method evaluations (12 entries, about 15 MB each at 400 k tracks)."""
-    from ppnn.app.store import BoundedStore
 
     return BoundedStore(max_items=12)
 
@@ -215,16 +234,12 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
     key = (file, model_dir if method == "ppnn" else None, method, int(n_boot))
 
     def build():
-        from ppnn.eval.evaluation import evaluate_trackset
-        from ppnn.io.trackset import read_trackset
 
-        ests, missing = estimators(file, model_dir)
-        if method not in ests:
-            from ppnn.core.errors import PPNNError
-
-            raise PPNNError(f"{method.upper()}: {missing.get(method, 'not available')}")
+        ests = estimators(file, model_dir)
+        if method not in ests.built:
+            raise PPNNError(f"{method.upper()}: {ests.missing.get(method, 'not available')}")
         ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
-        return evaluate_trackset(ts, {method: ests[method]}, dataset=discovery.dataset_label(Path(file[0])),
+        return evaluate_trackset(ts, {method: ests.built[method]}, dataset=discovery.dataset_label(Path(file[0])),
                                  seed=0, n_boot=int(n_boot), progress=progress)
 
     return _evaluation_store().get_or_create(key, build)
@@ -232,13 +247,10 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
 
 def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int):
     """The merged evaluation of ``methods`` (stored too, so figure caches see one object)."""
-    from ppnn.app.evalmerge import merge_evaluations
 
     key = ("merged", file, model_dir, tuple(methods), int(n_boot))
     return _evaluation_store().get_or_create(
         key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot) for m in methods]))
-
-
 
 
 # ---------------------------------------------------------------- figures (bounded st.cache_data)
@@ -269,7 +281,6 @@ def delta_rmse_fig(keys: tuple, _ev, k: float, direction: str, bin_width_mm: flo
 
 
 def _rows_reader(file: Stamp):
-    from ppnn.io.trackset import read_trackset
 
     return lambda idx: read_trackset(file[0], rows=np.asarray(idx))
 
@@ -277,22 +288,19 @@ def _rows_reader(file: Stamp):
 @st.cache_data(max_entries=64, show_spinner=False)
 def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple,
                  n_quantiles: int | str, seed: int, k: float | None):
-    ests, _ = estimators(file, model_dir)
-    return views.example_tracks_view(_ev, _rows_reader(file), ests, methods, n_quantiles=n_quantiles,
+    return views.example_tracks_view(_ev, _rows_reader(file), estimators(file, model_dir).built, methods, n_quantiles=n_quantiles,
                                      seed=seed, k=k)
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
 def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple, index: int):
-    ests, _ = estimators(file, model_dir)
     rows = _rows_reader(file)(np.array([int(index)]))
-    return views.single_track_view(_ev, rows, ests, methods, int(index))
+    return views.single_track_view(_ev, rows, estimators(file, model_dir).built, methods, int(index))
 
 
 @st.cache_resource(max_entries=1, show_spinner="Reading the true tracks ...")
 def true_x(file: Stamp) -> np.ndarray:
     """(N, P) true x of every track of a file (one file kept; shared, read-only)."""
-    from ppnn.io.trackset import open_trackset
 
     with open_trackset(file[0]) as reader:
         x = reader.read_fields(slice(0, reader.n_tracks), ("x_mm",))["x_mm"]
@@ -312,7 +320,6 @@ def slab_fig(keys: tuple, _evs: tuple, k: float | None):
 
 @st.cache_data(max_entries=8, show_spinner=False)
 def timing_fig(bench_file: Stamp | None, include_study: bool = True):
-    import json
 
     bench = json.loads(Path(bench_file[0]).read_text()) if bench_file else None
     return views.timing_view(bench, include_study=include_study)
@@ -320,7 +327,6 @@ def timing_fig(bench_file: Stamp | None, include_study: bool = True):
 
 @st.cache_data(max_entries=16, show_spinner=False)
 def history_fig(model_dir: Stamp, log_y: bool = True):
-    import json
 
     d = Path(model_dir[0])
     meta = json.loads((d / "meta.json").read_text())
@@ -330,8 +336,6 @@ def history_fig(model_dir: Stamp, log_y: bool = True):
         raw = json.loads(hist_path.read_text())
         history = raw.get("history", raw.get("epochs")) if isinstance(raw, dict) else raw
     return views.history_view(meta, history, log_y=log_y)
-
-
 
 
 @st.cache_data(max_entries=32, show_spinner=False)

@@ -6,6 +6,8 @@ and ``meta.json``; it never loads weights or track arrays.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -16,22 +18,30 @@ from typing import Any
 import numpy as np
 
 from ppnn.app.settings import AppSettings
+from ppnn.core.errors import ModelError
+from ppnn.io.trackset import open_trackset
+from ppnn.nn.shipped import select_shipped_model
+from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_config, dataset_is_current, dataset_path
+from ppnn.sim.transport import plane_depths_mm
 
 __all__ = [
     "PRIMARY_DATASET",
     "DatasetEntry",
     "ModelEntry",
+    "dataset_label",
+    "dataset_meta",
     "default_dataset_names",
     "default_dataset_path",
+    "expected_meta",
+    "list_bench_results",
     "list_datasets",
     "list_models",
     "model_compatibility",
+    "preferred_model",
 ]
 
-#: names of the contract (docs/CONTRACTS.md) in case ppnn.sim.datasets has not landed
 #: the data set of the home page's first figure (the study's 200 MeV water, full physics)
 PRIMARY_DATASET = "water200_full"
-_CONTRACT_DEFAULTS: tuple[str, ...] = ("water200_full", "water200_em", "water230_full", "slab230_full")
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,8 @@ class DatasetEntry:
         ``'default'`` (generated from ``DEFAULT_DATASETS``) or ``'file'``.
     default_name : str or None
         Name in ``DEFAULT_DATASETS`` for a default data set.
+    protons : int or None
+        Primaries of a default data set (``PPNN_APP_PROTONS``; None: the library's size).
     """
 
     key: str
@@ -57,10 +69,30 @@ class DatasetEntry:
     path: Path
     kind: str
     default_name: str | None = None
+    protons: int | None = None
 
     @property
     def exists(self) -> bool:
-        return self.path.is_file()
+        """Whether the file is there and usable: a default set must be current (read from disk now)."""
+        if not self.path.is_file():
+            return False
+        return self.default_name is None or _is_current(self.path, self.default_name, self.protons)
+
+    @property
+    def stale(self) -> bool:
+        """A default set's file made by another configuration or older physics (simulated again when used)."""
+        return self.path.is_file() and not self.exists
+
+
+def _is_current(path: Path, name: str, protons: int | None) -> bool:
+    """``ppnn.sim.datasets.dataset_is_current``, memoised on the file's stamp (read once per version)."""
+    st_ = path.stat()
+    return _is_current_at(str(path), st_.st_mtime_ns, st_.st_size, name, protons)
+
+
+@functools.lru_cache(maxsize=64)
+def _is_current_at(path: str, mtime_ns: int, size: int, name: str, protons: int | None) -> bool:
+    return dataset_is_current(path, dataset_config(name, protons))
 
 
 @dataclass(frozen=True)
@@ -87,12 +119,7 @@ class ModelEntry:
 
 def default_dataset_names(settings: AppSettings) -> tuple[str, ...]:
     """Default data set names offered by the app (``PPNN_APP_DATASETS`` or all)."""
-    try:
-        from ppnn.sim.datasets import DEFAULT_DATASETS
-
-        names = tuple(DEFAULT_DATASETS)
-    except ImportError:
-        names = _CONTRACT_DEFAULTS
+    names = tuple(DEFAULT_DATASETS)
     if settings.dataset_names:
         names = tuple(n for n in settings.dataset_names if n in names) or names
     # the primary data set (the study's main case) first: it is the app's default pick
@@ -100,14 +127,12 @@ def default_dataset_names(settings: AppSettings) -> tuple[str, ...]:
 
 
 def default_dataset_path(name: str, settings: AppSettings) -> Path:
-    """Where the app keeps default data set ``name``.
+    """Where the app keeps default data set ``name`` (``ppnn.sim.datasets.dataset_path``).
 
     With ``PPNN_APP_PROTONS`` set the file name carries the size
     (``water200_full-n5000.h5``) so small test data never shadows the full one.
     """
-    if settings.protons is None:
-        return settings.data_dir / f"{name}.h5"
-    return settings.data_dir / f"{name}-n{settings.protons}.h5"
+    return dataset_path(name, settings.data_dir, settings.protons)
 
 
 def _is_default_file(path: Path, names: Iterable[str]) -> bool:
@@ -124,9 +149,12 @@ def list_datasets(settings: AppSettings) -> list[DatasetEntry]:
     entries = []
     for n in names:
         path = default_dataset_path(n, settings)
-        entries.append(DatasetEntry(key=n, label=n if path.is_file() else f"{n} (not generated yet)",
-                                    path=path, kind="default", default_name=n))
-    all_defaults = names + _CONTRACT_DEFAULTS
+        entry = DatasetEntry(key=n, label=n, path=path, kind="default", default_name=n, protons=settings.protons)
+        if not entry.exists:
+            label = f"{n} (outdated: simulated again when used)" if entry.stale else f"{n} (not generated yet)"
+            entry = dataclasses.replace(entry, label=label)
+        entries.append(entry)
+    all_defaults = tuple(DEFAULT_DATASETS)
     if settings.data_dir.is_dir():
         for path in sorted(settings.data_dir.glob("*.h5")):
             if path.name.startswith(".") or _is_default_file(path, all_defaults):
@@ -196,13 +224,13 @@ def model_compatibility(
 
 def dataset_meta(path: Path) -> dict[str, Any]:
     """Light metadata of a track set (energy, phantom name, z_mm, counts) from its attributes."""
-    from ppnn.io.trackset import open_trackset
-
     with open_trackset(path) as reader:
         meta = reader.meta
         phantom = meta.phantom if isinstance(meta.phantom, Mapping) else {}
+        beta = reader.mean_inv_beta2p2_MeV2
         return {
             "energy_MeV": float(meta.energy_MeV),
+            "phantom": dict(phantom),
             "phantom_name": phantom.get("name"),
             "physics": meta.physics,
             "z_mm": np.asarray(reader.z_mm, dtype=float),
@@ -210,10 +238,8 @@ def dataset_meta(path: Path) -> dict[str, Any]:
             "n_planes": int(reader.n_planes),
             "source": meta.source,
             "seed": meta.seed,
+            "mean_inv_beta2p2_MeV2": None if beta is None else np.asarray(beta, dtype=float),
         }
-
-
-__all__ += ["dataset_meta"]
 
 
 def _is_timing_result(path: Path) -> bool:
@@ -233,36 +259,45 @@ def list_bench_results(folder: Path) -> list[Path]:
     return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
 
 
-__all__ += ["list_bench_results"]
-
-
 def dataset_label(path: Path) -> str:
     """Name shown in figures: the default data set's name (size tag dropped) or the file stem."""
     stem = Path(path).stem
-    for n in _CONTRACT_DEFAULTS:
+    for n in DEFAULT_DATASETS:
         if _is_default_file(Path(path), (n,)):
             return n
     return stem
 
 
-__all__ += ["dataset_label"]
+def expected_meta(entry: DatasetEntry, settings: AppSettings) -> dict[str, Any] | None:
+    """What :func:`dataset_meta` will say of a default data set, from its configuration.
 
-
-def rank_models(models: Sequence[ModelEntry], dmeta: Mapping[str, Any]) -> list[ModelEntry]:
-    """The models usable on a data set (see :func:`model_compatibility`), best first.
-
-    Order: same physics and same phantom, then same physics, then the rest; ties by name.
-    ``dmeta`` is :func:`dataset_meta` of the data set.
+    For a default set not generated yet (or stale), so the sidebar can pick its model
+    before the simulation runs; None for a user file.
     """
-    usable = []
-    for m in models:
-        ok, _ = model_compatibility(m, energy_MeV=dmeta.get("energy_MeV"), z_mm=dmeta.get("z_mm"),
-                                    phantom_name=dmeta.get("phantom_name"))
-        if ok:
-            same_physics = str(m.meta.get("physics")) == str(dmeta.get("physics"))
-            same_phantom = m.phantom_name == dmeta.get("phantom_name")
-            usable.append(((not same_physics, not same_phantom, m.name), m))
-    return [m for _, m in sorted(usable, key=lambda t: t[0])]
+    if entry.kind != "default" or entry.default_name is None:
+        return None
+    config = dataset_config(entry.default_name, settings.protons)
+    phantom = config.phantom.to_json_dict()
+    return {
+        "energy_MeV": float(config.energy_MeV),
+        "phantom": phantom,
+        "phantom_name": phantom.get("name"),
+        "physics": config.physics,
+        "z_mm": plane_depths_mm(config.phantom.thickness_mm, config.plane_spacing_mm),
+    }
 
 
-__all__ += ["rank_models"]
+def preferred_model(models: Sequence[ModelEntry], dmeta: Mapping[str, Any], model_dir: Path) -> ModelEntry | None:
+    """The default model for a data set: ``ppnn.nn.shipped.select_shipped_model`` over ``model_dir``.
+
+    The rule the CLI follows too (energy, plane grid, phantom with the study's water
+    fallback, EM vs full physics, the linear-baseline form first). ``dmeta`` is
+    :func:`dataset_meta` (or :func:`expected_meta`); None when no model fits.
+    """
+    try:
+        path = select_shipped_model(energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"], phantom=dmeta["phantom"],
+                                    physics=str(dmeta["physics"]), models_dir=model_dir)
+    except ModelError:
+        return None
+    chosen = Path(path).resolve()
+    return next((m for m in models if m.path.resolve() == chosen), None)

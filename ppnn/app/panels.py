@@ -16,8 +16,10 @@ from typing import Any
 
 import streamlit as st
 
-from ppnn.app import registry
+from ppnn.analysis import export as ax
+from ppnn.app import cached, discovery, registry, state
 from ppnn.core.errors import PPNNError
+from ppnn.app.settings import display_path
 
 __all__ = [
     "EvalResult",
@@ -27,6 +29,7 @@ __all__ = [
     "figure_bytes",
     "zip_bytes",
     "progress_bar",
+    "increment_state",
     "ensure_dataset_ui",
     "resolve_model",
     "evaluation_ui",
@@ -39,14 +42,12 @@ _MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf", "
 
 def figure_bytes(fig: Any, fmt: str) -> bytes:
     """The figure as ``fmt`` (``png``/``svg``/``pdf``) bytes, via the analysis export."""
-    from ppnn.analysis import export as ax
 
     return ax.figure_bytes(fig, fmt)
 
 
 def zip_bytes(records: list[registry.FigureRecord]) -> bytes:
     """All registered figures (PNG, SVG, PDF, CSV each) in one zip, via the analysis export."""
-    from ppnn.analysis import export as ax
 
     items = [ax.FigureExport(figure_id=rec.name, figure=rec.figure, tables={"": rec.table, **rec.extra_tables})
              for rec in records]
@@ -147,18 +148,27 @@ def user_errors(what: str = "") -> Iterator[None]:
     """Show library errors as messages in the page, never as a traceback.
 
     ``PPNNError`` (and ``ValueError``/``OSError`` from file handling) become
-    ``st.error``; a library part that has not landed (``ImportError``) becomes
-    ``st.info``. The rest of the ``with`` block is skipped.
+    ``st.error``; the rest of the ``with`` block is skipped. Anything else (an
+    ``ImportError`` of a broken install, a bug) propagates: Streamlit shows it with
+    its traceback, loudly.
     """
     try:
         yield
     except PPNNError as exc:
         st.error(f"{what + ': ' if what else ''}{exc}")
-    except ImportError as exc:
-        st.info(f"{what + ': ' if what else ''}this part of the library is not available yet ({exc})")
     except (ValueError, OSError) as exc:
         _LOG.exception("user error")
         st.error(f"{what + ': ' if what else ''}{type(exc).__name__}: {exc}")
+
+
+def increment_state(key: str, maximum: int) -> None:
+    """Widget callback: ``st.session_state[key] += 1`` (wrapping to 0 past ``maximum``).
+
+    Use it as ``on_click`` of a button that steps another widget (a seed): a callback
+    runs before the next script run draws that widget, so the assignment is allowed.
+    """
+    value = int(st.session_state.get(key) or 0) + 1
+    st.session_state[key] = value if value <= maximum else 0
 
 
 def progress_bar(text: str):
@@ -177,7 +187,6 @@ def ensure_dataset_ui(ctx, entry=None):
 
     Returns None (after showing why) when there is no usable data set.
     """
-    from ppnn.app import cached
 
     entry = entry or ctx.dataset
     if entry is None:
@@ -186,7 +195,7 @@ def ensure_dataset_ui(ctx, entry=None):
     if entry.exists:
         return entry.path
     n = f"{ctx.settings.protons:,} protons" if ctx.settings.protons else "default size"
-    bar, cb = progress_bar(f"Simulating data set {entry.default_name} ({n}, cached under {ctx.settings.data_dir}):")
+    bar, cb = progress_bar(f"Simulating data set {entry.default_name} ({n}, cached under {display_path(ctx.settings.data_dir)}):")
     path = None
     with user_errors(f"simulating {entry.default_name}"):
         path = cached.ensure_dataset(entry, ctx.settings, progress=cb)
@@ -211,17 +220,18 @@ class EvalResult:
 
 
 def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
-    """The sidebar model if it fits the data set, else the best model that does.
+    """The sidebar model if it fits the data set, else the data set's default model.
 
-    A model for another energy or plane grid is refused (with a warning naming
-    both); one trained on another phantom is used but flagged.
+    The default is ``discovery.preferred_model`` (the rule of the CLI). A model for
+    another energy or plane grid is refused (with a warning naming both); one trained
+    on another phantom is used but flagged.
     """
-    from ppnn.app import discovery
-
-    ranked = discovery.rank_models(ctx.models, dmeta)
+    default = discovery.preferred_model(ctx.models, dmeta, ctx.settings.model_dir)
     chosen = ctx.model
+    if chosen is None or not st.session_state.get("g_model_user"):
+        chosen = default or chosen  # the sidebar follows the data set until the user picks a model
     if chosen is None:
-        return ranked[0] if ranked else None
+        return None
     ok, notes = discovery.model_compatibility(chosen, energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"],
                                               phantom_name=dmeta["phantom_name"])
     if ok:
@@ -230,8 +240,8 @@ def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
         return chosen
     if not quiet:
         st.warning(f"PPNN model **{chosen.name}** refused for this data set: " + "; ".join(notes)
-                   + (f". Using **{ranked[0].name}** instead." if ranked else ". No compatible model: PPNN not shown."))
-    return ranked[0] if ranked else None
+                   + (f". Using **{default.name}** instead." if default else ". No compatible model: PPNN not shown."))
+    return default
 
 
 def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
@@ -241,7 +251,6 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
     cached (``cached.method_evaluation``); later cut or method changes reuse it.
     ``require`` lists methods the page cannot do without (their absence is shown).
     """
-    from ppnn.app import cached, state
 
     entry = entry or ctx.dataset
     path = ensure_dataset_ui(ctx, entry)
@@ -257,12 +266,12 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
     model_dir = cached.model_stamp(m_entry.path) if m_entry is not None else None
     wanted = list(dict.fromkeys([*(methods if methods is not None else ctx.methods), *require]))
     wanted = [m for m in state.METHODS if m in wanted]
-    missing = None
+    ests = None
     with user_errors("building estimators"):
-        _, missing = cached.estimators(file, model_dir)
-    if missing is None:
+        ests = cached.estimators(file, model_dir)
+    if ests is None:
         return None
-    missing = dict(missing)
+    missing = dict(ests.missing)
     n_boot = ctx.settings.n_boot
     done = []
     for m in wanted:
@@ -287,6 +296,8 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
     for m in wanted:
         if m in missing:
             (st.warning if m in require else st.caption)(f"{state.METHOD_LABELS[m]} not shown: {missing[m]}")
+    if "mlp" in done:
+        st.caption(ests.notes["mlp"])
     if not done:
         st.warning("None of the selected methods can be evaluated on this data set.")
         return None

@@ -24,10 +24,20 @@ from pathlib import Path
 
 from ppnn.core.errors import PPNNError
 
-__all__ = ["AppSettings", "REPO_ROOT"]
+__all__ = ["AppSettings", "REPO_ROOT", "display_path"]
 
 #: the repository root (``app.py`` lives here); relative paths are resolved against it
 REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def display_path(path: Path | str) -> str:
+    """``path`` as the pages show it: relative to the project (``data/tracks``) when inside it,
+    else as configured (an absolute ``PPNN_APP_*`` folder elsewhere)."""
+    p = Path(path)
+    try:
+        return p.resolve().relative_to(REPO_ROOT).as_posix() or "."
+    except ValueError:
+        return str(p)
 
 
 def _int_env(env: Mapping[str, str], name: str, default: int | None, minimum: int) -> int | None:

@@ -1,4 +1,13 @@
-"""Page set-up shared by ``app.py`` and every page: session defaults and the global sidebar.
+"""Page set-up shared by ``app.py`` and every page: navigation, session defaults and the global sidebar.
+
+``app.py`` declares the navigation with :func:`navigation` and runs the picked page
+inside :func:`serving_pages`. Streamlit itself runs the files of ``pages/`` directly
+while no ``st.navigation`` call has been seen by the server process (a fresh
+server's first request to a page URL such as ``/Track_explorer``; every
+``AppTest`` run), with its folder navigation (an "app" entry, file names). Then
+:func:`page_setup` declares app.py's navigation, runs the page through it and ends
+the direct run, so the sidebar and the widgets are the same however a page is
+reached.
 
 Every page starts with ``ctx = page_setup("rmse", "RMSE vs depth")``. The sidebar
 (one sigma-cut control, methods, data set and model pickers, the zip export of
@@ -10,16 +19,44 @@ the state of widgets that a page run does not draw).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import threading
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 
 import streamlit as st
 
-from ppnn.app import discovery, state
+from ppnn.app import cached, discovery, panels, state
 from ppnn.app.discovery import DatasetEntry, ModelEntry
-from ppnn.app.settings import AppSettings
+from ppnn.app.settings import REPO_ROOT, AppSettings
+from ppnn.core.errors import PPNNError
 
-__all__ = ["PageContext", "page_setup", "get_settings"]
+__all__ = ["PageContext", "page_setup", "get_settings", "navigation", "serving_pages"]
+
+#: per script-run thread: True while app.py runs the page picked by its navigation
+_NAV = threading.local()
+
+
+def navigation():
+    """``st.navigation`` of :data:`ppnn.app.state.PAGE_TABLE` (sections Start, Figures, PPNN).
+
+    The same declaration for ``app.py`` and for a page that Streamlit runs directly.
+    """
+    sections: dict[str, list] = {}
+    for file, title, icon, section in state.PAGE_TABLE:
+        sections.setdefault(section, []).append(
+            st.Page(str(REPO_ROOT / "pages" / file), title=title, icon=icon, default=(file == state.PAGE_TABLE[0][0])))
+    return st.navigation(sections)
+
+
+@contextlib.contextmanager
+def serving_pages() -> Iterator[None]:
+    """Mark the current script run as app.py running its navigation's page."""
+    _NAV.active = True
+    try:
+        yield
+    finally:
+        _NAV.active = False
 
 
 @dataclass(frozen=True)
@@ -70,14 +107,18 @@ def _pick_model() -> None:
     st.session_state["g_model_user"] = True
 
 
-def _best_model(models: Sequence[ModelEntry], dataset: DatasetEntry) -> ModelEntry | None:
-    from ppnn.app import cached
-
-    try:
-        ranked = discovery.rank_models(models, cached.dataset_meta(cached.stamp(dataset.path)))
-    except (ValueError, OSError):  # unreadable file: the page says why
-        return None
-    return ranked[0] if ranked else None
+def _default_model(settings: AppSettings, models: Sequence[ModelEntry], dataset: DatasetEntry) -> ModelEntry | None:
+    """The shipped model for the data set (``discovery.preferred_model``), from the file's
+    attributes or, before a default set is simulated, from its configuration."""
+    dmeta = None
+    if dataset.exists:
+        try:
+            dmeta = cached.dataset_meta(cached.stamp(dataset.path))
+        except (PPNNError, OSError):  # unreadable file: the page says why
+            return None
+    else:
+        dmeta = discovery.expected_meta(dataset, settings)
+    return None if dmeta is None else discovery.preferred_model(models, dmeta, settings.model_dir)
 
 
 def _persistent(key: str, options: Sequence | None = None):
@@ -110,14 +151,15 @@ def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageConte
     if "model" in show:
         if models:
             names = list(by_model)
-            if not st.session_state.get("g_model_user") and dataset is not None and dataset.exists:
-                best = _best_model(models, dataset)  # follow the data set until the user picks a model
+            if not st.session_state.get("g_model_user") and dataset is not None:
+                best = _default_model(settings, models, dataset)  # follows the data set until the user picks
                 if best is not None:
                     st.session_state["g_model"] = best.name
             kw = _persistent("g_model", names)
             kw["on_change"], kw["args"] = _pick_model, ()
             sb.selectbox("PPNN model", names, help="Model folder under data/models (Models page: upload). "
-                         "Follows the data set (energy, physics) until you pick one.", **kw)
+                         "Follows the data set until you pick one: the shipped model of its energy, "
+                         "plane grid, phantom (else water) and physics.", **kw)
             model = by_model.get(st.session_state["g_model"])
         else:
             sb.caption("No PPNN model found in " + str(settings.model_dir))
@@ -153,12 +195,18 @@ def page_setup(page: str, title: str, *, show: Sequence[str] = ("dataset", "mode
     show : sequence of str
         Which global controls this page uses.
     """
+    if not getattr(_NAV, "active", False):
+        # Run directly, not by app.py: Streamlit runs pages/ files itself when a fresh server's first
+        # request is a page URL. Declare app.py's navigation and run the page through it, as app.py
+        # would (same sections, same widget identities as every later run), then end this run.
+        page = navigation()
+        with serving_pages():
+            page.run()
+        st.stop()
     st.set_page_config(page_title=f"{title} · PPNN Studio", page_icon=icon, layout="wide")
     state.init_session_state(st.session_state)
     settings = get_settings()
     ctx = _sidebar(settings, page, show)
-    from ppnn.app import panels  # late import: panels imports cached which imports shell users
-
     panels.sidebar_export_all()
     st.title(title)
     return ctx

@@ -8,7 +8,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["LiveHistory", "train_model"]
+import numpy as np
+
+from ppnn.analysis.history import history_figure, history_table
+from ppnn.nn.training import RECIPES, TrainConfig, train_to_dir
+
+__all__ = ["LiveHistory", "RECIPE_HELP", "recipe_help", "train_model"]
+
+
+def recipe_help(recipe: str) -> str:
+    """What a training recipe does, read from ``ppnn.nn.training.RECIPES`` (so the help stays true)."""
+    r = RECIPES[recipe]
+    schedule = {"onecycle": f"one-cycle lr (peak {r['lr']:g})", "constant": f"constant lr {r['lr']:g}",
+                "cosine": f"cosine lr from {r['lr']:g}", "plateau": f"lr {r['lr']:g}, reduced on plateaus"}
+    stop = (f"stops early after {r['patience']} epochs without improvement" if r.get("patience")
+            else "no early stopping: runs every epoch asked for")
+    return f"batch {r['batch_size']}, {schedule.get(r['schedule'], r['schedule'])}, {stop}"
+
+
+#: recipe -> one-line help, for the Train page
+RECIPE_HELP: dict[str, str] = {name: recipe_help(name) for name in RECIPES}
 
 
 @dataclass
@@ -29,10 +48,6 @@ class LiveHistory:
         """``ppnn.analysis.history.history_figure`` of the losses so far (None before epoch 1)."""
         if not self.epochs:
             return None
-        import numpy as np
-
-        from ppnn.analysis.history import history_figure, history_table
-
         df = history_table(np.asarray(self.train_loss), np.asarray(self.val_loss), np.asarray(self.epochs))
         fig = history_figure(df, title=f"Training: epoch {self.epochs[-1]} of at most {self.total_epochs}")
         fig.update_xaxes(range=[0.5, max(self.total_epochs, 1) + 0.5])
@@ -54,8 +69,6 @@ def train_model(
     Returns the model folder and a small summary (best epoch, validation RMSE in mm, time).
     ``train_to_dir`` refuses an existing model folder, so nothing is overwritten.
     """
-    from ppnn.nn.training import TrainConfig, train_to_dir
-
     config = TrainConfig.from_recipe(recipe, epochs=int(epochs), seed=int(seed), max_tracks=max_tracks)
     saved, result = train_to_dir(track_path, out_dir, config, on_epoch=on_epoch, progress=False)
     return Path(saved), {

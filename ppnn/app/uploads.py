@@ -2,8 +2,10 @@
 
 Every ingest function stages the upload in a hidden temporary file (or folder)
 inside the destination folder, validates it with the library reader, and only
-then links it to a fresh name: an existing file is never replaced (a name clash
-gets a ``-1``, ``-2`` ... suffix) and a rejected upload leaves nothing behind.
+then gives it its name in one atomic step (a hard link of the complete file, a
+rename of the complete model folder): an existing file or model is never
+replaced (a name clash gets a ``-1``, ``-2`` ... suffix), a reader never sees a
+half-written upload, and a rejected upload leaves nothing behind.
 Errors are :class:`UploadError` (a :class:`ppnn.core.errors.PPNNError`) whose message
 names the file, the field and what was expected.
 """
@@ -13,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import struct
 import tempfile
 from collections.abc import Callable, Sequence
@@ -21,6 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from ppnn.core.errors import ModelError, PPNNError, TrackSetError
+from ppnn.io.atomic import atomic_dir
+from ppnn.io.gate import import_gate_phasespace
+from ppnn.io.trackset import read_trackset
+from ppnn.nn.modelio import load_model
 
 __all__ = [
     "HDF5_SIGNATURE",
@@ -125,21 +130,13 @@ def _stage_bytes(data: bytes, dest_dir: Path, suffix: str) -> Path:
     return Path(tmp)
 
 
-def _default_trackset_validator(path: Path) -> Any:
-    try:
-        from ppnn.io.trackset import read_trackset
-    except ImportError as exc:  # the track-set module has not landed
-        raise UploadError(f"cannot validate track sets yet: {exc}") from None
-    return read_trackset(path)
-
-
 def ingest_trackset(
     name: str,
     data: bytes,
     dest_dir: Path,
     *,
     max_bytes: int,
-    validate: Callable[[Path], Any] = _default_trackset_validator,
+    validate: Callable[[Path], Any] = read_trackset,
 ) -> Path:
     """Validate an uploaded track-set HDF5 file and save it under a fresh name.
 
@@ -208,10 +205,7 @@ def ingest_gate_root(
             f"file {name!r}: expected a ROOT file (header {ROOT_SIGNATURE!r}), found {_describe_head(data)}"
         )
     if importer is None:
-        try:
-            from ppnn.io.gate import import_gate_phasespace as importer
-        except ImportError as exc:
-            raise UploadError(f"GATE import is not available yet: {exc}") from None
+        importer = import_gate_phasespace
     dest_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".upload-", dir=dest_dir) as tmpdir:
         root_path = Path(tmpdir) / "input.root"
@@ -291,32 +285,25 @@ def ingest_model(
         if field not in meta:
             raise UploadError(f"file {m_name!r}: metadata field {field!r} is missing")
     if validate is None:
-        try:
-            from ppnn.nn.modelio import load_model as validate
-        except ImportError as exc:
-            raise UploadError(f"model loading is not available yet: {exc}") from None
+        validate = load_model
+    stem = safe_stem(str(meta.get("name") or w_name), default="uploaded-model")
     dest_dir.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=".upload-", dir=dest_dir))
-    try:
-        (stage / "model.safetensors").write_bytes(w_data)
-        (stage / "meta.json").write_bytes(m_data)
+    for i in range(10_000):
+        target = dest_dir / (stem if i == 0 else f"{stem}-{i}")
+        if target.exists():
+            continue
         try:
-            validate(stage)
-        except PPNNError as exc:
-            raise ModelError(f"model {w_name!r}: {exc}") from None
-        except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
-            raise ModelError(f"model {w_name!r}: could not be loaded ({type(exc).__name__}: {exc})") from None
-        stem = safe_stem(str(meta.get("name") or w_name), default="uploaded-model")
-        for i in range(10_000):
-            target = dest_dir / (stem if i == 0 else f"{stem}-{i}")
-            try:
-                target.mkdir()  # claims the name atomically; never reuses an existing folder
-            except FileExistsError:
-                continue
-            # weights first: discovery lists a folder only once its meta.json exists
-            os.replace(stage / "model.safetensors", target / "model.safetensors")
-            os.replace(stage / "meta.json", target / "meta.json")
-            return target
-        raise UploadError(f"model {w_name!r}: no free folder name in {dest_dir}")
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
+            # the complete, validated folder gets its name in one rename (ppnn.io.atomic.atomic_dir)
+            with atomic_dir(target) as stage:
+                (stage / "model.safetensors").write_bytes(w_data)
+                (stage / "meta.json").write_bytes(m_data)
+                try:
+                    validate(stage)
+                except PPNNError as exc:
+                    raise ModelError(f"model {w_name!r}: {exc}") from None
+                except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+                    raise ModelError(f"model {w_name!r}: could not be loaded ({type(exc).__name__}: {exc})") from None
+        except FileExistsError:  # another session took the name meanwhile: the next one
+            continue
+        return target
+    raise UploadError(f"model {w_name!r}: no free folder name in {dest_dir}")

@@ -14,9 +14,29 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import plotly.graph_objects as go
 
+from ppnn.analysis import style
+from ppnn.analysis.delta_rmse import delta_rmse, delta_rmse_figure, delta_rmse_tables
+from ppnn.analysis.deviations import deviation_figure, deviation_tables
+from ppnn.analysis.error_vs_deviation import error_vs_deviation_figure, error_vs_deviation_table
+from ppnn.analysis.examples import (
+    examples_figure,
+    examples_table,
+    group_fractions,
+    pick_tracks_by_quantile,
+    quantile_groups,
+)
+from ppnn.analysis.history import history_figure, history_from_meta, history_table
+from ppnn.analysis.rmse import rmse_vs_depth_figure
+from ppnn.analysis.second_derivative import second_derivative_figure, second_derivative_tables
+from ppnn.analysis.slab import slab_figure, slab_reduction_table, slab_summary
+from ppnn.analysis.timing import timing_figure, timing_table
+from ppnn.app.sampling import subsample_indices
 from ppnn.core.errors import PPNNError
 from ppnn.core.gaussian import fit_gaussian
+from ppnn.eval.rmse_tables import rmse_summary
+from ppnn.reco.pipeline import predict_xy
 
 __all__ = [
     "rmse_view",
@@ -43,8 +63,6 @@ def _methods(ev: Any, methods: Sequence[str]) -> list[str]:
 def rmse_view(evs: Sequence[Any], ks: Sequence[float | None], methods: Sequence[str], *,
               bands: bool = True) -> tuple[pd.DataFrame, Any, pd.DataFrame]:
     """RMSE vs depth for one or more evaluations (one panel each): ``(table, figure, summary)``."""
-    from ppnn.analysis.rmse import rmse_vs_depth_figure
-    from ppnn.eval.rmse_tables import rmse_summary
 
     frames = [ev.rmse_vs_depth(ks=tuple(ks), methods=_methods(ev, methods)) for ev in evs]
     frames = [f for f in frames if len(f)]
@@ -64,7 +82,6 @@ def projection_fit(ev: Any, variable: str, values: np.ndarray) -> Any:
 def deviation_view(evs: Sequence[Any], ks: Sequence[float], *, direction: str = "x",
                    ) -> tuple[pd.DataFrame, Any, pd.DataFrame]:
     """Deviation distributions (dtheta and dx, or dphi and dy) per data set: ``(hist, figure, summary)``."""
-    from ppnn.analysis.deviations import deviation_figure, deviation_tables
 
     va, vb = _PROJ[direction]
     samples = {ev.dataset: {va: ev.deviations[va], vb: ev.deviations[vb]} for ev in evs}
@@ -82,7 +99,6 @@ def error_vs_deviation_view(ev: Any, variable: str, methods: Sequence[str], *, b
     ``range_sigmas``: bin ``mu +- range_sigmas * sigma`` of the core fit (None: all values);
     projections outside are counted in the table's ``attrs`` (under/overflow).
     """
-    from ppnn.analysis.error_vs_deviation import error_vs_deviation_figure, error_vs_deviation_table
 
     proj = ev.projections(direction)
     var = {"angle": "dtheta_rad", "position": "dx_mm"}[variable]
@@ -104,7 +120,6 @@ def error_vs_deviation_view(ev: Any, variable: str, methods: Sequence[str], *, b
 
 def per_track_delta(ev: Any, k: float | None = None, direction: str = "x") -> np.ndarray:
     """RMSE(PPNN) - RMSE(MLP) per track in one direction (mm); NaN for tracks cut by ``k``."""
-    from ppnn.analysis.delta_rmse import delta_rmse
 
     for m in ("ppnn", "mlp"):
         if m not in ev.methods:
@@ -119,7 +134,6 @@ def per_track_delta(ev: Any, k: float | None = None, direction: str = "x") -> np
 def delta_rmse_view(ev: Any, k: float, *, direction: str = "x", bin_width_mm: float | None = None,
                     ) -> tuple[pd.DataFrame, Any, pd.DataFrame]:
     """delta-RMSE outside / inside the ``k``-sigma cut in angle: ``(hist, figure, summary)``."""
-    from ppnn.analysis.delta_rmse import delta_rmse_figure, delta_rmse_tables
 
     delta = per_track_delta(ev, None, direction)
     va = _PROJ[direction][0]
@@ -131,7 +145,6 @@ def delta_rmse_view(ev: Any, k: float, *, direction: str = "x", bin_width_mm: fl
 
 
 def _paths(rows: Any, estimators: Mapping[str, Any], methods: Sequence[str]) -> tuple[dict, dict]:
-    from ppnn.reco.registry import predict_xy
 
     fields = rows.fields() if callable(getattr(rows, "fields", None)) else dict(rows)
     px, py = {}, {}
@@ -148,7 +161,6 @@ def example_tracks_view(ev: Any, read_rows: Callable[[np.ndarray], Any], estimat
 
     ``read_rows(sorted indices) -> TrackSet`` reads the picked tracks from the file.
     """
-    from ppnn.analysis.examples import examples_figure, examples_table, group_fractions, pick_tracks_by_quantile
 
     delta = per_track_delta(ev, k, "x")
     idx = pick_tracks_by_quantile(delta, n_quantiles, seed=int(seed))
@@ -168,7 +180,6 @@ def example_tracks_view(ev: Any, read_rows: Callable[[np.ndarray], Any], estimat
 def single_track_view(ev: Any, rows: Any, estimators: Mapping[str, Any], methods: Sequence[str], index: int,
                       ) -> tuple[pd.DataFrame, Any, pd.DataFrame]:
     """One track (``rows`` holds just it): x-z and y-z with every method, and its per-track RMSE."""
-    from ppnn.analysis.examples import examples_figure, examples_table
 
     ms = [m for m in methods if m in estimators]
     px, py = _paths(rows, estimators, ms)
@@ -190,9 +201,6 @@ def second_derivative_view(ev: Any, true_x_mm: Any, *, k: float | None = None, m
     histograms use a seeded uniform subsample of the grouped tracks (the note says so),
     which keeps the page responsive on 400 k tracks.
     """
-    from ppnn.analysis.examples import quantile_groups
-    from ppnn.analysis.second_derivative import second_derivative_figure, second_derivative_tables
-    from ppnn.app.sampling import subsample_indices
 
     groups = quantile_groups(per_track_delta(ev, k, "x"), 4)
     members = np.flatnonzero(groups >= 0)
@@ -207,7 +215,6 @@ def second_derivative_view(ev: Any, true_x_mm: Any, *, k: float | None = None, m
 
 def slab_view(evs: Sequence[Any], k: float | None) -> tuple[pd.DataFrame, Any, pd.DataFrame]:
     """Water vs slab RMSE (MLP, PPNN) and the reduction by PPNN: ``(reduction, figure, summary)``."""
-    from ppnn.analysis.slab import slab_figure, slab_reduction_table, slab_summary
 
     ks = (k,)
     for ev in evs:
@@ -224,7 +231,6 @@ def slab_view(evs: Sequence[Any], k: float | None) -> tuple[pd.DataFrame, Any, p
 
 def timing_view(bench: Mapping | None, *, include_study: bool = True) -> tuple[pd.DataFrame, Any]:
     """Execution time per method from a benchmark result (plus the study's numbers)."""
-    from ppnn.analysis.timing import timing_figure, timing_table
 
     if bench is None and not include_study:
         include_study = True  # nothing else to show
@@ -235,7 +241,6 @@ def timing_view(bench: Mapping | None, *, include_study: bool = True) -> tuple[p
 def history_view(meta: Mapping, history: Sequence[Mapping] | None = None, *,
                  log_y: bool = True) -> tuple[pd.DataFrame, Any]:
     """Training history of a model from its ``meta.json`` (or ``history.json`` rows)."""
-    from ppnn.analysis.history import history_figure, history_from_meta, history_table
 
     if history:
         h = pd.DataFrame(list(history))
@@ -252,10 +257,7 @@ def rmse_scatter_view(ev: Any, variable: str, methods: Sequence[str], *, directi
 
     Returns ``(table of the drawn points, figure, note saying how many are drawn)``.
     """
-    import plotly.graph_objects as go
 
-    from ppnn.analysis import style
-    from ppnn.app.sampling import subsample_indices
 
     proj = ev.projections(direction)
     var = {"angle": "dtheta_rad", "position": "dx_mm"}[variable]
