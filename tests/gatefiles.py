@@ -81,13 +81,18 @@ class Scan:
         return self.track_out != 1
 
 
-def make_scan(runs: int = 3, per_run: int = 400, seed: int = 0, *, energy_MeV: float = 200.0) -> Scan:
-    """The protonct geometry: fan beam, 220 mm between the planes, a 'phantom' that scatters."""
+def make_scan(runs: int = 3, per_run: int = 400, seed: int = 0, *, energy_MeV: float = 200.0,
+              fan: bool = True, event_times: bool = False) -> Scan:
+    """The protonct geometry: fan beam, 220 mm between the planes, a 'phantom' that scatters.
+
+    ``fan=False``: a pencil beam instead; ``event_times``: times are global (PreGlobalTime), each
+    event starting at a random time within its run's second (as with a source activity).
+    """
     rng = np.random.default_rng(seed)
     n = runs * per_run
     run = np.repeat(np.arange(runs), per_run)
     event = np.tile(np.arange(per_run), runs)
-    x0 = rng.uniform(-8.0, 8.0, n)  # 16 mm box at w = -1060, focused on w = -1000
+    x0 = rng.uniform(-8.0, 8.0, n) if fan else rng.normal(0, 1e-4, n)  # 16 mm box at w = -1060 -> w = -1000
     y0 = rng.normal(0.0, 1e-7, n)  # 1 nm thick box
     d = np.stack([-x0, -y0 + rng.normal(0, 0.06, n), np.full(n, 60.0)], axis=1)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -106,6 +111,8 @@ def make_scan(runs: int = 3, per_run: int = 400, seed: int = 0, *, energy_MeV: f
     d_out /= np.linalg.norm(d_out, axis=1, keepdims=True)
     e_out = np.where(secondary, rng.uniform(20, 90, n), rng.uniform(100, 180, n))
     t_in = s_in / 170.0 + rng.normal(0, 1e-3, n)  # LocalTime, ns (0.566 c = 170 mm/ns at 200 MeV)
+    if event_times:
+        t_in += (run + rng.random(n)) * 1e9
     t_out = t_in + L / 150.0
     # other protons on the exit plane: slow forward secondaries, and fast backward ones (never chosen)
     o = np.flatnonzero(exits & ~secondary & (rng.random(n) < 0.05))

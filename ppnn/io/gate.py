@@ -301,7 +301,7 @@ def _detect_axis(trees: list[TreeData], given: str | None, notes: list[str]) -> 
         if s * mean[ci] <= 0:
             raise TrackSetError(
                 f"beam axis {given} given, but the protons travel along {'+' if mean[c] > 0 else '-'}{_AXIS[c]} "
-                f"(mean direction {text}): give --beam-axis {'+' if mean[c] > 0 else '-'}{_AXIS[c]}")
+                f"(mean direction {text}): give --beam-axis={'+' if mean[c] > 0 else '-'}{_AXIS[c]}")
         return given
     if abs(mean[c]) < 0.5:
         raise TrackSetError(f"cannot tell the beam axis from the mean proton direction {text}: give --beam-axis")
