@@ -70,11 +70,15 @@ ELEMENTS: Mapping[str, Element] = MappingProxyType(
         "C": Element("C", 6, 12.011, 81.0),
         "N": Element("N", 7, 14.007, 82.0),
         "O": Element("O", 8, 15.999, 95.0),
+        "F": Element("F", 9, 18.998, 115.0),  # Teflon, B-100 (imaging inserts); Geant4 G4_F I = 115 eV
         "Na": Element("Na", 11, 22.990, 149.0),
         "Mg": Element("Mg", 12, 24.305, 156.0),
+        "Al": Element("Al", 13, 26.982, 166.0),  # resolution phantom; Geant4 G4_Al I = 166 eV
         "Si": Element("Si", 14, 28.085, 173.0),  # tracker planes (ppnn.sim.scanner); Geant4 G4_Si I = 173 eV
         "P": Element("P", 15, 30.974, 173.0),
         "S": Element("S", 16, 32.06, 180.0),
+        "Cl": Element("Cl", 17, 35.45, 174.0),  # ICRP tissues (imaging inserts); Geant4 G4_Cl I = 174 eV
+        "K": Element("K", 19, 39.098, 190.0),  # ICRP tissues (imaging inserts); Geant4 G4_K I = 190 eV
         "Ca": Element("Ca", 20, 40.078, 191.0),
         "Ar": Element("Ar", 18, 39.948, 188.0),  # air of tracker gaps (ppnn.sim.scanner); ICRU 37 / Geant4
         "Zn": Element("Zn", 30, 65.38, 330.0),
@@ -250,6 +254,46 @@ MATERIALS: Mapping[str, Material] = MappingProxyType(
         ),  # fmt: skip
         # Geant4 G4_Galactic: H gas, 1e-25 g/cm3, I = 21.8 eV (X0 from Tsai)
         "G4_Galactic": Material("G4_Galactic", 1e-25, 21.8, {"H": 1.0}),
+        # --- tissue substitutes and metals of the imaging phantoms (ppnn.sim.voxel_phantom).
+        # Compositions (mass fractions), densities and I-values of Geant4 G4NistMaterialBuilder.cc,
+        # which takes them from the NIST ESTAR/PSTAR material tables (ICRU 37/49) and, for the
+        # *_ICRP tissues, from ICRU 46 / ICRP 23; X0 from Tsai.
+        "G4_LUNG_ICRP": Material(
+            "G4_LUNG_ICRP", 1.04, 75.3,
+            {"H": 0.105, "C": 0.083, "N": 0.023, "O": 0.779, "Na": 0.002, "P": 0.001, "S": 0.002,
+             "Cl": 0.003, "K": 0.002},
+        ),  # fmt: skip
+        # inflated lung insert: G4_LUNG_ICRP composition at 0.30 g/cm3 (the density of Gammex LN-300
+        # lung substitutes); the I-value does not depend on density in the Bethe formula used here
+        "LUNG_INFLATED": Material(
+            "LUNG_INFLATED", 0.30, 75.3,
+            {"H": 0.105, "C": 0.083, "N": 0.023, "O": 0.779, "Na": 0.002, "P": 0.001, "S": 0.002,
+             "Cl": 0.003, "K": 0.002},
+        ),  # fmt: skip
+        "G4_ADIPOSE_TISSUE_ICRP": Material(
+            "G4_ADIPOSE_TISSUE_ICRP", 0.95, 63.2,
+            {"H": 0.114, "C": 0.598, "N": 0.007, "O": 0.278, "Na": 0.001, "S": 0.001, "Cl": 0.001},
+        ),  # fmt: skip
+        "G4_POLYETHYLENE": Material("G4_POLYETHYLENE", 0.94, 57.4, {"H": 0.143711, "C": 0.856289}),
+        "G4_POLYSTYRENE": Material("G4_POLYSTYRENE", 1.06, 68.7, {"H": 0.077418, "C": 0.922582}),
+        "G4_MUSCLE_SKELETAL_ICRP": Material(
+            "G4_MUSCLE_SKELETAL_ICRP", 1.05, 75.3,
+            {"H": 0.102, "C": 0.143, "N": 0.034, "O": 0.710, "Na": 0.001, "P": 0.002, "S": 0.003,
+             "Cl": 0.001, "K": 0.004},
+        ),  # fmt: skip
+        # acrylic (PMMA)
+        "G4_PLEXIGLASS": Material("G4_PLEXIGLASS", 1.19, 74.0, {"H": 0.080538, "C": 0.599848, "O": 0.319614}),
+        # Delrin
+        "G4_POLYOXYMETHYLENE": Material(
+            "G4_POLYOXYMETHYLENE", 1.425, 77.4, {"H": 0.067135, "C": 0.400017, "O": 0.532848}
+        ),
+        # Shonka B-100 bone-equivalent plastic
+        "G4_B-100_BONE": Material(
+            "G4_B-100_BONE", 1.45, 85.9,
+            {"H": 0.065471, "C": 0.536945, "N": 0.0215, "O": 0.032085, "F": 0.167411, "Ca": 0.176589},
+        ),  # fmt: skip
+        "G4_TEFLON": Material("G4_TEFLON", 2.2, 99.1, {"C": 0.240183, "F": 0.759817}),
+        "G4_Al": Material("G4_Al", 2.699, 166.0, {"Al": 1.0}),
     }
 )
 
