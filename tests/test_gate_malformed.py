@@ -149,7 +149,7 @@ def test_bad_option_values(tmp_path: Path, scan, capsys) -> None:
     for extra, msg in ((["--runs", "3:1"], "--runs 3:1: need 0 <= FIRST < STOP"),
                        (["--runs", "x"], "--runs must be FIRST:STOP"),
                        (["--run", "-1"], "--run must be >= 0"),
-                       (["--angles", str(tmp_path / "none.txt")], "cannot read the angle table"),
+                       (["--angles", str(tmp_path / "none.txt")], "none.txt: no such file"),
                        (["--plane-spacing-mm", "0"], "plane_spacing_mm must be a number > 0")):
         assert main(["import-gate", "--root", str(fin), str(fout), *extra, "--out", str(tmp_path / "o.h5")]) == 2
         err = capsys.readouterr().err

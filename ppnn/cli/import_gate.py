@@ -10,8 +10,8 @@ import argparse
 import sys
 import warnings
 
+from ppnn.cli import paths
 from ppnn.core.errors import TrackSetError
-from ppnn.io.gate import BEAM_AXES, GateImportOptions, GateImportWarning, import_gate_phasespace, parse_runs, read_angle_table
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "phantom only; default: the recorded planes)")
     parser.add_argument("--protons-simulated", type=int, default=None, help="primaries of the run (default: counted)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the GATE run, recorded in the metadata")
-    parser.add_argument("--beam-axis", choices=BEAM_AXES, default=None,
+    parser.add_argument("--beam-axis", choices=("+z", "-z", "+x", "-x", "+y", "-y"), default=None,
                         help="beam direction in GATE's world frame, written --beam-axis=-x for a minus sign "
                              "(default: detected from the directions)")
     parser.add_argument("--plane-z-mm", type=float, nargs="+", default=None, metavar="W",
@@ -59,7 +59,10 @@ def _phantom(name: str | None) -> dict | None:
     return get_phantom(name).to_json_dict()
 
 
-def _options(args: argparse.Namespace) -> GateImportOptions:
+def _options(args: argparse.Namespace):
+    """The validated :class:`ppnn.io.gate.GateImportOptions` of the command line."""
+    from ppnn.io.gate import GateImportOptions, parse_runs, read_angle_table
+
     if args.energy_MeV is not None and not args.energy_MeV > 0:
         raise TrackSetError(f"--energy-MeV must be > 0, got {args.energy_MeV}")
     if args.run is not None and args.run < 0:
@@ -76,6 +79,15 @@ def _options(args: argparse.Namespace) -> GateImportOptions:
 
 def run(args: argparse.Namespace) -> int:
     """Import, print notes and warnings on stderr and a one-line summary; returns 0."""
+    # imported here: `ppnn --help` imports every command module, and ppnn.io.gate costs 0.67 s
+    # (numpy, h5py; python -X importtime)
+    from ppnn.io.gate import GateImportWarning, import_gate_phasespace
+
+    for f in args.root:
+        paths.input_file(f, option="--root", kind="root")
+    if args.angles is not None:
+        paths.input_file(args.angles, option="--angles")
+    paths.output_file(args.out, option="--out")
     opts = _options(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", GateImportWarning)
