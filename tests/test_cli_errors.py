@@ -177,7 +177,7 @@ SLOT_BAD: dict[str, tuple[str, ...]] = {
     "root": ("missing", "dir", "unreadable", "not_root", "truncated_root"),
     "out_file": ("dir", "out_under_file", "out_not_writable"),
     "out_dir": ("file", "under_file_dir", "outdir_not_writable"),
-    "in_dir": ("missing_dir", "file", "under_file_dir"),
+    "in_dir": ("file", "under_file_dir"),  # report --model-dir: a missing folder only skips figures
 }
 
 #: command -> (argv template with {slot} fields, {slot: kind}); good values are in GOOD

@@ -187,12 +187,19 @@ def _check_trackset(p: Path, where: str, option: str | None) -> None:
         raise PPNNError(f"{where}: truncated or corrupt HDF5 file ({one_line(exc)})") from None
 
 
-def input_dir(path: str | os.PathLike, *, option: str | None = None) -> Path:
-    """Check that ``path`` is an existing, searchable directory; returns it as a Path."""
+def input_dir(path: str | os.PathLike, *, option: str | None = None, missing_ok: bool = False) -> Path:
+    """Check that ``path`` is an existing, readable directory; returns it as a Path.
+
+    With ``missing_ok`` a path that does not exist passes (for optional inputs such as
+    the report's model folder, whose absence only skips figures); a file, or a path
+    through a file, is still refused.
+    """
     p = Path(path)
     where = _where(p, option)
     st = _stat(p, option, "directory")
     if st is None:
+        if missing_ok:
+            return p
         raise PPNNError(f"{where}: no such directory")
     if not stat.S_ISDIR(st.st_mode):
         raise PPNNError(f"{where}: is a file, expected a directory")

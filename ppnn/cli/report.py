@@ -158,8 +158,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     paths.output_dir(args.out, option="--out")
     paths.output_dir(args.data_dir, option="--data-dir")  # a cache: simulated sets are written there
-    if args.model_dir != "data/models" or Path(args.model_dir).exists():  # the default may be absent
-        paths.input_dir(args.model_dir, option="--model-dir")
+    # no model folder: the PPNN figures are skipped with the reason (module docstring)
+    paths.input_dir(args.model_dir, option="--model-dir", missing_ok=True)
     if args.bench:
         paths.input_file(args.bench, option="--bench", kind="json")
     progress = not args.no_progress
