@@ -347,12 +347,12 @@ def _to_beam_frame(trees: list[TreeData], axis: str, need_depth: bool) -> _Hits:
     )
 
 
-def _depth_table(trees: list[TreeData], axis: str) -> tuple[np.ndarray, np.ndarray]:
+def _depth_table(trees: list[TreeData], axis: str, w_protons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distinct depths w (mm, rounded to 1e-6) of the entries of all particles of all trees, and their counts."""
     c, s = _FRAMES[axis][2]
-    vals = [s * t.depth_hist[c][0] for t in trees]
-    cnts = [t.depth_hist[c][1] for t in trees]
-    v, inv = np.unique(np.round(np.concatenate(vals), 6), return_inverse=True)
+    vals = [np.round(w_protons, 6), *(np.round(s * t.other_hist[c][0], 6) for t in trees)]
+    cnts = [np.ones(w_protons.size, np.int64), *(t.other_hist[c][1] for t in trees)]
+    v, inv = np.unique(np.concatenate(vals), return_inverse=True)
     return v, np.bincount(inv, weights=np.concatenate(cnts)).astype(np.int64)
 
 
@@ -473,7 +473,7 @@ def import_gate_phasespace(
         plane = tree_plane[hits.tree]
         notes.append("planes placed by --plane-z-mm (recorded depths ignored)")
     else:
-        uw, cnt = _depth_table(trees, axis)
+        uw, cnt = _depth_table(trees, axis, hits.w)
         w_planes, plane, stray = _cluster_planes(hits.w, uw, cnt, opts.plane_tolerance_mm, opts.min_plane_fraction)
         if w_planes.size == 1 and len(trees) >= 2:
             raise TrackSetError(

@@ -175,9 +175,10 @@ class TreeData:
     parent: np.ndarray | None = None  # int32
     time: np.ndarray | None = None  # float64, ns
     nuclear: np.ndarray | None = None  # int8, GATE 9 NuclearProcess (0 none, 1 hadElastic, 2 inelastic)
-    #: per position component: (distinct values rounded to 1e-6 mm, counts) over the entries of *all*
-    #: particles (a plane that only a neutron or an electron crossed still exists)
-    depth_hist: list[tuple[np.ndarray, np.ndarray] | None] | None = None
+    #: per position component: (distinct values rounded to 1e-6 mm, counts) over the entries of the
+    #: *other* particles (a plane that only a neutron or an electron crossed still exists); empty
+    #: for a proton-filtered tree
+    other_hist: list[tuple[np.ndarray, np.ndarray] | None] | None = None
 
     @property
     def n(self) -> int:
@@ -259,9 +260,10 @@ def _read_tree(t: Any, where: str, step_size: str, runs: tuple[int, int] | None)
                     in_runs = (run >= runs[0]) & (run < runs[1])
                     keep &= in_runs
                 parts["run"].append(run[keep].astype(np.int32))
+            other = in_runs & ~keep
             for c, name in zip("xyz", b.position):
-                if name is not None:
-                    a = _numeric(batch, name, where)[in_runs].astype(np.float64)
+                if name is not None and other.any():
+                    a = _numeric(batch, name, where)[other].astype(np.float64)
                     vals, cnt = np.unique(np.round(a[np.isfinite(a)], 6), return_counts=True)
                     parts["h" + c].append(vals)
                     parts["c" + c].append(cnt)
@@ -298,7 +300,7 @@ def _read_tree(t: Any, where: str, step_size: str, runs: tuple[int, int] | None)
         parent=cat("parent", np.int32) if b.parent is not None else None,
         time=cat("time", np.float64) if b.time is not None else None,
         nuclear=cat("nuclear", np.int8) if b.nuclear is not None else None,
-        depth_hist=[_merge_hist(parts["h" + c], parts["c" + c]) if name is not None else None
+        other_hist=[_merge_hist(parts["h" + c], parts["c" + c]) if name is not None else None
                     for c, name in zip("xyz", b.position)],
     )
     if d.n == 0:
