@@ -75,6 +75,8 @@ def _vec3(name: str, v: Any) -> tuple[float, float, float]:
 
 
 def _positive(name: str, v: Any, *, allow_inf: bool = False) -> float:
+    if v is None and allow_inf:  # JSON has no inf: None stands for an infinite size
+        return math.inf
     try:
         f = float(v)
     except (TypeError, ValueError):
@@ -319,7 +321,8 @@ class VoxelPhantom:
             d = {"kind": next(k for k, t in _KINDS.items() if isinstance(p, t))}
             for f in p.__dataclass_fields__:
                 v = getattr(p, f)
-                d[f] = list(v) if isinstance(v, tuple) else v
+                v = [None if a == math.inf else a for a in v] if isinstance(v, tuple) else v
+                d[f] = None if v == math.inf else v  # JSON has no inf: None (read back as inf)
             prims.append(d)
         return {
             "name": self.name,

@@ -1,0 +1,352 @@
+"""Numba kernel of the voxel transport (internal; see :mod:`ppnn.sim.voxel_transport`).
+
+The per-step physics is that of the slab kernel :func:`ppnn.sim._kernel.transport_kernel`
+(same tables, same order of random draws, the random-number and rotation helpers
+imported from it): midpoint energy loss with Bohr straggling, Gottschalk
+multiple scattering with correlated lateral offsets, discrete events by the
+mean-free-path method (Rutherford tail, ICRU 63 nuclear stage).  What changes is the
+geometry of a step:
+
+* the material is looked up in a voxel grid in the *object frame* (the phantom
+  rotated by the CT angle about the y axis through ``(cx, cz)``), the proton's
+  state staying in the beam frame (scoring planes are beam-frame depths);
+* ``mode`` 0 (voxel-boundary stepping): a step ends where the straight line first
+  enters a voxel of another material (an Amanatides-Woo walk over the grid, capped
+  at the step's other limits), so every step lies in one material, as the slab
+  kernel's steps lie in one slab;  ``mode`` 2: the same, but a step ends at every
+  voxel face (for the comparison);
+* ``mode`` 1 (step limit): no walk; steps are at most ``max_step`` and take the
+  material at their start point;
+* in every mode a step advances at most ``max_step`` mm in depth (the slab kernel's
+  steps end at the scoring planes, 1 mm apart in the study: the multiple-scattering
+  sampling is validated at that step length, not at the 10 %-of-E/S limit alone;
+  longer steps widen the exit-angle spread, 48.6 instead of 39.0 mrad with one
+  200 mm step limited by 10 % of E/S only).
+
+Points outside the grid take the material of the nearest edge voxel; a grid with
+``ny == 1`` is invariant along y.  A step that starts on a face looks the material up
+``_NUDGE`` mm further along its direction.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit, uint64
+
+from ppnn.physics.nuclear import sample_nonelastic, sample_o_elastic, sample_pp_elastic
+from ppnn.sim._kernel import _C_IDX, _GOLDEN, _mix64, _normal, _normal2, _rotate, _uniform
+
+__all__ = ["voxel_transport_kernel", "MODE_BOUNDARY", "MODE_STEP_LIMIT", "MODE_EVERY_FACE",
+           "BEAM_PENCIL", "BEAM_FIELD"]
+
+MODE_BOUNDARY = 0
+MODE_STEP_LIMIT = 1
+MODE_EVERY_FACE = 2
+BEAM_PENCIL = 0
+BEAM_FIELD = 1
+_M_P = 938.27208816  # proton mass, MeV (CODATA 2018), as the slab kernel
+_E_CUT = 1.0  # MeV: protons below are stopped (as the slab kernel)
+_W_MIN = 0.05  # direction cosine along z below which a proton is dropped (as the slab kernel)
+_TWO_PI = 2.0 * math.pi
+_INV_SQRT3 = 1.0 / math.sqrt(3.0)
+_NUDGE = 1e-7  # mm: look-up point ahead of a step start on a face
+_INF = 1e300
+
+
+@njit(inline="always", cache=True)
+def _clampi(i, n):
+    if i < 0:
+        return 0
+    if i >= n:
+        return n - 1
+    return i
+
+
+@njit(inline="always", cache=True)
+def _floor_idx(a, a0, inv_d):
+    f = (a - a0) * inv_d
+    if f > 1e9:
+        f = 1e9
+    if f < -1e9:
+        f = -1e9
+    return int(math.floor(f))
+
+
+@njit(inline="always", cache=True)
+def _axis_setup(pos, d, i, a0, da):
+    """(t to the next face, t between faces, index step) along one axis for direction component ``d``."""
+    if d > 1e-12:
+        return ((i + 1) * da + a0 - pos) / d, da / d, 1
+    if d < -1e-12:
+        return (i * da + a0 - pos) / d, -da / d, -1
+    return _INF, _INF, 0
+
+
+@njit(cache=True, nogil=True)
+def _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz):
+    """(material index at the step start, geometric step length <= s_cap) for a beam-frame state."""
+    nz, ny, nx = grid.shape
+    # object frame: rotate the offset from the rotation centre by -angle
+    ox = x - cx
+    oz = z - cz
+    X = cx + ca * ox + sa * oz
+    Z = cz - sa * ox + ca * oz
+    U = ca * u + sa * w
+    W = -sa * u + ca * w
+    ix = _floor_idx(X + _NUDGE * U, x0, 1.0 / dx)
+    iz = _floor_idx(Z + _NUDGE * W, z0, 1.0 / dz)
+    iy = 0
+    if ny > 1:
+        iy = _floor_idx(y + _NUDGE * v, y0, 1.0 / dy)
+    m0 = grid[_clampi(iz, nz), _clampi(iy, ny), _clampi(ix, nx)]
+    if mode == MODE_STEP_LIMIT:
+        return m0, s_cap
+    tx, dtx, sx = _axis_setup(X, U, ix, x0, dx)
+    tz, dtz, sz = _axis_setup(Z, W, iz, z0, dz)
+    ty, dty, sy = _INF, _INF, 0
+    if ny > 1:
+        ty, dty, sy = _axis_setup(y, v, iy, y0, dy)
+    while True:
+        if tx <= ty and tx <= tz:
+            t = tx
+            if t >= s_cap:
+                return m0, s_cap
+            ix += sx
+            tx += dtx
+        elif ty <= tz:
+            t = ty
+            if t >= s_cap:
+                return m0, s_cap
+            iy += sy
+            ty += dty
+        else:
+            t = tz
+            if t >= s_cap:
+                return m0, s_cap
+            iz += sz
+            tz += dtz
+        if mode == MODE_EVERY_FACE:
+            return m0, t
+        if grid[_clampi(iz, nz), _clampi(iy, ny), _clampi(ix, nx)] != m0:
+            return m0, t
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def voxel_transport_kernel(
+    seed, index0, n, e0, beam_kind, spot_sigma, div_sigma, field_x0, field_x1, field_y0, field_y1,
+    stop_z, stop_plane, max_step, mode,
+    grid, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz,
+    ln_e0, inv_dln_e, stab, etab, tail_r2, tail_k,
+    use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf, el_theta_icdf, el_mass,
+    x_out, y_out, e_plane, th_in, ph_in, th_out, ph_out, en_in, en_out, nuc_out, alive, n_steps,
+):  # fmt: skip
+    """Transport ``n`` protons with global indices ``index0 .. index0 + n - 1`` through a voxel grid.
+
+    Beam (``beam_kind``): 0 pencil at (0, 0) with Gaussian ``spot_sigma`` (mm) and
+    ``div_sigma`` (rad) - the slab kernel's beam, same draws; 1 a parallel field uniform
+    in ``[field_x0, field_x1] x [field_y0, field_y1]`` (mm) with ``div_sigma``.
+    ``stop_z`` (n_stops,) beam-frame stops (planes after 0), ``stop_plane`` their plane
+    index; ``grid`` (nz, ny, nx) uint8 material indices, lower corner (x0, y0, z0),
+    voxel (dx, dy, dz) mm; the object is rotated by the angle of cosine ``ca``, sine
+    ``sa`` about (cx, cz).  Outputs as the slab kernel plus ``n_steps`` (n,) int32.
+    """
+    n_stops = stop_z.shape[0]
+    kmax = stab.shape[1] - 2
+    seed_mix = _mix64(uint64(seed) + _GOLDEN)
+    for i in range(n):
+        st = _mix64(seed_mix ^ (uint64(index0 + i) * _C_IDX))
+        # --- initial state (pencil: the slab kernel's draws, in its order)
+        x = 0.0
+        y = 0.0
+        if beam_kind == BEAM_FIELD:
+            st, ua = _uniform(st)
+            st, ub = _uniform(st)
+            x = field_x0 + (field_x1 - field_x0) * ua
+            y = field_y0 + (field_y1 - field_y0) * ub
+        elif spot_sigma > 0.0:
+            st, g1, g2 = _normal2(st)
+            x = spot_sigma * g1
+            y = spot_sigma * g2
+        tx = 0.0
+        ty = 0.0
+        if div_sigma > 0.0:
+            st, g1, g2 = _normal2(st)
+            tx = math.tan(div_sigma * g1)
+            ty = math.tan(div_sigma * g2)
+        nrm = 1.0 / math.sqrt(1.0 + tx * tx + ty * ty)
+        u = tx * nrm
+        v = ty * nrm
+        w = nrm
+        e = e0
+        z = 0.0
+        code = 0
+        steps = 0
+        x_out[i, 0] = x
+        y_out[i, 0] = y
+        e_plane[i, 0] = e
+        th_in[i] = math.atan2(u, w)
+        ph_in[i] = math.atan2(v, w)
+        en_in[i] = e
+        st, un = _uniform(st)
+        eta = -math.log(un)  # mean free paths to the next discrete event
+        ok = True
+        j = 0  # index of the next stop
+        while j < n_stops:
+            dzp = stop_z[j] - z
+            if w < _W_MIN:
+                ok = False
+                break
+            s_plane = dzp / w
+            s_cap = s_plane
+            if max_step < w * s_cap:  # max_step limits the depth advance (planes 1 mm apart: the slab's steps)
+                s_cap = max_step / w
+            m, s_geo = _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
+            steps += 1
+            # --- one table lookup at the step start (values and E-derivatives)
+            le = (math.log(e) - ln_e0) * inv_dln_e
+            k = int(le)
+            if k > kmax:
+                k = kmax
+            if k < 0:
+                k = 0
+            f = le - k
+            g = 1.0 - f
+            s0 = g * stab[m, k, 0] + f * stab[m, k + 1, 0]
+            ds0 = g * stab[m, k, 1] + f * stab[m, k + 1, 1]
+            t0 = g * stab[m, k, 2] + f * stab[m, k + 1, 2]
+            dt0 = g * stab[m, k, 3] + f * stab[m, k + 1, 3]
+            kap = g * stab[m, k, 4] + f * stab[m, k + 1, 4]
+            sig = g * stab[m, k, 5] + f * stab[m, k + 1, 5]
+            s = s_geo
+            s_lim = 0.1 * e / s0
+            if s_lim < 0.01:
+                s_lim = 0.01
+            if s > s_lim:
+                s = s_lim
+            event = False
+            if sig > 0.0 and sig * s > eta:
+                s = eta / sig
+                event = True
+            eta -= sig * s
+            if eta < 0.0:  # rounding (fused multiply-add) guard
+                eta = 0.0
+            # --- mid-step quantities by linear extrapolation in E
+            de = -0.5 * s0 * s
+            sm = s0 + ds0 * de
+            tdm = t0 + dt0 * de
+            if tdm < 0.0:
+                tdm = 0.0
+            # --- energy loss + straggling
+            st, g1 = _normal(st)
+            e_new = e - sm * s + math.sqrt(kap * s) * g1
+            if e_new > e:
+                e_new = e
+            # --- multiple scattering (frame: direction at the step start)
+            st, g2 = _normal(st)
+            st, g3 = _normal(st)
+            st, g4 = _normal(st)
+            st, g5 = _normal(st)
+            a = math.sqrt(tdm * s)
+            d1 = a * g2
+            d2 = a * g3
+            l1 = s * a * (0.5 * g2 + 0.5 * _INV_SQRT3 * g4)
+            l2 = s * a * (0.5 * g3 + 0.5 * _INV_SQRT3 * g5)
+            h = math.sqrt(u * u + w * w)
+            e1x = w / h
+            e1z = -u / h
+            e2x = -v * u / h
+            e2y = h
+            e2z = -v * w / h
+            x += s * u + l1 * e1x + l2 * e2x
+            y += s * v + l2 * e2y
+            z += s * w + l1 * e1z + l2 * e2z
+            un = u + d1 * e1x + d2 * e2x
+            vn = v + d2 * e2y
+            wn = w + d1 * e1z + d2 * e2z
+            nrm = 1.0 / math.sqrt(un * un + vn * vn + wn * wn)
+            u = un * nrm
+            v = vn * nrm
+            w = wn * nrm
+            e = e_new
+            if e < _E_CUT:
+                ok = False
+                break
+            if not event and s >= s_plane:
+                # full step to the stop (a plane)
+                z = stop_z[j]
+                p = stop_plane[j]
+                if p >= 0:
+                    x_out[i, p] = x
+                    y_out[i, p] = y
+                    e_plane[i, p] = e
+                j += 1
+                continue
+            # a shortened step ends before the stop (the lateral offsets may move z by ~1e-6 mm)
+            if z > stop_z[j] - 1e-9:
+                z = stop_z[j] - 1e-9
+            if not event:
+                continue
+            # --- discrete event at the step end
+            le = (math.log(e) - ln_e0) * inv_dln_e
+            k = int(le)
+            if k > kmax:
+                k = kmax
+            if k < 0:
+                k = 0
+            f = le - k
+            c_tail = etab[m, k, 0] + f * (etab[m, k + 1, 0] - etab[m, k, 0])
+            c_non = etab[m, k, 1] + f * (etab[m, k + 1, 1] - etab[m, k, 1])
+            c_el = etab[m, k, 2] + f * (etab[m, k + 1, 2] - etab[m, k, 2])
+            c_pp = etab[m, k, 3] + f * (etab[m, k + 1, 3] - etab[m, k, 3])
+            st, ur = _uniform(st)
+            ur *= c_tail + c_non + c_el + c_pp
+            st, uphi = _uniform(st)
+            cphi = math.cos(_TWO_PI * uphi)
+            sphi = math.sin(_TWO_PI * uphi)
+            p2 = e * (e + 2.0 * _M_P)
+            if ur < c_tail:
+                pv = p2 / (e + _M_P)
+                thc = tail_k / pv
+                st, ua = _uniform(st)
+                th = thc / math.sqrt(ua)
+                st, ub = _uniform(st)
+                if th < 1.0 and ub < math.exp(-p2 * th * th * tail_r2[m] / 3.0):
+                    u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+            elif ur < c_tail + c_non and use_nuclear:
+                st, ua = _uniform(st)
+                st, ub = _uniform(st)
+                st, uc = _uniform(st)
+                okn, e, th = sample_nonelastic(
+                    e, ua, ub, uc, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf
+                )
+                code = 2
+                if not okn or e < _E_CUT:
+                    ok = False
+                    break
+                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+            elif ur < c_tail + c_non + c_el and use_nuclear:
+                st, ua = _uniform(st)
+                e, th = sample_o_elastic(e, ua, nuc_grid, el_theta_icdf, el_mass[m])
+                if code < 1:
+                    code = 1
+                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+            elif use_nuclear:
+                st, ua = _uniform(st)
+                e, th = sample_pp_elastic(e, ua)
+                if code < 1:
+                    code = 1
+                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+            st, un = _uniform(st)
+            eta = -math.log(un)
+        alive[i] = ok
+        nuc_out[i] = code
+        n_steps[i] = steps
+        if ok:
+            th_out[i] = math.atan2(u, w)
+            ph_out[i] = math.atan2(v, w)
+            en_out[i] = e
+        else:
+            th_out[i] = 0.0
+            ph_out[i] = 0.0
+            en_out[i] = 0.0

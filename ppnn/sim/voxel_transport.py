@@ -1,0 +1,293 @@
+"""Monte Carlo of protons through voxel phantoms (:mod:`ppnn.sim.voxel_phantom`).
+
+The same condensed-history physics as the slab simulator (:mod:`ppnn.sim.transport`;
+the tables come from its :func:`~ppnn.sim.transport.build_kernel_tables`, the
+per-step physics and random streams from its kernel), run by the numba kernel
+:func:`ppnn.sim._voxel_kernel.voxel_transport_kernel` whose steps end where the
+material changes (``stepping="boundary"``, the default; see the kernel's docstring
+for ``"step-limit"`` and ``"every-face"`` and ``docs/imaging.md`` for the measured
+comparison that chose it).
+
+The beam enters at z = 0 along +z (a pencil, as the slab simulator, or a parallel
+field uniform over a rectangle for imaging); the object is rotated by
+``angle_rad`` about the y axis through its rotation centre (a CT projection).
+Only protons that reach the exit plane (z = ``phantom.thickness_mm``) are kept.
+Proton ``i`` draws from the stream of ``(seed, i)`` exactly as in the slab kernel, so a
+voxelised slab phantom with a pencil beam gives the slab simulator's tracks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Literal
+
+import numpy as np
+
+from ppnn import __version__
+from ppnn.core.errors import PhysicsConfigError
+from ppnn.sim.phantom import Phantom, Slab
+from ppnn.sim.transport import KernelTables, SimulationConfig, _n_threads, build_kernel_tables, plane_depths_mm
+from ppnn.sim.voxel_phantom import VoxelGrid, VoxelPhantom, rasterise
+
+__all__ = [
+    "STEPPING_MODES",
+    "VoxelSimulationConfig",
+    "VoxelTables",
+    "voxel_tables",
+    "run_voxel_chunk",
+    "iterate_voxel",
+    "simulate_voxel",
+]
+
+#: stepping modes of the kernel (index = kernel ``mode``)
+STEPPING_MODES: tuple[str, ...] = ("boundary", "step-limit", "every-face")
+_BEAMS = ("pencil", "field")
+Progress = bool | Callable[[int, int], None]
+
+
+def _pair(name: str, v: tuple[float, float]) -> tuple[float, float]:
+    try:
+        lo, hi = (float(a) for a in v)
+    except (TypeError, ValueError):
+        raise PhysicsConfigError(f"VoxelSimulationConfig.{name} must be (low, high) in mm, got {v!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and hi >= lo):
+        raise PhysicsConfigError(f"VoxelSimulationConfig.{name} must be finite with high >= low, got {v!r}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class VoxelSimulationConfig:
+    """A run through a voxel phantom.
+
+    Parameters
+    ----------
+    phantom : VoxelPhantom
+    energy_MeV : float > 0
+        Beam kinetic energy, MeV.
+    physics : {"em", "full"}
+    n_protons : int > 0
+    seed : int >= 0
+    angle_rad : float
+        Rotation of the object about y (CT projection angle), rad.
+    beam : {"pencil", "field"}
+        ``"pencil"``: at (0, 0) with ``spot_sigma_mm``; ``"field"``: uniform over
+        ``field_x_mm`` x ``field_y_mm`` (mm, beam frame), parallel.
+    spot_sigma_mm, divergence_sigma_rad : float >= 0
+    plane_spacing_mm : float > 0
+        Scoring planes 0, d, 2d, ... and the exit (``thickness_mm``: entrance and exit only).
+    max_step_mm : float > 0
+        Largest depth advance of one step, mm (1 mm: the steps of the slab simulator with
+        its 1 mm planes).
+    stepping : {"boundary", "step-limit", "every-face"}
+    chunk_size : int > 0
+    """
+
+    phantom: VoxelPhantom
+    energy_MeV: float = 200.0
+    physics: Literal["em", "full"] = "em"
+    n_protons: int = 10_000
+    seed: int = 1
+    angle_rad: float = 0.0
+    beam: Literal["pencil", "field"] = "pencil"
+    field_x_mm: tuple[float, float] = (0.0, 0.0)
+    field_y_mm: tuple[float, float] = (0.0, 0.0)
+    spot_sigma_mm: float = 0.0
+    divergence_sigma_rad: float = 0.0
+    plane_spacing_mm: float = 1.0
+    max_step_mm: float = 1.0
+    stepping: str = "boundary"
+    chunk_size: int = 100_000
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.phantom, VoxelPhantom):
+            raise PhysicsConfigError(
+                f"VoxelSimulationConfig.phantom must be a VoxelPhantom, got {type(self.phantom).__name__}")
+        # the slab config validates energy, physics, counts, seed, beam sigmas and spacing the same way
+        SimulationConfig(Phantom((Slab(self.phantom.background, self.phantom.thickness_mm),)), self.energy_MeV,
+                         self.physics, self.n_protons, self.seed, self.plane_spacing_mm, self.spot_sigma_mm,
+                         self.divergence_sigma_rad, self.chunk_size)
+        for name in ("energy_MeV", "spot_sigma_mm", "divergence_sigma_rad", "plane_spacing_mm", "angle_rad"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise PhysicsConfigError(f"VoxelSimulationConfig.{name} must be finite, got {v!r}")
+            object.__setattr__(self, name, v)
+        for name in ("n_protons", "seed", "chunk_size"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+        if self.beam not in _BEAMS:
+            raise PhysicsConfigError(f"VoxelSimulationConfig.beam must be one of {', '.join(_BEAMS)}, got {self.beam!r}")
+        object.__setattr__(self, "field_x_mm", _pair("field_x_mm", self.field_x_mm))
+        object.__setattr__(self, "field_y_mm", _pair("field_y_mm", self.field_y_mm))
+        if self.stepping not in STEPPING_MODES:
+            raise PhysicsConfigError(
+                f"VoxelSimulationConfig.stepping must be one of {', '.join(STEPPING_MODES)}, got {self.stepping!r}")
+        try:
+            ms = float(self.max_step_mm)
+        except (TypeError, ValueError):
+            raise PhysicsConfigError(f"VoxelSimulationConfig.max_step_mm must be a number, got {self.max_step_mm!r}") from None
+        if not (math.isfinite(ms) and ms > 0):
+            raise PhysicsConfigError(f"VoxelSimulationConfig.max_step_mm must be > 0 mm, got {self.max_step_mm!r}")
+        object.__setattr__(self, "max_step_mm", ms)
+
+    @property
+    def z_mm(self) -> np.ndarray:
+        """(P,) scoring-plane depths, mm."""
+        return plane_depths_mm(self.phantom.thickness_mm, self.plane_spacing_mm)
+
+    def to_json_dict(self) -> dict:
+        """JSON-able description (stored with every output)."""
+        return {
+            "phantom": self.phantom.to_json_dict(), "energy_MeV": self.energy_MeV, "physics": self.physics,
+            "n_protons": self.n_protons, "seed": self.seed, "angle_rad": self.angle_rad, "beam": self.beam,
+            "field_x_mm": list(self.field_x_mm), "field_y_mm": list(self.field_y_mm),
+            "spot_sigma_mm": self.spot_sigma_mm, "divergence_sigma_rad": self.divergence_sigma_rad,
+            "plane_spacing_mm": self.plane_spacing_mm, "max_step_mm": self.max_step_mm,
+            "stepping": self.stepping, "chunk_size": self.chunk_size,
+        }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class VoxelTables:
+    """The slab simulator's physics tables for the phantom's materials, the grid and the stops."""
+
+    physics: KernelTables
+    grid: VoxelGrid
+    z_mm: np.ndarray
+    stop_z: np.ndarray
+    stop_plane: np.ndarray
+
+
+@lru_cache(maxsize=8)
+def _grid(phantom: VoxelPhantom) -> VoxelGrid:
+    return rasterise(phantom)
+
+
+def voxel_tables(config: VoxelSimulationConfig) -> VoxelTables:
+    """Tables of ``config``: physics of the phantom's materials (index = grid index), grid, stops."""
+    grid = _grid(config.phantom)
+    # one slab per material, in grid order: build_kernel_tables indexes materials by first appearance
+    stand_in = Phantom(tuple(Slab(m, 1.0) for m in grid.material_names), "voxel-materials")
+    phys = build_kernel_tables(SimulationConfig(stand_in, config.energy_MeV, config.physics, 1, config.seed))
+    if tuple(m.name for m in phys.materials) != grid.material_names:  # pragma: no cover - ordering contract
+        raise PhysicsConfigError("voxel_tables: material order of the kernel tables differs from the grid's")
+    z = config.z_mm
+    return VoxelTables(phys, grid, z, np.ascontiguousarray(z[1:]), np.arange(1, z.size, dtype=np.int64))
+
+
+def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: int, n: int) -> dict[str, np.ndarray]:
+    """Transport protons ``index0 .. index0 + n - 1``; all rows, with ``alive`` and ``n_steps``.
+
+    Keys: ``x_mm``, ``y_mm``, ``e_plane`` (n, P) float32 (beam frame), the angles and
+    energies (n,) float32, ``nuclear`` (n,) int8, ``alive`` (n,) bool, ``n_steps`` (n,) int32.
+    """
+    from ppnn.sim._voxel_kernel import voxel_transport_kernel  # numba compile on first use only
+
+    p = tables.z_mm.size
+    out = {
+        "x_mm": np.empty((n, p), np.float32), "y_mm": np.empty((n, p), np.float32),
+        "e_plane": np.empty((n, p), np.float32),
+        "theta_in_rad": np.empty(n, np.float32), "phi_in_rad": np.empty(n, np.float32),
+        "theta_out_rad": np.empty(n, np.float32), "phi_out_rad": np.empty(n, np.float32),
+        "energy_in_MeV": np.empty(n, np.float32), "energy_out_MeV": np.empty(n, np.float32),
+        "nuclear": np.empty(n, np.int8), "alive": np.empty(n, np.bool_), "n_steps": np.empty(n, np.int32),
+    }  # fmt: skip
+    t = tables.physics
+    nu = t.nuc
+    g = tables.grid
+    x0, y0, z0 = g.origin_mm
+    dx, dy, dz = g.voxel_mm
+    cx, cz = g.rotation_center_mm
+    ca, sa = math.cos(config.angle_rad), math.sin(config.angle_rad)
+    mode = STEPPING_MODES.index(config.stepping)
+    beam = _BEAMS.index(config.beam)
+
+    def work(lo: int, hi: int) -> None:
+        voxel_transport_kernel(
+            np.uint64(config.seed), np.int64(index0 + lo), hi - lo, config.energy_MeV, beam,
+            config.spot_sigma_mm, config.divergence_sigma_rad, *config.field_x_mm, *config.field_y_mm,
+            tables.stop_z, tables.stop_plane, config.max_step_mm, mode,
+            g.material_index, x0, y0, z0, dx, dy if math.isfinite(dy) else 1.0, dz, ca, sa, cx, cz,
+            t.ln_e0, t.inv_dln_e, t.stab, t.etab, t.tail_r2, t.tail_k,
+            t.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
+            nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"],
+            *(out[k][lo:hi] for k in ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "theta_out_rad",
+                                      "phi_out_rad", "energy_in_MeV", "energy_out_MeV", "nuclear", "alive",
+                                      "n_steps")),
+        )  # fmt: skip
+
+    threads = _n_threads()
+    if threads == 1 or n < 2000:
+        work(0, n)
+    else:
+        edges = np.linspace(0, n, 4 * threads + 1).astype(int)
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            list(pool.map(work, edges[:-1], edges[1:]))
+    return out
+
+
+_FIELDS = ("x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad",
+           "energy_in_MeV", "energy_out_MeV", "nuclear")  # fmt: skip
+
+
+def iterate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False,
+                  tables: VoxelTables | None = None) -> Iterator[tuple[dict[str, np.ndarray], int]]:
+    """Yield ``(rows of the protons that reached the exit, protons started in the chunk)`` per chunk.
+
+    ``progress``: True for a tqdm bar on stderr, or a callable ``(done, total)``.
+    """
+    tables = voxel_tables(config) if tables is None else tables
+    bar = None
+    fn = progress if callable(progress) else None
+    if progress is True:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.n_protons, unit="p", unit_scale=True, desc="transport", leave=False)
+    try:
+        done = 0
+        while done < config.n_protons:
+            n = min(config.chunk_size, config.n_protons - done)
+            out = run_voxel_chunk(config, tables, done, n)
+            alive = out["alive"]
+            rows = {k: out[k][alive] for k in (*_FIELDS, "n_steps")}
+            done += n
+            if bar is not None:
+                bar.update(n)
+            if fn is not None:
+                fn(done, config.n_protons)
+            yield rows, n
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def simulate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False):
+    """Run ``config`` in memory; a :class:`ppnn.io.trackset.TrackSet` of the protons that reached the exit.
+
+    The metadata records the voxel phantom (``phantom``), the run (``extra.simulation``),
+    the mean steps per proton and the wall time.
+    """
+    from ppnn.io.trackset import TrackSet, TrackSetMeta
+
+    t0 = time.perf_counter()
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in (*_FIELDS, "n_steps")}
+    for rows, _n in iterate_voxel(config, progress=progress):
+        for k, v in rows.items():
+            parts[k].append(v)
+    cat = {k: np.concatenate(v) for k, v in parts.items()}
+    steps = cat.pop("n_steps")
+    if steps.size == 0:
+        raise PhysicsConfigError(
+            f"0 of {config.n_protons} protons reached the exit plane at {config.phantom.thickness_mm:g} mm of "
+            f"phantom '{config.phantom.name}' (energy_MeV={config.energy_MeV:g})")
+    meta = TrackSetMeta(
+        phantom=config.phantom.to_json_dict(), energy_MeV=config.energy_MeV, physics=config.physics,
+        seed=config.seed, protons_simulated=config.n_protons, software_version=__version__,
+        source="ppnn-voxel-simulator",
+        extra={"simulation": config.to_json_dict(), "protons_kept": int(steps.size),
+               "mean_steps_per_proton": float(steps.mean()), "wall_time_s": round(time.perf_counter() - t0, 3)},
+    )  # fmt: skip
+    return TrackSet(z_mm=config.z_mm, meta=meta, **cat)
