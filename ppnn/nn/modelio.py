@@ -425,7 +425,14 @@ def load_model(
         raise ModelError(f"model {model_dir}: meta.json z_mm / energy_MeV are not numbers") from None
     if z.ndim != 1 or len(z) < 3 or not np.all(np.diff(z) > 0):
         raise ModelError(f"model {model_dir}: meta.json z_mm must be >= 3 increasing depths in mm")
-    config = PPNNConfig.from_json_dict(meta["architecture"])
+    arch = meta["architecture"]
+    if isinstance(arch, dict) and arch.get("type") == "ppnn-plus":
+        # PPNN+ (ppnn.nn.plus): imported only for such a model, like the PPNN above
+        from ppnn.nn.plus import PPNNPlus, PPNNPlusConfig
+
+        net_class, config = PPNNPlus, PPNNPlusConfig.from_json_dict(arch)
+    else:
+        net_class, config = PPNN, PPNNConfig.from_json_dict(arch)
     if config.n_outputs != len(z) - 2:
         raise ModelError(
             f"model {model_dir}: architecture n_outputs = {config.n_outputs} does not match "
@@ -450,7 +457,7 @@ def load_model(
     else:
         raise ModelError(f"model {model_dir}: {WEIGHTS_FILE} is missing")
 
-    net = PPNN(config)
+    net = net_class(config)
     expected = {k: tuple(v.shape) for k, v in net.state_dict().items()}
     missing = sorted(set(expected) - set(state))
     extra = sorted(set(state) - set(expected))

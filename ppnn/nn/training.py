@@ -39,6 +39,9 @@ from ppnn.core.errors import PPNNError, TrackSetError
 __all__ = [
     "RECIPES",
     "SCHEDULES",
+    "ARCHS",
+    "PLUS_BASELINES",
+    "PLUS_HIDDEN",
     "TrainConfig",
     "TrainingData",
     "TrainResult",
@@ -60,6 +63,12 @@ RECIPES: dict[str, dict[str, Any]] = {
     "paper": dict(epochs=1000, batch_size=32, lr=1e-5, schedule="constant", patience=None, num_threads=None),
 }
 SCHEDULES: tuple[str, ...] = ("constant", "onecycle", "cosine", "plateau")
+#: network families: the study's PPNN (ppnn.nn.network) and PPNN+ (ppnn.nn.plus)
+ARCHS: tuple[str, ...] = ("ppnn", "ppnn-plus")
+#: the fixed linear part of a PPNN+ (ppnn.nn.plus.BASELINES)
+PLUS_BASELINES: tuple[str, ...] = ("linear", "mlp")
+#: PPNN+ trunk widths used by from_recipe(arch="ppnn-plus") unless ``hidden`` is given
+PLUS_HIDDEN: tuple[int, ...] = (64, 128, 128)
 
 
 @dataclass(frozen=True)
@@ -106,6 +115,13 @@ class TrainConfig:
         torch device ("cpu"; "cuda" if available, for the paper recipe).
     eval_batch_size : int
         Samples per forward pass when evaluating the validation loss.
+    arch : str
+        "ppnn" (the study's network, :mod:`ppnn.nn.network`) or "ppnn-plus"
+        (:mod:`ppnn.nn.plus`, trained by :mod:`ppnn.nn.plus_training`; ``hidden`` are
+        its trunk widths, ``features`` and ``linear_baseline`` are not used).
+    baseline : str
+        PPNN+ only: its fixed linear part, "mlp" (the MLP operator, passed as
+        ``baseline_operator`` to :func:`train`) or "linear" (least squares).
     """
 
     recipe: str = "fast"
@@ -125,6 +141,8 @@ class TrainConfig:
     num_threads: int | None = 1
     device: str = "cpu"
     eval_batch_size: int = 65_536
+    arch: str = "ppnn"
+    baseline: str = "mlp"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "features", tuple(self.features))
@@ -157,6 +175,10 @@ class TrainConfig:
             raise bad("num_threads", "must be >= 1 or None")
         if int(self.eval_batch_size) < 1:
             raise bad("eval_batch_size", "must be >= 1")
+        if self.arch not in ARCHS:
+            raise bad("arch", f"must be one of {list(ARCHS)}")
+        if self.baseline not in PLUS_BASELINES:
+            raise bad("baseline", f"must be one of {list(PLUS_BASELINES)}")
 
     @classmethod
     def from_recipe(cls, recipe: str = "fast", **overrides: Any) -> TrainConfig:
@@ -165,6 +187,8 @@ class TrainConfig:
         if recipe not in RECIPES:
             raise PPNNError(f"TrainConfig.recipe: unknown recipe {recipe!r}; expected one of {list(RECIPES)}")
         values = dict(RECIPES[recipe])
+        if overrides.get("arch") == "ppnn-plus":
+            values["hidden"] = PLUS_HIDDEN
         values.update(overrides)
         return cls(recipe=recipe, **values)
 
@@ -191,6 +215,8 @@ class TrainingData:
     energy_MeV, phantom, physics : provenance of the tracks
     provenance : dict
         JSON-able: file, seed, source, protons_simulated, ...
+    energy_out_MeV : (n_tracks,) float32 or None
+        Exit energy per track, MeV (an input of PPNN+; None when not read).
     """
 
     z_mm: np.ndarray
@@ -204,6 +230,7 @@ class TrainingData:
     phantom: dict | None = None
     physics: str = "unknown"
     provenance: dict = field(default_factory=dict)
+    energy_out_MeV: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         s = self.offsets_mm.shape[0]
@@ -216,6 +243,9 @@ class TrainingData:
                 raise PPNNError(f"TrainingData.{name}: expected shape ({s},), got {getattr(self, name).shape}")
         if self.n_tracks < 1 or s % self.n_tracks:
             raise PPNNError(f"TrainingData.n_tracks: {self.n_tracks} does not divide the {s} samples")
+        if self.energy_out_MeV is not None and np.shape(self.energy_out_MeV) != (self.n_tracks,):
+            raise PPNNError(f"TrainingData.energy_out_MeV: expected shape ({self.n_tracks},), "
+                            f"got {np.shape(self.energy_out_MeV)}")
 
     @property
     def n_samples(self) -> int:
@@ -236,8 +266,10 @@ def training_data_from_arrays(
     phantom: dict | None = None,
     physics: str = "unknown",
     provenance: dict | None = None,
+    energy_out_MeV: np.ndarray | None = None,
 ) -> TrainingData:
-    """Samples from track arrays: x (N, P) with theta (N,), and optionally y with phi."""
+    """Samples from track arrays: x (N, P) with theta (N,), and optionally y with phi
+    (and the exit energies (N,) MeV, for PPNN+)."""
     z = np.asarray(z_mm, dtype=np.float64)
     blocks = [(x_mm, theta_in_rad, theta_out_rad)]
     if y_mm is not None:
@@ -266,6 +298,7 @@ def training_data_from_arrays(
         z_mm=z, pos_in_mm=pin, ang_in_rad=ain, pos_out_mm=pout, ang_out_rad=aout, offsets_mm=offsets,
         n_tracks=n, energy_MeV=float(energy_MeV), phantom=phantom, physics=str(physics),
         provenance=dict(provenance or {}),
+        energy_out_MeV=None if energy_out_MeV is None else np.asarray(energy_out_MeV, dtype=np.float32),
     )
 
 
@@ -284,6 +317,7 @@ def training_data_from_trackset(ts: Any, *, file: str | None = None) -> Training
         ts.z_mm, ts.x_mm, ts.theta_in_rad, ts.theta_out_rad, ts.y_mm, ts.phi_in_rad, ts.phi_out_rad,
         energy_MeV=ts.meta.energy_MeV, phantom=ts.meta.phantom, physics=ts.meta.physics,
         provenance={"file": file, "n_tracks": int(ts.x_mm.shape[0]), **_meta_provenance(ts.meta)},
+        energy_out_MeV=getattr(ts, "energy_out_MeV", None),
     )
 
 
@@ -299,7 +333,7 @@ def load_training_data(
     path = Path(path)
     if not path.exists():
         raise TrackSetError(f"track-set file {path} does not exist")
-    fields = ["x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad"]
+    fields = ["x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", "energy_out_MeV"]
     with open_trackset(path) as reader:
         z = np.asarray(reader.z_mm, dtype=np.float64)
         n_all = int(reader.n_tracks)
@@ -309,11 +343,13 @@ def load_training_data(
         p = len(z)
         offsets = np.empty((2 * n, p - 2), dtype=np.float32)
         pin, ain, pout, aout = (np.empty(2 * n, dtype=np.float32) for _ in range(4))
+        e_out = np.empty(n, dtype=np.float32)
         start = 0
         for chunk in reader.iter_chunks(chunk_size=chunk_size, fields=fields):
             if start >= n:
                 break
             m = min(len(chunk["x_mm"]), n - start)
+            e_out[start : start + m] = chunk["energy_out_MeV"][:m]
             for b, (pk, ik, ok) in enumerate(
                 (("x_mm", "theta_in_rad", "theta_out_rad"), ("y_mm", "phi_in_rad", "phi_out_rad"))
             ):
@@ -330,7 +366,7 @@ def load_training_data(
     return TrainingData(
         z_mm=z, pos_in_mm=pin, ang_in_rad=ain, pos_out_mm=pout, ang_out_rad=aout, offsets_mm=offsets,
         n_tracks=n, energy_MeV=float(meta.energy_MeV), phantom=meta.phantom, physics=str(meta.physics),
-        provenance=prov,
+        provenance=prov, energy_out_MeV=e_out,
     )
 
 
@@ -413,8 +449,9 @@ def train(
     *,
     on_epoch: Callable[[int, float, float], bool | None] | None = None,
     progress: bool = True,
+    baseline_operator: np.ndarray | None = None,
 ) -> TrainResult:
-    """Train a PPNN on ``data``.
+    """Train a PPNN (or, with ``config.arch = "ppnn-plus"``, a PPNN+) on ``data``.
 
     Parameters
     ----------
@@ -425,12 +462,19 @@ def train(
         to stop training (the best weights are kept).
     progress : bool
         Show a tqdm progress bar on stderr.
+    baseline_operator : (3, P-2) array, optional
+        PPNN+ with ``baseline="mlp"``: :func:`ppnn.nn.plus.mlp_baseline_operator`.
 
     Returns
     -------
     TrainResult
         The network with the weights of the best validation epoch restored.
     """
+    if config.arch == "ppnn-plus":
+        # imported here: ppnn.nn.plus_training imports this module (TrainConfig, TrainingData)
+        from ppnn.nn.plus_training import train_plus
+
+        return train_plus(data, config, baseline_operator=baseline_operator, on_epoch=on_epoch, progress=progress)
     import torch
     from tqdm import tqdm
 
@@ -586,6 +630,7 @@ def train_to_dir(
     on_epoch: Callable[[int, float, float], bool | None] | None = None,
     progress: bool = True,
     overwrite: bool = False,
+    baseline_operator: np.ndarray | None = None,
 ) -> tuple[Path, TrainResult]:
     """Load the tracks (file or :class:`TrainingData`), train, and save the model directory.
 
@@ -601,7 +646,7 @@ def train_to_dir(
     t0 = time.perf_counter()
     data = tracks if isinstance(tracks, TrainingData) else load_training_data(tracks, max_tracks=config.max_tracks)
     load_s = time.perf_counter() - t0
-    result = train(data, config, on_epoch=on_epoch, progress=progress)
+    result = train(data, config, on_epoch=on_epoch, progress=progress, baseline_operator=baseline_operator)
     summary = result.summary() | {"load_time_s": round(load_s, 3)}
     best = result.history[result.best_epoch - 1]
     validation = {
@@ -610,7 +655,7 @@ def train_to_dir(
         "rmse_mm": math.sqrt(result.best_val_mse_mm2),
         "train_loss_normalised": best["train_loss"],
         "epoch": result.best_epoch,
-    }
+    } | dict(getattr(result, "extra_validation", {}))  # PPNN+: NLL, sigma coverage and calibration
     training_data = dict(data.provenance) | {
         "n_tracks_used": result.n_train_tracks + result.n_val_tracks,
         "split_seed": result.config.seed,

@@ -1,0 +1,123 @@
+"""Figures of the learned filter and of PPNN+'s calibration (pure functions: DataFrame -> figure).
+
+* :func:`efficiency_figure` - mean RMSE vs fraction of protons kept per (method,
+  filter), from :attr:`ppnn.eval.efficiency.EfficiencyCurves.table`, with the
+  bootstrap band and markers at the exact k-sigma points;
+* :func:`coverage_figure` - observed coverage of +-1 predicted sigma per depth, with
+  the 68.27 % +- 2 % target band, from :attr:`ppnn.eval.calibration.Calibration.table`;
+* :func:`reliability_figure` - observed vs nominal coverage (the reliability diagram)
+  from :meth:`ppnn.eval.calibration.Calibration.reliability`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import plotly.graph_objects as go
+
+from ppnn.analysis import style
+from ppnn.core.errors import PPNNError
+from ppnn.eval.calibration import ONE_SIGMA
+
+__all__ = ["FILTER_LABELS", "FILTER_DASHES", "efficiency_figure", "coverage_figure", "reliability_figure"]
+
+#: legend text per filter
+FILTER_LABELS: dict[str, str] = {"core": "k-sigma cut (core sigma)", "rms": "k-sigma cut (rms sigma)",
+                                 "sigma": "own predicted uncertainty"}
+#: line dash per filter
+FILTER_DASHES: dict[str, str] = {"core": "solid", "rms": "dash", "sigma": "solid"}
+
+
+def _need(df: pd.DataFrame, columns: list[str], what: str) -> None:
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise PPNNError(f"{what}: missing columns {missing}")
+
+
+def efficiency_figure(df: pd.DataFrame, *, bands: bool = True, title: str | None = "RMSE vs fraction of protons kept",
+                      target: tuple[str, str, float] | None = ("mlp", "core", 3.0)) -> go.Figure:
+    """Mean RMSE (mm) vs fraction kept (%), one line per (method, filter).
+
+    ``target = (method, filter, k)`` draws a horizontal line at that curve's RMSE at
+    ``k`` sigma (the MLP's 3-sigma core cut by default) when it is in ``df``.
+    """
+    _need(df, ["method", "filter", "fraction_kept", "mean_rmse_mm", "ci_lo_mm", "ci_hi_mm", "k"], "efficiency_figure")
+    fig = go.Figure()
+    for (method, filt), g in df.groupby(["method", "filter"], sort=False):
+        g = g.sort_values("fraction_kept")
+        color = style.method_color(method)
+        name = f"{style.method_label(method)}: {FILTER_LABELS.get(filt, filt)}"
+        x = 100 * g["fraction_kept"].to_numpy()
+        if bands and np.isfinite(g["ci_lo_mm"]).any():
+            fig.add_trace(go.Scatter(x=np.r_[x, x[::-1]], y=np.r_[g["ci_hi_mm"].to_numpy(), g["ci_lo_mm"].to_numpy()[::-1]],
+                                     fill="toself", fillcolor=style.rgba(color, 0.15), line=dict(width=0),
+                                     hoverinfo="skip", showlegend=False, name=f"{name} 95% CI"))
+        fig.add_trace(go.Scatter(x=x, y=g["mean_rmse_mm"].to_numpy(), mode="lines", name=name,
+                                 line=dict(color=color, dash=FILTER_DASHES.get(filt, "dot"), width=2)))
+        pts = g[np.isfinite(g["k"].to_numpy(dtype=float))]
+        if len(pts):
+            fig.add_trace(go.Scatter(x=100 * pts["fraction_kept"].to_numpy(), y=pts["mean_rmse_mm"].to_numpy(),
+                                     mode="markers+text", text=[f"{k:g}s" for k in pts["k"]], textposition="top left",
+                                     marker=dict(color=color, size=7, symbol="circle" if filt == "core" else "square"),
+                                     name=f"{name} at k sigma", showlegend=False))
+    if target is not None:
+        m, f, k = target
+        sub = df[(df["method"] == m) & (df["filter"] == f) & np.isclose(df["k"].to_numpy(dtype=float), k)]
+        if len(sub):
+            y = float(sub["mean_rmse_mm"].iloc[0])
+            fig.add_hline(y=y, line=dict(color="#555555", dash="dot", width=1),
+                          annotation_text=f"{style.method_label(m)}, {k:g} sigma {f} cut: {y:.3f} mm "
+                                          f"({100 * float(sub['fraction_kept'].iloc[0]):.1f}% kept)",
+                          annotation_position="top left")
+    fig.update_xaxes(title_text="protons kept (%)")
+    fig.update_yaxes(title_text="mean RMSE over depth (mm)")
+    return style.apply_layout(fig, title=title)
+
+
+def coverage_figure(df: pd.DataFrame, *, level: float = ONE_SIGMA, tolerance: float = 0.02,
+                    title: str | None = "Coverage of +-1 predicted sigma vs depth") -> go.Figure:
+    """Observed coverage (%) at nominal ``level`` per depth, one line per (data set, method),
+    with its +-2 se band and the target band ``level +- tolerance``."""
+    _need(df, ["dataset", "method", "nominal", "z_mm", "observed", "se"], "coverage_figure")
+    sub = df[np.isclose(df["nominal"].to_numpy(dtype=float), level)]
+    if sub.empty:
+        raise PPNNError(f"coverage_figure: no rows at nominal coverage {level:.4f}")
+    fig = go.Figure()
+    z_all = sub["z_mm"].to_numpy()
+    zr = [float(z_all.min()), float(z_all.max())]
+    fig.add_trace(go.Scatter(x=zr + zr[::-1], y=[100 * (level + tolerance)] * 2 + [100 * (level - tolerance)] * 2,
+                             fill="toself", fillcolor="rgba(120,120,120,0.15)", line=dict(width=0),
+                             name=f"target {100 * level:.1f} +- {100 * tolerance:g} %", hoverinfo="skip"))
+    for i, ((ds, m), g) in enumerate(sub.groupby(["dataset", "method"], sort=False)):
+        color = style.DATASET_COLORS[i % len(style.DATASET_COLORS)]
+        z = g["z_mm"].to_numpy()
+        obs, se = 100 * g["observed"].to_numpy(), 100 * g["se"].to_numpy()
+        fig.add_trace(go.Scatter(x=np.r_[z, z[::-1]], y=np.r_[obs + 2 * se, (obs - 2 * se)[::-1]], fill="toself",
+                                 fillcolor=style.rgba(color, 0.2), line=dict(width=0), hoverinfo="skip",
+                                 showlegend=False, name=f"{ds}: {style.method_label(m)} +-2 se"))
+        fig.add_trace(go.Scatter(x=z, y=obs, mode="lines", line=dict(color=color, width=2),
+                                 name=f"{ds}: {style.method_label(m)}"))
+    fig.update_xaxes(title_text="depth z (mm)")
+    fig.update_yaxes(title_text="true position within +-1 predicted sigma (%)")
+    return style.apply_layout(fig, title=title)
+
+
+def reliability_figure(df: pd.DataFrame, *, title: str | None = "Reliability of the predicted uncertainty") -> go.Figure:
+    """Observed vs nominal coverage (%), pooled over depth, with the per-depth min-max range
+    as error bars and the diagonal (perfect calibration)."""
+    _need(df, ["dataset", "method", "nominal", "observed", "observed_min", "observed_max"], "reliability_figure")
+    fig = go.Figure()
+    fig.add_trace(go.Scatter(x=[0, 100], y=[0, 100], mode="lines", line=dict(color="#888888", dash="dot"),
+                             name="perfect calibration"))
+    for i, ((ds, m), g) in enumerate(df.groupby(["dataset", "method"], sort=False)):
+        color = style.DATASET_COLORS[i % len(style.DATASET_COLORS)]
+        g = g.sort_values("nominal")
+        obs = 100 * g["observed"].to_numpy()
+        fig.add_trace(go.Scatter(
+            x=100 * g["nominal"].to_numpy(), y=obs, mode="lines+markers", line=dict(color=color, width=2),
+            error_y=dict(type="data", symmetric=False, array=100 * g["observed_max"].to_numpy() - obs,
+                         arrayminus=obs - 100 * g["observed_min"].to_numpy(), thickness=1),
+            name=f"{ds}: {style.method_label(m)} (bars: range over depth)"))
+    fig.update_xaxes(title_text="nominal coverage (%)", range=[0, 100])
+    fig.update_yaxes(title_text="observed coverage (%)", range=[0, 100])
+    return style.apply_layout(fig, title=title, width=640, height=600)

@@ -1,0 +1,237 @@
+"""PPNN+: features and symmetries, the MLP baseline, training with sigma, model files, estimator."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from ppnn.core.errors import ModelError, PPNNError  # noqa: E402
+from ppnn.nn.modelio import META_FILE, load_model  # noqa: E402
+from ppnn.nn.plus import (  # noqa: E402
+    PLUS_FEATURES,
+    PPNNPlus,
+    PPNNPlusConfig,
+    mlp_baseline_operator,
+    plus_features,
+)
+from ppnn.nn.plus_training import ONE_SIGMA_COVERAGE, fit_linear_baseline, plus_samples  # noqa: E402
+from ppnn.nn.training import TrainConfig, train, train_to_dir, training_data_from_arrays  # noqa: E402
+from ppnn.reco.mlp import MLPEstimator, mlp_operator  # noqa: E402
+from ppnn.reco.mlp_coefficients import builtin_coefficients  # noqa: E402
+from ppnn.reco.ppnn_plus import PPNNPlusEstimator  # noqa: E402
+
+Z51 = np.linspace(0.0, 200.0, 51)
+
+
+def _mlp_base(z=Z51):
+    return mlp_baseline_operator(mlp_operator(z, builtin_coefficients(200.0)))
+
+
+def test_config_validates_and_round_trips():
+    cfg = PPNNPlusConfig(hidden=(8, 4), n_outputs=49, baseline="linear")
+    assert PPNNPlusConfig.from_json_dict(cfg.to_json_dict()) == cfg
+    assert cfg.features == PLUS_FEATURES and cfg.n_inputs == 7
+    with pytest.raises(ModelError, match="baseline"):
+        PPNNPlusConfig(baseline="spline")
+    with pytest.raises(ModelError, match="hidden"):
+        PPNNPlusConfig(hidden=(0,))
+    with pytest.raises(ModelError, match="not a ppnn-plus"):
+        PPNNPlusConfig.from_json_dict({"type": "dense-relu", "features": ["dx", "dtheta"]})
+    with pytest.raises(ModelError, match="features"):
+        PPNNPlusConfig.from_json_dict(cfg.to_json_dict() | {"features": ["dx"]})
+    with pytest.raises(PPNNError, match="TrainConfig.arch"):
+        TrainConfig(arch="resnet")
+    with pytest.raises(PPNNError, match="TrainConfig.baseline"):
+        TrainConfig(arch="ppnn-plus", baseline="spline")
+    # from_recipe gives PPNN+ its own trunk unless hidden is given
+    assert TrainConfig.from_recipe("fast", arch="ppnn-plus").hidden == (64, 128, 128)
+    assert TrainConfig.from_recipe("fast", arch="ppnn-plus", hidden=(8,)).hidden == (8,)
+    assert TrainConfig.from_recipe("fast").hidden == (24, 48, 96)
+
+
+def test_features_are_translation_invariant_and_even_in_the_other_projection():
+    rng = np.random.default_rng(3)
+    a = [rng.normal(size=20) for _ in range(8)]
+    e = rng.uniform(60, 90, 20)
+    f = plus_features(*a, e)
+    assert f.shape == (20, 7) and f.dtype == np.float32
+    np.testing.assert_allclose(f[:, 0], (a[2] - a[0]).astype(np.float32))
+    # shifting both entry and exit of either projection changes nothing
+    shifted = [a[0] + 7.5, a[1], a[2] + 7.5, a[3], a[4] - 3.0, a[5], a[6] - 3.0, a[7]]
+    np.testing.assert_allclose(plus_features(*shifted, e), f, atol=2e-6)
+    # mirroring the other projection (y -> -y) gives exactly the same input
+    mirrored = a[:4] + [-a[4], -a[5], -a[6], -a[7]]
+    np.testing.assert_array_equal(plus_features(*mirrored, e), f)
+    # ... and the other projection enters with dphi >= 0
+    assert np.all(f[:, 5] - f[:, 4] >= 0)
+    np.testing.assert_allclose(f[:, 6], e.astype(np.float32))
+
+
+def test_mlp_baseline_is_the_mlp_offset_from_the_entry():
+    """Independent check: the MLP estimator's path minus x_in equals (dx, theta_in, theta_out) @ base."""
+    base = _mlp_base()
+    assert base.shape == (3, 49)
+    rng = np.random.default_rng(5)
+    x_in, th_in = rng.normal(0, 3, 50), rng.normal(0, 0.02, 50)
+    x_out, th_out = x_in + rng.normal(0, 3.5, 50), rng.normal(0, 0.04, 50)
+    path = MLPEstimator(Z51, builtin_coefficients(200.0)).predict(x_in, th_in, x_out, th_out)
+    own = np.stack([x_out - x_in, th_in, th_out], axis=1)
+    np.testing.assert_allclose(own @ base, path[:, 1:-1] - x_in[:, None], atol=1e-9)
+    broken = mlp_operator(Z51, builtin_coefficients(200.0)).copy()
+    broken[0, 10] += 0.01
+    with pytest.raises(ModelError, match="translation invariant"):
+        mlp_baseline_operator(broken)
+
+
+def test_untrained_network_is_its_baseline_and_buffers_are_checked():
+    net = PPNNPlus(PPNNPlusConfig(hidden=(8, 8), n_outputs=49))
+    base = _mlp_base()
+    out_std = np.linspace(0.1, 0.5, 49).astype(np.float32)
+    net.set_buffers(base_op=base.astype(np.float32), out_mean=np.full(49, 0.25, np.float32), out_std=out_std,
+                    sigma_scale=np.full(49, 2.0, np.float32))
+    f = torch.from_numpy(plus_features(*[np.random.default_rng(1).normal(size=6) for _ in range(8)], np.full(6, 80.0)))
+    off, sig = net.predict(f)
+    np.testing.assert_allclose(off.numpy(), f[:, :3].numpy() @ base.astype(np.float32) + 0.25, atol=1e-5)
+    np.testing.assert_allclose(sig.numpy(), np.broadcast_to(2 * out_std, (6, 49)), rtol=1e-6)
+    with pytest.raises(ModelError, match="shape"):
+        net.set_buffers(base_op=np.zeros((4, 49)))
+    with pytest.raises(ModelError, match="> 0"):
+        net.set_buffers(out_std=np.zeros(49))
+    with pytest.raises(ModelError, match="unknown buffer"):
+        net.set_buffers(weights=np.zeros(3))
+
+
+def _hetero_data(n=3000, seed=0):
+    """Straight tracks + noise whose std is 3x larger for a low exit energy (known truth)."""
+    rng = np.random.default_rng(seed)
+    p = Z51.size
+    t = Z51 / Z51[-1]
+    noisy = rng.random(n) < 0.5
+    e_out = np.where(noisy, 70.0, 90.0) + rng.normal(0, 0.5, n)
+    level = np.where(noisy, 0.6, 0.2)  # mm
+    paths = []
+    ang = []
+    for _ in range(2):
+        x_in = rng.normal(0, 2, n)
+        slope = rng.normal(0, 0.02, n)
+        bump = level[:, None] * rng.normal(size=(n, 1)) * np.sin(np.pi * t)[None, :]  # (n, P)
+        x = x_in[:, None] + slope[:, None] * Z51[None, :] + bump
+        paths.append(x.astype(np.float32))
+        ang.append((slope, slope))
+    data = training_data_from_arrays(Z51, paths[0], ang[0][0], ang[0][1], paths[1], ang[1][0], ang[1][1],
+                                     energy_MeV=200.0, physics="synthetic", energy_out_MeV=e_out)
+    return data, noisy, level
+
+
+def test_sigma_learns_the_known_noise_level_and_is_calibrated():
+    data, noisy, level = _hetero_data()
+    cfg = TrainConfig.from_recipe("fast", arch="ppnn-plus", baseline="linear", hidden=(16, 16), epochs=12,
+                                  batch_size=256, lr=1e-2, num_threads=1)
+    res = train(data, cfg, progress=False)
+    net = res.net
+    assert isinstance(net, PPNNPlus) and res.best_epoch >= 1
+    feats = torch.from_numpy(plus_samples(data, data.energy_out_MeV))
+    off, sig = net.predict(feats)
+    s_mid = sig.numpy()[:, 24]  # the bump's maximum (sin = 1): true std = level
+    lv = np.r_[level, level]
+    hi, lo = np.median(s_mid[lv > 0.4]), np.median(s_mid[lv < 0.4])
+    assert hi / lo == pytest.approx(3.0, rel=0.25)
+    assert hi == pytest.approx(0.6, rel=0.2) and lo == pytest.approx(0.2, rel=0.25)
+    # the per-depth calibration scale stays near 1 for Gaussian noise
+    ex = res.extra_validation
+    assert ex["baseline"] == "linear" and 0.5 < ex["sigma_scale_min"] <= ex["sigma_scale_max"] < 2.0
+    hist = res.history
+    assert {"val_nll", "val_objective", "val_coverage_1sigma", "val_mse_mm2"} <= set(hist[0])
+    assert hist[-1]["val_objective"] < hist[0]["val_objective"]
+    assert ONE_SIGMA_COVERAGE == pytest.approx(0.6826894921, abs=1e-10)  # erf(1/sqrt 2)
+
+
+def test_linear_baseline_is_least_squares():
+    rng = np.random.default_rng(2)
+    own = np.c_[rng.normal(0, 3, 500), np.zeros(500), rng.normal(0, 0.04, 500)]  # theta_in constant
+    true = rng.normal(size=(3, 7))
+    true[1] = 0.0
+    y = (own @ true + 0.3 + rng.normal(0, 1e-3, (500, 7))).astype(np.float32)
+    got = fit_linear_baseline(own, y)
+    np.testing.assert_array_equal(got[1], 0.0)  # the constant input gets a zero row
+    # the same as numpy's least squares with an intercept column, without the constant input
+    ref = np.linalg.lstsq(np.c_[np.ones(500), own[:, [0, 2]]], y.astype(np.float64), rcond=None)[0]
+    np.testing.assert_allclose(got[[0, 2]], ref[1:], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(got, true, atol=5e-3)
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    from ppnn.sim.synthetic import make_synthetic_trackset
+    from ppnn.nn.training import training_data_from_trackset
+
+    ts = make_synthetic_trackset(1200, n_planes=51, seed=7, nuclear_fraction=0.15)
+    cfg = TrainConfig.from_recipe("fast", arch="ppnn-plus", baseline="mlp", hidden=(16, 16), epochs=3,
+                                  batch_size=256, num_threads=1)
+    out = tmp_path_factory.mktemp("m") / "ppnn-plus-test"
+    train_to_dir(training_data_from_trackset(ts, file="synthetic"), out, cfg, progress=False,
+                 baseline_operator=_mlp_base(ts.z_mm))
+    return out, ts
+
+
+def test_model_file_round_trip_and_meta(model_dir):
+    out, ts = model_dir
+    meta = json.loads((out / META_FILE).read_text())
+    assert meta["architecture"]["type"] == "ppnn-plus" and meta["architecture"]["baseline"] == "mlp"
+    assert meta["training"]["config"]["arch"] == "ppnn-plus"
+    v = meta["validation"]
+    assert {"nll_normalised", "coverage_1sigma_uncalibrated", "sigma_scale_min", "rmse_mm"} <= set(v)
+    loaded = load_model(out, expect_energy_MeV=200.0, expect_z_mm=ts.z_mm)
+    assert isinstance(loaded.net, PPNNPlus)
+    np.testing.assert_allclose(loaded.net.base_op.numpy(), _mlp_base(ts.z_mm), rtol=1e-6, atol=1e-7)
+    # a tensor of the wrong shape in the architecture is refused with the tensor named
+    meta["architecture"]["hidden"] = [16, 8]
+    (out / META_FILE).write_text(json.dumps(meta))
+    try:
+        with pytest.raises(ModelError, match="tensor"):
+            load_model(out)
+    finally:
+        meta["architecture"]["hidden"] = [16, 16]
+        (out / META_FILE).write_text(json.dumps(meta))
+
+
+def test_estimator_paths_sigmas_and_invariances(model_dir):
+    out, ts = model_dir
+    est = PPNNPlusEstimator(out, ts.z_mm, energy_MeV=200.0)
+    fields = {f: getattr(ts, f) for f in ("x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad",
+                                          "phi_out_rad", "energy_out_MeV")}
+    px, py, sx, sy = est.predict_xy_sigma(fields)
+    n, p = ts.x_mm.shape
+    assert px.shape == (n, p) and sx.shape == (n, p - 2) and np.all(sx > 0) and np.all(sy > 0)
+    np.testing.assert_array_equal(px[:, 0], ts.x_mm[:, 0])
+    np.testing.assert_array_equal(py[:, -1], ts.y_mm[:, -1])
+    # one projection at a time gives the same numbers
+    one = est.predict(ts.x_mm[:, 0], ts.theta_in_rad, ts.x_mm[:, -1], ts.theta_out_rad, other_in_mm=ts.y_mm[:, 0],
+                      other_ang_in_rad=ts.phi_in_rad, other_out_mm=ts.y_mm[:, -1], other_ang_out_rad=ts.phi_out_rad,
+                      energy_out_MeV=ts.energy_out_MeV)
+    np.testing.assert_array_equal(one, px)
+    # a shifted x entry shifts the x path and leaves its sigmas alone; so does mirroring y (exactly even)
+    moved = dict(fields, x_mm=ts.x_mm + 4.0, y_mm=-ts.y_mm, phi_in_rad=-ts.phi_in_rad, phi_out_rad=-ts.phi_out_rad)
+    mx, _, msx, _ = est.predict_xy_sigma(moved)
+    np.testing.assert_allclose(mx, px + 4.0, atol=2e-5)
+    np.testing.assert_allclose(msx, sx, rtol=1e-5)
+    with pytest.raises(PPNNError, match="energy_out_MeV"):
+        est.predict_xy({k: v for k, v in fields.items() if k != "energy_out_MeV"})
+    assert est.metadata()["method"] == "ppnn-plus"
+
+
+def test_estimator_refuses_a_study_model(tmp_path):
+    from ppnn.sim.synthetic import make_synthetic_trackset
+    from ppnn.nn.training import training_data_from_trackset
+
+    ts = make_synthetic_trackset(300, n_planes=51, seed=1)
+    out = tmp_path / "ppnn-small"
+    train_to_dir(training_data_from_trackset(ts), out, TrainConfig(epochs=1, batch_size=64), progress=False)
+    with pytest.raises(ModelError, match="not a PPNN\\+"):
+        PPNNPlusEstimator(out)
+    assert math.isfinite(load_model(out).meta["validation"]["rmse_mm"])
