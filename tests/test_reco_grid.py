@@ -10,7 +10,7 @@ import pytest
 from gatefiles import make_scan, write_protonct
 from ppnn.core.errors import PPNNError
 from ppnn.io.gate import import_gate_phasespace
-from ppnn.reco.grid import depth_grid_mm, per_plane_on_grid, reconstruction_depths_mm
+from ppnn.reco.grid import depth_grid_mm, on_depth_grid, per_plane_on_grid, reconstruction_depths_mm
 from ppnn.reco.mlp import MLPEstimator
 from ppnn.physics.materials import get_material
 from ppnn.physics.scattering import inv_beta2p2_MeV2
@@ -31,8 +31,8 @@ def test_depth_grid() -> None:
 
 def test_depths_for_sets_with_and_without_truth() -> None:
     planes = np.linspace(0.0, 200.0, 201)
-    assert reconstruction_depths_mm(planes) is not None
     np.testing.assert_array_equal(reconstruction_depths_mm(planes), planes)
+    np.testing.assert_array_equal(reconstruction_depths_mm([0.0, 10.0]), [0.0, 10.0])  # two planes with truth
     np.testing.assert_array_equal(reconstruction_depths_mm(planes, 5.0), np.arange(0.0, 201.0, 5.0))
     with pytest.raises(PPNNError, match=r"scan\.h5: the track set has only entrance and exit planes \(220 mm apart\): "
                                         r"give a depth grid with --depth-step-mm"):
@@ -49,8 +49,13 @@ def test_two_plane_scan_reconstructs_on_a_grid(tmp_path: Path) -> None:
     the entrance along the measured direction."""
     scan = make_scan(runs=1, per_run=300, seed=5)
     ts = import_gate_phasespace(list(write_protonct(tmp_path, scan)), None)
-    z = reconstruction_depths_mm(ts.z_mm, 1.0, interior_truth=ts.meta.interior_truth)
-    assert z.size == 221 and z[-1] == pytest.approx(220.0, abs=1e-5)
+    grid = on_depth_grid(ts, 1.0)
+    z = grid.z_mm
+    assert z.size == 221 and z[-1] == pytest.approx(220.0, abs=1e-5) and grid.meta is ts.meta
+    assert grid.mean_inv_beta2p2_MeV2.shape == (221,)
+    np.testing.assert_allclose(grid.mean_inv_beta2p2_MeV2[[0, -1]], ts.mean_inv_beta2p2_MeV2)
+    with pytest.raises(PPNNError, match="give a depth grid with --depth-step-mm"):
+        on_depth_grid(ts)
     xi, xo = ts.x_mm[:, 0], ts.x_mm[:, -1]
     slp = SLPEstimator(z).predict(xi, ts.theta_in_rad, xo, ts.theta_out_rad)
     t = z / z[-1]

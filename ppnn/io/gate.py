@@ -330,7 +330,7 @@ def _to_beam_frame(trees: list[TreeData], axis: str, need_depth: bool) -> _Hits:
     has_run, has_parent = _common(trees, "run"), _common(trees, "parent")
     has_time, has_nuc = _common(trees, "time"), _common(trees, "nuclear")
     return _Hits(
-        tree=cat(lambda t: np.full(t.n, trees.index(t), np.int32), np.int32),
+        tree=np.concatenate([np.full(t.n, i, np.int32) for i, t in enumerate(trees)]),
         run=cat(lambda t: t.run, np.int32) if has_run else np.zeros(sum(t.n for t in trees), np.int32),
         event=cat(lambda t: t.event, np.int64),
         track=cat(lambda t: t.track, np.int32),

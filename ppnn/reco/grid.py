@@ -13,13 +13,14 @@ Units: mm.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ppnn.core.errors import PPNNError
 
-__all__ = ["depth_grid_mm", "reconstruction_depths_mm", "per_plane_on_grid"]
+__all__ = ["TracksOnGrid", "depth_grid_mm", "reconstruction_depths_mm", "per_plane_on_grid", "on_depth_grid"]
 
 _MERGE_MM = 1e-6  # a last step shorter than this is merged into the exit plane
 
@@ -64,7 +65,7 @@ def reconstruction_depths_mm(z_mm: Any, depth_step_mm: float | None = None, *,
         A user grid step (``--depth-step-mm``); None: the track set's planes.
     interior_truth : bool
         The track set's ``meta.interior_truth``.  A set without interior truth
-        (two planes) needs ``depth_step_mm``: its own planes are only the ends.
+        (a two-plane scan) needs ``depth_step_mm``: its own planes are only the ends.
     where : str
         Prefix of error messages (e.g. the file name).
 
@@ -74,7 +75,7 @@ def reconstruction_depths_mm(z_mm: Any, depth_step_mm: float | None = None, *,
     """
     z = np.asarray(z_mm, dtype=np.float64)
     if depth_step_mm is None:
-        if not interior_truth or z.size <= 2:
+        if not interior_truth:
             raise PPNNError(f"{where}the track set has only entrance and exit planes ({z[-1]:g} mm apart): "
                             f"give a depth grid with --depth-step-mm (e.g. 1)")
         return z
@@ -95,3 +96,28 @@ def per_plane_on_grid(values: Any, z_from_mm: Any, z_to_mm: Any) -> np.ndarray |
     if zt.shape == zf.shape and np.allclose(zt, zf, rtol=0, atol=1e-9):
         return v
     return np.interp(zt, zf, v)
+
+
+@dataclass(frozen=True)
+class TracksOnGrid:
+    """A track set's description at the reconstruction depths: what an estimator factory reads.
+
+    ``z_mm`` (P',) the depths, mm; ``meta`` the track set's :class:`ppnn.io.trackset.TrackSetMeta`;
+    ``mean_inv_beta2p2_MeV2`` (P',) its per-plane table interpolated onto ``z_mm`` (or None).
+    """
+
+    z_mm: np.ndarray
+    meta: Any
+    mean_inv_beta2p2_MeV2: np.ndarray | None
+
+
+def on_depth_grid(tracks: Any, depth_step_mm: float | None = None, *, where: str = "") -> TracksOnGrid:
+    """``tracks`` (a TrackSet or TrackSetReader) seen on the depths :func:`reconstruction_depths_mm` chooses.
+
+    Pass the result where an estimator is built for a track set (it has the
+    ``z_mm``, ``meta`` and ``mean_inv_beta2p2_MeV2`` such factories read); the
+    estimator then predicts at ``result.z_mm`` from the entry and exit columns
+    of the track set's ``x_mm``/``y_mm``.
+    """
+    z = reconstruction_depths_mm(tracks.z_mm, depth_step_mm, interior_truth=tracks.meta.interior_truth, where=where)
+    return TracksOnGrid(z, tracks.meta, per_plane_on_grid(tracks.mean_inv_beta2p2_MeV2, tracks.z_mm, z))
