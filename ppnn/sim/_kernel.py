@@ -401,7 +401,7 @@ BEAM_SCANNED = 3
 @njit(inline="always", cache=True)
 def _highland(xx0, e):
     """Highland theta0 (rad) for x/X0 = ``xx0`` at kinetic energy ``e`` (MeV); 0 for xx0 <= 0."""
-    if xx0 <= 0.0:
+    if xx0 <= 0.0 or e <= 0.0:
         return 0.0
     pv = e * (e + 2.0 * _M_P) / (e + _M_P)
     b2 = e * (e + 2.0 * _M_P) / ((e + _M_P) * (e + _M_P))
@@ -411,8 +411,8 @@ def _highland(xx0, e):
 
 @njit(inline="always", cache=True)
 def _tab(tab, m, q, e, ln_e0, inv_dln_e):
-    """Linear interpolation of ``tab[m, :, q]`` on the ln E grid at ``e``."""
-    le = (math.log(e) - ln_e0) * inv_dln_e
+    """Linear interpolation of ``tab[m, :, q]`` on the ln E grid at ``e`` (clamped to the grid)."""
+    le = (math.log(e if e > 1e-3 else 1e-3) - ln_e0) * inv_dln_e
     k = int(le)
     kmax = tab.shape[1] - 2
     if k > kmax:
@@ -562,6 +562,9 @@ def scanner_upstream_kernel(
             st, x, y, u, v, w, e = _drift(st, x, y, u, v, w, e, plane_z[k] - z, in_air, air_x0, air_m,
                                           ttab, ln_e0, inv_dln_e)
             z = plane_z[k]
+            if e < _E_CUT or w < _W_MIN:
+                ok = False
+                break
             st, g1, g2 = _normal2(st)
             hits_x[i, k] = x + plane_sigma[k] * g1
             hits_y[i, k] = y + plane_sigma[k] * g2
@@ -613,19 +616,39 @@ def scanner_downstream_kernel(
         st = _mix64(seed_mix ^ (uint64(index0 + i) * _C_IDX))
         x = np.float64(x_exit[i])
         y = np.float64(y_exit[i])
-        tx = math.tan(np.float64(th_exit[i]))
-        ty = math.tan(np.float64(ph_exit[i]))
+        # the projected angles give the direction when it points forward; a proton turned
+        # sideways or back by an event on its last step (|angle| near or above pi/2) is lost
+        ta = np.float64(th_exit[i])
+        pa = np.float64(ph_exit[i])
+        ok = abs(ta) < 1.5 and abs(pa) < 1.5
+        tx = math.tan(ta) if ok else 0.0
+        ty = math.tan(pa) if ok else 0.0
         nrm = 1.0 / math.sqrt(1.0 + tx * tx + ty * ty)
         u = tx * nrm
         v = ty * nrm
         w = nrm
+        if w < _W_MIN:
+            ok = False
         e = np.float64(e_exit[i])
         z = z_exit
-        ok = True
+        if not ok:
+            alive[i] = False
+            e_det[i] = 0.0
+            e_meas[i] = 0.0
+            for k in range(kp):
+                hits_x[i, k] = 0.0
+                hits_y[i, k] = 0.0
+            continue
         for k in range(kp):
             st, x, y, u, v, w, e = _drift(st, x, y, u, v, w, e, plane_z[k] - z, air, air_x0, air_m,
                                           ttab, ln_e0, inv_dln_e)
             z = plane_z[k]
+            if e < _E_CUT or w < _W_MIN:
+                ok = False
+                for kk in range(k, kp):
+                    hits_x[i, kk] = 0.0
+                    hits_y[i, kk] = 0.0
+                break
             st, g1, g2 = _normal2(st)
             hits_x[i, k] = x + plane_sigma[k] * g1
             hits_y[i, k] = y + plane_sigma[k] * g2

@@ -663,4 +663,24 @@ def energy_before_MeV(planes: tuple[TrackerPlane, ...], energy_after_MeV: np.nda
     return e
 
 
-__all__.append("energy_before_MeV")
+def entry_energy_MeV(scanner: Scanner, beam_energy_MeV: float) -> float:
+    """Mean kinetic energy at the entrance face of protons of ``beam_energy_MeV``, MeV.
+
+    The beam energy less the mean loss in the upstream planes and, with air gaps, in
+    the air from the first plane to the phantom (the estimate of the entry energy that
+    the energy-adaptive MLP and CSP use on measured data; the scanner has no entry
+    energy measurement).
+    """
+    e = np.array([float(beam_energy_MeV)])
+    air = TRACKER_MATERIALS["G4_AIR"]
+    planes = scanner.upstream
+    for k, p in enumerate(planes):
+        if scanner.gap == "air" and k > 0:
+            e = e - stopping_power_MeV_per_mm(e, air) * (planes[k - 1].distance_mm - p.distance_mm)
+        e = e - energy_loss_MeV((p,), e)
+    if scanner.gap == "air" and planes:
+        e = e - stopping_power_MeV_per_mm(e, air) * planes[-1].distance_mm
+    return float(e[0])
+
+
+__all__ += ["energy_before_MeV", "entry_energy_MeV"]
