@@ -14,8 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-
-from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json  # noqa: E402
+from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json
 
 
 def main(argv: list[str] | None = None) -> int:

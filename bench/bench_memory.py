@@ -12,11 +12,8 @@ a process with only the inputs and the output buffer.
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
-
-from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, measure_peak_rss, write_json  # noqa: E402
+from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, measure_peak_rss, write_json
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,8 +38,6 @@ def main(argv: list[str] | None = None) -> int:
     print(res["note"])
     if a.json:
         write_json({"n_tracks": a.tracks, "peak_rss": res}, a.json)
-    else:
-        json.dumps(res)
     return 0
 
 

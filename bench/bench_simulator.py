@@ -14,11 +14,9 @@ construction) and the bare kernel.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
-from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,16 +28,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.cold:
         os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="ppnn-numba-")
 
+    # imported after NUMBA_CACHE_DIR is set: numba reads it when the kernel module is imported
+    from ppnn.io.atomic import write_json_atomic
     from ppnn.sim.phantom import water_phantom
-    from ppnn.sim.transport import SimulationConfig, build_kernel_tables, run_chunk, simulate
+    from ppnn.sim.transport import SimulationConfig, _n_threads, build_kernel_tables, run_chunk, simulate
 
     try:
         load = os.getloadavg()[0]
     except OSError:
         load = float("nan")
     print(f"load average before the run: {load:.2f} on {os.cpu_count()} CPUs (other processes slow the wall-clock rates)")
-    from ppnn.sim.transport import _n_threads
-
     res: dict = {"load_average_1min": load, "threads": _n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
                  "protons": args.protons, "cold_cache": args.cold}  # fmt: skip
     t0 = time.perf_counter()
@@ -65,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{ts.n_tracks} kept); kernel alone {n_k / dk:10,.0f} protons/s; "
               f"{args.protons / cpu:,.0f} protons per CPU-second")
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
+        write_json_atomic(args.json, res, indent=2)
     return 0
 
 

@@ -28,25 +28,27 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from ppnn.bench.harness import cpu_model, set_threads, write_json
+from ppnn.bench.streaming import stream_synthetic, write_synthetic_trackset
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR
+from ppnn.reco.pipeline import reconstruct_file
+from ppnn.reco.registry import ESTIMATORS, make_estimator
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _default_model() -> str | None:
-    d = ROOT / "data" / "models" / "ppnn-water200-full"
+    d = SHIPPED_MODELS_DIR / "ppnn-water200-full"
     return str(d) if (d / "meta.json").exists() else None
 
 
 def _case(spec: dict) -> dict:
-    import numpy as np
-
-    from ppnn.bench.harness import set_threads
-    from ppnn.bench.streaming import stream_synthetic
-    from ppnn.reco.pipeline import make_stream_estimator, reconstruct_file
-
     set_threads(spec.get("threads"))
     z = np.linspace(0.0, 200.0, 201)
     t0 = time.perf_counter()
-    est = make_stream_estimator(spec["method"], z, energy_MeV=200.0, model_dir=spec.get("model"))
+    est = make_estimator(spec["method"], z, energy_MeV=200.0, model=spec.get("model"))
     w = np.zeros(64, dtype=np.float32)
     est.predict(w, w, w, w, out=np.empty((64, z.size), dtype=np.float32))  # JIT / cache load, untimed
     build_s = time.perf_counter() - t0
@@ -85,12 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--seed", type=int, default=1)
     a = ap.parse_args(argv)
-    from ppnn.bench.harness import cpu_model, write_json
-    from ppnn.bench.streaming import write_synthetic_trackset
-
     model = a.model or _default_model()
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
-    skipped = [m for m in methods if m.startswith("ppnn") and model is None]
+    skipped = [m for m in methods if ESTIMATORS[m].needs_model and model is None]
     methods = [m for m in methods if m not in skipped]
     results: dict = {"cpu_model": cpu_model(), "threads": a.threads, "model": model,
                      "skipped_no_model": skipped, "runs": []}

@@ -33,24 +33,39 @@ JSON schema written by :func:`run_benchmark` / :func:`write_json`::
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import platform
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
 
-from ppnn.core.jsonable import to_jsonable
 from ppnn.core.errors import PPNNError
+from ppnn.core.jsonable import to_jsonable
+from ppnn.core.parallel import fill_parallel
 from ppnn.core.resources import peak_rss_MB
+from ppnn.io.atomic import write_json_atomic
+from ppnn.nn.modelio import LoadedModel, load_model
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR
+from ppnn.reco.base import estimator_metadata
+from ppnn.reco.registry import ESTIMATORS, make_estimator
+from ppnn.sim.phantom import water_phantom
+from ppnn.sim.transport import SimulationConfig, simulate
+
+# torch is imported only where a PPNN needs it (set_threads, the random-init model, the
+# bf16 wrapper): it adds 184 MB resident and 4-5 s (measured), which would otherwise enter
+# the peak-RSS subprocesses of the non-PPNN methods (measure_peak_rss).
 
 __all__ = [
     "STUDY_TIMES",
@@ -66,7 +81,8 @@ __all__ = [
     "environment_info",
     "cpu_model",
     "memory_bound",
-    "build_method",
+    "BENCH_ONLY",
+    "bench_method",
     "run_benchmark",
     "format_table",
     "markdown_table",
@@ -85,28 +101,23 @@ STUDY_TIMES: dict[str, Any] = {
     "note": "MLP after McAllister et al. 2009 ported to numpy; PPNN in PyTorch",
 }
 
-#: every method the harness knows (owner estimators and the fastpath kernels)
-ALL_METHODS: dict[str, str] = {
-    "slp": "straight line (owner: ppnn.reco.slp)",
-    "csp": "cubic spline, Collins-Fekete Lambdas (owner: ppnn.reco.csp)",
-    "mlp": "MLP, 4 x P operator with BLAS matmul (owner: ppnn.reco.mlp)",
-    "mlp-reference": "MLP, per-depth formula vectorised over protons (owner: ppnn.reco.mlp_reference)",
-    "ppnn": "PPNN, torch float32 batched inference_mode (owner: ppnn.reco.ppnn_estimator)",
-    "mlp-numba": "MLP operator, numba parallel kernel straight into out (ppnn.reco.mlp_numba / ppnn.nn.pwl)",
-    "ppnn-pwl": "PPNN evaluated exactly as a piecewise-affine map of (dx, dtheta) (ppnn.reco.mlp_numba / ppnn.nn.pwl)",
-    "ppnn-batch16k": "PPNN, owner's estimator with batch_size=16384 (activations stay in L2)",
-    "ppnn-fused": "PPNN forward pass fused per track, numba float32 (ppnn.reco.mlp_numba / ppnn.nn.pwl)",
-    "ppnn-bf16": "PPNN torch bfloat16 autocast (precision study only)",
+#: bench-only wrappers around registry estimators (precision studies; never used for paths)
+BENCH_ONLY: dict[str, str] = {
+    "ppnn-bf16": "the registry's ppnn run under torch.autocast(bfloat16): precision study only",
 }
 
+#: every method the harness times: the registry's (ppnn.reco.registry) and the bench-only wrappers
+ALL_METHODS: dict[str, str] = {**{name: e.description for name, e in ESTIMATORS.items()}, **BENCH_ONLY}
+
 DEFAULT_METHODS: tuple[str, ...] = (
-    "mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-batch16k", "ppnn-bf16",
+    "mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-bf16",
 )
 
-#: reference each method's paths are compared against (max |difference| in mm)
+#: reference each method's paths are compared against (max |difference| in mm): the method a
+#: fast variant reproduces (registry) and the network a precision study perturbs
 _REFERENCE: dict[str, str] = {
-    "mlp": "mlp-reference", "mlp-numba": "mlp-reference", "ppnn-pwl": "ppnn",
-    "ppnn-fused": "ppnn", "ppnn-bf16": "ppnn", "ppnn-batch16k": "ppnn",
+    **{name: e.fast_variant_of for name, e in ESTIMATORS.items() if e.fast_variant_of},
+    "ppnn-bf16": "ppnn",
 }
 
 
@@ -285,85 +296,27 @@ def time_repeats(fn: Callable[[], Any], repeats: int, *, warmup: int = 1,
 def set_threads(n: int | None) -> dict[str, Any]:
     """Set numba, torch and BLAS thread counts to ``n`` (None: leave). Returns what is in effect."""
     info: dict[str, Any] = {}
-    try:
-        import numba
+    if n is not None:
+        numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
+    info["numba"] = numba.get_num_threads()
+    if "torch" in sys.modules or n is not None:
+        import torch  # see the note at the top: only when a thread count is set or torch is in use
 
         if n is not None:
-            numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
-        info["numba"] = numba.get_num_threads()
-    except ImportError:  # pragma: no cover - numba is a dependency
-        pass
-    if "torch" in sys.modules or n is not None:
-        try:
-            import torch
-
-            if n is not None:
-                torch.set_num_threads(int(n))
-            info["torch"] = torch.get_num_threads()
-        except ImportError:  # pragma: no cover
-            pass
+            torch.set_num_threads(int(n))
+        info["torch"] = torch.get_num_threads()
     if n is not None:
-        try:
-            from threadpoolctl import threadpool_limits
-
-            threadpool_limits(int(n))
-            info["blas_via"] = "threadpoolctl"
-        except ImportError:
-            fn = _openblas_fn("scipy_openblas_set_num_threads64_") or _openblas_fn("scipy_goto_set_num_threads64_")
-            if fn is not None:
-                fn.argtypes = [_ctypes().c_int]
-                fn(int(n))
-                info["blas_via"] = "ctypes openblas_set_num_threads"
+        threadpool_limits(int(n))
+        info["blas_via"] = "threadpoolctl"
     return info
 
 
-def _ctypes():
-    import ctypes
-
-    return ctypes
-
-
-def _openblas_lib():
-    """numpy's bundled OpenBLAS as a ctypes CDLL (None if not found)."""
-    ctypes = _ctypes()
-    libdir = Path(np.__file__).resolve().parent.parent / "numpy.libs"
-    for lib in sorted(libdir.glob("libscipy_openblas*.so*")):
-        try:
-            return ctypes.CDLL(str(lib))
-        except OSError:  # pragma: no cover
-            continue
-    return None
-
-
-def _openblas_fn(name: str):
-    lib = _openblas_lib()
-    return getattr(lib, name, None) if lib is not None else None
-
-
 def blas_info() -> dict[str, Any]:
-    """numpy's BLAS: threadpoolctl's report if installed, else OpenBLAS's own (ctypes)."""
-    try:
-        from threadpoolctl import threadpool_info
-
-        return {"source": "threadpoolctl", "libraries": [
-            {k: v for k, v in d.items() if k in ("internal_api", "version", "architecture",
-                                                  "num_threads", "threading_layer", "prefix")}
-            for d in threadpool_info()]}
-    except ImportError:
-        pass
-    out: dict[str, Any] = {"source": "ctypes (threadpoolctl not installed)"}
-    ctypes = _ctypes()
-    for key, name in (("architecture", "scipy_openblas_get_corename64_"),
-                      ("config", "scipy_openblas_get_config64_")):
-        fn = _openblas_fn(name)
-        if fn is not None:
-            fn.restype = ctypes.c_char_p
-            out[key] = fn().decode()
-    fn = _openblas_fn("scipy_openblas_get_num_threads64_")
-    if fn is not None:
-        fn.restype = ctypes.c_int
-        out["num_threads"] = int(fn())
-    return out
+    """numpy's BLAS libraries as threadpoolctl reports them."""
+    return {"source": "threadpoolctl", "libraries": [
+        {k: v for k, v in d.items() if k in ("internal_api", "version", "architecture",
+                                              "num_threads", "threading_layer", "prefix")}
+        for d in threadpool_info()]}
 
 
 def cpu_model() -> str:
@@ -379,7 +332,7 @@ def cpu_model() -> str:
 
 def environment_info() -> dict[str, Any]:
     """CPU, core count, library versions, BLAS kernel and thread-related environment."""
-    import numba
+    import torch  # see the note at the top (the benchmark's own process, not the RSS children)
 
     info: dict[str, Any] = {
         "cpu_model": cpu_model(),
@@ -393,19 +346,13 @@ def environment_info() -> dict[str, Any]:
                                                  "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")},
         "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
     }
-    try:
-        import torch
-
-        info["torch_version"] = torch.__version__
-        info["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
-    except ImportError:  # pragma: no cover
-        info["torch_version"] = None
+    info["torch_version"] = torch.__version__
+    info["torch_cpu_capability"] = torch.backends.cpu.get_cpu_capability()
     return info
 
 
 # ----------------------------------------------------------------------------- memory bound
 def _libc_memset():
-    ctypes = _ctypes()
     try:
         fn = ctypes.CDLL(None).memset
     except (OSError, AttributeError):  # pragma: no cover - non-glibc platform
@@ -418,8 +365,6 @@ def _libc_memset():
 def _memset_threads(out: np.ndarray, threads: int) -> Callable[[], Any] | None:
     """Zero ``out`` with libc ``memset`` (non-temporal stores for large sizes) in
     ``threads`` slices; ctypes releases the GIL, so the slices run in parallel."""
-    from concurrent.futures import ThreadPoolExecutor
-
     memset = _libc_memset()
     if memset is None or not out.flags.c_contiguous:
         return None
@@ -438,10 +383,6 @@ def _memset_threads(out: np.ndarray, threads: int) -> Callable[[], Any] | None:
 
 def _fill_variants(out: np.ndarray) -> dict[str, Callable[[], Any]]:
     """The ways of filling ``out`` whose fastest is the memory bound."""
-    import numba
-
-    from ppnn.core.parallel import fill_parallel
-
     v: dict[str, Callable[[], Any]] = {
         "numpy-fill": lambda: out.__setitem__(Ellipsis, 0),
         "copyto-scalar": lambda: np.copyto(out, out.dtype.type(1.0)),
@@ -456,8 +397,6 @@ def _fill_variants(out: np.ndarray) -> dict[str, Callable[[], Any]]:
 
 def _first_touch(shape: tuple[int, ...], dtype: Any, repeats: int) -> dict[str, Any]:
     """``np.empty`` + parallel fill of a fresh buffer (page faults included)."""
-    from ppnn.core.parallel import fill_parallel
-
     def fresh() -> None:
         buf = np.empty(shape, dtype=dtype)
         fill_parallel(buf, 0.0)
@@ -493,104 +432,80 @@ def memory_bound(out: np.ndarray, repeats: int, *, first_touch: bool = True) -> 
 def _default_model_dir(cfg: BenchConfig) -> str | None:
     if cfg.model_dir is not None:
         return cfg.model_dir
-    root = Path(__file__).resolve().parents[2]  # the repository (data/models)
     name = "ppnn-water230-full" if abs(cfg.energy_MeV - 230.0) < 1e-6 else "ppnn-water200-full"
-    cand = root / "data" / "models" / name
+    cand = SHIPPED_MODELS_DIR / name
     return str(cand) if (cand / "meta.json").exists() else None
 
 
-def _loaded_ppnn(cfg: BenchConfig):
-    """(net, features, description) of the configured model, or a random-init PPNN."""
+def _bench_model(cfg: BenchConfig) -> tuple[LoadedModel, str]:
+    """The configured (or shipped) model, else a random-init PPNN of the study's shape; and a label."""
     model_dir = _default_model_dir(cfg)
     if model_dir is not None:
-        from ppnn.nn.modelio import load_model
-
         m = load_model(Path(model_dir), expect_z_mm=cfg.z_mm)
-        return m, m.net, tuple(m.features), f"model {m.model_id}"
-    import torch
+        return m, f"model {m.model_id}"
+    import torch  # see the note at the top
 
-    from ppnn.nn.network import PPNN, PPNNConfig
+    from ppnn.nn.network import PPNN, PPNNConfig  # imports torch
 
     gen = torch.Generator().manual_seed(cfg.seed)
     net = PPNN(PPNNConfig(n_outputs=cfg.z_mm.size - 2), generator=gen).eval()
     # spreads of the synthetic inputs as normalisation, so the grid covers the data
     net.set_normalisation(torch.tensor([0.0, 0.0]), torch.tensor([3.6, 0.0385]),
                           torch.zeros(cfg.z_mm.size - 2), torch.ones(cfg.z_mm.size - 2))
-    return None, net, ("dx", "dtheta"), "random-init PPNN (no model found; timing only)"
+    loaded = LoadedModel(net=net, meta={"model_id": "random-init", "energy_MeV": cfg.energy_MeV,
+                                        "architecture": {"features": list(net.config.features)}},
+                         z_mm=cfg.z_mm, path=Path("."))
+    return loaded, "random-init PPNN (no model found; timing only)"
 
 
-def build_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> BenchMethod:
-    """The timed callable for ``name`` (raises on a missing dependency/model)."""
+class BFloat16Autocast:
+    """Bench-only precision study (``ppnn-bf16``): a registry PPNN estimator run under
+    ``torch.autocast("cpu", dtype=torch.bfloat16)``; its paths move by about 0.1 mm."""
+
+    name = "ppnn-bf16"
+
+    def __init__(self, estimator: Any) -> None:
+        self.estimator = estimator
+        self.z_mm = estimator.z_mm
+
+    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
+        """The wrapped estimator's ``predict`` with bfloat16 matrix products."""
+        import torch  # see the note at the top
+
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return self.estimator.predict(x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, out=out)
+
+
+def bench_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> BenchMethod:
+    """The timed callable for ``name``: the registry's estimator (or a bench-only wrapper of one).
+
+    ``cache`` shares the loaded PPNN between the ``ppnn*`` methods.  Raises on a
+    missing dependency or model.
+    """
     if name not in ALL_METHODS:
         raise PPNNError(f"method {name!r}: not known to the benchmark (known: {', '.join(ALL_METHODS)})")
     cache = {} if cache is None else cache
-    z = cfg.z_mm
-    if name in ("slp", "csp", "mlp", "mlp-reference"):
-        from ppnn.reco.registry import make_estimator
-
-        est = make_estimator(name, z, energy_MeV=cfg.energy_MeV)
-        return BenchMethod(name, est.predict, {"metadata": to_jsonable(est.metadata())})
-    if name == "mlp-numba":
-        from ppnn.reco.mlp_coefficients import builtin_coefficients
-        from ppnn.reco.mlp_numba import FastMLPEstimator
-
-        est = FastMLPEstimator(z, builtin_coefficients(cfg.energy_MeV))
-        return BenchMethod(name, est.predict, {"metadata": to_jsonable(est.metadata())})
-    # PPNN variants share one loaded network
+    info = ESTIMATORS.get(name, ESTIMATORS["ppnn"])  # bench-only wrappers wrap ppnn
+    if not info.needs_model:
+        est = make_estimator(name, cfg.z_mm, energy_MeV=cfg.energy_MeV)
+        return BenchMethod(name, est.predict, {"metadata": estimator_metadata(est)})
     if "ppnn" not in cache:
-        cache["ppnn"] = _loaded_ppnn(cfg)
-    loaded, net, features, desc = cache["ppnn"]
-    if name in ("ppnn", "ppnn-batch16k"):
-        from ppnn.reco.ppnn_estimator import PPNNEstimator
-
-        if loaded is None:
-            from ppnn.nn.modelio import LoadedModel
-
-            loaded = LoadedModel(net=net, meta={"model_id": "random-init", "energy_MeV": cfg.energy_MeV,
-                                                "architecture": {"features": list(features)}},
-                                 z_mm=z, path=Path("."))
-        est = PPNNEstimator(loaded) if name == "ppnn" else PPNNEstimator(loaded, batch_size=16_384)
-        return BenchMethod(name, est.predict, {"model": desc, "batch_size": est.batch_size})
-    if name == "ppnn-fused":
-        from ppnn.nn.pwl import FusedPPNN
-
-        est = FusedPPNN(net, features, z)
-        return BenchMethod(name, est.predict, {"model": desc})
-    if name == "ppnn-pwl":
-        from ppnn.nn.pwl import PiecewiseLinearPPNN
-
-        t0 = time.perf_counter()
-        est = PiecewiseLinearPPNN(net, features, z, grid=cfg.pwl_grid, subgrid=cfg.pwl_subgrid)
-        build_s = time.perf_counter() - t0
-        info = {"model": desc, "build_s": build_s}
-        return BenchMethod(name, est.predict, info,
-                           after=lambda: {k: v for k, v in est.metadata().items() if k != "method"})
+        cache["ppnn"] = _bench_model(cfg)
+    loaded, desc = cache["ppnn"]
+    options = {"grid": cfg.pwl_grid, "subgrid": cfg.pwl_subgrid} if name == "ppnn-pwl" else {}
+    t0 = time.perf_counter()
+    est = make_estimator(info.name, cfg.z_mm, model=loaded, **options)
+    entry: dict[str, Any] = {"model": desc, "build_s": time.perf_counter() - t0}
     if name == "ppnn-bf16":
-        return BenchMethod(name, _bf16_predict(net, features), {"model": desc,
-                                                                 "note": "torch.autocast bfloat16 on CPU"})
-    raise PPNNError(f"method {name!r}: not known to the benchmark")
-
-
-def _bf16_predict(net, features):
-    import torch
-
-    from ppnn.nn.network import feature_matrix
-
-    def predict(x_in, th_in, x_out, th_out, *, out=None, batch=262_144):
-        n = len(x_in)
-        if out is None:
-            out = np.empty((n, len(features) and net.config.n_outputs + 2), dtype=np.float32)
-        out[:, 0] = x_in
-        out[:, -1] = x_out
-        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-            for s in range(0, n, batch):
-                e = min(n, s + batch)
-                f = torch.from_numpy(feature_matrix(features, x_in[s:e], th_in[s:e], x_out[s:e], th_out[s:e]))
-                y = net.predict(f).float()  # the network's own predict (normalisation, linear baseline)
-                np.add(y.numpy(), x_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
-        return out
-
-    return predict
+        est = BFloat16Autocast(est)
+        entry["note"] = "torch.autocast bfloat16 on CPU"
+    if hasattr(est, "batch_size"):
+        entry["batch_size"] = est.batch_size
+    after = None
+    if name == "ppnn-pwl":
+        def after() -> dict[str, Any]:
+            return {k: v for k, v in est.metadata().items() if k != "method"}
+    return BenchMethod(name, est.predict, entry, after=after)
 
 
 # ----------------------------------------------------------------------------- simulator
@@ -599,9 +514,6 @@ def time_simulator(cfg: BenchConfig, repeats: int) -> dict[str, Any]:
 
     One untimed warm-up with 2 % of the protons (JIT compilation) first.
     """
-    from ppnn.sim.phantom import water_phantom
-    from ppnn.sim.transport import SimulationConfig, simulate
-
     def config(n: int) -> Any:
         return SimulationConfig(phantom=water_phantom(cfg.thickness_mm), energy_MeV=cfg.energy_MeV,
                                 physics=cfg.simulator_physics, n_protons=n, seed=cfg.seed,
@@ -662,7 +574,7 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
         entry: dict[str, Any] = {"description": ALL_METHODS[name]}
         methods[name] = entry
         try:
-            bm = build_method(name, cfg, cache=cache)
+            bm = bench_method(name, cfg, cache=cache)
             entry.update(bm.info)
             t0 = time.perf_counter()
             bm.predict(*_args(data), out=out)
@@ -840,20 +752,8 @@ def markdown_table(res: dict[str, Any]) -> str:
 
 
 def write_json(res: dict[str, Any], path: str | os.PathLike) -> Path:
-    """Write ``res`` as JSON atomically (temp file in the same folder, then os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(to_jsonable(res), fh, indent=2)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    """Write ``res`` as JSON atomically (:func:`ppnn.io.atomic.write_json_atomic`)."""
+    return write_json_atomic(path, to_jsonable(res), indent=2)
 
 
 # ----------------------------------------------------------------------------- peak RSS
@@ -863,7 +763,7 @@ def _rss_child(spec_json: str) -> None:
     cfg = BenchConfig(**{**spec["config"], "methods": tuple(spec["config"]["methods"])})
     name = spec["method"]
     set_threads(cfg.threads)
-    bm = build_method(name, cfg) if name != "floor" else None
+    bm = bench_method(name, cfg) if name != "floor" else None
     data = synthetic_measurements(cfg.n_tracks, seed=cfg.seed, thickness_mm=cfg.thickness_mm)
     out = np.empty((cfg.n_tracks, cfg.z_mm.size), dtype=np.float32)
     out[...] = 0

@@ -12,9 +12,12 @@ from typing import Any
 
 import numpy as np
 
+from ppnn import __version__
 from ppnn.bench.harness import synthetic_measurements
 from ppnn.core.errors import PPNNError
-from ppnn.reco.pipeline import StreamStats, _bar, _peak_rss_MB, _safe_meta
+from ppnn.io.trackset import NUCLEAR_NONE, TrackSetMeta, TrackSetWriter
+from ppnn.reco.pipeline import StreamStats, high_water_MB, progress_bar
+from ppnn.reco.registry import make_estimator
 
 __all__ = ["stream_synthetic", "write_synthetic_trackset"]
 
@@ -52,7 +55,7 @@ def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_0
     by[...] = 0
     rng = np.random.default_rng(seed)
     name = method or getattr(estimator, "name", "?")
-    update, close = _bar(n, f"stream {name}", progress)
+    update, close = progress_bar(n, f"stream {name}", progress)
     gen_s = predict_s = sink_s = 0.0
     t_start = time.perf_counter()
     try:
@@ -75,7 +78,7 @@ def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_0
         close()
     total = time.perf_counter() - t_start
     return StreamStats(method=name, n_tracks=n, chunk_size=step, seconds=total, tracks_per_s=n / total,
-                       read_s=gen_s, predict_s=predict_s, write_s=sink_s, peak_rss_MB=_peak_rss_MB())
+                       read_s=gen_s, predict_s=predict_s, write_s=sink_s, peak_rss_MB=high_water_MB())
 
 
 def write_synthetic_trackset(path: str | os.PathLike, n_tracks: int, *, seed: int = 1,
@@ -89,25 +92,20 @@ def write_synthetic_trackset(path: str | os.PathLike, n_tracks: int, *, seed: in
     coefficients) - the file exists to time I/O and reconstruction, not physics.
     Energies: 200 MeV in, 86.5 +- 1.2 MeV out (CSDA exit energy, REFERENCE.md).
     """
-    from ppnn import __version__
-    from ppnn.reco.mlp_coefficients import builtin_coefficients
-    from ppnn.reco.mlp_numba import FastMLPEstimator
-    from ppnn.io.trackset import NUCLEAR_NONE, TrackSetMeta, TrackSetWriter
-
     n = int(n_tracks)
     if n < 1:
         raise PPNNError(f"n_tracks: expected >= 1, got {n_tracks}")
     k = int(round(thickness_mm / plane_spacing_mm))
     z = np.linspace(0.0, thickness_mm, k + 1)
-    mlp = FastMLPEstimator(z, builtin_coefficients(energy_MeV))
+    mlp = make_estimator("mlp-numba", z, energy_MeV=energy_MeV)
     meta = TrackSetMeta(phantom={"name": "water", "slabs": [{"material": "G4_WATER", "thickness_mm": thickness_mm}]},
                         energy_MeV=energy_MeV, physics="synthetic", seed=seed, protons_simulated=n,
                         software_version=__version__, source="synthetic",
-                        extra={"generator": "ppnn.reco.pipeline.write_synthetic_trackset",
+                        extra={"generator": "ppnn.bench.streaming.write_synthetic_trackset",
                                "interior": "MLP paths of the synthetic measurements"})
     rng = np.random.default_rng(seed)
     erng = np.random.default_rng([seed, 1])
-    update, close = _bar(n, "write synthetic", progress)
+    update, close = progress_bar(n, "write synthetic", progress)
     try:
         with TrackSetWriter(path, z, meta) as w:
             for start in range(0, n, chunk_size):

@@ -12,12 +12,18 @@ with the reason in the index and on stderr; the command still succeeds.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
 from ppnn.cli import paths
+from ppnn.core.errors import PPNNError
+
+# The library is imported inside the functions: `ppnn --help` imports every command module
+# (ppnn.cli.main), and plotly, pandas and torch (about 6 s together, python -X importtime)
+# would otherwise be paid by every --help.
 
 __all__ = ["HELP", "add_arguments", "run", "DATASET_MODELS"]
 
@@ -64,20 +70,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
-def _progress_bar(desc: str, enabled: bool):
-    from tqdm import tqdm
-
-    bar = tqdm(total=0, desc=desc, unit="track", file=sys.stderr, disable=not enabled, leave=False)
-
-    def cb(done: int, total: int) -> None:
-        if bar.total != total:
-            bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    return bar, cb
-
-
 def _load_dataset(name: str, args: argparse.Namespace, n_protons: int | None, progress: bool):
     """Track set ``name``, or raise with the reason.
 
@@ -87,15 +79,11 @@ def _load_dataset(name: str, args: argparse.Namespace, n_protons: int | None, pr
     set-up and seed with ``n_protons`` primaries, cached as
     ``<data-dir>/<name>-n<N>.h5``.
     """
-    import dataclasses
+    from ppnn.io.trackset import read_trackset
+    from ppnn.reco.pipeline import progress_callback
+    from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_path, ensure_dataset
+    from ppnn.sim.transport import simulate_to_file
 
-    from ppnn.core.errors import PPNNError
-
-    try:
-        from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_path, ensure_dataset
-        from ppnn.io.trackset import read_trackset
-    except ImportError as exc:
-        raise PPNNError(f"the data-set module is not available ({exc})") from None
     path = dataset_path(name, args.data_dir)
     small = Path(args.data_dir) / f"{name}-n{n_protons}.h5"
     if path.exists() and n_protons is not None:
@@ -105,17 +93,15 @@ def _load_dataset(name: str, args: argparse.Namespace, n_protons: int | None, pr
         return read_trackset(small)
     if args.no_simulate:
         raise PPNNError(f"data set {name!r} not cached at {path} and --no-simulate given")
-    bar, cb = _progress_bar(f"simulate {name}", progress)
+    cb, close = progress_callback(f"simulate {name}", progress)
     try:
         if n_protons is None:
             path = ensure_dataset(name, data_dir=args.data_dir, progress=cb)
         else:
-            from ppnn.sim.transport import simulate_to_file
-
             config = dataclasses.replace(DEFAULT_DATASETS[name], n_protons=int(n_protons))
             path = simulate_to_file(config, small, progress=cb)
     finally:
-        bar.close()
+        close()
     return read_trackset(path)
 
 
@@ -127,12 +113,11 @@ def _n_tracks(path: Path) -> int:
 
 
 def _estimators(ts, name: str, methods: list[str], args: argparse.Namespace) -> tuple[dict, dict]:
-    """``({method: estimator}, {method: reason skipped})``."""
-    from ppnn.core.errors import PPNNError
-    from ppnn.reco.registry import make_estimator
+    """``({method: estimator}, {method: reason skipped})``: the registry's estimators for the
+    track set (:func:`ppnn.reco.registry.estimator_for_tracks`, MLP calibration policy included)."""
+    from ppnn.reco.registry import estimator_for_tracks
 
     ests, why = {}, {}
-    energy = float(ts.meta.energy_MeV)
     for m in methods:
         model_dir = None
         if m == "ppnn":
@@ -141,7 +126,7 @@ def _estimators(ts, name: str, methods: list[str], args: argparse.Namespace) -> 
                 why[m] = f"PPNN model {model_dir} not found"
                 continue
         try:
-            ests[m] = make_estimator(m, ts.z_mm, energy_MeV=energy, model_dir=None if model_dir is None else str(model_dir))
+            ests[m], _ = estimator_for_tracks(m, ts, model=model_dir)
         except (PPNNError, FileNotFoundError) as exc:
             why[m] = f"{m}: {exc}"
     return ests, why
@@ -151,9 +136,9 @@ def run(args: argparse.Namespace) -> int:
     """Run the report; returns 0 when the report folder was written."""
     from ppnn import __version__
     from ppnn.eval.evaluation import evaluate_trackset
+    from ppnn.reco.pipeline import progress_callback
     from ppnn.analysis.history import history_from_model_dir
     from ppnn.analysis.report import ReportInputs, build_report, write_report
-    from ppnn.core.errors import PPNNError
 
     t0 = time.perf_counter()
     paths.output_dir(args.out, option="--out")
@@ -193,12 +178,12 @@ def run(args: argparse.Namespace) -> int:
             notes[f"{name}/{m}"] = reason
         if not ests:
             continue
-        bar, cb = _progress_bar(f"evaluate {name}", progress)
+        cb, close = progress_callback(f"evaluate {name}", progress)
         try:
             inputs.evaluations[name] = evaluate_trackset(ts, ests, dataset=name, seed=args.seed, n_boot=n_boot,
                                                          progress=cb)
         finally:
-            bar.close()
+            close()
         if name == inputs.full_dataset:
             inputs.tracks[name] = ts
             inputs.estimators[name] = ests

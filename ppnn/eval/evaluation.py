@@ -1,11 +1,17 @@
-"""Per-data-set evaluation cache: everything the app needs to re-render on a cut change.
+"""The one evaluation: RMSE per depth with sigma cuts and bootstrap CIs, for every caller.
 
-Built once per (track set, estimators) by :func:`evaluate_trackset`, chunked over
-tracks.  Design (bounded memory, any cut in well under a second):
+:func:`evaluate_trackset` reconstructs every track of a track set (in memory, or
+a file read chunk by chunk) with every estimator through the reconstruction
+pipeline (:func:`ppnn.reco.pipeline.predict_xy`: CSP gets its per-track
+energies) and keeps what any cut needs: the app re-renders from it on a cut
+change, the report draws its figures from it, ``python -m ppnn evaluate`` writes
+:meth:`Evaluation.rmse_result` and ``scripts/quality.py`` prints its curves.
+Definitions of the errors: :mod:`ppnn.eval.metrics`.  Design (bounded memory,
+any cut in well under a second):
 
 * **sigma score** per track: ``s_i = max_v |v_i - mu_v| / sigma_v`` over the cut
   variables ``v`` = exit energy, ``dtheta = theta_out - theta_in``, ``dphi``
-  (Gaussian core fits, :func:`ppnn.core.gaussian.fit_core_gaussian`).  The
+  (Gaussian core fits, :class:`ppnn.eval.cuts.SigmaCut`).  The
   ``k``-sigma cut keeps exactly ``s_i <= k``; a non-finite variable gives ``s = inf``.
 * **per-track RMSE** per direction and method, over the interior planes (the
   entrance/exit columns are measured, hence exact): float32 (N,) arrays.
@@ -18,18 +24,17 @@ tracks.  Design (bounded memory, any cut in well under a second):
   divided by their count: exact for any ``k`` on the grid (multiples of
   ``score_step``, default 0.05) and rounded down to the grid otherwise
   (``k_effective`` is reported).
-* **bootstrap** (Poisson bootstrap, ``n_boot`` replicates, seeded, percentile
-  interval).  Inside each score bin the tracks are dealt, in track order, into
-  ``G = n_groups`` bootstrap groups (rank within the bin mod G); the group sums of
-  squared errors are i.i.d., so Poisson(1) weights on the groups resample the
-  tracks (exactly the per-track Poisson bootstrap when a bin holds <= G tracks;
-  the same idea as ``ppnn.eval.metrics.RMSEAccumulator``).  The weights are shared by
-  all methods, so replicates are paired (for differences and reductions).  Stored
-  per bin: replicate sums (J+1, B, P) float32 and weight totals (J+1, B); sums are
-  additive over bins, so the band for any cut costs one sum too.  Build cost
-  O(N P) plus O((J+1) B G P) once; memory with the defaults (J+1 = 201, B = 64,
-  P = 201): 10.3 MB per method (plus a transient (J+1) G P float64 = 20.7 MB per
-  method during the build).
+* **bootstrap** (Poisson bootstrap over tracks, Hanley & MacGibbon 2006:
+  ``n_boot`` replicates, seeded, percentile interval).  Track ``i`` enters
+  replicate ``b`` ``w[b, i] ~ Poisson(1)`` times; the weights of tracks
+  ``[4096 q, 4096 (q + 1))`` are drawn from ``numpy.random.default_rng([seed, q])``
+  (:func:`bootstrap_weights`), so they depend on the seed and the track index
+  only - not on the chunking, the methods evaluated together or the cut - and all
+  methods share them (paired replicates, for differences and reductions).  Stored
+  per score bin: the weighted sums (J+1, B, P) float32 and weight totals (J+1, B);
+  sums are additive over bins, so the band for any cut costs one sum too.  Build
+  cost O(B N P) multiply-adds (matrix products); memory with the defaults
+  (J+1 = 201, B = 64, P = 201): 10.3 MB per method (20.7 MB float64 while building).
 
 Total for 400 k tracks and 4 methods: about 12 MB of per-track RMSE, 8 MB of
 deviations, 42 MB of bootstrap sums.
@@ -37,6 +42,7 @@ deviations, 42 MB of bootstrap sums.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -45,36 +51,40 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ppnn.eval.rmse_tables import RMSE_COLUMNS, rmse_curve_frame, rmse_summary
-from ppnn.core.gaussian import fit_core_gaussian
-from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
 from ppnn.core.errors import PPNNError
+from ppnn.core.jsonable import to_jsonable
+from ppnn.eval.cuts import SigmaCut, cut_label
+from ppnn.eval.metrics import per_track_rmse, squared_error_per_track
+from ppnn.eval.rmse_tables import RMSE_COLUMNS, rmse_curve_frame, rmse_summary
+from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
+from ppnn.io.trackset import open_trackset
+from ppnn.reco.base import estimator_metadata
+from ppnn.reco.pipeline import ANGLE_FIELDS, fields_for, iter_track_chunks, predict_xy, track_count
 
-__all__ = ["CUT_VARIABLES", "Evaluation", "fit_cut_variables", "sigma_score", "evaluate_trackset"]
+__all__ = ["Evaluation", "evaluate_trackset", "bootstrap_weights", "WEIGHT_BLOCK"]
 
-#: the variables of the sigma cut (Schulte et al. 2008; the study: energy and angle)
-CUT_VARIABLES = ("energy_out_MeV", "dtheta_rad", "dphi_rad")
+#: how the bootstrap is made (recorded with every result)
+BOOTSTRAP = ("Poisson(1) weight per track and replicate (tracks [4096 q, 4096 (q + 1)) drawn from "
+             "numpy default_rng([seed, q])), paired across methods, percentile interval")
 
-
-def fit_cut_variables(deviations: Mapping[str, np.ndarray], variables: Sequence[str] = CUT_VARIABLES) -> dict:
-    """Fit the core Gaussian of each cut variable; returns ``{variable: fit}``
-    (objects with ``mu, sigma, mu_err, sigma_err``)."""
-    missing = [v for v in variables if v not in deviations]
-    if missing:
-        raise PPNNError(f"fit_cut_variables: missing variables {missing}")
-    return {v: fit_core_gaussian(deviations[v]) for v in variables}
+#: tracks per block of bootstrap weights (one generator per block: see bootstrap_weights)
+WEIGHT_BLOCK = 4096
 
 
-def sigma_score(deviations: Mapping[str, np.ndarray], fits: Mapping[str, Any]) -> np.ndarray:
-    """``max_v |v - mu_v| / sigma_v`` per track, float32 (N,); non-finite -> inf."""
-    score = None
-    for v, f in fits.items():
-        s = np.abs(np.asarray(deviations[v], dtype=np.float64) - float(f.mu)) / float(f.sigma)
-        s = np.where(np.isfinite(s), s, np.inf)
-        score = s if score is None else np.maximum(score, s)
-    if score is None:
-        raise PPNNError("sigma_score: no fits given")
-    return score.astype(np.float32)
+def bootstrap_weights(seed: int, start: int, stop: int, n_boot: int) -> np.ndarray:
+    """Poisson(1) bootstrap weights (n_boot, stop - start) float32 of tracks ``start..stop-1``.
+
+    Track ``i``'s column comes from block ``q = i // WEIGHT_BLOCK``, drawn with
+    ``numpy.random.default_rng([seed, q])`` by
+    :func:`ppnn.eval.stats.poisson_bootstrap_weights`: the same for any ``start``/``stop``.
+    """
+    out = np.empty((n_boot, stop - start), dtype=np.float32)
+    for q in range(start // WEIGHT_BLOCK, (stop - 1) // WEIGHT_BLOCK + 1 if stop > start else 0):
+        b0 = q * WEIGHT_BLOCK
+        w = poisson_bootstrap_weights(WEIGHT_BLOCK, n_boot, np.random.default_rng([int(seed), q]))
+        lo, hi = max(start, b0), min(stop, b0 + WEIGHT_BLOCK)
+        out[:, lo - start:hi - start] = w[:, lo - b0:hi - b0]
+    return out
 
 
 @dataclass(frozen=True)
@@ -192,14 +202,32 @@ class Evaluation:
 
     def rmse_replicates(self, ks: Sequence[float | None] = (None,), methods: Sequence[str] | None = None) -> dict:
         """``{(dataset, method, cut label): (B, P)}`` paired bootstrap replicates."""
-        from ppnn.eval.cuts import cut_label
-
         return {(self.dataset, m, cut_label(self.k_effective(k))): self.rmse_curve(m, k)[3]
                 for m in (methods or self.methods) for k in ks}
 
     def summary(self, ks: Sequence[float | None] = (None, 1.0, 2.0, 3.0)) -> pd.DataFrame:
         """Mean RMSE over interior planes per method and cut, with fraction kept."""
         return rmse_summary(self.rmse_vs_depth(ks))
+
+    def rmse_result(self, method: str, k: float | None) -> dict[str, Any]:
+        """One method and cut as a JSON-able dict (``python -m ppnn evaluate``).
+
+        Keys: ``rmse_mm``, ``ci_low_mm``, ``ci_high_mm`` (P,) mm; ``mean_rmse_mm``
+        (interior planes) and ``mean_rmse_ci_mm`` [lo, hi]; ``n_tracks`` kept;
+        ``k_effective``; bootstrap settings.  Non-finite values (no bootstrap, no
+        track kept) become None.
+        """
+        r, lo, hi, reps = self.rmse_curve(method, k)
+        inner = slice(1, -1) if r.size > 2 else slice(None)
+        mean_ci = (percentile_ci(reps[:, inner].mean(axis=1), self.ci) if reps.shape[0]
+                   else (np.nan, np.nan))
+        return to_jsonable({
+            "rmse_mm": r, "ci_low_mm": lo, "ci_high_mm": hi, "mean_rmse_mm": float(r[inner].mean()),
+            "mean_rmse_ci_mm": [float(mean_ci[0]), float(mean_ci[1])],
+            "n_tracks": int(self.bin_count[: self._n_bins(k)].sum()), "k_effective": self.k_effective(k),
+            "n_boot": self.n_boot, "bootstrap_seed": self.seed,
+            "ci_level": self.ci, "bootstrap": BOOTSTRAP,
+        })
 
     # ---- per-track views ---------------------------------------------------------
     def projections(self, direction: str = "both") -> dict[str, Any]:
@@ -225,25 +253,37 @@ class Evaluation:
         }
         return out
 
-    def fits_table(self) -> pd.DataFrame:
-        """The cut-variable fits as a table."""
-        return pd.DataFrame([{"variable": v, "mu": float(f.mu), "sigma": float(f.sigma),
-                              "mu_err": float(getattr(f, "mu_err", np.nan)),
-                              "sigma_err": float(getattr(f, "sigma_err", np.nan))} for v, f in self.fits.items()])
+
+def _endpoints(tracks: Any, n: int, p: int, chunk: int) -> dict[str, np.ndarray]:
+    """The measured (N,) quantities of every track: deviations (float32) of the cut and the figures.
+
+    ``energy_out_MeV`` (MeV), ``dtheta_rad``, ``dphi_rad`` (rad), ``dx_mm``, ``dy_mm``
+    (exit minus entry position, mm), read block by block.
+    """
+    dev = {k: np.empty(n, dtype=np.float32) for k in ("energy_out_MeV", "dtheta_rad", "dphi_rad", "dx_mm", "dy_mm")}
+    for s, c in iter_track_chunks(tracks, chunk, ("x_mm", "y_mm", *ANGLE_FIELDS, "energy_out_MeV")):
+        e = s + c["x_mm"].shape[0]
+        for axis in ("x", "y"):
+            a = c[f"{axis}_mm"]
+            if a.ndim != 2 or a.shape[1] != p:
+                raise PPNNError(f"evaluate_trackset: {axis}_mm rows have shape {a.shape[1:]}, expected ({p},)")
+            dev[f"d{axis}_mm"][s:e] = np.asarray(a[:, -1], np.float64) - np.asarray(a[:, 0], np.float64)
+        dev["dtheta_rad"][s:e] = np.asarray(c["theta_out_rad"], np.float64) - np.asarray(c["theta_in_rad"], np.float64)
+        dev["dphi_rad"][s:e] = np.asarray(c["phi_out_rad"], np.float64) - np.asarray(c["phi_in_rad"], np.float64)
+        dev["energy_out_MeV"][s:e] = c["energy_out_MeV"]
+    return dev
 
 
-def _deviations_of(x: np.ndarray, y: np.ndarray, th_in, th_out, ph_in, ph_out, e_out) -> dict[str, np.ndarray]:
-    return {
-        "energy_out_MeV": np.asarray(e_out, dtype=np.float32),
-        "dtheta_rad": (np.asarray(th_out, dtype=np.float64) - np.asarray(th_in, dtype=np.float64)).astype(np.float32),
-        "dphi_rad": (np.asarray(ph_out, dtype=np.float64) - np.asarray(ph_in, dtype=np.float64)).astype(np.float32),
-        "dx_mm": (np.asarray(x[:, -1], dtype=np.float64) - np.asarray(x[:, 0], dtype=np.float64)).astype(np.float32),
-        "dy_mm": (np.asarray(y[:, -1], dtype=np.float64) - np.asarray(y[:, 0], dtype=np.float64)).astype(np.float32),
-    }
+def _label(tracks: Any) -> str:
+    """``<phantom><energy>_<physics>`` from a track set's metadata (``"tracks"`` without any)."""
+    tm = getattr(tracks, "meta", None)  # in-memory test sets may carry only the arrays
+    if tm is None:
+        return "tracks"
+    return f"{tm.phantom.get('name', 'phantom')}{tm.energy_MeV:g}_{tm.physics}"
 
 
 def evaluate_trackset(
-    ts: Any,
+    tracks: Any,
     estimators: Mapping[str, Any],
     *,
     dataset: str | None = None,
@@ -253,7 +293,6 @@ def evaluate_trackset(
     score_step: float = 0.05,
     score_max: float = 10.0,
     fits: Mapping[str, Any] | None = None,
-    n_groups: int = 64,
     chunk: int = 20_000,
     progress: Callable[[int, int], None] | None = None,
 ) -> Evaluation:
@@ -261,126 +300,95 @@ def evaluate_trackset(
 
     Parameters
     ----------
-    ts : a :class:`ppnn.io.trackset.TrackSet` (or any object with its fields:
-        ``z_mm, x_mm, y_mm, theta_in_rad, theta_out_rad, phi_in_rad, phi_out_rad,
-        energy_out_MeV`` and optionally ``meta``)
-    estimators : ``{name: PathEstimator}`` (``predict(x_in, theta_in, x_out,
-        theta_out) -> (n, P)``, called once per direction)
-    dataset : label (default: ``ts.meta`` phantom/energy/physics)
+    tracks : path, TrackSetReader or TrackSet
+        A track-set file (read twice, block by block: memory O(N) plus
+        O(chunk x P), whatever the file size), an open reader, or an in-memory
+        :class:`ppnn.io.trackset.TrackSet` (or any object with its fields:
+        ``z_mm, x_mm, y_mm``, the four angles, ``energy_in_MeV, energy_out_MeV``
+        and optionally ``meta``).
+    estimators : ``{name: PathEstimator}``
+        Applied by :func:`ppnn.reco.pipeline.predict_xy` (x with theta, y with
+        phi; per-track energies for estimators that take them).
+    dataset : label (default: from the track set's phantom/energy/physics)
     seed : bootstrap seed (recorded in ``meta``)
     n_boot : bootstrap replicates (0: no bands)
     ci : band level
     score_step, score_max : the score grid (cuts exact at multiples of ``score_step``)
     fits : cut-variable fits to use (e.g. from another data set); default: fitted here
-    n_groups : bootstrap groups per score bin (see module docstring)
-    chunk : tracks per block (memory ~ chunk x P x 4 B x a few arrays)
+    chunk : tracks per block (memory ~ chunk x P x 8 B x a few arrays)
     progress : ``callback(done, total)``
 
     Returns
     -------
     Evaluation
     """
+    if isinstance(tracks, (str, os.PathLike)):
+        with open_trackset(tracks) as reader:
+            ev = evaluate_trackset(reader, estimators, dataset=dataset, seed=seed, n_boot=n_boot, ci=ci,
+                                   score_step=score_step, score_max=score_max, fits=fits,
+                                   chunk=chunk, progress=progress)
+        ev.meta["tracks_file"] = str(tracks)
+        return ev
     if not estimators:
         raise PPNNError("evaluate_trackset: no estimator given")
     if not (score_step > 0 and score_max > score_step):
         raise PPNNError(f"score_step/score_max invalid: {score_step!r}, {score_max!r}")
+    if n_boot < 0:
+        raise PPNNError(f"n_boot must be >= 0, got {n_boot!r}")
     t0 = time.perf_counter()
-    z = np.asarray(ts.z_mm, dtype=np.float64)
+    z = np.asarray(tracks.z_mm, dtype=np.float64)
     p = z.size
-    n = int(np.asarray(ts.theta_in_rad).shape[0])
-    x_all, y_all = ts.x_mm, ts.y_mm
-    if x_all.shape != (n, p) or y_all.shape != (n, p):
-        raise PPNNError(f"evaluate_trackset: x/y have shapes {x_all.shape}/{y_all.shape}, expected {(n, p)}")
+    n = track_count(tracks)
     for name, est in estimators.items():
-        ez = getattr(est, "z_mm", None)
-        if ez is not None and (np.shape(ez) != z.shape or not np.allclose(ez, z)):
+        ez = np.asarray(est.z_mm)
+        if ez.shape != z.shape or not np.allclose(ez, z):
             raise PPNNError(f"estimator {name!r} was built for other planes than the track set's z_mm")
-    # endpoints of x/y (measured): small (N,) arrays
-    dev = _deviations_of(np.stack([x_all[:, 0], x_all[:, -1]], axis=1), np.stack([y_all[:, 0], y_all[:, -1]], axis=1),
-                         ts.theta_in_rad, ts.theta_out_rad, ts.phi_in_rad, ts.phi_out_rad, ts.energy_out_MeV)
-    fits = dict(fits) if fits is not None else fit_cut_variables(dev)
-    score = sigma_score(dev, fits)
+    dev = _endpoints(tracks, n, p, max(int(chunk), 100_000))
+    cut = SigmaCut(dict(fits)) if fits is not None else SigmaCut.fit(dev)
+    score = cut.score(dev)
     edges = score_step * np.arange(1, int(round(score_max / score_step)) + 1)
     nbins = edges.size + 1
     bins_all = np.searchsorted(edges, score, side="left")  # (e_{j-1}, e_j] -> j; > max or inf -> J
     methods = tuple(estimators)
     rmse_x = {m: np.empty(n, dtype=np.float32) for m in methods}
     rmse_y = {m: np.empty(n, dtype=np.float32) for m in methods}
-    if n_groups < 1:
-        raise PPNNError(f"n_groups must be >= 1, got {n_groups!r}")
-    g_n = int(n_groups)
     bin_count = np.bincount(bins_all, minlength=nbins).astype(np.int64)
-    # bootstrap group of each track: its rank within its score bin (track order) mod G
-    order_all = np.argsort(bins_all, kind="stable")
-    first = np.concatenate([[0], np.cumsum(bin_count)[:-1]])
-    rank = np.empty(n, dtype=np.int64)
-    rank[order_all] = np.arange(n) - first[bins_all[order_all]]
-    key_all = bins_all.astype(np.int64) * g_n + rank % g_n
-    del order_all, rank
-    group_n = np.bincount(key_all, minlength=nbins * g_n).reshape(nbins, g_n).astype(np.float64)
-    group_sq = {m: np.zeros((nbins * g_n, p), dtype=np.float64) for m in methods}
-    interior = slice(1, p - 1) if p > 2 else slice(None)
-    th_in, th_out = np.asarray(ts.theta_in_rad), np.asarray(ts.theta_out_rad)
-    ph_in, ph_out = np.asarray(ts.phi_in_rad), np.asarray(ts.phi_out_rad)
-    e_in = getattr(ts, "energy_in_MeV", None)
-    e_in = None if e_in is None else np.asarray(e_in)
-    e_out = np.asarray(ts.energy_out_MeV)
-    for s in range(0, n, chunk):
-        e = min(n, s + chunk)
-        xt = np.asarray(x_all[s:e], dtype=np.float32)
-        yt = np.asarray(y_all[s:e], dtype=np.float32)
-        kc = key_all[s:e]
-        order = np.argsort(kc, kind="stable")
-        ks_ = kc[order]
-        starts = np.flatnonzero(np.r_[True, ks_[1:] != ks_[:-1]])
-        ukeys = ks_[starts]
+    b_n = int(n_boot)
+    bin_sq = {m: np.zeros((nbins, p), dtype=np.float64) for m in methods}
+    boot_acc = {m: np.zeros((nbins, b_n, p), dtype=np.float64) for m in methods}
+    boot_count = np.zeros((nbins, b_n), dtype=np.float64)
+    fields = sorted({f for est in estimators.values() for f in fields_for(est)})
+    for s, block in iter_track_chunks(tracks, chunk, fields):
+        e = s + block["x_mm"].shape[0]
+        xt, yt = block["x_mm"], block["y_mm"]
+        # the block's tracks sorted by score bin: bin j holds rows a_j..b_j of the sorted block
+        order = np.argsort(bins_all[s:e], kind="stable")
+        sorted_bins = bins_all[s:e][order]
+        starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1]])
+        segments = list(zip(sorted_bins[starts], starts, np.r_[starts[1:], e - s]))
+        w = bootstrap_weights(seed, s, e, b_n)[:, order]  # (B, c) float32, small integers
+        for j, a, b in segments:
+            boot_count[j] += w[:, a:b].sum(axis=1)
         for m, est in estimators.items():
-            kw = {}
-            if getattr(est, "accepts_energy", False) and e_in is not None:  # CSP uses the energies
-                kw = {"energy_in_MeV": e_in[s:e], "energy_out_MeV": e_out[s:e]}
-            px = np.asarray(est.predict(xt[:, 0], th_in[s:e], xt[:, -1], th_out[s:e], **kw), dtype=np.float32)
-            py = np.asarray(est.predict(yt[:, 0], ph_in[s:e], yt[:, -1], ph_out[s:e], **kw), dtype=np.float32)
-            ex = px - xt
-            ey = py - yt
-            ex *= ex
-            ey *= ey
-            rmse_x[m][s:e] = np.sqrt(ex[:, interior].mean(axis=1))
-            rmse_y[m][s:e] = np.sqrt(ey[:, interior].mean(axis=1))
-            sq = 0.5 * (ex + ey)
-            group_sq[m][ukeys] += np.add.reduceat(sq[order], starts, axis=0, dtype=np.float64)
+            px, py = predict_xy(est, block)
+            rmse_x[m][s:e] = per_track_rmse(px, xt)
+            rmse_y[m][s:e] = per_track_rmse(py, yt)
+            sq = squared_error_per_track(px, py, xt, yt)[order]  # (c, P) mm^2, float64
+            sq32 = sq.astype(np.float32)  # replicate sums in float32 products (1e-6 relative), summed in float64
+            for j, a, b in segments:
+                bin_sq[m][j] += sq[a:b].sum(axis=0)
+                boot_acc[m][j] += w[:, a:b] @ sq32[a:b]
         if progress is not None:
             progress(e, n)
-    # Poisson(1) weight per (bin, group) and replicate, shared by all methods (paired)
-    rng = np.random.default_rng(seed)
-    w = poisson_bootstrap_weights(nbins * g_n, max(n_boot, 0), rng).astype(np.float64)
-    w = w.reshape(max(n_boot, 0), nbins, g_n).transpose(1, 0, 2)  # (J+1, B, G)
-    boot_count = np.einsum("jbg,jg->jb", w, group_n)
-    bin_sq, boot_sq = {}, {}
-    for m in methods:
-        gs = group_sq.pop(m).reshape(nbins, g_n, p)
-        bin_sq[m] = gs.sum(axis=1)
-        boot_sq[m] = np.matmul(w, gs).astype(np.float32)  # (J+1, B, P)
-        del gs
+    boot_sq = {m: boot_acc.pop(m).astype(np.float32) for m in methods}  # (J+1, B, P)
     meta = {
         "seed": int(seed), "n_boot": int(n_boot), "ci": float(ci), "score_step": float(score_step),
         "score_max": float(score_max), "chunk": int(chunk), "n_tracks": n, "methods": list(methods),
-        "cut_variables": list(fits), "build_seconds": time.perf_counter() - t0,
-        "estimators": {m: _safe_meta(est) for m, est in estimators.items()},
-        "n_groups": g_n,
-        "bootstrap": "Poisson(1) weights on bootstrap groups (rank within score bin mod n_groups), "
-                     "paired across methods",
+        "cut_variables": list(cut.fits), "build_seconds": time.perf_counter() - t0,
+        "estimators": {m: estimator_metadata(est) for m, est in estimators.items()},
+        "bootstrap": BOOTSTRAP,
     }
-    if dataset is None:
-        tm = getattr(ts, "meta", None)
-        dataset = (f"{tm.phantom.get('name', 'phantom')}{tm.energy_MeV:g}_{tm.physics}" if tm is not None else "tracks")
-    return Evaluation(dataset=dataset, z_mm=z, methods=methods, score=score, fits=fits, deviations=dev,
-                      rmse_x=rmse_x, rmse_y=rmse_y, score_edges=edges, bin_count=bin_count, bin_sq_sum=bin_sq,
-                      boot_count=boot_count, boot_sq_sum=boot_sq, seed=int(seed), n_boot=int(n_boot), ci=float(ci),
-                      meta=meta)
-
-
-def _safe_meta(est: Any) -> Any:
-    try:
-        return est.metadata()
-    except Exception:  # noqa: BLE001 - provenance only, an estimator without metadata is fine
-        return {"method": getattr(est, "name", type(est).__name__)}
+    return Evaluation(dataset=dataset or _label(tracks), z_mm=z, methods=methods, score=score, fits=dict(cut.fits),
+                      deviations=dev, rmse_x=rmse_x, rmse_y=rmse_y, score_edges=edges, bin_count=bin_count,
+                      bin_sq_sum=bin_sq, boot_count=boot_count, boot_sq_sum=boot_sq, seed=int(seed),
+                      n_boot=int(n_boot), ci=float(ci), meta=meta)

@@ -45,6 +45,7 @@ __all__ = [
     "save_model",
     "load_model",
     "read_meta",
+    "ensure_loaded",
 ]
 
 FORMAT = "ppnn-model"
@@ -478,3 +479,28 @@ def load_model(
     for p in net.parameters():
         p.requires_grad_(False)
     return LoadedModel(net=net, meta=meta, z_mm=z, path=model_dir)
+
+
+def ensure_loaded(
+    model: str | os.PathLike | LoadedModel,
+    *,
+    expect_energy_MeV: float | None = None,
+    expect_z_mm: np.ndarray | None = None,
+    expect_thickness_mm: float | None = None,
+) -> LoadedModel:
+    """A model directory loaded by :func:`load_model`, or a :class:`LoadedModel` checked
+    against the same expectations (without reading files again).
+
+    Raises
+    ------
+    ModelError
+        As :func:`load_model`; also for an argument that is neither a path nor a LoadedModel.
+    """
+    if isinstance(model, LoadedModel):
+        _check_expectations(model.meta, model.z_mm, model.path, expect_energy_MeV, expect_z_mm,
+                            expect_thickness_mm)
+        return model
+    if isinstance(model, (str, os.PathLike)):
+        return load_model(model, expect_energy_MeV=expect_energy_MeV, expect_z_mm=expect_z_mm,
+                          expect_thickness_mm=expect_thickness_mm)
+    raise ModelError(f"model: expected a model directory or a LoadedModel, got {type(model).__name__}")

@@ -8,13 +8,14 @@ entrance and exit planes included (their columns equal the measured positions).
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from ppnn.core.errors import PPNNError, PhysicsConfigError
+from ppnn.core.jsonable import to_jsonable
 
-__all__ = ["PathEstimator", "check_z", "check_inputs", "prepare_out", "chunk_rows"]
+__all__ = ["PathEstimator", "estimator_metadata", "check_z", "check_inputs", "prepare_out", "chunk_rows"]
 
 
 @runtime_checkable
@@ -32,6 +33,18 @@ class PathEstimator(Protocol):
     def metadata(self) -> dict:
         """JSON-able description: method, coefficients, model id, ..."""
         ...
+
+
+def estimator_metadata(estimator: Any) -> Any:
+    """``estimator.metadata()`` made JSON-able (the provenance written with every result).
+
+    An object without ``metadata`` (a test double, a bench wrapper) is described by
+    its ``name``; an error inside ``metadata()`` is not hidden.
+    """
+    meta = getattr(estimator, "metadata", None)
+    if meta is None:
+        return {"method": getattr(estimator, "name", type(estimator).__name__)}
+    return to_jsonable(meta())
 
 
 def check_z(z_mm: np.ndarray) -> np.ndarray:

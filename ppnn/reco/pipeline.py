@@ -1,18 +1,18 @@
-"""Reconstruct track sets of any size in bounded memory, chunk by chunk.
+"""The one chunked reconstruction pipeline: estimators applied to track sets, in memory or file to file.
 
-:func:`reconstruct_file` reads a track-set file (``ppnn.io.trackset``) in chunks,
-predicts x (with theta) and y (with phi) for every chunk into two reused
-(chunk, P) buffers and writes them to a paths file (the ``ppnn-paths`` format
-of ``python -m ppnn reconstruct``: ``x_pred_mm``, ``y_pred_mm`` (N, P), ``z_mm``,
-``metadata_json``), atomically (temporary file, then ``os.replace``).  Memory
-is O(chunk_size x P) whatever N.  A tqdm bar on stderr shows tracks/s.
+* :func:`predict_xy` - one block of tracks: x (with theta) and y (with phi)
+  through an estimator, passing what it needs (per-track energies to CSP).
+* :func:`iter_track_chunks` - consecutive blocks of a track set, in memory
+  (:class:`ppnn.io.trackset.TrackSet` or any object with its fields) or on disk
+  (:class:`ppnn.io.trackset.TrackSetReader`); the evaluation reads through it too.
+* :func:`reconstruct` - every track of an in-memory track set: (x_pred, y_pred).
+* :func:`reconstruct_file` - a track-set file to a paths file (the ``ppnn-paths``
+  format of ``python -m ppnn reconstruct``: ``x_pred_mm``, ``y_pred_mm`` (N, P),
+  ``z_mm``, ``metadata_json``), chunk by chunk into two reused (chunk, P)
+  buffers, written atomically (:mod:`ppnn.io.atomic`).  Memory is
+  O(chunk_size x P) whatever N; a tqdm bar on stderr shows tracks/s.
 
-:func:`stream_synthetic` pushes N synthetic tracks (seeded generator, chunk by
-chunk) through an estimator into reused buffers: the estimator's throughput on
-10^8 tracks without 80 GB of files.  :func:`write_synthetic_trackset` makes a
-large measurement file chunk by chunk for the file-to-file runs.
-
-Units: mm, rad, MeV.
+Estimators are built by name by :mod:`ppnn.reco.registry`.  Units: mm, rad, MeV.
 """
 
 from __future__ import annotations
@@ -20,26 +20,44 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
+from tqdm import tqdm
 
+from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.resources import peak_rss_MB
+from ppnn.io.atomic import atomic_path
 from ppnn.io.paths import create_paths_datasets
+from ppnn.io.trackset import open_trackset
+from ppnn.nn.modelio import LoadedModel
+from ppnn.reco.base import PathEstimator, estimator_metadata
+from ppnn.reco.registry import estimator_for_tracks
 
 __all__ = [
+    "ANGLE_FIELDS",
+    "ENERGY_FIELDS",
     "StreamStats",
-    "STREAM_METHODS",
-    "make_stream_estimator",
+    "progress_bar",
+    "progress_callback",
+    "high_water_MB",
+    "fields_for",
+    "predict_xy",
+    "track_count",
+    "iter_track_chunks",
+    "reconstruct",
     "reconstruct_file",
 ]
 
-#: methods :func:`make_stream_estimator` builds (owner estimators + fastpath kernels)
-STREAM_METHODS: tuple[str, ...] = ("slp", "csp", "mlp", "mlp-reference", "ppnn", "mlp-numba", "ppnn-pwl")
+#: the measured angles every estimator reads
+ANGLE_FIELDS: tuple[str, ...] = ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad")
+#: the per-track energies (MeV) of estimators with ``accepts_energy`` (CSP: per-track WEPL)
+ENERGY_FIELDS: tuple[str, ...] = ("energy_in_MeV", "energy_out_MeV")
 
 
 @dataclass(frozen=True)
@@ -62,42 +80,15 @@ class StreamStats:
         return asdict(self)
 
 
-def _peak_rss_MB() -> float:
+def high_water_MB() -> float:
+    """Peak resident memory of this process so far, MB (VmHWM, else ru_maxrss)."""
     d = peak_rss_MB()
     return float(d.get("VmHWM_MB", d["ru_maxrss_MB"]))
 
 
-def make_stream_estimator(method: str, z_mm: np.ndarray, *, energy_MeV: float,
-                          model_dir: str | None = None, mlp_coefficients: Any = None) -> Any:
-    """An estimator for ``method`` (owner's via ``make_estimator``, or a fast kernel)."""
-    z = np.asarray(z_mm, dtype=np.float64)
-    if method not in STREAM_METHODS:
-        raise PPNNError(f"method: expected one of {', '.join(STREAM_METHODS)}, got {method!r}")
-    if method == "mlp-numba":
-        from ppnn.reco.mlp_coefficients import builtin_coefficients
-        from ppnn.reco.mlp_numba import FastMLPEstimator
-
-        return FastMLPEstimator(z, mlp_coefficients or builtin_coefficients(energy_MeV))
-    if method in ("ppnn", "ppnn-pwl"):
-        if model_dir is None:
-            raise PPNNError(f"method {method}: a model directory is required")
-        from ppnn.nn.modelio import load_model
-
-        model = load_model(Path(model_dir), expect_z_mm=z)
-        if method == "ppnn":
-            from ppnn.reco.ppnn_estimator import PPNNEstimator
-
-            return PPNNEstimator(model)
-        from ppnn.nn.pwl import PiecewiseLinearPPNN
-
-        return PiecewiseLinearPPNN(model.net, model.features, z)
-    from ppnn.reco.registry import make_estimator
-
-    return make_estimator(method, z, energy_MeV=energy_MeV, mlp_coefficients=mlp_coefficients)
-
-
-def _bar(total: int, desc: str, progress: bool | Callable[[int, int], None]):
-    """(update(n), close()) for a tqdm bar, a callback(done, total) or nothing."""
+def progress_bar(total: int, desc: str, progress: bool | Callable[[int, int], None]
+                 ) -> tuple[Callable[[int], None], Callable[[], None]]:
+    """``(update(n_more), close())`` for a tqdm bar on stderr, a ``callback(done, total)`` or nothing."""
     if callable(progress):
         done = [0]
 
@@ -107,17 +98,121 @@ def _bar(total: int, desc: str, progress: bool | Callable[[int, int], None]):
 
         return update, lambda: None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=total, unit="track", unit_scale=True, file=sys.stderr, desc=desc, smoothing=0.1)
         return bar.update, bar.close
     return (lambda n: None), (lambda: None)
 
 
+def progress_callback(desc: str, enabled: bool = True
+                      ) -> tuple[Callable[[int, int], None], Callable[[], None]]:
+    """``(callback(done, total), close())`` drawing a tqdm bar on stderr (nothing when not ``enabled``).
+
+    For callers that report absolute progress (the simulator, the evaluation).
+    """
+    if not enabled:
+        return (lambda done, total: None), (lambda: None)
+    bar = tqdm(total=0, desc=desc, unit="track", unit_scale=True, file=sys.stderr, leave=False)
+
+    def callback(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    return callback, bar.close
+
+
+def fields_for(estimator: Any) -> tuple[str, ...]:
+    """The track fields ``estimator`` needs: (N, P) positions (their endpoint columns), the
+    angles, and the energies if it takes them (``accepts_energy``)."""
+    extra = ENERGY_FIELDS if getattr(estimator, "accepts_energy", False) else ()
+    return ("x_mm", "y_mm", *ANGLE_FIELDS, *extra)
+
+
+def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,
+               out_x: np.ndarray | None = None, out_y: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Apply ``estimator`` to x (with theta) and y (with phi) of one block of tracks.
+
+    Parameters
+    ----------
+    estimator : PathEstimator
+    fields : dict
+        (N, P) ``x_mm``/``y_mm`` (only the endpoint columns are read) or (N,)
+        ``x_in_mm``/``x_out_mm``/``y_in_mm``/``y_out_mm``; the (N,) angles (rad);
+        ``energy_in_MeV``/``energy_out_MeV`` (N,) for estimators that take them
+        (``accepts_energy``: CSP's per-track WEPL) - required for those.
+    out_x, out_y : (N, P) float32/float64, optional
+        Preallocated outputs.
+
+    Returns
+    -------
+    (x_pred, y_pred) : (N, P) arrays, mm
+    """
+    def ends(axis: str) -> tuple[np.ndarray, np.ndarray]:
+        if f"{axis}_in_mm" in fields:
+            return fields[f"{axis}_in_mm"], fields[f"{axis}_out_mm"]
+        a = fields[f"{axis}_mm"]
+        return np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, -1])
+
+    kw: dict[str, Any] = {}
+    if getattr(estimator, "accepts_energy", False):
+        missing = [f for f in ENERGY_FIELDS if f not in fields]
+        if missing:
+            raise PPNNError(f"{estimator.name}: needs the per-track energies {missing}")
+        kw = {k: fields[k] for k in ENERGY_FIELDS}
+    xi, xo = ends("x")
+    yi, yo = ends("y")
+    px = estimator.predict(xi, fields["theta_in_rad"], xo, fields["theta_out_rad"], out=out_x, **kw)
+    py = estimator.predict(yi, fields["phi_in_rad"], yo, fields["phi_out_rad"], out=out_y, **kw)
+    return px, py
+
+
+def track_count(tracks: Any) -> int:
+    """Number of tracks N of a TrackSet, a TrackSetReader or any object with the (N,) angles."""
+    n = getattr(tracks, "n_tracks", None)
+    return int(n) if n is not None else int(np.asarray(tracks.theta_in_rad).shape[0])
+
+
+def iter_track_chunks(tracks: Any, chunk_size: int, fields: Sequence[str]
+                      ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """Yield ``(first track index, {field: block})`` over consecutive blocks of ``chunk_size`` tracks.
+
+    ``tracks`` is a :class:`~ppnn.io.trackset.TrackSetReader` (read from disk,
+    validated, block by block) or an in-memory track set (views, no copy).
+    """
+    if int(chunk_size) < 1:
+        raise PPNNError(f"chunk_size: expected >= 1, got {chunk_size}")
+    if hasattr(tracks, "iter_chunks"):
+        start = 0
+        for chunk in tracks.iter_chunks(int(chunk_size), list(fields)):
+            yield start, chunk
+            start += chunk[fields[0]].shape[0]
+        return
+    n = track_count(tracks)
+    arrays = {f: getattr(tracks, f) for f in fields}
+    for s in range(0, n, int(chunk_size)):
+        yield s, {f: a[s:s + int(chunk_size)] for f, a in arrays.items()}
+
+
+def _check_planes(estimator: Any, z_mm: np.ndarray, where: str) -> None:
+    ez = np.asarray(estimator.z_mm)
+    if ez.shape != np.shape(z_mm) or not np.allclose(ez, z_mm, rtol=0, atol=1e-9):
+        raise PPNNError(f"estimator z_mm ({ez.size} planes) differs from {where}'s planes ({np.size(z_mm)})")
+
+
+def reconstruct(tracks: Any, estimator: PathEstimator) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted ``(x_pred, y_pred)``, each (N, P) mm, for every track of an in-memory track set."""
+    _check_planes(estimator, np.asarray(tracks.z_mm), "the track set")
+    return predict_xy(estimator, {f: getattr(tracks, f) for f in fields_for(estimator)})
+
+
 def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, method: str = "mlp-numba", *,
-                     estimator: Any = None, model_dir: str | None = None, chunk_size: int = 262_144,
-                     dtype: Any = np.float32, progress: bool | Callable[[int, int], None] = True,
-                     ) -> StreamStats:
+                     estimator: PathEstimator | None = None,
+                     model: str | os.PathLike | LoadedModel | None = None,
+                     mlp_coeffs: str | os.PathLike | None = None, log_factor: bool = True,
+                     chunk_size: int = 262_144, dtype: Any = np.float32,
+                     progress: bool | Callable[[int, int], None] = True) -> StreamStats:
     """Reconstruct every track of ``in_path`` into the paths file ``out_path`` in bounded memory.
 
     Parameters
@@ -127,12 +222,15 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
     out_path : path-like
         Paths file to write (``ppnn-paths``: ``x_pred_mm``, ``y_pred_mm`` (N, P) in mm).
     method : str
-        One of :data:`STREAM_METHODS` (ignored when ``estimator`` is given, except
-        as the recorded name).
+        A method of :data:`ppnn.reco.registry.ESTIMATORS`, built for the file by
+        :func:`ppnn.reco.registry.estimator_for_tracks` (ignored when
+        ``estimator`` is given, except as the recorded name).
     estimator : PathEstimator, optional
         A ready estimator (its ``z_mm`` must match the file's planes).
-    model_dir : str, optional
-        PPNN model for ``ppnn`` / ``ppnn-pwl``.
+    model : path or LoadedModel, optional
+        PPNN model of the ``ppnn*`` methods.
+    mlp_coeffs, log_factor
+        MLP calibration (see :func:`~ppnn.reco.registry.estimator_for_tracks`).
     chunk_size : int
         Tracks per chunk; memory is about ``chunk_size * P * 4 * 4`` bytes (input
         chunk, two output buffers) plus the reader's chunk.
@@ -145,75 +243,51 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
     -------
     StreamStats
     """
-    import h5py
-
-    from ppnn import __version__
-    from ppnn.io.trackset import open_trackset
-
     if int(chunk_size) < 1:
         raise PPNNError(f"chunk_size: expected >= 1, got {chunk_size}")
     dtype = np.dtype(dtype)
     if dtype not in (np.float32, np.float64):
         raise PPNNError(f"dtype: expected float32 or float64, got {dtype}")
     out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.tmp{os.getpid()}")
     t_start = time.perf_counter()
     read_s = predict_s = write_s = 0.0
     with open_trackset(in_path) as r:
         n, p = r.n_tracks, r.n_planes
-        est = estimator if estimator is not None else make_stream_estimator(
-            method, r.z_mm, energy_MeV=r.meta.energy_MeV, model_dir=model_dir)
-        if not np.allclose(np.asarray(est.z_mm), r.z_mm, rtol=0, atol=1e-9):
-            raise PPNNError(f"estimator z_mm ({len(est.z_mm)} planes) differs from {in_path}'s planes ({p})")
+        note = None
+        est = estimator
+        if est is None:
+            est, note = estimator_for_tracks(method, r, model=model, mlp_coeffs=mlp_coeffs,
+                                             log_factor=log_factor, dtype=dtype)
+        _check_planes(est, r.z_mm, str(in_path))
         step = int(min(chunk_size, max(n, 1)))
         bx = np.empty((step, p), dtype=dtype)
         by = np.empty((step, p), dtype=dtype)
-        meta = {"method": method, "estimator": _safe_meta(est), "tracks_file": str(in_path), "n_tracks": n,
-                "energy_MeV": r.meta.energy_MeV, "phantom": r.meta.phantom, "software_version": __version__,
-                "model_dir": model_dir, "chunk_size": step, "writer": "ppnn.reco.pipeline.reconstruct_file"}
-        update, close = _bar(n, f"reconstruct {method}", progress)
-        fields = ["x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad"]
+        meta = {"method": method, "estimator": estimator_metadata(est), "mlp_calibration": note,
+                "tracks_file": str(in_path), "n_tracks": n, "energy_MeV": r.meta.energy_MeV,
+                "phantom": r.meta.phantom, "software_version": __version__,
+                "model_dir": str(getattr(model, "path", model)) if model is not None else None,
+                "chunk_size": step, "writer": "ppnn.reco.pipeline.reconstruct_file"}
+        update, close = progress_bar(n, f"reconstruct {method}", progress)
         try:
-            with h5py.File(tmp, "w") as h5:
+            with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as h5:
                 dx, dy = create_paths_datasets(h5, r.z_mm, n, dtype, meta)
-                start = 0
                 t0 = time.perf_counter()
-                for chunk in r.iter_chunks(step, fields):
+                for start, chunk in iter_track_chunks(r, step, fields_for(est)):
                     t1 = time.perf_counter()
                     read_s += t1 - t0
                     c = chunk["x_mm"].shape[0]
-                    xa, ya = chunk["x_mm"], chunk["y_mm"]
-                    ox, oy = bx[:c], by[:c]
-                    est.predict(np.ascontiguousarray(xa[:, 0]), chunk["theta_in_rad"],
-                                np.ascontiguousarray(xa[:, -1]), chunk["theta_out_rad"], out=ox)
-                    est.predict(np.ascontiguousarray(ya[:, 0]), chunk["phi_in_rad"],
-                                np.ascontiguousarray(ya[:, -1]), chunk["phi_out_rad"], out=oy)
+                    ox, oy = predict_xy(est, chunk, out_x=bx[:c], out_y=by[:c])
                     t2 = time.perf_counter()
                     predict_s += t2 - t1
                     dx[start:start + c] = ox
                     dy[start:start + c] = oy
-                    start += c
                     t0 = time.perf_counter()
                     write_s += t0 - t2
                     update(c)
-            os.replace(tmp, out_path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
         finally:
             close()
     total = time.perf_counter() - t_start
     return StreamStats(method=method, n_tracks=n, chunk_size=step, seconds=total,
                        tracks_per_s=n / total if total > 0 else float("inf"), read_s=read_s,
-                       predict_s=predict_s, write_s=write_s, peak_rss_MB=_peak_rss_MB(),
+                       predict_s=predict_s, write_s=write_s, peak_rss_MB=high_water_MB(),
                        out_path=str(out_path))
-
-
-def _safe_meta(est: Any) -> Any:
-    from ppnn.core.jsonable import to_jsonable
-
-    try:
-        return to_jsonable(est.metadata())
-    except Exception:  # noqa: BLE001 - metadata is informative only
-        return {"method": getattr(est, "name", "?")}

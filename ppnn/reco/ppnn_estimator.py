@@ -9,11 +9,14 @@ columns of the result are the measured entry and exit positions.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
+import torch
 
 from ppnn.core.errors import ModelError
+from ppnn.nn.modelio import LoadedModel, ensure_loaded
+from ppnn.nn.network import feature_matrix
+from ppnn.reco.base import check_inputs, prepare_out
 
 __all__ = ["PPNNEstimator"]
 
@@ -44,7 +47,7 @@ class PPNNEstimator:
 
     def __init__(
         self,
-        model,
+        model: str | os.PathLike | LoadedModel,
         z_mm: np.ndarray | None = None,
         *,
         energy_MeV: float | None = None,
@@ -52,20 +55,8 @@ class PPNNEstimator:
         num_threads: int | None = None,
         batch_size: int = 16_384,
     ) -> None:
-        from ppnn.nn.modelio import LoadedModel, load_model
-
-        if isinstance(model, LoadedModel):
-            # re-check expectations against the loaded meta without re-reading files
-            from ppnn.nn.modelio import _check_expectations
-
-            _check_expectations(model.meta, model.z_mm, model.path, energy_MeV, z_mm, thickness_mm)
-            self.model = model
-        elif isinstance(model, (str, os.PathLike)):
-            self.model = load_model(
-                Path(model), expect_energy_MeV=energy_MeV, expect_z_mm=z_mm, expect_thickness_mm=thickness_mm
-            )
-        else:
-            raise ModelError(f"PPNNEstimator: model must be a directory path or LoadedModel, got {type(model).__name__}")
+        self.model = ensure_loaded(model, expect_energy_MeV=energy_MeV, expect_z_mm=z_mm,
+                                   expect_thickness_mm=thickness_mm)
         if batch_size < 1:
             raise ModelError(f"PPNNEstimator.batch_size: must be >= 1, got {batch_size}")
         if num_threads is not None and num_threads < 1:
@@ -74,11 +65,6 @@ class PPNNEstimator:
         self.z_mm = np.asarray(self.model.z_mm if z_mm is None else z_mm, dtype=np.float64)
         self.num_threads = num_threads
         self.batch_size = int(batch_size)
-
-    @classmethod
-    def from_dir(cls, model_dir, **kwargs) -> PPNNEstimator:
-        """Same as ``PPNNEstimator(model_dir, **kwargs)``."""
-        return cls(model_dir, **kwargs)
 
     def predict(
         self,
@@ -104,11 +90,6 @@ class PPNNEstimator:
             x in mm at ``z_mm``; column 0 is ``x_in_mm``, column P-1 is ``x_out_mm``
             (float32 unless ``out`` is given).
         """
-        import torch
-
-        from ppnn.reco.base import check_inputs, prepare_out
-        from ppnn.nn.network import feature_matrix
-
         x_in, th_in, x_out, th_out = check_inputs(x_in_mm, theta_in_rad, x_out_mm, theta_out_rad)
         n = x_in.shape[0]
         out = prepare_out(out, n, len(self.z_mm), np.dtype(np.float32))
@@ -127,7 +108,8 @@ class PPNNEstimator:
                 for s in range(0, n, self.batch_size):
                     e = min(n, s + self.batch_size)
                     f = feature_matrix(features, x_in[s:e], th_in[s:e], x_out[s:e], th_out[s:e])  # (B, F) f32
-                    offsets = net.predict(torch.from_numpy(f)).numpy()  # (B, P-2) mm from x_in
+                    # (B, P-2) mm from x_in; .float() is a no-op in float32 (bf16 under autocast)
+                    offsets = net.predict(torch.from_numpy(f)).float().numpy()
                     np.add(offsets, x_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
         finally:
             if self.num_threads is not None:

@@ -1,97 +1,227 @@
-"""Path estimators: SLP, CSP, MLP (reference and fast) and PPNN, one module each.
+"""The one estimator registry: method name -> constructor and metadata.
 
-``make_estimator(method, z_mm, energy_MeV=...)`` builds one; ``reconstruct(ts,
-estimator)`` applies it to the x and y projections of a track set.  PPNN (torch)
-is imported only when asked for.
+Every part that builds a path estimator by name - the command line
+(``reconstruct``, ``evaluate``, ``report``, ``bench``), the app, the chunked
+pipeline (:mod:`ppnn.reco.pipeline`) and the benchmark - calls
+:func:`make_estimator` (or :func:`estimator_for_tracks`, which adds the MLP
+calibration policy for a track set).  :data:`ESTIMATORS` says what each method
+needs (:class:`EstimatorInfo`):
+
+* ``slp`` - straight line; needs nothing but the planes.
+* ``csp`` - cubic spline (Collins-Fekete 2015); needs the beam energy (R0) and
+  takes per-track energies (WEPL), which the pipeline and the evaluation pass.
+* ``mlp``, ``mlp-reference`` - most likely path (Schulte 2008); need the beam
+  energy (built-in coefficients) or coefficients; ``mlp`` is the fast operator
+  form of ``mlp-reference``.
+* ``ppnn`` - the network (torch float32); needs a model (the beam energy, when
+  given, is checked against the model's).
+* fast variants, same paths as the method they name: ``mlp-numba`` (of
+  ``mlp-reference``), ``ppnn-pwl`` and ``ppnn-fused`` (of ``ppnn``).
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ppnn.core.errors import PPNNError
+from ppnn.nn.modelio import LoadedModel, ensure_loaded
+from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN
 from ppnn.reco.base import PathEstimator
 from ppnn.reco.csp import CSPEstimator
 from ppnn.reco.mlp import MLPEstimator
-from ppnn.reco.mlp_coefficients import MLPCoefficients, builtin_coefficients
+from ppnn.reco.mlp_coefficients import MLPCoefficients, builtin_coefficients, coefficients_for
+from ppnn.reco.mlp_numba import FastMLPEstimator
 from ppnn.reco.mlp_reference import MLPReferenceEstimator
 from ppnn.reco.slp import SLPEstimator
 
-__all__ = ["ESTIMATORS", "PathEstimator", "make_estimator", "reconstruct", "predict_xy"]
+__all__ = [
+    "EstimatorInfo",
+    "ESTIMATORS",
+    "STUDY_METHODS",
+    "make_estimator",
+    "estimator_for_tracks",
+]
 
-#: method name -> one-line description
-ESTIMATORS: dict[str, str] = {
-    "slp": "straight line from entry to exit position",
-    "csp": "cubic spline path, Collins-Fekete et al. 2015 Lambda factors",
-    "mlp": "most likely path (Schulte 2008), fast 4 x P operator",
-    "mlp-reference": "most likely path (Schulte 2008), per-depth reference evaluation",
-    "ppnn": "proton path neural network (Ackernley et al.)",
-}
+#: the study's four methods and the reference MLP, in the order of its figures
+STUDY_METHODS: tuple[str, ...] = ("slp", "csp", "mlp", "mlp-reference", "ppnn")
+
+
+@dataclass(frozen=True)
+class _Request:
+    """What a constructor gets (validated by :func:`make_estimator`)."""
+
+    z_mm: np.ndarray
+    energy_MeV: float | None
+    model: LoadedModel | None
+    mlp_coefficients: MLPCoefficients | None
+    dtype: np.dtype
+    options: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class EstimatorInfo:
+    """One entry of the registry.
+
+    Attributes
+    ----------
+    name : str
+        Method name (``--method``), also the estimator's ``name``.
+    description : str
+        One line for help texts and tables.
+    build : callable(_Request) -> PathEstimator
+        The constructor.
+    needs_energy : bool
+        The beam energy (MeV) is required (MLP coefficients, CSP's R0).
+    needs_model : bool
+        A PPNN model (directory or :class:`~ppnn.nn.modelio.LoadedModel`) is required.
+    accepts_track_energies : bool
+        ``predict`` takes per-track ``energy_in_MeV=``, ``energy_out_MeV=`` (MeV).
+    uses_mlp_coefficients : bool
+        Built from MLP coefficients (the calibration policy of :func:`estimator_for_tracks`).
+    fast_variant_of : str or None
+        The method whose paths this one reproduces, faster (None for the originals).
+    """
+
+    name: str
+    description: str
+    build: Callable[[_Request], Any]
+    needs_energy: bool = False
+    needs_model: bool = False
+    accepts_track_energies: bool = False
+    uses_mlp_coefficients: bool = False
+    fast_variant_of: str | None = None
+
+
+def _coefficients(req: _Request) -> MLPCoefficients:
+    return req.mlp_coefficients if req.mlp_coefficients is not None else builtin_coefficients(req.energy_MeV)
+
+
+def _ppnn(req: _Request) -> PathEstimator:
+    # torch (4-5 s to import on this machine, python -X importtime) is loaded only when a
+    # PPNN estimator is built: the registry serves `ppnn reconstruct --method mlp` and the
+    # app's SLP/CSP/MLP figures without it (tests/test_reco_registry.py checks this).
+    from ppnn.reco.ppnn_estimator import PPNNEstimator
+
+    return PPNNEstimator(req.model, req.z_mm, **req.options)
+
+
+_ENTRIES: tuple[EstimatorInfo, ...] = (
+    EstimatorInfo("slp", "straight line from entry to exit position",
+                  lambda r: SLPEstimator(r.z_mm, **r.options)),
+    EstimatorInfo("csp", "cubic spline path, Collins-Fekete et al. 2015 Lambda factors",
+                  lambda r: CSPEstimator(r.z_mm, r.energy_MeV, **r.options),
+                  needs_energy=True, accepts_track_energies=True),
+    EstimatorInfo("mlp", "most likely path (Schulte 2008), fast 4 x P operator",
+                  lambda r: MLPEstimator(r.z_mm, _coefficients(r), dtype=r.dtype, **r.options),
+                  needs_energy=True, uses_mlp_coefficients=True, fast_variant_of="mlp-reference"),
+    EstimatorInfo("mlp-reference", "most likely path (Schulte 2008), per-depth reference evaluation",
+                  lambda r: MLPReferenceEstimator(r.z_mm, _coefficients(r)),
+                  needs_energy=True, uses_mlp_coefficients=True),
+    EstimatorInfo("ppnn", "proton path neural network (Ackernley et al.), torch float32", _ppnn,
+                  needs_model=True),
+    EstimatorInfo("mlp-numba", "the mlp operator as a numba parallel kernel, float64 sums stored as float32",
+                  lambda r: FastMLPEstimator(r.z_mm, _coefficients(r)),
+                  needs_energy=True, uses_mlp_coefficients=True, fast_variant_of="mlp-reference"),
+    EstimatorInfo("ppnn-pwl", "the PPNN evaluated exactly as a piecewise-affine map of (dx, dtheta), numba",
+                  lambda r: PiecewiseLinearPPNN(r.model.net, r.model.features, r.z_mm, **r.options),
+                  needs_model=True, fast_variant_of="ppnn"),
+    EstimatorInfo("ppnn-fused", "the PPNN forward pass fused per track, numba float32",
+                  lambda r: FusedPPNN(r.model.net, r.model.features, r.z_mm),
+                  needs_model=True, fast_variant_of="ppnn"),
+)
+
+#: method name -> :class:`EstimatorInfo`
+ESTIMATORS: dict[str, EstimatorInfo] = {e.name: e for e in _ENTRIES}
 
 
 def make_estimator(method: str, z_mm: np.ndarray, *, energy_MeV: float | None = None,
-                   model_dir: str | None = None,
+                   model: str | os.PathLike | LoadedModel | None = None,
                    mlp_coefficients: MLPCoefficients | None = None,
-                   dtype: Any = np.float64) -> PathEstimator:
-    """Build the estimator ``method`` for plane depths ``z_mm`` (mm) and beam energy (MeV).
+                   dtype: Any = np.float64, **options: Any) -> PathEstimator:
+    """Build the estimator ``method`` for plane depths ``z_mm`` (P,) in mm.
 
-    MLP methods use ``mlp_coefficients`` or else the built-in water set for the
-    energy (200 or 230 MeV); ``ppnn`` needs ``model_dir`` (and checks ``energy_MeV``
-    against the model when given).  ``dtype`` is the default
-    output dtype of ``mlp``.
+    Parameters
+    ----------
+    method : str
+        A key of :data:`ESTIMATORS`.
+    z_mm : (P,) array
+        Plane depths in mm, entrance and exit included.
+    energy_MeV : float, optional
+        Beam kinetic energy (MeV); required where ``needs_energy``; checked
+        against a PPNN model's training energy when given.
+    model : path, LoadedModel or None
+        PPNN model for the ``ppnn*`` methods (loaded and checked against
+        ``z_mm`` and ``energy_MeV``).
+    mlp_coefficients : MLPCoefficients, optional
+        For the MLP methods; default the built-in water set for ``energy_MeV``
+        (200 or 230 MeV).
+    dtype : float32 or float64
+        Default output dtype of ``mlp`` (when ``predict`` gets no ``out``).
+    **options
+        Passed to the estimator's constructor (e.g. ``batch_size`` of ``ppnn``,
+        ``grid``/``subgrid`` of ``ppnn-pwl``, ``backend`` of ``csp``).
+
+    Raises
+    ------
+    PPNNError
+        Unknown method, a missing energy or model (and the estimators' own checks).
     """
-    if method not in ESTIMATORS:
+    info = ESTIMATORS.get(method)
+    if info is None:
         raise PPNNError(f"method: expected one of {', '.join(ESTIMATORS)}, got {method!r}")
-    if method == "slp":
-        return SLPEstimator(z_mm)
-    if energy_MeV is None and method != "ppnn":
+    z = np.asarray(z_mm, dtype=np.float64)
+    if info.needs_energy and energy_MeV is None:
         raise PPNNError(f"method {method}: energy_MeV (the beam energy) is required")
-    if method == "csp":
-        return CSPEstimator(z_mm, energy_MeV)
-    if method in ("mlp", "mlp-reference"):
-        coeffs = mlp_coefficients or builtin_coefficients(energy_MeV)
-        if method == "mlp":
-            return MLPEstimator(z_mm, coeffs, dtype=dtype)
-        return MLPReferenceEstimator(z_mm, coeffs)
-    if model_dir is None:
-        raise PPNNError("method ppnn: a model directory is required (--model DIR)")
-    from ppnn.reco.ppnn_estimator import PPNNEstimator  # torch, lazily
-
-    return PPNNEstimator(model_dir, z_mm, energy_MeV=energy_MeV)
+    loaded = None
+    if info.needs_model:
+        if model is None:
+            raise PPNNError(f"method {method}: a model directory is required (--model DIR)")
+        loaded = ensure_loaded(model, expect_energy_MeV=energy_MeV, expect_z_mm=z)
+    req = _Request(z_mm=z, energy_MeV=None if energy_MeV is None else float(energy_MeV), model=loaded,
+                   mlp_coefficients=mlp_coefficients, dtype=np.dtype(dtype), options=options)
+    return info.build(req)
 
 
-def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,
-               out_x: np.ndarray | None = None, out_y: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Apply ``estimator`` to x (with theta) and y (with phi) of a field dict.
+def estimator_for_tracks(method: str, tracks: Any, *, model: str | os.PathLike | LoadedModel | None = None,
+                         mlp_coeffs: str | os.PathLike | None = None, log_factor: bool = True,
+                         dtype: Any = np.float64, **options: Any) -> tuple[PathEstimator, str | None]:
+    """The estimator ``method`` for a track set, with the MLP calibration policy.
 
-    ``fields`` holds (N, P) ``x_mm``/``y_mm`` (only the endpoint columns are read) or
-    (N,) ``x_in_mm``/``x_out_mm``/``y_in_mm``/``y_out_mm``, and the (N,) angles;
-    energies are passed to estimators that use them (CSP).
+    Parameters
+    ----------
+    tracks : TrackSet, TrackSetReader or any object with ``z_mm`` (P,), ``meta``
+        (``energy_MeV``, ``phantom``) and ``mean_inv_beta2p2_MeV2`` (P,) or None.
+    model : path or LoadedModel, optional
+        PPNN model (``ppnn*`` methods).
+    mlp_coeffs : path, optional
+        MLP coefficients JSON (``calibrate-mlp``); else
+        :func:`ppnn.reco.mlp_coefficients.coefficients_for` (built-in water set
+        for 200/230 MeV, or a fit to a water track set's own 1/(beta^2 p^2)).
+    log_factor : bool
+        MLP with Schulte's (1 + 0.038 ln(L/X0))^2 factor.
+    dtype, **options
+        As :func:`make_estimator`.
+
+    Returns
+    -------
+    (estimator, note)
+        ``note`` says which calibration rule applied (None for non-MLP methods).
     """
-    def ends(axis: str) -> tuple[np.ndarray, np.ndarray]:
-        if f"{axis}_in_mm" in fields:
-            return fields[f"{axis}_in_mm"], fields[f"{axis}_out_mm"]
-        a = fields[f"{axis}_mm"]
-        return a[:, 0], a[:, -1]
-
-    kw: dict[str, Any] = {}
-    if getattr(estimator, "accepts_energy", False) and "energy_in_MeV" in fields:
-        kw = {"energy_in_MeV": fields["energy_in_MeV"], "energy_out_MeV": fields["energy_out_MeV"]}
-    xi, xo = ends("x")
-    yi, yo = ends("y")
-    px = estimator.predict(xi, fields["theta_in_rad"], xo, fields["theta_out_rad"], out=out_x, **kw)
-    py = estimator.predict(yi, fields["phi_in_rad"], yo, fields["phi_out_rad"], out=out_y, **kw)
-    return px, py
-
-
-def reconstruct(ts: Any, estimator: PathEstimator) -> tuple[np.ndarray, np.ndarray]:
-    """Predicted (x_pred, y_pred), each (N, P) mm, for the tracks of a TrackSet."""
-    if not np.allclose(np.asarray(ts.z_mm), estimator.z_mm, rtol=0, atol=1e-9):
-        raise PPNNError("estimator z_mm differs from the track set's plane depths")
-    fields = {k: getattr(ts, k) for k in (
-        "x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad",
-        "energy_in_MeV", "energy_out_MeV")}
-    return predict_xy(estimator, fields)
+    info = ESTIMATORS.get(method)
+    if info is None:
+        raise PPNNError(f"method: expected one of {', '.join(ESTIMATORS)}, got {method!r}")
+    meta = tracks.meta
+    coeffs, note = None, None
+    if info.uses_mlp_coefficients:
+        coeffs, note = coefficients_for(meta.energy_MeV, phantom=meta.phantom, z_mm=tracks.z_mm,
+                                        mean_inv_beta2p2_MeV2=tracks.mean_inv_beta2p2_MeV2,
+                                        path=None if mlp_coeffs is None else str(mlp_coeffs),
+                                        log_factor=log_factor)
+    est = make_estimator(method, tracks.z_mm, energy_MeV=meta.energy_MeV, model=model,
+                         mlp_coefficients=coeffs, dtype=dtype, **options)
+    return est, note

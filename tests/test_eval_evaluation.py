@@ -1,4 +1,4 @@
-"""RMSE vs depth and the Evaluation cache against analytic and independent computations."""
+"""The one evaluation (RMSE per depth, sigma cuts, bootstrap CIs) against direct computations."""
 
 from __future__ import annotations
 
@@ -7,15 +7,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ppnn.eval.evaluation import evaluate_trackset
 from ppnn.analysis.rmse import rmse_vs_depth_figure
-from ppnn.eval.rmse_tables import (
-    rmse_depth_with_ci,
-    rmse_summary,
-    rmse_vs_depth_table,
-    squared_error_per_depth,
-)
 from ppnn.core.errors import PPNNError
+from ppnn.eval.evaluation import WEIGHT_BLOCK, bootstrap_weights, evaluate_trackset
+from ppnn.eval.rmse_tables import rmse_summary
+from ppnn.io.trackset import write_trackset
+from ppnn.reco.csp import CSPEstimator
+from ppnn.reco.registry import make_estimator
+from ppnn.sim.synthetic import make_synthetic_trackset
 
 
 class _Line:
@@ -61,18 +60,6 @@ def _tracks(n=3000, p=41, seed=0, straight=False):
         phi_in_rad=ph[:, 0].astype(np.float32), phi_out_rad=ph[:, -1].astype(np.float32),
         energy_in_MeV=np.full(n, 200.0, np.float32),
         energy_out_MeV=rng.normal(80.0, 2.0, n).astype(np.float32), meta=None)
-
-
-def test_constant_offsets_give_their_rmse_exactly():
-    n, p = 500, 11
-    true_x = np.random.default_rng(0).normal(size=(n, p))
-    true_y = np.random.default_rng(1).normal(size=(n, p))
-    sq = squared_error_per_depth(true_x + 3.0, true_x, true_y - 4.0, true_y)
-    r, lo, hi = rmse_depth_with_ci(sq, n_boot=20, seed=1)
-    expected = np.sqrt((3.0**2 + 4.0**2) / 2)
-    assert np.allclose(r, expected, rtol=1e-12)
-    # every replicate resamples identical errors: the band collapses to the value
-    assert np.allclose(lo, expected, rtol=1e-6) and np.allclose(hi, expected, rtol=1e-6)
 
 
 def test_evaluation_constant_offset_exact_per_depth_and_per_track():
@@ -148,17 +135,6 @@ def test_rmse_table_and_figure_carry_the_same_numbers():
     assert len(s) == 8 and (s["mean_rmse_mm"] > 0).all()
 
 
-def test_array_table_needs_score_for_cuts_and_checks_shapes():
-    sq = np.ones((10, 5))
-    with pytest.raises(PPNNError, match="needs `score`"):
-        rmse_vs_depth_table(np.arange(5.0), {"m": sq}, ks=(1.0,))
-    with pytest.raises(PPNNError, match="tracks, expected"):
-        rmse_vs_depth_table(np.arange(5.0), {"a": sq, "b": np.ones((9, 5))}, ks=(None,))
-    df = rmse_vs_depth_table(np.arange(5.0), {"m": 4 * sq}, np.linspace(0, 3, 10), ks=(None, 1.5), n_boot=0)
-    assert np.allclose(df["rmse_mm"], 2.0)
-    assert df[df["cut"] == "1.5 sigma"]["n_kept"].iloc[0] == 5
-
-
 def test_separate_evaluations_share_bootstrap_weights():
     """Evaluating methods one at a time (as the app does) gives the same replicates as together."""
     ts = _tracks(n=2500, seed=9)
@@ -168,3 +144,53 @@ def test_separate_evaluations_share_bootstrap_weights():
     assert np.array_equal(both.boot_count, only_b.boot_count)
     assert np.allclose(both.boot_sq_sum["b"], only_b.boot_sq_sum["b"], rtol=1e-6)
     assert np.allclose(both.rmse_curve("b", 2.0)[3], only_b.rmse_curve("b", 2.0)[3], rtol=1e-6)
+
+
+def test_bootstrap_is_the_per_track_poisson_bootstrap():
+    """Replicate b of the cut is sum_i w_bi e_i / sum_i w_bi over the kept tracks, w from the seed."""
+    ts = _tracks(n=5000, seed=11)
+    est = _Line(ts.z_mm, bend=25.0)
+    ev = evaluate_trackset(ts, {"b": est}, seed=3, n_boot=10, chunk=1700)
+    px = est.predict(ts.x_mm[:, 0], ts.theta_in_rad, ts.x_mm[:, -1], ts.theta_out_rad)
+    py = est.predict(ts.y_mm[:, 0], ts.phi_in_rad, ts.y_mm[:, -1], ts.phi_out_rad)
+    e = 0.5 * ((px - ts.x_mm) ** 2 + (py - ts.y_mm) ** 2)
+    w = bootstrap_weights(3, 0, 5000, 10).astype(np.float64)
+    for k in (None, 2.0):
+        keep = ev.kept_mask(k)
+        direct = np.sqrt((w[:, keep] @ e[keep]) / w[:, keep].sum(axis=1)[:, None])
+        assert np.allclose(ev.rmse_curve("b", k)[3], direct, rtol=1e-5)
+    # the weights of a track do not depend on the block asked for
+    assert np.array_equal(bootstrap_weights(3, 4000, 4200, 10), w[:, 4000:4200])
+    assert WEIGHT_BLOCK < 5000
+
+
+def test_file_and_memory_evaluations_agree_and_csp_gets_its_energies(tmp_path):
+    ts = make_synthetic_trackset(1200, seed=13, nuclear_fraction=0.2)
+    path = tmp_path / "t.h5"
+    write_trackset(path, ts)
+    ests = {"mlp": make_estimator("mlp", ts.z_mm, energy_MeV=200.0),
+            "csp": make_estimator("csp", ts.z_mm, energy_MeV=200.0)}
+    mem = evaluate_trackset(ts, ests, seed=1, n_boot=8, chunk=500)
+    disk = evaluate_trackset(path, ests, seed=1, n_boot=8, chunk=300)
+    for m in ests:
+        assert np.allclose(mem.rmse_curve(m, 2.0)[0], disk.rmse_curve(m, 2.0)[0], rtol=1e-9)
+        assert np.allclose(mem.boot_sq_sum[m], disk.boot_sq_sum[m], rtol=1e-5)
+    assert disk.meta["tracks_file"] == str(path) and mem.dataset == disk.dataset == "water200_synthetic"
+    csp = CSPEstimator(ts.z_mm, 200.0)
+    kw = {"energy_in_MeV": ts.energy_in_MeV, "energy_out_MeV": ts.energy_out_MeV}
+    px = csp.predict(ts.x_mm[:, 0], ts.theta_in_rad, ts.x_mm[:, -1], ts.theta_out_rad, **kw)
+    direct = np.sqrt(np.mean((px - ts.x_mm)[:, 1:-1] ** 2, axis=1))
+    assert np.allclose(mem.rmse_x["csp"], direct, rtol=1e-5)
+
+
+def test_rmse_result_is_json_and_consistent():
+    ts = _tracks(n=2000, seed=12)
+    ev = evaluate_trackset(ts, {"b": _Line(ts.z_mm, bend=30.0)}, seed=2, n_boot=20)
+    r = ev.rmse_result("b", 3.0)
+    assert r["n_tracks"] == int(ev.kept_mask(3.0).sum()) and r["k_effective"] == pytest.approx(3.0)
+    assert r["mean_rmse_ci_mm"][0] < r["mean_rmse_mm"] < r["mean_rmse_ci_mm"][1]
+    assert r["mean_rmse_mm"] == pytest.approx(float(np.mean(r["rmse_mm"][1:-1])))
+    none = evaluate_trackset(ts, {"b": _Line(ts.z_mm)}, n_boot=0).rmse_result("b", None)
+    assert none["ci_low_mm"][3] is None and none["mean_rmse_ci_mm"] == [None, None]
+    with pytest.raises(PPNNError, match="n_boot"):
+        evaluate_trackset(ts, {"b": _Line(ts.z_mm)}, n_boot=-1)

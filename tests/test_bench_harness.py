@@ -1,0 +1,133 @@
+"""Benchmarks run on a tiny N and every timed kernel returns its reference's paths.
+
+No timings are asserted (speed is measured by ``python -m ppnn bench``).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ppnn.bench.harness import (
+    ALL_METHODS,
+    BENCH_ONLY,
+    DEFAULT_METHODS,
+    BenchConfig,
+    _memset_threads,
+    bench_method,
+    format_table,
+    measure_peak_rss,
+    memory_bound,
+    run_benchmark,
+    synthetic_measurements,
+    write_json,
+)
+from ppnn.cli.main import main
+from ppnn.core.errors import PPNNError
+from ppnn.core.parallel import fill_parallel
+from ppnn.reco.registry import ESTIMATORS
+
+
+def _args(d, rows=slice(None)):
+    return (d["x_in_mm"][rows], d["theta_in_rad"][rows], d["x_out_mm"][rows], d["theta_out_rad"][rows])
+
+
+
+
+
+
+
+
+
+
+
+
+def test_fill_and_memory_bound():
+    out = np.empty((500, 201), dtype=np.float32)
+    fill_parallel(out, 2.5)
+    assert np.all(out == 2.5)
+    res = memory_bound(out, 2)
+    assert {"numpy-fill", "copyto-scalar", "numba-parallel-fill"} <= set(res["variants"])
+    out[...] = 1.0
+    fn = _memset_threads(out, 2)
+    fn()
+    assert np.all(out == 0.0)  # the memset variant really writes every byte
+    assert res["variant"] in res["variants"] and res["bytes"] == out.nbytes
+    assert res["min_s"] <= res["median_s"] <= res["max_s"]
+    assert "first_touch" in res
+    with pytest.raises(ValueError, match="C-contiguous"):
+        fill_parallel(out[:, ::2])
+
+
+# ----------------------------------------------------------------------------- harness
+def test_benchmark_tiny_run_writes_required_json(tmp_path):
+    cfg = BenchConfig(n_tracks=2000, repeats=2, simulator_protons=0, check_tracks=500, pwl_grid=48, pwl_subgrid=4)
+    res = run_benchmark(cfg)
+    path = write_json(res, tmp_path / "bench.json")
+    d = json.loads(path.read_text())
+    for key in ("memory_bound", "methods", "cpu_model", "threads", "n_tracks", "numpy_version",
+                "torch_version", "blas", "env", "study"):
+        assert key in d, key
+    assert d["n_tracks"] == 2000 and "OPENBLAS_CORETYPE" in d["env"]
+    for key in ("min_s", "median_s", "max_s"):
+        assert d["memory_bound"][key] > 0
+    assert set(d["methods"]) == set(cfg.methods)
+    for name in ("mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl"):
+        e = d["methods"][name]
+        assert "error" not in e, (name, e.get("error"))
+        assert e["min_s"] <= e["median_s"] <= e["max_s"]
+        assert e["ratio_to_memory_bound"] == pytest.approx(e["median_s"] / d["memory_bound"]["median_s"])
+    # the timed methods reproduce their references on the checked tracks
+    assert d["methods"]["mlp"]["max_abs_dev_mm"] < 1e-6
+    assert d["methods"]["mlp-numba"]["max_abs_dev_mm"] < 1e-4    # float32 output of ~50 mm values
+    assert d["methods"]["ppnn-pwl"]["max_abs_dev_mm"] < 1e-3      # the 1 micrometre criterion
+    assert "max_abs_dev_mm" in d["methods"]["ppnn-bf16"]           # recorded, whatever it is
+    table = format_table(d)
+    assert "memory bound" in table and "ppnn-pwl" in table
+
+
+def test_cli_bench_writes_json(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    rc = main(["bench", "--tracks", "1000", "--repeats", "1", "--methods", "mlp,mlp-numba,slp",
+               "--sim-protons", "0", "--no-first-touch", "--json", str(out)])
+    assert rc == 0
+    d = json.loads(out.read_text())
+    assert set(d["methods"]) == {"mlp", "mlp-numba", "slp"}
+    assert "x bound" in capsys.readouterr().out
+
+
+def test_bench_config_is_validated():
+    with pytest.raises(PPNNError, match="n_tracks"):
+        BenchConfig(n_tracks=0)
+    with pytest.raises(PPNNError, match="methods"):
+        BenchConfig(methods=("mlp", "nonsense"))
+    with pytest.raises(PPNNError, match="threads"):
+        BenchConfig(threads=0)
+    with pytest.raises(PPNNError, match="not known"):
+        bench_method("nope", BenchConfig.__new__(BenchConfig))
+
+
+def test_the_benchmark_times_the_registry_and_names_its_own_wrappers():
+    assert set(ALL_METHODS) == set(ESTIMATORS) | set(BENCH_ONLY) and set(DEFAULT_METHODS) <= set(ALL_METHODS)
+    assert set(BENCH_ONLY) == {"ppnn-bf16"}
+
+
+def test_every_listed_method_is_buildable():
+    cfg = BenchConfig(n_tracks=10, methods=tuple(ALL_METHODS), pwl_grid=16, pwl_subgrid=2)
+    cache: dict = {}
+    d = synthetic_measurements(10, seed=1)
+    for name in ALL_METHODS:
+        out = bench_method(name, cfg, cache=cache).predict(*_args(d), out=np.empty((10, 201), np.float32))
+        assert out.shape == (10, 201) and np.all(np.isfinite(out)), name
+
+
+@pytest.mark.slow
+def test_peak_rss_subprocess(tmp_path):
+    cfg = BenchConfig(n_tracks=20_000, methods=("mlp-numba",))
+    res = measure_peak_rss(cfg)
+    for name in ("floor", "mlp-numba"):
+        assert "error" not in res[name], res[name]
+        # the process at least holds its 20000 x 201 float32 output (16 MB)
+        assert res[name]["peak_rss_MB"] >= res[name]["floor_MB"] > 16.0

@@ -1,0 +1,104 @@
+"""The fast PPNN kernels (ppnn.nn.pwl) compute the torch network's paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ppnn.bench.harness import synthetic_measurements
+from ppnn.nn.modelio import LoadedModel
+from ppnn.nn.network import PPNN, PPNNConfig
+from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, _affine_maps, _patterns, dense_weights
+from ppnn.reco.registry import make_estimator
+
+Z = np.linspace(0.0, 200.0, 201)  # the study's planes, mm
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_measurements(3000, seed=7)
+
+
+def _args(d, rows=slice(None)):
+    return (d["x_in_mm"][rows], d["theta_in_rad"][rows], d["x_out_mm"][rows], d["theta_out_rad"][rows])
+
+
+@pytest.fixture(scope="module")
+def net():
+    """A PPNN of the study's shape with random weights *and biases*, so that ReLU
+    boundaries cross the data domain everywhere (harder for the piecewise form
+    than zero-bias initialisation, whose boundaries all meet at the origin)."""
+    g = torch.Generator().manual_seed(3)
+    m = PPNN(PPNNConfig(), generator=g).eval()
+    with torch.no_grad():
+        for layer in m.layers:
+            layer.bias.copy_(0.5 * torch.randn(layer.bias.shape, generator=g))
+    m.set_normalisation(torch.tensor([0.1, 0.0]), torch.tensor([3.6, 0.0385]),
+                        torch.linspace(0.0, 1.0, 199), torch.full((199,), 2.0))
+    return m
+
+
+def _owner_ppnn(net):
+    loaded = LoadedModel(net=net, meta={"model_id": "test", "energy_MeV": 200.0,
+                                        "architecture": {"features": ["dx", "dtheta"]}},
+                         z_mm=Z, path=Path("."))
+    return make_estimator("ppnn", Z, model=loaded)
+
+
+def test_fused_and_piecewise_ppnn_equal_owner(net, data):
+    owner = _owner_ppnn(net).predict(*_args(data))
+    fused = FusedPPNN(net, ("dx", "dtheta"), Z).predict(*_args(data))
+    pwl = PiecewiseLinearPPNN(net, ("dx", "dtheta"), Z, grid=64, subgrid=4)
+    got = pwl.predict(*_args(data))
+    assert pwl.n_mixed_cells > 0 and pwl.n_regions > 10  # the look-up is really exercised
+    assert np.max(np.abs(fused - owner)) < 1e-4       # mm; the goal is 1 micrometre
+    assert np.max(np.abs(got - owner)) < 1e-4
+    assert np.array_equal(got[:, 0], data["x_in_mm"]) and np.array_equal(got[:, -1], data["x_out_mm"])
+
+
+def test_piecewise_fallback_outside_grid_is_exact(net):
+    # tracks far outside the +-5 sigma grid take the dense fallback
+    d = synthetic_measurements(200, seed=11)
+    d["x_out_mm"] = (d["x_out_mm"] + 60.0).astype(np.float32)  # dx ~ 17 sigma
+    pwl = PiecewiseLinearPPNN(net, ("dx", "dtheta"), Z, grid=32, subgrid=2)
+    got = pwl.predict(*_args(d))
+    assert pwl.last_fallback_fraction == 1.0
+    assert np.max(np.abs(got - _owner_ppnn(net).predict(*_args(d)))) < 1e-4
+
+
+def test_piecewise_region_maps_equal_network_at_random_points(net):
+    """Independent check of the affine maps: torch float64 forward at region interiors."""
+    ws, bs = dense_weights(net)
+    rng = np.random.default_rng(5)
+    f = np.stack([rng.normal(0, 3.6, 500), rng.normal(0, 0.0385, 500)], axis=1)
+    maps, pre, on = _affine_maps(ws, bs, _patterns(ws, bs, f))
+    lin = maps[:, 0] + maps[:, 1] * f[:, :1] + maps[:, 2] * f[:, 1:]
+    net64 = net.double()
+    try:
+        with torch.no_grad():
+            ref = net64.predict(torch.from_numpy(f)).numpy()
+    finally:
+        net.float()
+    assert np.max(np.abs(lin - ref)) < 1e-9
+    # each point satisfies its own region's sign conditions
+    z = pre[:, 0] + pre[:, 1] * f[:, :1] + pre[:, 2] * f[:, 1:]
+    assert np.all((z > 0) == on)
+
+
+def test_fastpath_ppnn_with_linear_baseline_equals_owner(data):
+    """Networks with the owner's optional linear skip (``linear_baseline``) too."""
+    g = torch.Generator().manual_seed(8)
+    m = PPNN(PPNNConfig(linear_baseline=True), generator=g).eval()
+    with torch.no_grad():
+        for layer in m.layers:
+            layer.bias.copy_(0.3 * torch.randn(layer.bias.shape, generator=g))
+        m.out_linear.copy_(torch.randn(m.out_linear.shape, generator=g))
+    m.set_normalisation(torch.tensor([0.1, 0.0]), torch.tensor([3.6, 0.0385]),
+                        torch.zeros(199), torch.full((199,), 1.5))
+    owner = _owner_ppnn(m).predict(*_args(data))
+    assert np.max(np.abs(FusedPPNN(m, ("dx", "dtheta"), Z).predict(*_args(data)) - owner)) < 1e-4
+    pwl = PiecewiseLinearPPNN(m, ("dx", "dtheta"), Z, grid=48, subgrid=4)
+    assert np.max(np.abs(pwl.predict(*_args(data)) - owner)) < 1e-4
