@@ -37,6 +37,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "ppnn.cli.evaluate",
     "report": "ppnn.cli.report",
     "bench": "ppnn.cli.bench",
+    "scan": "ppnn.cli.scan",
 }
 
 
