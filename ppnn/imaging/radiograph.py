@@ -1,0 +1,260 @@
+"""Proton radiographs along estimated paths (the most-likely-path radiograph of Collins-Fekete et al. 2016).
+
+Each proton's WEPL (:func:`ppnn.imaging.wepl.wepl_mm`) is assigned to the pixel where
+its estimated path crosses the plane at ``depth_mm`` (Collins-Fekete et al., Phys.
+Med. Biol. 61 (2016) 8232: "bin where the path crosses the plane"); every pixel's
+value is the mean WEPL of its protons after per-pixel robust 3-sigma cuts on the
+WEPL and on the exit-angle changes (:mod:`ppnn.imaging.binning`).  A fine 1-D
+profile along x (all rows together, for y-invariant phantoms: edges and line pairs)
+is made the same way.  The ground truth is the WEPL of straight lines along the
+beam through the rasterised phantom (:func:`ppnn.imaging.wepl.true_wepl_map`).
+
+The protons come from the voxel transport (:mod:`ppnn.sim.voxel_transport`): a
+parallel field over the image, ideal scanner (entry and exit positions, angles and
+energies measured exactly).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import h5py
+import numpy as np
+
+from ppnn import __version__
+from ppnn.core.errors import PPNNError, PhysicsConfigError
+from ppnn.core.jsonable import to_jsonable
+from ppnn.imaging.binning import robust_bin_mean
+from ppnn.imaging.paths import PathModel, path_model
+from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
+from ppnn.io.atomic import atomic_path
+from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom
+from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
+
+__all__ = ["RadiographConfig", "Radiograph", "make_radiograph", "write_radiograph", "read_radiograph",
+           "RADIOGRAPH_FORMAT"]
+
+RADIOGRAPH_FORMAT = "ppnn-radiograph"
+Progress = bool | Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class RadiographConfig:
+    """A radiograph.
+
+    Parameters
+    ----------
+    phantom : str or VoxelPhantom
+        A shipped phantom name, a TOML/JSON path, or a phantom.
+    method : str
+        ``"true"`` or an estimator of ``ppnn.reco.registry`` (slp, csp, mlp, ppnn, ...).
+    depth_mm : float
+        Depth of the binning plane (beam frame), 0 < depth < thickness.
+    n_protons : int > 0
+        Primaries started.
+    seed : int >= 0
+    energy_MeV : float
+    physics : {"em", "full"}
+    pixel_mm : float > 0
+        Pixel size of the image (x and y), mm.
+    field_x_mm, field_y_mm : (low, high)
+        Beam field = image extent, mm (beam frame).
+    profile_bin_mm : float > 0
+        Bin of the 1-D x profile, mm.
+    n_sigma : float >= 0
+        Per-pixel cut width (robust sigmas; 0: no cut).
+    model : str or None
+        PPNN model directory (default: the shipped model for the set-up).
+    chunk_size : int
+    """
+
+    phantom: str | VoxelPhantom
+    method: str = "mlp"
+    depth_mm: float = 100.0
+    n_protons: int = 1_000_000
+    seed: int = 1
+    energy_MeV: float = 200.0
+    physics: Literal["em", "full"] = "full"
+    pixel_mm: float = 0.5
+    field_x_mm: tuple[float, float] = (-40.0, 70.0)
+    field_y_mm: tuple[float, float] = (-2.0, 2.0)
+    profile_bin_mm: float = 0.1
+    n_sigma: float = 3.0
+    model: str | None = None
+    chunk_size: int = 100_000
+
+    def __post_init__(self) -> None:
+        ph = self.phantom if isinstance(self.phantom, VoxelPhantom) else load_phantom(self.phantom)
+        object.__setattr__(self, "phantom", ph)
+        d = float(self.depth_mm)
+        if not (0.0 < d < ph.thickness_mm):
+            raise PhysicsConfigError(f"depth_mm must lie inside the phantom (0, {ph.thickness_mm:g}) mm, got {self.depth_mm!r}")
+        object.__setattr__(self, "depth_mm", d)
+        for name in ("pixel_mm", "profile_bin_mm"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0):
+                raise PhysicsConfigError(f"{name} must be > 0 mm, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        if not (math.isfinite(float(self.n_sigma)) and self.n_sigma >= 0):
+            raise PhysicsConfigError(f"n_sigma must be >= 0, got {self.n_sigma!r}")
+        for name in ("field_x_mm", "field_y_mm"):
+            lo, hi = (float(a) for a in getattr(self, name))
+            if not hi - lo >= float(self.pixel_mm):
+                raise PhysicsConfigError(f"{name} must span at least one pixel, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, (lo, hi))
+        self.simulation(0.0)  # validates energy, physics, protons, seed, chunk size
+
+    def simulation(self, angle_rad: float = 0.0) -> VoxelSimulationConfig:
+        """The transport of this radiograph (scoring planes at 0, ``depth_mm`` and the exit)."""
+        return VoxelSimulationConfig(self.phantom, self.energy_MeV, self.physics, self.n_protons, self.seed,
+                                     angle_rad=angle_rad, beam="field", field_x_mm=self.field_x_mm,
+                                     field_y_mm=self.field_y_mm, plane_spacing_mm=self.depth_mm,
+                                     chunk_size=self.chunk_size)  # fmt: skip
+
+    def edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel edges (x, y), mm."""
+        def e(r: tuple[float, float]) -> np.ndarray:
+            n = max(1, int(round((r[1] - r[0]) / self.pixel_mm)))
+            return r[0] + np.arange(n + 1) * self.pixel_mm
+        return e(self.field_x_mm), e(self.field_y_mm)
+
+    def to_json_dict(self) -> dict:
+        """JSON-able description."""
+        return {"phantom": self.phantom.to_json_dict(), "method": self.method, "depth_mm": self.depth_mm,
+                "n_protons": self.n_protons, "seed": self.seed, "energy_MeV": self.energy_MeV,
+                "physics": self.physics, "pixel_mm": self.pixel_mm, "field_x_mm": list(self.field_x_mm),
+                "field_y_mm": list(self.field_y_mm), "profile_bin_mm": self.profile_bin_mm,
+                "n_sigma": self.n_sigma, "model": self.model, "chunk_size": self.chunk_size}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Radiograph:
+    """A radiograph and its truth.
+
+    Attributes
+    ----------
+    wepl_mm, wepl_true_mm, counts : (ny, nx)
+        Mean WEPL after cuts (NaN in empty pixels), true WEPL, protons kept per pixel.
+    x_edges_mm, y_edges_mm : (nx+1,), (ny+1,)
+    profile_x_mm, profile_wepl_mm, profile_true_mm, profile_counts : (nb,)
+        The fine 1-D profile along x (bin centres, mean WEPL, true WEPL, counts).
+    pixel_mm, depth_mm : float
+    meta : dict
+        Config, estimator metadata, seed, protons, timing, software version.
+    """
+
+    wepl_mm: np.ndarray
+    wepl_true_mm: np.ndarray
+    counts: np.ndarray
+    x_edges_mm: np.ndarray
+    y_edges_mm: np.ndarray
+    profile_x_mm: np.ndarray
+    profile_wepl_mm: np.ndarray
+    profile_true_mm: np.ndarray
+    profile_counts: np.ndarray
+    pixel_mm: float
+    depth_mm: float
+    meta: dict = field(default_factory=dict)
+
+
+def _profile_edges(cfg: RadiographConfig) -> np.ndarray:
+    lo, hi = cfg.field_x_mm
+    n = max(1, int(round((hi - lo) / cfg.profile_bin_mm)))
+    return lo + np.arange(n + 1) * cfg.profile_bin_mm
+
+
+def make_radiograph(config: RadiographConfig, *, progress: Progress = False,
+                    paths: PathModel | None = None) -> Radiograph:
+    """Simulate, estimate the paths, bin at ``config.depth_mm`` and average (see the module docstring)."""
+    t0 = time.perf_counter()
+    ph = config.phantom
+    sim = config.simulation()
+    pm = paths or path_model(config.method, sim.z_mm, energy_MeV=config.energy_MeV, thickness_mm=ph.thickness_mm,
+                             physics=config.physics, model=config.model)
+    col = int(np.argmin(np.abs(pm.z_mm - config.depth_mm)))
+    if abs(pm.z_mm[col] - config.depth_mm) > 1e-6:
+        raise PPNNError(f"method {config.method}: its planes have no plane at {config.depth_mm:g} mm "
+                        f"(nearest {pm.z_mm[col]:g} mm)")
+    xe, ye = config.edges()
+    pe = _profile_edges(config)
+    nx, ny, nb = xe.size - 1, ye.size - 1, pe.size - 1
+    pix, prof, wepl, dth, dph = [], [], [], [], []
+    tables = voxel_tables(sim)
+    t_paths = 0.0
+    for rows, _n in iterate_voxel(sim, progress=progress, tables=tables):
+        if rows["energy_out_MeV"].size == 0:
+            continue
+        t1 = time.perf_counter()
+        px = pm.positions(rows, "x")[:, col]
+        py = pm.positions(rows, "y")[:, col]
+        t_paths += time.perf_counter() - t1
+        ix = np.floor((px - xe[0]) / config.pixel_mm).astype(np.int64)
+        iy = np.floor((py - ye[0]) / config.pixel_mm).astype(np.int64)
+        ib = np.floor((px - pe[0]) / config.profile_bin_mm).astype(np.int64)
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        pix.append(np.where(inside, iy * nx + ix, -1))
+        prof.append(np.where((ib >= 0) & (ib < nb), ib, -1))
+        wepl.append(wepl_mm(rows["energy_in_MeV"], rows["energy_out_MeV"]).astype(np.float32))
+        dth.append((rows["theta_out_rad"] - rows["theta_in_rad"]).astype(np.float32))
+        dph.append((rows["phi_out_rad"] - rows["phi_in_rad"]).astype(np.float32))
+    cat = [np.concatenate(a) if a else np.zeros(0) for a in (pix, prof, wepl, dth, dph)]
+    pix_i, prof_i, w, a1, a2 = cat
+    mean, cnt, _ = robust_bin_mean(pix_i.astype(np.int64), w, nx * ny, cut_variables=[a1, a2], n_sigma=config.n_sigma)
+    pmean, pcnt, _ = robust_bin_mean(prof_i.astype(np.int64), w, nb, cut_variables=[a1, a2], n_sigma=config.n_sigma)
+    grid = tables.grid
+    e_ref = reference_energy_MeV(config.energy_MeV, ph.thickness_mm)
+    truth = true_wepl_map(grid, xe, ye, energy_MeV=e_ref, thickness_mm=ph.thickness_mm)
+    ptrue = true_wepl_map(grid, pe, ye[[0, -1]] if grid.shape[1] == 1 else np.array([ye[0], ye[-1]]),
+                          energy_MeV=e_ref, thickness_mm=ph.thickness_mm, supersample=2)[0]
+    meta = {
+        "format": RADIOGRAPH_FORMAT, "config": config.to_json_dict(), "estimator": to_jsonable(pm.metadata()),
+        "seed": config.seed, "protons_simulated": config.n_protons, "protons_exited": int(w.size),
+        "protons_in_image": int((pix_i >= 0).sum()), "protons_kept": int(cnt.sum()),
+        "rsp_reference_energy_MeV": e_ref, "wall_time_s": round(time.perf_counter() - t0, 3),
+        "path_time_s": round(t_paths, 3), "software_version": __version__,
+        "binning": "WEPL at the pixel where the estimated path crosses depth_mm (Collins-Fekete 2016); "
+                   f"per-pixel robust {config.n_sigma:g} sigma cuts on WEPL and exit-angle changes",
+    }  # fmt: skip
+    return Radiograph(mean.reshape(ny, nx), truth, cnt.reshape(ny, nx), xe, ye, 0.5 * (pe[1:] + pe[:-1]), pmean,
+                      ptrue, pcnt, config.pixel_mm, config.depth_mm, meta)
+
+
+_DATASETS = {
+    "wepl_mm": "mm", "wepl_true_mm": "mm", "counts": "1", "x_edges_mm": "mm", "y_edges_mm": "mm",
+    "profile_x_mm": "mm", "profile_wepl_mm": "mm", "profile_true_mm": "mm", "profile_counts": "1",
+}  # fmt: skip
+
+
+def write_radiograph(path: str | os.PathLike, rad: Radiograph) -> Path:
+    """Write ``rad`` to an HDF5 file (atomic): datasets with ``units``, ``pixel_mm``, ``depth_mm``, JSON ``meta``."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = RADIOGRAPH_FORMAT
+            f.attrs["pixel_mm"] = rad.pixel_mm
+            f.attrs["depth_mm"] = rad.depth_mm
+            f.attrs["meta"] = json.dumps(to_jsonable(rad.meta))
+            for k, unit in _DATASETS.items():
+                d = f.create_dataset(k, data=getattr(rad, k), compression="gzip", compression_opts=4)
+                d.attrs["units"] = unit
+    return path
+
+
+def read_radiograph(path: str | os.PathLike) -> Radiograph:
+    """Read a file written by :func:`write_radiograph`; a wrong file -> :class:`PPNNError` naming it."""
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != RADIOGRAPH_FORMAT:
+                raise PPNNError(f"{path}: not a {RADIOGRAPH_FORMAT} file")
+            data: dict[str, Any] = {k: f[k][()] for k in _DATASETS}
+            return Radiograph(**data, pixel_mm=float(f.attrs["pixel_mm"]), depth_mm=float(f.attrs["depth_mm"]),
+                              meta=json.loads(f.attrs["meta"]))
+    except (OSError, KeyError) as exc:
+        raise PPNNError(f"{path}: cannot read the radiograph: {exc}") from None
