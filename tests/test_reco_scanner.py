@@ -219,3 +219,34 @@ def test_measured_inputs_of_an_ideal_set_are_the_truth() -> None:
     np.testing.assert_array_equal(f["x_in_mm"], ts.x_mm[:, 0])
     np.testing.assert_array_equal(f["energy_in_MeV"], ts.energy_in_MeV)
     assert entry_energy_of(ts.meta) == 150.0 and scanner_of(ts.meta) is None
+
+
+def test_registry_builds_the_scanner_methods(thick_scan) -> None:
+    from ppnn.reco.registry import ESTIMATORS, make_estimator
+    from ppnn.reco.scanner_methods import predict_measured
+
+    ts = thick_scan
+    sc = scanner_of(ts.meta)
+    e_in = entry_energy_of(ts.meta)
+    e_out = float(np.mean(ts.energy_out_meas_MeV))
+    coeffs = builtin_coefficients(200.0)
+    direct = {
+        "mlp-tracker": TrackerMLPEstimator(ts.z_mm, coeffs, sc.tracker_uncertainty(e_in, e_out)),
+        "mlp-energy": EnergyAdaptiveMLPEstimator(ts.z_mm, e_in),
+        "csp-opt": OptimisedCSPEstimator(ts.z_mm, 200.0),
+        "slp-meas": SLPEstimator(ts.z_mm),
+        "mlp-meas": MLPEstimator(ts.z_mm, coeffs),
+    }
+    for name, ref in direct.items():
+        opts = {"scanner": ts.meta.extra["scanner"], "energy_out_MeV": e_out} if name == "mlp-tracker" else {}
+        if name == "mlp-energy":
+            opts = {"scanner": sc}
+        est = make_estimator(name, ts.z_mm, energy_MeV=200.0, **opts)
+        assert est.name == name and getattr(est, "inputs", None) == "measured" and name in ESTIMATORS
+        a = predict_measured(est, ts, energy_in_MeV=e_in)
+        b = predict_measured(ref, ts, energy_in_MeV=e_in)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+    # without a scanner the tracker model defaults to the shipped silicon-strip scanner
+    default = make_estimator("mlp-tracker", ts.z_mm, energy_MeV=200.0)
+    assert default.tracker.sigma_p_in_mm == load_scanner("silicon-strip").upstream[0].sigma_p_mm

@@ -31,7 +31,8 @@ from __future__ import annotations
 import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError
-from ppnn.physics.stopping import PROTON_MASS_MeV
+from ppnn.physics.materials import get_material
+from ppnn.physics.stopping import PROTON_MASS_MeV, csda_energy_after_MeV
 from ppnn.reco.base import check_inputs, check_z, chunk_rows, prepare_out
 
 __all__ = ["EnergyAdaptiveMLPEstimator", "inverse_scattering_power_mm", "HIGHLAND_E0_MeV", "X0_WATER_MM"]
@@ -56,7 +57,8 @@ class EnergyAdaptiveMLPEstimator:
     energy_MeV : float > 0
         Entry energy used when ``predict`` gets no per-track energies, MeV.
     energy_out_MeV : float, optional
-        Exit energy used then (default: none; per-track energies are required).
+        Exit energy used when ``predict`` gets none, MeV (default: the CSDA energy after the
+        geometric thickness of water, :func:`ppnn.physics.stopping.csda_energy_after_MeV`).
     """
 
     name = "mlp-energy"
@@ -68,7 +70,10 @@ class EnergyAdaptiveMLPEstimator:
         if not (np.isfinite(energy_MeV) and energy_MeV > 0):
             raise PhysicsConfigError(f"energy_MeV: expected a positive energy, got {energy_MeV}")
         self.energy_MeV = float(energy_MeV)
-        self.energy_out_MeV = None if energy_out_MeV is None else float(energy_out_MeV)
+        if energy_out_MeV is None:
+            thickness = float(self.z_mm[-1] - self.z_mm[0])
+            energy_out_MeV = float(csda_energy_after_MeV(self.energy_MeV, thickness, get_material("G4_WATER")))
+        self.energy_out_MeV = float(energy_out_MeV)
 
     def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out: np.ndarray | None = None,
                 energy_in_MeV: np.ndarray | None = None, energy_out_MeV: np.ndarray | None = None) -> np.ndarray:
@@ -78,8 +83,6 @@ class EnergyAdaptiveMLPEstimator:
         out = prepare_out(out, n, p, np.float64)
         e_in = np.full(n, self.energy_MeV) if energy_in_MeV is None else np.asarray(energy_in_MeV, np.float64)
         if energy_out_MeV is None:
-            if self.energy_out_MeV is None:
-                raise PhysicsConfigError("mlp-energy: needs the per-track exit energies (energy_out_MeV)")
             e_out = np.full(n, self.energy_out_MeV)
         else:
             e_out = np.asarray(energy_out_MeV, np.float64)

@@ -37,6 +37,7 @@ from ppnn.reco.mlp import MLPEstimator
 from ppnn.reco.mlp_coefficients import MLPCoefficients, builtin_coefficients, coefficients_for
 from ppnn.reco.mlp_numba import FastMLPEstimator
 from ppnn.reco.mlp_reference import MLPReferenceEstimator
+from ppnn.reco import scanner_methods as _scan
 from ppnn.reco.slp import SLPEstimator
 
 __all__ = [
@@ -133,6 +134,16 @@ _ENTRIES: tuple[EstimatorInfo, ...] = (
     EstimatorInfo("ppnn-fused", "the PPNN forward pass fused per track, numba float32",
                   lambda r: FusedPPNN(r.model.net, r.model.features, r.z_mm),
                   needs_model=True, fast_variant_of="ppnn"),
+    # for a scanner's measured data (ppnn.reco.scanner_methods; inputs: ppnn.reco.measured)
+    EstimatorInfo("mlp-tracker", _scan.DESCRIPTIONS["mlp-tracker"], _scan.build_mlp_tracker,
+                  needs_energy=True, uses_mlp_coefficients=True),
+    EstimatorInfo("mlp-energy", _scan.DESCRIPTIONS["mlp-energy"], _scan.build_mlp_energy,
+                  needs_energy=True, accepts_track_energies=True),
+    EstimatorInfo("csp-opt", _scan.DESCRIPTIONS["csp-opt"], _scan.build_csp_opt,
+                  needs_energy=True, accepts_track_energies=True),
+    EstimatorInfo("slp-meas", _scan.DESCRIPTIONS["slp-meas"], _scan.build_slp_meas),
+    EstimatorInfo("mlp-meas", _scan.DESCRIPTIONS["mlp-meas"], _scan.build_mlp_meas,
+                  needs_energy=True, uses_mlp_coefficients=True),
 )
 
 #: method name -> :class:`EstimatorInfo`
