@@ -26,12 +26,12 @@ import os
 import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-
-from ppnn.nn.training import TrainConfig, load_training_data, split_tracks, train, training_data_from_trackset  # noqa: E402
+from ppnn.io.atomic import write_json_atomic
+from ppnn.nn.training import TrainConfig, load_training_data, split_tracks, train, training_data_from_trackset
+from ppnn.sim.synthetic import make_synthetic_trackset
 
 
 def affine_baseline(data, seed: int, val_fraction: float) -> dict:
@@ -89,8 +89,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.tracks:
         data = load_training_data(args.tracks, max_tracks=args.max_tracks)
     else:
-        from ppnn.sim.synthetic import make_synthetic_trackset
-
         data = training_data_from_trackset(make_synthetic_trackset(args.synthetic, seed=args.seed, nuclear_fraction=0.15),
                                            file="synthetic")
     load_s = time.perf_counter() - t0
@@ -121,11 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             "fast_within_2pct": bool(reached),
             "fast_time_to_within_2pct_s": reached[0]["time_s"] if reached else math.nan,
         }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(report, indent=1, default=float))
-    os.replace(tmp, out)
+    write_json_atomic(args.out, report, indent=1, default=float)
     print(json.dumps(report.get("comparison", {}), indent=1, default=float))
     return 0
 

@@ -40,11 +40,11 @@ What is derived (see docs/nuclear.md):
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from ppnn.io.atomic import write_text_atomic
 
 # The tables lie beside the checkout (../shared/physics/icru63_oxygen), never inside it.
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "physics" / "icru63_oxygen"
@@ -347,11 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         out.append(f"{k} = np.array({_fmt(v)})")
         out.append("")
     text = "\n".join(out)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=args.out.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, args.out)
+    write_text_atomic(args.out, text)
     print(f"wrote {args.out} ({len(text) / 1024:.0f} KiB)")
     i200 = int(np.argmin(np.abs(T_inel - 200)))
     print(

@@ -1,6 +1,6 @@
 """Loss curves of the fast and paper training recipes against wall time (README figure).
 
-    PYTHONPATH=. .venv/bin/python scripts/recipe_figure.py --paper PAPER.json \
+    .venv/bin/python scripts/recipe_figure.py --paper PAPER.json \
         --fast-model data/models/ppnn-water200-full-study --out docs/figures/recipes
 
 PAPER.json is the output of ``scripts/compare_recipes.py --recipes paper``; the fast
@@ -18,6 +18,8 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from ppnn.analysis import export, style
+from ppnn.io.atomic import atomic_write, write_text_atomic
+from ppnn.nn.modelio import read_history
 
 
 def recipe_table(fast_history: list[dict], paper_history: list[dict]) -> pd.DataFrame:
@@ -51,12 +53,13 @@ def main() -> int:
     ap.add_argument("--out", required=True, help="path without extension")
     a = ap.parse_args()
     paper = json.loads(Path(a.paper).read_text())["runs"]["paper"]["history"]
-    fast = json.loads((Path(a.fast_model) / "history.json").read_text())
+    fast = read_history(a.fast_model)
     df = recipe_table(fast, paper)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out.with_suffix(".csv"), index=False)
-    out.with_suffix(".png").write_bytes(export.figure_bytes(recipe_figure(df), "png"))
+    write_text_atomic(out.with_suffix(".csv"), df.to_csv(index=False))
+    with atomic_write(out.with_suffix(".png"), "wb") as fh:
+        fh.write(export.figure_bytes(recipe_figure(df), "png"))
     print(df.groupby("recipe").agg(epochs=("epoch", "max"), time_s=("time_s", "max"), best_val=("val_mse_mm2", "min")))
     return 0
 

@@ -15,8 +15,6 @@ Z = np.linspace(0.0, 200.0, 201)  # the study's planes, mm
 
 
 def test_stream_synthetic_is_seeded_and_complete():
-    from ppnn.bench.streaming import stream_synthetic
-
     est = make_estimator("mlp-numba", Z, energy_MeV=200.0)
     sums = []
     for _ in range(2):

@@ -17,7 +17,6 @@ import io
 import os
 import re
 import shutil
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Iterable, Iterator, Sequence
@@ -28,6 +27,7 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from ppnn.core.errors import PPNNError
+from ppnn.io.atomic import atomic_write
 
 __all__ = [
     "IMAGE_FORMATS",
@@ -104,16 +104,8 @@ def figure_bytes(fig: go.Figure, fmt: str, *, scale: float = 2.0) -> bytes:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, "wb") as fh:
+        fh.write(data)
 
 
 def _table_name(figure_id: str, suffix: str) -> str:

@@ -10,6 +10,7 @@ import plotly.graph_objects as go
 
 from ppnn.analysis import style
 from ppnn.core.errors import ModelError, PPNNError
+from ppnn.nn.modelio import read_history
 
 __all__ = ["history_table", "history_from_meta", "history_from_model_dir", "history_figure"]
 
@@ -84,32 +85,14 @@ def history_from_meta(meta: Mapping) -> pd.DataFrame:
 
 
 def history_from_model_dir(model_dir) -> pd.DataFrame:
-    """History table of a model directory: ``history.json`` (list of per-epoch dicts
-    with ``epoch, train_loss, val_loss``) or else ``meta.json["history"]``.
+    """History table of a model directory's ``history.json`` (:func:`ppnn.nn.modelio.read_history`).
 
     Raises
     ------
     ModelError
-        When neither holds a history.
+        When the model has no (valid) history.
     """
-    import json
-    from pathlib import Path
-
-    d = Path(model_dir)
-    for name in ("history.json", "meta.json"):
-        p = d / name
-        if p.is_file():
-            try:
-                content = json.loads(p.read_text())
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise ModelError(f"{p}: not valid JSON ({exc})") from None
-            if name == "history.json":
-                content = {"history": content}
-            try:
-                return history_from_meta(content)
-            except ModelError:
-                continue
-    raise ModelError(f"model {d}: no training history (history.json or meta.json 'history')")
+    return history_from_meta({"history": read_history(model_dir)})
 
 
 def history_figure(df: pd.DataFrame, *, title: str | None = "PPNN training history", log_y: bool = True) -> go.Figure:

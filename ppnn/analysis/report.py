@@ -42,6 +42,7 @@ from ppnn.eval.rmse_tables import rmse_summary
 from ppnn.analysis.export import FigureExport, check_export_available, export_all
 from ppnn.core.errors import PPNNError
 from ppnn.core.gaussian import fit_gaussian
+from ppnn.io.atomic import write_text_atomic
 
 __all__ = ["ReportInputs", "ReportResult", "build_report", "write_report", "FIGURE_TITLES"]
 
@@ -349,9 +350,7 @@ class _ProjectionRows:
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, text)
 
 
 def _md_table(df: pd.DataFrame, float_fmt: str = "{:.4g}") -> str:

@@ -29,7 +29,7 @@ from ppnn.app.store import BoundedStore
 from ppnn.core.errors import PPNNError
 from ppnn.eval.evaluation import evaluate_trackset
 from ppnn.io.trackset import open_trackset, read_trackset, summarize_trackset
-from ppnn.nn.modelio import load_model
+from ppnn.nn.modelio import HISTORY_FILE, load_model, read_history, read_meta
 from ppnn.reco.registry import estimator_for_tracks
 from ppnn.sim import datasets
 from ppnn.sim.phantom import get_phantom
@@ -329,13 +329,8 @@ def timing_fig(bench_file: Stamp | None, include_study: bool = True):
 def history_fig(model_dir: Stamp, log_y: bool = True):
 
     d = Path(model_dir[0])
-    meta = json.loads((d / "meta.json").read_text())
-    hist_path = d / "history.json"
-    history = None
-    if hist_path.is_file():
-        raw = json.loads(hist_path.read_text())
-        history = raw.get("history", raw.get("epochs")) if isinstance(raw, dict) else raw
-    return views.history_view(meta, history, log_y=log_y)
+    history = read_history(d) if (d / HISTORY_FILE).is_file() else None  # the one history reader
+    return views.history_view(read_meta(d), history, log_y=log_y)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)

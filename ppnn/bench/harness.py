@@ -501,11 +501,10 @@ def bench_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
         entry["note"] = "torch.autocast bfloat16 on CPU"
     if hasattr(est, "batch_size"):
         entry["batch_size"] = est.batch_size
-    after = None
-    if name == "ppnn-pwl":
-        def after() -> dict[str, Any]:
-            return {k: v for k, v in est.metadata().items() if k != "method"}
-    return BenchMethod(name, est.predict, entry, after=after)
+    def grid_figures() -> dict[str, Any]:  # the piecewise form's regions and fallback fraction
+        return {k: v for k, v in est.metadata().items() if k != "method"}
+
+    return BenchMethod(name, est.predict, entry, after=grid_figures if name == "ppnn-pwl" else None)
 
 
 # ----------------------------------------------------------------------------- simulator

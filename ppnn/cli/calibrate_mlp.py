@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
 
 from ppnn.cli import paths
+from ppnn.io.atomic import write_json_atomic
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -55,10 +54,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if not all(s.get("material") == "G4_WATER" for s in slabs):
         doc["warning"] = "phantom is not pure water: the MLP formalism assumes water"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(doc, indent=2), encoding="utf-8")
-    os.replace(tmp, out)
+    write_json_atomic(out, doc, indent=2)
     print(f"MLP coefficients ({meta.energy_MeV:g} MeV, {c.source})")
     for k, (amm, acm) in enumerate(zip(c.a, c.per_cm())):
         print(f"  a{k} = {amm: .6e} MeV^-2 mm^-{k}   ({acm: .6e} MeV^-2 cm^-{k})")

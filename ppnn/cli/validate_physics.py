@@ -22,12 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the checks, print the table; returns 0 if all pass, 1 otherwise."""
-    import os
     import sys
     import time
-    from pathlib import Path
 
     from ppnn.core.errors import PhysicsConfigError
+    from ppnn.io.atomic import write_text_atomic
     from ppnn.sim.validation import checks_to_json, format_table, run_validation, write_markdown
 
     for option, value in (("--json", args.json), ("--write-docs", args.write_docs)):
@@ -43,11 +42,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(checks) - n_fail}/{len(checks)} passed ({args.protons} protons per run, seed {args.seed}, {dt:.0f} s)")
     info = {"n_protons": args.protons, "seed": args.seed, "seconds": dt}
     if args.json:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(checks_to_json(checks, **info))
-        os.replace(tmp, out)
+        write_text_atomic(args.json, checks_to_json(checks, **info))
     if args.write_docs:
         write_markdown(args.write_docs, checks, **info)
     return 0 if n_fail == 0 else 1

@@ -14,8 +14,6 @@ The Gaussian fit is :mod:`ppnn.core.gaussian` (one fit for cuts, figures and tab
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import numpy as np
 import pandas as pd
 

@@ -21,8 +21,6 @@ import hashlib
 import json
 import math
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,8 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from ppnn.core.jsonable import to_jsonable
+from ppnn import __version__
 from ppnn.core.errors import ModelError
+from ppnn.core.jsonable import to_jsonable
+from ppnn.io.atomic import atomic_dir
+
+# torch (4-5 s and 184 MB to import, measured) is imported inside the functions that need
+# weights: read_meta, read_history and the shipped-model choice (ppnn.nn.shipped) run without it
+# (the app's model list, the CLI's checks).
 
 __all__ = [
     "FORMAT",
@@ -45,6 +49,7 @@ __all__ = [
     "save_model",
     "load_model",
     "read_meta",
+    "read_history",
     "ensure_loaded",
 ]
 
@@ -178,10 +183,8 @@ def save_model(
     pathlib.Path
         ``out_dir``.
     """
-    import torch
-    from safetensors.torch import save_file
-
-    import ppnn
+    import torch  # see the note at the top
+    from safetensors.torch import save_file  # imports torch
 
     out_dir = Path(out_dir)
     z = np.asarray(z_mm, dtype=np.float64)
@@ -203,10 +206,8 @@ def save_model(
         if not bool(torch.isfinite(v).all()):
             raise ModelError(f"save_model: tensor {k!r} has NaN or inf values; not saving")
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
-        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a model directory is shared data
+    # built in a sibling temporary folder, renamed over the target when complete (ppnn.io.atomic)
+    with atomic_dir(out_dir, replace=True) as tmp:
         save_file(state, str(tmp / WEIGHTS_FILE), metadata={"format": FORMAT})
         sha = _sha256(tmp / WEIGHTS_FILE)
         cfg = net.config
@@ -216,7 +217,7 @@ def save_model(
             "name": out_dir.name,
             "model_id": f"{out_dir.name}-{sha[:12]}",
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "software_version": ppnn.__version__,
+            "software_version": __version__,
             "torch_version": torch.__version__,
             "architecture": cfg.to_json_dict(),
             "n_parameters": int(sum(p.numel() for p in net.parameters())),
@@ -249,19 +250,6 @@ def save_model(
         if history is not None:
             with open(tmp / HISTORY_FILE, "w") as f:
                 json.dump(to_jsonable(history), f, indent=1, allow_nan=False)
-        for f in tmp.iterdir():
-            os.chmod(f, 0o644)
-        if out_dir.exists():
-            backup = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
-            os.rmdir(backup)
-            os.replace(out_dir, backup)
-            os.replace(tmp, out_dir)
-            shutil.rmtree(backup)
-        else:
-            os.replace(tmp, out_dir)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     return out_dir
 
 
@@ -295,6 +283,30 @@ def read_meta(model_dir: str | os.PathLike) -> dict:
     if meta["target"] != _TARGET:
         raise ModelError(f"model {model_dir}: target {meta['target']!r} is not supported (expected {_TARGET!r})")
     return meta
+
+
+def read_history(model_dir: str | os.PathLike) -> list[dict]:
+    """The per-epoch training history of a model directory: ``history.json`` as written by
+    :func:`save_model` (a list of ``{"epoch", "train_loss", "val_loss", ...}``; losses in the
+    trainer's units, ``*_mse_mm2`` in mm^2, ``time_s`` in s).
+
+    Raises
+    ------
+    ModelError
+        When the file is missing, is not JSON, or is not a list of per-epoch objects with
+        ``epoch`` and ``train_loss``.
+    """
+    path = Path(model_dir) / HISTORY_FILE
+    if not path.is_file():
+        raise ModelError(f"model {Path(model_dir)}: no training history ({HISTORY_FILE} is missing)")
+    try:
+        rows = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and "epoch" in r and "train_loss" in r
+                                             for r in rows):
+        raise ModelError(f"{path}: expected a list of per-epoch objects with 'epoch' and 'train_loss'")
+    return rows
 
 
 def _sniff_pickle(path: Path) -> str | None:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ppnn.core.gaussian import fit_core_gaussian
+from ppnn.io.atomic import write_text_atomic
 from ppnn.physics.materials import get_material
 from ppnn.sim.phantom import Phantom, slab_phantom, water_phantom
 from ppnn.physics.stopping import csda_energy_after_MeV, csda_range_mm, load_pstar_water
@@ -206,13 +207,7 @@ def to_markdown(checks: Sequence[Check], *, n_protons: int, seed: int, seconds: 
 
 def write_markdown(path: str | Path, checks: Sequence[Check], **kw) -> Path:
     """Write :func:`to_markdown` atomically to ``path``."""
-    import os
-
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(to_markdown(checks, **kw))
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, to_markdown(checks, **kw))
 
 
 def checks_to_json(checks: Sequence[Check], **info) -> str:

@@ -9,14 +9,13 @@ import shutil
 
 import numpy as np
 import pytest
+import torch
+from safetensors.torch import save_file
 
-torch = pytest.importorskip("torch")
-
-from safetensors.torch import save_file  # noqa: E402
-
-from ppnn.core.errors import ModelError  # noqa: E402
-from ppnn.nn.network import PPNN, PPNNConfig  # noqa: E402
-from ppnn.nn.modelio import META_FILE, WEIGHTS_FILE, load_model, read_meta, save_model  # noqa: E402
+from ppnn.analysis.history import history_from_model_dir
+from ppnn.core.errors import ModelError
+from ppnn.nn.modelio import HISTORY_FILE, META_FILE, WEIGHTS_FILE, load_model, read_history, read_meta, save_model
+from ppnn.nn.network import PPNN, PPNNConfig
 
 Z_MM = np.linspace(0.0, 200.0, 201)
 
@@ -220,3 +219,20 @@ def test_copy_of_model_dir_loads_with_same_id(model, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(model, copy)
     assert load_model(copy).model_id == load_model(model).model_id
+
+
+def test_the_one_history_reader(tmp_path):
+    rows = [{"epoch": 1, "train_loss": 2.0, "val_loss": 2.5, "time_s": 1.0},
+            {"epoch": 2, "train_loss": 1.0, "val_loss": 1.5, "time_s": 2.0}]
+    d = _save(tmp_path / "m", history=rows)
+    assert read_history(d) == rows
+    df = history_from_model_dir(d)  # the report's and the app's table come from it
+    assert df[df["split"] == "validation"]["loss"].tolist() == [2.5, 1.5]
+    (d / HISTORY_FILE).write_text('{"history": []}')
+    with pytest.raises(ModelError, match="list of per-epoch objects"):
+        read_history(d)
+    (d / HISTORY_FILE).write_text("[{")
+    with pytest.raises(ModelError, match="not valid JSON"):
+        read_history(d)
+    with pytest.raises(ModelError, match="missing"):
+        read_history(_save(tmp_path / "no-history"))
