@@ -124,8 +124,10 @@ def progress_callback(desc: str, enabled: bool = True
 
 def fields_for(estimator: Any) -> tuple[str, ...]:
     """The track fields ``estimator`` needs: (N, P) positions (their endpoint columns), the
-    angles, and the energies if it takes them (``accepts_energy``)."""
+    angles, the energies if it takes them (``accepts_energy``) and any further fields it names
+    in ``track_fields`` (PPNN+: ``energy_out_MeV``)."""
     extra = ENERGY_FIELDS if getattr(estimator, "accepts_energy", False) else ()
+    extra = tuple(dict.fromkeys((*extra, *getattr(estimator, "track_fields", ()))))
     return ("x_mm", "y_mm", *ANGLE_FIELDS, *extra)
 
 
@@ -148,7 +150,14 @@ def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,
     Returns
     -------
     (x_pred, y_pred) : (N, P) arrays, mm
+
+    An estimator with its own ``predict_xy(fields, out_x=, out_y=)`` (PPNN+, which
+    reads both projections and the exit energy at once) is called with the block.
     """
+    joint = getattr(estimator, "predict_xy", None)
+    if joint is not None:
+        return joint(fields, out_x=out_x, out_y=out_y)
+
     def ends(axis: str) -> tuple[np.ndarray, np.ndarray]:
         if f"{axis}_in_mm" in fields:
             return fields[f"{axis}_in_mm"], fields[f"{axis}_out_mm"]
