@@ -7,23 +7,22 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from ppnn.core.errors import ModelError, PPNNError  # noqa: E402
-from ppnn.nn.modelio import META_FILE, load_model  # noqa: E402
-from ppnn.nn.plus import (  # noqa: E402
+from ppnn.core.errors import ModelError, PPNNError
+from ppnn.nn.modelio import META_FILE, load_model
+from ppnn.nn.plus import (
     PLUS_FEATURES,
     PPNNPlus,
     PPNNPlusConfig,
     mlp_baseline_operator,
     plus_features,
 )
-from ppnn.nn.plus_training import ONE_SIGMA_COVERAGE, fit_linear_baseline, plus_samples  # noqa: E402
-from ppnn.nn.training import TrainConfig, train, train_to_dir, training_data_from_arrays  # noqa: E402
-from ppnn.reco.mlp import MLPEstimator, mlp_operator  # noqa: E402
-from ppnn.reco.mlp_coefficients import builtin_coefficients  # noqa: E402
-from ppnn.reco.ppnn_plus import PPNNPlusEstimator  # noqa: E402
+from ppnn.nn.plus_training import ONE_SIGMA_COVERAGE, fit_linear_baseline, plus_samples
+from ppnn.nn.training import TrainConfig, train, train_to_dir, training_data_from_arrays
+from ppnn.reco.mlp import MLPEstimator, mlp_operator
+from ppnn.reco.mlp_coefficients import builtin_coefficients
+from ppnn.reco.ppnn_plus import PPNNPlusEstimator
 
 Z51 = np.linspace(0.0, 200.0, 51)
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from ppnn.eval.cuts import fit_core_gaussian
+from ppnn.core.gaussian import fit_core_gaussian
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.sim.phantom import Phantom, Slab, slab_phantom, water_phantom
 from ppnn.io.trackset import NUCLEAR_ELASTIC, NUCLEAR_NONE, NUCLEAR_NONELASTIC, TrackSet, read_trackset

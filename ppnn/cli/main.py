@@ -22,6 +22,7 @@ import sys
 from collections.abc import Sequence
 
 from ppnn import __version__
+from ppnn.core.errors import PPNNError
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
@@ -42,12 +43,9 @@ COMMANDS: dict[str, str] = {
 
 
 def _load(name: str):
-    try:
-        return importlib.import_module(COMMANDS[name])
-    except ModuleNotFoundError as exc:  # a command whose module is not there yet
-        if exc.name == COMMANDS[name]:
-            return None
-        raise
+    """The module of command ``name``, imported now: only the command being run (or all of them
+    for ``--help``) pays its libraries (torch 4-5 s, pandas 1 s, numba 1 s; python -X importtime)."""
+    return importlib.import_module(COMMANDS[name])
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -63,17 +61,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
             sub.add_parser(name)
             continue
         mod = _load(name)
-        help_ = getattr(mod, "HELP", "(not available)") if mod else "(not available)"
-        p = sub.add_parser(name, help=help_.replace("%", "%%"), description=help_.replace("%", "%%"))
-        if mod is not None:
-            mod.add_arguments(p)
+        p = sub.add_parser(name, help=mod.HELP.replace("%", "%%"), description=mod.HELP.replace("%", "%%"))
+        mod.add_arguments(p)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
-    from ppnn.core.errors import PPNNError
-
     argv = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     if command not in COMMANDS:
@@ -84,9 +78,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     mod = _load(args.command)
-    if mod is None:
-        print(f"ppnn: command {args.command!r} is not available in this build", file=sys.stderr)
-        return 2
     try:
         return int(mod.run(args) or 0)
     except (PPNNError, ValueError, OSError) as exc:  # h5py errors are OSError subclasses

@@ -18,9 +18,8 @@ linear fraction; z(t) is monotone for |theta| < 60 deg and Lambda in (0.5, 1.5))
 |P1 - P0| is the distance in the (z, x) plane of this direction (the 3-D
 distance differs by < 1e-3 relative for pCT angles).
 
-Range table: ``ppnn.physics.stopping.csda_range_mm(E, "G4_WATER")`` when that module
-exists, else the NIST PSTAR liquid-water table below (I = 75 eV, log-log
-interpolation).  Which one was used is in :meth:`CSPEstimator.metadata`.
+Range table: ``ppnn.physics.stopping.csda_range_mm(E, G4_WATER)`` (the simulator's own
+water, I = 78 eV), recorded in :meth:`CSPEstimator.metadata`.
 """
 
 from __future__ import annotations
@@ -30,60 +29,25 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is in requirements.txt
-    njit = None
+from numba import njit
 
 from ppnn.core.errors import PhysicsConfigError
+from ppnn.physics.materials import get_material
+from ppnn.physics.stopping import csda_range_mm
 from ppnn.reco.base import check_inputs, check_z, chunk_rows, prepare_out
 
-__all__ = ["CSPEstimator", "lambda_factors", "csda_range_water_mm", "PSTAR_WATER_RANGE"]
+__all__ = ["CSPEstimator", "lambda_factors", "csda_range_water_mm", "RANGE_TABLE"]
 
-#: NIST PSTAR, liquid water (I = 75 eV): kinetic energy (MeV), CSDA range (g/cm^2).
-#: https://physics.nist.gov/PhysRefData/Star/Text/PSTAR.html (public domain).
-PSTAR_WATER_RANGE: tuple[tuple[float, float], ...] = (
-    (1.0, 0.002458), (2.0, 0.007555), (3.0, 0.01499), (4.0, 0.02458), (5.0, 0.03623),
-    (6.0, 0.04984), (8.0, 0.08277), (10.0, 0.1230), (12.5, 0.1832), (15.0, 0.2539),
-    (17.5, 0.335), (20.0, 0.426), (25.0, 0.637), (30.0, 0.8853), (35.0, 1.17),
-    (40.0, 1.489), (45.0, 1.841), (50.0, 2.227), (55.0, 2.644), (60.0, 3.093),
-    (65.0, 3.572), (70.0, 4.08), (75.0, 4.618), (80.0, 5.184), (85.0, 5.777),
-    (90.0, 6.398), (95.0, 7.045), (100.0, 7.718), (125.0, 11.46), (150.0, 15.77),
-    (175.0, 20.62), (200.0, 25.96), (225.0, 31.74), (250.0, 37.94), (275.0, 44.52),
-    (300.0, 51.45), (350.0, 66.28), (400.0, 82.25), (450.0, 99.21), (500.0, 117.0),
-)
-# Density of liquid water 1.000 g/cm^3 (PSTAR): g/cm^2 -> mm is a factor 10.
-_E = np.log([e for e, _ in PSTAR_WATER_RANGE])
-_R = np.log([10.0 * r for _, r in PSTAR_WATER_RANGE])
-
-
-def _pstar_range_mm(energy_MeV: np.ndarray) -> np.ndarray:
-    e = np.clip(np.asarray(energy_MeV, dtype=np.float64), 1e-3, None)
-    # log-log interpolation inside the table, power-law (R ~ E^1.75) below 1 MeV
-    r = np.exp(np.interp(np.log(e), _E, _R))
-    low = e < 1.0
-    if np.any(low):
-        r = np.where(low, np.exp(_R[0]) * e**1.75, r)
-    return r
+#: the range table of R0 and the per-track WEPL (recorded in the estimator's metadata)
+RANGE_TABLE = "ppnn.physics.stopping.csda_range_mm(G4_WATER)"
+_WATER = get_material("G4_WATER")
 
 
 def csda_range_water_mm(energy_MeV: np.ndarray) -> tuple[np.ndarray, str]:
-    """CSDA range in water (mm) and the name of the table used.
-
-    ``ppnn.physics.stopping.csda_range_mm(E, get_material("G4_WATER"))`` (Bethe, I = 78 eV)
-    when those modules exist, else the built-in PSTAR table (I = 75 eV)."""
-    try:
-        from ppnn.physics.materials import get_material
-        from ppnn.physics.stopping import csda_range_mm
-    except ImportError:
-        return _pstar_range_mm(energy_MeV), "NIST PSTAR water (I = 75 eV), built-in table"
-    e = np.asarray(energy_MeV, dtype=np.float64)
-    try:
-        r = np.asarray(csda_range_mm(e, get_material("G4_WATER")), dtype=np.float64)
-    except (TypeError, AttributeError, KeyError, ValueError):  # another signature
-        return _pstar_range_mm(energy_MeV), "NIST PSTAR water (I = 75 eV), built-in table"
-    return r, "ppnn.physics.stopping.csda_range_mm(G4_WATER)"
+    """CSDA range in water (mm) of protons of kinetic energy ``energy_MeV`` (MeV), and the
+    name of the table: :func:`ppnn.physics.stopping.csda_range_mm` for ``G4_WATER``
+    (Bethe with I = 78 eV; within 0.5 % of NIST PSTAR's I = 75 eV ranges at 100-230 MeV)."""
+    return np.asarray(csda_range_mm(np.asarray(energy_MeV, dtype=np.float64), _WATER), dtype=np.float64), RANGE_TABLE
 
 
 def lambda_factors(wepl_mm: np.ndarray, r0_mm: float) -> tuple[np.ndarray, np.ndarray]:
@@ -129,7 +93,7 @@ def _csp_rows_py(x_in, th_in, x_out, th_out, lam0, lam1, z, out, s0, s1, iters):
                         + (-2 * t3 + 3 * t2) * xb + (t3 - t2) * t1x)
 
 
-_csp_rows = njit(nogil=True, cache=True)(_csp_rows_py) if njit is not None else None
+_csp_rows = njit(nogil=True, cache=True)(_csp_rows_py)
 
 
 class CSPEstimator:
@@ -142,8 +106,8 @@ class CSPEstimator:
     wepl_mm : WEPL used when ``predict`` gets no energies (default: the thickness).
     newton_iterations : iterations solving z(t) = z_j (4 reach 1e-13 mm even at
         0.15 rad and WEPL = 0.9 R0; 3 reach 4e-8 mm).
-    backend : "numba" (default when installed; compiled per-track kernel on
-        ``threads`` threads) or "numpy" (vectorised over chunks of tracks).
+    backend : "numba" (default; compiled per-track kernel on ``threads`` threads) or
+        "numpy" (vectorised over chunks of tracks).
     """
 
     name = "csp"
@@ -152,9 +116,9 @@ class CSPEstimator:
     def __init__(self, z_mm: np.ndarray, energy_MeV: float, wepl_mm: float | None = None,
                  newton_iterations: int = 4, *, backend: str | None = None,
                  threads: int | None = None) -> None:
-        backend = backend or ("numba" if _csp_rows is not None else "numpy")
-        if backend not in ("numba", "numpy") or (backend == "numba" and _csp_rows is None):
-            raise PhysicsConfigError(f"backend: expected 'numba' (needs numba) or 'numpy', got {backend!r}")
+        backend = backend or "numba"
+        if backend not in ("numba", "numpy"):
+            raise PhysicsConfigError(f"backend: expected 'numba' or 'numpy', got {backend!r}")
         self.backend = backend
         self.threads = int(threads or os.cpu_count() or 1)
         self.z_mm = check_z(z_mm)

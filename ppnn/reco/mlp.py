@@ -30,11 +30,7 @@ from concurrent.futures import ThreadPoolExecutor
 from math import comb
 
 import numpy as np
-
-try:  # the default kernel; BLAS (numpy matmul) is the fallback
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is in requirements.txt
-    njit = None
+from numba import njit
 
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.reco.base import check_inputs, check_z, chunk_rows, prepare_out
@@ -172,7 +168,7 @@ def _apply_rows_py(x0, x1, x2, x3, op, out, s0, s1):  # pragma: no cover - compi
             o[j] = a0 * m0[j] + a1 * m1[j] + a2 * m2[j] + a3 * m3[j]
 
 
-_apply_rows = njit(nogil=True, cache=True)(_apply_rows_py) if njit is not None else None
+_apply_rows = njit(nogil=True, cache=True)(_apply_rows_py)
 
 
 def apply_operator(op: np.ndarray, x_in: np.ndarray, th_in: np.ndarray, x_out: np.ndarray,
@@ -183,7 +179,7 @@ def apply_operator(op: np.ndarray, x_in: np.ndarray, th_in: np.ndarray, x_out: n
     op : (4, P') C-contiguous in ``out.dtype``; inputs (N,); out (N, P') preallocated.
     """
     n, p = out.shape
-    if backend == "numba" and _apply_rows is not None and out.flags.c_contiguous and n > 0:
+    if backend == "numba" and out.flags.c_contiguous and n > 0:  # else one BLAS product per chunk
         xs = [np.ascontiguousarray(a, dtype=out.dtype) for a in (x_in, th_in, x_out, th_out)]
         nt = max(1, min(threads, n // 4096))
         bounds = np.linspace(0, n, nt + 1).astype(np.int64)
@@ -220,7 +216,7 @@ class MLPEstimator:
     coefficients : MLPCoefficients (MeV^-2 mm^-k).
     dtype : default output dtype when ``out`` is not given (float64; float32 is
         about twice as fast and exact to ~1e-5 mm at 100 mm offsets).
-    backend : "numba" (default when numba is installed): a compiled row kernel
+    backend : "numba" (default): a compiled row kernel
         (4 multiply-adds per output value, each output row written once, the loop
         over planes SIMD-vectorised), run on ``threads`` threads over contiguous
         row blocks; "blas": one (c, 4) @ (4, P) numpy/BLAS product per ~1 MiB
@@ -234,10 +230,9 @@ class MLPEstimator:
                  dtype: type = np.float64, *, backend: str | None = None,
                  threads: int | None = None) -> None:
         self.z_mm = check_z(z_mm)
-        if backend is None:
-            backend = "numba" if _apply_rows is not None else "blas"
-        if backend not in ("numba", "blas") or (backend == "numba" and _apply_rows is None):
-            raise PhysicsConfigError(f"backend: expected 'numba' (needs numba) or 'blas', got {backend!r}")
+        backend = backend or "numba"
+        if backend not in ("numba", "blas"):
+            raise PhysicsConfigError(f"backend: expected 'numba' or 'blas', got {backend!r}")
         self.backend = backend
         self.threads = int(threads or os.cpu_count() or 1)
         if self.threads < 1:

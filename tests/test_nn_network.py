@@ -7,14 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from ppnn.core.errors import ModelError  # noqa: E402
-from ppnn.reco.ppnn_estimator import PPNNEstimator  # noqa: E402
-from ppnn.nn.network import PPNN, PPNNConfig, count_parameters, feature_matrix  # noqa: E402
-from ppnn.nn.modelio import LoadedModel, load_model, save_model  # noqa: E402
-from ppnn.sim.synthetic import make_synthetic_trackset  # noqa: E402
+from ppnn.core.errors import ModelError
+from ppnn.reco.ppnn_estimator import PPNNEstimator
+from ppnn.nn.network import PPNN, PPNNConfig, count_parameters, feature_matrix
+from ppnn.nn.modelio import LoadedModel, load_model, save_model
+from ppnn.sim.synthetic import make_synthetic_trackset
 
 Z_MM = np.linspace(0.0, 200.0, 201)
 

@@ -7,14 +7,13 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from ppnn.core.errors import PPNNError  # noqa: E402
-from ppnn.reco.ppnn_estimator import PPNNEstimator  # noqa: E402
-from ppnn.nn.modelio import HISTORY_FILE, load_model, read_meta  # noqa: E402
-from ppnn.sim.synthetic import make_synthetic_trackset  # noqa: E402
-from ppnn.nn.training import (  # noqa: E402
+from ppnn.core.errors import PPNNError
+from ppnn.reco.ppnn_estimator import PPNNEstimator
+from ppnn.nn.modelio import HISTORY_FILE, load_model, read_meta
+from ppnn.sim.synthetic import make_synthetic_trackset
+from ppnn.nn.training import (
     TrainConfig,
     split_tracks,
     train,
