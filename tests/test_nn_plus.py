@@ -234,3 +234,27 @@ def test_estimator_refuses_a_study_model(tmp_path):
     with pytest.raises(ModelError, match="not a PPNN\\+"):
         PPNNPlusEstimator(out)
     assert math.isfinite(load_model(out).meta["validation"]["rmse_mm"])
+
+
+def test_shipped_selection_keeps_the_families_apart(model_dir, tmp_path):
+    """A PPNN+ model in the models folder is never picked for ``ppnn`` and the reverse."""
+    import shutil
+
+    from ppnn.nn.shipped import list_shipped_models, select_shipped_model
+    from ppnn.nn.training import training_data_from_trackset
+    from ppnn.reco.ppnn_estimator import PPNNEstimator
+    from ppnn.sim.synthetic import make_synthetic_trackset
+
+    plus_dir, ts = model_dir
+    root = tmp_path / "models"
+    shutil.copytree(plus_dir, root / "a-ppnn-plus")  # sorts before the PPNN
+    train_to_dir(training_data_from_trackset(make_synthetic_trackset(200, n_planes=51, seed=2)), root / "b-ppnn",
+                 TrainConfig(epochs=1, batch_size=64), progress=False)
+    assert {m["name"]: m["arch"] for m in list_shipped_models(root)} == {"a-ppnn-plus": "ppnn-plus",
+                                                                         "b-ppnn": "ppnn-study"}
+    kw = dict(energy_MeV=200.0, z_mm=ts.z_mm, phantom=ts.meta.phantom, physics=ts.meta.physics, models_dir=root)
+    assert select_shipped_model(**kw, arch="ppnn").name == "b-ppnn"
+    assert select_shipped_model(**kw, arch="ppnn-study").name == "b-ppnn"
+    assert select_shipped_model(**kw, arch="ppnn-plus").name == "a-ppnn-plus"
+    with pytest.raises(ModelError, match="PPNN\\+ model: use method ppnn-plus"):
+        PPNNEstimator(root / "a-ppnn-plus")

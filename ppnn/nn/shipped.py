@@ -32,8 +32,10 @@ __all__ = [
 SHIPPED_MODELS_DIR: Path = Path(__file__).resolve().parents[2] / "data" / "models"
 
 #: ``arch`` values: "ppnn" = any PPNN, this project's linear-baseline form preferred;
-#: "ppnn-study" = only the study's network form (no linear baseline, the ``-study`` models)
-ARCHS: tuple[str, ...] = ("ppnn", "ppnn-study")
+#: "ppnn-study" = only the study's network form (no linear baseline, the ``-study`` models);
+#: "ppnn-plus" = only PPNN+ models (ppnn.nn.plus, ``architecture.type = "ppnn-plus"``), which
+#: the two PPNN values never pick
+ARCHS: tuple[str, ...] = ("ppnn", "ppnn-study", "ppnn-plus")
 
 _E_RTOL = 1e-3  # energies agree to 0.1 % (as ppnn.nn.modelio.load_model)
 _Z_ATOL_MM = 1e-3  # plane depths agree within 1 um (as ppnn.nn.modelio.load_model)
@@ -94,7 +96,7 @@ def _summary(path: Path, meta: dict) -> dict[str, Any]:
         "z_last_mm": float(z[-1]) if z.size else None,
         "plane_spacing_mm": meta.get("plane_spacing_mm"),
         "linear_baseline": linear,
-        "arch": "ppnn" if linear else "ppnn-study",
+        "arch": "ppnn-plus" if arch.get("type") == "ppnn-plus" else ("ppnn" if linear else "ppnn-study"),
         "features": list(arch.get("features", [])),
         "validation_rmse_mm": validation.get("rmse_mm"),
         "created_utc": meta.get("created_utc"),
@@ -114,7 +116,7 @@ def list_shipped_models(models_dir: Path | None = None) -> list[dict]:
     list of dict, sorted by name, each with: ``name``, ``path`` (Path), ``model_id``,
     ``energy_MeV`` (MeV), ``physics``, ``phantom`` (dict), ``n_planes``, ``z_first_mm``,
     ``z_last_mm``, ``plane_spacing_mm`` (mm), ``linear_baseline`` (bool), ``arch``
-    (``"ppnn"`` with the linear baseline, ``"ppnn-study"`` without), ``features``,
+    (``"ppnn"`` with the linear baseline, ``"ppnn-study"`` without, ``"ppnn-plus"`` for a PPNN+), ``features``,
     ``validation_rmse_mm`` (mm or None), ``created_utc`` and ``z_mm`` ((P,) array, mm).
     An empty list when the folder does not exist.
     """
@@ -162,7 +164,8 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
     phantom : the track set's phantom description (``TrackSetMeta.phantom``)
     physics : the track set's physics label (``TrackSetMeta.physics``)
     models_dir : folder of model directories (default :data:`SHIPPED_MODELS_DIR`)
-    arch : ``"ppnn"`` or ``"ppnn-study"`` (see above)
+    arch : ``"ppnn"``, ``"ppnn-study"`` or ``"ppnn-plus"`` (see above; PPNN+ models are chosen
+        only with ``"ppnn-plus"`` and by the same four criteria)
 
     Returns
     -------
@@ -180,7 +183,7 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
     z = np.asarray(z_mm, dtype=np.float64).ravel()
     energy = float(energy_MeV)
     want_physics = physics_class(physics)
-    models = list_shipped_models(root)
+    models = [m for m in list_shipped_models(root) if (m["arch"] == "ppnn-plus") == (arch == "ppnn-plus")]
     what = (f"{energy:g} MeV, {z.size} planes {z[0]:g}-{z[-1]:g} mm, phantom {_phantom_name(phantom)}, "
             f"{want_physics} physics" if z.size else f"{energy:g} MeV")
     if not models:

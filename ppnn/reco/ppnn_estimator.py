@@ -57,6 +57,8 @@ class PPNNEstimator:
     ) -> None:
         self.model = ensure_loaded(model, expect_energy_MeV=energy_MeV, expect_z_mm=z_mm,
                                    expect_thickness_mm=thickness_mm)
+        if (self.model.meta.get("architecture") or {}).get("type") == "ppnn-plus":
+            raise ModelError(f"model {self.model.path.name} is a PPNN+ model: use method ppnn-plus")
         if batch_size < 1:
             raise ModelError(f"PPNNEstimator.batch_size: must be >= 1, got {batch_size}")
         if num_threads is not None and num_threads < 1:
