@@ -31,8 +31,9 @@ the primary -> :data:`NUCLEAR_NONE`, or the GATE 9 flag ``NuclearProcess`` of
 its exit entry when present (1 hadElastic -> :data:`NUCLEAR_ELASTIC`, 2 ->
 :data:`NUCLEAR_NONELASTIC`).
 
-Memory: about 70 bytes per proton entry (a 10^5-proton, 201-plane run needs
-about 1.4 GB).
+Memory: the proton entries take 56 bytes each, the pairing peaks at about
+200 bytes per entry (tracemalloc: 0.80 GB for 4.0 million entries, 20 000
+events x 201 planes); a 10^5-proton, 201-plane run needs about 4 GB.
 """
 
 from __future__ import annotations
@@ -324,26 +325,40 @@ def _to_beam_frame(trees: list[TreeData], axis: str, need_depth: bool) -> _Hits:
                 f"enable{_AXIS[cw].upper()}Position false): give --plane-z-mm with each plane tree's "
                 f"{_AXIS[cw]}, in reading order")
 
-    def cat(get, dtype) -> np.ndarray:
-        return np.concatenate([np.asarray(get(t)) for t in trees]).astype(dtype, copy=False)
-
     has_run, has_parent = _common(trees, "run"), _common(trees, "parent")
     has_time, has_nuc = _common(trees, "time"), _common(trees, "nuclear")
+    for t in trees:
+        t.n_kept = t.n
+
+    def move(name: str, comp: int | None, sign: int, dtype: Any) -> np.ndarray:
+        """Concatenate one field over the trees, freeing each tree's copy as it goes (bounded peak)."""
+        parts = []
+        for t in trees:
+            holder = getattr(t, name)
+            a = holder if comp is None else holder[comp]
+            parts.append((a if sign > 0 else -a).astype(dtype, copy=False))
+            empty = np.zeros(0, a.dtype)
+            if comp is None:
+                setattr(t, name, empty)
+            else:
+                holder[comp] = empty
+        return np.concatenate(parts)
+
     return _Hits(
         tree=np.concatenate([np.full(t.n, i, np.int32) for i, t in enumerate(trees)]),
-        run=cat(lambda t: t.run, np.int32) if has_run else np.zeros(sum(t.n for t in trees), np.int32),
-        event=cat(lambda t: t.event, np.int64),
-        track=cat(lambda t: t.track, np.int32),
-        parent=cat(lambda t: t.parent, np.int32) if has_parent else None,
-        u=cat(lambda t: su * t.pos[cu], np.float32),
-        v=cat(lambda t: sv * t.pos[cv], np.float32),
-        w=cat(lambda t: sw * t.pos[cw], np.float64) if need_depth else None,
-        du=cat(lambda t: su * t.dir[cu], np.float32),
-        dv=cat(lambda t: sv * t.dir[cv], np.float32),
-        dw=cat(lambda t: sw * t.dir[cw], np.float32),
-        energy=cat(lambda t: t.energy, np.float32),
-        time=cat(lambda t: t.time, np.float64) if has_time else None,
-        nuclear=cat(lambda t: t.nuclear, np.int8) if has_nuc else None,
+        run=move("run", None, 1, np.int32) if has_run else np.zeros(sum(t.n for t in trees), np.int32),
+        event=move("event", None, 1, np.int64),
+        track=move("track", None, 1, np.int32),
+        parent=move("parent", None, 1, np.int32) if has_parent else None,
+        u=move("pos", cu, su, np.float32),
+        v=move("pos", cv, sv, np.float32),
+        w=move("pos", cw, sw, np.float64) if need_depth else None,
+        du=move("dir", cu, su, np.float32),
+        dv=move("dir", cv, sv, np.float32),
+        dw=move("dir", cw, sw, np.float32),
+        energy=move("energy", None, 1, np.float32),
+        time=move("time", None, 1, np.float64) if has_time else None,
+        nuclear=move("nuclear", None, 1, np.int8) if has_nuc else None,
     )
 
 
@@ -456,6 +471,8 @@ def import_gate_phasespace(
         raise TrackSetError(f"{volume[0]}: positions are in the plane volume's own frame (*PositionLocal branches): "
                             f"give --plane-z-mm with each plane tree's position on the beam axis")
     hits = _to_beam_frame(trees, axis, need_depth=opts.plane_z_mm is None)
+    for t in trees:
+        t.release()
     sw = _FRAMES[axis][2][1]
 
     # --- planes
@@ -494,15 +511,14 @@ def import_gate_phasespace(
     plane_name = [f"plane {k} (w = {w_planes[k]:.4g} mm, {names[int(np.argmax(pt[k]))]})" for k in range(n_pl)]
 
     # --- dense keys: (run, event) -> event index, (event, track) -> track key
-    ev_raw = (hits.run.astype(np.int64) << 32) | hits.event
-    ev_ids, evd = np.unique(ev_raw, return_inverse=True)
-    evd = evd.astype(np.int64)
+    ev_ids, evd = np.unique((hits.run.astype(np.int64) << 32) | hits.event, return_inverse=True)
+    evd = evd.astype(np.int64, copy=False)
     tmax = int(hits.track.max()) + 1
-    key = evd * tmax + hits.track
     idx = np.flatnonzero(ok)
-    k2 = key[idx] * n_pl + plane[idx]
+    k2 = (evd[idx] * tmax + hits.track[idx]) * n_pl + plane[idx]
     order = np.argsort(k2, kind="stable")  # stable: the earlier entry of a re-entry comes first
     idx, k2 = idx[order], k2[order]
+    del order
     first = np.ones(idx.size, dtype=bool)
     first[1:] = k2[1:] != k2[:-1]
     # duplicates: (RunID, EventID, TrackID) seen more than once on one plane
@@ -572,7 +588,7 @@ def import_gate_phasespace(
 
     # --- fill (n_sel, P) entry tables: the track itself, then its ancestors (ParentID)
     src = np.full((n_sel, n_pl), -1, dtype=np.int64)
-    cur = key[chosen]
+    cur = evd[chosen] * tmax + hits.track[chosen]
     alive = np.ones(n_sel, dtype=bool)
     for _ in range(_MAX_GENERATIONS if parent_of is not None else 1):  # generations, vectorised over tracks
         kpos = np.clip(np.searchsorted(ukeys, cur), 0, ukeys.size - 1)

@@ -179,11 +179,24 @@ class TreeData:
     #: *other* particles (a plane that only a neutron or an electron crossed still exists); empty
     #: for a proton-filtered tree
     other_hist: list[tuple[np.ndarray, np.ndarray] | None] | None = None
+    n_kept: int = -1  # selected entries, kept by release()
 
     @property
     def n(self) -> int:
         """Selected (proton) entries."""
-        return int(self.event.size)
+        return self.n_kept if self.n_kept >= 0 else int(self.event.size)
+
+    def release(self) -> None:
+        """Free the per-entry arrays (once copied elsewhere); ``n``, the branches and which
+        optional arrays existed (empty arrays instead of None) stay."""
+        self.n_kept = self.n
+        empty = np.zeros(0)
+        self.event, self.track, self.energy = empty.astype(np.int64), empty.astype(np.int32), empty
+        self.pos = [None if a is None else empty for a in self.pos]
+        self.dir = [empty, empty, empty]
+        for name in ("run", "parent", "time", "nuclear"):
+            if getattr(self, name) is not None:
+                setattr(self, name, empty)
 
 
 @contextmanager
@@ -289,7 +302,8 @@ def _read_tree(t: Any, where: str, step_size: str, runs: tuple[int, int] | None)
         raise TrackSetError(f"{where}: cannot read the tree (truncated or damaged file?): {one_line(exc)}") from None
 
     def cat(k: str, dtype: Any) -> np.ndarray:
-        return np.concatenate(parts[k]) if parts[k] else np.zeros(0, dtype)
+        chunks = parts.pop(k)  # freed as soon as joined: peak memory one copy, not two
+        return np.concatenate(chunks) if chunks else np.zeros(0, dtype)
 
     d = TreeData(
         where=where, branches=b, n_entries=n_entries,
@@ -320,7 +334,7 @@ def _merge_hist(values: list[np.ndarray], counts: list[np.ndarray]) -> tuple[np.
 
 
 def read_trees(root_paths: Sequence[str | os.PathLike], *, tree: str | None = None,
-               runs: tuple[int, int] | None = None, step_size: str = "50 MB") -> list[TreeData]:
+               runs: tuple[int, int] | None = None, step_size: str = "16 MB") -> list[TreeData]:
     """Read the proton entries of every tree (or of ``tree``) of every file, in order.
 
     Parameters
