@@ -85,7 +85,6 @@ __all__ = [
     "bench_method",
     "run_benchmark",
     "format_table",
-    "markdown_table",
     "write_json",
     "peak_rss_MB",
     "measure_peak_rss",
@@ -418,13 +417,23 @@ def memory_bound(out: np.ndarray, repeats: int, *, first_touch: bool = True) -> 
     variants interleaved with the methods.)
     """
     timings = {name: time_repeats(fn, repeats) for name, fn in _fill_variants(out).items()}
+    return _bound_summary(timings, out, repeats if first_touch else 0)
+
+
+def _bound_summary(timings: dict[str, Timing], out: np.ndarray, first_touch_repeats: int) -> dict[str, Any]:
+    """The bound (fastest median fill), every variant, the best ordinary-store fill and,
+    with ``first_touch_repeats`` > 0, a fresh buffer's first touch."""
     best = min(timings, key=lambda k: timings[k].median_s)
     res: dict[str, Any] = dict(timings[best].to_dict())
-    res.update({"variant": best, "bytes": int(out.nbytes),
-                "GB_per_s": out.nbytes / timings[best].median_s / 1e9,
+    res.update({"variant": best, "bytes": int(out.nbytes), "GB_per_s": out.nbytes / timings[best].median_s / 1e9,
                 "variants": {k: v.to_dict() for k, v in timings.items()}})
-    if first_touch:
-        res["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(repeats, 3)))
+    regular = [k for k in timings if not k.startswith("libc-memset")]
+    best_regular = min(regular, key=lambda k: timings[k].median_s)
+    res["regular_store"] = {"variant": best_regular, **timings[best_regular].to_dict(),
+                            "note": "fastest fill without streaming (non-temporal) stores: what a kernel "
+                                    "writing with ordinary stores (numpy, numba, BLAS) can reach"}
+    if first_touch_repeats > 0:
+        res["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(first_touch_repeats, 3)))
     return res
 
 
@@ -604,19 +613,9 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
                 times[name].append(time.perf_counter() - t0)
             except Exception as exc:  # noqa: BLE001
                 methods[name]["error"] = f"{type(exc).__name__}: {exc}"
-    mb_t = {k: Timing(tuple(v)) for k, v in fill_times.items()}
-    best = min(mb_t, key=lambda k: mb_t[k].median_s)
-    mb: dict[str, Any] = dict(mb_t[best].to_dict())
-    mb.update({"variant": best, "bytes": int(out.nbytes), "GB_per_s": out.nbytes / mb_t[best].median_s / 1e9,
-               "variants": {k: v.to_dict() for k, v in mb_t.items()},
-               "definition": "fastest median among the fill variants, timed in the same rounds as the methods"})
-    regular = [k for k in mb_t if not k.startswith("libc-memset")]
-    best_regular = min(regular, key=lambda k: mb_t[k].median_s)
-    mb["regular_store"] = {"variant": best_regular, **mb_t[best_regular].to_dict(),
-                           "note": "fastest fill without streaming (non-temporal) stores: what a kernel "
-                                   "writing with ordinary stores (numpy, numba, BLAS) can reach"}
-    if cfg.first_touch:
-        mb["first_touch"] = _first_touch(out.shape, out.dtype, max(1, min(cfg.repeats, 3)))
+    mb = _bound_summary({k: Timing(tuple(v)) for k, v in fill_times.items()}, out,
+                        cfg.repeats if cfg.first_touch else 0)
+    mb["definition"] = "fastest median among the fill variants, timed in the same rounds as the methods"
     res["memory_bound"] = mb
     bound = mb["median_s"]
     for name, bm in built.items():
@@ -714,40 +713,6 @@ def format_table(res: dict[str, Any]) -> str:
     lines.append(f"study ({st['machine']}, 1.6 M tracks): PPNN {st['ppnn_s']} s, optimised MLP "
                  f"{st['mlp_optimised_s']} s")
     return "\n".join(lines)
-
-
-def markdown_table(res: dict[str, Any]) -> str:
-    """The results as a Markdown table (docs, README, report)."""
-    mb = res["memory_bound"]
-    rss = res.get("peak_rss", {})
-
-    def rss_of(name: str) -> str:
-        r = rss.get(name, {})
-        return f"{r['peak_rss_MB']:.0f}" if "peak_rss_MB" in r else "-"
-
-    reg = mb.get("regular_store", mb)
-    rows = ["| method | min s | median s | max s | x memory bound | x regular-store fill | Mtracks/s "
-            "| max dev (mm) | peak RSS (MB) |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
-            f"| memory bound ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s) | {mb['min_s']:.3f} | {mb['median_s']:.3f} "
-            f"| {mb['max_s']:.3f} | 1.00 | {mb['median_s'] / reg['median_s']:.2f} "
-            f"| {res['n_tracks'] / mb['median_s'] / 1e6:.1f} | - | {rss_of('floor')} |"]
-    if "regular_store" in mb:
-        rows.append(f"| regular-store fill ({reg['variant']}) | {reg['min_s']:.3f} | {reg['median_s']:.3f} "
-                    f"| {reg['max_s']:.3f} | {reg['median_s'] / mb['median_s']:.2f} | 1.00 | - | - | - |")
-    if "first_touch" in mb:
-        ft = mb["first_touch"]
-        rows.append(f"| first touch (fresh np.empty + fill) | {ft['min_s']:.3f} | {ft['median_s']:.3f} | "
-                    f"{ft['max_s']:.3f} | {ft['median_s'] / mb['median_s']:.2f} | - | - | - | - |")
-    for name, e in res["methods"].items():
-        if "error" in e:
-            rows.append(f"| {name} | n/a | n/a | n/a | n/a | n/a | n/a | {e['error'][:60]} | - |")
-            continue
-        dev = f"{e['max_abs_dev_mm']:.1e} vs {e['reference']}" if "max_abs_dev_mm" in e else "-"
-        rows.append(f"| {name} | {e['min_s']:.3f} | {e['median_s']:.3f} | {e['max_s']:.3f} | "
-                    f"{e['ratio_to_memory_bound']:.2f} | {e.get('ratio_to_regular_store_bound', float('nan')):.2f} "
-                    f"| {e['tracks_per_s'] / 1e6:.2f} | {dev} | {rss_of(name)} |")
-    return "\n".join(rows)
 
 
 def write_json(res: dict[str, Any], path: str | os.PathLike) -> Path:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ppnn.bench.harness import ALL_METHODS, DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json
 from ppnn.cli import paths
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -14,8 +15,6 @@ HELP = "benchmark path estimators (N tracks x 199 interior points) against the m
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``bench``."""
-    from ppnn.bench.harness import ALL_METHODS, DEFAULT_METHODS
-
     parser.add_argument("--tracks", type=int, default=1_600_000, help="tracks N (default 1600000, the study's)")
     parser.add_argument("--repeats", type=int, default=5, help="timed repeats per method (default 5)")
     parser.add_argument("--methods", default=",".join(DEFAULT_METHODS),
@@ -36,8 +35,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the table, write JSON if asked."""
-    from ppnn.bench.harness import BenchConfig, format_table, run_benchmark, write_json
-
     if args.json_out is not None:
         paths.output_file(args.json_out, option="--json")
     if args.model is not None:

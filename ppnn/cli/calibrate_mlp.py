@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
+from ppnn import __version__
 from ppnn.cli import paths
+from ppnn.core.errors import TrackSetError
 from ppnn.io.atomic import write_json_atomic
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -24,12 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Fit, write the JSON atomically, print the coefficients; returns 0."""
-    import numpy as np
-
-    from ppnn import __version__
-    from ppnn.reco.mlp_coefficients import fit_mlp_coefficients
-    from ppnn.core.errors import TrackSetError
+    # h5py and numba are imported here: `ppnn --help` imports every command module (ppnn.cli.main)
     from ppnn.io.trackset import open_trackset
+    from ppnn.reco.mlp_coefficients import fit_mlp_coefficients
 
     paths.input_file(args.tracks, option="--tracks", kind="trackset")
     out = paths.output_file(args.out, option="--out")

@@ -7,6 +7,7 @@ import sys
 
 from ppnn.cli import paths
 from ppnn.core.errors import PPNNError
+from ppnn.reco.registry import ESTIMATORS  # the --method choices (add_arguments runs for every --help)
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -16,8 +17,6 @@ HELP = ("predict the paths (x and y at every plane) of a track set with slp|csp|
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
-    from ppnn.reco.registry import ESTIMATORS  # the choices (numba, 1 s: see run())
-
     parser.add_argument("--tracks", required=True, metavar="F.h5", help="track-set file")
     parser.add_argument("--method", required=True, choices=list(ESTIMATORS),
                         help="path estimator (ppnn.reco.registry)")
@@ -38,7 +37,6 @@ def run(args: argparse.Namespace) -> int:
     # the pipeline is imported here: `ppnn --help` imports every command module, and the libraries
     # behind all commands (torch 4-5 s, pandas 1 s, numba 1 s, python -X importtime) add up
     from ppnn.reco.pipeline import reconstruct_file
-    from ppnn.reco.registry import ESTIMATORS
 
     if args.chunk_size < 1:
         raise PPNNError(f"--chunk-size: expected >= 1, got {args.chunk_size}")

@@ -45,6 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train, save, print a JSON summary on stdout; exit status 0."""
+    # torch (4-5 s) is imported here: `ppnn --help` imports every command module (ppnn.cli.main)
     from ppnn.nn.training import TrainConfig, train_to_dir
 
     paths.input_file(args.tracks, option="--tracks", kind="trackset")

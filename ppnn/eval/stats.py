@@ -14,6 +14,8 @@ The Gaussian fit is :mod:`ppnn.core.gaussian` (one fit for cuts, figures and tab
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 
@@ -183,8 +185,6 @@ def percentile_ci(replicates: np.ndarray, ci: float = 0.95, axis: int = 0) -> tu
             shape = np.delete(np.array(r.shape), axis)
             nan = np.full(tuple(shape), np.nan)
             return nan, nan.copy()
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices give NaN, intended
             lo = np.nanquantile(r, alpha, axis=axis)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -202,8 +203,6 @@ def feature_matrix(
     out : numpy.ndarray (N, n_features) float32, optional
         Preallocated output.
     """
-    import numpy as np
-
     n = len(x_in_mm)
     if out is None:
         out = np.empty((n, len(features)), dtype=np.float32)

@@ -33,8 +33,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
 from ppnn.core.errors import PPNNError, TrackSetError
+from ppnn.io.trackset import open_trackset
+from ppnn.nn.modelio import META_FILE, save_model
+from ppnn.nn.network import PPNN, PPNNConfig, feature_matrix
 
 __all__ = [
     "RECIPES",
@@ -328,8 +333,6 @@ def load_training_data(
 
     The first ``max_tracks`` tracks are used (all by default).
     """
-    from ppnn.io.trackset import open_trackset
-
     path = Path(path)
     if not path.exists():
         raise TrackSetError(f"track-set file {path} does not exist")
@@ -475,10 +478,6 @@ def train(
         from ppnn.nn.plus_training import train_plus
 
         return train_plus(data, config, baseline_operator=baseline_operator, on_epoch=on_epoch, progress=progress)
-    import torch
-    from tqdm import tqdm
-
-    from ppnn.nn.network import PPNN, PPNNConfig, feature_matrix
 
     t0 = time.perf_counter()
     old_threads = torch.get_num_threads()
@@ -637,8 +636,6 @@ def train_to_dir(
     The model directory gets ``model.safetensors``, ``meta.json`` (with training-data
     provenance, recipe, wall time and validation loss) and ``history.json``.
     """
-    from ppnn.nn.modelio import META_FILE, save_model
-
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()) and not overwrite:
         what = "model" if (out_dir / META_FILE).exists() else "non-empty directory"

@@ -12,6 +12,7 @@ quoted per cm (MeV^-2 cm^-k); :meth:`MLPCoefficients.from_per_cm` converts with
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -274,8 +275,6 @@ def fit_mlp_coefficients(
 
 def load_coefficients_json(path: str) -> MLPCoefficients:
     """Read an MLPCoefficients JSON file written by ``calibrate-mlp``."""
-    import json
-
     try:
         with open(path, encoding="utf-8") as fh:
             d = json.load(fh)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError
-from ppnn.physics.materials import Material, get_material
+from ppnn.physics.materials import get_material
 
 __all__ = ["Slab", "Phantom", "water_phantom", "slab_phantom", "get_phantom", "PHANTOM_NAMES"]
 
@@ -38,11 +38,6 @@ class Slab:
                 f"Slab.thickness_mm must be > 0 mm, got {self.thickness_mm!r} (material {self.material})"
             )
         object.__setattr__(self, "thickness_mm", t)
-
-    @property
-    def material_obj(self) -> Material:
-        """The :class:`Material`."""
-        return get_material(self.material)
 
 
 @dataclass(frozen=True)
