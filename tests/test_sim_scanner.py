@@ -311,3 +311,15 @@ def test_cli_simulate_scanner(tmp_path, capsys) -> None:
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1
     assert not (tmp_path / "bad.h5").exists()
+
+
+def test_scanner_datasets_have_disjoint_seeds() -> None:
+    from ppnn.sim.datasets import DEFAULT_DATASETS
+    from ppnn.sim.scanner_datasets import SCANNER_DATASETS, scanner_training_config
+
+    eval_seeds = {c.seed for c in (*DEFAULT_DATASETS.values(), *SCANNER_DATASETS.values())}
+    assert len(eval_seeds) == len(DEFAULT_DATASETS) + len(SCANNER_DATASETS)
+    tc = scanner_training_config("water200_full_silicon-strip", 1000, seed=3)
+    assert tc.n_protons == 1000 and tc.seed not in eval_seeds and tc.scanner == load_scanner("silicon-strip")
+    with pytest.raises(PhysicsConfigError, match="unknown scanner data set"):
+        scanner_training_config("water200_full_pixels", 10)

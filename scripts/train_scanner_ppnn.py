@@ -1,0 +1,151 @@
+"""Train a PPNN on what a scanner measures and compare it with the MLP variants (issue 11, items 4 and 6).
+
+Usage::
+
+    python scripts/train_scanner_ppnn.py [--scanner silicon-strip] [--train-protons 2400000]
+        [--eval-protons 360000] [--recipe fast] [--epochs N] [--out data/models/ppnn-water200-full-silicon-strip]
+        [--study-model data/models/ppnn-water200-full] [--json docs/scanner_quality.json]
+
+1. simulates (or reuses, under ``data/tracks/``) the training set
+   ``scanner_training_config("water200_full_<scanner>")`` and the evaluation set
+   ``SCANNER_DATASETS["water200_full_<scanner>"]`` (200 MeV, 200 mm water, full physics);
+2. builds the training samples from the *measured* inputs: entry/exit positions and
+   angles extrapolated from the trackers, the measured exit energy; the targets are
+   the true interior positions minus the measured entry position (the network's
+   output convention), so the network learns the detector;
+3. trains with the chosen recipe into ``--out`` (safetensors + meta.json + history.json);
+4. evaluates on the measured inputs of the evaluation set, against the true path,
+   without cuts and with 3 sigma cuts on the measured quantities: slp-meas, mlp-meas,
+   mlp-tracker, mlp-energy, csp-opt, the new PPNN and the study's PPNN trained on ideal
+   data (``--study-model``), RMSE per depth with 95 % bootstrap CIs, and writes the table
+   and the goal checks of issue 11 item 6 to ``--json``.
+
+Long: the default training set and recipe take hours on the 2-core machine; ``--smoke``
+runs the whole chain on 6000 / 3000 protons and one epoch in about a minute.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _measured_training_data(ts, e_in: float):
+    """TrainingData whose inputs are the scanner's measurement and whose targets are the truth."""
+    from ppnn.nn.training import training_data_from_arrays
+    from ppnn.reco.measured import measured_inputs
+
+    f = measured_inputs(ts, energy_in_MeV=e_in)
+    x = np.array(ts.x_mm, dtype=np.float32, copy=True)
+    y = np.array(ts.y_mm, dtype=np.float32, copy=True)
+    x[:, 0], x[:, -1] = f["x_in_mm"], f["x_out_mm"]  # endpoints = measured, interior = true path
+    y[:, 0], y[:, -1] = f["y_in_mm"], f["y_out_mm"]
+    return training_data_from_arrays(
+        ts.z_mm, x, f["theta_in_rad"], f["theta_out_rad"], y, f["phi_in_rad"], f["phi_out_rad"],
+        energy_MeV=ts.meta.energy_MeV, phantom=ts.meta.phantom, physics=ts.meta.physics,
+        provenance={"n_tracks": int(ts.n_tracks), "seed": ts.meta.seed, "inputs": "measured",
+                    "scanner": ts.meta.extra.get("scanner", {}).get("name")},
+        energy_out_MeV=f["energy_out_MeV"],
+    )
+
+
+def _tracks(config, path: Path):
+    from ppnn.io.trackset import read_trackset
+    from ppnn.sim.transport import simulate_to_file
+
+    if not path.exists():
+        print(f"simulating {config.n_protons} protons into {path} ...", flush=True)
+        simulate_to_file(config, path, progress=True)
+    return read_trackset(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scanner", default="silicon-strip", help="silicon-strip | thick-tracker (default silicon-strip)")
+    ap.add_argument("--train-protons", type=int, default=2_400_000, help="training primaries (default 2.4e6)")
+    ap.add_argument("--eval-protons", type=int, default=None, help="evaluation primaries (default: the set's 360000)")
+    ap.add_argument("--recipe", default="fast", help="fast | paper (default fast)")
+    ap.add_argument("--epochs", type=int, default=None, help="override the recipe's epochs")
+    ap.add_argument("--data-dir", default="data/tracks", help="where the track sets are cached")
+    ap.add_argument("--out", default=None, help="model directory (default data/models/ppnn-water200-full-<scanner>)")
+    ap.add_argument("--study-model", default="data/models/ppnn-water200-full", help="PPNN trained on ideal data")
+    ap.add_argument("--json", default=None, help="write the comparison table and goal checks as JSON")
+    ap.add_argument("--smoke", action="store_true", help="tiny run of the whole chain (6000/3000 protons, 1 epoch)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing model directory")
+    args = ap.parse_args(argv)
+
+    import dataclasses
+
+    from ppnn.analysis.scanner import measured_rmse_table
+    from ppnn.io.atomic import write_json_atomic
+    from ppnn.nn.training import TrainConfig, train_to_dir
+    from ppnn.reco.measured import entry_energy_of
+    from ppnn.sim.scanner_datasets import SCANNER_DATASETS, scanner_training_config
+
+    name = f"water200_full_{args.scanner}"
+    n_train = 6000 if args.smoke else args.train_protons
+    eval_cfg = SCANNER_DATASETS[name] if name in SCANNER_DATASETS else None
+    if eval_cfg is None:
+        raise SystemExit(f"unknown scanner data set {name!r}; known: {', '.join(SCANNER_DATASETS)}")
+    n_eval = 3000 if args.smoke else (args.eval_protons or eval_cfg.n_protons)
+    eval_cfg = dataclasses.replace(eval_cfg, n_protons=n_eval)
+    data_dir = Path(args.data_dir)
+    tag = "-smoke" if args.smoke else ""
+    train_ts = _tracks(scanner_training_config(name, n_train), data_dir / f"{name}-train-{n_train}{tag}.h5")
+    eval_ts = _tracks(eval_cfg, data_dir / f"{name}-eval-{n_eval}{tag}.h5")
+    e_in = entry_energy_of(train_ts.meta)
+    data = _measured_training_data(train_ts, e_in)
+    overrides = {"epochs": 1} if args.smoke else ({} if args.epochs is None else {"epochs": args.epochs})
+    config = TrainConfig.from_recipe(args.recipe, **overrides)
+    out = Path(args.out or f"data/models/ppnn-water200-full-{args.scanner}{tag}")
+    t0 = time.perf_counter()
+    model_dir, result = train_to_dir(data, out, config, overwrite=args.overwrite or args.smoke)
+    print(f"trained {model_dir} in {time.perf_counter() - t0:.0f} s, best val loss {result.best_val_loss:.4g}")
+
+    methods = ("slp-meas", "mlp-meas", "mlp-tracker", "mlp-energy", "csp-opt")
+    table = measured_rmse_table(eval_ts, (*methods, "ppnn"), ks=(None, 3.0), dataset=name, model=model_dir, n_boot=64)
+    table.loc[table["method"] == "ppnn", "method"] = "ppnn-measured"
+    if Path(args.study_model).exists():
+        study = measured_rmse_table(eval_ts, ("ppnn",), ks=(None, 3.0), dataset=name, model=args.study_model, n_boot=64)
+        study["method"] = "ppnn-study"
+        table = __import__("pandas").concat([table, study], ignore_index=True)
+    checks = _goals(table)
+    for k, v in checks.items():
+        print(f"{k}: {v}")
+    if args.json:
+        write_json_atomic(args.json, {"dataset": name, "model": str(model_dir), "recipe": config.recipe,
+                                      "train_tracks": int(train_ts.n_tracks), "eval_tracks": int(eval_ts.n_tracks),
+                                      "goals": checks, "table": table.to_dict(orient="list")},
+                          allow_nan=True)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _goals(table) -> dict:
+    """Issue 11 item 6: the tracker-aware MLP vs the plain MLP, the measured-data PPNN vs both."""
+    def curve(method: str, cut: str):
+        g = table[(table["method"] == method) & (table["cut"] == cut)]
+        return g["z_mm"].to_numpy(), g["rmse_mm"].to_numpy(), g["ci_lo_mm"].to_numpy(), g["ci_hi_mm"].to_numpy()
+
+    out = {}
+    for cut in ("no cut", "3 sigma"):
+        z, tr, _, _ = curve("mlp-tracker", cut)
+        _, ml, _, _ = curve("mlp-meas", cut)
+        out[f"mlp-tracker <= mlp-meas at every depth ({cut})"] = bool(np.all(tr <= ml))
+        _, pp, lo, hi = curve("ppnn-measured", cut)
+        if pp.size:
+            inner = (z >= 10) & (z <= 190)
+            out[f"ppnn-measured <= mlp-tracker at 10-190 mm ({cut})"] = bool(np.all(pp[inner] <= tr[inner]))
+            out[f"ppnn-measured within 1 % of mlp-tracker at 10-190 mm ({cut})"] = bool(
+                np.all(pp[inner] <= 1.01 * tr[inner]))
+        _, ps, _, _ = curve("ppnn-study", cut)
+        if ps.size and pp.size:
+            out[f"mean RMSE ppnn-study / ppnn-measured ({cut})"] = float(np.mean(ps) / np.mean(pp))
+    return out
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
