@@ -1,0 +1,392 @@
+"""Proton CT slices along estimated paths: distance-driven binning, filtered back-projection, SART.
+
+Acquisition: ``n_angles`` projections over 360 degrees; at each the object is rotated
+by ``2 pi k / n_angles`` about its axis (:mod:`ppnn.sim.voxel_transport`) and a
+parallel field of protons crosses it (ideal scanner).  Per proton: WEPL
+(:func:`ppnn.imaging.wepl.wepl_mm`) and its estimated path at planes 1 mm apart.
+
+Cuts: per projection and detector bin (the path's position at the rotation centre's
+depth), robust 3-sigma cuts on WEPL and the exit-angle changes
+(:mod:`ppnn.imaging.binning`).
+
+Distance-driven binning (Rit et al., Med. Phys. 40 (2013) 031103): for every depth
+plane ``t_d`` of the beam frame, the mean WEPL of the protons whose path crosses
+``(u, t_d)`` in each lateral bin ``u`` gives one projection per depth ``S_k(t_d, u)``.
+
+Reconstruction of ``RSP - RSP_background`` (the background - the water around the
+object - fills the beam's 200 mm slab at every angle, so ``WEPL - RSP_b L`` is the line
+integral of a compactly supported object):
+
+* ``fbp`` (distance-driven FBP, Rit et al. 2013): each depth row is ramp-filtered
+  along u; a pixel at beam-frame ``(u, t)`` takes, at each angle, the filtered
+  projection of its own depth ``t`` (bilinear in (t, u)); the interpolation is
+  scikit-image's :func:`skimage.transform.warp`, summed over angles (``pi / n_angles``);
+* ``fbp-central``: scikit-image's :func:`skimage.transform.iradon` on the sinogram
+  binned where the paths cross the plane through the rotation axis;
+* ``sart``: scikit-image's :func:`skimage.transform.iradon_sart` (straight rays) on
+  the same central sinogram, ``sart_iterations`` passes.
+
+The ground truth is the rasterised phantom's RSP averaged over each pixel
+(:func:`ppnn.imaging.wepl.true_rsp_map`) at the reference energy of
+:func:`ppnn.imaging.wepl.reference_energy_MeV`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import h5py
+import numpy as np
+from numba import njit
+from skimage.transform import iradon, iradon_sart, warp
+
+from ppnn import __version__
+from ppnn.core.errors import PPNNError, PhysicsConfigError
+from ppnn.core.jsonable import to_jsonable
+from ppnn.imaging.binning import robust_keep
+from ppnn.imaging.paths import TRUE_PATH, PathModel, path_model
+from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
+from ppnn.io.atomic import atomic_path
+from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam
+from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
+
+__all__ = ["ALGORITHMS", "FILTERS", "CTConfig", "CTSlice", "ramp_filter", "dd_backproject", "make_ct",
+           "write_ct", "read_ct", "CT_FORMAT", "angle_seed"]
+
+CT_FORMAT = "ppnn-ct"
+ALGORITHMS: tuple[str, ...] = ("fbp", "fbp-central", "sart")
+FILTERS: tuple[str, ...] = ("ramp", "shepp-logan", "cosine", "hann")
+Progress = bool | Callable[[int, int], None]
+
+
+def angle_seed(seed: int, k: int) -> int:
+    """Seed of projection ``k``: ``seed * 2^20 + k`` (independent streams per projection)."""
+    return (int(seed) << 20) + int(k)
+
+
+@dataclass(frozen=True)
+class CTConfig:
+    """A CT scan and its reconstruction.
+
+    Parameters
+    ----------
+    phantom : str or VoxelPhantom
+        Shipped name, TOML/JSON path or phantom (default the CTP404-like one).
+    method : str
+        ``"true"`` or a registered estimator.
+    n_protons : int
+        Primaries over all projections.
+    n_angles : int >= 2
+        Projections over 360 degrees.
+    seed : int
+    energy_MeV, physics
+    pixel_mm : float
+        Detector bin and image pixel, mm.
+    field_half_mm : float
+        The field (and the reconstructed square) spans +-field_half_mm around the axis, mm.
+    plane_mm : float
+        Depth spacing of the distance-driven planes, mm (PPNN: its model's 1 mm planes).
+    n_sigma : float
+        Cut width (robust sigmas; 0: none).
+    filter_name : {"ramp", "shepp-logan", "cosine", "hann"}
+    sart_iterations : int >= 1
+    model : str or None
+    chunk_size : int
+    """
+
+    phantom: str | VoxelPhantom = "ctp404"
+    method: str = "mlp"
+    n_protons: int = 1_000_000
+    n_angles: int = 180
+    seed: int = 1
+    energy_MeV: float = 200.0
+    physics: Literal["em", "full"] = "full"
+    pixel_mm: float = 1.0
+    field_half_mm: float = 80.0
+    plane_mm: float = 1.0
+    n_sigma: float = 3.0
+    filter_name: str = "shepp-logan"
+    sart_iterations: int = 2
+    model: str | None = None
+    chunk_size: int = 100_000
+
+    def __post_init__(self) -> None:
+        ph = self.phantom if isinstance(self.phantom, VoxelPhantom) else load_phantom(self.phantom)
+        object.__setattr__(self, "phantom", ph)
+        if isinstance(self.n_angles, bool) or not isinstance(self.n_angles, int) or self.n_angles < 2:
+            raise PhysicsConfigError(f"n_angles must be an int >= 2, got {self.n_angles!r}")
+        if self.n_protons < self.n_angles:
+            raise PhysicsConfigError(f"n_protons ({self.n_protons}) must be at least n_angles ({self.n_angles})")
+        for name in ("pixel_mm", "field_half_mm", "plane_mm"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0):
+                raise PhysicsConfigError(f"{name} must be > 0 mm, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        if self.field_half_mm < 2 * self.pixel_mm:
+            raise PhysicsConfigError("field_half_mm must cover at least two pixels")
+        if self.filter_name not in FILTERS:
+            raise PhysicsConfigError(f"filter_name must be one of {', '.join(FILTERS)}, got {self.filter_name!r}")
+        if not isinstance(self.sart_iterations, int) or self.sart_iterations < 1:
+            raise PhysicsConfigError(f"sart_iterations must be an int >= 1, got {self.sart_iterations!r}")
+        if not (math.isfinite(float(self.n_sigma)) and self.n_sigma >= 0):
+            raise PhysicsConfigError(f"n_sigma must be >= 0, got {self.n_sigma!r}")
+        self.simulation(0)
+
+    @property
+    def n_u(self) -> int:
+        """Detector bins (odd: bin (n_u - 1)/2 is centred on the axis)."""
+        return 2 * int(round(self.field_half_mm / self.pixel_mm)) + 1
+
+    @property
+    def u_centres_mm(self) -> np.ndarray:
+        """(n_u,) detector-bin centres (beam-frame x), mm."""
+        return (np.arange(self.n_u) - (self.n_u - 1) / 2) * self.pixel_mm
+
+    @property
+    def angles_rad(self) -> np.ndarray:
+        """(n_angles,) projection angles over 360 degrees, rad."""
+        return 2 * np.pi * np.arange(self.n_angles) / self.n_angles
+
+    def protons_at(self, k: int) -> int:
+        """Primaries of projection ``k`` (the total shared out, the first ones one more)."""
+        q, r = divmod(self.n_protons, self.n_angles)
+        return q + (1 if k < r else 0)
+
+    def simulation(self, k: int) -> VoxelSimulationConfig:
+        """The transport of projection ``k`` (the true path needs the depth planes from the Monte Carlo)."""
+        ph = self.phantom
+        cx = ph.rotation_center_mm[0]
+        half = (self.n_u / 2) * self.pixel_mm
+        return VoxelSimulationConfig(
+            ph, self.energy_MeV, self.physics, max(1, self.protons_at(k)), angle_seed(self.seed, k),
+            angle_rad=float(self.angles_rad[k]), beam="field", field_x_mm=(cx - half, cx + half), field_y_mm=(0.0, 0.0),
+            plane_spacing_mm=self.plane_mm if self.method == TRUE_PATH else ph.thickness_mm,
+            chunk_size=self.chunk_size)  # fmt: skip
+
+    def to_json_dict(self) -> dict:
+        """JSON-able description."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["phantom"] = self.phantom.to_json_dict()
+        return d
+
+
+@dataclass(frozen=True)
+class CTSlice:
+    """A reconstructed slice (object frame, rows = z, columns = x).
+
+    Attributes
+    ----------
+    rsp, rsp_true : (n, n)
+        Reconstruction of the chosen algorithm (distance-driven FBP) and the truth.
+    extra : dict of (n, n) arrays
+        ``rsp_fbp_central``, ``rsp_sart``.
+    sinogram_central : (n_u, n_angles)
+        Mean WEPL minus the background's, binned at the plane through the axis, mm.
+    x_centres_mm, z_centres_mm : (n,)
+    pixel_mm : float
+    meta : dict
+    """
+
+    rsp: np.ndarray
+    rsp_true: np.ndarray
+    extra: dict
+    sinogram_central: np.ndarray
+    x_centres_mm: np.ndarray
+    z_centres_mm: np.ndarray
+    pixel_mm: float
+    meta: dict = field(default_factory=dict)
+
+
+def _window(name: str, f: np.ndarray) -> np.ndarray:
+    """Apodisation of the ramp at normalised frequencies ``f`` (cycles/sample, |f| <= 0.5)."""
+    if name == "ramp":
+        return np.ones_like(f)
+    if name == "shepp-logan":
+        x = np.pi * f
+        return np.where(f == 0, 1.0, np.sin(x) / np.where(f == 0, 1.0, x))
+    if name == "cosine":
+        return np.cos(np.pi * f)
+    return 0.5 * (1 + np.cos(2 * np.pi * f))  # hann
+
+
+def ramp_filter(q: np.ndarray, pixel_mm: float, filter_name: str = "ramp") -> np.ndarray:
+    """Ramp-filter the rows of ``q`` (..., n_u) along the last axis (FBP convolution, zero padding).
+
+    The discrete Ram-Lak kernel of Kak & Slaney ("Principles of Computerized Tomographic
+    Imaging", eq. 3.61: h(0) = 1/(4 tau^2), h(n odd) = -1/(n pi tau)^2, h(n even) = 0),
+    times an apodisation window; returns ``tau (q * h)`` so that the back-projection
+    sums ``pi / n_angles`` times the filtered rows (180 degrees' worth of data).
+    """
+    n = q.shape[-1]
+    size = max(64, int(2 ** math.ceil(math.log2(2 * n))))
+    k = np.concatenate([np.arange(1, size // 2 + 1, 2), np.arange(size // 2 - 1, 0, -2)])
+    h = np.zeros(size)
+    h[0] = 0.25
+    h[1::2] = -1.0 / (np.pi * k) ** 2
+    filt = np.real(np.fft.fft(h))  # Kak & Slaney ramp (samples, tau = 1)
+    filt *= _window(filter_name, np.fft.fftfreq(size))
+    pad = np.zeros((*q.shape[:-1], size))
+    pad[..., :n] = q
+    out = np.real(np.fft.ifft(np.fft.fft(pad, axis=-1) * filt, axis=-1))[..., :n]
+    return out / pixel_mm  # tau (q * h_tau) with h_tau = h / tau^2
+
+
+def dd_backproject(filtered: np.ndarray, t_planes_mm: np.ndarray, u_centres_mm: np.ndarray, angle_rad: float,
+                   x_mm: np.ndarray, z_mm: np.ndarray, center_mm: tuple[float, float]) -> np.ndarray:
+    """Distance-driven back-projection of one projection onto the object-frame pixels.
+
+    ``filtered`` (P, n_u): filtered projections at the beam-frame depths ``t_planes_mm`` (P,)
+    (equally spaced) and lateral bins ``u_centres_mm`` (n_u,) (equally spaced); ``x_mm``
+    (nx,), ``z_mm`` (nz,) pixel centres.  Each pixel takes the value at its own beam-frame
+    (t, u) by bilinear interpolation (:func:`skimage.transform.warp`); (nz, nx).
+    """
+    Z, X = np.meshgrid(z_mm, x_mm, indexing="ij")
+    ub, tb = object_to_beam(X, Z, angle_rad, center_mm)
+    rows = (tb - t_planes_mm[0]) / (t_planes_mm[1] - t_planes_mm[0])
+    cols = (ub - u_centres_mm[0]) / (u_centres_mm[1] - u_centres_mm[0])
+    return warp(filtered, np.stack([rows, cols]), order=1, mode="constant", cval=0.0, preserve_range=True)
+
+
+@njit(cache=True, nogil=True)
+def _dd_accumulate(xs, w, keep, u0, inv_du, s_w, s_n):  # pragma: no cover - compiled
+    """Add each kept proton's WEPL ``w`` to bin ``floor((xs[i, d] - u0) / du)`` of every depth plane d."""
+    m, p = xs.shape
+    n_u = s_w.shape[1]
+    for i in range(m):
+        if not keep[i]:
+            continue
+        wi = w[i]
+        for d in range(p):
+            j = int(math.floor((xs[i, d] - u0) * inv_du))
+            if 0 <= j < n_u:
+                s_w[d, j] += wi
+                s_n[d, j] += 1.0
+
+
+def make_ct(config: CTConfig, *, progress: Progress = False, paths: PathModel | None = None) -> CTSlice:
+    """Simulate the scan, bin along the paths, reconstruct (see the module docstring)."""
+    t0 = time.perf_counter()
+    ph = config.phantom
+    L = ph.thickness_mm
+    cx, cz = ph.rotation_center_mm
+    planes = np.linspace(0.0, L, int(round(L / config.plane_mm)) + 1)
+    pm = paths or path_model(config.method, planes, energy_MeV=config.energy_MeV, thickness_mm=L,
+                             physics=config.physics, model=config.model)
+    t_planes = pm.z_mm
+    if not np.allclose(np.diff(t_planes), t_planes[1] - t_planes[0]):
+        raise PPNNError(f"method {config.method}: its planes are not equally spaced")
+    d_c = int(np.argmin(np.abs(t_planes - cz)))
+    n_u, du, u_c = config.n_u, config.pixel_mm, config.u_centres_mm
+    u0 = u_c[0] - 0.5 * du
+    b = rsp_of_material(ph.background, reference_energy_MeV(config.energy_MeV, L))
+    x_img = cx + u_c
+    z_img = cz + u_c
+    image = np.zeros((n_u, n_u))
+    sino = np.zeros((n_u, config.n_angles))
+    counts_c = np.zeros((n_u, config.n_angles))
+    tables = voxel_tables(config.simulation(0))
+    bar = None
+    if progress is True:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.n_angles, unit="proj", desc=f"ct {config.method}", leave=False)
+    n_exit = n_kept = 0
+    t_paths = t_bin = t_bp = 0.0
+    P = t_planes.size
+    for k in range(config.n_angles):
+        sim = config.simulation(k)
+        s_w = np.zeros((P, n_u))
+        s_n = np.zeros((P, n_u))
+        for rows, _n in iterate_voxel(sim, tables=tables):
+            m = rows["energy_out_MeV"].size
+            if m == 0:
+                continue
+            t1 = time.perf_counter()
+            xs = pm.positions(rows, "x")  # (m, P)
+            t_paths += time.perf_counter() - t1
+            t1 = time.perf_counter()
+            w = wepl_mm(rows["energy_in_MeV"], rows["energy_out_MeV"])
+            ic = np.clip(np.floor((xs[:, d_c] - u0) / du).astype(np.int64), 0, n_u - 1)
+            keep = robust_keep(ic, [w, rows["theta_out_rad"] - rows["theta_in_rad"],
+                                    rows["phi_out_rad"] - rows["phi_in_rad"]], n_u, config.n_sigma)
+            n_exit += m
+            n_kept += int(keep.sum())
+            _dd_accumulate(np.ascontiguousarray(xs), w, keep, u0, 1.0 / du, s_w, s_n)
+            t_bin += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = np.where(s_n > 0, s_w / np.maximum(s_n, 1) - b * L, 0.0)  # empty bins: background only
+        sino[:, k] = q[d_c]
+        counts_c[:, k] = s_n[d_c]
+        image += dd_backproject(ramp_filter(q, du, config.filter_name), t_planes, u_c, float(config.angles_rad[k]),
+                                x_img, z_img, (cx, cz))
+        t_bp += time.perf_counter() - t1
+        if bar is not None:
+            bar.update(1)
+        elif callable(progress):
+            progress(k + 1, config.n_angles)
+    if bar is not None:
+        bar.close()
+    image *= np.pi / config.n_angles
+    t1 = time.perf_counter()
+    theta = np.degrees(config.angles_rad)
+    # scikit-image works in pixel units: line integrals / pixel size
+    fbp_c = iradon(sino / du, theta=theta, filter_name=config.filter_name, circle=True)
+    sart = None
+    for _ in range(config.sart_iterations):
+        sart = iradon_sart(sino / du, theta=theta, image=sart)
+    t_lib = time.perf_counter() - t1
+    edges = (np.arange(n_u + 1) - n_u / 2) * du
+    e_ref = reference_energy_MeV(config.energy_MeV, L)
+    truth = true_rsp_map(tables.grid, cx + edges, cz + edges, energy_MeV=e_ref)
+    meta = {
+        "format": CT_FORMAT, "config": to_jsonable(config.to_json_dict()), "estimator": to_jsonable(pm.metadata()),
+        "seed": config.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": config.n_protons,
+        "protons_exited": n_exit, "protons_kept": n_kept, "rsp_reference_energy_MeV": e_ref,
+        "background_rsp": b, "algorithm": "fbp (distance-driven, Rit et al. 2013)",
+        "wall_time_s": round(time.perf_counter() - t0, 3), "path_time_s": round(t_paths, 3),
+        "binning_time_s": round(t_bin, 3), "backprojection_time_s": round(t_bp, 3),
+        "library_reconstruction_time_s": round(t_lib, 3), "software_version": __version__,
+    }  # fmt: skip
+    return CTSlice(image + b, truth, {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, sino, x_img, z_img,
+                   du, meta)
+
+
+def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:
+    """Write ``ct`` to HDF5 (atomic): ``rsp``, ``rsp_true``, the extra reconstructions, the central sinogram."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = CT_FORMAT
+            f.attrs["pixel_mm"] = ct.pixel_mm
+            f.attrs["voxel_mm"] = [ct.pixel_mm, ct.pixel_mm]
+            f.attrs["meta"] = json.dumps(to_jsonable(ct.meta))
+            for k, v, unit in (("rsp", ct.rsp, "1"), ("rsp_true", ct.rsp_true, "1"),
+                               *((k, v, "1") for k, v in ct.extra.items()),
+                               ("sinogram_central_mm", ct.sinogram_central, "mm"),
+                               ("x_centres_mm", ct.x_centres_mm, "mm"), ("z_centres_mm", ct.z_centres_mm, "mm")):
+                d = f.create_dataset(k, data=v, compression="gzip", compression_opts=4)
+                d.attrs["units"] = unit
+    return path
+
+
+def read_ct(path: str | os.PathLike) -> CTSlice:
+    """Read a file of :func:`write_ct`; a wrong file -> :class:`PPNNError` naming it."""
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != CT_FORMAT:
+                raise PPNNError(f"{path}: not a {CT_FORMAT} file")
+            extra = {k: f[k][()] for k in ("rsp_fbp_central", "rsp_sart") if k in f}
+            return CTSlice(f["rsp"][()], f["rsp_true"][()], extra, f["sinogram_central_mm"][()],
+                           f["x_centres_mm"][()], f["z_centres_mm"][()], float(f.attrs["pixel_mm"]),
+                           json.loads(f.attrs["meta"]))
+    except (OSError, KeyError) as exc:
+        raise PPNNError(f"{path}: cannot read the CT slice: {exc}") from None

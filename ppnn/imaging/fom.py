@@ -1,0 +1,187 @@
+"""Figures of merit of proton images: RSP per insert, MTF from an edge (MTF10), error maps, MetaImage export.
+
+* :func:`insert_rsp_table` - mean and standard deviation of the reconstructed RSP in a
+  circular ROI at the centre of every labelled insert (``insert:<material>``), against
+  the truth averaged over the same ROI; :func:`mean_abs_rsp_error_percent`.
+* :func:`mtf_from_esf` - the edge method: edge-spread function (ESF) sampled finely
+  -> line-spread function (its derivative) -> Tukey window -> |FFT| normalised at zero
+  frequency; :func:`mtf10_lp_cm` interpolates where it falls to 10 %.  The ESF comes
+  from a radiograph's fine x profile across a straight edge
+  (:func:`radiograph_edge_esf`) or, for a CT slice, from the pixels' values against
+  their distance to a round insert's centre (the oversampled radial ESF,
+  :func:`ct_radial_esf`).
+* :func:`error_map` - image minus truth.
+* :func:`mean_ci` - mean and a Student-t confidence interval over independent seeds.
+* :func:`write_mha` - MetaImage (``.mha``: text header + raw little-endian data in one
+  file) for RTK, ITK-SNAP and 3D Slicer, written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from ppnn.core.errors import PPNNError
+from ppnn.io.atomic import atomic_write
+from ppnn.sim.voxel_phantom import Cylinder, VoxelPhantom
+
+__all__ = [
+    "insert_rsp_table",
+    "mean_abs_rsp_error_percent",
+    "mtf_from_esf",
+    "mtf10_lp_cm",
+    "radiograph_edge_esf",
+    "ct_radial_esf",
+    "error_map",
+    "mean_ci",
+    "write_mha",
+]
+
+
+def insert_rsp_table(rsp: np.ndarray, rsp_true: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray,
+                     phantom: VoxelPhantom, *, roi_radius_mm: float | None = None) -> list[dict]:
+    """One row per ``insert:*`` cylinder: material, ROI pixels, true/measured mean, std, error (%).
+
+    ``rsp``, ``rsp_true`` (nz, nx) on pixel centres ``z_mm`` (nz,), ``x_mm`` (nx,); the ROI is
+    a disc of ``roi_radius_mm`` (default 60 % of the insert radius) at the insert's centre.
+    """
+    zz, xx = np.meshgrid(z_mm, x_mm, indexing="ij")
+    rows = []
+    for p in phantom.labelled("insert:"):
+        if not isinstance(p, Cylinder) or p.axis != "y":
+            continue
+        r = 0.6 * p.radius_mm if roi_radius_mm is None else float(roi_radius_mm)
+        roi = (xx - p.center_mm[0]) ** 2 + (zz - p.center_mm[2]) ** 2 < r * r
+        if not roi.any():
+            raise PPNNError(f"insert {p.label}: its ROI holds no pixel of the image")
+        t, v = float(rsp_true[roi].mean()), rsp[roi]
+        rows.append({"insert": p.label.split(":", 1)[1], "material": p.material, "roi_pixels": int(roi.sum()),
+                     "roi_radius_mm": r, "rsp_true": t, "rsp_mean": float(v.mean()), "rsp_std": float(v.std()),
+                     "error_percent": 100.0 * (float(v.mean()) - t) / t})
+    return rows
+
+
+def mean_abs_rsp_error_percent(table: list[dict]) -> float:
+    """Mean over the inserts of |RSP error| in percent."""
+    return float(np.mean([abs(r["error_percent"]) for r in table])) if table else float("nan")
+
+
+def mtf_from_esf(x_mm: np.ndarray, esf: np.ndarray, *, window_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """MTF of an edge-spread function sampled on equally spaced ``x_mm`` (increasing).
+
+    Returns ``(f_lp_cm, mtf)``: frequencies in line pairs per cm (0 .. Nyquist of the
+    ESF sampling) and the MTF normalised to 1 at f = 0.  The LSF is the ESF's central
+    difference, its sign chosen so that its area is positive, Tukey-windowed over
+    ``window_mm`` (default the widest range symmetric about its centroid).
+    """
+    x = np.asarray(x_mm, dtype=np.float64)
+    e = np.asarray(esf, dtype=np.float64)
+    ok = np.isfinite(e)
+    if ok.sum() < 8:
+        raise PPNNError("mtf_from_esf: fewer than 8 finite ESF samples")
+    e = np.interp(x, x[ok], e[ok])
+    dx = float(np.mean(np.diff(x)))
+    lsf = np.gradient(e, dx)
+    if lsf.sum() < 0:
+        lsf = -lsf
+    c = float(np.sum(x * lsf) / np.sum(lsf))
+    half = min(c - x[0], x[-1] - c) if window_mm is None else window_mm / 2
+    # Tukey window (flat over the central half, cosine tapers outside): suppresses the noise of the
+    # tails without narrowing the LSF (a full Hann window raises the MTF10 of a 1.5 mm Gaussian by 8 %)
+    a = np.abs(x - c) / half
+    win = np.where(a <= 0.5, 1.0, np.where(a < 1.0, 0.5 * (1 + np.cos(np.pi * (2 * a - 1))), 0.0))
+    lsf = lsf * win
+    n = max(1024, int(2 ** math.ceil(math.log2(4 * x.size))))
+    spec = np.abs(np.fft.rfft(lsf, n))
+    f = np.fft.rfftfreq(n, dx) * 10.0  # cycles/mm -> lp/cm
+    return f, spec / spec[0]
+
+
+def mtf10_lp_cm(f_lp_cm: np.ndarray, mtf: np.ndarray, level: float = 0.1) -> float:
+    """First frequency (lp/cm) where the MTF falls below ``level`` (linear interpolation); NaN if never."""
+    below = np.nonzero(mtf < level)[0]
+    if below.size == 0 or below[0] == 0:
+        return float("nan")
+    i = below[0]
+    f0, f1, m0, m1 = f_lp_cm[i - 1], f_lp_cm[i], mtf[i - 1], mtf[i]
+    return float(f0 + (m0 - level) * (f1 - f0) / (m0 - m1))
+
+
+def radiograph_edge_esf(profile_x_mm: np.ndarray, profile: np.ndarray, edge_x_mm: float,
+                        half_width_mm: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
+    """(x, ESF) of a radiograph's fine profile within ``edge_x_mm +- half_width_mm``."""
+    sel = np.abs(np.asarray(profile_x_mm) - edge_x_mm) <= half_width_mm
+    return np.asarray(profile_x_mm)[sel], np.asarray(profile)[sel]
+
+
+def ct_radial_esf(image: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray, center_xz_mm: tuple[float, float],
+                  *, r_max_mm: float, bin_mm: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """(r, ESF): mean pixel value against distance to ``center_xz_mm`` in ``bin_mm`` bins up to ``r_max_mm``.
+
+    The pixels sample the distance to a round edge at all sub-pixel offsets, so the
+    radial profile is oversampled (the edge method for a circular insert).
+    """
+    zz, xx = np.meshgrid(z_mm, x_mm, indexing="ij")
+    r = np.hypot(xx - center_xz_mm[0], zz - center_xz_mm[1]).ravel()
+    v = np.asarray(image, dtype=np.float64).ravel()
+    nb = int(round(r_max_mm / bin_mm))
+    ib = np.floor(r / bin_mm).astype(np.int64)
+    sel = ib < nb
+    cnt = np.bincount(ib[sel], minlength=nb)
+    s = np.bincount(ib[sel], weights=v[sel], minlength=nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        esf = np.where(cnt > 0, s / np.maximum(cnt, 1), np.nan)
+    return (np.arange(nb) + 0.5) * bin_mm, esf
+
+
+def error_map(image: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """``image - truth`` (same shape)."""
+    a, b = np.asarray(image), np.asarray(truth)
+    if a.shape != b.shape:
+        raise PPNNError(f"error_map: shapes differ, {a.shape} vs {b.shape}")
+    return a - b
+
+
+def mean_ci(values: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high): Student-t confidence interval of the mean of independent results (e.g. seeds)."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    m = float(v.mean())
+    if v.size < 2:
+        return m, float("nan"), float("nan")
+    h = float(stats.t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    return m, m - h, m + h
+
+
+def write_mha(path: str | os.PathLike, image: np.ndarray, spacing_mm: tuple[float, ...],
+              origin_mm: tuple[float, ...] | None = None) -> Path:
+    """Write a 2-D or 3-D image as MetaImage ``.mha`` (header + raw float32 data, atomically).
+
+    ``image`` is indexed (z, y, x) or (y, x) as numpy arrays are; MetaImage lists the fastest
+    axis first, so ``DimSize``/``ElementSpacing``/``Offset`` are written reversed (x first).
+    ``spacing_mm`` and ``origin_mm`` (the first voxel's centre) follow the array's axis order.
+    """
+    a = np.ascontiguousarray(image, dtype="<f4")
+    if a.ndim not in (2, 3):
+        raise PPNNError(f"write_mha: expected a 2-D or 3-D image, got {a.ndim}-D")
+    sp = tuple(float(s) for s in spacing_mm)
+    org = tuple(0.0 for _ in sp) if origin_mm is None else tuple(float(o) for o in origin_mm)
+    if len(sp) != a.ndim or len(org) != a.ndim:
+        raise PPNNError("write_mha: spacing_mm and origin_mm need one value per axis")
+    header = "\n".join([
+        "ObjectType = Image", f"NDims = {a.ndim}", "BinaryData = True", "BinaryDataByteOrderMSB = False",
+        "CompressedData = False", f"Offset = {' '.join(f'{o:g}' for o in org[::-1])}",
+        f"ElementSpacing = {' '.join(f'{s:g}' for s in sp[::-1])}",
+        f"DimSize = {' '.join(str(n) for n in a.shape[::-1])}", "ElementType = MET_FLOAT",
+        "ElementDataFile = LOCAL", "",
+    ])  # fmt: skip
+    with atomic_write(path, "wb") as fh:
+        fh.write(header.encode("ascii"))
+        fh.write(a.tobytes())
+    return Path(path)
