@@ -155,14 +155,15 @@ def scanner_variant(base: Scanner, *, sigma_p_mm: float | None = None, x_over_X0
     return dataclasses.replace(base, **kw)
 
 
-def _summary_rows(ts: Any, methods: Sequence[str], n_boot: int, seed: int, extra: dict) -> list[dict]:
-    table = measured_rmse_table(ts, methods, n_boot=n_boot, seed=seed)
+def _summary_rows(ts: Any, methods: Sequence[str], n_boot: int, seed: int, extra: dict,
+                  k: float | None = None) -> list[dict]:
+    table = measured_rmse_table(ts, methods, ks=(k,), n_boot=n_boot, seed=seed)
     z = ts.z_mm
     mid = int(np.argmin(np.abs(z - 0.5 * z[-1])))
     rows = []
     for method, g in table.groupby("method", sort=False):
         r = g["rmse_mm"].to_numpy()
-        rows.append({**extra, "method": method, "n_tracks": int(g["n_tracks"].iloc[0]),
+        rows.append({**extra, "method": method, "cut": cut_label(k), "n_tracks": int(g["n_tracks"].iloc[0]),
                      "mean_rmse_mm": float(r.mean()), "entry_rmse_mm": float(r[0]),
                      "mid_rmse_mm": float(r[mid]), "exit_rmse_mm": float(r[-1]),
                      "max_rmse_mm": float(r.max())})
@@ -178,7 +179,7 @@ def _run(scanner: Scanner, *, n_protons: int, energy_MeV: float, thickness_mm: f
 def tracker_sweep_table(parameter: str = "sigma_p_mm", values: Sequence[float] = (0.0, 0.05, 0.1, 0.2, 0.3), *,
                         base: Scanner | str = "silicon-strip", methods: Sequence[str] = SCANNER_METHODS,
                         n_protons: int = 20_000, energy_MeV: float = 200.0, thickness_mm: float = 200.0,
-                        physics: str = "full", seed: int = 1, n_boot: int = 0,
+                        physics: str = "full", seed: int = 1, n_boot: int = 0, k: float | None = None,
                         progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
     """Simulate ``base`` with ``parameter`` of every plane set to each of ``values``; RMSE per method.
 
@@ -188,11 +189,12 @@ def tracker_sweep_table(parameter: str = "sigma_p_mm", values: Sequence[float] =
     base : the scanner (or a shipped name) whose planes are varied; the other parameter keeps its value.
     n_protons, energy_MeV, thickness_mm, physics, seed : the simulation of each point (water
         phantom; the same seed for every point, so the points share their phantom stream).
+    k : sigma cut on the measured quantities (None: all tracks).
 
     Returns
     -------
     DataFrame
-        ``parameter, value, method, n_tracks, mean_rmse_mm, entry_rmse_mm, mid_rmse_mm, exit_rmse_mm, max_rmse_mm``.
+        ``parameter, value, method, cut, n_tracks, mean_rmse_mm, entry_rmse_mm, mid_rmse_mm, exit_rmse_mm, max_rmse_mm``.
     """
     if parameter not in ("sigma_p_mm", "x_over_X0"):
         raise PPNNError(f"sweep parameter: expected 'sigma_p_mm' or 'x_over_X0', got {parameter!r}")
@@ -203,7 +205,7 @@ def tracker_sweep_table(parameter: str = "sigma_p_mm", values: Sequence[float] =
     for i, v in enumerate(values):
         sc = scanner_variant(sc0, **{parameter: float(v)})
         ts = _run(sc, n_protons=n_protons, energy_MeV=energy_MeV, thickness_mm=thickness_mm, physics=physics, seed=seed)
-        rows += _summary_rows(ts, methods, n_boot, seed, {"parameter": parameter, "value": float(v)})
+        rows += _summary_rows(ts, methods, n_boot, seed, {"parameter": parameter, "value": float(v)}, k)
         if progress is not None:
             progress(i + 1, len(values))
     return pd.DataFrame(rows)
@@ -212,7 +214,7 @@ def tracker_sweep_table(parameter: str = "sigma_p_mm", values: Sequence[float] =
 def divergence_sweep_table(values_rad: Sequence[float] = (0.0, 0.002, 0.005, 0.01), *,
                            base: Scanner | str = "silicon-strip", methods: Sequence[str] = SCANNER_METHODS,
                            n_protons: int = 20_000, energy_MeV: float = 200.0, thickness_mm: float = 200.0,
-                           physics: str = "full", seed: int = 1, n_boot: int = 0,
+                           physics: str = "full", seed: int = 1, n_boot: int = 0, k: float | None = None,
                            progress: Callable[[int, int], None] | None = None) -> pd.DataFrame:
     """The effect of the beam's angular spread: a pencil beam of each divergence sigma (rad) through ``base``.
 
@@ -223,7 +225,7 @@ def divergence_sweep_table(values_rad: Sequence[float] = (0.0, 0.002, 0.005, 0.0
     for i, v in enumerate(values_rad):
         sc = scanner_variant(sc0, beam=BeamShape(kind="pencil", divergence_sigma_rad=float(v)))
         ts = _run(sc, n_protons=n_protons, energy_MeV=energy_MeV, thickness_mm=thickness_mm, physics=physics, seed=seed)
-        rows += _summary_rows(ts, methods, n_boot, seed, {"parameter": "divergence_sigma_rad", "value": float(v)})
+        rows += _summary_rows(ts, methods, n_boot, seed, {"parameter": "divergence_sigma_rad", "value": float(v)}, k)
         if progress is not None:
             progress(i + 1, len(values_rad))
     return pd.DataFrame(rows)
