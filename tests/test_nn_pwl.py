@@ -8,37 +8,22 @@ import numpy as np
 import pytest
 import torch
 
-from ppnn.bench.harness import synthetic_measurements
+from estfix import Z, measurements, random_ppnn
+from estfix import args_of as _args
 from ppnn.nn.modelio import LoadedModel
 from ppnn.nn.network import PPNN, PPNNConfig
 from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, _affine_maps, _patterns, dense_weights
 from ppnn.reco.registry import make_estimator
 
-Z = np.linspace(0.0, 200.0, 201)  # the study's planes, mm
-
 
 @pytest.fixture(scope="module")
 def data():
-    return synthetic_measurements(3000, seed=7)
-
-
-def _args(d, rows=slice(None)):
-    return (d["x_in_mm"][rows], d["theta_in_rad"][rows], d["x_out_mm"][rows], d["theta_out_rad"][rows])
+    return measurements()
 
 
 @pytest.fixture(scope="module")
 def net():
-    """A PPNN of the study's shape with random weights *and biases*, so that ReLU
-    boundaries cross the data domain everywhere (harder for the piecewise form
-    than zero-bias initialisation, whose boundaries all meet at the origin)."""
-    g = torch.Generator().manual_seed(3)
-    m = PPNN(PPNNConfig(), generator=g).eval()
-    with torch.no_grad():
-        for layer in m.layers:
-            layer.bias.copy_(0.5 * torch.randn(layer.bias.shape, generator=g))
-    m.set_normalisation(torch.tensor([0.1, 0.0]), torch.tensor([3.6, 0.0385]),
-                        torch.linspace(0.0, 1.0, 199), torch.full((199,), 2.0))
-    return m
+    return random_ppnn()
 
 
 def _owner_ppnn(net):
@@ -61,7 +46,7 @@ def test_fused_and_piecewise_ppnn_equal_owner(net, data):
 
 def test_piecewise_fallback_outside_grid_is_exact(net):
     # tracks far outside the +-5 sigma grid take the dense fallback
-    d = synthetic_measurements(200, seed=11)
+    d = measurements(200, seed=11)
     d["x_out_mm"] = (d["x_out_mm"] + 60.0).astype(np.float32)  # dx ~ 17 sigma
     pwl = PiecewiseLinearPPNN(net, ("dx", "dtheta"), Z, grid=32, subgrid=2)
     got = pwl.predict(*_args(d))

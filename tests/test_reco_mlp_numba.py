@@ -5,21 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ppnn.bench.harness import synthetic_measurements
+from estfix import Z, measurements
+from estfix import args_of as _args
 from ppnn.reco.mlp_coefficients import builtin_coefficients
 from ppnn.reco.mlp_numba import FastMLPEstimator, mlp_apply
 from ppnn.reco.registry import make_estimator
 
-Z = np.linspace(0.0, 200.0, 201)  # the study's planes, mm
-
 
 @pytest.fixture(scope="module")
 def data():
-    return synthetic_measurements(3000, seed=7)
-
-
-def _args(d, rows=slice(None)):
-    return (d["x_in_mm"][rows], d["theta_in_rad"][rows], d["x_out_mm"][rows], d["theta_out_rad"][rows])
+    return measurements()
 
 
 def test_mlp_fast_equals_reference_to_1um_thousandth(data):

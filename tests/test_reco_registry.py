@@ -9,15 +9,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import torch
 
+from estfix import Z, random_ppnn
 from ppnn.core.errors import ModelError, PhysicsConfigError, PPNNError
 from ppnn.nn.modelio import LoadedModel, load_model, save_model
-from ppnn.nn.network import PPNN, PPNNConfig
 from ppnn.reco.mlp_coefficients import coefficients_for, schulte_200MeV_water, water_230MeV
 from ppnn.reco.registry import ESTIMATORS, STUDY_METHODS, estimator_for_tracks, make_estimator
-
-Z = np.linspace(0.0, 200.0, 201)
 
 
 def measurements(n: int, seed: int = 0):
@@ -28,15 +25,8 @@ def measurements(n: int, seed: int = 0):
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory):
     """A saved PPNN of the study's shape with random weights and biases (ReLU kinks in the data)."""
-    g = torch.Generator().manual_seed(3)
-    net = PPNN(PPNNConfig(), generator=g).eval()
-    with torch.no_grad():
-        for layer in net.layers:
-            layer.bias.copy_(0.5 * torch.randn(layer.bias.shape, generator=g))
-    net.set_normalisation(torch.tensor([0.1, 0.0]), torch.tensor([3.6, 0.0385]),
-                          torch.linspace(0.0, 1.0, 199), torch.full((199,), 2.0))
     d = tmp_path_factory.mktemp("model") / "m"
-    save_model(d, net, z_mm=Z, energy_MeV=200.0, phantom={"name": "water"}, physics="synthetic")
+    save_model(d, random_ppnn(), z_mm=Z, energy_MeV=200.0, phantom={"name": "water"}, physics="synthetic")
     return d
 
 

@@ -53,6 +53,13 @@ def uniform_edges(lo: float, hi: float, width: float) -> np.ndarray:
     return start + width * np.arange(n + 1)
 
 
+def _coverage(n_total: int, finite: np.ndarray, edges: np.ndarray) -> dict[str, int]:
+    """How many values there were, how many were not finite, below and above the bins."""
+    return {"n_total": int(n_total), "n_nonfinite": int(n_total - finite.size),
+            "n_underflow": int(np.count_nonzero(finite < edges[0])),
+            "n_overflow": int(np.count_nonzero(finite > edges[-1]))}
+
+
 def histogram_with_errors(values: np.ndarray, edges: np.ndarray) -> pd.DataFrame:
     """Histogram with Poisson errors; every bin is a row (empty bins have count 0).
 
@@ -84,12 +91,7 @@ def histogram_with_errors(values: np.ndarray, edges: np.ndarray) -> pd.DataFrame
             "count_err": np.sqrt(counts.astype(np.float64)),
         }
     )
-    df.attrs.update(
-        n_total=int(v.size),
-        n_nonfinite=int(v.size - vf.size),
-        n_underflow=int(np.count_nonzero(vf < edges[0])),
-        n_overflow=int(np.count_nonzero(vf > edges[-1])),
-    )
+    df.attrs.update(_coverage(v.size, vf, edges))
     return df
 
 
@@ -147,12 +149,7 @@ def binned_stats(x: np.ndarray, y: np.ndarray, edges: np.ndarray) -> pd.DataFram
             "sem": sem,
         }
     )
-    df.attrs.update(
-        n_total=int(x.size),
-        n_nonfinite=int(x.size - xf.size),
-        n_underflow=int(np.count_nonzero(xf < edges[0])),
-        n_overflow=int(np.count_nonzero(xf > edges[-1])),
-    )
+    df.attrs.update(_coverage(x.size, xf, edges))
     return df
 
 
