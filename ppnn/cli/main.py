@@ -38,6 +38,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "ppnn.cli.evaluate",
     "report": "ppnn.cli.report",
     "bench": "ppnn.cli.bench",
+    "radiograph": "ppnn.cli.radiograph", "ct": "ppnn.cli.ct",
     "scan": "ppnn.cli.scan",
 }
 

@@ -1,0 +1,58 @@
+"""``python -m ppnn ct``: a proton CT slice of a voxel phantom reconstructed along one estimator's paths."""
+
+from __future__ import annotations
+
+import argparse
+
+from ppnn.cli import paths
+
+__all__ = ["HELP", "add_arguments", "run"]
+
+HELP = "simulate a 360-degree proton CT scan and reconstruct a slice along an estimator's paths (HDF5 rsp, rsp_true)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the command's options."""
+    parser.add_argument("--phantom", default="ctp404", help="shipped voxel phantom or a TOML/JSON file (default ctp404)")
+    parser.add_argument("--method", default="mlp", help="true | slp | csp | mlp | ppnn | ... (default mlp)")
+    parser.add_argument("--protons", type=int, default=1_000_000, help="primaries over all angles (default 1000000)")
+    parser.add_argument("--angles", type=int, default=180, help="projections over 360 degrees (default 180)")
+    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    parser.add_argument("--energy-MeV", type=float, default=200.0, help="beam energy, MeV (default 200)")
+    parser.add_argument("--physics", default="full", help="em | full (default full)")
+    parser.add_argument("--pixel-mm", type=float, default=1.0, help="detector bin and pixel, mm (default 1)")
+    parser.add_argument("--field-half-mm", type=float, default=80.0, help="half width of the field, mm (default 80)")
+    parser.add_argument("--filter", default="shepp-logan", help="ramp | shepp-logan | cosine | hann (default shepp-logan)")
+    parser.add_argument("--sart-iterations", type=int, default=2, help="SART passes (default 2)")
+    parser.add_argument("--cut-sigma", type=float, default=3.0, help="cut width, robust sigmas (0: none)")
+    parser.add_argument("--model", default=None, help="PPNN model directory (default: the shipped model)")
+    parser.add_argument("--mha", default=None, metavar="FILE.mha", help="also write rsp as MetaImage")
+    parser.add_argument("--out", required=True, metavar="CT.h5", help="output HDF5 file")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Scan and reconstruct; print the RSP error over the inserts and the time; returns 0."""
+    # numba, scikit-image and torch load here, not at import: `ppnn --help` stays fast
+    from ppnn.imaging.ct import CTConfig, make_ct, write_ct
+    from ppnn.imaging.fom import insert_rsp_table, mean_abs_rsp_error_percent, write_mha
+
+    paths.output_file(args.out, option="--out")
+    if args.mha:
+        paths.output_file(args.mha, option="--mha")
+    if args.model is not None:
+        paths.model_dir(args.model)
+    cfg = CTConfig(args.phantom, args.method, args.protons, args.angles, args.seed, args.energy_MeV, args.physics,
+                   args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
+                   sart_iterations=args.sart_iterations, model=args.model)
+    ct = make_ct(cfg, progress=not args.no_progress)
+    write_ct(args.out, ct)
+    if args.mha:
+        write_mha(args.mha, ct.rsp, (ct.pixel_mm, ct.pixel_mm),
+                  (float(ct.z_centres_mm[0]), float(ct.x_centres_mm[0])))
+    table = insert_rsp_table(ct.rsp, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, cfg.phantom)
+    err = f", mean |RSP error| over {len(table)} inserts {mean_abs_rsp_error_percent(table):.2f} %" if table else ""
+    print(f"{args.out}: {args.method} CT of {cfg.phantom.name}, {cfg.n_angles} angles, {ct.rsp.shape[1]} x "
+          f"{ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, {ct.meta['protons_kept']} of {cfg.n_protons} protons "
+          f"kept{err}, {ct.meta['wall_time_s']:.1f} s")
+    return 0
