@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
 from gatefiles import make_scan, write_protonct
+from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
 from ppnn.io.gate import import_gate_phasespace
 from ppnn.reco.grid import depth_grid_mm, on_depth_grid, per_plane_on_grid, reconstruction_depths_mm
@@ -69,3 +71,30 @@ def test_two_plane_scan_reconstructs_on_a_grid(tmp_path: Path) -> None:
     # near the entrance the MLP follows the entry direction (slope atan(theta_in)), unlike the SLP
     slope0 = (mlp[:, 1] - mlp[:, 0]) / (z[1] - z[0])
     assert np.corrcoef(slope0, np.tan(ts.theta_in_rad))[0, 1] > 0.95
+
+
+def test_cli_scan_to_paths_on_a_grid(tmp_path: Path, capsys) -> None:
+    """import-gate, then reconstruct --depth-step-mm; reconstruct without a grid and evaluate refuse
+    in one line (exit 2) and write nothing."""
+    scan = make_scan(runs=2, per_run=200, seed=6)
+    fin, fout = write_protonct(tmp_path, scan)
+    tracks, out = tmp_path / "scan.h5", tmp_path / "paths.h5"
+    assert main(["import-gate", "--root", str(fin), str(fout), "--angle-step-deg", "0.5", "--out", str(tracks)]) == 0
+    capsys.readouterr()
+    assert main(["reconstruct", "--tracks", str(tracks), "--method", "slp", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "give a depth grid with --depth-step-mm" in err and not out.exists()
+    assert main(["reconstruct", "--tracks", str(tracks), "--method", "csp", "--depth-step-mm", "2",
+                 "--out", str(out), "--no-progress"]) == 0
+    with h5py.File(out) as f:
+        z, x = f["z_mm"][()], f["x_pred_mm"][()]
+    assert z.size == 111 and z[-1] == pytest.approx(220.0, abs=1e-5)
+    k = scan.kept
+    assert x.shape == (k.size, 111)
+    np.testing.assert_allclose(x[:, 0], scan.u_in[k], atol=1e-4)
+    np.testing.assert_allclose(x[:, -1], scan.u_out[k], atol=1e-4)
+    capsys.readouterr()
+    js = tmp_path / "eval.json"
+    assert main(["evaluate", "--tracks", str(tracks), "--methods", "slp", "--json", str(js), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "needs the true path between the planes" in err and not js.exists()

@@ -40,7 +40,7 @@ def evaluate_file(tracks: str, methods: list[str], *, model: str | None = None,
     # all commands (torch 4-5 s, pandas 1 s, numba 1 s; python -X importtime) add up
     from ppnn import __version__
     from ppnn.eval.evaluation import evaluate_trackset
-    from ppnn.io.trackset import open_trackset
+    from ppnn.io.trackset import open_trackset, require_interior_truth
     from ppnn.reco.pipeline import progress_callback
     from ppnn.reco.registry import ESTIMATORS, estimator_for_tracks
 
@@ -48,6 +48,7 @@ def evaluate_file(tracks: str, methods: list[str], *, model: str | None = None,
     if bad or not methods:
         raise PPNNError(f"--methods: unknown {bad or '(none)'}; expected some of {', '.join(ESTIMATORS)}")
     with open_trackset(tracks) as r:
+        require_interior_truth(r, "evaluate (RMSE against the true path)")  # before building estimators
         built = {m: estimator_for_tracks(m, r, model=model, mlp_coeffs=mlp_coeffs, log_factor=log_factor)
                  for m in methods}
         step, close = progress_callback("evaluate", progress)

@@ -30,6 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dtype", choices=["float32", "float64"], default="float32",
                         help="stored precision of the predicted positions")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--depth-step-mm", type=float, default=None, metavar="D",
+                        help="predict at depths 0, D, 2D, ..., exit instead of the file's planes "
+                             "(required for a two-plane scan such as GATE's protonct)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         model = str(paths.model_or_shipped(model, tracks, command="reconstruct"))
     st = reconstruct_file(tracks, out, args.method, model=model, mlp_coeffs=args.mlp_coeffs,
                           log_factor=not args.no_log_factor, chunk_size=args.chunk_size, dtype=args.dtype,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, depth_step_mm=args.depth_step_mm)
     print(f"{args.method}: {st.n_tracks} tracks written to {out} ({st.tracks_per_s:,.0f} tracks/s)",
           file=sys.stderr)
     return 0

@@ -57,7 +57,7 @@ from ppnn.eval.cuts import SigmaCut, cut_label
 from ppnn.eval.metrics import per_track_rmse, squared_error_per_track
 from ppnn.eval.rmse_tables import RMSE_COLUMNS, rmse_curve_frame, rmse_summary
 from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
-from ppnn.io.trackset import open_trackset
+from ppnn.io.trackset import open_trackset, require_interior_truth
 from ppnn.reco.base import estimator_metadata
 from ppnn.reco.pipeline import ANGLE_FIELDS, fields_for, iter_track_chunks, predict_xy, track_count
 
@@ -331,6 +331,7 @@ def evaluate_trackset(
         return ev
     if not estimators:
         raise PPNNError("evaluate_trackset: no estimator given")
+    require_interior_truth(tracks, "the evaluation (RMSE against the true path)")  # a two-plane scan: one line
     if not (score_step > 0 and score_max > score_step):
         raise PPNNError(f"score_step/score_max invalid: {score_step!r}, {score_max!r}")
     if n_boot < 0:

@@ -37,6 +37,7 @@ from ppnn.io.paths import create_paths_datasets
 from ppnn.io.trackset import open_trackset
 from ppnn.nn.modelio import LoadedModel
 from ppnn.reco.base import PathEstimator, estimator_metadata
+from ppnn.reco.grid import on_depth_grid
 from ppnn.reco.registry import estimator_for_tracks
 
 __all__ = [
@@ -221,7 +222,8 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
                      model: str | os.PathLike | LoadedModel | None = None,
                      mlp_coeffs: str | os.PathLike | None = None, log_factor: bool = True,
                      chunk_size: int = 262_144, dtype: Any = np.float32,
-                     progress: bool | Callable[[int, int], None] = True) -> StreamStats:
+                     progress: bool | Callable[[int, int], None] = True,
+                     depth_step_mm: float | None = None) -> StreamStats:
     """Reconstruct every track of ``in_path`` into the paths file ``out_path`` in bounded memory.
 
     Parameters
@@ -247,6 +249,10 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
         Output precision.
     progress : bool or callable(done, total)
         tqdm bar on stderr (default) or a callback.
+    depth_step_mm : float, optional
+        Predict on the depths ``0, d, 2d, ..., L`` (exit included) instead of the
+        file's planes (:func:`ppnn.reco.grid.on_depth_grid`); required for a
+        track set without interior truth (a two-plane GATE scan).
 
     Returns
     -------
@@ -261,13 +267,14 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
     t_start = time.perf_counter()
     read_s = predict_s = write_s = 0.0
     with open_trackset(in_path) as r:
-        n, p = r.n_tracks, r.n_planes
+        grid = on_depth_grid(r, depth_step_mm, where=f"{in_path}: ")  # the file's planes, or a depth grid
+        n, p = r.n_tracks, grid.z_mm.size
         note = None
         est = estimator
         if est is None:
-            est, note = estimator_for_tracks(method, r, model=model, mlp_coeffs=mlp_coeffs,
+            est, note = estimator_for_tracks(method, grid, model=model, mlp_coeffs=mlp_coeffs,
                                              log_factor=log_factor, dtype=dtype)
-        _check_planes(est, r.z_mm, str(in_path))
+        _check_planes(est, grid.z_mm, str(in_path))
         step = int(min(chunk_size, max(n, 1)))
         bx = np.empty((step, p), dtype=dtype)
         by = np.empty((step, p), dtype=dtype)
@@ -275,11 +282,12 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
                 "tracks_file": str(in_path), "n_tracks": n, "energy_MeV": r.meta.energy_MeV,
                 "phantom": r.meta.phantom, "software_version": __version__,
                 "model_dir": str(getattr(model, "path", model)) if model is not None else None,
-                "chunk_size": step, "writer": "ppnn.reco.pipeline.reconstruct_file"}
+                "chunk_size": step, "writer": "ppnn.reco.pipeline.reconstruct_file",
+                "depth_step_mm": depth_step_mm}
         update, close = progress_bar(n, f"reconstruct {method}", progress)
         try:
             with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as h5:
-                dx, dy = create_paths_datasets(h5, r.z_mm, n, dtype, meta)
+                dx, dy = create_paths_datasets(h5, grid.z_mm, n, dtype, meta)
                 t0 = time.perf_counter()
                 for start, chunk in iter_track_chunks(r, step, fields_for(est)):
                     t1 = time.perf_counter()
