@@ -149,3 +149,28 @@ def test_specs_are_validated() -> None:
         BinSpec(n_groups=0)
     with pytest.raises(PPNNError, match="ci"):
         BinSpec(ci=1.5)
+
+
+def test_torch_backend_bins_like_the_cpu_backend() -> None:
+    """The CUDA code path (run on the CPU here: no GPU needed) gives the CPU backend's sums to rounding."""
+    from ppnn.dist.backend import CPUStep, make_step, torch_capable
+    from ppnn.reco.registry import make_estimator
+
+    z = np.linspace(0.0, 200.0, 21)
+    est = make_estimator("mlp-numba", z, energy_MeV=200.0)
+    assert torch_capable(est) and not torch_capable(make_estimator("csp", z, energy_MeV=200.0))
+    rng = np.random.default_rng(9)
+    n = 5000
+    fields = {"x_mm": rng.normal(0, 3, (n, 21)).astype(np.float32), "y_mm": rng.normal(0, 3, (n, 21)).astype(np.float32)}
+    for k in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad"):
+        fields[k] = rng.normal(0, 0.03, n).astype(np.float32)
+    keys = np.arange(n, dtype=np.int64)
+    sums = []
+    for step in (CPUStep(est, 2048), make_step(est, 2048, "torch-cpu", 32)):
+        part = empty_bin_partial(32, 21)
+        for a in range(0, n, 2048):
+            step.bin_block({k: v[a:a + 2048] for k, v in fields.items()}, keys[a:a + 2048], part)
+        sums.append(step.finish(part))
+    assert np.array_equal(sums[0]["count"], sums[1]["count"])
+    assert np.allclose(sums[0]["sq_fixed"], sums[1]["sq_fixed"], rtol=1e-6, atol=2 * 2**SQ_BITS * 1e-9)
+    assert sums[0]["sq_fixed"][:, 0].sum() == 0 == sums[1]["sq_fixed"][:, -1].sum()  # endpoints exact on both

@@ -151,7 +151,7 @@ def test_bad_inputs_fail_before_anything_is_written(tmp_path, million) -> None:
 def test_scan_command_on_a_running_scheduler(tmp_path, capsys) -> None:
     small = write_tracks(tmp_path / "s.h5", 20_000, seed=4)
     # --scheduler: the command joins a cluster it did not start (here an in-process one)
-    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, processes=False, dashboard_address="127.0.0.1:0") as cluster:
         assert main(["scan", "--tracks", str(small), "--out", str(tmp_path / "o"), "--scheduler",
                      cluster.scheduler_address, "--rows-per-task", "8000", "--no-progress"]) == 0
     line = capsys.readouterr().out.strip()

@@ -119,12 +119,14 @@ def connect(config: ClusterConfig) -> Iterator[tuple[Client, ClusterInfo]]:
             client.close()
         return
     n, t = config.local_shape()
-    dash = ":0" if config.dashboard and importlib.util.find_spec("bokeh") is not None else None
+    # the scheduler's HTTP server (health, metrics; the dashboard when bokeh is installed) always on a
+    # free loopback port: a fixed port (Dask's 8787) may be taken, which Dask reports with a warning
+    dash = config.dashboard and importlib.util.find_spec("bokeh") is not None
     # processes: loopback TCP and the worker threads set through the environment; threads:
     # Dask's in-process transport (no network at all)
     kw: dict[str, Any] = {"env": _worker_env(t), "host": "127.0.0.1"} if config.processes else {}
     cluster = LocalCluster(n_workers=n, threads_per_worker=t, processes=config.processes,
-                           dashboard_address=dash, **kw)
+                           dashboard_address="127.0.0.1:0", **kw)
     try:
         client = Client(cluster)
         try:
