@@ -98,3 +98,13 @@ def test_cli_scan_to_paths_on_a_grid(tmp_path: Path, capsys) -> None:
     assert main(["evaluate", "--tracks", str(tracks), "--methods", "slp", "--json", str(js), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "needs the true path between the planes" in err and not js.exists()
+
+
+def test_training_refuses_a_two_plane_scan(tmp_path: Path) -> None:
+    from ppnn.nn.training import load_training_data  # here: torch costs 4-5 s of import (python -X importtime)
+
+    scan = make_scan(runs=1, per_run=100, seed=8)
+    tracks = tmp_path / "scan.h5"
+    import_gate_phasespace(list(write_protonct(tmp_path, scan)), tracks)
+    with pytest.raises(PPNNError, match=r"scan\.h5: training \(the true path is the target\) needs the true path"):
+        load_training_data(tracks)

@@ -37,7 +37,7 @@ import torch
 from tqdm import tqdm
 
 from ppnn.core.errors import PPNNError, TrackSetError
-from ppnn.io.trackset import open_trackset
+from ppnn.io.trackset import open_trackset, require_interior_truth
 from ppnn.nn.modelio import META_FILE, save_model
 from ppnn.nn.network import PPNN, PPNNConfig, feature_matrix
 
@@ -338,6 +338,7 @@ def load_training_data(
         raise TrackSetError(f"track-set file {path} does not exist")
     fields = ["x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", "energy_out_MeV"]
     with open_trackset(path) as reader:
+        require_interior_truth(reader, "training (the true path is the target)")  # a two-plane scan: one line
         z = np.asarray(reader.z_mm, dtype=np.float64)
         n_all = int(reader.n_tracks)
         n = n_all if max_tracks is None else min(n_all, int(max_tracks))
