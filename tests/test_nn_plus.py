@@ -258,3 +258,25 @@ def test_shipped_selection_keeps_the_families_apart(model_dir, tmp_path):
     assert select_shipped_model(**kw, arch="ppnn-plus").name == "a-ppnn-plus"
     with pytest.raises(ModelError, match="PPNN\\+ model: use method ppnn-plus"):
         PPNNEstimator(root / "a-ppnn-plus")
+
+
+def test_mu_scale_is_the_clipped_least_squares_shrinkage():
+    from ppnn.nn.plus_training import fit_mu_scale
+
+    gen = torch.Generator().manual_seed(0)
+    net = PPNNPlus(PPNNPlusConfig(hidden=(8,), n_outputs=3), generator=gen)
+    with torch.no_grad():
+        net.head_mu.weight.normal_(generator=gen)
+    x = torch.randn(4000, 7, generator=gen)
+    with torch.no_grad():
+        mu, _ = net(x)
+    noise = 0.1 * torch.randn(4000, 3, generator=gen)
+    # depth 0: half the correction is real; depth 1: none of it; depth 2: more than all of it
+    r = torch.stack([0.5 * mu[:, 0], torch.zeros(4000), 2.0 * mu[:, 2]], dim=1) + noise
+    alpha = fit_mu_scale(net, x, r, batch=1000)
+    ref = float((mu[:, 0] * r[:, 0]).sum() / mu[:, 0].square().sum())
+    assert alpha[0] == pytest.approx(ref, rel=1e-5) and alpha[0] == pytest.approx(0.5, abs=0.05)
+    assert 0.0 <= alpha[1] < 0.05 and alpha[2] == 1.0
+    net.set_buffers(mu_scale=alpha.astype(np.float32))
+    with pytest.raises(ModelError, match="mu_scale"):
+        net.set_buffers(mu_scale=np.full(3, 1.5, np.float32))

@@ -36,14 +36,16 @@ What physics guarantees is built in, not learned:
 
 Outputs (normalised; :meth:`PPNNPlus.predict` maps them to mm)::
 
-    offset_mm = own @ base_op + out_mean + out_std * mu(u)
+    offset_mm = own @ base_op + out_mean + out_std * mu_scale * mu(u)
     sigma_mm  = out_std * exp(s(u)) * sigma_scale
 
 ``u = (features - in_mean) / in_std``; ``mu`` and ``s`` are two linear heads on one
 dense ReLU trunk; ``out_mean``/``out_std`` (P-2,) are the training split's mean and
-standard deviation of the residual ``offset - baseline``; ``sigma_scale`` (P-2,) is a
-per-depth factor fitted after training on the validation split (1 when not fitted;
-see :mod:`ppnn.nn.plus_training`).  The mean is trained with the MSE (what the RMSE
+standard deviation of the residual ``offset - baseline``; ``mu_scale`` and
+``sigma_scale`` (P-2,) are per-depth factors fitted after training on the validation
+split (1 when not fitted; see :mod:`ppnn.nn.plus_training`): the least-squares
+shrinkage of the learned correction in [0, 1] (so that no depth is worse than the
+baseline on the validation split) and the sigma calibration.  The mean is trained with the MSE (what the RMSE
 measures), the standard deviation with the Gaussian negative log-likelihood of the
 residual with the mean held fixed (``mu`` detached): a proper scoring rule for the
 variance, minimised by ``sigma^2 = E[(offset - mu)^2 | inputs]``.
@@ -137,7 +139,7 @@ class PPNNPlusConfig:
             "baseline": self.baseline,
             "heads": ["mu (offset correction)", "log sigma"],
             "activation": "relu after every trunk layer, none after the heads",
-            "outputs": "offset_mm = own @ base_op + out_mean + out_std * mu; "
+            "outputs": "offset_mm = own @ base_op + out_mean + out_std * mu_scale * mu; "
                        "sigma_mm = out_std * exp(clamp(s)) * sigma_scale",
         }
 
@@ -170,6 +172,7 @@ class PPNNPlus(nn.Module):
         self.register_buffer("base_op", torch.zeros(3, n_out))
         self.register_buffer("out_mean", torch.zeros(n_out))
         self.register_buffer("out_std", torch.ones(n_out))
+        self.register_buffer("mu_scale", torch.ones(n_out))
         self.register_buffer("sigma_scale", torch.ones(n_out))
         self.reset_parameters(generator)
 
@@ -188,10 +191,10 @@ class PPNNPlus(nn.Module):
 
     @torch.no_grad()
     def set_buffers(self, **values: torch.Tensor | np.ndarray) -> None:
-        """Set any of ``in_mean, in_std, base_op, out_mean, out_std, sigma_scale`` (shapes checked;
-        stds and scales must be > 0)."""
+        """Set any of ``in_mean, in_std, base_op, out_mean, out_std, mu_scale, sigma_scale`` (shapes
+        checked; stds and ``sigma_scale`` must be > 0, ``mu_scale`` in [0, 1])."""
         for name, value in values.items():
-            if name not in ("in_mean", "in_std", "base_op", "out_mean", "out_std", "sigma_scale"):
+            if name not in ("in_mean", "in_std", "base_op", "out_mean", "out_std", "mu_scale", "sigma_scale"):
                 raise ModelError(f"PPNNPlus.set_buffers: unknown buffer {name!r}")
             buf = getattr(self, name)
             v = torch.as_tensor(np.asarray(value) if not torch.is_tensor(value) else value, dtype=buf.dtype)
@@ -201,6 +204,8 @@ class PPNNPlus(nn.Module):
                 raise ModelError(f"PPNNPlus.{name}: NaN or inf values")
             if name in ("in_std", "out_std", "sigma_scale") and not bool((v > 0).all()):
                 raise ModelError(f"PPNNPlus.{name}: every entry must be > 0")
+            if name == "mu_scale" and not bool(((v >= 0) & (v <= 1)).all()):
+                raise ModelError("PPNNPlus.mu_scale: every entry must be in [0, 1]")
             buf.copy_(v)
 
     def forward(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -219,7 +224,8 @@ class PPNNPlus(nn.Module):
         """Raw features (B, 7) (mm, rad, MeV) -> (offsets ``x(z_k) - x_in``, sigma), each (B, O) in mm."""
         u = (features - self.in_mean) / self.in_std  # (B, 7)
         mu, s = self(u)
-        offset = torch.addmm(torch.addcmul(self.out_mean, mu, self.out_std), features[:, :3], self.base_op)
+        offset = torch.addmm(torch.addcmul(self.out_mean, mu, self.out_std * self.mu_scale), features[:, :3],
+                             self.base_op)
         sigma = torch.exp(s.clamp(*LOG_SIGMA_RANGE)) * (self.out_std * self.sigma_scale)
         return offset, sigma
 

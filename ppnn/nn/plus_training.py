@@ -19,10 +19,14 @@ those of :mod:`ppnn.nn.training` (same ``TrainConfig``).  What differs:
   the PPNN), ``val_mse_mm2``, ``val_nll`` (normalised Gaussian NLL without the
   constant 0.5 ln 2 pi), ``val_objective`` (MSE + NLL: the best epoch is its minimum)
   and ``val_coverage_1sigma`` (fraction of |error| <= sigma over samples and planes);
-* **sigma calibration** (:func:`fit_sigma_scale`): after training, per depth, the
-  factor that makes the fraction of validation samples with |error| <= sigma equal
-  to 68.27 % (the Gaussian 1-sigma probability) is stored as ``sigma_scale``; the
-  coverage before and after is recorded in ``meta.json`` ``validation``.
+* **shrinkage of the correction** (:func:`fit_mu_scale`): after training, per depth, the
+  least-squares factor ``alpha`` in [0, 1] on the learned correction (validation split):
+  the validation MSE of ``baseline + alpha * correction`` is at most that of the baseline
+  (``alpha = 0``) and of the raw network (``alpha = 1``) at every depth;
+* **sigma calibration** (:func:`fit_sigma_scale`): then, per depth, the factor that makes
+  the fraction of validation samples with |error| <= sigma equal to 68.27 % (the
+  Gaussian 1-sigma probability) is stored as ``sigma_scale``; the coverage before is
+  recorded in ``meta.json`` ``validation``.
 """
 
 from __future__ import annotations
@@ -40,8 +44,8 @@ from ppnn.core.errors import PPNNError
 from ppnn.nn.plus import LOG_SIGMA_RANGE, PPNNPlus, PPNNPlusConfig, plus_features
 from ppnn.nn.training import TrainConfig, TrainingData, TrainResult, _stats, split_tracks
 
-__all__ = ["ONE_SIGMA_COVERAGE", "PlusTrainResult", "plus_samples", "fit_linear_baseline", "fit_sigma_scale",
-           "train_plus"]
+__all__ = ["ONE_SIGMA_COVERAGE", "PlusTrainResult", "plus_samples", "fit_linear_baseline", "fit_mu_scale",
+           "fit_sigma_scale", "train_plus"]
 
 #: P(|X| <= 1) for a standard normal X, erf(1 / sqrt 2)
 ONE_SIGMA_COVERAGE = math.erf(1 / math.sqrt(2))
@@ -106,22 +110,38 @@ def _forward_all(net: PPNNPlus, x: torch.Tensor, batch: int) -> tuple[torch.Tens
 
 
 @torch.no_grad()
+def fit_mu_scale(net: PPNNPlus, x_val: torch.Tensor, r_val: torch.Tensor, *, batch: int = 65_536) -> np.ndarray:
+    """Per-depth least-squares shrinkage ``alpha = clip(sum mu r / sum mu^2, 0, 1)`` (O,) float64.
+
+    x_val : (S, 7) normalised inputs; r_val : (S, O) normalised residual targets.
+    """
+    num = torch.zeros(r_val.shape[1], dtype=torch.float64, device=r_val.device)
+    den = torch.zeros(r_val.shape[1], dtype=torch.float64, device=r_val.device)
+    for s in range(0, x_val.shape[0], batch):
+        mu, _ = net(x_val[s : s + batch])
+        num += (mu * r_val[s : s + batch]).sum(0, dtype=torch.float64)
+        den += mu.square().sum(0, dtype=torch.float64)
+    alpha = torch.where(den > 0, num / den.clamp_min(1e-300), torch.ones_like(den))
+    return alpha.clamp(0.0, 1.0).cpu().numpy()
+
+
+@torch.no_grad()
 def fit_sigma_scale(net: PPNNPlus, x_val: torch.Tensor, r_val: torch.Tensor, *, batch: int = 65_536,
                     level: float = ONE_SIGMA_COVERAGE) -> tuple[np.ndarray, np.ndarray]:
     """Per-depth factor on sigma giving coverage ``level`` of |error| <= sigma on validation samples.
 
     Parameters
     ----------
-    net : the trained network (normalised units)
+    net : the trained network (normalised units; its ``mu_scale`` is applied)
     x_val : (S, 7) normalised inputs; r_val : (S, O) normalised residual targets
 
     Returns
     -------
     (scale, coverage_before) : (O,) float64 each; ``scale`` is the ``level`` quantile of
-    ``|r - mu| / exp(s)`` per depth.
+    ``|r - mu_scale mu| / exp(s)`` per depth.
     """
     mu, s = _forward_all(net, x_val, batch)
-    ratio = ((r_val - mu).abs() * torch.exp(-s)).numpy()  # (S, O)
+    ratio = ((r_val - mu * net.mu_scale).abs() * torch.exp(-s)).cpu().numpy()  # (S, O)
     before = (ratio <= 1.0).mean(axis=0)
     scale = np.quantile(ratio, level, axis=0)
     return np.maximum(scale, 1e-6), before
@@ -305,6 +325,8 @@ def train_plus(
             raise PPNNError("PPNN+ training diverged in the first epoch (val loss not finite): lower the learning rate")
         net.load_state_dict(best_state)
         net.eval()
+        alpha = fit_mu_scale(net, x_va, y_va, batch=config.eval_batch_size)
+        net.set_buffers(mu_scale=alpha.astype(np.float32))
         scale, before = fit_sigma_scale(net, x_va, y_va, batch=config.eval_batch_size)
         net.set_buffers(sigma_scale=scale.astype(np.float32))
         net.to("cpu").eval()
@@ -315,6 +337,8 @@ def train_plus(
             "coverage_1sigma_uncalibrated": float(before.mean()),
             "coverage_1sigma_uncalibrated_min": float(before.min()),
             "coverage_1sigma_uncalibrated_max": float(before.max()),
+            "mu_scale_min": float(alpha.min()),
+            "mu_scale_mean": float(alpha.mean()),
             "sigma_scale_min": float(scale.min()),
             "sigma_scale_max": float(scale.max()),
             "sigma_calibration": "per-depth scale: 68.27 % of validation |errors| within sigma",
