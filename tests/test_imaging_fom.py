@@ -1,0 +1,62 @@
+"""Figures of merit (ppnn.imaging.fom): MTF from an edge, RSP table, CIs, MetaImage."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.special import erf
+
+from ppnn.imaging.fom import (
+    ct_radial_esf, error_map, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci, mtf10_lp_cm, mtf_from_esf,
+    write_mha,
+)  # fmt: skip
+from ppnn.imaging.wepl import true_rsp_map
+from ppnn.sim.voxel_phantom import load_phantom, rasterise
+
+
+@pytest.mark.parametrize("sigma_mm", [0.5, 1.0, 1.5])
+def test_mtf10_of_a_gaussian_edge(sigma_mm: float) -> None:
+    # Gaussian LSF: MTF(f) = exp(-2 pi^2 sigma^2 f^2), MTF10 = sqrt(ln 10 / 2) / (pi sigma)
+    x = np.arange(-8, 8, 0.1) + 0.05
+    esf = 200.0 + 11.0 * 0.5 * (1 + erf(-x / (sigma_mm * math.sqrt(2))))  # falling edge
+    f, m = mtf_from_esf(x, esf)
+    assert m[0] == pytest.approx(1.0)
+    assert mtf10_lp_cm(f, m) == pytest.approx(10 * math.sqrt(math.log(10) / 2) / (math.pi * sigma_mm), rel=0.01)
+
+
+def test_radial_esf_of_a_disc_and_rsp_table() -> None:
+    ph = load_phantom("ctp404")
+    g = rasterise(ph)
+    edges = np.arange(-80.0, 80.01, 0.5)
+    x = 0.5 * (edges[1:] + edges[:-1])
+    z = 100.0 + x
+    truth = true_rsp_map(g, edges, 100.0 + edges, energy_MeV=150.0, supersample=2)
+    table = insert_rsp_table(truth, truth, x, z, ph)
+    assert len(table) == 8 and mean_abs_rsp_error_percent(table) == 0.0
+    biased = insert_rsp_table(truth * 1.01, truth, x, z, ph)
+    assert mean_abs_rsp_error_percent(biased) == pytest.approx(1.0)
+    bone = ph.labelled("insert:")[-1]
+    r, esf = ct_radial_esf(truth, x, z, (bone.center_mm[0], bone.center_mm[2]), r_max_mm=12.0)
+    assert np.nanmean(esf[:20]) == pytest.approx(truth.max(), rel=0.01) and esf[-1] == pytest.approx(1.0, abs=1e-6)
+    # the edge is at the insert radius
+    half = 0.5 * (np.nanmean(esf[:20]) + esf[-1])
+    assert r[np.nonzero(esf < half)[0][0]] == pytest.approx(bone.radius_mm, abs=0.3)
+    assert np.all(error_map(truth, truth) == 0)
+
+
+def test_mean_ci() -> None:
+    m, lo, hi = mean_ci([1.0, 2.0, 3.0])
+    # t(0.975, 2) = 4.303; sd = 1 -> half width 4.303 / sqrt(3)
+    assert m == 2.0 and hi - m == pytest.approx(4.3027 / math.sqrt(3), rel=1e-4) and lo < m
+
+
+def test_write_mha_header_and_data(tmp_path) -> None:
+    a = np.arange(12, dtype=np.float64).reshape(3, 4)
+    p = write_mha(tmp_path / "img.mha", a, (0.5, 0.25), (10.0, -3.0))
+    raw = p.read_bytes()
+    head, data = raw.split(b"ElementDataFile = LOCAL\n")
+    assert b"DimSize = 4 3" in head and b"ElementSpacing = 0.25 0.5" in head and b"Offset = -3 10" in head
+    np.testing.assert_array_equal(np.frombuffer(data, "<f4").reshape(3, 4), a)
+    assert [f.name for f in tmp_path.iterdir()] == ["img.mha"]  # no temporary left
