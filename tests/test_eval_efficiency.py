@@ -92,14 +92,17 @@ def test_curves_equal_a_brute_force_recomputation():
     slp = SLPEstimator(Z)
     fake = _SigmaSLP()
     res = efficiency_curves(ts, {"slp": slp, "fake-plus": fake},
-                            [("slp", "core"), ("slp", "rms"), ("fake-plus", "sigma")], n_boot=16, seed=3, chunk=128)
+                            [("slp", "core"), ("slp", "rms"), ("fake-plus", "sigma"), ("slp", "oracle")],
+                            n_boot=16, seed=3, chunk=128)
     px = slp.predict(ts.x_mm[:, 0], ts.theta_in_rad, ts.x_mm[:, -1], ts.theta_out_rad)
     py = slp.predict(ts.y_mm[:, 0], ts.phi_in_rad, ts.y_mm[:, -1], ts.phi_out_rad)
     scores = {("slp", "core"): cut_score(ts, "core")[0], ("slp", "rms"): cut_score(ts, "rms")[0],
-              ("fake-plus", "sigma"): sigma_score(fake, ts, chunk=128)}
+              ("fake-plus", "sigma"): sigma_score(fake, ts, chunk=128),
+              ("slp", "oracle"): np.sqrt(0.5 * (np.square(px - ts.x_mm)[:, 1:-1].mean(1)
+                                                + np.square(py - ts.y_mm)[:, 1:-1].mean(1)))}
     np.testing.assert_allclose(scores[("fake-plus", "sigma")], amp)  # chunked reads get each track's own
     t = res.table
-    assert len(res.curve("slp", "core")) >= 45 and set(t["filter"]) == {"core", "rms", "sigma"}
+    assert len(res.curve("slp", "core")) >= 45 and set(t["filter"]) == {"core", "rms", "sigma", "oracle"}
     for (m, f), s in scores.items():
         d = res.curve(m, f)
         assert np.all(np.diff(d["fraction_kept"].to_numpy()) >= 0) and d["threshold"].is_monotonic_increasing
@@ -117,6 +120,11 @@ def test_curves_equal_a_brute_force_recomputation():
     row = d.iloc[(d["fraction_kept"] - 0.9).abs().argmin()]
     kept = scores[("fake-plus", "sigma")] <= row["threshold"]
     assert tail[~kept].mean() > 0.95
+    # no filter of the same paths beats the oracle at the same fraction
+    orc = res.curve("slp", "oracle")
+    for _, row in res.curve("slp", "core").iterrows():
+        better = orc[orc["fraction_kept"] >= row["fraction_kept"] - 1e-12]
+        assert better["mean_rmse_mm"].iloc[0] <= row["mean_rmse_mm"] * (1 + 0.02)
     with pytest.raises(PPNNError, match="k = 7"):
         res.at_k("slp", "core", 7.0)
 

@@ -23,9 +23,10 @@ __all__ = ["FILTER_LABELS", "FILTER_DASHES", "efficiency_figure", "coverage_figu
 
 #: legend text per filter
 FILTER_LABELS: dict[str, str] = {"core": "k-sigma cut (core sigma)", "rms": "k-sigma cut (rms sigma)",
-                                 "sigma": "own predicted uncertainty"}
+                                 "sigma": "own predicted uncertainty",
+                                 "oracle": "true error (oracle, not applicable)"}
 #: line dash per filter
-FILTER_DASHES: dict[str, str] = {"core": "solid", "rms": "dash", "sigma": "solid"}
+FILTER_DASHES: dict[str, str] = {"core": "solid", "rms": "dash", "sigma": "solid", "oracle": "dot"}
 
 
 def _need(df: pd.DataFrame, columns: list[str], what: str) -> None:

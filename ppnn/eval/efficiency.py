@@ -12,7 +12,10 @@ fraction kept".  Filters (:data:`FILTERS`):
   core) or ``"rms"`` (the whole distribution); the threshold is ``k``;
 * ``"sigma"`` - a learned filter: the estimator's own predicted uncertainty,
   ``score = sqrt(mean over the interior planes and both projections of sigma^2)``
-  (mm), the predicted per-proton RMSE (estimators with ``predicts_sigma``: PPNN+).
+  (mm), the predicted per-proton RMSE (estimators with ``predicts_sigma``: PPNN+);
+* ``"oracle"`` - not a filter anyone can apply: the estimator's *true* per-proton RMSE
+  (from the simulated truth), the bound on what any filter of that estimator's
+  paths can reach at a given fraction kept.
 
 Definitions.  For the kept protons, ``RMSE(z_k) = sqrt(sum_i (dx_ik^2 + dy_ik^2) /
 (2 n))`` at each interior plane (x and y pooled, as the study) and the *mean RMSE*
@@ -57,12 +60,13 @@ __all__ = [
     "track_fields",
     "predict_both",
     "sigma_score",
+    "oracle_score",
     "efficiency_curves",
     "fraction_at_rmse",
 ]
 
 #: filter names: k-sigma cut with core or rms sigma, or the estimator's predicted uncertainty
-FILTERS: tuple[str, ...] = ("core", "rms", "sigma")
+FILTERS: tuple[str, ...] = ("core", "rms", "sigma", "oracle")
 #: fractions kept at which every curve is evaluated (finer near 100 %)
 DEFAULT_FRACTIONS: tuple[float, ...] = tuple(
     np.unique(np.round(np.r_[np.linspace(0.5, 0.9, 9), np.linspace(0.9, 1.0, 41)], 6)).tolist())
@@ -141,6 +145,22 @@ def sigma_score(est: Any, ts: Any, *, chunk: int = 20_000) -> np.ndarray:
     return out
 
 
+def oracle_score(est: Any, ts: Any, *, chunk: int = 20_000) -> np.ndarray:
+    """True per-proton RMSE ``sqrt(mean_k (dx_k^2 + dy_k^2) / 2)`` over the interior planes (N,), mm."""
+    n = int(np.shape(ts.theta_in_rad)[0])
+    p = np.asarray(ts.z_mm).size
+    inner = slice(1, p - 1) if p > 2 else slice(None)
+    out = np.empty(n)
+    for s in range(0, n, chunk):
+        e = min(n, s + chunk)
+        f = track_fields(ts, s, e)
+        px, py = predict_both(est, f)
+        ex = (np.asarray(px, dtype=np.float32) - f["x_mm"])[:, inner].astype(np.float64)
+        ey = (np.asarray(py, dtype=np.float32) - f["y_mm"])[:, inner].astype(np.float64)
+        out[s:e] = np.sqrt(0.5 * (np.square(ex).mean(axis=1) + np.square(ey).mean(axis=1)))
+    return out
+
+
 @dataclass(frozen=True)
 class EfficiencyCurves:
     """Mean RMSE vs fraction kept per (method, filter), with paired bootstrap replicates.
@@ -148,8 +168,9 @@ class EfficiencyCurves:
     Attributes
     ----------
     table : DataFrame (:data:`EFFICIENCY_COLUMNS`), one row per threshold, sorted by
-        fraction kept; ``k`` is the cut's k for the cut filters (NaN for "sigma"),
-        ``threshold`` the score threshold (k, or mm for "sigma"; inf = no filter)
+        fraction kept; ``k`` is the cut's k for the cut filters (NaN for "sigma"
+        and "oracle"), ``threshold`` the score threshold (k, or mm for "sigma" and "oracle";
+        inf = no filter)
     replicates : ``{(method, filter): (J, B) mean-RMSE replicates}`` in the table's row order
     meta : provenance (seed, n_boot, fits, timings)
     """
@@ -236,9 +257,12 @@ def efficiency_curves(
                 cut_cache[f], fv = cut_score(ts, f)
                 fits[f] = {v: g.to_json_dict() for v, g in fv.items()}
             scores[(m, f)] = cut_cache[f]
-        else:
+        elif f == "sigma":
             scores[(m, f)] = sigma_score(estimators[m], ts, chunk=chunk)
-    thresholds = {key: _thresholds(s, fractions, ks if key[1] != "sigma" else ()) for key, s in scores.items()}
+        else:
+            scores[(m, f)] = oracle_score(estimators[m], ts, chunk=chunk)
+    thresholds = {key: _thresholds(s, fractions, ks if key[1] in ("core", "rms") else ())
+                  for key, s in scores.items()}
     bins = {key: np.searchsorted(thresholds[key], s, side="left") for key, s in scores.items()}
     n_b = max(int(n_boot), 0)
     w = poisson_bootstrap_weights(n, n_b, np.random.default_rng(seed))  # (B, N) float32, shared: paired
@@ -300,7 +324,7 @@ def efficiency_curves(
         reps[key] = r[keep]
         for j in np.flatnonzero(keep):
             t = float(thresholds[key][j])
-            is_k = f != "sigma" and np.any(np.isclose(t, np.asarray(ks, dtype=float)))
+            is_k = f in ("core", "rms") and np.any(np.isclose(t, np.asarray(ks, dtype=float)))
             rows.append({"dataset": dataset, "method": m, "filter": f, "threshold": t,
                          "k": t if is_k else np.nan, "fraction_kept": float(c_n[j] / n), "n_kept": int(c_n[j]),
                          "mean_rmse_mm": float(mean_rmse[j]), "ci_lo_mm": float(lo[j]), "ci_hi_mm": float(hi[j])})
