@@ -280,3 +280,19 @@ def test_mu_scale_is_the_clipped_least_squares_shrinkage():
     net.set_buffers(mu_scale=alpha.astype(np.float32))
     with pytest.raises(ModelError, match="mu_scale"):
         net.set_buffers(mu_scale=np.full(3, 1.5, np.float32))
+
+
+def test_registry_builds_ppnn_plus_and_the_pipeline_uses_both_projections(model_dir):
+    from ppnn.reco.pipeline import fields_for, predict_xy, reconstruct
+    from ppnn.reco.registry import ESTIMATORS, make_estimator
+
+    out, ts = model_dir
+    assert ESTIMATORS["ppnn-plus"].needs_model
+    est = make_estimator("ppnn-plus", ts.z_mm, energy_MeV=200.0, model=out)
+    assert isinstance(est, PPNNPlusEstimator) and "energy_out_MeV" in fields_for(est)
+    with pytest.raises(ModelError, match="200 MeV"):
+        make_estimator("ppnn-plus", ts.z_mm, energy_MeV=230.0, model=out)
+    px, py = reconstruct(ts, est)
+    fx, fy = predict_xy(est, {f: getattr(ts, f) for f in fields_for(est)})
+    np.testing.assert_array_equal(px, fx)
+    np.testing.assert_array_equal(py, fy)

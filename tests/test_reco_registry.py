@@ -33,17 +33,20 @@ def model_dir(tmp_path_factory):
 def test_every_method_is_listed_with_its_needs():
     assert set(STUDY_METHODS) <= set(ESTIMATORS)
     assert set(ESTIMATORS) == {"slp", "csp", "mlp", "mlp-reference", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-fused",
-                               "mlp-tracker", "mlp-energy", "csp-opt", "slp-meas", "mlp-meas"}  # scanner (issue 11)
+                               "mlp-tracker", "mlp-energy", "csp-opt", "slp-meas", "mlp-meas",  # scanner (issue 11)
+                               "ppnn-plus"}  # issue 12
     for name, info in ESTIMATORS.items():
         assert info.name == name and info.description
         if info.fast_variant_of is not None:
             assert info.fast_variant_of in STUDY_METHODS and info.fast_variant_of != name
-    assert [n for n, e in ESTIMATORS.items() if e.needs_model] == ["ppnn", "ppnn-pwl", "ppnn-fused"]
+    assert [n for n, e in ESTIMATORS.items() if e.needs_model] == ["ppnn", "ppnn-plus", "ppnn-pwl", "ppnn-fused"]
     assert [n for n, e in ESTIMATORS.items() if e.accepts_track_energies] == ["csp", "mlp-energy", "csp-opt"]
 
 
 def test_built_estimators_match_their_entries(model_dir):
     for name, info in ESTIMATORS.items():
+        if name == "ppnn-plus":
+            continue  # needs a PPNN+ model: built by name in tests/test_nn_plus.py
         est = make_estimator(name, Z, energy_MeV=200.0, model=model_dir if info.needs_model else None,
                              **({"grid": 16, "subgrid": 2} if name == "ppnn-pwl" else {}))
         assert est.name == name

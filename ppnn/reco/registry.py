@@ -15,6 +15,9 @@ needs (:class:`EstimatorInfo`):
   form of ``mlp-reference``.
 * ``ppnn`` - the network (torch float32); needs a model (the beam energy, when
   given, is checked against the model's).
+* ``ppnn-plus`` - PPNN+ (:mod:`ppnn.reco.ppnn_plus`): both projections and the exit
+  energy in, paths and per-depth sigmas out; needs a PPNN+ model; reads both
+  projections at once (``predict_xy``), which the pipeline and the evaluation use.
 * fast variants, same paths as the method they name: ``mlp-numba`` (of
   ``mlp-reference``), ``ppnn-pwl`` and ``ppnn-fused`` (of ``ppnn``).
 """
@@ -111,6 +114,13 @@ def _ppnn(req: _Request) -> PathEstimator:
     return PPNNEstimator(req.model, req.z_mm, **req.options)
 
 
+def _ppnn_plus(req: _Request) -> PathEstimator:
+    # torch is loaded only when a PPNN+ is built (as for _ppnn above)
+    from ppnn.reco.ppnn_plus import PPNNPlusEstimator
+
+    return PPNNPlusEstimator(req.model, req.z_mm, **req.options)
+
+
 _ENTRIES: tuple[EstimatorInfo, ...] = (
     EstimatorInfo("slp", "straight line from entry to exit position",
                   lambda r: SLPEstimator(r.z_mm, **r.options)),
@@ -125,6 +135,8 @@ _ENTRIES: tuple[EstimatorInfo, ...] = (
                   needs_energy=True, uses_mlp_coefficients=True),
     EstimatorInfo("ppnn", "proton path neural network (Ackernley et al.), torch float32", _ppnn,
                   needs_model=True),
+    EstimatorInfo("ppnn-plus", "PPNN+: both projections and the exit energy, path and per-depth sigma, torch",
+                  _ppnn_plus, needs_model=True),
     EstimatorInfo("mlp-numba", "the mlp operator as a numba parallel kernel, float64 sums stored as float32",
                   lambda r: FastMLPEstimator(r.z_mm, _coefficients(r)),
                   needs_energy=True, uses_mlp_coefficients=True, fast_variant_of="mlp-reference"),
