@@ -16,20 +16,28 @@ from ppnn import __version__
 from ppnn.bench.harness import synthetic_measurements
 from ppnn.core.errors import PPNNError
 from ppnn.io.trackset import NUCLEAR_NONE, TrackSetMeta, TrackSetWriter
-from ppnn.reco.pipeline import StreamStats, high_water_MB, progress_bar
+from ppnn.reco.pipeline import StreamStats, high_water_MB, predict_xy, progress_bar
 from ppnn.reco.registry import make_estimator
 
 __all__ = ["stream_synthetic", "write_synthetic_trackset"]
 
 
-def _synthetic_chunk(rng: np.random.Generator, c: int, thickness_mm: float) -> dict[str, np.ndarray]:
-    """x and y measurements of ``c`` tracks (spreads of :func:`ppnn.bench.harness.synthetic_measurements`)."""
+#: exit energy of 200 MeV protons after 200 mm water: CSDA 86.5 MeV, straggling 1.2 MeV (REFERENCE.md)
+EXIT_ENERGY_MeV, EXIT_ENERGY_SPREAD_MeV = 86.5, 1.2
+
+
+def _synthetic_chunk(rng: np.random.Generator, erng: np.random.Generator, c: int, thickness_mm: float,
+                     energy_MeV: float = 200.0) -> dict[str, np.ndarray]:
+    """x and y measurements of ``c`` tracks (spreads of :func:`ppnn.bench.harness.synthetic_measurements`)
+    and their energies (MeV; exit energies from ``erng``), as the fields of :func:`ppnn.reco.pipeline.predict_xy`."""
     s = rng.integers(0, 2**63 - 1, size=2)
     x = synthetic_measurements(c, seed=int(s[0]), thickness_mm=thickness_mm)
     y = synthetic_measurements(c, seed=int(s[1]), thickness_mm=thickness_mm)
     return {"x_in_mm": x["x_in_mm"], "theta_in_rad": x["theta_in_rad"], "x_out_mm": x["x_out_mm"],
             "theta_out_rad": x["theta_out_rad"], "y_in_mm": y["x_in_mm"], "phi_in_rad": y["theta_in_rad"],
-            "y_out_mm": y["x_out_mm"], "phi_out_rad": y["theta_out_rad"]}
+            "y_out_mm": y["x_out_mm"], "phi_out_rad": y["theta_out_rad"],
+            "energy_in_MeV": np.full(c, energy_MeV, dtype=np.float32),
+            "energy_out_MeV": (EXIT_ENERGY_MeV + EXIT_ENERGY_SPREAD_MeV * erng.standard_normal(c)).astype(np.float32)}
 
 
 def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_000, seed: int = 1,
@@ -39,7 +47,8 @@ def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_0
     """Stream ``n_tracks`` seeded synthetic tracks through ``estimator`` (x and y) in chunks.
 
     Each chunk's measurements are generated (seed ``seed``, chunk by chunk: the
-    same ``n_tracks``, ``chunk_size`` and seed give the same tracks), predicted into
+    same ``n_tracks``, ``chunk_size`` and seed give the same tracks), predicted by
+    :func:`ppnn.reco.pipeline.predict_xy` (energies included, for CSP) into
     two reused (chunk, P) float32 buffers and handed to ``sink(x_pred, y_pred)``
     (default: discarded, like writing to /dev/null).  Generation time is reported
     separately (``read_s``) from the estimator's (``predict_s``).
@@ -54,6 +63,7 @@ def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_0
     bx[...] = 0
     by[...] = 0
     rng = np.random.default_rng(seed)
+    erng = np.random.default_rng([seed, 1])
     name = method or getattr(estimator, "name", "?")
     update, close = progress_bar(n, f"stream {name}", progress)
     gen_s = predict_s = sink_s = 0.0
@@ -62,10 +72,9 @@ def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_0
         for start in range(0, n, step):
             c = min(step, n - start)
             t0 = time.perf_counter()
-            d = _synthetic_chunk(rng, c, thickness_mm)
+            d = _synthetic_chunk(rng, erng, c, thickness_mm)
             t1 = time.perf_counter()
-            estimator.predict(d["x_in_mm"], d["theta_in_rad"], d["x_out_mm"], d["theta_out_rad"], out=bx[:c])
-            estimator.predict(d["y_in_mm"], d["phi_in_rad"], d["y_out_mm"], d["phi_out_rad"], out=by[:c])
+            predict_xy(estimator, d, out_x=bx[:c], out_y=by[:c])
             t2 = time.perf_counter()
             if sink is not None:
                 sink(bx[:c], by[:c])
@@ -90,7 +99,7 @@ def write_synthetic_trackset(path: str | os.PathLike, n_tracks: int, *, seed: in
     Entry/exit measurements as :func:`stream_synthetic`; the interior "true"
     positions are the MLP paths of those measurements (built-in water
     coefficients) - the file exists to time I/O and reconstruction, not physics.
-    Energies: 200 MeV in, 86.5 +- 1.2 MeV out (CSDA exit energy, REFERENCE.md).
+    Energies: ``energy_MeV`` in, 86.5 +- 1.2 MeV out (the 200 MeV CSDA exit energy, REFERENCE.md).
     """
     n = int(n_tracks)
     if n < 1:
@@ -110,15 +119,11 @@ def write_synthetic_trackset(path: str | os.PathLike, n_tracks: int, *, seed: in
         with TrackSetWriter(path, z, meta) as w:
             for start in range(0, n, chunk_size):
                 c = min(chunk_size, n - start)
-                d = _synthetic_chunk(rng, c, thickness_mm)
-                x = mlp.predict(d["x_in_mm"], d["theta_in_rad"], d["x_out_mm"], d["theta_out_rad"])
-                y = mlp.predict(d["y_in_mm"], d["phi_in_rad"], d["y_out_mm"], d["phi_out_rad"])
-                w.append({"x_mm": x, "y_mm": y, "theta_in_rad": d["theta_in_rad"],
-                          "theta_out_rad": d["theta_out_rad"], "phi_in_rad": d["phi_in_rad"],
-                          "phi_out_rad": d["phi_out_rad"],
-                          "energy_in_MeV": np.full(c, energy_MeV, dtype=np.float32),
-                          "energy_out_MeV": (86.5 + 1.2 * erng.standard_normal(c)).astype(np.float32),
-                          "nuclear": np.full(c, NUCLEAR_NONE, dtype=np.int8)})
+                d = _synthetic_chunk(rng, erng, c, thickness_mm, energy_MeV)
+                x, y = predict_xy(mlp, d)
+                w.append({"x_mm": x, "y_mm": y, "nuclear": np.full(c, NUCLEAR_NONE, dtype=np.int8),
+                          **{k: d[k] for k in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad",
+                                               "energy_in_MeV", "energy_out_MeV")}})
                 update(c)
     finally:
         close()
