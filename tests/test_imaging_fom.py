@@ -9,7 +9,7 @@ import pytest
 from scipy.special import erf
 
 from ppnn.imaging.fom import (
-    ct_radial_esf, error_map, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci, mtf10_lp_cm, mtf_from_esf,
+    ct_radial_esf, edge_fit_sigma_mm, error_map, gaussian_mtf10_lp_cm, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci, mtf10_lp_cm, mtf_from_esf,
     write_mha,
 )  # fmt: skip
 from ppnn.imaging.wepl import true_rsp_map
@@ -60,3 +60,29 @@ def test_write_mha_header_and_data(tmp_path) -> None:
     assert b"DimSize = 4 3" in head and b"ElementSpacing = 0.25 0.5" in head and b"Offset = -3 10" in head
     np.testing.assert_array_equal(np.frombuffer(data, "<f4").reshape(3, 4), a)
     assert [f.name for f in tmp_path.iterdir()] == ["img.mha"]  # no temporary left
+
+
+def test_edge_fit_recovers_a_noisy_gaussian_edge() -> None:
+    rng = np.random.default_rng(1)
+    x = np.arange(-8, 8, 0.1) + 0.05
+    esf = 1.0 + 0.7 * 0.5 * (1 + erf((x - 0.3) / (0.8 * math.sqrt(2)))) + rng.normal(0, 0.02, x.size)
+    s, x0 = edge_fit_sigma_mm(x, esf)
+    assert s == pytest.approx(0.8, rel=0.05) and x0 == pytest.approx(0.3, abs=0.05)
+    assert gaussian_mtf10_lp_cm(0.5) == pytest.approx(6.8308, rel=1e-4)
+
+
+def test_imaging_figures_are_pure_plotly() -> None:
+    from ppnn.analysis.imaging import images_figure, mtf_figure, mtf_table, profile_figure, profile_table
+
+    x = np.arange(-5.0, 5.0, 0.5) + 0.25
+    y = np.array([0.0, 0.5])
+    truth = np.where(x < 0, 211.0, 200.0)[None, :].repeat(2, axis=0)
+    imgs = {"mlp": truth + 0.1, "slp": truth - 0.1}
+    fig = images_figure(imgs, x, y, truth=truth, difference=True)
+    assert len(fig.data) == 2 and fig.layout.coloraxis.cmin == -fig.layout.coloraxis.cmax
+    df = profile_table(imgs, x, y, axis="x", at_mm=0.0)
+    assert set(df["method"]) == {"mlp", "slp"} and len(profile_figure(df).data) == 2
+    xe = np.arange(-8, 8, 0.1) + 0.05
+    esf = 200 + 11 * 0.5 * (1 + erf(-xe / (0.5 * math.sqrt(2))))
+    tab, m10 = mtf_table({"mlp": (xe, esf)})
+    assert m10["mlp"] == pytest.approx(6.83, rel=0.02) and len(mtf_figure(tab, m10).data) == 1

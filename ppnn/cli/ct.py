@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pixel-mm", type=float, default=1.0, help="detector bin and pixel, mm (default 1)")
     parser.add_argument("--field-half-mm", type=float, default=80.0, help="half width of the field, mm (default 80)")
     parser.add_argument("--filter", default="shepp-logan", help="ramp | shepp-logan | cosine | hann (default shepp-logan)")
-    parser.add_argument("--sart-iterations", type=int, default=2, help="SART passes (default 2)")
+    parser.add_argument("--sart-iterations", type=int, default=8, help="SART passes (default 8)")
     parser.add_argument("--cut-sigma", type=float, default=3.0, help="cut width, robust sigmas (0: none)")
     parser.add_argument("--model", default=None, help="PPNN model directory (default: the shipped model)")
     parser.add_argument("--mha", default=None, metavar="FILE.mha", help="also write rsp as MetaImage")

@@ -58,7 +58,7 @@ from ppnn.io.atomic import atomic_path
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
 
-__all__ = ["ALGORITHMS", "FILTERS", "CTConfig", "CTSlice", "ramp_filter", "dd_backproject", "make_ct",
+__all__ = ["ALGORITHMS", "FILTERS", "CTConfig", "CTSlice", "ramp_filter", "dd_backproject", "make_ct", "make_ct_multi",
            "write_ct", "read_ct", "CT_FORMAT", "angle_seed"]
 
 CT_FORMAT = "ppnn-ct"
@@ -114,7 +114,7 @@ class CTConfig:
     plane_mm: float = 1.0
     n_sigma: float = 3.0
     filter_name: str = "shepp-logan"
-    sart_iterations: int = 2
+    sart_iterations: int = 8
     model: str | None = None
     chunk_size: int = 100_000
 
@@ -160,15 +160,17 @@ class CTConfig:
         q, r = divmod(self.n_protons, self.n_angles)
         return q + (1 if k < r else 0)
 
-    def simulation(self, k: int) -> VoxelSimulationConfig:
-        """The transport of projection ``k`` (the true path needs the depth planes from the Monte Carlo)."""
+    def simulation(self, k: int, *, mc_planes: bool | None = None) -> VoxelSimulationConfig:
+        """The transport of projection ``k`` (``mc_planes``, default for method "true": the Monte Carlo
+        scores the depth planes, which the true path needs)."""
+        mc = self.method == TRUE_PATH if mc_planes is None else mc_planes
         ph = self.phantom
         cx = ph.rotation_center_mm[0]
         half = (self.n_u / 2) * self.pixel_mm
         return VoxelSimulationConfig(
             ph, self.energy_MeV, self.physics, max(1, self.protons_at(k)), angle_seed(self.seed, k),
             angle_rad=float(self.angles_rad[k]), beam="field", field_x_mm=(cx - half, cx + half), field_y_mm=(0.0, 0.0),
-            plane_spacing_mm=self.plane_mm if self.method == TRUE_PATH else ph.thickness_mm,
+            plane_spacing_mm=self.plane_mm if mc else ph.thickness_mm,
             chunk_size=self.chunk_size)  # fmt: skip
 
     def to_json_dict(self) -> dict:
@@ -271,93 +273,131 @@ def _dd_accumulate(xs, w, keep, u0, inv_du, s_w, s_n):  # pragma: no cover - com
                 s_n[d, j] += 1.0
 
 
+class _Recon:
+    """Binning and back-projection state of one method (:func:`make_ct_multi`)."""
+
+    def __init__(self, config: CTConfig, pm: PathModel) -> None:
+        ph = config.phantom
+        self.pm = pm
+        self.t_planes = pm.z_mm
+        if not np.allclose(np.diff(self.t_planes), self.t_planes[1] - self.t_planes[0]):
+            raise PPNNError(f"method {pm.method}: its planes are not equally spaced")
+        self.d_c = int(np.argmin(np.abs(self.t_planes - ph.rotation_center_mm[1])))
+        n = config.n_u
+        self.image = np.zeros((n, n))
+        self.sino = np.zeros((n, config.n_angles))
+        self.n_kept = 0
+        self.t_paths = self.t_bin = self.t_bp = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.s_w = np.zeros((self.t_planes.size, self.sino.shape[0]))
+        self.s_n = np.zeros_like(self.s_w)
+
+
 def make_ct(config: CTConfig, *, progress: Progress = False, paths: PathModel | None = None) -> CTSlice:
-    """Simulate the scan, bin along the paths, reconstruct (see the module docstring)."""
+    """Simulate the scan, bin along ``config.method``'s paths, reconstruct (see the module docstring)."""
+    return make_ct_multi(config, [config.method], progress=progress,
+                         paths=None if paths is None else {config.method: paths})[config.method]
+
+
+def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = False,
+                  paths: dict[str, PathModel] | None = None) -> dict[str, CTSlice]:
+    """One simulated scan reconstructed along the paths of each of ``methods`` (same protons, same cuts
+    per method's own central bins); ``config.method`` is ignored.  Times per method in each ``meta``."""
     t0 = time.perf_counter()
     ph = config.phantom
     L = ph.thickness_mm
     cx, cz = ph.rotation_center_mm
     planes = np.linspace(0.0, L, int(round(L / config.plane_mm)) + 1)
-    pm = paths or path_model(config.method, planes, energy_MeV=config.energy_MeV, thickness_mm=L,
-                             physics=config.physics, model=config.model)
-    t_planes = pm.z_mm
-    if not np.allclose(np.diff(t_planes), t_planes[1] - t_planes[0]):
-        raise PPNNError(f"method {config.method}: its planes are not equally spaced")
-    d_c = int(np.argmin(np.abs(t_planes - cz)))
+    if not methods:
+        raise PPNNError("make_ct_multi: no method given")
+    recs = {m: _Recon(config, (paths or {}).get(m) or path_model(
+        m, planes, energy_MeV=config.energy_MeV, thickness_mm=L, physics=config.physics, model=config.model))
+        for m in dict.fromkeys(methods)}  # fmt: skip
+    mc_planes = TRUE_PATH in recs
     n_u, du, u_c = config.n_u, config.pixel_mm, config.u_centres_mm
     u0 = u_c[0] - 0.5 * du
     b = rsp_of_material(ph.background, reference_energy_MeV(config.energy_MeV, L))
     x_img = cx + u_c
     z_img = cz + u_c
-    image = np.zeros((n_u, n_u))
-    sino = np.zeros((n_u, config.n_angles))
-    counts_c = np.zeros((n_u, config.n_angles))
-    tables = voxel_tables(config.simulation(0))
+    tables = voxel_tables(config.simulation(0, mc_planes=mc_planes))
     bar = None
     if progress is True:
         from tqdm import tqdm
 
-        bar = tqdm(total=config.n_angles, unit="proj", desc=f"ct {config.method}", leave=False)
-    n_exit = n_kept = 0
-    t_paths = t_bin = t_bp = 0.0
-    P = t_planes.size
+        bar = tqdm(total=config.n_angles, unit="proj", desc=f"ct {','.join(recs)}", leave=False)
+    n_exit = 0
+    t_sim = 0.0
     for k in range(config.n_angles):
-        sim = config.simulation(k)
-        s_w = np.zeros((P, n_u))
-        s_n = np.zeros((P, n_u))
-        for rows, _n in iterate_voxel(sim, tables=tables):
-            m = rows["energy_out_MeV"].size
-            if m == 0:
-                continue
-            t1 = time.perf_counter()
-            xs = pm.positions(rows, "x")  # (m, P)
-            t_paths += time.perf_counter() - t1
-            t1 = time.perf_counter()
-            w = wepl_mm(rows["energy_in_MeV"], rows["energy_out_MeV"])
-            ic = np.clip(np.floor((xs[:, d_c] - u0) / du).astype(np.int64), 0, n_u - 1)
-            keep = robust_keep(ic, [w, rows["theta_out_rad"] - rows["theta_in_rad"],
-                                    rows["phi_out_rad"] - rows["phi_in_rad"]], n_u, config.n_sigma)
-            n_exit += m
-            n_kept += int(keep.sum())
-            _dd_accumulate(np.ascontiguousarray(xs), w, keep, u0, 1.0 / du, s_w, s_n)
-            t_bin += time.perf_counter() - t1
+        sim = config.simulation(k, mc_planes=mc_planes)
+        for r in recs.values():
+            r.reset()
         t1 = time.perf_counter()
-        with np.errstate(invalid="ignore", divide="ignore"):
-            q = np.where(s_n > 0, s_w / np.maximum(s_n, 1) - b * L, 0.0)  # empty bins: background only
-        sino[:, k] = q[d_c]
-        counts_c[:, k] = s_n[d_c]
-        image += dd_backproject(ramp_filter(q, du, config.filter_name), t_planes, u_c, float(config.angles_rad[k]),
-                                x_img, z_img, (cx, cz))
-        t_bp += time.perf_counter() - t1
+        for rows, _n in iterate_voxel(sim, tables=tables):
+            t_sim += time.perf_counter() - t1
+            m = rows["energy_out_MeV"].size
+            n_exit += m
+            if m == 0:
+                t1 = time.perf_counter()
+                continue
+            w = wepl_mm(rows["energy_in_MeV"], rows["energy_out_MeV"])
+            cuts = [w, rows["theta_out_rad"] - rows["theta_in_rad"], rows["phi_out_rad"] - rows["phi_in_rad"]]
+            for r in recs.values():
+                t2 = time.perf_counter()
+                xs = r.pm.positions(rows, "x")  # (m, P)
+                r.t_paths += time.perf_counter() - t2
+                t2 = time.perf_counter()
+                ic = np.clip(np.floor((xs[:, r.d_c] - u0) / du).astype(np.int64), 0, n_u - 1)
+                keep = robust_keep(ic, cuts, n_u, config.n_sigma)
+                r.n_kept += int(keep.sum())
+                _dd_accumulate(np.ascontiguousarray(xs), w, keep, u0, 1.0 / du, r.s_w, r.s_n)
+                r.t_bin += time.perf_counter() - t2
+            t1 = time.perf_counter()
+        t_sim += time.perf_counter() - t1
+        for r in recs.values():
+            t2 = time.perf_counter()
+            with np.errstate(invalid="ignore", divide="ignore"):
+                q = np.where(r.s_n > 0, r.s_w / np.maximum(r.s_n, 1) - b * L, 0.0)  # empty bins: background only
+            r.sino[:, k] = q[r.d_c]
+            r.image += dd_backproject(ramp_filter(q, du, config.filter_name), r.t_planes, u_c,
+                                      float(config.angles_rad[k]), x_img, z_img, (cx, cz))
+            r.t_bp += time.perf_counter() - t2
         if bar is not None:
             bar.update(1)
         elif callable(progress):
             progress(k + 1, config.n_angles)
     if bar is not None:
         bar.close()
-    image *= np.pi / config.n_angles
-    t1 = time.perf_counter()
-    theta = np.degrees(config.angles_rad)
-    # scikit-image works in pixel units: line integrals / pixel size
-    fbp_c = iradon(sino / du, theta=theta, filter_name=config.filter_name, circle=True)
-    sart = None
-    for _ in range(config.sart_iterations):
-        sart = iradon_sart(sino / du, theta=theta, image=sart)
-    t_lib = time.perf_counter() - t1
     edges = (np.arange(n_u + 1) - n_u / 2) * du
     e_ref = reference_energy_MeV(config.energy_MeV, L)
     truth = true_rsp_map(tables.grid, cx + edges, cz + edges, energy_MeV=e_ref)
-    meta = {
-        "format": CT_FORMAT, "config": to_jsonable(config.to_json_dict()), "estimator": to_jsonable(pm.metadata()),
-        "seed": config.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": config.n_protons,
-        "protons_exited": n_exit, "protons_kept": n_kept, "rsp_reference_energy_MeV": e_ref,
-        "background_rsp": b, "algorithm": "fbp (distance-driven, Rit et al. 2013)",
-        "wall_time_s": round(time.perf_counter() - t0, 3), "path_time_s": round(t_paths, 3),
-        "binning_time_s": round(t_bin, 3), "backprojection_time_s": round(t_bp, 3),
-        "library_reconstruction_time_s": round(t_lib, 3), "software_version": __version__,
-    }  # fmt: skip
-    return CTSlice(image + b, truth, {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, sino, x_img, z_img,
-                   du, meta)
+    theta = np.degrees(config.angles_rad)
+    out = {}
+    for name, r in recs.items():
+        t1 = time.perf_counter()
+        # scikit-image works in pixel units: line integrals / pixel size
+        fbp_c = iradon(r.sino / du, theta=theta, filter_name=config.filter_name, circle=True)
+        sart = None
+        for _ in range(config.sart_iterations):
+            sart = iradon_sart(r.sino / du, theta=theta, image=sart)
+        t_lib = time.perf_counter() - t1
+        cfg = dataclasses.replace(config, method=name)
+        own = r.t_paths + r.t_bin + r.t_bp + t_lib
+        meta = {
+            "format": CT_FORMAT, "config": to_jsonable(cfg.to_json_dict()), "estimator": to_jsonable(r.pm.metadata()),
+            "seed": config.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": config.n_protons,
+            "protons_exited": n_exit, "protons_kept": r.n_kept, "rsp_reference_energy_MeV": e_ref,
+            "background_rsp": b, "algorithm": "fbp (distance-driven, Rit et al. 2013)",
+            "methods_in_run": list(recs), "wall_time_s": round(time.perf_counter() - t0, 3),
+            "simulation_time_s": round(t_sim, 3), "path_time_s": round(r.t_paths, 3),
+            "binning_time_s": round(r.t_bin, 3), "backprojection_time_s": round(r.t_bp, 3),
+            "library_reconstruction_time_s": round(t_lib, 3),
+            "single_method_time_s": round(t_sim + own, 3), "software_version": __version__,
+        }  # fmt: skip
+        out[name] = CTSlice(r.image * (np.pi / config.n_angles) + b, truth,
+                            {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, r.sino, x_img, z_img, du, meta)
+    return out
 
 
 def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:

@@ -23,7 +23,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, special, stats
 
 from ppnn.core.errors import PPNNError
 from ppnn.io.atomic import atomic_write
@@ -34,6 +34,8 @@ __all__ = [
     "mean_abs_rsp_error_percent",
     "mtf_from_esf",
     "mtf10_lp_cm",
+    "edge_fit_sigma_mm",
+    "gaussian_mtf10_lp_cm",
     "radiograph_edge_esf",
     "ct_radial_esf",
     "error_map",
@@ -109,6 +111,36 @@ def mtf10_lp_cm(f_lp_cm: np.ndarray, mtf: np.ndarray, level: float = 0.1) -> flo
     i = below[0]
     f0, f1, m0, m1 = f_lp_cm[i - 1], f_lp_cm[i], mtf[i - 1], mtf[i]
     return float(f0 + (m0 - level) * (f1 - f0) / (m0 - m1))
+
+
+def edge_fit_sigma_mm(x_mm: np.ndarray, esf: np.ndarray) -> tuple[float, float]:
+    """(sigma, edge position) in mm of an erf edge ``a + b Phi((x - x0) / sigma)`` fitted to an ESF.
+
+    The parametric counterpart of :func:`mtf_from_esf` for noisy edges (a Gaussian LSF; the
+    derivative of a noisy ESF amplifies its noise).  NaN samples are ignored.
+    """
+    x = np.asarray(x_mm, dtype=np.float64)
+    e = np.asarray(esf, dtype=np.float64)
+    ok = np.isfinite(e)
+    x, e = x[ok], e[ok]
+    if x.size < 6:
+        raise PPNNError("edge_fit_sigma_mm: fewer than 6 finite ESF samples")
+    lo, hi = np.median(e[: max(3, x.size // 5)]), np.median(e[-max(3, x.size // 5):])
+    x0 = x[np.argmin(np.abs(e - 0.5 * (lo + hi)))]
+
+    def model(xx, a, b, c, s):
+        return a + b * 0.5 * (1 + special.erf((xx - c) / (abs(s) * math.sqrt(2))))
+
+    try:
+        p, _ = optimize.curve_fit(model, x, e, p0=[lo, hi - lo, x0, 0.5], maxfev=20000)
+    except (RuntimeError, optimize.OptimizeWarning) as exc:
+        raise PPNNError(f"edge_fit_sigma_mm: the fit did not converge ({exc})") from None
+    return abs(float(p[3])), float(p[2])
+
+
+def gaussian_mtf10_lp_cm(sigma_mm: float) -> float:
+    """MTF10 (lp/cm) of a Gaussian LSF of ``sigma_mm``: ``sqrt(ln 10 / 2) / (pi sigma)``."""
+    return 10.0 * math.sqrt(math.log(10.0) / 2.0) / (math.pi * sigma_mm)
 
 
 def radiograph_edge_esf(profile_x_mm: np.ndarray, profile: np.ndarray, edge_x_mm: float,

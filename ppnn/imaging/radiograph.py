@@ -16,6 +16,7 @@ energies measured exactly).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -38,7 +39,8 @@ from ppnn.io.atomic import atomic_path
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
 
-__all__ = ["RadiographConfig", "Radiograph", "make_radiograph", "write_radiograph", "read_radiograph",
+__all__ = ["RadiographConfig", "Radiograph", "make_radiograph", "make_radiograph_multi", "write_radiograph",
+           "read_radiograph",
            "RADIOGRAPH_FORMAT"]
 
 RADIOGRAPH_FORMAT = "ppnn-radiograph"
@@ -173,57 +175,82 @@ def _profile_edges(cfg: RadiographConfig) -> np.ndarray:
 def make_radiograph(config: RadiographConfig, *, progress: Progress = False,
                     paths: PathModel | None = None) -> Radiograph:
     """Simulate, estimate the paths, bin at ``config.depth_mm`` and average (see the module docstring)."""
+    return make_radiograph_multi(config, [config.method], progress=progress,
+                                 paths=None if paths is None else {config.method: paths})[config.method]
+
+
+def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progress: Progress = False,
+                          paths: dict[str, PathModel] | None = None) -> dict[str, Radiograph]:
+    """One simulation binned along the paths of each of ``methods`` (``config.method`` is ignored)."""
     t0 = time.perf_counter()
     ph = config.phantom
     sim = config.simulation()
-    pm = paths or path_model(config.method, sim.z_mm, energy_MeV=config.energy_MeV, thickness_mm=ph.thickness_mm,
-                             physics=config.physics, model=config.model)
-    col = int(np.argmin(np.abs(pm.z_mm - config.depth_mm)))
-    if abs(pm.z_mm[col] - config.depth_mm) > 1e-6:
-        raise PPNNError(f"method {config.method}: its planes have no plane at {config.depth_mm:g} mm "
-                        f"(nearest {pm.z_mm[col]:g} mm)")
+    if not methods:
+        raise PPNNError("make_radiograph_multi: no method given")
+    pms, cols = {}, {}
+    for m in dict.fromkeys(methods):
+        pm = (paths or {}).get(m) or path_model(m, sim.z_mm, energy_MeV=config.energy_MeV,
+                                                thickness_mm=ph.thickness_mm, physics=config.physics,
+                                                model=config.model)
+        col = int(np.argmin(np.abs(pm.z_mm - config.depth_mm)))
+        if abs(pm.z_mm[col] - config.depth_mm) > 1e-6:
+            raise PPNNError(f"method {m}: its planes have no plane at {config.depth_mm:g} mm "
+                            f"(nearest {pm.z_mm[col]:g} mm)")
+        pms[m], cols[m] = pm, col
     xe, ye = config.edges()
     pe = _profile_edges(config)
     nx, ny, nb = xe.size - 1, ye.size - 1, pe.size - 1
-    pix, prof, wepl, dth, dph = [], [], [], [], []
+    pix = {m: [] for m in pms}
+    prof = {m: [] for m in pms}
+    t_paths = dict.fromkeys(pms, 0.0)
+    wepl, dth, dph = [], [], []
     tables = voxel_tables(sim)
-    t_paths = 0.0
     for rows, _n in iterate_voxel(sim, progress=progress, tables=tables):
         if rows["energy_out_MeV"].size == 0:
             continue
-        t1 = time.perf_counter()
-        px = pm.positions(rows, "x")[:, col]
-        py = pm.positions(rows, "y")[:, col]
-        t_paths += time.perf_counter() - t1
-        ix = np.floor((px - xe[0]) / config.pixel_mm).astype(np.int64)
-        iy = np.floor((py - ye[0]) / config.pixel_mm).astype(np.int64)
-        ib = np.floor((px - pe[0]) / config.profile_bin_mm).astype(np.int64)
-        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        pix.append(np.where(inside, iy * nx + ix, -1))
-        prof.append(np.where((ib >= 0) & (ib < nb), ib, -1))
+        for m, pm in pms.items():
+            t1 = time.perf_counter()
+            px = pm.positions(rows, "x")[:, cols[m]]
+            py = pm.positions(rows, "y")[:, cols[m]]
+            t_paths[m] += time.perf_counter() - t1
+            ix = np.floor((px - xe[0]) / config.pixel_mm).astype(np.int64)
+            iy = np.floor((py - ye[0]) / config.pixel_mm).astype(np.int64)
+            ib = np.floor((px - pe[0]) / config.profile_bin_mm).astype(np.int64)
+            inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+            pix[m].append(np.where(inside, iy * nx + ix, -1))
+            prof[m].append(np.where((ib >= 0) & (ib < nb), ib, -1))
         wepl.append(wepl_mm(rows["energy_in_MeV"], rows["energy_out_MeV"]).astype(np.float32))
         dth.append((rows["theta_out_rad"] - rows["theta_in_rad"]).astype(np.float32))
         dph.append((rows["phi_out_rad"] - rows["phi_in_rad"]).astype(np.float32))
-    cat = [np.concatenate(a) if a else np.zeros(0) for a in (pix, prof, wepl, dth, dph)]
-    pix_i, prof_i, w, a1, a2 = cat
-    mean, cnt, _ = robust_bin_mean(pix_i.astype(np.int64), w, nx * ny, cut_variables=[a1, a2], n_sigma=config.n_sigma)
-    pmean, pcnt, _ = robust_bin_mean(prof_i.astype(np.int64), w, nb, cut_variables=[a1, a2], n_sigma=config.n_sigma)
+    w, a1, a2 = (np.concatenate(a) if a else np.zeros(0) for a in (wepl, dth, dph))
     grid = tables.grid
     e_ref = reference_energy_MeV(config.energy_MeV, ph.thickness_mm)
     truth = true_wepl_map(grid, xe, ye, energy_MeV=e_ref, thickness_mm=ph.thickness_mm)
-    ptrue = true_wepl_map(grid, pe, ye[[0, -1]] if grid.shape[1] == 1 else np.array([ye[0], ye[-1]]),
-                          energy_MeV=e_ref, thickness_mm=ph.thickness_mm, supersample=2)[0]
-    meta = {
-        "format": RADIOGRAPH_FORMAT, "config": config.to_json_dict(), "estimator": to_jsonable(pm.metadata()),
-        "seed": config.seed, "protons_simulated": config.n_protons, "protons_exited": int(w.size),
-        "protons_in_image": int((pix_i >= 0).sum()), "protons_kept": int(cnt.sum()),
-        "rsp_reference_energy_MeV": e_ref, "wall_time_s": round(time.perf_counter() - t0, 3),
-        "path_time_s": round(t_paths, 3), "software_version": __version__,
-        "binning": "WEPL at the pixel where the estimated path crosses depth_mm (Collins-Fekete 2016); "
-                   f"per-pixel robust {config.n_sigma:g} sigma cuts on WEPL and exit-angle changes",
-    }  # fmt: skip
-    return Radiograph(mean.reshape(ny, nx), truth, cnt.reshape(ny, nx), xe, ye, 0.5 * (pe[1:] + pe[:-1]), pmean,
-                      ptrue, pcnt, config.pixel_mm, config.depth_mm, meta)
+    ptrue = true_wepl_map(grid, pe, np.array([ye[0], ye[-1]]), energy_MeV=e_ref, thickness_mm=ph.thickness_mm,
+                          supersample=2)[0]
+    t_sim = time.perf_counter() - t0 - sum(t_paths.values())
+    out = {}
+    for m, pm in pms.items():
+        t1 = time.perf_counter()
+        pix_i = np.concatenate(pix[m]) if pix[m] else np.zeros(0, np.int64)
+        prof_i = np.concatenate(prof[m]) if prof[m] else np.zeros(0, np.int64)
+        mean, cnt, _ = robust_bin_mean(pix_i, w, nx * ny, cut_variables=[a1, a2], n_sigma=config.n_sigma)
+        pmean, pcnt, _ = robust_bin_mean(prof_i, w, nb, cut_variables=[a1, a2], n_sigma=config.n_sigma)
+        cfg = dataclasses.replace(config, method=m)
+        meta = {
+            "format": RADIOGRAPH_FORMAT, "config": cfg.to_json_dict(), "estimator": to_jsonable(pm.metadata()),
+            "seed": config.seed, "protons_simulated": config.n_protons, "protons_exited": int(w.size),
+            "protons_in_image": int((pix_i >= 0).sum()), "protons_kept": int(cnt.sum()),
+            "rsp_reference_energy_MeV": e_ref, "methods_in_run": list(pms),
+            "wall_time_s": round(time.perf_counter() - t0, 3), "simulation_time_s": round(t_sim, 3),
+            "path_time_s": round(t_paths[m], 3), "binning_time_s": round(time.perf_counter() - t1, 3),
+            "software_version": __version__,
+            "binning": "WEPL at the pixel where the estimated path crosses depth_mm (Collins-Fekete 2016); "
+                       f"per-pixel robust {config.n_sigma:g} sigma cuts on WEPL and exit-angle changes",
+        }  # fmt: skip
+        out[m] = Radiograph(mean.reshape(ny, nx), truth, cnt.reshape(ny, nx), xe, ye, 0.5 * (pe[1:] + pe[:-1]),
+                            pmean, ptrue, pcnt, config.pixel_mm, config.depth_mm, meta)
+    return out
 
 
 _DATASETS = {
