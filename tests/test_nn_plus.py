@@ -296,3 +296,30 @@ def test_registry_builds_ppnn_plus_and_the_pipeline_uses_both_projections(model_
     fx, fy = predict_xy(est, {f: getattr(ts, f) for f in fields_for(est)})
     np.testing.assert_array_equal(px, fx)
     np.testing.assert_array_equal(py, fy)
+
+
+def test_reconstruct_file_writes_the_sigmas(model_dir, tmp_path):
+    import h5py
+
+    from ppnn.io.trackset import write_trackset
+    from ppnn.reco.pipeline import reconstruct_file
+
+    out, ts = model_dir
+    tracks = write_trackset(tmp_path / "t.h5", ts)
+    st = reconstruct_file(tracks, tmp_path / "paths.h5", "ppnn-plus", model=out, chunk_size=500, progress=False)
+    assert st.n_tracks == ts.x_mm.shape[0]
+    est = PPNNPlusEstimator(out, ts.z_mm)
+    px, py, sx, sy = est.predict_xy_sigma({f: getattr(ts, f) for f in ("x_mm", "y_mm", "theta_in_rad",
+                                                                        "theta_out_rad", "phi_in_rad",
+                                                                        "phi_out_rad", "energy_out_MeV")})
+    with h5py.File(tmp_path / "paths.h5") as h5:
+        assert h5["x_sigma_mm"].shape == (ts.x_mm.shape[0], ts.z_mm.size - 2)
+        assert h5["y_sigma_mm"].attrs["units"] == "mm"
+        np.testing.assert_allclose(h5["x_pred_mm"][:], px, atol=1e-5)
+        np.testing.assert_allclose(h5["x_sigma_mm"][:], sx, rtol=1e-6)
+        np.testing.assert_allclose(h5["y_sigma_mm"][:], sy, rtol=1e-6)
+        assert "x_sigma_mm" in json.loads(h5.attrs["metadata_json"])["sigma"]
+    # a per-projection method writes no sigmas
+    reconstruct_file(tracks, tmp_path / "mlp.h5", "mlp", progress=False)
+    with h5py.File(tmp_path / "mlp.h5") as h5:
+        assert "x_sigma_mm" not in h5

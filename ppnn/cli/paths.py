@@ -301,13 +301,14 @@ def _stat_out(p: Path, option: str | None) -> os.stat_result | None:
 
 
 def model_or_shipped(model: str | os.PathLike | None, tracks: str | os.PathLike, *, command: str,
-                     option: str = "--model") -> Path:
+                     option: str = "--model", arch: str = "ppnn") -> Path:
     """``model`` checked by :func:`model_dir`, or the shipped model that fits ``tracks``.
 
     Without ``model``, the track set's metadata (energy, plane depths, phantom,
     physics) goes to :func:`ppnn.nn.shipped.select_shipped_model`, and the choice is
     printed as one line on stderr (``ppnn <command>: using shipped model ...``).
-    ``tracks`` must already have been checked by :func:`input_file`.
+    ``tracks`` must already have been checked by :func:`input_file`.  ``arch`` is the
+    model family (``"ppnn"``; ``"ppnn-plus"`` for ``--method ppnn-plus``).
 
     Raises
     ------
@@ -324,7 +325,7 @@ def model_or_shipped(model: str | os.PathLike | None, tracks: str | os.PathLike,
     with open_trackset(tracks) as r:
         z, meta = r.z_mm, r.meta
     chosen = select_shipped_model(energy_MeV=meta.energy_MeV, z_mm=z, phantom=meta.phantom,
-                                  physics=meta.physics)
+                                  physics=meta.physics, arch=arch)
     print(f"ppnn {command}: using shipped model {describe_shipped_model(chosen, phantom=meta.phantom)}",
           file=sys.stderr)
     return chosen

@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", required=True, choices=list(ESTIMATORS),
                         help="path estimator (ppnn.reco.registry)")
     parser.add_argument("--model", metavar="DIR",
-                        help="PPNN model directory (method ppnn; default: the shipped model that fits the tracks)")
+                        help="PPNN model directory (methods ppnn, ppnn-plus; default: the shipped model of the "
+                             "method's family that fits the tracks)")
     parser.add_argument("--mlp-coeffs", metavar="COEFFS.json",
                         help="MLP coefficients from calibrate-mlp (default: built-in set for the energy)")
     parser.add_argument("--no-log-factor", action="store_true", help="MLP without (1+0.038 ln(L/X0))^2")
@@ -49,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     out = paths.output_file(args.out, option="--out")
     model = args.model
     if ESTIMATORS[args.method].needs_model or model is not None:
-        model = str(paths.model_or_shipped(model, tracks, command="reconstruct"))
+        model = str(paths.model_or_shipped(model, tracks, command="reconstruct",
+                                           arch="ppnn-plus" if args.method == "ppnn-plus" else "ppnn"))
     st = reconstruct_file(tracks, out, args.method, model=model, mlp_coeffs=args.mlp_coeffs,
                           log_factor=not args.no_log_factor, chunk_size=args.chunk_size, dtype=args.dtype,
                           progress=not args.no_progress, depth_step_mm=args.depth_step_mm)

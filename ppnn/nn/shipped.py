@@ -238,7 +238,8 @@ def describe_shipped_model(model_dir: str | os.PathLike, *, phantom: dict | None
     """
     d = Path(model_dir)
     m = _summary(d, read_meta(d))
-    form = "linear-baseline form" if m["linear_baseline"] else "study form"
+    form = ("PPNN+" if m["arch"] == "ppnn-plus" else
+            "linear-baseline form" if m["linear_baseline"] else "study form")
     text = (f"{m['name']} ({m['energy_MeV']:g} MeV, {m['physics']} physics, phantom "
             f"{_phantom_name(m['phantom'])}, {m['n_planes']} planes, {form})")
     if phantom is not None and phantom_key(phantom) != phantom_key(m["phantom"]):

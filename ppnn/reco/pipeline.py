@@ -33,7 +33,7 @@ from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.resources import peak_rss_MB
 from ppnn.io.atomic import atomic_path
-from ppnn.io.paths import create_paths_datasets
+from ppnn.io.paths import create_paths_datasets, create_sigma_datasets
 from ppnn.io.trackset import open_trackset
 from ppnn.nn.modelio import LoadedModel
 from ppnn.reco.base import PathEstimator, estimator_metadata
@@ -284,20 +284,35 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
                 "model_dir": str(getattr(model, "path", model)) if model is not None else None,
                 "chunk_size": step, "writer": "ppnn.reco.pipeline.reconstruct_file",
                 "depth_step_mm": depth_step_mm}
+        # estimators that predict their uncertainty (ppnn-plus) also write x_sigma_mm, y_sigma_mm
+        sigma = bool(getattr(est, "predicts_sigma", False))
+        if sigma:
+            meta["sigma"] = "x_sigma_mm, y_sigma_mm (N, P-2): predicted standard deviation at z_mm[1:-1], mm"
+            bsx = np.empty((step, p - 2), dtype=dtype)
+            bsy = np.empty((step, p - 2), dtype=dtype)
         update, close = progress_bar(n, f"reconstruct {method}", progress)
         try:
             with atomic_path(out_path) as tmp, h5py.File(tmp, "w") as h5:
                 dx, dy = create_paths_datasets(h5, grid.z_mm, n, dtype, meta)
+                if sigma:
+                    dsx, dsy = create_sigma_datasets(h5, n, p, dtype)
                 t0 = time.perf_counter()
                 for start, chunk in iter_track_chunks(r, step, fields_for(est)):
                     t1 = time.perf_counter()
                     read_s += t1 - t0
                     c = chunk["x_mm"].shape[0]
-                    ox, oy = predict_xy(est, chunk, out_x=bx[:c], out_y=by[:c])
+                    if sigma:
+                        ox, oy, osx, osy = est.predict_xy_sigma(chunk, out_x=bx[:c], out_y=by[:c],
+                                                                out_sx=bsx[:c], out_sy=bsy[:c])
+                    else:
+                        ox, oy = predict_xy(est, chunk, out_x=bx[:c], out_y=by[:c])
                     t2 = time.perf_counter()
                     predict_s += t2 - t1
                     dx[start:start + c] = ox
                     dy[start:start + c] = oy
+                    if sigma:
+                        dsx[start:start + c] = osx
+                        dsy[start:start + c] = osy
                     t0 = time.perf_counter()
                     write_s += t0 - t2
                     update(c)
