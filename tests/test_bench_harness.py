@@ -110,7 +110,9 @@ def test_bench_config_is_validated():
 
 
 def test_the_benchmark_times_the_registry_and_names_its_own_wrappers():
-    assert set(ALL_METHODS) == set(ESTIMATORS) | set(BENCH_ONLY) and set(DEFAULT_METHODS) <= set(ALL_METHODS)
+    one_projection = {n for n, e in ESTIMATORS.items() if not e.both_projections}
+    assert set(ALL_METHODS) == one_projection | set(BENCH_ONLY) and set(DEFAULT_METHODS) <= set(ALL_METHODS)
+    assert "ppnn-plus" not in ALL_METHODS  # reads x and y at once: the pipeline's joint path, not a timing here
     assert set(BENCH_ONLY) == {"ppnn-bf16"}
 
 

@@ -105,8 +105,10 @@ BENCH_ONLY: dict[str, str] = {
     "ppnn-bf16": "the registry's ppnn run under torch.autocast(bfloat16): precision study only",
 }
 
-#: every method the harness times: the registry's (ppnn.reco.registry) and the bench-only wrappers
-ALL_METHODS: dict[str, str] = {**{name: e.description for name, e in ESTIMATORS.items()}, **BENCH_ONLY}
+#: every method the harness times: the registry's one-projection estimators (ppnn.reco.registry;
+#: not those reading both projections at once, PPNN+) and the bench-only wrappers
+ALL_METHODS: dict[str, str] = {**{name: e.description for name, e in ESTIMATORS.items() if not e.both_projections},
+                               **BENCH_ONLY}
 
 DEFAULT_METHODS: tuple[str, ...] = (
     "mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-bf16",

@@ -87,6 +87,9 @@ class EstimatorInfo:
         ``predict`` takes per-track ``energy_in_MeV=``, ``energy_out_MeV=`` (MeV).
     uses_mlp_coefficients : bool
         Built from MLP coefficients (the calibration policy of :func:`estimator_for_tracks`).
+    both_projections : bool
+        ``predict_xy(fields)`` reads x and y (and the exit energy) at once (PPNN+); the
+        pipeline calls it, a one-projection ``predict`` benchmark cannot time it.
     fast_variant_of : str or None
         The method whose paths this one reproduces, faster (None for the originals).
     """
@@ -98,6 +101,7 @@ class EstimatorInfo:
     needs_model: bool = False
     accepts_track_energies: bool = False
     uses_mlp_coefficients: bool = False
+    both_projections: bool = False
     fast_variant_of: str | None = None
 
 
@@ -136,7 +140,7 @@ _ENTRIES: tuple[EstimatorInfo, ...] = (
     EstimatorInfo("ppnn", "proton path neural network (Ackernley et al.), torch float32", _ppnn,
                   needs_model=True),
     EstimatorInfo("ppnn-plus", "PPNN+: both projections and the exit energy, path and per-depth sigma, torch",
-                  _ppnn_plus, needs_model=True),
+                  _ppnn_plus, needs_model=True, both_projections=True),
     EstimatorInfo("mlp-numba", "the mlp operator as a numba parallel kernel, float64 sums stored as float32",
                   lambda r: FastMLPEstimator(r.z_mm, _coefficients(r)),
                   needs_energy=True, uses_mlp_coefficients=True, fast_variant_of="mlp-reference"),
