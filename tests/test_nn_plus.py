@@ -323,3 +323,27 @@ def test_reconstruct_file_writes_the_sigmas(model_dir, tmp_path):
     reconstruct_file(tracks, tmp_path / "mlp.h5", "mlp", progress=False)
     with h5py.File(tmp_path / "mlp.h5") as h5:
         assert "x_sigma_mm" not in h5
+
+
+def test_cli_trains_and_reconstructs_ppnn_plus(tmp_path, capsys):
+    import h5py
+
+    from ppnn.cli.main import main
+    from ppnn.io.trackset import write_trackset
+    from ppnn.sim.synthetic import make_synthetic_trackset
+
+    tracks = write_trackset(tmp_path / "t.h5", make_synthetic_trackset(400, n_planes=51, seed=9, nuclear_fraction=0.1))
+    out = tmp_path / "plus"
+    assert main(["train", "--arch", "ppnn-plus", "--tracks", str(tracks), "--out", str(out), "--epochs", "1",
+                 "--batch-size", "128", "--hidden", "8,8", "--quiet"]) == 0
+    meta = json.loads((out / META_FILE).read_text())
+    assert meta["architecture"]["type"] == "ppnn-plus" and meta["architecture"]["hidden"] == [8, 8]
+    np.testing.assert_allclose(load_model(out).net.base_op.numpy(), _mlp_base(), rtol=1e-6, atol=1e-7)
+    capsys.readouterr()
+    assert main(["reconstruct", "--tracks", str(tracks), "--method", "ppnn-plus", "--model", str(out),
+                 "--out", str(tmp_path / "p.h5"), "--no-progress"]) == 0
+    with h5py.File(tmp_path / "p.h5") as h5:
+        assert h5["x_sigma_mm"].shape == (400, 49)
+    assert main(["train", "--arch", "ppnn-plus", "--tracks", str(tracks), "--out", str(tmp_path / "bad"),
+                 "--hidden", "8,x"]) == 2
+    assert "--hidden" in capsys.readouterr().err and not (tmp_path / "bad").exists()

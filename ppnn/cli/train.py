@@ -8,10 +8,11 @@ import math
 import sys
 
 from ppnn.cli import paths
+from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]
 
-HELP = "train a PPNN (x and y samples of one network) on a track-set file"
+HELP = "train a PPNN or a PPNN+ (--arch ppnn-plus; x and y samples of one network) on a track-set file"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,11 +37,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--linear-baseline", action="store_true",
                         help="add a least-squares linear map of the inputs to the output (this project's "
                         "option; default off = the study's network form)")
+    parser.add_argument("--arch", choices=["ppnn", "ppnn-plus"], default="ppnn",
+                        help="ppnn: the study's network (default); ppnn-plus: PPNN+ (both projections and the "
+                             "exit energy in, path and per-depth sigma out; docs/ppnn_plus.md)")
+    parser.add_argument("--baseline", choices=["mlp", "linear"], default="mlp",
+                        help="ppnn-plus: its fixed linear part, the MLP operator (default) or least squares")
+    parser.add_argument("--hidden", default=None,
+                        help="comma-separated hidden widths (default: 24,48,96 for ppnn, 64,128,128 for ppnn-plus)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch CPU threads (fast recipe: 1; paper: torch's default)")
     parser.add_argument("--device", default="cpu", help="torch device (cpu; cuda for the paper recipe)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing model directory")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _mlp_baseline(tracks: str):
+    """PPNN+'s MLP baseline (3, P-2) for the planes and energy of the training file (the MLP
+    calibration policy of ``reconstruct --method mlp``)."""
+    from ppnn.io.trackset import open_trackset
+    from ppnn.nn.plus import mlp_baseline_operator
+    from ppnn.reco.mlp import mlp_operator
+    from ppnn.reco.mlp_coefficients import coefficients_for
+
+    with open_trackset(tracks) as r:
+        coeffs, _ = coefficients_for(r.meta.energy_MeV, phantom=r.meta.phantom, z_mm=r.z_mm,
+                                     mean_inv_beta2p2_MeV2=r.mean_inv_beta2p2_MeV2)
+        return mlp_baseline_operator(mlp_operator(r.z_mm, coeffs))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,8 +82,19 @@ def run(args: argparse.Namespace) -> int:
         overrides["linear_baseline"] = True
     if args.patience is not None:
         overrides["patience"] = None if args.patience == 0 else args.patience
+    if args.hidden:
+        try:
+            overrides["hidden"] = tuple(int(h) for h in args.hidden.split(",") if h.strip())
+        except ValueError:
+            raise PPNNError(f"--hidden: expected comma-separated integers, got {args.hidden!r}") from None
+    base = None
+    if args.arch == "ppnn-plus":
+        overrides |= {"arch": "ppnn-plus", "baseline": args.baseline}
+        if args.baseline == "mlp":
+            base = _mlp_baseline(args.tracks)
     config = TrainConfig.from_recipe(args.recipe, seed=args.seed, device=args.device, **overrides)
-    out_dir, result = train_to_dir(args.tracks, args.out, config, progress=not args.quiet, overwrite=args.overwrite)
+    out_dir, result = train_to_dir(args.tracks, args.out, config, progress=not args.quiet, overwrite=args.overwrite,
+                                   baseline_operator=base)
     summary = {
         "model_dir": str(out_dir),
         "recipe": config.recipe,
