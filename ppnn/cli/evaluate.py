@@ -7,6 +7,7 @@ import argparse
 from ppnn.cli import paths
 from ppnn.core.errors import PPNNError
 from ppnn.io.atomic import write_json_atomic
+from ppnn.reco.registry import ESTIMATORS  # numba (1 s), already paid by reconstruct's --method choices
 
 __all__ = ["HELP", "add_arguments", "run", "evaluate_file"]
 
@@ -42,7 +43,7 @@ def evaluate_file(tracks: str, methods: list[str], *, model: str | None = None,
     from ppnn.eval.evaluation import evaluate_trackset
     from ppnn.io.trackset import open_trackset, require_interior_truth
     from ppnn.reco.pipeline import progress_callback
-    from ppnn.reco.registry import ESTIMATORS, estimator_for_tracks
+    from ppnn.reco.registry import estimator_for_tracks
 
     bad = [m for m in methods if m not in ESTIMATORS]
     if bad or not methods:
@@ -87,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
     out = paths.output_file(args.json, option="--json")
     model = args.model
-    if any(m.startswith("ppnn") for m in methods) or model is not None:
+    if any(ESTIMATORS[m].needs_model for m in methods if m in ESTIMATORS) or model is not None:
         model = str(paths.model_or_shipped(model, tracks, command="evaluate"))
     res = evaluate_file(str(tracks), methods, model=model, mlp_coeffs=args.mlp_coeffs,
                         log_factor=not args.no_log_factor, cut=cut, n_boot=args.n_boot,
