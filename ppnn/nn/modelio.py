@@ -115,6 +115,25 @@ class LoadedModel:
         """Input feature names, in order."""
         return tuple(self.net.config.features)
 
+    def provenance(self) -> dict:
+        """What an estimator built on this model records about it (JSON-able): id, folder,
+        weights hash, energy (MeV), phantom, physics, architecture, training data and recipe,
+        validation figures, software version."""
+        m = self.meta
+        return {
+            "model_id": self.model_id,
+            "model_dir": str(self.path),
+            "weights_sha256": m.get("weights_sha256"),
+            "energy_MeV": m.get("energy_MeV"),
+            "phantom": m.get("phantom"),
+            "physics": m.get("physics"),
+            "architecture": m.get("architecture"),
+            "training_data": m.get("training_data", {}),
+            "training": m.get("training", {}),
+            "validation": m.get("validation", {}),
+            "software_version": m.get("software_version"),
+        }
+
 
 # --------------------------------------------------------------------------- helpers
 

@@ -120,19 +120,4 @@ class PPNNEstimator:
 
     def metadata(self) -> dict:
         """JSON-able description: method, model id, training provenance, validation loss."""
-        meta = self.model.meta
-        return {
-            "method": self.name,
-            "model_id": self.model.model_id,
-            "model_dir": str(self.model.path),
-            "weights_sha256": meta.get("weights_sha256"),
-            "energy_MeV": meta.get("energy_MeV"),
-            "phantom": meta.get("phantom"),
-            "physics": meta.get("physics"),
-            "architecture": meta.get("architecture"),
-            "n_planes": len(self.z_mm),
-            "training_data": meta.get("training_data", {}),
-            "training": meta.get("training", {}),
-            "validation": meta.get("validation", {}),
-            "software_version": meta.get("software_version"),
-        }
+        return {"method": self.name, "n_planes": len(self.z_mm), **self.model.provenance()}

@@ -217,20 +217,5 @@ class PPNNPlusEstimator:
 
     def metadata(self) -> dict:
         """JSON-able description: method, model id, training provenance, validation figures."""
-        meta = self.model.meta
-        return {
-            "method": self.name,
-            "model_id": self.model.model_id,
-            "model_dir": str(self.model.path),
-            "weights_sha256": meta.get("weights_sha256"),
-            "energy_MeV": meta.get("energy_MeV"),
-            "phantom": meta.get("phantom"),
-            "physics": meta.get("physics"),
-            "architecture": meta.get("architecture"),
-            "n_planes": len(self.z_mm),
-            "training_data": meta.get("training_data", {}),
-            "training": meta.get("training", {}),
-            "validation": meta.get("validation", {}),
-            "software_version": meta.get("software_version"),
-            "sigma": "per-depth standard deviation at the interior planes (x_sigma_mm, y_sigma_mm), mm",
-        }
+        return {"method": self.name, "n_planes": len(self.z_mm), **self.model.provenance(),
+                "sigma": "per-depth standard deviation at the interior planes (x_sigma_mm, y_sigma_mm), mm"}
