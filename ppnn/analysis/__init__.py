@@ -7,7 +7,7 @@ plotly.graph_objects.Figure`` builder (no Streamlit):
 ========================  =====================  =========================================
 module                    study label            functions
 ========================  =====================  =========================================
-``rmse``                  fig:rmse               rmse_vs_depth_table, rmse_vs_depth_figure
+``rmse``                  fig:rmse               Evaluation.rmse_vs_depth, rmse_vs_depth_figure
 ``history``               fig:PPNN-hist          history_table, history_figure
 ``deviations``            fig:delta              deviation_tables, deviation_figure
 ``error_vs_deviation``    fig:delta_error        error_vs_deviation_table, ..._figure

@@ -6,8 +6,8 @@ Definition (as the study, x and y pooled): at plane ``p``
 
 over the ``N`` tracks kept by the cut.  The 95 % band is a Poisson bootstrap over
 tracks (each track enters a replicate ``Poisson(1)`` times; percentile interval),
-seeded.  The same table is produced from arrays here and from the binned sums of
-:class:`ppnn.eval.evaluation.Evaluation` (cheap for any cut).
+seeded.  The table comes from the binned sums of the one evaluation,
+:meth:`ppnn.eval.evaluation.Evaluation.rmse_vs_depth` (cheap for any cut).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def rmse_vs_depth_figure(
     bands: bool = True,
     title: str | None = "RMSE vs depth",
 ) -> go.Figure:
-    """Plot a :func:`rmse_vs_depth_table`: one panel per data set (EM, full, ...).
+    """Plot an :meth:`ppnn.eval.evaluation.Evaluation.rmse_vs_depth` table: one panel per data set (EM, full, ...).
 
     Colour = method, dash = cut, legend gives the fraction of tracks kept.
     ``overlay = (dataset, method, k)`` draws that curve (dash-dot, grey) in every

@@ -47,7 +47,7 @@ def slab_reduction_table(
 
     Parameters
     ----------
-    rmse_df : a :func:`ppnn.eval.rmse_tables.rmse_vs_depth_table` frame holding
+    rmse_df : an :meth:`ppnn.eval.evaluation.Evaluation.rmse_vs_depth` frame holding
         ``ref`` and ``new`` for each data set (e.g. "water230_full", "slab230_full")
     ref, new : methods (reduction of ``new`` over ``ref``)
     replicates : optional ``{(dataset, method, cut): (B, P) bootstrap RMSE
