@@ -213,3 +213,32 @@ def test_efficiency_figure_has_one_line_per_curve_and_the_target():
     assert any("3 sigma core cut" in (a.text or "") for a in fig.layout.annotations)
     with pytest.raises(PPNNError, match="missing columns"):
         efficiency_figure(res.table.drop(columns=["k"]))
+
+
+def test_rmse_vs_entry_angle_from_an_evaluation():
+    from ppnn.analysis.efficiency import entry_angle_figure
+    from ppnn.eval.entry_angle import rmse_vs_entry_angle
+    from ppnn.eval.evaluation import evaluate_trackset
+    from ppnn.sim.synthetic import make_synthetic_trackset
+
+    ts = make_synthetic_trackset(800, n_planes=21, seed=3, divergence_sigma_rad=0.02)
+    slp = SLPEstimator(ts.z_mm)
+    ev = evaluate_trackset(ts, {"slp": slp}, n_boot=16, seed=1)
+    edges = np.linspace(-0.04, 0.04, 9)
+    df = rmse_vs_entry_angle(ev, ts.theta_in_rad, ts.phi_in_rad, edges_rad=edges, n_boot=16)
+    assert len(df) == 8 and (df["method"] == "slp").all()
+    # brute force: pool x and y projections, bin by their own entry angle
+    px = slp.predict(ts.x_mm[:, 0], ts.theta_in_rad, ts.x_mm[:, -1], ts.theta_out_rad)
+    py = slp.predict(ts.y_mm[:, 0], ts.phi_in_rad, ts.y_mm[:, -1], ts.phi_out_rad)
+    mse = np.r_[np.square(px - ts.x_mm)[:, 1:-1].mean(1), np.square(py - ts.y_mm)[:, 1:-1].mean(1)]
+    ang = np.r_[ts.theta_in_rad, ts.phi_in_rad]
+    for j, row in df.iterrows():
+        sel = (ang >= edges[j]) & (ang < edges[j + 1])
+        assert row["n_projections"] == sel.sum()
+        if sel.sum():
+            assert row["rmse_mm"] == pytest.approx(np.sqrt(mse[sel].mean()), rel=1e-5)
+            assert row["ci_lo_mm"] <= row["rmse_mm"] <= row["ci_hi_mm"] or sel.sum() < 5
+    fig = entry_angle_figure(df)
+    assert [t.name for t in fig.data if t.mode == "lines+markers"] == ["SLP"]
+    with pytest.raises(PPNNError, match="increasing"):
+        rmse_vs_entry_angle(ev, ts.theta_in_rad, ts.phi_in_rad, edges_rad=[0.1, 0.0])

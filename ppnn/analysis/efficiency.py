@@ -6,7 +6,9 @@
 * :func:`coverage_figure` - observed coverage of +-1 predicted sigma per depth, with
   the 68.27 % +- 2 % target band, from :attr:`ppnn.eval.calibration.Calibration.table`;
 * :func:`reliability_figure` - observed vs nominal coverage (the reliability diagram)
-  from :meth:`ppnn.eval.calibration.Calibration.reliability`.
+  from :meth:`ppnn.eval.calibration.Calibration.reliability`;
+* :func:`entry_angle_figure` - RMSE vs projected entry angle per method (divergent
+  beams), from :func:`ppnn.eval.entry_angle.rmse_vs_entry_angle`.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ from ppnn.analysis import style
 from ppnn.core.errors import PPNNError
 from ppnn.eval.calibration import ONE_SIGMA
 
-__all__ = ["FILTER_LABELS", "FILTER_DASHES", "efficiency_figure", "coverage_figure", "reliability_figure"]
+__all__ = ["FILTER_LABELS", "FILTER_DASHES", "efficiency_figure", "coverage_figure", "reliability_figure",
+           "entry_angle_figure"]
 
 #: legend text per filter
 FILTER_LABELS: dict[str, str] = {"core": "k-sigma cut (core sigma)", "rms": "k-sigma cut (rms sigma)",
@@ -122,3 +125,25 @@ def reliability_figure(df: pd.DataFrame, *, title: str | None = "Reliability of 
     fig.update_xaxes(title_text="nominal coverage (%)", range=[0, 100])
     fig.update_yaxes(title_text="observed coverage (%)", range=[0, 100])
     return style.apply_layout(fig, title=title, width=640, height=600)
+
+
+def entry_angle_figure(df: pd.DataFrame, *, bands: bool = True,
+                       title: str | None = "RMSE vs projected entry angle") -> go.Figure:
+    """RMSE over the interior planes (mm) vs entry angle (mrad), one line per (data set, method)."""
+    _need(df, ["dataset", "method", "angle_mid_rad", "rmse_mm", "ci_lo_mm", "ci_hi_mm"], "entry_angle_figure")
+    fig = go.Figure()
+    many = df["dataset"].nunique() > 1
+    for (ds, m), g in df.groupby(["dataset", "method"], sort=False):
+        g = g[np.isfinite(g["rmse_mm"].to_numpy(dtype=float))]
+        color = style.method_color(m)
+        name = f"{ds}: {style.method_label(m)}" if many else style.method_label(m)
+        x = 1e3 * g["angle_mid_rad"].to_numpy()
+        if bands and np.isfinite(g["ci_lo_mm"]).any():
+            fig.add_trace(go.Scatter(x=np.r_[x, x[::-1]], y=np.r_[g["ci_hi_mm"].to_numpy(), g["ci_lo_mm"].to_numpy()[::-1]],
+                                     fill="toself", fillcolor=style.rgba(color, 0.15), line=dict(width=0),
+                                     hoverinfo="skip", showlegend=False, name=f"{name} 95% CI"))
+        fig.add_trace(go.Scatter(x=x, y=g["rmse_mm"].to_numpy(), mode="lines+markers", name=name,
+                                 line=dict(color=color, width=2)))
+    fig.update_xaxes(title_text="projected entry angle (mrad)")
+    fig.update_yaxes(title_text="RMSE over depth (mm)")
+    return style.apply_layout(fig, title=title)
