@@ -202,6 +202,9 @@ SPECS: dict[str, tuple[list[str], dict[str, str]]] = {
                {"outdir": "out_dir", "datadir": "out_dir", "modeldir": "in_dir", "coeffs": "json"}),
     "bench": (["bench", "--json", "{out}", "--model", "{model}", "--tracks", "1000", "--repeats", "1",
                "--sim-protons", "0", "--methods", "slp"], {"out": "out_file", "model": "model"}),
+    "scan": (["scan", "--tracks", "{tracks}", "--method", "ppnn", "--model", "{model}", "--mlp-coeffs", "{coeffs}",
+              "--out", "{outdir}", "--workers", "1", "--no-progress"],
+             {"tracks": "tracks", "model": "model", "coeffs": "json", "outdir": "out_dir"}),
 }
 
 

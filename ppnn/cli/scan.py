@@ -87,8 +87,10 @@ def run(args: argparse.Namespace) -> int:
 
     tracks = None
     if args.tracks is not None:
-        if Path(args.tracks).is_dir():  # a track store
+        if Path(args.tracks).is_dir():  # a track store (ppnn.dist.sources.ChunkedTrackStore)
             tracks = paths.input_dir(args.tracks, option="--tracks")
+            if not (tracks / "store.json").is_file():
+                raise PPNNError(f"--tracks {tracks}: is a directory, not a complete track store (no store.json)")
         else:
             tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
     if args.mlp_coeffs is not None:

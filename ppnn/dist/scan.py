@@ -301,7 +301,7 @@ def run_reco_bin(client: Client, source: TrackFileSource | ChunkedTrackStore, ou
 
     Returns
     -------
-    (ScanResult, [reconstruct+bin StageStats, reduce StageStats])
+    (ScanResult, [StageStats of reconstruct+bin, reduce (the tree) and result (bootstrap, files)])
     """
     t0 = time.perf_counter()
     out = Path(out).resolve()
@@ -327,17 +327,19 @@ def run_reco_bin(client: Client, source: TrackFileSource | ChunkedTrackStore, ou
     futures = _run_chunks(client, "reconstruct+bin", len(plan), reused, submit, progress)
     t1 = time.perf_counter()
     total = _reduce(client, futures, job.fingerprint[:12], progress)
+    t2 = time.perf_counter()
     if isinstance(source, ChunkedTrackStore):  # the simulation totals travel with the result
         total.update({k: np.asarray(v, np.int64) for k, v in source.manifest["totals"].items()})
     result = finalize(total, header.z_mm, bins, _result_meta(source.description, reco, est, note, backend))
     result.save(out)
-    t2 = time.perf_counter()
+    t3 = time.perf_counter()
     _update_manifest(out, "reconstruct+bin", {"status": "done", "fingerprint": job.fingerprint, "n_chunks": len(plan),
                                               "rows_per_task": rows_per_task, "source": source.identity,
                                               "partials": _PARTIALS})
     return result, [StageStats("reconstruct+bin", len(plan), len(plan) - len(reused), len(reused), t1 - t0,
                                header.n_tracks),
-                    StageStats("reduce", max(len(plan) - 1, 0), max(len(plan) - 1, 0), 0, t2 - t1, len(plan))]
+                    StageStats("reduce", max(len(plan) - 1, 0), max(len(plan) - 1, 0), 0, t2 - t1, len(plan)),
+                    StageStats("result", 1, 1, 0, t3 - t2, header.n_tracks)]
 
 
 def run_fused(client: Client, config: SimulationConfig, out: str | Path, *, reco: RecoSpec = RecoSpec(),
@@ -372,17 +374,19 @@ def run_fused(client: Client, config: SimulationConfig, out: str | Path, *, reco
     futures = _run_chunks(client, "simulate+reconstruct+bin", sim.n_tasks, reused, submit, progress)
     t1 = time.perf_counter()
     total = _reduce(client, futures, job.fingerprint[:12], progress)
+    t2 = time.perf_counter()
     k = int(total["n_kept"][0])
     if k == 0:
         raise PPNNError(f"0 of {config.n_protons} protons reached the exit plane at {config.phantom.thickness_mm:g} mm")
     description = content_description(_sim_meta(config, total, {}), k, z)
     result = finalize(total, z, bins, _result_meta(description, reco, est, note, backend))
     result.save(out)
-    t2 = time.perf_counter()
+    t3 = time.perf_counter()
     _update_manifest(out, "simulate+reconstruct+bin", {"status": "done", **entry})
     return result, [StageStats("simulate+reconstruct+bin", sim.n_tasks, sim.n_tasks - len(reused), len(reused),
                                t1 - t0, config.n_protons),
-                    StageStats("reduce", max(sim.n_tasks - 1, 0), max(sim.n_tasks - 1, 0), 0, t2 - t1, sim.n_tasks)]
+                    StageStats("reduce", max(sim.n_tasks - 1, 0), max(sim.n_tasks - 1, 0), 0, t2 - t1, sim.n_tasks),
+                    StageStats("result", 1, 1, 0, t3 - t2, k)]
 
 
 # ----------------------------------------------------------------------------- the whole scan
