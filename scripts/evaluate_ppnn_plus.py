@@ -97,8 +97,11 @@ def main() -> None:
             goals["comparisons"][f"{cut}: {a} / {b}"] = _ratio_stats(reps, ev.dataset, a, b, cut, point[a], point[b])
     t1 = time.perf_counter()
     eff = efficiency_curves(ts, ests, [("mlp", "core"), ("mlp", "rms"), ("ppnn", "core"), ("ppnn", "rms"),
-                                       ("ppnn-plus", "sigma"), ("ppnn-plus", "core")],
+                                       ("ppnn-plus", "sigma"), ("ppnn-plus", "core"), ("ppnn-plus", "oracle"),
+                                       ("mlp", "oracle")],
                             n_boot=args.n_boot, seed=args.seed)
+    flat = efficiency_curves(ts, {"ppnn-plus": ests["ppnn-plus"]}, [("ppnn-plus", "sigma")], n_boot=0,
+                             seed=args.seed, weighting="flat")
     target = eff.at_k("mlp", "core", 3.0)
     j = list(eff.curve("mlp", "core").index).index(target.name)
     trep = eff.replicates[("mlp", "core")][j]
@@ -108,6 +111,11 @@ def main() -> None:
         "ppnn_core_fraction_at_that_rmse": fraction_at_rmse(eff, "ppnn", "core", target["mean_rmse_mm"], trep),
         "ppnn_plus_core_fraction_at_that_rmse": fraction_at_rmse(eff, "ppnn-plus", "core", target["mean_rmse_mm"], trep),
         "mlp_rms_fraction_at_that_rmse": fraction_at_rmse(eff, "mlp", "rms", target["mean_rmse_mm"], trep),
+        "ppnn_plus_oracle_fraction_at_that_rmse": fraction_at_rmse(eff, "ppnn-plus", "oracle", target["mean_rmse_mm"],
+                                                                   trep),
+        "mlp_oracle_fraction_at_that_rmse": fraction_at_rmse(eff, "mlp", "oracle", target["mean_rmse_mm"], trep),
+        "ppnn_plus_sigma_flat_fraction_at_that_rmse": fraction_at_rmse(flat, "ppnn-plus", "sigma",
+                                                                       target["mean_rmse_mm"]),
         "seconds": time.perf_counter() - t1,
     }
     t2 = time.perf_counter()

@@ -74,7 +74,14 @@ def main() -> None:
     t = time.perf_counter()
     data = load_training_data(tracks)
     load_s = time.perf_counter() - t
-    out, res = train_to_dir(data, args.out, cfg, progress=False, overwrite=args.overwrite, baseline_operator=base)
+    t_train = time.perf_counter()
+
+    def report(epoch: int, train_loss: float, val_loss: float) -> None:
+        print(f"epoch {epoch}: train {train_loss:.5f} val {val_loss:.5f} (normalised MSE), "
+              f"{time.perf_counter() - t_train:.0f} s", flush=True)
+
+    out, res = train_to_dir(data, args.out, cfg, progress=False, overwrite=args.overwrite, baseline_operator=base,
+                            on_epoch=report)
     meta = read_meta(out)
     record = {
         "command": [sys.executable, *sys.argv],

@@ -97,10 +97,15 @@ def test_curves_equal_a_brute_force_recomputation():
     px = slp.predict(ts.x_mm[:, 0], ts.theta_in_rad, ts.x_mm[:, -1], ts.theta_out_rad)
     py = slp.predict(ts.y_mm[:, 0], ts.phi_in_rad, ts.y_mm[:, -1], ts.phi_out_rad)
     scores = {("slp", "core"): cut_score(ts, "core")[0], ("slp", "rms"): cut_score(ts, "rms")[0],
-              ("fake-plus", "sigma"): sigma_score(fake, ts, chunk=128),
-              ("slp", "oracle"): np.sqrt(0.5 * (np.square(px - ts.x_mm)[:, 1:-1].mean(1)
-                                                + np.square(py - ts.y_mm)[:, 1:-1].mean(1)))}
-    np.testing.assert_allclose(scores[("fake-plus", "sigma")], amp)  # chunked reads get each track's own
+              ("fake-plus", "sigma"): sigma_score(fake, ts, chunk=128)}
+    # the oracle, independently: each track's first-order share of the mean over depth of the RMSE
+    q = 0.5 * (np.square(px - ts.x_mm) + np.square(py - ts.y_mm))[:, 1:-1].astype(np.float64)
+    scores[("slp", "oracle")] = (q / np.sqrt(q.mean(axis=0))).mean(axis=1)
+    # the fake's sigma is the same at every depth: the depth score is amp^2 / rms(amp), the flat one amp
+    np.testing.assert_allclose(sigma_score(fake, ts, chunk=128, weighting="flat"), amp)  # chunked reads: own rows
+    np.testing.assert_allclose(scores[("fake-plus", "sigma")], amp**2 / np.sqrt(np.mean(amp**2)), rtol=1e-6)
+    with pytest.raises(PPNNError, match="weighting"):
+        sigma_score(fake, ts, weighting="max")
     t = res.table
     assert len(res.curve("slp", "core")) >= 45 and set(t["filter"]) == {"core", "rms", "sigma", "oracle"}
     for (m, f), s in scores.items():

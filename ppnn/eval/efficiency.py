@@ -10,12 +10,16 @@ fraction kept".  Filters (:data:`FILTERS`):
   ``dphi`` (:data:`ppnn.eval.cuts.CUT_VARIABLES`), mu and sigma from
   :func:`ppnn.core.gaussian.fit_gaussian` with ``"core"`` (the multiple-scattering
   core) or ``"rms"`` (the whole distribution); the threshold is ``k``;
-* ``"sigma"`` - a learned filter: the estimator's own predicted uncertainty,
-  ``score = sqrt(mean over the interior planes and both projections of sigma^2)``
-  (mm), the predicted per-proton RMSE (estimators with ``predicts_sigma``: PPNN+);
-* ``"oracle"`` - not a filter anyone can apply: the estimator's *true* per-proton RMSE
-  (from the simulated truth), the bound on what any filter of that estimator's
-  paths can reach at a given fraction kept.
+* ``"sigma"`` - a learned filter: the estimator's own predicted uncertainty
+  (estimators with ``predicts_sigma``: PPNN+).  With ``q_k = (sx_k^2 + sy_k^2) / 2`` at
+  the interior planes, the default ``weighting="depth"`` scores a proton by
+  ``mean_k q_k / r_k`` with ``r_k = sqrt(mean over protons of q_k)``: its predicted
+  first-order contribution to the mean over depth of the per-depth RMSE (the curve's
+  metric), so that removing the highest scores lowers that mean fastest;
+  ``weighting="flat"`` uses the predicted per-proton RMSE ``sqrt(mean_k q_k)``;
+* ``"oracle"`` - not a filter anyone can apply: the same score from the estimator's
+  *true* errors (``q_k = (dx_k^2 + dy_k^2) / 2``, simulated truth), a reference for
+  what a filter of that estimator's paths can reach at a given fraction kept.
 
 Definitions.  For the kept protons, ``RMSE(z_k) = sqrt(sum_i (dx_ik^2 + dy_ik^2) /
 (2 n))`` at each interior plane (x and y pooled, as the study) and the *mean RMSE*
@@ -52,6 +56,7 @@ from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
 
 __all__ = [
     "FILTERS",
+    "WEIGHTINGS",
     "DEFAULT_FRACTIONS",
     "DEFAULT_KS",
     "EFFICIENCY_COLUMNS",
@@ -70,6 +75,8 @@ FILTERS: tuple[str, ...] = ("core", "rms", "sigma", "oracle")
 #: fractions kept at which every curve is evaluated (finer near 100 %)
 DEFAULT_FRACTIONS: tuple[float, ...] = tuple(
     np.unique(np.round(np.r_[np.linspace(0.5, 0.9, 9), np.linspace(0.9, 1.0, 41)], 6)).tolist())
+#: how the learned and oracle filters combine the depths into one score per proton
+WEIGHTINGS: tuple[str, ...] = ("depth", "flat")
 #: exact k of the cut filters added to the thresholds
 DEFAULT_KS: tuple[float, ...] = (1.0, 2.0, 2.5, 3.0, 4.0, 5.0)
 #: columns of :attr:`EfficiencyCurves.table`
@@ -129,36 +136,65 @@ def predict_both(est: Any, fields: Mapping[str, np.ndarray]) -> tuple[np.ndarray
     return px, py
 
 
-def sigma_score(est: Any, ts: Any, *, chunk: int = 20_000) -> np.ndarray:
-    """Predicted per-proton RMSE ``sqrt(mean_k (sx_k^2 + sy_k^2) / 2)`` (N,) float64, mm.
+def _weighted_score(blocks: Callable[[], Any], n: int, weighting: str) -> np.ndarray:
+    """Per-track score from blocks ``(s, e, q)`` of per-plane squares ``q`` (n_block, K), mm^2.
+
+    ``"flat"``: ``sqrt(mean_k q_k)`` (a per-track RMSE).  ``"depth"``: ``mean_k q_k / r_k``
+    with ``r_k = sqrt(mean over tracks of q_k)``, the first-order contribution of the track
+    to the *mean over depth of the per-depth RMSE* (d sqrt(M_k) = dM_k / (2 sqrt(M_k))):
+    removing the largest scores first lowers that mean fastest.  Two passes for "depth".
+    """
+    if weighting not in WEIGHTINGS:
+        raise PPNNError(f"weighting: expected one of {list(WEIGHTINGS)}, got {weighting!r}")
+    out = np.empty(n)
+    if weighting == "flat":
+        for s, e, q in blocks():
+            out[s:e] = np.sqrt(q.mean(axis=1))
+        return out
+    total = None
+    for _, _, q in blocks():
+        total = q.sum(axis=0) if total is None else total + q.sum(axis=0)
+    r = np.sqrt(total / max(n, 1))
+    w = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
+    for s, e, q in blocks():
+        out[s:e] = (q * w).mean(axis=1)
+    return out
+
+
+def sigma_score(est: Any, ts: Any, *, chunk: int = 20_000, weighting: str = "depth") -> np.ndarray:
+    """Predicted per-proton score from the sigmas (N,) float64, mm (see :data:`WEIGHTINGS`):
+    ``q_k = (sx_k^2 + sy_k^2) / 2`` at the interior planes.
 
     ``est`` must have ``predict_xy_sigma`` (``predicts_sigma``)."""
     if not getattr(est, "predicts_sigma", False):
         raise PPNNError(f"filter 'sigma': estimator {getattr(est, 'name', est)!r} predicts no uncertainty")
     n = int(np.shape(ts.theta_in_rad)[0])
-    out = np.empty(n)
-    for s in range(0, n, chunk):
-        e = min(n, s + chunk)
-        _, _, sx, sy = est.predict_xy_sigma(track_fields(ts, s, e))
-        out[s:e] = np.sqrt(0.5 * (np.square(sx, dtype=np.float64).mean(axis=1)
-                                  + np.square(sy, dtype=np.float64).mean(axis=1)))
-    return out
+
+    def blocks():
+        for s in range(0, n, chunk):
+            e = min(n, s + chunk)
+            _, _, sx, sy = est.predict_xy_sigma(track_fields(ts, s, e))
+            yield s, e, 0.5 * (np.square(sx, dtype=np.float64) + np.square(sy, dtype=np.float64))
+
+    return _weighted_score(blocks, n, weighting)
 
 
-def oracle_score(est: Any, ts: Any, *, chunk: int = 20_000) -> np.ndarray:
-    """True per-proton RMSE ``sqrt(mean_k (dx_k^2 + dy_k^2) / 2)`` over the interior planes (N,), mm."""
+def oracle_score(est: Any, ts: Any, *, chunk: int = 20_000, weighting: str = "depth") -> np.ndarray:
+    """The same score from the true errors, ``q_k = (dx_k^2 + dy_k^2) / 2`` (N,), mm."""
     n = int(np.shape(ts.theta_in_rad)[0])
     p = np.asarray(ts.z_mm).size
     inner = slice(1, p - 1) if p > 2 else slice(None)
-    out = np.empty(n)
-    for s in range(0, n, chunk):
-        e = min(n, s + chunk)
-        f = track_fields(ts, s, e)
-        px, py = predict_both(est, f)
-        ex = (np.asarray(px, dtype=np.float32) - f["x_mm"])[:, inner].astype(np.float64)
-        ey = (np.asarray(py, dtype=np.float32) - f["y_mm"])[:, inner].astype(np.float64)
-        out[s:e] = np.sqrt(0.5 * (np.square(ex).mean(axis=1) + np.square(ey).mean(axis=1)))
-    return out
+
+    def blocks():
+        for s in range(0, n, chunk):
+            e = min(n, s + chunk)
+            f = track_fields(ts, s, e)
+            px, py = predict_both(est, f)
+            ex = (np.asarray(px, dtype=np.float32) - f["x_mm"])[:, inner].astype(np.float64)
+            ey = (np.asarray(py, dtype=np.float32) - f["y_mm"])[:, inner].astype(np.float64)
+            yield s, e, 0.5 * (np.square(ex) + np.square(ey))
+
+    return _weighted_score(blocks, n, weighting)
 
 
 @dataclass(frozen=True)
@@ -213,6 +249,7 @@ def efficiency_curves(
     ci: float = 0.95,
     seed: int = 0,
     chunk: int = 20_000,
+    weighting: str = "depth",
     progress: Callable[[int, int], None] | None = None,
 ) -> EfficiencyCurves:
     """Efficiency curves of ``(method, filter)`` pairs on one track set.
@@ -228,6 +265,7 @@ def efficiency_curves(
     ks : exact k values added to the cut filters' thresholds
     n_boot, ci, seed : Poisson bootstrap replicates (0: no bands), band level, seed
     chunk : tracks per block
+    weighting : the per-proton score of the "sigma" and "oracle" filters (:data:`WEIGHTINGS`)
     progress : ``callback(done, total)``
 
     Returns
@@ -258,9 +296,9 @@ def efficiency_curves(
                 fits[f] = {v: g.to_json_dict() for v, g in fv.items()}
             scores[(m, f)] = cut_cache[f]
         elif f == "sigma":
-            scores[(m, f)] = sigma_score(estimators[m], ts, chunk=chunk)
+            scores[(m, f)] = sigma_score(estimators[m], ts, chunk=chunk, weighting=weighting)
         else:
-            scores[(m, f)] = oracle_score(estimators[m], ts, chunk=chunk)
+            scores[(m, f)] = oracle_score(estimators[m], ts, chunk=chunk, weighting=weighting)
     thresholds = {key: _thresholds(s, fractions, ks if key[1] in ("core", "rms") else ())
                   for key, s in scores.items()}
     bins = {key: np.searchsorted(thresholds[key], s, side="left") for key, s in scores.items()}
@@ -331,6 +369,7 @@ def efficiency_curves(
     table = pd.DataFrame(rows, columns=EFFICIENCY_COLUMNS)
     meta = {"seed": int(seed), "n_boot": n_b, "ci": float(ci), "n_tracks": n, "chunk": int(chunk),
             "filters": [list(k) for k in filters], "fits": fits, "build_seconds": time.perf_counter() - t0,
+            "weighting": weighting,
             "bootstrap": "Poisson(1) weights per track, shared by every method and filter (paired)",
             "definition": "mean over interior planes of sqrt(sum (dx^2 + dy^2) / (2 n)) over the kept tracks"}
     return EfficiencyCurves(table=table, replicates=reps, meta=meta)
