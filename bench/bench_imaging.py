@@ -24,24 +24,36 @@ from pathlib import Path
 
 import numpy as np
 
-from ppnn.imaging.ct import CTConfig, make_ct_multi, write_ct
+from ppnn.imaging.ct import CTConfig, make_ct_multi, read_ct, write_ct
 from ppnn.imaging.fom import (
-    ct_radial_esf, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci, mtf10_lp_cm, mtf_from_esf,
-    radiograph_edge_esf,
+    ct_radial_esf, edge_fit_sigma_mm, gaussian_mtf10_lp_cm, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci,
+    mtf10_lp_cm, mtf_from_esf, radiograph_edge_esf,
 )  # fmt: skip
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi
 from ppnn.io.atomic import write_json_atomic
+from ppnn.sim.voxel_phantom import VoxelPhantom
 
 METHODS = ["true", "slp", "csp", "mlp", "ppnn"]
 
 
-def ct_mtf10(ct, phantom, material: str = "G4_BONE_CORTICAL_ICRP", image_key: str | None = None) -> float:
+def ct_mtf10(ct, phantom, material: str = "G4_BONE_CORTICAL_ICRP", image_key: str | None = None) -> dict:
+    """MTF10 (lp/cm) of the radial edge of an insert: nonparametric (ESF derivative) and erf fit."""
     ins = next(p for p in phantom.labelled("insert:") if p.material == material)
     img = ct.rsp if image_key is None else ct.extra[image_key]
     r, esf = ct_radial_esf(img, ct.x_centres_mm, ct.z_centres_mm, (ins.center_mm[0], ins.center_mm[2]),
                            r_max_mm=2 * ins.radius_mm, bin_mm=0.1)
     f, m = mtf_from_esf(r, esf)
-    return mtf10_lp_cm(f, m)
+    sigma, edge = edge_fit_sigma_mm(r, esf)
+    return {"mtf10_lp_cm": mtf10_lp_cm(f, m), "erf_fit_sigma_mm": sigma, "erf_fit_edge_mm": edge,
+            "erf_fit_mtf10_lp_cm": gaussian_mtf10_lp_cm(sigma)}
+
+
+def edge_mtf10(x, esf) -> dict:
+    """MTF10 (lp/cm) of a straight edge: nonparametric and erf fit."""
+    f, m = mtf_from_esf(x, esf)
+    sigma, edge = edge_fit_sigma_mm(x, esf)
+    return {"mtf10_lp_cm": mtf10_lp_cm(f, m), "erf_fit_sigma_mm": sigma, "erf_fit_edge_mm": edge,
+            "erf_fit_mtf10_lp_cm": gaussian_mtf10_lp_cm(sigma)}
 
 
 def run_ct(a: argparse.Namespace) -> None:
@@ -58,12 +70,11 @@ def run_ct(a: argparse.Namespace) -> None:
         for key, img in (("fbp", ct.rsp), ("fbp_central", ct.extra["rsp_fbp_central"]), ("sart", ct.extra["rsp_sart"])):
             table = insert_rsp_table(img, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, ph)
             row[key] = {"mean_abs_rsp_error_percent": mean_abs_rsp_error_percent(table), "inserts": table,
-                        "mtf10_lp_cm_bone_insert": ct_mtf10(ct, ph, image_key=None if key == "fbp" else f"rsp_{key}")}
+                        "bone_insert_edge": ct_mtf10(ct, ph, image_key=None if key == "fbp" else f"rsp_{key}")}
         res["methods"][m] = row
-        print(f"{m:6s} fbp |err| {row['fbp']['mean_abs_rsp_error_percent']:.3f} %  MTF10 {row['fbp']['mtf10_lp_cm_bone_insert']:.2f} lp/cm"
-              f" | central {row['fbp_central']['mean_abs_rsp_error_percent']:.3f} % {row['fbp_central']['mtf10_lp_cm_bone_insert']:.2f}"
-              f" | sart {row['sart']['mean_abs_rsp_error_percent']:.3f} % {row['sart']['mtf10_lp_cm_bone_insert']:.2f}"
-              f" | single-method {ct.meta['single_method_time_s']:.0f} s")
+        print(m, {k: (round(row[k]["mean_abs_rsp_error_percent"], 3), round(row[k]["bone_insert_edge"]["mtf10_lp_cm"], 2),
+                      round(row[k]["bone_insert_edge"]["erf_fit_mtf10_lp_cm"], 2)) for k in ("fbp", "fbp_central", "sart")},
+              f"single-method {ct.meta['single_method_time_s']:.0f} s")
         if a.save:
             write_ct(Path(a.save) / f"ct_{m}.h5", ct)
     write_json_atomic(Path(a.out or "bench/results/imaging_ct.json"), res, allow_nan=True)
@@ -83,14 +94,38 @@ def run_radiograph(a: argparse.Namespace) -> None:
             times.append(next(iter(rads.values())).meta["wall_time_s"])
             for m, r in rads.items():
                 x, esf = radiograph_edge_esf(r.profile_x_mm, r.profile_wepl_mm, -20.0, 8.0)
-                f, mtf = mtf_from_esf(x, esf)
-                per[m].append(mtf10_lp_cm(f, mtf))
+                per[m].append(edge_mtf10(x, esf))
         res["depths"][str(depth)] = {
             "wall_time_s_per_seed": times,
-            "mtf10_lp_cm": {m: {"values": v, "mean_ci95": mean_ci(v)} for m, v in per.items()},
+            "mtf10_lp_cm": {m: {"values": [d["mtf10_lp_cm"] for d in v],
+                                "mean_ci95": mean_ci([d["mtf10_lp_cm"] for d in v])} for m, v in per.items()},
+            "erf_fit_mtf10_lp_cm": {m: {"values": [d["erf_fit_mtf10_lp_cm"] for d in v],
+                                        "mean_ci95": mean_ci([d["erf_fit_mtf10_lp_cm"] for d in v])}
+                                    for m, v in per.items()},
         }
-        print(depth, {m: round(float(np.mean(v)), 2) for m, v in per.items()}, times)
+        print(depth, {m: (round(float(np.mean([d["mtf10_lp_cm"] for d in v])), 2),
+                          round(float(np.mean([d["erf_fit_mtf10_lp_cm"] for d in v])), 2)) for m, v in per.items()}, times)
     write_json_atomic(Path(a.out or "bench/results/imaging_radiograph.json"), res, allow_nan=True)
+
+
+def run_ct_files(a: argparse.Namespace) -> None:
+    res = {"schema": "ppnn-bench-imaging-ct/1", "methods": {}}
+    for path in sorted(Path(a.dir).glob("ct_*.h5")):
+        ct = read_ct(path)
+        m = ct.meta["config"]["method"]
+        ph = VoxelPhantom.from_json_dict(ct.meta["config"]["phantom"])
+        row = {"times": {k: v for k, v in ct.meta.items() if k.endswith("_s")}, "protons_kept": ct.meta["protons_kept"],
+               "protons_simulated": ct.meta["protons_simulated"], "n_angles": ct.meta["config"]["n_angles"],
+               "pixel_mm": ct.pixel_mm}
+        for key, img in (("fbp", ct.rsp), ("fbp_central", ct.extra["rsp_fbp_central"]), ("sart", ct.extra["rsp_sart"])):
+            table = insert_rsp_table(img, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, ph)
+            row[key] = {"mean_abs_rsp_error_percent": mean_abs_rsp_error_percent(table), "inserts": table,
+                        "bone_insert_edge": ct_mtf10(ct, ph, image_key=None if key == "fbp" else f"rsp_{key}")}
+        res["methods"][m] = row
+        print(m, {k: (round(row[k]["mean_abs_rsp_error_percent"], 3), round(row[k]["bone_insert_edge"]["mtf10_lp_cm"], 2),
+                      round(row[k]["bone_insert_edge"]["erf_fit_mtf10_lp_cm"], 2)) for k in ("fbp", "fbp_central", "sart")},
+              f"single-method {ct.meta['single_method_time_s']:.0f} s")
+    write_json_atomic(Path(a.out or "bench/results/imaging_ct.json"), res, allow_nan=True)
 
 
 def main() -> None:
@@ -105,14 +140,16 @@ def main() -> None:
     r = sub.add_parser("radiograph")
     r.add_argument("--protons", type=int, default=1_000_000)
     r.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    for p in (c, r):
+    f = sub.add_parser("ct-files", help="figures of merit of saved slices (ct --save DIR)")
+    f.add_argument("dir")
+    for p in (c, r, f):
         p.add_argument("--methods", nargs="+", default=METHODS)
         p.add_argument("--chunk", type=int, default=100_000)
         p.add_argument("--out", default=None)
     a = ap.parse_args()
     if getattr(a, "save", None):
         Path(a.save).mkdir(parents=True, exist_ok=True)
-    run_ct(a) if a.what == "ct" else run_radiograph(a)
+    {"ct": run_ct, "radiograph": run_radiograph, "ct-files": run_ct_files}[a.what](a)
 
 
 if __name__ == "__main__":

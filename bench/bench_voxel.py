@@ -18,6 +18,7 @@ Writes ``bench/results/voxel.json``::
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import platform
@@ -66,6 +67,7 @@ def main() -> None:
     ap.add_argument("--protons", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default="bench/results/voxel.json")
+    ap.add_argument("--speed-only", action="store_true", help="only the speed part (keeps the rest of --out)")
     a = ap.parse_args()
     n = a.protons
     ctp = load_phantom("ctp404")
@@ -94,15 +96,28 @@ def main() -> None:
             times[k].append(dt)
             if "mean_steps_per_proton" in ts.meta.extra:
                 steps[k] = ts.meta.extra["mean_steps_per_proton"]
-    speed = {k: {"median_s": float(np.median(v)), "times_s": v, "protons_per_s": n / float(np.median(v)),
+    # the machine is shared: the fastest of the interleaved repeats is the least disturbed one
+    speed = {k: {"min_s": float(np.min(v)), "median_s": float(np.median(v)), "times_s": v,
+                 "protons_per_s": n / float(np.min(v)),
                  **({"mean_steps_per_proton": steps[k]} if k in steps else {})} for k, v in times.items()}
     ratio = {
-        "voxel_over_slab_water_1mm_planes": speed["voxel_water200_planes1mm"]["median_s"]
-        / speed["slab_water200_planes1mm"]["median_s"],
-        "ctp404_imaging_over_slab_water_1mm_planes": speed["voxel_ctp404_2planes_step1mm_field"]["median_s"]
-        / speed["slab_water200_planes1mm"]["median_s"],
+        "voxel_over_slab_water_1mm_planes": speed["voxel_water200_planes1mm"]["min_s"]
+        / speed["slab_water200_planes1mm"]["min_s"],
+        "ctp404_imaging_over_slab_water_1mm_planes": speed["voxel_ctp404_2planes_step1mm_field"]["min_s"]
+        / speed["slab_water200_planes1mm"]["min_s"],
+        "ctp404_imaging_full_over_slab_water_1mm_planes": speed["voxel_ctp404_2planes_step1mm_field_full"]["min_s"]
+        / speed["slab_water200_planes1mm"]["min_s"],
     }
 
+    if a.speed_only:
+        old = json.loads(Path(a.out).read_text()) if Path(a.out).exists() else {}
+        old.update({"protons": n, "repeats": a.repeats, "speed": speed, "ratio": ratio,
+                    "speed_threads": os.environ.get("PPNN_THREADS"), "speed_load_average": list(os.getloadavg())})
+        write_json_atomic(Path(a.out), old, allow_nan=False)
+        for k, v in speed.items():
+            print(f"{k:42s} {v['protons_per_s']:10.0f} p/s (fastest of {a.repeats})")
+        print("ratios", {k: round(v, 3) for k, v in ratio.items()})
+        return
     # --- stepping modes (0.5 mm voxels)
     # (a) an interface across the beam between two planes (water / bone at z = 40.25 mm, bone / water at
     #     60.25 mm): the slab simulator stops on both faces, so it is the exact reference here
