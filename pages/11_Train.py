@@ -64,7 +64,7 @@ if go_train:
                      text=f"epoch {epoch} / {int(epochs)}: train {train_loss:.4g}, validation {val_loss:.4g}")
         fig = live.figure()
         if fig is not None:
-            chart.plotly_chart(fig, key=f"train_live_{epoch}")
+            chart.plotly_chart(fig, key=f"train_chart_live_{epoch}", theme=None)
 
     with panels.user_errors("training"):
         saved, summary = training_ui.train_model(path, out_dir, recipe=recipe, epochs=int(epochs), seed=int(seed),

@@ -8,9 +8,11 @@ from ppnn.app import cached, panels, previews, shell, uploads
 from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("data", "Data", show=("dataset",))
+# one slot, drawn on every run: the tabs below keep their place (and the open tab) when the message goes
+flash_slot = st.empty()
 flash = st.session_state.pop("data_flash", None)
 if flash:
-    st.success(flash)
+    flash_slot.success(flash)
 
 tab_summary, tab_sim, tab_upload = st.tabs(["Summary", "Simulate", "Upload"])
 

@@ -601,3 +601,143 @@ def test_second_derivative_view_subsamples_and_says_so():
     assert note.startswith("histograms of a random 500 of the") and f"{n_improved:,}" in note
     _, _, _, note_all = views.second_derivative_view(ev, ts.x_mm)
     assert note_all == f"all {n_improved:,} tracks with delta-RMSE < 0"
+
+
+# ------------------------------------------------------------------------------------------ issue 10
+def test_track_explorer_redraw_button_steps_the_seed(app_env):
+    """Re-draw sets the seed widget through a callback (it crashed with
+    StreamlitWidgetAlreadyInstantiatedError) and draws other tracks."""
+    at = _run("6_Track_explorer.py")
+    picked = [c.value for c in at.caption if str(c.value).startswith("Track indices")]
+    at.button(key="drmse_redraw").click().run()
+    _assert_clean(at)
+    assert at.number_input(key="drmse_seed").value == 1
+    again = [c.value for c in at.caption if str(c.value).startswith("Track indices")]
+    assert picked and again and picked != again
+    at.button(key="drmse_redraw").click().run()
+    assert at.number_input(key="drmse_seed").value == 2
+
+
+def test_mlp_calibrated_for_any_energy_from_the_set_record(app_env):
+    """A 250 MeV water set (no built-in coefficients) gets the MLP fitted to its own mean
+    1/(beta^2 p^2), and the page says so; 200 MeV uses the built-in Schulte set."""
+    from ppnn.sim.phantom import water_phantom
+    from ppnn.sim.transport import SimulationConfig, simulate_to_file
+
+    path = app_env.data_dir / "water250.h5"
+    simulate_to_file(SimulationConfig(water_phantom(200.0), 250.0, "em", 800, 3), path)
+    try:
+        at = _run("3_RMSE_vs_depth.py", {"g_dataset": "file:water250.h5"})
+        _assert_clean(at)
+        notes = [str(c.value) for c in at.caption if str(c.value).startswith("MLP calibration:")]
+        assert notes and "fitted from this water track set" in notes[0], notes
+        names = {t.get("name") for t in json.loads(_spec(at))["data"]}
+        assert any("MLP" in str(n) for n in names), names
+        # no 250 MeV PPNN model: said in one line, not an error
+        assert any("PPNN not shown" in str(c.value) and "250" in str(c.value) for c in at.caption)
+        at = _run("3_RMSE_vs_depth.py")
+        notes = [str(c.value) for c in at.caption if str(c.value).startswith("MLP calibration:")]
+        assert notes and "built-in" in notes[0] and "Schulte" in notes[0], notes
+    finally:
+        path.unlink()
+
+
+def test_default_model_is_the_shipped_model_of_the_data_set(app_env):
+    """The sidebar follows ppnn.nn.shipped.select_shipped_model: full -> full, EM -> EM, 230 -> 230,
+    slab -> the 230 MeV water model; also before a default set is simulated (from its configuration)."""
+    s = app_env
+    models = [m for m in discovery.list_models(s.model_dir) if m.error is None]
+    by_key = {d.key: d for d in discovery.list_datasets(s)}
+    want = {"water200_full": "ppnn-water200-full", "water200_em": "ppnn-water200-em",
+            "water230_full": "ppnn-water230-full", "slab230_full": "ppnn-water230-full"}
+    for key, name in want.items():
+        meta = discovery.expected_meta(by_key[key], s)
+        assert discovery.preferred_model(models, meta, s.model_dir).name == name, key
+    for key in ("water200_em", "water230_full"):
+        at = _run(None, {"g_dataset": key})
+        _assert_clean(at)
+        assert at.session_state["g_model"] == want[key]
+    with pytest.raises(ModelError, match="150 MeV"):
+        discovery.preferred_model(models, {**discovery.expected_meta(by_key["water200_full"], s), "energy_MeV": 150.0},
+                                  s.model_dir)
+
+
+def test_stale_default_set_is_listed_as_outdated(tmp_path, monkeypatch):
+    """A default set simulated with other physics is not 'there': listed as outdated, simulated again."""
+    import ppnn.sim.datasets as ds
+
+    s = settings.AppSettings(data_dir=tmp_path, model_dir=tmp_path, protons=300, dataset_names=("water200_em",))
+    ds.ensure_dataset("water200_em", tmp_path, n_protons=300)
+    entry = next(d for d in discovery.list_datasets(s) if d.key == "water200_em")
+    assert entry.exists and not entry.stale and entry.label == "water200_em"
+    monkeypatch.setattr(discovery, "dataset_is_current", lambda path, config: False)
+    discovery._is_current_at.cache_clear()
+    entry = next(d for d in discovery.list_datasets(s) if d.key == "water200_em")
+    assert entry.stale and not entry.exists and "outdated" in entry.label
+    discovery._is_current_at.cache_clear()
+
+
+def test_model_upload_is_one_rename(tmp_path, app_env, monkeypatch):
+    """The validated model folder gets its name in one os.replace; nothing else is renamed."""
+    import ppnn.io.atomic as atomic
+
+    good = next(m for m in discovery.list_models(app_env.model_dir) if m.error is None)
+    files = [("w.safetensors", (good.path / "model.safetensors").read_bytes()),
+             ("meta.json", (good.path / "meta.json").read_bytes())]
+    renames = []
+    real = atomic.os.replace
+    monkeypatch.setattr(atomic.os, "replace", lambda a, b: (renames.append((Path(a), Path(b))), real(a, b))[1])
+    saved = uploads.ingest_model(files, tmp_path, max_bytes=2**30)
+    assert [b for _, b in renames] == [saved] and renames[0][0].parent == tmp_path
+    assert sorted(p.name for p in saved.iterdir()) == ["meta.json", "model.safetensors"]
+    assert [p.name for p in tmp_path.iterdir()] == [saved.name]  # no staging folder left
+
+
+def test_display_path_is_relative_to_the_project(tmp_path):
+    assert settings.display_path(settings.REPO_ROOT / "data" / "tracks") == "data/tracks"
+    assert settings.display_path(tmp_path) == str(tmp_path)  # outside the project: as configured
+
+
+def test_train_recipe_help_says_what_the_recipe_does():
+    from ppnn.app.training_ui import RECIPE_HELP
+    from ppnn.nn.training import RECIPES
+
+    assert set(RECIPE_HELP) == set(RECIPES)
+    for name, r in RECIPES.items():
+        assert ("no early stopping" in RECIPE_HELP[name]) == (not r.get("patience")), RECIPE_HELP[name]
+        assert f"batch {r['batch_size']}" in RECIPE_HELP[name]
+
+
+def test_home_lists_generated_sets_and_relative_paths(app_env):
+    at = _run()
+    _assert_clean(at)
+    table = at.dataframe[0].value
+    assert "not generated yet" not in " ".join(map(str, table["tracks"]))
+    caption = [str(c.value) for c in at.caption if str(c.value).startswith("Data:")][0]
+    assert str(settings.REPO_ROOT) not in caption
+
+
+def test_figures_use_their_own_layout_not_streamlits_theme(app_env):
+    at = _run("6_Track_explorer.py")
+    charts = at.get("plotly_chart")
+    assert charts and all(c.proto.theme == "" for c in charts), [c.proto.theme for c in charts]
+
+
+def test_figure_cosmetics_of_issue_10():
+    """Example-track panel titles on two short lines (no 'nan'); the error-vs-deviation right log
+    axis with its own ticks, not the primary axis's grid (which gave labels like 1.078686)."""
+    from ppnn.analysis.error_vs_deviation import error_vs_deviation_figure, error_vs_deviation_table
+    from ppnn.analysis.examples import examples_figure, examples_table
+
+    z = np.linspace(0.0, 200.0, 5)
+    x = np.zeros((2, 5))
+    df = examples_table(z, [3, 8], x, {"mlp": x}, delta_rmse=np.array([-0.01, -0.5]), group_labels=["0-50 %", "50-100 %"])
+    titles = [a.text for a in examples_figure(df).layout.annotations]
+    assert titles == ["0-50 %<br>track 3, dRMSE -0.010 mm", "50-100 %<br>track 8, dRMSE -0.500 mm"]
+    single = examples_table(z, [3], x[:1], {"mlp": x[:1]}, group_labels=["x vs depth"])
+    assert [a.text for a in examples_figure(single).layout.annotations] == ["x vs depth<br>track 3"]
+    rng = np.random.default_rng(1)
+    dev = rng.normal(0.0, 0.04, 2000)
+    table = error_vs_deviation_table(dev, {"mlp": 1.0 + np.abs(dev) * 10}, mu=0.0, sigma=0.04)
+    fig = error_vs_deviation_figure(table, mu=0.0, sigma=0.04, ks=(1.0,))
+    assert fig.layout.yaxis2.type == "log" and fig.layout.yaxis2.tickmode == "auto"

@@ -1,24 +1,43 @@
 """End-to-end: ``streamlit run app.py`` on a free loopback port, driven by headless Debian chromium.
 
+Every page is opened, and every control on it is used at least once: each button
+(download buttons included, their files checked) is clicked, each widget changed,
+each tab and expander opened, each navigation link followed. After every action
+the test waits for the script run to finish and fails on an exception box or an
+error message that the action did not ask for. A per-page coverage check lists
+every keyed control the page shows and fails if one was never touched, so a new
+widget without a test fails the suite.
+
 One server per test session (small data via ``PPNN_APP_PROTONS``, temporary data
-and model folders). Every request and websocket of every page is recorded by a
-Playwright route handler; anything not addressed to 127.0.0.1/localhost is
-aborted and fails the test. Needs ``/usr/bin/chromium`` (``apt-get install -y
-chromium``); never ``playwright install``.
+and model folders, ``tests/appenv.py``); the navigation test starts its own fresh
+server, because Streamlit behaves differently while a server has not yet run
+``app.py``. Every request and websocket of every page is recorded by a Playwright
+route handler; anything not addressed to 127.0.0.1/localhost is aborted and fails
+the test. Needs ``/usr/bin/chromium`` (``apt-get install -y chromium``); never
+``playwright install``.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import re
+import shutil
 import socket
 import subprocess
 import sys
 import time
 import urllib.request
+import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlparse
 
 import pytest
+from appenv import prepare_app_env
+
+from ppnn.app import discovery
+from ppnn.app.settings import AppSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -28,7 +47,14 @@ CHROMIUM_FLAGS = [
 ]
 LOOPBACK = {"127.0.0.1", "localhost", "::1"}
 CHART = "div.stPlotlyChart .js-plotly-plot .main-svg"
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PROTONS = 4000
+#: file signatures of the downloads (PNG spec; PDF 1.x header; SVG root element; CSV header row)
+SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
+#: the app's navigation (ppnn.app.state.PAGE_TABLE): section -> page titles
+SECTIONS = {"Start": ["Home", "Data", "Models"],
+            "Figures": ["RMSE vs depth", "Deviation distributions", "Error vs deviation", "Track explorer",
+                        "Second derivative", "Slab phantom", "Execution time"],
+            "PPNN": ["Training history", "Train"]}
 
 pytestmark = [
     pytest.mark.e2e,
@@ -36,6 +62,7 @@ pytestmark = [
 ]
 
 
+# ------------------------------------------------------------------------------------------ the server
 def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -56,20 +83,14 @@ def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 60.0) -> 
     raise RuntimeError(f"streamlit did not answer {url}/_stcore/health within {timeout_s} s")
 
 
-@pytest.fixture(scope="session")
-def app_url(tmp_path_factory):
-    """Base URL of a ``streamlit run app.py`` subprocess on a free loopback port (stopped at the end)."""
-    from appenv import prepare_app_env
-
-    # PPNN_APP_TEST_ROOT: reuse a prepared folder between runs (development aid); default a fresh one
-    root = Path(os.environ.get("PPNN_APP_TEST_ROOT") or tmp_path_factory.mktemp("ppnn_e2e"))
-    env = dict(os.environ) | prepare_app_env(root, protons=4000, n_boot=8)
+def _serve(root: Path, env: dict[str, str]) -> Iterator[str]:
+    """Run ``streamlit run app.py`` on a free port until the generator is closed."""
     port = _free_port()
-    log = open(root / "streamlit.log", "wb")
+    log = open(root / f"streamlit-{port}.log", "wb")
     proc = subprocess.Popen(
         [sys.executable, "-m", "streamlit", "run", str(ROOT / "app.py"), "--server.port", str(port),
          "--server.address", "127.0.0.1", "--server.headless", "true", "--browser.gatherUsageStats", "false"],
-        cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+        cwd=ROOT, env=dict(os.environ) | env, stdout=log, stderr=subprocess.STDOUT,
     )
     url = f"http://127.0.0.1:{port}"
     try:
@@ -78,11 +99,34 @@ def app_url(tmp_path_factory):
     finally:
         proc.terminate()
         try:
-            proc.wait(timeout=10)
+            proc.wait(timeout=15)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=10)
         log.close()
+
+
+@pytest.fixture(scope="session")
+def app_root(tmp_path_factory) -> Path:
+    # PPNN_APP_TEST_ROOT: reuse a prepared folder between runs (development aid); default a fresh one
+    return Path(os.environ.get("PPNN_APP_TEST_ROOT") or tmp_path_factory.mktemp("ppnn_e2e"))
+
+
+@pytest.fixture(scope="session")
+def app_env(app_root) -> dict[str, str]:
+    env = prepare_app_env(app_root, protons=PROTONS, n_boot=8)
+    # a second benchmark result, so the Execution time page's picker has a choice
+    second = {"n_tracks": 50_000, "repeats": 2, "note": "second illustrative result",
+              "methods": {"mlp": {"min_s": 0.1, "median_s": 0.11, "max_s": 0.12},
+                          "ppnn": {"min_s": 0.15, "median_s": 0.16, "max_s": 0.2}}}
+    (app_root / "bench" / "older.json").write_text(json.dumps(second))
+    return env
+
+
+@pytest.fixture(scope="session")
+def app_url(app_root, app_env) -> Iterator[str]:
+    """Base URL of a ``streamlit run app.py`` subprocess on a free loopback port (stopped at the end)."""
+    yield from _serve(app_root, app_env)
 
 
 @pytest.fixture(scope="session")
@@ -94,6 +138,12 @@ def browser_type_launch_args(browser_type_launch_args):
 @pytest.fixture(scope="session")
 def browser_context_args(browser_context_args):
     return {**browser_context_args, "accept_downloads": True, "viewport": {"width": 1400, "height": 1000}}
+
+
+@pytest.fixture(scope="session")
+def session_touched() -> set[str]:
+    """Controls of the shared sidebar and navigation links touched on any page of the session."""
+    return set()
 
 
 @pytest.fixture
@@ -118,87 +168,528 @@ def app(page, app_url):
     assert not outside, f"requests left loopback: {outside}"
 
 
-def _goto(page, url: str) -> None:
-    page.goto(url)
-    page.wait_for_selector(CHART, state="visible")
+@pytest.fixture
+def ui(app, app_url, session_touched, tmp_path):
+    return UI(app, app_url, session_touched, tmp_path)
 
 
-#: JSON of the names and y data of every trace of the first plotly chart (plotly 7 sends arrays
-#: as {"dtype", "bdata"} specs, which stringify as they are)
-_TRACES_JS = ("JSON.stringify(Array.from((document.querySelector('div.stPlotlyChart .js-plotly-plot') || {}).data"
-              " || []).map(t => [t.name, t.y]))")
+# ------------------------------------------------------------------------------------------ the driver
+#: JSON of the names and y data of every trace of the charts (plotly 7 sends arrays as
+#: {"dtype", "bdata"} specs, which stringify as they are)
+_TRACES_JS = ("() => JSON.stringify(Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot'))"
+              ".map(g => (g.data || []).map(t => [t.name, t.y])))")
+#: every keyed control the page shows (keys of charts are not controls): [key, visible]
+_CONTROLS_JS = """() => Array.from(document.querySelectorAll('[class*="st-key-"]')).map(e => {
+    const k = Array.from(e.classList).find(c => c.startsWith('st-key-')).slice(7);
+    return [k, e.offsetParent !== null];
+}).filter(([k]) => !k.includes('_chart_'))"""
+_IDLE_JS = ("() => { const a = document.querySelector('[data-testid=\"stApp\"]');"
+            " return a !== null && a.getAttribute('data-test-script-state') === 'notRunning'"
+            " && a.getAttribute('data-test-connection-state') === 'CONNECTED'; }")
 
 
-def _trace_y(page) -> str:
-    return page.evaluate("() => " + _TRACES_JS)
+def _norm(key: str) -> str:
+    """A control's identity: the zip button's key counts its redraws (``g_dl_zip_3``)."""
+    return re.sub(r"^g_dl_zip_\d+$", "g_dl_zip", key)
 
 
-def test_home_renders_plotly_chart(app, app_url):
-    _goto(app, app_url)
-    assert app.locator(CHART).count() >= 1
-    assert "PPNN Studio" in app.title()
+def _shared(key: str) -> bool:
+    """Controls of the global sidebar (the same on every page)."""
+    return key.startswith(("_w_g_", "g_dl_zip"))
 
 
-def test_cut_changes_rmse_figure(app, app_url):
-    _goto(app, app_url + "/RMSE_vs_depth")
-    before = _trace_y(app)
-    app.locator("section[data-testid='stSidebar']").get_by_text("1σ", exact=True).click()
-    app.wait_for_function("(before) => " + _TRACES_JS + " !== before && " + _TRACES_JS + " !== '[]'", arg=before)
-    after = _trace_y(app)
+class UI:
+    """Acts on the app as a user does, waits for each script run and records what it touched."""
+
+    def __init__(self, page, base: str, session_touched: set[str], tmp_path: Path) -> None:
+        self.page, self.base, self.session_touched, self.tmp = page, base, session_touched, tmp_path
+        self.touched: set[str] = set()
+        self.tabs: set[str] = set()
+        self.expanders: set[str] = set()
+
+    # ---------------------------------------------------------------- waiting and checks
+    def settle(self, *, errors_ok: bool = False) -> None:
+        """Wait until the script run the last action started has finished; fail on an exception box."""
+        self.page.wait_for_timeout(300)  # let the rerun request reach the server
+        self.page.wait_for_function(_IDLE_JS, timeout=240_000)
+        self.page.wait_for_timeout(100)
+        self.page.wait_for_function(_IDLE_JS, timeout=240_000)
+        self.assert_clean(errors_ok=errors_ok)
+
+    def assert_clean(self, *, errors_ok: bool = False) -> None:
+        exc = self.page.locator("[data-testid='stException']")
+        assert exc.count() == 0, f"exception on the page: {exc.first.inner_text()[:2000]}"
+        if not errors_ok:
+            err = self.page.locator("[data-testid='stAlertContentError']")
+            assert err.count() == 0, f"error on the page: {err.first.inner_text()[:500]}"
+
+    def goto(self, path: str = "", *, chart: bool = True) -> None:
+        self.page.goto(self.base + ("/" + path if path else ""))
+        self.settle()
+        if chart:
+            self.page.wait_for_selector(CHART, state="visible")
+
+    def nav(self, title: str, *, chart: bool = True) -> None:
+        """Follow the sidebar navigation link ``title``."""
+        self.page.locator("[data-testid='stSidebarNav'] [data-testid='stSidebarNavLink']").filter(
+            has_text=re.compile(f"^{re.escape(title)}$")).click()
+        self.session_touched.add(f"nav:{title}")
+        self.settle()
+        if chart:
+            self.page.wait_for_selector(CHART, state="visible")
+
+    def value(self, key: str) -> str:
+        """The shown value of a selectbox (its combobox input)."""
+        return self.box(key).get_by_role("combobox").input_value()
+
+    def traces(self) -> str:
+        return self.page.evaluate(_TRACES_JS)
+
+    def box(self, key: str):
+        """The shown element of the control ``key`` (a hidden tab's or a replaced one's do not count)."""
+        return self.page.locator(f".st-key-{key}").filter(visible=True).first
+
+    def _done(self, key: str) -> None:
+        self.touched.add(_norm(key))
+        if _shared(key):
+            self.session_touched.add(_norm(key))
+
+    # ---------------------------------------------------------------- controls
+    def radio(self, key: str, label: str, **kw) -> None:
+        self.box(key).locator("[data-testid='stRadioOption']").filter(
+            has_text=re.compile(f"^{re.escape(label)}$")).click()
+        self._done(key)
+        self.settle(**kw)
+
+    def toggle(self, key: str, **kw) -> None:
+        self.box(key).locator("label:has([role='switch'])").click()
+        self._done(key)
+        self.settle(**kw)
+
+    def select(self, key: str, option: str, **kw) -> None:
+        """Pick ``option`` (the start of its shown text) in a selectbox, or add it to a multiselect."""
+        self.box(key).get_by_role("combobox").click()
+        self.page.get_by_role("option").filter(has_text=re.compile(f"^{re.escape(option)}")).first.click()
+        if self.box(key).locator("[data-testid='stMultiSelect']").count():
+            self.page.keyboard.press("Escape")  # the list stays open for more picks
+        self._done(key)
+        self.settle(**kw)
+
+    def unselect(self, key: str, option: str, **kw) -> None:
+        """Remove ``option`` from a multiselect (its tag's remove button)."""
+        self.box(key).get_by_role("button", name=f"Remove {option}").click()
+        self._done(key)
+        self.settle(**kw)
+
+    def number(self, key: str, value: float | int, *, submit: bool = True, **kw) -> None:
+        """Type a number; ``submit=False`` inside a form (Tab commits it, the form's button sends it)."""
+        box = self.box(key).get_by_role("spinbutton")
+        box.fill(str(value))
+        box.press("Enter" if submit else "Tab")
+        self._done(key)
+        self.settle(**kw)
+
+    def text(self, key: str, value: str, *, submit: bool = True) -> None:
+        box = self.box(key).get_by_role("textbox")
+        box.fill(value)
+        box.press("Enter" if submit else "Tab")
+        self._done(key)
+        self.settle()
+
+    def slider(self, key: str, steps: int) -> None:
+        handle = self.box(key).get_by_role("slider")
+        handle.focus()
+        for _ in range(abs(steps)):
+            handle.press("ArrowRight" if steps > 0 else "ArrowLeft")
+        self._done(key)
+        self.settle()
+
+    def _button(self, key: str):
+        # a button with help is drawn twice by Streamlit, once hidden
+        return self.box(key).locator("button[data-testid^='stBaseButton']").filter(visible=True).first
+
+    def click(self, key: str, **kw) -> None:
+        self._button(key).click()
+        self._done(key)
+        self.settle(**kw)
+
+    def submit(self, form: str, label: str, **kw) -> None:
+        key = f"FormSubmitter-{form}-{label}"
+        self._button(key).click()
+        self._done(key)
+        self.settle(**kw)
+
+    def upload(self, key: str, *files: Path, **kw) -> None:
+        self.box(key).locator("input[type='file']").set_input_files([str(f) for f in files])
+        self._done(key)
+        self.settle(**kw)
+
+    def remove_uploads(self, key: str, **kw) -> None:
+        """Remove the files of an uploader (each file's delete button)."""
+        buttons = self.box(key).locator("[data-testid='stFileChipDeleteBtn']")
+        while buttons.count():
+            buttons.first.click()
+            self.settle(**kw)
+
+    def tab(self, name: str) -> None:
+        self.page.get_by_role("tab", name=name).click()
+        self.tabs.add(name)
+        self.page.wait_for_timeout(200)
+
+    def expander(self, label: str) -> None:
+        self.page.locator("[data-testid='stExpander'] summary").filter(has_text=label).click()
+        self.expanders.add(label)
+        self.page.wait_for_timeout(200)
+
+    def download(self, key: str) -> bytes:
+        """Click a download button; returns the file (checked against its format's signature)."""
+        with self.page.expect_download(timeout=180_000) as dl:
+            self._button(key).click()
+        data = Path(dl.value.path()).read_bytes()
+        self._done(key)
+        fmt = key.rsplit("_", 1)[-1]
+        assert data, f"{key}: empty download"
+        if fmt in SIGNATURES:
+            assert data.startswith(SIGNATURES[fmt]), f"{key}: not a {fmt} file: {data[:16]!r}"
+        elif fmt == "svg":
+            assert b"<svg" in data[:2000], f"{key}: not an SVG"
+        elif fmt == "csv":
+            assert b"," in data.splitlines()[0], f"{key}: no CSV header"
+        self.assert_clean()
+        return data
+
+    def download_all(self) -> None:
+        """Every figure download button the page shows now (visible ones; tabs are opened by the caller)."""
+        for key, visible in self.page.evaluate(_CONTROLS_JS):
+            if visible and re.search(r"_dl_.*_(png|svg|pdf|csv)$", key):
+                self.download(key)
+
+    # ---------------------------------------------------------------- coverage
+    def assert_all_touched(self) -> None:
+        """Every keyed control, tab and expander the page shows was used (the sidebar's on some page)."""
+        shown = {_norm(k) for k, _ in self.page.evaluate(_CONTROLS_JS)}
+        missing = sorted(k for k in shown if not _shared(k) and k not in self.touched)
+        assert not missing, f"controls never used on this page: {missing}"
+        self.session_touched.update(f"seen:{k}" for k in shown if _shared(k))
+        tabs = set(self.page.get_by_role("tab").all_inner_texts())
+        assert tabs <= self.tabs, f"tabs never opened: {sorted(tabs - self.tabs)}"
+        exps = {t.strip() for t in self.page.locator("[data-testid='stExpander'] summary").all_inner_texts()}
+        assert all(any(x in e for x in self.expanders) for e in exps), f"expanders never opened: {exps}"
+
+    # ---------------------------------------------------------------- the shared sidebar
+    def cut(self, choice: str) -> None:
+        """Sigma cut in the sidebar: 'none', '1σ', '2σ', '3σ' or 'free k'."""
+        self.radio("_w_g_cut_choice", choice)
+
+
+def _caption(page, prefix: str) -> str:
+    texts = page.locator("[data-testid='stCaptionContainer']").all_inner_texts()
+    return next((t for t in texts if t.startswith(prefix)), "")
+
+
+# ------------------------------------------------------------------------------------------ pages
+def test_home_and_the_sidebar(ui, app_env):
+    """Home: its figure and downloads, and every control of the sidebar (data set, model, methods,
+    sigma cut with a free k, the zip of all figures)."""
+    ui.goto()
+    assert "PPNN Studio" in ui.page.title()
+    table = ui.page.locator("[data-testid='stDataFrame']").first.inner_text()
+    assert "not generated yet" not in table  # Home simulated the missing default sets and redrew the table
+    # the default model follows the data set: the shipped full-physics model for water200_full
+    assert ui.value("_w_g_model") == "ppnn-water200-full"
+    before = ui.traces()
+    ui.cut("1σ")
+    after = ui.traces()
     assert after != before and "1 sigma" in after
-
-
-def test_track_explorer_draws_a_track(app, app_url):
-    _goto(app, app_url + "/Track_explorer")
-    app.get_by_role("tab", name="Any track").click()
-    app.wait_for_function(
-        "() => Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot')).some(g =>"
-        " g.layout && g.layout.title && /Track [0-9]+/.test(String(g.layout.title.text || ''))"
-        " && g.data.some(t => String(t.name || '').toLowerCase().includes('true')))"
-    )
-
-
-def test_export_downloads_valid_png(app, app_url, tmp_path):
-    _goto(app, app_url)
-    with app.expect_download() as dl:
-        app.get_by_role("button", name="⬇ PNG").first.click()
-    path = tmp_path / "figure.png"
-    dl.value.save_as(path)
-    data = path.read_bytes()
-    assert data[:8] == PNG_SIGNATURE
-    assert len(data) > 5_000
-
-
-def test_broken_upload_shows_error_and_app_keeps_working(app, app_url, tmp_path):
-    _goto(app, app_url + "/Data")
-    app.get_by_role("tab", name="Upload").click()
-    broken = tmp_path / "broken.h5"
-    broken.write_bytes(b"this is not an HDF5 file")
-    app.locator("[data-testid='stFileUploader'] input[type='file']").first.set_input_files(str(broken))
-    err = app.locator("[data-testid='stAlertContentError']").filter(has_text="Upload refused")
-    err.wait_for(state="visible")
-    assert "expected an HDF5" in err.inner_text()
-    assert app.locator("[data-testid='stException']").count() == 0
-    # the app still works: another page renders its figure
-    _goto(app, app_url + "/RMSE_vs_depth")
-    assert app.locator(CHART).count() >= 1
-
-
-def test_zip_exports_every_figure_of_the_session(app, app_url, tmp_path):
-    import zipfile
-
-    _goto(app, app_url)
-    zip_button = app.locator("section[data-testid='stSidebar']").get_by_role("button", name="figures (zip)")
-    zip_button.wait_for(state="visible")
-    with app.expect_download() as dl:
-        zip_button.click()
-    path = tmp_path / "figures.zip"
-    dl.value.save_as(path)
+    ui.cut("free k")
+    ui.number("_w_g_cut_k", 1.5)
+    assert "1.5 sigma" in ui.traces()
+    ui.cut("none")
+    ui.select("_w_g_methods", "SLP")
+    assert "SLP" in ui.traces()
+    ui.unselect("_w_g_methods", "SLP")
+    assert "SLP" not in ui.traces()
+    ui.select("_w_g_dataset", "water200_em")
+    assert ui.value("_w_g_model") == "ppnn-water200-em"  # follows: EM set, EM model
+    ui.select("_w_g_model", "ppnn-water200-em-study")  # a pick of the user is kept
+    assert ui.value("_w_g_model") == "ppnn-water200-em-study"
+    ui.download_all()
+    zipped = ui.download(next(k for k, shown in ui.page.evaluate(_CONTROLS_JS) if k.startswith("g_dl_zip") and shown))
+    path = ui.tmp / "figures.zip"
+    path.write_bytes(zipped)
     with zipfile.ZipFile(path) as zf:
         names = set(zf.namelist())
         assert {"fig-rmse-home.png", "fig-rmse-home.svg", "fig-rmse-home.pdf", "fig-rmse-home.csv"} <= names
-        assert zf.read("fig-rmse-home.png")[:8] == PNG_SIGNATURE
-        assert zf.read("fig-rmse-home.pdf")[:5] == b"%PDF-"
-        assert b"<svg" in zf.read("fig-rmse-home.svg")[:2000]
+        assert zf.read("fig-rmse-home.png")[:8] == SIGNATURES["png"]
         header = zf.read("fig-rmse-home.csv").decode().splitlines()[0]
         assert "rmse_mm" in header and "z_mm" in header
+    ui.assert_all_touched()
+
+
+def test_navigation_is_the_same_from_a_page_url(app_env, app_root, browser, session_touched, tmp_path):
+    """A fresh server whose first request is a page URL shows the app's sections (no 'app' entry);
+    widgets keep their values from the first rerun on; every link keeps the same navigation."""
+    server = _serve(app_root, app_env)
+    url = next(server)
+    context = browser.new_context(viewport={"width": 1400, "height": 1000})
+    try:
+        page = context.new_page()
+        page.set_default_timeout(180_000)
+        ui = UI(page, url, session_touched, tmp_path)
+        ui.goto("Deviation_distributions")
+
+        def sections() -> dict[str, list[str]]:
+            out: dict[str, list[str]] = {}
+            current = "(none)"
+            for el in page.locator("[data-testid='stSidebarNav'] [data-testid='stNavSectionHeader'],"
+                                   " [data-testid='stSidebarNav'] [data-testid='stSidebarNavLink']").all():
+                text = el.inner_text().strip()
+                if el.get_attribute("data-testid") == "stNavSectionHeader":
+                    current = text
+                    out[current] = []
+                else:
+                    out.setdefault(current, []).append(text)
+            return out
+
+        def picked(key: str) -> str:
+            return ui.box(key).locator("[data-testid='stRadioOption'][data-selected='true']").inner_text().strip()
+
+        assert sections() == SECTIONS
+        before = ui.traces()
+        ui.radio("dev_direction", "y (dphi, dy)")  # the first rerun of a page opened directly
+        assert ui.traces() != before and picked("dev_direction") == "y (dphi, dy)"
+        ui.cut("2σ")  # the value of the first rerun is kept
+        assert picked("dev_direction") == "y (dphi, dy)" and picked("_w_g_cut_choice") == "2σ"
+        for title in [t for titles in SECTIONS.values() for t in titles]:
+            ui.nav(title, chart=False)
+            assert sections() == SECTIONS, title
+            if any(k == "_w_g_cut_choice" for k, _ in page.evaluate(_CONTROLS_JS)):
+                assert picked("_w_g_cut_choice") == "2σ", title  # the sidebar cut is shared by every page
+    finally:
+        context.close()
+        server.close()
+
+
+def test_data_page(ui, app_env, tmp_path):
+    """Data: summary (slider, downloads, generate a missing default set), simulate (every field, any
+    energy: the MLP is then calibrated from the set's own record), upload (broken and valid files)."""
+    settings_dir = Path(app_env["PPNN_APP_DATA_DIR"])
+    missing = discovery.default_dataset_path("slab230_full", AppSettings.from_env(app_env))
+    missing.unlink(missing_ok=True)
+    ui.goto("Data", chart=False)
+    ui.select("_w_g_dataset", "slab230_full")
+    ui.tab("Summary")
+    ui.click("data_generate")
+    assert missing.is_file()
+    ui.page.wait_for_selector(CHART, state="visible")
+    before = ui.traces()
+    ui.slider("data_n_tracks_shown", 3)
+    assert ui.traces() != before
+    ui.download_all()
+
+    ui.tab("Simulate")
+    ui.select("data_sim_phantom", "slab")
+    ui.select("data_sim_phantom", "water")
+    ui.select("data_sim_physics", "em")
+    ui.number("data_sim_energy_MeV", 250, submit=False)
+    ui.number("data_sim_protons", 600, submit=False)
+    ui.number("data_sim_seed", 5, submit=False)
+    ui.submit("data_sim_form", "Simulate")
+    name = "sim-water250MeV-em-n600-s5.h5"
+    assert (settings_dir / name).is_file()
+    assert name in ui.page.locator("[data-testid='stAlertContentSuccess']").first.inner_text()
+
+    ui.tab("Upload")
+    ui.number("data_upload_gate_energy", 230)
+    broken = tmp_path / "broken.h5"
+    broken.write_bytes(b"this is not an HDF5 file")
+    before = sorted(p.name for p in settings_dir.iterdir())
+    ui.upload("data_upload_file", broken, errors_ok=True)
+    err = ui.page.locator("[data-testid='stAlertContentError']").filter(has_text="Upload refused")
+    assert "expected an HDF5" in err.inner_text()
+    assert sorted(p.name for p in settings_dir.iterdir()) == before  # nothing written
+    good = tmp_path / "mine.h5"
+    shutil.copyfile(settings_dir / name, good)
+    ui.upload("data_upload_file", good)
+    assert "Saved as mine" in ui.page.locator("[data-testid='stAlertContentSuccess']").first.inner_text()
+    ui.tab("Summary")  # now of the uploaded set, with its own figure
+    assert "mine" in ui.page.locator("[data-testid='stHeading']").filter(has_text="mine").first.inner_text()
+    ui.download_all()
+    ui.assert_all_touched()
+
+    # the simulated 250 MeV set is usable on a figure page: the MLP calibrated from its record
+    ui.select("_w_g_dataset", name)
+    ui.nav("RMSE vs depth")
+    assert "MLP" in ui.traces()
+    assert "fitted from this water track set" in _caption(ui.page, "MLP calibration:")
+
+
+def test_models_page(ui, app_env, tmp_path):
+    """Models: the table, a refused upload, an accepted upload (one atomic folder)."""
+    model_dir = Path(app_env["PPNN_APP_MODEL_DIR"])
+    ui.goto("Models", chart=False)
+    src = model_dir / "ppnn-water230-full"
+    w, m = tmp_path / "weights.safetensors", tmp_path / "meta.json"
+    w.write_bytes(b"\x80\x04junk-pickle")
+    m.write_text('{"energy_MeV": 200}')
+    ui.upload("models_upload_files", w, m, errors_ok=True)
+    assert "safetensors" in ui.page.locator("[data-testid='stAlertContentError']").first.inner_text()
+    ui.remove_uploads("models_upload_files", errors_ok=True)
+    before = {p.name for p in model_dir.iterdir()}
+    (tmp_path / "good").mkdir()
+    w, m = tmp_path / "good" / "model.safetensors", tmp_path / "good" / "meta.json"  # new files for the input
+    shutil.copyfile(src / "model.safetensors", w)
+    shutil.copyfile(src / "meta.json", m)
+    ui.upload("models_upload_files", w, m)
+    new = {p.name for p in model_dir.iterdir()} - before
+    assert len(new) == 1 and not next(iter(new)).startswith(".")
+    assert "does not fit" in ui.page.locator("[data-testid='stAlertContentWarning']").first.inner_text()
+    ui.assert_all_touched()
+    shutil.rmtree(model_dir / new.pop())
+
+
+def test_rmse_page(ui):
+    ui.goto("RMSE_vs_depth")
+    n_before = len(json.loads(ui.traces())[0])
+    ui.toggle("rmse_compare_cuts")
+    assert len(json.loads(ui.traces())[0]) > n_before
+    ui.toggle("rmse_show_bands")
+    ui.select("rmse_extra", "water230_full")
+    ui.cut("3σ")
+    ui.download_all()
+    ui.assert_all_touched()
+
+
+def test_deviation_page(ui):
+    ui.goto("Deviation_distributions")
+    before = ui.traces()
+    ui.radio("dev_direction", "y (dphi, dy)")
+    assert ui.traces() != before
+    ui.select("dev_extra", "water230_full")
+    ui.cut("1σ")
+    ui.download_all()
+    ui.assert_all_touched()
+
+
+def test_error_vs_deviation_page(ui):
+    ui.goto("Error_vs_deviation")
+    before = ui.traces()
+    ui.radio("err_variable_kind", "dx (position)")
+    assert ui.traces() != before
+    ui.number("err_bin_dx_mm", 0.5)
+    ui.radio("err_variable_kind", "dtheta (angle)")
+    ui.number("err_bin_dtheta_mrad", 5)
+    ui.number("err_range_sigmas", 4)
+    ui.radio("err_direction", "both")
+    ui.radio("err_direction", "y")
+    ui.cut("2σ")
+    ui.toggle("err_show_scatter")
+    assert ui.page.locator("div.stPlotlyChart").count() == 2
+    ui.download_all()
+    # the log axes carry short labels (plotly's own log ticks, not the primary grid's long decimals)
+    ticks = ui.page.evaluate("() => Array.from(document.querySelectorAll('.y2tick text')).map(e => e.textContent)")
+    assert ticks and all(len(t) <= 5 for t in ticks), ticks
+    ui.assert_all_touched()
+
+
+def test_track_explorer_page(ui):
+    """Delta-RMSE, tracks by quantile (groups, seed, Re-draw: once a crash) and any track by index."""
+    ui.goto("Track_explorer")
+    ui.tab("Delta-RMSE distribution")
+    ui.download_all()
+    ui.tab("Tracks by quantile")
+    picked = _caption(ui.page, "Track indices")
+    ui.click("drmse_redraw")  # seed 0 -> 1, no StreamlitWidgetAlreadyInstantiatedError
+    assert ui.box("drmse_seed").locator("input").input_value() == "1"
+    assert _caption(ui.page, "Track indices") not in ("", picked)
+    ui.number("drmse_seed", 7)
+    ui.click("drmse_redraw")
+    assert ui.box("drmse_seed").locator("input").input_value() == "8"
+    ui.radio("drmse_mode", "quartiles, last split in two")
+    titles = ui.page.evaluate(
+        "() => Array.from(document.querySelectorAll('.js-plotly-plot')).map(g => g.layout.title && g.layout.title.text)")
+    assert not any("<b>" in str(t) for t in titles), titles  # one weight: the figure's own title
+    ui.download_all()
+    ui.tab("Any track")
+    ui.number("drmse_index", 3)
+    ui.page.wait_for_function(
+        "() => Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot')).some(g =>"
+        " g.layout && g.layout.title && /Track 3/.test(String(g.layout.title.text || '')))")
+    ui.download_all()
+    ui.cut("1σ")
+    ui.assert_all_touched()
+
+
+def test_second_derivative_page(ui):
+    ui.goto("Second_derivative")
+    ui.toggle("d2_all_tracks")
+    assert _caption(ui.page, "all ")
+    ui.expander("Depth of the maximum")
+    ui.cut("2σ")
+    ui.download_all()
+    ui.assert_all_touched()
+
+
+def test_slab_page(ui):
+    ui.goto("Slab_phantom")
+    before = ui.traces()
+    ui.cut("3σ")
+    assert ui.traces() != before
+    ui.download_all()
+    ui.assert_all_touched()
+
+
+def test_execution_time_page(ui):
+    ui.goto("Execution_time")
+    before = ui.traces()
+    ui.toggle("time_include_study")
+    assert ui.traces() != before
+    current = ui.value("time_file")
+    ui.select("time_file", "timing.json" if "older" in current else "older.json")
+    ui.download_all()
+    ui.assert_all_touched()
+
+
+def test_training_history_page(ui):
+    ui.goto("Training_history")
+    y_type = "() => document.querySelector('div.stPlotlyChart .js-plotly-plot')._fullLayout.yaxis.type"
+    assert ui.page.evaluate(y_type) == "log"
+    ui.toggle("hist_log_y")
+    assert ui.page.evaluate(y_type) == "linear"
+    ui.download_all()
+    ui.assert_all_touched()
+
+
+def test_train_page(ui, app_env):
+    """Train: every field of the form, a one-epoch training with a live curve, the model saved."""
+    model_dir, data_dir = Path(app_env["PPNN_APP_MODEL_DIR"]), Path(app_env["PPNN_APP_DATA_DIR"])
+    shutil.rmtree(model_dir / "ppnn-e2e", ignore_errors=True)  # left by an interrupted run in a reused root
+    ui.goto("Train", chart=False)
+    ui.radio("train_source", "the picked data set water200_full")
+    ui.radio("train_source", "a fresh simulation like water200_full (training seeds, never used for evaluation)")
+    ui.number("train_protons", 1500, submit=False)
+    ui.select("train_recipe", "paper")
+    ui.select("train_recipe", "fast")
+    ui.number("train_epochs", 1, submit=False)
+    ui.number("train_seed", 3, submit=False)
+    ui.number("train_max_tracks", 2000, submit=False)
+    ui.text("train_name", "ppnn-e2e", submit=False)
+    ui.submit("train_form", "Train")
+    assert (model_dir / "ppnn-e2e" / "meta.json").is_file()
+    assert "Saved model" in ui.page.locator("[data-testid='stAlertContentSuccess']").first.inner_text()
+    ui.page.wait_for_selector(CHART, state="visible")  # the live loss curve
+    ui.assert_all_touched()
+    shutil.rmtree(model_dir / "ppnn-e2e")
+    (data_dir / "train-water200_full-n1500-s3.h5").unlink()  # the other pages list it otherwise
+
+
+def test_every_shared_control_and_link_was_used(session_touched):
+    """The sidebar's controls (seen on the pages above) were each used, and every navigation link followed.
+
+    Runs last (file order); alone it has nothing to check."""
+    seen = {k[5:] for k in session_touched if k.startswith("seen:")}
+    if not seen:
+        pytest.skip("run with the page tests above")
+    assert seen <= session_touched, f"sidebar controls never used: {sorted(seen - session_touched)}"
+    links = {f"nav:{t}" for titles in SECTIONS.values() for t in titles}
+    assert links <= session_touched, f"navigation links never followed: {sorted(links - session_touched)}"

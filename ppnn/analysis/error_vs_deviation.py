@@ -144,5 +144,8 @@ def error_vs_deviation_figure(
     fig.update_xaxes(title_text=VARIABLE_LABELS.get(variable, variable))
     fig.update_yaxes(title_text="tracks per bin", type="log", secondary_y=False,
                      range=style.log_range(n, floor=0.5, pad_decades=0.2))
-    fig.update_yaxes(title_text="per-track RMSE (mm)", type="log", secondary_y=True)
+    # tickmode "auto": plotly.js puts an overlaying axis on the primary axis's grid ("sync"), which
+    # labels a log axis with long decimals (1.078686); its own decades and digits are readable
+    fig.update_yaxes(title_text="per-track RMSE (mm)", type="log", secondary_y=True, tickmode="auto",
+                     showgrid=False)
     return style.apply_layout(fig, title=title or f"RMSE vs {variable}")

@@ -145,9 +145,11 @@ def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks whe
     titles = []
     for grp in groups:
         r = df[df["group"] == grp].iloc[0]
-        titles.append(f"{grp}: track {int(r['track'])}, dRMSE {r['delta_rmse_mm']:.2f} mm")
+        # two short lines: five panels side by side must not overlap in a narrow page
+        d = float(r["delta_rmse_mm"])
+        titles.append(f"{grp}<br>track {int(r['track'])}" + (f", dRMSE {d:.3f} mm" if np.isfinite(d) else ""))
     fig = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=titles, horizontal_spacing=0.04,
-                        vertical_spacing=0.12)
+                        vertical_spacing=0.16)
     for i, grp in enumerate(groups):
         row, col = i // n_cols + 1, i % n_cols + 1
         for method, g in df[df["group"] == grp].groupby("method", sort=False):
@@ -159,4 +161,7 @@ def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks whe
         fig.update_xaxes(title_text="z (mm)" if row == n_rows else None, row=row, col=col)
         fig.update_yaxes(title_text="x (mm)" if col == 1 else None, row=row, col=col)
     fig.update_annotations(font_size=10)
-    return style.apply_layout(fig, title=title, width=300 * n_cols, height=320 * n_rows + 80)
+    fig = style.apply_layout(fig, title=title, width=300 * n_cols, height=320 * n_rows + 80)
+    if title:
+        fig.update_layout(margin_t=95)  # room between the title and the two-line panel titles
+    return fig

@@ -17,6 +17,7 @@ import io
 import os
 import re
 import shutil
+import threading
 import warnings
 import zipfile
 from collections.abc import Iterable, Iterator, Sequence
@@ -75,22 +76,38 @@ def check_export_available() -> str | None:
     return None
 
 
+#: open export_server blocks (the outermost starts and stops the one kaleido server)
+_SERVER_DEPTH = 0
+_SERVER_LOCK = threading.Lock()
+
+
 @contextlib.contextmanager
 def export_server() -> Iterator[None]:
-    """Start one kaleido server (no MathJax) for the exports in the block, then stop it."""
+    """Start one kaleido server (no MathJax) for the exports in the block, then stop it.
+
+    Nested blocks share it: only the outermost starts and stops it (a long-lived block,
+    such as the app's, keeps it running for every later export).
+    """
     import kaleido
 
+    global _SERVER_DEPTH
     msg = check_export_available()
     if msg:
         raise PPNNError(f"static export unavailable: {msg}")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "server already running" when nested
-        kaleido.start_sync_server(n=1, mathjax=False, silence_warnings=True)
+    with _SERVER_LOCK:
+        if _SERVER_DEPTH == 0:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                kaleido.start_sync_server(n=1, mathjax=False, silence_warnings=True)
+        _SERVER_DEPTH += 1
     try:
         yield
     finally:
-        with contextlib.suppress(Exception):
-            kaleido.stop_sync_server(silence_warnings=True)
+        with _SERVER_LOCK:
+            _SERVER_DEPTH -= 1
+            if _SERVER_DEPTH == 0:
+                with contextlib.suppress(Exception):
+                    kaleido.stop_sync_server(silence_warnings=True)
 
 
 def figure_bytes(fig: go.Figure, fmt: str, *, scale: float = 2.0) -> bytes:

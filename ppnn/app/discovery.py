@@ -287,17 +287,22 @@ def expected_meta(entry: DatasetEntry, settings: AppSettings) -> dict[str, Any] 
     }
 
 
-def preferred_model(models: Sequence[ModelEntry], dmeta: Mapping[str, Any], model_dir: Path) -> ModelEntry | None:
+def preferred_model(models: Sequence[ModelEntry], dmeta: Mapping[str, Any], model_dir: Path) -> ModelEntry:
     """The default model for a data set: ``ppnn.nn.shipped.select_shipped_model`` over ``model_dir``.
 
     The rule the CLI follows too (energy, plane grid, phantom with the study's water
     fallback, EM vs full physics, the linear-baseline form first). ``dmeta`` is
-    :func:`dataset_meta` (or :func:`expected_meta`); None when no model fits.
+    :func:`dataset_meta` (or :func:`expected_meta`).
+
+    Raises
+    ------
+    ModelError
+        No model fits (the message says which criterion failed and what there is).
     """
-    try:
-        path = select_shipped_model(energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"], phantom=dmeta["phantom"],
-                                    physics=str(dmeta["physics"]), models_dir=model_dir)
-    except ModelError:
-        return None
+    path = select_shipped_model(energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"], phantom=dmeta["phantom"],
+                                physics=str(dmeta["physics"]), models_dir=model_dir)
     chosen = Path(path).resolve()
-    return next((m for m in models if m.path.resolve() == chosen), None)
+    entry = next((m for m in models if m.path.resolve() == chosen), None)
+    if entry is None:
+        raise ModelError(f"model {chosen.name}: its meta.json is not readable")
+    return entry

@@ -7,6 +7,7 @@ callable, so Kaleido runs only when a user clicks, and a re-render stays fast.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import logging
 import threading
@@ -18,7 +19,7 @@ import streamlit as st
 
 from ppnn.analysis import export as ax
 from ppnn.app import cached, discovery, registry, state
-from ppnn.core.errors import PPNNError
+from ppnn.core.errors import ModelError, PPNNError
 from ppnn.app.settings import display_path
 
 __all__ = [
@@ -40,18 +41,35 @@ _LOG = logging.getLogger("ppnn.app")
 _MIME = {"png": "image/png", "svg": "image/svg+xml", "pdf": "application/pdf", "csv": "text/csv"}
 
 
+#: kaleido's one server takes one request at a time (its reply queue is shared): exports are serialised
+_EXPORT_LOCK = threading.Lock()
+
+
+@st.cache_resource(show_spinner=False)
+def _export_server() -> contextlib.ExitStack:
+    """One kaleido server (a headless chromium) for the whole app process, started at the first
+    export: about 3 s once, then a fraction of a second per image instead of 6-8 s each.
+    Closed at interpreter exit."""
+    stack = contextlib.ExitStack()
+    stack.enter_context(ax.export_server())
+    atexit.register(stack.close)
+    return stack
+
+
 def figure_bytes(fig: Any, fmt: str) -> bytes:
     """The figure as ``fmt`` (``png``/``svg``/``pdf``) bytes, via the analysis export."""
-
-    return ax.figure_bytes(fig, fmt)
+    with _EXPORT_LOCK:
+        _export_server()
+        return ax.figure_bytes(fig, fmt)
 
 
 def zip_bytes(records: list[registry.FigureRecord]) -> bytes:
     """All registered figures (PNG, SVG, PDF, CSV each) in one zip, via the analysis export."""
-
     items = [ax.FigureExport(figure_id=rec.name, figure=rec.figure, tables={"": rec.table, **rec.extra_tables})
              for rec in records]
-    return ax.zip_bytes(items)
+    with _EXPORT_LOCK:
+        _export_server()
+        return ax.zip_bytes(items)
 
 
 def _registry() -> dict:
@@ -93,7 +111,9 @@ def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None
     slug = registry.figure_slug(name)
     if height:
         fig.update_layout(height=height)
-    st.plotly_chart(fig, key=f"{page}_chart_{slug}", config={"displaylogo": False})
+    # theme=None: the figure's own layout (ppnn.analysis.style), as exported; Streamlit's theme wraps titles
+    # in <b> again on every render (double bold) and re-styles log-axis ticks
+    st.plotly_chart(fig, key=f"{page}_chart_{slug}", config={"displaylogo": False}, theme=None)
     if note:
         st.caption(note)
     cols = st.columns([1, 1, 1, 1, 6])
@@ -220,28 +240,30 @@ class EvalResult:
 
 
 def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
-    """The sidebar model if it fits the data set, else the data set's default model.
+    """The PPNN model for a data set and, when there is none, why: ``(entry or None, reason or None)``.
 
-    The default is ``discovery.preferred_model`` (the rule of the CLI). A model for
-    another energy or plane grid is refused (with a warning naming both); one trained
-    on another phantom is used but flagged.
+    Until the user picks a model in the sidebar it is the data set's default
+    (``discovery.preferred_model``, the rule of the CLI). A picked model for another
+    energy or plane grid is refused (with a warning naming both) in favour of the
+    default; one trained on another phantom is used but flagged.
     """
-    default = discovery.preferred_model(ctx.models, dmeta, ctx.settings.model_dir)
-    chosen = ctx.model
-    if chosen is None or not st.session_state.get("g_model_user"):
-        chosen = default or chosen  # the sidebar follows the data set until the user picks a model
+    try:
+        default, why = discovery.preferred_model(ctx.models, dmeta, ctx.settings.model_dir), None
+    except ModelError as exc:
+        default, why = None, str(exc)
+    chosen = ctx.model if st.session_state.get("g_model_user") else None
     if chosen is None:
-        return None
+        return default, why
     ok, notes = discovery.model_compatibility(chosen, energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"],
                                               phantom_name=dmeta["phantom_name"])
     if ok:
         if notes and not quiet:
             st.caption(f"⚠ PPNN model {chosen.name}: " + "; ".join(notes))
-        return chosen
+        return chosen, None
     if not quiet:
         st.warning(f"PPNN model **{chosen.name}** refused for this data set: " + "; ".join(notes)
-                   + (f". Using **{default.name}** instead." if default else ". No compatible model: PPNN not shown."))
-    return default
+                   + (f". Using **{default.name}** instead." if default else f". PPNN not shown: {why}"))
+    return default, why
 
 
 def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
@@ -250,8 +272,16 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
     Each method is evaluated once per (data set, model) with a progress bar and
     cached (``cached.method_evaluation``); later cut or method changes reuse it.
     ``require`` lists methods the page cannot do without (their absence is shown).
-    """
 
+    Everything it shows (progress bars, notes, warnings) goes into one container, so
+    the elements that follow on the page keep their place from run to run: an open
+    tab stays open when a progress bar of the first run is gone.
+    """
+    with st.container():
+        return _evaluation_ui(ctx, entry, methods=methods, require=require, model=model)
+
+
+def _evaluation_ui(ctx, entry, *, methods, require, model):
     entry = entry or ctx.dataset
     path = ensure_dataset_ui(ctx, entry)
     if path is None:
@@ -262,7 +292,7 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
     except (PPNNError, OSError) as exc:
         st.error(f"data set {path.name}: {exc}")
         return None
-    m_entry = model if model is not None else resolve_model(ctx, dmeta)
+    m_entry, why = (model, None) if model is not None else resolve_model(ctx, dmeta)
     model_dir = cached.model_stamp(m_entry.path) if m_entry is not None else None
     wanted = list(dict.fromkeys([*(methods if methods is not None else ctx.methods), *require]))
     wanted = [m for m in state.METHODS if m in wanted]
@@ -272,6 +302,8 @@ def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
     if ests is None:
         return None
     missing = dict(ests.missing)
+    if m_entry is None and why:
+        missing["ppnn"] = why
     n_boot = ctx.settings.n_boot
     done = []
     for m in wanted:

@@ -29,7 +29,7 @@ import streamlit as st
 from ppnn.app import cached, discovery, panels, state
 from ppnn.app.discovery import DatasetEntry, ModelEntry
 from ppnn.app.settings import REPO_ROOT, AppSettings
-from ppnn.core.errors import PPNNError
+from ppnn.core.errors import ModelError, PPNNError
 
 __all__ = ["PageContext", "page_setup", "get_settings", "navigation", "serving_pages"]
 
@@ -118,7 +118,12 @@ def _default_model(settings: AppSettings, models: Sequence[ModelEntry], dataset:
             return None
     else:
         dmeta = discovery.expected_meta(dataset, settings)
-    return None if dmeta is None else discovery.preferred_model(models, dmeta, settings.model_dir)
+    if dmeta is None:
+        return None
+    try:
+        return discovery.preferred_model(models, dmeta, settings.model_dir)
+    except ModelError:  # none fits: the pages say why (panels.resolve_model)
+        return None
 
 
 def _persistent(key: str, options: Sequence | None = None):
