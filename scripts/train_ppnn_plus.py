@@ -64,7 +64,7 @@ def main() -> None:
         coeffs, note = coefficients_for(r.meta.energy_MeV, phantom=r.meta.phantom, z_mm=r.z_mm,
                                         mean_inv_beta2p2_MeV2=r.mean_inv_beta2p2_MeV2)
         z = r.z_mm
-    base = mlp_baseline_operator(mlp_operator(z, coeffs))
+    base = mlp_baseline_operator(mlp_operator(z, coeffs), z)
     overrides = {}
     if args.hidden:
         overrides["hidden"] = tuple(int(h) for h in args.hidden.split(","))

@@ -28,13 +28,13 @@ Z51 = np.linspace(0.0, 200.0, 51)
 
 
 def _mlp_base(z=Z51):
-    return mlp_baseline_operator(mlp_operator(z, builtin_coefficients(200.0)))
+    return mlp_baseline_operator(mlp_operator(z, builtin_coefficients(200.0)), z)
 
 
 def test_config_validates_and_round_trips():
     cfg = PPNNPlusConfig(hidden=(8, 4), n_outputs=49, baseline="linear")
     assert PPNNPlusConfig.from_json_dict(cfg.to_json_dict()) == cfg
-    assert cfg.features == PLUS_FEATURES and cfg.n_inputs == 7
+    assert cfg.features == PLUS_FEATURES and cfg.n_inputs == 5 and "ang_in_own" not in cfg.to_json_dict()["net_inputs"]
     with pytest.raises(ModelError, match="baseline"):
         PPNNPlusConfig(baseline="spline")
     with pytest.raises(ModelError, match="hidden"):
@@ -53,38 +53,51 @@ def test_config_validates_and_round_trips():
     assert TrainConfig.from_recipe("fast").hidden == (24, 48, 96)
 
 
-def test_features_are_translation_invariant_and_even_in_the_other_projection():
+def test_features_are_translation_rotation_and_mirror_invariant():
+    from ppnn.nn.plus import NET_INPUTS
+
     rng = np.random.default_rng(3)
-    a = [rng.normal(size=20) for _ in range(8)]
+    a = [rng.normal(0, 3, 20), rng.normal(0, 0.02, 20), rng.normal(0, 3, 20), rng.normal(0, 0.04, 20)] * 2
     e = rng.uniform(60, 90, 20)
-    f = plus_features(*a, e)
-    assert f.shape == (20, 7) and f.dtype == np.float32
-    np.testing.assert_allclose(f[:, 0], (a[2] - a[0]).astype(np.float32))
+    f = plus_features(*a, e, length_mm=200.0)
+    assert f.shape == (20, 6) and f.dtype == np.float32
+    np.testing.assert_allclose(f[:, 0], a[2] - a[0] - 200.0 * a[1], rtol=1e-6)
+    np.testing.assert_allclose(f[:, 2], a[3] - a[1], rtol=1e-6)
     # shifting both entry and exit of either projection changes nothing
     shifted = [a[0] + 7.5, a[1], a[2] + 7.5, a[3], a[4] - 3.0, a[5], a[6] - 3.0, a[7]]
-    np.testing.assert_allclose(plus_features(*shifted, e), f, atol=2e-6)
-    # mirroring the other projection (y -> -y) gives exactly the same input
+    np.testing.assert_allclose(plus_features(*shifted, e, length_mm=200.0), f, atol=3e-6)
+    # tilting either projection's entry (theta_in + t, exit moved by t L, exit angle + t) changes only
+    # ang_in_own, which the network does not read
+    t = 0.015
+    tilted = [a[0], a[1] + t, a[2] + 200.0 * t, a[3] + t, a[4], a[5] - t, a[6] - 200.0 * t, a[7] - t]
+    g = plus_features(*tilted, e, length_mm=200.0)
+    np.testing.assert_allclose(g[:, NET_INPUTS], f[:, NET_INPUTS], atol=1e-5)
+    np.testing.assert_allclose(g[:, 1], f[:, 1] + t, atol=1e-7)
+    # mirroring the other projection (y -> -y) gives exactly the same features
     mirrored = a[:4] + [-a[4], -a[5], -a[6], -a[7]]
-    np.testing.assert_array_equal(plus_features(*mirrored, e), f)
-    # ... and the other projection enters with dphi >= 0
-    assert np.all(f[:, 5] - f[:, 4] >= 0)
-    np.testing.assert_allclose(f[:, 6], e.astype(np.float32))
+    np.testing.assert_array_equal(plus_features(*mirrored, e, length_mm=200.0), f)
+    assert np.all(f[:, 4] >= 0)  # the other projection enters with a deflection >= 0
+    np.testing.assert_allclose(f[:, 5], e.astype(np.float32))
+    with pytest.raises(ModelError, match="length_mm"):
+        plus_features(*a, e, length_mm=0.0)
 
 
 def test_mlp_baseline_is_the_mlp_offset_from_the_entry():
-    """Independent check: the MLP estimator's path minus x_in equals (dx, theta_in, theta_out) @ base."""
+    """Independent check: the MLP estimator's path minus x_in equals (dev, theta_in, defl) @ base."""
     base = _mlp_base()
     assert base.shape == (3, 49)
+    # the MLP is rotation invariant for small angles: its entry-angle row is the straight line z - z_in
+    np.testing.assert_allclose(base[1], Z51[1:-1], atol=1e-9)
     rng = np.random.default_rng(5)
     x_in, th_in = rng.normal(0, 3, 50), rng.normal(0, 0.02, 50)
     x_out, th_out = x_in + rng.normal(0, 3.5, 50), rng.normal(0, 0.04, 50)
     path = MLPEstimator(Z51, builtin_coefficients(200.0)).predict(x_in, th_in, x_out, th_out)
-    own = np.stack([x_out - x_in, th_in, th_out], axis=1)
-    np.testing.assert_allclose(own @ base, path[:, 1:-1] - x_in[:, None], atol=1e-9)
+    f = plus_features(x_in, th_in, x_out, th_out, x_in, th_in, x_out, th_out, np.full(50, 80.0), length_mm=200.0)
+    np.testing.assert_allclose(f[:, :3].astype(np.float64) @ base, path[:, 1:-1] - x_in[:, None], atol=2e-5)
     broken = mlp_operator(Z51, builtin_coefficients(200.0)).copy()
     broken[0, 10] += 0.01
     with pytest.raises(ModelError, match="translation invariant"):
-        mlp_baseline_operator(broken)
+        mlp_baseline_operator(broken, Z51)
 
 
 def test_untrained_network_is_its_baseline_and_buffers_are_checked():
@@ -93,7 +106,8 @@ def test_untrained_network_is_its_baseline_and_buffers_are_checked():
     out_std = np.linspace(0.1, 0.5, 49).astype(np.float32)
     net.set_buffers(base_op=base.astype(np.float32), out_mean=np.full(49, 0.25, np.float32), out_std=out_std,
                     sigma_scale=np.full(49, 2.0, np.float32))
-    f = torch.from_numpy(plus_features(*[np.random.default_rng(1).normal(size=6) for _ in range(8)], np.full(6, 80.0)))
+    f = torch.from_numpy(plus_features(*[np.random.default_rng(1).normal(size=6) for _ in range(8)], np.full(6, 80.0),
+                                       length_mm=200.0))
     off, sig = net.predict(f)
     np.testing.assert_allclose(off.numpy(), f[:, :3].numpy() @ base.astype(np.float32) + 0.25, atol=1e-5)
     np.testing.assert_allclose(sig.numpy(), np.broadcast_to(2 * out_std, (6, 49)), rtol=1e-6)
@@ -152,16 +166,21 @@ def test_sigma_learns_the_known_noise_level_and_is_calibrated():
 
 def test_linear_baseline_is_least_squares():
     rng = np.random.default_rng(2)
-    own = np.c_[rng.normal(0, 3, 500), np.zeros(500), rng.normal(0, 0.04, 500)]  # theta_in constant
+    depth = np.linspace(10, 190, 7)
+    own = np.c_[rng.normal(0, 3, 500), rng.normal(0, 0.02, 500), rng.normal(0, 0.04, 500)]
     true = rng.normal(size=(3, 7))
-    true[1] = 0.0
+    true[1] = depth  # a straight line along the entry direction
     y = (own @ true + 0.3 + rng.normal(0, 1e-3, (500, 7))).astype(np.float32)
-    got = fit_linear_baseline(own, y)
-    np.testing.assert_array_equal(got[1], 0.0)  # the constant input gets a zero row
-    # the same as numpy's least squares with an intercept column, without the constant input
-    ref = np.linalg.lstsq(np.c_[np.ones(500), own[:, [0, 2]]], y.astype(np.float64), rcond=None)[0]
-    np.testing.assert_allclose(got[[0, 2]], ref[1:], rtol=1e-7, atol=1e-9)
+    got = fit_linear_baseline(own, y, depth)
+    np.testing.assert_array_equal(got[1], depth)  # the entry-angle row is geometry, not fitted
+    # the other rows: numpy's least squares with an intercept on y - theta_in * depth
+    ref = np.linalg.lstsq(np.c_[np.ones(500), own[:, [0, 2]]], y.astype(np.float64) - np.outer(own[:, 1], depth),
+                          rcond=None)[0]
+    np.testing.assert_allclose(got[[0, 2]], ref[1:], rtol=1e-6, atol=1e-8)
     np.testing.assert_allclose(got, true, atol=5e-3)
+    # a constant input (theta_in = 0: the study's pencil beam) leaves the fit well defined
+    own[:, 1] = 0.0
+    assert np.all(np.isfinite(fit_linear_baseline(own, y, depth)))
 
 
 @pytest.fixture(scope="module")
@@ -219,6 +238,13 @@ def test_estimator_paths_sigmas_and_invariances(model_dir):
     mx, _, msx, _ = est.predict_xy_sigma(moved)
     np.testing.assert_allclose(mx, px + 4.0, atol=2e-5)
     np.testing.assert_allclose(msx, sx, rtol=1e-5)
+    # a tilted entry direction tilts the predicted path by the same angle (small-angle rotation invariance)
+    t = 0.02
+    tilted = dict(fields, x_mm=ts.x_mm + t * ts.z_mm[None, :].astype(np.float32), theta_in_rad=ts.theta_in_rad + t,
+                  theta_out_rad=ts.theta_out_rad + t)
+    tx, _, tsx, _ = est.predict_xy_sigma(tilted)
+    np.testing.assert_allclose(tx, px + t * ts.z_mm[None, :], atol=5e-5)
+    np.testing.assert_allclose(tsx, sx, rtol=1e-4)
     with pytest.raises(PPNNError, match="energy_out_MeV"):
         est.predict_xy({k: v for k, v in fields.items() if k != "energy_out_MeV"})
     assert est.metadata()["method"] == "ppnn-plus"
@@ -267,7 +293,7 @@ def test_mu_scale_is_the_clipped_least_squares_shrinkage():
     net = PPNNPlus(PPNNPlusConfig(hidden=(8,), n_outputs=3), generator=gen)
     with torch.no_grad():
         net.head_mu.weight.normal_(generator=gen)
-    x = torch.randn(4000, 7, generator=gen)
+    x = torch.randn(4000, 5, generator=gen)
     with torch.no_grad():
         mu, _ = net(x)
     noise = 0.1 * torch.randn(4000, 3, generator=gen)

@@ -62,7 +62,7 @@ def _mlp_baseline(tracks: str):
     with open_trackset(tracks) as r:
         coeffs, _ = coefficients_for(r.meta.energy_MeV, phantom=r.meta.phantom, z_mm=r.z_mm,
                                      mean_inv_beta2p2_MeV2=r.mean_inv_beta2p2_MeV2)
-        return mlp_baseline_operator(mlp_operator(r.z_mm, coeffs))
+        return mlp_baseline_operator(mlp_operator(r.z_mm, coeffs), r.z_mm)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -2,44 +2,54 @@
 
 The study's PPNN sees one projection's ``dx`` and ``dtheta``.  PPNN+ reads, for the
 projection it reconstructs ("own", x with theta or y with phi) and the other one,
-the entry and exit directions, the lateral displacement, and the exit energy, and
-returns per interior depth the offset from the entry point *and* a standard
-deviation.  x and y are two samples of one network (own = x, other = y and the
-reverse), as in the study.
+the entry and exit positions and directions, and the exit energy, and returns per
+interior depth the offset from the entry point *and* a standard deviation.  x and y
+are two samples of one network (own = x, other = y and the reverse), as in the study.
 
-Inputs (:data:`PLUS_FEATURES`, raw units mm, rad, MeV), per sample:
+Features (:data:`PLUS_FEATURES`, raw units mm, rad, MeV), per sample, with
+``L = z_out - z_in`` the phantom thickness:
 
-* own projection: ``d_own = x_out - x_in`` (mm), ``ang_in_own = theta_in``,
-  ``ang_out_own = theta_out`` (rad);
-* other projection: ``d_other = y_out - y_in`` (mm), ``ang_in_other = phi_in``,
-  ``ang_out_other = phi_out`` (rad), all three multiplied by the sign ``s`` of
+* own projection: ``dev_own = x_out - x_in - theta_in L`` (mm, the exit's lateral
+  deviation from the entry direction), ``ang_in_own = theta_in`` and
+  ``defl_own = theta_out - theta_in`` (rad, the deflection);
+* other projection: ``dev_other = s (y_out - y_in - phi_in L)`` (mm) and
+  ``defl_other = s (phi_out - phi_in)`` (rad) with ``s`` the sign of
   ``phi_out - phi_in`` (``s = +1`` at 0);
 * ``energy_out`` (MeV).
 
-What physics guarantees is built in, not learned:
+The network reads all of them but ``ang_in_own`` (:data:`NET_INPUTS`); the fixed
+linear baseline reads the first three.  What physics guarantees is built in, not
+learned:
 
-* **translation invariance** in the entry position: no input depends on ``x_in`` or
-  ``y_in``, and the outputs are offsets ``x(z_k) - x_in``;
+* **translation invariance** in the entry position: no feature depends on ``x_in`` or
+  ``y_in`` alone, and the outputs are offsets ``x(z_k) - x_in``;
+* **rotation invariance for small angles**: a proton entering at ``theta_in`` scatters
+  about its entry direction as one entering along z does (up to the path-length factor
+  ``1 / cos theta_in``, 3e-4 at 25 mrad), so the network sees only the deviations from
+  the entry direction and never ``theta_in``; the entry angle enters through the
+  baseline alone.  A model trained on the study's pencil beam (``theta_in = 0``) then
+  extrapolates to a divergent beam by construction;
 * **mirror symmetry of the other projection** (a phantom of slabs is symmetric under
   y -> -y, which leaves the x path unchanged): the sign canonicalisation above makes
-  the network exactly even in the other projection's inputs (``(d, a, b) -> -(d, a, b)``
-  maps to the same canonical input), and continuous across ``phi_out = phi_in``;
+  the network exactly even in the other projection, and continuous across
+  ``phi_out = phi_in``;
 * **the linear (Gaussian multiple-scattering) part** as a fixed baseline: the offset is
-  ``baseline + learned correction`` with ``baseline = own @ base_op`` and ``base_op``
-  (3, P-2) mm per (mm, rad, rad) either the least-squares linear map fitted on the
-  training split (``baseline="linear"``) or the MLP operator of Schulte et al. 2008
-  (``baseline="mlp"``: the rows of :func:`ppnn.reco.mlp.mlp_operator` for theta_in,
-  x_out and theta_out at the interior planes, computed by the caller - the nn layer
-  sits below ppnn.reco - and stored with the weights).  For the MLP the rows of x_in
-  and x_out sum to 1, so ``x_in * M0 + x_out * M2 - x_in = dx * M2``: the MLP is
-  exactly such a baseline (checked in the tests).
+  ``baseline + learned correction`` with ``baseline = (dev_own, theta_in, defl_own) @
+  base_op``, ``base_op`` (3, P-2) mm per (mm, rad, rad).  ``baseline="mlp"``: the MLP
+  of Schulte et al. 2008 (:func:`mlp_baseline_operator` of
+  :func:`ppnn.reco.mlp.mlp_operator`, computed by the caller - the nn layer sits below
+  ppnn.reco - and stored with the weights): for the MLP the x_in and x_out rows sum to
+  1 and its entry-angle row in these coordinates is exactly ``z_k - z_in`` (both
+  checked), i.e. the MLP is such a baseline.  ``baseline="linear"``: the entry-angle
+  row is the straight line ``z_k - z_in`` and the other two rows are the least-squares
+  fit on the training split.
 
 Outputs (normalised; :meth:`PPNNPlus.predict` maps them to mm)::
 
-    offset_mm = own @ base_op + out_mean + out_std * mu_scale * mu(u)
+    offset_mm = base_in @ base_op + out_mean + out_std * mu_scale * mu(u)
     sigma_mm  = out_std * exp(s(u)) * sigma_scale
 
-``u = (features - in_mean) / in_std``; ``mu`` and ``s`` are two linear heads on one
+``u = (features[NET_INPUTS] - in_mean) / in_std``; ``mu`` and ``s`` are two linear heads on one
 dense ReLU trunk; ``out_mean``/``out_std`` (P-2,) are the training split's mean and
 standard deviation of the residual ``offset - baseline``; ``mu_scale`` and
 ``sigma_scale`` (P-2,) are per-depth factors fitted after training on the validation
@@ -65,6 +75,7 @@ from ppnn.nn.training import PLUS_HIDDEN
 
 __all__ = [
     "PLUS_FEATURES",
+    "NET_INPUTS",
     "BASELINES",
     "PLUS_HIDDEN",
     "ARCH_TYPE",
@@ -76,10 +87,10 @@ __all__ = [
     "is_plus_architecture",
 ]
 
-#: the inputs, in order (raw units: mm, rad, rad, mm, rad, rad, MeV)
-PLUS_FEATURES: tuple[str, ...] = (
-    "d_own", "ang_in_own", "ang_out_own", "d_other", "ang_in_other", "ang_out_other", "energy_out",
-)
+#: the features, in order (raw units: mm, rad, rad, mm, rad, MeV); the baseline reads the first three
+PLUS_FEATURES: tuple[str, ...] = ("dev_own", "ang_in_own", "defl_own", "dev_other", "defl_other", "energy_out")
+#: the feature columns the network reads (all but ang_in_own: small-angle rotation invariance)
+NET_INPUTS: tuple[int, ...] = (0, 2, 3, 4, 5)
 #: ``meta.json`` ``architecture.type`` of a PPNN+ model
 ARCH_TYPE = "ppnn-plus"
 #: the log-sigma head is clamped to this range (normalised units) before exp
@@ -121,25 +132,27 @@ class PPNNPlusConfig:
 
     @property
     def features(self) -> tuple[str, ...]:
-        """Input feature names, in order (:data:`PLUS_FEATURES`)."""
+        """Feature names, in order (:data:`PLUS_FEATURES`)."""
         return PLUS_FEATURES
 
     @property
     def n_inputs(self) -> int:
-        """Number of input features (7)."""
-        return len(PLUS_FEATURES)
+        """Number of network inputs (5, :data:`NET_INPUTS`)."""
+        return len(NET_INPUTS)
 
     def to_json_dict(self) -> dict:
         """JSON-able description (``meta.json`` ``architecture``)."""
         return {
             "type": ARCH_TYPE,
             "features": list(PLUS_FEATURES),
+            "net_inputs": [PLUS_FEATURES[i] for i in NET_INPUTS],
+            "baseline_inputs": list(PLUS_FEATURES[:3]),
             "hidden": list(self.hidden),
             "n_outputs": int(self.n_outputs),
             "baseline": self.baseline,
             "heads": ["mu (offset correction)", "log sigma"],
             "activation": "relu after every trunk layer, none after the heads",
-            "outputs": "offset_mm = own @ base_op + out_mean + out_std * mu_scale * mu; "
+            "outputs": "offset_mm = features[:3] @ base_op + out_mean + out_std * mu_scale * mu; "
                        "sigma_mm = out_std * exp(clamp(s)) * sigma_scale",
         }
 
@@ -148,8 +161,10 @@ class PPNNPlusConfig:
         """Inverse of :meth:`to_json_dict`; raises :class:`ModelError` on a bad entry."""
         if not is_plus_architecture(d):
             raise ModelError(f"meta.json architecture: not a {ARCH_TYPE} model")
-        if list(d.get("features", [])) != list(PLUS_FEATURES):
-            raise ModelError(f"meta.json architecture: features {d.get('features')} are not {list(PLUS_FEATURES)}")
+        if list(d.get("features", [])) != list(PLUS_FEATURES) or list(d.get("net_inputs", [])) != [
+                PLUS_FEATURES[i] for i in NET_INPUTS]:
+            raise ModelError(f"meta.json architecture: features {d.get('features')} / net_inputs "
+                             f"{d.get('net_inputs')} are not those of this PPNN+ ({list(PLUS_FEATURES)})")
         try:
             return cls(hidden=tuple(d["hidden"]), n_outputs=int(d["n_outputs"]), baseline=str(d["baseline"]))
         except (KeyError, TypeError, ValueError) as exc:
@@ -167,6 +182,7 @@ class PPNNPlus(nn.Module):
         self.head_mu = nn.Linear(widths[-1], config.n_outputs)
         self.head_s = nn.Linear(widths[-1], config.n_outputs)
         n_out = config.n_outputs
+        self.register_buffer("net_inputs", torch.tensor(NET_INPUTS, dtype=torch.int64), persistent=False)
         self.register_buffer("in_mean", torch.zeros(config.n_inputs))
         self.register_buffer("in_std", torch.ones(config.n_inputs))
         self.register_buffer("base_op", torch.zeros(3, n_out))
@@ -209,20 +225,20 @@ class PPNNPlus(nn.Module):
             buf.copy_(v)
 
     def forward(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised features (B, 7) -> normalised (mu, log-sigma) (B, n_outputs) each."""
+        """Normalised network inputs (B, 5) -> normalised (mu, log-sigma) (B, n_outputs) each."""
         h = u
         for layer in self.layers:
             h = torch.relu(layer(h))  # (B, hidden_i)
         return self.head_mu(h), self.head_s(h)  # (B, O), (B, O)
 
     def baseline(self, features: torch.Tensor) -> torch.Tensor:
-        """The fixed linear part (B, n_outputs) in mm from raw features (B, 7)."""
+        """The fixed linear part (B, n_outputs) in mm from raw features (B, 6)."""
         return features[:, :3] @ self.base_op  # (B, 3) @ (3, O)
 
     @torch.no_grad()
     def predict(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Raw features (B, 7) (mm, rad, MeV) -> (offsets ``x(z_k) - x_in``, sigma), each (B, O) in mm."""
-        u = (features - self.in_mean) / self.in_std  # (B, 7)
+        """Raw features (B, 6) (mm, rad, MeV) -> (offsets ``x(z_k) - x_in``, sigma), each (B, O) in mm."""
+        u = (features.index_select(1, self.net_inputs) - self.in_mean) / self.in_std  # (B, 5)
         mu, s = self(u)
         offset = torch.addmm(torch.addcmul(self.out_mean, mu, self.out_std * self.mu_scale), features[:, :3],
                              self.base_op)
@@ -241,9 +257,10 @@ def plus_features(
     other_ang_out_rad: np.ndarray,
     energy_out_MeV: np.ndarray,
     *,
+    length_mm: float,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The PPNN+ input (N, 7) float32 of :data:`PLUS_FEATURES` from one projection's measurements.
+    """The PPNN+ features (N, 6) float32 of :data:`PLUS_FEATURES` from one projection's measurements.
 
     Parameters
     ----------
@@ -253,38 +270,52 @@ def plus_features(
         The same of the other projection.
     energy_out_MeV : (N,)
         Exit (residual) energy, MeV.
-    out : (N, 7) float32, optional
+    length_mm : float > 0
+        ``z_out - z_in``, the distance between the entry and exit planes, mm.
+    out : (N, 6) float32, optional
         Preallocated output.
     """
+    if not float(length_mm) > 0:
+        raise ModelError(f"plus_features: length_mm must be > 0, got {length_mm!r}")
     n = np.shape(pos_in_mm)[0]
     if out is None:
         out = np.empty((n, len(PLUS_FEATURES)), dtype=np.float32)
-    np.subtract(pos_out_mm, pos_in_mm, out=out[:, 0], casting="same_kind")
-    out[:, 1] = ang_in_rad
-    out[:, 2] = ang_out_rad
-    da = np.asarray(other_ang_out_rad, dtype=np.float64) - np.asarray(other_ang_in_rad, dtype=np.float64)
-    sign = np.where(da < 0, -1.0, 1.0)
-    out[:, 3] = sign * (np.asarray(other_out_mm, dtype=np.float64) - np.asarray(other_in_mm, dtype=np.float64))
-    out[:, 4] = sign * np.asarray(other_ang_in_rad, dtype=np.float64)
-    out[:, 5] = sign * np.asarray(other_ang_out_rad, dtype=np.float64)
-    out[:, 6] = energy_out_MeV
+    f64 = lambda a: np.asarray(a, dtype=np.float64)  # noqa: E731 - differences in float64, stored float32
+    t_in = f64(ang_in_rad)
+    out[:, 0] = f64(pos_out_mm) - f64(pos_in_mm) - t_in * length_mm
+    out[:, 1] = t_in
+    out[:, 2] = f64(ang_out_rad) - t_in
+    o_in = f64(other_ang_in_rad)
+    defl = f64(other_ang_out_rad) - o_in
+    sign = np.where(defl < 0, -1.0, 1.0)
+    out[:, 3] = sign * (f64(other_out_mm) - f64(other_in_mm) - o_in * length_mm)
+    out[:, 4] = sign * defl
+    out[:, 5] = energy_out_MeV
     return out
 
 
-def mlp_baseline_operator(operator: np.ndarray, *, atol: float = 1e-9) -> np.ndarray:
-    """The (3, P-2) baseline of a (4, P) MLP operator: rows theta_in, x_out, theta_out, interior columns.
+def mlp_baseline_operator(operator: np.ndarray, z_mm: np.ndarray, *, atol: float = 1e-9) -> np.ndarray:
+    """The (3, P-2) baseline of a (4, P) MLP operator in PPNN+'s coordinates (dev, theta_in, defl).
 
     ``operator[:, j]`` maps ``(x_in, theta_in, x_out, theta_out)`` to ``x(z_j)``
-    (:func:`ppnn.reco.mlp.mlp_operator`).  The offset from the entry point is
-    ``x_in (M0 + M2 - 1) + theta_in M1 + dx M2 + theta_out M3``; translation
-    invariance (``M0 + M2 = 1``) is checked to ``atol``, so the offset is exactly
-    ``(dx, theta_in, theta_out) @ [M2; M1; M3]``.
+    (:func:`ppnn.reco.mlp.mlp_operator`).  With ``dx = dev + theta_in L`` and
+    ``theta_out = defl + theta_in`` the offset from the entry point is
+    ``x_in (M0 + M2 - 1) + dev M2 + theta_in (M1 + L M2 + M3) + defl M3``.  Translation
+    invariance (``M0 + M2 = 1``) is checked to ``atol``; the entry-angle row
+    ``M1 + L M2 + M3`` equals ``z_j - z_in`` for the MLP (rotation invariance; tested).
+
+    Parameters
+    ----------
+    operator : (4, P) float
+    z_mm : (P,) plane depths, mm (L = z_mm[-1] - z_mm[0])
     """
     op = np.asarray(operator, dtype=np.float64)
-    if op.ndim != 2 or op.shape[0] != 4 or op.shape[1] < 3:
-        raise ModelError(f"MLP operator: expected shape (4, P) with P >= 3, got {op.shape}")
+    z = np.asarray(z_mm, dtype=np.float64)
+    if op.ndim != 2 or op.shape[0] != 4 or op.shape[1] < 3 or z.shape != (op.shape[1],):
+        raise ModelError(f"MLP operator: expected shape (4, P) with P >= 3 and z_mm (P,), got {op.shape}, {z.shape}")
     inner = op[:, 1:-1]
     drift = float(np.max(np.abs(inner[0] + inner[2] - 1.0)))
     if drift > atol:
         raise ModelError(f"MLP operator is not translation invariant (x_in + x_out rows differ from 1 by {drift:g})")
-    return np.stack([inner[2], inner[1], inner[3]])
+    length = z[-1] - z[0]
+    return np.stack([inner[2], inner[1] + length * inner[2] + inner[3], inner[3]])

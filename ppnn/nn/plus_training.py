@@ -41,7 +41,7 @@ import torch
 from tqdm import tqdm
 
 from ppnn.core.errors import PPNNError
-from ppnn.nn.plus import LOG_SIGMA_RANGE, PPNNPlus, PPNNPlusConfig, plus_features
+from ppnn.nn.plus import LOG_SIGMA_RANGE, NET_INPUTS, PPNNPlus, PPNNPlusConfig, plus_features
 from ppnn.nn.training import TrainConfig, TrainingData, TrainResult, _stats, split_tracks
 
 __all__ = ["ONE_SIGMA_COVERAGE", "PlusTrainResult", "plus_samples", "fit_linear_baseline", "fit_mu_scale",
@@ -59,7 +59,7 @@ class PlusTrainResult(TrainResult):
 
 
 def plus_samples(data: TrainingData, energy_out_MeV: np.ndarray) -> np.ndarray:
-    """Features (S, 7) float32 of every sample of ``data`` (x samples then y samples).
+    """Features (S, 6) float32 of every sample of ``data`` (x samples then y samples).
 
     Sample ``s`` of projection ``b`` and track ``t`` (``s = b n + t``) has the other
     projection's sample ``(1 - b) n + t``; ``energy_out_MeV`` is per track (n,).
@@ -73,23 +73,29 @@ def plus_samples(data: TrainingData, energy_out_MeV: np.ndarray) -> np.ndarray:
     other = np.r_[np.arange(n, 2 * n), np.arange(n)]
     return plus_features(data.pos_in_mm, data.ang_in_rad, data.pos_out_mm, data.ang_out_rad,
                          data.pos_in_mm[other], data.ang_in_rad[other], data.pos_out_mm[other],
-                         data.ang_out_rad[other], np.r_[e, e])
+                         data.ang_out_rad[other], np.r_[e, e], length_mm=float(data.z_mm[-1] - data.z_mm[0]))
 
 
-def fit_linear_baseline(own: np.ndarray, offsets: np.ndarray, chunk: int = 65_536) -> np.ndarray:
-    """Least-squares ``base_op`` (3, O) with ``offsets ~ c + own @ base_op`` (float64 sums, chunked).
+def fit_linear_baseline(own: np.ndarray, offsets: np.ndarray, depth_mm: np.ndarray,
+                        chunk: int = 65_536) -> np.ndarray:
+    """``base_op`` (3, O): the straight line along the entry direction plus least squares.
 
-    own : (S, 3) raw (dx mm, theta_in rad, theta_out rad); offsets : (S, O) mm.
+    The entry-angle row is ``depth_mm`` (``z_k - z_in``: small-angle rotation invariance);
+    the deviation and deflection rows minimise the squared error of
+    ``offsets - theta_in depth ~ c + (dev, defl) @ rows`` (centred, so ``c`` goes to
+    ``out_mean``; float64 sums, chunked; a constant input gets a zero row).
+
+    own : (S, 3) raw (dev mm, theta_in rad, defl rad); offsets : (S, O) mm; depth_mm : (O,) mm.
     """
     x = np.asarray(own, dtype=np.float64)
-    xm = x.mean(axis=0)
-    xc = x - xm
-    xty = np.zeros((3, offsets.shape[1]))
+    d = np.asarray(depth_mm, dtype=np.float64)
+    xc = x[:, [0, 2]] - x[:, [0, 2]].mean(axis=0)
+    xty = np.zeros((2, offsets.shape[1]))
     for s in range(0, len(x), chunk):
-        xty += xc[s : s + chunk].T @ offsets[s : s + chunk].astype(np.float64)
-    # centred, so the intercept goes to out_mean; minimum-norm solution: a constant input
-    # (theta_in = 0 for the study's pencil beam) gets a zero row
-    return np.linalg.lstsq(xc.T @ xc, xty, rcond=None)[0]
+        y = offsets[s : s + chunk].astype(np.float64) - np.outer(x[s : s + chunk, 1], d)
+        xty += xc[s : s + chunk].T @ y
+    rows = np.linalg.lstsq(xc.T @ xc, xty, rcond=None)[0]
+    return np.stack([rows[0], d, rows[1]])
 
 
 def _apply_baseline(own: np.ndarray, offsets: np.ndarray, base_op: np.ndarray, chunk: int = 65_536) -> None:
@@ -113,7 +119,7 @@ def _forward_all(net: PPNNPlus, x: torch.Tensor, batch: int) -> tuple[torch.Tens
 def fit_mu_scale(net: PPNNPlus, x_val: torch.Tensor, r_val: torch.Tensor, *, batch: int = 65_536) -> np.ndarray:
     """Per-depth least-squares shrinkage ``alpha = clip(sum mu r / sum mu^2, 0, 1)`` (O,) float64.
 
-    x_val : (S, 7) normalised inputs; r_val : (S, O) normalised residual targets.
+    x_val : (S, 5) normalised network inputs; r_val : (S, O) normalised residual targets.
     """
     num = torch.zeros(r_val.shape[1], dtype=torch.float64, device=r_val.device)
     den = torch.zeros(r_val.shape[1], dtype=torch.float64, device=r_val.device)
@@ -133,7 +139,7 @@ def fit_sigma_scale(net: PPNNPlus, x_val: torch.Tensor, r_val: torch.Tensor, *, 
     Parameters
     ----------
     net : the trained network (normalised units; its ``mu_scale`` is applied)
-    x_val : (S, 7) normalised inputs; r_val : (S, O) normalised residual targets
+    x_val : (S, 5) normalised network inputs; r_val : (S, O) normalised residual targets
 
     Returns
     -------
@@ -198,9 +204,10 @@ def train_plus(
         x_va, y_va = feats[val_idx], data.offsets_mm[val_idx]
         del feats
         if baseline == "linear":
-            base_op = fit_linear_baseline(x_tr[:, :3], y_tr)
+            base_op = fit_linear_baseline(x_tr[:, :3], y_tr, data.z_mm[1:-1] - data.z_mm[0])
         _apply_baseline(x_tr[:, :3], y_tr, base_op)
         _apply_baseline(x_va[:, :3], y_va, base_op)
+        x_tr, x_va = x_tr[:, NET_INPUTS], x_va[:, NET_INPUTS]  # the network never sees theta_in
         in_mean, in_std = _stats(x_tr)
         out_mean, out_std = _stats(y_tr)
         for a in (x_tr, x_va):

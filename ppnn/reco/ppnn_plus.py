@@ -96,7 +96,7 @@ class PPNNPlusEstimator:
 
     # ------------------------------------------------------------------ core
     def _run(self, feats: np.ndarray, pos_in: np.ndarray, out: np.ndarray, sigma: np.ndarray | None) -> None:
-        """Forward pass of (M, 7) features into out[:, 1:-1] (+ pos_in) and sigma (M, P-2)."""
+        """Forward pass of (M, 6) features into out[:, 1:-1] (+ pos_in) and sigma (M, P-2)."""
         net = self.model.net
         old = torch.get_num_threads()
         if self.num_threads is not None:
@@ -155,7 +155,8 @@ class PPNNPlusEstimator:
         out[:, 0] = arrays[0]
         out[:, -1] = arrays[2]
         if n:
-            self._run(plus_features(*arrays), arrays[0], out, sigma_out)
+            self._run(plus_features(*arrays, length_mm=float(self.z_mm[-1] - self.z_mm[0])), arrays[0], out,
+                      sigma_out)
         return out
 
     def predict_xy_sigma(
