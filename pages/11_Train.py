@@ -14,7 +14,8 @@ path = panels.ensure_dataset_ui(ctx)
 if path is None:
     st.stop()
 
-st.markdown(f"The model is saved under `{display_path(ctx.settings.model_dir)}/<name>` with `model.safetensors`, `meta.json` "
+st.markdown(f"The model is saved under `{display_path(ctx.settings.model_dir)}/<name>` with "
+            "`model.safetensors`, `meta.json` "
             "(provenance, recipe, validation loss) and `history.json`; an existing model is never replaced.")
 fresh_possible = ctx.dataset.kind == "default"
 if not fresh_possible:

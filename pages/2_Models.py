@@ -36,7 +36,8 @@ if rows:
                + (f" ({dmeta['energy_MeV']:g} MeV, {dmeta['n_planes']} planes)" if dmeta else ""))
     st.dataframe(rows, hide_index=True)
 else:
-    st.info(f"No model folders in {display_path(ctx.settings.model_dir)}. Train one on the Train page or upload one below.")
+    st.info(f"No model folders in {display_path(ctx.settings.model_dir)}. "
+            "Train one on the Train page or upload one below.")
 
 st.subheader("Upload a model")
 st.markdown("Two files: the weights `*.safetensors` and the metadata `meta.json` written by "

@@ -20,6 +20,10 @@ import urllib.request
 from pathlib import Path
 from urllib.parse import urlparse
 
+from playwright.sync_api import sync_playwright
+
+from tests.appenv import prepare_app_env
+
 ROOT = Path(__file__).resolve().parents[1]
 
 PAGES = [  # (url path, file name, extra action)
@@ -57,8 +61,6 @@ def main(argv: list[str] | None = None) -> int:
 
     env = dict(os.environ)
     if not args.real_data:
-        from tests.appenv import prepare_app_env
-
         env |= prepare_app_env(Path(args.root), protons=args.protons, n_boot=16, train_epochs=args.train_epochs,
                                datasets=("water200_full", "water200_em", "water230_full", "slab230_full"))
     out = Path(args.out)
@@ -76,8 +78,6 @@ def main(argv: list[str] | None = None) -> int:
                 break
             except OSError:
                 time.sleep(0.3)
-        from playwright.sync_api import sync_playwright
-
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=FLAGS)
             page = browser.new_page(viewport={"width": 1500, "height": 1100})

@@ -731,7 +731,8 @@ def test_figure_cosmetics_of_issue_10():
 
     z = np.linspace(0.0, 200.0, 5)
     x = np.zeros((2, 5))
-    df = examples_table(z, [3, 8], x, {"mlp": x}, delta_rmse=np.array([-0.01, -0.5]), group_labels=["0-50 %", "50-100 %"])
+    df = examples_table(z, [3, 8], x, {"mlp": x}, delta_rmse=np.array([-0.01, -0.5]),
+                        group_labels=["0-50 %", "50-100 %"])
     titles = [a.text for a in examples_figure(df).layout.annotations]
     assert titles == ["0-50 %<br>track 3, dRMSE -0.010 mm", "50-100 %<br>track 8, dRMSE -0.500 mm"]
     single = examples_table(z, [3], x[:1], {"mlp": x[:1]}, group_labels=["x vs depth"])

@@ -607,7 +607,8 @@ def test_track_explorer_page(ui):
     assert ui.box("drmse_seed").locator("input").input_value() == "8"
     ui.radio("drmse_mode", "quartiles, last split in two")
     titles = ui.page.evaluate(
-        "() => Array.from(document.querySelectorAll('.js-plotly-plot')).map(g => g.layout.title && g.layout.title.text)")
+        "() => Array.from(document.querySelectorAll('.js-plotly-plot'))"
+        ".map(g => g.layout.title && g.layout.title.text)")
     assert not any("<b>" in str(t) for t in titles), titles  # one weight: the figure's own title
     ui.download_all()
     ui.tab("Any track")

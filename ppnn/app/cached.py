@@ -125,7 +125,8 @@ def simulate_training_set(name: str, *, n_protons: int, seed: int, settings: App
     if path.is_file():
         return path
     settings.data_dir.mkdir(parents=True, exist_ok=True)
-    return Path(simulate_to_file(datasets.training_config(name, int(n_protons), int(seed)), path, progress=progress or False))
+    config = datasets.training_config(name, int(n_protons), int(seed))
+    return Path(simulate_to_file(config, path, progress=progress or False))
 
 
 @st.cache_data(max_entries=16, show_spinner=False)
@@ -288,7 +289,8 @@ def _rows_reader(file: Stamp):
 @st.cache_data(max_entries=64, show_spinner=False)
 def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple,
                  n_quantiles: int | str, seed: int, k: float | None):
-    return views.example_tracks_view(_ev, _rows_reader(file), estimators(file, model_dir).built, methods, n_quantiles=n_quantiles,
+    return views.example_tracks_view(_ev, _rows_reader(file), estimators(file, model_dir).built, methods,
+                                     n_quantiles=n_quantiles,
                                      seed=seed, k=k)
 
 

@@ -215,7 +215,8 @@ def ensure_dataset_ui(ctx, entry=None):
     if entry.exists:
         return entry.path
     n = f"{ctx.settings.protons:,} protons" if ctx.settings.protons else "default size"
-    bar, cb = progress_bar(f"Simulating data set {entry.default_name} ({n}, cached under {display_path(ctx.settings.data_dir)}):")
+    bar, cb = progress_bar(f"Simulating data set {entry.default_name} ({n}, cached under "
+                           f"{display_path(ctx.settings.data_dir)}):")
     path = None
     with user_errors(f"simulating {entry.default_name}"):
         path = cached.ensure_dataset(entry, ctx.settings, progress=cb)
