@@ -32,14 +32,15 @@ def model_dir(tmp_path_factory):
 
 def test_every_method_is_listed_with_its_needs():
     assert set(STUDY_METHODS) <= set(ESTIMATORS)
-    assert set(ESTIMATORS) == {"slp", "csp", "mlp", "mlp-reference", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-fused",
+    assert set(ESTIMATORS) == {"slp", "csp", "mlp", "mlp-reference", "ppnn", "ppnn-torch", "mlp-numba", "ppnn-pwl", "ppnn-fused",
                                "mlp-tracker", "mlp-energy", "csp-opt", "slp-meas", "mlp-meas",  # scanner (issue 11)
                                "ppnn-plus"}  # issue 12
     for name, info in ESTIMATORS.items():
         assert info.name == name and info.description
         if info.fast_variant_of is not None:
-            assert info.fast_variant_of in STUDY_METHODS and info.fast_variant_of != name
-    assert [n for n, e in ESTIMATORS.items() if e.needs_model] == ["ppnn", "ppnn-plus", "ppnn-pwl", "ppnn-fused"]
+            assert info.fast_variant_of in (*STUDY_METHODS, "ppnn-torch") and info.fast_variant_of != name
+    assert [n for n, e in ESTIMATORS.items() if e.needs_model] == ["ppnn", "ppnn-torch", "ppnn-plus", "ppnn-pwl",
+                                                                    "ppnn-fused"]
     assert [n for n, e in ESTIMATORS.items() if e.accepts_track_energies] == ["csp", "mlp-energy", "csp-opt"]
 
 
@@ -48,7 +49,8 @@ def test_built_estimators_match_their_entries(model_dir):
         if name == "ppnn-plus":
             continue  # needs a PPNN+ model: built by name in tests/test_nn_plus.py
         est = make_estimator(name, Z, energy_MeV=200.0, model=model_dir if info.needs_model else None,
-                             **({"grid": 16, "subgrid": 2} if name == "ppnn-pwl" else {}))
+                             **({"grid": 16, "subgrid": 2} if name == "ppnn-pwl" else {}),
+                             **({"grid": 16, "subgrid": 2, "use_cache": False} if name == "ppnn" else {}))
         assert est.name == name
         assert bool(getattr(est, "accepts_energy", False)) == info.accepts_track_energies
         assert np.array_equal(est.z_mm, Z)
@@ -84,15 +86,16 @@ def test_fast_variants_reproduce_their_method(model_dir):
     numba64 = make_estimator("mlp-numba", Z, energy_MeV=200.0).predict(*args, out=np.empty((2000, Z.size)))
     assert np.abs(numba64 - ref).max() < 1e-6
     loaded = load_model(model_dir)
-    owner = make_estimator("ppnn", Z, model=loaded).predict(*args)
-    for name, opts in (("ppnn-fused", {}), ("ppnn-pwl", {"grid": 48, "subgrid": 4})):
+    owner = make_estimator("ppnn-torch", Z, model=loaded).predict(*args)
+    for name, opts in (("ppnn-fused", {}), ("ppnn-pwl", {"grid": 48, "subgrid": 4}),
+                       ("ppnn", {"grid": 48, "subgrid": 4, "use_cache": False})):
         fast = make_estimator(name, Z, model=loaded, **opts).predict(*args)
         assert np.abs(fast - owner).max() < 1e-4, name  # mm; the criterion is 1 micrometre
 
 
 def test_a_loaded_model_is_checked_like_a_directory(model_dir):
     loaded = load_model(model_dir)
-    est = make_estimator("ppnn", Z, energy_MeV=200.0, model=loaded, batch_size=100)
+    est = make_estimator("ppnn-torch", Z, energy_MeV=200.0, model=loaded, batch_size=100)
     assert est.model is loaded and est.batch_size == 100
     with pytest.raises(ModelError, match="230 MeV"):
         make_estimator("ppnn", Z, energy_MeV=230.0, model=loaded)

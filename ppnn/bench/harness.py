@@ -102,7 +102,7 @@ STUDY_TIMES: dict[str, Any] = {
 
 #: bench-only wrappers around registry estimators (precision studies; never used for paths)
 BENCH_ONLY: dict[str, str] = {
-    "ppnn-bf16": "the registry's ppnn run under torch.autocast(bfloat16): precision study only",
+    "ppnn-bf16": "the registry's ppnn-torch run under torch.autocast(bfloat16): precision study only",
 }
 
 #: every method the harness times: the registry's one-projection estimators (ppnn.reco.registry;
@@ -111,14 +111,14 @@ ALL_METHODS: dict[str, str] = {**{name: e.description for name, e in ESTIMATORS.
                                **BENCH_ONLY}
 
 DEFAULT_METHODS: tuple[str, ...] = (
-    "mlp", "mlp-reference", "slp", "csp", "ppnn", "mlp-numba", "ppnn-pwl", "ppnn-bf16",
+    "mlp", "mlp-reference", "slp", "csp", "ppnn", "ppnn-torch", "mlp-numba", "ppnn-pwl", "ppnn-bf16",
 )
 
 #: reference each method's paths are compared against (max |difference| in mm): the method a
 #: fast variant reproduces (registry) and the network a precision study perturbs
 _REFERENCE: dict[str, str] = {
     **{name: e.fast_variant_of for name, e in ESTIMATORS.items() if e.fast_variant_of},
-    "ppnn-bf16": "ppnn",
+    "ppnn-bf16": "ppnn-torch",
 }
 
 
@@ -496,7 +496,7 @@ def bench_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
     if name not in ALL_METHODS:
         raise PPNNError(f"method {name!r}: not known to the benchmark (known: {', '.join(ALL_METHODS)})")
     cache = {} if cache is None else cache
-    info = ESTIMATORS.get(name, ESTIMATORS["ppnn"])  # bench-only wrappers wrap ppnn
+    info = ESTIMATORS.get(name, ESTIMATORS["ppnn-torch"])  # bench-only wrappers wrap the torch PPNN
     if not info.needs_model:
         est = make_estimator(name, cfg.z_mm, energy_MeV=cfg.energy_MeV)
         return BenchMethod(name, est.predict, {"metadata": estimator_metadata(est)})
@@ -515,7 +515,8 @@ def bench_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
     def grid_figures() -> dict[str, Any]:  # the piecewise form's regions and fallback fraction
         return {k: v for k, v in est.metadata().items() if k != "method"}
 
-    return BenchMethod(name, est.predict, entry, after=grid_figures if name == "ppnn-pwl" else None)
+    return BenchMethod(name, est.predict, entry,
+                       after=grid_figures if name == "ppnn-pwl" or hasattr(est, "n_regions") else None)
 
 
 # ----------------------------------------------------------------------------- simulator

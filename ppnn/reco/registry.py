@@ -13,13 +13,16 @@ needs (:class:`EstimatorInfo`):
 * ``mlp``, ``mlp-reference`` - most likely path (Schulte 2008); need the beam
   energy (built-in coefficients) or coefficients; ``mlp`` is the fast operator
   form of ``mlp-reference``.
-* ``ppnn`` - the network (torch float32); needs a model (the beam energy, when
-  given, is checked against the model's).
+* ``ppnn`` - the network, evaluated exactly as a piecewise-affine map
+  (:mod:`ppnn.reco.ppnn_exact`: ``ppnn-pwl`` with its tables cached on disk; 7.6e-6 mm
+  from torch); needs a model (the beam energy, when given, is checked against the model's).
+* ``ppnn-torch`` - the same network in torch float32: the reference and the training path.
 * ``ppnn-plus`` - PPNN+ (:mod:`ppnn.reco.ppnn_plus`): both projections and the exit
   energy in, paths and per-depth sigmas out; needs a PPNN+ model; reads both
   projections at once (``predict_xy``), which the pipeline and the evaluation use.
 * fast variants, same paths as the method they name: ``mlp-numba`` (of
-  ``mlp-reference``), ``ppnn-pwl`` and ``ppnn-fused`` (of ``ppnn``).
+  ``mlp-reference``), ``ppnn``, ``ppnn-pwl`` (uncached, grid options) and ``ppnn-fused``
+  (of ``ppnn-torch``).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from ppnn.reco.mlp import MLPEstimator
 from ppnn.reco.mlp_coefficients import MLPCoefficients, builtin_coefficients, coefficients_for
 from ppnn.reco.mlp_numba import FastMLPEstimator
 from ppnn.reco.mlp_reference import MLPReferenceEstimator
+from ppnn.reco.ppnn_exact import exact_ppnn
 from ppnn.reco import scanner_methods as _scan
 from ppnn.reco.slp import SLPEstimator
 
@@ -109,13 +113,20 @@ def _coefficients(req: _Request) -> MLPCoefficients:
     return req.mlp_coefficients if req.mlp_coefficients is not None else builtin_coefficients(req.energy_MeV)
 
 
-def _ppnn(req: _Request) -> PathEstimator:
+def _ppnn_torch(req: _Request) -> PathEstimator:
     # torch (4-5 s to import on this machine, python -X importtime) is loaded only when a
     # PPNN estimator is built: the registry serves `ppnn reconstruct --method mlp` and the
     # app's SLP/CSP/MLP figures without it (tests/test_reco_registry.py checks this).
     from ppnn.reco.ppnn_estimator import PPNNEstimator
 
-    return PPNNEstimator(req.model, req.z_mm, **req.options)
+    est = PPNNEstimator(req.model, req.z_mm, **req.options)
+    est.name = "ppnn-torch"  # the registry's name for the reference (method ppnn is the exact fast form)
+    return est
+
+
+def _ppnn(req: _Request) -> PathEstimator:
+    # the default inference: exact piecewise-affine form, tables cached on disk (ppnn.reco.ppnn_exact)
+    return exact_ppnn(req.model, req.z_mm, **req.options)
 
 
 def _ppnn_plus(req: _Request) -> PathEstimator:
@@ -137,8 +148,10 @@ _ENTRIES: tuple[EstimatorInfo, ...] = (
     EstimatorInfo("mlp-reference", "most likely path (Schulte 2008), per-depth reference evaluation",
                   lambda r: MLPReferenceEstimator(r.z_mm, _coefficients(r)),
                   needs_energy=True, uses_mlp_coefficients=True),
-    EstimatorInfo("ppnn", "proton path neural network (Ackernley et al.), torch float32", _ppnn,
-                  needs_model=True),
+    EstimatorInfo("ppnn", "proton path neural network (Ackernley et al.), exact piecewise-affine evaluation",
+                  _ppnn, needs_model=True, fast_variant_of="ppnn-torch"),
+    EstimatorInfo("ppnn-torch", "proton path neural network (Ackernley et al.), torch float32 (reference)",
+                  _ppnn_torch, needs_model=True),
     EstimatorInfo("ppnn-plus", "PPNN+: both projections and the exit energy, path and per-depth sigma, torch",
                   _ppnn_plus, needs_model=True, both_projections=True),
     EstimatorInfo("mlp-numba", "the mlp operator as a numba parallel kernel, float64 sums stored as float32",
@@ -146,10 +159,10 @@ _ENTRIES: tuple[EstimatorInfo, ...] = (
                   needs_energy=True, uses_mlp_coefficients=True, fast_variant_of="mlp-reference"),
     EstimatorInfo("ppnn-pwl", "the PPNN evaluated exactly as a piecewise-affine map of (dx, dtheta), numba",
                   lambda r: PiecewiseLinearPPNN(r.model.net, r.model.features, r.z_mm, **r.options),
-                  needs_model=True, fast_variant_of="ppnn"),
+                  needs_model=True, fast_variant_of="ppnn-torch"),
     EstimatorInfo("ppnn-fused", "the PPNN forward pass fused per track, numba float32",
                   lambda r: FusedPPNN(r.model.net, r.model.features, r.z_mm),
-                  needs_model=True, fast_variant_of="ppnn"),
+                  needs_model=True, fast_variant_of="ppnn-torch"),
     # for a scanner's measured data (ppnn.reco.scanner_methods; inputs: ppnn.reco.measured)
     EstimatorInfo("mlp-tracker", _scan.DESCRIPTIONS["mlp-tracker"], _scan.build_mlp_tracker,
                   needs_energy=True, uses_mlp_coefficients=True),

@@ -1,0 +1,136 @@
+"""The default PPNN inference: the exact piecewise-affine evaluation, its tables cached on disk.
+
+A ReLU PPNN of the two inputs (dx, dtheta) is piecewise affine in them;
+:class:`ppnn.nn.pwl.PiecewiseLinearPPNN` evaluates it exactly (7.6e-6 mm from
+torch float32 on 1.6 M tracks, ``bench/results/latest.json``) at about 10x
+torch's speed.  Building its region tables evaluates the network at ~3 M grid
+points (8 s on a quiet 2-core machine, over a minute when it is loaded), so the
+tables are written once per model (and grid) to a cache directory and read back
+afterwards (``numpy.load(allow_pickle=False)``: plain arrays, nothing unpickled).
+
+Networks with other inputs than two features use the fused numba float32
+forward pass (:class:`ppnn.nn.pwl.FusedPPNN`, the same float32 function as
+torch).  torch (:class:`ppnn.reco.ppnn_estimator.PPNNEstimator`, method
+``ppnn-torch``) stays the reference and the training path.
+
+Cache directory: ``$PPNN_CACHE_DIR/pwl`` if set, else ``~/.cache/ppnn/pwl``;
+the key is a SHA-256 of the network's folded float64 weights, the grid
+parameters and :data:`TABLE_VERSION`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ppnn.core.errors import ModelError
+from ppnn.nn.modelio import LoadedModel
+from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, dense_weights, linear_skip
+
+__all__ = ["TABLE_VERSION", "cache_dir", "table_key", "exact_ppnn"]
+
+#: bump when the layout of the cached tables changes
+TABLE_VERSION = "pwl-tables/1"
+
+_ARRAYS = ("_lo", "_inv_h", "_table", "_sub", "_maps", "_pre", "_on")
+
+
+def cache_dir() -> Path:
+    """Directory of the cached piecewise-affine tables (see the module docstring)."""
+    root = os.environ.get("PPNN_CACHE_DIR")
+    return (Path(root) if root else Path.home() / ".cache" / "ppnn") / "pwl"
+
+
+def table_key(net, features, *, grid: int, subgrid: int, half_width_sigma: float) -> str:
+    """SHA-256 (hex) of the folded weights, the features and the grid parameters."""
+    h = hashlib.sha256(TABLE_VERSION.encode())
+    ws, bs = dense_weights(net)
+    lw, lb = linear_skip(net)
+    for a in (*ws, *bs, lw, lb, net.in_mean.detach().double().numpy(), net.in_std.detach().double().numpy()):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    h.update(repr((tuple(features), int(grid), int(subgrid), float(half_width_sigma))).encode())
+    return h.hexdigest()
+
+
+def _load(path: Path, net, features, z_mm) -> PiecewiseLinearPPNN | None:
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in _ARRAYS}
+            scalars = f["scalars"]
+    except (OSError, KeyError, ValueError):
+        return None  # absent or unreadable: rebuilt (and rewritten) by the caller
+    est = PiecewiseLinearPPNN.__new__(PiecewiseLinearPPNN)
+    est.features = tuple(features)
+    est._fused = FusedPPNN(net, features, z_mm)
+    est.z_mm = est._fused.z_mm
+    for k, v in arrays.items():
+        setattr(est, k, np.ascontiguousarray(v))
+    est.grid, est.subgrid, est.n_regions, est.n_mixed_cells = (int(v) for v in scalars)
+    hi = est._lo + est.grid / est._inv_h
+    est.domain = [(float(a), float(b)) for a, b in zip(est._lo, hi)]
+    est.last_fallback_fraction = float("nan")
+    return est
+
+
+def _save(est: PiecewiseLinearPPNN, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, scalars=np.array([est.grid, est.subgrid, est.n_regions, est.n_mixed_cells], dtype=np.int64),
+                 **{k: getattr(est, k) for k in _ARRAYS})
+        os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def exact_ppnn(model: LoadedModel, z_mm: np.ndarray, *, grid: int = 256, subgrid: int = 8,
+               half_width_sigma: float = 5.0, use_cache: bool = True):
+    """The default PPNN estimator (method ``ppnn``) of a loaded model for planes ``z_mm`` (P,) mm.
+
+    Returns a :class:`~ppnn.nn.pwl.PiecewiseLinearPPNN` (two input features) or a
+    :class:`~ppnn.nn.pwl.FusedPPNN` (other features), renamed ``ppnn``, with
+    ``model`` and ``inference`` (``"piecewise-affine"`` or ``"fused-float32"``)
+    attributes.  Positions mm, angles rad.
+
+    Raises
+    ------
+    ModelError
+        A PPNN+ model (method ``ppnn-plus``), or planes that do not match the network.
+    """
+    if (model.meta.get("architecture") or {}).get("type") == "ppnn-plus":
+        raise ModelError(f"model {getattr(model.path, 'name', model.path)} is a PPNN+ model: use method ppnn-plus")
+    net, features = model.net, tuple(model.features)
+    try:
+        if len(features) != 2:
+            est, inference = FusedPPNN(net, features, z_mm), "fused-float32"
+        else:
+            inference = "piecewise-affine"
+            est = None
+            path = cache_dir() / (table_key(net, features, grid=grid, subgrid=subgrid,
+                                            half_width_sigma=half_width_sigma) + ".npz")
+            if use_cache:
+                est = _load(path, net, features, z_mm)
+            if est is None:
+                est = PiecewiseLinearPPNN(net, features, z_mm, grid=grid, subgrid=subgrid,
+                                          half_width_sigma=half_width_sigma)
+                if use_cache:
+                    try:
+                        _save(est, path)
+                    except OSError:
+                        pass  # a read-only home: the tables are rebuilt next time, the paths are the same
+    except ValueError as exc:  # planes or features the network does not take
+        raise ModelError(str(exc)) from None
+    est.name = "ppnn"
+    est.model = model
+    est.inference = inference
+    kernel_metadata = est.metadata
+    # as PPNNEstimator.metadata: the model's provenance, plus how the network is evaluated
+    est.metadata = lambda: {**kernel_metadata(), "inference": inference, "n_planes": len(est.z_mm),
+                            **model.provenance()}
+    return est
