@@ -88,7 +88,9 @@ with tab_summary:
     if entry is None:
         st.info("No data set yet: simulate or upload one.")
     elif not entry.exists:
-        st.info(f"Default data set **{entry.default_name}** has not been generated yet.")
+        st.info(f"Default data set **{entry.default_name}** "
+                + ("was simulated with other physics or settings: it is simulated again." if entry.stale
+                   else "has not been generated yet."))
         if st.button("Generate it now", key="data_generate"):
             panels.ensure_dataset_ui(ctx, entry)
             st.rerun()

@@ -215,7 +215,8 @@ def ensure_dataset_ui(ctx, entry=None):
     if entry.exists:
         return entry.path
     n = f"{ctx.settings.protons:,} protons" if ctx.settings.protons else "default size"
-    bar, cb = progress_bar(f"Simulating data set {entry.default_name} ({n}, cached under "
+    again = " again (its file was made by other physics)" if entry.stale else ""
+    bar, cb = progress_bar(f"Simulating data set {entry.default_name}{again} ({n}, cached under "
                            f"{display_path(ctx.settings.data_dir)}):")
     path = None
     with user_errors(f"simulating {entry.default_name}"):
