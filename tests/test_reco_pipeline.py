@@ -9,11 +9,23 @@ import numpy as np
 import pytest
 
 from ppnn.bench.streaming import write_synthetic_trackset
+from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
+from ppnn.eval.cuts import CutDefinition
+from ppnn.eval.evaluation import evaluate_trackset
 from ppnn.io.trackset import open_trackset, read_trackset, write_trackset
 from ppnn.reco.csp import CSPEstimator
-from ppnn.reco.pipeline import iter_track_chunks, predict_xy, reconstruct, reconstruct_file
-from ppnn.reco.registry import make_estimator
+from ppnn.reco.measured import MEASURED_READ_FIELDS, entry_energy_of, has_measurement
+from ppnn.reco.pipeline import (
+    entry_energy_for,
+    fields_for,
+    iter_track_chunks,
+    predict_xy,
+    reconstruct,
+    reconstruct_file,
+)
+from ppnn.reco.registry import estimator_for_tracks, make_estimator
+from ppnn.reco.scanner_methods import predict_measured
 from ppnn.sim.synthetic import make_synthetic_trackset
 
 
@@ -105,3 +117,72 @@ def test_chunks_are_the_same_in_memory_and_from_file(ts, track_file):
         assert all(np.array_equal(a[f], b[f]) for f in fields)
     with pytest.raises(PPNNError, match="chunk_size"):
         next(iter_track_chunks(ts, 0, fields))
+
+
+# --------------------------------------------------------------------------- scanner data (measured inputs)
+@pytest.fixture(scope="module")
+def scan_file(tmp_path_factory):
+    """A small silicon-strip scan, simulated by the command line (``ppnn simulate --scanner silicon-strip``)."""
+    path = tmp_path_factory.mktemp("scan") / "scan.h5"
+    assert main(["simulate", "--phantom", "water", "--energy-MeV", "200", "--physics", "full", "--protons", "1500",
+                 "--seed", "4", "--scanner", "silicon-strip", "--out", str(path)]) == 0
+    return path
+
+
+def test_measured_estimators_get_the_measurement_and_others_the_truth(scan_file, tmp_path):
+    with open_trackset(scan_file) as r:
+        assert has_measurement(r)
+        tracker, _ = estimator_for_tracks("mlp-tracker", r)
+        mlp, _ = estimator_for_tracks("mlp", r)
+        e_in = entry_energy_for(r)
+        assert e_in == pytest.approx(entry_energy_of(r.meta)) and e_in < 200.0  # upstream tracker loss
+        assert set(MEASURED_READ_FIELDS) <= set(fields_for(tracker, r))
+        assert not set(MEASURED_READ_FIELDS) & set(fields_for(mlp, r)) and fields_for(tracker) == fields_for(mlp)
+    ts = read_trackset(scan_file)
+    want_x, want_y = predict_measured(tracker, ts, energy_in_MeV=e_in)  # the scanner module's own mapping
+    got_x, got_y = reconstruct(ts, tracker)
+    assert np.array_equal(got_x, want_x) and np.array_equal(got_y, want_y)
+    true_x, _ = reconstruct(ts, mlp)  # an estimator of true inputs: the ideal scanner's face values
+    assert np.array_equal(true_x[:, 0], ts.x_mm[:, 0]) and not np.allclose(got_x[:, 0], ts.x_mm[:, 0])
+    block = {f: getattr(ts, f) for f in fields_for(tracker, ts)}
+    with pytest.raises(PPNNError, match="entry energy"):
+        predict_xy(tracker, block)
+    # file to file: the same paths, the metadata says so
+    out = tmp_path / "paths.h5"
+    reconstruct_file(scan_file, out, "mlp-tracker", chunk_size=600, dtype=np.float64, progress=False)
+    with h5py.File(out, "r") as h5:
+        assert np.abs(h5["x_pred_mm"][()] - want_x).max() < 1e-9
+        meta = json.loads(h5.attrs["metadata_json"])
+    assert meta["measured_inputs"] is True and meta["entry_energy_MeV"] == pytest.approx(e_in)
+
+
+def test_evaluate_a_scan_rmse_of_measured_inputs_against_the_true_path(scan_file, tmp_path):
+    ts = read_trackset(scan_file)
+    with open_trackset(scan_file) as r:
+        ests = {m: estimator_for_tracks(m, r)[0] for m in ("mlp-tracker", "mlp")}
+    ev = evaluate_trackset(scan_file, ests, n_boot=0, chunk=500)
+    e_in = entry_energy_of(ts.meta)
+    px, py = predict_measured(ests["mlp-tracker"], ts, energy_in_MeV=e_in)
+    expect = np.sqrt(0.5 * (((px - ts.x_mm) ** 2).mean(axis=0) + ((py - ts.y_mm) ** 2).mean(axis=0)))
+    assert np.allclose(ev.rmse_curve("mlp-tracker", None)[0], expect, rtol=1e-9)
+    qx, qy = reconstruct(ts, ests["mlp"])
+    expect_true = np.sqrt(0.5 * (((qx - ts.x_mm) ** 2).mean(axis=0) + ((qy - ts.y_mm) ** 2).mean(axis=0)))
+    assert np.allclose(ev.rmse_curve("mlp", None)[0], expect_true, rtol=1e-9)
+    # the tracker's blur costs accuracy at the faces: measured inputs are not the truth
+    assert ev.rmse_curve("mlp-tracker", None)[0][0] > 0.01 and ev.rmse_curve("mlp", None)[0][0] < 1e-6
+    # the cut is on what the scanner measured
+    assert ev.meta["cut_on"] == "measured"
+    dth = (ts.theta_out_meas_rad.astype(np.float64) - ts.theta_in_meas_rad).astype(np.float32)
+    assert np.array_equal(ev.deviations["dtheta_rad"], dth)
+    assert np.array_equal(ev.deviations["energy_out_MeV"], ts.energy_out_meas_MeV)
+    # and the command line evaluates the scan with any cut definition
+    js = tmp_path / "eval.json"
+    assert main(["evaluate", "--tracks", str(scan_file), "--methods", "mlp-tracker,mlp", "--cut", "2",
+                 "--cut-sigma", "rms", "--cut-vars", "study", "--n-boot", "0", "--json", str(js),
+                 "--no-progress"]) == 0
+    res = json.loads(js.read_text())
+    ev2 = evaluate_trackset(scan_file, ests, n_boot=0, cut=CutDefinition("rms", "study"))
+    assert res["cut"]["sigma"] == "rms" and res["cut"]["kept_unit"] == "projection"
+    assert res["cut"]["fraction_kept"] == pytest.approx(ev2.fraction_kept(2.0))
+    assert res["methods"]["mlp-tracker"]["mean_rmse_mm"] == pytest.approx(
+        ev2.rmse_result("mlp-tracker", 2.0)["mean_rmse_mm"], rel=1e-12)

@@ -10,7 +10,12 @@ reason instead.  :func:`write_report` exports them (PNG/SVG/PDF/CSV) and writes
 Figure ids (from the study's labels): ``fig-rmse``, ``fig-ppnn-hist``,
 ``fig-delta``, ``fig-delta-error-a`` (dtheta), ``fig-delta-error-b`` (dx),
 ``fig-delta-rmse``, ``fig-examples-a`` (10 quantiles), ``fig-examples-b``
-(quartiles, last split), ``fig-second-der``, ``fig-230mev``, ``sec-times``.
+(quartiles, last split), ``fig-second-der``, ``fig-230mev``, ``sec-times``, and
+``tab-reproduction``: the study's quantitative claims beside ours under the four
+cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction`).
+The sigma cuts of the figures follow ``ReportInputs.cut`` (a
+:class:`~ppnn.eval.cuts.CutDefinition`: the evaluations are built with it, and the
+dtheta / dx sigma lines of the per-track figures use its sigma).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import pandas as pd
 
 from ppnn.analysis import (
     delta_rmse as dr,
+    reproduction as rp,
     deviations as dv,
     error_vs_deviation as evd,
     examples as ex,
@@ -37,7 +43,9 @@ from ppnn.analysis import (
     slab as sl,
     timing as tm,
 )
+from ppnn.eval.cuts import DEFAULT_CUT, CutDefinition
 from ppnn.eval.evaluation import Evaluation
+from ppnn.eval.reproduction import CutSummary, most_likely_definition, reproduction_table
 from ppnn.eval.rmse_tables import rmse_summary
 from ppnn.analysis.export import FigureExport, check_export_available, export_all
 from ppnn.core.errors import PPNNError
@@ -58,6 +66,7 @@ FIGURE_TITLES: dict[str, str] = {
     "fig-second-der": "Second derivative per delta-RMSE quartile (fig:second_der)",
     "fig-230mev": "Water vs slab phantom at 230 MeV (fig:230mev)",
     "sec-times": "Execution time per method (sec:times)",
+    "tab-reproduction": "The study's quantitative claims beside ours, under four cut definitions",
 }
 
 
@@ -76,6 +85,10 @@ class ReportInputs:
     bench : benchmark result dict (sec-times)
     skipped : reasons already known (e.g. a model file missing) ``{figure id: reason}``
     em_dataset, full_dataset, water230_dataset, slab_dataset : data set names
+    cut : the cut definition of the evaluations (figures)
+    reproduction : ``{dataset: {definition key: CutSummary}}`` (tab-reproduction)
+    reproduction_bench : benchmark result for the speed claims of tab-reproduction
+        (default: ``bench``)
     """
 
     evaluations: dict[str, Evaluation] = field(default_factory=dict)
@@ -88,6 +101,9 @@ class ReportInputs:
     full_dataset: str = "water200_full"
     water230_dataset: str = "water230_full"
     slab_dataset: str = "slab230_full"
+    cut: CutDefinition = DEFAULT_CUT
+    reproduction: dict[str, dict[str, CutSummary]] = field(default_factory=dict)
+    reproduction_bench: dict | None = None
 
 
 @dataclass
@@ -104,7 +120,8 @@ _KEY_TABLES = (("fig-rmse", "Mean RMSE over interior planes per method and cut",
                ("fig-delta", "Deviation fits and fractions outside the cuts", "fits"),
                ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
                ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
-               ("sec-times", "Execution time", ""))
+               ("sec-times", "Execution time", ""),
+               ("tab-reproduction", "The study's claims beside ours (four cut definitions)", "summary"))
 
 
 def _records(df: pd.DataFrame) -> list[dict]:
@@ -129,7 +146,8 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
                  direction: str = "both") -> ReportResult:
     """Build every figure whose inputs exist (see module docstring)."""
     items: list[FigureExport] = []
-    keys: dict[str, Any] = {"seed": seed, "ks": [k for k in ks], "direction": direction}
+    keys: dict[str, Any] = {"seed": seed, "ks": [k for k in ks], "direction": direction,
+                            "cut_definition": inputs.cut.to_json_dict()}
     skipped = dict(inputs.skipped)
 
     def attempt(fid: str, fn) -> None:
@@ -209,8 +227,8 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
 
     def fits_of(pr) -> dict:
         if not fit_cache:
-            fit_cache["dtheta_rad"] = fit_gaussian(pr["dtheta_rad"])
-            fit_cache["dx_mm"] = fit_gaussian(pr["dx_mm"])
+            fit_cache["dtheta_rad"] = fit_gaussian(pr["dtheta_rad"], sigma=inputs.cut.sigma)
+            fit_cache["dx_mm"] = fit_gaussian(pr["dx_mm"], sigma=inputs.cut.sigma)
         return fit_cache
 
     def f_delta_error():
@@ -322,6 +340,24 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
             keys["timing_note"] = "no benchmark result given: the study's numbers only"
 
     attempt("sec-times", f_time)
+
+    # 10. the study's claims beside ours, four cut definitions
+    def f_repro():
+        if not inputs.reproduction:
+            raise PPNNError("no data set was evaluated under the four cut definitions")
+        bench = inputs.reproduction_bench if inputs.reproduction_bench is not None else inputs.bench
+        table = reproduction_table(inputs.reproduction, bench,
+                                   datasets={"em": inputs.em_dataset, "full": inputs.full_dataset,
+                                             "water230": inputs.water230_dataset, "slab": inputs.slab_dataset})
+        if not len(table):
+            raise PPNNError("no claim of the study has its data sets here")
+        best, sentence, scores = most_likely_definition(table)
+        fig = rp.reproduction_figure(table, title=FIGURE_TITLES["tab-reproduction"])
+        items.append(FigureExport("tab-reproduction", fig, {"": table, "summary": rp.reproduction_wide_table(table)}))
+        keys["reproduction"] = {"rows": _records(table), "best_definition": best, "sentence": sentence,
+                                "scores": scores}
+
+    attempt("tab-reproduction", f_repro)
     return ReportResult(items=items, key_numbers=keys, skipped=skipped)
 
 
@@ -390,9 +426,12 @@ def write_report(result: ReportResult, out_dir: str | os.PathLike, *,
         md += [f"> Images not exported: {note}. Tables (CSV) are written.", ""]
     md += ["## Key numbers", ""]
     tables = {it.figure_id: it.tables for it in result.items}
+    sentence = (result.key_numbers.get("reproduction") or {}).get("sentence")
     for fid, label, name in _KEY_TABLES:
         if fid in tables and name in tables[fid]:
             md += [f"### {label}", "", _md_table(tables[fid][name]), ""]
+            if fid == "tab-reproduction" and sentence:
+                md += [sentence, ""]
     md += ["## Figures", ""]
     for it in result.items:
         md += [f"### {FIGURE_TITLES.get(it.figure_id, it.figure_id)}", ""]
@@ -418,6 +457,8 @@ def write_report(result: ReportResult, out_dir: str | os.PathLike, *,
     for fid, label, name in _KEY_TABLES:
         if fid in tables and name in tables[fid]:
             h.append(f"<h3>{html.escape(label)}</h3>" + tables[fid][name].to_html(index=False, float_format="%.4g"))
+            if fid == "tab-reproduction" and sentence:
+                h.append(f"<p>{html.escape(sentence)}</p>")
     h.append("<h2>Figures</h2>")
     for it in result.items:
         h.append(f"<h3>{html.escape(FIGURE_TITLES.get(it.figure_id, it.figure_id))}</h3>")

@@ -6,6 +6,7 @@ import argparse
 
 from ppnn.cli import paths
 from ppnn.core.errors import PPNNError
+from ppnn.eval.cuts import CUT_SIGMAS, CUT_VARIABLE_SETS, DEFAULT_CUT, CutDefinition  # numpy only
 from ppnn.io.atomic import write_json_atomic
 from ppnn.reco.registry import ESTIMATORS  # numba (1 s), already paid by reconstruct's --method choices
 
@@ -23,7 +24,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mlp-coeffs", metavar="COEFFS.json", help="MLP coefficients (calibrate-mlp)")
     parser.add_argument("--no-log-factor", action="store_true", help="MLP without (1+0.038 ln(L/X0))^2")
     parser.add_argument("--cut", default="none", choices=["none", "1", "2", "3"],
-                        help="keep tracks with exit energy, dtheta and dphi within k sigma (core fit)")
+                        help="keep tracks within k sigma of the cut variables (see --cut-sigma, --cut-vars)")
+    parser.add_argument("--cut-sigma", default="core", choices=list(CUT_SIGMAS),
+                        help="sigma of the cut: core (Gaussian fitted to the core, default) or rms "
+                             "(standard deviation of the whole distribution)")
+    parser.add_argument("--cut-vars", default="all", choices=list(CUT_VARIABLE_SETS),
+                        help="cut variables: all (exit energy, dtheta and dphi for both projections, default) "
+                             "or study (exit energy and the angle of the projection evaluated)")
     parser.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates")
     parser.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     parser.add_argument("--chunk-size", type=int, default=100_000, help="tracks per chunk")
@@ -33,10 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def evaluate_file(tracks: str, methods: list[str], *, model: str | None = None,
                   mlp_coeffs: str | None = None, log_factor: bool = True, cut: float | None = None,
-                  n_boot: int = 200, seed: int = 0, chunk_size: int = 100_000,
-                  progress: bool = False) -> dict:
+                  cut_definition: CutDefinition = DEFAULT_CUT, n_boot: int = 200, seed: int = 0,
+                  chunk_size: int = 100_000, progress: bool = False) -> dict:
     """Evaluate ``methods`` on a track-set file with :func:`ppnn.eval.evaluation.evaluate_trackset`
-    (chunked); returns the JSON-able result dict."""
+    (chunked) under ``cut_definition`` (:class:`ppnn.eval.cuts.CutDefinition`); returns the
+    JSON-able result dict (a scanner's set: estimators of measured inputs get the measurement)."""
     # library imports here: `ppnn --help` imports every command module, and the libraries behind
     # all commands (torch 4-5 s, pandas 1 s, numba 1 s; python -X importtime) add up
     from ppnn import __version__
@@ -54,20 +62,24 @@ def evaluate_file(tracks: str, methods: list[str], *, model: str | None = None,
                  for m in methods}
         step, close = progress_callback("evaluate", progress)
         try:
-            ev = evaluate_trackset(r, {m: est for m, (est, _) in built.items()}, seed=seed, n_boot=n_boot,
-                                   chunk=chunk_size, progress=step)
+            ev = evaluate_trackset(r, {m: est for m, (est, _) in built.items()}, cut=cut_definition, seed=seed,
+                                   n_boot=n_boot, chunk=chunk_size, progress=step)
         finally:
             close()
         n = r.n_tracks
-        n_kept = int(ev.bin_count[: ev._n_bins(cut)].sum())
+        n_kept = ev.n_kept(cut)
+        fit = ("iterated truncated-Gaussian core fit, window +-2.5 sigma (ppnn.core.gaussian)"
+               if cut_definition.sigma == "core" else
+               "mean and standard deviation of the whole distribution (ppnn.core.gaussian)")
         result = {
             "tracks_file": str(tracks), "n_tracks_total": n, "z_mm": r.z_mm.tolist(),
             "energy_MeV": r.meta.energy_MeV, "phantom": r.meta.phantom, "physics": r.meta.physics,
             "trackset_seed": r.meta.seed,
-            "cut": {"k_sigma": cut, "variables": list(ev.fits),
+            "cut": {"k_sigma": cut, "sigma": cut_definition.sigma, "variable_set": cut_definition.variables,
+                    "variables": ev.meta["cut_variables"], "cut_on": ev.meta["cut_on"],
                     "fits": {v: f.to_json_dict() for v, f in ev.fits.items()} if cut is not None else None,
-                    "n_kept": n_kept, "fraction_kept": ev.fraction_kept(cut) if n else 0.0,
-                    "fit": "iterated truncated-Gaussian core fit, window +-2.5 sigma (ppnn.core.gaussian)"},
+                    "n_kept": n_kept, "kept_unit": "projection" if cut_definition.per_projection else "track",
+                    "fraction_kept": ev.fraction_kept(cut) if n else 0.0, "fit": fit},
             "methods": {},
             "software_version": __version__,
         }
@@ -91,16 +103,20 @@ def run(args: argparse.Namespace) -> int:
     if any(ESTIMATORS[m].needs_model for m in methods if m in ESTIMATORS) or model is not None:
         model = str(paths.model_or_shipped(model, tracks, command="evaluate"))
     res = evaluate_file(str(tracks), methods, model=model, mlp_coeffs=args.mlp_coeffs,
-                        log_factor=not args.no_log_factor, cut=cut, n_boot=args.n_boot,
+                        log_factor=not args.no_log_factor, cut=cut,
+                        cut_definition=CutDefinition(args.cut_sigma, args.cut_vars), n_boot=args.n_boot,
                         seed=args.seed, chunk_size=args.chunk_size, progress=not args.no_progress)
     write_json_atomic(out, res, indent=1)
-    print(f"cut {args.cut}: kept {res['cut']['n_kept']} of {res['n_tracks_total']} tracks "
-          f"({100 * res['cut']['fraction_kept']:.2f} %)")
+    unit = res["cut"]["kept_unit"]
+    total = res["n_tracks_total"] * (2 if unit == "projection" else 1)
+    print(f"cut {args.cut} ({args.cut_sigma} sigma, {args.cut_vars} variables): kept {res['cut']['n_kept']} "
+          f"of {total} {unit}s ({100 * res['cut']['fraction_kept']:.2f} %)")
     for m, r in res["methods"].items():
         rm = r["rmse_mm"]
         j = max(range(len(rm)), key=rm.__getitem__)
-        print(f"{m:14s} mean RMSE {r['mean_rmse_mm']:.4f} mm "
-              f"[{r['mean_rmse_ci_mm'][0]:.4f}, {r['mean_rmse_ci_mm'][1]:.4f}]  "
+        lo, hi = r["mean_rmse_ci_mm"]
+        band = f"[{lo:.4f}, {hi:.4f}]" if lo is not None and hi is not None else "(no bootstrap)"
+        print(f"{m:14s} mean RMSE {r['mean_rmse_mm']:.4f} mm {band}  "
               f"peak {rm[j]:.4f} mm at z = {res['z_mm'][j]:g} mm")
     print(f"written {out}")
     return 0

@@ -3,8 +3,13 @@
 Uses the default data sets (``ppnn.sim.datasets.ensure_dataset``: simulated and cached
 when missing), the shipped PPNN models (``data/models/<name>``) and the built-in
 MLP coefficients; evaluates each data set once (:func:`ppnn.eval.evaluation.
-evaluate_trackset`), builds the figures (:func:`ppnn.analysis.report.build_report`)
-and writes PNG/SVG/PDF, CSV, ``index.md``, ``index.html`` and ``key_numbers.json``.
+evaluate_trackset`; the figures' sigma cuts as ``--cut-sigma`` and ``--cut-vars`` say),
+builds the figures (:func:`ppnn.analysis.report.build_report`) and writes PNG/SVG/PDF,
+CSV, ``index.md``, ``index.html`` and ``key_numbers.json``.  Unless
+``--no-reproduction``, each data set is evaluated under the four cut definitions from
+one reconstruction (:func:`ppnn.eval.evaluation.evaluate_cut_definitions`) for the
+reproduction table (``tab-reproduction``: the study's claims beside ours; speed from
+``--bench``, else ``bench/results/latest.json`` when present).
 A figure whose inputs are missing (no model, no data set, no chromium) is skipped
 with the reason in the index and on stderr; the command still succeeds.
 """
@@ -20,6 +25,7 @@ from pathlib import Path
 
 from ppnn.cli import paths
 from ppnn.core.errors import PPNNError
+from ppnn.eval.cuts import ALL_CUT_DEFINITIONS, CUT_SIGMAS, CUT_VARIABLE_SETS, CutDefinition  # numpy only
 
 # The library is imported inside the functions: `ppnn --help` imports every command module
 # (ppnn.cli.main), and plotly, pandas and torch (about 6 s together, python -X importtime)
@@ -29,6 +35,8 @@ __all__ = ["HELP", "add_arguments", "run", "DATASET_MODELS"]
 
 HELP = "regenerate every figure and table of the study (PNG/SVG/PDF/CSV + index.html) headlessly"
 
+#: benchmark result read for the reproduction table's speed claims when --bench is not given
+DEFAULT_BENCH = Path("bench/results/latest.json")
 #: data set -> PPNN model directory name.  The study evaluates the network trained on
 #: full physics (QGSP_BIC) at 200 MeV on both test sets, and a 230 MeV network on the
 #: water and slab phantoms.
@@ -64,6 +72,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n-boot", type=int, default=None, help="bootstrap replicates (default 64, --quick 16)")
     parser.add_argument("--seed", type=int, default=0, help="seed of bootstrap and example picks")
     parser.add_argument("--bench", metavar="BENCH.json", help="benchmark result (ppnn bench) for sec-times")
+    parser.add_argument("--cut-sigma", default="core", choices=list(CUT_SIGMAS),
+                        help="sigma of the figures' cuts: core (fitted core Gaussian, default) or rms "
+                             "(standard deviation of the whole distribution)")
+    parser.add_argument("--cut-vars", default="all", choices=list(CUT_VARIABLE_SETS),
+                        help="variables of the figures' cuts: all (exit energy, dtheta, dphi; default) or "
+                             "study (exit energy and the angle of the projection evaluated)")
+    parser.add_argument("--no-reproduction", action="store_true",
+                        help="skip the reproduction table (one evaluation per data set instead of four "
+                             "cut definitions)")
     parser.add_argument("--formats", default="auto",
                         help="image formats: auto (png,svg,pdf when chromium is found), none, or a list")
     parser.add_argument("--no-simulate", action="store_true", help="never simulate a missing data set")
@@ -135,7 +152,8 @@ def _estimators(ts, name: str, methods: list[str], args: argparse.Namespace) -> 
 def run(args: argparse.Namespace) -> int:
     """Run the report; returns 0 when the report folder was written."""
     from ppnn import __version__
-    from ppnn.eval.evaluation import evaluate_trackset
+    from ppnn.eval.evaluation import evaluate_cut_definitions
+    from ppnn.eval.reproduction import summarise_evaluation
     from ppnn.reco.pipeline import progress_callback
     from ppnn.analysis.history import history_from_model_dir
     from ppnn.analysis.report import ReportInputs, build_report, write_report
@@ -163,7 +181,10 @@ def run(args: argparse.Namespace) -> int:
         formats = ()
     else:
         formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
-    inputs = ReportInputs()
+    cut = CutDefinition(args.cut_sigma, args.cut_vars)
+    inputs = ReportInputs(cut=cut)
+    reproduce = not args.no_reproduction
+    definitions = tuple(dict.fromkeys((cut, *ALL_CUT_DEFINITIONS))) if reproduce else (cut,)
     notes: dict[str, str] = {}
     for name in datasets:
         try:
@@ -180,10 +201,16 @@ def run(args: argparse.Namespace) -> int:
             continue
         cb, close = progress_callback(f"evaluate {name}", progress)
         try:
-            inputs.evaluations[name] = evaluate_trackset(ts, ests, dataset=name, seed=args.seed, n_boot=n_boot,
-                                                         progress=cb)
+            evs = evaluate_cut_definitions(ts, ests, definitions, dataset=name, seed=args.seed, n_boot=n_boot,
+                                           progress=cb)
         finally:
             close()
+        inputs.evaluations[name] = evs[cut]
+        if reproduce and all(m in ests for m in ("mlp", "ppnn")):
+            inputs.reproduction[name] = {d.key: summarise_evaluation(ev) for d, ev in evs.items()}
+        elif reproduce:
+            notes[f"{name}/reproduction"] = "the reproduction table needs the mlp and ppnn methods"
+        del evs  # the other definitions' binned sums: summarised
         if name == inputs.full_dataset:
             inputs.tracks[name] = ts
             inputs.estimators[name] = ests
@@ -210,11 +237,26 @@ def run(args: argparse.Namespace) -> int:
             inputs.bench = json.loads(Path(args.bench).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise PPNNError(f"--bench {args.bench}: cannot read benchmark JSON ({exc})") from None
+    repro_bench = args.bench
+    if reproduce and inputs.bench is None and DEFAULT_BENCH.is_file():
+        try:  # the speed claims of the reproduction table from the committed benchmark result
+            inputs.reproduction_bench = json.loads(DEFAULT_BENCH.read_text())
+            repro_bench = str(DEFAULT_BENCH)
+        except (OSError, json.JSONDecodeError) as exc:
+            notes["reproduction/bench"] = f"{DEFAULT_BENCH}: {exc}"
+    if reproduce and not inputs.reproduction:
+        inputs.skipped.setdefault("tab-reproduction", "; ".join(
+            v for k, v in notes.items() if k.endswith("/reproduction")) or "no data set evaluated")
+    elif not reproduce:
+        inputs.skipped["tab-reproduction"] = "--no-reproduction given"
     result = build_report(inputs, seed=args.seed)
     meta = {"ppnn_version": __version__, "seed": args.seed, "n_boot": n_boot,
             "tracks_per_dataset": n_rows if n_rows is not None else "all", "methods": ",".join(methods),
             "datasets": ",".join(f"{k} ({v.n_tracks} tracks)" for k, v in inputs.evaluations.items()) or "none",
-            "bench": args.bench or "none (study numbers only)"}
+            "bench": args.bench or "none (study numbers only)",
+            "cut_definition": cut.label,
+            "reproduction": (f"four cut definitions, speed from {repro_bench or 'no benchmark'}" if reproduce
+                             else "skipped (--no-reproduction)")}
     written = write_report(result, args.out, formats=formats, meta=meta)
     for fid, why in result.skipped.items():
         print(f"ppnn report: skipped {fid}: {why}", file=sys.stderr)

@@ -3,41 +3,54 @@
 :func:`evaluate_trackset` reconstructs every track of a track set (in memory, or
 a file read chunk by chunk) with every estimator through the reconstruction
 pipeline (:func:`ppnn.reco.pipeline.predict_xy`: CSP gets its per-track
-energies) and keeps what any cut needs: the app re-renders from it on a cut
-change, the report draws its figures from it, ``python -m ppnn evaluate`` writes
-:meth:`Evaluation.rmse_result` and ``scripts/quality.py`` prints its curves.
+energies, estimators of measured inputs the scanner's measurement) and keeps
+what any cut of one :class:`~ppnn.eval.cuts.CutDefinition` needs: the app
+re-renders from it on a change of k, the report draws its figures from it,
+``python -m ppnn evaluate`` writes :meth:`Evaluation.rmse_result` and
+``scripts/quality.py`` prints its curves.  :func:`evaluate_cut_definitions`
+builds the evaluations of several definitions from one reconstruction.
 Definitions of the errors: :mod:`ppnn.eval.metrics`.  Design (bounded memory,
-any cut in well under a second):
+any k in well under a second):
 
-* **sigma score** per track: ``s_i = max_v |v_i - mu_v| / sigma_v`` over the cut
-  variables ``v`` = exit energy, ``dtheta = theta_out - theta_in``, ``dphi``
-  (Gaussian core fits, :class:`ppnn.eval.cuts.SigmaCut`).  The
-  ``k``-sigma cut keeps exactly ``s_i <= k``; a non-finite variable gives ``s = inf``.
+* **groups and sigma scores.**  The cut definition says which samples are cut
+  alike: under ``variables="all"`` one group, the track (both projections kept
+  or cut together), with score ``s_i = max_v |v_i - mu_v| / sigma_v`` over the
+  exit energy, ``dtheta = theta_out - theta_in`` and ``dphi``; under
+  ``"study"`` two groups, the x projections (score over energy and dtheta) and
+  the y projections (energy and dphi).  mu and sigma come from
+  :class:`ppnn.eval.cuts.SigmaCut` (core or rms fits).  The ``k``-sigma cut
+  keeps exactly the samples with ``s <= k``; a non-finite variable gives
+  ``s = inf``.  On a scanner's track set (measured fields present) the cut
+  variables are the measured ones, as a scanner would cut.
 * **per-track RMSE** per direction and method, over the interior planes (the
   entrance/exit columns are measured, hence exact): float32 (N,) arrays.
 * **per-depth squared errors binned by score.**  Storing (N, P) squared errors per
   method would cost 400 k x 201 x 8 B = 640 MB each.  Instead the score axis is cut
   into right-closed bins ``(e_{j-1}, e_j]`` with ``e_j = j * score_step`` up to
-  ``score_max`` plus one overflow bin (``> score_max``, inf), and per bin we keep
-  the sum over tracks of ``(dx^2 + dy^2) / 2`` at each plane: (J+1, P) float64.  The
-  RMSE for a cut ``k`` is the square root of the sum over the bins with ``e_j <= k``
-  divided by their count: exact for any ``k`` on the grid (multiples of
-  ``score_step``, default 0.05) and rounded down to the grid otherwise
-  (``k_effective`` is reported).
+  ``score_max`` plus one overflow bin (``> score_max``, inf), and per group and bin
+  we keep the sum at each plane of the samples' squared errors: ``(dx^2 + dy^2) / 2``
+  per track for the track group, ``dx^2`` (``dy^2``) per x (y) projection:
+  (G, J+1, P) float64.  The RMSE for a cut ``k`` is the square root of the sum over
+  the groups and the bins with ``e_j <= k`` divided by their count (tracks, or
+  projections) - the x and y samples kept, pooled as the study does: exact for
+  any ``k`` on the grid (multiples of ``score_step``, default 0.05) and rounded
+  down to the grid otherwise (``k_effective`` is reported).
 * **bootstrap** (Poisson bootstrap over tracks, Hanley & MacGibbon 2006:
   ``n_boot`` replicates, seeded, percentile interval).  Track ``i`` enters
-  replicate ``b`` ``w[b, i] ~ Poisson(1)`` times; the weights of tracks
-  ``[4096 q, 4096 (q + 1))`` are drawn from ``numpy.random.default_rng([seed, q])``
-  (:func:`bootstrap_weights`), so they depend on the seed and the track index
-  only - not on the chunking, the methods evaluated together or the cut - and all
-  methods share them (paired replicates, for differences and reductions).  Stored
-  per score bin: the weighted sums (J+1, B, P) float32 and weight totals (J+1, B);
+  replicate ``b`` ``w[b, i] ~ Poisson(1)`` times (both its projections); the
+  weights of tracks ``[4096 q, 4096 (q + 1))`` are drawn from
+  ``numpy.random.default_rng([seed, q])`` (:func:`bootstrap_weights`), so they
+  depend on the seed and the track index only - not on the chunking, the methods
+  evaluated together, the cut or its definition - and all methods share them
+  (paired replicates, for differences and reductions).  Stored per group and
+  score bin: the weighted sums (G, J+1, B, P) float32 and weight totals (G, J+1, B);
   sums are additive over bins, so the band for any cut costs one sum too.  Build
-  cost O(B N P) multiply-adds (matrix products); memory with the defaults
-  (J+1 = 201, B = 64, P = 201): 10.3 MB per method (20.7 MB float64 while building).
+  cost O(G B N P) multiply-adds (matrix products); memory with the defaults
+  (J+1 = 201, B = 64, P = 201): 10.3 MB per method and group (20.7 MB float64
+  while building).
 
-Total for 400 k tracks and 4 methods: about 12 MB of per-track RMSE, 8 MB of
-deviations, 42 MB of bootstrap sums.
+Total for 400 k tracks and 4 methods under ``"all"``: about 12 MB of per-track
+RMSE, 8 MB of deviations, 42 MB of bootstrap sums (twice that under ``"study"``).
 """
 
 from __future__ import annotations
@@ -53,15 +66,16 @@ import pandas as pd
 
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
-from ppnn.eval.cuts import SigmaCut, cut_label
+from ppnn.eval.cuts import DEFAULT_CUT, PROJECTION_VARIABLES, CutDefinition, SigmaCut, cut_label
 from ppnn.eval.metrics import per_track_rmse, squared_error_per_track
 from ppnn.eval.rmse_tables import RMSE_COLUMNS, rmse_curve_frame, rmse_summary
 from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
 from ppnn.io.trackset import open_trackset, require_interior_truth
 from ppnn.reco.base import estimator_metadata
-from ppnn.reco.pipeline import ANGLE_FIELDS, fields_for, iter_track_chunks, predict_xy, track_count
+from ppnn.reco.measured import MEASURED_INPUT_MAP, has_measurement
+from ppnn.reco.pipeline import ANGLE_FIELDS, entry_energy_for, fields_for, iter_track_chunks, predict_xy, track_count
 
-__all__ = ["Evaluation", "evaluate_trackset", "bootstrap_weights", "WEIGHT_BLOCK"]
+__all__ = ["Evaluation", "evaluate_trackset", "evaluate_cut_definitions", "bootstrap_weights", "WEIGHT_BLOCK"]
 
 #: how the bootstrap is made (recorded with every result)
 BOOTSTRAP = ("Poisson(1) weight per track and replicate (tracks [4096 q, 4096 (q + 1)) drawn from "
@@ -87,26 +101,44 @@ def bootstrap_weights(seed: int, start: int, stop: int, n_boot: int) -> np.ndarr
     return out
 
 
+def _sum_bins(a: np.ndarray, nb: int, **kw: Any) -> np.ndarray:
+    """Sum of ``a`` (G, J+1, ...) over the groups and the first ``nb`` bins.
+
+    One group: the sum over bins alone (the arithmetic of the one-group evaluation,
+    bit for bit); two: the sum over bins per group, then the groups added.
+    """
+    if a.shape[0] == 1:
+        return a[0, :nb].sum(axis=0, **kw)
+    return a[:, :nb].sum(axis=1, **kw).sum(axis=0)
+
+
 @dataclass(frozen=True)
 class Evaluation:
-    """Cached evaluation of one track set by several estimators (see module docstring).
+    """Cached evaluation of one track set by several estimators under one cut definition.
+
+    See the module docstring.  ``G`` is the number of groups of the cut definition
+    (1: the track, under ``variables="all"``; 2: the x and y projections, under
+    ``"study"``); counts are tracks (G = 1) or projections (G = 2).
 
     Attributes
     ----------
     dataset : str
     z_mm : (P,) plane depths
     methods : method names, in order
-    score : (N,) float32 sigma score
-    fits : ``{variable: fit}`` of the cut variables
+    score : (N,) float32 sigma score over every cut variable (a track with
+        ``score <= k`` is kept in both projections)
+    fits : ``{variable: GaussianFit}`` of the cut variables
     deviations : ``{"dtheta_rad", "dphi_rad", "dx_mm", "dy_mm", "energy_out_MeV": (N,) float32}``
     rmse_x, rmse_y : ``{method: (N,) float32}`` per-track RMSE over interior planes, mm
     score_edges : (J,) right edges of the score bins (bin J is the overflow)
-    bin_count : (J+1,) tracks per score bin
-    bin_sq_sum : ``{method: (J+1, P) float64}`` sums of ``(dx^2+dy^2)/2`` (mm^2)
-    boot_count : (J+1, B) float64 bootstrap weight totals per bin
-    boot_sq_sum : ``{method: (J+1, B, P) float32}`` bootstrap-weighted sums
+    bin_count : (G, J+1) samples per group and score bin
+    bin_sq_sum : ``{method: (G, J+1, P) float64}`` sums of the samples' squared errors (mm^2)
+    boot_count : (G, J+1, B) float64 bootstrap weight totals per group and bin
+    boot_sq_sum : ``{method: (G, J+1, B, P) float32}`` bootstrap-weighted sums
     seed, n_boot, ci : bootstrap settings
     meta : provenance (JSON-able)
+    cut : the cut definition
+    group_score : (G, N) float32 score of each group (``score[None]`` for G = 1)
     """
 
     dataset: str
@@ -126,15 +158,24 @@ class Evaluation:
     n_boot: int
     ci: float = 0.95
     meta: dict = field(default_factory=dict)
+    cut: CutDefinition = DEFAULT_CUT
+    group_score: np.ndarray | None = None
 
     # ---- sizes -------------------------------------------------------------------
     @property
     def n_tracks(self) -> int:
         return int(self.score.size)
 
+    @property
+    def n_groups(self) -> int:
+        """G: 1 (tracks cut whole) or 2 (x and y projections cut separately)."""
+        return int(self.bin_count.shape[0])
+
     def nbytes(self) -> int:
         """Memory held by the arrays, bytes."""
         arrays = [self.score, self.score_edges, self.bin_count, self.boot_count, self.z_mm]
+        if self.group_score is not None and self.group_score.base is not self.score:
+            arrays.append(self.group_score)
         for d in (self.deviations, self.rmse_x, self.rmse_y, self.bin_sq_sum, self.boot_sq_sum):
             arrays.extend(d.values())
         return int(sum(a.nbytes for a in arrays))
@@ -142,7 +183,7 @@ class Evaluation:
     # ---- cuts ----------------------------------------------------------------------
     def _n_bins(self, k: float | None) -> int:
         if k is None:
-            return self.bin_count.size
+            return self.bin_count.shape[-1]
         if not k >= 0:
             raise PPNNError(f"sigma cut k must be >= 0 or None, got {k!r}")
         # bins j with right edge e_j <= k (tiny tolerance for float grid values)
@@ -155,15 +196,37 @@ class Evaluation:
         nb = self._n_bins(k)
         return float(self.score_edges[nb - 1]) if nb > 0 else 0.0
 
-    def kept_mask(self, k: float | None) -> np.ndarray:
-        """Boolean (N,) of the tracks kept by the ``k``-sigma cut (exact ``score <= k``)."""
+    def kept_mask(self, k: float | None, projection: str | None = None) -> np.ndarray:
+        """Boolean (N,) of the tracks kept by the ``k``-sigma cut (exact ``score <= k``).
+
+        ``projection=None``: kept in both projections; ``"x"`` / ``"y"``: kept in that
+        projection (the same mask under ``variables="all"``).
+        """
         if k is None:
             return np.ones(self.n_tracks, dtype=bool)
-        return self.score <= k
+        if projection is None:
+            return self.score <= k
+        if projection not in ("x", "y"):
+            raise PPNNError(f"projection must be 'x', 'y' or None, got {projection!r}")
+        gs = self.group_score if self.group_score is not None else self.score[None]
+        return gs[0 if gs.shape[0] == 1 or projection == "x" else 1] <= k
+
+    def n_kept(self, k: float | None) -> int:
+        """Samples kept by the (binned) cut: tracks (G = 1) or projections (G = 2)."""
+        return int(self.bin_count[:, : self._n_bins(k)].sum())
 
     def fraction_kept(self, k: float | None) -> float:
-        """Fraction of tracks kept (of the binned cut, i.e. at ``k_effective``)."""
-        return float(self.bin_count[: self._n_bins(k)].sum() / max(self.n_tracks, 1))
+        """Fraction of samples (x and y projections pooled) kept by the binned cut, at ``k_effective``."""
+        return float(self.n_kept(k) / max(self.n_groups * self.n_tracks, 1))
+
+    def fraction_kept_replicates(self, k: float | None) -> np.ndarray:
+        """(B,) bootstrap replicates of :meth:`fraction_kept` (the evaluation's paired weights)."""
+        if self.n_boot == 0:
+            return np.zeros(0)
+        kept = _sum_bins(self.boot_count, self._n_bins(k))
+        total = _sum_bins(self.boot_count, self.bin_count.shape[-1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return kept / total
 
     # ---- RMSE vs depth ---------------------------------------------------------------
     def rmse_curve(self, method: str, k: float | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -171,17 +234,17 @@ class Evaluation:
         if method not in self.bin_sq_sum:
             raise PPNNError(f"method {method!r} not evaluated (have {list(self.methods)})")
         nb = self._n_bins(k)
-        n = self.bin_count[:nb].sum()
+        n = self.bin_count[:, :nb].sum()
         p = self.z_mm.size
         if n == 0:
             nan = np.full(p, np.nan)
             return nan, nan.copy(), nan.copy(), np.full((self.n_boot, p), np.nan)
-        rmse = np.sqrt(self.bin_sq_sum[method][:nb].sum(axis=0) / n)
+        rmse = np.sqrt(_sum_bins(self.bin_sq_sum[method], nb) / n)
         if self.n_boot == 0:
             nan = np.full(p, np.nan)
             return rmse, nan, nan.copy(), np.zeros((0, p))
-        bs = self.boot_sq_sum[method][:nb].sum(axis=0, dtype=np.float64)
-        bc = self.boot_count[:nb].sum(axis=0)
+        bs = _sum_bins(self.boot_sq_sum[method], nb, dtype=np.float64)
+        bc = _sum_bins(self.boot_count, nb)
         with np.errstate(invalid="ignore", divide="ignore"):
             reps = np.sqrt(np.clip(bs, 0, None) / bc[:, None])
         lo, hi = percentile_ci(reps, self.ci, axis=0)
@@ -194,10 +257,9 @@ class Evaluation:
         for m in methods or self.methods:
             for k in ks:
                 r, lo, hi, _ = self.rmse_curve(m, k)
-                nb = self._n_bins(k)
                 frames.append(rmse_curve_frame(self.z_mm, r, lo, hi, dataset=self.dataset, method=m,
                                                k=self.k_effective(k), fraction_kept=self.fraction_kept(k),
-                                               n_kept=int(self.bin_count[:nb].sum())))
+                                               n_kept=self.n_kept(k)))
         return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=RMSE_COLUMNS)
 
     def rmse_replicates(self, ks: Sequence[float | None] = (None,), methods: Sequence[str] | None = None) -> dict:
@@ -213,9 +275,10 @@ class Evaluation:
         """One method and cut as a JSON-able dict (``python -m ppnn evaluate``).
 
         Keys: ``rmse_mm``, ``ci_low_mm``, ``ci_high_mm`` (P,) mm; ``mean_rmse_mm``
-        (interior planes) and ``mean_rmse_ci_mm`` [lo, hi]; ``n_tracks`` kept;
-        ``k_effective``; bootstrap settings.  Non-finite values (no bootstrap, no
-        track kept) become None.
+        (interior planes) and ``mean_rmse_ci_mm`` [lo, hi]; ``n_tracks`` kept
+        (samples: projections under ``variables="study"``); ``k_effective``; the cut
+        definition; bootstrap settings.  Non-finite values (no bootstrap, no track
+        kept) become None.
         """
         r, lo, hi, reps = self.rmse_curve(method, k)
         inner = slice(1, -1) if r.size > 2 else slice(None)
@@ -224,7 +287,8 @@ class Evaluation:
         return to_jsonable({
             "rmse_mm": r, "ci_low_mm": lo, "ci_high_mm": hi, "mean_rmse_mm": float(r[inner].mean()),
             "mean_rmse_ci_mm": [float(mean_ci[0]), float(mean_ci[1])],
-            "n_tracks": int(self.bin_count[: self._n_bins(k)].sum()), "k_effective": self.k_effective(k),
+            "n_tracks": self.n_kept(k), "k_effective": self.k_effective(k),
+            "cut_definition": self.cut.to_json_dict(),
             "n_boot": self.n_boot, "bootstrap_seed": self.seed,
             "ci_level": self.ci, "bootstrap": BOOTSTRAP,
         })
@@ -254,23 +318,39 @@ class Evaluation:
         return out
 
 
-def _endpoints(tracks: Any, n: int, p: int, chunk: int) -> dict[str, np.ndarray]:
+#: measured field of each deviation input (a scanner's track set is cut on what it measured)
+_MEASURED = {"theta_in_rad": MEASURED_INPUT_MAP["theta_in_rad"], "theta_out_rad": MEASURED_INPUT_MAP["theta_out_rad"],
+             "phi_in_rad": MEASURED_INPUT_MAP["phi_in_rad"], "phi_out_rad": MEASURED_INPUT_MAP["phi_out_rad"],
+             "energy_out_MeV": MEASURED_INPUT_MAP["energy_out_MeV"]}
+_MEASURED_POS = {k: MEASURED_INPUT_MAP[k] for k in ("x_in_mm", "x_out_mm", "y_in_mm", "y_out_mm")}
+
+
+def _endpoints(tracks: Any, n: int, p: int, chunk: int, measured: bool) -> dict[str, np.ndarray]:
     """The measured (N,) quantities of every track: deviations (float32) of the cut and the figures.
 
     ``energy_out_MeV`` (MeV), ``dtheta_rad``, ``dphi_rad`` (rad), ``dx_mm``, ``dy_mm``
-    (exit minus entry position, mm), read block by block.
+    (exit minus entry position, mm), read block by block; from the scanner's
+    measured fields when ``measured``, else from the true face values.
     """
     dev = {k: np.empty(n, dtype=np.float32) for k in ("energy_out_MeV", "dtheta_rad", "dphi_rad", "dx_mm", "dy_mm")}
-    for s, c in iter_track_chunks(tracks, chunk, ("x_mm", "y_mm", *ANGLE_FIELDS, "energy_out_MeV")):
+    names = {k: (_MEASURED[k] if measured else k) for k in (*ANGLE_FIELDS, "energy_out_MeV")}
+    fields = ("x_mm", "y_mm", *names.values(), *(_MEASURED_POS.values() if measured else ()))
+    for s, c in iter_track_chunks(tracks, chunk, fields):
         e = s + c["x_mm"].shape[0]
         for axis in ("x", "y"):
             a = c[f"{axis}_mm"]
             if a.ndim != 2 or a.shape[1] != p:
                 raise PPNNError(f"evaluate_trackset: {axis}_mm rows have shape {a.shape[1:]}, expected ({p},)")
-            dev[f"d{axis}_mm"][s:e] = np.asarray(a[:, -1], np.float64) - np.asarray(a[:, 0], np.float64)
-        dev["dtheta_rad"][s:e] = np.asarray(c["theta_out_rad"], np.float64) - np.asarray(c["theta_in_rad"], np.float64)
-        dev["dphi_rad"][s:e] = np.asarray(c["phi_out_rad"], np.float64) - np.asarray(c["phi_in_rad"], np.float64)
-        dev["energy_out_MeV"][s:e] = c["energy_out_MeV"]
+            if measured:
+                dev[f"d{axis}_mm"][s:e] = (np.asarray(c[_MEASURED_POS[f"{axis}_out_mm"]], np.float64)
+                                           - np.asarray(c[_MEASURED_POS[f"{axis}_in_mm"]], np.float64))
+            else:
+                dev[f"d{axis}_mm"][s:e] = np.asarray(a[:, -1], np.float64) - np.asarray(a[:, 0], np.float64)
+        dev["dtheta_rad"][s:e] = (np.asarray(c[names["theta_out_rad"]], np.float64)
+                                  - np.asarray(c[names["theta_in_rad"]], np.float64))
+        dev["dphi_rad"][s:e] = (np.asarray(c[names["phi_out_rad"]], np.float64)
+                                - np.asarray(c[names["phi_in_rad"]], np.float64))
+        dev["energy_out_MeV"][s:e] = c[names["energy_out_MeV"]]
     return dev
 
 
@@ -282,10 +362,165 @@ def _label(tracks: Any) -> str:
     return f"{tm.phantom.get('name', 'phantom')}{tm.energy_MeV:g}_{tm.physics}"
 
 
+class _Binned:
+    """The binned sums of one cut definition, accumulated block by block."""
+
+    def __init__(self, cut: SigmaCut, dev: Mapping[str, np.ndarray], edges: np.ndarray, methods: Sequence[str],
+                 n_boot: int, p: int) -> None:
+        self.cut = cut
+        self.score = cut.score(dev)
+        # one group: the score itself (the one-group evaluation's array); two: x and y scores
+        self.group_score = (self.score[None, :] if not cut.definition.per_projection
+                            else cut.projection_scores(dev))
+        g, nbins = self.group_score.shape[0], edges.size + 1
+        # (e_{j-1}, e_j] -> j; > max or inf -> J
+        self.bins = np.searchsorted(edges, self.group_score, side="left")
+        self.bin_count = np.stack([np.bincount(b, minlength=nbins) for b in self.bins]).astype(np.int64)
+        self.bin_sq = {m: np.zeros((g, nbins, p), dtype=np.float64) for m in methods}
+        self.boot_acc = {m: np.zeros((g, nbins, n_boot, p), dtype=np.float64) for m in methods}
+        self.boot_count = np.zeros((g, nbins, n_boot), dtype=np.float64)
+        self._segments: list = []
+
+    def start_block(self, s: int, e: int, w: np.ndarray) -> None:
+        """Sort the block's samples of each group by score bin; add the bootstrap weight totals."""
+        self._segments = []
+        for gi in range(self.bins.shape[0]):
+            # the block's samples sorted by score bin: bin j holds rows a_j..b_j of the sorted block
+            order = np.argsort(self.bins[gi, s:e], kind="stable")
+            sorted_bins = self.bins[gi, s:e][order]
+            starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1]])
+            segments = list(zip(sorted_bins[starts], starts, np.r_[starts[1:], e - s]))
+            wo = w[:, order]  # (B, c) float32, small integers
+            for j, a, b in segments:
+                self.boot_count[gi, j] += wo[:, a:b].sum(axis=1)
+            self._segments.append((order, segments, wo))
+
+    def add(self, method: str, sq_groups: Sequence[np.ndarray]) -> None:
+        """Add one method's squared errors of the block, (c, P) float64 per group."""
+        for gi, (order, segments, wo) in enumerate(self._segments):
+            sq = sq_groups[gi][order]
+            sq32 = sq.astype(np.float32)  # replicate sums in float32 products (1e-6 relative), summed in float64
+            for j, a, b in segments:
+                self.bin_sq[method][gi, j] += sq[a:b].sum(axis=0)
+                self.boot_acc[method][gi, j] += wo[:, a:b] @ sq32[a:b]
+
+
+def evaluate_cut_definitions(
+    tracks: Any,
+    estimators: Mapping[str, Any],
+    definitions: Sequence[CutDefinition] = (DEFAULT_CUT,),
+    *,
+    dataset: str | None = None,
+    seed: int = 0,
+    n_boot: int = 64,
+    ci: float = 0.95,
+    score_step: float = 0.05,
+    score_max: float = 10.0,
+    fits: Mapping[CutDefinition, Mapping[str, Any]] | None = None,
+    chunk: int = 20_000,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[CutDefinition, Evaluation]:
+    """One :class:`Evaluation` per cut definition, from one reconstruction of every track.
+
+    Parameters as :func:`evaluate_trackset`, except ``definitions`` (the cut
+    definitions, distinct) and ``fits`` (``{definition: {variable: fit}}`` to use
+    instead of fitting, for some definitions).  The evaluations share the
+    per-track RMSE and deviation arrays (read-only) and the bootstrap weights.
+    """
+    if isinstance(tracks, (str, os.PathLike)):
+        with open_trackset(tracks) as reader:
+            evs = evaluate_cut_definitions(reader, estimators, definitions, dataset=dataset, seed=seed,
+                                           n_boot=n_boot, ci=ci, score_step=score_step, score_max=score_max,
+                                           fits=fits, chunk=chunk, progress=progress)
+        for ev in evs.values():
+            ev.meta["tracks_file"] = str(tracks)
+        return evs
+    if not estimators:
+        raise PPNNError("evaluate_trackset: no estimator given")
+    definitions = tuple(definitions)
+    if not definitions or not all(isinstance(d, CutDefinition) for d in definitions):
+        raise PPNNError(f"cut definitions: expected one or more CutDefinition, got {definitions!r}")
+    if len(set(definitions)) != len(definitions):
+        raise PPNNError(f"cut definitions: repeated in {[d.key for d in definitions]}")
+    require_interior_truth(tracks, "the evaluation (RMSE against the true path)")  # a two-plane scan: one line
+    if not (score_step > 0 and score_max > score_step):
+        raise PPNNError(f"score_step/score_max invalid: {score_step!r}, {score_max!r}")
+    if n_boot < 0:
+        raise PPNNError(f"n_boot must be >= 0, got {n_boot!r}")
+    t0 = time.perf_counter()
+    z = np.asarray(tracks.z_mm, dtype=np.float64)
+    p = z.size
+    n = track_count(tracks)
+    for name, est in estimators.items():
+        ez = np.asarray(est.z_mm)
+        if ez.shape != z.shape or not np.allclose(ez, z):
+            raise PPNNError(f"estimator {name!r} was built for other planes than the track set's z_mm")
+    measured = has_measurement(tracks)
+    dev = _endpoints(tracks, n, p, max(int(chunk), 100_000), measured)
+    edges = score_step * np.arange(1, int(round(score_max / score_step)) + 1)
+    methods = tuple(estimators)
+    b_n = int(n_boot)
+    binned = {}
+    for d in definitions:
+        given = (fits or {}).get(d)
+        cut = SigmaCut(dict(given), d) if given is not None else SigmaCut.fit(dev, d)
+        binned[d] = _Binned(cut, dev, edges, methods, b_n, p)
+    need_track = any(not d.per_projection for d in definitions)
+    need_proj = any(d.per_projection for d in definitions)
+    rmse_x = {m: np.empty(n, dtype=np.float32) for m in methods}
+    rmse_y = {m: np.empty(n, dtype=np.float32) for m in methods}
+    fields = sorted({f for est in estimators.values() for f in fields_for(est, tracks)})
+    e_in = entry_energy_for(tracks)
+    for s, block in iter_track_chunks(tracks, chunk, fields):
+        e = s + block["x_mm"].shape[0]
+        xt, yt = block["x_mm"], block["y_mm"]
+        w = bootstrap_weights(seed, s, e, b_n)  # (B, c) float32, small integers
+        for b in binned.values():
+            b.start_block(s, e, w)
+        for m, est in estimators.items():
+            px, py = predict_xy(est, block, energy_in_MeV=e_in)
+            rmse_x[m][s:e] = per_track_rmse(px, xt)
+            rmse_y[m][s:e] = per_track_rmse(py, yt)
+            sq_track = squared_error_per_track(px, py, xt, yt) if need_track else None  # (c, P) mm^2
+            sq_proj = None
+            if need_proj:
+                dx = np.asarray(px, dtype=np.float64) - xt
+                dy = np.asarray(py, dtype=np.float64) - yt
+                sq_proj = (dx * dx, dy * dy)
+            for d, b in binned.items():
+                b.add(m, sq_proj if d.per_projection else (sq_track,))
+        if progress is not None:
+            progress(e, n)
+    out = {}
+    build_s = time.perf_counter() - t0
+    for d, b in binned.items():
+        boot_sq = {m: b.boot_acc.pop(m).astype(np.float32) for m in methods}  # (G, J+1, B, P)
+        cut_vars: Any = list(b.cut.fits)
+        if d.per_projection:
+            cut_vars = {pr: [v for v in PROJECTION_VARIABLES["study"][pr] if v in b.cut.fits] for pr in ("x", "y")}
+        meta = {
+            "seed": int(seed), "n_boot": int(n_boot), "ci": float(ci), "score_step": float(score_step),
+            "score_max": float(score_max), "chunk": int(chunk), "n_tracks": n, "methods": list(methods),
+            "cut_variables": cut_vars, "cut_definition": d.to_json_dict(),
+            "cut_on": "measured" if measured else "true", "build_seconds": build_s,
+            "estimators": {m: estimator_metadata(est) for m, est in estimators.items()},
+            "bootstrap": BOOTSTRAP,
+        }
+        if len(definitions) > 1:
+            meta["built_with"] = [x.key for x in definitions]
+        out[d] = Evaluation(dataset=dataset or _label(tracks), z_mm=z, methods=methods, score=b.score,
+                            fits=dict(b.cut.fits), deviations=dev, rmse_x=rmse_x, rmse_y=rmse_y, score_edges=edges,
+                            bin_count=b.bin_count, bin_sq_sum=b.bin_sq, boot_count=b.boot_count, boot_sq_sum=boot_sq,
+                            seed=int(seed), n_boot=int(n_boot), ci=float(ci), meta=meta, cut=d,
+                            group_score=b.group_score)
+    return out
+
+
 def evaluate_trackset(
     tracks: Any,
     estimators: Mapping[str, Any],
     *,
+    cut: CutDefinition = DEFAULT_CUT,
     dataset: str | None = None,
     seed: int = 0,
     n_boot: int = 64,
@@ -305,10 +540,14 @@ def evaluate_trackset(
         O(chunk x P), whatever the file size), an open reader, or an in-memory
         :class:`ppnn.io.trackset.TrackSet` (or any object with its fields:
         ``z_mm, x_mm, y_mm``, the four angles, ``energy_in_MeV, energy_out_MeV``
-        and optionally ``meta``).
+        and optionally ``meta``).  A scanner's track set (measured fields) feeds
+        its measurement to the estimators of measured inputs and is cut on it.
     estimators : ``{name: PathEstimator}``
         Applied by :func:`ppnn.reco.pipeline.predict_xy` (x with theta, y with
         phi; per-track energies for estimators that take them).
+    cut : CutDefinition
+        Sigma (``"core"`` / ``"rms"``) and variables (``"all"`` / ``"study"``) of
+        the sigma cuts (:mod:`ppnn.eval.cuts`; default core fits, all variables).
     dataset : label (default: from the track set's phantom/energy/physics)
     seed : bootstrap seed (recorded in ``meta``)
     n_boot : bootstrap replicates (0: no bands)
@@ -322,74 +561,9 @@ def evaluate_trackset(
     -------
     Evaluation
     """
-    if isinstance(tracks, (str, os.PathLike)):
-        with open_trackset(tracks) as reader:
-            ev = evaluate_trackset(reader, estimators, dataset=dataset, seed=seed, n_boot=n_boot, ci=ci,
-                                   score_step=score_step, score_max=score_max, fits=fits,
-                                   chunk=chunk, progress=progress)
-        ev.meta["tracks_file"] = str(tracks)
-        return ev
-    if not estimators:
-        raise PPNNError("evaluate_trackset: no estimator given")
-    require_interior_truth(tracks, "the evaluation (RMSE against the true path)")  # a two-plane scan: one line
-    if not (score_step > 0 and score_max > score_step):
-        raise PPNNError(f"score_step/score_max invalid: {score_step!r}, {score_max!r}")
-    if n_boot < 0:
-        raise PPNNError(f"n_boot must be >= 0, got {n_boot!r}")
-    t0 = time.perf_counter()
-    z = np.asarray(tracks.z_mm, dtype=np.float64)
-    p = z.size
-    n = track_count(tracks)
-    for name, est in estimators.items():
-        ez = np.asarray(est.z_mm)
-        if ez.shape != z.shape or not np.allclose(ez, z):
-            raise PPNNError(f"estimator {name!r} was built for other planes than the track set's z_mm")
-    dev = _endpoints(tracks, n, p, max(int(chunk), 100_000))
-    cut = SigmaCut(dict(fits)) if fits is not None else SigmaCut.fit(dev)
-    score = cut.score(dev)
-    edges = score_step * np.arange(1, int(round(score_max / score_step)) + 1)
-    nbins = edges.size + 1
-    bins_all = np.searchsorted(edges, score, side="left")  # (e_{j-1}, e_j] -> j; > max or inf -> J
-    methods = tuple(estimators)
-    rmse_x = {m: np.empty(n, dtype=np.float32) for m in methods}
-    rmse_y = {m: np.empty(n, dtype=np.float32) for m in methods}
-    bin_count = np.bincount(bins_all, minlength=nbins).astype(np.int64)
-    b_n = int(n_boot)
-    bin_sq = {m: np.zeros((nbins, p), dtype=np.float64) for m in methods}
-    boot_acc = {m: np.zeros((nbins, b_n, p), dtype=np.float64) for m in methods}
-    boot_count = np.zeros((nbins, b_n), dtype=np.float64)
-    fields = sorted({f for est in estimators.values() for f in fields_for(est)})
-    for s, block in iter_track_chunks(tracks, chunk, fields):
-        e = s + block["x_mm"].shape[0]
-        xt, yt = block["x_mm"], block["y_mm"]
-        # the block's tracks sorted by score bin: bin j holds rows a_j..b_j of the sorted block
-        order = np.argsort(bins_all[s:e], kind="stable")
-        sorted_bins = bins_all[s:e][order]
-        starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1]])
-        segments = list(zip(sorted_bins[starts], starts, np.r_[starts[1:], e - s]))
-        w = bootstrap_weights(seed, s, e, b_n)[:, order]  # (B, c) float32, small integers
-        for j, a, b in segments:
-            boot_count[j] += w[:, a:b].sum(axis=1)
-        for m, est in estimators.items():
-            px, py = predict_xy(est, block)
-            rmse_x[m][s:e] = per_track_rmse(px, xt)
-            rmse_y[m][s:e] = per_track_rmse(py, yt)
-            sq = squared_error_per_track(px, py, xt, yt)[order]  # (c, P) mm^2, float64
-            sq32 = sq.astype(np.float32)  # replicate sums in float32 products (1e-6 relative), summed in float64
-            for j, a, b in segments:
-                bin_sq[m][j] += sq[a:b].sum(axis=0)
-                boot_acc[m][j] += w[:, a:b] @ sq32[a:b]
-        if progress is not None:
-            progress(e, n)
-    boot_sq = {m: boot_acc.pop(m).astype(np.float32) for m in methods}  # (J+1, B, P)
-    meta = {
-        "seed": int(seed), "n_boot": int(n_boot), "ci": float(ci), "score_step": float(score_step),
-        "score_max": float(score_max), "chunk": int(chunk), "n_tracks": n, "methods": list(methods),
-        "cut_variables": list(cut.fits), "build_seconds": time.perf_counter() - t0,
-        "estimators": {m: estimator_metadata(est) for m, est in estimators.items()},
-        "bootstrap": BOOTSTRAP,
-    }
-    return Evaluation(dataset=dataset or _label(tracks), z_mm=z, methods=methods, score=score, fits=dict(cut.fits),
-                      deviations=dev, rmse_x=rmse_x, rmse_y=rmse_y, score_edges=edges, bin_count=bin_count,
-                      bin_sq_sum=bin_sq, boot_count=boot_count, boot_sq_sum=boot_sq, seed=int(seed),
-                      n_boot=int(n_boot), ci=float(ci), meta=meta)
+    if not isinstance(cut, CutDefinition):
+        raise PPNNError(f"cut: expected a CutDefinition, got {type(cut).__name__}")
+    evs = evaluate_cut_definitions(tracks, estimators, (cut,), dataset=dataset, seed=seed, n_boot=n_boot, ci=ci,
+                                   score_step=score_step, score_max=score_max,
+                                   fits=None if fits is None else {cut: fits}, chunk=chunk, progress=progress)
+    return evs[cut]

@@ -12,6 +12,15 @@
   buffers, written atomically (:mod:`ppnn.io.atomic`).  Memory is
   O(chunk_size x P) whatever N; a tqdm bar on stderr shows tracks/s.
 
+Scanner data (a track set with the ``*_meas`` fields of a non-ideal scanner,
+:mod:`ppnn.reco.measured`): an estimator whose ``inputs`` is ``"measured"``
+(``mlp-tracker``, ``mlp-energy``, ``csp-opt``, ``slp-meas``, ``mlp-meas``) is fed the
+scanner's measurement - :func:`fields_for` reads the measured fields when the set
+has them and :func:`predict_xy` maps them (:func:`ppnn.reco.measured.measured_inputs`,
+entry energy from :func:`entry_energy_for`) - while the true path stays in
+``x_mm``/``y_mm`` for the RMSE.  Every other estimator reads the true face values
+(an ideal scanner).
+
 Estimators are built by name by :mod:`ppnn.reco.registry`.  Units: mm, rad, MeV.
 """
 
@@ -38,6 +47,7 @@ from ppnn.io.trackset import open_trackset
 from ppnn.nn.modelio import LoadedModel
 from ppnn.reco.base import PathEstimator, estimator_metadata
 from ppnn.reco.grid import on_depth_grid
+from ppnn.reco.measured import MEASURED_READ_FIELDS, entry_energy_of, has_measurement, measured_inputs
 from ppnn.reco.registry import estimator_for_tracks
 
 __all__ = [
@@ -48,6 +58,8 @@ __all__ = [
     "progress_callback",
     "high_water_MB",
     "fields_for",
+    "uses_measurement",
+    "entry_energy_for",
     "predict_xy",
     "track_count",
     "iter_track_chunks",
@@ -123,18 +135,38 @@ def progress_callback(desc: str, enabled: bool = True
     return callback, bar.close
 
 
-def fields_for(estimator: Any) -> tuple[str, ...]:
-    """The track fields ``estimator`` needs: (N, P) positions (their endpoint columns), the
-    angles, the energies if it takes them (``accepts_energy``) and any further fields it names
-    in ``track_fields`` (PPNN+: ``energy_out_MeV``)."""
+def uses_measurement(estimator: Any, tracks: Any) -> bool:
+    """True when ``estimator`` takes measured inputs (``inputs == "measured"``) and ``tracks``
+    (a TrackSet, a TrackSetReader or a block of fields) holds a scanner's measurement."""
+    return getattr(estimator, "inputs", None) == "measured" and tracks is not None and has_measurement(tracks)
+
+
+def entry_energy_for(tracks: Any) -> float | None:
+    """Estimated entry energy (MeV) of the measured inputs of ``tracks``: the beam energy less
+    the mean upstream tracker loss (:func:`ppnn.reco.measured.entry_energy_of`); None for a
+    set without a measurement or without metadata."""
+    meta = getattr(tracks, "meta", None)
+    if meta is None or not has_measurement(tracks):
+        return None
+    return entry_energy_of(meta)
+
+
+def fields_for(estimator: Any, tracks: Any = None) -> tuple[str, ...]:
+    """The track fields ``estimator`` needs: (N, P) positions (their endpoint columns; the
+    truth of the RMSE), the angles, the energies if it takes them (``accepts_energy``), any
+    further fields it names in ``track_fields`` (PPNN+: ``energy_out_MeV``) and, for an
+    estimator of measured inputs on a set ``tracks`` that has them, the measured fields
+    (:data:`ppnn.reco.measured.MEASURED_READ_FIELDS`)."""
     extra = ENERGY_FIELDS if getattr(estimator, "accepts_energy", False) else ()
-    extra = tuple(dict.fromkeys((*extra, *getattr(estimator, "track_fields", ()))))
-    return ("x_mm", "y_mm", *ANGLE_FIELDS, *extra)
+    extra = (*extra, *getattr(estimator, "track_fields", ()))
+    if uses_measurement(estimator, tracks):
+        extra = (*extra, *MEASURED_READ_FIELDS)
+    return ("x_mm", "y_mm", *ANGLE_FIELDS, *dict.fromkeys(extra))
 
 
 def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,
-               out_x: np.ndarray | None = None, out_y: np.ndarray | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+               out_x: np.ndarray | None = None, out_y: np.ndarray | None = None,
+               energy_in_MeV: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Apply ``estimator`` to x (with theta) and y (with phi) of one block of tracks.
 
     Parameters
@@ -147,6 +179,9 @@ def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,
         (``accepts_energy``: CSP's per-track WEPL) - required for those.
     out_x, out_y : (N, P) float32/float64, optional
         Preallocated outputs.
+    energy_in_MeV : float, optional
+        Estimated entry energy (MeV) of measured inputs (:func:`entry_energy_for`);
+        required when the estimator takes measured inputs and the block holds them.
 
     Returns
     -------
@@ -154,10 +189,15 @@ def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,
 
     An estimator with its own ``predict_xy(fields, out_x=, out_y=)`` (PPNN+, which
     reads both projections and the exit energy at once) is called with the block.
+    An estimator with ``inputs == "measured"`` is fed the block's measured fields
+    when it has them (:func:`ppnn.reco.measured.measured_inputs`: tracker-extrapolated
+    positions and angles, measured exit energy, ``energy_in_MeV`` as entry energy).
     """
     joint = getattr(estimator, "predict_xy", None)
     if joint is not None:
         return joint(fields, out_x=out_x, out_y=out_y)
+    if uses_measurement(estimator, fields):
+        fields = measured_inputs(fields, energy_in_MeV=energy_in_MeV)
 
     def ends(axis: str) -> tuple[np.ndarray, np.ndarray]:
         if f"{axis}_in_mm" in fields:
@@ -214,7 +254,8 @@ def _check_planes(estimator: Any, z_mm: np.ndarray, where: str) -> None:
 def reconstruct(tracks: Any, estimator: PathEstimator) -> tuple[np.ndarray, np.ndarray]:
     """Predicted ``(x_pred, y_pred)``, each (N, P) mm, for every track of an in-memory track set."""
     _check_planes(estimator, np.asarray(tracks.z_mm), "the track set")
-    return predict_xy(estimator, {f: getattr(tracks, f) for f in fields_for(estimator)})
+    return predict_xy(estimator, {f: getattr(tracks, f) for f in fields_for(estimator, tracks)},
+                      energy_in_MeV=entry_energy_for(tracks))
 
 
 def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, method: str = "mlp-numba", *,
@@ -283,7 +324,8 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
                 "phantom": r.meta.phantom, "software_version": __version__,
                 "model_dir": str(getattr(model, "path", model)) if model is not None else None,
                 "chunk_size": step, "writer": "ppnn.reco.pipeline.reconstruct_file",
-                "depth_step_mm": depth_step_mm}
+                "depth_step_mm": depth_step_mm, "measured_inputs": uses_measurement(est, r),
+                "entry_energy_MeV": entry_energy_for(r) if uses_measurement(est, r) else None}
         # estimators that predict their uncertainty (ppnn-plus) also write x_sigma_mm, y_sigma_mm
         sigma = bool(getattr(est, "predicts_sigma", False))
         if sigma:
@@ -297,7 +339,8 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
                 if sigma:
                     dsx, dsy = create_sigma_datasets(h5, n, p, dtype)
                 t0 = time.perf_counter()
-                for start, chunk in iter_track_chunks(r, step, fields_for(est)):
+                e_in = meta["entry_energy_MeV"]  # measured inputs: the estimated entry energy
+                for start, chunk in iter_track_chunks(r, step, fields_for(est, r)):
                     t1 = time.perf_counter()
                     read_s += t1 - t0
                     c = chunk["x_mm"].shape[0]
@@ -305,7 +348,7 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
                         ox, oy, osx, osy = est.predict_xy_sigma(chunk, out_x=bx[:c], out_y=by[:c],
                                                                 out_sx=bsx[:c], out_sy=bsy[:c])
                     else:
-                        ox, oy = predict_xy(est, chunk, out_x=bx[:c], out_y=by[:c])
+                        ox, oy = predict_xy(est, chunk, out_x=bx[:c], out_y=by[:c], energy_in_MeV=e_in)
                     t2 = time.perf_counter()
                     predict_s += t2 - t1
                     dx[start:start + c] = ox
