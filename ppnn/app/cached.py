@@ -27,6 +27,7 @@ from ppnn.app.evalmerge import merge_evaluations
 from ppnn.app.settings import AppSettings
 from ppnn.app.store import BoundedStore
 from ppnn.core.errors import PPNNError
+from ppnn.eval.cuts import DEFAULT_CUT, CutDefinition
 from ppnn.eval.evaluation import evaluate_trackset
 from ppnn.io.trackset import open_trackset, read_trackset, summarize_trackset
 from ppnn.nn.modelio import HISTORY_FILE, load_model, read_history, read_meta
@@ -218,13 +219,14 @@ def _evaluation_store():
     return BoundedStore(max_items=12)
 
 
-def has_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int) -> bool:
+def has_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
+                   cut: CutDefinition = DEFAULT_CUT) -> bool:
     """Whether ``method_evaluation`` would return at once."""
-    return (file, model_dir if method == "ppnn" else None, method, int(n_boot)) in _evaluation_store()
+    return (file, model_dir if method == "ppnn" else None, method, int(n_boot), cut.key) in _evaluation_store()
 
 
 def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
-                      progress: Callable[[int, int], None] | None = None):
+                      progress: Callable[[int, int], None] | None = None, cut: CutDefinition = DEFAULT_CUT):
     """``ppnn.eval.evaluation.evaluate_trackset`` of one method on a data set (shared, never mutated).
 
     One entry per (data set, model, method) in a bounded store: adding a method to
@@ -232,7 +234,7 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
     score, bins and bootstrap weights (same seed, same fits) and are merged by
     :func:`ppnn.app.evalmerge.merge_evaluations`.
     """
-    key = (file, model_dir if method == "ppnn" else None, method, int(n_boot))
+    key = (file, model_dir if method == "ppnn" else None, method, int(n_boot), cut.key)  # one per cut definition
 
     def build():
 
@@ -241,17 +243,18 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
             raise PPNNError(f"{method.upper()}: {ests.missing.get(method, 'not available')}")
         ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
         return evaluate_trackset(ts, {method: ests.built[method]}, dataset=discovery.dataset_label(Path(file[0])),
-                                 seed=0, n_boot=int(n_boot), progress=progress)
+                                 seed=0, n_boot=int(n_boot), progress=progress, cut=cut)
 
     return _evaluation_store().get_or_create(key, build)
 
 
-def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int):
-    """The merged evaluation of ``methods`` (stored too, so figure caches see one object)."""
+def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int,
+                      cut: CutDefinition = DEFAULT_CUT):
+    """The merged evaluation of ``methods`` under ``cut`` (stored too, so figure caches see one object)."""
 
-    key = ("merged", file, model_dir, tuple(methods), int(n_boot))
+    key = ("merged", file, model_dir, tuple(methods), int(n_boot), cut.key)
     return _evaluation_store().get_or_create(
-        key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot) for m in methods]))
+        key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot, cut=cut) for m in methods]))
 
 
 # ---------------------------------------------------------------- figures (bounded st.cache_data)

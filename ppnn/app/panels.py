@@ -232,7 +232,7 @@ class EvalResult:
     """The evaluation a figure page works on, and where it came from."""
 
     ev: Any
-    keys: tuple          # hashable identity for st.cache_data (file, model, methods, n_boot)
+    keys: tuple          # hashable identity for st.cache_data (file, model, methods, n_boot, cut definition)
     file: tuple          # track-set stamp
     model_dir: tuple | None
     model_name: str | None
@@ -307,11 +307,12 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
     if m_entry is None and why:
         missing["ppnn"] = why
     n_boot = ctx.settings.n_boot
+    cut = ctx.cut_definition  # the evaluation is cached per cut definition (sigma, variables)
     done = []
     for m in wanted:
         if m in missing:
             continue
-        if cached.has_evaluation(file, model_dir, m, n_boot):
+        if cached.has_evaluation(file, model_dir, m, n_boot, cut):
             done.append(m)
             continue
         slot = st.empty()
@@ -322,7 +323,7 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
                                "(once; cached for every cut and page)")
 
         try:
-            cached.method_evaluation(file, model_dir, m, n_boot, progress=cb)
+            cached.method_evaluation(file, model_dir, m, n_boot, progress=cb, cut=cut)
             done.append(m)
         except PPNNError as exc:
             missing[m] = str(exc)
@@ -337,7 +338,7 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
         return None
     if any(m not in done for m in require):
         return None
-    ev = cached.merged_evaluation(file, model_dir, tuple(done), n_boot)
-    return EvalResult(ev=ev, keys=(file, model_dir, tuple(done), n_boot), file=file, model_dir=model_dir,
+    ev = cached.merged_evaluation(file, model_dir, tuple(done), n_boot, cut)
+    return EvalResult(ev=ev, keys=(file, model_dir, tuple(done), n_boot, cut.key), file=file, model_dir=model_dir,
                       model_name=m_entry.name if m_entry else None, dataset_label=entry.label, meta=dmeta,
                       missing=missing)

@@ -30,6 +30,7 @@ from ppnn.app import cached, discovery, panels, state
 from ppnn.app.discovery import DatasetEntry, ModelEntry
 from ppnn.app.settings import REPO_ROOT, AppSettings
 from ppnn.core.errors import ModelError, PPNNError
+from ppnn.eval.cuts import DEFAULT_CUT, CutDefinition
 
 __all__ = ["PageContext", "page_setup", "get_settings", "navigation", "serving_pages"]
 
@@ -76,6 +77,8 @@ class PageContext:
         Methods to show (``'mlp'``, ``'ppnn'``, ``'slp'``, ``'csp'``).
     cut_k : float or None
         Sigma cut (None: no cut).
+    cut_definition : CutDefinition
+        How the cut's sigma is got (core fit or rms) and which variables it applies to.
     """
 
     settings: AppSettings
@@ -87,10 +90,14 @@ class PageContext:
     cut_k: float | None
     page: str = ""
     notes: list[str] = field(default_factory=list)
+    cut_definition: CutDefinition = DEFAULT_CUT
 
     @property
     def cut_label(self) -> str:
-        return state.cut_label(self.cut_k)
+        label = state.cut_label(self.cut_k)
+        if self.cut_k is None or self.cut_definition == DEFAULT_CUT:
+            return label
+        return f"{label} ({self.cut_definition.sigma}, {self.cut_definition.variables} variables)"
 
 
 def get_settings() -> AppSettings:
@@ -183,8 +190,21 @@ def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageConte
         if st.session_state["g_cut_choice"] == "free":
             sb.number_input("k (sigmas)", min_value=0.1, max_value=10.0, step=0.1, **_persistent("g_cut_k"))
         cut_k = state.cut_k_from_choice(st.session_state["g_cut_choice"], st.session_state["g_cut_k"])
+        sb.radio("Cut sigma", list(state.CUT_SIGMA_LABELS), horizontal=True,
+                 format_func=state.CUT_SIGMA_LABELS.get,
+                 help="core: sigma of a Gaussian fitted to the core of each distribution (tails excluded); "
+                      "rms: standard deviation of the whole distribution (tails included). "
+                      "Changing it re-evaluates the data set once.",
+                 **_persistent("g_cut_sigma", state.CUT_SIGMA_LABELS))
+        sb.radio("Cut variables", list(state.CUT_VARS_LABELS), horizontal=True,
+                 format_func=state.CUT_VARS_LABELS.get,
+                 help="E, dθ, dφ: a track is kept when its exit energy and both angle differences are within "
+                      "k sigma; E + own angle (the study's): the x projection is cut on E and dθ, the y "
+                      "projection on E and dφ.",
+                 **_persistent("g_cut_vars", state.CUT_VARS_LABELS))
+    cut_definition = state.cut_definition_from_state(st.session_state["g_cut_sigma"], st.session_state["g_cut_vars"])
     return PageContext(settings=settings, datasets=datasets, models=models, dataset=dataset, model=model,
-                       methods=methods, cut_k=cut_k, page=page)
+                       methods=methods, cut_k=cut_k, page=page, cut_definition=cut_definition)
 
 
 def page_setup(page: str, title: str, *, show: Sequence[str] = ("dataset", "model", "methods", "cut"),

@@ -15,6 +15,7 @@ from collections.abc import MutableMapping
 from typing import Any
 
 from ppnn.core.errors import PPNNError
+from ppnn.eval.cuts import CUT_SIGMAS, CUT_VARIABLE_SETS, CutDefinition
 
 __all__ = [
     "PAGE_TABLE",
@@ -25,6 +26,9 @@ __all__ = [
     "SESSION_DEFAULTS",
     "cut_k_from_choice",
     "cut_label",
+    "CUT_SIGMA_LABELS",
+    "CUT_VARS_LABELS",
+    "cut_definition_from_state",
     "init_session_state",
     "widget_key",
 ]
@@ -49,6 +53,9 @@ PAGE_TABLE: tuple[tuple[str, str, str | None, str], ...] = (
 
 #: sidebar cut options: no cut, 1/2/3 sigma, or a free k
 CUT_CHOICES: tuple[str, ...] = ("none", "1", "2", "3", "free")
+#: sidebar cut definition options (ppnn.eval.cuts.CutDefinition): how sigma is got, which variables
+CUT_SIGMA_LABELS: dict[str, str] = {"core": "core fit", "rms": "rms"}
+CUT_VARS_LABELS: dict[str, str] = {"all": "E, dθ, dφ", "study": "E + own angle"}
 
 #: estimator names of the contract (``make_estimator``), in display order
 METHODS: tuple[str, ...] = ("mlp", "ppnn", "slp", "csp")
@@ -67,6 +74,8 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "g_methods": ["mlp", "ppnn"],
     "g_cut_choice": "none",
     "g_cut_k": 2.5,             # used when g_cut_choice == "free"
+    "g_cut_sigma": "core",      # sigma of the cut: core Gaussian fit or rms of the whole distribution
+    "g_cut_vars": "all",        # cut variables: all (E, dtheta, dphi) or study (E and the projection's angle)
     "g_figures": {},            # figure registry (registry.FigureRegistry.as_state)
     # pages
     "data_sim_phantom": "water",
@@ -123,6 +132,14 @@ def cut_k_from_choice(choice: str, free_k: float) -> float | None:
             raise PPNNError(f"sigma cut k: expected > 0, found {free_k!r}")
         return k
     return float(choice)
+
+
+def cut_definition_from_state(sigma: str, variables: str) -> CutDefinition:
+    """The cut definition of the sidebar (``g_cut_sigma``, ``g_cut_vars``); unknown values refused."""
+    if sigma not in CUT_SIGMAS or variables not in CUT_VARIABLE_SETS:
+        raise PPNNError(f"cut definition: expected sigma in {CUT_SIGMAS} and variables in {CUT_VARIABLE_SETS}, "
+                        f"found {sigma!r}, {variables!r}")
+    return CutDefinition(sigma, variables)
 
 
 def cut_label(k: float | None) -> str:

@@ -127,7 +127,7 @@ def per_track_delta(ev: Any, k: float | None = None, direction: str = "x") -> np
     rm = ev.rmse_x if direction == "x" else ev.rmse_y
     delta = np.asarray(delta_rmse(rm["ppnn"], rm["mlp"]), dtype=np.float64)
     if k is not None:
-        delta = np.where(ev.kept_mask(k), delta, np.nan)
+        delta = np.where(ev.kept_mask(k, direction), delta, np.nan)  # the projection's own cut
     return delta
 
 
