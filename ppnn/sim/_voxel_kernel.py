@@ -13,7 +13,9 @@ geometry of a step:
 * ``mode`` 0 (voxel-boundary stepping): a step ends where the straight line first
   enters a voxel of another material (an Amanatides-Woo walk over the grid, capped
   at the step's other limits), so every step lies in one material, as the slab
-  kernel's steps lie in one slab;  ``mode`` 2: the same, but a step ends at every
+  kernel's steps lie in one slab; a precomputed safety map (distance to the nearest
+  other material) skips the walk, and the look-up itself, while a proton stays far
+  from any material change;  ``mode`` 2: the same, but a step ends at every
   voxel face (for the comparison);
 * ``mode`` 1 (step limit): no walk; steps are at most ``max_step`` and take the
   material at their start point;
@@ -83,9 +85,15 @@ def _axis_setup(pos, d, i, a0, da):
     return _INF, _INF, 0
 
 
-@njit(cache=True, nogil=True)
-def _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz):
-    """(material index at the step start, geometric step length <= s_cap) for a beam-frame state."""
+@njit(inline="always", cache=True, nogil=True)
+def _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, safety, safe_mm, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz):
+    """(material index at the step start, geometric step length <= s_cap, safe distance mm) for a beam-frame state.
+
+    ``safety`` (nz, ny, nx): Chebyshev distance (voxels) from each voxel to the nearest voxel of
+    another material; a point in a voxel of safety k is at least (k - 1) ``safe_mm`` from any
+    material change, so a step shorter than that needs no walk (Geant4's "safety"); the third
+    value is that distance (-1 outside boundary mode), which the caller spends step by step.
+    """
     nz, ny, nx = grid.shape
     # object frame: rotate the offset from the rotation centre by -angle
     ox = x - cx
@@ -99,9 +107,17 @@ def _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, x0, y0, z0, dx, dy, dz, 
     iy = 0
     if ny > 1:
         iy = _floor_idx(y + _NUDGE * v, y0, 1.0 / dy)
-    m0 = grid[_clampi(iz, nz), _clampi(iy, ny), _clampi(ix, nx)]
+    jz = _clampi(iz, nz)
+    jy = _clampi(iy, ny)
+    jx = _clampi(ix, nx)
+    m0 = grid[jz, jy, jx]
     if mode == MODE_STEP_LIMIT:
-        return m0, s_cap
+        return m0, s_cap, -1.0
+    safe = -1.0
+    if mode == MODE_BOUNDARY:
+        safe = (safety[jz, jy, jx] - 1.0) * safe_mm
+        if safe >= s_cap:
+            return m0, s_cap, safe
     tx, dtx, sx = _axis_setup(X, U, ix, x0, dx)
     tz, dtz, sz = _axis_setup(Z, W, iz, z0, dz)
     ty, dty, sy = _INF, _INF, 0
@@ -111,32 +127,32 @@ def _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, x0, y0, z0, dx, dy, dz, 
         if tx <= ty and tx <= tz:
             t = tx
             if t >= s_cap:
-                return m0, s_cap
+                return m0, s_cap, safe
             ix += sx
             tx += dtx
         elif ty <= tz:
             t = ty
             if t >= s_cap:
-                return m0, s_cap
+                return m0, s_cap, safe
             iy += sy
             ty += dty
         else:
             t = tz
             if t >= s_cap:
-                return m0, s_cap
+                return m0, s_cap, safe
             iz += sz
             tz += dtz
         if mode == MODE_EVERY_FACE:
-            return m0, t
+            return m0, t, safe
         if grid[_clampi(iz, nz), _clampi(iy, ny), _clampi(ix, nx)] != m0:
-            return m0, t
+            return m0, t, safe
 
 
 @njit(cache=True, nogil=True, fastmath=True)
 def voxel_transport_kernel(
     seed, index0, n, e0, beam_kind, spot_sigma, div_sigma, field_x0, field_x1, field_y0, field_y1,
     stop_z, stop_plane, max_step, mode,
-    grid, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz,
+    grid, safety, safe_mm, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz,
     ln_e0, inv_dln_e, stab, etab, tail_r2, tail_k,
     use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf, el_theta_icdf, el_mass,
     x_out, y_out, e_plane, th_in, ph_in, th_out, ph_out, en_in, en_out, nuc_out, alive, n_steps,
@@ -147,7 +163,8 @@ def voxel_transport_kernel(
     ``div_sigma`` (rad) - the slab kernel's beam, same draws; 1 a parallel field uniform
     in ``[field_x0, field_x1] x [field_y0, field_y1]`` (mm) with ``div_sigma``.
     ``stop_z`` (n_stops,) beam-frame stops (planes after 0), ``stop_plane`` their plane
-    index; ``grid`` (nz, ny, nx) uint8 material indices, lower corner (x0, y0, z0),
+    index; ``grid`` (nz, ny, nx) uint8 material indices and ``safety`` (see :func:`_step_geometry`,
+    ``safe_mm`` the smallest voxel edge), lower corner (x0, y0, z0),
     voxel (dx, dy, dz) mm; the object is rotated by the angle of cosine ``ca``, sine
     ``sa`` about (cx, cz).  Outputs as the slab kernel plus ``n_steps`` (n,) int32.
     """
@@ -192,6 +209,8 @@ def voxel_transport_kernel(
         eta = -math.log(un)  # mean free paths to the next discrete event
         ok = True
         j = 0  # index of the next stop
+        m = 0
+        safe_left = -1.0  # mm the proton may still move without a material look-up
         while j < n_stops:
             dzp = stop_z[j] - z
             if w < _W_MIN:
@@ -201,7 +220,11 @@ def voxel_transport_kernel(
             s_cap = s_plane
             if max_step < w * s_cap:  # max_step limits the depth advance (planes 1 mm apart: the slab's steps)
                 s_cap = max_step / w
-            m, s_geo = _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
+            if s_cap <= safe_left:  # still inside the material's safety region of the last look-up
+                s_geo = s_cap
+            else:
+                m, s_geo, safe_left = _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, safety, safe_mm,
+                                                     x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
             steps += 1
             # --- one table lookup at the step start (values and E-derivatives)
             le = (math.log(e) - ln_e0) * inv_dln_e
@@ -269,6 +292,8 @@ def voxel_transport_kernel(
             v = vn * nrm
             w = wn * nrm
             e = e_new
+            # the displacement is at most s (1 + l^2 / 2 s^2) with lateral offsets l ~ 1e-3 s
+            safe_left -= 1.001 * s
             if e < _E_CUT:
                 ok = False
                 break

@@ -27,6 +27,7 @@ from functools import lru_cache
 from typing import Literal
 
 import numpy as np
+from scipy import ndimage
 
 from ppnn import __version__
 from ppnn.core.errors import PhysicsConfigError
@@ -39,6 +40,7 @@ __all__ = [
     "VoxelSimulationConfig",
     "VoxelTables",
     "voxel_tables",
+    "safety_map",
     "run_voxel_chunk",
     "iterate_voxel",
     "simulate_voxel",
@@ -159,23 +161,42 @@ class VoxelTables:
     z_mm: np.ndarray
     stop_z: np.ndarray
     stop_plane: np.ndarray
+    safety: np.ndarray  # (nz, ny, nx) uint8: Chebyshev distance in voxels to another material (cap 255)
 
 
 @lru_cache(maxsize=8)
-def _grid(phantom: VoxelPhantom) -> VoxelGrid:
-    return rasterise(phantom)
+def _grid(phantom: VoxelPhantom) -> tuple[VoxelGrid, np.ndarray]:
+    g = rasterise(phantom)
+    return g, safety_map(g.material_index)
+
+
+def safety_map(material_index: np.ndarray) -> np.ndarray:
+    """(nz, ny, nx) uint8: Chebyshev distance (voxels, capped at 255) from each voxel to the nearest
+    voxel of another material; the grid's edges extend outwards, so the outside never counts."""
+    idx = material_index
+    squeeze = idx.shape[1] == 1  # a 2-D grid: distances in (z, x) only
+    a = idx[:, 0, :] if squeeze else idx
+    out = np.full(a.shape, 255, dtype=np.int64)
+    for m in np.unique(a):
+        mask = a == m
+        if mask.all():
+            continue
+        d = ndimage.distance_transform_cdt(mask, metric="chessboard")
+        out[mask] = np.minimum(d[mask], 255)
+    out = out.astype(np.uint8)
+    return np.ascontiguousarray(out[:, None, :] if squeeze else out)
 
 
 def voxel_tables(config: VoxelSimulationConfig) -> VoxelTables:
     """Tables of ``config``: physics of the phantom's materials (index = grid index), grid, stops."""
-    grid = _grid(config.phantom)
+    grid, safety = _grid(config.phantom)
     # one slab per material, in grid order: build_kernel_tables indexes materials by first appearance
     stand_in = Phantom(tuple(Slab(m, 1.0) for m in grid.material_names), "voxel-materials")
     phys = build_kernel_tables(SimulationConfig(stand_in, config.energy_MeV, config.physics, 1, config.seed))
     if tuple(m.name for m in phys.materials) != grid.material_names:  # pragma: no cover - ordering contract
         raise PhysicsConfigError("voxel_tables: material order of the kernel tables differs from the grid's")
     z = config.z_mm
-    return VoxelTables(phys, grid, z, np.ascontiguousarray(z[1:]), np.arange(1, z.size, dtype=np.int64))
+    return VoxelTables(phys, grid, z, np.ascontiguousarray(z[1:]), np.arange(1, z.size, dtype=np.int64), safety)
 
 
 def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: int, n: int) -> dict[str, np.ndarray]:
@@ -210,7 +231,8 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
             np.uint64(config.seed), np.int64(index0 + lo), hi - lo, config.energy_MeV, beam,
             config.spot_sigma_mm, config.divergence_sigma_rad, *config.field_x_mm, *config.field_y_mm,
             tables.stop_z, tables.stop_plane, config.max_step_mm, mode,
-            g.material_index, x0, y0, z0, dx, dy if math.isfinite(dy) else 1.0, dz, ca, sa, cx, cz,
+            g.material_index, tables.safety, min(v for v in (dx, dy, dz) if math.isfinite(v)), x0, y0, z0, dx,
+            dy if math.isfinite(dy) else 1.0, dz, ca, sa, cx, cz,
             t.ln_e0, t.inv_dln_e, t.stab, t.etab, t.tail_r2, t.tail_k,
             t.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
             nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"],
