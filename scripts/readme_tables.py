@@ -1,0 +1,394 @@
+"""Rewrite the generated sections of README.md and docs/*.md from the result files.
+
+Run from the repository root: ``.venv/bin/python scripts/readme_tables.py [--check]``.
+A generated section sits between ``<!-- BEGIN generated:NAME -->`` and
+``<!-- END generated:NAME -->``; only the names in :data:`SECTIONS` are rewritten
+(others, e.g. ``generated:reproduction`` written by ``scripts/reproduction.py``, are
+left as they are). Every number in those sections comes from a file under
+``bench/results/`` or ``docs/quality.json``; a section whose file is absent says so
+in one line. ``--check`` writes nothing and exits 1 when a file is out of date.
+Each file is re-read right before it is written and written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from ppnn.io.atomic import write_text_atomic
+
+__all__ = ["SECTIONS", "TARGETS", "render", "render_section", "main"]
+
+ROOT = Path(__file__).resolve().parents[1]
+#: files (relative to the root) whose generated sections this script owns
+TARGETS: tuple[str, ...] = ("README.md", "docs/performance.md")
+MARKER = re.compile(r"(<!-- BEGIN generated:(?P<name>[\w.-]+) -->\n)(?P<body>.*?)(<!-- END generated:(?P=name) -->)",
+                    re.S)
+
+
+class Missing(Exception):
+    """A result file a section needs is absent."""
+
+
+def _load(root: Path, rel: str) -> Any:
+    path = root / rel
+    if not path.is_file():
+        raise Missing(rel)
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def _table(header: Iterable[str], rows: Iterable[Iterable[Any]], align: str | None = None) -> str:
+    header = list(header)
+    al = align or "l" + "r" * (len(header) - 1)
+    sep = ["---" if a == "l" else "---:" for a in al]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(sep) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _g(x: float, nd: int = 3) -> str:
+    """Significant-digit format (3 by default) without exponent for ordinary values."""
+    return f"{x:.{nd}g}" if abs(x) >= 1e-3 else f"{x:.1e}"
+
+
+def _load_str(la: Any) -> str:
+    if isinstance(la, (list, tuple)):
+        return " / ".join(f"{v:.1f}" for v in la)
+    return f"{la:.1f}"
+
+
+def _int(n: int) -> str:
+    return f"{n:,}".replace(",", " ")
+
+
+# ---------------------------------------------------------------- speed (ppnn bench)
+SPEED_FILE = "bench/results/latest.json"
+
+
+def _bench_method_rows(d: dict) -> list[list[str]]:
+    bound = d["memory_bound"]
+    rows = [[f"memory bound: {bound['variant']} ({bound['GB_per_s']:.1f} GB/s)", "", f"{bound['median_s']:.3f}",
+             "1.00", f"{bound['median_s'] / bound['regular_store']['median_s']:.2f}", ""]]
+    for name, m in d["methods"].items():
+        if "median_s" not in m:
+            rows.append([f"`{name}`", m.get("description", ""), "failed", "", "", m.get("error", "")])
+            continue
+        dev = f"{m['max_abs_dev_mm']:.1e} mm vs `{m['reference']}`" if "max_abs_dev_mm" in m else ""
+        desc = m.get("description", "").split(" (owner")[0]
+        if "batch_size" in m:
+            desc += f"; batch {_int(m['batch_size'])}"
+        rows.append([f"`{name}`", desc, f"{m['median_s']:.3g}", f"{m['ratio_to_memory_bound']:.3g}",
+                     f"{m['ratio_to_regular_store_bound']:.3g}", dev])
+    return rows
+
+
+def _ppnn_naming(d: dict) -> str:
+    meth = d["methods"]
+    if "ppnn-torch" not in meth and "torch" in meth.get("ppnn", {}).get("description", ""):
+        return ("This run predates the rename: its `ppnn` row is the torch network; since then `ppnn` is the exact "
+                "piecewise-affine form (this run's `ppnn-pwl` row) and `ppnn-torch` the torch reference.\n")
+    return ""
+
+
+def section_speed(root: Path) -> str:
+    """README speed table from ``bench/results/latest.json``."""
+    d = _load(root, SPEED_FILE)
+    models = sorted({m["model"] for m in d["methods"].values() if "model" in m})
+    head = (f"`{SPEED_FILE}`: `python -m ppnn bench`, run started {d['started_utc']}, {_int(d['n_tracks'])} "
+            f"synthetic tracks, {d['repeats']} repeats (medians), {d['threads']} threads, CPU \"{d['cpu_model']}\" "
+            f"({d['cpu_count']} cores), torch {d.get('torch_version', '-')}, load average (1/5/15 min) "
+            f"{_load_str(d['load_average'])} at the start, {_load_str(d.get('load_average_end', []))} at the end; "
+            f"PPNN {', '.join(models) or 'not run'}. Output: {d['output']}.\n")
+    tab = _table(["method", "what", "median (s)", "x memory bound", "x ordinary-store fill", "max deviation"],
+                 _bench_method_rows(d), "llrrrl")
+    return head + "\n" + tab + ("\n" + _ppnn_naming(d) if _ppnn_naming(d) else "")
+
+
+def section_speed_figures(root: Path) -> str:
+    """Key ratios of the speed run and the study's 16x, as bullets."""
+    d = _load(root, SPEED_FILE)
+    m, bound = d["methods"], d["memory_bound"]
+    out = []
+    if "mlp" in m and "mlp-reference" in m:
+        out.append(f"- `mlp` is {m['mlp-reference']['median_s'] / m['mlp']['median_s']:.0f}x faster than "
+                   f"`mlp-reference` and at {m['mlp']['ratio_to_memory_bound']:.2f}x the memory bound. A fresh "
+                   f"(first-touch) buffer costs {bound['first_touch']['median_s']:.3f} s alone "
+                   f"({bound['first_touch']['median_s'] / bound['median_s']:.1f}x the bound).")
+    pwl = m.get("ppnn-pwl")
+    if pwl and "max_abs_dev_mm" in pwl:
+        out.append(f"- `ppnn-pwl` reproduces the torch network to {pwl['max_abs_dev_mm']:.1e} mm at "
+                   f"{pwl['ratio_to_memory_bound']:.2f}x the memory bound "
+                   f"({pwl['ratio_to_regular_store_bound']:.2f}x an ordinary-store fill); its tables take "
+                   f"{pwl['build_s']:.1f} s to build and {pwl['table_bytes'] / 1e6:.0f} MB.")
+    if "ppnn-bf16" in m and "max_abs_dev_mm" in m["ppnn-bf16"]:
+        out.append(f"- bfloat16 moves paths by up to {m['ppnn-bf16']['max_abs_dev_mm']:.2f} mm: not used.")
+    s = d.get("study")
+    if s and "mlp-reference" in m:
+        out.append(f"- The study's speed claim ({s['mlp_optimised_s'] / s['ppnn_s']:.1f}x: PPNN {s['ppnn_s']} s vs optimised MLP "
+                   f"{s['mlp_optimised_s']} s for {_int(s['n_tracks'])} tracks, {s['machine']}) compares "
+                   f"implementations; here `mlp-reference` (the per-depth formula) is "
+                   f"{m['mlp-reference']['ratio_to_memory_bound']:.0f}x the memory bound, `mlp` "
+                   f"{m['mlp']['ratio_to_memory_bound']:.2f}x.")
+    return "\n".join(out) + "\n"
+
+
+def _peak_rss_file(root: Path) -> str:
+    """The newest bench file holding a peak-RSS block (by its own start time)."""
+    best: tuple[str, str] | None = None
+    for p in sorted((root / "bench/results").glob("*.json")):
+        try:
+            d = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        # a block pasted from another run (a ``peak_rss_note``) is not this run's measurement
+        if isinstance(d, dict) and isinstance(d.get("peak_rss"), dict) and "started_utc" in d \
+                and "peak_rss_note" not in d:
+            if best is None or d["started_utc"] > best[0]:
+                best = (d["started_utc"], str(p.relative_to(root)))
+    if best is None:
+        raise Missing("bench/results/*.json with a peak_rss block")
+    return best[1]
+
+
+def section_peak_rss(root: Path) -> str:
+    """One line: peak RSS per method, labelled with the run (and model) that measured it."""
+    rel = _peak_rss_file(root)
+    d = _load(root, rel)
+    rss = d["peak_rss"]
+    models = sorted({m["model"] for m in d["methods"].values() if "model" in m})
+    over = [f"`{k}` +{v['overhead_MB']:.0f}" for k, v in rss.items() if isinstance(v, dict) and k != "floor"]
+    model_dir = d["config"].get("model_dir")
+    standin = bool(model_dir) and not str(model_dir).startswith("data/models")  # not a shipped model
+    return (f"- Peak RSS, {_int(d['n_tracks'])} tracks, fresh process per method (`{rel}`, run started "
+            f"{d['started_utc']}, PPNN {', '.join(models)}"
+            f"{', measured with a stand-in model, not a shipped one' if standin else ''}): "
+            f"inputs and output alone {rss['floor']['peak_rss_MB']:.0f} MB; added by each method (MB): "
+            f"{', '.join(over)}.\n")
+
+
+def section_bench_run(rel: str) -> Callable[[Path], str]:
+    """docs/performance.md: the full table of one bench file."""
+    def render_run(root: Path) -> str:
+        d = _load(root, rel)
+        b = d["memory_bound"]
+        rows = [[f"memory bound ({b['variant']}, {b['GB_per_s']:.1f} GB/s)", f"{b['min_s']:.3f}", f"{b['median_s']:.3f}",
+                 f"{b['max_s']:.3f}", "1.00", f"{b['median_s'] / b['regular_store']['median_s']:.2f}",
+                 f"{d['n_tracks'] / b['median_s'] / 1e6:.1f}", "-"],
+                [f"regular-store fill ({b['regular_store']['variant']})", f"{b['regular_store']['min_s']:.3f}",
+                 f"{b['regular_store']['median_s']:.3f}", f"{b['regular_store']['max_s']:.3f}",
+                 f"{b['regular_store']['median_s'] / b['median_s']:.2f}", "1.00", "-", "-"],
+                [f"first touch ({b['first_touch']['variant']})", f"{b['first_touch']['min_s']:.3f}",
+                 f"{b['first_touch']['median_s']:.3f}", f"{b['first_touch']['max_s']:.3f}",
+                 f"{b['first_touch']['median_s'] / b['median_s']:.2f}", "-", "-", "-"]]
+        for name, m in d["methods"].items():
+            if "median_s" not in m:
+                continue
+            dev = f"{m['max_abs_dev_mm']:.1e} vs {m['reference']}" if "max_abs_dev_mm" in m else "-"
+            label = name + (f" (batch {_int(m['batch_size'])})" if "batch_size" in m else "")
+            rows.append([label, f"{m['min_s']:.3f}", f"{m['median_s']:.3f}", f"{m['max_s']:.3f}",
+                         f"{m['ratio_to_memory_bound']:.2f}", f"{m['ratio_to_regular_store_bound']:.2f}",
+                         f"{m['tracks_per_s'] / 1e6:.2f}", dev])
+        models = sorted({m["model"] for m in d["methods"].values() if "model" in m})
+        head = (f"`{rel}`: run started {d['started_utc']}, {_int(d['n_tracks'])} tracks, {d['repeats']} repeats, "
+                f"{d['threads']} threads, load average {_load_str(d['load_average'])} at the start; "
+                f"PPNN {', '.join(models)}.\n\n")
+        tab = _table(["method", "min s", "median s", "max s", "x memory bound", "x regular-store fill",
+                      "Mtracks/s", "max dev (mm)"], rows)
+        return head + tab + ("\n" + _ppnn_naming(d) if _ppnn_naming(d) else "")
+    return render_run
+
+
+# ---------------------------------------------------------------- quality
+QUALITY_FILE = "docs/quality.json"
+
+
+def section_quality(root: Path) -> str:
+    """README quality table from ``docs/quality.json`` (``scripts/quality.py --json``)."""
+    rows = []
+    for r in _load(root, QUALITY_FILE):
+        cut = "none" if r["cut_sigma"] is None else f"{r['cut_sigma']} sigma"
+        rows.append([r["dataset"], r["model"], cut, f"{100 * r['fraction_kept']:.1f} %",
+                     f"{r['mlp_mean_rmse_mm']:.4f}", f"{r['ppnn_mean_rmse_mm']:.4f}",
+                     f"{r['ratio_min_10_190']:.3f}..{r['ratio_max_10_190']:.3f}",
+                     f"{r['mlp_peak_rmse_mm']:.3f} @ {r['mlp_peak_depth_mm']:.0f}",
+                     f"{r['reduction_percent_at_150mm']:.1f} %", f"{r['reduction_percent_mean']:.1f} %"])
+    srcs = sorted({str(r.get("mlp_coefficients_source")) for r in _load(root, QUALITY_FILE)})
+    tab = _table(["data set", "PPNN model", "cut", "tracks kept", "MLP mean RMSE (mm)", "PPNN mean RMSE (mm)",
+                  "PPNN/MLP at 10-190 mm (min..max)", "MLP peak (mm @ depth)", "reduction at 150 mm",
+                  "mean reduction"], rows, "lllrrrrrrr")
+    return tab + f"\nMLP coefficients (`mlp_coefficients_source` in `{QUALITY_FILE}`): {'; '.join(srcs)}.\n"
+
+
+# ---------------------------------------------------------------- other benchmarks
+def section_dist(root: Path) -> str:
+    """Dask scan figures from ``bench/results/dist.json``."""
+    d = _load(root, "bench/results/dist.json")
+    rows = []
+    for stage, unit in (("simulate", "protons_per_s_per_worker"), ("reconstruct_bin", "tracks_per_s_per_worker")):
+        for w, v in d[stage].items():
+            if isinstance(v, dict) and unit in v:
+                rows.append([stage, w.split("_")[0], f"{v[unit]:,.0f}".replace(",", " "),
+                             f"{v['fit']['fixed_s']:.1f}"])
+    tab = _table(["stage", "workers", "per worker /s (fitted)", "fixed cost (s)"], rows)
+    jobs = "; ".join(f"{_int(v['protons'])} protons in {v['seconds']:.0f} s ({_int(round(v['protons_per_s']))}/s, "
+                     f"sum of peak RSS {v['peak_rss_MB']['sum_of_peaks_MB']:.0f} MB)"
+                     for v in d.get("long_job", {}).values())
+    m = d["machine"]
+    return (f"`bench/results/dist.json` ({m.get('cores')} cores, load average {_load_str(m['load_average_start'])} "
+            f"at the start, {_load_str(m.get('load_average_end', []))} at the end; {m.get('gpu', '')}):\n\n" + tab
+            + (f"\nWhole scans: {jobs}.\n" if jobs else ""))
+
+
+def section_scanner(root: Path) -> str:
+    """Simulator with a scanner model, from ``bench/results/scanner.json``."""
+    d = _load(root, "bench/results/scanner.json")
+    rows = [[phys, sc, f"{v['protons_per_s']:,.0f}".replace(",", " "), f"{v['ratio_to_none']:.2f}",
+             f"{v['cpu_ratio_to_none']:.2f}"]
+            for phys, per in d["physics"].items() for sc, v in per.items()]
+    return (f"`bench/results/scanner.json`: {_int(d['protons'])} protons, {d['energy_MeV']:.0f} MeV, {d['phantom']}, "
+            f"{d['planes']} planes, {d['threads']} threads, best of {d['repeats']}, load average "
+            f"{d['load_average_1min']:.1f}; goal: {d['goal']} (met on CPU time: {d.get('goal_met_cpu')}).\n\n"
+            + _table(["physics", "scanner", "protons/s", "wall x no scanner", "CPU x no scanner"], rows, "llrrr"))
+
+
+def section_gate_import(root: Path) -> str:
+    """GATE ROOT import speed from ``bench/results/gate_import_20000.json``."""
+    d = _load(root, "bench/results/gate_import_20000.json")
+    rows = [[k, f"{v['root_MB']:.1f}", f"{v['seconds']:.2f}", f"{v['events_per_s']:,.0f}".replace(",", " ")]
+            for k, v in d.items() if isinstance(v, dict) and "events_per_s" in v]
+    return (f"`bench/results/gate_import_20000.json`: {_int(d['events'])} events, load average "
+            f"{d['load_average']:.1f}, peak RSS {d['peak_rss_MB']['VmHWM_MB']:.0f} MB.\n\n"
+            + _table(["layout", "ROOT MB", "seconds", "events/s"], rows))
+
+
+def section_imaging_ct(root: Path) -> str:
+    """Proton CT of the phantom per path method, from ``bench/results/imaging_ct.json``."""
+    d = _load(root, "bench/results/imaging_ct.json")
+    rows = []
+    for name, m in d["methods"].items():
+        rows.append([name, f"{_int(m['protons_kept'])} / {_int(m['protons_simulated'])}",
+                     *(f"{m[k]['mean_abs_rsp_error_percent']:.3f}" if k in m else "-"
+                       for k in ("fbp", "fbp_central", "sart")),
+                     f"{m['times']['path_time_s']:.0f}"])
+    any_m = next(iter(d["methods"].values()))
+    return (f"`bench/results/imaging_ct.json`: {any_m['n_angles']} angles, {any_m['pixel_mm']} mm pixels; mean "
+            f"absolute RSP error of the inserts (%).\n\n"
+            + _table(["path", "protons kept / simulated", "FBP", "FBP (central)", "SART", "path time (s)"], rows))
+
+
+def section_voxel(root: Path) -> str:
+    """Voxel vs slab simulator kernel, from ``bench/results/voxel.json``."""
+    d = _load(root, "bench/results/voxel.json")
+    rows = [[k, f"{v['median_s']:.2f}", f"{v['protons_per_s']:,.0f}".replace(",", " ")]
+            for k, v in d["speed"].items()]
+    ratios = "; ".join(f"{k.replace('_', ' ')}: {v:.2f}" for k, v in d.get("ratio", {}).items())
+    return (f"`bench/results/voxel.json`: {_int(d['protons'])} protons, {d['repeats']} repeats, {d['threads']} "
+            f"threads, load average {_load_str(d['load_average'])}.\n\n"
+            + _table(["run", "median s", "protons/s"], rows) + (f"\nRatios: {ratios}.\n" if ratios else ""))
+
+
+def section_streaming(root: Path) -> str:
+    """Streaming reconstruction from ``bench/results/streaming.json`` and ``streaming_file_1e7.json``."""
+    runs = []
+    for rel in ("bench/results/streaming.json", "bench/results/streaming_file_1e7.json"):
+        try:
+            runs += [(rel, r) for r in _load(root, rel)["runs"]]
+        except Missing:
+            continue
+    if not runs:
+        raise Missing("bench/results/streaming.json")
+    rows = [[f"`{Path(rel).name}`", r["kind"], r["method"], _int(r["n_tracks"]), _int(r["chunk_size"]),
+             f"{r['seconds']:.1f}", f"{r['tracks_per_s'] / 1e3:,.0f} k".replace(",", " "), f"{r['peak_rss_MB']:.0f}"]
+            for rel, r in runs]
+    return _table(["file", "kind", "method", "tracks", "chunk", "seconds", "tracks/s", "peak RSS (MB)"], rows,
+                  "lllrrrrr")
+
+
+def section_simulator(root: Path) -> str:
+    """One line from ``bench/results/simulator_1e6.json``."""
+    d = _load(root, "bench/results/simulator_1e6.json")
+    parts = [f"{p} {_int(round(d[p]['simulate_protons_per_s']))} protons/s ({_int(d['protons'])} in "
+             f"{d[p]['seconds']:.1f} s, {_int(d[p]['kept'])} kept)" for p in ("em", "full") if p in d]
+    return (f"- Simulator (`bench/results/simulator_1e6.json`, {d['planes']} planes, {d['threads']} threads, load "
+            f"average {d['load_average_1min']:.1f}, warm numba cache: {not d.get('cold_cache')}): "
+            f"{'; '.join(parts)}.\n")
+
+
+def section_app_speed(root: Path) -> str:
+    """App timings in chromium from ``bench/results/app.json`` (``bench/bench_app.py``)."""
+    d = _load(root, "bench/results/app.json")
+    rows = [[p["page"], f"{p['rerender_s']:.2f}" if p.get("rerender_s") is not None else "-", p.get("note", "")]
+            for p in d.get("pages", [])]
+    return (f"`bench/results/app.json` (`bench/bench_app.py`, {d.get('started_utc')}, {d.get('n_tracks', '?')} "
+            f"tracks per set, load average {_load_str(d.get('load_average', []))}; {d.get('note', '')}): first "
+            f"evaluation {d['first_evaluation_s']:.1f} s.\n\n" + _table(["page", "re-render after a cut change (s)",
+                                                                          "note"], rows, "lrl"))
+
+
+#: generated section name -> renderer (the result root -> markdown body)
+SECTIONS: dict[str, Callable[[Path], str]] = {
+    "speed": section_speed,
+    "speed-figures": section_speed_figures,
+    "peak-rss": section_peak_rss,
+    "streaming": section_streaming,
+    "simulator": section_simulator,
+    "quality": section_quality,
+    "dist": section_dist,
+    "scanner": section_scanner,
+    "gate-import": section_gate_import,
+    "imaging-ct": section_imaging_ct,
+    "voxel": section_voxel,
+    "app-speed": section_app_speed,
+    "bench-latest": section_bench_run("bench/results/latest.json"),
+    "bench-standin": section_bench_run("bench/results/bench_1600000_standin_model.json"),
+}
+
+
+def render_section(name: str, root: Path) -> str:
+    """The body of section ``name`` (a line saying so when its file is absent)."""
+    try:
+        return SECTIONS[name](root)
+    except Missing as exc:
+        return f"_(`{exc.args[0]}` is absent: section `{name}` not generated.)_\n"
+
+
+def render(text: str, root: Path) -> str:
+    """``text`` with every known generated section rewritten from the files under ``root``."""
+    def sub(m: re.Match) -> str:
+        name = m.group("name")
+        if name not in SECTIONS:
+            return m.group(0)
+        return m.group(1) + render_section(name, root) + m.group(4)
+    return MARKER.sub(sub, text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", type=Path, default=ROOT, help="where bench/results and docs/quality.json are")
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file is out of date")
+    ap.add_argument("files", nargs="*", type=Path, help=f"markdown files (default: {', '.join(TARGETS)})")
+    args = ap.parse_args(argv)
+    files = args.files or [args.root / t for t in TARGETS]
+    stale = []
+    for f in files:
+        if not f.is_file():
+            print(f"{f}: no such file", file=sys.stderr)
+            return 2
+        text = f.read_text(encoding="utf-8")  # re-read right before writing: others edit the prose
+        new = render(text, args.root)
+        if new != text:
+            stale.append(f)
+            if not args.check:
+                write_text_atomic(f, new)
+    for f in stale:
+        print(f"{'out of date' if args.check else 'rewrote'}: {f}")
+    return 1 if (args.check and stale) else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
