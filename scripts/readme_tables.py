@@ -185,10 +185,14 @@ def section_bench_run(rel: str) -> Callable[[Path], str]:
                 [f"first touch ({b['first_touch']['variant']})", f"{b['first_touch']['min_s']:.3f}",
                  f"{b['first_touch']['median_s']:.3f}", f"{b['first_touch']['max_s']:.3f}",
                  f"{b['first_touch']['median_s'] / b['median_s']:.2f}", "-", "-", "-"]]
+        notes: list[str] = []
         for name, m in d["methods"].items():
             if "median_s" not in m:
                 continue
             dev = f"{m['max_abs_dev_mm']:.1e} vs {m['reference']}" if "max_abs_dev_mm" in m else "-"
+            if "note" in m:
+                dev += " (*)"
+                notes.append(f"(*) `{name}`: {m['note']}.")
             label = name + (f" (batch {_int(m['batch_size'])})" if "batch_size" in m else "")
             rows.append([label, f"{m['min_s']:.3f}", f"{m['median_s']:.3f}", f"{m['max_s']:.3f}",
                          f"{m['ratio_to_memory_bound']:.2f}", f"{m['ratio_to_regular_store_bound']:.2f}",
@@ -199,7 +203,8 @@ def section_bench_run(rel: str) -> Callable[[Path], str]:
                 f"PPNN {', '.join(models)}.\n\n")
         tab = _table(["method", "min s", "median s", "max s", "x memory bound", "x regular-store fill",
                       "Mtracks/s", "max dev (mm)"], rows)
-        return head + tab + ("\n" + _ppnn_naming(d) if _ppnn_naming(d) else "")
+        tail = "".join(f"\n{n}\n" for n in notes)
+        return head + tab + tail + ("\n" + _ppnn_naming(d) if _ppnn_naming(d) else "")
     return render_run
 
 
