@@ -1,0 +1,179 @@
+"""Time the real app in Chromium: the first evaluation and each page's re-render after a cut change.
+
+Run from the repository root: ``.venv/bin/python bench/bench_app.py [--json bench/results/app.json]``.
+Starts ``streamlit run app.py`` on a free loopback port with the default settings
+(the default data sets in ``data/tracks``, the shipped models in ``data/models``),
+drives it with headless Debian Chromium (Playwright, ``/usr/bin/chromium``), and
+records, in seconds of wall time from the user's action until the app's script run
+has finished (``data-test-script-state`` back to ``notRunning``):
+
+* ``first_evaluation_s``: opening Home on a fresh server (load of the default set
+  and model, evaluation of every method, the first figure);
+* per figure page: ``open_s`` (navigation to the page until its first chart) and
+  the re-render after each sidebar sigma-cut change (``3σ``, then ``none``).
+
+The load average is recorded at the start and the end; the figures depend on it
+(other processes share the cores). Nothing under ``data/`` is written: a stale or
+missing default set stops the benchmark with one line (exit status 2) instead of
+letting the app simulate it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from playwright.sync_api import sync_playwright
+
+from ppnn.app.settings import AppSettings
+from ppnn.io.atomic import write_json_atomic
+from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_config, dataset_is_current, dataset_path
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHART = "div.stPlotlyChart .js-plotly-plot .main-svg"
+#: figure pages timed after a cut change (titles of ppnn.app.state.PAGE_TABLE)
+PAGES = ("RMSE vs depth", "Deviation distributions", "Error vs deviation", "Track explorer",
+         "Second derivative", "Slab phantom")
+CUTS = ("3σ", "none")
+_STATE_JS = ("() => { const a = document.querySelector('[data-testid=\"stApp\"]');"
+             " return a === null ? null : a.getAttribute('data-test-script-state'); }")
+_IDLE_JS = ("() => { const a = document.querySelector('[data-testid=\"stApp\"]');"
+            " return a !== null && a.getAttribute('data-test-script-state') === 'notRunning'"
+            " && a.getAttribute('data-test-connection-state') === 'CONNECTED'; }")
+_RUNNING_JS = ("() => { const a = document.querySelector('[data-testid=\"stApp\"]');"
+               " return a !== null && a.getAttribute('data-test-script-state') === 'running'; }")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"streamlit exited with status {proc.returncode}")
+        try:
+            with urllib.request.urlopen(url + "/_stcore/health", timeout=2) as r:
+                if r.read().strip() == b"ok":
+                    return
+        except OSError:
+            time.sleep(0.3)
+    raise RuntimeError(f"streamlit did not answer {url}/_stcore/health within {timeout_s} s")
+
+
+def _timed_run(page: Any, action: Any, *, chart: bool = True, timeout_ms: int = 600_000) -> float:
+    """Seconds from ``action()`` until the script run it started has finished (and a chart shows)."""
+    t0 = time.perf_counter()
+    action()
+    try:  # the run may start a little later than the click; a very fast one may be missed
+        page.wait_for_function(_RUNNING_JS, timeout=3_000, polling=20)
+    except Exception:  # noqa: BLE001  (Playwright TimeoutError: the run was over before we looked)
+        pass
+    page.wait_for_function(_IDLE_JS, timeout=timeout_ms, polling=20)
+    if chart:
+        page.wait_for_selector(CHART, state="visible", timeout=timeout_ms)
+    dt = time.perf_counter() - t0
+    exc = page.locator("[data-testid='stException']")
+    if exc.count():
+        raise RuntimeError(f"exception on the page: {exc.first.inner_text()[:500]}")
+    return dt
+
+
+def _cut(page: Any, label: str) -> None:
+    page.locator(".st-key-_w_g_cut_choice").filter(visible=True).first.locator(
+        "[data-testid='stRadioOption']").filter(has_text=re.compile(f"^{re.escape(label)}$")).click()
+
+
+def _nav(page: Any, title: str) -> None:
+    page.locator("[data-testid='stSidebarNav'] [data-testid='stSidebarNavLink']").filter(
+        has_text=re.compile(f"^{re.escape(title)}$")).click()
+
+
+def run(out: Path) -> dict[str, Any]:
+    """Run the benchmark and write ``out`` (JSON); return the result."""
+    settings = AppSettings.from_env()
+    res: dict[str, Any] = {
+        "schema": "ppnn-bench-app/1", "started_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "load_average": list(os.getloadavg()), "cpu_count": os.cpu_count(),
+        "datasets": {n: str(dataset_path(n, settings.data_dir)) for n in DEFAULT_DATASETS},
+        "n_boot": settings.n_boot, "cuts": list(CUTS),
+        "definition": "wall seconds from the action until the script run is over and a chart shows",
+        "note": "other agents' processes share the cores (see load_average): an upper bound on a quiet machine",
+    }
+    port = _free_port()
+    log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_app_streamlit_{port}.log"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "streamlit", "run", str(ROOT / "app.py"), "--server.port", str(port),
+             "--server.address", "127.0.0.1", "--server.headless", "true", "--browser.gatherUsageStats", "false"],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        url = f"http://127.0.0.1:{port}"
+        try:
+            _wait_healthy(url, proc)
+            with sync_playwright() as pw:
+                browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True)
+                page = browser.new_page(viewport={"width": 1400, "height": 1000})
+                page.set_default_timeout(600_000)
+                res["first_evaluation_s"] = _timed_run(page, lambda: page.goto(url))
+                res["home_cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c))}
+                                           for c in CUTS]
+                pages = []
+                for title in PAGES:
+                    entry = {"page": title, "open_s": _timed_run(page, lambda t=title: _nav(page, t))}
+                    entry["cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c))}
+                                            for c in CUTS]
+                    entry["rerender_s"] = max(x["seconds"] for x in entry["cut_changes"])
+                    pages.append(entry)
+                    print(f"{title}: open {entry['open_s']:.2f} s, after a cut change "
+                          + ", ".join(f"{x['cut']} {x['seconds']:.2f} s" for x in entry["cut_changes"]), flush=True)
+                res["pages"] = pages
+                browser.close()
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
+    res["load_average_end"] = list(os.getloadavg())
+    res["finished_utc"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    write_json_atomic(out, res)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "app.json", help="result file")
+    args = ap.parse_args(argv)
+    if not Path(CHROMIUM).exists():
+        print(f"bench_app: needs Debian chromium at {CHROMIUM} (apt-get install -y chromium)", file=sys.stderr)
+        return 2
+    settings = AppSettings.from_env()
+    stale = [n for n in DEFAULT_DATASETS
+             if not dataset_is_current(dataset_path(n, settings.data_dir), dataset_config(n))]
+    if stale:
+        print(f"bench_app: default data sets not current in {settings.data_dir}: {', '.join(stale)} "
+              "(open the app once to simulate them)", file=sys.stderr)
+        return 2
+    res = run(args.json)
+    print(f"first evaluation {res['first_evaluation_s']:.1f} s; wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
