@@ -343,8 +343,6 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
 
     # 10. the study's claims beside ours, four cut definitions
     def f_repro():
-        if not inputs.reproduction:
-            raise PPNNError("no data set was evaluated under the four cut definitions")
         bench = inputs.reproduction_bench if inputs.reproduction_bench is not None else inputs.bench
         table = reproduction_table(inputs.reproduction, bench,
                                    datasets={"em": inputs.em_dataset, "full": inputs.full_dataset,
@@ -357,7 +355,8 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
         keys["reproduction"] = {"rows": _records(table), "best_definition": best, "sentence": sentence,
                                 "scores": scores}
 
-    attempt("tab-reproduction", f_repro)
+    if inputs.reproduction:  # without summaries: not part of this report (the CLI says why in skipped)
+        attempt("tab-reproduction", f_repro)
     return ReportResult(items=items, key_numbers=keys, skipped=skipped)
 
 
