@@ -325,14 +325,17 @@ def section_simulator(root: Path) -> str:
 
 
 def section_app_speed(root: Path) -> str:
-    """App timings in chromium from ``bench/results/app.json`` (``bench/bench_app.py``)."""
+    """App timings in Chromium from ``bench/results/app.json`` (``bench/bench_app.py``)."""
     d = _load(root, "bench/results/app.json")
-    rows = [[p["page"], f"{p['rerender_s']:.2f}" if p.get("rerender_s") is not None else "-", p.get("note", "")]
-            for p in d.get("pages", [])]
-    return (f"`bench/results/app.json` (`bench/bench_app.py`, {d.get('started_utc')}, {d.get('n_tracks', '?')} "
-            f"tracks per set, load average {_load_str(d.get('load_average', []))}; {d.get('note', '')}): first "
-            f"evaluation {d['first_evaluation_s']:.1f} s.\n\n" + _table(["page", "re-render after a cut change (s)",
-                                                                          "note"], rows, "lrl"))
+    rows = [["Home", "-", ", ".join(f"{x['cut']}: {x['seconds']:.2f}" for x in d.get("home_cut_changes", []))]]
+    rows += [[p["page"], f"{p['open_s']:.2f}", ", ".join(f"{x['cut']}: {x['seconds']:.2f}" for x in p["cut_changes"])]
+             for p in d.get("pages", [])]
+    return (f"`bench/results/app.json` (`bench/bench_app.py`, run started {d['started_utc']}, default data sets, "
+            f"{d['n_boot']} bootstrap replicates, load average {_load_str(d['load_average'])} at the start, "
+            f"{_load_str(d.get('load_average_end', []))} at the end on {d['cpu_count']} cores; {d['note']}). "
+            f"{d['definition'][0].upper() + d['definition'][1:]}. First evaluation (Home on a fresh server): "
+            f"{d['first_evaluation_s']:.1f} s.\n\n"
+            + _table(["page", "open (s)", "re-render after the sidebar cut change to (s)"], rows, "lrl"))
 
 
 #: generated section name -> renderer (the result root -> markdown body)
