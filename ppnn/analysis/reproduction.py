@@ -22,7 +22,7 @@ import plotly.graph_objects as go
 from ppnn.analysis.style import apply_layout
 from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import ALL_CUT_DEFINITIONS, CutDefinition
-from ppnn.eval.reproduction import REPRODUCTION_COLUMNS
+from ppnn.eval.reproduction import CLAIMS, REPRODUCTION_COLUMNS
 
 __all__ = ["format_estimate", "reproduction_wide_table", "reproduction_markdown", "reproduction_figure"]
 
@@ -91,29 +91,32 @@ def reproduction_figure(table: pd.DataFrame, *, title: str | None = None,
     """Ours / study per claim (rows) and cut definition (colours), intervals as error bars.
 
     Only claims with a positive study number are drawn; the x axis is logarithmic with
-    a line at 1 (the study's number reproduced).
+    a line at 1 (the study's number reproduced); the four definitions of a claim are
+    drawn one above the other.
     """
     _check(table)
     t = table[pd.to_numeric(table["study_value"], errors="coerce") > 0]
     fig = go.Figure()
     claims = list(dict.fromkeys(t["claim_id"]))
-    labels = {cid: t[t["claim_id"] == cid]["claim"].iloc[0] for cid in claims}
-    short = {cid: (labels[cid][:58] + "...") if len(labels[cid]) > 60 else labels[cid] for cid in claims}
-    for d in definitions:
+    short = {c.id: c.short or c.claim[:50] for c in CLAIMS}
+    names = [f"{short.get(cid, cid)} (study {t[t['claim_id'] == cid]['study'].iloc[0]})" for cid in claims]
+    step = 0.6 / max(len(definitions), 1)
+    for i, d in enumerate(definitions):
         g = t[t["definition"] == d.key].set_index("claim_id").reindex(claims)
         s = g["study_value"].to_numpy(float)
         v, lo, hi = (g[c].to_numpy(float) / s for c in ("value", "ci_lo", "ci_hi"))
+        y = np.arange(len(claims)) + (i - (len(definitions) - 1) / 2) * step
         fig.add_trace(go.Scatter(
-            x=v, y=[short[c] for c in claims], mode="markers", name=d.key,
-            marker=dict(color=_COLORS.get(d.key), size=9),
+            x=v, y=y, mode="markers", name=d.key, marker=dict(color=_COLORS.get(d.key), size=8),
             error_x=dict(type="data", symmetric=False, array=np.where(np.isfinite(hi), hi - v, 0.0),
                          arrayminus=np.where(np.isfinite(lo), v - lo, 0.0)),
-            customdata=np.c_[g["value"].to_numpy(float), g["study_value"].to_numpy(float)],
-            hovertemplate="%{y}<br>ours %{customdata[0]:.4g} / study %{customdata[1]:.4g} = %{x:.3f}"
-                          f"<extra>{d.key}</extra>"))
+            customdata=np.c_[g["value"].to_numpy(float), s],
+            text=names, hovertemplate="%{text}<br>ours %{customdata[0]:.4g} / study %{customdata[1]:.4g} = %{x:.3f}"
+                                      f"<extra>{d.key}</extra>"))
     fig.add_vline(x=1.0, line=dict(color="black", dash="dot", width=1))
     fig.update_xaxes(type="log", title_text="ours / study (1: reproduced)")
-    fig.update_yaxes(autorange="reversed")
-    apply_layout(fig, title=title, height=max(420, 42 * len(claims) + 140), width=1100)
-    fig.update_layout(margin=dict(l=420))
+    fig.update_yaxes(tickmode="array", tickvals=list(range(len(claims))), ticktext=names, autorange="reversed",
+                     showgrid=False, zeroline=False)
+    apply_layout(fig, title=title, height=max(420, 44 * len(claims) + 140), width=1100)
+    fig.update_layout(margin=dict(l=330))
     return fig

@@ -123,16 +123,18 @@ CLAIMS: tuple[Claim, ...] = (
           "the tracks", "almost 50 %", 50.0, "%", "sec:error_func_of_deviations",
           short="dtheta or dphi beyond 1 sigma"),
     Claim("slab_reduction_150mm", "Slab phantom, 230 MeV, no cut: PPNN reduces the RMSE by about 25 % "
-          "around 150 mm", "~25 %", 25.0, "%", "sec:inhomo", cut_dependent=False),
+          "around 150 mm", "~25 %", 25.0, "%", "sec:inhomo", cut_dependent=False,
+          short="slab reduction at 150 mm"),
     Claim("slab_reduction_mean", "Slab phantom, 230 MeV, no cut: on average the reduction exceeds 10 % "
-          "(10-190 mm)", "> 10 %", 10.0, "%", "sec:inhomo", cut_dependent=False),
+          "(10-190 mm)", "> 10 %", 10.0, "%", "sec:inhomo", cut_dependent=False, short="slab mean reduction"),
     Claim("slab_reduction_mean_3sigma", "Slab phantom: the familiar 3 sigma cuts decrease the reduction "
-          "(mean, 10-190 mm)", "smaller than without cut", None, "%", "sec:inhomo"),
+          "(mean, 10-190 mm)", "smaller than without cut", None, "%", "sec:inhomo",
+          short="slab mean reduction at 3 sigma"),
     Claim("speed_ppnn_vs_mlp", "PPNN is sixteen times faster than the optimised MLP (0.47 s vs 7.11 s for "
           "1.6 M tracks): mlp-reference / ppnn (torch)", "16x (7.11 / 0.47 = 15.1)", 7.11 / 0.47, "x",
-          "sec:times", cut_dependent=False),
+          "sec:times", cut_dependent=False, short="speed, numpy MLP / torch PPNN"),
     Claim("speed_fastest", "The same ratio for the fastest implementations here: mlp / ppnn-pwl",
-          "(not in the study)", None, "x", "sec:times", cut_dependent=False),
+          "(not in the study)", None, "x", "sec:times", cut_dependent=False, short="speed, fastest MLP / PPNN"),
 )
 _CLAIM = {c.id: c for c in CLAIMS}
 
