@@ -556,6 +556,12 @@ def test_rmse_page(ui):
     ui.toggle("rmse_show_bands")
     ui.select("rmse_extra", "water230_full")
     ui.cut("3σ")
+    before = ui.traces()
+    ui.radio("_w_g_cut_sigma", "rms")  # the cut's sigma: the whole distribution's standard deviation
+    assert ui.traces() != before
+    before = ui.traces()
+    ui.radio("_w_g_cut_vars", "E + own angle")  # the study's cut variables
+    assert ui.traces() != before
     ui.download_all()
     ui.assert_all_touched()
 
