@@ -13,7 +13,13 @@ import pytest
 from estfix import Z, random_ppnn
 from ppnn.core.errors import ModelError, PhysicsConfigError, PPNNError
 from ppnn.nn.modelio import LoadedModel, load_model, save_model
-from ppnn.reco.mlp_coefficients import coefficients_for, schulte_200MeV_water, water_230MeV
+from ppnn.reco.mlp_coefficients import (
+    coefficients_for,
+    csda_inv_beta2p2_MeV2,
+    fit_mlp_coefficients,
+    schulte_200MeV_water,
+    water_230MeV,
+)
 from ppnn.reco.registry import ESTIMATORS, STUDY_METHODS, estimator_for_tracks, make_estimator
 
 
@@ -121,9 +127,23 @@ def test_calibration_policy_slab_uses_230MeV_water():
     f = water_230MeV().evaluate(Z)
     c2, note2 = coefficients_for(180.0, phantom=WATER, z_mm=Z, mean_inv_beta2p2_MeV2=f)
     assert c2.a == pytest.approx(water_230MeV().a, rel=1e-6) and "fitted" in note2
-    # ... but a slab set is refused
+    # ... but a slab set is calibrated as water of its thickness from the stopping powers
+    c3, note3 = coefficients_for(180.0, phantom=SLAB, z_mm=Z, mean_inv_beta2p2_MeV2=f)
+    assert "stopping powers" in note3 and c3.a != pytest.approx(c2.a, rel=1e-3)
+    # and without the plane depths nothing can be fitted
     with pytest.raises(PhysicsConfigError, match="calibrate-mlp"):
-        coefficients_for(180.0, phantom=SLAB, z_mm=Z, mean_inv_beta2p2_MeV2=f)
+        coefficients_for(180.0, phantom=SLAB)
+
+
+def test_stopping_power_calibration_reproduces_the_published_water_sets():
+    """The CSDA fit at 200 MeV against Schulte et al. 2008's coefficients (and 230 MeV against
+    the pRad water set): the polynomials agree to 1.5 % over the depths both describe."""
+    u = np.linspace(0.0, 195.0, 40)
+    for energy, ref in ((200.0, schulte_200MeV_water()), (230.0, water_230MeV())):
+        c = fit_mlp_coefficients(Z, csda_inv_beta2p2_MeV2(Z, energy), 5.0, energy_MeV=energy)
+        assert np.max(np.abs(c.evaluate(u) / ref.evaluate(u) - 1.0)) < 0.015
+    with pytest.raises(PhysicsConfigError, match="stops in water"):
+        csda_inv_beta2p2_MeV2(Z, 150.0)
 
 
 def test_estimator_for_tracks_applies_the_policy():

@@ -20,8 +20,12 @@ from typing import Any
 import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError, TrackSetError
+from ppnn.physics.materials import get_material
+from ppnn.physics.scattering import inv_beta2p2_MeV2
+from ppnn.physics.stopping import csda_energy_after_MeV
 
 __all__ = [
+    "csda_inv_beta2p2_MeV2",
     "MLPCoefficients",
     "SCHULTE_200MEV_WATER_PER_CM",
     "WATER_230MEV_PER_CM",
@@ -283,6 +287,26 @@ def load_coefficients_json(path: str) -> MLPCoefficients:
     return MLPCoefficients.from_json_dict(d.get("coefficients", d))
 
 
+def csda_inv_beta2p2_MeV2(z_mm: np.ndarray, energy_MeV: float) -> np.ndarray:
+    """1/(beta^2 p^2) in MeV^-2 at each depth for a proton slowing down in water (CSDA).
+
+    Parameters
+    ----------
+    z_mm : (P,) plane depths in mm (depth from the first plane).
+    energy_MeV : kinetic energy at the first plane, MeV.
+
+    Returns
+    -------
+    (P,) float64, MeV^-2.  Refuses depths where the proton has stopped.
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    t = csda_energy_after_MeV(float(energy_MeV), z - z[0], get_material("G4_WATER"))
+    if not np.all(t > 0):
+        raise PhysicsConfigError(f"MLP calibration: a {energy_MeV:g} MeV proton stops in water before "
+                                 f"{z[-1] - z[0]:g} mm (CSDA)")
+    return np.asarray(inv_beta2p2_MeV2(t), dtype=np.float64)
+
+
 def coefficients_for(energy_MeV: float, *, phantom: dict | None = None,
                      z_mm: np.ndarray | None = None,
                      mean_inv_beta2p2_MeV2: np.ndarray | None = None,
@@ -296,7 +320,11 @@ def coefficients_for(energy_MeV: float, *, phantom: dict | None = None,
        *water* calibration, as the study did (the MLP assumes a homogeneous water
        medium);
     3. a water track set carrying ``mean_inv_beta2p2_MeV2``: fitted from it (5 mm steps);
-    4. otherwise an error asking for ``calibrate-mlp``.
+    4. otherwise, with the plane depths known, fitted to 1/(beta^2 p^2) of the CSDA energy
+       in water at each depth (:func:`csda_inv_beta2p2_MeV2`, the stopping powers of
+       ``ppnn.physics.stopping``; the MLP is a water model, so a non-water phantom is
+       calibrated as water of the same thickness, as the study does for the slab);
+    5. otherwise an error asking for ``calibrate-mlp``.
     """
     if path is not None:
         c = load_coefficients_json(path)
@@ -311,4 +339,9 @@ def coefficients_for(energy_MeV: float, *, phantom: dict | None = None,
                                      source="fit to this track set's mean 1/(beta^2 p^2)",
                                      log_factor=log_factor)
             return c, "fitted from this water track set (no built-in set for the energy)"
-        raise
+        if z_mm is None:
+            raise
+        c = fit_mlp_coefficients(z_mm, csda_inv_beta2p2_MeV2(z_mm, energy_MeV), 5.0, energy_MeV=energy_MeV,
+                                 source="fit to 1/(beta^2 p^2) of the CSDA energy in water (stopping powers)",
+                                 log_factor=log_factor)
+        return c, "fitted from the stopping powers (CSDA energy in water; the set has no 1/(beta^2 p^2) record)"
