@@ -13,7 +13,7 @@ from ppnn.physics.materials import get_material
 from ppnn.sim.phantom import Phantom, Slab, water_phantom
 from ppnn.sim.transport import SimulationConfig, simulate
 from ppnn.sim.voxel_phantom import (
-    Bars, Box, Cylinder, Sphere, VoxelPhantom, beam_to_object, load_phantom, object_to_beam, rasterise,
+    Bars, Box, Sphere, VoxelPhantom, beam_to_object, load_phantom, object_to_beam, rasterise,
     shipped_phantom_names,
 )  # fmt: skip
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, simulate_voxel

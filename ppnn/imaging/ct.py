@@ -41,12 +41,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import h5py
 import numpy as np
 from numba import njit
 from skimage.transform import iradon, iradon_sart, warp
+from tqdm import tqdm
 
 from ppnn import __version__
 from ppnn.core.errors import PPNNError, PhysicsConfigError
@@ -324,8 +325,6 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     tables = voxel_tables(config.simulation(0, mc_planes=mc_planes))
     bar = None
     if progress is True:
-        from tqdm import tqdm
-
         bar = tqdm(total=config.n_angles, unit="proj", desc=f"ct {','.join(recs)}", leave=False)
     n_exit = 0
     t_sim = 0.0

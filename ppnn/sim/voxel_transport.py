@@ -28,9 +28,11 @@ from typing import Literal
 
 import numpy as np
 from scipy import ndimage
+from tqdm import tqdm
 
 from ppnn import __version__
 from ppnn.core.errors import PhysicsConfigError
+from ppnn.io.trackset import TrackSet, TrackSetMeta
 from ppnn.sim.phantom import Phantom, Slab
 from ppnn.sim.transport import KernelTables, SimulationConfig, _n_threads, build_kernel_tables, plane_depths_mm
 from ppnn.sim.voxel_phantom import VoxelGrid, VoxelPhantom, rasterise
@@ -265,8 +267,6 @@ def iterate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False,
     bar = None
     fn = progress if callable(progress) else None
     if progress is True:
-        from tqdm import tqdm
-
         bar = tqdm(total=config.n_protons, unit="p", unit_scale=True, desc="transport", leave=False)
     try:
         done = 0
@@ -292,8 +292,6 @@ def simulate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False)
     The metadata records the voxel phantom (``phantom``), the run (``extra.simulation``),
     the mean steps per proton and the wall time.
     """
-    from ppnn.io.trackset import TrackSet, TrackSetMeta
-
     t0 = time.perf_counter()
     parts: dict[str, list[np.ndarray]] = {k: [] for k in (*_FIELDS, "n_steps")}
     for rows, _n in iterate_voxel(config, progress=progress):
