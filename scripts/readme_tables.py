@@ -229,6 +229,21 @@ def section_quality(root: Path) -> str:
     return tab + f"\nMLP coefficients (`mlp_coefficients_source` in `{QUALITY_FILE}`): {'; '.join(srcs)}.\n"
 
 
+VALIDATION_FILE = "docs/validation.json"
+
+
+def section_validation(root: Path) -> str:
+    """README physics-validation table from ``docs/validation.json`` (``ppnn validate-physics --json``)."""
+    d = _load(root, VALIDATION_FILE)
+    rows = [[f"{c['group']}: {c['quantity']}", f"{_g(c['simulated'], 4)} {c['unit']}",
+             f"{c['reference']} {c['unit']}" if c["unit"] not in str(c["reference"]) else c["reference"],
+             c["tolerance"] or "-", "PASS" if c["passed"] else "FAIL", c.get("source", "")] for c in d["checks"]]
+    n_pass = sum(c["passed"] for c in d["checks"])
+    head = (f"`{VALIDATION_FILE}` (`ppnn validate-physics --protons {d['n_protons']} --json`, seed {d['seed']}, "
+            f"{d['seconds']:.0f} s): {n_pass}/{len(d['checks'])} checks pass.\n\n")
+    return head + _table(["quantity", "simulated", "reference", "tolerance", "result", "source"], rows, "llllll")
+
+
 # ---------------------------------------------------------------- other benchmarks
 def section_dist(root: Path) -> str:
     """Dask scan figures from ``bench/results/dist.json``."""
@@ -346,6 +361,7 @@ SECTIONS: dict[str, Callable[[Path], str]] = {
     "streaming": section_streaming,
     "simulator": section_simulator,
     "quality": section_quality,
+    "validation": section_validation,
     "dist": section_dist,
     "scanner": section_scanner,
     "gate-import": section_gate_import,
