@@ -20,6 +20,7 @@ def _result_copy(tmp_path: Path) -> Path:
     shutil.copytree(ROOT / "bench" / "results", tmp_path / "bench" / "results")
     (tmp_path / "docs").mkdir()
     shutil.copy(ROOT / "docs" / "quality.json", tmp_path / "docs" / "quality.json")
+    shutil.copy(ROOT / "docs" / "validation.json", tmp_path / "docs" / "validation.json")
     for t in readme_tables.TARGETS:
         shutil.copy(ROOT / t, tmp_path / t)
     return tmp_path
