@@ -44,11 +44,15 @@ def test_shipped_dir_is_the_repository_data_models() -> None:
 def test_list_reads_every_shipped_model_and_only_those() -> None:
     models = {m["name"]: m for m in list_shipped_models()}
     assert set(models) == {"ppnn-water200-em", "ppnn-water200-em-study", "ppnn-water200-full",
-                           "ppnn-water200-full-study", "ppnn-water230-full", "ppnn-water230-full-study"}
+                           "ppnn-water200-full-study", "ppnn-water230-full", "ppnn-water230-full-study",
+                           "ppnn-plus-water200-em", "ppnn-plus-water200-full"}  # PPNN+ (issue 12)
     for name, m in models.items():
         meta = json.loads((ROOT / "data" / "models" / name / "meta.json").read_text())
         assert m["energy_MeV"] == meta["energy_MeV"] and m["physics"] == meta["physics"]
         assert m["n_planes"] == len(meta["z_mm"]) == 201
+        if name.startswith("ppnn-plus"):
+            assert m["arch"] == "ppnn-plus" and not m["linear_baseline"]
+            continue
         assert m["linear_baseline"] == (not name.endswith("-study"))
         assert m["arch"] == ("ppnn-study" if name.endswith("-study") else "ppnn")
         assert m["path"] == ROOT / "data" / "models" / name
@@ -198,3 +202,8 @@ def test_reconstruct_of_a_150_MeV_set_without_model_is_one_line_exit_2(sets, tmp
     assert main(["reconstruct", "--tracks", str(sets["e150"]), "--method", "ppnn", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no model at 150 MeV" in err and not out.exists()
+
+
+@pytest.mark.parametrize("physics, expected", [("em", "ppnn-plus-water200-em"), ("full", "ppnn-plus-water200-full")])
+def test_select_ppnn_plus_picks_the_shipped_ppnn_plus(physics, expected) -> None:
+    assert _pick(energy_MeV=200.0, physics=physics, phantom=WATER, arch="ppnn-plus") == expected
