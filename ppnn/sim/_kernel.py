@@ -147,6 +147,152 @@ def _rotate(u, v, w, ct, st_, cphi, sphi):
     return un * n, vn * n, wn * n
 
 
+@njit(inline="always", cache=True)
+def _table_pos(e, ln_e0, inv_dln_e, kmax):
+    """(k, f): table row and fraction of energy ``e`` (MeV) on the uniform ln E grid, k clamped to [0, kmax]."""
+    le = (math.log(e) - ln_e0) * inv_dln_e
+    k = int(le)
+    if k > kmax:
+        k = kmax
+    if k < 0:
+        k = 0
+    return k, le - k
+
+
+@njit(inline="always", cache=True)
+def _continuous_step(st, x, y, z, u, v, w, e, eta, s_geo, m, ln_e0, inv_dln_e, kmax, stab):
+    """One condensed-history step of at most ``s_geo`` mm in material ``m`` (steps 1-2 of the module docstring).
+
+    The step is limited to 10 % of E/S (at least 0.01 mm) and cut where the ``eta`` mean free
+    paths to the next discrete event run out.  Returns ``(st, x, y, z, u, v, w, e, eta, s, event)``:
+    the new random state, position (mm), direction cosines, energy (MeV), mean free paths left,
+    the step length taken (mm) and whether it ends at a discrete event.  Shared by the slab
+    and the voxel kernels (same draws in the same order).
+    """
+    # --- one table lookup at the step start (values and E-derivatives)
+    k, f = _table_pos(e, ln_e0, inv_dln_e, kmax)
+    g = 1.0 - f
+    s0 = g * stab[m, k, 0] + f * stab[m, k + 1, 0]
+    ds0 = g * stab[m, k, 1] + f * stab[m, k + 1, 1]
+    t0 = g * stab[m, k, 2] + f * stab[m, k + 1, 2]
+    dt0 = g * stab[m, k, 3] + f * stab[m, k + 1, 3]
+    kap = g * stab[m, k, 4] + f * stab[m, k + 1, 4]
+    sig = g * stab[m, k, 5] + f * stab[m, k + 1, 5]
+    s = s_geo
+    s_lim = 0.1 * e / s0
+    if s_lim < 0.01:
+        s_lim = 0.01
+    if s > s_lim:
+        s = s_lim
+    event = False
+    if sig > 0.0 and sig * s > eta:
+        s = eta / sig
+        event = True
+    eta -= sig * s
+    if eta < 0.0:  # rounding (fused multiply-add) guard
+        eta = 0.0
+    # --- mid-step quantities by linear extrapolation in E
+    de = -0.5 * s0 * s
+    sm = s0 + ds0 * de
+    tdm = t0 + dt0 * de
+    if tdm < 0.0:
+        tdm = 0.0
+    # --- energy loss + straggling
+    st, g1 = _normal(st)
+    e_new = e - sm * s + math.sqrt(kap * s) * g1
+    if e_new > e:
+        e_new = e
+    # --- multiple scattering (frame: direction at the step start)
+    st, g2 = _normal(st)
+    st, g3 = _normal(st)
+    st, g4 = _normal(st)
+    st, g5 = _normal(st)
+    a = math.sqrt(tdm * s)
+    d1 = a * g2
+    d2 = a * g3
+    l1 = s * a * (0.5 * g2 + 0.5 * _INV_SQRT3 * g4)
+    l2 = s * a * (0.5 * g3 + 0.5 * _INV_SQRT3 * g5)
+    # local frame e1 = (w, 0, -u)/h, e2 = d x e1
+    h = math.sqrt(u * u + w * w)
+    e1x = w / h
+    e1z = -u / h
+    e2x = -v * u / h
+    e2y = h
+    e2z = -v * w / h
+    x += s * u + l1 * e1x + l2 * e2x
+    y += s * v + l2 * e2y
+    z += s * w + l1 * e1z + l2 * e2z
+    # d' = normalise(d + d1 e1 + d2 e2): same frame as the lateral offsets
+    # (tan(theta) for theta: relative error theta^2/3 < 1e-4 for the per-step angles)
+    un = u + d1 * e1x + d2 * e2x
+    vn = v + d2 * e2y
+    wn = w + d1 * e1z + d2 * e2z
+    nrm = 1.0 / math.sqrt(un * un + vn * vn + wn * wn)
+    return st, x, y, z, un * nrm, vn * nrm, wn * nrm, e_new, eta, s, event
+
+
+@njit(inline="always", cache=True)
+def _discrete_event(
+    st, u, v, w, e, code, m, ln_e0, inv_dln_e, kmax, etab, tail_r2, tail_k,
+    use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf, el_theta_icdf, el_mass,
+):  # fmt: skip
+    """Discrete event at a step end in material ``m`` (step 3 of the module docstring).
+
+    Returns ``(st, u, v, w, e, code, ok, eta)``: the new random state, direction, energy (MeV),
+    nuclear code (0 none, 1 elastic, 2 non-elastic), ``ok`` False when no forward proton is
+    followed (then the proton stops and ``eta`` is meaningless), and the mean free paths to
+    the next event.  Shared by the slab and the voxel kernels (same draws in the same order).
+    """
+    k, f = _table_pos(e, ln_e0, inv_dln_e, kmax)
+    c_tail = etab[m, k, 0] + f * (etab[m, k + 1, 0] - etab[m, k, 0])
+    c_non = etab[m, k, 1] + f * (etab[m, k + 1, 1] - etab[m, k, 1])
+    c_el = etab[m, k, 2] + f * (etab[m, k + 1, 2] - etab[m, k, 2])
+    c_pp = etab[m, k, 3] + f * (etab[m, k + 1, 3] - etab[m, k, 3])
+    st, ur = _uniform(st)
+    ur *= c_tail + c_non + c_el + c_pp
+    st, uphi = _uniform(st)
+    cphi = math.cos(_TWO_PI * uphi)
+    sphi = math.sin(_TWO_PI * uphi)
+    p2 = e * (e + 2.0 * _M_P)
+    if ur < c_tail:
+        # single Coulomb scatter above theta_c, form factor by rejection
+        pv = p2 / (e + _M_P)
+        thc = tail_k / pv
+        st, ua = _uniform(st)
+        th = thc / math.sqrt(ua)
+        st, ub = _uniform(st)
+        if th < 1.0 and ub < math.exp(-p2 * th * th * tail_r2[m] / 3.0):
+            u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+    elif ur < c_tail + c_non and use_nuclear:
+        # non-elastic: follow the leading secondary proton (ppnn.physics.nuclear)
+        st, ua = _uniform(st)
+        st, ub = _uniform(st)
+        st, uc = _uniform(st)
+        okn, e, th = sample_nonelastic(
+            e, ua, ub, uc, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf
+        )
+        code = 2
+        if not okn or e < _E_CUT:
+            return st, u, v, w, e, code, False, 0.0  # no forward proton followed
+        u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+    elif ur < c_tail + c_non + c_el and use_nuclear:
+        # nuclear elastic on A > 1 (16O angular distribution, recoil of the material's target mass)
+        st, ua = _uniform(st)
+        e, th = sample_o_elastic(e, ua, nuc_grid, el_theta_icdf, el_mass[m])
+        if code < 1:
+            code = 1
+        u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+    elif use_nuclear:
+        # p-p elastic, isotropic in the CM, faster proton followed
+        st, ua = _uniform(st)
+        e, th = sample_pp_elastic(e, ua)
+        if code < 1:
+            code = 1
+        u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
+    st, un = _uniform(st)
+    return st, u, v, w, e, code, True, -math.log(un)
+
+
 @njit(cache=True, nogil=True, fastmath=True)
 def transport_kernel(
     seed, index0, n, e0, spot_sigma, div_sigma, use_init, init,
@@ -214,75 +360,9 @@ def transport_kernel(
                 ok = False
                 break
             s_geo = dz / w
-            # --- one table lookup at the step start (values and E-derivatives)
-            le = (math.log(e) - ln_e0) * inv_dln_e
-            k = int(le)
-            if k > kmax:
-                k = kmax
-            if k < 0:
-                k = 0
-            f = le - k
-            g = 1.0 - f
-            s0 = g * stab[m, k, 0] + f * stab[m, k + 1, 0]
-            ds0 = g * stab[m, k, 1] + f * stab[m, k + 1, 1]
-            t0 = g * stab[m, k, 2] + f * stab[m, k + 1, 2]
-            dt0 = g * stab[m, k, 3] + f * stab[m, k + 1, 3]
-            kap = g * stab[m, k, 4] + f * stab[m, k + 1, 4]
-            sig = g * stab[m, k, 5] + f * stab[m, k + 1, 5]
-            s = s_geo
-            s_lim = 0.1 * e / s0
-            if s_lim < 0.01:
-                s_lim = 0.01
-            if s > s_lim:
-                s = s_lim
-            event = False
-            if sig > 0.0 and sig * s > eta:
-                s = eta / sig
-                event = True
-            eta -= sig * s
-            if eta < 0.0:  # rounding (fused multiply-add) guard
-                eta = 0.0
-            # --- mid-step quantities by linear extrapolation in E
-            de = -0.5 * s0 * s
-            sm = s0 + ds0 * de
-            tdm = t0 + dt0 * de
-            if tdm < 0.0:
-                tdm = 0.0
-            # --- energy loss + straggling
-            st, g1 = _normal(st)
-            e_new = e - sm * s + math.sqrt(kap * s) * g1
-            if e_new > e:
-                e_new = e
-            # --- multiple scattering (frame: direction at the step start)
-            st, g2 = _normal(st)
-            st, g3 = _normal(st)
-            st, g4 = _normal(st)
-            st, g5 = _normal(st)
-            a = math.sqrt(tdm * s)
-            d1 = a * g2
-            d2 = a * g3
-            l1 = s * a * (0.5 * g2 + 0.5 * _INV_SQRT3 * g4)
-            l2 = s * a * (0.5 * g3 + 0.5 * _INV_SQRT3 * g5)
-            # local frame e1 = (w, 0, -u)/h, e2 = d x e1
-            h = math.sqrt(u * u + w * w)
-            e1x = w / h
-            e1z = -u / h
-            e2x = -v * u / h
-            e2y = h
-            e2z = -v * w / h
-            x += s * u + l1 * e1x + l2 * e2x
-            y += s * v + l2 * e2y
-            z += s * w + l1 * e1z + l2 * e2z
-            # d' = normalise(d + d1 e1 + d2 e2): same frame as the lateral offsets
-            # (tan(theta) for theta: relative error theta^2/3 < 1e-4 for the per-step angles)
-            un = u + d1 * e1x + d2 * e2x
-            vn = v + d2 * e2y
-            wn = w + d1 * e1z + d2 * e2z
-            nrm = 1.0 / math.sqrt(un * un + vn * vn + wn * wn)
-            u = un * nrm
-            v = vn * nrm
-            w = wn * nrm
-            e = e_new
+            st, x, y, z, u, v, w, e, eta, s, event = _continuous_step(
+                st, x, y, z, u, v, w, e, eta, s_geo, m, ln_e0, inv_dln_e, kmax, stab
+            )
             if e < _E_CUT:
                 ok = False
                 break
@@ -302,61 +382,13 @@ def transport_kernel(
             if not event:
                 continue
             # --- discrete event at the step end
-            le = (math.log(e) - ln_e0) * inv_dln_e
-            k = int(le)
-            if k > kmax:
-                k = kmax
-            if k < 0:
-                k = 0
-            f = le - k
-            c_tail = etab[m, k, 0] + f * (etab[m, k + 1, 0] - etab[m, k, 0])
-            c_non = etab[m, k, 1] + f * (etab[m, k + 1, 1] - etab[m, k, 1])
-            c_el = etab[m, k, 2] + f * (etab[m, k + 1, 2] - etab[m, k, 2])
-            c_pp = etab[m, k, 3] + f * (etab[m, k + 1, 3] - etab[m, k, 3])
-            st, ur = _uniform(st)
-            ur *= c_tail + c_non + c_el + c_pp
-            st, uphi = _uniform(st)
-            cphi = math.cos(_TWO_PI * uphi)
-            sphi = math.sin(_TWO_PI * uphi)
-            p2 = e * (e + 2.0 * _M_P)
-            if ur < c_tail:
-                # single Coulomb scatter above theta_c, form factor by rejection
-                pv = p2 / (e + _M_P)
-                thc = tail_k / pv
-                st, ua = _uniform(st)
-                th = thc / math.sqrt(ua)
-                st, ub = _uniform(st)
-                if th < 1.0 and ub < math.exp(-p2 * th * th * tail_r2[m] / 3.0):
-                    u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            elif ur < c_tail + c_non and use_nuclear:
-                # non-elastic: follow the leading secondary proton (ppnn.physics.nuclear)
-                st, ua = _uniform(st)
-                st, ub = _uniform(st)
-                st, uc = _uniform(st)
-                okn, e, th = sample_nonelastic(
-                    e, ua, ub, uc, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf
-                )
-                code = 2
-                if not okn or e < _E_CUT:
-                    ok = False  # no forward proton followed
-                    break
-                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            elif ur < c_tail + c_non + c_el and use_nuclear:
-                # nuclear elastic on A > 1 (16O angular distribution, recoil of the material's target mass)
-                st, ua = _uniform(st)
-                e, th = sample_o_elastic(e, ua, nuc_grid, el_theta_icdf, el_mass[m])
-                if code < 1:
-                    code = 1
-                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            elif use_nuclear:
-                # p-p elastic, isotropic in the CM, faster proton followed
-                st, ua = _uniform(st)
-                e, th = sample_pp_elastic(e, ua)
-                if code < 1:
-                    code = 1
-                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            st, un = _uniform(st)
-            eta = -math.log(un)
+            st, u, v, w, e, code, ok, eta = _discrete_event(
+                st, u, v, w, e, code, m, ln_e0, inv_dln_e, kmax, etab, tail_r2, tail_k,
+                use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf,
+                el_theta_icdf, el_mass,
+            )
+            if not ok:
+                break
         alive[i] = ok
         nuc_out[i] = code
         if ok:

@@ -1,9 +1,10 @@
 """Numba kernel of the voxel transport (internal; see :mod:`ppnn.sim.voxel_transport`).
 
 The per-step physics is that of the slab kernel :func:`ppnn.sim._kernel.transport_kernel`
-(same tables, same order of random draws, the random-number and rotation helpers
-imported from it): midpoint energy loss with Bohr straggling, Gottschalk
-multiple scattering with correlated lateral offsets, discrete events by the
+(same tables, same order of random draws: a step is its
+:func:`~ppnn.sim._kernel._continuous_step` then, at an event, its
+:func:`~ppnn.sim._kernel._discrete_event`): midpoint energy loss with Bohr
+straggling, Gottschalk multiple scattering with correlated lateral offsets, discrete events by the
 mean-free-path method (Rutherford tail, ICRU 63 nuclear stage).  What changes is the
 geometry of a step:
 
@@ -36,8 +37,9 @@ import math
 
 from numba import njit, uint64
 
-from ppnn.physics.nuclear import sample_nonelastic, sample_o_elastic, sample_pp_elastic
-from ppnn.sim._kernel import _C_IDX, _GOLDEN, _mix64, _normal, _normal2, _rotate, _uniform
+from ppnn.sim._kernel import (
+    _C_IDX, _E_CUT, _GOLDEN, _W_MIN, _continuous_step, _discrete_event, _mix64, _normal2, _uniform,
+)
 
 __all__ = ["voxel_transport_kernel", "MODE_BOUNDARY", "MODE_STEP_LIMIT", "MODE_EVERY_FACE",
            "BEAM_PENCIL", "BEAM_FIELD"]
@@ -47,11 +49,6 @@ MODE_STEP_LIMIT = 1
 MODE_EVERY_FACE = 2
 BEAM_PENCIL = 0
 BEAM_FIELD = 1
-_M_P = 938.27208816  # proton mass, MeV (CODATA 2018), as the slab kernel
-_E_CUT = 1.0  # MeV: protons below are stopped (as the slab kernel)
-_W_MIN = 0.05  # direction cosine along z below which a proton is dropped (as the slab kernel)
-_TWO_PI = 2.0 * math.pi
-_INV_SQRT3 = 1.0 / math.sqrt(3.0)
 _NUDGE = 1e-7  # mm: look-up point ahead of a step start on a face
 _INF = 1e300
 
@@ -226,72 +223,9 @@ def voxel_transport_kernel(
                 m, s_geo, safe_left = _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, safety, safe_mm,
                                                      x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
             steps += 1
-            # --- one table lookup at the step start (values and E-derivatives)
-            le = (math.log(e) - ln_e0) * inv_dln_e
-            k = int(le)
-            if k > kmax:
-                k = kmax
-            if k < 0:
-                k = 0
-            f = le - k
-            g = 1.0 - f
-            s0 = g * stab[m, k, 0] + f * stab[m, k + 1, 0]
-            ds0 = g * stab[m, k, 1] + f * stab[m, k + 1, 1]
-            t0 = g * stab[m, k, 2] + f * stab[m, k + 1, 2]
-            dt0 = g * stab[m, k, 3] + f * stab[m, k + 1, 3]
-            kap = g * stab[m, k, 4] + f * stab[m, k + 1, 4]
-            sig = g * stab[m, k, 5] + f * stab[m, k + 1, 5]
-            s = s_geo
-            s_lim = 0.1 * e / s0
-            if s_lim < 0.01:
-                s_lim = 0.01
-            if s > s_lim:
-                s = s_lim
-            event = False
-            if sig > 0.0 and sig * s > eta:
-                s = eta / sig
-                event = True
-            eta -= sig * s
-            if eta < 0.0:  # rounding (fused multiply-add) guard
-                eta = 0.0
-            # --- mid-step quantities by linear extrapolation in E
-            de = -0.5 * s0 * s
-            sm = s0 + ds0 * de
-            tdm = t0 + dt0 * de
-            if tdm < 0.0:
-                tdm = 0.0
-            # --- energy loss + straggling
-            st, g1 = _normal(st)
-            e_new = e - sm * s + math.sqrt(kap * s) * g1
-            if e_new > e:
-                e_new = e
-            # --- multiple scattering (frame: direction at the step start)
-            st, g2 = _normal(st)
-            st, g3 = _normal(st)
-            st, g4 = _normal(st)
-            st, g5 = _normal(st)
-            a = math.sqrt(tdm * s)
-            d1 = a * g2
-            d2 = a * g3
-            l1 = s * a * (0.5 * g2 + 0.5 * _INV_SQRT3 * g4)
-            l2 = s * a * (0.5 * g3 + 0.5 * _INV_SQRT3 * g5)
-            h = math.sqrt(u * u + w * w)
-            e1x = w / h
-            e1z = -u / h
-            e2x = -v * u / h
-            e2y = h
-            e2z = -v * w / h
-            x += s * u + l1 * e1x + l2 * e2x
-            y += s * v + l2 * e2y
-            z += s * w + l1 * e1z + l2 * e2z
-            un = u + d1 * e1x + d2 * e2x
-            vn = v + d2 * e2y
-            wn = w + d1 * e1z + d2 * e2z
-            nrm = 1.0 / math.sqrt(un * un + vn * vn + wn * wn)
-            u = un * nrm
-            v = vn * nrm
-            w = wn * nrm
-            e = e_new
+            st, x, y, z, u, v, w, e, eta, s, event = _continuous_step(
+                st, x, y, z, u, v, w, e, eta, s_geo, m, ln_e0, inv_dln_e, kmax, stab
+            )
             # the displacement is at most s (1 + l^2 / 2 s^2) with lateral offsets l ~ 1e-3 s
             safe_left -= 1.001 * s
             if e < _E_CUT:
@@ -313,57 +247,13 @@ def voxel_transport_kernel(
             if not event:
                 continue
             # --- discrete event at the step end
-            le = (math.log(e) - ln_e0) * inv_dln_e
-            k = int(le)
-            if k > kmax:
-                k = kmax
-            if k < 0:
-                k = 0
-            f = le - k
-            c_tail = etab[m, k, 0] + f * (etab[m, k + 1, 0] - etab[m, k, 0])
-            c_non = etab[m, k, 1] + f * (etab[m, k + 1, 1] - etab[m, k, 1])
-            c_el = etab[m, k, 2] + f * (etab[m, k + 1, 2] - etab[m, k, 2])
-            c_pp = etab[m, k, 3] + f * (etab[m, k + 1, 3] - etab[m, k, 3])
-            st, ur = _uniform(st)
-            ur *= c_tail + c_non + c_el + c_pp
-            st, uphi = _uniform(st)
-            cphi = math.cos(_TWO_PI * uphi)
-            sphi = math.sin(_TWO_PI * uphi)
-            p2 = e * (e + 2.0 * _M_P)
-            if ur < c_tail:
-                pv = p2 / (e + _M_P)
-                thc = tail_k / pv
-                st, ua = _uniform(st)
-                th = thc / math.sqrt(ua)
-                st, ub = _uniform(st)
-                if th < 1.0 and ub < math.exp(-p2 * th * th * tail_r2[m] / 3.0):
-                    u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            elif ur < c_tail + c_non and use_nuclear:
-                st, ua = _uniform(st)
-                st, ub = _uniform(st)
-                st, uc = _uniform(st)
-                okn, e, th = sample_nonelastic(
-                    e, ua, ub, uc, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf
-                )
-                code = 2
-                if not okn or e < _E_CUT:
-                    ok = False
-                    break
-                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            elif ur < c_tail + c_non + c_el and use_nuclear:
-                st, ua = _uniform(st)
-                e, th = sample_o_elastic(e, ua, nuc_grid, el_theta_icdf, el_mass[m])
-                if code < 1:
-                    code = 1
-                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            elif use_nuclear:
-                st, ua = _uniform(st)
-                e, th = sample_pp_elastic(e, ua)
-                if code < 1:
-                    code = 1
-                u, v, w = _rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-            st, un = _uniform(st)
-            eta = -math.log(un)
+            st, u, v, w, e, code, ok, eta = _discrete_event(
+                st, u, v, w, e, code, m, ln_e0, inv_dln_e, kmax, etab, tail_r2, tail_k,
+                use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf,
+                el_theta_icdf, el_mass,
+            )
+            if not ok:
+                break
         alive[i] = ok
         nuc_out[i] = code
         n_steps[i] = steps
