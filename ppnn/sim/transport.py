@@ -51,6 +51,10 @@ __all__ = [
     "run_chunk",
     "MEASURED_FIELDS",
     "HIT_FIELDS",
+    "KERNEL_OUTPUTS",
+    "kernel_outputs",
+    "physics_args",
+    "run_split",
 ]
 
 Progress = bool | Callable[[int, int], None]
@@ -335,6 +339,46 @@ def _n_threads() -> int:
     return max(1, os.cpu_count() or 1)
 
 
+KERNEL_OUTPUTS = ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "theta_out_rad", "phi_out_rad",
+                  "energy_in_MeV", "energy_out_MeV", "nuclear", "alive")  # fmt: skip
+"""Output arrays of the transport kernels, in their argument order (the voxel kernel adds ``n_steps``)."""
+
+
+def kernel_outputs(n: int, p: int) -> dict[str, np.ndarray]:
+    """Preallocated :data:`KERNEL_OUTPUTS` for ``n`` protons and ``p`` planes.
+
+    ``x_mm``, ``y_mm``, ``e_plane`` (n, p) float32; angles (rad) and energies (MeV) (n,)
+    float32; ``nuclear`` (n,) int8; ``alive`` (n,) bool.
+    """
+    out = {k: np.empty((n, p), np.float32) for k in KERNEL_OUTPUTS[:3]}
+    out.update({k: np.empty(n, np.float32) for k in KERNEL_OUTPUTS[3:9]})
+    out["nuclear"] = np.empty(n, np.int8)
+    out["alive"] = np.empty(n, np.bool_)
+    return out
+
+
+def physics_args(tables: KernelTables) -> tuple:
+    """The kernels' physics-table arguments, ``ln_e0 .. el_mass`` in their order (slab and voxel kernels)."""
+    nu = tables.nuc
+    return (tables.ln_e0, tables.inv_dln_e, tables.stab, tables.etab, tables.tail_r2, tables.tail_k,
+            tables.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
+            nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"])
+
+
+def run_split(work: Callable[[int, int], None], n: int) -> None:
+    """Call ``work(lo, hi)`` over ``0 .. n`` in a thread pool (serially below 2000 protons or on one core).
+
+    4 pieces per thread balance the load; the kernels' results do not depend on the split.
+    """
+    threads = _n_threads()
+    if threads == 1 or n < 2000:
+        work(0, n)
+        return
+    edges = np.linspace(0, n, 4 * threads + 1).astype(int)
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        list(pool.map(work, edges[:-1], edges[1:]))
+
+
 def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: int) -> dict[str, np.ndarray]:
     """Transport protons ``index0 .. index0+n-1``; returns all rows plus ``alive`` and ``inv_b2p2_sum`` (P,).
 
@@ -344,21 +388,7 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
     """
     from ppnn.sim._kernel import mean_inv_beta2p2_kernel, transport_kernel
 
-    p = tables.z_mm.size
-    out = {
-        "x_mm": np.empty((n, p), np.float32),
-        "y_mm": np.empty((n, p), np.float32),
-        "e_plane": np.empty((n, p), np.float32),
-        "theta_in_rad": np.empty(n, np.float32),
-        "phi_in_rad": np.empty(n, np.float32),
-        "theta_out_rad": np.empty(n, np.float32),
-        "phi_out_rad": np.empty(n, np.float32),
-        "energy_in_MeV": np.empty(n, np.float32),
-        "energy_out_MeV": np.empty(n, np.float32),
-        "nuclear": np.empty(n, np.int8),
-        "alive": np.empty(n, np.bool_),
-    }
-    nu = tables.nuc
+    out = kernel_outputs(n, tables.z_mm.size)
     sc = tables.scan
     use_up = bool(sc) and sc["use_upstream"]
     init = np.empty((n if use_up else 0, 6), np.float64)
@@ -378,26 +408,15 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
         transport_kernel(
             np.uint64(config.seed), np.int64(index0 + lo), hi - lo, float(config.energy_MeV),
             float(config.spot_sigma_mm), float(config.divergence_sigma_rad), use_up, init[lo:hi],
-            tables.stop_z, tables.stop_plane, tables.stop_mat,
-            tables.ln_e0, tables.inv_dln_e, tables.stab, tables.etab, tables.tail_r2, tables.tail_k,
-            tables.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
-            nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"],
-            *(out[k][lo:hi] for k in ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "theta_out_rad",
-                                      "phi_out_rad", "energy_in_MeV", "energy_out_MeV", "nuclear", "alive")),
+            tables.stop_z, tables.stop_plane, tables.stop_mat, *physics_args(tables),
+            *(out[k][lo:hi] for k in KERNEL_OUTPUTS),
         )  # fmt: skip
         if sc:
             if use_up:
                 out["alive"][lo:hi] &= extra["alive_up"][lo:hi]
             _downstream(config, tables, index0 + lo, out, extra, lo, hi)
 
-    threads = _n_threads()
-    if threads == 1 or n < 2000:
-        work(0, n)
-    else:
-        # 4 pieces per thread balance the load; results do not depend on the split
-        edges = np.linspace(0, n, 4 * threads + 1).astype(int)
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(work, edges[:-1], edges[1:]))
+    run_split(work, n)
     if sc:
         out.update(_measured(config, tables, out, extra))
     out["inv_b2p2_sum"] = mean_inv_beta2p2_kernel(out["e_plane"], out["alive"], PROTON_MASS_MeV)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Literal
@@ -34,7 +33,10 @@ from ppnn import __version__
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.io.trackset import TrackSet, TrackSetMeta
 from ppnn.sim.phantom import Phantom, Slab
-from ppnn.sim.transport import KernelTables, SimulationConfig, _n_threads, build_kernel_tables, plane_depths_mm
+from ppnn.sim.transport import (
+    KERNEL_OUTPUTS, KernelTables, SimulationConfig, build_kernel_tables, kernel_outputs, physics_args,
+    plane_depths_mm, run_split,
+)
 from ppnn.sim.voxel_phantom import VoxelGrid, VoxelPhantom, rasterise
 
 __all__ = [
@@ -209,17 +211,8 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
     """
     from ppnn.sim._voxel_kernel import voxel_transport_kernel  # numba compile on first use only
 
-    p = tables.z_mm.size
-    out = {
-        "x_mm": np.empty((n, p), np.float32), "y_mm": np.empty((n, p), np.float32),
-        "e_plane": np.empty((n, p), np.float32),
-        "theta_in_rad": np.empty(n, np.float32), "phi_in_rad": np.empty(n, np.float32),
-        "theta_out_rad": np.empty(n, np.float32), "phi_out_rad": np.empty(n, np.float32),
-        "energy_in_MeV": np.empty(n, np.float32), "energy_out_MeV": np.empty(n, np.float32),
-        "nuclear": np.empty(n, np.int8), "alive": np.empty(n, np.bool_), "n_steps": np.empty(n, np.int32),
-    }  # fmt: skip
-    t = tables.physics
-    nu = t.nuc
+    out = kernel_outputs(n, tables.z_mm.size)
+    out["n_steps"] = np.empty(n, np.int32)
     g = tables.grid
     x0, y0, z0 = g.origin_mm
     dx, dy, dz = g.voxel_mm
@@ -235,21 +228,11 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
             tables.stop_z, tables.stop_plane, config.max_step_mm, mode,
             g.material_index, tables.safety, min(v for v in (dx, dy, dz) if math.isfinite(v)), x0, y0, z0, dx,
             dy if math.isfinite(dy) else 1.0, dz, ca, sa, cx, cz,
-            t.ln_e0, t.inv_dln_e, t.stab, t.etab, t.tail_r2, t.tail_k,
-            t.use_nuclear, nu["energy_grid_MeV"], nu["nonel_p_prob"], nu["nonel_eps_icdf"],
-            nu["nonel_eps_edges"], nu["nonel_theta_icdf_rad"], nu["el_theta_icdf_rad"], nu["el_target_mass_MeV"],
-            *(out[k][lo:hi] for k in ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "theta_out_rad",
-                                      "phi_out_rad", "energy_in_MeV", "energy_out_MeV", "nuclear", "alive",
-                                      "n_steps")),
+            *physics_args(tables.physics),
+            *(out[k][lo:hi] for k in (*KERNEL_OUTPUTS, "n_steps")),
         )  # fmt: skip
 
-    threads = _n_threads()
-    if threads == 1 or n < 2000:
-        work(0, n)
-    else:
-        edges = np.linspace(0, n, 4 * threads + 1).astype(int)
-        with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(work, edges[:-1], edges[1:]))
+    run_split(work, n)
     return out
 
 
