@@ -9,6 +9,8 @@ columns of the result are the measured entry and exit positions.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -18,7 +20,38 @@ from ppnn.nn.modelio import LoadedModel, ensure_loaded
 from ppnn.nn.network import feature_matrix
 from ppnn.reco.base import check_inputs, prepare_out
 
-__all__ = ["PPNNEstimator"]
+__all__ = ["PPNNEstimator", "torch_threads", "loaded_for_estimator"]
+
+
+def loaded_for_estimator(
+    owner: str, model: str | os.PathLike | LoadedModel, z_mm: np.ndarray | None, energy_MeV: float | None,
+    thickness_mm: float | None, num_threads: int | None, batch_size: int,
+) -> tuple[LoadedModel, np.ndarray]:
+    """Load/check ``model`` for an estimator named ``owner``; returns (model, plane depths (P,) mm).
+
+    Refuses (:class:`ModelError`) a model for another energy, depth grid or thickness, and
+    ``batch_size`` or ``num_threads`` below 1.  The depths are ``z_mm`` when given (equal to
+    the model's within 1 um), else the model's.
+    """
+    loaded = ensure_loaded(model, expect_energy_MeV=energy_MeV, expect_z_mm=z_mm, expect_thickness_mm=thickness_mm)
+    if int(batch_size) < 1:
+        raise ModelError(f"{owner}.batch_size: must be >= 1, got {batch_size}")
+    if num_threads is not None and int(num_threads) < 1:
+        raise ModelError(f"{owner}.num_threads: must be >= 1, got {num_threads}")
+    return loaded, np.asarray(loaded.z_mm if z_mm is None else z_mm, dtype=np.float64)
+
+
+@contextmanager
+def torch_threads(num_threads: int | None) -> Iterator[None]:
+    """Run the block with ``num_threads`` torch CPU threads (None: leave torch's setting), restored afterwards."""
+    old = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        if num_threads is not None:
+            torch.set_num_threads(old)
 
 
 class PPNNEstimator:
@@ -55,16 +88,10 @@ class PPNNEstimator:
         num_threads: int | None = None,
         batch_size: int = 16_384,
     ) -> None:
-        self.model = ensure_loaded(model, expect_energy_MeV=energy_MeV, expect_z_mm=z_mm,
-                                   expect_thickness_mm=thickness_mm)
+        self.model, self.z_mm = loaded_for_estimator("PPNNEstimator", model, z_mm, energy_MeV, thickness_mm,
+                                                     num_threads, batch_size)
         if (self.model.meta.get("architecture") or {}).get("type") == "ppnn-plus":
             raise ModelError(f"model {self.model.path.name} is a PPNN+ model: use method ppnn-plus")
-        if batch_size < 1:
-            raise ModelError(f"PPNNEstimator.batch_size: must be >= 1, got {batch_size}")
-        if num_threads is not None and num_threads < 1:
-            raise ModelError(f"PPNNEstimator.num_threads: must be >= 1, got {num_threads}")
-        # the tracks' depths when given (equal to the model's within 1 um), else the model's
-        self.z_mm = np.asarray(self.model.z_mm if z_mm is None else z_mm, dtype=np.float64)
         self.num_threads = num_threads
         self.batch_size = int(batch_size)
 
@@ -102,20 +129,13 @@ class PPNNEstimator:
 
         net = self.model.net
         features = self.model.features
-        old_threads = torch.get_num_threads()
-        if self.num_threads is not None:
-            torch.set_num_threads(self.num_threads)
-        try:
-            with torch.inference_mode():
-                for s in range(0, n, self.batch_size):
-                    e = min(n, s + self.batch_size)
-                    f = feature_matrix(features, x_in[s:e], th_in[s:e], x_out[s:e], th_out[s:e])  # (B, F) f32
-                    # (B, P-2) mm from x_in; .float() is a no-op in float32 (bf16 under autocast)
-                    offsets = net.predict(torch.from_numpy(f)).float().numpy()
-                    np.add(offsets, x_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
-        finally:
-            if self.num_threads is not None:
-                torch.set_num_threads(old_threads)
+        with torch_threads(self.num_threads), torch.inference_mode():
+            for s in range(0, n, self.batch_size):
+                e = min(n, s + self.batch_size)
+                f = feature_matrix(features, x_in[s:e], th_in[s:e], x_out[s:e], th_out[s:e])  # (B, F) f32
+                # (B, P-2) mm from x_in; .float() is a no-op in float32 (bf16 under autocast)
+                offsets = net.predict(torch.from_numpy(f)).float().numpy()
+                np.add(offsets, x_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
         return out
 
     def metadata(self) -> dict:

@@ -27,9 +27,10 @@ import numpy as np
 import torch
 
 from ppnn.core.errors import ModelError, PPNNError
-from ppnn.nn.modelio import LoadedModel, ensure_loaded
+from ppnn.nn.modelio import LoadedModel
 from ppnn.nn.plus import PPNNPlus, plus_features
 from ppnn.reco.base import check_inputs, prepare_out
+from ppnn.reco.ppnn_estimator import loaded_for_estimator, torch_threads
 
 __all__ = ["PPNNPlusEstimator", "TRACK_FIELDS"]
 
@@ -82,15 +83,10 @@ class PPNNPlusEstimator:
         num_threads: int | None = None,
         batch_size: int = 32_768,
     ) -> None:
-        self.model = ensure_loaded(model, expect_energy_MeV=energy_MeV, expect_z_mm=z_mm,
-                                   expect_thickness_mm=thickness_mm)
+        self.model, self.z_mm = loaded_for_estimator("PPNNPlusEstimator", model, z_mm, energy_MeV, thickness_mm,
+                                                     num_threads, batch_size)
         if not isinstance(self.model.net, PPNNPlus):
             raise ModelError(f"model {self.model.path.name} is a study PPNN, not a PPNN+: use method ppnn")
-        if int(batch_size) < 1:
-            raise ModelError(f"PPNNPlusEstimator.batch_size: must be >= 1, got {batch_size}")
-        if num_threads is not None and int(num_threads) < 1:
-            raise ModelError(f"PPNNPlusEstimator.num_threads: must be >= 1, got {num_threads}")
-        self.z_mm = np.asarray(self.model.z_mm if z_mm is None else z_mm, dtype=np.float64)
         self.num_threads = num_threads
         self.batch_size = int(batch_size)
 
@@ -98,20 +94,13 @@ class PPNNPlusEstimator:
     def _run(self, feats: np.ndarray, pos_in: np.ndarray, out: np.ndarray, sigma: np.ndarray | None) -> None:
         """Forward pass of (M, 6) features into out[:, 1:-1] (+ pos_in) and sigma (M, P-2)."""
         net = self.model.net
-        old = torch.get_num_threads()
-        if self.num_threads is not None:
-            torch.set_num_threads(self.num_threads)
-        try:
-            with torch.inference_mode():
-                for s in range(0, feats.shape[0], self.batch_size):
-                    e = min(feats.shape[0], s + self.batch_size)
-                    off, sig = net.predict(torch.from_numpy(feats[s:e]))  # (B, P-2) mm each
-                    np.add(off.numpy(), pos_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
-                    if sigma is not None:
-                        sigma[s:e] = sig.numpy()
-        finally:
-            if self.num_threads is not None:
-                torch.set_num_threads(old)
+        with torch_threads(self.num_threads), torch.inference_mode():
+            for s in range(0, feats.shape[0], self.batch_size):
+                e = min(feats.shape[0], s + self.batch_size)
+                off, sig = net.predict(torch.from_numpy(feats[s:e]))  # (B, P-2) mm each
+                np.add(off.numpy(), pos_in[s:e, None], out=out[s:e, 1:-1], casting="unsafe")
+                if sigma is not None:
+                    sigma[s:e] = sig.numpy()
 
     def predict(
         self,
