@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ppnn.cli import paths
+from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -17,18 +17,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="mlp", help="true | slp | csp | mlp | ppnn | ... (default mlp)")
     parser.add_argument("--protons", type=int, default=1_000_000, help="primaries over all angles (default 1000000)")
     parser.add_argument("--angles", type=int, default=180, help="projections over 360 degrees (default 180)")
-    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    parser.add_argument("--energy-MeV", type=float, default=200.0, help="beam energy, MeV (default 200)")
-    parser.add_argument("--physics", default="full", help="em | full (default full)")
+    add_beam_arguments(parser)
     parser.add_argument("--pixel-mm", type=float, default=1.0, help="detector bin and pixel, mm (default 1)")
     parser.add_argument("--field-half-mm", type=float, default=80.0, help="half width of the field, mm (default 80)")
     parser.add_argument("--filter", default="shepp-logan", help="ramp | shepp-logan | cosine | hann (default shepp-logan)")
     parser.add_argument("--sart-iterations", type=int, default=8, help="SART passes (default 8)")
-    parser.add_argument("--cut-sigma", type=float, default=3.0, help="cut width, robust sigmas (0: none)")
-    parser.add_argument("--model", default=None, help="PPNN model directory (default: the shipped model)")
-    parser.add_argument("--mha", default=None, metavar="FILE.mha", help="also write rsp as MetaImage")
-    parser.add_argument("--out", required=True, metavar="CT.h5", help="output HDF5 file")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_output_arguments(parser, cut_help="cut width", out_metavar="CT.h5", mha_image="rsp")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,11 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.imaging.ct import CTConfig, make_ct, write_ct
     from ppnn.imaging.fom import insert_rsp_table, mean_abs_rsp_error_percent, write_mha
 
-    paths.output_file(args.out, option="--out")
-    if args.mha:
-        paths.output_file(args.mha, option="--mha")
-    if args.model is not None:
-        paths.model_dir(args.model)
+    check_output_arguments(args)
     cfg = CTConfig(args.phantom, args.method, args.protons, args.angles, args.seed, args.energy_MeV, args.physics,
                    args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
                    sart_iterations=args.sart_iterations, model=args.model)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ppnn.cli import paths
+from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -19,19 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth-mm", type=float, default=100.0, help="depth of the binning plane, mm (default 100)")
     parser.add_argument("--method", default="mlp", help="true | slp | csp | mlp | ppnn | ... (default mlp)")
     parser.add_argument("--protons", type=int, default=1_000_000, help="primaries (default 1000000)")
-    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
-    parser.add_argument("--energy-MeV", type=float, default=200.0, help="beam energy, MeV (default 200)")
-    parser.add_argument("--physics", default="full", help="em | full (default full)")
+    add_beam_arguments(parser)
     parser.add_argument("--pixel-mm", type=float, default=0.5, help="pixel size, mm (default 0.5)")
     parser.add_argument("--field-x-mm", type=float, nargs=2, default=(-40.0, 70.0), metavar=("LO", "HI"),
                         help="image/field extent in x, mm (default -40 70)")
     parser.add_argument("--field-y-mm", type=float, nargs=2, default=(-2.0, 2.0), metavar=("LO", "HI"),
                         help="image/field extent in y, mm (default -2 2)")
-    parser.add_argument("--cut-sigma", type=float, default=3.0, help="per-pixel cut width, robust sigmas (0: none)")
-    parser.add_argument("--model", default=None, help="PPNN model directory (default: the shipped model)")
-    parser.add_argument("--mha", default=None, metavar="FILE.mha", help="also write wepl_mm as MetaImage")
-    parser.add_argument("--out", required=True, metavar="RAD.h5", help="output HDF5 file")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_output_arguments(parser, cut_help="per-pixel cut width", out_metavar="RAD.h5", mha_image="wepl_mm")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,11 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.imaging.fom import write_mha
     from ppnn.imaging.radiograph import RadiographConfig, make_radiograph, write_radiograph
 
-    paths.output_file(args.out, option="--out")
-    if args.mha:
-        paths.output_file(args.mha, option="--mha")
-    if args.model is not None:
-        paths.model_dir(args.model)
+    check_output_arguments(args)
     cfg = RadiographConfig(args.phantom, args.method, args.depth_mm, args.protons, args.seed, args.energy_MeV,
                            args.physics, args.pixel_mm, tuple(args.field_x_mm), tuple(args.field_y_mm),
                            n_sigma=args.cut_sigma, model=args.model)

@@ -1,0 +1,38 @@
+"""Options shared by the imaging commands (``ppnn radiograph``, ``ppnn ct``): beam, cut, model and output files."""
+
+from __future__ import annotations
+
+import argparse
+
+from ppnn.cli import paths
+
+__all__ = ["add_beam_arguments", "add_output_arguments", "check_output_arguments"]
+
+
+def add_beam_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register ``--seed``, ``--energy-MeV`` (MeV) and ``--physics``."""
+    parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    parser.add_argument("--energy-MeV", type=float, default=200.0, help="beam energy, MeV (default 200)")
+    parser.add_argument("--physics", default="full", help="em | full (default full)")
+
+
+def add_output_arguments(parser: argparse.ArgumentParser, *, cut_help: str, out_metavar: str, mha_image: str) -> None:
+    """Register ``--cut-sigma``, ``--model``, ``--mha``, ``--out`` and ``--no-progress``.
+
+    ``cut_help``: what ``--cut-sigma`` cuts; ``out_metavar``: the HDF5 file's metavar;
+    ``mha_image``: the data set that ``--mha`` writes.
+    """
+    parser.add_argument("--cut-sigma", type=float, default=3.0, help=f"{cut_help}, robust sigmas (0: none)")
+    parser.add_argument("--model", default=None, help="PPNN model directory (default: the shipped model)")
+    parser.add_argument("--mha", default=None, metavar="FILE.mha", help=f"also write {mha_image} as MetaImage")
+    parser.add_argument("--out", required=True, metavar=out_metavar, help="output HDF5 file")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def check_output_arguments(args: argparse.Namespace) -> None:
+    """Check ``--out``, ``--mha`` and ``--model`` before any work (:mod:`ppnn.cli.paths`: one-line errors)."""
+    paths.output_file(args.out, option="--out")
+    if args.mha:
+        paths.output_file(args.mha, option="--mha")
+    if args.model is not None:
+        paths.model_dir(args.model)
