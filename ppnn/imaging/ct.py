@@ -53,9 +53,9 @@ from ppnn import __version__
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_keep
+from ppnn.imaging.h5file import read_result_h5, write_result_h5
 from ppnn.imaging.paths import TRUE_PATH, PathModel, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
-from ppnn.io.atomic import atomic_path
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
 
@@ -401,31 +401,21 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
 
 def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:
     """Write ``ct`` to HDF5 (atomic): ``rsp``, ``rsp_true``, the extra reconstructions, the central sinogram."""
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = CT_FORMAT
-            f.attrs["pixel_mm"] = ct.pixel_mm
-            f.attrs["voxel_mm"] = [ct.pixel_mm, ct.pixel_mm]
-            f.attrs["meta"] = json.dumps(to_jsonable(ct.meta))
-            for k, v, unit in (("rsp", ct.rsp, "1"), ("rsp_true", ct.rsp_true, "1"),
-                               *((k, v, "1") for k, v in ct.extra.items()),
-                               ("sinogram_central_mm", ct.sinogram_central, "mm"),
-                               ("x_centres_mm", ct.x_centres_mm, "mm"), ("z_centres_mm", ct.z_centres_mm, "mm")):
-                d = f.create_dataset(k, data=v, compression="gzip", compression_opts=4)
-                d.attrs["units"] = unit
-    return path
+    return write_result_h5(
+        path, CT_FORMAT, {"pixel_mm": ct.pixel_mm, "voxel_mm": [ct.pixel_mm, ct.pixel_mm]}, ct.meta,
+        (("rsp", ct.rsp, "1"), ("rsp_true", ct.rsp_true, "1"), *((k, v, "1") for k, v in ct.extra.items()),
+         ("sinogram_central_mm", ct.sinogram_central, "mm"),
+         ("x_centres_mm", ct.x_centres_mm, "mm"), ("z_centres_mm", ct.z_centres_mm, "mm")),
+    )
+
+
+def _read_ct(f: h5py.File) -> CTSlice:
+    extra = {k: f[k][()] for k in ("rsp_fbp_central", "rsp_sart") if k in f}
+    return CTSlice(f["rsp"][()], f["rsp_true"][()], extra, f["sinogram_central_mm"][()],
+                   f["x_centres_mm"][()], f["z_centres_mm"][()], float(f.attrs["pixel_mm"]),
+                   json.loads(f.attrs["meta"]))
 
 
 def read_ct(path: str | os.PathLike) -> CTSlice:
     """Read a file of :func:`write_ct`; a wrong file -> :class:`PPNNError` naming it."""
-    try:
-        with h5py.File(path, "r") as f:
-            if f.attrs.get("format") != CT_FORMAT:
-                raise PPNNError(f"{path}: not a {CT_FORMAT} file")
-            extra = {k: f[k][()] for k in ("rsp_fbp_central", "rsp_sart") if k in f}
-            return CTSlice(f["rsp"][()], f["rsp_true"][()], extra, f["sinogram_central_mm"][()],
-                           f["x_centres_mm"][()], f["z_centres_mm"][()], float(f.attrs["pixel_mm"]),
-                           json.loads(f.attrs["meta"]))
-    except (OSError, KeyError) as exc:
-        raise PPNNError(f"{path}: cannot read the CT slice: {exc}") from None
+    return read_result_h5(path, CT_FORMAT, "CT slice", _read_ct)

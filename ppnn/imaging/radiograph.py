@@ -33,9 +33,9 @@ from ppnn import __version__
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_bin_mean
+from ppnn.imaging.h5file import read_result_h5, write_result_h5
 from ppnn.imaging.paths import PathModel, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
-from ppnn.io.atomic import atomic_path
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
 
@@ -261,27 +261,16 @@ _DATASETS = {
 
 def write_radiograph(path: str | os.PathLike, rad: Radiograph) -> Path:
     """Write ``rad`` to an HDF5 file (atomic): datasets with ``units``, ``pixel_mm``, ``depth_mm``, JSON ``meta``."""
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["format"] = RADIOGRAPH_FORMAT
-            f.attrs["pixel_mm"] = rad.pixel_mm
-            f.attrs["depth_mm"] = rad.depth_mm
-            f.attrs["meta"] = json.dumps(to_jsonable(rad.meta))
-            for k, unit in _DATASETS.items():
-                d = f.create_dataset(k, data=getattr(rad, k), compression="gzip", compression_opts=4)
-                d.attrs["units"] = unit
-    return path
+    return write_result_h5(path, RADIOGRAPH_FORMAT, {"pixel_mm": rad.pixel_mm, "depth_mm": rad.depth_mm}, rad.meta,
+                           ((k, getattr(rad, k), unit) for k, unit in _DATASETS.items()))
+
+
+def _read_radiograph(f: h5py.File) -> Radiograph:
+    data: dict[str, Any] = {k: f[k][()] for k in _DATASETS}
+    return Radiograph(**data, pixel_mm=float(f.attrs["pixel_mm"]), depth_mm=float(f.attrs["depth_mm"]),
+                      meta=json.loads(f.attrs["meta"]))
 
 
 def read_radiograph(path: str | os.PathLike) -> Radiograph:
     """Read a file written by :func:`write_radiograph`; a wrong file -> :class:`PPNNError` naming it."""
-    try:
-        with h5py.File(path, "r") as f:
-            if f.attrs.get("format") != RADIOGRAPH_FORMAT:
-                raise PPNNError(f"{path}: not a {RADIOGRAPH_FORMAT} file")
-            data: dict[str, Any] = {k: f[k][()] for k in _DATASETS}
-            return Radiograph(**data, pixel_mm=float(f.attrs["pixel_mm"]), depth_mm=float(f.attrs["depth_mm"]),
-                              meta=json.loads(f.attrs["meta"]))
-    except (OSError, KeyError) as exc:
-        raise PPNNError(f"{path}: cannot read the radiograph: {exc}") from None
+    return read_result_h5(path, RADIOGRAPH_FORMAT, "radiograph", _read_radiograph)
