@@ -42,7 +42,7 @@ from tqdm import tqdm
 
 from ppnn.core.errors import PPNNError
 from ppnn.nn.plus import LOG_SIGMA_RANGE, NET_INPUTS, PPNNPlus, PPNNPlusConfig, plus_features
-from ppnn.nn.training import TrainConfig, TrainingData, TrainResult, _stats, split_tracks
+from ppnn.nn.training import TrainConfig, TrainingData, TrainResult, _after_epoch, _stats, split_tracks
 
 __all__ = ["ONE_SIGMA_COVERAGE", "PlusTrainResult", "plus_samples", "fit_linear_baseline", "fit_mu_scale",
            "fit_sigma_scale", "train_plus"]
@@ -312,19 +312,13 @@ def train_plus(
                 stopped = "diverged"
                 break
             # the objective can be negative (NLL): compare improvements on an absolute scale
-            if best[2] == 0 or row["val_objective"] < best[0] - config.min_delta * max(abs(best[0]), 1.0):
+            improved = best[2] == 0 or row["val_objective"] < best[0] - config.min_delta * max(abs(best[0]), 1.0)
+            if improved:
                 best = (row["val_objective"], row["val_mse_mm2"], epoch, row["val_loss"])
                 best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-                bad_epochs = 0
-            else:
-                bad_epochs += 1
-            if on_epoch is not None and on_epoch(epoch, train_loss, row["val_loss"]) is False:
-                stopped = "callback"
-                break
-            if stopped == "time_limit":
-                break
-            if config.patience is not None and bad_epochs >= config.patience:
-                stopped = "early_stopping"
+            bad_epochs, stopped, stop = _after_epoch(epoch, train_loss, row["val_loss"], improved, bad_epochs, stopped,
+                                                     config.patience, on_epoch)
+            if stop:
                 break
         bar.close()
         train_s = time.perf_counter() - t_train

@@ -433,6 +433,25 @@ def split_tracks(n_tracks: int, n_proj: int, val_fraction: float, seed: int) -> 
     return (train_t[None, :] + block).ravel(), (val_t[None, :] + block).ravel(), len(train_t), n_val
 
 
+def _after_epoch(epoch: int, train_loss: float, val_loss: float, improved: bool, bad_epochs: int, stopped: str,
+                 patience: int | None, on_epoch: Callable[[int, float, float], bool | None] | None,
+                 ) -> tuple[int, str, bool]:
+    """End-of-epoch bookkeeping shared by the PPNN and PPNN+ trainings: (bad epochs, stop reason, stop now).
+
+    ``on_epoch(epoch, train_loss, val_loss)`` returning False stops ("callback"); a run past
+    its time limit (``stopped == "time_limit"``) stops; ``patience`` epochs in a row without
+    improvement stop ("early_stopping").
+    """
+    bad_epochs = 0 if improved else bad_epochs + 1
+    if on_epoch is not None and on_epoch(epoch, train_loss, val_loss) is False:
+        return bad_epochs, "callback", True
+    if stopped == "time_limit":
+        return bad_epochs, stopped, True
+    if patience is not None and bad_epochs >= patience:
+        return bad_epochs, "early_stopping", True
+    return bad_epochs, stopped, False
+
+
 def _stats(a: np.ndarray, chunk: int = 65_536) -> tuple[np.ndarray, np.ndarray]:
     """Column mean and std (float64 accumulation, in chunks); zero std -> 1."""
     s1 = np.zeros(a.shape[1])
@@ -592,19 +611,13 @@ def train(
             if not math.isfinite(val_loss):
                 stopped = "diverged"
                 break
-            if val_loss < best[0] * (1 - config.min_delta):
+            improved = val_loss < best[0] * (1 - config.min_delta)
+            if improved:
                 best = (val_loss, val_mm2, epoch)
                 best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-                bad_epochs = 0
-            else:
-                bad_epochs += 1
-            if on_epoch is not None and on_epoch(epoch, train_loss, val_loss) is False:
-                stopped = "callback"
-                break
-            if stopped == "time_limit":
-                break
-            if config.patience is not None and bad_epochs >= config.patience:
-                stopped = "early_stopping"
+            bad_epochs, stopped, stop = _after_epoch(epoch, train_loss, val_loss, improved, bad_epochs, stopped,
+                                                     config.patience, on_epoch)
+            if stop:
                 break
         bar.close()
         train_s = time.perf_counter() - t_train
