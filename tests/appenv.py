@@ -24,7 +24,8 @@ __all__ = ["prepare_app_env"]
 
 def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
                     datasets: tuple[str, ...] = ("water200_full", "water230_full"),
-                    bench: dict | None = None, train_epochs: int = 2) -> dict[str, str]:
+                    bench: dict | None = None, train_epochs: int = 2,
+                    imaging_protons: int = 3000) -> dict[str, str]:
     """Prepare ``root`` and return the environment variables for the app.
 
     Parameters
@@ -42,6 +43,8 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
         :mod:`ppnn.analysis.timing`); by default a small illustrative one is written.
     train_epochs : int
         Epochs of the stand-in models trained where no model is shipped (2: fast, poor).
+    imaging_protons : int
+        Default primaries of the Imaging page (``PPNN_APP_IMAGING_PROTONS``).
     """
     root = Path(root)
     env = {
@@ -50,6 +53,7 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
         "PPNN_APP_MODEL_DIR": str(root / "models"),
         "PPNN_APP_BENCH_DIR": str(root / "bench"),
         "PPNN_APP_N_BOOT": str(int(n_boot)),
+        "PPNN_APP_IMAGING_PROTONS": str(int(imaging_protons)),
     }
     s = AppSettings.from_env(env)
     for d in (s.data_dir, s.model_dir, s.bench_dir):

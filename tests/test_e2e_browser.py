@@ -53,7 +53,7 @@ SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
 #: the app's navigation (ppnn.app.state.PAGE_TABLE): section -> page titles
 SECTIONS = {"Start": ["Home", "Data", "Models"],
             "Figures": ["RMSE vs depth", "Deviation distributions", "Error vs deviation", "Track explorer",
-                        "Second derivative", "Slab phantom", "Execution time"],
+                        "Second derivative", "Slab phantom", "Execution time", "Imaging"],
             "PPNN": ["Training history", "Train"]}
 
 pytestmark = [
@@ -654,6 +654,34 @@ def test_execution_time_page(ui):
     current = ui.value("time_file")
     ui.select("time_file", "timing.json" if "older" in current else "older.json")
     ui.download_all()
+    ui.assert_all_touched()
+
+
+def test_imaging_page(ui):
+    """Imaging: a radiograph at the small default (PPNN_APP_IMAGING_PROTONS), the profile line,
+    every figure download, HDF5 and MetaImage; then a tiny CT slice of the CTP404 with its RSP table."""
+    ui.goto("Imaging")
+    before = ui.traces()
+    ui.slider("imaging_profile_mm", 3)
+    assert ui.traces() != before
+    ui.download_all()
+    assert ui.download("imaging_dl_h5").startswith(b"\x89HDF\r\n\x1a\n")
+    ui.select("imaging_export_method", "MLP")
+    assert ui.download("imaging_dl_mha").startswith(b"ObjectType = Image")
+    ui.radio("imaging_mode", "CT slice")
+    ui.select("imaging_phantom", "ctp404")
+    ui.select("imaging_methods", "CSP")
+    ui.number("imaging_protons", 2000, submit=False)
+    ui.number("imaging_angles", 4, submit=False)
+    ui.number("imaging_depth_mm", 50, submit=False)
+    ui.number("imaging_seed", 2, submit=False)
+    ui.submit("imaging_form", "Compute")
+    ui.page.wait_for_selector(CHART, state="visible")
+    assert ui.page.locator("[data-testid='stDataFrame']").count() == 1  # the RSP table
+    names = [str(t[0]) for fig in json.loads(ui.traces()) for t in fig]
+    assert "csp" in names and "true" not in names, names
+    ui.download_all()
+    assert ui.download("imaging_dl_h5").startswith(b"\x89HDF\r\n\x1a\n")
     ui.assert_all_touched()
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
-from ppnn.app import discovery, views
+from ppnn.app import discovery, imaging_view, views
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.evalmerge import merge_evaluations
 from ppnn.app.settings import AppSettings
@@ -65,6 +65,10 @@ __all__ = [
     "timing_fig",
     "history_fig",
     "rmse_scatter_fig",
+    "imaging_run",
+    "imaging_figures",
+    "imaging_profile_fig",
+    "imaging_export",
 ]
 
 Stamp = tuple[str, int, int]
@@ -343,3 +347,44 @@ def rmse_scatter_fig(keys: tuple, _ev, variable: str, methods: tuple, direction:
     return views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
 
 
+# ---------------------------------------------------------------- imaging (radiographs, CT slices)
+@st.cache_resource(show_spinner=False)
+def _imaging_store():
+    """The process-wide store of imaging results (4 entries; a 10^6-proton radiograph or CT is a few MB)."""
+
+    return BoundedStore(max_items=4)
+
+
+def imaging_run(mode: str, phantom: str, methods: tuple, protons: int, depth_mm: float, angles: int, seed: int,
+                _progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """``imaging_view.run_imaging`` keyed on the page's widget values (shared, never mutated).
+
+    A bounded store rather than ``st.cache_data``: the progress bar the callback moves is drawn
+    outside the function, which ``st.cache_data`` cannot replay.
+    """
+    key = (mode, phantom, tuple(methods), int(protons), float(depth_mm), int(angles), int(seed))
+    return _imaging_store().get_or_create(key, lambda: imaging_view.run_imaging(
+        mode, phantom, list(methods), int(protons), float(depth_mm), int(angles), int(seed), progress=_progress))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def imaging_figures(key: tuple, _result: dict[str, Any]) -> dict[str, Any]:
+    """Images, differences, MTF and RSP table of one :func:`imaging_run` result (``key``: its arguments)."""
+    images = imaging_view.images_view(_result)
+    diff = imaging_view.images_view(_result, difference=True)
+    mtf_fig, mtf_df, mtf_note = imaging_view.mtf_view(_result)
+    rsp_fig, rsp_df = imaging_view.rsp_view(_result)
+    return {"images": images, "difference": diff, "mtf": (mtf_fig, mtf_df, mtf_note), "rsp": (rsp_fig, rsp_df),
+            "axes": imaging_view.image_axes(_result)}
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def imaging_profile_fig(key: tuple, _result: dict[str, Any], at_mm: float):
+    """``imaging_view.profile_view`` of one result at row ``at_mm``."""
+    return imaging_view.profile_view(_result, float(at_mm))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -> bytes:
+    """``imaging_view.export_bytes``: one method's image as HDF5 or MetaImage bytes."""
+    return imaging_view.export_bytes(_result, method, fmt)

@@ -12,6 +12,8 @@
 ``PPNN_APP_DATASETS``      comma list of default data sets shown (default: all).
 ``PPNN_APP_BENCH_DIR``     benchmark results folder (default ``bench``; ``*.json``).
 ``PPNN_APP_N_BOOT``        bootstrap replicates of the RMSE bands (default 32; 0: none).
+``PPNN_APP_IMAGING_PROTONS`` default primaries of the Imaging page (default 200000;
+                           tests set it small).
 =========================  ==========================================================
 """
 
@@ -78,6 +80,8 @@ class AppSettings:
         Bootstrap replicates for the RMSE bands (0: no bands).
     bench_dir : Path
         Folder searched (recursively) for benchmark result ``*.json`` files.
+    imaging_protons : int
+        Default primaries of a radiograph or CT on the Imaging page.
     """
 
     data_dir: Path
@@ -88,6 +92,7 @@ class AppSettings:
     dataset_names: tuple[str, ...] | None = field(default=None)
     n_boot: int = 32
     bench_dir: Path = REPO_ROOT / "bench"
+    imaging_protons: int = 200_000
 
     def __post_init__(self) -> None:
         if self.protons is not None and self.protons < 100:
@@ -98,6 +103,8 @@ class AppSettings:
             raise PPNNError(f"AppSettings.n_boot: expected >= 0, found {self.n_boot}")
         if self.max_plot_points < 100:
             raise PPNNError(f"AppSettings.max_plot_points: expected >= 100, found {self.max_plot_points}")
+        if self.imaging_protons < 100:
+            raise PPNNError(f"AppSettings.imaging_protons: expected >= 100, found {self.imaging_protons}")
 
     @classmethod
     def from_env(cls, env: Mapping[str, str] | None = None) -> "AppSettings":
@@ -114,4 +121,5 @@ class AppSettings:
             dataset_names=names or None,
             n_boot=int(_int_env(env, "PPNN_APP_N_BOOT", 32, 0)),
             bench_dir=_dir_env(env, "PPNN_APP_BENCH_DIR", "bench"),
+            imaging_protons=int(_int_env(env, "PPNN_APP_IMAGING_PROTONS", 200_000, 100)),
         )

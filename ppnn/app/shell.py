@@ -47,7 +47,8 @@ def navigation():
     for file, title, icon, section in state.PAGE_TABLE:
         sections.setdefault(section, []).append(
             st.Page(str(REPO_ROOT / "pages" / file), title=title, icon=icon, default=(file == state.PAGE_TABLE[0][0])))
-    return st.navigation(sections)
+    # expanded: from 13 pages on Streamlit folds the list after 10 links ("View 3 more") unless told not to
+    return st.navigation(sections, expanded=True)
 
 
 @contextlib.contextmanager

@@ -2,7 +2,7 @@
 
 Key prefixes: ``g_`` global (sidebar, shared by every page), then one prefix
 per page: ``home_``, ``data_``, ``models_``, ``rmse_``, ``dev_``, ``err_``,
-``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``. Widget keys
+``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``, ``imaging_``. Widget keys
 of the global sidebar are ``_w_`` + the persistent key: Streamlit drops the
 state of a widget that a page run does not draw, so the persistent value lives
 under a plain key and is copied into the widget key on every page.
@@ -47,6 +47,7 @@ PAGE_TABLE: tuple[tuple[str, str, str | None, str], ...] = (
     ("7_Second_derivative.py", "Second derivative", None, "Figures"),
     ("8_Slab_phantom.py", "Slab phantom", None, "Figures"),
     ("9_Execution_time.py", "Execution time", None, "Figures"),
+    ("12_Imaging.py", "Imaging", None, "Figures"),
     ("10_Training_history.py", "Training history", None, "PPNN"),
     ("11_Train.py", "Train", None, "PPNN"),
 )
@@ -63,7 +64,7 @@ METHOD_LABELS: dict[str, str] = {"mlp": "MLP", "ppnn": "PPNN", "slp": "SLP", "cs
 
 PAGE_PREFIXES: tuple[str, ...] = (
     "g_", "home_", "data_", "models_", "rmse_", "dev_", "err_", "drmse_", "d2_",
-    "slab_", "time_", "hist_", "train_",
+    "slab_", "time_", "hist_", "train_", "imaging_",
 )
 
 SESSION_DEFAULTS: dict[str, Any] = {
@@ -99,6 +100,13 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "train_epochs": 5,
     "train_seed": 0,
     "train_name": "",
+    "imaging_mode": "radiograph",
+    "imaging_phantom": "resolution_d100",
+    "imaging_methods": ["slp", "mlp", "ppnn"],
+    "imaging_depth_mm": 100.0,
+    "imaging_angles": 36,
+    "imaging_seed": 1,
+    # imaging_protons: AppSettings.imaging_protons (PPNN_APP_IMAGING_PROTONS), set by the page
 }
 
 
