@@ -123,3 +123,18 @@ def test_require_interior_truth_is_one_line(tmp_path: Path, ts) -> None:
     assert "\n" not in msg and msg.startswith(str(path))
     assert "evaluate (RMSE against the true path) needs the true path between the planes" in msg
     assert "--depth-step-mm" in msg
+
+
+def test_writer_skips_zero_width_hits_of_a_scanner_without_planes(tmp_path: Path, ts) -> None:
+    """A scanner with only an energy detector yields (N, 0) tracker hits: the chunked writer
+    stores the track set without them (HDF5 cannot chunk a zero-width dataset)."""
+    with TrackSetWriter(tmp_path / "w.h5", ts.z_mm, ts.meta) as w:
+        for rows in (slice(0, 100), slice(100, 300)):
+            part = ts.subset(rows)
+            empty = np.zeros((part.n_tracks, 0), dtype=np.float32)
+            w.append({**part.fields(), "x_hits_mm": empty, "y_hits_mm": empty})
+    back = read_trackset(tmp_path / "w.h5")
+    assert back.n_tracks == 300
+    np.testing.assert_array_equal(back.x_mm, ts.x_mm[:300])
+    with h5py.File(tmp_path / "w.h5", "r") as f:
+        assert "x_hits_mm" not in f and "y_hits_mm" not in f

@@ -710,7 +710,8 @@ class TrackSetWriter:
         n = fields["x_mm"].shape[0]
         if n == 0:
             return
-        have = tuple(k for k in OPTIONAL_TRACK_FIELDS if k in fields)
+        # a zero-width (N, 0) field (tracker hits of a scanner without planes) holds nothing: not stored
+        have = tuple(k for k in OPTIONAL_TRACK_FIELDS if k in fields and 0 not in np.shape(fields[k])[1:])
         if self._optional is None:
             self._optional = have
             for k in have:
