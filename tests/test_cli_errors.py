@@ -206,8 +206,8 @@ SPECS: dict[str, tuple[list[str], dict[str, str]]] = {
               "--out", "{outdir}", "--workers", "1", "--no-progress"],
              {"tracks": "tracks", "model": "model", "coeffs": "json", "outdir": "out_dir"}),
     # imaging (issue 13): the paths are checked before anything is simulated
-    "radiograph": (["radiograph", "--protons", "100", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
-                    "--no-progress"], {"model": "model", "mha": "out_file", "out": "out_file"}),
+    "radiograph": (["radiograph", "--tracks", "{tracks}", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
+                    "--no-progress"], {"tracks": "tracks", "model": "model", "mha": "out_file", "out": "out_file"}),
     "ct": (["ct", "--protons", "100", "--angles", "2", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
             "--no-progress"], {"model": "model", "mha": "out_file", "out": "out_file"}),
 }

@@ -5,11 +5,17 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ppnn.cli import paths
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 
 __all__ = ["HELP", "add_arguments", "run"]
 
-HELP = "simulate a proton radiograph of a voxel phantom binned along an estimator's paths (HDF5 wepl_mm, wepl_true_mm)"
+HELP = ("simulate a proton radiograph of a voxel phantom (or bin a track set, e.g. an imported GATE scan, "
+        "with --tracks) along an estimator's paths (HDF5 wepl_mm, wepl_true_mm)")
+
+#: image extent of a simulated phantom radiograph when none is given, mm
+PHANTOM_FIELD_X_MM = (-40.0, 70.0)
+PHANTOM_FIELD_Y_MM = (-2.0, 2.0)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,30 +27,60 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--protons", type=int, default=1_000_000, help="primaries (default 1000000)")
     add_beam_arguments(parser)
     parser.add_argument("--pixel-mm", type=float, default=0.5, help="pixel size, mm (default 0.5)")
-    parser.add_argument("--field-x-mm", type=float, nargs=2, default=(-40.0, 70.0), metavar=("LO", "HI"),
-                        help="image/field extent in x, mm (default -40 70)")
-    parser.add_argument("--field-y-mm", type=float, nargs=2, default=(-2.0, 2.0), metavar=("LO", "HI"),
-                        help="image/field extent in y, mm (default -2 2)")
+    parser.add_argument("--field-x-mm", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                        help="image/field extent in x, mm (default -40 70 for a phantom, the exit positions' "
+                             "range for --tracks)")
+    parser.add_argument("--field-y-mm", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                        help="image/field extent in y, mm (default -2 2 for a phantom, the exit positions' "
+                             "range for --tracks)")
+    parser.add_argument("--tracks", default=None, metavar="F.h5",
+                        help="bin this track set (e.g. `ppnn import-gate` output) instead of simulating a phantom; "
+                             "wepl_true_mm is then NaN")
+    parser.add_argument("--depth-step-mm", type=float, default=None, metavar="D",
+                        help="with --tracks: reconstruction grid step, mm (required for a two-plane scan)")
+    parser.add_argument("--run", type=int, default=None, metavar="R",
+                        help="with --tracks: only run R (one projection of an imported scan)")
     add_output_arguments(parser, cut_help="per-pixel cut width", out_metavar="RAD.h5", mha_image="wepl_mm")
 
 
 def run(args: argparse.Namespace) -> int:
     """Make the radiograph; print one line with the protons kept and the time; returns 0."""
     # numba and torch are imported here, not at module import: `ppnn --help` stays fast
-    from ppnn.imaging.fom import write_mha
-    from ppnn.imaging.radiograph import RadiographConfig, make_radiograph, write_radiograph
+    from ppnn.imaging.radiograph import RadiographConfig, make_radiograph
+    from ppnn.imaging.scan_radiograph import radiograph_from_tracks
 
+    tracks = None if args.tracks is None else paths.input_file(args.tracks, option="--tracks", kind="trackset")
     check_output_arguments(args)
+    if tracks is not None:
+        rad = radiograph_from_tracks(tracks, method=args.method, depth_mm=args.depth_mm, pixel_mm=args.pixel_mm,
+                                     field_x_mm=None if args.field_x_mm is None else tuple(args.field_x_mm),
+                                     field_y_mm=None if args.field_y_mm is None else tuple(args.field_y_mm),
+                                     n_sigma=args.cut_sigma, model=args.model, depth_step_mm=args.depth_step_mm, run=args.run,
+                                     progress=not args.no_progress)
+        _write(args, rad)
+        m = rad.meta
+        print(f"{args.out}: {args.method} radiograph of {tracks} at {args.depth_mm:g} mm, "
+              f"{rad.wepl_mm.shape[1]} x {rad.wepl_mm.shape[0]} pixels of {rad.pixel_mm:g} mm, "
+              f"{m['protons_kept']} of {m['protons_in_file']} protons kept, {m['wall_time_s']:.1f} s", file=sys.stdout)
+        return 0
     cfg = RadiographConfig(args.phantom, args.method, args.depth_mm, args.protons, args.seed, args.energy_MeV,
-                           args.physics, args.pixel_mm, tuple(args.field_x_mm), tuple(args.field_y_mm),
-                           n_sigma=args.cut_sigma, model=args.model)
+                           args.physics, args.pixel_mm, tuple(args.field_x_mm or PHANTOM_FIELD_X_MM),
+                           tuple(args.field_y_mm or PHANTOM_FIELD_Y_MM), n_sigma=args.cut_sigma, model=args.model)
     rad = make_radiograph(cfg, progress=not args.no_progress)
-    write_radiograph(args.out, rad)
-    if args.mha:
-        write_mha(args.mha, rad.wepl_mm, (rad.pixel_mm, rad.pixel_mm),
-                  (float(rad.y_edges_mm[0]) + rad.pixel_mm / 2, float(rad.x_edges_mm[0]) + rad.pixel_mm / 2))
+    _write(args, rad)
     m = rad.meta
     print(f"{args.out}: {args.method} radiograph of {cfg.phantom.name} at {cfg.depth_mm:g} mm, "
           f"{rad.wepl_mm.shape[1]} x {rad.wepl_mm.shape[0]} pixels of {rad.pixel_mm:g} mm, "
           f"{m['protons_kept']} of {m['protons_simulated']} protons kept, {m['wall_time_s']:.1f} s", file=sys.stdout)
     return 0
+
+
+def _write(args: argparse.Namespace, rad) -> None:
+    """The HDF5 file and, with ``--mha``, the MetaImage of ``wepl_mm``."""
+    from ppnn.imaging.fom import write_mha
+    from ppnn.imaging.radiograph import write_radiograph
+
+    write_radiograph(args.out, rad)
+    if args.mha:
+        write_mha(args.mha, rad.wepl_mm, (rad.pixel_mm, rad.pixel_mm),
+                  (float(rad.y_edges_mm[0]) + rad.pixel_mm / 2, float(rad.x_edges_mm[0]) + rad.pixel_mm / 2))
