@@ -57,26 +57,18 @@ def run(args: argparse.Namespace) -> int:
                                      field_y_mm=None if args.field_y_mm is None else tuple(args.field_y_mm),
                                      n_sigma=args.cut_sigma, model=args.model, depth_step_mm=args.depth_step_mm, run=args.run,
                                      progress=not args.no_progress)
-        _write(args, rad)
-        m = rad.meta
-        print(f"{args.out}: {args.method} radiograph of {tracks} at {args.depth_mm:g} mm, "
-              f"{rad.wepl_mm.shape[1]} x {rad.wepl_mm.shape[0]} pixels of {rad.pixel_mm:g} mm, "
-              f"{m['protons_kept']} of {m['protons_in_file']} protons kept, {m['wall_time_s']:.1f} s", file=sys.stdout)
+        _write(args, rad, str(tracks), rad.meta["protons_in_file"])
         return 0
     cfg = RadiographConfig(args.phantom, args.method, args.depth_mm, args.protons, args.seed, args.energy_MeV,
                            args.physics, args.pixel_mm, tuple(args.field_x_mm or PHANTOM_FIELD_X_MM),
                            tuple(args.field_y_mm or PHANTOM_FIELD_Y_MM), n_sigma=args.cut_sigma, model=args.model)
     rad = make_radiograph(cfg, progress=not args.no_progress)
-    _write(args, rad)
-    m = rad.meta
-    print(f"{args.out}: {args.method} radiograph of {cfg.phantom.name} at {cfg.depth_mm:g} mm, "
-          f"{rad.wepl_mm.shape[1]} x {rad.wepl_mm.shape[0]} pixels of {rad.pixel_mm:g} mm, "
-          f"{m['protons_kept']} of {m['protons_simulated']} protons kept, {m['wall_time_s']:.1f} s", file=sys.stdout)
+    _write(args, rad, cfg.phantom.name, rad.meta["protons_simulated"])
     return 0
 
 
-def _write(args: argparse.Namespace, rad) -> None:
-    """The HDF5 file and, with ``--mha``, the MetaImage of ``wepl_mm``."""
+def _write(args: argparse.Namespace, rad, source: str, n_protons: int) -> None:
+    """The HDF5 file, with ``--mha`` the MetaImage of ``wepl_mm``, and the one summary line."""
     from ppnn.imaging.fom import write_mha
     from ppnn.imaging.radiograph import write_radiograph
 
@@ -84,3 +76,6 @@ def _write(args: argparse.Namespace, rad) -> None:
     if args.mha:
         write_mha(args.mha, rad.wepl_mm, (rad.pixel_mm, rad.pixel_mm),
                   (float(rad.y_edges_mm[0]) + rad.pixel_mm / 2, float(rad.x_edges_mm[0]) + rad.pixel_mm / 2))
+    print(f"{args.out}: {args.method} radiograph of {source} at {args.depth_mm:g} mm, "
+          f"{rad.wepl_mm.shape[1]} x {rad.wepl_mm.shape[0]} pixels of {rad.pixel_mm:g} mm, "
+          f"{rad.meta['protons_kept']} of {n_protons} protons kept, {rad.meta['wall_time_s']:.1f} s", file=sys.stdout)
