@@ -676,7 +676,9 @@ def test_imaging_page(ui):
     ui.number("imaging_depth_mm", 50, submit=False)
     ui.number("imaging_seed", 2, submit=False)
     ui.submit("imaging_form", "Compute")
-    ui.page.wait_for_selector(CHART, state="visible")
+    # a cold numba cache compiles the CT kernels on this first CT run: wait for the RSP table itself
+    ui.page.wait_for_selector("[data-testid='stDataFrame']", state="visible", timeout=240_000)
+    ui.settle()
     assert ui.page.locator("[data-testid='stDataFrame']").count() == 1  # the RSP table
     names = [str(t[0]) for fig in json.loads(ui.traces()) for t in fig]
     assert "csp" in names and "true" not in names, names
