@@ -113,8 +113,11 @@ def run(out: Path) -> dict[str, Any]:
         "datasets": {n: str(dataset_path(n, settings.data_dir)) for n in DEFAULT_DATASETS},
         "n_boot": settings.n_boot, "cuts": list(CUTS),
         "definition": "wall seconds from the action until the script run is over and a chart shows",
-        "note": "other agents' processes share the cores (see load_average): an upper bound on a quiet machine",
     }
+    # the note follows the measured load: above 1 per core other processes shared the machine
+    busy = res["load_average"][0] > (os.cpu_count() or 1)
+    res["note"] = ("other processes shared the cores (see load_average): an upper bound on a quiet machine"
+                   if busy else "machine otherwise idle at the start (see load_average)")
     port = _free_port()
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_app_streamlit_{port}.log"
     with open(log_path, "wb") as log:
