@@ -23,11 +23,9 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -37,6 +35,7 @@ from playwright.sync_api import sync_playwright
 from ppnn.app.settings import AppSettings
 from ppnn.io.atomic import write_json_atomic
 from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_config, dataset_is_current, dataset_path
+from ppnn.app.serve import free_port, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -56,24 +55,6 @@ _RUNNING_JS = ("() => { const a = document.querySelector('[data-testid=\"stApp\"
                " return a !== null && a.getAttribute('data-test-script-state') === 'running'; }")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"streamlit exited with status {proc.returncode}")
-        try:
-            with urllib.request.urlopen(url + "/_stcore/health", timeout=2) as r:
-                if r.read().strip() == b"ok":
-                    return
-        except OSError:
-            time.sleep(0.3)
-    raise RuntimeError(f"streamlit did not answer {url}/_stcore/health within {timeout_s} s")
 
 
 def _timed_run(page: Any, action: Any, *, chart: bool = True, timeout_ms: int = 600_000) -> float:
@@ -118,7 +99,7 @@ def run(out: Path) -> dict[str, Any]:
     busy = res["load_average"][0] > (os.cpu_count() or 1)
     res["note"] = ("other processes shared the cores (see load_average): an upper bound on a quiet machine"
                    if busy else "machine otherwise idle at the start (see load_average)")
-    port = _free_port()
+    port = free_port()
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_app_streamlit_{port}.log"
     with open(log_path, "wb") as log:
         proc = subprocess.Popen(
@@ -127,7 +108,7 @@ def run(out: Path) -> dict[str, Any]:
             cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
         url = f"http://127.0.0.1:{port}"
         try:
-            _wait_healthy(url, proc)
+            wait_healthy(url, proc, timeout_s=120.0)
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True)
                 page = browser.new_page(viewport={"width": 1400, "height": 1000})
