@@ -293,13 +293,25 @@ def model_section(out: dict) -> dict:
                        "machine (load average in 'machine')"}
 
 
+def long_job(out: Path, n: int) -> dict:
+    """The fused simulate+reconstruct+bin job of ``n`` full-physics protons on 2 workers, tracks not kept."""
+    r = scan(out, "--physics", "full", "--protons", str(n), "--no-keep-tracks",
+             "--protons-per-task", "250000", workers=2)
+    return {"protons": n, "seconds": r["seconds"], "process_seconds": r["process_seconds"],
+            "fused_stage_s": stage(r, "simulate+reconstruct+bin")["seconds"],
+            "peak_rss_MB": r["peak_rss"], "protons_per_s": n / r["seconds"]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim", default="100000,400000", help="simulate sizes (protons)")
     ap.add_argument("--reco", default="250000,1000000", help="reconstruct+bin sizes (tracks)")
     ap.add_argument("--long", default="1000000,10000000", help="long fused job sizes (protons)")
     ap.add_argument("--only", default=None, help="comma list of sections to (re)measure into the existing JSON: "
-                                                   "zarr (HDF5 vs Zarr), cpu (CPU cost per item); the model is always recomputed")
+                                                   "zarr (HDF5 vs Zarr), cpu (CPU cost per item), long (the --long jobs, "
+                                                   "added to the existing ones); the model is always recomputed")
+    ap.add_argument("--work-dir", default=None, help="with --only long: keep the long jobs' chunk files here "
+                                                      "(default: a temporary folder)")
     ap.add_argument("--json", default=str(ROOT / "bench" / "results" / "dist.json"))
     args = ap.parse_args()
     if args.only:
@@ -312,6 +324,12 @@ def main() -> int:
                 h5.unlink()
             if "cpu" in args.only.split(","):
                 out["cpu_cost"] = cpu_costs(Path(td))
+            if "long" in args.only.split(","):
+                work = Path(args.work_dir) if args.work_dir else Path(td)
+                for n in (int(v) for v in args.long.split(",")):
+                    load0 = os.getloadavg()
+                    out.setdefault("long_job", {})[str(n)] = long_job(work / f"long_{n}", n)
+                    out["long_job"][str(n)]["load_average_start_end"] = [load0, os.getloadavg()]
         out["scaling_model"] = model_section(out)
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
         print(json.dumps({"cpu_cost": out.get("cpu_cost"), "pred_1e9": out["scaling_model"]["predicted_1e9_protons_s"]},
@@ -355,13 +373,7 @@ def main() -> int:
         for f in files.values():
             f.unlink()
         out["overheads"] = overheads()
-        long: dict = {}
-        for n in longs:
-            r = scan(tmp / f"long_{n}", "--physics", "full", "--protons", str(n), "--no-keep-tracks",
-                     "--protons-per-task", "250000", workers=2)
-            long[str(n)] = {"protons": n, "seconds": r["seconds"], "process_seconds": r["process_seconds"],
-                            "fused_stage_s": stage(r, "simulate+reconstruct+bin")["seconds"],
-                            "peak_rss_MB": r["peak_rss"], "protons_per_s": n / r["seconds"]}
+        long = {str(n): long_job(tmp / f"long_{n}", n) for n in longs}
         out["long_job"] = long
         out["cpu_cost"] = cpu_costs(tmp)
     out["scaling_model"] = model_section(out)
