@@ -59,8 +59,9 @@ from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_ma
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
 
-__all__ = ["ALGORITHMS", "FILTERS", "CTConfig", "CTSlice", "ramp_filter", "dd_backproject", "make_ct", "make_ct_multi",
-           "write_ct", "read_ct", "CT_FORMAT", "angle_seed"]
+__all__ = ["ALGORITHMS", "FILTERS", "CTConfig", "CTSlice", "ramp_filter", "dd_backproject", "bin_along_paths",
+           "mean_projection", "central_reconstructions", "make_ct", "make_ct_multi", "write_ct", "read_ct", "CT_FORMAT",
+           "angle_seed"]
 
 CT_FORMAT = "ppnn-ct"
 ALGORITHMS: tuple[str, ...] = ("fbp", "fbp-central", "sart")
@@ -274,6 +275,41 @@ def _dd_accumulate(xs, w, keep, u0, inv_du, s_w, s_n):  # pragma: no cover - com
                 s_n[d, j] += 1.0
 
 
+def bin_along_paths(xs: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], d_c: int, u0_mm: float, du_mm: float,
+                    n_sigma: float, s_w: np.ndarray, s_n: np.ndarray) -> int:
+    """Distance-driven binning of one block of protons of one projection; returns the protons kept.
+
+    ``xs`` (m, P) path positions (beam-frame lateral, mm) at the P depth planes; ``w`` (m,) WEPL, mm;
+    ``cuts`` the (m,) variables cut at ``n_sigma`` robust sigmas per detector bin (the bin where the
+    path crosses plane ``d_c``, :func:`ppnn.imaging.binning.robust_keep`); bins start at ``u0_mm``,
+    ``du_mm`` wide.  Adds to the sums ``s_w`` (P, n_u) (WEPL) and ``s_n`` (P, n_u) (counts) in place.
+    """
+    n_u = s_w.shape[1]
+    ic = np.clip(np.floor((xs[:, d_c] - u0_mm) / du_mm).astype(np.int64), 0, n_u - 1)
+    keep = robust_keep(ic, cuts, n_u, n_sigma)
+    _dd_accumulate(np.ascontiguousarray(xs), w, keep, u0_mm, 1.0 / du_mm, s_w, s_n)
+    return int(keep.sum())
+
+
+def mean_projection(s_w: np.ndarray, s_n: np.ndarray, background_wepl_mm: float) -> np.ndarray:
+    """(P, n_u) mean WEPL per depth plane and bin less the background's (mm); empty bins 0 (background only)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(s_n > 0, s_w / np.maximum(s_n, 1) - background_wepl_mm, 0.0)
+
+
+def central_reconstructions(sino: np.ndarray, theta_deg: np.ndarray, pixel_mm: float, filter_name: str,
+                            sart_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """scikit-image's FBP (:func:`~skimage.transform.iradon`) and SART (``sart_iterations`` passes of
+    :func:`~skimage.transform.iradon_sart`) of the central sinogram ``sino`` (n_u, n_angles), mm;
+    returns (fbp, sart) of ``RSP - background`` (n_u, n_u)."""
+    # scikit-image works in pixel units: line integrals / pixel size
+    fbp_c = iradon(sino / pixel_mm, theta=theta_deg, filter_name=filter_name, circle=True)
+    sart = None
+    for _ in range(sart_iterations):
+        sart = iradon_sart(sino / pixel_mm, theta=theta_deg, image=sart)
+    return fbp_c, sart
+
+
 class _Recon:
     """Binning and back-projection state of one method (:func:`make_ct_multi`)."""
 
@@ -347,17 +383,13 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
                 xs = r.pm.positions(rows, "x")  # (m, P)
                 r.t_paths += time.perf_counter() - t2
                 t2 = time.perf_counter()
-                ic = np.clip(np.floor((xs[:, r.d_c] - u0) / du).astype(np.int64), 0, n_u - 1)
-                keep = robust_keep(ic, cuts, n_u, config.n_sigma)
-                r.n_kept += int(keep.sum())
-                _dd_accumulate(np.ascontiguousarray(xs), w, keep, u0, 1.0 / du, r.s_w, r.s_n)
+                r.n_kept += bin_along_paths(xs, w, cuts, r.d_c, u0, du, config.n_sigma, r.s_w, r.s_n)
                 r.t_bin += time.perf_counter() - t2
             t1 = time.perf_counter()
         t_sim += time.perf_counter() - t1
         for r in recs.values():
             t2 = time.perf_counter()
-            with np.errstate(invalid="ignore", divide="ignore"):
-                q = np.where(r.s_n > 0, r.s_w / np.maximum(r.s_n, 1) - b * L, 0.0)  # empty bins: background only
+            q = mean_projection(r.s_w, r.s_n, b * L)
             r.sino[:, k] = q[r.d_c]
             r.image += dd_backproject(ramp_filter(q, du, config.filter_name), r.t_planes, u_c,
                                       float(config.angles_rad[k]), x_img, z_img, (cx, cz))
@@ -375,11 +407,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     out = {}
     for name, r in recs.items():
         t1 = time.perf_counter()
-        # scikit-image works in pixel units: line integrals / pixel size
-        fbp_c = iradon(r.sino / du, theta=theta, filter_name=config.filter_name, circle=True)
-        sart = None
-        for _ in range(config.sart_iterations):
-            sart = iradon_sart(r.sino / du, theta=theta, image=sart)
+        fbp_c, sart = central_reconstructions(r.sino, theta, du, config.filter_name, config.sart_iterations)
         t_lib = time.perf_counter() - t1
         cfg = dataclasses.replace(config, method=name)
         own = r.t_paths + r.t_bin + r.t_bp + t_lib
