@@ -189,7 +189,8 @@ class CTSlice:
     Attributes
     ----------
     rsp, rsp_true : (n, n)
-        Reconstruction of the chosen algorithm (distance-driven FBP) and the truth.
+        Reconstruction of the chosen algorithm (distance-driven FBP) and the truth
+        (``rsp_true`` None for a track set without a phantom map: not written).
     extra : dict of (n, n) arrays
         ``rsp_fbp_central``, ``rsp_sart``.
     sinogram_central : (n_u, n_angles)
@@ -200,7 +201,7 @@ class CTSlice:
     """
 
     rsp: np.ndarray
-    rsp_true: np.ndarray
+    rsp_true: np.ndarray | None
     extra: dict
     sinogram_central: np.ndarray
     x_centres_mm: np.ndarray
@@ -428,10 +429,15 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
 
 
 def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:
-    """Write ``ct`` to HDF5 (atomic): ``rsp``, ``rsp_true``, the extra reconstructions, the central sinogram."""
+    """Write ``ct`` to HDF5 (atomic): ``rsp``, ``rsp_true`` (when known; else the attribute ``truth`` says
+    why not), the extra reconstructions, the central sinogram."""
+    attrs = {"pixel_mm": ct.pixel_mm, "voxel_mm": [ct.pixel_mm, ct.pixel_mm]}
+    if ct.rsp_true is None:
+        attrs["truth"] = str(ct.meta.get("truth", "none: no phantom map (rsp_true not written)"))
+    truth = () if ct.rsp_true is None else (("rsp_true", ct.rsp_true, "1"),)
     return write_result_h5(
-        path, CT_FORMAT, {"pixel_mm": ct.pixel_mm, "voxel_mm": [ct.pixel_mm, ct.pixel_mm]}, ct.meta,
-        (("rsp", ct.rsp, "1"), ("rsp_true", ct.rsp_true, "1"), *((k, v, "1") for k, v in ct.extra.items()),
+        path, CT_FORMAT, attrs, ct.meta,
+        (("rsp", ct.rsp, "1"), *truth, *((k, v, "1") for k, v in ct.extra.items()),
          ("sinogram_central_mm", ct.sinogram_central, "mm"),
          ("x_centres_mm", ct.x_centres_mm, "mm"), ("z_centres_mm", ct.z_centres_mm, "mm")),
     )
@@ -439,7 +445,7 @@ def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:
 
 def _read_ct(f: h5py.File) -> CTSlice:
     extra = {k: f[k][()] for k in ("rsp_fbp_central", "rsp_sart") if k in f}
-    return CTSlice(f["rsp"][()], f["rsp_true"][()], extra, f["sinogram_central_mm"][()],
+    return CTSlice(f["rsp"][()], f["rsp_true"][()] if "rsp_true" in f else None, extra, f["sinogram_central_mm"][()],
                    f["x_centres_mm"][()], f["z_centres_mm"][()], float(f.attrs["pixel_mm"]),
                    json.loads(f.attrs["meta"]))
 
