@@ -52,7 +52,7 @@ SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
 SECTIONS = {"Start": ["Home", "Data", "Models"],
             "Figures": ["RMSE vs depth", "Deviation distributions", "Error vs deviation", "Track explorer",
                         "Second derivative", "Slab phantom", "Execution time", "Imaging"],
-            "PPNN": ["Training history", "Train"]}
+            "PPNN": ["Training history", "Train"], "Scale out": ["Scan"]}
 
 pytestmark = [
     pytest.mark.e2e,

@@ -2,7 +2,7 @@
 
 Key prefixes: ``g_`` global (sidebar, shared by every page), then one prefix
 per page: ``home_``, ``data_``, ``models_``, ``rmse_``, ``dev_``, ``err_``,
-``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``, ``imaging_``. Widget keys
+``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``, ``imaging_``, ``scan_``. Widget keys
 of the global sidebar are ``_w_`` + the persistent key: Streamlit drops the
 state of a widget that a page run does not draw, so the persistent value lives
 under a plain key and is copied into the widget key on every page.
@@ -50,6 +50,7 @@ PAGE_TABLE: tuple[tuple[str, str, str | None, str], ...] = (
     ("12_Imaging.py", "Imaging", None, "Figures"),
     ("10_Training_history.py", "Training history", None, "PPNN"),
     ("11_Train.py", "Train", None, "PPNN"),
+    ("14_Scan.py", "Scan", None, "Scale out"),
 )
 
 #: sidebar cut options: no cut, 1/2/3 sigma, or a free k
@@ -64,7 +65,7 @@ METHOD_LABELS: dict[str, str] = {"mlp": "MLP", "ppnn": "PPNN", "slp": "SLP", "cs
 
 PAGE_PREFIXES: tuple[str, ...] = (
     "g_", "home_", "data_", "models_", "rmse_", "dev_", "err_", "drmse_", "d2_",
-    "slab_", "time_", "hist_", "train_", "imaging_",
+    "slab_", "time_", "hist_", "train_", "imaging_", "scan_",
 )
 
 SESSION_DEFAULTS: dict[str, Any] = {
@@ -107,6 +108,16 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "imaging_angles": 36,
     "imaging_seed": 1,
     # imaging_protons: AppSettings.imaging_protons (PPNN_APP_IMAGING_PROTONS), set by the page
+    "scan_protons": 100_000,
+    "scan_physics": "full",
+    "scan_method": "mlp-numba",
+    "scan_seed": 1,
+    "scan_protons_per_task": 25_000,
+    "scan_fused": True,
+    "scan_cluster": "local",
+    "scan_scheduler": "",
+    "scan_out": "",
+    # scan_workers: scan_view.default_workers() (one per core), set by the page
 }
 
 

@@ -39,7 +39,7 @@ from distributed import Client, as_completed
 from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.resources import peak_rss_MB
-from ppnn.dist.backend import torch_capable
+from ppnn.dist.backend import device_available, torch_capable
 from ppnn.dist.cluster import ClusterConfig, ClusterInfo, connect
 from ppnn.dist.exact import INV_BITS, MAX_ROWS_PER_TASK, tree_sum
 from ppnn.dist.jobs import BinSpec, RecoJob, RecoSpec, SimJob
@@ -433,6 +433,8 @@ def run_scan(out: str | Path, *, cluster: ClusterConfig = ClusterConfig(), track
     resume : bool
         Reuse the chunk files of an interrupted run of the same job (default).
     progress : callable(stage, done, total), optional
+        :data:`Progress`, called in the calling thread as chunks of a stage finish (the
+        CLI's bars and the app's Scan page draw from it).
     on_connect : callable(client, info), optional
         Called once the cluster is up (e.g. to show the dashboard link).
 
@@ -447,19 +449,25 @@ def run_scan(out: str | Path, *, cluster: ClusterConfig = ClusterConfig(), track
     # every input is checked before a cluster starts or anything is written
     source = open_source(tracks) if tracks is not None else None
     if source is not None:
-        _estimator(reco, source.header)
+        est, _ = _estimator(reco, source.header)
     else:
         if not isinstance(simulation, SimulationConfig):
             raise PPNNError(f"scan: simulation must be a SimulationConfig, got {type(simulation).__name__}")
         empty = {"n_kept": np.zeros(1, np.int64), "nuclear": np.zeros(3, np.int64)}
         z = plane_depths_mm(simulation.phantom.thickness_mm, simulation.plane_spacing_mm)
-        _estimator(reco, SourceHeader(z, _sim_meta(simulation, empty, {}), None, 0))
+        est, _ = _estimator(reco, SourceHeader(z, _sim_meta(simulation, empty, {}), None, 0))
         SimJob.make(simulation, protons_per_task, None)
     if not (1 <= rows_per_task <= MAX_ROWS_PER_TASK):
         raise PPNNError(f"rows per task: expected an int in [1, {MAX_ROWS_PER_TASK}], got {rows_per_task!r}")
+    if reco.device == "cuda":  # refused before a cluster starts where that can be known here
+        if not torch_capable(est):
+            raise PPNNError(f"device cuda: method {est.name} has no torch form (slp, mlp, mlp-numba and ppnn have)")
+        if cluster.scheduler is None and not device_available():  # the embedded workers see this machine's devices
+            raise PPNNError("device cuda: torch sees no CUDA device on this machine (use --device auto or cpu)")
     with connect(cluster) as (client, info):
         if on_connect is not None:
             on_connect(client, info)
+        resolve_backend(client, reco.device, est)  # every worker's devices, before any stage writes
         stages: list[StageStats] = []
         if simulation is not None and not keep_tracks:
             result, st = run_fused(client, simulation, out, reco=reco, bins=bins, protons_per_task=protons_per_task,
