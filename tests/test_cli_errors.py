@@ -210,6 +210,10 @@ SPECS: dict[str, tuple[list[str], dict[str, str]]] = {
                     "--no-progress"], {"tracks": "tracks", "model": "model", "mha": "out_file", "out": "out_file"}),
     "ct": (["ct", "--protons", "100", "--angles", "2", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
             "--no-progress"], {"model": "model", "mha": "out_file", "out": "out_file"}),
+    # a variant of a command: "COMMAND --option" (the command is the first word)
+    "ct --tracks": (["ct", "--tracks", "{tracks}", "--mlp-coeffs", "{coeffs}", "--model", "{model}", "--mha", "{mha}",
+                     "--out", "{out}", "--no-progress"],
+                    {"tracks": "tracks", "coeffs": "json", "model": "model", "mha": "out_file", "out": "out_file"}),
 }
 
 
@@ -229,7 +233,7 @@ CASES = [pytest.param(cmd, field, bad, id=f"{cmd}-{field}-{bad}")
 
 
 def test_every_command_is_covered() -> None:
-    assert set(SPECS) == set(COMMANDS)
+    assert {c.split()[0] for c in SPECS} == set(COMMANDS)
 
 
 @pytest.mark.parametrize("cmd, field, bad", CASES)
@@ -250,7 +254,7 @@ def test_bad_path_one_line_exit_2_nothing_touched(files, capsys, cmd: str, field
     lines = err.splitlines()
     assert len(lines) == 1, err
     line = lines[0]
-    assert line.startswith(f"ppnn {cmd}: error:"), line
+    assert line.startswith(f"ppnn {cmd.split()[0]}: error:"), line
     assert str(bad_path) in line or str(files["dir"] / rel.split("/")[0]) in line, line
     for w in words:
         assert w in line, (w, line)

@@ -1,40 +1,99 @@
-"""``python -m ppnn ct``: a proton CT slice of a voxel phantom reconstructed along one estimator's paths."""
+"""``python -m ppnn ct``: a proton CT slice reconstructed along one estimator's paths, of a simulated
+rotating voxel phantom (``--phantom``) or of an existing scan's runs (``--tracks``, e.g. an imported
+GATE 10 protonct scan: one run per projection angle)."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 
+from ppnn.cli import paths
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
+from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]
 
-HELP = "simulate a 360-degree proton CT scan and reconstruct a slice along an estimator's paths (HDF5 rsp, rsp_true)"
+HELP = ("simulate a 360-degree proton CT scan of a voxel phantom (or take the runs of a track set, e.g. an "
+        "imported GATE scan, with --tracks) and reconstruct a slice along an estimator's paths (HDF5 rsp, rsp_true)")
+
+DEFAULT_PHANTOM = "ctp404"
+DEFAULT_ANGLES = 180
+
+#: options that only the simulated phantom scan takes (refused with --tracks)
+PHANTOM_ONLY = ("phantom", "protons", "seed", "energy_MeV", "physics", "scanner")
+#: options that only a track set's scan takes (refused with --phantom)
+TRACKS_ONLY = ("runs", "angle_step_deg", "angle_offset_deg", "depth_step_mm", "center_depth_mm", "slice_y_mm",
+               "background_rsp", "mlp_coeffs")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
-    parser.add_argument("--phantom", default="ctp404", help="shipped voxel phantom or a TOML/JSON file (default ctp404)")
-    parser.add_argument("--method", default="mlp", help="true | slp | csp | mlp | ppnn | ... (default mlp)")
+    src = parser.add_argument_group("what is scanned (one of)")
+    src.add_argument("--phantom", default=None,
+                     help=f"simulate this shipped voxel phantom or TOML/JSON file (default {DEFAULT_PHANTOM})")
+    src.add_argument("--tracks", default=None, metavar="F.h5",
+                     help="reconstruct the runs of this track set instead (e.g. `ppnn import-gate` output of a "
+                          "GATE 10 protonct scan): each run one projection; no rsp_true (a track set has no "
+                          "phantom map)")
+    parser.add_argument("--method", default="mlp", help="true | slp | csp | mlp | ppnn | ... (default mlp; "
+                                                        "--tracks: a registered estimator, not true)")
     parser.add_argument("--protons", type=int, default=1_000_000, help="primaries over all angles (default 1000000)")
-    parser.add_argument("--angles", type=int, default=180, help="projections over 360 degrees (default 180)")
+    parser.add_argument("--angles", default=None, metavar="A | TABLE.txt",
+                        help=f"--phantom: projections over 360 degrees (default {DEFAULT_ANGLES}); --tracks: a table "
+                             "of the angle of each run, lines 'RUN ANGLE_DEG' (# comments)")
     add_beam_arguments(parser)
     parser.add_argument("--pixel-mm", type=float, default=1.0, help="detector bin and pixel, mm (default 1)")
     parser.add_argument("--field-half-mm", type=float, default=80.0, help="half width of the field, mm (default 80)")
     parser.add_argument("--filter", default="shepp-logan", help="ramp | shepp-logan | cosine | hann (default shepp-logan)")
     parser.add_argument("--sart-iterations", type=int, default=8, help="SART passes (default 8)")
+    scan = parser.add_argument_group("with --tracks")
+    scan.add_argument("--runs", default=None, metavar="A:B",
+                      help="only runs A <= RunID < B (default every run; every selected run needs protons)")
+    scan.add_argument("--angle-step-deg", type=float, default=None, metavar="D",
+                      help="angle of run r = (r - first run) x D + offset, deg (default: the angles the track set "
+                           "stores, from import-gate --angle-step-deg/--angles)")
+    scan.add_argument("--angle-offset-deg", type=float, default=None, metavar="A0",
+                      help="added to every run's angle, deg (default 0)")
+    scan.add_argument("--depth-step-mm", type=float, default=None, metavar="D",
+                      help="reconstruction grid step, mm (required for a two-plane scan; must divide its thickness)")
+    scan.add_argument("--center-depth-mm", type=float, default=None, metavar="T",
+                      help="depth of the rotation axis from the entrance plane, mm (default mid-way)")
+    scan.add_argument("--slice-y-mm", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                      help="only protons whose path crosses the axis depth at LO <= y < HI, mm (default all)")
+    scan.add_argument("--background-rsp", type=float, default=None, metavar="B",
+                      help="RSP of what fills the beam slab around the object: 0 air/vacuum (protonct, default), "
+                           "1 a water tank")
+    scan.add_argument("--mlp-coeffs", default=None, metavar="COEFFS.json",
+                      help="MLP coefficients (calibrate-mlp), e.g. for protonct's 220 mm between the planes")
     add_output_arguments(parser, cut_help="cut width", out_metavar="CT.h5", mha_image="rsp")
 
 
+def _given(args: argparse.Namespace, names: tuple[str, ...], defaults: dict) -> list[str]:
+    """Options of ``names`` set away from their defaults (as --option-names)."""
+    return ["--" + n.replace("_", "-") for n in names
+            if getattr(args, n) is not None and getattr(args, n) != defaults.get(n)]
+
+
 def run(args: argparse.Namespace) -> int:
-    """Scan and reconstruct; print the RSP error over the inserts and the time; returns 0."""
+    """Scan (or take the track set's runs) and reconstruct; print one summary line; returns 0."""
+    if args.tracks is not None:
+        return _run_tracks(args)
+    extra = _given(args, TRACKS_ONLY, {})
+    if extra:
+        raise PPNNError(f"{', '.join(extra)}: only with --tracks (a simulated phantom scan has its own runs)")
     # numba, scikit-image and torch load here, not at import: `ppnn --help` stays fast
     from ppnn.imaging.ct import CTConfig, make_ct, write_ct
     from ppnn.imaging.fom import insert_rsp_table, mean_abs_rsp_error_percent, write_mha
 
+    try:
+        n_angles = DEFAULT_ANGLES if args.angles is None else int(args.angles)
+    except ValueError:
+        raise PPNNError(f"--angles: with --phantom a number of projections, got {args.angles!r} "
+                        "(an angle table goes with --tracks)") from None
     check_output_arguments(args)
-    cfg = CTConfig(args.phantom, args.method, args.protons, args.angles, args.seed, args.energy_MeV, args.physics,
-                   args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
-                   sart_iterations=args.sart_iterations, model=args.model)
+    cfg = CTConfig(args.phantom or DEFAULT_PHANTOM, args.method, args.protons, n_angles, args.seed, args.energy_MeV,
+                   args.physics, args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
+                   sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner)
     ct = make_ct(cfg, progress=not args.no_progress)
     write_ct(args.out, ct)
     if args.mha:
@@ -45,4 +104,45 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.out}: {args.method} CT of {cfg.phantom.name}, {cfg.n_angles} angles, {ct.rsp.shape[1]} x "
           f"{ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, {ct.meta['protons_kept']} of {cfg.n_protons} protons "
           f"kept{err}, {ct.meta['wall_time_s']:.1f} s")
+    return 0
+
+
+def _run_tracks(args: argparse.Namespace) -> int:
+    """``--tracks``: a CT slice of the track set's runs (:func:`ppnn.imaging.scan_ct.ct_from_tracks`)."""
+    from ppnn.imaging.ct import write_ct
+    from ppnn.imaging.fom import write_mha
+    from ppnn.imaging.scan_ct import ScanCTConfig, ct_from_tracks
+    from ppnn.io.gate import parse_runs, read_angle_table
+
+    defaults = {"protons": 1_000_000, "seed": 1, "energy_MeV": 200.0, "physics": "full"}
+    extra = _given(args, PHANTOM_ONLY, defaults)
+    if extra:
+        raise PPNNError(f"{', '.join(extra)}: not allowed with --tracks (the track set is the scan)")
+    tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    table = None
+    if args.angles is not None:
+        if args.angle_step_deg is not None:
+            raise PPNNError("give --angle-step-deg or --angles, not both")
+        table = read_angle_table(paths.input_file(args.angles, option="--angles"))
+    if args.mlp_coeffs is not None:
+        paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
+    check_output_arguments(args)
+    cfg = ScanCTConfig(
+        method=args.method, runs=None if args.runs is None else parse_runs(args.runs),
+        angle_step_deg=args.angle_step_deg, angle_offset_deg=args.angle_offset_deg or 0.0, angles_deg=table,
+        depth_step_mm=args.depth_step_mm, pixel_mm=args.pixel_mm, field_half_mm=args.field_half_mm,
+        center_depth_mm=args.center_depth_mm, slice_y_mm=None if args.slice_y_mm is None else tuple(args.slice_y_mm),
+        background_rsp=args.background_rsp or 0.0, n_sigma=args.cut_sigma, filter_name=args.filter,
+        sart_iterations=args.sart_iterations, model=args.model, mlp_coeffs=args.mlp_coeffs)  # fmt: skip
+    ct = ct_from_tracks(tracks, cfg, progress=not args.no_progress)
+    write_ct(args.out, ct)
+    if args.mha:
+        write_mha(args.mha, ct.rsp, (ct.pixel_mm, ct.pixel_mm),
+                  (float(ct.z_centres_mm[0]), float(ct.x_centres_mm[0])))
+    m = ct.meta
+    print(f"note: {tracks} carries no phantom map: rsp_true is not written (the file's 'truth' attribute says so)",
+          file=sys.stderr)
+    print(f"{args.out}: {args.method} CT of {tracks}, runs {m['runs'][0]}:{m['runs'][1]}, {m['n_angles']} angles "
+          f"({m['angle_source']}), {ct.rsp.shape[1]} x {ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, "
+          f"{m['protons_kept']} of {m['protons_used']} protons kept, {m['wall_time_s']:.1f} s")
     return 0
