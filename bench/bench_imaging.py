@@ -1,6 +1,7 @@
 """Imaging goals (issue 13, item 8): RSP error, MTF10 and wall time per estimator, into bench/results/.
 
     .venv/bin/python bench/bench_imaging.py ct --protons 10000000 --angles 180 --pixel-mm 0.5
+    .venv/bin/python bench/bench_imaging.py ct --protons 2000000 --seeds 101 102 103 --out bench/results/imaging_ct_seeds.json
     .venv/bin/python bench/bench_imaging.py radiograph --protons 1000000 --seeds 1 2 3
 
 ``ct``: one simulated scan of the CTP404-like phantom (200 MeV, full physics, ideal
@@ -8,7 +9,10 @@ scanner) reconstructed along the paths of every method (same protons); per metho
 RSP table of the inserts, the mean |RSP error|, the MTF10 of the radial edge of the
 cortical-bone insert, and the times (simulation shared; ``single_method_time_s`` =
 simulation + that method's paths, binning and reconstruction).  Writes
-``bench/results/imaging_ct.json`` and the slices (``--save DIR``).
+``bench/results/imaging_ct.json`` and the slices (``--save DIR``).  With several
+``--seeds`` one scan per seed (all methods on the same protons of that seed) and, per
+method and algorithm, the mean and Student-t 95 % CI over the seeds of the mean |RSP
+error|, each insert's RSP error and the MTF10, and the goals checked at the CI bounds.
 
 ``radiograph``: the resolution phantoms with the feature at 50, 100 and 150 mm, each
 binned at its feature's depth along every method's paths; MTF10 of the Al edge per
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import time
 from pathlib import Path
 
@@ -33,7 +38,7 @@ from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi
 from ppnn.io.atomic import write_json_atomic
 from ppnn.sim.voxel_phantom import VoxelPhantom
 
-METHODS = ["true", "slp", "csp", "mlp", "ppnn"]
+METHODS = ["true", "slp", "csp", "mlp", "ppnn", "ppnn-plus"]
 
 
 def ct_mtf10(ct, phantom, material: str = "G4_BONE_CORTICAL_ICRP", image_key: str | None = None) -> dict:
@@ -56,28 +61,119 @@ def edge_mtf10(x, esf) -> dict:
             "erf_fit_mtf10_lp_cm": gaussian_mtf10_lp_cm(sigma)}
 
 
+def git_commit() -> str | None:
+    """The working tree's commit (None outside a git checkout)."""
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def ct_figures(ct, ph) -> dict:
+    """Per algorithm (fbp, fbp_central, sart): the insert table, mean |RSP error| and the bone-edge MTF10."""
+    row = {}
+    for key, img in (("fbp", ct.rsp), ("fbp_central", ct.extra["rsp_fbp_central"]), ("sart", ct.extra["rsp_sart"])):
+        table = insert_rsp_table(img, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, ph)
+        row[key] = {"mean_abs_rsp_error_percent": mean_abs_rsp_error_percent(table), "inserts": table,
+                    "bone_insert_edge": ct_mtf10(ct, ph, image_key=None if key == "fbp" else f"rsp_{key}")}
+    return row
+
+
+def _ci(values: list[float]) -> dict:
+    m, lo, hi = mean_ci(values)
+    return {"values": values, "mean": m, "ci95": [lo, hi]}
+
+
+def ct_seed_summary(per_seed: dict) -> dict:
+    """Mean and t-based 95 % CI over seeds, per method and algorithm, of the figures of :func:`ct_figures`."""
+    seeds = list(per_seed)
+    out: dict = {}
+    for m in per_seed[seeds[0]]:
+        out[m] = {}
+        for key in ("fbp", "fbp_central", "sart"):
+            rows = [per_seed[s][m][key] for s in seeds]
+            inserts = {r["insert"]: _ci([rr["inserts"][i]["error_percent"] for rr in rows])
+                       for i, r in enumerate(rows[0]["inserts"])}
+            out[m][key] = {
+                "mean_abs_rsp_error_percent": _ci([r["mean_abs_rsp_error_percent"] for r in rows]),
+                "mtf10_lp_cm": _ci([r["bone_insert_edge"]["mtf10_lp_cm"] for r in rows]),
+                "erf_fit_mtf10_lp_cm": _ci([r["bone_insert_edge"]["erf_fit_mtf10_lp_cm"] for r in rows]),
+                "insert_error_percent": inserts,
+            }
+    return out
+
+
+def ct_goals(summary: dict, key: str = "fbp") -> dict:
+    """Issue 13's CT goals at the 95 % CI bounds: mean |RSP error| <= 0.5 % and MTF10 >= 5 lp/cm with
+    MLP-like or PPNN paths (upper / lower bound), SLP below (its upper bound under their lower bounds)."""
+    good = [m for m in summary if m.startswith(("mlp", "ppnn"))]
+    res = {"algorithm": key, "methods": good}
+    for m in good:
+        s = summary[m][key]
+        res[m] = {"rsp_error_upper_bound_le_0_5": bool(s["mean_abs_rsp_error_percent"]["ci95"][1] <= 0.5),
+                  "mtf10_lower_bound_ge_5": bool(s["mtf10_lp_cm"]["ci95"][0] >= 5.0),
+                  "erf_mtf10_lower_bound_ge_5": bool(s["erf_fit_mtf10_lp_cm"]["ci95"][0] >= 5.0)}
+    slp = next((m for m in ("slp", "slp-meas") if m in summary), None)
+    if slp is not None and good:
+        lo = min(summary[m][key]["mtf10_lp_cm"]["ci95"][0] for m in good)
+        res["slp_mtf10_upper_bound_below_their_lower_bounds"] = bool(summary[slp][key]["mtf10_lp_cm"]["ci95"][1] < lo)
+    return res
+
+
+def _print_ct(m: str, row: dict, ct) -> None:
+    print(m, {k: (round(row[k]["mean_abs_rsp_error_percent"], 3), round(row[k]["bone_insert_edge"]["mtf10_lp_cm"], 2),
+                  round(row[k]["bone_insert_edge"]["erf_fit_mtf10_lp_cm"], 2)) for k in ("fbp", "fbp_central", "sart")},
+          f"single-method {ct.meta['single_method_time_s']:.0f} s", flush=True)
+
+
 def run_ct(a: argparse.Namespace) -> None:
-    cfg = CTConfig("ctp404", "mlp", a.protons, a.angles, a.seed, 200.0, "full", a.pixel_mm, chunk_size=a.chunk)
-    ph = cfg.phantom
-    t0 = time.perf_counter()
-    cts = make_ct_multi(cfg, a.methods, progress=True)
-    wall = time.perf_counter() - t0
-    res = {"schema": "ppnn-bench-imaging-ct/1", "protons": a.protons, "angles": a.angles, "pixel_mm": a.pixel_mm,
-           "seed": a.seed, "threads": os.environ.get("PPNN_THREADS"), "cpu_count": os.cpu_count(),
-           "load_average": list(os.getloadavg()), "wall_time_all_methods_s": wall, "methods": {}}
-    for m, ct in cts.items():
-        row = {"times": {k: v for k, v in ct.meta.items() if k.endswith("_s")}, "protons_kept": ct.meta["protons_kept"]}
-        for key, img in (("fbp", ct.rsp), ("fbp_central", ct.extra["rsp_fbp_central"]), ("sart", ct.extra["rsp_sart"])):
-            table = insert_rsp_table(img, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, ph)
-            row[key] = {"mean_abs_rsp_error_percent": mean_abs_rsp_error_percent(table), "inserts": table,
-                        "bone_insert_edge": ct_mtf10(ct, ph, image_key=None if key == "fbp" else f"rsp_{key}")}
-        res["methods"][m] = row
-        print(m, {k: (round(row[k]["mean_abs_rsp_error_percent"], 3), round(row[k]["bone_insert_edge"]["mtf10_lp_cm"], 2),
-                      round(row[k]["bone_insert_edge"]["erf_fit_mtf10_lp_cm"], 2)) for k in ("fbp", "fbp_central", "sart")},
-              f"single-method {ct.meta['single_method_time_s']:.0f} s")
-        if a.save:
-            write_ct(Path(a.save) / f"ct_{m}.h5", ct)
-    write_json_atomic(Path(a.out or "bench/results/imaging_ct.json"), res, allow_nan=True)
+    seeds = a.seeds or [a.seed]
+    load0 = list(os.getloadavg())
+    per_seed, times, kept = {}, {}, {}
+    t_all = time.perf_counter()
+    for seed in seeds:
+        cfg = CTConfig("ctp404", "mlp", a.protons, a.angles, seed, 200.0, "full", a.pixel_mm, chunk_size=a.chunk,
+                       **({"scanner": a.scanner} if a.scanner else {}))
+        ph = cfg.phantom
+        t0 = time.perf_counter()
+        cts = make_ct_multi(cfg, a.methods, progress=True)
+        times[seed] = {"wall_time_all_methods_s": round(time.perf_counter() - t0, 3),
+                       **{m: {k: v for k, v in ct.meta.items() if k.endswith("_s")} for m, ct in cts.items()}}
+        kept[seed] = {m: ct.meta["protons_kept"] for m, ct in cts.items()}
+        per_seed[seed] = {}
+        for m, ct in cts.items():
+            per_seed[seed][m] = ct_figures(ct, ph)
+            _print_ct(f"seed {seed} {m}", per_seed[seed][m], ct)
+            if a.save:
+                write_ct(Path(a.save) / f"ct_{m}_seed{seed}.h5", ct)
+    common = {"protons": a.protons, "angles": a.angles, "pixel_mm": a.pixel_mm, "energy_MeV": 200.0,
+              "physics": "full", "phantom": "ctp404", "scanner": a.scanner or "ideal",
+              "threads": os.environ.get("PPNN_THREADS"), "cpu_count": os.cpu_count(), "git_commit": git_commit(),
+              "load_average_start": load0, "load_average_end": list(os.getloadavg()),
+              "wall_time_total_s": round(time.perf_counter() - t_all, 3)}
+    if len(seeds) == 1:
+        seed = seeds[0]
+        res = {"schema": "ppnn-bench-imaging-ct/1", **common, "seed": seed, "load_average": load0,
+               "wall_time_all_methods_s": times[seed]["wall_time_all_methods_s"], "methods": {}}
+        for m, row in per_seed[seed].items():
+            res["methods"][m] = {"times": times[seed][m], "protons_kept": kept[seed][m],
+                                 "protons_simulated": a.protons, "n_angles": a.angles, "pixel_mm": a.pixel_mm, **row}
+        write_json_atomic(Path(a.out or "bench/results/imaging_ct.json"), res, allow_nan=True)
+        return
+    summary = ct_seed_summary(per_seed)
+    res = {"schema": "ppnn-bench-imaging-ct-seeds/1", **common, "seeds": seeds,
+           "note": "one scan per seed, every method on that seed's protons; CI: Student t over the seeds",
+           "summary": summary, "goals": ct_goals(summary), "times": {str(k): v for k, v in times.items()},
+           "protons_kept": {str(k): v for k, v in kept.items()},
+           "per_seed": {str(k): v for k, v in per_seed.items()}}
+    for m, s in summary.items():
+        f = s["fbp"]
+        print(m, "mean|err| %.3f [%.3f, %.3f]" % (f["mean_abs_rsp_error_percent"]["mean"],
+                                                  *f["mean_abs_rsp_error_percent"]["ci95"]),
+              "MTF10 %.2f [%.2f, %.2f]" % (f["mtf10_lp_cm"]["mean"], *f["mtf10_lp_cm"]["ci95"]))
+    print(res["goals"])
+    write_json_atomic(Path(a.out or "bench/results/imaging_ct_seeds.json"), res, allow_nan=True)
 
 
 def run_radiograph(a: argparse.Namespace) -> None:
@@ -136,6 +232,9 @@ def main() -> None:
     c.add_argument("--angles", type=int, default=180)
     c.add_argument("--pixel-mm", type=float, default=0.5)
     c.add_argument("--seed", type=int, default=1)
+    c.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="several independent seeds: mean and 95 %% CI per method (default out imaging_ct_seeds.json)")
+    c.add_argument("--scanner", default=None, help="scanner name or TOML/JSON (default: ideal)")
     c.add_argument("--save", default=None)
     r = sub.add_parser("radiograph")
     r.add_argument("--protons", type=int, default=1_000_000)

@@ -10,10 +10,13 @@ __all__ = ["add_beam_arguments", "add_output_arguments", "check_output_arguments
 
 
 def add_beam_arguments(parser: argparse.ArgumentParser) -> None:
-    """Register ``--seed``, ``--energy-MeV`` (MeV) and ``--physics``."""
+    """Register ``--seed``, ``--energy-MeV`` (MeV), ``--physics`` and ``--scanner``."""
     parser.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     parser.add_argument("--energy-MeV", type=float, default=200.0, help="beam energy, MeV (default 200)")
     parser.add_argument("--physics", default="full", help="em | full (default full)")
+    parser.add_argument("--scanner", default=None, metavar="NAME_OR_FILE",
+                        help="scanner around the phantom: ideal | silicon-strip | thick-tracker or a TOML/JSON file "
+                             "(default ideal); the paths, WEPL and cuts then use what it measures")
 
 
 def add_output_arguments(parser: argparse.ArgumentParser, *, cut_help: str, out_metavar: str, mha_image: str) -> None:

@@ -7,6 +7,7 @@ import sys
 
 from ppnn.cli import paths
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
+from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -52,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
     tracks = None if args.tracks is None else paths.input_file(args.tracks, option="--tracks", kind="trackset")
     check_output_arguments(args)
     if tracks is not None:
+        if args.scanner is not None:
+            raise PPNNError("--scanner: not with --tracks (the track set holds what its own scanner measured)")
         rad = radiograph_from_tracks(tracks, method=args.method, depth_mm=args.depth_mm, pixel_mm=args.pixel_mm,
                                      field_x_mm=None if args.field_x_mm is None else tuple(args.field_x_mm),
                                      field_y_mm=None if args.field_y_mm is None else tuple(args.field_y_mm),
@@ -61,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     cfg = RadiographConfig(args.phantom, args.method, args.depth_mm, args.protons, args.seed, args.energy_MeV,
                            args.physics, args.pixel_mm, tuple(args.field_x_mm or PHANTOM_FIELD_X_MM),
-                           tuple(args.field_y_mm or PHANTOM_FIELD_Y_MM), n_sigma=args.cut_sigma, model=args.model)
+                           tuple(args.field_y_mm or PHANTOM_FIELD_Y_MM), n_sigma=args.cut_sigma, model=args.model,
+                           scanner=args.scanner)
     rad = make_radiograph(cfg, progress=not args.no_progress)
     _write(args, rad, cfg.phantom.name, rad.meta["protons_simulated"])
     return 0

@@ -96,6 +96,9 @@ class RadiographJob:
         if config.n_sigma != 0:
             raise PPNNError("the distributed radiograph sums without robust cuts: n_sigma must be 0 "
                             f"(got {config.n_sigma:g}; the per-pixel medians are not additive)")
+        if config.scanner is not None:
+            raise PPNNError(f"the distributed radiograph simulates the ideal scanner only, got scanner "
+                            f"{config.scanner.name!r} (use ppnn.imaging.radiograph.make_radiograph)")
         if isinstance(protons_per_task, bool) or not isinstance(protons_per_task, int) \
                 or not 1 <= protons_per_task <= MAX_ROWS_PER_TASK:
             raise PPNNError(f"protons per task: expected an int in [1, {MAX_ROWS_PER_TASK}], got {protons_per_task!r}")

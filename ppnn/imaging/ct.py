@@ -2,7 +2,8 @@
 
 Acquisition: ``n_angles`` projections over 360 degrees; at each the object is rotated
 by ``2 pi k / n_angles`` about its axis (:mod:`ppnn.sim.voxel_transport`) and a
-parallel field of protons crosses it (ideal scanner).  Per proton: WEPL
+parallel field of protons crosses it (ideal scanner, or ``CTConfig.scanner``: the paths,
+WEPL and cuts then use its measurement).  Per proton: WEPL
 (:func:`ppnn.imaging.wepl.wepl_mm`) and its estimated path at planes 1 mm apart.
 
 Cuts: per projection and detector bin (the path's position at the rotation centre's
@@ -54,8 +55,9 @@ from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_keep
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
-from ppnn.imaging.paths import TRUE_PATH, PathModel, path_model
+from ppnn.imaging.paths import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
+from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
 
@@ -102,6 +104,10 @@ class CTConfig:
     sart_iterations : int >= 1
     model : str or None
     chunk_size : int
+    scanner : str, Scanner or None
+        A scanner (shipped name, TOML/JSON path or :class:`~ppnn.sim.scanner.Scanner`) around
+        the phantom: the paths, WEPL and cuts then use what it measures.  None or ``"ideal"``:
+        the ideal scanner (stored as None: the same scan bit for bit).
     """
 
     phantom: str | VoxelPhantom = "ctp404"
@@ -119,10 +125,13 @@ class CTConfig:
     sart_iterations: int = 8
     model: str | None = None
     chunk_size: int = 100_000
+    scanner: str | Scanner | None = None
 
     def __post_init__(self) -> None:
         ph = self.phantom if isinstance(self.phantom, VoxelPhantom) else load_phantom(self.phantom)
         object.__setattr__(self, "phantom", ph)
+        sc = None if self.scanner is None else load_scanner(self.scanner)
+        object.__setattr__(self, "scanner", None if sc is None or sc.is_ideal else sc)
         if isinstance(self.n_angles, bool) or not isinstance(self.n_angles, int) or self.n_angles < 2:
             raise PhysicsConfigError(f"n_angles must be an int >= 2, got {self.n_angles!r}")
         if self.n_protons < self.n_angles:
@@ -173,12 +182,16 @@ class CTConfig:
             ph, self.energy_MeV, self.physics, max(1, self.protons_at(k)), angle_seed(self.seed, k),
             angle_rad=float(self.angles_rad[k]), beam="field", field_x_mm=(cx - half, cx + half), field_y_mm=(0.0, 0.0),
             plane_spacing_mm=self.plane_mm if mc else ph.thickness_mm,
-            chunk_size=self.chunk_size)  # fmt: skip
+            chunk_size=self.chunk_size, scanner=self.scanner)  # fmt: skip
 
     def to_json_dict(self) -> dict:
-        """JSON-able description."""
+        """JSON-able description (``scanner`` only when there is one)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["phantom"] = self.phantom.to_json_dict()
+        if self.scanner is None:
+            d.pop("scanner")
+        else:
+            d["scanner"] = self.scanner.to_json_dict()
         return d
 
 
@@ -351,8 +364,9 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     if not methods:
         raise PPNNError("make_ct_multi: no method given")
     recs = {m: _Recon(config, (paths or {}).get(m) or path_model(
-        m, planes, energy_MeV=config.energy_MeV, thickness_mm=L, physics=config.physics, model=config.model))
-        for m in dict.fromkeys(methods)}  # fmt: skip
+        m, planes, energy_MeV=config.energy_MeV, thickness_mm=L, physics=config.physics, model=config.model,
+        scanner=config.scanner)) for m in dict.fromkeys(methods)}  # fmt: skip
+    e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
     mc_planes = TRUE_PATH in recs
     n_u, du, u_c = config.n_u, config.pixel_mm, config.u_centres_mm
     u0 = u_c[0] - 0.5 * du
@@ -377,8 +391,9 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
             if m == 0:
                 t1 = time.perf_counter()
                 continue
-            w = wepl_mm(rows["energy_in_MeV"], rows["energy_out_MeV"])
-            cuts = [w, rows["theta_out_rad"] - rows["theta_in_rad"], rows["phi_out_rad"] - rows["phi_in_rad"]]
+            f = block_inputs(rows, config.scanner, e_in)  # what the scanner measured (ideal: the truth)
+            w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
+            cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
             for r in recs.values():
                 t2 = time.perf_counter()
                 xs = r.pm.positions(rows, "x")  # (m, P)

@@ -10,8 +10,12 @@ is made the same way.  The ground truth is the WEPL of straight lines along the
 beam through the rasterised phantom (:func:`ppnn.imaging.wepl.true_wepl_map`).
 
 The protons come from the voxel transport (:mod:`ppnn.sim.voxel_transport`): a
-parallel field over the image, ideal scanner (entry and exit positions, angles and
-energies measured exactly).
+parallel field over the image, the ideal scanner (entry and exit positions, angles and
+energies measured exactly) by default.  With ``RadiographConfig.scanner`` the tracker
+planes and the energy detector are simulated too, and the paths, the WEPL and the cuts
+use what the scanner measures (:func:`ppnn.imaging.paths.block_inputs`: the tracker lines
+extrapolated to the faces, the detector's exit energy, the entry energy estimated as the
+beam energy less the mean upstream loss).
 """
 
 from __future__ import annotations
@@ -34,8 +38,9 @@ from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_bin_mean
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
-from ppnn.imaging.paths import PathModel, path_model
+from ppnn.imaging.paths import PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
+from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
 
@@ -75,6 +80,9 @@ class RadiographConfig:
     model : str or None
         PPNN model directory (default: the shipped model for the set-up).
     chunk_size : int
+    scanner : str, Scanner or None
+        Scanner around the phantom (shipped name, TOML/JSON path or Scanner); None or
+        ``"ideal"``: the ideal scanner (stored as None: the same radiograph bit for bit).
     """
 
     phantom: str | VoxelPhantom
@@ -91,10 +99,13 @@ class RadiographConfig:
     n_sigma: float = 3.0
     model: str | None = None
     chunk_size: int = 100_000
+    scanner: str | Scanner | None = None
 
     def __post_init__(self) -> None:
         ph = self.phantom if isinstance(self.phantom, VoxelPhantom) else load_phantom(self.phantom)
         object.__setattr__(self, "phantom", ph)
+        sc = None if self.scanner is None else load_scanner(self.scanner)
+        object.__setattr__(self, "scanner", None if sc is None or sc.is_ideal else sc)
         d = float(self.depth_mm)
         if not (0.0 < d < ph.thickness_mm):
             raise PhysicsConfigError(f"depth_mm must lie inside the phantom (0, {ph.thickness_mm:g}) mm, got {self.depth_mm!r}")
@@ -118,7 +129,7 @@ class RadiographConfig:
         return VoxelSimulationConfig(self.phantom, self.energy_MeV, self.physics, self.n_protons, self.seed,
                                      angle_rad=angle_rad, beam="field", field_x_mm=self.field_x_mm,
                                      field_y_mm=self.field_y_mm, plane_spacing_mm=self.depth_mm,
-                                     chunk_size=self.chunk_size)  # fmt: skip
+                                     chunk_size=self.chunk_size, scanner=self.scanner)  # fmt: skip
 
     def edges(self) -> tuple[np.ndarray, np.ndarray]:
         """Pixel edges (x, y), mm."""
@@ -133,7 +144,8 @@ class RadiographConfig:
                 "n_protons": self.n_protons, "seed": self.seed, "energy_MeV": self.energy_MeV,
                 "physics": self.physics, "pixel_mm": self.pixel_mm, "field_x_mm": list(self.field_x_mm),
                 "field_y_mm": list(self.field_y_mm), "profile_bin_mm": self.profile_bin_mm,
-                "n_sigma": self.n_sigma, "model": self.model, "chunk_size": self.chunk_size}  # fmt: skip
+                "n_sigma": self.n_sigma, "model": self.model, "chunk_size": self.chunk_size,
+                **({} if self.scanner is None else {"scanner": self.scanner.to_json_dict()})}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -191,7 +203,7 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
     for m in dict.fromkeys(methods):
         pm = (paths or {}).get(m) or path_model(m, sim.z_mm, energy_MeV=config.energy_MeV,
                                                 thickness_mm=ph.thickness_mm, physics=config.physics,
-                                                model=config.model)
+                                                model=config.model, scanner=config.scanner)
         col = int(np.argmin(np.abs(pm.z_mm - config.depth_mm)))
         if abs(pm.z_mm[col] - config.depth_mm) > 1e-6:
             raise PPNNError(f"method {m}: its planes have no plane at {config.depth_mm:g} mm "
@@ -204,6 +216,7 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
     prof = {m: [] for m in pms}
     t_paths = dict.fromkeys(pms, 0.0)
     wepl, dth, dph = [], [], []
+    e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
     tables = voxel_tables(sim)
     for rows, _n in iterate_voxel(sim, progress=progress, tables=tables):
         if rows["energy_out_MeV"].size == 0:
@@ -219,9 +232,10 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
             inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
             pix[m].append(np.where(inside, iy * nx + ix, -1))
             prof[m].append(np.where((ib >= 0) & (ib < nb), ib, -1))
-        wepl.append(wepl_mm(rows["energy_in_MeV"], rows["energy_out_MeV"]).astype(np.float32))
-        dth.append((rows["theta_out_rad"] - rows["theta_in_rad"]).astype(np.float32))
-        dph.append((rows["phi_out_rad"] - rows["phi_in_rad"]).astype(np.float32))
+        f = block_inputs(rows, config.scanner, e_in)  # what the scanner measured (ideal: the truth)
+        wepl.append(wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"]).astype(np.float32))
+        dth.append((f["theta_out_rad"] - f["theta_in_rad"]).astype(np.float32))
+        dph.append((f["phi_out_rad"] - f["phi_in_rad"]).astype(np.float32))
     w, a1, a2 = (np.concatenate(a) if a else np.zeros(0) for a in (wepl, dth, dph))
     grid = tables.grid
     e_ref = reference_energy_MeV(config.energy_MeV, ph.thickness_mm)

@@ -148,7 +148,7 @@ def _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, safety, safe_mm, x0, y0,
 @njit(cache=True, nogil=True, fastmath=True)
 def voxel_transport_kernel(
     seed, index0, n, e0, beam_kind, spot_sigma, div_sigma, field_x0, field_x1, field_y0, field_y1,
-    stop_z, stop_plane, max_step, mode,
+    use_init, init, stop_z, stop_plane, max_step, mode,
     grid, safety, safe_mm, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz,
     ln_e0, inv_dln_e, stab, etab, tail_r2, tail_k,
     use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf, el_theta_icdf, el_mass,
@@ -159,6 +159,10 @@ def voxel_transport_kernel(
     Beam (``beam_kind``): 0 pencil at (0, 0) with Gaussian ``spot_sigma`` (mm) and
     ``div_sigma`` (rad) - the slab kernel's beam, same draws; 1 a parallel field uniform
     in ``[field_x0, field_x1] x [field_y0, field_y1]`` (mm) with ``div_sigma``.
+    ``use_init``: take each proton's state at the entrance plane from ``init`` (n, 6)
+    float64 rows ``(x, y, u, v, w, E)`` instead (a scanner's upstream stage,
+    :func:`ppnn.sim._kernel.scanner_upstream_kernel`); only the beam draws are skipped, as
+    in the slab kernel.
     ``stop_z`` (n_stops,) beam-frame stops (planes after 0), ``stop_plane`` their plane
     index; ``grid`` (nz, ny, nx) uint8 material indices and ``safety`` (see :func:`_step_geometry`,
     ``safe_mm`` the smallest voxel edge), lower corner (x0, y0, z0),
@@ -171,28 +175,36 @@ def voxel_transport_kernel(
     for i in range(n):
         st = _mix64(seed_mix ^ (uint64(index0 + i) * _C_IDX))
         # --- initial state (pencil: the slab kernel's draws, in its order)
-        x = 0.0
-        y = 0.0
-        if beam_kind == BEAM_FIELD:
-            st, ua = _uniform(st)
-            st, ub = _uniform(st)
-            x = field_x0 + (field_x1 - field_x0) * ua
-            y = field_y0 + (field_y1 - field_y0) * ub
-        elif spot_sigma > 0.0:
-            st, g1, g2 = _normal2(st)
-            x = spot_sigma * g1
-            y = spot_sigma * g2
-        tx = 0.0
-        ty = 0.0
-        if div_sigma > 0.0:
-            st, g1, g2 = _normal2(st)
-            tx = math.tan(div_sigma * g1)
-            ty = math.tan(div_sigma * g2)
-        nrm = 1.0 / math.sqrt(1.0 + tx * tx + ty * ty)
-        u = tx * nrm
-        v = ty * nrm
-        w = nrm
-        e = e0
+        if use_init:
+            x = init[i, 0]
+            y = init[i, 1]
+            u = init[i, 2]
+            v = init[i, 3]
+            w = init[i, 4]
+            e = init[i, 5]
+        else:
+            x = 0.0
+            y = 0.0
+            if beam_kind == BEAM_FIELD:
+                st, ua = _uniform(st)
+                st, ub = _uniform(st)
+                x = field_x0 + (field_x1 - field_x0) * ua
+                y = field_y0 + (field_y1 - field_y0) * ub
+            elif spot_sigma > 0.0:
+                st, g1, g2 = _normal2(st)
+                x = spot_sigma * g1
+                y = spot_sigma * g2
+            tx = 0.0
+            ty = 0.0
+            if div_sigma > 0.0:
+                st, g1, g2 = _normal2(st)
+                tx = math.tan(div_sigma * g1)
+                ty = math.tan(div_sigma * g2)
+            nrm = 1.0 / math.sqrt(1.0 + tx * tx + ty * ty)
+            u = tx * nrm
+            v = ty * nrm
+            w = nrm
+            e = e0
         z = 0.0
         code = 0
         steps = 0

@@ -14,10 +14,21 @@ field uniform over a rectangle for imaging); the object is rotated by
 Only protons that reach the exit plane (z = ``phantom.thickness_mm``) are kept.
 Proton ``i`` draws from the stream of ``(seed, i)`` exactly as in the slab kernel, so a
 voxelised slab phantom with a pencil beam gives the slab simulator's tracks.
+
+A non-ideal scanner (``VoxelSimulationConfig.scanner``, :mod:`ppnn.sim.scanner`) is
+applied as in the slab simulator, by its very stages: the upstream stage
+(:func:`ppnn.sim._kernel.scanner_upstream_kernel`: the beam - the pencil, or the
+imaging field as a parallel beam - through the upstream tracker planes and air to
+z = 0) gives the voxel kernel its entrance states, and the downstream stage and
+energy detector (:func:`ppnn.sim._kernel.scanner_downstream_kernel`) start from its
+exit states; the rows then also hold what the scanner measures
+(:data:`ppnn.sim.transport.MEASURED_FIELDS`).  ``alive`` then means "reached the energy
+detector".  None or the ideal scanner change nothing (bit for bit).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -33,9 +44,10 @@ from ppnn import __version__
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.io.trackset import TrackSet, TrackSetMeta
 from ppnn.sim.phantom import Phantom, Slab
+from ppnn.sim.scanner import BEAM_KINDS, Scanner
 from ppnn.sim.transport import (
-    KERNEL_OUTPUTS, KernelTables, SimulationConfig, build_kernel_tables, kernel_outputs, physics_args,
-    plane_depths_mm, run_split,
+    HIT_FIELDS, KERNEL_OUTPUTS, MEASURED_FIELDS, KernelTables, SimulationConfig, _downstream, _measured, _upstream,
+    build_kernel_tables, kernel_outputs, physics_args, plane_depths_mm, run_split,
 )
 from ppnn.sim.voxel_phantom import VoxelGrid, VoxelPhantom, rasterise
 
@@ -91,6 +103,10 @@ class VoxelSimulationConfig:
         its 1 mm planes).
     stepping : {"boundary", "step-limit", "every-face"}
     chunk_size : int > 0
+    scanner : Scanner or None
+        Tracker planes and energy detector (:mod:`ppnn.sim.scanner`) around the phantom; None
+        or an ideal scanner: the ideal set-up.  Its beam must be the run's (no ``[beam]``
+        table): the voxel transport's pencil or field.
     """
 
     phantom: VoxelPhantom
@@ -108,6 +124,7 @@ class VoxelSimulationConfig:
     max_step_mm: float = 1.0
     stepping: str = "boundary"
     chunk_size: int = 100_000
+    scanner: Scanner | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.phantom, VoxelPhantom):
@@ -138,6 +155,27 @@ class VoxelSimulationConfig:
         if not (math.isfinite(ms) and ms > 0):
             raise PhysicsConfigError(f"VoxelSimulationConfig.max_step_mm must be > 0 mm, got {self.max_step_mm!r}")
         object.__setattr__(self, "max_step_mm", ms)
+        if self.scanner is not None:
+            if not isinstance(self.scanner, Scanner):
+                raise PhysicsConfigError(
+                    f"VoxelSimulationConfig.scanner must be a Scanner or None, got {type(self.scanner).__name__}")
+            if self.scanner.beam is not None:
+                raise PhysicsConfigError(
+                    f"VoxelSimulationConfig: scanner {self.scanner.name!r} defines a beam; the voxel transport "
+                    f"uses its own {self.beam} beam (remove the scanner's [beam] table)")
+
+    @property
+    def scanner_active(self) -> bool:
+        """True when a non-ideal scanner is simulated (measured fields are recorded)."""
+        return self.scanner is not None and not self.scanner.is_ideal
+
+    def scanner_stage_config(self) -> SimulationConfig:
+        """The slab run whose scanner stages this run uses: the phantom's thickness and background, the
+        beam energy, seed and pencil; its scoring planes are the two faces."""
+        return SimulationConfig(Phantom((Slab(self.phantom.background, self.phantom.thickness_mm),)),
+                                self.energy_MeV, "em", self.n_protons, self.seed, self.phantom.thickness_mm,
+                                self.spot_sigma_mm if self.beam == "pencil" else 0.0, self.divergence_sigma_rad,
+                                self.chunk_size, scanner=self.scanner)
 
     @property
     def z_mm(self) -> np.ndarray:
@@ -153,6 +191,7 @@ class VoxelSimulationConfig:
             "spot_sigma_mm": self.spot_sigma_mm, "divergence_sigma_rad": self.divergence_sigma_rad,
             "plane_spacing_mm": self.plane_spacing_mm, "max_step_mm": self.max_step_mm,
             "stepping": self.stepping, "chunk_size": self.chunk_size,
+            **({} if self.scanner is None else {"scanner": self.scanner.to_json_dict()}),
         }  # fmt: skip
 
 
@@ -166,6 +205,7 @@ class VoxelTables:
     stop_z: np.ndarray
     stop_plane: np.ndarray
     safety: np.ndarray  # (nz, ny, nx) uint8: Chebyshev distance in voxels to another material (cap 255)
+    scan: KernelTables | None = None  # the scanner stages' tables (scanner_stage_config), None: no scanner
 
 
 @lru_cache(maxsize=8)
@@ -200,14 +240,24 @@ def voxel_tables(config: VoxelSimulationConfig) -> VoxelTables:
     if tuple(m.name for m in phys.materials) != grid.material_names:  # pragma: no cover - ordering contract
         raise PhysicsConfigError("voxel_tables: material order of the kernel tables differs from the grid's")
     z = config.z_mm
-    return VoxelTables(phys, grid, z, np.ascontiguousarray(z[1:]), np.arange(1, z.size, dtype=np.int64), safety)
+    scan = None
+    if config.scanner_active:
+        scan = build_kernel_tables(config.scanner_stage_config())
+        if config.beam == "field":  # the field as the scanner stage's parallel beam, centred (shifted after)
+            _k, spot, div, _fx, _fy, src, spots = scan.scan["beam"]
+            (x0, x1), (y0, y1) = config.field_x_mm, config.field_y_mm
+            beam = (BEAM_KINDS.index("parallel"), 0.0, div, x1 - x0, y1 - y0, src, spots)
+            scan = dataclasses.replace(scan, scan={**scan.scan, "beam": beam})
+    return VoxelTables(phys, grid, z, np.ascontiguousarray(z[1:]), np.arange(1, z.size, dtype=np.int64), safety,
+                       scan)
 
 
 def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: int, n: int) -> dict[str, np.ndarray]:
     """Transport protons ``index0 .. index0 + n - 1``; all rows, with ``alive`` and ``n_steps``.
 
     Keys: ``x_mm``, ``y_mm``, ``e_plane`` (n, P) float32 (beam frame), the angles and
-    energies (n,) float32, ``nuclear`` (n,) int8, ``alive`` (n,) bool, ``n_steps`` (n,) int32.
+    energies (n,) float32, ``nuclear`` (n,) int8, ``alive`` (n,) bool, ``n_steps`` (n,) int32;
+    with a scanner also the slab simulator's scanner outputs (:func:`ppnn.sim.transport.run_chunk`).
     """
     from ppnn.sim._voxel_kernel import voxel_transport_kernel  # numba compile on first use only
 
@@ -220,19 +270,46 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
     ca, sa = math.cos(config.angle_rad), math.sin(config.angle_rad)
     mode = STEPPING_MODES.index(config.stepping)
     beam = _BEAMS.index(config.beam)
+    scan = tables.scan if config.scanner_active else None
+    use_up = scan is not None and scan.scan["use_upstream"]
+    init = np.empty((n if use_up else 0, 6), np.float64)
+    if scan is not None:
+        stage = config.scanner_stage_config()
+        ku, kd = scan.scan["up"]["z"].size, scan.scan["down"]["z"].size
+        extra = {
+            "hits_up_x": np.zeros((n, ku), np.float64), "hits_up_y": np.zeros((n, ku), np.float64),
+            "hits_down_x": np.zeros((n, kd), np.float64), "hits_down_y": np.zeros((n, kd), np.float64),
+            "alive_up": np.ones(n, np.bool_), "alive_down": np.ones(n, np.bool_),
+            "energy_det_MeV": np.zeros(n, np.float64), "energy_meas_MeV": np.zeros(n, np.float64),
+        }  # fmt: skip
+        # the upstream stage samples a centred field: shift it (and its hits) onto the run's field
+        shift = (0.5 * sum(config.field_x_mm), 0.5 * sum(config.field_y_mm)) if config.beam == "field" else (0.0, 0.0)
 
     def work(lo: int, hi: int) -> None:
+        if use_up:
+            _upstream(stage, scan, index0 + lo, hi - lo, init[lo:hi], extra["hits_up_x"][lo:hi],
+                      extra["hits_up_y"][lo:hi], extra["alive_up"][lo:hi])
+            for c, (a, hk) in enumerate(((shift[0], "hits_up_x"), (shift[1], "hits_up_y"))):
+                if a != 0.0:
+                    init[lo:hi, c] += a
+                    extra[hk][lo:hi] += a
         voxel_transport_kernel(
             np.uint64(config.seed), np.int64(index0 + lo), hi - lo, config.energy_MeV, beam,
             config.spot_sigma_mm, config.divergence_sigma_rad, *config.field_x_mm, *config.field_y_mm,
-            tables.stop_z, tables.stop_plane, config.max_step_mm, mode,
+            use_up, init[lo:hi], tables.stop_z, tables.stop_plane, config.max_step_mm, mode,
             g.material_index, tables.safety, min(v for v in (dx, dy, dz) if math.isfinite(v)), x0, y0, z0, dx,
             dy if math.isfinite(dy) else 1.0, dz, ca, sa, cx, cz,
             *physics_args(tables.physics),
             *(out[k][lo:hi] for k in (*KERNEL_OUTPUTS, "n_steps")),
         )  # fmt: skip
+        if scan is not None:
+            if use_up:
+                out["alive"][lo:hi] &= extra["alive_up"][lo:hi]
+            _downstream(stage, scan, index0 + lo, out, extra, lo, hi)
 
     run_split(work, n)
+    if scan is not None:
+        out.update(_measured(stage, scan, out, extra))
     return out
 
 
@@ -257,7 +334,8 @@ def iterate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False,
             n = min(config.chunk_size, config.n_protons - done)
             out = run_voxel_chunk(config, tables, done, n)
             alive = out["alive"]
-            rows = {k: out[k][alive] for k in (*_FIELDS, "n_steps")}
+            names = (*_FIELDS, "n_steps", *((*MEASURED_FIELDS, *HIT_FIELDS) if config.scanner_active else ()))
+            rows = {k: out[k][alive] for k in names}
             done += n
             if bar is not None:
                 bar.update(n)
@@ -279,7 +357,7 @@ def simulate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in (*_FIELDS, "n_steps")}
     for rows, _n in iterate_voxel(config, progress=progress):
         for k, v in rows.items():
-            parts[k].append(v)
+            parts.setdefault(k, []).append(v)
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     steps = cat.pop("n_steps")
     if steps.size == 0:
@@ -291,6 +369,7 @@ def simulate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False)
         seed=config.seed, protons_simulated=config.n_protons, software_version=__version__,
         source="ppnn-voxel-simulator",
         extra={"simulation": config.to_json_dict(), "protons_kept": int(steps.size),
-               "mean_steps_per_proton": float(steps.mean()), "wall_time_s": round(time.perf_counter() - t0, 3)},
+               "mean_steps_per_proton": float(steps.mean()), "wall_time_s": round(time.perf_counter() - t0, 3),
+               **({} if config.scanner is None else {"scanner": config.scanner.to_json_dict()})},
     )  # fmt: skip
     return TrackSet(z_mm=config.z_mm, meta=meta, **cat)
