@@ -208,3 +208,15 @@ def test_gate10_protonct_root_import_then_ct(scan, tmp_path, capsys) -> None:
     assert abs(ct.meta["protons_kept"] - direct.meta["protons_kept"]) <= 2
     assert np.abs(ct.rsp - direct.rsp).max() < 1e-3
     assert np.abs(ct.rsp - ref["mlp"].rsp).max() < 1e-3
+
+
+@pytest.mark.slow
+def test_ppnn_paths_without_a_model_take_the_shipped_one_as_the_phantom_ct_does(scan) -> None:
+    """PPNN (torch, ~10 s): the track-set CT picks the shipped model and matches the phantom CT."""
+    cfg, ref, path, _ = scan
+    r = make_ct_multi(cfg, ["ppnn"])["ppnn"]
+    ct = ct_from_tracks(path, _scan_cfg("ppnn", background_rsp=r.meta["background_rsp"]))
+    assert ct.meta["estimator"]["model_dir"] == r.meta["estimator"]["model_dir"]
+    assert ct.meta["protons_kept"] == r.meta["protons_kept"]
+    # float32 network outputs computed in other batches: agreement to float32 rounding, not double
+    np.testing.assert_allclose(ct.rsp, r.rsp, rtol=0, atol=1e-4)

@@ -58,10 +58,11 @@ from ppnn.imaging.ct import (
 )
 from ppnn.imaging.wepl import wepl_mm
 from ppnn.io.trackset import open_trackset
+from ppnn.nn.shipped import select_shipped_model
 from ppnn.reco.base import estimator_metadata
 from ppnn.reco.grid import on_depth_grid
 from ppnn.reco.pipeline import entry_energy_for, fields_for, predict_xy
-from ppnn.reco.registry import estimator_for_tracks
+from ppnn.reco.registry import ESTIMATORS, estimator_for_tracks
 
 __all__ = ["ScanCTConfig", "ct_from_tracks", "angle_weights_rad", "check_angle_coverage"]
 
@@ -103,7 +104,8 @@ class ScanCTConfig:
     filter_name : one of :data:`ppnn.imaging.ct.FILTERS`
     sart_iterations : int >= 1
     model, mlp_coeffs : str or None
-        As ``ppnn reconstruct``.
+        As ``ppnn reconstruct``; ``ppnn*`` methods without a model take the shipped one that fits the
+        set (:func:`ppnn.nn.shipped.select_shipped_model`).
     chunk_size : int >= 1
         Protons per block (cuts are per projection and block, as the phantom CT's transport chunks).
     """
@@ -323,7 +325,12 @@ def ct_from_tracks(tracks_path: str | os.PathLike, config: ScanCTConfig, *,
         weights = angle_weights_rad(angles_deg)
 
         grid = on_depth_grid(reader, cfg.depth_step_mm, where=f"{where}: ")
-        est, note = estimator_for_tracks(cfg.method, grid, model=cfg.model, mlp_coeffs=cfg.mlp_coeffs)
+        model = cfg.model
+        if model is None and cfg.method in ESTIMATORS and ESTIMATORS[cfg.method].needs_model:
+            # the shipped model for this set's energy, depths, phantom and physics (the CLI's rule)
+            model = select_shipped_model(energy_MeV=reader.meta.energy_MeV, z_mm=grid.z_mm,
+                                         phantom=reader.meta.phantom, physics=reader.meta.physics)
+        est, note = estimator_for_tracks(cfg.method, grid, model=model, mlp_coeffs=cfg.mlp_coeffs)
         t_planes = np.asarray(est.z_mm, dtype=np.float64)
         dz = np.diff(t_planes)
         if not np.allclose(dz, dz[0], rtol=0, atol=1e-9):
