@@ -14,7 +14,11 @@ both projections at once:
 * :meth:`PPNNPlusEstimator.predict` - one projection with the other one and the exit
   energy as keyword arguments (the :class:`PathEstimator` signature plus context).
 
-Inference runs in float32 batches under ``torch.inference_mode``; the endpoint
+Inference runs in float32 under ``torch.inference_mode``: by default the folded,
+cache-batched evaluation of :mod:`ppnn.reco.ppnn_plus_fused` (``engine="fused"``, the
+same outputs as the torch reference to float32 rounding, < 1e-5 mm), or the network's
+own :meth:`~ppnn.nn.plus.PPNNPlus.predict` in batches (``engine="torch"``, the
+reference).  :meth:`PPNNPlusEstimator.predict_xy` skips the sigma head.  The endpoint
 columns are the measured entry and exit positions.  Units: mm, rad, MeV.
 """
 
@@ -29,10 +33,14 @@ import torch
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.nn.modelio import LoadedModel
 from ppnn.nn.plus import PPNNPlus, plus_features
+from ppnn.reco.ppnn_plus_fused import DEFAULT_FUSED_BATCH, FusedPlus
 from ppnn.reco.base import check_inputs, prepare_out
 from ppnn.reco.ppnn_estimator import loaded_for_estimator, torch_threads
 
-__all__ = ["PPNNPlusEstimator", "TRACK_FIELDS"]
+__all__ = ["PPNNPlusEstimator", "TRACK_FIELDS", "ENGINES"]
+
+#: evaluations of the network: the fused fast form (default) and the torch reference
+ENGINES: tuple[str, ...] = ("fused", "torch")
 
 #: the track fields PPNN+ reads besides the positions and angles of both projections
 TRACK_FIELDS: tuple[str, ...] = ("energy_out_MeV",)
@@ -62,9 +70,14 @@ class PPNNPlusEstimator:
     thickness_mm : float, optional
         Phantom thickness of the tracks; a model for another thickness is refused.
     num_threads : int, optional
-        torch CPU threads during prediction (restored afterwards).
-    batch_size : int
-        Samples (projections) per forward pass; memory about ``batch_size * P * 16`` bytes.
+        CPU threads during prediction (restored afterwards; default torch's setting): torch
+        intra-op threads for ``engine="torch"``, workers of one thread each for ``"fused"``.
+    batch_size : int, optional
+        Samples (projections) per forward pass (default 32 768 for ``"torch"``, 1024 per
+        worker for ``"fused"``); memory about ``batch_size * P * 16`` bytes.
+    engine : {"fused", "torch"}
+        The fused evaluation (:class:`ppnn.reco.ppnn_plus_fused.FusedPlus`) or the torch
+        reference (:meth:`ppnn.nn.plus.PPNNPlus.predict`).
     """
 
     name = "ppnn-plus"
@@ -81,18 +94,29 @@ class PPNNPlusEstimator:
         energy_MeV: float | None = None,
         thickness_mm: float | None = None,
         num_threads: int | None = None,
-        batch_size: int = 32_768,
+        batch_size: int | None = None,
+        engine: str = "fused",
     ) -> None:
+        if engine not in ENGINES:
+            raise PPNNError(f"PPNNPlusEstimator: engine must be one of {list(ENGINES)}, got {engine!r}")
+        if batch_size is None:
+            batch_size = DEFAULT_FUSED_BATCH if engine == "fused" else 32_768
         self.model, self.z_mm = loaded_for_estimator("PPNNPlusEstimator", model, z_mm, energy_MeV, thickness_mm,
                                                      num_threads, batch_size)
         if not isinstance(self.model.net, PPNNPlus):
             raise ModelError(f"model {self.model.path.name} is a study PPNN, not a PPNN+: use method ppnn")
         self.num_threads = num_threads
         self.batch_size = int(batch_size)
+        self.engine = engine
+        self._fused = FusedPlus(self.model.net, batch_size=self.batch_size) if engine == "fused" else None
 
     # ------------------------------------------------------------------ core
     def _run(self, feats: np.ndarray, pos_in: np.ndarray, out: np.ndarray, sigma: np.ndarray | None) -> None:
         """Forward pass of (M, 6) features into out[:, 1:-1] (+ pos_in) and sigma (M, P-2)."""
+        if self._fused is not None:
+            workers = self.num_threads if self.num_threads is not None else torch.get_num_threads()
+            self._fused.run(feats, pos_in, out[:, 1:-1], sigma, workers=workers)
+            return
         net = self.model.net
         with torch_threads(self.num_threads), torch.inference_mode():
             for s in range(0, feats.shape[0], self.batch_size):
@@ -201,11 +225,27 @@ class PPNNPlusEstimator:
         out_x: np.ndarray | None = None,
         out_y: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """``(x_pred, y_pred)`` (N, P) in mm of a block of tracks (fields as :meth:`predict_xy_sigma`)."""
-        px, py, _, _ = self.predict_xy_sigma(fields, out_x=out_x, out_y=out_y)
+        """``(x_pred, y_pred)`` (N, P) in mm of a block of tracks (fields as :meth:`predict_xy_sigma`;
+        the sigma head is not evaluated by the fused engine)."""
+        if self._fused is None:
+            px, py, _, _ = self.predict_xy_sigma(fields, out_x=out_x, out_y=out_y)
+            return px, py
+        missing = [f for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", *TRACK_FIELDS)
+                   if f not in fields]
+        if missing:
+            raise PPNNError(f"ppnn-plus: needs the track fields {missing}")
+        xi, xo = _ends(fields, "x")
+        yi, yo = _ends(fields, "y")
+        th_in, th_out, ph_in, ph_out = (fields[k] for k in ("theta_in_rad", "theta_out_rad", "phi_in_rad",
+                                                              "phi_out_rad"))
+        e_out = fields["energy_out_MeV"]
+        px = self.predict(xi, th_in, xo, th_out, other_in_mm=yi, other_ang_in_rad=ph_in, other_out_mm=yo,
+                          other_ang_out_rad=ph_out, energy_out_MeV=e_out, out=out_x)
+        py = self.predict(yi, ph_in, yo, ph_out, other_in_mm=xi, other_ang_in_rad=th_in, other_out_mm=xo,
+                          other_ang_out_rad=th_out, energy_out_MeV=e_out, out=out_y)
         return px, py
 
     def metadata(self) -> dict:
         """JSON-able description: method, model id, training provenance, validation figures."""
-        return {"method": self.name, "n_planes": len(self.z_mm), **self.model.provenance(),
+        return {"method": self.name, "n_planes": len(self.z_mm), **self.model.provenance(), "engine": self.engine,
                 "sigma": "per-depth standard deviation at the interior planes (x_sigma_mm, y_sigma_mm), mm"}
