@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import sys
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
+from gatefiles import HALF_NM_MM, write_root
 
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
@@ -26,8 +26,6 @@ from ppnn.imaging.scan_ct import ScanCTConfig, angle_weights_rad, check_angle_co
 from ppnn.io.trackset import concat_tracksets, write_trackset
 from ppnn.sim.voxel_transport import simulate_voxel
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gatefiles import HALF_NM_MM, write_root  # noqa: E402
 
 N_ANGLES = 36
 PROTONS = 36_000
