@@ -24,6 +24,7 @@ from ppnn.bench.harness import (
     synthetic_measurements,
     write_json,
 )
+from ppnn.bench.plus import PLUS_METHODS
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
 from ppnn.core.parallel import fill_parallel
@@ -111,8 +112,10 @@ def test_bench_config_is_validated():
 
 def test_the_benchmark_times_the_registry_and_names_its_own_wrappers():
     one_projection = {n for n, e in ESTIMATORS.items() if not e.both_projections}
-    assert set(ALL_METHODS) == one_projection | set(BENCH_ONLY) and set(DEFAULT_METHODS) <= set(ALL_METHODS)
-    assert "ppnn-plus" not in ALL_METHODS  # reads x and y at once: the pipeline's joint path, not a timing here
+    assert set(ALL_METHODS) == one_projection | set(BENCH_ONLY) | set(PLUS_METHODS)
+    assert set(DEFAULT_METHODS) <= set(ALL_METHODS)
+    # PPNN+ reads x and y at once: timed through its own wrapper (fused default, torch reference)
+    assert set(PLUS_METHODS) == {"ppnn-plus", "ppnn-plus-torch"} and ESTIMATORS["ppnn-plus"].both_projections
     assert set(BENCH_ONLY) == {"ppnn-bf16"}
 
 
@@ -123,6 +126,28 @@ def test_every_listed_method_is_buildable():
     for name in ALL_METHODS:
         out = bench_method(name, cfg, cache=cache).predict(*_args(d), out=np.empty((10, 201), np.float32))
         assert out.shape == (10, 201) and np.all(np.isfinite(out)), name
+
+
+def test_ppnn_plus_rows_report_the_goal_and_the_compute_bound(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    rc = main(["bench", "--tracks", "3000", "--repeats", "1", "--methods", "ppnn-plus,ppnn-plus-torch",
+               "--threads", "2", "--sim-protons", "0", "--no-first-touch", "--json", str(out)])
+    assert rc == 0
+    d = json.loads(out.read_text())
+    e = d["methods"]["ppnn-plus"]
+    assert "error" not in e, e.get("error")
+    assert e["engine"] == "fused" and d["methods"]["ppnn-plus-torch"]["engine"] == "torch"
+    assert e["reference"] == "ppnn-plus-torch" and e["max_abs_dev_mm"] < 1e-5  # issue 12: exact to 1e-5 mm
+    pp = d["ppnn_plus"]
+    assert pp["goal_s"] == pytest.approx(10 * d["memory_bound"]["median_s"])
+    assert pp["ppnn-plus_ratio_to_memory_bound"] == pytest.approx(e["ratio_to_memory_bound"])
+    c = pp["compute"]
+    # 5 -> 64 -> 128 -> 128 trunk, two 128 -> 199 heads, 3 -> 199 baseline (multiply-adds x 2)
+    assert c["flops_per_path"] == 2 * (5 * 64 + 64 * 128 + 128 * 128 + 2 * 128 * 199 + 3 * 199)
+    assert c["compute_bound_s"] == pytest.approx(c["flops_per_path"] * 3000 / 1e9
+                                                 / max(c["gemm_rate_network_GFLOP_s"], c["gemm_rate_square_GFLOP_s"]))
+    assert pp["goal_reachable"] == (c["compute_bound_s"] <= pp["goal_s"])
+    assert "compute bound" in capsys.readouterr().out
 
 
 @pytest.mark.slow

@@ -57,7 +57,8 @@ from ppnn.core.parallel import fill_parallel
 from ppnn.core.resources import peak_rss_MB
 from ppnn.io.atomic import write_json_atomic
 from ppnn.nn.modelio import LoadedModel, load_model
-from ppnn.nn.shipped import SHIPPED_MODELS_DIR
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR, select_shipped_model
+from ppnn.bench.plus import PLUS_METHODS, PlusBenchPredict, compute_bound, plus_context
 from ppnn.reco.base import estimator_metadata
 from ppnn.reco.registry import ESTIMATORS, make_estimator
 from ppnn.sim.phantom import water_phantom
@@ -105,10 +106,11 @@ BENCH_ONLY: dict[str, str] = {
     "ppnn-bf16": "the registry's ppnn-torch run under torch.autocast(bfloat16): precision study only",
 }
 
-#: every method the harness times: the registry's one-projection estimators (ppnn.reco.registry;
-#: not those reading both projections at once, PPNN+) and the bench-only wrappers
+#: every method the harness times: the registry's one-projection estimators (ppnn.reco.registry),
+#: the bench-only wrappers, and PPNN+ (both projections in; one projection's path and sigma
+#: timed, ppnn.bench.plus) in its fused default form and the torch reference
 ALL_METHODS: dict[str, str] = {**{name: e.description for name, e in ESTIMATORS.items() if not e.both_projections},
-                               **BENCH_ONLY}
+                               **BENCH_ONLY, **PLUS_METHODS}
 
 DEFAULT_METHODS: tuple[str, ...] = (
     "mlp", "mlp-reference", "slp", "csp", "ppnn", "ppnn-torch", "mlp-numba", "ppnn-pwl", "ppnn-bf16",
@@ -119,6 +121,7 @@ DEFAULT_METHODS: tuple[str, ...] = (
 _REFERENCE: dict[str, str] = {
     **{name: e.fast_variant_of for name, e in ESTIMATORS.items() if e.fast_variant_of},
     "ppnn-bf16": "ppnn-torch",
+    "ppnn-plus": "ppnn-plus-torch",
 }
 
 
@@ -157,6 +160,12 @@ class BenchConfig:
         ``max(1, budget_s // w)`` repeats at most (the count is recorded).
     pwl_grid, pwl_subgrid : int
         Grid of ``ppnn-pwl`` (:class:`ppnn.nn.pwl.PiecewiseLinearPPNN`).
+    plus_model_dir : str or None
+        PPNN+ model of the ``ppnn-plus*`` rows; None: the shipped PPNN+ for the energy and
+        planes (``select_shipped_model(arch="ppnn-plus")``, full physics).
+    compute_bound : bool
+        With a ``ppnn-plus*`` row: measure the network's compute bound on these threads
+        (:func:`ppnn.bench.plus.compute_bound`).
     """
 
     n_tracks: int = 1_600_000
@@ -175,6 +184,8 @@ class BenchConfig:
     budget_s: float = 60.0
     pwl_grid: int = 256
     pwl_subgrid: int = 8
+    plus_model_dir: str | None = None
+    compute_bound: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -496,6 +507,8 @@ def bench_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
     if name not in ALL_METHODS:
         raise PPNNError(f"method {name!r}: not known to the benchmark (known: {', '.join(ALL_METHODS)})")
     cache = {} if cache is None else cache
+    if name in PLUS_METHODS:
+        return _plus_method(name, cfg, cache)
     info = ESTIMATORS.get(name, ESTIMATORS["ppnn-torch"])  # bench-only wrappers wrap the torch PPNN
     if not info.needs_model:
         est = make_estimator(name, cfg.z_mm, energy_MeV=cfg.energy_MeV)
@@ -517,6 +530,35 @@ def bench_method(name: str, cfg: BenchConfig, *, cache: dict | None = None) -> B
 
     return BenchMethod(name, est.predict, entry,
                        after=grid_figures if name == "ppnn-pwl" or hasattr(est, "n_regions") else None)
+
+
+def _plus_model(cfg: BenchConfig) -> LoadedModel:
+    """The configured PPNN+ model, else the shipped one for the energy and planes (full physics)."""
+    path = cfg.plus_model_dir
+    if path is None:
+        path = select_shipped_model(energy_MeV=cfg.energy_MeV, z_mm=cfg.z_mm,
+                                    phantom={"name": "water", "slabs": [{"material": "G4_WATER",
+                                                                         "thickness_mm": cfg.thickness_mm}]},
+                                    physics="full", arch="ppnn-plus")
+    return load_model(Path(path), expect_z_mm=cfg.z_mm)
+
+
+def _plus_method(name: str, cfg: BenchConfig, cache: dict) -> BenchMethod:
+    """A ``ppnn-plus*`` row: the x projection's path and sigma with the y projection as context."""
+    if "ppnn-plus" not in cache:
+        cache["ppnn-plus"] = _plus_model(cfg)
+        cache["plus-context"] = plus_context(cfg.n_tracks, seed=cfg.seed, thickness_mm=cfg.thickness_mm,
+                                             synthetic=synthetic_measurements)
+    loaded = cache["ppnn-plus"]
+    t0 = time.perf_counter()
+    est = make_estimator("ppnn-plus", cfg.z_mm, model=loaded, engine="torch" if name == "ppnn-plus-torch" else "fused",
+                         num_threads=cfg.threads)
+    entry: dict[str, Any] = {"model": f"model {loaded.model_id}", "build_s": time.perf_counter() - t0,
+                             "engine": est.engine, "batch_size": est.batch_size,
+                             "output": "x path (N, P) float32 and x sigma (N, P-2) float32; the y projection "
+                                       "and the exit energy are inputs",
+                             "output_bytes": int(cfg.n_tracks * (2 * cfg.z_mm.size - 2) * 4)}
+    return BenchMethod(name, PlusBenchPredict(est, cache["plus-context"]), entry)
 
 
 # ----------------------------------------------------------------------------- simulator
@@ -650,6 +692,9 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
             entry["max_abs_dev_mm"] = float(np.max(np.abs(check_out[name] - check_out[ref])))
             entry["check_tracks"] = m_check
     res["methods"] = methods
+    if "ppnn-plus" in cache:
+        say("PPNN+: compute bound")
+        res["ppnn_plus"] = _plus_summary(cfg, cache["ppnn-plus"], methods, mb, res["threads"])
     if cfg.simulator_protons > 0:
         say(f"simulator ({cfg.simulator_protons} protons, {cfg.simulator_physics})")
         try:
@@ -663,6 +708,31 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
     res["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     res["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return res
+
+
+def _plus_summary(cfg: BenchConfig, loaded: LoadedModel, methods: dict, mb: dict, threads: Any) -> dict[str, Any]:
+    """The PPNN+ goal of issue 12: inference time vs 10x the memory bound, next to the compute bound."""
+    bound = mb["median_s"]
+    out: dict[str, Any] = {"memory_bound_s": bound, "goal_s": 10 * bound,
+                           "goal": "inference on N tracks at most 10x the memory bound (one projection's "
+                                   "(N, P) float32 output), exact to 1e-5 mm against the torch reference"}
+    for name in PLUS_METHODS:
+        e = methods.get(name, {})
+        if "median_s" in e:
+            out[f"{name}_s"] = e["median_s"]
+            out[f"{name}_ratio_to_memory_bound"] = e["median_s"] / bound
+    if cfg.compute_bound:
+        n_threads = int(threads) if threads else 1
+        cb = compute_bound(loaded.net, cfg.n_tracks, n_threads)
+        out["compute"] = cb
+        out["compute_bound_ratio_to_memory_bound"] = cb["compute_bound_s"] / bound
+        out["compute_bound_paths_only_ratio_to_memory_bound"] = cb["compute_bound_paths_only_s"] / bound
+        out["goal_reachable"] = bool(cb["compute_bound_s"] <= 10 * bound)
+        if "ppnn-plus_s" in out:
+            out["ppnn-plus_ratio_to_compute_bound"] = out["ppnn-plus_s"] / cb["compute_bound_s"]
+    if "max_abs_dev_mm" in methods.get("ppnn-plus", {}):
+        out["max_abs_dev_mm_vs_torch"] = methods["ppnn-plus"]["max_abs_dev_mm"]
+    return out
 
 
 def format_table(res: dict[str, Any]) -> str:
@@ -712,6 +782,15 @@ def format_table(res: dict[str, Any]) -> str:
     if all(k in ms and "median_s" in ms[k] for k in ("mlp-numba", "mlp-reference")):
         lines.append(f"mlp-reference / mlp-numba = "
                      f"{ms['mlp-reference']['median_s'] / ms['mlp-numba']['median_s']:.1f}x")
+    pp = res.get("ppnn_plus")
+    if pp and "compute" in pp:
+        c = pp["compute"]
+        got = f"ppnn-plus {pp['ppnn-plus_s']:.3f} s = {pp['ppnn-plus_ratio_to_memory_bound']:.1f}x the bound; " \
+            if "ppnn-plus_s" in pp else ""
+        lines.append(f"PPNN+: {got}goal 10x = {pp['goal_s']:.3f} s; compute bound {c['compute_bound_s']:.3f} s "
+                     f"= {pp['compute_bound_ratio_to_memory_bound']:.1f}x ({c['flops_per_path']} FLOP/path, "
+                     f"{max(c['gemm_rate_network_GFLOP_s'], c['gemm_rate_square_GFLOP_s']):.1f} GFLOP/s on "
+                     f"{c['threads']} threads)")
     st = res.get("study", STUDY_TIMES)
     lines.append(f"study ({st['machine']}, 1.6 M tracks): PPNN {st['ppnn_s']} s, optimised MLP "
                  f"{st['mlp_optimised_s']} s")

@@ -10,7 +10,8 @@ from ppnn.cli import paths
 
 __all__ = ["HELP", "add_arguments", "run"]
 
-HELP = "benchmark path estimators (N tracks x 199 interior points) against the memory bound; JSON + table"
+HELP = ("benchmark path estimators (N tracks x 199 interior points) against the memory bound (and, for "
+        "ppnn-plus, the network's compute bound); JSON + table")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="numba/torch/BLAS threads (default: library defaults)")
     parser.add_argument("--json", dest="json_out", default=None, help="write the results to this JSON file")
     parser.add_argument("--model", default=None, help="PPNN model directory (default data/models/ppnn-water200-full)")
+    parser.add_argument("--plus-model", default=None,
+                        help="PPNN+ model directory of the ppnn-plus rows (default: the shipped PPNN+ for the energy)")
+    parser.add_argument("--no-compute-bound", action="store_true",
+                        help="with a ppnn-plus row: skip measuring the network's compute bound")
     parser.add_argument("--energy", type=float, default=200.0, help="beam energy in MeV (default 200)")
     parser.add_argument("--thickness", type=float, default=200.0, help="phantom thickness in mm (default 200)")
     parser.add_argument("--seed", type=int, default=20240601, help="seed of the synthetic measurements")
@@ -39,11 +44,14 @@ def run(args: argparse.Namespace) -> int:
         paths.output_file(args.json_out, option="--json")
     if args.model is not None:
         paths.model_dir(args.model, option="--model")
+    if args.plus_model is not None:
+        paths.model_dir(args.plus_model, option="--plus-model")
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = BenchConfig(n_tracks=args.tracks, repeats=args.repeats, methods=methods, threads=args.threads,
                       seed=args.seed, energy_MeV=args.energy, thickness_mm=args.thickness,
                       model_dir=args.model, simulator_protons=args.sim_protons,
-                      simulator_physics=args.sim_physics, first_touch=not args.no_first_touch)
+                      simulator_physics=args.sim_physics, first_touch=not args.no_first_touch,
+                      plus_model_dir=args.plus_model, compute_bound=not args.no_compute_bound)
     res = run_benchmark(cfg, progress=lambda m: print(f"[bench] {m}", file=sys.stderr, flush=True),
                         peak_rss=args.peak_rss)
     print(format_table(res))
