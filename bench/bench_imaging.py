@@ -39,6 +39,9 @@ from ppnn.io.atomic import write_json_atomic
 from ppnn.sim.voxel_phantom import VoxelPhantom
 
 METHODS = ["true", "slp", "csp", "mlp", "ppnn", "ppnn-plus"]
+#: with ``--scanner`` (default ``--methods``): the plain methods (fed the measured inputs; ``slp-meas`` and
+#: ``mlp-meas`` are the plain SLP and MLP so fed) and those built for measured data
+SCANNER_METHODS = ["true", "slp-meas", "csp", "csp-opt", "mlp-meas", "mlp-tracker", "mlp-energy", "ppnn", "ppnn-plus"]
 
 
 def ct_mtf10(ct, phantom, material: str = "G4_BONE_CORTICAL_ICRP", image_key: str | None = None) -> dict:
@@ -116,8 +119,9 @@ def ct_goals(summary: dict, key: str = "fbp") -> dict:
                   "erf_mtf10_lower_bound_ge_5": bool(s["erf_fit_mtf10_lp_cm"]["ci95"][0] >= 5.0)}
     slp = next((m for m in ("slp", "slp-meas") if m in summary), None)
     if slp is not None and good:
-        lo = min(summary[m][key]["mtf10_lp_cm"]["ci95"][0] for m in good)
-        res["slp_mtf10_upper_bound_below_their_lower_bounds"] = bool(summary[slp][key]["mtf10_lp_cm"]["ci95"][1] < lo)
+        for fig, name in (("mtf10_lp_cm", "slp_mtf10"), ("erf_fit_mtf10_lp_cm", "slp_erf_mtf10")):
+            lo = min(summary[m][key][fig]["ci95"][0] for m in good)
+            res[f"{name}_upper_bound_below_their_lower_bounds"] = bool(summary[slp][key][fig]["ci95"][1] < lo)
     return res
 
 
@@ -159,7 +163,8 @@ def run_ct(a: argparse.Namespace) -> None:
         for m, row in per_seed[seed].items():
             res["methods"][m] = {"times": times[seed][m], "protons_kept": kept[seed][m],
                                  "protons_simulated": a.protons, "n_angles": a.angles, "pixel_mm": a.pixel_mm, **row}
-        write_json_atomic(Path(a.out or "bench/results/imaging_ct.json"), res, allow_nan=True)
+        default = "imaging_ct.json" if not a.scanner else f"imaging_ct_{Path(a.scanner).stem}.json"
+        write_json_atomic(Path(a.out or f"bench/results/{default}"), res, allow_nan=True)
         return
     summary = ct_seed_summary(per_seed)
     res = {"schema": "ppnn-bench-imaging-ct-seeds/1", **common, "seeds": seeds,
@@ -178,14 +183,15 @@ def run_ct(a: argparse.Namespace) -> None:
 
 def run_radiograph(a: argparse.Namespace) -> None:
     res = {"schema": "ppnn-bench-imaging-radiograph/1", "protons": a.protons, "seeds": a.seeds,
-           "threads": os.environ.get("PPNN_THREADS"), "load_average": list(os.getloadavg()), "depths": {}}
-    for depth in (50, 100, 150):
+           "scanner": a.scanner or "ideal", "git_commit": git_commit(), "threads": os.environ.get("PPNN_THREADS"),
+           "cpu_count": os.cpu_count(), "load_average": list(os.getloadavg()), "depths": {}}
+    for depth in a.depths:
         per = {m: [] for m in a.methods}
         times = []
         for seed in a.seeds:
             cfg = RadiographConfig(f"resolution_d{depth}", "mlp", float(depth), a.protons, seed, physics="full",
                                    field_x_mm=(-40.0, 70.0), field_y_mm=(-2.0, 2.0), pixel_mm=0.5,
-                                   profile_bin_mm=0.1, chunk_size=a.chunk)
+                                   profile_bin_mm=0.1, chunk_size=a.chunk, scanner=a.scanner)
             rads = make_radiograph_multi(cfg, a.methods)
             times.append(next(iter(rads.values())).meta["wall_time_s"])
             for m, r in rads.items():
@@ -198,10 +204,13 @@ def run_radiograph(a: argparse.Namespace) -> None:
             "erf_fit_mtf10_lp_cm": {m: {"values": [d["erf_fit_mtf10_lp_cm"] for d in v],
                                         "mean_ci95": mean_ci([d["erf_fit_mtf10_lp_cm"] for d in v])}
                                     for m, v in per.items()},
+            "protons_kept": {m: r.meta["protons_kept"] for m, r in rads.items()},
         }
         print(depth, {m: (round(float(np.mean([d["mtf10_lp_cm"] for d in v])), 2),
                           round(float(np.mean([d["erf_fit_mtf10_lp_cm"] for d in v])), 2)) for m, v in per.items()}, times)
-    write_json_atomic(Path(a.out or "bench/results/imaging_radiograph.json"), res, allow_nan=True)
+    res["load_average_end"] = list(os.getloadavg())
+    default = "imaging_radiograph.json" if not a.scanner else f"imaging_radiograph_{Path(a.scanner).stem}.json"
+    write_json_atomic(Path(a.out or f"bench/results/{default}"), res, allow_nan=True)
 
 
 def run_ct_files(a: argparse.Namespace) -> None:
@@ -212,15 +221,9 @@ def run_ct_files(a: argparse.Namespace) -> None:
         ph = VoxelPhantom.from_json_dict(ct.meta["config"]["phantom"])
         row = {"times": {k: v for k, v in ct.meta.items() if k.endswith("_s")}, "protons_kept": ct.meta["protons_kept"],
                "protons_simulated": ct.meta["protons_simulated"], "n_angles": ct.meta["config"]["n_angles"],
-               "pixel_mm": ct.pixel_mm}
-        for key, img in (("fbp", ct.rsp), ("fbp_central", ct.extra["rsp_fbp_central"]), ("sart", ct.extra["rsp_sart"])):
-            table = insert_rsp_table(img, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, ph)
-            row[key] = {"mean_abs_rsp_error_percent": mean_abs_rsp_error_percent(table), "inserts": table,
-                        "bone_insert_edge": ct_mtf10(ct, ph, image_key=None if key == "fbp" else f"rsp_{key}")}
+               "pixel_mm": ct.pixel_mm, **ct_figures(ct, ph)}
         res["methods"][m] = row
-        print(m, {k: (round(row[k]["mean_abs_rsp_error_percent"], 3), round(row[k]["bone_insert_edge"]["mtf10_lp_cm"], 2),
-                      round(row[k]["bone_insert_edge"]["erf_fit_mtf10_lp_cm"], 2)) for k in ("fbp", "fbp_central", "sart")},
-              f"single-method {ct.meta['single_method_time_s']:.0f} s")
+        _print_ct(m, row, ct)
     write_json_atomic(Path(a.out or "bench/results/imaging_ct.json"), res, allow_nan=True)
 
 
@@ -239,13 +242,18 @@ def main() -> None:
     r = sub.add_parser("radiograph")
     r.add_argument("--protons", type=int, default=1_000_000)
     r.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    r.add_argument("--depths", type=int, nargs="+", default=[50, 100, 150], choices=[50, 100, 150],
+                   help="feature depths (phantoms resolution_d50/d100/d150), mm")
+    r.add_argument("--scanner", default=None, help="scanner name or TOML/JSON (default: ideal)")
     f = sub.add_parser("ct-files", help="figures of merit of saved slices (ct --save DIR)")
     f.add_argument("dir")
     for p in (c, r, f):
-        p.add_argument("--methods", nargs="+", default=METHODS)
+        p.add_argument("--methods", nargs="+", default=None, help="default: METHODS, with --scanner SCANNER_METHODS")
         p.add_argument("--chunk", type=int, default=100_000)
         p.add_argument("--out", default=None)
     a = ap.parse_args()
+    if a.methods is None:
+        a.methods = SCANNER_METHODS if getattr(a, "scanner", None) else METHODS
     if getattr(a, "save", None):
         Path(a.save).mkdir(parents=True, exist_ok=True)
     {"ct": run_ct, "radiograph": run_radiograph, "ct-files": run_ct_files}[a.what](a)

@@ -301,6 +301,67 @@ def section_imaging_ct(root: Path) -> str:
             + _table(["path", "protons kept / simulated", "FBP", "FBP (central)", "SART", "path time (s)"], rows))
 
 
+def _mci(d: dict, nd: int = 2) -> str:
+    """``mean [low, high]`` of a ``{"mean", "ci95"}`` entry of the imaging benchmark."""
+    lo, hi = d["ci95"]
+    return f"{d['mean']:.{nd}f} [{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def section_imaging_ct_seeds(root: Path) -> str:
+    """CT figures of merit over independent seeds, from ``bench/results/imaging_ct_seeds.json``."""
+    d = _load(root, "bench/results/imaging_ct_seeds.json")
+    rows = []
+    for name, m in d["summary"].items():
+        f = m["fbp"]
+        ins = f["insert_error_percent"]
+        worst = max(ins, key=lambda k: abs(ins[k]["mean"]))
+        rows.append([name, _mci(f["mean_abs_rsp_error_percent"], 3), f"{worst} {_mci(ins[worst])}",
+                     _mci(f["mtf10_lp_cm"]), _mci(f["erf_fit_mtf10_lp_cm"]), _mci(m["sart"]["mean_abs_rsp_error_percent"], 3)])
+    g = d["goals"]
+    def yn(v: bool) -> str:
+        return "yes" if v else "no"
+
+    ok = [f"{m}: RSP {yn(g[m]['rsp_error_upper_bound_le_0_5'])}, MTF10 {yn(g[m]['mtf10_lower_bound_ge_5'])} "
+          f"(erf fit {yn(g[m]['erf_mtf10_lower_bound_ge_5'])})" for m in g["methods"]]
+    slp = g.get("slp_mtf10_upper_bound_below_their_lower_bounds")
+    slp_erf = g.get("slp_erf_mtf10_upper_bound_below_their_lower_bounds")
+    return (f"`bench/results/imaging_ct_seeds.json`: {_int(d['protons'])} protons per seed, seeds "
+            f"{', '.join(str(s) for s in d['seeds'])} (every method on the same protons of a seed), {d['angles']} angles, "
+            f"{d['pixel_mm']} mm pixels, scanner {d['scanner']}, commit {str(d.get('git_commit'))[:7]}, load average "
+            f"{_load_str(d['load_average_start'])} at the start. Mean and Student-t 95 % CI over the seeds (FBP; "
+            f"last column SART).\n\n"
+            + _table(["path", "mean abs RSP error (%)", "largest insert error (%)", "MTF10 (lp/cm)",
+                      "MTF10 erf fit (lp/cm)", "SART mean abs RSP error (%)"], rows)
+            + f"\nGoals at the CI bounds (upper bound of the RSP error <= 0.5 %, lower bound of MTF10 >= 5 lp/cm): "
+              f"{'; '.join(ok)}; SLP's MTF10 upper bound below their lower bounds: {yn(bool(slp))} "
+              f"(erf fit {yn(bool(slp_erf))}).\n")
+
+
+def section_imaging_scanner(root: Path) -> str:
+    """Radiograph and CT per method on a non-ideal scanner's measurement, from ``imaging_*_silicon-strip.json``."""
+    ct = _load(root, "bench/results/imaging_ct_silicon-strip.json")
+    try:
+        rad = _load(root, "bench/results/imaging_radiograph_silicon-strip.json")
+    except Missing:
+        rad = None
+    rd = (rad or {}).get("depths", {}).get("100", {})
+    rows = []
+    for name, m in ct["methods"].items():
+        e = m["fbp"]["bone_insert_edge"]
+        r = rd.get("erf_fit_mtf10_lp_cm", {}).get(name)
+        rows.append([name, f"{m['fbp']['mean_abs_rsp_error_percent']:.3f}", f"{e['mtf10_lp_cm']:.2f}",
+                     f"{e['erf_fit_mtf10_lp_cm']:.2f}",
+                     _mci({"mean": r["mean_ci95"][0], "ci95": r["mean_ci95"][1:]}) if r else "-"])
+    rtxt = (f"; radiographs of `resolution_d100` binned at 100 mm: {_int(rad['protons'])} protons per seed, seeds "
+            f"{', '.join(str(s) for s in rad['seeds'])}, erf-fit MTF10 mean [95 % CI]" if rad else "")
+    return (f"`bench/results/imaging_ct_silicon-strip.json` (scanner {ct['scanner']}): CT of ctp404 from "
+            f"{_int(ct['protons'])} protons, seed {ct['seed']}, {ct['angles']} angles, {ct['pixel_mm']} mm pixels, "
+            f"FBP{rtxt}. Every method reads the scanner's measured entry/exit vectors and energy; `true` is the "
+            f"Monte Carlo path.\n\n"
+            + _table(["path", "CT mean abs RSP error (%)", "CT MTF10 (lp/cm)", "CT MTF10 erf fit (lp/cm)",
+                      "radiograph MTF10 at 100 mm, erf fit (lp/cm)"], rows))
+
+
 def section_voxel(root: Path) -> str:
     """Voxel vs slab simulator kernel, from ``bench/results/voxel.json``."""
     d = _load(root, "bench/results/voxel.json")
@@ -366,6 +427,8 @@ SECTIONS: dict[str, Callable[[Path], str]] = {
     "scanner": section_scanner,
     "gate-import": section_gate_import,
     "imaging-ct": section_imaging_ct,
+    "imaging-ct-seeds": section_imaging_ct_seeds,
+    "imaging-scanner": section_imaging_scanner,
     "voxel": section_voxel,
     "app-speed": section_app_speed,
     "bench-latest": section_bench_run("bench/results/latest.json"),

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from ppnn.cli.main import main
 from ppnn.core.errors import PhysicsConfigError, PPNNError
@@ -13,8 +16,8 @@ from ppnn.dist.radiograph import RadiographJob
 from ppnn.imaging.ct import CTConfig, make_ct_multi
 from ppnn.imaging.paths import block_inputs, path_model
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi, read_radiograph
-from ppnn.reco.registry import make_estimator
 from ppnn.nn.shipped import select_shipped_model
+from ppnn.reco.registry import make_estimator
 from ppnn.sim.phantom import water_phantom
 from ppnn.sim.scanner import BeamShape, Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.transport import MEASURED_FIELDS, SimulationConfig, simulate
@@ -172,3 +175,35 @@ def test_cli_radiograph_scanner_option(tmp_path, capsys) -> None:
     assert main([*base, "--scanner", "ideal", "--out", str(tmp_path / "i.h5")]) == 0
     assert main([*base, "--out", str(tmp_path / "n.h5")]) == 0
     np.testing.assert_array_equal(read_radiograph(tmp_path / "i.h5").wepl_mm, read_radiograph(tmp_path / "n.h5").wepl_mm)
+
+
+def _bench_module():
+    # bench/ is not a package: load the script as a module (its functions are pure)
+    spec = importlib.util.spec_from_file_location("bench_imaging", Path(__file__).parents[1] / "bench" / "bench_imaging.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_bench_ct_seed_summary_and_goals_at_the_ci_bounds() -> None:
+    bench = _bench_module()
+
+    def row(err: float, mtf: float) -> dict:
+        edge = {"mtf10_lp_cm": mtf, "erf_fit_mtf10_lp_cm": mtf - 0.5}
+        table = [{"insert": "bone", "error_percent": -err}, {"insert": "lung", "error_percent": err / 2}]
+        return {k: {"mean_abs_rsp_error_percent": err, "inserts": table, "bone_insert_edge": edge}
+                for k in ("fbp", "fbp_central", "sart")}
+
+    per_seed = {1: {"slp": row(0.3, 3.6), "mlp": row(0.10, 7.0)}, 2: {"slp": row(0.2, 3.8), "mlp": row(0.12, 7.4)},
+                3: {"slp": row(0.25, 3.7), "mlp": row(0.08, 6.9)}}
+    s = bench.ct_seed_summary(per_seed)
+    v = np.array([7.0, 7.4, 6.9])
+    half = stats.t.ppf(0.975, 2) * v.std(ddof=1) / math.sqrt(3)  # independent t interval
+    assert s["mlp"]["fbp"]["mtf10_lp_cm"]["ci95"] == pytest.approx([v.mean() - half, v.mean() + half])
+    assert s["slp"]["sart"]["insert_error_percent"]["bone"]["mean"] == pytest.approx(-0.25)
+    g = bench.ct_goals(s)
+    assert g["methods"] == ["mlp"] and g["mlp"]["rsp_error_upper_bound_le_0_5"] and g["mlp"]["mtf10_lower_bound_ge_5"]
+    assert g["slp_mtf10_upper_bound_below_their_lower_bounds"] and g["slp_erf_mtf10_upper_bound_below_their_lower_bounds"]
+    per_seed[3]["mlp"] = row(0.9, 2.0)  # one bad seed widens the interval past both goals
+    g = bench.ct_goals(bench.ct_seed_summary(per_seed))
+    assert not g["mlp"]["rsp_error_upper_bound_le_0_5"] and not g["mlp"]["mtf10_lower_bound_ge_5"]
