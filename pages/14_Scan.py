@@ -39,7 +39,7 @@ with st.form("scan_form"):
     out = st.text_input("Output folder (optional)", key="scan_out", placeholder="empty: a temporary folder",
                         help="a folder every worker sees; the scan resumes there from the chunks of an "
                              "interrupted run; empty: a temporary folder removed after the run")
-    go = st.form_submit_button("Run scan")
+    go = st.form_submit_button("Run")
 
 if not scan_view.dashboard_available():
     st.caption("Installing bokeh (`pip install bokeh`) enables the Dask dashboard link.")

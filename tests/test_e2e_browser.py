@@ -700,6 +700,48 @@ def test_train_page(ui, app_env):
     (data_dir / "train-water200_full-n1500-s3.h5").unlink()  # the other pages list it otherwise
 
 
+def test_scan_page(ui):
+    """Scan: a small Dask job on a LocalCluster of one worker process with every control (stored stages,
+    a kept output folder); one progress bar per stage and the loopback dashboard link while it runs; the
+    result figure and its files; then a bad scheduler address is one message."""
+    ui.goto("Scan", chart=False)
+    ui.number("scan_protons", 3000, submit=False)
+    ui.radio("scan_physics", "em")
+    ui.select("scan_method", "slp")
+    ui.select("scan_method", "mlp-numba")
+    ui.number("scan_seed", 4, submit=False)
+    ui.number("scan_protons_per_task", 1000, submit=False)
+    ui.toggle("scan_fused")  # off: a simulate stage writes a track store, then reconstruct+bin
+    ui.number("scan_workers", 1, submit=False)
+    out = ui.tmp / "scan-out"
+    ui.text("scan_out", str(out), submit=False)
+    key = "FormSubmitter-scan_form-Run"
+    ui._button(key).click()
+    ui._done(key)
+    link = ui.page.locator("[data-testid='stMarkdownContainer'] a").filter(has_text="/status")
+    link.first.wait_for(timeout=240_000)  # shown while the job runs
+    assert urlparse(link.first.get_attribute("href")).hostname == "127.0.0.1"
+    ui.settle()
+    ui.page.wait_for_selector(CHART, state="visible")
+    bars = " | ".join(ui.page.locator("[data-testid='stProgress']").all_inner_texts())
+    for text in ("Simulate: 3 / 3 chunks", "Reconstruct and bin: 3 / 3 chunks", "Reduce (tree sum): 2 / 2 additions"):
+        assert text in bars, bars
+    assert any("cluster was closed" in t for t in ui.page.locator("[data-testid='stCaptionContainer']").all_inner_texts())
+    assert "tracks binned" in ui.page.locator("[data-testid='stAlertContentSuccess']").first.inner_text()
+    ui.download_all()
+    assert ui.download("scan_dl_result_safetensors") == (out / "result.safetensors").read_bytes()
+    assert json.loads(ui.download("scan_dl_result_json"))["meta"]["source"]["seed"] == 4
+    run = json.loads(ui.download("scan_dl_run_json"))
+    assert run["protons_per_task"] == 1000 and run["cluster"]["workers"] == 1
+    ui.expander("run.json")
+    ui.radio("scan_cluster", "a running scheduler")
+    ui.text("scan_scheduler", "localhost:1", submit=False)
+    ui.submit("scan_form", "Run", errors_ok=True)
+    err = ui.page.locator("[data-testid='stAlertContentError']")
+    assert err.count() == 1 and "tcp://HOST:PORT" in err.first.inner_text()
+    ui.assert_all_touched()
+
+
 def test_every_shared_control_and_link_was_used(session_touched):
     """The sidebar's controls (seen on the pages above) were each used, and every navigation link followed.
 
