@@ -69,6 +69,7 @@ from ppnn.core.jsonable import to_jsonable
 from ppnn.eval.cuts import DEFAULT_CUT, PROJECTION_VARIABLES, CutDefinition, SigmaCut, cut_label
 from ppnn.eval.metrics import per_track_rmse, squared_error_per_track
 from ppnn.eval.rmse_tables import RMSE_COLUMNS, rmse_curve_frame, rmse_summary
+from ppnn.eval.sigma_bins import SigmaSums, SigmaTap, sigma_methods
 from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
 from ppnn.io.trackset import open_trackset, require_interior_truth
 from ppnn.reco.base import estimator_metadata
@@ -139,6 +140,9 @@ class Evaluation:
     meta : provenance (JSON-able)
     cut : the cut definition
     group_score : (G, N) float32 score of each group (``score[None]`` for G = 1)
+    sigma_sq_sum, sigma_sum : ``{method: (G, J+1, P) float64}`` for estimators that predict
+        their uncertainty (PPNN+): sums of the predicted sigma^2 and sigma (mm^2, mm) per group
+        and score bin (:mod:`ppnn.eval.sigma_bins`; :meth:`sigma_curve`)
     """
 
     dataset: str
@@ -160,6 +164,8 @@ class Evaluation:
     meta: dict = field(default_factory=dict)
     cut: CutDefinition = DEFAULT_CUT
     group_score: np.ndarray | None = None
+    sigma_sq_sum: dict = field(default_factory=dict)
+    sigma_sum: dict = field(default_factory=dict)
 
     # ---- sizes -------------------------------------------------------------------
     @property
@@ -292,6 +298,23 @@ class Evaluation:
             "n_boot": self.n_boot, "bootstrap_seed": self.seed,
             "ci_level": self.ci, "bootstrap": BOOTSTRAP,
         })
+
+    def sigma_curve(self, method: str, k: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted sigma per plane of the samples kept by a cut: ``(rms_sigma, mean_sigma)`` (P,), mm.
+
+        ``rms_sigma = sqrt(mean sigma^2)`` is what the RMSE of a calibrated estimator equals;
+        NaN at the two endpoint planes (measured) and when nothing is kept.
+        """
+        if method not in self.sigma_sq_sum:
+            raise PPNNError(f"method {method!r} has no predicted uncertainty in this evaluation")
+        nb = self._n_bins(k)
+        n = self.bin_count[:, :nb].sum()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms = np.sqrt(_sum_bins(self.sigma_sq_sum[method], nb) / n)
+            mean = _sum_bins(self.sigma_sum[method], nb) / n
+        rms[[0, -1]] = np.nan
+        mean[[0, -1]] = np.nan
+        return rms, mean
 
     # ---- per-track views ---------------------------------------------------------
     def projections(self, direction: str = "both") -> dict[str, Any]:
@@ -471,6 +494,10 @@ def evaluate_cut_definitions(
     rmse_y = {m: np.empty(n, dtype=np.float32) for m in methods}
     fields = sorted({f for est in estimators.values() for f in fields_for(est, tracks)})
     e_in = entry_energy_for(tracks)
+    # estimators that predict their uncertainty (PPNN+): sigmas binned as the squared errors (sigma_bins)
+    sig_methods = sigma_methods(estimators)
+    estimators = {m: SigmaTap(est) if m in sig_methods else est for m, est in estimators.items()}
+    sig_sums = {d: {m: SigmaSums(*b.bin_count.shape, p) for m in sig_methods} for d, b in binned.items()}
     for s, block in iter_track_chunks(tracks, chunk, fields):
         e = s + block["x_mm"].shape[0]
         xt, yt = block["x_mm"], block["y_mm"]
@@ -487,6 +514,9 @@ def evaluate_cut_definitions(
                 dx = np.asarray(px, dtype=np.float64) - xt
                 dy = np.asarray(py, dtype=np.float64) - yt
                 sq_proj = (dx * dx, dy * dy)
+            if m in sig_methods:
+                for d, b in binned.items():
+                    sig_sums[d][m].add(b.bins[:, s:e], *est.last_sigma)
             for d, b in binned.items():
                 b.add(m, sq_proj if d.per_projection else (sq_track,))
         if progress is not None:
@@ -512,7 +542,8 @@ def evaluate_cut_definitions(
                             fits=dict(b.cut.fits), deviations=dev, rmse_x=rmse_x, rmse_y=rmse_y, score_edges=edges,
                             bin_count=b.bin_count, bin_sq_sum=b.bin_sq, boot_count=b.boot_count, boot_sq_sum=boot_sq,
                             seed=int(seed), n_boot=int(n_boot), ci=float(ci), meta=meta, cut=d,
-                            group_score=b.group_score)
+                            group_score=b.group_score, sigma_sq_sum={m: v.sq for m, v in sig_sums[d].items()},
+                            sigma_sum={m: v.lin for m, v in sig_sums[d].items()})
     return out
 
 
