@@ -45,9 +45,18 @@ any k in well under a second):
   (paired replicates, for differences and reductions).  Stored per group and
   score bin: the weighted sums (G, J+1, B, P) float32 and weight totals (G, J+1, B);
   sums are additive over bins, so the band for any cut costs one sum too.  Build
-  cost O(G B N P) multiply-adds (matrix products); memory with the defaults
-  (J+1 = 201, B = 64, P = 201): 10.3 MB per method and group (20.7 MB float64
-  while building).
+  cost about 0.63 G B N P multiply-adds (zero weights skipped; float64 products and
+  sums, stored float32); memory with the defaults (J+1 = 201, B = 64, P = 201):
+  10.3 MB per method and group (20.7 MB float64 while building).
+* **one pass per block.**  Per block and method, one numba pass
+  (:func:`ppnn.eval._accumulate.accumulate_block`) makes the differences, the
+  per-track RMSE (numpy's summation order: the float32 values of
+  ``sqrt(mean(d * d))`` bit for bit), the binned sums (bit for bit numpy's per-bin
+  ``sum(axis=0)``) and the bootstrap sums, without (c, P) temporaries; the
+  prediction buffers are reused from block to block.  Methods evaluated together
+  share the reading, the cut fits and the bootstrap weights, and each method's
+  sums depend on its own paths only, so evaluating methods together or one by one
+  gives the same arrays (the app evaluates the methods it shows in one pass).
 
 Total for 400 k tracks and 4 methods under ``"all"``: about 12 MB of per-track
 RMSE, 8 MB of deviations, 42 MB of bootstrap sums (twice that under ``"study"``).
@@ -67,7 +76,7 @@ import pandas as pd
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.eval.cuts import DEFAULT_CUT, PROJECTION_VARIABLES, CutDefinition, SigmaCut, cut_label
-from ppnn.eval.metrics import per_track_rmse, squared_error_per_track
+from ppnn.eval._accumulate import accumulate_block, count_weights, rmse_plan
 from ppnn.eval.rmse_tables import RMSE_COLUMNS, rmse_curve_frame, rmse_summary
 from ppnn.eval.sigma_bins import SigmaSums, SigmaTap, sigma_methods
 from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
@@ -386,7 +395,8 @@ def _label(tracks: Any) -> str:
 
 
 class _Binned:
-    """The binned sums of one cut definition, accumulated block by block."""
+    """The binned sums of one cut definition, accumulated block by block
+    (:func:`ppnn.eval._accumulate.accumulate_block`)."""
 
     def __init__(self, cut: SigmaCut, dev: Mapping[str, np.ndarray], edges: np.ndarray, methods: Sequence[str],
                  n_boot: int, p: int) -> None:
@@ -402,30 +412,25 @@ class _Binned:
         self.bin_sq = {m: np.zeros((g, nbins, p), dtype=np.float64) for m in methods}
         self.boot_acc = {m: np.zeros((g, nbins, n_boot, p), dtype=np.float64) for m in methods}
         self.boot_count = np.zeros((g, nbins, n_boot), dtype=np.float64)
-        self._segments: list = []
+        self._block_sq = np.zeros((g, nbins, p), dtype=np.float64)
+        self._plan = rmse_plan(p)
+        self._block_bins = self.bins[:, :0]
+        self._w = np.zeros((n_boot, 0), dtype=np.float32)
 
     def start_block(self, s: int, e: int, w: np.ndarray) -> None:
-        """Sort the block's samples of each group by score bin; add the bootstrap weight totals."""
-        self._segments = []
-        for gi in range(self.bins.shape[0]):
-            # the block's samples sorted by score bin: bin j holds rows a_j..b_j of the sorted block
-            order = np.argsort(self.bins[gi, s:e], kind="stable")
-            sorted_bins = self.bins[gi, s:e][order]
-            starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1]])
-            segments = list(zip(sorted_bins[starts], starts, np.r_[starts[1:], e - s]))
-            wo = w[:, order]  # (B, c) float32, small integers
-            for j, a, b in segments:
-                self.boot_count[gi, j] += wo[:, a:b].sum(axis=1)
-            self._segments.append((order, segments, wo))
+        """Take the block's score bins and bootstrap weights (B, c); add the weight totals per bin."""
+        self._block_bins = np.ascontiguousarray(self.bins[:, s:e])
+        self._w = w
+        count_weights(self._block_bins, w, self.boot_count)
 
-    def add(self, method: str, sq_groups: Sequence[np.ndarray]) -> None:
-        """Add one method's squared errors of the block, (c, P) float64 per group."""
-        for gi, (order, segments, wo) in enumerate(self._segments):
-            sq = sq_groups[gi][order]
-            sq32 = sq.astype(np.float32)  # replicate sums in float32 products (1e-6 relative), summed in float64
-            for j, a, b in segments:
-                self.bin_sq[method][gi, j] += sq[a:b].sum(axis=0)
-                self.boot_acc[method][gi, j] += wo[:, a:b] @ sq32[a:b]
+    def add(self, method: str, px: np.ndarray, py: np.ndarray, xt: np.ndarray, yt: np.ndarray,
+            rmse_x: np.ndarray, rmse_y: np.ndarray) -> None:
+        """Add one method's block: predictions and truth (c, P) mm; writes the per-track RMSE (c,)."""
+        self._block_sq.fill(0.0)
+        accumulate_block(px, py, xt, yt, self._block_bins, self._w, rmse_x, rmse_y, self._block_sq,
+                         self.boot_acc[method], self._plan)
+        # the block's bin sums added to the totals (the order of the numpy evaluation, bit for bit)
+        self.bin_sq[method] += self._block_sq
 
 
 def evaluate_cut_definitions(
@@ -488,12 +493,11 @@ def evaluate_cut_definitions(
         given = (fits or {}).get(d)
         cut = SigmaCut(dict(given), d) if given is not None else SigmaCut.fit(dev, d)
         binned[d] = _Binned(cut, dev, edges, methods, b_n, p)
-    need_track = any(not d.per_projection for d in definitions)
-    need_proj = any(d.per_projection for d in definitions)
     rmse_x = {m: np.empty(n, dtype=np.float32) for m in methods}
     rmse_y = {m: np.empty(n, dtype=np.float32) for m in methods}
     fields = sorted({f for est in estimators.values() for f in fields_for(est, tracks)})
     e_in = entry_energy_for(tracks)
+    outs: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # per method: prediction buffers reused block to block
     # estimators that predict their uncertainty (PPNN+): sigmas binned as the squared errors (sigma_bins)
     sig_methods = sigma_methods(estimators)
     estimators = {m: SigmaTap(est) if m in sig_methods else est for m, est in estimators.items()}
@@ -505,20 +509,19 @@ def evaluate_cut_definitions(
         for b in binned.values():
             b.start_block(s, e, w)
         for m, est in estimators.items():
-            px, py = predict_xy(est, block, energy_in_MeV=e_in)
-            rmse_x[m][s:e] = per_track_rmse(px, xt)
-            rmse_y[m][s:e] = per_track_rmse(py, yt)
-            sq_track = squared_error_per_track(px, py, xt, yt) if need_track else None  # (c, P) mm^2
-            sq_proj = None
-            if need_proj:
-                dx = np.asarray(px, dtype=np.float64) - xt
-                dy = np.asarray(py, dtype=np.float64) - yt
-                sq_proj = (dx * dx, dy * dy)
+            buf = outs.get(m)
+            if buf is not None and buf[0].shape[0] >= e - s:
+                px, py = predict_xy(est, block, energy_in_MeV=e_in, out_x=buf[0][:e - s], out_y=buf[1][:e - s])
+            else:  # the first block: the estimator's own output dtype, then its buffers
+                px, py = predict_xy(est, block, energy_in_MeV=e_in)
+                outs[m] = (px, py)
+            if px.shape != xt.shape or py.shape != yt.shape:
+                raise PPNNError(f"estimator {m!r} returned paths of shape {px.shape}, expected {xt.shape}")
             if m in sig_methods:
                 for d, b in binned.items():
                     sig_sums[d][m].add(b.bins[:, s:e], *est.last_sigma)
             for d, b in binned.items():
-                b.add(m, sq_proj if d.per_projection else (sq_track,))
+                b.add(m, px, py, xt, yt, rmse_x[m][s:e], rmse_y[m][s:e])
         if progress is not None:
             progress(e, n)
     out = {}

@@ -18,6 +18,7 @@ import warnings
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 from ppnn.core.errors import PPNNError
 
@@ -163,10 +164,25 @@ def poisson_bootstrap_weights(n_tracks: int, n_boot: int, rng: np.random.Generat
     counts above 12 (probability 1.4e-10) are capped at 12.
     """
     u = rng.random((n_boot, n_tracks), dtype=np.float32)
-    return np.searchsorted(_POISSON1_CDF, u, side="right").astype(np.float32)
+    return _inverse_cdf(u, _POISSON1_CDF)
 
 
+#: P(X <= k) of Poisson(1), k = 0..11, float32 (the inverse-CDF table of the bootstrap weights)
 _POISSON1_CDF = np.cumsum(np.exp(-1.0) / np.cumprod(np.r_[1.0, np.arange(1, 13)]))[:-1].astype(np.float32)
+
+
+@njit(cache=True)
+def _inverse_cdf(u, cdf):  # pragma: no cover - compiled
+    """``searchsorted(cdf, u, side="right")`` as float32: the number of table entries <= u
+    (the table is increasing), counted without branches."""
+    out = np.zeros(u.shape, dtype=np.float32)
+    flat_u = u.ravel()
+    flat = out.ravel()
+    for j in range(cdf.size):  # one pass per table entry: vectorised over the values
+        c = cdf[j]
+        for i in range(flat_u.size):
+            flat[i] += np.float32(c <= flat_u[i])
+    return out
 
 
 def percentile_ci(replicates: np.ndarray, ci: float = 0.95, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
