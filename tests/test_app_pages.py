@@ -70,7 +70,7 @@ def _texts(at) -> str:
 
 
 # ------------------------------------------------------------------------------------------ every page
-FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_"))]
+FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_", "14_"))]  # 14_Scan: a figure once a job ran
 
 
 def test_navigation_lists_every_page():
