@@ -23,7 +23,7 @@ import streamlit as st
 
 from ppnn.app import discovery, imaging_view, views
 from ppnn.app.discovery import DatasetEntry
-from ppnn.app.evalmerge import merge_evaluations
+from ppnn.app.evalmerge import merge_evaluations, select_methods
 from ppnn.app.settings import AppSettings
 from ppnn.app.store import BoundedStore
 from ppnn.core.errors import PPNNError
@@ -223,33 +223,57 @@ def _evaluation_store():
     return BoundedStore(max_items=12)
 
 
+def _evaluation_key(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int, cut: CutDefinition) -> tuple:
+    """Key of one method's evaluation (the model matters only to PPNN; one per cut definition)."""
+    return (file, model_dir if method == "ppnn" else None, method, int(n_boot), cut.key)
+
+
 def has_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
                    cut: CutDefinition = DEFAULT_CUT) -> bool:
     """Whether ``method_evaluation`` would return at once."""
-    return (file, model_dir if method == "ppnn" else None, method, int(n_boot), cut.key) in _evaluation_store()
+    return _evaluation_key(file, model_dir, method, n_boot, cut) in _evaluation_store()
 
 
 def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
-                      progress: Callable[[int, int], None] | None = None, cut: CutDefinition = DEFAULT_CUT):
+                      progress: Callable[[int, int], None] | None = None, cut: CutDefinition = DEFAULT_CUT,
+                      together: tuple[str, ...] = ()):
     """``ppnn.eval.evaluation.evaluate_trackset`` of one method on a data set (shared, never mutated).
 
-    One entry per (data set, model, method) in a bounded store: adding a method to
-    the display evaluates only that method; the per-method evaluations share
+    One entry per (data set, model, method, cut definition) in a bounded store: adding a
+    method to the display evaluates only that method; the per-method evaluations share
     score, bins and bootstrap weights (same seed, same fits) and are merged by
-    :func:`ppnn.app.evalmerge.merge_evaluations`.
+    :func:`ppnn.app.evalmerge.merge_evaluations`.  ``together``: other methods about to be
+    shown; those not stored yet are evaluated in the same pass (one read of the file, one
+    set of cut fits and bootstrap weights: the same numbers as one by one) and stored under
+    their own keys.  Should that pass fail, ``method`` is evaluated alone.
     """
-    key = (file, model_dir if method == "ppnn" else None, method, int(n_boot), cut.key)  # one per cut definition
+    store = _evaluation_store()
+    key = _evaluation_key(file, model_dir, method, n_boot, cut)
+    found = store.get(key)
+    if found is not None:
+        return found
+    ests = estimators(file, model_dir)
+    if method not in ests.built:
+        raise PPNNError(f"{method.upper()}: {ests.missing.get(method, 'not available')}")
+    todo = [method] + [m for m in dict.fromkeys(together) if m != method and m in ests.built
+                       and _evaluation_key(file, model_dir, m, n_boot, cut) not in store]
+    ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
 
-    def build():
+    def run(methods: list[str]):
+        return evaluate_trackset(ts, {m: ests.built[m] for m in methods},
+                                 dataset=discovery.dataset_label(Path(file[0])), seed=0, n_boot=int(n_boot),
+                                 progress=progress, cut=cut)
 
-        ests = estimators(file, model_dir)
-        if method not in ests.built:
-            raise PPNNError(f"{method.upper()}: {ests.missing.get(method, 'not available')}")
-        ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
-        return evaluate_trackset(ts, {method: ests.built[method]}, dataset=discovery.dataset_label(Path(file[0])),
-                                 seed=0, n_boot=int(n_boot), progress=progress, cut=cut)
-
-    return _evaluation_store().get_or_create(key, build)
+    try:
+        ev = run(todo)
+    except PPNNError:
+        if len(todo) == 1:
+            raise
+        todo = [method]  # one of the others failed: this method alone (the others say why when asked)
+        ev = run(todo)
+    for m in todo[1:]:
+        store.put(_evaluation_key(file, model_dir, m, n_boot, cut), select_methods(ev, (m,)))
+    return store.put(key, select_methods(ev, (method,)))
 
 
 def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int,
