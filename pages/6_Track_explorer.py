@@ -45,7 +45,11 @@ with tab_index:
     index = st.number_input(f"Track index (0 … {n - 1})", min_value=0, max_value=n - 1, step=1, key="drmse_index")
     with panels.user_errors("track"):
         df, fig, rmse = cached.track_fig(res.keys, res.ev, res.file, res.model_dir,
-                                         tuple(dict.fromkeys(("mlp", "ppnn", "slp", "csp"))), int(index))
+                                         ("mlp", "ppnn", "ppnn-plus", "slp", "csp"), int(index), res.plus_dir)
         panels.show_figure(f"track-{int(index)}", fig, df, page="drmse", title=f"Track {int(index)}")
+        if "ppnn-plus" in res.missing:
+            st.caption(f"PPNN+ not drawn: {res.missing['ppnn-plus']}")
+        else:
+            st.caption("PPNN+ is drawn with its ±1σ band (its predicted per-depth standard deviation).")
         st.markdown("**Per-track RMSE (interior planes)**")
         st.dataframe(rmse, hide_index=True)

@@ -87,7 +87,7 @@ def test_per_projection_groups_and_merging_keep_the_sigmas():
     np.testing.assert_allclose(rms[1:-1], np.sqrt((pooled ** 2).mean(axis=0)), rtol=1e-10)
     np.testing.assert_allclose(mean[1:-1], pooled.mean(axis=0), rtol=1e-10)
     # a method without sigmas merged with one that has them: the sigmas survive the merge
-    plain = SimpleNamespace(z_mm=ts.z_mm, name="line", metadata=dict,
+    plain = SimpleNamespace(z_mm=ts.z_mm, name="line", metadata=dict, track_fields=("energy_out_MeV",),
                             predict_xy=lambda f, out_x=None, out_y=None: est.predict_xy(f))
     ev2 = evaluate_trackset(ts, {"line": plain}, seed=1, n_boot=0, cut=study)
     merged = merge_evaluations([ev2, ev])

@@ -8,7 +8,14 @@
 * :func:`reliability_figure` - observed vs nominal coverage (the reliability diagram)
   from :meth:`ppnn.eval.calibration.Calibration.reliability`;
 * :func:`entry_angle_figure` - RMSE vs projected entry angle per method (divergent
-  beams), from :func:`ppnn.eval.entry_angle.rmse_vs_entry_angle`.
+  beams), from :func:`ppnn.eval.entry_angle.rmse_vs_entry_angle`;
+* :func:`sigma_vs_depth_table` and :func:`add_sigma_traces` - the calibration check of
+  the RMSE page: an estimator's root-mean-square predicted sigma per depth (for a
+  calibrated estimator, its expected RMSE) next to its observed RMSE, from the one
+  evaluation (:meth:`ppnn.eval.evaluation.Evaluation.sigma_curve`);
+* :func:`efficiency_summary` - the efficiency curves' mean RMSE at a few fractions kept
+  (the table beside :func:`efficiency_figure`);
+* :func:`add_sigma_band` - a path's +-1 predicted sigma band in a track figure.
 """
 
 from __future__ import annotations
@@ -21,8 +28,12 @@ from ppnn.analysis import style
 from ppnn.core.errors import PPNNError
 from ppnn.eval.calibration import ONE_SIGMA
 
-__all__ = ["FILTER_LABELS", "FILTER_DASHES", "efficiency_figure", "coverage_figure", "reliability_figure",
-           "entry_angle_figure"]
+__all__ = ["FILTER_LABELS", "FILTER_DASHES", "SIGMA_COLUMNS", "efficiency_figure", "coverage_figure",
+           "reliability_figure", "entry_angle_figure", "sigma_vs_depth_table", "add_sigma_traces",
+           "sigma_summary", "efficiency_summary", "add_sigma_band"]
+
+#: columns of :func:`sigma_vs_depth_table`
+SIGMA_COLUMNS = ["dataset", "method", "cut", "k", "z_mm", "rmse_mm", "rms_sigma_mm", "mean_sigma_mm"]
 
 #: legend text per filter
 FILTER_LABELS: dict[str, str] = {"core": "k-sigma cut (core sigma)", "rms": "k-sigma cut (rms sigma)",
@@ -147,3 +158,93 @@ def entry_angle_figure(df: pd.DataFrame, *, bands: bool = True,
     fig.update_xaxes(title_text="projected entry angle (mrad)")
     fig.update_yaxes(title_text="RMSE over depth (mm)")
     return style.apply_layout(fig, title=title)
+
+
+def sigma_vs_depth_table(evs, ks, methods) -> pd.DataFrame:
+    """Observed RMSE and predicted sigma per depth (:data:`SIGMA_COLUMNS`) of the methods that predict one.
+
+    Parameters
+    ----------
+    evs : sequence of :class:`ppnn.eval.evaluation.Evaluation`
+    ks : cuts (None: no cut)
+    methods : methods to include (those without predicted sigmas are skipped)
+
+    ``rms_sigma_mm = sqrt(mean sigma^2)`` over the kept samples (x and y pooled; equal to the
+    RMSE for a calibrated estimator), ``mean_sigma_mm`` their mean; NaN at the endpoint planes.
+    """
+    frames = []
+    for ev in evs:
+        for m in methods:
+            if m not in getattr(ev, "sigma_sq_sum", {}):
+                continue
+            for k in ks:
+                rms, mean = ev.sigma_curve(m, k)
+                r = ev.rmse_curve(m, k)[0]
+                ke = ev.k_effective(k)
+                frames.append(pd.DataFrame({"dataset": ev.dataset, "method": m, "cut": style.cut_label(ke),
+                                            "k": np.nan if ke is None else ke, "z_mm": ev.z_mm, "rmse_mm": r,
+                                            "rms_sigma_mm": rms, "mean_sigma_mm": mean}))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=SIGMA_COLUMNS)
+
+
+def add_sigma_traces(fig: go.Figure, df: pd.DataFrame) -> go.Figure:
+    """Draw each (data set, method, cut)'s RMS predicted sigma (dotted, the method's colour) into the
+    panel of its data set of an :func:`ppnn.analysis.rmse.rmse_vs_depth_figure`; returns ``fig``."""
+    _need(df, ["dataset", "method", "cut", "z_mm", "rms_sigma_mm"], "add_sigma_traces")
+    titles = [a.text for a in (fig.layout.annotations or ())]
+    for (ds, m, cut), g in df.groupby(["dataset", "method", "cut"], sort=False):
+        col = titles.index(ds) + 1 if ds in titles else 1
+        fig.add_trace(go.Scatter(x=g["z_mm"].to_numpy(), y=g["rms_sigma_mm"].to_numpy(), mode="lines",
+                                 name=f"{ds}: {style.method_label(m)}, {cut}: predicted sigma (rms)",
+                                 line=dict(color=style.method_color(m), dash="dot", width=3)),
+                      row=1, col=col)
+    return fig
+
+
+def sigma_summary(df: pd.DataFrame) -> pd.DataFrame:
+    """Mean over the interior planes of the RMSE and the predicted sigmas, per (data set, method, cut),
+    and their ratio (1 for a calibrated estimator)."""
+    _need(df, SIGMA_COLUMNS, "sigma_summary")
+    inner = df[np.isfinite(df["rms_sigma_mm"].to_numpy(dtype=float))]
+    out = inner.groupby(["dataset", "method", "cut"], sort=False)[["rmse_mm", "rms_sigma_mm", "mean_sigma_mm"]].mean()
+    out = out.reset_index().rename(columns={"rmse_mm": "mean_rmse_mm", "rms_sigma_mm": "mean_rms_sigma_mm",
+                                            "mean_sigma_mm": "mean_sigma_mm"})
+    out["rms_sigma_over_rmse"] = out["mean_rms_sigma_mm"] / out["mean_rmse_mm"]
+    return out
+
+
+def efficiency_summary(df: pd.DataFrame, fractions=(0.9, 0.95, 0.97, 1.0)) -> pd.DataFrame:
+    """Mean RMSE (mm) of each (method, filter) curve at the given fractions kept (linear interpolation
+    between the computed thresholds; NaN outside the computed range), one row per curve."""
+    _need(df, ["method", "filter", "fraction_kept", "mean_rmse_mm"], "efficiency_summary")
+    rows = []
+    for (m, f), g in df.groupby(["method", "filter"], sort=False):
+        g = g.sort_values("fraction_kept")
+        x, y = g["fraction_kept"].to_numpy(dtype=float), g["mean_rmse_mm"].to_numpy(dtype=float)
+        row = {"method": style.method_label(m), "filter": FILTER_LABELS.get(f, f)}
+        for fr in fractions:
+            row[f"{100 * fr:g}% kept (mm)"] = float(np.interp(fr, x, y)) if x[0] <= fr <= x[-1] else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def add_sigma_band(fig: go.Figure, z_mm: np.ndarray, path_mm: np.ndarray, sigma_mm: np.ndarray, *,
+                   method: str = "ppnn-plus", row: int = 1, col: int = 1, showlegend: bool = True) -> go.Figure:
+    """Add the band ``path +- sigma`` (mm) of one track to panel (row, col); returns ``fig``.
+
+    ``z_mm``, ``path_mm`` (P,); ``sigma_mm`` (P-2,) at the interior planes (zero width at the
+    measured endpoints) or (P,).
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    x = np.asarray(path_mm, dtype=np.float64)
+    s = np.asarray(sigma_mm, dtype=np.float64)
+    if s.shape == (z.size - 2,):
+        s = np.r_[0.0, s, 0.0]
+    if x.shape != z.shape or s.shape != z.shape:
+        raise PPNNError(f"add_sigma_band: path {x.shape} and sigma {np.shape(sigma_mm)} do not fit {z.size} planes")
+    color = style.method_color(method)
+    fig.add_trace(go.Scatter(x=np.r_[z, z[::-1]], y=np.r_[x + s, (x - s)[::-1]], fill="toself",
+                             fillcolor=style.rgba(color, 0.2), line=dict(width=0), hoverinfo="skip",
+                             name=f"{style.method_label(method)} +-1 sigma", legendgroup=f"{method}-sigma",
+                             showlegend=showlegend), row=row, col=col)
+    return fig

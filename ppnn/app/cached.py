@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
+from ppnn.analysis import efficiency as efficiency_figs
 from ppnn.app import discovery, imaging_view, views
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.evalmerge import merge_evaluations, select_methods
@@ -28,6 +29,7 @@ from ppnn.app.settings import AppSettings
 from ppnn.app.store import BoundedStore
 from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import DEFAULT_CUT, CutDefinition
+from ppnn.eval import efficiency as eval_efficiency
 from ppnn.eval.evaluation import evaluate_trackset
 from ppnn.io.trackset import open_trackset, read_trackset, summarize_trackset
 from ppnn.nn.modelio import HISTORY_FILE, load_model, read_history, read_meta
@@ -54,6 +56,9 @@ __all__ = [
     "method_evaluation",
     "merged_evaluation",
     "rmse_fig",
+    "rmse_sigma_fig",
+    "efficiency_curves",
+    "efficiency_fig",
     "deviation_fig",
     "error_vs_deviation_fig",
     "delta_rmse_fig",
@@ -165,7 +170,7 @@ def model(model_dir: Stamp):
 
 # ---------------------------------------------------------------- estimators and evaluation
 #: methods evaluated once per (data set, model); the sidebar only filters what is shown
-EVALUATED_METHODS: tuple[str, ...] = ("mlp", "ppnn", "slp", "csp")
+EVALUATED_METHODS: tuple[str, ...] = ("mlp", "ppnn", "ppnn-plus", "slp", "csp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,14 +193,15 @@ class Estimators:
 
 
 @st.cache_resource(max_entries=4, show_spinner=False)
-def estimators(file: Stamp, model_dir: Stamp | None) -> Estimators:
+def estimators(file: Stamp, model_dir: Stamp | None, plus_dir: Stamp | None = None) -> Estimators:
     """``ppnn.reco.registry.estimator_for_tracks`` for every method of :data:`EVALUATED_METHODS`.
 
     The MLP follows the library's calibration policy for the set (its energy, phantom,
     planes and recorded mean 1/(beta^2 p^2): the same as the CLI, so any simulated
     energy and phantom is calibrated); PPNN is built only when a model is given
     (``make_estimator`` / ``load_model`` refuse another energy or plane grid, and the
-    reason is reported).
+    reason is reported); PPNN+ likewise from ``plus_dir`` (the data set's shipped PPNN+,
+    ``panels.resolve_plus_model``).
     """
     built: dict[str, Any] = {}
     missing: dict[str, str] = {}
@@ -205,8 +211,12 @@ def estimators(file: Stamp, model_dir: Stamp | None) -> Estimators:
             if m == "ppnn" and model_dir is None:
                 missing[m] = "no compatible PPNN model selected"
                 continue
+            if m == "ppnn-plus" and plus_dir is None:
+                missing[m] = "no shipped PPNN+ model fits this data set"
+                continue
+            mdir = {"ppnn": model_dir, "ppnn-plus": plus_dir}.get(m)
             try:
-                built[m], note = estimator_for_tracks(m, tracks, model=model(model_dir) if m == "ppnn" else None)
+                built[m], note = estimator_for_tracks(m, tracks, model=model(mdir) if mdir is not None else None)
             except (PPNNError, OSError) as exc:  # the data set's or the model's fault: said on the page
                 missing[m] = str(exc)
                 continue
@@ -223,20 +233,22 @@ def _evaluation_store():
     return BoundedStore(max_items=12)
 
 
-def _evaluation_key(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int, cut: CutDefinition) -> tuple:
-    """Key of one method's evaluation (the model matters only to PPNN; one per cut definition)."""
-    return (file, model_dir if method == "ppnn" else None, method, int(n_boot), cut.key)
+def _evaluation_key(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int, cut: CutDefinition,
+                    plus_dir: Stamp | None = None) -> tuple:
+    """Key of one method's evaluation (the model matters only to PPNN and PPNN+; one per cut definition)."""
+    mdir = {"ppnn": model_dir, "ppnn-plus": plus_dir}.get(method)
+    return (file, mdir, method, int(n_boot), cut.key)
 
 
 def has_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
-                   cut: CutDefinition = DEFAULT_CUT) -> bool:
+                   cut: CutDefinition = DEFAULT_CUT, plus_dir: Stamp | None = None) -> bool:
     """Whether ``method_evaluation`` would return at once."""
-    return _evaluation_key(file, model_dir, method, n_boot, cut) in _evaluation_store()
+    return _evaluation_key(file, model_dir, method, n_boot, cut, plus_dir) in _evaluation_store()
 
 
 def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot: int,
                       progress: Callable[[int, int], None] | None = None, cut: CutDefinition = DEFAULT_CUT,
-                      together: tuple[str, ...] = ()):
+                      together: tuple[str, ...] = (), plus_dir: Stamp | None = None):
     """``ppnn.eval.evaluation.evaluate_trackset`` of one method on a data set (shared, never mutated).
 
     One entry per (data set, model, method, cut definition) in a bounded store: adding a
@@ -248,15 +260,15 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
     their own keys.  Should that pass fail, ``method`` is evaluated alone.
     """
     store = _evaluation_store()
-    key = _evaluation_key(file, model_dir, method, n_boot, cut)
+    key = _evaluation_key(file, model_dir, method, n_boot, cut, plus_dir)
     found = store.get(key)
     if found is not None:
         return found
-    ests = estimators(file, model_dir)
+    ests = estimators(file, model_dir, plus_dir)
     if method not in ests.built:
         raise PPNNError(f"{method.upper()}: {ests.missing.get(method, 'not available')}")
     todo = [method] + [m for m in dict.fromkeys(together) if m != method and m in ests.built
-                       and _evaluation_key(file, model_dir, m, n_boot, cut) not in store]
+                       and _evaluation_key(file, model_dir, m, n_boot, cut, plus_dir) not in store]
     ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
 
     def run(methods: list[str]):
@@ -272,17 +284,18 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
         todo = [method]  # one of the others failed: this method alone (the others say why when asked)
         ev = run(todo)
     for m in todo[1:]:
-        store.put(_evaluation_key(file, model_dir, m, n_boot, cut), select_methods(ev, (m,)))
+        store.put(_evaluation_key(file, model_dir, m, n_boot, cut, plus_dir), select_methods(ev, (m,)))
     return store.put(key, select_methods(ev, (method,)))
 
 
 def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int,
-                      cut: CutDefinition = DEFAULT_CUT):
+                      cut: CutDefinition = DEFAULT_CUT, plus_dir: Stamp | None = None):
     """The merged evaluation of ``methods`` under ``cut`` (stored too, so figure caches see one object)."""
 
-    key = ("merged", file, model_dir, tuple(methods), int(n_boot), cut.key)
+    key = ("merged", file, model_dir, tuple(methods), int(n_boot), cut.key, plus_dir)
     return _evaluation_store().get_or_create(
-        key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot, cut=cut) for m in methods]))
+        key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot, cut=cut, plus_dir=plus_dir)
+                                        for m in methods]))
 
 
 # ---------------------------------------------------------------- figures (bounded st.cache_data)
@@ -293,6 +306,17 @@ def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, 
 @st.cache_data(max_entries=64, show_spinner=False)
 def rmse_fig(keys: tuple, _evs: tuple, ks: tuple, methods: tuple, bands: bool):
     return views.rmse_view(list(_evs), ks, methods, bands=bands)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def rmse_sigma_fig(keys: tuple, _evs: tuple, ks: tuple, methods: tuple, bands: bool):
+    """``rmse_fig`` with the predicted sigma of the methods that have one (PPNN+) drawn beside their
+    RMSE: ``(table, figure, summary, sigma table, sigma summary)`` (the last two None without one)."""
+    df, fig, summary = views.rmse_view(list(_evs), ks, methods, bands=bands)
+    sig = efficiency_figs.sigma_vs_depth_table(list(_evs), ks, methods)
+    if not len(sig):
+        return df, fig, summary, None, None
+    return df, efficiency_figs.add_sigma_traces(fig, sig), summary, sig, efficiency_figs.sigma_summary(sig)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
@@ -326,9 +350,10 @@ def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
-def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple, index: int):
+def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple, index: int,
+              plus_dir: Stamp | None = None):
     rows = _rows_reader(file)(np.array([int(index)]))
-    return views.single_track_view(_ev, rows, estimators(file, model_dir).built, methods, int(index))
+    return views.single_track_view(_ev, rows, estimators(file, model_dir, plus_dir).built, methods, int(index))
 
 
 @st.cache_resource(max_entries=1, show_spinner="Reading the true tracks ...")
@@ -369,6 +394,45 @@ def history_fig(model_dir: Stamp, log_y: bool = True):
 @st.cache_data(max_entries=32, show_spinner=False)
 def rmse_scatter_fig(keys: tuple, _ev, variable: str, methods: tuple, direction: str, max_points: int):
     return views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
+
+
+# ---------------------------------------------------------------- efficiency curves (issue 12)
+@st.cache_resource(show_spinner=False)
+def _efficiency_store():
+    """The process-wide store of efficiency curves (4 entries of a few hundred kB)."""
+
+    return BoundedStore(max_items=4)
+
+
+#: the (method, filter) pairs of the efficiency figure: k-sigma cuts for MLP and PPNN, PPNN+'s own filter
+EFFICIENCY_FILTERS: tuple[tuple[str, str], ...] = (("mlp", "core"), ("mlp", "rms"), ("ppnn", "core"),
+                                                   ("ppnn", "rms"), ("ppnn-plus", "sigma"))
+
+
+def efficiency_curves(file: Stamp, model_dir: Stamp | None, plus_dir: Stamp | None, methods: tuple, n_boot: int,
+                      _progress: Callable[[int, int], None] | None = None):
+    """``ppnn.eval.efficiency.efficiency_curves`` of the built ``methods`` (filters of
+    :data:`EFFICIENCY_FILTERS`) on a data set (shared, never mutated); None when none is built."""
+    ests = estimators(file, model_dir, plus_dir)
+    pairs = tuple(p for p in EFFICIENCY_FILTERS if p[0] in methods and p[0] in ests.built)
+    if not pairs:
+        return None
+    key = (file, model_dir, plus_dir, pairs, int(n_boot))
+
+    def build():
+        ts = read_trackset(file[0])
+        return eval_efficiency.efficiency_curves(ts, {m: ests.built[m] for m, _ in pairs}, pairs,
+                                                 dataset=discovery.dataset_label(Path(file[0])),
+                                                 n_boot=int(n_boot), seed=0, progress=_progress)
+
+    return _efficiency_store().get_or_create(key, build)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def efficiency_fig(key: tuple, _curves, bands: bool = True):
+    """(table, figure, summary) of one :func:`efficiency_curves` result (``key``: its arguments)."""
+    table = _curves.table
+    return table, efficiency_figs.efficiency_figure(table, bands=bands), efficiency_figs.efficiency_summary(table)
 
 
 # ---------------------------------------------------------------- imaging (radiographs, CT slices)
@@ -412,3 +476,4 @@ def imaging_profile_fig(key: tuple, _result: dict[str, Any], at_mm: float):
 def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -> bytes:
     """``imaging_view.export_bytes``: one method's image as HDF5 or MetaImage bytes."""
     return imaging_view.export_bytes(_result, method, fmt)
+

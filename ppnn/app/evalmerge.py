@@ -61,6 +61,11 @@ def merge_evaluations(evs: Sequence[Any]) -> Any:
             methods.append(m)
             for name in _PER_METHOD:
                 merged[name][m] = getattr(ev, name)[m]
+    for name in _some_fields(first):  # only the methods that have them (PPNN+'s sigmas)
+        merged[name] = {}
+        for ev in evs:
+            for m, v in getattr(ev, name, {}).items():
+                merged[name].setdefault(m, v)
     meta = dict(first.meta)
     meta["methods"] = methods
     meta["estimators"] = {m: e for ev in evs for m, e in (ev.meta.get("estimators") or {}).items()}

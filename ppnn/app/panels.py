@@ -13,6 +13,7 @@ import logging
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import streamlit as st
@@ -21,6 +22,7 @@ from ppnn.analysis import export as ax
 from ppnn.app import cached, discovery, registry, state
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.app.settings import display_path
+from ppnn.nn.shipped import select_shipped_model
 
 __all__ = [
     "EvalResult",
@@ -239,6 +241,7 @@ class EvalResult:
     dataset_label: str
     meta: dict
     missing: dict = field(default_factory=dict)
+    plus_dir: tuple | None = None  # PPNN+ model stamp (the data set's shipped PPNN+), None without one
 
 
 def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
@@ -266,6 +269,22 @@ def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
         st.warning(f"PPNN model **{chosen.name}** refused for this data set: " + "; ".join(notes)
                    + (f". Using **{default.name}** instead." if default else f". PPNN not shown: {why}"))
     return default, why
+
+
+def resolve_plus_model(ctx, dmeta: dict):
+    """The data set's PPNN+ model and, when none fits, why: ``(entry or None, reason or None)``.
+
+    The rule of ``reconstruct --method ppnn-plus``: ``select_shipped_model(arch="ppnn-plus")``
+    over the model folder (energy, planes, phantom with the water fallback, EM vs full).
+    """
+    try:
+        path = select_shipped_model(energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"], phantom=dmeta["phantom"],
+                                    physics=str(dmeta["physics"]), models_dir=ctx.settings.model_dir,
+                                    arch="ppnn-plus")
+    except ModelError as exc:
+        return None, str(exc).replace("PPNN model", "PPNN+ model")
+    entry = next((m for m in ctx.models if m.path.resolve() == Path(path).resolve()), None)
+    return entry, None if entry is not None else f"model {Path(path).name}: its meta.json is not readable"
 
 
 def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
@@ -296,25 +315,30 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
         return None
     m_entry, why = (model, None) if model is not None else resolve_model(ctx, dmeta)
     model_dir = cached.model_stamp(m_entry.path) if m_entry is not None else None
+    p_entry, p_why = resolve_plus_model(ctx, dmeta)
+    plus_dir = cached.model_stamp(p_entry.path) if p_entry is not None else None
     wanted = list(dict.fromkeys([*(methods if methods is not None else ctx.methods), *require]))
     wanted = [m for m in state.METHODS if m in wanted]
     ests = None
     with user_errors("building estimators"):
-        ests = cached.estimators(file, model_dir)
+        ests = cached.estimators(file, model_dir, plus_dir)
     if ests is None:
         return None
     missing = dict(ests.missing)
     if m_entry is None and why:
         missing["ppnn"] = why
+    if p_entry is None and p_why:
+        missing["ppnn-plus"] = p_why
     n_boot = ctx.settings.n_boot
     cut = ctx.cut_definition  # the evaluation is cached per cut definition (sigma, variables)
     done = []
     # the methods not evaluated yet go through the file together (one read, one set of fits and weights)
-    pending = [m for m in wanted if m not in missing and not cached.has_evaluation(file, model_dir, m, n_boot, cut)]
+    pending = [m for m in wanted if m not in missing
+               and not cached.has_evaluation(file, model_dir, m, n_boot, cut, plus_dir)]
     for m in wanted:
         if m in missing:
             continue
-        if cached.has_evaluation(file, model_dir, m, n_boot, cut):
+        if cached.has_evaluation(file, model_dir, m, n_boot, cut, plus_dir):
             done.append(m)
             continue
         slot = st.empty()
@@ -327,7 +351,7 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
 
         try:
             cached.method_evaluation(file, model_dir, m, n_boot, progress=cb, cut=cut,
-                                     together=tuple(x for x in pending if x != m))
+                                     together=tuple(x for x in pending if x != m), plus_dir=plus_dir)
             done.append(m)
         except PPNNError as exc:
             missing[m] = str(exc)
@@ -342,7 +366,7 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
         return None
     if any(m not in done for m in require):
         return None
-    ev = cached.merged_evaluation(file, model_dir, tuple(done), n_boot, cut)
-    return EvalResult(ev=ev, keys=(file, model_dir, tuple(done), n_boot, cut.key), file=file, model_dir=model_dir,
-                      model_name=m_entry.name if m_entry else None, dataset_label=entry.label, meta=dmeta,
-                      missing=missing)
+    ev = cached.merged_evaluation(file, model_dir, tuple(done), n_boot, cut, plus_dir)
+    return EvalResult(ev=ev, keys=(file, model_dir, tuple(done), n_boot, cut.key, plus_dir), file=file,
+                      model_dir=model_dir, model_name=m_entry.name if m_entry else None, dataset_label=entry.label,
+                      meta=dmeta, missing=missing, plus_dir=plus_dir)

@@ -75,7 +75,7 @@ class PageContext:
     model : ModelEntry or None
         The picked PPNN model.
     methods : tuple of str
-        Methods to show (``'mlp'``, ``'ppnn'``, ``'slp'``, ``'csp'``).
+        Methods to show (``'mlp'``, ``'ppnn'``, ``'ppnn-plus'``, ``'slp'``, ``'csp'``).
     cut_k : float or None
         Sigma cut (None: no cut).
     cut_definition : CutDefinition
@@ -163,7 +163,8 @@ def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageConte
         dataset = by_key.get(st.session_state["g_dataset"])
     if "model" in show:
         if models:
-            names = list(by_model)
+            # the study's PPNN models; a PPNN+ model follows the data set (panels.resolve_plus_model)
+            names = [n for n, m in by_model.items() if (m.meta or {}).get("architecture", {}).get("type") != "ppnn-plus"]
             if not st.session_state.get("g_model_user") and dataset is not None:
                 best = _default_model(settings, models, dataset)  # follows the data set until the user picks
                 if best is not None:
@@ -172,7 +173,8 @@ def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageConte
             kw["on_change"], kw["args"] = _pick_model, ()
             sb.selectbox("PPNN model", names, help="Model folder under data/models (Models page: upload). "
                          "Follows the data set until you pick one: the shipped model of its energy, "
-                         "plane grid, phantom (else water) and physics.", **kw)
+                         "plane grid, phantom (else water) and physics. PPNN+ uses the shipped PPNN+ "
+                         "model of the data set.", **kw)
             model = by_model.get(st.session_state["g_model"])
         else:
             sb.caption("No PPNN model found in " + str(settings.model_dir))

@@ -60,8 +60,8 @@ CUT_SIGMA_LABELS: dict[str, str] = {"core": "core fit", "rms": "rms"}
 CUT_VARS_LABELS: dict[str, str] = {"all": "E, dθ, dφ", "study": "E + own angle"}
 
 #: estimator names of the contract (``make_estimator``), in display order
-METHODS: tuple[str, ...] = ("mlp", "ppnn", "slp", "csp")
-METHOD_LABELS: dict[str, str] = {"mlp": "MLP", "ppnn": "PPNN", "slp": "SLP", "csp": "CSP"}
+METHODS: tuple[str, ...] = ("mlp", "ppnn", "ppnn-plus", "slp", "csp")
+METHOD_LABELS: dict[str, str] = {"mlp": "MLP", "ppnn": "PPNN", "ppnn-plus": "PPNN+", "slp": "SLP", "csp": "CSP"}
 
 PAGE_PREFIXES: tuple[str, ...] = (
     "g_", "home_", "data_", "models_", "rmse_", "dev_", "err_", "drmse_", "d2_",
@@ -88,6 +88,8 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "data_n_tracks_shown": 5,
     "rmse_show_bands": True,
     "rmse_compare_cuts": False,
+    "rmse_show_sigma": True,     # PPNN+'s predicted sigma next to its RMSE
+    "rmse_efficiency": False,    # efficiency curves (RMSE vs fraction kept; a second pass over the set)
     "err_bin_dtheta_mrad": 0.0,  # 0: automatic (sigma / 4)
     "err_range_sigmas": 10.0,
     "err_bin_dx_mm": 1.0,

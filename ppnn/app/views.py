@@ -19,6 +19,7 @@ import plotly.graph_objects as go
 from ppnn.analysis import style
 from ppnn.analysis.delta_rmse import delta_rmse, delta_rmse_figure, delta_rmse_tables
 from ppnn.analysis.deviations import deviation_figure, deviation_tables
+from ppnn.analysis.efficiency import add_sigma_band
 from ppnn.analysis.error_vs_deviation import error_vs_deviation_figure, error_vs_deviation_table
 from ppnn.analysis.examples import (
     examples_figure,
@@ -188,6 +189,12 @@ def single_track_view(ev: Any, rows: Any, estimators: Mapping[str, Any], methods
         frames.append(examples_table(ev.z_mm, [int(index)], true, paths, group_labels=[f"{axis} vs depth"]))
     df = pd.concat(frames, ignore_index=True)
     fig = examples_figure(df, title=f"Track {int(index)}", n_cols=2)
+    for m in ms:  # estimators that predict their uncertainty (PPNN+): the +-1 sigma band of the path
+        if getattr(estimators[m], "predicts_sigma", False):
+            fields = rows.fields() if callable(getattr(rows, "fields", None)) else dict(rows)
+            _, _, sx, sy = estimators[m].predict_xy_sigma(fields)
+            for col, (path, sig) in enumerate(((px[m], sx), (py[m], sy)), start=1):
+                add_sigma_band(fig, ev.z_mm, path[0], sig[0], method=m, col=col, showlegend=col == 1)
     rmse = pd.DataFrame([{"method": m, "rmse_x_mm": float(ev.rmse_x[m][index]),
                           "rmse_y_mm": float(ev.rmse_y[m][index])} for m in ms if m in ev.rmse_x])
     return df, fig, rmse
