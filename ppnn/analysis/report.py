@@ -10,7 +10,10 @@ reason instead.  :func:`write_report` exports them (PNG/SVG/PDF/CSV) and writes
 Figure ids (from the study's labels): ``fig-rmse``, ``fig-ppnn-hist``,
 ``fig-delta``, ``fig-delta-error-a`` (dtheta), ``fig-delta-error-b`` (dx),
 ``fig-delta-rmse``, ``fig-examples-a`` (10 quantiles), ``fig-examples-b``
-(quartiles, last split), ``fig-second-der``, ``fig-230mev``, ``sec-times``, and
+(quartiles, last split), ``fig-second-der``, ``fig-230mev``, ``sec-times``; PPNN+
+(issue 12): its curves in ``fig-rmse`` when evaluated, ``fig-efficiency`` (RMSE vs
+fraction of protons kept: MLP and PPNN with k-sigma cuts, PPNN+ with its learned filter;
+figure and table) and ``fig-reliability`` (predicted vs observed coverage); and
 ``tab-reproduction``: the study's quantitative claims beside ours under the four
 cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction`).
 The sigma cuts of the figures follow ``ReportInputs.cut`` (a
@@ -34,6 +37,7 @@ import pandas as pd
 
 from ppnn.analysis import (
     delta_rmse as dr,
+    efficiency as ef,
     reproduction as rp,
     deviations as dv,
     error_vs_deviation as evd,
@@ -67,6 +71,8 @@ FIGURE_TITLES: dict[str, str] = {
     "fig-230mev": "Water vs slab phantom at 230 MeV (fig:230mev)",
     "sec-times": "Execution time per method (sec:times)",
     "tab-reproduction": "The study's quantitative claims beside ours, under four cut definitions",
+    "fig-efficiency": "RMSE vs fraction of protons kept: k-sigma cuts and PPNN+'s learned filter (issue 12)",
+    "fig-reliability": "Reliability of PPNN+'s predicted uncertainty (issue 12)",
 }
 
 
@@ -89,6 +95,9 @@ class ReportInputs:
     reproduction : ``{dataset: {definition key: CutSummary}}`` (tab-reproduction)
     reproduction_bench : benchmark result for the speed claims of tab-reproduction
         (default: ``bench``)
+    efficiency : :class:`ppnn.eval.efficiency.EfficiencyCurves` (fig-efficiency)
+    calibrations : ``{dataset: Calibration}`` of PPNN+ (:func:`ppnn.eval.calibration.calibration`;
+        fig-reliability)
     """
 
     evaluations: dict[str, Evaluation] = field(default_factory=dict)
@@ -104,6 +113,8 @@ class ReportInputs:
     cut: CutDefinition = DEFAULT_CUT
     reproduction: dict[str, dict[str, CutSummary]] = field(default_factory=dict)
     reproduction_bench: dict | None = None
+    efficiency: Any = None
+    calibrations: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -121,7 +132,9 @@ _KEY_TABLES = (("fig-rmse", "Mean RMSE over interior planes per method and cut",
                ("fig-delta-rmse", "Delta-RMSE per group", "summary"),
                ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
                ("sec-times", "Execution time", ""),
-               ("tab-reproduction", "The study's claims beside ours (four cut definitions)", "summary"))
+               ("tab-reproduction", "The study's claims beside ours (four cut definitions)", "summary"),
+               ("fig-efficiency", "Mean RMSE at a fraction of protons kept (issue 12)", "summary"),
+               ("fig-reliability", "Coverage of PPNN+'s predicted intervals, pooled over 10-190 mm", ""))
 
 
 def _records(df: pd.DataFrame) -> list[dict]:
@@ -357,6 +370,31 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
 
     if inputs.reproduction:  # without summaries: not part of this report (the CLI says why in skipped)
         attempt("tab-reproduction", f_repro)
+
+    # 11. PPNN+ (issue 12): efficiency curves and the reliability diagram
+    def f_efficiency():
+        if inputs.efficiency is None:
+            raise PPNNError("no efficiency curves were computed (needs the MLP, PPNN or PPNN+ on the full set)")
+        table = inputs.efficiency.table
+        summ = ef.efficiency_summary(table)
+        fig = ef.efficiency_figure(table, title=FIGURE_TITLES["fig-efficiency"])
+        items.append(FigureExport("fig-efficiency", fig, {"": table, "summary": summ}))
+        keys["efficiency_summary"] = _records(summ)
+
+    if inputs.efficiency is not None:  # without curves: not part of this report (the CLI says why in skipped)
+        attempt("fig-efficiency", f_efficiency)
+
+    def f_reliability():
+        if not inputs.calibrations:
+            raise PPNNError("PPNN+ was not evaluated (no PPNN+ model for the data sets)")
+        rel = pd.concat([c.reliability() for c in inputs.calibrations.values()], ignore_index=True)
+        fig = ef.reliability_figure(rel, title=FIGURE_TITLES["fig-reliability"])
+        items.append(FigureExport("fig-reliability", fig, {"": rel}))
+        keys["reliability"] = _records(rel)
+        keys["one_sigma_coverage"] = {d: c.one_sigma() for d, c in inputs.calibrations.items()}
+
+    if inputs.calibrations:
+        attempt("fig-reliability", f_reliability)
     return ReportResult(items=items, key_numbers=keys, skipped=skipped)
 
 

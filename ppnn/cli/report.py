@@ -67,8 +67,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model-dir", default="data/models", help="shipped models (default data/models)")
     parser.add_argument("--datasets", default=",".join(DATASET_MODELS),
                         help="comma-separated data sets to use (default: all four)")
-    parser.add_argument("--methods", default="mlp,ppnn",
-                        help="estimators (default mlp,ppnn; slp, csp, mlp-reference on request)")
+    parser.add_argument("--methods", default="mlp,ppnn,ppnn-plus",
+                        help="estimators (default mlp,ppnn,ppnn-plus; slp, csp, mlp-reference on request); with "
+                             "ppnn-plus (the shipped PPNN+ of each set) also the efficiency curves and the "
+                             "reliability diagram")
     parser.add_argument("--n-boot", type=int, default=None, help="bootstrap replicates (default 64, --quick 16)")
     parser.add_argument("--seed", type=int, default=0, help="seed of bootstrap and example picks")
     parser.add_argument("--bench", metavar="BENCH.json", help="benchmark result (ppnn bench) for sec-times")
@@ -134,9 +136,19 @@ def _estimators(ts, name: str, methods: list[str], args: argparse.Namespace) -> 
     track set (:func:`ppnn.reco.registry.estimator_for_tracks`, MLP calibration policy included)."""
     from ppnn.reco.registry import estimator_for_tracks
 
+    from ppnn.nn.shipped import select_shipped_model
+
     ests, why = {}, {}
     for m in methods:
         model_dir = None
+        if m == "ppnn-plus":  # the rule of `reconstruct --method ppnn-plus`: the set's shipped PPNN+
+            try:
+                model_dir = select_shipped_model(energy_MeV=ts.meta.energy_MeV, z_mm=ts.z_mm, phantom=ts.meta.phantom,
+                                                 physics=ts.meta.physics, models_dir=Path(args.model_dir),
+                                                 arch="ppnn-plus")
+            except PPNNError as exc:
+                why[m] = f"no PPNN+: {exc}"
+                continue
         if m == "ppnn":
             model_dir = Path(args.model_dir) / DATASET_MODELS.get(name, "")
             if not (model_dir / "model.safetensors").is_file():
@@ -152,6 +164,8 @@ def _estimators(ts, name: str, methods: list[str], args: argparse.Namespace) -> 
 def run(args: argparse.Namespace) -> int:
     """Run the report; returns 0 when the report folder was written."""
     from ppnn import __version__
+    from ppnn.eval.calibration import calibration
+    from ppnn.eval.efficiency import efficiency_curves
     from ppnn.eval.evaluation import evaluate_cut_definitions
     from ppnn.eval.reproduction import summarise_evaluation
     from ppnn.reco.pipeline import progress_callback
@@ -214,6 +228,17 @@ def run(args: argparse.Namespace) -> int:
         if name == inputs.full_dataset:
             inputs.tracks[name] = ts
             inputs.estimators[name] = ests
+            pairs = [(m, f) for m, f in (("mlp", "core"), ("mlp", "rms"), ("ppnn", "core"), ("ppnn", "rms"),
+                                         ("ppnn-plus", "sigma")) if m in ests]
+            if pairs:  # issue 12: RMSE vs fraction kept, k-sigma cuts and PPNN+'s learned filter
+                cb, close = progress_callback(f"efficiency curves {name}", progress)
+                try:
+                    inputs.efficiency = efficiency_curves(ts, ests, pairs, dataset=name, n_boot=n_boot,
+                                                          seed=args.seed, progress=cb)
+                finally:
+                    close()
+        if "ppnn-plus" in ests:  # the reliability diagram of PPNN+'s predicted sigmas
+            inputs.calibrations[name] = calibration(ts, ests["ppnn-plus"], method="ppnn-plus", dataset=name)
     # why figures are missing: the first data-set problem that explains it
     for name, figs in FIGURES_OF.items():
         reason = notes.get(name) or notes.get(f"{name}/ppnn")
@@ -249,6 +274,12 @@ def run(args: argparse.Namespace) -> int:
             v for k, v in notes.items() if k.endswith("/reproduction")) or "no data set evaluated")
     elif not reproduce:
         inputs.skipped["tab-reproduction"] = "--no-reproduction given"
+    if inputs.efficiency is None:
+        inputs.skipped.setdefault("fig-efficiency", notes.get(inputs.full_dataset) or
+                                  f"data set {inputs.full_dataset} not evaluated with mlp, ppnn or ppnn-plus")
+    if not inputs.calibrations:
+        inputs.skipped.setdefault("fig-reliability", "; ".join(
+            v for k, v in notes.items() if k.endswith("/ppnn-plus")) or "ppnn-plus not among --methods")
     result = build_report(inputs, seed=args.seed)
     meta = {"ppnn_version": __version__, "seed": args.seed, "n_boot": n_boot,
             "tracks_per_dataset": n_rows if n_rows is not None else "all", "methods": ",".join(methods),
