@@ -111,10 +111,14 @@ def delta_rmse_tables(
 
 def delta_rmse_figure(hist: pd.DataFrame, *, title: str | None = "RMSE(PPNN) - RMSE(MLP) per track",
                       log_y: bool = True) -> go.Figure:
-    """Histogram lines with shaded Poisson error bands, one per group."""
+    """Histogram lines with shaded Poisson error bands, one per group.
+
+    Built as one figure from trace and layout dictionaries (validated once): redrawn by
+    the track explorer on every cut change.
+    """
     k = hist.attrs.get("k", 1.0)
     colors = {"outside": "#1f77b4", "inside": "#ff7f0e"}
-    fig = go.Figure()
+    data = []
     for group, g in hist.groupby("group", sort=False):
         c = colors.get(group, "#7f7f7f")
         x = g["bin_center"].to_numpy()
@@ -123,14 +127,17 @@ def delta_rmse_figure(hist: pd.DataFrame, *, title: str | None = "RMSE(PPNN) - R
         floor = float(np.min(y[y > 0])) / 2 if np.any(y > 0) else 0.5
         lo_band = np.clip(y - e, floor, None) if log_y else np.clip(y - e, 0, None)
         hi_band = np.where(y > 0, y + e, floor) if log_y else y + e
-        fig.add_trace(go.Scatter(x=np.concatenate([x, x[::-1]]), y=np.concatenate([hi_band, lo_band[::-1]]),
-                                 fill="toself", fillcolor=style.rgba(c, 0.25), line=dict(width=0), hoverinfo="skip",
-                                 showlegend=False, name=f"{group} error"))
-        fig.add_trace(go.Scatter(x=x, y=style.log_safe(y) if log_y else y, mode="lines",
-                                 line=dict(color=c, shape="hvh", width=2),
-                                 name=f"{group} the {k:g} sigma cut in dtheta"))
-    fig.add_vline(x=0.0, line=dict(color="black", width=1, dash="dot"))
-    fig.update_xaxes(title_text="RMSE(PPNN) - RMSE(MLP) per track (mm)")
-    fig.update_yaxes(title_text="density (1/mm)" if hist.attrs.get("density") else "tracks per bin",
-                     type="log" if log_y else "linear")
-    return style.apply_layout(fig, title=title)
+        data.append(dict(type="scatter", x=np.concatenate([x, x[::-1]]), y=np.concatenate([hi_band, lo_band[::-1]]),
+                         fill="toself", fillcolor=style.rgba(c, 0.25), line=dict(width=0), hoverinfo="skip",
+                         showlegend=False, name=f"{group} error"))
+        data.append(dict(type="scatter", x=x, y=style.log_safe(y) if log_y else y, mode="lines",
+                         line=dict(color=c, shape="hvh", width=2), name=f"{group} the {k:g} sigma cut in dtheta"))
+    layout = dict(
+        # the zero line (what add_vline draws)
+        shapes=[dict(type="line", x0=0.0, x1=0.0, xref="x", y0=0, y1=1, yref="y domain",
+                     line=dict(color="black", width=1, dash="dot"))],
+        xaxis=dict(title=dict(text="RMSE(PPNN) - RMSE(MLP) per track (mm)")),
+        yaxis=dict(title=dict(text="density (1/mm)" if hist.attrs.get("density") else "tracks per bin"),
+                   type="log" if log_y else "linear"),
+    )
+    return style.apply_layout(go.Figure(data=data, layout=layout), title=title)

@@ -10,6 +10,8 @@ path is shown with the MLP and PPNN estimates in the x-z plane.
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -136,32 +138,50 @@ def examples_table(
     return pd.concat(frames, ignore_index=True)
 
 
+@functools.lru_cache(maxsize=16)
+def _panel_grid(n_rows: int, n_cols: int, n_panels: int) -> dict:
+    """Layout of ``make_subplots`` for the grid (axes domains, one title annotation per panel),
+    without its template; computed once per grid (a make_subplots call costs ~20 ms)."""
+    layout = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=[" "] * n_panels, horizontal_spacing=0.04,
+                           vertical_spacing=0.16).layout.to_plotly_json()
+    layout.pop("template", None)  # style.apply_layout sets the template
+    return layout
+
+
 def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks where PPNN beats MLP",
                     n_cols: int = 5) -> go.Figure:
-    """Small multiples: one panel per group, true path (black) with estimates."""
+    """Small multiples: one panel per group, true path (black) with estimates.
+
+    Built as one figure from trace and layout dictionaries (validated once) on the cached
+    subplot grid: the same figure as ``make_subplots`` + ``add_trace(row, col)`` in about a
+    third of the time (the track explorer redraws it on every cut change).
+    """
     groups = list(dict.fromkeys(df["group"]))
     n_cols = min(n_cols, max(len(groups), 1))
     n_rows = math.ceil(len(groups) / n_cols)
-    titles = []
-    for grp in groups:
-        r = df[df["group"] == grp].iloc[0]
+    layout = copy.deepcopy(_panel_grid(n_rows, n_cols, len(groups)))
+    data = []
+    for i, (grp, sub) in enumerate(df.groupby("group", sort=False)):
+        r = sub.iloc[0]
         # two short lines: five panels side by side must not overlap in a narrow page
         d = float(r["delta_rmse_mm"])
-        titles.append(f"{grp}<br>track {int(r['track'])}" + (f", dRMSE {d:.3f} mm" if np.isfinite(d) else ""))
-    fig = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=titles, horizontal_spacing=0.04,
-                        vertical_spacing=0.16)
-    for i, grp in enumerate(groups):
+        layout["annotations"][i].update(
+            text=f"{grp}<br>track {int(r['track'])}" + (f", dRMSE {d:.3f} mm" if np.isfinite(d) else ""),
+            font={"size": 10})
         row, col = i // n_cols + 1, i % n_cols + 1
-        for method, g in df[df["group"] == grp].groupby("method", sort=False):
-            fig.add_trace(go.Scatter(x=g["z_mm"].to_numpy(), y=g["x_mm"].to_numpy(), mode="lines",
-                                     line=dict(color=style.method_color(method), width=2 if method == "true" else 1.5,
-                                               dash="solid" if method == "true" else "dash"),
-                                     name=style.method_label(method), legendgroup=method, showlegend=(i == 0)),
-                          row=row, col=col)
-        fig.update_xaxes(title_text="z (mm)" if row == n_rows else None, row=row, col=col)
-        fig.update_yaxes(title_text="x (mm)" if col == 1 else None, row=row, col=col)
-    fig.update_annotations(font_size=10)
-    fig = style.apply_layout(fig, title=title, width=300 * n_cols, height=320 * n_rows + 80)
+        ax = "" if i == 0 else str(i + 1)
+        for method, g in sub.groupby("method", sort=False):
+            data.append(dict(type="scatter", x=g["z_mm"].to_numpy(), y=g["x_mm"].to_numpy(), mode="lines",
+                             line=dict(color=style.method_color(method), width=2 if method == "true" else 1.5,
+                                       dash="solid" if method == "true" else "dash"),
+                             name=style.method_label(method), legendgroup=method, showlegend=(i == 0),
+                             xaxis=f"x{ax}", yaxis=f"y{ax}"))
+        if row == n_rows:
+            layout[f"xaxis{ax}"]["title"] = {"text": "z (mm)"}
+        if col == 1:
+            layout[f"yaxis{ax}"]["title"] = {"text": "x (mm)"}
+    fig = style.apply_layout(go.Figure(data=data, layout=layout), title=title, width=300 * n_cols,
+                             height=320 * n_rows + 80)
     if title:
         fig.update_layout(margin_t=95)  # room between the title and the two-line panel titles
     return fig

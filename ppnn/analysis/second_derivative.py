@@ -17,6 +17,8 @@ the depth at which ``|d2x/dz2|`` is largest, one entry per track.
 
 from __future__ import annotations
 
+import copy
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -165,25 +167,40 @@ def second_derivative_tables(
     return d2df, zdf
 
 
+@functools.lru_cache(maxsize=1)
+def _panels_layout() -> dict:
+    """Layout of the two panels (``make_subplots``: axes domains, panel titles), without its
+    template; computed once (a make_subplots call costs ~20 ms of every redraw)."""
+    layout = make_subplots(rows=1, cols=2, subplot_titles=["d2x/dz2 per delta-RMSE quartile",
+                                                           "depth of max |d2x/dz2|"]).layout.to_plotly_json()
+    layout.pop("template", None)  # style.apply_layout sets the template
+    return layout
+
+
 def second_derivative_figure(d2: pd.DataFrame, zmax: pd.DataFrame, *,
                              title: str | None = "Second derivative of the true tracks") -> go.Figure:
-    """(a) d2x/dz2 distribution per group (log y); (b) depth of max |d2x/dz2|."""
-    fig = make_subplots(rows=1, cols=2, subplot_titles=["d2x/dz2 per delta-RMSE quartile",
-                                                        "depth of max |d2x/dz2|"])
+    """(a) d2x/dz2 distribution per group (log y); (b) depth of max |d2x/dz2|.
+
+    Built as one figure from trace and layout dictionaries (validated once) on the cached
+    two-panel layout: the page redraws it on every cut change.
+    """
+    layout = copy.deepcopy(_panels_layout())
+    data = []
     for i, (grp, g) in enumerate(d2.groupby("group", sort=False)):
         c = style.DATASET_COLORS[i % len(style.DATASET_COLORS)]
-        fig.add_trace(go.Scatter(x=g["bin_center"].to_numpy(), y=style.log_safe(g["fraction"]), mode="lines",
-                                 line=dict(color=c, shape="hvh"), name=str(grp), legendgroup=str(grp)), row=1, col=1)
+        data.append(dict(type="scatter", x=g["bin_center"].to_numpy(), y=style.log_safe(g["fraction"]),
+                         mode="lines", line=dict(color=c, shape="hvh"), name=str(grp), legendgroup=str(grp),
+                         xaxis="x", yaxis="y"))
         h = zmax[zmax["group"] == grp]
-        fig.add_trace(go.Scatter(x=h["bin_center"].to_numpy(), y=h["fraction"].to_numpy(), mode="lines",
-                                 line=dict(color=c, shape="hvh"), name=f"{grp} depth", legendgroup=str(grp),
-                                 showlegend=False), row=1, col=2)
+        data.append(dict(type="scatter", x=h["bin_center"].to_numpy(), y=h["fraction"].to_numpy(), mode="lines",
+                         line=dict(color=c, shape="hvh"), name=f"{grp} depth", legendgroup=str(grp),
+                         showlegend=False, xaxis="x2", yaxis="y2"))
     n_out = d2.attrs.get("n_outside")
     if n_out:
-        fig.add_annotation(text=f"{n_out} values outside the range", xref="x domain", yref="y domain",
-                           x=0.98, y=0.98, showarrow=False, font=dict(size=10))
-    fig.update_xaxes(title_text="d2x/dz2 (1/mm)", row=1, col=1)
-    fig.update_xaxes(title_text="z of max |d2x/dz2| (mm)", row=1, col=2)
-    fig.update_yaxes(title_text="fraction of values", type="log", row=1, col=1)
-    fig.update_yaxes(title_text="fraction of tracks", row=1, col=2)
-    return style.apply_layout(fig, title=title, width=1200)
+        layout["annotations"].append(dict(text=f"{n_out} values outside the range", xref="x domain",
+                                          yref="y domain", x=0.98, y=0.98, showarrow=False, font=dict(size=10)))
+    layout["xaxis"]["title"] = {"text": "d2x/dz2 (1/mm)"}
+    layout["xaxis2"]["title"] = {"text": "z of max |d2x/dz2| (mm)"}
+    layout["yaxis"].update(title={"text": "fraction of values"}, type="log")
+    layout["yaxis2"]["title"] = {"text": "fraction of tracks"}
+    return style.apply_layout(go.Figure(data=data, layout=layout), title=title, width=1200)

@@ -1,7 +1,8 @@
 """Bounded Streamlit caches around library calls (the only place pages reach the library).
 
 * ``st.cache_resource`` (shared, never copied, never mutated): track sets,
-  loaded models, :class:`ppnn.eval.evaluation.Evaluation` objects.
+  loaded models, :class:`ppnn.eval.evaluation.Evaluation` objects, and the
+  track explorer's figures (redrawn on every cut change: no copy per run).
 * ``st.cache_data`` (copied per call) with ``max_entries``: summaries and
   figure tables, keyed on the file stamp (path, mtime, size) and widget values.
 
@@ -331,7 +332,9 @@ def error_vs_deviation_fig(keys: tuple, _ev, variable: str, methods: tuple, bin_
                                          range_sigmas=range_sigmas)
 
 
-@st.cache_data(max_entries=32, show_spinner=False)
+# the track explorer's figures: st.cache_resource (shared, never mutated), not st.cache_data, whose copy
+# (unpickling a plotly figure re-validates it: ~50 ms each) would cost every re-render of the page
+@st.cache_resource(max_entries=32, show_spinner=False)
 def delta_rmse_fig(keys: tuple, _ev, k: float, direction: str, bin_width_mm: float | None):
     return views.delta_rmse_view(_ev, k, direction=direction, bin_width_mm=bin_width_mm)
 
@@ -341,7 +344,7 @@ def _rows_reader(file: Stamp):
     return lambda idx: read_trackset(file[0], rows=np.asarray(idx))
 
 
-@st.cache_data(max_entries=64, show_spinner=False)
+@st.cache_resource(max_entries=64, show_spinner=False)
 def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple,
                  n_quantiles: int | str, seed: int, k: float | None):
     return views.example_tracks_view(_ev, _rows_reader(file), estimators(file, model_dir).built, methods,
@@ -349,7 +352,7 @@ def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods
                                      seed=seed, k=k)
 
 
-@st.cache_data(max_entries=64, show_spinner=False)
+@st.cache_resource(max_entries=64, show_spinner=False)
 def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple, index: int,
               plus_dir: Stamp | None = None):
     rows = _rows_reader(file)(np.array([int(index)]))
@@ -366,7 +369,7 @@ def true_x(file: Stamp) -> np.ndarray:
     return x
 
 
-@st.cache_data(max_entries=16, show_spinner="Computing second derivatives ...")
+@st.cache_resource(max_entries=16, show_spinner="Computing second derivatives ...")  # shared: no copy per run
 def second_derivative_fig(keys: tuple, _ev, file: Stamp, k: float | None, max_tracks: int | None):
     return views.second_derivative_view(_ev, true_x(file), k=k, max_tracks=max_tracks)
 

@@ -993,7 +993,14 @@ def _take_rows(d: h5py.Dataset, idx: np.ndarray, block: int = 65_536) -> np.ndar
     for b0, lo, hi in zip(starts, bounds[:-1], bounds[1:]):  # loop over blocks, not tracks
         if hi > lo:
             local = sidx[lo:hi] - b0
-            out[order[lo:hi]] = d[b0 : b0 + int(local[-1]) + 1][local]
+            span = int(local[-1]) + 1
+            if hi - lo <= 256 and (hi - lo) * 32 < span:
+                # a few scattered rows (example tracks): read just their chunks, not the whole slab
+                # (10 rows of a 300 k x 201 set: 1.4 ms instead of 0.1 s CPU)
+                uniq, inv = np.unique(local, return_inverse=True)
+                out[order[lo:hi]] = d[b0 + uniq][inv]
+            else:
+                out[order[lo:hi]] = d[b0 : b0 + span][local]
     return out
 
 
