@@ -414,6 +414,56 @@ def section_app_speed(root: Path) -> str:
             + _table(["page", "open (s)", "re-render after the sidebar cut change to (s)"], rows, "lrl"))
 
 
+
+def _hhmm(utc: str) -> str:
+    """``HH:MM`` of an ISO UTC time stamp (``-`` when absent)."""
+    return utc[11:16] if len(utc) >= 16 else "-"
+
+
+def section_bench_latest_head(root: Path) -> str:
+    """docs/performance.md: the line above the latest run's table (model, time, load)."""
+    d = _load(root, SPEED_FILE)
+    models = sorted({m["model"] for m in d["methods"].values() if "model" in m})
+    end = d.get("load_average_end") or [float("nan")]
+    return (f"Shipped model `{', '.join(models) or '-'}` ({_hhmm(d['started_utc'])}-{_hhmm(d.get('finished_utc', ''))}"
+            f" UTC, load average {d['load_average'][0]:.1f} / {end[0]:.1f} at the start / end):\n")
+
+
+def section_bench_latest_pwl(root: Path) -> str:
+    """docs/performance.md: the ``ppnn-pwl`` tables of the latest run (regions, mixed cells, fallback, build)."""
+    m = _load(root, SPEED_FILE)["methods"].get("ppnn-pwl")
+    if not m or "n_regions" not in m:
+        raise Missing(f"{SPEED_FILE} with a ppnn-pwl row")
+    return (f"`ppnn-pwl` on this model: {m['n_regions']} linear regions on the grid, {m['n_mixed_cells']} of "
+            f"{_int(int(m['grid']) ** 2)} coarse cells mixed, {100 * m['last_fallback_fraction']:.2f} % of the "
+            f"tracks through the dense fallback, build {m['build_s']:.1f} s, {m['table_bytes'] / 1e6:.0f} MB of "
+            f"tables.\n")
+
+
+#: the isolated quiet run: (key, label) in table order; the buffer it fills (1.6 M x 201 float32)
+QUIET_FILE = "bench/results/isolated_quiet_1600000.json"
+_QUIET_ROWS = (("memset-2", "libc memset, 2 threads"), ("numba-fill", "numba parallel fill"),
+               ("numpy-fill", "numpy `out[...] = 0`"), ("mlp", "`mlp` (owner, BLAS)"),
+               ("mlp-numba", "`mlp-numba`"), ("ppnn-pwl", "`ppnn-pwl`"))
+_QUIET_BYTES = 1_600_000 * 201 * 4
+
+
+def section_bench_quiet(root: Path) -> str:
+    """docs/performance.md: the fills and the three fast methods alone, from ``isolated_quiet_1600000.json``."""
+    d = _load(root, QUIET_FILE)
+    numba = d["numba-fill"]["median_s"]
+    rows = []
+    for key, label in _QUIET_ROWS:
+        r = d[key]
+        if key == "memset-2":
+            label += f" ({_QUIET_BYTES / r['median_s'] / 1e9:.1f} GB/s)"
+        rows.append([label, f"{r['median_s']:.3f}", f"{r['ratio_memset']:.2f}", f"{r['median_s'] / numba:.2f}",
+                     f"{r['ratio_regular']:.2f}"])
+    la = d.get("load_average") or [float("nan")]
+    return (f"`{QUIET_FILE}` (load average {la[0]:.1f} at the start), medians:\n\n"
+            + _table(["", "median s", "x memory bound (memset, 2 threads)", "x numba fill", "x numpy fill"], rows))
+
+
 #: generated section name -> renderer (the result root -> markdown body)
 SECTIONS: dict[str, Callable[[Path], str]] = {
     "speed": section_speed,
@@ -433,6 +483,9 @@ SECTIONS: dict[str, Callable[[Path], str]] = {
     "app-speed": section_app_speed,
     "bench-latest": section_bench_run("bench/results/latest.json"),
     "bench-standin": section_bench_run("bench/results/bench_1600000_standin_model.json"),
+    "bench-latest-head": section_bench_latest_head,
+    "bench-latest-pwl": section_bench_latest_pwl,
+    "bench-quiet": section_bench_quiet,
 }
 
 
