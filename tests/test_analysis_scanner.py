@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -9,13 +13,16 @@ import pytest
 from ppnn.analysis.rmse import rmse_vs_depth_figure
 from ppnn.analysis.scanner import (
     bootstrap_rmse,
+    comparison_table,
+    degradation_figure,
     divergence_sweep_table,
     measured_rmse_table,
     scanner_variant,
     sweep_figure,
     tracker_sweep_table,
 )
-from ppnn.core.errors import PPNNError
+from ppnn.core.errors import ModelError, PPNNError
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR, describe_shipped_model, scanner_name, select_shipped_model
 from ppnn.sim.phantom import water_phantom
 from ppnn.sim.scanner import load_scanner
 from ppnn.sim.transport import SimulationConfig, simulate
@@ -95,3 +102,89 @@ def test_scanner_variant_replaces_every_plane() -> None:
     sc = scanner_variant(load_scanner("silicon-strip"), sigma_p_mm=0.2, x_over_X0=0.005)
     assert all(p.sigma_p_mm == 0.2 and p.radiation_lengths == pytest.approx(0.005) for p in (*sc.upstream, *sc.downstream))
     assert [p.distance_mm for p in sc.upstream] == [150.0, 50.0]
+
+
+# ------------------------------------------------------------------ comparison and degradation (issue 11 item 4)
+IDEAL_MODEL = SHIPPED_MODELS_DIR / "ppnn-water200-full"
+
+
+def test_comparison_table_names_each_model_and_pairs_the_bootstrap(si_scan) -> None:
+    """Each model's rows carry its key; a model listed twice gives the same curve and the same CIs (same seed)."""
+    t = comparison_table(si_scan, ("mlp-tracker",), models={"a": IDEAL_MODEL, "b": (IDEAL_MODEL, "ppnn")},
+                         ks=(None, 3.0), n_boot=16)
+    assert list(dict.fromkeys(t["method"])) == ["mlp-tracker", "a", "b"]
+    a, b = (t[t["method"] == m].reset_index(drop=True) for m in ("a", "b"))
+    pd.testing.assert_frame_equal(a.drop(columns="method"), b.drop(columns="method"))
+    direct = measured_rmse_table(si_scan, ("ppnn",), ks=(None, 3.0), model=IDEAL_MODEL, n_boot=16)
+    np.testing.assert_array_equal(a["rmse_mm"].to_numpy(), direct["rmse_mm"].to_numpy())
+    with pytest.raises(PPNNError, match="no method and no model"):
+        comparison_table(si_scan, (), models={})
+
+
+def _curve(method: str, r: np.ndarray, cut: str = "no cut") -> pd.DataFrame:
+    z = np.linspace(0.0, 200.0, r.size)
+    return pd.DataFrame({"method": method, "cut": cut, "z_mm": z, "rmse_mm": r, "ci_lo_mm": 0.9 * r,
+                         "ci_hi_mm": 1.1 * r})
+
+
+def test_degradation_figure_ratio_panel_divides_by_the_reference() -> None:
+    ref = np.array([0.2, 0.5, 0.9, 0.5, 0.3])
+    study = np.array([0.25, 0.6, 0.95, 0.6, 0.4])
+    meas = np.array([0.2, 0.45, 0.8, 0.45, 0.3])
+    table = pd.concat([_curve("mlp-tracker", ref), _curve("ppnn-study", study), _curve("ppnn-measured", meas),
+                       _curve("mlp-tracker", 2 * ref, cut="3 sigma")], ignore_index=True)
+    fig = degradation_figure(table)
+    lines = {(t.name, t.yaxis): np.asarray(t.y) for t in fig.data if t.fill is None}
+    np.testing.assert_allclose(lines[("PPNN trained on ideal data", "y2")], study / ref)
+    np.testing.assert_allclose(lines[("PPNN trained on the scanner", "y2")], meas / ref)
+    np.testing.assert_allclose(lines[("MLP with tracker errors", "y2")], 1.0)
+    np.testing.assert_allclose(lines[("PPNN trained on ideal data", "y")], study)
+    bands = [t for t in fig.data if t.fill == "toself" and t.yaxis == "y2" and "ideal" in t.name]
+    np.testing.assert_allclose(np.asarray(bands[0].y), np.concatenate([1.1 * study / ref, (0.9 * study / ref)[::-1]]))
+    with pytest.raises(PPNNError, match="no 'mlp-tracker' rows"):
+        degradation_figure(table, cut="1 sigma")
+    with pytest.raises(PPNNError, match="different planes"):
+        degradation_figure(pd.concat([_curve("mlp-tracker", ref), _curve("ppnn-study", study[:3])]))
+
+
+# ------------------------------------------------------------------ the shipped-model rule and scanners
+@pytest.fixture(scope="module")
+def models_dir(tmp_path_factory) -> Path:
+    """The shipped ideal full-physics model and a copy marked as trained on the silicon-strip measurement."""
+    root = tmp_path_factory.mktemp("models")
+    shutil.copytree(IDEAL_MODEL, root / "ppnn-water200-full")
+    d = root / "ppnn-water200-full-silicon-strip"
+    shutil.copytree(IDEAL_MODEL, d)
+    meta = json.loads((d / "meta.json").read_text())
+    meta["name"] = d.name
+    meta["training_data"] = {**meta["training_data"], "inputs": "measured", "scanner": "silicon-strip"}
+    (d / "meta.json").write_text(json.dumps(meta))
+    return root
+
+
+def _pick(models_dir: Path, scanner) -> str:
+    z = np.linspace(0.0, 200.0, 201)
+    return select_shipped_model(energy_MeV=200.0, z_mm=z, phantom=water_phantom(200.0).to_json_dict(),
+                                physics="full", models_dir=models_dir, scanner=scanner).name
+
+
+def test_shipped_rule_picks_the_scanner_model_only_for_that_scanner(models_dir) -> None:
+    assert _pick(models_dir, None) == "ppnn-water200-full"
+    assert _pick(models_dir, "ideal") == "ppnn-water200-full"
+    assert _pick(models_dir, "silicon-strip") == "ppnn-water200-full-silicon-strip"
+    assert _pick(models_dir, load_scanner("silicon-strip").to_json_dict()) == "ppnn-water200-full-silicon-strip"
+    assert _pick(models_dir, "thick-tracker") == "ppnn-water200-full"  # no model for it: the ideal-data one
+    text = describe_shipped_model(models_dir / "ppnn-water200-full", scanner="thick-tracker")
+    assert "scanner is thick-tracker" in text and "ideal data" in text
+    assert "measurement of scanner silicon-strip" in describe_shipped_model(
+        models_dir / "ppnn-water200-full-silicon-strip", scanner="silicon-strip")
+    assert [scanner_name(v) for v in (None, "", "ideal", {"name": "ideal"}, {}, " silicon-strip ")] == \
+        [None, None, None, None, None, "silicon-strip"]
+
+
+def test_shipped_rule_never_gives_an_ideal_set_a_scanner_model(models_dir, tmp_path) -> None:
+    only = tmp_path / "only"
+    shutil.copytree(models_dir / "ppnn-water200-full-silicon-strip", only / "ppnn-water200-full-silicon-strip")
+    with pytest.raises(ModelError, match="trained on ideal data"):
+        _pick(only, None)
+    assert _pick(only, "silicon-strip") == "ppnn-water200-full-silicon-strip"

@@ -51,7 +51,7 @@ SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
 #: the app's navigation (ppnn.app.state.PAGE_TABLE): section -> page titles
 SECTIONS = {"Start": ["Home", "Data", "Models"],
             "Figures": ["RMSE vs depth", "Deviation distributions", "Error vs deviation", "Track explorer",
-                        "Second derivative", "Slab phantom", "Execution time", "Imaging"],
+                        "Second derivative", "Slab phantom", "Execution time", "Imaging", "Scanner"],
             "PPNN": ["Training history", "Train"], "Scale out": ["Scan"]}
 
 pytestmark = [
@@ -664,6 +664,52 @@ def test_imaging_page(ui):
     assert "csp" in names and "true" not in names, names
     ui.download_all()
     assert ui.download("imaging_dl_h5").startswith(b"\x89HDF\r\n\x1a\n")
+    ui.assert_all_touched()
+
+
+def test_scanner_page(ui):
+    """Scanner: the shipped silicon-strip scanner at the small default, every figure download, the
+    methods, cuts and sweeps; another shipped scanner; every edit field, an invalid cone beam (one
+    error line), then a valid edited scanner with EM physics."""
+
+    def select(key: str, option: str) -> None:
+        # scroll first and let the four charts settle: a chart still resizing scrolls the page,
+        # which closes a selectbox's list before the option is clicked (seen on the loaded machine)
+        ui.box(key).scroll_into_view_if_needed()
+        ui.page.wait_for_timeout(1500)
+        ui.select(key, option)
+
+    ui.goto("Scanner")
+    assert len(json.loads(ui.traces())) == 4  # RMSE vs depth, degradation, tracker sweep, divergence
+    ui.download_all()
+    before = ui.traces()
+    ui.radio("scanner_cut", "3 sigma")
+    assert ui.traces() != before and "3 sigma" in ui.traces()
+    select("scanner_methods", "energy-adaptive MLP")
+    assert "energy-adaptive MLP" in ui.traces()
+    ui.unselect("scanner_methods", "energy-adaptive MLP")
+    select("scanner_sweep_parameter", "material x/X0")
+    select("scanner_sweep_metric", "at the entrance face")
+    ui.radio("scanner_sweep_cut", "no cut")
+    select("scanner_base", "thick-tracker")
+    ui.toggle("scanner_edit")
+    assert ui.box("scanner_sigma_p_mm").get_by_role("spinbutton").input_value() == "0.1500"  # the base's value
+    for key, value in (("scanner_sigma_p_mm", 0.1), ("scanner_x_over_X0_percent", 1.0),
+                       ("scanner_inner_distance_mm", 40), ("scanner_pair_spacing_mm", 60),
+                       ("scanner_energy_resolution_percent", 2), ("scanner_divergence_mrad", 2),
+                       ("scanner_spot_sigma_mm", 1), ("scanner_field_mm", 80), ("scanner_spot_spacing_mm", 10),
+                       ("scanner_source_distance_mm", 0), ("scanner_protons", 3000), ("scanner_seed", 2)):
+        ui.number(key, value, submit=False)
+    select("scanner_beam_kind", "cone")
+    ui.radio("scanner_physics", "em")
+    ui.submit("scanner_form", "Simulate", errors_ok=True)
+    err = ui.page.locator("[data-testid='stAlertContentError']")
+    assert err.count() == 1 and "source_distance_mm" in err.first.inner_text(), err.all_inner_texts()
+    ui.number("scanner_source_distance_mm", 2000, submit=False, errors_ok=True)  # the line stays until sent
+    ui.submit("scanner_form", "Simulate")
+    ui.page.wait_for_selector(CHART, state="visible")
+    assert "thick-tracker (edited)" in _caption(ui.page, "thick-tracker (edited)")
+    ui.download_all()
     ui.assert_all_touched()
 
 

@@ -45,7 +45,8 @@ def test_list_reads_every_shipped_model_and_only_those() -> None:
     models = {m["name"]: m for m in list_shipped_models()}
     assert set(models) == {"ppnn-water200-em", "ppnn-water200-em-study", "ppnn-water200-full",
                            "ppnn-water200-full-study", "ppnn-water230-full", "ppnn-water230-full-study",
-                           "ppnn-plus-water200-em", "ppnn-plus-water200-full"}  # PPNN+ (issue 12)
+                           "ppnn-plus-water200-em", "ppnn-plus-water200-full",  # PPNN+ (issue 12)
+                           "ppnn-water200-full-silicon-strip"}  # trained on the scanner's measurement (issue 11)
     for name, m in models.items():
         meta = json.loads((ROOT / "data" / "models" / name / "meta.json").read_text())
         assert m["energy_MeV"] == meta["energy_MeV"] and m["physics"] == meta["physics"]
@@ -56,6 +57,7 @@ def test_list_reads_every_shipped_model_and_only_those() -> None:
         assert m["linear_baseline"] == (not name.endswith("-study"))
         assert m["arch"] == ("ppnn-study" if name.endswith("-study") else "ppnn")
         assert m["path"] == ROOT / "data" / "models" / name
+        assert m["scanner"] == ("silicon-strip" if name.endswith("-silicon-strip") else None)
 
 
 @pytest.mark.parametrize("energy, physics, phantom, expected", [

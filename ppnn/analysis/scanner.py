@@ -15,18 +15,24 @@ Pure functions: a tidy :class:`pandas.DataFrame` and a plotly figure builder eac
 * :func:`tracker_sweep_table` - simulate a scanner with one parameter swept
   (``sigma_p_mm`` of every plane, or ``x_over_X0`` of every plane) and tabulate each
   method's RMSE (mean over depth, at the faces, in the middle); :func:`sweep_figure`;
-* :func:`divergence_sweep_table` - the same for the beam's angular spread.
+* :func:`divergence_sweep_table` - the same for the beam's angular spread;
+* :func:`comparison_table` - :func:`measured_rmse_table` of the registry methods and of
+  several PPNN models at once (e.g. the PPNN trained on the scanner and the study's PPNN
+  trained on ideal data), each model under its own method name;
+* :func:`degradation_figure` - the study's PPNN on measured inputs next to the PPNN trained
+  on the scanner and the tracker-aware MLP: RMSE vs depth and the ratio to the MLP.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import plotly.graph_objects as go
+from plotly.subplots import make_subplots
 
 from ppnn.analysis import style
 from ppnn.core.errors import PPNNError
@@ -47,10 +53,31 @@ __all__ = [
     "divergence_sweep_table",
     "sweep_figure",
     "scanner_variant",
+    "SCANNER_METHOD_LABELS",
+    "SCANNER_METHOD_COLORS",
+    "comparison_table",
+    "degradation_figure",
 ]
 
 #: the default methods compared on measured data
 SCANNER_METHODS: tuple[str, ...] = ("slp-meas", "mlp-meas", "mlp-tracker", "mlp-energy", "csp-opt")
+#: display labels of the methods on measured data, with the two PPNN models of the comparison
+#: (``ppnn-measured``: trained on the scanner's measurement; ``ppnn-study``: trained on ideal data)
+SCANNER_METHOD_LABELS: dict[str, str] = {
+    "slp-meas": "SLP (measured)", "mlp-meas": "MLP (measured)", "mlp-tracker": "MLP with tracker errors",
+    "mlp-energy": "energy-adaptive MLP", "csp-opt": "CSP (optimised Lambda)",
+    "ppnn-measured": "PPNN trained on the scanner", "ppnn-study": "PPNN trained on ideal data",
+    "ppnn-plus-measured": "PPNN+ trained on the scanner",
+}
+#: one distinct colour per method on measured data (the figures of this module and the Scanner page)
+SCANNER_METHOD_COLORS: dict[str, str] = {
+    "slp-meas": "#7f7f7f", "mlp-meas": "#17becf", "mlp-tracker": "#1f77b4", "mlp-energy": "#2ca02c",
+    "csp-opt": "#8c564b", "ppnn-measured": "#d62728", "ppnn-study": "#ff7f0e", "ppnn-plus-measured": "#9467bd",
+}
+
+
+def _color(method: str) -> str:
+    return SCANNER_METHOD_COLORS.get(method, style.method_color(method))
 
 
 def bootstrap_rmse(se: np.ndarray, *, n_boot: int = 64, seed: int = 0
@@ -124,7 +151,10 @@ def measured_rmse_table(ts: Any, methods: Sequence[str] = SCANNER_METHODS, *, ks
     rows = []
     for method in methods:
         est = _estimator(method, ts, e_in, e_out, model)
-        px, py = predict_measured(est, ts, energy_in_MeV=e_in)
+        if hasattr(est, "predict_xy"):  # PPNN+: both projections and the exit energy at once
+            px, py = est.predict_xy(f)
+        else:
+            px, py = predict_measured(est, ts, energy_in_MeV=e_in)
         se = 0.5 * ((np.asarray(px, np.float64) - ts.x_mm) ** 2 + (np.asarray(py, np.float64) - ts.y_mm) ** 2)
         for k in ks:
             keep = np.ones(ts.n_tracks, bool) if k is None else cut.mask(k, devs)
@@ -243,8 +273,89 @@ def sweep_figure(df: pd.DataFrame, *, metric: str = "mean_rmse_mm", title: str |
     fig = go.Figure()
     for method, g in df.groupby("method", sort=False):
         fig.add_trace(go.Scatter(x=g["value"].to_numpy(), y=g[metric].to_numpy(), mode="lines+markers",
-                                 name=style.method_label(method), line=dict(color=style.method_color(method), width=2)))
+                                 name=SCANNER_METHOD_LABELS.get(method, style.method_label(method)),
+                                 line=dict(color=_color(method), width=2)))
     fig.update_xaxes(title_text=_AXIS.get(parameter, parameter))
     fig.update_yaxes(title_text=metric.replace("_mm", " (mm)").replace("_", " "))
     style.apply_layout(fig, title=title or f"{metric.replace('_mm', '').replace('_', ' ')} vs {_AXIS.get(parameter, parameter)}")
+    return fig
+
+
+def comparison_table(ts: Any, methods: Sequence[str] = SCANNER_METHODS, *, models: Mapping[str, Any] | None = None,
+                     ks: Sequence[float | None] = (None,), dataset: str = "", n_boot: int = 64,
+                     seed: int = 0) -> pd.DataFrame:
+    """:func:`measured_rmse_table` of ``methods`` plus one PPNN per entry of ``models``.
+
+    Parameters
+    ----------
+    ts : TrackSet with the true path (measured fields of a scanner, or none: true face values).
+    methods : registry methods without a model (``ppnn*`` belong in ``models``).
+    models : method name -> (model directory or LoadedModel, registry method), e.g.
+        ``{"ppnn-measured": (dir_a, "ppnn"), "ppnn-study": (dir_b, "ppnn")}``; a bare model
+        stands for ``(model, "ppnn")``.  Each model's rows carry its key in ``method``.
+    ks, dataset, n_boot, seed : as :func:`measured_rmse_table` (the same seed: the bootstrap
+        replicates of all methods weight the same tracks, so their CIs are paired).
+
+    Returns
+    -------
+    DataFrame with the columns of :func:`measured_rmse_table`.
+    """
+    parts = []
+    if methods:
+        parts.append(measured_rmse_table(ts, methods, ks=ks, dataset=dataset, n_boot=n_boot, seed=seed))
+    for name, spec in (models or {}).items():
+        model, method = spec if isinstance(spec, tuple) else (spec, "ppnn")
+        t = measured_rmse_table(ts, (method,), ks=ks, dataset=dataset, model=model, n_boot=n_boot, seed=seed)
+        t["method"] = name
+        parts.append(t)
+    if not parts:
+        raise PPNNError("comparison table: no method and no model")
+    return pd.concat(parts, ignore_index=True)
+
+
+def degradation_figure(table: pd.DataFrame, *, cut: str = "no cut", reference: str = "mlp-tracker",
+                       methods: Sequence[str] = ("ppnn-study", "ppnn-measured", "mlp-tracker"),
+                       title: str | None = None) -> go.Figure:
+    """The study's PPNN on measured inputs vs the PPNN trained on the scanner vs the tracker-aware MLP.
+
+    Parameters
+    ----------
+    table : a :func:`comparison_table` (columns ``method, cut, z_mm, rmse_mm, ci_lo_mm, ci_hi_mm``)
+        holding ``methods`` for ``cut``.
+    cut : the ``cut`` label to show (``"no cut"``, ``"3 sigma"``).
+    reference : the method of the lower panel's denominator.
+    methods : the curves, in drawing order (those missing from the table are left out).
+
+    Returns
+    -------
+    plotly Figure: top, RMSE (mm) vs depth (mm) with the 95 % bootstrap bands; bottom, each
+    curve's RMSE divided by the reference's RMSE (each band divided by it as well).
+    """
+    sub = table[table["cut"] == cut]
+    ref = sub[sub["method"] == reference]
+    if ref.empty:
+        raise PPNNError(f"degradation figure: no {reference!r} rows with cut {cut!r}")
+    r_ref = ref["rmse_mm"].to_numpy()
+    shown = [m for m in methods if (sub["method"] == m).any()]
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.68, 0.32], vertical_spacing=0.06)
+    for method in shown:
+        g = sub[sub["method"] == method]
+        z, r = g["z_mm"].to_numpy(), g["rmse_mm"].to_numpy()
+        if r.shape != r_ref.shape:
+            raise PPNNError(f"degradation figure: {method!r} and {reference!r} have different planes")
+        color = _color(method)
+        label = SCANNER_METHOD_LABELS.get(method, method)
+        lo, hi = g["ci_lo_mm"].to_numpy(), g["ci_hi_mm"].to_numpy()
+        for row, scale in ((1, 1.0), (2, r_ref)):
+            if np.isfinite(lo).any():
+                fig.add_trace(go.Scatter(x=np.concatenate([z, z[::-1]]),
+                                         y=np.concatenate([hi / scale, (lo / scale)[::-1]]), fill="toself",
+                                         fillcolor=style.rgba(color, 0.18), line=dict(width=0), hoverinfo="skip",
+                                         showlegend=False, name=f"{label} 95% CI"), row=row, col=1)
+            fig.add_trace(go.Scatter(x=z, y=r / scale, mode="lines", name=label, legendgroup=method,
+                                     showlegend=row == 1, line=dict(color=color, width=2)), row=row, col=1)
+    fig.update_xaxes(title_text="depth z (mm)", row=2, col=1)
+    fig.update_yaxes(title_text="RMSE (mm)", row=1, col=1)
+    fig.update_yaxes(title_text=f"/ {SCANNER_METHOD_LABELS.get(reference, reference)}", row=2, col=1)
+    style.apply_layout(fig, title=title or f"Trained on ideal data vs on the scanner, measured inputs ({cut})")
     return fig

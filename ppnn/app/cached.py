@@ -23,7 +23,7 @@ import numpy as np
 import streamlit as st
 
 from ppnn.analysis import efficiency as efficiency_figs
-from ppnn.app import discovery, imaging_view, views
+from ppnn.app import discovery, imaging_view, scanner_view, views
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.evalmerge import merge_evaluations, select_methods
 from ppnn.app.settings import AppSettings
@@ -75,6 +75,11 @@ __all__ = [
     "imaging_figures",
     "imaging_profile_fig",
     "imaging_export",
+    "scanner_run",
+    "scanner_rmse",
+    "scanner_planes",
+    "scanner_sweeps",
+    "scanner_sweep_fig",
 ]
 
 Stamp = tuple[str, int, int]
@@ -480,3 +485,56 @@ def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -
     """``imaging_view.export_bytes``: one method's image as HDF5 or MetaImage bytes."""
     return imaging_view.export_bytes(_result, method, fmt)
 
+
+# ---------------------------------------------------------------- scanner (issue 11; ppnn.app.scanner_view)
+@st.cache_resource(show_spinner=False)
+def _scanner_store():
+    """The process-wide store of the Scanner page's simulations (4 entries of a few 10^4 tracks)."""
+
+    return BoundedStore(max_items=4)
+
+
+def scanner_run(base: str, edit: tuple | None, protons: int, seed: int, physics: str,
+                _progress: Callable[[int, int], None] | None = None) -> tuple[Any, Any]:
+    """(scanner, track set) of ``scanner_view.build_scanner`` / ``simulate_scanner`` keyed on the widget
+    values (``edit``: the :class:`~ppnn.app.scanner_view.ScannerEdit` fields as a tuple, None: as shipped).
+
+    A bounded store, not ``st.cache_data``: the progress bar is drawn outside the function.  An invalid
+    scanner raises its one-line :class:`~ppnn.core.errors.PPNNError` (nothing is stored).
+    """
+    key = (base, edit, int(protons), int(seed), str(physics))
+
+    def make():
+        sc = scanner_view.build_scanner(base, None if edit is None else scanner_view.ScannerEdit(*edit))
+        return sc, scanner_view.simulate_scanner(sc, int(protons), int(seed), str(physics), progress=_progress)
+
+    return _scanner_store().get_or_create(key, make)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def scanner_rmse(key: tuple, _ts, methods: tuple, cut: str, model_dir: str, n_boot: int):
+    """(figure, table, models, degradation) of ``scanner_view.rmse_view`` for one :func:`scanner_run`
+    (``key``: its arguments); ``models``: method -> model folder name of the PPNN curves;
+    ``degradation``: ``scanner_view.degradation_view`` of the table (None without the study's PPNN)."""
+    models = scanner_view.page_models(key[0], key[4], Path(model_dir), _ts.z_mm)
+    fig, table = scanner_view.rmse_view(_ts, methods, cut, models, n_boot=int(n_boot))
+    return fig, table, {m: p.name for m, (p, _) in models.items()}, scanner_view.degradation_view(table, cut)
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def scanner_planes(key: tuple, _sc):
+    """``scanner_view.scanner_table`` of the scanner of one :func:`scanner_run` (``key``: (base, edit))."""
+    return scanner_view.scanner_table(_sc)
+
+
+@st.cache_data(max_entries=2, show_spinner=False)
+def scanner_sweeps():
+    """``scanner_view.sweep_table``: the sweep table of bench/results (or a small recomputation) and its note."""
+    return scanner_view.sweep_table()
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def scanner_sweep_fig(parameter: str, metric: str, cut: str):
+    """``scanner_view.sweep_view`` of :func:`scanner_sweeps`."""
+    df, _ = scanner_sweeps()
+    return scanner_view.sweep_view(df, parameter, metric, cut)

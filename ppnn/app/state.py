@@ -2,7 +2,7 @@
 
 Key prefixes: ``g_`` global (sidebar, shared by every page), then one prefix
 per page: ``home_``, ``data_``, ``models_``, ``rmse_``, ``dev_``, ``err_``,
-``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``, ``imaging_``, ``scan_``. Widget keys
+``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``, ``imaging_``, ``scan_``, ``scanner_``. Widget keys
 of the global sidebar are ``_w_`` + the persistent key: Streamlit drops the
 state of a widget that a page run does not draw, so the persistent value lives
 under a plain key and is copied into the widget key on every page.
@@ -48,6 +48,7 @@ PAGE_TABLE: tuple[tuple[str, str, str | None, str], ...] = (
     ("8_Slab_phantom.py", "Slab phantom", None, "Figures"),
     ("9_Execution_time.py", "Execution time", None, "Figures"),
     ("12_Imaging.py", "Imaging", None, "Figures"),
+    ("13_Scanner.py", "Scanner", None, "Figures"),
     ("10_Training_history.py", "Training history", None, "PPNN"),
     ("11_Train.py", "Train", None, "PPNN"),
     ("14_Scan.py", "Scan", None, "Scale out"),
@@ -65,7 +66,7 @@ METHOD_LABELS: dict[str, str] = {"mlp": "MLP", "ppnn": "PPNN", "ppnn-plus": "PPN
 
 PAGE_PREFIXES: tuple[str, ...] = (
     "g_", "home_", "data_", "models_", "rmse_", "dev_", "err_", "drmse_", "d2_",
-    "slab_", "time_", "hist_", "train_", "imaging_", "scan_",
+    "slab_", "time_", "hist_", "train_", "imaging_", "scan_", "scanner_",
 )
 
 SESSION_DEFAULTS: dict[str, Any] = {

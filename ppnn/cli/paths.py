@@ -324,8 +324,9 @@ def model_or_shipped(model: str | os.PathLike | None, tracks: str | os.PathLike,
 
     with open_trackset(tracks) as r:
         z, meta = r.z_mm, r.meta
+    scanner = (getattr(meta, "extra", None) or {}).get("scanner")  # None: the ideal scanner
     chosen = select_shipped_model(energy_MeV=meta.energy_MeV, z_mm=z, phantom=meta.phantom,
-                                  physics=meta.physics, arch=arch)
-    print(f"ppnn {command}: using shipped model {describe_shipped_model(chosen, phantom=meta.phantom)}",
-          file=sys.stderr)
+                                  physics=meta.physics, arch=arch, scanner=scanner)
+    print(f"ppnn {command}: using shipped model "
+          f"{describe_shipped_model(chosen, phantom=meta.phantom, scanner=scanner)}", file=sys.stderr)
     return chosen

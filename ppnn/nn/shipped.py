@@ -26,6 +26,7 @@ __all__ = [
     "physics_class",
     "phantom_key",
     "describe_shipped_model",
+    "scanner_name",
 ]
 
 #: ``<repo>/data/models``: the models that come with the project (ppnn/nn/shipped.py -> parents[2] is the repo)
@@ -75,6 +76,18 @@ def _is_water(phantom: dict | None) -> bool:
     return bool(key) and all(isinstance(s, tuple) and s[0] == "G4_WATER" for s in key)
 
 
+def scanner_name(scanner: Any) -> str | None:
+    """The scanner a track set was measured with or a model was trained for, as a name; None = ideal.
+
+    ``scanner`` is a name, a scanner's JSON dict (``TrackSetMeta.extra["scanner"]``) or None;
+    ``"ideal"`` and a description without a name count as the ideal scanner (None).
+    """
+    if isinstance(scanner, dict):
+        scanner = scanner.get("name")
+    name = None if scanner is None else str(scanner).strip()
+    return None if not name or name == "ideal" else name
+
+
 def _phantom_name(phantom: dict | None) -> str:
     return str(phantom.get("name", "unnamed")) if isinstance(phantom, dict) else "unknown"
 
@@ -99,6 +112,8 @@ def _summary(path: Path, meta: dict) -> dict[str, Any]:
         "arch": "ppnn-plus" if arch.get("type") == "ppnn-plus" else ("ppnn" if linear else "ppnn-study"),
         "features": list(arch.get("features", [])),
         "validation_rmse_mm": validation.get("rmse_mm"),
+        # trained on what this scanner measures (scripts/train_scanner_ppnn.py); None: ideal data
+        "scanner": scanner_name((meta.get("training_data") or {}).get("scanner")),
         "created_utc": meta.get("created_utc"),
         "z_mm": z,
     }
@@ -117,7 +132,8 @@ def list_shipped_models(models_dir: Path | None = None) -> list[dict]:
     ``energy_MeV`` (MeV), ``physics``, ``phantom`` (dict), ``n_planes``, ``z_first_mm``,
     ``z_last_mm``, ``plane_spacing_mm`` (mm), ``linear_baseline`` (bool), ``arch``
     (``"ppnn"`` with the linear baseline, ``"ppnn-study"`` without, ``"ppnn-plus"`` for a PPNN+), ``features``,
-    ``validation_rmse_mm`` (mm or None), ``created_utc`` and ``z_mm`` ((P,) array, mm).
+    ``validation_rmse_mm`` (mm or None), ``scanner`` (the scanner whose measurement the model
+    was trained on, None for ideal data), ``created_utc`` and ``z_mm`` ((P,) array, mm).
     An empty list when the folder does not exist.
     """
     root = Path(SHIPPED_MODELS_DIR if models_dir is None else models_dir)
@@ -137,7 +153,7 @@ def list_shipped_models(models_dir: Path | None = None) -> list[dict]:
 
 
 def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, physics: str,
-                         models_dir: Path | None = None, arch: str = "ppnn") -> Path:
+                         models_dir: Path | None = None, arch: str = "ppnn", scanner: Any = None) -> Path:
     """The shipped model for a track set; THE rule for the CLI and the app.
 
     A model fits when
@@ -149,7 +165,11 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
        the study applies its water-trained 230 MeV network to the slab phantom, and
        so do we (:func:`describe_shipped_model` says so);
     4. its physics is ``"em"`` for an EM-only set (``physics_class(physics) == "em"``)
-       and ``"full"`` for every other set (full physics, GATE imports).
+       and ``"full"`` for every other set (full physics, GATE imports);
+    5. its scanner: for a track set of a non-ideal scanner (``scanner``, e.g. ``"silicon-strip"``)
+       a model trained on that scanner's measurement is taken when one fits, else a model
+       trained on ideal data (the study's situation; :func:`describe_shipped_model` says so);
+       a set of the ideal scanner never gets a scanner-trained model.
 
     Among the fitting models, ``arch="ppnn"`` prefers this project's linear-baseline
     form (the models without ``-study``, ``architecture.linear_baseline`` true: lower
@@ -165,7 +185,9 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
     physics : the track set's physics label (``TrackSetMeta.physics``)
     models_dir : folder of model directories (default :data:`SHIPPED_MODELS_DIR`)
     arch : ``"ppnn"``, ``"ppnn-study"`` or ``"ppnn-plus"`` (see above; PPNN+ models are chosen
-        only with ``"ppnn-plus"`` and by the same four criteria)
+        only with ``"ppnn-plus"`` and by the same criteria)
+    scanner : the track set's scanner (name or ``TrackSetMeta.extra["scanner"]`` dict); None or
+        ``"ideal"``: the ideal scanner
 
     Returns
     -------
@@ -211,6 +233,12 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
     if not c2:
         raise ModelError(f"no shipped PPNN model for {what}: the {energy:g} MeV models are "
                          f"{_avail_of(c, 'physics')} physics only; train one (ppnn train) or pass --model")
+    want_scanner = scanner_name(scanner)
+    c2 = ([m for m in c2 if m["scanner"] == want_scanner] if want_scanner is not None else []) or \
+        [m for m in c2 if m["scanner"] is None]
+    if not c2:
+        raise ModelError(f"no shipped PPNN model for {what} trained on ideal data; train one (ppnn train) "
+                         f"or pass --model")
     if arch == "ppnn-study":
         c3 = [m for m in c2 if not m["linear_baseline"]]
         if not c3:
@@ -230,11 +258,13 @@ def _grid(m: dict) -> str:
     return f"{m['n_planes']} planes {m['z_first_mm']:g}-{m['z_last_mm']:g} mm"
 
 
-def describe_shipped_model(model_dir: str | os.PathLike, *, phantom: dict | None = None) -> str:
+def describe_shipped_model(model_dir: str | os.PathLike, *, phantom: dict | None = None,
+                           scanner: Any = None) -> str:
     """One line naming a model and what it was trained on, e.g. for ``using shipped model ...``.
 
     With ``phantom`` (the track set's) it adds a note when the model was trained on
-    another phantom (the water fallback of :func:`select_shipped_model`).
+    another phantom (the water fallback of :func:`select_shipped_model`); with ``scanner``
+    (the track set's, a name or dict) a note when the model was trained for another scanner.
     """
     d = Path(model_dir)
     m = _summary(d, read_meta(d))
@@ -245,4 +275,10 @@ def describe_shipped_model(model_dir: str | os.PathLike, *, phantom: dict | None
     if phantom is not None and phantom_key(phantom) != phantom_key(m["phantom"]):
         text += (f"; trained on {_phantom_name(m['phantom'])}, applied to phantom {_phantom_name(phantom)} "
                  f"as the study does (no shipped model for that phantom)")
+    if m["scanner"] is not None:
+        text += f"; trained on the measurement of scanner {m['scanner']}"
+    want = scanner_name(scanner)
+    if want is not None and want != m["scanner"]:
+        text += (f"; the track set's scanner is {want}: this model was trained on "
+                 f"{'ideal data' if m['scanner'] is None else m['scanner']}")
     return text

@@ -94,6 +94,8 @@ class PPNNEstimator:
             raise ModelError(f"model {self.model.path.name} is a PPNN+ model: use method ppnn-plus")
         self.num_threads = num_threads
         self.batch_size = int(batch_size)
+        if (self.model.meta.get("training_data") or {}).get("inputs") == "measured":
+            self.inputs = "measured"  # trained on a scanner's measurement: the pipeline feeds it that
 
     def predict(
         self,

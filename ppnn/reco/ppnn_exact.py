@@ -129,6 +129,8 @@ def exact_ppnn(model: LoadedModel, z_mm: np.ndarray, *, grid: int = 256, subgrid
     est.name = "ppnn"
     est.model = model
     est.inference = inference
+    if (model.meta.get("training_data") or {}).get("inputs") == "measured":
+        est.inputs = "measured"  # trained on a scanner's measurement: the pipeline feeds it that (docs/scanner.md)
     kernel_metadata = est.metadata
     # as PPNNEstimator.metadata: the model's provenance, plus how the network is evaluated
     est.metadata = lambda: {**kernel_metadata(), "inference": inference, "n_planes": len(est.z_mm),
