@@ -34,6 +34,7 @@ runs the whole chain on 6000 / 3000 protons and one epoch in about a minute.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -89,6 +90,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="training seed (split, weights, shuffling)")
     ap.add_argument("--n-boot", type=int, default=200, help="bootstrap replicates of the 95 %% CIs (default 200)")
     ap.add_argument("--evaluate-only", action="store_true", help="evaluate the model in --out, train nothing")
+    ap.add_argument("--figures", default=None,
+                    help="also write the degradation figure (PNG + CSV, both cuts) into this folder, e.g. docs/figures")
+    ap.add_argument("--figures-only", action="store_true",
+                    help="only (re)write --figures from the existing --json result; no simulation, no training")
     ap.add_argument("--arch", choices=["ppnn", "ppnn-plus"], default="ppnn",
                     help="ppnn (default) or ppnn-plus (both projections, the measured exit energy, a sigma; "
                          "MLP baseline)")
@@ -105,6 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     from ppnn.reco.measured import entry_energy_of
     from ppnn.sim.scanner_datasets import SCANNER_DATASETS, scanner_training_config
 
+    if args.figures_only:
+        if not (args.json and args.figures):
+            raise SystemExit("--figures-only needs --json (the result to read) and --figures (the folder)")
+        _write_figures(json.loads(Path(args.json).read_text()), Path(args.figures))
+        return 0
     name = f"water200_full_{args.scanner}"
     n_train = 6000 if args.smoke else args.train_protons
     eval_cfg = SCANNER_DATASETS[name] if name in SCANNER_DATASETS else None
@@ -171,7 +181,31 @@ def main(argv: list[str] | None = None) -> int:
                                       "table": table.round(_ROUND).to_dict(orient="list")},
                           allow_nan=True)
         print(f"wrote {args.json}")
+        if args.figures:
+            _write_figures(json.loads(Path(args.json).read_text()), Path(args.figures))
     return 0
+
+
+def _write_figures(result: dict, out: Path) -> None:
+    """``scanner-degradation[-3sigma].png`` and ``.csv``: :func:`ppnn.analysis.scanner.degradation_figure`."""
+    import pandas as pd
+
+    from ppnn.analysis.export import FigureExport, export_all
+    from ppnn.analysis.scanner import degradation_figure
+
+    table = pd.DataFrame(result["table"])
+    items = []
+    for cut, suffix in (("no cut", ""), ("3 sigma", "-3sigma")):
+        fig = degradation_figure(table, cut=cut, methods=[m for m in ("ppnn-study", "ppnn-measured",
+                                                                      "ppnn-plus-measured", "mlp-tracker")
+                                                          if (table["method"] == m).any()],
+                                 title=f"{result.get('dataset', '')}: measured inputs, {cut}")
+        keep = table[(table["cut"] == cut) & table["method"].isin(["ppnn-study", "ppnn-measured",
+                                                                    "ppnn-plus-measured", "mlp-tracker"])]
+        items.append(FigureExport(f"scanner-degradation{suffix}", fig, {"": keep}))
+    out.mkdir(parents=True, exist_ok=True)
+    for p in export_all(items, out, formats=("png",)):
+        print(f"wrote {p}")
 
 
 #: decimals of the JSON table's columns (mm, fraction)

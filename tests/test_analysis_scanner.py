@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ppnn.analysis.report import ReportInputs, build_report
 from ppnn.analysis.rmse import rmse_vs_depth_figure
 from ppnn.analysis.scanner import (
     bootstrap_rmse,
@@ -188,3 +189,19 @@ def test_shipped_rule_never_gives_an_ideal_set_a_scanner_model(models_dir, tmp_p
     with pytest.raises(ModelError, match="trained on ideal data"):
         _pick(only, None)
     assert _pick(only, "silicon-strip") == "ppnn-water200-full-silicon-strip"
+
+
+def test_report_shows_the_committed_scanner_comparison() -> None:
+    """fig-scanner of the report from docs/scanner_quality.json: both cuts, the summary is the mean over 10-190 mm."""
+    path = Path(__file__).resolve().parents[1] / "docs" / "scanner_quality.json"
+    q = json.loads(path.read_text())
+    res = build_report(ReportInputs(scanner_quality=q))
+    items = [it for it in res.items if it.figure_id.startswith("fig-scanner")]
+    assert [it.figure_id for it in items] == ["fig-scanner", "fig-scanner-3sigma"] and "fig-scanner" not in res.skipped
+    summ = items[0].tables["summary"]
+    t = pd.DataFrame(q["table"])
+    g = t[(t["method"] == "mlp-tracker") & (t["cut"] == "3 sigma") & (t["z_mm"] >= 10) & (t["z_mm"] <= 190)]
+    row = summ[(summ["method"] == "mlp-tracker") & (summ["cut"] == "3 sigma")]
+    assert row["mean_rmse_mm"].item() == pytest.approx(g["rmse_mm"].mean(), rel=1e-12)
+    assert {"ppnn-measured", "ppnn-study"} <= set(summ["method"])
+    assert res.key_numbers["scanner"]["goals"] == q["goals"]

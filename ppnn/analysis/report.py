@@ -15,7 +15,11 @@ Figure ids (from the study's labels): ``fig-rmse``, ``fig-ppnn-hist``,
 fraction of protons kept: MLP and PPNN with k-sigma cuts, PPNN+ with its learned filter;
 figure and table) and ``fig-reliability`` (predicted vs observed coverage); and
 ``tab-reproduction``: the study's quantitative claims beside ours under the four
-cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction`).
+cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction`); and
+``fig-scanner`` (issue 11): the study's PPNN (trained on ideal data) on a scanner's measured
+inputs beside the PPNN trained on that scanner and the tracker-aware MLP
+(:func:`ppnn.analysis.scanner.degradation_figure`, from the result file of
+``scripts/train_scanner_ppnn.py``).
 The sigma cuts of the figures follow ``ReportInputs.cut`` (a
 :class:`~ppnn.eval.cuts.CutDefinition`: the evaluations are built with it, and the
 dtheta / dx sigma lines of the per-track figures use its sigma).
@@ -39,6 +43,7 @@ from ppnn.analysis import (
     delta_rmse as dr,
     efficiency as ef,
     reproduction as rp,
+    scanner as scn,
     deviations as dv,
     error_vs_deviation as evd,
     examples as ex,
@@ -73,6 +78,8 @@ FIGURE_TITLES: dict[str, str] = {
     "tab-reproduction": "The study's quantitative claims beside ours, under four cut definitions",
     "fig-efficiency": "RMSE vs fraction of protons kept: k-sigma cuts and PPNN+'s learned filter (issue 12)",
     "fig-reliability": "Reliability of PPNN+'s predicted uncertainty (issue 12)",
+    "fig-scanner": "Measured inputs: the study's PPNN (ideal data) vs the PPNN trained on the scanner (issue 11)",
+    "fig-scanner-3sigma": "The same with 3 sigma cuts on the measured energy and angles (issue 11)",
 }
 
 
@@ -98,6 +105,8 @@ class ReportInputs:
     efficiency : :class:`ppnn.eval.efficiency.EfficiencyCurves` (fig-efficiency)
     calibrations : ``{dataset: Calibration}`` of PPNN+ (:func:`ppnn.eval.calibration.calibration`;
         fig-reliability)
+    scanner_quality : the JSON of ``scripts/train_scanner_ppnn.py`` (``docs/scanner_quality.json``:
+        ``dataset``, ``table`` as columns, ``goals``; fig-scanner)
     """
 
     evaluations: dict[str, Evaluation] = field(default_factory=dict)
@@ -115,6 +124,7 @@ class ReportInputs:
     reproduction_bench: dict | None = None
     efficiency: Any = None
     calibrations: dict[str, Any] = field(default_factory=dict)
+    scanner_quality: dict | None = None
 
 
 @dataclass
@@ -134,7 +144,8 @@ _KEY_TABLES = (("fig-rmse", "Mean RMSE over interior planes per method and cut",
                ("sec-times", "Execution time", ""),
                ("tab-reproduction", "The study's claims beside ours (four cut definitions)", "summary"),
                ("fig-efficiency", "Mean RMSE at a fraction of protons kept (issue 12)", "summary"),
-               ("fig-reliability", "Coverage of PPNN+'s predicted intervals, pooled over 10-190 mm", ""))
+               ("fig-reliability", "Coverage of PPNN+'s predicted intervals, pooled over 10-190 mm", ""),
+               ("fig-scanner", "Mean RMSE at 10-190 mm on a scanner's measured inputs (issue 11)", "summary"))
 
 
 def _records(df: pd.DataFrame) -> list[dict]:
@@ -395,6 +406,23 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
 
     if inputs.calibrations:
         attempt("fig-reliability", f_reliability)
+
+    # 12. a real scanner (issue 11): trained on ideal data vs on the scanner, measured inputs
+    def f_scanner():
+        q = inputs.scanner_quality
+        table = pd.DataFrame(q["table"])
+        figs = [scn.degradation_figure(table, cut=c, title=f"{q.get('dataset', '')}: {c}")
+                for c in ("no cut", "3 sigma")]
+        inner = table[(table["z_mm"] >= 10.0) & (table["z_mm"] <= 190.0)]
+        summ = (inner.groupby(["method", "cut"], sort=False)
+                .agg(mean_rmse_mm=("rmse_mm", "mean"), fraction_kept=("fraction_kept", "first")).reset_index())
+        for fig, suffix in zip(figs, ("", "-3sigma")):
+            items.append(FigureExport(f"fig-scanner{suffix}", fig, {"": table, "summary": summ} if not suffix else
+                                      {"": table}))
+        keys["scanner"] = {"dataset": q.get("dataset"), "summary": _records(summ), "goals": q.get("goals", {})}
+
+    if inputs.scanner_quality is not None:
+        attempt("fig-scanner", f_scanner)
     return ReportResult(items=items, key_numbers=keys, skipped=skipped)
 
 

@@ -37,6 +37,8 @@ HELP = "regenerate every figure and table of the study (PNG/SVG/PDF/CSV + index.
 
 #: benchmark result read for the reproduction table's speed claims when --bench is not given
 DEFAULT_BENCH = Path("bench/results/latest.json")
+#: result of scripts/train_scanner_ppnn.py read for fig-scanner (issue 11) when present
+DEFAULT_SCANNER_QUALITY = Path("docs/scanner_quality.json")
 #: data set -> PPNN model directory name.  The study evaluates the network trained on
 #: full physics (QGSP_BIC) at 200 MeV on both test sets, and a 230 MeV network on the
 #: water and slab phantoms.
@@ -280,6 +282,13 @@ def run(args: argparse.Namespace) -> int:
     if not inputs.calibrations:
         inputs.skipped.setdefault("fig-reliability", "; ".join(
             v for k, v in notes.items() if k.endswith("/ppnn-plus")) or "ppnn-plus not among --methods")
+    if DEFAULT_SCANNER_QUALITY.is_file():
+        try:  # the committed comparison on a scanner's measured inputs (fig-scanner)
+            inputs.scanner_quality = json.loads(DEFAULT_SCANNER_QUALITY.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            inputs.skipped["fig-scanner"] = f"{DEFAULT_SCANNER_QUALITY}: {exc}"
+    else:
+        inputs.skipped["fig-scanner"] = f"{DEFAULT_SCANNER_QUALITY} not found (scripts/train_scanner_ppnn.py)"
     result = build_report(inputs, seed=args.seed)
     meta = {"ppnn_version": __version__, "seed": args.seed, "n_boot": n_boot,
             "tracks_per_dataset": n_rows if n_rows is not None else "all", "methods": ",".join(methods),
