@@ -530,6 +530,16 @@ def test_models_page(ui, app_env, tmp_path):
 
 def test_rmse_page(ui):
     ui.goto("RMSE_vs_depth")
+    # PPNN+ (issue 12): its predicted sigma beside its RMSE, then the efficiency curves
+    ui.select("_w_g_methods", "PPNN+")
+    assert "PPNN+" in ui.traces() and "predicted sigma" in ui.traces()
+    ui.toggle("rmse_show_sigma")
+    assert "predicted sigma" not in ui.traces()
+    ui.toggle("rmse_efficiency")
+    ui.page.wait_for_selector(f"{CHART} >> nth=1", state="visible")
+    assert "own predicted uncertainty" in ui.traces() and "k-sigma cut (rms sigma)" in ui.traces()
+    ui.toggle("rmse_efficiency")  # off again: the rest of the test times the RMSE figure alone
+    ui.unselect("_w_g_methods", "PPNN+")
     n_before = len(json.loads(ui.traces())[0])
     ui.toggle("rmse_compare_cuts")
     assert len(json.loads(ui.traces())[0]) > n_before
