@@ -14,6 +14,7 @@ import copy
 import functools
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -23,7 +24,8 @@ from plotly.subplots import make_subplots
 from ppnn.analysis import style
 from ppnn.core.errors import PPNNError
 
-__all__ = ["group_fractions", "quantile_groups", "pick_tracks_by_quantile", "examples_table", "examples_figure"]
+__all__ = ["group_fractions", "quantile_groups", "pick_tracks_by_quantile", "examples_table", "examples_figure",
+           "with_grid"]
 
 QUARTILES_SPLIT = "quartiles-split"
 
@@ -139,13 +141,23 @@ def examples_table(
 
 
 @functools.lru_cache(maxsize=16)
-def _panel_grid(n_rows: int, n_cols: int, n_panels: int) -> dict:
-    """Layout of ``make_subplots`` for the grid (axes domains, one title annotation per panel),
-    without its template; computed once per grid (a make_subplots call costs ~20 ms)."""
-    layout = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=[" "] * n_panels, horizontal_spacing=0.04,
-                           vertical_spacing=0.16).layout.to_plotly_json()
+def _panel_grid(n_rows: int, n_cols: int, n_panels: int) -> tuple[dict, Any, Any]:
+    """``make_subplots`` of the grid, computed once per grid (a call costs ~20 ms): its layout
+    (axes domains, one title annotation per panel) without the template, and its subplot
+    grid (``_grid_ref``, ``_grid_str``: what ``add_trace(row=, col=)`` on the figure needs)."""
+    fig = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=[" "] * n_panels, horizontal_spacing=0.04,
+                        vertical_spacing=0.16)
+    layout = fig.layout.to_plotly_json()
     layout.pop("template", None)  # style.apply_layout sets the template
-    return layout
+    return layout, fig._grid_ref, fig._grid_str
+
+
+def with_grid(fig: go.Figure, grid: tuple[dict, Any, Any]) -> go.Figure:
+    """``fig`` made a subplot figure of ``grid`` (as ``make_subplots`` does it: the grid attributes
+    set on the figure), so that traces can be added by ``row``/``col`` afterwards."""
+    fig.__dict__["_grid_ref"] = grid[1]
+    fig.__dict__["_grid_str"] = grid[2]
+    return fig
 
 
 def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks where PPNN beats MLP",
@@ -159,7 +171,8 @@ def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks whe
     groups = list(dict.fromkeys(df["group"]))
     n_cols = min(n_cols, max(len(groups), 1))
     n_rows = math.ceil(len(groups) / n_cols)
-    layout = copy.deepcopy(_panel_grid(n_rows, n_cols, len(groups)))
+    grid = _panel_grid(n_rows, n_cols, len(groups))
+    layout = copy.deepcopy(grid[0])
     data = []
     for i, (grp, sub) in enumerate(df.groupby("group", sort=False)):
         r = sub.iloc[0]
@@ -180,7 +193,7 @@ def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks whe
             layout[f"xaxis{ax}"]["title"] = {"text": "z (mm)"}
         if col == 1:
             layout[f"yaxis{ax}"]["title"] = {"text": "x (mm)"}
-    fig = style.apply_layout(go.Figure(data=data, layout=layout), title=title, width=300 * n_cols,
+    fig = style.apply_layout(with_grid(go.Figure(data=data, layout=layout), grid), title=title, width=300 * n_cols,
                              height=320 * n_rows + 80)
     if title:
         fig.update_layout(margin_t=95)  # room between the title and the two-line panel titles

@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import functools
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -27,6 +28,7 @@ import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
 from ppnn.analysis import style
+from ppnn.analysis.examples import with_grid
 from ppnn.core.errors import PPNNError
 
 __all__ = ["SCHEME", "second_derivative", "second_derivative_tables", "second_derivative_figure"]
@@ -168,13 +170,13 @@ def second_derivative_tables(
 
 
 @functools.lru_cache(maxsize=1)
-def _panels_layout() -> dict:
-    """Layout of the two panels (``make_subplots``: axes domains, panel titles), without its
-    template; computed once (a make_subplots call costs ~20 ms of every redraw)."""
-    layout = make_subplots(rows=1, cols=2, subplot_titles=["d2x/dz2 per delta-RMSE quartile",
-                                                           "depth of max |d2x/dz2|"]).layout.to_plotly_json()
+def _panels_layout() -> tuple[dict, Any, Any]:
+    """``make_subplots`` of the two panels, computed once (a call costs ~20 ms of every redraw):
+    layout without the template, and the subplot grid (:func:`ppnn.analysis.examples.with_grid`)."""
+    fig = make_subplots(rows=1, cols=2, subplot_titles=["d2x/dz2 per delta-RMSE quartile", "depth of max |d2x/dz2|"])
+    layout = fig.layout.to_plotly_json()
     layout.pop("template", None)  # style.apply_layout sets the template
-    return layout
+    return layout, fig._grid_ref, fig._grid_str
 
 
 def second_derivative_figure(d2: pd.DataFrame, zmax: pd.DataFrame, *,
@@ -184,7 +186,8 @@ def second_derivative_figure(d2: pd.DataFrame, zmax: pd.DataFrame, *,
     Built as one figure from trace and layout dictionaries (validated once) on the cached
     two-panel layout: the page redraws it on every cut change.
     """
-    layout = copy.deepcopy(_panels_layout())
+    grid = _panels_layout()
+    layout = copy.deepcopy(grid[0])
     data = []
     for i, (grp, g) in enumerate(d2.groupby("group", sort=False)):
         c = style.DATASET_COLORS[i % len(style.DATASET_COLORS)]
@@ -203,4 +206,4 @@ def second_derivative_figure(d2: pd.DataFrame, zmax: pd.DataFrame, *,
     layout["xaxis2"]["title"] = {"text": "z of max |d2x/dz2| (mm)"}
     layout["yaxis"].update(title={"text": "fraction of values"}, type="log")
     layout["yaxis2"]["title"] = {"text": "fraction of tracks"}
-    return style.apply_layout(go.Figure(data=data, layout=layout), title=title, width=1200)
+    return style.apply_layout(with_grid(go.Figure(data=data, layout=layout), grid), title=title, width=1200)
