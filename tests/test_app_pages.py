@@ -569,7 +569,8 @@ def test_model_follows_data_set_until_picked(app_env):
     _assert_clean(at)
     assert models[at.session_state["g_model"]].energy_MeV == 230.0
     # an explicit pick is kept; a pick that does not fit the data set is refused with a warning
-    other = next(n for n, e in models.items() if e.energy_MeV == 200.0)
+    other = next(n for n, e in models.items() if e.energy_MeV == 200.0  # a study PPNN (PPNN+ is not offered)
+                 and (e.meta or {}).get("architecture", {}).get("type") != "ppnn-plus")
     at.selectbox(key="_w_g_model").set_value(other).run()
     assert at.session_state["g_model"] == other
     assert any("refused for this data set" in str(w.value) and "230" in str(w.value) for w in at.warning)
