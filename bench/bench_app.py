@@ -10,7 +10,8 @@ has finished (``data-test-script-state`` back to ``notRunning``):
 * ``first_evaluation_s``: opening Home on a fresh server (load of the default set
   and model, evaluation of every method, the first figure);
 * per figure page: ``open_s`` (navigation to the page until its first chart) and
-  the re-render after each sidebar sigma-cut change (``3σ``, then ``none``).
+  the re-render after each sidebar sigma-cut change (``3σ``, then ``none``);
+* beside each: ``cpu_s``, the app server's CPU seconds over the same span (load-robust).
 
 The load average is recorded at the start and the end; the figures depend on it
 (other processes share the cores). Nothing under ``data/`` is written: a stale or
@@ -57,8 +58,22 @@ _RUNNING_JS = ("() => { const a = document.querySelector('[data-testid=\"stApp\"
 
 
 
+def _server_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system, all threads) the app server has used so far (``/proc/PID/stat``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+#: the app server's pid while the benchmark runs (its CPU time is recorded beside each wall time)
+_SERVER: dict[str, int] = {}
+#: CPU seconds of the server per timed action, in order (read by run())
+_CPU: list[float] = []
+
+
 def _timed_run(page: Any, action: Any, *, chart: bool = True, timeout_ms: int = 600_000) -> float:
-    """Seconds from ``action()`` until the script run it started has finished (and a chart shows)."""
+    """Seconds from ``action()`` until the script run it started has finished (and a chart shows);
+    the server's CPU seconds over the same span are appended to ``_CPU``."""
+    c0 = _server_cpu_s(_SERVER["pid"]) if "pid" in _SERVER else float("nan")
     t0 = time.perf_counter()
     action()
     try:  # the run may start a little later than the click; a very fast one may be missed
@@ -69,6 +84,7 @@ def _timed_run(page: Any, action: Any, *, chart: bool = True, timeout_ms: int = 
     if chart:
         page.wait_for_selector(CHART, state="visible", timeout=timeout_ms)
     dt = time.perf_counter() - t0
+    _CPU.append(_server_cpu_s(_SERVER["pid"]) - c0 if "pid" in _SERVER else float("nan"))
     exc = page.locator("[data-testid='stException']")
     if exc.count():
         raise RuntimeError(f"exception on the page: {exc.first.inner_text()[:500]}")
@@ -94,6 +110,7 @@ def run(out: Path) -> dict[str, Any]:
         "datasets": {n: str(dataset_path(n, settings.data_dir)) for n in DEFAULT_DATASETS},
         "n_boot": settings.n_boot, "cuts": list(CUTS),
         "definition": "wall seconds from the action until the script run is over and a chart shows",
+        "cpu_definition": "cpu_s: CPU seconds (user + system, all threads) of the app server over the same span",
     }
     # the note follows the measured load: above 1 per core other processes shared the machine
     busy = res["load_average"][0] > (os.cpu_count() or 1)
@@ -107,6 +124,7 @@ def run(out: Path) -> dict[str, Any]:
              "--server.address", "127.0.0.1", "--server.headless", "true", "--browser.gatherUsageStats", "false"],
             cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
         url = f"http://127.0.0.1:{port}"
+        _SERVER["pid"] = proc.pid
         try:
             wait_healthy(url, proc, timeout_s=120.0)
             with sync_playwright() as pw:
@@ -114,17 +132,20 @@ def run(out: Path) -> dict[str, Any]:
                 page = browser.new_page(viewport={"width": 1400, "height": 1000})
                 page.set_default_timeout(600_000)
                 res["first_evaluation_s"] = _timed_run(page, lambda: page.goto(url))
-                res["home_cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c))}
-                                           for c in CUTS]
+                res["first_evaluation_cpu_s"] = _CPU[-1]
+                res["home_cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c)),
+                                            "cpu_s": _CPU[-1]} for c in CUTS]
                 pages = []
                 for title in PAGES:
                     entry = {"page": title, "open_s": _timed_run(page, lambda t=title: _nav(page, t))}
-                    entry["cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c))}
-                                            for c in CUTS]
+                    entry["open_cpu_s"] = _CPU[-1]
+                    entry["cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c)),
+                                             "cpu_s": _CPU[-1]} for c in CUTS]
                     entry["rerender_s"] = max(x["seconds"] for x in entry["cut_changes"])
                     pages.append(entry)
                     print(f"{title}: open {entry['open_s']:.2f} s, after a cut change "
-                          + ", ".join(f"{x['cut']} {x['seconds']:.2f} s" for x in entry["cut_changes"]), flush=True)
+                          + ", ".join(f"{x['cut']} {x['seconds']:.2f} s (cpu {x['cpu_s']:.2f} s)"
+                                      for x in entry["cut_changes"]), flush=True)
                 res["pages"] = pages
                 browser.close()
         finally:
@@ -155,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
               "(open the app once to simulate them)", file=sys.stderr)
         return 2
     res = run(args.json)
-    print(f"first evaluation {res['first_evaluation_s']:.1f} s; wrote {args.json}")
+    print(f"first evaluation {res['first_evaluation_s']:.1f} s (server cpu {res['first_evaluation_cpu_s']:.1f} s), "
+          f"load average {res['load_average'][0]:.1f} -> {res['load_average_end'][0]:.1f}; wrote {args.json}")
     return 0
 
 
