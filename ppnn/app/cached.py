@@ -23,7 +23,7 @@ import numpy as np
 import streamlit as st
 
 from ppnn.analysis import efficiency as efficiency_figs
-from ppnn.app import discovery, imaging_view, scanner_view, views
+from ppnn.app import discovery, scanner_view, views
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.evalmerge import merge_evaluations, select_methods
 from ppnn.app.settings import AppSettings
@@ -444,6 +444,14 @@ def efficiency_fig(key: tuple, _curves, bands: bool = True):
 
 
 # ---------------------------------------------------------------- imaging (radiographs, CT slices)
+def _imaging_view():
+    """:mod:`ppnn.app.imaging_view`, imported on first use: it imports scipy.stats (through
+    ``ppnn.imaging.fom``), 1.5 s of CPU at every app start (measured, ``python -X importtime``)
+    that only the Imaging page needs."""
+    from ppnn.app import imaging_view  # function-level import: the measured start-up cost above
+
+    return imaging_view
+
 @st.cache_resource(show_spinner=False)
 def _imaging_store():
     """The process-wide store of imaging results (4 entries; a 10^6-proton radiograph or CT is a few MB)."""
@@ -459,13 +467,14 @@ def imaging_run(mode: str, phantom: str, methods: tuple, protons: int, depth_mm:
     outside the function, which ``st.cache_data`` cannot replay.
     """
     key = (mode, phantom, tuple(methods), int(protons), float(depth_mm), int(angles), int(seed))
-    return _imaging_store().get_or_create(key, lambda: imaging_view.run_imaging(
+    return _imaging_store().get_or_create(key, lambda: _imaging_view().run_imaging(
         mode, phantom, list(methods), int(protons), float(depth_mm), int(angles), int(seed), progress=_progress))
 
 
 @st.cache_data(max_entries=8, show_spinner=False)
 def imaging_figures(key: tuple, _result: dict[str, Any]) -> dict[str, Any]:
     """Images, differences, MTF and RSP table of one :func:`imaging_run` result (``key``: its arguments)."""
+    imaging_view = _imaging_view()
     images = imaging_view.images_view(_result)
     diff = imaging_view.images_view(_result, difference=True)
     mtf_fig, mtf_df, mtf_note = imaging_view.mtf_view(_result)
@@ -477,13 +486,13 @@ def imaging_figures(key: tuple, _result: dict[str, Any]) -> dict[str, Any]:
 @st.cache_data(max_entries=32, show_spinner=False)
 def imaging_profile_fig(key: tuple, _result: dict[str, Any], at_mm: float):
     """``imaging_view.profile_view`` of one result at row ``at_mm``."""
-    return imaging_view.profile_view(_result, float(at_mm))
+    return _imaging_view().profile_view(_result, float(at_mm))
 
 
 @st.cache_data(max_entries=8, show_spinner=False)
 def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -> bytes:
     """``imaging_view.export_bytes``: one method's image as HDF5 or MetaImage bytes."""
-    return imaging_view.export_bytes(_result, method, fmt)
+    return _imaging_view().export_bytes(_result, method, fmt)
 
 
 # ---------------------------------------------------------------- scanner (issue 11; ppnn.app.scanner_view)
