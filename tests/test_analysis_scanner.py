@@ -24,6 +24,10 @@ from ppnn.analysis.scanner import (
 )
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.nn.shipped import SHIPPED_MODELS_DIR, describe_shipped_model, scanner_name, select_shipped_model
+from ppnn.reco.measured import entry_energy_of, measured_inputs
+from ppnn.reco.pipeline import fields_for, predict_xy
+from ppnn.reco.registry import make_estimator
+from ppnn.reco.scanner_methods import predict_measured
 from ppnn.sim.phantom import water_phantom
 from ppnn.sim.scanner import load_scanner
 from ppnn.sim.transport import SimulationConfig, simulate
@@ -205,3 +209,27 @@ def test_report_shows_the_committed_scanner_comparison() -> None:
     assert row["mean_rmse_mm"].item() == pytest.approx(g["rmse_mm"].mean(), rel=1e-12)
     assert {"ppnn-measured", "ppnn-study"} <= set(summ["method"])
     assert res.key_numbers["scanner"]["goals"] == q["goals"]
+
+
+@pytest.mark.parametrize(("name", "method"), [("ppnn-water200-full-silicon-strip", "ppnn"),
+                                              ("ppnn-plus-water200-full-silicon-strip", "ppnn-plus")])
+def test_scanner_trained_models_get_the_measurement_in_the_pipeline(si_scan, name, method) -> None:
+    """The shipped scanner-trained models take measured inputs: the CLI's pipeline feeds them what
+    predict_measured feeds them (not the true face values), and the rule picks them for the scanner."""
+    model = SHIPPED_MODELS_DIR / name
+    if not model.is_dir():
+        pytest.skip(f"{name} not shipped")
+    est = make_estimator(method, si_scan.z_mm, energy_MeV=200.0, model=model)
+    assert est.inputs == "measured"
+    fields = {k: getattr(si_scan, k) for k in fields_for(est, si_scan)}
+    e_in = entry_energy_of(si_scan.meta)
+    px, py = predict_xy(est, fields, energy_in_MeV=e_in)
+    f = measured_inputs(si_scan, energy_in_MeV=e_in)
+    qx, qy = est.predict_xy(f) if method == "ppnn-plus" else predict_measured(est, si_scan, energy_in_MeV=e_in)
+    np.testing.assert_array_equal(px, qx)
+    np.testing.assert_array_equal(py, qy)
+    assert np.array_equal(px[:, 0], f["x_in_mm"].astype(px.dtype))  # the measured entry, not the true one
+    arch = "ppnn-plus" if method == "ppnn-plus" else "ppnn"
+    chosen = select_shipped_model(energy_MeV=200.0, z_mm=si_scan.z_mm, phantom=si_scan.meta.phantom,
+                                  physics="full", arch=arch, scanner=si_scan.meta.extra["scanner"])
+    assert chosen.name == name

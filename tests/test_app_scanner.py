@@ -107,7 +107,8 @@ def test_sweep_view_filters_the_table():
 
 
 def test_scanner_page_figures_and_the_error_line(app_env):
-    at = _run({"scanner_protons": 2500, "scanner_methods": ["mlp-meas", "mlp-tracker", "ppnn-study"]})
+    at = _run({"scanner_protons": 2500, "scanner_methods": ["mlp-meas", "mlp-tracker", "ppnn-study",
+                                                            "ppnn-plus-measured"]})
     assert not at.exception, [e.value for e in at.exception]
     assert not at.error, [e.value for e in at.error]
     charts = _charts(at)
@@ -115,6 +116,8 @@ def test_scanner_page_figures_and_the_error_line(app_env):
     names = {t.get("name") for t in charts[0]["data"]}
     assert any("MLP with tracker errors" in str(n) for n in names), names
     assert {"PPNN trained on ideal data", "MLP with tracker errors"} <= {t.get("name") for t in charts[1]["data"]}
+    if (ROOT / "data" / "models" / "ppnn-plus-water200-full-silicon-strip").is_dir():  # the shipped PPNN+ of the scanner
+        assert any("PPNN+ trained on the scanner" in str(n) for n in names), names
     # an invalid edit: one error line naming the parameter, no figure of a stale scanner
     at.toggle(key="scanner_edit").set_value(True).run()
     at.selectbox(key="scanner_beam_kind").set_value("cone")

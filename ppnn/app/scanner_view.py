@@ -58,7 +58,7 @@ PHYSICS: tuple[str, ...] = ("full", "em")
 #: the page's cuts: none, or 3 sigma on the measured exit energy and angle differences
 CUTS: dict[str, float | None] = {"no cut": None, "3 sigma": 3.0}
 #: the methods offered: the estimators for measured data and the two PPNN models of the comparison
-PAGE_METHODS: tuple[str, ...] = (*asc.SCANNER_METHODS, "ppnn-measured", "ppnn-study")
+PAGE_METHODS: tuple[str, ...] = (*asc.SCANNER_METHODS, "ppnn-measured", "ppnn-plus-measured", "ppnn-study")
 METHOD_LABELS: dict[str, str] = {m: asc.SCANNER_METHOD_LABELS.get(m, m) for m in PAGE_METHODS}
 #: the sweeps of bench/results/scanner_sweeps.csv: parameter -> label
 SWEEP_PARAMETERS: dict[str, str] = {"sigma_p_mm": "tracker resolution sigma_p", "x_over_X0": "material x/X0",
@@ -189,22 +189,24 @@ def simulate_scanner(sc: Scanner, protons: int, seed: int, physics: str = "full"
 def page_models(base: str, physics: str, models_dir: Path | None, z_mm: np.ndarray) -> dict[str, tuple[Path, str]]:
     """The PPNN models of the comparison for a scanner derived from the shipped ``base``.
 
-    ``ppnn-measured``: the model trained on ``base``'s measurement (the shipped-model rule with
-    ``scanner=base``), absent when there is none; ``ppnn-study``: the model trained on ideal data.
+    ``ppnn-measured`` / ``ppnn-plus-measured``: the PPNN / PPNN+ trained on ``base``'s measurement
+    (the shipped-model rule with ``scanner=base``), absent when there is none; ``ppnn-study``: the
+    PPNN trained on ideal data.
     Returns method -> (model directory, registry method); missing models are left out.
     """
     phantom = water_phantom(THICKNESS_MM).to_json_dict()
     trained_for = {m["path"]: m["scanner"] for m in list_shipped_models(models_dir)}
     out: dict[str, tuple[Path, str]] = {}
-    for name, scanner in (("ppnn-measured", base), ("ppnn-study", None)):
+    for name, scanner, arch in (("ppnn-measured", base, "ppnn"), ("ppnn-plus-measured", base, "ppnn-plus"),
+                                ("ppnn-study", None, "ppnn")):
         try:
             path = select_shipped_model(energy_MeV=ENERGY_MEV, z_mm=z_mm, phantom=phantom, physics=physics,
-                                        models_dir=models_dir, scanner=scanner)
+                                        models_dir=models_dir, scanner=scanner, arch=arch)
         except ModelError:
             continue
-        if name == "ppnn-measured" and (base == "ideal" or trained_for.get(path) != base):
-            continue  # the rule fell back to an ideal-data model: that is ppnn-study
-        out[name] = (path, "ppnn")
+        if scanner is not None and (base == "ideal" or trained_for.get(path) != base):
+            continue  # the rule fell back to an ideal-data model: not trained on this scanner
+        out[name] = (path, arch)
     return out
 
 
@@ -259,7 +261,8 @@ def sweep_table(path: Path | None = None, *, fallback_protons: int = 3000, seed:
                   asc.tracker_sweep_table("x_over_X0", (0.0, 0.005, 0.01), n_protons=fallback_protons, seed=seed,
                                           k=k),
                   asc.divergence_sweep_table((0.0, 0.005, 0.01), n_protons=fallback_protons, seed=seed, k=k)]
-    return pd.concat(parts, ignore_index=True), f"recomputed small ({fallback_protons:,} primaries per point, seed {seed})"
+    note = f"recomputed small ({fallback_protons:,} primaries per point, seed {seed})"
+    return pd.concat(parts, ignore_index=True), note
 
 
 def sweep_view(df: pd.DataFrame, parameter: str, metric: str, cut: str) -> tuple[Any, pd.DataFrame]:

@@ -188,16 +188,17 @@ def predict_xy(estimator: PathEstimator, fields: dict[str, np.ndarray], *,
     (x_pred, y_pred) : (N, P) arrays, mm
 
     An estimator with its own ``predict_xy(fields, out_x=, out_y=)`` (PPNN+, which
-    reads both projections and the exit energy at once) is called with the block.
+    reads both projections and the exit energy at once) is called with the block (its
+    measured inputs when it takes them).
     An estimator with ``inputs == "measured"`` is fed the block's measured fields
     when it has them (:func:`ppnn.reco.measured.measured_inputs`: tracker-extrapolated
     positions and angles, measured exit energy, ``energy_in_MeV`` as entry energy).
     """
+    if uses_measurement(estimator, fields):
+        fields = measured_inputs(fields, energy_in_MeV=energy_in_MeV)
     joint = getattr(estimator, "predict_xy", None)
     if joint is not None:
         return joint(fields, out_x=out_x, out_y=out_y)
-    if uses_measurement(estimator, fields):
-        fields = measured_inputs(fields, energy_in_MeV=energy_in_MeV)
 
     def ends(axis: str) -> tuple[np.ndarray, np.ndarray]:
         if f"{axis}_in_mm" in fields:
@@ -345,7 +346,8 @@ def reconstruct_file(in_path: str | os.PathLike, out_path: str | os.PathLike, me
                     read_s += t1 - t0
                     c = chunk["x_mm"].shape[0]
                     if sigma:
-                        ox, oy, osx, osy = est.predict_xy_sigma(chunk, out_x=bx[:c], out_y=by[:c],
+                        ins = measured_inputs(chunk, energy_in_MeV=e_in) if uses_measurement(est, chunk) else chunk
+                        ox, oy, osx, osy = est.predict_xy_sigma(ins, out_x=bx[:c], out_y=by[:c],
                                                                 out_sx=bsx[:c], out_sy=bsy[:c])
                     else:
                         ox, oy = predict_xy(est, chunk, out_x=bx[:c], out_y=by[:c], energy_in_MeV=e_in)

@@ -108,6 +108,8 @@ class PPNNPlusEstimator:
         self.num_threads = num_threads
         self.batch_size = int(batch_size)
         self.engine = engine
+        if (self.model.meta.get("training_data") or {}).get("inputs") == "measured":
+            self.inputs = "measured"  # trained on a scanner's measurement: the pipeline feeds it that
         self._fused = FusedPlus(self.model.net, batch_size=self.batch_size) if engine == "fused" else None
 
     # ------------------------------------------------------------------ core
