@@ -133,7 +133,7 @@ def _print_ct(m: str, row: dict, ct) -> None:
 
 def run_ct(a: argparse.Namespace) -> None:
     seeds = a.seeds or [a.seed]
-    load0 = list(os.getloadavg())
+    load0, commit = list(os.getloadavg()), git_commit()
     per_seed, times, kept = {}, {}, {}
     t_all = time.perf_counter()
     for seed in seeds:
@@ -153,7 +153,7 @@ def run_ct(a: argparse.Namespace) -> None:
                 write_ct(Path(a.save) / f"ct_{m}_seed{seed}.h5", ct)
     common = {"protons": a.protons, "angles": a.angles, "pixel_mm": a.pixel_mm, "energy_MeV": 200.0,
               "physics": "full", "phantom": "ctp404", "scanner": a.scanner or "ideal",
-              "threads": os.environ.get("PPNN_THREADS"), "cpu_count": os.cpu_count(), "git_commit": git_commit(),
+              "threads": os.environ.get("PPNN_THREADS"), "cpu_count": os.cpu_count(), "git_commit": commit,
               "load_average_start": load0, "load_average_end": list(os.getloadavg()),
               "wall_time_total_s": round(time.perf_counter() - t_all, 3)}
     if len(seeds) == 1:
