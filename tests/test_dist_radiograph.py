@@ -34,3 +34,26 @@ def test_radiograph_sums_are_cluster_independent_and_match_the_radiograph(tmp_pa
 def test_robust_cuts_are_refused() -> None:
     with pytest.raises(PPNNError, match="n_sigma must be 0"):
         RadiographJob.make(RadiographConfig("ctp404", n_protons=10), 5)
+
+
+def test_cli_radiograph_on_dask_equals_the_one_process_radiograph(tmp_path) -> None:
+    """``ppnn radiograph --dask-dir`` (a LocalCluster of 2 worker processes) writes the same images
+    as the one-process command without cuts; with a cut it refuses in one line, exit 2, writing nothing."""
+    import subprocess
+    import sys
+
+    import h5py
+
+    common = [sys.executable, "-m", "ppnn", "radiograph", "--phantom", "ctp404", "--method", "slp", "--protons", "6000",
+              "--pixel-mm", "4", "--field-x-mm", "-40", "40", "--no-progress"]
+    subprocess.run([*common, "--cut-sigma", "0", "--dask-dir", str(tmp_path / "parts"), "--workers", "2",
+                    "--protons-per-task", "1500", "--out", str(tmp_path / "d.h5")], check=True, capture_output=True)
+    subprocess.run([*common, "--cut-sigma", "0", "--out", str(tmp_path / "s.h5")], check=True, capture_output=True)
+    with h5py.File(tmp_path / "d.h5") as d, h5py.File(tmp_path / "s.h5") as s:
+        assert np.array_equal(d["counts"][()], s["counts"][()]) and d["counts"][()].sum() > 2000
+        assert np.allclose(d["wepl_mm"][()], s["wepl_mm"][()], rtol=1e-12, atol=0, equal_nan=True)
+    assert len(list((tmp_path / "parts" / "partials").iterdir())) == 4
+    r = subprocess.run([*common, "--dask-dir", str(tmp_path / "x"), "--out", str(tmp_path / "c.h5")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "--cut-sigma 0" in r.stderr
+    assert not (tmp_path / "c.h5").exists() and not (tmp_path / "x").exists()

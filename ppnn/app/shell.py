@@ -39,7 +39,7 @@ _NAV = threading.local()
 
 
 def navigation():
-    """``st.navigation`` of :data:`ppnn.app.state.PAGE_TABLE` (sections Start, Figures, PPNN).
+    """``st.navigation`` of :data:`ppnn.app.state.PAGE_TABLE` (sections Start, Figures, PPNN, Scale out).
 
     The same declaration for ``app.py`` and for a page that Streamlit runs directly.
     """

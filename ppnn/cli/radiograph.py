@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ppnn.cli import paths
+from ppnn.cli.progress import stage_bars
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 from ppnn.core.errors import PPNNError
 
@@ -42,6 +43,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", type=int, default=None, metavar="R",
                         help="with --tracks: only run R (one projection of an imported scan)")
     add_output_arguments(parser, cut_help="per-pixel cut width", out_metavar="RAD.h5", mha_image="wepl_mm")
+    dask = parser.add_argument_group("on a Dask cluster (a simulated phantom; exact sums, no per-pixel cuts)")
+    dask.add_argument("--dask-dir", default=None, metavar="DIR",
+                      help="run on Dask: chunk partials in DIR (seen by every worker; an interrupted run resumes); "
+                           "needs --cut-sigma 0")
+    dask.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
+    dask.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler instead")
+    dask.add_argument("--protons-per-task", type=int, default=250_000, help="primaries per task (default 250000)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,13 +70,44 @@ def run(args: argparse.Namespace) -> int:
                                      progress=not args.no_progress)
         _write(args, rad, str(tracks), rad.meta["protons_in_file"])
         return 0
+    if args.dask_dir is None and (args.workers is not None or args.scheduler is not None):
+        raise PPNNError("--workers/--scheduler: only with --dask-dir (the folder of the Dask run's chunk partials)")
+    if args.dask_dir is not None and args.cut_sigma != 0:
+        raise PPNNError("--dask-dir: per-pixel robust cuts are not additive over Dask tasks; give --cut-sigma 0")
+    if args.protons_per_task < 1:
+        raise PPNNError(f"--protons-per-task must be >= 1, got {args.protons_per_task}")
     cfg = RadiographConfig(args.phantom, args.method, args.depth_mm, args.protons, args.seed, args.energy_MeV,
                            args.physics, args.pixel_mm, tuple(args.field_x_mm or PHANTOM_FIELD_X_MM),
                            tuple(args.field_y_mm or PHANTOM_FIELD_Y_MM), n_sigma=args.cut_sigma, model=args.model,
                            scanner=args.scanner)
-    rad = make_radiograph(cfg, progress=not args.no_progress)
+    if args.dask_dir is not None:
+        rad = _on_dask(args, cfg)
+    else:
+        rad = make_radiograph(cfg, progress=not args.no_progress)
     _write(args, rad, cfg.phantom.name, rad.meta["protons_simulated"])
     return 0
+
+
+def _on_dask(args: argparse.Namespace, cfg):
+    """The radiograph of ``cfg`` on a LocalCluster or ``--scheduler`` (:func:`ppnn.dist.radiograph.run_radiograph`)."""
+    # the dask stack is imported here: `ppnn --help` imports every command module (distributed 2 s)
+    import time
+
+    from ppnn.dist.cluster import ClusterConfig, connect
+    from ppnn.dist.radiograph import run_radiograph
+
+    folder = paths.output_dir(args.dask_dir, option="--dask-dir")
+    progress, close = stage_bars(not args.no_progress)
+    t0 = time.perf_counter()
+    try:
+        with connect(ClusterConfig(workers=args.workers, scheduler=args.scheduler)) as (client, info):
+            print(f"radiograph: {info.workers} Dask workers ({info.scheduler})", file=sys.stderr)
+            rad, _total, _stages = run_radiograph(client, cfg, folder, protons_per_task=args.protons_per_task,
+                                                 progress=progress)
+    finally:
+        close()
+    rad.meta["wall_time_s"] = time.perf_counter() - t0
+    return rad
 
 
 def _write(args: argparse.Namespace, rad, source: str, n_protons: int) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ppnn.cli import paths
+from ppnn.cli.progress import stage_bars
 from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -55,28 +56,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
-def _bars(enabled: bool) -> tuple[Any, Any]:
-    """A ``progress(stage, done, total)`` drawing one tqdm bar per stage, and its closer."""
-    # tqdm imported here like the rest of the command's libraries (see run())
-    from tqdm import tqdm
-
-    bars: dict[str, Any] = {}
-
-    def progress(stage: str, done: int, total: int) -> None:
-        if not enabled:
-            return
-        bar = bars.get(stage)
-        if bar is None:
-            bar = bars[stage] = tqdm(total=total, desc=stage, unit="chunk", file=sys.stderr, leave=True)
-        bar.update(done - bar.n)
-
-    def close() -> None:
-        for bar in bars.values():
-            bar.close()
-
-    return progress, close
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the scan into ``--out``; print a one-line summary; returns 0."""
     # the dask/numba stack is imported here: `ppnn --help` imports every command module
@@ -111,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         simulation = SimulationConfig(phantom=get_phantom(args.phantom, thickness_mm=args.thickness_mm),
                                       energy_MeV=args.energy_MeV, physics=args.physics, n_protons=args.protons,
                                       seed=args.seed, plane_spacing_mm=args.plane_spacing_mm)
-    progress, close = _bars(not args.no_progress)
+    progress, close = stage_bars(not args.no_progress)
 
     def on_connect(_client: Any, info: Any) -> None:
         where = info.scheduler + (f", dashboard {info.dashboard_link}" if info.dashboard_link else "")
