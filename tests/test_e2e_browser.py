@@ -225,6 +225,16 @@ class UI:
     def traces(self) -> str:
         return self.page.evaluate(_TRACES_JS)
 
+    def traces_changed(self, before: str, timeout_s: float = 30.0) -> bool:
+        """Whether the figures differ from ``before``, polling: on a loaded machine a slider's
+        debounced rerun can start after :meth:`settle` found the page idle."""
+        for _ in range(int(timeout_s / 0.5)):
+            if self.traces() != before:
+                return True
+            self.page.wait_for_timeout(500)
+            self.settle()
+        return False
+
     def box(self, key: str):
         """The shown element of the control ``key`` (a hidden tab's or a replaced one's do not count)."""
         return self.page.locator(f".st-key-{key}").filter(visible=True).first
@@ -437,7 +447,7 @@ def test_navigation_is_the_same_from_a_page_url(app_env, app_root, browser, sess
         assert sections() == SECTIONS
         before = ui.traces()
         ui.radio("dev_direction", "y (dphi, dy)")  # the first rerun of a page opened directly
-        assert ui.traces() != before and picked("dev_direction") == "y (dphi, dy)"
+        assert ui.traces_changed(before) and picked("dev_direction") == "y (dphi, dy)"
         ui.cut("2σ")  # the value of the first rerun is kept
         assert picked("dev_direction") == "y (dphi, dy)" and picked("_w_g_cut_choice") == "2σ"
         for title in [t for titles in SECTIONS.values() for t in titles]:
@@ -464,7 +474,7 @@ def test_data_page(ui, app_env, tmp_path):
     ui.page.wait_for_selector(CHART, state="visible")
     before = ui.traces()
     ui.slider("data_n_tracks_shown", 3)
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     ui.download_all()
 
     ui.tab("Simulate")
@@ -548,10 +558,10 @@ def test_rmse_page(ui):
     ui.cut("3σ")
     before = ui.traces()
     ui.radio("_w_g_cut_sigma", "rms")  # the cut's sigma: the whole distribution's standard deviation
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     before = ui.traces()
     ui.radio("_w_g_cut_vars", "E + own angle")  # the study's cut variables
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     ui.download_all()
     ui.assert_all_touched()
 
@@ -560,7 +570,7 @@ def test_deviation_page(ui):
     ui.goto("Deviation_distributions")
     before = ui.traces()
     ui.radio("dev_direction", "y (dphi, dy)")
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     ui.select("dev_extra", "water230_full")
     ui.cut("1σ")
     ui.download_all()
@@ -571,7 +581,7 @@ def test_error_vs_deviation_page(ui):
     ui.goto("Error_vs_deviation")
     before = ui.traces()
     ui.radio("err_variable_kind", "dx (position)")
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     ui.number("err_bin_dx_mm", 0.5)
     ui.radio("err_variable_kind", "dtheta (angle)")
     ui.number("err_bin_dtheta_mrad", 5)
@@ -631,7 +641,7 @@ def test_slab_page(ui):
     ui.goto("Slab_phantom")
     before = ui.traces()
     ui.cut("3σ")
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     ui.download_all()
     ui.assert_all_touched()
 
@@ -640,7 +650,7 @@ def test_execution_time_page(ui):
     ui.goto("Execution_time")
     before = ui.traces()
     ui.toggle("time_include_study")
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     current = ui.value("time_file")
     ui.select("time_file", "timing.json" if "older" in current else "older.json")
     ui.download_all()
@@ -653,7 +663,7 @@ def test_imaging_page(ui):
     ui.goto("Imaging")
     before = ui.traces()
     ui.slider("imaging_profile_mm", 3)
-    assert ui.traces() != before
+    assert ui.traces_changed(before)
     ui.download_all()
     assert ui.download("imaging_dl_h5").startswith(b"\x89HDF\r\n\x1a\n")
     ui.select("imaging_export_method", "MLP")
@@ -694,7 +704,7 @@ def test_scanner_page(ui):
     ui.download_all()
     before = ui.traces()
     ui.radio("scanner_cut", "3 sigma")
-    assert ui.traces() != before and "3 sigma" in ui.traces()
+    assert ui.traces_changed(before) and "3 sigma" in ui.traces()
     select("scanner_methods", "energy-adaptive MLP")
     assert "energy-adaptive MLP" in ui.traces()
     ui.unselect("scanner_methods", "energy-adaptive MLP")
