@@ -46,6 +46,19 @@ ENGINES: tuple[str, ...] = ("fused", "torch")
 TRACK_FIELDS: tuple[str, ...] = ("energy_out_MeV",)
 
 
+def _measurement(fields: Mapping[str, np.ndarray]) -> tuple[np.ndarray, ...]:
+    """``(x_in, x_out, y_in, y_out, theta_in, theta_out, phi_in, phi_out, energy_out)`` of a block
+    of tracks (mm, rad, MeV); one line naming the missing fields otherwise."""
+    missing = [f for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", *TRACK_FIELDS)
+               if f not in fields]
+    if missing:
+        raise PPNNError(f"ppnn-plus: needs the track fields {missing}")
+    xi, xo = _ends(fields, "x")
+    yi, yo = _ends(fields, "y")
+    return (xi, xo, yi, yo, fields["theta_in_rad"], fields["theta_out_rad"], fields["phi_in_rad"],
+            fields["phi_out_rad"], fields["energy_out_MeV"])
+
+
 def _ends(fields: Mapping[str, np.ndarray], axis: str) -> tuple[np.ndarray, np.ndarray]:
     if f"{axis}_in_mm" in fields:
         return np.asarray(fields[f"{axis}_in_mm"]), np.asarray(fields[f"{axis}_out_mm"])
@@ -199,15 +212,7 @@ class PPNNPlusEstimator:
         -------
         (x_pred, y_pred, x_sigma, y_sigma) : (N, P), (N, P), (N, P-2), (N, P-2), mm
         """
-        missing = [f for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", *TRACK_FIELDS)
-                   if f not in fields]
-        if missing:
-            raise PPNNError(f"ppnn-plus: needs the track fields {missing}")
-        xi, xo = _ends(fields, "x")
-        yi, yo = _ends(fields, "y")
-        th_in, th_out = fields["theta_in_rad"], fields["theta_out_rad"]
-        ph_in, ph_out = fields["phi_in_rad"], fields["phi_out_rad"]
-        e_out = fields["energy_out_MeV"]
+        xi, xo, yi, yo, th_in, th_out, ph_in, ph_out, e_out = _measurement(fields)
         n = np.shape(xi)[0]
         p = len(self.z_mm)
         if out_sx is None:
@@ -232,15 +237,7 @@ class PPNNPlusEstimator:
         if self._fused is None:
             px, py, _, _ = self.predict_xy_sigma(fields, out_x=out_x, out_y=out_y)
             return px, py
-        missing = [f for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", *TRACK_FIELDS)
-                   if f not in fields]
-        if missing:
-            raise PPNNError(f"ppnn-plus: needs the track fields {missing}")
-        xi, xo = _ends(fields, "x")
-        yi, yo = _ends(fields, "y")
-        th_in, th_out, ph_in, ph_out = (fields[k] for k in ("theta_in_rad", "theta_out_rad", "phi_in_rad",
-                                                              "phi_out_rad"))
-        e_out = fields["energy_out_MeV"]
+        xi, xo, yi, yo, th_in, th_out, ph_in, ph_out, e_out = _measurement(fields)
         px = self.predict(xi, th_in, xo, th_out, other_in_mm=yi, other_ang_in_rad=ph_in, other_out_mm=yo,
                           other_ang_out_rad=ph_out, energy_out_MeV=e_out, out=out_x)
         py = self.predict(yi, ph_in, yo, ph_out, other_in_mm=xi, other_ang_in_rad=th_in, other_out_mm=xo,
