@@ -95,6 +95,14 @@ def _ppnn_naming(d: dict) -> str:
     return ""
 
 
+def _pwl_row(methods: dict) -> tuple[str, dict] | None:
+    """(name, row) of the piecewise-affine PPNN in a run: ``ppnn-pwl`` (runs before the rename) or ``ppnn``."""
+    for name in ("ppnn-pwl", "ppnn"):
+        if "n_regions" in methods.get(name, {}):
+            return name, methods[name]
+    return None
+
+
 def section_speed(root: Path) -> str:
     """README speed table from ``bench/results/latest.json``."""
     d = _load(root, SPEED_FILE)
@@ -119,9 +127,10 @@ def section_speed_figures(root: Path) -> str:
                    f"`mlp-reference` and at {m['mlp']['ratio_to_memory_bound']:.2f}x the memory bound. A fresh "
                    f"(first-touch) buffer costs {bound['first_touch']['median_s']:.3f} s alone "
                    f"({bound['first_touch']['median_s'] / bound['median_s']:.1f}x the bound).")
-    pwl = m.get("ppnn-pwl")
-    if pwl and "max_abs_dev_mm" in pwl:
-        out.append(f"- `ppnn-pwl` reproduces the torch network to {pwl['max_abs_dev_mm']:.1e} mm at "
+    named = _pwl_row(m)
+    if named and "max_abs_dev_mm" in named[1]:
+        pwl = named[1]
+        out.append(f"- `{named[0]}` (piecewise-affine) reproduces the torch network to {pwl['max_abs_dev_mm']:.1e} mm at "
                    f"{pwl['ratio_to_memory_bound']:.2f}x the memory bound "
                    f"({pwl['ratio_to_regular_store_bound']:.2f}x an ordinary-store fill); its tables take "
                    f"{pwl['build_s']:.1f} s to build and {pwl['table_bytes'] / 1e6:.0f} MB.")
@@ -431,10 +440,11 @@ def section_bench_latest_head(root: Path) -> str:
 
 def section_bench_latest_pwl(root: Path) -> str:
     """docs/performance.md: the ``ppnn-pwl`` tables of the latest run (regions, mixed cells, fallback, build)."""
-    m = _load(root, SPEED_FILE)["methods"].get("ppnn-pwl")
-    if not m or "n_regions" not in m:
-        raise Missing(f"{SPEED_FILE} with a ppnn-pwl row")
-    return (f"`ppnn-pwl` on this model: {m['n_regions']} linear regions on the grid, {m['n_mixed_cells']} of "
+    named = _pwl_row(_load(root, SPEED_FILE)["methods"])
+    if named is None:
+        raise Missing(f"{SPEED_FILE} with a piecewise-affine PPNN row (ppnn or ppnn-pwl)")
+    name, m = named
+    return (f"`{name}` (piecewise-affine) on this model: {m['n_regions']} linear regions on the grid, {m['n_mixed_cells']} of "
             f"{_int(int(m['grid']) ** 2)} coarse cells mixed, {100 * m['last_fallback_fraction']:.2f} % of the "
             f"tracks through the dense fallback, build {m['build_s']:.1f} s, {m['table_bytes'] / 1e6:.0f} MB of "
             f"tables.\n")

@@ -57,7 +57,8 @@ def test_changed_number_changes_readme(tmp_path: Path) -> None:
     assert (root / "README.md").read_text(encoding="utf-8") == before  # --check writes nothing
     assert readme_tables.main(["--root", str(root), str(root / "README.md")]) == 0
     after = (root / "README.md").read_text(encoding="utf-8")
-    assert "| `mlp` | MLP, 4 x P operator with BLAS matmul | 0.432 | 5.68 |" in after
+    desc = d["methods"]["mlp"]["description"].split(" (owner")[0]
+    assert f"| `mlp` | {desc} | 0.432 | 5.68 |" in after
     assert "| 9.8765 |" in after and "| 9.8765 |" not in before
     # the prose outside the markers and the other agent's section are untouched
     strip = readme_tables.MARKER.sub("", before)

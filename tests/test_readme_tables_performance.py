@@ -27,10 +27,11 @@ def test_performance_sections_follow_the_files(tmp_path: Path) -> None:
     quiet.write_text(json.dumps(d), encoding="utf-8")
     latest = tmp_path / readme_tables.SPEED_FILE
     d = json.loads(latest.read_text(encoding="utf-8"))
-    d["methods"]["ppnn-pwl"].update(n_regions=4321, build_s=12.34, table_bytes=77e6)
+    pwl = next(k for k in ("ppnn-pwl", "ppnn") if "n_regions" in d["methods"].get(k, {}))  # the renamed row
+    d["methods"][pwl].update(n_regions=4321, build_s=12.34, table_bytes=77e6)
     latest.write_text(json.dumps(d), encoding="utf-8")
     assert readme_tables.main(["--root", str(tmp_path), str(tmp_path / "docs" / "performance.md")]) == 0
     after = (tmp_path / "docs" / "performance.md").read_text(encoding="utf-8")
     numba = json.loads(quiet.read_text(encoding="utf-8"))["numba-fill"]["median_s"]
     assert f"| `ppnn-pwl` | 0.500 | 5.55 | {0.5 / numba:.2f} | 2.22 |" in after
-    assert "`ppnn-pwl` on this model: 4321 linear regions" in after and "build 12.3 s, 77 MB of tables" in after
+    assert f"`{pwl}` (piecewise-affine) on this model: 4321 linear regions" in after and "build 12.3 s, 77 MB of tables" in after
