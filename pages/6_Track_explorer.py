@@ -12,8 +12,9 @@ if res is None:
     st.stop()
 k_angle = ctx.cut_k or 1.0
 
-tab_dist, tab_quant, tab_index = st.tabs(["Delta-RMSE distribution", "Tracks by quantile", "Any track"])
-with tab_dist:
+
+def _distribution() -> None:
+    """Delta-RMSE distribution (fig:delta_RMSE)."""
     st.caption(f"RMSE(PPNN) − RMSE(MLP) per track (x projection) outside and inside the {k_angle:g}σ cut in "
                "dtheta (sidebar cut; 1σ when none).")
     with panels.user_errors("delta-RMSE"):
@@ -21,7 +22,9 @@ with tab_dist:
         panels.show_figure("fig-delta-rmse", fig, hist, page="drmse", title="Delta-RMSE", summary=summary)
         st.dataframe(summary, hide_index=True)
 
-with tab_quant:
+
+def _by_quantile() -> None:
+    """Example tracks by delta-RMSE quantile (fig:examples)."""
     c1, c2, c3 = st.columns([2, 1, 1])
     mode = c1.radio("Groups", ["deciles", "quartiles-split"], horizontal=True, key="drmse_mode",
                     format_func=lambda m: {"deciles": "10 quantiles",
@@ -40,7 +43,9 @@ with tab_quant:
         panels.show_figure(fig_id, fig, df, page="drmse", title="Example tracks")
         st.caption("Track indices: " + ", ".join(str(int(i)) for i in idx) + " (open one under 'Any track').")
 
-with tab_index:
+
+def _any_track() -> None:
+    """Any track by index, every method (PPNN+ with its band)."""
     n = res.ev.n_tracks
     index = st.number_input(f"Track index (0 … {n - 1})", min_value=0, max_value=n - 1, step=1, key="drmse_index")
     with panels.user_errors("track"):
@@ -53,3 +58,12 @@ with tab_index:
             st.caption("PPNN+ is drawn with its ±1σ band (its predicted per-depth standard deviation).")
         st.markdown("**Per-track RMSE (interior planes)**")
         st.dataframe(rmse, hide_index=True)
+
+
+# lazy tabs: only the open tab runs and is sent, so a cut change re-draws one tab's figures, not three
+tab_dist, tab_quant, tab_index = st.tabs(["Delta-RMSE distribution", "Tracks by quantile", "Any track"],
+                                         key="drmse_tab", on_change="rerun")
+for tab, draw in ((tab_dist, _distribution), (tab_quant, _by_quantile), (tab_index, _any_track)):
+    if tab.open:
+        with tab:
+            draw()

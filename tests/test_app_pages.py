@@ -166,17 +166,20 @@ def test_error_vs_deviation_variable_changes_figure(app_env):
 
 
 def test_track_explorer_redraw_and_index(app_env):
-    at = _run("6_Track_explorer.py")
+    at = _run("6_Track_explorer.py", {"drmse_tab": "Tracks by quantile"})
     _assert_clean(at)
     picked = [c.value for c in at.caption if str(c.value).startswith("Track indices")]
     at.number_input(key="drmse_seed").set_value(7).run()
     _assert_clean(at)
     picked2 = [c.value for c in at.caption if str(c.value).startswith("Track indices")]
     assert picked and picked2 and picked != picked2
-    track_before = _spec(at, 2)
+    at.session_state["drmse_tab"] = "Any track"
+    at.run()
+    assert not [c for c in at.caption if str(c.value).startswith("Track indices")]  # lazy: one tab runs
+    track_before = _spec(at, 0)
     at.number_input(key="drmse_index").set_value(3).run()
     _assert_clean(at)
-    assert _spec(at, 2) != track_before
+    assert _spec(at, 0) != track_before
     rmse_tables = [df.value for df in at.dataframe if "rmse_x_mm" in getattr(df.value, "columns", [])]
     assert rmse_tables and {"mlp", "ppnn"} <= set(rmse_tables[0]["method"])
 
@@ -608,7 +611,7 @@ def test_second_derivative_view_subsamples_and_says_so():
 def test_track_explorer_redraw_button_steps_the_seed(app_env):
     """Re-draw sets the seed widget through a callback (it crashed with
     StreamlitWidgetAlreadyInstantiatedError) and draws other tracks."""
-    at = _run("6_Track_explorer.py")
+    at = _run("6_Track_explorer.py", {"drmse_tab": "Tracks by quantile"})
     picked = [c.value for c in at.caption if str(c.value).startswith("Track indices")]
     at.button(key="drmse_redraw").click().run()
     _assert_clean(at)

@@ -54,7 +54,7 @@ def test_rmse_page_shows_the_predicted_sigma_and_the_efficiency_curves(app_env):
 
 
 def test_track_explorer_draws_the_ppnn_plus_band(app_env):
-    at = _run("6_Track_explorer.py", PLUS)
+    at = _run("6_Track_explorer.py", {**PLUS, "drmse_tab": "Any track"})
     _assert_clean(at)
     charts = at.get("plotly_chart")
     track = json.loads(charts[len(charts) - 1].proto.spec)

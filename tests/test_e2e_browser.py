@@ -31,6 +31,7 @@ from pathlib import Path
 from urllib.parse import urlparse
 
 import pytest
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 from appenv import prepare_app_env
 
 from ppnn.app import discovery
@@ -258,8 +259,21 @@ class UI:
 
     def select(self, key: str, option: str, **kw) -> None:
         """Pick ``option`` (the start of its shown text) in a selectbox, or add it to a multiselect."""
-        self.box(key).get_by_role("combobox").click()
-        self.page.get_by_role("option").filter(has_text=re.compile(f"^{re.escape(option)}")).first.click()
+        # a chart still resizing scrolls the page, which can close the list before the option is
+        # clicked (seen under load): scroll first, and open the list again if the option went away
+        self.box(key).scroll_into_view_if_needed()
+        opt = self.page.get_by_role("option").filter(has_text=re.compile(f"^{re.escape(option)}")).first
+        for attempt in range(4):
+            if not opt.is_visible():
+                self.box(key).get_by_role("combobox").click()
+            try:
+                opt.click(timeout=15_000)
+                break
+            except PlaywrightTimeoutError:
+                if attempt == 3:
+                    raise
+                self.page.keyboard.press("Escape")
+                self.page.wait_for_timeout(1000)
         if self.box(key).locator("[data-testid='stMultiSelect']").count():
             self.page.keyboard.press("Escape")  # the list stays open for more picks
         self._done(key)
@@ -321,10 +335,13 @@ class UI:
             buttons.first.click()
             self.settle(**kw)
 
-    def tab(self, name: str) -> None:
+    def tab(self, name: str, key: str | None = None) -> None:
+        """Open tab ``name``; ``key``: the keyed (lazy) tab bar's key, whose open tab alone runs."""
         self.page.get_by_role("tab", name=name).click()
         self.tabs.add(name)
-        self.page.wait_for_timeout(200)
+        if key is not None:
+            self._done(key)
+        self.settle()  # a lazy tab bar reruns the page; a plain one returns at once
 
     def expander(self, label: str) -> None:
         self.page.locator("[data-testid='stExpander'] summary").filter(has_text=label).click()
@@ -601,9 +618,9 @@ def test_error_vs_deviation_page(ui):
 def test_track_explorer_page(ui):
     """Delta-RMSE, tracks by quantile (groups, seed, Re-draw: once a crash) and any track by index."""
     ui.goto("Track_explorer")
-    ui.tab("Delta-RMSE distribution")
+    ui.tab("Delta-RMSE distribution", "drmse_tab")
     ui.download_all()
-    ui.tab("Tracks by quantile")
+    ui.tab("Tracks by quantile", "drmse_tab")
     picked = _caption(ui.page, "Track indices")
     ui.click("drmse_redraw")  # seed 0 -> 1, no StreamlitWidgetAlreadyInstantiatedError
     assert ui.box("drmse_seed").locator("input").input_value() == "1"
@@ -617,7 +634,7 @@ def test_track_explorer_page(ui):
         ".map(g => g.layout.title && g.layout.title.text)")
     assert not any("<b>" in str(t) for t in titles), titles  # one weight: the figure's own title
     ui.download_all()
-    ui.tab("Any track")
+    ui.tab("Any track", "drmse_tab")
     ui.number("drmse_index", 3)
     ui.page.wait_for_function(
         "() => Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot')).some(g =>"
