@@ -35,6 +35,8 @@ PAGES = [  # (url path, file name, extra action)
     ("Track_explorer", "track-explorer", "Tracks by quantile"),
     ("Second_derivative", "second-derivative", None),
     ("Slab_phantom", "slab-phantom", None),
+    ("Imaging", "imaging", None),
+    ("Scanner", "scanner", None),
     ("Execution_time", "execution-time", None),
     ("Training_history", "training-history", None),
     ("Train", "train", None),
@@ -91,8 +93,12 @@ def main(argv: list[str] | None = None) -> int:
                     page.get_by_role("button", name="Train").wait_for(state="visible")
                 else:
                     page.wait_for_selector("div.stPlotlyChart .js-plotly-plot .main-svg")
-                if tab:
+                if tab:  # a lazy tab bar reruns the page: wait for the run to end and the new figure
                     page.get_by_role("tab", name=tab).click()
+                    page.wait_for_timeout(500)
+                    page.wait_for_function("() => document.querySelector(\"[data-testid='stApp']\")"
+                                           ".getAttribute('data-test-script-state') === 'notRunning'")
+                    page.wait_for_selector("div.stPlotlyChart .js-plotly-plot .main-svg")
                 time.sleep(2.0)  # let plotly finish its transitions
                 page.screenshot(path=str(out / f"{name}.png"), full_page=False)
                 print("saved", out / f"{name}.png")
