@@ -65,13 +65,20 @@ def test_track_explorer_draws_the_ppnn_plus_band(app_env):
 
 
 def test_a_set_without_a_ppnn_plus_model_says_so(app_env):
-    at = _run(None, PLUS)
-    keys = at.selectbox(key="_w_g_dataset").options
-    k230 = next(k for k in keys if "230" in str(k) and "slab" not in str(k))
-    at = _run("3_RMSE_vs_depth.py", {**PLUS, "g_dataset": k230})
-    _assert_clean(at)
-    assert "PPNN+ not shown: no shipped PPNN+ model" in _texts(at)
-    assert not any("PPNN+" in str(t.get("name")) for t in json.loads(_spec(at))["data"])
+    """With the 230 MeV PPNN+ taken out of the model folder, the 230 MeV set says so in one line."""
+    plus230 = app_env.model_dir / "ppnn-plus-water230-full"
+    aside = app_env.model_dir.parent / "aside-ppnn-plus-water230-full"
+    plus230.rename(aside)
+    try:
+        at = _run(None, PLUS)
+        keys = at.selectbox(key="_w_g_dataset").options
+        k230 = next(k for k in keys if "230" in str(k) and "slab" not in str(k))
+        at = _run("3_RMSE_vs_depth.py", {**PLUS, "g_dataset": k230})
+        _assert_clean(at)
+        assert "PPNN+ not shown: no shipped PPNN+ model" in _texts(at)
+        assert not any("PPNN+" in str(t.get("name")) for t in json.loads(_spec(at))["data"])
+    finally:
+        aside.rename(plus230)
 
 
 def test_figure_helpers_are_checked_against_direct_numbers():
