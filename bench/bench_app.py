@@ -36,7 +36,7 @@ from playwright.sync_api import sync_playwright
 from ppnn.app.settings import AppSettings
 from ppnn.io.atomic import write_json_atomic
 from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_config, dataset_is_current, dataset_path
-from ppnn.app.serve import free_port, wait_healthy
+from ppnn.app.serve import free_port, stop, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -149,12 +149,7 @@ def run(out: Path) -> dict[str, Any]:
                 res["pages"] = pages
                 browser.close()
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            stop(proc)
     res["load_average_end"] = list(os.getloadavg())
     res["finished_utc"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     write_json_atomic(out, res)

@@ -12,16 +12,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 from urllib.parse import urlparse
 
 from playwright.sync_api import sync_playwright
 
+from ppnn.app.serve import free_port, stop, wait_healthy
 from tests.appenv import prepare_app_env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,12 +44,6 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--protons", type=int, default=20_000, help="primaries per default data set")
@@ -67,19 +60,14 @@ def main(argv: list[str] | None = None) -> int:
                                datasets=("water200_full", "water200_em", "water230_full", "slab230_full"))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    port = _port()
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "streamlit", "run", str(ROOT / "app.py"), "--server.port",
                              str(port), "--server.address", "127.0.0.1", "--server.headless", "true",
                              "--browser.gatherUsageStats", "false"], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     try:
-        for _ in range(200):
-            try:
-                urllib.request.urlopen(url + "/_stcore/health", timeout=2)
-                break
-            except OSError:
-                time.sleep(0.3)
+        wait_healthy(url, proc)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=FLAGS)
             page = browser.new_page(viewport={"width": 1500, "height": 1100})
@@ -90,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
                 page.goto(f"{url}/{path}")
                 page.wait_for_selector("[data-testid='stApp']")
                 if name == "train":
-                    page.get_by_role("button", name="Train").wait_for(state="visible")
+                    page.get_by_role("button", name="Train", exact=True).wait_for(state="visible")
                 else:
                     page.wait_for_selector("div.stPlotlyChart .js-plotly-plot .main-svg")
                 if tab:  # a lazy tab bar reruns the page: wait for the run to end and the new figure
@@ -104,11 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                 print("saved", out / f"{name}.png")
             browser.close()
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
     return 0
 
 

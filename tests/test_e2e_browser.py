@@ -36,7 +36,7 @@ from appenv import prepare_app_env
 
 from ppnn.app import discovery
 from ppnn.app.settings import AppSettings
-from ppnn.app.serve import free_port, wait_healthy
+from ppnn.app.serve import free_port, stop, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
@@ -78,12 +78,7 @@ def _serve(root: Path, env: dict[str, str]) -> Iterator[str]:
         wait_healthy(url, proc)
         yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+        stop(proc)
         log.close()
 
 

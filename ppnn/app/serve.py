@@ -8,7 +8,7 @@ import subprocess
 import time
 import urllib.request
 
-__all__ = ["free_port", "wait_healthy"]
+__all__ = ["free_port", "stop", "wait_healthy"]
 
 
 def free_port() -> int:
@@ -31,3 +31,13 @@ def wait_healthy(url: str, proc: subprocess.Popen, timeout_s: float = 60.0) -> N
         except OSError:
             time.sleep(0.3)
     raise RuntimeError(f"streamlit did not answer {url}/_stcore/health within {timeout_s} s")
+
+
+def stop(proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
+    """Terminate the app server ``proc``; kill it if it has not exited after ``timeout_s``."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
