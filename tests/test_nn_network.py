@@ -170,7 +170,7 @@ def test_trained_ppnn_approaches_gaussian_optimum():
 
     coef, *_ = np.linalg.lstsq(design(tr), data.offsets_mm[tr].astype(np.float64), rcond=None)
     lin_mse = np.mean((data.offsets_mm[va] - design(va) @ coef) ** 2)
-    est = PPNNEstimator(LoadedModel(net=result.net, meta={"model_id": "tmp"}, z_mm=data.z_mm, path=Path(".")))
+    est = PPNNEstimator(LoadedModel.from_net(result.net, meta={"model_id": "tmp"}, z_mm=data.z_mm, path=Path(".")))
     pred = est.predict(data.pos_in_mm[va], data.ang_in_rad[va], data.pos_out_mm[va], data.ang_out_rad[va])
     ppnn_mse = np.mean((pred[:, 1:-1] - (data.offsets_mm[va] + data.pos_in_mm[va, None])) ** 2)
     assert ppnn_mse < 1.05 * lin_mse

@@ -27,7 +27,7 @@ def net():
 
 
 def _owner_ppnn(net):
-    loaded = LoadedModel(net=net, meta={"model_id": "test", "energy_MeV": 200.0,
+    loaded = LoadedModel.from_net(net, meta={"model_id": "test", "energy_MeV": 200.0,
                                         "architecture": {"features": ["dx", "dtheta"]}},
                          z_mm=Z, path=Path("."))
     return make_estimator("ppnn", Z, model=loaded)

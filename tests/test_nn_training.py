@@ -82,7 +82,7 @@ def test_val_loss_in_mm2_equals_estimator_error_on_validation_tracks(data):
     _, va, _, _ = split_tracks(data.n_tracks, 2, cfg.val_fraction, cfg.seed)
     from ppnn.nn.modelio import LoadedModel
 
-    est = PPNNEstimator(LoadedModel(net=result.net, meta={"model_id": "t"}, z_mm=data.z_mm, path=None))
+    est = PPNNEstimator(LoadedModel.from_net(result.net, meta={"model_id": "t"}, z_mm=data.z_mm, path=None))
     pred = est.predict(data.pos_in_mm[va], data.ang_in_rad[va], data.pos_out_mm[va], data.ang_out_rad[va],
                        out=np.empty((len(va), len(data.z_mm))))
     true_interior = data.offsets_mm[va] + data.pos_in_mm[va, None]

@@ -24,7 +24,7 @@ def _args(n: int, seed: int = 1):
 
 @pytest.fixture(scope="module")
 def loaded():
-    return LoadedModel(net=random_ppnn(), meta={"model_id": "t"}, z_mm=Z, path=None)
+    return LoadedModel.from_net(random_ppnn(), meta={"model_id": "t"}, z_mm=Z, path=None)
 
 
 def test_default_ppnn_equals_torch(loaded, tmp_path, monkeypatch):

@@ -198,37 +198,53 @@ class Estimators:
     notes: dict[str, str]
 
 
-@st.cache_resource(max_entries=4, show_spinner=False)
-def estimators(file: Stamp, model_dir: Stamp | None, plus_dir: Stamp | None = None) -> Estimators:
-    """``ppnn.reco.registry.estimator_for_tracks`` for every method of :data:`EVALUATED_METHODS`.
+@st.cache_resource(max_entries=24, show_spinner=False)
+def _estimator(file: Stamp, method: str, model_dir: Stamp | None) -> tuple[Any, str | None, str | None]:
+    """``(estimator or None, why not, calibration note)`` of one method on a data set
+    (``ppnn.reco.registry.estimator_for_tracks``; ``model_dir``: the PPNN or PPNN+ model).
+
+    One entry per method: a PPNN+ (torch) is built only when it is shown, so the first
+    evaluation of MLP and PPNN (numba) does not import torch.
+    """
+    with open_trackset(file[0]) as tracks:
+        try:
+            est, note = estimator_for_tracks(method, tracks,
+                                             model=model(model_dir) if model_dir is not None else None)
+        except (PPNNError, OSError) as exc:  # the data set's or the model's fault: said on the page
+            return None, str(exc), None
+    if method == "mlp":
+        return est, None, f"MLP calibration: {note} ({est.coefficients.source})"
+    return est, None, None
+
+
+def estimators(file: Stamp, model_dir: Stamp | None, plus_dir: Stamp | None = None,
+               methods: tuple[str, ...] = EVALUATED_METHODS) -> Estimators:
+    """The estimators of ``methods`` (default :data:`EVALUATED_METHODS`) on a data set.
 
     The MLP follows the library's calibration policy for the set (its energy, phantom,
     planes and recorded mean 1/(beta^2 p^2): the same as the CLI, so any simulated
     energy and phantom is calibrated); PPNN is built only when a model is given
     (``make_estimator`` / ``load_model`` refuse another energy or plane grid, and the
     reason is reported); PPNN+ likewise from ``plus_dir`` (the data set's shipped PPNN+,
-    ``panels.resolve_plus_model``).
+    ``panels.resolve_plus_model``).  Each method is built once (:func:`_estimator`).
     """
     built: dict[str, Any] = {}
     missing: dict[str, str] = {}
     notes: dict[str, str] = {}
-    with open_trackset(file[0]) as tracks:
-        for m in EVALUATED_METHODS:
-            if m == "ppnn" and model_dir is None:
-                missing[m] = "no compatible PPNN model selected"
-                continue
-            if m == "ppnn-plus" and plus_dir is None:
-                missing[m] = "no shipped PPNN+ model fits this data set"
-                continue
-            mdir = {"ppnn": model_dir, "ppnn-plus": plus_dir}.get(m)
-            try:
-                built[m], note = estimator_for_tracks(m, tracks, model=model(mdir) if mdir is not None else None)
-            except (PPNNError, OSError) as exc:  # the data set's or the model's fault: said on the page
-                missing[m] = str(exc)
-                continue
-            if m == "mlp":
-                coeffs = built[m].coefficients
-                notes[m] = f"MLP calibration: {note} ({coeffs.source})"
+    for m in dict.fromkeys(methods):
+        if m == "ppnn" and model_dir is None:
+            missing[m] = "no compatible PPNN model selected"
+            continue
+        if m == "ppnn-plus" and plus_dir is None:
+            missing[m] = "no shipped PPNN+ model fits this data set"
+            continue
+        est, why, note = _estimator(file, m, {"ppnn": model_dir, "ppnn-plus": plus_dir}.get(m))
+        if est is None:
+            missing[m] = str(why)
+            continue
+        built[m] = est
+        if note is not None:
+            notes[m] = note
     return Estimators(built=built, missing=missing, notes=notes)
 
 
@@ -270,15 +286,16 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
     found = store.get(key)
     if found is not None:
         return found
-    ests = estimators(file, model_dir, plus_dir)
+    ests = estimators(file, model_dir, plus_dir, (method, *together))
     if method not in ests.built:
         raise PPNNError(f"{method.upper()}: {ests.missing.get(method, 'not available')}")
     todo = [method] + [m for m in dict.fromkeys(together) if m != method and m in ests.built
                        and _evaluation_key(file, model_dir, m, n_boot, cut, plus_dir) not in store]
-    ts = read_trackset(file[0])  # not cached: the evaluation keeps only (N,) arrays and binned sums
 
     def run(methods: list[str]):
-        return evaluate_trackset(ts, {m: ests.built[m] for m in methods},
+        # the file, read block by block (not the whole set in memory: a fresh 0.5 GB array costs
+        # 0.5-5 s of page faults on this kind of VM; the evaluation keeps only (N,) arrays and binned sums)
+        return evaluate_trackset(file[0], {m: ests.built[m] for m in methods},
                                  dataset=discovery.dataset_label(Path(file[0])), seed=0, n_boot=int(n_boot),
                                  progress=progress, cut=cut)
 
@@ -352,7 +369,8 @@ def _rows_reader(file: Stamp):
 @st.cache_resource(max_entries=64, show_spinner=False)
 def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple,
                  n_quantiles: int | str, seed: int, k: float | None):
-    return views.example_tracks_view(_ev, _rows_reader(file), estimators(file, model_dir).built, methods,
+    return views.example_tracks_view(_ev, _rows_reader(file), estimators(file, model_dir, None, methods).built,
+                                     methods,
                                      n_quantiles=n_quantiles,
                                      seed=seed, k=k)
 
@@ -361,7 +379,8 @@ def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods
 def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple, index: int,
               plus_dir: Stamp | None = None):
     rows = _rows_reader(file)(np.array([int(index)]))
-    return views.single_track_view(_ev, rows, estimators(file, model_dir, plus_dir).built, methods, int(index))
+    return views.single_track_view(_ev, rows, estimators(file, model_dir, plus_dir, methods).built, methods,
+                                   int(index))
 
 
 @st.cache_resource(max_entries=1, show_spinner="Reading the true tracks ...")
@@ -421,7 +440,7 @@ def efficiency_curves(file: Stamp, model_dir: Stamp | None, plus_dir: Stamp | No
                       _progress: Callable[[int, int], None] | None = None):
     """``ppnn.eval.efficiency.efficiency_curves`` of the built ``methods`` (filters of
     :data:`EFFICIENCY_FILTERS`) on a data set (shared, never mutated); None when none is built."""
-    ests = estimators(file, model_dir, plus_dir)
+    ests = estimators(file, model_dir, plus_dir, tuple(methods))
     pairs = tuple(p for p in EFFICIENCY_FILTERS if p[0] in methods and p[0] in ests.built)
     if not pairs:
         return None

@@ -321,7 +321,7 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
     wanted = [m for m in state.METHODS if m in wanted]
     ests = None
     with user_errors("building estimators"):
-        ests = cached.estimators(file, model_dir, plus_dir)
+        ests = cached.estimators(file, model_dir, plus_dir, tuple(wanted))
     if ests is None:
         return None
     missing = dict(ests.missing)

@@ -474,7 +474,7 @@ def _bench_model(cfg: BenchConfig) -> tuple[LoadedModel, str]:
     # spreads of the synthetic inputs as normalisation, so the grid covers the data
     net.set_normalisation(torch.tensor([0.0, 0.0]), torch.tensor([3.6, 0.0385]),
                           torch.zeros(cfg.z_mm.size - 2), torch.ones(cfg.z_mm.size - 2))
-    loaded = LoadedModel(net=net, meta={"model_id": "random-init", "energy_MeV": cfg.energy_MeV,
+    loaded = LoadedModel.from_net(net, meta={"model_id": "random-init", "energy_MeV": cfg.energy_MeV,
                                         "architecture": {"features": list(net.config.features)}},
                          z_mm=cfg.z_mm, path=Path("."))
     return loaded, "random-init PPNN (no model found; timing only)"

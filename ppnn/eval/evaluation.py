@@ -45,15 +45,14 @@ any k in well under a second):
   (paired replicates, for differences and reductions).  Stored per group and
   score bin: the weighted sums (G, J+1, B, P) float32 and weight totals (G, J+1, B);
   sums are additive over bins, so the band for any cut costs one sum too.  Build
-  cost about 0.63 G B N P multiply-adds (zero weights skipped; float64 products and
-  sums, stored float32); memory with the defaults (J+1 = 201, B = 64, P = 201):
+  cost G B N P multiply-adds (float64 matrix products per score bin, stored float32); memory with the defaults (J+1 = 201, B = 64, P = 201):
   10.3 MB per method and group (20.7 MB float64 while building).
-* **one pass per block.**  Per block and method, one numba pass
-  (:func:`ppnn.eval._accumulate.accumulate_block`) makes the differences, the
-  per-track RMSE (numpy's summation order: the float32 values of
-  ``sqrt(mean(d * d))`` bit for bit), the binned sums (bit for bit numpy's per-bin
-  ``sum(axis=0)``) and the bootstrap sums, without (c, P) temporaries; the
-  prediction buffers are reused from block to block.  Methods evaluated together
+* **one pass per block.**  Per block and method,
+  :func:`ppnn.eval._accumulate.accumulate_block` makes the differences and the
+  per-track RMSE (numba, parallel; numpy's summation order: the float32 values of
+  ``sqrt(mean(d * d))`` bit for bit), the binned sums (numpy's per-bin
+  ``sum(axis=0)``, bit for bit) and the bootstrap sums (one BLAS product per bin);
+  its squared-error buffer and the prediction buffers are reused from block to block.  Methods evaluated together
   share the reading, the cut fits and the bootstrap weights, and each method's
   sums depend on its own paths only, so evaluating methods together or one by one
   gives the same arrays (the app evaluates the methods it shows in one pass).
@@ -83,7 +82,8 @@ from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
 from ppnn.io.trackset import open_trackset, require_interior_truth
 from ppnn.reco.base import estimator_metadata
 from ppnn.reco.measured import MEASURED_INPUT_MAP, has_measurement
-from ppnn.reco.pipeline import ANGLE_FIELDS, entry_energy_for, fields_for, iter_track_chunks, predict_xy, track_count
+from ppnn.reco.pipeline import (ANGLE_FIELDS, entry_energy_for, fields_for, iter_track_chunks, plane_columns, predict_xy,
+                                track_count)
 
 __all__ = ["Evaluation", "evaluate_trackset", "evaluate_cut_definitions", "bootstrap_weights", "WEIGHT_BLOCK"]
 
@@ -366,18 +366,20 @@ def _endpoints(tracks: Any, n: int, p: int, chunk: int, measured: bool) -> dict[
     """
     dev = {k: np.empty(n, dtype=np.float32) for k in ("energy_out_MeV", "dtheta_rad", "dphi_rad", "dx_mm", "dy_mm")}
     names = {k: (_MEASURED[k] if measured else k) for k in (*ANGLE_FIELDS, "energy_out_MeV")}
-    fields = ("x_mm", "y_mm", *names.values(), *(_MEASURED_POS.values() if measured else ()))
+    for axis in ("x", "y"):
+        shape = () if hasattr(tracks, "read_plane_columns") else np.shape(getattr(tracks, f"{axis}_mm"))
+        if shape and (len(shape) != 2 or shape[1] != p):  # a reader has checked its shapes on opening
+            raise PPNNError(f"evaluate_trackset: {axis}_mm rows have shape {tuple(shape[1:])}, expected ({p},)")
+        if not measured:  # the exit minus the entry column only: not the (N, P) array
+            faces = np.asarray(plane_columns(tracks, f"{axis}_mm", (0, -1)), np.float64)
+            dev[f"d{axis}_mm"][:] = faces[:, 1] - faces[:, 0]
+    fields = (*names.values(), *(_MEASURED_POS.values() if measured else ()))
     for s, c in iter_track_chunks(tracks, chunk, fields):
-        e = s + c["x_mm"].shape[0]
-        for axis in ("x", "y"):
-            a = c[f"{axis}_mm"]
-            if a.ndim != 2 or a.shape[1] != p:
-                raise PPNNError(f"evaluate_trackset: {axis}_mm rows have shape {a.shape[1:]}, expected ({p},)")
-            if measured:
+        e = s + c[fields[0]].shape[0]
+        if measured:
+            for axis in ("x", "y"):
                 dev[f"d{axis}_mm"][s:e] = (np.asarray(c[_MEASURED_POS[f"{axis}_out_mm"]], np.float64)
                                            - np.asarray(c[_MEASURED_POS[f"{axis}_in_mm"]], np.float64))
-            else:
-                dev[f"d{axis}_mm"][s:e] = np.asarray(a[:, -1], np.float64) - np.asarray(a[:, 0], np.float64)
         dev["dtheta_rad"][s:e] = (np.asarray(c[names["theta_out_rad"]], np.float64)
                                   - np.asarray(c[names["theta_in_rad"]], np.float64))
         dev["dphi_rad"][s:e] = (np.asarray(c[names["phi_out_rad"]], np.float64)
@@ -416,6 +418,7 @@ class _Binned:
         self._plan = rmse_plan(p)
         self._block_bins = self.bins[:, :0]
         self._w = np.zeros((n_boot, 0), dtype=np.float32)
+        self._scratch: np.ndarray | None = None  # accumulate_block's squared errors, reused block to block
 
     def start_block(self, s: int, e: int, w: np.ndarray) -> None:
         """Take the block's score bins and bootstrap weights (B, c); add the weight totals per bin."""
@@ -427,8 +430,8 @@ class _Binned:
             rmse_x: np.ndarray, rmse_y: np.ndarray) -> None:
         """Add one method's block: predictions and truth (c, P) mm; writes the per-track RMSE (c,)."""
         self._block_sq.fill(0.0)
-        accumulate_block(px, py, xt, yt, self._block_bins, self._w, rmse_x, rmse_y, self._block_sq,
-                         self.boot_acc[method], self._plan)
+        self._scratch = accumulate_block(px, py, xt, yt, self._block_bins, self._w, rmse_x, rmse_y,
+                                         self._block_sq, self.boot_acc[method], self._plan, self._scratch)
         # the block's bin sums added to the totals (the order of the numpy evaluation, bit for bit)
         self.bin_sq[method] += self._block_sq
 

@@ -930,6 +930,22 @@ class TrackSetReader:
             out[name] = a
         return out
 
+    def read_plane_columns(self, name: str, planes: Sequence[int]) -> np.ndarray:
+        """Columns ``planes`` of the (N, P) field ``name`` (``x_mm`` or ``y_mm``) for every track:
+        (N, len(planes)) float32 mm, validated (finite).
+
+        Reads only those columns (a few MB however many planes the file has): the
+        entrance and exit positions without the whole (N, P) array in memory.
+        """
+        if name not in ("x_mm", "y_mm"):
+            raise TrackSetError(f"{self.path}: read_plane_columns: {name!r} is not a per-plane field (x_mm, y_mm)")
+        d = self._h5[name]
+        p = d.shape[1]
+        cols = sorted({int(c) % p for c in planes})
+        a = np.asarray(d[:, cols], dtype=np.float32)
+        _check_values(name, a, f"{self.path}: ")
+        return a[:, [cols.index(int(c) % p) for c in planes]]
+
     def iter_chunks(self, chunk_size: int = 100_000, fields: Sequence[str] | None = None) -> Iterator[dict[str, np.ndarray]]:
         """Yield consecutive blocks of at most ``chunk_size`` tracks as ``{field: array}``.
 

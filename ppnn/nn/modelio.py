@@ -17,11 +17,13 @@ which refuses any pickle that references code.  See ``docs/ppnn.md``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -80,25 +82,48 @@ _Z_ATOL_MM = 1e-3  # plane depths agree if within 1 um
 _E_RTOL = 1e-3  # energies agree to 0.1 %
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class LoadedModel:
-    """A validated PPNN model ready for inference (``net`` in eval mode; do not mutate).
+    """A validated PPNN model ready for inference (read-only; do not mutate).
 
     Attributes
     ----------
-    net : ppnn.nn.network.PPNN
     meta : dict
         The parsed ``meta.json``.
     z_mm : numpy.ndarray (P,) float64
         Plane depths the model predicts at (entrance and exit included), mm.
     path : pathlib.Path
         The model directory.
+    state : dict
+        Name -> float32 numpy array (read-only): the network's tensors as stored in
+        ``model.safetensors`` (names and shapes of the torch module's ``state_dict``).
+    config : PPNNConfig or PPNNPlusConfig
+        The architecture (``meta.json`` ``architecture``).
+    net : torch.nn.Module
+        The torch module (:class:`ppnn.nn.network.PPNN` or :class:`ppnn.nn.plus.PPNNPlus`,
+        eval mode, no gradients), built from ``state`` on first use: a PPNN's default
+        inference (:mod:`ppnn.nn.pwl`, numba) reads ``state`` and never imports torch.
     """
 
-    net: Any
     meta: dict
     z_mm: np.ndarray
-    path: Path
+    path: Path | None
+    state: Mapping[str, np.ndarray]
+    config: Any
+
+    @functools.cached_property
+    def net(self) -> Any:
+        """The torch module of :attr:`state` (imports torch; built once)."""
+        return _torch_net(self.config, self.state)
+
+    @classmethod
+    def from_net(cls, net: Any, *, meta: dict, z_mm: np.ndarray, path: Path | None) -> LoadedModel:
+        """A LoadedModel around an existing torch module (a freshly trained or test network):
+        ``state`` is a float32 copy of its tensors and ``net`` is the module itself."""
+        state = {k: _read_only(v.detach().to("cpu").float().numpy().copy()) for k, v in net.state_dict().items()}
+        model = cls(meta=meta, z_mm=np.asarray(z_mm, dtype=np.float64), path=path, state=state, config=net.config)
+        model.__dict__["net"] = net  # functools.cached_property's slot: the given module, not a rebuilt one
+        return model
 
     @property
     def model_id(self) -> str:
@@ -113,7 +138,7 @@ class LoadedModel:
     @property
     def features(self) -> tuple[str, ...]:
         """Input feature names, in order."""
-        return tuple(self.net.config.features)
+        return tuple(self.config.features)
 
     def provenance(self) -> dict:
         """What an estimator built on this model records about it (JSON-able): id, folder,
@@ -136,6 +161,27 @@ class LoadedModel:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def _torch_net(config: Any, state: Mapping[str, np.ndarray]) -> Any:
+    """The torch module of ``config`` with the tensors ``state`` (eval mode, no gradients)."""
+    import torch
+
+    if type(config).__name__ == "PPNNPlusConfig":
+        from ppnn.nn.plus import PPNNPlus as net_class  # imported only for such a model
+    else:
+        from ppnn.nn.network import PPNN as net_class
+    net = net_class(config)
+    net.load_state_dict({k: torch.from_numpy(np.array(v, dtype=np.float32)) for k, v in state.items()})
+    net.eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    return net
 
 
 def _sha256(path: Path) -> str:
@@ -347,7 +393,7 @@ def _sniff_pickle(path: Path) -> str | None:
 
 def _read_safetensors(path: Path, model_dir: Path) -> dict:
     from safetensors import SafetensorError
-    from safetensors.torch import load_file
+    from safetensors.numpy import load_file  # numpy arrays: no torch import
 
     size = path.stat().st_size
     with open(path, "rb") as f:
@@ -362,8 +408,8 @@ def _read_safetensors(path: Path, model_dir: Path) -> dict:
             )
         raise ModelError(f"model {model_dir}: {WEIGHTS_FILE} is corrupt or truncated (no valid safetensors header)")
     try:
-        return load_file(str(path), device="cpu")
-    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        return load_file(str(path))
+    except (SafetensorError, OSError, ValueError, RuntimeError, TypeError) as exc:
         raise ModelError(f"model {model_dir}: {WEIGHTS_FILE} is corrupt ({exc})") from None
 
 
@@ -379,7 +425,7 @@ def _read_legacy_pt(path: Path, model_dir: Path) -> dict:
         ) from None
     if not isinstance(obj, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in obj.items()):
         raise ModelError(f"model {model_dir}: {LEGACY_WEIGHTS_FILE} must hold a dict of name -> tensor")
-    return obj
+    return {k: (v.detach().float() if v.is_floating_point() else v.detach()).cpu().numpy() for k, v in obj.items()}
 
 
 def _check_expectations(
@@ -444,9 +490,7 @@ def load_model(
         Missing/corrupt files, a pickle, missing meta fields, tensors that do not match
         the architecture or the weights hash, NaN/inf weights, or a failed expectation.
     """
-    import torch
-
-    from ppnn.nn.network import PPNN, PPNNConfig
+    from ppnn.nn.config import PPNNConfig, tensor_shapes
 
     model_dir = Path(model_dir)
     meta = read_meta(model_dir)
@@ -459,12 +503,14 @@ def load_model(
         raise ModelError(f"model {model_dir}: meta.json z_mm must be >= 3 increasing depths in mm")
     arch = meta["architecture"]
     if isinstance(arch, dict) and arch.get("type") == "ppnn-plus":
-        # PPNN+ (ppnn.nn.plus): imported only for such a model, like the PPNN above
+        # PPNN+ (ppnn.nn.plus, torch): imported only for such a model; its module gives the shapes
         from ppnn.nn.plus import PPNNPlus, PPNNPlusConfig
 
-        net_class, config = PPNNPlus, PPNNPlusConfig.from_json_dict(arch)
+        config: Any = PPNNPlusConfig.from_json_dict(arch)
+        expected = {k: tuple(v.shape) for k, v in PPNNPlus(config).state_dict().items()}
     else:
-        net_class, config = PPNN, PPNNConfig.from_json_dict(arch)
+        config = PPNNConfig.from_json_dict(arch)
+        expected = tensor_shapes(config)
     if config.n_outputs != len(z) - 2:
         raise ModelError(
             f"model {model_dir}: architecture n_outputs = {config.n_outputs} does not match "
@@ -489,8 +535,6 @@ def load_model(
     else:
         raise ModelError(f"model {model_dir}: {WEIGHTS_FILE} is missing")
 
-    net = net_class(config)
-    expected = {k: tuple(v.shape) for k, v in net.state_dict().items()}
     missing = sorted(set(expected) - set(state))
     extra = sorted(set(state) - set(expected))
     if missing or extra:
@@ -501,15 +545,12 @@ def load_model(
                 f"model {model_dir}: tensor {k!r} has shape {tuple(state[k].shape)}, "
                 f"meta.json architecture needs {shape}"
             )
-        if not state[k].is_floating_point() or not bool(torch.isfinite(state[k]).all()):
+        if state[k].dtype.kind != "f" or not bool(np.isfinite(state[k]).all()):
             raise ModelError(f"model {model_dir}: tensor {k!r} has NaN/inf or non-float values")
     if not bool((state["in_std"] > 0).all()) or not bool((state["out_std"] > 0).all()):
         raise ModelError(f"model {model_dir}: normalisation std tensors must be > 0")
-    net.load_state_dict({k: v.to(torch.float32) for k, v in state.items()})
-    net.eval()
-    for p in net.parameters():
-        p.requires_grad_(False)
-    return LoadedModel(net=net, meta=meta, z_mm=z, path=model_dir)
+    state = {k: _read_only(np.ascontiguousarray(v, dtype=np.float32)) for k, v in state.items()}
+    return LoadedModel(meta=meta, z_mm=z, path=model_dir, state=state, config=config)
 
 
 def ensure_loaded(

@@ -32,28 +32,42 @@ from numba import njit, prange
 
 from ppnn.core.parallel import BLOCK, check_io, dynamic_schedule
 
-__all__ = ["dense_weights", "linear_skip", "FusedPPNN", "PiecewiseLinearPPNN"]
+__all__ = ["network_arrays", "dense_weights", "linear_skip", "input_normalisation", "FusedPPNN",
+           "PiecewiseLinearPPNN"]
+
+
+def network_arrays(net) -> tuple[dict[str, np.ndarray], bool]:
+    """A PPNN's tensors as float64 numpy arrays (``state_dict`` names) and its linear-baseline flag.
+
+    ``net``: a :class:`ppnn.nn.network.PPNN` (torch), or a model read without torch, an
+    object with ``state`` (name -> float32 array, :func:`ppnn.nn.config.tensor_shapes`)
+    and ``config`` (:class:`ppnn.nn.config.PPNNConfig`) such as
+    :class:`ppnn.nn.modelio.LoadedModel`.  Both give the same float64 values.
+    """
+    state = getattr(net, "state", None)
+    if state is not None and not callable(state):
+        arrays = {k: np.asarray(v, dtype=np.float64) for k, v in state.items()}
+    else:  # a torch module
+        arrays = {k: v.detach().double().cpu().numpy() for k, v in net.state_dict().items()}
+    return arrays, bool(getattr(net.config, "linear_baseline", False))
 
 
 def dense_weights(net) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Weights of a :class:`ppnn.nn.network.PPNN` folded with its normalisation.
+    """Weights of a PPNN (see :func:`network_arrays`) folded with its normalisation.
 
     Returns float64 lists ``W[l]`` (in_l, out_l) and ``b[l]`` (out_l,) such that
     ``offsets_mm = L(...relu(L(features)))`` with ``L(h) = h @ W + b``: the input
     normalisation is folded into the first layer and the output de-normalisation
     (``* out_std + out_mean``) into the last.  Features are raw (mm, rad).
     """
-    layers = list(net.layers)
-    ws = [layer.weight.detach().double().numpy().T.copy() for layer in layers]  # (in, out)
-    bs = [layer.bias.detach().double().numpy().copy() for layer in layers]
-    in_mean = net.in_mean.detach().double().numpy()
-    in_std = net.in_std.detach().double().numpy()
-    out_mean = net.out_mean.detach().double().numpy()
-    out_std = net.out_std.detach().double().numpy()
-    ws[0] = ws[0] / in_std[:, None]
-    bs[0] = bs[0] - in_mean @ ws[0]
-    ws[-1] = ws[-1] * out_std[None, :]
-    bs[-1] = bs[-1] * out_std + out_mean
+    a, _ = network_arrays(net)
+    n_layers = sum(1 for k in a if k.startswith("layers.") and k.endswith(".weight"))
+    ws = [a[f"layers.{i}.weight"].T.copy() for i in range(n_layers)]  # (in, out)
+    bs = [a[f"layers.{i}.bias"].copy() for i in range(n_layers)]
+    ws[0] = ws[0] / a["in_std"][:, None]
+    bs[0] = bs[0] - a["in_mean"] @ ws[0]
+    ws[-1] = ws[-1] * a["out_std"][None, :]
+    bs[-1] = bs[-1] * a["out_std"] + a["out_mean"]
     return ws, bs
 
 
@@ -63,15 +77,18 @@ def linear_skip(net) -> tuple[np.ndarray, np.ndarray]:
     ``offsets += ((f - in_mean) / in_std) @ out_linear = f @ W + b``; returns float64
     ``W`` (F, n_out) and ``b`` (n_out,), zeros when the network has none.
     """
-    n_in = net.in_mean.numel()
-    n_out = net.out_mean.numel()
-    if not getattr(net.config, "linear_baseline", False):
+    a, linear = network_arrays(net)
+    n_in, n_out = a["in_mean"].size, a["out_mean"].size
+    if not linear:
         return np.zeros((n_in, n_out)), np.zeros(n_out)
-    lin = net.out_linear.detach().double().numpy()
-    in_mean = net.in_mean.detach().double().numpy()
-    in_std = net.in_std.detach().double().numpy()
-    w = lin / in_std[:, None]
-    return w, -(in_mean @ w)
+    w = a["out_linear"] / a["in_std"][:, None]
+    return w, -(a["in_mean"] @ w)
+
+
+def input_normalisation(net) -> tuple[np.ndarray, np.ndarray]:
+    """The stored input mean and std (F,) float64 of a PPNN (see :func:`network_arrays`)."""
+    a, _ = network_arrays(net)
+    return a["in_mean"], a["in_std"]
 
 
 def _feature_columns(features: tuple[str, ...]) -> np.ndarray:
@@ -167,7 +184,7 @@ class FusedPPNN:
 
     Parameters
     ----------
-    net : ppnn.nn.network.PPNN
+    net : ppnn.nn.network.PPNN, or a model read without torch (see :func:`network_arrays`)
     features : tuple of str
         The model's input features (e.g. ``("dx", "dtheta")``).
     z_mm : (P,) plane depths, mm (P = n_outputs + 2).
@@ -357,7 +374,8 @@ class PiecewiseLinearPPNN:
 
     Parameters
     ----------
-    net : ppnn.nn.network.PPNN with exactly two input features.
+    net : ppnn.nn.network.PPNN (or a model read without torch, see :func:`network_arrays`)
+        with exactly two input features.
     features : tuple of str (e.g. ``("dx", "dtheta")``).
     z_mm : (P,) plane depths, mm.
     grid : int
@@ -391,8 +409,7 @@ class PiecewiseLinearPPNN:
         self._fused = FusedPPNN(net, features, z_mm)
         self.z_mm = self._fused.z_mm
         ws, bs = dense_weights(net)
-        mean = net.in_mean.detach().double().numpy()
-        std = net.in_std.detach().double().numpy()
+        mean, std = input_normalisation(net)
         lo = mean - half_width_sigma * std
         hi = mean + half_width_sigma * std
         self.grid, self.subgrid = int(grid), int(subgrid)

@@ -63,6 +63,7 @@ __all__ = [
     "predict_xy",
     "track_count",
     "iter_track_chunks",
+    "plane_columns",
     "reconstruct",
     "reconstruct_file",
 ]
@@ -244,6 +245,18 @@ def iter_track_chunks(tracks: Any, chunk_size: int, fields: Sequence[str]
     arrays = {f: getattr(tracks, f) for f in fields}
     for s in range(0, n, int(chunk_size)):
         yield s, {f: a[s:s + int(chunk_size)] for f, a in arrays.items()}
+
+
+def plane_columns(tracks: Any, name: str, planes: Sequence[int]) -> np.ndarray:
+    """Columns ``planes`` (e.g. ``(0, -1)``: entrance and exit) of ``x_mm`` or ``y_mm``: (N, len(planes)) mm.
+
+    From a :class:`~ppnn.io.trackset.TrackSetReader` only those columns are read
+    (:meth:`~ppnn.io.trackset.TrackSetReader.read_plane_columns`); from an
+    in-memory track set they are taken from its array.
+    """
+    if hasattr(tracks, "read_plane_columns"):
+        return tracks.read_plane_columns(name, planes)
+    return np.asarray(getattr(tracks, name))[:, list(planes)]
 
 
 def _check_planes(estimator: Any, z_mm: np.ndarray, where: str) -> None:

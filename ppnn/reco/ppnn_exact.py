@@ -29,7 +29,7 @@ import numpy as np
 
 from ppnn.core.errors import ModelError
 from ppnn.nn.modelio import LoadedModel
-from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, dense_weights, linear_skip
+from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, dense_weights, input_normalisation, linear_skip
 
 __all__ = ["TABLE_VERSION", "cache_dir", "table_key", "exact_ppnn"]
 
@@ -50,7 +50,7 @@ def table_key(net, features, *, grid: int, subgrid: int, half_width_sigma: float
     h = hashlib.sha256(TABLE_VERSION.encode())
     ws, bs = dense_weights(net)
     lw, lb = linear_skip(net)
-    for a in (*ws, *bs, lw, lb, net.in_mean.detach().double().numpy(), net.in_std.detach().double().numpy()):
+    for a in (*ws, *bs, lw, lb, *input_normalisation(net)):
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     h.update(repr((tuple(features), int(grid), int(subgrid), float(half_width_sigma))).encode())
     return h.hexdigest()
@@ -105,7 +105,7 @@ def exact_ppnn(model: LoadedModel, z_mm: np.ndarray, *, grid: int = 256, subgrid
     """
     if (model.meta.get("architecture") or {}).get("type") == "ppnn-plus":
         raise ModelError(f"model {getattr(model.path, 'name', model.path)} is a PPNN+ model: use method ppnn-plus")
-    net, features = model.net, tuple(model.features)
+    net, features = model, tuple(model.features)  # the model's numpy tensors: no torch module is built
     try:
         if len(features) != 2:
             est, inference = FusedPPNN(net, features, z_mm), "fused-float32"

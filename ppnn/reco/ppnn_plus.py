@@ -32,7 +32,7 @@ import torch
 
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.nn.modelio import LoadedModel
-from ppnn.nn.plus import PPNNPlus, plus_features
+from ppnn.nn.plus import PPNNPlusConfig, plus_features
 from ppnn.reco.ppnn_plus_fused import DEFAULT_FUSED_BATCH, FusedPlus
 from ppnn.reco.base import check_inputs, prepare_out
 from ppnn.reco.ppnn_estimator import loaded_for_estimator, torch_threads
@@ -116,7 +116,7 @@ class PPNNPlusEstimator:
             batch_size = DEFAULT_FUSED_BATCH if engine == "fused" else 32_768
         self.model, self.z_mm = loaded_for_estimator("PPNNPlusEstimator", model, z_mm, energy_MeV, thickness_mm,
                                                      num_threads, batch_size)
-        if not isinstance(self.model.net, PPNNPlus):
+        if not isinstance(self.model.config, PPNNPlusConfig):
             raise ModelError(f"model {self.model.path.name} is a study PPNN, not a PPNN+: use method ppnn")
         self.num_threads = num_threads
         self.batch_size = int(batch_size)

@@ -158,10 +158,10 @@ _ENTRIES: tuple[EstimatorInfo, ...] = (
                   lambda r: FastMLPEstimator(r.z_mm, _coefficients(r)),
                   needs_energy=True, uses_mlp_coefficients=True, fast_variant_of="mlp-reference"),
     EstimatorInfo("ppnn-pwl", "the PPNN evaluated exactly as a piecewise-affine map of (dx, dtheta), numba",
-                  lambda r: PiecewiseLinearPPNN(r.model.net, r.model.features, r.z_mm, **r.options),
+                  lambda r: PiecewiseLinearPPNN(r.model, r.model.features, r.z_mm, **r.options),
                   needs_model=True, fast_variant_of="ppnn-torch"),
     EstimatorInfo("ppnn-fused", "the PPNN forward pass fused per track, numba float32",
-                  lambda r: FusedPPNN(r.model.net, r.model.features, r.z_mm),
+                  lambda r: FusedPPNN(r.model, r.model.features, r.z_mm),
                   needs_model=True, fast_variant_of="ppnn-torch"),
     # for a scanner's measured data (ppnn.reco.scanner_methods; inputs: ppnn.reco.measured)
     EstimatorInfo("mlp-tracker", _scan.DESCRIPTIONS["mlp-tracker"], _scan.build_mlp_tracker,
