@@ -1,17 +1,23 @@
 """Time the real app in Chromium: the first evaluation and each page's re-render after a cut change.
 
 Run from the repository root: ``.venv/bin/python bench/bench_app.py [--json bench/results/app.json]``.
-Starts ``streamlit run app.py`` on a free loopback port with the default settings
+Starts the app as ``scripts/run_app.sh`` does (``python -m ppnn.app.launch``: the
+server process is warmed up, then ``streamlit run app.py``; ``--no-warm-up``: plain
+``streamlit run app.py``) on a free loopback port with the default settings
 (the default data sets in ``data/tracks``, the shipped models in ``data/models``),
 drives it with headless Debian Chromium (Playwright, ``/usr/bin/chromium``), and
 records, in seconds of wall time from the user's action until the app's script run
 has finished (``data-test-script-state`` back to ``notRunning``):
 
-* ``first_evaluation_s``: opening Home on a fresh server (load of the default set
-  and model, evaluation of every method, the first figure);
+* ``first_evaluation_s``: opening Home on a fresh server with a fresh browser (load
+  of the default set and model, evaluation of the methods shown, the first figure):
+  the median of ``--repeat`` such servers (``first_evaluation_samples``: each one);
 * per figure page: ``open_s`` (navigation to the page until its first chart) and
   the re-render after each sidebar sigma-cut change (``3σ``, then ``none``);
-* beside each: ``cpu_s``, the app server's CPU seconds over the same span (load-robust).
+* beside each: ``cpu_s``, the app server's CPU seconds over the same span (load-robust);
+* ``server_start_s``: from the launch until the server answers its health check
+  (includes the warm-up), and ``first_evaluation_chromium_cpu_s``: the browser's own
+  CPU seconds during the first evaluation (both share the machine's cores).
 
 The load average is recorded at the start and the end; the figures depend on it
 (other processes share the cores). Nothing under ``data/`` is written: a stale or
@@ -22,6 +28,7 @@ letting the app simulate it.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import subprocess
@@ -29,7 +36,10 @@ import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from collections.abc import Iterator
 from typing import Any
+
+import numpy as np
 
 from playwright.sync_api import sync_playwright
 
@@ -96,19 +106,74 @@ def _cut(page: Any, label: str) -> None:
         "[data-testid='stRadioOption']").filter(has_text=re.compile(f"^{re.escape(label)}$")).click()
 
 
+def _chromium_cpu_s() -> float:
+    """CPU seconds (user + system) used so far by every running Chromium process."""
+    total = 0.0
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and "chrom" in (d / "comm").read_text():
+                total += _server_cpu_s(int(d.name))
+        except OSError:  # a process that ended meanwhile
+            continue
+    return total
+
+
 def _nav(page: Any, title: str) -> None:
     page.locator("[data-testid='stSidebarNav'] [data-testid='stSidebarNavLink']").filter(
         has_text=re.compile(f"^{re.escape(title)}$")).click()
 
 
-def run(out: Path) -> dict[str, Any]:
-    """Run the benchmark and write ``out`` (JSON); return the result."""
+@contextlib.contextmanager
+def _server(warm_up: bool) -> Iterator[tuple[str, float]]:
+    """A fresh app server on a free port: ``(url, seconds from the launch until healthy)``."""
+    port = free_port()
+    log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_app_streamlit_{port}.log"
+    launch = ["-m", "ppnn.app.launch"] if warm_up else ["-m", "streamlit", "run", str(ROOT / "app.py")]
+    with open(log_path, "wb") as log:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(
+            [sys.executable, *launch, "--server.port", str(port),
+             "--server.address", "127.0.0.1", "--server.headless", "true", "--browser.gatherUsageStats", "false"],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        url = f"http://127.0.0.1:{port}"
+        _SERVER["pid"] = proc.pid
+        try:
+            wait_healthy(url, proc, timeout_s=120.0)
+            yield url, time.perf_counter() - t0
+        finally:
+            stop(proc)
+
+
+def _page_timings(page: Any, res: dict[str, Any]) -> None:
+    """Home's re-render after each cut change, then each figure page: open and re-renders (into ``res``)."""
+    res["home_cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c)),
+                                "cpu_s": _CPU[-1]} for c in CUTS]
+    pages = []
+    for title in PAGES:
+        entry = {"page": title, "open_s": _timed_run(page, lambda t=title: _nav(page, t))}
+        entry["open_cpu_s"] = _CPU[-1]
+        entry["cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c)),
+                                 "cpu_s": _CPU[-1]} for c in CUTS]
+        entry["rerender_s"] = max(x["seconds"] for x in entry["cut_changes"])
+        pages.append(entry)
+        print(f"{title}: open {entry['open_s']:.2f} s, after a cut change "
+              + ", ".join(f"{x['cut']} {x['seconds']:.2f} s (cpu {x['cpu_s']:.2f} s)"
+                          for x in entry["cut_changes"]), flush=True)
+    res["pages"] = pages
+
+
+def run(out: Path, *, warm_up: bool = True, repeat: int = 1) -> dict[str, Any]:
+    """Run the benchmark and write ``out`` (JSON); return the result (``warm_up``: launch as
+    ``scripts/run_app.sh`` does, else plain ``streamlit run app.py``; ``repeat``: first
+    evaluations on that many fresh servers and browsers, the median reported)."""
     settings = AppSettings.from_env()
     res: dict[str, Any] = {
         "schema": "ppnn-bench-app/1", "started_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "load_average": list(os.getloadavg()), "cpu_count": os.cpu_count(),
         "datasets": {n: str(dataset_path(n, settings.data_dir)) for n in DEFAULT_DATASETS},
-        "n_boot": settings.n_boot, "cuts": list(CUTS),
+        "n_boot": settings.n_boot, "cuts": list(CUTS), "repeat": max(1, int(repeat)),
+        "launch": "python -m ppnn.app.launch (warm-up, then streamlit run app.py)" if warm_up
+                  else "streamlit run app.py (no warm-up)",
         "definition": "wall seconds from the action until the script run is over and a chart shows",
         "cpu_definition": "cpu_s: CPU seconds (user + system, all threads) of the app server over the same span",
     }
@@ -116,40 +181,30 @@ def run(out: Path) -> dict[str, Any]:
     busy = res["load_average"][0] > (os.cpu_count() or 1)
     res["note"] = ("other processes shared the cores (see load_average): an upper bound on a quiet machine"
                    if busy else "machine otherwise idle at the start (see load_average)")
-    port = free_port()
-    log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_app_streamlit_{port}.log"
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "streamlit", "run", str(ROOT / "app.py"), "--server.port", str(port),
-             "--server.address", "127.0.0.1", "--server.headless", "true", "--browser.gatherUsageStats", "false"],
-            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
-        url = f"http://127.0.0.1:{port}"
-        _SERVER["pid"] = proc.pid
-        try:
-            wait_healthy(url, proc, timeout_s=120.0)
-            with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True)
-                page = browser.new_page(viewport={"width": 1400, "height": 1000})
-                page.set_default_timeout(600_000)
-                res["first_evaluation_s"] = _timed_run(page, lambda: page.goto(url))
-                res["first_evaluation_cpu_s"] = _CPU[-1]
-                res["home_cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c)),
-                                            "cpu_s": _CPU[-1]} for c in CUTS]
-                pages = []
-                for title in PAGES:
-                    entry = {"page": title, "open_s": _timed_run(page, lambda t=title: _nav(page, t))}
-                    entry["open_cpu_s"] = _CPU[-1]
-                    entry["cut_changes"] = [{"cut": c, "seconds": _timed_run(page, lambda c=c: _cut(page, c)),
-                                             "cpu_s": _CPU[-1]} for c in CUTS]
-                    entry["rerender_s"] = max(x["seconds"] for x in entry["cut_changes"])
-                    pages.append(entry)
-                    print(f"{title}: open {entry['open_s']:.2f} s, after a cut change "
-                          + ", ".join(f"{x['cut']} {x['seconds']:.2f} s (cpu {x['cpu_s']:.2f} s)"
-                                      for x in entry["cut_changes"]), flush=True)
-                res["pages"] = pages
-                browser.close()
-        finally:
-            stop(proc)
+    repeat = max(1, int(repeat))
+    samples = []
+    for rep in range(repeat):
+        with _server(warm_up) as (url, start_s), sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_FLAGS, headless=True)
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.set_default_timeout(600_000)
+            c0 = _chromium_cpu_s()
+            sample = {"server_start_s": start_s, "seconds": _timed_run(page, lambda: page.goto(url)),
+                      "cpu_s": _CPU[-1], "chromium_cpu_s": _chromium_cpu_s() - c0}
+            samples.append(sample)
+            print(f"first evaluation {rep + 1}/{repeat}: {sample['seconds']:.2f} s (server start "
+                  f"{start_s:.2f} s, server cpu {sample['cpu_s']:.2f} s, chromium cpu "
+                  f"{sample['chromium_cpu_s']:.2f} s)", flush=True)
+            if rep == repeat - 1:  # the page timings on the last server
+                _page_timings(page, res)
+            browser.close()
+    res["first_evaluation_samples"] = samples
+    med = {k: float(np.median([x[k] for x in samples])) for k in samples[0]}
+    res["first_evaluation_s"] = med["seconds"]  # the median over fresh servers (and fresh browsers)
+    res["first_evaluation_range_s"] = [min(x["seconds"] for x in samples), max(x["seconds"] for x in samples)]
+    res["first_evaluation_cpu_s"] = med["cpu_s"]
+    res["first_evaluation_chromium_cpu_s"] = med["chromium_cpu_s"]
+    res["server_start_s"] = med["server_start_s"]
     res["load_average_end"] = list(os.getloadavg())
     res["finished_utc"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     write_json_atomic(out, res)
@@ -159,6 +214,10 @@ def run(out: Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "app.json", help="result file")
+    ap.add_argument("--no-warm-up", action="store_true",
+                    help="launch plain `streamlit run app.py` instead of the README's launcher (ppnn.app.launch)")
+    ap.add_argument("--repeat", type=int, default=5,
+                    help="first evaluations, each on a fresh server and browser (median reported; default 5)")
     args = ap.parse_args(argv)
     if not Path(CHROMIUM).exists():
         print(f"bench_app: needs Debian chromium at {CHROMIUM} (apt-get install -y chromium)", file=sys.stderr)
@@ -170,8 +229,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_app: default data sets not current in {settings.data_dir}: {', '.join(stale)} "
               "(open the app once to simulate them)", file=sys.stderr)
         return 2
-    res = run(args.json)
-    print(f"first evaluation {res['first_evaluation_s']:.1f} s (server cpu {res['first_evaluation_cpu_s']:.1f} s), "
+    res = run(args.json, warm_up=not args.no_warm_up, repeat=args.repeat)
+    print(f"server start {res['server_start_s']:.1f} s ({res['launch']}); "
+          f"first evaluation median {res['first_evaluation_s']:.1f} s (range {res['first_evaluation_range_s'][0]:.1f}"
+          f"-{res['first_evaluation_range_s'][1]:.1f} s; server cpu {res['first_evaluation_cpu_s']:.1f} s, "
+          f"chromium cpu {res['first_evaluation_chromium_cpu_s']:.1f} s), "
           f"load average {res['load_average'][0]:.1f} -> {res['load_average_end'][0]:.1f}; wrote {args.json}")
     return 0
 

@@ -418,10 +418,21 @@ def section_app_speed(root: Path) -> str:
     return (f"`bench/results/app.json` (`bench/bench_app.py`, run started {d['started_utc']}, default data sets, "
             f"{d['n_boot']} bootstrap replicates, load average {_load_str(d['load_average'])} at the start, "
             f"{_load_str(d.get('load_average_end', []))} at the end on {d['cpu_count']} cores; {d['note']}). "
-            f"{d['definition'][0].upper() + d['definition'][1:]}. First evaluation (Home on a fresh server): "
-            f"{d['first_evaluation_s']:.1f} s.\n\n"
+            f"{d['definition'][0].upper() + d['definition'][1:]}. {_first_evaluation(d)}\n\n"
             + _table(["page", "open (s)", "re-render after the sidebar cut change to (s)"], rows, "lrl"))
 
+
+
+def _first_evaluation(d: dict) -> str:
+    """The sentence on the first evaluation of one app benchmark result (older results: one sample)."""
+    samples = d.get("first_evaluation_samples")
+    if not samples:
+        return f"First evaluation (Home on a fresh server): {d['first_evaluation_s']:.1f} s."
+    lo, hi = d["first_evaluation_range_s"]
+    return (f"First evaluation (Home on a fresh server and a fresh browser; launched as `{d['launch']}`): median "
+            f"{d['first_evaluation_s']:.1f} s of {len(samples)} servers (range {lo:.1f}-{hi:.1f} s; server CPU "
+            f"{d['first_evaluation_cpu_s']:.1f} s, Chromium's own CPU {d['first_evaluation_chromium_cpu_s']:.1f} s "
+            f"on the same cores); the server answered its health check {d['server_start_s']:.1f} s after the launch.")
 
 
 def _hhmm(utc: str) -> str:

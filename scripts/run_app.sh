@@ -3,5 +3,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec .venv/bin/python -m streamlit run app.py --server.headless true \
+# ppnn.app.launch: warms the server process up (imports, numba kernels), then runs `streamlit run app.py`
+exec .venv/bin/python -m ppnn.app.launch --server.headless true \
   --server.address 127.0.0.1 --browser.gatherUsageStats false "$@"

@@ -36,7 +36,7 @@ def test_default_ppnn_equals_torch(loaded, tmp_path, monkeypatch):
     first = est.predict(*args)
     # float32 both: a few ulp of |x| <= 10 mm (the random net's biases make regions everywhere)
     assert np.abs(first - torch_paths).max() < 3e-5  # mm
-    assert len(list((tmp_path / "pwl").glob("*.npz"))) == 1
+    assert len(list((tmp_path / "pwl").glob("*.tables"))) == 1
     # the second build reads the cached tables: the same paths bit for bit
     again = make_estimator("ppnn", Z, model=loaded, grid=48, subgrid=4)
     assert np.array_equal(again.predict(*args), first)
@@ -53,8 +53,9 @@ def test_cache_key_depends_on_weights_and_grid(loaded):
 def test_a_corrupt_cache_file_is_rebuilt(loaded, tmp_path, monkeypatch):
     monkeypatch.setenv("PPNN_CACHE_DIR", str(tmp_path))
     key = table_key(loaded.net, loaded.features, grid=16, subgrid=2, half_width_sigma=5.0)
-    (tmp_path / "pwl").mkdir()
-    (tmp_path / "pwl" / f"{key}.npz").write_bytes(b"not an npz")
+    (tmp_path / "pwl" / f"{key}.tables").mkdir(parents=True)
+    for name in ("scalars", "_maps"):  # one table not an .npy file, the others missing
+        (tmp_path / "pwl" / f"{key}.tables" / f"{name}.npy").write_bytes(b"not an npy")
     est = exact_ppnn(loaded, Z, grid=16, subgrid=2)
     ref = make_estimator("ppnn-torch", Z, model=loaded).predict(*_args(500))
     assert np.abs(est.predict(*_args(500)) - ref).max() < 1e-5

@@ -250,6 +250,40 @@ def test_bad_file_values(good_file: Path, edit, match: str) -> None:
     with pytest.raises(TrackSetError, match=match), open_trackset(good_file) as r:  # lazy: raised by the chunk
         for _ in r.iter_chunks(chunk_size=64):
             pass
+    with pytest.raises(TrackSetError, match=match), open_trackset(good_file) as r:  # the same with reused buffers
+        for _ in r.iter_chunks(chunk_size=64, reuse=True):
+            pass
+
+
+def test_reused_chunk_buffers_give_the_same_blocks(good_file: Path, ts: TrackSet) -> None:
+    """``reuse=True``: the values of ``reuse=False`` block by block, in one buffer per field."""
+    fields = ["x_mm", "theta_out_rad", "nuclear"]
+    with open_trackset(good_file) as r:
+        fresh = [{k: v.copy() for k, v in c.items()} for c in r.iter_chunks(chunk_size=70, fields=fields)]
+        addresses = set()
+        for want, got in zip(fresh, r.iter_chunks(chunk_size=70, fields=fields, reuse=True), strict=True):
+            for k in fields:
+                assert got[k].dtype == want[k].dtype and np.array_equal(got[k], want[k])
+            addresses.add(got["x_mm"].__array_interface__["data"][0])
+    assert len(fresh) > 2 and len(addresses) == 1  # every block in the same memory
+    assert np.array_equal(np.concatenate([c["x_mm"] for c in fresh]), ts.x_mm)
+
+
+def test_plane_columns_are_the_array_columns(good_file: Path, ts: TrackSet) -> None:
+    from ppnn.reco.pipeline import plane_columns
+
+    with open_trackset(good_file) as r:
+        got = r.read_plane_columns("y_mm", (0, -1, 3))
+        assert got.shape == (ts.n_tracks, 3) and np.array_equal(got, ts.y_mm[:, [0, -1, 3]])
+        assert np.array_equal(plane_columns(r, "x_mm", (0, -1)), plane_columns(ts, "x_mm", (0, -1)))
+        with pytest.raises(TrackSetError, match="not a per-plane field"):
+            r.read_plane_columns("energy_out_MeV", (0,))
+
+
+def test_plane_columns_are_validated(good_file: Path) -> None:
+    _edit(good_file, _set_values("x_mm", 5, np.nan))
+    with open_trackset(good_file) as r, pytest.raises(TrackSetError, match=r"x_mm contains NaN or inf \(row 5\)"):
+        r.read_plane_columns("x_mm", (0, -1))
 
 
 # ------------------------------------------------------------------ atomic writes

@@ -220,14 +220,14 @@ class ChunkedTrackStore:
                                      0, "event_id"))
         return out
 
-    def iter_chunks(self, chunk_size: int = 100_000, fields: Sequence[str] | None = None
-                    ) -> Iterator[dict[str, np.ndarray]]:
-        """Consecutive blocks of at most ``chunk_size`` tracks, file after file (validated)."""
+    def iter_chunks(self, chunk_size: int = 100_000, fields: Sequence[str] | None = None, *,
+                    reuse: bool = False) -> Iterator[dict[str, np.ndarray]]:
+        """Consecutive blocks of at most ``chunk_size`` tracks, file after file (validated);
+        ``reuse`` as :meth:`ppnn.io.trackset.TrackSetReader.iter_chunks` (buffers reused per file)."""
         step = _check_rows(chunk_size)
         for c in self.chunks:
             with open_trackset(self.path / c["file"]) as r:
-                for lo in range(0, r.n_tracks, step):
-                    yield r.read_fields(slice(lo, min(lo + step, r.n_tracks)), fields, row0=lo)
+                yield from r.iter_chunks(step, fields, reuse=reuse)
 
 
 def open_source(path: str | os.PathLike) -> TrackFileSource | ChunkedTrackStore:

@@ -33,8 +33,8 @@ replaced, numba, one thread).
 from __future__ import annotations
 
 import numpy as np
+import numba
 from numba import njit, prange
-from threadpoolctl import threadpool_limits
 
 __all__ = ["accumulate_block", "count_weights", "pairwise_plan", "rmse_plan"]
 
@@ -162,15 +162,66 @@ def _errors_block(px, py, xt, yt, rank, rmse_x, rmse_y, err, plan):  # pragma: n
                 _group_error(dx2, dy2, g, gi, err[gi, rank[gi, i]])
 
 
+#: rows of squared errors per tile of :func:`_bootstrap_sums` (64 x 201 x 8 B = 100 kB: in L2)
+_TILE_ROWS = 64
+
+
+@njit(cache=True)
+def _bin_segments(sorted_bins):  # pragma: no cover - compiled
+    """Starts (S + 1,) of the runs of equal values of a sorted (c,) array (last entry c)."""
+    c = sorted_bins.shape[0]
+    starts = np.empty(c + 1, dtype=np.int64)
+    n = 0
+    for r in range(c):
+        if r == 0 or sorted_bins[r] != sorted_bins[r - 1]:
+            starts[n] = r
+            n += 1
+    starts[n] = c
+    return starts[:n + 1]
+
+
+@njit(parallel=True, cache=True)
+def _bootstrap_sums(err, order, sorted_bins, w, block_sq, boot, n_threads):  # pragma: no cover - compiled
+    """Per group and score bin: ``block_sq[g, j] = e[bin j].sum(axis=0)`` (rows in track order,
+    serial) and ``boot[g, j, b] += w[b, i] e[i]`` over the bin's tracks in track order (zero
+    weights skipped), in parallel over (group, slice of replicates): each output row is
+    added to by one thread only, in the same order whatever the number of threads."""
+    g, c, p = err.shape
+    n_boot = w.shape[0]
+    for gi in range(g):
+        starts = _bin_segments(sorted_bins[gi])
+        for sg in range(starts.shape[0] - 1):
+            acc = block_sq[gi, sorted_bins[gi, starts[sg]]]
+            for r in range(starts[sg], starts[sg + 1]):
+                row = err[gi, r]
+                for k in range(p):
+                    acc[k] += row[k]
+    n_slices = max(1, min(n_boot, n_threads))
+    for t in prange(g * n_slices):
+        gi = t // n_slices
+        b0 = (t % n_slices) * n_boot // n_slices
+        b1 = (t % n_slices + 1) * n_boot // n_slices
+        sb = sorted_bins[gi]
+        for r0 in range(0, c, _TILE_ROWS):  # a tile of rows stays in cache across the replicates
+            r1 = min(c, r0 + _TILE_ROWS)
+            for b in range(b0, b1):
+                for r in range(r0, r1):
+                    wb = np.float64(w[b, order[gi, r]])
+                    if wb != 0.0:
+                        out = boot[gi, sb[r], b]
+                        row = err[gi, r]
+                        for k in range(p):
+                            out[k] += wb * row[k]
+
+
 def accumulate_block(px, py, xt, yt, bins, w, rmse_x, rmse_y, block_sq, boot, plan,
                      scratch: np.ndarray | None = None) -> np.ndarray:
     """Add one block of one method (see the module docstring); ``plan``: :func:`rmse_plan` of P.
 
     The per-track RMSE and the squared errors, rows grouped by score bin (stable: track
-    order within a bin), in one parallel numba pass (:func:`_errors_block`); then per group
-    and bin ``block_sq[g, j] = e[bin j].sum(axis=0)`` (numpy's own sum over the bin's rows in
-    track order) and one float64 matrix product ``boot[g, j] += w[:, bin j] @ e[bin j]``
-    (B, P): the bootstrap sums, the bulk of the work, at the BLAS's speed.
+    order within a bin), in one parallel numba pass (:func:`_errors_block`); then the bin
+    sums and the bootstrap sums (:func:`_bootstrap_sums`, parallel over replicates).  Every
+    sum is taken in track order, so the results do not depend on the number of threads.
 
     ``scratch``: a float64 buffer of at least G c P values for the squared errors, reused
     from block to block (a fresh 30 MB array per block costs its page faults each time);
@@ -185,26 +236,9 @@ def accumulate_block(px, py, xt, yt, bins, w, rmse_x, rmse_y, block_sq, boot, pl
     np.put_along_axis(rank, order, np.broadcast_to(np.arange(c), order.shape), axis=1)
     err = scratch.reshape(-1)[:g * c * p].reshape(g, c, p)
     _errors_block(px, py, xt, yt, rank, rmse_x, rmse_y, err, plan)
-    # one BLAS thread: the products are small (B x n_j x P), and idle OpenBLAS threads spin and take
-    # the cores from the numba pass of the next block (measured: 3.6 s -> 2.3 s for the whole evaluation)
-    with threadpool_limits(1, user_api="blas"):
-        _bin_sums(bins, order, w, err, block_sq, boot)
+    sorted_bins = np.ascontiguousarray(np.take_along_axis(bins, order, axis=1))
+    _bootstrap_sums(err, order, sorted_bins, np.ascontiguousarray(w), block_sq, boot, numba.get_num_threads())
     return scratch
-
-
-def _bin_sums(bins, order, w, err, block_sq, boot) -> None:
-    """Per group and score bin: the bin's sum of squared errors and its bootstrap products."""
-    g, c = bins.shape
-    for gi in range(g):
-        sorted_bins = bins[gi, order[gi]]
-        ws = w[:, order[gi]].astype(np.float64)  # (B, c), columns in bin order
-        starts = np.flatnonzero(np.r_[True, sorted_bins[1:] != sorted_bins[:-1]]) if c else np.zeros(0, np.int64)
-        stops = np.r_[starts[1:], c]
-        for s, e in zip(starts.tolist(), stops.tolist()):
-            j = sorted_bins[s]
-            block_sq[gi, j] += err[gi, s:e].sum(axis=0)
-            if ws.shape[0]:
-                boot[gi, j] += ws[:, s:e] @ err[gi, s:e]
 
 
 @njit(cache=True)

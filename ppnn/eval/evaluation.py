@@ -505,7 +505,7 @@ def evaluate_cut_definitions(
     sig_methods = sigma_methods(estimators)
     estimators = {m: SigmaTap(est) if m in sig_methods else est for m, est in estimators.items()}
     sig_sums = {d: {m: SigmaSums(*b.bin_count.shape, p) for m in sig_methods} for d, b in binned.items()}
-    for s, block in iter_track_chunks(tracks, chunk, fields):
+    for s, block in iter_track_chunks(tracks, chunk, fields, reuse=True):  # nothing of a block is kept
         e = s + block["x_mm"].shape[0]
         xt, yt = block["x_mm"], block["y_mm"]
         w = bootstrap_weights(seed, s, e, b_n)  # (B, c) float32, small integers

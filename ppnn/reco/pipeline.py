@@ -226,18 +226,21 @@ def track_count(tracks: Any) -> int:
     return int(n) if n is not None else int(np.asarray(tracks.theta_in_rad).shape[0])
 
 
-def iter_track_chunks(tracks: Any, chunk_size: int, fields: Sequence[str]
+def iter_track_chunks(tracks: Any, chunk_size: int, fields: Sequence[str], *, reuse: bool = False
                       ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """Yield ``(first track index, {field: block})`` over consecutive blocks of ``chunk_size`` tracks.
 
     ``tracks`` is a :class:`~ppnn.io.trackset.TrackSetReader` (read from disk,
-    validated, block by block) or an in-memory track set (views, no copy).
+    validated, block by block; ``reuse``: into the same buffers each time, see
+    :meth:`~ppnn.io.trackset.TrackSetReader.iter_chunks`) or an in-memory track set
+    (views, no copy).
     """
     if int(chunk_size) < 1:
         raise PPNNError(f"chunk_size: expected >= 1, got {chunk_size}")
     if hasattr(tracks, "iter_chunks"):
         start = 0
-        for chunk in tracks.iter_chunks(int(chunk_size), list(fields)):
+        kw = {"reuse": True} if reuse else {}  # sources without buffer reuse take the plain call
+        for chunk in tracks.iter_chunks(int(chunk_size), list(fields), **kw):
             yield start, chunk
             start += chunk[fields[0]].shape[0]
         return

@@ -5,8 +5,9 @@ A ReLU PPNN of the two inputs (dx, dtheta) is piecewise affine in them;
 torch float32 on 1.6 M tracks, ``bench/results/latest.json``) at about 10x
 torch's speed.  Building its region tables evaluates the network at ~3 M grid
 points (8 s on a quiet 2-core machine, over a minute when it is loaded), so the
-tables are written once per model (and grid) to a cache directory and read back
-afterwards (``numpy.load(allow_pickle=False)``: plain arrays, nothing unpickled).
+tables are written once per model (and grid) to a cache directory, one folder of
+``.npy`` files per network, and mapped back into memory afterwards
+(``numpy.load(mmap_mode="c", allow_pickle=False)``: plain arrays, nothing unpickled).
 
 Networks with other inputs than two features use the fused numba float32
 forward pass (:class:`ppnn.nn.pwl.FusedPPNN`, the same float32 function as
@@ -22,19 +23,19 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ppnn.core.errors import ModelError
+from ppnn.io.atomic import atomic_dir
 from ppnn.nn.modelio import LoadedModel
 from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, dense_weights, input_normalisation, linear_skip
 
 __all__ = ["TABLE_VERSION", "cache_dir", "table_key", "exact_ppnn"]
 
 #: bump when the layout of the cached tables changes
-TABLE_VERSION = "pwl-tables/1"
+TABLE_VERSION = "pwl-tables/2"  # 2: a folder of .npy files (1: one .npz)
 
 _ARRAYS = ("_lo", "_inv_h", "_table", "_sub", "_maps", "_pre", "_on")
 
@@ -57,18 +58,25 @@ def table_key(net, features, *, grid: int, subgrid: int, half_width_sigma: float
 
 
 def _load(path: Path, net, features, z_mm) -> PiecewiseLinearPPNN | None:
+    """The estimator of the cached tables in folder ``path``, or None (absent or unreadable).
+
+    Each table is a ``.npy`` file mapped into memory (``mmap_mode="c"``: pages are read
+    from the page cache as the kernel touches them, never written back); reading the
+    ~100 MB tables into fresh memory instead cost 0.3-0.9 s at an app's first evaluation.
+    """
     try:
-        with np.load(path, allow_pickle=False) as f:
-            arrays = {k: f[k] for k in _ARRAYS}
-            scalars = f["scalars"]
-    except (OSError, KeyError, ValueError):
+        arrays = {k: np.load(path / f"{k}.npy", mmap_mode="c", allow_pickle=False) for k in (*_ARRAYS, "scalars")}
+    except (OSError, ValueError):
         return None  # absent or unreadable: rebuilt (and rewritten) by the caller
+    scalars = arrays.pop("scalars")
+    if scalars.shape != (4,):
+        return None
     est = PiecewiseLinearPPNN.__new__(PiecewiseLinearPPNN)
     est.features = tuple(features)
     est._fused = FusedPPNN(net, features, z_mm)
     est.z_mm = est._fused.z_mm
     for k, v in arrays.items():
-        setattr(est, k, np.ascontiguousarray(v))
+        setattr(est, k, np.ascontiguousarray(v))  # an ndarray view of the mapping (no copy)
     est.grid, est.subgrid, est.n_regions, est.n_mixed_cells = (int(v) for v in scalars)
     hi = est._lo + est.grid / est._inv_h
     est.domain = [(float(a), float(b)) for a, b in zip(est._lo, hi)]
@@ -77,16 +85,13 @@ def _load(path: Path, net, features, z_mm) -> PiecewiseLinearPPNN | None:
 
 
 def _save(est: PiecewiseLinearPPNN, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, scalars=np.array([est.grid, est.subgrid, est.n_regions, est.n_mixed_cells], dtype=np.int64),
-                 **{k: getattr(est, k) for k in _ARRAYS})
-        os.replace(tmp, path)  # atomic: a reader sees the old file or the whole new one
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """Write the tables as ``.npy`` files into folder ``path`` (a temporary folder renamed
+    onto it: a reader sees the old folder or the whole new one)."""
+    with atomic_dir(path, replace=True) as tmp:
+        np.save(tmp / "scalars.npy",
+                np.array([est.grid, est.subgrid, est.n_regions, est.n_mixed_cells], dtype=np.int64))
+        for k in _ARRAYS:
+            np.save(tmp / f"{k}.npy", getattr(est, k))
 
 
 def exact_ppnn(model: LoadedModel, z_mm: np.ndarray, *, grid: int = 256, subgrid: int = 8,
@@ -113,7 +118,7 @@ def exact_ppnn(model: LoadedModel, z_mm: np.ndarray, *, grid: int = 256, subgrid
             inference = "piecewise-affine"
             est = None
             path = cache_dir() / (table_key(net, features, grid=grid, subgrid=subgrid,
-                                            half_width_sigma=half_width_sigma) + ".npz")
+                                            half_width_sigma=half_width_sigma) + ".tables")
             if use_cache:
                 est = _load(path, net, features, z_mm)
             if est is None:
