@@ -171,6 +171,8 @@ def run(out: Path, *, warm_up: bool = True, repeat: int = 1) -> dict[str, Any]:
         "schema": "ppnn-bench-app/1", "started_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "load_average": list(os.getloadavg()), "cpu_count": os.cpu_count(),
         "datasets": {n: str(dataset_path(n, settings.data_dir)) for n in DEFAULT_DATASETS},
+        "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                                 text=True).stdout.strip() or None,
         "n_boot": settings.n_boot, "cuts": list(CUTS), "repeat": max(1, int(repeat)),
         "launch": "python -m ppnn.app.launch (warm-up, then streamlit run app.py)" if warm_up
                   else "streamlit run app.py (no warm-up)",

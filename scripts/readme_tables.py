@@ -419,6 +419,7 @@ def section_app_speed(root: Path) -> str:
             f"{d['n_boot']} bootstrap replicates, load average {_load_str(d['load_average'])} at the start, "
             f"{_load_str(d.get('load_average_end', []))} at the end on {d['cpu_count']} cores; {d['note']}). "
             f"{d['definition'][0].upper() + d['definition'][1:]}. {_first_evaluation(d)}\n\n"
+            + _first_evaluation_comparison(root, d)
             + _table(["page", "open (s)", "re-render after the sidebar cut change to (s)"], rows, "lrl"))
 
 
@@ -433,6 +434,27 @@ def _first_evaluation(d: dict) -> str:
             f"{d['first_evaluation_s']:.1f} s of {len(samples)} servers (range {lo:.1f}-{hi:.1f} s; server CPU "
             f"{d['first_evaluation_cpu_s']:.1f} s, Chromium's own CPU {d['first_evaluation_chromium_cpu_s']:.1f} s "
             f"on the same cores); the server answered its health check {d['server_start_s']:.1f} s after the launch.")
+
+
+#: the app benchmark's side runs: the plain `streamlit run app.py`, and the app before the first-evaluation work
+APP_SIDE_RUNS = (("bench/results/app_no_warmup.json", "without the warm-up"),
+                 ("bench/results/app_before_5d4da49.json", "the app before this work (commit 5d4da49)"))
+
+
+def _first_evaluation_comparison(root: Path, d: dict) -> str:
+    """Bullets: the first evaluation of each side run of :data:`APP_SIDE_RUNS` that exists, with its ratio."""
+    lines = []
+    for rel, what in APP_SIDE_RUNS:
+        if not (root / rel).is_file():
+            continue
+        o = _load(root, rel)
+        lo, hi = o["first_evaluation_range_s"]
+        lines.append(f"- {what[0].upper() + what[1:]} (`{rel}`, launched as `{o['launch']}`, run started "
+                     f"{o['started_utc']}): first evaluation median {o['first_evaluation_s']:.1f} s of "
+                     f"{len(o['first_evaluation_samples'])} (range {lo:.1f}-{hi:.1f} s, server CPU "
+                     f"{o['first_evaluation_cpu_s']:.1f} s); {o['first_evaluation_s'] / d['first_evaluation_s']:.1f}x "
+                     f"the time above.")
+    return "\n".join(lines) + ("\n\n" if lines else "")
 
 
 def _hhmm(utc: str) -> str:

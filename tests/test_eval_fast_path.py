@@ -111,6 +111,32 @@ def test_kernel_is_the_numpy_computation(p, groups):
             assert np.allclose(boot[g, j], w[:, sel].astype(np.float64) @ e[sel], rtol=1e-12, atol=0)
 
 
+def test_kernel_sums_do_not_depend_on_the_thread_count():
+    """Each bootstrap row is summed by one thread in track order: 1 and 2 threads, the same bytes."""
+    import numba
+
+    rng = np.random.default_rng(11)
+    c, p, nbins, b_n = 3000, 41, 17, 12
+    xt = rng.normal(0, 3, (c, p)).astype(np.float32)
+    px = xt + rng.normal(0, 0.5, (c, p)).astype(np.float32)
+    bins = rng.integers(0, nbins, (2, c))
+    w = poisson_bootstrap_weights(c, b_n, rng)
+    results = []
+    old = numba.get_num_threads()
+    try:
+        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(threads)
+            rx, ry = np.empty(c, np.float32), np.empty(c, np.float32)
+            block, boot = np.zeros((2, nbins, p)), np.zeros((2, nbins, b_n, p))
+            accumulate_block(px, px[::-1].copy(), xt, xt[::-1].copy(), bins, w, rx, ry, block, boot, rmse_plan(p))
+            results.append((rx, ry, block, boot))
+    finally:
+        numba.set_num_threads(old)
+    for a, b in zip(*results):
+        assert np.array_equal(a, b)
+    assert results[0][3].any()
+
+
 def test_poisson_weights_are_the_inverse_cdf():
     u = np.random.default_rng([4, 2]).random((7, 5000), dtype=np.float32)
     expect = np.searchsorted(_POISSON1_CDF, u, side="right").astype(np.float32)
