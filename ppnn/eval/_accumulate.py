@@ -2,8 +2,8 @@
 
 :func:`accumulate_block` adds what :func:`ppnn.eval.evaluation.evaluate_cut_definitions`
 keeps for one block of tracks of one method: one parallel numba pass over the
-predictions, then numpy sums and BLAS products over the block's score bins (one
-reused (G, c, P) float64 buffer of squared errors).  For each track ``i`` of the
+predictions into a reused (G, c, P) float64 buffer of squared errors (rows grouped by
+score bin), then one numba pass, parallel over the bootstrap replicates, for the sums.  For each track ``i`` of the
 block (c tracks, P planes):
 
 * ``dx_ip = x^_ip - x_ip`` and ``dy_ip`` in float64 (mm);
@@ -15,19 +15,17 @@ block (c tracks, P planes):
 * added to the block's sum of its score bin (rows in track order: the float64 value
   of numpy's ``sum(axis=0)`` of the bin's rows) - the caller adds the block's sums to
   the totals;
-* and ``w[b, i]`` times it to the bootstrap sums of its bin, replicate ``b``: per bin
-  the float64 matrix product ``w[:, bin] @ e[bin]`` (B, P), added to the totals.
+* and ``w[b, i]`` times it to the bootstrap sums of its bin, replicate ``b`` (float64
+  products and sums in track order, zero weights skipped; each replicate by one thread).
 
 Shapes: ``px, py, xt, yt`` (c, P) float32/float64; ``bins`` (G, c) int64 (score bin of
 each track per group); ``w`` (B, c) float32 Poisson weights; ``rmse_x, rmse_y`` (c,)
 float32 outputs; ``block_sq`` (G, J+1, P) float64, zero on entry; ``boot`` (G, J+1, B, P)
 float64 running totals.
 
-The cost is ``B`` multiply-adds per track and plane in the BLAS (zero weights included:
-a dense product is ~10x faster per operation than the skipping loop it replaced, which
-did 0.63 B), plus one pass over the predictions.  Measured on 298 454 tracks x 201
-planes, 32 replicates, 2 methods, this 2-core machine: 1.7 s -> 0.9 s (the loop it
-replaced, numba, one thread).
+The cost is about ``0.63 B`` multiply-adds per track and plane (Poisson(1) zero weights
+skipped), plus one pass over the predictions.  Every sum is taken in the order of the
+serial kernel this replaced, so the results are its bytes on any number of threads.
 """
 
 from __future__ import annotations

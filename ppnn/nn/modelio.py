@@ -172,10 +172,12 @@ def _torch_net(config: Any, state: Mapping[str, np.ndarray]) -> Any:
     """The torch module of ``config`` with the tensors ``state`` (eval mode, no gradients)."""
     import torch
 
-    if type(config).__name__ == "PPNNPlusConfig":
-        from ppnn.nn.plus import PPNNPlus as net_class  # imported only for such a model
-    else:
+    from ppnn.nn.config import PPNNConfig
+
+    if isinstance(config, PPNNConfig):
         from ppnn.nn.network import PPNN as net_class
+    else:  # a PPNNPlusConfig (load_model accepts no other architecture)
+        from ppnn.nn.plus import PPNNPlus as net_class
     net = net_class(config)
     net.load_state_dict({k: torch.from_numpy(np.array(v, dtype=np.float32)) for k, v in state.items()})
     net.eval()
