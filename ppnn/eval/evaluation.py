@@ -46,15 +46,16 @@ any k in well under a second):
   score bin: the weighted sums (G, J+1, B, P) float32 and weight totals (G, J+1, B);
   sums are additive over bins, so the band for any cut costs one sum too.  Build
   cost about 0.63 G B N P multiply-adds (zero weights skipped; float64 products and
-  sums, stored float32); memory with the defaults (J+1 = 201, B = 64, P = 201): 10.3 MB per method and group (20.7 MB float64 while building).
+  sums, stored float32); memory with the defaults (J+1 = 201, B = 64, P = 201):
+  10.3 MB per method and group (20.7 MB float64 while building).
 * **one pass per block.**  Per block and method,
   :func:`ppnn.eval._accumulate.accumulate_block` makes the differences and the
   per-track RMSE (numba, parallel; numpy's summation order: the float32 values of
   ``sqrt(mean(d * d))`` bit for bit), the binned sums (numpy's per-bin
   ``sum(axis=0)``, bit for bit) and the bootstrap sums (numba, parallel over
   replicates); its squared-error buffer and the prediction buffers are reused from
-  block to block.  Methods evaluated together share the reading, the cut fits and the bootstrap weights, and each method's
-  sums depend on its own paths only, so evaluating methods together or one by one
+  block to block.  Methods evaluated together share the reading, the cut fits and
+  the bootstrap weights, and each method's sums depend on its own paths only, so evaluating methods together or one by one
   gives the same arrays (the app evaluates the methods it shows in one pass).
 
 Total for 400 k tracks and 4 methods under ``"all"``: about 12 MB of per-track
