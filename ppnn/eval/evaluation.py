@@ -55,8 +55,9 @@ any k in well under a second):
   ``sum(axis=0)``, bit for bit) and the bootstrap sums (numba, parallel over
   replicates); its squared-error buffer and the prediction buffers are reused from
   block to block.  Methods evaluated together share the reading, the cut fits and
-  the bootstrap weights, and each method's sums depend on its own paths only, so evaluating methods together or one by one
-  gives the same arrays (the app evaluates the methods it shows in one pass).
+  the bootstrap weights, and each method's sums depend on its own paths only, so
+  evaluating methods together or one by one gives the same arrays (the app
+  evaluates the methods it shows in one pass).
 
 Total for 400 k tracks and 4 methods under ``"all"``: about 12 MB of per-track
 RMSE, 8 MB of deviations, 42 MB of bootstrap sums (twice that under ``"study"``).
