@@ -1,4 +1,4 @@
-"""Distributed scans (ppnn.dist on Dask): throughput per worker, HDF5 vs Zarr, a long job, a scaling model.
+"""Distributed scans (ppnn.distributed on Dask): throughput per worker, HDF5 vs Zarr, a long job, a scaling model.
 
     .venv/bin/python bench/bench_dist.py [--long 1000000,10000000] [--json bench/results/dist.json]
 
@@ -46,12 +46,12 @@ import numpy as np
 from distributed import as_completed
 
 from ppnn.bench.streaming import write_synthetic_trackset
-from ppnn.dist.cluster import ClusterConfig, connect
-from ppnn.dist.jobs import RecoJob, RecoSpec
-from ppnn.dist.partials import add_partials, empty_bin_partial
-from ppnn.dist.scan import _reduce
-from ppnn.dist.sources import open_source
-from ppnn.dist.tasks import _step, reco_bin_task
+from ppnn.distributed.cluster import ClusterConfig, connect
+from ppnn.distributed.jobs import RecoJob, RecoSpec
+from ppnn.distributed.partials import add_partials, empty_bin_partial
+from ppnn.distributed.scan_job import _reduce
+from ppnn.distributed.sources import open_source
+from ppnn.distributed.tasks import _step, reco_bin_task
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -80,7 +80,7 @@ def fit(sizes: list[int], seconds: list[float]) -> dict:
 
 # ----------------------------------------------------------------------------- Zarr vs HDF5
 def zarr_task(job: RecoJob, path: str, lo: int, hi: int) -> dict:
-    """:func:`ppnn.dist.tasks.reco_bin_task` reading a Zarr store instead of the HDF5 file."""
+    """:func:`ppnn.distributed.tasks.reco_bin_task` reading a Zarr store instead of the HDF5 file."""
     import zarr  # bench-only dependency
 
     step = _step(job)
@@ -197,9 +197,9 @@ def _timed(task, *args):
 def cpu_costs(tmp: Path) -> dict:
     """CPU seconds per proton (simulate, fused scan) and per track (reconstruct+bin) inside the tasks,
     on one single-threaded worker: the cost a dedicated core pays, whatever the load of this machine."""
-    from ppnn.dist.jobs import SimJob
-    from ppnn.dist.sources import SourceHeader
-    from ppnn.dist.tasks import scan_task, simulate_task
+    from ppnn.distributed.jobs import SimJob
+    from ppnn.distributed.sources import SourceHeader
+    from ppnn.distributed.tasks import scan_task, simulate_task
     from ppnn.io.trackset import TrackSetMeta
     from ppnn.sim.phantom import get_phantom
     from ppnn.sim.transport import SimulationConfig

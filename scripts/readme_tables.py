@@ -3,7 +3,7 @@
 Run from the repository root: ``.venv/bin/python scripts/readme_tables.py [--check]``.
 A generated section sits between ``<!-- BEGIN generated:NAME -->`` and
 ``<!-- END generated:NAME -->``; only the names in :data:`SECTIONS` are rewritten
-(others, e.g. ``generated:reproduction`` written by ``scripts/reproduction.py``, are
+(others, e.g. ``generated:reproduction`` written by ``scripts/write_reproduction.py``, are
 left as they are). Every number in those sections comes from a file under
 ``bench/results/`` or ``docs/quality.json``; a section whose file is absent says so
 in one line. ``--check`` writes nothing and exits 1 when a file is out of date.

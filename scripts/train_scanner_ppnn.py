@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import dataclasses
 
-    from ppnn.analysis.scanner import SCANNER_METHODS, comparison_table
+    from ppnn.analysis.scanner_figures import SCANNER_METHODS, comparison_table
     from ppnn.nn.plus import mlp_baseline_operator
     from ppnn.reco.mlp import mlp_operator
     from ppnn.reco.mlp_coefficients import coefficients_for
@@ -187,11 +187,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _write_figures(result: dict, out: Path) -> None:
-    """``scanner-degradation[-3sigma].png`` and ``.csv``: :func:`ppnn.analysis.scanner.degradation_figure`."""
+    """``scanner-degradation[-3sigma].png`` and ``.csv``: :func:`ppnn.analysis.scanner_figures.degradation_figure`."""
     import pandas as pd
 
     from ppnn.analysis.export import FigureExport, export_all
-    from ppnn.analysis.scanner import degradation_figure
+    from ppnn.analysis.scanner_figures import degradation_figure
 
     table = pd.DataFrame(result["table"])
     items = []

@@ -74,14 +74,14 @@ def test_build_and_write_report_tables_only(tmp_path):
 
 
 def test_report_command_degrades_gracefully(tmp_path, capsys):
-    from ppnn.cli import report
+    from ppnn.cli import report_command
 
     parser = argparse.ArgumentParser()
-    report.add_arguments(parser)
+    report_command.add_arguments(parser)
     args = parser.parse_args(["--out", str(tmp_path / "rep"), "--data-dir", str(tmp_path / "none"),
                               "--model-dir", str(tmp_path / "nomodels"), "--no-simulate", "--formats", "none",
                               "--no-progress"])
-    assert report.run(args) == 0
+    assert report_command.run(args) == 0
     md = (tmp_path / "rep" / "index.md").read_text()
     assert "Skipped figures" in md and "fig-230mev" in md and "fig-ppnn-hist" in md
     assert (tmp_path / "rep" / "sec-times.csv").exists()  # the study's numbers still shown

@@ -12,7 +12,7 @@ import pytest
 
 from ppnn.analysis.report import ReportInputs, build_report
 from ppnn.analysis.rmse import rmse_vs_depth_figure
-from ppnn.analysis.scanner import (
+from ppnn.analysis.scanner_figures import (
     bootstrap_rmse,
     comparison_table,
     degradation_figure,

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppnn.app import discovery, evalmerge, registry, sampling, settings, state, uploads
+from ppnn.app import discovery, evalmerge, figure_basket, sampling, settings, state, uploads
 from ppnn.core.errors import ModelError, PPNNError, TrackSetError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +70,7 @@ def _texts(at) -> str:
 
 
 # ------------------------------------------------------------------------------------------ every page
-FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_", "14_"))]  # 14_Scan: a figure once a job ran
+FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_", "14_"))]  # 14_Cluster_run: a figure once a job ran
 
 
 def test_navigation_lists_every_page():
@@ -426,9 +426,9 @@ def test_merged_evaluation_equals_joint_evaluation():
 def test_figure_registry_is_bounded_and_replaces():
     reg: dict = {}
     for i in range(5):
-        registry.register_figure(reg, f"Fig {i}", title="t", figure=None, table=None, page="p", max_items=3)
+        figure_basket.register_figure(reg, f"Fig {i}", title="t", figure=None, table=None, page="p", max_items=3)
     assert list(reg) == ["fig-2", "fig-3", "fig-4"]
-    registry.register_figure(reg, "Fig 3", title="new", figure=None, table=None, page="p", max_items=3)
+    figure_basket.register_figure(reg, "Fig 3", title="new", figure=None, table=None, page="p", max_items=3)
     assert list(reg) == ["fig-2", "fig-4", "fig-3"] and reg["fig-3"].title == "new"
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ppnn.analysis.efficiency import add_sigma_band, efficiency_summary, sigma_summary
+from ppnn.analysis.filter_figures import add_sigma_band, efficiency_summary, sigma_summary
 from ppnn.app import settings, state
 
 from test_app_pages import _assert_clean, _run, _spec, _texts  # the suite's AppTest helpers

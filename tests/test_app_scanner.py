@@ -1,7 +1,7 @@
 """The Scanner page (issue 11, item 5) under AppTest with tiny sizes, and its view helpers.
 
 The page is a thin layer: ``ppnn.app.scanner_view`` builds the scanner (``ppnn.sim.scanner``),
-simulates (``ppnn.sim.transport``) and tabulates (``ppnn.analysis.scanner``); ``ppnn.app.cached``
+simulates (``ppnn.sim.transport``) and tabulates (``ppnn.analysis.scanner_figures``); ``ppnn.app.cached``
 caches them on the widget values.
 """
 

@@ -24,7 +24,7 @@ from ppnn.bench.harness import (
     synthetic_measurements,
     write_json,
 )
-from ppnn.bench.plus import PLUS_METHODS
+from ppnn.bench.plus_timing import PLUS_METHODS
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
 from ppnn.core.parallel import fill_parallel

@@ -34,7 +34,7 @@ import pytest
 import uproot
 
 from ppnn.cli.main import COMMANDS, main
-from ppnn.io.paths import create_paths_datasets
+from ppnn.io.paths_file import create_paths_datasets
 from ppnn.io.trackset import write_trackset
 from ppnn.sim.synthetic import make_synthetic_trackset
 
@@ -299,7 +299,7 @@ def test_good_paths_still_work(files, capsys, tmp_path) -> None:
 # ----------------------------------------------------------------------------- last resort
 def test_main_flattens_an_unchecked_os_error(monkeypatch, capsys) -> None:
     """An OSError/h5py error no check caught is still one line (its newlines flattened), exit 2."""
-    import ppnn.cli.summary as summary
+    import ppnn.cli.summary_command as summary
 
     def boom(args):
         raise OSError("Unable to open file (file read failed: time = Mon\n, filename = 'x', errno = 21)")
@@ -312,7 +312,7 @@ def test_main_flattens_an_unchecked_os_error(monkeypatch, capsys) -> None:
 
 
 def test_main_names_the_file_of_an_os_error(monkeypatch, capsys) -> None:
-    import ppnn.cli.summary as summary
+    import ppnn.cli.summary_command as summary
 
     def boom(args):
         raise NotADirectoryError(20, "Not a directory", "f.txt/sub")

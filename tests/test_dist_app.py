@@ -1,4 +1,4 @@
-"""The app's Scan job (ppnn.app.scan_view): the same bytes as ``ppnn scan``, progress per stage,
+"""The app's Scan job (ppnn.app.cluster_view): the same bytes as ``ppnn scan``, progress per stage,
 one-line failures with the cluster closed; the torch code path of the estimator step on the CPU."""
 
 from __future__ import annotations
@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from distributed import KilledWorker, LocalCluster
 
-import ppnn.dist.cluster as dist_cluster
-import ppnn.dist.scan as dist_scan
-from ppnn.app import scan_view
+import ppnn.distributed.cluster as dist_cluster
+import ppnn.distributed.scan_job as dist_scan
+from ppnn.app import cluster_view
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
-from ppnn.dist.backend import CPUStep, make_step
-from ppnn.dist.cluster import ClusterConfig
-from ppnn.dist.partials import empty_bin_partial
+from ppnn.distributed.backend import CPUStep, make_step
+from ppnn.distributed.cluster import ClusterConfig
+from ppnn.distributed.partials import empty_bin_partial
 from ppnn.reco.registry import estimator_for_tracks
 from ppnn.sim.phantom import get_phantom
 from ppnn.sim.transport import SimulationConfig, simulate
@@ -37,24 +37,24 @@ class FakeBar:
 def test_app_job_gives_the_bytes_of_ppnn_scan(tmp_path, capsys) -> None:
     """The page's job (an embedded LocalCluster of one worker process, fused) and ``ppnn scan`` with its
     command line on another cluster (two in-process workers, stored tracks) write the same result files."""
-    req = scan_view.ScanRequest(protons=6000, physics="em", seed=7, protons_per_task=2000, workers=1)
-    bars = scan_view.StageBars(FakeBar)
+    req = cluster_view.ScanRequest(protons=6000, physics="em", seed=7, protons_per_task=2000, workers=1)
+    bars = cluster_view.StageBars(FakeBar)
     seen = []
-    out = scan_view.run_job(req, progress=bars, on_connect=lambda _c, info: seen.append(info))
+    out = cluster_view.run_job(req, progress=bars, on_connect=lambda _c, info: seen.append(info))
     assert out.out is None and seen and seen[0].embedded and seen[0].workers == 1
     assert bars.state == {"simulate+reconstruct+bin": (3, 3), "reduce": (2, 2)}  # 3 chunks, 2 tree additions
     assert bars.bars["reduce"].calls[-1] == (1.0, "Reduce (tree sum): 2 / 2 additions")
     run = json.loads(out.files["run.json"])
     assert run["protons_per_task"] == 2000 and run["cluster"]["workers"] == 1
-    summary = scan_view.run_summary(out)
+    summary = cluster_view.run_summary(out)
     assert (summary["seed"], summary["chunks"], summary["workers"], summary["bootstrap seed"]) == (7, 3, 1, 1)
     assert json.loads(out.files["result.json"])["meta"]["source"]["seed"] == 7
-    table = scan_view.result_table(out.result, req.method)
+    table = cluster_view.result_table(out.result, req.method)
     assert np.array_equal(table["rmse_mm"], out.result.rmse_mm) and 0 < table["fraction_kept"][0] <= 1
-    assert len(scan_view.result_figure(table).data) == 2  # the band and the curve
+    assert len(cluster_view.result_figure(table).data) == 2  # the band and the curve
 
     cli = tmp_path / "cli"
-    args = scan_view.ScanRequest(**{**req.__dict__, "fused": False, "protons_per_task": 4000}).cli_args(cli)
+    args = cluster_view.ScanRequest(**{**req.__dict__, "fused": False, "protons_per_task": 4000}).cli_args(cli)
     with LocalCluster(n_workers=2, processes=False, dashboard_address="127.0.0.1:0") as cluster:
         args[args.index("--workers"):args.index("--workers") + 2] = ["--scheduler", cluster.scheduler_address]
         assert main(args + ["--no-progress"]) == 0
@@ -62,7 +62,7 @@ def test_app_job_gives_the_bytes_of_ppnn_scan(tmp_path, capsys) -> None:
     for name in ("result.safetensors", "result.json"):
         assert (cli / name).read_bytes() == out.files[name], name
     # the same job with another seed is another result
-    other = scan_view.run_job(scan_view.ScanRequest(**{**req.__dict__, "seed": 8, "out": str(tmp_path / "kept")}))
+    other = cluster_view.run_job(cluster_view.ScanRequest(**{**req.__dict__, "seed": 8, "out": str(tmp_path / "kept")}))
     assert other.out == str((tmp_path / "kept").resolve()) and (tmp_path / "kept" / "result.json").is_file()
     assert other.files["result.safetensors"] != out.files["result.safetensors"]
 
@@ -80,10 +80,10 @@ def test_a_failed_job_is_one_line_and_its_cluster_is_closed(monkeypatch) -> None
 
     monkeypatch.setattr(dist_cluster, "LocalCluster", Recorded)
     monkeypatch.setattr(dist_scan, "scan_task", lost)  # runs in this process: in-process workers
-    monkeypatch.setattr(scan_view.ScanRequest, "cluster_config", lambda self: ClusterConfig(workers=1, processes=False))
-    req = scan_view.ScanRequest(protons=1000, physics="em", protons_per_task=500)
+    monkeypatch.setattr(cluster_view.ScanRequest, "cluster_config", lambda self: ClusterConfig(workers=1, processes=False))
+    req = cluster_view.ScanRequest(protons=1000, physics="em", protons_per_task=500)
     with pytest.raises(PPNNError, match=r"^the Dask job failed: KilledWorker") as exc:
-        scan_view.run_job(req)
+        cluster_view.run_job(req)
     assert "\n" not in str(exc.value)
     assert len(clusters) == 1 and clusters[0].status.name == "closed"
 
@@ -93,9 +93,9 @@ def test_bad_requests_are_one_line() -> None:
                       ({"cluster": "scheduler", "scheduler": "localhost"}, "scheduler"), ({"workers": 0}, "workers"),
                       ({"protons_per_task": True}, "protons per task")):
         with pytest.raises(PPNNError, match=match):
-            scan_view.ScanRequest(**kw)
-    assert scan_view.ScanRequest(cluster="scheduler", scheduler=" tcp://h:1 ").cluster_config().scheduler == "tcp://h:1"
-    assert scan_view.ScanRequest(workers=3).cluster_config().local_shape() == (3, 1)
+            cluster_view.ScanRequest(**kw)
+    assert cluster_view.ScanRequest(cluster="scheduler", scheduler=" tcp://h:1 ").cluster_config().scheduler == "tcp://h:1"
+    assert cluster_view.ScanRequest(workers=3).cluster_config().local_shape() == (3, 1)
 
 
 def test_device_cuda_without_cuda_is_one_line_before_any_cluster(tmp_path, capsys, monkeypatch) -> None:
@@ -139,7 +139,7 @@ def _page(tmp_path, monkeypatch, **state_):
     at = AppTest.from_file(str(ROOT / "app.py"), default_timeout=240)
     for k, v in state_.items():
         at.session_state[k] = v
-    return at.switch_page("pages/14_Scan.py").run()
+    return at.switch_page("pages/14_Cluster_run.py").run()
 
 
 def test_scan_page_runs_a_small_job_and_shows_a_failure_as_one_message(tmp_path, monkeypatch) -> None:

@@ -1,4 +1,4 @@
-"""ppnn.dist.exact, partials and result: exact fixed-point sums, counter-based bootstrap, finalisation."""
+"""ppnn.distributed.exact, partials and result: exact fixed-point sums, counter-based bootstrap, finalisation."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from ppnn.core.errors import PPNNError
-from ppnn.dist.exact import (INV_BITS, SQ_BITS, bin_squared_errors, checked_add, exact_column_totals,
+from ppnn.distributed.exact import (INV_BITS, SQ_BITS, bin_squared_errors, checked_add, exact_column_totals,
                              inv_beta2p2_fixed, poisson_weights, tree_sum)
-from ppnn.dist.jobs import BinSpec, RecoSpec
-from ppnn.dist.partials import add_partials, empty_bin_partial, load_partial, save_partial
-from ppnn.dist.result import finalize, load_result
+from ppnn.distributed.jobs import BinSpec, RecoSpec
+from ppnn.distributed.partials import add_partials, empty_bin_partial, load_partial, save_partial
+from ppnn.distributed.result import finalize, load_result
 from ppnn.eval.metrics import squared_error_per_track
 from ppnn.physics.scattering import inv_beta2p2_MeV2
 
@@ -153,7 +153,7 @@ def test_specs_are_validated() -> None:
 
 def test_torch_backend_bins_like_the_cpu_backend() -> None:
     """The CUDA code path (run on the CPU here: no GPU needed) gives the CPU backend's sums to rounding."""
-    from ppnn.dist.backend import CPUStep, make_step, torch_capable
+    from ppnn.distributed.backend import CPUStep, make_step, torch_capable
     from ppnn.reco.registry import make_estimator
 
     z = np.linspace(0.0, 200.0, 21)

@@ -1,4 +1,4 @@
-"""ppnn.dist with worker processes: a worker killed mid-job is replaced and its chunks rerun, and the
+"""ppnn.distributed with worker processes: a worker killed mid-job is replaced and its chunks rerun, and the
 result is the same bytes as an undisturbed run (nothing lost, nothing counted twice)."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import signal
 
 import numpy as np
 
-from ppnn.dist.cluster import ClusterConfig, connect
-from ppnn.dist.scan import run_reco_bin, run_scan
-from ppnn.dist.sources import open_source
+from ppnn.distributed.cluster import ClusterConfig, connect
+from ppnn.distributed.scan_job import run_reco_bin, run_scan
+from ppnn.distributed.sources import open_source
 from test_dist_scan import write_tracks
 
 

@@ -1,4 +1,4 @@
-"""ppnn.dist.radiograph: radiograph partial sums on a LocalCluster, the same for any cluster and
+"""ppnn.distributed.radiograph_job: radiograph partial sums on a LocalCluster, the same for any cluster and
 chunking, equal to ppnn.imaging.radiograph.make_radiograph without cuts."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from ppnn.core.errors import PPNNError
-from ppnn.dist.cluster import ClusterConfig, connect
-from ppnn.dist.radiograph import RadiographJob, run_radiograph
+from ppnn.distributed.cluster import ClusterConfig, connect
+from ppnn.distributed.radiograph_job import RadiographJob, run_radiograph
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph
 
 

@@ -1,4 +1,4 @@
-"""ppnn.dist on a real LocalCluster: the same bytes on 1 and 2 workers and any chunking, resuming,
+"""ppnn.distributed on a real LocalCluster: the same bytes on 1 and 2 workers and any chunking, resuming,
 simulate stage vs ppnn.sim.transport.simulate, fused vs stored scans, the ``ppnn scan`` command."""
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from distributed import LocalCluster
 from ppnn import __version__
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
-from ppnn.dist.cluster import ClusterConfig
-from ppnn.dist.jobs import BinSpec, RecoSpec
-from ppnn.dist.scan import run_scan
-from ppnn.dist.sources import ChunkedTrackStore
+from ppnn.distributed.cluster import ClusterConfig
+from ppnn.distributed.jobs import BinSpec, RecoSpec
+from ppnn.distributed.scan_job import run_scan
+from ppnn.distributed.sources import ChunkedTrackStore
 from ppnn.eval.metrics import rmse_per_depth
 from ppnn.io.trackset import TrackSetMeta, TrackSetWriter, read_trackset
 from ppnn.reco.pipeline import reconstruct

@@ -53,7 +53,7 @@ SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
 SECTIONS = {"Start": ["Home", "Data", "Models"],
             "Figures": ["RMSE vs depth", "Deviation distributions", "Error vs deviation", "Track explorer",
                         "Second derivative", "Slab phantom", "Execution time", "Imaging", "Scanner"],
-            "PPNN": ["Training history", "Train"], "Scale out": ["Scan"]}
+            "PPNN": ["Training history", "Train"], "Scale out": ["Cluster run"]}
 
 pytestmark = [
     pytest.mark.e2e,
@@ -782,7 +782,7 @@ def test_scan_page(ui):
     """Scan: a small Dask job on a LocalCluster of one worker process with every control (stored stages,
     a kept output folder); one progress bar per stage and the loopback dashboard link while it runs; the
     result figure and its files; then a bad scheduler address is one message."""
-    ui.goto("Scan", chart=False)
+    ui.goto("Cluster run", chart=False)
     ui.number("scan_protons", 3000, submit=False)
     ui.radio("scan_physics", "em")
     ui.select("scan_method", "slp")

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from ppnn.analysis.report import ReportInputs, build_report, write_report
-from ppnn.analysis.reproduction import (
+from ppnn.analysis.reproduction_table import (
     format_estimate,
     reproduction_figure,
     reproduction_markdown,

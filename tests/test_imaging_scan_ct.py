@@ -22,7 +22,7 @@ from gatefiles import HALF_NM_MM, write_root
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, read_ct
-from ppnn.imaging.scan_ct import ScanCTConfig, angle_weights_rad, check_angle_coverage, ct_from_tracks
+from ppnn.imaging.ct_from_tracks import ScanCTConfig, angle_weights_rad, check_angle_coverage, ct_from_tracks
 from ppnn.io.trackset import concat_tracksets, write_trackset
 from ppnn.sim.voxel_transport import simulate_voxel
 

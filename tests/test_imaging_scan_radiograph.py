@@ -11,7 +11,7 @@ import pytest
 
 from ppnn.cli.main import main
 from ppnn.imaging.radiograph import read_radiograph
-from ppnn.imaging.scan_radiograph import radiograph_from_tracks
+from ppnn.imaging.radiograph_from_tracks import radiograph_from_tracks
 from ppnn.imaging.wepl import wepl_mm
 from ppnn.io.trackset import tracks_from_arrays, write_trackset
 from ppnn.reco.slp import SLPEstimator

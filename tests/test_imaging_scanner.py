@@ -12,9 +12,9 @@ from scipy import stats
 
 from ppnn.cli.main import main
 from ppnn.core.errors import PhysicsConfigError, PPNNError
-from ppnn.dist.radiograph import RadiographJob
+from ppnn.distributed.radiograph_job import RadiographJob
 from ppnn.imaging.ct import CTConfig, make_ct_multi
-from ppnn.imaging.paths import block_inputs, path_model
+from ppnn.imaging.path_models import block_inputs, path_model
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi, read_radiograph
 from ppnn.nn.shipped import select_shipped_model
 from ppnn.reco.registry import make_estimator

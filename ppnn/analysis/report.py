@@ -15,10 +15,10 @@ Figure ids (from the study's labels): ``fig-rmse``, ``fig-ppnn-hist``,
 fraction of protons kept: MLP and PPNN with k-sigma cuts, PPNN+ with its learned filter;
 figure and table) and ``fig-reliability`` (predicted vs observed coverage); and
 ``tab-reproduction``: the study's quantitative claims beside ours under the four
-cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction`); and
+cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction_table`); and
 ``fig-scanner`` (issue 11): the study's PPNN (trained on ideal data) on a scanner's measured
 inputs beside the PPNN trained on that scanner and the tracker-aware MLP
-(:func:`ppnn.analysis.scanner.degradation_figure`, from the result file of
+(:func:`ppnn.analysis.scanner_figures.degradation_figure`, from the result file of
 ``scripts/train_scanner_ppnn.py``).
 The sigma cuts of the figures follow ``ReportInputs.cut`` (a
 :class:`~ppnn.eval.cuts.CutDefinition`: the evaluations are built with it, and the
@@ -41,9 +41,9 @@ import pandas as pd
 
 from ppnn.analysis import (
     delta_rmse as dr,
-    efficiency as ef,
-    reproduction as rp,
-    scanner as scn,
+    filter_figures as ef,
+    reproduction_table as rp,
+    scanner_figures as scn,
     deviations as dv,
     error_vs_deviation as evd,
     examples as ex,

@@ -6,7 +6,7 @@ Two layers:
   (environment knobs), :mod:`~ppnn.app.state` (session defaults, cut
   choice), :mod:`~ppnn.app.uploads` (size limit, validation, atomic
   never-overwriting saves), :mod:`~ppnn.app.discovery` (data sets and
-  models on disk), :mod:`~ppnn.app.registry` (figures of the session
+  models on disk), :mod:`~ppnn.app.figure_basket` (figures of the session
   for the zip export), :mod:`~ppnn.app.sampling` (browser subsampling).
 * The thin Streamlit layer the pages share: :mod:`~ppnn.app.shell`
   (page set-up and the global sidebar), :mod:`~ppnn.app.cached`

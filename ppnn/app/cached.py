@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
-from ppnn.analysis import efficiency as efficiency_figs
+from ppnn.analysis import filter_figures as efficiency_figs
 from ppnn.app import discovery, scanner_view, views
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.evalmerge import merge_evaluations, select_methods

@@ -20,7 +20,7 @@ from ppnn.analysis import imaging as ai
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, write_ct
 from ppnn.imaging.fom import ct_radial_esf, radiograph_edge_esf, write_mha
-from ppnn.imaging.paths import TRUE_PATH
+from ppnn.imaging.path_models import TRUE_PATH
 from ppnn.imaging.radiograph import Radiograph, RadiographConfig, make_radiograph_multi, write_radiograph
 from ppnn.reco.registry import ESTIMATORS
 from ppnn.sim.voxel_phantom import Box, Cylinder, VoxelPhantom, load_phantom

@@ -19,7 +19,7 @@ from typing import Any
 import streamlit as st
 
 from ppnn.analysis import export as ax
-from ppnn.app import cached, discovery, registry, state
+from ppnn.app import cached, discovery, figure_basket, state
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.app.settings import display_path
 from ppnn.nn.shipped import select_shipped_model
@@ -65,7 +65,7 @@ def figure_bytes(fig: Any, fmt: str) -> bytes:
         return ax.figure_bytes(fig, fmt)
 
 
-def zip_bytes(records: list[registry.FigureRecord]) -> bytes:
+def zip_bytes(records: list[figure_basket.FigureRecord]) -> bytes:
     """All registered figures (PNG, SVG, PDF, CSV each) in one zip, via the analysis export."""
     items = [ax.FigureExport(figure_id=rec.name, figure=rec.figure, tables={"": rec.table, **rec.extra_tables})
              for rec in records]
@@ -110,7 +110,7 @@ def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None
     summary : pandas.DataFrame, optional
         A summary table exported with the figure in the zip (``<name>-summary.csv``).
     """
-    slug = registry.figure_slug(name)
+    slug = figure_basket.figure_slug(name)
     if height:
         fig.update_layout(height=height)
     # theme=None: the figure's own layout (ppnn.analysis.style), as exported; Streamlit's theme wraps titles
@@ -128,7 +128,7 @@ def show_figure(name: str, fig: Any, table: Any, *, page: str, title: str | None
         "⬇ CSV", data=_lazy(lambda t: t.to_csv(index=False).encode(), table), file_name=f"{slug}.csv",
         mime=_MIME["csv"], key=f"{page}_dl_{slug}_csv", on_click="ignore",
     )
-    registry.register_figure(_registry(), name, title=title or name, figure=fig, table=table, page=page,
+    figure_basket.register_figure(_registry(), name, title=title or name, figure=fig, table=table, page=page,
                              extra_tables={"summary": summary} if summary is not None else None)
     _draw_zip_button()
 
@@ -141,7 +141,7 @@ def _draw_zip_button() -> None:
     slot = getattr(_RUN, "zip_slot", None)
     if slot is None:
         return
-    records = registry.registered_figures(_registry())
+    records = figure_basket.registered_figures(_registry())
     _RUN.zip_draws = getattr(_RUN, "zip_draws", 0) + 1
     if not records:
         slot.caption("Figures you open are collected here for a zip export.")

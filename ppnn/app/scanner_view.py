@@ -2,7 +2,7 @@
 small set through it, and compare the path estimators on what it measures (issue 11).
 
 Thin layer over :mod:`ppnn.sim.scanner` (the validated description), :func:`ppnn.sim.transport.simulate`
-and :mod:`ppnn.analysis.scanner` (tables and figures); :mod:`ppnn.app.cached` keys these functions on
+and :mod:`ppnn.analysis.scanner_figures` (tables and figures); :mod:`ppnn.app.cached` keys these functions on
 the widget values, and ``pages/13_Scanner.py`` only draws.  The phantom is the study's 200 mm of
 water at 200 MeV, the set-up of the shipped scanner-trained PPNN (docs/scanner.md).
 """
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ppnn.analysis import scanner as asc
+from ppnn.analysis import scanner_figures as asc
 from ppnn.analysis import style
 from ppnn.analysis.rmse import rmse_vs_depth_figure
 from ppnn.core.errors import ModelError, PPNNError
@@ -239,7 +239,7 @@ def rmse_view(ts: Any, methods: Sequence[str], cut: str, models: Mapping[str, tu
 
 
 def degradation_view(table: pd.DataFrame, cut: str) -> tuple[Any, pd.DataFrame] | None:
-    """(figure, table) of :func:`ppnn.analysis.scanner.degradation_figure` when ``table`` has the study's
+    """(figure, table) of :func:`ppnn.analysis.scanner_figures.degradation_figure` when ``table`` has the study's
     PPNN and the tracker-aware MLP; None otherwise."""
     have = set(table["method"])
     if not {"ppnn-study", "mlp-tracker"} <= have:

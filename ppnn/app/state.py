@@ -51,7 +51,7 @@ PAGE_TABLE: tuple[tuple[str, str, str | None, str], ...] = (
     ("13_Scanner.py", "Scanner", None, "Figures"),
     ("10_Training_history.py", "Training history", None, "PPNN"),
     ("11_Train.py", "Train", None, "PPNN"),
-    ("14_Scan.py", "Scan", None, "Scale out"),
+    ("14_Cluster_run.py", "Cluster run", None, "Scale out"),
 )
 
 #: sidebar cut options: no cut, 1/2/3 sigma, or a free k

@@ -13,7 +13,7 @@ Timings are of one projection (x with theta); a full track set is twice that
 written) is timed separately from warm buffers.
 
 Functions here are importable (the app's execution-time page and the report use
-them); ``python -m ppnn bench`` is the command line (:mod:`ppnn.cli.bench`).
+them); ``python -m ppnn bench`` is the command line (:mod:`ppnn.cli.bench_command`).
 
 JSON schema written by :func:`run_benchmark` / :func:`write_json`::
 
@@ -58,7 +58,7 @@ from ppnn.core.resources import peak_rss_MB
 from ppnn.io.atomic import write_json_atomic
 from ppnn.nn.modelio import LoadedModel, load_model
 from ppnn.nn.shipped import SHIPPED_MODELS_DIR, select_shipped_model
-from ppnn.bench.plus import PLUS_METHODS, PlusBenchPredict, compute_bound, plus_context
+from ppnn.bench.plus_timing import PLUS_METHODS, PlusBenchPredict, compute_bound, plus_context
 from ppnn.reco.base import estimator_metadata
 from ppnn.reco.registry import ESTIMATORS, make_estimator
 from ppnn.sim.phantom import water_phantom
@@ -108,7 +108,7 @@ BENCH_ONLY: dict[str, str] = {
 
 #: every method the harness times: the registry's one-projection estimators (ppnn.reco.registry),
 #: the bench-only wrappers, and PPNN+ (both projections in; one projection's path and sigma
-#: timed, ppnn.bench.plus) in its fused default form and the torch reference
+#: timed, ppnn.bench.plus_timing) in its fused default form and the torch reference
 ALL_METHODS: dict[str, str] = {**{name: e.description for name, e in ESTIMATORS.items() if not e.both_projections},
                                **BENCH_ONLY, **PLUS_METHODS}
 
@@ -165,7 +165,7 @@ class BenchConfig:
         planes (``select_shipped_model(arch="ppnn-plus")``, full physics).
     compute_bound : bool
         With a ``ppnn-plus*`` row: measure the network's compute bound on these threads
-        (:func:`ppnn.bench.plus.compute_bound`).
+        (:func:`ppnn.bench.plus_timing.compute_bound`).
     """
 
     n_tracks: int = 1_600_000

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 
 __all__ = ["add_beam_arguments", "add_output_arguments", "check_output_arguments"]
 
@@ -33,9 +33,9 @@ def add_output_arguments(parser: argparse.ArgumentParser, *, cut_help: str, out_
 
 
 def check_output_arguments(args: argparse.Namespace) -> None:
-    """Check ``--out``, ``--mha`` and ``--model`` before any work (:mod:`ppnn.cli.paths`: one-line errors)."""
-    paths.output_file(args.out, option="--out")
+    """Check ``--out``, ``--mha`` and ``--model`` before any work (:mod:`ppnn.cli.pathcheck`: one-line errors)."""
+    pathcheck.output_file(args.out, option="--out")
     if args.mha:
-        paths.output_file(args.mha, option="--mha")
+        pathcheck.output_file(args.mha, option="--mha")
     if args.model is not None:
-        paths.model_dir(args.model)
+        pathcheck.model_dir(args.model)

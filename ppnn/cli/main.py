@@ -10,7 +10,7 @@ Commands are imported lazily so that ``--help`` stays fast and a heavy import
 (torch, plotly) is paid only by the command that needs it.  User errors are
 raised as :class:`ppnn.core.errors.PPNNError` (or ``ValueError``) and printed as one
 line on stderr with exit status 2, never as a traceback.  Paths are checked at the
-top of each command by :mod:`ppnn.cli.paths`; an ``OSError`` (h5py errors included)
+top of each command by :mod:`ppnn.cli.pathcheck`; an ``OSError`` (h5py errors included)
 that still escapes is the last resort, printed the same way with its text flattened.
 """
 
@@ -28,18 +28,18 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: command name -> module implementing it
 COMMANDS: dict[str, str] = {
-    "simulate": "ppnn.cli.simulate",
-    "validate-physics": "ppnn.cli.validate_physics",
-    "import-gate": "ppnn.cli.import_gate",
-    "summary": "ppnn.cli.summary",
-    "calibrate-mlp": "ppnn.cli.calibrate_mlp",
-    "train": "ppnn.cli.train",
-    "reconstruct": "ppnn.cli.reconstruct",
-    "evaluate": "ppnn.cli.evaluate",
-    "report": "ppnn.cli.report",
-    "bench": "ppnn.cli.bench",
-    "radiograph": "ppnn.cli.radiograph", "ct": "ppnn.cli.ct",
-    "scan": "ppnn.cli.scan",
+    "simulate": "ppnn.cli.simulate_command",
+    "validate-physics": "ppnn.cli.validate_physics_command",
+    "import-gate": "ppnn.cli.import_gate_command",
+    "summary": "ppnn.cli.summary_command",
+    "calibrate-mlp": "ppnn.cli.calibrate_mlp_command",
+    "train": "ppnn.cli.train_command",
+    "reconstruct": "ppnn.cli.reconstruct_command",
+    "evaluate": "ppnn.cli.evaluate_command",
+    "report": "ppnn.cli.report_command",
+    "bench": "ppnn.cli.bench_command",
+    "radiograph": "ppnn.cli.radiograph_command", "ct": "ppnn.cli.ct_command",
+    "scan": "ppnn.cli.scan_command",
 }
 
 

@@ -55,7 +55,7 @@ from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_keep
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
-from ppnn.imaging.paths import TRUE_PATH, PathModel, block_inputs, path_model
+from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
 from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam

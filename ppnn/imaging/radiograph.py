@@ -13,7 +13,7 @@ The protons come from the voxel transport (:mod:`ppnn.sim.voxel_transport`): a
 parallel field over the image, the ideal scanner (entry and exit positions, angles and
 energies measured exactly) by default.  With ``RadiographConfig.scanner`` the tracker
 planes and the energy detector are simulated too, and the paths, the WEPL and the cuts
-use what the scanner measures (:func:`ppnn.imaging.paths.block_inputs`: the tracker lines
+use what the scanner measures (:func:`ppnn.imaging.path_models.block_inputs`: the tracker lines
 extrapolated to the faces, the detector's exit energy, the entry energy estimated as the
 beam energy less the mean upstream loss).
 """
@@ -38,7 +38,7 @@ from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_bin_mean
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
-from ppnn.imaging.paths import PathModel, block_inputs, path_model
+from ppnn.imaging.path_models import PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
 from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom

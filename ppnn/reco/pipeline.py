@@ -42,7 +42,7 @@ from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.resources import peak_rss_MB
 from ppnn.io.atomic import atomic_path
-from ppnn.io.paths import create_paths_datasets, create_sigma_datasets
+from ppnn.io.paths_file import create_paths_datasets, create_sigma_datasets
 from ppnn.io.trackset import open_trackset
 from ppnn.nn.modelio import LoadedModel
 from ppnn.reco.base import PathEstimator, estimator_metadata

@@ -1,6 +1,6 @@
 """The Scan page's job (no Streamlit): a ``ppnn scan``-style Dask job from the app, its progress and result.
 
-Thin layer over :func:`ppnn.dist.scan.run_scan` (the function behind ``ppnn scan``):
+Thin layer over :func:`ppnn.distributed.scan_job.run_scan` (the function behind ``ppnn scan``):
 
 * :class:`ScanRequest` - the page's choices (protons, physics, method, seed, chunking,
   a LocalCluster of ``workers`` or a scheduler address), validated on construction, with
@@ -31,12 +31,12 @@ from distributed import KilledWorker
 from distributed.comm.core import CommClosedError
 
 from ppnn.analysis.rmse import rmse_vs_depth_figure
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.core.errors import PPNNError
-from ppnn.dist.cluster import ClusterConfig, ClusterInfo, machine_cores
-from ppnn.dist.jobs import BinSpec, RecoSpec
-from ppnn.dist.result import ScanResult
-from ppnn.dist.scan import Progress, run_scan
+from ppnn.distributed.cluster import ClusterConfig, ClusterInfo, machine_cores
+from ppnn.distributed.jobs import BinSpec, RecoSpec
+from ppnn.distributed.result import ScanResult
+from ppnn.distributed.scan_job import Progress, run_scan
 from ppnn.sim.phantom import get_phantom
 from ppnn.sim.transport import SimulationConfig
 
@@ -64,7 +64,7 @@ SCAN_PHYSICS: tuple[str, ...] = ("full", "em")
 CLUSTER_MODES: tuple[str, ...] = ("local", "scheduler")
 #: the files of a finished scan that the page offers (result and provenance; no tracks, no partials)
 RESULT_FILES: tuple[str, ...] = ("result.safetensors", "result.json", "run.json")
-#: progress stages of :func:`ppnn.dist.scan.run_scan`, as the page names them
+#: progress stages of :func:`ppnn.distributed.scan_job.run_scan`, as the page names them
 STAGE_LABELS: dict[str, str] = {"simulate": "Simulate", "reconstruct+bin": "Reconstruct and bin",
                                 "simulate+reconstruct+bin": "Simulate, reconstruct and bin (fused)",
                                 "reduce": "Reduce (tree sum)"}
@@ -200,7 +200,7 @@ class StageBars:
         return f"{STAGE_LABELS.get(stage, stage)}: {done:,} / {total:,} {unit}"
 
     def __call__(self, stage: str, done: int, total: int) -> None:
-        """The :data:`ppnn.dist.scan.Progress` callback."""
+        """The :data:`ppnn.distributed.scan_job.Progress` callback."""
         bar = self.bars.get(stage)
         if bar is None:
             bar = self.bars[stage] = self._new_bar(self.text(stage, 0, total))
@@ -215,7 +215,7 @@ _CLUSTER_ERRORS = (KilledWorker, CommClosedError, TimeoutError, asyncio.Cancelle
 
 def run_job(request: ScanRequest, *, progress: Progress | None = None,
             on_connect: Callable[[Any, ClusterInfo], None] | None = None) -> ScanOutcome:
-    """Run ``request`` with :func:`ppnn.dist.scan.run_scan` and read its files back.
+    """Run ``request`` with :func:`ppnn.distributed.scan_job.run_scan` and read its files back.
 
     The output folder is ``request.out`` (checked like ``ppnn scan --out``; an interrupted
     job there resumes from its chunk files), or a temporary folder removed afterwards.
@@ -227,7 +227,7 @@ def run_job(request: ScanRequest, *, progress: Progress | None = None,
         Bad input, or the job failed on the cluster (one line).
     """
     if request.out:
-        out = paths.output_dir(request.out, option="output folder")
+        out = pathcheck.output_dir(request.out, option="output folder")
         return _run(request, out, progress, on_connect, str(out.resolve()))
     with tempfile.TemporaryDirectory(prefix="ppnn-scan-") as tmp:
         return _run(request, Path(tmp) / "scan", progress, on_connect, None)
@@ -236,7 +236,7 @@ def run_job(request: ScanRequest, *, progress: Progress | None = None,
 def _message(exc: BaseException) -> str:
     """One line of ``exc`` (some Dask errors cannot be printed outside the scheduler)."""
     try:
-        return paths.one_line(exc) or "no message"
+        return pathcheck.one_line(exc) or "no message"
     except Exception:  # noqa: BLE001 - str() of a foreign exception
         return "no message"
 

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.cli.progress import stage_bars
 from ppnn.core.errors import PPNNError
 
@@ -60,23 +60,23 @@ def run(args: argparse.Namespace) -> int:
     """Run the scan into ``--out``; print a one-line summary; returns 0."""
     # the dask/numba stack is imported here: `ppnn --help` imports every command module
     # (distributed 2 s, numba 1 s, pandas 1 s on this machine, python -X importtime)
-    from ppnn.dist.cluster import ClusterConfig
-    from ppnn.dist.jobs import BinSpec, RecoSpec
-    from ppnn.dist.scan import run_scan
+    from ppnn.distributed.cluster import ClusterConfig
+    from ppnn.distributed.jobs import BinSpec, RecoSpec
+    from ppnn.distributed.scan_job import run_scan
 
     tracks = None
     if args.tracks is not None:
-        if Path(args.tracks).is_dir():  # a track store (ppnn.dist.sources.ChunkedTrackStore)
-            tracks = paths.input_dir(args.tracks, option="--tracks")
+        if Path(args.tracks).is_dir():  # a track store (ppnn.distributed.sources.ChunkedTrackStore)
+            tracks = pathcheck.input_dir(args.tracks, option="--tracks")
             if not (tracks / "store.json").is_file():
                 raise PPNNError(f"--tracks {tracks}: is a directory, not a complete track store (no store.json)")
         else:
-            tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
+            tracks = pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
     if args.mlp_coeffs is not None:
-        paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
+        pathcheck.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
     if args.model is not None:
-        paths.model_dir(args.model)
-    out = paths.output_dir(args.out, option="--out")
+        pathcheck.model_dir(args.model)
+    out = pathcheck.output_dir(args.out, option="--out")
     reco = RecoSpec(method=args.method, model=args.model, mlp_coeffs=args.mlp_coeffs, device=args.device)
     bins = BinSpec(n_groups=args.n_groups, n_boot=args.n_boot, seed=args.boot_seed)
     cluster = ClusterConfig(workers=args.workers, threads_per_worker=args.threads_per_worker, scheduler=args.scheduler)

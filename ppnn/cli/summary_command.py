@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 
 __all__ = ["HELP", "add_arguments", "run", "format_summary"]
 
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.chunk_size < 1:
         raise PPNNError(f"--chunk-size: expected >= 1, got {args.chunk_size}")
-    path = paths.input_file(args.file, kind="trackset")
+    path = pathcheck.input_file(args.file, kind="trackset")
     s = summarize_trackset(path, chunk_size=args.chunk_size)
     print(json.dumps(s, indent=2) if args.json else format_summary(s))
     return 0

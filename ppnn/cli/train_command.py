@@ -7,7 +7,7 @@ import json
 import math
 import sys
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -70,8 +70,8 @@ def run(args: argparse.Namespace) -> int:
     # torch (4-5 s) is imported here: `ppnn --help` imports every command module (ppnn.cli.main)
     from ppnn.nn.training import TrainConfig, train_to_dir
 
-    paths.input_file(args.tracks, option="--tracks", kind="trackset")
-    paths.output_dir(args.out, option="--out")
+    pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
+    pathcheck.output_dir(args.out, option="--out")
     overrides = dict(
         epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, schedule=args.schedule,
         max_tracks=args.max_tracks, time_limit_s=args.time_limit_s, num_threads=args.threads,

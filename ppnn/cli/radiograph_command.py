@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.cli.progress import stage_bars
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 from ppnn.core.errors import PPNNError
@@ -56,9 +56,9 @@ def run(args: argparse.Namespace) -> int:
     """Make the radiograph; print one line with the protons kept and the time; returns 0."""
     # numba and torch are imported here, not at module import: `ppnn --help` stays fast
     from ppnn.imaging.radiograph import RadiographConfig, make_radiograph
-    from ppnn.imaging.scan_radiograph import radiograph_from_tracks
+    from ppnn.imaging.radiograph_from_tracks import radiograph_from_tracks
 
-    tracks = None if args.tracks is None else paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    tracks = None if args.tracks is None else pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
     check_output_arguments(args)
     if tracks is not None:
         if args.scanner is not None:
@@ -89,14 +89,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _on_dask(args: argparse.Namespace, cfg):
-    """The radiograph of ``cfg`` on a LocalCluster or ``--scheduler`` (:func:`ppnn.dist.radiograph.run_radiograph`)."""
+    """The radiograph of ``cfg`` on a LocalCluster or ``--scheduler`` (:func:`ppnn.distributed.radiograph_job.run_radiograph`)."""
     # the dask stack is imported here: `ppnn --help` imports every command module (distributed 2 s)
     import time
 
-    from ppnn.dist.cluster import ClusterConfig, connect
-    from ppnn.dist.radiograph import run_radiograph
+    from ppnn.distributed.cluster import ClusterConfig, connect
+    from ppnn.distributed.radiograph_job import run_radiograph
 
-    folder = paths.output_dir(args.dask_dir, option="--dask-dir")
+    folder = pathcheck.output_dir(args.dask_dir, option="--dask-dir")
     progress, close = stage_bars(not args.no_progress)
     t0 = time.perf_counter()
     try:

@@ -2,7 +2,7 @@
 
 * :class:`CPUStep` - the registry's estimator (:func:`ppnn.reco.pipeline.predict_xy`)
   into two reused (block, P) float32 buffers, then the exact binning kernel
-  (:func:`ppnn.dist.exact.bin_squared_errors`).  The paths of a block live only
+  (:func:`ppnn.distributed.exact.bin_squared_errors`).  The paths of a block live only
   while it is binned.
 A step belongs to one task (its buffers and device sums are not shared between the
 threads of a worker); the estimator and its device copy are built once per process.
@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from ppnn.core.errors import PPNNError
-from ppnn.dist.exact import Q_MAX, SQ_BITS, bin_squared_errors
-from ppnn.dist.partials import Partial
+from ppnn.distributed.exact import Q_MAX, SQ_BITS, bin_squared_errors
+from ppnn.distributed.partials import Partial
 from ppnn.reco.pipeline import fields_for, predict_xy
 
 __all__ = ["BACKENDS", "CPUStep", "TorchStep", "device_available", "make_step", "torch_capable", "torch_prepare"]

@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import ALL_CUT_DEFINITIONS, CUT_SIGMAS, CUT_VARIABLE_SETS, CutDefinition  # numpy only
 
@@ -175,12 +175,12 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.analysis.report import ReportInputs, build_report, write_report
 
     t0 = time.perf_counter()
-    paths.output_dir(args.out, option="--out")
-    paths.output_dir(args.data_dir, option="--data-dir")  # a cache: simulated sets are written there
+    pathcheck.output_dir(args.out, option="--out")
+    pathcheck.output_dir(args.data_dir, option="--data-dir")  # a cache: simulated sets are written there
     # no model folder: the PPNN figures are skipped with the reason (module docstring)
-    paths.input_dir(args.model_dir, option="--model-dir", missing_ok=True)
+    pathcheck.input_dir(args.model_dir, option="--model-dir", missing_ok=True)
     if args.bench:
-        paths.input_file(args.bench, option="--bench", kind="json")
+        pathcheck.input_file(args.bench, option="--bench", kind="json")
     progress = not args.no_progress
     n_rows = args.protons if args.protons is not None else (20_000 if args.quick else None)
     if n_rows is not None and n_rows < 100:

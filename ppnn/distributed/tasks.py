@@ -5,7 +5,7 @@
   the same whoever runs it), written as one track-set file of the store (atomic),
   returning the chunk's exact simulation partial.
 * :func:`reco_bin_task` - rows of one task read from their file inside the task,
-  reconstructed and binned block by block (:mod:`ppnn.dist.backend`); returns the
+  reconstructed and binned block by block (:mod:`ppnn.distributed.backend`); returns the
   chunk's binning partial.  Paths live one block at a time.
 * :func:`scan_task` - the fused form of the two: simulate, reconstruct and bin in
   memory, nothing written (a long scan with no room for its tracks).
@@ -30,11 +30,11 @@ import numpy as np
 
 from ppnn import __version__
 from ppnn.core.resources import peak_rss_MB
-from ppnn.dist.backend import device_available, make_step, torch_prepare
-from ppnn.dist.exact import INV_BITS, inv_beta2p2_fixed
-from ppnn.dist.jobs import KERNEL_PROTONS, RecoJob, SimJob
-from ppnn.dist.partials import Partial, add_partials, empty_bin_partial, save_partial
-from ppnn.dist.sources import ChunkSpec
+from ppnn.distributed.backend import device_available, make_step, torch_prepare
+from ppnn.distributed.exact import INV_BITS, inv_beta2p2_fixed
+from ppnn.distributed.jobs import KERNEL_PROTONS, RecoJob, SimJob
+from ppnn.distributed.partials import Partial, add_partials, empty_bin_partial, save_partial
+from ppnn.distributed.sources import ChunkSpec
 from ppnn.io.trackset import TRACK_FIELDS, TrackSetMeta, TrackSetWriter, open_trackset
 from ppnn.reco.registry import estimator_for_tracks
 from ppnn.sim.transport import HIT_FIELDS, MEASURED_FIELDS, build_kernel_tables, run_chunk

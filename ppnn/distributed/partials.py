@@ -1,7 +1,7 @@
 """Partial sums of a distributed job: dicts of int64 arrays, added exactly, stored atomically.
 
 A partial is ``{name: int64 array}``: for binning ``sq_fixed`` (G, P) and ``count``
-(G,) (:func:`ppnn.dist.exact.bin_squared_errors`), for simulation ``n_started``,
+(G,) (:func:`ppnn.distributed.exact.bin_squared_errors`), for simulation ``n_started``,
 ``n_kept`` (1,), ``nuclear`` (3,) and ``inv_fixed`` (P,).  Two partials of one job
 add key by key (:func:`add_partials`, checked int64), so any grouping of chunks gives
 the same integers.  On disk a partial is a safetensors file (no pickle) with a JSON
@@ -21,7 +21,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load_file, save_file
 
 from ppnn.core.errors import PPNNError
-from ppnn.dist.exact import checked_add
+from ppnn.distributed.exact import checked_add
 from ppnn.io.atomic import atomic_path
 
 __all__ = ["Partial", "empty_bin_partial", "add_partials", "save_partial", "load_partial"]

@@ -10,7 +10,7 @@ import argparse
 import sys
 import warnings
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.core.errors import TrackSetError
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -84,10 +84,10 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.io.gate import GateImportWarning, import_gate_phasespace
 
     for f in args.root:
-        paths.input_file(f, option="--root", kind="root")
+        pathcheck.input_file(f, option="--root", kind="root")
     if args.angles is not None:
-        paths.input_file(args.angles, option="--angles")
-    paths.output_file(args.out, option="--out")
+        pathcheck.input_file(args.angles, option="--angles")
+    pathcheck.output_file(args.out, option="--out")
     opts = _options(args)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", GateImportWarning)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 from ppnn.core.errors import PPNNError
 
@@ -108,24 +108,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_tracks(args: argparse.Namespace) -> int:
-    """``--tracks``: a CT slice of the track set's runs (:func:`ppnn.imaging.scan_ct.ct_from_tracks`)."""
+    """``--tracks``: a CT slice of the track set's runs (:func:`ppnn.imaging.ct_from_tracks.ct_from_tracks`)."""
     from ppnn.imaging.ct import write_ct
     from ppnn.imaging.fom import write_mha
-    from ppnn.imaging.scan_ct import ScanCTConfig, ct_from_tracks
+    from ppnn.imaging.ct_from_tracks import ScanCTConfig, ct_from_tracks
     from ppnn.io.gate import parse_runs, read_angle_table
 
     defaults = {"protons": 1_000_000, "seed": 1, "energy_MeV": 200.0, "physics": "full"}
     extra = _given(args, PHANTOM_ONLY, defaults)
     if extra:
         raise PPNNError(f"{', '.join(extra)}: not allowed with --tracks (the track set is the scan)")
-    tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    tracks = pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
     table = None
     if args.angles is not None:
         if args.angle_step_deg is not None:
             raise PPNNError("give --angle-step-deg or --angles, not both")
-        table = read_angle_table(paths.input_file(args.angles, option="--angles"))
+        table = read_angle_table(pathcheck.input_file(args.angles, option="--angles"))
     if args.mlp_coeffs is not None:
-        paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
+        pathcheck.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
     check_output_arguments(args)
     cfg = ScanCTConfig(
         method=args.method, runs=None if args.runs is None else parse_runs(args.runs),

@@ -4,7 +4,7 @@
   each task opens it itself and reads its rows (HDF5 readers in separate processes
   run in parallel).  Bootstrap key of a track: its row index.
 * :class:`ChunkedTrackStore` - a folder written by the simulate stage
-  (:mod:`ppnn.dist.simulate`): ``store.json`` and one track-set file per chunk
+  (:mod:`ppnn.distributed.simulate`): ``store.json`` and one track-set file per chunk
   (``chunk-000000.h5`` ...), each with the primary index of its protons
   (``event_id``), which is the bootstrap key.  Readable by any tool chunk by chunk
   (:meth:`ChunkedTrackStore.iter_chunks`, like :class:`ppnn.io.trackset.TrackSetReader`).
@@ -29,7 +29,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ppnn.core.errors import PPNNError
-from ppnn.dist.exact import MAX_ROWS_PER_TASK
+from ppnn.distributed.exact import MAX_ROWS_PER_TASK
 from ppnn.io.trackset import TrackSetMeta, open_trackset, require_interior_truth
 
 __all__ = [

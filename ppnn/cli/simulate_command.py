@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.sim.transport import SimulationConfig, simulate_to_file
     from ppnn.io.trackset import open_trackset
 
-    paths.output_file(args.out, option="--out")
+    pathcheck.output_file(args.out, option="--out")
     if args.thickness_mm is not None and args.phantom == "water" and not args.thickness_mm > 0:
         from ppnn.core.errors import PhysicsConfigError
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import CUT_SIGMAS, CUT_VARIABLE_SETS, DEFAULT_CUT, CutDefinition  # numpy only
 from ppnn.io.atomic import write_json_atomic
@@ -95,13 +95,13 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate and write the JSON atomically; prints a short table; returns 0."""
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     cut = None if args.cut == "none" else float(args.cut)
-    tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    tracks = pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
     if args.mlp_coeffs is not None:
-        paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
-    out = paths.output_file(args.json, option="--json")
+        pathcheck.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
+    out = pathcheck.output_file(args.json, option="--json")
     model = args.model
     if any(ESTIMATORS[m].needs_model for m in methods if m in ESTIMATORS) or model is not None:
-        model = str(paths.model_or_shipped(model, tracks, command="evaluate"))
+        model = str(pathcheck.model_or_shipped(model, tracks, command="evaluate"))
     res = evaluate_file(str(tracks), methods, model=model, mlp_coeffs=args.mlp_coeffs,
                         log_factor=not args.no_log_factor, cut=cut,
                         cut_definition=CutDefinition(args.cut_sigma, args.cut_vars), n_boot=args.n_boot,

@@ -2,7 +2,7 @@
 
 Each task transports its primaries through the voxel phantom
 (:func:`ppnn.sim.voxel_transport.run_voxel_chunk`: per-proton random streams), takes the
-estimated path's crossing of the binning depth (:func:`ppnn.imaging.paths.path_model`),
+estimated path's crossing of the binning depth (:func:`ppnn.imaging.path_models.path_model`),
 and adds each proton's WEPL (:func:`ppnn.imaging.wepl.wepl_mm`, stored as float32 as the
 radiograph does) to its pixel and to its bin of the fine x profile, as exact fixed-point
 integers (:data:`WEPL_BITS` for the WEPL, :data:`WEPL2_BITS` for its square) with the
@@ -30,13 +30,13 @@ from numba import njit
 from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
-from ppnn.dist.exact import MAX_ROWS_PER_TASK, Q_MAX
-from ppnn.dist.jobs import KERNEL_PROTONS
-from ppnn.dist.partials import Partial, save_partial
-from ppnn.dist.scan import Progress, StageStats, _partial_path, _reduce, _reusable_partials, _run_chunks, _update_manifest
-from ppnn.dist.sources import canonical_sha256
-from ppnn.dist.tasks import _cached
-from ppnn.imaging.paths import path_model
+from ppnn.distributed.exact import MAX_ROWS_PER_TASK, Q_MAX
+from ppnn.distributed.jobs import KERNEL_PROTONS
+from ppnn.distributed.partials import Partial, save_partial
+from ppnn.distributed.scan_job import Progress, StageStats, _partial_path, _reduce, _reusable_partials, _run_chunks, _update_manifest
+from ppnn.distributed.sources import canonical_sha256
+from ppnn.distributed.tasks import _cached
+from ppnn.imaging.path_models import path_model
 from ppnn.imaging.radiograph import RADIOGRAPH_FORMAT, Radiograph, RadiographConfig
 from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
 from ppnn.sim.voxel_transport import run_voxel_chunk, voxel_tables
@@ -202,7 +202,7 @@ def radiograph_from_partial(job: RadiographJob, total: Partial) -> Radiograph:
             "protons_exited": int(total["n_exited"][0]), "protons_in_image": int(cnt.sum()),
             "protons_kept": int(cnt.sum()), "rsp_reference_energy_MeV": e_ref, "software_version": __version__,
             "binning": "WEPL at the pixel where the estimated path crosses depth_mm (Collins-Fekete 2016); "
-                       "no cuts; exact fixed-point sums over Dask tasks (ppnn.dist.radiograph)"}
+                       "no cuts; exact fixed-point sums over Dask tasks (ppnn.distributed.radiograph_job)"}
     return Radiograph(mean.reshape(ny, nx), truth, cnt.reshape(ny, nx), xe, ye, 0.5 * (pe[1:] + pe[:-1]), pmean,
                       ptrue, pcnt, cfg.pixel_mm, cfg.depth_mm, meta)
 
@@ -223,7 +223,7 @@ def run_radiograph(client: Client, config: RadiographConfig, out: str | Path, *,
     _update_manifest(out, "radiograph", {"status": "running", **entry})
 
     def submit(i: int) -> Any:
-        from ppnn.dist.tasks import saved
+        from ppnn.distributed.tasks import saved
 
         return client.submit(saved, radiograph_task, str(_partial_path(folder, i)),
                              {"job": job.fingerprint, "chunk": i}, job, i, key=f"radiograph-{job.fingerprint[:12]}-{i:06d}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
 
     for option, value in (("--json", args.json), ("--write-docs", args.write_docs)):
         if value is not None:
-            paths.output_file(value, option=option)
+            pathcheck.output_file(value, option=option)
     if args.protons < 1000:
         raise PhysicsConfigError(f"--protons must be >= 1000 for meaningful statistics, got {args.protons}")
     t0 = time.perf_counter()

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ppnn.bench.harness import ALL_METHODS, DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -41,11 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the table, write JSON if asked."""
     if args.json_out is not None:
-        paths.output_file(args.json_out, option="--json")
+        pathcheck.output_file(args.json_out, option="--json")
     if args.model is not None:
-        paths.model_dir(args.model, option="--model")
+        pathcheck.model_dir(args.model, option="--model")
     if args.plus_model is not None:
-        paths.model_dir(args.plus_model, option="--plus-model")
+        pathcheck.model_dir(args.plus_model, option="--plus-model")
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = BenchConfig(n_tracks=args.tracks, repeats=args.repeats, methods=methods, threads=args.threads,
                       seed=args.seed, energy_MeV=args.energy, thickness_mm=args.thickness,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.core.errors import PPNNError
 from ppnn.reco.registry import ESTIMATORS  # the --method choices (add_arguments runs for every --help)
 
@@ -44,13 +44,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.chunk_size < 1:
         raise PPNNError(f"--chunk-size: expected >= 1, got {args.chunk_size}")
-    tracks = paths.input_file(args.tracks, option="--tracks", kind="trackset")
+    tracks = pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
     if args.mlp_coeffs is not None:
-        paths.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
-    out = paths.output_file(args.out, option="--out")
+        pathcheck.input_file(args.mlp_coeffs, option="--mlp-coeffs", kind="json")
+    out = pathcheck.output_file(args.out, option="--out")
     model = args.model
     if ESTIMATORS[args.method].needs_model or model is not None:
-        model = str(paths.model_or_shipped(model, tracks, command="reconstruct",
+        model = str(pathcheck.model_or_shipped(model, tracks, command="reconstruct",
                                            arch="ppnn-plus" if args.method == "ppnn-plus" else "ppnn"))
     st = reconstruct_file(tracks, out, args.method, model=model, mlp_coeffs=args.mlp_coeffs,
                           log_factor=not args.no_log_factor, chunk_size=args.chunk_size, dtype=args.dtype,

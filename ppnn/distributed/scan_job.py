@@ -1,6 +1,6 @@
 """Drive a scan on a Dask cluster: simulate, reconstruct+bin, reduce, result; resumable.
 
-Stages (each a set of Dask tasks, :mod:`ppnn.dist.tasks`):
+Stages (each a set of Dask tasks, :mod:`ppnn.distributed.tasks`):
 
 * **simulate** (:func:`run_simulate`) - tasks of ``protons_per_task`` primaries write
   the chunk files of a track store (``<out>/tracks``); ``store.json`` is written last
@@ -9,8 +9,8 @@ Stages (each a set of Dask tasks, :mod:`ppnn.dist.tasks`):
   file or store; each writes its exact partial to ``<out>/partials/chunk-<i>.safetensors``
   (atomic) and returns it;
 * **reduce** - a pairwise tree of Dask tasks over the partials in chunk order
-  (:func:`ppnn.dist.exact.tree_sum`);
-* **result** - :func:`ppnn.dist.result.finalize` on the client: ``result.safetensors``
+  (:func:`ppnn.distributed.exact.tree_sum`);
+* **result** - :func:`ppnn.distributed.result.finalize` on the client: ``result.safetensors``
   and ``result.json`` (deterministic), then ``run.json`` (timings, cluster, reuse).
 
 :func:`run_scan` chains them; with ``keep_tracks=False`` simulate and reconstruct+bin
@@ -39,15 +39,15 @@ from distributed import Client, as_completed
 from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.resources import peak_rss_MB
-from ppnn.dist.backend import device_available, torch_capable
-from ppnn.dist.cluster import ClusterConfig, ClusterInfo, connect
-from ppnn.dist.exact import INV_BITS, MAX_ROWS_PER_TASK, tree_sum
-from ppnn.dist.jobs import BinSpec, RecoJob, RecoSpec, SimJob
-from ppnn.dist.partials import Partial, add_partials, load_partial
-from ppnn.dist.result import ScanResult, finalize
-from ppnn.dist.sources import (STORE_FORMAT, STORE_MANIFEST, ChunkedTrackStore, SourceHeader, TrackFileSource,
+from ppnn.distributed.backend import device_available, torch_capable
+from ppnn.distributed.cluster import ClusterConfig, ClusterInfo, connect
+from ppnn.distributed.exact import INV_BITS, MAX_ROWS_PER_TASK, tree_sum
+from ppnn.distributed.jobs import BinSpec, RecoJob, RecoSpec, SimJob
+from ppnn.distributed.partials import Partial, add_partials, load_partial
+from ppnn.distributed.result import ScanResult, finalize
+from ppnn.distributed.sources import (STORE_FORMAT, STORE_MANIFEST, ChunkedTrackStore, SourceHeader, TrackFileSource,
                                content_description, meta_dict, open_source)
-from ppnn.dist.tasks import add_task, chunk_file_name, reco_bin_task, saved, scan_task, simulate_task, worker_info
+from ppnn.distributed.tasks import add_task, chunk_file_name, reco_bin_task, saved, scan_task, simulate_task, worker_info
 from ppnn.io.atomic import write_json_atomic
 from ppnn.io.trackset import TrackSetError, TrackSetMeta, open_trackset
 from ppnn.reco.base import estimator_metadata

@@ -6,7 +6,7 @@ and the simulation totals when the job simulated) into :class:`ScanResult`:
 * ``RMSE(z_k) = sqrt(T_k / 2**SQ_BITS / N)`` with ``T_k`` the exact total (a Python
   int, converted to float once), the definition of :mod:`ppnn.eval.metrics`;
 * bootstrap replicate ``b``: ``sqrt(sum_g w_bg S_gk / 2**SQ_BITS / sum_g w_bg n_g)``
-  with the counter-based Poisson weights :func:`ppnn.dist.exact.poisson_weights`,
+  with the counter-based Poisson weights :func:`ppnn.distributed.exact.poisson_weights`,
   computed as an exact int64 product when it cannot overflow (else in float64,
   recorded); the interval is :func:`ppnn.eval.stats.percentile_ci`.
 
@@ -29,9 +29,9 @@ from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load_file, save_file
 
 from ppnn.core.errors import PPNNError
-from ppnn.dist.exact import INV_BITS, POISSON_CAP, SQ_BITS, exact_column_totals, poisson_weights
-from ppnn.dist.jobs import BinSpec
-from ppnn.dist.partials import Partial
+from ppnn.distributed.exact import INV_BITS, POISSON_CAP, SQ_BITS, exact_column_totals, poisson_weights
+from ppnn.distributed.jobs import BinSpec
+from ppnn.distributed.partials import Partial
 from ppnn.eval.stats import percentile_ci
 from ppnn.io.atomic import atomic_path, write_json_atomic
 

@@ -23,8 +23,8 @@ import numpy as np
 
 from ppnn import __version__
 from ppnn.core.errors import PPNNError
-from ppnn.dist.exact import INV_BITS, MAX_ROWS_PER_TASK, SQ_BITS
-from ppnn.dist.sources import SourceHeader, canonical_sha256
+from ppnn.distributed.exact import INV_BITS, MAX_ROWS_PER_TASK, SQ_BITS
+from ppnn.distributed.sources import SourceHeader, canonical_sha256
 from ppnn.reco.registry import ESTIMATORS
 from ppnn.sim.transport import SimulationConfig
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ppnn import __version__
-from ppnn.cli import paths
+from ppnn.cli import pathcheck
 from ppnn.core.errors import TrackSetError
 from ppnn.io.atomic import write_json_atomic
 
@@ -32,8 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.io.trackset import open_trackset
     from ppnn.reco.mlp_coefficients import fit_mlp_coefficients
 
-    paths.input_file(args.tracks, option="--tracks", kind="trackset")
-    out = paths.output_file(args.out, option="--out")
+    pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
+    out = pathcheck.output_file(args.out, option="--out")
     with open_trackset(args.tracks) as r:
         z, f, meta = r.z_mm, r.mean_inv_beta2p2_MeV2, r.meta
     if f is None:
