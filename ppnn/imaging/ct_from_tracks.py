@@ -39,6 +39,7 @@ import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -271,6 +272,85 @@ def _stored_angles_deg(reader, run_id: np.ndarray, runs: np.ndarray, where: str)
     return {int(r): math.degrees(float(a)) for r, a in zip(runs, lo, strict=True)}
 
 
+def _select_runs(reader: Any, cfg: ScanCTConfig, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(run_id, runs, present)``: every track's run, the runs the slice uses (sorted), the runs the file has.
+
+    Bad input (no ``run_id``, no tracks, no run in ``cfg.runs``, a run without protons, fewer than two
+    runs) -> :class:`PPNNError` with one line."""
+    if "run_id" not in reader.optional_fields:
+        raise PPNNError(f"{where}: no run_id per track (not an imported scan: import-gate keeps GATE's RunID, "
+                        "one run per projection)")
+    run_id = reader.read_fields(slice(0, reader.n_tracks), ["run_id"])["run_id"]
+    present = np.unique(run_id)
+    if present.size == 0:
+        raise PPNNError(f"{where}: no tracks")
+    span = f"runs {int(present[0])}..{int(present[-1])}"
+    if cfg.runs is not None:
+        a, b = cfg.runs
+        runs = present[(present >= a) & (present < b)]
+        if runs.size == 0:
+            raise PPNNError(f"{where}: no run in --runs {a}:{b} (the file has {span})")
+        expected = np.arange(a, b)
+    else:
+        runs = present
+        expected = np.arange(present[0], present[-1] + 1)
+    empty = np.setdiff1d(expected, runs)
+    if empty.size:
+        raise PPNNError(f"{where}: run(s) {empty[:10].tolist()}{' ...' if empty.size > 10 else ''} have no protons "
+                        f"(the file has {present.size} of {span}): every projection needs protons; choose the "
+                        "runs with --runs")
+    if runs.size < 2:
+        raise PPNNError(f"{where}: {runs.size} run: a CT slice needs projections at two or more angles")
+    return run_id, runs, present
+
+
+def _scan_estimator(reader: Any, cfg: ScanCTConfig, where: str) -> tuple[Any, Any, np.ndarray]:
+    """``(estimator, mlp_calibration_note, planes_mm)`` for the track set's depth grid; the planes must be
+    equally spaced (else :class:`PPNNError`)."""
+    grid = on_depth_grid(reader, cfg.depth_step_mm, where=f"{where}: ")
+    model = cfg.model
+    if model is None and cfg.method in ESTIMATORS and ESTIMATORS[cfg.method].needs_model:
+        # the shipped model for this set's energy, depths, phantom and physics (the CLI's rule)
+        model = select_shipped_model(energy_MeV=reader.meta.energy_MeV, z_mm=grid.z_mm,
+                                     phantom=reader.meta.phantom, physics=reader.meta.physics)
+    est, note = estimator_for_tracks(cfg.method, grid, model=model, mlp_coeffs=cfg.mlp_coeffs)
+    t_planes = np.asarray(est.z_mm, dtype=np.float64)
+    dz = np.diff(t_planes)
+    if not np.allclose(dz, dz[0], rtol=0, atol=1e-9):
+        raise PPNNError(f"{where}: the reconstruction depths are not equally spaced (the last step is "
+                        f"{dz[-1]:g} mm, the others {dz[0]:g} mm): choose a --depth-step-mm that divides "
+                        f"{t_planes[-1]:g} mm")
+    return est, note, t_planes
+
+
+def _bin_run(reader: Any, est: Any, cfg: ScanCTConfig, idx: np.ndarray, names: tuple[str, ...], e_in: Any,
+             d_c: int, u0: float, sums: tuple[np.ndarray, np.ndarray], timers: dict[str, float]) -> tuple[int, int]:
+    """Bin the protons ``idx`` (ascending rows) of one run along their paths into ``sums`` (in place).
+
+    Returns ``(protons_in_slice, protons_kept)``; ``timers`` gains the path and binning seconds."""
+    n_in_slice = n_kept = 0
+    s_w, s_n = sums
+    for s in range(0, idx.size, cfg.chunk_size):
+        part = idx[s:s + cfg.chunk_size]
+        rows = slice(int(part[0]), int(part[-1]) + 1) if part[-1] - part[0] + 1 == part.size else part
+        chunk = reader.read_fields(rows, names, row0=int(part[0]))
+        t1 = time.perf_counter()
+        xs, ys = predict_xy(est, chunk, energy_in_MeV=e_in)
+        timers["path_time_s"] += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        w = wepl_mm(chunk["energy_in_MeV"], chunk["energy_out_MeV"])
+        cuts = [w, chunk["theta_out_rad"] - chunk["theta_in_rad"], chunk["phi_out_rad"] - chunk["phi_in_rad"]]
+        xs = np.asarray(xs, dtype=np.float64)
+        if cfg.slice_y_mm is not None:
+            yc = np.asarray(ys)[:, d_c]
+            sel = (yc >= cfg.slice_y_mm[0]) & (yc < cfg.slice_y_mm[1])
+            xs, w, cuts = xs[sel], w[sel], [c[sel] for c in cuts]
+        n_in_slice += int(w.size)
+        n_kept += bin_along_paths(xs, w, cuts, d_c, u0, cfg.pixel_mm, cfg.n_sigma, s_w, s_n)
+        timers["binning_time_s"] += time.perf_counter() - t1
+    return n_in_slice, n_kept
+
+
 def ct_from_tracks(tracks_path: str | os.PathLike, config: ScanCTConfig, *,
                    progress: bool | Callable[[int, int], None] = False) -> CTSlice:
     """Reconstruct a CT slice from the runs of a track set (see the module docstring).
@@ -293,50 +373,15 @@ def ct_from_tracks(tracks_path: str | os.PathLike, config: ScanCTConfig, *,
     cfg = config
     t0 = time.perf_counter()
     where = str(tracks_path)
+    timers = {"path_time_s": 0.0, "binning_time_s": 0.0, "backprojection_time_s": 0.0}
     with open_trackset(tracks_path) as reader:
-        if "run_id" not in reader.optional_fields:
-            raise PPNNError(f"{where}: no run_id per track (not an imported scan: import-gate keeps GATE's RunID, "
-                            "one run per projection)")
-        run_id = reader.read_fields(slice(0, reader.n_tracks), ["run_id"])["run_id"]
-        present = np.unique(run_id)
-        if present.size == 0:
-            raise PPNNError(f"{where}: no tracks")
-        span = f"runs {int(present[0])}..{int(present[-1])}"
-        if cfg.runs is not None:
-            a, b = cfg.runs
-            runs = present[(present >= a) & (present < b)]
-            if runs.size == 0:
-                raise PPNNError(f"{where}: no run in --runs {a}:{b} (the file has {span})")
-            expected = np.arange(a, b)
-        else:
-            runs = present
-            expected = np.arange(present[0], present[-1] + 1)
-        empty = np.setdiff1d(expected, runs)
-        if empty.size:
-            raise PPNNError(f"{where}: run(s) {empty[:10].tolist()}{' ...' if empty.size > 10 else ''} have no protons "
-                            f"(the file has {present.size} of {span}): every projection needs protons; choose the "
-                            "runs with --runs")
-        if runs.size < 2:
-            raise PPNNError(f"{where}: {runs.size} run: a CT slice needs projections at two or more angles")
+        run_id, runs, present = _select_runs(reader, cfg, where)
         need_stored = cfg.angles_deg is None and cfg.angle_step_deg is None
         stored = _stored_angles_deg(reader, run_id, present, where) if need_stored else None
         angles_deg, angle_source = _run_angles_deg(cfg, runs, stored, where)
         check_angle_coverage(angles_deg)
         weights = angle_weights_rad(angles_deg)
-
-        grid = on_depth_grid(reader, cfg.depth_step_mm, where=f"{where}: ")
-        model = cfg.model
-        if model is None and cfg.method in ESTIMATORS and ESTIMATORS[cfg.method].needs_model:
-            # the shipped model for this set's energy, depths, phantom and physics (the CLI's rule)
-            model = select_shipped_model(energy_MeV=reader.meta.energy_MeV, z_mm=grid.z_mm,
-                                         phantom=reader.meta.phantom, physics=reader.meta.physics)
-        est, note = estimator_for_tracks(cfg.method, grid, model=model, mlp_coeffs=cfg.mlp_coeffs)
-        t_planes = np.asarray(est.z_mm, dtype=np.float64)
-        dz = np.diff(t_planes)
-        if not np.allclose(dz, dz[0], rtol=0, atol=1e-9):
-            raise PPNNError(f"{where}: the reconstruction depths are not equally spaced (the last step is "
-                            f"{dz[-1]:g} mm, the others {dz[0]:g} mm): choose a --depth-step-mm that divides "
-                            f"{t_planes[-1]:g} mm")
+        est, note, t_planes = _scan_estimator(reader, cfg, where)
         L = float(t_planes[-1])
         cx = cfg.center_x_mm
         cz = 0.5 * L if cfg.center_depth_mm is None else cfg.center_depth_mm
@@ -357,37 +402,20 @@ def ct_from_tracks(tracks_path: str | os.PathLike, config: ScanCTConfig, *,
         image = np.zeros((n_u, n_u))
         sino = np.zeros((n_u, runs.size))
         n_kept = n_in_slice = 0
-        t_paths = t_bin = t_bp = 0.0
         bar = tqdm(total=runs.size, unit="proj", desc=f"ct {cfg.method}", leave=False) if progress is True else None
         try:
             for k in range(runs.size):
                 idx = order[bounds[k]:bounds[k] + counts[k]]  # ascending (stable sort)
-                s_w = np.zeros((t_planes.size, n_u))
-                s_n = np.zeros_like(s_w)
-                for s in range(0, idx.size, cfg.chunk_size):
-                    part = idx[s:s + cfg.chunk_size]
-                    rows = slice(int(part[0]), int(part[-1]) + 1) if part[-1] - part[0] + 1 == part.size else part
-                    chunk = reader.read_fields(rows, names, row0=int(part[0]))
-                    t1 = time.perf_counter()
-                    xs, ys = predict_xy(est, chunk, energy_in_MeV=e_in)
-                    t_paths += time.perf_counter() - t1
-                    t1 = time.perf_counter()
-                    w = wepl_mm(chunk["energy_in_MeV"], chunk["energy_out_MeV"])
-                    cuts = [w, chunk["theta_out_rad"] - chunk["theta_in_rad"], chunk["phi_out_rad"] - chunk["phi_in_rad"]]
-                    xs = np.asarray(xs, dtype=np.float64)
-                    if cfg.slice_y_mm is not None:
-                        yc = np.asarray(ys)[:, d_c]
-                        sel = (yc >= cfg.slice_y_mm[0]) & (yc < cfg.slice_y_mm[1])
-                        xs, w, cuts = xs[sel], w[sel], [c[sel] for c in cuts]
-                    n_in_slice += int(w.size)
-                    n_kept += bin_along_paths(xs, w, cuts, d_c, u0, du, cfg.n_sigma, s_w, s_n)
-                    t_bin += time.perf_counter() - t1
+                sums = (np.zeros((t_planes.size, n_u)), np.zeros((t_planes.size, n_u)))
+                n_slice_k, n_kept_k = _bin_run(reader, est, cfg, idx, names, e_in, d_c, u0, sums, timers)
+                n_in_slice += n_slice_k
+                n_kept += n_kept_k
                 t1 = time.perf_counter()
-                q = mean_projection(s_w, s_n, b * L)
+                q = mean_projection(sums[0], sums[1], b * L)
                 sino[:, k] = q[d_c]
                 image += weights[k] * dd_backproject(ramp_filter(q, du, cfg.filter_name), t_planes, u_c,
                                                      math.radians(float(angles_deg[k])), x_img, z_img, (cx, cz))
-                t_bp += time.perf_counter() - t1
+                timers["backprojection_time_s"] += time.perf_counter() - t1
                 if bar is not None:
                     bar.update(1)
                 elif callable(progress):
@@ -412,8 +440,7 @@ def ct_from_tracks(tracks_path: str | os.PathLike, config: ScanCTConfig, *,
         "protons_in_file": n_file, "protons_used": int(counts.sum()), "protons_in_slice": n_in_slice,
         "protons_kept": n_kept, "background_rsp": b, "truth": NO_TRUTH,
         "algorithm": "fbp (distance-driven, Rit et al. 2013)", "wall_time_s": round(time.perf_counter() - t0, 3),
-        "path_time_s": round(t_paths, 3), "binning_time_s": round(t_bin, 3), "backprojection_time_s": round(t_bp, 3),
+        **{k: round(v, 3) for k, v in timers.items()},
         "library_reconstruction_time_s": round(t_lib, 3), "software_version": __version__,
     }  # fmt: skip
     return CTSlice(image + b, None, {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, sino, x_img, z_img, du, meta)
-
