@@ -40,6 +40,8 @@ COMMANDS: dict[str, str] = {
     "bench": "ppnn.cli.bench_command",
     "radiograph": "ppnn.cli.radiograph_command", "ct": "ppnn.cli.ct_command",
     "scan": "ppnn.cli.scan_command",
+    "export-pct": "ppnn.cli.export_pct_command",
+    "import-pct": "ppnn.cli.import_pct_command",
 }
 
 
