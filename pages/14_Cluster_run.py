@@ -10,7 +10,7 @@ from ppnn.app import panels, cluster_view, shell
 
 ctx = shell.page_setup("scan", "Cluster run on Dask", show=())
 st.session_state.setdefault("scan_workers", cluster_view.default_workers())
-st.caption("A simulated scan of 200 mm of water at 200 MeV run like `ppnn scan` (docs/dist.md): simulate in chunks "
+st.caption("A simulated scan of 200 mm of water at 200 MeV run like `ppnn scan` (docs/distributed.md): simulate in chunks "
            "with independent random streams, reconstruct and bin the RMSE per depth as exact integer sums, reduce "
            "them in a fixed tree. The result is the same bytes for any number of workers and any chunking.")
 

@@ -1,4 +1,4 @@
-"""Path-estimation quality on the default evaluation data sets (numbers for README).
+"""Path-estimation quality on the default evaluation data sets (the rows of ``docs/quality.json``).
 
 Run from the repository root: ``.venv/bin/python scripts/quality.py [--json OUT] [--protons N]``.
 For each (data set, model) pair it prints, without cut and with 3/2/1 sigma cuts
@@ -7,6 +7,8 @@ kept, RMSE per depth of MLP and PPNN (x and y pooled), the range of the ratio
 PPNN/MLP over 10-190 mm, the MLP peak RMSE and its depth.  The numbers come from
 the one evaluation, :func:`ppnn.eval.evaluation.evaluate_trackset` (estimators from
 :func:`ppnn.reco.registry.estimator_for_tracks`), as in the app and the report.
+With ``--json docs/quality.json`` the docs generator (``scripts/readme_tables.py``)
+writes the README and docs/results.md tables from that file.
 """
 
 from __future__ import annotations
@@ -32,9 +34,11 @@ CASES: dict[str, tuple[str, ...]] = {
 }
 CUTS: tuple[int | None, ...] = (None, 3, 2, 1)
 
+__all__ = ["CASES", "CUTS", "quality_rows", "format_row", "main"]
+
 
 def quality_rows(name: str, ts: Any, models: tuple[str, ...], *, n_boot: int = 0, seed: int = 0) -> list[dict]:
-    """The README rows of data set ``name`` (track set ``ts``) for each PPNN model directory."""
+    """The rows of data set ``name`` (track set ``ts``) for each PPNN model directory."""
     mlp, note = estimator_for_tracks("mlp", ts)
     ests = {"mlp": mlp, **{Path(m).name: estimator_for_tracks("ppnn", ts, model=m)[0] for m in models}}
     ev = evaluate_trackset(ts, ests, dataset=name, seed=seed, n_boot=n_boot)
@@ -62,7 +66,7 @@ def quality_rows(name: str, ts: Any, models: tuple[str, ...], *, n_boot: int = 0
 
 
 def format_row(row: dict) -> str:
-    """One printed line (the README table's numbers)."""
+    """One printed line (the numbers of one row of ``docs/quality.json``)."""
     return (f"{row['dataset']:14s} {row['model']:20s} cut={str(row['cut_sigma']):4s} "
             f"kept={row['fraction_kept']:.3f} MLP mean={row['mlp_mean_rmse_mm']:.4f} "
             f"PPNN mean={row['ppnn_mean_rmse_mm']:.4f} "

@@ -10,7 +10,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("readme_tables", ROOT / "scripts" / "readme_tables.py")
 readme_tables = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(readme_tables)
+_spec.loader.exec_module(readme_tables)  # puts scripts/ on sys.path for its section modules
+import readme_bench  # noqa: E402  (scripts/readme_bench.py: the benchmark sections)
 
 
 def test_performance_sections_follow_the_files(tmp_path: Path) -> None:
@@ -21,11 +22,11 @@ def test_performance_sections_follow_the_files(tmp_path: Path) -> None:
     text = (tmp_path / "docs" / "performance.md").read_text(encoding="utf-8")
     for name in ("bench-latest-head", "bench-latest-pwl", "bench-quiet"):
         assert f"<!-- BEGIN generated:{name} -->" in text
-    quiet = tmp_path / readme_tables.QUIET_FILE
+    quiet = tmp_path / readme_bench.QUIET_FILE
     d = json.loads(quiet.read_text(encoding="utf-8"))
     d["ppnn-pwl"].update(median_s=0.5, ratio_memset=5.55, ratio_regular=2.22)
     quiet.write_text(json.dumps(d), encoding="utf-8")
-    latest = tmp_path / readme_tables.SPEED_FILE
+    latest = tmp_path / readme_bench.SPEED_FILE
     d = json.loads(latest.read_text(encoding="utf-8"))
     pwl = next(k for k in ("ppnn-pwl", "ppnn") if "n_regions" in d["methods"].get(k, {}))  # the renamed row
     d["methods"][pwl].update(n_regions=4321, build_s=12.34, table_bytes=77e6)

@@ -1,0 +1,253 @@
+"""Result sections of the docs generator (``scripts/readme_tables.py``): accuracy, physics, imaging, scans.
+
+Each ``section_*`` function takes the repository root and returns the Markdown body
+of one generated section; :data:`RESULT_SECTIONS` maps section names to them.  The
+numbers come from ``docs/quality.json`` (``scripts/quality.py --json``),
+``docs/validation.json`` (``ppnn validate-physics --json``), ``docs/reproduction.json``
+(``scripts/write_reproduction.py``) and ``bench/results/*.json``; a missing file
+raises :class:`readme_format.Missing`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from readme_format import Missing, fmt_int, fmt_load_average, fmt_mean_ci, fmt_sig, load_result, md_table
+
+__all__ = ["QUALITY_FILE", "VALIDATION_FILE", "REPRODUCTION_FILE", "RESULT_SECTIONS", "section_quality",
+           "section_validation", "section_reproduction", "section_headline", "section_dist", "section_scanner",
+           "section_gate_import", "section_imaging_ct", "section_imaging_ct_seeds", "section_imaging_scanner",
+           "section_voxel"]
+
+# ---------------------------------------------------------------- quality
+QUALITY_FILE = "docs/quality.json"
+
+
+def section_quality(root: Path) -> str:
+    """README quality table from ``docs/quality.json`` (``scripts/quality.py --json``)."""
+    rows = []
+    for r in load_result(root, QUALITY_FILE):
+        cut = "none" if r["cut_sigma"] is None else f"{r['cut_sigma']} sigma"
+        rows.append([r["dataset"], r["model"], cut, f"{100 * r['fraction_kept']:.1f} %",
+                     f"{r['mlp_mean_rmse_mm']:.4f}", f"{r['ppnn_mean_rmse_mm']:.4f}",
+                     f"{r['ratio_min_10_190']:.3f}..{r['ratio_max_10_190']:.3f}",
+                     f"{r['mlp_peak_rmse_mm']:.3f} @ {r['mlp_peak_depth_mm']:.0f}",
+                     f"{r['reduction_percent_at_150mm']:.1f} %", f"{r['reduction_percent_mean']:.1f} %"])
+    srcs = sorted({str(r.get("mlp_coefficients_source")) for r in load_result(root, QUALITY_FILE)})
+    tab = md_table(["data set", "PPNN model", "cut", "tracks kept", "MLP mean RMSE (mm)", "PPNN mean RMSE (mm)",
+                  "PPNN/MLP at 10-190 mm (min..max)", "MLP peak (mm @ depth)", "reduction at 150 mm",
+                  "mean reduction"], rows, "lllrrrrrrr")
+    return tab + f"\nMLP coefficients (`mlp_coefficients_source` in `{QUALITY_FILE}`): {'; '.join(srcs)}.\n"
+
+
+VALIDATION_FILE = "docs/validation.json"
+
+
+def section_validation(root: Path) -> str:
+    """README physics-validation table from ``docs/validation.json`` (``ppnn validate-physics --json``)."""
+    d = load_result(root, VALIDATION_FILE)
+    rows = [[f"{c['group']}: {c['quantity']}", f"{fmt_sig(c['simulated'], 4)} {c['unit']}",
+             f"{c['reference']} {c['unit']}" if c["unit"] not in str(c["reference"]) else c["reference"],
+             c["tolerance"] or "-", "PASS" if c["passed"] else "FAIL", c.get("source", "")] for c in d["checks"]]
+    n_pass = sum(c["passed"] for c in d["checks"])
+    head = (f"`{VALIDATION_FILE}` (`ppnn validate-physics --protons {d['n_protons']} --json`, seed {d['seed']}, "
+            f"{d['seconds']:.0f} s): {n_pass}/{len(d['checks'])} checks pass.\n\n")
+    return head + md_table(["quantity", "simulated", "reference", "tolerance", "result", "source"], rows, "llllll")
+
+
+# ---------------------------------------------------------------- other benchmarks
+def section_dist(root: Path) -> str:
+    """Dask scan figures from ``bench/results/dist.json``."""
+    d = load_result(root, "bench/results/dist.json")
+    rows = []
+    for stage, unit in (("simulate", "protons_per_s_per_worker"), ("reconstruct_bin", "tracks_per_s_per_worker")):
+        for w, v in d[stage].items():
+            if isinstance(v, dict) and unit in v:
+                rows.append([stage, w.split("_")[0], f"{v[unit]:,.0f}".replace(",", " "),
+                             f"{v['fit']['fixed_s']:.1f}"])
+    tab = md_table(["stage", "workers", "per worker /s (fitted)", "fixed cost (s)"], rows)
+    jobs = "; ".join(f"{fmt_int(v['protons'])} protons in {v['seconds']:.0f} s ({fmt_int(round(v['protons_per_s']))}/s, "
+                     f"sum of peak RSS {v['peak_rss_MB']['sum_of_peaks_MB']:.0f} MB)"
+                     for v in d.get("long_job", {}).values())
+    m = d["machine"]
+    return (f"`bench/results/dist.json` ({m.get('cores')} cores, load average {fmt_load_average(m['load_average_start'])} "
+            f"at the start, {fmt_load_average(m.get('load_average_end', []))} at the end; {m.get('gpu', '')}):\n\n" + tab
+            + (f"\nWhole scans: {jobs}.\n" if jobs else ""))
+
+
+def section_scanner(root: Path) -> str:
+    """Simulator with a scanner model, from ``bench/results/scanner.json``."""
+    d = load_result(root, "bench/results/scanner.json")
+    rows = [[phys, sc, f"{v['protons_per_s']:,.0f}".replace(",", " "), f"{v['ratio_to_none']:.2f}",
+             f"{v['cpu_ratio_to_none']:.2f}"]
+            for phys, per in d["physics"].items() for sc, v in per.items()]
+    return (f"`bench/results/scanner.json`: {fmt_int(d['protons'])} protons, {d['energy_MeV']:.0f} MeV, {d['phantom']}, "
+            f"{d['planes']} planes, {d['threads']} threads, best of {d['repeats']}, load average "
+            f"{d['load_average_1min']:.1f}; goal: {d['goal']} (met on CPU time: {d.get('goal_met_cpu')}).\n\n"
+            + md_table(["physics", "scanner", "protons/s", "wall x no scanner", "CPU x no scanner"], rows, "llrrr"))
+
+
+def section_gate_import(root: Path) -> str:
+    """GATE ROOT import speed from ``bench/results/gate_import_20000.json``."""
+    d = load_result(root, "bench/results/gate_import_20000.json")
+    rows = [[k, f"{v['root_MB']:.1f}", f"{v['seconds']:.2f}", f"{v['events_per_s']:,.0f}".replace(",", " ")]
+            for k, v in d.items() if isinstance(v, dict) and "events_per_s" in v]
+    return (f"`bench/results/gate_import_20000.json`: {fmt_int(d['events'])} events, load average "
+            f"{d['load_average']:.1f}, peak RSS {d['peak_rss_MB']['VmHWM_MB']:.0f} MB.\n\n"
+            + md_table(["layout", "ROOT MB", "seconds", "events/s"], rows))
+
+
+def section_imaging_ct(root: Path) -> str:
+    """Proton CT of the phantom per path method, from ``bench/results/imaging_ct.json``."""
+    d = load_result(root, "bench/results/imaging_ct.json")
+    rows = []
+    for name, m in d["methods"].items():
+        rows.append([name, f"{fmt_int(m['protons_kept'])} / {fmt_int(m['protons_simulated'])}",
+                     *(f"{m[k]['mean_abs_rsp_error_percent']:.3f}" if k in m else "-"
+                       for k in ("fbp", "fbp_central", "sart")),
+                     f"{m['times']['path_time_s']:.0f}"])
+    any_m = next(iter(d["methods"].values()))
+    return (f"`bench/results/imaging_ct.json`: {any_m['n_angles']} angles, {any_m['pixel_mm']} mm pixels; mean "
+            f"absolute RSP error of the inserts (%).\n\n"
+            + md_table(["path", "protons kept / simulated", "FBP", "FBP (central)", "SART", "path time (s)"], rows))
+
+
+def section_imaging_ct_seeds(root: Path) -> str:
+    """CT figures of merit over independent seeds, from ``bench/results/imaging_ct_seeds.json``."""
+    d = load_result(root, "bench/results/imaging_ct_seeds.json")
+    rows = []
+    for name, m in d["summary"].items():
+        f = m["fbp"]
+        ins = f["insert_error_percent"]
+        worst = max(ins, key=lambda k: abs(ins[k]["mean"]))
+        rows.append([name, fmt_mean_ci(f["mean_abs_rsp_error_percent"], 3), f"{worst} {fmt_mean_ci(ins[worst])}",
+                     fmt_mean_ci(f["mtf10_lp_cm"]), fmt_mean_ci(f["erf_fit_mtf10_lp_cm"]), fmt_mean_ci(m["sart"]["mean_abs_rsp_error_percent"], 3)])
+    g = d["goals"]
+    def yn(v: bool) -> str:
+        return "yes" if v else "no"
+
+    ok = [f"{m}: RSP {yn(g[m]['rsp_error_upper_bound_le_0_5'])}, MTF10 {yn(g[m]['mtf10_lower_bound_ge_5'])} "
+          f"(erf fit {yn(g[m]['erf_mtf10_lower_bound_ge_5'])})" for m in g["methods"]]
+    slp = g.get("slp_mtf10_upper_bound_below_their_lower_bounds")
+    slp_erf = g.get("slp_erf_mtf10_upper_bound_below_their_lower_bounds")
+    return (f"`bench/results/imaging_ct_seeds.json`: {fmt_int(d['protons'])} protons per seed, seeds "
+            f"{', '.join(str(s) for s in d['seeds'])} (every method on the same protons of a seed), {d['angles']} angles, "
+            f"{d['pixel_mm']} mm pixels, scanner {d['scanner']}, commit {str(d.get('git_commit'))[:7]}, load average "
+            f"{fmt_load_average(d['load_average_start'])} at the start. Mean and Student-t 95 % CI over the seeds (FBP; "
+            f"last column SART).\n\n"
+            + md_table(["path", "mean abs RSP error (%)", "largest insert error (%)", "MTF10 (lp/cm)",
+                      "MTF10 erf fit (lp/cm)", "SART mean abs RSP error (%)"], rows)
+            + f"\nGoals at the CI bounds (upper bound of the RSP error <= 0.5 %, lower bound of MTF10 >= 5 lp/cm): "
+              f"{'; '.join(ok)}; SLP's MTF10 upper bound below their lower bounds: {yn(bool(slp))} "
+              f"(erf fit {yn(bool(slp_erf))}).\n")
+
+
+def section_imaging_scanner(root: Path) -> str:
+    """Radiograph and CT per method on a non-ideal scanner's measurement, from ``imaging_*_silicon-strip.json``."""
+    ct = load_result(root, "bench/results/imaging_ct_silicon-strip.json")
+    try:
+        rad = load_result(root, "bench/results/imaging_radiograph_silicon-strip.json")
+    except Missing:
+        rad = None
+    rd = (rad or {}).get("depths", {}).get("100", {})
+    rows = []
+    for name, m in ct["methods"].items():
+        e = m["fbp"]["bone_insert_edge"]
+        r = rd.get("erf_fit_mtf10_lp_cm", {}).get(name)
+        rows.append([name, f"{m['fbp']['mean_abs_rsp_error_percent']:.3f}", f"{e['mtf10_lp_cm']:.2f}",
+                     f"{e['erf_fit_mtf10_lp_cm']:.2f}",
+                     fmt_mean_ci({"mean": r["mean_ci95"][0], "ci95": r["mean_ci95"][1:]}) if r else "-"])
+    rtxt = (f"; radiographs of `resolution_d100` binned at 100 mm: {fmt_int(rad['protons'])} protons per seed, seeds "
+            f"{', '.join(str(s) for s in rad['seeds'])}, erf-fit MTF10 mean [95 % CI]" if rad else "")
+    return (f"`bench/results/imaging_ct_silicon-strip.json` (scanner {ct['scanner']}): CT of ctp404 from "
+            f"{fmt_int(ct['protons'])} protons, seed {ct['seed']}, {ct['angles']} angles, {ct['pixel_mm']} mm pixels, "
+            f"FBP{rtxt}. Every method reads the scanner's measured entry/exit vectors and energy; `true` is the "
+            f"Monte Carlo path.\n\n"
+            + md_table(["path", "CT mean abs RSP error (%)", "CT MTF10 (lp/cm)", "CT MTF10 erf fit (lp/cm)",
+                      "radiograph MTF10 at 100 mm, erf fit (lp/cm)"], rows))
+
+
+def section_voxel(root: Path) -> str:
+    """Voxel vs slab simulator kernel, from ``bench/results/voxel.json``."""
+    d = load_result(root, "bench/results/voxel.json")
+    rows = [[k, f"{v['median_s']:.2f}", f"{v['protons_per_s']:,.0f}".replace(",", " ")]
+            for k, v in d["speed"].items()]
+    ratios = "; ".join(f"{k.replace('_', ' ')}: {v:.2f}" for k, v in d.get("ratio", {}).items())
+    return (f"`bench/results/voxel.json`: {fmt_int(d['protons'])} protons, {d['repeats']} repeats, {d['threads']} "
+            f"threads, load average {fmt_load_average(d['load_average'])}.\n\n"
+            + md_table(["run", "median s", "protons/s"], rows) + (f"\nRatios: {ratios}.\n" if ratios else ""))
+
+
+# ---------------------------------------------------------------- the study's claims beside ours
+REPRODUCTION_FILE = "docs/reproduction.json"
+
+
+def section_reproduction(root: Path) -> str:
+    """The reproduction table (each claim of the study under four cut definitions) from ``docs/reproduction.json``."""
+    import pandas as pd  # heavy: only when this section is rendered
+
+    from ppnn.analysis.reproduction_table import reproduction_markdown
+    from ppnn.eval.reproduction import REPRODUCTION_COLUMNS
+
+    result = load_result(root, REPRODUCTION_FILE)
+    table = pd.DataFrame(result["rows"], columns=REPRODUCTION_COLUMNS)
+    table = table.astype({"value": float, "ci_lo": float, "ci_hi": float})
+    meta = result["meta"]
+    sets = ", ".join(f"{k} {v['n_tracks']:,} tracks (PPNN {v['model']})" for k, v in meta["inputs"].items())
+    return (
+        "Each quantitative claim of the study beside our number under the four cut definitions "
+        "(`--cut-sigma core|rms` x `--cut-vars all|study`: sigma of the fitted core Gaussian or the "
+        "standard deviation of the whole distribution; the exit energy and both angles, or the exit energy "
+        "and the angle of the projection evaluated). Brackets: "
+        f"{100 * meta['ci']:g} % intervals (paired Poisson bootstrap over tracks, {meta['n_boot']} replicates, "
+        f"seed {meta['seed']}; the fit's standard error for the sigma of dtheta; the extreme repeats "
+        "for the speed ratios). Fractions are of the x and y projections pooled.\n\n"
+        + reproduction_markdown(table, result["sentence"]).rstrip() + "\n\n"
+        + f"Data: {sets}; speed from `{meta['bench']}`. Raw numbers: `{REPRODUCTION_FILE}`.\n")
+
+
+#: the data set / model pairs of the study (the README's headline rows) and the cuts shown there
+HEADLINE_PAIRS: tuple[tuple[str, str], ...] = (("water200_em", "ppnn-water200-full"),
+                                               ("water200_full", "ppnn-water200-full"),
+                                               ("water230_full", "ppnn-water230-full"),
+                                               ("slab230_full", "ppnn-water230-full"))
+HEADLINE_CUTS: tuple[int | None, ...] = (None, 3)
+
+
+def section_headline(root: Path) -> str:
+    """README: mean RMSE of MLP and PPNN on the study's four set-ups, no cut and 3 sigma, from ``docs/quality.json``."""
+    rows = []
+    for r in load_result(root, QUALITY_FILE):
+        if (r["dataset"], r["model"]) in HEADLINE_PAIRS and r["cut_sigma"] in HEADLINE_CUTS:
+            cut = "none" if r["cut_sigma"] is None else f"{r['cut_sigma']} sigma"
+            rows.append([r["dataset"], cut, f"{100 * r['fraction_kept']:.1f} %", f"{r['mlp_mean_rmse_mm']:.3f}",
+                         f"{r['ppnn_mean_rmse_mm']:.3f}", f"{r['reduction_percent_mean']:.1f} %",
+                         f"{r['reduction_percent_at_150mm']:.1f} %"])
+    tab = md_table(["data set", "cut", "tracks kept", "MLP mean RMSE (mm)", "PPNN mean RMSE (mm)",
+                    "mean reduction", "reduction at 150 mm"], rows, "llrrrrr")
+    try:
+        val = load_result(root, VALIDATION_FILE)
+        n_pass = sum(c["passed"] for c in val["checks"])
+        val_line = f" The simulator passes {n_pass} of {len(val['checks'])} physics checks (`{VALIDATION_FILE}`)."
+    except Missing:
+        val_line = ""
+    return (f"`{QUALITY_FILE}`: the study's PPNN and MLP on the default evaluation sets (about 300 000 tracks "
+            f"each, x and y pooled), without a cut and with a 3 sigma cut on the exit energy and angles."
+            f"{val_line}\n\n" + tab)
+
+
+#: generated section name -> renderer (the repository root -> Markdown body)
+RESULT_SECTIONS: dict[str, Callable[[Path], str]] = {
+    "headline": section_headline,
+    "quality": section_quality,
+    "validation": section_validation,
+    "reproduction": section_reproduction,
+    "dist": section_dist,
+    "scanner": section_scanner,
+    "gate-import": section_gate_import,
+    "imaging-ct": section_imaging_ct,
+    "imaging-ct-seeds": section_imaging_ct_seeds,
+    "imaging-scanner": section_imaging_scanner,
+    "voxel": section_voxel,
+}
