@@ -1,4 +1,4 @@
-"""PPNN+ vs the study's PPNN and the MLP with a divergent beam (issue 12, item 3): JSON + CSV.
+"""PPNN+ vs the study's PPNN and the MLP with a divergent (cone) beam: JSON + CSV.
 
 A cone beam from a point source 2 m upstream of the phantom lights a 100 x 100 mm field
 at the entrance (projected entry angles up to +-25 mrad, entry positions up to +-50 mm):
@@ -35,7 +35,7 @@ from ppnn.sim.phantom import water_phantom
 from ppnn.sim.scanner import BeamShape, Scanner
 from ppnn.sim.transport import SimulationConfig, simulate
 
-#: the cone beam of the issue: point source 2 m upstream, 100 x 100 mm field at the entrance
+#: the cone beam evaluated: point source 2 m upstream, 100 x 100 mm field at the entrance
 CONE = Scanner(name="cone2m", description="cone beam, point source 2 m upstream, 100 x 100 mm field at z = 0",
                beam=BeamShape(kind="cone", source_distance_mm=2000.0, field_x_mm=100.0, field_y_mm=100.0))
 SEEDS = {"full": 1012, "em": 1013}

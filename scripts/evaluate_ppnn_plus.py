@@ -1,4 +1,4 @@
-"""Measure the goals of PPNN+ (issue 12, item 5) on a held-out evaluation set; write JSON and CSV tables.
+"""Measure the goals of PPNN+ (accuracy, calibration, filtering) on a held-out evaluation set; write JSON and CSV tables.
 
 Usage::
 

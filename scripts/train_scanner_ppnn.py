@@ -1,4 +1,4 @@
-"""Train a PPNN on what a scanner measures and compare it with the MLP variants (issue 11, items 4 and 6).
+"""Train a PPNN on what a scanner measures and compare it with the MLP variants.
 
 Usage::
 
@@ -19,7 +19,7 @@ Usage::
    without cuts and with 3 sigma cuts on the measured quantities: slp-meas, mlp-meas,
    mlp-tracker, mlp-energy, csp-opt, the new PPNN and the study's PPNN trained on ideal
    data (``--study-model``), RMSE per depth with 95 % bootstrap CIs, and writes the table
-   and the goal checks of issue 11 item 6 to ``--json``.
+   and the goal checks (tracker-aware MLP and measured-data PPNN against the plain MLP) to ``--json``.
 
 Inputs: by default the network sees ``dx``, ``dtheta`` *and* the measured entry angle
 ``theta_in``: with a tracker the entry direction is measured with ~3 mrad of noise and
@@ -213,7 +213,7 @@ _ROUND = {"rmse_mm": 6, "ci_lo_mm": 6, "ci_hi_mm": 6, "fraction_kept": 6}
 
 
 def _goals(table) -> dict:
-    """Issue 11 item 6: the tracker-aware MLP vs the plain MLP, the measured-data PPNN vs both."""
+    """Goal checks: the tracker-aware MLP vs the plain MLP, the measured-data PPNN vs both."""
     def curve(method: str, cut: str):
         g = table[(table["method"] == method) & (table["cut"] == cut)]
         return g["z_mm"].to_numpy(), g["rmse_mm"].to_numpy(), g["ci_lo_mm"].to_numpy(), g["ci_hi_mm"].to_numpy()

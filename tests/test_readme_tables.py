@@ -153,3 +153,25 @@ def test_peak_rss_not_from_a_pasted_block(tmp_path: Path) -> None:
     assert f"{d['peak_rss']['floor']['peak_rss_MB']:.0f} MB" in line
     latest = json.loads((ROOT / "bench" / "results" / "latest.json").read_text(encoding="utf-8"))
     assert "peak_rss_note" not in latest
+
+
+def test_architecture_names_exist_and_layers_match_the_contract() -> None:
+    """docs/architecture.md: every ``ppnn.x.y[.name]`` it names exists; its layer line is pyproject.toml's contract."""
+    import tomllib
+
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    names = set(re.findall(r"\bppnn(?:\.\w+)+", text))
+    assert len(names) > 30
+    for dotted in sorted(names):
+        parts = dotted.split(".")
+        k = len(parts)
+        while k > 1 and not ((ROOT / Path(*parts[:k])).is_dir() or (ROOT / Path(*parts[:k])).with_suffix(".py").is_file()):
+            k -= 1
+        assert k >= 2, dotted  # at least the sub-package exists
+        rest = parts[k:]
+        if rest:
+            mod = (ROOT / Path(*parts[:k])).with_suffix(".py")
+            assert mod.is_file() and re.search(rf"\b{rest[0]}\b", mod.read_text(encoding="utf-8")), dotted
+    layers = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["importlinter"]["contracts"][0]
+    line = " > ".join(name.split(".", 1)[1] for name in layers["layers"])
+    assert f"\n{line}\n" in text
