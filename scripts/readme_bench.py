@@ -220,9 +220,9 @@ def _first_evaluation(d: dict) -> str:
             f"on the same cores); the server answered its health check {d['server_start_s']:.1f} s after the launch.")
 
 
-#: the app benchmark's side runs: the plain `streamlit run app.py`, and the app before the first-evaluation work
+#: the app benchmark's side runs: the plain `streamlit run app.py`, and the app at an earlier commit
 APP_SIDE_RUNS = (("bench/results/app_no_warmup.json", "without the warm-up"),
-                 ("bench/results/app_before_5d4da49.json", "the app before this work (commit 5d4da49)"))
+                 ("bench/results/app_before_5d4da49.json", "the app at commit 5d4da49"))
 
 
 def _first_evaluation_comparison(root: Path, d: dict) -> str:

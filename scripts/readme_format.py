@@ -38,13 +38,13 @@ def md_table(header: Iterable[str], rows: Iterable[Iterable[Any]], align: str | 
     """A GitHub Markdown table ending in a newline.
 
     ``align`` has one letter per column, ``l`` (left) or ``r`` (right); the default is
-    the first column left, the others right.
+    the first column left, the others right.  A ``|`` inside a cell is escaped.
     """
     header = list(header)
     al = align or "l" + "r" * (len(header) - 1)
     sep = ["---" if a == "l" else "---:" for a in al]
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(sep) + "|"]
-    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
