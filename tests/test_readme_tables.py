@@ -155,23 +155,38 @@ def test_peak_rss_not_from_a_pasted_block(tmp_path: Path) -> None:
     assert "peak_rss_note" not in latest
 
 
-def test_architecture_names_exist_and_layers_match_the_contract() -> None:
-    """docs/architecture.md: every ``ppnn.x.y[.name]`` it names exists; its layer line is pyproject.toml's contract."""
-    import tomllib
-
-    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
-    names = set(re.findall(r"\bppnn(?:\.\w+)+", text))
-    assert len(names) > 30
-    for dotted in sorted(names):
+def _missing_names(text: str) -> list[str]:
+    """The ``ppnn.x.y[.name]`` and ``ppnn/x/y.py`` names in ``text`` that the package does not have."""
+    names = set(re.findall(r"\bppnn(?:\.\w+)+", text)) | {
+        p.replace("/", ".").removesuffix(".py") for p in re.findall(r"\bppnn/[\w/]+\.py", text)}
+    missing = []
+    for dotted in sorted(n for n in names if not n.endswith(".md")):
         parts = dotted.split(".")
         k = len(parts)
         while k > 1 and not ((ROOT / Path(*parts[:k])).is_dir() or (ROOT / Path(*parts[:k])).with_suffix(".py").is_file()):
             k -= 1
-        assert k >= 2, dotted  # at least the sub-package exists
+        mod = (ROOT / Path(*parts[:k])).with_suffix(".py")
+        mod = mod if mod.is_file() else ROOT / Path(*parts[:k]) / "__init__.py"
         rest = parts[k:]
-        if rest:
-            mod = (ROOT / Path(*parts[:k])).with_suffix(".py")
-            assert mod.is_file() and re.search(rf"\b{rest[0]}\b", mod.read_text(encoding="utf-8")), dotted
+        if (k < 2 and not rest) or (rest and not re.search(rf"\b{rest[0]}\b", mod.read_text(encoding="utf-8"))):
+            missing.append(dotted)
+    return missing
+
+
+def test_docs_name_only_modules_that_exist() -> None:
+    """Every ``ppnn.x.y[.name]`` (or ``ppnn/x/y.py``) named in README.md and docs/*.md exists in the package."""
+    for f in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        assert _missing_names(f.read_text(encoding="utf-8")) == [], f.name
+
+
+def test_architecture_layers_match_the_contract() -> None:
+    """docs/architecture.md's layer line is pyproject.toml's import-linter contract, in order."""
+    import tomllib
+
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    assert len(set(re.findall(r"\bppnn(?:\.\w+)+", text))) > 30
+    assert _missing_names("see ppnn.reco.nonesuch and ppnn/imaging/nonesuch.py") == [
+        "ppnn.imaging.nonesuch", "ppnn.reco.nonesuch"]
     layers = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["importlinter"]["contracts"][0]
     line = " > ".join(name.split(".", 1)[1] for name in layers["layers"])
     assert f"\n{line}\n" in text
