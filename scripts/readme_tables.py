@@ -20,23 +20,42 @@ re-read right before it is written and written atomically.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
+
+from ppnn.io.atomic import write_text_atomic
 
 HERE = Path(__file__).resolve().parent
-if str(HERE) not in sys.path:  # the section modules beside this script, also when it is loaded by path
-    sys.path.insert(0, str(HERE))
 
-from readme_bench import BENCH_SECTIONS  # noqa: E402
-from readme_contracts import CODE_SECTIONS  # noqa: E402
-from readme_format import Missing  # noqa: E402
-from readme_results import RESULT_SECTIONS  # noqa: E402
 
-from ppnn.io.atomic import write_text_atomic  # noqa: E402
+def load_sibling(name: str) -> ModuleType:
+    """The module ``scripts/<name>.py``, loaded once from this folder and registered as ``name``.
 
-__all__ = ["ROOT", "TARGETS", "MARKER", "SECTIONS", "UnknownSection", "render", "render_section", "main"]
+    The section modules import each other by plain name (``from readme_format import ...``):
+    that resolves through ``sys.modules`` once the module is registered here, whether this
+    script is run (``python scripts/readme_tables.py``) or loaded by path (the tests,
+    ``scripts/write_reproduction.py``).
+    """
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, HERE / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+Missing = load_sibling("readme_format").Missing  # first: the other section modules import it
+RESULT_SECTIONS = load_sibling("readme_results").RESULT_SECTIONS
+BENCH_SECTIONS = load_sibling("readme_bench").BENCH_SECTIONS
+CODE_SECTIONS = load_sibling("readme_contracts").CODE_SECTIONS
+
+__all__ = ["ROOT", "TARGETS", "MARKER", "SECTIONS", "UnknownSection", "load_sibling", "render", "render_section",
+           "main"]
 
 ROOT = Path(__file__).resolve().parents[1]
 #: files (relative to the root) whose generated sections this script writes

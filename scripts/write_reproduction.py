@@ -19,6 +19,7 @@ afterwards unless ``--no-readme``.  Nothing is typed by hand.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 import time
@@ -36,9 +37,9 @@ __all__ = ["write_docs", "main"]
 
 def write_docs() -> int:
     """Run the one docs generator (``scripts/readme_tables.py``) on its default files; its exit status."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import readme_tables
-
+    spec = importlib.util.spec_from_file_location("readme_tables", Path(__file__).resolve().parent / "readme_tables.py")
+    readme_tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(readme_tables)
     return readme_tables.main([])
 
 

@@ -200,15 +200,17 @@ def test_report_carries_the_reproduction_table(rep, tmp_path):
     assert (tmp_path / "rep" / "tab-reproduction-summary.csv").is_file()
 
 
-def test_readme_section_is_replaced_between_markers(rep):
-    spec = importlib.util.spec_from_file_location("repro_script", ROOT / "scripts" / "reproduction.py")
+def test_docs_section_is_rendered_from_the_json(rep, tmp_path):
+    """The docs generator (scripts/readme_tables.py) writes the reproduction section from docs/reproduction.json."""
+    spec = importlib.util.spec_from_file_location("readme_tables", ROOT / "scripts" / "readme_tables.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     result = rep.to_json_dict()
     result["meta"].update({"inputs": {"em": {"n_tracks": 3000, "model": "stand-in"}}, "bench": "test"})
-    text = f"# T\n\nbefore\n{mod.BEGIN}\nold text\n{mod.END}\nafter\n"
-    new = mod.replace_section(text, mod.readme_section(result))
-    assert new.startswith("# T\n\nbefore\n") and new.endswith(f"{mod.END}\nafter\n") and "old text" not in new
-    assert rep.sentence in new and mod.replace_section(new, "x\n").count(mod.BEGIN) == 1
-    with pytest.raises(PPNNError, match="expected one"):
-        mod.replace_section("no markers", "x")
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "docs" / "reproduction.json").write_text(json.dumps(result), encoding="utf-8")
+    begin, end = "<!-- BEGIN generated:reproduction -->", "<!-- END generated:reproduction -->"
+    new = mod.render(f"# T\n\nbefore\n{begin}\nold text\n{end}\nafter\n", tmp_path)
+    assert new.startswith(f"# T\n\nbefore\n{begin}\n") and new.endswith(f"{end}\nafter\n") and "old text" not in new
+    assert rep.sentence in new and "Data: em 3,000 tracks (PPNN stand-in); speed from `test`." in new
+    assert mod.render(new, tmp_path) == new

@@ -10,8 +10,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("readme_tables", ROOT / "scripts" / "readme_tables.py")
 readme_tables = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(readme_tables)  # puts scripts/ on sys.path for its section modules
-import readme_bench  # noqa: E402  (scripts/readme_bench.py: the benchmark sections)
+_spec.loader.exec_module(readme_tables)
+readme_bench = readme_tables.load_sibling("readme_bench")  # scripts/readme_bench.py: the benchmark sections
 
 
 def test_performance_sections_follow_the_files(tmp_path: Path) -> None:
