@@ -42,8 +42,8 @@ def _bench_method_rows(d: dict) -> list[list[str]]:
 def _ppnn_naming(d: dict) -> str:
     meth = d["methods"]
     if "ppnn-torch" not in meth and "torch" in meth.get("ppnn", {}).get("description", ""):
-        return ("This run predates the rename: its `ppnn` row is the torch network; since then `ppnn` is the exact "
-                "piecewise-affine form (this run's `ppnn-pwl` row) and `ppnn-torch` the torch reference.\n")
+        return ("In this file the row `ppnn` is the torch network (the registry's `ppnn-torch`) and `ppnn-pwl` the "
+                "exact piecewise-affine form (the registry's `ppnn`).\n")
     return ""
 
 
