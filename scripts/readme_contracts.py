@@ -44,8 +44,10 @@ def section_estimators(root: Path) -> str:
 
     rows = [[f"`{name}`", info.description, _needs(info),
              f"`{info.fast_variant_of}`" if info.fast_variant_of else "-"] for name, info in ESTIMATORS.items()]
-    return (f"`ppnn.reco.registry.ESTIMATORS`: {len(ESTIMATORS)} methods (`--method` of `reconstruct`, `evaluate`, "
-            f"`bench`, `radiograph`, `ct`, `scan`); `STUDY_METHODS` (the study's four methods and the reference MLP): {', '.join(f'`{m}`' for m in STUDY_METHODS)}.\n\n"
+    study = ", ".join(f"`{m}`" for m in STUDY_METHODS)
+    return (f"`ppnn.reco.registry.ESTIMATORS`: {len(ESTIMATORS)} methods (`--method` of `reconstruct`, `radiograph`, "
+            f"`ct`, `scan`; `--methods` of `evaluate`, `report`, `bench`); `STUDY_METHODS` (the study's four methods "
+            f"and the reference MLP): {study}.\n\n"
             + md_table(["method", "what", "needs", "same paths as, faster"], rows, "llll"))
 
 
