@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ppnn.core.constants import OXYGEN16_NUCLEUS_MASS_MeV, PROTON_MASS_MeV
 from ppnn.io.atomic import write_text_atomic
 
 # The tables lie beside the checkout (../shared/physics/icru63_oxygen), never inside it.
@@ -71,8 +72,6 @@ U_EL = quantile_levels(40, 15)  # levels of the elastic angle ICDFs
 EL_THETA_MIN_DEG = 5.0  # ICRU 63 elastic angular distributions start at 5 degrees
 
 # Physical constants (CODATA 2018).
-M_PROTON_MEV = 938.27208816  # proton mass
-M_O16_MEV = 15.99491461957 * 931.49410242 - 8 * 0.51099895  # 16O nucleus (AME2020 mass)
 ALPHA_HBARC_MEV_FM = 1.0 / 137.035999084 * 197.3269804  # e^2/(4 pi eps0) = 1.44 MeV fm
 Z_OXYGEN = 8
 
@@ -229,7 +228,7 @@ def rutherford_cm_b_sr(T_MeV: float, theta_cm_rad: np.ndarray) -> np.ndarray:
     beta the lab velocity of the proton (relativistic small-angle form); no screening
     (negligible above 5 degrees), no Mott factor (< 1 % below 30 degrees).
     """
-    m, M = M_PROTON_MEV, M_O16_MEV
+    m, M = PROTON_MASS_MeV, OXYGEN16_NUCLEUS_MASS_MeV
     p_lab = np.sqrt(T_MeV * (T_MeV + 2 * m))
     s = m * m + M * M + 2 * (T_MeV + m) * M
     p_cm = p_lab * M / np.sqrt(s)

@@ -18,14 +18,17 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from ppnn.analysis import style
+from ppnn.core import study
 from ppnn.core.errors import PPNNError
 
 __all__ = ["STUDY_TIMES", "timing_table", "timing_figure"]
 
 #: the study's numbers (Ackernley, Casse, Cristoforetti, sec:times): mean +- spread over 10 repeats
 STUDY_TIMES: dict[str, dict] = {
-    "ppnn": {"mean_s": 0.47, "err_s": 0.01, "n_tracks": 1_600_000, "repeats": 10},
-    "mlp": {"mean_s": 7.11, "err_s": 0.08, "n_tracks": 1_600_000, "repeats": 10},
+    "ppnn": {"mean_s": study.PPNN_TIME_s, "err_s": study.PPNN_TIME_ERR_s, "n_tracks": study.TIMING_N_TRACKS,
+             "repeats": study.TIMING_REPEATS},
+    "mlp": {"mean_s": study.MLP_OPTIMISED_TIME_s, "err_s": study.MLP_OPTIMISED_TIME_ERR_s,
+            "n_tracks": study.TIMING_N_TRACKS, "repeats": study.TIMING_REPEATS},
 }
 COLUMNS = ["source", "method", "n_tracks", "repeats", "median_s", "min_s", "max_s", "seconds_per_million_tracks",
            "err_lo_per_million_s", "err_hi_per_million_s", "ratio_to_memory_bound", "speedup_vs_mlp"]

@@ -51,6 +51,7 @@ import numba
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
+from ppnn.core import study
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.core.parallel import fill_parallel
@@ -94,10 +95,10 @@ __all__ = [
 #: The study's execution-time comparison (section "Execution time comparison"):
 #: 1.6 M tracks, 10 repeats, CPU of an Azure Standard NC6 machine.
 STUDY_TIMES: dict[str, Any] = {
-    "n_tracks": 1_600_000,
-    "ppnn_s": 0.47, "ppnn_err_s": 0.01,
-    "mlp_optimised_s": 7.11, "mlp_optimised_err_s": 0.08,
-    "machine": "Azure Standard NC6 (CPU)",
+    "n_tracks": study.TIMING_N_TRACKS,
+    "ppnn_s": study.PPNN_TIME_s, "ppnn_err_s": study.PPNN_TIME_ERR_s,
+    "mlp_optimised_s": study.MLP_OPTIMISED_TIME_s, "mlp_optimised_err_s": study.MLP_OPTIMISED_TIME_ERR_s,
+    "machine": study.TIMING_MACHINE,
     "note": "MLP after McAllister et al. 2009 ported to numpy; PPNN in PyTorch",
 }
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from typing import Any
+
+from ppnn.core.progress import StageProgress
 
 __all__ = ["stage_bars"]
 
 
-def stage_bars(enabled: bool) -> tuple[Any, Any]:
+def stage_bars(enabled: bool) -> tuple[StageProgress, Callable[[], None]]:
     """A ``progress(stage, done, total)`` drawing one tqdm bar per stage, and its closer."""
     # tqdm imported here like the rest of the command's libraries (see run())
     from tqdm import tqdm

@@ -37,6 +37,7 @@ import numpy as np
 from distributed import Client, as_completed
 
 from ppnn import __version__
+from ppnn.core.progress import StageProgress as Progress  # stages: "simulate", "reconstruct+bin", "simulate+reconstruct+bin", "reduce"
 from ppnn.core.errors import PPNNError
 from ppnn.core.resources import peak_rss_MB
 from ppnn.distributed.backend import device_available, torch_capable
@@ -56,10 +57,6 @@ from ppnn.sim.transport import SimulationConfig, plane_depths_mm
 
 __all__ = ["Progress", "StageStats", "ScanReport", "resolve_backend", "run_simulate", "run_reco_bin",
            "run_fused", "run_scan"]
-
-#: ``progress(stage, done, total)`` with stage ``"simulate"``, ``"reconstruct+bin"``,
-#: ``"simulate+reconstruct+bin"`` or ``"reduce"``
-Progress = Callable[[str, int, int], None]
 
 _PARTIALS = "partials"
 

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ppnn.core import study
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.eval.cuts import ALL_CUT_DEFINITIONS, CutDefinition
@@ -130,9 +131,12 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("slab_reduction_mean_3sigma", "Slab phantom: the familiar 3 sigma cuts decrease the reduction "
           "(mean, 10-190 mm)", "smaller than without cut", None, "%", "sec:inhomo",
           short="slab mean reduction at 3 sigma"),
-    Claim("speed_ppnn_vs_mlp", "PPNN is sixteen times faster than the optimised MLP (0.47 s vs 7.11 s for "
-          "1.6 M tracks): mlp-reference / ppnn (torch)", "16x (7.11 / 0.47 = 15.1)", 7.11 / 0.47, "x",
-          "sec:times", cut_dependent=False, short="speed, numpy MLP / torch PPNN"),
+    Claim("speed_ppnn_vs_mlp", f"PPNN is sixteen times faster than the optimised MLP ({study.PPNN_TIME_s} s vs "
+          f"{study.MLP_OPTIMISED_TIME_s} s for 1.6 M tracks): mlp-reference / ppnn (torch)",
+          f"16x ({study.MLP_OPTIMISED_TIME_s} / {study.PPNN_TIME_s} = "
+          f"{study.MLP_OPTIMISED_TIME_s / study.PPNN_TIME_s:.1f})",
+          study.MLP_OPTIMISED_TIME_s / study.PPNN_TIME_s, "x",
+          study.TIMING_SECTION, cut_dependent=False, short="speed, numpy MLP / torch PPNN"),
     Claim("speed_fastest", "The same ratio for the fastest implementations here: mlp / ppnn-pwl",
           "(not in the study)", None, "x", "sec:times", cut_dependent=False, short="speed, fastest MLP / PPNN"),
 )

@@ -39,7 +39,6 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -51,6 +50,7 @@ from skimage.transform import iradon, iradon_sart, warp
 from tqdm import tqdm
 
 from ppnn import __version__
+from ppnn.core.progress import Progress
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_keep
@@ -68,7 +68,6 @@ __all__ = ["ALGORITHMS", "FILTERS", "CTConfig", "CTSlice", "ramp_filter", "dd_ba
 CT_FORMAT = "ppnn-ct"
 ALGORITHMS: tuple[str, ...] = ("fbp", "fbp-central", "sart")
 FILTERS: tuple[str, ...] = ("ramp", "shepp-logan", "cosine", "hann")
-Progress = bool | Callable[[int, int], None]
 
 
 def angle_seed(seed: int, k: int) -> int:

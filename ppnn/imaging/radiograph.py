@@ -25,7 +25,6 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -34,6 +33,7 @@ import h5py
 import numpy as np
 
 from ppnn import __version__
+from ppnn.core.progress import Progress
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_bin_mean
@@ -49,7 +49,6 @@ __all__ = ["RadiographConfig", "Radiograph", "make_radiograph", "make_radiograph
            "RADIOGRAPH_FORMAT"]
 
 RADIOGRAPH_FORMAT = "ppnn-radiograph"
-Progress = bool | Callable[[int, int], None]
 
 
 @dataclass(frozen=True)

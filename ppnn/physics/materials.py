@@ -28,6 +28,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+from ppnn.core.constants import AVOGADRO_PER_MOL, CLASSICAL_ELECTRON_RADIUS_cm, FINE_STRUCTURE
 from ppnn.core.errors import PhysicsConfigError
 
 __all__ = [
@@ -38,15 +39,9 @@ __all__ = [
     "get_material",
     "bragg_I_eV",
     "tsai_X0_g_cm2",
-    "AVOGADRO_PER_MOL",
+    "AVOGADRO_PER_MOL",  # re-exported from ppnn.core.constants
 ]
 
-#: Avogadro constant, 1/mol (exact, SI 2019)
-AVOGADRO_PER_MOL = 6.02214076e23
-#: fine-structure constant (CODATA 2018)
-ALPHA = 7.2973525693e-3
-#: classical electron radius, cm (CODATA 2018)
-R_E_CM = 2.8179403262e-13
 
 
 @dataclass(frozen=True)
@@ -126,7 +121,7 @@ def _tsai_inv_X0_element(el: Element) -> float:
         lrad, lrad_p = table[z]
     else:
         lrad, lrad_p = math.log(184.15 * z ** (-1 / 3)), math.log(1194.0 * z ** (-2 / 3))
-    a2 = (ALPHA * z) ** 2
+    a2 = (FINE_STRUCTURE * z) ** 2
     f = a2 * (1 / (1 + a2) + 0.20206 - 0.0369 * a2 + 0.0083 * a2**2 - 0.002 * a2**3)
     # 4 alpha r_e^2 N_A = 1/(716.408 g cm^-2) (PDG)
     return (z * z * (lrad - f) + z * lrad_p) / (716.408 * el.A_g_mol)
@@ -141,7 +136,7 @@ def _inv_XS_element(el: Element) -> float:
     """1/X_S of one element, cm2/g: Gottschalk 2010 (arXiv:0908.1413) eq. for the
     scattering length, ``1/(rho X_S) = alpha N_A r_e^2 (Z^2/A) [2 ln(33219 (A Z)^(-1/3)) - 1]``."""
     z, a = el.Z, el.A_g_mol
-    return ALPHA * AVOGADRO_PER_MOL * R_E_CM**2 * z * z / a * (2 * math.log(33219.0 * (a * z) ** (-1 / 3)) - 1)
+    return FINE_STRUCTURE * AVOGADRO_PER_MOL * CLASSICAL_ELECTRON_RADIUS_cm**2 * z * z / a * (2 * math.log(33219.0 * (a * z) ** (-1 / 3)) - 1)
 
 
 @dataclass(frozen=True)

@@ -73,13 +73,20 @@ import numpy as np
 from numba import njit
 
 from ppnn.physics import nuclear_params as P
+from ppnn.core.constants import (
+    ATOMIC_MASS_UNIT_MeV,
+    AVOGADRO_PER_MOL,
+    ELECTRON_MASS_MeV,
+    MB_TO_CM2,
+    OXYGEN16_NUCLEUS_MASS_MeV,
+    PROTON_MASS_MeV,
+)
 from ppnn.core.errors import PhysicsConfigError
 
 __all__ = [
     "ATOMIC_WEIGHT",
     "EL_THETA_MIN_RAD",
     "NONEL_MIN_ENERGY_MEV",
-    "M_PROTON_MEV",
     "NuclearTables",
     "build_nuclear_tables",
     "grid_position",
@@ -100,11 +107,6 @@ __all__ = [
 ]
 
 # --- constants ---------------------------------------------------------------------
-M_PROTON_MEV = 938.27208816  # CODATA 2018
-AMU_MEV = 931.49410242  # CODATA 2018, atomic mass unit
-M_ELECTRON_MEV = 0.51099895000  # CODATA 2018
-AVOGADRO = 6.02214076e23  # 1/mol, exact (SI 2019)
-MB_TO_CM2 = 1e-27
 EL_THETA_MIN_RAD = math.radians(5.0)  # ICRU 63 elastic distributions start at 5 deg (CM)
 NONEL_MIN_ENERGY_MEV = float(P.NONEL_ENERGY_MEV[0])  # 7 MeV, lowest ICRU 63 energy
 A_OXYGEN = 15.999  # standard atomic weight used for the (A/16)^(2/3) scaling reference
@@ -264,7 +266,7 @@ def pp_elastic_cross_section_cm2_per_g(T_MeV: np.ndarray | float) -> np.ndarray:
 
 def pp_elastic_cross_section_mb(T_MeV: np.ndarray | float) -> np.ndarray:
     """p-p elastic cross section per hydrogen atom (mb)."""
-    return pp_elastic_cross_section_cm2_per_g(T_MeV) * ATOMIC_WEIGHT["H"] / AVOGADRO / MB_TO_CM2
+    return pp_elastic_cross_section_cm2_per_g(T_MeV) * ATOMIC_WEIGHT["H"] / AVOGADRO_PER_MOL / MB_TO_CM2
 
 
 def leading_proton_mean_eps(T_MeV: float, tables: NuclearTables) -> float:
@@ -280,7 +282,7 @@ def _bethe_water_MeV_per_mm(T: np.ndarray, I_eV: float = 75.0) -> np.ndarray:
 
     K = 0.307075 MeV cm^2/mol (PDG), Z/A = 0.55509 (water), rho = 1 g/cm^3.
     """
-    m, me = M_PROTON_MEV, M_ELECTRON_MEV
+    m, me = PROTON_MASS_MeV, ELECTRON_MASS_MeV
     g = 1 + T / m
     b2 = 1 - 1 / g**2
     wmax = 2 * me * b2 * g**2 / (1 + 2 * g * me / m + (me / m) ** 2)
@@ -324,7 +326,7 @@ def removal_fraction_water(
     E = energy_of_depth(z) if energy_of_depth is not None else csda_energy_water(T0_MeV, z)
     E = np.asarray(E, dtype=float)
     w_h, w_o = 0.111894, 0.888106
-    n_o_per_cm3 = w_o / A_OXYGEN * AVOGADRO
+    n_o_per_cm3 = w_o / A_OXYGEN * AVOGADRO_PER_MOL
     sig = np.zeros_like(E)
     if "nonel" in processes:
         sig += nonelastic_cross_section_mb(E, "O") * MB_TO_CM2 * n_o_per_cm3
@@ -400,7 +402,7 @@ def build_nuclear_tables(
     nonel = np.zeros((n_mat, n_energies))
     el = np.zeros((n_mat, n_energies))
     pp = np.zeros((n_mat, n_energies))
-    mass = np.full(n_mat, 15.99491461957 * AMU_MEV - 8 * M_ELECTRON_MEV)  # 16O (AME2020)
+    mass = np.full(n_mat, OXYGEN16_NUCLEUS_MASS_MeV)  # 16O (AME2020)
     sig_nonel_o = nonelastic_cross_section_mb(grid, "O") * MB_TO_CM2
     sig_el_o = _elastic_sigma_mb(grid, coulomb_subtracted) * MB_TO_CM2
     sig_pp = pp_elastic_cross_section_cm2_per_g(grid)
@@ -425,9 +427,9 @@ def build_nuclear_tables(
                 continue
             c = w / A * _a_scale(elem)
             w_scale += c
-            w_mass += c * A * AMU_MEV
-        nonel[i] = AVOGADRO * rho * w_scale * sig_nonel_o / 10.0
-        el[i] = AVOGADRO * rho * w_scale * sig_el_o / 10.0
+            w_mass += c * A * ATOMIC_MASS_UNIT_MeV
+        nonel[i] = AVOGADRO_PER_MOL * rho * w_scale * sig_nonel_o / 10.0
+        el[i] = AVOGADRO_PER_MOL * rho * w_scale * sig_el_o / 10.0
         if w_scale > 0:
             mass[i] = w_mass / w_scale
 
@@ -443,11 +445,11 @@ def build_nuclear_tables(
 
     # Elastic: CM ICDF at each grid energy, converted to the lab frame for 16O.
     el_lab = np.empty((n_energies, n_quantiles_el))
-    m_o = 15.99491461957 * AMU_MEV - 8 * M_ELECTRON_MEV
+    m_o = OXYGEN16_NUCLEUS_MASS_MeV
     for k, T in enumerate(grid):
         cm = _el_cm_icdf(max(T, NONEL_MIN_ENERGY_MEV), coulomb_subtracted)
         cm_u = _resample_icdf(P.U_LEVELS_EL, cm, n_quantiles_el, u_max=1 - 1e-4)
-        el_lab[k] = _cm_to_lab_angle(float(T), cm_u, M_PROTON_MEV, m_o)
+        el_lab[k] = _cm_to_lab_angle(float(T), cm_u, PROTON_MASS_MeV, m_o)
     return NuclearTables(
         energy_grid_MeV=grid,
         macro_nonel_per_mm=nonel,
@@ -543,13 +545,13 @@ def sample_o_elastic(T_MeV, u, energy_grid_MeV, el_theta_icdf_rad, target_mass_M
     th = (1.0 - f) * _icdf_eval(el_theta_icdf_rad[k], u) + f * _icdf_eval(
         el_theta_icdf_rad[k + 1], u
     )
-    return two_body_elastic_energy(T_MeV, th, 938.27208816, target_mass_MeV), th
+    return two_body_elastic_energy(T_MeV, th, PROTON_MASS_MeV, target_mass_MeV), th
 
 
 @njit(cache=True)
 def pp_elastic_kinematics(T_MeV, cos_theta_cm):
     """p-p elastic (relativistic, equal masses): (T1, theta1, T2, theta2) in the lab."""
-    m = 938.27208816  # CODATA 2018 proton mass (MeV)
+    m = PROTON_MASS_MeV
     T1 = 0.5 * T_MeV * (1.0 + cos_theta_cm)
     T2 = T_MeV - T1
     th1 = 0.0

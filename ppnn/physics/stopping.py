@@ -26,12 +26,12 @@ from importlib import resources
 
 import numpy as np
 
+from ppnn.core.constants import BETHE_K_MeV_cm2_mol, ELECTRON_MASS_MeV, PROTON_MASS_MeV
 from ppnn.physics.materials import Material
 
 __all__ = [
-    "PROTON_MASS_MeV",
-    "ELECTRON_MASS_MeV",
-    "K_MeV_cm2_mol",
+    "PROTON_MASS_MeV",  # re-exported from ppnn.core.constants
+    "ELECTRON_MASS_MeV",  # re-exported from ppnn.core.constants
     "E_LOW_MeV",
     "bethe_mass_stopping_MeV_cm2_g",
     "stopping_power_MeV_per_mm",
@@ -43,12 +43,6 @@ __all__ = [
     "load_pstar_water",
 ]
 
-#: proton mass, MeV/c^2 (CODATA 2018: 938.27208816)
-PROTON_MASS_MeV = 938.27208816
-#: electron mass, MeV/c^2 (CODATA 2018)
-ELECTRON_MASS_MeV = 0.51099895
-#: K = 4 pi N_A r_e^2 m_e c^2, MeV cm2/mol (PDG 2022 table 34.1)
-K_MeV_cm2_mol = 0.307075
 #: below this kinetic energy the PSTAR water shape replaces Bethe, MeV
 E_LOW_MeV = 2.0
 
@@ -76,7 +70,7 @@ def _bethe(T_MeV: np.ndarray, Z_over_A: float, I_eV: float) -> np.ndarray:
     r = ELECTRON_MASS_MeV / PROTON_MASS_MeV
     tmax = 2 * ELECTRON_MASS_MeV * bg2 / (1 + 2 * g * r + r * r)  # PDG eq. 34.4
     arg = 2 * ELECTRON_MASS_MeV * bg2 * tmax / (I_eV * 1e-6) ** 2
-    return K_MeV_cm2_mol * Z_over_A / b2 * (0.5 * np.log(arg) - b2)
+    return BETHE_K_MeV_cm2_mol * Z_over_A / b2 * (0.5 * np.log(arg) - b2)
 
 
 def bethe_mass_stopping_MeV_cm2_g(T_MeV: np.ndarray | float, material: Material) -> np.ndarray:
@@ -105,7 +99,7 @@ def stopping_power_MeV_per_mm(T_MeV: np.ndarray | float, material: Material) -> 
 def bohr_kappa_MeV2_per_mm(T_MeV: np.ndarray | float, material: Material) -> np.ndarray:
     """Bohr energy-straggling variance per unit path, MeV^2/mm (relativistic factor included)."""
     b2, _ = _beta2_gamma(np.asarray(T_MeV, dtype=np.float64))
-    per_g_cm2 = K_MeV_cm2_mol * ELECTRON_MASS_MeV * material.Z_over_A * (1 - 0.5 * b2) / (1 - b2)
+    per_g_cm2 = BETHE_K_MeV_cm2_mol * ELECTRON_MASS_MeV * material.Z_over_A * (1 - 0.5 * b2) / (1 - b2)
     return per_g_cm2 * material.density_g_cm3 * 0.1
 
 

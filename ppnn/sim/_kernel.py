@@ -36,6 +36,7 @@ import math
 import numpy as np
 from numba import njit, uint64
 
+from ppnn.core.constants import HIGHLAND_E0_MeV, HIGHLAND_LOG, PROTON_MASS_MeV
 from ppnn.physics.nuclear import sample_nonelastic, sample_o_elastic, sample_pp_elastic
 
 __all__ = ["transport_kernel", "mean_inv_beta2p2_kernel", "scanner_upstream_kernel", "scanner_downstream_kernel",
@@ -43,7 +44,6 @@ __all__ = ["transport_kernel", "mean_inv_beta2p2_kernel", "scanner_upstream_kern
 
 N_STAB = 6
 N_ETAB = 4
-_M_P = 938.27208816  # proton mass, MeV (CODATA 2018)
 _E_CUT = 1.0  # MeV: protons below are stopped (residual range < 0.03 mm of water)
 _W_MIN = 0.05  # direction cosine along z below which a proton is dropped (> 87 deg)
 _TWO_PI = 2.0 * math.pi
@@ -253,10 +253,10 @@ def _discrete_event(
     st, uphi = _uniform(st)
     cphi = math.cos(_TWO_PI * uphi)
     sphi = math.sin(_TWO_PI * uphi)
-    p2 = e * (e + 2.0 * _M_P)
+    p2 = e * (e + 2.0 * PROTON_MASS_MeV)
     if ur < c_tail:
         # single Coulomb scatter above theta_c, form factor by rejection
-        pv = p2 / (e + _M_P)
+        pv = p2 / (e + PROTON_MASS_MeV)
         thc = tail_k / pv
         st, ua = _uniform(st)
         th = thc / math.sqrt(ua)
@@ -422,8 +422,6 @@ def mean_inv_beta2p2_kernel(e_plane, alive, m_p):
 # (Highland width, PDG 2022 eq. 34.15); air gaps scatter per drift segment.
 _SALT_UP = uint64(0x5CA77E6B3A1D0001)
 _SALT_DOWN = uint64(0x5CA77E6B3A1D0002)
-_HIGHLAND = 13.6  # MeV (PDG 2022 eq. 34.15)
-_HIGHLAND_LOG = 0.038  # same source
 BEAM_PENCIL = 0
 BEAM_PARALLEL = 1
 BEAM_CONE = 2
@@ -435,9 +433,9 @@ def _highland(xx0, e):
     """Highland theta0 (rad) for x/X0 = ``xx0`` at kinetic energy ``e`` (MeV); 0 for xx0 <= 0."""
     if xx0 <= 0.0 or e <= 0.0:
         return 0.0
-    pv = e * (e + 2.0 * _M_P) / (e + _M_P)
-    b2 = e * (e + 2.0 * _M_P) / ((e + _M_P) * (e + _M_P))
-    th = _HIGHLAND / pv * math.sqrt(xx0) * (1.0 + _HIGHLAND_LOG * math.log(xx0 / b2))
+    pv = e * (e + 2.0 * PROTON_MASS_MeV) / (e + PROTON_MASS_MeV)
+    b2 = e * (e + 2.0 * PROTON_MASS_MeV) / ((e + PROTON_MASS_MeV) * (e + PROTON_MASS_MeV))
+    th = HIGHLAND_E0_MeV / pv * math.sqrt(xx0) * (1.0 + HIGHLAND_LOG * math.log(xx0 / b2))
     return th if th > 0.0 else 0.0
 
 

@@ -51,10 +51,11 @@ import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.materials import MATERIALS, Material
-from ppnn.physics.stopping import PROTON_MASS_MeV, stopping_power_MeV_per_mm
+from ppnn.core.constants import HIGHLAND_E0_MeV, HIGHLAND_LOG, PROTON_MASS_MeV
+from ppnn.physics.stopping import stopping_power_MeV_per_mm
 
 __all__ = [
-    "HIGHLAND_E0_MeV",
+    "HIGHLAND_E0_MeV",  # re-exported from ppnn.core.constants
     "TRACKER_MATERIALS",
     "GAP_KINDS",
     "BEAM_KINDS",
@@ -72,10 +73,6 @@ __all__ = [
     "energy_loss_MeV",
 ]
 
-#: Highland's constant, MeV (PDG 2022, "Passage of particles through matter", eq. 34.15)
-HIGHLAND_E0_MeV = 13.6
-#: the log-term coefficient of Highland's formula (same source)
-HIGHLAND_LOG = 0.038
 
 #: Materials of tracker planes and gaps that the phantoms do not use.
 #: ``G4_Si``: Geant4 G4NistMaterialBuilder (2.33 g/cm3, I = 173 eV); X0 = 9.370 cm

@@ -33,6 +33,7 @@ from typing import Any, Literal
 import numpy as np
 
 from ppnn import __version__
+from ppnn.core.progress import Progress
 from ppnn.sim.beam import Beam
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.materials import Material, get_material
@@ -57,7 +58,6 @@ __all__ = [
     "run_split",
 ]
 
-Progress = bool | Callable[[int, int], None]
 _N_GRID = 2048  # ln E grid points of the kernel tables
 _E_GRID_MIN_MeV = 0.5
 

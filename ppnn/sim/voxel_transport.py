@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Literal
@@ -41,6 +41,7 @@ from scipy import ndimage
 from tqdm import tqdm
 
 from ppnn import __version__
+from ppnn.core.progress import Progress
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.io.trackset import TrackSet, TrackSetMeta
 from ppnn.sim.phantom import Phantom, Slab
@@ -65,7 +66,6 @@ __all__ = [
 #: stepping modes of the kernel (index = kernel ``mode``)
 STEPPING_MODES: tuple[str, ...] = ("boundary", "step-limit", "every-face")
 _BEAMS = ("pencil", "field")
-Progress = bool | Callable[[int, int], None]
 
 
 def _pair(name: str, v: tuple[float, float]) -> tuple[float, float]:
