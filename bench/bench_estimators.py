@@ -14,7 +14,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json
+from ppnn.bench.config import DEFAULT_METHODS, BenchConfig
+from ppnn.bench.harness import format_table, run_benchmark, write_json
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_memory.py --tracks 1600000 [--json bench/results/memory.json]
 
-Each method runs in a fresh subprocess (:func:`ppnn.bench.harness.measure_peak_rss`):
+Each method runs in a fresh subprocess (:func:`ppnn.bench.peak_rss.measure_peak_rss`):
 it builds the estimator, generates the inputs, allocates and touches the (N, P)
 float32 output (the "floor": VmHWM just before predicting), calls ``predict``
 once and reads VmHWM from /proc/self/status (and ru_maxrss).  ``floor`` alone is
@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 
-from ppnn.bench.harness import DEFAULT_METHODS, BenchConfig, measure_peak_rss, write_json
+from ppnn.bench.config import DEFAULT_METHODS, BenchConfig
+from ppnn.bench.harness import write_json
+from ppnn.bench.peak_rss import measure_peak_rss
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ppnn.bench.harness import cpu_model, set_threads, write_json
+from ppnn.bench.harness import write_json
+from ppnn.bench.machine import cpu_model, set_threads
 from ppnn.bench.streaming import stream_synthetic, write_synthetic_trackset
 from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 from ppnn.reco.pipeline import reconstruct_file

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ppnn.bench.harness import synthetic_measurements
+from ppnn.sim.synthetic import synthetic_measurements
 from ppnn.nn.network import PPNN, PPNNConfig
 
 __all__ = ["Z", "measurements", "args_of", "random_ppnn"]

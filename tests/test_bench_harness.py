@@ -10,20 +10,12 @@ import json
 import numpy as np
 import pytest
 
-from ppnn.bench.harness import (
-    ALL_METHODS,
-    BENCH_ONLY,
-    DEFAULT_METHODS,
-    BenchConfig,
-    _memset_threads,
-    bench_method,
-    format_table,
-    measure_peak_rss,
-    memory_bound,
-    run_benchmark,
-    synthetic_measurements,
-    write_json,
-)
+from ppnn.bench.config import ALL_METHODS, BENCH_ONLY, DEFAULT_METHODS, BenchConfig
+from ppnn.bench.harness import format_table, run_benchmark, write_json
+from ppnn.bench.memory_bound import memory_bound, memset_threads
+from ppnn.bench.methods import bench_method
+from ppnn.bench.peak_rss import measure_peak_rss
+from ppnn.sim.synthetic import synthetic_measurements
 from ppnn.bench.plus_timing import PLUS_METHODS
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
@@ -52,12 +44,12 @@ def test_fill_and_memory_bound():
     res = memory_bound(out, 2)
     assert {"numpy-fill", "copyto-scalar", "numba-parallel-fill"} <= set(res["variants"])
     out[...] = 1.0
-    fn = _memset_threads(out, 2)
+    fn = memset_threads(out, 2)
     fn()
     assert np.all(out == 0.0)  # the memset variant really writes every byte
     assert res["variant"] in res["variants"] and res["bytes"] == out.nbytes
     assert res["min_s"] <= res["median_s"] <= res["max_s"]
-    assert "first_touch" in res
+    assert res["first_touch"]["variant"] == "np.empty + numba-parallel-fill" and res["first_touch"]["min_s"] > 0
     with pytest.raises(ValueError, match="C-contiguous"):
         fill_parallel(out[:, ::2])
 
@@ -84,7 +76,9 @@ def test_benchmark_tiny_run_writes_required_json(tmp_path):
     assert d["methods"]["mlp"]["max_abs_dev_mm"] < 1e-6
     assert d["methods"]["mlp-numba"]["max_abs_dev_mm"] < 1e-4    # float32 output of ~50 mm values
     assert d["methods"]["ppnn-pwl"]["max_abs_dev_mm"] < 1e-3      # the 1 micrometre criterion
-    assert "max_abs_dev_mm" in d["methods"]["ppnn-bf16"]           # recorded, whatever it is
+    # bfloat16 keeps 8 significant bits: a deviation from ppnn-torch that shows, but below 0.5 mm
+    assert 1e-4 < d["methods"]["ppnn-bf16"]["max_abs_dev_mm"] < 0.5
+    assert d["study"]["ppnn_s"] == 0.47 and d["study"]["mlp_optimised_s"] == 7.11  # the study's sec:times
     table = format_table(d)
     assert "memory bound" in table and "ppnn-pwl" in table
 

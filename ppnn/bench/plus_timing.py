@@ -14,7 +14,7 @@ matrix-product rate torch reaches on the same threads, measured two ways - the
 network's own products at its batch size (the rate the fused evaluation can reach),
 and a large square product (the best torch does on these cores).  Next to the memory
 bound of ``ppnn bench`` (filling the (N, P) float32 output), it says whether the
-issue's goal (10x the memory bound) is reachable at all.
+PPNN+ goal (10x the memory bound) is reachable at all.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ _E_OUT_MEV, _E_OUT_SIGMA_MEV = 85.4, 4.0
 def plus_context(n_tracks: int, *, seed: int, thickness_mm: float, synthetic) -> dict[str, np.ndarray]:
     """The other projection (y, phi) and the exit energy of N synthetic tracks (float32).
 
-    ``synthetic`` is :func:`ppnn.bench.harness.synthetic_measurements` (same spreads),
+    ``synthetic`` is :func:`ppnn.sim.synthetic.synthetic_measurements` (same spreads),
     called with ``seed + 1``; the exit energy is normal (85.4 MeV, 4 MeV).
     """
     y = synthetic(n_tracks, seed=seed + 1, thickness_mm=thickness_mm)
@@ -109,7 +109,7 @@ def compute_bound(net: Any, n_tracks: int, threads: int, *, sample_rows: int = 1
     product, torch intra-op threads), and ``compute_bound_s`` = flops x N / the better of
     the two rates (``compute_bound_paths_only_s`` likewise).
     """
-    import torch  # see ppnn.bench.harness: torch only where a network is timed
+    import torch  # see ppnn.bench.machine: torch only where a network is timed
 
     from ppnn.reco.ppnn_plus_fused import FusedPlus, flops_per_sample
 

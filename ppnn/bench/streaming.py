@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ppnn import __version__
-from ppnn.bench.harness import synthetic_measurements
+from ppnn.sim.synthetic import synthetic_measurements
 from ppnn.core.errors import PPNNError
 from ppnn.io.trackset import NUCLEAR_NONE, TrackSetMeta, TrackSetWriter
 from ppnn.reco.pipeline import StreamStats, high_water_MB, predict_xy, progress_bar
@@ -28,7 +28,7 @@ EXIT_ENERGY_MeV, EXIT_ENERGY_SPREAD_MeV = 86.5, 1.2
 
 def _synthetic_chunk(rng: np.random.Generator, erng: np.random.Generator, c: int, thickness_mm: float,
                      energy_MeV: float = 200.0) -> dict[str, np.ndarray]:
-    """x and y measurements of ``c`` tracks (spreads of :func:`ppnn.bench.harness.synthetic_measurements`)
+    """x and y measurements of ``c`` tracks (spreads of :func:`ppnn.sim.synthetic.synthetic_measurements`)
     and their energies (MeV; exit energies from ``erng``), as the fields of :func:`ppnn.reco.pipeline.predict_xy`."""
     s = rng.integers(0, 2**63 - 1, size=2)
     x = synthetic_measurements(c, seed=int(s[0]), thickness_mm=thickness_mm)

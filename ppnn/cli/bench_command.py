@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ppnn.bench.harness import ALL_METHODS, DEFAULT_METHODS, BenchConfig, format_table, run_benchmark, write_json
+from ppnn.bench.config import ALL_METHODS, DEFAULT_METHODS, BenchConfig
+from ppnn.bench.harness import format_table, run_benchmark, write_json
 from ppnn.cli import pathcheck
 
 __all__ = ["HELP", "add_arguments", "run"]

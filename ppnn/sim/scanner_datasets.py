@@ -1,4 +1,4 @@
-"""Data sets simulated with a scanner (issue 11): evaluation configs and training configs.
+"""Data sets simulated with a scanner: evaluation configs and training configs.
 
 Kept apart from :data:`ppnn.sim.datasets.DEFAULT_DATASETS` (which the app simulates on
 a fresh clone): these sets are made on demand by ``scripts/train_scanner_ppnn.py``.

@@ -5,8 +5,10 @@ through water whose spread resembles multiple Coulomb scattering: the
 scattering power grows with depth as 1/(pv)^2 while the energy follows the
 Bragg-Kleeman range-energy rule.  At 200 MeV over 200 mm it gives a projected
 exit-angle sigma of about 38 mrad, a lateral exit sigma of about 3.6 mm and an
-x-theta correlation of about 0.8 (REFERENCE.md section 3).  It is a fixture,
-not physics: use :mod:`ppnn.sim.transport` for real data.
+x-theta correlation of about 0.8 (REFERENCE.md section 3).
+:func:`synthetic_measurements` draws only the entrance and exit measurements of
+such tracks (a correlated Gaussian exit with the same spreads).  They are
+fixtures, not physics: use :mod:`ppnn.sim.transport` for real data.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.scattering import inv_beta2p2_MeV2
 from ppnn.io.trackset import NUCLEAR_NONE, NUCLEAR_NONELASTIC, TrackSet, TrackSetMeta
 
-__all__ = ["make_synthetic_trackset", "bragg_kleeman_energy_MeV", "inv_beta2p2_MeV2"]
+__all__ = ["make_synthetic_trackset", "synthetic_measurements", "measurement_args", "bragg_kleeman_energy_MeV",
+           "inv_beta2p2_MeV2"]
 
 # Bragg-Kleeman R = alpha E^p for water: alpha = 0.0022 cm MeV^-p, p = 1.77
 # (Bortfeld 1997, Med. Phys. 24, 2024); gives R(200 MeV) = 26.0 cm vs PSTAR 25.96 cm.
@@ -153,3 +156,41 @@ def make_synthetic_trackset(
         meta=meta,
         mean_inv_beta2p2_MeV2=inv_pv2,
     )
+
+
+def synthetic_measurements(n_tracks: int, *, seed: int, thickness_mm: float = 200.0,
+                           field_half_width_mm: float = 50.0, divergence_rad: float = 0.002,
+                           sigma_theta_rad: float = 0.0385, sigma_x_mm: float = 3.60,
+                           correlation: float = 0.80) -> dict[str, np.ndarray]:
+    """Seeded entry/exit measurements (N,) float32 with realistic spreads.
+
+    Entry positions uniform over +-``field_half_width_mm``, entry angles normal
+    (``divergence_rad``); the exit deviates from the straight projection by a
+    correlated Gaussian pair (angle sigma 38.5 mrad, position sigma 3.60 mm,
+    correlation 0.80: 200 MeV after 200 mm water, Schulte 2008 eq. 8 as in
+    shared/physics/REFERENCE.md section 3; the exit spreads of
+    :func:`make_synthetic_trackset` at its defaults).  The entry/exit-only form of the
+    same model, for inputs too large for (N, P) paths (benchmarks, estimator tests).
+
+    Returns ``{"x_in_mm", "theta_in_rad", "x_out_mm", "theta_out_rad"}``.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(n_tracks)
+    x_in = rng.uniform(-field_half_width_mm, field_half_width_mm, n)
+    th_in = rng.normal(0.0, divergence_rad, n)
+    u = rng.standard_normal((2, n))
+    dth = sigma_theta_rad * u[0]
+    dx = sigma_x_mm * (correlation * u[0] + np.sqrt(1.0 - correlation**2) * u[1])
+    return {
+        "x_in_mm": x_in.astype(np.float32),
+        "theta_in_rad": th_in.astype(np.float32),
+        "x_out_mm": (x_in + thickness_mm * np.tan(th_in) + dx).astype(np.float32),
+        "theta_out_rad": (th_in + dth).astype(np.float32),
+    }
+
+
+def measurement_args(data: dict[str, np.ndarray], rows: slice | None = None) -> tuple[np.ndarray, ...]:
+    """``(x_in_mm, theta_in_rad, x_out_mm, theta_out_rad)`` of a :func:`synthetic_measurements` dict
+    (the argument order of an estimator's ``predict``), all rows or ``rows``."""
+    keys = ("x_in_mm", "theta_in_rad", "x_out_mm", "theta_out_rad")
+    return tuple(data[k] if rows is None else data[k][rows] for k in keys)

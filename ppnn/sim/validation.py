@@ -143,10 +143,10 @@ def run_validation(
     fu_tail_x, _ = _tail_fraction(xf)
     checks.append(Check(g, "exit-angle fraction beyond 3 core sigma: full / EM", "ratio",
                         fu_tail_th / max(em_tail_th, 1e-12), ">= 5", "", fu_tail_th >= 5 * em_tail_th,
-                        f"issue 2 (full {100*fu_tail_th:.2f} %, EM {100*em_tail_th:.2f} %)"))
+                        f"heavy tails (full {100*fu_tail_th:.2f} %, EM {100*em_tail_th:.2f} %)"))
     checks.append(Check(g, "displacement fraction beyond 3 core sigma: full / EM", "ratio",
                         fu_tail_x / max(em_tail_x, 1e-12), ">= 5", "", fu_tail_x >= 5 * em_tail_x,
-                        f"issue 2 (full {100*fu_tail_x:.2f} %, EM {100*em_tail_x:.2f} %)"))
+                        f"heavy tails (full {100*fu_tail_x:.2f} %, EM {100*em_tail_x:.2f} %)"))
 
     # --- slab phantom, 230 MeV, full
     say("full 230 MeV slab phantom")
