@@ -9,7 +9,7 @@ first page view would otherwise wait for (measured in the app server on this
 * numba's start-up (its extension entry points, the registries, scipy's BLAS
   check: about 2 s of CPU on the first call of any compiled function) and the
   loading of the evaluation's kernels from numba's on-disk cache, by evaluating a
-  small synthetic set (:func:`warm_up`: 2 000 straight tracks, MLP and the shipped
+  small synthetic set (:func:`warm_up`: 2 000 synthetic tracks, MLP and the shipped
   PPNN; nothing is written).
 
 The server then answers its health check a few seconds later, and the first
@@ -23,7 +23,6 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -35,9 +34,9 @@ APP = Path(__file__).resolve().parents[2] / "app.py"
 def warm_up(n_tracks: int = 2000, n_planes: int = 201) -> float:
     """Import the app's modules and run a small evaluation; returns the seconds it took.
 
-    The synthetic set: ``n_tracks`` straight 200 MeV tracks through 200 mm of water
-    on ``n_planes`` planes (deterministic, seed 0), evaluated with the MLP and, when the
-    app's model folder has one, the shipped 200 MeV PPNN
+    The synthetic set: ``n_tracks`` 200 MeV tracks through 200 mm of water on
+    ``n_planes`` planes (:func:`ppnn.sim.synthetic.make_synthetic_trackset`, seed 0),
+    evaluated with the MLP and, when the app's model folder has one, the shipped 200 MeV PPNN
     (:func:`ppnn.eval.evaluation.evaluate_trackset`, 4 bootstrap replicates): the same
     compiled kernels as a real evaluation.
     """
@@ -46,16 +45,10 @@ def warm_up(n_tracks: int = 2000, n_planes: int = 201) -> float:
     from ppnn.eval.evaluation import evaluate_trackset
     from ppnn.reco.registry import make_estimator
 
-    rng = np.random.default_rng(0)
-    z = np.linspace(0.0, 200.0, n_planes)
-    x0, y0, tx, ty, kx, ky = rng.normal(0.0, 1.0, (6, n_tracks)) * np.array([[1.0], [1.0], [0.01], [0.01],
-                                                                             [0.003], [0.003]])
-    f32 = np.float32
-    tracks = SimpleNamespace(  # the fields of a track set read from a file: float32 (N, P) and (N,)
-        z_mm=z, x_mm=(x0[:, None] + tx[:, None] * z).astype(f32), y_mm=(y0[:, None] + ty[:, None] * z).astype(f32),
-        theta_in_rad=tx.astype(f32), theta_out_rad=(tx + kx).astype(f32), phi_in_rad=ty.astype(f32),
-        phi_out_rad=(ty + ky).astype(f32), energy_in_MeV=np.full(n_tracks, 200.0, f32),
-        energy_out_MeV=rng.normal(60.0, 2.0, n_tracks).astype(f32))
+    from ppnn.sim.synthetic import make_synthetic_trackset
+
+    tracks = make_synthetic_trackset(n_tracks, n_planes, 200.0, seed=0, energy_MeV=200.0)
+    z = tracks.z_mm
     ests = {"mlp": make_estimator("mlp", z, energy_MeV=200.0)}  # float64 paths
     model = _default_ppnn(z)
     if model is not None:  # float32 paths, and the PPNN's kernel and tables (mapped from numba's and our cache)
