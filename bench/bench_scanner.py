@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     from ppnn.io.atomic import write_json_atomic
     from ppnn.sim.phantom import water_phantom
     from ppnn.sim.scanner import load_scanner
-    from ppnn.sim.transport import SimulationConfig, _n_threads, simulate
+    from ppnn.sim.transport import SimulationConfig, n_threads, simulate
 
     try:
         load = os.getloadavg()[0]
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         load = float("nan")
     print(f"load average before the run: {load:.2f} on {os.cpu_count()} CPUs")
     variants = {"none": None, "silicon-strip": load_scanner("silicon-strip"), "thick-tracker": load_scanner("thick-tracker")}
-    res: dict = {"load_average_1min": load, "threads": _n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
+    res: dict = {"load_average_1min": load, "threads": n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
                  "protons": args.protons, "repeats": args.repeats, "energy_MeV": 200.0, "phantom": "water 200 mm",
                  "goal": "ratio to no scanner <= 1.15 (issue 11)", "physics": {}}  # fmt: skip
     for phys in ("em", "full"):

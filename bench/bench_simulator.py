@@ -31,14 +31,14 @@ def main(argv: list[str] | None = None) -> int:
     # imported after NUMBA_CACHE_DIR is set: numba reads it when the kernel module is imported
     from ppnn.io.atomic import write_json_atomic
     from ppnn.sim.phantom import water_phantom
-    from ppnn.sim.transport import SimulationConfig, _n_threads, build_kernel_tables, run_chunk, simulate
+    from ppnn.sim.transport import SimulationConfig, n_threads, build_kernel_tables, run_chunk, simulate
 
     try:
         load = os.getloadavg()[0]
     except OSError:
         load = float("nan")
     print(f"load average before the run: {load:.2f} on {os.cpu_count()} CPUs (other processes slow the wall-clock rates)")
-    res: dict = {"load_average_1min": load, "threads": _n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
+    res: dict = {"load_average_1min": load, "threads": n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
                  "protons": args.protons, "cold_cache": args.cold}  # fmt: skip
     t0 = time.perf_counter()
     simulate(SimulationConfig(water_phantom(), 200.0, "full", 200, 1))

@@ -31,14 +31,14 @@ def full_chunk() -> dict[str, np.ndarray]:
 def test_in_kernel_normal_generator() -> None:
     from numba import njit, uint64
 
-    from ppnn.sim._kernel import _normal
+    from ppnn.sim.kernel_random import normal
 
     @njit
     def draw(n, seed):
         st = uint64(seed)
         out = np.empty(n)
         for i in range(n):
-            st, out[i] = _normal(st)
+            st, out[i] = normal(st)
         return out
 
     g = draw(1_000_000, 12345)

@@ -37,9 +37,8 @@ import math
 
 from numba import njit, uint64
 
-from ppnn.sim._kernel import (
-    _C_IDX, _E_CUT, _GOLDEN, _W_MIN, _continuous_step, _discrete_event, _mix64, _normal2, _uniform,
-)
+from ppnn.sim.kernel_random import C_IDX, GOLDEN, mix64, normal2, uniform
+from ppnn.sim.kernel_step import E_CUT_MeV, W_MIN, continuous_step, discrete_event
 
 __all__ = ["voxel_transport_kernel", "MODE_BOUNDARY", "MODE_STEP_LIMIT", "MODE_EVERY_FACE",
            "BEAM_PENCIL", "BEAM_FIELD"]
@@ -171,9 +170,9 @@ def voxel_transport_kernel(
     """
     n_stops = stop_z.shape[0]
     kmax = stab.shape[1] - 2
-    seed_mix = _mix64(uint64(seed) + _GOLDEN)
+    seed_mix = mix64(uint64(seed) + GOLDEN)
     for i in range(n):
-        st = _mix64(seed_mix ^ (uint64(index0 + i) * _C_IDX))
+        st = mix64(seed_mix ^ (uint64(index0 + i) * C_IDX))
         # --- initial state (pencil: the slab kernel's draws, in its order)
         if use_init:
             x = init[i, 0]
@@ -186,18 +185,18 @@ def voxel_transport_kernel(
             x = 0.0
             y = 0.0
             if beam_kind == BEAM_FIELD:
-                st, ua = _uniform(st)
-                st, ub = _uniform(st)
+                st, ua = uniform(st)
+                st, ub = uniform(st)
                 x = field_x0 + (field_x1 - field_x0) * ua
                 y = field_y0 + (field_y1 - field_y0) * ub
             elif spot_sigma > 0.0:
-                st, g1, g2 = _normal2(st)
+                st, g1, g2 = normal2(st)
                 x = spot_sigma * g1
                 y = spot_sigma * g2
             tx = 0.0
             ty = 0.0
             if div_sigma > 0.0:
-                st, g1, g2 = _normal2(st)
+                st, g1, g2 = normal2(st)
                 tx = math.tan(div_sigma * g1)
                 ty = math.tan(div_sigma * g2)
             nrm = 1.0 / math.sqrt(1.0 + tx * tx + ty * ty)
@@ -214,7 +213,7 @@ def voxel_transport_kernel(
         th_in[i] = math.atan2(u, w)
         ph_in[i] = math.atan2(v, w)
         en_in[i] = e
-        st, un = _uniform(st)
+        st, un = uniform(st)
         eta = -math.log(un)  # mean free paths to the next discrete event
         ok = True
         j = 0  # index of the next stop
@@ -222,7 +221,7 @@ def voxel_transport_kernel(
         safe_left = -1.0  # mm the proton may still move without a material look-up
         while j < n_stops:
             dzp = stop_z[j] - z
-            if w < _W_MIN:
+            if w < W_MIN:
                 ok = False
                 break
             s_plane = dzp / w
@@ -235,12 +234,12 @@ def voxel_transport_kernel(
                 m, s_geo, safe_left = _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, safety, safe_mm,
                                                      x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
             steps += 1
-            st, x, y, z, u, v, w, e, eta, s, event = _continuous_step(
+            st, x, y, z, u, v, w, e, eta, s, event = continuous_step(
                 st, x, y, z, u, v, w, e, eta, s_geo, m, ln_e0, inv_dln_e, kmax, stab
             )
             # the displacement is at most s (1 + l^2 / 2 s^2) with lateral offsets l ~ 1e-3 s
             safe_left -= 1.001 * s
-            if e < _E_CUT:
+            if e < E_CUT_MeV:
                 ok = False
                 break
             if not event and s >= s_plane:
@@ -259,7 +258,7 @@ def voxel_transport_kernel(
             if not event:
                 continue
             # --- discrete event at the step end
-            st, u, v, w, e, code, ok, eta = _discrete_event(
+            st, u, v, w, e, code, ok, eta = discrete_event(
                 st, u, v, w, e, code, m, ln_e0, inv_dln_e, kmax, etab, tail_r2, tail_k,
                 use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf,
                 el_theta_icdf, el_mass,

@@ -77,7 +77,8 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 #: what the physics of a simulated track set depends on, relative to ``ppnn/`` (globs):
 #: the physics code (materials, stopping powers, scattering, nuclear model and its
 #: parameters), the transport (kernel and driver) and the tables (PSTAR)
-PHYSICS_SOURCES: tuple[str, ...] = ("physics/*.py", "physics/data/*", "sim/_kernel.py", "sim/transport.py")
+PHYSICS_SOURCES: tuple[str, ...] = ("physics/*.py", "physics/data/*", "sim/_kernel.py", "sim/kernel_random.py",
+                                    "sim/kernel_step.py", "sim/scanner_kernel.py", "sim/transport*.py")
 
 
 @functools.cache

@@ -17,10 +17,10 @@ voxelised slab phantom with a pencil beam gives the slab simulator's tracks.
 
 A non-ideal scanner (``VoxelSimulationConfig.scanner``, :mod:`ppnn.sim.scanner`) is
 applied as in the slab simulator, by its very stages: the upstream stage
-(:func:`ppnn.sim._kernel.scanner_upstream_kernel`: the beam - the pencil, or the
+(:func:`ppnn.sim.scanner_kernel.scanner_upstream_kernel`: the beam - the pencil, or the
 imaging field as a parallel beam - through the upstream tracker planes and air to
 z = 0) gives the voxel kernel its entrance states, and the downstream stage and
-energy detector (:func:`ppnn.sim._kernel.scanner_downstream_kernel`) start from its
+energy detector (:func:`ppnn.sim.scanner_kernel.scanner_downstream_kernel`) start from its
 exit states; the rows then also hold what the scanner measures
 (:data:`ppnn.sim.transport.MEASURED_FIELDS`).  ``alive`` then means "reached the energy
 detector".  None or the ideal scanner change nothing (bit for bit).
