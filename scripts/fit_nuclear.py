@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ppnn.core.constants import OXYGEN16_NUCLEUS_MASS_MeV, PROTON_MASS_MeV
+from ppnn.core.constants import HBARC_MeV_fm, INVERSE_FINE_STRUCTURE, OXYGEN16_NUCLEUS_MASS_MeV, PROTON_MASS_MeV
 from ppnn.io.atomic import write_text_atomic
 
 # The tables lie beside the checkout (../shared/physics/icru63_oxygen), never inside it.
@@ -71,8 +71,7 @@ U_THETA = quantile_levels(24, 11)  # levels of LEAD_THETA_ICDF_RAD
 U_EL = quantile_levels(40, 15)  # levels of the elastic angle ICDFs
 EL_THETA_MIN_DEG = 5.0  # ICRU 63 elastic angular distributions start at 5 degrees
 
-# Physical constants (CODATA 2018).
-ALPHA_HBARC_MEV_FM = 1.0 / 137.035999084 * 197.3269804  # e^2/(4 pi eps0) = 1.44 MeV fm
+ALPHA_HBARC_MEV_FM = 1.0 / INVERSE_FINE_STRUCTURE * HBARC_MeV_fm  # e^2/(4 pi eps0) = 1.44 MeV fm
 Z_OXYGEN = 8
 
 

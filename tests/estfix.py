@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ppnn.sim.synthetic import synthetic_measurements
+from ppnn.sim.synthetic import measurement_args, synthetic_measurements
 from ppnn.nn.network import PPNN, PPNNConfig
 
 __all__ = ["Z", "measurements", "args_of", "random_ppnn"]
@@ -20,7 +20,7 @@ def measurements(n: int = 3000, seed: int = 7) -> dict[str, np.ndarray]:
 
 def args_of(d: dict[str, np.ndarray], rows=slice(None)) -> tuple[np.ndarray, ...]:
     """``(x_in_mm, theta_in_rad, x_out_mm, theta_out_rad)`` of a measurement dict."""
-    return (d["x_in_mm"][rows], d["theta_in_rad"][rows], d["x_out_mm"][rows], d["theta_out_rad"][rows])
+    return measurement_args(d, rows)
 
 
 def random_ppnn(seed: int = 3) -> PPNN:

@@ -15,26 +15,12 @@ from ppnn.bench.harness import format_table, run_benchmark, write_json
 from ppnn.bench.memory_bound import memory_bound, memset_threads
 from ppnn.bench.methods import bench_method
 from ppnn.bench.peak_rss import measure_peak_rss
-from ppnn.sim.synthetic import synthetic_measurements
 from ppnn.bench.plus_timing import PLUS_METHODS
 from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
 from ppnn.core.parallel import fill_parallel
 from ppnn.reco.registry import ESTIMATORS
-
-
-def _args(d, rows=slice(None)):
-    return (d["x_in_mm"][rows], d["theta_in_rad"][rows], d["x_out_mm"][rows], d["theta_out_rad"][rows])
-
-
-
-
-
-
-
-
-
-
+from ppnn.sim.synthetic import measurement_args, synthetic_measurements
 
 
 def test_fill_and_memory_bound():
@@ -118,7 +104,7 @@ def test_every_listed_method_is_buildable():
     cache: dict = {}
     d = synthetic_measurements(10, seed=1)
     for name in ALL_METHODS:
-        out = bench_method(name, cfg, cache=cache).predict(*_args(d), out=np.empty((10, 201), np.float32))
+        out = bench_method(name, cfg, cache=cache).predict(*measurement_args(d), out=np.empty((10, 201), np.float32))
         assert out.shape == (10, 201) and np.all(np.isfinite(out)), name
 
 

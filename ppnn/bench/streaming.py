@@ -13,11 +13,12 @@ from typing import Any
 import numpy as np
 
 from ppnn import __version__
-from ppnn.sim.synthetic import synthetic_measurements
 from ppnn.core.errors import PPNNError
+from ppnn.core.progress import Progress
 from ppnn.io.trackset import NUCLEAR_NONE, TrackSetMeta, TrackSetWriter
 from ppnn.reco.pipeline import StreamStats, high_water_MB, predict_xy, progress_bar
 from ppnn.reco.registry import make_estimator
+from ppnn.sim.synthetic import synthetic_measurements
 
 __all__ = ["stream_synthetic", "write_synthetic_trackset"]
 
@@ -42,7 +43,7 @@ def _synthetic_chunk(rng: np.random.Generator, erng: np.random.Generator, c: int
 
 def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_000, seed: int = 1,
                      thickness_mm: float = 200.0, sink: Callable[[np.ndarray, np.ndarray], None] | None = None,
-                     progress: bool | Callable[[int, int], None] = True, method: str | None = None,
+                     progress: Progress = True, method: str | None = None,
                      ) -> StreamStats:
     """Stream ``n_tracks`` seeded synthetic tracks through ``estimator`` (x and y) in chunks.
 
@@ -93,7 +94,7 @@ def stream_synthetic(n_tracks: int, estimator: Any, *, chunk_size: int = 1_000_0
 def write_synthetic_trackset(path: str | os.PathLike, n_tracks: int, *, seed: int = 1,
                              thickness_mm: float = 200.0, energy_MeV: float = 200.0,
                              plane_spacing_mm: float = 1.0, chunk_size: int = 250_000,
-                             progress: bool | Callable[[int, int], None] = True) -> Path:
+                             progress: Progress = True) -> Path:
     """Write a synthetic measurement track set of ``n_tracks`` chunk by chunk (bounded memory).
 
     Entry/exit measurements as :func:`stream_synthetic`; the interior "true"

@@ -16,6 +16,9 @@ __all__ = [
     "OXYGEN16_NUCLEUS_MASS_MeV",
     "AVOGADRO_PER_MOL",
     "FINE_STRUCTURE",
+    "INVERSE_FINE_STRUCTURE",
+    "HBARC_MeV_fm",
+    "HBARC_MeV_mm",
     "CLASSICAL_ELECTRON_RADIUS_cm",
     "BETHE_K_MeV_cm2_mol",
     "HIGHLAND_E0_MeV",
@@ -37,6 +40,12 @@ OXYGEN16_NUCLEUS_MASS_MeV: float = OXYGEN16_ATOMIC_MASS_u * ATOMIC_MASS_UNIT_MeV
 AVOGADRO_PER_MOL: float = 6.02214076e23
 #: fine-structure constant alpha, dimensionless (CODATA 2018)
 FINE_STRUCTURE: float = 7.2973525693e-3
+#: 1 / alpha, dimensionless (CODATA 2018; the value CODATA publishes, not 1 / FINE_STRUCTURE rounded)
+INVERSE_FINE_STRUCTURE: float = 137.035999084
+#: hbar c, MeV fm (CODATA 2018)
+HBARC_MeV_fm: float = 197.3269804
+#: hbar c, MeV mm (CODATA 2018, the same value in mm)
+HBARC_MeV_mm: float = 197.3269804e-12
 #: classical electron radius r_e, cm (CODATA 2018)
 CLASSICAL_ELECTRON_RADIUS_cm: float = 2.8179403262e-13
 #: K = 4 pi N_A r_e^2 m_e c^2 of the Bethe formula, MeV cm^2/mol (PDG 2022 table 34.1)

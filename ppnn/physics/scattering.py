@@ -29,14 +29,14 @@ import math
 
 import numpy as np
 
+from ppnn.core.constants import HBARC_MeV_mm, PROTON_MASS_MeV
 from ppnn.physics.materials import ELEMENTS, Material
-from ppnn.physics.stopping import PROTON_MASS_MeV
 
 __all__ = [
     "ES_MeV",
     "K_TAIL",
     "E2_MeV_mm",
-    "HBARC_MeV_mm",
+    "HBARC_MeV_mm",  # re-exported from ppnn.core.constants
     "pv_MeV",
     "momentum_MeV",
     "inv_beta2p2_MeV2",
@@ -53,8 +53,6 @@ ES_MeV = 15.0
 K_TAIL = 2.5
 #: e^2 = alpha hbar c, MeV mm (CODATA 2018: 1.439964 MeV fm)
 E2_MeV_mm = 1.439964e-12
-#: hbar c, MeV mm (CODATA 2018: 197.3269804 MeV fm)
-HBARC_MeV_mm = 197.3269804e-12
 
 
 def pv_MeV(T_MeV: np.ndarray | float) -> np.ndarray:

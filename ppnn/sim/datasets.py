@@ -18,11 +18,12 @@ import dataclasses
 import functools
 import hashlib
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
 
 from ppnn.core.errors import PhysicsConfigError, PPNNError
+from ppnn.core.progress import Progress
 from ppnn.io.trackset import open_trackset
 from ppnn.sim.phantom import slab_phantom, water_phantom
 from ppnn.sim.transport import SimulationConfig, simulate_to_file
@@ -138,7 +139,7 @@ def dataset_is_current(path: str | os.PathLike, config: SimulationConfig) -> boo
 def ensure_dataset(
     name: str,
     data_dir: str | os.PathLike = "data/tracks",
-    progress: bool | Callable[[int, int], None] | None = None,
+    progress: Progress | None = None,
     *,
     n_protons: int | None = None,
 ) -> Path:

@@ -37,6 +37,7 @@ C_IDX = uint64(0xD1B54A32D192ED03)
 
 @njit(inline="always", cache=True)
 def mix64(z):
+    """SplitMix64's finaliser: a uint64 mixed into a well-distributed uint64."""
     z = (z ^ (z >> uint64(30))) * _M1
     z = (z ^ (z >> uint64(27))) * _M2
     return z ^ (z >> uint64(31))

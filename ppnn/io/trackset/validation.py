@@ -35,6 +35,7 @@ _VALIDATE_ROWS = 65_536  # rows per block when checking finiteness (bounded temp
 
 
 def check_z(z: Any, where: str = "") -> np.ndarray:
+    """``z_mm`` as a (P,) float64 array, P >= 2, finite, from 0 and strictly increasing (mm)."""
     try:
         z = np.asarray(z, dtype=np.float64)
     except (TypeError, ValueError):
@@ -145,6 +146,7 @@ def coerce_optional(name: str, a: Any, n: int, where: str = "", row0: int = 0) -
 
 
 def check_beta(a: Any, n_planes: int, where: str = "") -> np.ndarray | None:
+    """``mean_inv_beta2p2_MeV2`` as a (P,) float64 array, finite and > 0 (MeV^-2); None stays None."""
     if a is None:
         return None
     a = np.asarray(a, dtype=np.float64)
