@@ -26,8 +26,8 @@ __all__ = [
 ]
 
 
-N_STAB = 6
-N_ETAB = 4
+N_STAB = 6  #: quantities per energy of ``stab`` (S, dS/dE, T_dM, dT_dM/dE, kappa, Sigma_total)
+N_ETAB = 4  #: quantities per energy of ``etab`` (Sigma_tail, Sigma_nonel, Sigma_el, Sigma_pp)
 E_CUT_MeV = 1.0  # MeV: protons below are stopped (residual range < 0.03 mm of water)
 W_MIN = 0.05  # direction cosine along z below which a proton is dropped (> 87 deg)
 
