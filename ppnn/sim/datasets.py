@@ -18,11 +18,12 @@ import dataclasses
 import functools
 import hashlib
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from types import MappingProxyType
 
 from ppnn.core.errors import PhysicsConfigError, PPNNError
+from ppnn.core.progress import Progress
 from ppnn.io.trackset import open_trackset
 from ppnn.sim.phantom import slab_phantom, water_phantom
 from ppnn.sim.transport import SimulationConfig, simulate_to_file
@@ -77,7 +78,8 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 #: what the physics of a simulated track set depends on, relative to ``ppnn/`` (globs):
 #: the physics code (materials, stopping powers, scattering, nuclear model and its
 #: parameters), the transport (kernel and driver) and the tables (PSTAR)
-PHYSICS_SOURCES: tuple[str, ...] = ("physics/*.py", "physics/data/*", "sim/_kernel.py", "sim/transport.py")
+PHYSICS_SOURCES: tuple[str, ...] = ("physics/*.py", "physics/data/*", "sim/_kernel.py", "sim/kernel_random.py",
+                                    "sim/kernel_step.py", "sim/scanner_kernel.py", "sim/transport*.py")
 
 
 @functools.cache
@@ -137,7 +139,7 @@ def dataset_is_current(path: str | os.PathLike, config: SimulationConfig) -> boo
 def ensure_dataset(
     name: str,
     data_dir: str | os.PathLike = "data/tracks",
-    progress: bool | Callable[[int, int], None] | None = None,
+    progress: Progress | None = None,
     *,
     n_protons: int | None = None,
 ) -> Path:

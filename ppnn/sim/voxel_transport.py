@@ -17,10 +17,10 @@ voxelised slab phantom with a pencil beam gives the slab simulator's tracks.
 
 A non-ideal scanner (``VoxelSimulationConfig.scanner``, :mod:`ppnn.sim.scanner`) is
 applied as in the slab simulator, by its very stages: the upstream stage
-(:func:`ppnn.sim._kernel.scanner_upstream_kernel`: the beam - the pencil, or the
+(:func:`ppnn.sim.scanner_kernel.scanner_upstream_kernel`: the beam - the pencil, or the
 imaging field as a parallel beam - through the upstream tracker planes and air to
 z = 0) gives the voxel kernel its entrance states, and the downstream stage and
-energy detector (:func:`ppnn.sim._kernel.scanner_downstream_kernel`) start from its
+energy detector (:func:`ppnn.sim.scanner_kernel.scanner_downstream_kernel`) start from its
 exit states; the rows then also hold what the scanner measures
 (:data:`ppnn.sim.transport.MEASURED_FIELDS`).  ``alive`` then means "reached the energy
 detector".  None or the ideal scanner change nothing (bit for bit).
@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Literal
@@ -41,6 +41,7 @@ from scipy import ndimage
 from tqdm import tqdm
 
 from ppnn import __version__
+from ppnn.core.progress import Progress
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.io.trackset import TrackSet, TrackSetMeta
 from ppnn.sim.phantom import Phantom, Slab
@@ -65,7 +66,6 @@ __all__ = [
 #: stepping modes of the kernel (index = kernel ``mode``)
 STEPPING_MODES: tuple[str, ...] = ("boundary", "step-limit", "every-face")
 _BEAMS = ("pencil", "field")
-Progress = bool | Callable[[int, int], None]
 
 
 def _pair(name: str, v: tuple[float, float]) -> tuple[float, float]:
