@@ -49,9 +49,9 @@ from ppnn.bench.streaming import write_synthetic_trackset
 from ppnn.distributed.cluster import ClusterConfig, connect
 from ppnn.distributed.jobs import RecoJob, RecoSpec
 from ppnn.distributed.partials import add_partials, empty_bin_partial
-from ppnn.distributed.scan_job import _reduce
+from ppnn.distributed.stages import reduce_partials
 from ppnn.distributed.sources import open_source
-from ppnn.distributed.tasks import _step, reco_bin_task
+from ppnn.distributed.tasks import estimator_step, reco_bin_task
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,7 +83,7 @@ def zarr_task(job: RecoJob, path: str, lo: int, hi: int) -> dict:
     """:func:`ppnn.distributed.tasks.reco_bin_task` reading a Zarr store instead of the HDF5 file."""
     import zarr  # bench-only dependency
 
-    step = _step(job)
+    step = estimator_step(job)
     part = empty_bin_partial(job.n_groups, len(job.header.z_mm))
     g = zarr.open_group(path, mode="r")
     for a in range(lo, hi, step.block_rows):
@@ -97,7 +97,7 @@ def h5_raw_task(job: RecoJob, path: str, lo: int, hi: int) -> dict:
     """The same reading the HDF5 file with h5py directly (no value validation), for a fair comparison."""
     import h5py
 
-    step = _step(job)
+    step = estimator_step(job)
     part = empty_bin_partial(job.n_groups, len(job.header.z_mm))
     with h5py.File(path, "r") as f:
         for a in range(lo, hi, step.block_rows):
@@ -180,7 +180,7 @@ def overheads() -> dict:
         parts = client.scatter([{"sq_fixed": np.ones((256, 201), np.int64), "count": np.ones(256, np.int64)}
                                 for _ in range(64)])
         t0 = time.perf_counter()
-        _reduce(client, parts, "bench", None)
+        reduce_partials(client, parts, "bench", None)
         red = time.perf_counter() - t0
     return {"scheduling_s_per_task": per_task, "reduce_64_partials_s": red, "reduce_s_per_node": red / 63,
             "partial_bytes": 256 * 201 * 8 + 256 * 8}

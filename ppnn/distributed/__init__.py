@@ -11,7 +11,10 @@ is a fixed pairwise tree.  See ``docs/dist.md``.
 * :mod:`ppnn.distributed.tasks` - the functions the workers run;
 * :mod:`ppnn.distributed.backend` - the estimator step on the CPU or on CUDA;
 * :mod:`ppnn.distributed.partials`, :mod:`ppnn.distributed.result` - partial sums and the final result;
-* :mod:`ppnn.distributed.scan_job` - the stages, resumable, with progress callbacks.
+* :mod:`ppnn.distributed.stages` - the stage machinery: chunk tasks, their partial files, the
+  manifest, the reduction tree (resumable, with progress callbacks);
+* :mod:`ppnn.distributed.scan_job` - the stages of a scan (simulate, reconstruct+bin, reduce, result);
+* :mod:`ppnn.distributed.radiograph_job` - a radiograph's partial sums, chunk by chunk.
 """
 
 __all__: list[str] = []

@@ -33,9 +33,10 @@ from ppnn.core.jsonable import to_jsonable
 from ppnn.distributed.exact import MAX_ROWS_PER_TASK, Q_MAX
 from ppnn.distributed.jobs import KERNEL_PROTONS
 from ppnn.distributed.partials import Partial, save_partial
-from ppnn.distributed.scan_job import Progress, StageStats, _partial_path, _reduce, _reusable_partials, _run_chunks, _update_manifest
+from ppnn.distributed.stages import (PARTIALS_DIR, Progress, StageStats, partial_path, reduce_partials, reusable_partials,
+                                     run_chunks, update_manifest)
 from ppnn.distributed.sources import canonical_sha256
-from ppnn.distributed.tasks import _cached
+from ppnn.distributed.tasks import cached, saved
 from ppnn.imaging.path_models import path_model
 from ppnn.imaging.radiograph import RADIOGRAPH_FORMAT, Radiograph, RadiographConfig
 from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
@@ -143,9 +144,9 @@ def _empty(job: RadiographJob, n_started: int) -> Partial:
 def radiograph_task(job: RadiographJob, index: int) -> Partial:
     """Transport task ``index`` and add its protons to the pixel and profile sums."""
     cfg = job.config
-    sim, pm = _cached("radiograph-model:" + job.fingerprint, job._model)
-    tables = _cached("radiograph-tables:" + job.fingerprint, lambda: voxel_tables(sim))
-    col = _cached("radiograph-plane:" + job.fingerprint, job.plane)
+    sim, pm = cached("radiograph-model:" + job.fingerprint, job._model)
+    tables = cached("radiograph-tables:" + job.fingerprint, lambda: voxel_tables(sim))
+    col = cached("radiograph-plane:" + job.fingerprint, job.plane)
     xe, ye = cfg.edges()
     pe = _profile_edges(cfg)
     nx, ny, nb = xe.size - 1, ye.size - 1, pe.size - 1
@@ -216,27 +217,25 @@ def run_radiograph(client: Client, config: RadiographConfig, out: str | Path, *,
     job = RadiographJob.make(config, protons_per_task)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    folder = out / "partials"
+    folder = out / PARTIALS_DIR
     folder.mkdir(exist_ok=True)
-    reused = _reusable_partials(folder, job.fingerprint, job.n_tasks, resume)
+    reused = reusable_partials(folder, job.fingerprint, job.n_tasks, resume)
     entry = {"fingerprint": job.fingerprint, "n_chunks": job.n_tasks, "protons_per_task": protons_per_task}
-    _update_manifest(out, "radiograph", {"status": "running", **entry})
+    update_manifest(out, "radiograph", {"status": "running", **entry})
 
     def submit(i: int) -> Any:
-        from ppnn.distributed.tasks import saved
-
-        return client.submit(saved, radiograph_task, str(_partial_path(folder, i)),
+        return client.submit(saved, radiograph_task, str(partial_path(folder, i)),
                              {"job": job.fingerprint, "chunk": i}, job, i, key=f"radiograph-{job.fingerprint[:12]}-{i:06d}")
 
-    futures = _run_chunks(client, "radiograph", job.n_tasks, reused, submit, progress)
+    futures = run_chunks(client, "radiograph", job.n_tasks, reused, submit, progress)
     t1 = time.perf_counter()
-    total = _reduce(client, futures, job.fingerprint[:12], progress)
+    total = reduce_partials(client, futures, job.fingerprint[:12], progress)
     t2 = time.perf_counter()
     rad = radiograph_from_partial(job, total)
     save_partial(out / "radiograph.safetensors", total, {"format": RADIOGRAPH_FORMAT + "-sums",
                                                          "config": config.to_json_dict(),
                                                          "bits": [WEPL_BITS, WEPL2_BITS], "version": __version__})
-    _update_manifest(out, "radiograph", {"status": "done", **entry})
+    update_manifest(out, "radiograph", {"status": "done", **entry})
     n = job.n_tasks
     return rad, total, [StageStats("radiograph", n, n - len(reused), len(reused), t1 - t0, config.n_protons),
                         StageStats("reduce", max(n - 1, 0), max(n - 1, 0), 0, t2 - t1, n)]

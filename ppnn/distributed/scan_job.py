@@ -9,14 +9,14 @@ Stages (each a set of Dask tasks, :mod:`ppnn.distributed.tasks`):
   file or store; each writes its exact partial to ``<out>/partials/chunk-<i>.safetensors``
   (atomic) and returns it;
 * **reduce** - a pairwise tree of Dask tasks over the partials in chunk order
-  (:func:`ppnn.distributed.exact.tree_sum`);
+  (:func:`ppnn.distributed.stages.reduce_partials`);
 * **result** - :func:`ppnn.distributed.result.finalize` on the client: ``result.safetensors``
   and ``result.json`` (deterministic), then ``run.json`` (timings, cluster, reuse).
 
 :func:`run_scan` chains them; with ``keep_tracks=False`` simulate and reconstruct+bin
 run fused, one task per chunk, and nothing but the partials is written.
 
-Resuming.  ``<out>/manifest.json`` records each stage's fingerprint and plan.  A stage
+Resuming (:mod:`ppnn.distributed.stages`).  ``<out>/manifest.json`` records each stage's fingerprint and plan.  A stage
 reuses the chunk files of an earlier, interrupted run with its own fingerprint and
 submits only the missing chunks; a lost worker's tasks are rerun by Dask.  Each chunk
 counts once whatever happened: the reduction takes exactly one partial per chunk index
@@ -26,7 +26,6 @@ be on storage that every worker sees (as the input tracks must be).
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -43,11 +42,13 @@ from ppnn.distributed.backend import device_available, torch_capable
 from ppnn.distributed.cluster import ClusterConfig, ClusterInfo, connect
 from ppnn.distributed.exact import INV_BITS, MAX_ROWS_PER_TASK, tree_sum
 from ppnn.distributed.jobs import BinSpec, RecoJob, RecoSpec, SimJob
-from ppnn.distributed.partials import Partial, add_partials, load_partial
+from ppnn.distributed.partials import Partial, add_partials
 from ppnn.distributed.result import ScanResult, finalize
 from ppnn.distributed.sources import (STORE_FORMAT, STORE_MANIFEST, ChunkedTrackStore, SourceHeader, TrackFileSource,
-                               content_description, meta_dict, open_source)
-from ppnn.distributed.tasks import add_task, chunk_file_name, reco_bin_task, saved, scan_task, simulate_task, worker_info
+                                      content_description, meta_dict, open_source)
+from ppnn.distributed.stages import (PARTIALS_DIR, Progress, StageStats, chunk_meta, notify, partial_path,
+                                     reduce_partials, reusable_partials, run_chunks, update_manifest)
+from ppnn.distributed.tasks import chunk_file_name, reco_bin_task, saved, scan_task, simulate_task, worker_info
 from ppnn.io.atomic import write_json_atomic
 from ppnn.io.trackset import TrackSetError, TrackSetMeta, open_trackset
 from ppnn.reco.base import estimator_metadata
@@ -56,28 +57,8 @@ from ppnn.sim.transport import SimulationConfig, plane_depths_mm
 
 __all__ = ["Progress", "StageStats", "ScanReport", "resolve_backend", "run_simulate", "run_reco_bin",
            "run_fused", "run_scan"]
-
-#: ``progress(stage, done, total)`` with stage ``"simulate"``, ``"reconstruct+bin"``,
-#: ``"simulate+reconstruct+bin"`` or ``"reduce"``
-Progress = Callable[[str, int, int], None]
-
-_PARTIALS = "partials"
-
-
-@dataclass(frozen=True)
-class StageStats:
-    """Figures of one stage (wall-clock seconds; ``items``: protons or tracks)."""
-
-    stage: str
-    n_chunks: int
-    computed: int
-    reused: int
-    seconds: float
-    items: int
-
-    def to_json_dict(self) -> dict[str, Any]:
-        """JSON-able dict with the throughput."""
-        return {**self.__dict__, "items_per_s": self.items / self.seconds if self.seconds > 0 else None}
+# Progress and StageStats are defined in ppnn.distributed.stages; they are part of this
+# module's interface (run_scan's progress argument, ScanReport.stages).
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,11 +70,6 @@ class ScanReport:
     cluster: ClusterInfo
     out: Path
     run: dict[str, Any] = field(default_factory=dict)
-
-
-def _notify(progress: Progress | None, stage: str, done: int, total: int) -> None:
-    if progress is not None:
-        progress(stage, done, total)
 
 
 def resolve_backend(client: Client, device: str, estimator: Any) -> str:
@@ -109,99 +85,6 @@ def resolve_backend(client: Client, device: str, estimator: Any) -> str:
             raise PPNNError(f"device cuda: method {estimator.name} has no torch form (slp, mlp, mlp-numba and ppnn have)")
         return "cuda"
     return "cuda" if all_cuda and torch_capable(estimator) else "cpu"
-
-
-# ----------------------------------------------------------------------------- stage machinery
-def _update_manifest(out: Path, stage: str, entry: dict[str, Any]) -> None:
-    """Rewrite ``<out>/manifest.json`` (atomic) with ``entry`` for ``stage``."""
-    mf = out / "manifest.json"
-    try:
-        m = json.loads(mf.read_text())
-        m = m if isinstance(m, dict) and m.get("format") == "ppnn-scan" else {}
-    except (OSError, ValueError):
-        m = {}
-    m.update({"format": "ppnn-scan", "version": 1})
-    m.setdefault("stages", {})[stage] = entry
-    write_json_atomic(mf, m, sort_keys=True)
-
-
-def _partial_path(folder: Path, index: int) -> Path:
-    return folder / f"chunk-{index:06d}.safetensors"
-
-
-def _reusable_partials(folder: Path, fingerprint: str, n: int, resume: bool) -> dict[int, Partial]:
-    """Chunk partials of this job already on disk; stale ones (and leftover temporaries) are removed."""
-    out: dict[int, Partial] = {}
-    if not folder.is_dir():
-        return out
-    for tmp in folder.glob(".chunk-*"):  # a worker killed while writing
-        tmp.unlink(missing_ok=True)
-    for p in sorted(folder.glob("chunk-*.safetensors")):
-        try:
-            arrays, meta = load_partial(p)
-        except PPNNError:
-            arrays, meta = {}, {}
-        i = meta.get("chunk")
-        if resume and meta.get("job") == fingerprint and isinstance(i, int) and 0 <= i < n and p == _partial_path(folder, i):
-            out[i] = arrays
-        else:
-            p.unlink(missing_ok=True)
-    return out
-
-
-def _run_chunks(client: Client, stage: str, n: int, reused: dict[int, Partial], submit: Callable[[int], Any],
-                progress: Progress | None, on_result: Callable[[int, Any], None] | None = None) -> list[Any]:
-    """Submit the chunks not in ``reused``; report progress; futures (reused ones scattered) in chunk order."""
-    futures: dict[int, Any] = {}
-    if reused:
-        idx = sorted(reused)
-        futures.update(zip(idx, client.scatter([reused[i] for i in idx])))
-    pending: dict[str, int] = {}
-    try:
-        for i in range(n):
-            if i not in futures:
-                f = submit(i)
-                futures[i] = f
-                pending[f.key] = i
-        done = len(reused)
-        _notify(progress, stage, done, n)
-        for f in as_completed([futures[i] for i in pending.values()]):
-            if f.status != "finished":
-                f.result()  # raises the task's error
-            if on_result is not None:
-                on_result(pending[f.key], f)
-            done += 1
-            _notify(progress, stage, done, n)
-    except BaseException:
-        client.cancel(list(futures.values()))
-        raise
-    return [futures[i] for i in range(n)]
-
-
-def _reduce(client: Client, futures: list[Any], tag: str, progress: Progress | None) -> Partial:
-    """Pairwise tree of add tasks over ``futures`` in chunk order; the total, on the client."""
-    nodes: list[Any] = []
-
-    def add(a: Any, b: Any) -> Any:
-        f = client.submit(add_task, a, b, key=f"reduce-{tag}-{len(nodes):06d}")
-        nodes.append(f)
-        return f
-
-    try:
-        root = tree_sum(futures, add)
-        _notify(progress, "reduce", 0, len(nodes))
-        for done, f in enumerate(as_completed(nodes), 1):
-            if f.status != "finished":
-                f.result()
-            _notify(progress, "reduce", done, len(nodes))
-        return root.result()
-    except BaseException:
-        client.cancel(nodes)
-        raise
-
-
-def _chunk_meta(fingerprint: str, index: int, what: dict[str, Any]) -> dict[str, Any]:
-    return {"job": fingerprint, "chunk": index, **what}
 
 
 # ----------------------------------------------------------------------------- simulate
@@ -254,10 +137,10 @@ def run_simulate(client: Client, config: SimulationConfig, store: str | Path, *,
     futs = {i: client.submit(simulate_task, job, i, key=f"simulate-{job.fingerprint[:12]}-{i:06d}") for i in missing}
     index = {f.key: i for i, f in futs.items()}
     try:
-        _notify(progress, "simulate", n_reused, job.n_tasks)
+        notify(progress, "simulate", n_reused, job.n_tasks)
         for done, f in enumerate(as_completed(list(futs.values())), n_reused + 1):
             parts[index[f.key]] = f.result()
-            _notify(progress, "simulate", done, job.n_tasks)
+            notify(progress, "simulate", done, job.n_tasks)
     except BaseException:
         client.cancel(list(futs.values()))
         raise
@@ -311,31 +194,31 @@ def run_reco_bin(client: Client, source: TrackFileSource | ChunkedTrackStore, ou
     backend = resolve_backend(client, reco.device, est)
     job = RecoJob.make(reco, bins.n_groups, header, backend, source.identity, estimator_metadata(est), rows_per_task)
     plan = source.plan(rows_per_task)
-    folder = out / _PARTIALS
+    folder = out / PARTIALS_DIR
     folder.mkdir(exist_ok=True)
-    reused = _reusable_partials(folder, job.fingerprint, len(plan), resume)
-    _update_manifest(out, "reconstruct+bin", {"status": "running", "fingerprint": job.fingerprint,
+    reused = reusable_partials(folder, job.fingerprint, len(plan), resume)
+    update_manifest(out, "reconstruct+bin", {"status": "running", "fingerprint": job.fingerprint,
                                               "n_chunks": len(plan), "rows_per_task": rows_per_task,
-                                              "source": source.identity, "partials": _PARTIALS})
+                                              "source": source.identity, "partials": PARTIALS_DIR})
 
     def submit(i: int) -> Any:
         s = plan[i]
-        meta = _chunk_meta(job.fingerprint, i, {"path": s.path, "lo": s.lo, "hi": s.hi})
-        return client.submit(saved, reco_bin_task, str(_partial_path(folder, i)), meta, job, s,
+        meta = chunk_meta(job.fingerprint, i, {"path": s.path, "lo": s.lo, "hi": s.hi})
+        return client.submit(saved, reco_bin_task, str(partial_path(folder, i)), meta, job, s,
                              key=f"reco-bin-{job.fingerprint[:12]}-{i:06d}")
 
-    futures = _run_chunks(client, "reconstruct+bin", len(plan), reused, submit, progress)
+    futures = run_chunks(client, "reconstruct+bin", len(plan), reused, submit, progress)
     t1 = time.perf_counter()
-    total = _reduce(client, futures, job.fingerprint[:12], progress)
+    total = reduce_partials(client, futures, job.fingerprint[:12], progress)
     t2 = time.perf_counter()
     if isinstance(source, ChunkedTrackStore):  # the simulation totals travel with the result
         total.update({k: np.asarray(v, np.int64) for k, v in source.manifest["totals"].items()})
     result = finalize(total, header.z_mm, bins, _result_meta(source.description, reco, est, note, backend))
     result.save(out)
     t3 = time.perf_counter()
-    _update_manifest(out, "reconstruct+bin", {"status": "done", "fingerprint": job.fingerprint, "n_chunks": len(plan),
+    update_manifest(out, "reconstruct+bin", {"status": "done", "fingerprint": job.fingerprint, "n_chunks": len(plan),
                                               "rows_per_task": rows_per_task, "source": source.identity,
-                                              "partials": _PARTIALS})
+                                              "partials": PARTIALS_DIR})
     return result, [StageStats("reconstruct+bin", len(plan), len(plan) - len(reused), len(reused), t1 - t0,
                                header.n_tracks),
                     StageStats("reduce", max(len(plan) - 1, 0), max(len(plan) - 1, 0), 0, t2 - t1, len(plan)),
@@ -358,22 +241,22 @@ def run_fused(client: Client, config: SimulationConfig, out: str | Path, *, reco
     backend = resolve_backend(client, reco.device, est)
     identity = {"kind": "simulation", "simulation": sim.fingerprint}
     job = RecoJob.make(reco, bins.n_groups, header, backend, identity, estimator_metadata(est), protons_per_task)
-    folder = out / _PARTIALS
+    folder = out / PARTIALS_DIR
     folder.mkdir(exist_ok=True)
-    reused = _reusable_partials(folder, job.fingerprint, sim.n_tasks, resume)
+    reused = reusable_partials(folder, job.fingerprint, sim.n_tasks, resume)
     entry = {"fingerprint": job.fingerprint, "n_chunks": sim.n_tasks, "protons_per_task": protons_per_task,
-             "source": identity, "partials": _PARTIALS}
-    _update_manifest(out, "simulate+reconstruct+bin", {"status": "running", **entry})
+             "source": identity, "partials": PARTIALS_DIR}
+    update_manifest(out, "simulate+reconstruct+bin", {"status": "running", **entry})
 
     def submit(i: int) -> Any:
         lo, n = sim.task_range(i)
-        meta = _chunk_meta(job.fingerprint, i, {"first_primary": lo, "n_primaries": n})
-        return client.submit(saved, scan_task, str(_partial_path(folder, i)), meta, sim, job, i,
+        meta = chunk_meta(job.fingerprint, i, {"first_primary": lo, "n_primaries": n})
+        return client.submit(saved, scan_task, str(partial_path(folder, i)), meta, sim, job, i,
                              key=f"scan-{job.fingerprint[:12]}-{i:06d}")
 
-    futures = _run_chunks(client, "simulate+reconstruct+bin", sim.n_tasks, reused, submit, progress)
+    futures = run_chunks(client, "simulate+reconstruct+bin", sim.n_tasks, reused, submit, progress)
     t1 = time.perf_counter()
-    total = _reduce(client, futures, job.fingerprint[:12], progress)
+    total = reduce_partials(client, futures, job.fingerprint[:12], progress)
     t2 = time.perf_counter()
     k = int(total["n_kept"][0])
     if k == 0:
@@ -382,7 +265,7 @@ def run_fused(client: Client, config: SimulationConfig, out: str | Path, *, reco
     result = finalize(total, z, bins, _result_meta(description, reco, est, note, backend))
     result.save(out)
     t3 = time.perf_counter()
-    _update_manifest(out, "simulate+reconstruct+bin", {"status": "done", **entry})
+    update_manifest(out, "simulate+reconstruct+bin", {"status": "done", **entry})
     return result, [StageStats("simulate+reconstruct+bin", sim.n_tasks, sim.n_tasks - len(reused), len(reused),
                                t1 - t0, config.n_protons),
                     StageStats("reduce", max(sim.n_tasks - 1, 0), max(sim.n_tasks - 1, 0), 0, t2 - t1, sim.n_tasks),
@@ -475,10 +358,10 @@ def run_scan(out: str | Path, *, cluster: ClusterConfig = ClusterConfig(), track
             stages += st
         else:
             if simulation is not None:
-                _update_manifest(out.resolve(), "simulate", {"status": "running", "store": "tracks"})
+                update_manifest(out.resolve(), "simulate", {"status": "running", "store": "tracks"})
                 source, st = run_simulate(client, simulation, out / "tracks", protons_per_task=protons_per_task,
                                           resume=resume, progress=progress)
-                _update_manifest(out.resolve(), "simulate", {"status": "done", "store": "tracks",
+                update_manifest(out.resolve(), "simulate", {"status": "done", "store": "tracks",
                                                              "identity": source.identity})
                 stages.append(st)
             result, st2 = run_reco_bin(client, source, out, reco=reco, bins=bins, rows_per_task=rows_per_task,

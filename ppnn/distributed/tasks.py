@@ -12,6 +12,8 @@
 * :func:`saved` - a task whose partial is also written to its chunk file (atomic).
 * :func:`add_task` - one node of the reduction tree (exact int64).
 * :func:`worker_info` - pid, peak memory and CUDA availability of a worker.
+* :func:`cached`, :func:`estimator_step` - the per-process cache and the estimator step a
+  reconstructing task runs.
 
 A task run twice (a worker lost, a job resumed) returns the same integers, and a file
 it writes has the same content, so a retry never double counts.  Estimators and kernel
@@ -40,7 +42,9 @@ from ppnn.reco.registry import estimator_for_tracks
 from ppnn.sim.transport import HIT_FIELDS, MEASURED_FIELDS, build_kernel_tables, run_chunk
 
 __all__ = [
+    "cached",
     "chunk_file_name",
+    "estimator_step",
     "sim_chunk_meta",
     "simulate_task",
     "reco_bin_task",
@@ -54,7 +58,12 @@ _CACHE: OrderedDict[str, Any] = OrderedDict()
 _CACHE_SIZE = 4
 
 
-def _cached(key: str, build: Callable[[], Any]) -> Any:
+def cached(key: str, build: Callable[[], Any]) -> Any:
+    """This worker process's value for ``key``, built by ``build()`` on a miss.
+
+    A least-recently-used cache of the last four keys (estimators, kernel tables), so a
+    process that runs many tasks of one job builds them once.
+    """
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
@@ -70,7 +79,7 @@ def chunk_file_name(index: int) -> str:
     return f"chunk-{index:06d}.h5"
 
 
-def _step(job: RecoJob) -> Any:
+def estimator_step(job: RecoJob) -> Any:
     """A new step for one task over the process's cached estimator (and its device copy)."""
     def build() -> Any:
         est, _note = estimator_for_tracks(job.reco.method, job.header, model=job.reco.model,
@@ -79,7 +88,7 @@ def _step(job: RecoJob) -> Any:
         prepared = None if job.backend == "cpu" else torch_prepare(est, "cuda" if job.backend == "cuda" else "cpu")
         return est, prepared
 
-    est, prepared = _cached("estimator:" + job.fingerprint, build)
+    est, prepared = cached("estimator:" + job.fingerprint, build)
     return make_step(est, job.reco.block_rows, job.backend, job.n_groups, prepared)
 
 
@@ -93,7 +102,7 @@ def _bin_rows(step: Any, fields: dict[str, np.ndarray], keys: np.ndarray, part: 
 
 def reco_bin_task(job: RecoJob, spec: ChunkSpec) -> Partial:
     """Reconstruct and bin rows ``spec.lo:spec.hi`` of ``spec.path``; returns the binning partial."""
-    step = _step(job)
+    step = estimator_step(job)
     part = empty_bin_partial(job.n_groups, len(job.header.z_mm))
     names = step.fields + (("event_id",) if spec.keys == "event_id" else ())
     with open_trackset(spec.path) as r:
@@ -111,7 +120,7 @@ def reco_bin_task(job: RecoJob, spec: ChunkSpec) -> Partial:
 # ----------------------------------------------------------------------------- simulation
 def _sim_blocks(job: SimJob, index: int) -> Iterator[tuple[dict[str, np.ndarray], np.ndarray]]:
     """Kept rows (with ``event_id``, the primary index) and exact 1/(beta^2 p^2) sums per kernel block."""
-    tables = _cached("tables:" + job.fingerprint, lambda: build_kernel_tables(job.config))
+    tables = cached("tables:" + job.fingerprint, lambda: build_kernel_tables(job.config))
     names = TRACK_FIELDS + (MEASURED_FIELDS + HIT_FIELDS if tables.scan else ())
     lo, n = job.task_range(index)
     for s in range(0, n, KERNEL_PROTONS):
@@ -148,7 +157,7 @@ def sim_chunk_meta(job: SimJob, index: int, partial: Partial | None = None) -> T
 
 def simulate_task(job: SimJob, index: int) -> Partial:
     """Simulate task ``index`` into ``<store>/chunk-<index>.h5`` (atomic); returns its simulation partial."""
-    tables = _cached("tables:" + job.fingerprint, lambda: build_kernel_tables(job.config))
+    tables = cached("tables:" + job.fingerprint, lambda: build_kernel_tables(job.config))
     lo, n = job.task_range(index)
     part = _sim_partial(n, tables.z_mm.size)
     path = Path(job.store) / chunk_file_name(index)
@@ -164,7 +173,7 @@ def simulate_task(job: SimJob, index: int) -> Partial:
 
 def scan_task(sim: SimJob, job: RecoJob, index: int) -> Partial:
     """Simulate, reconstruct and bin task ``index`` in memory; returns both partials in one dict."""
-    step = _step(job)
+    step = estimator_step(job)
     lo, n = sim.task_range(index)
     part = {**_sim_partial(n, len(job.header.z_mm)), **empty_bin_partial(job.n_groups, len(job.header.z_mm))}
     for rows, inv in _sim_blocks(sim, index):
