@@ -4,7 +4,7 @@ Run from the repository root: ``.venv/bin/python bench/bench_app.py [--json benc
 Starts the app as ``scripts/run_app.sh`` does (``python -m ppnn.app.launch``: the
 server process is warmed up, then ``streamlit run app.py``; ``--no-warm-up``: plain
 ``streamlit run app.py``) on a free loopback port with the default settings
-(the default data sets in ``data/tracks``, the shipped models in ``data/models``),
+(the default data sets in ``data/tracks``, the shipped models in ``ppnn/models``),
 drives it with headless Debian Chromium (Playwright, ``/usr/bin/chromium``), and
 records, in seconds of wall time from the user's action until the app's script run
 has finished (``data-test-script-state`` back to ``notRunning``):

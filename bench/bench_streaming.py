@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--file-tracks", type=int, default=2_000_000)
     ap.add_argument("--file-chunk", type=int, default=262_144)
     ap.add_argument("--methods", default="mlp-numba,ppnn-pwl")
-    ap.add_argument("--model", default=None, help="PPNN model (default data/models/ppnn-water200-full)")
+    ap.add_argument("--model", default=None, help="PPNN model (default ppnn/models/ppnn-water200-full)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--workdir", default=None, help="folder for the temporary files (default: a temp dir)")
     ap.add_argument("--keep", action="store_true", help="keep the synthetic and paths files")

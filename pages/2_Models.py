@@ -15,7 +15,7 @@ if ctx.dataset is not None and ctx.dataset.exists:
         dmeta = cached.dataset_meta(cached.stamp(ctx.dataset.path))
 
 rows = []
-for m in discovery.list_models(ctx.settings.model_dir):
+for m in discovery.list_models(ctx.settings.model_dirs):
     ok, notes = (True, [])
     if dmeta is not None:
         ok, notes = discovery.model_compatibility(m, energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"],
@@ -64,7 +64,7 @@ if files:
             done[token] = ("error", str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}")
     status, msg = done[token]
     if status == "ok":
-        entry = next((m for m in discovery.list_models(ctx.settings.model_dir) if m.name == msg), None)
+        entry = next((m for m in discovery.list_models(ctx.settings.model_dirs) if m.name == msg), None)
         st.success(f"Saved as model {msg}.")
         if entry is not None and dmeta is not None:
             ok, notes = discovery.model_compatibility(entry, energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"],

@@ -11,7 +11,7 @@ saw.  The tracks are simulated in memory (``ppnn.sim.transport.simulate``).
 Usage::
 
     .venv/bin/python scripts/evaluate_divergent_beam.py --physics full \
-        --plus data/models/ppnn-plus-water200-full --out data/models/ppnn-plus-water200-full/evaluation/cone2m
+        --plus ppnn/models/ppnn-plus-water200-full --out ppnn/models/ppnn-plus-water200-full/evaluation/cone2m
 """
 
 from __future__ import annotations

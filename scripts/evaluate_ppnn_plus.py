@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python scripts/evaluate_ppnn_plus.py --tracks data/tracks/water200_full.h5 \
-        --plus data/models/ppnn-plus-water200-full --out data/models/ppnn-plus-water200-full/evaluation
+        --plus ppnn/models/ppnn-plus-water200-full --out ppnn/models/ppnn-plus-water200-full/evaluation
 
 What it runs (all on the same tracks, paired Poisson bootstrap, seed recorded):
 

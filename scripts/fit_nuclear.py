@@ -2,14 +2,15 @@
 """Derive the nuclear-model parameters of ppnn from the ICRU Report 63 p + 16O tables.
 
 Developer tool, not run by the tests. It reads the ICRU 63 evaluated tables for protons
-on 16O as distributed with MCsquare (``O_inel.dat``, ``O_el.dat``; default folder
-``../shared/physics/icru63_oxygen`` beside the checkout) and writes
+on 16O as distributed with MCsquare (``O_inel.dat``, ``O_el.dat``; their folder is
+required: ``--data DIR`` or the environment variable ``PPNN_ICRU63_DIR``) and writes
 ``ppnn/physics/nuclear_params.py``: numbers only, so that a fresh clone works without the
 tables (which must not be committed).
 
 Usage::
 
-    python scripts/fit_nuclear.py [--data DIR] [--out ppnn/physics/nuclear_params.py]
+    python scripts/fit_nuclear.py --data DIR [--out ppnn/physics/nuclear_params.py]
+    PPNN_ICRU63_DIR=DIR python scripts/fit_nuclear.py
 
 What is derived (see docs/nuclear.md):
 
@@ -40,14 +41,15 @@ What is derived (see docs/nuclear.md):
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
 
 from ppnn.io.atomic import write_text_atomic
 
-# The tables lie beside the checkout (../shared/physics/icru63_oxygen), never inside it.
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "physics" / "icru63_oxygen"
+#: environment variable naming the folder of the ICRU 63 tables (they are never committed)
+DATA_ENV = "PPNN_ICRU63_DIR"
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "ppnn" / "nuclear_params.py"
 
 # Angles (degrees) of the DDX columns in O_inel.dat (header of each block).
@@ -267,7 +269,9 @@ def _fmt(a: np.ndarray, digits: int = 5) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    env_data = os.environ.get(DATA_ENV, "").strip()
+    ap.add_argument("--data", type=Path, default=Path(env_data) if env_data else None, required=not env_data,
+                    help=f"folder of O_inel.dat and O_el.dat (default: ${DATA_ENV}); not part of the repository")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
 

@@ -25,10 +25,10 @@ from ppnn.sim.datasets import ensure_dataset
 
 #: data set -> PPNN models evaluated on it (the study's pairs, plus the EM-trained model)
 CASES: dict[str, tuple[str, ...]] = {
-    "water200_em": ("data/models/ppnn-water200-full", "data/models/ppnn-water200-em"),
-    "water200_full": ("data/models/ppnn-water200-full",),
-    "water230_full": ("data/models/ppnn-water230-full",),
-    "slab230_full": ("data/models/ppnn-water230-full",),
+    "water200_em": ("ppnn/models/ppnn-water200-full", "ppnn/models/ppnn-water200-em"),
+    "water200_full": ("ppnn/models/ppnn-water200-full",),
+    "water230_full": ("ppnn/models/ppnn-water230-full",),
+    "slab230_full": ("ppnn/models/ppnn-water230-full",),
 }
 CUTS: tuple[int | None, ...] = (None, 3, 2, 1)
 

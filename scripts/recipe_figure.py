@@ -1,7 +1,7 @@
 """Loss curves of the fast and paper training recipes against wall time (README figure).
 
     .venv/bin/python scripts/recipe_figure.py --paper PAPER.json \
-        --fast-model data/models/ppnn-water200-full-study --out docs/figures/recipes
+        --fast-model ppnn/models/ppnn-water200-full-study --out docs/figures/recipes
 
 PAPER.json is the output of ``scripts/compare_recipes.py --recipes paper``; the fast
 curve is the ``history.json`` of a model trained with ``--recipe fast`` on the same

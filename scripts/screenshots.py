@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--real-data", action="store_true", help="use data/ of the repository")
     ap.add_argument("--out", default=str(ROOT / "docs" / "screenshots"))
     ap.add_argument("--train-epochs", type=int, default=20,
-                    help="epochs of stand-in models where no model is shipped in data/models")
+                    help="epochs of stand-in models where no model is shipped in ppnn/models")
     args = ap.parse_args(argv)
 
     env = dict(os.environ)

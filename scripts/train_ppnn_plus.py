@@ -1,15 +1,16 @@
 """Train a shipped PPNN+ model and record the recipe, seeds, wall times and validation loss.
 
-Usage (the shipped models, see data/models/TRAINING_LOG.md)::
+Usage (the shipped models, see ppnn/models/TRAINING_LOG.md; run from the checkout's root)::
 
     nohup .venv/bin/python scripts/train_ppnn_plus.py --dataset water200_full \
-        --out data/models/ppnn-plus-water200-full > train_full.log 2>&1 &
+        --out ppnn/models/ppnn-plus-water200-full > train_full.log 2>&1 &
 
 Steps:
 
 1. the training tracks: ``ppnn.sim.datasets.training_config(dataset, --protons, seed=--data-seed)``
    (seed ``2**40 + data_seed``, disjoint from the evaluation seeds 1001-1004), simulated into
-   ``--tracks-dir`` unless a current file is there;
+   ``--tracks-dir`` (default ``data/training`` of the working directory, not committed) unless a
+   current file is there;
 2. the MLP baseline operator for the training planes and energy (the MLP calibration policy of
    ``ppnn.reco.mlp_coefficients.coefficients_for``, as ``reconstruct --method mlp`` uses it);
 3. ``ppnn.nn.training.train_to_dir`` with ``TrainConfig.from_recipe("fast", arch="ppnn-plus", ...)``;
@@ -42,7 +43,8 @@ def main() -> None:
     ap.add_argument("--dataset", required=True, help="a ppnn.sim.datasets name, e.g. water200_full")
     ap.add_argument("--protons", type=int, default=400_000, help="primaries simulated for training")
     ap.add_argument("--data-seed", type=int, default=2, help="training seed offset (seed = 2**40 + this)")
-    ap.add_argument("--tracks-dir", default="/work/train_plus", help="where the training file is cached")
+    ap.add_argument("--tracks-dir", default="data/training",
+                    help="where the training file is cached (default data/training, not committed)")
     ap.add_argument("--out", required=True, help="model directory")
     ap.add_argument("--baseline", choices=["mlp", "linear"], default="mlp")
     ap.add_argument("--epochs", type=int, default=40)

@@ -3,8 +3,8 @@
 Usage::
 
     python scripts/train_scanner_ppnn.py [--scanner silicon-strip] [--train-protons 2400000]
-        [--eval-protons 360000] [--recipe fast] [--epochs N] [--out data/models/ppnn-water200-full-silicon-strip]
-        [--study-model data/models/ppnn-water200-full] [--json docs/scanner_quality.json]
+        [--eval-protons 360000] [--recipe fast] [--epochs N] [--out ppnn/models/ppnn-water200-full-silicon-strip]
+        [--study-model ppnn/models/ppnn-water200-full] [--json docs/scanner_quality.json]
         [--features dx,dtheta,theta_in] [--no-linear-baseline] [--time-limit-s S] [--evaluate-only]
 
 1. simulates (or reuses, under ``data/tracks/``) the training set
@@ -78,8 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recipe", default="fast", help="fast | paper (default fast)")
     ap.add_argument("--epochs", type=int, default=None, help="override the recipe's epochs")
     ap.add_argument("--data-dir", default="data/tracks", help="where the track sets are cached")
-    ap.add_argument("--out", default=None, help="model directory (default data/models/ppnn-water200-full-<scanner>)")
-    ap.add_argument("--study-model", default="data/models/ppnn-water200-full", help="PPNN trained on ideal data")
+    ap.add_argument("--out", default=None, help="model directory (default ppnn/models/ppnn-water200-full-<scanner>)")
+    ap.add_argument("--study-model", default="ppnn/models/ppnn-water200-full", help="PPNN trained on ideal data")
     ap.add_argument("--json", default=None, help="write the comparison table and goal checks as JSON")
     ap.add_argument("--smoke", action="store_true", help="tiny run of the whole chain (6000/3000 protons, 1 epoch)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing model directory")
@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     eval_ts = _tracks(eval_cfg, data_dir / f"{name}-eval-{n_eval}{tag}.h5")
     plus = args.arch == "ppnn-plus"
     prefix = "ppnn-plus" if plus else "ppnn"
-    out = Path(args.out or f"data/models/{prefix}-water200-full-{args.scanner}{tag}")
+    out = Path(args.out or f"ppnn/models/{prefix}-water200-full-{args.scanner}{tag}")
     features = tuple(f.strip() for f in args.features.split(",") if f.strip())
     overrides: dict = ({"arch": "ppnn-plus", "baseline": "mlp"} if plus else
                        {"features": features, "linear_baseline": not args.no_linear_baseline})

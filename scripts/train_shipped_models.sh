@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Train the PPNN models shipped in data/models/ (run from the repository root).
+# Train the PPNN models shipped in ppnn/models/ (run from the repository root).
 #
 #   ppnn-water200-full  200 MeV, 200 mm water, full physics   (the study's model)
 #   ppnn-water230-full  230 MeV, 200 mm water, full physics   (used on the slab phantom, as the study did)
@@ -12,7 +12,7 @@
 #
 # Every model directory records its provenance in meta.json (track file, seed, track counts,
 # recipe and full config, wall times, validation loss) and its loss curve in history.json;
-# this script appends the command lines and wall times to data/models/TRAINING_LOG.md.
+# this script appends the command lines and wall times to ppnn/models/TRAINING_LOG.md.
 #
 # Usage: scripts/train_shipped_models.sh [--threads N] [--recipe fast|paper]
 #   environment: PPNN_TRAIN_SEED (default 0), PYTHON (default .venv/bin/python)
@@ -21,8 +21,8 @@ cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
 SEED=${PPNN_TRAIN_SEED:-0}
 EXTRA=("$@")
-mkdir -p data/tracks data/models
-LOG=data/models/TRAINING_LOG.md
+mkdir -p data/tracks ppnn/models
+LOG=ppnn/models/TRAINING_LOG.md
 
 # name of the evaluation set-up | primaries (kept fraction: em 100 %, full water ~83 %) | model dir
 MODELS=(
@@ -46,11 +46,11 @@ simulate_to_file(training_config(name, protons, seed), out, progress=True)
 PYEOF
     echo "- simulated \`$tracks\` ($name, $protons primaries, training seed $SEED): $(( $(date +%s) - t0 )) s" >> "$LOG"
   fi
-  echo "== training data/models/$model"
-  cmd=("$PY" -m ppnn train --tracks "$tracks" --out "data/models/$model" --seed "$SEED" --overwrite "${EXTRA[@]}")
+  echo "== training ppnn/models/$model"
+  cmd=("$PY" -m ppnn train --tracks "$tracks" --out "ppnn/models/$model" --seed "$SEED" --overwrite "${EXTRA[@]}")
   t0=$(date +%s)
-  "${cmd[@]}" | tee "data/models/$model.train.json"
+  "${cmd[@]}" | tee "ppnn/models/$model.train.json"
   echo "- \`${cmd[*]}\`: $(( $(date +%s) - t0 )) s wall on $(nproc) cores, $(date -u +%Y-%m-%dT%H:%MZ)" >> "$LOG"
-  mv "data/models/$model.train.json" "data/models/$model/train_summary.json"
+  mv "ppnn/models/$model.train.json" "ppnn/models/$model/train_summary.json"
 done
-echo "done; see $LOG and data/models/*/meta.json"
+echo "done; see $LOG and ppnn/models/*/meta.json"

@@ -75,7 +75,7 @@ def replace_section(text: str, section: str) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data-dir", default="data/tracks", help="track-set cache (default data/tracks)")
-    ap.add_argument("--model-dir", default="data/models", help="shipped models (default data/models)")
+    ap.add_argument("--model-dir", default=None, help="folder of the PPNN models (default: the shipped models, ppnn/models)")
     ap.add_argument("--protons", type=int, default=None,
                     help="primaries per data set (same set-up and seed; default: the full sets)")
     ap.add_argument("--n-boot", type=int, default=64, help="bootstrap replicates (default 64)")

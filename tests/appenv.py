@@ -15,7 +15,8 @@ import shutil
 from pathlib import Path
 
 from ppnn.app import discovery
-from ppnn.app.settings import REPO_ROOT, AppSettings
+from ppnn.app.settings import AppSettings
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 from ppnn.nn.training import TrainConfig, train_to_dir
 from ppnn.sim.datasets import DEFAULT_DATASETS, ensure_dataset
 
@@ -51,6 +52,7 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
         "PPNN_APP_PROTONS": str(int(protons)),
         "PPNN_APP_DATA_DIR": str(root / "tracks"),
         "PPNN_APP_MODEL_DIR": str(root / "models"),
+        "PPNN_APP_SHIPPED_MODELS": "0",  # only the models copied here: tests move them aside
         "PPNN_APP_BENCH_DIR": str(root / "bench"),
         "PPNN_APP_N_BOOT": str(int(n_boot)),
         "PPNN_APP_IMAGING_PROTONS": str(int(imaging_protons)),
@@ -61,7 +63,7 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
     for name in datasets:
         ensure_dataset(name, s.data_dir, n_protons=int(protons))
 
-    shipped = [m for m in discovery.list_models(REPO_ROOT / "data" / "models") if m.error is None]
+    shipped = [m for m in discovery.list_models(SHIPPED_MODELS_DIR) if m.error is None]
     for m in shipped:
         if not (s.model_dir / m.name).exists():
             shutil.copytree(m.path, s.model_dir / m.name)

@@ -28,7 +28,7 @@ def app_env(tmp_path_factory):
     """Tiny environment: the Imaging page needs no track set, only models and a small proton default."""
     mp = pytest.MonkeyPatch()
     root = tmp_path_factory.mktemp("ppnn_imaging")
-    for k, v in {"PPNN_APP_DATA_DIR": str(root / "tracks"), "PPNN_APP_MODEL_DIR": str(ROOT / "data" / "models"),
+    for k, v in {"PPNN_APP_DATA_DIR": str(root / "tracks"), "PPNN_APP_MODEL_DIR": str(root / "models"),
                  "PPNN_APP_BENCH_DIR": str(root / "bench"), "PPNN_APP_IMAGING_PROTONS": "1500",
                  "PPNN_APP_DATASETS": "water200_full"}.items():
         mp.setenv(k, v)

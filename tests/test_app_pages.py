@@ -698,7 +698,7 @@ def test_model_upload_is_one_rename(tmp_path, app_env, monkeypatch):
 
 
 def test_display_path_is_relative_to_the_project(tmp_path):
-    assert settings.display_path(settings.REPO_ROOT / "data" / "tracks") == "data/tracks"
+    assert settings.display_path(settings.PROJECT_DIR / "data" / "tracks") == "data/tracks"
     assert settings.display_path(tmp_path) == str(tmp_path)  # outside the project: as configured
 
 
@@ -718,7 +718,7 @@ def test_home_lists_generated_sets_and_relative_paths(app_env):
     table = at.dataframe[0].value
     assert "not generated yet" not in " ".join(map(str, table["tracks"]))
     caption = [str(c.value) for c in at.caption if str(c.value).startswith("Data:")][0]
-    assert str(settings.REPO_ROOT) not in caption
+    assert str(settings.PROJECT_DIR) not in caption
 
 
 def test_figures_use_their_own_layout_not_streamlits_theme(app_env):

@@ -16,6 +16,7 @@ import pytest
 
 from ppnn.app import scanner_view, state
 from ppnn.core.errors import PPNNError
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 from ppnn.sim.scanner import load_scanner
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,7 +29,7 @@ def app_env(tmp_path_factory):
     """The page needs no track set, only the shipped models."""
     mp = pytest.MonkeyPatch()
     root = tmp_path_factory.mktemp("ppnn_scanner")
-    for k, v in {"PPNN_APP_DATA_DIR": str(root / "tracks"), "PPNN_APP_MODEL_DIR": str(ROOT / "data" / "models"),
+    for k, v in {"PPNN_APP_DATA_DIR": str(root / "tracks"), "PPNN_APP_MODEL_DIR": str(root / "models"),
                  "PPNN_APP_BENCH_DIR": str(root / "bench"), "PPNN_APP_N_BOOT": "4",
                  "PPNN_APP_DATASETS": "water200_full"}.items():
         mp.setenv(k, v)
@@ -116,7 +117,7 @@ def test_scanner_page_figures_and_the_error_line(app_env):
     names = {t.get("name") for t in charts[0]["data"]}
     assert any("MLP with tracker errors" in str(n) for n in names), names
     assert {"PPNN trained on ideal data", "MLP with tracker errors"} <= {t.get("name") for t in charts[1]["data"]}
-    if (ROOT / "data" / "models" / "ppnn-plus-water200-full-silicon-strip").is_dir():  # the shipped PPNN+ of the scanner
+    if (SHIPPED_MODELS_DIR / "ppnn-plus-water200-full-silicon-strip").is_dir():  # the shipped PPNN+ of the scanner
         assert any("PPNN+ trained on the scanner" in str(n) for n in names), names
     # an invalid edit: one error line naming the parameter, no figure of a stale scanner
     at.toggle(key="scanner_edit").set_value(True).run()

@@ -39,7 +39,7 @@ from ppnn.io.trackset import write_trackset
 from ppnn.sim.synthetic import make_synthetic_trackset
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED_FULL = ROOT / "data" / "models" / "ppnn-water200-full"
+SHIPPED_FULL = ROOT / "ppnn" / "models" / "ppnn-water200-full"
 
 # ----------------------------------------------------------------------------- capabilities
 _CAP_VERSION_3 = 0x20080522  # _LINUX_CAPABILITY_VERSION_3, linux/capability.h
@@ -224,7 +224,7 @@ def _good(files: dict[str, Path], field: str, kind: str) -> str:
         "out_file": d / ("previous.md" if field == "docs" else "previous.json" if field == "json"
                          else "previous.h5"),
         "out_dir": files["data_dir"] if field == "datadir" else files["prev_dir"],
-        "in_dir": ROOT / "data" / "models",
+        "in_dir": ROOT / "ppnn" / "models",
     }[kind])
 
 

@@ -1,4 +1,4 @@
-"""The shipped-model rule (ppnn.nn.shipped) against the models in data/models, and its CLI use."""
+"""The shipped-model rule (ppnn.nn.shipped) against the models in ppnn/models, and its CLI use."""
 
 from __future__ import annotations
 
@@ -37,8 +37,8 @@ def _pick(**kw) -> str:
     return select_shipped_model(**args).name
 
 
-def test_shipped_dir_is_the_repository_data_models() -> None:
-    assert SHIPPED_MODELS_DIR == ROOT / "data" / "models"
+def test_shipped_dir_is_the_package_data_models() -> None:
+    assert SHIPPED_MODELS_DIR == ROOT / "ppnn" / "models"  # package data: found through importlib.resources
 
 
 def test_list_reads_every_shipped_model_and_only_those() -> None:
@@ -50,7 +50,7 @@ def test_list_reads_every_shipped_model_and_only_those() -> None:
                            # trained on the silicon-strip scanner's measurement (issue 11)
                            "ppnn-water200-full-silicon-strip", "ppnn-plus-water200-full-silicon-strip"}
     for name, m in models.items():
-        meta = json.loads((ROOT / "data" / "models" / name / "meta.json").read_text())
+        meta = json.loads((SHIPPED_MODELS_DIR / name / "meta.json").read_text())
         assert m["energy_MeV"] == meta["energy_MeV"] and m["physics"] == meta["physics"]
         assert m["n_planes"] == len(meta["z_mm"]) == 201
         if name.startswith("ppnn-plus"):
@@ -58,7 +58,7 @@ def test_list_reads_every_shipped_model_and_only_those() -> None:
             continue
         assert m["linear_baseline"] == (not name.endswith("-study"))
         assert m["arch"] == ("ppnn-study" if name.endswith("-study") else "ppnn")
-        assert m["path"] == ROOT / "data" / "models" / name
+        assert m["path"] == SHIPPED_MODELS_DIR / name
         assert m["scanner"] == ("silicon-strip" if name.endswith("-silicon-strip") else None)
 
 

@@ -14,7 +14,7 @@ from ppnn.reco.ppnn_exact import exact_ppnn, table_key
 from ppnn.reco.registry import make_estimator
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = "data/models/ppnn-water200-full"
+SHIPPED = "ppnn/models/ppnn-water200-full"
 
 
 def _args(n: int, seed: int = 1):

@@ -557,7 +557,7 @@ def scanner_planes(key: tuple, _sc):
 
 @st.cache_data(max_entries=2, show_spinner=False)
 def scanner_sweeps():
-    """``scanner_view.sweep_table``: the sweep table of bench/results (or a small recomputation) and its note."""
+    """``scanner_view.sweep_table``: the sweep table (``scanner_view.SWEEPS_CSV``, or a small recomputation) and its note."""
     return scanner_view.sweep_table()
 
 

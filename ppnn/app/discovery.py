@@ -163,23 +163,31 @@ def list_datasets(settings: AppSettings) -> list[DatasetEntry]:
     return entries
 
 
-def list_models(model_dir: Path) -> list[ModelEntry]:
-    """Every sub-folder of ``model_dir`` with a ``meta.json`` (hidden staging folders skipped)."""
-    out: list[ModelEntry] = []
-    if not model_dir.is_dir():
-        return out
-    for sub in sorted(p for p in model_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        meta_path = sub / "meta.json"
-        if not meta_path.is_file():
+def _folders(model_dir: Path | Sequence[Path]) -> tuple[Path, ...]:
+    """One folder or several (``AppSettings.model_dirs``) as a tuple."""
+    return (Path(model_dir),) if isinstance(model_dir, (str, Path)) else tuple(Path(d) for d in model_dir)
+
+
+def list_models(model_dir: Path | Sequence[Path]) -> list[ModelEntry]:
+    """Every sub-folder with a ``meta.json`` of ``model_dir`` (one folder, or several in order:
+    ``AppSettings.model_dirs``, the user's then the shipped), sorted by name; hidden staging
+    folders are skipped and a name found in two folders is taken from the first."""
+    out: dict[str, ModelEntry] = {}
+    for folder in _folders(model_dir):
+        if not folder.is_dir():
             continue
-        try:
-            meta = json.loads(meta_path.read_text())
-            if not isinstance(meta, dict):
-                raise ValueError("meta.json is not a JSON object")
-            out.append(ModelEntry(name=sub.name, path=sub, meta=meta))
-        except (OSError, ValueError) as exc:
-            out.append(ModelEntry(name=sub.name, path=sub, error=f"meta.json unreadable: {exc}"))
-    return out
+        for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            meta_path = sub / "meta.json"
+            if sub.name in out or not meta_path.is_file():
+                continue
+            try:
+                meta = json.loads(meta_path.read_text())
+                if not isinstance(meta, dict):
+                    raise ValueError("meta.json is not a JSON object")
+                out[sub.name] = ModelEntry(name=sub.name, path=sub, meta=meta)
+            except (OSError, ValueError) as exc:
+                out[sub.name] = ModelEntry(name=sub.name, path=sub, error=f"meta.json unreadable: {exc}")
+    return [out[k] for k in sorted(out)]
 
 
 def model_compatibility(
@@ -287,22 +295,33 @@ def expected_meta(entry: DatasetEntry, settings: AppSettings) -> dict[str, Any] 
     }
 
 
-def preferred_model(models: Sequence[ModelEntry], dmeta: Mapping[str, Any], model_dir: Path) -> ModelEntry:
+def preferred_model(models: Sequence[ModelEntry], dmeta: Mapping[str, Any], model_dir: Path | Sequence[Path],
+                    *, arch: str = "ppnn") -> ModelEntry:
     """The default model for a data set: ``ppnn.nn.shipped.select_shipped_model`` over ``model_dir``.
 
     The rule the CLI follows too (energy, plane grid, phantom with the study's water
     fallback, EM vs full physics, the linear-baseline form first). ``dmeta`` is
-    :func:`dataset_meta` (or :func:`expected_meta`).
+    :func:`dataset_meta` (or :func:`expected_meta`). With several folders
+    (``AppSettings.model_dirs``) the first folder holding a fitting model gives it: a
+    model of the user's that fits comes before a shipped one. ``arch`` as
+    ``select_shipped_model`` (``"ppnn-plus"``: the PPNN+ models).
 
     Raises
     ------
     ModelError
-        No model fits (the message says which criterion failed and what there is).
+        No model fits (the message of the last folder: which criterion failed and what there is).
     """
-    path = select_shipped_model(energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"], phantom=dmeta["phantom"],
-                                physics=str(dmeta["physics"]), models_dir=model_dir)
-    chosen = Path(path).resolve()
-    entry = next((m for m in models if m.path.resolve() == chosen), None)
-    if entry is None:
-        raise ModelError(f"model {chosen.name}: its meta.json is not readable")
-    return entry
+    error: ModelError | None = None
+    for folder in _folders(model_dir):
+        try:
+            path = select_shipped_model(energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"], phantom=dmeta["phantom"],
+                                        physics=str(dmeta["physics"]), models_dir=folder, arch=arch)
+        except ModelError as exc:
+            error = exc
+            continue
+        chosen = Path(path).resolve()
+        entry = next((m for m in models if m.path.resolve() == chosen), None)
+        if entry is None:
+            raise ModelError(f"model {chosen.name}: its meta.json is not readable")
+        return entry
+    raise error if error is not None else ModelError("no model folder to choose a PPNN model from")

@@ -1,7 +1,10 @@
 """Launch the app: warm the server process up, then ``streamlit run app.py`` in it.
 
-``python -m ppnn.app.launch [streamlit options]`` is what ``scripts/run_app.sh``
-runs.  Before the server listens it does, once per process, the work that every
+``python -m ppnn.app.launch [--app PATH] [streamlit options]`` is what ``scripts/run_app.sh``
+runs.  The app (``app.py`` and ``pages/``) is part of the project folder, not of the
+installed package: the launcher serves ``--app PATH`` (default ``app.py`` of the working
+directory, i.e. run it from the checkout's root) and makes that file's folder the
+project folder of the settings (``PPNN_APP_PROJECT_DIR``, :mod:`ppnn.app.settings`).  Before the server listens it does, once per process, the work that every
 first page view would otherwise wait for (measured in the app server on this
 2-core machine, ``bench/bench_app.py``):
 
@@ -20,6 +23,7 @@ set is read and nothing is evaluated ahead of the user.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
@@ -27,9 +31,32 @@ from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["warm_up", "main"]
+__all__ = ["APP_FILE", "app_path", "warm_up", "main"]
 
-APP = Path(__file__).resolve().parents[2] / "app.py"
+#: the app's entry point, relative to the working directory unless ``--app`` says otherwise
+APP_FILE = "app.py"
+
+
+def app_path(args: list[str]) -> Path:
+    """The app to serve: ``--app PATH`` (removed from ``args``), else ``app.py`` of the working directory.
+
+    Raises
+    ------
+    SystemExit
+        The file does not exist (the message says to run from the checkout's root or pass ``--app``).
+    """
+    raw = APP_FILE
+    if "--app" in args:
+        i = args.index("--app")
+        if i + 1 >= len(args):
+            raise SystemExit("ppnn.app.launch: --app needs a path (the project's app.py)")
+        raw = args[i + 1]
+        del args[i:i + 2]
+    path = Path(raw).resolve()
+    if not path.is_file():
+        raise SystemExit(f"ppnn.app.launch: no app at {path}: run from the project folder (the checkout's "
+                         f"root, where app.py and pages/ are) or pass --app PATH")
+    return path
 
 
 def warm_up(n_tracks: int = 2000, n_planes: int = 201) -> float:
@@ -65,25 +92,29 @@ def warm_up(n_tracks: int = 2000, n_planes: int = 201) -> float:
 
 
 def _default_ppnn(z_mm: np.ndarray):
-    """The shipped PPNN of the app's first figure (200 MeV, water, full physics; the app's model folder,
-    ``PPNN_APP_MODEL_DIR``), loaded; None when there is none."""
+    """The PPNN of the app's first figure (200 MeV, water, full physics) from the first of the app's
+    model folders (``AppSettings.model_dirs``: the user's, then the shipped) that has one, loaded;
+    None when none has."""
     from ppnn.app.settings import AppSettings
     from ppnn.core.errors import PPNNError
     from ppnn.nn.modelio import load_model
     from ppnn.nn.shipped import select_shipped_model
     from ppnn.sim.phantom import get_phantom
 
-    try:
-        path = select_shipped_model(energy_MeV=200.0, z_mm=z_mm, phantom=get_phantom("water").to_json_dict(),
-                                    physics="full", models_dir=AppSettings.from_env().model_dir)
-        return load_model(path)
-    except (PPNNError, OSError):
-        return None
+    for folder in AppSettings.from_env().model_dirs:
+        try:
+            return load_model(select_shipped_model(energy_MeV=200.0, z_mm=z_mm, phantom=get_phantom("water").to_json_dict(),
+                                                   physics="full", models_dir=folder))
+        except (PPNNError, OSError):
+            continue
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``[--no-warm-up] [streamlit run options]``: warm up (unless told not to), then serve ``app.py``."""
+    """``[--app PATH] [--no-warm-up] [streamlit run options]``: warm up (unless told not to), then serve the app."""
     args = list(sys.argv[1:] if argv is None else argv)
+    app = app_path(args)
+    os.environ.setdefault("PPNN_APP_PROJECT_DIR", str(app.parent))  # before ppnn.app.settings is imported
     if "--no-warm-up" in args:
         args.remove("--no-warm-up")
     else:
@@ -93,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"PPNN Studio: warm-up skipped ({type(exc).__name__}: {exc})", flush=True)
     from streamlit.web import cli as stcli
 
-    sys.argv = ["streamlit", "run", str(APP), *args]
+    sys.argv = ["streamlit", "run", str(app), *args]
     return int(stcli.main() or 0)
 
 

@@ -13,7 +13,6 @@ import logging
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import streamlit as st
@@ -22,7 +21,6 @@ from ppnn.analysis import export as ax
 from ppnn.app import cached, discovery, figure_basket, state
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.app.settings import display_path
-from ppnn.nn.shipped import select_shipped_model
 
 __all__ = [
     "EvalResult",
@@ -253,7 +251,7 @@ def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
     default; one trained on another phantom is used but flagged.
     """
     try:
-        default, why = discovery.preferred_model(ctx.models, dmeta, ctx.settings.model_dir), None
+        default, why = discovery.preferred_model(ctx.models, dmeta, ctx.settings.model_dirs), None
     except ModelError as exc:
         default, why = None, str(exc)
     chosen = ctx.model if st.session_state.get("g_model_user") else None
@@ -275,16 +273,12 @@ def resolve_plus_model(ctx, dmeta: dict):
     """The data set's PPNN+ model and, when none fits, why: ``(entry or None, reason or None)``.
 
     The rule of ``reconstruct --method ppnn-plus``: ``select_shipped_model(arch="ppnn-plus")``
-    over the model folder (energy, planes, phantom with the water fallback, EM vs full).
+    over the model folders (energy, planes, phantom with the water fallback, EM vs full).
     """
     try:
-        path = select_shipped_model(energy_MeV=dmeta["energy_MeV"], z_mm=dmeta["z_mm"], phantom=dmeta["phantom"],
-                                    physics=str(dmeta["physics"]), models_dir=ctx.settings.model_dir,
-                                    arch="ppnn-plus")
+        return discovery.preferred_model(ctx.models, dmeta, ctx.settings.model_dirs, arch="ppnn-plus"), None
     except ModelError as exc:
         return None, str(exc).replace("PPNN model", "PPNN+ model")
-    entry = next((m for m in ctx.models if m.path.resolve() == Path(path).resolve()), None)
-    return entry, None if entry is not None else f"model {Path(path).name}: its meta.json is not readable"
 
 
 def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):

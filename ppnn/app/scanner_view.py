@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +61,7 @@ CUTS: dict[str, float | None] = {"no cut": None, "3 sigma": 3.0}
 #: the methods offered: the estimators for measured data and the two PPNN models of the comparison
 PAGE_METHODS: tuple[str, ...] = (*asc.SCANNER_METHODS, "ppnn-measured", "ppnn-plus-measured", "ppnn-study")
 METHOD_LABELS: dict[str, str] = {m: asc.SCANNER_METHOD_LABELS.get(m, m) for m in PAGE_METHODS}
-#: the sweeps of bench/results/scanner_sweeps.csv: parameter -> label
+#: the sweeps of :data:`SWEEPS_CSV`: parameter -> label
 SWEEP_PARAMETERS: dict[str, str] = {"sigma_p_mm": "tracker resolution sigma_p", "x_over_X0": "material x/X0",
                                     "divergence_sigma_rad": "beam divergence"}
 SWEEP_METRICS: dict[str, str] = {"mean_rmse_mm": "mean over depth", "entry_rmse_mm": "at the entrance face",
@@ -69,8 +70,8 @@ SWEEP_METRICS: dict[str, str] = {"mean_rmse_mm": "mean over depth", "entry_rmse_
 #: the page's set-up: 200 MeV protons through 200 mm of water (as the scanner-trained PPNN)
 ENERGY_MEV = 200.0
 THICKNESS_MM = 200.0
-#: the sweep table written by the sweep benchmark (docs/scanner.md, "Sweeps")
-SWEEPS_CSV: Path = Path(__file__).resolve().parents[2] / "bench" / "results" / "scanner_sweeps.csv"
+#: the sweep table of docs/scanner.md ("Sweeps"), package data of ppnn.app (``ppnn/app/data/scanner_sweeps.csv``)
+SWEEPS_CSV: Path = Path(str(resources.files("ppnn.app").joinpath("data", "scanner_sweeps.csv")))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,11 +1,21 @@
 """App settings read from environment variables (documented in ``docs/app.md``).
 
+Relative folders are resolved against the project folder :data:`PROJECT_DIR`: the
+folder of the app (``app.py``, ``pages/``, ``data/``), ``PPNN_APP_PROJECT_DIR`` when set,
+else the working directory (the launcher, :mod:`ppnn.app.launch`, sets it to the folder
+of the ``app.py`` it serves).  The package's own files (the shipped models,
+:data:`ppnn.nn.shipped.SHIPPED_MODELS_DIR`) are package data and never written.
+
 =========================  ==========================================================
+``PPNN_APP_PROJECT_DIR``   the project folder (default: the working directory).
 ``PPNN_APP_PROTONS``       primaries per default data set the app generates; unset:
                            the sizes of :data:`ppnn.sim.datasets.DEFAULT_DATASETS`. Tests
                            set it small (e.g. 5000) so a run takes seconds.
 ``PPNN_APP_DATA_DIR``      track-set folder (default ``data/tracks``).
-``PPNN_APP_MODEL_DIR``     model folder (default ``data/models``).
+``PPNN_APP_MODEL_DIR``     the user's model folder (default ``data/models``): trained and
+                           uploaded models are written here; listed with the shipped ones.
+``PPNN_APP_SHIPPED_MODELS`` ``1`` (default): list the package's shipped models too; ``0``:
+                           only the model folder (tests copy the models they use).
 ``PPNN_APP_MAX_UPLOAD_MB`` upload size limit in MB (default 200, as
                            ``server.maxUploadSize`` in ``.streamlit/config.toml``).
 ``PPNN_APP_MAX_POINTS``    most points drawn per scatter-like trace (default 20000).
@@ -25,11 +35,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ppnn.core.errors import PPNNError
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 
-__all__ = ["AppSettings", "REPO_ROOT", "display_path"]
+__all__ = ["AppSettings", "PROJECT_DIR", "display_path"]
 
-#: the repository root (``app.py`` lives here); relative paths are resolved against it
-REPO_ROOT = Path(__file__).resolve().parents[2]
+#: the project folder (``app.py``, ``pages/``, ``data/``): ``PPNN_APP_PROJECT_DIR``, else the
+#: working directory at import; relative ``PPNN_APP_*`` folders are resolved against it
+PROJECT_DIR: Path = Path(os.environ.get("PPNN_APP_PROJECT_DIR", "").strip() or os.getcwd()).resolve()
 
 
 def display_path(path: Path | str) -> str:
@@ -37,7 +49,7 @@ def display_path(path: Path | str) -> str:
     else as configured (an absolute ``PPNN_APP_*`` folder elsewhere)."""
     p = Path(path)
     try:
-        return p.resolve().relative_to(REPO_ROOT).as_posix() or "."
+        return p.resolve().relative_to(PROJECT_DIR).as_posix() or "."
     except ValueError:
         return str(p)
 
@@ -57,7 +69,7 @@ def _int_env(env: Mapping[str, str], name: str, default: int | None, minimum: in
 
 def _dir_env(env: Mapping[str, str], name: str, default: str) -> Path:
     path = Path(env.get(name, "").strip() or default)
-    return path if path.is_absolute() else REPO_ROOT / path
+    return path if path.is_absolute() else PROJECT_DIR / path
 
 
 @dataclass(frozen=True)
@@ -66,8 +78,10 @@ class AppSettings:
 
     Attributes
     ----------
-    data_dir, model_dir : Path
-        Where track sets (``*.h5``) and model folders live.
+    data_dir : Path
+        Where track sets (``*.h5``) live.
+    model_dir : Path
+        The user's model folder: trained and uploaded models are written here.
     protons : int or None
         Primaries per default data set, or None for the library defaults.
     max_upload_bytes : int
@@ -82,6 +96,8 @@ class AppSettings:
         Folder searched (recursively) for benchmark result ``*.json`` files.
     imaging_protons : int
         Default primaries of a radiograph or CT on the Imaging page.
+    shipped_model_dir : Path or None
+        The package's shipped models (read-only), listed after ``model_dir``; None: not listed.
     """
 
     data_dir: Path
@@ -91,8 +107,18 @@ class AppSettings:
     max_plot_points: int = 20_000
     dataset_names: tuple[str, ...] | None = field(default=None)
     n_boot: int = 32
-    bench_dir: Path = REPO_ROOT / "bench"
+    bench_dir: Path = PROJECT_DIR / "bench"
     imaging_protons: int = 200_000
+    shipped_model_dir: Path | None = SHIPPED_MODELS_DIR
+
+    @property
+    def model_dirs(self) -> tuple[Path, ...]:
+        """The folders the app lists models from, in order: ``model_dir``, then the shipped models
+        (once: when ``model_dir`` is the shipped folder itself it is listed once)."""
+        dirs = [self.model_dir]
+        if self.shipped_model_dir is not None and Path(self.shipped_model_dir).resolve() != Path(self.model_dir).resolve():
+            dirs.append(Path(self.shipped_model_dir))
+        return tuple(dirs)
 
     def __post_init__(self) -> None:
         if self.protons is not None and self.protons < 100:
@@ -122,4 +148,5 @@ class AppSettings:
             n_boot=int(_int_env(env, "PPNN_APP_N_BOOT", 32, 0)),
             bench_dir=_dir_env(env, "PPNN_APP_BENCH_DIR", "bench"),
             imaging_protons=int(_int_env(env, "PPNN_APP_IMAGING_PROTONS", 200_000, 100)),
+            shipped_model_dir=SHIPPED_MODELS_DIR if _int_env(env, "PPNN_APP_SHIPPED_MODELS", 1, 0) else None,
         )

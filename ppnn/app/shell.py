@@ -28,7 +28,7 @@ import streamlit as st
 
 from ppnn.app import cached, discovery, panels, state
 from ppnn.app.discovery import DatasetEntry, ModelEntry
-from ppnn.app.settings import REPO_ROOT, AppSettings
+from ppnn.app.settings import PROJECT_DIR, AppSettings
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.eval.cuts import DEFAULT_CUT, CutDefinition
 
@@ -46,7 +46,7 @@ def navigation():
     sections: dict[str, list] = {}
     for file, title, icon, section in state.PAGE_TABLE:
         sections.setdefault(section, []).append(
-            st.Page(str(REPO_ROOT / "pages" / file), title=title, icon=icon, default=(file == state.PAGE_TABLE[0][0])))
+            st.Page(str(PROJECT_DIR / "pages" / file), title=title, icon=icon, default=(file == state.PAGE_TABLE[0][0])))
     # expanded: from 13 pages on Streamlit folds the list after 10 links ("View 3 more") unless told not to
     return st.navigation(sections, expanded=True)
 
@@ -129,7 +129,7 @@ def _default_model(settings: AppSettings, models: Sequence[ModelEntry], dataset:
     if dmeta is None:
         return None
     try:
-        return discovery.preferred_model(models, dmeta, settings.model_dir)
+        return discovery.preferred_model(models, dmeta, settings.model_dirs)
     except ModelError:  # none fits: the pages say why (panels.resolve_model)
         return None
 
@@ -150,7 +150,7 @@ def _persistent(key: str, options: Sequence | None = None):
 
 def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageContext:
     datasets = discovery.list_datasets(settings)
-    models = [m for m in discovery.list_models(settings.model_dir) if m.error is None]
+    models = [m for m in discovery.list_models(settings.model_dirs) if m.error is None]
     by_key = {d.key: d for d in datasets}
     by_model = {m.name: m for m in models}
     sb = st.sidebar
@@ -171,7 +171,7 @@ def _sidebar(settings: AppSettings, page: str, show: Sequence[str]) -> PageConte
                     st.session_state["g_model"] = best.name
             kw = _persistent("g_model", names)
             kw["on_change"], kw["args"] = _pick_model, ()
-            sb.selectbox("PPNN model", names, help="Model folder under data/models (Models page: upload). "
+            sb.selectbox("PPNN model", names, help="The shipped models and those of the model folder (Models page: upload). "
                          "Follows the data set until you pick one: the shipped model of its energy, "
                          "plane grid, phantom (else water) and physics. PPNN+ uses the shipped PPNN+ "
                          "model of the data set.", **kw)

@@ -144,7 +144,7 @@ class BenchConfig:
     energy_MeV, thickness_mm, plane_spacing_mm : float
         Geometry: planes ``z = 0, spacing, ..., thickness`` (mm) and beam energy (MeV).
     model_dir : str or None
-        PPNN model; None: ``data/models/ppnn-water200-full`` if present, else a
+        PPNN model; None: ``ppnn/models/ppnn-water200-full`` if present, else a
         randomly initialised PPNN of the study's architecture (timing only: the cost
         of dense inference does not depend on the weights; ``ppnn-pwl`` does, see docs).
     simulator_protons : int
@@ -257,7 +257,7 @@ def synthetic_measurements(n_tracks: int, *, seed: int, thickness_mm: float = 20
     (``divergence_rad``); the exit deviates from the straight projection by a
     correlated Gaussian pair (angle sigma 38.5 mrad, position sigma 3.60 mm,
     correlation 0.80: 200 MeV after 200 mm water, Schulte 2008 eq. 8 as in
-    shared/physics/REFERENCE.md section 3).
+    ppnn/physics/data/REFERENCE.md section 3).
 
     Returns ``{"x_in_mm", "theta_in_rad", "x_out_mm", "theta_out_rad"}``.
     """

@@ -22,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated, from: {', '.join(ALL_METHODS)} (default: %(default)s)")
     parser.add_argument("--threads", type=int, default=None, help="numba/torch/BLAS threads (default: library defaults)")
     parser.add_argument("--json", dest="json_out", default=None, help="write the results to this JSON file")
-    parser.add_argument("--model", default=None, help="PPNN model directory (default data/models/ppnn-water200-full)")
+    parser.add_argument("--model", default=None, help="PPNN model directory (default ppnn/models/ppnn-water200-full)")
     parser.add_argument("--plus-model", default=None,
                         help="PPNN+ model directory of the ppnn-plus rows (default: the shipped PPNN+ for the energy)")
     parser.add_argument("--no-compute-bound", action="store_true",

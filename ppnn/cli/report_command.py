@@ -1,7 +1,7 @@
 """``python -m ppnn report --out DIR``: every figure and table of the study, headless.
 
 Uses the default data sets (``ppnn.sim.datasets.ensure_dataset``: simulated and cached
-when missing), the shipped PPNN models (``data/models/<name>``) and the built-in
+when missing), the shipped PPNN models (``ppnn/models/<name>``, package data) and the built-in
 MLP coefficients; evaluates each data set once (:func:`ppnn.eval.evaluation.
 evaluate_trackset`; the figures' sigma cuts as ``--cut-sigma`` and ``--cut-vars`` say),
 builds the figures (:func:`ppnn.analysis.report.build_report`) and writes PNG/SVG/PDF,
@@ -66,7 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="small and fast: 20000 tracks per data set, 16 bootstrap replicates")
     parser.add_argument("--data-dir", default="data/tracks", help="track-set cache (default data/tracks)")
-    parser.add_argument("--model-dir", default="data/models", help="shipped models (default data/models)")
+    parser.add_argument("--model-dir", default=None,
+                        help="folder of the PPNN models (default: the shipped models, ppnn.nn.shipped.SHIPPED_MODELS_DIR)")
     parser.add_argument("--datasets", default=",".join(DATASET_MODELS),
                         help="comma-separated data sets to use (default: all four)")
     parser.add_argument("--methods", default="mlp,ppnn,ppnn-plus",
@@ -175,6 +176,10 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.analysis.report import ReportInputs, build_report, write_report
 
     t0 = time.perf_counter()
+    if args.model_dir is None:
+        from ppnn.nn.shipped import SHIPPED_MODELS_DIR
+
+        args.model_dir = str(SHIPPED_MODELS_DIR)
     pathcheck.output_dir(args.out, option="--out")
     pathcheck.output_dir(args.data_dir, option="--data-dir")  # a cache: simulated sets are written there
     # no model folder: the PPNN figures are skipped with the reason (module docstring)

@@ -1,6 +1,7 @@
 """The study's quantitative claims beside this project's numbers, under the four cut definitions.
 
-The study (Ackernley, Casse, Cristoforetti; ``../shared/study``, section "Results")
+The study (Ackernley, Casse, Cristoforetti, "Proton path reconstruction for pCT using Neural
+Networks", section "Results")
 quotes numbers that depend on how its sigma cut was made, which it does not
 define: the fraction of paths a 3 sigma cut omits on EM data (about 1 %), the
 fraction a 1 sigma cut on energy and angle loses on full physics (about 24 %,

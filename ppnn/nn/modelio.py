@@ -1,6 +1,6 @@
 """PPNN model files: a directory with ``model.safetensors`` and ``meta.json``.
 
-Layout of ``data/models/<name>/``::
+Layout of a model directory (the shipped ones: ``ppnn/models/<name>/``)::
 
     model.safetensors   weights, biases and normalisation buffers (float32, safetensors)
     meta.json           architecture, normalisation, geometry (z_mm), energy, phantom,

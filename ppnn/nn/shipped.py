@@ -1,4 +1,4 @@
-"""The PPNN models shipped in ``data/models`` and THE rule that picks one for a track set.
+"""The PPNN models shipped with the package (``ppnn/models``) and THE rule that picks one for a track set.
 
 The CLI (``reconstruct --method ppnn`` and ``evaluate`` without ``--model``) and the
 app's sidebar default both call :func:`select_shipped_model`, so the choice is the
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +30,8 @@ __all__ = [
     "scanner_name",
 ]
 
-#: ``<repo>/data/models``: the models that come with the project (ppnn/nn/shipped.py -> parents[2] is the repo)
-SHIPPED_MODELS_DIR: Path = Path(__file__).resolve().parents[2] / "data" / "models"
+#: the models that come with the package: its package data ``ppnn/models`` (read-only; trained models go elsewhere)
+SHIPPED_MODELS_DIR: Path = Path(str(resources.files("ppnn").joinpath("models")))
 
 #: ``arch`` values: "ppnn" = any PPNN, this project's linear-baseline form preferred;
 #: "ppnn-study" = only the study's network form (no linear baseline, the ``-study`` models);
@@ -173,7 +174,7 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
 
     Among the fitting models, ``arch="ppnn"`` prefers this project's linear-baseline
     form (the models without ``-study``, ``architecture.linear_baseline`` true: lower
-    validation loss, see ``data/models/TRAINING_LOG.md``) and takes a study-form model
+    validation loss, see ``ppnn/models/TRAINING_LOG.md``) and takes a study-form model
     only when no linear-baseline model fits; ``arch="ppnn-study"`` takes only the
     study's form (the ``-study`` models).  Ties are broken by name.
 

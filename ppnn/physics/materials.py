@@ -5,7 +5,7 @@ mean excitation energy I (eV) and radiation length X0 (mm); derived
 quantities (electrons per unit mass Z/A, Gottschalk's scattering length X_S,
 per-element number densities) are properties computed from the composition.
 
-Sources (see ``../shared/physics/REFERENCE.md`` section 2):
+Sources (see ``ppnn/physics/data/REFERENCE.md`` section 2):
 
 * ``G4_WATER``: Geant4 ``G4NistMaterialBuilder.cc`` (I = 78 eV, ICRU 90);
 * ``Skull``: OpenGATE ``GateMaterials.db`` (density 1.61 g/cm3, no I-value

@@ -1,7 +1,7 @@
 """Validation of the simulator against published and computed reference values.
 
 :func:`run_validation` simulates the study's set-ups and compares each figure
-with its reference (``../shared/physics/REFERENCE.md``; NIST PSTAR; Gottschalk
+with its reference (``ppnn/physics/data/REFERENCE.md``; NIST PSTAR; Gottschalk
 2010; Schulte et al. 2008; ICRU 63) within a stated tolerance.  It backs
 ``python -m ppnn validate-physics`` and ``docs/validation.md``.
 
@@ -186,7 +186,7 @@ def to_markdown(checks: Sequence[Check], *, n_protons: int, seed: int, seconds: 
         "",
         "Measured by `python -m ppnn validate-physics --protons %d --write-docs docs/validation.md`" % n_protons,
         f"(seed {seed}, {n_protons} primaries per run, {seconds:.0f} s on the 2-core machine).",
-        "Reference values and their sources: `../shared/physics/REFERENCE.md` (NIST PSTAR; Gottschalk 2010,",
+        "Reference values and their sources: `ppnn/physics/data/REFERENCE.md` (NIST PSTAR; Gottschalk 2010,",
         "arXiv:0908.1413; Schulte et al. 2008, Med. Phys. 35, 4849; ICRU Report 63).",
         "Widths are core-Gaussian sigmas (iterated +-2.5 sigma truncated fit, `ppnn.core.gaussian.fit_core_gaussian`),",
         "x and y pooled; tail fractions count |v - mu| > 3 sigma. G4_WATER uses I = 78 eV (ICRU 90),",
