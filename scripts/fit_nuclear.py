@@ -50,7 +50,8 @@ from ppnn.io.atomic import write_text_atomic
 
 #: environment variable naming the folder of the ICRU 63 tables (they are never committed)
 DATA_ENV = "PPNN_ICRU63_DIR"
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "ppnn" / "nuclear_params.py"
+#: the generated module (in the checkout: this script is a developer tool, not part of the package)
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "ppnn" / "physics" / "nuclear_params.py"
 
 # Angles (degrees) of the DDX columns in O_inel.dat (header of each block).
 DDX_ANGLES_DEG = np.array([0, 10, 20, 30, 40, 50, 60, 70, 90, 110, 130, 150, 180], float)
