@@ -2,14 +2,15 @@
 """Derive the nuclear-model parameters of ppnn from the ICRU Report 63 p + 16O tables.
 
 Developer tool, not run by the tests. It reads the ICRU 63 evaluated tables for protons
-on 16O as distributed with MCsquare (``O_inel.dat``, ``O_el.dat``; default folder
-``../shared/physics/icru63_oxygen`` beside the checkout) and writes
+on 16O as distributed with MCsquare (``O_inel.dat``, ``O_el.dat``; their folder is
+required: ``--data DIR`` or the environment variable ``PPNN_ICRU63_DIR``) and writes
 ``ppnn/physics/nuclear_params.py``: numbers only, so that a fresh clone works without the
 tables (which must not be committed).
 
 Usage::
 
-    python scripts/fit_nuclear.py [--data DIR] [--out ppnn/physics/nuclear_params.py]
+    python scripts/fit_nuclear.py --data DIR [--out ppnn/physics/nuclear_params.py]
+    PPNN_ICRU63_DIR=DIR python scripts/fit_nuclear.py
 
 What is derived (see docs/nuclear.md):
 
@@ -40,6 +41,7 @@ What is derived (see docs/nuclear.md):
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
@@ -47,9 +49,10 @@ import numpy as np
 from ppnn.core.constants import HBARC_MeV_fm, INVERSE_FINE_STRUCTURE, OXYGEN16_NUCLEUS_MASS_MeV, PROTON_MASS_MeV
 from ppnn.io.atomic import write_text_atomic
 
-# The tables lie beside the checkout (../shared/physics/icru63_oxygen), never inside it.
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "physics" / "icru63_oxygen"
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "ppnn" / "nuclear_params.py"
+#: environment variable naming the folder of the ICRU 63 tables (they are never committed)
+DATA_ENV = "PPNN_ICRU63_DIR"
+#: the generated module (in the checkout: this script is a developer tool, not part of the package)
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "ppnn" / "physics" / "nuclear_params.py"
 
 # Angles (degrees) of the DDX columns in O_inel.dat (header of each block).
 DDX_ANGLES_DEG = np.array([0, 10, 20, 30, 40, 50, 60, 70, 90, 110, 130, 150, 180], float)
@@ -265,7 +268,9 @@ def _fmt(a: np.ndarray, digits: int = 5) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    env_data = os.environ.get(DATA_ENV, "").strip()
+    ap.add_argument("--data", type=Path, default=Path(env_data) if env_data else None, required=not env_data,
+                    help=f"folder of O_inel.dat and O_el.dat (default: ${DATA_ENV}); not part of the repository")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args(argv)
 
