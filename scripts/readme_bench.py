@@ -124,7 +124,7 @@ def section_peak_rss(root: Path) -> str:
     models = sorted({m["model"] for m in d["methods"].values() if "model" in m})
     over = [f"`{k}` +{v['overhead_MB']:.0f}" for k, v in rss.items() if isinstance(v, dict) and k != "floor"]
     model_dir = d["config"].get("model_dir")
-    standin = bool(model_dir) and not str(model_dir).startswith("data/models")  # not a shipped model
+    standin = bool(model_dir) and not str(model_dir).startswith(("ppnn/models", "data/models"))  # not a shipped model
     return (f"- Peak RSS, {fmt_int(d['n_tracks'])} tracks, fresh process per method (`{rel}`, run started "
             f"{d['started_utc']}, PPNN {', '.join(models)}"
             f"{', measured with a stand-in model, not a shipped one' if standin else ''}): "

@@ -4,7 +4,7 @@ These sections are written from the code, not from result files: ``commands`` li
 :data:`ppnn.cli.main.COMMANDS` with each command module's ``HELP`` line;
 ``estimators`` lists :data:`ppnn.reco.registry.ESTIMATORS` (name, what it is, what it
 needs, which method it reproduces faster) and ``models`` lists the models under
-``<root>/data/models`` as :func:`ppnn.nn.shipped.list_shipped_models` reads their
+``<root>/ppnn/models`` as :func:`ppnn.nn.shipped.list_shipped_models` reads their
 ``meta.json`` (no weights are loaded, torch is not imported).
 """
 
@@ -52,10 +52,10 @@ def section_estimators(root: Path) -> str:
 
 
 def section_models(root: Path) -> str:
-    """Every usable model under ``root / data/models`` with what the shipped-model rule matches on."""
+    """Every usable model under ``root / ppnn/models`` with what the shipped-model rule matches on."""
     from ppnn.nn.shipped import list_shipped_models
 
-    models = list_shipped_models(root / "data" / "models")
+    models = list_shipped_models(root / "ppnn" / "models")
     rows = []
     for m in models:
         phantom = (m["phantom"] or {}).get("name", "-")
@@ -63,7 +63,7 @@ def section_models(root: Path) -> str:
         rows.append([f"`{m['name']}`", m["arch"], f"{m['energy_MeV']:g}", m["physics"], phantom,
                      f"{m['n_planes']} ({m['z_first_mm']:g}-{m['z_last_mm']:g} mm)", m["scanner"] or "ideal",
                      ", ".join(m["features"]), rmse])
-    return (f"`data/models/`: {len(models)} models (`ppnn.nn.shipped.list_shipped_models`; "
+    return (f"`ppnn/models/`: {len(models)} models (`ppnn.nn.shipped.list_shipped_models`; "
             f"`ppnn.nn.shipped.select_shipped_model` picks one for a track set).\n\n"
             + md_table(["model", "arch", "energy (MeV)", "physics", "phantom", "planes", "trained on", "inputs",
                         "validation RMSE (mm)"], rows, "lllllllll"))

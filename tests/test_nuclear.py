@@ -14,9 +14,10 @@ from numba import njit
 
 from ppnn.physics import nuclear as N
 from ppnn.physics import nuclear_params as P
+from ppnn.core.constants import PROTON_MASS_MeV
 from ppnn.core.errors import PhysicsConfigError
 
-M_P = 938.27208816  # CODATA 2018
+M_P = PROTON_MASS_MeV
 WATER = SimpleNamespace(density_g_cm3=1.0, mass_fractions={"H": 0.111894, "O": 0.888106})
 # ICRU 63 tables (not in the repository): beside the checkout as ../shared/physics/...
 ICRU_DIR = Path(

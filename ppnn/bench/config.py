@@ -78,7 +78,7 @@ class BenchConfig:
     energy_MeV, thickness_mm, plane_spacing_mm : float
         Geometry: planes ``z = 0, spacing, ..., thickness`` (mm) and beam energy (MeV).
     model_dir : str or None
-        PPNN model; None: ``data/models/ppnn-water200-full`` if present, else a
+        PPNN model; None: the shipped ``ppnn-water200-full`` (``ppnn/models``) if present, else a
         randomly initialised PPNN of the study's architecture (timing only: the cost
         of dense inference does not depend on the weights; ``ppnn-pwl`` does, see docs).
     simulator_protons : int

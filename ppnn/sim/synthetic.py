@@ -168,7 +168,7 @@ def synthetic_measurements(n_tracks: int, *, seed: int, thickness_mm: float = 20
     (``divergence_rad``); the exit deviates from the straight projection by a
     correlated Gaussian pair (angle sigma 38.5 mrad, position sigma 3.60 mm,
     correlation 0.80: 200 MeV after 200 mm water, Schulte 2008 eq. 8 as in
-    shared/physics/REFERENCE.md section 3; the exit spreads of
+    ppnn/physics/data/REFERENCE.md section 3; the exit spreads of
     :func:`make_synthetic_trackset` at its defaults).  The entry/exit-only form of the
     same model, for inputs too large for (N, P) paths (benchmarks, estimator tests).
 
