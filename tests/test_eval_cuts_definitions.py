@@ -9,7 +9,8 @@ import pytest
 
 from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import ALL_CUT_DEFINITIONS, DEFAULT_CUT, CutDefinition, SigmaCut, cut_deviations
-from ppnn.eval.evaluation import bootstrap_weights, evaluate_cut_definitions, evaluate_trackset
+from ppnn.eval.binned_sums import bootstrap_weights
+from ppnn.eval.evaluation import evaluate_cut_definitions, evaluate_trackset
 from ppnn.reco.pipeline import predict_xy
 from ppnn.reco.registry import make_estimator
 from ppnn.sim.synthetic import make_synthetic_trackset

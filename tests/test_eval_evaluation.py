@@ -9,7 +9,8 @@ import pytest
 
 from ppnn.analysis.rmse import rmse_vs_depth_figure
 from ppnn.core.errors import PPNNError
-from ppnn.eval.evaluation import WEIGHT_BLOCK, bootstrap_weights, evaluate_trackset
+from ppnn.eval.binned_sums import WEIGHT_BLOCK, bootstrap_weights
+from ppnn.eval.evaluation import evaluate_trackset
 from ppnn.eval.rmse_tables import rmse_summary
 from ppnn.io.trackset import write_trackset
 from ppnn.reco.csp import CSPEstimator

@@ -17,11 +17,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ppnn.app.evalmerge import merge_evaluations, select_methods
 from ppnn.core.errors import PPNNError
 from ppnn.eval._accumulate import accumulate_block, pairwise_plan, rmse_plan
 from ppnn.eval.cuts import CutDefinition
-from ppnn.eval.evaluation import bootstrap_weights, evaluate_trackset
+from ppnn.eval.binned_sums import bootstrap_weights
+from ppnn.eval.evaluation import Evaluation, evaluate_trackset
 from ppnn.eval.stats import _POISSON1_CDF, poisson_bootstrap_weights
 
 
@@ -174,7 +174,7 @@ def test_joint_pass_selects_to_the_single_method_evaluations():
     joint = evaluate_trackset(ts, ests, seed=1, n_boot=5, chunk=1000, cut=cut)
     for m in ests:
         alone = evaluate_trackset(ts, {m: ests[m]}, seed=1, n_boot=5, chunk=1000, cut=cut)
-        part = select_methods(joint, (m,))
+        part = joint.select((m,))
         assert part.methods == (m,) and part.meta["methods"] == [m] and list(part.meta["estimators"]) == [m]
         for name in ("score", "bin_count", "boot_count", "group_score"):
             assert np.array_equal(getattr(part, name), getattr(alone, name))
@@ -184,9 +184,27 @@ def test_joint_pass_selects_to_the_single_method_evaluations():
         for k in (None, 1.0, 2.5):
             for x, y in zip(part.rmse_curve(m, k), alone.rmse_curve(m, k)):
                 assert np.array_equal(x, y, equal_nan=True)
-    back = merge_evaluations([select_methods(joint, ("b",)), select_methods(joint, ("a",))])
+    back = Evaluation.merge([joint.select(("b",)), joint.select(("a",))])
     assert back.methods == ("b", "a")
     assert np.array_equal(back.rmse_curve("a", 2.0)[0], joint.rmse_curve("a", 2.0)[0])
-    assert select_methods(joint, ("a", "b")) is joint
+    assert joint.select(("a", "b")) is joint
     with pytest.raises(PPNNError, match="not in the evaluation"):
-        select_methods(joint, ("c",))
+        joint.select(("c",))
+
+
+def test_merge_roles_cover_every_field():
+    """Every Evaluation field says how it merges; a dataclass field without a role is refused."""
+    import dataclasses
+
+    from ppnn.eval.merge_roles import PER_METHOD, merge_roles
+
+    roles = merge_roles(Evaluation)
+    assert list(roles) == [f.name for f in dataclasses.fields(Evaluation)]
+    assert [f for f, r in roles.items() if r == PER_METHOD] == ["rmse_x", "rmse_y", "bin_sq_sum", "boot_sq_sum"]
+
+    @dataclasses.dataclass
+    class _NoRole:
+        x: int = 0
+
+    with pytest.raises(PPNNError, match=r"\['x'\] have no merge role"):
+        merge_roles(_NoRole)

@@ -201,7 +201,7 @@ def test_report_carries_the_reproduction_table(rep, tmp_path):
 
 
 def test_readme_section_is_replaced_between_markers(rep):
-    spec = importlib.util.spec_from_file_location("repro_script", ROOT / "scripts" / "reproduction.py")
+    spec = importlib.util.spec_from_file_location("repro_script", ROOT / "scripts" / "write_reproduction.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     result = rep.to_json_dict()

@@ -7,10 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ppnn.app.evalmerge import merge_evaluations
 from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import CutDefinition
-from ppnn.eval.evaluation import evaluate_cut_definitions, evaluate_trackset
+from ppnn.eval.evaluation import Evaluation, evaluate_cut_definitions, evaluate_trackset
 
 
 class _SigmaLine:
@@ -90,6 +89,6 @@ def test_per_projection_groups_and_merging_keep_the_sigmas():
     plain = SimpleNamespace(z_mm=ts.z_mm, name="line", metadata=dict, track_fields=("energy_out_MeV",),
                             predict_xy=lambda f, out_x=None, out_y=None: est.predict_xy(f))
     ev2 = evaluate_trackset(ts, {"line": plain}, seed=1, n_boot=0, cut=study)
-    merged = merge_evaluations([ev2, ev])
+    merged = Evaluation.merge([ev2, ev])
     assert merged.methods == ("line", "sigline") and set(merged.sigma_sq_sum) == {"sigline"}
     np.testing.assert_array_equal(merged.sigma_curve("sigline", 2.0)[0], rms)

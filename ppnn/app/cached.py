@@ -25,13 +25,12 @@ import streamlit as st
 from ppnn.analysis import filter_figures as efficiency_figs
 from ppnn.app import discovery, scanner_view, views
 from ppnn.app.discovery import DatasetEntry
-from ppnn.app.evalmerge import merge_evaluations, select_methods
 from ppnn.app.settings import AppSettings
 from ppnn.app.store import BoundedStore
 from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import DEFAULT_CUT, CutDefinition
 from ppnn.eval import efficiency as eval_efficiency
-from ppnn.eval.evaluation import evaluate_trackset
+from ppnn.eval.evaluation import Evaluation, evaluate_trackset
 from ppnn.io.trackset import open_trackset, read_trackset, summarize_trackset
 from ppnn.nn.modelio import HISTORY_FILE, load_model, read_history, read_meta
 from ppnn.reco.registry import estimator_for_tracks
@@ -276,7 +275,7 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
     One entry per (data set, model, method, cut definition) in a bounded store: adding a
     method to the display evaluates only that method; the per-method evaluations share
     score, bins and bootstrap weights (same seed, same fits) and are merged by
-    :func:`ppnn.app.evalmerge.merge_evaluations`.  ``together``: other methods about to be
+    :meth:`ppnn.eval.evaluation.Evaluation.merge`.  ``together``: other methods about to be
     shown; those not stored yet are evaluated in the same pass (one read of the file, one
     set of cut fits and bootstrap weights: the same numbers as one by one) and stored under
     their own keys.  Should that pass fail, ``method`` is evaluated alone.
@@ -307,8 +306,8 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
         todo = [method]  # one of the others failed: this method alone (the others say why when asked)
         ev = run(todo)
     for m in todo[1:]:
-        store.put(_evaluation_key(file, model_dir, m, n_boot, cut, plus_dir), select_methods(ev, (m,)))
-    return store.put(key, select_methods(ev, (method,)))
+        store.put(_evaluation_key(file, model_dir, m, n_boot, cut, plus_dir), ev.select((m,)))
+    return store.put(key, ev.select((method,)))
 
 
 def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, ...], n_boot: int,
@@ -317,8 +316,8 @@ def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, 
 
     key = ("merged", file, model_dir, tuple(methods), int(n_boot), cut.key, plus_dir)
     return _evaluation_store().get_or_create(
-        key, lambda: merge_evaluations([method_evaluation(file, model_dir, m, n_boot, cut=cut, plus_dir=plus_dir)
-                                        for m in methods]))
+        key, lambda: Evaluation.merge([method_evaluation(file, model_dir, m, n_boot, cut=cut, plus_dir=plus_dir)
+                                       for m in methods]))
 
 
 # ---------------------------------------------------------------- figures (bounded st.cache_data)

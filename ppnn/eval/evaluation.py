@@ -39,7 +39,7 @@ any k in well under a second):
   ``n_boot`` replicates, seeded, percentile interval).  Track ``i`` enters
   replicate ``b`` ``w[b, i] ~ Poisson(1)`` times (both its projections); the
   weights of tracks ``[4096 q, 4096 (q + 1))`` are drawn from
-  ``numpy.random.default_rng([seed, q])`` (:func:`bootstrap_weights`), so they
+  ``numpy.random.default_rng([seed, q])`` (:func:`ppnn.eval.binned_sums.bootstrap_weights`), so they
   depend on the seed and the track index only - not on the chunking, the methods
   evaluated together, the cut or its definition - and all methods share them
   (paired replicates, for differences and reductions).  Stored per group and
@@ -65,6 +65,7 @@ RMSE, 8 MB of deviations, 42 MB of bootstrap sums (twice that under ``"study"``)
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -77,41 +78,17 @@ import pandas as pd
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.eval.cuts import DEFAULT_CUT, PROJECTION_VARIABLES, CutDefinition, SigmaCut, cut_label
-from ppnn.eval._accumulate import accumulate_block, count_weights, rmse_plan
+from ppnn.eval.binned_sums import BOOTSTRAP, BinnedSums, bootstrap_weights, endpoint_deviations
+from ppnn.eval.merge_roles import FIRST, KEY, MERGE, META, METHODS, PER_METHOD, SHARED, SOME_METHODS, merge_roles
 from ppnn.eval.rmse_tables import RMSE_COLUMNS, rmse_curve_frame, rmse_summary
 from ppnn.eval.sigma_bins import SigmaSums, SigmaTap, sigma_methods
-from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
+from ppnn.eval.stats import percentile_ci
 from ppnn.io.trackset import open_trackset, require_interior_truth
 from ppnn.reco.base import estimator_metadata
-from ppnn.reco.measured import MEASURED_INPUT_MAP, has_measurement
-from ppnn.reco.pipeline import (ANGLE_FIELDS, entry_energy_for, fields_for, iter_track_chunks, plane_columns, predict_xy,
-                                track_count)
+from ppnn.reco.measured import has_measurement
+from ppnn.reco.pipeline import entry_energy_for, fields_for, iter_track_chunks, predict_xy, track_count
 
-__all__ = ["Evaluation", "evaluate_trackset", "evaluate_cut_definitions", "bootstrap_weights", "WEIGHT_BLOCK"]
-
-#: how the bootstrap is made (recorded with every result)
-BOOTSTRAP = ("Poisson(1) weight per track and replicate (tracks [4096 q, 4096 (q + 1)) drawn from "
-             "numpy default_rng([seed, q])), paired across methods, percentile interval")
-
-#: tracks per block of bootstrap weights (one generator per block: see bootstrap_weights)
-WEIGHT_BLOCK = 4096
-
-
-def bootstrap_weights(seed: int, start: int, stop: int, n_boot: int) -> np.ndarray:
-    """Poisson(1) bootstrap weights (n_boot, stop - start) float32 of tracks ``start..stop-1``.
-
-    Track ``i``'s column comes from block ``q = i // WEIGHT_BLOCK``, drawn with
-    ``numpy.random.default_rng([seed, q])`` by
-    :func:`ppnn.eval.stats.poisson_bootstrap_weights`: the same for any ``start``/``stop``.
-    """
-    out = np.empty((n_boot, stop - start), dtype=np.float32)
-    for q in range(start // WEIGHT_BLOCK, (stop - 1) // WEIGHT_BLOCK + 1 if stop > start else 0):
-        b0 = q * WEIGHT_BLOCK
-        w = poisson_bootstrap_weights(WEIGHT_BLOCK, n_boot, np.random.default_rng([int(seed), q]))
-        lo, hi = max(start, b0), min(stop, b0 + WEIGHT_BLOCK)
-        out[:, lo - start:hi - start] = w[:, lo - b0:hi - b0]
-    return out
-
+__all__ = ["Evaluation", "evaluate_trackset", "evaluate_cut_definitions"]
 
 def _sum_bins(a: np.ndarray, nb: int, **kw: Any) -> np.ndarray:
     """Sum of ``a`` (G, J+1, ...) over the groups and the first ``nb`` bins.
@@ -156,27 +133,102 @@ class Evaluation:
         and score bin (:mod:`ppnn.eval.sigma_bins`; :meth:`sigma_curve`)
     """
 
-    dataset: str
-    z_mm: np.ndarray
-    methods: tuple[str, ...]
-    score: np.ndarray
-    fits: dict
-    deviations: dict
-    rmse_x: dict
-    rmse_y: dict
-    score_edges: np.ndarray
-    bin_count: np.ndarray
-    bin_sq_sum: dict
-    boot_count: np.ndarray
-    boot_sq_sum: dict
-    seed: int
-    n_boot: int
-    ci: float = 0.95
-    meta: dict = field(default_factory=dict)
-    cut: CutDefinition = DEFAULT_CUT
-    group_score: np.ndarray | None = None
-    sigma_sq_sum: dict = field(default_factory=dict)
-    sigma_sum: dict = field(default_factory=dict)
+    dataset: str = field(metadata={MERGE: KEY})
+    z_mm: np.ndarray = field(metadata={MERGE: SHARED})
+    methods: tuple[str, ...] = field(metadata={MERGE: METHODS})
+    score: np.ndarray = field(metadata={MERGE: SHARED})
+    fits: dict = field(metadata={MERGE: FIRST})
+    deviations: dict = field(metadata={MERGE: FIRST})
+    rmse_x: dict = field(metadata={MERGE: PER_METHOD})
+    rmse_y: dict = field(metadata={MERGE: PER_METHOD})
+    score_edges: np.ndarray = field(metadata={MERGE: SHARED})
+    bin_count: np.ndarray = field(metadata={MERGE: SHARED})
+    bin_sq_sum: dict = field(metadata={MERGE: PER_METHOD})
+    boot_count: np.ndarray = field(metadata={MERGE: SHARED})
+    boot_sq_sum: dict = field(metadata={MERGE: PER_METHOD})
+    seed: int = field(metadata={MERGE: KEY})
+    n_boot: int = field(metadata={MERGE: KEY})
+    ci: float = field(default=0.95, metadata={MERGE: KEY})
+    meta: dict = field(default_factory=dict, metadata={MERGE: META})
+    cut: CutDefinition = field(default=DEFAULT_CUT, metadata={MERGE: FIRST})
+    group_score: np.ndarray | None = field(default=None, metadata={MERGE: FIRST})
+    sigma_sq_sum: dict = field(default_factory=dict, metadata={MERGE: SOME_METHODS})
+    sigma_sum: dict = field(default_factory=dict, metadata={MERGE: SOME_METHODS})
+
+    # ---- merging and splitting by method ------------------------------------------------
+    @classmethod
+    def merge(cls, evs: Sequence[Evaluation]) -> Evaluation:
+        """One evaluation holding the methods of all of ``evs`` (in order; the first wins a repeat).
+
+        Evaluations of one track set with the same seed, bootstrap size, score grid and
+        cut fits share score, bins and bootstrap weights; each method's sums depend on
+        that method's paths alone, so the merge is a union of the per-method fields.
+        How each field merges is its ``MERGE`` role (:data:`MERGE_ROLES`).
+
+        Raises
+        ------
+        PPNNError
+            If ``evs`` is empty, or the evaluations differ in a ``KEY`` or ``SHARED`` field.
+        """
+        if not evs:
+            raise PPNNError("Evaluation.merge: nothing to merge")
+        first = evs[0]
+        if len(evs) == 1:
+            return first
+        roles = merge_roles(cls)
+        keys = [f for f, r in roles.items() if r == KEY]
+        for ev in evs[1:]:
+            if any(getattr(ev, f) != getattr(first, f) for f in keys):
+                raise PPNNError(f"Evaluation.merge: {ev.dataset}/{ev.seed}/{ev.n_boot} differs from "
+                                f"{first.dataset}/{first.seed}/{first.n_boot}")
+            for f in (f for f, r in roles.items() if r == SHARED):
+                if not np.array_equal(getattr(ev, f), getattr(first, f)):
+                    raise PPNNError(f"Evaluation.merge: field {f!r} differs between the evaluations")
+        methods = tuple(dict.fromkeys(m for ev in evs for m in ev.methods))
+        owner = {m: next(ev for ev in evs if m in ev.methods) for m in methods}
+        changes: dict[str, Any] = {"methods": methods}
+        for f, r in roles.items():
+            if r == PER_METHOD:
+                changes[f] = {m: getattr(owner[m], f)[m] for m in methods}
+            elif r == SOME_METHODS:  # only the methods that have them (PPNN+'s sigmas)
+                merged: dict = {}
+                for ev in evs:
+                    for m, v in getattr(ev, f, {}).items():
+                        merged.setdefault(m, v)
+                changes[f] = merged
+        meta = dict(first.meta)
+        meta["methods"] = list(methods)
+        meta["estimators"] = {m: e for ev in evs for m, e in (ev.meta.get("estimators") or {}).items()}
+        return dataclasses.replace(first, meta=meta, **changes)
+
+    def select(self, methods: Sequence[str]) -> Evaluation:
+        """This evaluation restricted to ``methods`` (in that order; arrays shared, not copied).
+
+        The same numbers as evaluating ``methods`` alone on the same track set with the
+        same settings (the per-method sums do not depend on the other methods); ``self``
+        itself when ``methods`` are its methods in its order.
+
+        Raises
+        ------
+        PPNNError
+            If ``methods`` is empty or names a method not evaluated here.
+        """
+        methods = tuple(dict.fromkeys(methods))
+        absent = [m for m in methods if m not in self.methods]
+        if absent or not methods:
+            raise PPNNError(f"Evaluation.select: {absent or 'no method'} not in the evaluation's {list(self.methods)}")
+        if methods == tuple(self.methods):
+            return self
+        changes: dict[str, Any] = {"methods": methods}
+        for f, r in merge_roles(type(self)).items():
+            if r == PER_METHOD:
+                changes[f] = {m: getattr(self, f)[m] for m in methods}
+            elif r == SOME_METHODS:
+                changes[f] = {m: v for m, v in getattr(self, f, {}).items() if m in methods}
+        meta = dict(self.meta)
+        meta["methods"] = list(methods)
+        meta["estimators"] = {m: e for m, e in (self.meta.get("estimators") or {}).items() if m in methods}
+        return dataclasses.replace(self, meta=meta, **changes)
 
     # ---- sizes -------------------------------------------------------------------
     @property
@@ -352,90 +404,12 @@ class Evaluation:
         return out
 
 
-#: measured field of each deviation input (a scanner's track set is cut on what it measured)
-_MEASURED = {"theta_in_rad": MEASURED_INPUT_MAP["theta_in_rad"], "theta_out_rad": MEASURED_INPUT_MAP["theta_out_rad"],
-             "phi_in_rad": MEASURED_INPUT_MAP["phi_in_rad"], "phi_out_rad": MEASURED_INPUT_MAP["phi_out_rad"],
-             "energy_out_MeV": MEASURED_INPUT_MAP["energy_out_MeV"]}
-_MEASURED_POS = {k: MEASURED_INPUT_MAP[k] for k in ("x_in_mm", "x_out_mm", "y_in_mm", "y_out_mm")}
-
-
-def _endpoints(tracks: Any, n: int, p: int, chunk: int, measured: bool) -> dict[str, np.ndarray]:
-    """The measured (N,) quantities of every track: deviations (float32) of the cut and the figures.
-
-    ``energy_out_MeV`` (MeV), ``dtheta_rad``, ``dphi_rad`` (rad), ``dx_mm``, ``dy_mm``
-    (exit minus entry position, mm), read block by block; from the scanner's
-    measured fields when ``measured``, else from the true face values.
-    """
-    dev = {k: np.empty(n, dtype=np.float32) for k in ("energy_out_MeV", "dtheta_rad", "dphi_rad", "dx_mm", "dy_mm")}
-    names = {k: (_MEASURED[k] if measured else k) for k in (*ANGLE_FIELDS, "energy_out_MeV")}
-    for axis in ("x", "y"):
-        shape = () if hasattr(tracks, "read_plane_columns") else np.shape(getattr(tracks, f"{axis}_mm"))
-        if shape and (len(shape) != 2 or shape[1] != p):  # a reader has checked its shapes on opening
-            raise PPNNError(f"evaluate_trackset: {axis}_mm rows have shape {tuple(shape[1:])}, expected ({p},)")
-        if not measured:  # the exit minus the entry column only: not the (N, P) array
-            faces = np.asarray(plane_columns(tracks, f"{axis}_mm", (0, -1)), np.float64)
-            dev[f"d{axis}_mm"][:] = faces[:, 1] - faces[:, 0]
-    fields = (*names.values(), *(_MEASURED_POS.values() if measured else ()))
-    for s, c in iter_track_chunks(tracks, chunk, fields):
-        e = s + c[fields[0]].shape[0]
-        if measured:
-            for axis in ("x", "y"):
-                dev[f"d{axis}_mm"][s:e] = (np.asarray(c[_MEASURED_POS[f"{axis}_out_mm"]], np.float64)
-                                           - np.asarray(c[_MEASURED_POS[f"{axis}_in_mm"]], np.float64))
-        dev["dtheta_rad"][s:e] = (np.asarray(c[names["theta_out_rad"]], np.float64)
-                                  - np.asarray(c[names["theta_in_rad"]], np.float64))
-        dev["dphi_rad"][s:e] = (np.asarray(c[names["phi_out_rad"]], np.float64)
-                                - np.asarray(c[names["phi_in_rad"]], np.float64))
-        dev["energy_out_MeV"][s:e] = c[names["energy_out_MeV"]]
-    return dev
-
-
 def _label(tracks: Any) -> str:
     """``<phantom><energy>_<physics>`` from a track set's metadata (``"tracks"`` without any)."""
     tm = getattr(tracks, "meta", None)  # in-memory test sets may carry only the arrays
     if tm is None:
         return "tracks"
     return f"{tm.phantom.get('name', 'phantom')}{tm.energy_MeV:g}_{tm.physics}"
-
-
-class _Binned:
-    """The binned sums of one cut definition, accumulated block by block
-    (:func:`ppnn.eval._accumulate.accumulate_block`)."""
-
-    def __init__(self, cut: SigmaCut, dev: Mapping[str, np.ndarray], edges: np.ndarray, methods: Sequence[str],
-                 n_boot: int, p: int) -> None:
-        self.cut = cut
-        self.score = cut.score(dev)
-        # one group: the score itself (the one-group evaluation's array); two: x and y scores
-        self.group_score = (self.score[None, :] if not cut.definition.per_projection
-                            else cut.projection_scores(dev))
-        g, nbins = self.group_score.shape[0], edges.size + 1
-        # (e_{j-1}, e_j] -> j; > max or inf -> J
-        self.bins = np.searchsorted(edges, self.group_score, side="left")
-        self.bin_count = np.stack([np.bincount(b, minlength=nbins) for b in self.bins]).astype(np.int64)
-        self.bin_sq = {m: np.zeros((g, nbins, p), dtype=np.float64) for m in methods}
-        self.boot_acc = {m: np.zeros((g, nbins, n_boot, p), dtype=np.float64) for m in methods}
-        self.boot_count = np.zeros((g, nbins, n_boot), dtype=np.float64)
-        self._block_sq = np.zeros((g, nbins, p), dtype=np.float64)
-        self._plan = rmse_plan(p)
-        self._block_bins = self.bins[:, :0]
-        self._w = np.zeros((n_boot, 0), dtype=np.float32)
-        self._scratch: np.ndarray | None = None  # accumulate_block's squared errors, reused block to block
-
-    def start_block(self, s: int, e: int, w: np.ndarray) -> None:
-        """Take the block's score bins and bootstrap weights (B, c); add the weight totals per bin."""
-        self._block_bins = np.ascontiguousarray(self.bins[:, s:e])
-        self._w = w
-        count_weights(self._block_bins, w, self.boot_count)
-
-    def add(self, method: str, px: np.ndarray, py: np.ndarray, xt: np.ndarray, yt: np.ndarray,
-            rmse_x: np.ndarray, rmse_y: np.ndarray) -> None:
-        """Add one method's block: predictions and truth (c, P) mm; writes the per-track RMSE (c,)."""
-        self._block_sq.fill(0.0)
-        self._scratch = accumulate_block(px, py, xt, yt, self._block_bins, self._w, rmse_x, rmse_y,
-                                         self._block_sq, self.boot_acc[method], self._plan, self._scratch)
-        # the block's bin sums added to the totals (the order of the numpy evaluation, bit for bit)
-        self.bin_sq[method] += self._block_sq
 
 
 def evaluate_cut_definitions(
@@ -489,7 +463,7 @@ def evaluate_cut_definitions(
         if ez.shape != z.shape or not np.allclose(ez, z):
             raise PPNNError(f"estimator {name!r} was built for other planes than the track set's z_mm")
     measured = has_measurement(tracks)
-    dev = _endpoints(tracks, n, p, max(int(chunk), 100_000), measured)
+    dev = endpoint_deviations(tracks, n, p, max(int(chunk), 100_000), measured)
     edges = score_step * np.arange(1, int(round(score_max / score_step)) + 1)
     methods = tuple(estimators)
     b_n = int(n_boot)
@@ -497,7 +471,7 @@ def evaluate_cut_definitions(
     for d in definitions:
         given = (fits or {}).get(d)
         cut = SigmaCut(dict(given), d) if given is not None else SigmaCut.fit(dev, d)
-        binned[d] = _Binned(cut, dev, edges, methods, b_n, p)
+        binned[d] = BinnedSums(cut, dev, edges, methods, b_n, p)
     rmse_x = {m: np.empty(n, dtype=np.float32) for m in methods}
     rmse_y = {m: np.empty(n, dtype=np.float32) for m in methods}
     fields = sorted({f for est in estimators.values() for f in fields_for(est, tracks)})

@@ -41,7 +41,8 @@ import pandas as pd
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.eval.cuts import ALL_CUT_DEFINITIONS, CutDefinition
-from ppnn.eval.evaluation import Evaluation, bootstrap_weights, evaluate_cut_definitions
+from ppnn.eval.binned_sums import bootstrap_weights
+from ppnn.eval.evaluation import Evaluation, evaluate_cut_definitions
 from ppnn.eval.stats import percentile_ci
 from ppnn.io.trackset import open_trackset
 from ppnn.nn.shipped import select_shipped_model
