@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 from ppnn.app.settings import AppSettings
 from ppnn.core.errors import ModelError
 from ppnn.io.trackset import open_trackset
+from ppnn.nn.compatibility import model_mismatches
 from ppnn.nn.shipped import select_shipped_model
 from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_config, dataset_is_current, dataset_path
 from ppnn.sim.transport import plane_depths_mm
@@ -194,8 +194,9 @@ def model_compatibility(
     Returns
     -------
     usable : bool
-        False when the energy (0.1 %) or the plane depths (1 um) differ: such a
-        model is refused (``ppnn.nn.modelio.load_model`` would refuse it too).
+        False when :func:`ppnn.nn.compatibility.model_mismatches` finds the energy or the
+        plane depths differ: such a model is refused (``ppnn.nn.modelio.load_model``
+        refuses it by the same rule).
     notes : list of str
         Reasons for refusal, and warnings (other phantom) that do not refuse.
     """
@@ -203,20 +204,13 @@ def model_compatibility(
     usable = True
     if model.error:
         return False, [model.error]
-    e_model = model.energy_MeV
-    if energy_MeV is not None and e_model is not None and not math.isclose(e_model, energy_MeV, rel_tol=1e-3):
-        usable = False
-        notes.append(f"trained at {e_model:g} MeV, data set is {energy_MeV:g} MeV")
     z_model = model.meta.get("z_mm")
-    if z_mm is not None and isinstance(z_model, list):
-        zm = np.asarray(z_model, dtype=float)
-        zd = np.asarray(z_mm, dtype=float)
-        if zm.shape != zd.shape:
-            usable = False
-            notes.append(f"model has {zm.size} planes, data set has {zd.size}")
-        elif not np.allclose(zm, zd, atol=1e-3, rtol=0):
-            usable = False
-            notes.append(f"plane depths differ (model 0..{zm[-1]:g} mm, data 0..{zd[-1]:g} mm)")
+    for m in model_mismatches(model_energy_MeV=model.energy_MeV, z_mm=z_mm,
+                              model_z_mm=z_model if isinstance(z_model, list) else None, energy_MeV=energy_MeV):
+        usable = False
+        notes.append(f"trained at {m.model:g} MeV, data set is {m.data:g} MeV" if m.kind == "energy" else
+                     f"model has {m.model} planes, data set has {m.data}" if m.kind == "plane_count" else
+                     f"plane depths differ (model 0..{m.model:g} mm, data 0..{m.data:g} mm)")
     if phantom_name and model.phantom_name and model.phantom_name != phantom_name:
         notes.append(f"trained on phantom {model.phantom_name!r}, data set phantom is {phantom_name!r}")
     return usable, notes

@@ -511,7 +511,7 @@ def default_inputs(data_dir: str = "data/tracks", *, n_protons: int | None = Non
     """The default data sets (:func:`ppnn.sim.datasets.ensure_dataset`: simulated when missing
     or stale) and their estimators: the MLP by the library's calibration policy, the PPNN the
     shipped model of the study's pairing (:func:`ppnn.nn.shipped.select_shipped_model` with
-    full physics: the study evaluates its QGSP_BIC-trained network on the EM set too, and its
+    ``pairing="study"``: the study evaluates its QGSP_BIC-trained network on the EM set too, and its
     water-trained 230 MeV network on the slab phantom).
 
     Returns
@@ -526,7 +526,7 @@ def default_inputs(data_dir: str = "data/tracks", *, n_protons: int | None = Non
         path = ensure_dataset(name, data_dir, progress, n_protons=n_protons)
         with open_trackset(path) as r:
             model = select_shipped_model(energy_MeV=r.meta.energy_MeV, z_mm=r.z_mm, phantom=r.meta.phantom,
-                                         physics="full", models_dir=models_dir)
+                                         physics=r.meta.physics, models_dir=models_dir, pairing="study")
             built = {m: estimator_for_tracks(m, r, model=model if m.startswith("ppnn") else None)
                      for m in methods}
             prov[name] = {"n_tracks": int(r.n_tracks), "model": model.name,

@@ -20,7 +20,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import math
 import os
 import time
 from collections.abc import Mapping
@@ -34,6 +33,7 @@ from ppnn import __version__
 from ppnn.core.errors import ModelError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.io.atomic import atomic_dir
+from ppnn.nn.compatibility import Z_ATOL_MM, model_mismatches
 
 # torch (4-5 s and 184 MB to import, measured) is imported inside the functions that need
 # weights: read_meta, read_history and the shipped-model choice (ppnn.nn.shipped) run without it
@@ -78,8 +78,6 @@ REQUIRED_META_FIELDS: tuple[str, ...] = (
 )
 
 _TARGET = "offset_from_entry_mm"  # outputs are x(z_k) - x_in at the interior planes, mm
-_Z_ATOL_MM = 1e-3  # plane depths agree if within 1 um
-_E_RTOL = 1e-3  # energies agree to 0.1 %
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,13 +196,13 @@ def _describe_planes(z: np.ndarray) -> str:
     if len(z) < 2:
         return f"{len(z)} planes"
     dz = np.diff(z)
-    spacing = f"{dz[0]:g} mm spacing" if np.allclose(dz, dz[0], atol=_Z_ATOL_MM) else "non-uniform spacing"
+    spacing = f"{dz[0]:g} mm spacing" if np.allclose(dz, dz[0], atol=Z_ATOL_MM) else "non-uniform spacing"
     return f"{len(z)} planes from {z[0]:g} to {z[-1]:g} mm ({spacing})"
 
 
 def _plane_spacing(z: np.ndarray) -> float | None:
     dz = np.diff(z)
-    return float(dz[0]) if len(dz) and np.allclose(dz, dz[0], atol=_Z_ATOL_MM) else None
+    return float(dz[0]) if len(dz) and np.allclose(dz, dz[0], atol=Z_ATOL_MM) else None
 
 
 # --------------------------------------------------------------------------- save
@@ -438,32 +436,27 @@ def _check_expectations(
     expect_z_mm: np.ndarray | None,
     expect_thickness_mm: float | None,
 ) -> None:
-    if expect_energy_MeV is not None:
-        e_model = float(meta["energy_MeV"])
-        if not math.isclose(e_model, float(expect_energy_MeV), rel_tol=_E_RTOL):
-            raise ModelError(
-                f"model {model_dir.name} was trained on {e_model:g} MeV protons, but the tracks are "
-                f"{float(expect_energy_MeV):g} MeV: use a model trained at {float(expect_energy_MeV):g} MeV"
-            )
-    thickness = float(z[-1] - z[0])
-    if expect_thickness_mm is not None and abs(thickness - float(expect_thickness_mm)) > _Z_ATOL_MM:
+    """Raise ``ModelError`` on the first :func:`ppnn.nn.compatibility.model_mismatches` of the model."""
+    ez = None if expect_z_mm is None else np.asarray(expect_z_mm, dtype=np.float64).ravel()
+    found = model_mismatches(model_energy_MeV=float(meta["energy_MeV"]), model_z_mm=z, energy_MeV=expect_energy_MeV,
+                             z_mm=ez, thickness_mm=expect_thickness_mm)
+    if not found:
+        return
+    m = found[0]
+    if m.kind == "energy":
         raise ModelError(
-            f"model {model_dir.name} was trained for a {thickness:g} mm thick phantom, "
-            f"but the tracks cross {float(expect_thickness_mm):g} mm"
+            f"model {model_dir.name} was trained on {m.model:g} MeV protons, but the tracks are "
+            f"{m.data:g} MeV: use a model trained at {m.data:g} MeV"
         )
-    if expect_z_mm is not None:
-        ez = np.asarray(expect_z_mm, dtype=np.float64).ravel()
-        if len(ez) != len(z):
-            raise ModelError(
-                f"model {model_dir.name} predicts at {_describe_planes(z)}, but the tracks have "
-                f"{_describe_planes(ez)}: plane count differs"
-            )
-        dz = float(np.max(np.abs(ez - z)))
-        if dz > _Z_ATOL_MM:
-            raise ModelError(
-                f"model {model_dir.name} predicts at {_describe_planes(z)}, but the tracks have "
-                f"{_describe_planes(ez)}: plane depths differ by up to {dz:g} mm"
-            )
+    if m.kind == "thickness":
+        raise ModelError(
+            f"model {model_dir.name} was trained for a {m.model:g} mm thick phantom, "
+            f"but the tracks cross {m.data:g} mm"
+        )
+    differ = ("plane count differs" if m.kind == "plane_count"
+              else f"plane depths differ by up to {m.max_dz_mm:g} mm")
+    raise ModelError(f"model {model_dir.name} predicts at {_describe_planes(z)}, but the tracks have "
+                     f"{_describe_planes(ez)}: {differ}")
 
 
 def load_model(

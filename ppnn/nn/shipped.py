@@ -1,14 +1,13 @@
 """The PPNN models shipped in ``data/models`` and THE rule that picks one for a track set.
 
-The CLI (``reconstruct --method ppnn`` and ``evaluate`` without ``--model``) and the
-app's sidebar default both call :func:`select_shipped_model`, so the choice is the
-same everywhere.  Only ``meta.json`` is read (no torch, no weights): the chosen
+The CLI (``reconstruct --method ppnn``, ``evaluate`` without ``--model``, ``report``),
+the reproduction table and the app's sidebar default all call :func:`select_shipped_model`,
+so the choice is the same everywhere.  Only ``meta.json`` is read (no torch, no weights): the chosen
 model is validated in full when it is loaded (:func:`ppnn.nn.modelio.load_model`).
 """
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -16,11 +15,17 @@ from typing import Any
 import numpy as np
 
 from ppnn.core.errors import ModelError, PPNNError
+from ppnn.nn.compatibility import THICKNESS_ATOL_MM, energy_matches, model_mismatches
 from ppnn.nn.modelio import LEGACY_WEIGHTS_FILE, META_FILE, WEIGHTS_FILE, read_meta
+from ppnn.sim.datasets import dataset_config
+from ppnn.sim.transport import plane_depths_mm
 
 __all__ = [
     "SHIPPED_MODELS_DIR",
     "ARCHS",
+    "PAIRINGS",
+    "STUDY_PHYSICS",
+    "select_dataset_model",
     "list_shipped_models",
     "select_shipped_model",
     "physics_class",
@@ -38,9 +43,12 @@ SHIPPED_MODELS_DIR: Path = Path(__file__).resolve().parents[2] / "data" / "model
 #: the two PPNN values never pick
 ARCHS: tuple[str, ...] = ("ppnn", "ppnn-study", "ppnn-plus")
 
-_E_RTOL = 1e-3  # energies agree to 0.1 % (as ppnn.nn.modelio.load_model)
-_Z_ATOL_MM = 1e-3  # plane depths agree within 1 um (as ppnn.nn.modelio.load_model)
-_T_ATOL_MM = 1e-3  # slab thicknesses agree within 1 um
+#: ``pairing`` values of :func:`select_shipped_model`: "matched" = a model of the track set's
+#: physics; "study" = the study's pairing, a model of :data:`STUDY_PHYSICS` for every set
+PAIRINGS: tuple[str, ...] = ("matched", "study")
+#: the physics of the network the study evaluates on every set (QGSP_BIC: full physics)
+STUDY_PHYSICS = "full"
+
 
 
 def physics_class(physics: str) -> str:
@@ -65,7 +73,7 @@ def phantom_key(phantom: dict | None) -> tuple:
     slabs = phantom.get("slabs")
     if isinstance(slabs, list) and slabs:
         try:
-            return tuple((str(s["material"]), round(float(s["thickness_mm"]) / _T_ATOL_MM)) for s in slabs)
+            return tuple((str(s["material"]), round(float(s["thickness_mm"]) / THICKNESS_ATOL_MM)) for s in slabs)
         except (KeyError, TypeError, ValueError):
             pass
     return ("name", str(phantom.get("name")))
@@ -153,7 +161,8 @@ def list_shipped_models(models_dir: Path | None = None) -> list[dict]:
 
 
 def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, physics: str,
-                         models_dir: Path | None = None, arch: str = "ppnn", scanner: Any = None) -> Path:
+                         models_dir: Path | None = None, arch: str = "ppnn", scanner: Any = None,
+                         pairing: str = "matched") -> Path:
     """The shipped model for a track set; THE rule for the CLI and the app.
 
     A model fits when
@@ -165,7 +174,9 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
        the study applies its water-trained 230 MeV network to the slab phantom, and
        so do we (:func:`describe_shipped_model` says so);
     4. its physics is ``"em"`` for an EM-only set (``physics_class(physics) == "em"``)
-       and ``"full"`` for every other set (full physics, GATE imports);
+       and ``"full"`` for every other set (full physics, GATE imports); under
+       ``pairing="study"`` it is ``"full"`` for every set (the study's pairing: its
+       QGSP_BIC-trained network is evaluated on the EM set too, see :data:`PAIRINGS`);
     5. its scanner: for a track set of a non-ideal scanner (``scanner``, e.g. ``"silicon-strip"``)
        a model trained on that scanner's measurement is taken when one fits, else a model
        trained on ideal data (the study's situation; :func:`describe_shipped_model` says so);
@@ -188,6 +199,8 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
         only with ``"ppnn-plus"`` and by the same criteria)
     scanner : the track set's scanner (name or ``TrackSetMeta.extra["scanner"]`` dict); None or
         ``"ideal"``: the ideal scanner
+    pairing : ``"matched"`` (the model's physics is the set's) or ``"study"`` (full physics
+        for every set, as the report and the reproduction table evaluate)
 
     Returns
     -------
@@ -201,10 +214,12 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
     """
     if arch not in ARCHS:
         raise ModelError(f"arch must be one of {', '.join(ARCHS)}, got {arch!r}")
+    if pairing not in PAIRINGS:
+        raise ModelError(f"pairing must be one of {', '.join(PAIRINGS)}, got {pairing!r}")
     root = Path(SHIPPED_MODELS_DIR if models_dir is None else models_dir)
     z = np.asarray(z_mm, dtype=np.float64).ravel()
     energy = float(energy_MeV)
-    want_physics = physics_class(physics)
+    want_physics = physics_class(STUDY_PHYSICS if pairing == "study" else physics)
     models = [m for m in list_shipped_models(root) if (m["arch"] == "ppnn-plus") == (arch == "ppnn-plus")]
     what = (f"{energy:g} MeV, {z.size} planes {z[0]:g}-{z[-1]:g} mm, phantom {_phantom_name(phantom)}, "
             f"{want_physics} physics" if z.size else f"{energy:g} MeV")
@@ -214,12 +229,12 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
     def avail(key) -> str:
         return ", ".join(sorted({key(m) for m in models}))
 
-    c = [m for m in models if math.isclose(m["energy_MeV"], energy, rel_tol=_E_RTOL)]
+    c = [m for m in models if energy_matches(m["energy_MeV"], energy)]
     if not c:
         raise ModelError(f"no shipped PPNN model for {what}: no model at {energy:g} MeV "
                          f"(shipped: {avail(lambda m: format(m['energy_MeV'], 'g') + ' MeV')}); "
                          f"train one (ppnn train) or pass --model")
-    c = [m for m in c if m["z_mm"].size == z.size and float(np.max(np.abs(m["z_mm"] - z))) <= _Z_ATOL_MM]
+    c = [m for m in c if not model_mismatches(model_energy_MeV=None, model_z_mm=m["z_mm"], z_mm=z)]
     if not c:
         raise ModelError(f"no shipped PPNN model for {what}: no {energy:g} MeV model has this plane grid "
                          f"(shipped grids: {avail(_grid)}); train one (ppnn train) or pass --model")
@@ -247,6 +262,25 @@ def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, 
     else:
         c3 = [m for m in c2 if m["linear_baseline"]] or c2
     return sorted(c3, key=lambda m: m["name"])[0]["path"]
+
+
+def select_dataset_model(name: str, *, models_dir: Path | None = None, arch: str = "ppnn",
+                         pairing: str = "study") -> Path:
+    """:func:`select_shipped_model` for default data set ``name`` (:mod:`ppnn.sim.datasets`).
+
+    From the data set's configuration (energy, plane grid, phantom, physics), so the set
+    need not be simulated; the choice equals that for the simulated set's metadata.
+
+    Raises
+    ------
+    PPNNError
+        Unknown data set name; ``ModelError`` when no model fits.
+    """
+    config = dataset_config(name)
+    return select_shipped_model(energy_MeV=config.energy_MeV,
+                                z_mm=plane_depths_mm(config.phantom.thickness_mm, config.plane_spacing_mm),
+                                phantom=config.phantom.to_json_dict(), physics=config.physics,
+                                models_dir=models_dir, arch=arch, pairing=pairing)
 
 
 def _avail_of(models: list[dict], field: str) -> str:
