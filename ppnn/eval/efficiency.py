@@ -53,6 +53,8 @@ from ppnn.core.errors import PPNNError
 from ppnn.core.gaussian import fit_gaussian
 from ppnn.eval.cuts import CUT_VARIABLES, cut_deviations
 from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
+from ppnn.reco.measured import MEASURED_READ_FIELDS
+from ppnn.reco.pipeline import entry_energy_for, predict_xy
 
 __all__ = [
     "FILTERS",
@@ -63,7 +65,6 @@ __all__ = [
     "EfficiencyCurves",
     "cut_score",
     "track_fields",
-    "predict_both",
     "sigma_score",
     "oracle_score",
     "efficiency_curves",
@@ -112,28 +113,17 @@ def cut_score(src: Any, sigma: str = "core", variables: Sequence[str] = CUT_VARI
 
 
 def track_fields(ts: Any, s: int, e: int) -> dict[str, np.ndarray]:
-    """The fields of tracks ``s:e`` every estimator may read (positions (n, P), angles, energies)."""
+    """The fields of tracks ``s:e`` every estimator may read: positions (n, P) mm, angles (rad),
+    energies (MeV) and, on a scanner's track set, its measured fields
+    (:data:`ppnn.reco.measured.MEASURED_READ_FIELDS`, fed to estimators of measured inputs by
+    :func:`ppnn.reco.pipeline.predict_xy`)."""
     out = {"x_mm": np.asarray(ts.x_mm[s:e], dtype=np.float32), "y_mm": np.asarray(ts.y_mm[s:e], dtype=np.float32)}
-    for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", "energy_in_MeV", "energy_out_MeV"):
+    for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", "energy_in_MeV", "energy_out_MeV",
+              *MEASURED_READ_FIELDS):
         a = getattr(ts, f, None)
         if a is not None:
             out[f] = np.asarray(a[s:e])
     return out
-
-
-def predict_both(est: Any, fields: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """``(x_pred, y_pred)`` (n, P) of one block: ``est.predict_xy`` when the estimator has it
-    (PPNN+), else ``est.predict`` per projection (with per-track energies for ``accepts_energy``)."""
-    joint = getattr(est, "predict_xy", None)
-    if joint is not None:
-        return joint(fields)
-    kw = {}
-    if getattr(est, "accepts_energy", False):
-        kw = {"energy_in_MeV": fields["energy_in_MeV"], "energy_out_MeV": fields["energy_out_MeV"]}
-    x, y = fields["x_mm"], fields["y_mm"]
-    px = est.predict(x[:, 0], fields["theta_in_rad"], x[:, -1], fields["theta_out_rad"], **kw)
-    py = est.predict(y[:, 0], fields["phi_in_rad"], y[:, -1], fields["phi_out_rad"], **kw)
-    return px, py
 
 
 def _weighted_score(blocks: Callable[[], Any], n: int, weighting: str) -> np.ndarray:
@@ -184,12 +174,13 @@ def oracle_score(est: Any, ts: Any, *, chunk: int = 20_000, weighting: str = "de
     n = int(np.shape(ts.theta_in_rad)[0])
     p = np.asarray(ts.z_mm).size
     inner = slice(1, p - 1) if p > 2 else slice(None)
+    e_in = entry_energy_for(ts)
 
     def blocks():
         for s in range(0, n, chunk):
             e = min(n, s + chunk)
             f = track_fields(ts, s, e)
-            px, py = predict_both(est, f)
+            px, py = predict_xy(est, f, energy_in_MeV=e_in)
             ex = (np.asarray(px, dtype=np.float32) - f["x_mm"])[:, inner].astype(np.float64)
             ey = (np.asarray(py, dtype=np.float32) - f["y_mm"])[:, inner].astype(np.float64)
             yield s, e, 0.5 * (np.square(ex) + np.square(ey))
@@ -314,12 +305,13 @@ def efficiency_curves(
             bn[j] = w[:, b == j].sum(axis=1)
         boot_n[key] = bn
     methods = list(dict.fromkeys(m for m, _ in filters))
+    e_in = entry_energy_for(ts)
     for s in range(0, n, chunk):
         e = min(n, s + chunk)
         fields = track_fields(ts, s, e)
         wc = w[:, s:e]
         for m in methods:
-            px, py = predict_both(estimators[m], fields)
+            px, py = predict_xy(estimators[m], fields, energy_in_MeV=e_in)
             ex = np.asarray(px, dtype=np.float32) - fields["x_mm"]
             ey = np.asarray(py, dtype=np.float32) - fields["y_mm"]
             sq = 0.5 * (ex * ex + ey * ey)  # (n, P) mm^2
