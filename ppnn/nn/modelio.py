@@ -438,8 +438,9 @@ def _check_expectations(
 ) -> None:
     """Raise ``ModelError`` on the first :func:`ppnn.nn.compatibility.model_mismatches` of the model."""
     ez = None if expect_z_mm is None else np.asarray(expect_z_mm, dtype=np.float64).ravel()
-    found = model_mismatches(model_energy_MeV=float(meta["energy_MeV"]), model_z_mm=z, energy_MeV=expect_energy_MeV,
-                             z_mm=ez, thickness_mm=expect_thickness_mm)
+    e_model = None if expect_energy_MeV is None else float(meta["energy_MeV"])
+    found = model_mismatches(model_energy_MeV=e_model, model_z_mm=z, energy_MeV=expect_energy_MeV, z_mm=ez,
+                             thickness_mm=expect_thickness_mm)
     if not found:
         return
     m = found[0]

@@ -70,8 +70,6 @@ import torch
 from torch import nn
 
 from ppnn.core.errors import ModelError
-from ppnn.nn.training import PLUS_BASELINES as BASELINES
-from ppnn.nn.training import PLUS_HIDDEN
 
 __all__ = [
     "PLUS_FEATURES",
@@ -93,6 +91,10 @@ PLUS_FEATURES: tuple[str, ...] = ("dev_own", "ang_in_own", "defl_own", "dev_othe
 NET_INPUTS: tuple[int, ...] = (0, 2, 3, 4, 5)
 #: ``meta.json`` ``architecture.type`` of a PPNN+ model
 ARCH_TYPE = "ppnn-plus"
+#: the fixed linear part of a PPNN+: the MLP operator ("mlp") or a least-squares fit ("linear")
+BASELINES: tuple[str, ...] = ("linear", "mlp")
+#: trunk widths of a PPNN+ (``TrainConfig.from_recipe(arch="ppnn-plus")`` unless ``hidden`` is given)
+PLUS_HIDDEN: tuple[int, ...] = (64, 128, 128)
 #: the log-sigma head is clamped to this range (normalised units) before exp
 LOG_SIGMA_RANGE: tuple[float, float] = (-9.0, 6.0)
 

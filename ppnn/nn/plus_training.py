@@ -2,11 +2,11 @@
 
 Called by :func:`ppnn.nn.training.train` for ``TrainConfig(arch="ppnn-plus")``; the
 split by track, the recipes, the schedules, early stopping and the time limit are
-those of :mod:`ppnn.nn.training` (same ``TrainConfig``).  What differs:
+those of :mod:`ppnn.nn.training` (same ``TrainConfig``, the one epoch loop of :mod:`ppnn.nn.epochs`).  What differs:
 
 * **samples**: every track gives two, own = x (other = y) and own = y (other = x);
   the inputs are :func:`ppnn.nn.plus.plus_features` (both projections and the exit
-  energy, which :class:`ppnn.nn.training.TrainingData` carries per track);
+  energy, which :class:`ppnn.nn.training_data.TrainingData` carries per track);
 * **baseline**: ``config.baseline = "linear"`` fits the least-squares map of the own
   projection's ``(dx, theta_in, theta_out)`` to the offsets on the training split;
   ``"mlp"`` uses ``baseline_operator`` (3, P-2), the MLP operator's rows
@@ -35,14 +35,16 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from ppnn.core.errors import PPNNError
+from ppnn.nn.epochs import column_stats, make_schedulers, run_epochs, torch_threads
 from ppnn.nn.plus import LOG_SIGMA_RANGE, NET_INPUTS, PPNNPlus, PPNNPlusConfig, plus_features
-from ppnn.nn.training import TrainConfig, TrainingData, TrainResult, _after_epoch, _stats, split_tracks
+from ppnn.nn.training_config import TrainConfig, TrainResult
+from ppnn.nn.training_data import TrainingData, split_tracks
 
 __all__ = ["ONE_SIGMA_COVERAGE", "PlusTrainResult", "plus_samples", "fit_linear_baseline", "fit_mu_scale",
            "fit_sigma_scale", "train_plus"]
@@ -53,7 +55,7 @@ ONE_SIGMA_COVERAGE = math.erf(1 / math.sqrt(2))
 
 @dataclass
 class PlusTrainResult(TrainResult):
-    """:class:`ppnn.nn.training.TrainResult` plus the sigma validation figures."""
+    """:class:`ppnn.nn.training_config.TrainResult` plus the sigma validation figures."""
 
     extra_validation: dict = field(default_factory=dict)
 
@@ -153,6 +155,71 @@ def fit_sigma_scale(net: PPNNPlus, x_val: torch.Tensor, r_val: torch.Tensor, *, 
     return np.maximum(scale, 1e-6), before
 
 
+def _epoch_functions(net: PPNNPlus, opt: torch.optim.Optimizer, plateau: Any, x_tr: torch.Tensor,
+                     y_tr: torch.Tensor, x_va: torch.Tensor, y_va: torch.Tensor, out_var: torch.Tensor,
+                     eval_batch: int) -> dict[str, Callable]:
+    """``start_epoch``, ``train_batch`` and ``end_epoch`` of :func:`ppnn.nn.epochs.run_epochs` for PPNN+.
+
+    The loss of a batch: MSE of the path plus the Gaussian NLL of the log-sigma with the
+    mean held fixed; the history row: train MSE (normalised, mm^2) and NLL, the validation
+    figures of ``evaluate`` (MSE, NLL, their sum ``val_objective``, 1-sigma coverage),
+    lr, time and samples.  ``plateau`` (or None) steps on ``val_objective``.
+    """
+    device = y_tr.device
+    n_out = y_tr.shape[1]
+    lo, hi = LOG_SIGMA_RANGE
+    acc_sq = torch.zeros(n_out, dtype=torch.float32, device=device)
+    acc_nll = torch.zeros((), dtype=torch.float32, device=device)
+
+    def evaluate() -> dict[str, float]:
+        sq = torch.zeros(n_out, dtype=torch.float64, device=device)
+        nll = torch.zeros((), dtype=torch.float64, device=device)
+        cov = torch.zeros((), dtype=torch.float64, device=device)
+        net.eval()
+        with torch.no_grad():
+            for s in range(0, x_va.shape[0], eval_batch):
+                mu, ls = net(x_va[s : s + eval_batch])
+                ls = ls.clamp(lo, hi)
+                err = mu - y_va[s : s + eval_batch]
+                e2 = err.square()
+                sq += e2.sum(0)
+                nll += (0.5 * e2 * torch.exp(-2 * ls) + ls).sum()
+                cov += (err.abs() <= torch.exp(ls)).sum()
+        denom = x_va.shape[0] * n_out
+        mse = float(sq.sum()) / denom
+        return {"val_loss": mse, "val_mse_mm2": float((sq * out_var).sum()) / denom,
+                "val_nll": float(nll) / denom, "val_objective": mse + float(nll) / denom,
+                "val_coverage_1sigma": float(cov) / denom}
+
+    def start_epoch() -> None:
+        acc_sq.zero_()
+        acc_nll.zero_()
+
+    def train_batch(idx: torch.Tensor) -> torch.Tensor:
+        mu, ls = net(x_tr[idx])
+        ls = ls.clamp(lo, hi)
+        err = mu - y_tr[idx]
+        sq = err.square()  # (B, O)
+        nll = 0.5 * sq.detach() * torch.exp(-2 * ls) + ls  # mean held fixed: NLL trains sigma only
+        acc_sq.add_(sq.detach().sum(0))
+        acc_nll.add_(nll.detach().sum())
+        return sq.mean() + nll.mean()
+
+    def end_epoch(epoch: int, n_seen: int, t_train: float) -> dict:
+        denom = max(n_seen, 1) * n_out
+        row = {"epoch": epoch, "train_loss": float(acc_sq.sum()) / denom,
+               "train_mse_mm2": float((acc_sq.double() * out_var).sum()) / denom,
+               "train_nll": float(acc_nll) / denom}
+        row |= evaluate()
+        row |= {"lr": opt.param_groups[0]["lr"], "time_s": round(time.perf_counter() - t_train, 3),
+                "samples": int(n_seen)}
+        if plateau is not None:
+            plateau.step(row["val_objective"])
+        return row
+
+    return {"start_epoch": start_epoch, "train_batch": train_batch, "end_epoch": end_epoch}
+
+
 def train_plus(
     data: TrainingData,
     config: TrainConfig,
@@ -188,11 +255,7 @@ def train_plus(
         base_op = np.asarray(baseline_operator, dtype=np.float64)
         if base_op.shape != (3, n_out):
             raise PPNNError(f"PPNN+ baseline operator: expected shape (3, {n_out}), got {base_op.shape}")
-    old_threads = torch.get_num_threads()
-    if config.num_threads is not None:
-        torch.set_num_threads(int(config.num_threads))
-    threads = torch.get_num_threads()
-    try:
+    with torch_threads(config.num_threads) as threads:
         device = torch.device(config.device)
         n_all = data.n_tracks
         n_tracks = n_all if config.max_tracks is None else min(n_all, int(config.max_tracks))
@@ -208,8 +271,8 @@ def train_plus(
         _apply_baseline(x_tr[:, :3], y_tr, base_op)
         _apply_baseline(x_va[:, :3], y_va, base_op)
         x_tr, x_va = x_tr[:, NET_INPUTS], x_va[:, NET_INPUTS]  # the network never sees theta_in
-        in_mean, in_std = _stats(x_tr)
-        out_mean, out_std = _stats(y_tr)
+        in_mean, in_std = column_stats(x_tr)
+        out_mean, out_std = column_stats(y_tr)
         for a in (x_tr, x_va):
             a -= in_mean.astype(np.float32)
             a /= in_std.astype(np.float32)
@@ -227,113 +290,27 @@ def train_plus(
         net.to(device)
         opt = torch.optim.Adam(net.parameters(), lr=config.lr)
         n_tr = x_tr.shape[0]
-        steps = math.ceil(n_tr / config.batch_size)
-        sched = None
-        if config.schedule == "onecycle":
-            sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.lr, total_steps=config.epochs * steps,
-                                                        pct_start=0.3)
-        elif config.schedule == "cosine":
-            sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.epochs * steps)
-        plateau = (torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.3, patience=3)
-                   if config.schedule == "plateau" else None)
-        lo, hi = LOG_SIGMA_RANGE
+        sched, plateau = make_schedulers(opt, config, math.ceil(n_tr / config.batch_size))
         prep_s = time.perf_counter() - t0
-
-        def evaluate() -> dict[str, float]:
-            sq = torch.zeros(n_out, dtype=torch.float64, device=device)
-            nll = torch.zeros((), dtype=torch.float64, device=device)
-            cov = torch.zeros((), dtype=torch.float64, device=device)
-            net.eval()
-            with torch.no_grad():
-                for s in range(0, x_va.shape[0], config.eval_batch_size):
-                    mu, ls = net(x_va[s : s + config.eval_batch_size])
-                    ls = ls.clamp(lo, hi)
-                    err = mu - y_va[s : s + config.eval_batch_size]
-                    e2 = err.square()
-                    sq += e2.sum(0)
-                    nll += (0.5 * e2 * torch.exp(-2 * ls) + ls).sum()
-                    cov += (err.abs() <= torch.exp(ls)).sum()
-            denom = x_va.shape[0] * n_out
-            mse = float(sq.sum()) / denom
-            return {"val_loss": mse, "val_mse_mm2": float((sq * out_var).sum()) / denom,
-                    "val_nll": float(nll) / denom, "val_objective": mse + float(nll) / denom,
-                    "val_coverage_1sigma": float(cov) / denom}
-
-        history: list[dict] = []
-        best = (math.inf, math.inf, 0, math.inf)  # objective, mse_mm2, epoch, val_loss
-        best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-        stopped, bad_epochs = "epochs", 0
-        t_train = time.perf_counter()
-        bar = tqdm(range(1, config.epochs + 1), desc=f"train ppnn-plus ({config.recipe})", unit="epoch",
-                   disable=not progress, leave=False)
-        for epoch in bar:
-            elapsed = time.perf_counter() - t_train
-            if config.time_limit_s is not None and epoch > 1 and elapsed + elapsed / (epoch - 1) > config.time_limit_s:
-                stopped = "time_limit"
-                break
-            net.train()
-            acc_sq = torch.zeros(n_out, dtype=torch.float32, device=device)
-            acc_nll = torch.zeros((), dtype=torch.float32, device=device)
-            perm = torch.randperm(n_tr, generator=gen).to(device)
-            n_seen = n_tr
-            for step, s in enumerate(range(0, n_tr, config.batch_size)):
-                if (config.time_limit_s is not None and step and step % 256 == 0
-                        and time.perf_counter() - t_train > config.time_limit_s):
-                    n_seen, stopped = s, "time_limit"
-                    break
-                idx = perm[s : s + config.batch_size]
-                mu, ls = net(x_tr[idx])
-                ls = ls.clamp(lo, hi)
-                err = mu - y_tr[idx]
-                sq = err.square()  # (B, O)
-                nll = 0.5 * sq.detach() * torch.exp(-2 * ls) + ls  # mean held fixed: NLL trains sigma only
-                loss = sq.mean() + nll.mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                if sched is not None:
-                    sched.step()
-                acc_sq += sq.detach().sum(0)
-                acc_nll += nll.detach().sum()
-            denom = max(n_seen, 1) * n_out
-            train_loss = float(acc_sq.sum()) / denom
-            row = {"epoch": epoch, "train_loss": train_loss,
-                   "train_mse_mm2": float((acc_sq.double() * out_var).sum()) / denom,
-                   "train_nll": float(acc_nll) / denom}
-            row |= evaluate()
-            row |= {"lr": opt.param_groups[0]["lr"], "time_s": round(time.perf_counter() - t_train, 3),
-                    "samples": int(n_seen)}
-            history.append(row)
-            if plateau is not None:
-                plateau.step(row["val_objective"])
-            bar.set_postfix(val=f"{row['val_loss']:.4g}", nll=f"{row['val_nll']:.4g}",
-                            val_mm2=f"{row['val_mse_mm2']:.4g}")
-            if not math.isfinite(row["val_objective"]):
-                stopped = "diverged"
-                break
-            # the objective can be negative (NLL): compare improvements on an absolute scale
-            improved = best[2] == 0 or row["val_objective"] < best[0] - config.min_delta * max(abs(best[0]), 1.0)
-            if improved:
-                best = (row["val_objective"], row["val_mse_mm2"], epoch, row["val_loss"])
-                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-            bad_epochs, stopped, stop = _after_epoch(epoch, train_loss, row["val_loss"], improved, bad_epochs, stopped,
-                                                     config.patience, on_epoch)
-            if stop:
-                break
-        bar.close()
-        train_s = time.perf_counter() - t_train
-        if best[2] == 0:
+        epoch_fns = _epoch_functions(net, opt, plateau, x_tr, y_tr, x_va, y_va, out_var, config.eval_batch_size)
+        run = run_epochs(
+            net, config, n_train=n_tr, gen=gen, device=device, opt=opt, sched=sched, **epoch_fns,
+            score="val_objective", improved=lambda v, best, best_epoch: best_epoch == 0 or v < best - config.min_delta * max(abs(best), 1.0),
+            postfix=lambda r: {"val": f"{r['val_loss']:.4g}", "nll": f"{r['val_nll']:.4g}",
+                               "val_mm2": f"{r['val_mse_mm2']:.4g}"},
+            desc=f"train ppnn-plus ({config.recipe})", progress=progress, on_epoch=on_epoch)
+        if run.best_epoch == 0:
             raise PPNNError("PPNN+ training diverged in the first epoch (val loss not finite): lower the learning rate")
-        net.load_state_dict(best_state)
+        net.load_state_dict(run.best_state)
         net.eval()
         alpha = fit_mu_scale(net, x_va, y_va, batch=config.eval_batch_size)
         net.set_buffers(mu_scale=alpha.astype(np.float32))
         scale, before = fit_sigma_scale(net, x_va, y_va, batch=config.eval_batch_size)
         net.set_buffers(sigma_scale=scale.astype(np.float32))
         net.to("cpu").eval()
-        best_row = history[best[2] - 1]
+        best_row = run.history[run.best_epoch - 1]
         extra = {
-            "objective": best[0],
+            "objective": best_row["val_objective"],
             "nll_normalised": best_row["val_nll"],
             "coverage_1sigma_uncalibrated": float(before.mean()),
             "coverage_1sigma_uncalibrated_min": float(before.min()),
@@ -346,10 +323,9 @@ def train_plus(
             "baseline": baseline,
         }
         return PlusTrainResult(
-            net=net, history=history, best_epoch=best[2], best_val_loss=best[3], best_val_mse_mm2=best[1],
-            epochs_run=len(history), stopped=stopped, train_time_s=train_s, prep_time_s=prep_s,
-            n_train_samples=int(n_tr), n_val_samples=int(x_va.shape[0]), n_train_tracks=n_train_t,
-            n_val_tracks=n_val_t, num_threads=threads, config=config, extra_validation=extra,
+            net=net, history=run.history, best_epoch=run.best_epoch, best_val_loss=best_row["val_loss"],
+            best_val_mse_mm2=best_row["val_mse_mm2"], epochs_run=len(run.history), stopped=run.stopped,
+            train_time_s=run.train_time_s, prep_time_s=prep_s, n_train_samples=int(n_tr),
+            n_val_samples=int(x_va.shape[0]), n_train_tracks=n_train_t, n_val_tracks=n_val_t, num_threads=threads,
+            config=config, extra_validation=extra,
         )
-    finally:
-        torch.set_num_threads(old_threads)
