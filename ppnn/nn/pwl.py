@@ -1,15 +1,15 @@
-"""Optimised kernels for path estimation at (or near) the memory bandwidth.
+"""numba kernels of the fast PPNN estimators, and the tables of its piecewise-affine form.
 
-Everything here computes *the same function* as an owner's estimator
-(:class:`ppnn.reco.mlp.MLPEstimator`, :class:`ppnn.reco.ppnn_estimator.PPNNEstimator`)
-and writes straight into a preallocated (N, P) output; ``tests/test_bench.py``
-checks the equality.  numba ``parallel=True`` kernels, one track per iteration
-in blocks of tracks, each track's output row written once (no temporaries of
-size N x P).
+The estimators that use them live in :mod:`ppnn.reco`: :class:`ppnn.reco.ppnn_fused.FusedPPNN`
+(``ppnn-fused``) and :class:`ppnn.reco.ppnn_pwl.PiecewiseLinearPPNN` (``ppnn-pwl``).  They
+compute *the same function* as :class:`ppnn.reco.ppnn_estimator.PPNNEstimator` and write
+straight into a preallocated (N, P) output.  numba ``parallel=True`` kernels, one track
+per iteration in blocks of tracks, each track's output row written once (no temporaries
+of size N x P).
 
-* :class:`FusedPPNN` (``ppnn-fused``) - the PPNN forward pass fused per track
-  (activations stay in L1), float32 like torch.
-* :class:`PiecewiseLinearPPNN` (``ppnn-pwl``) - a ReLU network of the two inputs
+* :func:`fused_kernel` / :func:`fused_rows_kernel` - the PPNN forward pass fused per
+  track (activations stay in L1), float32 like torch, for every track or for some rows.
+* :func:`region_tables` / :func:`pwl_kernel` - a ReLU network of the two inputs
   (dx, dtheta) is piecewise affine in them: every activation pattern is a convex
   polygon of the input plane on which the 199 outputs are ``c + a0 dx + a1 dtheta``.
   A grid over the input domain (with a finer sub-grid in cells that a region
@@ -18,8 +18,8 @@ size N x P).
   proves the whole cell lies in that region.  In a mixed sub-cell the track is
   tested against the corners' regions (every hidden unit's pre-activation is an
   affine function of the inputs inside a region: 168 sign tests); tracks outside
-  the grid or in no candidate region fall back to the fused dense forward pass.  Cost per track: a table look-up and 3 x 199 multiply-adds
-  - the same bound as the MLP.
+  the grid or in no candidate region are marked for the fused dense forward pass.
+  Cost per track: a table look-up and 3 x 199 multiply-adds - the same bound as the MLP.
 
 Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
 """
@@ -30,10 +30,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ppnn.core.parallel import BLOCK, check_io, dynamic_schedule
+from ppnn.core.parallel import BLOCK
 
-__all__ = ["network_arrays", "dense_weights", "linear_skip", "input_normalisation", "FusedPPNN",
-           "PiecewiseLinearPPNN"]
+__all__ = ["network_arrays", "dense_weights", "linear_skip", "input_normalisation", "feature_columns",
+           "fused_kernel", "fused_rows_kernel", "pwl_kernel", "activation_patterns", "region_ids", "affine_maps",
+           "region_tables"]
 
 
 def network_arrays(net) -> tuple[dict[str, np.ndarray], bool]:
@@ -91,7 +92,7 @@ def input_normalisation(net) -> tuple[np.ndarray, np.ndarray]:
     return a["in_mean"], a["in_std"]
 
 
-def _feature_columns(features: tuple[str, ...]) -> np.ndarray:
+def feature_columns(features: tuple[str, ...]) -> np.ndarray:
     """Feature codes for the kernels: 0 dx, 1 dtheta, 2 theta_in, 3 theta_out."""
     codes = {"dx": 0, "dtheta": 1, "theta_in": 2, "theta_out": 3}
     try:
@@ -145,7 +146,7 @@ def _forward_row(ws, bs, lw, lb, codes, x0, t0, x1, t1, h, g, out, i):  # pragma
 
 
 @njit(parallel=True, cache=True)
-def _fused_kernel(ws, bs, lw, lb, codes, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+def fused_kernel(ws, bs, lw, lb, codes, x_in, th_in, x_out, th_out, out):  # pragma: no cover
     n = out.shape[0]
     p = out.shape[1]
     wmax = 1
@@ -164,7 +165,7 @@ def _fused_kernel(ws, bs, lw, lb, codes, x_in, th_in, x_out, th_out, out):  # pr
 
 
 @njit(parallel=True, cache=True)
-def _fused_rows_kernel(ws, bs, lw, lb, codes, rows, x_in, th_in, x_out, th_out, out):  # pragma: no cover
+def fused_rows_kernel(ws, bs, lw, lb, codes, rows, x_in, th_in, x_out, th_out, out):  # pragma: no cover
     """Fused forward pass of the tracks ``rows`` only (interior columns)."""
     wmax = 1
     for w in ws:
@@ -179,49 +180,8 @@ def _fused_rows_kernel(ws, bs, lw, lb, codes, rows, x_in, th_in, x_out, th_out, 
             _forward_row(ws, bs, lw, lb, codes, x_in[i], th_in[i], x_out[i], th_out[i], h, g, out, i)
 
 
-class FusedPPNN:
-    """PPNN forward pass fused per track in a numba kernel (float32, as torch).
-
-    Parameters
-    ----------
-    net : ppnn.nn.network.PPNN, or a model read without torch (see :func:`network_arrays`)
-    features : tuple of str
-        The model's input features (e.g. ``("dx", "dtheta")``).
-    z_mm : (P,) plane depths, mm (P = n_outputs + 2).
-    """
-
-    name = "ppnn-fused"
-
-    def __init__(self, net, features, z_mm) -> None:
-        ws, bs = dense_weights(net)
-        self.z_mm = np.asarray(z_mm, dtype=np.float64)
-        if ws[-1].shape[1] != self.z_mm.size - 2:
-            raise ValueError(f"z_mm: expected {ws[-1].shape[1] + 2} planes for this network, got {self.z_mm.size}")
-        self.features = tuple(features)
-        self._codes = _feature_columns(self.features)
-        # the numba tuple must be homogeneous: all float32 C-contiguous 2-D / 1-D arrays
-        self._ws = tuple(np.ascontiguousarray(w, dtype=np.float32) for w in ws)
-        self._bs = tuple(np.ascontiguousarray(b, dtype=np.float32) for b in bs)
-        lw, lb = linear_skip(net)
-        self._lw = np.ascontiguousarray(lw, dtype=np.float32)
-        self._lb = np.ascontiguousarray(lb, dtype=np.float32)
-
-    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
-        """(N,) inputs -> (N, P) positions in mm (endpoints = measured)."""
-        arrays, out = check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
-        arrays = [a.astype(np.float32, copy=False) for a in arrays]
-        if out.shape[0]:
-            with dynamic_schedule():
-                _fused_kernel(self._ws, self._bs, self._lw, self._lb, self._codes, *arrays, out)
-        return out
-
-    def metadata(self) -> dict:
-        """Method name and kernel description."""
-        return {"method": self.name, "kernel": "numba fused dense forward, float32"}
-
-
 # ----------------------------------------------------------------------------- PPNN piecewise affine
-def _patterns(ws, bs, f: np.ndarray) -> np.ndarray:
+def activation_patterns(ws, bs, f: np.ndarray) -> np.ndarray:
     """Packed ReLU activation patterns (M, bytes) of raw feature points f (M, F), float64."""
     h = f
     bits = []
@@ -253,7 +213,7 @@ def _hash_patterns(packed: np.ndarray) -> np.ndarray:
     return h
 
 
-def _region_ids(packed: np.ndarray, table: dict[int, int], store: list[np.ndarray]) -> np.ndarray:
+def region_ids(packed: np.ndarray, table: dict[int, int], store: list[np.ndarray]) -> np.ndarray:
     """Map packed patterns to region ids, adding new ones to ``table``/``store``."""
     keys = _hash_patterns(packed)
     uniq, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
@@ -268,7 +228,7 @@ def _region_ids(packed: np.ndarray, table: dict[int, int], store: list[np.ndarra
     return ids[inverse.ravel()]
 
 
-def _affine_maps(ws, bs, patterns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def affine_maps(ws, bs, patterns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Affine forms of the regions with packed ``patterns`` (R, bytes).
 
     Returns ``maps`` (R, F+1, n_out): output offsets (mm) = maps[:, 0] + sum_f
@@ -314,13 +274,13 @@ def _in_region(pre, on, r, f0, f1):  # pragma: no cover - compiled
 
 
 @njit(parallel=True, cache=True)
-def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, pre, on, x_in, th_in, x_out, th_out, out,
+def pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, pre, on, x_in, th_in, x_out, th_out, out,
                 fallback):  # pragma: no cover - compiled
     """Region look-up and affine evaluation; marks tracks needing the dense pass.
 
     ``table`` (g, g): region id of a uniform coarse cell, or -(k+2) for mixed cell k;
     ``sub`` (n_mixed, s, s, 4): [r, -2, -2, -2] for a uniform sub-cell, else the
-    distinct corner regions (candidates, -1 padded) tested with :func:`_in_region`.
+    distinct corner regions (candidates, -1 padded), each tested on the region's pre-activations.
     """
     n = out.shape[0]
     p = out.shape[1]
@@ -369,140 +329,80 @@ def _pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, pre, on, x_in, th_in, 
                 fallback[i] = 1
 
 
-class PiecewiseLinearPPNN:
-    """Exact piecewise-affine evaluation of a 2-input ReLU PPNN (see module docstring).
+def region_tables(net, *, grid: int = 256, subgrid: int = 8, half_width_sigma: float = 5.0,
+                  block_points: int = 65_536) -> dict:
+    """The look-up tables of the piecewise-affine form of a 2-input ReLU PPNN (module docstring).
 
     Parameters
     ----------
-    net : ppnn.nn.network.PPNN (or a model read without torch, see :func:`network_arrays`)
-        with exactly two input features.
-    features : tuple of str (e.g. ``("dx", "dtheta")``).
-    z_mm : (P,) plane depths, mm.
-    grid : int
-        Cells per axis of the coarse grid over the input domain.
-    subgrid : int
-        Sub-cells per axis in each coarse cell that a region boundary crosses.
-    half_width_sigma : float
-        Domain: ``in_mean +- half_width_sigma * in_std`` of each feature (the
-        network's stored normalisation); tracks outside use the exact fallback.
-    block_points : int
-        Grid points evaluated per block at construction (bounds its memory).
+    net : a PPNN with two input features (see :func:`network_arrays`)
+    grid : cells per axis of the coarse grid over the input domain
+    subgrid : sub-cells per axis in each coarse cell that a region boundary crosses
+    half_width_sigma : the domain is ``in_mean +- half_width_sigma * in_std`` per feature
+    block_points : grid points evaluated per block (bounds the memory)
 
-    Notes
-    -----
-    Activation patterns are identified by a 64-bit hash of their bits (a collision
-    between two of the few thousand patterns has probability ~1e-12).  Patterns
-    at grid corners are evaluated in float64; a float32 track on the far side of a
-    boundary within rounding of a corner gets the neighbouring region's map, which
-    agrees there (the network is continuous).
+    Returns
+    -------
+    dict with ``lo`` (2,) and ``inv_h`` (2,) float64 (domain start and cells per unit),
+    ``table`` (grid, grid) int32 (region of a uniform cell, ``-(k+2)`` for mixed cell k),
+    ``sub`` (n_mixed, subgrid, subgrid, 4) int32 (candidate regions), ``maps`` (R, 3, P-2)
+    float32 (offsets mm = c + a0 f0 + a1 f1, linear baseline included), ``pre`` (R, 3, H)
+    float64, ``on`` (R, H) int8, ``n_regions``, ``n_mixed_cells`` and ``domain``
+    [(lo, hi)] per feature.
     """
+    ws, bs = dense_weights(net)
+    mean, std = input_normalisation(net)
+    lo = mean - half_width_sigma * std
+    hi = mean + half_width_sigma * std
+    table: dict[int, int] = {}
+    store: list[np.ndarray] = []
 
-    name = "ppnn-pwl"
-
-    def __init__(self, net, features, z_mm, *, grid: int = 256, subgrid: int = 8,
-                 half_width_sigma: float = 5.0, block_points: int = 65_536) -> None:
-        self.features = tuple(features)
-        if len(self.features) != 2:
-            raise ValueError(f"PiecewiseLinearPPNN: needs exactly 2 input features, got {self.features}")
-        if grid < 1 or subgrid < 1:
-            raise ValueError(f"PiecewiseLinearPPNN: grid and subgrid must be >= 1, got {grid}, {subgrid}")
-        self._fused = FusedPPNN(net, features, z_mm)
-        self.z_mm = self._fused.z_mm
-        ws, bs = dense_weights(net)
-        mean, std = input_normalisation(net)
-        lo = mean - half_width_sigma * std
-        hi = mean + half_width_sigma * std
-        self.grid, self.subgrid = int(grid), int(subgrid)
-        self._lo = lo.astype(np.float64)
-        self._inv_h = (grid / (hi - lo)).astype(np.float64)
-        self.domain = [(float(a), float(b)) for a, b in zip(lo, hi)]
-        table: dict[int, int] = {}
-        store: list[np.ndarray] = []
-
-        def ids_of(points: np.ndarray) -> np.ndarray:
-            out = np.empty(len(points), dtype=np.int64)
-            for s in range(0, len(points), block_points):
-                out[s:s + block_points] = _region_ids(_patterns(ws, bs, points[s:s + block_points]), table, store)
-            return out
-
-        # coarse corners
-        ax0 = np.linspace(lo[0], hi[0], grid + 1)
-        ax1 = np.linspace(lo[1], hi[1], grid + 1)
-        c0, c1 = np.meshgrid(ax0, ax1, indexing="ij")
-        cid = ids_of(np.stack([c0.ravel(), c1.ravel()], axis=1)).reshape(grid + 1, grid + 1)
-        same = ((cid[:-1, :-1] == cid[1:, :-1]) & (cid[:-1, :-1] == cid[:-1, 1:])
-                & (cid[:-1, :-1] == cid[1:, 1:]))
-        coarse = np.where(same, cid[:-1, :-1], -1).astype(np.int32)
-        mixed = np.argwhere(~same)
-        sub = np.full((max(len(mixed), 1), subgrid, subgrid, 4), -1, dtype=np.int32)
-        h0 = (hi[0] - lo[0]) / grid
-        h1 = (hi[1] - lo[1]) / grid
-        frac = np.linspace(0.0, 1.0, subgrid + 1)
-        f0, f1 = np.meshgrid(frac, frac, indexing="ij")
-        per_cell = (subgrid + 1) ** 2
-        cells_per_block = max(1, block_points // per_cell)
-        for s in range(0, len(mixed), cells_per_block):
-            cells = mixed[s:s + cells_per_block]
-            p0 = lo[0] + (cells[:, 0, None, None] + f0[None]) * h0
-            p1 = lo[1] + (cells[:, 1, None, None] + f1[None]) * h1
-            sid = ids_of(np.stack([p0.ravel(), p1.ravel()], axis=1)).reshape(len(cells), subgrid + 1, subgrid + 1)
-            corners = np.stack([sid[:, :-1, :-1], sid[:, 1:, :-1], sid[:, :-1, 1:], sid[:, 1:, 1:]], axis=-1)
-            corners = -np.sort(-corners, axis=-1)                     # descending
-            dup = np.zeros(corners.shape, dtype=bool)
-            dup[..., 1:] = corners[..., 1:] == corners[..., :-1]
-            cand = np.where(dup, -1, corners)
-            cand = -np.sort(-cand, axis=-1)                           # distinct first, -1 padding last
-            uniform = cand[..., 1] == -1
-            cand[uniform, 1:] = -2
-            sub[s:s + len(cells)] = cand
-        coarse[mixed[:, 0], mixed[:, 1]] = -2 - np.arange(len(mixed), dtype=np.int32)
-        pats = np.array(store, dtype=np.uint8).reshape(len(store), -1)
-        maps, pre, on = _affine_maps(ws, bs, pats)
-        lw, lb = linear_skip(net)  # the linear baseline adds to every region's map
-        maps[:, 0] += lb
-        maps[:, 1:] += lw[None]
-        self._table = np.ascontiguousarray(coarse)
-        self._sub = np.ascontiguousarray(sub)
-        self._maps = np.ascontiguousarray(maps, dtype=np.float32)  # (R, 3, P-2)
-        self._pre = np.ascontiguousarray(pre, dtype=np.float64)    # (R, 3, H)
-        self._on = np.ascontiguousarray(on, dtype=np.int8)         # (R, H)
-        self.n_regions = int(len(store))
-        self.n_mixed_cells = int(len(mixed))
-        self.last_fallback_fraction = float("nan")
-
-    def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
-        """(N,) inputs -> (N, P) positions in mm (endpoints = measured).
-
-        Sets :attr:`last_fallback_fraction` (tracks evaluated by the dense fallback).
-        """
-        arrays, out = check_io((x_in_mm, theta_in_rad, x_out_mm, theta_out_rad), out, self.z_mm.size)
-        arrays = [a.astype(np.float32, copy=False) for a in arrays]
-        n = out.shape[0]
-        if n:
-            fallback = np.empty(n, dtype=np.uint8)
-            with dynamic_schedule():
-                _pwl_kernel(self._fused._codes, self._lo, self._inv_h, self.grid, self.subgrid,
-                            self._table, self._sub, self._maps, self._pre, self._on, *arrays, out, fallback)
-            idx = np.flatnonzero(fallback)
-            self.last_fallback_fraction = idx.size / n
-            if idx.size:
-                self._dense(arrays, idx, out)
+    def ids_of(points: np.ndarray) -> np.ndarray:
+        out = np.empty(len(points), dtype=np.int64)
+        for s in range(0, len(points), block_points):
+            out[s:s + block_points] = region_ids(activation_patterns(ws, bs, points[s:s + block_points]), table, store)
         return out
 
-    def _dense(self, arrays, idx: np.ndarray, out: np.ndarray) -> None:
-        """Exact dense pass (fused numba float32 forward) for the tracks ``idx``.
-
-        (A torch pass here, alternating with the numba kernel, costs ~30 us per track
-        on 2 cores from the two thread pools' spin-waits.)"""
-        f = self._fused
-        with dynamic_schedule():
-            _fused_rows_kernel(f._ws, f._bs, f._lw, f._lb, f._codes, idx.astype(np.int64), *arrays, out)
-
-    def metadata(self) -> dict:
-        """Method name, grid, number of regions and the last fallback fraction."""
-        return {"method": self.name, "grid": self.grid, "subgrid": self.subgrid,
-                "domain": self.domain, "n_regions": self.n_regions,
-                "n_mixed_cells": self.n_mixed_cells,
-                "last_fallback_fraction": self.last_fallback_fraction,
-                "table_bytes": int(self._maps.nbytes + self._pre.nbytes + self._on.nbytes
-                                   + self._sub.nbytes + self._table.nbytes)}
+    # coarse corners
+    ax0 = np.linspace(lo[0], hi[0], grid + 1)
+    ax1 = np.linspace(lo[1], hi[1], grid + 1)
+    c0, c1 = np.meshgrid(ax0, ax1, indexing="ij")
+    cid = ids_of(np.stack([c0.ravel(), c1.ravel()], axis=1)).reshape(grid + 1, grid + 1)
+    same = ((cid[:-1, :-1] == cid[1:, :-1]) & (cid[:-1, :-1] == cid[:-1, 1:])
+            & (cid[:-1, :-1] == cid[1:, 1:]))
+    coarse = np.where(same, cid[:-1, :-1], -1).astype(np.int32)
+    mixed = np.argwhere(~same)
+    sub = np.full((max(len(mixed), 1), subgrid, subgrid, 4), -1, dtype=np.int32)
+    h0 = (hi[0] - lo[0]) / grid
+    h1 = (hi[1] - lo[1]) / grid
+    frac = np.linspace(0.0, 1.0, subgrid + 1)
+    f0, f1 = np.meshgrid(frac, frac, indexing="ij")
+    per_cell = (subgrid + 1) ** 2
+    cells_per_block = max(1, block_points // per_cell)
+    for s in range(0, len(mixed), cells_per_block):
+        cells = mixed[s:s + cells_per_block]
+        p0 = lo[0] + (cells[:, 0, None, None] + f0[None]) * h0
+        p1 = lo[1] + (cells[:, 1, None, None] + f1[None]) * h1
+        sid = ids_of(np.stack([p0.ravel(), p1.ravel()], axis=1)).reshape(len(cells), subgrid + 1, subgrid + 1)
+        corners = np.stack([sid[:, :-1, :-1], sid[:, 1:, :-1], sid[:, :-1, 1:], sid[:, 1:, 1:]], axis=-1)
+        corners = -np.sort(-corners, axis=-1)                     # descending
+        dup = np.zeros(corners.shape, dtype=bool)
+        dup[..., 1:] = corners[..., 1:] == corners[..., :-1]
+        cand = np.where(dup, -1, corners)
+        cand = -np.sort(-cand, axis=-1)                           # distinct first, -1 padding last
+        uniform = cand[..., 1] == -1
+        cand[uniform, 1:] = -2
+        sub[s:s + len(cells)] = cand
+    coarse[mixed[:, 0], mixed[:, 1]] = -2 - np.arange(len(mixed), dtype=np.int32)
+    pats = np.array(store, dtype=np.uint8).reshape(len(store), -1)
+    maps, pre, on = affine_maps(ws, bs, pats)
+    lw, lb = linear_skip(net)  # the linear baseline adds to every region's map
+    maps[:, 0] += lb
+    maps[:, 1:] += lw[None]
+    return {"lo": lo.astype(np.float64), "inv_h": (grid / (hi - lo)).astype(np.float64),
+            "table": np.ascontiguousarray(coarse), "sub": np.ascontiguousarray(sub),
+            "maps": np.ascontiguousarray(maps, dtype=np.float32),  # (R, 3, P-2)
+            "pre": np.ascontiguousarray(pre, dtype=np.float64),    # (R, 3, H)
+            "on": np.ascontiguousarray(on, dtype=np.int8),         # (R, H)
+            "n_regions": int(len(store)), "n_mixed_cells": int(len(mixed)),
+            "domain": [(float(a), float(b)) for a, b in zip(lo, hi)]}

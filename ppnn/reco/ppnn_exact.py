@@ -1,7 +1,7 @@
 """The default PPNN inference: the exact piecewise-affine evaluation, its tables cached on disk.
 
 A ReLU PPNN of the two inputs (dx, dtheta) is piecewise affine in them;
-:class:`ppnn.nn.pwl.PiecewiseLinearPPNN` evaluates it exactly (7.6e-6 mm from
+:class:`ppnn.reco.ppnn_pwl.PiecewiseLinearPPNN` evaluates it exactly (7.6e-6 mm from
 torch float32 on 1.6 M tracks, ``bench/results/latest.json``) at about 10x
 torch's speed.  Building its region tables evaluates the network at ~3 M grid
 points (8 s on a quiet 2-core machine, over a minute when it is loaded), so the
@@ -10,7 +10,7 @@ tables are written once per model (and grid) to a cache directory, one folder of
 (``numpy.load(mmap_mode="c", allow_pickle=False)``: plain arrays, nothing unpickled).
 
 Networks with other inputs than two features use the fused numba float32
-forward pass (:class:`ppnn.nn.pwl.FusedPPNN`, the same float32 function as
+forward pass (:class:`ppnn.reco.ppnn_fused.FusedPPNN`, the same float32 function as
 torch).  torch (:class:`ppnn.reco.ppnn_estimator.PPNNEstimator`, method
 ``ppnn-torch``) stays the reference and the training path.
 
@@ -30,14 +30,17 @@ import numpy as np
 from ppnn.core.errors import ModelError
 from ppnn.io.atomic import atomic_dir
 from ppnn.nn.modelio import LoadedModel
-from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, dense_weights, input_normalisation, linear_skip
+from ppnn.nn.pwl import dense_weights, input_normalisation, linear_skip
+from ppnn.reco.ppnn_fused import FusedPPNN
+from ppnn.reco.ppnn_pwl import PiecewiseLinearPPNN
 
 __all__ = ["TABLE_VERSION", "cache_dir", "table_key", "exact_ppnn"]
 
 #: bump when the layout of the cached tables changes
 TABLE_VERSION = "pwl-tables/2"  # 2: a folder of .npy files (1: one .npz)
 
-_ARRAYS = ("_lo", "_inv_h", "_table", "_sub", "_maps", "_pre", "_on")
+#: the cached tables: one ``<name>.npy`` per name
+_ARRAYS = PiecewiseLinearPPNN.TABLE_ARRAYS
 
 
 def cache_dir() -> Path:
@@ -71,17 +74,9 @@ def _load(path: Path, net, features, z_mm) -> PiecewiseLinearPPNN | None:
     scalars = arrays.pop("scalars")
     if scalars.shape != (4,):
         return None
-    est = PiecewiseLinearPPNN.__new__(PiecewiseLinearPPNN)
-    est.features = tuple(features)
-    est._fused = FusedPPNN(net, features, z_mm)
-    est.z_mm = est._fused.z_mm
-    for k, v in arrays.items():
-        setattr(est, k, np.ascontiguousarray(v))  # an ndarray view of the mapping (no copy)
-    est.grid, est.subgrid, est.n_regions, est.n_mixed_cells = (int(v) for v in scalars)
-    hi = est._lo + est.grid / est._inv_h
-    est.domain = [(float(a), float(b)) for a, b in zip(est._lo, hi)]
-    est.last_fallback_fraction = float("nan")
-    return est
+    grid, subgrid, n_regions, n_mixed = (int(v) for v in scalars)
+    return PiecewiseLinearPPNN.from_tables(net, features, z_mm, arrays, grid=grid, subgrid=subgrid,
+                                           n_regions=n_regions, n_mixed_cells=n_mixed)
 
 
 def _save(est: PiecewiseLinearPPNN, path: Path) -> None:
@@ -90,16 +85,16 @@ def _save(est: PiecewiseLinearPPNN, path: Path) -> None:
     with atomic_dir(path, replace=True) as tmp:
         np.save(tmp / "scalars.npy",
                 np.array([est.grid, est.subgrid, est.n_regions, est.n_mixed_cells], dtype=np.int64))
-        for k in _ARRAYS:
-            np.save(tmp / f"{k}.npy", getattr(est, k))
+        for k, v in est.tables().items():
+            np.save(tmp / f"{k}.npy", v)
 
 
 def exact_ppnn(model: LoadedModel, z_mm: np.ndarray, *, grid: int = 256, subgrid: int = 8,
                half_width_sigma: float = 5.0, use_cache: bool = True):
     """The default PPNN estimator (method ``ppnn``) of a loaded model for planes ``z_mm`` (P,) mm.
 
-    Returns a :class:`~ppnn.nn.pwl.PiecewiseLinearPPNN` (two input features) or a
-    :class:`~ppnn.nn.pwl.FusedPPNN` (other features), renamed ``ppnn``, with
+    Returns a :class:`~ppnn.reco.ppnn_pwl.PiecewiseLinearPPNN` (two input features) or a
+    :class:`~ppnn.reco.ppnn_fused.FusedPPNN` (other features), renamed ``ppnn``, with
     ``model`` and ``inference`` (``"piecewise-affine"`` or ``"fused-float32"``)
     attributes.  Positions mm, angles rad.
 

@@ -36,13 +36,14 @@ import numpy as np
 
 from ppnn.core.errors import PPNNError
 from ppnn.nn.modelio import LoadedModel, ensure_loaded
-from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN
 from ppnn.reco.base import PathEstimator
 from ppnn.reco.csp import CSPEstimator
 from ppnn.reco.mlp import MLPEstimator
 from ppnn.reco.mlp_coefficients import MLPCoefficients, builtin_coefficients, coefficients_for
 from ppnn.reco.mlp_numba import FastMLPEstimator
 from ppnn.reco.mlp_reference import MLPReferenceEstimator
+from ppnn.reco.ppnn_fused import FusedPPNN
+from ppnn.reco.ppnn_pwl import PiecewiseLinearPPNN
 from ppnn.reco.ppnn_exact import exact_ppnn
 from ppnn.reco import scanner_methods as _scan
 from ppnn.reco.slp import SLPEstimator

@@ -1,4 +1,4 @@
-"""The fast PPNN kernels (ppnn.nn.pwl) compute the torch network's paths."""
+"""The fast PPNN estimators (ppnn.reco.ppnn_fused, ppnn.reco.ppnn_pwl; kernels in ppnn.nn.pwl) compute the torch network's paths."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ from estfix import Z, measurements, random_ppnn
 from estfix import args_of as _args
 from ppnn.nn.modelio import LoadedModel
 from ppnn.nn.network import PPNN, PPNNConfig
-from ppnn.nn.pwl import FusedPPNN, PiecewiseLinearPPNN, _affine_maps, _patterns, dense_weights
+from ppnn.nn.pwl import activation_patterns, affine_maps, dense_weights
+from ppnn.reco.ppnn_fused import FusedPPNN
+from ppnn.reco.ppnn_pwl import PiecewiseLinearPPNN
 from ppnn.reco.registry import make_estimator
 
 
@@ -59,7 +61,7 @@ def test_piecewise_region_maps_equal_network_at_random_points(net):
     ws, bs = dense_weights(net)
     rng = np.random.default_rng(5)
     f = np.stack([rng.normal(0, 3.6, 500), rng.normal(0, 0.0385, 500)], axis=1)
-    maps, pre, on = _affine_maps(ws, bs, _patterns(ws, bs, f))
+    maps, pre, on = affine_maps(ws, bs, activation_patterns(ws, bs, f))
     lin = maps[:, 0] + maps[:, 1] * f[:, :1] + maps[:, 2] * f[:, 1:]
     net64 = net.double()
     try:
