@@ -228,6 +228,59 @@ def _thresholds(score: np.ndarray, fractions: Sequence[float], ks: Sequence[floa
     return np.unique(np.r_[t, np.asarray(ks, dtype=np.float64), np.inf])
 
 
+def _filter_scores(ts: Any, estimators: Mapping[str, Any], filters: Sequence[tuple[str, str]], *, chunk: int,
+                   weighting: str) -> tuple[dict[tuple[str, str], np.ndarray], dict[str, dict]]:
+    """Per-track score (N,) of every ``(method, filter)`` pair, and the cut filters' fits (JSON).
+
+    The "core" and "rms" scores do not depend on the method (computed once each).
+    """
+    scores: dict[tuple[str, str], np.ndarray] = {}
+    fits: dict[str, dict] = {}
+    cut_cache: dict[str, np.ndarray] = {}
+    for m, f in filters:
+        if f in ("core", "rms"):
+            if f not in cut_cache:
+                cut_cache[f], fv = cut_score(ts, f)
+                fits[f] = {v: g.to_json_dict() for v, g in fv.items()}
+            scores[(m, f)] = cut_cache[f]
+        elif f == "sigma":
+            scores[(m, f)] = sigma_score(estimators[m], ts, chunk=chunk, weighting=weighting)
+        else:
+            scores[(m, f)] = oracle_score(estimators[m], ts, chunk=chunk, weighting=weighting)
+    return scores, fits
+
+
+def _curve_rows(dataset: str, thresholds: dict, sums: dict, counts: dict, boot: dict, boot_n: dict, *, n: int,
+                p: int, n_boot: int, ci: float, ks: Sequence[float]) -> tuple[list[dict], dict]:
+    """Table rows (:data:`EFFICIENCY_COLUMNS`) and ``{(method, filter): (J_kept, B)}`` replicates
+    from the per-threshold sums of squared errors (J, P) mm^2, counts (J,) and bootstrap sums."""
+    interior = slice(1, p - 1) if p > 2 else slice(None)
+    rows, reps = [], {}
+    for key in sums:
+        m, f = key
+        c_sum = np.cumsum(sums[key], axis=0)           # (J, P)
+        c_n = np.cumsum(counts[key])                   # (J,)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_rmse = np.sqrt(c_sum[:, interior] / c_n[:, None]).mean(axis=1)
+            if n_boot:
+                cb = np.cumsum(boot[key], axis=0)      # (J, B, P)
+                cbn = np.cumsum(boot_n[key], axis=0)   # (J, B)
+                r = np.sqrt(np.clip(cb[:, :, interior], 0, None) / cbn[:, :, None]).mean(axis=2)  # (J, B)
+                lo, hi = percentile_ci(r, ci, axis=1)
+            else:
+                r = np.zeros((c_n.size, 0))
+                lo = hi = np.full(c_n.size, np.nan)
+        keep = c_n > 0
+        reps[key] = r[keep]
+        for j in np.flatnonzero(keep):
+            t = float(thresholds[key][j])
+            is_k = f in ("core", "rms") and np.any(np.isclose(t, np.asarray(ks, dtype=float)))
+            rows.append({"dataset": dataset, "method": m, "filter": f, "threshold": t,
+                         "k": t if is_k else np.nan, "fraction_kept": float(c_n[j] / n), "n_kept": int(c_n[j]),
+                         "mean_rmse_mm": float(mean_rmse[j]), "ci_lo_mm": float(lo[j]), "ci_hi_mm": float(hi[j])})
+    return rows, reps
+
+
 def efficiency_curves(
     ts: Any,
     estimators: Mapping[str, Any],
@@ -276,20 +329,7 @@ def efficiency_curves(
     n = int(np.shape(ts.theta_in_rad)[0])
     if n < 10:
         raise PPNNError(f"efficiency_curves: {n} tracks; at least 10 are needed")
-    interior = slice(1, p - 1) if p > 2 else slice(None)
-    scores: dict[tuple[str, str], np.ndarray] = {}
-    fits: dict[str, dict] = {}
-    cut_cache: dict[str, np.ndarray] = {}
-    for m, f in filters:
-        if f in ("core", "rms"):
-            if f not in cut_cache:
-                cut_cache[f], fv = cut_score(ts, f)
-                fits[f] = {v: g.to_json_dict() for v, g in fv.items()}
-            scores[(m, f)] = cut_cache[f]
-        elif f == "sigma":
-            scores[(m, f)] = sigma_score(estimators[m], ts, chunk=chunk, weighting=weighting)
-        else:
-            scores[(m, f)] = oracle_score(estimators[m], ts, chunk=chunk, weighting=weighting)
+    scores, fits = _filter_scores(ts, estimators, filters, chunk=chunk, weighting=weighting)
     thresholds = {key: _thresholds(s, fractions, ks if key[1] in ("core", "rms") else ())
                   for key, s in scores.items()}
     bins = {key: np.searchsorted(thresholds[key], s, side="left") for key, s in scores.items()}
@@ -335,29 +375,7 @@ def efficiency_curves(
     if dataset is None:
         tm = getattr(ts, "meta", None)
         dataset = (f"{tm.phantom.get('name', 'phantom')}{tm.energy_MeV:g}_{tm.physics}" if tm is not None else "tracks")
-    rows, reps = [], {}
-    for key in scores:
-        m, f = key
-        c_sum = np.cumsum(sums[key], axis=0)           # (J, P)
-        c_n = np.cumsum(counts[key])                   # (J,)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean_rmse = np.sqrt(c_sum[:, interior] / c_n[:, None]).mean(axis=1)
-            if n_b:
-                cb = np.cumsum(boot[key], axis=0)      # (J, B, P)
-                cbn = np.cumsum(boot_n[key], axis=0)   # (J, B)
-                r = np.sqrt(np.clip(cb[:, :, interior], 0, None) / cbn[:, :, None]).mean(axis=2)  # (J, B)
-                lo, hi = percentile_ci(r, ci, axis=1)
-            else:
-                r = np.zeros((c_n.size, 0))
-                lo = hi = np.full(c_n.size, np.nan)
-        keep = c_n > 0
-        reps[key] = r[keep]
-        for j in np.flatnonzero(keep):
-            t = float(thresholds[key][j])
-            is_k = f in ("core", "rms") and np.any(np.isclose(t, np.asarray(ks, dtype=float)))
-            rows.append({"dataset": dataset, "method": m, "filter": f, "threshold": t,
-                         "k": t if is_k else np.nan, "fraction_kept": float(c_n[j] / n), "n_kept": int(c_n[j]),
-                         "mean_rmse_mm": float(mean_rmse[j]), "ci_lo_mm": float(lo[j]), "ci_hi_mm": float(hi[j])})
+    rows, reps = _curve_rows(dataset, thresholds, sums, counts, boot, boot_n, n=n, p=p, n_boot=n_b, ci=ci, ks=ks)
     table = pd.DataFrame(rows, columns=EFFICIENCY_COLUMNS)
     meta = {"seed": int(seed), "n_boot": n_b, "ci": float(ci), "n_tracks": n, "chunk": int(chunk),
             "filters": [list(k) for k in filters], "fits": fits, "build_seconds": time.perf_counter() - t0,
