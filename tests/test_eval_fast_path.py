@@ -22,7 +22,7 @@ from ppnn.eval._accumulate import accumulate_block, pairwise_plan, rmse_plan
 from ppnn.eval.cuts import CutDefinition
 from ppnn.eval.binned_sums import bootstrap_weights
 from ppnn.eval.evaluation import Evaluation, evaluate_trackset
-from ppnn.eval.stats import _POISSON1_CDF, poisson_bootstrap_weights
+from ppnn.eval.stats import POISSON1_CDF, poisson_bootstrap_weights
 
 
 class _Bent:
@@ -139,7 +139,7 @@ def test_kernel_sums_do_not_depend_on_the_thread_count():
 
 def test_poisson_weights_are_the_inverse_cdf():
     u = np.random.default_rng([4, 2]).random((7, 5000), dtype=np.float32)
-    expect = np.searchsorted(_POISSON1_CDF, u, side="right").astype(np.float32)
+    expect = np.searchsorted(POISSON1_CDF, u, side="right").astype(np.float32)
     got = poisson_bootstrap_weights(5000, 7, np.random.default_rng([4, 2]))
     assert got.dtype == np.float32 and np.array_equal(got, expect)
     assert abs(got.mean() - 1.0) < 0.02 and abs(got.var() - 1.0) < 0.05  # Poisson(1)

@@ -272,8 +272,8 @@ def _histories(inputs, args: argparse.Namespace, notes: dict[str, str]) -> None:
         except PPNNError as exc:
             notes[f"history/{model}"] = str(exc)
     if not inputs.histories:
-        inputs.skipped["fig-ppnn-hist"] = "; ".join(v for k, v in notes.items() if k.startswith("history/")) or \
-            "no model history found"
+        inputs.skipped["fig-ppnn-hist"] = "; ".join(dict.fromkeys(
+            v for k, v in notes.items() if k.startswith("history/"))) or "no model history found"
 
 
 def _read_bench(inputs, args: argparse.Namespace, st: _Settings, notes: dict[str, str]) -> str | None:

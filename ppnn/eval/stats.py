@@ -26,6 +26,7 @@ __all__ = [
     "histogram_with_errors",
     "binned_stats",
     "poisson_bootstrap_weights",
+    "POISSON1_CDF",
     "percentile_ci",
     "uniform_edges",
 ]
@@ -164,11 +165,11 @@ def poisson_bootstrap_weights(n_tracks: int, n_boot: int, rng: np.random.Generat
     counts above 12 (probability 1.4e-10) are capped at 12.
     """
     u = rng.random((n_boot, n_tracks), dtype=np.float32)
-    return _inverse_cdf(u, _POISSON1_CDF)
+    return _inverse_cdf(u, POISSON1_CDF)
 
 
 #: P(X <= k) of Poisson(1), k = 0..11, float32 (the inverse-CDF table of the bootstrap weights)
-_POISSON1_CDF = np.cumsum(np.exp(-1.0) / np.cumprod(np.r_[1.0, np.arange(1, 13)]))[:-1].astype(np.float32)
+POISSON1_CDF = np.cumsum(np.exp(-1.0) / np.cumprod(np.r_[1.0, np.arange(1, 13)]))[:-1].astype(np.float32)
 
 
 @njit(cache=True)

@@ -38,21 +38,17 @@ from ppnn.core.errors import PPNNError
 from ppnn.nn.epochs import column_stats, make_schedulers, run_epochs, torch_threads
 from ppnn.nn.modelio import META_FILE, save_model
 from ppnn.nn.network import PPNN, PPNNConfig, feature_matrix
-from ppnn.nn.plus import BASELINES as PLUS_BASELINES
-from ppnn.nn.plus import PLUS_HIDDEN
 from ppnn.nn.plus_training import train_plus
 from ppnn.nn.training_config import ARCHS, RECIPES, SCHEDULES, TrainConfig, TrainResult
 from ppnn.nn.training_data import (TrainingData, load_training_data, split_tracks, training_data_from_arrays,
                                    training_data_from_trackset)
 
-# RECIPES ... training_data_from_trackset: re-exported (they live in ppnn.nn.training_config,
-# ppnn.nn.training_data and ppnn.nn.plus), so ``ppnn.nn.training`` stays the one entry point
+# RECIPES ... training_data_from_trackset are re-exported (they live in ppnn.nn.training_config
+# and ppnn.nn.training_data), so ``ppnn.nn.training`` stays the one entry point of training
 __all__ = [
     "RECIPES",
     "SCHEDULES",
     "ARCHS",
-    "PLUS_BASELINES",
-    "PLUS_HIDDEN",
     "TrainConfig",
     "TrainingData",
     "TrainResult",

@@ -23,7 +23,7 @@ products.  :class:`FusedPlus` computes the same outputs with:
 
 The outputs differ from the reference by float32 rounding only (the same products in
 another association order): at most 2e-6 mm on the shipped models
-(``tests/test_reco_ppnn_plus_fused.py`` checks 1e-5 mm, the bound of issue 12).  Units:
+(``tests/test_reco_ppnn_plus_fused.py`` checks 1e-5 mm).  Units:
 features as :func:`ppnn.nn.plus.plus_features` (mm, rad, MeV); outputs in mm.
 """
 
