@@ -53,6 +53,8 @@ from ppnn.core.errors import PPNNError
 from ppnn.core.gaussian import fit_gaussian
 from ppnn.eval.cuts import CUT_VARIABLES, cut_deviations
 from ppnn.eval.stats import percentile_ci, poisson_bootstrap_weights
+from ppnn.reco.measured import MEASURED_READ_FIELDS
+from ppnn.reco.pipeline import entry_energy_for, predict_xy
 
 __all__ = [
     "FILTERS",
@@ -63,7 +65,6 @@ __all__ = [
     "EfficiencyCurves",
     "cut_score",
     "track_fields",
-    "predict_both",
     "sigma_score",
     "oracle_score",
     "efficiency_curves",
@@ -112,28 +113,17 @@ def cut_score(src: Any, sigma: str = "core", variables: Sequence[str] = CUT_VARI
 
 
 def track_fields(ts: Any, s: int, e: int) -> dict[str, np.ndarray]:
-    """The fields of tracks ``s:e`` every estimator may read (positions (n, P), angles, energies)."""
+    """The fields of tracks ``s:e`` every estimator may read: positions (n, P) mm, angles (rad),
+    energies (MeV) and, on a scanner's track set, its measured fields
+    (:data:`ppnn.reco.measured.MEASURED_READ_FIELDS`, fed to estimators of measured inputs by
+    :func:`ppnn.reco.pipeline.predict_xy`)."""
     out = {"x_mm": np.asarray(ts.x_mm[s:e], dtype=np.float32), "y_mm": np.asarray(ts.y_mm[s:e], dtype=np.float32)}
-    for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", "energy_in_MeV", "energy_out_MeV"):
+    for f in ("theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_out_rad", "energy_in_MeV", "energy_out_MeV",
+              *MEASURED_READ_FIELDS):
         a = getattr(ts, f, None)
         if a is not None:
             out[f] = np.asarray(a[s:e])
     return out
-
-
-def predict_both(est: Any, fields: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """``(x_pred, y_pred)`` (n, P) of one block: ``est.predict_xy`` when the estimator has it
-    (PPNN+), else ``est.predict`` per projection (with per-track energies for ``accepts_energy``)."""
-    joint = getattr(est, "predict_xy", None)
-    if joint is not None:
-        return joint(fields)
-    kw = {}
-    if getattr(est, "accepts_energy", False):
-        kw = {"energy_in_MeV": fields["energy_in_MeV"], "energy_out_MeV": fields["energy_out_MeV"]}
-    x, y = fields["x_mm"], fields["y_mm"]
-    px = est.predict(x[:, 0], fields["theta_in_rad"], x[:, -1], fields["theta_out_rad"], **kw)
-    py = est.predict(y[:, 0], fields["phi_in_rad"], y[:, -1], fields["phi_out_rad"], **kw)
-    return px, py
 
 
 def _weighted_score(blocks: Callable[[], Any], n: int, weighting: str) -> np.ndarray:
@@ -184,12 +174,13 @@ def oracle_score(est: Any, ts: Any, *, chunk: int = 20_000, weighting: str = "de
     n = int(np.shape(ts.theta_in_rad)[0])
     p = np.asarray(ts.z_mm).size
     inner = slice(1, p - 1) if p > 2 else slice(None)
+    e_in = entry_energy_for(ts)
 
     def blocks():
         for s in range(0, n, chunk):
             e = min(n, s + chunk)
             f = track_fields(ts, s, e)
-            px, py = predict_both(est, f)
+            px, py = predict_xy(est, f, energy_in_MeV=e_in)
             ex = (np.asarray(px, dtype=np.float32) - f["x_mm"])[:, inner].astype(np.float64)
             ey = (np.asarray(py, dtype=np.float32) - f["y_mm"])[:, inner].astype(np.float64)
             yield s, e, 0.5 * (np.square(ex) + np.square(ey))
@@ -235,6 +226,59 @@ def _thresholds(score: np.ndarray, fractions: Sequence[float], ks: Sequence[floa
     finite = score[np.isfinite(score)]
     t = np.quantile(finite, np.clip(np.asarray(fractions, dtype=np.float64), 0, 1)) if finite.size else np.array([])
     return np.unique(np.r_[t, np.asarray(ks, dtype=np.float64), np.inf])
+
+
+def _filter_scores(ts: Any, estimators: Mapping[str, Any], filters: Sequence[tuple[str, str]], *, chunk: int,
+                   weighting: str) -> tuple[dict[tuple[str, str], np.ndarray], dict[str, dict]]:
+    """Per-track score (N,) of every ``(method, filter)`` pair, and the cut filters' fits (JSON).
+
+    The "core" and "rms" scores do not depend on the method (computed once each).
+    """
+    scores: dict[tuple[str, str], np.ndarray] = {}
+    fits: dict[str, dict] = {}
+    cut_cache: dict[str, np.ndarray] = {}
+    for m, f in filters:
+        if f in ("core", "rms"):
+            if f not in cut_cache:
+                cut_cache[f], fv = cut_score(ts, f)
+                fits[f] = {v: g.to_json_dict() for v, g in fv.items()}
+            scores[(m, f)] = cut_cache[f]
+        elif f == "sigma":
+            scores[(m, f)] = sigma_score(estimators[m], ts, chunk=chunk, weighting=weighting)
+        else:
+            scores[(m, f)] = oracle_score(estimators[m], ts, chunk=chunk, weighting=weighting)
+    return scores, fits
+
+
+def _curve_rows(dataset: str, thresholds: dict, sums: dict, counts: dict, boot: dict, boot_n: dict, *, n: int,
+                p: int, n_boot: int, ci: float, ks: Sequence[float]) -> tuple[list[dict], dict]:
+    """Table rows (:data:`EFFICIENCY_COLUMNS`) and ``{(method, filter): (J_kept, B)}`` replicates
+    from the per-threshold sums of squared errors (J, P) mm^2, counts (J,) and bootstrap sums."""
+    interior = slice(1, p - 1) if p > 2 else slice(None)
+    rows, reps = [], {}
+    for key in sums:
+        m, f = key
+        c_sum = np.cumsum(sums[key], axis=0)           # (J, P)
+        c_n = np.cumsum(counts[key])                   # (J,)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_rmse = np.sqrt(c_sum[:, interior] / c_n[:, None]).mean(axis=1)
+            if n_boot:
+                cb = np.cumsum(boot[key], axis=0)      # (J, B, P)
+                cbn = np.cumsum(boot_n[key], axis=0)   # (J, B)
+                r = np.sqrt(np.clip(cb[:, :, interior], 0, None) / cbn[:, :, None]).mean(axis=2)  # (J, B)
+                lo, hi = percentile_ci(r, ci, axis=1)
+            else:
+                r = np.zeros((c_n.size, 0))
+                lo = hi = np.full(c_n.size, np.nan)
+        keep = c_n > 0
+        reps[key] = r[keep]
+        for j in np.flatnonzero(keep):
+            t = float(thresholds[key][j])
+            is_k = f in ("core", "rms") and np.any(np.isclose(t, np.asarray(ks, dtype=float)))
+            rows.append({"dataset": dataset, "method": m, "filter": f, "threshold": t,
+                         "k": t if is_k else np.nan, "fraction_kept": float(c_n[j] / n), "n_kept": int(c_n[j]),
+                         "mean_rmse_mm": float(mean_rmse[j]), "ci_lo_mm": float(lo[j]), "ci_hi_mm": float(hi[j])})
+    return rows, reps
 
 
 def efficiency_curves(
@@ -285,20 +329,7 @@ def efficiency_curves(
     n = int(np.shape(ts.theta_in_rad)[0])
     if n < 10:
         raise PPNNError(f"efficiency_curves: {n} tracks; at least 10 are needed")
-    interior = slice(1, p - 1) if p > 2 else slice(None)
-    scores: dict[tuple[str, str], np.ndarray] = {}
-    fits: dict[str, dict] = {}
-    cut_cache: dict[str, np.ndarray] = {}
-    for m, f in filters:
-        if f in ("core", "rms"):
-            if f not in cut_cache:
-                cut_cache[f], fv = cut_score(ts, f)
-                fits[f] = {v: g.to_json_dict() for v, g in fv.items()}
-            scores[(m, f)] = cut_cache[f]
-        elif f == "sigma":
-            scores[(m, f)] = sigma_score(estimators[m], ts, chunk=chunk, weighting=weighting)
-        else:
-            scores[(m, f)] = oracle_score(estimators[m], ts, chunk=chunk, weighting=weighting)
+    scores, fits = _filter_scores(ts, estimators, filters, chunk=chunk, weighting=weighting)
     thresholds = {key: _thresholds(s, fractions, ks if key[1] in ("core", "rms") else ())
                   for key, s in scores.items()}
     bins = {key: np.searchsorted(thresholds[key], s, side="left") for key, s in scores.items()}
@@ -314,12 +345,13 @@ def efficiency_curves(
             bn[j] = w[:, b == j].sum(axis=1)
         boot_n[key] = bn
     methods = list(dict.fromkeys(m for m, _ in filters))
+    e_in = entry_energy_for(ts)
     for s in range(0, n, chunk):
         e = min(n, s + chunk)
         fields = track_fields(ts, s, e)
         wc = w[:, s:e]
         for m in methods:
-            px, py = predict_both(estimators[m], fields)
+            px, py = predict_xy(estimators[m], fields, energy_in_MeV=e_in)
             ex = np.asarray(px, dtype=np.float32) - fields["x_mm"]
             ey = np.asarray(py, dtype=np.float32) - fields["y_mm"]
             sq = 0.5 * (ex * ex + ey * ey)  # (n, P) mm^2
@@ -343,29 +375,7 @@ def efficiency_curves(
     if dataset is None:
         tm = getattr(ts, "meta", None)
         dataset = (f"{tm.phantom.get('name', 'phantom')}{tm.energy_MeV:g}_{tm.physics}" if tm is not None else "tracks")
-    rows, reps = [], {}
-    for key in scores:
-        m, f = key
-        c_sum = np.cumsum(sums[key], axis=0)           # (J, P)
-        c_n = np.cumsum(counts[key])                   # (J,)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean_rmse = np.sqrt(c_sum[:, interior] / c_n[:, None]).mean(axis=1)
-            if n_b:
-                cb = np.cumsum(boot[key], axis=0)      # (J, B, P)
-                cbn = np.cumsum(boot_n[key], axis=0)   # (J, B)
-                r = np.sqrt(np.clip(cb[:, :, interior], 0, None) / cbn[:, :, None]).mean(axis=2)  # (J, B)
-                lo, hi = percentile_ci(r, ci, axis=1)
-            else:
-                r = np.zeros((c_n.size, 0))
-                lo = hi = np.full(c_n.size, np.nan)
-        keep = c_n > 0
-        reps[key] = r[keep]
-        for j in np.flatnonzero(keep):
-            t = float(thresholds[key][j])
-            is_k = f in ("core", "rms") and np.any(np.isclose(t, np.asarray(ks, dtype=float)))
-            rows.append({"dataset": dataset, "method": m, "filter": f, "threshold": t,
-                         "k": t if is_k else np.nan, "fraction_kept": float(c_n[j] / n), "n_kept": int(c_n[j]),
-                         "mean_rmse_mm": float(mean_rmse[j]), "ci_lo_mm": float(lo[j]), "ci_hi_mm": float(hi[j])})
+    rows, reps = _curve_rows(dataset, thresholds, sums, counts, boot, boot_n, n=n, p=p, n_boot=n_b, ci=ci, ks=ks)
     table = pd.DataFrame(rows, columns=EFFICIENCY_COLUMNS)
     meta = {"seed": int(seed), "n_boot": n_b, "ci": float(ci), "n_tracks": n, "chunk": int(chunk),
             "filters": [list(k) for k in filters], "fits": fits, "build_seconds": time.perf_counter() - t0,
