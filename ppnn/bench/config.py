@@ -93,7 +93,7 @@ class BenchConfig:
         Time budget per method: a method whose warm-up call takes w seconds gets
         ``max(1, budget_s // w)`` repeats at most (the count is recorded).
     pwl_grid, pwl_subgrid : int
-        Grid of ``ppnn-pwl`` (:class:`ppnn.nn.pwl.PiecewiseLinearPPNN`).
+        Grid of ``ppnn-pwl`` (:class:`ppnn.reco.ppnn_pwl.PiecewiseLinearPPNN`).
     plus_model_dir : str or None
         PPNN+ model of the ``ppnn-plus*`` rows; None: the shipped PPNN+ for the energy and
         planes (``select_shipped_model(arch="ppnn-plus")``, full physics).
