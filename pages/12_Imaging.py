@@ -1,4 +1,4 @@
-"""Imaging: proton radiographs and CT slices of voxel phantoms along each estimator's paths (issue 13)."""
+"""Imaging: proton radiographs and CT slices of voxel phantoms along each estimator's paths."""
 
 from __future__ import annotations
 

@@ -16,10 +16,13 @@ st.caption("Both data sets are reconstructed with the 230 MeV water model (as in
            "phantom differs from its training phantom, which is flagged, not refused.")
 results = []
 for n in need:
-    r = panels.evaluation_ui(ctx, by_name[n], methods=("mlp", "ppnn"), require=("mlp", "ppnn"))
+    r = panels.evaluation_ui(ctx, by_name[n], methods=("mlp", "ppnn"), require=("mlp", "ppnn"),
+                             show_calibration=False)
     if r is None:
         st.stop()
     results.append(r)
+for note in dict.fromkeys(r.mlp_note for r in results if r.mlp_note):  # one caption per calibration used
+    st.caption(note)
 with panels.user_errors("slab comparison"):
     red, fig, summary = cached.slab_fig(tuple(r.keys for r in results), tuple(r.ev for r in results), ctx.cut_k)
     panels.show_figure("fig-230mev", fig, red, page="slab", title="Water vs slab phantom", summary=summary)

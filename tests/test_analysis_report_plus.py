@@ -1,4 +1,4 @@
-"""The report's PPNN+ figures (issue 12): efficiency curves with their table, the reliability diagram."""
+"""The report's PPNN+ figures: efficiency curves with their table, the reliability diagram."""
 
 from __future__ import annotations
 

@@ -109,7 +109,7 @@ def test_scanner_variant_replaces_every_plane() -> None:
     assert [p.distance_mm for p in sc.upstream] == [150.0, 50.0]
 
 
-# ------------------------------------------------------------------ comparison and degradation (issue 11 item 4)
+# ------------------------------------------------------------------ comparison and degradation
 IDEAL_MODEL = SHIPPED_MODELS_DIR / "ppnn-water200-full"
 
 

@@ -1,4 +1,4 @@
-"""The Imaging page (issue 13, item 7) under AppTest with tiny sizes, and its view helpers.
+"""The Imaging page under AppTest with tiny sizes, and its view helpers.
 
 The page is a thin layer: ``ppnn.app.imaging_view`` calls ``ppnn.imaging`` and
 ``ppnn.analysis.imaging``; ``ppnn.app.cached`` caches them on the widget values.

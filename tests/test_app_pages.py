@@ -607,7 +607,7 @@ def test_second_derivative_view_subsamples_and_says_so():
     assert note_all == f"all {n_improved:,} tracks with delta-RMSE < 0"
 
 
-# ------------------------------------------------------------------------------------------ issue 10
+# ------------------------------------------------------------------------------------------ page behaviour and figure cosmetics
 def test_track_explorer_redraw_button_steps_the_seed(app_env):
     """Re-draw sets the seed widget through a callback (it crashed with
     StreamlitWidgetAlreadyInstantiatedError) and draws other tracks."""
@@ -727,7 +727,7 @@ def test_figures_use_their_own_layout_not_streamlits_theme(app_env):
     assert charts and all(c.proto.theme == "" for c in charts), [c.proto.theme for c in charts]
 
 
-def test_figure_cosmetics_of_issue_10():
+def test_figure_cosmetics():
     """Example-track panel titles on two short lines (no 'nan'); the error-vs-deviation right log
     axis with its own ticks, not the primary axis's grid (which gave labels like 1.078686)."""
     from ppnn.analysis.error_vs_deviation import error_vs_deviation_figure, error_vs_deviation_table

@@ -1,4 +1,4 @@
-"""PPNN+ in the app (issue 12 item 6): sidebar method, predicted sigma on the RMSE page, efficiency
+"""PPNN+ in the app: sidebar method, predicted sigma on the RMSE page, efficiency
 curves, the track explorer's sigma band, and "unavailable" (not an exception) for a set without a model."""
 
 from __future__ import annotations
@@ -9,7 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ppnn.analysis.filter_figures import add_sigma_band, efficiency_summary, sigma_summary
+from ppnn.analysis.calibration_figures import sigma_summary
+from ppnn.analysis.examples import add_sigma_band
+from ppnn.analysis.filter_figures import efficiency_summary
 from ppnn.app import settings, state
 
 from test_app_pages import _assert_clean, _run, _spec, _texts  # the suite's AppTest helpers

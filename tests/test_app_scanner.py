@@ -1,4 +1,4 @@
-"""The Scanner page (issue 11, item 5) under AppTest with tiny sizes, and its view helpers.
+"""The Scanner page under AppTest with tiny sizes, and its view helpers.
 
 The page is a thin layer: ``ppnn.app.scanner_view`` builds the scanner (``ppnn.sim.scanner``),
 simulates (``ppnn.sim.transport``) and tabulates (``ppnn.analysis.scanner_figures``); ``ppnn.app.cached``

@@ -6,6 +6,8 @@ groups by rank: 10 quantiles (figure a), or quartiles with the last quartile (th
 largest improvements) split in two halves (figure b, fractions 0-25-50-75-87.5-100
 %).  One track per group is drawn at random with a seeded generator, and its true
 path is shown with the MLP and PPNN estimates in the x-z plane.
+:func:`add_sigma_band` draws an estimator's +-1 predicted sigma band (mm) around its
+path in such a track figure.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from ppnn.analysis import style
 from ppnn.core.errors import PPNNError
 
 __all__ = ["group_fractions", "quantile_groups", "pick_tracks_by_quantile", "examples_table", "examples_figure",
-           "with_grid"]
+           "with_grid", "add_sigma_band"]
 
 QUARTILES_SPLIT = "quartiles-split"
 
@@ -197,4 +199,26 @@ def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks whe
                              height=320 * n_rows + 80)
     if title:
         fig.update_layout(margin_t=95)  # room between the title and the two-line panel titles
+    return fig
+
+
+def add_sigma_band(fig: go.Figure, z_mm: np.ndarray, path_mm: np.ndarray, sigma_mm: np.ndarray, *,
+                   method: str = "ppnn-plus", row: int = 1, col: int = 1, showlegend: bool = True) -> go.Figure:
+    """Add the band ``path +- sigma`` (mm) of one track to panel (row, col); returns ``fig``.
+
+    ``z_mm``, ``path_mm`` (P,); ``sigma_mm`` (P-2,) at the interior planes (zero width at the
+    measured endpoints) or (P,).
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    x = np.asarray(path_mm, dtype=np.float64)
+    s = np.asarray(sigma_mm, dtype=np.float64)
+    if s.shape == (z.size - 2,):
+        s = np.r_[0.0, s, 0.0]
+    if x.shape != z.shape or s.shape != z.shape:
+        raise PPNNError(f"add_sigma_band: path {x.shape} and sigma {np.shape(sigma_mm)} do not fit {z.size} planes")
+    color = style.method_color(method)
+    fig.add_trace(go.Scatter(x=np.r_[z, z[::-1]], y=np.r_[x + s, (x - s)[::-1]], fill="toself",
+                             fillcolor=style.rgba(color, 0.2), line=dict(width=0), hoverinfo="skip",
+                             name=f"{style.method_label(method)} +-1 sigma", legendgroup=f"{method}-sigma",
+                             showlegend=showlegend), row=row, col=col)
     return fig

@@ -11,12 +11,12 @@ Figure ids (from the study's labels): ``fig-rmse``, ``fig-ppnn-hist``,
 ``fig-delta``, ``fig-delta-error-a`` (dtheta), ``fig-delta-error-b`` (dx),
 ``fig-delta-rmse``, ``fig-examples-a`` (10 quantiles), ``fig-examples-b``
 (quartiles, last split), ``fig-second-der``, ``fig-230mev``, ``sec-times``; PPNN+
-(issue 12): its curves in ``fig-rmse`` when evaluated, ``fig-efficiency`` (RMSE vs
+(the estimator that predicts its own uncertainty): its curves in ``fig-rmse`` when evaluated, ``fig-efficiency`` (RMSE vs
 fraction of protons kept: MLP and PPNN with k-sigma cuts, PPNN+ with its learned filter;
 figure and table) and ``fig-reliability`` (predicted vs observed coverage); and
 ``tab-reproduction``: the study's quantitative claims beside ours under the four
 cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction_table`); and
-``fig-scanner`` (issue 11): the study's PPNN (trained on ideal data) on a scanner's measured
+``fig-scanner`` (a real scanner): the study's PPNN (trained on ideal data) on a scanner's measured
 inputs beside the PPNN trained on that scanner and the tracker-aware MLP
 (:func:`ppnn.analysis.scanner_figures.degradation_figure`, from the result file of
 ``scripts/train_scanner_ppnn.py``).
@@ -41,6 +41,7 @@ import pandas as pd
 
 from ppnn.analysis import (
     delta_rmse as dr,
+    calibration_figures as cf,
     filter_figures as ef,
     reproduction_table as rp,
     scanner_figures as scn,
@@ -76,10 +77,10 @@ FIGURE_TITLES: dict[str, str] = {
     "fig-230mev": "Water vs slab phantom at 230 MeV (fig:230mev)",
     "sec-times": "Execution time per method (sec:times)",
     "tab-reproduction": "The study's quantitative claims beside ours, under four cut definitions",
-    "fig-efficiency": "RMSE vs fraction of protons kept: k-sigma cuts and PPNN+'s learned filter (issue 12)",
-    "fig-reliability": "Reliability of PPNN+'s predicted uncertainty (issue 12)",
-    "fig-scanner": "Measured inputs: the study's PPNN (ideal data) vs the PPNN trained on the scanner (issue 11)",
-    "fig-scanner-3sigma": "The same with 3 sigma cuts on the measured energy and angles (issue 11)",
+    "fig-efficiency": "RMSE vs fraction of protons kept: k-sigma cuts and PPNN+'s learned filter",
+    "fig-reliability": "Reliability of PPNN+'s predicted uncertainty",
+    "fig-scanner": "Measured inputs: the study's PPNN (ideal data) vs the PPNN trained on the scanner",
+    "fig-scanner-3sigma": "The same with 3 sigma cuts on the measured energy and angles",
 }
 
 
@@ -143,9 +144,9 @@ _KEY_TABLES = (("fig-rmse", "Mean RMSE over interior planes per method and cut",
                ("fig-230mev", "Reduction of RMSE by PPNN over MLP", "summary"),
                ("sec-times", "Execution time", ""),
                ("tab-reproduction", "The study's claims beside ours (four cut definitions)", "summary"),
-               ("fig-efficiency", "Mean RMSE at a fraction of protons kept (issue 12)", "summary"),
+               ("fig-efficiency", "Mean RMSE at a fraction of protons kept", "summary"),
                ("fig-reliability", "Coverage of PPNN+'s predicted intervals, pooled over 10-190 mm", ""),
-               ("fig-scanner", "Mean RMSE at 10-190 mm on a scanner's measured inputs (issue 11)", "summary"))
+               ("fig-scanner", "Mean RMSE at 10-190 mm on a scanner's measured inputs", "summary"))
 
 
 def _records(df: pd.DataFrame) -> list[dict]:
@@ -382,7 +383,7 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
     if inputs.reproduction:  # without summaries: not part of this report (the CLI says why in skipped)
         attempt("tab-reproduction", f_repro)
 
-    # 11. PPNN+ (issue 12): efficiency curves and the reliability diagram
+    # 11. PPNN+: efficiency curves and the reliability diagram
     def f_efficiency():
         if inputs.efficiency is None:
             raise PPNNError("no efficiency curves were computed (needs the MLP, PPNN or PPNN+ on the full set)")
@@ -399,7 +400,7 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
         if not inputs.calibrations:
             raise PPNNError("PPNN+ was not evaluated (no PPNN+ model for the data sets)")
         rel = pd.concat([c.reliability() for c in inputs.calibrations.values()], ignore_index=True)
-        fig = ef.reliability_figure(rel, title=FIGURE_TITLES["fig-reliability"])
+        fig = cf.reliability_figure(rel, title=FIGURE_TITLES["fig-reliability"])
         items.append(FigureExport("fig-reliability", fig, {"": rel}))
         keys["reliability"] = _records(rel)
         keys["one_sigma_coverage"] = {d: c.one_sigma() for d, c in inputs.calibrations.items()}
@@ -407,7 +408,7 @@ def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.
     if inputs.calibrations:
         attempt("fig-reliability", f_reliability)
 
-    # 12. a real scanner (issue 11): trained on ideal data vs on the scanner, measured inputs
+    # 12. a real scanner: trained on ideal data vs on the scanner, measured inputs
     def f_scanner():
         q = inputs.scanner_quality
         table = pd.DataFrame(q["table"])

@@ -19,8 +19,8 @@ import numpy as np
 import pandas as pd
 import plotly.graph_objects as go
 
+from ppnn.analysis import style
 from ppnn.analysis.style import apply_layout
-from ppnn.core.errors import PPNNError
 from ppnn.eval.cuts import ALL_CUT_DEFINITIONS, CutDefinition
 from ppnn.eval.reproduction import CLAIMS, REPRODUCTION_COLUMNS
 
@@ -31,9 +31,7 @@ _COLORS = {"core/all": "#1f4e9c", "core/study": "#6fa8dc", "rms/all": "#b45309",
 
 
 def _check(table: pd.DataFrame) -> None:
-    missing = [c for c in REPRODUCTION_COLUMNS if c not in table.columns]
-    if missing:
-        raise PPNNError(f"reproduction table: missing columns {missing}")
+    style.require_columns(table, REPRODUCTION_COLUMNS, "reproduction table")
 
 
 def _digits(unit: str) -> int:

@@ -215,7 +215,7 @@ def tracker_sweep_table(parameter: str = "sigma_p_mm", values: Sequence[float] =
 
     Parameters
     ----------
-    parameter : ``"sigma_p_mm"`` (mm, 0 to 0.3 in the issue) or ``"x_over_X0"`` (0 to 0.01 per plane).
+    parameter : ``"sigma_p_mm"`` (mm, 0 to 0.3) or ``"x_over_X0"`` (0 to 0.01 per plane).
     base : the scanner (or a shipped name) whose planes are varied; the other parameter keeps its value.
     n_protons, energy_MeV, thickness_mm, physics, seed : the simulation of each point (water
         phantom; the same seed for every point, so the points share their phantom stream).

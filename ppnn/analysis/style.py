@@ -6,7 +6,10 @@ Labels avoid LaTeX so that static export needs no MathJax (kaleido runs offline)
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import plotly.graph_objects as go
+
+from ppnn.core.errors import PPNNError
 
 from ppnn.eval.cuts import cut_label  # re-exported: the figures' cut labels
 
@@ -23,6 +26,7 @@ __all__ = [
     "rgba",
     "log_safe",
     "log_range",
+    "require_columns",
 ]
 
 METHOD_COLORS: dict[str, str] = {
@@ -107,3 +111,11 @@ def apply_layout(fig: go.Figure, *, title: str | None = None, width: int = 900, 
         margin=dict(l=70, r=70, t=60 if title else 30, b=60),
     )
     return fig
+
+
+def require_columns(df: pd.DataFrame, columns: list[str], what: str) -> None:
+    """Raise :class:`~ppnn.core.errors.PPNNError` ``"{what}: missing columns [...]"`` unless
+    ``df`` has every one of ``columns``."""
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise PPNNError(f"{what}: missing columns {missing}")

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
-from ppnn.analysis import filter_figures as efficiency_figs
+from ppnn.analysis import calibration_figures, filter_figures as efficiency_figs
 from ppnn.app import discovery, scanner_view, views
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.evalmerge import merge_evaluations, select_methods
@@ -336,10 +336,10 @@ def rmse_sigma_fig(keys: tuple, _evs: tuple, ks: tuple, methods: tuple, bands: b
     """``rmse_fig`` with the predicted sigma of the methods that have one (PPNN+) drawn beside their
     RMSE: ``(table, figure, summary, sigma table, sigma summary)`` (the last two None without one)."""
     df, fig, summary = views.rmse_view(list(_evs), ks, methods, bands=bands)
-    sig = efficiency_figs.sigma_vs_depth_table(list(_evs), ks, methods)
+    sig = calibration_figures.sigma_vs_depth_table(list(_evs), ks, methods)
     if not len(sig):
         return df, fig, summary, None, None
-    return df, efficiency_figs.add_sigma_traces(fig, sig), summary, sig, efficiency_figs.sigma_summary(sig)
+    return df, calibration_figures.add_sigma_traces(fig, sig), summary, sig, calibration_figures.sigma_summary(sig)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
@@ -423,7 +423,7 @@ def rmse_scatter_fig(keys: tuple, _ev, variable: str, methods: tuple, direction:
     return views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
 
 
-# ---------------------------------------------------------------- efficiency curves (issue 12)
+# ---------------------------------------------------------------- efficiency curves (PPNN+'s learned filter)
 @st.cache_resource(show_spinner=False)
 def _efficiency_store():
     """The process-wide store of efficiency curves (4 entries of a few hundred kB)."""
@@ -514,7 +514,7 @@ def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -
     return _imaging_view().export_bytes(_result, method, fmt)
 
 
-# ---------------------------------------------------------------- scanner (issue 11; ppnn.app.scanner_view)
+# ---------------------------------------------------------------- scanner (ppnn.app.scanner_view)
 @st.cache_resource(show_spinner=False)
 def _scanner_store():
     """The process-wide store of the Scanner page's simulations (4 entries of a few 10^4 tracks)."""

@@ -36,6 +36,7 @@ __all__ = [
     "ensure_dataset_ui",
     "resolve_model",
     "evaluation_ui",
+    "cite_paper",
 ]
 
 _LOG = logging.getLogger("ppnn.app")
@@ -242,6 +243,19 @@ class EvalResult:
     meta: dict
     missing: dict = field(default_factory=dict)
     plus_dir: tuple | None = None  # PPNN+ model stamp (the data set's shipped PPNN+), None without one
+    mlp_note: str | None = None  # which MLP calibration the evaluation uses (shown under it), None without MLP
+
+
+#: a citation of the repository's physics reference file -> the paper that section summarises
+_PAPER_CITATIONS = {" (REFERENCE.md section 4)": " for the most likely path of Schulte et al. 2008, Med. Phys. 35, 4849"}
+
+
+def cite_paper(text: str) -> str:
+    """``text`` with citations of the physics reference file (which a user of the app does not have)
+    replaced by the paper they stand for (the MLP coefficients: Schulte et al. 2008)."""
+    for ref, paper in _PAPER_CITATIONS.items():
+        text = text.replace(ref, paper)
+    return text
 
 
 def resolve_model(ctx, dmeta: dict, *, quiet: bool = False):
@@ -287,22 +301,25 @@ def resolve_plus_model(ctx, dmeta: dict):
     return entry, None if entry is not None else f"model {Path(path).name}: its meta.json is not readable"
 
 
-def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None):
+def evaluation_ui(ctx, entry=None, *, methods=None, require=(), model=None, show_calibration=True):
     """Generate (if needed) and evaluate a data set; returns an :class:`EvalResult` or None.
 
     Each method is evaluated once per (data set, model) with a progress bar and
     cached (``cached.method_evaluation``); later cut or method changes reuse it.
     ``require`` lists methods the page cannot do without (their absence is shown).
+    ``show_calibration=False``: the MLP calibration note is not shown (it is in
+    :attr:`EvalResult.mlp_note`, for a page that evaluates several data sets).
 
     Everything it shows (progress bars, notes, warnings) goes into one container, so
     the elements that follow on the page keep their place from run to run: an open
     tab stays open when a progress bar of the first run is gone.
     """
     with st.container():
-        return _evaluation_ui(ctx, entry, methods=methods, require=require, model=model)
+        return _evaluation_ui(ctx, entry, methods=methods, require=require, model=model,
+                              show_calibration=show_calibration)
 
 
-def _evaluation_ui(ctx, entry, *, methods, require, model):
+def _evaluation_ui(ctx, entry, *, methods, require, model, show_calibration):
     entry = entry or ctx.dataset
     path = ensure_dataset_ui(ctx, entry)
     if path is None:
@@ -359,8 +376,9 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
     for m in wanted:
         if m in missing:
             (st.warning if m in require else st.caption)(f"{state.METHOD_LABELS[m]} not shown: {missing[m]}")
-    if "mlp" in done:
-        st.caption(ests.notes["mlp"])
+    mlp_note = cite_paper(ests.notes["mlp"]) if "mlp" in done else None
+    if mlp_note and show_calibration:
+        st.caption(mlp_note)
     if not done:
         st.warning("None of the selected methods can be evaluated on this data set.")
         return None
@@ -369,4 +387,4 @@ def _evaluation_ui(ctx, entry, *, methods, require, model):
     ev = cached.merged_evaluation(file, model_dir, tuple(done), n_boot, cut, plus_dir)
     return EvalResult(ev=ev, keys=(file, model_dir, tuple(done), n_boot, cut.key, plus_dir), file=file,
                       model_dir=model_dir, model_name=m_entry.name if m_entry else None, dataset_label=entry.label,
-                      meta=dmeta, missing=missing, plus_dir=plus_dir)
+                      meta=dmeta, missing=missing, plus_dir=plus_dir, mlp_note=mlp_note)

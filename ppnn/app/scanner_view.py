@@ -1,5 +1,5 @@
 """The Scanner page's computations and figures (no Streamlit): pick or edit a scanner, simulate a
-small set through it, and compare the path estimators on what it measures (issue 11).
+small set through it, and compare the path estimators on what it measures.
 
 Thin layer over :mod:`ppnn.sim.scanner` (the validated description), :func:`ppnn.sim.transport.simulate`
 and :mod:`ppnn.analysis.scanner_figures` (tables and figures); :mod:`ppnn.app.cached` keys these functions on

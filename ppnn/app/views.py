@@ -19,9 +19,9 @@ import plotly.graph_objects as go
 from ppnn.analysis import style
 from ppnn.analysis.delta_rmse import delta_rmse, delta_rmse_figure, delta_rmse_tables
 from ppnn.analysis.deviations import deviation_figure, deviation_tables
-from ppnn.analysis.filter_figures import add_sigma_band
 from ppnn.analysis.error_vs_deviation import error_vs_deviation_figure, error_vs_deviation_table
 from ppnn.analysis.examples import (
+    add_sigma_band,
     examples_figure,
     examples_table,
     group_fractions,
