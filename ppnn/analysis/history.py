@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -12,7 +12,8 @@ from ppnn.analysis import style
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.nn.modelio import read_history
 
-__all__ = ["history_table", "history_from_meta", "history_from_model_dir", "history_figure"]
+__all__ = ["history_table", "history_from_meta", "history_from_records", "history_from_model_dir", "history_figure",
+           "models_history_figure"]
 
 
 def history_table(train_loss: np.ndarray, val_loss: np.ndarray | None = None,
@@ -84,6 +85,14 @@ def history_from_meta(meta: Mapping) -> pd.DataFrame:
     return history_table(tr, va, None if ep is None else ep.astype(np.int64))
 
 
+def history_from_records(records: Sequence[Mapping]) -> pd.DataFrame:
+    """History table from per-epoch records (``history.json`` rows: ``train_loss``, optional
+    ``val_loss`` and ``epoch``)."""
+    h = pd.DataFrame(list(records))
+    return history_table(h["train_loss"].to_numpy(), h["val_loss"].to_numpy() if "val_loss" in h else None,
+                         h["epoch"].to_numpy() if "epoch" in h else None)
+
+
 def history_from_model_dir(model_dir) -> pd.DataFrame:
     """History table of a model directory's ``history.json`` (:func:`ppnn.nn.modelio.read_history`).
 
@@ -104,4 +113,16 @@ def history_figure(df: pd.DataFrame, *, title: str | None = "PPNN training histo
                                  line=dict(color=colors.get(split), width=2)))
     fig.update_xaxes(title_text="epoch")
     fig.update_yaxes(title_text="loss (MSE)", type="log" if log_y else "linear")
+    return style.apply_layout(fig, title=title)
+
+
+def models_history_figure(df: pd.DataFrame, *, title: str | None = "PPNN training history") -> go.Figure:
+    """Loss per epoch of several models (``df``: :func:`history_table` rows with a ``model`` column),
+    one line per (model, split): solid train, dashed validation; log y axis."""
+    fig = go.Figure()
+    for (model, split), g in df.groupby(["model", "split"], sort=False):
+        fig.add_trace(go.Scatter(x=g["epoch"].to_numpy(), y=g["loss"].to_numpy(), mode="lines",
+                                 name=f"{model} {split}", line=dict(dash="solid" if split == "train" else "dash")))
+    fig.update_yaxes(type="log", title_text="loss (MSE)")
+    fig.update_xaxes(title_text="epoch")
     return style.apply_layout(fig, title=title)

@@ -31,7 +31,7 @@ import html
 import json
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,30 +39,19 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ppnn.analysis import (
-    delta_rmse as dr,
-    calibration_figures as cf,
-    filter_figures as ef,
-    reproduction_table as rp,
-    scanner_figures as scn,
-    deviations as dv,
-    error_vs_deviation as evd,
-    examples as ex,
-    rmse as rm,
-    second_derivative as sd,
-    slab as sl,
-    timing as tm,
-)
+from ppnn.analysis import examples as ex, figure_views as fv, second_derivative as sd
 from ppnn.eval.cuts import DEFAULT_CUT, CutDefinition
 from ppnn.eval.evaluation import Evaluation
 from ppnn.eval.reproduction import CutSummary, most_likely_definition, reproduction_table
-from ppnn.eval.rmse_tables import rmse_summary
 from ppnn.analysis.export import FigureExport, check_export_available, export_all
 from ppnn.core.errors import PPNNError
 from ppnn.core.gaussian import fit_gaussian
 from ppnn.io.atomic import write_text_atomic
 
-__all__ = ["ReportInputs", "ReportResult", "build_report", "write_report", "FIGURE_TITLES"]
+__all__ = ["ReportInputs", "ReportResult", "build_report", "write_report", "FIGURE_TITLES", "REPORT_FIGURES"]
+
+#: figure id -> the function that draws it (the app draws with the same functions)
+_VIEWS = fv.FIGURE_VIEWS
 
 FIGURE_TITLES: dict[str, str] = {
     "fig-rmse": "RMSE vs depth, EM and full physics, sigma cuts (fig:rmse)",
@@ -167,288 +156,202 @@ def _need(inputs: ReportInputs, ds: str, methods: Sequence[str] = ()) -> Evaluat
     return ev
 
 
+@dataclass
+class _Build:
+    """What the report's figure functions share: the inputs, the options, the results so far."""
+
+    inputs: ReportInputs
+    ks: Sequence[float | None]
+    seed: int
+    direction: str
+    items: list[FigureExport] = field(default_factory=list)
+    keys: dict[str, Any] = field(default_factory=dict)
+    fits: dict[str, Any] = field(default_factory=dict)
+
+    def full(self) -> tuple[Evaluation, dict]:
+        """The full-physics evaluation (MLP and PPNN needed) and its projections."""
+        ev = _need(self.inputs, self.inputs.full_dataset, ("mlp", "ppnn"))
+        return ev, ev.projections(self.direction)
+
+    def fit(self, pr: dict, variable: str) -> Any:
+        """The cut's fit of a projection deviation (``dtheta_rad`` or ``dx_mm``), made once."""
+        if not self.fits:
+            for v in ("dtheta_rad", "dx_mm"):
+                self.fits[v] = fit_gaussian(pr[v], sigma=self.inputs.cut.sigma)
+        return self.fits[variable]
+
+    def add(self, fid: str, view: fv.FigureView, tables: Mapping[str, pd.DataFrame]) -> None:
+        self.items.append(FigureExport(fid, view.figure, dict(tables)))
+
+
+def _rmse(b: _Build) -> None:
+    i = b.inputs
+    evs = [i.evaluations[d] for d in (i.em_dataset, i.full_dataset) if d in i.evaluations]
+    if not evs:
+        raise PPNNError(f"neither {i.em_dataset!r} nor {i.full_dataset!r} was evaluated")
+    overlay = (i.em_dataset, "ppnn", None) if (i.em_dataset in i.evaluations and
+                                              "ppnn" in i.evaluations[i.em_dataset].methods) else None
+    v = _VIEWS["fig-rmse"](evs, b.ks, overlay=overlay, title=FIGURE_TITLES["fig-rmse"])
+    b.add("fig-rmse", v, {"": v.table, "summary": v.summary})
+    b.keys["rmse_summary"] = _records(v.summary)
+
+
+def _history(b: _Build) -> None:
+    v = _VIEWS["fig-ppnn-hist"](dict(b.inputs.histories), title=FIGURE_TITLES["fig-ppnn-hist"])
+    b.add("fig-ppnn-hist", v, {"": v.table})
+    b.keys["final_loss"] = _records(v.table.groupby(["model", "split"], sort=False)["loss"].last().reset_index())
+
+
+def _deviations(b: _Build) -> None:
+    i = b.inputs
+    names = [d for d in (i.em_dataset, i.full_dataset) if d in i.evaluations]
+    if not names:
+        raise PPNNError("no EM or full-physics data set was evaluated")
+    v = _VIEWS["fig-delta"]([i.evaluations[d] for d in names], direction=b.direction, labels=names, cut_fits=False,
+                           line_ks=(1.0, 3.0), title=FIGURE_TITLES["fig-delta"])
+    b.add("fig-delta", v, {"": v.table, "fits": v.summary})
+    b.keys["deviation_fits"] = _records(v.summary)
+
+
+def _delta_error(b: _Build) -> None:
+    ev, pr = b.full()
+    for fid, var, variable in (("fig-delta-error-a", "dtheta_rad", "angle"), ("fig-delta-error-b", "dx_mm", "position")):
+        f = b.fit(pr, var)
+        v = _VIEWS[fid](ev, variable, ("mlp", "ppnn"), direction=b.direction, fit=f, title=FIGURE_TITLES[fid])
+        b.add(fid, v, {"": v.table})
+        b.keys.setdefault("fraction_outside_1sigma", {})[var] = f.fraction_outside(pr[var], 1.0)
+
+
+def _delta_rmse(b: _Build) -> None:
+    ev, pr = b.full()
+    v = _VIEWS["fig-delta-rmse"](ev, 1.0, direction=b.direction, fit=b.fit(pr, "dtheta_rad"),
+                                title=FIGURE_TITLES["fig-delta-rmse"])
+    b.add("fig-delta-rmse", v, {"": v.table, "summary": v.summary})
+    b.keys["delta_rmse_summary"] = _records(v.summary)
+
+
+def _tracks(b: _Build) -> Any:
+    ts = b.inputs.tracks.get(b.inputs.full_dataset)
+    if ts is None:
+        raise PPNNError(f"the track set {b.inputs.full_dataset!r} is not loaded (true paths needed)")
+    return ts
+
+
+def _examples(b: _Build) -> None:
+    ev, pr = b.full()
+    ests = b.inputs.estimators.get(b.inputs.full_dataset)
+    if not ests or not all(m in ests for m in ("mlp", "ppnn")):
+        raise PPNNError(f"the MLP and PPNN estimators for {b.inputs.full_dataset!r} are not loaded")
+    paths = fv.projection_paths(_tracks(b), pr, ests)
+    for fid, scheme, labels in (("fig-examples-a", 10, [f"decile {i + 1}" for i in range(10)]),
+                                ("fig-examples-b", ex.QUARTILES_SPLIT, ["Q1", "Q2", "Q3", "Q4a", "Q4b"])):
+        v = _VIEWS[fid](ev, paths, n_quantiles=scheme, seed=b.seed, direction=b.direction, group_labels=labels,
+                       title=FIGURE_TITLES[fid])
+        b.add(fid, v, {"": v.table})
+
+
+def _second_derivative(b: _Build) -> None:
+    ev, pr = b.full()
+    rows = fv.ProjectionRows(_tracks(b), pr["index"], pr["direction"])  # lazy: read in chunks (bounded memory)
+    v = _VIEWS["fig-second-der"](ev, rows, direction=b.direction, title=FIGURE_TITLES["fig-second-der"])
+    b.add("fig-second-der", v, {"": v.table, "zmax": v.summary})
+    b.keys["second_derivative_scheme"] = sd.SCHEME
+
+
+def _slab(b: _Build) -> None:
+    evs = [_need(b.inputs, d, ("mlp", "ppnn")) for d in (b.inputs.water230_dataset, b.inputs.slab_dataset)]
+    v = _VIEWS["fig-230mev"](evs, (None, 3.0), figure_ks=(None,), title=FIGURE_TITLES["fig-230mev"])
+    b.add("fig-230mev", v, {"": v.table, **v.summary})
+    b.keys["slab_summary"] = _records(v.summary["summary"])
+
+
+def _timing(b: _Build) -> None:
+    v = _VIEWS["sec-times"](b.inputs.bench, title=FIGURE_TITLES["sec-times"])
+    b.add("sec-times", v, {"": v.table})
+    b.keys["timing"] = _records(v.table)
+    if b.inputs.bench is None:
+        b.keys["timing_note"] = "no benchmark result given: the study's numbers only"
+
+
+def _reproduction(b: _Build) -> None:
+    i = b.inputs
+    bench = i.reproduction_bench if i.reproduction_bench is not None else i.bench
+    table = reproduction_table(i.reproduction, bench, datasets={"em": i.em_dataset, "full": i.full_dataset,
+                                                                "water230": i.water230_dataset,
+                                                                "slab": i.slab_dataset})
+    if not len(table):
+        raise PPNNError("no claim of the study has its data sets here")
+    best, sentence, scores = most_likely_definition(table)
+    v = _VIEWS["tab-reproduction"](table, title=FIGURE_TITLES["tab-reproduction"])
+    b.add("tab-reproduction", v, {"": v.table, "summary": v.summary})
+    b.keys["reproduction"] = {"rows": _records(table), "best_definition": best, "sentence": sentence,
+                              "scores": scores}
+
+
+def _efficiency(b: _Build) -> None:
+    v = _VIEWS["fig-efficiency"](b.inputs.efficiency, title=FIGURE_TITLES["fig-efficiency"])
+    b.add("fig-efficiency", v, {"": v.table, "summary": v.summary})
+    b.keys["efficiency_summary"] = _records(v.summary)
+
+
+def _reliability(b: _Build) -> None:
+    v = _VIEWS["fig-reliability"](b.inputs.calibrations, title=FIGURE_TITLES["fig-reliability"])
+    b.add("fig-reliability", v, {"": v.table})
+    b.keys["reliability"] = _records(v.table)
+    b.keys["one_sigma_coverage"] = {d: c.one_sigma() for d, c in b.inputs.calibrations.items()}
+
+
+def _scanner(b: _Build) -> None:
+    q = b.inputs.scanner_quality
+    views = {fid: _VIEWS[fid](q, cut) for fid, cut in fv.SCANNER_CUTS.items()}
+    for fid, v in views.items():
+        b.add(fid, v, {"": v.table, "summary": v.summary} if fid == "fig-scanner" else {"": v.table})
+    b.keys["scanner"] = {"dataset": q.get("dataset"), "summary": _records(views["fig-scanner"].summary),
+                         "goals": q.get("goals", {})}
+
+
+#: the report's figures in order: (figure id, the figure ids skipped with it, whether the inputs ask for it,
+#: builder); a builder makes its figure id and may make more (fig-delta-error-b, fig-examples-b, fig-scanner-3sigma)
+REPORT_FIGURES: tuple[tuple[str, tuple[str, ...], Callable[[ReportInputs], bool], Callable[[_Build], None]], ...] = (
+    ("fig-rmse", (), lambda i: True, _rmse),
+    ("fig-ppnn-hist", (), lambda i: True, _history),
+    ("fig-delta", (), lambda i: True, _deviations),
+    ("fig-delta-error-a", ("fig-delta-error-b",), lambda i: True, _delta_error),
+    ("fig-delta-rmse", (), lambda i: True, _delta_rmse),
+    ("fig-examples-a", ("fig-examples-b",), lambda i: True, _examples),
+    ("fig-second-der", (), lambda i: True, _second_derivative),
+    ("fig-230mev", (), lambda i: True, _slab),
+    ("sec-times", (), lambda i: True, _timing),
+    # without summaries, curves, calibrations or a scanner result: not part of this report (the CLI says why)
+    ("tab-reproduction", (), lambda i: bool(i.reproduction), _reproduction),
+    ("fig-efficiency", (), lambda i: i.efficiency is not None, _efficiency),
+    ("fig-reliability", (), lambda i: bool(i.calibrations), _reliability),
+    ("fig-scanner", (), lambda i: i.scanner_quality is not None, _scanner),
+)
+
+
 def build_report(inputs: ReportInputs, *, ks: Sequence[float | None] = (None, 1.0, 2.0, 3.0), seed: int = 0,
                  direction: str = "both") -> ReportResult:
-    """Build every figure whose inputs exist (see module docstring)."""
-    items: list[FigureExport] = []
-    keys: dict[str, Any] = {"seed": seed, "ks": [k for k in ks], "direction": direction,
-                            "cut_definition": inputs.cut.to_json_dict()}
-    skipped = dict(inputs.skipped)
+    """Build every figure whose inputs exist (see module docstring), in the order of :data:`REPORT_FIGURES`.
 
-    def attempt(fid: str, fn) -> None:
-        if fid in skipped:
-            return
-        try:
-            fn()
-        except PPNNError as exc:
-            skipped[fid] = str(exc)
-
-    # 1. RMSE vs depth
-    def f_rmse():
-        evs = [inputs.evaluations[d] for d in (inputs.em_dataset, inputs.full_dataset) if d in inputs.evaluations]
-        if not evs:
-            raise PPNNError(f"neither {inputs.em_dataset!r} nor {inputs.full_dataset!r} was evaluated")
-        df = pd.concat([e.rmse_vs_depth(ks) for e in evs], ignore_index=True)
-        summ = rmse_summary(df)
-        overlay = (inputs.em_dataset, "ppnn", None) if (inputs.em_dataset in inputs.evaluations and
-                                                        "ppnn" in inputs.evaluations[inputs.em_dataset].methods) else None
-        fig = rm.rmse_vs_depth_figure(df, overlay=overlay, title=FIGURE_TITLES["fig-rmse"])
-        items.append(FigureExport("fig-rmse", fig, {"": df, "summary": summ}))
-        keys["rmse_summary"] = _records(summ)
-
-    attempt("fig-rmse", f_rmse)
-
-    # 2. training history
-    def f_hist():
-        if not inputs.histories:
-            raise PPNNError("no model with a training history was found")
-        frames = []
-        for name, h in inputs.histories.items():
-            h = h.copy()
-            h.insert(0, "model", name)
-            frames.append(h)
-        df = pd.concat(frames, ignore_index=True)
-        import plotly.graph_objects as go
-
-        fig = go.Figure()
-        for (model, split), g in df.groupby(["model", "split"], sort=False):
-            fig.add_trace(go.Scatter(x=g["epoch"].to_numpy(), y=g["loss"].to_numpy(), mode="lines",
-                                     name=f"{model} {split}", line=dict(dash="solid" if split == "train" else "dash")))
-        fig.update_yaxes(type="log", title_text="loss (MSE)")
-        fig.update_xaxes(title_text="epoch")
-        from ppnn.analysis.style import apply_layout
-
-        apply_layout(fig, title=FIGURE_TITLES["fig-ppnn-hist"])
-        items.append(FigureExport("fig-ppnn-hist", fig, {"": df}))
-        last = df.groupby(["model", "split"], sort=False)["loss"].last().reset_index()
-        keys["final_loss"] = _records(last)
-
-    attempt("fig-ppnn-hist", f_hist)
-
-    # 3. deviation distributions
-    def f_delta():
-        samples = {}
-        for d in (inputs.em_dataset, inputs.full_dataset):
-            if d in inputs.evaluations:
-                pr = inputs.evaluations[d].projections(direction)
-                samples[d] = {"dtheta_rad": pr["dtheta_rad"], "dx_mm": pr["dx_mm"]}
-        if not samples:
-            raise PPNNError("no EM or full-physics data set was evaluated")
-        hist, summ = dv.deviation_tables(samples)
-        fig = dv.deviation_figure(hist, summ, title=FIGURE_TITLES["fig-delta"])
-        items.append(FigureExport("fig-delta", fig, {"": hist, "fits": summ}))
-        keys["deviation_fits"] = _records(summ)
-        return summ
-
-    attempt("fig-delta", f_delta)
-
-    # 4-7: per-track figures on the full-physics data set
-    def per_track():
-        ev = _need(inputs, inputs.full_dataset, ("mlp", "ppnn"))
-        pr = ev.projections(direction)
-        return ev, pr
-
-    fit_cache: dict[str, Any] = {}
-
-    def fits_of(pr) -> dict:
-        if not fit_cache:
-            fit_cache["dtheta_rad"] = fit_gaussian(pr["dtheta_rad"], sigma=inputs.cut.sigma)
-            fit_cache["dx_mm"] = fit_gaussian(pr["dx_mm"], sigma=inputs.cut.sigma)
-        return fit_cache
-
-    def f_delta_error():
-        ev, pr = per_track()
-        fits = fits_of(pr)
-        rm_ = {m: pr["rmse"][m] for m in ("mlp", "ppnn")}
-        for fid, var in (("fig-delta-error-a", "dtheta_rad"), ("fig-delta-error-b", "dx_mm")):
-            f = fits[var]
-            df = evd.error_vs_deviation_table(pr[var], rm_, variable=var, mu=f.mu, sigma=f.sigma)
-            fig = evd.error_vs_deviation_figure(df, title=FIGURE_TITLES[fid])
-            items.append(FigureExport(fid, fig, {"": df}))
-            keys.setdefault("fraction_outside_1sigma", {})[var] = f.fraction_outside(pr[var], 1.0)
-
-    attempt("fig-delta-error-a", f_delta_error)
-    if "fig-delta-error-a" in skipped:
-        skipped.setdefault("fig-delta-error-b", skipped["fig-delta-error-a"])
-
-    delta_cache: dict[str, np.ndarray] = {}
-
-    def f_delta_rmse():
-        ev, pr = per_track()
-        f = fits_of(pr)["dtheta_rad"]
-        delta = dr.delta_rmse(pr["rmse"]["ppnn"], pr["rmse"]["mlp"])
-        delta_cache["delta"] = delta
-        hist, summ = dr.delta_rmse_tables(delta, pr["dtheta_rad"], mu=f.mu, sigma=f.sigma, k=1.0)
-        fig = dr.delta_rmse_figure(hist, title=FIGURE_TITLES["fig-delta-rmse"])
-        items.append(FigureExport("fig-delta-rmse", fig, {"": hist, "summary": summ}))
-        keys["delta_rmse_summary"] = _records(summ)
-
-    attempt("fig-delta-rmse", f_delta_rmse)
-
-    def true_paths(pr, idx: np.ndarray | None = None) -> "_ProjectionRows | np.ndarray":
-        ts = inputs.tracks.get(inputs.full_dataset)
-        if ts is None:
-            raise PPNNError(f"the track set {inputs.full_dataset!r} is not loaded (true paths needed)")
-        rows = _ProjectionRows(ts, pr["index"], pr["direction"])
-        return rows if idx is None else rows[idx]
-
-    def f_examples():
-        ev, pr = per_track()
-        ests = inputs.estimators.get(inputs.full_dataset)
-        if not ests or not all(m in ests for m in ("mlp", "ppnn")):
-            raise PPNNError(f"the MLP and PPNN estimators for {inputs.full_dataset!r} are not loaded")
-        ts = inputs.tracks.get(inputs.full_dataset)
-        if ts is None:
-            raise PPNNError(f"the track set {inputs.full_dataset!r} is not loaded (true paths needed)")
-        delta = delta_cache.get("delta")
-        if delta is None:
-            delta = dr.delta_rmse(pr["rmse"]["ppnn"], pr["rmse"]["mlp"])
-        for fid, scheme in (("fig-examples-a", 10), ("fig-examples-b", ex.QUARTILES_SPLIT)):
-            idx = ex.pick_tracks_by_quantile(delta, scheme, seed=seed)
-            truth = true_paths(pr, idx)
-            tid, dirn = pr["index"][idx], pr["direction"][idx]
-            th_in = np.where(dirn == 0, np.asarray(ts.theta_in_rad)[tid], np.asarray(ts.phi_in_rad)[tid])
-            th_out = np.where(dirn == 0, np.asarray(ts.theta_out_rad)[tid], np.asarray(ts.phi_out_rad)[tid])
-            paths = {m: np.asarray(ests[m].predict(truth[:, 0], th_in, truth[:, -1], th_out), dtype=np.float64)
-                     for m in ("mlp", "ppnn")}
-            labels = ([f"decile {i + 1}" for i in range(10)] if scheme == 10 else
-                      ["Q1", "Q2", "Q3", "Q4a", "Q4b"])
-            df = ex.examples_table(ev.z_mm, idx, truth, paths, delta_rmse=delta[idx], group_labels=labels)
-            # rows: methods (true, mlp, ppnn) x groups x planes
-            df["direction"] = np.tile(np.repeat(np.where(dirn == 0, "x", "y"), ev.z_mm.size), 3)
-            fig = ex.examples_figure(df, title=FIGURE_TITLES[fid])
-            items.append(FigureExport(fid, fig, {"": df}))
-
-    attempt("fig-examples-a", f_examples)
-    if "fig-examples-a" in skipped:
-        skipped.setdefault("fig-examples-b", skipped["fig-examples-a"])
-
-    def f_second():
-        ev, pr = per_track()
-        delta = delta_cache.get("delta")
-        if delta is None:
-            delta = dr.delta_rmse(pr["rmse"]["ppnn"], pr["rmse"]["mlp"])
-        groups = ex.quantile_groups(delta, 4)
-        if not np.any(groups >= 0):
-            raise PPNNError("no track has delta-RMSE < 0")
-        truth = true_paths(pr)  # lazy: rows fetched in chunks (bounded memory)
-        d2, zmax = sd.second_derivative_tables(ev.z_mm, truth, groups, group_labels=["Q1", "Q2", "Q3", "Q4"])
-        fig = sd.second_derivative_figure(d2, zmax, title=FIGURE_TITLES["fig-second-der"])
-        items.append(FigureExport("fig-second-der", fig, {"": d2, "zmax": zmax}))
-        keys["second_derivative_scheme"] = sd.SCHEME
-
-    attempt("fig-second-der", f_second)
-
-    # 8. slab
-    def f_slab():
-        w = _need(inputs, inputs.water230_dataset, ("mlp", "ppnn"))
-        s = _need(inputs, inputs.slab_dataset, ("mlp", "ppnn"))
-        cuts = (None, 3.0)
-        df = pd.concat([w.rmse_vs_depth(cuts, ("mlp", "ppnn")), s.rmse_vs_depth(cuts, ("mlp", "ppnn"))],
-                       ignore_index=True)
-        reps = {**w.rmse_replicates(cuts, ("mlp", "ppnn")), **s.rmse_replicates(cuts, ("mlp", "ppnn"))}
-        red = sl.slab_reduction_table(df, replicates=reps)
-        summ = sl.slab_summary(red)
-        fig = sl.slab_figure(df[df["cut"] == "no cut"], red, title=FIGURE_TITLES["fig-230mev"])
-        items.append(FigureExport("fig-230mev", fig, {"": df, "reduction": red, "summary": summ}))
-        keys["slab_summary"] = _records(summ)
-
-    attempt("fig-230mev", f_slab)
-
-    # 9. timing
-    def f_time():
-        df = tm.timing_table(inputs.bench)
-        fig = tm.timing_figure(df, title=FIGURE_TITLES["sec-times"])
-        items.append(FigureExport("sec-times", fig, {"": df}))
-        keys["timing"] = _records(df)
-        if inputs.bench is None:
-            keys["timing_note"] = "no benchmark result given: the study's numbers only"
-
-    attempt("sec-times", f_time)
-
-    # 10. the study's claims beside ours, four cut definitions
-    def f_repro():
-        bench = inputs.reproduction_bench if inputs.reproduction_bench is not None else inputs.bench
-        table = reproduction_table(inputs.reproduction, bench,
-                                   datasets={"em": inputs.em_dataset, "full": inputs.full_dataset,
-                                             "water230": inputs.water230_dataset, "slab": inputs.slab_dataset})
-        if not len(table):
-            raise PPNNError("no claim of the study has its data sets here")
-        best, sentence, scores = most_likely_definition(table)
-        fig = rp.reproduction_figure(table, title=FIGURE_TITLES["tab-reproduction"])
-        items.append(FigureExport("tab-reproduction", fig, {"": table, "summary": rp.reproduction_wide_table(table)}))
-        keys["reproduction"] = {"rows": _records(table), "best_definition": best, "sentence": sentence,
-                                "scores": scores}
-
-    if inputs.reproduction:  # without summaries: not part of this report (the CLI says why in skipped)
-        attempt("tab-reproduction", f_repro)
-
-    # 11. PPNN+: efficiency curves and the reliability diagram
-    def f_efficiency():
-        if inputs.efficiency is None:
-            raise PPNNError("no efficiency curves were computed (needs the MLP, PPNN or PPNN+ on the full set)")
-        table = inputs.efficiency.table
-        summ = ef.efficiency_summary(table)
-        fig = ef.efficiency_figure(table, title=FIGURE_TITLES["fig-efficiency"])
-        items.append(FigureExport("fig-efficiency", fig, {"": table, "summary": summ}))
-        keys["efficiency_summary"] = _records(summ)
-
-    if inputs.efficiency is not None:  # without curves: not part of this report (the CLI says why in skipped)
-        attempt("fig-efficiency", f_efficiency)
-
-    def f_reliability():
-        if not inputs.calibrations:
-            raise PPNNError("PPNN+ was not evaluated (no PPNN+ model for the data sets)")
-        rel = pd.concat([c.reliability() for c in inputs.calibrations.values()], ignore_index=True)
-        fig = cf.reliability_figure(rel, title=FIGURE_TITLES["fig-reliability"])
-        items.append(FigureExport("fig-reliability", fig, {"": rel}))
-        keys["reliability"] = _records(rel)
-        keys["one_sigma_coverage"] = {d: c.one_sigma() for d, c in inputs.calibrations.items()}
-
-    if inputs.calibrations:
-        attempt("fig-reliability", f_reliability)
-
-    # 12. a real scanner: trained on ideal data vs on the scanner, measured inputs
-    def f_scanner():
-        q = inputs.scanner_quality
-        table = pd.DataFrame(q["table"])
-        figs = [scn.degradation_figure(table, cut=c, title=f"{q.get('dataset', '')}: {c}")
-                for c in ("no cut", "3 sigma")]
-        inner = table[(table["z_mm"] >= 10.0) & (table["z_mm"] <= 190.0)]
-        summ = (inner.groupby(["method", "cut"], sort=False)
-                .agg(mean_rmse_mm=("rmse_mm", "mean"), fraction_kept=("fraction_kept", "first")).reset_index())
-        for fig, suffix in zip(figs, ("", "-3sigma")):
-            items.append(FigureExport(f"fig-scanner{suffix}", fig, {"": table, "summary": summ} if not suffix else
-                                      {"": table}))
-        keys["scanner"] = {"dataset": q.get("dataset"), "summary": _records(summ), "goals": q.get("goals", {})}
-
-    if inputs.scanner_quality is not None:
-        attempt("fig-scanner", f_scanner)
-    return ReportResult(items=items, key_numbers=keys, skipped=skipped)
-
-
-class _ProjectionRows:
-    """Row access to true paths of projections (x rows for direction 0, y for 1).
-
-    ``rows[sel]`` returns a float32 ``(len(sel), P)`` array; nothing is copied
-    until asked, so callers can stream over many projections in chunks.
+    A figure whose builder raises :class:`~ppnn.core.errors.PPNNError` is listed in
+    ``skipped`` with the message (so are the other figure ids that builder makes).
     """
-
-    def __init__(self, ts: Any, index: np.ndarray, direction: np.ndarray) -> None:
-        self.ts, self.index, self.direction = ts, np.asarray(index), np.asarray(direction)
-
-    def __len__(self) -> int:
-        return int(self.index.size)
-
-    def __getitem__(self, sel) -> np.ndarray:
-        tid = np.atleast_1d(self.index[sel])
-        dirn = np.atleast_1d(self.direction[sel])
-        out = np.empty((tid.size, np.asarray(self.ts.z_mm).size), dtype=np.float32)
-        for d, arr in ((0, self.ts.x_mm), (1, self.ts.y_mm)):
-            m = dirn == d
-            if m.any():
-                out[m] = np.asarray(arr[tid[m]], dtype=np.float32)
-        return out
+    b = _Build(inputs, ks, seed, direction, keys={"seed": seed, "ks": [k for k in ks], "direction": direction,
+                                                  "cut_definition": inputs.cut.to_json_dict()})
+    skipped = dict(inputs.skipped)
+    for fid, with_it, wanted, build in REPORT_FIGURES:
+        if not wanted(inputs):
+            continue
+        if fid not in skipped:
+            try:
+                build(b)
+            except PPNNError as exc:
+                skipped[fid] = str(exc)
+        if fid in skipped:
+            for other in with_it:
+                skipped.setdefault(other, skipped[fid])
+    return ReportResult(items=b.items, key_numbers=b.keys, skipped=skipped)
 
 
 def _atomic_text(path: Path, text: str) -> None:
