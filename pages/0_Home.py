@@ -49,9 +49,9 @@ res = panels.evaluation_ui(ctx)
 if res is not None:
     table.dataframe(dataset_rows(), hide_index=True)  # the set may have been simulated just now
     with panels.user_errors("RMSE vs depth"):
-        df, fig, summary = cached.rmse_fig((res.keys,), (res.ev,), (ctx.cut_k,), ctx.methods, True)
-        panels.show_figure("fig-rmse-home", fig, df, page="home", title="RMSE vs depth", summary=summary)
-        st.dataframe(summary, hide_index=True)
+        view = cached.rmse_fig((res.keys,), (res.ev,), (ctx.cut_k,), ctx.methods, True)
+        panels.show_view("fig-rmse-home", view, page="home", title="RMSE vs depth", summary=True)
+        st.dataframe(view.summary, hide_index=True)
     st.caption("Change the cut or the methods in the sidebar; more figures on the pages listed above.")
 
 # On a fresh clone: generate the remaining default data sets now (once; the figure above is already shown).

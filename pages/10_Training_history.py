@@ -14,8 +14,8 @@ if ctx.model is None:
 m = ctx.model
 with panels.user_errors(f"model {m.name}"):
     log_y = st.toggle("Log scale", value=True, key="hist_log_y")
-    df, fig = cached.history_fig(cached.model_stamp(m.path), log_y)
-    panels.show_figure(f"fig-ppnn-hist-{m.name}", fig, df, page="hist", title="Training history")
+    view = cached.history_fig(cached.model_stamp(m.path), log_y)
+    panels.show_view(f"fig-ppnn-hist-{m.name}", view, page="hist", title="Training history")
     train = m.meta.get("training") or {}
     val = m.meta.get("validation") or {}
     c = st.columns(4)

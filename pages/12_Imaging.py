@@ -50,8 +50,8 @@ if figs is None:
 slug = f"imaging-{mode}-{phantom}"
 st.caption(f"{int(protons):,} protons, seed {int(seed)}"
            + (f", {int(angles)} angles" if mode == "ct" else f", binned at {float(depth):g} mm depth"))
-panels.show_figure(f"{slug}-images", *figs["images"], page="imaging", title="Images on one colour scale")
-panels.show_figure(f"{slug}-difference", *figs["difference"], page="imaging", title="Image minus truth")
+panels.show_view(f"{slug}-images", figs["images"], page="imaging", title="Images on one colour scale")
+panels.show_view(f"{slug}-difference", figs["difference"], page="imaging", title="Image minus truth")
 
 cols, rows, row_name, _label = figs["axes"]
 lo, hi = float(rows.min()), float(rows.max())
@@ -61,18 +61,16 @@ if not lo <= float(st.session_state.get("imaging_profile_mm", lo - 1)) <= hi:
 at = st.slider(f"Profile line ({row_name}, mm)", min_value=lo, max_value=max(hi, lo + step), step=step,
                key="imaging_profile_mm")
 with panels.user_errors("profile"):
-    pfig, ptable = cached.imaging_profile_fig(args, result, float(at))
-    panels.show_figure(f"{slug}-profile", pfig, ptable, page="imaging", title="Profile")
+    panels.show_view(f"{slug}-profile", cached.imaging_profile_fig(args, result, float(at)), page="imaging",
+                     title="Profile")
 
-mtf_fig, mtf_df, mtf_note = figs["mtf"]
-if mtf_fig is not None:
-    panels.show_figure(f"{slug}-mtf", mtf_fig, mtf_df, page="imaging", title="MTF", note=mtf_note)
+if figs["mtf"].figure is not None:
+    panels.show_view(f"{slug}-mtf", figs["mtf"], page="imaging", title="MTF")
 else:
-    st.caption(mtf_note)
-rsp_fig, rsp_df = figs["rsp"]
-if rsp_fig is not None:
-    panels.show_figure(f"{slug}-rsp", rsp_fig, rsp_df, page="imaging", title="RSP per insert")
-    st.dataframe(rsp_df, hide_index=True)
+    st.caption(figs["mtf"].note)
+if figs["rsp"].figure is not None:
+    panels.show_view(f"{slug}-rsp", figs["rsp"], page="imaging", title="RSP per insert")
+    st.dataframe(figs["rsp"].table, hide_index=True)
 
 st.subheader("Images as files")
 done = list(result["images"])

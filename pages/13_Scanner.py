@@ -100,18 +100,18 @@ with panels.user_errors("RMSE"):
     res = cached.scanner_rmse((base, edit, protons, seed, physics), ts, tuple(methods), cut,
                               str(ctx.settings.model_dir), ctx.settings.n_boot)
 if res is not None:
-    fig, table, models, degradation = res
+    view, models, degradation = res
     missing = [scanner_view.METHOD_LABELS[m] for m in methods if m.startswith("ppnn") and m not in models]
     note = ", ".join(f"{scanner_view.METHOD_LABELS[m]}: {name}" for m, name in models.items() if m in methods)
     if missing:
         note += (("; " if note else "") + f"no model for {', '.join(missing)} ({physics} physics"
                  f"{', this scanner' if base != 'ideal' else ''})")
-    panels.show_figure(f"scanner-rmse-{base}", fig, table, page="scanner", title="RMSE vs depth on measured data",
-                       note=note or None)
+    panels.show_view(f"scanner-rmse-{base}", view, page="scanner", title="RMSE vs depth on measured data",
+                     note=note or None)
     if degradation is not None:
-        panels.show_figure(f"scanner-degradation-{base}", *degradation, page="scanner",
-                           title="PPNN trained on ideal data vs on the scanner",
-                           note="lower panel: RMSE divided by the tracker-aware MLP's")
+        panels.show_view(f"scanner-degradation-{base}", degradation, page="scanner",
+                         title="PPNN trained on ideal data vs on the scanner",
+                         note="lower panel: RMSE divided by the tracker-aware MLP's")
 
 st.subheader("Tracker and beam sweeps")
 sweep_df, sweep_note = cached.scanner_sweeps()
@@ -122,8 +122,8 @@ metric = s2.selectbox("RMSE", list(scanner_view.SWEEP_METRICS), key="scanner_swe
                       format_func=scanner_view.SWEEP_METRICS.get)
 sweep_cut = s3.radio("Sweep cut", list(scanner_view.CUTS), horizontal=True, key="scanner_sweep_cut")
 with panels.user_errors("sweep"):
-    panels.show_figure(f"scanner-sweep-{parameter}", *cached.scanner_sweep_fig(parameter, metric, sweep_cut),
-                       page="scanner", title="Tracker sweep", note=sweep_note)
-    panels.show_figure("scanner-divergence", *cached.scanner_sweep_fig("divergence_sigma_rad", metric, sweep_cut),
-                       page="scanner", title="Beam divergence",
-                       note="the effect of the beam's angular spread (pencil beam through the silicon-strip scanner)")
+    panels.show_view(f"scanner-sweep-{parameter}", cached.scanner_sweep_fig(parameter, metric, sweep_cut),
+                     page="scanner", title="Tracker sweep", note=sweep_note)
+    panels.show_view("scanner-divergence", cached.scanner_sweep_fig("divergence_sigma_rad", metric, sweep_cut),
+                     page="scanner", title="Beam divergence",
+                     note="the effect of the beam's angular spread (pencil beam through the silicon-strip scanner)")

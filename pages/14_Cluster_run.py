@@ -79,8 +79,8 @@ summary = cluster_view.run_summary(outcome)
 st.success(f"{r.n_tracks:,} tracks binned ({outcome.request.method} on {summary['backend']}), mean interior RMSE "
            f"{r.mean_interior_rmse_mm:.4f} mm, {summary['workers']} workers, {summary['seconds']:.1f} s"
            + (f"; files in `{outcome.out}`" if outcome.out else ""))
-table = cluster_view.result_table(r, outcome.request.method)
-panels.show_figure("scan-rmse", cluster_view.result_figure(table), table, page="scan", title="RMSE vs depth (scan)")
+panels.show_view("scan-rmse", cluster_view.result_view(r, outcome.request.method), page="scan",
+                 title="RMSE vs depth (scan)")
 st.dataframe([{"": k, "value": str(v)} for k, v in summary.items()], hide_index=True)
 st.markdown("The same job from the command line (the same bytes of `result.*`):")
 st.code("ppnn " + " ".join(outcome.request.cli_args(outcome.out or "OUT")), language="bash")

@@ -36,12 +36,12 @@ for d in others:
 ks = (None, 1.0, 2.0, 3.0) if compare else (ctx.cut_k,)
 with panels.user_errors("RMSE vs depth"):
     if show_sigma and has_sigma:
-        df, fig, summary, sig, sig_summary = cached.rmse_sigma_fig(tuple(keys), tuple(evs), ks, ctx.methods, bands)
+        view, _, sig_summary = cached.rmse_sigma_fig(tuple(keys), tuple(evs), ks, ctx.methods, bands)
     else:
-        (df, fig, summary), sig, sig_summary = cached.rmse_fig(tuple(keys), tuple(evs), ks, ctx.methods, bands), None, None
-    panels.show_figure("fig-rmse", fig, df, page="rmse", title="RMSE vs depth", summary=summary)
+        view, sig_summary = cached.rmse_fig(tuple(keys), tuple(evs), ks, ctx.methods, bands), None
+    panels.show_view("fig-rmse", view, page="rmse", title="RMSE vs depth", summary=True)
     st.markdown("**Mean RMSE over the interior planes**")
-    st.dataframe(summary, hide_index=True)
+    st.dataframe(view.summary, hide_index=True)
     if sig_summary is not None:
         st.markdown("**PPNN+: observed RMSE and predicted sigma (means over the interior planes)**")
         st.dataframe(sig_summary, hide_index=True)
@@ -61,9 +61,8 @@ if st.toggle("Compute the efficiency curves", key="rmse_efficiency",
             st.info("Select MLP, PPNN or PPNN+ in the sidebar for the efficiency curves.")
         else:
             key = (res.file, res.model_dir, res.plus_dir, tuple(ctx.methods), res.ev.n_boot)
-            table, efig, esummary = cached.efficiency_fig(key, curves, bands)
-            panels.show_figure("fig-efficiency", efig, table, page="rmse", title="RMSE vs fraction kept",
-                               summary=esummary)
-            st.dataframe(esummary, hide_index=True)
+            eview = cached.efficiency_fig(key, curves, bands)
+            panels.show_view("fig-efficiency", eview, page="rmse", title="RMSE vs fraction kept", summary=True)
+            st.dataframe(eview.summary, hide_index=True)
             if "ppnn-plus" in ctx.methods and "ppnn-plus" in res.missing:
                 st.caption(f"PPNN+ not shown: {res.missing['ppnn-plus']}")

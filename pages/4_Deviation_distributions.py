@@ -26,7 +26,7 @@ for d in others:
             keys.append(r2.keys)
 ks = tuple(sorted({1.0, 3.0} | ({ctx.cut_k} if ctx.cut_k else set())))
 with panels.user_errors("deviation distributions"):
-    hist, fig, summary = cached.deviation_fig(tuple(keys), tuple(evs), ks, direction)
-    panels.show_figure(f"fig-delta-{direction}", fig, hist, page="dev", title="Deviation distributions", summary=summary)
+    view = cached.deviation_fig(tuple(keys), tuple(evs), ks, direction)
+    panels.show_view(f"fig-delta-{direction}", view, page="dev", title="Deviation distributions", summary=True)
     st.markdown("**Gaussian fits and fractions outside the cuts**")
-    st.dataframe(summary, hide_index=True)
+    st.dataframe(view.summary, hide_index=True)

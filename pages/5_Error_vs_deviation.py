@@ -25,10 +25,11 @@ range_sigmas = c4.number_input("Range (± sigmas, 0 = all)", min_value=0.0, max_
                                key="err_range_sigmas")
 ks = tuple(sorted({1.0, 3.0} | ({ctx.cut_k} if ctx.cut_k else set())))
 with panels.user_errors("error vs deviation"):
-    df, fig, info = cached.error_vs_deviation_fig(res.keys, res.ev, variable, ctx.methods, bin_width, ks, direction,
-                                                  float(range_sigmas) or None)
+    view = cached.error_vs_deviation_fig(res.keys, res.ev, variable, ctx.methods, bin_width, ks, direction,
+                                         float(range_sigmas) or None)
     fig_id = f"fig-delta-error-{'a' if variable == 'angle' else 'b'}-{direction}"
-    panels.show_figure(fig_id, fig, df, page="err", title="Error vs deviation")
+    panels.show_view(fig_id, view, page="err", title="Error vs deviation")
+    info = view.summary
     st.caption(f"{info['n']:,} projections ({info['n_underflow'] + info['n_overflow']:,} outside the range); "
                f"fitted mu = {info['mu']:.4g}, sigma = {info['sigma']:.4g}; vertical lines at mu ± k sigma. "
                "The sidebar cut is marked, not applied (the figure spans the deviations).")
@@ -36,7 +37,6 @@ with panels.user_errors("error vs deviation"):
 if st.toggle("Per-track scatter", key="err_show_scatter",
              help="Every projection's RMSE against its deviation (subsampled for the browser)"):
     with panels.user_errors("per-track scatter"):
-        sdf, sfig, note = cached.rmse_scatter_fig(res.keys, res.ev, variable, ctx.methods, direction,
-                                                  ctx.settings.max_plot_points)
-        panels.show_figure(f"rmse-scatter-{variable}-{direction}", sfig, sdf, page="err",
-                           title="Per-track RMSE vs deviation", note=note)
+        sview = cached.rmse_scatter_fig(res.keys, res.ev, variable, ctx.methods, direction,
+                                        ctx.settings.max_plot_points)
+        panels.show_view(f"rmse-scatter-{variable}-{direction}", sview, page="err", title="Per-track RMSE vs deviation")

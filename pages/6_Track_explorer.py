@@ -18,9 +18,9 @@ def _distribution() -> None:
     st.caption(f"RMSE(PPNN) − RMSE(MLP) per track (x projection) outside and inside the {k_angle:g}σ cut in "
                "dtheta (sidebar cut; 1σ when none).")
     with panels.user_errors("delta-RMSE"):
-        hist, fig, summary = cached.delta_rmse_fig(res.keys, res.ev, float(k_angle), "x", None)
-        panels.show_figure("fig-delta-rmse", fig, hist, page="drmse", title="Delta-RMSE", summary=summary)
-        st.dataframe(summary, hide_index=True)
+        view = cached.delta_rmse_fig(res.keys, res.ev, float(k_angle), "x", None)
+        panels.show_view("fig-delta-rmse", view, page="drmse", title="Delta-RMSE", summary=True)
+        st.dataframe(view.summary, hide_index=True)
 
 
 def _by_quantile() -> None:
@@ -37,11 +37,11 @@ def _by_quantile() -> None:
                "improvement; one random track per group.")
     with panels.user_errors("example tracks"):
         nq = 10 if mode == "deciles" else "quartiles-split"
-        df, fig, idx = cached.examples_fig(res.keys, res.ev, res.file, res.model_dir, ctx.methods, nq, int(seed),
-                                           ctx.cut_k)
+        view = cached.examples_fig(res.keys, res.ev, res.file, res.model_dir, ctx.methods, nq, int(seed), ctx.cut_k)
         fig_id = f"fig-examples-{'a' if mode == 'deciles' else 'b'}"
-        panels.show_figure(fig_id, fig, df, page="drmse", title="Example tracks")
-        st.caption("Track indices: " + ", ".join(str(int(i)) for i in idx) + " (open one under 'Any track').")
+        panels.show_view(fig_id, view, page="drmse", title="Example tracks")
+        st.caption("Track indices: " + ", ".join(str(int(i)) for i in view.summary["indices"])
+                   + " (open one under 'Any track').")
 
 
 def _any_track() -> None:
@@ -49,15 +49,15 @@ def _any_track() -> None:
     n = res.ev.n_tracks
     index = st.number_input(f"Track index (0 … {n - 1})", min_value=0, max_value=n - 1, step=1, key="drmse_index")
     with panels.user_errors("track"):
-        df, fig, rmse = cached.track_fig(res.keys, res.ev, res.file, res.model_dir,
-                                         ("mlp", "ppnn", "ppnn-plus", "slp", "csp"), int(index), res.plus_dir)
-        panels.show_figure(f"track-{int(index)}", fig, df, page="drmse", title=f"Track {int(index)}")
+        view = cached.track_fig(res.keys, res.ev, res.file, res.model_dir,
+                                ("mlp", "ppnn", "ppnn-plus", "slp", "csp"), int(index), res.plus_dir)
+        panels.show_view(f"track-{int(index)}", view, page="drmse", title=f"Track {int(index)}")
         if "ppnn-plus" in res.missing:
             st.caption(f"PPNN+ not drawn: {res.missing['ppnn-plus']}")
         else:
             st.caption("PPNN+ is drawn with its ±1σ band (its predicted per-depth standard deviation).")
         st.markdown("**Per-track RMSE (interior planes)**")
-        st.dataframe(rmse, hide_index=True)
+        st.dataframe(view.summary, hide_index=True)
 
 
 # lazy tabs: only the open tab runs and is sent, so a cut change re-draws one tab's figures, not three

@@ -19,8 +19,7 @@ st.caption("Three-point central second difference d2x/dz2 at the interior planes
 all_tracks = st.toggle("Use every track (slower on large data sets)", key="d2_all_tracks",
                        help=f"Off: a seeded random {D2_MAX_TRACKS:,} of the grouped tracks")
 with panels.user_errors("second derivative"):
-    d2, fig, zmax, note = cached.second_derivative_fig(res.keys, res.ev, res.file, ctx.cut_k,
-                                                       None if all_tracks else D2_MAX_TRACKS)
-    panels.show_figure("fig-second-der", fig, d2, page="d2", title="Second derivative", note=note)
+    view = cached.second_derivative_fig(res.keys, res.ev, res.file, ctx.cut_k, None if all_tracks else D2_MAX_TRACKS)
+    panels.show_view("fig-second-der", view, page="d2", title="Second derivative")
     with st.expander("Depth of the maximum |d2x/dz2| (table)"):
-        st.dataframe(zmax, hide_index=True)
+        st.dataframe(view.summary, hide_index=True)

@@ -24,7 +24,9 @@ for n in need:
 for note in dict.fromkeys(r.mlp_note for r in results if r.mlp_note):  # one caption per calibration used
     st.caption(note)
 with panels.user_errors("slab comparison"):
-    red, fig, summary = cached.slab_fig(tuple(r.keys for r in results), tuple(r.ev for r in results), ctx.cut_k)
-    panels.show_figure("fig-230mev", fig, red, page="slab", title="Water vs slab phantom", summary=summary)
+    view = cached.slab_fig(tuple(r.keys for r in results), tuple(r.ev for r in results), ctx.cut_k)
+    reduction, summary = view.summary["reduction"], view.summary["summary"]
+    panels.show_figure("fig-230mev", view.figure, reduction, page="slab", title="Water vs slab phantom",
+                       summary=summary)
     st.markdown("**Reduction of the RMSE by PPNN over MLP (interior planes)**")
     st.dataframe(summary, hide_index=True)

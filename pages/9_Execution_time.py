@@ -20,6 +20,6 @@ else:
 include_study = st.toggle("Include the study's numbers (PPNN 0.47 s, MLP 7.11 s on 1.6 M tracks)",
                           value=True, key="time_include_study", disabled=not by_name)
 with panels.user_errors("execution time"):
-    df, fig = cached.timing_fig(cached.stamp(by_name[choice]) if choice else None, include_study or not by_name)
-    panels.show_figure("sec-times", fig, df, page="time", title="Execution time")
-    st.dataframe(df, hide_index=True)
+    view = cached.timing_fig(cached.stamp(by_name[choice]) if choice else None, include_study or not by_name)
+    panels.show_view("sec-times", view, page="time", title="Execution time")
+    st.dataframe(view.table, hide_index=True)

@@ -73,10 +73,12 @@ def test_radiograph_page_shows_images_profile_and_mtf(app_env):
     labels = {b.proto.label for b in at.get("download_button")}
     assert {"⬇ PNG", "⬇ CSV", "⬇ HDF5", "⬇ MetaImage"} <= labels, labels
     before = charts[2]
+    assert not before["layout"]["title"]["text"].endswith("= -4.75 mm")
     at.slider(key="imaging_profile_mm").set_value(-4.75).run()
     _clean(at)
     after = json.loads(at.get("plotly_chart")[2].proto.spec)
-    assert "-4.75" in json.dumps(after["layout"]) and after != before
+    assert after["layout"]["title"]["text"] == "Profile along x at y = -4.75 mm"
+    assert [t["name"] for t in after["data"]] == [t["name"] for t in before["data"]]  # truth and each method
     assert keys
 
 

@@ -64,6 +64,15 @@ def _spec(at, i: int = 0) -> str:
     return charts[i].proto.spec
 
 
+def _fig(at, i: int = 0) -> dict:
+    return json.loads(_spec(at, i))
+
+
+def _names(at, i: int = 0) -> list[str]:
+    """Trace names of chart ``i`` (the RMSE curves' and bands' labels carry data set, method and cut)."""
+    return [str(t.get("name")) for t in _fig(at, i)["data"]]
+
+
 def _texts(at) -> str:
     return "\n".join(str(e.value) for kind in ("markdown", "caption", "info", "warning", "success")
                      for e in getattr(at, kind))
@@ -102,11 +111,13 @@ def test_page_runs_without_exception(app_env, page_file):
 
 def test_cut_change_changes_home_figure(app_env):
     at = _run()
-    before = _spec(at)
+    before = _names(at)
+    assert before and all(", no cut (100.0% kept)" in n for n in before), before
     at.radio(key="_w_g_cut_choice").set_value("1").run()
     _assert_clean(at)
     assert st_state(at, "g_cut_choice") == "1"
-    assert _spec(at) != before
+    after = _names(at)
+    assert len(after) == len(before) and all(", 1 sigma (" in n for n in after), after  # same curves, cut 1 sigma
 
 
 def st_state(at, key):
@@ -151,18 +162,27 @@ def test_rmse_all_cuts_toggle(app_env):
 
 def test_deviation_projection_changes_figure(app_env):
     at = _run("4_Deviation_distributions.py")
-    before = _spec(at)
+    layout = _fig(at)["layout"]
+    assert [layout[a]["title"]["text"] for a in ("xaxis", "xaxis2")] == [
+        "dtheta = theta_out - theta_in (rad)", "dx = x_out - x_in (mm)"]
     at.radio(key="dev_direction").set_value("y").run()
     _assert_clean(at)
-    assert _spec(at) != before
+    layout = _fig(at)["layout"]
+    assert [layout[a]["title"]["text"] for a in ("xaxis", "xaxis2")] == [
+        "dphi = phi_out - phi_in (rad)", "dy = y_out - y_in (mm)"]
+    assert {n.split()[1] for n in _names(at)} == {"dphi_rad", "dy_mm"}  # histogram and fit of each
 
 
 def test_error_vs_deviation_variable_changes_figure(app_env):
     at = _run("5_Error_vs_deviation.py")
-    before = _spec(at)
+    layout = _fig(at)["layout"]
+    assert (layout["title"]["text"], layout["xaxis"]["title"]["text"]) == (
+        "RMSE vs dtheta_rad", "dtheta = theta_out - theta_in (rad)")
     at.radio(key="err_variable_kind").set_value("position").run()
     _assert_clean(at)
-    assert _spec(at) != before
+    layout = _fig(at)["layout"]
+    assert (layout["title"]["text"], layout["xaxis"]["title"]["text"]) == ("RMSE vs dx_mm", "dx = x_out - x_in (mm)")
+    assert _names(at) == ["tracks per bin +- sqrt(n)", "tracks per bin", "MLP RMSE", "PPNN RMSE"]
 
 
 def test_track_explorer_redraw_and_index(app_env):
@@ -176,44 +196,58 @@ def test_track_explorer_redraw_and_index(app_env):
     at.session_state["drmse_tab"] = "Any track"
     at.run()
     assert not [c for c in at.caption if str(c.value).startswith("Track indices")]  # lazy: one tab runs
-    track_before = _spec(at, 0)
+    assert _fig(at, 0)["layout"]["title"]["text"] == "Track 0"
+    names = _names(at, 0)
     at.number_input(key="drmse_index").set_value(3).run()
     _assert_clean(at)
-    assert _spec(at, 0) != track_before
+    assert _fig(at, 0)["layout"]["title"]["text"] == "Track 3" and _names(at, 0) == names  # same methods
     rmse_tables = [df.value for df in at.dataframe if "rmse_x_mm" in getattr(df.value, "columns", [])]
     assert rmse_tables and {"mlp", "ppnn"} <= set(rmse_tables[0]["method"])
 
 
+def _grouped_tracks(at) -> int:
+    """The number of tracks the Second derivative page groups, from its note ``all N tracks ...``."""
+    note = next(str(c.value) for c in at.caption if str(c.value).startswith("all "))
+    return int(note.split()[1].replace(",", ""))
+
+
 def test_second_derivative_cut_changes_figure(app_env):
     at = _run("7_Second_derivative.py")
-    before = _spec(at)
+    at.toggle(key="d2_all_tracks").set_value(True).run()
+    n_all = _grouped_tracks(at)
+    assert _names(at) == ["Q1", "Q1 depth", "Q2", "Q2 depth", "Q3", "Q3 depth", "Q4", "Q4 depth"]
     at.radio(key="_w_g_cut_choice").set_value("2").run()
     _assert_clean(at)
-    assert _spec(at) != before
+    assert 0 < _grouped_tracks(at) < n_all  # the 2 sigma cut leaves fewer improved tracks to group
+    assert _names(at) == ["Q1", "Q1 depth", "Q2", "Q2 depth", "Q3", "Q3 depth", "Q4", "Q4 depth"]
 
 
 def test_slab_cut_changes_figure(app_env):
     at = _run("8_Slab_phantom.py")
-    before = _spec(at)
+    before = _names(at)
+    assert len(before) == 8 and all(n.endswith("no cut") or n.endswith("no cut 95% CI") for n in before), before
     at.radio(key="_w_g_cut_choice").set_value("3").run()
     _assert_clean(at)
-    assert _spec(at) != before
+    assert _names(at) == [n.replace("no cut", "3 sigma") for n in before]
+    notes = [str(c.value) for c in at.caption if str(c.value).startswith("MLP calibration")]
+    assert len(notes) == 1 and "Schulte et al. 2008" in notes[0] and "REFERENCE.md" not in notes[0]
 
 
 def test_execution_time_toggle(app_env):
     at = _run("9_Execution_time.py")
-    before = _spec(at)
+    assert _names(at) == ["this machine", "study"]
     at.toggle(key="time_include_study").set_value(False).run()
     _assert_clean(at)
-    assert _spec(at) != before
+    assert _names(at) == ["this machine"]
 
 
 def test_training_history_log_toggle(app_env):
     at = _run("10_Training_history.py")
-    before = _spec(at)
+    assert _fig(at)["layout"]["yaxis"]["type"] == "log"
     at.toggle(key="hist_log_y").set_value(False).run()
     _assert_clean(at)
-    assert _spec(at) != before
+    fig = _fig(at)
+    assert fig["layout"]["yaxis"]["type"] == "linear" and [t["name"] for t in fig["data"]] == ["train", "validation"]
 
 
 def test_data_preview_slider_changes_figure(app_env):
@@ -590,7 +624,7 @@ def test_second_derivative_all_tracks_toggle(app_env):
 
 def test_second_derivative_view_subsamples_and_says_so():
     from ppnn.eval.evaluation import evaluate_trackset
-    from ppnn.app import views
+    from ppnn.analysis import figure_views as views
     from ppnn.reco.registry import make_estimator
     from ppnn.sim.synthetic import make_synthetic_trackset
 
@@ -601,10 +635,11 @@ def test_second_derivative_view_subsamples_and_says_so():
     ev = evaluate_trackset(ts, est, dataset="syn", n_boot=0)
     n_improved = int((views.per_track_delta(ev) < 0).sum())
     assert n_improved > 500
-    d2, _, zmax, note = views.second_derivative_view(ev, ts.x_mm, max_tracks=500)
+    note = views.second_derivative_view(ev, ts.x_mm, max_tracks=500).note
     assert note.startswith("histograms of a random 500 of the") and f"{n_improved:,}" in note
-    _, _, _, note_all = views.second_derivative_view(ev, ts.x_mm)
-    assert note_all == f"all {n_improved:,} tracks with delta-RMSE < 0"
+    full = views.second_derivative_view(ev, ts.x_mm)
+    assert full.note == f"all {n_improved:,} tracks with delta-RMSE < 0"
+    assert int(full.summary["count"].sum()) == n_improved  # one depth of the maximum per grouped track
 
 
 # ------------------------------------------------------------------------------------------ page behaviour and figure cosmetics

@@ -97,7 +97,8 @@ def test_beam_edits_reach_the_scanner():
 def test_sweep_view_filters_the_table():
     df, note = scanner_view.sweep_table()
     assert "scanner_sweeps.csv" in note
-    fig, sub = scanner_view.sweep_view(df, "sigma_p_mm", "entry_rmse_mm", "3 sigma")
+    view = scanner_view.sweep_view(df, "sigma_p_mm", "entry_rmse_mm", "3 sigma")
+    fig, sub = view.figure, view.table
     assert set(sub["parameter"]) == {"sigma_p_mm"} and set(sub["cut"]) == {"3 sigma"}
     tracker = sub[sub["method"] == "mlp-tracker"].sort_values("value")
     trace = next(t for t in fig.data if t.name == "MLP with tracker errors")

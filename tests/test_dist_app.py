@@ -49,9 +49,10 @@ def test_app_job_gives_the_bytes_of_ppnn_scan(tmp_path, capsys) -> None:
     summary = cluster_view.run_summary(out)
     assert (summary["seed"], summary["chunks"], summary["workers"], summary["bootstrap seed"]) == (7, 3, 1, 1)
     assert json.loads(out.files["result.json"])["meta"]["source"]["seed"] == 7
-    table = cluster_view.result_table(out.result, req.method)
+    view = cluster_view.result_view(out.result, req.method)
+    table = view.table
     assert np.array_equal(table["rmse_mm"], out.result.rmse_mm) and 0 < table["fraction_kept"][0] <= 1
-    assert len(cluster_view.result_figure(table).data) == 2  # the band and the curve
+    assert len(view.figure.data) == 2  # the band and the curve
 
     cli = tmp_path / "cli"
     args = cluster_view.ScanRequest(**{**req.__dict__, "fused": False, "protons_per_task": 4000}).cli_args(cli)

@@ -16,23 +16,42 @@ module                    study label            functions
 ``second_derivative``     fig:second_der         second_derivative_tables, ..._figure
 ``slab``                  fig:230mev             slab_reduction_table, slab_figure
 ``timing``                sec:times              timing_table, timing_figure
+``filter_figures``        (PPNN+)                efficiency_figure, efficiency_summary
+``calibration_figures``   (PPNN+)                coverage_figure, reliability_figure, sigma traces
+``entry_angle``           (divergent beams)      entry_angle_figure
+``scanner_figures``       (a real scanner)       comparison_table, degradation_figure, ...
+``reproduction_table``    tab:reproduction       reproduction_figure, reproduction_wide_table
+``imaging``               (radiographs, CT)      images_figure, profile_table, mtf_table, ...
 ========================  =====================  =========================================
+
+``figure_views`` turns evaluations and results into these figures, one function per
+figure id returning a ``FigureView(figure, table, summary, note)``: the app and the
+report draw each figure id with it.
 
 The numbers behind the figures come from :mod:`ppnn.eval` (the evaluation, the cuts,
 the RMSE tables, the statistics); ``export`` holds the PNG/SVG/PDF/CSV export,
-``report`` the headless report, ``style`` colours and labels.
+``report`` the headless report, ``style`` colours and labels, ``sampling`` the seeded
+subsampling of what is drawn.
 Modules are imported on use (``from ppnn.analysis import rmse``).
 """
 
 __all__ = [
+    "calibration_figures",
     "delta_rmse",
     "deviations",
+    "entry_angle",
     "error_vs_deviation",
     "examples",
     "export",
+    "figure_views",
+    "filter_figures",
     "history",
+    "imaging",
     "report",
+    "reproduction_table",
     "rmse",
+    "sampling",
+    "scanner_figures",
     "second_derivative",
     "slab",
     "style",

@@ -20,6 +20,9 @@ cut definitions (:mod:`ppnn.eval.reproduction`, :mod:`ppnn.analysis.reproduction
 inputs beside the PPNN trained on that scanner and the tracker-aware MLP
 (:func:`ppnn.analysis.scanner_figures.degradation_figure`, from the result file of
 ``scripts/train_scanner_ppnn.py``).
+Each figure is drawn by the function :data:`ppnn.analysis.figure_views.FIGURE_VIEWS` names for
+its id (the app draws with the same functions); :data:`REPORT_FIGURES` lists the report's
+figures in order with the builder that takes them from :class:`ReportInputs`.
 The sigma cuts of the figures follow ``ReportInputs.cut`` (a
 :class:`~ppnn.eval.cuts.CutDefinition`: the evaluations are built with it, and the
 dtheta / dx sigma lines of the per-track figures use its sigma).

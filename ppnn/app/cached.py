@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 import streamlit as st
 
-from ppnn.analysis import calibration_figures, filter_figures as efficiency_figs
-from ppnn.app import discovery, scanner_view, views
+from ppnn.analysis import calibration_figures, figure_views
+from ppnn.analysis.history import history_from_meta, history_from_records
+from ppnn.app import discovery, scanner_view
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.evalmerge import merge_evaluations, select_methods
 from ppnn.app.settings import AppSettings
@@ -328,37 +329,38 @@ def merged_evaluation(file: Stamp, model_dir: Stamp | None, methods: tuple[str, 
 
 @st.cache_data(max_entries=64, show_spinner=False)
 def rmse_fig(keys: tuple, _evs: tuple, ks: tuple, methods: tuple, bands: bool):
-    return views.rmse_view(list(_evs), ks, methods, bands=bands)
+    return figure_views.rmse_view(list(_evs), ks, methods, bands=bands)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
 def rmse_sigma_fig(keys: tuple, _evs: tuple, ks: tuple, methods: tuple, bands: bool):
     """``rmse_fig`` with the predicted sigma of the methods that have one (PPNN+) drawn beside their
-    RMSE: ``(table, figure, summary, sigma table, sigma summary)`` (the last two None without one)."""
-    df, fig, summary = views.rmse_view(list(_evs), ks, methods, bands=bands)
+    RMSE: ``(view, sigma table, sigma summary)`` (the last two None without one)."""
+    view = figure_views.rmse_view(list(_evs), ks, methods, bands=bands)
     sig = calibration_figures.sigma_vs_depth_table(list(_evs), ks, methods)
     if not len(sig):
-        return df, fig, summary, None, None
-    return df, calibration_figures.add_sigma_traces(fig, sig), summary, sig, calibration_figures.sigma_summary(sig)
+        return view, None, None
+    calibration_figures.add_sigma_traces(view.figure, sig)
+    return view, sig, calibration_figures.sigma_summary(sig)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
 def deviation_fig(keys: tuple, _evs: tuple, ks: tuple, direction: str):
-    return views.deviation_view(list(_evs), ks, direction=direction)
+    return figure_views.deviation_view(list(_evs), ks, direction=direction)
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
 def error_vs_deviation_fig(keys: tuple, _ev, variable: str, methods: tuple, bin_width: float | None,
                            ks: tuple, direction: str, range_sigmas: float | None = None):
-    return views.error_vs_deviation_view(_ev, variable, methods, bin_width=bin_width, ks=ks, direction=direction,
-                                         range_sigmas=range_sigmas)
+    return figure_views.error_vs_deviation_view(_ev, variable, methods, bin_width=bin_width, ks=ks,
+                                                direction=direction, range_sigmas=range_sigmas)
 
 
 # the track explorer's figures: st.cache_resource (shared, never mutated), not st.cache_data, whose copy
 # (unpickling a plotly figure re-validates it: ~50 ms each) would cost every re-render of the page
 @st.cache_resource(max_entries=32, show_spinner=False)
 def delta_rmse_fig(keys: tuple, _ev, k: float, direction: str, bin_width_mm: float | None):
-    return views.delta_rmse_view(_ev, k, direction=direction, bin_width_mm=bin_width_mm)
+    return figure_views.delta_rmse_view(_ev, k, direction=direction, bin_width_mm=bin_width_mm)
 
 
 def _rows_reader(file: Stamp):
@@ -369,18 +371,16 @@ def _rows_reader(file: Stamp):
 @st.cache_resource(max_entries=64, show_spinner=False)
 def examples_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple,
                  n_quantiles: int | str, seed: int, k: float | None):
-    return views.example_tracks_view(_ev, _rows_reader(file), estimators(file, model_dir, None, methods).built,
-                                     methods,
-                                     n_quantiles=n_quantiles,
-                                     seed=seed, k=k)
+    paths = figure_views.row_paths(_rows_reader(file), estimators(file, model_dir, None, methods).built, methods)
+    return figure_views.example_tracks_view(_ev, paths, n_quantiles=n_quantiles, seed=seed, k=k)
 
 
 @st.cache_resource(max_entries=64, show_spinner=False)
 def track_fig(keys: tuple, _ev, file: Stamp, model_dir: Stamp | None, methods: tuple, index: int,
               plus_dir: Stamp | None = None):
     rows = _rows_reader(file)(np.array([int(index)]))
-    return views.single_track_view(_ev, rows, estimators(file, model_dir, plus_dir, methods).built, methods,
-                                   int(index))
+    return figure_views.single_track_view(_ev, rows, estimators(file, model_dir, plus_dir, methods).built, methods,
+                                          int(index))
 
 
 @st.cache_resource(max_entries=1, show_spinner="Reading the true tracks ...")
@@ -395,19 +395,19 @@ def true_x(file: Stamp) -> np.ndarray:
 
 @st.cache_resource(max_entries=16, show_spinner="Computing second derivatives ...")  # shared: no copy per run
 def second_derivative_fig(keys: tuple, _ev, file: Stamp, k: float | None, max_tracks: int | None):
-    return views.second_derivative_view(_ev, true_x(file), k=k, max_tracks=max_tracks)
+    return figure_views.second_derivative_view(_ev, true_x(file), k=k, max_tracks=max_tracks)
 
 
 @st.cache_data(max_entries=16, show_spinner=False)
 def slab_fig(keys: tuple, _evs: tuple, k: float | None):
-    return views.slab_view(list(_evs), k)
+    return figure_views.slab_view(list(_evs), (k,), ci=_evs[0].ci)
 
 
 @st.cache_data(max_entries=8, show_spinner=False)
 def timing_fig(bench_file: Stamp | None, include_study: bool = True):
 
     bench = json.loads(Path(bench_file[0]).read_text()) if bench_file else None
-    return views.timing_view(bench, include_study=include_study)
+    return figure_views.timing_view(bench, include_study=include_study)
 
 
 @st.cache_data(max_entries=16, show_spinner=False)
@@ -415,12 +415,13 @@ def history_fig(model_dir: Stamp, log_y: bool = True):
 
     d = Path(model_dir[0])
     history = read_history(d) if (d / HISTORY_FILE).is_file() else None  # the one history reader
-    return views.history_view(read_meta(d), history, log_y=log_y)
+    return figure_views.history_view(history_from_records(history) if history else history_from_meta(read_meta(d)),
+                                     log_y=log_y)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
 def rmse_scatter_fig(keys: tuple, _ev, variable: str, methods: tuple, direction: str, max_points: int):
-    return views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
+    return figure_views.rmse_scatter_view(_ev, variable, methods, direction=direction, max_points=max_points)
 
 
 # ---------------------------------------------------------------- efficiency curves (PPNN+'s learned filter)
@@ -457,9 +458,8 @@ def efficiency_curves(file: Stamp, model_dir: Stamp | None, plus_dir: Stamp | No
 
 @st.cache_data(max_entries=16, show_spinner=False)
 def efficiency_fig(key: tuple, _curves, bands: bool = True):
-    """(table, figure, summary) of one :func:`efficiency_curves` result (``key``: its arguments)."""
-    table = _curves.table
-    return table, efficiency_figs.efficiency_figure(table, bands=bands), efficiency_figs.efficiency_summary(table)
+    """``figure_views.efficiency_view`` of one :func:`efficiency_curves` result (``key``: its arguments)."""
+    return figure_views.efficiency_view(_curves, bands=bands)
 
 
 # ---------------------------------------------------------------- imaging (radiographs, CT slices)
@@ -492,13 +492,11 @@ def imaging_run(mode: str, phantom: str, methods: tuple, protons: int, depth_mm:
 
 @st.cache_data(max_entries=8, show_spinner=False)
 def imaging_figures(key: tuple, _result: dict[str, Any]) -> dict[str, Any]:
-    """Images, differences, MTF and RSP table of one :func:`imaging_run` result (``key``: its arguments)."""
+    """Images, differences, MTF and RSP views (:class:`~ppnn.analysis.figure_views.FigureView`) and the image
+    axes of one :func:`imaging_run` result (``key``: its arguments)."""
     imaging_view = _imaging_view()
-    images = imaging_view.images_view(_result)
-    diff = imaging_view.images_view(_result, difference=True)
-    mtf_fig, mtf_df, mtf_note = imaging_view.mtf_view(_result)
-    rsp_fig, rsp_df = imaging_view.rsp_view(_result)
-    return {"images": images, "difference": diff, "mtf": (mtf_fig, mtf_df, mtf_note), "rsp": (rsp_fig, rsp_df),
+    return {"images": imaging_view.images_view(_result), "difference": imaging_view.images_view(_result, difference=True),
+            "mtf": imaging_view.mtf_view(_result), "rsp": imaging_view.rsp_view(_result),
             "axes": imaging_view.image_axes(_result)}
 
 
@@ -541,12 +539,12 @@ def scanner_run(base: str, edit: tuple | None, protons: int, seed: int, physics:
 
 @st.cache_data(max_entries=16, show_spinner=False)
 def scanner_rmse(key: tuple, _ts, methods: tuple, cut: str, model_dir: str, n_boot: int):
-    """(figure, table, models, degradation) of ``scanner_view.rmse_view`` for one :func:`scanner_run`
+    """(view, models, degradation) of ``scanner_view.rmse_view`` for one :func:`scanner_run`
     (``key``: its arguments); ``models``: method -> model folder name of the PPNN curves;
     ``degradation``: ``scanner_view.degradation_view`` of the table (None without the study's PPNN)."""
     models = scanner_view.page_models(key[0], key[4], Path(model_dir), _ts.z_mm)
-    fig, table = scanner_view.rmse_view(_ts, methods, cut, models, n_boot=int(n_boot))
-    return fig, table, {m: p.name for m, (p, _) in models.items()}, scanner_view.degradation_view(table, cut)
+    view = scanner_view.rmse_view(_ts, methods, cut, models, n_boot=int(n_boot))
+    return view, {m: p.name for m, (p, _) in models.items()}, scanner_view.degradation_view(view.table, cut)
 
 
 @st.cache_data(max_entries=8, show_spinner=False)

@@ -10,7 +10,7 @@ Thin layer over :func:`ppnn.distributed.scan_job.run_scan` (the function behind 
   failure of the cluster is one :class:`~ppnn.core.errors.PPNNError` line;
 * :class:`StageBars` - the job's ``progress(stage, done, total)`` events (the same
   callback the CLI's bars draw from) as one bar per stage;
-* :func:`result_table`, :func:`result_figure`, :func:`run_summary` - what the page shows.
+* :func:`result_table`, :func:`result_view`, :func:`run_summary` - what the page shows.
 
 The simulated scan is the CLI's default phantom and beam: 200 mm of water, 200 MeV.
 """
@@ -30,6 +30,7 @@ import pandas as pd
 from distributed import KilledWorker
 from distributed.comm.core import CommClosedError
 
+from ppnn.analysis.figure_views import FigureView
 from ppnn.analysis.rmse import rmse_vs_depth_figure
 from ppnn.cli import pathcheck
 from ppnn.core.errors import PPNNError
@@ -53,7 +54,7 @@ __all__ = [
     "dashboard_available",
     "run_job",
     "result_table",
-    "result_figure",
+    "result_view",
     "run_summary",
 ]
 
@@ -266,9 +267,11 @@ def result_table(result: ScanResult, method: str) -> pd.DataFrame:
                          "ci_hi_mm": result.ci_hi_mm})
 
 
-def result_figure(table: pd.DataFrame) -> Any:
-    """:func:`ppnn.analysis.rmse.rmse_vs_depth_figure` of :func:`result_table`."""
-    return rmse_vs_depth_figure(table, title="RMSE vs depth of the scan (exact sums, bootstrap 95% CI)")
+def result_view(result: ScanResult, method: str) -> FigureView:
+    """:func:`ppnn.analysis.rmse.rmse_vs_depth_figure` of :func:`result_table`, with the table."""
+    table = result_table(result, method)
+    return FigureView(rmse_vs_depth_figure(table, title="RMSE vs depth of the scan (exact sums, bootstrap 95% CI)"),
+                      table)
 
 
 def run_summary(outcome: ScanOutcome) -> dict[str, Any]:

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from ppnn.analysis import imaging as ai
+from ppnn.analysis.figure_views import FigureView
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, write_ct
 from ppnn.imaging.fom import ct_radial_esf, radiograph_edge_esf, write_mha
@@ -116,8 +117,8 @@ def _tidy(images: Mapping[str, np.ndarray], cols: np.ndarray, rows: np.ndarray, 
                      ignore_index=True)
 
 
-def images_view(result: Result, *, difference: bool = False):
-    """(figure, table): the images side by side on one colour scale (truth first), or image - truth."""
+def images_view(result: Result, *, difference: bool = False) -> FigureView:
+    """The images side by side on one colour scale (truth first), or image - truth."""
     images, truth = _images(result)
     cols, rows, row_name, label = image_axes(result)
     what = "CT slice (RSP)" if result["mode"] == "ct" else "radiograph (WEPL)"
@@ -126,17 +127,17 @@ def images_view(result: Result, *, difference: bool = False):
                            colorbar_title=("Δ " if difference else "") + label)
     fig.update_yaxes(title_text=f"{row_name} (mm)", row=1, col=1)
     shown = {k: v - truth for k, v in images.items()} if difference else {"truth": truth, **images}
-    return fig, _tidy(shown, cols, rows, row_name)
+    return FigureView(fig, _tidy(shown, cols, rows, row_name))
 
 
-def profile_view(result: Result, at_mm: float):
-    """(figure, table): values along the image row at ``at_mm`` (y for radiographs, z for CT), truth included."""
+def profile_view(result: Result, at_mm: float) -> FigureView:
+    """Values along the image row at ``at_mm`` (y for radiographs, z for CT), truth included."""
     images, truth = _images(result)
     cols, rows, row_name, label = image_axes(result)
     df = ai.profile_table({"truth": truth, **images}, cols, rows, axis="x", at_mm=float(at_mm))
     i = int(np.argmin(np.abs(rows - float(at_mm))))
     fig = ai.profile_figure(df, value_label=label, title=f"Profile along x at {row_name} = {rows[i]:.2f} mm")
-    return fig, df
+    return FigureView(fig, df)
 
 
 def _edge_x_mm(phantom: VoxelPhantom) -> float | None:
@@ -147,8 +148,9 @@ def _edge_x_mm(phantom: VoxelPhantom) -> float | None:
     return None
 
 
-def mtf_view(result: Result):
-    """(figure, table, notes) of the edge MTF per method, or (None, None, why) when the phantom has no edge.
+def mtf_view(result: Result) -> FigureView:
+    """The edge MTF per method with notes (MTF10, methods left out), or figure and table None and
+    the note saying why (the phantom has no edge, too few protons at it).
 
     Radiograph: the fine x profile across the Al edge; CT: the radial edge of the cortical-bone insert.
     A method whose edge is too noisy or empty is left out and named in the notes.
@@ -160,7 +162,7 @@ def mtf_view(result: Result):
         ph = load_phantom(result["phantom"])
         edge = _edge_x_mm(ph)
         if edge is None:
-            return None, None, f"{result['phantom']} has no straight edge: no radiograph MTF"
+            return FigureView(None, None, note=f"{result['phantom']} has no straight edge: no radiograph MTF")
         for m, r in imgs.items():
             esfs[m] = radiograph_edge_esf(r.profile_x_mm, r.profile_wepl_mm, edge, 8.0)
         where = f"Al edge at x = {edge:g} mm"
@@ -169,7 +171,7 @@ def mtf_view(result: Result):
         ins = next((p for p in ph.labelled("insert:") if isinstance(p, Cylinder) and p.material == CT_MTF_MATERIAL),
                    None)
         if ins is None:
-            return None, None, f"{result['phantom']} has no cortical-bone insert: no CT MTF"
+            return FigureView(None, None, note=f"{result['phantom']} has no cortical-bone insert: no CT MTF")
         for m, c in imgs.items():
             esfs[m] = ct_radial_esf(c.rsp, c.x_centres_mm, c.z_centres_mm, (ins.center_mm[0], ins.center_mm[2]),
                                     r_max_mm=2 * ins.radius_mm, bin_mm=0.1)
@@ -181,23 +183,23 @@ def mtf_view(result: Result):
         else:
             notes.append(f"{IMAGING_LABELS.get(m, m)}: too few protons at the edge for an MTF")
     if not ok:
-        return None, None, "; ".join(notes) or "no MTF"
+        return FigureView(None, None, note="; ".join(notes) or "no MTF")
     df, m10 = ai.mtf_table(ok)
     fig = ai.mtf_figure(df, m10, title=f"MTF ({where})")
     notes.append("MTF10: " + ", ".join(f"{IMAGING_LABELS.get(k, k)} {v:.2f} lp/cm" for k, v in m10.items()))
-    return fig, df, "; ".join(notes)
+    return FigureView(fig, df, note="; ".join(notes))
 
 
-def rsp_view(result: Result):
-    """(figure, table) of the RSP per insert and method (CT of a phantom with inserts), or (None, None)."""
+def rsp_view(result: Result) -> FigureView:
+    """The RSP per insert and method (CT of a phantom with inserts); figure and table None otherwise."""
     if result["mode"] != "ct":
-        return None, None
+        return FigureView(None, None)
     ph = load_phantom(result["phantom"])
     if not ph.labelled("insert:"):
-        return None, None
+        return FigureView(None, None)
     slices = {m: (c.rsp, c.rsp_true, c.x_centres_mm, c.z_centres_mm) for m, c in result["images"].items()}
     df = ai.rsp_table(slices, ph)
-    return ai.rsp_figure(df, title="RSP error per insert (ROI: 60 % of the insert radius)"), df
+    return FigureView(ai.rsp_figure(df, title="RSP error per insert (ROI: 60 % of the insert radius)"), df)
 
 
 def export_bytes(result: Result, method: str, fmt: str) -> bytes:

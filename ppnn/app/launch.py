@@ -42,7 +42,7 @@ def warm_up(n_tracks: int = 2000, n_planes: int = 201) -> float:
     compiled kernels as a real evaluation.
     """
     t0 = time.perf_counter()
-    from ppnn.app import cached, panels, shell, views  # noqa: F401  (the pages' imports, kept in sys.modules)
+    from ppnn.app import cached, panels, shell  # noqa: F401  (the pages' imports, kept in sys.modules)
     from ppnn.eval.evaluation import evaluate_trackset
     from ppnn.reco.registry import make_estimator
 

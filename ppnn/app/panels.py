@@ -19,6 +19,7 @@ from typing import Any
 import streamlit as st
 
 from ppnn.analysis import export as ax
+from ppnn.analysis.figure_views import FigureView
 from ppnn.app import cached, discovery, figure_basket, state
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.app.settings import display_path
@@ -27,6 +28,7 @@ from ppnn.nn.shipped import select_shipped_model
 __all__ = [
     "EvalResult",
     "show_figure",
+    "show_view",
     "sidebar_export_all",
     "user_errors",
     "figure_bytes",
@@ -152,6 +154,15 @@ def _draw_zip_button() -> None:
         file_name="ppnn-figures.zip", mime="application/zip", key=f"g_dl_zip_{_RUN.zip_draws}",
         on_click="ignore", help="PNG, SVG, PDF and CSV of every figure shown in this session",
     )
+
+
+def show_view(name: str, view: FigureView, *, page: str, title: str | None = None, note: str | None = None,
+              height: int | None = None, summary: bool = False) -> None:
+    """:func:`show_figure` of a :class:`~ppnn.analysis.figure_views.FigureView`: its figure, table (the
+    CSV) and note (``note`` replaces the view's); ``summary=True`` exports its summary (a DataFrame)
+    in the zip too."""
+    show_figure(name, view.figure, view.table, page=page, title=title, note=note or view.note, height=height,
+                summary=view.summary if summary else None)
 
 
 def sidebar_export_all() -> None:

@@ -20,6 +20,7 @@ import pandas as pd
 
 from ppnn.analysis import scanner_figures as asc
 from ppnn.analysis import style
+from ppnn.analysis.figure_views import FigureView
 from ppnn.analysis.rmse import rmse_vs_depth_figure
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.nn.shipped import list_shipped_models, select_shipped_model
@@ -211,8 +212,8 @@ def page_models(base: str, physics: str, models_dir: Path | None, z_mm: np.ndarr
 
 
 def rmse_view(ts: Any, methods: Sequence[str], cut: str, models: Mapping[str, tuple[Path, str]], *,
-              n_boot: int = 32, seed: int = 0) -> tuple[Any, pd.DataFrame]:
-    """(figure, table): RMSE vs depth on the measured inputs of ``ts`` for each chosen method.
+              n_boot: int = 32, seed: int = 0) -> FigureView:
+    """RMSE vs depth on the measured inputs of ``ts`` for each chosen method.
 
     ``models`` (:func:`page_models`) supplies the PPNN methods; a chosen PPNN without a model is
     left out (the page says so).
@@ -235,17 +236,17 @@ def rmse_view(ts: Any, methods: Sequence[str], cut: str, models: Mapping[str, tu
                 trace.line.color = color
                 if trace.fill:
                     trace.fillcolor = style.rgba(color, 0.18)
-    return fig, table
+    return FigureView(fig, table)
 
 
-def degradation_view(table: pd.DataFrame, cut: str) -> tuple[Any, pd.DataFrame] | None:
-    """(figure, table) of :func:`ppnn.analysis.scanner_figures.degradation_figure` when ``table`` has the study's
+def degradation_view(table: pd.DataFrame, cut: str) -> FigureView | None:
+    """The figure and its rows of :func:`ppnn.analysis.scanner_figures.degradation_figure` when ``table`` has the study's
     PPNN and the tracker-aware MLP; None otherwise."""
     have = set(table["method"])
     if not {"ppnn-study", "mlp-tracker"} <= have:
         return None
     keep = table[table["method"].isin(["ppnn-study", "ppnn-measured", "mlp-tracker"])]
-    return asc.degradation_figure(keep, cut=cut), keep
+    return FigureView(asc.degradation_figure(keep, cut=cut), keep)
 
 
 def sweep_table(path: Path | None = None, *, fallback_protons: int = 3000, seed: int = 1) -> tuple[pd.DataFrame, str]:
@@ -265,8 +266,8 @@ def sweep_table(path: Path | None = None, *, fallback_protons: int = 3000, seed:
     return pd.concat(parts, ignore_index=True), note
 
 
-def sweep_view(df: pd.DataFrame, parameter: str, metric: str, cut: str) -> tuple[Any, pd.DataFrame]:
-    """(figure, table): one sweep of ``df`` (:func:`sweep_table`), ``metric`` vs the swept value, one cut."""
+def sweep_view(df: pd.DataFrame, parameter: str, metric: str, cut: str) -> FigureView:
+    """One sweep of ``df`` (:func:`sweep_table`), ``metric`` vs the swept value, one cut."""
     if parameter not in SWEEP_PARAMETERS:
         raise PPNNError(f"sweep: expected one of {', '.join(SWEEP_PARAMETERS)}, got {parameter!r}")
     if metric not in SWEEP_METRICS:
@@ -275,4 +276,4 @@ def sweep_view(df: pd.DataFrame, parameter: str, metric: str, cut: str) -> tuple
     if sub.empty:
         raise PPNNError(f"sweep: no {parameter} rows with cut {cut!r} in the table")
     title = f"RMSE {SWEEP_METRICS[metric]} vs {SWEEP_PARAMETERS[parameter]} ({cut})"
-    return asc.sweep_figure(sub, metric=metric, title=title), sub.reset_index(drop=True)
+    return FigureView(asc.sweep_figure(sub, metric=metric, title=title), sub.reset_index(drop=True))
