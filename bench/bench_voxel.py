@@ -62,14 +62,8 @@ def timed(fn):
     return r, time.perf_counter() - t
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--protons", type=int, default=100_000)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--out", default="bench/results/voxel.json")
-    ap.add_argument("--speed-only", action="store_true", help="only the speed part (keeps the rest of --out)")
-    a = ap.parse_args()
-    n = a.protons
+def _speed(n: int, repeats: int) -> tuple[dict, dict]:
+    """Protons per second of the slab and voxel simulators (fastest of ``repeats`` interleaved runs) and their ratios."""
     ctp = load_phantom("ctp404")
     runs = {
         "slab_water200_planes1mm": lambda: simulate(SimulationConfig(water_phantom(200.0), 200.0, "em", n, 1)),
@@ -90,7 +84,7 @@ def main() -> None:
         break
     times: dict[str, list[float]] = {k: [] for k in runs}
     steps: dict[str, float] = {}
-    for _ in range(a.repeats):
+    for _ in range(repeats):
         for k, fn in runs.items():
             ts, dt = timed(fn)
             times[k].append(dt)
@@ -109,15 +103,11 @@ def main() -> None:
         / speed["slab_water200_planes1mm"]["min_s"],
     }
 
-    if a.speed_only:
-        old = json.loads(Path(a.out).read_text()) if Path(a.out).exists() else {}
-        old.update({"protons": n, "repeats": a.repeats, "speed": speed, "ratio": ratio,
-                    "speed_threads": os.environ.get("PPNN_THREADS"), "speed_load_average": list(os.getloadavg())})
-        write_json_atomic(Path(a.out), old, allow_nan=False)
-        for k, v in speed.items():
-            print(f"{k:42s} {v['protons_per_s']:10.0f} p/s (fastest of {a.repeats})")
-        print("ratios", {k: round(v, 3) for k, v in ratio.items()})
-        return
+    return speed, ratio
+
+
+def _stepping(n: int) -> dict:
+    """The voxel stepping modes against the exact slab reference (interface across the beam, step length, lateral interface)."""
     # --- stepping modes (0.5 mm voxels)
     # (a) an interface across the beam between two planes (water / bone at z = 40.25 mm, bone / water at
     #     60.25 mm): the slab simulator stops on both faces, so it is the exact reference here
@@ -160,6 +150,11 @@ def main() -> None:
         lateral[k] = {"seconds": dt, "mean_steps_per_proton": ts.meta.extra["mean_steps_per_proton"], **stats(ts)}
     stepping = {"interface_across_beam": across, "step_length_in_water": step_len, "lateral_interface": lateral}
 
+    return stepping
+
+
+def _validation(n: int) -> dict:
+    """The voxel transport against the slab transport: a water box (same tracks) and the two halves of a half box."""
     # --- validation
     nv = 2 * n
     a_ = simulate(SimulationConfig(water_phantom(200.0), 200.0, "em", nv, 31))
@@ -181,6 +176,29 @@ def main() -> None:
             / math.hypot(sv["theta_sd_err_mrad"], ss["theta_sd_err_mrad"]),
             "x_sd_diff_sigma": (sv["x_sd_mm"] - ss["x_sd_mm"]) / math.hypot(sv["x_sd_err_mm"], ss["x_sd_err_mm"]),
         }
+    return valid
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--protons", type=int, default=100_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default="bench/results/voxel.json")
+    ap.add_argument("--speed-only", action="store_true", help="only the speed part (keeps the rest of --out)")
+    a = ap.parse_args()
+    n = a.protons
+    speed, ratio = _speed(n, a.repeats)
+    if a.speed_only:
+        old = json.loads(Path(a.out).read_text()) if Path(a.out).exists() else {}
+        old.update({"protons": n, "repeats": a.repeats, "speed": speed, "ratio": ratio,
+                    "speed_threads": os.environ.get("PPNN_THREADS"), "speed_load_average": list(os.getloadavg())})
+        write_json_atomic(Path(a.out), old, allow_nan=False)
+        for k, v in speed.items():
+            print(f"{k:42s} {v['protons_per_s']:10.0f} p/s (fastest of {a.repeats})")
+        print("ratios", {k: round(v, 3) for k, v in ratio.items()})
+        return
+    stepping = _stepping(n)
+    valid = _validation(n)
     res = {"schema": "ppnn-bench-voxel/1", "protons": n, "repeats": a.repeats,
            "threads": os.environ.get("PPNN_THREADS") or os.environ.get("NUMBA_NUM_THREADS") or os.cpu_count(),
            "cpu_count": os.cpu_count(), "load_average": list(os.getloadavg()), "python": platform.python_version(),

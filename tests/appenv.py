@@ -41,7 +41,7 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
         Default data sets simulated up front (others are simulated by the app on demand).
     bench : dict, optional
         A benchmark result written to ``bench/timing.json`` (format of
-        :mod:`ppnn.analysis.timing`); by default a small illustrative one is written.
+        :mod:`ppnn.analysis.timing_figures`); by default a small illustrative one is written.
     train_epochs : int
         Epochs of the stand-in models trained where no model is shipped (2: fast, poor).
     imaging_protons : int

@@ -13,7 +13,7 @@ from ppnn.analysis.history import history_figure, history_from_meta, history_tab
 from ppnn.analysis.second_derivative import second_derivative, second_derivative_tables
 from ppnn.analysis.slab import percentage_reduction, slab_reduction_table
 from ppnn.eval.rmse_tables import rmse_curve_frame
-from ppnn.analysis.timing import timing_figure, timing_table
+from ppnn.analysis.timing_figures import timing_figure, timing_table
 from ppnn.core.errors import ModelError, PPNNError
 
 import pandas as pd

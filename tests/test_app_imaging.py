@@ -1,7 +1,7 @@
 """The Imaging page under AppTest with tiny sizes, and its view helpers.
 
 The page is a thin layer: ``ppnn.app.imaging_view`` calls ``ppnn.imaging`` and
-``ppnn.analysis.imaging``; ``ppnn.app.cached`` caches them on the widget values.
+``ppnn.analysis.imaging_figures``; ``ppnn.app.cached`` caches them on the widget values.
 """
 
 from __future__ import annotations

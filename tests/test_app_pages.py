@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ppnn.app import discovery, evalmerge, figure_basket, sampling, settings, state, uploads
+from ppnn.analysis import sampling
+from ppnn.app import discovery, evalmerge, figure_basket, settings, state, uploads
 from ppnn.core.errors import ModelError, PPNNError, TrackSetError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -222,7 +222,7 @@ def test_efficiency_figure_has_one_line_per_curve_and_the_target():
 
 
 def test_rmse_vs_entry_angle_from_an_evaluation():
-    from ppnn.analysis.entry_angle import entry_angle_figure
+    from ppnn.analysis.entry_angle_figures import entry_angle_figure
     from ppnn.eval.entry_angle import rmse_vs_entry_angle
     from ppnn.eval.evaluation import evaluate_trackset
     from ppnn.sim.synthetic import make_synthetic_trackset

@@ -72,7 +72,7 @@ def test_edge_fit_recovers_a_noisy_gaussian_edge() -> None:
 
 
 def test_imaging_figures_are_pure_plotly() -> None:
-    from ppnn.analysis.imaging import images_figure, mtf_figure, mtf_table, profile_figure, profile_table
+    from ppnn.analysis.imaging_figures import images_figure, mtf_figure, mtf_table, profile_figure, profile_table
 
     x = np.arange(-5.0, 5.0, 0.5) + 0.25
     y = np.array([0.0, 0.5])

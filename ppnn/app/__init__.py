@@ -7,7 +7,7 @@ Two layers:
   choice), :mod:`~ppnn.app.uploads` (size limit, validation, atomic
   never-overwriting saves), :mod:`~ppnn.app.discovery` (data sets and
   models on disk), :mod:`~ppnn.app.figure_basket` (figures of the session
-  for the zip export), :mod:`~ppnn.app.sampling` (browser subsampling).
+  for the zip export).
 * The thin Streamlit layer the pages share: :mod:`~ppnn.app.shell`
   (page set-up and the global sidebar), :mod:`~ppnn.app.cached`
   (bounded ``st.cache_data`` / ``st.cache_resource`` wrappers around library

@@ -2,7 +2,7 @@
 voxel phantoms along each estimator's paths, their figures, tables and file exports.
 
 Thin layer over :mod:`ppnn.imaging` (simulation, binning, reconstruction, figures of merit) and
-:mod:`ppnn.analysis.imaging` (plotly figures); :mod:`ppnn.app.cached` wraps these functions in
+:mod:`ppnn.analysis.imaging_figures` (plotly figures); :mod:`ppnn.app.cached` wraps these functions in
 bounded caches keyed on the widget values, and ``pages/12_Imaging.py`` only draws.
 """
 
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ppnn.analysis import imaging as ai
+from ppnn.analysis import imaging_figures as ai
 from ppnn.analysis.figure_views import FigureView
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, write_ct

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ppnn.cli import pathcheck
-from ppnn.cli.progress import stage_bars
+from ppnn.cli.progress_bars import stage_bars
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 from ppnn.core.errors import PPNNError
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ppnn.cli import pathcheck
-from ppnn.cli.progress import stage_bars
+from ppnn.cli.progress_bars import stage_bars
 from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]

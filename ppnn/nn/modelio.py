@@ -170,7 +170,7 @@ def _torch_net(config: Any, state: Mapping[str, np.ndarray]) -> Any:
     """The torch module of ``config`` with the tensors ``state`` (eval mode, no gradients)."""
     import torch
 
-    from ppnn.nn.config import PPNNConfig
+    from ppnn.nn.network_config import PPNNConfig
 
     if isinstance(config, PPNNConfig):
         from ppnn.nn.network import PPNN as net_class
@@ -486,7 +486,7 @@ def load_model(
         Missing/corrupt files, a pickle, missing meta fields, tensors that do not match
         the architecture or the weights hash, NaN/inf weights, or a failed expectation.
     """
-    from ppnn.nn.config import PPNNConfig, tensor_shapes
+    from ppnn.nn.network_config import PPNNConfig, tensor_shapes
 
     model_dir = Path(model_dir)
     meta = read_meta(model_dir)

@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from ppnn.core.errors import ModelError
-from ppnn.nn.config import FEATURES, PPNNConfig  # torch-free: read by the loaders and the numba kernels
+from ppnn.nn.network_config import FEATURES, PPNNConfig  # torch-free: read by the loaders and the numba kernels
 
 __all__ = ["FEATURES", "PPNNConfig", "PPNN", "count_parameters", "feature_matrix"]
 

@@ -41,8 +41,8 @@ def network_arrays(net) -> tuple[dict[str, np.ndarray], bool]:
     """A PPNN's tensors as float64 numpy arrays (``state_dict`` names) and its linear-baseline flag.
 
     ``net``: a :class:`ppnn.nn.network.PPNN` (torch), or a model read without torch, an
-    object with ``state`` (name -> float32 array, :func:`ppnn.nn.config.tensor_shapes`)
-    and ``config`` (:class:`ppnn.nn.config.PPNNConfig`) such as
+    object with ``state`` (name -> float32 array, :func:`ppnn.nn.network_config.tensor_shapes`)
+    and ``config`` (:class:`ppnn.nn.network_config.PPNNConfig`) such as
     :class:`ppnn.nn.modelio.LoadedModel`.  Both give the same float64 values.
     """
     state = getattr(net, "state", None)

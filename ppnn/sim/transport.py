@@ -57,6 +57,9 @@ __all__ = [
     "physics_args",
     "run_split",
     "n_threads",
+    "run_scanner_upstream",
+    "run_scanner_downstream",
+    "scanner_measurements",
 ]
 
 
@@ -133,7 +136,7 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
 
     def work(lo: int, hi: int) -> None:
         if use_up:
-            _upstream(config, tables, index0 + lo, hi - lo, init[lo:hi], extra["hits_up_x"][lo:hi],
+            run_scanner_upstream(config, tables, index0 + lo, hi - lo, init[lo:hi], extra["hits_up_x"][lo:hi],
                       extra["hits_up_y"][lo:hi], extra["alive_up"][lo:hi])
         transport_kernel(
             np.uint64(config.seed), np.int64(index0 + lo), hi - lo, float(config.energy_MeV),
@@ -144,17 +147,19 @@ def run_chunk(config: SimulationConfig, tables: KernelTables, index0: int, n: in
         if sc:
             if use_up:
                 out["alive"][lo:hi] &= extra["alive_up"][lo:hi]
-            _downstream(config, tables, index0 + lo, out, extra, lo, hi)
+            run_scanner_downstream(config, tables, index0 + lo, out, extra, lo, hi)
 
     run_split(work, n)
     if sc:
-        out.update(_measured(config, tables, out, extra))
+        out.update(scanner_measurements(config, tables, out, extra))
     out["inv_b2p2_sum"] = mean_inv_beta2p2_kernel(out["e_plane"], out["alive"], PROTON_MASS_MeV)
     return out
 
 
-def _upstream(config: SimulationConfig, tables: KernelTables, index0: int, n: int, init: np.ndarray,
-              hx: np.ndarray, hy: np.ndarray, alive: np.ndarray) -> None:
+def run_scanner_upstream(config: SimulationConfig, tables: KernelTables, index0: int, n: int, init: np.ndarray,
+                         hx: np.ndarray, hy: np.ndarray, alive: np.ndarray) -> None:
+    """Run the scanner's upstream stage (beam, upstream tracker planes) for ``n`` protons from stream
+    ``index0``: fills the entrance states ``init`` (N, 6), the hits ``hx``, ``hy`` and ``alive`` in place."""
     from ppnn.sim.scanner_kernel import scanner_upstream_kernel
 
     sc = tables.scan
@@ -169,8 +174,10 @@ def _upstream(config: SimulationConfig, tables: KernelTables, index0: int, n: in
     )  # fmt: skip
 
 
-def _downstream(config: SimulationConfig, tables: KernelTables, index0: int, out: dict, extra: dict,
-                lo: int, hi: int) -> None:
+def run_scanner_downstream(config: SimulationConfig, tables: KernelTables, index0: int, out: dict, extra: dict,
+                           lo: int, hi: int) -> None:
+    """Run the scanner's downstream stage (tracker planes, energy detector) on rows ``lo:hi`` of a chunk:
+    fills ``extra``'s downstream hits and detector readings in place."""
     from ppnn.sim.scanner_kernel import scanner_downstream_kernel
 
     sc = tables.scan
@@ -200,7 +207,7 @@ MEASURED_FIELDS: tuple[str, ...] = (
 HIT_FIELDS: tuple[str, ...] = ("x_hits_mm", "y_hits_mm")
 
 
-def _measured(config: SimulationConfig, tables: KernelTables, out: dict, extra: dict) -> dict[str, np.ndarray]:
+def scanner_measurements(config: SimulationConfig, tables: KernelTables, out: dict, extra: dict) -> dict[str, np.ndarray]:
     """What the scanner measures, from the raw stage outputs (vectorised over the chunk)."""
     sc_cfg = config.scanner
     sc = tables.scan

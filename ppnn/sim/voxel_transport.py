@@ -47,8 +47,8 @@ from ppnn.io.trackset import TrackSet, TrackSetMeta
 from ppnn.sim.phantom import Phantom, Slab
 from ppnn.sim.scanner import BEAM_KINDS, Scanner
 from ppnn.sim.transport import (
-    HIT_FIELDS, KERNEL_OUTPUTS, MEASURED_FIELDS, KernelTables, SimulationConfig, _downstream, _measured, _upstream,
-    build_kernel_tables, kernel_outputs, physics_args, plane_depths_mm, run_split,
+    HIT_FIELDS, KERNEL_OUTPUTS, MEASURED_FIELDS, KernelTables, SimulationConfig, build_kernel_tables,
+    run_scanner_downstream, run_scanner_upstream, scanner_measurements, kernel_outputs, physics_args, plane_depths_mm, run_split,
 )
 from ppnn.sim.voxel_phantom import VoxelGrid, VoxelPhantom, rasterise
 
@@ -287,7 +287,7 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
 
     def work(lo: int, hi: int) -> None:
         if use_up:
-            _upstream(stage, scan, index0 + lo, hi - lo, init[lo:hi], extra["hits_up_x"][lo:hi],
+            run_scanner_upstream(stage, scan, index0 + lo, hi - lo, init[lo:hi], extra["hits_up_x"][lo:hi],
                       extra["hits_up_y"][lo:hi], extra["alive_up"][lo:hi])
             for c, (a, hk) in enumerate(((shift[0], "hits_up_x"), (shift[1], "hits_up_y"))):
                 if a != 0.0:
@@ -305,11 +305,11 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
         if scan is not None:
             if use_up:
                 out["alive"][lo:hi] &= extra["alive_up"][lo:hi]
-            _downstream(stage, scan, index0 + lo, out, extra, lo, hi)
+            run_scanner_downstream(stage, scan, index0 + lo, out, extra, lo, hi)
 
     run_split(work, n)
     if scan is not None:
-        out.update(_measured(stage, scan, out, extra))
+        out.update(scanner_measurements(stage, scan, out, extra))
     return out
 
 

@@ -17,7 +17,7 @@ from ppnn.analysis.figure_views.view import FigureView
 from ppnn.analysis.filter_figures import efficiency_figure, efficiency_summary
 from ppnn.analysis.history import history_figure, models_history_figure
 from ppnn.analysis.scanner_figures import degradation_figure
-from ppnn.analysis.timing import timing_figure, timing_table
+from ppnn.analysis.timing_figures import timing_figure, timing_table
 from ppnn.core.errors import PPNNError
 
 __all__ = ["history_view", "timing_view", "reproduction_view", "efficiency_view", "reliability_view",

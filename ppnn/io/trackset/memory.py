@@ -15,7 +15,7 @@ import numpy as np
 from ppnn.core.errors import TrackSetError
 from ppnn.io.trackset.meta import TrackSetMeta
 from ppnn.io.trackset.schema import OPTIONAL_TRACK_FIELDS, TRACK_FIELDS
-from ppnn.io.trackset.validation import check_beta, check_z, coerce_fields, coerce_optional
+from ppnn.io.trackset.checks import check_beta, check_z, coerce_fields, coerce_optional
 
 __all__ = [
     "TrackSet",

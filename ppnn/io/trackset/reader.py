@@ -22,7 +22,7 @@ from ppnn.io.trackset.schema import (
     TRACK_FIELDS,
     UNITS,
 )
-from ppnn.io.trackset.validation import check_beta, check_values, check_z, coerce_optional
+from ppnn.io.trackset.checks import check_beta, check_values, check_z, coerce_optional
 
 __all__ = [
     "TrackSetReader",

@@ -11,7 +11,7 @@ import numpy as np
 
 from ppnn.io.trackset.reader import open_trackset
 from ppnn.io.trackset.schema import NUCLEAR_CODES
-from ppnn.io.trackset.validation import check_values
+from ppnn.io.trackset.checks import check_values
 
 __all__ = [
     "summarize_trackset",

@@ -17,7 +17,7 @@ from ppnn.io.atomic import PendingFile
 from ppnn.io.trackset.memory import TrackSet
 from ppnn.io.trackset.meta import TrackSetMeta
 from ppnn.io.trackset.schema import OPTIONAL_TRACK_FIELDS, TRACK_FIELDS, UNITS
-from ppnn.io.trackset.validation import check_beta, check_z, coerce_fields, coerce_optional
+from ppnn.io.trackset.checks import check_beta, check_z, coerce_fields, coerce_optional
 
 __all__ = [
     "TrackSetWriter",
