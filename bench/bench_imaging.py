@@ -1,4 +1,4 @@
-"""Imaging goals (issue 13, item 8): RSP error, MTF10 and wall time per estimator, into bench/results/.
+"""Imaging goals: RSP error, MTF10 and wall time per estimator, into bench/results/.
 
     .venv/bin/python bench/bench_imaging.py ct --protons 10000000 --angles 180 --pixel-mm 0.5
     .venv/bin/python bench/bench_imaging.py ct --protons 2000000 --seeds 101 102 103 --out bench/results/imaging_ct_seeds.json
@@ -108,7 +108,7 @@ def ct_seed_summary(per_seed: dict) -> dict:
 
 
 def ct_goals(summary: dict, key: str = "fbp") -> dict:
-    """Issue 13's CT goals at the 95 % CI bounds: mean |RSP error| <= 0.5 % and MTF10 >= 5 lp/cm with
+    """The CT goals at the 95 % CI bounds: mean |RSP error| <= 0.5 % and MTF10 >= 5 lp/cm with
     MLP-like or PPNN paths (upper / lower bound), SLP below (its upper bound under their lower bounds)."""
     good = [m for m in summary if m.startswith(("mlp", "ppnn"))]
     res = {"algorithm": key, "methods": good}

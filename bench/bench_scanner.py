@@ -10,7 +10,7 @@ interleaved (none, silicon-strip, thick-tracker, none, ...) so that a change of
 machine load hits every variant alike; the minimum over repeats is reported and
 the ratio to no scanner, in wall-clock and in CPU time (``time.process_time``, all
 threads: the work done, less sensitive to other processes on a shared machine).  The
-goal of issue 11 is a ratio within 1.15.  A warm-up call per variant first (numba JIT
+goal is a ratio within 1.15.  A warm-up call per variant first (numba JIT
 compile or cache load) is not timed.
 """
 
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     variants = {"none": None, "silicon-strip": load_scanner("silicon-strip"), "thick-tracker": load_scanner("thick-tracker")}
     res: dict = {"load_average_1min": load, "threads": n_threads(), "cpu_count": os.cpu_count(), "planes": 201,
                  "protons": args.protons, "repeats": args.repeats, "energy_MeV": 200.0, "phantom": "water 200 mm",
-                 "goal": "ratio to no scanner <= 1.15 (issue 11)", "physics": {}}  # fmt: skip
+                 "goal": "ratio to no scanner <= 1.15", "physics": {}}  # fmt: skip
     for phys in ("em", "full"):
         cfgs = {k: SimulationConfig(water_phantom(), 200.0, phys, args.protons, 7, scanner=sc) for k, sc in variants.items()}
         for k, cfg in cfgs.items():  # warm-up: JIT compile or numba-cache load

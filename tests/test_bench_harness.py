@@ -117,7 +117,7 @@ def test_ppnn_plus_rows_report_the_goal_and_the_compute_bound(tmp_path, capsys):
     e = d["methods"]["ppnn-plus"]
     assert "error" not in e, e.get("error")
     assert e["engine"] == "fused" and d["methods"]["ppnn-plus-torch"]["engine"] == "torch"
-    assert e["reference"] == "ppnn-plus-torch" and e["max_abs_dev_mm"] < 1e-5  # issue 12: exact to 1e-5 mm
+    assert e["reference"] == "ppnn-plus-torch" and e["max_abs_dev_mm"] < 1e-5  # exact to 1e-5 mm
     pp = d["ppnn_plus"]
     assert pp["goal_s"] == pytest.approx(10 * d["memory_bound"]["median_s"])
     assert pp["ppnn-plus_ratio_to_memory_bound"] == pytest.approx(e["ratio_to_memory_bound"])

@@ -205,7 +205,7 @@ SPECS: dict[str, tuple[list[str], dict[str, str]]] = {
     "scan": (["scan", "--tracks", "{tracks}", "--method", "ppnn", "--model", "{model}", "--mlp-coeffs", "{coeffs}",
               "--out", "{outdir}", "--workers", "1", "--no-progress"],
              {"tracks": "tracks", "model": "model", "coeffs": "json", "outdir": "out_dir"}),
-    # imaging (issue 13): the paths are checked before anything is simulated
+    # imaging: the paths are checked before anything is simulated
     "radiograph": (["radiograph", "--tracks", "{tracks}", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
                     "--no-progress"], {"tracks": "tracks", "model": "model", "mha": "out_file", "out": "out_file"}),
     "ct": (["ct", "--protons", "100", "--angles", "2", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
@@ -263,7 +263,7 @@ def test_bad_path_one_line_exit_2_nothing_touched(files, capsys, cmd: str, field
 
 # ----------------------------------------------------------------------------- the known failures
 def test_report_out_under_a_file_was_a_traceback(files, capsys) -> None:
-    """Issue 10: ``report --out FILE/sub`` ended in a NotADirectoryError traceback."""
+    """Regression: ``report --out FILE/sub`` ended in a NotADirectoryError traceback."""
     rc = main(["report", "--out", str(files["afile"] / "sub"), "--quick", "--no-simulate", "--no-progress",
                "--data-dir", str(files["data_dir"])])
     err = capsys.readouterr().err
@@ -271,7 +271,7 @@ def test_report_out_under_a_file_was_a_traceback(files, capsys) -> None:
 
 
 def test_reconstruct_out_under_a_file_was_a_traceback(files, capsys) -> None:
-    """Issue 10: ``reconstruct --out FILE/p.h5`` ended in a FileExistsError traceback."""
+    """Regression: ``reconstruct --out FILE/p.h5`` ended in a FileExistsError traceback."""
     rc = main(["reconstruct", "--tracks", str(files["tracks"]), "--method", "slp",
                "--out", str(files["afile"] / "p.h5"), "--no-progress"])
     err = capsys.readouterr().err
@@ -279,7 +279,7 @@ def test_reconstruct_out_under_a_file_was_a_traceback(files, capsys) -> None:
 
 
 def test_summary_of_a_directory_was_multi_line(files, capsys) -> None:
-    """Issue 10: ``summary DIR`` printed h5py's multi-line message."""
+    """Regression: ``summary DIR`` printed h5py's multi-line message."""
     rc = main(["summary", str(files["adir"])])
     err = capsys.readouterr().err
     assert rc == 2 and err == f"ppnn summary: error: {files['adir']}: is a directory, expected a file\n"

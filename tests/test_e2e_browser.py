@@ -552,7 +552,7 @@ def test_models_page(ui, app_env, tmp_path):
 
 def test_rmse_page(ui):
     ui.goto("RMSE_vs_depth")
-    # PPNN+ (issue 12): its predicted sigma beside its RMSE, then the efficiency curves
+    # PPNN+: its predicted sigma beside its RMSE, then the efficiency curves
     ui.select("_w_g_methods", "PPNN+")
     assert "PPNN+" in ui.traces() and "predicted sigma" in ui.traces()
     ui.toggle("rmse_show_sigma")

@@ -45,9 +45,9 @@ def test_list_reads_every_shipped_model_and_only_those() -> None:
     models = {m["name"]: m for m in list_shipped_models()}
     assert set(models) == {"ppnn-water200-em", "ppnn-water200-em-study", "ppnn-water200-full",
                            "ppnn-water200-full-study", "ppnn-water230-full", "ppnn-water230-full-study",
-                           "ppnn-plus-water200-em", "ppnn-plus-water200-full",  # PPNN+ (issue 12)
+                           "ppnn-plus-water200-em", "ppnn-plus-water200-full",  # PPNN+
                            "ppnn-plus-water230-full",
-                           # trained on the silicon-strip scanner's measurement (issue 11)
+                           # trained on the silicon-strip scanner's measurement
                            "ppnn-water200-full-silicon-strip", "ppnn-plus-water200-full-silicon-strip"}
     for name, m in models.items():
         meta = json.loads((SHIPPED_MODELS_DIR / name / "meta.json").read_text())

@@ -64,7 +64,7 @@ def test_a_corrupt_cache_file_is_rebuilt(loaded, tmp_path, monkeypatch):
 @pytest.mark.slow
 @pytest.mark.skipif(not (ROOT / SHIPPED).is_dir(), reason="shipped model not in this checkout")
 def test_default_ppnn_equals_torch_within_1e5_mm_on_the_shipped_model(tmp_path, monkeypatch):
-    """The criterion of issue 10 item 7 on a trained model (building its tables: ~10-90 s on 2 cores)."""
+    """The exactness criterion on a trained model (building its tables: ~10-90 s on 2 cores)."""
     monkeypatch.setenv("PPNN_CACHE_DIR", str(tmp_path))
     model = load_model(ROOT / SHIPPED)
     rng = np.random.default_rng(7)

@@ -1,4 +1,4 @@
-"""The fused PPNN+ evaluation reproduces the torch reference (issue 12: exact to 1e-5 mm)."""
+"""The fused PPNN+ evaluation reproduces the torch reference (exact to 1e-5 mm)."""
 
 from __future__ import annotations
 

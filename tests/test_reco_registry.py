@@ -39,8 +39,8 @@ def model_dir(tmp_path_factory):
 def test_every_method_is_listed_with_its_needs():
     assert set(STUDY_METHODS) <= set(ESTIMATORS)
     assert set(ESTIMATORS) == {"slp", "csp", "mlp", "mlp-reference", "ppnn", "ppnn-torch", "mlp-numba", "ppnn-pwl", "ppnn-fused",
-                               "mlp-tracker", "mlp-energy", "csp-opt", "slp-meas", "mlp-meas",  # scanner (issue 11)
-                               "ppnn-plus"}  # issue 12
+                               "mlp-tracker", "mlp-energy", "csp-opt", "slp-meas", "mlp-meas",  # scanner
+                               "ppnn-plus"}  # PPNN+
     for name, info in ESTIMATORS.items():
         assert info.name == name and info.description
         if info.fast_variant_of is not None:

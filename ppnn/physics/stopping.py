@@ -5,7 +5,7 @@ Above :data:`E_LOW_MeV` the stopping power is the Bethe formula (PDG 2022,
 the exact maximum energy transfer and no shell, Barkas, Bloch or density
 corrections (each below 0.2 % for water at 20-300 MeV: this reproduces the
 NIST PSTAR CSDA ranges within 0.15 % at 100-250 MeV with I = 75 eV; see
-``tests/test_stopping.py``).  Compounds use the material's mean Z/A and I
+``tests/test_physics_stopping.py``).  Compounds use the material's mean Z/A and I
 (Bragg additivity).  Below ``E_LOW_MeV`` (where Bethe fails) the PSTAR water
 curve is used, scaled to the material by the Bethe ratio at ``E_LOW_MeV``;
 this only matters for protons that stop (they are not kept).
