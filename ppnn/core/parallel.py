@@ -21,9 +21,10 @@ _CHUNK = 4     # blocks handed out per scheduling step (dynamic: robust to a bus
 
 @contextmanager
 def dynamic_schedule() -> Iterator[None]:
-    """Hand out prange work in chunks of _CHUNK blocks instead of one static range per
-    thread: on a loaded machine a static split waits for the slowest thread (measured
-    here: 0.47-0.90 s -> 0.40 s for the 1.6 M-track MLP)."""
+    """Hand out prange work in chunks of ``_CHUNK`` blocks instead of one static range per
+    thread, for the duration of the ``with`` block (the previous chunk size is restored).
+
+    Why: on a loaded machine a static split waits for the slowest thread."""
     old = numba.set_parallel_chunksize(_CHUNK)
     try:
         yield
