@@ -1,41 +1,25 @@
 """Import GATE 10 (opengate) / GATE 9 phase-space ROOT files as a track set.
 
-GATE's ``PhaseSpaceActor`` on thin planes writes one entry per particle
-entering a plane (``docs/gate.md``).  Two layouts are common:
+GATE's ``PhaseSpaceActor`` on thin planes writes one entry per particle entering a
+plane.  Two layouts are read:
 
-* **planes through the phantom** (the study's set-up): many planes, the true
-  path at each; the track set holds the truth (``interior_truth``);
-* **a scanner's two planes** (GATE 10 ``opengate/contrib/protonct`` and
-  RTKConsortium/PCT ``gate/protonct.py``: 1 nm vacuum planes at z = -110 and
-  +110 mm, trees ``PhaseSpaceIn`` / ``PhaseSpaceOut``, one run per projection
-  angle of a rotating phantom): entry and exit measurements only, so the track
-  set says ``interior_truth = False`` and estimators reconstruct on a depth
-  grid of the user's choice.
+* **planes through the phantom**: many planes, the true path at each; the track set
+  holds the truth (``interior_truth``);
+* **a scanner's two planes** (GATE 10 ``opengate/contrib/protonct``, RTKConsortium/PCT
+  ``gate/protonct.py``: trees ``PhaseSpaceIn`` / ``PhaseSpaceOut``, one run per
+  projection angle): entry and exit measurements only (``interior_truth = False``).
 
-Steps (all vectorised): read the proton entries of every tree
-(:mod:`ppnn.io.gate_root`); find the beam axis (``+z`` ... ``-y``, from the
-mean direction unless given) and turn GATE's frame into the beam frame (u, v,
-w), w along the beam; find the planes (clusters of depths, or one plane per
-tree placed by ``plane_z_mm``); pair entries by (RunID, EventID, TrackID) as
-PCT's ``pctpairprotons.py`` pairs on (RunID, EventID); follow the exiting
-proton of each event (the most energetic proton entering the last plane going
-forward), fill the planes it did not cross from its ancestors (``ParentID``)
-and, for the planes before its first one, from the event's primary (TrackID 1
-when ``ParentID`` is absent); check the pairing (duplicates, event ranges,
-time order, energy order, entrance-exit correlation) and refuse or warn in one
-line; resample onto the scoring planes; write the track-set format with the
-run of every track and, when given, its projection angle.  The beam frame and
-plane geometry live in :mod:`ppnn.io.gate_hits`, the pairing steps in
-:mod:`ppnn.io.gate_pairing`; this module holds the options and the driver.
+Usage::
 
-Nuclear codes: the exiting proton is a secondary -> :data:`NUCLEAR_NONELASTIC`;
-the primary -> :data:`NUCLEAR_NONE`, or the GATE 9 flag ``NuclearProcess`` of
-its exit entry when present (1 hadElastic -> :data:`NUCLEAR_ELASTIC`, 2 ->
-:data:`NUCLEAR_NONELASTIC`).
+    ts = import_gate_phasespace(["PhaseSpaceIn.root", "PhaseSpaceOut.root"], "scan.h5",
+                                angle_step_deg=0.5)
 
-Memory: the proton entries take 56 bytes each, the pairing peaks at about
-200 bytes per entry (tracemalloc: 0.80 GB for 4.0 million entries, 20 000
-events x 201 planes); a 10^5-proton, 201-plane run needs about 4 GB.
+The steps (beam frame, planes, pairing by (RunID, EventID, TrackID), the exiting proton
+and its ancestors, checks, resampling, nuclear codes) and the memory needed are in
+``docs/gate.md``.  The beam frame and plane geometry live in :mod:`ppnn.io.gate_hits`,
+the pairing in :mod:`ppnn.io.gate_pairing`, the ROOT reading in :mod:`ppnn.io.gate_root`;
+this module holds the options and the driver.  Errors: :class:`TrackSetError` (one line);
+dropped or guessed things: :class:`GateImportWarning`.
 """
 
 from __future__ import annotations

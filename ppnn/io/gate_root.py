@@ -202,7 +202,7 @@ class TreeData:
 @contextmanager
 def _open_trees(path: Path, tree: str | None) -> Iterator[list[tuple[str, Any]]]:
     """The (name, tree) pairs of a ROOT file, closed on exit."""
-    import uproot  # lazily: 0.3-0.45 s of import time (python -X importtime), and the app imports this layer
+    import uproot  # lazily: uproot is slow to import, and the app imports this layer
 
     if not path.exists():
         raise TrackSetError(f"{path}: no such file")

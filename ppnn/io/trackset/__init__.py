@@ -22,7 +22,7 @@ public names.
 
 from __future__ import annotations
 
-from ppnn.core.errors import TrackSetError  # importable from here as before (not part of __all__)
+from ppnn.core.errors import TrackSetError  # also importable from here (not part of __all__)
 from ppnn.io.trackset.memory import TrackSet, concat_tracksets, tracks_from_arrays
 from ppnn.io.trackset.meta import TrackSetMeta, require_interior_truth
 from ppnn.io.trackset.reader import TrackSetReader, open_trackset, read_trackset

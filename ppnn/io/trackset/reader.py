@@ -163,7 +163,7 @@ class TrackSetReader:
             raise TrackSetError(f"{self.path}: read_plane_columns: {name!r} is not a per-plane field (x_mm, y_mm)")
         d = self._h5[name]
         p = d.shape[1]
-        # one column at a time: half the time of one two-column (fancy) selection, measured
+        # one column at a time: h5py reads a plain column faster than a fancy multi-column selection
         a = np.stack([np.asarray(d[:, int(c) % p], dtype=np.float32) for c in planes], axis=1)
         check_values(name, a, f"{self.path}: ")
         return a
@@ -176,8 +176,7 @@ class TrackSetReader:
         block is validated (finite, ranges) before it is yielded.  ``reuse``: every
         block is read into the same buffers (one allocation per field), so a block's
         arrays are valid only until the next block is read - for consumers that keep
-        nothing of a block (a fresh 16 MB array per block and field cost up to 1 s of
-        page faults over a 300 k-track file in the app server, measured).
+        nothing of a block (it saves the page faults of a fresh array per block and field).
         """
         if int(chunk_size) < 1:
             raise TrackSetError(f"iter_chunks: chunk_size must be >= 1, got {chunk_size}")
@@ -256,7 +255,6 @@ def _take_rows(d: h5py.Dataset, idx: np.ndarray, block: int = 65_536) -> np.ndar
             span = int(local[-1]) + 1
             if hi - lo <= 256 and (hi - lo) * 32 < span:
                 # a few scattered rows (example tracks): read just their chunks, not the whole slab
-                # (10 rows of a 300 k x 201 set: 1.4 ms instead of 0.1 s CPU)
                 uniq, inv = np.unique(local, return_inverse=True)
                 out[order[lo:hi]] = d[b0 + uniq][inv]
             else:
