@@ -35,7 +35,7 @@ from ppnn.core.jsonable import to_jsonable
 from ppnn.io.atomic import atomic_dir
 from ppnn.nn.compatibility import Z_ATOL_MM, model_mismatches
 
-# torch (4-5 s and 184 MB to import, measured) is imported inside the functions that need
+# torch (slow and large to import) is imported inside the functions that need
 # weights: read_meta, read_history and the shipped-model choice (ppnn.nn.shipped) run without it
 # (the app's model list, the CLI's checks).
 

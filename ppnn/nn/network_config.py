@@ -3,8 +3,7 @@
 The torch module is :class:`ppnn.nn.network.PPNN`; this module holds what the
 model loader (:func:`ppnn.nn.modelio.load_model`) and the torch-free inference
 (:mod:`ppnn.nn.pwl`: the piecewise-affine and fused numba evaluations) need to read
-and check a saved model without importing torch (about 1-2.5 s of CPU at a cold
-start, measured in the app).
+and check a saved model without importing torch.
 """
 
 from __future__ import annotations

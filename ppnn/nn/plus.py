@@ -1,64 +1,21 @@
 """PPNN+: a path network that reads the whole measurement and predicts its own uncertainty.
 
-The study's PPNN sees one projection's ``dx`` and ``dtheta``.  PPNN+ reads, for the
-projection it reconstructs ("own", x with theta or y with phi) and the other one,
-the entry and exit positions and directions, and the exit energy, and returns per
-interior depth the offset from the entry point *and* a standard deviation.  x and y
-are two samples of one network (own = x, other = y and the reverse), as in the study.
-
-Features (:data:`PLUS_FEATURES`, raw units mm, rad, MeV), per sample, with
-``L = z_out - z_in`` the phantom thickness:
-
-* own projection: ``dev_own = x_out - x_in - theta_in L`` (mm, the exit's lateral
-  deviation from the entry direction), ``ang_in_own = theta_in`` and
-  ``defl_own = theta_out - theta_in`` (rad, the deflection);
-* other projection: ``dev_other = s (y_out - y_in - phi_in L)`` (mm) and
-  ``defl_other = s (phi_out - phi_in)`` (rad) with ``s`` the sign of
-  ``phi_out - phi_in`` (``s = +1`` at 0);
-* ``energy_out`` (MeV).
-
-The network reads all of them but ``ang_in_own`` (:data:`NET_INPUTS`); the fixed
-linear baseline reads the first three.  What physics guarantees is built in, not
-learned:
-
-* **translation invariance** in the entry position: no feature depends on ``x_in`` or
-  ``y_in`` alone, and the outputs are offsets ``x(z_k) - x_in``;
-* **rotation invariance for small angles**: a proton entering at ``theta_in`` scatters
-  about its entry direction as one entering along z does (up to the path-length factor
-  ``1 / cos theta_in``, 3e-4 at 25 mrad), so the network sees only the deviations from
-  the entry direction and never ``theta_in``; the entry angle enters through the
-  baseline alone.  A model trained on the study's pencil beam (``theta_in = 0``) then
-  extrapolates to a divergent beam by construction;
-* **mirror symmetry of the other projection** (a phantom of slabs is symmetric under
-  y -> -y, which leaves the x path unchanged): the sign canonicalisation above makes
-  the network exactly even in the other projection, and continuous across
-  ``phi_out = phi_in``;
-* **the linear (Gaussian multiple-scattering) part** as a fixed baseline: the offset is
-  ``baseline + learned correction`` with ``baseline = (dev_own, theta_in, defl_own) @
-  base_op``, ``base_op`` (3, P-2) mm per (mm, rad, rad).  ``baseline="mlp"``: the MLP
-  of Schulte et al. 2008 (:func:`mlp_baseline_operator` of
-  :func:`ppnn.reco.mlp.mlp_operator`, computed by the caller - the nn layer sits below
-  ppnn.reco - and stored with the weights): for the MLP the x_in and x_out rows sum to
-  1 and its entry-angle row in these coordinates is exactly ``z_k - z_in`` (both
-  checked), i.e. the MLP is such a baseline.  ``baseline="linear"``: the entry-angle
-  row is the straight line ``z_k - z_in`` and the other two rows are the least-squares
-  fit on the training split.
-
-Outputs (normalised; :meth:`PPNNPlus.predict` maps them to mm)::
+For the projection it reconstructs ("own": x with theta, or y with phi) and the other
+one, PPNN+ reads the entry and exit positions and directions and the exit energy
+(:func:`plus_features`: :data:`PLUS_FEATURES`, mm, rad, MeV) and returns, per interior
+depth, the offset from the entry point and a standard deviation (mm).  x and y are two
+samples of one network, as in the study's PPNN.  Translation invariance, small-angle
+rotation invariance and the mirror symmetry of the other projection are built into the
+features; the linear (Gaussian multiple-scattering) part is a fixed baseline
+``base_op`` (3, P-2): the MLP of Schulte et al. 2008 (:func:`mlp_baseline_operator`)
+or a least-squares fit.  Outputs (:meth:`PPNNPlus.predict`)::
 
     offset_mm = base_in @ base_op + out_mean + out_std * mu_scale * mu(u)
     sigma_mm  = out_std * exp(s(u)) * sigma_scale
 
-``u = (features[NET_INPUTS] - in_mean) / in_std``; ``mu`` and ``s`` are two linear heads on one
-dense ReLU trunk; ``out_mean``/``out_std`` (P-2,) are the training split's mean and
-standard deviation of the residual ``offset - baseline``; ``mu_scale`` and
-``sigma_scale`` (P-2,) are per-depth factors fitted after training on the validation
-split (1 when not fitted; see :mod:`ppnn.nn.plus_training`): the least-squares
-shrinkage of the learned correction in [0, 1] (so that no depth is worse than the
-baseline on the validation split) and the sigma calibration.  The mean is trained with the MSE (what the RMSE
-measures), the standard deviation with the Gaussian negative log-likelihood of the
-residual with the mean held fixed (``mu`` detached): a proper scoring rule for the
-variance, minimised by ``sigma^2 = E[(offset - mu)^2 | inputs]``.
+with ``mu`` and ``s`` two linear heads on one dense ReLU trunk.  The features, the
+invariances, the loss and the fitted scales are described in ``docs/ppnn_plus.md``;
+training is :mod:`ppnn.nn.plus_training`.
 """
 
 from __future__ import annotations

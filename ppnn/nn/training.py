@@ -10,13 +10,9 @@ samples and interior planes of the squared error in mm).  ``train_loss`` is the
 running mean over the epoch's batches (weights change during the epoch);
 ``val_loss`` is evaluated after the epoch.
 
-Recipes (:data:`RECIPES`):
-
-* ``paper``: the study's settings, Adam at a fixed lr 1e-5, batch 32, 1000 epochs,
-  no early stopping (meant for a GPU; about 80 s/epoch on a K80 in the study).
-* ``fast``: the default for a 2-core CPU: batch 2048, Adam with a one-cycle
-  schedule (peak lr 3e-3), 40 epochs, one torch thread; data held as contiguous
-  float32 tensors, shuffled by an index permutation per epoch.
+Recipes: :data:`ppnn.nn.training_config.RECIPES` (``paper``, the study's; ``fast``, the
+default).  Data are held as contiguous float32 tensors, shuffled by an index
+permutation per epoch.
 
 Early stopping (``patience``) and a time limit are available for every recipe;
 the best validation epoch's weights are always restored.

@@ -5,7 +5,7 @@ Shared by both trainers (:func:`ppnn.nn.training.train` for the PPNN and
 
 * ``paper``: the study's settings, Adam at a fixed lr 1e-5, batch 32, 1000 epochs,
   no early stopping (meant for a GPU).
-* ``fast``: the default for a 2-core CPU: batch 2048, Adam with a one-cycle
+* ``fast``: the default, for a CPU: batch 2048, Adam with a one-cycle
   schedule (peak lr 3e-3), 40 epochs, one torch thread.
 """
 
@@ -23,8 +23,8 @@ __all__ = ["RECIPES", "SCHEDULES", "ARCHS", "TrainConfig", "TrainResult"]
 #: recipe presets; every value can be overridden in TrainConfig.from_recipe
 RECIPES: dict[str, dict[str, Any]] = {
     # one-cycle is its own stopping rule (its last, low-lr epochs give the best loss), so no
-    # early stopping by default; one thread: on a 2-core machine with other busy processes two
-    # torch threads were 6-15x slower per step than one (measured, docs/ppnn.md)
+    # early stopping by default; one thread: OpenMP threads waiting for a busy core stall every
+    # matrix product (docs/ppnn.md, Recipes)
     "fast": dict(epochs=40, batch_size=2048, lr=3e-3, schedule="onecycle", patience=None, num_threads=1),
     # the study: Adam, lr 1e-5, batch 32, 1000 epochs, no early stopping mentioned
     "paper": dict(epochs=1000, batch_size=32, lr=1e-5, schedule="constant", patience=None, num_threads=None),
@@ -73,7 +73,7 @@ class TrainConfig:
         (see :class:`ppnn.nn.network.PPNNConfig`); False is the study's form.
     num_threads : int or None
         torch CPU threads during training (None: torch's default); restored afterwards.
-        The fast recipe uses 1 (robust on a shared 2-core machine).
+        The fast recipe uses 1 (robust when other processes load the cores).
     device : str
         torch device ("cpu"; "cuda" if available, for the paper recipe).
     eval_batch_size : int
