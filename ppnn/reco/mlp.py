@@ -239,7 +239,7 @@ class MLPEstimator:
             raise PhysicsConfigError(f"threads: expected >= 1, got {threads}")
         self.coefficients = coefficients
         self.dtype = np.dtype(dtype)
-        #: output bytes per BLAS call: ~1 MiB keeps the chunk in L2 (measured best on 2 cores)
+        #: output bytes per BLAS call: ~1 MiB keeps the chunk in L2
         self.chunk_bytes = 1 << 20
         self.operator = mlp_operator(self.z_mm, coefficients)          # (4, P) float64
         self._ops = {

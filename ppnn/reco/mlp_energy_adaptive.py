@@ -2,7 +2,7 @@
 
 The plain MLP needs a polynomial of 1/(beta^2 p^2) fitted to the phantom.  The
 energy-adaptive MLP (Krah et al. 2019, Phys. Med. Biol. 64 195014, as implemented in
-RTKConsortium/PCT ``pctEnergyAdaptiveMLPFunction.{h,cxx}``, read at commit 866ae7d)
+RTKConsortium/PCT ``pctEnergyAdaptiveMLPFunction.{h,cxx}``; docs/scanner.md)
 instead takes each proton's own entry and exit energies and models the inverse
 scattering power as linear in depth between them,
 

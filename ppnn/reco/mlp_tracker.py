@@ -6,7 +6,7 @@ at each plane of a pair of spacing d, the scattering in the plane nearest the
 phantom, and the drift over the distance from that plane to the phantom surface.
 Krah et al. 2018 (eqs. 14-15) fold these errors into the MLP; the form used here
 is the one of RTKConsortium/PCT ``SchulteMLPFunction::InitUncertain`` and
-``Evaluate`` (read at commit 866ae7d):
+``Evaluate`` (docs/scanner.md names the version read):
 
     Sigma_in  = sigma_p^2 [[1, 1/d], [1/d, 2/d^2]] + [[0, 0], [0, theta_kick_in^2]]
     Sigma_out = sigma_p^2 [[1, -1/d], [-1/d, 2/d^2]] + [[0, 0], [0, theta_kick_out^2]]

@@ -1,12 +1,11 @@
 """The default PPNN inference: the exact piecewise-affine evaluation, its tables cached on disk.
 
 A ReLU PPNN of the two inputs (dx, dtheta) is piecewise affine in them;
-:class:`ppnn.reco.ppnn_pwl.PiecewiseLinearPPNN` evaluates it exactly (7.6e-6 mm from
-torch float32 on 1.6 M tracks, ``bench/results/latest.json``) at about 10x
-torch's speed.  Building its region tables evaluates the network at ~3 M grid
-points (8 s on a quiet 2-core machine, over a minute when it is loaded), so the
-tables are written once per model (and grid) to a cache directory, one folder of
-``.npy`` files per network, and mapped back into memory afterwards
+:class:`ppnn.reco.ppnn_pwl.PiecewiseLinearPPNN` evaluates it exactly (to float32
+rounding of the torch network; ``docs/performance.md``).  Building its region tables
+evaluates the network at ~3 M grid points, so the tables are written once per model
+(and grid) to a cache directory, one folder of ``.npy`` files per network, and mapped
+back into memory afterwards
 (``numpy.load(mmap_mode="c", allow_pickle=False)``: plain arrays, nothing unpickled).
 
 Networks with other inputs than two features use the fused numba float32
@@ -64,8 +63,8 @@ def _load(path: Path, net, features, z_mm) -> PiecewiseLinearPPNN | None:
     """The estimator of the cached tables in folder ``path``, or None (absent or unreadable).
 
     Each table is a ``.npy`` file mapped into memory (``mmap_mode="c"``: pages are read
-    from the page cache as the kernel touches them, never written back); reading the
-    ~100 MB tables into fresh memory instead cost 0.3-0.9 s at an app's first evaluation.
+    from the page cache as the kernel touches them, never written back), so the ~100 MB of
+    tables are not copied into fresh memory at an app's first evaluation.
     """
     try:
         arrays = {k: np.load(path / f"{k}.npy", mmap_mode="c", allow_pickle=False) for k in (*_ARRAYS, "scalars")}
@@ -81,7 +80,7 @@ def _load(path: Path, net, features, z_mm) -> PiecewiseLinearPPNN | None:
 
 def _save(est: PiecewiseLinearPPNN, path: Path) -> None:
     """Write the tables as ``.npy`` files into folder ``path`` (a temporary folder renamed
-    onto it: a reader sees the old folder or the whole new one)."""
+    onto it: a reader sees either the previous folder or the whole new one)."""
     with atomic_dir(path, replace=True) as tmp:
         np.save(tmp / "scalars.npy",
                 np.array([est.grid, est.subgrid, est.n_regions, est.n_mixed_cells], dtype=np.int64))

@@ -5,8 +5,7 @@ tensor operations over (B, 199) arrays besides the five matrix products: the inp
 normalisation, the bias copies of ``addmm``, the ReLUs, the two heads, ``addcmul``,
 ``clamp``, ``exp`` and the scalings.  At the estimator's batch of 32 768 samples every
 activation is 16-26 MB, far larger than a core's cache, so each of those passes is
-memory traffic; measured on 2 cores (``ppnn bench``), they cost more than the matrix
-products.  :class:`FusedPlus` computes the same outputs with:
+memory traffic.  :class:`FusedPlus` computes the same outputs with:
 
 * **folded constants**: the normalisation ``(f - in_mean) / in_std`` folded into the
   first layer's weights and bias (the feature not read, ``ang_in_own``, gets a zero
@@ -22,8 +21,7 @@ products.  :class:`FusedPlus` computes the same outputs with:
   multiply-adds).
 
 The outputs differ from the reference by float32 rounding only (the same products in
-another association order): at most 2e-6 mm on the shipped models
-(``tests/test_reco_ppnn_plus_fused.py`` checks 1e-5 mm).  Units:
+another association order; ``tests/test_reco_ppnn_plus_fused.py`` checks 1e-5 mm).  Units:
 features as :func:`ppnn.nn.plus.plus_features` (mm, rad, MeV); outputs in mm.
 """
 

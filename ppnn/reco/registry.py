@@ -115,7 +115,7 @@ def _coefficients(req: _Request) -> MLPCoefficients:
 
 
 def _ppnn_torch(req: _Request) -> PathEstimator:
-    # torch (4-5 s to import on this machine, python -X importtime) is loaded only when a
+    # torch (slow to import) is loaded only when a
     # PPNN estimator is built: the registry serves `ppnn reconstruct --method mlp` and the
     # app's SLP/CSP/MLP figures without it (tests/test_reco_registry.py checks this).
     from ppnn.reco.ppnn_estimator import PPNNEstimator
