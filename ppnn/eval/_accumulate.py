@@ -24,8 +24,9 @@ float32 outputs; ``block_sq`` (G, J+1, P) float64, zero on entry; ``boot`` (G, J
 float64 running totals.
 
 The cost is about ``0.63 B`` multiply-adds per track and plane (Poisson(1) zero weights
-skipped), plus one pass over the predictions.  Every sum is taken in the order of the
-serial kernel this replaced, so the results are its bytes on any number of threads.
+skipped), plus one pass over the predictions.  Every sum is taken in a fixed order (numpy's
+pairwise order per track, track order per bin and replicate), so the results are the same
+bytes on any number of threads.
 """
 
 from __future__ import annotations

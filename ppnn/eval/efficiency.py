@@ -1,41 +1,22 @@
 """Efficiency curves: mean RMSE versus the fraction of protons kept, for any filter.
 
-The study argues that a better path estimator lets more protons be used for the
-same image quality.  A *filter* ranks the protons by a score and keeps those with
-``score <= t``; sweeping ``t`` gives the curve "mean RMSE of the kept protons vs the
-fraction kept".  Filters (:data:`FILTERS`):
+A *filter* ranks the protons by a score and keeps those with ``score <= t``; sweeping
+``t`` gives the curve "mean RMSE (mm) of the kept protons vs the fraction kept"
+(:func:`efficiency_curves`), and :func:`fraction_at_rmse` finds where a curve crosses a
+target RMSE, with its bootstrap CI.  Filters (:data:`FILTERS`):
 
-* ``"core"`` / ``"rms"`` - the k-sigma cut of Schulte et al. 2008 as the study uses
-  it: ``score = max_v |v - mu_v| / sigma_v`` over the exit energy, ``dtheta`` and
-  ``dphi`` (:data:`ppnn.eval.cuts.CUT_VARIABLES`), mu and sigma from
-  :func:`ppnn.core.gaussian.fit_gaussian` with ``"core"`` (the multiple-scattering
-  core) or ``"rms"`` (the whole distribution); the threshold is ``k``;
-* ``"sigma"`` - a learned filter: the estimator's own predicted uncertainty
-  (estimators with ``predicts_sigma``: PPNN+).  With ``q_k = (sx_k^2 + sy_k^2) / 2`` at
-  the interior planes, the default ``weighting="depth"`` scores a proton by
-  ``mean_k q_k / r_k`` with ``r_k = sqrt(mean over protons of q_k)``: its predicted
-  first-order contribution to the mean over depth of the per-depth RMSE (the curve's
-  metric), so that removing the highest scores lowers that mean fastest;
-  ``weighting="flat"`` uses the predicted per-proton RMSE ``sqrt(mean_k q_k)``;
-* ``"oracle"`` - not a filter anyone can apply: the same score from the estimator's
-  *true* errors (``q_k = (dx_k^2 + dy_k^2) / 2``, simulated truth), a reference for
-  what a filter of that estimator's paths can reach at a given fraction kept.
+* ``"core"`` / ``"rms"``: the k-sigma cut of Schulte et al. 2008 on exit energy,
+  dtheta and dphi (:func:`cut_score`), threshold ``k``;
+* ``"sigma"``: the learned filter, the estimator's own predicted uncertainty
+  (estimators with ``predicts_sigma``: PPNN+; :func:`sigma_score`);
+* ``"oracle"``: the same score from the true errors (:func:`oracle_score`), a reference
+  no filter can reach.
 
-Definitions.  For the kept protons, ``RMSE(z_k) = sqrt(sum_i (dx_ik^2 + dy_ik^2) /
-(2 n))`` at each interior plane (x and y pooled, as the study) and the *mean RMSE*
-is its mean over the interior planes (the number of the project's tables,
-:func:`ppnn.eval.rmse_tables.rmse_summary`).
-
-Computation (bounded memory, one pass over the tracks per estimator set).  Each
-filter's thresholds are the score quantiles at a grid of fractions (finer near
-100 %) plus, for the cut filters, the exact ``k`` values asked for, and ``+inf``
-(no filter).  The tracks are binned by threshold; per bin the sums of squared
-errors per plane are accumulated, (J, P) per (method, filter), and the curves are
-cumulative sums over bins.  Bootstrap: Poisson(1) weights per track (``n_boot``
-replicates, seeded), the same for every method and filter, so replicates are
-paired (the crossing in :func:`fraction_at_rmse` uses this): per bin (J, B, P)
-weighted sums.  The learned filter's score needs the estimator's sigmas before the
-bins exist, so sigma estimators run twice (a first pass for the score).
+The mean RMSE is the mean over the interior planes of the per-plane RMSE, x and y
+pooled (:func:`ppnn.eval.rmse_tables.rmse_summary`).  Memory is bounded: tracks are
+binned by score threshold and per bin the squared-error sums (J, P) and paired Poisson
+bootstrap sums (J, B, P) are kept; sigma estimators run twice (a first pass for the
+score).  The scores' definitions are in ``docs/ppnn_plus.md``.
 """
 
 from __future__ import annotations

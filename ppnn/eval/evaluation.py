@@ -1,66 +1,20 @@
 """The one evaluation: RMSE per depth with sigma cuts and bootstrap CIs, for every caller.
 
-:func:`evaluate_trackset` reconstructs every track of a track set (in memory, or
-a file read chunk by chunk) with every estimator through the reconstruction
-pipeline (:func:`ppnn.reco.pipeline.predict_xy`: CSP gets its per-track
-energies, estimators of measured inputs the scanner's measurement) and keeps
-what any cut of one :class:`~ppnn.eval.cuts.CutDefinition` needs: the app
-re-renders from it on a change of k, the report draws its figures from it,
-``python -m ppnn evaluate`` writes :meth:`Evaluation.rmse_result` and
-``scripts/quality.py`` prints its curves.  :func:`evaluate_cut_definitions`
-builds the evaluations of several definitions from one reconstruction.
-Definitions of the errors: :mod:`ppnn.eval.metrics`.  Design (bounded memory,
-any k in well under a second):
+:func:`evaluate_trackset` reconstructs every track of a track set (in memory, or a
+file read chunk by chunk) with every estimator through
+:func:`ppnn.reco.pipeline.predict_xy` and returns an :class:`Evaluation` that holds
+what any cut of one :class:`~ppnn.eval.cuts.CutDefinition` needs: the per-track sigma
+score and RMSE (float32 (N,)), and per score bin the summed squared errors
+(G, J+1, P) and Poisson-bootstrap sums (G, J+1, B, P).  A cut ``k`` then costs one
+sum over bins: exact for ``k`` on the score grid (multiples of ``score_step``),
+rounded down otherwise (``k_effective``).  :func:`evaluate_cut_definitions` builds
+the evaluations of several definitions from one reconstruction.
 
-* **groups and sigma scores.**  The cut definition says which samples are cut
-  alike: under ``variables="all"`` one group, the track (both projections kept
-  or cut together), with score ``s_i = max_v |v_i - mu_v| / sigma_v`` over the
-  exit energy, ``dtheta = theta_out - theta_in`` and ``dphi``; under
-  ``"study"`` two groups, the x projections (score over energy and dtheta) and
-  the y projections (energy and dphi).  mu and sigma come from
-  :class:`ppnn.eval.cuts.SigmaCut` (core or rms fits).  The ``k``-sigma cut
-  keeps exactly the samples with ``s <= k``; a non-finite variable gives
-  ``s = inf``.  On a scanner's track set (measured fields present) the cut
-  variables are the measured ones, as a scanner would cut.
-* **per-track RMSE** per direction and method, over the interior planes (the
-  entrance/exit columns are measured, hence exact): float32 (N,) arrays.
-* **per-depth squared errors binned by score.**  Storing (N, P) squared errors per
-  method would cost 400 k x 201 x 8 B = 640 MB each.  Instead the score axis is cut
-  into right-closed bins ``(e_{j-1}, e_j]`` with ``e_j = j * score_step`` up to
-  ``score_max`` plus one overflow bin (``> score_max``, inf), and per group and bin
-  we keep the sum at each plane of the samples' squared errors: ``(dx^2 + dy^2) / 2``
-  per track for the track group, ``dx^2`` (``dy^2``) per x (y) projection:
-  (G, J+1, P) float64.  The RMSE for a cut ``k`` is the square root of the sum over
-  the groups and the bins with ``e_j <= k`` divided by their count (tracks, or
-  projections) - the x and y samples kept, pooled as the study does: exact for
-  any ``k`` on the grid (multiples of ``score_step``, default 0.05) and rounded
-  down to the grid otherwise (``k_effective`` is reported).
-* **bootstrap** (Poisson bootstrap over tracks, Hanley & MacGibbon 2006:
-  ``n_boot`` replicates, seeded, percentile interval).  Track ``i`` enters
-  replicate ``b`` ``w[b, i] ~ Poisson(1)`` times (both its projections); the
-  weights of tracks ``[4096 q, 4096 (q + 1))`` are drawn from
-  ``numpy.random.default_rng([seed, q])`` (:func:`ppnn.eval.binned_sums.bootstrap_weights`), so they
-  depend on the seed and the track index only - not on the chunking, the methods
-  evaluated together, the cut or its definition - and all methods share them
-  (paired replicates, for differences and reductions).  Stored per group and
-  score bin: the weighted sums (G, J+1, B, P) float32 and weight totals (G, J+1, B);
-  sums are additive over bins, so the band for any cut costs one sum too.  Build
-  cost about 0.63 G B N P multiply-adds (zero weights skipped; float64 products and
-  sums, stored float32); memory with the defaults (J+1 = 201, B = 64, P = 201):
-  10.3 MB per method and group (20.7 MB float64 while building).
-* **one pass per block.**  Per block and method,
-  :func:`ppnn.eval._accumulate.accumulate_block` makes the differences and the
-  per-track RMSE (numba, parallel; numpy's summation order: the float32 values of
-  ``sqrt(mean(d * d))`` bit for bit), the binned sums (numpy's per-bin
-  ``sum(axis=0)``, bit for bit) and the bootstrap sums (numba, parallel over
-  replicates); its squared-error buffer and the prediction buffers are reused from
-  block to block.  Methods evaluated together share the reading, the cut fits and
-  the bootstrap weights, and each method's sums depend on its own paths only, so
-  evaluating methods together or one by one gives the same arrays (the app
-  evaluates the methods it shows in one pass).
-
-Total for 400 k tracks and 4 methods under ``"all"``: about 12 MB of per-track
-RMSE, 8 MB of deviations, 42 MB of bootstrap sums (twice that under ``"study"``).
+Used by the app (re-renders on a change of k), the report (its figures),
+``python -m ppnn evaluate`` (:meth:`Evaluation.rmse_result`) and ``scripts/quality.py``.
+Definitions of the errors: :mod:`ppnn.eval.metrics`; groups, score bins, bootstrap
+weights, the one pass per block and the memory used: ``docs/analysis.md``
+(``Evaluation``).  Units: mm.
 """
 
 from __future__ import annotations

@@ -161,7 +161,7 @@ def poisson_bootstrap_weights(n_tracks: int, n_boot: int, rng: np.random.Generat
     Row ``b`` is one bootstrap replicate: track ``i`` enters it ``w[b, i]`` times.
     For large samples this is equivalent to the multinomial bootstrap, and it
     makes replicate sums additive over disjoint sets of tracks.  Drawn by
-    inverse CDF from float32 uniforms (about 10x faster than ``rng.poisson``);
+    inverse CDF from float32 uniforms (cheaper than ``rng.poisson``);
     counts above 12 (probability 1.4e-10) are capped at 12.
     """
     u = rng.random((n_boot, n_tracks), dtype=np.float32)
