@@ -15,13 +15,13 @@ module                    study label            functions
 ``examples``              fig:examples           pick_tracks_by_quantile, examples_table, ..._figure
 ``second_derivative``     fig:second_der         second_derivative_tables, ..._figure
 ``slab``                  fig:230mev             slab_reduction_table, slab_figure
-``timing``                sec:times              timing_table, timing_figure
+``timing_figures``        sec:times              timing_table, timing_figure
 ``filter_figures``        (PPNN+)                efficiency_figure, efficiency_summary
 ``calibration_figures``   (PPNN+)                coverage_figure, reliability_figure, sigma traces
-``entry_angle``           (divergent beams)      entry_angle_figure
+``entry_angle_figures``   (divergent beams)      entry_angle_figure
 ``scanner_figures``       (a real scanner)       comparison_table, degradation_figure, ...
 ``reproduction_table``    tab:reproduction       reproduction_figure, reproduction_wide_table
-``imaging``               (radiographs, CT)      images_figure, profile_table, mtf_table, ...
+``imaging_figures``       (radiographs, CT)      images_figure, profile_table, mtf_table, ...
 ========================  =====================  =========================================
 
 ``figure_views`` turns evaluations and results into these figures, one function per

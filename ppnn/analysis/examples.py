@@ -144,7 +144,7 @@ def examples_table(
 
 @functools.lru_cache(maxsize=16)
 def _panel_grid(n_rows: int, n_cols: int, n_panels: int) -> tuple[dict, Any, Any]:
-    """``make_subplots`` of the grid, computed once per grid (a call costs ~20 ms): its layout
+    """``make_subplots`` of the grid, computed once per grid (``make_subplots`` is slow): its layout
     (axes domains, one title annotation per panel) without the template, and its subplot
     grid (``_grid_ref``, ``_grid_str``: what ``add_trace(row=, col=)`` on the figure needs)."""
     fig = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=[" "] * n_panels, horizontal_spacing=0.04,

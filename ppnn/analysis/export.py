@@ -4,7 +4,7 @@ Names are consistent: ``<figure-id>.png|svg|pdf`` for the figure and
 ``<figure-id>.csv`` for its table (extra tables ``<figure-id>-<name>.csv``).
 Files are written atomically (temporary file in the same folder, then
 ``os.replace``).  One kaleido server is started for many exports
-(:func:`export_server`, about 3 s once, then about 0.3 s per file); MathJax is off
+(:func:`export_server`: the start-up is paid once, not per file); MathJax is off
 (the figures use plain-text labels), so nothing is fetched from the network.
 kaleido finds ``chromium`` on PATH or via ``BROWSER_PATH``; install it with
 ``apt-get install -y chromium``.

@@ -57,7 +57,7 @@ def second_derivative(z_mm: np.ndarray, x_mm: np.ndarray) -> np.ndarray:
     hm = z[1:-1] - z[:-2]
     hp = z[2:] - z[1:-1]
     # the same formula with the input cast to float64 once and in-place steps (mixed float32 /
-    # float64 operands cost a cast per operation: 5x slower on a (65536, 201) block)
+    # float64 operands would cost a cast per operation)
     d2 = np.subtract(x[..., 2:], x[..., 1:-1])
     d2 /= hp
     back = np.subtract(x[..., 1:-1], x[..., :-2])
@@ -91,7 +91,7 @@ def second_derivative_tables(
     value_range : its range (default: symmetric, 1.5 x the 99.9 % quantile of
         ``|d2x/dz2|`` over the first 20 000 tracks; values outside are counted)
     depth_bin_mm : bin width of the depth histogram
-    chunk : tracks per block (4096: the block's temporaries stay in cache, 2x faster than 65536)
+    chunk : tracks per block (4096: the block's temporaries stay in cache)
 
     Returns
     -------
@@ -171,7 +171,7 @@ def second_derivative_tables(
 
 @functools.lru_cache(maxsize=1)
 def _panels_layout() -> tuple[dict, Any, Any]:
-    """``make_subplots`` of the two panels, computed once (a call costs ~20 ms of every redraw):
+    """``make_subplots`` of the two panels, computed once (``make_subplots`` is slow, and every redraw needs it):
     layout without the template, and the subplot grid (:func:`ppnn.analysis.examples.with_grid`)."""
     fig = make_subplots(rows=1, cols=2, subplot_titles=["d2x/dz2 per delta-RMSE quartile", "depth of max |d2x/dz2|"])
     layout = fig.layout.to_plotly_json()
