@@ -293,8 +293,8 @@ def method_evaluation(file: Stamp, model_dir: Stamp | None, method: str, n_boot:
                        and _evaluation_key(file, model_dir, m, n_boot, cut, plus_dir) not in store]
 
     def run(methods: list[str]):
-        # the file, read block by block (not the whole set in memory: a fresh 0.5 GB array costs
-        # 0.5-5 s of page faults on this kind of VM; the evaluation keeps only (N,) arrays and binned sums)
+        # the file, read block by block (not the whole set in memory: a fresh large array costs
+        # page faults; the evaluation keeps only (N,) arrays and binned sums)
         return evaluate_trackset(file[0], {m: ests.built[m] for m in methods},
                                  dataset=discovery.dataset_label(Path(file[0])), seed=0, n_boot=int(n_boot),
                                  progress=progress, cut=cut)
@@ -356,7 +356,7 @@ def error_vs_deviation_fig(keys: tuple, _ev, variable: str, methods: tuple, bin_
 
 
 # the track explorer's figures: st.cache_resource (shared, never mutated), not st.cache_data, whose copy
-# (unpickling a plotly figure re-validates it: ~50 ms each) would cost every re-render of the page
+# (unpickling a plotly figure re-validates it) would cost every re-render of the page
 @st.cache_resource(max_entries=32, show_spinner=False)
 def delta_rmse_fig(keys: tuple, _ev, k: float, direction: str, bin_width_mm: float | None):
     return figure_views.delta_rmse_view(_ev, k, direction=direction, bin_width_mm=bin_width_mm)
@@ -464,9 +464,8 @@ def efficiency_fig(key: tuple, _curves, bands: bool = True):
 # ---------------------------------------------------------------- imaging (radiographs, CT slices)
 def _imaging_view():
     """:mod:`ppnn.app.imaging_view`, imported on first use: it imports scipy.stats (through
-    ``ppnn.imaging.fom``), 1.5 s of CPU at every app start (measured, ``python -X importtime``)
-    that only the Imaging page needs."""
-    from ppnn.app import imaging_view  # function-level import: the measured start-up cost above
+    ``ppnn.imaging.fom``), slow to import and needed by the Imaging page only."""
+    from ppnn.app import imaging_view  # function-level import: the start-up cost above
 
     return imaging_view
 

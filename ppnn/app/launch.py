@@ -4,14 +4,13 @@
 runs.  The app (``app.py`` and ``pages/``) is part of the project folder, not of the
 installed package: the launcher serves ``--app PATH`` (default ``app.py`` of the working
 directory, i.e. run it from the checkout's root) and makes that file's folder the
-project folder of the settings (``PPNN_APP_PROJECT_DIR``, :mod:`ppnn.app.settings`).  Before the server listens it does, once per process, the work that every
-first page view would otherwise wait for (measured in the app server on this
-2-core machine, ``bench/bench_app.py``):
+project folder of the settings (``PPNN_APP_PROJECT_DIR``, :mod:`ppnn.app.settings`).
+Before the server listens it does, once per process, the work that every first page
+view would otherwise wait for (timings in ``docs/app.md``, Speed):
 
 * the imports of the pages' modules (streamlit's elements, pandas, plotly, numba);
 * numba's start-up (its extension entry points, the registries, scipy's BLAS
-  check: about 2 s of CPU on the first call of any compiled function) and the
-  loading of the evaluation's kernels from numba's on-disk cache, by evaluating a
+  check, paid on the first call of any compiled function) and the loading of the evaluation's kernels from numba's on-disk cache, by evaluating a
   small synthetic set (:func:`warm_up`: 2 000 synthetic tracks, MLP and the shipped
   PPNN; nothing is written).
 

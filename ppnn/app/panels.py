@@ -51,8 +51,7 @@ _EXPORT_LOCK = threading.Lock()
 @st.cache_resource(show_spinner=False)
 def _export_server() -> contextlib.ExitStack:
     """One kaleido server (a headless chromium) for the whole app process, started at the first
-    export: about 3 s once, then a fraction of a second per image instead of 6-8 s each.
-    Closed at interpreter exit."""
+    export, so the browser start-up is paid once and not per image.  Closed at interpreter exit."""
     stack = contextlib.ExitStack()
     stack.enter_context(ax.export_server())
     atexit.register(stack.close)
