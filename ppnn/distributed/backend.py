@@ -15,7 +15,7 @@ threads of a worker); the estimator and its device copy are built once per proce
   the paths of a GPU matrix product can differ from the CPU kernel's in the last
   bit, so the backend is part of a job's fingerprint and of its result.
 * :func:`device_available` - whether torch sees CUDA, without importing torch on
-  a machine with no NVIDIA device node (torch takes 4-5 s to import here).
+  a machine with no NVIDIA device node (torch is slow to import).
 
 Units: positions mm, angles rad, energies MeV; squared errors mm^2.
 """
@@ -43,7 +43,7 @@ def device_available() -> bool:
     """True when ``torch.cuda.is_available()``; False at once where no NVIDIA device node exists."""
     if not any(os.path.exists(p) for p in ("/dev/nvidiactl", "/dev/nvidia0", "/dev/dxg")):
         return False
-    # imported here: torch costs 4-5 s to import and only a CUDA machine needs it
+    # imported here: torch is slow to import and only a CUDA machine needs it
     import torch
 
     return bool(torch.cuda.is_available())
@@ -115,7 +115,7 @@ class TorchStep:
 
     def __init__(self, estimator: Any, block_rows: int, device: str, n_groups: int,
                  prepared: tuple[Any, Any] | None = None) -> None:
-        # imported here: torch costs 4-5 s to import and the CPU backend never needs it
+        # imported here: torch is slow to import and the CPU backend never needs it
         import torch
 
         self.torch = torch
@@ -174,7 +174,7 @@ def torch_prepare(estimator: Any, device: str) -> tuple[Any, Any]:
 
     The network is a copy (``copy.deepcopy``): the loaded model is never moved or changed.
     """
-    # imported here: torch costs 4-5 s to import and the CPU backend never needs it
+    # imported here: torch is slow to import and the CPU backend never needs it
     import torch
 
     if not torch_capable(estimator):
