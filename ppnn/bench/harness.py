@@ -1,38 +1,23 @@
 """Benchmarks of every path estimator side by side against the memory bound.
 
-One run times, on the same seeded synthetic entry/exit measurements of N tracks
-(P = 201 planes: entrance, 199 interior points, exit), each estimator's
-``predict(x_in, theta_in, x_out, theta_out, out=buffer)`` into the same
-preallocated float32 (N, P) buffer, and the *memory bound*: the fastest way of
-filling that buffer (numpy fill, ``np.copyto`` of a scalar, a numba parallel
-fill).  Every estimator must write its output at least once, so
-``ratio_to_memory_bound = median(method) / median(memory bound)`` is >= ~1.
+:func:`run_benchmark` times, on the same seeded synthetic entry/exit measurements of N
+tracks (:func:`ppnn.sim.synthetic.synthetic_measurements`, P = 201 planes), each
+estimator's ``predict(x_in, theta_in, x_out, theta_out, out=buffer)`` into the same
+preallocated float32 (N, P) buffer, and the *memory bound*: the fastest way of filling
+that buffer.  Every estimator writes its output at least once, so
+``ratio_to_memory_bound = median(method) / median(memory bound)`` is >= ~1.  Times are
+of one projection (x with theta), seconds; first touch is timed separately.
 
-Timings are of one projection (x with theta); a full track set is twice that
-(x and y).  First touch (a fresh ``np.empty`` whose pages fault in while being
-written) is timed separately from warm buffers.
+Usage::
 
-Functions here are importable (the app's execution-time page and the report use
-them); ``python -m ppnn bench`` is the command line (:mod:`ppnn.cli.bench_command`).
-The parts live beside this module: :mod:`.config` (methods, :class:`BenchConfig`),
-:mod:`.timing`, :mod:`.machine` (threads, CPU), :mod:`.memory_bound`, :mod:`.methods`
-(estimator wrappers), :mod:`.simulator_timing`, :mod:`.peak_rss`; the inputs are
-:func:`ppnn.sim.synthetic.synthetic_measurements`.
+    res = run_benchmark(BenchConfig(n_tracks=100_000, methods=("mlp", "ppnn")))
+    print(format_table(res)); write_json(res, "bench.json")
 
-JSON schema written by :func:`run_benchmark` / :func:`write_json`::
-
-    {"schema": "ppnn-bench/1", "n_tracks", "n_planes", "repeats", "threads",
-     "cpu_model", "numpy_version", "torch_version", "numba_version", "blas": {...},
-     "env": {"OPENBLAS_CORETYPE": ..., ...}, "seed", "input": {...spreads...},
-     "memory_bound": {"min_s", "median_s", "max_s", "variant", "bytes", "GB_per_s",
-                      "variants": {name: timing}, "regular_store": timing, "first_touch": timing},
-     "methods": {name: {"min_s", "median_s", "max_s", "times_s", "ratio_to_memory_bound",
-                        "ratio_to_regular_store_bound",
-                        "tracks_per_s", "description", "reference", "max_abs_dev_mm",
-                        "first_touch_s"?, "error"?, ...}},
-     "simulator": {"protons_per_s", "n_protons", "tracks_kept", "physics", ...} | {"error"},
-     "peak_rss": {name: {"peak_rss_MB", "floor_MB", "overhead_MB"}} (optional),
-     "study": {...the study's figures...}}
+``python -m ppnn bench`` is the command line (:mod:`ppnn.cli.bench_command`).  The parts
+live beside this module: :mod:`.config` (methods, :class:`BenchConfig`), :mod:`.timing`,
+:mod:`.machine` (threads, CPU), :mod:`.memory_bound`, :mod:`.methods` (estimator
+wrappers), :mod:`.simulator_timing`, :mod:`.peak_rss`.  The JSON schema
+(``ppnn-bench/1``) is in ``docs/CONTRACTS.md``, the method in ``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -68,7 +53,7 @@ __all__ = [
 
 def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = None,
                   peak_rss: bool = False) -> dict[str, Any]:
-    """Run the benchmark described by ``cfg``; returns the JSON-able result (schema above).
+    """Run the benchmark described by ``cfg``; returns the JSON-able result (schema ``ppnn-bench/1``, docs/CONTRACTS.md).
 
     ``progress(message)`` is called before each step.  Methods whose dependency
     or model is missing get ``{"error": message}`` instead of timings.

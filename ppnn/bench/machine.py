@@ -1,8 +1,8 @@
 """The machine a benchmark runs on: thread counts (numba, torch, BLAS), CPU model, library versions, environment.
 
-torch is imported only where a thread count is set or torch is already in use: it adds
-about 184 MB resident, which would otherwise enter the peak-RSS subprocesses of the
-non-PPNN methods (:mod:`ppnn.bench.peak_rss`).
+torch is imported only where a thread count is set or torch is already in use: its
+resident memory would otherwise enter the peak-RSS subprocesses of the non-PPNN methods
+(:mod:`ppnn.bench.peak_rss`).
 """
 
 from __future__ import annotations
