@@ -167,8 +167,8 @@ def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks whe
     """Small multiples: one panel per group, true path (black) with estimates.
 
     Built as one figure from trace and layout dictionaries (validated once) on the cached
-    subplot grid: the same figure as ``make_subplots`` + ``add_trace(row, col)`` in about a
-    third of the time (the track explorer redraws it on every cut change).
+    subplot grid: the same figure as ``make_subplots`` + ``add_trace(row, col)``, built with
+    less validation work (the track explorer redraws it on every cut change).
     """
     groups = list(dict.fromkeys(df["group"]))
     n_cols = min(n_cols, max(len(groups), 1))

@@ -3,7 +3,7 @@
 The same job on one worker or a hundred gives the same bytes: every sum is an exact
 fixed-point integer sum (:mod:`ppnn.distributed.exact`), every random number comes from a
 counter-based stream of the proton or bootstrap group it belongs to, and the reduction
-is a fixed pairwise tree.  See ``docs/dist.md``.
+is a fixed pairwise tree.  See ``docs/distributed.md``.
 
 * :mod:`ppnn.distributed.cluster` - an embedded ``LocalCluster`` or any scheduler;
 * :mod:`ppnn.distributed.sources` - track files and chunked track stores, cut into tasks;
