@@ -144,7 +144,7 @@ def examples_table(
 
 @functools.lru_cache(maxsize=16)
 def _panel_grid(n_rows: int, n_cols: int, n_panels: int) -> tuple[dict, Any, Any]:
-    """``make_subplots`` of the grid, computed once per grid (a call costs ~20 ms): its layout
+    """``make_subplots`` of the grid, computed once per grid (``make_subplots`` is slow): its layout
     (axes domains, one title annotation per panel) without the template, and its subplot
     grid (``_grid_ref``, ``_grid_str``: what ``add_trace(row=, col=)`` on the figure needs)."""
     fig = make_subplots(rows=n_rows, cols=n_cols, subplot_titles=[" "] * n_panels, horizontal_spacing=0.04,
@@ -167,8 +167,8 @@ def examples_figure(df: pd.DataFrame, *, title: str | None = "Example tracks whe
     """Small multiples: one panel per group, true path (black) with estimates.
 
     Built as one figure from trace and layout dictionaries (validated once) on the cached
-    subplot grid: the same figure as ``make_subplots`` + ``add_trace(row, col)`` in about a
-    third of the time (the track explorer redraws it on every cut change).
+    subplot grid: the same figure as ``make_subplots`` + ``add_trace(row, col)``, built with
+    less validation work (the track explorer redraws it on every cut change).
     """
     groups = list(dict.fromkeys(df["group"]))
     n_cols = min(n_cols, max(len(groups), 1))
