@@ -11,7 +11,7 @@ and NAME is a key of :data:`SECTIONS`.  The renderers live beside this script:
 ``readme_bench.py`` (benchmarks, from ``bench/results/*.json``), ``readme_results.py``
 (accuracy, physics, imaging and scans, from ``docs/*.json`` and ``bench/results/*.json``)
 and ``readme_contracts.py`` (the estimator registry and the shipped models, from the
-code and ``data/models/*/meta.json``).  A section whose result file is absent says so
+code and ``ppnn/models/*/meta.json``).  A section whose result file is absent says so
 in one line; a marker naming no known section is an error (exit status 2).
 ``--check`` writes nothing and exits 1 when a file is out of date.  Each file is
 re-read right before it is written and written atomically.
@@ -97,7 +97,7 @@ def render(text: str, root: Path) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Command line; returns 0 (done or up to date), 1 (``--check``: out of date) or 2 (a bad file)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--root", type=Path, default=ROOT, help="repository root (bench/results, docs/*.json, data/models)")
+    ap.add_argument("--root", type=Path, default=ROOT, help="repository root (bench/results, docs/*.json, ppnn/models)")
     ap.add_argument("--check", action="store_true", help="write nothing; exit 1 if a file is out of date")
     ap.add_argument("files", nargs="*", type=Path, help=f"markdown files (default: {', '.join(TARGETS)})")
     args = ap.parse_args(argv)

@@ -19,7 +19,7 @@ _spec.loader.exec_module(readme_tables)
 def _result_copy(tmp_path: Path) -> Path:
     """A root holding copies of the result files, the shipped models' folder and the target markdown files."""
     shutil.copytree(ROOT / "bench" / "results", tmp_path / "bench" / "results")
-    shutil.copytree(ROOT / "data" / "models", tmp_path / "data" / "models")
+    shutil.copytree(ROOT / "ppnn" / "models", tmp_path / "ppnn" / "models")
     (tmp_path / "docs").mkdir()
     for f in (ROOT / "docs").glob("*.json"):
         shutil.copy(f, tmp_path / "docs" / f.name)
@@ -137,7 +137,7 @@ def test_contracts_list_every_estimator_and_model() -> None:
     assert [line.split("`")[1] for line in est.splitlines() if line.startswith("| `")] == list(ESTIMATORS)
     models = readme_tables.render_section("models", ROOT)
     names = [line.split("`")[1] for line in models.splitlines() if line.startswith("| `")]
-    assert names == [m["name"] for m in list_shipped_models(ROOT / "data" / "models")]
+    assert names == [m["name"] for m in list_shipped_models(ROOT / "ppnn" / "models")]
     assert "ppnn-water200-full-silicon-strip" in names and len(names) == 11
     row = next(line for line in models.splitlines() if line.startswith("| `ppnn-water230-full` |"))
     assert "| ppnn | 230 | full | water | 201 (0-200 mm) | ideal | dx, dtheta | 0.566 |" in row

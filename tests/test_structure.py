@@ -134,3 +134,16 @@ def test_no_issue_numbers_in_the_product():
             if ISSUE_REF.search(line) and "ISSUE_REF" not in line:
                 offenders.append(f"{path.relative_to(ROOT)}:{i}")
     assert offenders == []
+
+
+def test_every_name_in_all_exists():
+    import importlib
+    import importlib.util
+
+    missing = []
+    for name in sorted(_modules()):
+        mod = importlib.import_module(name)
+        for n in getattr(mod, "__all__", ()):
+            if not hasattr(mod, n) and importlib.util.find_spec(f"{name}.{n}") is None:
+                missing.append(f"{name}.{n}")
+    assert missing == []
