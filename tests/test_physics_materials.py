@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 
 from ppnn.core.errors import PhysicsConfigError
-from ppnn.physics.materials import MATERIALS, Material, get_material, tsai_X0_g_cm2
+from ppnn.physics.materials import (
+    MATERIALS, Material, bragg_I_eV, density_material_name, get_material, material_at_density, tsai_X0_g_cm2,
+)  # fmt: skip
 from ppnn.sim.phantom import Phantom, Slab, get_phantom, slab_phantom, water_phantom
 
 
@@ -42,7 +44,9 @@ def test_materials_listed_and_vacuum_like() -> None:
                               # tissue substitutes and metals of the imaging phantoms
                               "G4_LUNG_ICRP", "LUNG_INFLATED", "G4_ADIPOSE_TISSUE_ICRP", "G4_POLYETHYLENE",
                               "G4_POLYSTYRENE", "G4_MUSCLE_SKELETAL_ICRP", "G4_PLEXIGLASS", "G4_POLYOXYMETHYLENE",
-                              "G4_B-100_BONE", "G4_TEFLON", "G4_Al"}
+                              "G4_B-100_BONE", "G4_TEFLON", "G4_Al",
+                              # objects in air
+                              "G4_AIR", "G4_BRAIN_ICRP", "G4_TISSUE_SOFT_ICRP", "PMP", "CTP404_EPOXY"}
     assert get_material("G4_Galactic").density_g_cm3 < 1e-20
     assert get_material("BONE_CORTICAL_ICRU49").I_eV == 106.4
 
@@ -76,3 +80,66 @@ def test_phantoms() -> None:
         Slab("Unobtainium", 10.0)
     with pytest.raises(PhysicsConfigError, match="at least one Slab"):
         Phantom((), "empty")
+
+
+@pytest.mark.parametrize(
+    ("name", "density", "I_eV"),
+    # Geant4 G4NistMaterialBuilder (NIST): density g/cm3, I eV
+    [("G4_AIR", 1.20479e-3, 85.7), ("G4_BRAIN_ICRP", 1.04, 73.3), ("G4_TISSUE_SOFT_ICRP", 1.03, 72.3),
+     ("G4_LUNG_ICRP", 1.04, 75.3), ("G4_POLYSTYRENE", 1.06, 68.7), ("G4_PLEXIGLASS", 1.19, 74.0),
+     ("G4_TEFLON", 2.2, 99.1), ("G4_Al", 2.699, 166.0)],
+)
+def test_objects_in_air_materials_as_geant4(name: str, density: float, I_eV: float) -> None:
+    m = get_material(name)
+    assert (m.density_g_cm3, m.I_eV) == (density, I_eV)
+
+
+def test_air_x0_and_scanner_share_one_entry() -> None:
+    from ppnn.sim.scanner_parts import TRACKER_MATERIALS
+
+    assert TRACKER_MATERIALS["G4_AIR"] is get_material("G4_AIR")
+    # PDG: X0(air) = 36.62 g/cm2 -> 303.9 m at 1.20479e-3 g/cm3
+    assert get_material("G4_AIR").X0_mm == pytest.approx(36.62 * 10 / 1.20479e-3, rel=1e-3)
+
+
+def test_pmp_and_epoxy_by_the_mixture_rule() -> None:
+    pmp = get_material("PMP")
+    assert pmp.density_g_cm3 == 0.83  # Catphan 503 manual, specific gravity
+    assert pmp.mass_fractions["H"] == pytest.approx(0.1437, abs=1e-4)  # (C6H12)n = (CH2)n
+    # ICRU 37 mixture rule with H 19.2, C 81 eV: 56.5 eV (polyethylene, same stoichiometry: 57.4 tabulated)
+    assert pmp.I_eV == pytest.approx(56.5, abs=0.1)
+    assert pmp.I_eV == pytest.approx(bragg_I_eV(get_material("G4_POLYETHYLENE").mass_fractions), abs=0.05)
+    ep = get_material("CTP404_EPOXY")
+    assert ep.density_g_cm3 == 1.16  # topas_pCT pCT/Materials.topas
+    assert ep.I_eV == pytest.approx(67.8, abs=0.1)
+    # Catphan 503 manual: relative electron density of PMP 0.853
+    rho_e = pmp.electron_density_per_mm3 / get_material("G4_WATER").electron_density_per_mm3
+    assert rho_e == pytest.approx(0.853, abs=0.005)
+
+
+@pytest.mark.parametrize(
+    ("name", "density", "rsp"),
+    # RSP at 150 MeV, values quoted for pCT test objects: PMMA 1.16 and Teflon 1.79 (the CTP404
+    # inserts, Teflon at its 2.16 g/cm3), aluminium 2.12 (NIST PSTAR: 2.699 g/cm3 x S_Al / S_water)
+    [("G4_PLEXIGLASS", None, 1.16), ("G4_TEFLON", 2.16, 1.79), ("G4_Al", None, 2.12)],
+)
+def test_rsp_at_150_MeV_against_published_values(name: str, density: float | None, rsp: float) -> None:
+    from ppnn.imaging.wepl import rsp_of_material
+
+    n = name if density is None else density_material_name(name, density)
+    assert rsp_of_material(n, 150.0) == pytest.approx(rsp, rel=0.015)
+
+
+def test_density_scaled_material_names() -> None:
+    m = get_material("G4_BRAIN_ICRP@1.0600")
+    assert m is material_at_density("G4_BRAIN_ICRP", 1.06)
+    assert m.name == "G4_BRAIN_ICRP@1.0600" and m.density_g_cm3 == 1.06 and m.I_eV == 73.3
+    base = get_material("G4_BRAIN_ICRP")
+    assert m.X0_mm == pytest.approx(base.X0_mm * 1.04 / 1.06)
+    assert dict(m.mass_fractions) == dict(base.mass_fractions)
+    with pytest.raises(PhysicsConfigError, match="after '@' must be a number"):
+        get_material("G4_BRAIN_ICRP@dense")
+    with pytest.raises(PhysicsConfigError, match="unknown material 'NOPE@1.0'"):
+        get_material("NOPE@1.0")
+    with pytest.raises(PhysicsConfigError, match="density must be > 0"):
+        material_at_density("G4_WATER", -1.0)

@@ -14,7 +14,13 @@ Sources (see ``ppnn/physics/data/REFERENCE.md`` section 2):
 * ``BONE_CORTICAL_ICRU49``: NIST "Bone, Cortical (ICRP)" as used by PSTAR /
   ICRU 49 (1.85 g/cm3, I = 106.4 eV);
 * ``G4_BONE_CORTICAL_ICRP``: Geant4 (ICRU 46 composition, 1.92 g/cm3, 110 eV);
-* ``G4_Galactic``: Geant4's vacuum-like hydrogen gas (1e-25 g/cm3, 21.8 eV).
+* ``G4_Galactic``: Geant4's vacuum-like hydrogen gas (1e-25 g/cm3, 21.8 eV);
+* the objects in air (``G4_AIR``, ``G4_BRAIN_ICRP``, ``G4_TISSUE_SOFT_ICRP``, ``PMP``,
+  ``CTP404_EPOXY``): see the comments at their entries.
+
+A name ``"BASE@DENSITY"`` (e.g. ``"G4_BRAIN_ICRP@1.0600"``) is the material ``BASE``
+at another density in g/cm3 (:func:`material_at_density`): the voxel phantoms of CT
+images and of the FORBILD head scale a tissue's density voxel by voxel that way.
 
 X0 is computed with the Tsai formula (PDG, "Passage of particles through
 matter", eq. 34.26 with Lrad, Lrad' and the Coulomb correction f(Z)); it
@@ -26,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 from types import MappingProxyType
 
 from ppnn.core.constants import AVOGADRO_PER_MOL, CLASSICAL_ELECTRON_RADIUS_cm, FINE_STRUCTURE
@@ -38,7 +45,10 @@ __all__ = [
     "MATERIALS",
     "get_material",
     "bragg_I_eV",
+    "material_at_density",
+    "density_material_name",
     "tsai_X0_g_cm2",
+    "DENSITY_SEPARATOR",
     "AVOGADRO_PER_MOL",  # re-exported from ppnn.core.constants
 ]
 
@@ -227,6 +237,11 @@ _SKULL_FRACTIONS = {
     "Mg": 0.002, "P": 0.081, "S": 0.003, "Ca": 0.176,
 }  # fmt: skip
 
+# (CH2)n: H 2 x 1.008, C 12.011 per 14.027 g/mol (polymethylpentene, (C6H12)n)
+_CH2_FRACTIONS = {"H": 2 * 1.008 / 14.027, "C": 12.011 / 14.027}
+# topas_pCT pCT/Materials.topas, "epoxy" (the CTP404 body)
+_EPOXY_FRACTIONS = {"C": 0.7109, "O": 0.1908, "H": 0.078, "N": 0.0203}
+
 MATERIALS: Mapping[str, Material] = MappingProxyType(
     {
         # Geant4 G4NistMaterialBuilder; X0 = 36.08 cm (Geant4 / PDG)
@@ -289,12 +304,76 @@ MATERIALS: Mapping[str, Material] = MappingProxyType(
         ),  # fmt: skip
         "G4_TEFLON": Material("G4_TEFLON", 2.2, 99.1, {"C": 0.240183, "F": 0.759817}),
         "G4_Al": Material("G4_Al", 2.699, 166.0, {"Al": 1.0}),
+        # --- objects in air.  G4_AIR, G4_BRAIN_ICRP, G4_TISSUE_SOFT_ICRP: Geant4 G4NistMaterialBuilder.cc
+        # (NIST compositions; the ICRP tissues after ICRU 44/46); X0 of air from PDG (36.62 g/cm2), else Tsai.
+        # G4_AIR: dry air near sea level (the same entry the scanner's air gaps use)
+        "G4_AIR": Material(
+            "G4_AIR", 1.20479e-3, 85.7, {"C": 0.000124, "N": 0.755268, "O": 0.231781, "Ar": 0.012827}, 303.9e3
+        ),
+        "G4_BRAIN_ICRP": Material(
+            "G4_BRAIN_ICRP", 1.04, 73.3,
+            {"H": 0.107, "C": 0.145, "N": 0.022, "O": 0.712, "Na": 0.002, "P": 0.004, "S": 0.002,
+             "Cl": 0.003, "K": 0.003},
+        ),  # fmt: skip
+        # TISSUE_SOFT_MALE, ICRU 44/46 (1989)
+        "G4_TISSUE_SOFT_ICRP": Material(
+            "G4_TISSUE_SOFT_ICRP", 1.03, 72.3,
+            {"H": 0.105, "C": 0.256, "N": 0.027, "O": 0.602, "Na": 0.001, "P": 0.002, "S": 0.003,
+             "Cl": 0.002, "K": 0.002},
+        ),  # fmt: skip
+        # PMP (polymethylpentene, TPX), the CTP404 insert: (C6H12)n, 0.83 g/cm3 (Catphan 503 manual,
+        # specific gravity 0.83).  No NIST/Geant4 entry: I by the ICRU 37 mixture rule (Bragg additivity
+        # of ln I weighted by electrons, :func:`bragg_I_eV`) with the ICRU 37 values for H and C in
+        # compounds (19.2 and 81 eV): 56.5 eV (the stoichiometry is polyethylene's, whose tabulated
+        # ICRU 37 value is 57.4 eV).
+        "PMP": Material("PMP", 0.83, bragg_I_eV(_CH2_FRACTIONS), _CH2_FRACTIONS),
+        # the CTP404 module's cast body: epoxy at 1.16 g/cm3, mass fractions C .7109, O .1908, H .078,
+        # N .0203 (topas_pCT pCT/Materials.topas "epoxy"); I by the ICRU 37 mixture rule (67.8 eV)
+        "CTP404_EPOXY": Material("CTP404_EPOXY", 1.16, bragg_I_eV(_EPOXY_FRACTIONS), _EPOXY_FRACTIONS),
     }
 )
 
 
+#: separator of a density-scaled material name, ``"BASE@DENSITY"``
+DENSITY_SEPARATOR = "@"
+
+
+def density_material_name(base: str, density_g_cm3: float) -> str:
+    """The name of ``base`` at ``density_g_cm3`` (4 decimals: ``"G4_BRAIN_ICRP@1.0600"``)."""
+    return f"{base}{DENSITY_SEPARATOR}{float(density_g_cm3):.4f}"
+
+
+@lru_cache(maxsize=4096)
+def material_at_density(base: str, density_g_cm3: float) -> Material:
+    """Material ``base`` (a name of :data:`MATERIALS`) at another density, g/cm3.
+
+    Composition and I-value are the base's (the Bethe I-value does not depend on
+    density); X0 in mm scales as ``X0_base rho_base / rho`` (X0 in g/cm2 is a property of
+    the composition).  The name is :func:`density_material_name`.  An unknown base or a
+    density that is not > 0 -> :class:`PhysicsConfigError`.
+    """
+    m = get_material(base)
+    rho = float(density_g_cm3)
+    if not (math.isfinite(rho) and rho > 0):
+        raise PhysicsConfigError(f"material {base!r}: density must be > 0 g/cm3, got {density_g_cm3!r}")
+    rho = float(f"{rho:.4f}")  # the name's precision: one material per name
+    if rho <= 0:
+        raise PhysicsConfigError(f"material {base!r}: density must be >= 0.0001 g/cm3, got {density_g_cm3!r}")
+    return Material(density_material_name(base, rho), rho, m.I_eV, dict(m.mass_fractions),
+                    m.X0_mm * m.density_g_cm3 / rho)
+
+
 def get_material(name: str) -> Material:
-    """Material by name; unknown name -> :class:`PhysicsConfigError` listing the known ones."""
+    """Material by name (or ``"BASE@DENSITY"``: :func:`material_at_density`); unknown name ->
+    :class:`PhysicsConfigError` listing the known ones."""
+    if isinstance(name, str) and DENSITY_SEPARATOR in name and name not in MATERIALS:
+        base, _, rho = name.partition(DENSITY_SEPARATOR)
+        try:
+            density = float(rho)
+        except ValueError:
+            raise PhysicsConfigError(f"material {name!r}: the density after '@' must be a number (g/cm3)") from None
+        if base in MATERIALS:
+            return material_at_density(base, density)
     try:
         return MATERIALS[name]
     except (KeyError, TypeError):

@@ -42,9 +42,7 @@ __all__ = [
 TRACKER_MATERIALS: Mapping[str, Material] = MappingProxyType(
     {
         "G4_Si": Material("G4_Si", 2.33, 173.0, {"Si": 1.0}, 93.70),
-        "G4_AIR": Material(
-            "G4_AIR", 1.20479e-3, 85.7, {"C": 0.000124, "N": 0.755268, "O": 0.231781, "Ar": 0.012827}, 303.9e3
-        ),
+        "G4_AIR": MATERIALS["G4_AIR"],  # one entry: ppnn.physics.materials
     }
 )
 
@@ -60,7 +58,7 @@ def scanner_material(name: str) -> Material:
         return TRACKER_MATERIALS[name]
     if name in MATERIALS:
         return MATERIALS[name]
-    known = ", ".join([*TRACKER_MATERIALS, *MATERIALS])
+    known = ", ".join(dict.fromkeys([*TRACKER_MATERIALS, *MATERIALS]))
     raise PhysicsConfigError(f"unknown tracker material {name!r}; known materials: {known}")
 
 
