@@ -1,0 +1,80 @@
+"""Phantoms in air (ppnn.sim.voxel_phantom configs, ppnn.sim.ct_phantom): geometry, materials, RSP maps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ppnn.imaging.wepl import rsp_of_grid
+from ppnn.sim.voxel_phantom import Cylinder, load_phantom, rasterise
+
+
+def _material_at(grid, x_mm: float, z_mm: float) -> str:
+    return grid.material_names[int(grid.material_at(np.array([x_mm]), np.zeros(1), np.array([z_mm]))[0])]
+
+
+def test_ctp404_air_inserts_as_built() -> None:
+    ph = load_phantom("ctp404-air")
+    assert ph.background == "G4_AIR" and ph.thickness_mm == 200.0
+    cyl = [p for p in ph.primitives if isinstance(p, Cylinder) and p.label.startswith(("insert:", "insert-air:"))]
+    assert len(cyl) == 8
+    got = {}
+    for p in cyl:
+        assert p.radius_mm == pytest.approx(6.1)  # 12.2 mm diameter
+        dx, dz = p.center_mm[0], p.center_mm[2] - 100.0
+        assert math.hypot(dx, dz) == pytest.approx(58.5, abs=1e-3)
+        got[round(math.degrees(math.atan2(dz, dx)) % 360)] = p.material
+    # topas_pCT pCT/CTP404.topas: angle -> insert
+    assert got == {0: "G4_AIR", 30: "G4_POLYSTYRENE", 90: "G4_POLYETHYLENE", 150: "PMP", 180: "G4_AIR",
+                   210: "G4_TEFLON", 270: "G4_POLYOXYMETHYLENE", 330: "G4_PLEXIGLASS"}
+    g = rasterise(ph)
+    assert _material_at(g, 0.0, 100.0) == "CTP404_EPOXY"
+    assert _material_at(g, 0.0, 24.0) == "G4_AIR"  # 1 mm outside the 150 mm body
+    assert _material_at(g, 0.0, 26.0) == "CTP404_EPOXY"
+    assert _material_at(g, 58.5 * math.cos(math.radians(210)), 100 + 58.5 * math.sin(math.radians(210))) == "G4_TEFLON"
+    assert _material_at(g, 0.0, 158.5 + 5.9) == "G4_POLYETHYLENE"
+    assert _material_at(g, 0.0, 158.5 + 6.4) == "CTP404_EPOXY"
+    assert _material_at(g, 300.0, 100.0) == "G4_AIR"  # beyond the grid: the edge (air) extends
+    # body area: pi 75^2 less the inserts, on 0.5 mm voxels
+    counts = np.bincount(g.material_index.ravel(), minlength=len(g.material_names)) * 0.25
+    assert counts[g.material_names.index("CTP404_EPOXY")] == pytest.approx(math.pi * (75**2 - 8 * 6.1**2), rel=0.005)
+    assert counts[g.material_names.index("G4_TEFLON")] == pytest.approx(math.pi * 6.1**2, rel=0.03)
+
+
+def test_ctp404_air_rsp_map_values() -> None:
+    g = rasterise(load_phantom("ctp404-air"))
+    rsp = rsp_of_grid(g, 200.0)[g.material_index[:, 0, :]]
+    x, z = g.axis_centres_mm("x"), g.axis_centres_mm("z")
+
+    def at(xm: float, zm: float) -> float:
+        return float(rsp[np.searchsorted(z, zm), np.searchsorted(x, xm)])
+
+    assert at(0.0, 100.0) == pytest.approx(1.144, abs=0.002)  # epoxy
+    assert at(0.0, 21.0) == pytest.approx(0.00107, abs=5e-5)  # air
+    assert at(0.0, 41.5) == pytest.approx(1.369, abs=0.002)  # Delrin at 270 deg
+    assert at(-50.66, 129.25) == pytest.approx(0.887, abs=0.002)  # PMP at 150 deg
+
+
+def test_spiral_rods_as_pct_protonct() -> None:
+    ph = load_phantom("spiral-rods")
+    assert ph.thickness_mm == 220.0 and ph.background == "G4_AIR"
+    rods = ph.labelled("rod:")
+    assert len(rods) == 25  # range(0, 100 - 4 // 2, 4)
+    for i, p in enumerate(rods):
+        r, a = 4.0 * i, math.radians(139.0 * i)
+        assert p.material == "G4_Al" and p.radius_mm == 1.0
+        # protonct's rotation (Euler yz 90, 90): (r cos a, r sin a) -> world (x, z) = (-r sin a, -r cos a)
+        assert p.center_mm[0] == pytest.approx(-r * math.sin(a), abs=1e-4)
+        assert p.center_mm[2] == pytest.approx(110.0 - r * math.cos(a), abs=1e-4)
+    g = rasterise(ph)
+    assert _material_at(g, 0.0, 110.0) == "G4_Al"  # rod 0 on the axis
+    assert _material_at(g, 0.0, 111.5) == "G4_WATER"
+    assert _material_at(g, 0.0, 9.5) == "G4_AIR" and _material_at(g, 0.0, 10.5) == "G4_WATER"
+    last = rods[-1].center_mm
+    assert _material_at(g, last[0], last[2]) == "G4_Al"
+    counts = np.bincount(g.material_index.ravel(), minlength=len(g.material_names)) * 0.0625
+    assert counts[g.material_names.index("G4_Al")] == pytest.approx(25 * math.pi, rel=0.03)
+    rsp = rsp_of_grid(g, 200.0)
+    assert rsp[g.material_names.index("G4_Al")] == pytest.approx(2.132, abs=0.002)  # Bethe, I = 166 eV, 200 MeV
