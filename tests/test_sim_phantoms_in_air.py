@@ -78,3 +78,39 @@ def test_spiral_rods_as_pct_protonct() -> None:
     assert counts[g.material_names.index("G4_Al")] == pytest.approx(25 * math.pi, rel=0.03)
     rsp = rsp_of_grid(g, 200.0)
     assert rsp[g.material_names.index("G4_Al")] == pytest.approx(2.132, abs=0.002)  # Bethe, I = 166 eV, 200 MeV
+
+
+def test_forbild_density_mapping() -> None:
+    from ppnn.sim.forbild_head import FORBILD_DENSITIES, forbild_material
+
+    assert forbild_material(0.0) == "G4_AIR"
+    assert forbild_material(1.8) == "G4_BONE_CORTICAL_ICRP@1.8000"
+    assert forbild_material(1.045) == "G4_BRAIN_ICRP@1.0450"  # CSF
+    assert forbild_material(1.06) == "G4_BRAIN_ICRP@1.0600"  # eyes
+    assert forbild_material(1.2) is None
+    assert len({forbild_material(d) for d in FORBILD_DENSITIES}) == 8
+
+
+def test_forbild_head_in_air_at_known_points() -> None:
+    ph = load_phantom("forbild-head")
+    g = rasterise(ph)
+    # FORBILD (cm): skull = outer ellipse 9.6 x 12 less inner 9.0 x 11.4 on the x axis; ventricles on -y;
+    # ODL x -> object x, ODL y -> object z - 128 mm
+    assert _material_at(g, 0.0, 4.0) == "G4_AIR"  # behind the head (y = -124 mm)
+    assert _material_at(g, -93.0, 128.0) == "G4_BONE_CORTICAL_ICRP@1.8000"  # skull, 90 < |x| < 96 mm
+    assert _material_at(g, -97.0, 128.0) == "G4_AIR"
+    assert _material_at(g, -85.0, 128.0) == "G4_BRAIN_ICRP@1.0500"  # brain
+    assert _material_at(g, 0.0, 100.0) == "G4_BRAIN_ICRP@1.0450"  # CSF (a ventricle)
+    assert _material_at(g, 56.0, 128.0) == "G4_AIR"  # the ear's air cells (+x)
+    eyes = g.material_index[:, 0, :] == g.material_names.index("G4_BRAIN_ICRP@1.0600")
+    x, z = g.axis_centres_mm("x"), g.axis_centres_mm("z")
+    zz, xx = np.meshgrid(z, x, indexing="ij")
+    assert eyes.sum() * 0.25 == pytest.approx(2 * math.pi * 18.0**2, rel=0.01)  # two eyes of 1.8 cm radius
+    for side in (xx < 0, xx > 0):
+        e = eyes & side
+        assert abs(xx[e].mean()) == pytest.approx(47.0, abs=0.3) and zz[e].mean() - 128.0 == pytest.approx(43.0, abs=0.3)
+    rsp = rsp_of_grid(g, 230.0)
+    brain = g.material_names.index("G4_BRAIN_ICRP@1.0500")
+    from ppnn.imaging.wepl import rsp_of_material
+
+    assert rsp[brain] == pytest.approx(rsp_of_material("G4_BRAIN_ICRP", 230.0) * 1.05 / 1.04, rel=1e-9)

@@ -1,7 +1,8 @@
 """3-D voxel phantoms: analytic primitives of the project's materials rasterised to a voxel grid.
 
 A phantom is a list of primitives (:class:`Box`, :class:`Cylinder`, :class:`Sphere`,
-:class:`Bars` - a line-pair group) painted in order onto a grid filled with a
+:class:`Bars` - a line-pair group - and the image primitives of :mod:`ppnn.sim.label_map`:
+the FORBILD head, a CT image) painted in order onto a grid filled with a
 ``background`` material; a voxel takes the material of the last primitive that
 contains its centre.  The beam runs along +z and crosses the phantom from
 ``z = 0`` (entrance) to ``z = thickness_mm`` (exit), as in the slab phantoms of
@@ -41,6 +42,8 @@ import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.materials import get_material
+from ppnn.sim.forbild_head import ForbildHead
+from ppnn.sim.label_map import ImagePrimitive
 
 __all__ = [
     "Box",
@@ -219,8 +222,8 @@ class Bars:
         return inside & (np.abs(z - self.z_center_mm) < self.z_size_mm / 2) & np.ones_like(y, dtype=bool)
 
 
-Primitive = Box | Cylinder | Sphere | Bars
-_KINDS: dict[str, type] = {"box": Box, "cylinder": Cylinder, "sphere": Sphere, "bars": Bars}
+Primitive = Box | Cylinder | Sphere | Bars | ForbildHead
+_KINDS: dict[str, type] = {"box": Box, "cylinder": Cylinder, "sphere": Sphere, "bars": Bars, "forbild": ForbildHead}
 
 
 def _range(name: str, v: Any) -> tuple[float, float]:
@@ -278,8 +281,8 @@ class VoxelPhantom:
         _material("VoxelPhantom.background", self.background)
         prims = tuple(self.primitives)
         for p in prims:
-            if not isinstance(p, (Box, Cylinder, Sphere, Bars)):
-                raise PhysicsConfigError(f"VoxelPhantom.primitives must hold Box/Cylinder/Sphere/Bars, got {p!r}")
+            if not isinstance(p, (Box, Cylinder, Sphere, Bars, ImagePrimitive)):
+                raise PhysicsConfigError(f"VoxelPhantom.primitives must hold Box/Cylinder/Sphere/Bars/images, got {p!r}")
         object.__setattr__(self, "primitives", prims)
         object.__setattr__(self, "x_range_mm", _range("VoxelPhantom.x_range_mm", self.x_range_mm))
         zr = (0.0, self.thickness_mm) if self.z_range_mm is None else _range("VoxelPhantom.z_range_mm", self.z_range_mm)
@@ -301,7 +304,8 @@ class VoxelPhantom:
     @property
     def material_names(self) -> tuple[str, ...]:
         """Background first, then the primitives' materials in order of first appearance."""
-        return tuple(dict.fromkeys([self.background, *(p.material for p in self.primitives)]))
+        mats = [m for p in self.primitives for m in (p.materials if isinstance(p, ImagePrimitive) else (p.material,))]
+        return tuple(dict.fromkeys([self.background, *mats]))
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -452,7 +456,13 @@ def rasterise(phantom: VoxelPhantom) -> VoxelGrid:
     idx = np.zeros((nz, ny, nx), dtype=np.uint8)
     zz, yy, xx = np.meshgrid(z, y, x, indexing="ij", sparse=True)
     for p in phantom.primitives:
-        idx[p.contains(xx, yy, zz)] = names.index(p.material)
+        if isinstance(p, ImagePrimitive):
+            lab = p.image().label_at(x[None, :], z[:, None])  # (nz, nx), -1 outside the image
+            lut = np.array([names.index(m) for m in p.image().materials], dtype=np.uint8)
+            painted = lut[np.maximum(lab, 0)]
+            idx[:] = np.where((lab >= 0)[:, None, :], painted[:, None, :], idx)
+        else:
+            idx[p.contains(xx, yy, zz)] = names.index(p.material)
     return VoxelGrid(idx, names, (x0, y0, z0), (d, dy, d), phantom.rotation_center_mm, phantom)
 
 
