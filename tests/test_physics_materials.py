@@ -40,7 +40,10 @@ def test_skull_I_value_by_bragg_additivity() -> None:
 
 
 def test_materials_listed_and_vacuum_like() -> None:
-    assert set(MATERIALS) == {"G4_WATER", "Skull", "BONE_CORTICAL_ICRU49", "G4_BONE_CORTICAL_ICRP", "G4_Galactic",
+    from ppnn.physics.schneider2000 import HU_INTERVALS
+
+    schneider = {f"SCHNEIDER2000_{name}" for _, name, _ in HU_INTERVALS}  # CT numbers -> materials
+    assert set(MATERIALS) - schneider == {"G4_WATER", "Skull", "BONE_CORTICAL_ICRU49", "G4_BONE_CORTICAL_ICRP", "G4_Galactic",
                               # tissue substitutes and metals of the imaging phantoms
                               "G4_LUNG_ICRP", "LUNG_INFLATED", "G4_ADIPOSE_TISSUE_ICRP", "G4_POLYETHYLENE",
                               "G4_POLYSTYRENE", "G4_MUSCLE_SKELETAL_ICRP", "G4_PLEXIGLASS", "G4_POLYOXYMETHYLENE",

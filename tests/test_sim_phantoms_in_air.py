@@ -108,9 +108,117 @@ def test_forbild_head_in_air_at_known_points() -> None:
     assert eyes.sum() * 0.25 == pytest.approx(2 * math.pi * 18.0**2, rel=0.01)  # two eyes of 1.8 cm radius
     for side in (xx < 0, xx > 0):
         e = eyes & side
-        assert abs(xx[e].mean()) == pytest.approx(47.0, abs=0.3) and zz[e].mean() - 128.0 == pytest.approx(43.0, abs=0.3)
+        assert abs(xx[e].mean()) == pytest.approx(47.0, abs=0.3)
+        assert zz[e].mean() - 128.0 == pytest.approx(43.0, abs=0.3)
     rsp = rsp_of_grid(g, 230.0)
     brain = g.material_names.index("G4_BRAIN_ICRP@1.0500")
     from ppnn.imaging.wepl import rsp_of_material
 
     assert rsp[brain] == pytest.approx(rsp_of_material("G4_BRAIN_ICRP", 230.0) * 1.05 / 1.04, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def ct_small() -> str:
+    pytest.importorskip("pydicom")
+    from pydicom.data import get_testdata_file
+
+    return str(get_testdata_file("CT_small.dcm"))
+
+
+def test_schneider_tables_rows_and_density_nodes() -> None:
+    from ppnn.physics import schneider2000 as s
+
+    for lo, name, w in s.HU_INTERVALS:
+        assert sum(w) == pytest.approx(100.0, abs=0.05), name  # mass %, each row sums to 100
+    assert [lo for lo, _, _ in s.HU_INTERVALS] == sorted(lo for lo, _, _ in s.HU_INTERVALS)
+    np.testing.assert_allclose(s.hu_to_density_g_cm3(np.array([-1000.0, -98.0, 0.0, 100.0, 1600.0])),
+                               [0.00121, 0.93, 1.03 - 14 * (1.03 - 0.930486) / 111, 1.1199, 1.9642], rtol=1e-9)
+    idx = s.hu_to_interval(np.array([-2000.0, -1000.0, -500.0, 0.0, 40.0, 100.0, 150.0, 1000.0, 3000.0]))
+    assert [s.HU_INTERVALS[i][1] for i in idx] == ["AIR", "AIR", "LUNG", "AT_AG_SI4", "SOFT_TISSUE",
+                                                   "CONNECTIVE_TISSUE", "MARROW_BONE01", "MARROW_BONE10",
+                                                   "MARROW_BONE15"]
+
+
+def test_ct_small_as_phantom_in_air(ct_small: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from ppnn.sim.ct_phantom import CTImage, read_ct_slice
+
+    ct = read_ct_slice(ct_small)
+    assert ct.hu.shape == (128, 128) and (ct.hu.min(), ct.hu.max()) == (-896.0, 1167.0)
+    assert ct.pixel_mm == pytest.approx((0.661468, 0.661468))
+    assert "tissue reaches the image border" in ct.crop_note
+    ph = load_phantom(ct_small)
+    err = capsys.readouterr().err
+    assert err.count("\n") <= 1  # the crop note, once per file and process
+    assert ph.background == "G4_AIR" and ph.thickness_mm == 130.0  # 2 x ceil(84.7 mm x sqrt(2) / 2 + 5)
+    assert ph.rotation_center_mm == (0.0, 65.0)
+    (prim,) = ph.primitives
+    assert isinstance(prim, CTImage)
+    g = rasterise(ph)
+    families = {n.split("@")[0] for n in g.material_names}
+    assert {"G4_AIR", "SCHNEIDER2000_LUNG", "SCHNEIDER2000_SOFT_TISSUE", "SCHNEIDER2000_MARROW_BONE05"} <= families
+    assert max(int(n.split("_BONE")[1][:2]) for n in families if "_BONE" in n) == 11  # 1167 HU: 1100..1199
+    # placement: the image's 84.7 mm square centred on the axis, air around it
+    half = 64 * 0.661468
+    assert _material_at(g, 0.0, 65.0 - half - 1.0) == "G4_AIR" and _material_at(g, -half - 1.0, 65.0) == "G4_AIR"
+    x0, x1, z0, z1 = prim.image().extent_mm
+    assert (x0, x1, z0, z1) == pytest.approx((-half, half, 65.0 - half, 65.0 + half))
+    # a pixel's material and density follow its HU: row i, column j at (x0 + (j + .5) d, z0 + (i + .5) d)
+    from ppnn.physics.materials import get_material
+    from ppnn.physics.schneider2000 import hu_to_density_g_cm3
+
+    d = 0.661468
+    for i, j in ((64, 64), (10, 100), (100, 20)):
+        name = _material_at(g, x0 + (j + 0.5) * d, z0 + (i + 0.5) * d)
+        rho = float(hu_to_density_g_cm3(ct.hu[i, j]))
+        assert get_material(name).density_g_cm3 == pytest.approx(rho, abs=0.0051)
+
+
+def test_ct_phantom_bad_inputs(tmp_path, ct_small: str) -> None:
+    from pydicom.data import get_testdata_file
+
+    from ppnn.core.errors import PhysicsConfigError
+
+    with pytest.raises(PhysicsConfigError, match=r"not a CT image \(Modality MR\)"):
+        load_phantom(str(get_testdata_file("MR_small.dcm")))
+    broken = tmp_path / "broken.dcm"
+    broken.write_bytes(b"\x00" * 64 + b"not dicom at all")
+    with pytest.raises(PhysicsConfigError, match="broken.dcm: (not a DICOM file|unreadable DICOM)"):
+        load_phantom(str(broken))
+    empty = tmp_path / "series"
+    empty.mkdir()
+    with pytest.raises(PhysicsConfigError, match="holds no DICOM CT slice"):
+        load_phantom(str(empty))
+    with pytest.raises(PhysicsConfigError, match="unknown voxel phantom 'ctp405'"):
+        load_phantom("ctp405")
+
+
+def test_ct_series_folder_takes_its_middle_ct_slice(tmp_path, ct_small: str) -> None:
+    import shutil
+
+    from pydicom.data import get_testdata_file
+
+    shutil.copy(ct_small, tmp_path / "a.dcm")
+    shutil.copy(get_testdata_file("MR_small.dcm"), tmp_path / "b.dcm")  # not a CT: skipped
+    (tmp_path / "notes.txt").write_text("not DICOM")
+    ph = load_phantom(str(tmp_path))
+    assert ph.name == "ct:a.dcm" and ph.thickness_mm == 130.0
+
+
+@pytest.mark.parametrize("command", ["ct", "radiograph"])
+def test_cli_bad_phantoms_one_line_exit_2(command: str, tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("pydicom")
+    from pydicom.data import get_testdata_file
+
+    from ppnn.cli.main import main
+
+    broken = tmp_path / "broken.dcm"
+    broken.write_bytes(b"garbage")
+    cases = [(str(get_testdata_file("MR_small.dcm")), "not a CT image (Modality MR)"),
+             (str(broken), "broken.dcm"), ("ctp405", "unknown voxel phantom 'ctp405'")]
+    for phantom, message in cases:
+        out = tmp_path / f"{command}.h5"
+        assert main([command, "--phantom", phantom, "--protons", "1000", "--out", str(out), "--no-progress"]) == 2
+        cap = capsys.readouterr()
+        lines = cap.err.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0] and lines[0].startswith(f"ppnn {command}: error:")
+        assert cap.out == "" and not out.exists()

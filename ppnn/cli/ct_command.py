@@ -30,7 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
     src = parser.add_argument_group("what is scanned (one of)")
     src.add_argument("--phantom", default=None,
-                     help=f"simulate this shipped voxel phantom or TOML/JSON file (default {DEFAULT_PHANTOM})")
+                     help=f"simulate this shipped voxel phantom (ctp404, ctp404-air, spiral-rods, forbild-head, ...), "
+                          f"TOML/JSON file, or DICOM CT slice (a .dcm file or a series folder: its middle slice, "
+                          f"Schneider 2000 materials, in air) (default {DEFAULT_PHANTOM})")
     src.add_argument("--tracks", default=None, metavar="F.h5",
                      help="reconstruct the runs of this track set instead (e.g. `ppnn import-gate` output of a "
                           "GATE 10 protonct scan): each run one projection; no rsp_true (a track set has no "

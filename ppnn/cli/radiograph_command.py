@@ -23,7 +23,8 @@ PHANTOM_FIELD_Y_MM = (-2.0, 2.0)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
     parser.add_argument("--phantom", default="resolution_d100",
-                        help="shipped voxel phantom (resolution_d50|d100|d150, ctp404) or a TOML/JSON file")
+                        help="shipped voxel phantom (resolution_d50|d100|d150, ctp404, ctp404-air, spiral-rods, "
+                             "forbild-head), a TOML/JSON file, or a DICOM CT slice (.dcm file or series folder)")
     parser.add_argument("--depth-mm", type=float, default=100.0, help="depth of the binning plane, mm (default 100)")
     parser.add_argument("--method", default="mlp", help="true | slp | csp | mlp | ppnn | ... (default mlp)")
     parser.add_argument("--protons", type=int, default=1_000_000, help="primaries (default 1000000)")

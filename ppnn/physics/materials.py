@@ -37,6 +37,7 @@ from types import MappingProxyType
 
 from ppnn.core.constants import AVOGADRO_PER_MOL, CLASSICAL_ELECTRON_RADIUS_cm, FINE_STRUCTURE
 from ppnn.core.errors import PhysicsConfigError
+from ppnn.physics import schneider2000
 
 __all__ = [
     "ELEMENTS",
@@ -237,6 +238,20 @@ _SKULL_FRACTIONS = {
     "Mg": 0.002, "P": 0.081, "S": 0.003, "Ca": 0.176,
 }  # fmt: skip
 
+def _schneider_materials() -> dict[str, Material]:
+    """One material per HU interval of Schneider et al. 2000: its composition, the density at the
+    interval's mid HU (a voxel takes its own density: ``NAME@DENSITY``), I by Bragg additivity."""
+    out = {}
+    iv = schneider2000.HU_INTERVALS
+    for k, (lo, _name, percent) in enumerate(iv):
+        hi = iv[k + 1][0] if k + 1 < len(iv) else lo + 100
+        fr = {el: w / 100.0 for el, w in zip(schneider2000.ELEMENT_ORDER, percent) if w > 0}
+        rho = float(schneider2000.hu_to_density_g_cm3(max(0.5 * (lo + hi), -1000.0)))
+        name = schneider2000.interval_material_name(k)
+        out[name] = Material(name, round(rho, 4), bragg_I_eV(fr), fr)
+    return out
+
+
 # (CH2)n: H 2 x 1.008, C 12.011 per 14.027 g/mol (polymethylpentene, (C6H12)n)
 _CH2_FRACTIONS = {"H": 2 * 1.008 / 14.027, "C": 12.011 / 14.027}
 # topas_pCT pCT/Materials.topas, "epoxy" (the CTP404 body)
@@ -330,6 +345,8 @@ MATERIALS: Mapping[str, Material] = MappingProxyType(
         # the CTP404 module's cast body: epoxy at 1.16 g/cm3, mass fractions C .7109, O .1908, H .078,
         # N .0203 (topas_pCT pCT/Materials.topas "epoxy"); I by the ICRU 37 mixture rule (67.8 eV)
         "CTP404_EPOXY": Material("CTP404_EPOXY", 1.16, bragg_I_eV(_EPOXY_FRACTIONS), _EPOXY_FRACTIONS),
+        # the 24 HU intervals of Schneider et al. 2000 (ppnn.physics.schneider2000), SCHNEIDER2000_<NAME>
+        **_schneider_materials(),
     }
 )
 

@@ -125,5 +125,5 @@ def _forbild_image(center_mm: tuple[float, float], pixel_mm: float, ear: bool) -
                                  "have no material mapping")
     labels = k.astype(np.int16)  # every pixel of the square is part of the image (air included)
     half = FORBILD_SIZE_MM / 2
-    names = tuple(forbild_material(d) for d in FORBILD_DENSITIES)
-    return LabelImage(names, labels, (center_mm[0] - half, center_mm[1] - half), (pixel_mm, pixel_mm))  # type: ignore[arg-type]
+    names = tuple(str(forbild_material(d)) for d in FORBILD_DENSITIES)
+    return LabelImage(names, labels, (center_mm[0] - half, center_mm[1] - half), (pixel_mm, pixel_mm))

@@ -42,6 +42,7 @@ import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.materials import get_material
+from ppnn.sim.ct_phantom import CTImage, is_dicom_source
 from ppnn.sim.forbild_head import ForbildHead
 from ppnn.sim.label_map import ImagePrimitive
 
@@ -56,6 +57,7 @@ __all__ = [
     "rasterise",
     "load_phantom",
     "load_phantom_file",
+    "ct_image_phantom",
     "shipped_phantom_names",
     "object_to_beam",
     "beam_to_object",
@@ -222,8 +224,9 @@ class Bars:
         return inside & (np.abs(z - self.z_center_mm) < self.z_size_mm / 2) & np.ones_like(y, dtype=bool)
 
 
-Primitive = Box | Cylinder | Sphere | Bars | ForbildHead
-_KINDS: dict[str, type] = {"box": Box, "cylinder": Cylinder, "sphere": Sphere, "bars": Bars, "forbild": ForbildHead}
+Primitive = Box | Cylinder | Sphere | Bars | ForbildHead | CTImage
+_KINDS: dict[str, type] = {"box": Box, "cylinder": Cylinder, "sphere": Sphere, "bars": Bars, "forbild": ForbildHead,
+                           "ct_image": CTImage}
 
 
 def _range(name: str, v: Any) -> tuple[float, float]:
@@ -513,13 +516,36 @@ def load_phantom_file(path: str | os.PathLike) -> VoxelPhantom:
         raise PhysicsConfigError(f"phantom file {p}: {exc}") from None
 
 
+def ct_image_phantom(path: str | os.PathLike, *, voxel_mm: float | None = None) -> VoxelPhantom:
+    """A DICOM CT slice (a file or a series folder: :mod:`ppnn.sim.ct_phantom`) standing in air.
+
+    The image is centred on the rotation axis; the entrance and exit planes lie 5 mm beyond
+    the disc that the image's diagonal sweeps (``thickness_mm`` = 2 (half diagonal + 5),
+    rounded up to whole mm), so every angle of a CT sees the whole image.  Voxels: the
+    image's column spacing unless ``voxel_mm`` is given.
+    """
+    src = str(path)
+    ct = CTImage(src).slice_data()
+    rows, cols = ct.hu.shape
+    dz, dx = ct.pixel_mm
+    half = float(math.ceil(0.5 * math.hypot(rows * dz, cols * dx) + 5.0))
+    prim = CTImage(src, (0.0, half))
+    return VoxelPhantom(f"ct:{Path(ct.source).name}", 2 * half, voxel_mm or dx, "G4_AIR", (prim,), (-half, half),
+                        (0.0, 2 * half), None, (0.0, half),
+                        f"CT slice {Path(ct.source).name} ({cols} x {rows} pixels of {dx:g} x {dz:g} mm, "
+                        f"sha256 {ct.sha256[:12]}), Schneider 2000 materials, in air")
+
+
 def load_phantom(name: str, *, voxel_mm: float | None = None) -> VoxelPhantom:
-    """A shipped phantom by name (see :func:`shipped_phantom_names`) or a path to a TOML/JSON file.
+    """A shipped phantom by name (see :func:`shipped_phantom_names`), a path to a TOML/JSON file, or a
+    DICOM CT slice (a ``.dcm`` file or a series folder: :func:`ct_image_phantom`).
 
     ``voxel_mm`` overrides the file's voxel size.
     """
     if not isinstance(name, str) or not name:
         raise PhysicsConfigError(f"phantom name must be a non-empty str, got {name!r}")
+    if is_dicom_source(name):
+        return ct_image_phantom(name, voxel_mm=voxel_mm)
     if name.endswith((".toml", ".json")) or os.sep in name:
         ph = load_phantom_file(name)
     else:
