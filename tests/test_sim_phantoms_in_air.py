@@ -139,16 +139,22 @@ def test_schneider_tables_rows_and_density_nodes() -> None:
                                                    "MARROW_BONE15"]
 
 
-def test_ct_small_as_phantom_in_air(ct_small: str, capsys: pytest.CaptureFixture[str]) -> None:
+def test_ct_small_as_phantom_in_air(ct_small: str, tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
     from ppnn.sim.ct_phantom import CTImage, read_ct_slice
 
     ct = read_ct_slice(ct_small)
     assert ct.hu.shape == (128, 128) and (ct.hu.min(), ct.hu.max()) == (-896.0, 1167.0)
     assert ct.pixel_mm == pytest.approx((0.661468, 0.661468))
     assert "tissue reaches the image border" in ct.crop_note
+    copy = tmp_path / "slice.dcm"  # a path not read before in this process
+    shutil.copy(ct_small, copy)
+    load_phantom(str(copy))
+    load_phantom(str(copy))
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("CT phantom slice.dcm: tissue reaches the image border")
     ph = load_phantom(ct_small)
-    err = capsys.readouterr().err
-    assert err.count("\n") <= 1  # the crop note, once per file and process
     assert ph.background == "G4_AIR" and ph.thickness_mm == 130.0  # 2 x ceil(84.7 mm x sqrt(2) / 2 + 5)
     assert ph.rotation_center_mm == (0.0, 65.0)
     (prim,) = ph.primitives
