@@ -1,7 +1,8 @@
 """3-D voxel phantoms: analytic primitives of the project's materials rasterised to a voxel grid.
 
 A phantom is a list of primitives (:class:`Box`, :class:`Cylinder`, :class:`Sphere`,
-:class:`Bars` - a line-pair group) painted in order onto a grid filled with a
+:class:`Bars` - a line-pair group - and the image primitives of :mod:`ppnn.sim.label_map`:
+the FORBILD head, a CT image) painted in order onto a grid filled with a
 ``background`` material; a voxel takes the material of the last primitive that
 contains its centre.  The beam runs along +z and crosses the phantom from
 ``z = 0`` (entrance) to ``z = thickness_mm`` (exit), as in the slab phantoms of
@@ -41,6 +42,9 @@ import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.materials import get_material
+from ppnn.sim.ct_phantom import CTImage, is_dicom_source
+from ppnn.sim.forbild_head import ForbildHead
+from ppnn.sim.label_map import ImagePrimitive
 
 __all__ = [
     "Box",
@@ -53,6 +57,7 @@ __all__ = [
     "rasterise",
     "load_phantom",
     "load_phantom_file",
+    "ct_image_phantom",
     "shipped_phantom_names",
     "object_to_beam",
     "beam_to_object",
@@ -219,8 +224,9 @@ class Bars:
         return inside & (np.abs(z - self.z_center_mm) < self.z_size_mm / 2) & np.ones_like(y, dtype=bool)
 
 
-Primitive = Box | Cylinder | Sphere | Bars
-_KINDS: dict[str, type] = {"box": Box, "cylinder": Cylinder, "sphere": Sphere, "bars": Bars}
+Primitive = Box | Cylinder | Sphere | Bars | ForbildHead | CTImage
+_KINDS: dict[str, type] = {"box": Box, "cylinder": Cylinder, "sphere": Sphere, "bars": Bars, "forbild": ForbildHead,
+                           "ct_image": CTImage}
 
 
 def _range(name: str, v: Any) -> tuple[float, float]:
@@ -278,8 +284,8 @@ class VoxelPhantom:
         _material("VoxelPhantom.background", self.background)
         prims = tuple(self.primitives)
         for p in prims:
-            if not isinstance(p, (Box, Cylinder, Sphere, Bars)):
-                raise PhysicsConfigError(f"VoxelPhantom.primitives must hold Box/Cylinder/Sphere/Bars, got {p!r}")
+            if not isinstance(p, (Box, Cylinder, Sphere, Bars, ImagePrimitive)):
+                raise PhysicsConfigError(f"VoxelPhantom.primitives must hold Box/Cylinder/Sphere/Bars/images, got {p!r}")
         object.__setattr__(self, "primitives", prims)
         object.__setattr__(self, "x_range_mm", _range("VoxelPhantom.x_range_mm", self.x_range_mm))
         zr = (0.0, self.thickness_mm) if self.z_range_mm is None else _range("VoxelPhantom.z_range_mm", self.z_range_mm)
@@ -301,7 +307,8 @@ class VoxelPhantom:
     @property
     def material_names(self) -> tuple[str, ...]:
         """Background first, then the primitives' materials in order of first appearance."""
-        return tuple(dict.fromkeys([self.background, *(p.material for p in self.primitives)]))
+        mats = [m for p in self.primitives for m in (p.materials if isinstance(p, ImagePrimitive) else (p.material,))]
+        return tuple(dict.fromkeys([self.background, *mats]))
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -452,7 +459,13 @@ def rasterise(phantom: VoxelPhantom) -> VoxelGrid:
     idx = np.zeros((nz, ny, nx), dtype=np.uint8)
     zz, yy, xx = np.meshgrid(z, y, x, indexing="ij", sparse=True)
     for p in phantom.primitives:
-        idx[p.contains(xx, yy, zz)] = names.index(p.material)
+        if isinstance(p, ImagePrimitive):
+            lab = p.image().label_at(x[None, :], z[:, None])  # (nz, nx), -1 outside the image
+            lut = np.array([names.index(m) for m in p.image().materials], dtype=np.uint8)
+            painted = lut[np.maximum(lab, 0)]
+            idx[:] = np.where((lab >= 0)[:, None, :], painted[:, None, :], idx)
+        else:
+            idx[p.contains(xx, yy, zz)] = names.index(p.material)
     return VoxelGrid(idx, names, (x0, y0, z0), (d, dy, d), phantom.rotation_center_mm, phantom)
 
 
@@ -503,13 +516,36 @@ def load_phantom_file(path: str | os.PathLike) -> VoxelPhantom:
         raise PhysicsConfigError(f"phantom file {p}: {exc}") from None
 
 
+def ct_image_phantom(path: str | os.PathLike, *, voxel_mm: float | None = None) -> VoxelPhantom:
+    """A DICOM CT slice (a file or a series folder: :mod:`ppnn.sim.ct_phantom`) standing in air.
+
+    The image is centred on the rotation axis; the entrance and exit planes lie 5 mm beyond
+    the disc that the image's diagonal sweeps (``thickness_mm`` = 2 (half diagonal + 5),
+    rounded up to whole mm), so every angle of a CT sees the whole image.  Voxels: the
+    image's column spacing unless ``voxel_mm`` is given.
+    """
+    src = str(path)
+    ct = CTImage(src).slice_data()
+    rows, cols = ct.hu.shape
+    dz, dx = ct.pixel_mm
+    half = float(math.ceil(0.5 * math.hypot(rows * dz, cols * dx) + 5.0))
+    prim = CTImage(src, (0.0, half))
+    return VoxelPhantom(f"ct:{Path(ct.source).name}", 2 * half, voxel_mm or dx, "G4_AIR", (prim,), (-half, half),
+                        (0.0, 2 * half), None, (0.0, half),
+                        f"CT slice {Path(ct.source).name} ({cols} x {rows} pixels of {dx:g} x {dz:g} mm, "
+                        f"sha256 {ct.sha256[:12]}), Schneider 2000 materials, in air")
+
+
 def load_phantom(name: str, *, voxel_mm: float | None = None) -> VoxelPhantom:
-    """A shipped phantom by name (see :func:`shipped_phantom_names`) or a path to a TOML/JSON file.
+    """A shipped phantom by name (see :func:`shipped_phantom_names`), a path to a TOML/JSON file, or a
+    DICOM CT slice (a ``.dcm`` file or a series folder: :func:`ct_image_phantom`).
 
     ``voxel_mm`` overrides the file's voxel size.
     """
     if not isinstance(name, str) or not name:
         raise PhysicsConfigError(f"phantom name must be a non-empty str, got {name!r}")
+    if is_dicom_source(name):
+        return ct_image_phantom(name, voxel_mm=voxel_mm)
     if name.endswith((".toml", ".json")) or os.sep in name:
         ph = load_phantom_file(name)
     else:
