@@ -133,6 +133,9 @@ def test_schneider_tables_rows_and_density_nodes() -> None:
     assert [lo for lo, _, _ in s.HU_INTERVALS] == sorted(lo for lo, _, _ in s.HU_INTERVALS)
     np.testing.assert_allclose(s.hu_to_density_g_cm3(np.array([-1000.0, -98.0, 0.0, 100.0, 1600.0])),
                                [0.00121, 0.93, 1.03 - 14 * (1.03 - 0.930486) / 111, 1.1199, 1.9642], rtol=1e-9)
+    # the bone line starts again at 101 HU, 1.0762 g/cm3 (the step down from soft tissue), to 1.9642 at 1600 HU
+    assert s.hu_to_density_g_cm3(np.array([500.0]))[0] == pytest.approx(1.0762 + 399 * (1.9642 - 1.0762) / 1499)
+    assert s.hu_to_density_g_cm3(np.array([3000.0]))[0] == pytest.approx(2.8)
     idx = s.hu_to_interval(np.array([-2000.0, -1000.0, -500.0, 0.0, 40.0, 100.0, 150.0, 1000.0, 3000.0]))
     assert [s.HU_INTERVALS[i][1] for i in idx] == ["AIR", "AIR", "LUNG", "AT_AG_SI4", "SOFT_TISSUE",
                                                    "CONNECTIVE_TISSUE", "MARROW_BONE01", "MARROW_BONE10",

@@ -59,7 +59,7 @@ HU_INTERVALS: tuple[tuple[int, str, tuple[float, ...]], ...] = (
 #: (HU, density g/cm3) nodes of the piecewise-linear HU -> density relation
 DENSITY_NODES: tuple[tuple[float, float], ...] = (
     (-1000.0, 0.00121), (-98.0, 0.93), (-97.0, 0.930486), (14.0, 1.03), (23.0, 1.031), (100.0, 1.1199),
-    (1600.0, 1.9642),
+    (101.0, 1.0762), (1600.0, 1.9642), (3000.0, 2.8),
 )  # fmt: skip
 
 _HU_NODES = np.array([h for h, _ in DENSITY_NODES])
