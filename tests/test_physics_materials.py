@@ -123,7 +123,7 @@ def test_pmp_and_epoxy_by_the_mixture_rule() -> None:
 @pytest.mark.parametrize(
     ("name", "density", "rsp"),
     # RSP at 150 MeV, values quoted for pCT test objects: PMMA 1.16 and Teflon 1.79 (the CTP404
-    # inserts, Teflon at its 2.16 g/cm3), aluminium 2.12 (NIST PSTAR: 2.699 g/cm3 x S_Al / S_water)
+    # inserts, Teflon at its 2.16 g/cm3), aluminium 2.12 (Bethe by hand at 150 MeV: electron density ratio 2.343 x stopping numbers 7.405/8.199 with I = 166 eV and 75 eV)
     [("G4_PLEXIGLASS", None, 1.16), ("G4_TEFLON", 2.16, 1.79), ("G4_Al", None, 2.12)],
 )
 def test_rsp_at_150_MeV_against_published_values(name: str, density: float | None, rsp: float) -> None:
