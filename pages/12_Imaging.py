@@ -12,13 +12,30 @@ st.caption("Ideal scanner, 200 MeV, full physics; one simulation binned along ev
            "(docs/imaging.md). Radiograph: each proton's WEPL at the pixel where its path crosses the depth "
            "plane; CT: distance-driven filtered back-projection over 360 degrees.")
 
+
+
+def _mode_changed() -> None:
+    """A new mode starts on its own first phantom (a CT of the CTP404, not of a bar pattern)."""
+    st.session_state["imaging_phantom"] = imaging_view.PHANTOMS_BY_MODE[st.session_state["imaging_mode"]][0]
+
+
+def _compute() -> None:
+    """The mode and phantom of the images shown are those of the last Compute."""
+    st.session_state["imaging_run"] = (st.session_state["imaging_mode"], st.session_state["imaging_phantom"])
+
+
+mode = st.radio("Mode", list(imaging_view.MODES), horizontal=True, key="imaging_mode", on_change=_mode_changed,
+                format_func={"radiograph": "radiograph", "ct": "CT slice"}.get)
+options = imaging_view.PHANTOMS_BY_MODE[mode]
+if st.session_state.get("imaging_phantom") not in options:
+    st.session_state["imaging_phantom"] = options[0]
+st.session_state.setdefault("imaging_run", (mode, st.session_state["imaging_phantom"]))
 with st.form("imaging_form"):
-    c1, c2, c3 = st.columns(3)
-    mode = c1.radio("Mode", list(imaging_view.MODES), horizontal=True, key="imaging_mode",
-                    format_func={"radiograph": "radiograph", "ct": "CT slice"}.get)
-    phantom = c2.selectbox("Phantom", list(imaging_view.PHANTOMS), key="imaging_phantom",
-                           help="resolution_d*: Al edge and line pairs at 50/100/150 mm depth; "
-                                "ctp404: water cylinder with 8 tissue inserts")
+    c2, c3 = st.columns(2)
+    c2.selectbox("Phantom", list(options), key="imaging_phantom",
+                 help="ctp404: water cylinder with 8 tissue inserts in a 200 mm water box; ctp404-air: the "
+                      "CTP404 module in air; spiral-rods: aluminium rods on a spiral in a water cylinder in air; "
+                      "resolution_d*: Al edge and line pairs at 50/100/150 mm depth")
     methods = c3.multiselect("Path estimators", list(imaging_view.IMAGING_METHODS), key="imaging_methods",
                              format_func=imaging_view.IMAGING_LABELS.get)
     c4, c5, c6, c7 = st.columns(4)
@@ -28,8 +45,9 @@ with st.form("imaging_form"):
     angles = c6.number_input("Angles (CT)", min_value=2, max_value=360, step=6, key="imaging_angles",
                              help="projections over 360 degrees (CT)")
     seed = c7.number_input("Seed", min_value=0, max_value=2**20 - 1, step=1, key="imaging_seed")
-    st.form_submit_button("Compute")
+    st.form_submit_button("Compute", on_click=_compute)
 
+mode, phantom = st.session_state["imaging_run"]
 args = (mode, phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), int(protons), float(depth),
         int(angles), int(seed))
 result = None

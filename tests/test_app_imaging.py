@@ -82,6 +82,21 @@ def test_radiograph_page_shows_images_profile_and_mtf(app_env):
     assert keys
 
 
+def test_phantom_list_follows_the_mode_and_images_wait_for_compute(app_env):
+    at = _run({"imaging_methods": ["slp"], "imaging_protons": 1000})
+    _clean(at)
+    assert at.selectbox(key="imaging_phantom").options == list(imaging_view.PHANTOMS_BY_MODE["radiograph"])
+    title = json.loads(at.get("plotly_chart")[0].proto.spec)["layout"]["title"]["text"]
+    assert title == "resolution_d100: radiograph (WEPL)"
+    at.radio(key="imaging_mode").set_value("ct").run()
+    _clean(at)
+    # a newcomer's first CT is of the CTP404, not of the radiograph's bar pattern
+    assert at.selectbox(key="imaging_phantom").value == "ctp404"
+    assert at.selectbox(key="imaging_phantom").options[:3] == ["ctp404", "ctp404-air", "spiral-rods"]
+    # the shown images stay those of the last Compute until the form is submitted
+    assert json.loads(at.get("plotly_chart")[0].proto.spec)["layout"]["title"]["text"] == title
+
+
 def test_ct_page_shows_rsp_table(app_env):
     at = _run({"imaging_mode": "ct", "imaging_phantom": "ctp404", "imaging_methods": ["slp", "mlp"],
                "imaging_protons": 2000, "imaging_angles": 4})

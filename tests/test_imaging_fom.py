@@ -80,6 +80,10 @@ def test_imaging_figures_are_pure_plotly() -> None:
     imgs = {"mlp": truth + 0.1, "slp": truth - 0.1}
     fig = images_figure(imgs, x, y, truth=truth, difference=True)
     assert len(fig.data) == 2 and fig.layout.coloraxis.cmin == -fig.layout.coloraxis.cmax
+    # equal scales: every panel's x axis is tied to its y axis at ratio 1 (a 160 x 160 mm slice draws square)
+    assert [(fig.layout[f"xaxis{s}"].scaleanchor, fig.layout[f"xaxis{s}"].scaleratio) for s in ("", "2")] == \
+        [("y", 1.0), ("y2", 1.0)]
+    assert fig.layout.yaxis2.matches == "y"
     df = profile_table(imgs, x, y, axis="x", at_mm=0.0)
     assert set(df["method"]) == {"mlp", "slp"} and len(profile_figure(df).data) == 2
     xe = np.arange(-8, 8, 0.1) + 0.05

@@ -31,7 +31,8 @@ def images_figure(images: Mapping[str, np.ndarray], x_mm: np.ndarray, y_mm: np.n
     """One heat map per entry of ``images`` (method -> (ny, nx)) on one colour scale.
 
     ``x_mm`` (nx,), ``y_mm`` (ny,) pixel centres.  With ``truth`` it is shown first, or,
-    with ``difference=True``, every panel shows ``image - truth`` (symmetric scale).
+    with ``difference=True``, every panel shows ``image - truth`` (symmetric scale).  The axes
+    have equal scales (1 mm in x is drawn as long as 1 mm in y).
     """
     panels = dict(images)
     if truth is not None and not difference:
@@ -51,7 +52,9 @@ def images_figure(images: Mapping[str, np.ndarray], x_mm: np.ndarray, y_mm: np.n
                         subplot_titles=[method_label(k) if k != "truth" else "truth" for k in panels])
     for i, (k, v) in enumerate(panels.items(), start=1):
         fig.add_trace(go.Heatmap(z=v, x=x_mm, y=y_mm, coloraxis="coloraxis", name=k), row=1, col=i)
-        fig.update_xaxes(title_text="x (mm)", row=1, col=i)
+        # 1 mm across is 1 mm down: each panel's x scale anchored to its y axis
+        fig.update_xaxes(title_text="x (mm)", scaleanchor=f"y{'' if i == 1 else i}", scaleratio=1.0,
+                         constrain="domain", row=1, col=i)
     fig.update_layout(coloraxis={"colorscale": "RdBu_r" if difference else "Gray", "cmin": zrange[0],
                                  "cmax": zrange[1], "colorbar": {"title": colorbar_title}})
     fig.update_yaxes(title_text="mm", row=1, col=1)

@@ -28,6 +28,7 @@ from ppnn.sim.voxel_phantom import Box, Cylinder, VoxelPhantom, load_phantom
 
 __all__ = [
     "PHANTOMS",
+    "PHANTOMS_BY_MODE",
     "MODES",
     "IMAGING_METHODS",
     "IMAGING_LABELS",
@@ -43,9 +44,15 @@ __all__ = [
     "export_bytes",
 ]
 
-#: phantoms offered (ppnn/sim/phantoms/*.toml)
-PHANTOMS: tuple[str, ...] = ("resolution_d50", "resolution_d100", "resolution_d150", "ctp404")
 MODES: tuple[str, ...] = ("radiograph", "ct")
+#: phantoms offered per mode (ppnn/sim/phantoms/*.toml), the mode's own phantoms first: the bar
+#: patterns are radiograph objects, the sensitometry and rod phantoms CT objects
+PHANTOMS_BY_MODE: dict[str, tuple[str, ...]] = {
+    "radiograph": ("resolution_d100", "resolution_d50", "resolution_d150", "ctp404", "ctp404-air", "spiral-rods"),
+    "ct": ("ctp404", "ctp404-air", "spiral-rods", "resolution_d50", "resolution_d100", "resolution_d150"),
+}
+#: every phantom the page offers
+PHANTOMS: tuple[str, ...] = tuple(dict.fromkeys(p for ps in PHANTOMS_BY_MODE.values() for p in ps))
 #: methods offered: the registry's SLP, CSP, MLP, PPNN and the Monte Carlo path
 IMAGING_METHODS: tuple[str, ...] = tuple(m for m in ("slp", "csp", "mlp", "ppnn") if m in ESTIMATORS) + (TRUE_PATH,)
 IMAGING_LABELS: dict[str, str] = {"slp": "SLP", "csp": "CSP", "mlp": "MLP", "ppnn": "PPNN", TRUE_PATH: "true path"}
