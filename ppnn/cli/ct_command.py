@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     err = f", mean |RSP error| over {len(table)} inserts {mean_abs_rsp_error_percent(table):.2f} %" if table else ""
     print(f"{args.out}: {args.method} CT of {cfg.phantom.name}, {cfg.n_angles} angles, {ct.rsp.shape[1]} x "
           f"{ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, {ct.meta['protons_kept']} of {cfg.n_protons} protons "
-          f"kept{err}, {ct.meta['wall_time_s']:.1f} s")
+          f"kept{err}, mean dose {ct.meta['dose_mean_mGy']:.3g} mGy, {ct.meta['wall_time_s']:.1f} s")
     return 0
 
 

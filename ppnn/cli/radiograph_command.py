@@ -119,6 +119,8 @@ def _write(args: argparse.Namespace, rad, source: str, n_protons: int) -> None:
     if args.mha:
         write_mha(args.mha, rad.wepl_mm, (rad.pixel_mm, rad.pixel_mm),
                   (float(rad.y_edges_mm[0]) + rad.pixel_mm / 2, float(rad.x_edges_mm[0]) + rad.pixel_mm / 2))
+    dose = "" if rad.dose_mGy is None else f", mean dose {rad.meta['dose_mean_mGy']:.3g} mGy"
     print(f"{args.out}: {args.method} radiograph of {source} at {args.depth_mm:g} mm, "
           f"{rad.wepl_mm.shape[1]} x {rad.wepl_mm.shape[0]} pixels of {rad.pixel_mm:g} mm, "
-          f"{rad.meta['protons_kept']} of {n_protons} protons kept, {rad.meta['wall_time_s']:.1f} s", file=sys.stdout)
+          f"{rad.meta['protons_kept']} of {n_protons} protons kept{dose}, {rad.meta['wall_time_s']:.1f} s",
+          file=sys.stdout)

@@ -24,6 +24,7 @@ __all__ = [
     "HIGHLAND_E0_MeV",
     "HIGHLAND_LOG",
     "MB_TO_CM2",
+    "JOULE_PER_MeV",
 ]
 
 #: proton mass, MeV/c^2 (CODATA 2018)
@@ -56,3 +57,5 @@ HIGHLAND_E0_MeV: float = 13.6
 HIGHLAND_LOG: float = 0.038
 #: one millibarn, cm^2 (definition: 1 b = 1e-24 cm^2)
 MB_TO_CM2: float = 1e-27
+#: one MeV in joules, J/MeV (the elementary charge 1.602176634e-19 C times 1e6 V: exact, SI 2019 / CODATA 2018)
+JOULE_PER_MeV: float = 1.602176634e-13

@@ -57,6 +57,7 @@ from ppnn.imaging.binning import robust_keep
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
 from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
+from ppnn.sim.dose import DoseTally, slice_dose
 from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
@@ -210,6 +211,11 @@ class CTSlice:
     x_centres_mm, z_centres_mm : (n,)
     pixel_mm : float
     meta : dict
+    dose_mGy : (n, n) or None
+        Dose of the scan (all angles) on the image pixels, mGy (:func:`ppnn.sim.dose.slice_dose`: the
+        slice stands for a slab one voxel edge high, over which the protons spread in y); its
+        mean over the non-air pixels and its centre pixel are ``meta["dose_mean_mGy"]`` and
+        ``meta["dose_center_mGy"]``.  None: no dose scored (a scan from a track set).
     """
 
     rsp: np.ndarray
@@ -220,6 +226,7 @@ class CTSlice:
     z_centres_mm: np.ndarray
     pixel_mm: float
     meta: dict = field(default_factory=dict)
+    dose_mGy: np.ndarray | None = None
 
 
 def _window(name: str, f: np.ndarray) -> np.ndarray:
@@ -373,6 +380,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     x_img = cx + u_c
     z_img = cz + u_c
     tables = voxel_tables(config.simulation(0, mc_planes=mc_planes))
+    dose = DoseTally(tables.grid)  # every angle's deposits, object frame
     bar = None
     if progress is True:
         bar = tqdm(total=config.n_angles, unit="proj", desc=f"ct {','.join(recs)}", leave=False)
@@ -383,7 +391,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
         for r in recs.values():
             r.reset()
         t1 = time.perf_counter()
-        for rows, _n in iterate_voxel(sim, tables=tables):
+        for rows, _n in iterate_voxel(sim, tables=tables, dose=dose):
             t_sim += time.perf_counter() - t1
             m = rows["energy_out_MeV"].size
             n_exit += m
@@ -418,6 +426,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     edges = (np.arange(n_u + 1) - n_u / 2) * du
     e_ref = reference_energy_MeV(config.energy_MeV, L)
     truth = true_rsp_map(tables.grid, cx + edges, cz + edges, energy_MeV=e_ref)
+    ds = slice_dose(dose, cx + edges, cz + edges, config.simulation(0).field_y_mm)
     theta = np.degrees(config.angles_rad)
     out = {}
     for name, r in recs.items():
@@ -436,24 +445,31 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
             "binning_time_s": round(r.t_bin, 3), "backprojection_time_s": round(r.t_bp, 3),
             "library_reconstruction_time_s": round(t_lib, 3),
             "single_method_time_s": round(t_sim + own, 3), "software_version": __version__,
+            "dose_mean_mGy": ds["dose_mean_mGy"], "dose_center_mGy": ds["dose_center_mGy"],
         }  # fmt: skip
         out[name] = CTSlice(r.image * (np.pi / config.n_angles) + b, truth,
-                            {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, r.sino, x_img, z_img, du, meta)
+                            {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, r.sino, x_img, z_img, du, meta,
+                            ds["dose_mGy"])
     return out
 
 
 def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:
     """Write ``ct`` to HDF5 (atomic): ``rsp``, ``rsp_true`` (when known; else the attribute ``truth`` says
-    why not), the extra reconstructions, the central sinogram."""
+    why not), the extra reconstructions, the central sinogram; with a dose, ``dose_mGy`` and the
+    attributes ``dose_mean_mGy``, ``dose_center_mGy``."""
     attrs = {"pixel_mm": ct.pixel_mm, "voxel_mm": [ct.pixel_mm, ct.pixel_mm]}
     if ct.rsp_true is None:
         attrs["truth"] = str(ct.meta.get("truth", "none: no phantom map (rsp_true not written)"))
     truth = () if ct.rsp_true is None else (("rsp_true", ct.rsp_true, "1"),)
+    dose = ()
+    if ct.dose_mGy is not None:
+        attrs.update({k: float(ct.meta[k]) for k in ("dose_mean_mGy", "dose_center_mGy")})
+        dose = (("dose_mGy", ct.dose_mGy, "mGy"),)
     return write_result_h5(
         path, CT_FORMAT, attrs, ct.meta,
         (("rsp", ct.rsp, "1"), *truth, *((k, v, "1") for k, v in ct.extra.items()),
          ("sinogram_central_mm", ct.sinogram_central, "mm"),
-         ("x_centres_mm", ct.x_centres_mm, "mm"), ("z_centres_mm", ct.z_centres_mm, "mm")),
+         ("x_centres_mm", ct.x_centres_mm, "mm"), ("z_centres_mm", ct.z_centres_mm, "mm"), *dose),
     )
 
 
@@ -461,7 +477,7 @@ def _read_ct(f: h5py.File) -> CTSlice:
     extra = {k: f[k][()] for k in ("rsp_fbp_central", "rsp_sart") if k in f}
     return CTSlice(f["rsp"][()], f["rsp_true"][()] if "rsp_true" in f else None, extra, f["sinogram_central_mm"][()],
                    f["x_centres_mm"][()], f["z_centres_mm"][()], float(f.attrs["pixel_mm"]),
-                   json.loads(f.attrs["meta"]))
+                   json.loads(f.attrs["meta"]), f["dose_mGy"][()] if "dose_mGy" in f else None)
 
 
 def read_ct(path: str | os.PathLike) -> CTSlice:

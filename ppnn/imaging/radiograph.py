@@ -40,6 +40,7 @@ from ppnn.imaging.binning import robust_bin_mean
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
 from ppnn.imaging.path_models import PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
+from ppnn.sim.dose import DoseTally, radiograph_dose
 from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
@@ -161,6 +162,10 @@ class Radiograph:
     pixel_mm, depth_mm : float
     meta : dict
         Config, estimator metadata, seed, protons, timing, software version.
+    dose_mGy : (ny, nx) or None
+        Mean dose of the object's column under each pixel, mGy (:func:`ppnn.sim.dose.radiograph_dose`);
+        the mean over the non-air voxels and the centre voxel's dose are ``meta["dose_mean_mGy"]``
+        and ``meta["dose_center_mGy"]``.  None: no dose scored (a radiograph from a track set).
     """
 
     wepl_mm: np.ndarray
@@ -175,6 +180,7 @@ class Radiograph:
     pixel_mm: float
     depth_mm: float
     meta: dict = field(default_factory=dict)
+    dose_mGy: np.ndarray | None = None
 
 
 def _profile_edges(cfg: RadiographConfig) -> np.ndarray:
@@ -217,7 +223,8 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
     wepl, dth, dph = [], [], []
     e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
     tables = voxel_tables(sim)
-    for rows, _n in iterate_voxel(sim, progress=progress, tables=tables):
+    dose = DoseTally(tables.grid)
+    for rows, _n in iterate_voxel(sim, progress=progress, tables=tables, dose=dose):
         if rows["energy_out_MeV"].size == 0:
             continue
         for m, pm in pms.items():
@@ -241,6 +248,7 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
     truth = true_wepl_map(grid, xe, ye, energy_MeV=e_ref, thickness_mm=ph.thickness_mm)
     ptrue = true_wepl_map(grid, pe, np.array([ye[0], ye[-1]]), energy_MeV=e_ref, thickness_mm=ph.thickness_mm,
                           supersample=2)[0]
+    ds = radiograph_dose(dose, xe, ye, config.field_y_mm)
     t_sim = time.perf_counter() - t0 - sum(t_paths.values())
     out = {}
     for m, pm in pms.items():
@@ -258,11 +266,12 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
             "wall_time_s": round(time.perf_counter() - t0, 3), "simulation_time_s": round(t_sim, 3),
             "path_time_s": round(t_paths[m], 3), "binning_time_s": round(time.perf_counter() - t1, 3),
             "software_version": __version__,
+            "dose_mean_mGy": ds["dose_mean_mGy"], "dose_center_mGy": ds["dose_center_mGy"],
             "binning": "WEPL at the pixel where the estimated path crosses depth_mm (Collins-Fekete 2016); "
                        f"per-pixel robust {config.n_sigma:g} sigma cuts on WEPL and exit-angle changes",
         }  # fmt: skip
         out[m] = Radiograph(mean.reshape(ny, nx), truth, cnt.reshape(ny, nx), xe, ye, 0.5 * (pe[1:] + pe[:-1]),
-                            pmean, ptrue, pcnt, config.pixel_mm, config.depth_mm, meta)
+                            pmean, ptrue, pcnt, config.pixel_mm, config.depth_mm, meta, ds["dose_mGy"])
     return out
 
 
@@ -273,15 +282,21 @@ _DATASETS = {
 
 
 def write_radiograph(path: str | os.PathLike, rad: Radiograph) -> Path:
-    """Write ``rad`` to an HDF5 file (atomic): datasets with ``units``, ``pixel_mm``, ``depth_mm``, JSON ``meta``."""
-    return write_result_h5(path, RADIOGRAPH_FORMAT, {"pixel_mm": rad.pixel_mm, "depth_mm": rad.depth_mm}, rad.meta,
-                           ((k, getattr(rad, k), unit) for k, unit in _DATASETS.items()))
+    """Write ``rad`` to an HDF5 file (atomic): datasets with ``units``, ``pixel_mm``, ``depth_mm``, JSON ``meta``;
+    with a dose, ``dose_mGy`` and the attributes ``dose_mean_mGy``, ``dose_center_mGy``."""
+    attrs = {"pixel_mm": rad.pixel_mm, "depth_mm": rad.depth_mm}
+    dose = ()
+    if rad.dose_mGy is not None:
+        attrs.update({k: float(rad.meta[k]) for k in ("dose_mean_mGy", "dose_center_mGy")})
+        dose = (("dose_mGy", rad.dose_mGy, "mGy"),)
+    return write_result_h5(path, RADIOGRAPH_FORMAT, attrs, rad.meta,
+                           (*((k, getattr(rad, k), unit) for k, unit in _DATASETS.items()), *dose))
 
 
 def _read_radiograph(f: h5py.File) -> Radiograph:
     data: dict[str, Any] = {k: f[k][()] for k in _DATASETS}
     return Radiograph(**data, pixel_mm=float(f.attrs["pixel_mm"]), depth_mm=float(f.attrs["depth_mm"]),
-                      meta=json.loads(f.attrs["meta"]))
+                      meta=json.loads(f.attrs["meta"]), dose_mGy=f["dose_mGy"][()] if "dose_mGy" in f else None)
 
 
 def read_radiograph(path: str | os.PathLike) -> Radiograph:

@@ -29,6 +29,19 @@ geometry of a step:
 Points outside the grid take the material of the nearest edge voxel; a grid with
 ``ny == 1`` is invariant along y.  A step that starts on a face looks the material up
 ``_NUDGE`` mm further along its direction.
+
+Energy deposit (``score_dose``; off: not one output changes): a step may cross several
+voxels of one material (boundary mode ends steps at material changes only), so its
+continuous loss is shared out over the voxels that the straight chord from the step's
+start to its end point crosses, in proportion to the chord length in each (:func:`_deposit_segment`);
+the energy of a proton that stops (below ``E_CUT_MeV``) and the recoil of a nuclear elastic
+event are put in the voxel of the point; what the followed proton loses in a non-elastic or a
+p-p elastic event is carried away by secondaries that are not followed (not deposited), and
+so is the energy of a proton dropped at ``w < W_MIN`` (not followed either).  The grid ``edep`` holds integer multiples of
+1 / ``DOSE_QUANTUM_PER_MeV`` MeV (integer sums do not depend on their order, so the same
+seed gives the same grid for any split over threads); ``tally`` holds per proton its
+entrance energy, the energy deposited in the grid and outside it, the energy carried away by
+secondaries and the exit energy (the columns ``TALLY_*``), all MeV.
 """
 
 from __future__ import annotations
@@ -38,16 +51,28 @@ import math
 from numba import njit, uint64
 
 from ppnn.sim.kernel_random import C_IDX, GOLDEN, mix64, normal2, uniform
-from ppnn.sim.kernel_step import E_CUT_MeV, W_MIN, continuous_step, discrete_event
+from ppnn.sim.kernel_step import (
+    E_CUT_MeV, EVENT_NONELASTIC, EVENT_NUCLEAR_ELASTIC, EVENT_PP_ELASTIC, W_MIN, continuous_step, discrete_event,
+    event_channel,
+)
 
 __all__ = ["voxel_transport_kernel", "MODE_BOUNDARY", "MODE_STEP_LIMIT", "MODE_EVERY_FACE",
-           "BEAM_PENCIL", "BEAM_FIELD"]
+           "BEAM_PENCIL", "BEAM_FIELD", "DOSE_QUANTUM_PER_MeV", "TALLY_COLUMNS", "TALLY_ENTRANCE",
+           "TALLY_DEPOSITED", "TALLY_OUTSIDE", "TALLY_SECONDARIES", "TALLY_EXIT"]
 
 MODE_BOUNDARY = 0
 MODE_STEP_LIMIT = 1
 MODE_EVERY_FACE = 2
 BEAM_PENCIL = 0
 BEAM_FIELD = 1
+#: energy deposits are stored as integer multiples of 1 / DOSE_QUANTUM_PER_MeV MeV (6e-8 MeV)
+DOSE_QUANTUM_PER_MeV = float(2**24)
+TALLY_ENTRANCE = 0  #: tally column: energy at the entrance plane, MeV
+TALLY_DEPOSITED = 1  #: tally column: energy deposited inside the grid, MeV
+TALLY_OUTSIDE = 2  #: tally column: energy deposited outside the grid (beyond its edges), MeV
+TALLY_SECONDARIES = 3  #: tally column: energy carried away by particles not followed (secondaries, dropped protons), MeV
+TALLY_EXIT = 4  #: tally column: energy at the exit plane (0 when the proton does not reach it), MeV
+TALLY_COLUMNS = 5
 _NUDGE = 1e-7  # mm: look-up point ahead of a step start on a face
 _INF = 1e300
 
@@ -79,6 +104,100 @@ def _axis_setup(pos, d, i, a0, da):
     if d < -1e-12:
         return (i * da + a0 - pos) / d, -da / d, -1
     return _INF, _INF, 0
+
+
+@njit(inline="always", cache=True)
+def _to_object(x, z, ca, sa, cx, cz):
+    """Object-frame (X, Z) of the beam-frame point (x, z) (the object rotated by the angle of cos ca, sin sa)."""
+    ox = x - cx
+    oz = z - cz
+    return cx + ca * ox + sa * oz, cz - sa * ox + ca * oz
+
+
+@njit(inline="always", cache=True, nogil=True)
+def _deposit_point(edep, x, y, z, de, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz):
+    """Add ``de`` MeV to the voxel of the beam-frame point; returns the part deposited inside the grid."""
+    nz, ny, nx = edep.shape
+    X, Z = _to_object(x, z, ca, sa, cx, cz)
+    ix = _floor_idx(X, x0, 1.0 / dx)
+    iz = _floor_idx(Z, z0, 1.0 / dz)
+    iy = 0
+    if ny > 1:
+        iy = _floor_idx(y, y0, 1.0 / dy)
+    if ix < 0 or ix >= nx or iz < 0 or iz >= nz or iy < 0 or iy >= ny:
+        return 0.0
+    edep[iz, iy, ix] += int(de * DOSE_QUANTUM_PER_MeV + 0.5)
+    return de
+
+
+@njit(inline="always", cache=True)
+def _clip(t0, t1, a, d, lo, hi):
+    """Parametric interval [t0, t1] of the segment a + t d clipped to lo <= a + t d < hi (t1 < t0: empty)."""
+    if abs(d) < 1e-15:
+        if a < lo or a >= hi:
+            return 1.0, 0.0
+        return t0, t1
+    ta = (lo - a) / d
+    tb = (hi - a) / d
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+@njit(cache=True, nogil=True)
+def _deposit_segment(edep, xa, ya, za, xb, yb, zb, de, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz):
+    """Share ``de`` MeV over the voxels crossed by the beam-frame chord a -> b, in proportion to the chord
+    length in each (an Amanatides-Woo walk); returns the part deposited inside the grid."""
+    nz, ny, nx = edep.shape
+    XA, ZA = _to_object(xa, za, ca, sa, cx, cz)
+    XB, ZB = _to_object(xb, zb, ca, sa, cx, cz)
+    DX = XB - XA
+    DZ = ZB - ZA
+    DY = yb - ya
+    if abs(DX) < 1e-12 and abs(DZ) < 1e-12 and (ny == 1 or abs(DY) < 1e-12):
+        return _deposit_point(edep, 0.5 * (xa + xb), 0.5 * (ya + yb), 0.5 * (za + zb), de,
+                              x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
+    t0, t1 = _clip(0.0, 1.0, XA, DX, x0, x0 + nx * dx)
+    t0, t1 = _clip(t0, t1, ZA, DZ, z0, z0 + nz * dz)
+    if ny > 1:
+        t0, t1 = _clip(t0, t1, ya, DY, y0, y0 + ny * dy)
+    if t1 <= t0:
+        return 0.0
+    tm = t0 + 1e-9 * (t1 - t0)  # a point just inside, for the start voxel
+    ix = _clampi(_floor_idx(XA + tm * DX, x0, 1.0 / dx), nx)
+    iz = _clampi(_floor_idx(ZA + tm * DZ, z0, 1.0 / dz), nz)
+    iy = 0
+    if ny > 1:
+        iy = _clampi(_floor_idx(ya + tm * DY, y0, 1.0 / dy), ny)
+    # parametric t of the next face along each axis (the segment has t in [0, 1])
+    tx, dtx, sx = _axis_setup(XA, DX, ix, x0, dx)
+    tz, dtz, sz = _axis_setup(ZA, DZ, iz, z0, dz)
+    ty, dty, sy = _INF, _INF, 0
+    if ny > 1:
+        ty, dty, sy = _axis_setup(ya, DY, iy, y0, dy)
+    t = t0
+    inside = 0.0
+    while t < t1:
+        tn = min(tx, ty, tz, t1)
+        if tn > t:
+            piece = de * (tn - t)
+            edep[iz, iy, ix] += int(piece * DOSE_QUANTUM_PER_MeV + 0.5)
+            inside += piece
+            t = tn
+        if t >= t1:
+            break
+        if tx <= ty and tx <= tz:
+            ix += sx
+            tx += dtx
+        elif ty <= tz:
+            iy += sy
+            ty += dty
+        else:
+            iz += sz
+            tz += dtz
+        if ix < 0 or ix >= nx or iy < 0 or iy >= ny or iz < 0 or iz >= nz:
+            break
+    return inside
 
 
 @njit(inline="always", cache=True, nogil=True)
@@ -152,6 +271,7 @@ def voxel_transport_kernel(
     ln_e0, inv_dln_e, stab, etab, tail_r2, tail_k,
     use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf, el_theta_icdf, el_mass,
     x_out, y_out, e_plane, th_in, ph_in, th_out, ph_out, en_in, en_out, nuc_out, alive, n_steps,
+    score_dose, edep, tally,
 ):  # fmt: skip
     """Transport ``n`` protons with global indices ``index0 .. index0 + n - 1`` through a voxel grid.
 
@@ -167,6 +287,9 @@ def voxel_transport_kernel(
     ``safe_mm`` the smallest voxel edge), lower corner (x0, y0, z0),
     voxel (dx, dy, dz) mm; the object is rotated by the angle of cosine ``ca``, sine
     ``sa`` about (cx, cz).  Outputs as the slab kernel plus ``n_steps`` (n,) int32.
+    ``score_dose``: add the energy deposits to ``edep`` (the grid's shape, int64, see the
+    module docstring) and fill ``tally`` (n, ``TALLY_COLUMNS``) float64; off, both are untouched
+    (any shape).
     """
     n_stops = stop_z.shape[0]
     kmax = stab.shape[1] - 2
@@ -213,6 +336,10 @@ def voxel_transport_kernel(
         th_in[i] = math.atan2(u, w)
         ph_in[i] = math.atan2(v, w)
         en_in[i] = e
+        if score_dose:
+            for c in range(TALLY_COLUMNS):
+                tally[i, c] = 0.0
+            tally[i, TALLY_ENTRANCE] = e
         st, un = uniform(st)
         eta = -math.log(un)  # mean free paths to the next discrete event
         ok = True
@@ -223,6 +350,8 @@ def voxel_transport_kernel(
             dzp = stop_z[j] - z
             if w < W_MIN:
                 ok = False
+                if score_dose:  # a dropped proton is not followed: its energy leaves as a secondary's
+                    tally[i, TALLY_SECONDARIES] += e
                 break
             s_plane = dzp / w
             s_cap = s_plane
@@ -234,9 +363,19 @@ def voxel_transport_kernel(
                 m, s_geo, safe_left = _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, safety, safe_mm,
                                                      x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
             steps += 1
+            xa, ya, za, ea = x, y, z, e
             st, x, y, z, u, v, w, e, eta, s, event = continuous_step(
                 st, x, y, z, u, v, w, e, eta, s_geo, m, ln_e0, inv_dln_e, kmax, stab
             )
+            if score_dose:
+                e_left = e if e > 0.0 else 0.0
+                de = ea - e_left  # the continuous loss, along the chord
+                d_in = _deposit_segment(edep, xa, ya, za, x, y, z, de, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
+                if e < E_CUT_MeV:  # a stopping proton: its residual energy at the step end
+                    d_in += _deposit_point(edep, x, y, z, e_left, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
+                    de = ea
+                tally[i, TALLY_DEPOSITED] += d_in
+                tally[i, TALLY_OUTSIDE] += de - d_in
             # the displacement is at most s (1 + l^2 / 2 s^2) with lateral offsets l ~ 1e-3 s
             safe_left -= 1.001 * s
             if e < E_CUT_MeV:
@@ -258,11 +397,25 @@ def voxel_transport_kernel(
             if not event:
                 continue
             # --- discrete event at the step end
+            eb = e
+            channel = -1
+            if score_dose:
+                _st, ur = uniform(st)  # the event's first draw (its channel), peeked
+                channel = event_channel(ur, e, m, ln_e0, inv_dln_e, kmax, etab, use_nuclear)
             st, u, v, w, e, code, ok, eta = discrete_event(
                 st, u, v, w, e, code, m, ln_e0, inv_dln_e, kmax, etab, tail_r2, tail_k,
                 use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf,
                 el_theta_icdf, el_mass,
             )
+            if score_dose:
+                if channel == EVENT_NONELASTIC:  # the other secondaries (all of them: no forward proton)
+                    tally[i, TALLY_SECONDARIES] += eb - e if ok else eb
+                elif channel == EVENT_PP_ELASTIC:  # the slower proton, not followed
+                    tally[i, TALLY_SECONDARIES] += eb - e
+                elif channel == EVENT_NUCLEAR_ELASTIC:  # the recoiling nucleus stops where it is
+                    d_in = _deposit_point(edep, x, y, z, eb - e, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz)
+                    tally[i, TALLY_DEPOSITED] += d_in
+                    tally[i, TALLY_OUTSIDE] += eb - e - d_in
             if not ok:
                 break
         alive[i] = ok
@@ -272,6 +425,8 @@ def voxel_transport_kernel(
             th_out[i] = math.atan2(u, w)
             ph_out[i] = math.atan2(v, w)
             en_out[i] = e
+            if score_dose:
+                tally[i, TALLY_EXIT] = e
         else:
             th_out[i] = 0.0
             ph_out[i] = 0.0

@@ -22,6 +22,12 @@ __all__ = [
     "rotate",
     "table_pos",
     "continuous_step",
+    "EVENT_TAIL",
+    "EVENT_NONELASTIC",
+    "EVENT_NUCLEAR_ELASTIC",
+    "EVENT_PP_ELASTIC",
+    "EVENT_NONE",
+    "event_channel",
     "discrete_event",
 ]
 
@@ -133,6 +139,37 @@ def continuous_step(st, x, y, z, u, v, w, e, eta, s_geo, m, ln_e0, inv_dln_e, km
     return st, x, y, z, un * nrm, vn * nrm, wn * nrm, e_new, eta, s, event
 
 
+EVENT_TAIL = 0  #: discrete-event channel: single Coulomb scatter (Rutherford tail)
+EVENT_NONELASTIC = 1  #: channel: nuclear non-elastic (leading secondary proton followed)
+EVENT_NUCLEAR_ELASTIC = 2  #: channel: nuclear elastic on A > 1 (the nucleus recoils)
+EVENT_PP_ELASTIC = 3  #: channel: p-p elastic (the faster proton followed)
+EVENT_NONE = 4  #: channel: a nuclear channel drawn with nuclear physics off (nothing happens)
+
+
+@njit(inline="always", cache=True)
+def event_channel(ur, e, m, ln_e0, inv_dln_e, kmax, etab, use_nuclear):
+    """Channel (``EVENT_*``) of a discrete event in material ``m`` at ``e`` MeV drawn with the uniform ``ur``.
+
+    The channels share the event's total cross section in proportion to their own
+    (``etab``); :func:`discrete_event` draws ``ur`` first from its stream and calls this.
+    """
+    k, f = table_pos(e, ln_e0, inv_dln_e, kmax)
+    c_tail = etab[m, k, 0] + f * (etab[m, k + 1, 0] - etab[m, k, 0])
+    c_non = etab[m, k, 1] + f * (etab[m, k + 1, 1] - etab[m, k, 1])
+    c_el = etab[m, k, 2] + f * (etab[m, k + 1, 2] - etab[m, k, 2])
+    c_pp = etab[m, k, 3] + f * (etab[m, k + 1, 3] - etab[m, k, 3])
+    ur *= c_tail + c_non + c_el + c_pp
+    if ur < c_tail:
+        return EVENT_TAIL
+    if not use_nuclear:
+        return EVENT_NONE
+    if ur < c_tail + c_non:
+        return EVENT_NONELASTIC
+    if ur < c_tail + c_non + c_el:
+        return EVENT_NUCLEAR_ELASTIC
+    return EVENT_PP_ELASTIC
+
+
 @njit(inline="always", cache=True)
 def discrete_event(
     st, u, v, w, e, code, m, ln_e0, inv_dln_e, kmax, etab, tail_r2, tail_k,
@@ -145,18 +182,13 @@ def discrete_event(
     followed (then the proton stops and ``eta`` is meaningless), and the mean free paths to
     the next event.  Shared by the slab and the voxel kernels (same draws in the same order).
     """
-    k, f = table_pos(e, ln_e0, inv_dln_e, kmax)
-    c_tail = etab[m, k, 0] + f * (etab[m, k + 1, 0] - etab[m, k, 0])
-    c_non = etab[m, k, 1] + f * (etab[m, k + 1, 1] - etab[m, k, 1])
-    c_el = etab[m, k, 2] + f * (etab[m, k + 1, 2] - etab[m, k, 2])
-    c_pp = etab[m, k, 3] + f * (etab[m, k + 1, 3] - etab[m, k, 3])
     st, ur = uniform(st)
-    ur *= c_tail + c_non + c_el + c_pp
+    channel = event_channel(ur, e, m, ln_e0, inv_dln_e, kmax, etab, use_nuclear)
     st, uphi = uniform(st)
     cphi = math.cos(TWO_PI * uphi)
     sphi = math.sin(TWO_PI * uphi)
     p2 = e * (e + 2.0 * PROTON_MASS_MeV)
-    if ur < c_tail:
+    if channel == EVENT_TAIL:
         # single Coulomb scatter above theta_c, form factor by rejection
         pv = p2 / (e + PROTON_MASS_MeV)
         thc = tail_k / pv
@@ -165,7 +197,7 @@ def discrete_event(
         st, ub = uniform(st)
         if th < 1.0 and ub < math.exp(-p2 * th * th * tail_r2[m] / 3.0):
             u, v, w = rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-    elif ur < c_tail + c_non and use_nuclear:
+    elif channel == EVENT_NONELASTIC:
         # non-elastic: follow the leading secondary proton (ppnn.physics.nuclear)
         st, ua = uniform(st)
         st, ub = uniform(st)
@@ -177,14 +209,14 @@ def discrete_event(
         if not okn or e < E_CUT_MeV:
             return st, u, v, w, e, code, False, 0.0  # no forward proton followed
         u, v, w = rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-    elif ur < c_tail + c_non + c_el and use_nuclear:
+    elif channel == EVENT_NUCLEAR_ELASTIC:
         # nuclear elastic on A > 1 (16O angular distribution, recoil of the material's target mass)
         st, ua = uniform(st)
         e, th = sample_o_elastic(e, ua, nuc_grid, el_theta_icdf, el_mass[m])
         if code < 1:
             code = 1
         u, v, w = rotate(u, v, w, math.cos(th), math.sin(th), cphi, sphi)
-    elif use_nuclear:
+    elif channel == EVENT_PP_ELASTIC:
         # p-p elastic, isotropic in the CM, faster proton followed
         st, ua = uniform(st)
         e, th = sample_pp_elastic(e, ua)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import queue
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -44,6 +45,7 @@ from ppnn import __version__
 from ppnn.core.progress import Progress
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.io.trackset import TrackSet, TrackSetMeta
+from ppnn.sim.dose import DoseTally
 from ppnn.sim.phantom import Phantom, Slab
 from ppnn.sim.scanner import BEAM_KINDS, Scanner
 from ppnn.sim.transport import (
@@ -252,14 +254,19 @@ def voxel_tables(config: VoxelSimulationConfig) -> VoxelTables:
                        scan)
 
 
-def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: int, n: int) -> dict[str, np.ndarray]:
+def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: int, n: int, *,
+                    dose: DoseTally | None = None) -> dict[str, np.ndarray]:
     """Transport protons ``index0 .. index0 + n - 1``; all rows, with ``alive`` and ``n_steps``.
 
     Keys: ``x_mm``, ``y_mm``, ``e_plane`` (n, P) float32 (beam frame), the angles and
     energies (n,) float32, ``nuclear`` (n,) int8, ``alive`` (n,) bool, ``n_steps`` (n,) int32;
     with a scanner also the slab simulator's scanner outputs (:func:`ppnn.sim.transport.run_chunk`).
+    ``dose``: add the energy deposited in the phantom's grid (object frame) and the energy
+    balance of these protons to it (:mod:`ppnn.sim.dose`); None: nothing scored (the rows do not
+    depend on it).  One accumulator per concurrent piece, integer sums: the same bytes for
+    any number of threads.
     """
-    from ppnn.sim._voxel_kernel import voxel_transport_kernel  # numba compile on first use only
+    from ppnn.sim._voxel_kernel import TALLY_COLUMNS, voxel_transport_kernel  # numba compile on first use only
 
     out = kernel_outputs(n, tables.z_mm.size)
     out["n_steps"] = np.empty(n, np.int32)
@@ -273,6 +280,13 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
     scan = tables.scan if config.scanner_active else None
     use_up = scan is not None and scan.scan["use_upstream"]
     init = np.empty((n if use_up else 0, 6), np.float64)
+    score = dose is not None
+    if score and dose.energy_q.shape != g.shape:
+        raise PhysicsConfigError(f"run_voxel_chunk: dose tally of shape {dose.energy_q.shape}, grid {g.shape}")
+    tally = np.zeros((n, TALLY_COLUMNS) if score else (0, TALLY_COLUMNS), np.float64)
+    pool: queue.SimpleQueue[np.ndarray] = queue.SimpleQueue()  # free deposit grids (one per concurrent piece)
+    grids: list[np.ndarray] = []
+    no_grid = np.zeros((1, 1, 1), np.int64)
     if scan is not None:
         stage = config.scanner_stage_config()
         ku, kd = scan.scan["up"]["z"].size, scan.scan["down"]["z"].size
@@ -293,6 +307,13 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
                 if a != 0.0:
                     init[lo:hi, c] += a
                     extra[hk][lo:hi] += a
+        edep = no_grid
+        if score:
+            try:
+                edep = pool.get_nowait()
+            except queue.Empty:
+                edep = np.zeros(g.shape, np.int64)
+                grids.append(edep)
         voxel_transport_kernel(
             np.uint64(config.seed), np.int64(index0 + lo), hi - lo, config.energy_MeV, beam,
             config.spot_sigma_mm, config.divergence_sigma_rad, *config.field_x_mm, *config.field_y_mm,
@@ -301,13 +322,18 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
             dy if math.isfinite(dy) else 1.0, dz, ca, sa, cx, cz,
             *physics_args(tables.physics),
             *(out[k][lo:hi] for k in (*KERNEL_OUTPUTS, "n_steps")),
+            score, edep, tally[lo:hi] if score else tally,
         )  # fmt: skip
+        if score:
+            pool.put(edep)
         if scan is not None:
             if use_up:
                 out["alive"][lo:hi] &= extra["alive_up"][lo:hi]
             run_scanner_downstream(stage, scan, index0 + lo, out, extra, lo, hi)
 
     run_split(work, n)
+    if score:
+        dose.add(sum(grids[1:], grids[0]) if grids else np.zeros(g.shape, np.int64), tally)
     if scan is not None:
         out.update(scanner_measurements(stage, scan, out, extra))
     return out
@@ -318,10 +344,12 @@ _FIELDS = ("x_mm", "y_mm", "theta_in_rad", "theta_out_rad", "phi_in_rad", "phi_o
 
 
 def iterate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False,
-                  tables: VoxelTables | None = None) -> Iterator[tuple[dict[str, np.ndarray], int]]:
+                  tables: VoxelTables | None = None,
+                  dose: DoseTally | None = None) -> Iterator[tuple[dict[str, np.ndarray], int]]:
     """Yield ``(rows of the protons that reached the exit, protons started in the chunk)`` per chunk.
 
-    ``progress``: True for a tqdm bar on stderr, or a callable ``(done, total)``.
+    ``progress``: True for a tqdm bar on stderr, or a callable ``(done, total)``; ``dose``: a
+    tally that every chunk adds its deposits to (:func:`run_voxel_chunk`).
     """
     tables = voxel_tables(config) if tables is None else tables
     bar = None
@@ -332,7 +360,7 @@ def iterate_voxel(config: VoxelSimulationConfig, *, progress: Progress = False,
         done = 0
         while done < config.n_protons:
             n = min(config.chunk_size, config.n_protons - done)
-            out = run_voxel_chunk(config, tables, done, n)
+            out = run_voxel_chunk(config, tables, done, n, dose=dose)
             alive = out["alive"]
             names = (*_FIELDS, "n_steps", *((*MEASURED_FIELDS, *HIT_FIELDS) if config.scanner_active else ()))
             rows = {k: out[k][alive] for k in names}
