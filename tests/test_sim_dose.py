@@ -96,7 +96,7 @@ def test_ct_dose_map_and_attributes(tmp_path) -> None:
     assert ct.dose_mGy.shape == ct.rsp.shape
     # centre (100 mm deep at every angle): fluence of all angles x S/rho at the centre's energy
     half = cfg.n_u * cfg.pixel_mm / 2
-    fluence_per_cm2 = cfg.n_protons / (2 * half * cfg.phantom.voxel_mm) * 100.0
+    fluence_per_cm2 = cfg.n_protons / (2 * half * cfg.pixel_mm) * 100.0  # the slice: a slab one pixel high
     e_c = float(csda_energy_after_MeV(200.0, 100.0, get_material(WATER)))
     estimate = fluence_per_cm2 * float(bethe_mass_stopping_MeV_cm2_g(e_c, get_material(WATER))) * JOULE_PER_MeV * 1e6
     assert ct.meta["dose_center_mGy"] == pytest.approx(estimate, rel=0.1)

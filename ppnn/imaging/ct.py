@@ -213,7 +213,7 @@ class CTSlice:
     meta : dict
     dose_mGy : (n, n) or None
         Dose of the scan (all angles) on the image pixels, mGy (:func:`ppnn.sim.dose.slice_dose`: the
-        slice stands for a slab one voxel edge high, over which the protons spread in y); its
+        slice stands for a slab ``pixel_mm`` high, over which the protons spread uniformly in y); its
         mean over the non-air pixels and its centre pixel are ``meta["dose_mean_mGy"]`` and
         ``meta["dose_center_mGy"]``.  None: no dose scored (a scan from a track set).
     """
@@ -426,7 +426,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     edges = (np.arange(n_u + 1) - n_u / 2) * du
     e_ref = reference_energy_MeV(config.energy_MeV, L)
     truth = true_rsp_map(tables.grid, cx + edges, cz + edges, energy_MeV=e_ref)
-    ds = slice_dose(dose, cx + edges, cz + edges, config.simulation(0).field_y_mm)
+    ds = slice_dose(dose, cx + edges, cz + edges, config.simulation(0).field_y_mm, du)
     theta = np.degrees(config.angles_rad)
     out = {}
     for name, r in recs.items():

@@ -10,10 +10,10 @@ lists what is approximated.
 
 Dose of a voxel: deposited energy (MeV, times :data:`ppnn.core.constants.JOULE_PER_MeV`)
 over its mass (density x volume), in mGy.  A 2-D grid (one voxel layer, infinite along y)
-stands for a slab whose y extent is the beam field's (``y_extent_mm``): the transport is
-invariant along y, the field uniform over that extent, so every slab inside it gets the same
-dose.  A field without a y extent (a line, as the CT's) takes the voxel edge as its extent:
-the protons of the scan spread over one voxel's height.
+stands for a slab whose y extent is the beam field's: the transport is invariant along y,
+the field uniform over that extent, so every slab inside it gets the same dose.  A field
+without a y extent (a line, as the CT's) stands for a slab one voxel high (the image's voxel
+edge, ``slab_mm``: the protons of the scan spread uniformly over the slice thickness).
 
 :func:`rebin` puts energy and mass on another axis-aligned grid (an image) by the
 overlap of the voxels (energy and mass uniform within a voxel); :func:`slice_dose` (a CT
@@ -96,14 +96,14 @@ class DoseTally:
         return (b["entrance_MeV"] - sum(b[k] for k in BALANCE_FIELDS[1:])) / b["entrance_MeV"]
 
 
-def slab_y_extent_mm(grid: VoxelGrid, field_y_mm: tuple[float, float]) -> float:
+def slab_y_extent_mm(grid: VoxelGrid, field_y_mm: tuple[float, float], slab_mm: float | None = None) -> float:
     """y extent (mm) a voxel of ``grid`` stands for: its edge for a 3-D grid; for a 2-D grid the field's
-    y extent, or the voxel edge (x) when the field is a line in y (see the module docstring)."""
+    y extent, or ``slab_mm`` (default the grid's voxel edge) when the field is a line in y."""
     dx, dy, _dz = grid.voxel_mm
     if math.isfinite(dy):
         return float(dy)
     w = float(field_y_mm[1] - field_y_mm[0])
-    return w if w > 0 else float(dx)
+    return w if w > 0 else float(dx if slab_mm is None else slab_mm)
 
 
 def voxel_mass_kg(grid: VoxelGrid, y_extent_mm: float) -> np.ndarray:
@@ -177,14 +177,15 @@ def _y_range(grid: VoxelGrid, field_y_mm: tuple[float, float]) -> tuple[float, f
 
 
 def slice_dose(tally: DoseTally, x_edges_mm: np.ndarray, z_edges_mm: np.ndarray,
-               field_y_mm: tuple[float, float]) -> dict:
+               field_y_mm: tuple[float, float], slab_mm: float) -> dict:
     """Dose of a CT slice on the image pixels ``z_edges_mm`` x ``x_edges_mm`` (object frame, mm).
 
-    The slice stands for the slab of y extent :func:`slab_y_extent_mm` (a 3-D grid: the voxel
-    layer at the field's y, or the field's y range); :func:`dose_summary` of the (nz, nx) map.
+    The slice stands for the slab of y extent :func:`slab_y_extent_mm` (a 2-D grid and a field that
+    is a line in y: ``slab_mm``, the image's voxel edge; a 3-D grid: the voxel layer at the field's
+    y, or the field's y range); :func:`dose_summary` of the (nz, nx) map.
     """
     g = tally.grid
-    ly = slab_y_extent_mm(g, field_y_mm)
+    ly = slab_y_extent_mm(g, field_y_mm, slab_mm)
     edges: dict[str, np.ndarray] = {"x": x_edges_mm, "z": z_edges_mm}
     if math.isfinite(g.voxel_mm[1]):
         lo, hi = _y_range(g, field_y_mm)
@@ -195,7 +196,7 @@ def slice_dose(tally: DoseTally, x_edges_mm: np.ndarray, z_edges_mm: np.ndarray,
         ly = hi - lo
         edges["y"] = np.array([lo, hi])
     energy = rebin(tally.energy_MeV, g, edges)[:, 0, :]
-    mass = rebin(voxel_mass_kg(g, slab_y_extent_mm(g, field_y_mm)), g, edges)[:, 0, :]
+    mass = rebin(voxel_mass_kg(g, slab_y_extent_mm(g, field_y_mm, slab_mm)), g, edges)[:, 0, :]
     vol = np.diff(z_edges_mm)[:, None] * np.diff(x_edges_mm)[None, :] * ly
     return dose_summary(energy, mass, vol)
 
