@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import h5py
 import numpy as np
 import pytest
 
@@ -103,8 +104,6 @@ def test_ct_dose_map_and_attributes(tmp_path) -> None:
     assert ct.meta["dose_mean_mGy"] == pytest.approx(float(ct.dose_mGy.mean()), rel=1e-12)  # no air
     back = read_ct(write_ct(tmp_path / "ct.h5", ct))
     np.testing.assert_array_equal(back.dose_mGy, ct.dose_mGy)
-    import h5py
-
     with h5py.File(tmp_path / "ct.h5") as f:
         assert f.attrs["dose_mean_mGy"] == ct.meta["dose_mean_mGy"]
         assert f["dose_mGy"].attrs["units"] == "mGy"

@@ -24,6 +24,10 @@ energy detector (:func:`ppnn.sim.scanner_kernel.scanner_downstream_kernel`) star
 exit states; the rows then also hold what the scanner measures
 (:data:`ppnn.sim.transport.MEASURED_FIELDS`).  ``alive`` then means "reached the energy
 detector".  None or the ideal scanner change nothing (bit for bit).
+
+With ``dose=`` (:class:`ppnn.sim.dose.DoseTally`) the kernel also scores the energy deposited
+in the phantom's grid and each proton's energy balance (:mod:`ppnn.sim.dose`); without it
+nothing is scored and no output changes.
 """
 
 from __future__ import annotations
