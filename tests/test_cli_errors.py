@@ -35,6 +35,7 @@ import uproot
 
 from ppnn.cli.main import COMMANDS, main
 from ppnn.io.paths_file import create_paths_datasets
+from ppnn.io.pct_pairs import write_pair_file
 from ppnn.io.trackset import write_trackset
 from ppnn.sim.synthetic import make_synthetic_trackset
 
@@ -121,6 +122,10 @@ def files(tmp_path_factory) -> dict[str, Path]:
     shutil.copy(SHIPPED_FULL / "meta.json", f["no_weights"] / "meta.json")
     f["coeffs"] = d / "coeffs.json"
     f["coeffs"].write_text(json.dumps({"a": [1.0, 2.0]}))
+    f["pairs"] = d / "pairs0000.mhd"  # a real PCT pair file (two protons)
+    pairs = np.zeros((2, 5, 3), np.float32)
+    pairs[:, 0, 2], pairs[:, 1, 2], pairs[:, 2:4, 2], pairs[:, 4, :2] = -100.0, 100.0, 1.0, (200.0, 120.0)
+    write_pair_file(f["pairs"], pairs)
     f["root"] = d / "run.root"
     with uproot.recreate(f["root"]) as rf:  # a real ROOT file (its content matters only past the checks)
         rf["PhaseSpace"] = {"KineticEnergy": np.linspace(1.0, 200.0, 2000)}
@@ -178,6 +183,7 @@ SLOT_BAD: dict[str, tuple[str, ...]] = {
     "out_file": ("dir", "out_under_file", "out_not_writable"),
     "out_dir": ("file", "under_file_dir", "outdir_not_writable"),
     "in_dir": ("file", "under_file_dir"),  # report --model-dir: a missing folder only skips figures
+    "pairs": ("missing", "dir", "unreadable"),
 }
 
 #: command -> (argv template with {slot} fields, {slot: kind}); good values are in GOOD
@@ -210,6 +216,8 @@ SPECS: dict[str, tuple[list[str], dict[str, str]]] = {
                     "--no-progress"], {"tracks": "tracks", "model": "model", "mha": "out_file", "out": "out_file"}),
     "ct": (["ct", "--protons", "100", "--angles", "2", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
             "--no-progress"], {"model": "model", "mha": "out_file", "out": "out_file"}),
+    "export-pct": (["export-pct", "--tracks", "{tracks}", "--out", "{out}"], {"tracks": "tracks", "out": "out_file"}),
+    "import-pct": (["import-pct", "{pairs}", "--out", "{out}"], {"pairs": "pairs", "out": "out_file"}),
     # a variant of a command: "COMMAND --option" (the command is the first word)
     "ct --tracks": (["ct", "--tracks", "{tracks}", "--mlp-coeffs", "{coeffs}", "--model", "{model}", "--mha", "{mha}",
                      "--out", "{out}", "--no-progress"],
@@ -221,6 +229,7 @@ def _good(files: dict[str, Path], field: str, kind: str) -> str:
     d = files["dir"]
     return str({
         "tracks": files["tracks"], "model": SHIPPED_FULL, "json": files["coeffs"], "root": files["root"],
+        "pairs": files["pairs"],
         "out_file": d / ("previous.md" if field == "docs" else "previous.json" if field == "json"
                          else "previous.h5"),
         "out_dir": files["data_dir"] if field == "datadir" else files["prev_dir"],
