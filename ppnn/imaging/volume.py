@@ -1,0 +1,390 @@
+"""Proton CT volumes: projections binned along estimated paths, reconstructed by RTK (parallel beam).
+
+Acquisition as for a slice (:mod:`ppnn.imaging.ct`: the same :class:`~ppnn.imaging.ct.CTConfig`,
+the same angles, seeds and transport), but the parallel field covers ``n_v`` rows in y
+(``VolumeConfig.y_range_mm``) as well as the ``n_u`` columns in x.  Per proton: its WEPL
+(:func:`ppnn.imaging.wepl.wepl_mm`) and its estimated path in x and y (any registered
+estimator, :func:`ppnn.imaging.path_models.path_model`, as the slice uses it).
+
+Binning (ours): each proton goes to the detector pixel ``(v, u)`` where its estimated
+path crosses the plane through the rotation axis (the depth plane nearest to it); per pixel
+the robust cuts of the slice (WEPL and exit-angle changes at ``n_sigma`` robust sigmas,
+:func:`ppnn.imaging.binning.robust_keep`), then the mean WEPL less the background's
+(:func:`ppnn.imaging.ct.mean_projection`).  The binning is the slice's
+:func:`ppnn.imaging.ct.bin_along_paths` on that one plane, called once per row: a row of
+the volume is binned exactly as the slice's central sinogram (u clipped into the edge
+columns for the cut statistics; protons crossing outside the rows are left out).
+
+Reconstruction (RTK's): the stack of projections is an ``itk.Image[itk.F, 3]`` of size
+(n_u, n_v, n_angles) with its ``rtk.ThreeDCircularProjectionGeometry`` (one gantry angle
+per projection, source-to-detector distance 0: a parallel beam), reconstructed by
+``rtk.FDKConeBeamReconstructionFilter`` (the ramp of :data:`ppnn.imaging.ct.FILTERS`, RTK's
+windows at cut frequency 1, the Nyquist frequency) and ``rtk.SARTConeBeamReconstructionFilter``
+(Joseph forward and back projectors).  Both give ``RSP - RSP_background``; the background
+is added back as for the slice.
+
+Geometry conventions: RTK rotates about its y axis through its origin and, at gantry angle
+``theta``, projects ``u = x cos(theta) - z sin(theta)`` along its rotated z, ``v = y``.  Our
+object rotated by ``phi`` shows the point ``(x, z)`` at beam-frame
+``u - c_x = (x - c_x) cos(phi) - (z - c_z) sin(phi)`` (:func:`ppnn.sim.voxel_phantom.object_to_beam`),
+so ``theta = phi`` (degrees) and RTK's frame is ours shifted by the rotation centre
+``(c_x, 0, c_z)``.  The returned volume is in our object frame: arrays (nz, ny, nx), voxel
+centres ``x_centres_mm`` etc., identity direction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from ppnn import __version__
+from ppnn.core.errors import PPNNError, PhysicsConfigError
+from ppnn.core.jsonable import to_jsonable
+from ppnn.core.progress import Progress
+from ppnn.imaging.ct import CTConfig, bin_along_paths, mean_projection
+from ppnn.imaging.h5file import read_result_h5, write_result_h5
+from ppnn.imaging.path_models import TRUE_PATH, block_inputs, path_model
+from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
+from ppnn.io.atomic import atomic_path
+from ppnn.sim.scanner import entry_energy_MeV
+from ppnn.sim.voxel_transport import iterate_voxel, voxel_tables
+
+__all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "VolumeConfig", "CTVolume", "bin_central_pixels",
+           "rtk_geometry", "rtk_image", "rtk_reconstructions", "make_volume", "write_volume", "read_volume",
+           "write_volume_mha"]
+
+VOLUME_FORMAT = "ppnn-ct-volume"
+#: rows in y of a volume of a phantom invariant in y (no y range) when none are given
+DEFAULT_ROWS = 8
+#: relaxation of RTK's SART
+SART_LAMBDA = 0.3
+#: source-to-isocentre distance handed to RTK for a parallel beam (the rays' start, mm; any value
+#: outside the object serves: with a source-to-detector distance of 0 the rays are parallel)
+_PARALLEL_SID_MM = 10_000.0
+#: RTK's ramp windows for our filter names (each at cut frequency 1)
+_RTK_WINDOWS = {"ramp": None, "shepp-logan": "SetSheppLoganCutFrequency", "cosine": "SetCosineCutFrequency",
+                "hann": "SetHannCutFrequency"}
+
+
+@dataclass(frozen=True)
+class VolumeConfig:
+    """A volume scan: a slice's scan and reconstruction settings plus the rows in y.
+
+    Parameters
+    ----------
+    ct : CTConfig
+        Phantom, method, protons (over all angles and rows), angles, seed, beam, pixel (the
+        voxel edge in x, y and z), field half width in x, cuts, filter, SART iterations.
+    y_range_mm : (low, high) or None
+        The rows (object frame y, mm): ``n_v = (high - low) / pixel_mm`` rows of
+        ``pixel_mm`` (must divide).  None: the phantom's y range, or ``DEFAULT_ROWS`` rows
+        centred on y = 0 for a phantom invariant in y.
+    source_distance_mm : float or None
+        None: a parallel beam (the only one supported; a value -> :class:`PPNNError`).
+    sart_lambda : float in (0, 2)
+        Relaxation of RTK's SART.
+    """
+
+    ct: CTConfig
+    y_range_mm: tuple[float, float] | None = None
+    source_distance_mm: float | None = None
+    sart_lambda: float = SART_LAMBDA
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.ct, CTConfig):
+            raise PhysicsConfigError(f"VolumeConfig.ct must be a CTConfig, got {type(self.ct).__name__}")
+        if self.source_distance_mm is not None:
+            raise PPNNError("cone beam not yet supported (a volume needs a parallel beam: no source distance)")
+        d = self.ct.pixel_mm
+        yr = self.y_range_mm
+        if yr is None:
+            ph = self.ct.phantom
+            yr = ph.y_range_mm if ph.y_range_mm is not None else (-DEFAULT_ROWS * d / 2, DEFAULT_ROWS * d / 2)
+        try:
+            lo, hi = (float(a) for a in yr)
+        except (TypeError, ValueError):
+            raise PhysicsConfigError(f"y_range_mm must be (low, high) in mm, got {yr!r}") from None
+        n = (hi - lo) / d
+        if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo) or abs(n - round(n)) > 1e-6:
+            raise PhysicsConfigError(f"y_range_mm must be finite, high > low, a whole number of {d:g} mm rows; "
+                                     f"got {yr!r}")
+        object.__setattr__(self, "y_range_mm", (lo, hi))
+        if not (0 < float(self.sart_lambda) < 2):
+            raise PhysicsConfigError(f"sart_lambda must be in (0, 2), got {self.sart_lambda!r}")
+
+    @property
+    def n_v(self) -> int:
+        """Detector rows (y)."""
+        lo, hi = self.y_range_mm
+        return int(round((hi - lo) / self.ct.pixel_mm))
+
+    @property
+    def v_centres_mm(self) -> np.ndarray:
+        """(n_v,) row centres (object and beam frame y: the rotation keeps y), mm."""
+        return self.y_range_mm[0] + (np.arange(self.n_v) + 0.5) * self.ct.pixel_mm
+
+    def to_json_dict(self) -> dict:
+        """JSON-able description."""
+        return {"ct": self.ct.to_json_dict(), "y_range_mm": list(self.y_range_mm),
+                "source_distance_mm": self.source_distance_mm, "sart_lambda": self.sart_lambda}
+
+
+@dataclass(frozen=True)
+class CTVolume:
+    """A reconstructed volume (object frame, arrays indexed (z, y, x)).
+
+    Attributes
+    ----------
+    rsp, rsp_true : (nz, ny, nx)
+        RTK's FDK and the truth (the phantom's RSP averaged over each voxel's x-z square at
+        the row's centre y).
+    extra : dict of (nz, ny, nx) arrays
+        ``rsp_sart`` (RTK's SART).
+    projections_mm : (n_angles, n_v, n_u)
+        Mean WEPL less the background's at the plane through the axis, mm.
+    x_centres_mm, y_centres_mm, z_centres_mm : voxel centres, mm
+    pixel_mm : float
+        Voxel edge (x, y and z), mm.
+    meta : dict
+    """
+
+    rsp: np.ndarray
+    rsp_true: np.ndarray
+    extra: dict
+    projections_mm: np.ndarray
+    x_centres_mm: np.ndarray
+    y_centres_mm: np.ndarray
+    z_centres_mm: np.ndarray
+    pixel_mm: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def origin_mm(self) -> tuple[float, float, float]:
+        """Centre of voxel (0, 0, 0) as (x, y, z), mm (ITK's order)."""
+        return float(self.x_centres_mm[0]), float(self.y_centres_mm[0]), float(self.z_centres_mm[0])
+
+
+def bin_central_pixels(u_mm: np.ndarray, v_mm: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], u0_mm: float,
+                       v0_mm: float, d_mm: float, n_sigma: float, s_w: np.ndarray, s_n: np.ndarray) -> int:
+    """Bin one block of protons into the pixels ``(v, u)`` where their paths cross the central plane.
+
+    ``u_mm``, ``v_mm`` (m,) crossing positions (beam-frame x and y, mm); ``w`` (m,) WEPL, mm;
+    ``cuts`` (m,) variables cut per pixel; pixels ``d_mm`` square from ``(v0_mm, u0_mm)``.  Each
+    row is binned by :func:`ppnn.imaging.ct.bin_along_paths` on that one plane.  Adds to ``s_w``,
+    ``s_n`` (n_v, n_u) in place; returns the protons kept.
+    """
+    n_v = s_w.shape[0]
+    iv = np.floor((np.asarray(v_mm) - v0_mm) / d_mm).astype(np.int64)
+    kept = 0
+    u = np.asarray(u_mm, dtype=np.float64)[:, None]
+    for r in np.unique(iv[(iv >= 0) & (iv < n_v)]):
+        sel = iv == r
+        kept += bin_along_paths(u[sel], w[sel], [c[sel] for c in cuts], 0, u0_mm, d_mm, n_sigma,
+                                s_w[r:r + 1], s_n[r:r + 1])
+    return kept
+
+
+def rtk_geometry(angles_rad: np.ndarray):
+    """RTK's parallel-beam geometry: one projection per angle (gantry angle = our rotation, degrees)."""
+    from itk import RTK as rtk
+
+    g = rtk.ThreeDCircularProjectionGeometry.New()
+    for a in np.asarray(angles_rad, dtype=np.float64):
+        g.AddProjection(_PARALLEL_SID_MM, 0.0, math.degrees(float(a)))
+    return g
+
+
+def rtk_image(array: np.ndarray, spacing_xyz: tuple[float, float, float], origin_xyz: tuple[float, float, float]):
+    """An ``itk.Image[itk.F, 3]`` of ``array`` (indexed (z, y, x)), spacing and origin (x, y, z), mm."""
+    import itk
+
+    img = itk.GetImageFromArray(np.ascontiguousarray(array, dtype=np.float32))
+    img.SetSpacing([float(s) for s in spacing_xyz])
+    img.SetOrigin([float(o) for o in origin_xyz])
+    return img
+
+
+def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixel_mm: float, v0_mm: float,
+                        filter_name: str, sart_iterations: int,
+                        sart_lambda: float = SART_LAMBDA) -> tuple[np.ndarray, np.ndarray]:
+    """RTK's FDK and SART of a parallel-beam stack ``projections_mm`` (n_angles, n_v, n_u), mm.
+
+    The detector columns are centred on the axis (u = 0 at column (n_u - 1)/2), row 0 at
+    ``v0_mm``; the volume is (n_u, n_v, n_u) voxels of ``pixel_mm`` centred on the axis
+    (RTK's frame); returns (fdk, sart), each (nz, ny, nx) of the line integrals' function.
+    """
+    import itk
+    from itk import RTK as rtk
+
+    if filter_name not in _RTK_WINDOWS:
+        raise PhysicsConfigError(f"filter_name must be one of {', '.join(_RTK_WINDOWS)}, got {filter_name!r}")
+    n_a, n_v, n_u = projections_mm.shape
+    c0 = -(n_u - 1) / 2 * pixel_mm
+    i3 = itk.Image[itk.F, 3]
+    geometry = rtk_geometry(angles_rad)
+    # one row more on each side (the edge rows repeated), cropped after: RTK's back-projection leaves
+    # the voxels whose centre projects onto the detector's outer row centres at 0; in a parallel beam
+    # the rows are independent, so the padding changes no other row
+    padded = np.concatenate([projections_mm[:, :1], projections_mm, projections_mm[:, -1:]], axis=1)
+    v_pad = v0_mm - pixel_mm
+    proj = rtk_image(padded, (pixel_mm, pixel_mm, 1.0), (c0, v_pad, 0.0))
+
+    def blank():
+        return rtk_image(np.zeros((n_u, n_v + 2, n_u)), (pixel_mm,) * 3, (c0, v_pad, c0))
+
+    fdk = rtk.FDKConeBeamReconstructionFilter[i3].New()
+    fdk.SetInput(0, blank())
+    fdk.SetInput(1, proj)
+    fdk.SetGeometry(geometry)
+    ramp = fdk.GetRampFilter()
+    ramp.SetTruncationCorrection(0.0)
+    if _RTK_WINDOWS[filter_name] is not None:
+        getattr(ramp, _RTK_WINDOWS[filter_name])(1.0)
+    fdk.Update()
+    sart = rtk.SARTConeBeamReconstructionFilter[i3, i3].New()
+    sart.SetInput(0, blank())
+    sart.SetInput(1, proj)
+    sart.SetGeometry(geometry)
+    # the projectors are named: RTK's default choice fails on a parallel geometry
+    sart.SetForwardProjectionFilter(sart.ForwardProjectionType_FP_JOSEPH)
+    sart.SetBackProjectionFilter(sart.BackProjectionType_BP_JOSEPH)
+    sart.SetNumberOfIterations(int(sart_iterations))
+    sart.SetLambda(float(sart_lambda))
+    sart.Update()
+    return (np.array(itk.GetArrayFromImage(fdk.GetOutput())[:, 1:-1], dtype=np.float64),
+            np.array(itk.GetArrayFromImage(sart.GetOutput())[:, 1:-1], dtype=np.float64))
+
+
+def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndarray, dict]:
+    """Simulate every projection and bin it (:func:`bin_central_pixels`); (stack, bookkeeping)."""
+    cfg = config.ct
+    ph = cfg.phantom
+    L = ph.thickness_mm
+    planes = np.linspace(0.0, L, int(round(L / cfg.plane_mm)) + 1)
+    pm = path_model(cfg.method, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
+                    model=cfg.model, scanner=cfg.scanner)
+    d_c = int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1])))
+    e_in = None if cfg.scanner is None else entry_energy_MeV(cfg.scanner, cfg.energy_MeV)
+    mc_planes = cfg.method == TRUE_PATH
+    n_u, du = cfg.n_u, cfg.pixel_mm
+    u0 = ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * du
+    b = rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L))
+    tables = None
+    stack = np.zeros((cfg.n_angles, config.n_v, n_u))
+    book = {"protons_exited": 0, "protons_kept": 0, "simulation_time_s": 0.0, "binning_time_s": 0.0,
+            "estimator": pm.metadata(), "background_rsp": b}
+    bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {cfg.method}", leave=False) if progress is True else None
+    for k in range(cfg.n_angles):
+        sim = dataclasses.replace(cfg.simulation(k, mc_planes=mc_planes), field_y_mm=config.y_range_mm)
+        tables = voxel_tables(sim) if tables is None else tables
+        s_w = np.zeros((config.n_v, n_u))
+        s_n = np.zeros_like(s_w)
+        t1 = time.perf_counter()
+        for rows, _n in iterate_voxel(sim, tables=tables):
+            t2 = time.perf_counter()
+            book["simulation_time_s"] += t2 - t1
+            book["protons_exited"] += rows["energy_out_MeV"].size
+            if rows["energy_out_MeV"].size:
+                f = block_inputs(rows, cfg.scanner, e_in)
+                w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
+                cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
+                u = pm.positions(rows, "x")[:, d_c]
+                v = pm.positions(rows, "y")[:, d_c]
+                book["protons_kept"] += bin_central_pixels(u, v, w, cuts, u0, config.y_range_mm[0], du, cfg.n_sigma,
+                                                           s_w, s_n)
+            t1 = time.perf_counter()
+            book["binning_time_s"] += t1 - t2
+        stack[k] = mean_projection(s_w, s_n, b * L)
+        if bar is not None:
+            bar.update(1)
+        elif callable(progress):
+            progress(k + 1, cfg.n_angles)
+    if bar is not None:
+        bar.close()
+    book["grid"] = tables.grid
+    return stack, book
+
+
+def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume:
+    """Simulate the scan, bin along ``config.ct.method``'s paths, reconstruct with RTK (module docstring)."""
+    t0 = time.perf_counter()
+    cfg = config.ct
+    ph = cfg.phantom
+    cx, cz = ph.rotation_center_mm
+    stack, book = _scan_projections(config, progress)
+    t1 = time.perf_counter()
+    fdk, sart = rtk_reconstructions(stack, cfg.angles_rad, cfg.pixel_mm, float(config.v_centres_mm[0]),
+                                    cfg.filter_name, cfg.sart_iterations, config.sart_lambda)
+    t_rtk = time.perf_counter() - t1
+    b = book["background_rsp"]
+    u_c = cfg.u_centres_mm
+    edges = (np.arange(cfg.n_u + 1) - cfg.n_u / 2) * cfg.pixel_mm
+    e_ref = reference_energy_MeV(cfg.energy_MeV, ph.thickness_mm)
+    y_c = config.v_centres_mm
+    truth = np.stack([true_rsp_map(book["grid"], cx + edges, cz + edges, energy_MeV=e_ref, y_mm=float(y))
+                      for y in y_c], axis=1)
+    meta = {
+        "format": VOLUME_FORMAT, "config": to_jsonable(config.to_json_dict()), "estimator": to_jsonable(book["estimator"]),
+        "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
+        "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"],
+        "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
+        "algorithm": "RTK FDKConeBeamReconstructionFilter (rsp), SARTConeBeamReconstructionFilter (rsp_sart)",
+        "wall_time_s": round(time.perf_counter() - t0, 3), "simulation_time_s": round(book["simulation_time_s"], 3),
+        "binning_time_s": round(book["binning_time_s"], 3), "rtk_time_s": round(t_rtk, 3),
+        "software_version": __version__,
+    }  # fmt: skip
+    return CTVolume(fdk + b, truth, {"rsp_sart": sart + b}, stack.astype(np.float32), cx + u_c, y_c, cz + u_c,
+                    cfg.pixel_mm, meta)
+
+
+def write_volume(path: str | os.PathLike, vol: CTVolume) -> Path:
+    """Write ``vol`` to HDF5 (atomic): ``rsp``, ``rsp_true``, ``rsp_sart`` (nz, ny, nx), the projections and
+    the voxel centres; attributes ``spacing_mm`` and ``origin_mm`` (first voxel's centre), both (z, y, x)."""
+    d = vol.pixel_mm
+    attrs = {"pixel_mm": d, "spacing_mm": [d, d, d], "origin_mm": list(vol.origin_mm[::-1]), "axes": "z, y, x"}
+    return write_result_h5(
+        path, VOLUME_FORMAT, attrs, vol.meta,
+        (("rsp", vol.rsp, "1"), ("rsp_true", vol.rsp_true, "1"), *((k, v, "1") for k, v in vol.extra.items()),
+         ("projections_mm", vol.projections_mm, "mm"), ("x_centres_mm", vol.x_centres_mm, "mm"),
+         ("y_centres_mm", vol.y_centres_mm, "mm"), ("z_centres_mm", vol.z_centres_mm, "mm")),
+    )
+
+
+def _read_volume(f: h5py.File) -> CTVolume:
+    return CTVolume(f["rsp"][()], f["rsp_true"][()], {k: f[k][()] for k in ("rsp_sart",) if k in f},
+                    f["projections_mm"][()], f["x_centres_mm"][()], f["y_centres_mm"][()], f["z_centres_mm"][()],
+                    float(f.attrs["pixel_mm"]), json.loads(f.attrs["meta"]))
+
+
+def read_volume(path: str | os.PathLike) -> CTVolume:
+    """Read a file of :func:`write_volume`; a wrong file -> :class:`PPNNError` naming it."""
+    return read_result_h5(path, VOLUME_FORMAT, "CT volume", _read_volume)
+
+
+def write_volume_mha(path: str | os.PathLike, vol: CTVolume, image: str = "rsp") -> Path:
+    """Write ``image`` (``"rsp"``, ``"rsp_true"`` or an extra) as a MetaImage with ITK (atomic).
+
+    Spacing ``pixel_mm``, origin the first voxel's centre in our object frame (x, y, z), identity
+    direction.
+    """
+    import itk
+
+    arrays = {"rsp": vol.rsp, "rsp_true": vol.rsp_true, **vol.extra}
+    if image not in arrays:
+        raise PPNNError(f"write_volume_mha: no image {image!r} (one of {', '.join(arrays)})")
+    img = rtk_image(arrays[image], (vol.pixel_mm,) * 3, vol.origin_mm)
+    path = Path(path)
+    if path.suffix.lower() != ".mha":
+        raise PPNNError(f"{path}: a MetaImage volume file must end in .mha")
+    with atomic_path(path, suffix=".mha") as tmp:
+        itk.imwrite(img, str(tmp))
+    return path
