@@ -6,10 +6,14 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
 from ppnn.cli import pathcheck
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 from ppnn.core.errors import PPNNError
+
+if TYPE_CHECKING:
+    from ppnn.imaging.ct import CTConfig
 
 __all__ = ["HELP", "add_arguments", "run"]
 
@@ -65,6 +69,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                            "1 a water tank")
     scan.add_argument("--mlp-coeffs", default=None, metavar="COEFFS.json",
                       help="MLP coefficients (calibrate-mlp), e.g. for protonct's 220 mm between the planes")
+    vol = parser.add_argument_group("volumes (RTK)")
+    vol.add_argument("--volume", action="store_true",
+                     help="reconstruct a volume with RTK (FDK as rsp, SART as rsp_sart; HDF5 rsp, rsp_true of shape "
+                          "(nz, ny, nx)): the field covers the phantom's y range (a phantom invariant in y: "
+                          "8 rows of --pixel-mm), a parallel beam")
+    vol.add_argument("--source-distance-mm", type=float, default=None, metavar="D",
+                     help="--volume: a point source at D mm (cone beam; not yet supported)")
     add_output_arguments(parser, cut_help="cut width", out_metavar="CT.h5", mha_image="rsp")
 
 
@@ -76,6 +87,10 @@ def _given(args: argparse.Namespace, names: tuple[str, ...], defaults: dict) -> 
 
 def run(args: argparse.Namespace) -> int:
     """Scan (or take the track set's runs) and reconstruct; print one summary line; returns 0."""
+    if args.tracks is not None and (args.volume or args.source_distance_mm is not None):
+        raise PPNNError("--volume, --source-distance-mm: only with --phantom (a simulated scan)")
+    if args.source_distance_mm is not None and not args.volume:
+        raise PPNNError("--source-distance-mm: only with --volume")
     if args.tracks is not None:
         return _run_tracks(args)
     extra = _given(args, TRACKS_ONLY, {})
@@ -94,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = CTConfig(args.phantom or DEFAULT_PHANTOM, args.method, args.protons, n_angles, args.seed, args.energy_MeV,
                    args.physics, args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
                    sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner)
+    if args.volume:
+        return _run_volume(args, cfg)
     ct = make_ct(cfg, progress=not args.no_progress)
     write_ct(args.out, ct)
     if args.mha:
@@ -145,4 +162,22 @@ def _run_tracks(args: argparse.Namespace) -> int:
     print(f"{args.out}: {args.method} CT of {tracks}, runs {m['runs'][0]}:{m['runs'][1]}, {m['n_angles']} angles "
           f"({m['angle_source']}), {ct.rsp.shape[1]} x {ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, "
           f"{m['protons_kept']} of {m['protons_used']} protons kept, {m['wall_time_s']:.1f} s")
+    return 0
+
+
+def _run_volume(args: argparse.Namespace, cfg: CTConfig) -> int:
+    """``--volume``: an RTK volume of the simulated scan (:func:`ppnn.imaging.volume.make_volume`)."""
+    from ppnn.imaging.volume import VolumeConfig, make_volume, write_volume, write_volume_mha
+
+    if args.mha and not str(args.mha).lower().endswith(".mha"):
+        raise PPNNError(f"--mha: a volume's MetaImage file must end in .mha, got {args.mha!r}")
+    vcfg = VolumeConfig(cfg, source_distance_mm=args.source_distance_mm)
+    vol = make_volume(vcfg, progress=not args.no_progress)
+    write_volume(args.out, vol)
+    if args.mha:
+        write_volume_mha(args.mha, vol)
+    nz, ny, nx = vol.rsp.shape
+    print(f"{args.out}: {args.method} CT volume (RTK FDK, parallel beam) of {cfg.phantom.name}, {cfg.n_angles} angles, "
+          f"{nx} x {ny} x {nz} voxels of {vol.pixel_mm:g} mm, {vol.meta['protons_kept']} of {cfg.n_protons} protons "
+          f"kept, {vol.meta['wall_time_s']:.1f} s")
     return 0

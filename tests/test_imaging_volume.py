@@ -1,0 +1,131 @@
+"""CT volumes through RTK (ppnn.imaging.volume): geometry against scikit-image, slices against the slice CT,
+MetaImage and HDF5 read back, one-line errors."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+from skimage.transform import iradon
+
+from ppnn.cli.main import main
+from ppnn.core.errors import PhysicsConfigError, PPNNError
+from ppnn.imaging.ct import CTConfig, bin_along_paths, make_ct
+from ppnn.imaging.volume import (
+    VolumeConfig, bin_central_pixels, make_volume, read_volume, rtk_reconstructions, write_volume, write_volume_mha,
+)
+
+#: ctp404 (invariant in y) on 5 mm voxels: 33 x 8 x 33, 12 angles; 6000 protons per row
+N_ROWS, N_PROTONS = 8, 48_000
+
+
+def _config(n_protons: int) -> CTConfig:
+    return CTConfig("ctp404", "mlp", n_protons=n_protons, n_angles=12, seed=2, physics="em", pixel_mm=5.0,
+                    sart_iterations=2)
+
+
+@pytest.fixture(scope="module")
+def scan():
+    """The volume and the slice CT with the protons of one row (the same seeds: its protons are the first
+    of each projection of the volume, shifted in y)."""
+    vol = make_volume(VolumeConfig(_config(N_PROTONS)))
+    ct = make_ct(_config(N_PROTONS // N_ROWS))
+    disc = np.hypot(*np.meshgrid(vol.z_centres_mm - 100.0, vol.x_centres_mm, indexing="ij")) < 70.0
+    return vol, ct, disc
+
+
+def test_rtk_fdk_of_the_slice_sinogram_is_skimage_fbp(scan) -> None:
+    """RTK's parallel geometry (angles, origin, orientation) as ours: one row through RTK's FDK is
+    scikit-image's iradon of the same sinogram to float32 rounding."""
+    vol, ct, disc = scan
+    cfg = _config(N_PROTONS)
+    fdk, sart = rtk_reconstructions(ct.sinogram_central.T[:, None, :], cfg.angles_rad, 5.0, -2.5, "ramp", 1)
+    ref = iradon(ct.sinogram_central / 5.0, theta=np.degrees(cfg.angles_rad), filter_name="ramp", circle=True)
+    assert fdk.shape == sart.shape == (33, 1, 33)
+    assert np.abs(fdk[:, 0] - ref)[disc].max() < 1e-5
+    # shepp-logan: RTK's window on its padded frequency grid, scikit-image's on its own
+    fdk_sl, _ = rtk_reconstructions(ct.sinogram_central.T[:, None, :], cfg.angles_rad, 5.0, -2.5, "shepp-logan", 1)
+    ref_sl = ct.extra["rsp_fbp_central"] - ct.meta["background_rsp"]
+    assert np.abs(fdk_sl[:, 0] - ref_sl)[disc].max() < 5e-3
+
+
+def test_every_slice_of_a_y_invariant_volume_is_the_slice_ct_within_noise(scan) -> None:
+    vol, ct, disc = scan
+    assert vol.rsp.shape == vol.rsp_true.shape == vol.extra["rsp_sart"].shape == (33, N_ROWS, 33)
+    assert vol.projections_mm.shape == (12, N_ROWS, 33)
+    np.testing.assert_allclose(vol.y_centres_mm, -17.5 + 5.0 * np.arange(N_ROWS))
+    np.testing.assert_allclose(vol.rsp_true, np.repeat(ct.rsp_true[:, None, :], N_ROWS, axis=1))
+    ref = ct.extra["rsp_fbp_central"]  # scikit-image's FBP of the slice's central sinogram
+    # noise of one slice: the spread of the volume's slices (independent protons, the same object)
+    sigma = float(np.sqrt((vol.rsp.std(axis=1, ddof=1)[disc] ** 2).mean()))
+    assert 0.005 < sigma < 0.06
+    for k in range(N_ROWS):
+        d = (vol.rsp[:, k] - ref)[disc]
+        assert abs(float(d.mean())) < 0.005
+        # two independent reconstructions of one object differ by sqrt(2) sigma (rms); 1.5x margin
+        assert float(np.sqrt((d**2).mean())) < 1.5 * np.sqrt(2.0) * sigma
+    water = np.repeat(disc[:, None, :], N_ROWS, axis=1) & (vol.rsp_true == 1.0)
+    assert abs(float(np.median(vol.rsp[water])) - 1.0) < 0.02
+    assert abs(float(np.median(vol.extra["rsp_sart"][water])) - 1.0) < 0.03
+    assert vol.meta["protons_kept"] <= vol.meta["protons_exited"] <= N_PROTONS
+
+
+def test_volume_binning_is_the_slice_binning_on_the_axis_plane() -> None:
+    rng = np.random.default_rng(3)
+    m, p, n_u = 4000, 9, 17
+    xs = rng.normal(0.0, 20.0, (m, p))
+    w = rng.normal(200.0, 3.0, m)
+    cuts = [w, rng.normal(0.0, 0.01, m)]
+    s_w, s_n = np.zeros((p, n_u)), np.zeros((p, n_u))
+    kept = bin_along_paths(xs, w, cuts, 4, -42.5, 5.0, 3.0, s_w, s_n)
+    v_w, v_n = np.zeros((1, n_u)), np.zeros((1, n_u))
+    v = rng.uniform(0.0, 5.0, m)  # one row: every proton in it
+    assert bin_central_pixels(xs[:, 4], v, w, cuts, -42.5, 0.0, 5.0, 3.0, v_w, v_n) == kept
+    np.testing.assert_array_equal(v_w[0], s_w[4])
+    np.testing.assert_array_equal(v_n[0], s_n[4])
+
+
+def test_mha_and_hdf5_read_back_with_spacing_origin_direction(scan, tmp_path) -> None:
+    import itk
+
+    vol, _ct, _disc = scan
+    img = itk.imread(str(write_volume_mha(tmp_path / "v.mha", vol)))
+    assert tuple(img.GetSpacing()) == (5.0, 5.0, 5.0)
+    assert tuple(img.GetOrigin()) == (-80.0, -17.5, 20.0)  # first voxel centre (x, y, z), object frame
+    np.testing.assert_array_equal(itk.array_from_matrix(img.GetDirection()), np.eye(3))
+    np.testing.assert_array_equal(itk.GetArrayFromImage(img), vol.rsp.astype(np.float32))
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mha"]
+    back = read_volume(write_volume(tmp_path / "v.h5", vol))
+    np.testing.assert_array_equal(back.rsp, vol.rsp)
+    with h5py.File(tmp_path / "v.h5") as f:
+        assert f["rsp"].shape == f["rsp_true"].shape == (33, N_ROWS, 33)
+        np.testing.assert_allclose(f.attrs["spacing_mm"], [5.0, 5.0, 5.0])
+        np.testing.assert_allclose(f.attrs["origin_mm"], [20.0, -17.5, -80.0])  # (z, y, x)
+
+
+def test_ct_volume_command_writes_the_volume(scan, tmp_path, capsys) -> None:
+    out, mha = tmp_path / "v.h5", tmp_path / "v.mha"
+    assert main(["ct", "--volume", "--method", "slp", "--protons", "6000", "--angles", "6", "--pixel-mm", "10",
+                 "--physics", "em", "--sart-iterations", "1", "--out", str(out), "--mha", str(mha),
+                 "--no-progress"]) == 0
+    assert "CT volume (RTK FDK, parallel beam)" in capsys.readouterr().out
+    with h5py.File(out) as f:
+        assert f["rsp"].shape == f["rsp_true"].shape == (17, 8, 17)
+    import itk
+
+    assert tuple(itk.imread(str(mha)).GetOrigin()) == (-80.0, -35.0, 20.0)
+
+
+def test_bad_volume_input_is_one_line(tmp_path, capsys) -> None:
+    out = tmp_path / "v.h5"
+    assert main(["ct", "--volume", "--source-distance-mm", "1000", "--out", str(out), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().endswith("cone beam not yet supported (a volume needs a parallel beam: "
+                                                    "no source distance)")
+    assert main(["ct", "--source-distance-mm", "1000", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--source-distance-mm: only with --volume" in err and len(err.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(PhysicsConfigError, match="whole number"):
+        VolumeConfig(_config(1000), y_range_mm=(0.0, 7.0))
+    with pytest.raises(PPNNError, match="cone beam"):
+        VolumeConfig(_config(1000), source_distance_mm=1000.0)
