@@ -333,7 +333,8 @@ def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume
     truth = np.stack([true_rsp_map(book["grid"], cx + edges, cz + edges, energy_MeV=e_ref, y_mm=float(y))
                       for y in y_c], axis=1)
     meta = {
-        "format": VOLUME_FORMAT, "config": to_jsonable(config.to_json_dict()), "estimator": to_jsonable(book["estimator"]),
+        "format": VOLUME_FORMAT, "config": to_jsonable(config.to_json_dict()),
+        "estimator": to_jsonable(book["estimator"]),
         "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
         "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"],
         "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
