@@ -11,7 +11,7 @@ import numpy as np
 from ppnn.distributed.cluster import ClusterConfig, connect
 from ppnn.distributed.scan_job import run_reco_bin, run_scan
 from ppnn.distributed.sources import open_source
-from test_dist_scan import write_tracks
+from test_distributed_scan_job import write_tracks
 
 
 def test_worker_killed_mid_job_is_retried_without_double_counting(tmp_path) -> None:
