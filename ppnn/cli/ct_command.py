@@ -11,11 +11,12 @@ from typing import TYPE_CHECKING
 from ppnn.cli import pathcheck
 from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
 from ppnn.core.errors import PPNNError
+from ppnn.imaging.policies import DEFAULT_POLICY, POLICIES, policy_for_sigma, policy_info
 
 if TYPE_CHECKING:
     from ppnn.imaging.ct import CTConfig
 
-__all__ = ["HELP", "add_arguments", "run"]
+__all__ = ["HELP", "add_arguments", "resolve_policy", "run"]
 
 HELP = ("simulate a 360-degree proton CT scan of a voxel phantom (or take the runs of a track set, e.g. an "
         "imported GATE scan, with --tracks) and reconstruct a slice along an estimator's paths (HDF5 rsp, rsp_true)")
@@ -78,7 +79,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "8 rows of --pixel-mm), a parallel beam")
     vol.add_argument("--source-distance-mm", type=float, default=None, metavar="D",
                      help="--volume: a point source at D mm (cone beam; not yet supported)")
-    add_output_arguments(parser, cut_help="cut width", out_metavar="CT.h5", mha_image="rsp")
+    add_output_arguments(parser, cut_help="cut width (default 3; with --policy, the policy's own)", out_metavar="CT.h5",
+                         mha_image="rsp")
+    parser.set_defaults(cut_sigma=None)  # None: not given (3, or the cut of --policy)
+    parser.add_argument("--policy", default=None, choices=list(POLICIES),
+                        help="selection/weighting of the protons per detector bin: "
+                             + "; ".join(f"{p.name}: {p.description}" for p in POLICIES.values())
+                             + " (default: the one of --cut-sigma, sigma-3)")
+
+
+def resolve_policy(args: argparse.Namespace) -> tuple[float, str | None]:
+    """(cut width in sigmas, policy name or None) from ``--cut-sigma`` and ``--policy``.
+
+    Neither: 3 sigma, no policy (the cut's own).  ``--policy`` alone: its cut width.  Both: the cut
+    width must be the policy's, else :class:`PPNNError` (one line).
+    """
+    cut, name = args.cut_sigma, args.policy
+    if name is None:
+        return (3.0 if cut is None else float(cut)), None
+    info = policy_info(name)
+    if cut is not None and float(cut) != info.n_sigma:
+        raise PPNNError(f"--cut-sigma {float(cut):g} contradicts --policy {name} (which cuts at {info.n_sigma:g} "
+                        "sigma); give one of them")
+    return info.n_sigma, name
 
 
 def _given(args: argparse.Namespace, names: tuple[str, ...], defaults: dict) -> list[str]:
@@ -93,6 +116,10 @@ def run(args: argparse.Namespace) -> int:
         raise PPNNError("--volume, --source-distance-mm: only with --phantom (a simulated scan)")
     if args.source_distance_mm is not None and not args.volume:
         raise PPNNError("--source-distance-mm: only with --volume")
+    args.cut_sigma, policy = resolve_policy(args)
+    if (args.tracks is not None or args.volume) and policy is not None and policy != policy_for_sigma(args.cut_sigma):
+        raise PPNNError(f"--policy {policy}: only for a slice of a simulated --phantom scan (--tracks and --volume "
+                        "take the cut policies: none, sigma-1, sigma-2, sigma-3)")
     if args.tracks is not None:
         return _run_tracks(args)
     extra = _given(args, TRACKS_ONLY, {})
@@ -110,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_arguments(args)
     cfg = CTConfig(args.phantom or DEFAULT_PHANTOM, args.method, args.protons, n_angles, args.seed, args.energy_MeV,
                    args.physics, args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
-                   sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner)
+                   sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner, policy=policy)
     if args.volume:
         return _run_volume(args, cfg)
     ct = make_ct(cfg, progress=not args.no_progress)
@@ -119,10 +146,11 @@ def run(args: argparse.Namespace) -> int:
         write_mha(args.mha, ct.rsp, (ct.pixel_mm, ct.pixel_mm),
                   (float(ct.z_centres_mm[0]), float(ct.x_centres_mm[0])))
     table = insert_rsp_table(ct.rsp, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, cfg.phantom)
+    pol = "" if cfg.policy == DEFAULT_POLICY else f" (policy {cfg.policy})"
     err = f", mean |RSP error| over {len(table)} inserts {mean_abs_rsp_error_percent(table):.2f} %" if table else ""
     print(f"{args.out}: {args.method} CT of {cfg.phantom.name}, {cfg.n_angles} angles, {ct.rsp.shape[1]} x "
           f"{ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, {ct.meta['protons_kept']} of {cfg.n_protons} protons "
-          f"kept{err}, mean dose {ct.meta['dose_mean_mGy']:.3g} mGy, {ct.meta['wall_time_s']:.1f} s")
+          f"kept{pol}{err}, mean dose {ct.meta['dose_mean_mGy']:.3g} mGy, {ct.meta['wall_time_s']:.1f} s")
     return 0
 
 

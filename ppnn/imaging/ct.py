@@ -6,13 +6,15 @@ parallel field of protons crosses it (ideal scanner, or ``CTConfig.scanner``: th
 WEPL and cuts then use its measurement).  Per proton: WEPL
 (:func:`ppnn.imaging.wepl.wepl_mm`) and its estimated path at planes 1 mm apart.
 
-Cuts: per projection and detector bin (the path's position at the rotation centre's
-depth), robust 3-sigma cuts on WEPL and the exit-angle changes
-(:mod:`ppnn.imaging.binning`).
+Cuts and weights: per projection and detector bin (the path's position at the rotation
+centre's depth), the selection or weighting policy ``CTConfig.policy``
+(:mod:`ppnn.imaging.policies`; default: robust 3-sigma cuts on WEPL and the exit-angle
+changes, :mod:`ppnn.imaging.binning`).
 
 Distance-driven binning (Rit et al., Med. Phys. 40 (2013) 031103): for every depth
 plane ``t_d`` of the beam frame, the mean WEPL of the protons whose path crosses
-``(u, t_d)`` in each lateral bin ``u`` gives one projection per depth ``S_k(t_d, u)``.
+``(u, t_d)`` in each lateral bin ``u`` (weighted by the policy's per-proton weights) gives
+one projection per depth ``S_k(t_d, u)``.
 
 Reconstruction of ``RSP - RSP_background`` (the background - the water around the
 object - fills the beam's 200 mm slab at every angle, so ``WEPL - RSP_b L`` is the line
@@ -53,9 +55,9 @@ from ppnn import __version__
 from ppnn.core.progress import Progress
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
-from ppnn.imaging.binning import robust_keep
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
 from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
+from ppnn.imaging.policies import ProtonBlock, cut_weights, policy_for_sigma, policy_info, proton_weights
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
 from ppnn.sim.dose import DoseTally, slice_dose
 from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
@@ -99,7 +101,7 @@ class CTConfig:
     plane_mm : float
         Depth spacing of the distance-driven planes, mm (PPNN: its model's 1 mm planes).
     n_sigma : float
-        Cut width (robust sigmas; 0: none).
+        Cut width (robust sigmas; 0: none); with ``policy`` given, replaced by that policy's cut width.
     filter_name : {"ramp", "shepp-logan", "cosine", "hann"}
     sart_iterations : int >= 1
     model : str or None
@@ -108,6 +110,10 @@ class CTConfig:
         A scanner (shipped name, TOML/JSON path or :class:`~ppnn.sim.scanner.Scanner`) around
         the phantom: the paths, WEPL and cuts then use what it measures.  None or ``"ideal"``:
         the ideal scanner (stored as None: the same scan bit for bit).
+    policy : str or None
+        Selection or weighting policy (:data:`ppnn.imaging.policies.POLICIES`, or ``sigma-K``);
+        None: the one of ``n_sigma`` (0 -> ``none``, 3 -> ``sigma-3``, K -> ``sigma-K``).
+        An unknown name -> :class:`PhysicsConfigError` naming the known policies.
     """
 
     phantom: str | VoxelPhantom = "ctp404"
@@ -126,6 +132,7 @@ class CTConfig:
     model: str | None = None
     chunk_size: int = 100_000
     scanner: str | Scanner | None = None
+    policy: str | None = None
 
     def __post_init__(self) -> None:
         ph = self.phantom if isinstance(self.phantom, VoxelPhantom) else load_phantom(self.phantom)
@@ -149,6 +156,15 @@ class CTConfig:
             raise PhysicsConfigError(f"sart_iterations must be an int >= 1, got {self.sart_iterations!r}")
         if not (math.isfinite(float(self.n_sigma)) and self.n_sigma >= 0):
             raise PhysicsConfigError(f"n_sigma must be >= 0, got {self.n_sigma!r}")
+        if self.policy is None:
+            object.__setattr__(self, "policy", policy_for_sigma(self.n_sigma))
+        else:
+            try:
+                info = policy_info(self.policy)
+            except PPNNError as e:
+                raise PhysicsConfigError(str(e)) from None
+            if float(self.n_sigma) != info.n_sigma:
+                object.__setattr__(self, "n_sigma", info.n_sigma)
         self.simulation(0)
 
     @property
@@ -280,41 +296,49 @@ def dd_backproject(filtered: np.ndarray, t_planes_mm: np.ndarray, u_centres_mm: 
 
 
 @njit(cache=True, nogil=True)
-def _dd_accumulate(xs, w, keep, u0, inv_du, s_w, s_n):  # pragma: no cover - compiled
-    """Add each kept proton's WEPL ``w`` to bin ``floor((xs[i, d] - u0) / du)`` of every depth plane d."""
+def _dd_accumulate(xs, w, weight, u0, inv_du, s_w, s_n):  # pragma: no cover - compiled
+    """Add ``weight[i] * w[i]`` to ``s_w`` and ``weight[i]`` to ``s_n`` at bin ``floor((xs[i, d] - u0) / du)``
+    of every depth plane d; protons of weight 0 are skipped (weights 0/1: the plain sums and counts)."""
     m, p = xs.shape
     n_u = s_w.shape[1]
     for i in range(m):
-        if not keep[i]:
+        ai = weight[i]
+        if ai == 0.0:
             continue
-        wi = w[i]
+        wi = ai * w[i]
         for d in range(p):
             j = int(math.floor((xs[i, d] - u0) * inv_du))
             if 0 <= j < n_u:
                 s_w[d, j] += wi
-                s_n[d, j] += 1.0
+                s_n[d, j] += ai
 
 
 def bin_along_paths(xs: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], d_c: int, u0_mm: float, du_mm: float,
-                    n_sigma: float, s_w: np.ndarray, s_n: np.ndarray) -> int:
-    """Distance-driven binning of one block of protons of one projection; returns the protons kept.
+                    n_sigma: float, s_w: np.ndarray, s_n: np.ndarray, *, policy: str | None = None,
+                    variance_mm2: np.ndarray | None = None) -> int:
+    """Distance-driven binning of one block of protons of one projection; returns the protons kept (weight > 0).
 
     ``xs`` (m, P) path positions (beam-frame lateral, mm) at the P depth planes; ``w`` (m,) WEPL, mm;
-    ``cuts`` the (m,) variables cut at ``n_sigma`` robust sigmas per detector bin (the bin where the
-    path crosses plane ``d_c``, :func:`ppnn.imaging.binning.robust_keep`); bins start at ``u0_mm``,
-    ``du_mm`` wide.  Adds to the sums ``s_w`` (P, n_u) (WEPL) and ``s_n`` (P, n_u) (counts) in place.
+    ``cuts`` the (m,) variables cut per detector bin (the bin where the path crosses plane ``d_c``);
+    bins start at ``u0_mm``, ``du_mm`` wide.  Each proton's weight: policy ``policy``
+    (:func:`ppnn.imaging.policies.proton_weights`, with the per-proton ``variance_mm2`` (m,) mm^2 when
+    given), or, with ``policy`` None, 1/0 from the robust ``n_sigma`` cut
+    (:func:`ppnn.imaging.policies.cut_weights`).  Adds ``weight x WEPL`` to ``s_w`` (P, n_u) and
+    ``weight`` to ``s_n`` (P, n_u) in place (weights 0/1: WEPL sums and counts, bit for bit).
     """
     n_u = s_w.shape[1]
     ic = np.clip(np.floor((xs[:, d_c] - u0_mm) / du_mm).astype(np.int64), 0, n_u - 1)
-    keep = robust_keep(ic, cuts, n_u, n_sigma)
-    _dd_accumulate(np.ascontiguousarray(xs), w, keep, u0_mm, 1.0 / du_mm, s_w, s_n)
-    return int(keep.sum())
+    block = ProtonBlock(w, cuts, ic, n_u, variance_mm2)
+    weight = cut_weights(block, n_sigma) if policy is None else proton_weights(policy, block)
+    _dd_accumulate(np.ascontiguousarray(xs), w, weight, u0_mm, 1.0 / du_mm, s_w, s_n)
+    return int(np.count_nonzero(weight))
 
 
 def mean_projection(s_w: np.ndarray, s_n: np.ndarray, background_wepl_mm: float) -> np.ndarray:
-    """(P, n_u) mean WEPL per depth plane and bin less the background's (mm); empty bins 0 (background only)."""
+    """(P, n_u) weighted mean WEPL ``s_w / s_n`` per depth plane and bin less the background's (mm); empty bins
+    (``s_n`` 0) 0 (background only)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(s_n > 0, s_w / np.maximum(s_n, 1) - background_wepl_mm, 0.0)
+        return np.where(s_n > 0, s_w / np.where(s_n > 0, s_n, 1.0) - background_wepl_mm, 0.0)
 
 
 def central_reconstructions(sino: np.ndarray, theta_deg: np.ndarray, pixel_mm: float, filter_name: str,
@@ -406,7 +430,8 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
                 xs = r.pm.positions(rows, "x")  # (m, P)
                 r.t_paths += time.perf_counter() - t2
                 t2 = time.perf_counter()
-                r.n_kept += bin_along_paths(xs, w, cuts, r.d_c, u0, du, config.n_sigma, r.s_w, r.s_n)
+                r.n_kept += bin_along_paths(xs, w, cuts, r.d_c, u0, du, config.n_sigma, r.s_w, r.s_n,
+                                             policy=config.policy)
                 r.t_bin += time.perf_counter() - t2
             t1 = time.perf_counter()
         t_sim += time.perf_counter() - t1
@@ -438,7 +463,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
         meta = {
             "format": CT_FORMAT, "config": to_jsonable(cfg.to_json_dict()), "estimator": to_jsonable(r.pm.metadata()),
             "seed": config.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": config.n_protons,
-            "protons_exited": n_exit, "protons_kept": r.n_kept, "rsp_reference_energy_MeV": e_ref,
+            "protons_exited": n_exit, "protons_kept": r.n_kept, "policy": config.policy, "rsp_reference_energy_MeV": e_ref,
             "background_rsp": b, "algorithm": "fbp (distance-driven, Rit et al. 2013)",
             "methods_in_run": list(recs), "wall_time_s": round(time.perf_counter() - t0, 3),
             "simulation_time_s": round(t_sim, 3), "path_time_s": round(r.t_paths, 3),

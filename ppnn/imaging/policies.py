@@ -1,0 +1,168 @@
+"""Selection and weighting policies: which protons of a block enter an image, and with what weight.
+
+A policy maps a block of protons of one projection (:class:`ProtonBlock`: their WEPL, the
+variables cut per detector bin, the detector bin where each path crosses the reference
+plane, optional per-proton variances) to a per-proton weight array: 0 drops a proton, 1
+keeps it, any other non-negative value weights it.  The distance-driven binning
+(:func:`ppnn.imaging.ct.bin_along_paths`) adds ``weight x WEPL`` and ``weight`` per bin,
+so the projection is the weighted mean WEPL.
+
+Registered (:data:`POLICIES`):
+
+* ``none`` - every proton, weight 1;
+* ``sigma-3``, ``sigma-2``, ``sigma-1`` - robust per-bin cuts at k = 3, 2, 1 sigmas on every
+  cut variable (exactly the keep mask of :func:`ppnn.imaging.binning.robust_keep`);
+  ``sigma-K`` for any other K > 0 is accepted by :func:`policy_info` too;
+* ``inverse-variance`` - the 3-sigma keep mask times ``1 / var_WEPL`` of the proton's
+  detector bin (:func:`wepl_bin_variance_mm2`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ppnn.core.errors import PPNNError
+from ppnn.imaging.binning import robust_keep
+
+__all__ = ["ProtonBlock", "PolicyInfo", "POLICIES", "DEFAULT_POLICY", "policy_info", "policy_for_sigma",
+           "proton_weights", "cut_weights", "wepl_bin_variance_mm2"]
+
+#: the policy of ``n_sigma = 3``, the default of every image
+DEFAULT_POLICY = "sigma-3"
+
+
+@dataclass(frozen=True)
+class ProtonBlock:
+    """A block of protons of one projection, as a policy sees it.
+
+    Attributes
+    ----------
+    wepl_mm : (m,) float64
+        Water-equivalent path length of each proton, mm.
+    cuts : list of (m,) arrays
+        The variables cut per detector bin (WEPL in mm, exit-angle changes in rad).
+    bin_index : (m,) int64
+        Detector bin where the path crosses the reference plane, in ``[0, n_bins)``.
+    n_bins : int
+        Detector bins.
+    variance_mm2 : (m,) float64 or None
+        Per-proton variance (e.g. lateral path variance at the reference depth), mm^2; None: unknown.
+    """
+
+    wepl_mm: np.ndarray
+    cuts: list[np.ndarray]
+    bin_index: np.ndarray
+    n_bins: int
+    variance_mm2: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class PolicyInfo:
+    """One entry of the policy registry.
+
+    Attributes
+    ----------
+    name : str
+        Policy name (``--policy``).
+    description : str
+        One line for help texts and tables.
+    weights : callable(ProtonBlock) -> (m,) float64
+        Per-proton non-negative weights (0: dropped).
+    n_sigma : float
+        Width of the robust cut the policy applies, sigmas (0: none); the ``CTConfig.n_sigma``
+        that goes with it.
+    """
+
+    name: str
+    description: str
+    weights: Callable[[ProtonBlock], np.ndarray]
+    n_sigma: float
+
+
+def cut_weights(block: ProtonBlock, n_sigma: float) -> np.ndarray:
+    """(m,) float64 1.0 where :func:`~ppnn.imaging.binning.robust_keep` keeps a proton at ``n_sigma``, else 0.0."""
+    return robust_keep(block.bin_index, block.cuts, block.n_bins, n_sigma).astype(np.float64)
+
+
+def wepl_bin_variance_mm2(block: ProtonBlock, keep: np.ndarray) -> np.ndarray:
+    """(n_bins,) variance of the WEPL of the kept protons in each detector bin, mm^2.
+
+    The unbiased sample variance ``sum (w - mean)^2 / (n - 1)`` over the protons of the bin
+    that ``keep`` (m,) bool keeps (two passes: the bin's mean first).  A bin with fewer than two
+    kept protons or a zero variance takes the median of the other bins' variances; NaN
+    everywhere when no bin has one.
+    """
+    idx = block.bin_index[keep]
+    w = np.asarray(block.wepl_mm, dtype=np.float64)[keep]
+    n = np.bincount(idx, minlength=block.n_bins).astype(np.float64)
+    s1 = np.bincount(idx, weights=w, minlength=block.n_bins)
+    mean = s1 / np.maximum(n, 1.0)
+    ss = np.bincount(idx, weights=(w - mean[idx]) ** 2, minlength=block.n_bins)
+    var = np.full(block.n_bins, np.nan)
+    ok = n > 1
+    var[ok] = ss[ok] / (n[ok] - 1.0)
+    good = np.isfinite(var) & (var > 0)
+    var[~good] = np.median(var[good]) if good.any() else np.nan
+    return var
+
+
+def _inverse_variance(block: ProtonBlock) -> np.ndarray:
+    """3-sigma keep mask times 1 / (its bin's WEPL variance, mm^2); all kept at weight 1 without any variance."""
+    keep = robust_keep(block.bin_index, block.cuts, block.n_bins, 3.0)
+    var = wepl_bin_variance_mm2(block, keep)
+    if not np.isfinite(var).any():
+        return keep.astype(np.float64)
+    return np.where(keep, 1.0 / var[block.bin_index], 0.0)
+
+
+def _sigma_entry(k: float) -> PolicyInfo:
+    return PolicyInfo(f"sigma-{k:g}", f"robust per-bin {k:g}-sigma cuts on WEPL and exit-angle changes (weights 0/1)",
+                      lambda block: cut_weights(block, k), float(k))
+
+
+_ENTRIES: tuple[PolicyInfo, ...] = (
+    PolicyInfo("none", "no cut: every exiting proton, weight 1", lambda block: np.ones(block.bin_index.shape[0]), 0.0),
+    _sigma_entry(3.0),
+    _sigma_entry(2.0),
+    _sigma_entry(1.0),
+    PolicyInfo("inverse-variance",
+               "3-sigma cuts, then weights 1 / var(WEPL) of the proton's detector bin (inverse-variance mean)",
+               _inverse_variance, 3.0),
+)
+
+#: name -> entry, in the order of help texts
+POLICIES: dict[str, PolicyInfo] = {p.name: p for p in _ENTRIES}
+
+
+def policy_info(name: str) -> PolicyInfo:
+    """The registry entry of ``name``; ``sigma-K`` with any K > 0 is a cut at K sigmas.
+
+    Raises :class:`~ppnn.core.errors.PPNNError` (one line naming the known policies) for an unknown name.
+    """
+    if name in POLICIES:
+        return POLICIES[name]
+    if isinstance(name, str) and name.startswith("sigma-"):
+        try:
+            k = float(name[len("sigma-"):])
+        except ValueError:
+            k = float("nan")
+        if math.isfinite(k) and k > 0:
+            return _sigma_entry(k)
+    raise PPNNError(f"unknown policy {name!r}; known: {', '.join(POLICIES)} (or sigma-K, K > 0)")
+
+
+def policy_for_sigma(n_sigma: float) -> str:
+    """The policy of a plain cut width: 0 -> ``none``, K > 0 -> ``sigma-K`` (3 -> ``sigma-3``)."""
+    return "none" if float(n_sigma) == 0 else f"sigma-{float(n_sigma):g}"
+
+
+def proton_weights(name: str, block: ProtonBlock) -> np.ndarray:
+    """(m,) float64 non-negative weights of policy ``name`` for ``block`` (see :func:`policy_info`)."""
+    wt = np.asarray(policy_info(name).weights(block), dtype=np.float64)
+    if wt.shape != block.bin_index.shape or not np.all(wt >= 0):
+        raise PPNNError(f"policy {name}: weights must be (m,) and >= 0")
+    return wt
