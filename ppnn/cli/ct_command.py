@@ -82,7 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_output_arguments(parser, cut_help="cut width (default 3; with --policy, the policy's own)", out_metavar="CT.h5",
                          mha_image="rsp")
     parser.set_defaults(cut_sigma=None)  # None: not given (3, or the cut of --policy)
-    parser.add_argument("--policy", default=None, choices=list(POLICIES),
+    parser.add_argument("--policy", default=None, metavar="|".join(POLICIES),
                         help="selection/weighting of the protons per detector bin: "
                              + "; ".join(f"{p.name}: {p.description}" for p in POLICIES.values())
                              + " (default: the one of --cut-sigma, sigma-3)")
@@ -92,11 +92,13 @@ def resolve_policy(args: argparse.Namespace) -> tuple[float, str | None]:
     """(cut width in sigmas, policy name or None) from ``--cut-sigma`` and ``--policy``.
 
     Neither: 3 sigma, no policy (the cut's own).  ``--policy`` alone: its cut width.  Both: the cut
-    width must be the policy's, else :class:`PPNNError` (one line).
+    width must be the policy's, else :class:`PPNNError` (one line); so is a name not in the registry.
     """
     cut, name = args.cut_sigma, args.policy
     if name is None:
         return (3.0 if cut is None else float(cut)), None
+    if name not in POLICIES:
+        raise PPNNError(f"--policy: unknown policy {name!r}; known: {', '.join(POLICIES)}")
     info = policy_info(name)
     if cut is not None and float(cut) != info.n_sigma:
         raise PPNNError(f"--cut-sigma {float(cut):g} contradicts --policy {name} (which cuts at {info.n_sigma:g} "
