@@ -119,9 +119,9 @@ def run(args: argparse.Namespace) -> int:
     if args.source_distance_mm is not None and not args.volume:
         raise PPNNError("--source-distance-mm: only with --volume")
     args.cut_sigma, policy = resolve_policy(args)
-    if (args.tracks is not None or args.volume) and policy is not None and policy != policy_for_sigma(args.cut_sigma):
-        raise PPNNError(f"--policy {policy}: only for a slice of a simulated --phantom scan (--tracks and --volume "
-                        "take the cut policies: none, sigma-1, sigma-2, sigma-3)")
+    if args.tracks is not None and policy is not None and policy != policy_for_sigma(args.cut_sigma):
+        raise PPNNError(f"--policy {policy}: only for a simulated --phantom scan (--tracks takes the cut policies: "
+                        "none, sigma-1, sigma-2, sigma-3)")
     if args.tracks is not None:
         return _run_tracks(args)
     extra = _given(args, TRACKS_ONLY, {})

@@ -174,12 +174,14 @@ class CTVolume:
 
 
 def bin_central_pixels(u_mm: np.ndarray, v_mm: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], u0_mm: float,
-                       v0_mm: float, d_mm: float, n_sigma: float, s_w: np.ndarray, s_n: np.ndarray) -> int:
+                       v0_mm: float, d_mm: float, n_sigma: float, s_w: np.ndarray, s_n: np.ndarray, *,
+                       policy: str | None = None) -> int:
     """Bin one block of protons into the pixels ``(v, u)`` where their paths cross the central plane.
 
     ``u_mm``, ``v_mm`` (m,) crossing positions (beam-frame x and y, mm); ``w`` (m,) WEPL, mm;
     ``cuts`` (m,) variables cut per pixel; pixels ``d_mm`` square from ``(v0_mm, u0_mm)``.  Each
-    row is binned by :func:`ppnn.imaging.ct.bin_along_paths` on that one plane.  Adds to ``s_w``,
+    row is binned by :func:`ppnn.imaging.ct.bin_along_paths` on that one plane (``policy``: its
+    selection or weighting policy; None: the ``n_sigma`` cut).  Adds to ``s_w``,
     ``s_n`` (n_v, n_u) in place; returns the protons kept.
     """
     n_v = s_w.shape[0]
@@ -189,7 +191,7 @@ def bin_central_pixels(u_mm: np.ndarray, v_mm: np.ndarray, w: np.ndarray, cuts: 
     for r in np.unique(iv[(iv >= 0) & (iv < n_v)]):
         sel = iv == r
         kept += bin_along_paths(u[sel], w[sel], [c[sel] for c in cuts], 0, u0_mm, d_mm, n_sigma,
-                                s_w[r:r + 1], s_n[r:r + 1])
+                                s_w[r:r + 1], s_n[r:r + 1], policy=policy)
     return kept
 
 
@@ -300,7 +302,7 @@ def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndar
                 u = pm.positions(rows, "x")[:, d_c]
                 v = pm.positions(rows, "y")[:, d_c]
                 book["protons_kept"] += bin_central_pixels(u, v, w, cuts, u0, config.y_range_mm[0], du, cfg.n_sigma,
-                                                           s_w, s_n)
+                                                           s_w, s_n, policy=cfg.policy)
             t1 = time.perf_counter()
             book["binning_time_s"] += t1 - t2
         stack[k] = mean_projection(s_w, s_n, b * L)
