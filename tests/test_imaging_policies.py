@@ -10,6 +10,7 @@ from ppnn.core.errors import PhysicsConfigError
 from ppnn.imaging.binning import MAD_TO_SIGMA, robust_keep
 from ppnn.imaging.ct import CTConfig, bin_along_paths, make_ct, mean_projection, read_ct
 from ppnn.imaging.policies import POLICIES, ProtonBlock, policy_info, proton_weights
+from ppnn.imaging.volume import bin_central_pixels
 
 # three detector bins; bin 0 has an outlier at 130 mm, bin 2 a single proton
 WEPL = np.array([100.0, 101.0, 99.0, 100.5, 130.0, 80.0, 82.0, 81.0, 79.0, 60.0])
@@ -152,3 +153,19 @@ def test_bad_policy_is_one_line_exit_2(tmp_path, capsys, extra, needle) -> None:
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and needle in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_volume_rows_take_the_policy() -> None:
+    xs, w, cuts, u0, du, n_u = _random_block(p=1)
+    v = np.random.default_rng(9).uniform(0.0, 3.0, w.size)  # three rows of 1 mm
+    sums = {}
+    for policy in (None, "sigma-3", "inverse-variance"):
+        s_w, s_n = np.zeros((3, n_u)), np.zeros((3, n_u))
+        kept = bin_central_pixels(xs[:, 0], v, w, cuts, u0, 0.0, du, 3.0, s_w, s_n, policy=policy)
+        sums[policy] = (s_w, s_n, kept)
+    assert sums[None][0].tobytes() == sums["sigma-3"][0].tobytes() and sums[None][2] == sums["sigma-3"][2]
+    row = np.floor(v).astype(np.int64) == 1
+    s_w, s_n = np.zeros((1, n_u)), np.zeros((1, n_u))
+    bin_along_paths(xs[row], w[row], [c[row] for c in cuts], 0, u0, du, 3.0, s_w, s_n, policy="inverse-variance")
+    np.testing.assert_array_equal(sums["inverse-variance"][0][1], s_w[0])
+    np.testing.assert_array_equal(sums["inverse-variance"][1][1], s_n[0])
