@@ -79,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "8 rows of --pixel-mm), a parallel beam")
     vol.add_argument("--source-distance-mm", type=float, default=None, metavar="D",
                      help="--volume: a point source at D mm (cone beam; not yet supported)")
-    add_output_arguments(parser, cut_help="cut width (default 3; with --policy, the policy's own)", out_metavar="CT.h5",
+    add_output_arguments(parser, cut_help="cut width (default 3, or the cut of --policy)", out_metavar="CT.h5",
                          mha_image="rsp")
     parser.set_defaults(cut_sigma=None)  # None: not given (3, or the cut of --policy)
     parser.add_argument("--policy", default=None, metavar="|".join(POLICIES),
