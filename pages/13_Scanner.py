@@ -98,7 +98,7 @@ cut = m2.radio("Cut", list(scanner_view.CUTS), horizontal=True, key="scanner_cut
 res = None
 with panels.user_errors("RMSE"):
     res = cached.scanner_rmse((base, edit, protons, seed, physics), ts, tuple(methods), cut,
-                              str(ctx.settings.shipped_model_dir or ctx.settings.model_dir), ctx.settings.n_boot)
+                              str(scanner_view.COMPARISON_MODELS_DIR), ctx.settings.n_boot)
 if res is not None:
     view, models, degradation = res
     missing = [scanner_view.METHOD_LABELS[m] for m in methods if m.startswith("ppnn") and m not in models]

@@ -30,7 +30,7 @@ def app_env(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     root = tmp_path_factory.mktemp("ppnn_scanner")
     for k, v in {"PPNN_APP_DATA_DIR": str(root / "tracks"), "PPNN_APP_MODEL_DIR": str(root / "models"),
-                 "PPNN_APP_BENCH_DIR": str(root / "bench"), "PPNN_APP_N_BOOT": "4", "PPNN_APP_SHIPPED_MODELS": "1",
+                 "PPNN_APP_BENCH_DIR": str(root / "bench"), "PPNN_APP_N_BOOT": "4",
                  "PPNN_APP_DATASETS": "water200_full"}.items():
         mp.setenv(k, v)
     yield

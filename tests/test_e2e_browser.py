@@ -782,7 +782,7 @@ def test_scan_page(ui):
     """Scan: a small Dask job on a LocalCluster of one worker process with every control (stored stages,
     a kept output folder); one progress bar per stage and the loopback dashboard link while it runs; the
     result figure and its files; then a bad scheduler address is one message."""
-    ui.goto("Cluster run", chart=False)
+    ui.goto("Cluster_run", chart=False)
     ui.number("scan_protons", 3000, submit=False)
     ui.radio("scan_physics", "em")
     ui.select("scan_method", "slp")

@@ -24,7 +24,7 @@ from ppnn.analysis import style
 from ppnn.analysis.figure_views import FigureView
 from ppnn.analysis.rmse import rmse_vs_depth_figure
 from ppnn.core.errors import ModelError, PPNNError
-from ppnn.nn.shipped import list_shipped_models, select_shipped_model
+from ppnn.nn.shipped import SHIPPED_MODELS_DIR, list_shipped_models, select_shipped_model
 from ppnn.sim.phantom import water_phantom
 from ppnn.sim.scanner import (BEAM_KINDS, SCANNER_NAMES, BeamShape, EnergyDetector, Scanner, TrackerPlane,
                               load_scanner)
@@ -42,6 +42,7 @@ __all__ = [
     "ENERGY_MEV",
     "THICKNESS_MM",
     "SWEEPS_CSV",
+    "COMPARISON_MODELS_DIR",
     "ScannerEdit",
     "edit_defaults",
     "build_scanner",
@@ -72,6 +73,9 @@ SWEEP_METRICS: dict[str, str] = {"mean_rmse_mm": "mean over depth", "entry_rmse_
 ENERGY_MEV = 200.0
 THICKNESS_MM = 200.0
 #: the sweep table of docs/scanner.md ("Sweeps"), package data of ppnn.app (``ppnn/app/data/scanner_sweeps.csv``)
+#: the models the page compares: the shipped ones (the only models trained on a scanner's measurement,
+#: beside the ideal-data PPNN they are compared with), whatever the user's model folder holds
+COMPARISON_MODELS_DIR: Path = SHIPPED_MODELS_DIR
 SWEEPS_CSV: Path = Path(str(resources.files("ppnn.app").joinpath("data", "scanner_sweeps.csv")))
 
 
