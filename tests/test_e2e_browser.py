@@ -712,6 +712,9 @@ def test_scanner_page(ui):
         ui.select(key, option)
 
     ui.goto("Scanner")
+    # the four charts are drawn one after another once the run is over: wait for the fourth
+    ui.page.wait_for_function("document.querySelectorAll('div.stPlotlyChart .js-plotly-plot').length >= 4",
+                              timeout=120_000)
     assert len(json.loads(ui.traces())) == 4  # RMSE vs depth, degradation, tracker sweep, divergence
     ui.download_all()
     before = ui.traces()
