@@ -138,21 +138,15 @@ def _estimators(ts, methods: list[str], args: argparse.Namespace) -> tuple[dict,
     ests, why = {}, {}
     for m in methods:
         model_dir = None
-        if m == "ppnn-plus":  # the rule of `reconstruct --method ppnn-plus`: the set's shipped PPNN+
+        if m in ("ppnn", "ppnn-plus"):
+            # PPNN+: the set's shipped PPNN+ (the rule of `reconstruct --method ppnn-plus`);
+            # PPNN: the study's pairing, the full-physics network on every set
+            rule = {"arch": "ppnn-plus"} if m == "ppnn-plus" else {"pairing": "study"}
             try:
                 model_dir = select_shipped_model(energy_MeV=ts.meta.energy_MeV, z_mm=ts.z_mm, phantom=ts.meta.phantom,
-                                                 physics=ts.meta.physics, models_dir=Path(args.model_dir),
-                                                 arch="ppnn-plus")
+                                                 physics=ts.meta.physics, models_dir=Path(args.model_dir), **rule)
             except PPNNError as exc:
-                why[m] = f"no PPNN+: {exc}"
-                continue
-        if m == "ppnn":  # the study's pairing: the full-physics network on every set
-            try:
-                model_dir = select_shipped_model(energy_MeV=ts.meta.energy_MeV, z_mm=ts.z_mm, phantom=ts.meta.phantom,
-                                                 physics=ts.meta.physics, models_dir=Path(args.model_dir),
-                                                 pairing="study")
-            except PPNNError as exc:
-                why[m] = f"no PPNN: {exc}"
+                why[m] = f"no {'PPNN+' if m == 'ppnn-plus' else 'PPNN'}: {exc}"
                 continue
         try:
             ests[m], _ = estimator_for_tracks(m, ts, model=model_dir)
