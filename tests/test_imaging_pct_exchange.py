@@ -121,6 +121,7 @@ def _write_image(path, array, ttype):
     ("text", "ITK cannot read"),
     ("noname", "cannot tell the run"),
     ("backward", "does not point along \\+w"),
+    ("truncated", "data not read completely"),
 ])
 def test_malformed_pair_files_are_one_line_and_exit_2(tmp_path, capsys, case, message):
     good = np.zeros((4, 5, 3), np.float32)
@@ -135,6 +136,10 @@ def test_malformed_pair_files_are_one_line_and_exit_2(tmp_path, capsys, case, me
     elif case == "noname":
         p = tmp_path / "pairs.mhd"
         write_pair_file(p, good)
+    elif case == "truncated":  # the .raw cut short: ITK's own complaint comes back inside our one line
+        write_pair_file(p, good)
+        raw = p.with_suffix(".raw")
+        raw.write_bytes(raw.read_bytes()[:100])
     else:
         good[1, 3, 2] = -1.0
         write_pair_file(p, good)

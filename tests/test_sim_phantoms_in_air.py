@@ -224,6 +224,9 @@ def test_cli_bad_phantoms_one_line_exit_2(command: str, tmp_path, capsys: pytest
     broken.write_bytes(b"garbage")
     cases = [(str(get_testdata_file("MR_small.dcm")), "not a CT image (Modality MR)"),
              (str(broken), "broken.dcm"), ("ctp405", "unknown voxel phantom 'ctp405'")]
+    binary = tmp_path / "tracks.json"  # a binary file where a phantom file is expected
+    binary.write_bytes(b"\x89HDF\r\n\x1a\n\x00")
+    cases.append((str(binary), "not a text file"))
     for phantom, message in cases:
         out = tmp_path / f"{command}.h5"
         assert main([command, "--phantom", phantom, "--protons", "1000", "--out", str(out), "--no-progress"]) == 2

@@ -23,10 +23,13 @@ Units: mm, MeV (as PCT and GATE).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
+import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +90,24 @@ def carries_wepl(pairs: np.ndarray) -> bool:
     return bool(pairs.shape[0] > 0 and np.all(pairs[:, 4, 0] == 0))
 
 
+@contextlib.contextmanager
+def _stderr_captured() -> Iterator[list[str]]:
+    """Collect what C++ code (ITK's MetaIO) writes to file descriptor 2 while the block runs; the
+    yielded list holds those lines afterwards, so a refusal is one line of ours quoting ITK's reason."""
+    lines: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            lines += tmp.read().decode("utf-8", "replace").splitlines()
+
+
 def read_pair_file(path: str | os.PathLike) -> np.ndarray:
     """The (N, 5, 3) float32 array of one pair file.
 
@@ -95,11 +116,14 @@ def read_pair_file(path: str | os.PathLike) -> np.ndarray:
     import itk
 
     where = f"{path}: "
-    try:
-        image = itk.imread(str(path))
-    except (RuntimeError, OSError) as exc:
-        first = next((s for s in str(exc).splitlines() if s.strip()), type(exc).__name__)
-        raise PairFileError(f"{where}ITK cannot read it as a MetaImage ({first.strip()[:160]})") from None
+    with _stderr_captured() as said:
+        try:
+            image = itk.imread(str(path))
+        except (RuntimeError, OSError):
+            image = None
+    if image is None:
+        why = next((s.strip() for s in said if s.strip()), "")
+        raise PairFileError(f"{where}ITK cannot read it as a MetaImage" + (f" ({why[:160]})" if why else ""))
     pixel, dim = itk.template(image)[1]
     if dim != 2 or "Vector" not in str(pixel) or itk.template(pixel)[1] != (itk.F, 3):
         raise PairFileError(f"{where}pixel type {pixel} in {dim} dimensions; a pair file is "

@@ -503,6 +503,9 @@ def load_phantom_file(path: str | os.PathLike) -> VoxelPhantom:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise PhysicsConfigError(f"phantom file {p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise PhysicsConfigError(f"phantom file {p}: not a text file (a phantom is a shipped name, a TOML or "
+                                 "JSON file, a DICOM CT file or a folder of one)") from None
     try:
         if p.suffix == ".json":
             data = json.loads(text)
