@@ -146,3 +146,15 @@ def test_density_scaled_material_names() -> None:
         get_material("NOPE@1.0")
     with pytest.raises(PhysicsConfigError, match="density must be > 0"):
         material_at_density("G4_WATER", -1.0)
+
+
+@pytest.mark.parametrize("base, specific_gravity, rel_electron_density", [
+    # Catphan 503 manual (The Phantom Laboratory), CTP404 inserts: specific gravity / relative electron density
+    ("PMP", 0.83, 0.853), ("G4_POLYETHYLENE", 0.92, 0.945), ("G4_POLYSTYRENE", 1.03, 0.998),
+    ("G4_PLEXIGLASS", 1.18, 1.147), ("G4_POLYOXYMETHYLENE", 1.42, 1.363), ("G4_TEFLON", 2.16, 1.868),
+])
+def test_ctp404_insert_electron_densities_match_the_vendor(base, specific_gravity, rel_electron_density):
+    m = material_at_density(base, specific_gravity)
+    water = get_material("G4_WATER")
+    assert m.electron_density_per_mm3 / water.electron_density_per_mm3 == pytest.approx(rel_electron_density,
+                                                                                          rel=0.01)
