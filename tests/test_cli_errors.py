@@ -216,6 +216,8 @@ SPECS: dict[str, tuple[list[str], dict[str, str]]] = {
                     "--no-progress"], {"tracks": "tracks", "model": "model", "mha": "out_file", "out": "out_file"}),
     "ct": (["ct", "--protons", "100", "--angles", "2", "--model", "{model}", "--mha", "{mha}", "--out", "{out}",
             "--no-progress"], {"model": "model", "mha": "out_file", "out": "out_file"}),
+    "dose": (["dose", "--protons", "100", "--angles", "2", "--out", "{outdir}", "--no-progress"],
+             {"outdir": "out_dir"}),
     "export-pct": (["export-pct", "--tracks", "{tracks}", "--out", "{out}"], {"tracks": "tracks", "out": "out_file"}),
     "import-pct": (["import-pct", "{pairs}", "--out", "{out}"], {"pairs": "pairs", "out": "out_file"}),
     # a variant of a command: "COMMAND --option" (the command is the first word)

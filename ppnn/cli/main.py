@@ -39,6 +39,7 @@ COMMANDS: dict[str, str] = {
     "report": "ppnn.cli.report_command",
     "bench": "ppnn.cli.bench_command",
     "radiograph": "ppnn.cli.radiograph_command", "ct": "ppnn.cli.ct_command",
+    "dose": "ppnn.cli.dose_command",
     "scan": "ppnn.cli.scan_command",
     "export-pct": "ppnn.cli.export_pct_command",
     "import-pct": "ppnn.cli.import_pct_command",

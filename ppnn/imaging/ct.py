@@ -315,20 +315,20 @@ def _dd_accumulate(xs, w, weight, u0, inv_du, s_w, s_n):  # pragma: no cover - c
 
 def bin_along_paths(xs: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], d_c: int, u0_mm: float, du_mm: float,
                     n_sigma: float, s_w: np.ndarray, s_n: np.ndarray, *, policy: str | None = None,
-                    variance_mm2: np.ndarray | None = None) -> int:
+                    variance_mm2: np.ndarray | None = None, nuclear: np.ndarray | None = None) -> int:
     """Distance-driven binning of one block of protons of one projection; returns the protons kept (weight > 0).
 
     ``xs`` (m, P) path positions (beam-frame lateral, mm) at the P depth planes; ``w`` (m,) WEPL, mm;
     ``cuts`` the (m,) variables cut per detector bin (the bin where the path crosses plane ``d_c``);
     bins start at ``u0_mm``, ``du_mm`` wide.  Each proton's weight: policy ``policy``
-    (:func:`ppnn.imaging.policies.proton_weights`, with the per-proton ``variance_mm2`` (m,) mm^2 when
-    given), or, with ``policy`` None, 1/0 from the robust ``n_sigma`` cut
+    (:func:`ppnn.imaging.policies.proton_weights`, with the per-proton ``variance_mm2`` (m,) mm^2 and
+    the Monte Carlo's ``nuclear`` (m,) flags when given), or, with ``policy`` None, 1/0 from the robust ``n_sigma`` cut
     (:func:`ppnn.imaging.policies.cut_weights`).  Adds ``weight x WEPL`` to ``s_w`` (P, n_u) and
     ``weight`` to ``s_n`` (P, n_u) in place (weights 0/1: WEPL sums and counts, bit for bit).
     """
     n_u = s_w.shape[1]
     ic = np.clip(np.floor((xs[:, d_c] - u0_mm) / du_mm).astype(np.int64), 0, n_u - 1)
-    block = ProtonBlock(w, cuts, ic, n_u, variance_mm2)
+    block = ProtonBlock(w, cuts, ic, n_u, variance_mm2, nuclear)
     weight = cut_weights(block, n_sigma) if policy is None else proton_weights(policy, block)
     _dd_accumulate(np.ascontiguousarray(xs), w, weight, u0_mm, 1.0 / du_mm, s_w, s_n)
     return int(np.count_nonzero(weight))
@@ -431,7 +431,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
                 r.t_paths += time.perf_counter() - t2
                 t2 = time.perf_counter()
                 r.n_kept += bin_along_paths(xs, w, cuts, r.d_c, u0, du, config.n_sigma, r.s_w, r.s_n,
-                                             policy=config.policy)
+                                             policy=config.policy, nuclear=rows.get("nuclear"))
                 r.t_bin += time.perf_counter() - t2
             t1 = time.perf_counter()
         t_sim += time.perf_counter() - t1

@@ -10,6 +10,9 @@
   (:func:`radiograph_edge_esf`) or, for a CT slice, from the pixels' values against
   their distance to a round insert's centre (the oversampled radial ESF,
   :func:`ct_radial_esf`).
+* :func:`roi_noise_percent` - RSP noise: the relative standard deviation in a uniform disc.
+* :func:`insert_edge_sigma_mm` - the erf-fit Gaussian blur of a round insert's edge;
+  :func:`sigma_for_mtf10_mm` the blur of a Gaussian LSF with a given MTF10.
 * :func:`error_map` - image minus truth.
 * :func:`mean_ci` - mean and a Student-t confidence interval over independent seeds.
 * :func:`write_mha` - MetaImage (``.mha``: text header + raw little-endian data in one
@@ -36,6 +39,9 @@ __all__ = [
     "mtf10_lp_cm",
     "edge_fit_sigma_mm",
     "gaussian_mtf10_lp_cm",
+    "sigma_for_mtf10_mm",
+    "roi_noise_percent",
+    "insert_edge_sigma_mm",
     "radiograph_edge_esf",
     "ct_radial_esf",
     "error_map",
@@ -141,6 +147,45 @@ def edge_fit_sigma_mm(x_mm: np.ndarray, esf: np.ndarray) -> tuple[float, float]:
 def gaussian_mtf10_lp_cm(sigma_mm: float) -> float:
     """MTF10 (lp/cm) of a Gaussian LSF of ``sigma_mm``: ``sqrt(ln 10 / 2) / (pi sigma)``."""
     return 10.0 * math.sqrt(math.log(10.0) / 2.0) / (math.pi * sigma_mm)
+
+
+def sigma_for_mtf10_mm(mtf10_lp_cm: float) -> float:
+    """The Gaussian LSF sigma (mm) whose MTF10 is ``mtf10_lp_cm``: the inverse of :func:`gaussian_mtf10_lp_cm`."""
+    if not (math.isfinite(mtf10_lp_cm) and mtf10_lp_cm > 0):
+        raise PPNNError(f"MTF10 must be > 0 lp/cm, got {mtf10_lp_cm!r}")
+    return 10.0 * math.sqrt(math.log(10.0) / 2.0) / (math.pi * mtf10_lp_cm)
+
+
+def roi_noise_percent(image: np.ndarray, rsp_true: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray,
+                      center_xz_mm: tuple[float, float], radius_mm: float) -> float:
+    """RSP noise, %: ``100 x std / mean`` of ``image`` (nz, nx) in the disc of ``radius_mm`` at ``center_xz_mm``.
+
+    The disc must hold pixels and be uniform in ``rsp_true`` (peak-to-peak below 1e-6); otherwise
+    :class:`~ppnn.core.errors.PPNNError` (the standard deviation would measure structure, not noise).
+    """
+    zz, xx = np.meshgrid(z_mm, x_mm, indexing="ij")
+    roi = (xx - center_xz_mm[0]) ** 2 + (zz - center_xz_mm[1]) ** 2 < radius_mm * radius_mm
+    if not roi.any():
+        raise PPNNError(f"noise ROI of {radius_mm:g} mm at {center_xz_mm} holds no pixel of the image")
+    if float(np.ptp(rsp_true[roi])) > 1e-6:
+        raise PPNNError(f"noise ROI of {radius_mm:g} mm at {center_xz_mm} is not uniform in the truth")
+    v = np.asarray(image, dtype=np.float64)[roi]
+    return float(100.0 * v.std(ddof=1) / v.mean())
+
+
+def insert_edge_sigma_mm(image: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray, phantom: VoxelPhantom,
+                         material: str) -> float:
+    """The erf-fit Gaussian sigma (mm) of the radial edge of the insert of ``material``
+    (:func:`ct_radial_esf` out to twice its radius in 0.1 mm bins, then :func:`edge_fit_sigma_mm`).
+
+    Raises :class:`~ppnn.core.errors.PPNNError` when the phantom has no such insert.
+    """
+    ins = next((p for p in phantom.labelled("insert:") if isinstance(p, Cylinder) and p.material == material), None)
+    if ins is None:
+        raise PPNNError(f"phantom {phantom.name} has no insert of {material}")
+    r, esf = ct_radial_esf(image, x_mm, z_mm, (ins.center_mm[0], ins.center_mm[2]), r_max_mm=2 * ins.radius_mm,
+                           bin_mm=0.1)
+    return edge_fit_sigma_mm(r, esf)[0]
 
 
 def radiograph_edge_esf(profile_x_mm: np.ndarray, profile: np.ndarray, edge_x_mm: float,

@@ -14,7 +14,9 @@ Registered (:data:`POLICIES`):
   cut variable (exactly the keep mask of :func:`ppnn.imaging.binning.robust_keep`);
   ``sigma-K`` for any other K > 0 is accepted by :func:`policy_info` too;
 * ``inverse-variance`` - the 3-sigma keep mask times ``1 / var_WEPL`` of the proton's
-  detector bin (:func:`wepl_bin_variance_mm2`).
+  detector bin (:func:`wepl_bin_variance_mm2`);
+* ``oracle`` - the Monte Carlo's truth: every proton without a nuclear interaction, weight 1
+  (not available in a measurement; the selection bound of the dose study).
 """
 
 from __future__ import annotations
@@ -51,6 +53,8 @@ class ProtonBlock:
         Detector bins.
     variance_mm2 : (m,) float64 or None
         Per-proton variance (e.g. lateral path variance at the reference depth), mm^2; None: unknown.
+    nuclear : (m,) bool or None
+        The Monte Carlo's truth: the proton had a nuclear interaction (None: not known, e.g. measured data).
     """
 
     wepl_mm: np.ndarray
@@ -58,6 +62,7 @@ class ProtonBlock:
     bin_index: np.ndarray
     n_bins: int
     variance_mm2: np.ndarray | None = None
+    nuclear: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -119,6 +124,13 @@ def _inverse_variance(block: ProtonBlock) -> np.ndarray:
     return np.where(keep, 1.0 / var[block.bin_index], 0.0)
 
 
+def _oracle(block: ProtonBlock) -> np.ndarray:
+    """1.0 for the protons without a nuclear interaction (the Monte Carlo's flag), 0.0 for the others."""
+    if block.nuclear is None:
+        raise PPNNError("policy oracle needs the Monte Carlo's nuclear-interaction flag (simulated protons only)")
+    return np.where(np.asarray(block.nuclear, dtype=bool), 0.0, 1.0)
+
+
 def _sigma_entry(k: float) -> PolicyInfo:
     return PolicyInfo(f"sigma-{k:g}", f"robust per-bin {k:g}-sigma cuts on WEPL and exit-angle changes (weights 0/1)",
                       lambda block: cut_weights(block, k), float(k))
@@ -132,6 +144,8 @@ _ENTRIES: tuple[PolicyInfo, ...] = (
     PolicyInfo("inverse-variance",
                "3-sigma cuts, then weights 1 / var(WEPL) of the proton's detector bin (inverse-variance mean)",
                _inverse_variance, 3.0),
+    PolicyInfo("oracle", "Monte Carlo truth: every proton without a nuclear interaction (simulations only)",
+               _oracle, 0.0),
 )
 
 #: name -> entry, in the order of help texts

@@ -1,0 +1,213 @@
+"""The equal-dose study: the dose an estimator x policy needs for a given RSP noise at matched resolution.
+
+Input: fluence series (:func:`ppnn.imaging.dose_series.make_dose_series`), one per seed, of the same
+scan settings.  Per method x policy and seed:
+
+1. **Matched resolution.**  The full-count image's insert edge has an erf-fit blur ``sigma_e``;
+   the target MTF10 ``f`` is a Gaussian blur ``sigma_f`` (:func:`~ppnn.imaging.fom.sigma_for_mtf10_mm`).
+   A Gaussian post-smoothing of ``s = sqrt(sigma_f^2 - sigma_e^2)`` brings the image to exactly that
+   MTF10 (Gaussian blurs add in quadrature), so a sharper path can be smoothed more and so be less
+   noisy.  ``sigma_e > sigma_f``: the resolution goal is out of reach at any dose.
+2. **Noise against dose.**  The RSP noise at that smoothing (interpolated along the series' smoothing
+   widths) at every count.
+3. **The dose needed** for noise at most ``target_noise_percent`` (:func:`needed_dose`): interpolated
+   inside the series; beyond its highest count, the counting law ``noise ~ dose^-1/2`` from that count
+   (flagged ``extrapolated``).  Not a power law fitted to all counts: at the smallest subsets the per-bin
+   cuts see a handful of protons per bin and pass outliers, so the noise falls faster than the counting
+   law there (slopes near -0.8 at 1e5 to 1e6 protons) and a fitted slope would promise too little dose.
+
+Then, over the seeds: Student-t CIs of the needed dose and of its change against the reference
+(default the MLP with 3-sigma cuts), paired by seed (every method sees the same protons).
+:func:`answer_sentence` turns the summary into the study's answer.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ppnn import __version__
+from ppnn.core.errors import PPNNError
+from ppnn.core.jsonable import to_jsonable
+from ppnn.imaging.ct import CTConfig
+from ppnn.imaging.dose_series import DoseSeriesConfig, default_counts, make_dose_series
+from ppnn.imaging.fom import gaussian_mtf10_lp_cm, mean_ci, sigma_for_mtf10_mm
+from ppnn.io.atomic import write_text_atomic
+
+__all__ = ["DOSE_SCHEMA", "REFERENCE", "REALISTIC_POLICIES", "run_dose_series", "needed_dose", "dose_study_summary",
+           "answer_sentence", "dose_results", "write_dose_results", "read_dose_results"]
+
+DOSE_SCHEMA = "ppnn-dose/1"
+#: the reference of every comparison: the MLP with 3-sigma cuts
+REFERENCE = ("mlp", "sigma-3")
+#: policies a measurement can use (``oracle`` needs the Monte Carlo's truth)
+REALISTIC_POLICIES = ("none", "sigma-1", "sigma-2", "sigma-3", "inverse-variance")
+
+
+def run_dose_series(phantom: str, *, seed: int, n_protons: int, n_angles: int, pixel_mm: float,
+                    methods: Sequence[str], policies: Sequence[str], levels: int = 5, energy_MeV: float = 200.0,
+                    physics: str = "full", progress: Callable[[int, int], None] | None = None) -> dict:
+    """One seed's fluence series of ``phantom`` (counts log-spaced from 1e5 to ``n_protons``); JSON-able.
+
+    Raises :class:`~ppnn.core.errors.PhysicsConfigError` for bad settings (one line)."""
+    ct = CTConfig(phantom=phantom, n_protons=n_protons, n_angles=n_angles, seed=seed, pixel_mm=pixel_mm,
+                  energy_MeV=energy_MeV, physics=physics)
+    cfg = DoseSeriesConfig(ct, methods=tuple(methods), policies=tuple(policies),
+                           counts=default_counts(n_protons, levels=levels))
+    return to_jsonable(make_dose_series(cfg, progress=progress))
+
+
+def needed_dose(dose_mGy: np.ndarray, noise_percent: np.ndarray, target_noise_percent: float) -> dict:
+    """The dose at which the noise of a series reaches ``target_noise_percent``.
+
+    Inside the series' noise range: log-log interpolation between the two bracketing counts.  Beyond it:
+    the counting law ``noise ~ dose^-1/2`` from the nearest end (the highest count when more dose is needed),
+    flagged ``extrapolated``.  ``exponent``: the measured log-log slope between the two highest counts
+    (-0.5 for pure counting noise).  Raises :class:`PPNNError` with fewer than two finite points.
+    """
+    d, n = np.asarray(dose_mGy, float), np.asarray(noise_percent, float)
+    ok = np.isfinite(d) & np.isfinite(n) & (d > 0) & (n > 0)
+    d, n = d[ok], n[ok]
+    if d.size < 2:
+        raise PPNNError("needed_dose: fewer than two finite (dose, noise) points")
+    order = np.argsort(d)
+    ld, ln, lt = np.log(d[order]), np.log(n[order]), math.log(target_noise_percent)
+    slope = float((ln[-1] - ln[-2]) / (ld[-1] - ld[-2]))
+    if lt < ln[-1]:  # quieter than the full count: the counting law from the highest count
+        return {"dose_mGy": float(math.exp(ld[-1] + 2.0 * (ln[-1] - lt))), "exponent": slope, "extrapolated": True}
+    if lt > ln[0]:  # noisier than the smallest subset
+        return {"dose_mGy": float(math.exp(ld[0] + 2.0 * (ln[0] - lt))), "exponent": slope, "extrapolated": True}
+    for i in range(ld.size - 1, 0, -1):  # the highest bracketing pair (the noise may not fall monotonically)
+        lo, hi = sorted((ln[i - 1], ln[i]))
+        if lo <= lt <= hi and ln[i] != ln[i - 1]:
+            t = (lt - ln[i - 1]) / (ln[i] - ln[i - 1])
+            return {"dose_mGy": float(math.exp(ld[i - 1] + t * (ld[i] - ld[i - 1]))), "exponent": slope,
+                    "extrapolated": False}
+    return {"dose_mGy": float(math.exp(ld[-1])), "exponent": slope, "extrapolated": False}
+
+
+def _ci(values: Sequence[float]) -> dict:
+    m, lo, hi = mean_ci(np.asarray(values, float))
+    return {"values": [float(v) for v in values], "mean": m, "ci95": [lo, hi]}
+
+
+def _per_seed(s: dict, method: str, policy: str, sigma_f: float, target: float) -> dict:
+    """One seed's figures of ``method`` x ``policy`` (see the module docstring)."""
+    pts = sorted((p for p in s["points"] if p["method"] == method and p["policy"] == policy),
+                 key=lambda p: p["protons"])
+    if not pts:
+        raise PPNNError(f"series of seed {s['seed']} has no {method} x {policy}")
+    smooth = np.asarray(s["smoothing_mm"], float)
+    sigma_e = float(pts[-1]["edge_sigma_mm"][0])
+    reach = sigma_e <= sigma_f
+    s_need = math.sqrt(sigma_f**2 - sigma_e**2) if reach else 0.0
+    s_need = min(s_need, float(smooth[-1]))
+    noise = np.array([np.interp(s_need, smooth, p["noise_percent"]) for p in pts])
+    dose = np.array([p["dose_mean_mGy"] for p in pts])
+    fit = needed_dose(dose, noise, target) if reach else {"dose_mGy": math.inf, "exponent": math.nan,
+                                                          "extrapolated": False}
+    return {"sigma_edge_mm": sigma_e, "mtf10_lp_cm": gaussian_mtf10_lp_cm(sigma_e), "smoothing_mm": s_need,
+            "mtf10_smoothed_lp_cm": gaussian_mtf10_lp_cm(float(np.interp(s_need, smooth, pts[-1]["edge_sigma_mm"]))),
+            "dose_mGy": dose.tolist(), "protons": [p["protons"] for p in pts], "noise_percent": noise.tolist(),
+            "noise_unsmoothed_percent": [p["noise_percent"][0] for p in pts],
+            "mean_abs_rsp_error_percent": pts[-1]["mean_abs_rsp_error_percent"],
+            "kept_fraction": pts[-1]["protons_kept"] / pts[-1]["protons"], "reachable": reach, **{
+                f"fit_{k}": v for k, v in fit.items()}}  # fmt: skip
+
+
+def dose_study_summary(series: Sequence[dict], *, target_noise_percent: float = 1.0,
+                       target_mtf10_lp_cm: float = 5.0, reference: tuple[str, str] = REFERENCE) -> dict:
+    """Per method x policy over the seeds of ``series``: the figures of :func:`_per_seed` with CIs,
+    the needed dose and its change (%) against ``reference``, paired by seed."""
+    if not series:
+        raise PPNNError("dose_study_summary: no series")
+    sigma_f = sigma_for_mtf10_mm(target_mtf10_lp_cm)
+    first = series[0]
+    rows = []
+    ref = [_per_seed(s, *reference, sigma_f, target_noise_percent) for s in series]
+    for m in first["methods"]:
+        for p in first["policies"]:
+            per = [_per_seed(s, m, p, sigma_f, target_noise_percent) for s in series]
+            change = [100.0 * (a["fit_dose_mGy"] / r["fit_dose_mGy"] - 1.0) for a, r in zip(per, ref)]
+            rows.append({
+                "method": m, "policy": p, "realistic": m != "true" and p in REALISTIC_POLICIES,
+                "reachable": all(q["reachable"] for q in per),
+                "extrapolated": any(q["fit_extrapolated"] for q in per),
+                "dose_needed_mGy": _ci([q["fit_dose_mGy"] for q in per]),
+                "dose_change_percent": _ci(change),
+                "noise_exponent": _ci([q["fit_exponent"] for q in per]),
+                **{k: _ci([q[k] for q in per]) for k in ("mtf10_lp_cm", "mtf10_smoothed_lp_cm", "smoothing_mm",
+                                                          "mean_abs_rsp_error_percent", "kept_fraction")},
+                "curve": {"dose_mGy": np.mean([q["dose_mGy"] for q in per], axis=0).tolist(),
+                          "protons": per[0]["protons"],
+                          "noise_percent": [_ci(v) for v in np.array([q["noise_percent"] for q in per]).T],
+                          "noise_unsmoothed_percent": [_ci(v) for v in
+                                                       np.array([q["noise_unsmoothed_percent"] for q in per]).T]},
+            })  # fmt: skip
+    return {"target_noise_percent": target_noise_percent, "target_mtf10_lp_cm": target_mtf10_lp_cm,
+            "target_sigma_mm": sigma_f, "reference": list(reference), "seeds": [s["seed"] for s in series],
+            "rows": rows}
+
+
+def _fmt_change(row: dict) -> str:
+    c = row["dose_change_percent"]
+    m, (lo, hi) = c["mean"], c["ci95"]
+    word = "less" if m < 0 else "more"
+    return f"{abs(m):.0f} % {word} dose (95 % CI {-hi:+.0f} to {-lo:+.0f} % saved)"
+
+
+def answer_sentence(summary: dict) -> str:
+    """The study's answer in words, from :func:`dose_study_summary` (best realistic policy per estimator)."""
+    rows = summary["rows"]
+    ref = f"the MLP with {summary['reference'][1]} cuts"
+    target = (f"RSP noise {summary['target_noise_percent']:g} % at MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm")
+    parts = []
+    for m in dict.fromkeys(r["method"] for r in rows if r["method"] not in ("mlp", "true")):
+        cand = [r for r in rows if r["method"] == m and r["realistic"] and r["reachable"]]
+        if not cand:
+            parts.append(f"{m} reaches MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm with no policy")
+            continue
+        best = min(cand, key=lambda r: r["dose_needed_mGy"]["mean"])
+        parts.append(f"{m} with policy {best['policy']} needs {_fmt_change(best)}")
+    bound = [r for r in rows if r["method"] == "true" and r["reachable"]]
+    text = f"For the same {target}, " + "; ".join(parts) + f" than {ref}."
+    if bound:
+        b = min(bound, key=lambda r: r["dose_needed_mGy"]["mean"])
+        text += f" The bound, the true path with policy {b['policy']}, needs {_fmt_change(b)}."
+    moon = [r for r in rows if r["realistic"] and r["dose_change_percent"]["ci95"][1] <= -20.0]
+    text += (" Some realistic estimator x policy saves at least 20 % with a CI that excludes 0: "
+             + ", ".join(f"{r['method']} x {r['policy']}" for r in moon) + "." if moon else
+             " No realistic estimator x policy saves 20 % with a CI that excludes 0.")
+    if any(r["extrapolated"] for r in rows):
+        text += (" Needed doses beyond the simulated counts are extrapolated from the highest count along the "
+                 "counting law (noise ~ dose^-1/2).")
+    return text
+
+
+def dose_results(series: Sequence[dict], **extra) -> dict:
+    """The results file's content: the series, their summary and the answer (``extra`` keys added)."""
+    summary = dose_study_summary(series)
+    return to_jsonable({"schema": DOSE_SCHEMA, "software_version": __version__, "series": list(series),
+                        "summary": summary, "answer": answer_sentence(summary), **extra})
+
+
+def write_dose_results(path: str | os.PathLike, results: dict) -> None:
+    """Write ``results`` as JSON atomically (parent folders created)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(results, indent=1, allow_nan=True) + "\n")
+
+
+def read_dose_results(path: str | os.PathLike) -> dict:
+    """Read a results file of :func:`write_dose_results`; one-line :class:`PPNNError` if it is not one."""
+    try:
+        d = json.loads(open(path, encoding="utf-8").read())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise PPNNError(f"{path}: not a dose results file ({type(e).__name__})") from None
+    if not isinstance(d, dict) or d.get("schema") != DOSE_SCHEMA:
+        raise PPNNError(f"{path}: not a dose results file (schema is not {DOSE_SCHEMA})")
+    return d
