@@ -33,8 +33,8 @@ def _keep_by_hand(k: float) -> np.ndarray:
 
 
 def test_registry_lists_the_policies() -> None:
-    assert list(POLICIES) == ["none", "sigma-3", "sigma-2", "sigma-1", "inverse-variance"]
-    assert [POLICIES[n].n_sigma for n in POLICIES] == [0.0, 3.0, 2.0, 1.0, 3.0]
+    assert list(POLICIES) == ["none", "sigma-3", "sigma-2", "sigma-1", "inverse-variance", "oracle"]
+    assert [POLICIES[n].n_sigma for n in POLICIES] == [0.0, 3.0, 2.0, 1.0, 3.0, 0.0]
     assert policy_info("sigma-2.5").n_sigma == 2.5
 
 

@@ -39,10 +39,12 @@ from ppnn.imaging.dose_series import DoseSeriesConfig, default_counts, make_dose
 from ppnn.imaging.fom import gaussian_mtf10_lp_cm, mean_ci, sigma_for_mtf10_mm
 from ppnn.io.atomic import write_text_atomic
 
-__all__ = ["DOSE_SCHEMA", "REFERENCE", "REALISTIC_POLICIES", "run_dose_series", "needed_dose", "dose_study_summary",
+__all__ = ["DOSE_SCHEMA", "SHIPPED_DOSE_RESULTS", "REFERENCE", "REALISTIC_POLICIES", "run_dose_series", "needed_dose", "dose_study_summary",
            "answer_sentence", "dose_results", "write_dose_results", "read_dose_results"]
 
 DOSE_SCHEMA = "ppnn-dose/1"
+#: the benchmark's results file of a source checkout (``bench/bench_dose.py``; absent from a wheel install)
+SHIPPED_DOSE_RESULTS = Path(__file__).resolve().parents[2] / "bench" / "results" / "dose.json"
 #: the reference of every comparison: the MLP with 3-sigma cuts
 REFERENCE = ("mlp", "sigma-3")
 #: policies a measurement can use (``oracle`` needs the Monte Carlo's truth)
