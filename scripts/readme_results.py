@@ -18,7 +18,7 @@ from readme_format import Missing, fmt_int, fmt_load_average, fmt_mean_ci, fmt_s
 __all__ = ["QUALITY_FILE", "VALIDATION_FILE", "REPRODUCTION_FILE", "RESULT_SECTIONS", "section_quality",
            "section_validation", "section_reproduction", "section_headline", "section_dist", "section_scanner",
            "section_gate_import", "section_imaging_ct", "section_imaging_ct_seeds", "section_imaging_scanner",
-           "section_voxel"]
+           "section_voxel", "section_dose", "section_dose_answer"]
 
 # ---------------------------------------------------------------- quality
 QUALITY_FILE = "docs/quality.json"
@@ -237,6 +237,48 @@ def section_headline(root: Path) -> str:
             f"{val_line}\n\n" + tab)
 
 
+# ---------------------------------------------------------------- dose
+DOSE_FILE = "bench/results/dose.json"
+
+
+def _ci_or_dash(d: dict, nd: int = 2) -> str:
+    """``mean [low, high]``; a dash for an infinite or missing mean, ``mean`` alone without a CI."""
+    m, (lo, hi) = d.get("mean"), d.get("ci95", (None, None))
+    if m is None:
+        return "-"
+    if lo is None or hi is None or lo != lo or hi != hi:
+        return f"{m:.{nd}f}"
+    return fmt_mean_ci(d, nd)
+
+
+def section_dose(root: Path) -> str:
+    """The equal-dose benchmark's headline table, from ``bench/results/dose.json`` (``bench/bench_dose.py``)."""
+    d = load_result(root, DOSE_FILE)
+    s, first = d["summary"], d["series"][0]
+    rows = []
+    for r in s["rows"]:
+        flag = "not reachable" if not r["reachable"] else "extrapolated" if r["extrapolated"] else ""
+        rows.append([r["method"], r["policy"], _ci_or_dash(r["dose_needed_mGy"]), _ci_or_dash(r["dose_change_percent"], 1),
+                     _ci_or_dash(r["mtf10_lp_cm"]), _ci_or_dash(r["smoothing_mm"]), _ci_or_dash(r["kept_fraction"], 3),
+                     _ci_or_dash(r["mean_abs_rsp_error_percent"]), _ci_or_dash(r["noise_exponent"]), flag])
+    counts = ", ".join(fmt_int(c) for c in first["counts"])
+    return (f"`{DOSE_FILE}`: phantom {first['phantom']}, {first['energy_MeV']:g} MeV, {first['physics']} physics, "
+            f"{first['angles']} angles, {first['pixel_mm']:g} mm pixels; one scan of {fmt_int(first['protons'])} protons "
+            f"per seed (seeds {', '.join(str(x['seed']) for x in d['series'])}; full-scan mean dose "
+            f"{first['dose_mean_mGy']:.3f} mGy), images from nested random subsets of {counts} protons. Needed dose: "
+            f"RSP noise (std in a {first['noise_roi_mm']:g} mm disc at the centre) at most "
+            f"{s['target_noise_percent']:g} % after the Gaussian smoothing that brings the bone insert's edge to MTF10 "
+            f"{s['target_mtf10_lp_cm']:g} lp/cm. Change against {s['reference'][0]} x {s['reference'][1]}, paired by "
+            f"seed. Mean and Student-t 95 % CI over the seeds.\n\n"
+            + md_table(["path", "policy", "dose needed (mGy)", "change (%)", "native MTF10 (lp/cm)", "smoothing (mm)",
+                        "kept fraction", "mean abs RSP error (%)", "noise-dose slope", "note"], rows, "ll" + "r" * 7 + "l"))
+
+
+def section_dose_answer(root: Path) -> str:
+    """The equal-dose benchmark's answer sentence, from ``bench/results/dose.json``."""
+    return load_result(root, DOSE_FILE)["answer"] + "\n"
+
+
 #: generated section name -> renderer (the repository root -> Markdown body)
 RESULT_SECTIONS: dict[str, Callable[[Path], str]] = {
     "headline": section_headline,
@@ -250,4 +292,6 @@ RESULT_SECTIONS: dict[str, Callable[[Path], str]] = {
     "imaging-ct-seeds": section_imaging_ct_seeds,
     "imaging-scanner": section_imaging_scanner,
     "voxel": section_voxel,
+    "dose": section_dose,
+    "dose-answer": section_dose_answer,
 }
