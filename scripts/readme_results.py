@@ -18,7 +18,8 @@ from readme_format import Missing, fmt_int, fmt_load_average, fmt_mean_ci, fmt_s
 __all__ = ["QUALITY_FILE", "VALIDATION_FILE", "REPRODUCTION_FILE", "RESULT_SECTIONS", "section_quality",
            "section_validation", "section_reproduction", "section_headline", "section_dist", "section_scanner",
            "section_gate_import", "section_imaging_ct", "section_imaging_ct_seeds", "section_imaging_scanner",
-           "section_voxel", "section_dose", "section_dose_answer"]
+           "section_voxel", "section_dose", "section_dose_answer",
+           "section_dose_headline"]
 
 # ---------------------------------------------------------------- quality
 QUALITY_FILE = "docs/quality.json"
@@ -274,6 +275,24 @@ def section_dose(root: Path) -> str:
                         "kept fraction", "mean abs RSP error (%)", "noise-dose slope", "note"], rows, "ll" + "r" * 7 + "l"))
 
 
+def section_dose_headline(root: Path) -> str:
+    """README's short dose table: per path its best realistic policy (least dose), the reference and the bound."""
+    d = load_result(root, DOSE_FILE)
+    s = d["summary"]
+    ref = tuple(s["reference"])
+    rows, seen = [], []
+    for r in sorted(s["rows"], key=lambda r: (r["dose_needed_mGy"]["mean"] is None, r["dose_needed_mGy"]["mean"] or 0)):
+        ok = r["realistic"] or r["method"] == "true"
+        if (r["method"], r["policy"]) == ref or (ok and r["method"] not in seen and r["reachable"]):
+            seen.append(r["method"])
+            rows.append([r["method"], r["policy"], _ci_or_dash(r["dose_needed_mGy"]),
+                         _ci_or_dash(r["dose_change_percent"], 1), _ci_or_dash(r["mtf10_lp_cm"])])
+    return (f"Per path its least-dose policy (the true path: any policy, a bound), mean and 95 % CI over seeds "
+            f"{', '.join(str(x['seed']) for x in d['series'])}; `{DOSE_FILE}`.\n\n"
+            + md_table(["path", "policy", "dose for 1 % noise at MTF10 5 lp/cm (mGy)", "change vs MLP sigma-3 (%)",
+                        "native MTF10 (lp/cm)"], rows, "llrrr"))
+
+
 def section_dose_answer(root: Path) -> str:
     """The equal-dose benchmark's answer sentence, from ``bench/results/dose.json``."""
     return load_result(root, DOSE_FILE)["answer"] + "\n"
@@ -294,4 +313,5 @@ RESULT_SECTIONS: dict[str, Callable[[Path], str]] = {
     "voxel": section_voxel,
     "dose": section_dose,
     "dose-answer": section_dose_answer,
+    "dose-headline": section_dose_headline,
 }

@@ -68,7 +68,7 @@ def test_readme_is_short_and_keeps_the_quick_start() -> None:
     assert text.count("\n") <= 160
     assert "bash scripts/run_app.sh" in text and "bash scripts/test.sh" in text
     found = [m.group("name") for m in readme_tables.MARKER.finditer(text)]
-    assert found == ["headline", "commands"]
+    assert found == ["headline", "dose-answer", "dose-headline", "commands"]
 
 
 def test_changed_number_changes_the_docs(tmp_path: Path) -> None:
