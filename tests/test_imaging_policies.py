@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ppnn.cli.main import main
-from ppnn.core.errors import PhysicsConfigError
+from ppnn.core.errors import PhysicsConfigError, PPNNError
 from ppnn.imaging.binning import MAD_TO_SIGMA, robust_keep
 from ppnn.imaging.ct import CTConfig, bin_along_paths, make_ct, mean_projection, read_ct
 from ppnn.imaging.policies import POLICIES, ProtonBlock, policy_info, proton_weights
@@ -33,8 +33,9 @@ def _keep_by_hand(k: float) -> np.ndarray:
 
 
 def test_registry_lists_the_policies() -> None:
-    assert list(POLICIES) == ["none", "sigma-3", "sigma-2", "sigma-1", "inverse-variance", "oracle"]
-    assert [POLICIES[n].n_sigma for n in POLICIES] == [0.0, 3.0, 2.0, 1.0, 3.0, 0.0]
+    assert list(POLICIES) == ["none", "sigma-3", "sigma-2", "sigma-1", "inverse-variance", "oracle", "path-variance",
+                              "learned-filter"]
+    assert [POLICIES[n].n_sigma for n in POLICIES] == [0.0, 3.0, 2.0, 1.0, 3.0, 0.0, 3.0, 3.0]
     assert policy_info("sigma-2.5").n_sigma == 2.5
 
 
@@ -169,3 +170,33 @@ def test_volume_rows_take_the_policy() -> None:
     bin_along_paths(xs[row], w[row], [c[row] for c in cuts], 0, u0, du, 3.0, s_w, s_n, policy="inverse-variance")
     np.testing.assert_array_equal(sums["inverse-variance"][0][1], s_w[0])
     np.testing.assert_array_equal(sums["inverse-variance"][1][1], s_n[0])
+
+
+def test_path_variance_weights_are_inverse_variance_on_the_kept_protons() -> None:
+    var = np.linspace(0.5, 2.0, BLOCK.bin_index.size)
+    block = ProtonBlock(BLOCK.wepl_mm, BLOCK.cuts, BLOCK.bin_index, BLOCK.n_bins, var)
+    keep = proton_weights("sigma-3", block) > 0
+    w = proton_weights("path-variance", block)
+    np.testing.assert_array_equal(w > 0, keep)
+    np.testing.assert_allclose(w[keep], (1 / var[keep]) / np.mean(1 / var[keep]), rtol=1e-12)
+    with pytest.raises(PPNNError, match="predicted path variance"):
+        proton_weights("path-variance", BLOCK)
+
+
+def test_learned_filter_keeps_the_smallest_variances_after_the_wepl_cut() -> None:
+    rng = np.random.default_rng(4)
+    n = 200
+    w = 200 + rng.standard_normal(n)
+    w[:5] += 50  # WEPL outliers: cut whatever their variance
+    var = rng.uniform(0.1, 1.0, n)
+    var[:5] = 0.01
+    angle = rng.standard_normal(n) * 1e-3
+    angle[5:10] = 1.0  # angle outliers: the learned filter does not cut on angles
+    block = ProtonBlock(w, [w, angle], np.zeros(n, np.int64), 1, var)
+    out = proton_weights("learned-filter-0.5", block)
+    kept = np.flatnonzero(out)
+    assert set(range(5)).isdisjoint(kept) and kept.size == round(0.5 * (n - 5))
+    assert var[kept].max() <= np.sort(var[5:])[kept.size - 1]
+    assert policy_info("learned-filter").needs_variance and not policy_info("sigma-3").needs_variance
+    with pytest.raises(PPNNError, match="unknown policy"):
+        policy_info("learned-filter-1.5")

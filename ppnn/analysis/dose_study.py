@@ -48,7 +48,8 @@ SHIPPED_DOSE_RESULTS = Path(__file__).resolve().parents[2] / "bench" / "results"
 #: the reference of every comparison: the MLP with 3-sigma cuts
 REFERENCE = ("mlp", "sigma-3")
 #: policies a measurement can use (``oracle`` needs the Monte Carlo's truth)
-REALISTIC_POLICIES = ("none", "sigma-1", "sigma-2", "sigma-3", "inverse-variance")
+REALISTIC_POLICIES = ("none", "sigma-1", "sigma-2", "sigma-3", "inverse-variance", "path-variance",
+                      "learned-filter")
 
 
 def run_dose_series(phantom: str, *, seed: int, n_protons: int, n_angles: int, pixel_mm: float,
@@ -134,6 +135,8 @@ def dose_study_summary(series: Sequence[dict], *, target_noise_percent: float = 
     ref = [_per_seed(s, *reference, sigma_f, target_noise_percent) for s in series]
     for m in first["methods"]:
         for p in first["policies"]:
+            if not all(any(q["method"] == m and q["policy"] == p for q in s["points"]) for s in series):
+                continue  # not run (a policy that needs a predicted sigma with a method that has none)
             per = [_per_seed(s, m, p, sigma_f, target_noise_percent) for s in series]
             change = [100.0 * (a["fit_dose_mGy"] / r["fit_dose_mGy"] - 1.0) for a, r in zip(per, ref)]
             rows.append({

@@ -6,7 +6,8 @@ Every exiting proton of projection ``k`` draws ``u ~ U(0, 1)`` from a generator 
 nested (each one part of the next) and every point of a series sees the same physics, as if the
 scan had been run at a lower fluence: the policy's per-bin cuts are computed on the subset itself.
 
-For every method x policy x count: distance-driven binning of the subset along the method's paths
+For every method x policy x count (a policy that needs the path's predicted variance only with a
+method that predicts it, PPNN+): distance-driven binning of the subset along the method's paths
 (:func:`~ppnn.imaging.ct.bin_along_paths`) and the ramp-filtered distance-driven back-projection
 (:func:`~ppnn.imaging.ct.dd_backproject`): the ``fbp`` image of :func:`~ppnn.imaging.ct.make_ct_multi`.
 Figures per image (:class:`SeriesPoint`):
@@ -164,16 +165,22 @@ def _bin_block(rows: dict, u: np.ndarray, paths: dict, chans: dict, cfg: DoseSer
     cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
     nuclear = rows.get("nuclear")
     for method, (pm, d_c) in paths.items():
-        xs = pm.positions(rows, "x")
+        pols = [p for p in cfg.policies if (method, p, cfg.counts[0]) in chans]
+        var = None
+        if any(policy_info(p).needs_variance for p in pols):
+            xs, var = pm.positions_and_variance(rows, "x")
+        else:
+            xs = pm.positions(rows, "x")
         for n in cfg.counts:
             sel = u < n / ct.n_protons
             xs_s, w_s = xs[sel], w[sel]
             cuts_s = [c[sel] for c in cuts]
             nuc_s = None if nuclear is None else nuclear[sel]
-            for p in cfg.policies:
+            var_s = None if var is None else var[sel]
+            for p in pols:
                 ch = chans[method, p, n]
                 ch.kept += bin_along_paths(xs_s, w_s, cuts_s, d_c, geo["u0"], ct.pixel_mm, 0.0, ch.s_w, ch.s_n,
-                                           policy=p, nuclear=nuc_s)
+                                           policy=p, nuclear=nuc_s, variance_mm2=var_s)
 
 
 def _scan(cfg: DoseSeriesConfig, progress: Callable[[int, int], None] | None) -> tuple[dict, DoseTally, dict]:
@@ -193,7 +200,7 @@ def _scan(cfg: DoseSeriesConfig, progress: Callable[[int, int], None] | None) ->
         ct.scanner, ct.energy_MeV), "b": rsp_of_material(ph.background, reference_energy_MeV(ct.energy_MeV, L)),
         "x": cx + u_c, "z": cz + u_c, "n_exited": 0}  # fmt: skip
     chans = {(m, p, n): _Channel(paths[m][0].z_mm.size, ct.n_u) for m in cfg.methods for p in cfg.policies
-             for n in cfg.counts}  # fmt: skip
+             for n in cfg.counts if paths[m][0].predicts_sigma or not policy_info(p).needs_variance}  # fmt: skip
     mc_planes = TRUE_PATH in cfg.methods
     tables = voxel_tables(ct.simulation(0, mc_planes=mc_planes))
     dose = DoseTally(tables.grid)

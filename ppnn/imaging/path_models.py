@@ -85,6 +85,29 @@ class PathModel:
         return np.asarray(self.estimator.predict(f[f"{p}_in_mm"], f[f"{ang}_in_rad"], f[f"{p}_out_mm"],
                                                  f[f"{ang}_out_rad"], **kw))
 
+    @property
+    def predicts_sigma(self) -> bool:
+        """The estimator predicts its own per-depth uncertainty (PPNN+)."""
+        return bool(getattr(self.estimator, "predicts_sigma", False))
+
+    def positions_and_variance(self, rows: dict[str, np.ndarray], axis: str = "x") -> tuple[np.ndarray, np.ndarray]:
+        """(N, P) positions (mm) as :meth:`positions` and (N,) the path's predicted lateral variance along
+        ``axis``, mm^2: the mean over the interior planes of the predicted sigma squared.
+
+        Raises :class:`PPNNError` when the estimator predicts no uncertainty (:attr:`predicts_sigma`).
+        """
+        if not self.predicts_sigma:
+            raise PPNNError(f"method {self.method}: predicts no path uncertainty (ppnn-plus does)")
+        f = self.inputs(rows)
+        a, o = ("x", "theta"), ("y", "phi")
+        (p, ang), (p2, ang2) = (a, o) if axis == "x" else (o, a)
+        sig = np.empty((f[f"{p}_in_mm"].shape[0], self.z_mm.size - 2), dtype=np.float32)
+        pos = self.estimator.predict(f[f"{p}_in_mm"], f[f"{ang}_in_rad"], f[f"{p}_out_mm"], f[f"{ang}_out_rad"],
+                                     other_in_mm=f[f"{p2}_in_mm"], other_ang_in_rad=f[f"{ang2}_in_rad"],
+                                     other_out_mm=f[f"{p2}_out_mm"], other_ang_out_rad=f[f"{ang2}_out_rad"],
+                                     energy_out_MeV=f["energy_out_MeV"], sigma_out=sig)
+        return np.asarray(pos), np.mean(np.square(sig, dtype=np.float64), axis=1)
+
     def inputs(self, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The estimator inputs of a block: :func:`block_inputs` with :attr:`scanner`."""
         return block_inputs(rows, self.scanner, self.energy_in_MeV)

@@ -16,7 +16,15 @@ Registered (:data:`POLICIES`):
 * ``inverse-variance`` - the 3-sigma keep mask times ``1 / var_WEPL`` of the proton's
   detector bin (:func:`wepl_bin_variance_mm2`);
 * ``oracle`` - the Monte Carlo's truth: every proton without a nuclear interaction, weight 1
-  (not available in a measurement; the selection bound of the dose study).
+  (not available in a measurement; the selection bound of the dose study);
+* ``path-variance`` - the 3-sigma keep mask times ``1 / var_path``: the inverse of the path's own
+  predicted lateral variance (:meth:`ppnn.imaging.path_models.PathModel.positions_and_variance`,
+  PPNN+), normalised to a mean weight of 1 over the kept protons;
+* ``learned-filter`` (``learned-filter-F``) - PPNN+'s learned filter: a robust 3-sigma cut on the
+  WEPL alone, then, of those, the fraction F (default :data:`LEARNED_FILTER_FRACTION`) with the
+  smallest predicted path variance in the block, weight 1 (in place of the cuts on the angles).
+
+The last two need per-proton variances (:attr:`PolicyInfo.needs_variance`).
 """
 
 from __future__ import annotations
@@ -30,11 +38,14 @@ import numpy as np
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.binning import robust_keep
 
-__all__ = ["ProtonBlock", "PolicyInfo", "POLICIES", "DEFAULT_POLICY", "policy_info", "policy_for_sigma",
+__all__ = ["ProtonBlock", "PolicyInfo", "POLICIES", "DEFAULT_POLICY", "LEARNED_FILTER_FRACTION", "policy_info", "policy_for_sigma",
            "proton_weights", "cut_weights", "wepl_bin_variance_mm2"]
 
 #: the policy of ``n_sigma = 3``, the default of every image
 DEFAULT_POLICY = "sigma-3"
+#: the fraction PPNN+'s learned filter keeps at the path RMSE of the MLP's 3-sigma cut on water200_full
+#: (92.1 %, docs/ppnn_plus.md: its measured efficiency curve); ``learned-filter-F`` takes any other F
+LEARNED_FILTER_FRACTION = 0.921
 
 
 @dataclass(frozen=True)
@@ -80,12 +91,15 @@ class PolicyInfo:
     n_sigma : float
         Width of the robust cut the policy applies, sigmas (0: none); the ``CTConfig.n_sigma``
         that goes with it.
+    needs_variance : bool
+        The policy reads :attr:`ProtonBlock.variance_mm2` (an estimator that predicts its sigma).
     """
 
     name: str
     description: str
     weights: Callable[[ProtonBlock], np.ndarray]
     n_sigma: float
+    needs_variance: bool = False
 
 
 def cut_weights(block: ProtonBlock, n_sigma: float) -> np.ndarray:
@@ -131,6 +145,39 @@ def _oracle(block: ProtonBlock) -> np.ndarray:
     return np.where(np.asarray(block.nuclear, dtype=bool), 0.0, 1.0)
 
 
+def _variance(block: ProtonBlock, name: str) -> np.ndarray:
+    if block.variance_mm2 is None:
+        raise PPNNError(f"policy {name} needs each proton's predicted path variance (method ppnn-plus)")
+    return np.maximum(np.asarray(block.variance_mm2, dtype=np.float64), 1e-12)
+
+
+def _path_variance(block: ProtonBlock) -> np.ndarray:
+    """3-sigma keep mask times 1 / (predicted path variance), normalised to mean 1 over the kept protons."""
+    var = _variance(block, "path-variance")
+    keep = robust_keep(block.bin_index, block.cuts, block.n_bins, 3.0)
+    w = np.where(keep, 1.0 / var, 0.0)
+    return w / w[keep].mean() if keep.any() else w
+
+
+def _learned_filter(fraction: float) -> Callable[[ProtonBlock], np.ndarray]:
+    def weights(block: ProtonBlock) -> np.ndarray:
+        var = _variance(block, "learned-filter")
+        keep = robust_keep(block.bin_index, block.cuts[:1], block.n_bins, 3.0)  # the WEPL's cut alone
+        out = np.zeros(var.shape[0])
+        idx = np.flatnonzero(keep)
+        n = int(round(fraction * idx.size))
+        out[idx[np.argsort(var[idx], kind="stable")[:n]]] = 1.0
+        return out
+
+    return weights
+
+
+def _filter_entry(f: float) -> PolicyInfo:
+    name = "learned-filter" if f == LEARNED_FILTER_FRACTION else f"learned-filter-{f:g}"
+    return PolicyInfo(name, f"PPNN+'s learned filter: 3-sigma WEPL cut, then the {100 * f:.1f} % of smallest "
+                            "predicted path variance (needs ppnn-plus)", _learned_filter(f), 3.0, True)
+
+
 def _sigma_entry(k: float) -> PolicyInfo:
     return PolicyInfo(f"sigma-{k:g}", f"robust per-bin {k:g}-sigma cuts on WEPL and exit-angle changes (weights 0/1)",
                       lambda block: cut_weights(block, k), float(k))
@@ -146,6 +193,9 @@ _ENTRIES: tuple[PolicyInfo, ...] = (
                _inverse_variance, 3.0),
     PolicyInfo("oracle", "Monte Carlo truth: every proton without a nuclear interaction (simulations only)",
                _oracle, 0.0),
+    PolicyInfo("path-variance", "3-sigma cuts, then weights 1 / the path's predicted lateral variance (needs "
+                                "ppnn-plus)", _path_variance, 3.0, True),
+    _filter_entry(LEARNED_FILTER_FRACTION),
 )
 
 #: name -> entry, in the order of help texts
@@ -159,6 +209,13 @@ def policy_info(name: str) -> PolicyInfo:
     """
     if name in POLICIES:
         return POLICIES[name]
+    if isinstance(name, str) and name.startswith("learned-filter-"):
+        try:
+            f = float(name[len("learned-filter-"):])
+        except ValueError:
+            f = float("nan")
+        if math.isfinite(f) and 0 < f <= 1:
+            return _filter_entry(f)
     if isinstance(name, str) and name.startswith("sigma-"):
         try:
             k = float(name[len("sigma-"):])
@@ -166,7 +223,8 @@ def policy_info(name: str) -> PolicyInfo:
             k = float("nan")
         if math.isfinite(k) and k > 0:
             return _sigma_entry(k)
-    raise PPNNError(f"unknown policy {name!r}; known: {', '.join(POLICIES)} (or sigma-K, K > 0)")
+    raise PPNNError(f"unknown policy {name!r}; known: {', '.join(POLICIES)} (or sigma-K, K > 0; learned-filter-F, "
+                    "0 < F <= 1)")
 
 
 def policy_for_sigma(n_sigma: float) -> str:
