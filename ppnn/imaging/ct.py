@@ -56,6 +56,8 @@ from ppnn.core.progress import Progress
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
+from ppnn.imaging.hull import HullPaths, check_field_reaches_hull, check_hull_method, check_hull_mode, check_in_air, \
+    phantom_hull
 from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.policies import ProtonBlock, cut_weights, policy_for_sigma, policy_info, proton_weights
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
@@ -114,6 +116,12 @@ class CTConfig:
         Selection or weighting policy (:data:`ppnn.imaging.policies.POLICIES`, or ``sigma-K``);
         None: the one of ``n_sigma`` (0 -> ``none``, 3 -> ``sigma-3``, K -> ``sigma-K``).
         An unknown name -> :class:`PhysicsConfigError` naming the known policies.
+    hull : {"none", "known"}
+        ``none``: every path runs over the whole box (planes 0..thickness); ``known``: the phantom's
+        hull (:mod:`ppnn.imaging.hull`: straight lines in air, the estimator between the hull
+        points), for a phantom in air and the methods of :data:`ppnn.imaging.hull.HULL_METHODS`
+        (the PPNN family is refused); recorded in the config and the metadata (``hull``,
+        ``protons_missing_hull``) when not ``none`` (``none``: the same output as without the field).
     """
 
     phantom: str | VoxelPhantom = "ctp404"
@@ -133,12 +141,16 @@ class CTConfig:
     chunk_size: int = 100_000
     scanner: str | Scanner | None = None
     policy: str | None = None
+    hull: str = "none"
 
     def __post_init__(self) -> None:
         ph = self.phantom if isinstance(self.phantom, VoxelPhantom) else load_phantom(self.phantom)
         object.__setattr__(self, "phantom", ph)
         sc = None if self.scanner is None else load_scanner(self.scanner)
         object.__setattr__(self, "scanner", None if sc is None or sc.is_ideal else sc)
+        if check_hull_mode(self.hull) == "known":
+            check_hull_method(self.method)
+            check_in_air(ph)
         if isinstance(self.n_angles, bool) or not isinstance(self.n_angles, int) or self.n_angles < 2:
             raise PhysicsConfigError(f"n_angles must be an int >= 2, got {self.n_angles!r}")
         if self.n_protons < self.n_angles:
@@ -204,6 +216,8 @@ class CTConfig:
         """JSON-able description (``scanner`` only when there is one)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["phantom"] = self.phantom.to_json_dict()
+        if self.hull == "none":
+            d.pop("hull")
         if self.scanner is None:
             d.pop("scanner")
         else:
@@ -368,6 +382,7 @@ class _Recon:
         self.image = np.zeros((n, n))
         self.sino = np.zeros((n, config.n_angles))
         self.n_kept = 0
+        self.hull_paths: HullPaths | None = None
         self.t_paths = self.t_bin = self.t_bp = 0.0
         self.reset()
 
@@ -404,6 +419,8 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     x_img = cx + u_c
     z_img = cz + u_c
     tables = voxel_tables(config.simulation(0, mc_planes=mc_planes))
+    if config.hull == "known":
+        _hull_paths(config, recs, tables.grid)
     dose = DoseTally(tables.grid)  # every angle's deposits, object frame
     bar = None
     if progress is True:
@@ -427,7 +444,8 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
             cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
             for r in recs.values():
                 t2 = time.perf_counter()
-                xs = r.pm.positions(rows, "x")  # (m, P)
+                xs = (r.pm.positions(rows, "x") if r.hull_paths is None  # (m, P)
+                      else r.hull_paths.positions(rows, float(config.angles_rad[k]))[0])
                 r.t_paths += time.perf_counter() - t2
                 t2 = time.perf_counter()
                 r.n_kept += bin_along_paths(xs, w, cuts, r.d_c, u0, du, config.n_sigma, r.s_w, r.s_n,
@@ -455,6 +473,8 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     theta = np.degrees(config.angles_rad)
     out = {}
     for name, r in recs.items():
+        if r.hull_paths is not None:
+            r.hull_paths.check_crossed()
         t1 = time.perf_counter()
         fbp_c, sart = central_reconstructions(r.sino, theta, du, config.filter_name, config.sart_iterations)
         t_lib = time.perf_counter() - t1
@@ -471,6 +491,7 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
             "library_reconstruction_time_s": round(t_lib, 3),
             "single_method_time_s": round(t_sim + own, 3), "software_version": __version__,
             "dose_mean_mGy": ds["dose_mean_mGy"], "dose_center_mGy": ds["dose_center_mGy"],
+            **({} if r.hull_paths is None else r.hull_paths.metadata()),
         }  # fmt: skip
         out[name] = CTSlice(r.image * (np.pi / config.n_angles) + b, truth,
                             {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, r.sino, x_img, z_img, du, meta,
@@ -478,11 +499,27 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     return out
 
 
+def _hull_paths(config: CTConfig, recs: dict[str, _Recon], grid) -> None:
+    """``--hull known``: each method's :class:`~ppnn.imaging.hull.HullPaths` on the phantom's hull (refused
+    for a method without a segment model, or a hull that no line of the field crosses)."""
+    for m in recs:
+        check_hull_method(m)
+    ph = config.phantom
+    hull = phantom_hull(ph, grid=grid)
+    check_field_reaches_hull(hull, ph.rotation_center_mm[0] + config.u_centres_mm, config.angles_rad,
+                             center_mm=ph.rotation_center_mm, z_in_mm=0.0, z_out_mm=ph.thickness_mm)
+    for r in recs.values():
+        r.hull_paths = HullPaths(r.pm, hull, ph.rotation_center_mm)
+
+
 def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:
     """Write ``ct`` to HDF5 (atomic): ``rsp``, ``rsp_true`` (when known; else the attribute ``truth`` says
     why not), the extra reconstructions, the central sinogram; with a dose, ``dose_mGy`` and the
-    attributes ``dose_mean_mGy``, ``dose_center_mGy``."""
+    attributes ``dose_mean_mGy``, ``dose_center_mGy``; with a hull, the attribute ``hull`` (its mode:
+    ``known``; absent: none)."""
     attrs = {"pixel_mm": ct.pixel_mm, "voxel_mm": [ct.pixel_mm, ct.pixel_mm]}
+    if "hull" in ct.meta:
+        attrs["hull"] = str(ct.meta["hull"]["mode"])
     if ct.rsp_true is None:
         attrs["truth"] = str(ct.meta.get("truth", "none: no phantom map (rsp_true not written)"))
     truth = () if ct.rsp_true is None else (("rsp_true", ct.rsp_true, "1"),)
