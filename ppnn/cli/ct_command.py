@@ -9,7 +9,8 @@ import sys
 from typing import TYPE_CHECKING
 
 from ppnn.cli import pathcheck
-from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
+from ppnn.cli.imaging_options import add_beam_arguments, add_hull_argument, add_output_arguments, \
+    check_hull_argument, check_output_arguments
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.policies import DEFAULT_POLICY, POLICIES, policy_for_sigma, policy_info
 
@@ -53,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--field-half-mm", type=float, default=80.0, help="half width of the field, mm (default 80)")
     parser.add_argument("--filter", default="shepp-logan", help="ramp | shepp-logan | cosine | hann (default shepp-logan)")
     parser.add_argument("--sart-iterations", type=int, default=8, help="SART passes (default 8)")
+    add_hull_argument(parser)
     scan = parser.add_argument_group("with --tracks")
     scan.add_argument("--runs", default=None, metavar="A:B",
                       help="only runs A <= RunID < B (default every run; every selected run needs protons)")
@@ -119,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if args.source_distance_mm is not None and not args.volume:
         raise PPNNError("--source-distance-mm: only with --volume")
     args.cut_sigma, policy = resolve_policy(args)
+    check_hull_argument(args, "tracks", "volume")
     if args.tracks is not None and policy is not None and policy != policy_for_sigma(args.cut_sigma):
         raise PPNNError(f"--policy {policy}: only for a simulated --phantom scan (--tracks takes the cut policies: "
                         "none, sigma-1, sigma-2, sigma-3)")
@@ -139,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
     check_output_arguments(args)
     cfg = CTConfig(args.phantom or DEFAULT_PHANTOM, args.method, args.protons, n_angles, args.seed, args.energy_MeV,
                    args.physics, args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
-                   sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner, policy=policy)
+                   sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner, policy=policy,
+                   hull=args.hull)
     if args.volume:
         return _run_volume(args, cfg)
     ct = make_ct(cfg, progress=not args.no_progress)
@@ -149,6 +153,8 @@ def run(args: argparse.Namespace) -> int:
                   (float(ct.z_centres_mm[0]), float(ct.x_centres_mm[0])))
     table = insert_rsp_table(ct.rsp, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, cfg.phantom)
     pol = "" if cfg.policy == DEFAULT_POLICY else f" (policy {cfg.policy})"
+    if cfg.hull != "none":
+        pol += f", hull {cfg.hull} ({ct.meta['protons_missing_hull']} protons missed it)"
     err = f", mean |RSP error| over {len(table)} inserts {mean_abs_rsp_error_percent(table):.2f} %" if table else ""
     print(f"{args.out}: {args.method} CT of {cfg.phantom.name}, {cfg.n_angles} angles, {ct.rsp.shape[1]} x "
           f"{ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, {ct.meta['protons_kept']} of {cfg.n_protons} protons "

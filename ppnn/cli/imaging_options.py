@@ -6,7 +6,8 @@ import argparse
 
 from ppnn.cli import pathcheck
 
-__all__ = ["add_beam_arguments", "add_output_arguments", "check_output_arguments"]
+__all__ = ["add_beam_arguments", "add_hull_argument", "check_hull_argument", "add_output_arguments",
+           "check_output_arguments"]
 
 
 def add_beam_arguments(parser: argparse.ArgumentParser) -> None:
@@ -17,6 +18,28 @@ def add_beam_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scanner", default=None, metavar="NAME_OR_FILE",
                         help="scanner around the phantom: ideal | silicon-strip | thick-tracker or a TOML/JSON file "
                              "(default ideal); the paths, WEPL and cuts then use what it measures")
+
+
+def add_hull_argument(parser: argparse.ArgumentParser) -> None:
+    """Register ``--hull`` (the object's hull for an object in air: :mod:`ppnn.imaging.hull`)."""
+    parser.add_argument("--hull", default="none", metavar="none|known",
+                        help="none: every path spans the whole box (default); known: the phantom's hull (an object "
+                             "in air: its body cylinder or the convex hull of its non-air voxels): straight lines in "
+                             "air, the estimator (slp, csp, mlp) between the hull points; protons whose lines miss "
+                             "it take the straight line (protons_missing_hull in the output)")
+
+
+def check_hull_argument(args: argparse.Namespace, *refused: str) -> None:
+    """Check ``--hull`` (one line: :func:`ppnn.imaging.hull.check_hull_mode`) and refuse it with any of the
+    options ``refused`` (attribute names, set: not None/False) that have no hull yet."""
+    from ppnn.core.errors import PPNNError
+    from ppnn.imaging.hull import check_hull_mode  # numba loads here, not at `ppnn --help`
+
+    if check_hull_mode(args.hull) == "none":
+        return
+    given = ["--" + n.replace("_", "-") for n in refused if getattr(args, n, None) not in (None, False)]
+    if given:
+        raise PPNNError(f"--hull {args.hull}: not with {', '.join(given)} (not yet)")
 
 
 def add_output_arguments(parser: argparse.ArgumentParser, *, cut_help: str, out_metavar: str, mha_image: str) -> None:

@@ -7,7 +7,8 @@ import sys
 
 from ppnn.cli import pathcheck
 from ppnn.cli.progress_bars import stage_bars
-from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
+from ppnn.cli.imaging_options import add_beam_arguments, add_hull_argument, add_output_arguments, \
+    check_hull_argument, check_output_arguments
 from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -43,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --tracks: reconstruction grid step, mm (required for a two-plane scan)")
     parser.add_argument("--run", type=int, default=None, metavar="R",
                         help="with --tracks: only run R (one projection of an imported scan)")
+    add_hull_argument(parser)
     add_output_arguments(parser, cut_help="per-pixel cut width", out_metavar="RAD.h5", mha_image="wepl_mm")
     dask = parser.add_argument_group("on a Dask cluster (a simulated phantom; exact sums, no per-pixel cuts)")
     dask.add_argument("--dask-dir", default=None, metavar="DIR",
@@ -59,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from ppnn.imaging.radiograph import RadiographConfig, make_radiograph
     from ppnn.imaging.radiograph_from_tracks import radiograph_from_tracks
 
+    check_hull_argument(args, "tracks", "dask_dir")
     tracks = None if args.tracks is None else pathcheck.input_file(args.tracks, option="--tracks", kind="trackset")
     check_output_arguments(args)
     if tracks is not None:
@@ -80,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = RadiographConfig(args.phantom, args.method, args.depth_mm, args.protons, args.seed, args.energy_MeV,
                            args.physics, args.pixel_mm, tuple(args.field_x_mm or PHANTOM_FIELD_X_MM),
                            tuple(args.field_y_mm or PHANTOM_FIELD_Y_MM), n_sigma=args.cut_sigma, model=args.model,
-                           scanner=args.scanner)
+                           scanner=args.scanner, hull=args.hull)
     if args.dask_dir is not None:
         rad = _on_dask(args, cfg)
     else:
@@ -121,6 +124,8 @@ def _write(args: argparse.Namespace, rad, source: str, n_protons: int) -> None:
         write_mha(args.mha, rad.wepl_mm, (rad.pixel_mm, rad.pixel_mm),
                   (float(rad.y_edges_mm[0]) + rad.pixel_mm / 2, float(rad.x_edges_mm[0]) + rad.pixel_mm / 2))
     dose = "" if rad.dose_mGy is None else f", mean dose {rad.meta['dose_mean_mGy']:.3g} mGy"
+    if "hull" in rad.meta:
+        dose += f", hull {rad.meta['hull']['mode']} ({rad.meta['protons_missing_hull']} protons missed it)"
     print(f"{args.out}: {args.method} radiograph of {source} at {args.depth_mm:g} mm, "
           f"{rad.wepl_mm.shape[1]} x {rad.wepl_mm.shape[0]} pixels of {rad.pixel_mm:g} mm, "
           f"{rad.meta['protons_kept']} of {n_protons} protons kept{dose}, {rad.meta['wall_time_s']:.1f} s",

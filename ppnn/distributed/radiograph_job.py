@@ -100,6 +100,9 @@ class RadiographJob:
         if config.scanner is not None:
             raise PPNNError(f"the distributed radiograph simulates the ideal scanner only, got scanner "
                             f"{config.scanner.name!r} (use ppnn.imaging.radiograph.make_radiograph)")
+        if config.hull != "none":
+            raise PPNNError(f"the distributed radiograph has no hull yet, got hull {config.hull!r} "
+                            "(use ppnn.imaging.radiograph.make_radiograph)")
         if isinstance(protons_per_task, bool) or not isinstance(protons_per_task, int) \
                 or not 1 <= protons_per_task <= MAX_ROWS_PER_TASK:
             raise PPNNError(f"protons per task: expected an int in [1, {MAX_ROWS_PER_TASK}], got {protons_per_task!r}")

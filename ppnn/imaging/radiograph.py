@@ -38,6 +38,8 @@ from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.binning import robust_bin_mean
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
+from ppnn.imaging.hull import HullPaths, check_field_reaches_hull, check_hull_method, check_hull_mode, check_in_air, \
+    phantom_hull
 from ppnn.imaging.path_models import PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, true_wepl_map, wepl_mm
 from ppnn.sim.dose import DoseTally, radiograph_dose
@@ -83,6 +85,11 @@ class RadiographConfig:
     scanner : str, Scanner or None
         Scanner around the phantom (shipped name, TOML/JSON path or Scanner); None or
         ``"ideal"``: the ideal scanner (stored as None: the same radiograph bit for bit).
+    hull : {"none", "known"}
+        ``none``: every path runs over the whole box; ``known``: the phantom's hull
+        (:mod:`ppnn.imaging.hull`), for a phantom in air and the methods of
+        :data:`ppnn.imaging.hull.HULL_METHODS`; recorded in the config and the metadata (``hull``,
+        ``protons_missing_hull``) when not ``none``.
     """
 
     phantom: str | VoxelPhantom
@@ -100,12 +107,16 @@ class RadiographConfig:
     model: str | None = None
     chunk_size: int = 100_000
     scanner: str | Scanner | None = None
+    hull: str = "none"
 
     def __post_init__(self) -> None:
         ph = self.phantom if isinstance(self.phantom, VoxelPhantom) else load_phantom(self.phantom)
         object.__setattr__(self, "phantom", ph)
         sc = None if self.scanner is None else load_scanner(self.scanner)
         object.__setattr__(self, "scanner", None if sc is None or sc.is_ideal else sc)
+        if check_hull_mode(self.hull) == "known":
+            check_hull_method(self.method)
+            check_in_air(ph)
         d = float(self.depth_mm)
         if not (0.0 < d < ph.thickness_mm):
             raise PhysicsConfigError(f"depth_mm must lie inside the phantom (0, {ph.thickness_mm:g}) mm, got {self.depth_mm!r}")
@@ -145,7 +156,8 @@ class RadiographConfig:
                 "physics": self.physics, "pixel_mm": self.pixel_mm, "field_x_mm": list(self.field_x_mm),
                 "field_y_mm": list(self.field_y_mm), "profile_bin_mm": self.profile_bin_mm,
                 "n_sigma": self.n_sigma, "model": self.model, "chunk_size": self.chunk_size,
-                **({} if self.scanner is None else {"scanner": self.scanner.to_json_dict()})}  # fmt: skip
+                **({} if self.scanner is None else {"scanner": self.scanner.to_json_dict()}),
+                **({} if self.hull == "none" else {"hull": self.hull})}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -224,13 +236,17 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
     e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
     tables = voxel_tables(sim)
     dose = DoseTally(tables.grid)
+    hps = {} if config.hull == "none" else _hull_paths(config, pms, tables.grid)
     for rows, _n in iterate_voxel(sim, progress=progress, tables=tables, dose=dose):
         if rows["energy_out_MeV"].size == 0:
             continue
         for m, pm in pms.items():
             t1 = time.perf_counter()
-            px = pm.positions(rows, "x")[:, cols[m]]
-            py = pm.positions(rows, "y")[:, cols[m]]
+            if m in hps:
+                px, py = (p[:, cols[m]] for p in hps[m].positions(rows, 0.0, ("x", "y")))
+            else:
+                px = pm.positions(rows, "x")[:, cols[m]]
+                py = pm.positions(rows, "y")[:, cols[m]]
             t_paths[m] += time.perf_counter() - t1
             ix = np.floor((px - xe[0]) / config.pixel_mm).astype(np.int64)
             iy = np.floor((py - ye[0]) / config.pixel_mm).astype(np.int64)
@@ -252,6 +268,8 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
     t_sim = time.perf_counter() - t0 - sum(t_paths.values())
     out = {}
     for m, pm in pms.items():
+        if m in hps:
+            hps[m].check_crossed()
         t1 = time.perf_counter()
         pix_i = np.concatenate(pix[m]) if pix[m] else np.zeros(0, np.int64)
         prof_i = np.concatenate(prof[m]) if prof[m] else np.zeros(0, np.int64)
@@ -267,12 +285,25 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
             "path_time_s": round(t_paths[m], 3), "binning_time_s": round(time.perf_counter() - t1, 3),
             "software_version": __version__,
             "dose_mean_mGy": ds["dose_mean_mGy"], "dose_center_mGy": ds["dose_center_mGy"],
+            **({} if m not in hps else hps[m].metadata()),
             "binning": "WEPL at the pixel where the estimated path crosses depth_mm (Collins-Fekete 2016); "
                        f"per-pixel robust {config.n_sigma:g} sigma cuts on WEPL and exit-angle changes",
         }  # fmt: skip
         out[m] = Radiograph(mean.reshape(ny, nx), truth, cnt.reshape(ny, nx), xe, ye, 0.5 * (pe[1:] + pe[:-1]),
                             pmean, ptrue, pcnt, config.pixel_mm, config.depth_mm, meta, ds["dose_mGy"])
     return out
+
+
+def _hull_paths(config: RadiographConfig, pms: dict[str, PathModel], grid) -> dict[str, HullPaths]:
+    """``hull known``: each method's :class:`~ppnn.imaging.hull.HullPaths` (angle 0) on the phantom's hull."""
+    for m in pms:
+        check_hull_method(m)
+    ph = config.phantom
+    hull = phantom_hull(ph, grid=grid)
+    xe, _ = config.edges()
+    check_field_reaches_hull(hull, 0.5 * (xe[1:] + xe[:-1]), np.zeros(1), center_mm=ph.rotation_center_mm,
+                             z_in_mm=0.0, z_out_mm=ph.thickness_mm)
+    return {m: HullPaths(pm, hull, ph.rotation_center_mm) for m, pm in pms.items()}
 
 
 _DATASETS = {
@@ -283,8 +314,11 @@ _DATASETS = {
 
 def write_radiograph(path: str | os.PathLike, rad: Radiograph) -> Path:
     """Write ``rad`` to an HDF5 file (atomic): datasets with ``units``, ``pixel_mm``, ``depth_mm``, JSON ``meta``;
-    with a dose, ``dose_mGy`` and the attributes ``dose_mean_mGy``, ``dose_center_mGy``."""
+    with a dose, ``dose_mGy`` and the attributes ``dose_mean_mGy``, ``dose_center_mGy``; with a hull, the
+    attribute ``hull`` (its mode: ``known``; absent: none)."""
     attrs = {"pixel_mm": rad.pixel_mm, "depth_mm": rad.depth_mm}
+    if "hull" in rad.meta:
+        attrs["hull"] = str(rad.meta["hull"]["mode"])
     dose = ()
     if rad.dose_mGy is not None:
         attrs.update({k: float(rad.meta[k]) for k in ("dose_mean_mGy", "dose_center_mGy")})

@@ -104,6 +104,8 @@ class VolumeConfig:
             raise PhysicsConfigError(f"VolumeConfig.ct must be a CTConfig, got {type(self.ct).__name__}")
         if self.source_distance_mm is not None:
             raise PPNNError("cone beam not yet supported (a volume needs a parallel beam: no source distance)")
+        if self.ct.hull != "none":
+            raise PPNNError(f"hull {self.ct.hull}: not yet for a volume (a slice takes it: ppnn.imaging.ct)")
         d = self.ct.pixel_mm
         yr = self.y_range_mm
         if yr is None:
