@@ -3,6 +3,7 @@ segment estimators against the plain ones, protons that miss, the CLI's refusals
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi
 from ppnn.imaging.fom import insert_rsp_table, mean_abs_rsp_error_percent
-from ppnn.imaging.hull import Hull, HullPaths, hull_segments, phantom_hull
+from ppnn.imaging.hull import Hull, HullPaths, carve_hull, hull_segments, phantom_hull
 from ppnn.imaging.path_models import path_model
 from ppnn.imaging.radiograph import RadiographConfig
 from ppnn.reco.mlp import MLPEstimator
@@ -170,7 +171,8 @@ def test_configs_validate_the_hull_and_record_it_only_when_used() -> None:
 
 @pytest.mark.parametrize("command, extra, words", [
     ("ct", ["--method", "ppnn", "--hull", "known"], "methods that work: true, slp"),
-    ("ct", ["--hull", "carve"], "not yet"),
+    ("ct", ["--hull", "convex"], "expected one of none, known, carve"),
+    ("radiograph", ["--hull", "carve"], "carves only its own lines"),
     ("ct", ["--hull", "known", "--volume"], "not with --volume"),
     ("radiograph", ["--method", "ppnn-plus", "--hull", "known"], "methods that work: true, slp"),
     ("radiograph", ["--hull", "known", "--field-x-mm", "90", "100"], "contains no proton"),
@@ -198,3 +200,36 @@ def test_small_ctp404_air_ct_with_the_known_hull_is_no_worse() -> None:
             assert 0.03 < ct.meta["protons_missing_hull"] / ct.meta["protons_exited"] < 0.12
             assert ct.meta["hull"]["semi_axes_mm"] == [75.0, 75.0]
     assert res["known"] <= res["none"] + 0.5, res
+
+
+def test_space_carving_of_a_disc_hugs_it() -> None:
+    # a disc r = 40 mm about (0, 100): the lines of 1 mm bins with |u| > 40 mm are air at every angle
+    angles = 2 * np.pi * np.arange(36) / 36
+    edges = np.arange(-60.0, 60.0 + 0.5, 1.0)
+    air = np.broadcast_to(np.abs(0.5 * (edges[1:] + edges[:-1])) > 40.5, (36, edges.size - 1))
+    px = np.arange(-59.5, 60.0, 1.0)
+    hull = carve_hull(air, edges, angles, center_mm=(0.0, 100.0), x_mm=px, z_mm=100.0 + px)
+    r = np.hypot(hull.vertices_mm[:, 0], hull.vertices_mm[:, 1] - 100.0)
+    assert hull.kind == "polygon" and 40.0 <= r.min() and r.max() < 40.0 + 3.0
+    a = np.linspace(0, 2 * np.pi, 90, endpoint=False)  # every line through the disc crosses the carved hull
+    assert hull.chord(40 * np.cos(a) - 200 * np.sin(a), 100 + 40 * np.sin(a), np.sin(a), np.zeros(90) + 1e-9)[2].all()
+    with pytest.raises(PPNNError, match="contains no proton"):
+        carve_hull(np.ones_like(air), edges, angles, center_mm=(0.0, 100.0), x_mm=px, z_mm=100.0 + px)
+
+
+def test_cli_ct_with_a_carved_hull_records_it(tmp_path) -> None:
+    import h5py
+
+    out = tmp_path / "c.h5"
+    assert main(["ct", "--phantom", "ctp404-air", "--protons", "8000", "--angles", "8", "--pixel-mm", "4",
+                 "--physics", "em", "--sart-iterations", "1", "--hull", "carve", "--out", str(out),
+                 "--no-progress"]) == 0
+    with h5py.File(out) as f:
+        meta = json.loads(f.attrs["meta"])
+        assert f.attrs["hull"] == "carve"
+    v = np.asarray(meta["hull"]["vertices_mm"])
+    # the 75 mm body seen along 4 line directions (an octagon) on 4 mm bins: its air starts at the bin
+    # edge 78 mm; 4 mm pixels add up to 2 sqrt(2) mm at a corner
+    r = np.hypot(v[:, 0], v[:, 1] - 100.0)
+    assert 75.0 <= r.min() and r.max() < 78.0 / math.cos(math.pi / 8) + 2 * math.sqrt(2)
+    assert 0 < meta["protons_missing_hull"] < 8000 and meta["config"]["hull"] == "carve"

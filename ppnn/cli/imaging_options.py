@@ -22,11 +22,12 @@ def add_beam_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_hull_argument(parser: argparse.ArgumentParser) -> None:
     """Register ``--hull`` (the object's hull for an object in air: :mod:`ppnn.imaging.hull`)."""
-    parser.add_argument("--hull", default="none", metavar="none|known",
+    parser.add_argument("--hull", default="none", metavar="none|known|carve",
                         help="none: every path spans the whole box (default); known: the phantom's hull (an object "
-                             "in air: its body cylinder or the convex hull of its non-air voxels): straight lines in "
-                             "air, the estimator (slp, csp, mlp) between the hull points; protons whose lines miss "
-                             "it take the straight line (protons_missing_hull in the output)")
+                             "in air: its body cylinder or the convex hull of its non-air voxels); carve (ct only): "
+                             "the hull carved from the scan's projections (lines of about 0 WEPL are air); straight "
+                             "lines in air, the estimator (slp, csp, mlp) between the hull points; protons whose "
+                             "lines miss it take the straight line (protons_missing_hull in the output)")
 
 
 def check_hull_argument(args: argparse.Namespace, *refused: str) -> None:

@@ -56,8 +56,8 @@ from ppnn.core.progress import Progress
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
-from ppnn.imaging.hull import HullPaths, check_field_reaches_hull, check_hull_method, check_hull_mode, check_in_air, \
-    phantom_hull
+from ppnn.imaging.hull import HullPaths, carve_hull, check_field_reaches_hull, check_hull_method, check_hull_mode, \
+    check_in_air, phantom_hull, scan_air_lines
 from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.policies import ProtonBlock, cut_weights, policy_for_sigma, policy_info, proton_weights
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
@@ -116,10 +116,11 @@ class CTConfig:
         Selection or weighting policy (:data:`ppnn.imaging.policies.POLICIES`, or ``sigma-K``);
         None: the one of ``n_sigma`` (0 -> ``none``, 3 -> ``sigma-3``, K -> ``sigma-K``).
         An unknown name -> :class:`PhysicsConfigError` naming the known policies.
-    hull : {"none", "known"}
+    hull : {"none", "known", "carve"}
         ``none``: every path runs over the whole box (planes 0..thickness); ``known``: the phantom's
         hull (:mod:`ppnn.imaging.hull`: straight lines in air, the estimator between the hull
-        points), for a phantom in air and the methods of :data:`ppnn.imaging.hull.HULL_METHODS`
+        points); ``carve``: the hull carved from the scan's own projections (a first pass over
+        them: :func:`ppnn.imaging.hull.carve_hull`); for a phantom in air and the methods of :data:`ppnn.imaging.hull.HULL_METHODS`
         (the PPNN family is refused); recorded in the config and the metadata (``hull``,
         ``protons_missing_hull``) when not ``none`` (``none``: the same output as without the field).
     """
@@ -148,7 +149,7 @@ class CTConfig:
         object.__setattr__(self, "phantom", ph)
         sc = None if self.scanner is None else load_scanner(self.scanner)
         object.__setattr__(self, "scanner", None if sc is None or sc.is_ideal else sc)
-        if check_hull_mode(self.hull) == "known":
+        if check_hull_mode(self.hull) != "none":
             check_hull_method(self.method)
             check_in_air(ph)
         if isinstance(self.n_angles, bool) or not isinstance(self.n_angles, int) or self.n_angles < 2:
@@ -419,8 +420,8 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     x_img = cx + u_c
     z_img = cz + u_c
     tables = voxel_tables(config.simulation(0, mc_planes=mc_planes))
-    if config.hull == "known":
-        _hull_paths(config, recs, tables.grid)
+    if config.hull != "none":
+        _hull_paths(config, recs, tables, mc_planes)
     dose = DoseTally(tables.grid)  # every angle's deposits, object frame
     bar = None
     if progress is True:
@@ -499,17 +500,27 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     return out
 
 
-def _hull_paths(config: CTConfig, recs: dict[str, _Recon], grid) -> None:
-    """``--hull known``: each method's :class:`~ppnn.imaging.hull.HullPaths` on the phantom's hull (refused
-    for a method without a segment model, or a hull that no line of the field crosses)."""
+def _hull_paths(config: CTConfig, recs: dict[str, _Recon], tables, mc_planes: bool) -> None:
+    """``hull`` known or carve: each method's :class:`~ppnn.imaging.hull.HullPaths` on the phantom's hull or
+    the one carved from a first pass over the projections (refused for a method without a segment
+    model, or a hull that no line of the field crosses)."""
     for m in recs:
         check_hull_method(m)
     ph = config.phantom
-    hull = phantom_hull(ph, grid=grid)
+    if config.hull == "known":
+        hull = phantom_hull(ph, grid=tables.grid)
+    else:
+        u_edges = ph.rotation_center_mm[0] + (np.arange(config.n_u + 1) - config.n_u / 2) * config.pixel_mm
+        e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
+        air = scan_air_lines([config.simulation(k, mc_planes=mc_planes) for k in range(config.n_angles)], tables,
+                             u_edges, depth_mm=ph.rotation_center_mm[1], scanner=config.scanner, energy_in_MeV=e_in)
+        hull = carve_hull(air, u_edges, config.angles_rad, center_mm=ph.rotation_center_mm,
+                          x_mm=ph.rotation_center_mm[0] + config.u_centres_mm,
+                          z_mm=ph.rotation_center_mm[1] + config.u_centres_mm)
     check_field_reaches_hull(hull, ph.rotation_center_mm[0] + config.u_centres_mm, config.angles_rad,
                              center_mm=ph.rotation_center_mm, z_in_mm=0.0, z_out_mm=ph.thickness_mm)
     for r in recs.values():
-        r.hull_paths = HullPaths(r.pm, hull, ph.rotation_center_mm)
+        r.hull_paths = HullPaths(r.pm, hull, ph.rotation_center_mm, config.hull)
 
 
 def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:

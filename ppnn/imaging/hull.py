@@ -32,6 +32,14 @@ meets the hull, the hull exit depth ``z_b`` where the exit line last leaves it (
 depths, clipped to the planes).  A proton whose entry or exit line misses the hull (or with
 ``z_b <= z_a``) takes the straight line through the whole box (SLP from entry to exit
 position); :class:`HullPaths` counts them (``protons_missing_hull`` in the images' metadata).
+
+Space carving (``--hull carve``, CT only; Schultze et al., IEEE NSS/MIC 2014: a voxel is outside
+the object if any projection's straight-line WEPL through it is about 0): a first pass over the
+scan's projections (:func:`scan_air_lines`) bins every proton's WEPL by where its straight line
+(entry to exit position) crosses the rotation axis' depth; a detector bin whose mean WEPL is below
+:data:`CARVE_WEPL_MM` crossed only air, and every image pixel on such a line at any angle is
+carved away (:func:`carve_hull`); the hull is the convex hull of the pixels left.  The object
+must lie inside the reconstructed square (the pixels carving can see).
 """
 
 from __future__ import annotations
@@ -42,17 +50,24 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ppnn.core.errors import PPNNError
-from ppnn.imaging.path_models import TRUE_PATH, PathModel
+from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs
+from ppnn.imaging.wepl import wepl_mm
 from ppnn.physics.materials import get_material
 from ppnn.reco.csp import lambda_factors
 from ppnn.reco.segments import segment_paths
-from ppnn.sim.voxel_phantom import Cylinder, VoxelGrid, VoxelPhantom, rasterise
+from ppnn.sim.scanner import Scanner
+from ppnn.sim.voxel_phantom import Cylinder, VoxelGrid, VoxelPhantom, object_to_beam, rasterise
+from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel
 
-__all__ = ["HULL_MODES", "HULL_METHODS", "AIR_DENSITY_G_CM3", "Hull", "check_hull_mode", "check_hull_method",
-           "check_in_air", "phantom_hull", "hull_segments", "check_field_reaches_hull", "HullPaths"]
+__all__ = ["HULL_MODES", "HULL_METHODS", "AIR_DENSITY_G_CM3", "CARVE_WEPL_MM", "Hull", "check_hull_mode",
+           "check_hull_method", "check_in_air", "phantom_hull", "scan_air_lines", "carve_hull", "hull_segments",
+           "check_field_reaches_hull", "HullPaths"]
 
-#: the ``--hull`` choices: ``none`` (the whole box, as without a hull) and ``known`` (:func:`phantom_hull`)
-HULL_MODES: tuple[str, ...] = ("none", "known")
+#: the ``--hull`` choices: ``none`` (the whole box, as without a hull), ``known`` (:func:`phantom_hull`) and
+#: ``carve`` (space carving from a CT's projections: :func:`carve_hull`)
+HULL_MODES: tuple[str, ...] = ("none", "known", "carve")
+#: ``carve``: a straight line whose mean WEPL is below this crossed only air (200 mm of air: 0.2 mm), mm
+CARVE_WEPL_MM = 1.0
 #: method -> the segment estimator it runs between the hull points (None: the true path, unchanged)
 HULL_METHODS: dict[str, str | None] = {
     TRUE_PATH: None, "slp": "slp", "slp-meas": "slp", "csp": "csp",
@@ -66,15 +81,14 @@ AIR_DENSITY_G_CM3 = 0.05
 def check_hull_mode(mode: str) -> str:
     """``mode`` if it is one of :data:`HULL_MODES`, else :class:`PPNNError` (one line)."""
     if mode not in HULL_MODES:
-        extra = " (space carving from the projections: not yet)" if mode == "carve" else ""
-        raise PPNNError(f"hull: expected one of {', '.join(HULL_MODES)}, got {mode!r}{extra}")
+        raise PPNNError(f"hull: expected one of {', '.join(HULL_MODES)}, got {mode!r}")
     return mode
 
 
 def check_hull_method(method: str) -> None:
     """Refuse a method that has no model on hull segments (the PPNN family, the scanner-built MLPs)."""
     if method not in HULL_METHODS:
-        raise PPNNError(f"--hull known: method {method} has no model for paths on a hull segment; "
+        raise PPNNError(f"--hull: method {method} has no model for paths on a hull segment; "
                         f"methods that work: {', '.join(HULL_METHODS)}")
 
 
@@ -163,7 +177,7 @@ def check_in_air(phantom: VoxelPhantom, air_density_g_cm3: float = AIR_DENSITY_G
     """Refuse (:class:`PPNNError`, one line) a phantom whose background is not air: it has no hull."""
     bg = get_material(phantom.background)
     if bg.density_g_cm3 >= air_density_g_cm3:
-        raise PPNNError(f"--hull known: phantom {phantom.name} stands in {phantom.background} "
+        raise PPNNError(f"--hull: phantom {phantom.name} stands in {phantom.background} "
                         f"({bg.density_g_cm3:g} g/cm3), not in air: it has no hull (use --hull none)")
 
 
@@ -192,9 +206,16 @@ def phantom_hull(phantom: VoxelPhantom, *, grid: VoxelGrid | None = None,
             name = f" {body.label!r}" if body.label else ""
             return Hull("ellipse", (cx, cz), (body.radius_mm, body.radius_mm),
                         source=f"cylinder{name} of the phantom definition (radius {body.radius_mm:g} mm)")
+    return _mask_hull(mask, xc, zc, grid.voxel_mm[0], grid.voxel_mm[2],
+                      f"convex hull of the non-air voxels (density >= {air_density_g_cm3:g} g/cm3)")
+
+
+def _mask_hull(mask: np.ndarray, xc: np.ndarray, zc: np.ndarray, dx: float, dz: float, source: str) -> Hull:
+    """The convex polygon around the cells of ``mask`` (nz, nx) (centres ``xc``, ``zc``, size ``dx`` x ``dz``, mm):
+    the corners of each row's outermost cells."""
     from scipy.spatial import ConvexHull  # scipy loads here: only a voxel hull needs it
 
-    dx, dz = grid.voxel_mm[0], grid.voxel_mm[2]
+    iz, ix = np.nonzero(mask)
     lo = np.full(zc.size, np.inf)
     hi = np.full(zc.size, -np.inf)
     np.minimum.at(lo, iz, xc[ix])
@@ -203,9 +224,60 @@ def phantom_hull(phantom: VoxelPhantom, *, grid: VoxelGrid | None = None,
     pts = np.concatenate([np.stack([x, zc[rows] + s * dz / 2], axis=1)
                           for x in (lo[rows] - dx / 2, hi[rows] + dx / 2) for s in (-1, 1)])
     ch = ConvexHull(pts)
-    return Hull("polygon", vertices_mm=pts[ch.vertices],
-                source=f"convex hull of the non-air voxels (density >= {air_density_g_cm3:g} g/cm3), "
-                       f"{len(ch.vertices)} vertices")
+    return Hull("polygon", vertices_mm=pts[ch.vertices], source=f"{source}, {len(ch.vertices)} vertices")
+
+
+def scan_air_lines(simulations: list[VoxelSimulationConfig], tables, u_edges_mm: np.ndarray, *, depth_mm: float,
+                   scanner: Scanner | None = None, energy_in_MeV: float | None = None) -> np.ndarray:
+    """(n_angles, n_u) True where a detector bin's straight lines crossed only air (``carve``'s first pass).
+
+    Each projection's protons (``simulations``, one per angle, transported with ``tables``) are binned
+    by where the straight line from the entry to the exit position crosses ``depth_mm`` (mm, the
+    rotation axis' depth) into the bins ``u_edges_mm`` (n_u + 1,); a bin whose mean measured WEPL
+    (:func:`ppnn.imaging.path_models.block_inputs` with ``scanner``) is below :data:`CARVE_WEPL_MM`
+    is air; a bin without protons is not (nothing says so).
+    """
+    n_u = u_edges_mm.size - 1
+    du = float(u_edges_mm[1] - u_edges_mm[0])
+    out = np.zeros((len(simulations), n_u), dtype=bool)
+    for k, sim in enumerate(simulations):
+        s_w, s_n = np.zeros(n_u), np.zeros(n_u)
+        frac = depth_mm / sim.phantom.thickness_mm
+        for rows, _n in iterate_voxel(sim, tables=tables):
+            if rows["energy_out_MeV"].size == 0:
+                continue
+            f = block_inputs(rows, scanner, energy_in_MeV)
+            u = f["x_in_mm"] + (f["x_out_mm"] - f["x_in_mm"]) * frac
+            j = np.floor((u - u_edges_mm[0]) / du).astype(np.int64)
+            ok = (j >= 0) & (j < n_u)
+            s_w += np.bincount(j[ok], wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])[ok], n_u)
+            s_n += np.bincount(j[ok], minlength=n_u)
+        with np.errstate(invalid="ignore"):
+            out[k] = (s_n > 0) & (s_w / np.maximum(s_n, 1) < CARVE_WEPL_MM)
+    return out
+
+
+def carve_hull(air_lines: np.ndarray, u_edges_mm: np.ndarray, angles_rad: np.ndarray, *,
+               center_mm: tuple[float, float], x_mm: np.ndarray, z_mm: np.ndarray) -> Hull:
+    """Space carving (module docstring): the convex hull of the image pixels (centres ``x_mm`` (nx,),
+    ``z_mm`` (nz,), object frame, equally spaced) that lie on no air line of ``air_lines``
+    (n_angles, n_u) at ``angles_rad`` (bins ``u_edges_mm``, beam frame) and inside the field at every
+    angle (the disc the scan sees).  Nothing left -> :class:`PPNNError`."""
+    Z, X = np.meshgrid(z_mm, x_mm, indexing="ij")
+    du = float(u_edges_mm[1] - u_edges_mm[0])
+    n_u = u_edges_mm.size - 1
+    inside = np.ones(X.shape, dtype=bool)
+    for k, a in enumerate(np.asarray(angles_rad, dtype=np.float64)):  # a loop over angles, not protons
+        ub, _ = object_to_beam(X, Z, float(a), center_mm)
+        j = np.floor((ub - u_edges_mm[0]) / du).astype(np.int64)
+        ok = (j >= 0) & (j < n_u)
+        inside &= ok & ~air_lines[k, np.clip(j, 0, n_u - 1)]  # outside the field at an angle: not scanned
+    if not inside.any():
+        raise PPNNError("--hull carve: every pixel lies on a line of air (mean WEPL below "
+                        f"{CARVE_WEPL_MM:g} mm): the hull contains no proton")
+    return _mask_hull(inside, x_mm, z_mm, float(x_mm[1] - x_mm[0]), float(z_mm[1] - z_mm[0]),
+                      f"space carving of {air_lines.shape[0]} projections (lines of mean WEPL below "
+                      f"{CARVE_WEPL_MM:g} mm are air)")
 
 
 def hull_segments(hull: Hull, x_in_mm: np.ndarray, theta_in_rad: np.ndarray, x_out_mm: np.ndarray,
@@ -246,7 +318,7 @@ def check_field_reaches_hull(hull: Hull, u_mm: np.ndarray, angles_rad: np.ndarra
         if hull_segments(hull, u, zero, u, zero, angle_rad=float(a), center_mm=center_mm, z_in_mm=z_in_mm,
                          z_out_mm=z_out_mm)[2].any():
             return
-    raise PPNNError(f"--hull known: no line of the field ({u.min():g} .. {u.max():g} mm) crosses the hull "
+    raise PPNNError(f"--hull: no line of the field ({u.min():g} .. {u.max():g} mm) crosses the hull "
                     f"({hull.source}): it contains no proton")
 
 
@@ -261,6 +333,7 @@ class HullPaths:
     pm: PathModel
     hull: Hull
     center_mm: tuple[float, float]
+    mode: str = "known"
     protons_missing: int = 0
     protons_seen: int = 0
 
@@ -306,9 +379,9 @@ class HullPaths:
     def check_crossed(self) -> None:
         """Refuse (:class:`PPNNError`, one line) a run in which every proton missed the hull."""
         if self.protons_seen and self.protons_missing == self.protons_seen:
-            raise PPNNError(f"--hull known: all {self.protons_seen} protons missed the hull ({self.hull.source}): "
+            raise PPNNError(f"--hull {self.mode}: all {self.protons_seen} protons missed the hull ({self.hull.source}): "
                             "it contains no proton")
 
     def metadata(self) -> dict:
         """``hull`` (its description) and ``protons_missing_hull`` for an image's metadata."""
-        return {"hull": {"mode": "known", **self.hull.to_json_dict()}, "protons_missing_hull": self.protons_missing}
+        return {"hull": {"mode": self.mode, **self.hull.to_json_dict()}, "protons_missing_hull": self.protons_missing}

@@ -86,7 +86,8 @@ class RadiographConfig:
         Scanner around the phantom (shipped name, TOML/JSON path or Scanner); None or
         ``"ideal"``: the ideal scanner (stored as None: the same radiograph bit for bit).
     hull : {"none", "known"}
-        ``none``: every path runs over the whole box; ``known``: the phantom's hull
+        ``none``: every path runs over the whole box; ``known``: the phantom's hull (``carve`` is refused:
+        one projection carves only its own lines)
         (:mod:`ppnn.imaging.hull`), for a phantom in air and the methods of
         :data:`ppnn.imaging.hull.HULL_METHODS`; recorded in the config and the metadata (``hull``,
         ``protons_missing_hull``) when not ``none``.
@@ -114,7 +115,10 @@ class RadiographConfig:
         object.__setattr__(self, "phantom", ph)
         sc = None if self.scanner is None else load_scanner(self.scanner)
         object.__setattr__(self, "scanner", None if sc is None or sc.is_ideal else sc)
-        if check_hull_mode(self.hull) == "known":
+        if check_hull_mode(self.hull) == "carve":
+            raise PhysicsConfigError("hull carve: a radiograph's one projection carves only its own lines; "
+                                     "give known or none (a CT carves: ppnn ct --hull carve)")
+        if self.hull == "known":
             check_hull_method(self.method)
             check_in_air(ph)
         d = float(self.depth_mm)
