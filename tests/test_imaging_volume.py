@@ -3,6 +3,8 @@ MetaImage and HDF5 read back, one-line errors."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import h5py
 import numpy as np
 import pytest
@@ -12,8 +14,10 @@ from ppnn.cli.main import main
 from ppnn.core.errors import PhysicsConfigError, PPNNError
 from ppnn.imaging.ct import CTConfig, bin_along_paths, make_ct
 from ppnn.imaging.volume import (
-    VolumeConfig, bin_central_pixels, make_volume, read_volume, rtk_reconstructions, write_volume, write_volume_mha,
+    VolumeConfig, bin_central_pixels, centred_rows_mm, make_volume, make_volume_multi, read_volume, rtk_reconstructions,
+    write_volume, write_volume_mha,
 )
+from ppnn.sim.voxel_phantom import load_phantom
 
 #: ctp404 (invariant in y) on 5 mm voxels: 33 x 8 x 33, 12 angles; 6000 protons per row
 N_ROWS, N_PROTONS = 8, 48_000
@@ -129,3 +133,34 @@ def test_bad_volume_input_is_one_line(tmp_path, capsys) -> None:
         VolumeConfig(_config(1000), y_range_mm=(0.0, 7.0))
     with pytest.raises(PPNNError, match="cone beam"):
         VolumeConfig(_config(1000), source_distance_mm=1000.0)
+
+
+def test_one_scan_along_several_methods_is_each_methods_own_volume() -> None:
+    """make_volume_multi bins one simulation along every method: each volume is the one make_volume makes
+    of that method alone (the same protons, seeds and cuts), and the methods' volumes differ."""
+    cfg = CTConfig("ctp404", "mlp", n_protons=4000, n_angles=4, seed=5, physics="em", pixel_mm=10.0,
+                   sart_iterations=1)
+    vcfg = VolumeConfig(cfg, y_range_mm=centred_rows_mm(cfg.phantom, 10.0, 2))
+    multi = make_volume_multi(vcfg, ["slp", "mlp", "slp"])
+    assert list(multi) == ["slp", "mlp"]
+    alone = make_volume(vcfg)
+    np.testing.assert_array_equal(multi["mlp"].rsp, alone.rsp)
+    np.testing.assert_array_equal(multi["mlp"].extra["rsp_sart"], alone.extra["rsp_sart"])
+    np.testing.assert_array_equal(multi["mlp"].projections_mm, alone.projections_mm)
+    np.testing.assert_array_equal(multi["slp"].rsp_true, alone.rsp_true)
+    assert multi["mlp"].meta["protons_kept"] == alone.meta["protons_kept"]
+    assert multi["slp"].meta["config"]["ct"]["method"] == "slp"
+    assert not np.array_equal(multi["slp"].projections_mm, multi["mlp"].projections_mm)
+    with pytest.raises(PPNNError, match="no method"):
+        make_volume_multi(vcfg, [])
+
+
+def test_centred_rows() -> None:
+    ph = load_phantom("ctp404")  # invariant in y: rows centred on y = 0
+    assert centred_rows_mm(ph, 4.0, 3) == (-6.0, 6.0)
+    assert VolumeConfig(_config(1000), y_range_mm=centred_rows_mm(ph, 5.0, 5)).n_v == 5
+    shifted = dataclasses.replace(ph, y_range_mm=(10.0, 30.0))
+    assert centred_rows_mm(shifted, 2.0, 4) == (16.0, 24.0)
+    for bad in (0, 2.5, True):
+        with pytest.raises(PhysicsConfigError, match="n_rows"):
+            centred_rows_mm(ph, 1.0, bad)

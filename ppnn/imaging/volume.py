@@ -30,6 +30,10 @@ object rotated by ``phi`` shows the point ``(x, z)`` at beam-frame
 so ``theta = phi`` (degrees) and RTK's frame is ours shifted by the rotation centre
 ``(c_x, 0, c_z)``.  The returned volume is in our object frame: arrays (nz, ny, nx), voxel
 centres ``x_centres_mm`` etc., identity direction.
+
+Several methods: :func:`make_volume_multi` bins one simulated scan along each method's paths
+(as :func:`ppnn.imaging.ct.make_ct_multi` does for slices); :func:`make_volume` is that
+function with one method, so the CLI (``ppnn ct --volume``) and the app's volume share one path.
 """
 
 from __future__ import annotations
@@ -56,11 +60,12 @@ from ppnn.imaging.path_models import TRUE_PATH, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
 from ppnn.io.atomic import atomic_path
 from ppnn.sim.scanner import entry_energy_MeV
+from ppnn.sim.voxel_phantom import VoxelPhantom
 from ppnn.sim.voxel_transport import iterate_voxel, voxel_tables
 
 __all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "VolumeConfig", "CTVolume", "bin_central_pixels",
-           "rtk_geometry", "rtk_image", "rtk_reconstructions", "make_volume", "write_volume", "read_volume",
-           "write_volume_mha"]
+           "rtk_geometry", "rtk_image", "rtk_reconstructions", "centred_rows_mm", "make_volume",
+           "make_volume_multi", "write_volume", "read_volume", "write_volume_mha"]
 
 VOLUME_FORMAT = "ppnn-ct-volume"
 #: rows in y of a volume of a phantom invariant in y (no y range) when none are given
@@ -266,46 +271,63 @@ def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixe
             np.array(itk.GetArrayFromImage(sart.GetOutput())[:, 1:-1], dtype=np.float64))
 
 
-def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndarray, dict]:
-    """Simulate every projection and bin it (:func:`bin_central_pixels`); (stack, bookkeeping)."""
+def centred_rows_mm(phantom: VoxelPhantom, pixel_mm: float, n_rows: int) -> tuple[float, float]:
+    """The y range (low, high), mm, of ``n_rows`` rows of ``pixel_mm`` centred on the phantom's y range
+    (on y = 0 for a phantom invariant in y): the ``y_range_mm`` of a :class:`VolumeConfig` of a few
+    slices.  ``n_rows`` < 1 -> :class:`PhysicsConfigError`."""
+    if isinstance(n_rows, bool) or not isinstance(n_rows, (int, np.integer)) or n_rows < 1:
+        raise PhysicsConfigError(f"n_rows must be a whole number >= 1, got {n_rows!r}")
+    yr = phantom.y_range_mm
+    mid = 0.0 if yr is None else 0.5 * (float(yr[0]) + float(yr[1]))
+    half = 0.5 * int(n_rows) * float(pixel_mm)
+    return mid - half, mid + half
+
+
+def _scan_projections(config: VolumeConfig, methods: list[str], progress: Progress) -> tuple[dict, dict]:
+    """Simulate every projection once and bin it along each method's paths (:func:`bin_central_pixels`);
+    ({method: stack}, bookkeeping with per-method ``estimator``, ``protons_kept`` and ``binning_time_s``)."""
     cfg = config.ct
     ph = cfg.phantom
     L = ph.thickness_mm
     planes = np.linspace(0.0, L, int(round(L / cfg.plane_mm)) + 1)
-    pm = path_model(cfg.method, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
-                    model=cfg.model, scanner=cfg.scanner)
-    d_c = int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1])))
+    pms = {m: path_model(m, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
+                         model=cfg.model, scanner=cfg.scanner) for m in methods}
+    d_c = {m: int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1]))) for m, pm in pms.items()}
     e_in = None if cfg.scanner is None else entry_energy_MeV(cfg.scanner, cfg.energy_MeV)
-    mc_planes = cfg.method == TRUE_PATH
+    mc_planes = TRUE_PATH in pms
     n_u, du = cfg.n_u, cfg.pixel_mm
     u0 = ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * du
     b = rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L))
     tables = None
-    stack = np.zeros((cfg.n_angles, config.n_v, n_u))
-    book = {"protons_exited": 0, "protons_kept": 0, "simulation_time_s": 0.0, "binning_time_s": 0.0,
-            "estimator": pm.metadata(), "background_rsp": b}
-    bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {cfg.method}", leave=False) if progress is True else None
+    stacks = {m: np.zeros((cfg.n_angles, config.n_v, n_u)) for m in pms}
+    book = {"protons_exited": 0, "simulation_time_s": 0.0, "background_rsp": b,
+            "estimator": {m: pm.metadata() for m, pm in pms.items()}, "protons_kept": dict.fromkeys(pms, 0),
+            "binning_time_s": dict.fromkeys(pms, 0.0)}
+    bar = None
+    if progress is True:
+        bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {','.join(pms)}", leave=False)
     for k in range(cfg.n_angles):
         sim = dataclasses.replace(cfg.simulation(k, mc_planes=mc_planes), field_y_mm=config.y_range_mm)
         tables = voxel_tables(sim) if tables is None else tables
-        s_w = np.zeros((config.n_v, n_u))
-        s_n = np.zeros_like(s_w)
+        sums = {m: (np.zeros((config.n_v, n_u)), np.zeros((config.n_v, n_u))) for m in pms}
         t1 = time.perf_counter()
         for rows, _n in iterate_voxel(sim, tables=tables):
-            t2 = time.perf_counter()
-            book["simulation_time_s"] += t2 - t1
+            book["simulation_time_s"] += time.perf_counter() - t1
             book["protons_exited"] += rows["energy_out_MeV"].size
             if rows["energy_out_MeV"].size:
                 f = block_inputs(rows, cfg.scanner, e_in)
                 w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
                 cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
-                u = pm.positions(rows, "x")[:, d_c]
-                v = pm.positions(rows, "y")[:, d_c]
-                book["protons_kept"] += bin_central_pixels(u, v, w, cuts, u0, config.y_range_mm[0], du, cfg.n_sigma,
-                                                           s_w, s_n, policy=cfg.policy)
+                for m, pm in pms.items():
+                    t2 = time.perf_counter()
+                    u = pm.positions(rows, "x")[:, d_c[m]]
+                    v = pm.positions(rows, "y")[:, d_c[m]]
+                    book["protons_kept"][m] += bin_central_pixels(u, v, w, cuts, u0, config.y_range_mm[0], du,
+                                                                  cfg.n_sigma, *sums[m], policy=cfg.policy)
+                    book["binning_time_s"][m] += time.perf_counter() - t2
             t1 = time.perf_counter()
-            book["binning_time_s"] += t1 - t2
-        stack[k] = mean_projection(s_w, s_n, b * L)
+        for m, (s_w, s_n) in sums.items():
+            stacks[m][k] = mean_projection(s_w, s_n, b * L)
         if bar is not None:
             bar.update(1)
         elif callable(progress):
@@ -313,20 +335,31 @@ def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndar
     if bar is not None:
         bar.close()
     book["grid"] = tables.grid
-    return stack, book
+    return stacks, book
 
 
 def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume:
-    """Simulate the scan, bin along ``config.ct.method``'s paths, reconstruct with RTK (module docstring)."""
+    """Simulate the scan, bin along ``config.ct.method``'s paths, reconstruct with RTK (module docstring):
+    :func:`make_volume_multi` with that one method."""
+    return make_volume_multi(config, [config.ct.method], progress=progress)[config.ct.method]
+
+
+def make_volume_multi(config: VolumeConfig, methods: list[str], *, progress: Progress = False) -> dict[str, CTVolume]:
+    """One simulated scan binned along the paths of each of ``methods`` and reconstructed with RTK per method
+    (the same protons and per-pixel cuts as :func:`make_volume` of each; ``config.ct.method`` is ignored).
+
+    Returns ``{method: CTVolume}`` in the order given (duplicates once); each volume's ``meta`` records its
+    own method in ``config``, its protons kept and its binning and RTK times, and the shared simulation time.
+    No method -> :class:`PPNNError`; an unknown one -> the registry's error.
+    """
     t0 = time.perf_counter()
+    methods = list(dict.fromkeys(methods))
+    if not methods:
+        raise PPNNError("make_volume_multi: no method given")
     cfg = config.ct
     ph = cfg.phantom
     cx, cz = ph.rotation_center_mm
-    stack, book = _scan_projections(config, progress)
-    t1 = time.perf_counter()
-    fdk, sart = rtk_reconstructions(stack, cfg.angles_rad, cfg.pixel_mm, float(config.v_centres_mm[0]),
-                                    cfg.filter_name, cfg.sart_iterations, config.sart_lambda)
-    t_rtk = time.perf_counter() - t1
+    stacks, book = _scan_projections(config, methods, progress)
     b = book["background_rsp"]
     u_c = cfg.u_centres_mm
     edges = (np.arange(cfg.n_u + 1) - cfg.n_u / 2) * cfg.pixel_mm
@@ -334,19 +367,30 @@ def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume
     y_c = config.v_centres_mm
     truth = np.stack([true_rsp_map(book["grid"], cx + edges, cz + edges, energy_MeV=e_ref, y_mm=float(y))
                       for y in y_c], axis=1)
-    meta = {
-        "format": VOLUME_FORMAT, "config": to_jsonable(config.to_json_dict()),
-        "estimator": to_jsonable(book["estimator"]),
-        "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
-        "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"],
-        "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
-        "algorithm": "RTK FDKConeBeamReconstructionFilter (rsp), SARTConeBeamReconstructionFilter (rsp_sart)",
-        "wall_time_s": round(time.perf_counter() - t0, 3), "simulation_time_s": round(book["simulation_time_s"], 3),
-        "binning_time_s": round(book["binning_time_s"], 3), "rtk_time_s": round(t_rtk, 3),
-        "software_version": __version__,
-    }  # fmt: skip
-    return CTVolume(fdk + b, truth, {"rsp_sart": sart + b}, stack.astype(np.float32), cx + u_c, y_c, cz + u_c,
-                    cfg.pixel_mm, meta)
+    out = {}
+    for m, stack in stacks.items():
+        t1 = time.perf_counter()
+        fdk, sart = rtk_reconstructions(stack, cfg.angles_rad, cfg.pixel_mm, float(y_c[0]), cfg.filter_name,
+                                        cfg.sart_iterations, config.sart_lambda)
+        t_rtk = time.perf_counter() - t1
+        own = dataclasses.replace(config, ct=dataclasses.replace(cfg, method=m))
+        meta = {
+            "format": VOLUME_FORMAT, "config": to_jsonable(own.to_json_dict()),
+            "estimator": to_jsonable(book["estimator"][m]),
+            "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
+            "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"][m],
+            "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
+            "algorithm": "RTK FDKConeBeamReconstructionFilter (rsp), SARTConeBeamReconstructionFilter (rsp_sart)",
+            "methods_of_the_scan": methods, "simulation_time_s": round(book["simulation_time_s"], 3),
+            "binning_time_s": round(book["binning_time_s"][m], 3), "rtk_time_s": round(t_rtk, 3),
+            "software_version": __version__,
+        }  # fmt: skip
+        out[m] = CTVolume(fdk + b, truth, {"rsp_sart": sart + b}, stack.astype(np.float32), cx + u_c, y_c, cz + u_c,
+                          cfg.pixel_mm, meta)
+    wall = round(time.perf_counter() - t0, 3)
+    for v in out.values():
+        v.meta["wall_time_s"] = wall
+    return out
 
 
 def write_volume(path: str | os.PathLike, vol: CTVolume) -> Path:
