@@ -1,16 +1,17 @@
-"""Imaging: proton radiographs and CT slices of voxel phantoms along each estimator's paths."""
+"""Imaging: proton radiographs, CT slices and CT volumes of voxel phantoms along each estimator's paths."""
 
 from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app import cached, imaging_view, panels, shell
+from ppnn.app import cached, imaging_view, panels, shell, volume_view
 
 ctx = shell.page_setup("imaging", "Imaging", show=())
 st.session_state.setdefault("imaging_protons", ctx.settings.imaging_protons)
 st.caption("Ideal scanner, 200 MeV, full physics; one simulation binned along every chosen path "
            "(docs/imaging.md). Radiograph: each proton's WEPL at the pixel where its path crosses the depth "
-           "plane; CT: distance-driven filtered back-projection over 360 degrees.")
+           "plane; CT: distance-driven filtered back-projection over 360 degrees; CT volume: RTK's FDK "
+           "(parallel beam) of the projections at the plane through the axis, as `ppnn ct --volume`.")
 
 
 
@@ -24,8 +25,22 @@ def _compute() -> None:
     st.session_state["imaging_run"] = (st.session_state["imaging_mode"], st.session_state["imaging_phantom"])
 
 
+def _volume_inputs() -> tuple[int, int, int]:
+    """The CT volume's sliders (inside the form): protons, angles, slices."""
+    lo, hi, step = volume_view.VOLUME_PROTONS
+    st.session_state.setdefault("imaging_vol_protons", min(max(ctx.settings.imaging_protons, lo), hi) // step * step)
+    c4, c5, c6 = st.columns(3)
+    n = c4.slider("Protons (volume)", min_value=lo, max_value=hi, step=step, key="imaging_vol_protons",
+                  help="primaries over all angles and slices")
+    a = c5.slider("Angles (volume)", *volume_view.VOLUME_ANGLES, key="imaging_vol_angles",
+                  help="projections over 360 degrees")
+    k = c6.slider("Slices (volume)", *volume_view.VOLUME_SLICES, key="imaging_vol_slices",
+                  help=f"rows in y of {volume_view.VOLUME_VOXEL_MM:g} mm, centred on the phantom")
+    return int(n), int(a), int(k)
+
+
 mode = st.radio("Mode", list(imaging_view.MODES), horizontal=True, key="imaging_mode", on_change=_mode_changed,
-                format_func={"radiograph": "radiograph", "ct": "CT slice"}.get)
+                format_func=imaging_view.MODE_LABELS.get)
 options = imaging_view.PHANTOMS_BY_MODE[mode]
 if st.session_state.get("imaging_phantom") not in options:
     st.session_state["imaging_phantom"] = options[0]
@@ -38,14 +53,59 @@ with st.form("imaging_form"):
                       "resolution_d*: Al edge and line pairs at 50/100/150 mm depth")
     methods = c3.multiselect("Path estimators", list(imaging_view.IMAGING_METHODS), key="imaging_methods",
                              format_func=imaging_view.IMAGING_LABELS.get)
-    c4, c5, c6, c7 = st.columns(4)
-    protons = c4.number_input("Protons", min_value=100, max_value=20_000_000, step=100_000, key="imaging_protons")
-    depth = c5.number_input("Depth (mm, radiograph)", min_value=1.0, max_value=199.0, step=10.0,
-                            key="imaging_depth_mm", help="depth of the binning plane")
-    angles = c6.number_input("Angles (CT)", min_value=2, max_value=360, step=6, key="imaging_angles",
-                             help="projections over 360 degrees (CT)")
-    seed = c7.number_input("Seed", min_value=0, max_value=2**20 - 1, step=1, key="imaging_seed")
+    if mode == "volume":
+        vol_inputs = _volume_inputs()
+        seed = st.number_input("Seed", min_value=0, max_value=2**20 - 1, step=1, key="imaging_seed")
+    else:
+        c4, c5, c6, c7 = st.columns(4)
+        protons = c4.number_input("Protons", min_value=100, max_value=20_000_000, step=100_000,
+                                  key="imaging_protons")
+        depth = c5.number_input("Depth (mm, radiograph)", min_value=1.0, max_value=199.0, step=10.0,
+                                key="imaging_depth_mm", help="depth of the binning plane")
+        angles = c6.number_input("Angles (CT)", min_value=2, max_value=360, step=6, key="imaging_angles",
+                                 help="projections over 360 degrees (CT)")
+        seed = c7.number_input("Seed", min_value=0, max_value=2**20 - 1, step=1, key="imaging_seed")
     st.form_submit_button("Compute", on_click=_compute)
+
+if (st.session_state["imaging_run"][0] == "volume") != (mode == "volume"):
+    st.info("Press Compute to make the " + ("volume." if mode == "volume" else "image."))
+    st.stop()
+if mode == "volume":
+    phantom = st.session_state["imaging_run"][1]
+    vargs = (phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), *vol_inputs, int(seed))
+    vol = None
+    slot = st.empty()
+    with slot.container():
+        bar, cb = panels.progress_bar(f"Simulating {vol_inputs[0]:,} protons ({phantom}, CT volume):")
+        with panels.user_errors("CT volume"):
+            vol = cached.volume_run(*vargs, _progress=cb)
+    slot.empty()
+    if vol is None:
+        st.stop()
+    st.caption(volume_view.volume_caption(vol))
+    at_mm = []
+    for col, (axis, lo, hi, step, mid) in zip(st.columns(3), volume_view.cursor_sliders(vol)):
+        if not lo <= float(st.session_state.get(f"imaging_vol_{axis}_mm", lo - 1)) <= hi:
+            st.session_state[f"imaging_vol_{axis}_mm"] = mid
+        at_mm.append(col.slider(f"Cursor {axis} (mm)", min_value=lo, max_value=max(hi, lo + step), step=step,
+                                key=f"imaging_vol_{axis}_mm",
+                                help="the plane shown at this position; its line on the other two views"))
+    views = None
+    with panels.user_errors("CT volume figures"):
+        views = cached.volume_figures(vargs, vol, volume_view.cursor_of(vol, tuple(at_mm)))
+    if views is None:
+        st.stop()
+    slug = f"imaging-volume-{phantom}"
+    panels.show_view(f"{slug}-slices", views["slices"], page="imaging",
+                     title="Axial, coronal and sagittal slices (one colour scale per volume)")
+    panels.show_view(f"{slug}-error", views["error"], page="imaging", title="Volume minus truth")
+    st.subheader("Volume as a file")
+    pick = st.selectbox("Volume", volume_view.export_images(vol), key="imaging_vol_export",
+                        format_func=volume_view.export_label)
+    st.download_button("⬇ MetaImage", data=lambda: cached.volume_export(vargs, vol, pick),
+                       file_name=f"{slug}-{pick}.mha", mime="application/octet-stream", key="imaging_vol_dl_mha",
+                       on_click="ignore", help="MetaImage .mha (as ppnn ct --volume --mha) for RTK, ITK-SNAP, 3D Slicer")
+    st.stop()
 
 mode, phantom = st.session_state["imaging_run"]
 args = (mode, phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), int(protons), float(depth),

@@ -6,6 +6,7 @@ The page is a thin layer: ``ppnn.app.imaging_view`` calls ``ppnn.imaging`` and
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -124,3 +125,84 @@ def test_export_bytes_are_library_files(tmp_path):
         imaging_view.export_bytes(result, "slp", "dcm")
     with h5py.File(tmp_path / "r.h5") as f:
         assert f.attrs["depth_mm"] == 50.0
+
+
+# ---------------------------------------------------------------- CT volume
+#: a tiny volume: 41 x 2 x 41 voxels of 4 mm, 4 angles
+TINY_VOLUME = ("ctp404", ("slp", "mlp"), 2000, 4, 2, 5)
+
+
+@pytest.fixture(scope="module")
+def tiny_volume():
+    from ppnn.app import volume_view
+
+    return volume_view.run_volume(*TINY_VOLUME)
+
+
+def test_volume_is_the_librarys_volume_of_each_method(tiny_volume):
+    """The page's volume is make_volume of each method (the function behind ppnn ct --volume) with the
+    page's sizes: the same protons binned along each path."""
+    from ppnn.app import volume_view
+    from ppnn.imaging.volume import make_volume
+
+    assert list(tiny_volume["volumes"]) == ["slp", "mlp"]
+    cfg = volume_view.volume_config("ctp404", 2000, 4, 2, 5)
+    assert cfg.n_v == 2 and cfg.y_range_mm == (-4.0, 4.0) and cfg.ct.pixel_mm == volume_view.VOLUME_VOXEL_MM
+    alone = make_volume(dataclasses.replace(cfg, ct=dataclasses.replace(cfg.ct, method="mlp")))
+    np.testing.assert_array_equal(tiny_volume["volumes"]["mlp"].rsp, alone.rsp)
+    assert tiny_volume["volumes"]["mlp"].rsp.shape == (41, 2, 41)
+    with pytest.raises(PPNNError, match="slices"):
+        volume_view.volume_config("ctp404", 2000, 4, 0, 5)
+    with pytest.raises(PPNNError, match="estimator"):
+        volume_view.run_volume("ctp404", (), 2000, 4, 2, 5)
+
+
+def test_volume_mha_download_reads_back_with_itk(tiny_volume, tmp_path):
+    """The downloaded bytes are a MetaImage that ITK reads as the volume: array, spacing, origin."""
+    import itk
+
+    from ppnn.app import volume_view
+
+    vol = tiny_volume["volumes"]["mlp"]
+    assert volume_view.export_images(tiny_volume) == ["slp", "mlp", "slp-sart", "mlp-sart", "truth"]
+    for image, array in (("mlp", vol.rsp), ("mlp-sart", vol.extra["rsp_sart"]), ("truth", vol.rsp_true)):
+        data = volume_view.mha_bytes(tiny_volume, image)
+        assert data.startswith(b"ObjectType = Image")
+        path = tmp_path / f"{image}.mha"
+        path.write_bytes(data)
+        img = itk.imread(str(path))
+        np.testing.assert_array_equal(itk.GetArrayFromImage(img), array.astype(np.float32))
+        assert tuple(img.GetSpacing()) == (4.0, 4.0, 4.0)
+        # the first voxel's centre (x, y, z): the field's corner, the lower slice, the depth of its corner
+        assert tuple(img.GetOrigin()) == (-80.0, -2.0, 20.0)
+        assert tuple(img.GetOrigin()) == (vol.x_centres_mm[0], vol.y_centres_mm[0], vol.z_centres_mm[0])
+    assert volume_view.export_label("mlp-sart") == "MLP (SART)"
+    with pytest.raises(PPNNError, match="no volume"):
+        volume_view.mha_bytes(tiny_volume, "csp")
+
+
+def test_volume_mode_shows_slices_and_error_with_a_moving_cursor(app_env):
+    at = _run({"imaging_mode": "volume", "imaging_phantom": "ctp404", "imaging_methods": ["slp", "mlp"],
+               "imaging_vol_protons": 2000, "imaging_vol_angles": 4, "imaging_vol_slices": 2, "imaging_seed": 5})
+    _clean(at)
+    charts = [json.loads(c.proto.spec) for c in at.get("plotly_chart")]
+    assert len(charts) == 2  # slices (truth, SLP, MLP) and error (SLP, MLP)
+    assert [len(c["data"]) for c in charts] == [9, 6]
+    titles = [a["text"] for a in charts[0]["layout"]["annotations"]]
+    assert "MLP: sagittal, x = 0.0 mm" in titles and "truth: axial, y = 2.0 mm" in titles
+    labels = {b.proto.label for b in at.get("download_button")}
+    assert {"⬇ PNG", "⬇ CSV", "⬇ MetaImage"} <= labels, labels
+    before = charts[0]["layout"]["coloraxis2"]
+    at.slider(key="imaging_vol_x_mm").set_value(-40.0).run()
+    at.slider(key="imaging_vol_z_mm").set_value(60.0).run()
+    _clean(at)
+    after = json.loads(at.get("plotly_chart")[0].proto.spec)
+    titles = [a["text"] for a in after["layout"]["annotations"]]
+    assert "MLP: sagittal, x = -40.0 mm" in titles and "SLP: coronal, z = 60.0 mm" in titles
+    assert after["layout"]["coloraxis2"]["cmin"] == before["cmin"]  # the volume's range, not the slice's
+    cursor = {(s["xref"], s["name"]): s["x0"] for s in after["layout"]["shapes"] if s["x0"] == s["x1"]}
+    assert cursor[("x", "cursor x")] == -40.0
+    # back to a CT slice: nothing is computed until Compute
+    at.radio(key="imaging_mode").set_value("ct").run()
+    _clean(at)
+    assert not at.get("plotly_chart") and "Press Compute" in at.info[0].value

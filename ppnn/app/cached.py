@@ -75,6 +75,9 @@ __all__ = [
     "imaging_figures",
     "imaging_profile_fig",
     "imaging_export",
+    "volume_run",
+    "volume_figures",
+    "volume_export",
     "scanner_run",
     "scanner_rmse",
     "scanner_planes",
@@ -508,6 +511,32 @@ def imaging_profile_fig(key: tuple, _result: dict[str, Any], at_mm: float):
 def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -> bytes:
     """``imaging_view.export_bytes``: one method's image as HDF5 or MetaImage bytes."""
     return _imaging_view().export_bytes(_result, method, fmt)
+
+
+def volume_run(phantom: str, methods: tuple, protons: int, angles: int, slices: int, seed: int,
+               _progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """``volume_view.run_volume`` keyed on the page's widget values, in the imaging store (shared, never mutated)."""
+    from ppnn.app import volume_view  # function-level import: it imports the imaging view (see above)
+
+    key = ("volume", phantom, tuple(methods), int(protons), int(angles), int(slices), int(seed))
+    return _imaging_store().get_or_create(key, lambda: volume_view.run_volume(
+        phantom, list(methods), int(protons), int(angles), int(slices), int(seed), progress=_progress))
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def volume_figures(key: tuple, _result: dict[str, Any], cursor: tuple[int, int, int]) -> dict[str, Any]:
+    """``volume_view.slices_views`` (slices and error) of one :func:`volume_run` result at ``cursor``."""
+    from ppnn.app import volume_view
+
+    return volume_view.slices_views(_result, tuple(int(i) for i in cursor))
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def volume_export(key: tuple, _result: dict[str, Any], image: str) -> bytes:
+    """``volume_view.mha_bytes``: one volume as MetaImage bytes."""
+    from ppnn.app import volume_view
+
+    return volume_view.mha_bytes(_result, image)
 
 
 # ---------------------------------------------------------------- scanner (ppnn.app.scanner_view)

@@ -30,6 +30,7 @@ __all__ = [
     "PHANTOMS",
     "PHANTOMS_BY_MODE",
     "MODES",
+    "MODE_LABELS",
     "IMAGING_METHODS",
     "IMAGING_LABELS",
     "EXPORT_FORMATS",
@@ -44,13 +45,16 @@ __all__ = [
     "export_bytes",
 ]
 
-MODES: tuple[str, ...] = ("radiograph", "ct")
+#: the page's modes: a radiograph, a CT slice (both here) and a CT volume (:mod:`ppnn.app.volume_view`)
+MODES: tuple[str, ...] = ("radiograph", "ct", "volume")
+MODE_LABELS: dict[str, str] = {"radiograph": "radiograph", "ct": "CT slice", "volume": "CT volume"}
 #: phantoms offered per mode (ppnn/sim/phantoms/*.toml), the mode's own phantoms first: the bar
 #: patterns are radiograph objects, the sensitometry and rod phantoms CT objects
 PHANTOMS_BY_MODE: dict[str, tuple[str, ...]] = {
     "radiograph": ("resolution_d100", "resolution_d50", "resolution_d150", "ctp404", "ctp404-air", "spiral-rods"),
     "ct": ("ctp404", "ctp404-air", "spiral-rods", "resolution_d50", "resolution_d100", "resolution_d150"),
 }
+PHANTOMS_BY_MODE["volume"] = PHANTOMS_BY_MODE["ct"]
 #: every phantom the page offers
 PHANTOMS: tuple[str, ...] = tuple(dict.fromkeys(p for ps in PHANTOMS_BY_MODE.values() for p in ps))
 #: methods offered: the registry's SLP, CSP, MLP, PPNN and the Monte Carlo path
@@ -85,10 +89,11 @@ def run_imaging(mode: str, phantom: str, methods: Sequence[str], protons: int, d
     """One simulation binned along each of ``methods``: ``{"mode", "phantom", "images": method -> result}``.
 
     Radiograph: :func:`ppnn.imaging.radiograph.make_radiograph_multi`; CT:
-    :func:`ppnn.imaging.ct.make_ct_multi`.  Unknown mode, phantom or method -> :class:`PPNNError`.
+    :func:`ppnn.imaging.ct.make_ct_multi` (a volume: :func:`ppnn.app.volume_view.run_volume`).  Unknown
+    mode, phantom or method -> :class:`PPNNError`.
     """
-    if mode not in MODES:
-        raise PPNNError(f"imaging mode: expected one of {MODES}, found {mode!r}")
+    if mode not in ("radiograph", "ct"):
+        raise PPNNError(f"imaging mode: expected radiograph or ct (a volume: volume_view.run_volume), found {mode!r}")
     methods = [m for m in IMAGING_METHODS if m in methods]
     if not methods:
         raise PPNNError("pick at least one path estimator")
