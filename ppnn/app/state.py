@@ -111,6 +111,9 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "imaging_angles": 36,
     "imaging_seed": 1,
     # imaging_protons: AppSettings.imaging_protons (PPNN_APP_IMAGING_PROTONS), set by the page
+    # (and imaging_vol_protons, the CT volume's, from it)
+    "imaging_vol_angles": 36,
+    "imaging_vol_slices": 8,
     "scan_protons": 100_000,
     "scan_physics": "full",
     "scan_method": "mlp-numba",
