@@ -697,6 +697,35 @@ def test_imaging_page(ui):
     ui.download_all()
     assert ui.download("imaging_dl_h5").startswith(b"\x89HDF\r\n\x1a\n")
     ui.assert_all_touched()
+    # a tiny CT volume: nothing is computed until Compute; then each cursor slider moves its plane
+    ui.radio("imaging_mode", "CT volume")
+    assert ui.page.get_by_text("Press Compute to make the volume.").is_visible()
+    ui.slider("imaging_vol_protons", -1)  # one step (1000) below the small default
+    ui.slider("imaging_vol_angles", -32)  # 36 -> 4
+    ui.slider("imaging_vol_slices", -6)  # 8 -> 2
+    ui.submit("imaging_form", "Compute")
+    # RTK and the volume's kernels load on this first volume: wait for its two figures
+    ui.page.wait_for_function("document.querySelectorAll('div.stPlotlyChart .js-plotly-plot').length == 2",
+                              timeout=240_000)
+    ui.settle()
+    assert "x 2 x" in _caption(ui.page, "41 x ")  # 41 x 2 x 41 voxels
+    # a cursor slider changes a plane's values and the cursor lines, not the traces' axes: poll the lines
+    lines_js = ("() => JSON.stringify(Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot'))"
+                ".map(g => ((g.layout || {}).shapes || []).map(s => [s.name, s.x0, s.y0])))")
+    for key, steps in (("imaging_vol_x_mm", 3), ("imaging_vol_y_mm", -1), ("imaging_vol_z_mm", -4)):
+        before = ui.page.evaluate(lines_js)
+        ui.slider(key, steps)
+        for _ in range(60):
+            if ui.page.evaluate(lines_js) != before:
+                break
+            ui.page.wait_for_timeout(500)
+            ui.settle()
+        assert ui.page.evaluate(lines_js) != before, f"{key}: the cursor lines did not move"
+    ui.download_all()
+    ui.select("imaging_vol_export", "truth")
+    mha = ui.download("imaging_vol_dl_mha")
+    assert mha.startswith(b"ObjectType = Image") and b"DimSize = 41 2 41" in mha[:1000]
+    ui.assert_all_touched()
 
 
 def test_scanner_page(ui):
