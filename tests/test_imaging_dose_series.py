@@ -186,3 +186,11 @@ def test_cli_dose_writes_results_and_refuses_bad_input(tmp_path, capsys) -> None
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(PPNNError, match="not a dose results file"):
         read_dose_results(tmp_path / "bad.json")
+
+
+def test_ct_refuses_a_sigma_policy_for_a_path_without_sigma(tmp_path, capsys) -> None:
+    rc = main(["ct", "--protons", "2000", "--angles", "2", "--pixel-mm", "4", "--method", "mlp", "--policy",
+               "path-variance", "--out", str(tmp_path / "c.h5"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "predicts its own sigma" in err and "\n" not in err
+    assert not (tmp_path / "c.h5").exists()

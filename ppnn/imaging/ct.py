@@ -422,6 +422,11 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
     tables = voxel_tables(config.simulation(0, mc_planes=mc_planes))
     if config.hull != "none":
         _hull_paths(config, recs, tables, mc_planes)
+    needs_var = policy_info(config.policy).needs_variance
+    no_sigma = [m for m, r in recs.items() if needs_var and not r.pm.predicts_sigma]
+    if no_sigma:
+        raise PPNNError(f"policy {config.policy} needs a path that predicts its own sigma (ppnn-plus), not "
+                        f"{', '.join(no_sigma)}")
     dose = DoseTally(tables.grid)  # every angle's deposits, object frame
     bar = None
     if progress is True:
@@ -445,12 +450,17 @@ def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = 
             cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
             for r in recs.values():
                 t2 = time.perf_counter()
-                xs = (r.pm.positions(rows, "x") if r.hull_paths is None  # (m, P)
-                      else r.hull_paths.positions(rows, float(config.angles_rad[k]))[0])
+                var = None  # the path's predicted variance, for the policies that weight or select by it
+                if r.hull_paths is not None:
+                    xs = r.hull_paths.positions(rows, float(config.angles_rad[k]))[0]
+                elif needs_var:
+                    xs, var = r.pm.positions_and_variance(rows, "x")
+                else:
+                    xs = r.pm.positions(rows, "x")  # (m, P)
                 r.t_paths += time.perf_counter() - t2
                 t2 = time.perf_counter()
                 r.n_kept += bin_along_paths(xs, w, cuts, r.d_c, u0, du, config.n_sigma, r.s_w, r.s_n,
-                                             policy=config.policy, nuclear=rows.get("nuclear"))
+                                             policy=config.policy, nuclear=rows.get("nuclear"), variance_mm2=var)
                 r.t_bin += time.perf_counter() - t2
             t1 = time.perf_counter()
         t_sim += time.perf_counter() - t1
