@@ -11,7 +11,8 @@ One simulated CT scan per seed (CTP404 in its water box, 200 MeV, full physics, 
 MTF10 at least 5 lp/cm, with a Student-t CI over the seeds, and its ratio to the MLP with 3-sigma
 cuts.  The results file (default ``bench/results/dose.json``, the one the Dose page, the report and
 README read) is rewritten after every seed, so an interrupted run resumes (``--seeds`` already in
-the file are skipped).
+the file are skipped, or, when ``--policies`` names policies a seed lacks, those are run on the same
+scan and added).
 """
 
 from __future__ import annotations
@@ -26,7 +27,28 @@ from ppnn.analysis.dose_study import DOSE_SCHEMA, dose_results, run_dose_series,
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "dose.json"
 METHODS = ["mlp", "csp", "ppnn", "ppnn-plus", "true"]
-POLICIES = ["sigma-3", "none", "inverse-variance", "oracle"]
+POLICIES = ["sigma-3", "none", "inverse-variance", "oracle", "path-variance", "learned-filter"]
+
+
+def _extend(a: argparse.Namespace, series: list[dict], seed: int) -> None:
+    """A seed already in the file: run the policies it lacks (same scan: same seed, counts and methods with
+    the true path's Monte Carlo planes) and add their points; the full-scan dose must be the same bytes."""
+    old = next(s for s in series if s["seed"] == seed)
+    missing = [p for p in a.policies if p not in old["policies"]]
+    if not missing:
+        print(f"seed {seed}: in {a.out}, skipped", flush=True)
+        return
+    s = run_dose_series(a.phantom, seed=seed, n_protons=a.protons, n_angles=a.angles, pixel_mm=a.pixel_mm,
+                        methods=old["methods"], policies=missing, levels=a.levels,
+                        progress=lambda k, n: print(f"seed {seed} (+{','.join(missing)}): {k}/{n}", end="\r",
+                                                    flush=True))
+    if s["dose_mean_mGy"] != old["dose_mean_mGy"] or s["counts"] != old["counts"]:
+        sys.exit(f"bench_dose: seed {seed}'s new run is not the same scan as the file's (dose or counts differ)")
+    old["points"] += s["points"]
+    old["policies"] += missing
+    old["wall_time_s"] = old["wall_time_s"] + s["wall_time_s"]
+    print(f"seed {seed}: + {', '.join(missing)} in {s['wall_time_s']:.0f} s", flush=True)
+    write_dose_results(a.out, dose_results(series, load_average=os.getloadavg()))
 
 
 def main() -> None:
@@ -48,7 +70,7 @@ def main() -> None:
         done = {s["seed"] for s in series}
         for seed in a.seeds:
             if seed in done:
-                print(f"seed {seed}: in {a.out}, skipped", flush=True)
+                _extend(a, series, seed)
                 continue
             s = run_dose_series(a.phantom, seed=seed, n_protons=a.protons, n_angles=a.angles, pixel_mm=a.pixel_mm,
                                 methods=a.methods, policies=a.policies, levels=a.levels,

@@ -166,6 +166,8 @@ def _bin_block(rows: dict, u: np.ndarray, paths: dict, chans: dict, cfg: DoseSer
     nuclear = rows.get("nuclear")
     for method, (pm, d_c) in paths.items():
         pols = [p for p in cfg.policies if (method, p, cfg.counts[0]) in chans]
+        if not pols:
+            continue
         var = None
         if any(policy_info(p).needs_variance for p in pols):
             xs, var = pm.positions_and_variance(rows, "x")
