@@ -34,8 +34,8 @@ def _keep_by_hand(k: float) -> np.ndarray:
 
 def test_registry_lists_the_policies() -> None:
     assert list(POLICIES) == ["none", "sigma-3", "sigma-2", "sigma-1", "inverse-variance", "oracle", "path-variance",
-                              "learned-filter"]
-    assert [POLICIES[n].n_sigma for n in POLICIES] == [0.0, 3.0, 2.0, 1.0, 3.0, 0.0, 3.0, 3.0]
+                              "learned-filter", "prior-likelihood"]
+    assert [POLICIES[n].n_sigma for n in POLICIES] == [0.0, 3.0, 2.0, 1.0, 3.0, 0.0, 3.0, 3.0, 3.0]
     assert policy_info("sigma-2.5").n_sigma == 2.5
 
 
@@ -200,3 +200,39 @@ def test_learned_filter_keeps_the_smallest_variances_after_the_wepl_cut() -> Non
     assert policy_info("learned-filter").needs_variance and not policy_info("sigma-3").needs_variance
     with pytest.raises(PPNNError, match="unknown policy"):
         policy_info("learned-filter-1.5")
+
+
+def test_wepl_through_image_is_the_line_integral_of_a_known_image() -> None:
+    from ppnn.imaging.prior import wepl_through_image
+
+    x = z = np.arange(-40, 40.5, 1.0) + 0.5  # pixel centres; image covers [-40, 41] mm
+    img = np.zeros((z.size, x.size))
+    zz, xx = np.meshgrid(z, x, indexing="ij")
+    img[(np.abs(xx) < 20) & (np.abs(zz) < 10)] = 1.5  # a 40 x 20 mm block of RSP 1.5
+    t = np.linspace(-60.0, 60.0, 241)  # beam depth; rotation centre (0, 0)
+    xs = np.array([[0.0] * t.size, [30.0] * t.size, [5.0] * t.size])
+    # angle 0: straight down z through the block's 20 mm at x = 0 and 5, and past it at x = 30;
+    # outside the image the background 1.0 (2 x 19.5 mm of the 120 mm), air inside it
+    w = wepl_through_image(xs, t, img, x, z, 0.0, (0.0, 0.0), 1.0)
+    assert w[1] == pytest.approx(2 * 19.5 * 1.0, abs=0.6)
+    assert w[0] == pytest.approx(2 * 19.5 + 1.5 * 20, abs=1.0)
+    assert w[2] == pytest.approx(w[0], abs=1e-9)
+    # a quarter turn: the same line now crosses the block's 40 mm side
+    w90 = wepl_through_image(xs[:1], t, img, x, z, np.pi / 2, (0.0, 0.0), 1.0)
+    assert w90[0] == pytest.approx(2 * 19.5 + 1.5 * 40, abs=1.0)
+
+
+def test_prior_likelihood_cuts_the_residual_not_the_structure() -> None:
+    rng = np.random.default_rng(2)
+    n = 400
+    expected = np.where(np.arange(n) % 2 == 0, 150.0, 200.0)  # an edge inside the bin: two WEPL levels
+    w = expected + rng.standard_normal(n)
+    w[:6] += 25.0  # nuclear-like outliers
+    angle = rng.standard_normal(n) * 1e-3
+    block = ProtonBlock(w, [w, angle], np.zeros(n, np.int64), 1, expected_wepl_mm=expected)
+    keep = proton_weights("prior-likelihood", block) > 0
+    assert not keep[:6].any() and keep[6:].mean() > 0.97
+    # the plain WEPL cut sees the edge as spread and keeps the outliers
+    assert (proton_weights("sigma-3", block) > 0)[:6].all()
+    with pytest.raises(PPNNError, match="first-pass image"):
+        proton_weights("prior-likelihood", BLOCK)

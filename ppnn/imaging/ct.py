@@ -330,20 +330,21 @@ def _dd_accumulate(xs, w, weight, u0, inv_du, s_w, s_n):  # pragma: no cover - c
 
 def bin_along_paths(xs: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], d_c: int, u0_mm: float, du_mm: float,
                     n_sigma: float, s_w: np.ndarray, s_n: np.ndarray, *, policy: str | None = None,
-                    variance_mm2: np.ndarray | None = None, nuclear: np.ndarray | None = None) -> int:
+                    variance_mm2: np.ndarray | None = None, nuclear: np.ndarray | None = None,
+                    expected_wepl_mm: np.ndarray | None = None) -> int:
     """Distance-driven binning of one block of protons of one projection; returns the protons kept (weight > 0).
 
     ``xs`` (m, P) path positions (beam-frame lateral, mm) at the P depth planes; ``w`` (m,) WEPL, mm;
     ``cuts`` the (m,) variables cut per detector bin (the bin where the path crosses plane ``d_c``);
     bins start at ``u0_mm``, ``du_mm`` wide.  Each proton's weight: policy ``policy``
-    (:func:`ppnn.imaging.policies.proton_weights`, with the per-proton ``variance_mm2`` (m,) mm^2 and
-    the Monte Carlo's ``nuclear`` (m,) flags when given), or, with ``policy`` None, 1/0 from the robust ``n_sigma`` cut
+    (:func:`ppnn.imaging.policies.proton_weights`, with the per-proton ``variance_mm2`` (m,) mm^2,
+    the Monte Carlo's ``nuclear`` (m,) flags and a prior's ``expected_wepl_mm`` (m,) when given), or, with ``policy`` None, 1/0 from the robust ``n_sigma`` cut
     (:func:`ppnn.imaging.policies.cut_weights`).  Adds ``weight x WEPL`` to ``s_w`` (P, n_u) and
     ``weight`` to ``s_n`` (P, n_u) in place (weights 0/1: WEPL sums and counts, bit for bit).
     """
     n_u = s_w.shape[1]
     ic = np.clip(np.floor((xs[:, d_c] - u0_mm) / du_mm).astype(np.int64), 0, n_u - 1)
-    block = ProtonBlock(w, cuts, ic, n_u, variance_mm2, nuclear)
+    block = ProtonBlock(w, cuts, ic, n_u, variance_mm2, nuclear, expected_wepl_mm)
     weight = cut_weights(block, n_sigma) if policy is None else proton_weights(policy, block)
     _dd_accumulate(np.ascontiguousarray(xs), w, weight, u0_mm, 1.0 / du_mm, s_w, s_n)
     return int(np.count_nonzero(weight))

@@ -24,7 +24,12 @@ Registered (:data:`POLICIES`):
   WEPL alone, then, of those, the fraction F (default :data:`LEARNED_FILTER_FRACTION`) with the
   smallest predicted path variance in the block, weight 1 (in place of the cuts on the angles).
 
-The last two need per-proton variances (:attr:`PolicyInfo.needs_variance`).
+* ``prior-likelihood`` - the likelihood of each proton's WEPL given a first-pass image: robust
+  3-sigma per-bin cuts on ``WEPL - expected WEPL`` (:func:`ppnn.imaging.prior.wepl_through_image`
+  along the proton's path) and on the exit-angle changes (as particleCT's PriorFilter).
+
+``path-variance`` and ``learned-filter`` need per-proton variances (:attr:`PolicyInfo.needs_variance`),
+``prior-likelihood`` the expected WEPLs (:attr:`PolicyInfo.needs_prior`).
 """
 
 from __future__ import annotations
@@ -66,6 +71,8 @@ class ProtonBlock:
         Per-proton variance (e.g. lateral path variance at the reference depth), mm^2; None: unknown.
     nuclear : (m,) bool or None
         The Monte Carlo's truth: the proton had a nuclear interaction (None: not known, e.g. measured data).
+    expected_wepl_mm : (m,) float64 or None
+        The WEPL a first-pass image predicts along each proton's path, mm (None: no prior).
     """
 
     wepl_mm: np.ndarray
@@ -74,6 +81,7 @@ class ProtonBlock:
     n_bins: int
     variance_mm2: np.ndarray | None = None
     nuclear: np.ndarray | None = None
+    expected_wepl_mm: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -93,6 +101,8 @@ class PolicyInfo:
         that goes with it.
     needs_variance : bool
         The policy reads :attr:`ProtonBlock.variance_mm2` (an estimator that predicts its sigma).
+    needs_prior : bool
+        The policy reads :attr:`ProtonBlock.expected_wepl_mm` (a first-pass image).
     """
 
     name: str
@@ -100,6 +110,7 @@ class PolicyInfo:
     weights: Callable[[ProtonBlock], np.ndarray]
     n_sigma: float
     needs_variance: bool = False
+    needs_prior: bool = False
 
 
 def cut_weights(block: ProtonBlock, n_sigma: float) -> np.ndarray:
@@ -172,6 +183,14 @@ def _learned_filter(fraction: float) -> Callable[[ProtonBlock], np.ndarray]:
     return weights
 
 
+def _prior_likelihood(block: ProtonBlock) -> np.ndarray:
+    """Robust 3-sigma per-bin cuts on the WEPL residual against the prior and on the angle changes."""
+    if block.expected_wepl_mm is None:
+        raise PPNNError("policy prior-likelihood needs a first-pass image (the expected WEPL of each proton)")
+    resid = np.asarray(block.wepl_mm, dtype=np.float64) - np.asarray(block.expected_wepl_mm, dtype=np.float64)
+    return robust_keep(block.bin_index, [resid, *block.cuts[1:]], block.n_bins, 3.0).astype(np.float64)
+
+
 def _filter_entry(f: float) -> PolicyInfo:
     name = "learned-filter" if f == LEARNED_FILTER_FRACTION else f"learned-filter-{f:g}"
     return PolicyInfo(name, f"PPNN+'s learned filter: 3-sigma WEPL cut, then the {100 * f:.1f} % of smallest "
@@ -196,6 +215,8 @@ _ENTRIES: tuple[PolicyInfo, ...] = (
     PolicyInfo("path-variance", "3-sigma cuts, then weights 1 / the path's predicted lateral variance (needs "
                                 "ppnn-plus)", _path_variance, 3.0, True),
     _filter_entry(LEARNED_FILTER_FRACTION),
+    PolicyInfo("prior-likelihood", "robust 3-sigma cuts on WEPL minus the WEPL a first-pass image expects along the "
+                                   "path, and on the angle changes", _prior_likelihood, 3.0, needs_prior=True),
 )
 
 #: name -> entry, in the order of help texts
