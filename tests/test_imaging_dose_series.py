@@ -164,6 +164,8 @@ def test_config_refuses_bad_counts_and_policies() -> None:
         DoseSeriesConfig(ct, counts=(500, 200))
     with pytest.raises(PhysicsConfigError, match="unknown policy"):
         DoseSeriesConfig(ct, policies=("bogus",))
+    with pytest.raises(PhysicsConfigError, match="needs sigma-3"):
+        DoseSeriesConfig(ct, policies=("none", "prior-likelihood"))
     with pytest.raises(PhysicsConfigError, match="unknown method"):
         DoseSeriesConfig(ct, methods=("nope",))
     assert default_counts(2_000_000) == (100_000, 211_474, 447_214, 945_742, 2_000_000)

@@ -17,6 +17,9 @@ Figures per image (:class:`SeriesPoint`):
 * the erf-fit blur of a round insert's edge (:func:`~ppnn.imaging.fom.insert_edge_sigma_mm`), also
   at every smoothing width (NaN where the fit fails on a very noisy image);
 * mean |RSP error| over the inserts (unsmoothed);
+* policies with a prior (``prior-likelihood``): a second pass over the same scan (same seeds: the
+  same protons), each count cut against the first pass's ``sigma-3`` image of the same method and count
+  (a scan at that fluence has only its own first image);
 * dose: the full scan's dose (:func:`ppnn.sim.dose.slice_dose`, the slab convention of
   :func:`~ppnn.imaging.ct.make_ct_multi`) times ``n / n_protons``: the subset's expected dose (the
   subset is a random ``n / n_protons`` of the primaries; the deposit per proton averaged over 1e5 or
@@ -39,6 +42,7 @@ from ppnn.imaging.fom import (insert_edge_sigma_mm, insert_rsp_table, mean_abs_r
                               roi_noise_percent)
 from ppnn.imaging.path_models import TRUE_PATH, block_inputs, imaging_methods, path_model
 from ppnn.imaging.policies import policy_info
+from ppnn.imaging.prior import wepl_through_image
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
 from ppnn.sim.dose import DoseTally, slice_dose
 from ppnn.sim.scanner import entry_energy_MeV
@@ -116,6 +120,8 @@ class DoseSeriesConfig:
         object.__setattr__(self, "smoothing_mm", s)
         if not (math.isfinite(self.noise_roi_mm) and self.noise_roi_mm > 0):
             raise PhysicsConfigError(f"noise_roi_mm must be > 0, got {self.noise_roi_mm!r}")
+        if any(policy_info(p).needs_prior for p in self.policies) and "sigma-3" not in self.policies:
+            raise PhysicsConfigError("a policy with a prior needs sigma-3 among the policies (its first pass)")
         if not any(p.material == self.edge_material for p in self.ct.phantom.labelled("insert:")):
             raise PhysicsConfigError(f"phantom {self.ct.phantom.name} has no insert of {self.edge_material}")
 
@@ -157,15 +163,17 @@ class _Channel:
         self.s_n[:] = 0.0
 
 
-def _bin_block(rows: dict, u: np.ndarray, paths: dict, chans: dict, cfg: DoseSeriesConfig, geo: dict) -> None:
-    """Bin one block of exiting protons into every channel (method x count x policy)."""
+def _bin_block(rows: dict, u: np.ndarray, paths: dict, chans: dict, cfg: DoseSeriesConfig, geo: dict,
+               priors: dict | None) -> None:
+    """Bin one block of exiting protons into every channel (method x count x policy); ``priors``
+    (method, count) -> first-pass image for the policies that need one."""
     ct = cfg.ct
     f = block_inputs(rows, ct.scanner, geo["e_in"])  # what the scanner measured (ideal: the truth)
     w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
     cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
     nuclear = rows.get("nuclear")
     for method, (pm, d_c) in paths.items():
-        pols = [p for p in cfg.policies if (method, p, cfg.counts[0]) in chans]
+        pols = [p for p in dict.fromkeys(k[1] for k in chans) if (method, p, cfg.counts[0]) in chans]
         if not pols:
             continue
         var = None
@@ -179,14 +187,19 @@ def _bin_block(rows: dict, u: np.ndarray, paths: dict, chans: dict, cfg: DoseSer
             cuts_s = [c[sel] for c in cuts]
             nuc_s = None if nuclear is None else nuclear[sel]
             var_s = None if var is None else var[sel]
+            exp_s = None if priors is None else wepl_through_image(
+                xs_s, pm.z_mm, priors[method, n], geo["x"], geo["z"], geo["angle"], ct.phantom.rotation_center_mm,
+                geo["b"])  # fmt: skip
             for p in pols:
                 ch = chans[method, p, n]
                 ch.kept += bin_along_paths(xs_s, w_s, cuts_s, d_c, geo["u0"], ct.pixel_mm, 0.0, ch.s_w, ch.s_n,
-                                           policy=p, nuclear=nuc_s, variance_mm2=var_s)
+                                           policy=p, nuclear=nuc_s, variance_mm2=var_s, expected_wepl_mm=exp_s)
 
 
-def _scan(cfg: DoseSeriesConfig, progress: Callable[[int, int], None] | None) -> tuple[dict, DoseTally, dict]:
-    """Simulate the scan once; back-project every channel per projection; (channels, dose tally, geometry)."""
+def _scan(cfg: DoseSeriesConfig, policies: list[str], priors: dict | None,
+          progress: Callable[[int], None] | None) -> tuple[dict, DoseTally, dict]:
+    """Simulate the scan once; back-project every channel of ``policies`` per projection; (channels, dose
+    tally, geometry).  ``progress(k)`` after projection k."""
     ct = cfg.ct
     ph = ct.phantom
     L = ph.thickness_mm
@@ -201,7 +214,7 @@ def _scan(cfg: DoseSeriesConfig, progress: Callable[[int, int], None] | None) ->
     geo = {"u0": u_c[0] - 0.5 * ct.pixel_mm, "e_in": None if ct.scanner is None else entry_energy_MeV(
         ct.scanner, ct.energy_MeV), "b": rsp_of_material(ph.background, reference_energy_MeV(ct.energy_MeV, L)),
         "x": cx + u_c, "z": cz + u_c, "n_exited": 0}  # fmt: skip
-    chans = {(m, p, n): _Channel(paths[m][0].z_mm.size, ct.n_u) for m in cfg.methods for p in cfg.policies
+    chans = {(m, p, n): _Channel(paths[m][0].z_mm.size, ct.n_u) for m in cfg.methods for p in policies
              for n in cfg.counts if paths[m][0].predicts_sigma or not policy_info(p).needs_variance}  # fmt: skip
     mc_planes = TRUE_PATH in cfg.methods
     tables = voxel_tables(ct.simulation(0, mc_planes=mc_planes))
@@ -214,13 +227,14 @@ def _scan(cfg: DoseSeriesConfig, progress: Callable[[int, int], None] | None) ->
             m = rows["energy_out_MeV"].size
             geo["n_exited"] += m
             if m:
-                _bin_block(rows, rng.random(m), paths, chans, cfg, geo)
+                geo["angle"] = float(ct.angles_rad[k])
+                _bin_block(rows, rng.random(m), paths, chans, cfg, geo, priors)
         for (method, _p, _n), ch in chans.items():
             q = mean_projection(ch.s_w, ch.s_n, geo["b"] * L)
             ch.image += dd_backproject(ramp_filter(q, ct.pixel_mm, ct.filter_name), paths[method][0].z_mm, u_c,
                                        float(ct.angles_rad[k]), geo["x"], geo["z"], (cx, cz))
         if progress is not None:
-            progress(k + 1, ct.n_angles)
+            progress(k + 1)
     geo["grid"] = tables.grid
     return chans, dose, geo
 
@@ -260,7 +274,16 @@ def make_dose_series(cfg: DoseSeriesConfig, *, progress: Callable[[int, int], No
     """
     t0 = time.perf_counter()
     ct = cfg.ct
-    chans, dose, geo = _scan(cfg, progress)
+    first = [p for p in cfg.policies if not policy_info(p).needs_prior]
+    second = [p for p in cfg.policies if policy_info(p).needs_prior]
+    total = ct.n_angles * (2 if second else 1)
+    chans, dose, geo = _scan(cfg, first, None, None if progress is None else lambda k: progress(k, total))
+    if second:  # the same scan again (same seeds: the same protons), cut against the first pass's images
+        priors = {(m, n): chans[m, "sigma-3", n].image * (np.pi / ct.n_angles) + geo["b"]
+                  for m in cfg.methods for n in cfg.counts}
+        more = _scan(cfg, second, priors, None if progress is None else lambda k: progress(ct.n_angles + k, total))[0]
+        chans = {key: ({**chans, **more})[key] for key in sorted(
+            {**chans, **more}, key=lambda q: (cfg.methods.index(q[0]), cfg.policies.index(q[1]), q[2]))}
     du = ct.pixel_mm
     cx, cz = ct.phantom.rotation_center_mm
     edges = (np.arange(ct.n_u + 1) - ct.n_u / 2) * du
