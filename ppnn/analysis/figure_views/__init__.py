@@ -22,6 +22,7 @@ figure id                                   function
 ``fig-scanner`` / ``fig-scanner-3sigma``    :func:`scanner_view`
 ``track`` (the app's single track)          :func:`single_track_view`
 ``rmse-scatter`` (the app's scatter)        :func:`rmse_scatter_view`
+``dose`` (the equal-dose study)             :func:`dose_view`
 ==========================================  ===============================================
 
 Modules: :mod:`~ppnn.analysis.figure_views.view` (the return type),
@@ -47,6 +48,7 @@ from ppnn.analysis.figure_views.evaluation_views import (
 )
 from ppnn.analysis.figure_views.result_views import (
     SCANNER_CUTS,
+    dose_view,
     efficiency_view,
     history_view,
     reliability_view,
@@ -91,6 +93,7 @@ __all__ = [
     "reliability_view",
     "scanner_view",
     "rmse_scatter_view",
+    "dose_view",
 ]
 
 #: figure id -> the function that draws it (every function returns a :class:`FigureView`)
@@ -113,4 +116,5 @@ FIGURE_VIEWS: dict[str, Callable[..., FigureView]] = {
     "fig-scanner-3sigma": scanner_view,
     "track": single_track_view,
     "rmse-scatter": rmse_scatter_view,
+    "dose": dose_view,
 }

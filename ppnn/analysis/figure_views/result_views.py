@@ -1,18 +1,20 @@
 """Figures of results other than an evaluation, as :class:`FigureView`: training histories
 (``fig-ppnn-hist``), benchmark timings (``sec-times``), the reproduction table
 (``tab-reproduction``), efficiency curves (``fig-efficiency``), PPNN+'s reliability diagram
-(``fig-reliability``) and the scanner comparison (``fig-scanner``, ``fig-scanner-3sigma``).
+(``fig-reliability``), the scanner comparison (``fig-scanner``, ``fig-scanner-3sigma``) and the
+equal-dose study's noise-vs-dose curves (``dose``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import pandas as pd
 
 from ppnn.analysis import reproduction_table as rp
 from ppnn.analysis.calibration_figures import reliability_figure
+from ppnn.analysis.dose_figures import dose_curve_figure, dose_curve_table, dose_table
 from ppnn.analysis.figure_views.view import FigureView
 from ppnn.analysis.filter_figures import efficiency_figure, efficiency_summary
 from ppnn.analysis.history import history_figure, models_history_figure
@@ -21,7 +23,7 @@ from ppnn.analysis.timing_figures import timing_figure, timing_table
 from ppnn.core.errors import PPNNError
 
 __all__ = ["history_view", "timing_view", "reproduction_view", "efficiency_view", "reliability_view",
-           "scanner_view", "SCANNER_CUTS"]
+           "scanner_view", "dose_view", "SCANNER_CUTS"]
 
 #: figure id -> cut of the scanner comparison
 SCANNER_CUTS: dict[str, str] = {"fig-scanner": "no cut", "fig-scanner-3sigma": "3 sigma"}
@@ -93,3 +95,17 @@ def scanner_view(quality: Mapping[str, Any], cut: str, *, title: str | None = No
     summ = (inner.groupby(["method", "cut"], sort=False)
             .agg(mean_rmse_mm=("rmse_mm", "mean"), fraction_kept=("fraction_kept", "first")).reset_index())
     return FigureView(fig, table, summ)
+
+
+def dose_view(results: Mapping[str, Any], methods: Sequence[str] | None = None, policies: Sequence[str] | None = None,
+              dose_range_mGy: tuple[float, float] | None = None, *, title: str | None = None) -> FigureView:
+    """``dose``: RSP noise at matched resolution against dose per method x policy of an equal-dose results
+    file (:func:`ppnn.analysis.dose_study.read_dose_results`), filtered (None: every one).
+
+    Table: :func:`~ppnn.analysis.dose_figures.dose_curve_table`; summary: the headline table
+    (:func:`~ppnn.analysis.dose_figures.dose_table`); note: the results' answer sentence.
+    """
+    s = results["summary"]
+    return FigureView(dose_curve_figure(s, methods, policies, dose_range_mGy, title=title),
+                      dose_curve_table(s, methods, policies, dose_range_mGy), dose_table(s, methods, policies),
+                      results.get("answer"))
