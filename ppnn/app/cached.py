@@ -24,7 +24,7 @@ import streamlit as st
 
 from ppnn.analysis import calibration_figures, figure_views
 from ppnn.analysis.history import history_from_meta, history_from_records
-from ppnn.app import discovery, scanner_view
+from ppnn.app import discovery, dose_view, scanner_view
 from ppnn.app.discovery import DatasetEntry
 from ppnn.app.settings import AppSettings
 from ppnn.app.store import BoundedStore
@@ -80,6 +80,9 @@ __all__ = [
     "scanner_planes",
     "scanner_sweeps",
     "scanner_sweep_fig",
+    "dose_file",
+    "dose_run",
+    "dose_views",
 ]
 
 Stamp = tuple[str, int, int]
@@ -562,3 +565,28 @@ def scanner_sweep_fig(parameter: str, metric: str, cut: str):
     """``scanner_view.sweep_view`` of :func:`scanner_sweeps`."""
     df, _ = scanner_sweeps()
     return scanner_view.sweep_view(df, parameter, metric, cut)
+
+
+# ---------------------------------------------------------------- equal-dose study (ppnn.app.dose_view)
+@st.cache_data(max_entries=4, show_spinner=False)
+def dose_file(file: Stamp) -> dict[str, Any]:
+    """``dose_view.load_results`` of a results file (``file``: its stamp)."""
+    return dose_view.load_results(Path(file[0]))
+
+
+@st.cache_resource(show_spinner=False)
+def _dose_store():
+    """The process-wide store of the Dose page's new runs (4 entries of a few hundred kB)."""
+    return BoundedStore(max_items=4)
+
+
+def dose_run(request: dose_view.DoseRequest, _progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """``dose_view.run_study`` of a form's request (shared, never mutated; a bounded store: the progress
+    bar is drawn outside the function)."""
+    return _dose_store().get_or_create(request, lambda: dose_view.run_study(request, progress=_progress))
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def dose_views(key: tuple, _results: dict[str, Any], methods: tuple, policies: tuple, dose_range: tuple | None):
+    """``dose_view.views`` of one results dict (``key``: its file stamp or new-run request)."""
+    return dose_view.views(_results, methods, policies, dose_range)

@@ -24,6 +24,8 @@ of the ``app.py`` it serves).  The package's own files (the shipped models,
 ``PPNN_APP_N_BOOT``        bootstrap replicates of the RMSE bands (default 32; 0: none).
 ``PPNN_APP_IMAGING_PROTONS`` default primaries of the Imaging page (default 200000;
                            tests set it small).
+``PPNN_APP_DOSE_RESULTS``  the equal-dose results file the Dose page shows (default: the
+                           benchmark's ``bench/results/dose.json`` of a source checkout).
 =========================  ==========================================================
 """
 
@@ -98,6 +100,9 @@ class AppSettings:
         Default primaries of a radiograph or CT on the Imaging page.
     shipped_model_dir : Path or None
         The package's shipped models (read-only), listed after ``model_dir``; None: not listed.
+    dose_results : Path or None
+        The equal-dose results file of the Dose page; None: the benchmark's
+        (:data:`ppnn.analysis.dose_study.SHIPPED_DOSE_RESULTS`).
     """
 
     data_dir: Path
@@ -110,6 +115,7 @@ class AppSettings:
     bench_dir: Path = PROJECT_DIR / "bench"
     imaging_protons: int = 200_000
     shipped_model_dir: Path | None = SHIPPED_MODELS_DIR
+    dose_results: Path | None = None
 
     @property
     def model_dirs(self) -> tuple[Path, ...]:
@@ -149,4 +155,6 @@ class AppSettings:
             bench_dir=_dir_env(env, "PPNN_APP_BENCH_DIR", "bench"),
             imaging_protons=int(_int_env(env, "PPNN_APP_IMAGING_PROTONS", 200_000, 100)),
             shipped_model_dir=SHIPPED_MODELS_DIR if _int_env(env, "PPNN_APP_SHIPPED_MODELS", 1, 0) else None,
+            dose_results=_dir_env(env, "PPNN_APP_DOSE_RESULTS", "") if env.get("PPNN_APP_DOSE_RESULTS", "").strip()
+            else None,
         )

@@ -2,7 +2,7 @@
 
 Key prefixes: ``g_`` global (sidebar, shared by every page), then one prefix
 per page: ``home_``, ``data_``, ``models_``, ``rmse_``, ``dev_``, ``err_``,
-``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``, ``imaging_``, ``scan_``, ``scanner_``. Widget keys
+``drmse_``, ``d2_``, ``slab_``, ``time_``, ``hist_``, ``train_``, ``imaging_``, ``scan_``, ``scanner_``, ``dose_``. Widget keys
 of the global sidebar are ``_w_`` + the persistent key: Streamlit drops the
 state of a widget that a page run does not draw, so the persistent value lives
 under a plain key and is copied into the widget key on every page.
@@ -49,6 +49,7 @@ PAGE_TABLE: tuple[tuple[str, str, str | None, str], ...] = (
     ("9_Execution_time.py", "Execution time", None, "Figures"),
     ("12_Imaging.py", "Imaging", None, "Figures"),
     ("13_Scanner.py", "Scanner", None, "Figures"),
+    ("15_Dose.py", "Dose", None, "Figures"),
     ("10_Training_history.py", "Training history", None, "PPNN"),
     ("11_Train.py", "Train", None, "PPNN"),
     ("14_Cluster_run.py", "Cluster run", None, "Scale out"),
@@ -66,7 +67,7 @@ METHOD_LABELS: dict[str, str] = {"mlp": "MLP", "ppnn": "PPNN", "ppnn-plus": "PPN
 
 PAGE_PREFIXES: tuple[str, ...] = (
     "g_", "home_", "data_", "models_", "rmse_", "dev_", "err_", "drmse_", "d2_",
-    "slab_", "time_", "hist_", "train_", "imaging_", "scan_", "scanner_",
+    "slab_", "time_", "hist_", "train_", "imaging_", "scan_", "scanner_", "dose_",
 )
 
 SESSION_DEFAULTS: dict[str, Any] = {
@@ -121,6 +122,14 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "scan_scheduler": "",
     "scan_out": "",
     # scan_workers: scan_view.default_workers() (one per core), set by the page
+    "dose_source": "shipped",
+    "dose_phantom": "ctp404",
+    "dose_run_methods": ["mlp", "true"],
+    "dose_run_policies": ["sigma-3", "none"],
+    "dose_protons": 1_000_000,
+    "dose_seeds": 1,
+    "dose_pixel_mm": 0.5,
+    "dose_angles": 90,
 }
 
 
