@@ -40,8 +40,8 @@ with st.expander("New run"):
         g4.number_input("Angles", min_value=2, max_value=360, step=10, key="dose_angles",
                         help="projections over 360 degrees")
         run = st.form_submit_button("Run", on_click=_run_clicked)
-    st.caption("1e6 protons, MLP and the true path, two policies, one seed, 90 angles take about 1.5 min on "
-               "2 cores; the time grows with protons x seeds x estimators.")
+    st.caption("The defaults (1e6 protons, MLP, PPNN and the true path, two policies, one seed, 90 angles, 0.5 mm) "
+               "take about 2 min on 2 shared cores; the time grows with protons x seeds.")
 
 if run:
     slot = st.empty()

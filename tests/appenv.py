@@ -5,7 +5,7 @@ with ``protons`` primaries by ``ppnn.sim.datasets.ensure_dataset``, so they carr
 the physics fingerprint the app checks), a copy of the shipped models (or 2-epoch
 models trained on the small sets where none is shipped for 200 / 230 MeV), and a
 benchmark result, and returns the ``PPNN_APP_*`` environment that points the app
-at it. Nothing under ``data/`` is written.
+at it (the Dose page's results file, ``dose/dose.json``, is not written). Nothing under ``data/`` is written.
 """
 
 from __future__ import annotations
@@ -56,6 +56,7 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
         "PPNN_APP_BENCH_DIR": str(root / "bench"),
         "PPNN_APP_N_BOOT": str(int(n_boot)),
         "PPNN_APP_IMAGING_PROTONS": str(int(imaging_protons)),
+        "PPNN_APP_DOSE_RESULTS": str(root / "dose" / "dose.json"),  # absent: a test writes it where it needs it
     }
     s = AppSettings.from_env(env)
     for d in (s.data_dir, s.model_dir, s.bench_dir):

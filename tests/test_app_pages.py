@@ -80,7 +80,8 @@ def _texts(at) -> str:
 
 
 # ------------------------------------------------------------------------------------------ every page
-FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_", "14_"))]  # 14_Cluster_run: a figure once a job ran
+# 14_Cluster_run: a figure once a job ran; 15_Dose: once a results file exists (tests/test_app_dose.py)
+FIGURE_PAGES = [p for p in PAGES if not p.startswith(("1_", "2_", "11_", "14_", "15_"))]
 
 
 def test_navigation_lists_every_page():

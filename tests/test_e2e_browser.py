@@ -52,7 +52,7 @@ SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
 #: the app's navigation (ppnn.app.state.PAGE_TABLE): section -> page titles
 SECTIONS = {"Start": ["Home", "Data", "Models"],
             "Figures": ["RMSE vs depth", "Deviation distributions", "Error vs deviation", "Track explorer",
-                        "Second derivative", "Slab phantom", "Execution time", "Imaging", "Scanner"],
+                        "Second derivative", "Slab phantom", "Execution time", "Imaging", "Scanner", "Dose"],
             "PPNN": ["Training history", "Train"], "Scale out": ["Cluster run"]}
 
 pytestmark = [
@@ -746,6 +746,63 @@ def test_scanner_page(ui):
     assert "thick-tracker (edited)" in _caption(ui.page, "thick-tracker (edited)")
     ui.download_all()
     ui.assert_all_touched()
+
+
+def test_dose_page(ui, app_env):
+    """Dose: without a results file one line and the new-run form; every field of the form and a tiny
+    two-seed run (20 000 protons, 8 angles, 2 mm pixels: CI bands), shown at once; the filters, the dose
+    range, every download; then a results file (synthetic, tests/dosefix.py) shown as the benchmark's."""
+    from dosefix import results
+
+    from ppnn.analysis.dose_study import write_dose_results
+
+    path = Path(app_env["PPNN_APP_DOSE_RESULTS"])
+    path.unlink(missing_ok=True)
+    ui.goto("Dose", chart=False)
+    info = " | ".join(ui.page.locator("[data-testid='stAlertContentInfo']").all_inner_texts())
+    assert "No benchmark results at" in info, info
+    ui.expander("New run")
+    ui.select("dose_phantom", "ctp404")
+    ui.unselect("dose_run_methods", "PPNN")
+    ui.select("dose_run_methods", "CSP")
+    ui.unselect("dose_run_policies", "none")
+    ui.select("dose_run_policies", "oracle")
+    for key, value in (("dose_protons", 20_000), ("dose_seeds", 2), ("dose_pixel_mm", 2), ("dose_angles", 8)):
+        ui.number(key, value, submit=False)
+    ui.submit("dose_form", "Run")
+    ui.page.wait_for_selector(CHART, state="visible")
+    assert "2 seed(s) (1, 2) of ctp404: 20,000 protons, 8 angles, 2.0 mm pixels" in _caption(ui.page, "2 seed(s)")
+    names = [str(t[0]) for t in json.loads(ui.traces())[0]]
+    assert "CSP x oracle" in names and "CSP x oracle 95 % CI" in names and "PPNN x none" not in names, names
+    before = ui.traces()
+    ui.unselect("dose_methods", "CSP")
+    assert ui.traces_changed(before) and "CSP x oracle" not in ui.traces()
+    ui.select("dose_methods", "CSP")
+    ui.unselect("dose_policies", "oracle")
+    assert "x oracle" not in ui.traces()
+    ui.select("dose_policies", "oracle")
+    before = ui.traces()
+    handle = ui.box("dose_range").get_by_role("slider").first  # two handles: the lower one
+    handle.focus()
+    handle.press("ArrowRight")
+    ui._done("dose_range")
+    ui.settle()
+    assert ui.traces_changed(before)
+    ui.download_all()
+    assert ui.download("dose_dl_table_csv").startswith(b"method,policy,dose_needed_mGy")
+
+    res = results()
+    write_dose_results(path, res)
+    ui.radio("dose_source", "benchmark results")
+    ui.page.wait_for_selector(CHART, state="visible")
+    info = " | ".join(ui.page.locator("[data-testid='stAlertContentInfo']").all_inner_texts())
+    assert res["answer"] in info, info
+    assert "3 seed(s) (1, 2, 3) of ctp404" in _caption(ui.page, "3 seed(s)")
+    names = [str(t[0]) for t in json.loads(ui.traces())[0]]
+    assert "PPNN x sigma-3 95 % CI" in names and "PPNN x sigma-3: needed dose" in names, names
+    ui.download_all()
+    ui.assert_all_touched()
+    path.unlink()
 
 
 def test_training_history_page(ui):

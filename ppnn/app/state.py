@@ -124,7 +124,7 @@ SESSION_DEFAULTS: dict[str, Any] = {
     # scan_workers: scan_view.default_workers() (one per core), set by the page
     "dose_source": "shipped",
     "dose_phantom": "ctp404",
-    "dose_run_methods": ["mlp", "true"],
+    "dose_run_methods": ["mlp", "ppnn", "true"],
     "dose_run_policies": ["sigma-3", "none"],
     "dose_protons": 1_000_000,
     "dose_seeds": 1,
