@@ -81,7 +81,8 @@ if st.session_state.get("dose_shown") != key:  # other results: every method, po
 st.caption(dose_view.run_caption(results))
 st.info(results.get("answer", ""))
 c1, c2 = st.columns(2)
-methods = c1.multiselect("Methods", methods_all, key="dose_methods", format_func=lambda m: dose_view.METHOD_LABELS.get(m, m))
+methods = c1.multiselect("Methods", methods_all, key="dose_methods",
+                         format_func=lambda m: dose_view.METHOD_LABELS.get(m, m))
 policies = c2.multiselect("Policies", policies_all, key="dose_policies")
 lo, hi = st.select_slider("Dose range (mGy)", options=grid, value=(grid[0], grid[-1]), key="dose_range",
                           format_func=lambda v: f"{v:g}", help="the x range of the curves")

@@ -159,7 +159,8 @@ def test_mtf10_bars_are_the_native_mtf10(res3):
 def test_dose_view_and_bad_input(res3):
     v = FIGURE_VIEWS["dose"](res3, ["ppnn"], ["sigma-3"])
     assert list(v.table["method"].unique()) == ["ppnn"] and len(v.table) == 4
-    assert v.summary["dose_needed_mGy"].tolist() == [_row(res3["summary"], "ppnn", "sigma-3")["dose_needed_mGy"]["mean"]]
+    want = _row(res3["summary"], "ppnn", "sigma-3")["dose_needed_mGy"]["mean"]
+    assert v.summary["dose_needed_mGy"].tolist() == [want]
     assert v.note == res3["answer"]
     with pytest.raises(PPNNError, match="no rows"):
         df_.dose_table({"target_noise_percent": 1.0})

@@ -22,6 +22,8 @@ module                    study label            functions
 ``scanner_figures``       (a real scanner)       comparison_table, degradation_figure, ...
 ``reproduction_table``    tab:reproduction       reproduction_figure, reproduction_wide_table
 ``imaging_figures``       (radiographs, CT)      images_figure, profile_table, mtf_table, ...
+``dose_study``            (equal dose)           run_dose_series, dose_study_summary, dose_results, ...
+``dose_figures``          (equal dose)           dose_curve_figure, dose_table, mtf10_figure, ...
 ========================  =====================  =========================================
 
 ``figure_views`` turns evaluations and results into these figures, one function per
@@ -39,6 +41,8 @@ __all__ = [
     "calibration_figures",
     "delta_rmse",
     "deviations",
+    "dose_figures",
+    "dose_study",
     "entry_angle_figures",
     "error_vs_deviation",
     "examples",
