@@ -178,7 +178,8 @@ def test_cli_dose_writes_results_and_refuses_bad_input(tmp_path, capsys) -> None
     res = read_dose_results(tmp_path / "d" / "dose.json")
     assert [s["seed"] for s in res["series"]] == [1, 2]
     assert {(r["method"], r["policy"]) for r in res["summary"]["rows"]} == {("mlp", "sigma-3"), ("mlp", "none")}
-    assert res["answer"].startswith("For the same RSP noise 1 %")
+    ref = next(r for r in res["summary"]["rows"] if (r["method"], r["policy"]) == ("mlp", "sigma-3"))
+    assert res["answer"].startswith("For the same RSP noise 1 %" if ref["reachable"] else "The MLP with sigma-3 cuts does not")
     capsys.readouterr()
     for argv, words in ((["--policies", "bogus"], "unknown policy"), (["--seeds", "a,b"], "--seeds"),
                         (["--methods", ","], "--methods"), (["--levels", "1"], "--levels")):

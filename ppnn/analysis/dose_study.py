@@ -138,7 +138,9 @@ def dose_study_summary(series: Sequence[dict], *, target_noise_percent: float = 
             if not all(any(q["method"] == m and q["policy"] == p for q in s["points"]) for s in series):
                 continue  # not run (a policy that needs a predicted sigma with a method that has none)
             per = [_per_seed(s, m, p, sigma_f, target_noise_percent) for s in series]
-            change = [100.0 * (a["fit_dose_mGy"] / r["fit_dose_mGy"] - 1.0) for a, r in zip(per, ref)]
+            change = [100.0 * (a["fit_dose_mGy"] / r["fit_dose_mGy"] - 1.0)
+                      if math.isfinite(r["fit_dose_mGy"]) and math.isfinite(a["fit_dose_mGy"]) else math.nan
+                      for a, r in zip(per, ref)]  # an unreachable goal on either side: no change to state
             rows.append({
                 "method": m, "policy": p, "realistic": m != "true" and p in REALISTIC_POLICIES,
                 "reachable": all(q["reachable"] for q in per),
@@ -171,6 +173,10 @@ def answer_sentence(summary: dict) -> str:
     rows = summary["rows"]
     ref = f"the MLP with {summary['reference'][1]} cuts"
     target = (f"RSP noise {summary['target_noise_percent']:g} % at MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm")
+    ref_row = next((r for r in rows if (r["method"], r["policy"]) == tuple(summary["reference"])), None)
+    if ref_row is None or not ref_row["reachable"]:
+        return (f"{ref[0].upper()}{ref[1:]} does not reach MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm in these "
+                "images (pixels too coarse or paths too blurred), so no dose can be compared at that resolution.")
     parts = []
     for m in dict.fromkeys(r["method"] for r in rows if r["method"] not in ("mlp", "true")):
         cand = [r for r in rows if r["method"] == m and r["realistic"] and r["reachable"]]
@@ -180,7 +186,8 @@ def answer_sentence(summary: dict) -> str:
         best = min(cand, key=lambda r: r["dose_needed_mGy"]["mean"])
         parts.append(f"{m} with policy {best['policy']} needs {_fmt_change(best)}")
     bound = [r for r in rows if r["method"] == "true" and r["reachable"]]
-    text = f"For the same {target}, " + "; ".join(parts) + f" than {ref}."
+    text = (f"For the same {target}, " + "; ".join(parts) + f" than {ref}." if parts else
+            f"For the same {target}, no estimator but {ref} was measured.")
     if bound:
         b = min(bound, key=lambda r: r["dose_needed_mGy"]["mean"])
         text += f" The bound, the true path with policy {b['policy']}, needs {_fmt_change(b)}."
