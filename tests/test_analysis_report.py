@@ -87,3 +87,19 @@ def test_report_command_degrades_gracefully(tmp_path, capsys):
     assert (tmp_path / "rep" / "sec-times.csv").exists()  # the study's numbers still shown
     err = capsys.readouterr().err
     assert "skipped fig-rmse" in err
+
+
+def test_report_has_the_dose_figure_with_the_studys_answer(tmp_path):
+    import dosefix
+
+    res_in = dosefix.results()
+    inputs = ReportInputs(evaluations={}, dose=res_in)
+    res = build_report(inputs, seed=0)
+    assert "fig-dose" in [it.figure_id for it in res.items]
+    write_report(res, tmp_path, formats=())
+    keys = json.loads((tmp_path / "key_numbers.json").read_text())
+    assert keys["dose_answer"] == res_in["answer"]
+    want = {(r["method"], r["policy"]): r["dose_needed_mGy"]["mean"] for r in res_in["summary"]["rows"]}
+    got = pd.read_csv(tmp_path / "fig-dose.csv")
+    assert set(zip(got["method"], got["policy"])) == set(want)
+    assert "Dose: RSP noise at matched resolution" in (tmp_path / "index.md").read_text()

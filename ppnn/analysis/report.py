@@ -73,6 +73,7 @@ FIGURE_TITLES: dict[str, str] = {
     "fig-reliability": "Reliability of PPNN+'s predicted uncertainty",
     "fig-scanner": "Measured inputs: the study's PPNN (ideal data) vs the PPNN trained on the scanner",
     "fig-scanner-3sigma": "The same with 3 sigma cuts on the measured energy and angles",
+    "fig-dose": "Dose: RSP noise at matched resolution (MTF10 5 lp/cm) against dose per path and policy",
 }
 
 
@@ -98,6 +99,7 @@ class ReportInputs:
     efficiency : :class:`ppnn.eval.efficiency.EfficiencyCurves` (fig-efficiency)
     calibrations : ``{dataset: Calibration}`` of PPNN+ (:func:`ppnn.eval.calibration.calibration`;
         fig-reliability)
+    dose : an equal-dose results file (``bench/results/dose.json``, :mod:`ppnn.analysis.dose_study`; fig-dose)
     scanner_quality : the JSON of ``scripts/train_scanner_ppnn.py`` (``docs/scanner_quality.json``:
         ``dataset``, ``table`` as columns, ``goals``; fig-scanner)
     """
@@ -118,6 +120,7 @@ class ReportInputs:
     efficiency: Any = None
     calibrations: dict[str, Any] = field(default_factory=dict)
     scanner_quality: dict | None = None
+    dose: dict | None = None
 
 
 @dataclass
@@ -313,6 +316,13 @@ def _scanner(b: _Build) -> None:
                          "goals": q.get("goals", {})}
 
 
+def _dose(b: _Build) -> None:
+    v = _VIEWS["dose"](b.inputs.dose, title=FIGURE_TITLES["fig-dose"])
+    b.add("fig-dose", v, {"": v.table, "summary": v.summary})
+    b.keys["dose_answer"] = v.note
+    b.keys["dose_summary"] = _records(v.summary)
+
+
 #: the report's figures in order: (figure id, the figure ids skipped with it, whether the inputs ask for it,
 #: builder); a builder makes its figure id and may make more (fig-delta-error-b, fig-examples-b, fig-scanner-3sigma)
 REPORT_FIGURES: tuple[tuple[str, tuple[str, ...], Callable[[ReportInputs], bool], Callable[[_Build], None]], ...] = (
@@ -330,6 +340,7 @@ REPORT_FIGURES: tuple[tuple[str, tuple[str, ...], Callable[[ReportInputs], bool]
     ("fig-efficiency", (), lambda i: i.efficiency is not None, _efficiency),
     ("fig-reliability", (), lambda i: bool(i.calibrations), _reliability),
     ("fig-scanner", (), lambda i: i.scanner_quality is not None, _scanner),
+    ("fig-dose", (), lambda i: i.dose is not None, _dose),
 )
 
 

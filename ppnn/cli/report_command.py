@@ -292,6 +292,19 @@ def _read_bench(inputs, args: argparse.Namespace, st: _Settings, notes: dict[str
     return repro_bench
 
 
+def _read_dose(inputs) -> None:
+    """The committed equal-dose benchmark (fig-dose) into ``inputs``."""
+    from ppnn.analysis.dose_study import SHIPPED_DOSE_RESULTS, read_dose_results
+
+    if SHIPPED_DOSE_RESULTS.is_file():
+        try:
+            inputs.dose = read_dose_results(SHIPPED_DOSE_RESULTS)
+        except PPNNError as exc:
+            inputs.skipped["fig-dose"] = str(exc)
+    else:
+        inputs.skipped["fig-dose"] = f"{SHIPPED_DOSE_RESULTS} not found (bench/bench_dose.py)"
+
+
 def _read_scanner_quality(inputs) -> None:
     """The committed comparison on a scanner's measured inputs (fig-scanner) into ``inputs``."""
     if DEFAULT_SCANNER_QUALITY.is_file():
@@ -347,6 +360,7 @@ def run(args: argparse.Namespace) -> int:
     repro_bench = _read_bench(inputs, args, st, notes)
     _skipped_tables(inputs, st, notes)
     _read_scanner_quality(inputs)
+    _read_dose(inputs)
     result = build_report(inputs, seed=args.seed)
     meta = {"ppnn_version": __version__, "seed": args.seed, "n_boot": st.n_boot,
             "tracks_per_dataset": st.n_rows if st.n_rows is not None else "all", "methods": ",".join(st.methods),
