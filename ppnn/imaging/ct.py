@@ -62,11 +62,11 @@ from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_ma
 from ppnn.sim.dose import DoseTally, slice_dose
 from ppnn.sim.scanner import Scanner, entry_energy_MeV, load_scanner
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom, object_to_beam
-from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel, voxel_tables
+from ppnn.sim.voxel_transport import VoxelSimulationConfig, VoxelTables, iterate_voxel, voxel_tables
 
 __all__ = ["ALGORITHMS", "FILTERS", "CTConfig", "CTSlice", "ramp_filter", "dd_backproject", "bin_along_paths",
-           "mean_projection", "central_reconstructions", "make_ct", "make_ct_multi", "write_ct", "read_ct", "CT_FORMAT",
-           "angle_seed"]
+           "mean_projection", "central_reconstructions", "CTSetup", "ct_setup", "CTAngle", "ct_angle", "CTReduction",
+           "make_ct", "make_ct_multi", "write_ct", "read_ct", "CT_FORMAT", "angle_seed"]
 
 CT_FORMAT = "ppnn-ct"
 ALGORITHMS: tuple[str, ...] = ("fbp", "fbp-central", "sart")
@@ -354,26 +354,180 @@ def central_reconstructions(sino: np.ndarray, theta_deg: np.ndarray, pixel_mm: f
     return fbp_c, sart
 
 
-class _Recon:
-    """Binning and back-projection state of one method (:func:`make_ct_multi`)."""
+@dataclass(frozen=True, eq=False)
+class CTSetup:
+    """What every projection of one scan shares (:func:`ct_setup`).
 
-    def __init__(self, config: CTConfig, pm: PathModel) -> None:
-        ph = config.phantom
-        self.pm = pm
-        self.t_planes = pm.z_mm
-        if not np.allclose(np.diff(self.t_planes), self.t_planes[1] - self.t_planes[0]):
+    ``paths``: the path model of each method (in order); ``d_c``: per method, its plane nearest the
+    rotation axis (the central sinogram's and the cuts' plane); ``mc_planes``: the Monte Carlo scores
+    the depth planes (method ``true``); ``e_in``: the scanner's entry energy (MeV) or None (ideal);
+    ``background_rsp``; ``u0_mm``: the first detector bin's lower edge; ``x_mm``, ``z_mm`` (n_u,): the
+    image's pixel centres, mm.
+    """
+
+    config: CTConfig
+    paths: dict[str, PathModel]
+    d_c: dict[str, int]
+    mc_planes: bool
+    e_in: float | None
+    background_rsp: float
+    u0_mm: float
+    x_mm: np.ndarray
+    z_mm: np.ndarray
+
+
+def ct_setup(config: CTConfig, methods: list[str], paths: dict[str, PathModel] | None = None) -> CTSetup:
+    """The :class:`CTSetup` of ``config`` for ``methods`` (``paths``: given path models by method); no method
+    or planes not equally spaced -> :class:`PPNNError`."""
+    ph = config.phantom
+    L = ph.thickness_mm
+    cx, cz = ph.rotation_center_mm
+    planes = np.linspace(0.0, L, int(round(L / config.plane_mm)) + 1)
+    if not methods:
+        raise PPNNError("make_ct_multi: no method given")
+    pms: dict[str, PathModel] = {}
+    d_c: dict[str, int] = {}
+    for m in dict.fromkeys(methods):
+        pm = (paths or {}).get(m) or path_model(m, planes, energy_MeV=config.energy_MeV, thickness_mm=L,
+                                                physics=config.physics, model=config.model, scanner=config.scanner)
+        t = pm.z_mm
+        if not np.allclose(np.diff(t), t[1] - t[0]):
             raise PPNNError(f"method {pm.method}: its planes are not equally spaced")
-        self.d_c = int(np.argmin(np.abs(self.t_planes - ph.rotation_center_mm[1])))
-        n = config.n_u
-        self.image = np.zeros((n, n))
-        self.sino = np.zeros((n, config.n_angles))
-        self.n_kept = 0
-        self.t_paths = self.t_bin = self.t_bp = 0.0
-        self.reset()
+        pms[m], d_c[m] = pm, int(np.argmin(np.abs(t - cz)))
+    e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
+    u_c = config.u_centres_mm
+    return CTSetup(config, pms, d_c, TRUE_PATH in pms, e_in, rsp_of_material(ph.background, reference_energy_MeV(
+        config.energy_MeV, L)), float(u_c[0] - 0.5 * config.pixel_mm), cx + u_c, cz + u_c)
 
-    def reset(self) -> None:
-        self.s_w = np.zeros((self.t_planes.size, self.sino.shape[0]))
-        self.s_n = np.zeros_like(self.s_w)
+
+@dataclass(frozen=True, eq=False)
+class CTAngle:
+    """Projection ``k``'s share of a scan (:func:`ct_angle`), per method: ``sino`` (n_u,) its column of the
+    central sinogram (mm), ``image`` (n_u, n_u) its filtered back-projection (before the ``pi / n_angles``
+    factor), ``kept`` its protons kept; ``n_exited`` the protons that reached the exit; ``seconds``: the
+    simulation's and per method (paths, binning, back-projection) wall-clock times, s."""
+
+    k: int
+    n_exited: int
+    sino: dict[str, np.ndarray]
+    image: dict[str, np.ndarray]
+    kept: dict[str, int]
+    seconds: dict[str, tuple[float, ...]]
+
+
+def ct_angle(setup: CTSetup, k: int, tables: VoxelTables, dose: DoseTally) -> CTAngle:
+    """Simulate projection ``k`` (its own seeded run, deposits added to ``dose``), bin each method's paths
+    (cuts per detector bin over all the projection's protons) and back-project; see the module docstring."""
+    config = setup.config
+    sim = config.simulation(k, mc_planes=setup.mc_planes)
+    n_u, du, u_c = config.n_u, config.pixel_mm, config.u_centres_mm
+    sums = {m: (np.zeros((pm.z_mm.size, n_u)), np.zeros((pm.z_mm.size, n_u))) for m, pm in setup.paths.items()}
+    kept = dict.fromkeys(setup.paths, 0)
+    times = {m: [0.0, 0.0, 0.0] for m in setup.paths}  # paths, binning, back-projection
+    n_exit, t_sim = 0, 0.0
+    t1 = time.perf_counter()
+    for rows, _n in iterate_voxel(sim, tables=tables, dose=dose):
+        t_sim += time.perf_counter() - t1
+        m = rows["energy_out_MeV"].size
+        n_exit += m
+        if m == 0:
+            t1 = time.perf_counter()
+            continue
+        f = block_inputs(rows, config.scanner, setup.e_in)  # what the scanner measured (ideal: the truth)
+        w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
+        cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
+        for name, pm in setup.paths.items():
+            t2 = time.perf_counter()
+            xs = pm.positions(rows, "x")  # (m, P)
+            t3 = time.perf_counter()
+            kept[name] += bin_along_paths(xs, w, cuts, setup.d_c[name], setup.u0_mm, du, config.n_sigma,
+                                          *sums[name], policy=config.policy)
+            times[name][0] += t3 - t2
+            times[name][1] += time.perf_counter() - t3
+        t1 = time.perf_counter()
+    t_sim += time.perf_counter() - t1
+    sino, image = {}, {}
+    L = config.phantom.thickness_mm
+    for name, pm in setup.paths.items():
+        t2 = time.perf_counter()
+        q = mean_projection(*sums[name], setup.background_rsp * L)
+        sino[name] = q[setup.d_c[name]]
+        image[name] = dd_backproject(ramp_filter(q, du, config.filter_name), pm.z_mm, u_c, float(config.angles_rad[k]),
+                                     setup.x_mm, setup.z_mm, config.phantom.rotation_center_mm)
+        times[name][2] += time.perf_counter() - t2
+    return CTAngle(k, n_exit, sino, image, kept, {"simulation": (t_sim,), **{m: tuple(v) for m, v in times.items()}})
+
+
+class CTReduction:
+    """The projections' shares (:class:`CTAngle`) summed in angle order, whatever order they arrive in.
+
+    :meth:`add` keeps a share that comes early until every lower angle is in, so the image is the
+    same float64 sum ``((0 + B_0) + B_1) + ...`` for one process and for any cluster; an angle given
+    twice or outside ``[0, n_angles)`` -> :class:`PPNNError`.  :meth:`finish` gives the slices.
+    """
+
+    def __init__(self, setup: CTSetup) -> None:
+        n, na = setup.config.n_u, setup.config.n_angles
+        self.setup = setup
+        self.image = {m: np.zeros((n, n)) for m in setup.paths}
+        self.sino = {m: np.zeros((n, na)) for m in setup.paths}
+        self.kept = dict.fromkeys(setup.paths, 0)
+        self.seconds = {m: np.zeros(3) for m in setup.paths}
+        self.n_exited, self.simulation_s, self.next = 0, 0.0, 0
+        self.waiting: dict[int, CTAngle] = {}
+
+    def add(self, a: CTAngle) -> None:
+        """Take projection ``a.k``'s share (added now if every lower angle is in, else kept until then)."""
+        if not 0 <= a.k < self.setup.config.n_angles or a.k < self.next or a.k in self.waiting:
+            raise PPNNError(f"CT reduction: projection {a.k} given twice or outside [0, {self.setup.config.n_angles})")
+        self.waiting[a.k] = a
+        while self.next in self.waiting:
+            a = self.waiting.pop(self.next)
+            for m in self.image:
+                self.sino[m][:, a.k] = a.sino[m]
+                self.image[m] += a.image[m]
+                self.kept[m] += a.kept[m]
+                self.seconds[m] += a.seconds[m]
+            self.n_exited += a.n_exited
+            self.simulation_s += a.seconds["simulation"][0]
+            self.next += 1
+
+    def finish(self, dose: DoseTally, t0: float) -> dict[str, CTSlice]:
+        """The slice of each method (truth on ``dose.grid``; ``t0``: the run's start, ``time.perf_counter``);
+        projections missing -> :class:`PPNNError`."""
+        config, s = self.setup.config, self.setup
+        if self.next != config.n_angles:
+            raise PPNNError(f"CT reduction: {config.n_angles - self.next} of {config.n_angles} projections missing")
+        L, du, b = config.phantom.thickness_mm, config.pixel_mm, s.background_rsp
+        cx, cz = config.phantom.rotation_center_mm
+        edges = (np.arange(config.n_u + 1) - config.n_u / 2) * du
+        e_ref = reference_energy_MeV(config.energy_MeV, L)
+        truth = true_rsp_map(dose.grid, cx + edges, cz + edges, energy_MeV=e_ref)
+        ds = slice_dose(dose, cx + edges, cz + edges, config.simulation(0).field_y_mm, du)
+        theta = np.degrees(config.angles_rad)
+        out = {}
+        for name, pm in s.paths.items():
+            t1 = time.perf_counter()
+            fbp_c, sart = central_reconstructions(self.sino[name], theta, du, config.filter_name, config.sart_iterations)
+            t_lib = time.perf_counter() - t1
+            t_paths, t_bin, t_bp = (float(v) for v in self.seconds[name])
+            meta = {
+                "format": CT_FORMAT, "config": to_jsonable(dataclasses.replace(config, method=name).to_json_dict()),
+                "estimator": to_jsonable(pm.metadata()), "seed": config.seed, "angle_seeds": "seed * 2^20 + k",
+                "protons_simulated": config.n_protons, "protons_exited": self.n_exited, "protons_kept": self.kept[name],
+                "policy": config.policy, "rsp_reference_energy_MeV": e_ref, "background_rsp": b,
+                "algorithm": "fbp (distance-driven, Rit et al. 2013)", "methods_in_run": list(s.paths),
+                "wall_time_s": round(time.perf_counter() - t0, 3), "simulation_time_s": round(self.simulation_s, 3),
+                "path_time_s": round(t_paths, 3), "binning_time_s": round(t_bin, 3),
+                "backprojection_time_s": round(t_bp, 3), "library_reconstruction_time_s": round(t_lib, 3),
+                "single_method_time_s": round(self.simulation_s + t_paths + t_bin + t_bp + t_lib, 3),
+                "software_version": __version__, "dose_mean_mGy": ds["dose_mean_mGy"],
+                "dose_center_mGy": ds["dose_center_mGy"],
+            }  # fmt: skip
+            out[name] = CTSlice(self.image[name] * (np.pi / config.n_angles) + b, truth,
+                                {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, self.sino[name], s.x_mm, s.z_mm,
+                                du, meta, ds["dose_mGy"])
+        return out
 
 
 def make_ct(config: CTConfig, *, progress: Progress = False, paths: PathModel | None = None) -> CTSlice:
@@ -385,97 +539,26 @@ def make_ct(config: CTConfig, *, progress: Progress = False, paths: PathModel | 
 def make_ct_multi(config: CTConfig, methods: list[str], *, progress: Progress = False,
                   paths: dict[str, PathModel] | None = None) -> dict[str, CTSlice]:
     """One simulated scan reconstructed along the paths of each of ``methods`` (same protons, same cuts
-    per method's own central bins); ``config.method`` is ignored.  Times per method in each ``meta``."""
+    per method's own central bins); ``config.method`` is ignored.  Times per method in each ``meta``.
+    Each projection is :func:`ct_angle`, summed by :class:`CTReduction` (as the Dask job,
+    :mod:`ppnn.distributed.ct_job`, does: the same bytes)."""
     t0 = time.perf_counter()
-    ph = config.phantom
-    L = ph.thickness_mm
-    cx, cz = ph.rotation_center_mm
-    planes = np.linspace(0.0, L, int(round(L / config.plane_mm)) + 1)
-    if not methods:
-        raise PPNNError("make_ct_multi: no method given")
-    recs = {m: _Recon(config, (paths or {}).get(m) or path_model(
-        m, planes, energy_MeV=config.energy_MeV, thickness_mm=L, physics=config.physics, model=config.model,
-        scanner=config.scanner)) for m in dict.fromkeys(methods)}  # fmt: skip
-    e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
-    mc_planes = TRUE_PATH in recs
-    n_u, du, u_c = config.n_u, config.pixel_mm, config.u_centres_mm
-    u0 = u_c[0] - 0.5 * du
-    b = rsp_of_material(ph.background, reference_energy_MeV(config.energy_MeV, L))
-    x_img = cx + u_c
-    z_img = cz + u_c
-    tables = voxel_tables(config.simulation(0, mc_planes=mc_planes))
+    setup = ct_setup(config, methods, paths)
+    tables = voxel_tables(config.simulation(0, mc_planes=setup.mc_planes))
     dose = DoseTally(tables.grid)  # every angle's deposits, object frame
+    red = CTReduction(setup)
     bar = None
     if progress is True:
-        bar = tqdm(total=config.n_angles, unit="proj", desc=f"ct {','.join(recs)}", leave=False)
-    n_exit = 0
-    t_sim = 0.0
+        bar = tqdm(total=config.n_angles, unit="proj", desc=f"ct {','.join(setup.paths)}", leave=False)
     for k in range(config.n_angles):
-        sim = config.simulation(k, mc_planes=mc_planes)
-        for r in recs.values():
-            r.reset()
-        t1 = time.perf_counter()
-        for rows, _n in iterate_voxel(sim, tables=tables, dose=dose):
-            t_sim += time.perf_counter() - t1
-            m = rows["energy_out_MeV"].size
-            n_exit += m
-            if m == 0:
-                t1 = time.perf_counter()
-                continue
-            f = block_inputs(rows, config.scanner, e_in)  # what the scanner measured (ideal: the truth)
-            w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
-            cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
-            for r in recs.values():
-                t2 = time.perf_counter()
-                xs = r.pm.positions(rows, "x")  # (m, P)
-                r.t_paths += time.perf_counter() - t2
-                t2 = time.perf_counter()
-                r.n_kept += bin_along_paths(xs, w, cuts, r.d_c, u0, du, config.n_sigma, r.s_w, r.s_n,
-                                             policy=config.policy)
-                r.t_bin += time.perf_counter() - t2
-            t1 = time.perf_counter()
-        t_sim += time.perf_counter() - t1
-        for r in recs.values():
-            t2 = time.perf_counter()
-            q = mean_projection(r.s_w, r.s_n, b * L)
-            r.sino[:, k] = q[r.d_c]
-            r.image += dd_backproject(ramp_filter(q, du, config.filter_name), r.t_planes, u_c,
-                                      float(config.angles_rad[k]), x_img, z_img, (cx, cz))
-            r.t_bp += time.perf_counter() - t2
+        red.add(ct_angle(setup, k, tables, dose))
         if bar is not None:
             bar.update(1)
         elif callable(progress):
             progress(k + 1, config.n_angles)
     if bar is not None:
         bar.close()
-    edges = (np.arange(n_u + 1) - n_u / 2) * du
-    e_ref = reference_energy_MeV(config.energy_MeV, L)
-    truth = true_rsp_map(tables.grid, cx + edges, cz + edges, energy_MeV=e_ref)
-    ds = slice_dose(dose, cx + edges, cz + edges, config.simulation(0).field_y_mm, du)
-    theta = np.degrees(config.angles_rad)
-    out = {}
-    for name, r in recs.items():
-        t1 = time.perf_counter()
-        fbp_c, sart = central_reconstructions(r.sino, theta, du, config.filter_name, config.sart_iterations)
-        t_lib = time.perf_counter() - t1
-        cfg = dataclasses.replace(config, method=name)
-        own = r.t_paths + r.t_bin + r.t_bp + t_lib
-        meta = {
-            "format": CT_FORMAT, "config": to_jsonable(cfg.to_json_dict()), "estimator": to_jsonable(r.pm.metadata()),
-            "seed": config.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": config.n_protons,
-            "protons_exited": n_exit, "protons_kept": r.n_kept, "policy": config.policy, "rsp_reference_energy_MeV": e_ref,
-            "background_rsp": b, "algorithm": "fbp (distance-driven, Rit et al. 2013)",
-            "methods_in_run": list(recs), "wall_time_s": round(time.perf_counter() - t0, 3),
-            "simulation_time_s": round(t_sim, 3), "path_time_s": round(r.t_paths, 3),
-            "binning_time_s": round(r.t_bin, 3), "backprojection_time_s": round(r.t_bp, 3),
-            "library_reconstruction_time_s": round(t_lib, 3),
-            "single_method_time_s": round(t_sim + own, 3), "software_version": __version__,
-            "dose_mean_mGy": ds["dose_mean_mGy"], "dose_center_mGy": ds["dose_center_mGy"],
-        }  # fmt: skip
-        out[name] = CTSlice(r.image * (np.pi / config.n_angles) + b, truth,
-                            {"rsp_fbp_central": fbp_c + b, "rsp_sart": sart + b}, r.sino, x_img, z_img, du, meta,
-                            ds["dose_mGy"])
-    return out
+    return red.finish(dose, t0)
 
 
 def write_ct(path: str | os.PathLike, ct: CTSlice) -> Path:
