@@ -9,7 +9,8 @@ import sys
 from typing import TYPE_CHECKING
 
 from ppnn.cli import pathcheck
-from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
+from ppnn.cli.imaging_options import (add_beam_arguments, add_dask_arguments, add_output_arguments,
+                                     check_dask_arguments, check_output_arguments, dask_session)
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.policies import DEFAULT_POLICY, POLICIES, policy_for_sigma, policy_info
 
@@ -86,6 +87,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="selection/weighting of the protons per detector bin: "
                              + "; ".join(f"{p.name}: {p.description}" for p in POLICIES.values())
                              + " (default: the one of --cut-sigma, sigma-3)")
+    dask = add_dask_arguments(parser, "on a Dask cluster (a simulated phantom; the bytes of the one-process scan)",
+                              "; a task is a run of projection angles")
+    dask.add_argument("--angles-per-task", type=int, default=1, metavar="A",
+                      help="projection angles per task (default 1)")
 
 
 def resolve_policy(args: argparse.Namespace) -> tuple[float, str | None]:
@@ -122,7 +127,10 @@ def run(args: argparse.Namespace) -> int:
     if args.tracks is not None and policy is not None and policy != policy_for_sigma(args.cut_sigma):
         raise PPNNError(f"--policy {policy}: only for a simulated --phantom scan (--tracks takes the cut policies: "
                         "none, sigma-1, sigma-2, sigma-3)")
+    check_dask_arguments(args)
     if args.tracks is not None:
+        if args.dask_dir is not None:
+            raise PPNNError("--dask-dir: only with --phantom (a simulated scan; --tracks runs in one process)")
         return _run_tracks(args)
     extra = _given(args, TRACKS_ONLY, {})
     if extra:
@@ -141,8 +149,10 @@ def run(args: argparse.Namespace) -> int:
                    args.physics, args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
                    sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner, policy=policy)
     if args.volume:
+        if args.dask_dir is not None:
+            raise PPNNError("--dask-dir: not with --volume (the volume runs in one process)")
         return _run_volume(args, cfg)
-    ct = make_ct(cfg, progress=not args.no_progress)
+    ct = make_ct(cfg, progress=not args.no_progress) if args.dask_dir is None else _on_dask(args, cfg)
     write_ct(args.out, ct)
     if args.mha:
         write_mha(args.mha, ct.rsp, (ct.pixel_mm, ct.pixel_mm),
@@ -154,6 +164,24 @@ def run(args: argparse.Namespace) -> int:
           f"{ct.rsp.shape[0]} pixels of {ct.pixel_mm:g} mm, {ct.meta['protons_kept']} of {cfg.n_protons} protons "
           f"kept{pol}{err}, mean dose {ct.meta['dose_mean_mGy']:.3g} mGy, {ct.meta['wall_time_s']:.1f} s")
     return 0
+
+
+def _on_dask(args: argparse.Namespace, cfg: CTConfig):
+    """The slice of ``cfg`` on a LocalCluster or ``--scheduler`` (:func:`ppnn.distributed.ct_job.run_ct`); the
+    cluster is recorded in ``meta["dask"]`` and the wall time is the whole run's."""
+    import time
+
+    from ppnn.distributed.ct_job import CTJob, run_ct
+
+    CTJob.make(cfg, [cfg.method], args.angles_per_task)  # a bad --angles-per-task before the cluster starts
+    t0 = time.perf_counter()
+    with dask_session(args, "ct") as (client, info, progress, folder):
+        cts, _stages = run_ct(client, cfg, [cfg.method], folder, angles_per_task=args.angles_per_task,
+                              progress=progress)
+    ct = cts[cfg.method]
+    ct.meta["dask"].update(workers=info.workers, scheduler=info.scheduler if not info.embedded else "LocalCluster")
+    ct.meta["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    return ct
 
 
 def _run_tracks(args: argparse.Namespace) -> int:

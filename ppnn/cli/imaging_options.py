@@ -1,12 +1,20 @@
-"""Options shared by the imaging commands (``ppnn radiograph``, ``ppnn ct``): beam, cut, model and output files."""
+"""Options shared by the imaging commands (``ppnn radiograph``, ``ppnn ct``): beam, cut, model, output files and the
+Dask cluster."""
 
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
 
 from ppnn.cli import pathcheck
+from ppnn.cli.progress_bars import stage_bars
+from ppnn.core.errors import PPNNError
 
-__all__ = ["add_beam_arguments", "add_output_arguments", "check_output_arguments"]
+__all__ = ["add_beam_arguments", "add_output_arguments", "check_output_arguments", "add_dask_arguments",
+           "check_dask_arguments", "dask_session"]
 
 
 def add_beam_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,3 +47,40 @@ def check_output_arguments(args: argparse.Namespace) -> None:
         pathcheck.output_file(args.mha, option="--mha")
     if args.model is not None:
         pathcheck.model_dir(args.model)
+
+
+def add_dask_arguments(parser: argparse.ArgumentParser, title: str, dir_help: str) -> Any:
+    """Register ``--dask-dir``, ``--workers`` and ``--scheduler`` in a group ``title``; returns the group
+    (for the command's own per-task option)."""
+    dask = parser.add_argument_group(title)
+    dask.add_argument("--dask-dir", default=None, metavar="DIR",
+                      help="run on Dask: chunk partials in DIR (seen by every worker; an interrupted run resumes)"
+                           + dir_help)
+    dask.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
+    dask.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler instead")
+    return dask
+
+
+def check_dask_arguments(args: argparse.Namespace) -> None:
+    """``--workers``/``--scheduler`` without ``--dask-dir`` -> :class:`PPNNError` (one line)."""
+    if args.dask_dir is None and (args.workers is not None or args.scheduler is not None):
+        raise PPNNError("--workers/--scheduler: only with --dask-dir (the folder of the Dask run's chunk partials)")
+
+
+@contextmanager
+def dask_session(args: argparse.Namespace, command: str) -> Iterator[tuple[Any, Any, Any, Any]]:
+    """``(client, info, progress, folder)`` of ``--dask-dir``, ``--workers``/``--scheduler``: the folder checked,
+    the cluster connected (:func:`ppnn.distributed.cluster.connect`, its size on stderr), stage bars
+    unless ``--no-progress``; all closed afterwards."""
+    # the dask stack is imported here: `ppnn --help` imports every command module (distributed 2 s)
+    from ppnn.distributed.cluster import ClusterConfig, connect
+
+    cluster = ClusterConfig(workers=args.workers, scheduler=args.scheduler)
+    folder = pathcheck.output_dir(args.dask_dir, option="--dask-dir")
+    progress, close = stage_bars(not args.no_progress)
+    try:
+        with connect(cluster) as (client, info):
+            print(f"{command}: {info.workers} Dask workers ({info.scheduler})", file=sys.stderr)
+            yield client, info, progress, folder
+    finally:
+        close()

@@ -6,8 +6,8 @@ import argparse
 import sys
 
 from ppnn.cli import pathcheck
-from ppnn.cli.progress_bars import stage_bars
-from ppnn.cli.imaging_options import add_beam_arguments, add_output_arguments, check_output_arguments
+from ppnn.cli.imaging_options import (add_beam_arguments, add_dask_arguments, add_output_arguments,
+                                     check_dask_arguments, check_output_arguments, dask_session)
 from ppnn.core.errors import PPNNError
 
 __all__ = ["HELP", "add_arguments", "run"]
@@ -44,12 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", type=int, default=None, metavar="R",
                         help="with --tracks: only run R (one projection of an imported scan)")
     add_output_arguments(parser, cut_help="per-pixel cut width", out_metavar="RAD.h5", mha_image="wepl_mm")
-    dask = parser.add_argument_group("on a Dask cluster (a simulated phantom; exact sums, no per-pixel cuts)")
-    dask.add_argument("--dask-dir", default=None, metavar="DIR",
-                      help="run on Dask: chunk partials in DIR (seen by every worker; an interrupted run resumes); "
-                           "needs --cut-sigma 0")
-    dask.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per core)")
-    dask.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler instead")
+    dask = add_dask_arguments(parser, "on a Dask cluster (a simulated phantom; exact sums, no per-pixel cuts)",
+                              "; needs --cut-sigma 0")
     dask.add_argument("--protons-per-task", type=int, default=250_000, help="primaries per task (default 250000)")
 
 
@@ -71,8 +67,7 @@ def run(args: argparse.Namespace) -> int:
                                      progress=not args.no_progress)
         _write(args, rad, str(tracks), rad.meta["protons_in_file"])
         return 0
-    if args.dask_dir is None and (args.workers is not None or args.scheduler is not None):
-        raise PPNNError("--workers/--scheduler: only with --dask-dir (the folder of the Dask run's chunk partials)")
+    check_dask_arguments(args)
     if args.dask_dir is not None and args.cut_sigma != 0:
         raise PPNNError("--dask-dir: per-pixel robust cuts are not additive over Dask tasks; give --cut-sigma 0")
     if args.protons_per_task < 1:
@@ -94,19 +89,12 @@ def _on_dask(args: argparse.Namespace, cfg):
     # the dask stack is imported here: `ppnn --help` imports every command module (distributed 2 s)
     import time
 
-    from ppnn.distributed.cluster import ClusterConfig, connect
     from ppnn.distributed.radiograph_job import run_radiograph
 
-    folder = pathcheck.output_dir(args.dask_dir, option="--dask-dir")
-    progress, close = stage_bars(not args.no_progress)
     t0 = time.perf_counter()
-    try:
-        with connect(ClusterConfig(workers=args.workers, scheduler=args.scheduler)) as (client, info):
-            print(f"radiograph: {info.workers} Dask workers ({info.scheduler})", file=sys.stderr)
-            rad, _total, _stages = run_radiograph(client, cfg, folder, protons_per_task=args.protons_per_task,
-                                                 progress=progress)
-    finally:
-        close()
+    with dask_session(args, "radiograph") as (client, _info, progress, folder):
+        rad, _total, _stages = run_radiograph(client, cfg, folder, protons_per_task=args.protons_per_task,
+                                             progress=progress)
     rad.meta["wall_time_s"] = time.perf_counter() - t0
     return rad
 
