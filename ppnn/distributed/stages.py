@@ -11,7 +11,7 @@ that a worker also writes to ``<out>/partials/chunk-<i>.safetensors`` (atomic). 
   (:func:`ppnn.distributed.exact.tree_sum`), so the total is the same integers for any cluster;
 * :class:`StageStats`, :data:`Progress` - the figures of a stage and the progress callback.
 
-Used by :mod:`ppnn.distributed.scan_job` and :mod:`ppnn.distributed.radiograph_job`.
+Used by :mod:`ppnn.distributed.scan_job`, :mod:`ppnn.distributed.radiograph_job` and :mod:`ppnn.distributed.ct_job`.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ __all__ = ["PARTIALS_DIR", "Progress", "StageStats", "notify", "update_manifest"
            "reusable_partials", "chunk_meta", "run_chunks", "reduce_partials"]
 
 #: the stage progress callback ``progress(stage, done, total)`` (:data:`ppnn.core.progress.StageProgress`),
-#: stage ``"simulate"``, ``"reconstruct+bin"``, ``"simulate+reconstruct+bin"``, ``"radiograph"`` or ``"reduce"``
+#: stage ``"simulate"``, ``"reconstruct+bin"``, ``"simulate+reconstruct+bin"``, ``"radiograph"``, ``"ct"`` or ``"reduce"``
 Progress = StageProgress
 
 #: name of the folder of chunk partials inside a job's output folder
