@@ -52,14 +52,15 @@ from ppnn.core.jsonable import to_jsonable
 from ppnn.core.progress import Progress
 from ppnn.imaging.ct import CTConfig, bin_along_paths, mean_projection
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
-from ppnn.imaging.path_models import TRUE_PATH, block_inputs, path_model
+from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
 from ppnn.io.atomic import atomic_path
 from ppnn.sim.scanner import entry_energy_MeV
-from ppnn.sim.voxel_transport import iterate_voxel, voxel_tables
+from ppnn.sim.voxel_transport import VoxelSimulationConfig, VoxelTables, iterate_voxel, voxel_tables
 
 __all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "VolumeConfig", "CTVolume", "bin_central_pixels",
-           "rtk_geometry", "rtk_image", "rtk_reconstructions", "make_volume", "write_volume", "read_volume",
+           "rtk_geometry", "rtk_image", "rtk_reconstructions", "VolumeSetup", "volume_setup", "volume_projection",
+           "make_volume", "volume_from_projections", "write_volume", "read_volume",
            "write_volume_mha"]
 
 VOLUME_FORMAT = "ppnn-ct-volume"
@@ -266,68 +267,107 @@ def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixe
             np.array(itk.GetArrayFromImage(sart.GetOutput())[:, 1:-1], dtype=np.float64))
 
 
-def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndarray, dict]:
-    """Simulate every projection and bin it (:func:`bin_central_pixels`); (stack, bookkeeping)."""
+@dataclass(frozen=True, eq=False)
+class VolumeSetup:
+    """What every projection of a volume scan shares (:func:`volume_setup`): the path model ``pm``, its
+    plane ``d_c`` nearest the rotation axis, ``mc_planes`` (method ``true``), the scanner's entry energy
+    ``e_in`` (MeV, None: ideal), the first detector column's lower edge ``u0_mm`` and ``background_rsp``."""
+
+    config: VolumeConfig
+    pm: PathModel
+    d_c: int
+    mc_planes: bool
+    e_in: float | None
+    u0_mm: float
+    background_rsp: float
+
+    def simulation(self, k: int) -> VoxelSimulationConfig:
+        """The transport of projection ``k``: the slice's, its field over the rows."""
+        return dataclasses.replace(self.config.ct.simulation(k, mc_planes=self.mc_planes),
+                                   field_y_mm=self.config.y_range_mm)
+
+
+def volume_setup(config: VolumeConfig) -> VolumeSetup:
+    """The :class:`VolumeSetup` of ``config``."""
     cfg = config.ct
     ph = cfg.phantom
     L = ph.thickness_mm
     planes = np.linspace(0.0, L, int(round(L / cfg.plane_mm)) + 1)
     pm = path_model(cfg.method, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
                     model=cfg.model, scanner=cfg.scanner)
-    d_c = int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1])))
-    e_in = None if cfg.scanner is None else entry_energy_MeV(cfg.scanner, cfg.energy_MeV)
-    mc_planes = cfg.method == TRUE_PATH
-    n_u, du = cfg.n_u, cfg.pixel_mm
-    u0 = ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * du
-    b = rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L))
-    tables = None
-    stack = np.zeros((cfg.n_angles, config.n_v, n_u))
-    book = {"protons_exited": 0, "protons_kept": 0, "simulation_time_s": 0.0, "binning_time_s": 0.0,
-            "estimator": pm.metadata(), "background_rsp": b}
+    return VolumeSetup(config, pm, int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1]))), cfg.method == TRUE_PATH,
+                       None if cfg.scanner is None else entry_energy_MeV(cfg.scanner, cfg.energy_MeV),
+                       float(ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * cfg.pixel_mm),
+                       rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L)))
+
+
+def volume_projection(setup: VolumeSetup, k: int, tables: VoxelTables) -> tuple[np.ndarray, dict]:
+    """Simulate projection ``k`` and bin it (:func:`bin_central_pixels`): its (n_v, n_u) mean WEPL less the
+    background's, mm, and its ``protons_exited``, ``protons_kept``, ``simulation_time_s``, ``binning_time_s``."""
+    config, pm, d_c = setup.config, setup.pm, setup.d_c
+    cfg = config.ct
+    s_w = np.zeros((config.n_v, cfg.n_u))
+    s_n = np.zeros_like(s_w)
+    book = {"protons_exited": 0, "protons_kept": 0, "simulation_time_s": 0.0, "binning_time_s": 0.0}
+    t1 = time.perf_counter()
+    for rows, _n in iterate_voxel(setup.simulation(k), tables=tables):
+        t2 = time.perf_counter()
+        book["simulation_time_s"] += t2 - t1
+        book["protons_exited"] += rows["energy_out_MeV"].size
+        if rows["energy_out_MeV"].size:
+            f = block_inputs(rows, cfg.scanner, setup.e_in)
+            w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
+            cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
+            u = pm.positions(rows, "x")[:, d_c]
+            v = pm.positions(rows, "y")[:, d_c]
+            book["protons_kept"] += bin_central_pixels(u, v, w, cuts, setup.u0_mm, config.y_range_mm[0], cfg.pixel_mm,
+                                                       cfg.n_sigma, s_w, s_n, policy=cfg.policy)
+        t1 = time.perf_counter()
+        book["binning_time_s"] += t1 - t2
+    return mean_projection(s_w, s_n, setup.background_rsp * cfg.phantom.thickness_mm), book
+
+
+def _scan_projections(setup: VolumeSetup, progress: Progress) -> tuple[np.ndarray, dict]:
+    """Simulate every projection and bin it (:func:`volume_projection`); (stack, bookkeeping)."""
+    config = setup.config
+    cfg = config.ct
+    tables = voxel_tables(setup.simulation(0))
+    stack = np.zeros((cfg.n_angles, config.n_v, cfg.n_u))
+    book = {"protons_exited": 0, "protons_kept": 0, "simulation_time_s": 0.0, "binning_time_s": 0.0}
     bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {cfg.method}", leave=False) if progress is True else None
     for k in range(cfg.n_angles):
-        sim = dataclasses.replace(cfg.simulation(k, mc_planes=mc_planes), field_y_mm=config.y_range_mm)
-        tables = voxel_tables(sim) if tables is None else tables
-        s_w = np.zeros((config.n_v, n_u))
-        s_n = np.zeros_like(s_w)
-        t1 = time.perf_counter()
-        for rows, _n in iterate_voxel(sim, tables=tables):
-            t2 = time.perf_counter()
-            book["simulation_time_s"] += t2 - t1
-            book["protons_exited"] += rows["energy_out_MeV"].size
-            if rows["energy_out_MeV"].size:
-                f = block_inputs(rows, cfg.scanner, e_in)
-                w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
-                cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
-                u = pm.positions(rows, "x")[:, d_c]
-                v = pm.positions(rows, "y")[:, d_c]
-                book["protons_kept"] += bin_central_pixels(u, v, w, cuts, u0, config.y_range_mm[0], du, cfg.n_sigma,
-                                                           s_w, s_n, policy=cfg.policy)
-            t1 = time.perf_counter()
-            book["binning_time_s"] += t1 - t2
-        stack[k] = mean_projection(s_w, s_n, b * L)
+        stack[k], one = volume_projection(setup, k, tables)
+        for key, v in one.items():
+            book[key] += v
         if bar is not None:
             bar.update(1)
         elif callable(progress):
             progress(k + 1, cfg.n_angles)
     if bar is not None:
         bar.close()
-    book["grid"] = tables.grid
-    return stack, book
+    return stack, {**book, "grid": tables.grid}
 
 
 def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume:
     """Simulate the scan, bin along ``config.ct.method``'s paths, reconstruct with RTK (module docstring)."""
     t0 = time.perf_counter()
+    setup = volume_setup(config)
+    stack, book = _scan_projections(setup, progress)
+    return volume_from_projections(setup, stack, book, t0)
+
+
+def volume_from_projections(setup: VolumeSetup, stack: np.ndarray, book: dict, t0: float) -> CTVolume:
+    """The RTK reconstructions of the projections ``stack`` (n_angles, n_v, n_u), mm, with the truth on
+    ``book["grid"]`` and ``book``'s counts and times in the metadata (``t0``: the run's start)."""
+    config = setup.config
     cfg = config.ct
     ph = cfg.phantom
     cx, cz = ph.rotation_center_mm
-    stack, book = _scan_projections(config, progress)
     t1 = time.perf_counter()
     fdk, sart = rtk_reconstructions(stack, cfg.angles_rad, cfg.pixel_mm, float(config.v_centres_mm[0]),
                                     cfg.filter_name, cfg.sart_iterations, config.sart_lambda)
     t_rtk = time.perf_counter() - t1
-    b = book["background_rsp"]
+    b = setup.background_rsp
     u_c = cfg.u_centres_mm
     edges = (np.arange(cfg.n_u + 1) - cfg.n_u / 2) * cfg.pixel_mm
     e_ref = reference_energy_MeV(cfg.energy_MeV, ph.thickness_mm)
@@ -336,7 +376,7 @@ def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume
                       for y in y_c], axis=1)
     meta = {
         "format": VOLUME_FORMAT, "config": to_jsonable(config.to_json_dict()),
-        "estimator": to_jsonable(book["estimator"]),
+        "estimator": to_jsonable(setup.pm.metadata()),
         "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
         "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"],
         "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
