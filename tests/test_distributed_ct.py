@@ -16,7 +16,7 @@ from ppnn.cli.main import main
 from ppnn.core.errors import PPNNError
 from ppnn.distributed import cluster as cluster_module
 from ppnn.distributed.cluster import ClusterConfig, connect
-from ppnn.distributed.ct_job import CTJob, angles_of_partial, run_ct
+from ppnn.distributed.ct_job import CTJob, angles_of_partial, run_ct, run_volume
 from ppnn.distributed.partials import load_partial
 from ppnn.imaging.ct import CTConfig, CTReduction, make_ct_multi
 from ppnn.sim.dose import DoseTally
@@ -114,7 +114,7 @@ def test_cli_ct_on_dask_writes_the_file_of_the_one_process_command(tmp_path) -> 
     (["--workers", "2"], "only with --dask-dir"),
     (["--dask-dir", "{tmp}/x", "--angles-per-task", "0"], "angles per task"),
     (["--dask-dir", "{tmp}/x", "--scheduler", "tcp://127.0.0.1:9"], "scheduler tcp://127.0.0.1:9: cannot connect"),
-    (["--dask-dir", "{tmp}/x", "--volume"], "not with --volume"),
+    (["--dask-dir", "{tmp}/x", "--tracks", "{tmp}/t.h5"], "only with --phantom"),
 ])
 def test_cli_ct_bad_dask_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, monkeypatch, extra, words) -> None:
     real = cluster_module.Client
@@ -125,3 +125,43 @@ def test_cli_ct_bad_dask_input_is_one_line_exit_2_nothing_written(tmp_path, caps
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and words in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow  # RTK's import and two reconstructions, one worker process: about 25 s on 2 shared cores
+def test_volume_on_dask_is_the_bytes_of_the_one_process_volume(tmp_path) -> None:
+    """``run_volume`` (2 in-process workers, 3 tasks) and ``ppnn ct --volume --dask-dir`` (1 worker process)
+    give the projections of ``make_volume`` byte for byte, and its RTK volumes (FDK to RTK's own
+    reproducibility: under load two FDK runs of the same stack were seen to differ by 7.5e-9)."""
+    from ppnn.imaging.volume import VolumeConfig, make_volume, read_volume, volume_projection, volume_setup
+    from ppnn.sim.voxel_transport import voxel_tables
+
+    vc = VolumeConfig(CTConfig("ctp404", method="mlp", n_protons=12_000, n_angles=6, seed=4, pixel_mm=4.0,
+                               field_half_mm=60.0, sart_iterations=2))
+    ref = make_volume(vc)
+    with connect(ClusterConfig(workers=2, processes=False)) as (client, _info):
+        vol, st = run_volume(client, vc, tmp_path / "v", angles_per_task=2)
+    assert (st[0].stage, st[0].n_chunks) == ("volume", 3) and vol.meta["dask"]["tasks"] == 3
+    stack = {}  # the projections RTK gets, from the task files: exactly the one-process ones
+    assert len(list((tmp_path / "v" / "partials").iterdir())) == 3
+    for i in range(3):
+        part, _meta = load_partial(tmp_path / "v" / "partials" / f"chunk-{i:06d}.safetensors")
+        for j, k in enumerate(part["angle"]):
+            stack[int(k)] = part["projection_bits"][j].view(np.float64)
+    setup = volume_setup(vc)
+    tables = voxel_tables(setup.simulation(0))
+    ref_stack = np.stack([volume_projection(setup, k, tables)[0] for k in range(6)])
+    assert np.stack([stack[k] for k in range(6)]).tobytes() == ref_stack.tobytes()
+    assert ref.projections_mm.shape == (6, 8, 31) and np.count_nonzero(ref.projections_mm) > 6 * 8 * 10
+    for got in (vol, None):
+        if got is None:  # the command, on a LocalCluster of one worker process
+            assert main(["ct", "--phantom", "ctp404", "--method", "mlp", "--protons", "12000", "--angles", "6",
+                         "--seed", "4", "--pixel-mm", "4", "--field-half-mm", "60", "--sart-iterations", "2",
+                         "--volume", "--dask-dir", str(tmp_path / "c"), "--workers", "1", "--no-progress",
+                         "--out", str(tmp_path / "v.h5")]) == 0
+            got = read_volume(tmp_path / "v.h5")
+            assert got.meta["dask"]["workers"] == 1
+        assert got.rsp_true.tobytes() == ref.rsp_true.tobytes()
+        assert np.allclose(got.rsp, ref.rsp, rtol=0, atol=1e-6) and np.allclose(got.extra["rsp_sart"],
+                                                                                ref.extra["rsp_sart"], rtol=0, atol=1e-6)
+        assert np.array_equal(got.projections_mm, ref.projections_mm.astype(got.projections_mm.dtype))
+        assert _untimed(got.meta) == _untimed(ref.meta)

@@ -87,7 +87,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="selection/weighting of the protons per detector bin: "
                              + "; ".join(f"{p.name}: {p.description}" for p in POLICIES.values())
                              + " (default: the one of --cut-sigma, sigma-3)")
-    dask = add_dask_arguments(parser, "on a Dask cluster (a simulated phantom; the bytes of the one-process scan)",
+    dask = add_dask_arguments(parser, "on a Dask cluster (a simulated phantom, slice or --volume; the bytes of the "
+                                      "one-process scan)",
                               "; a task is a run of projection angles")
     dask.add_argument("--angles-per-task", type=int, default=1, metavar="A",
                       help="projection angles per task (default 1)")
@@ -149,8 +150,6 @@ def run(args: argparse.Namespace) -> int:
                    args.physics, args.pixel_mm, args.field_half_mm, n_sigma=args.cut_sigma, filter_name=args.filter,
                    sart_iterations=args.sart_iterations, model=args.model, scanner=args.scanner, policy=policy)
     if args.volume:
-        if args.dask_dir is not None:
-            raise PPNNError("--dask-dir: not with --volume (the volume runs in one process)")
         return _run_volume(args, cfg)
     ct = make_ct(cfg, progress=not args.no_progress) if args.dask_dir is None else _on_dask(args, cfg)
     write_ct(args.out, ct)
@@ -166,22 +165,28 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _on_dask(args: argparse.Namespace, cfg: CTConfig):
-    """The slice of ``cfg`` on a LocalCluster or ``--scheduler`` (:func:`ppnn.distributed.ct_job.run_ct`); the
-    cluster is recorded in ``meta["dask"]`` and the wall time is the whole run's."""
+def _on_dask(args: argparse.Namespace, cfg):
+    """The slice of a CTConfig ``cfg`` (or the volume of a VolumeConfig) on a LocalCluster or ``--scheduler``
+    (:func:`ppnn.distributed.ct_job.run_ct`, :func:`~ppnn.distributed.ct_job.run_volume`); the cluster is
+    recorded in ``meta["dask"]`` and the wall time is the whole run's."""
     import time
 
-    from ppnn.distributed.ct_job import CTJob, run_ct
+    from ppnn.distributed.ct_job import CTJob, run_ct, run_volume
+    from ppnn.imaging.volume import VolumeConfig
 
-    CTJob.make(cfg, [cfg.method], args.angles_per_task)  # a bad --angles-per-task before the cluster starts
+    CTJob.make(cfg, [cfg.ct.method if isinstance(cfg, VolumeConfig) else cfg.method],
+               args.angles_per_task)  # a bad --angles-per-task before the cluster starts
     t0 = time.perf_counter()
     with dask_session(args, "ct") as (client, info, progress, folder):
-        cts, _stages = run_ct(client, cfg, [cfg.method], folder, angles_per_task=args.angles_per_task,
-                              progress=progress)
-    ct = cts[cfg.method]
-    ct.meta["dask"].update(workers=info.workers, scheduler=info.scheduler if not info.embedded else "LocalCluster")
-    ct.meta["wall_time_s"] = round(time.perf_counter() - t0, 3)
-    return ct
+        if isinstance(cfg, VolumeConfig):
+            image, _stages = run_volume(client, cfg, folder, angles_per_task=args.angles_per_task, progress=progress)
+        else:
+            cts, _stages = run_ct(client, cfg, [cfg.method], folder, angles_per_task=args.angles_per_task,
+                                  progress=progress)
+            image = cts[cfg.method]
+    image.meta["dask"].update(workers=info.workers, scheduler=info.scheduler if not info.embedded else "LocalCluster")
+    image.meta["wall_time_s"] = round(time.perf_counter() - t0, 3)
+    return image
 
 
 def _run_tracks(args: argparse.Namespace) -> int:
@@ -232,7 +237,7 @@ def _run_volume(args: argparse.Namespace, cfg: CTConfig) -> int:
     if args.mha and not str(args.mha).lower().endswith(".mha"):
         raise PPNNError(f"--mha: a volume's MetaImage file must end in .mha, got {args.mha!r}")
     vcfg = VolumeConfig(cfg, source_distance_mm=args.source_distance_mm)
-    vol = make_volume(vcfg, progress=not args.no_progress)
+    vol = make_volume(vcfg, progress=not args.no_progress) if args.dask_dir is None else _on_dask(args, vcfg)
     write_volume(args.out, vol)
     if args.mha:
         write_volume_mha(args.mha, vol)

@@ -13,6 +13,11 @@ images in angle order (an early angle waits until the lower ones are in), so the
 the same bytes for any cluster, any ``angles_per_task`` and as :func:`make_ct_multi`; the
 dose tallies are integers (exact in any order).  Finished tasks are chunk files in
 ``<out>/partials`` (atomic): an interrupted run resumes.
+
+Volumes (:func:`run_volume`, :mod:`ppnn.imaging.volume`) the same way: a task runs
+:func:`ppnn.imaging.volume.volume_projection` for its angles and returns their (n_v, n_u)
+projections; the driver puts each in its place (no sum across angles) and runs RTK on the
+stack (:func:`ppnn.imaging.volume.volume_from_projections`): the bytes of ``make_volume``.
 """
 
 from __future__ import annotations
@@ -34,10 +39,11 @@ from ppnn.distributed.stages import (PARTIALS_DIR, Progress, StageStats, chunk_m
                                      run_chunks, update_manifest)
 from ppnn.distributed.tasks import cached, saved
 from ppnn.imaging.ct import CTAngle, CTConfig, CTReduction, CTSetup, CTSlice, ct_angle, ct_setup
+from ppnn.imaging.volume import CTVolume, VolumeConfig, volume_from_projections, volume_projection, volume_setup
 from ppnn.sim.dose import DoseTally
 from ppnn.sim.voxel_transport import voxel_tables
 
-__all__ = ["CTJob", "ct_task", "angles_of_partial", "run_ct"]
+__all__ = ["CTJob", "ct_task", "angles_of_partial", "run_ct", "volume_task", "run_volume"]
 
 #: largest angles per task (a task's images live in its memory together)
 MAX_ANGLES_PER_TASK = 4096
@@ -45,16 +51,24 @@ MAX_ANGLES_PER_TASK = 4096
 
 @dataclass(frozen=True, eq=False)
 class CTJob:
-    """A CT scan of ``config`` along ``methods``, cut into tasks of ``angles_per_task`` angles (picklable)."""
+    """A CT scan of ``config`` along ``methods``, cut into tasks of ``angles_per_task`` angles (picklable);
+    with ``volume`` the volume scan of that :class:`~ppnn.imaging.volume.VolumeConfig` (``config`` its ``ct``)."""
 
     config: CTConfig
     methods: tuple[str, ...]
     angles_per_task: int
     fingerprint: str
+    volume: VolumeConfig | None = None
 
     @staticmethod
-    def make(config: CTConfig, methods: list[str] | tuple[str, ...], angles_per_task: int = 1) -> CTJob:
-        """Validate and fingerprint; a bad argument -> :class:`PPNNError` (one line)."""
+    def make(config: CTConfig | VolumeConfig, methods: list[str] | tuple[str, ...], angles_per_task: int = 1) -> CTJob:
+        """Validate and fingerprint; a bad argument -> :class:`PPNNError` (one line).  A volume's ``methods``
+        must be its ``ct.method``."""
+        volume = config if isinstance(config, VolumeConfig) else None
+        if volume is not None:
+            config = volume.ct
+            if tuple(methods) != (config.method,):
+                raise PPNNError(f"volume: one method, its config's {config.method!r}; got {list(methods)!r}")
         if not isinstance(config, CTConfig):
             raise PPNNError(f"ct: expected a CTConfig, got {type(config).__name__}")
         methods = tuple(dict.fromkeys(methods))
@@ -64,8 +78,9 @@ class CTJob:
                 or not 1 <= angles_per_task <= MAX_ANGLES_PER_TASK:
             raise PPNNError(f"angles per task: expected an int in [1, {MAX_ANGLES_PER_TASK}], got {angles_per_task!r}")
         return CTJob(config, methods, angles_per_task, canonical_sha256(
-            {"stage": "ct", "config": to_jsonable(config.to_json_dict()), "methods": list(methods),
-             "angles_per_task": angles_per_task, "version": __version__}))
+            {"stage": "ct" if volume is None else "volume", "methods": list(methods), "angles_per_task": angles_per_task,
+             "config": to_jsonable((config if volume is None else volume).to_json_dict()), "version": __version__}),
+            volume)
 
     @property
     def n_tasks(self) -> int:
@@ -125,6 +140,52 @@ def angles_of_partial(job: CTJob, part: Partial) -> list[CTAngle]:
             for j, k in enumerate(part["angle"])]
 
 
+def volume_task(job: CTJob, index: int) -> Partial:
+    """Simulate and bin the angles of a volume task ``index``: ``angle``, ``n_exited``, ``kept`` (a,),
+    ``projection_bits`` (a, n_v, n_u) and ``seconds_bits`` (a, 2) (simulation, binning; float64 bits)."""
+    setup = cached("volume-setup:" + job.fingerprint, lambda: volume_setup(job.volume))
+    tables = cached("volume-tables:" + job.fingerprint, lambda: voxel_tables(setup.simulation(0)))
+    angles = job.task_angles(index)
+    out = [volume_projection(setup, k, tables) for k in angles]
+    return {"angle": np.array(angles, np.int64), "n_exited": np.array([b["protons_exited"] for _p, b in out], np.int64),
+            "kept": np.array([b["protons_kept"] for _p, b in out], np.int64),
+            "projection_bits": _bits([p for p, _b in out]),
+            "seconds_bits": _bits([[b["simulation_time_s"], b["binning_time_s"]] for _p, b in out])}
+
+
+def _run_tasks(client: Client, job: CTJob, out: str | Path, task: Any, take: Any, resume: bool,
+               progress: Progress | None) -> int:
+    """The tasks of ``job`` (``task(job, i)``) on ``client``, partials in ``out/partials``; every task's partial -
+    an interrupted run's read back first, then the others as they finish - goes to ``take(partial)`` and is
+    dropped.  Returns the tasks read back."""
+    stage = "ct" if job.volume is None else "volume"
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    folder = out / PARTIALS_DIR
+    folder.mkdir(exist_ok=True)
+    reused = reusable_partials(folder, job.fingerprint, job.n_tasks, resume)
+    entry = {"fingerprint": job.fingerprint, "n_chunks": job.n_tasks, "angles_per_task": job.angles_per_task}
+    update_manifest(out, stage, {"status": "running", **entry})
+    done = sorted(reused)
+    for i in done:
+        take(reused.pop(i))
+
+    def on_result(_i: int, f: Any) -> None:
+        take(f.result())
+        f.release()  # the driver keeps only what the reduction holds
+
+    def submit(i: int) -> Any:
+        angles = job.task_angles(i)
+        return client.submit(saved, task, str(partial_path(folder, i)),
+                             chunk_meta(job.fingerprint, i, {"angles": [angles.start, angles.stop]}), job, i,
+                             key=f"{stage}-{job.fingerprint[:12]}-{i:06d}")
+
+    # the tasks read back need no result: run_chunks only skips them
+    run_chunks(client, stage, job.n_tasks, dict.fromkeys(done, {}), submit, progress, on_result)
+    update_manifest(out, stage, {"status": "done", **entry})
+    return len(done)
+
+
 def run_ct(client: Client, config: CTConfig, methods: list[str], out: str | Path, *, angles_per_task: int = 1,
            resume: bool = True, progress: Progress | None = None) -> tuple[dict[str, CTSlice], list[StageStats]]:
     """The CT slices of ``config`` along ``methods`` on ``client`` (the bytes of :func:`make_ct_multi`), task
@@ -132,13 +193,6 @@ def run_ct(client: Client, config: CTConfig, methods: list[str], out: str | Path
     records the tasks."""
     t0 = time.perf_counter()
     job = CTJob.make(config, methods, angles_per_task)
-    out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    folder = out / PARTIALS_DIR
-    folder.mkdir(exist_ok=True)
-    reused = reusable_partials(folder, job.fingerprint, job.n_tasks, resume)
-    entry = {"fingerprint": job.fingerprint, "n_chunks": job.n_tasks, "angles_per_task": angles_per_task}
-    update_manifest(out, "ct", {"status": "running", **entry})
     setup = job.setup()
     dose = DoseTally(job.tables(setup).grid)
     red = CTReduction(setup)
@@ -148,25 +202,37 @@ def run_ct(client: Client, config: CTConfig, methods: list[str], out: str | Path
         for a in angles_of_partial(job, part):
             red.add(a)
 
-    n, done = job.n_tasks, sorted(reused)
-    for i in done:  # an interrupted run's tasks, read back from their files
-        take(reused.pop(i))
-
-    def on_result(_i: int, f: Any) -> None:
-        take(f.result())
-        f.release()  # the driver keeps only the angles waiting for lower ones
-
-    def submit(i: int) -> Any:
-        angles = job.task_angles(i)
-        return client.submit(saved, ct_task, str(partial_path(folder, i)),
-                             chunk_meta(job.fingerprint, i, {"angles": [angles.start, angles.stop]}), job, i,
-                             key=f"ct-{job.fingerprint[:12]}-{i:06d}")
-
-    # the tasks read back need no result: run_chunks only skips them
-    run_chunks(client, "ct", n, dict.fromkeys(done, {}), submit, progress, on_result)
+    n_reused = _run_tasks(client, job, out, ct_task, take, resume, progress)
     t1 = time.perf_counter()
     cts = red.finish(dose, t0)
-    update_manifest(out, "ct", {"status": "done", **entry})
+    n = job.n_tasks
     for ct in cts.values():
-        ct.meta["dask"] = {"tasks": n, "angles_per_task": angles_per_task, "reused_tasks": len(done)}
-    return cts, [StageStats("ct", n, n - len(done), len(done), t1 - t0, config.n_protons)]
+        ct.meta["dask"] = {"tasks": n, "angles_per_task": angles_per_task, "reused_tasks": n_reused}
+    return cts, [StageStats("ct", n, n - n_reused, n_reused, t1 - t0, config.n_protons)]
+
+
+def run_volume(client: Client, config: VolumeConfig, out: str | Path, *, angles_per_task: int = 1,
+               resume: bool = True, progress: Progress | None = None) -> tuple[CTVolume, list[StageStats]]:
+    """The volume of ``config`` on ``client`` (the bytes of :func:`ppnn.imaging.volume.make_volume`; RTK runs
+    here), task partials in ``out/partials``; returns (volume, stage figures); ``meta["dask"]`` records the tasks."""
+    t0 = time.perf_counter()
+    job = CTJob.make(config, [config.ct.method], angles_per_task)
+    setup = volume_setup(config)
+    stack = np.zeros((config.ct.n_angles, config.n_v, config.ct.n_u))
+    book = {"protons_exited": 0, "protons_kept": 0, "simulation_time_s": 0.0, "binning_time_s": 0.0,
+            "grid": voxel_tables(setup.simulation(0)).grid}
+
+    def take(part: Partial) -> None:
+        stack[part["angle"]] = _floats(part["projection_bits"])  # each projection in its place: no sum
+        book["protons_exited"] += int(part["n_exited"].sum())
+        book["protons_kept"] += int(part["kept"].sum())
+        sec = _floats(part["seconds_bits"])
+        book["simulation_time_s"] += float(sec[:, 0].sum())
+        book["binning_time_s"] += float(sec[:, 1].sum())
+
+    n_reused = _run_tasks(client, job, out, volume_task, take, resume, progress)
+    t1 = time.perf_counter()
+    vol = volume_from_projections(setup, stack, book, t0)
+    n = job.n_tasks
+    vol.meta["dask"] = {"tasks": n, "angles_per_task": angles_per_task, "reused_tasks": n_reused}
+    return vol, [StageStats("volume", n, n - n_reused, n_reused, t1 - t0, config.ct.n_protons)]
