@@ -7,7 +7,8 @@ import pytest
 from skimage.transform import iradon
 
 from ppnn.cli.main import main
-from ppnn.imaging.ct import CTConfig, dd_backproject, make_ct, ramp_filter, read_ct, write_ct
+from ppnn.imaging.ct import CTConfig, make_ct, read_ct, write_ct
+from ppnn.imaging.distance_driven import dd_backproject, ramp_filter
 from ppnn.sim.voxel_phantom import object_to_beam
 
 

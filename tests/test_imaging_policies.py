@@ -8,7 +8,8 @@ import pytest
 from ppnn.cli.main import main
 from ppnn.core.errors import PhysicsConfigError, PPNNError
 from ppnn.imaging.binning import MAD_TO_SIGMA, robust_keep
-from ppnn.imaging.ct import CTConfig, bin_along_paths, make_ct, mean_projection, read_ct
+from ppnn.imaging.ct import CTConfig, make_ct, read_ct
+from ppnn.imaging.distance_driven import bin_along_paths, mean_projection
 from ppnn.imaging.policies import POLICIES, ProtonBlock, policy_info, proton_weights
 from ppnn.imaging.volume import bin_central_pixels
 

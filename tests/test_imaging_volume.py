@@ -12,7 +12,8 @@ from skimage.transform import iradon
 
 from ppnn.cli.main import main
 from ppnn.core.errors import PhysicsConfigError, PPNNError
-from ppnn.imaging.ct import CTConfig, bin_along_paths, make_ct
+from ppnn.imaging.ct import CTConfig, make_ct
+from ppnn.imaging.distance_driven import bin_along_paths
 from ppnn.imaging.volume import (
     VolumeConfig, bin_central_pixels, centred_rows_mm, make_volume, make_volume_multi, read_volume, rtk_reconstructions,
     write_volume, write_volume_mha,

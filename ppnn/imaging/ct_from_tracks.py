@@ -14,10 +14,10 @@ each proton's WEPL from its entry and exit energies (:func:`ppnn.imaging.wepl.we
 its path from any registered estimator on the reconstruction depths (a two-plane scan
 on the ``depth_step_mm`` grid, :func:`ppnn.reco.grid.on_depth_grid`, as the radiograph
 of a track set), robust 3-sigma cuts per detector bin on WEPL and the exit-angle
-changes in blocks of at most ``chunk_size`` protons (:func:`~ppnn.imaging.ct.bin_along_paths`),
+changes in blocks of at most ``chunk_size`` protons (:func:`~ppnn.imaging.distance_driven.bin_along_paths`),
 distance-driven binning into one projection per depth plane (Rit et al., Med. Phys. 40
-(2013) 031103), ramp filter and back-projection (:func:`~ppnn.imaging.ct.ramp_filter`,
-:func:`~ppnn.imaging.ct.dd_backproject`), and scikit-image's FBP and SART of the
+(2013) 031103), ramp filter and back-projection (:func:`~ppnn.imaging.distance_driven.ramp_filter`,
+:func:`~ppnn.imaging.distance_driven.dd_backproject`), and scikit-image's FBP and SART of the
 central sinogram (:func:`~ppnn.imaging.ct.central_reconstructions`).
 
 The back-projection weight of each projection is its share of the angular range folded
@@ -47,16 +47,8 @@ from tqdm import tqdm
 from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
-from ppnn.imaging.ct import (
-    CT_FORMAT,
-    FILTERS,
-    CTSlice,
-    bin_along_paths,
-    central_reconstructions,
-    dd_backproject,
-    mean_projection,
-    ramp_filter,
-)
+from ppnn.imaging.ct import CT_FORMAT, CTSlice, central_reconstructions
+from ppnn.imaging.distance_driven import FILTERS, bin_along_paths, dd_backproject, mean_projection, ramp_filter
 from ppnn.imaging.wepl import wepl_mm
 from ppnn.io.trackset import open_trackset
 from ppnn.nn.shipped import select_shipped_model
@@ -102,7 +94,7 @@ class ScanCTConfig:
         RSP of what fills the beam slab around the object (0: air/vacuum; 1: a water tank).
     n_sigma : float >= 0
         Cut width, robust sigmas (0: none).
-    filter_name : one of :data:`ppnn.imaging.ct.FILTERS`
+    filter_name : one of :data:`ppnn.imaging.distance_driven.FILTERS`
     sart_iterations : int >= 1
     model, mlp_coeffs : str or None
         As ``ppnn reconstruct``; ``ppnn*`` methods without a model take the shipped one that fits the

@@ -8,8 +8,8 @@ scan had been run at a lower fluence: the policy's per-bin cuts are computed on 
 
 For every method x policy x count (a policy that needs the path's predicted variance only with a
 method that predicts it, PPNN+): distance-driven binning of the subset along the method's paths
-(:func:`~ppnn.imaging.ct.bin_along_paths`) and the ramp-filtered distance-driven back-projection
-(:func:`~ppnn.imaging.ct.dd_backproject`): the ``fbp`` image of :func:`~ppnn.imaging.ct.make_ct_multi`.
+(:func:`~ppnn.imaging.distance_driven.bin_along_paths`) and the ramp-filtered distance-driven back-projection
+(:func:`~ppnn.imaging.distance_driven.dd_backproject`): the ``fbp`` image of :func:`~ppnn.imaging.ct.make_ct_multi`.
 Figures per image (:class:`SeriesPoint`):
 
 * RSP noise (:func:`~ppnn.imaging.fom.roi_noise_percent`, a uniform disc at the rotation centre)
@@ -37,7 +37,8 @@ import numpy as np
 from scipy import ndimage
 
 from ppnn.core.errors import PhysicsConfigError, PPNNError
-from ppnn.imaging.ct import CTConfig, bin_along_paths, dd_backproject, mean_projection, ramp_filter
+from ppnn.imaging.ct import CTConfig
+from ppnn.imaging.distance_driven import bin_along_paths, dd_backproject, mean_projection, ramp_filter
 from ppnn.imaging.fom import (insert_edge_sigma_mm, insert_rsp_table, mean_abs_rsp_error_percent,
                               roi_noise_percent)
 from ppnn.imaging.path_models import TRUE_PATH, block_inputs, imaging_methods, path_model

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -55,13 +56,13 @@ from ppnn.imaging.wepl import wepl_mm
 from ppnn.physics.materials import get_material
 from ppnn.reco.csp import lambda_factors
 from ppnn.reco.segments import segment_paths
-from ppnn.sim.scanner import Scanner
+from ppnn.sim.scanner import Scanner, entry_energy_MeV
 from ppnn.sim.voxel_phantom import Cylinder, VoxelGrid, VoxelPhantom, object_to_beam, rasterise
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel
 
 __all__ = ["HULL_MODES", "HULL_METHODS", "AIR_DENSITY_G_CM3", "CARVE_WEPL_MM", "Hull", "check_hull_mode",
            "check_hull_method", "check_in_air", "phantom_hull", "scan_air_lines", "carve_hull", "hull_segments",
-           "check_field_reaches_hull", "HullPaths"]
+           "check_field_reaches_hull", "HullPaths", "hull_paths_for"]
 
 #: the ``--hull`` choices: ``none`` (the whole box, as without a hull), ``known`` (:func:`phantom_hull`) and
 #: ``carve`` (space carving from a CT's projections: :func:`carve_hull`)
@@ -385,3 +386,26 @@ class HullPaths:
     def metadata(self) -> dict:
         """``hull`` (its description) and ``protons_missing_hull`` for an image's metadata."""
         return {"hull": {"mode": self.mode, **self.hull.to_json_dict()}, "protons_missing_hull": self.protons_missing}
+
+
+def hull_paths_for(config: Any, paths: dict[str, PathModel], tables: Any, mc_planes: bool) -> dict[str, HullPaths]:
+    """Per method its :class:`HullPaths` on the hull of a CT scan's ``config`` (a
+    :class:`~ppnn.imaging.ct.CTConfig` with ``hull`` known or carve): the phantom's hull, or the one
+    carved from a first pass over the projections.  Refused (:class:`PPNNError`) for a method without a
+    segment model, or a hull that no line of the field crosses."""
+    for m in paths:
+        check_hull_method(m)
+    ph = config.phantom
+    if config.hull == "known":
+        hull = phantom_hull(ph, grid=tables.grid)
+    else:
+        u_edges = ph.rotation_center_mm[0] + (np.arange(config.n_u + 1) - config.n_u / 2) * config.pixel_mm
+        e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)
+        air = scan_air_lines([config.simulation(k, mc_planes=mc_planes) for k in range(config.n_angles)], tables,
+                             u_edges, depth_mm=ph.rotation_center_mm[1], scanner=config.scanner, energy_in_MeV=e_in)
+        hull = carve_hull(air, u_edges, config.angles_rad, center_mm=ph.rotation_center_mm,
+                          x_mm=ph.rotation_center_mm[0] + config.u_centres_mm,
+                          z_mm=ph.rotation_center_mm[1] + config.u_centres_mm)
+    check_field_reaches_hull(hull, ph.rotation_center_mm[0] + config.u_centres_mm, config.angles_rad,
+                             center_mm=ph.rotation_center_mm, z_in_mm=0.0, z_out_mm=ph.thickness_mm)
+    return {m: HullPaths(pm, hull, ph.rotation_center_mm, config.hull) for m, pm in paths.items()}

@@ -4,7 +4,7 @@ A policy maps a block of protons of one projection (:class:`ProtonBlock`: their 
 variables cut per detector bin, the detector bin where each path crosses the reference
 plane, optional per-proton variances) to a per-proton weight array: 0 drops a proton, 1
 keeps it, any other non-negative value weights it.  The distance-driven binning
-(:func:`ppnn.imaging.ct.bin_along_paths`) adds ``weight x WEPL`` and ``weight`` per bin,
+(:func:`ppnn.imaging.distance_driven.bin_along_paths`) adds ``weight x WEPL`` and ``weight`` per bin,
 so the projection is the weighted mean WEPL.
 
 Registered (:data:`POLICIES`):

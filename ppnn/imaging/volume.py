@@ -10,15 +10,15 @@ Binning (ours): each proton goes to the detector pixel ``(v, u)`` where its esti
 path crosses the plane through the rotation axis (the depth plane nearest to it); per pixel
 the robust cuts of the slice (WEPL and exit-angle changes at ``n_sigma`` robust sigmas,
 :func:`ppnn.imaging.binning.robust_keep`), then the mean WEPL less the background's
-(:func:`ppnn.imaging.ct.mean_projection`).  The binning is the slice's
-:func:`ppnn.imaging.ct.bin_along_paths` on that one plane, called once per row: a row of
+(:func:`ppnn.imaging.distance_driven.mean_projection`).  The binning is the slice's
+:func:`ppnn.imaging.distance_driven.bin_along_paths` on that one plane, called once per row: a row of
 the volume is binned exactly as the slice's central sinogram (u clipped into the edge
 columns for the cut statistics; protons crossing outside the rows are left out).
 
 Reconstruction (RTK's): the stack of projections is an ``itk.Image[itk.F, 3]`` of size
 (n_u, n_v, n_angles) with its ``rtk.ThreeDCircularProjectionGeometry`` (one gantry angle
 per projection, source-to-detector distance 0: a parallel beam), reconstructed by
-``rtk.FDKConeBeamReconstructionFilter`` (the ramp of :data:`ppnn.imaging.ct.FILTERS`, RTK's
+``rtk.FDKConeBeamReconstructionFilter`` (the ramp of :data:`ppnn.imaging.distance_driven.FILTERS`, RTK's
 windows at cut frequency 1, the Nyquist frequency) and ``rtk.SARTConeBeamReconstructionFilter``
 (Joseph forward and back projectors).  Both give ``RSP - RSP_background``; the background
 is added back as for the slice.
@@ -54,18 +54,20 @@ from ppnn import __version__
 from ppnn.core.errors import PPNNError, PhysicsConfigError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.core.progress import Progress
-from ppnn.imaging.ct import CTConfig, bin_along_paths, mean_projection
+from ppnn.imaging.ct import CTConfig
+from ppnn.imaging.distance_driven import bin_along_paths, mean_projection
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
-from ppnn.imaging.path_models import TRUE_PATH, block_inputs, path_model
+from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
 from ppnn.io.atomic import atomic_path
 from ppnn.sim.scanner import entry_energy_MeV
 from ppnn.sim.voxel_phantom import VoxelPhantom
-from ppnn.sim.voxel_transport import iterate_voxel, voxel_tables
+from ppnn.sim.voxel_transport import VoxelSimulationConfig, VoxelTables, iterate_voxel, voxel_tables
 
 __all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "VolumeConfig", "CTVolume", "bin_central_pixels",
-           "rtk_geometry", "rtk_image", "rtk_reconstructions", "centred_rows_mm", "make_volume",
-           "make_volume_multi", "write_volume", "read_volume", "write_volume_mha"]
+           "rtk_geometry", "rtk_image", "rtk_reconstructions", "centred_rows_mm", "VolumeSetup", "volume_setup",
+           "volume_projection", "add_projection_book", "make_volume", "make_volume_multi", "volume_from_projections",
+           "write_volume", "read_volume", "write_volume_mha"]
 
 VOLUME_FORMAT = "ppnn-ct-volume"
 #: rows in y of a volume of a phantom invariant in y (no y range) when none are given
@@ -187,7 +189,7 @@ def bin_central_pixels(u_mm: np.ndarray, v_mm: np.ndarray, w: np.ndarray, cuts: 
 
     ``u_mm``, ``v_mm`` (m,) crossing positions (beam-frame x and y, mm); ``w`` (m,) WEPL, mm;
     ``cuts`` (m,) variables cut per pixel; pixels ``d_mm`` square from ``(v0_mm, u0_mm)``.  Each
-    row is binned by :func:`ppnn.imaging.ct.bin_along_paths` on that one plane (``policy``: its
+    row is binned by :func:`ppnn.imaging.distance_driven.bin_along_paths` on that one plane (``policy``: its
     selection or weighting policy; None: the ``n_sigma`` cut).  Adds to ``s_w``,
     ``s_n`` (n_v, n_u) in place; returns the protons kept.
     """
@@ -285,9 +287,32 @@ def centred_rows_mm(phantom: VoxelPhantom, pixel_mm: float, n_rows: int) -> tupl
     return mid - half, mid + half
 
 
-def _scan_projections(config: VolumeConfig, methods: list[str], progress: Progress) -> tuple[dict, dict]:
-    """Simulate every projection once and bin it along each method's paths (:func:`bin_central_pixels`);
-    ({method: stack}, bookkeeping with per-method ``estimator``, ``protons_kept`` and ``binning_time_s``)."""
+@dataclass(frozen=True, eq=False)
+class VolumeSetup:
+    """What every projection of a volume scan shares (:func:`volume_setup`): per method its path model
+    (``paths``) and its plane ``d_c`` nearest the rotation axis, ``mc_planes`` (method ``true``), the
+    scanner's entry energy ``e_in`` (MeV, None: ideal), the first detector column's lower edge ``u0_mm``
+    and ``background_rsp``."""
+
+    config: VolumeConfig
+    paths: dict[str, PathModel]
+    d_c: dict[str, int]
+    mc_planes: bool
+    e_in: float | None
+    u0_mm: float
+    background_rsp: float
+
+    def simulation(self, k: int) -> VoxelSimulationConfig:
+        """The transport of projection ``k``: the slice's, its field over the rows."""
+        return dataclasses.replace(self.config.ct.simulation(k, mc_planes=self.mc_planes),
+                                   field_y_mm=self.config.y_range_mm)
+
+
+def volume_setup(config: VolumeConfig, methods: list[str] | None = None) -> VolumeSetup:
+    """The :class:`VolumeSetup` of ``config`` for ``methods`` (default: its ``ct.method``); none -> PPNNError."""
+    methods = list(dict.fromkeys(methods or [config.ct.method]))
+    if not methods:
+        raise PPNNError("make_volume_multi: no method given")
     cfg = config.ct
     ph = cfg.phantom
     L = ph.thickness_mm
@@ -295,49 +320,72 @@ def _scan_projections(config: VolumeConfig, methods: list[str], progress: Progre
     pms = {m: path_model(m, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
                          model=cfg.model, scanner=cfg.scanner) for m in methods}
     d_c = {m: int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1]))) for m, pm in pms.items()}
-    e_in = None if cfg.scanner is None else entry_energy_MeV(cfg.scanner, cfg.energy_MeV)
-    mc_planes = TRUE_PATH in pms
-    n_u, du = cfg.n_u, cfg.pixel_mm
-    u0 = ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * du
-    b = rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L))
-    tables = None
-    stacks = {m: np.zeros((cfg.n_angles, config.n_v, n_u)) for m in pms}
-    book = {"protons_exited": 0, "simulation_time_s": 0.0, "background_rsp": b,
-            "estimator": {m: pm.metadata() for m, pm in pms.items()}, "protons_kept": dict.fromkeys(pms, 0),
-            "binning_time_s": dict.fromkeys(pms, 0.0)}
+    return VolumeSetup(config, pms, d_c, TRUE_PATH in pms,
+                       None if cfg.scanner is None else entry_energy_MeV(cfg.scanner, cfg.energy_MeV),
+                       float(ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * cfg.pixel_mm),
+                       rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L)))
+
+
+def volume_projection(setup: VolumeSetup, k: int, tables: VoxelTables) -> tuple[dict[str, np.ndarray], dict]:
+    """Simulate projection ``k`` and bin it along each method's paths (:func:`bin_central_pixels`): per method
+    its (n_v, n_u) mean WEPL less the background's, mm, and the bookkeeping ``protons_exited``,
+    ``simulation_time_s`` and per method ``protons_kept``, ``binning_time_s``."""
+    config = setup.config
+    cfg = config.ct
+    sums = {m: (np.zeros((config.n_v, cfg.n_u)), np.zeros((config.n_v, cfg.n_u))) for m in setup.paths}
+    book = {"protons_exited": 0, "simulation_time_s": 0.0, "protons_kept": dict.fromkeys(setup.paths, 0),
+            "binning_time_s": dict.fromkeys(setup.paths, 0.0)}
+    t1 = time.perf_counter()
+    for rows, _n in iterate_voxel(setup.simulation(k), tables=tables):
+        book["simulation_time_s"] += time.perf_counter() - t1
+        book["protons_exited"] += rows["energy_out_MeV"].size
+        if rows["energy_out_MeV"].size:
+            f = block_inputs(rows, cfg.scanner, setup.e_in)
+            w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
+            cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
+            for m, pm in setup.paths.items():
+                t2 = time.perf_counter()
+                u = pm.positions(rows, "x")[:, setup.d_c[m]]
+                v = pm.positions(rows, "y")[:, setup.d_c[m]]
+                book["protons_kept"][m] += bin_central_pixels(u, v, w, cuts, setup.u0_mm, config.y_range_mm[0],
+                                                              cfg.pixel_mm, cfg.n_sigma, *sums[m], policy=cfg.policy)
+                book["binning_time_s"][m] += time.perf_counter() - t2
+        t1 = time.perf_counter()
+    L = cfg.phantom.thickness_mm
+    return {m: mean_projection(s_w, s_n, setup.background_rsp * L) for m, (s_w, s_n) in sums.items()}, book
+
+
+def _scan_projections(setup: VolumeSetup, progress: Progress) -> tuple[dict, dict]:
+    """Every projection of the scan (:func:`volume_projection`): ({method: stack}, the summed bookkeeping)."""
+    cfg = setup.config.ct
+    tables = voxel_tables(setup.simulation(0))
+    stacks = {m: np.zeros((cfg.n_angles, setup.config.n_v, cfg.n_u)) for m in setup.paths}
+    book = {"protons_exited": 0, "simulation_time_s": 0.0, "protons_kept": dict.fromkeys(setup.paths, 0),
+            "binning_time_s": dict.fromkeys(setup.paths, 0.0), "grid": tables.grid}
     bar = None
     if progress is True:
-        bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {','.join(pms)}", leave=False)
+        bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {','.join(setup.paths)}", leave=False)
     for k in range(cfg.n_angles):
-        sim = dataclasses.replace(cfg.simulation(k, mc_planes=mc_planes), field_y_mm=config.y_range_mm)
-        tables = voxel_tables(sim) if tables is None else tables
-        sums = {m: (np.zeros((config.n_v, n_u)), np.zeros((config.n_v, n_u))) for m in pms}
-        t1 = time.perf_counter()
-        for rows, _n in iterate_voxel(sim, tables=tables):
-            book["simulation_time_s"] += time.perf_counter() - t1
-            book["protons_exited"] += rows["energy_out_MeV"].size
-            if rows["energy_out_MeV"].size:
-                f = block_inputs(rows, cfg.scanner, e_in)
-                w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
-                cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
-                for m, pm in pms.items():
-                    t2 = time.perf_counter()
-                    u = pm.positions(rows, "x")[:, d_c[m]]
-                    v = pm.positions(rows, "y")[:, d_c[m]]
-                    book["protons_kept"][m] += bin_central_pixels(u, v, w, cuts, u0, config.y_range_mm[0], du,
-                                                                  cfg.n_sigma, *sums[m], policy=cfg.policy)
-                    book["binning_time_s"][m] += time.perf_counter() - t2
-            t1 = time.perf_counter()
-        for m, (s_w, s_n) in sums.items():
-            stacks[m][k] = mean_projection(s_w, s_n, b * L)
+        proj, b = volume_projection(setup, k, tables)
+        add_projection_book(book, b)
+        for m, p in proj.items():
+            stacks[m][k] = p
         if bar is not None:
             bar.update(1)
         elif callable(progress):
             progress(k + 1, cfg.n_angles)
     if bar is not None:
         bar.close()
-    book["grid"] = tables.grid
     return stacks, book
+
+
+def add_projection_book(book: dict, b: dict) -> None:
+    """Add one projection's bookkeeping (:func:`volume_projection`) to the scan's ``book`` in place."""
+    book["protons_exited"] += b["protons_exited"]
+    book["simulation_time_s"] += b["simulation_time_s"]
+    for m in b["protons_kept"]:
+        book["protons_kept"][m] += b["protons_kept"][m]
+        book["binning_time_s"][m] += b["binning_time_s"][m]
 
 
 def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume:
@@ -355,14 +403,22 @@ def make_volume_multi(config: VolumeConfig, methods: list[str], *, progress: Pro
     No method -> :class:`PPNNError`; an unknown one -> the registry's error.
     """
     t0 = time.perf_counter()
-    methods = list(dict.fromkeys(methods))
-    if not methods:
+    if not list(methods):
         raise PPNNError("make_volume_multi: no method given")
+    setup = volume_setup(config, list(methods))
+    stacks, book = _scan_projections(setup, progress)
+    return volume_from_projections(setup, stacks, book, t0)
+
+
+def volume_from_projections(setup: VolumeSetup, stacks: dict[str, np.ndarray], book: dict,
+                            t0: float) -> dict[str, CTVolume]:
+    """Per method the RTK reconstructions of its projections ``stacks[m]`` (n_angles, n_v, n_u), mm, with the
+    truth on ``book["grid"]`` and ``book``'s counts and times in the metadata (``t0``: the run's start)."""
+    config = setup.config
     cfg = config.ct
     ph = cfg.phantom
     cx, cz = ph.rotation_center_mm
-    stacks, book = _scan_projections(config, methods, progress)
-    b = book["background_rsp"]
+    b = setup.background_rsp
     u_c = cfg.u_centres_mm
     edges = (np.arange(cfg.n_u + 1) - cfg.n_u / 2) * cfg.pixel_mm
     e_ref = reference_energy_MeV(cfg.energy_MeV, ph.thickness_mm)
@@ -378,12 +434,12 @@ def make_volume_multi(config: VolumeConfig, methods: list[str], *, progress: Pro
         own = dataclasses.replace(config, ct=dataclasses.replace(cfg, method=m))
         meta = {
             "format": VOLUME_FORMAT, "config": to_jsonable(own.to_json_dict()),
-            "estimator": to_jsonable(book["estimator"][m]),
+            "estimator": to_jsonable(setup.paths[m].metadata()),
             "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
             "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"][m],
             "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
             "algorithm": "RTK FDKConeBeamReconstructionFilter (rsp), SARTConeBeamReconstructionFilter (rsp_sart)",
-            "methods_of_the_scan": methods, "simulation_time_s": round(book["simulation_time_s"], 3),
+            "methods_of_the_scan": list(setup.paths), "simulation_time_s": round(book["simulation_time_s"], 3),
             "binning_time_s": round(book["binning_time_s"][m], 3), "rtk_time_s": round(t_rtk, 3),
             "software_version": __version__,
         }  # fmt: skip
