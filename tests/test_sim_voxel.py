@@ -159,3 +159,58 @@ def test_field_beam_is_uniform_and_bad_config_is_refused() -> None:
         VoxelSimulationConfig(_water_box(), stepping="woodcock")
     with pytest.raises(PhysicsConfigError, match="max_step_mm"):
         VoxelSimulationConfig(_water_box(), max_step_mm=0.0)
+
+
+def test_cone_beam_entry_lines_point_back_to_the_source() -> None:
+    """A cone's entrance points are the field's (the same draws); each entry line, extrapolated upstream to
+    the source's depth, hits the source (float64 outputs: the kernel's own precision)."""
+    from ppnn.sim.voxel_transport import run_voxel_chunk, voxel_tables
+
+    ph = VoxelPhantom("box", 200.0, 2.0, "G4_WATER", (Sphere("G4_BONE_CORTICAL_ICRP", (10.0, 0.0, 90.0), 30.0),),
+                      x_range_mm=(-80, 80), y_range_mm=(-40, 40), rotation_center_mm=(5.0, 100.0))
+    kw = dict(angle_rad=0.7, field_x_mm=(-35.0, 55.0), field_y_mm=(-12.0, 20.0), plane_spacing_mm=200.0)
+    cone = VoxelSimulationConfig(ph, 200.0, "em", 3000, 9, beam="cone", source_distance_mm=300.0, **kw)
+    sx, sy, sz = cone.source_mm
+    assert (sx, sy, sz) == (5.0, 0.0, -200.0)
+    out = run_voxel_chunk(cone, voxel_tables(cone), 0, 3000, float64=True)
+    x0, y0 = out["x_mm"][:, 0], out["y_mm"][:, 0]
+    assert out["x_mm"].dtype == np.float64 and out["alive"].mean() > 0.9
+    # tan(theta_in) = u / w: back along the line by -sz in depth lands on the source
+    assert np.abs(x0 - np.tan(out["theta_in_rad"]) * (0.0 - sz) - sx).max() < 1e-9
+    assert np.abs(y0 - np.tan(out["phi_in_rad"]) * (0.0 - sz) - sy).max() < 1e-9
+    # strongly divergent: the entry angles span the field seen from the source
+    assert np.tan(out["theta_in_rad"]).min() == pytest.approx((-35.0 - 5.0) / 200.0, abs=2e-3)
+    assert np.tan(out["theta_in_rad"]).max() == pytest.approx((55.0 - 5.0) / 200.0, abs=2e-3)
+    field = VoxelSimulationConfig(ph, 200.0, "em", 3000, 9, beam="field", **kw)
+    f_out = run_voxel_chunk(field, voxel_tables(field), 0, 3000, float64=True)
+    np.testing.assert_array_equal(f_out["x_mm"][:, 0], x0)  # the same entrance draws as the field
+    np.testing.assert_array_equal(f_out["y_mm"][:, 0], y0)
+    assert not np.array_equal(f_out["energy_out_MeV"], out["energy_out_MeV"])
+    # the default float32 rows are the float64 ones rounded (the same arithmetic inside)
+    ts = simulate_voxel(cone)
+    alive = out["alive"]
+    np.testing.assert_array_equal(ts.x_mm, out["x_mm"][alive].astype(np.float32))
+    np.testing.assert_array_equal(ts.theta_in_rad, out["theta_in_rad"][alive].astype(np.float32))
+    assert ts.meta.extra["simulation"]["source_distance_mm"] == 300.0
+    assert "source_distance_mm" not in field.to_json_dict()
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(beam="cone"), "needs source_distance_mm"),
+    (dict(beam="cone", source_distance_mm=100.0), "exceed the rotation axis' depth 100 mm"),
+    (dict(beam="cone", source_distance_mm=float("inf")), "exceed"),
+    (dict(beam="cone", source_distance_mm=500.0, divergence_sigma_rad=0.001), "point source"),
+    (dict(beam="field", source_distance_mm=500.0), "cone beam only"),
+])  # fmt: skip
+def test_bad_cone_config_is_one_line(kw: dict, match: str) -> None:
+    with pytest.raises(PhysicsConfigError, match=match):
+        VoxelSimulationConfig(_water_box(), **kw)
+
+
+def test_cone_beam_refuses_a_scanner() -> None:
+    from ppnn.sim.scanner import load_scanner
+
+    with pytest.raises(PhysicsConfigError, match="a cone beam takes no scanner"):
+        VoxelSimulationConfig(_water_box(), beam="cone", source_distance_mm=500.0, scanner=load_scanner("silicon-strip"))
+    ok = VoxelSimulationConfig(_water_box(), beam="cone", source_distance_mm=500.0, scanner=load_scanner("ideal"))
+    assert ok.source_mm == (0.0, 0.0, -400.0)

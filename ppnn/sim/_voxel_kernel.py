@@ -57,7 +57,7 @@ from ppnn.sim.kernel_step import (
 )
 
 __all__ = ["voxel_transport_kernel", "MODE_BOUNDARY", "MODE_STEP_LIMIT", "MODE_EVERY_FACE",
-           "BEAM_PENCIL", "BEAM_FIELD", "DOSE_QUANTUM_PER_MeV", "TALLY_COLUMNS", "TALLY_ENTRANCE",
+           "BEAM_PENCIL", "BEAM_FIELD", "BEAM_CONE", "DOSE_QUANTUM_PER_MeV", "TALLY_COLUMNS", "TALLY_ENTRANCE",
            "TALLY_DEPOSITED", "TALLY_OUTSIDE", "TALLY_SECONDARIES", "TALLY_EXIT"]
 
 MODE_BOUNDARY = 0
@@ -65,6 +65,7 @@ MODE_STEP_LIMIT = 1
 MODE_EVERY_FACE = 2
 BEAM_PENCIL = 0
 BEAM_FIELD = 1
+BEAM_CONE = 2
 #: energy deposits are stored as integer multiples of 1 / DOSE_QUANTUM_PER_MeV MeV (6e-8 MeV)
 DOSE_QUANTUM_PER_MeV = float(2**24)
 TALLY_ENTRANCE = 0  #: tally column: energy at the entrance plane, MeV
@@ -266,7 +267,7 @@ def _step_geometry(x, y, z, u, v, w, s_cap, mode, grid, safety, safe_mm, x0, y0,
 @njit(cache=True, nogil=True, fastmath=True)
 def voxel_transport_kernel(
     seed, index0, n, e0, beam_kind, spot_sigma, div_sigma, field_x0, field_x1, field_y0, field_y1,
-    use_init, init, stop_z, stop_plane, max_step, mode,
+    src_x, src_y, src_z, use_init, init, stop_z, stop_plane, max_step, mode,
     grid, safety, safe_mm, x0, y0, z0, dx, dy, dz, ca, sa, cx, cz,
     ln_e0, inv_dln_e, stab, etab, tail_r2, tail_k,
     use_nuclear, nuc_grid, nonel_p_prob, nonel_eps_icdf, nonel_eps_edges, nonel_theta_icdf, el_theta_icdf, el_mass,
@@ -277,7 +278,9 @@ def voxel_transport_kernel(
 
     Beam (``beam_kind``): 0 pencil at (0, 0) with Gaussian ``spot_sigma`` (mm) and
     ``div_sigma`` (rad) - the slab kernel's beam, same draws; 1 a parallel field uniform
-    in ``[field_x0, field_x1] x [field_y0, field_y1]`` (mm) with ``div_sigma``.
+    in ``[field_x0, field_x1] x [field_y0, field_y1]`` (mm) with ``div_sigma``; 2 a point
+    source at ``(src_x, src_y, src_z)`` (mm, ``src_z < 0``): the entrance point drawn as the
+    field's, the direction the unit vector from the source to it (no divergence draws).
     ``use_init``: take each proton's state at the entrance plane from ``init`` (n, 6)
     float64 rows ``(x, y, u, v, w, E)`` instead (a scanner's upstream stage,
     :func:`ppnn.sim._kernel.scanner_upstream_kernel`); only the beam draws are skipped, as
@@ -307,7 +310,7 @@ def voxel_transport_kernel(
         else:
             x = 0.0
             y = 0.0
-            if beam_kind == BEAM_FIELD:
+            if beam_kind == BEAM_FIELD or beam_kind == BEAM_CONE:
                 st, ua = uniform(st)
                 st, ub = uniform(st)
                 x = field_x0 + (field_x1 - field_x0) * ua
@@ -318,7 +321,10 @@ def voxel_transport_kernel(
                 y = spot_sigma * g2
             tx = 0.0
             ty = 0.0
-            if div_sigma > 0.0:
+            if beam_kind == BEAM_CONE:
+                tx = (x - src_x) / (0.0 - src_z)
+                ty = (y - src_y) / (0.0 - src_z)
+            elif div_sigma > 0.0:
                 st, g1, g2 = normal2(st)
                 tx = math.tan(div_sigma * g1)
                 ty = math.tan(div_sigma * g2)

@@ -77,14 +77,15 @@ KERNEL_OUTPUTS = ("x_mm", "y_mm", "e_plane", "theta_in_rad", "phi_in_rad", "thet
 """Output arrays of the transport kernels, in their argument order (the voxel kernel adds ``n_steps``)."""
 
 
-def kernel_outputs(n: int, p: int) -> dict[str, np.ndarray]:
+def kernel_outputs(n: int, p: int, dtype: type = np.float32) -> dict[str, np.ndarray]:
     """Preallocated :data:`KERNEL_OUTPUTS` for ``n`` protons and ``p`` planes.
 
-    ``x_mm``, ``y_mm``, ``e_plane`` (n, p) float32; angles (rad) and energies (MeV) (n,)
-    float32; ``nuclear`` (n,) int8; ``alive`` (n,) bool.
+    ``x_mm``, ``y_mm``, ``e_plane`` (n, p) ``dtype`` (float32; float64 for checks of the
+    kernels' own precision); angles (rad) and energies (MeV) (n,) ``dtype``; ``nuclear`` (n,)
+    int8; ``alive`` (n,) bool.
     """
-    out = {k: np.empty((n, p), np.float32) for k in KERNEL_OUTPUTS[:3]}
-    out.update({k: np.empty(n, np.float32) for k in KERNEL_OUTPUTS[3:9]})
+    out = {k: np.empty((n, p), dtype) for k in KERNEL_OUTPUTS[:3]}
+    out.update({k: np.empty(n, dtype) for k in KERNEL_OUTPUTS[3:9]})
     out["nuclear"] = np.empty(n, np.int8)
     out["alive"] = np.empty(n, np.bool_)
     return out

@@ -9,7 +9,8 @@ for ``"step-limit"`` and ``"every-face"`` and ``docs/imaging.md`` for the measur
 comparison that chose it).
 
 The beam enters at z = 0 along +z (a pencil, as the slab simulator, or a parallel
-field uniform over a rectangle for imaging); the object is rotated by
+field uniform over a rectangle for imaging, or a cone: the field's entrance points lit from a
+point source ``source_distance_mm`` upstream of the rotation axis); the object is rotated by
 ``angle_rad`` about the y axis through its rotation centre (a CT projection).
 Only protons that reach the exit plane (z = ``phantom.thickness_mm``) are kept.
 Proton ``i`` draws from the stream of ``(seed, i)`` exactly as in the slab kernel, so a
@@ -71,7 +72,7 @@ __all__ = [
 
 #: stepping modes of the kernel (index = kernel ``mode``)
 STEPPING_MODES: tuple[str, ...] = ("boundary", "step-limit", "every-face")
-_BEAMS = ("pencil", "field")
+_BEAMS = ("pencil", "field", "cone")
 
 
 def _pair(name: str, v: tuple[float, float]) -> tuple[float, float]:
@@ -98,10 +99,13 @@ class VoxelSimulationConfig:
     seed : int >= 0
     angle_rad : float
         Rotation of the object about y (CT projection angle), rad.
-    beam : {"pencil", "field"}
+    beam : {"pencil", "field", "cone"}
         ``"pencil"``: at (0, 0) with ``spot_sigma_mm``; ``"field"``: uniform over
-        ``field_x_mm`` x ``field_y_mm`` (mm, beam frame), parallel.
+        ``field_x_mm`` x ``field_y_mm`` (mm, beam frame), parallel; ``"cone"``: the entrance
+        point (z = 0) drawn as the field's, the direction the unit vector from the point source
+        :attr:`source_mm` to it (the same draws as the field's, no divergence draws).
     spot_sigma_mm, divergence_sigma_rad : float >= 0
+        Both 0 for a cone (a point source).
     plane_spacing_mm : float > 0
         Scoring planes 0, d, 2d, ... and the exit (``thickness_mm``: entrance and exit only).
     max_step_mm : float > 0
@@ -112,7 +116,11 @@ class VoxelSimulationConfig:
     scanner : Scanner or None
         Tracker planes and energy detector (:mod:`ppnn.sim.scanner`) around the phantom; None
         or an ideal scanner: the ideal set-up.  Its beam must be the run's (no ``[beam]``
-        table): the voxel transport's pencil or field.
+        table): the voxel transport's pencil or field.  A cone takes no scanner (None or ideal).
+    source_distance_mm : float or None
+        Cone only (required): distance from the point source to the rotation axis along the
+        beam axis, mm; the source is at beam-frame ``(c_x, 0, c_z - D)`` (``(c_x, c_z)`` the
+        phantom's rotation centre) and must lie upstream of the entrance face (``D > c_z``).
     """
 
     phantom: VoxelPhantom
@@ -131,6 +139,7 @@ class VoxelSimulationConfig:
     stepping: str = "boundary"
     chunk_size: int = 100_000
     scanner: Scanner | None = None
+    source_distance_mm: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.phantom, VoxelPhantom):
@@ -151,6 +160,7 @@ class VoxelSimulationConfig:
             raise PhysicsConfigError(f"VoxelSimulationConfig.beam must be one of {', '.join(_BEAMS)}, got {self.beam!r}")
         object.__setattr__(self, "field_x_mm", _pair("field_x_mm", self.field_x_mm))
         object.__setattr__(self, "field_y_mm", _pair("field_y_mm", self.field_y_mm))
+        self._check_cone()
         if self.stepping not in STEPPING_MODES:
             raise PhysicsConfigError(
                 f"VoxelSimulationConfig.stepping must be one of {', '.join(STEPPING_MODES)}, got {self.stepping!r}")
@@ -169,6 +179,37 @@ class VoxelSimulationConfig:
                 raise PhysicsConfigError(
                     f"VoxelSimulationConfig: scanner {self.scanner.name!r} defines a beam; the voxel transport "
                     f"uses its own {self.beam} beam (remove the scanner's [beam] table)")
+
+    def _check_cone(self) -> None:
+        d = self.source_distance_mm
+        if self.beam != "cone":
+            if d is not None:
+                raise PhysicsConfigError(f"VoxelSimulationConfig.source_distance_mm is for a cone beam only "
+                                         f"(beam {self.beam!r})")
+            return
+        try:
+            d = float(d)
+        except (TypeError, ValueError):
+            raise PhysicsConfigError(f"VoxelSimulationConfig: a cone beam needs source_distance_mm in mm, "
+                                     f"got {self.source_distance_mm!r}") from None
+        cz = self.phantom.rotation_center_mm[1]
+        if not (math.isfinite(d) and d > cz):
+            raise PhysicsConfigError(f"VoxelSimulationConfig.source_distance_mm must exceed the rotation axis' "
+                                     f"depth {cz:g} mm (source upstream of the entrance face), got {d!r}")
+        if self.spot_sigma_mm != 0.0 or self.divergence_sigma_rad != 0.0:
+            raise PhysicsConfigError("VoxelSimulationConfig: a cone beam is a point source "
+                                     "(spot_sigma_mm and divergence_sigma_rad must be 0)")
+        if self.scanner is not None and not self.scanner.is_ideal:
+            raise PhysicsConfigError(f"VoxelSimulationConfig: a cone beam takes no scanner (got {self.scanner.name!r})")
+        object.__setattr__(self, "source_distance_mm", d)
+
+    @property
+    def source_mm(self) -> tuple[float, float, float]:
+        """Beam-frame (x, y, z) of a cone's point source, mm (``(c_x, 0, c_z - D)``; no cone: a ``PhysicsConfigError``)."""
+        if self.beam != "cone":
+            raise PhysicsConfigError(f"VoxelSimulationConfig.source_mm: beam {self.beam!r} has no point source")
+        cx, cz = self.phantom.rotation_center_mm
+        return float(cx), 0.0, float(cz) - self.source_distance_mm
 
     @property
     def scanner_active(self) -> bool:
@@ -198,6 +239,7 @@ class VoxelSimulationConfig:
             "plane_spacing_mm": self.plane_spacing_mm, "max_step_mm": self.max_step_mm,
             "stepping": self.stepping, "chunk_size": self.chunk_size,
             **({} if self.scanner is None else {"scanner": self.scanner.to_json_dict()}),
+            **({} if self.beam != "cone" else {"source_distance_mm": self.source_distance_mm}),
         }  # fmt: skip
 
 
@@ -259,11 +301,12 @@ def voxel_tables(config: VoxelSimulationConfig) -> VoxelTables:
 
 
 def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: int, n: int, *,
-                    dose: DoseTally | None = None) -> dict[str, np.ndarray]:
+                    dose: DoseTally | None = None, float64: bool = False) -> dict[str, np.ndarray]:
     """Transport protons ``index0 .. index0 + n - 1``; all rows, with ``alive`` and ``n_steps``.
 
     Keys: ``x_mm``, ``y_mm``, ``e_plane`` (n, P) float32 (beam frame), the angles and
-    energies (n,) float32, ``nuclear`` (n,) int8, ``alive`` (n,) bool, ``n_steps`` (n,) int32;
+    energies (n,) float32 (``float64``: float64, the kernel's own precision, for checks of
+    the entrance geometry; the same draws), ``nuclear`` (n,) int8, ``alive`` (n,) bool, ``n_steps`` (n,) int32;
     with a scanner also the slab simulator's scanner outputs (:func:`ppnn.sim.transport.run_chunk`).
     ``dose``: add the energy deposited in the phantom's grid (object frame) and the energy
     balance of these protons to it (:mod:`ppnn.sim.dose`); None: nothing scored (the rows do not
@@ -272,7 +315,7 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
     """
     from ppnn.sim._voxel_kernel import TALLY_COLUMNS, voxel_transport_kernel  # numba compile on first use only
 
-    out = kernel_outputs(n, tables.z_mm.size)
+    out = kernel_outputs(n, tables.z_mm.size, np.float64 if float64 else np.float32)
     out["n_steps"] = np.empty(n, np.int32)
     g = tables.grid
     x0, y0, z0 = g.origin_mm
@@ -281,6 +324,7 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
     ca, sa = math.cos(config.angle_rad), math.sin(config.angle_rad)
     mode = STEPPING_MODES.index(config.stepping)
     beam = _BEAMS.index(config.beam)
+    src = config.source_mm if config.beam == "cone" else (0.0, 0.0, -1.0)
     scan = tables.scan if config.scanner_active else None
     use_up = scan is not None and scan.scan["use_upstream"]
     init = np.empty((n if use_up else 0, 6), np.float64)
@@ -320,7 +364,7 @@ def run_voxel_chunk(config: VoxelSimulationConfig, tables: VoxelTables, index0: 
                 grids.append(edep)
         voxel_transport_kernel(
             np.uint64(config.seed), np.int64(index0 + lo), hi - lo, config.energy_MeV, beam,
-            config.spot_sigma_mm, config.divergence_sigma_rad, *config.field_x_mm, *config.field_y_mm,
+            config.spot_sigma_mm, config.divergence_sigma_rad, *config.field_x_mm, *config.field_y_mm, *src,
             use_up, init[lo:hi], tables.stop_z, tables.stop_plane, config.max_step_mm, mode,
             g.material_index, tables.safety, min(v for v in (dx, dy, dz) if math.isfinite(v)), x0, y0, z0, dx,
             dy if math.isfinite(dy) else 1.0, dz, ca, sa, cx, cz,
