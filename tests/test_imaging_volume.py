@@ -3,6 +3,8 @@ MetaImage and HDF5 read back, one-line errors."""
 
 from __future__ import annotations
 
+import math
+
 import h5py
 import numpy as np
 import pytest
@@ -118,14 +120,87 @@ def test_ct_volume_command_writes_the_volume(scan, tmp_path, capsys) -> None:
 
 def test_bad_volume_input_is_one_line(tmp_path, capsys) -> None:
     out = tmp_path / "v.h5"
-    assert main(["ct", "--volume", "--source-distance-mm", "1000", "--out", str(out), "--no-progress"]) == 2
-    assert capsys.readouterr().err.strip().endswith("cone beam not yet supported (a volume needs a parallel beam: "
-                                                    "no source distance)")
+    assert main(["ct", "--volume", "--source-distance-mm", "120", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().endswith("source_distance_mm must exceed 123.844 mm for phantom 'ctp404' (its half-thickness "
+                                "and the reconstructed square's half-diagonal + 10 mm), got 120")
+    assert len(err.strip().splitlines()) == 1
     assert main(["ct", "--source-distance-mm", "1000", "--out", str(out), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "--source-distance-mm: only with --volume" in err and len(err.strip().splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(PhysicsConfigError, match="whole number"):
         VolumeConfig(_config(1000), y_range_mm=(0.0, 7.0))
-    with pytest.raises(PPNNError, match="cone beam"):
-        VolumeConfig(_config(1000), source_distance_mm=1000.0)
+    with pytest.raises(PPNNError, match="source_distance_mm must exceed 126.673 mm"):  # 33 voxels of 5 mm
+        VolumeConfig(_config(1000), source_distance_mm=126.0)
+    assert VolumeConfig(_config(1000), source_distance_mm=127.0).source_distance_mm == 127.0
+
+
+#: cone beam: a water cylinder (invariant in y) and an off-plane bone sphere in air, 80 mm thick
+CONE_D_MM = 300.0
+SPHERE_XYZ_MM = (-16.0, 7.0, 24.0)
+
+
+def _cone_phantom():
+    from ppnn.sim.voxel_phantom import Cylinder, Sphere, VoxelPhantom
+
+    return VoxelPhantom("cyl-sphere", 80.0, 1.0, "G4_AIR", (Cylinder("G4_WATER", (6.0, 0.0, 46.0), 14.0, "y", math.inf),
+                        Sphere("G4_BONE_CORTICAL_ICRP", SPHERE_XYZ_MM, 4.0)),
+                        x_range_mm=(-40, 40), y_range_mm=(-20, 20), z_range_mm=(0, 80), rotation_center_mm=(0.0, 40.0))
+
+
+@pytest.fixture(scope="module")
+def cone_scan():
+    cfg = CTConfig(_cone_phantom(), "mlp", n_protons=60_000, n_angles=16, seed=3, physics="em", pixel_mm=2.0,
+                   field_half_mm=30.0, sart_iterations=2, filter_name="ramp")
+    vol = make_volume(VolumeConfig(cfg, y_range_mm=(-8.0, 16.0), source_distance_mm=CONE_D_MM))
+    X, Z = np.meshgrid(vol.x_centres_mm, vol.z_centres_mm)
+    return vol, X, Z
+
+
+def test_cone_projections_magnify_an_off_plane_sphere_as_seen_from_the_source(cone_scan) -> None:
+    """The sphere (y = 7 mm, 16 mm from the axis in depth) images at the axis plane at y D / (D - s): nearer
+    the source at angle 0 (s = +16 mm), farther at 180 degrees; a parallel beam would put both at 7 mm."""
+    vol, _X, _Z = cone_scan
+    assert vol.meta["geometry"] == "cone" and vol.meta["source_beam_frame_mm"] == [0.0, 0.0, 40.0 - CONE_D_MM]
+    p, y = vol.projections_mm, vol.y_centres_mm
+    u = (np.arange(p.shape[2]) - (p.shape[2] - 1) / 2) * 2.0
+    centroids = []
+    for k, s_mm in ((0, 16.0), (8, -16.0)):  # the sphere at beam-frame x = -16 (angle 0), +16 (180 degrees)
+        w = p[k][:, np.abs(u + np.sign(s_mm) * 16.0) < 6.0].sum(axis=1)
+        w = np.where(w > 0.2 * w.max(), w, 0.0)
+        centroids.append(float((w * y).sum() / w.sum()))
+        assert centroids[-1] == pytest.approx(7.0 * CONE_D_MM / (CONE_D_MM - s_mm), abs=0.25)
+    expected = 7.0 * CONE_D_MM * (1 / (CONE_D_MM - 16.0) - 1 / (CONE_D_MM + 16.0))  # 0.75 mm
+    assert centroids[0] - centroids[1] == pytest.approx(expected, abs=0.2)
+
+
+def test_cone_fdk_central_slice_has_no_cone_bias_and_the_sphere_sits_in_place(cone_scan) -> None:
+    vol, X, Z = cone_scan
+    y = vol.y_centres_mm
+    disc = np.hypot(X - 6.0, Z - 46.0) < 9.0
+    err = np.array([(vol.rsp[:, k] - vol.rsp_true[:, k])[disc].mean() for k in range(y.size)])
+    sart = np.array([(vol.extra["rsp_sart"][:, k] - vol.rsp_true[:, k])[disc].mean() for k in range(y.size)])
+    central = np.abs(y) < 2.0  # the rows either side of the source's plane y = 0
+    noise = float(err[y < 0].std(ddof=1))  # rows of the same (y-invariant) cylinder
+    assert noise < 0.02
+    assert abs(float(err[central].mean())) < max(3 * noise, 0.01)
+    assert abs(float(err[y < 0].mean())) < 0.02  # FDK is exact for an object invariant along the axis
+    assert np.abs(sart[y < 0]).max() < 0.05
+    # the sphere's FDK image: its y centroid and peak RSP at the truth's place
+    ball = np.hypot(X - SPHERE_XYZ_MM[0], Z - SPHERE_XYZ_MM[2]) < 6.0
+    w = np.array([vol.rsp[:, k][ball].sum() for k in range(y.size)])
+    w = np.where(w > 0.2 * w.max(), w, 0.0)
+    assert float((w * y).sum() / w.sum()) == pytest.approx(SPHERE_XYZ_MM[1], abs=0.3)
+
+
+def test_ct_volume_command_with_a_source_distance_writes_a_cone_volume(tmp_path, capsys) -> None:
+    out = tmp_path / "v.h5"
+    assert main(["ct", "--volume", "--source-distance-mm", "400", "--method", "slp", "--protons", "6000", "--angles",
+                 "6", "--pixel-mm", "10", "--physics", "em", "--sart-iterations", "1", "--out", str(out),
+                 "--no-progress"]) == 0
+    assert "CT volume (RTK FDK, cone beam, source at 400 mm)" in capsys.readouterr().out
+    vol = read_volume(out)
+    assert vol.rsp.shape == (17, 8, 17) and vol.meta["geometry"] == "cone"
+    assert vol.meta["config"]["source_distance_mm"] == 400.0
+    assert vol.meta["source_beam_frame_mm"] == [0.0, 0.0, -300.0]

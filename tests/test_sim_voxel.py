@@ -13,7 +13,7 @@ from ppnn.physics.materials import get_material
 from ppnn.sim.phantom import Phantom, Slab, water_phantom
 from ppnn.sim.transport import SimulationConfig, simulate
 from ppnn.sim.voxel_phantom import (
-    Bars, Box, Sphere, VoxelPhantom, beam_to_object, load_phantom, object_to_beam, rasterise,
+    Bars, Box, Cylinder, Sphere, VoxelPhantom, beam_to_object, load_phantom, object_to_beam, rasterise,
     shipped_phantom_names,
 )  # fmt: skip
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, simulate_voxel
@@ -214,3 +214,14 @@ def test_cone_beam_refuses_a_scanner() -> None:
         VoxelSimulationConfig(_water_box(), beam="cone", source_distance_mm=500.0, scanner=load_scanner("silicon-strip"))
     ok = VoxelSimulationConfig(_water_box(), beam="cone", source_distance_mm=500.0, scanner=load_scanner("ideal"))
     assert ok.source_mm == (0.0, 0.0, -400.0)
+
+
+def test_cylinder_along_y_rasterises_in_a_3d_grid() -> None:
+    # the open mesh of rasterise: the cylinder's mask must broadcast over y (finite and infinite lengths)
+    for length, rows in ((math.inf, 20), (10.0, 10)):
+        ph = VoxelPhantom("c", 40.0, 1.0, "G4_AIR", (Cylinder("G4_WATER", (0.0, 0.0, 20.0), 8.0, "y", length),),
+                          x_range_mm=(-20, 20), y_range_mm=(-10, 10))
+        g = rasterise(ph)
+        per_row = (g.material_index == g.material_names.index("G4_WATER")).sum(axis=(0, 2))
+        assert per_row.shape == (20,) and (per_row > 0).sum() == rows
+        assert per_row.max() == pytest.approx(math.pi * 64.0, rel=0.05)

@@ -76,9 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     vol.add_argument("--volume", action="store_true",
                      help="reconstruct a volume with RTK (FDK as rsp, SART as rsp_sart; HDF5 rsp, rsp_true of shape "
                           "(nz, ny, nx)): the field covers the phantom's y range (a phantom invariant in y: "
-                          "8 rows of --pixel-mm), a parallel beam")
+                          "8 rows of --pixel-mm), a parallel beam (or a cone: --source-distance-mm)")
     vol.add_argument("--source-distance-mm", type=float, default=None, metavar="D",
-                     help="--volume: a point source at D mm (cone beam; not yet supported)")
+                     help="--volume: a cone beam from a point source D mm upstream of the rotation axis (D beyond the "
+                          "phantom's half-thickness and the reconstructed square's half-diagonal + 10 mm)")
     add_output_arguments(parser, cut_help="cut width (default 3, or the cut of --policy)", out_metavar="CT.h5",
                          mha_image="rsp")
     parser.set_defaults(cut_sigma=None)  # None: not given (3, or the cut of --policy)
@@ -209,7 +210,8 @@ def _run_volume(args: argparse.Namespace, cfg: CTConfig) -> int:
     if args.mha:
         write_volume_mha(args.mha, vol)
     nz, ny, nx = vol.rsp.shape
-    print(f"{args.out}: {args.method} CT volume (RTK FDK, parallel beam) of {cfg.phantom.name}, {cfg.n_angles} angles, "
+    beam = "parallel beam" if vcfg.source_distance_mm is None else f"cone beam, source at {vcfg.source_distance_mm:g} mm"
+    print(f"{args.out}: {args.method} CT volume (RTK FDK, {beam}) of {cfg.phantom.name}, {cfg.n_angles} angles, "
           f"{nx} x {ny} x {nz} voxels of {vol.pixel_mm:g} mm, {vol.meta['protons_kept']} of {cfg.n_protons} protons "
           f"kept, {vol.meta['wall_time_s']:.1f} s")
     return 0

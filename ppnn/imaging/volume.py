@@ -58,8 +58,10 @@ from ppnn.io.atomic import atomic_path
 from ppnn.sim.scanner import entry_energy_MeV
 from ppnn.sim.voxel_transport import iterate_voxel, voxel_tables
 
-__all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "VolumeConfig", "CTVolume", "bin_central_pixels",
-           "rtk_geometry", "rtk_image", "rtk_reconstructions", "make_volume", "write_volume", "read_volume",
+__all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "CONE_MARGIN_MM", "CONE_DETECTOR_MAGNIFICATION",
+           "VolumeConfig", "CTVolume", "bin_central_pixels",
+           "rtk_geometry", "cone_pad_rows", "scan_simulation",
+           "background_wepl_mm", "rtk_image", "rtk_reconstructions", "make_volume", "write_volume", "read_volume",
            "write_volume_mha"]
 
 VOLUME_FORMAT = "ppnn-ct-volume"
@@ -70,6 +72,13 @@ SART_LAMBDA = 0.3
 #: source-to-isocentre distance handed to RTK for a parallel beam (the rays' start, mm; any value
 #: outside the object serves: with a source-to-detector distance of 0 the rays are parallel)
 _PARALLEL_SID_MM = 10_000.0
+#: a cone's source must lie this far beyond the phantom's half-thickness and the reconstructed
+#: square's half-diagonal (mm)
+CONE_MARGIN_MM = 10.0
+#: a cone's detector handed to RTK: source-to-detector distance / source-to-isocentre distance (RTK's
+#: Joseph forward projector integrates from the source to the detector only: a detector at the axis
+#: would see half the object; ours, at the axis, is this plane's image scaled down by it)
+CONE_DETECTOR_MAGNIFICATION = 2.0
 #: RTK's ramp windows for our filter names (each at cut frequency 1)
 _RTK_WINDOWS = {"ramp": None, "shepp-logan": "SetSheppLoganCutFrequency", "cosine": "SetCosineCutFrequency",
                 "hann": "SetHannCutFrequency"}
@@ -89,7 +98,10 @@ class VolumeConfig:
         ``pixel_mm`` (must divide).  None: the phantom's y range, or ``DEFAULT_ROWS`` rows
         centred on y = 0 for a phantom invariant in y.
     source_distance_mm : float or None
-        None: a parallel beam (the only one supported; a value -> :class:`PPNNError`).
+        None: a parallel beam.  D (mm): a cone beam from a point source D upstream of the
+        rotation axis (module docstring, "Cone beam"); D must exceed the phantom's
+        half-thickness (either side of the axis) and the reconstructed square's half-diagonal
+        by ``CONE_MARGIN_MM`` (else :class:`PPNNError`).
     sart_lambda : float in (0, 2)
         Relaxation of RTK's SART.
     """
@@ -103,7 +115,7 @@ class VolumeConfig:
         if not isinstance(self.ct, CTConfig):
             raise PhysicsConfigError(f"VolumeConfig.ct must be a CTConfig, got {type(self.ct).__name__}")
         if self.source_distance_mm is not None:
-            raise PPNNError("cone beam not yet supported (a volume needs a parallel beam: no source distance)")
+            object.__setattr__(self, "source_distance_mm", self._checked_source_distance())
         d = self.ct.pixel_mm
         yr = self.y_range_mm
         if yr is None:
@@ -120,6 +132,19 @@ class VolumeConfig:
         object.__setattr__(self, "y_range_mm", (lo, hi))
         if not (0 < float(self.sart_lambda) < 2):
             raise PhysicsConfigError(f"sart_lambda must be in (0, 2), got {self.sart_lambda!r}")
+
+    def _checked_source_distance(self) -> float:
+        try:
+            dist = float(self.source_distance_mm)
+        except (TypeError, ValueError):
+            raise PPNNError(f"source_distance_mm must be a number of mm, got {self.source_distance_mm!r}") from None
+        ph = self.ct.phantom
+        cz = ph.rotation_center_mm[1]
+        d_min = max(cz, ph.thickness_mm - cz, math.sqrt(2.0) * self.ct.n_u / 2 * self.ct.pixel_mm) + CONE_MARGIN_MM
+        if not (math.isfinite(dist) and dist > d_min):
+            raise PPNNError(f"source_distance_mm must exceed {d_min:g} mm for phantom {ph.name!r} (its half-thickness "
+                            f"and the reconstructed square's half-diagonal + {CONE_MARGIN_MM:g} mm), got {dist:g}")
+        return dist
 
     @property
     def n_v(self) -> int:
@@ -195,14 +220,38 @@ def bin_central_pixels(u_mm: np.ndarray, v_mm: np.ndarray, w: np.ndarray, cuts: 
     return kept
 
 
-def rtk_geometry(angles_rad: np.ndarray):
-    """RTK's parallel-beam geometry: one projection per angle (gantry angle = our rotation, degrees)."""
+def rtk_geometry(angles_rad: np.ndarray, source_distance_mm: float | None = None):
+    """RTK's geometry: one projection per angle (degrees).
+
+    None: a parallel beam, gantry angle = our rotation.  ``source_distance_mm`` D: a cone beam
+    with source-to-isocentre distance D, source-to-detector distance ``CONE_DETECTOR_MAGNIFICATION``
+    D (the detector beyond the object; its pixels are ours at the axis magnified) and gantry angle
+    = our rotation + 180 degrees (RTK's source is on its rotated +z side, ours upstream on -z; the
+    detector's u axis is then our -u: the projections' columns are reversed, :func:`rtk_reconstructions`).
+    """
     from itk import RTK as rtk
 
     g = rtk.ThreeDCircularProjectionGeometry.New()
     for a in np.asarray(angles_rad, dtype=np.float64):
-        g.AddProjection(_PARALLEL_SID_MM, 0.0, math.degrees(float(a)))
+        if source_distance_mm is None:
+            g.AddProjection(_PARALLEL_SID_MM, 0.0, math.degrees(float(a)))
+        else:
+            d = float(source_distance_mm)
+            g.AddProjection(d, CONE_DETECTOR_MAGNIFICATION * d, math.degrees(float(a)) + 180.0)
     return g
+
+
+def cone_pad_rows(n_u: int, n_v: int, pixel_mm: float, v0_mm: float, source_distance_mm: float | None) -> int:
+    """Detector rows added on each side of a stack (its edge rows repeated) so that every voxel of the
+    (n_u, n_v, n_u) volume projects inside the padded detector: 1 for a parallel beam (RTK leaves the
+    voxels on the outer row centres at 0); a cone magnifies a voxel at depth ``s`` towards the source
+    by ``D / (D - s)``, ``s`` up to the square's half-diagonal (mm)."""
+    if source_distance_mm is None:
+        return 1
+    d = float(source_distance_mm)
+    s_max = math.sqrt(2.0) * n_u / 2 * pixel_mm
+    y_max = max(abs(v0_mm), abs(v0_mm + n_v * pixel_mm))
+    return 1 + int(math.ceil(y_max * (d / (d - s_max) - 1.0) / pixel_mm))
 
 
 def rtk_image(array: np.ndarray, spacing_xyz: tuple[float, float, float], origin_xyz: tuple[float, float, float]):
@@ -216,13 +265,15 @@ def rtk_image(array: np.ndarray, spacing_xyz: tuple[float, float, float], origin
 
 
 def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixel_mm: float, v0_mm: float,
-                        filter_name: str, sart_iterations: int,
-                        sart_lambda: float = SART_LAMBDA) -> tuple[np.ndarray, np.ndarray]:
-    """RTK's FDK and SART of a parallel-beam stack ``projections_mm`` (n_angles, n_v, n_u), mm.
+                        filter_name: str, sart_iterations: int, sart_lambda: float = SART_LAMBDA, *,
+                        source_distance_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """RTK's FDK and SART of a stack ``projections_mm`` (n_angles, n_v, n_u), mm.
 
     The detector columns are centred on the axis (u = 0 at column (n_u - 1)/2), row 0 at
-    ``v0_mm``; the volume is (n_u, n_v, n_u) voxels of ``pixel_mm`` centred on the axis
-    (RTK's frame); returns (fdk, sart), each (nz, ny, nx) of the line integrals' function.
+    ``v0_mm`` (our beam-frame u, v; a cone's detector at the axis, :func:`rtk_geometry`);
+    ``source_distance_mm``: None parallel, else a cone from that distance.  The volume is
+    (n_u, n_v, n_u) voxels of ``pixel_mm`` centred on the axis (RTK's frame); returns
+    (fdk, sart), each (nz, ny, nx) of the line integrals' function.
     """
     import itk
     from itk import RTK as rtk
@@ -232,16 +283,21 @@ def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixe
     n_a, n_v, n_u = projections_mm.shape
     c0 = -(n_u - 1) / 2 * pixel_mm
     i3 = itk.Image[itk.F, 3]
-    geometry = rtk_geometry(angles_rad)
-    # one row more on each side (the edge rows repeated), cropped after: RTK's back-projection leaves
-    # the voxels whose centre projects onto the detector's outer row centres at 0; in a parallel beam
-    # the rows are independent, so the padding changes no other row
-    padded = np.concatenate([projections_mm[:, :1], projections_mm, projections_mm[:, -1:]], axis=1)
-    v_pad = v0_mm - pixel_mm
-    proj = rtk_image(padded, (pixel_mm, pixel_mm, 1.0), (c0, v_pad, 0.0))
+    geometry = rtk_geometry(angles_rad, source_distance_mm)
+    # p rows more on each side of the projections and the volume (the edge rows repeated), cropped
+    # after: RTK's back-projection leaves the voxels whose centre projects onto the detector's outer
+    # row centres at 0; in a parallel beam the rows are independent, so one padded row changes no
+    # other row; a cone's outer voxels project further out (cone_pad_rows), and SART fits the
+    # padded rows with the padded volume's
+    p = cone_pad_rows(n_u, n_v, pixel_mm, v0_mm, source_distance_mm)
+    st = projections_mm if source_distance_mm is None else projections_mm[:, :, ::-1]  # a cone's RTK u = our -u
+    padded = np.concatenate([np.repeat(st[:, :1], p, axis=1), st, np.repeat(st[:, -1:], p, axis=1)], axis=1)
+    v_pad = v0_mm - p * pixel_mm
+    m = 1.0 if source_distance_mm is None else CONE_DETECTOR_MAGNIFICATION
+    proj = rtk_image(padded, (m * pixel_mm, m * pixel_mm, 1.0), (m * c0, m * v_pad, 0.0))
 
     def blank():
-        return rtk_image(np.zeros((n_u, n_v + 2, n_u)), (pixel_mm,) * 3, (c0, v_pad, c0))
+        return rtk_image(np.zeros((n_u, n_v + 2 * p, n_u)), (pixel_mm,) * 3, (c0, v_pad, c0))
 
     fdk = rtk.FDKConeBeamReconstructionFilter[i3].New()
     fdk.SetInput(0, blank())
@@ -262,8 +318,36 @@ def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixe
     sart.SetNumberOfIterations(int(sart_iterations))
     sart.SetLambda(float(sart_lambda))
     sart.Update()
-    return (np.array(itk.GetArrayFromImage(fdk.GetOutput())[:, 1:-1], dtype=np.float64),
-            np.array(itk.GetArrayFromImage(sart.GetOutput())[:, 1:-1], dtype=np.float64))
+    return (np.array(itk.GetArrayFromImage(fdk.GetOutput())[:, p:-p], dtype=np.float64),
+            np.array(itk.GetArrayFromImage(sart.GetOutput())[:, p:-p], dtype=np.float64))
+
+
+def scan_simulation(config: VolumeConfig, k: int, *, mc_planes: bool):
+    """The transport of projection ``k``: the slice's (:meth:`ppnn.imaging.ct.CTConfig.simulation`) with the
+    rows' field in y; a cone lights the same detector at the axis from its source at beam-frame
+    ``(c_x, 0, c_z - D)``, so its entrance field (z = 0) is the detector shrunk by ``(D - c_z) / D``
+    towards the source."""
+    sim = config.ct.simulation(k, mc_planes=mc_planes)
+    if config.source_distance_mm is None:
+        return dataclasses.replace(sim, field_y_mm=config.y_range_mm)
+    dist = config.source_distance_mm
+    cx, cz = config.ct.phantom.rotation_center_mm
+    f = (dist - cz) / dist
+    (x0, x1), (y0, y1) = sim.field_x_mm, config.y_range_mm
+    return dataclasses.replace(sim, beam="cone", source_distance_mm=dist, field_x_mm=(cx + f * (x0 - cx), cx + f * (x1 - cx)),
+                               field_y_mm=(f * y0, f * y1))
+
+
+def background_wepl_mm(config: VolumeConfig, background_rsp: float) -> float | np.ndarray:
+    """The background's WEPL between the faces along each pixel's ray, mm: ``b L`` (parallel), or
+    (n_v, n_u) ``b L sqrt(1 + (u^2 + v^2) / D^2)`` for a cone (the ray from the source through the
+    pixel centre (u, v) at the axis; u from the axis, v = y)."""
+    L = config.ct.phantom.thickness_mm
+    if config.source_distance_mm is None:
+        return background_rsp * L
+    u = config.ct.u_centres_mm[None, :]
+    v = config.v_centres_mm[:, None]
+    return background_rsp * L * np.sqrt(1.0 + (u**2 + v**2) / config.source_distance_mm**2)
 
 
 def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndarray, dict]:
@@ -280,13 +364,14 @@ def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndar
     n_u, du = cfg.n_u, cfg.pixel_mm
     u0 = ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * du
     b = rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L))
+    b_wepl = background_wepl_mm(config, b)
     tables = None
     stack = np.zeros((cfg.n_angles, config.n_v, n_u))
     book = {"protons_exited": 0, "protons_kept": 0, "simulation_time_s": 0.0, "binning_time_s": 0.0,
             "estimator": pm.metadata(), "background_rsp": b}
     bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {cfg.method}", leave=False) if progress is True else None
     for k in range(cfg.n_angles):
-        sim = dataclasses.replace(cfg.simulation(k, mc_planes=mc_planes), field_y_mm=config.y_range_mm)
+        sim = scan_simulation(config, k, mc_planes=mc_planes)
         tables = voxel_tables(sim) if tables is None else tables
         s_w = np.zeros((config.n_v, n_u))
         s_n = np.zeros_like(s_w)
@@ -305,7 +390,7 @@ def _scan_projections(config: VolumeConfig, progress: Progress) -> tuple[np.ndar
                                                            s_w, s_n, policy=cfg.policy)
             t1 = time.perf_counter()
             book["binning_time_s"] += t1 - t2
-        stack[k] = mean_projection(s_w, s_n, b * L)
+        stack[k] = mean_projection(s_w, s_n, b_wepl)
         if bar is not None:
             bar.update(1)
         elif callable(progress):
@@ -325,7 +410,8 @@ def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume
     stack, book = _scan_projections(config, progress)
     t1 = time.perf_counter()
     fdk, sart = rtk_reconstructions(stack, cfg.angles_rad, cfg.pixel_mm, float(config.v_centres_mm[0]),
-                                    cfg.filter_name, cfg.sart_iterations, config.sart_lambda)
+                                    cfg.filter_name, cfg.sart_iterations, config.sart_lambda,
+                                    source_distance_mm=config.source_distance_mm)
     t_rtk = time.perf_counter() - t1
     b = book["background_rsp"]
     u_c = cfg.u_centres_mm
@@ -339,7 +425,9 @@ def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume
         "estimator": to_jsonable(book["estimator"]),
         "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
         "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"],
-        "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
+        "rsp_reference_energy_MeV": e_ref, "background_rsp": b,
+        "geometry": "parallel" if config.source_distance_mm is None else "cone",
+        **({} if config.source_distance_mm is None else {"source_beam_frame_mm": [cx, 0.0, cz - config.source_distance_mm]}),
         "algorithm": "RTK FDKConeBeamReconstructionFilter (rsp), SARTConeBeamReconstructionFilter (rsp_sart)",
         "wall_time_s": round(time.perf_counter() - t0, 3), "simulation_time_s": round(book["simulation_time_s"], 3),
         "binning_time_s": round(book["binning_time_s"], 3), "rtk_time_s": round(t_rtk, 3),

@@ -153,9 +153,10 @@ class Cylinder:
         others = [i for i in range(3) if i != k]
         a = pts[others[0]] - self.center_mm[others[0]]
         b = pts[others[1]] - self.center_mm[others[1]]
-        inside = a * a + b * b < self.radius_mm**2
+        # broadcast over all three axes (open grids: the axis' own coordinate is not in a, b)
+        inside = np.broadcast_to(a * a + b * b < self.radius_mm**2, np.broadcast(x, y, z).shape)
         if math.isfinite(self.length_mm):
-            inside &= np.abs(pts[k] - self.center_mm[k]) < self.length_mm / 2
+            inside = inside & (np.abs(pts[k] - self.center_mm[k]) < self.length_mm / 2)
         return inside
 
 
