@@ -1,4 +1,4 @@
-"""Proton CT volumes: projections binned along estimated paths, reconstructed by RTK (parallel beam).
+"""Proton CT volumes: projections binned along estimated paths, reconstructed by RTK (parallel or cone beam).
 
 Acquisition as for a slice (:mod:`ppnn.imaging.ct`: the same :class:`~ppnn.imaging.ct.CTConfig`,
 the same angles, seeds and transport), but the parallel field covers ``n_v`` rows in y
@@ -30,6 +30,15 @@ object rotated by ``phi`` shows the point ``(x, z)`` at beam-frame
 so ``theta = phi`` (degrees) and RTK's frame is ours shifted by the rotation centre
 ``(c_x, 0, c_z)``.  The returned volume is in our object frame: arrays (nz, ny, nx), voxel
 centres ``x_centres_mm`` etc., identity direction.
+
+Cone beam (``VolumeConfig.source_distance_mm`` D): a point source at beam-frame
+``(c_x, 0, c_z - D)`` (:class:`ppnn.sim.voxel_transport.VoxelSimulationConfig`, beam "cone")
+lights the detector, a virtual flat panel at the axis plane (pixels in isocentre units), through
+the entrance field shrunk to it (:func:`scan_simulation`).  The binning is the parallel beam's
+(the crossing of the axis plane is the detector coordinate); the background is subtracted along
+each pixel's ray (:func:`background_wepl_mm`).  RTK: ``AddProjection(D, 2 D, phi + 180 deg)``
+with the pixels scaled by 2 and the columns reversed (:func:`rtk_geometry`), the rows padded
+for the cone's magnification (:func:`cone_pad_rows`); RTK's FDK applies the cone weights.
 """
 
 from __future__ import annotations
