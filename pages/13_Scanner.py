@@ -6,7 +6,7 @@ import dataclasses
 
 import streamlit as st
 
-from ppnn.app import cached, panels, scanner_view, shell
+from ppnn.app import cached_studies, panels, scanner_view, shell
 
 ctx = shell.page_setup("scanner", "Scanner", show=())
 FIELDS = [f.name for f in dataclasses.fields(scanner_view.ScannerEdit)]
@@ -79,7 +79,7 @@ with panels.user_errors("scanner"):  # outside the slot: the error line stays wh
     with slot.container():
         bar, cb = panels.progress_bar(f"Simulating {protons:,} protons through {base}"
                                       f"{' (edited)' if edit else ''}:")
-        run = cached.scanner_run(base, edit, protons, seed, physics, _progress=cb)
+        run = cached_studies.scanner_run(base, edit, protons, seed, physics, _progress=cb)
 slot.empty()
 if run is None:
     st.stop()
@@ -88,7 +88,7 @@ st.caption(f"{sc.name}: {sc.description or 'no description'}; {ts.n_tracks:,} of
            f"seed {seed}, {physics} physics; energy resolution {sc.energy_detector.resolution_percent:g} %, "
            f"beam {sc.beam.kind if sc.beam else 'pencil (the run default)'}")
 if sc.has_planes:
-    st.dataframe(cached.scanner_planes((base, edit), sc), hide_index=True)
+    st.dataframe(cached_studies.scanner_planes((base, edit), sc), hide_index=True)
 
 m1, m2 = st.columns([3, 1])
 methods = m1.multiselect("Methods", list(scanner_view.PAGE_METHODS), key="scanner_methods",
@@ -97,7 +97,7 @@ cut = m2.radio("Cut", list(scanner_view.CUTS), horizontal=True, key="scanner_cut
                help="3 sigma on the measured exit energy and angle differences")
 res = None
 with panels.user_errors("RMSE"):
-    res = cached.scanner_rmse((base, edit, protons, seed, physics), ts, tuple(methods), cut,
+    res = cached_studies.scanner_rmse((base, edit, protons, seed, physics), ts, tuple(methods), cut,
                               str(scanner_view.COMPARISON_MODELS_DIR), ctx.settings.n_boot)
 if res is not None:
     view, models, degradation = res
@@ -114,7 +114,7 @@ if res is not None:
                          note="lower panel: RMSE divided by the tracker-aware MLP's")
 
 st.subheader("Tracker and beam sweeps")
-sweep_df, sweep_note = cached.scanner_sweeps()
+sweep_df, sweep_note = cached_studies.scanner_sweeps()
 s1, s2, s3 = st.columns(3)
 parameter = s1.selectbox("Sweep", ["sigma_p_mm", "x_over_X0"], key="scanner_sweep_parameter",
                          format_func=scanner_view.SWEEP_PARAMETERS.get)
@@ -122,8 +122,8 @@ metric = s2.selectbox("RMSE", list(scanner_view.SWEEP_METRICS), key="scanner_swe
                       format_func=scanner_view.SWEEP_METRICS.get)
 sweep_cut = s3.radio("Sweep cut", list(scanner_view.CUTS), horizontal=True, key="scanner_sweep_cut")
 with panels.user_errors("sweep"):
-    panels.show_view(f"scanner-sweep-{parameter}", cached.scanner_sweep_fig(parameter, metric, sweep_cut),
+    panels.show_view(f"scanner-sweep-{parameter}", cached_studies.scanner_sweep_fig(parameter, metric, sweep_cut),
                      page="scanner", title="Tracker sweep", note=sweep_note)
-    panels.show_view("scanner-divergence", cached.scanner_sweep_fig("divergence_sigma_rad", metric, sweep_cut),
+    panels.show_view("scanner-divergence", cached_studies.scanner_sweep_fig("divergence_sigma_rad", metric, sweep_cut),
                      page="scanner", title="Beam divergence",
                      note="the effect of the beam's angular spread (pencil beam through the silicon-strip scanner)")

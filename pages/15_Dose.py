@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app import cached, dose_view, panels, shell
+from ppnn.app import cached, cached_studies, dose_view, panels, shell
 from ppnn.app.settings import display_path
 
 ctx = shell.page_setup("dose", "Dose", show=())
@@ -53,7 +53,7 @@ if run:
             int(st.session_state["dose_angles"]))
         with slot.container():
             bar, cb = panels.progress_bar(f"Simulating {req.seeds} scan(s) of {req.protons:,} protons:")
-            st.session_state["dose_new"] = (("new", req), cached.dose_run(req, _progress=cb))
+            st.session_state["dose_new"] = (("new", req), cached_studies.dose_run(req, _progress=cb))
     slot.empty()
 
 results, key = None, None
@@ -65,7 +65,7 @@ if source == "shipped":
     else:
         with panels.user_errors("results"):
             key = cached.stamp(path)
-            results = cached.dose_file(key)
+            results = cached_studies.dose_file(key)
 elif "dose_new" in st.session_state:
     key, results = st.session_state["dose_new"]
 else:
@@ -89,7 +89,7 @@ lo, hi = st.select_slider("Dose range (mGy)", options=grid, value=(grid[0], grid
 
 figs = None
 with panels.user_errors("figures"):
-    figs = cached.dose_views(key, results, tuple(methods), tuple(policies), (float(lo), float(hi)))
+    figs = cached_studies.dose_views(key, results, tuple(methods), tuple(policies), (float(lo), float(hi)))
 if figs is None:
     st.stop()
 panels.show_view(f"dose-{source}-noise-vs-dose", figs["curves"], page="dose", title="RSP noise vs dose",

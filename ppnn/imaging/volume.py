@@ -1,4 +1,4 @@
-"""Proton CT volumes: projections binned along estimated paths, reconstructed by RTK (parallel beam).
+"""Proton CT volumes: projections binned along estimated paths, reconstructed by RTK (parallel or cone beam).
 
 Acquisition as for a slice (:mod:`ppnn.imaging.ct`: the same :class:`~ppnn.imaging.ct.CTConfig`,
 the same angles, seeds and transport), but the parallel field covers ``n_v`` rows in y
@@ -34,6 +34,15 @@ centres ``x_centres_mm`` etc., identity direction.
 Several methods: :func:`make_volume_multi` bins one simulated scan along each method's paths
 (as :func:`ppnn.imaging.ct.make_ct_multi` does for slices); :func:`make_volume` is that
 function with one method, so the CLI (``ppnn ct --volume``) and the app's volume share one path.
+
+Cone beam (``VolumeConfig.source_distance_mm`` D): a point source at beam-frame
+``(c_x, 0, c_z - D)`` (:class:`ppnn.sim.voxel_transport.VoxelSimulationConfig`, beam "cone")
+lights the detector, a virtual flat panel at the axis plane (pixels in isocentre units), through
+the entrance field shrunk to it (:func:`scan_simulation`).  The binning is the parallel beam's
+(the crossing of the axis plane is the detector coordinate); the background is subtracted along
+each pixel's ray (:func:`background_wepl_mm`).  RTK: ``AddProjection(D, 2 D, phi + 180 deg)``
+with the pixels scaled by 2 and the columns reversed (:func:`rtk_geometry`), the rows padded
+for the cone's magnification (:func:`cone_pad_rows`); RTK's FDK applies the cone weights.
 """
 
 from __future__ import annotations
@@ -64,8 +73,9 @@ from ppnn.sim.scanner import entry_energy_MeV
 from ppnn.sim.voxel_phantom import VoxelPhantom
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, VoxelTables, iterate_voxel, voxel_tables
 
-__all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "VolumeConfig", "CTVolume", "bin_central_pixels",
-           "rtk_geometry", "rtk_image", "rtk_reconstructions", "centred_rows_mm", "VolumeSetup", "volume_setup",
+__all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "CONE_MARGIN_MM", "CONE_DETECTOR_MAGNIFICATION",
+           "VolumeConfig", "CTVolume", "bin_central_pixels", "rtk_geometry", "cone_pad_rows", "scan_simulation",
+           "background_wepl_mm", "rtk_image", "rtk_reconstructions", "centred_rows_mm", "VolumeSetup", "volume_setup",
            "volume_projection", "add_projection_book", "make_volume", "make_volume_multi", "volume_from_projections",
            "write_volume", "read_volume", "write_volume_mha"]
 
@@ -77,6 +87,13 @@ SART_LAMBDA = 0.3
 #: source-to-isocentre distance handed to RTK for a parallel beam (the rays' start, mm; any value
 #: outside the object serves: with a source-to-detector distance of 0 the rays are parallel)
 _PARALLEL_SID_MM = 10_000.0
+#: a cone's source must lie this far beyond the phantom's half-thickness and the reconstructed
+#: square's half-diagonal (mm)
+CONE_MARGIN_MM = 10.0
+#: a cone's detector handed to RTK: source-to-detector distance / source-to-isocentre distance (RTK's
+#: Joseph forward projector integrates from the source to the detector only: a detector at the axis
+#: would see half the object; ours, at the axis, is this plane's image scaled down by it)
+CONE_DETECTOR_MAGNIFICATION = 2.0
 #: RTK's ramp windows for our filter names (each at cut frequency 1)
 _RTK_WINDOWS = {"ramp": None, "shepp-logan": "SetSheppLoganCutFrequency", "cosine": "SetCosineCutFrequency",
                 "hann": "SetHannCutFrequency"}
@@ -96,7 +113,10 @@ class VolumeConfig:
         ``pixel_mm`` (must divide).  None: the phantom's y range, or ``DEFAULT_ROWS`` rows
         centred on y = 0 for a phantom invariant in y.
     source_distance_mm : float or None
-        None: a parallel beam (the only one supported; a value -> :class:`PPNNError`).
+        None: a parallel beam.  D (mm): a cone beam from a point source D upstream of the
+        rotation axis (module docstring, "Cone beam"); D must exceed the phantom's
+        half-thickness (either side of the axis) and the reconstructed square's half-diagonal
+        by ``CONE_MARGIN_MM`` (else :class:`PPNNError`).
     sart_lambda : float in (0, 2)
         Relaxation of RTK's SART.
     """
@@ -110,7 +130,7 @@ class VolumeConfig:
         if not isinstance(self.ct, CTConfig):
             raise PhysicsConfigError(f"VolumeConfig.ct must be a CTConfig, got {type(self.ct).__name__}")
         if self.source_distance_mm is not None:
-            raise PPNNError("cone beam not yet supported (a volume needs a parallel beam: no source distance)")
+            object.__setattr__(self, "source_distance_mm", self._checked_source_distance())
         if self.ct.hull != "none":
             raise PPNNError(f"hull {self.ct.hull}: not yet for a volume (a slice takes it: ppnn.imaging.ct)")
         d = self.ct.pixel_mm
@@ -129,6 +149,19 @@ class VolumeConfig:
         object.__setattr__(self, "y_range_mm", (lo, hi))
         if not (0 < float(self.sart_lambda) < 2):
             raise PhysicsConfigError(f"sart_lambda must be in (0, 2), got {self.sart_lambda!r}")
+
+    def _checked_source_distance(self) -> float:
+        try:
+            dist = float(self.source_distance_mm)
+        except (TypeError, ValueError):
+            raise PPNNError(f"source_distance_mm must be a number of mm, got {self.source_distance_mm!r}") from None
+        ph = self.ct.phantom
+        cz = ph.rotation_center_mm[1]
+        d_min = max(cz, ph.thickness_mm - cz, math.sqrt(2.0) * self.ct.n_u / 2 * self.ct.pixel_mm) + CONE_MARGIN_MM
+        if not (math.isfinite(dist) and dist > d_min):
+            raise PPNNError(f"source_distance_mm must exceed {d_min:g} mm for phantom {ph.name!r} (its half-thickness "
+                            f"and the reconstructed square's half-diagonal + {CONE_MARGIN_MM:g} mm), got {dist:g}")
+        return dist
 
     @property
     def n_v(self) -> int:
@@ -204,14 +237,38 @@ def bin_central_pixels(u_mm: np.ndarray, v_mm: np.ndarray, w: np.ndarray, cuts: 
     return kept
 
 
-def rtk_geometry(angles_rad: np.ndarray):
-    """RTK's parallel-beam geometry: one projection per angle (gantry angle = our rotation, degrees)."""
+def rtk_geometry(angles_rad: np.ndarray, source_distance_mm: float | None = None):
+    """RTK's geometry: one projection per angle (degrees).
+
+    None: a parallel beam, gantry angle = our rotation.  ``source_distance_mm`` D: a cone beam
+    with source-to-isocentre distance D, source-to-detector distance ``CONE_DETECTOR_MAGNIFICATION``
+    D (the detector beyond the object; its pixels are ours at the axis magnified) and gantry angle
+    = our rotation + 180 degrees (RTK's source is on its rotated +z side, ours upstream on -z; the
+    detector's u axis is then our -u: the projections' columns are reversed, :func:`rtk_reconstructions`).
+    """
     from itk import RTK as rtk
 
     g = rtk.ThreeDCircularProjectionGeometry.New()
     for a in np.asarray(angles_rad, dtype=np.float64):
-        g.AddProjection(_PARALLEL_SID_MM, 0.0, math.degrees(float(a)))
+        if source_distance_mm is None:
+            g.AddProjection(_PARALLEL_SID_MM, 0.0, math.degrees(float(a)))
+        else:
+            d = float(source_distance_mm)
+            g.AddProjection(d, CONE_DETECTOR_MAGNIFICATION * d, math.degrees(float(a)) + 180.0)
     return g
+
+
+def cone_pad_rows(n_u: int, n_v: int, pixel_mm: float, v0_mm: float, source_distance_mm: float | None) -> int:
+    """Detector rows added on each side of a stack (its edge rows repeated) so that every voxel of the
+    (n_u, n_v, n_u) volume projects inside the padded detector: 1 for a parallel beam (RTK leaves the
+    voxels on the outer row centres at 0); a cone magnifies a voxel at depth ``s`` towards the source
+    by ``D / (D - s)``, ``s`` up to the square's half-diagonal (mm)."""
+    if source_distance_mm is None:
+        return 1
+    d = float(source_distance_mm)
+    s_max = math.sqrt(2.0) * n_u / 2 * pixel_mm
+    y_max = max(abs(v0_mm), abs(v0_mm + n_v * pixel_mm))
+    return 1 + int(math.ceil(y_max * (d / (d - s_max) - 1.0) / pixel_mm))
 
 
 def rtk_image(array: np.ndarray, spacing_xyz: tuple[float, float, float], origin_xyz: tuple[float, float, float]):
@@ -225,13 +282,15 @@ def rtk_image(array: np.ndarray, spacing_xyz: tuple[float, float, float], origin
 
 
 def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixel_mm: float, v0_mm: float,
-                        filter_name: str, sart_iterations: int,
-                        sart_lambda: float = SART_LAMBDA) -> tuple[np.ndarray, np.ndarray]:
-    """RTK's FDK and SART of a parallel-beam stack ``projections_mm`` (n_angles, n_v, n_u), mm.
+                        filter_name: str, sart_iterations: int, sart_lambda: float = SART_LAMBDA, *,
+                        source_distance_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """RTK's FDK and SART of a stack ``projections_mm`` (n_angles, n_v, n_u), mm.
 
     The detector columns are centred on the axis (u = 0 at column (n_u - 1)/2), row 0 at
-    ``v0_mm``; the volume is (n_u, n_v, n_u) voxels of ``pixel_mm`` centred on the axis
-    (RTK's frame); returns (fdk, sart), each (nz, ny, nx) of the line integrals' function.
+    ``v0_mm`` (our beam-frame u, v; a cone's detector at the axis, :func:`rtk_geometry`);
+    ``source_distance_mm``: None parallel, else a cone from that distance.  The volume is
+    (n_u, n_v, n_u) voxels of ``pixel_mm`` centred on the axis (RTK's frame); returns
+    (fdk, sart), each (nz, ny, nx) of the line integrals' function.
     """
     import itk
     from itk import RTK as rtk
@@ -241,16 +300,21 @@ def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixe
     n_a, n_v, n_u = projections_mm.shape
     c0 = -(n_u - 1) / 2 * pixel_mm
     i3 = itk.Image[itk.F, 3]
-    geometry = rtk_geometry(angles_rad)
-    # one row more on each side (the edge rows repeated), cropped after: RTK's back-projection leaves
-    # the voxels whose centre projects onto the detector's outer row centres at 0; in a parallel beam
-    # the rows are independent, so the padding changes no other row
-    padded = np.concatenate([projections_mm[:, :1], projections_mm, projections_mm[:, -1:]], axis=1)
-    v_pad = v0_mm - pixel_mm
-    proj = rtk_image(padded, (pixel_mm, pixel_mm, 1.0), (c0, v_pad, 0.0))
+    geometry = rtk_geometry(angles_rad, source_distance_mm)
+    # p rows more on each side of the projections and the volume (the edge rows repeated), cropped
+    # after: RTK's back-projection leaves the voxels whose centre projects onto the detector's outer
+    # row centres at 0; in a parallel beam the rows are independent, so one padded row changes no
+    # other row; a cone's outer voxels project further out (cone_pad_rows), and SART fits the
+    # padded rows with the padded volume's
+    p = cone_pad_rows(n_u, n_v, pixel_mm, v0_mm, source_distance_mm)
+    st = projections_mm if source_distance_mm is None else projections_mm[:, :, ::-1]  # a cone's RTK u = our -u
+    padded = np.concatenate([np.repeat(st[:, :1], p, axis=1), st, np.repeat(st[:, -1:], p, axis=1)], axis=1)
+    v_pad = v0_mm - p * pixel_mm
+    m = 1.0 if source_distance_mm is None else CONE_DETECTOR_MAGNIFICATION
+    proj = rtk_image(padded, (m * pixel_mm, m * pixel_mm, 1.0), (m * c0, m * v_pad, 0.0))
 
     def blank():
-        return rtk_image(np.zeros((n_u, n_v + 2, n_u)), (pixel_mm,) * 3, (c0, v_pad, c0))
+        return rtk_image(np.zeros((n_u, n_v + 2 * p, n_u)), (pixel_mm,) * 3, (c0, v_pad, c0))
 
     fdk = rtk.FDKConeBeamReconstructionFilter[i3].New()
     fdk.SetInput(0, blank())
@@ -271,8 +335,36 @@ def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixe
     sart.SetNumberOfIterations(int(sart_iterations))
     sart.SetLambda(float(sart_lambda))
     sart.Update()
-    return (np.array(itk.GetArrayFromImage(fdk.GetOutput())[:, 1:-1], dtype=np.float64),
-            np.array(itk.GetArrayFromImage(sart.GetOutput())[:, 1:-1], dtype=np.float64))
+    return (np.array(itk.GetArrayFromImage(fdk.GetOutput())[:, p:-p], dtype=np.float64),
+            np.array(itk.GetArrayFromImage(sart.GetOutput())[:, p:-p], dtype=np.float64))
+
+
+def scan_simulation(config: VolumeConfig, k: int, *, mc_planes: bool):
+    """The transport of projection ``k``: the slice's (:meth:`ppnn.imaging.ct.CTConfig.simulation`) with the
+    rows' field in y; a cone lights the same detector at the axis from its source at beam-frame
+    ``(c_x, 0, c_z - D)``, so its entrance field (z = 0) is the detector shrunk by ``(D - c_z) / D``
+    towards the source."""
+    sim = config.ct.simulation(k, mc_planes=mc_planes)
+    if config.source_distance_mm is None:
+        return dataclasses.replace(sim, field_y_mm=config.y_range_mm)
+    dist = config.source_distance_mm
+    cx, cz = config.ct.phantom.rotation_center_mm
+    f = (dist - cz) / dist
+    (x0, x1), (y0, y1) = sim.field_x_mm, config.y_range_mm
+    return dataclasses.replace(sim, beam="cone", source_distance_mm=dist, field_x_mm=(cx + f * (x0 - cx), cx + f * (x1 - cx)),
+                               field_y_mm=(f * y0, f * y1))
+
+
+def background_wepl_mm(config: VolumeConfig, background_rsp: float) -> float | np.ndarray:
+    """The background's WEPL between the faces along each pixel's ray, mm: ``b L`` (parallel), or
+    (n_v, n_u) ``b L sqrt(1 + (u^2 + v^2) / D^2)`` for a cone (the ray from the source through the
+    pixel centre (u, v) at the axis; u from the axis, v = y)."""
+    L = config.ct.phantom.thickness_mm
+    if config.source_distance_mm is None:
+        return background_rsp * L
+    u = config.ct.u_centres_mm[None, :]
+    v = config.v_centres_mm[:, None]
+    return background_rsp * L * np.sqrt(1.0 + (u**2 + v**2) / config.source_distance_mm**2)
 
 
 def centred_rows_mm(phantom: VoxelPhantom, pixel_mm: float, n_rows: int) -> tuple[float, float]:
@@ -304,8 +396,7 @@ class VolumeSetup:
 
     def simulation(self, k: int) -> VoxelSimulationConfig:
         """The transport of projection ``k``: the slice's, its field over the rows."""
-        return dataclasses.replace(self.config.ct.simulation(k, mc_planes=self.mc_planes),
-                                   field_y_mm=self.config.y_range_mm)
+        return scan_simulation(self.config, k, mc_planes=self.mc_planes)
 
 
 def volume_setup(config: VolumeConfig, methods: list[str] | None = None) -> VolumeSetup:
@@ -351,8 +442,8 @@ def volume_projection(setup: VolumeSetup, k: int, tables: VoxelTables) -> tuple[
                                                               cfg.pixel_mm, cfg.n_sigma, *sums[m], policy=cfg.policy)
                 book["binning_time_s"][m] += time.perf_counter() - t2
         t1 = time.perf_counter()
-    L = cfg.phantom.thickness_mm
-    return {m: mean_projection(s_w, s_n, setup.background_rsp * L) for m, (s_w, s_n) in sums.items()}, book
+    b_wepl = background_wepl_mm(config, setup.background_rsp)
+    return {m: mean_projection(s_w, s_n, b_wepl) for m, (s_w, s_n) in sums.items()}, book
 
 
 def _scan_projections(setup: VolumeSetup, progress: Progress) -> tuple[dict, dict]:
@@ -429,7 +520,8 @@ def volume_from_projections(setup: VolumeSetup, stacks: dict[str, np.ndarray], b
     for m, stack in stacks.items():
         t1 = time.perf_counter()
         fdk, sart = rtk_reconstructions(stack, cfg.angles_rad, cfg.pixel_mm, float(y_c[0]), cfg.filter_name,
-                                        cfg.sart_iterations, config.sart_lambda)
+                                        cfg.sart_iterations, config.sart_lambda,
+                                        source_distance_mm=config.source_distance_mm)
         t_rtk = time.perf_counter() - t1
         own = dataclasses.replace(config, ct=dataclasses.replace(cfg, method=m))
         meta = {
@@ -437,7 +529,10 @@ def volume_from_projections(setup: VolumeSetup, stacks: dict[str, np.ndarray], b
             "estimator": to_jsonable(setup.paths[m].metadata()),
             "seed": cfg.seed, "angle_seeds": "seed * 2^20 + k", "protons_simulated": cfg.n_protons,
             "protons_exited": book["protons_exited"], "protons_kept": book["protons_kept"][m],
-            "rsp_reference_energy_MeV": e_ref, "background_rsp": b, "geometry": "parallel",
+            "rsp_reference_energy_MeV": e_ref, "background_rsp": b,
+            "geometry": "parallel" if config.source_distance_mm is None else "cone",
+            **({} if config.source_distance_mm is None else {"source_beam_frame_mm": [cx, 0.0,
+                                                                                       cz - config.source_distance_mm]}),
             "algorithm": "RTK FDKConeBeamReconstructionFilter (rsp), SARTConeBeamReconstructionFilter (rsp_sart)",
             "methods_of_the_scan": list(setup.paths), "simulation_time_s": round(book["simulation_time_s"], 3),
             "binning_time_s": round(book["binning_time_s"][m], 3), "rtk_time_s": round(t_rtk, 3),
