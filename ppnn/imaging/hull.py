@@ -157,6 +157,35 @@ class Hull:
             hit = np.all((h != 0) | (g <= 0), axis=1) & (t_lo < t_hi) & np.isfinite(t_lo) & np.isfinite(t_hi)
         return np.where(hit, t_lo, np.nan), np.where(hit, t_hi, np.nan), hit
 
+    def outline_mm(self, n_points: int = 181) -> np.ndarray:
+        """(V + 1, 2) closed outline (x, z) of the hull, mm (object frame): the polygon's vertices with the
+        first repeated, or ``n_points`` points on the ellipse (angles 0..2 pi, the last equal to the first).
+        ``n_points`` < 4 -> :class:`PPNNError`."""
+        if self.kind == "polygon":
+            v = self.vertices_mm
+            return np.concatenate([v, v[:1]])
+        if isinstance(n_points, bool) or not isinstance(n_points, int) or n_points < 4:
+            raise PPNNError(f"hull outline: n_points must be an int >= 4, got {n_points!r}")
+        t = np.linspace(0.0, 2 * np.pi, n_points)
+        t[-1] = 0.0  # closed exactly
+        (cx, cz), (ax, az) = self.center_mm, self.semi_axes_mm
+        return np.stack([cx + ax * np.cos(t), cz + az * np.sin(t)], axis=1)
+
+    @classmethod
+    def from_json_dict(cls, d: dict) -> Hull:
+        """The hull of :meth:`to_json_dict` (an image's ``meta["hull"]``; other keys, e.g. ``mode``, are
+        ignored).  Missing or bad fields -> :class:`PPNNError`."""
+        try:
+            kind = str(d["kind"])
+            if kind == "ellipse":
+                return cls(kind, tuple(d["center_mm"]), tuple(d["semi_axes_mm"]), source=str(d.get("source", "")))
+            if kind == "polygon":
+                return cls(kind, vertices_mm=np.asarray(d["vertices_mm"], dtype=np.float64),
+                           source=str(d.get("source", "")))
+            return cls(kind)  # an unknown kind: refused by the constructor
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PPNNError(f"hull: not a hull description ({type(exc).__name__}: {exc})") from None
+
     def to_json_dict(self) -> dict:
         """JSON-able description (mm)."""
         d: dict = {"kind": self.kind, "source": self.source}
