@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import streamlit as st
 
-from ppnn.app import cached, imaging_view, panels, shell, volume_view
+from ppnn.app import imaging_cache as cached
+from ppnn.app import imaging_view, panels, shell, uploads, volume_view
+from ppnn.core.errors import PPNNError
 
 ctx = shell.page_setup("imaging", "Imaging", show=())
 st.session_state.setdefault("imaging_protons", ctx.settings.imaging_protons)
-st.caption("Ideal scanner, 200 MeV, full physics; one simulation binned along every chosen path "
-           "(docs/imaging.md). Radiograph: each proton's WEPL at the pixel where its path crosses the depth "
-           "plane; CT: distance-driven filtered back-projection over 360 degrees; CT volume: RTK's FDK "
+st.caption("Ideal scanner, 200 MeV (forbild-head: 230 MeV), full physics; one simulation binned along every "
+           "chosen path (docs/imaging.md). Radiograph: each proton's WEPL at the pixel where its path crosses the "
+           "depth plane; CT: distance-driven filtered back-projection over 360 degrees; CT volume: RTK's FDK "
            "(parallel beam) of the projections at the plane through the axis, as `ppnn ct --volume`.")
-
 
 
 def _mode_changed() -> None:
@@ -41,18 +42,46 @@ def _volume_inputs() -> tuple[int, int, int]:
 
 mode = st.radio("Mode", list(imaging_view.MODES), horizontal=True, key="imaging_mode", on_change=_mode_changed,
                 format_func=imaging_view.MODE_LABELS.get)
-options = imaging_view.PHANTOMS_BY_MODE[mode]
+limit = min(uploads.MAX_CT_UPLOAD_BYTES, ctx.settings.max_upload_bytes)
+uploaded = st.session_state.setdefault("imaging_uploads", {})  # upload token -> (ok, saved path or message)
+with st.expander("Upload a DICOM CT slice as a phantom"):
+    up = st.file_uploader(f"DICOM CT slice (.dcm, at most {limit / 2**20:.0f} MB): it stands in air, HU to "
+                          "materials by Schneider 2000, as `--phantom FILE.dcm`", type=["dcm"], key="imaging_upload")
+    if up is not None:
+        token = f"{up.file_id}:{up.name}:{up.size}"
+        if token not in uploaded:
+            try:
+                uploaded[token] = (True, str(uploads.ingest_ct_phantom(up.name, up.getvalue(),
+                                                                       uploads.phantom_upload_dir(), max_bytes=limit)))
+                st.session_state["imaging_phantom"] = uploaded[token][1]  # picked: Compute makes its image
+            except (PPNNError, ValueError, OSError) as exc:  # the file's fault: one line, never a traceback
+                uploaded[token] = (False, str(exc))
+        ok, msg = uploaded[token]
+        if ok:
+            st.success(f"Offered as phantom {imaging_view.uploaded_label(msg)}.")
+        else:
+            st.error(f"Upload refused: {msg}")
+options = imaging_view.PHANTOMS_BY_MODE[mode] + imaging_view.uploaded_phantoms(mode, uploaded.values())
 if st.session_state.get("imaging_phantom") not in options:
     st.session_state["imaging_phantom"] = options[0]
+hulls = imaging_view.HULL_BY_MODE[mode]
+if st.session_state.get("imaging_hull") not in hulls:
+    st.session_state["imaging_hull"] = hulls[0]
 st.session_state.setdefault("imaging_run", (mode, st.session_state["imaging_phantom"]))
 with st.form("imaging_form"):
     c2, c3 = st.columns(2)
-    c2.selectbox("Phantom", list(options), key="imaging_phantom",
+    c2.selectbox("Phantom", list(options), key="imaging_phantom", format_func=imaging_view.uploaded_label,
                  help="ctp404: water cylinder with 8 tissue inserts in a 200 mm water box; ctp404-air: the "
                       "CTP404 module in air; spiral-rods: aluminium rods on a spiral in a water cylinder in air; "
-                      "resolution_d*: Al edge and line pairs at 50/100/150 mm depth")
+                      "forbild-head: the 2-D FORBILD head in air; resolution_d*: Al edge and line pairs at "
+                      "50/100/150 mm depth; uploaded: a DICOM CT slice in air")
     methods = c3.multiselect("Path estimators", list(imaging_view.IMAGING_METHODS), key="imaging_methods",
                              format_func=imaging_view.IMAGING_LABELS.get)
+    if mode != "volume":
+        st.radio("Hull", list(hulls), horizontal=True, key="imaging_hull",
+                 help="the object's hull (objects in air; docs/imaging.md): none: paths over the whole box; known: "
+                      "the phantom's own outline; carve (CT): carved from the scan's straight lines of air. "
+                      "Straight lines in air, the estimator between the hull points; PPNN has no hull model")
     if mode == "volume":
         vol_inputs = _volume_inputs()
         seed = st.number_input("Seed", min_value=0, max_value=2**20 - 1, step=1, key="imaging_seed")
@@ -79,9 +108,10 @@ if mode == "volume":
         bar, cb = panels.progress_bar(f"Simulating {vol_inputs[0]:,} protons ({phantom}, CT volume):")
         with panels.user_errors("CT volume"):
             vol = cached.volume_run(*vargs, _progress=cb)
-    slot.empty()
-    if vol is None:
+    if vol is None:  # the error stays, the bar goes
+        bar.empty()
         st.stop()
+    slot.empty()
     st.caption(volume_view.volume_caption(vol))
     at_mm = []
     for col, (axis, lo, hi, step, mid) in zip(st.columns(3), volume_view.cursor_sliders(vol)):
@@ -108,26 +138,33 @@ if mode == "volume":
     st.stop()
 
 mode, phantom = st.session_state["imaging_run"]
-args = (mode, phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), int(protons), float(depth),
-        int(angles), int(seed))
+hull = str(st.session_state["imaging_hull"])
+kept, left_out = imaging_view.hull_methods([m for m in imaging_view.IMAGING_METHODS if m in methods], hull)
+if left_out:
+    st.info(f"Hull {hull}: {', '.join(imaging_view.IMAGING_LABELS[m] for m in left_out)} left out "
+            "(no path model on a hull segment; hull none shows it).")
+args = (mode, phantom, tuple(kept), int(protons), float(depth), int(angles), int(seed), hull)
 result = None
 slot = st.empty()
 with slot.container():
-    bar, cb = panels.progress_bar(f"Simulating {int(protons):,} protons ({phantom}, {mode}):")
+    bar, cb = panels.progress_bar(f"Simulating {int(protons):,} protons ({imaging_view.uploaded_label(phantom)}, "
+                                  f"{mode}):")
     with panels.user_errors("imaging"):
         result = cached.imaging_run(*args, _progress=cb)
-slot.empty()
-if result is None:
+if result is None:  # the error stays, the bar goes
+    bar.empty()
     st.stop()
+slot.empty()
 
 figs = None
 with panels.user_errors("imaging figures"):
     figs = cached.imaging_figures(args, result)
 if figs is None:
     st.stop()
-slug = f"imaging-{mode}-{phantom}"
+slug = f"imaging-{mode}-{imaging_view.phantom_slug(phantom)}"
 st.caption(f"{int(protons):,} protons, seed {int(seed)}"
-           + (f", {int(angles)} angles" if mode == "ct" else f", binned at {float(depth):g} mm depth"))
+           + (f", {int(angles)} angles" if mode == "ct" else f", binned at {float(depth):g} mm depth")
+           + ("" if hull == "none" else f"; hull {hull} (its outline drawn over the images)"))
 panels.show_view(f"{slug}-images", figs["images"], page="imaging", title="Images on one colour scale")
 panels.show_view(f"{slug}-difference", figs["difference"], page="imaging", title="Image minus truth")
 

@@ -24,20 +24,25 @@ with tab_sim:
     with st.form("data_sim_form"):
         c1, c2, c3 = st.columns(3)
         phantom = c1.selectbox("Phantom", ["water", "slab"], key="data_sim_phantom",
-                               help="water: 200 mm water; slab: 2 cm water, 7 cm skull, 2 cm bone, 7 cm skull, 2 cm water")
+                               help="water: water of the thickness below (default 200 mm); slab: 2 cm water, 7 cm skull, 2 cm bone, 7 cm skull, 2 cm water")
         energy = c2.number_input("Beam energy (MeV)", min_value=70.0, max_value=350.0, step=10.0,
                                  key="data_sim_energy_MeV")
         physics = c3.selectbox("Physics", ["full", "em"], key="data_sim_physics",
                                help="em: electromagnetic only; full: with nuclear interactions")
-        c4, c5 = st.columns(2)
-        protons = c4.number_input("Protons", min_value=100, max_value=2_000_000, step=10_000, key="data_sim_protons")
-        seed = c5.number_input("Seed", min_value=0, max_value=2**31 - 1, step=1, key="data_sim_seed")
+        c4, c5, c6 = st.columns(3)
+        thickness = c4.number_input("Water thickness (mm)", min_value=20.0, max_value=300.0, step=10.0,
+                                    key="data_sim_thickness_mm",
+                                    help="thickness of the water phantom (ppnn simulate --thickness-mm); "
+                                         "the slab phantom is always 200 mm")
+        protons = c5.number_input("Protons", min_value=100, max_value=2_000_000, step=10_000, key="data_sim_protons")
+        seed = c6.number_input("Seed", min_value=0, max_value=2**31 - 1, step=1, key="data_sim_seed")
         go_sim = st.form_submit_button("Simulate")
     if go_sim:
         bar, cb = panels.progress_bar("Simulating:")
         with panels.user_errors("simulation"):
             path = cached.simulate_custom(phantom=phantom, energy_MeV=energy, physics=physics,
-                                          n_protons=int(protons), seed=int(seed), settings=ctx.settings, progress=cb)
+                                          n_protons=int(protons), seed=int(seed), settings=ctx.settings, progress=cb,
+                                          thickness_mm=float(thickness) if phantom == "water" else None)
             st.session_state["g_dataset"] = f"file:{path.name}"
             st.session_state["data_flash"] = f"Simulated {path.name}; it is now the selected data set."
             st.rerun()  # the sidebar and the summary pick the new file up

@@ -20,7 +20,37 @@ from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 from ppnn.nn.training import TrainConfig, train_to_dir
 from ppnn.sim.datasets import DEFAULT_DATASETS, ensure_dataset
 
-__all__ = ["prepare_app_env"]
+__all__ = ["prepare_app_env", "write_ct_dicom"]
+
+
+def write_ct_dicom(path: Path, *, n: int = 32, pixel_mm: float = 2.0, radius_mm: float = 20.0,
+                   modality: str = "CT") -> Path:
+    """Write a small DICOM image with pydicom: ``n`` x ``n`` pixels of ``pixel_mm``, a water disc
+    (0 HU) of ``radius_mm`` centred in air (-1000 HU), stored as uint16 with RescaleIntercept -1024;
+    ``modality`` other than CT makes a file the CT loader refuses.  Returns ``path``."""
+    import numpy as np
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+
+    c = (np.arange(n) - (n - 1) / 2) * pixel_mm
+    zz, xx = np.meshgrid(c, c, indexing="ij")
+    hu = np.where(np.hypot(xx, zz) <= radius_mm, 0.0, -1000.0)
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = CTImageStorage
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID, ds.SOPInstanceUID = CTImageStorage, meta.MediaStorageSOPInstanceUID
+    ds.Modality = modality
+    ds.Rows = ds.Columns = n
+    ds.PixelSpacing = [pixel_mm, pixel_mm]
+    ds.RescaleSlope, ds.RescaleIntercept = 1, -1024
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 0
+    ds.PixelData = (hu + 1024).astype("<u2").tobytes()
+    ds.save_as(path, enforce_file_format=True)
+    return Path(path)
 
 
 def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,

@@ -2,6 +2,7 @@
 
 * :func:`images_figure` - images side by side on one colour scale (one panel per method,
   the truth first), optionally as differences from the truth;
+* :func:`add_outline` - a line (an object's hull) drawn over every panel of :func:`images_figure`;
 * :func:`profile_table` / :func:`profile_figure` - values along a line through each image;
 * :func:`mtf_table` / :func:`mtf_figure` - MTF curves of an edge per method, MTF10 marked;
 * :func:`rsp_table` / :func:`rsp_figure` - RSP per insert against the truth, per method.
@@ -22,7 +23,7 @@ from ppnn.analysis.style import apply_layout, method_color, method_label
 from ppnn.imaging.fom import insert_rsp_table, mtf10_lp_cm, mtf_from_esf
 from ppnn.sim.voxel_phantom import VoxelPhantom
 
-__all__ = ["images_figure", "profile_table", "profile_figure", "mtf_table", "mtf_figure", "rsp_table", "rsp_figure"]
+__all__ = ["images_figure", "add_outline", "profile_table", "profile_figure", "mtf_table", "mtf_figure", "rsp_table", "rsp_figure"]
 
 
 def images_figure(images: Mapping[str, np.ndarray], x_mm: np.ndarray, y_mm: np.ndarray, *,
@@ -59,6 +60,23 @@ def images_figure(images: Mapping[str, np.ndarray], x_mm: np.ndarray, y_mm: np.n
                                  "cmax": zrange[1], "colorbar": {"title": colorbar_title}})
     fig.update_yaxes(title_text="mm", row=1, col=1)
     return apply_layout(fig, title=title)
+
+
+def add_outline(fig: go.Figure, x_mm: np.ndarray, y_mm: np.ndarray, *, name: str = "hull",
+                color: str = "#ff7f0e") -> go.Figure:
+    """Draw the line ``(x_mm, y_mm)`` ((V,) each, mm in the images' axes; NaN breaks it) over every panel
+    of an :func:`images_figure` (one trace per heat map, on its axes; in the legend once).  The panels
+    keep their equal scales.  Returns ``fig`` (changed in place)."""
+    x = np.asarray(x_mm, dtype=float)
+    y = np.asarray(y_mm, dtype=float)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"add_outline: x_mm and y_mm must be (V,) of one length, got {x.shape} and {y.shape}")
+    heatmaps = [t for t in fig.data if t.type == "heatmap"]
+    for i, t in enumerate(heatmaps):
+        fig.add_trace(go.Scatter(x=x, y=y, mode="lines", name=name, line={"color": color, "width": 1.5},
+                                 xaxis=t.xaxis, yaxis=t.yaxis, showlegend=i == 0, legendgroup=name,
+                                 hoverinfo="skip"))
+    return fig
 
 
 def profile_table(images: Mapping[str, np.ndarray], x_mm: np.ndarray, y_mm: np.ndarray, *, axis: str = "x",

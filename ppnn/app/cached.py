@@ -71,13 +71,6 @@ __all__ = [
     "timing_fig",
     "history_fig",
     "rmse_scatter_fig",
-    "imaging_run",
-    "imaging_figures",
-    "imaging_profile_fig",
-    "imaging_export",
-    "volume_run",
-    "volume_figures",
-    "volume_export",
     "scanner_run",
     "scanner_rmse",
     "scanner_planes",
@@ -120,13 +113,19 @@ def ensure_dataset(entry: DatasetEntry, settings: AppSettings,
 
 
 def simulate_custom(*, phantom: str, energy_MeV: float, physics: str, n_protons: int, seed: int,
-                    settings: AppSettings, progress: Callable[[int, int], None] | None = None) -> Path:
-    """Simulate a user-configured data set into ``sim-...h5`` (an existing one is reused:
-    the simulation is deterministic for its configuration and seed)."""
-
-    config = SimulationConfig(phantom=get_phantom(phantom), energy_MeV=float(energy_MeV), physics=physics,
-                              n_protons=int(n_protons), seed=int(seed))
-    name = f"sim-{phantom}{energy_MeV:g}MeV-{physics}-n{int(n_protons)}-s{int(seed)}.h5"
+                    settings: AppSettings, progress: Callable[[int, int], None] | None = None,
+                    thickness_mm: float | None = None) -> Path:
+    """Simulate a user-configured data set into ``sim-...h5`` (an existing one is reused: the simulation
+    is deterministic for its configuration and seed), as ``ppnn simulate``: ``get_phantom(phantom,
+    thickness_mm=)`` (water only; None or 200 mm: the default set-up and file name), ``SimulationConfig``,
+    ``simulate_to_file``."""
+    if thickness_mm is not None and not float(thickness_mm) > 0:
+        raise PPNNError(f"water thickness must be > 0 mm, got {thickness_mm!r}")
+    own_thickness = phantom == "water" and thickness_mm is not None and float(thickness_mm) != 200.0
+    config = SimulationConfig(phantom=get_phantom(phantom, thickness_mm=float(thickness_mm) if own_thickness else None),
+                              energy_MeV=float(energy_MeV), physics=physics, n_protons=int(n_protons), seed=int(seed))
+    name = (f"sim-{phantom}{f'{float(thickness_mm):g}mm-' if own_thickness else ''}{energy_MeV:g}MeV-{physics}"
+            f"-n{int(n_protons)}-s{int(seed)}.h5")
     path = settings.data_dir / name
     if path.is_file():
         return path
@@ -462,81 +461,6 @@ def efficiency_curves(file: Stamp, model_dir: Stamp | None, plus_dir: Stamp | No
 def efficiency_fig(key: tuple, _curves, bands: bool = True):
     """``figure_views.efficiency_view`` of one :func:`efficiency_curves` result (``key``: its arguments)."""
     return figure_views.efficiency_view(_curves, bands=bands)
-
-
-# ---------------------------------------------------------------- imaging (radiographs, CT slices)
-def _imaging_view():
-    """:mod:`ppnn.app.imaging_view`, imported on first use: it imports scipy.stats (through
-    ``ppnn.imaging.fom``), slow to import and needed by the Imaging page only."""
-    from ppnn.app import imaging_view  # function-level import: the start-up cost above
-
-    return imaging_view
-
-@st.cache_resource(show_spinner=False)
-def _imaging_store():
-    """The process-wide store of imaging results (4 entries; a 10^6-proton radiograph or CT is a few MB)."""
-
-    return BoundedStore(max_items=4)
-
-
-def imaging_run(mode: str, phantom: str, methods: tuple, protons: int, depth_mm: float, angles: int, seed: int,
-                _progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """``imaging_view.run_imaging`` keyed on the page's widget values (shared, never mutated).
-
-    A bounded store rather than ``st.cache_data``: the progress bar the callback moves is drawn
-    outside the function, which ``st.cache_data`` cannot replay.
-    """
-    key = (mode, phantom, tuple(methods), int(protons), float(depth_mm), int(angles), int(seed))
-    return _imaging_store().get_or_create(key, lambda: _imaging_view().run_imaging(
-        mode, phantom, list(methods), int(protons), float(depth_mm), int(angles), int(seed), progress=_progress))
-
-
-@st.cache_data(max_entries=8, show_spinner=False)
-def imaging_figures(key: tuple, _result: dict[str, Any]) -> dict[str, Any]:
-    """Images, differences, MTF and RSP views (:class:`~ppnn.analysis.figure_views.FigureView`) and the image
-    axes of one :func:`imaging_run` result (``key``: its arguments)."""
-    imaging_view = _imaging_view()
-    return {"images": imaging_view.images_view(_result), "difference": imaging_view.images_view(_result, difference=True),
-            "mtf": imaging_view.mtf_view(_result), "rsp": imaging_view.rsp_view(_result),
-            "axes": imaging_view.image_axes(_result)}
-
-
-@st.cache_data(max_entries=32, show_spinner=False)
-def imaging_profile_fig(key: tuple, _result: dict[str, Any], at_mm: float):
-    """``imaging_view.profile_view`` of one result at row ``at_mm``."""
-    return _imaging_view().profile_view(_result, float(at_mm))
-
-
-@st.cache_data(max_entries=8, show_spinner=False)
-def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -> bytes:
-    """``imaging_view.export_bytes``: one method's image as HDF5 or MetaImage bytes."""
-    return _imaging_view().export_bytes(_result, method, fmt)
-
-
-def volume_run(phantom: str, methods: tuple, protons: int, angles: int, slices: int, seed: int,
-               _progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """``volume_view.run_volume`` keyed on the page's widget values, in the imaging store (shared, never mutated)."""
-    from ppnn.app import volume_view  # function-level import: it imports the imaging view (see above)
-
-    key = ("volume", phantom, tuple(methods), int(protons), int(angles), int(slices), int(seed))
-    return _imaging_store().get_or_create(key, lambda: volume_view.run_volume(
-        phantom, list(methods), int(protons), int(angles), int(slices), int(seed), progress=_progress))
-
-
-@st.cache_data(max_entries=16, show_spinner=False)
-def volume_figures(key: tuple, _result: dict[str, Any], cursor: tuple[int, int, int]) -> dict[str, Any]:
-    """``volume_view.slices_views`` (slices and error) of one :func:`volume_run` result at ``cursor``."""
-    from ppnn.app import volume_view
-
-    return volume_view.slices_views(_result, tuple(int(i) for i in cursor))
-
-
-@st.cache_data(max_entries=8, show_spinner=False)
-def volume_export(key: tuple, _result: dict[str, Any], image: str) -> bytes:
-    """``volume_view.mha_bytes``: one volume as MetaImage bytes."""
-    from ppnn.app import volume_view
-
-    return volume_view.mha_bytes(_result, image)
 
 
 # ---------------------------------------------------------------- scanner (ppnn.app.scanner_view)

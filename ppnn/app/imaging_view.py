@@ -9,7 +9,7 @@ bounded caches keyed on the widget values, and ``pages/12_Imaging.py`` only draw
 from __future__ import annotations
 
 import tempfile
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ from ppnn.analysis.figure_views import FigureView
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, write_ct
 from ppnn.imaging.fom import ct_radial_esf, radiograph_edge_esf, write_mha
+from ppnn.imaging.hull import HULL_METHODS, HULL_MODES, Hull
 from ppnn.imaging.path_models import TRUE_PATH
 from ppnn.imaging.radiograph import Radiograph, RadiographConfig, make_radiograph_multi, write_radiograph
 from ppnn.reco.registry import ESTIMATORS
@@ -34,6 +35,14 @@ __all__ = [
     "IMAGING_METHODS",
     "IMAGING_LABELS",
     "EXPORT_FORMATS",
+    "HULL_BY_MODE",
+    "PHANTOM_ENERGY_MeV",
+    "CT_FIELD_HALF_MM",
+    "uploaded_label",
+    "uploaded_phantoms",
+    "phantom_slug",
+    "hull_methods",
+    "hull_outline",
     "radiograph_config",
     "ct_config",
     "run_imaging",
@@ -51,8 +60,10 @@ MODE_LABELS: dict[str, str] = {"radiograph": "radiograph", "ct": "CT slice", "vo
 #: phantoms offered per mode (ppnn/sim/phantoms/*.toml), the mode's own phantoms first: the bar
 #: patterns are radiograph objects, the sensitometry and rod phantoms CT objects
 PHANTOMS_BY_MODE: dict[str, tuple[str, ...]] = {
-    "radiograph": ("resolution_d100", "resolution_d50", "resolution_d150", "ctp404", "ctp404-air", "spiral-rods"),
-    "ct": ("ctp404", "ctp404-air", "spiral-rods", "resolution_d50", "resolution_d100", "resolution_d150"),
+    "radiograph": ("resolution_d100", "resolution_d50", "resolution_d150", "ctp404", "ctp404-air", "spiral-rods",
+                   "forbild-head"),
+    "ct": ("ctp404", "ctp404-air", "spiral-rods", "forbild-head", "resolution_d50", "resolution_d100",
+           "resolution_d150"),
 }
 PHANTOMS_BY_MODE["volume"] = PHANTOMS_BY_MODE["ct"]
 #: every phantom the page offers
@@ -61,6 +72,14 @@ PHANTOMS: tuple[str, ...] = tuple(dict.fromkeys(p for ps in PHANTOMS_BY_MODE.val
 IMAGING_METHODS: tuple[str, ...] = tuple(m for m in ("slp", "csp", "mlp", "ppnn") if m in ESTIMATORS) + (TRUE_PATH,)
 IMAGING_LABELS: dict[str, str] = {"slp": "SLP", "csp": "CSP", "mlp": "MLP", "ppnn": "PPNN", TRUE_PATH: "true path"}
 EXPORT_FORMATS: tuple[str, ...] = ("h5", "mha")
+#: the object's hull offered per mode (:mod:`ppnn.imaging.hull`): carving needs a CT's projections, and the
+#: volume takes none yet (:mod:`ppnn.imaging.volume` refuses it)
+HULL_BY_MODE: dict[str, tuple[str, ...]] = {"radiograph": ("none", "known"), "ct": HULL_MODES, "volume": ("none",)}
+#: beam energy per phantom, MeV (default 200): 200 MeV protons stop in the FORBILD head's 240 mm long axis
+PHANTOM_ENERGY_MeV: dict[str, float] = {"forbild-head": 230.0}
+#: the CT's field (and reconstructed square) spans at least +-this around the axis, mm (the CLI default),
+#: or the phantom's whole x range where that is wider (spiral-rods: 110 mm, forbild-head: 128 mm)
+CT_FIELD_HALF_MM = 80.0
 
 #: CT pixel (detector bin and image pixel) of the page, mm (the CLI default)
 CT_PIXEL_MM = 1.0
@@ -70,27 +89,60 @@ CT_MTF_MATERIAL = "G4_BONE_CORTICAL_ICRP"
 Result = dict[str, Any]
 
 
-def radiograph_config(phantom: str, depth_mm: float, protons: int, seed: int) -> RadiographConfig:
-    """The page's radiograph: 0.5 mm pixels over the phantom's features, the field 10 mm high (y)."""
+def uploaded_label(phantom: str) -> str:
+    """How the page names a phantom: a shipped name as it is, an uploaded DICOM file (a path) as
+    ``uploaded: NAME``."""
+    return f"uploaded: {Path(phantom).name}" if phantom.lower().endswith(".dcm") else phantom
+
+
+def uploaded_phantoms(mode: str, uploads: Iterable[tuple[bool, str]]) -> tuple[str, ...]:
+    """The saved DICOM files among the page's uploads ((ok, path or message) each), once each, in upload
+    order: phantoms of a radiograph or a CT slice (a volume's slices of one y-invariant slice are all alike)."""
+    if mode == "volume":
+        return ()
+    return tuple(dict.fromkeys(p for ok, p in uploads if ok))
+
+
+def phantom_slug(phantom: str) -> str:
+    """A file-name part for a phantom: its name, or ``uploaded-STEM`` for an uploaded DICOM file."""
+    return f"uploaded-{Path(phantom).stem}" if phantom.lower().endswith(".dcm") else phantom
+
+
+def hull_methods(methods: Sequence[str], hull: str) -> tuple[list[str], list[str]]:
+    """(kept, left out) of ``methods`` for hull mode ``hull``: with a hull only the methods that have a path
+    model on a hull segment (:data:`ppnn.imaging.hull.HULL_METHODS`; not the PPNN family)."""
+    if hull == "none":
+        return list(methods), []
+    return [m for m in methods if m in HULL_METHODS], [m for m in methods if m not in HULL_METHODS]
+
+
+def radiograph_config(phantom: str, depth_mm: float, protons: int, seed: int, hull: str = "none") -> RadiographConfig:
+    """The page's radiograph: 0.5 mm pixels over the phantom's features, the field 10 mm high (y);
+    ``hull`` none or known (:class:`~ppnn.imaging.radiograph.RadiographConfig`)."""
     ph = load_phantom(phantom)
     field_x = (-40.0, 70.0) if phantom.startswith("resolution") else tuple(float(v) for v in ph.x_range_mm)
     return RadiographConfig(ph, depth_mm=float(depth_mm), n_protons=int(protons), seed=int(seed),
-                            field_x_mm=field_x, field_y_mm=(-5.0, 5.0))
+                            field_x_mm=field_x, field_y_mm=(-5.0, 5.0), hull=hull,
+                            energy_MeV=PHANTOM_ENERGY_MeV.get(phantom, 200.0))
 
 
-def ct_config(phantom: str, protons: int, angles: int, seed: int) -> CTConfig:
-    """The page's CT: ``angles`` projections over 360 degrees, :data:`CT_PIXEL_MM` pixels."""
-    return CTConfig(load_phantom(phantom), n_protons=int(protons), n_angles=int(angles), seed=int(seed),
-                    pixel_mm=CT_PIXEL_MM)
+def ct_config(phantom: str, protons: int, angles: int, seed: int, hull: str = "none") -> CTConfig:
+    """The page's CT: ``angles`` projections over 360 degrees, :data:`CT_PIXEL_MM` pixels, the field
+    +-:data:`CT_FIELD_HALF_MM` or the phantom's x range; ``hull`` none, known or carve."""
+    ph = load_phantom(phantom)
+    half = max(CT_FIELD_HALF_MM, 0.5 * float(ph.x_range_mm[1] - ph.x_range_mm[0]))
+    return CTConfig(ph, n_protons=int(protons), n_angles=int(angles), seed=int(seed), pixel_mm=CT_PIXEL_MM,
+                    field_half_mm=half, hull=hull, energy_MeV=PHANTOM_ENERGY_MeV.get(phantom, 200.0))
 
 
 def run_imaging(mode: str, phantom: str, methods: Sequence[str], protons: int, depth_mm: float, angles: int,
-                seed: int, progress: Callable[[int, int], None] | None = None) -> Result:
-    """One simulation binned along each of ``methods``: ``{"mode", "phantom", "images": method -> result}``.
+                seed: int, progress: Callable[[int, int], None] | None = None, hull: str = "none") -> Result:
+    """One simulation binned along each of ``methods``: ``{"mode", "phantom", "hull", "images": method -> result}``.
 
     Radiograph: :func:`ppnn.imaging.radiograph.make_radiograph_multi`; CT:
-    :func:`ppnn.imaging.ct.make_ct_multi` (a volume: :func:`ppnn.app.volume_view.run_volume`).  Unknown
-    mode, phantom or method -> :class:`PPNNError`.
+    :func:`ppnn.imaging.ct.make_ct_multi` (a volume: :func:`ppnn.app.volume_view.run_volume`); ``hull``:
+    the configs' ``hull`` (the library refuses a method without a hull model: leave those out first,
+    :func:`hull_methods`).  Unknown mode, phantom or method -> :class:`PPNNError`.
     """
     if mode not in ("radiograph", "ct"):
         raise PPNNError(f"imaging mode: expected radiograph or ct (a volume: volume_view.run_volume), found {mode!r}")
@@ -98,12 +150,31 @@ def run_imaging(mode: str, phantom: str, methods: Sequence[str], protons: int, d
     if not methods:
         raise PPNNError("pick at least one path estimator")
     if mode == "radiograph":
-        cfg = radiograph_config(phantom, depth_mm, protons, seed)
+        cfg = radiograph_config(phantom, depth_mm, protons, seed, hull)
         images: Mapping[str, Any] = make_radiograph_multi(cfg, methods, progress=progress or False)
     else:
-        cfg = ct_config(phantom, protons, angles, seed)
+        cfg = ct_config(phantom, protons, angles, seed, hull)
         images = make_ct_multi(cfg, methods, progress=progress or False)
-    return {"mode": mode, "phantom": phantom, "images": dict(images)}
+    return {"mode": mode, "phantom": phantom, "hull": hull, "images": dict(images)}
+
+
+def hull_outline(result: Result) -> tuple[np.ndarray, np.ndarray] | None:
+    """The hull of a result's images in the images' mm coordinates (x, row), or None without a hull.
+
+    CT (rows z, the object frame of :meth:`ppnn.imaging.hull.Hull.outline_mm`): the closed outline;
+    radiograph (rows y, the beam at angle 0): the hull's shadow, two lines at its smallest and largest x
+    over the image's rows (NaN between them: two pieces)."""
+    meta = next(iter(result["images"].values())).meta
+    if "hull" not in meta:
+        return None
+    pts = Hull.from_json_dict(meta["hull"]).outline_mm()
+    if result["mode"] == "ct":
+        return pts[:, 0], pts[:, 1]
+    _cols, rows, _name, _label = image_axes(result)
+    lo, hi = float(pts[:, 0].min()), float(pts[:, 0].max())
+    half = 0.5 * float(rows[1] - rows[0]) if rows.size > 1 else 0.5
+    r0, r1 = float(rows.min()) - half, float(rows.max()) + half  # the image's edges
+    return np.array([lo, lo, np.nan, hi, hi]), np.array([r0, r1, np.nan, r0, r1])
 
 
 def image_axes(result: Result) -> tuple[np.ndarray, np.ndarray, str, str]:
@@ -134,10 +205,14 @@ def images_view(result: Result, *, difference: bool = False) -> FigureView:
     images, truth = _images(result)
     cols, rows, row_name, label = image_axes(result)
     what = "CT slice (RSP)" if result["mode"] == "ct" else "radiograph (WEPL)"
-    title = (f"{result['phantom']}: {what} minus the truth" if difference else f"{result['phantom']}: {what}")
+    name = uploaded_label(result["phantom"])
+    title = f"{name}: {what} minus the truth" if difference else f"{name}: {what}"
     fig = ai.images_figure(images, cols, rows, truth=truth, difference=difference, title=title,
                            colorbar_title=("Δ " if difference else "") + label)
     fig.update_yaxes(title_text=f"{row_name} (mm)", row=1, col=1)
+    outline = hull_outline(result)
+    if outline is not None:
+        ai.add_outline(fig, *outline, name=f"hull ({result['hull']})")
     shown = {k: v - truth for k, v in images.items()} if difference else {"truth": truth, **images}
     return FigureView(fig, _tidy(shown, cols, rows, row_name))
 

@@ -86,6 +86,7 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "data_sim_physics": "full",
     "data_sim_protons": 20_000,
     "data_sim_seed": 1,
+    "data_sim_thickness_mm": 200.0,
     "data_n_tracks_shown": 5,
     "rmse_show_bands": True,
     "rmse_compare_cuts": False,
@@ -110,6 +111,7 @@ SESSION_DEFAULTS: dict[str, Any] = {
     "imaging_depth_mm": 100.0,
     "imaging_angles": 36,
     "imaging_seed": 1,
+    "imaging_hull": "none",
     # imaging_protons: AppSettings.imaging_protons (PPNN_APP_IMAGING_PROTONS), set by the page
     # (and imaging_vol_protons, the CT volume's, from it)
     "imaging_vol_angles": 36,

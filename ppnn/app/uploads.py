@@ -12,6 +12,7 @@ names the file, the field and what was expected.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -31,7 +32,10 @@ __all__ = [
     "HDF5_SIGNATURE",
     "ROOT_SIGNATURE",
     "UploadError",
+    "MAX_CT_UPLOAD_BYTES",
     "check_upload",
+    "phantom_upload_dir",
+    "ingest_ct_phantom",
     "ingest_gate_root",
     "ingest_model",
     "ingest_trackset",
@@ -47,6 +51,9 @@ ROOT_SIGNATURE = b"root"
 
 _TRACKSET_SUFFIXES = (".h5", ".hdf5")
 _ROOT_SUFFIXES = (".root",)
+_DICOM_SUFFIXES = (".dcm",)
+#: most bytes of an uploaded DICOM CT slice (a 512 x 512 slice of 16 bits is 0.5 MB)
+MAX_CT_UPLOAD_BYTES = 20 * 2**20
 
 
 class UploadError(PPNNError):
@@ -183,6 +190,45 @@ def ingest_trackset(
         return link_unique(tmp, dest_dir, safe_stem(name), ".h5")
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def phantom_upload_dir() -> Path:
+    """Where the Imaging page keeps uploaded DICOM CT slices: a folder of this user's under the
+    system's temporary folder (one sub-folder per file content)."""
+    return Path(tempfile.gettempdir()) / f"ppnn-app-phantoms-{os.getuid()}"
+
+
+def ingest_ct_phantom(name: str, data: bytes, dest_root: Path, *, max_bytes: int = MAX_CT_UPLOAD_BYTES,
+                      validate: Callable[[str], Any] | None = None) -> Path:
+    """Validate an uploaded DICOM CT slice as a phantom and save it; returns the ``.dcm`` path to give
+    :func:`ppnn.sim.voxel_phantom.load_phantom` (the loader of ``--phantom FILE.dcm``).
+
+    The file is written into a hidden folder next to ``dest_root/<sha256[:16]>-<stem>/``, read by
+    ``validate`` (default ``load_phantom``: DICOM, Modality CT, one 2-D slice, PixelSpacing) and the
+    complete folder renamed into place (:func:`ppnn.io.atomic.atomic_dir`); the same content uploaded
+    again returns the saved file.  A wrong name, size or content -> :class:`UploadError` (one line
+    naming the file); nothing is left on disk.
+    """
+    check_upload(name, len(data), allowed_suffixes=_DICOM_SUFFIXES, max_bytes=max_bytes)
+    if validate is None:
+        from ppnn.sim.voxel_phantom import load_phantom as validate  # noqa: PLC0415 - pydicom only when used
+    stem = safe_stem(str(name)[: -len(".dcm")], default="ct-slice")  # check_upload: it ends in .dcm
+    target = Path(dest_root) / f"{hashlib.sha256(data).hexdigest()[:16]}-{stem}"
+    final = target / f"{stem}.dcm"
+    if final.is_file():
+        return final
+    try:
+        with atomic_dir(target) as stage:
+            staged = stage / final.name
+            staged.write_bytes(data)
+            try:
+                validate(str(staged))
+            except PPNNError as exc:
+                raise UploadError(str(exc).replace(str(staged), repr(str(name)))) from None
+    except FileExistsError:  # another session saved the same file meanwhile
+        if not final.is_file():
+            raise UploadError(f"file {name!r}: {target} exists and is not this upload") from None
+    return final
 
 
 def ingest_gate_root(
