@@ -139,11 +139,8 @@ if mode == "volume":
 
 mode, phantom = st.session_state["imaging_run"]
 hull = str(st.session_state["imaging_hull"])
-kept, left_out = imaging_view.hull_methods([m for m in imaging_view.IMAGING_METHODS if m in methods], hull)
-if left_out:
-    st.info(f"Hull {hull}: {', '.join(imaging_view.IMAGING_LABELS[m] for m in left_out)} left out "
-            "(no path model on a hull segment; hull none shows it).")
-args = (mode, phantom, tuple(kept), int(protons), float(depth), int(angles), int(seed), hull)
+args = (mode, phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), int(protons), float(depth),
+        int(angles), int(seed), hull)
 result = None
 slot = st.empty()
 with slot.container():
@@ -156,6 +153,8 @@ if result is None:  # the error stays, the bar goes
     st.stop()
 slot.empty()
 
+if result["left_out"]:
+    st.info("Left out: " + "; ".join(f"{imaging_view.IMAGING_LABELS[m]}: {why}" for m, why in result["left_out"].items()))
 figs = None
 with panels.user_errors("imaging figures"):
     figs = cached.imaging_figures(args, result)

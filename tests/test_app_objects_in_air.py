@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from ppnn.app import imaging_view, settings, uploads
+from ppnn.core.errors import PPNNError
 
 ROOT = Path(__file__).resolve().parents[1]
 APP = str(ROOT / "app.py")
@@ -86,7 +87,7 @@ def test_ct_with_the_known_hull_draws_its_outline_and_leaves_ppnn_out(app_env):
     assert at.radio(key="imaging_hull").options == ["none", "known", "carve"]
     assert "forbild-head" in at.selectbox(key="imaging_phantom").options
     notes = [str(i.value) for i in at.info]
-    assert len(notes) == 1 and notes[0].startswith("Hull known: PPNN left out"), notes
+    assert notes == ["Left out: PPNN: no path model on a hull segment (hull none shows PPNN)"], notes
     fig = _images(at)
     heat = [t for t in fig["data"] if t["type"] == "heatmap"]
     assert [t["name"] for t in heat] == ["truth", "slp"]  # PPNN left out, no exception
@@ -118,6 +119,23 @@ def test_radiograph_offers_no_carving_and_draws_the_hulls_shadow(app_env):
     np.testing.assert_array_equal(x[[0, 1, 3, 4]], [-75.0, -75.0, 75.0, 75.0])  # the body's shadow in x
     np.testing.assert_array_equal(y[[0, 1]], [-5.0, 5.0])  # over the image's 10 mm in y
     assert not at.info  # SLP has a hull model: nothing left out
+
+
+def test_methods_the_library_cannot_build_for_a_phantom_are_left_out_in_one_line():
+    """spiral-rods is 220 mm deep: the 200 MeV MLP (fitted over 200 mm) and the shipped PPNNs (201 planes)
+    do not fit it; the radiograph is made along the others, the reasons are the library's own."""
+    from ppnn.imaging.path_models import path_model
+
+    cfg = imaging_view.radiograph_config("spiral-rods", 100.0, 600, 2)
+    paths, left_out = imaging_view.method_paths(cfg, ["slp", "mlp", "ppnn", "true"])
+    assert list(paths) == ["slp"] and list(left_out) == ["mlp", "ppnn"]
+    with pytest.raises(Exception) as exc:
+        path_model("mlp", cfg.simulation().z_mm, energy_MeV=200.0, thickness_mm=220.0, physics="full")
+    assert left_out["mlp"] == str(exc.value) and "fitted over depths 0-200 mm" in left_out["mlp"]
+    result = imaging_view.run_imaging("radiograph", "spiral-rods", ["slp", "mlp", "true"], 600, 100.0, 2, 2)
+    assert list(result["images"]) == ["slp", "true"] and list(result["left_out"]) == ["mlp"]
+    with pytest.raises(PPNNError, match="no chosen path estimator works here: MLP: "):
+        imaging_view.run_imaging("radiograph", "spiral-rods", ["mlp"], 600, 100.0, 2, 2)
 
 
 def test_a_phantom_not_in_air_with_a_hull_is_one_error_line(app_env):

@@ -22,7 +22,7 @@ from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, write_ct
 from ppnn.imaging.fom import ct_radial_esf, radiograph_edge_esf, write_mha
 from ppnn.imaging.hull import HULL_METHODS, HULL_MODES, Hull
-from ppnn.imaging.path_models import TRUE_PATH
+from ppnn.imaging.path_models import TRUE_PATH, PathModel, path_model
 from ppnn.imaging.radiograph import Radiograph, RadiographConfig, make_radiograph_multi, write_radiograph
 from ppnn.reco.registry import ESTIMATORS
 from ppnn.sim.voxel_phantom import Box, Cylinder, VoxelPhantom, load_phantom
@@ -41,7 +41,7 @@ __all__ = [
     "uploaded_label",
     "uploaded_phantoms",
     "phantom_slug",
-    "hull_methods",
+    "method_paths",
     "hull_outline",
     "radiograph_config",
     "ct_config",
@@ -108,12 +108,29 @@ def phantom_slug(phantom: str) -> str:
     return f"uploaded-{Path(phantom).stem}" if phantom.lower().endswith(".dcm") else phantom
 
 
-def hull_methods(methods: Sequence[str], hull: str) -> tuple[list[str], list[str]]:
-    """(kept, left out) of ``methods`` for hull mode ``hull``: with a hull only the methods that have a path
-    model on a hull segment (:data:`ppnn.imaging.hull.HULL_METHODS`; not the PPNN family)."""
-    if hull == "none":
-        return list(methods), []
-    return [m for m in methods if m in HULL_METHODS], [m for m in methods if m not in HULL_METHODS]
+def method_paths(cfg: RadiographConfig | CTConfig, methods: Sequence[str]) -> tuple[dict[str, PathModel], dict[str, str]]:
+    """(method -> its :class:`~ppnn.imaging.path_models.PathModel`, method -> why it is left out) for ``cfg``.
+
+    The path models are those the library builds for ``cfg`` (``path_model`` on the CT's planes of
+    ``plane_mm`` over the phantom, or the radiograph's simulation planes), to pass as ``paths=``.  Left out,
+    with a one-line reason: with a hull, a method without a path model on a hull segment (the PPNN
+    family, :data:`ppnn.imaging.hull.HULL_METHODS`); any method whose path model the library refuses for
+    this geometry (an MLP fitted over 200 mm for the 220 mm spiral-rods, no shipped PPNN for its planes).
+    The true path needs none (the library's own)."""
+    L = cfg.phantom.thickness_mm
+    z = (np.linspace(0.0, L, int(round(L / cfg.plane_mm)) + 1) if isinstance(cfg, CTConfig)
+         else cfg.simulation().z_mm)
+    paths, left_out = {}, {}
+    for m in methods:
+        if cfg.hull != "none" and m not in HULL_METHODS:
+            left_out[m] = f"no path model on a hull segment (hull none shows {IMAGING_LABELS.get(m, m)})"
+        elif m != TRUE_PATH:
+            try:
+                paths[m] = path_model(m, z, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
+                                      model=cfg.model, scanner=cfg.scanner)
+            except PPNNError as exc:
+                left_out[m] = str(exc)
+    return paths, left_out
 
 
 def radiograph_config(phantom: str, depth_mm: float, protons: int, seed: int, hull: str = "none") -> RadiographConfig:
@@ -137,25 +154,30 @@ def ct_config(phantom: str, protons: int, angles: int, seed: int, hull: str = "n
 
 def run_imaging(mode: str, phantom: str, methods: Sequence[str], protons: int, depth_mm: float, angles: int,
                 seed: int, progress: Callable[[int, int], None] | None = None, hull: str = "none") -> Result:
-    """One simulation binned along each of ``methods``: ``{"mode", "phantom", "hull", "images": method -> result}``.
+    """One simulation binned along each of ``methods``: ``{"mode", "phantom", "hull", "images": method ->
+    result, "left_out": method -> reason}``.
 
     Radiograph: :func:`ppnn.imaging.radiograph.make_radiograph_multi`; CT:
     :func:`ppnn.imaging.ct.make_ct_multi` (a volume: :func:`ppnn.app.volume_view.run_volume`); ``hull``:
-    the configs' ``hull`` (the library refuses a method without a hull model: leave those out first,
-    :func:`hull_methods`).  Unknown mode, phantom or method -> :class:`PPNNError`.
+    the configs' ``hull``.  The methods the library cannot run here are left out with their reason
+    (:func:`method_paths`).  Unknown mode or phantom, a phantom not in air with a hull, or no method
+    left -> :class:`PPNNError`.
     """
     if mode not in ("radiograph", "ct"):
         raise PPNNError(f"imaging mode: expected radiograph or ct (a volume: volume_view.run_volume), found {mode!r}")
     methods = [m for m in IMAGING_METHODS if m in methods]
     if not methods:
         raise PPNNError("pick at least one path estimator")
-    if mode == "radiograph":
-        cfg = radiograph_config(phantom, depth_mm, protons, seed, hull)
-        images: Mapping[str, Any] = make_radiograph_multi(cfg, methods, progress=progress or False)
-    else:
-        cfg = ct_config(phantom, protons, angles, seed, hull)
-        images = make_ct_multi(cfg, methods, progress=progress or False)
-    return {"mode": mode, "phantom": phantom, "hull": hull, "images": dict(images)}
+    cfg = (radiograph_config(phantom, depth_mm, protons, seed, hull) if mode == "radiograph"
+           else ct_config(phantom, protons, angles, seed, hull))
+    paths, left_out = method_paths(cfg, methods)
+    run = [m for m in methods if m not in left_out]
+    if not run:
+        raise PPNNError("no chosen path estimator works here: " + "; ".join(
+            f"{IMAGING_LABELS.get(m, m)}: {why}" for m, why in left_out.items()))
+    make = make_radiograph_multi if mode == "radiograph" else make_ct_multi
+    images: Mapping[str, Any] = make(cfg, run, progress=progress or False, paths=paths)
+    return {"mode": mode, "phantom": phantom, "hull": hull, "images": dict(images), "left_out": left_out}
 
 
 def hull_outline(result: Result) -> tuple[np.ndarray, np.ndarray] | None:
