@@ -32,7 +32,7 @@ from urllib.parse import urlparse
 
 import pytest
 from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
-from appenv import prepare_app_env
+from appenv import prepare_app_env, write_ct_dicom
 
 from ppnn.app import discovery
 from ppnn.app.settings import AppSettings
@@ -96,7 +96,9 @@ def app_env(app_root) -> dict[str, str]:
               "methods": {"mlp": {"min_s": 0.1, "median_s": 0.11, "max_s": 0.12},
                           "ppnn": {"min_s": 0.15, "median_s": 0.16, "max_s": 0.2}}}
     (app_root / "bench" / "older.json").write_text(json.dumps(second))
-    return env
+    # the server's temporary folder (uploaded DICOM phantoms are kept there): inside the test's folder
+    (app_root / "tmp").mkdir(exist_ok=True)
+    return env | {"TMPDIR": str(app_root / "tmp")}
 
 
 @pytest.fixture(scope="session")
@@ -500,6 +502,13 @@ def test_data_page(ui, app_env, tmp_path):
     name = "sim-water250MeV-em-n600-s5.h5"
     assert (settings_dir / name).is_file()
     assert name in ui.page.locator("[data-testid='stAlertContentSuccess']").first.inner_text()
+    ui.number("data_sim_thickness_mm", 100, submit=False)  # water of another thickness
+    ui.submit("data_sim_form", "Simulate")
+    thin = "sim-water100mm-250MeV-em-n600-s5.h5"
+    assert thin in ui.page.locator("[data-testid='stAlertContentSuccess']").first.inner_text()
+    ui.tab("Summary")
+    assert "100 mm" in ui.page.locator("[data-testid='stMetric']").filter(has_text="Thickness").inner_text()
+    ui.tab("Simulate")
 
     ui.tab("Upload")
     ui.number("data_upload_gate_energy", 230)
@@ -669,9 +678,10 @@ def test_execution_time_page(ui):
     ui.assert_all_touched()
 
 
-def test_imaging_page(ui):
+def test_imaging_page(ui, tmp_path):
     """Imaging: a radiograph at the small default (PPNN_APP_IMAGING_PROTONS), the profile line,
-    every figure download, HDF5 and MetaImage; then a tiny CT slice of the CTP404 with its RSP table."""
+    every figure download, HDF5 and MetaImage; then a tiny CT slice of the CTP404 with its RSP table;
+    a DICOM CT slice uploaded and imaged with its known hull (the outline drawn); a CT volume."""
     ui.goto("Imaging")
     before = ui.traces()
     ui.slider("imaging_profile_mm", 3)
@@ -696,6 +706,21 @@ def test_imaging_page(ui):
     assert "csp" in names and "true" not in names, names
     ui.download_all()
     assert ui.download("imaging_dl_h5").startswith(b"\x89HDF\r\n\x1a\n")
+    # a DICOM CT slice as a phantom: uploaded, picked, its CT with the known hull (PPNN left out in one line)
+    ui.expander("Upload a DICOM CT slice")
+    ui.upload("imaging_upload", write_ct_dicom(tmp_path / "disc.dcm"))
+    ok = ui.page.locator("[data-testid='stAlertContentSuccess']").filter(has_text="Offered as phantom")
+    assert "uploaded: disc.dcm" in ok.inner_text()
+    assert ui.value("imaging_phantom") == "uploaded: disc.dcm"
+    ui.radio("imaging_hull", "known")
+    ui.submit("imaging_form", "Compute")
+    ui.page.wait_for_function("JSON.stringify(Array.from(document.querySelectorAll('div.stPlotlyChart "
+                              ".js-plotly-plot')).map(g => (g.data || []).map(t => t.name))).includes('hull (known)')",
+                              timeout=240_000)
+    ui.settle()
+    assert "PPNN: no path model on a hull segment" in ui.page.locator(
+        "[data-testid='stAlertContentInfo']").first.inner_text()
+    ui.download_all()  # the figures with the hull's outline export too
     ui.assert_all_touched()
     # a tiny CT volume: nothing is computed until Compute; then each cursor slider moves its plane
     ui.radio("imaging_mode", "CT volume")
