@@ -161,43 +161,54 @@ def dose_study_summary(series: Sequence[dict], *, target_noise_percent: float = 
             "rows": rows}
 
 
-def _fmt_change(row: dict) -> str:
-    c = row["dose_change_percent"]
-    m, (lo, hi) = c["mean"], c["ci95"]
-    word = "less" if m < 0 else "more"
-    return f"{abs(m):.0f} % {word} dose (95 % CI {-hi:+.0f} to {-lo:+.0f} % saved)"
+def _fmt_ci(d: dict, unit: str = " %", nd: int = 1) -> str:
+    m, (lo, hi) = d["mean"], d["ci95"]
+    if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)):
+        return f"{m:+.{nd}f}{unit}"
+    return f"{m:+.{nd}f}{unit} [{lo:+.{nd}f}, {hi:+.{nd}f}]"
 
 
 def answer_sentence(summary: dict) -> str:
-    """The study's answer in words, from :func:`dose_study_summary` (best realistic policy per estimator)."""
+    """The study's answer in words, from :func:`dose_study_summary`: per estimator its dose change against
+    the reference with the reference's policy and with its own best realistic policy, then the bound (the
+    true path) and whether any realistic estimator x policy saves 20 % with a CI that excludes 0."""
     rows = summary["rows"]
-    ref = f"the MLP with {summary['reference'][1]} cuts"
-    target = (f"RSP noise {summary['target_noise_percent']:g} % at MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm")
-    ref_row = next((r for r in rows if (r["method"], r["policy"]) == tuple(summary["reference"])), None)
+    ref_m, ref_p = summary["reference"]
+    ref = f"the MLP with {ref_p} cuts"
+    target = f"RSP noise {summary['target_noise_percent']:g} % at MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm"
+    ref_row = next((r for r in rows if (r["method"], r["policy"]) == (ref_m, ref_p)), None)
     if ref_row is None or not ref_row["reachable"]:
         return (f"{ref[0].upper()}{ref[1:]} does not reach MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm in these "
                 "images (pixels too coarse or paths too blurred), so no dose can be compared at that resolution.")
-    parts = []
-    for m in dict.fromkeys(r["method"] for r in rows if r["method"] not in ("mlp", "true")):
-        cand = [r for r in rows if r["method"] == m and r["realistic"] and r["reachable"]]
-        if not cand:
-            parts.append(f"{m} reaches MTF10 {summary['target_mtf10_lp_cm']:g} lp/cm with no policy")
-            continue
-        best = min(cand, key=lambda r: r["dose_needed_mGy"]["mean"])
-        parts.append(f"{m} with policy {best['policy']} needs {_fmt_change(best)}")
+    d = ref_row["dose_needed_mGy"]
+    text = (f"For the same {target}, {ref} needs {d['mean']:.2f} mGy" + (
+        f" [{d['ci95'][0]:.2f}, {d['ci95'][1]:.2f}]" if d["ci95"][0] is not None else "") + "; against it (dose change, "
+        "mean [95 % CI] over the seeds, paired)")
+    same, best = [], []
+    for m in dict.fromkeys(r["method"] for r in rows if r["method"] not in (ref_m, "true")):
+        own = [r for r in rows if r["method"] == m and r["realistic"] and r["reachable"]]
+        same += [f"{m} {_fmt_ci(r['dose_change_percent'])}" for r in own if r["policy"] == ref_p]
+        if own:
+            b = min(own, key=lambda r: r["dose_needed_mGy"]["mean"])
+            best.append(f"{m} x {b['policy']} {_fmt_ci(b['dose_change_percent'])}")
+    mlp_best = [r for r in rows if r["method"] == ref_m and r["realistic"] and r["reachable"] and r["policy"] != ref_p]
+    if mlp_best:
+        b = min(mlp_best, key=lambda r: r["dose_needed_mGy"]["mean"])
+        best.append(f"{ref_m} x {b['policy']} {_fmt_ci(b['dose_change_percent'])}")
+    text += (f": with the same cuts {', '.join(same)}" if same else "") + (
+        f"; with each path's least-dose policy {', '.join(best)}" if best else "") + "."
     bound = [r for r in rows if r["method"] == "true" and r["reachable"]]
-    text = (f"For the same {target}, " + "; ".join(parts) + f" than {ref}." if parts else
-            f"For the same {target}, no estimator but {ref} was measured.")
     if bound:
         b = min(bound, key=lambda r: r["dose_needed_mGy"]["mean"])
-        text += f" The bound, the true path with policy {b['policy']}, needs {_fmt_change(b)}."
-    moon = [r for r in rows if r["realistic"] and r["dose_change_percent"]["ci95"][1] <= -20.0]
-    text += (" Some realistic estimator x policy saves at least 20 % with a CI that excludes 0: "
+        text += f" The bound, the true path with policy {b['policy']}: {_fmt_ci(b['dose_change_percent'])}."
+    moon = [r for r in rows if r["realistic"] and r["dose_change_percent"]["ci95"][1] is not None
+            and r["dose_change_percent"]["ci95"][1] <= -20.0]
+    text += (" Realistic estimator x policy saving at least 20 % with a CI that excludes 0: "
              + ", ".join(f"{r['method']} x {r['policy']}" for r in moon) + "." if moon else
              " No realistic estimator x policy saves 20 % with a CI that excludes 0.")
     if any(r["extrapolated"] for r in rows):
         text += (" Needed doses beyond the simulated counts are extrapolated from the highest count along the "
-                 "counting law (noise ~ dose^-1/2).")
+                 "counting law (noise ~ dose^-1/2; the noise-dose slopes measured there are listed).")
     return text
 
 
