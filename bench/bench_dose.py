@@ -2,6 +2,8 @@
 
     .venv/bin/python bench/bench_dose.py                      # 4e6 protons per seed, seeds 101 102 103
     .venv/bin/python bench/bench_dose.py --summarize          # recompute the summary of the results file
+    .venv/bin/python bench/bench_dose.py --phantom ctp404-air --hull known --protons 2000000 \
+        --methods slp csp mlp true --policies sigma-3 none oracle --out bench/results/dose_ctp404-air.json
 
 One simulated CT scan per seed (CTP404 in its water box, 200 MeV, full physics, ideal scanner,
 0.5 mm pixels, 180 projections), reconstructed from nested random subsets of its protons (from
@@ -39,7 +41,7 @@ def _extend(a: argparse.Namespace, series: list[dict], seed: int) -> None:
         print(f"seed {seed}: in {a.out}, skipped", flush=True)
         return
     s = run_dose_series(a.phantom, seed=seed, n_protons=a.protons, n_angles=a.angles, pixel_mm=a.pixel_mm,
-                        methods=old["methods"], policies=missing, levels=a.levels,
+                        methods=old["methods"], policies=missing, levels=a.levels, hull=a.hull,
                         progress=lambda k, n: print(f"seed {seed} (+{','.join(missing)}): {k}/{n}", end="\r",
                                                     flush=True))
     if s["dose_mean_mGy"] != old["dose_mean_mGy"] or s["counts"] != old["counts"]:
@@ -54,6 +56,7 @@ def _extend(a: argparse.Namespace, series: list[dict], seed: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--phantom", default="ctp404")
+    ap.add_argument("--hull", default="none", help="none | known | carve (objects in air)")
     ap.add_argument("--protons", type=int, default=4_000_000)
     ap.add_argument("--angles", type=int, default=180)
     ap.add_argument("--pixel-mm", type=float, default=0.5)
@@ -73,13 +76,15 @@ def main() -> None:
                 _extend(a, series, seed)
                 continue
             s = run_dose_series(a.phantom, seed=seed, n_protons=a.protons, n_angles=a.angles, pixel_mm=a.pixel_mm,
-                                methods=a.methods, policies=a.policies, levels=a.levels,
+                                methods=a.methods, policies=a.policies, levels=a.levels, hull=a.hull,
                                 progress=lambda k, n: print(f"seed {seed}: {k}/{n}", end="\r", flush=True))
             series.append(s)
             print(f"seed {seed}: {s['wall_time_s']:.0f} s, full-scan dose {s['dose_mean_mGy']:.4f} mGy", flush=True)
             write_dose_results(a.out, dose_results(series, load_average=os.getloadavg()))
     if not series:
         sys.exit(f"bench_dose: no series in {a.out}")
+    for s in series:  # the series of runs made before the hull was recorded in them: this run's --hull
+        s.setdefault("hull", a.hull)
     res = dose_results(series, load_average=os.getloadavg())
     write_dose_results(a.out, res)
     print(res["answer"])

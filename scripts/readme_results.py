@@ -19,7 +19,7 @@ __all__ = ["QUALITY_FILE", "VALIDATION_FILE", "REPRODUCTION_FILE", "RESULT_SECTI
            "section_validation", "section_reproduction", "section_headline", "section_dist", "section_scanner",
            "section_gate_import", "section_imaging_ct", "section_imaging_ct_seeds", "section_imaging_scanner",
            "section_voxel", "section_dose", "section_dose_answer",
-           "section_dose_headline"]
+           "section_dose_headline", "section_dose_air", "section_dose_air_answer"]
 
 # ---------------------------------------------------------------- quality
 QUALITY_FILE = "docs/quality.json"
@@ -252,9 +252,22 @@ def _ci_or_dash(d: dict, nd: int = 2) -> str:
     return fmt_mean_ci(d, nd)
 
 
-def section_dose(root: Path) -> str:
+DOSE_AIR_FILE = "bench/results/dose_ctp404-air.json"
+
+
+def section_dose_air(root: Path) -> str:
+    """The equal-dose benchmark of the CTP404 module in air (the paths on its known hull)."""
+    return section_dose(root, DOSE_AIR_FILE)
+
+
+def section_dose_air_answer(root: Path) -> str:
+    """The answer sentence of the CTP404 module in air."""
+    return load_result(root, DOSE_AIR_FILE)["answer"] + "\n"
+
+
+def section_dose(root: Path, rel: str = DOSE_FILE) -> str:
     """The equal-dose benchmark's headline table, from ``bench/results/dose.json`` (``bench/bench_dose.py``)."""
-    d = load_result(root, DOSE_FILE)
+    d = load_result(root, rel)
     s, first = d["summary"], d["series"][0]
     rows = []
     for r in s["rows"]:
@@ -263,7 +276,8 @@ def section_dose(root: Path) -> str:
                      _ci_or_dash(r["mtf10_lp_cm"]), _ci_or_dash(r["smoothing_mm"]), _ci_or_dash(r["kept_fraction"], 3),
                      _ci_or_dash(r["mean_abs_rsp_error_percent"]), _ci_or_dash(r["noise_exponent"]), flag])
     counts = ", ".join(fmt_int(c) for c in first["counts"])
-    return (f"`{DOSE_FILE}`: phantom {first['phantom']}, {first['energy_MeV']:g} MeV, {first['physics']} physics, "
+    hull = (first.get("config") or {}).get("hull") or first.get("hull")
+    return (f"`{rel}`: phantom {first['phantom']}{'' if not hull or hull == 'none' else f' (paths on its {hull} hull)'}, {first['energy_MeV']:g} MeV, {first['physics']} physics, "
             f"{first['angles']} angles, {first['pixel_mm']:g} mm pixels; one scan of {fmt_int(first['protons'])} protons "
             f"per seed (seeds {', '.join(str(x['seed']) for x in d['series'])}; full-scan mean dose "
             f"{first['dose_mean_mGy']:.3f} mGy), images from nested random subsets of {counts} protons. Needed dose: "
@@ -314,4 +328,6 @@ RESULT_SECTIONS: dict[str, Callable[[Path], str]] = {
     "dose": section_dose,
     "dose-answer": section_dose_answer,
     "dose-headline": section_dose_headline,
+    "dose-air": section_dose_air,
+    "dose-air-answer": section_dose_air_answer,
 }

@@ -155,7 +155,8 @@ def test_summary_matches_the_analytic_dose_ratio() -> None:
     assert rows["true"]["reachable"] is False  # its 0.8 mm blur is below 5 lp/cm at any dose
     assert rows["mlp"]["dose_change_percent"]["mean"] == pytest.approx(0.0, abs=1e-9)
     text = answer_sentence(summ)
-    assert f"with the same cuts ppnn {expect:+.1f} %" in text and "No realistic estimator" in text
+    assert f"with the same cuts ppnn {expect:+.1f} %" in text
+    assert f"ppnn x sigma-3, {-expect:.1f} % less dose" in text
 
 
 def test_config_refuses_bad_counts_and_policies() -> None:

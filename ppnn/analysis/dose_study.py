@@ -35,7 +35,7 @@ from ppnn import __version__
 from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.ct import CTConfig
-from ppnn.imaging.dose_series import DoseSeriesConfig, default_counts, make_dose_series
+from ppnn.imaging.dose_series import DoseSeriesConfig, default_counts, densest_insert, make_dose_series
 from ppnn.imaging.fom import gaussian_mtf10_lp_cm, mean_ci, sigma_for_mtf10_mm
 from ppnn.io.atomic import write_text_atomic
 
@@ -54,14 +54,18 @@ REALISTIC_POLICIES = ("none", "sigma-1", "sigma-2", "sigma-3", "inverse-variance
 
 def run_dose_series(phantom: str, *, seed: int, n_protons: int, n_angles: int, pixel_mm: float,
                     methods: Sequence[str], policies: Sequence[str], levels: int = 5, energy_MeV: float = 200.0,
-                    physics: str = "full", progress: Callable[[int, int], None] | None = None) -> dict:
+                    physics: str = "full", hull: str = "none", edge_material: str | None = None,
+                    progress: Callable[[int, int], None] | None = None) -> dict:
     """One seed's fluence series of ``phantom`` (counts log-spaced from 1e5 to ``n_protons``); JSON-able.
+    ``hull``: as ``CTConfig.hull``; ``edge_material``: the insert whose edge gives the resolution (default
+    cortical bone, else the densest insert of the phantom).
 
     Raises :class:`~ppnn.core.errors.PhysicsConfigError` for bad settings (one line)."""
     ct = CTConfig(phantom=phantom, n_protons=n_protons, n_angles=n_angles, seed=seed, pixel_mm=pixel_mm,
-                  energy_MeV=energy_MeV, physics=physics)
+                  energy_MeV=energy_MeV, physics=physics, hull=hull)
     cfg = DoseSeriesConfig(ct, methods=tuple(methods), policies=tuple(policies),
-                           counts=default_counts(n_protons, levels=levels))
+                           counts=default_counts(n_protons, levels=levels),
+                           edge_material=edge_material or densest_insert(ct.phantom))
     return to_jsonable(make_dose_series(cfg, progress=progress))
 
 
@@ -201,11 +205,16 @@ def answer_sentence(summary: dict) -> str:
     if bound:
         b = min(bound, key=lambda r: r["dose_needed_mGy"]["mean"])
         text += f" The bound, the true path with policy {b['policy']}: {_fmt_ci(b['dose_change_percent'])}."
-    moon = [r for r in rows if r["realistic"] and r["dose_change_percent"]["ci95"][1] is not None
-            and r["dose_change_percent"]["ci95"][1] <= -20.0]
-    text += (" Realistic estimator x policy saving at least 20 % with a CI that excludes 0: "
-             + ", ".join(f"{r['method']} x {r['policy']}" for r in moon) + "." if moon else
-             " No realistic estimator x policy saves 20 % with a CI that excludes 0.")
+    sure = [r for r in rows if r["realistic"] and r["dose_change_percent"]["ci95"][1] is not None
+            and r["dose_change_percent"]["ci95"][1] < 0.0]  # a saving whose CI excludes 0
+    if sure:
+        b = min(sure, key=lambda r: r["dose_change_percent"]["mean"])
+        saved = -b["dose_change_percent"]["mean"]
+        text += (f" The largest saving of a realistic estimator x policy whose CI excludes 0: {b['method']} x "
+                 f"{b['policy']}, {saved:.1f} % less dose; "
+                 + ("it reaches the 20 % goal." if saved >= 20.0 else f"{20.0 - saved:.1f} points short of 20 %."))
+    else:
+        text += " No realistic estimator x policy saves dose with a CI that excludes 0."
     if any(r["extrapolated"] for r in rows):
         text += (" Needed doses beyond the simulated counts are extrapolated from the highest count along the "
                  "counting law (noise ~ dose^-1/2; the noise-dose slopes measured there are listed).")

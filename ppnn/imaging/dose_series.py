@@ -17,6 +17,7 @@ Figures per image (:class:`SeriesPoint`):
 * the erf-fit blur of a round insert's edge (:func:`~ppnn.imaging.fom.insert_edge_sigma_mm`), also
   at every smoothing width (NaN where the fit fails on a very noisy image);
 * mean |RSP error| over the inserts (unsmoothed);
+* with ``CTConfig.hull`` known or carve, each path on the object's hull (:mod:`ppnn.imaging.hull`);
 * policies with a prior (``prior-likelihood``): a second pass over the same scan (same seeds: the
   same protons), each count cut against the first pass's ``sigma-3`` image of the same method and count
   (a scan at that fluence has only its own first image);
@@ -39,20 +40,36 @@ from scipy import ndimage
 from ppnn.core.errors import PhysicsConfigError, PPNNError
 from ppnn.imaging.ct import CTConfig
 from ppnn.imaging.distance_driven import bin_along_paths, dd_backproject, mean_projection, ramp_filter
+from ppnn.imaging.hull import hull_paths_for
 from ppnn.imaging.fom import (insert_edge_sigma_mm, insert_rsp_table, mean_abs_rsp_error_percent,
                               roi_noise_percent)
 from ppnn.imaging.path_models import TRUE_PATH, block_inputs, imaging_methods, path_model
 from ppnn.imaging.policies import policy_info
 from ppnn.imaging.prior import wepl_through_image
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
+from ppnn.physics.materials import get_material
 from ppnn.sim.dose import DoseTally, slice_dose
 from ppnn.sim.scanner import entry_energy_MeV
 from ppnn.sim.voxel_transport import iterate_voxel, voxel_tables
 
-__all__ = ["SMOOTHING_MM", "DoseSeriesConfig", "SeriesPoint", "default_counts", "make_dose_series"]
+__all__ = ["SMOOTHING_MM", "EDGE_MATERIAL", "DoseSeriesConfig", "SeriesPoint", "default_counts", "densest_insert",
+           "make_dose_series"]
 
 #: default Gaussian post-smoothing widths (sigma, mm): 0 to 1.2 mm in 0.05 mm steps
 SMOOTHING_MM: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(25))
+
+
+#: the insert whose edge gives the resolution by default (CTP404 in its water box)
+EDGE_MATERIAL = "G4_BONE_CORTICAL_ICRP"
+
+
+def densest_insert(phantom) -> str:
+    """The edge material of a phantom: cortical bone when it has such an insert, else its densest insert's
+    material (the sharpest edge: Teflon in the CTP404 module in air); PPNNError without inserts."""
+    mats = [p.material for p in phantom.labelled("insert:")]
+    if not mats:
+        raise PPNNError(f"phantom {phantom.name} has no insert (the dose study needs an insert edge)")
+    return EDGE_MATERIAL if EDGE_MATERIAL in mats else max(mats, key=lambda m: get_material(m).density_g_cm3)
 
 
 def default_counts(n_protons: int, smallest: int = 100_000, levels: int = 5) -> tuple[int, ...]:
@@ -95,7 +112,7 @@ class DoseSeriesConfig:
     subset_seed: int | None = None
     smoothing_mm: tuple[float, ...] = SMOOTHING_MM
     noise_roi_mm: float = 30.0
-    edge_material: str = "G4_BONE_CORTICAL_ICRP"
+    edge_material: str = EDGE_MATERIAL
 
     def __post_init__(self) -> None:
         known = imaging_methods()
@@ -178,7 +195,9 @@ def _bin_block(rows: dict, u: np.ndarray, paths: dict, chans: dict, cfg: DoseSer
         if not pols:
             continue
         var = None
-        if any(policy_info(p).needs_variance for p in pols):
+        if geo.get("hull_paths") is not None:
+            xs = geo["hull_paths"][method].positions(rows, geo["angle"])[0]
+        elif any(policy_info(p).needs_variance for p in pols):
             xs, var = pm.positions_and_variance(rows, "x")
         else:
             xs = pm.positions(rows, "x")
@@ -219,6 +238,8 @@ def _scan(cfg: DoseSeriesConfig, policies: list[str], priors: dict | None,
              for n in cfg.counts if paths[m][0].predicts_sigma or not policy_info(p).needs_variance}  # fmt: skip
     mc_planes = TRUE_PATH in cfg.methods
     tables = voxel_tables(ct.simulation(0, mc_planes=mc_planes))
+    if ct.hull != "none":  # straight lines in air, each path between the hull points (ppnn.imaging.hull)
+        geo["hull_paths"] = hull_paths_for(ct, {m: pm for m, (pm, _d) in paths.items()}, tables, mc_planes)
     dose = DoseTally(tables.grid)
     for k in range(ct.n_angles):
         rng = np.random.default_rng([cfg.seed, k])
@@ -298,7 +319,7 @@ def make_dose_series(cfg: DoseSeriesConfig, *, progress: Callable[[int, int], No
             images[key[0], key[1]] = pt.images["rsp"]
         points.append({k: v for k, v in pt.__dict__.items() if k != "images"})
     out = {"seed": ct.seed, "subset_seed": cfg.seed, "protons": ct.n_protons, "angles": ct.n_angles,
-           "pixel_mm": du, "phantom": ct.phantom.name, "energy_MeV": ct.energy_MeV, "physics": ct.physics,
+           "pixel_mm": du, "phantom": ct.phantom.name, "energy_MeV": ct.energy_MeV, "physics": ct.physics, "hull": ct.hull,
            "scanner": None if ct.scanner is None else ct.scanner.name, "methods": list(cfg.methods),
            "policies": list(cfg.policies), "counts": list(cfg.counts), "smoothing_mm": list(cfg.smoothing_mm),
            "noise_roi_mm": cfg.noise_roi_mm, "edge_material": cfg.edge_material, "protons_exited": geo["n_exited"],
