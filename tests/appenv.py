@@ -20,7 +20,7 @@ from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 from ppnn.nn.training import TrainConfig, train_to_dir
 from ppnn.sim.datasets import DEFAULT_DATASETS, ensure_dataset
 
-__all__ = ["prepare_app_env", "write_ct_dicom"]
+__all__ = ["prepare_app_env", "write_ct_dicom", "run_page", "assert_clean"]
 
 
 def write_ct_dicom(path: Path, *, n: int = 32, pixel_mm: float = 2.0, radius_mm: float = 20.0,
@@ -114,3 +114,22 @@ def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,
     }
     (s.bench_dir / "timing.json").write_text(json.dumps(result, indent=1))
     return env
+
+
+def run_page(page: str, state: dict | None = None):
+    """The real app under Streamlit's AppTest on ``page`` (a path under ``pages/``), with the session
+    state ``state`` set first and no data set chosen; the run AppTest."""
+    from streamlit.testing.v1 import AppTest
+
+    at = AppTest.from_file(str(Path(__file__).resolve().parents[1] / "app.py"), default_timeout=240)
+    at.session_state["g_dataset"] = None
+    for k, v in (state or {}).items():
+        at.session_state[k] = v
+    at.switch_page(page).run()
+    return at
+
+
+def assert_clean(at) -> None:
+    """No exception box and no error message on the page."""
+    assert not at.exception, [e.value for e in at.exception]
+    assert not at.error, [e.value for e in at.error]

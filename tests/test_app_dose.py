@@ -10,12 +10,13 @@ from pathlib import Path
 import pytest
 from dosefix import results
 
+from appenv import assert_clean, run_page
+
 from ppnn.analysis.dose_study import SHIPPED_DOSE_RESULTS, write_dose_results
 from ppnn.app import dose_view, settings, state
 from ppnn.core.errors import PPNNError
 
 ROOT = Path(__file__).resolve().parents[1]
-APP = str(ROOT / "app.py")
 PAGE = "pages/15_Dose.py"
 
 
@@ -36,21 +37,6 @@ def app_env(tmp_path_factory, dose_file):
     yield settings.AppSettings.from_env()
     mp.undo()
 
-
-def _run(state_: dict | None = None):
-    from streamlit.testing.v1 import AppTest
-
-    at = AppTest.from_file(APP, default_timeout=240)
-    at.session_state["g_dataset"] = None
-    for k, v in (state_ or {}).items():
-        at.session_state[k] = v
-    at.switch_page(PAGE).run()
-    return at
-
-
-def _clean(at) -> None:
-    assert not at.exception, [e.value for e in at.exception]
-    assert not at.error, [e.value for e in at.error]
 
 
 def test_registered_and_settings(tmp_path):
@@ -81,8 +67,8 @@ def test_range_options_cover_every_dose():
 
 def test_page_without_results_offers_a_new_run(app_env, dose_file):
     dose_file.unlink(missing_ok=True)
-    at = _run()
-    _clean(at)
+    at = run_page(PAGE)
+    assert_clean(at)
     assert any("No benchmark results at" in i.value for i in at.info)
     assert not at.get("plotly_chart")
     assert at.get("form") or any(b.proto.label == "Run" for b in at.button)
@@ -91,8 +77,8 @@ def test_page_without_results_offers_a_new_run(app_env, dose_file):
 def test_page_shows_the_files_numbers_and_filters(app_env, dose_file):
     res = results()
     write_dose_results(dose_file, res)
-    at = _run()
-    _clean(at)
+    at = run_page(PAGE)
+    assert_clean(at)
     assert res["answer"] in [i.value for i in at.info]
     specs = [json.loads(c.proto.spec) for c in at.get("plotly_chart")]
     assert len(specs) == 2
@@ -105,10 +91,10 @@ def test_page_shows_the_files_numbers_and_filters(app_env, dose_file):
     assert got == row["dose_needed_mGy"]["mean"]
     at.multiselect(key="dose_methods").set_value(["ppnn"]).run()
     at.multiselect(key="dose_policies").set_value(["none"]).run()
-    _clean(at)
+    assert_clean(at)
     assert list(zip(at.dataframe[0].value["method"], at.dataframe[0].value["policy"])) == [("ppnn", "none")]
     at.select_slider(key="dose_range").set_value((0.2, 0.5)).run()
-    _clean(at)
+    assert_clean(at)
     fig = json.loads(at.get("plotly_chart")[0].proto.spec)
     xs = [x for t in fig["data"] for x in (t.get("x") or [])]
     assert xs and all(0.2 <= x <= 0.5 for x in xs if isinstance(x, (int, float)))
@@ -119,11 +105,11 @@ def test_page_new_run_tiny(app_env, dose_file):
     """A tiny new run (20 000 protons, 8 angles, 2 mm pixels; the reference MLP x sigma-3 added) is
     shown like the file, with the results file absent."""
     dose_file.unlink(missing_ok=True)
-    at = _run({"dose_protons": 20_000, "dose_angles": 8, "dose_pixel_mm": 2.0, "dose_run_methods": ["true"],
+    at = run_page(PAGE, {"dose_protons": 20_000, "dose_angles": 8, "dose_pixel_mm": 2.0, "dose_run_methods": ["true"],
                "dose_run_policies": ["none"]})
-    _clean(at)
+    assert_clean(at)
     at.button(key="FormSubmitter:dose_form-Run").click().run()
-    _clean(at)
+    assert_clean(at)
     assert at.radio(key="dose_source").value == "new"
     assert len(at.get("plotly_chart")) == 2
     table = at.dataframe[0].value

@@ -14,12 +14,13 @@ import h5py
 import numpy as np
 import pytest
 
+from appenv import assert_clean, run_page
+
 from ppnn.app import imaging_view, settings, state
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.radiograph import read_radiograph
 
 ROOT = Path(__file__).resolve().parents[1]
-APP = str(ROOT / "app.py")
 PAGE = "pages/12_Imaging.py"
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -37,21 +38,6 @@ def app_env(tmp_path_factory):
     mp.undo()
 
 
-def _run(state_: dict | None = None):
-    from streamlit.testing.v1 import AppTest
-
-    at = AppTest.from_file(APP, default_timeout=240)
-    at.session_state["g_dataset"] = None
-    for k, v in (state_ or {}).items():
-        at.session_state[k] = v
-    at.switch_page(PAGE).run()
-    return at
-
-
-def _clean(at) -> None:
-    assert not at.exception, [e.value for e in at.exception]
-    assert not at.error, [e.value for e in at.error]
-
 
 def test_imaging_is_registered():
     assert ("12_Imaging.py", "Imaging", None, "Figures") in state.PAGE_TABLE
@@ -61,8 +47,8 @@ def test_imaging_is_registered():
 
 
 def test_radiograph_page_shows_images_profile_and_mtf(app_env):
-    at = _run()
-    _clean(at)
+    at = run_page(PAGE)
+    assert_clean(at)
     assert at.session_state["imaging_protons"] == 1500  # the environment's default
     charts = [json.loads(c.proto.spec) for c in at.get("plotly_chart")]
     assert len(charts) >= 4, len(charts)  # images, difference, profile, MTF
@@ -76,7 +62,7 @@ def test_radiograph_page_shows_images_profile_and_mtf(app_env):
     before = charts[2]
     assert not before["layout"]["title"]["text"].endswith("= -4.75 mm")
     at.slider(key="imaging_profile_mm").set_value(-4.75).run()
-    _clean(at)
+    assert_clean(at)
     after = json.loads(at.get("plotly_chart")[2].proto.spec)
     assert after["layout"]["title"]["text"] == "Profile along x at y = -4.75 mm"
     assert [t["name"] for t in after["data"]] == [t["name"] for t in before["data"]]  # truth and each method
@@ -84,13 +70,13 @@ def test_radiograph_page_shows_images_profile_and_mtf(app_env):
 
 
 def test_phantom_list_follows_the_mode_and_images_wait_for_compute(app_env):
-    at = _run({"imaging_methods": ["slp"], "imaging_protons": 1000})
-    _clean(at)
+    at = run_page(PAGE, {"imaging_methods": ["slp"], "imaging_protons": 1000})
+    assert_clean(at)
     assert at.selectbox(key="imaging_phantom").options == list(imaging_view.PHANTOMS_BY_MODE["radiograph"])
     title = json.loads(at.get("plotly_chart")[0].proto.spec)["layout"]["title"]["text"]
     assert title == "resolution_d100: radiograph (WEPL)"
     at.radio(key="imaging_mode").set_value("ct").run()
-    _clean(at)
+    assert_clean(at)
     # a newcomer's first CT is of the CTP404, not of the radiograph's bar pattern
     assert at.selectbox(key="imaging_phantom").value == "ctp404"
     assert at.selectbox(key="imaging_phantom").options[:3] == ["ctp404", "ctp404-air", "spiral-rods"]
@@ -99,9 +85,9 @@ def test_phantom_list_follows_the_mode_and_images_wait_for_compute(app_env):
 
 
 def test_ct_page_shows_rsp_table(app_env):
-    at = _run({"imaging_mode": "ct", "imaging_phantom": "ctp404", "imaging_methods": ["slp", "mlp"],
+    at = run_page(PAGE, {"imaging_mode": "ct", "imaging_phantom": "ctp404", "imaging_methods": ["slp", "mlp"],
                "imaging_protons": 2000, "imaging_angles": 4})
-    _clean(at)
+    assert_clean(at)
     charts = [json.loads(c.proto.spec) for c in at.get("plotly_chart")]
     assert len(charts) == 5, len(charts)  # images, difference, profile, MTF, RSP bars
     df = at.dataframe[0].value
@@ -182,9 +168,9 @@ def test_volume_mha_download_reads_back_with_itk(tiny_volume, tmp_path):
 
 
 def test_volume_mode_shows_slices_and_error_with_a_moving_cursor(app_env):
-    at = _run({"imaging_mode": "volume", "imaging_phantom": "ctp404", "imaging_methods": ["slp", "mlp"],
+    at = run_page(PAGE, {"imaging_mode": "volume", "imaging_phantom": "ctp404", "imaging_methods": ["slp", "mlp"],
                "imaging_vol_protons": 2000, "imaging_vol_angles": 4, "imaging_vol_slices": 2, "imaging_seed": 5})
-    _clean(at)
+    assert_clean(at)
     charts = [json.loads(c.proto.spec) for c in at.get("plotly_chart")]
     assert len(charts) == 2  # slices (truth, SLP, MLP) and error (SLP, MLP)
     assert [len(c["data"]) for c in charts] == [9, 6]
@@ -195,7 +181,7 @@ def test_volume_mode_shows_slices_and_error_with_a_moving_cursor(app_env):
     before = charts[0]["layout"]["coloraxis2"]
     at.slider(key="imaging_vol_x_mm").set_value(-40.0).run()
     at.slider(key="imaging_vol_z_mm").set_value(60.0).run()
-    _clean(at)
+    assert_clean(at)
     after = json.loads(at.get("plotly_chart")[0].proto.spec)
     titles = [a["text"] for a in after["layout"]["annotations"]]
     assert "MLP: sagittal, x = -40.0 mm" in titles and "SLP: coronal, z = 60.0 mm" in titles
@@ -204,5 +190,5 @@ def test_volume_mode_shows_slices_and_error_with_a_moving_cursor(app_env):
     assert cursor[("x", "cursor x")] == -40.0
     # back to a CT slice: nothing is computed until Compute
     at.radio(key="imaging_mode").set_value("ct").run()
-    _clean(at)
+    assert_clean(at)
     assert not at.get("plotly_chart") and "Press Compute" in at.info[0].value

@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from appenv import assert_clean, run_page
+
 from ppnn.app import imaging_view, settings, uploads
 from ppnn.core.errors import PPNNError
 
 ROOT = Path(__file__).resolve().parents[1]
-APP = str(ROOT / "app.py")
 HULL = "hull (known)"
 
 
@@ -44,21 +45,6 @@ def dicom_files(tmp_path_factory) -> dict[str, bytes]:
             "broken.dcm": b"\x00" * 64 + b"not a DICOM file at all"}
 
 
-def _run(page: str, state_: dict | None = None):
-    from streamlit.testing.v1 import AppTest
-
-    at = AppTest.from_file(APP, default_timeout=240)
-    at.session_state["g_dataset"] = None
-    for k, v in (state_ or {}).items():
-        at.session_state[k] = v
-    at.switch_page(page).run()
-    return at
-
-
-def _clean(at) -> None:
-    assert not at.exception, [e.value for e in at.exception]
-    assert not at.error, [e.value for e in at.error]
-
 
 def _images(at) -> dict:
     return json.loads(at.get("plotly_chart")[0].proto.spec)
@@ -80,10 +66,10 @@ def _xy(trace: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_ct_with_the_known_hull_draws_its_outline_and_leaves_ppnn_out(app_env):
-    at = _run("pages/12_Imaging.py", {"imaging_mode": "ct", "imaging_phantom": "ctp404-air",
+    at = run_page("pages/12_Imaging.py", {"imaging_mode": "ct", "imaging_phantom": "ctp404-air",
                                       "imaging_methods": ["slp", "ppnn"], "imaging_protons": 2000,
                                       "imaging_angles": 4, "imaging_hull": "known"})
-    _clean(at)
+    assert_clean(at)
     assert at.radio(key="imaging_hull").options == ["none", "known", "carve"]
     assert "forbild-head" in at.selectbox(key="imaging_phantom").options
     notes = [str(i.value) for i in at.info]
@@ -106,15 +92,15 @@ def test_ct_with_the_known_hull_draws_its_outline_and_leaves_ppnn_out(app_env):
 
 
 def test_radiograph_offers_no_carving_and_draws_the_hulls_shadow(app_env):
-    at = _run("pages/12_Imaging.py", {"imaging_phantom": "ctp404-air", "imaging_methods": ["slp"],
+    at = run_page("pages/12_Imaging.py", {"imaging_phantom": "ctp404-air", "imaging_methods": ["slp"],
                                       "imaging_hull": "carve", "imaging_protons": 1500})
-    _clean(at)
+    assert_clean(at)
     assert at.radio(key="imaging_hull").options == ["none", "known"]
     assert at.session_state["imaging_hull"] == "none"  # carve is a CT's: reset
     assert not _hull_traces(_images(at))
     at.radio(key="imaging_hull").set_value("known")
     [b for b in at.button if str(b.label) == "Compute"][0].click().run()
-    _clean(at)
+    assert_clean(at)
     x, y = _xy(_hull_traces(_images(at))[0])
     np.testing.assert_array_equal(x[[0, 1, 3, 4]], [-75.0, -75.0, 75.0, 75.0])  # the body's shadow in x
     np.testing.assert_array_equal(y[[0, 1]], [-5.0, 5.0])  # over the image's 10 mm in y
@@ -139,7 +125,7 @@ def test_methods_the_library_cannot_build_for_a_phantom_are_left_out_in_one_line
 
 
 def test_a_phantom_not_in_air_with_a_hull_is_one_error_line(app_env):
-    at = _run("pages/12_Imaging.py", {"imaging_mode": "ct", "imaging_phantom": "ctp404", "imaging_methods": ["slp"],
+    at = run_page("pages/12_Imaging.py", {"imaging_mode": "ct", "imaging_phantom": "ctp404", "imaging_methods": ["slp"],
                                       "imaging_protons": 2000, "imaging_angles": 4, "imaging_hull": "known"})
     assert not at.exception
     assert len(at.error) == 1 and "not in air" in str(at.error[0].value)
@@ -147,9 +133,9 @@ def test_a_phantom_not_in_air_with_a_hull_is_one_error_line(app_env):
 
 def test_dicom_upload_valid_is_a_phantom_broken_is_one_line(app_env, dicom_files):
     _, root = app_env
-    at = _run("pages/12_Imaging.py", {"imaging_mode": "ct", "imaging_methods": ["slp"], "imaging_protons": 2000,
+    at = run_page("pages/12_Imaging.py", {"imaging_mode": "ct", "imaging_methods": ["slp"], "imaging_protons": 2000,
                                       "imaging_angles": 4})
-    _clean(at)
+    assert_clean(at)
     for name in ("broken.dcm", "mr.dcm"):
         at.file_uploader(key="imaging_upload").set_value((name, dicom_files[name], "application/dicom")).run()
         assert not at.exception, [e.value for e in at.exception]
@@ -159,7 +145,7 @@ def test_dicom_upload_valid_is_a_phantom_broken_is_one_line(app_env, dicom_files
     assert "not a CT image (Modality MR)" in errors[0]
     assert not (root / "phantoms").exists() or not any((root / "phantoms").iterdir())  # nothing left behind
     at.file_uploader(key="imaging_upload").set_value(("disc.dcm", dicom_files["disc.dcm"], "application/dicom")).run()
-    _clean(at)
+    assert_clean(at)
     assert any("Offered as phantom uploaded: disc.dcm" in str(s.value) for s in at.success)
     box = at.selectbox(key="imaging_phantom")
     saved = [o for o in box.options if o.startswith("uploaded:")]
@@ -169,7 +155,7 @@ def test_dicom_upload_valid_is_a_phantom_broken_is_one_line(app_env, dicom_files
     # its CT with the known hull: the convex hull of the disc's 2 mm voxels (a 20 mm disc)
     at.radio(key="imaging_hull").set_value("known")
     [b for b in at.button if str(b.label) == "Compute"][0].click().run()
-    _clean(at)
+    assert_clean(at)
     fig = _images(at)
     assert fig["layout"]["title"]["text"] == "uploaded: disc.dcm: CT slice (RSP)"
     x, z = _xy(_hull_traces(fig)[0])
@@ -193,12 +179,12 @@ def test_data_page_simulates_water_of_the_thickness_given(app_env):
     from ppnn.io.trackset import open_trackset
 
     app_settings, _ = app_env
-    at = _run("pages/1_Data.py")
+    at = run_page("pages/1_Data.py")
     assert at.number_input(key="data_sim_thickness_mm").value == 200.0  # the default is unchanged
     at.number_input(key="data_sim_thickness_mm").set_value(100.0)
     at.number_input(key="data_sim_protons").set_value(300)
     [b for b in at.button if str(b.label) == "Simulate"][0].click().run()
-    _clean(at)
+    assert_clean(at)
     name = "sim-water100mm-200MeV-full-n300-s1.h5"
     assert at.session_state["g_dataset"] == f"file:{name}"
     with open_trackset(app_settings.data_dir / name) as r:

@@ -14,13 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from appenv import run_page
+
 from ppnn.app import scanner_view, state
 from ppnn.core.errors import PPNNError
 from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 from ppnn.sim.scanner import load_scanner
 
 ROOT = Path(__file__).resolve().parents[1]
-APP = str(ROOT / "app.py")
 PAGE = "pages/13_Scanner.py"
 
 
@@ -35,17 +36,6 @@ def app_env(tmp_path_factory):
         mp.setenv(k, v)
     yield
     mp.undo()
-
-
-def _run(state_: dict | None = None):
-    from streamlit.testing.v1 import AppTest  # streamlit's test harness: imported by the tests that use it
-
-    at = AppTest.from_file(APP, default_timeout=240)
-    at.session_state["g_dataset"] = None
-    for k, v in (state_ or {}).items():
-        at.session_state[k] = v
-    at.switch_page(PAGE).run()
-    return at
 
 
 def _charts(at) -> list[dict]:
@@ -109,7 +99,7 @@ def test_sweep_view_filters_the_table():
 
 
 def test_scanner_page_figures_and_the_error_line(app_env):
-    at = _run({"scanner_protons": 2500, "scanner_methods": ["mlp-meas", "mlp-tracker", "ppnn-study",
+    at = run_page(PAGE, {"scanner_protons": 2500, "scanner_methods": ["mlp-meas", "mlp-tracker", "ppnn-study",
                                                             "ppnn-plus-measured"]})
     assert not at.exception, [e.value for e in at.exception]
     assert not at.error, [e.value for e in at.error]
