@@ -148,7 +148,9 @@ def rebin(values: np.ndarray, grid: VoxelGrid, edges_mm: Mapping[str, np.ndarray
                 raise PhysicsConfigError("rebin: a 2-D grid needs y_range_mm to rebin along y")
             src = np.asarray(y_range_mm, np.float64)
         m = _overlap(src, np.asarray(edges_mm[axis], np.float64))
-        out = np.moveaxis(np.tensordot(m, np.moveaxis(out, k, 0), axes=(1, 0)), 0, k)
+        # einsum's own loops, not BLAS: the sums do not depend on the BLAS thread count (a Dask worker's
+        # threadpool limits), so one process and a cluster write the same bytes
+        out = np.moveaxis(np.einsum("ij,j...->i...", m, np.moveaxis(out, k, 0), optimize=False), 0, k)
     return out
 
 
