@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_imaging.py ct --protons 10000000 --angles 180 --pixel-mm 0.5
     .venv/bin/python bench/bench_imaging.py ct --protons 2000000 --seeds 101 102 103 --out bench/results/imaging_ct_seeds.json
     .venv/bin/python bench/bench_imaging.py radiograph --protons 1000000 --seeds 1 2 3
+    .venv/bin/python bench/bench_imaging.py air --protons 1000000 --angles 180 --pixel-mm 0.5 --seeds 1 2 3
 
 ``ct``: one simulated scan of the CTP404-like phantom (200 MeV, full physics, ideal
 scanner) reconstructed along the paths of every method (same protons); per method the
@@ -13,6 +14,17 @@ simulation + that method's paths, binning and reconstruction).  Writes
 ``--seeds`` one scan per seed (all methods on the same protons of that seed) and, per
 method and algorithm, the mean and Student-t 95 % CI over the seeds of the mean |RSP
 error|, each insert's RSP error and the MTF10, and the goals checked at the CI bounds.
+
+``air``: objects in air (``ctp404-air``, ``spiral-rods``, ``forbild-head`` at 230 MeV, where 200 MeV
+protons stop): per seed one scan per phantom, reconstructed along SLP, CSP and MLP with the
+phantom's hull (``hull="known"``: ``slp+hull``, ...) and without (``hull="none"``), and the true
+path; the hull and no-hull images come from two runs of the same seed (the same protons: the
+true-path images of the two runs are checked to be equal).  Per method the mean |RSP error| of
+the ctp404-air inserts, the blur sigma and MTF10 of each 1 mm Al rod of ``spiral-rods``
+(:func:`ppnn.imaging.fom.rod_fit`) against its distance from the axis, the RSP error in the
+head's brain and skull (:func:`ppnn.imaging.fom.uniform_roi_error`) and the head's error-map
+figure; mean and Student-t 95 % CI over the seeds.  The learned (PPNN) path has no hull form:
+reported as not available.  Writes ``bench/results/imaging_air.json`` after every phantom.
 
 ``radiograph``: the resolution phantoms with the feature at 50, 100 and 150 mm, each
 binned at its feature's depth along every method's paths; MTF10 of the Al edge per
@@ -29,19 +41,33 @@ from pathlib import Path
 
 import numpy as np
 
+from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, read_ct, write_ct
 from ppnn.imaging.fom import (
     ct_radial_esf, edge_fit_sigma_mm, gaussian_mtf10_lp_cm, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci,
-    mtf10_lp_cm, mtf_from_esf, radiograph_edge_esf,
+    mtf10_lp_cm, mtf_from_esf, radiograph_edge_esf, rod_fit, uniform_roi_error,
 )  # fmt: skip
+from ppnn.imaging.path_models import TRUE_PATH, PathModel
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi
-from ppnn.io.atomic import write_json_atomic
-from ppnn.sim.voxel_phantom import VoxelPhantom
+from ppnn.io.atomic import write_json_atomic, write_text_atomic
+from ppnn.reco.mlp_coefficients import coefficients_for, csda_inv_beta2p2_MeV2, fit_mlp_coefficients
+from ppnn.reco.registry import make_estimator
+from ppnn.sim.transport_config import plane_depths_mm
+from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom
 
 METHODS = ["true", "slp", "csp", "mlp", "ppnn", "ppnn-plus"]
 #: with ``--scanner`` (default ``--methods``): the plain methods (fed the measured inputs; ``slp-meas`` and
 #: ``mlp-meas`` are the plain SLP and MLP so fed) and those built for measured data
 SCANNER_METHODS = ["true", "slp-meas", "csp", "csp-opt", "mlp-meas", "mlp-tracker", "mlp-energy", "ppnn", "ppnn-plus"]
+#: ``air``: phantom -> (beam energy MeV, field half-width mm); the head needs 230 MeV (200 MeV protons stop in it)
+AIR_PHANTOMS: dict[str, tuple[float, float]] = {"ctp404-air": (200.0, 80.0), "spiral-rods": (200.0, 110.0),
+                                                "forbild-head": (230.0, 125.0)}
+#: ``air``: the methods with a hull form, each run with ``hull="known"`` (``<m>+hull``) and ``hull="none"``
+AIR_METHODS = ["slp", "csp", "mlp"]
+AIR_LEARNED_PATH = ("learned path: not available (the PPNN family has no hull form: CTConfig(hull=...) refuses ppnn "
+                    "and ppnn-plus; no PPNN model is trained for an object in air)")
+#: ``air``: head ROIs, truth RSP ranges [lo, hi) and the margin from their edges in pixels
+HEAD_ROIS: dict[str, tuple[float, float, int]] = {"brain": (0.9, 1.3, 2), "skull": (1.3, 2.5, 1)}
 
 
 def ct_mtf10(ct, phantom, material: str = "G4_BONE_CORTICAL_ICRP", image_key: str | None = None) -> dict:
@@ -181,6 +207,187 @@ def run_ct(a: argparse.Namespace) -> None:
     write_json_atomic(Path(a.out or "bench/results/imaging_ct_seeds.json"), res, allow_nan=True)
 
 
+def air_mlp_path(phantom: VoxelPhantom, energy_MeV: float, plane_mm: float = 1.0) -> tuple[PathModel, str]:
+    """The MLP path model over the phantom's whole box (the CT's 1 mm planes) and its coefficients' source.
+
+    The built-in water set for the energy where it covers the box (``ctp404-air``: 200 mm), else a
+    fit to 1/(beta^2 p^2) of the CSDA energy in water over the box (``spiral-rods``: 220 mm,
+    ``forbild-head``: 256 mm), as ``coefficients_for`` does for a set without a built-in one.
+    """
+    planes = plane_depths_mm(phantom.thickness_mm, plane_mm)
+    c, _ = coefficients_for(energy_MeV, z_mm=planes)
+    if c.depth_range_mm[1] < phantom.thickness_mm - 1e-6:
+        step = phantom.thickness_mm / max(6, round(phantom.thickness_mm / 5.0))  # about 5 mm, the last at the exit
+        c = fit_mlp_coefficients(planes, csda_inv_beta2p2_MeV2(planes, energy_MeV), step, energy_MeV=energy_MeV,
+                                 source="fit to 1/(beta^2 p^2) of the CSDA energy in water over the box")
+    return PathModel("mlp", planes, make_estimator("mlp", planes, energy_MeV=energy_MeV, mlp_coefficients=c)), c.source
+
+
+def rod_figures(ct, ph: VoxelPhantom, image: np.ndarray) -> list[dict]:
+    """Per ``rod:*`` cylinder of ``ph``: its distance from the axis and :func:`rod_fit` of ``image`` (NaN: no fit)."""
+    rows = []
+    cx, cz = ph.rotation_center_mm
+    for rod in ph.labelled("rod:"):
+        c = (rod.center_mm[0], rod.center_mm[2])
+        row = {"rod": rod.label.split(":", 1)[1], "r_axis_mm": round(float(np.hypot(c[0] - cx, c[1] - cz)), 3)}
+        try:
+            row.update(rod_fit(image, ct.x_centres_mm, ct.z_centres_mm, c, rod.radius_mm))
+        except PPNNError as e:
+            row.update({"sigma_mm": float("nan"), "mtf10_lp_cm": float("nan"), "error": str(e)})
+        rows.append(row)
+    return rows
+
+
+def air_figures(name: str, ct, ph: VoxelPhantom) -> dict:
+    """The figures of one image of an object in air (FBP): ctp404-air inserts, spiral-rods rods, head ROIs."""
+    row = {"protons_kept": ct.meta["protons_kept"], "protons_missing_hull": ct.meta.get("protons_missing_hull")}
+    if ph.labelled("insert:"):
+        table = insert_rsp_table(ct.rsp, ct.rsp_true, ct.x_centres_mm, ct.z_centres_mm, ph)
+        row.update(mean_abs_rsp_error_percent=mean_abs_rsp_error_percent(table), inserts=table)
+    if ph.labelled("rod:"):
+        row["rods"] = rod_figures(ct, ph, ct.rsp)
+    if name == "forbild-head":
+        row["rois"] = {k: uniform_roi_error(ct.rsp, ct.rsp_true, lo, hi, margin_px=m)
+                       for k, (lo, hi, m) in HEAD_ROIS.items()}
+    return row
+
+
+def air_scan(a: argparse.Namespace, name: str, seed: int) -> tuple[dict, dict]:
+    """One seed of one phantom: the hull and no-hull runs (same protons); (images by method key, record)."""
+    ph = load_phantom(name)
+    energy, half = AIR_PHANTOMS[name]
+    pixel = a.head_pixel_mm if name == "forbild-head" else a.pixel_mm
+    mlp_pm, mlp_source = air_mlp_path(ph, energy)
+    images, true_runs = {}, []
+    rec = {"energy_MeV": energy, "field_half_mm": half, "pixel_mm": pixel, "mlp_coefficients": mlp_source,
+           "wall_time_s": {}, "times": {}}
+    for hull in ("known", "none"):
+        cfg = CTConfig(ph, "mlp", a.protons, a.angles, seed, energy, "full", pixel, field_half_mm=half,
+                       sart_iterations=1, chunk_size=a.chunk, hull=hull)
+        t0 = time.perf_counter()
+        out = make_ct_multi(cfg, [TRUE_PATH, *a.methods], paths={"mlp": mlp_pm} if "mlp" in a.methods else None)
+        rec["wall_time_s"][hull] = round(time.perf_counter() - t0, 3)
+        rec["times"][hull] = {m: {k: v for k, v in ct.meta.items() if k.endswith("_s")} for m, ct in out.items()}
+        true_runs.append(out[TRUE_PATH].rsp)
+        images.update({m if m == TRUE_PATH or hull == "none" else f"{m}+hull": ct for m, ct in out.items()})
+    # the two runs simulate the same protons: their true-path images are the same, bit for bit
+    rec["same_protons_checked"] = bool(np.array_equal(*true_runs))
+    rec["methods"] = {m: air_figures(name, ct, ph) for m, ct in images.items()}
+    if ph.labelled("rod:"):
+        rec["truth_rods"] = rod_figures(images[TRUE_PATH], ph, images[TRUE_PATH].rsp_true)
+    rec["dose_mean_mGy"] = images[TRUE_PATH].meta["dose_mean_mGy"]
+    return images, rec
+
+
+def _rods_ci(rod_lists: list[list[dict]]) -> list[dict]:
+    return [{"rod": rod["rod"], "r_axis_mm": rod["r_axis_mm"],
+             **{f: _ci([rods[i][f] for rods in rod_lists]) for f in ("sigma_mm", "mtf10_lp_cm")}}
+            for i, rod in enumerate(rod_lists[0])]
+
+
+def air_summary(per_seed: dict) -> dict:
+    """Per phantom and method key, mean and 95 % CI over the seeds done: mean |RSP error| and each insert's error
+    (ctp404-air), each rod's sigma and MTF10 (spiral-rods; also of the truth image: the pixels' own blur) and the
+    paired gain of the hull in MTF10 averaged over the rods, the head ROIs' errors (forbild-head)."""
+    out: dict = {}
+    for name in dict.fromkeys(p for s in per_seed.values() for p in s):
+        recs = [s[name] for s in per_seed.values() if name in s]
+        out[name] = {"seeds": len(recs), "methods": {}}
+        for m in recs[0]["methods"]:
+            rows = [r["methods"][m] for r in recs]
+            d: dict = {}
+            if "inserts" in rows[0]:
+                d["mean_abs_rsp_error_percent"] = _ci([r["mean_abs_rsp_error_percent"] for r in rows])
+                d["insert_error_percent"] = {ins["insert"]: _ci([r["inserts"][i]["error_percent"] for r in rows])
+                                             for i, ins in enumerate(rows[0]["inserts"])}
+            if "rods" in rows[0]:
+                d["rods"] = _rods_ci([r["rods"] for r in rows])
+                d["mean_mtf10_lp_cm"] = _ci([float(np.nanmean([x["mtf10_lp_cm"] for x in r["rods"]])) for r in rows])
+                if f"{m}+hull" in recs[0]["methods"]:
+                    d["hull_gain_mean_mtf10_lp_cm"] = _ci([float(np.nanmean(
+                        [h["mtf10_lp_cm"] - x["mtf10_lp_cm"] for h, x in zip(r["methods"][f"{m}+hull"]["rods"],
+                                                                          r["methods"][m]["rods"])])) for r in recs])
+            if "rois" in rows[0]:
+                d["rois"] = {k: {f: _ci([r["rois"][k][f] for r in rows]) for f in ("error_percent", "mean_abs_error_percent")}
+                             for k in rows[0]["rois"]}
+            out[name]["methods"][m] = d
+        if "truth_rods" in recs[0]:
+            out[name]["truth_rods"] = _rods_ci([r["truth_rods"] for r in recs])
+    return out
+
+
+def air_goals(summary: dict) -> dict:
+    """The air goal at the CI bound: ctp404-air's mean |RSP error| with MLP and the hull, upper bound <= 0.5 %."""
+    s = summary.get("ctp404-air", {}).get("methods", {}).get("mlp+hull")
+    if s is None:
+        return {}
+    ub = s["mean_abs_rsp_error_percent"]["ci95"][1]
+    return {"ctp404-air_mlp+hull_rsp_error_upper_bound_le_0_5": bool(ub <= 0.5), "upper_bound_percent": ub}
+
+
+def head_error_figure(images: dict, out_dir: str) -> str:
+    """The head's RSP error maps (image - truth; SLP and MLP without and with the hull, the true path) as
+    ``<out_dir>/air-head-rsp-error.png`` (kaleido), or ``.html`` where static export is unavailable."""
+    from ppnn.analysis.export import FigureExport, check_export_available, export_figure
+    from ppnn.analysis.imaging_figures import images_figure
+
+    ct = images[TRUE_PATH]
+    panels = {k: images[k].rsp for k in (TRUE_PATH, "slp", "mlp", "slp+hull", "mlp+hull") if k in images}
+    fig = images_figure(panels, ct.x_centres_mm, ct.z_centres_mm, truth=ct.rsp_true, difference=True,
+                        zrange=(-0.2, 0.2), colorbar_title="RSP error",
+                        title=f"forbild-head, {ct.meta['config']['energy_MeV']:g} MeV: reconstructed minus true RSP")
+    fig.update_layout(width=320 * len(panels) + 120, height=420)
+    if check_export_available() is None:
+        return str(export_figure(FigureExport("air-head-rsp-error", fig), out_dir, formats=("png",), scale=1.0)[0])
+    return str(write_text_atomic(Path(out_dir) / "air-head-rsp-error.html", fig.to_html(include_plotlyjs="cdn")))
+
+
+def _print_air(seed: int, name: str, rec: dict) -> None:
+    figs = {}
+    for m, r in rec["methods"].items():
+        if "mean_abs_rsp_error_percent" in r:
+            figs[m] = round(r["mean_abs_rsp_error_percent"], 3)
+        elif "rods" in r:
+            figs[m] = round(float(np.nanmean([x["mtf10_lp_cm"] for x in r["rods"]])), 2)
+        elif "rois" in r:
+            figs[m] = {k: round(v["error_percent"], 2) for k, v in r["rois"].items()}
+    print(f"seed {seed} {name}", figs, rec["wall_time_s"], "same protons:", rec["same_protons_checked"], flush=True)
+
+
+def run_air(a: argparse.Namespace) -> None:
+    seeds = a.seeds or [1, 2, 3]
+    load0, commit, t_all = list(os.getloadavg()), git_commit(), time.perf_counter()
+    per_seed: dict = {}
+    figure = None
+    print(AIR_LEARNED_PATH, flush=True)
+    for seed in seeds:
+        per_seed[str(seed)] = {}
+        for name in a.phantoms:
+            images, rec = air_scan(a, name, seed)
+            per_seed[str(seed)][name] = rec
+            _print_air(seed, name, rec)
+            if name == "forbild-head" and figure is None and a.figure_dir:
+                figure = head_error_figure(images, a.figure_dir)
+            summary = air_summary(per_seed)
+            done = [s for s, v in per_seed.items() if len(v) == len(a.phantoms)]
+            res = {"schema": "ppnn-bench-imaging-air/1", "protons": a.protons, "angles": a.angles,
+                   "pixel_mm": a.pixel_mm, "head_pixel_mm": a.head_pixel_mm, "physics": "full", "scanner": "ideal",
+                   "phantoms": {p: {"energy_MeV": AIR_PHANTOMS[p][0], "field_half_mm": AIR_PHANTOMS[p][1]}
+                                for p in a.phantoms},
+                   "methods": [TRUE_PATH, *a.methods, *(f"{m}+hull" for m in a.methods)],
+                   "algorithm": "fbp (distance-driven); sart_iterations 1 (not reported)", "seeds": seeds,
+                   "seeds_done": [int(s) for s in done], "complete": len(done) == len(seeds),
+                   "learned_path": AIR_LEARNED_PATH, "head_error_figure": figure,
+                   "note": "per seed and phantom two runs (hull known, hull none) of the same protons; "
+                           "CI: Student t over the seeds",
+                   "git_commit": commit, "threads": os.environ.get("NUMBA_NUM_THREADS"), "cpu_count": os.cpu_count(),
+                   "load_average_start": load0, "load_average_end": list(os.getloadavg()),
+                   "wall_time_total_s": round(time.perf_counter() - t_all, 3),
+                   "summary": summary, "goals": air_goals(summary), "per_seed": per_seed}
+            write_json_atomic(Path(a.out or "bench/results/imaging_air.json"), res, allow_nan=True)
+    print(res["goals"], f"{res['wall_time_total_s']:.0f} s", flush=True)
+
+
 def run_radiograph(a: argparse.Namespace) -> None:
     res = {"schema": "ppnn-bench-imaging-radiograph/1", "protons": a.protons, "seeds": a.seeds,
            "scanner": a.scanner or "ideal", "git_commit": git_commit(), "threads": os.environ.get("PPNN_THREADS"),
@@ -247,16 +454,24 @@ def main() -> None:
     r.add_argument("--scanner", default=None, help="scanner name or TOML/JSON (default: ideal)")
     f = sub.add_parser("ct-files", help="figures of merit of saved slices (ct --save DIR)")
     f.add_argument("dir")
-    for p in (c, r, f):
+    w = sub.add_parser("air", help="objects in air: SLP, CSP, MLP with and without the hull, the true path")
+    w.add_argument("--protons", type=int, default=1_000_000)
+    w.add_argument("--angles", type=int, default=180)
+    w.add_argument("--pixel-mm", type=float, default=0.5)
+    w.add_argument("--head-pixel-mm", type=float, default=1.0, help="forbild-head's pixels, mm")
+    w.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    w.add_argument("--phantoms", nargs="+", default=list(AIR_PHANTOMS), choices=list(AIR_PHANTOMS))
+    w.add_argument("--figure-dir", default="docs/figures", help="the head's error map (empty: none)")
+    for p in (c, r, f, w):
         p.add_argument("--methods", nargs="+", default=None, help="default: METHODS, with --scanner SCANNER_METHODS")
         p.add_argument("--chunk", type=int, default=100_000)
         p.add_argument("--out", default=None)
     a = ap.parse_args()
     if a.methods is None:
-        a.methods = SCANNER_METHODS if getattr(a, "scanner", None) else METHODS
+        a.methods = AIR_METHODS if a.what == "air" else SCANNER_METHODS if getattr(a, "scanner", None) else METHODS
     if getattr(a, "save", None):
         Path(a.save).mkdir(parents=True, exist_ok=True)
-    {"ct": run_ct, "radiograph": run_radiograph, "ct-files": run_ct_files}[a.what](a)
+    {"ct": run_ct, "radiograph": run_radiograph, "ct-files": run_ct_files, "air": run_air}[a.what](a)
 
 
 if __name__ == "__main__":

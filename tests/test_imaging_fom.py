@@ -90,3 +90,56 @@ def test_imaging_figures_are_pure_plotly() -> None:
     esf = 200 + 11 * 0.5 * (1 + erf(-xe / (0.5 * math.sqrt(2))))
     tab, m10 = mtf_table({"mlp": (xe, esf)})
     assert m10["mlp"] == pytest.approx(6.83, rel=0.02) and len(mtf_figure(tab, m10).data) == 1
+
+
+def test_blurred_disc_profile_centre_and_area() -> None:
+    from ppnn.imaging.fom import blurred_disc_profile
+
+    a, s = 1.0, 0.8
+    # at the centre: the 2-D Gaussian's mass within a, 1 - exp(-a^2 / (2 s^2)); the area is the disc's, pi a^2
+    assert blurred_disc_profile(0.0, a, s) == pytest.approx(1 - math.exp(-a * a / (2 * s * s)), rel=1e-9)
+    r = np.linspace(0.0, 12.0, 24001)
+    area = np.trapezoid(2 * np.pi * r * blurred_disc_profile(r, a, s), r)
+    assert area == pytest.approx(math.pi * a * a, rel=1e-4)
+    # a vanishing blur gives the disc itself
+    assert blurred_disc_profile(np.array([0.5, 1.5]), a, 1e-3) == pytest.approx([1.0, 0.0], abs=1e-9)
+
+
+@pytest.mark.parametrize("sigma_mm", [0.6, 1.2])
+def test_rod_fit_recovers_the_blur_of_a_filtered_disc(sigma_mm: float) -> None:
+    from scipy.ndimage import gaussian_filter
+
+    from ppnn.imaging.fom import rod_fit
+
+    # a 1 mm rod off the grid's points, blurred on a 0.02 mm grid by scipy's filter, sampled at 0.5 mm pixel centres
+    fine = 0.02
+    xf = np.arange(-8.0, 8.0, fine) + fine / 2
+    zz, xx = np.meshgrid(xf, xf, indexing="ij")
+    c = (0.13, -0.21)
+    disc = ((xx - c[0]) ** 2 + (zz - c[1]) ** 2 < 1.0).astype(float)
+    img = 1.0 + 1.1 * gaussian_filter(disc, sigma_mm / fine, mode="constant")
+    step = 25  # 0.5 mm
+    pix = img[12::step, 12::step]
+    x = xf[12::step]
+    rng = np.random.default_rng(3)
+    noisy = pix + rng.normal(0.0, 0.01, pix.shape)
+    fit = rod_fit(noisy, x, x, (0.0, 0.0), 1.0, r_max_mm=5.0)
+    assert fit["sigma_mm"] == pytest.approx(sigma_mm, rel=0.05)
+    assert fit["contrast"] == pytest.approx(1.1, rel=0.08) and fit["background"] == pytest.approx(1.0, abs=0.01)
+    assert fit["center_shift_mm"] == pytest.approx(math.hypot(*c), abs=0.05)
+    assert fit["mtf10_lp_cm"] == pytest.approx(gaussian_mtf10_lp_cm(fit["sigma_mm"]))
+
+
+def test_uniform_roi_error_keeps_away_from_edges() -> None:
+    from ppnn.imaging.fom import uniform_roi_error
+
+    truth = np.ones((40, 40))
+    truth[10:30, 10:30] = 1.7  # a square of "bone" in "brain"
+    img = truth.copy()
+    img[truth > 1.5] *= 1.02
+    img[10, 10:30] = 5.0  # a spoilt edge row: 2 pixels from the edge are left out
+    bone = uniform_roi_error(img, truth, 1.5, 2.0, margin_px=2)
+    assert bone["pixels"] == 16 * 16 and bone["error_percent"] == pytest.approx(2.0)
+    assert bone["mean_abs_error_percent"] == pytest.approx(2.0)
+    brain = uniform_roi_error(img, truth, 0.9, 1.2, margin_px=2)
+    assert brain["pixels"] == 40 * 40 - 24 * 24 and brain["error_percent"] == pytest.approx(0.0)

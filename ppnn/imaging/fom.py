@@ -13,6 +13,10 @@
 * :func:`roi_noise_percent` - RSP noise: the relative standard deviation in a uniform disc.
 * :func:`insert_edge_sigma_mm` - the erf-fit Gaussian blur of a round insert's edge;
   :func:`sigma_for_mtf10_mm` the blur of a Gaussian LSF with a given MTF10.
+* :func:`blurred_disc_profile` / :func:`rod_fit` - a thin rod (a disc of known radius in the
+  slice) blurred by an isotropic 2-D Gaussian, fitted to the pixels around it: the blur sigma
+  (hence the MTF10, :func:`gaussian_mtf10_lp_cm`) at the rod's place in the image.
+* :func:`uniform_roi_error` - RSP error in the pixels of one tissue class away from its edges.
 * :func:`error_map` - image minus truth.
 * :func:`mean_ci` - mean and a Student-t confidence interval over independent seeds.
 * :func:`write_mha` - MetaImage (``.mha``: text header + raw little-endian data in one
@@ -23,10 +27,11 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy import optimize, special, stats
+from scipy import ndimage, optimize, special, stats
 
 from ppnn.core.errors import PPNNError
 from ppnn.io.atomic import atomic_write
@@ -44,6 +49,9 @@ __all__ = [
     "insert_edge_sigma_mm",
     "radiograph_edge_esf",
     "ct_radial_esf",
+    "blurred_disc_profile",
+    "rod_fit",
+    "uniform_roi_error",
     "error_map",
     "mean_ci",
     "write_mha",
@@ -213,6 +221,85 @@ def ct_radial_esf(image: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray, center_
     with np.errstate(invalid="ignore", divide="ignore"):
         esf = np.where(cnt > 0, s / np.maximum(cnt, 1), np.nan)
     return (np.arange(nb) + 0.5) * bin_mm, esf
+
+
+def blurred_disc_profile(r_mm: np.ndarray, radius_mm: float, sigma_mm: float) -> np.ndarray:
+    """A uniform disc of ``radius_mm`` (value 1) convolved with an isotropic 2-D Gaussian of ``sigma_mm``,
+    at distances ``r_mm`` (any shape) from its centre.
+
+    The value at ``r`` is the probability that a 2-D Gaussian point centred ``r`` away lies in the
+    disc: ``(|p| / sigma)^2`` is non-central chi-square with 2 degrees of freedom and non-centrality
+    ``(r / sigma)^2`` (a Marcum Q function), so ``ncx2.cdf((a / sigma)^2, 2, (r / sigma)^2)``.
+    """
+    if not (radius_mm > 0 and sigma_mm > 0):
+        raise PPNNError(f"blurred_disc_profile: radius and sigma must be > 0 mm, got {radius_mm!r}, {sigma_mm!r}")
+    r = np.asarray(r_mm, dtype=np.float64)
+    return stats.ncx2.cdf((radius_mm / sigma_mm) ** 2, 2, (r / sigma_mm) ** 2)
+
+
+def rod_fit(image: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray, center_xz_mm: tuple[float, float],
+            radius_mm: float, *, r_max_mm: float = 5.0) -> dict:
+    """Blur of a thin rod (a disc of ``radius_mm`` in the slice): ``b + A disc * G_sigma`` fitted to the pixels.
+
+    ``image`` (nz, nx) on pixel centres ``z_mm`` (nz,), ``x_mm`` (nx,), mm.  The pixels within
+    ``r_max_mm`` of ``center_xz_mm`` are fitted by least squares with
+    ``b + A blurred_disc_profile(|p - c|, radius_mm, sigma)`` (:func:`blurred_disc_profile`), free:
+    background ``b``, contrast ``A``, ``sigma`` (mm) and the centre ``c`` (starting at
+    ``center_xz_mm``; a reconstruction that shifts the rod is not counted as blur).  The pixels
+    sample each pixel's centre (the pixel's own width adds its blur, as in the truth image).
+    Returns ``sigma_mm``, ``mtf10_lp_cm`` (:func:`gaussian_mtf10_lp_cm` of sigma), ``contrast``,
+    ``background``, ``center_shift_mm`` (the fitted centre's distance from ``center_xz_mm``) and
+    ``pixels``; bounds: sigma in [0.02 mm, ``r_max_mm``], contrast >= 0, the centre within ``radius_mm``.  Fewer than 12 pixels, or a fit that does not converge -> :class:`PPNNError`.
+    """
+    zz, xx = np.meshgrid(z_mm, x_mm, indexing="ij")
+    cx, cz = float(center_xz_mm[0]), float(center_xz_mm[1])
+    sel = (xx - cx) ** 2 + (zz - cz) ** 2 <= r_max_mm * r_max_mm
+    v = np.asarray(image, dtype=np.float64)[sel]
+    ok = np.isfinite(v)
+    if ok.sum() < 12:
+        raise PPNNError(f"rod_fit: fewer than 12 pixels within {r_max_mm:g} mm of {center_xz_mm}")
+    px, pz, v = xx[sel][ok], zz[sel][ok], v[ok]
+
+    def model(_, b, a, s, dx, dz):
+        return b + a * blurred_disc_profile(np.hypot(px - cx - dx, pz - cz - dz), radius_mm, abs(s) + 1e-6)
+
+    far = np.hypot(px - cx, pz - cz) > 0.7 * r_max_mm
+    b0 = float(np.median(v[far])) if far.any() else float(np.median(v))
+    near = np.hypot(px - cx, pz - cz) <= radius_mm
+    peak = float(v[near].mean()) if near.any() else float(v.max())
+    # bounds: sigma 0.02 mm .. r_max, contrast >= 0, the centre within one radius (noise cannot drive it off)
+    lo = [-np.inf, 0.0, 0.02, -radius_mm, -radius_mm]
+    hi = [np.inf, np.inf, float(r_max_mm), radius_mm, radius_mm]
+    p0 = [b0, max(peak - b0, 1e-3), min(max(0.5 * radius_mm, 0.03), 0.9 * r_max_mm), 0.0, 0.0]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optimize.OptimizeWarning)  # no covariance: the parameters still stand
+            p, _ = optimize.curve_fit(model, None, v, p0=p0, bounds=(lo, hi), maxfev=20000)
+    except (RuntimeError, ValueError) as exc:
+        raise PPNNError(f"rod_fit: the fit did not converge ({exc})") from None
+    sigma = abs(float(p[2])) + 1e-6
+    return {"sigma_mm": sigma, "mtf10_lp_cm": gaussian_mtf10_lp_cm(sigma), "contrast": float(p[1]),
+            "background": float(p[0]), "center_shift_mm": float(math.hypot(p[3], p[4])), "pixels": int(v.size)}
+
+
+def uniform_roi_error(image: np.ndarray, truth: np.ndarray, lo: float, hi: float, *, margin_px: int = 2) -> dict:
+    """RSP error in the pixels whose truth lies in ``[lo, hi)`` and stays constant (within 1e-3) over the
+    ``(2 margin_px + 1)``-pixel square around them (a tissue class away from its edges).
+
+    ``image``, ``truth`` (nz, nx).  Returns ``pixels``, ``rsp_true`` (mean), ``error_percent`` (the ROI's
+    mean against the truth's, %) and ``mean_abs_error_percent`` (mean over the pixels of
+    ``|image - truth| / truth``, %: noise included).  No such pixel -> :class:`PPNNError`.
+    """
+    t = np.asarray(truth, dtype=np.float64)
+    a = np.asarray(image, dtype=np.float64)
+    size = 2 * int(margin_px) + 1
+    flat = ndimage.maximum_filter(t, size=size) - ndimage.minimum_filter(t, size=size) < 1e-3
+    roi = flat & (t >= lo) & (t < hi)
+    if not roi.any():
+        raise PPNNError(f"uniform_roi_error: no pixel with truth in [{lo:g}, {hi:g}) {margin_px} pixels from an edge")
+    tm = float(t[roi].mean())
+    return {"pixels": int(roi.sum()), "rsp_true": tm, "error_percent": 100.0 * (float(a[roi].mean()) - tm) / tm,
+            "mean_abs_error_percent": float(100.0 * np.mean(np.abs(a[roi] - t[roi]) / t[roi]))}
 
 
 def error_map(image: np.ndarray, truth: np.ndarray) -> np.ndarray:
