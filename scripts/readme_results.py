@@ -18,7 +18,7 @@ from readme_format import Missing, fmt_int, fmt_load_average, fmt_mean_ci, fmt_s
 __all__ = ["QUALITY_FILE", "VALIDATION_FILE", "REPRODUCTION_FILE", "RESULT_SECTIONS", "section_quality",
            "section_validation", "section_reproduction", "section_headline", "section_dist", "section_scanner",
            "section_gate_import", "section_imaging_ct", "section_imaging_ct_seeds", "section_imaging_scanner",
-           "section_voxel", "section_dose", "section_dose_answer",
+           "section_imaging_air", "section_voxel", "section_dose", "section_dose_answer",
            "section_dose_headline"]
 
 # ---------------------------------------------------------------- quality
@@ -169,6 +169,72 @@ def section_imaging_scanner(root: Path) -> str:
                       "radiograph MTF10 at 100 mm, erf fit (lp/cm)"], rows))
 
 
+AIR_FILE = "bench/results/imaging_air.json"
+#: the rods shown per column of the spiral-rods table (their distance from the axis: 4 mm x index)
+AIR_RODS: tuple[str, ...] = ("00", "05", "10", "15", "20", "24")
+
+
+def _air_keys(methods: dict, order: list[str]) -> list[str]:
+    """The method keys in table order: as ``order`` (the run's methods), each without then with the hull."""
+    base = [m for m in order if not m.endswith("+hull")]
+    return sorted(methods, key=lambda k: (base.index(k.removesuffix("+hull")), k.endswith("+hull")))
+
+
+def section_imaging_air(root: Path) -> str:
+    """CT of objects in air with and without the hull, over seeds, from ``bench/results/imaging_air.json``."""
+    d = load_result(root, AIR_FILE)
+    s, parts = d["summary"], []
+    head = next(iter(d["per_seed"].values()))
+    if "ctp404-air" in s:
+        ms = s["ctp404-air"]["methods"]
+        rows = []
+        for k in _air_keys(ms, d['methods']):
+            ins = ms[k]["insert_error_percent"]
+            worst = max(ins, key=lambda i: abs(ins[i]["mean"]))
+            rows.append([k, _ci_or_dash(ms[k]["mean_abs_rsp_error_percent"], 3), f"{worst} {_ci_or_dash(ins[worst])}"])
+        parts.append("**ctp404-air** (mean absolute RSP error of the six inserts):\n\n"
+                     + md_table(["path", "mean abs RSP error (%)", "largest insert error (%)"], rows))
+    if "spiral-rods" in s:
+        sp = s["spiral-rods"]
+        ms = {**{k: sp["methods"][k] for k in _air_keys(sp['methods'], d['methods'])}, "truth image": {"rods": sp["truth_rods"]}}
+        radii = {r["rod"]: r["r_axis_mm"] for r in sp["truth_rods"]}
+        rows = []
+        for k, m in ms.items():
+            by = {r["rod"]: r["mtf10_lp_cm"] for r in m["rods"]}
+            rows.append([k, *(_ci_or_dash(by[r], 1) for r in AIR_RODS if r in by),
+                         _ci_or_dash(m["mean_mtf10_lp_cm"], 2) if "mean_mtf10_lp_cm" in m else "-",
+                         _ci_or_dash(m["hull_gain_mean_mtf10_lp_cm"], 2) if "hull_gain_mean_mtf10_lp_cm" in m else "-"])
+        parts.append("**spiral-rods** (MTF10 in lp/cm of the Gaussian blur fitted to each 1 mm Al rod, by its distance "
+                     "from the axis; the truth image: the pixels' own blur):\n\n"
+                     + md_table(["path", *(f"r {radii[r]:g} mm" for r in AIR_RODS if r in radii),
+                                 "mean over the 25 rods", "hull gain (mean, paired)"], rows))
+    if "forbild-head" in s:
+        ms = s["forbild-head"]["methods"]
+        rows = [[k, *(_ci_or_dash(ms[k]["rois"][roi][f]) for roi in ("brain", "skull")
+                      for f in ("error_percent", "mean_abs_error_percent"))] for k in _air_keys(ms, d['methods'])]
+        fig = d.get("head_error_figure")
+        parts.append(f"**forbild-head** at {d['phantoms']['forbild-head']['energy_MeV']:g} MeV, "
+                     f"{d['head_pixel_mm']:g} mm pixels (RSP error in the brain and the skull away from their edges: "
+                     f"of the ROI mean, and the mean of each pixel's absolute error){'; error maps: `' + fig + '`' if fig else ''}:"
+                     "\n\n" + md_table(["path", "brain error (%)", "brain mean abs error (%)", "skull error (%)",
+                                           "skull mean abs error (%)"], rows))
+    g = d["goals"]
+    goal = (f"Goal (ctp404-air, MLP with the hull, upper 95 % bound of the mean absolute RSP error <= 0.5 %): "
+            f"{'met' if g.get('ctp404-air_mlp+hull_rsp_error_upper_bound_le_0_5') else 'not met'} "
+            f"(upper bound {g['upper_bound_percent']:.3f} %). " if g else "")
+    same = all(r["same_protons_checked"] for v in d["per_seed"].values() for r in v.values())
+    coeffs = "; ".join(f"{n}: {r['mlp_coefficients']}" for n, r in head.items())
+    return (f"`{AIR_FILE}`: {fmt_int(d['protons'])} protons per scan, {d['angles']} angles, {d['pixel_mm']:g} mm "
+            f"pixels, {d['physics']} physics, scanner {d['scanner']}, seeds {', '.join(str(x) for x in d['seeds_done'])}"
+            f"{'' if d['complete'] else ' (run not complete)'}, commit {str(d.get('git_commit'))[:7]}, load average "
+            f"{fmt_load_average(d['load_average_start'])} at the start, {d['wall_time_total_s'] / 60:.0f} min in all. "
+            f"Per seed and phantom one set of protons, reconstructed (FBP) with the hull (`+hull`) and without; "
+            f"the two runs' true-path images equal: {'yes' if same else 'no'}. MLP coefficients: "
+            f"{coeffs}. "
+            f"Mean and Student-t 95 % CI over the seeds.\n\n" + "\n".join(parts)
+            + f"\n{goal}The {d['learned_path']}.\n")
+
+
 def section_voxel(root: Path) -> str:
     """Voxel vs slab simulator kernel, from ``bench/results/voxel.json``."""
     d = load_result(root, "bench/results/voxel.json")
@@ -310,6 +376,7 @@ RESULT_SECTIONS: dict[str, Callable[[Path], str]] = {
     "imaging-ct": section_imaging_ct,
     "imaging-ct-seeds": section_imaging_ct_seeds,
     "imaging-scanner": section_imaging_scanner,
+    "imaging-air": section_imaging_air,
     "voxel": section_voxel,
     "dose": section_dose,
     "dose-answer": section_dose_answer,
