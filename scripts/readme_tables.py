@@ -60,7 +60,7 @@ __all__ = ["ROOT", "TARGETS", "MARKER", "SECTIONS", "UnknownSection", "load_sibl
 ROOT = Path(__file__).resolve().parents[1]
 #: files (relative to the root) whose generated sections this script writes
 TARGETS: tuple[str, ...] = ("README.md", "docs/results.md", "docs/benchmarks.md", "docs/performance.md",
-                           "docs/CONTRACTS.md", "docs/dose.md")
+                           "docs/CONTRACTS.md", "docs/dose.md", "docs/imaging.md")
 #: one generated section: group 1 the BEGIN line, ``name``, ``body``, group 4 the END marker
 MARKER = re.compile(r"(<!-- BEGIN generated:(?P<name>[\w.-]+) -->\n)(?P<body>.*?)(<!-- END generated:(?P=name) -->)",
                     re.S)
