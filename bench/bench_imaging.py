@@ -34,6 +34,8 @@ method, mean and 95 % CI over the seeds.  Writes ``bench/results/imaging_radiogr
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import subprocess
 import time
@@ -45,7 +47,7 @@ from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, read_ct, write_ct
 from ppnn.imaging.fom import (
     ct_radial_esf, edge_fit_sigma_mm, gaussian_mtf10_lp_cm, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci,
-    mtf10_lp_cm, mtf_from_esf, radiograph_edge_esf, rod_fit, uniform_roi_error,
+    mtf10_lp_cm, mtf_from_esf, radiograph_edge_esf, rod_fit, rod_fit_at_bound, uniform_roi_error,
 )  # fmt: skip
 from ppnn.imaging.path_models import TRUE_PATH, PathModel
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi
@@ -279,16 +281,29 @@ def air_scan(a: argparse.Namespace, name: str, seed: int) -> tuple[dict, dict]:
     return images, rec
 
 
+def _rod_value(fit: dict, key: str) -> float:
+    """A rod fit's ``key``; NaN for a fit that failed or stopped at a bound (:func:`rod_fit_at_bound`; 1 mm rods)."""
+    ok = math.isfinite(fit["sigma_mm"]) and not fit.get("at_bound", rod_fit_at_bound(fit, 1.0))
+    return float(fit[key]) if ok else float("nan")
+
+
 def _rods_ci(rod_lists: list[list[dict]]) -> list[dict]:
     return [{"rod": rod["rod"], "r_axis_mm": rod["r_axis_mm"],
-             **{f: _ci([rods[i][f] for rods in rod_lists]) for f in ("sigma_mm", "mtf10_lp_cm")}}
+             **{f: _ci([_rod_value(rods[i], f) for rods in rod_lists]) for f in ("sigma_mm", "mtf10_lp_cm")},
+             "fits_at_bound": sum(not math.isfinite(_rod_value(rods[i], "sigma_mm")) for rods in rod_lists)}
             for i, rod in enumerate(rod_lists[0])]
+
+
+def _rods_median(rods: list[dict]) -> float:
+    """Median MTF10 over the rods whose fit stands (robust: MTF10 goes as 1 / sigma)."""
+    return float(np.nanmedian([_rod_value(x, "mtf10_lp_cm") for x in rods]))
 
 
 def air_summary(per_seed: dict) -> dict:
     """Per phantom and method key, mean and 95 % CI over the seeds done: mean |RSP error| and each insert's error
-    (ctp404-air), each rod's sigma and MTF10 (spiral-rods; also of the truth image: the pixels' own blur) and the
-    paired gain of the hull in MTF10 averaged over the rods, the head ROIs' errors (forbild-head)."""
+    (ctp404-air), each rod's sigma and MTF10 (spiral-rods; also of the truth image: the pixels' own blur; a fit
+    at a bound left out and counted), the median MTF10 over the rods and the hull's paired gain in it, the head
+    ROIs' errors (forbild-head)."""
     out: dict = {}
     for name in dict.fromkeys(p for s in per_seed.values() for p in s):
         recs = [s[name] for s in per_seed.values() if name in s]
@@ -302,11 +317,10 @@ def air_summary(per_seed: dict) -> dict:
                                              for i, ins in enumerate(rows[0]["inserts"])}
             if "rods" in rows[0]:
                 d["rods"] = _rods_ci([r["rods"] for r in rows])
-                d["mean_mtf10_lp_cm"] = _ci([float(np.nanmean([x["mtf10_lp_cm"] for x in r["rods"]])) for r in rows])
+                d["median_mtf10_lp_cm"] = _ci([_rods_median(r["rods"]) for r in rows])
                 if f"{m}+hull" in recs[0]["methods"]:
-                    d["hull_gain_mean_mtf10_lp_cm"] = _ci([float(np.nanmean(
-                        [h["mtf10_lp_cm"] - x["mtf10_lp_cm"] for h, x in zip(r["methods"][f"{m}+hull"]["rods"],
-                                                                          r["methods"][m]["rods"])])) for r in recs])
+                    d["hull_gain_median_mtf10_lp_cm"] = _ci([_rods_median(r["methods"][f"{m}+hull"]["rods"])
+                                                             - _rods_median(r["methods"][m]["rods"]) for r in recs])
             if "rois" in rows[0]:
                 d["rois"] = {k: {f: _ci([r["rois"][k][f] for r in rows]) for f in ("error_percent", "mean_abs_error_percent")}
                              for k in rows[0]["rois"]}
@@ -348,13 +362,21 @@ def _print_air(seed: int, name: str, rec: dict) -> None:
         if "mean_abs_rsp_error_percent" in r:
             figs[m] = round(r["mean_abs_rsp_error_percent"], 3)
         elif "rods" in r:
-            figs[m] = round(float(np.nanmean([x["mtf10_lp_cm"] for x in r["rods"]])), 2)
+            figs[m] = round(_rods_median(r["rods"]), 2)
         elif "rois" in r:
             figs[m] = {k: round(v["error_percent"], 2) for k, v in r["rois"].items()}
     print(f"seed {seed} {name}", figs, rec["wall_time_s"], "same protons:", rec["same_protons_checked"], flush=True)
 
 
 def run_air(a: argparse.Namespace) -> None:
+    if a.summary_only:  # the summary and goals of a results file's per-seed records, with this code
+        path = Path(a.out or "bench/results/imaging_air.json")
+        res = json.loads(path.read_text(encoding="utf-8"))
+        res["summary"] = air_summary(res["per_seed"])
+        res.update(goals=air_goals(res["summary"]), summary_git_commit=git_commit())
+        write_json_atomic(path, res, allow_nan=True)
+        print(res["goals"])
+        return
     seeds = a.seeds or [1, 2, 3]
     load0, commit, t_all = list(os.getloadavg()), git_commit(), time.perf_counter()
     per_seed: dict = {}
@@ -462,6 +484,8 @@ def main() -> None:
     w.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     w.add_argument("--phantoms", nargs="+", default=list(AIR_PHANTOMS), choices=list(AIR_PHANTOMS))
     w.add_argument("--figure-dir", default="docs/figures", help="the head's error map (empty: none)")
+    w.add_argument("--summary-only", action="store_true",
+                   help="recompute the summary and goals of --out's per-seed records (no scan)")
     for p in (c, r, f, w):
         p.add_argument("--methods", nargs="+", default=None, help="default: METHODS, with --scanner SCANNER_METHODS")
         p.add_argument("--chunk", type=int, default=100_000)

@@ -174,6 +174,12 @@ AIR_FILE = "bench/results/imaging_air.json"
 AIR_RODS: tuple[str, ...] = ("00", "05", "10", "15", "20", "24")
 
 
+def _air_ci(d: dict, nd: int = 2) -> str:
+    """``mean [low, high]`` as :func:`_ci_or_dash`, and a dash for a NaN mean (no rod fit stood in any seed)."""
+    m = d.get("mean")
+    return "-" if m is None or m != m else _ci_or_dash(d, nd)
+
+
 def _air_keys(methods: dict, order: list[str]) -> list[str]:
     """The method keys in table order: as ``order`` (the run's methods), each without then with the hull."""
     base = [m for m in order if not m.endswith("+hull")]
@@ -191,7 +197,7 @@ def section_imaging_air(root: Path) -> str:
         for k in _air_keys(ms, d['methods']):
             ins = ms[k]["insert_error_percent"]
             worst = max(ins, key=lambda i: abs(ins[i]["mean"]))
-            rows.append([k, _ci_or_dash(ms[k]["mean_abs_rsp_error_percent"], 3), f"{worst} {_ci_or_dash(ins[worst])}"])
+            rows.append([k, _air_ci(ms[k]["mean_abs_rsp_error_percent"], 3), f"{worst} {_air_ci(ins[worst])}"])
         parts.append("**ctp404-air** (mean absolute RSP error of the six inserts):\n\n"
                      + md_table(["path", "mean abs RSP error (%)", "largest insert error (%)"], rows))
     if "spiral-rods" in s:
@@ -201,16 +207,20 @@ def section_imaging_air(root: Path) -> str:
         rows = []
         for k, m in ms.items():
             by = {r["rod"]: r["mtf10_lp_cm"] for r in m["rods"]}
-            rows.append([k, *(_ci_or_dash(by[r], 1) for r in AIR_RODS if r in by),
-                         _ci_or_dash(m["mean_mtf10_lp_cm"], 2) if "mean_mtf10_lp_cm" in m else "-",
-                         _ci_or_dash(m["hull_gain_mean_mtf10_lp_cm"], 2) if "hull_gain_mean_mtf10_lp_cm" in m else "-"])
+            bad = sum(r["fits_at_bound"] for r in m["rods"])
+            rows.append([k, *(_air_ci(by[r], 1) for r in AIR_RODS if r in by),
+                         _air_ci(m["median_mtf10_lp_cm"], 2) if "median_mtf10_lp_cm" in m else "-",
+                         _air_ci(m["hull_gain_median_mtf10_lp_cm"], 2) if "hull_gain_median_mtf10_lp_cm" in m else "-",
+                         str(bad)])
         parts.append("**spiral-rods** (MTF10 in lp/cm of the Gaussian blur fitted to each 1 mm Al rod, by its distance "
-                     "from the axis; the truth image: the pixels' own blur):\n\n"
+                     "from the axis; the truth image: the pixels' own blur; a fit stopped at a bound is left out and "
+                     "counted):\n\n"
                      + md_table(["path", *(f"r {radii[r]:g} mm" for r in AIR_RODS if r in radii),
-                                 "mean over the 25 rods", "hull gain (mean, paired)"], rows))
+                                 f"median over the {len(radii)} rods", "hull gain in the median (paired)",
+                                 "fits at a bound"], rows))
     if "forbild-head" in s:
         ms = s["forbild-head"]["methods"]
-        rows = [[k, *(_ci_or_dash(ms[k]["rois"][roi][f]) for roi in ("brain", "skull")
+        rows = [[k, *(_air_ci(ms[k]["rois"][roi][f]) for roi in ("brain", "skull")
                       for f in ("error_percent", "mean_abs_error_percent"))] for k in _air_keys(ms, d['methods'])]
         fig = d.get("head_error_figure")
         parts.append(f"**forbild-head** at {d['phantoms']['forbild-head']['energy_MeV']:g} MeV, "
@@ -221,7 +231,8 @@ def section_imaging_air(root: Path) -> str:
     g = d["goals"]
     goal = (f"Goal (ctp404-air, MLP with the hull, upper 95 % bound of the mean absolute RSP error <= 0.5 %): "
             f"{'met' if g.get('ctp404-air_mlp+hull_rsp_error_upper_bound_le_0_5') else 'not met'} "
-            f"(upper bound {g['upper_bound_percent']:.3f} %). " if g else "")
+            f"(upper bound {g['upper_bound_percent']:.3f} %). " if g and g["upper_bound_percent"] == g["upper_bound_percent"]
+            else "")
     same = all(r["same_protons_checked"] for v in d["per_seed"].values() for r in v.values())
     coeffs = "; ".join(f"{n}: {r['mlp_coefficients']}" for n, r in head.items())
     return (f"`{AIR_FILE}`: {fmt_int(d['protons'])} protons per scan, {d['angles']} angles, {d['pixel_mm']:g} mm "

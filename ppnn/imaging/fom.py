@@ -51,6 +51,7 @@ __all__ = [
     "ct_radial_esf",
     "blurred_disc_profile",
     "rod_fit",
+    "rod_fit_at_bound",
     "uniform_roi_error",
     "error_map",
     "mean_ci",
@@ -278,8 +279,17 @@ def rod_fit(image: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray, center_xz_mm:
     except (RuntimeError, ValueError) as exc:
         raise PPNNError(f"rod_fit: the fit did not converge ({exc})") from None
     sigma = abs(float(p[2])) + 1e-6
-    return {"sigma_mm": sigma, "mtf10_lp_cm": gaussian_mtf10_lp_cm(sigma), "contrast": float(p[1]),
-            "background": float(p[0]), "center_shift_mm": float(math.hypot(p[3], p[4])), "pixels": int(v.size)}
+    fit = {"sigma_mm": sigma, "mtf10_lp_cm": gaussian_mtf10_lp_cm(sigma), "contrast": float(p[1]),
+           "background": float(p[0]), "center_shift_mm": float(math.hypot(p[3], p[4])), "pixels": int(v.size)}
+    fit["at_bound"] = rod_fit_at_bound(fit, radius_mm, r_max_mm)
+    return fit
+
+
+def rod_fit_at_bound(fit: dict, radius_mm: float, r_max_mm: float = 5.0) -> bool:
+    """Whether a :func:`rod_fit` result stopped at a bound (sigma within 5 % of 0.02 mm or of ``r_max_mm``,
+    or the centre shifted by 95 % of ``radius_mm`` in x or z): noise or an artefact, not the rod's blur."""
+    s = float(fit["sigma_mm"])
+    return bool(s <= 0.021 or s >= 0.95 * r_max_mm or float(fit["center_shift_mm"]) >= 0.95 * radius_mm)
 
 
 def uniform_roi_error(image: np.ndarray, truth: np.ndarray, lo: float, hi: float, *, margin_px: int = 2) -> dict:
