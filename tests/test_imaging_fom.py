@@ -128,6 +128,17 @@ def test_rod_fit_recovers_the_blur_of_a_filtered_disc(sigma_mm: float) -> None:
     assert fit["contrast"] == pytest.approx(1.1, rel=0.08) and fit["background"] == pytest.approx(1.0, abs=0.01)
     assert fit["center_shift_mm"] == pytest.approx(math.hypot(*c), abs=0.05)
     assert fit["mtf10_lp_cm"] == pytest.approx(gaussian_mtf10_lp_cm(fit["sigma_mm"]))
+    assert fit["at_bound"] is False
+
+
+def test_rod_fit_at_bound_flags_the_limits() -> None:
+    from ppnn.imaging.fom import rod_fit_at_bound
+
+    ok = {"sigma_mm": 0.6, "center_shift_mm": 0.2}
+    assert not rod_fit_at_bound(ok, 1.0)
+    assert rod_fit_at_bound({**ok, "sigma_mm": 0.02}, 1.0) and rod_fit_at_bound({**ok, "sigma_mm": 4.9}, 1.0, 5.0)
+    assert not rod_fit_at_bound({**ok, "sigma_mm": 4.0}, 1.0, 5.0)
+    assert rod_fit_at_bound({**ok, "center_shift_mm": 0.97}, 1.0) and rod_fit_at_bound(ok, 0.2)  # shift >= 95 % of r
 
 
 def test_uniform_roi_error_keeps_away_from_edges() -> None:
