@@ -170,8 +170,9 @@ def section_imaging_scanner(root: Path) -> str:
 
 
 AIR_FILE = "bench/results/imaging_air.json"
-#: the rods shown per column of the spiral-rods table (their distance from the axis: 4 mm x index)
-AIR_RODS: tuple[str, ...] = ("00", "05", "10", "15", "20", "24")
+#: the rods shown per column of the spiral-rods table (their distance from the axis: 4 mm x index; rods 00 and 01,
+#: 4 mm apart, lie in each other's 5 mm fit window, so neither is shown, though both count in the median)
+AIR_RODS: tuple[str, ...] = ("02", "05", "10", "15", "20", "24")
 
 
 def _air_ci(d: dict, nd: int = 2) -> str:

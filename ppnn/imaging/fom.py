@@ -287,7 +287,7 @@ def rod_fit(image: np.ndarray, x_mm: np.ndarray, z_mm: np.ndarray, center_xz_mm:
 
 def rod_fit_at_bound(fit: dict, radius_mm: float, r_max_mm: float = 5.0) -> bool:
     """Whether a :func:`rod_fit` result stopped at a bound (sigma within 5 % of 0.02 mm or of ``r_max_mm``,
-    or the centre shifted by 95 % of ``radius_mm`` in x or z): noise or an artefact, not the rod's blur."""
+    or the fitted centre 95 % of ``radius_mm`` or more from the given one): noise or an artefact, not the rod's blur."""
     s = float(fit["sigma_mm"])
     return bool(s <= 0.021 or s >= 0.95 * r_max_mm or float(fit["center_shift_mm"]) >= 0.95 * radius_mm)
 
