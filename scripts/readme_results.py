@@ -360,7 +360,8 @@ def section_dose(root: Path, rel: str = DOSE_FILE) -> str:
             f"per seed (seeds {', '.join(str(x['seed']) for x in d['series'])}; full-scan mean dose "
             f"{first['dose_mean_mGy']:.3f} mGy), images from nested random subsets of {counts} protons. Needed dose: "
             f"RSP noise (std in a {first['noise_roi_mm']:g} mm disc at the centre) at most "
-            f"{s['target_noise_percent']:g} % after the Gaussian smoothing that brings the bone insert's edge to MTF10 "
+            f"{s['target_noise_percent']:g} % after the Gaussian smoothing that brings the edge of the insert of "
+            f"{first.get('edge_material', 'G4_BONE_CORTICAL_ICRP')} to MTF10 "
             f"{s['target_mtf10_lp_cm']:g} lp/cm. Change against {s['reference'][0]} x {s['reference'][1]}, paired by "
             f"seed. Mean and Student-t 95 % CI over the seeds.\n\n"
             + md_table(["path", "policy", "dose needed (mGy)", "change (%)", "native MTF10 (lp/cm)", "smoothing (mm)",

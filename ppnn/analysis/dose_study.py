@@ -196,8 +196,8 @@ def answer_sentence(summary: dict) -> str:
             b = min(own, key=lambda r: r["dose_needed_mGy"]["mean"])
             best.append(f"{m} x {b['policy']} {_fmt_ci(b['dose_change_percent'])}")
     mlp_best = [r for r in rows if r["method"] == ref_m and r["realistic"] and r["reachable"] and r["policy"] != ref_p]
-    if mlp_best:
-        b = min(mlp_best, key=lambda r: r["dose_needed_mGy"]["mean"])
+    b = min(mlp_best, key=lambda r: r["dose_needed_mGy"]["mean"]) if mlp_best else None
+    if b is not None and b["dose_needed_mGy"]["mean"] < d["mean"]:  # another policy of the reference's path helps
         best.append(f"{ref_m} x {b['policy']} {_fmt_ci(b['dose_change_percent'])}")
     text += (f": with the same cuts {', '.join(same)}" if same else "") + (
         f"; with each path's least-dose policy {', '.join(best)}" if best else "") + "."
