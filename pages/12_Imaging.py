@@ -102,16 +102,10 @@ if (st.session_state["imaging_run"][0] == "volume") != (mode == "volume"):
 if mode == "volume":
     phantom = st.session_state["imaging_run"][1]
     vargs = (phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), *vol_inputs, int(seed))
-    vol = None
-    slot = st.empty()
-    with slot.container():
-        bar, cb = panels.progress_bar(f"Simulating {vol_inputs[0]:,} protons ({phantom}, CT volume):")
-        with panels.user_errors("CT volume"):
-            vol = cached.volume_run(*vargs, _progress=cb)
+    vol = panels.run_with_progress(f"Simulating {vol_inputs[0]:,} protons ({phantom}, CT volume):", "CT volume",
+                                   lambda cb: cached.volume_run(*vargs, _progress=cb))
     if vol is None:  # the error stays, the bar goes
-        bar.empty()
         st.stop()
-    slot.empty()
     st.caption(volume_view.volume_caption(vol))
     at_mm = []
     for col, (axis, lo, hi, step, mid) in zip(st.columns(3), volume_view.cursor_sliders(vol)):
@@ -141,17 +135,10 @@ mode, phantom = st.session_state["imaging_run"]
 hull = str(st.session_state["imaging_hull"])
 args = (mode, phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), int(protons), float(depth),
         int(angles), int(seed), hull)
-result = None
-slot = st.empty()
-with slot.container():
-    bar, cb = panels.progress_bar(f"Simulating {int(protons):,} protons ({imaging_view.uploaded_label(phantom)}, "
-                                  f"{mode}):")
-    with panels.user_errors("imaging"):
-        result = cached.imaging_run(*args, _progress=cb)
+result = panels.run_with_progress(f"Simulating {int(protons):,} protons ({imaging_view.uploaded_label(phantom)}, "
+                                  f"{mode}):", "imaging", lambda cb: cached.imaging_run(*args, _progress=cb))
 if result is None:  # the error stays, the bar goes
-    bar.empty()
     st.stop()
-slot.empty()
 
 if result["left_out"]:
     st.info("Left out: " + "; ".join(f"{imaging_view.IMAGING_LABELS[m]}: {why}" for m, why in result["left_out"].items()))

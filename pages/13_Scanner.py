@@ -73,14 +73,9 @@ base = st.session_state["scanner_base"]
 edit = tuple(st.session_state[f"scanner_{k}"] for k in FIELDS) if st.session_state["scanner_edit"] else None
 protons, seed, physics = int(st.session_state["scanner_protons"]), int(st.session_state["scanner_seed"]), \
     st.session_state["scanner_physics"]
-run = None
-slot = st.empty()
-with panels.user_errors("scanner"):  # outside the slot: the error line stays when the slot is emptied
-    with slot.container():
-        bar, cb = panels.progress_bar(f"Simulating {protons:,} protons through {base}"
-                                      f"{' (edited)' if edit else ''}:")
-        run = cached_studies.scanner_run(base, edit, protons, seed, physics, _progress=cb)
-slot.empty()
+run = panels.run_with_progress(f"Simulating {protons:,} protons through {base}{' (edited)' if edit else ''}:",
+                               "scanner", lambda cb: cached_studies.scanner_run(base, edit, protons, seed, physics,
+                                                                                _progress=cb))
 if run is None:
     st.stop()
 sc, ts = run

@@ -32,6 +32,7 @@ __all__ = [
     "figure_bytes",
     "zip_bytes",
     "progress_bar",
+    "run_with_progress",
     "increment_state",
     "ensure_dataset_ui",
     "resolve_model",
@@ -211,6 +212,19 @@ def progress_bar(text: str):
         bar.progress(frac, text=f"{text} {done:,} / {total:,}")
 
     return bar, callback
+
+
+def run_with_progress(text: str, what: str, call):
+    """``call(progress)`` under a progress bar of ``text`` that goes when it ends; a library error stays on the
+    page as one message (:func:`user_errors` of ``what``, outside the bar's slot).  Returns its result, or None."""
+    out = None
+    slot = st.empty()
+    with user_errors(what):
+        with slot.container():
+            _bar, cb = progress_bar(text)
+            out = call(cb)
+    slot.empty()
+    return out
 
 
 def ensure_dataset_ui(ctx, entry=None):
