@@ -197,6 +197,8 @@ SPECS: dict[str, tuple[list[str], dict[str, str]]] = {
                       {"tracks": "tracks", "out": "out_file"}),
     "train": (["train", "--tracks", "{tracks}", "--out", "{outdir}", "--epochs", "1", "--quiet"],
               {"tracks": "tracks", "outdir": "out_dir"}),
+    "train-segment": (["train-segment", "--out", "{outdir}", "--objects", "1", "--protons-per-object", "50",
+                       "--epochs", "1", "--quiet"], {"outdir": "out_dir"}),
     "reconstruct": (["reconstruct", "--tracks", "{tracks}", "--method", "ppnn", "--model", "{model}",
                      "--mlp-coeffs", "{coeffs}", "--out", "{out}", "--no-progress"],
                     {"tracks": "tracks", "model": "model", "coeffs": "json", "out": "out_file"}),

@@ -174,7 +174,7 @@ def test_configs_validate_the_hull_and_record_it_only_when_used() -> None:
     ("ct", ["--hull", "convex"], "expected one of none, known, carve"),
     ("radiograph", ["--hull", "carve"], "carves only its own lines"),
     ("ct", ["--hull", "known", "--volume"], "not with --volume"),
-    ("radiograph", ["--method", "ppnn-plus", "--hull", "known"], "methods that work: true, slp"),
+    ("radiograph", ["--method", "ppnn", "--hull", "known"], "methods that work: true, slp"),
     ("radiograph", ["--hull", "known", "--field-x-mm", "90", "100"], "contains no proton"),
 ])  # fmt: skip
 def test_cli_refuses_a_hull_it_cannot_use_in_one_line(tmp_path, capsys, command, extra, words) -> None:
@@ -233,3 +233,22 @@ def test_cli_ct_with_a_carved_hull_records_it(tmp_path) -> None:
     r = np.hypot(v[:, 0], v[:, 1] - 100.0)
     assert 75.0 <= r.min() and r.max() < 78.0 / math.cos(math.pi / 8) + 2 * math.sqrt(2)
     assert 0 < meta["protons_missing_hull"] < 8000 and meta["config"]["hull"] == "carve"
+
+
+def test_learned_path_on_the_hull_with_a_zero_correction_is_the_segment_mlp(tmp_path) -> None:
+    from ppnn.nn.segment_net import SegmentNet, SegmentNetConfig, save_segment_model
+
+    model = save_segment_model(tmp_path / "seg", SegmentNet(SegmentNetConfig(hidden=(8,))),
+                               {"name": "seg", "physics": "full", "energy_range_MeV": [150.0, 250.0]})
+    cts = {}
+    for m in ("mlp", "ppnn-plus"):
+        cfg = CTConfig("ctp404-air", m, n_protons=6000, n_angles=8, seed=3, physics="em", pixel_mm=4.0,
+                       sart_iterations=1, hull="known", model=str(model) if m == "ppnn-plus" else None)
+        cts[m] = make_ct_multi(cfg, [m])[m]
+    a, b = cts["mlp"], cts["ppnn-plus"]
+    assert b.meta["hull"]["semi_axes_mm"] == [75.0, 75.0]
+    assert b.meta["protons_missing_hull"] == a.meta["protons_missing_hull"] > 0
+    # the same protons, the same air lines; inside, two water MLPs (built-in Schulte vs the CSDA fit) agree
+    # to a few um, so the images differ by far less than their noise
+    noise = float(np.std(a.rsp[np.abs(a.rsp_true - 1.0) < 0.02]))
+    assert float(np.max(np.abs(a.rsp - b.rsp))) < 0.2 * noise

@@ -34,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "summary": "ppnn.cli.summary_command",
     "calibrate-mlp": "ppnn.cli.calibrate_mlp_command",
     "train": "ppnn.cli.train_command",
+    "train-segment": "ppnn.cli.train_segment_command",
     "reconstruct": "ppnn.cli.reconstruct_command",
     "evaluate": "ppnn.cli.evaluate_command",
     "report": "ppnn.cli.report_command",

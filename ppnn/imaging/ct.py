@@ -309,7 +309,8 @@ def ct_setup(config: CTConfig, methods: list[str], paths: dict[str, PathModel] |
     d_c: dict[str, int] = {}
     for m in dict.fromkeys(methods):
         pm = (paths or {}).get(m) or path_model(m, planes, energy_MeV=config.energy_MeV, thickness_mm=L,
-                                                physics=config.physics, model=config.model, scanner=config.scanner)
+                                                physics=config.physics, model=config.model, scanner=config.scanner,
+                                                in_air=config.hull != "none")
         t = pm.z_mm
         if not np.allclose(np.diff(t), t[1] - t[0]):
             raise PPNNError(f"method {pm.method}: its planes are not equally spaced")
@@ -346,7 +347,9 @@ def _paths(setup: CTSetup, name: str, rows: dict, k: int) -> tuple[np.ndarray, n
     config, pm = setup.config, setup.paths[name]
     angle = float(config.angles_rad[k])
     var = None
-    if setup.hull_paths is not None:
+    if setup.hull_paths is not None and policy_info(config.policy).needs_variance:
+        xs, var = setup.hull_paths[name].positions_and_variance(rows, angle)
+    elif setup.hull_paths is not None:
         xs = setup.hull_paths[name].positions(rows, angle)[0]
     elif policy_info(config.policy).needs_variance:
         xs, var = pm.positions_and_variance(rows, "x")

@@ -195,7 +195,10 @@ def _bin_block(rows: dict, u: np.ndarray, paths: dict, chans: dict, cfg: DoseSer
         if not pols:
             continue
         var = None
-        if geo.get("hull_paths") is not None:
+        needs_var = any(policy_info(p).needs_variance for p in pols)
+        if geo.get("hull_paths") is not None and needs_var:
+            xs, var = geo["hull_paths"][method].positions_and_variance(rows, geo["angle"])
+        elif geo.get("hull_paths") is not None:
             xs = geo["hull_paths"][method].positions(rows, geo["angle"])[0]
         elif any(policy_info(p).needs_variance for p in pols):
             xs, var = pm.positions_and_variance(rows, "x")
@@ -228,7 +231,7 @@ def _scan(cfg: DoseSeriesConfig, policies: list[str], priors: dict | None,
     paths = {}
     for m in cfg.methods:
         pm = path_model(m, planes, energy_MeV=ct.energy_MeV, thickness_mm=L, physics=ct.physics, model=ct.model,
-                        scanner=ct.scanner)
+                        scanner=ct.scanner, in_air=ct.hull != "none")
         paths[m] = (pm, int(np.argmin(np.abs(pm.z_mm - cz))))
     u_c = ct.u_centres_mm
     geo = {"u0": u_c[0] - 0.5 * ct.pixel_mm, "e_in": None if ct.scanner is None else entry_energy_MeV(

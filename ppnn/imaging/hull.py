@@ -60,19 +60,22 @@ from ppnn.sim.scanner import Scanner, entry_energy_MeV
 from ppnn.sim.voxel_phantom import Cylinder, VoxelGrid, VoxelPhantom, object_to_beam, rasterise
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, iterate_voxel
 
-__all__ = ["HULL_MODES", "HULL_METHODS", "AIR_DENSITY_G_CM3", "CARVE_WEPL_MM", "Hull", "check_hull_mode",
+__all__ = ["HULL_MODES", "HULL_METHODS", "SEGMENT_NET", "AIR_DENSITY_G_CM3", "CARVE_WEPL_MM", "Hull", "check_hull_mode",
            "check_hull_method", "check_in_air", "phantom_hull", "scan_air_lines", "carve_hull", "hull_segments",
            "check_field_reaches_hull", "HullPaths", "hull_paths_for"]
 
 #: the ``--hull`` choices: ``none`` (the whole box, as without a hull), ``known`` (:func:`phantom_hull`) and
 #: ``carve`` (space carving from a CT's projections: :func:`carve_hull`)
 HULL_MODES: tuple[str, ...] = ("none", "known", "carve")
+#: the segment kind of the learned path for any object (:class:`ppnn.reco.ppnn_segment.SegmentEstimator`)
+SEGMENT_NET = "segment-net"
 #: ``carve``: a straight line whose mean WEPL is below this crossed only air (200 mm of air: 0.2 mm), mm
 CARVE_WEPL_MM = 1.0
 #: method -> the segment estimator it runs between the hull points (None: the true path, unchanged)
 HULL_METHODS: dict[str, str | None] = {
     TRUE_PATH: None, "slp": "slp", "slp-meas": "slp", "csp": "csp",
     "mlp": "mlp", "mlp-reference": "mlp", "mlp-numba": "mlp", "mlp-meas": "mlp",
+    "ppnn-plus": SEGMENT_NET,
 }  # fmt: skip
 _MIN_SEGMENT_MM = 1e-6
 #: materials below this density are air for the hull (air 0.0012 g/cm3; lung, the lightest tissue, 0.26), g/cm3
@@ -388,6 +391,8 @@ class HullPaths:
         self.protons_missing += int(np.count_nonzero(~hit))
         if self.kind is None:
             return [self.pm.positions(rows, a) for a in axes]
+        if self.kind == SEGMENT_NET:
+            return [self.segment_net_paths(f, z_a, z_b, hit, a)[0] for a in axes]
         opts: dict = {}
         est = self.pm.estimator
         if self.kind == "csp":
@@ -405,6 +410,42 @@ class HullPaths:
                 xs[miss] = segment_paths("slp", z, *(a[miss] for a in args), z_a[miss], z_b[miss])
             out.append(xs)
         return out
+
+    def positions_and_variance(self, rows: dict[str, np.ndarray], angle_rad: float, axis: str = "x"
+                               ) -> tuple[np.ndarray, np.ndarray]:
+        """(N, P) positions as :meth:`positions` and (N,) the mean predicted variance (mm^2) over the
+        planes inside each proton's segment (the learned path only: :class:`PPNNError` otherwise)."""
+        if self.kind != SEGMENT_NET:
+            raise PPNNError(f"method {self.pm.method}: predicts no path uncertainty on hull segments (ppnn-plus does)")
+        f = self.pm.inputs(rows)
+        z = self.pm.z_mm
+        z_a, z_b, hit = hull_segments(self.hull, f["x_in_mm"], f["theta_in_rad"], f["x_out_mm"], f["theta_out_rad"],
+                                      angle_rad=angle_rad, center_mm=self.center_mm, z_in_mm=float(z[0]),
+                                      z_out_mm=float(z[-1]))
+        self.protons_seen += int(hit.size)
+        self.protons_missing += int(np.count_nonzero(~hit))
+        pos, sig = self.segment_net_paths(f, z_a, z_b, hit, axis, with_sigma=True)
+        inside = (z[None, :] > z_a[:, None]) & (z[None, :] < z_b[:, None])
+        var = np.sum(np.where(inside, sig * sig, 0.0), axis=1) / np.maximum(np.count_nonzero(inside, axis=1), 1)
+        return pos, var
+
+    def segment_net_paths(self, f: dict[str, np.ndarray], z_a: np.ndarray, z_b: np.ndarray, hit: np.ndarray, axis: str,
+                     with_sigma: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """The learned path on the segments (the protons that miss the hull: the SLP through the box, sigma 0)."""
+        a, o = ("x", "theta"), ("y", "phi")
+        (p, ang), (p2, ang2) = (a, o) if axis == "x" else (o, a)
+        own = (f[f"{p}_in_mm"], f[f"{ang}_in_rad"], f[f"{p}_out_mm"], f[f"{ang}_out_rad"])
+        other = (f[f"{p2}_in_mm"], f[f"{ang2}_in_rad"], f[f"{p2}_out_mm"], f[f"{ang2}_out_rad"])
+        z = self.pm.z_mm
+        pos = segment_paths("slp", z, *own, np.full(hit.size, z[0]), np.full(hit.size, z[-1]))
+        sig = np.zeros_like(pos) if with_sigma else None
+        if hit.any():
+            hp, hs = self.pm.estimator.segment(tuple(v[hit] for v in own), tuple(v[hit] for v in other),
+                                               f["energy_out_MeV"][hit], z_a[hit], z_b[hit], with_sigma=with_sigma)
+            pos[hit] = hp
+            if with_sigma:
+                sig[hit] = hs
+        return pos, sig
 
     def check_crossed(self) -> None:
         """Refuse (:class:`PPNNError`, one line) a run in which every proton missed the hull."""

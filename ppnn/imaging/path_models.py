@@ -140,14 +140,16 @@ def block_inputs(rows: dict[str, np.ndarray], scanner: Scanner | None = None,
 
 
 def path_model(method: str, z_mm: np.ndarray, *, energy_MeV: float, thickness_mm: float, physics: str,
-               model: str | os.PathLike | None = None, scanner: Scanner | None = None) -> PathModel:
+               model: str | os.PathLike | None = None, scanner: Scanner | None = None,
+               in_air: bool = False) -> PathModel:
     """The :class:`PathModel` of ``method`` for images that need positions at ``z_mm`` (mm).
 
     ``ppnn*`` methods use the planes of their model (``model`` or the shipped one for
     ``energy_MeV``, 1 mm planes over ``thickness_mm`` of water and ``physics``; ``ppnn-plus``
     a shipped PPNN+); the returned :attr:`PathModel.z_mm` then differs from ``z_mm`` (pick
     the nearest plane).  ``scanner``: a non-ideal scanner whose measurement the paths use
-    (None or an ideal scanner: the true entry and exit).
+    (None or an ideal scanner: the true entry and exit).  ``in_air``: the paths run on hull segments
+    of an object in air, so ``ppnn-plus`` is the shipped segment model (a learned path for any object).
     """
     sc = None if scanner is None or scanner.is_ideal else scanner
     e_in = None if sc is None else entry_energy_MeV(sc, energy_MeV)
@@ -162,7 +164,8 @@ def path_model(method: str, z_mm: np.ndarray, *, energy_MeV: float, thickness_mm
         z = plane_depths_mm(thickness_mm, 1.0)
         if model is None:
             model = select_shipped_model(energy_MeV=energy_MeV, z_mm=z, phantom=water_phantom(thickness_mm).to_json_dict(),
-                                         physics=physics, arch="ppnn-plus" if info.both_projections else "ppnn")
+                                         physics=physics, arch="ppnn-plus" if info.both_projections else "ppnn",
+                                         in_air=in_air and info.both_projections)
         est = make_estimator(method, z, energy_MeV=energy_MeV, model=model)
         return PathModel(method, np.asarray(est.z_mm, dtype=np.float64), est, sc, e_in)
     z = np.asarray(z_mm, dtype=np.float64)

@@ -224,7 +224,8 @@ def make_radiograph_multi(config: RadiographConfig, methods: list[str], *, progr
     for m in dict.fromkeys(methods):
         pm = (paths or {}).get(m) or path_model(m, sim.z_mm, energy_MeV=config.energy_MeV,
                                                 thickness_mm=ph.thickness_mm, physics=config.physics,
-                                                model=config.model, scanner=config.scanner)
+                                                model=config.model, scanner=config.scanner,
+                                                in_air=config.hull != "none")
         col = int(np.argmin(np.abs(pm.z_mm - config.depth_mm)))
         if abs(pm.z_mm[col] - config.depth_mm) > 1e-6:
             raise PPNNError(f"method {m}: its planes have no plane at {config.depth_mm:g} mm "

@@ -12,7 +12,11 @@ from dataclasses import dataclass
 
 from ppnn.core.errors import ModelError
 
-__all__ = ["FEATURES", "PPNNConfig", "tensor_shapes"]
+__all__ = ["SEGMENT_ARCH_TYPE", "FEATURES", "PPNNConfig", "tensor_shapes"]
+
+#: ``meta.json`` ``architecture.type`` of a segment model (:mod:`ppnn.nn.segment_net`); here, torch-free,
+#: so that the model choice can tell one without importing torch
+SEGMENT_ARCH_TYPE = "ppnn-plus-segment"
 
 #: input features the network may be built with; the study's are ("dx", "dtheta")
 FEATURES: tuple[str, ...] = ("dx", "dtheta", "theta_in", "theta_out")

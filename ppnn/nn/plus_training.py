@@ -47,7 +47,7 @@ from ppnn.nn.training_config import TrainConfig, TrainResult
 from ppnn.nn.training_data import TrainingData, split_tracks
 
 __all__ = ["ONE_SIGMA_COVERAGE", "PlusTrainResult", "plus_samples", "fit_linear_baseline", "fit_mu_scale",
-           "fit_sigma_scale", "train_plus"]
+           "fit_sigma_scale", "plus_epoch_functions", "train_plus"]
 
 #: P(|X| <= 1) for a standard normal X, erf(1 / sqrt 2)
 ONE_SIGMA_COVERAGE = math.erf(1 / math.sqrt(2))
@@ -155,7 +155,7 @@ def fit_sigma_scale(net: PPNNPlus, x_val: torch.Tensor, r_val: torch.Tensor, *, 
     return np.maximum(scale, 1e-6), before
 
 
-def _epoch_functions(net: PPNNPlus, opt: torch.optim.Optimizer, plateau: Any, x_tr: torch.Tensor,
+def plus_epoch_functions(net: PPNNPlus, opt: torch.optim.Optimizer, plateau: Any, x_tr: torch.Tensor,
                      y_tr: torch.Tensor, x_va: torch.Tensor, y_va: torch.Tensor, out_var: torch.Tensor,
                      eval_batch: int) -> dict[str, Callable]:
     """``start_epoch``, ``train_batch`` and ``end_epoch`` of :func:`ppnn.nn.epochs.run_epochs` for PPNN+.
@@ -292,7 +292,7 @@ def train_plus(
         n_tr = x_tr.shape[0]
         sched, plateau = make_schedulers(opt, config, math.ceil(n_tr / config.batch_size))
         prep_s = time.perf_counter() - t0
-        epoch_fns = _epoch_functions(net, opt, plateau, x_tr, y_tr, x_va, y_va, out_var, config.eval_batch_size)
+        epoch_fns = plus_epoch_functions(net, opt, plateau, x_tr, y_tr, x_va, y_va, out_var, config.eval_batch_size)
         run = run_epochs(
             net, config, n_train=n_tr, gen=gen, device=device, opt=opt, sched=sched, **epoch_fns,
             score="val_objective", improved=lambda v, best, best_epoch: best_epoch == 0 or v < best - config.min_delta * max(abs(best), 1.0),

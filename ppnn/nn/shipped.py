@@ -8,6 +8,7 @@ model is validated in full when it is loaded (:func:`ppnn.nn.modelio.load_model`
 
 from __future__ import annotations
 
+import json
 import os
 from importlib import resources
 from pathlib import Path
@@ -17,6 +18,7 @@ import numpy as np
 
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.nn.compatibility import THICKNESS_ATOL_MM, energy_matches, model_mismatches
+from ppnn.nn.network_config import SEGMENT_ARCH_TYPE
 from ppnn.nn.modelio import LEGACY_WEIGHTS_FILE, META_FILE, WEIGHTS_FILE, read_meta
 from ppnn.sim.datasets import dataset_config
 from ppnn.sim.transport import plane_depths_mm
@@ -29,6 +31,8 @@ __all__ = [
     "select_dataset_model",
     "list_shipped_models",
     "select_shipped_model",
+    "segment_model_dir",
+    "is_segment_model",
     "physics_class",
     "phantom_key",
     "describe_shipped_model",
@@ -161,10 +165,51 @@ def list_shipped_models(models_dir: Path | None = None) -> list[dict]:
     return out
 
 
+def segment_model_dir(models_dir: Path | None = None, energy_MeV: float | None = None) -> Path | None:
+    """The segment model (:mod:`ppnn.nn.segment_net`: a learned path for any object) in ``models_dir``
+    whose energy range holds ``energy_MeV`` (None: any); None when there is none (first by name)."""
+    root = Path(SHIPPED_MODELS_DIR if models_dir is None else models_dir)
+    if not root.is_dir():
+        return None
+    for d in sorted(root.iterdir()):
+        meta = _segment_meta(d)
+        if meta is None:
+            continue
+        lo, hi = (float(v) for v in meta.get("energy_range_MeV", (0.0, 0.0)))
+        if energy_MeV is None or lo - 1e-6 <= float(energy_MeV) <= hi + 1e-6:
+            return d
+    return None
+
+
 def select_shipped_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, physics: str,
                          models_dir: Path | None = None, arch: str = "ppnn", scanner: Any = None,
-                         pairing: str = "matched") -> Path:
-    """The shipped model for a track set; THE rule for the CLI and the app.
+                         pairing: str = "matched", in_air: bool = False) -> Path:
+    """The shipped model for a track set; THE rule for the CLI and the app (see :func:`_select_study_model`).
+
+    For ``arch="ppnn-plus"`` the segment model (:func:`segment_model_dir`, a learned path for any
+    object) is taken for an object in air (``in_air``: paths on hull segments) and wherever no
+    study-geometry PPNN+ fits (another water thickness, another energy); the message of the
+    study rule is kept when there is no segment model for the energy either.
+    """
+    if arch == "ppnn-plus" and in_air:
+        seg = segment_model_dir(models_dir, energy_MeV)
+        if seg is None:
+            raise ModelError(f"no shipped segment model (a learned path for objects in air) at {float(energy_MeV):g} MeV")
+        return seg
+    try:
+        return _select_study_model(energy_MeV=energy_MeV, z_mm=z_mm, phantom=phantom, physics=physics,
+                                   models_dir=models_dir, arch=arch, scanner=scanner, pairing=pairing)
+    except ModelError:
+        seg = segment_model_dir(models_dir, energy_MeV) if arch == "ppnn-plus" else None
+        if seg is None:
+            raise
+        return seg
+
+
+def _select_study_model(*, energy_MeV: float, z_mm: np.ndarray, phantom: dict, physics: str,
+                        models_dir: Path | None = None, arch: str = "ppnn", scanner: Any = None,
+                        pairing: str = "matched") -> Path:
+    """The study-geometry model for a track set.
 
     A model fits when
 
@@ -302,6 +347,9 @@ def describe_shipped_model(model_dir: str | os.PathLike, *, phantom: dict | None
     (the track set's, a name or dict) a note when the model was trained for another scanner.
     """
     d = Path(model_dir)
+    seg = _segment_description(d)
+    if seg is not None:
+        return seg
     m = _summary(d, read_meta(d))
     form = ("PPNN+" if m["arch"] == "ppnn-plus" else
             "linear-baseline form" if m["linear_baseline"] else "study form")
@@ -317,3 +365,31 @@ def describe_shipped_model(model_dir: str | os.PathLike, *, phantom: dict | None
         text += (f"; the track set's scanner is {want}: this model was trained on "
                  f"{'ideal data' if m['scanner'] is None else m['scanner']}")
     return text
+
+
+def _segment_description(d: Path) -> str | None:
+    """The line of :func:`describe_shipped_model` for a segment model (None: not one)."""
+    meta = _segment_meta(d)
+    if meta is None:
+        return None
+    lo, hi = meta.get("energy_range_MeV", ["?", "?"])
+    fam = (meta.get("training_data") or {}).get("family") or {}
+    return (f"{d.name} (PPNN+ on segments: a learned path for any object, {lo:g}-{hi:g} MeV, "
+            f"{meta.get('physics', '?')} physics, trained on {fam.get('n_objects', '?')} random objects; "
+            f"the MLP of each proton's segment plus a learned correction)")
+
+
+def _segment_meta(d: Path) -> dict | None:
+    """The ``meta.json`` of a segment model folder; None for anything else."""
+    try:
+        meta = json.loads((Path(d) / META_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or (meta.get("architecture") or {}).get("type") != SEGMENT_ARCH_TYPE:
+        return None
+    return meta
+
+
+def is_segment_model(model: Any) -> bool:
+    """Whether ``model`` is the path of a segment model folder (a learned path for any object)."""
+    return isinstance(model, (str, os.PathLike)) and _segment_meta(Path(model)) is not None

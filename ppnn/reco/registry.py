@@ -36,6 +36,7 @@ import numpy as np
 
 from ppnn.core.errors import PPNNError
 from ppnn.nn.modelio import LoadedModel, ensure_loaded
+from ppnn.nn.shipped import is_segment_model
 from ppnn.reco.base import PathEstimator
 from ppnn.reco.csp import CSPEstimator
 from ppnn.reco.mlp import MLPEstimator
@@ -133,7 +134,13 @@ def _ppnn(req: _Request) -> PathEstimator:
 def _ppnn_plus(req: _Request) -> PathEstimator:
     # torch is loaded only when a PPNN+ is built (as for _ppnn above)
     from ppnn.reco.ppnn_plus import PPNNPlusEstimator
+    from ppnn.reco.ppnn_segment import SegmentEstimator
 
+    if is_segment_model(req.model):
+        if req.z_mm is None or req.energy_MeV is None:
+            raise PPNNError("ppnn-plus with a segment model needs the plane depths and the beam energy")
+        return SegmentEstimator(req.model, req.z_mm, energy_MeV=req.energy_MeV,
+                                num_threads=req.options.get("num_threads"))
     return PPNNPlusEstimator(req.model, req.z_mm, **req.options)
 
 
@@ -222,7 +229,9 @@ def make_estimator(method: str, z_mm: np.ndarray, *, energy_MeV: float | None = 
     if info.needs_model:
         if model is None:
             raise PPNNError(f"method {method}: a model directory is required (--model DIR)")
-        loaded = ensure_loaded(model, expect_energy_MeV=energy_MeV, expect_z_mm=z)
+        # a segment model (a learned path for any object) is loaded by its estimator
+        loaded = model if is_segment_model(model) else ensure_loaded(model, expect_energy_MeV=energy_MeV,
+                                                                          expect_z_mm=z)
     req = _Request(z_mm=z, energy_MeV=None if energy_MeV is None else float(energy_MeV), model=loaded,
                    mlp_coefficients=mlp_coefficients, dtype=np.dtype(dtype), options=options)
     return info.build(req)
