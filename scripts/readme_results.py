@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 from readme_format import Missing, fmt_int, fmt_load_average, fmt_mean_ci, fmt_sig, load_result, md_table
 
 __all__ = ["QUALITY_FILE", "VALIDATION_FILE", "REPRODUCTION_FILE", "RESULT_SECTIONS", "section_quality",
@@ -28,6 +29,10 @@ QUALITY_FILE = "docs/quality.json"
 def section_quality(root: Path) -> str:
     """README quality table from ``docs/quality.json`` (``scripts/quality.py --json``)."""
     rows = []
+    try:
+        seg = load_result(root, SEGMENT_FILE)
+    except Missing:
+        seg = {"cases": []}
     for r in load_result(root, QUALITY_FILE):
         cut = "none" if r["cut_sigma"] is None else f"{r['cut_sigma']} sigma"
         rows.append([r["dataset"], r["model"], cut, f"{100 * r['fraction_kept']:.1f} %",
@@ -297,12 +302,23 @@ HEADLINE_CUTS: tuple[int | None, ...] = (None, 3)
 def section_headline(root: Path) -> str:
     """README: mean RMSE of MLP and PPNN on the study's four set-ups, no cut and 3 sigma, from ``docs/quality.json``."""
     rows = []
+    try:
+        seg = load_result(root, SEGMENT_FILE)
+    except Missing:
+        seg = {"cases": []}
     for r in load_result(root, QUALITY_FILE):
         if (r["dataset"], r["model"]) in HEADLINE_PAIRS and r["cut_sigma"] in HEADLINE_CUTS:
             cut = "none" if r["cut_sigma"] is None else f"{r['cut_sigma']} sigma"
             rows.append([r["dataset"], cut, f"{100 * r['fraction_kept']:.1f} %", f"{r['mlp_mean_rmse_mm']:.3f}",
                          f"{r['ppnn_mean_rmse_mm']:.3f}", f"{r['reduction_percent_mean']:.1f} %",
                          f"{r['reduction_percent_at_150mm']:.1f} %"])
+    for c in seg["cases"]:
+        if c["kind"] != "object in air":
+            continue
+        for cut, key, kept in (("none", "", 1.0), ("3 sigma", "_cut", sum(c["samples_cut"]) / sum(c["samples"]))):
+            m, n = np.mean(c["rmse_mm"]["mlp" + key]), np.mean(c["rmse_mm"]["learned" + key])
+            rows.append([f"{c['case']} in air, hull", cut, f"{100 * kept:.1f} %", f"{m:.3f}", f"{n:.3f} (learned)",
+                         f"{100 * (1 - n / m):.1f} %", "-"])
     tab = md_table(["data set", "cut", "tracks kept", "MLP mean RMSE (mm)", "PPNN mean RMSE (mm)",
                     "mean reduction", "reduction at 150 mm"], rows, "llrrrrr")
     try:
@@ -311,9 +327,44 @@ def section_headline(root: Path) -> str:
         val_line = f" The simulator passes {n_pass} of {len(val['checks'])} physics checks (`{VALIDATION_FILE}`)."
     except Missing:
         val_line = ""
-    return (f"`{QUALITY_FILE}`: the study's PPNN and MLP on the default evaluation sets (about 300 000 tracks "
+    text = (f"`{QUALITY_FILE}`: the study's PPNN and MLP on the default evaluation sets (about 300 000 tracks "
             f"each, x and y pooled), without a cut and with a 3 sigma cut on the exit energy and angles."
-            f"{val_line}\n\n" + tab)
+            f"{val_line}" + (f" Objects in air (`{SEGMENT_FILE}`, 200 MeV, full physics, held-out seeds): the MLP and "
+                             f"the learned path for any object (`{seg['model']}`) on each proton's hull segment; "
+                             f"other thicknesses in [docs/imaging.md](docs/imaging.md)." if seg["cases"] else "")
+            + "\n\n" + tab)
+    return text
+
+
+# ---------------------------------------------------------------- the learned path for any object
+SEGMENT_FILE = "bench/results/segment_path.json"
+
+
+def _segment_rows(d: dict) -> list[list[str]]:
+    rows = []
+    for c in d["cases"]:
+        r = c["rmse_mm"]
+        mid = len(r["mlp"]) // 2
+        rows.append([c["case"], f"{r['mlp'][mid]:.3f} / {r['learned'][mid]:.3f}",
+                     f"{c['mean_ratio']:.3f} ({c['worst_ratio']:.3f})",
+                     f"{c['mean_ratio_cut']:.3f} ({c['worst_ratio_cut']:.3f})", f"{100 * c['coverage_1sigma']:.1f} %"])
+    return rows
+
+
+def section_segment_path(root: Path) -> str:
+    """The learned path for any object against the MLP on the same segments, from ``bench/results/segment_path.json``."""
+    d = load_result(root, SEGMENT_FILE)
+    met = {k: [c["case"] for c in d["cases"] if not c[k]] for k in ("goal_no_cut_met", "goal_cut_met",
+                                                                     "coverage_goal_met")}
+    tab = md_table(["case", "RMSE at mid-depth, MLP / learned (mm)", "learned / MLP, mean (worst depth), no cut",
+                    "same, 3 sigma cuts", "+-1 sigma coverage"], _segment_rows(d), "lrrrr")
+    lines = [f"`{SEGMENT_FILE}`: model `{d['model']}`, {d['physics']} physics, {d['energy_MeV']:g} MeV, seeds "
+             f"{', '.join(str(s) for s in d['seeds'])} (never trained on); {d['protons_per_water_case']} protons per "
+             f"water case and seed, {d['protons_per_object_case']} per object in air over {d['angles']} angles; RMSE "
+             f"against the Monte Carlo inside each proton's segment, pooled over the seeds.\n", tab,
+             "Goals not met: " + "; ".join(f"{k.replace('_met', '').replace('_', ' ')}: {', '.join(v) or 'none'}"
+                                            for k, v in met.items()) + "."]
+    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------- dose
@@ -404,6 +455,7 @@ RESULT_SECTIONS: dict[str, Callable[[Path], str]] = {
     "imaging-ct-seeds": section_imaging_ct_seeds,
     "imaging-scanner": section_imaging_scanner,
     "imaging-air": section_imaging_air,
+    "segment-path": section_segment_path,
     "voxel": section_voxel,
     "dose": section_dose,
     "dose-answer": section_dose_answer,

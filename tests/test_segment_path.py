@@ -39,8 +39,12 @@ def test_grid_to_planes_matches_numpy_interp_per_row():
     t = rng.uniform(-0.2, 1.2, size=(5, 30))
     got = grid_to_planes(vals, t)
     grid = np.r_[0.0, segment_grid(), 1.0]
+    h = grid[1]
     for i in range(5):
         want = np.interp(t[i], grid, np.r_[0.0, vals[i], 0.0])
+        first, last = (t[i] > 0) & (t[i] < h), (t[i] > 1 - h) & (t[i] < 1)
+        want[first] = vals[i, 0] * (t[i][first] / h) ** 1.5
+        want[last] = vals[i, -1] * ((1 - t[i][last]) / h) ** 1.5
         want[(t[i] <= 0) | (t[i] >= 1)] = 0.0
         np.testing.assert_allclose(got[i], want, atol=1e-12)
 

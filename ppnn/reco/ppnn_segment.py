@@ -12,8 +12,9 @@ phi):
    CSDA 1/(beta^2 p^2) of water at the beam energy, over the model's depth range);
 3. the inputs: deviation and deflection of both projections on the segment, ``L = z_b - z_a``,
    the measured WEPL ``W = R(E_in) - R(E_out)`` (CSDA range in water) and ``E_in``;
-4. the correction and sigma at ``t_k = k / (K + 1)``, interpolated linearly (0 at both ends)
-   at each plane's ``t = (z - z_a) / L``; 0 outside the segment (the air lines).
+4. the correction and sigma at ``t_k = k / (K + 1)``, interpolated at each plane's
+   ``t = (z - z_a) / L`` (:func:`grid_to_planes`: linear, falling as depth^1.5 to 0 at the hull
+   points); 0 outside the segment (the air lines).
 
 Positions (N, P) float64 at the planes ``z_mm``; sigmas (N, P) float64 (0 in air and at the hull
 points).  Units: mm, rad, MeV.
@@ -61,14 +62,17 @@ def measured_wepl_mm(energy_in_MeV: np.ndarray, energy_out_MeV: np.ndarray) -> n
 
 
 def grid_to_planes(values: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Linear interpolation of grid values (N, K) at ``t_k = k/(K+1)`` (0 at t = 0 and 1) onto
-    per-proton normalised depths ``t`` (N, P); 0 where ``t`` is outside (0, 1)."""
+    """Grid values (N, K) at ``t_k = k/(K+1)`` onto per-proton normalised depths ``t`` (N, P): linear
+    between grid points; in the two end intervals the value falls to 0 at the hull point as
+    ``(distance / interval)^1.5`` (a lateral displacement from a fixed point grows as depth^1.5 in
+    multiple scattering); 0 where ``t`` is outside (0, 1)."""
     n, k = values.shape
     ext = np.zeros((n, k + 2), dtype=np.float64)
     ext[:, 1:-1] = values
     pos = np.clip(t, 0.0, 1.0) * (k + 1)
     i = np.minimum(np.floor(pos).astype(np.int64), k)
     w = pos - i
+    w = np.where(i == 0, w ** 1.5, np.where(i == k, 1.0 - (1.0 - w) ** 1.5, w))
     lo = np.take_along_axis(ext, i, axis=1)
     hi = np.take_along_axis(ext, i + 1, axis=1)
     out = lo * (1.0 - w) + hi * w
