@@ -81,7 +81,8 @@ with st.form("imaging_form"):
         st.radio("Hull", list(hulls), horizontal=True, key="imaging_hull",
                  help="the object's hull (objects in air; docs/imaging.md): none: paths over the whole box; known: "
                       "the phantom's own outline; carve (CT): carved from the scan's straight lines of air. "
-                      "Straight lines in air, the estimator between the hull points; PPNN has no hull model")
+                      "Straight lines in air, the estimator between the hull points; PPNN has no hull model, PPNN+ "
+                      "is the learned path for any object there")
     if mode == "volume":
         vol_inputs = _volume_inputs()
         seed = st.number_input("Seed", min_value=0, max_value=2**20 - 1, step=1, key="imaging_seed")

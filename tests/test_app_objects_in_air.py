@@ -67,7 +67,7 @@ def _xy(trace: dict) -> tuple[np.ndarray, np.ndarray]:
 
 def test_ct_with_the_known_hull_draws_its_outline_and_leaves_ppnn_out(app_env):
     at = run_page("pages/12_Imaging.py", {"imaging_mode": "ct", "imaging_phantom": "ctp404-air",
-                                      "imaging_methods": ["slp", "ppnn"], "imaging_protons": 2000,
+                                      "imaging_methods": ["slp", "ppnn", "ppnn-plus"], "imaging_protons": 2000,
                                       "imaging_angles": 4, "imaging_hull": "known"})
     assert_clean(at)
     assert at.radio(key="imaging_hull").options == ["none", "known", "carve"]
@@ -76,10 +76,11 @@ def test_ct_with_the_known_hull_draws_its_outline_and_leaves_ppnn_out(app_env):
     assert notes == ["Left out: PPNN: no path model on a hull segment (hull none shows PPNN)"], notes
     fig = _images(at)
     heat = [t for t in fig["data"] if t["type"] == "heatmap"]
-    assert [t["name"] for t in heat] == ["truth", "slp"]  # PPNN left out, no exception
+    # PPNN left out, no exception; PPNN+ runs on the hull segments (the learned path for any object)
+    assert [t["name"] for t in heat] == ["truth", "slp", "ppnn-plus"]
     hull = _hull_traces(fig)
-    assert [t["name"] for t in hull] == [HULL, HULL]  # one outline per panel, on its axes
-    assert [(t.get("xaxis", "x"), t.get("yaxis", "y")) for t in hull] == [("x", "y"), ("x2", "y2")]
+    assert [t["name"] for t in hull] == [HULL, HULL, HULL]  # one outline per panel, on its axes
+    assert [(t.get("xaxis", "x"), t.get("yaxis", "y")) for t in hull] == [("x", "y"), ("x2", "y2"), ("x3", "y3")]
     x, z = _xy(hull[0])
     # ctp404-air: the 75 mm epoxy body about the rotation axis (0, 100) mm, in the image's x and z
     np.testing.assert_allclose(np.hypot(x - 0.0, z - 100.0), 75.0, atol=1e-6)

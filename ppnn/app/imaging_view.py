@@ -69,8 +69,10 @@ PHANTOMS_BY_MODE["volume"] = PHANTOMS_BY_MODE["ct"]
 #: every phantom the page offers
 PHANTOMS: tuple[str, ...] = tuple(dict.fromkeys(p for ps in PHANTOMS_BY_MODE.values() for p in ps))
 #: methods offered: the registry's SLP, CSP, MLP, PPNN and the Monte Carlo path
-IMAGING_METHODS: tuple[str, ...] = tuple(m for m in ("slp", "csp", "mlp", "ppnn") if m in ESTIMATORS) + (TRUE_PATH,)
-IMAGING_LABELS: dict[str, str] = {"slp": "SLP", "csp": "CSP", "mlp": "MLP", "ppnn": "PPNN", TRUE_PATH: "true path"}
+IMAGING_METHODS: tuple[str, ...] = tuple(m for m in ("slp", "csp", "mlp", "ppnn", "ppnn-plus") if m in ESTIMATORS) + (
+    TRUE_PATH,)
+IMAGING_LABELS: dict[str, str] = {"slp": "SLP", "csp": "CSP", "mlp": "MLP", "ppnn": "PPNN", "ppnn-plus": "PPNN+",
+                                  TRUE_PATH: "true path"}
 EXPORT_FORMATS: tuple[str, ...] = ("h5", "mha")
 #: the object's hull offered per mode (:mod:`ppnn.imaging.hull`): carving needs a CT's projections, and the
 #: volume takes none yet (:mod:`ppnn.imaging.volume` refuses it)
@@ -113,8 +115,8 @@ def method_paths(cfg: RadiographConfig | CTConfig, methods: Sequence[str]) -> tu
 
     The path models are those the library builds for ``cfg`` (``path_model`` on the CT's planes of
     ``plane_mm`` over the phantom, or the radiograph's simulation planes), to pass as ``paths=``.  Left out,
-    with a one-line reason: with a hull, a method without a path model on a hull segment (the PPNN
-    family, :data:`ppnn.imaging.hull.HULL_METHODS`); any method whose path model the library refuses for
+    with a one-line reason: with a hull, a method without a path model on a hull segment (the study's
+    PPNN, :data:`ppnn.imaging.hull.HULL_METHODS`; ppnn-plus has one: the learned path for any object); any method whose path model the library refuses for
     this geometry (an MLP fitted over 200 mm for the 220 mm spiral-rods, no shipped PPNN for its planes).
     The true path needs none (the library's own)."""
     L = cfg.phantom.thickness_mm
@@ -127,7 +129,7 @@ def method_paths(cfg: RadiographConfig | CTConfig, methods: Sequence[str]) -> tu
         elif m != TRUE_PATH:
             try:
                 paths[m] = path_model(m, z, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
-                                      model=cfg.model, scanner=cfg.scanner)
+                                      model=cfg.model, scanner=cfg.scanner, in_air=cfg.hull != "none")
             except PPNNError as exc:
                 left_out[m] = str(exc)
     return paths, left_out
