@@ -20,21 +20,24 @@ from ppnn.nn.shipped import SHIPPED_MODELS_DIR
 from ppnn.nn.training import TrainConfig, train_to_dir
 from ppnn.sim.datasets import DEFAULT_DATASETS, ensure_dataset
 
-__all__ = ["prepare_app_env", "write_ct_dicom", "run_page", "assert_clean"]
+__all__ = ["prepare_app_env", "write_ct_dicom", "write_ct_series", "run_page", "assert_clean"]
 
 
 def write_ct_dicom(path: Path, *, n: int = 32, pixel_mm: float = 2.0, radius_mm: float = 20.0,
-                   modality: str = "CT") -> Path:
-    """Write a small DICOM image with pydicom: ``n`` x ``n`` pixels of ``pixel_mm``, a water disc
-    (0 HU) of ``radius_mm`` centred in air (-1000 HU), stored as uint16 with RescaleIntercept -1024;
-    ``modality`` other than CT makes a file the CT loader refuses.  Returns ``path``."""
+                   modality: str = "CT", position_mm: tuple[float, float, float] | None = None,
+                   disc_hu: float = 0.0) -> Path:
+    """Write a small DICOM image with pydicom: ``n`` x ``n`` pixels of ``pixel_mm``, a disc of ``disc_hu``
+    (default 0 HU, water) of ``radius_mm`` centred in air (-1000 HU), stored as uint16 with
+    RescaleIntercept -1024; ``modality`` other than CT makes a file the CT loader refuses;
+    ``position_mm``: the slice's ImagePositionPatient (axial ImageOrientationPatient), a slice of a
+    series.  Returns ``path``."""
     import numpy as np
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
     c = (np.arange(n) - (n - 1) / 2) * pixel_mm
     zz, xx = np.meshgrid(c, c, indexing="ij")
-    hu = np.where(np.hypot(xx, zz) <= radius_mm, 0.0, -1000.0)
+    hu = np.where(np.hypot(xx, zz) <= radius_mm, disc_hu, -1000.0)
     meta = FileMetaDataset()
     meta.MediaStorageSOPClassUID = CTImageStorage
     meta.MediaStorageSOPInstanceUID = generate_uid()
@@ -49,8 +52,23 @@ def write_ct_dicom(path: Path, *, n: int = 32, pixel_mm: float = 2.0, radius_mm:
     ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
     ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 0
     ds.PixelData = (hu + 1024).astype("<u2").tobytes()
+    if position_mm is not None:
+        ds.ImagePositionPatient = [float(a) for a in position_mm]
+        ds.ImageOrientationPatient = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
     ds.save_as(path, enforce_file_format=True)
     return Path(path)
+
+
+def write_ct_series(folder: Path, positions_mm: list[float], radii_mm: list[float], *, n: int = 16,
+                    pixel_mm: float = 2.0, disc_hu: float = 0.0) -> list[Path]:
+    """Write a DICOM CT series with pydicom: one slice of :func:`write_ct_dicom` per position (the slice
+    normal's coordinate, mm) with its disc radius; file names in the reverse order of the positions (a
+    reader must sort by position).  Returns the files in the order of ``positions_mm``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    k = len(positions_mm)
+    return [write_ct_dicom(folder / f"s{k - i:03d}.dcm", n=n, pixel_mm=pixel_mm, radius_mm=r, disc_hu=disc_hu,
+                           position_mm=(0.0, 0.0, z)) for i, (z, r) in enumerate(zip(positions_mm, radii_mm))]
 
 
 def prepare_app_env(root: Path, *, protons: int = 4000, n_boot: int = 8,

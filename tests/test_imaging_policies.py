@@ -11,7 +11,6 @@ from ppnn.imaging.binning import MAD_TO_SIGMA, robust_keep
 from ppnn.imaging.ct import CTConfig, make_ct, read_ct
 from ppnn.imaging.distance_driven import bin_along_paths, mean_projection
 from ppnn.imaging.policies import POLICIES, ProtonBlock, policy_info, proton_weights
-from ppnn.imaging.volume import bin_central_pixels
 
 # three detector bins; bin 0 has an outlier at 130 mm, bin 2 a single proton
 WEPL = np.array([100.0, 101.0, 99.0, 100.5, 130.0, 80.0, 82.0, 81.0, 79.0, 60.0])
@@ -162,9 +161,9 @@ def test_volume_rows_take_the_policy() -> None:
     v = np.random.default_rng(9).uniform(0.0, 3.0, w.size)  # three rows of 1 mm
     sums = {}
     for policy in (None, "sigma-3", "inverse-variance"):
-        s_w, s_n = np.zeros((3, n_u)), np.zeros((3, n_u))
-        kept = bin_central_pixels(xs[:, 0], v, w, cuts, u0, 0.0, du, 3.0, s_w, s_n, policy=policy)
-        sums[policy] = (s_w, s_n, kept)
+        s_w, s_n = np.zeros((1, 3, n_u)), np.zeros((1, 3, n_u))
+        kept = bin_along_paths(xs[:, :1], w, cuts, 0, u0, du, 3.0, s_w, s_n, policy=policy, ys=v[:, None], v0_mm=0.0)
+        sums[policy] = (s_w[0], s_n[0], kept)
     assert sums[None][0].tobytes() == sums["sigma-3"][0].tobytes() and sums[None][2] == sums["sigma-3"][2]
     row = np.floor(v).astype(np.int64) == 1
     s_w, s_n = np.zeros((1, n_u)), np.zeros((1, n_u))

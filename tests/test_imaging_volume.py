@@ -15,9 +15,9 @@ from ppnn.cli.main import main
 from ppnn.core.errors import PhysicsConfigError, PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct
 from ppnn.imaging.distance_driven import bin_along_paths
+from ppnn.imaging.rtk_volume import rtk_reconstructions
 from ppnn.imaging.volume import (
-    VolumeConfig, bin_central_pixels, centred_rows_mm, make_volume, make_volume_multi, read_volume, rtk_reconstructions,
-    write_volume, write_volume_mha,
+    VolumeConfig, centred_rows_mm, make_volume, make_volume_multi, read_volume, write_volume, write_volume_mha,
 )
 from ppnn.sim.voxel_phantom import load_phantom
 
@@ -84,11 +84,11 @@ def test_volume_binning_is_the_slice_binning_on_the_axis_plane() -> None:
     cuts = [w, rng.normal(0.0, 0.01, m)]
     s_w, s_n = np.zeros((p, n_u)), np.zeros((p, n_u))
     kept = bin_along_paths(xs, w, cuts, 4, -42.5, 5.0, 3.0, s_w, s_n)
-    v_w, v_n = np.zeros((1, n_u)), np.zeros((1, n_u))
-    v = rng.uniform(0.0, 5.0, m)  # one row: every proton in it
-    assert bin_central_pixels(xs[:, 4], v, w, cuts, -42.5, 0.0, 5.0, 3.0, v_w, v_n) == kept
-    np.testing.assert_array_equal(v_w[0], s_w[4])
-    np.testing.assert_array_equal(v_n[0], s_n[4])
+    v_w, v_n = np.zeros((1, 1, n_u)), np.zeros((1, 1, n_u))
+    v = rng.uniform(0.0, 5.0, (m, 1))  # one row: every proton in it
+    assert bin_along_paths(xs[:, 4:5], w, cuts, 0, -42.5, 5.0, 3.0, v_w, v_n, ys=v, v0_mm=0.0) == kept
+    np.testing.assert_array_equal(v_w[0, 0], s_w[4])
+    np.testing.assert_array_equal(v_n[0, 0], s_n[4])
 
 
 def test_mha_and_hdf5_read_back_with_spacing_origin_direction(scan, tmp_path) -> None:

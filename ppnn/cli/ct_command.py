@@ -36,9 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Register the command's options."""
     src = parser.add_argument_group("what is scanned (one of)")
     src.add_argument("--phantom", default=None,
-                     help=f"simulate this shipped voxel phantom (ctp404, ctp404-air, spiral-rods, forbild-head, ...), "
-                          f"TOML/JSON file, or DICOM CT slice (a .dcm file or a series folder: its middle slice, "
-                          f"Schneider 2000 materials, in air) (default {DEFAULT_PHANTOM})")
+                     help=f"simulate this shipped voxel phantom (ctp404, ctp404-air, spiral-rods, forbild-head, ...; "
+                          f"in 3-D: ctp404-3d, forbild-head-3d), TOML/JSON file, DICOM CT slice (a .dcm file or a "
+                          f"series folder: its middle slice, Schneider 2000 materials, in air), or DICOM series in "
+                          f"3-D (ct-series:FOLDER) (default {DEFAULT_PHANTOM})")
     src.add_argument("--tracks", default=None, metavar="F.h5",
                      help="reconstruct the runs of this track set instead (e.g. `ppnn import-gate` output of a "
                           "GATE 10 protonct scan): each run one projection; no rsp_true (a track set has no "
@@ -79,6 +80,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="reconstruct a volume with RTK (FDK as rsp, SART as rsp_sart; HDF5 rsp, rsp_true of shape "
                           "(nz, ny, nx)): the field covers the phantom's y range (a phantom invariant in y: "
                           "8 rows of --pixel-mm), a parallel beam (or a cone: --source-distance-mm)")
+    vol.add_argument("--rows", type=int, default=None, metavar="N",
+                     help="--volume: N rows of --pixel-mm centred on the phantom's y range (default: the whole "
+                          "y range; 8 rows for a phantom invariant in y)")
+    vol.add_argument("--binning", default="axis", choices=("axis", "depth"),
+                     help="--volume: each proton into the pixel its path crosses at the plane through the axis "
+                          "(axis, default), or at every depth plane, averaged over the planes (depth: "
+                          "distance-driven in x and y)")
     vol.add_argument("--source-distance-mm", type=float, default=None, metavar="D",
                      help="--volume: a cone beam from a point source D mm upstream of the rotation axis (D beyond the "
                           "phantom's half-thickness and the reconstructed square's half-diagonal + 10 mm)")
@@ -124,8 +132,10 @@ def run(args: argparse.Namespace) -> int:
     """Scan (or take the track set's runs) and reconstruct; print one summary line; returns 0."""
     if args.tracks is not None and (args.volume or args.source_distance_mm is not None):
         raise PPNNError("--volume, --source-distance-mm: only with --phantom (a simulated scan)")
-    if args.source_distance_mm is not None and not args.volume:
-        raise PPNNError("--source-distance-mm: only with --volume")
+    for opt, given in (("--source-distance-mm", args.source_distance_mm is not None), ("--rows", args.rows is not None),
+                       ("--binning", args.binning != "axis")):
+        if given and not args.volume:
+            raise PPNNError(f"{opt}: only with --volume")
     args.cut_sigma, policy = resolve_policy(args)
     check_hull_argument(args, "tracks", "volume")
     if args.tracks is not None and policy is not None and policy != policy_for_sigma(args.cut_sigma):
@@ -238,17 +248,20 @@ def _run_tracks(args: argparse.Namespace) -> int:
 
 def _run_volume(args: argparse.Namespace, cfg: CTConfig) -> int:
     """``--volume``: an RTK volume of the simulated scan (:func:`ppnn.imaging.volume.make_volume`)."""
-    from ppnn.imaging.volume import VolumeConfig, make_volume, write_volume, write_volume_mha
+    from ppnn.imaging.volume import VolumeConfig, centred_rows_mm, make_volume, write_volume, write_volume_mha
 
     if args.mha and not str(args.mha).lower().endswith(".mha"):
         raise PPNNError(f"--mha: a volume's MetaImage file must end in .mha, got {args.mha!r}")
-    vcfg = VolumeConfig(cfg, source_distance_mm=args.source_distance_mm)
+    rows = None if args.rows is None else centred_rows_mm(cfg.phantom, cfg.pixel_mm, args.rows)
+    vcfg = VolumeConfig(cfg, rows, source_distance_mm=args.source_distance_mm, binning=args.binning)
     vol = make_volume(vcfg, progress=not args.no_progress) if args.dask_dir is None else _on_dask(args, vcfg)
     write_volume(args.out, vol)
     if args.mha:
         write_volume_mha(args.mha, vol)
     nz, ny, nx = vol.rsp.shape
     beam = "parallel beam" if vcfg.source_distance_mm is None else f"cone beam, source at {vcfg.source_distance_mm:g} mm"
+    if vcfg.binning != "axis":
+        beam += f", {vcfg.binning} binning"
     print(f"{args.out}: {args.method} CT volume (RTK FDK, {beam}) of {cfg.phantom.name}, {cfg.n_angles} angles, "
           f"{nx} x {ny} x {nz} voxels of {vol.pixel_mm:g} mm, {vol.meta['protons_kept']} of {cfg.n_protons} protons "
           f"kept, {vol.meta['wall_time_s']:.1f} s")

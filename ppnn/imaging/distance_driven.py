@@ -1,7 +1,8 @@
 """Distance-driven binning and filtered back-projection of one projection (Rit et al., Med. Phys. 40 (2013) 031103).
 
 * :func:`bin_along_paths` - each proton's weighted WEPL into the lateral bin its path crosses at every
-  depth plane (the policy's per-proton weights, :mod:`ppnn.imaging.policies`);
+  depth plane (the policy's per-proton weights, :mod:`ppnn.imaging.policies`); with the paths in y too,
+  into the pixel (row, column) of a 2-D detector (the volume's binning);
 * :func:`mean_projection` - the weighted mean WEPL per plane and bin, less the background's;
 * :func:`ramp_filter` - the ramp filter along u with the windows of :data:`FILTERS`;
 * :func:`dd_backproject` - each pixel takes the filtered projection of its own depth (bilinear).
@@ -76,11 +77,14 @@ def dd_backproject(filtered: np.ndarray, t_planes_mm: np.ndarray, u_centres_mm: 
 
 
 @njit(cache=True, nogil=True)
-def _dd_accumulate(xs, w, weight, u0, inv_du, s_w, s_n):  # pragma: no cover - compiled
-    """Add ``weight[i] * w[i]`` to ``s_w`` and ``weight[i]`` to ``s_n`` at bin ``floor((xs[i, d] - u0) / du)``
-    of every depth plane d; protons of weight 0 are skipped (weights 0/1: the plain sums and counts)."""
+def _dd_accumulate(xs, ys, w, weight, u0, inv_du, v0, dv, s_w, s_n):  # pragma: no cover - compiled
+    """Add ``weight[i] * w[i]`` to ``s_w`` and ``weight[i]`` to ``s_n`` (P, n_v, n_u) at every depth plane d, in
+    column ``floor((xs[i, d] - u0) / du)`` and row ``floor((ys[i, d] - v0) / dv)`` (``ys`` with no columns: row 0);
+    protons of weight 0 are skipped (weights 0/1: the plain sums and counts)."""
     m, p = xs.shape
-    n_u = s_w.shape[1]
+    n_v = s_w.shape[1]
+    n_u = s_w.shape[2]
+    use_v = ys.shape[1] > 0
     for i in range(m):
         ai = weight[i]
         if ai == 0.0:
@@ -88,15 +92,24 @@ def _dd_accumulate(xs, w, weight, u0, inv_du, s_w, s_n):  # pragma: no cover - c
         wi = ai * w[i]
         for d in range(p):
             j = int(math.floor((xs[i, d] - u0) * inv_du))
-            if 0 <= j < n_u:
-                s_w[d, j] += wi
-                s_n[d, j] += ai
+            r = 0
+            if use_v:
+                r = int(math.floor((ys[i, d] - v0) / dv))
+            if 0 <= j < n_u and 0 <= r < n_v:
+                s_w[d, r, j] += wi
+                s_n[d, r, j] += ai
+
+
+def _block_weights(block: ProtonBlock, n_sigma: float, policy: str | None) -> np.ndarray:
+    """(m,) per-proton weights of one block: the policy's, or the robust ``n_sigma`` cut's 1/0."""
+    return cut_weights(block, n_sigma) if policy is None else proton_weights(policy, block)
 
 
 def bin_along_paths(xs: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], d_c: int, u0_mm: float, du_mm: float,
                     n_sigma: float, s_w: np.ndarray, s_n: np.ndarray, *, policy: str | None = None,
                     variance_mm2: np.ndarray | None = None, nuclear: np.ndarray | None = None,
-                    expected_wepl_mm: np.ndarray | None = None) -> int:
+                    expected_wepl_mm: np.ndarray | None = None, ys: np.ndarray | None = None,
+                    v0_mm: float = 0.0) -> int:
     """Distance-driven binning of one block of protons of one projection; returns the protons kept (weight > 0).
 
     ``xs`` (m, P) path positions (beam-frame lateral, mm) at the P depth planes; ``w`` (m,) WEPL, mm;
@@ -106,12 +119,34 @@ def bin_along_paths(xs: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], d_c: 
     the Monte Carlo's ``nuclear`` (m,) flags and a prior's ``expected_wepl_mm`` (m,) when given), or, with ``policy`` None, 1/0 from the robust ``n_sigma`` cut
     (:func:`ppnn.imaging.policies.cut_weights`).  Adds ``weight x WEPL`` to ``s_w`` (P, n_u) and
     ``weight`` to ``s_n`` (P, n_u) in place (weights 0/1: WEPL sums and counts, bit for bit).
+
+    3-D (``ys`` (m, P) the paths' positions along y, mm): ``s_w``, ``s_n`` are (P, n_v, n_u), rows from
+    ``v0_mm``, ``du_mm`` high; at every plane the proton goes to the pixel (row, column) its path crosses
+    (Rit et al. 2013's binning in both projections).  The weights are those of the slice, row by row: the
+    protons whose path crosses plane ``d_c`` in row r form one block of the policy, their columns there
+    its bins (clipped into the edge columns); a proton that crosses ``d_c`` outside the rows takes weight 0.
+    One row and one plane: each row binned as the slice's plane ``d_c``, to the byte.
     """
-    n_u = s_w.shape[1]
+    n_u = s_w.shape[-1]
     ic = np.clip(np.floor((xs[:, d_c] - u0_mm) / du_mm).astype(np.int64), 0, n_u - 1)
-    block = ProtonBlock(w, cuts, ic, n_u, variance_mm2, nuclear, expected_wepl_mm)
-    weight = cut_weights(block, n_sigma) if policy is None else proton_weights(policy, block)
-    _dd_accumulate(np.ascontiguousarray(xs), w, weight, u0_mm, 1.0 / du_mm, s_w, s_n)
+    if ys is None:
+        weight = _block_weights(ProtonBlock(w, cuts, ic, n_u, variance_mm2, nuclear, expected_wepl_mm), n_sigma, policy)
+        _dd_accumulate(np.ascontiguousarray(xs), np.zeros((xs.shape[0], 0)), w, weight, u0_mm, 1.0 / du_mm, 0.0,
+                       du_mm, s_w[:, None, :], s_n[:, None, :])
+        return int(np.count_nonzero(weight))
+    iv = np.floor((ys[:, d_c] - v0_mm) / du_mm).astype(np.int64)
+    weight = np.zeros(w.shape[0])
+
+    def part(a: np.ndarray | None, sel: np.ndarray) -> np.ndarray | None:
+        return None if a is None else a[sel]
+
+    for r in np.unique(iv[(iv >= 0) & (iv < s_w.shape[1])]):
+        sel = np.flatnonzero(iv == r)
+        block = ProtonBlock(w[sel], [c[sel] for c in cuts], ic[sel], n_u, part(variance_mm2, sel), part(nuclear, sel),
+                            part(expected_wepl_mm, sel))
+        weight[sel] = _block_weights(block, n_sigma, policy)
+    _dd_accumulate(np.ascontiguousarray(xs), np.ascontiguousarray(ys), w, weight, u0_mm, 1.0 / du_mm, v0_mm, du_mm,
+                   s_w, s_n)
     return int(np.count_nonzero(weight))
 
 

@@ -6,22 +6,32 @@ the same angles, seeds and transport), but the parallel field covers ``n_v`` row
 (:func:`ppnn.imaging.wepl.wepl_mm`) and its estimated path in x and y (any registered
 estimator, :func:`ppnn.imaging.path_models.path_model`, as the slice uses it).
 
-Binning (ours): each proton goes to the detector pixel ``(v, u)`` where its estimated
-path crosses the plane through the rotation axis (the depth plane nearest to it); per pixel
-the robust cuts of the slice (WEPL and exit-angle changes at ``n_sigma`` robust sigmas,
-:func:`ppnn.imaging.binning.robust_keep`), then the mean WEPL less the background's
-(:func:`ppnn.imaging.distance_driven.mean_projection`).  The binning is the slice's
-:func:`ppnn.imaging.distance_driven.bin_along_paths` on that one plane, called once per row: a row of
-the volume is binned exactly as the slice's central sinogram (u clipped into the edge
-columns for the cut statistics; protons crossing outside the rows are left out).
+Binning (ours, :func:`bin_volume_block`: :func:`ppnn.imaging.distance_driven.bin_along_paths` in 3-D,
+with the paths in x and y from the same estimator on the two projections; ``VolumeConfig.binning``):
+
+* ``"axis"`` (default): each proton goes to the detector pixel ``(v, u)`` where its estimated path
+  crosses the plane through the rotation axis (the depth plane nearest to it); per pixel the robust
+  cuts of the slice (WEPL and exit-angle changes at ``n_sigma`` robust sigmas,
+  :func:`ppnn.imaging.binning.robust_keep`), then the mean WEPL less the background's
+  (:func:`ppnn.imaging.distance_driven.mean_projection`).  Row by row this is the slice's binning on
+  that one plane: a row of the volume is binned exactly as the slice's central sinogram (u clipped
+  into the edge columns for the cut statistics; protons crossing outside the rows are left out).
+* ``"depth"`` (distance-driven, PCT's ``pctbinning`` idea, Rit et al., Med. Phys. 40 (2013) 031103):
+  the WEPL goes to the pixel the path crosses at every depth plane of the method (for a cone, the
+  point's image from the source on the detector, :func:`detector_positions_mm`), with the weights of
+  the axis binning (its cuts); the projection is the mean over the planes: per pixel the sum over
+  planes and protons of weight x WEPL over the sum of weights (each proton counts once per plane it
+  crosses the pixel at), less the background's.  A proton whose path stays in one pixel counts as in
+  ``"axis"``; the two differ where paths cross pixel edges, so even a 2-D phantom's parallel scan
+  gives other bytes than ``"axis"``.
 
 Reconstruction (RTK's): the stack of projections is an ``itk.Image[itk.F, 3]`` of size
 (n_u, n_v, n_angles) with its ``rtk.ThreeDCircularProjectionGeometry`` (one gantry angle
 per projection, source-to-detector distance 0: a parallel beam), reconstructed by
 ``rtk.FDKConeBeamReconstructionFilter`` (the ramp of :data:`ppnn.imaging.distance_driven.FILTERS`, RTK's
 windows at cut frequency 1, the Nyquist frequency) and ``rtk.SARTConeBeamReconstructionFilter``
-(Joseph forward and back projectors).  Both give ``RSP - RSP_background``; the background
-is added back as for the slice.
+(Joseph forward and back projectors), in :mod:`ppnn.imaging.rtk_volume`.  Both give
+``RSP - RSP_background``; the background is added back as for the slice.
 
 Geometry conventions: RTK rotates about its y axis through its origin and, at gantry angle
 ``theta``, projects ``u = x cos(theta) - z sin(theta)`` along its rotated z, ``v = y``.  Our
@@ -38,11 +48,13 @@ function with one method, so the CLI (``ppnn ct --volume``) and the app's volume
 Cone beam (``VolumeConfig.source_distance_mm`` D): a point source at beam-frame
 ``(c_x, 0, c_z - D)`` (:class:`ppnn.sim.voxel_transport.VoxelSimulationConfig`, beam "cone")
 lights the detector, a virtual flat panel at the axis plane (pixels in isocentre units), through
-the entrance field shrunk to it (:func:`scan_simulation`).  The binning is the parallel beam's
-(the crossing of the axis plane is the detector coordinate); the background is subtracted along
+the entrance field shrunk to it (:func:`scan_simulation`).  The axis binning is the parallel beam's
+(the crossing of the axis plane is the detector coordinate; the depth binning magnifies each plane's
+points onto it); the background is subtracted along
 each pixel's ray (:func:`background_wepl_mm`).  RTK: ``AddProjection(D, 2 D, phi + 180 deg)``
-with the pixels scaled by 2 and the columns reversed (:func:`rtk_geometry`), the rows padded
-for the cone's magnification (:func:`cone_pad_rows`); RTK's FDK applies the cone weights.
+with the pixels scaled by 2 and the columns reversed (:func:`ppnn.imaging.rtk_volume.rtk_geometry`), the
+rows padded for the cone's magnification (:func:`ppnn.imaging.rtk_volume.cone_pad_rows`); RTK's FDK
+applies the cone weights.
 """
 
 from __future__ import annotations
@@ -67,36 +79,26 @@ from ppnn.imaging.ct import CTConfig
 from ppnn.imaging.distance_driven import bin_along_paths, mean_projection
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
 from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
+from ppnn.imaging.rtk_volume import SART_LAMBDA, rtk_image, rtk_reconstructions
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
 from ppnn.io.atomic import atomic_path
 from ppnn.sim.scanner import entry_energy_MeV
 from ppnn.sim.voxel_phantom import VoxelPhantom
 from ppnn.sim.voxel_transport import VoxelSimulationConfig, VoxelTables, iterate_voxel, voxel_tables
 
-__all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "SART_LAMBDA", "CONE_MARGIN_MM", "CONE_DETECTOR_MAGNIFICATION",
-           "VolumeConfig", "CTVolume", "bin_central_pixels", "rtk_geometry", "cone_pad_rows", "scan_simulation",
-           "background_wepl_mm", "rtk_image", "rtk_reconstructions", "centred_rows_mm", "VolumeSetup", "volume_setup",
-           "volume_projection", "add_projection_book", "make_volume", "make_volume_multi", "volume_from_projections",
-           "write_volume", "read_volume", "write_volume_mha"]
+__all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "CONE_MARGIN_MM", "BINNINGS", "VolumeConfig", "CTVolume",
+           "detector_positions_mm", "bin_volume_block", "scan_simulation", "background_wepl_mm", "centred_rows_mm",
+           "VolumeSetup", "volume_setup", "volume_projection", "add_projection_book", "make_volume", "make_volume_multi",
+           "volume_from_projections", "write_volume", "read_volume", "write_volume_mha"]
 
 VOLUME_FORMAT = "ppnn-ct-volume"
 #: rows in y of a volume of a phantom invariant in y (no y range) when none are given
 DEFAULT_ROWS = 8
-#: relaxation of RTK's SART
-SART_LAMBDA = 0.3
-#: source-to-isocentre distance handed to RTK for a parallel beam (the rays' start, mm; any value
-#: outside the object serves: with a source-to-detector distance of 0 the rays are parallel)
-_PARALLEL_SID_MM = 10_000.0
 #: a cone's source must lie this far beyond the phantom's half-thickness and the reconstructed
 #: square's half-diagonal (mm)
 CONE_MARGIN_MM = 10.0
-#: a cone's detector handed to RTK: source-to-detector distance / source-to-isocentre distance (RTK's
-#: Joseph forward projector integrates from the source to the detector only: a detector at the axis
-#: would see half the object; ours, at the axis, is this plane's image scaled down by it)
-CONE_DETECTOR_MAGNIFICATION = 2.0
-#: RTK's ramp windows for our filter names (each at cut frequency 1)
-_RTK_WINDOWS = {"ramp": None, "shepp-logan": "SetSheppLoganCutFrequency", "cosine": "SetCosineCutFrequency",
-                "hann": "SetHannCutFrequency"}
+#: ways of binning a proton into the detector (``VolumeConfig.binning``, module docstring)
+BINNINGS: tuple[str, ...] = ("axis", "depth")
 
 
 @dataclass(frozen=True)
@@ -110,8 +112,9 @@ class VolumeConfig:
         voxel edge in x, y and z), field half width in x, cuts, filter, SART iterations.
     y_range_mm : (low, high) or None
         The rows (object frame y, mm): ``n_v = (high - low) / pixel_mm`` rows of
-        ``pixel_mm`` (must divide).  None: the phantom's y range, or ``DEFAULT_ROWS`` rows
-        centred on y = 0 for a phantom invariant in y.
+        ``pixel_mm`` (must divide).  None: the phantom's y range (a 3-D phantom; the fewest rows
+        that cover it, centred on it, where ``pixel_mm`` does not divide it), or ``DEFAULT_ROWS``
+        rows centred on y = 0 for a phantom invariant in y.
     source_distance_mm : float or None
         None: a parallel beam.  D (mm): a cone beam from a point source D upstream of the
         rotation axis (module docstring, "Cone beam"); D must exceed the phantom's
@@ -119,12 +122,17 @@ class VolumeConfig:
         by ``CONE_MARGIN_MM`` (else :class:`PPNNError`).
     sart_lambda : float in (0, 2)
         Relaxation of RTK's SART.
+    binning : {"axis", "depth"}
+        ``"axis"``: each proton into the pixel where its path crosses the plane nearest the rotation
+        axis; ``"depth"``: into the pixel its path crosses at every depth plane, averaged over the
+        planes (module docstring, "Binning").  Recorded in the config when not ``"axis"``.
     """
 
     ct: CTConfig
     y_range_mm: tuple[float, float] | None = None
     source_distance_mm: float | None = None
     sart_lambda: float = SART_LAMBDA
+    binning: str = "axis"
 
     def __post_init__(self) -> None:
         if not isinstance(self.ct, CTConfig):
@@ -134,10 +142,12 @@ class VolumeConfig:
         if self.ct.hull != "none":
             raise PPNNError(f"hull {self.ct.hull}: not yet for a volume (a slice takes it: ppnn.imaging.ct)")
         d = self.ct.pixel_mm
+        if self.binning not in BINNINGS:
+            raise PhysicsConfigError(f"binning must be one of {', '.join(BINNINGS)}, got {self.binning!r}")
         yr = self.y_range_mm
         if yr is None:
             ph = self.ct.phantom
-            yr = ph.y_range_mm if ph.y_range_mm is not None else (-DEFAULT_ROWS * d / 2, DEFAULT_ROWS * d / 2)
+            yr = (-DEFAULT_ROWS * d / 2, DEFAULT_ROWS * d / 2) if ph.y_range_mm is None else _covering_rows(ph, d)
         try:
             lo, hi = (float(a) for a in yr)
         except (TypeError, ValueError):
@@ -176,8 +186,19 @@ class VolumeConfig:
 
     def to_json_dict(self) -> dict:
         """JSON-able description."""
-        return {"ct": self.ct.to_json_dict(), "y_range_mm": list(self.y_range_mm),
-                "source_distance_mm": self.source_distance_mm, "sart_lambda": self.sart_lambda}
+        d = {"ct": self.ct.to_json_dict(), "y_range_mm": list(self.y_range_mm),
+             "source_distance_mm": self.source_distance_mm, "sart_lambda": self.sart_lambda}
+        return d if self.binning == "axis" else {**d, "binning": self.binning}
+
+
+def _covering_rows(phantom: VoxelPhantom, pixel_mm: float) -> tuple[float, float]:
+    """The phantom's y range, or the fewest whole rows of ``pixel_mm`` that cover it, centred on it, mm."""
+    lo, hi = phantom.y_range_mm
+    n = math.ceil((hi - lo) / pixel_mm - 1e-6)
+    if abs((hi - lo) / pixel_mm - n) <= 1e-6:
+        return lo, hi
+    mid = 0.5 * (lo + hi)
+    return mid - 0.5 * n * pixel_mm, mid + 0.5 * n * pixel_mm
 
 
 @dataclass(frozen=True)
@@ -188,11 +209,12 @@ class CTVolume:
     ----------
     rsp, rsp_true : (nz, ny, nx)
         RTK's FDK and the truth (the phantom's RSP averaged over each voxel's x-z square at
-        the row's centre y).
+        the row's centre y: a 3-D phantom's own layer there).
     extra : dict of (nz, ny, nx) arrays
         ``rsp_sart`` (RTK's SART).
     projections_mm : (n_angles, n_v, n_u)
-        Mean WEPL less the background's at the plane through the axis, mm.
+        Mean WEPL less the background's (binned at the plane through the axis, or over the depth
+        planes), mm.
     x_centres_mm, y_centres_mm, z_centres_mm : voxel centres, mm
     pixel_mm : float
         Voxel edge (x, y and z), mm.
@@ -215,128 +237,38 @@ class CTVolume:
         return float(self.x_centres_mm[0]), float(self.y_centres_mm[0]), float(self.z_centres_mm[0])
 
 
-def bin_central_pixels(u_mm: np.ndarray, v_mm: np.ndarray, w: np.ndarray, cuts: list[np.ndarray], u0_mm: float,
-                       v0_mm: float, d_mm: float, n_sigma: float, s_w: np.ndarray, s_n: np.ndarray, *,
-                       policy: str | None = None) -> int:
-    """Bin one block of protons into the pixels ``(v, u)`` where their paths cross the central plane.
-
-    ``u_mm``, ``v_mm`` (m,) crossing positions (beam-frame x and y, mm); ``w`` (m,) WEPL, mm;
-    ``cuts`` (m,) variables cut per pixel; pixels ``d_mm`` square from ``(v0_mm, u0_mm)``.  Each
-    row is binned by :func:`ppnn.imaging.distance_driven.bin_along_paths` on that one plane (``policy``: its
-    selection or weighting policy; None: the ``n_sigma`` cut).  Adds to ``s_w``,
-    ``s_n`` (n_v, n_u) in place; returns the protons kept.
-    """
-    n_v = s_w.shape[0]
-    iv = np.floor((np.asarray(v_mm) - v0_mm) / d_mm).astype(np.int64)
-    kept = 0
-    u = np.asarray(u_mm, dtype=np.float64)[:, None]
-    for r in np.unique(iv[(iv >= 0) & (iv < n_v)]):
-        sel = iv == r
-        kept += bin_along_paths(u[sel], w[sel], [c[sel] for c in cuts], 0, u0_mm, d_mm, n_sigma,
-                                s_w[r:r + 1], s_n[r:r + 1], policy=policy)
-    return kept
-
-
-def rtk_geometry(angles_rad: np.ndarray, source_distance_mm: float | None = None):
-    """RTK's geometry: one projection per angle (degrees).
-
-    None: a parallel beam, gantry angle = our rotation.  ``source_distance_mm`` D: a cone beam
-    with source-to-isocentre distance D, source-to-detector distance ``CONE_DETECTOR_MAGNIFICATION``
-    D (the detector beyond the object; its pixels are ours at the axis magnified) and gantry angle
-    = our rotation + 180 degrees (RTK's source is on its rotated +z side, ours upstream on -z; the
-    detector's u axis is then our -u: the projections' columns are reversed, :func:`rtk_reconstructions`).
-    """
-    from itk import RTK as rtk
-
-    g = rtk.ThreeDCircularProjectionGeometry.New()
-    for a in np.asarray(angles_rad, dtype=np.float64):
-        if source_distance_mm is None:
-            g.AddProjection(_PARALLEL_SID_MM, 0.0, math.degrees(float(a)))
-        else:
-            d = float(source_distance_mm)
-            g.AddProjection(d, CONE_DETECTOR_MAGNIFICATION * d, math.degrees(float(a)) + 180.0)
-    return g
-
-
-def cone_pad_rows(n_u: int, n_v: int, pixel_mm: float, v0_mm: float, source_distance_mm: float | None) -> int:
-    """Detector rows added on each side of a stack (its edge rows repeated) so that every voxel of the
-    (n_u, n_v, n_u) volume projects inside the padded detector: 1 for a parallel beam (RTK leaves the
-    voxels on the outer row centres at 0); a cone magnifies a voxel at depth ``s`` towards the source
-    by ``D / (D - s)``, ``s`` up to the square's half-diagonal (mm)."""
+def detector_positions_mm(xs: np.ndarray, ys: np.ndarray, z_mm: np.ndarray, center_mm: tuple[float, float],
+                          source_distance_mm: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Where the paths' points (beam frame, ``xs``, ``ys`` (m, P) at depths ``z_mm`` (P,), mm) fall on the
+    detector at the axis plane: themselves for a parallel beam; for a cone, their images from the source at
+    ``(c_x, 0, c_z - D)``: ``c_x + (x - c_x) D / (D + z - c_z)`` and ``y D / (D + z - c_z)``."""
     if source_distance_mm is None:
-        return 1
-    d = float(source_distance_mm)
-    s_max = math.sqrt(2.0) * n_u / 2 * pixel_mm
-    y_max = max(abs(v0_mm), abs(v0_mm + n_v * pixel_mm))
-    return 1 + int(math.ceil(y_max * (d / (d - s_max) - 1.0) / pixel_mm))
+        return xs, ys
+    dist = float(source_distance_mm)
+    cx, cz = center_mm
+    f = dist / (dist + np.asarray(z_mm, dtype=np.float64) - cz)
+    return xs + (xs - cx) * (f - 1.0), ys * f
 
 
-def rtk_image(array: np.ndarray, spacing_xyz: tuple[float, float, float], origin_xyz: tuple[float, float, float]):
-    """An ``itk.Image[itk.F, 3]`` of ``array`` (indexed (z, y, x)), spacing and origin (x, y, z), mm."""
-    import itk
+def bin_volume_block(setup: VolumeSetup, method: str, rows: dict[str, np.ndarray], w: np.ndarray,
+                     cuts: list[np.ndarray], s_w: np.ndarray, s_n: np.ndarray) -> int:
+    """Bin one block of protons along ``method``'s paths in x and y into ``s_w``, ``s_n`` in place
+    (:func:`ppnn.imaging.distance_driven.bin_along_paths` in 3-D); returns the protons kept.
 
-    img = itk.GetImageFromArray(np.ascontiguousarray(array, dtype=np.float32))
-    img.SetSpacing([float(s) for s in spacing_xyz])
-    img.SetOrigin([float(o) for o in origin_xyz])
-    return img
-
-
-def rtk_reconstructions(projections_mm: np.ndarray, angles_rad: np.ndarray, pixel_mm: float, v0_mm: float,
-                        filter_name: str, sart_iterations: int, sart_lambda: float = SART_LAMBDA, *,
-                        source_distance_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """RTK's FDK and SART of a stack ``projections_mm`` (n_angles, n_v, n_u), mm.
-
-    The detector columns are centred on the axis (u = 0 at column (n_u - 1)/2), row 0 at
-    ``v0_mm`` (our beam-frame u, v; a cone's detector at the axis, :func:`rtk_geometry`);
-    ``source_distance_mm``: None parallel, else a cone from that distance.  The volume is
-    (n_u, n_v, n_u) voxels of ``pixel_mm`` centred on the axis (RTK's frame); returns
-    (fdk, sart), each (nz, ny, nx) of the line integrals' function.
+    ``rows``: the transport's rows; ``w`` (m,) WEPL, mm; ``cuts`` the (m,) variables cut per pixel.
+    Binning ``"axis"``: the paths at the plane nearest the axis (``s_w`` (1, n_v, n_u)); ``"depth"``: at
+    every plane of the method, their images on the detector (:func:`detector_positions_mm`), ``s_w``
+    (P, n_v, n_u); the cuts in both at the axis plane.
     """
-    import itk
-    from itk import RTK as rtk
-
-    if filter_name not in _RTK_WINDOWS:
-        raise PhysicsConfigError(f"filter_name must be one of {', '.join(_RTK_WINDOWS)}, got {filter_name!r}")
-    n_a, n_v, n_u = projections_mm.shape
-    c0 = -(n_u - 1) / 2 * pixel_mm
-    i3 = itk.Image[itk.F, 3]
-    geometry = rtk_geometry(angles_rad, source_distance_mm)
-    # p rows more on each side of the projections and the volume (the edge rows repeated), cropped
-    # after: RTK's back-projection leaves the voxels whose centre projects onto the detector's outer
-    # row centres at 0; in a parallel beam the rows are independent, so one padded row changes no
-    # other row; a cone's outer voxels project further out (cone_pad_rows), and SART fits the
-    # padded rows with the padded volume's
-    p = cone_pad_rows(n_u, n_v, pixel_mm, v0_mm, source_distance_mm)
-    st = projections_mm if source_distance_mm is None else projections_mm[:, :, ::-1]  # a cone's RTK u = our -u
-    padded = np.concatenate([np.repeat(st[:, :1], p, axis=1), st, np.repeat(st[:, -1:], p, axis=1)], axis=1)
-    v_pad = v0_mm - p * pixel_mm
-    m = 1.0 if source_distance_mm is None else CONE_DETECTOR_MAGNIFICATION
-    proj = rtk_image(padded, (m * pixel_mm, m * pixel_mm, 1.0), (m * c0, m * v_pad, 0.0))
-
-    def blank():
-        return rtk_image(np.zeros((n_u, n_v + 2 * p, n_u)), (pixel_mm,) * 3, (c0, v_pad, c0))
-
-    fdk = rtk.FDKConeBeamReconstructionFilter[i3].New()
-    fdk.SetInput(0, blank())
-    fdk.SetInput(1, proj)
-    fdk.SetGeometry(geometry)
-    ramp = fdk.GetRampFilter()
-    ramp.SetTruncationCorrection(0.0)
-    if _RTK_WINDOWS[filter_name] is not None:
-        getattr(ramp, _RTK_WINDOWS[filter_name])(1.0)
-    fdk.Update()
-    sart = rtk.SARTConeBeamReconstructionFilter[i3, i3].New()
-    sart.SetInput(0, blank())
-    sart.SetInput(1, proj)
-    sart.SetGeometry(geometry)
-    # the projectors are named: RTK's default choice fails on a parallel geometry
-    sart.SetForwardProjectionFilter(sart.ForwardProjectionType_FP_JOSEPH)
-    sart.SetBackProjectionFilter(sart.BackProjectionType_BP_JOSEPH)
-    sart.SetNumberOfIterations(int(sart_iterations))
-    sart.SetLambda(float(sart_lambda))
-    sart.Update()
-    return (np.array(itk.GetArrayFromImage(fdk.GetOutput())[:, p:-p], dtype=np.float64),
-            np.array(itk.GetArrayFromImage(sart.GetOutput())[:, p:-p], dtype=np.float64))
+    config = setup.config
+    pm, d_c = setup.paths[method], setup.d_c[method]
+    xs, ys = pm.positions(rows, "x"), pm.positions(rows, "y")
+    if config.binning == "axis":
+        xs, ys, d_c = xs[:, d_c:d_c + 1], ys[:, d_c:d_c + 1], 0
+    else:
+        xs, ys = detector_positions_mm(xs, ys, pm.z_mm, config.ct.phantom.rotation_center_mm, config.source_distance_mm)
+    return bin_along_paths(xs, w, cuts, d_c, setup.u0_mm, config.ct.pixel_mm, config.ct.n_sigma, s_w, s_n,
+                           policy=config.ct.policy, ys=ys, v0_mm=config.y_range_mm[0])
 
 
 def scan_simulation(config: VolumeConfig, k: int, *, mc_planes: bool):
@@ -418,12 +350,14 @@ def volume_setup(config: VolumeConfig, methods: list[str] | None = None) -> Volu
 
 
 def volume_projection(setup: VolumeSetup, k: int, tables: VoxelTables) -> tuple[dict[str, np.ndarray], dict]:
-    """Simulate projection ``k`` and bin it along each method's paths (:func:`bin_central_pixels`): per method
-    its (n_v, n_u) mean WEPL less the background's, mm, and the bookkeeping ``protons_exited``,
+    """Simulate projection ``k`` and bin it along each method's paths (:func:`bin_volume_block`): per method
+    its (n_v, n_u) mean WEPL (over the planes, binning ``"depth"``) less the background's, mm, and the bookkeeping ``protons_exited``,
     ``simulation_time_s`` and per method ``protons_kept``, ``binning_time_s``."""
     config = setup.config
     cfg = config.ct
-    sums = {m: (np.zeros((config.n_v, cfg.n_u)), np.zeros((config.n_v, cfg.n_u))) for m in setup.paths}
+    planes = {m: 1 if config.binning == "axis" else pm.z_mm.size for m, pm in setup.paths.items()}
+    sums = {m: (np.zeros((planes[m], config.n_v, cfg.n_u)), np.zeros((planes[m], config.n_v, cfg.n_u)))
+            for m in setup.paths}
     book = {"protons_exited": 0, "simulation_time_s": 0.0, "protons_kept": dict.fromkeys(setup.paths, 0),
             "binning_time_s": dict.fromkeys(setup.paths, 0.0)}
     t1 = time.perf_counter()
@@ -434,16 +368,13 @@ def volume_projection(setup: VolumeSetup, k: int, tables: VoxelTables) -> tuple[
             f = block_inputs(rows, cfg.scanner, setup.e_in)
             w = wepl_mm(f["energy_in_MeV"], f["energy_out_MeV"])
             cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
-            for m, pm in setup.paths.items():
+            for m in setup.paths:
                 t2 = time.perf_counter()
-                u = pm.positions(rows, "x")[:, setup.d_c[m]]
-                v = pm.positions(rows, "y")[:, setup.d_c[m]]
-                book["protons_kept"][m] += bin_central_pixels(u, v, w, cuts, setup.u0_mm, config.y_range_mm[0],
-                                                              cfg.pixel_mm, cfg.n_sigma, *sums[m], policy=cfg.policy)
+                book["protons_kept"][m] += bin_volume_block(setup, m, rows, w, cuts, *sums[m])
                 book["binning_time_s"][m] += time.perf_counter() - t2
         t1 = time.perf_counter()
     b_wepl = background_wepl_mm(config, setup.background_rsp)
-    return {m: mean_projection(s_w, s_n, b_wepl) for m, (s_w, s_n) in sums.items()}, book
+    return {m: mean_projection(s_w.sum(axis=0), s_n.sum(axis=0), b_wepl) for m, (s_w, s_n) in sums.items()}, book
 
 
 def _scan_projections(setup: VolumeSetup, progress: Progress) -> tuple[dict, dict]:

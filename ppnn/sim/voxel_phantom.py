@@ -2,7 +2,7 @@
 
 A phantom is a list of primitives (:class:`Box`, :class:`Cylinder`, :class:`Sphere`,
 :class:`Bars` - a line-pair group - and the image primitives of :mod:`ppnn.sim.label_map`:
-the FORBILD head, a CT image) painted in order onto a grid filled with a
+the FORBILD head in 2-D and 3-D, a CT image, a CT series) painted in order onto a grid filled with a
 ``background`` material; a voxel takes the material of the last primitive that
 contains its centre.  The beam runs along +z and crosses the phantom from
 ``z = 0`` (entrance) to ``z = thickness_mm`` (exit), as in the slab phantoms of
@@ -17,7 +17,9 @@ grid serves every angle; a CT phantom's grid therefore covers the disc swept by 
 beam region (the background fills it).
 
 A grid without a y range (``y_range_mm = None``) has one voxel layer that extends
-to +-infinity in y (an object invariant along y: a 2-D slice phantom).  Points
+to +-infinity in y (an object invariant along y: a 2-D slice phantom); with one, the
+primitives are painted at every layer's y (3-D objects: ``ctp404-3d``, ``forbild-head-3d``,
+a CT series) and the transport looks materials up in (x, y, z).  Points
 outside the grid take the material of the nearest edge voxel (the grid's edges
 extend to infinity), which makes a water box wider than the beam behave like the
 laterally infinite slabs of the slab simulator.
@@ -42,8 +44,9 @@ import numpy as np
 
 from ppnn.core.errors import PhysicsConfigError
 from ppnn.physics.materials import get_material
-from ppnn.sim.ct_phantom import CTImage, is_dicom_source
+from ppnn.sim.ct_phantom import CTImage, CTSeries, is_dicom_source
 from ppnn.sim.forbild_head import ForbildHead
+from ppnn.sim.forbild_head3d import ForbildHead3D
 from ppnn.sim.label_map import ImagePrimitive
 
 __all__ = [
@@ -58,6 +61,8 @@ __all__ = [
     "load_phantom",
     "load_phantom_file",
     "ct_image_phantom",
+    "ct_series_phantom",
+    "CT_SERIES_PREFIX",
     "shipped_phantom_names",
     "object_to_beam",
     "beam_to_object",
@@ -66,6 +71,10 @@ __all__ = [
 
 #: materials per phantom (the kernel stores material indices as uint8)
 MAX_MATERIALS = 255
+#: a phantom name ``ct-series:FOLDER`` is the folder's DICOM series as a 3-D phantom (:func:`ct_series_phantom`)
+CT_SERIES_PREFIX = "ct-series:"
+#: air beyond a CT image or series on every side, mm
+_CT_MARGIN_MM = 5.0
 _AXES = ("x", "y", "z")
 
 
@@ -225,9 +234,9 @@ class Bars:
         return inside & (np.abs(z - self.z_center_mm) < self.z_size_mm / 2) & np.ones_like(y, dtype=bool)
 
 
-Primitive = Box | Cylinder | Sphere | Bars | ForbildHead | CTImage
+Primitive = Box | Cylinder | Sphere | Bars | ForbildHead | ForbildHead3D | CTImage | CTSeries
 _KINDS: dict[str, type] = {"box": Box, "cylinder": Cylinder, "sphere": Sphere, "bars": Bars, "forbild": ForbildHead,
-                           "ct_image": CTImage}
+                           "forbild3d": ForbildHead3D, "ct_image": CTImage, "ct_series": CTSeries}
 
 
 def _range(name: str, v: Any) -> tuple[float, float]:
@@ -461,10 +470,9 @@ def rasterise(phantom: VoxelPhantom) -> VoxelGrid:
     zz, yy, xx = np.meshgrid(z, y, x, indexing="ij", sparse=True)
     for p in phantom.primitives:
         if isinstance(p, ImagePrimitive):
-            lab = p.image().label_at(x[None, :], z[:, None])  # (nz, nx), -1 outside the image
-            lut = np.array([names.index(m) for m in p.image().materials], dtype=np.uint8)
-            painted = lut[np.maximum(lab, 0)]
-            idx[:] = np.where((lab >= 0)[:, None, :], painted[:, None, :], idx)
+            lab = p.grid_labels(x, y, z)  # (nz, ny or 1, nx), -1 where the object is absent
+            lut = np.array([names.index(m) for m in p.materials], dtype=np.uint8)
+            idx[:] = np.where(lab >= 0, lut[np.maximum(lab, 0)], idx)
         else:
             idx[p.contains(xx, yy, zz)] = names.index(p.material)
     return VoxelGrid(idx, names, (x0, y0, z0), (d, dy, d), phantom.rotation_center_mm, phantom)
@@ -532,7 +540,7 @@ def ct_image_phantom(path: str | os.PathLike, *, voxel_mm: float | None = None) 
     ct = CTImage(src).slice_data()
     rows, cols = ct.hu.shape
     dz, dx = ct.pixel_mm
-    half = float(math.ceil(0.5 * math.hypot(rows * dz, cols * dx) + 5.0))
+    half = float(math.ceil(0.5 * math.hypot(rows * dz, cols * dx) + _CT_MARGIN_MM))
     prim = CTImage(src, (0.0, half))
     return VoxelPhantom(f"ct:{Path(ct.source).name}", 2 * half, voxel_mm or dx, "G4_AIR", (prim,), (-half, half),
                         (0.0, 2 * half), None, (0.0, half),
@@ -540,14 +548,38 @@ def ct_image_phantom(path: str | os.PathLike, *, voxel_mm: float | None = None) 
                         f"sha256 {ct.sha256[:12]}), Schneider 2000 materials, in air")
 
 
+def ct_series_phantom(path: str | os.PathLike, *, voxel_mm: float | None = None) -> VoxelPhantom:
+    """A DICOM CT series (a folder: :func:`ppnn.sim.ct_phantom.read_ct_series`) standing in air, in 3-D.
+
+    In x and z as :func:`ct_image_phantom`; the slices stack along y, centred on y = 0, with 5 mm of air
+    beyond the first and the last (the y range rounded out to whole voxels), so the edge layers that the
+    transport extends are air.  Voxels: the column spacing unless ``voxel_mm`` is given.
+    """
+    src = str(path)
+    ct = CTSeries(src).series_data()
+    rows, n_slices, cols = ct.hu.shape
+    dx, dy, dz = ct.pixel_mm
+    half = float(math.ceil(0.5 * math.hypot(rows * dz, cols * dx) + _CT_MARGIN_MM))
+    v = float(voxel_mm or dx)
+    half_y = math.ceil((0.5 * n_slices * dy + _CT_MARGIN_MM) / v - 1e-9) * v
+    name = Path(ct.source).name
+    return VoxelPhantom(f"{CT_SERIES_PREFIX}{name}", 2 * half, v, "G4_AIR", (CTSeries(src, (0.0, 0.0, half)),),
+                        (-half, half), (0.0, 2 * half), (-half_y, half_y), (0.0, half),
+                        f"CT series {name} ({n_slices} slices of {cols} x {rows} pixels of {dx:g} x {dz:g} mm, "
+                        f"{dy:g} mm apart, sha256 {ct.sha256[:12]}), Schneider 2000 materials, in air")
+
+
 def load_phantom(name: str, *, voxel_mm: float | None = None) -> VoxelPhantom:
-    """A shipped phantom by name (see :func:`shipped_phantom_names`), a path to a TOML/JSON file, or a
-    DICOM CT slice (a ``.dcm`` file or a series folder: :func:`ct_image_phantom`).
+    """A shipped phantom by name (see :func:`shipped_phantom_names`), a path to a TOML/JSON file, a
+    DICOM CT slice (a ``.dcm`` file or a series folder: :func:`ct_image_phantom`), or a DICOM series
+    in 3-D (``ct-series:FOLDER``: :func:`ct_series_phantom`).
 
     ``voxel_mm`` overrides the file's voxel size.
     """
     if not isinstance(name, str) or not name:
         raise PhysicsConfigError(f"phantom name must be a non-empty str, got {name!r}")
+    if name.startswith(CT_SERIES_PREFIX):
+        return ct_series_phantom(name[len(CT_SERIES_PREFIX):], voxel_mm=voxel_mm)
     if is_dicom_source(name):
         return ct_image_phantom(name, voxel_mm=voxel_mm)
     if name.endswith((".toml", ".json")) or os.sep in name:
