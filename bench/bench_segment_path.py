@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_segment_path.py                   # the shipped model, 3 seeds
     .venv/bin/python bench/bench_segment_path.py --model DIR --protons 20000 --seeds 1
+    .venv/bin/python bench/bench_segment_path.py --summarize       # re-pool the results file's runs
 
 Cases (:mod:`ppnn.analysis.segment_study`; full physics, 200 MeV, seeds never used in training):
 water 50, 100, 150 and 250 mm (the segment: the whole box), ``ctp404-air`` and the FORBILD head in
@@ -15,6 +16,7 @@ below the MLP at every depth without cuts; within 1 % of it with 3-sigma cuts; c
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -39,6 +41,8 @@ def pooled(runs: list[dict]) -> dict:
         sq = sum(np.square(r["rmse_mm"][key]) * np.asarray(r[cnt]) for r in runs)
         n = sum(np.asarray(r[cnt]) for r in runs)
         out["rmse_mm"][key] = np.sqrt(sq / np.maximum(n, 1)).tolist()
+    out["samples"] = np.sum([r["samples"] for r in runs], axis=0).tolist()
+    out["samples_cut"] = np.sum([r["samples_cut"] for r in runs], axis=0).tolist()
     w = np.array([sum(r["samples"]) for r in runs], dtype=float)
     out["coverage_1sigma"] = float(np.sum(w * [r["coverage_1sigma"] for r in runs]) / w.sum())
     out |= case_goals({k: np.asarray(v) for k, v in out["rmse_mm"].items()})
@@ -57,7 +61,14 @@ def main() -> None:
     ap.add_argument("--angles", type=int, default=8, help="projection angles of an object case (default 8)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[9001, 9002, 9003])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--summarize", action="store_true", help="recompute the pooled cases of the results file only")
     a = ap.parse_args()
+    if a.summarize:
+        res = json.loads(a.out.read_text(encoding="utf-8"))
+        res["cases"] = [pooled(v) for v in res["runs"].values()]
+        write_json_atomic(a.out, res, allow_nan=True)
+        print("rewrote", a.out)
+        return
     model = a.model or segment_model_dir()
     if model is None:
         raise SystemExit("no shipped segment model")
