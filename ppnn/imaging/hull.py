@@ -378,10 +378,9 @@ class HullPaths:
         """The segment estimator (None: the true path)."""
         return HULL_METHODS[self.pm.method]
 
-    def positions(self, rows: dict[str, np.ndarray], angle_rad: float, axes: tuple[str, ...] = ("x",),
-                  ) -> list[np.ndarray]:
-        """(N, P) positions (mm) at ``pm.z_mm`` along each of ``axes`` ("x", "y") of a block of the
-        transport's rows at projection angle ``angle_rad``; adds the block to the counts."""
+    def _segments(self, rows: dict[str, np.ndarray], angle_rad: float
+                  ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+        """The block's estimator inputs and hull segments ``(f, z_a, z_b, hit)``; adds the block to the counts."""
         f = self.pm.inputs(rows)
         z = self.pm.z_mm
         z_a, z_b, hit = hull_segments(self.hull, f["x_in_mm"], f["theta_in_rad"], f["x_out_mm"], f["theta_out_rad"],
@@ -389,6 +388,14 @@ class HullPaths:
                                       z_out_mm=float(z[-1]))
         self.protons_seen += int(hit.size)
         self.protons_missing += int(np.count_nonzero(~hit))
+        return f, z_a, z_b, hit
+
+    def positions(self, rows: dict[str, np.ndarray], angle_rad: float, axes: tuple[str, ...] = ("x",),
+                  ) -> list[np.ndarray]:
+        """(N, P) positions (mm) at ``pm.z_mm`` along each of ``axes`` ("x", "y") of a block of the
+        transport's rows at projection angle ``angle_rad``; adds the block to the counts."""
+        f, z_a, z_b, hit = self._segments(rows, angle_rad)
+        z = self.pm.z_mm
         if self.kind is None:
             return [self.pm.positions(rows, a) for a in axes]
         if self.kind == SEGMENT_NET:
@@ -417,13 +424,8 @@ class HullPaths:
         planes inside each proton's segment (the learned path only: :class:`PPNNError` otherwise)."""
         if self.kind != SEGMENT_NET:
             raise PPNNError(f"method {self.pm.method}: predicts no path uncertainty on hull segments (ppnn-plus does)")
-        f = self.pm.inputs(rows)
+        f, z_a, z_b, hit = self._segments(rows, angle_rad)
         z = self.pm.z_mm
-        z_a, z_b, hit = hull_segments(self.hull, f["x_in_mm"], f["theta_in_rad"], f["x_out_mm"], f["theta_out_rad"],
-                                      angle_rad=angle_rad, center_mm=self.center_mm, z_in_mm=float(z[0]),
-                                      z_out_mm=float(z[-1]))
-        self.protons_seen += int(hit.size)
-        self.protons_missing += int(np.count_nonzero(~hit))
         pos, sig = self.segment_net_paths(f, z_a, z_b, hit, axis, with_sigma=True)
         inside = (z[None, :] > z_a[:, None]) & (z[None, :] < z_b[:, None])
         var = np.sum(np.where(inside, sig * sig, 0.0), axis=1) / np.maximum(np.count_nonzero(inside, axis=1), 1)

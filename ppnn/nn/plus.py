@@ -40,6 +40,9 @@ __all__ = [
     "plus_features",
     "mlp_baseline_operator",
     "is_plus_architecture",
+    "build_trunk",
+    "init_trunk",
+    "trunk_forward",
 ]
 
 #: the features, in order (raw units: mm, rad, rad, mm, rad, MeV); the baseline reads the first three
@@ -130,16 +133,41 @@ class PPNNPlusConfig:
             raise ModelError(f"meta.json architecture: missing or invalid field ({exc!r})") from None
 
 
+def build_trunk(module: nn.Module, n_inputs: int, hidden: tuple[int, ...], n_outputs: int) -> None:
+    """Give ``module`` the dense ReLU trunk ``layers`` (``n_inputs`` -> ``hidden``) and the two linear heads
+    ``head_mu`` and ``head_s`` (-> ``n_outputs`` each) of a path-and-sigma network."""
+    widths = (n_inputs, *hidden)
+    module.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+    module.head_mu = nn.Linear(widths[-1], n_outputs)
+    module.head_s = nn.Linear(widths[-1], n_outputs)
+
+
+@torch.no_grad()
+def init_trunk(module: nn.Module, generator: torch.Generator | None = None) -> None:
+    """He-uniform trunk weights, zero heads and biases (seeded through ``generator``)."""
+    for layer in module.layers:
+        nn.init.kaiming_uniform_(layer.weight, nonlinearity="relu", generator=generator)
+        nn.init.zeros_(layer.bias)
+    for head in (module.head_mu, module.head_s):
+        nn.init.zeros_(head.weight)
+        nn.init.zeros_(head.bias)
+
+
+def trunk_forward(module: nn.Module, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(head_mu(h), head_s(h))`` (B, O) each of the trunk's output ``h`` for inputs ``u`` (B, F)."""
+    h = u
+    for layer in module.layers:
+        h = torch.relu(layer(h))  # (B, hidden_i)
+    return module.head_mu(h), module.head_s(h)
+
+
 class PPNNPlus(nn.Module):
     """Dense trunk -> (offset correction, log sigma) heads, with baseline and normalisation buffers."""
 
     def __init__(self, config: PPNNPlusConfig, *, generator: torch.Generator | None = None) -> None:
         super().__init__()
         self.config = config
-        widths = (config.n_inputs, *config.hidden)
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
-        self.head_mu = nn.Linear(widths[-1], config.n_outputs)
-        self.head_s = nn.Linear(widths[-1], config.n_outputs)
+        build_trunk(self, config.n_inputs, config.hidden, config.n_outputs)
         n_out = config.n_outputs
         self.register_buffer("net_inputs", torch.tensor(NET_INPUTS, dtype=torch.int64), persistent=False)
         self.register_buffer("in_mean", torch.zeros(config.n_inputs))
@@ -157,12 +185,7 @@ class PPNNPlus(nn.Module):
 
         Zero heads start the network at the baseline with ``sigma = out_std``.
         """
-        for layer in self.layers:
-            nn.init.kaiming_uniform_(layer.weight, nonlinearity="relu", generator=generator)
-            nn.init.zeros_(layer.bias)
-        for head in (self.head_mu, self.head_s):
-            nn.init.zeros_(head.weight)
-            nn.init.zeros_(head.bias)
+        init_trunk(self, generator)
 
     @torch.no_grad()
     def set_buffers(self, **values: torch.Tensor | np.ndarray) -> None:
@@ -185,10 +208,7 @@ class PPNNPlus(nn.Module):
 
     def forward(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised network inputs (B, 5) -> normalised (mu, log-sigma) (B, n_outputs) each."""
-        h = u
-        for layer in self.layers:
-            h = torch.relu(layer(h))  # (B, hidden_i)
-        return self.head_mu(h), self.head_s(h)  # (B, O), (B, O)
+        return trunk_forward(self, u)
 
     def baseline(self, features: torch.Tensor) -> torch.Tensor:
         """The fixed linear part (B, n_outputs) in mm from raw features (B, 6)."""

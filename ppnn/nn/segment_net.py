@@ -36,6 +36,7 @@ from ppnn.core.constants import HIGHLAND_E0_MeV, HIGHLAND_LOG
 from ppnn.core.errors import ModelError
 from ppnn.io.atomic import atomic_dir
 from ppnn.nn.network_config import SEGMENT_ARCH_TYPE
+from ppnn.nn.plus import build_trunk, init_trunk, trunk_forward
 from ppnn.physics.materials import get_material
 from ppnn.physics.scattering import pv_MeV
 
@@ -146,27 +147,15 @@ class SegmentNet(nn.Module):
     def __init__(self, config: SegmentNetConfig, *, generator: torch.Generator | None = None) -> None:
         super().__init__()
         self.config = config
-        widths = (len(SEGMENT_FEATURES), *config.hidden)
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
-        self.head_mu = nn.Linear(widths[-1], config.n_outputs)
-        self.head_s = nn.Linear(widths[-1], config.n_outputs)
+        build_trunk(self, len(SEGMENT_FEATURES), config.hidden, config.n_outputs)
         k = config.n_outputs
         for name, size in zip(_BUFFERS, (len(SEGMENT_FEATURES), len(SEGMENT_FEATURES), k, k)):
             self.register_buffer(name, torch.zeros(size) if name == "in_mean" else torch.ones(size))
-        with torch.no_grad():
-            for layer in self.layers:
-                nn.init.kaiming_uniform_(layer.weight, nonlinearity="relu", generator=generator)
-                nn.init.zeros_(layer.bias)
-            for head in (self.head_mu, self.head_s):
-                nn.init.zeros_(head.weight)
-                nn.init.zeros_(head.bias)
+        init_trunk(self, generator)
 
     def forward(self, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Standardised inputs (B, 7) -> (mu, log sigma), (B, K) each (units of ``scale_mm``)."""
-        h = u
-        for layer in self.layers:
-            h = torch.relu(layer(h))
-        return self.head_mu(h), self.head_s(h)
+        return trunk_forward(self, u)
 
     @torch.no_grad()
     def predict(self, features: np.ndarray, batch: int = 262_144) -> tuple[np.ndarray, np.ndarray]:
