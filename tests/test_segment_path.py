@@ -152,3 +152,20 @@ def test_cli_train_segment_bad_input_is_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ppnn", "train-segment", "--out", str(tmp_path / "m"), "--objects", "0"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "n_objects" in r.stderr
+
+
+def test_cli_uses_the_shipped_segment_model_for_another_thickness(tmp_path, capsys):
+    from ppnn.cli.main import main
+
+    tracks = tmp_path / "w100.h5"
+    assert main(["simulate", "--phantom", "water", "--thickness-mm", "100", "--physics", "full", "--protons", "1500",
+                 "--seed", "4", "--out", str(tracks), "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", "--tracks", str(tracks), "--methods", "mlp,ppnn-plus", "--json", str(tmp_path / "e.json"),
+                 "--no-progress", "--n-boot", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "using shipped model ppnn-plus-segment-full (PPNN+ on segments" in err
+    res = json.loads((tmp_path / "e.json").read_text())
+    mlp, plus = (res["methods"][k]["mean_rmse_mm"] for k in ("mlp", "ppnn-plus"))
+    # full physics without cuts: the learned path's tails are far smaller than the MLP's (held-out: 0.57 of it)
+    assert plus < 0.8 * mlp

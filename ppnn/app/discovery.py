@@ -20,7 +20,7 @@ from ppnn.app.settings import AppSettings
 from ppnn.core.errors import ModelError
 from ppnn.io.trackset import open_trackset
 from ppnn.nn.compatibility import model_mismatches
-from ppnn.nn.shipped import select_shipped_model
+from ppnn.nn.shipped import is_segment_model, select_shipped_model
 from ppnn.sim.datasets import DEFAULT_DATASETS, dataset_config, dataset_is_current, dataset_path
 from ppnn.sim.transport import plane_depths_mm
 
@@ -178,8 +178,8 @@ def list_models(model_dir: Path | Sequence[Path]) -> list[ModelEntry]:
             continue
         for sub in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
             meta_path = sub / "meta.json"
-            if sub.name in out or not meta_path.is_file():
-                continue
+            if sub.name in out or not meta_path.is_file() or is_segment_model(sub):
+                continue  # a segment model (the learned path for any object): the library picks it itself
             try:
                 meta = json.loads(meta_path.read_text())
                 if not isinstance(meta, dict):

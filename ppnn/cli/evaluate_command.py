@@ -101,7 +101,9 @@ def run(args: argparse.Namespace) -> int:
     out = pathcheck.output_file(args.json, option="--json")
     model = args.model
     if any(ESTIMATORS[m].needs_model for m in methods if m in ESTIMATORS) or model is not None:
-        model = str(pathcheck.model_or_shipped(model, tracks, command="evaluate"))
+        needing = [m for m in methods if m in ESTIMATORS and ESTIMATORS[m].needs_model]
+        arch = "ppnn-plus" if needing and all(ESTIMATORS[m].both_projections for m in needing) else "ppnn"
+        model = str(pathcheck.model_or_shipped(model, tracks, command="evaluate", arch=arch))
     res = evaluate_file(str(tracks), methods, model=model, mlp_coeffs=args.mlp_coeffs,
                         log_factor=not args.no_log_factor, cut=cut,
                         cut_definition=CutDefinition(args.cut_sigma, args.cut_vars), n_boot=args.n_boot,
