@@ -12,7 +12,7 @@ from estfix import Z, measurements, random_ppnn
 from estfix import args_of as _args
 from ppnn.nn.modelio import LoadedModel
 from ppnn.nn.network import PPNN, PPNNConfig
-from ppnn.nn.pwl import activation_patterns, affine_maps, dense_weights
+from ppnn.nn.pwl import activation_patterns, affine_maps, dense_weights, linear_skip
 from ppnn.reco.ppnn_fused import FusedPPNN
 from ppnn.reco.ppnn_pwl import PiecewiseLinearPPNN
 from ppnn.reco.registry import make_estimator
@@ -89,3 +89,36 @@ def test_fastpath_ppnn_with_linear_baseline_equals_owner(data):
     assert np.max(np.abs(FusedPPNN(m, ("dx", "dtheta"), Z).predict(*_args(data)) - owner)) < 1e-4
     pwl = PiecewiseLinearPPNN(m, ("dx", "dtheta"), Z, grid=48, subgrid=4)
     assert np.max(np.abs(pwl.predict(*_args(data)) - owner)) < 1e-4
+
+
+def test_tracks_in_mixed_subcells_get_their_own_region_from_the_short_test_lists(net):
+    """Tracks in sub-cells that region boundaries cross are resolved by the per-sub-cell test lists
+    (a few pre-activation signs, not all hidden units): their paths are the float64 affine map of
+    their own activation pattern, to float32 rounding."""
+    pwl = PiecewiseLinearPPNN(net, ("dx", "dtheta"), Z, grid=32, subgrid=4)
+    rng = np.random.default_rng(12)
+    n = 40_000
+    f = np.stack([rng.normal(0.1, 3.0, n), rng.normal(0.0, 0.03, n)], axis=1).astype(np.float32)
+    x_in = rng.uniform(-20, 20, n).astype(np.float32)
+    th_in = np.zeros(n, dtype=np.float32)
+    args = (x_in, th_in, x_in + f[:, 0], th_in + f[:, 1])
+    f = np.stack([args[2] - args[0], args[3] - args[1]], axis=1).astype(np.float64)  # the features as the kernel sees them
+    u = (f - pwl._lo) * pwl._inv_h
+    cell = pwl._table[u[:, 0].astype(int), u[:, 1].astype(int)]
+    j = np.minimum(((u - np.floor(u)) * pwl.subgrid).astype(int), pwl.subgrid - 1)
+    sub = np.where(cell < 0, pwl._sub[np.maximum(-cell - 2, 0), j[:, 0], j[:, 1]], 0)
+    tested = (cell < 0) & (sub < 0)
+    assert tested.mean() > 0.1  # many tracks go through the test lists
+    ws, bs = dense_weights(net)
+    maps, _, _ = affine_maps(ws, bs, activation_patterns(ws, bs, f))
+    lw, lb = linear_skip(net)
+    ref = args[0][:, None] + maps[:, 0] + lb + (maps[:, 1] + lw[0]) * f[:, :1] + (maps[:, 2] + lw[1]) * f[:, 1:]
+    got = pwl.predict(*args)
+    assert np.abs(got[:, 1:-1] - ref).max() < 1e-4  # mm (a neighbouring region's map is off by ~0.1 mm)
+    assert np.abs(got[tested, 1:-1] - ref[tested]).max() < 1e-4
+    # the lists are short: most units keep their sign over a sub-cell
+    hidden = sum(w.shape[1] for w in ws[:-1])
+    offsets = -pwl._sub[pwl._sub < 0] - 2
+    n_cand = pwl._tests[offsets]
+    first_units = pwl._tests[offsets + 2]  # the first candidate's number of listed units
+    assert np.all(n_cand >= 1) and first_units.mean() < hidden / 10

@@ -7,8 +7,8 @@ straight into a preallocated (N, P) output.  numba ``parallel=True`` kernels, on
 per iteration in blocks of tracks, each track's output row written once (no temporaries
 of size N x P).
 
-* :func:`fused_kernel` / :func:`fused_rows_kernel` - the PPNN forward pass fused per
-  track (activations stay in L1), float32 like torch, for every track or for some rows.
+* :func:`fused_kernel` - the PPNN forward pass fused per track (activations stay in L1),
+  float32 like torch.
 * :func:`region_tables` / :func:`pwl_kernel` - a ReLU network of the two inputs
   (dx, dtheta) is piecewise affine in them: every activation pattern is a convex
   polygon of the input plane on which the 199 outputs are ``c + a0 dx + a1 dtheta``.
@@ -16,10 +16,14 @@ of size N x P).
   boundary crosses) maps a track to its region; a cell is used only where all its
   corners have the same activation pattern, which (the regions being convex)
   proves the whole cell lies in that region.  In a mixed sub-cell the track is
-  tested against the corners' regions (every hidden unit's pre-activation is an
-  affine function of the inputs inside a region: 168 sign tests); tracks outside
-  the grid or in no candidate region are marked for the fused dense forward pass.
-  Cost per track: a table look-up and 3 x 199 multiply-adds - the same bound as the MLP.
+  tested against the corners' regions: a region is the set where every hidden
+  unit's pre-activation (an affine function of the inputs there) has the region's
+  sign, and over the sub-cell most units keep one sign at all four corners, hence
+  everywhere in it (:func:`region_tests`); only the few others are tested, from a
+  list of float64 coefficients stored per sub-cell.  Tracks outside the grid or in
+  no candidate region get the fused dense forward pass, in the same kernel.
+  Cost per track: two table look-ups (three in a mixed sub-cell, batched per block
+  of tracks so that their cache misses overlap) and 3 x 199 multiply-adds.
 
 Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
 """
@@ -32,9 +36,9 @@ from numba import njit, prange
 
 from ppnn.core.parallel import BLOCK
 
-__all__ = ["network_arrays", "dense_weights", "linear_skip", "input_normalisation", "feature_columns",
-           "fused_kernel", "fused_rows_kernel", "pwl_kernel", "activation_patterns", "region_ids", "affine_maps",
-           "region_tables"]
+__all__ = ["SIGN_TOLERANCE", "network_arrays", "dense_weights", "linear_skip", "input_normalisation",
+           "feature_columns", "fused_kernel", "pwl_kernel", "activation_patterns", "region_ids", "affine_maps",
+           "region_tests", "region_tables"]
 
 
 def network_arrays(net) -> tuple[dict[str, np.ndarray], bool]:
@@ -164,22 +168,6 @@ def fused_kernel(ws, bs, lw, lb, codes, x_in, th_in, x_out, th_out, out):  # pra
             _forward_row(ws, bs, lw, lb, codes, x0, th_in[i], x1, th_out[i], h, g, out, i)
 
 
-@njit(parallel=True, cache=True)
-def fused_rows_kernel(ws, bs, lw, lb, codes, rows, x_in, th_in, x_out, th_out, out):  # pragma: no cover
-    """Fused forward pass of the tracks ``rows`` only (interior columns)."""
-    wmax = 1
-    for w in ws:
-        wmax = max(wmax, w.shape[1])
-    m = rows.size
-    nb = (m + 63) // 64
-    for b in prange(nb):
-        h = np.empty(wmax, dtype=ws[0].dtype)
-        g = np.empty(wmax, dtype=ws[0].dtype)
-        for q in range(b * 64, min(m, (b + 1) * 64)):
-            i = rows[q]
-            _forward_row(ws, bs, lw, lb, codes, x_in[i], th_in[i], x_out[i], th_out[i], h, g, out, i)
-
-
 # ----------------------------------------------------------------------------- PPNN piecewise affine
 def activation_patterns(ws, bs, f: np.ndarray) -> np.ndarray:
     """Packed ReLU activation patterns (M, bytes) of raw feature points f (M, F), float64."""
@@ -259,74 +247,220 @@ def affine_maps(ws, bs, patterns: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return maps, pre, on
 
 
-@njit(cache=True)
-def _in_region(pre, on, r, f0, f1):  # pragma: no cover - compiled
-    """True if the point (f0, f1) has region r's activation pattern (float64 test)."""
-    c = pre[r, 0]
-    a0 = pre[r, 1]
-    a1 = pre[r, 2]
-    o = on[r]
-    for u in range(c.size):
-        z = c[u] + a0[u] * f0 + a1[u] * f1
-        if (z > 0.0) != (o[u] != 0) and abs(z) > 1e-9:
-            return False
-    return True
+#: a unit's pre-activation within this of zero counts as either sign (the patterns at the grid
+#: points are float64; a track on the far side of a boundary within rounding gets either region,
+#: whose maps agree there: the network is continuous)
+SIGN_TOLERANCE = 1e-9
+
+
+@njit(cache=True, nogil=True)
+def _subcell_tests(cand, box, pre, on, tests, pos, write):  # pragma: no cover - compiled
+    """The test list of one mixed sub-cell at ``tests[pos:]``; returns the position after it.
+
+    ``cand`` (4,): the corner regions (-1 padded) in the order they are tried; ``box``
+    (lo0, hi0, lo1, hi1) the sub-cell in raw features.  Layout: ``[n, (r, m, (c, a0, a1) * m) * n]``:
+    candidate r holds at a point iff each of its m listed forms is >= -SIGN_TOLERANCE there (a
+    pre-activation, negated for an inactive unit).  Units that have r's sign at all four corners
+    (by a margin above rounding) have it on the whole sub-cell and are left out; a candidate with a
+    unit of the wrong sign at all four corners is dropped; the list ends at a candidate with no test
+    left (it holds on the whole sub-cell).  ``write`` False: only measure the length.
+    """
+    x0lo, x0hi, x1lo, x1hi = box[0], box[1], box[2], box[3]
+    s0, s1 = max(abs(x0lo), abs(x0hi)), max(abs(x1lo), abs(x1hi))
+    start = pos
+    pos += 1
+    n = 0
+    for q in range(cand.size):
+        r = cand[q]
+        if r < 0:
+            continue
+        head = pos
+        pos += 2
+        m = 0
+        dropped = False
+        for u in range(on.shape[1]):
+            sg = 1.0 if on[r, u] != 0 else -1.0
+            c, a0, a1 = sg * pre[r, 0, u], sg * pre[r, 1, u], sg * pre[r, 2, u]
+            za, zb = c + a0 * x0lo + a1 * x1lo, c + a0 * x0hi + a1 * x1lo
+            zc, zd = c + a0 * x0lo + a1 * x1hi, c + a0 * x0hi + a1 * x1hi
+            margin = 1e-7 + 1e-12 * (abs(c) + abs(a0) * s0 + abs(a1) * s1)
+            if min(min(za, zb), min(zc, zd)) >= margin - SIGN_TOLERANCE:
+                continue  # the region's sign everywhere in the sub-cell
+            if max(max(za, zb), max(zc, zd)) < -SIGN_TOLERANCE - margin:
+                dropped = True  # the wrong sign everywhere: never this region
+                break
+            if write:
+                tests[pos], tests[pos + 1], tests[pos + 2] = c, a0, a1
+            pos += 3
+            m += 1
+        if dropped:
+            pos = head
+            continue
+        if write:
+            tests[head], tests[head + 1] = r, m
+        n += 1
+        if m == 0:
+            break
+    if write:
+        tests[start] = n
+    return pos
 
 
 @njit(parallel=True, cache=True)
-def pwl_kernel(codes, lo, inv_h, g, s, table, sub, maps, pre, on, x_in, th_in, x_out, th_out, out,
-                fallback):  # pragma: no cover - compiled
-    """Region look-up and affine evaluation; marks tracks needing the dense pass.
+def _tests_of_cells(cells, cand, lo, h, frac, pre, on, sub, offsets, tests, write):  # pragma: no cover - compiled
+    """Per mixed cell k (``cells[k]`` its coarse indices): ``sub[k]`` and, with ``write``, its test lists
+    at ``offsets[k]`` on; without, ``offsets[k]`` = the length of cell k's lists."""
+    s = sub.shape[1]
+    for k in prange(cells.shape[0]):
+        box = np.empty(4)
+        pos = offsets[k] if write else 0
+        for j0 in range(s):
+            for j1 in range(s):
+                c = cand[k, j0, j1]
+                if c[1] == -2:  # a uniform sub-cell
+                    sub[k, j0, j1] = c[0]
+                    continue
+                box[0] = lo[0] + (cells[k, 0] + frac[j0]) * h[0]
+                box[1] = lo[0] + (cells[k, 0] + frac[j0 + 1]) * h[0]
+                box[2] = lo[1] + (cells[k, 1] + frac[j1]) * h[1]
+                box[3] = lo[1] + (cells[k, 1] + frac[j1 + 1]) * h[1]
+                sub[k, j0, j1] = -2 - pos
+                pos = _subcell_tests(c, box, pre, on, tests, pos, write)
+        if not write:
+            offsets[k] = pos
 
-    ``table`` (g, g): region id of a uniform coarse cell, or -(k+2) for mixed cell k;
-    ``sub`` (n_mixed, s, s, 4): [r, -2, -2, -2] for a uniform sub-cell, else the
-    distinct corner regions (candidates, -1 padded), each tested on the region's pre-activations.
+
+def region_tests(cells: np.ndarray, cand: np.ndarray, lo: np.ndarray, h: np.ndarray, pre: np.ndarray,
+                 on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The sub-cell table and the test lists of the mixed cells (module docstring).
+
+    Parameters
+    ----------
+    cells : (K, 2) int coarse indices of the mixed cells.
+    cand : (K, s, s, 4) int32 candidate regions of each sub-cell (distinct corner regions, -1
+        padded; ``[r, -2, -2, -2]`` for a uniform sub-cell).
+    lo, h : (2,) domain start and coarse cell size (raw features).
+    pre, on : region pre-activations (R, 3, H) and patterns (R, H), :func:`affine_maps`.
+
+    Returns
+    -------
+    sub : (K, s, s) int32 - the region (>= 0) of a uniform sub-cell, else ``-2 - offset`` of its
+        test list in ``tests``.
+    tests : (T,) float64 test lists (:func:`_subcell_tests`).
+    """
+    k, s = cells.shape[0], cand.shape[1]
+    args = (np.ascontiguousarray(cells, dtype=np.int64), np.ascontiguousarray(cand[:k], dtype=np.int32),
+            np.asarray(lo, dtype=np.float64), np.asarray(h, dtype=np.float64), np.linspace(0.0, 1.0, s + 1),
+            np.ascontiguousarray(pre, dtype=np.float64), np.ascontiguousarray(on, dtype=np.int8))
+    sub = np.empty((max(k, 1), s, s), dtype=np.int32)
+    sub[k:] = -1
+    lengths = np.zeros(k, dtype=np.int64)
+    _tests_of_cells(*args, sub, lengths, np.empty(0), False)
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64) if k else lengths
+    tests = np.empty(int(lengths.sum()))
+    _tests_of_cells(*args, sub, offsets, tests, True)
+    return sub, tests
+
+
+@njit(inline="always")
+def _passes(tests, pos, d0, d1):  # pragma: no cover - compiled
+    """The first candidate of the test list at ``tests[pos]`` that holds at (d0, d1), or -1."""
+    n = int(tests[pos])
+    pos += 1
+    for _ in range(n):
+        r = int(tests[pos])
+        end = pos + 2 + 3 * int(tests[pos + 1])
+        pos += 2
+        while pos < end and tests[pos] + tests[pos + 1] * d0 + tests[pos + 2] * d1 >= -SIGN_TOLERANCE:
+            pos += 3
+        if pos >= end:
+            return r
+        pos = end
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _regions(codes, lo, inv_h, g, s, table, sub, tests, x_in, th_in, x_out, th_out, i0, i1, rid,
+             cell):  # pragma: no cover - compiled
+    """``rid[i - i0]``: the region of tracks i0..i1 (-1: outside the grid or in no candidate).
+
+    Three passes over the block, each of independent loads (so their cache misses overlap):
+    the coarse table; the sub-cell table of the mixed cells; the test lists of mixed sub-cells.
+    ``cell`` (>= i1 - i0,) int64 scratch.
+    """
+    for i in range(i0, i1):
+        j = i - i0
+        d0 = np.float64(_feature(codes[0], x_in[i], th_in[i], x_out[i], th_out[i]))
+        d1 = np.float64(_feature(codes[1], x_in[i], th_in[i], x_out[i], th_out[i]))
+        u0 = (d0 - lo[0]) * inv_h[0]
+        u1 = (d1 - lo[1]) * inv_h[1]
+        rid[j] = -1
+        if u0 >= 0.0 and u1 >= 0.0 and u0 < g and u1 < g:
+            c0 = int(u0)
+            c1 = int(u1)
+            t = table[c0, c1]
+            rid[j] = t
+            if t < 0:  # mixed coarse cell -t-2: its sub-cell
+                cell[j] = ((-t - 2) * s + min(int((u0 - c0) * s), s - 1)) * s + min(int((u1 - c1) * s), s - 1)
+    flat = sub.reshape(sub.size)
+    for j in range(i1 - i0):
+        if rid[j] < -1:
+            rid[j] = flat[cell[j]]
+    for j in range(i1 - i0):
+        if rid[j] < -1:  # a mixed sub-cell: its test list
+            i = i0 + j
+            d0 = np.float64(_feature(codes[0], x_in[i], th_in[i], x_out[i], th_out[i]))
+            d1 = np.float64(_feature(codes[1], x_in[i], th_in[i], x_out[i], th_out[i]))
+            rid[j] = _passes(tests, -rid[j] - 2, d0, d1)
+
+
+@njit(parallel=True, cache=True)
+def pwl_kernel(ws, bs, lw, lb, codes, lo, inv_h, g, s, table, sub, tests, maps, x_in, th_in, x_out, th_out,
+               out):  # pragma: no cover - compiled
+    """Region look-up and affine map per track, the dense pass where there is no region; returns
+    the number of dense-pass tracks.
+
+    ``table`` (g, g): region of a uniform coarse cell, else ``-2 - k`` (mixed cell k); ``sub``
+    and ``tests``: :func:`region_tests`; ``maps`` (R, 3, P-2) float32.  Blocks of ``BLOCK``
+    tracks: their regions (:func:`_regions`), then their output rows, each written once.
     """
     n = out.shape[0]
     p = out.shape[1]
-    no = p - 2
-    nb = (n + BLOCK - 1) // BLOCK
-    for b in prange(nb):
-        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
+    wmax = 1
+    for w in ws:
+        wmax = max(wmax, w.shape[1])
+    n_dense = 0
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        i0 = b * BLOCK
+        i1 = min(n, i0 + BLOCK)
+        rid = np.empty(BLOCK, dtype=np.int64)
+        cell = np.empty(BLOCK, dtype=np.int64)
+        h = np.empty(wmax, dtype=ws[0].dtype)
+        hg = np.empty(wmax, dtype=ws[0].dtype)
+        _regions(codes, lo, inv_h, g, s, table, sub, tests, x_in, th_in, x_out, th_out, i0, i1, rid, cell)
+        dense = 0
+        for i in range(i0, i1):
             x0 = x_in[i]
             t0 = th_in[i]
             x1 = x_out[i]
             t1 = th_out[i]
-            out[i, 0] = x0
-            out[i, p - 1] = x1
-            f0 = _feature(codes[0], x0, t0, x1, t1)
-            f1 = _feature(codes[1], x0, t0, x1, t1)
-            d0 = np.float64(f0)
-            d1 = np.float64(f1)
-            u0 = (d0 - lo[0]) * inv_h[0]
-            u1 = (d1 - lo[1]) * inv_h[1]
-            rid = -1
-            if u0 >= 0.0 and u1 >= 0.0 and u0 < g and u1 < g:
-                i0 = int(u0)
-                i1 = int(u1)
-                t = table[i0, i1]
-                if t >= 0:
-                    rid = t
-                else:
-                    j0 = min(int((u0 - i0) * s), s - 1)
-                    j1 = min(int((u1 - i1) * s), s - 1)
-                    cand = sub[-t - 2, j0, j1]
-                    if cand[1] == -2:
-                        rid = cand[0]
-                    else:
-                        for q in range(4):
-                            if cand[q] >= 0 and _in_region(pre, on, cand[q], d0, d1):
-                                rid = cand[q]
-                                break
-            if rid >= 0:
-                fallback[i] = 0
-                c = maps[rid, 0]
-                a0 = maps[rid, 1]
-                a1 = maps[rid, 2]
-                for k in range(no):
-                    out[i, k + 1] = x0 + c[k] + a0[k] * f0 + a1[k] * f1
+            o = out[i]
+            o[0] = x0
+            o[p - 1] = x1
+            r = rid[i - i0]
+            if r >= 0:
+                f0 = _feature(codes[0], x0, t0, x1, t1)
+                f1 = _feature(codes[1], x0, t0, x1, t1)
+                c = maps[r, 0]
+                a0 = maps[r, 1]
+                a1 = maps[r, 2]
+                for k in range(p - 2):
+                    o[k + 1] = x0 + c[k] + a0[k] * f0 + a1[k] * f1
             else:
-                fallback[i] = 1
+                dense += 1
+                _forward_row(ws, bs, lw, lb, codes, x0, t0, x1, t1, h, hg, out, i)
+        n_dense += dense
+    return n_dense
 
 
 def region_tables(net, *, grid: int = 256, subgrid: int = 8, half_width_sigma: float = 5.0,
@@ -345,10 +479,10 @@ def region_tables(net, *, grid: int = 256, subgrid: int = 8, half_width_sigma: f
     -------
     dict with ``lo`` (2,) and ``inv_h`` (2,) float64 (domain start and cells per unit),
     ``table`` (grid, grid) int32 (region of a uniform cell, ``-(k+2)`` for mixed cell k),
-    ``sub`` (n_mixed, subgrid, subgrid, 4) int32 (candidate regions), ``maps`` (R, 3, P-2)
-    float32 (offsets mm = c + a0 f0 + a1 f1, linear baseline included), ``pre`` (R, 3, H)
-    float64, ``on`` (R, H) int8, ``n_regions``, ``n_mixed_cells`` and ``domain``
-    [(lo, hi)] per feature.
+    ``sub`` (n_mixed, subgrid, subgrid) int32 and ``tests`` (T,) float64 (the sub-cells'
+    regions or test lists, :func:`region_tests`), ``maps`` (R, 3, P-2) float32 (offsets mm =
+    c + a0 f0 + a1 f1, linear baseline included), ``n_regions``, ``n_mixed_cells`` and
+    ``domain`` [(lo, hi)] per feature.
     """
     ws, bs = dense_weights(net)
     mean, std = input_normalisation(net)
@@ -372,7 +506,7 @@ def region_tables(net, *, grid: int = 256, subgrid: int = 8, half_width_sigma: f
             & (cid[:-1, :-1] == cid[1:, 1:]))
     coarse = np.where(same, cid[:-1, :-1], -1).astype(np.int32)
     mixed = np.argwhere(~same)
-    sub = np.full((max(len(mixed), 1), subgrid, subgrid, 4), -1, dtype=np.int32)
+    cand = np.full((max(len(mixed), 1), subgrid, subgrid, 4), -1, dtype=np.int32)
     h0 = (hi[0] - lo[0]) / grid
     h1 = (hi[1] - lo[1]) / grid
     frac = np.linspace(0.0, 1.0, subgrid + 1)
@@ -388,21 +522,19 @@ def region_tables(net, *, grid: int = 256, subgrid: int = 8, half_width_sigma: f
         corners = -np.sort(-corners, axis=-1)                     # descending
         dup = np.zeros(corners.shape, dtype=bool)
         dup[..., 1:] = corners[..., 1:] == corners[..., :-1]
-        cand = np.where(dup, -1, corners)
-        cand = -np.sort(-cand, axis=-1)                           # distinct first, -1 padding last
-        uniform = cand[..., 1] == -1
-        cand[uniform, 1:] = -2
-        sub[s:s + len(cells)] = cand
+        distinct = np.where(dup, -1, corners)
+        distinct = -np.sort(-distinct, axis=-1)                   # distinct first, -1 padding last
+        distinct[distinct[..., 1] == -1, 1:] = -2                 # a uniform sub-cell
+        cand[s:s + len(cells)] = distinct
     coarse[mixed[:, 0], mixed[:, 1]] = -2 - np.arange(len(mixed), dtype=np.int32)
     pats = np.array(store, dtype=np.uint8).reshape(len(store), -1)
     maps, pre, on = affine_maps(ws, bs, pats)
     lw, lb = linear_skip(net)  # the linear baseline adds to every region's map
     maps[:, 0] += lb
     maps[:, 1:] += lw[None]
+    sub, tests = region_tests(mixed, cand, lo, np.array([h0, h1]), pre, on)
     return {"lo": lo.astype(np.float64), "inv_h": (grid / (hi - lo)).astype(np.float64),
-            "table": np.ascontiguousarray(coarse), "sub": np.ascontiguousarray(sub),
+            "table": np.ascontiguousarray(coarse), "sub": sub, "tests": tests,
             "maps": np.ascontiguousarray(maps, dtype=np.float32),  # (R, 3, P-2)
-            "pre": np.ascontiguousarray(pre, dtype=np.float64),    # (R, 3, H)
-            "on": np.ascontiguousarray(on, dtype=np.int8),         # (R, H)
             "n_regions": int(len(store)), "n_mixed_cells": int(len(mixed)),
             "domain": [(float(a), float(b)) for a, b in zip(lo, hi)]}

@@ -36,7 +36,7 @@ from ppnn.reco.ppnn_pwl import PiecewiseLinearPPNN
 __all__ = ["TABLE_VERSION", "cache_dir", "table_key", "exact_ppnn"]
 
 #: bump when the layout of the cached tables changes
-TABLE_VERSION = "pwl-tables/2"  # 2: a folder of .npy files (1: one .npz)
+TABLE_VERSION = "pwl-tables/3"  # 3: test lists per mixed sub-cell (2: pre-activation tables; 1: one .npz)
 
 #: the cached tables: one ``<name>.npy`` per name
 _ARRAYS = PiecewiseLinearPPNN.TABLE_ARRAYS

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from ppnn.core.parallel import check_io, dynamic_schedule
-from ppnn.nn.pwl import dense_weights, feature_columns, fused_kernel, fused_rows_kernel, linear_skip
+from ppnn.nn.pwl import dense_weights, feature_columns, fused_kernel, linear_skip
 
 __all__ = ["FusedPPNN"]
 
@@ -34,12 +34,13 @@ class FusedPPNN:
             raise ValueError(f"z_mm: expected {ws[-1].shape[1] + 2} planes for this network, got {self.z_mm.size}")
         self.features = tuple(features)
         self.codes = feature_columns(self.features)  # the kernels' feature codes (F,) int64
-        # the numba tuple must be homogeneous: all float32 C-contiguous 2-D / 1-D arrays
-        self._ws = tuple(np.ascontiguousarray(w, dtype=np.float32) for w in ws)
-        self._bs = tuple(np.ascontiguousarray(b, dtype=np.float32) for b in bs)
+        # the kernels' float32 weights (as torch): folded layers ws, bs (numba tuples must be
+        # homogeneous: all C-contiguous 2-D / 1-D arrays) and the linear skip lw, lb
+        self.ws = tuple(np.ascontiguousarray(w, dtype=np.float32) for w in ws)
+        self.bs = tuple(np.ascontiguousarray(b, dtype=np.float32) for b in bs)
         lw, lb = linear_skip(net)
-        self._lw = np.ascontiguousarray(lw, dtype=np.float32)
-        self._lb = np.ascontiguousarray(lb, dtype=np.float32)
+        self.lw = np.ascontiguousarray(lw, dtype=np.float32)
+        self.lb = np.ascontiguousarray(lb, dtype=np.float32)
 
     def predict(self, x_in_mm, theta_in_rad, x_out_mm, theta_out_rad, *, out=None) -> np.ndarray:
         """(N,) inputs -> (N, P) positions in mm (endpoints = measured)."""
@@ -47,15 +48,8 @@ class FusedPPNN:
         arrays = [a.astype(np.float32, copy=False) for a in arrays]
         if out.shape[0]:
             with dynamic_schedule():
-                fused_kernel(self._ws, self._bs, self._lw, self._lb, self.codes, *arrays, out)
+                fused_kernel(self.ws, self.bs, self.lw, self.lb, self.codes, *arrays, out)
         return out
-
-    def predict_rows(self, arrays, rows: np.ndarray, out: np.ndarray) -> None:
-        """Fill the interior columns of ``out[rows]`` (N, P) from the float32 (N,) input ``arrays``
-        (x_in mm, theta_in rad, x_out mm, theta_out rad): the dense pass of some tracks only."""
-        with dynamic_schedule():
-            fused_rows_kernel(self._ws, self._bs, self._lw, self._lb, self.codes, np.asarray(rows, dtype=np.int64),
-                              *arrays, out)
 
     def metadata(self) -> dict:
         """Method name and kernel description."""

@@ -2,9 +2,10 @@
 
 A ReLU network of two inputs is piecewise affine in them; the tables that map a track
 to its region and the region's affine map are built by :func:`ppnn.nn.pwl.region_tables`
-and read by :func:`ppnn.nn.pwl.pwl_kernel`.  Tracks outside the grid or in no candidate
-region get the exact dense pass (:class:`ppnn.reco.ppnn_fused.FusedPPNN`).  Units:
-positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
+and read by :func:`ppnn.nn.pwl.pwl_kernel`, one compiled pass over the tracks.  Tracks
+outside the grid or in no candidate region get the exact dense pass (the forward pass of
+:class:`ppnn.reco.ppnn_fused.FusedPPNN`) in the same kernel.  Units: positions mm, angles
+rad.  Shapes: inputs (N,), outputs (N, P).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ class PiecewiseLinearPPNN:
 
     name = "ppnn-pwl"
     #: names of the look-up tables (attributes; :meth:`tables`, :meth:`from_tables`)
-    TABLE_ARRAYS: tuple[str, ...] = ("_lo", "_inv_h", "_table", "_sub", "_maps", "_pre", "_on")
+    TABLE_ARRAYS: tuple[str, ...] = ("_lo", "_inv_h", "_table", "_sub", "_tests", "_maps")
 
     def __init__(self, net, features, z_mm, *, grid: int = 256, subgrid: int = 8,
                  half_width_sigma: float = 5.0, block_points: int = 65_536) -> None:
@@ -62,7 +63,7 @@ class PiecewiseLinearPPNN:
         self.grid, self.subgrid = int(grid), int(subgrid)
         t = region_tables(net, grid=self.grid, subgrid=self.subgrid, half_width_sigma=half_width_sigma,
                           block_points=block_points)
-        self._set_tables({f"_{k}": t[k] for k in ("lo", "inv_h", "table", "sub", "maps", "pre", "on")},
+        self._set_tables({f"_{k}": t[k] for k in ("lo", "inv_h", "table", "sub", "tests", "maps")},
                          t["n_regions"], t["n_mixed_cells"], t["domain"])
 
     @classmethod
@@ -106,14 +107,11 @@ class PiecewiseLinearPPNN:
         arrays = [a.astype(np.float32, copy=False) for a in arrays]
         n = out.shape[0]
         if n:
-            fallback = np.empty(n, dtype=np.uint8)
+            fu = self._fused
             with dynamic_schedule():
-                pwl_kernel(self._fused.codes, self._lo, self._inv_h, self.grid, self.subgrid,
-                           self._table, self._sub, self._maps, self._pre, self._on, *arrays, out, fallback)
-            idx = np.flatnonzero(fallback)
-            self.last_fallback_fraction = idx.size / n
-            if idx.size:  # the exact dense pass (fused numba float32 forward) for those tracks
-                self._fused.predict_rows(arrays, idx, out)
+                n_dense = pwl_kernel(fu.ws, fu.bs, fu.lw, fu.lb, fu.codes, self._lo, self._inv_h, self.grid,
+                                     self.subgrid, self._table, self._sub, self._tests, self._maps, *arrays, out)
+            self.last_fallback_fraction = n_dense / n
         return out
 
     def metadata(self) -> dict:
@@ -122,5 +120,4 @@ class PiecewiseLinearPPNN:
                 "domain": self.domain, "n_regions": self.n_regions,
                 "n_mixed_cells": self.n_mixed_cells,
                 "last_fallback_fraction": self.last_fallback_fraction,
-                "table_bytes": int(self._maps.nbytes + self._pre.nbytes + self._on.nbytes
-                                   + self._sub.nbytes + self._table.nbytes)}
+                "table_bytes": int(sum(getattr(self, k).nbytes for k in self.TABLE_ARRAYS))}
