@@ -119,8 +119,6 @@ def test_training_calibrates_sigma_to_one_sigma_coverage():
     assert res.best_epoch >= 1 and 0.0 <= res.validation["mu_scale_min"] <= 1.0
     # per-depth sigma_scale is the 68.27 % quantile on the validation split: coverage there is 68.3 %
     net = res.net
-    tr_va = np.random.default_rng(0).permutation(s.n_tracks)
-    assert tr_va.size == s.n_tracks
     u = (torch.from_numpy(s.features) - net.in_mean) / net.in_std
     with torch.no_grad():
         mu, ls = net(u)

@@ -28,12 +28,12 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ppnn.core.errors import ModelError, PPNNError
 from ppnn.nn.segment_net import SegmentNet, load_segment_model, segment_features
 from ppnn.reco.base import check_inputs, check_z, prepare_out
 from ppnn.reco.csp import csda_range_water_mm
+from ppnn.reco.ppnn_estimator import torch_threads
 from ppnn.reco.mlp_coefficients import MLPCoefficients, csda_inv_beta2p2_MeV2, fit_mlp_coefficients
 from ppnn.reco.segments import segment_paths
 
@@ -156,13 +156,8 @@ class SegmentEstimator:
         feats, scale = segment_features(dev, defl, dev_o, defl_o, length, measured_wepl_mm(e_in, energy_out_MeV),
                                         e_in)
         base = segment_paths("mlp", z, *own, z_a, z_b, coefficients=self.coefficients)
-        old = torch.get_num_threads()
-        if self.num_threads is not None:
-            torch.set_num_threads(self.num_threads)
-        try:
+        with torch_threads(self.num_threads):
             corr, sig = self.correction.net.predict(feats)
-        finally:
-            torch.set_num_threads(old)
         t = (z[None, :] - z_a[:, None]) / np.maximum(length, 1e-9)[:, None]
         base += scale[:, None] * grid_to_planes(corr.astype(np.float64), t)
         sigma = scale[:, None] * grid_to_planes(sig.astype(np.float64), t) if with_sigma else None
