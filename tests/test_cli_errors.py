@@ -341,3 +341,13 @@ def test_console_entry_point_exit_status_and_one_line(files) -> None:
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr == f"ppnn summary: error: {files['adir']}: is a directory, expected a file\n"
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_help_renders(command, capsys):
+    """``ppnn COMMAND --help`` prints its usage and exits 0 (a literal '%' in a help text breaks argparse)."""
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: ") and f"ppnn {command} [-h]" in out and "--" in out

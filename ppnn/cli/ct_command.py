@@ -95,7 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(cut_sigma=None)  # None: not given (3, or the cut of --policy)
     parser.add_argument("--policy", default=None, metavar="|".join(POLICIES),
                         help="selection/weighting of the protons per detector bin: "
-                             + "; ".join(f"{p.name}: {p.description}" for p in POLICIES.values())
+                             + "; ".join(f"{p.name}: {p.description}" for p in POLICIES.values()).replace("%", "%%")
                              + " (default: the one of --cut-sigma, sigma-3)")
     dask = add_dask_arguments(parser, "on a Dask cluster (a simulated phantom, slice or --volume; the bytes of the "
                                       "one-process scan)",
