@@ -27,6 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default=None, help="PPNN model directory")
     ap.add_argument("--sim-protons", type=int, default=20_000)
     ap.add_argument("--peak-rss", action="store_true", help="also peak RSS per method (largest size only)")
+    ap.add_argument("--segments", action="store_true", help="also the segment estimators on seeded random segments")
+    ap.add_argument("--segment-min-mm", type=float, default=20.0, help="shortest segment (mm) with --segments")
     ap.add_argument("--json-dir", default=None)
     a = ap.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",") if s.strip()]
@@ -34,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     for i, n in enumerate(sizes):
         last = i == len(sizes) - 1
         cfg = BenchConfig(n_tracks=n, repeats=a.repeats, methods=methods, threads=a.threads,
-                          model_dir=a.model, simulator_protons=a.sim_protons if last else 0)
+                          model_dir=a.model, simulator_protons=a.sim_protons if last else 0,
+                          segments=a.segments, segment_min_mm=a.segment_min_mm)
         res = run_benchmark(cfg, progress=lambda m: print(f"[N={n}] {m}", file=sys.stderr, flush=True),
                             peak_rss=a.peak_rss and last)
         print(format_table(res), flush=True)

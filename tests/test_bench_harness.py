@@ -138,3 +138,29 @@ def test_peak_rss_subprocess(tmp_path):
         assert "error" not in res[name], res[name]
         # the process at least holds its 20000 x 201 float32 output (16 MB)
         assert res[name]["peak_rss_MB"] >= res[name]["floor_MB"] > 16.0
+
+
+def test_segment_rows_time_the_segment_estimators_on_seeded_segments():
+    from ppnn.bench.segment_timing import random_segments
+
+    z = np.linspace(0.0, 200.0, 201)
+    za, zb = random_segments(5000, z, min_mm=20.0, seed=4)
+    assert np.all(za >= 0.0) and np.all(zb <= 200.0) and np.all(zb - za >= 20.0 - 1e-9)
+    assert (zb - za).max() > 190.0 and (zb - za).min() < 25.0  # lengths spread over [20, 200]
+    assert np.array_equal(random_segments(5000, z, min_mm=20.0, seed=4)[0], za)  # seeded
+    cfg = BenchConfig(n_tracks=3000, repeats=2, methods=("mlp", "slp"), simulator_protons=0, check_tracks=500,
+                      first_touch=False, segments=True, segment_min_mm=30.0)
+    res = run_benchmark(cfg)
+    seg = res["segments"]
+    assert set(seg["methods"]) == {"segment-slp", "segment-csp", "segment-mlp"}
+    assert seg["seed"] == cfg.seed and seg["length_mm"]["min"] >= 30.0 - 1e-9
+    for e in seg["methods"].values():
+        assert len(e["times_s"]) == 2
+        assert e["ratio_to_mlp"] == pytest.approx(e["median_s"] / res["methods"]["mlp"]["median_s"])
+        assert e["ratio_to_regular_store_bound"] == pytest.approx(
+            e["median_s"] / res["memory_bound"]["regular_store"]["median_s"])
+    dev = seg["full_box_max_abs_dev_mm"]  # full-box segments give the plain estimators' paths
+    assert dev["mlp"] < 1e-11 and dev["slp"] < 1e-11 and dev["csp"] == 0.0
+    assert "segment-mlp" in format_table(res)
+    with pytest.raises(PPNNError, match="segment_min_mm"):
+        BenchConfig(segment_min_mm=300.0)

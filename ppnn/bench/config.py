@@ -100,6 +100,11 @@ class BenchConfig:
     compute_bound : bool
         With a ``ppnn-plus*`` row: measure the network's compute bound on these threads
         (:func:`ppnn.bench.plus_timing.compute_bound`).
+    segments : bool
+        Also time the segment estimators (:mod:`ppnn.bench.segment_timing`): every track on its own
+        seeded random segment inside the planes.
+    segment_min_mm : float
+        Shortest segment (mm); the longest is the whole thickness.
     """
 
     n_tracks: int = 1_600_000
@@ -120,6 +125,8 @@ class BenchConfig:
     pwl_subgrid: int = 8
     plus_model_dir: str | None = None
     compute_bound: bool = True
+    segments: bool = False
+    segment_min_mm: float = 20.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -136,6 +143,9 @@ class BenchConfig:
             raise PPNNError("BenchConfig.thickness_mm, plane_spacing_mm, energy_MeV: must be > 0")
         if self.simulator_physics not in ("em", "full"):
             raise PPNNError(f"BenchConfig.simulator_physics: expected 'em' or 'full', got {self.simulator_physics!r}")
+        if not 0 < self.segment_min_mm <= self.thickness_mm:
+            raise PPNNError(f"BenchConfig.segment_min_mm: expected 0 < min <= thickness {self.thickness_mm:g} mm, "
+                            f"got {self.segment_min_mm}")
         if int(self.simulator_protons) < 0 or int(self.check_tracks) < 1:
             raise PPNNError("BenchConfig.simulator_protons must be >= 0 and check_tracks >= 1")
 

@@ -37,6 +37,7 @@ from ppnn.bench.memory_bound import bound_summary, fill_variants
 from ppnn.bench.methods import bench_method
 from ppnn.bench.peak_rss import measure_peak_rss
 from ppnn.bench.plus_timing import PLUS_METHODS, compute_bound
+from ppnn.bench.segment_timing import segment_callables, segment_summary
 from ppnn.bench.simulator_timing import time_simulator
 from ppnn.bench.timing import Timing, time_repeats
 from ppnn.core.jsonable import to_jsonable
@@ -101,6 +102,14 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
             times[name] = []
         except Exception as exc:  # noqa: BLE001 - a missing part must not stop the others
             entry["error"] = f"{type(exc).__name__}: {exc}"
+    segments: dict[str, Any] = {}
+    seg_info: dict[str, Any] = {}
+    if cfg.segments:
+        say(f"segments (>= {cfg.segment_min_mm:g} mm): build + warm-up")
+        segments, seg_info = segment_callables(cfg, data)
+        for fn in segments.values():
+            fn(out)
+    seg_times: dict[str, list[float]] = {k: [] for k in segments}
     for fn in fills.values():
         fn()  # warm-up
     fill_times: dict[str, list[float]] = {k: [] for k in fills}
@@ -121,6 +130,10 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
                 times[name].append(time.perf_counter() - t0)
             except Exception as exc:  # noqa: BLE001
                 methods[name]["error"] = f"{type(exc).__name__}: {exc}"
+        for name, fn in segments.items():
+            t0 = time.perf_counter()
+            fn(out)
+            seg_times[name].append(time.perf_counter() - t0)
     mb = bound_summary({k: Timing(tuple(v)) for k, v in fill_times.items()}, out,
                         cfg.repeats if cfg.first_touch else 0)
     mb["definition"] = "fastest median among the fill variants, timed in the same rounds as the methods"
@@ -129,6 +142,8 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
     del out
     _compare_to_references(methods, check_out, m_check)
     res["methods"] = methods
+    if segments:
+        res["segments"] = segment_summary(seg_times, seg_info, mb, methods)
     if "ppnn-plus" in cache:
         say("PPNN+: compute bound")
         res["ppnn_plus"] = _plus_summary(cfg, cache["ppnn-plus"], methods, mb, res["threads"])
@@ -249,6 +264,17 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(f"{name:<16}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
                      f"{e['ratio_to_memory_bound']:>9.2f}{e.get('ratio_to_regular_store_bound', float('nan')):>8.2f}"
                      f"{e['tracks_per_s'] / 1e6:>11.2f}{dev:>12}{rss_of(name):>13}")
+    seg = res.get("segments")
+    if seg:
+        lines.append(f"segments ({seg['length_mm']['min_requested']:g}-{seg['length_mm']['max_requested']:g} mm, "
+                     f"mean {seg['length_mm']['mean']:.0f} mm, seed {seg['seed']}):{'x mlp':>13}")
+        for name, e in seg["methods"].items():
+            lines.append(f"{name:<16}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
+                         f"{e['ratio_to_memory_bound']:>9.2f}{e['ratio_to_regular_store_bound']:>8.2f}"
+                         f"{res['n_tracks'] / e['median_s'] / 1e6:>11.2f}{e.get('ratio_to_mlp', float('nan')):>12.2f}")
+        dev = seg["full_box_max_abs_dev_mm"]
+        lines.append("  full-box segments vs the plain estimators, max dev mm: "
+                     + ", ".join(f"{k} {v:.1e}" for k, v in dev.items()))
     sim = res.get("simulator")
     if sim:
         if "error" in sim:

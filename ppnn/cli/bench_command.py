@@ -37,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--peak-rss", action="store_true",
                         help="also measure peak resident memory per method (one subprocess each)")
     parser.add_argument("--no-first-touch", action="store_true", help="skip the fresh-allocation timings")
+    parser.add_argument("--segments", action="store_true",
+                        help="also time the segment estimators (slp, csp, mlp), each track on its own seeded "
+                             "random in-object segment inside the planes")
+    parser.add_argument("--segment-min-mm", type=float, default=20.0,
+                        help="shortest segment in mm with --segments (the longest: the thickness; default 20)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
                       seed=args.seed, energy_MeV=args.energy, thickness_mm=args.thickness,
                       model_dir=args.model, simulator_protons=args.sim_protons,
                       simulator_physics=args.sim_physics, first_touch=not args.no_first_touch,
-                      plus_model_dir=args.plus_model, compute_bound=not args.no_compute_bound)
+                      plus_model_dir=args.plus_model, compute_bound=not args.no_compute_bound,
+                      segments=args.segments, segment_min_mm=args.segment_min_mm)
     res = run_benchmark(cfg, progress=lambda m: print(f"[bench] {m}", file=sys.stderr, flush=True),
                         peak_rss=args.peak_rss)
     print(format_table(res))

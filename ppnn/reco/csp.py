@@ -93,7 +93,7 @@ def _csp_rows_py(x_in, th_in, x_out, th_out, lam0, lam1, z, out, s0, s1, iters):
                         + (-2 * t3 + 3 * t2) * xb + (t3 - t2) * t1x)
 
 
-_csp_rows = njit(nogil=True, cache=True)(_csp_rows_py)
+_csp_rows = njit(nogil=True, cache=True, error_model="numpy")(_csp_rows_py)
 
 
 class CSPEstimator:
