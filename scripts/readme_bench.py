@@ -16,7 +16,8 @@ from readme_format import Missing, fmt_hhmm, fmt_int, fmt_load_average, load_res
 
 __all__ = ["SPEED_FILE", "QUIET_FILE", "APP_SIDE_RUNS", "BENCH_SECTIONS", "section_speed", "section_speed_figures",
            "section_peak_rss", "section_bench_run", "section_streaming", "section_simulator", "section_app_speed",
-           "section_bench_latest_head", "section_bench_latest_pwl", "section_bench_quiet"]
+           "section_bench_latest_head", "section_bench_latest_pwl", "section_bench_quiet", "SEGMENTS_FILE",
+           "section_speed_segments"]
 
 # ---------------------------------------------------------------- speed (ppnn bench)
 SPEED_FILE = "bench/results/latest.json"
@@ -285,6 +286,46 @@ def section_bench_quiet(root: Path) -> str:
             + md_table(["", "median s", "x memory bound (memset, 2 threads)", "x numba fill", "x numpy fill"], rows))
 
 
+#: the run with the segment rows (``python -m ppnn bench --segments``)
+SEGMENTS_FILE = "bench/results/segments_1600000.json"
+
+
+def section_speed_segments(root: Path) -> str:
+    """docs/benchmarks.md: fixed-grid and segment estimators side by side, ratios to the ordinary-store
+    fill, the memory bound and ``mlp`` (medians and the fastest round), with the goals checked."""
+    d = load_result(root, SEGMENTS_FILE)
+    seg, mb, meth = d["segments"], d["memory_bound"], d["methods"]
+    reg, mlp = mb["regular_store"], meth["mlp"]
+    rows = [[f"ordinary-store fill ({reg['variant']})", "", f"{reg['median_s']:.3f}", f"{reg['min_s']:.3f}", "1.00",
+             f"{reg['median_s'] / mb['median_s']:.2f}", f"{reg['median_s'] / mlp['median_s']:.2f}"]]
+    entries = [(f"`{k}`", "fixed planes", e) for k, e in meth.items() if "median_s" in e]
+    entries += [(f"`{k}`", "own segment", e) for k, e in seg["methods"].items()]
+    for name, where, e in entries:
+        rows.append([name, where, f"{e['median_s']:.3f}", f"{e['min_s']:.3f}",
+                     f"{e['ratio_to_regular_store_bound']:.2f}", f"{e['ratio_to_memory_bound']:.2f}",
+                     f"{e['median_s'] / mlp['median_s']:.2f}"])
+    ln = seg["length_mm"]
+    head = (f"`{SEGMENTS_FILE}`: `python -m ppnn bench --segments`, run started {d['started_utc']}, "
+            f"{fmt_int(d['n_tracks'])} synthetic tracks, {d['repeats']} rounds, {d['threads']} threads, load average "
+            f"{fmt_load_average(d['load_average'])} at the start, {fmt_load_average(d.get('load_average_end', []))} at "
+            f"the end. Segments: lengths uniform in {ln['min_requested']:g}-{ln['max_requested']:g} mm (mean "
+            f"{ln['mean']:.0f} mm, {seg['interior_planes_per_track_mean']:.0f} planes inside on average), seed "
+            f"{seg['seed']}; every row fills the same float32 (N, {d['n_planes']}) buffer.\n")
+    tab = md_table(["method", "planes", "median (s)", "fastest (s)", "x ordinary-store fill", "x memory bound",
+                    "x `mlp`"], rows, "llrrrrr")
+    notes = []
+    if "ppnn" in meth and "median_s" in meth["ppnn"]:
+        pp = meth["ppnn"]
+        notes.append(f"- `ppnn` / `mlp`: {pp['median_s'] / mlp['median_s']:.2f} (medians), "
+                     f"{pp['min_s'] / mlp['min_s']:.2f} (fastest rounds); goal 1.5.")
+    over = [f"`{k}` {e['ratio_to_regular_store_bound']:.1f}x" for k, e in seg["methods"].items()]
+    notes.append(f"- Segment rows against the ordinary-store fill (goal 3x): {', '.join(over)}.")
+    dev = seg["full_box_max_abs_dev_mm"]
+    notes.append("- On full-box segments the segment estimators give the plain ones' float64 paths to "
+                 + ", ".join(f"{v:.1e} mm ({k})" for k, v in dev.items()) + ".")
+    return head + "\n" + tab + "\n" + "\n".join(notes) + "\n"
+
+
 #: generated section name -> renderer (the repository root -> Markdown body)
 BENCH_SECTIONS: dict[str, Callable[[Path], str]] = {
     "speed": section_speed,
@@ -298,4 +339,5 @@ BENCH_SECTIONS: dict[str, Callable[[Path], str]] = {
     "bench-latest-head": section_bench_latest_head,
     "bench-latest-pwl": section_bench_latest_pwl,
     "bench-quiet": section_bench_quiet,
+    "speed-segments": section_speed_segments,
 }
