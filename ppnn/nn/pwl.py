@@ -23,7 +23,8 @@ of size N x P).
   list of float64 coefficients stored per sub-cell.  Tracks outside the grid or in
   no candidate region get the fused dense forward pass, in the same kernel.
   Cost per track: two table look-ups (three in a mixed sub-cell, batched per block
-  of tracks so that their cache misses overlap) and 3 x 199 multiply-adds.
+  of tracks so that their cache misses overlap) and 3 x 199 multiply-adds, in two
+  passes (all regions, then all output rows).
 
 Units: positions mm, angles rad.  Shapes: inputs (N,), outputs (N, P).
 """
@@ -386,7 +387,7 @@ def _regions(codes, lo, inv_h, g, s, table, sub, tests, x_in, th_in, x_out, th_o
 
     Three passes over the block, each of independent loads (so their cache misses overlap):
     the coarse table; the sub-cell table of the mixed cells; the test lists of mixed sub-cells.
-    ``cell`` (>= i1 - i0,) int64 scratch.
+    ``rid`` (>= i1 - i0,) int32, ``cell`` (>= i1 - i0,) int64 scratch.
     """
     for i in range(i0, i1):
         j = i - i0
@@ -421,25 +422,29 @@ def pwl_kernel(ws, bs, lw, lb, codes, lo, inv_h, g, s, table, sub, tests, maps, 
     the number of dense-pass tracks.
 
     ``table`` (g, g): region of a uniform coarse cell, else ``-2 - k`` (mixed cell k); ``sub``
-    and ``tests``: :func:`region_tests`; ``maps`` (R, 3, P-2) float32.  Blocks of ``BLOCK``
-    tracks: their regions (:func:`_regions`), then their output rows, each written once.
+    and ``tests``: :func:`region_tests`; ``maps`` (R, 3, P-2) float32.  Two passes over blocks of
+    ``BLOCK`` tracks: every track's region (:func:`_regions`, into an (N,) int32 array), then
+    the output rows, each written once (the second pass keeps the visited regions' maps in cache
+    instead of sharing it with the look-up tables).
     """
     n = out.shape[0]
     p = out.shape[1]
+    nb = (n + BLOCK - 1) // BLOCK
     wmax = 1
     for w in ws:
         wmax = max(wmax, w.shape[1])
-    n_dense = 0
-    for b in prange((n + BLOCK - 1) // BLOCK):
+    rid = np.empty(n, dtype=np.int32)
+    for b in prange(nb):
         i0 = b * BLOCK
         i1 = min(n, i0 + BLOCK)
-        rid = np.empty(BLOCK, dtype=np.int64)
         cell = np.empty(BLOCK, dtype=np.int64)
+        _regions(codes, lo, inv_h, g, s, table, sub, tests, x_in, th_in, x_out, th_out, i0, i1, rid[i0:i1], cell)
+    n_dense = 0
+    for b in prange(nb):
         h = np.empty(wmax, dtype=ws[0].dtype)
         hg = np.empty(wmax, dtype=ws[0].dtype)
-        _regions(codes, lo, inv_h, g, s, table, sub, tests, x_in, th_in, x_out, th_out, i0, i1, rid, cell)
         dense = 0
-        for i in range(i0, i1):
+        for i in range(b * BLOCK, min(n, (b + 1) * BLOCK)):
             x0 = x_in[i]
             t0 = th_in[i]
             x1 = x_out[i]
@@ -447,7 +452,7 @@ def pwl_kernel(ws, bs, lw, lb, codes, lo, inv_h, g, s, table, sub, tests, maps, 
             o = out[i]
             o[0] = x0
             o[p - 1] = x1
-            r = rid[i - i0]
+            r = rid[i]
             if r >= 0:
                 f0 = _feature(codes[0], x0, t0, x1, t1)
                 f1 = _feature(codes[1], x0, t0, x1, t1)

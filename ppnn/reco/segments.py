@@ -87,16 +87,16 @@ def _log_into(x, xbits, j0, j1, out, mant, mbits):  # pragma: no cover - compile
 
 
 @njit(inline="always")
-def _taylor(a, binom, c, b):  # pragma: no cover - compiled
-    """``b[k] = (-1)^k f^(k)(c) / k!`` for ``f = sum a_j u^j``, so that ``f(c - v) = sum_k b_k v^k``."""
-    deg = a.size - 1
+def _sigma2_coefficients(t2, inv, s, g2):  # pragma: no cover - compiled
+    """``g2[m, k] = b_k(s) inv[m, k]`` with ``b_k(s) = sum_(j >= k) t2[k, j] s^(j - k)`` (Horner in ``s``):
+    the coefficients of Sigma2's moments about the segment's end ``s`` (:func:`_moment_tables`)."""
+    deg = t2.shape[1] - 1
     for k in range(deg + 1):
-        bk = 0.0
-        ck = 1.0
-        for j in range(k, deg + 1):
-            bk += binom[j, k] * a[j] * ck
-            ck *= c
-        b[k] = -bk if k % 2 == 1 else bk
+        acc = t2[k, deg]
+        for j in range(deg - 1, k - 1, -1):
+            acc = acc * s + t2[k, j]
+        for m in range(3):
+            g2[m, k] = acc * inv[m, k]
 
 
 @njit(inline="always")
@@ -197,15 +197,14 @@ def _count_below(z, v, inclusive):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _segment_block(kind, z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1, iters, a, g1, binom, k0, x0,
+def _segment_block(kind, z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1, iters, g1, t2, inv, k0, x0,
                    log_factor, out, r0, r1):  # pragma: no cover - compiled
     """Rows ``r0 .. r1`` of :func:`_segment_rows` (float64 arithmetic, stored in ``out``'s dtype)."""
     p = out.shape[1]
     ze, zx = z[0], z[p - 1]
     w = np.empty((5, p))
     wbits = w.view(np.int64)
-    b2 = np.empty(a.size)
-    g2 = np.empty((3, a.size))
+    g2 = np.empty((3, g1.shape[1]))
     for i in range(r0, r1):
         za, zb = z_a[i], z_b[i]
         s = zb - za
@@ -234,29 +233,37 @@ def _segment_block(kind, z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1, it
         if kind == 1:
             _csp_span(z, j0, j1, za, s, lam0[i], lam1[i], xa, ca, sin_a, xb, cb, sin_b, iters, o, w[0])
         elif j1 > j0:
-            _taylor(a, binom, s, b2)
-            for m in range(3):
-                for k in range(a.size):
-                    g2[m, k] = b2[k] / (k + m + 1)
+            _sigma2_coefficients(t2, inv, s, g2)
             _mlp_span(z, j0, j1, za, s, xa, ta, xb, tb, g1, g2, k0, x0, log_factor, o, w, wbits)
 
 
 @njit(cache=True, parallel=True)
-def _segment_rows(kind, z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1, iters, a, g1, binom, k0, x0,
+def _segment_rows(kind, z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1, iters, g1, t2, inv, k0, x0,
                   log_factor, out):  # pragma: no cover - compiled
     """Fill ``out`` (N, P): air lines outside [z_a, z_b], estimator ``kind`` (0 slp, 1 csp, 2 mlp) inside;
     blocks of ``BLOCK`` rows on numba's threads."""
     n = out.shape[0]
     for k in prange((n + BLOCK - 1) // BLOCK):
-        _segment_block(kind, z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1, iters, a, g1, binom, k0, x0,
+        _segment_block(kind, z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1, iters, g1, t2, inv, k0, x0,
                        log_factor, out, k * BLOCK, min(n, (k + 1) * BLOCK))
 
 
-def _sigma1_coefficients(a: np.ndarray) -> np.ndarray:
-    """(3, 6): ``int_0^u (u - t)^m f(t) dt = u^(m+1) sum_k g[m, k] u^k`` for ``f = sum_k a_k t^k``
-    (Beta integrals: ``g[m, k] = a_k m! k! / (m + k + 1)!``)."""
-    return np.array([[a[k] * math.factorial(m) * math.factorial(k) / math.factorial(m + k + 1)
-                      for k in range(a.size)] for m in range(3)])
+def _moment_tables(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The MLP moments' coefficient tables for ``f = sum_k a_k t^k`` (6 coefficients):
+
+    ``g1`` (3, 6): ``int_0^u (u - t)^m f(t) dt = u^(m+1) sum_k g1[m, k] u^k`` (Beta integrals:
+    ``g1[m, k] = a_k m! k! / (m + k + 1)!``), the same for every proton;
+    ``t2`` (6, 6) and ``inv`` (3, 6): with ``b_k(s) = (-1)^k f^(k)(s) / k! = sum_(j >= k) t2[k, j] s^(j-k)``,
+    ``t2[k, j] = (-1)^k C(j, k) a_j`` (``f(s - v) = sum_k b_k v^k``),
+    ``int_0^l v^m f(s - v) dv = l^(m+1) sum_k b_k(s) inv[m, k] l^k``, ``inv[m, k] = 1 / (k + m + 1)``.
+    """
+    deg = a.size - 1
+    g1 = np.array([[a[k] * math.factorial(m) * math.factorial(k) / math.factorial(m + k + 1)
+                    for k in range(deg + 1)] for m in range(3)])
+    t2 = np.array([[(-1.0) ** k * comb(j, k) * a[j] if j >= k else 0.0 for j in range(deg + 1)]
+                   for k in range(deg + 1)])
+    inv = np.array([[1.0 / (k + m + 1) for k in range(deg + 1)] for m in range(3)])
+    return g1, t2, inv
 
 
 def segment_paths(kind: str, z_mm: np.ndarray, x_in_mm: np.ndarray, theta_in_rad: np.ndarray, x_out_mm: np.ndarray,
@@ -313,13 +320,12 @@ def segment_paths(kind: str, z_mm: np.ndarray, x_in_mm: np.ndarray, theta_in_rad
                                      "for this thickness (calibrate-mlp)")
         a = np.asarray(coefficients.a, dtype=np.float64)
         k0, x0, log_factor = coefficients.e0_MeV**2 / coefficients.x0_mm, coefficients.x0_mm, coefficients.log_factor
-    binom = np.array([[comb(j, k) for k in range(6)] for j in range(6)], dtype=np.float64)
+    g1, t2, inv = _moment_tables(a)
     target = out if out.flags.c_contiguous else np.empty((n, z.size), dtype=out.dtype)
     if n:
         with dynamic_schedule():
             _segment_rows(SEGMENT_KINDS.index(kind), z, x_in, th_in, x_out, th_out, z_a, z_b, lam0, lam1,
-                          int(newton_iterations), a, _sigma1_coefficients(a), binom, float(k0), float(x0),
-                          bool(log_factor), target)
+                          int(newton_iterations), g1, t2, inv, float(k0), float(x0), bool(log_factor), target)
     if target is not out:
         out[...] = target
     return out
