@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_segment_path.py                   # the shipped model, 3 seeds
     .venv/bin/python bench/bench_segment_path.py --model DIR --protons 20000 --seeds 1
     .venv/bin/python bench/bench_segment_path.py --summarize       # re-pool the results file's runs
+    .venv/bin/python bench/bench_segment_path.py --figure docs/figures  # the ratio figure of the results file
 
 Cases (:mod:`ppnn.analysis.segment_study`; full physics, 200 MeV, seeds never used in training):
 water 50, 100, 150 and 250 mm (the segment: the whole box), ``ctp404-air`` and the FORBILD head in
@@ -52,6 +53,25 @@ def pooled(runs: list[dict]) -> dict:
     return out
 
 
+def write_ratio_figure(res: dict, out_dir: Path) -> Path:
+    """The learned / MLP ratio per normalised depth of every case (:mod:`ppnn.analysis.segment_figures`)
+    as ``out_dir/segment-path-ratio.png`` (kaleido) with its CSV of the curves."""
+    import pandas as pd
+
+    from ppnn.analysis.export import FigureExport, export_figure
+    from ppnn.analysis.segment_figures import normalised_depth, segment_ratio_figure, segment_ratios
+
+    cases = res["cases"]
+    seeds = ", ".join(str(s) for s in res["seeds"])
+    fig = segment_ratio_figure(cases, title=f"Learned path / MLP on held-out segments ({res['model']}, "
+                                            f"{res['energy_MeV']:g} MeV, seeds {seeds})")
+    table = pd.concat([pd.DataFrame({"case": c["case"], "depth_over_length": normalised_depth(c),
+                                     "ratio": segment_ratios(c), "ratio_3sigma_cut": segment_ratios(c, cut=True)})
+                       for c in cases], ignore_index=True)
+    paths = export_figure(FigureExport("segment-path-ratio", fig, {"": table}), out_dir, formats=("png",), scale=1.0)
+    return next(p for p in paths if p.suffix == ".png")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", default=None, help="segment model folder (default: the shipped one)")
@@ -62,7 +82,12 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[9001, 9002, 9003])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--summarize", action="store_true", help="recompute the pooled cases of the results file only")
+    ap.add_argument("--figure", type=Path, default=None, metavar="DIR",
+                    help="only write the results file's ratio figure, DIR/segment-path-ratio.png")
     a = ap.parse_args()
+    if a.figure is not None:
+        print("wrote", write_ratio_figure(json.loads(a.out.read_text(encoding="utf-8")), a.figure))
+        return
     if a.summarize:
         res = json.loads(a.out.read_text(encoding="utf-8"))
         res["cases"] = [pooled(v) for v in res["runs"].values()]
