@@ -13,7 +13,8 @@ st.session_state.setdefault("imaging_protons", ctx.settings.imaging_protons)
 st.caption("Ideal scanner, 200 MeV (forbild-head: 230 MeV), full physics; one simulation binned along every "
            "chosen path (docs/imaging.md). Radiograph: each proton's WEPL at the pixel where its path crosses the "
            "depth plane; CT: distance-driven filtered back-projection over 360 degrees; CT volume: RTK's FDK "
-           "(parallel beam) of the projections at the plane through the axis, as `ppnn ct --volume`.")
+           "(parallel or cone beam) of the projections binned at the plane through the axis or at every depth, as "
+           "`ppnn ct --volume`.")
 
 
 def _mode_changed() -> None:
@@ -37,6 +38,13 @@ def _volume_inputs() -> tuple[int, int, int]:
                   help="projections over 360 degrees")
     k = c6.slider("Slices (volume)", *volume_view.VOLUME_SLICES, key="imaging_vol_slices",
                   help=f"rows in y of {volume_view.VOLUME_VOXEL_MM:g} mm, centred on the phantom")
+    c7, c8 = st.columns(2)
+    c7.radio("Beam (volume)", list(volume_view.VOLUME_BEAMS), horizontal=True, key="imaging_vol_beam",
+             help=f"parallel, or a cone from a point source {volume_view.VOLUME_SOURCE_DISTANCE_MM:g} mm upstream of "
+                  "the axis (RTKConsortium/PCT's default scanner); RTK's FDK with the matching geometry")
+    c8.radio("Binning (volume)", list(volume_view.VOLUME_BINNINGS), horizontal=True, key="imaging_vol_binning",
+             help="axis: each proton into the pixel its path crosses at the plane through the axis; depth: at "
+                  "every depth plane, averaged (distance-driven in x and y; about twice the binning time)")
     return int(n), int(a), int(k)
 
 
@@ -102,7 +110,8 @@ if (st.session_state["imaging_run"][0] == "volume") != (mode == "volume"):
     st.stop()
 if mode == "volume":
     phantom = st.session_state["imaging_run"][1]
-    vargs = (phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), *vol_inputs, int(seed))
+    vargs = (phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), *vol_inputs, int(seed),
+             st.session_state["imaging_vol_beam"], st.session_state["imaging_vol_binning"])
     vol = panels.run_with_progress(f"Simulating {vol_inputs[0]:,} protons ({phantom}, CT volume):", "CT volume",
                                    lambda cb: cached.volume_run(*vargs, _progress=cb))
     if vol is None:  # the error stays, the bar goes

@@ -143,6 +143,26 @@ def test_volume_is_the_librarys_volume_of_each_method(tiny_volume):
         volume_view.run_volume("ctp404", (), 2000, 4, 2, 5)
 
 
+def test_cone_beam_depth_binned_volume_is_the_librarys(tmp_path):
+    """The page's cone beam is a point source VOLUME_SOURCE_DISTANCE_MM upstream, its depth binning the
+    library's: the same bytes as make_volume of that config; the caption names both; a bad beam: one line."""
+    from ppnn.app import volume_view
+    from ppnn.imaging.volume import make_volume
+
+    cfg = volume_view.volume_config("ctp404-3d", 2000, 4, 2, 5, beam="cone", binning="depth")
+    assert cfg.source_distance_mm == volume_view.VOLUME_SOURCE_DISTANCE_MM == 1000.0 and cfg.binning == "depth"
+    res = volume_view.run_volume("ctp404-3d", ["mlp"], 2000, 4, 2, 5, beam="cone", binning="depth")
+    alone = make_volume(cfg)
+    np.testing.assert_array_equal(res["volumes"]["mlp"].rsp, alone.rsp)
+    cap = volume_view.volume_caption(res)
+    assert "cone beam (source 1000 mm from the axis), binning depth" in cap, cap
+    parallel = volume_view.run_volume("ctp404-3d", ["mlp"], 2000, 4, 2, 5)
+    assert "parallel beam, binning axis" in volume_view.volume_caption(parallel)
+    assert not np.array_equal(parallel["volumes"]["mlp"].rsp, alone.rsp)
+    with pytest.raises(PPNNError, match="beam: expected one of parallel, cone"):
+        volume_view.volume_config("ctp404-3d", 2000, 4, 2, 5, beam="fan")
+
+
 def test_volume_mha_download_reads_back_with_itk(tiny_volume, tmp_path):
     """The downloaded bytes are a MetaImage that ITK reads as the volume: array, spacing, origin."""
     import itk

@@ -728,12 +728,15 @@ def test_imaging_page(ui, tmp_path):
     ui.slider("imaging_vol_protons", -1)  # one step (1000) below the small default
     ui.slider("imaging_vol_angles", -32)  # 36 -> 4
     ui.slider("imaging_vol_slices", -6)  # 8 -> 2
+    ui.radio("imaging_vol_beam", "cone")  # the 3-D CTP404 (the mode's first phantom) in a cone beam
+    ui.radio("imaging_vol_binning", "depth")
     ui.submit("imaging_form", "Compute")
     # RTK and the volume's kernels load on this first volume: wait for its two figures
     ui.page.wait_for_function("document.querySelectorAll('div.stPlotlyChart .js-plotly-plot').length == 2",
                               timeout=240_000)
     ui.settle()
-    assert "x 2 x" in _caption(ui.page, "41 x ")  # 41 x 2 x 41 voxels
+    cap = _caption(ui.page, "41 x ")
+    assert "x 2 x" in cap and "cone beam (source 1000 mm" in cap and "binning depth" in cap, cap  # 41 x 2 x 41
     # a cursor slider changes a plane's values and the cursor lines, not the traces' axes: poll the lines
     lines_js = ("() => JSON.stringify(Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot'))"
                 ".map(g => ((g.layout || {}).shapes || []).map(s => [s.name, s.x0, s.y0])))")

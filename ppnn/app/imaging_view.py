@@ -65,7 +65,8 @@ PHANTOMS_BY_MODE: dict[str, tuple[str, ...]] = {
     "ct": ("ctp404", "ctp404-air", "spiral-rods", "forbild-head", "resolution_d50", "resolution_d100",
            "resolution_d150"),
 }
-PHANTOMS_BY_MODE["volume"] = PHANTOMS_BY_MODE["ct"]
+#: a volume: the 3-D phantoms first (the CTP404 module's height in air), then the slices' (invariant in y)
+PHANTOMS_BY_MODE["volume"] = ("ctp404-3d", *PHANTOMS_BY_MODE["ct"])
 #: every phantom the page offers
 PHANTOMS: tuple[str, ...] = tuple(dict.fromkeys(p for ps in PHANTOMS_BY_MODE.values() for p in ps))
 #: methods offered: the registry's SLP, CSP, MLP, PPNN and the Monte Carlo path

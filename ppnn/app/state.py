@@ -117,6 +117,8 @@ SESSION_DEFAULTS: dict[str, Any] = {
     # (and imaging_vol_protons, the CT volume's, from it)
     "imaging_vol_angles": 36,
     "imaging_vol_slices": 8,
+    "imaging_vol_beam": "parallel",
+    "imaging_vol_binning": "axis",
     "scan_protons": 100_000,
     "scan_physics": "full",
     "scan_method": "mlp-numba",

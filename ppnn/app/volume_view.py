@@ -2,7 +2,7 @@
 estimator's paths, its three orthogonal slices through a cursor, and its MetaImage file.
 
 Thin layer over :func:`ppnn.imaging.volume.make_volume_multi` (the function behind ``ppnn ct --volume``:
-one simulated scan binned along every method, RTK FDK on a parallel beam) and
+one simulated scan binned along every method, RTK FDK on a parallel or a cone beam) and
 :mod:`ppnn.analysis.volume_figures`; :mod:`ppnn.app.cached` keeps the results in the imaging store
 keyed on the widget values, and ``pages/12_Imaging.py`` only draws.
 """
@@ -22,7 +22,7 @@ from ppnn.analysis.style import method_label
 from ppnn.app.imaging_view import IMAGING_LABELS, IMAGING_METHODS
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig
-from ppnn.imaging.volume import CTVolume, VolumeConfig, centred_rows_mm, make_volume_multi, write_volume_mha
+from ppnn.imaging.volume import BINNINGS, CTVolume, VolumeConfig, centred_rows_mm, make_volume_multi, write_volume_mha
 from ppnn.sim.voxel_phantom import load_phantom
 
 __all__ = [
@@ -30,6 +30,9 @@ __all__ = [
     "VOLUME_PROTONS",
     "VOLUME_ANGLES",
     "VOLUME_SLICES",
+    "VOLUME_BEAMS",
+    "VOLUME_BINNINGS",
+    "VOLUME_SOURCE_DISTANCE_MM",
     "TRUTH",
     "volume_config",
     "run_volume",
@@ -50,6 +53,13 @@ VOLUME_VOXEL_MM = 4.0
 VOLUME_PROTONS: tuple[int, int, int] = (1_000, 2_000_000, 1_000)
 VOLUME_ANGLES: tuple[int, int, int] = (2, 180, 1)
 VOLUME_SLICES: tuple[int, int, int] = (1, 32, 1)
+#: the page's beams: parallel, or a cone from a point source :data:`VOLUME_SOURCE_DISTANCE_MM` upstream
+VOLUME_BEAMS: tuple[str, ...] = ("parallel", "cone")
+#: the page's binnings (:data:`ppnn.imaging.volume.BINNINGS`): at the axis plane, or at every depth plane
+VOLUME_BINNINGS: tuple[str, ...] = BINNINGS
+#: the cone's source distance from the rotation axis, mm: RTKConsortium/PCT's default scanner
+#: (``gate/protonct.py``: focus at -1000 mm)
+VOLUME_SOURCE_DISTANCE_MM = 1000.0
 #: name of the true RSP map among the images shown and exported
 TRUTH = "truth"
 #: SART passes of the page's volumes (the CLI's default is 8; the page shows the FDK)
@@ -58,10 +68,14 @@ _SART_ITERATIONS = 2
 Result = dict[str, Any]
 
 
-def volume_config(phantom: str, protons: int, angles: int, slices: int, seed: int) -> VolumeConfig:
+def volume_config(phantom: str, protons: int, angles: int, slices: int, seed: int, *, beam: str = "parallel",
+                  binning: str = "axis") -> VolumeConfig:
     """The page's volume: ``slices`` rows of :data:`VOLUME_VOXEL_MM` centred on the phantom, ``angles``
-    projections over 360 degrees, ``protons`` over all of them (a value outside the sliders' ranges ->
+    projections over 360 degrees, ``protons`` over all of them, a ``beam`` of :data:`VOLUME_BEAMS` and a
+    ``binning`` of :data:`VOLUME_BINNINGS` (a value outside the sliders' ranges or an unknown beam ->
     :class:`PPNNError`)."""
+    if beam not in VOLUME_BEAMS:
+        raise PPNNError(f"CT volume beam: expected one of {', '.join(VOLUME_BEAMS)}, found {beam!r}")
     for name, value, (lo, hi, _step) in (("protons", protons, VOLUME_PROTONS), ("angles", angles, VOLUME_ANGLES),
                                          ("slices", slices, VOLUME_SLICES)):
         if not lo <= int(value) <= hi:
@@ -69,17 +83,20 @@ def volume_config(phantom: str, protons: int, angles: int, slices: int, seed: in
     ph = load_phantom(phantom)
     ct = CTConfig(ph, n_protons=int(protons), n_angles=int(angles), seed=int(seed), pixel_mm=VOLUME_VOXEL_MM,
                   sart_iterations=_SART_ITERATIONS)
-    return VolumeConfig(ct, y_range_mm=centred_rows_mm(ph, VOLUME_VOXEL_MM, int(slices)))
+    return VolumeConfig(ct, y_range_mm=centred_rows_mm(ph, VOLUME_VOXEL_MM, int(slices)), binning=binning,
+                        source_distance_mm=VOLUME_SOURCE_DISTANCE_MM if beam == "cone" else None)
 
 
 def run_volume(phantom: str, methods: Sequence[str], protons: int, angles: int, slices: int, seed: int,
-               progress: Callable[[int, int], None] | None = None) -> Result:
+               progress: Callable[[int, int], None] | None = None, *, beam: str = "parallel",
+               binning: str = "axis") -> Result:
     """One simulated scan reconstructed along each of ``methods``: ``{"phantom", "volumes": method ->
-    CTVolume}`` (:func:`ppnn.imaging.volume.make_volume_multi`).  No method -> :class:`PPNNError`."""
+    CTVolume}`` (:func:`ppnn.imaging.volume.make_volume_multi`; ``beam``, ``binning``: :func:`volume_config`).
+    No method -> :class:`PPNNError`."""
     methods = [m for m in IMAGING_METHODS if m in methods]
     if not methods:
         raise PPNNError("pick at least one path estimator")
-    cfg = volume_config(phantom, protons, angles, slices, seed)
+    cfg = volume_config(phantom, protons, angles, slices, seed, beam=beam, binning=binning)
     return {"phantom": phantom, "volumes": make_volume_multi(cfg, methods, progress=progress or False)}
 
 
@@ -154,11 +171,15 @@ def mha_bytes(result: Result, image: str) -> bytes:
 
 
 def volume_caption(result: Result) -> str:
-    """One line: voxels, angles, protons kept per method, times."""
+    """One line: voxels, beam, binning, angles, protons kept per method, times."""
     v = _first(result)
     nz, ny, nx = v.rsp.shape
-    ct = v.meta["config"]["ct"]
+    cfg = v.meta["config"]
+    ct = cfg["ct"]
+    dist = cfg.get("source_distance_mm")
+    beam = "parallel beam" if dist is None else f"cone beam (source {dist:g} mm from the axis)"
     kept = ", ".join(f"{method_label(m)} {w.meta['protons_kept']:,}" for m, w in result["volumes"].items())
-    return (f"{nx} x {ny} x {nz} voxels of {v.pixel_mm:g} mm, {ct['n_angles']} angles, "
+    return (f"{nx} x {ny} x {nz} voxels of {v.pixel_mm:g} mm, {beam}, binning {cfg.get('binning', 'axis')}, "
+            f"{ct['n_angles']} angles, "
             f"{v.meta['protons_simulated']:,} protons simulated ({v.meta['protons_exited']:,} exited; kept: {kept}), "
             f"seed {v.meta['seed']}, {v.meta['wall_time_s']:.1f} s")
