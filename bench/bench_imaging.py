@@ -4,6 +4,8 @@
     .venv/bin/python bench/bench_imaging.py ct --protons 2000000 --seeds 101 102 103 --out bench/results/imaging_ct_seeds.json
     .venv/bin/python bench/bench_imaging.py radiograph --protons 1000000 --seeds 1 2 3
     .venv/bin/python bench/bench_imaging.py air --protons 1000000 --angles 180 --pixel-mm 0.5 --seeds 1 2 3
+    .venv/bin/python bench/bench_imaging.py air --protons 1000000 --angles 180 --pixel-mm 0.5 --seeds 1 2 3 \
+        --methods ppnn-plus --merge
 
 ``ct``: one simulated scan of the CTP404-like phantom (200 MeV, full physics, ideal
 scanner) reconstructed along the paths of every method (same protons); per method the
@@ -17,14 +19,18 @@ error|, each insert's RSP error and the MTF10, and the goals checked at the CI b
 
 ``air``: objects in air (``ctp404-air``, ``spiral-rods``, ``forbild-head`` at 230 MeV, where 200 MeV
 protons stop): per seed one scan per phantom, reconstructed along SLP, CSP and MLP with the
-phantom's hull (``hull="known"``: ``slp+hull``, ...) and without (``hull="none"``), and the true
-path; the hull and no-hull images come from two runs of the same seed (the same protons: the
-true-path images of the two runs are checked to be equal).  Per method the mean |RSP error| of
+phantom's hull (``hull="known"``: ``slp+hull``, ...) and without (``hull="none"``), along the
+learned path with the hull only (``ppnn-plus+hull``: the shipped segment model; the PPNN family
+has no form for an object in air without a hull) and along the true path; the hull and no-hull
+images come from two runs of the same seed (the same protons: the true-path images of the two
+runs are checked to be equal).  Per method the mean |RSP error| of
 the ctp404-air inserts, the blur sigma and MTF10 of each 1 mm Al rod of ``spiral-rods``
 (:func:`ppnn.imaging.fom.rod_fit`) against its distance from the axis, the RSP error in the
 head's brain and skull (:func:`ppnn.imaging.fom.uniform_roi_error`) and the head's error-map
-figure; mean and Student-t 95 % CI over the seeds.  The learned (PPNN) path has no hull form:
-reported as not available.  Writes ``bench/results/imaging_air.json`` after every phantom.
+figure; mean and Student-t 95 % CI over the seeds.  Writes ``bench/results/imaging_air.json`` after
+every phantom.  ``--merge``: run only ``--methods`` for the results file's seeds and phantoms and add
+them to its records (:mod:`ppnn.analysis.air_study`: the configuration must be the file's and the
+true path's figures the stored ones, the same protons; else nothing is written).
 
 ``radiograph``: the resolution phantoms with the feature at 50, 100 and 150 mm, each
 binned at its feature's depth along every method's paths; MTF10 of the Al edge per
@@ -35,7 +41,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import time
@@ -43,11 +48,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ppnn.analysis.air_study import (
+    AIR_HULL_ONLY, air_goals, air_method_keys, air_summary, check_air_merge, merge_air_record, rods_median,
+)  # fmt: skip
 from ppnn.core.errors import PPNNError
 from ppnn.imaging.ct import CTConfig, make_ct_multi, read_ct, write_ct
 from ppnn.imaging.fom import (
     ct_radial_esf, edge_fit_sigma_mm, gaussian_mtf10_lp_cm, insert_rsp_table, mean_abs_rsp_error_percent, mean_ci,
-    mtf10_lp_cm, mtf_from_esf, radiograph_edge_esf, rod_fit, rod_fit_at_bound, uniform_roi_error,
+    mean_ci_record, mtf10_lp_cm, mtf_from_esf, radiograph_edge_esf, rod_fit, uniform_roi_error,
 )  # fmt: skip
 from ppnn.imaging.path_models import TRUE_PATH, PathModel
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi
@@ -64,10 +72,14 @@ SCANNER_METHODS = ["true", "slp-meas", "csp", "csp-opt", "mlp-meas", "mlp-tracke
 #: ``air``: phantom -> (beam energy MeV, field half-width mm); the head needs 230 MeV (200 MeV protons stop in it)
 AIR_PHANTOMS: dict[str, tuple[float, float]] = {"ctp404-air": (200.0, 80.0), "spiral-rods": (200.0, 110.0),
                                                 "forbild-head": (230.0, 125.0)}
-#: ``air``: the methods with a hull form, each run with ``hull="known"`` (``<m>+hull``) and ``hull="none"``
-AIR_METHODS = ["slp", "csp", "mlp"]
-AIR_LEARNED_PATH = ("learned path: not available (the PPNN family has no hull form: CTConfig(hull=...) refuses ppnn "
-                    "and ppnn-plus; no PPNN model is trained for an object in air)")
+#: ``air``: the methods, each run with ``hull="known"`` (``<m>+hull``) and, but those of AIR_HULL_ONLY, ``hull="none"``
+AIR_METHODS = ["slp", "csp", "mlp", "ppnn-plus"]
+AIR_LEARNED_PATH = ("learned path: ppnn-plus+hull, the shipped segment model (ppnn-plus-segment-full) on each "
+                    "proton's hull segment; no ppnn-plus without the hull: the PPNN family has no form for an object "
+                    "in air without a hull (its other models are trained on water filling the box)")
+AIR_FILE = "bench/results/imaging_air.json"
+#: ``air``: the head error figure's panels (one per method key)
+HEAD_FIGURE_PANELS = (TRUE_PATH, "slp", "mlp", "slp+hull", "mlp+hull", "ppnn-plus+hull")
 #: ``air``: head ROIs, truth RSP ranges [lo, hi) and the margin from their edges in pixels
 HEAD_ROIS: dict[str, tuple[float, float, int]] = {"brain": (0.9, 1.3, 2), "skull": (1.3, 2.5, 1)}
 
@@ -111,11 +123,6 @@ def ct_figures(ct, ph) -> dict:
     return row
 
 
-def _ci(values: list[float]) -> dict:
-    m, lo, hi = mean_ci(values)
-    return {"values": values, "mean": m, "ci95": [lo, hi]}
-
-
 def ct_seed_summary(per_seed: dict) -> dict:
     """Mean and t-based 95 % CI over seeds, per method and algorithm, of the figures of :func:`ct_figures`."""
     seeds = list(per_seed)
@@ -124,12 +131,12 @@ def ct_seed_summary(per_seed: dict) -> dict:
         out[m] = {}
         for key in ("fbp", "fbp_central", "sart"):
             rows = [per_seed[s][m][key] for s in seeds]
-            inserts = {r["insert"]: _ci([rr["inserts"][i]["error_percent"] for rr in rows])
+            inserts = {r["insert"]: mean_ci_record([rr["inserts"][i]["error_percent"] for rr in rows])
                        for i, r in enumerate(rows[0]["inserts"])}
             out[m][key] = {
-                "mean_abs_rsp_error_percent": _ci([r["mean_abs_rsp_error_percent"] for r in rows]),
-                "mtf10_lp_cm": _ci([r["bone_insert_edge"]["mtf10_lp_cm"] for r in rows]),
-                "erf_fit_mtf10_lp_cm": _ci([r["bone_insert_edge"]["erf_fit_mtf10_lp_cm"] for r in rows]),
+                "mean_abs_rsp_error_percent": mean_ci_record([r["mean_abs_rsp_error_percent"] for r in rows]),
+                "mtf10_lp_cm": mean_ci_record([r["bone_insert_edge"]["mtf10_lp_cm"] for r in rows]),
+                "erf_fit_mtf10_lp_cm": mean_ci_record([r["bone_insert_edge"]["erf_fit_mtf10_lp_cm"] for r in rows]),
                 "insert_error_percent": inserts,
             }
     return out
@@ -254,8 +261,11 @@ def air_figures(name: str, ct, ph: VoxelPhantom) -> dict:
     return row
 
 
-def air_scan(a: argparse.Namespace, name: str, seed: int) -> tuple[dict, dict]:
-    """One seed of one phantom: the hull and no-hull runs (same protons); (images by method key, record)."""
+def air_scan(a: argparse.Namespace, name: str, seed: int, methods: list[str] | None = None) -> tuple[dict, dict]:
+    """One seed of one phantom, ``methods`` (default ``a.methods``) and the true path: the hull and no-hull
+    runs (same protons; no no-hull run when every method is of :data:`AIR_HULL_ONLY`); (images by method key,
+    record; ``same_protons_checked`` None without a no-hull run)."""
+    methods = a.methods if methods is None else methods
     ph = load_phantom(name)
     energy, half = AIR_PHANTOMS[name]
     pixel = a.head_pixel_mm if name == "forbild-head" else a.pixel_mm
@@ -264,16 +274,19 @@ def air_scan(a: argparse.Namespace, name: str, seed: int) -> tuple[dict, dict]:
     rec = {"energy_MeV": energy, "field_half_mm": half, "pixel_mm": pixel, "mlp_coefficients": mlp_source,
            "wall_time_s": {}, "times": {}}
     for hull in ("known", "none"):
+        run = [m for m in methods if hull == "known" or m not in AIR_HULL_ONLY]
+        if not run:
+            continue
         cfg = CTConfig(ph, "mlp", a.protons, a.angles, seed, energy, "full", pixel, field_half_mm=half,
                        sart_iterations=1, chunk_size=a.chunk, hull=hull)
         t0 = time.perf_counter()
-        out = make_ct_multi(cfg, [TRUE_PATH, *a.methods], paths={"mlp": mlp_pm} if "mlp" in a.methods else None)
+        out = make_ct_multi(cfg, [TRUE_PATH, *run], paths={"mlp": mlp_pm} if "mlp" in run else None)
         rec["wall_time_s"][hull] = round(time.perf_counter() - t0, 3)
         rec["times"][hull] = {m: {k: v for k, v in ct.meta.items() if k.endswith("_s")} for m, ct in out.items()}
         true_runs.append(out[TRUE_PATH].rsp)
         images.update({m if m == TRUE_PATH or hull == "none" else f"{m}+hull": ct for m, ct in out.items()})
     # the two runs simulate the same protons: their true-path images are the same, bit for bit
-    rec["same_protons_checked"] = bool(np.array_equal(*true_runs))
+    rec["same_protons_checked"] = bool(np.array_equal(*true_runs)) if len(true_runs) == 2 else None
     rec["methods"] = {m: air_figures(name, ct, ph) for m, ct in images.items()}
     if ph.labelled("rod:"):
         rec["truth_rods"] = rod_figures(images[TRUE_PATH], ph, images[TRUE_PATH].rsp_true)
@@ -281,72 +294,14 @@ def air_scan(a: argparse.Namespace, name: str, seed: int) -> tuple[dict, dict]:
     return images, rec
 
 
-def _rod_value(fit: dict, key: str) -> float:
-    """A rod fit's ``key``; NaN for a fit that failed or stopped at a bound (:func:`rod_fit_at_bound`; 1 mm rods)."""
-    ok = math.isfinite(fit["sigma_mm"]) and not fit.get("at_bound", rod_fit_at_bound(fit, 1.0))
-    return float(fit[key]) if ok else float("nan")
-
-
-def _rods_ci(rod_lists: list[list[dict]]) -> list[dict]:
-    return [{"rod": rod["rod"], "r_axis_mm": rod["r_axis_mm"],
-             **{f: _ci([_rod_value(rods[i], f) for rods in rod_lists]) for f in ("sigma_mm", "mtf10_lp_cm")},
-             "fits_at_bound": sum(not math.isfinite(_rod_value(rods[i], "sigma_mm")) for rods in rod_lists)}
-            for i, rod in enumerate(rod_lists[0])]
-
-
-def _rods_median(rods: list[dict]) -> float:
-    """Median MTF10 over the rods whose fit stands (robust: MTF10 goes as 1 / sigma)."""
-    return float(np.nanmedian([_rod_value(x, "mtf10_lp_cm") for x in rods]))
-
-
-def air_summary(per_seed: dict) -> dict:
-    """Per phantom and method key, mean and 95 % CI over the seeds done: mean |RSP error| and each insert's error
-    (ctp404-air), each rod's sigma and MTF10 (spiral-rods; also of the truth image: the pixels' own blur; a fit
-    at a bound left out and counted), the median MTF10 over the rods and the hull's paired gain in it, the head
-    ROIs' errors (forbild-head)."""
-    out: dict = {}
-    for name in dict.fromkeys(p for s in per_seed.values() for p in s):
-        recs = [s[name] for s in per_seed.values() if name in s]
-        out[name] = {"seeds": len(recs), "methods": {}}
-        for m in recs[0]["methods"]:
-            rows = [r["methods"][m] for r in recs]
-            d: dict = {}
-            if "inserts" in rows[0]:
-                d["mean_abs_rsp_error_percent"] = _ci([r["mean_abs_rsp_error_percent"] for r in rows])
-                d["insert_error_percent"] = {ins["insert"]: _ci([r["inserts"][i]["error_percent"] for r in rows])
-                                             for i, ins in enumerate(rows[0]["inserts"])}
-            if "rods" in rows[0]:
-                d["rods"] = _rods_ci([r["rods"] for r in rows])
-                d["median_mtf10_lp_cm"] = _ci([_rods_median(r["rods"]) for r in rows])
-                if f"{m}+hull" in recs[0]["methods"]:
-                    d["hull_gain_median_mtf10_lp_cm"] = _ci([_rods_median(r["methods"][f"{m}+hull"]["rods"])
-                                                             - _rods_median(r["methods"][m]["rods"]) for r in recs])
-            if "rois" in rows[0]:
-                d["rois"] = {k: {f: _ci([r["rois"][k][f] for r in rows]) for f in ("error_percent", "mean_abs_error_percent")}
-                             for k in rows[0]["rois"]}
-            out[name]["methods"][m] = d
-        if "truth_rods" in recs[0]:
-            out[name]["truth_rods"] = _rods_ci([r["truth_rods"] for r in recs])
-    return out
-
-
-def air_goals(summary: dict) -> dict:
-    """The air goal at the CI bound: ctp404-air's mean |RSP error| with MLP and the hull, upper bound <= 0.5 %."""
-    s = summary.get("ctp404-air", {}).get("methods", {}).get("mlp+hull")
-    if s is None:
-        return {}
-    ub = s["mean_abs_rsp_error_percent"]["ci95"][1]
-    return {"ctp404-air_mlp+hull_rsp_error_upper_bound_le_0_5": bool(ub <= 0.5), "upper_bound_percent": ub}
-
-
 def head_error_figure(images: dict, out_dir: str) -> str:
-    """The head's RSP error maps (image - truth; SLP and MLP without and with the hull, the true path) as
+    """The head's RSP error maps (image - truth; one panel per key of :data:`HEAD_FIGURE_PANELS` in ``images``) as
     ``<out_dir>/air-head-rsp-error.png`` (kaleido), or ``.html`` where static export is unavailable."""
     from ppnn.analysis.export import FigureExport, check_export_available, export_figure
     from ppnn.analysis.imaging_figures import images_figure
 
     ct = images[TRUE_PATH]
-    panels = {k: images[k].rsp for k in (TRUE_PATH, "slp", "mlp", "slp+hull", "mlp+hull") if k in images}
+    panels = {k: images[k].rsp for k in HEAD_FIGURE_PANELS if k in images}
     fig = images_figure(panels, ct.x_centres_mm, ct.z_centres_mm, truth=ct.rsp_true, difference=True,
                         zrange=(-0.2, 0.2), colorbar_title="RSP error",
                         title=f"forbild-head, {ct.meta['config']['energy_MeV']:g} MeV: reconstructed minus true RSP")
@@ -362,15 +317,53 @@ def _print_air(seed: int, name: str, rec: dict) -> None:
         if "mean_abs_rsp_error_percent" in r:
             figs[m] = round(r["mean_abs_rsp_error_percent"], 3)
         elif "rods" in r:
-            figs[m] = round(_rods_median(r["rods"]), 2)
+            figs[m] = round(rods_median(r["rods"]), 2)
         elif "rois" in r:
             figs[m] = {k: round(v["error_percent"], 2) for k, v in r["rois"].items()}
     print(f"seed {seed} {name}", figs, rec["wall_time_s"], "same protons:", rec["same_protons_checked"], flush=True)
 
 
+def run_air_merge(a: argparse.Namespace) -> None:
+    """``air --merge``: ``--methods`` for the results file's seeds and ``--phantoms``, merged into its records
+    (:func:`ppnn.analysis.air_study.merge_air_record`; the head figure's missing panel methods run with the
+    first seed's head, compared, not merged), the summary and goals recomputed; the file rewritten
+    (atomically) after every phantom."""
+    path = Path(a.out or AIR_FILE)
+    res = json.loads(path.read_text(encoding="utf-8"))
+    phantoms = {p: {"energy_MeV": AIR_PHANTOMS[p][0], "field_half_mm": AIR_PHANTOMS[p][1]} for p in a.phantoms}
+    check_air_merge(res, {"protons": a.protons, "angles": a.angles, "pixel_mm": a.pixel_mm, "physics": "full",
+                          "head_pixel_mm": a.head_pixel_mm, "seeds": a.seeds, "seeds_done": a.seeds,
+                          "scanner": "ideal", "phantoms": phantoms})
+    keys, load0, t_all = air_method_keys(a.methods), list(os.getloadavg()), time.perf_counter()
+    merge = {"methods": keys, "git_commit": git_commit(), "threads": os.environ.get("NUMBA_NUM_THREADS"),
+             "load_average_start": load0, "complete": False}
+    res.update(methods=[*res["methods"], *(k for k in keys if k not in res["methods"])],
+               learned_path=AIR_LEARNED_PATH, merges=[*res.get("merges", []), merge])
+    panels = {k.removesuffix("+hull") for k in HEAD_FIGURE_PANELS} - {TRUE_PATH}
+    figure = bool(a.figure_dir) and "forbild-head" in a.phantoms
+    for seed in a.seeds:
+        for name in a.phantoms:
+            extra = sorted(panels - set(a.methods)) if figure and name == "forbild-head" else []
+            images, rec = air_scan(a, name, seed, [*a.methods, *extra])
+            _print_air(seed, name, rec)
+            per = res["per_seed"][str(seed)]
+            per[name] = merge_air_record(per[name], rec, a.methods)
+            print("recomputed figures equal the stored ones:", per[name]["merges"][-1]["recomputed_equal"], flush=True)
+            if figure and name == "forbild-head":
+                res["head_error_figure"], figure = head_error_figure(images, a.figure_dir), False
+            merge.update(load_average_end=list(os.getloadavg()), complete=(seed, name) == (a.seeds[-1], a.phantoms[-1]),
+                         wall_time_total_s=round(time.perf_counter() - t_all, 3))
+            res["summary"] = air_summary(res["per_seed"])
+            res["goals"] = air_goals(res["summary"])
+            write_json_atomic(path, res, allow_nan=True)
+    print(res["goals"], f"{merge['wall_time_total_s']:.0f} s", flush=True)
+
+
 def run_air(a: argparse.Namespace) -> None:
+    if a.merge:
+        return run_air_merge(a)
     if a.summary_only:  # the summary and goals of a results file's per-seed records, with this code
-        path = Path(a.out or "bench/results/imaging_air.json")
+        path = Path(a.out or AIR_FILE)
         res = json.loads(path.read_text(encoding="utf-8"))
         res["summary"] = air_summary(res["per_seed"])
         res.update(goals=air_goals(res["summary"]), summary_git_commit=git_commit())
@@ -396,7 +389,7 @@ def run_air(a: argparse.Namespace) -> None:
                    "pixel_mm": a.pixel_mm, "head_pixel_mm": a.head_pixel_mm, "physics": "full", "scanner": "ideal",
                    "phantoms": {p: {"energy_MeV": AIR_PHANTOMS[p][0], "field_half_mm": AIR_PHANTOMS[p][1]}
                                 for p in a.phantoms},
-                   "methods": [TRUE_PATH, *a.methods, *(f"{m}+hull" for m in a.methods)],
+                   "methods": [TRUE_PATH, *air_method_keys(a.methods)],
                    "algorithm": "fbp (distance-driven); sart_iterations 1 (not reported)", "seeds": seeds,
                    "seeds_done": [int(s) for s in done], "complete": len(done) == len(seeds),
                    "learned_path": AIR_LEARNED_PATH, "head_error_figure": figure,
@@ -406,7 +399,7 @@ def run_air(a: argparse.Namespace) -> None:
                    "load_average_start": load0, "load_average_end": list(os.getloadavg()),
                    "wall_time_total_s": round(time.perf_counter() - t_all, 3),
                    "summary": summary, "goals": air_goals(summary), "per_seed": per_seed}
-            write_json_atomic(Path(a.out or "bench/results/imaging_air.json"), res, allow_nan=True)
+            write_json_atomic(Path(a.out or AIR_FILE), res, allow_nan=True)
     print(res["goals"], f"{res['wall_time_total_s']:.0f} s", flush=True)
 
 
@@ -476,7 +469,8 @@ def main() -> None:
     r.add_argument("--scanner", default=None, help="scanner name or TOML/JSON (default: ideal)")
     f = sub.add_parser("ct-files", help="figures of merit of saved slices (ct --save DIR)")
     f.add_argument("dir")
-    w = sub.add_parser("air", help="objects in air: SLP, CSP, MLP with and without the hull, the true path")
+    w = sub.add_parser("air", help="objects in air: SLP, CSP, MLP with and without the hull, the learned path with "
+                                   "it, the true path")
     w.add_argument("--protons", type=int, default=1_000_000)
     w.add_argument("--angles", type=int, default=180)
     w.add_argument("--pixel-mm", type=float, default=0.5)
@@ -486,6 +480,9 @@ def main() -> None:
     w.add_argument("--figure-dir", default="docs/figures", help="the head's error map (empty: none)")
     w.add_argument("--summary-only", action="store_true",
                    help="recompute the summary and goals of --out's per-seed records (no scan)")
+    w.add_argument("--merge", action="store_true",
+                   help="run --methods for --out's seeds and merge them into its records (same configuration, "
+                        "same protons: checked)")
     for p in (c, r, f, w):
         p.add_argument("--methods", nargs="+", default=None, help="default: METHODS, with --scanner SCANNER_METHODS")
         p.add_argument("--chunk", type=int, default=100_000)

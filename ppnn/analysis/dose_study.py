@@ -36,7 +36,7 @@ from ppnn.core.errors import PPNNError
 from ppnn.core.jsonable import to_jsonable
 from ppnn.imaging.ct import CTConfig
 from ppnn.imaging.dose_series import DoseSeriesConfig, default_counts, densest_insert, make_dose_series
-from ppnn.imaging.fom import gaussian_mtf10_lp_cm, mean_ci, sigma_for_mtf10_mm
+from ppnn.imaging.fom import gaussian_mtf10_lp_cm, mean_ci_record, sigma_for_mtf10_mm
 from ppnn.io.atomic import write_text_atomic
 
 __all__ = ["DOSE_SCHEMA", "SHIPPED_DOSE_RESULTS", "REFERENCE", "REALISTIC_POLICIES", "run_dose_series", "needed_dose", "dose_study_summary",
@@ -98,11 +98,6 @@ def needed_dose(dose_mGy: np.ndarray, noise_percent: np.ndarray, target_noise_pe
     return {"dose_mGy": float(math.exp(ld[-1])), "exponent": slope, "extrapolated": False}
 
 
-def _ci(values: Sequence[float]) -> dict:
-    m, lo, hi = mean_ci(np.asarray(values, float))
-    return {"values": [float(v) for v in values], "mean": m, "ci95": [lo, hi]}
-
-
 def _per_seed(s: dict, method: str, policy: str, sigma_f: float, target: float) -> dict:
     """One seed's figures of ``method`` x ``policy`` (see the module docstring)."""
     pts = sorted((p for p in s["points"] if p["method"] == method and p["policy"] == policy),
@@ -149,15 +144,15 @@ def dose_study_summary(series: Sequence[dict], *, target_noise_percent: float = 
                 "method": m, "policy": p, "realistic": m != "true" and p in REALISTIC_POLICIES,
                 "reachable": all(q["reachable"] for q in per),
                 "extrapolated": any(q["fit_extrapolated"] for q in per),
-                "dose_needed_mGy": _ci([q["fit_dose_mGy"] for q in per]),
-                "dose_change_percent": _ci(change),
-                "noise_exponent": _ci([q["fit_exponent"] for q in per]),
-                **{k: _ci([q[k] for q in per]) for k in ("mtf10_lp_cm", "mtf10_smoothed_lp_cm", "smoothing_mm",
+                "dose_needed_mGy": mean_ci_record([q["fit_dose_mGy"] for q in per]),
+                "dose_change_percent": mean_ci_record(change),
+                "noise_exponent": mean_ci_record([q["fit_exponent"] for q in per]),
+                **{k: mean_ci_record([q[k] for q in per]) for k in ("mtf10_lp_cm", "mtf10_smoothed_lp_cm", "smoothing_mm",
                                                           "mean_abs_rsp_error_percent", "kept_fraction")},
                 "curve": {"dose_mGy": np.mean([q["dose_mGy"] for q in per], axis=0).tolist(),
                           "protons": per[0]["protons"],
-                          "noise_percent": [_ci(v) for v in np.array([q["noise_percent"] for q in per]).T],
-                          "noise_unsmoothed_percent": [_ci(v) for v in
+                          "noise_percent": [mean_ci_record(v) for v in np.array([q["noise_percent"] for q in per]).T],
+                          "noise_unsmoothed_percent": [mean_ci_record(v) for v in
                                                        np.array([q["noise_unsmoothed_percent"] for q in per]).T]},
             })  # fmt: skip
     return {"target_noise_percent": target_noise_percent, "target_mtf10_lp_cm": target_mtf10_lp_cm,

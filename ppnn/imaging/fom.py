@@ -18,7 +18,8 @@
   (hence the MTF10, :func:`gaussian_mtf10_lp_cm`) at the rod's place in the image.
 * :func:`uniform_roi_error` - RSP error in the pixels of one tissue class away from its edges.
 * :func:`error_map` - image minus truth.
-* :func:`mean_ci` - mean and a Student-t confidence interval over independent seeds.
+* :func:`mean_ci` - mean and a Student-t confidence interval over independent seeds;
+  :func:`mean_ci_record` the same as a results-file record.
 * :func:`write_mha` - MetaImage (``.mha``: text header + raw little-endian data in one
   file) for RTK, ITK-SNAP and 3D Slicer, written atomically.
 """
@@ -55,6 +56,7 @@ __all__ = [
     "uniform_roi_error",
     "error_map",
     "mean_ci",
+    "mean_ci_record",
     "write_mha",
 ]
 
@@ -331,6 +333,13 @@ def mean_ci(values: np.ndarray, level: float = 0.95) -> tuple[float, float, floa
         return m, float("nan"), float("nan")
     h = float(stats.t.ppf(0.5 + level / 2, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
     return m, m - h, m + h
+
+
+def mean_ci_record(values) -> dict:
+    """:func:`mean_ci` of ``values`` (one per seed) as ``{"values", "mean", "ci95": [low, high]}`` (plain floats;
+    non-finite values are kept in ``values`` and left out of the mean and the interval)."""
+    m, lo, hi = mean_ci(np.asarray(values, dtype=np.float64))
+    return {"values": [float(v) for v in values], "mean": m, "ci95": [lo, hi]}
 
 
 def write_mha(path: str | os.PathLike, image: np.ndarray, spacing_mm: tuple[float, ...],
