@@ -43,6 +43,13 @@ def test_merge_adds_the_new_keys_and_refuses_other_protons() -> None:
     for bad in (_rec({"true": 0.2000001, "ppnn-plus+hull": 0.18}), _rec({"true": 0.2, "ppnn-plus+hull": 0.18}, 0.26)):
         with pytest.raises(PPNNError, match="not the same protons"):
             merge_air_record(old, bad, ["ppnn-plus"])
+    # a field that a later version adds (a rod fit's at_bound) is not compared; a stored one that is missing is
+    newer = copy.deepcopy(new)
+    newer["methods"]["true"]["inserts"][0]["at_bound"] = False
+    assert merge_air_record(old, newer, ["ppnn-plus"])["merges"][-1]["recomputed_equal"]["true"]
+    del newer["methods"]["true"]["inserts"][0]["error_percent"]
+    with pytest.raises(PPNNError, match="not the same protons"):
+        merge_air_record(old, newer, ["ppnn-plus"])
 
 
 def test_merge_check_names_each_setting_that_differs() -> None:

@@ -26,7 +26,7 @@ from ppnn.imaging.fom import mean_ci_record, rod_fit_at_bound
 from ppnn.imaging.path_models import TRUE_PATH
 
 __all__ = ["AIR_HULL_ONLY", "LEARNED_KEY", "MLP_KEY", "air_method_keys", "rod_value", "rods_median", "air_summary",
-           "ci_above", "air_goals", "same_json", "check_air_merge", "merge_air_record"]
+           "ci_above", "air_goals", "same_json", "same_stored", "check_air_merge", "merge_air_record"]
 
 #: the methods run with the hull only (the PPNN family: no form for an object in air without a hull)
 AIR_HULL_ONLY: tuple[str, ...] = ("ppnn-plus",)
@@ -131,6 +131,16 @@ def same_json(x, y) -> bool:
     return json.dumps(x, sort_keys=True) == json.dumps(y, sort_keys=True)
 
 
+def same_stored(stored, new) -> bool:
+    """Every value of ``stored`` (a results file's figures) is ``new``'s, recursively (:func:`same_json`); keys that
+    only ``new`` has (a field a later version adds, e.g. a rod fit's ``at_bound``) are not compared."""
+    if isinstance(stored, dict):
+        return isinstance(new, dict) and all(k in new and same_stored(v, new[k]) for k, v in stored.items())
+    if isinstance(stored, list):
+        return isinstance(new, list) and len(stored) == len(new) and all(map(same_stored, stored, new))
+    return same_json(stored, new)
+
+
 def check_air_merge(stored: dict, run: dict) -> None:
     """Refuse (:class:`PPNNError`, one line) a merge into results of another configuration: each key of ``run``
     (protons, angles, pixels, seeds, ...) must have ``stored``'s value, and each of ``run["phantoms"]`` (name ->
@@ -146,19 +156,20 @@ def check_air_merge(stored: dict, run: dict) -> None:
 def merge_air_record(old: dict, new: dict, methods: list[str]) -> dict:
     """The stored record ``old`` of one seed and phantom with the keys of ``methods`` (:func:`air_method_keys`)
     taken from ``new`` (a record of the same seed and phantom), added or replacing ``old``'s, and ``merges``
-    listing them with their times and, per other key ``new`` has (the true path's always), whether its figures
-    equal the stored ones.  A true path whose figures or dose differ from ``old``'s (other protons) ->
-    :class:`PPNNError`; ``old`` is not changed.  The true path's ``protons_missing_hull`` is left out of the
-    comparison: the scan's count with the hull, None where the stored true path came from the no-hull run."""
+    listing them with their times and, per other key ``new`` has (the true path's always), whether its stored
+    figures are ``new``'s (:func:`same_stored`).  A true path whose stored figures or dose differ from ``new``'s
+    (other protons) -> :class:`PPNNError`; ``old`` is not changed.  The true path's ``protons_missing_hull`` is
+    left out of the comparison: the scan's count with the hull, None where the stored true path came from the
+    no-hull run."""
     def truth(rec: dict) -> dict:
         return {k: v for k, v in rec["methods"][TRUE_PATH].items() if k != "protons_missing_hull"}
 
-    if not (same_json(truth(new), truth(old)) and same_json(new["dose_mean_mGy"], old["dose_mean_mGy"])):
+    if not (same_stored(truth(old), truth(new)) and same_json(new["dose_mean_mGy"], old["dose_mean_mGy"])):
         raise PPNNError("air merge: the true path's figures or dose differ from the results file's "
                         "(not the same protons); nothing merged")
     keys = air_method_keys(methods)
     merge = {"methods": keys, "wall_time_s": new["wall_time_s"], "times": new["times"],
-             "recomputed_equal": {TRUE_PATH: True, **{k: same_json(v, old["methods"][k])
+             "recomputed_equal": {TRUE_PATH: True, **{k: same_stored(old["methods"][k], v)
                                                       for k, v in new["methods"].items()
                                                       if k in old["methods"] and k not in (*keys, TRUE_PATH)}}}
     return {**old, "methods": {**old["methods"], **{k: new["methods"][k] for k in keys}},
