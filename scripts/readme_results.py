@@ -187,9 +187,51 @@ def _air_ci(d: dict, nd: int = 2) -> str:
 
 
 def _air_keys(methods: dict, order: list[str]) -> list[str]:
-    """The method keys in table order: as ``order`` (the run's methods), each without then with the hull."""
-    base = [m for m in order if not m.endswith("+hull")]
+    """The method keys in table order: as ``order`` (the run's methods), each without then with the hull (a method
+    run with the hull only, the learned path, where its key first comes)."""
+    base = list(dict.fromkeys(m.removesuffix("+hull") for m in order))
     return sorted(methods, key=lambda k: (base.index(k.removesuffix("+hull")), k.endswith("+hull")))
+
+
+def _air_goals(d: dict) -> str:
+    """The goal sentences of ``imaging_air.json``: ctp404-air's RSP error with the MLP and the learned path, both
+    with the hull; where the learned path's rod MTF10 lies above the MLP's (non-overlapping CIs), and the true
+    path's median beside it."""
+    g, out = d["goals"], []
+    rsp = [f"{name} {'met' if g[f'ctp404-air_{m}_rsp_error_upper_bound_le_0_5'] else 'not met'} (upper bound "
+           f"{g[k]:.3f} %)" for m, k, name in (("mlp+hull", "upper_bound_percent", "MLP with the hull"),
+                                              ("ppnn-plus+hull", "ppnn-plus+hull_upper_bound_percent",
+                                               "the learned path with the hull"))
+           if g.get(k) is not None and g[k] == g[k]]
+    if rsp:
+        out.append(f"Goal (ctp404-air, upper 95 % bound of the mean absolute RSP error <= 0.5 %): {'; '.join(rsp)}.")
+    key = "spiral-rods_ppnn-plus+hull"
+    if f"{key}_mtf10_above_mlp+hull" in g:
+        sp = d["summary"]["spiral-rods"]["methods"]
+        where = ["the median over the rods"] if g[f"{key}_median_mtf10_above_mlp+hull"] else []
+        where += [f"r {r:g} mm" for r in g[f"{key}_above_at_r_axis_mm"]]
+        below = ", ".join(f"r {r:g} mm" for r in g[f"{key}_below_at_r_axis_mm"])
+        med = {k: _air_ci(sp[k]["median_mtf10_lp_cm"]) for k in ("ppnn-plus+hull", "mlp+hull", "true")}
+        out.append("Goal (spiral-rods, the learned path's MTF10 above the MLP's, both with the hull, non-overlapping "
+                   f"95 % CIs): {'met at ' + ', '.join(where) if where else 'not met anywhere'}; the MLP's above at "
+                   f"{below or 'no rod'}. Median over the rods: learned {med['ppnn-plus+hull']}, MLP "
+                   f"{med['mlp+hull']}, the true path (the bound) {med['true']} lp/cm; learned minus MLP, paired "
+                   f"(same seed): {_air_ci(sp['ppnn-plus+hull'].get('minus_mlp_median_mtf10_lp_cm', {}))} lp/cm.")
+    return " ".join(out) + (" " if out else "")
+
+
+def _air_merges(d: dict) -> str:
+    """The later runs merged into ``imaging_air.json`` (``bench_imaging.py air --merge``), one sentence each."""
+    out = []
+    for m in d.get("merges", []):
+        checks = [x["recomputed_equal"]["true"] for v in d["per_seed"].values() for rec in v.values()
+                  for x in rec.get("merges", []) if x["methods"] == m["methods"]]
+        same = bool(checks) and all(checks)
+        out.append(f"{', '.join(f'`{k}`' for k in m['methods'])}: a later run of the same seeds merged in (commit "
+                   f"{str(m.get('git_commit'))[:7]}, load average {fmt_load_average(m['load_average_start'])} at the "
+                   f"start, {m['wall_time_total_s'] / 60:.0f} min{'' if m.get('complete') else ', not complete'}); "
+                   f"its true-path figures equal the first run's: {'yes' if same else 'no'}. ")
+    return "".join(out)
 
 
 def section_imaging_air(root: Path) -> str:
@@ -234,11 +276,7 @@ def section_imaging_air(root: Path) -> str:
                      f"of the ROI mean, and the mean of each pixel's absolute error){'; error maps: `' + fig + '`' if fig else ''}:"
                      "\n\n" + md_table(["path", "brain error (%)", "brain mean abs error (%)", "skull error (%)",
                                            "skull mean abs error (%)"], rows))
-    g = d["goals"]
-    goal = (f"Goal (ctp404-air, MLP with the hull, upper 95 % bound of the mean absolute RSP error <= 0.5 %): "
-            f"{'met' if g.get('ctp404-air_mlp+hull_rsp_error_upper_bound_le_0_5') else 'not met'} "
-            f"(upper bound {g['upper_bound_percent']:.3f} %). " if g and g["upper_bound_percent"] == g["upper_bound_percent"]
-            else "")
+    goal = _air_goals(d)
     same = all(r["same_protons_checked"] for v in d["per_seed"].values() for r in v.values())
     coeffs = "; ".join(f"{n}: {r['mlp_coefficients']}" for n, r in head.items())
     return (f"`{AIR_FILE}`: {fmt_int(d['protons'])} protons per scan, {d['angles']} angles, {d['pixel_mm']:g} mm "
@@ -246,7 +284,7 @@ def section_imaging_air(root: Path) -> str:
             f"{'' if d['complete'] else ' (run not complete)'}, commit {str(d.get('git_commit'))[:7]}, load average "
             f"{fmt_load_average(d['load_average_start'])} at the start, {d['wall_time_total_s'] / 60:.0f} min in all. "
             f"Per seed and phantom one set of protons, reconstructed (FBP) with the hull (`+hull`) and without; "
-            f"the two runs' true-path images equal: {'yes' if same else 'no'}. MLP coefficients: "
+            f"the two runs' true-path images equal: {'yes' if same else 'no'}. {_air_merges(d)}MLP coefficients: "
             f"{coeffs}. "
             f"Mean and Student-t 95 % CI over the seeds.\n\n" + "\n".join(parts)
             + f"\n{goal}The {d['learned_path']}.\n")

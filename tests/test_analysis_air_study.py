@@ -76,6 +76,21 @@ def test_summary_of_a_key_over_the_seeds_that_have_it() -> None:
     assert s["true"]["insert_error_percent"]["LDPE"]["mean"] == pytest.approx(-0.3)
 
 
+def test_summary_pairs_the_learned_paths_rod_median_with_the_mlps() -> None:
+    def rec(mlp: list[float], learned: list[float]) -> dict:
+        fits = [{"rod": f"{i:02d}", "r_axis_mm": 4.0 * i, "sigma_mm": 0.5, "center_shift_mm": 0.0}
+                for i in range(len(mlp))]
+        return {"methods": {k: {"rods": [{**f, "mtf10_lp_cm": v} for f, v in zip(fits, vals)]}
+                            for k, vals in (("mlp+hull", mlp), ("ppnn-plus+hull", learned))}}
+
+    per_seed = {"1": {"spiral-rods": rec([6.0, 7.0, 9.0], [6.5, 7.5, 8.0])},  # medians 7.0 and 7.5
+                "2": {"spiral-rods": rec([8.0, 8.0, 9.0], [8.2, 9.9, 9.0])}}  # medians 8.0 and 9.0
+    s = air_summary(per_seed)["spiral-rods"]["methods"]
+    assert s["ppnn-plus+hull"]["minus_mlp_median_mtf10_lp_cm"]["values"] == pytest.approx([0.5, 1.0])
+    assert s["ppnn-plus+hull"]["median_mtf10_lp_cm"]["mean"] == pytest.approx(8.25)
+    assert "minus_mlp_median_mtf10_lp_cm" not in s["mlp+hull"]
+
+
 def _ci(mean: float, half: float) -> dict:
     return {"mean": mean, "ci95": [mean - half, mean + half]}
 

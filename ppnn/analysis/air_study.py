@@ -61,7 +61,8 @@ def rods_median(rods: list[dict]) -> float:
 def air_summary(per_seed: dict) -> dict:
     """Per phantom and method key, mean and 95 % CI over the seeds done: mean |RSP error| and each insert's error
     (ctp404-air), each rod's sigma and MTF10 (spiral-rods; also of the truth image: the pixels' own blur; a fit
-    at a bound left out and counted), the median MTF10 over the rods and the hull's paired gain in it, the head
+    at a bound left out and counted), the median MTF10 over the rods, the hull's paired gain in it and the learned
+    path's paired difference from the MLP's (``minus_mlp_median_mtf10_lp_cm``, both with the hull), the head
     ROIs' errors (forbild-head).  A method key over the records that have it (``seeds``: how many)."""
     ci = mean_ci_record
     out: dict = {}
@@ -82,6 +83,10 @@ def air_summary(per_seed: dict) -> dict:
                 if pairs:
                     d["hull_gain_median_mtf10_lp_cm"] = ci([rods_median(r[f"{m}+hull"]["rods"])
                                                             - rods_median(r[m]["rods"]) for r in pairs])
+                mlp = [r["methods"] for r in recs if m == LEARNED_KEY and m in r["methods"] and MLP_KEY in r["methods"]]
+                if mlp:
+                    d["minus_mlp_median_mtf10_lp_cm"] = ci([rods_median(r[m]["rods"]) - rods_median(r[MLP_KEY]["rods"])
+                                                            for r in mlp])
             if "rois" in rows[0]:
                 d["rois"] = {k: {f: ci([r["rois"][k][f] for r in rows])
                                  for f in ("error_percent", "mean_abs_error_percent")} for k in rows[0]["rois"]}
