@@ -194,13 +194,17 @@ def test_architecture_layers_match_the_contract() -> None:
 
 def test_air_section_follows_the_json(tmp_path: Path) -> None:
     """The imaging-air section (docs/imaging.md, docs/benchmarks.md) is rendered from bench/results/imaging_air.json:
-    a changed insert error, rod MTF10 or goal changes the docs."""
+    a changed insert error, rod MTF10, goal or merged run changes the docs."""
     root = _result_copy(tmp_path)
     p = root / "bench" / "results" / "imaging_air.json"
     d = json.loads(p.read_text(encoding="utf-8"))
     d["summary"]["ctp404-air"]["methods"]["mlp+hull"]["mean_abs_rsp_error_percent"].update(mean=0.4321,
                                                                                            ci95=[0.3012, 0.4987])
-    d["goals"] = {"ctp404-air_mlp+hull_rsp_error_upper_bound_le_0_5": True, "upper_bound_percent": 0.4987}
+    d["goals"].update({"ctp404-air_mlp+hull_rsp_error_upper_bound_le_0_5": True, "upper_bound_percent": 0.4987,
+                       "spiral-rods_ppnn-plus+hull_mtf10_above_mlp+hull": True,
+                       "spiral-rods_ppnn-plus+hull_median_mtf10_above_mlp+hull": False,
+                       "spiral-rods_ppnn-plus+hull_above_at_r_axis_mm": [36.0, 92.0]})
+    d["merges"][-1]["git_commit"] = "abcdef0123"
     rod = next(r for r in d["summary"]["spiral-rods"]["methods"]["mlp+hull"]["rods"] if r["rod"] == "05")
     rod["mtf10_lp_cm"].update(mean=7.654, ci95=[7.12, 8.19])
     p.write_text(json.dumps(d), encoding="utf-8")
@@ -210,8 +214,12 @@ def test_air_section_follows_the_json(tmp_path: Path) -> None:
     row = next(line for line in spiral.splitlines() if line.startswith("| mlp+hull |"))
     assert row.split(" | ")[2] == "7.7 [7.1, 8.2]"  # the second column: the rod 20 mm from the axis
     assert sum(line.startswith("| ") for line in spiral.splitlines()) == 1 + len(d["methods"]) + 1  # header, methods, the truth
-    assert "upper 95 % bound of the mean absolute RSP error <= 0.5 %): met (upper bound 0.499 %)" in body
-    assert "learned path: not available" in body
+    assert ("upper 95 % bound of the mean absolute RSP error <= 0.5 %): MLP with the hull met "
+            "(upper bound 0.499 %)") in body
+    assert "non-overlapping 95 % CIs): met at r 36 mm, r 92 mm;" in body
+    assert "`ppnn-plus+hull`: a later run of the same seeds merged in (commit abcdef0" in body
+    assert [k for k in d["methods"] if f"| {k} |" in spiral] == d["methods"]  # the learned path's row included
+    assert "learned path: ppnn-plus+hull" in body
     for target in ("docs/imaging.md", "docs/benchmarks.md"):
         assert readme_tables.main(["--root", str(root), str(root / target)]) == 0
         assert "| mlp+hull | 0.432 [0.301, 0.499] |" in (root / target).read_text(encoding="utf-8")
