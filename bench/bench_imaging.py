@@ -52,7 +52,7 @@ from ppnn.imaging.fom import (
 from ppnn.imaging.path_models import TRUE_PATH, PathModel
 from ppnn.imaging.radiograph import RadiographConfig, make_radiograph_multi
 from ppnn.io.atomic import write_json_atomic, write_text_atomic
-from ppnn.reco.mlp_coefficients import coefficients_for, csda_inv_beta2p2_MeV2, fit_mlp_coefficients
+from ppnn.reco.mlp_coefficients import box_coefficients
 from ppnn.reco.registry import make_estimator
 from ppnn.sim.transport_config import plane_depths_mm
 from ppnn.sim.voxel_phantom import VoxelPhantom, load_phantom
@@ -214,14 +214,10 @@ def air_mlp_path(phantom: VoxelPhantom, energy_MeV: float, plane_mm: float = 1.0
 
     The built-in water set for the energy where it covers the box (``ctp404-air``: 200 mm), else a
     fit to 1/(beta^2 p^2) of the CSDA energy in water over the box (``spiral-rods``: 220 mm,
-    ``forbild-head``: 256 mm), as ``coefficients_for`` does for a set without a built-in one.
+    ``forbild-head``: 256 mm): :func:`ppnn.reco.mlp_coefficients.box_coefficients`.
     """
     planes = plane_depths_mm(phantom.thickness_mm, plane_mm)
-    c, _ = coefficients_for(energy_MeV, z_mm=planes)
-    if c.depth_range_mm[1] < phantom.thickness_mm - 1e-6:
-        step = phantom.thickness_mm / max(6, round(phantom.thickness_mm / 5.0))  # about 5 mm, the last at the exit
-        c = fit_mlp_coefficients(planes, csda_inv_beta2p2_MeV2(planes, energy_MeV), step, energy_MeV=energy_MeV,
-                                 source="fit to 1/(beta^2 p^2) of the CSDA energy in water over the box")
+    c = box_coefficients(energy_MeV, planes)  # what path_model(..., in_air=True) gives the MLP
     return PathModel("mlp", planes, make_estimator("mlp", planes, energy_MeV=energy_MeV, mlp_coefficients=c)), c.source
 
 

@@ -104,6 +104,9 @@ def test_cli_ct_on_dask_writes_the_file_of_the_one_process_command(tmp_path) -> 
         assert {k: str(v) for k, v in d.attrs.items() if k != "meta"} == {k: str(v) for k, v in s.attrs.items()
                                                                           if k != "meta"}
     assert _untimed(md) == _untimed(ms) and "dask" not in ms
+    rss = md["dask"].pop("peak_rss")  # this process, 2 worker processes (the scheduler runs in this one)
+    assert rss["processes"] == 3 and len(rss["workers_MB"]) == 2
+    assert rss["sum_of_peaks_MB"] == pytest.approx(rss["client_MB"] + sum(rss["workers_MB"].values()))
     assert md["dask"] == {"tasks": 3, "angles_per_task": 3, "reused_tasks": 0, "workers": 2,
                           "scheduler": "LocalCluster"}
     assert len(list((tmp_path / "parts" / "partials").iterdir())) == 3
@@ -165,3 +168,23 @@ def test_volume_on_dask_is_the_bytes_of_the_one_process_volume(tmp_path) -> None
                                                                                 ref.extra["rsp_sart"], rtol=0, atol=1e-6)
         assert np.array_equal(got.projections_mm, ref.projections_mm.astype(got.projections_mm.dtype))
         assert _untimed(got.meta) == _untimed(ref.meta)
+
+
+def test_volume_with_the_hull_on_dask_is_the_bytes_of_the_one_process_volume(tmp_path) -> None:
+    """A cone volume of the 3-D module in air with the known hull on 2 in-process workers (one angle per task, both
+    workers' tasks sharing one cached set-up): the projections of ``make_volume`` byte for byte, its hull and its
+    protons missing it (each projection counts on its own copy of the hull paths)."""
+    from ppnn.imaging.volume import VolumeConfig, centred_rows_mm, make_volume
+
+    cfg = CTConfig("ctp404-3d", method="mlp", n_protons=6000, n_angles=4, seed=2, pixel_mm=5.0, physics="em",
+                   sart_iterations=1, hull="known")
+    vc = VolumeConfig(cfg, centred_rows_mm(cfg.phantom, 5.0, 2), source_distance_mm=1000.0)
+    ref = make_volume(vc)
+    with connect(ClusterConfig(workers=2, processes=False)) as (client, _info):
+        vol, st = run_volume(client, vc, tmp_path / "v", angles_per_task=1)
+    assert st[0].n_chunks == 4 and vol.meta["dask"]["tasks"] == 4
+    assert vol.projections_mm.tobytes() == ref.projections_mm.tobytes() and vol.rsp_true.tobytes() == ref.rsp_true.tobytes()
+    assert np.allclose(vol.rsp, ref.rsp, rtol=0, atol=1e-6)
+    assert _untimed(vol.meta) == _untimed(ref.meta) and vol.meta["hull"]["mode"] == "known"
+    # the 75 mm body in a field of +-82.5 mm: some protons miss it, a few per cent
+    assert 0.03 < ref.meta["protons_missing_hull"] / ref.meta["protons_exited"] < 0.15

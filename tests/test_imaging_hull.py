@@ -173,7 +173,7 @@ def test_configs_validate_the_hull_and_record_it_only_when_used() -> None:
     ("ct", ["--method", "ppnn", "--hull", "known"], "methods that work: true, slp"),
     ("ct", ["--hull", "convex"], "expected one of none, known, carve"),
     ("radiograph", ["--hull", "carve"], "carves only its own lines"),
-    ("ct", ["--hull", "known", "--volume"], "not with --volume"),
+    ("ct", ["--hull", "carve", "--volume"], "hull carve: not for a volume"),
     ("radiograph", ["--method", "ppnn", "--hull", "known"], "methods that work: true, slp"),
     ("radiograph", ["--hull", "known", "--field-x-mm", "90", "100"], "contains no proton"),
 ])  # fmt: skip

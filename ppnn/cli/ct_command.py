@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         if given and not args.volume:
             raise PPNNError(f"{opt}: only with --volume")
     args.cut_sigma, policy = resolve_policy(args)
-    check_hull_argument(args, "tracks", "volume")
+    check_hull_argument(args, "tracks")
     if args.tracks is not None and policy is not None and policy != policy_for_sigma(args.cut_sigma):
         raise PPNNError(f"--policy {policy}: only for a simulated --phantom scan (--tracks takes the cut policies: "
                         "none, sigma-1, sigma-2, sigma-3)")
@@ -184,10 +184,12 @@ def run(args: argparse.Namespace) -> int:
 def _on_dask(args: argparse.Namespace, cfg):
     """The slice of a CTConfig ``cfg`` (or the volume of a VolumeConfig) on a LocalCluster or ``--scheduler``
     (:func:`ppnn.distributed.ct_job.run_ct`, :func:`~ppnn.distributed.ct_job.run_volume`); the cluster is
-    recorded in ``meta["dask"]`` and the wall time is the whole run's."""
+    recorded in ``meta["dask"]`` (with ``peak_rss``: the peak memory of this process, the workers and the
+    scheduler, :func:`ppnn.distributed.scan_job.cluster_peak_rss`) and the wall time is the whole run's."""
     import time
 
     from ppnn.distributed.ct_job import CTJob, run_ct, run_volume
+    from ppnn.distributed.scan_job import cluster_peak_rss
     from ppnn.imaging.volume import VolumeConfig
 
     CTJob.make(cfg, [cfg.ct.method if isinstance(cfg, VolumeConfig) else cfg.method],
@@ -200,7 +202,9 @@ def _on_dask(args: argparse.Namespace, cfg):
             cts, _stages = run_ct(client, cfg, [cfg.method], folder, angles_per_task=args.angles_per_task,
                                   progress=progress)
             image = cts[cfg.method]
-    image.meta["dask"].update(workers=info.workers, scheduler=info.scheduler if not info.embedded else "LocalCluster")
+        rss = cluster_peak_rss(client, info)
+    image.meta["dask"].update(workers=info.workers, scheduler=info.scheduler if not info.embedded else "LocalCluster",
+                              peak_rss=rss)
     image.meta["wall_time_s"] = round(time.perf_counter() - t0, 3)
     return image
 
@@ -262,6 +266,8 @@ def _run_volume(args: argparse.Namespace, cfg: CTConfig) -> int:
     beam = "parallel beam" if vcfg.source_distance_mm is None else f"cone beam, source at {vcfg.source_distance_mm:g} mm"
     if vcfg.binning != "axis":
         beam += f", {vcfg.binning} binning"
+    if cfg.hull != "none":
+        beam += f", hull {cfg.hull} ({vol.meta['protons_missing_hull']} protons missed it)"
     print(f"{args.out}: {args.method} CT volume (RTK FDK, {beam}) of {cfg.phantom.name}, {cfg.n_angles} angles, "
           f"{nx} x {ny} x {nz} voxels of {vol.pixel_mm:g} mm, {vol.meta['protons_kept']} of {cfg.n_protons} protons "
           f"kept, {vol.meta['wall_time_s']:.1f} s")

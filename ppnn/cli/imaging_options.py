@@ -31,7 +31,8 @@ def add_hull_argument(parser: argparse.ArgumentParser) -> None:
     """Register ``--hull`` (the object's hull for an object in air: :mod:`ppnn.imaging.hull`)."""
     parser.add_argument("--hull", default="none", metavar="none|known|carve",
                         help="none: every path spans the whole box (default); known: the phantom's hull (an object "
-                             "in air: its body cylinder or the convex hull of its non-air voxels); carve (ct only): "
+                             "in air: its body cylinder or the convex hull of its non-air voxels; a 3-D phantom's "
+                             "extruded along y over the rows); carve (ct slices only): "
                              "the hull carved from the scan's projections (lines of about 0 WEPL are air); straight "
                              "lines in air, the estimator (slp, csp, mlp) between the hull points; protons whose "
                              "lines miss it take the straight line (protons_missing_hull in the output)")

@@ -17,7 +17,9 @@ dose tallies are integers (exact in any order).  Finished tasks are chunk files 
 Volumes (:func:`run_volume`, :mod:`ppnn.imaging.volume`) the same way: a task runs
 :func:`ppnn.imaging.volume.volume_projection` for its angles and returns their (n_v, n_u)
 projections; the driver puts each in its place (no sum across angles) and runs RTK on the
-stack (:func:`ppnn.imaging.volume.volume_from_projections`): the bytes of ``make_volume``.
+stack (:func:`ppnn.imaging.volume.volume_from_projections`): the bytes of ``make_volume``.  A volume with a
+hull (``hull`` known) runs so too: each projection counts the protons that miss it on its own copy of the hull
+paths, and the counts travel with the projections (integers: any order gives the same sums).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from ppnn.distributed.tasks import cached, saved
 from ppnn.imaging.policies import policy_info
 from ppnn.imaging.ct import CTAngle, CTConfig, CTReduction, CTSetup, CTSlice, ct_angle, ct_setup
 from ppnn.imaging.volume import (CTVolume, VolumeConfig, add_projection_book, volume_from_projections,
-                                 volume_projection, volume_setup)
+                                 volume_projection, volume_setup, volume_tables)
 from ppnn.sim.dose import DoseTally
 from ppnn.sim.voxel_transport import voxel_tables
 
@@ -73,8 +75,9 @@ class CTJob:
                 raise PPNNError(f"volume: one method, its config's {config.method!r}; got {list(methods)!r}")
         if not isinstance(config, CTConfig):
             raise PPNNError(f"ct: expected a CTConfig, got {type(config).__name__}")
-        if config.hull != "none":
-            raise PPNNError("--hull with --dask-dir: not yet (a hull runs in one process)")
+        if config.hull != "none" and volume is None:
+            raise PPNNError("--hull with --dask-dir: not yet for a slice (a slice's hull runs in one process; "
+                            "a --volume takes it)")
         if policy_info(config.policy).needs_prior:
             raise PPNNError(f"--policy {config.policy} with --dask-dir: not yet (its first pass runs in one process)")
         methods = tuple(dict.fromkeys(methods))
@@ -147,15 +150,17 @@ def angles_of_partial(job: CTJob, part: Partial) -> list[CTAngle]:
 
 
 def volume_task(job: CTJob, index: int) -> Partial:
-    """Simulate and bin the angles of a volume task ``index``: ``angle``, ``n_exited``, ``kept`` (a,),
-    ``projection_bits`` (a, n_v, n_u) and ``seconds_bits`` (a, 2) (simulation, binning; float64 bits)."""
-    setup = cached("volume-setup:" + job.fingerprint, lambda: volume_setup(job.volume))
-    tables = cached("volume-tables:" + job.fingerprint, lambda: voxel_tables(setup.simulation(0)))
+    """Simulate and bin the angles of a volume task ``index``: ``angle``, ``n_exited``, ``kept``, ``missing`` (the
+    protons that missed the hull) (a,), ``projection_bits`` (a, n_v, n_u) and ``seconds_bits`` (a, 2)
+    (simulation, binning; float64 bits)."""
+    tables = cached("volume-tables:" + job.fingerprint, lambda: volume_tables(job.volume))
+    setup = cached("volume-setup:" + job.fingerprint, lambda: volume_setup(job.volume, tables=tables))
     angles = job.task_angles(index)
     m = job.volume.ct.method
     out = [volume_projection(setup, k, tables) for k in angles]
     return {"angle": np.array(angles, np.int64), "n_exited": np.array([b["protons_exited"] for _p, b in out], np.int64),
             "kept": np.array([b["protons_kept"][m] for _p, b in out], np.int64),
+            "missing": np.array([b["protons_missing_hull"][m] for _p, b in out], np.int64),
             "projection_bits": _bits([p[m] for p, _b in out]),
             "seconds_bits": _bits([[b["simulation_time_s"], b["binning_time_s"][m]] for _p, b in out])}
 
@@ -224,18 +229,20 @@ def run_volume(client: Client, config: VolumeConfig, out: str | Path, *, angles_
     here), task partials in ``out/partials``; returns (volume, stage figures); ``meta["dask"]`` records the tasks."""
     t0 = time.perf_counter()
     job = CTJob.make(config, [config.ct.method], angles_per_task)
-    setup = volume_setup(config)
+    tables = volume_tables(config)
+    setup = volume_setup(config, tables=tables)
     m = config.ct.method
     stack = np.zeros((config.ct.n_angles, config.n_v, config.ct.n_u))
     book = {"protons_exited": 0, "protons_kept": {m: 0}, "simulation_time_s": 0.0, "binning_time_s": {m: 0.0},
-            "grid": voxel_tables(setup.simulation(0)).grid}
+            "protons_missing_hull": {m: 0}, "grid": tables.grid}
 
-    def take(part: Partial) -> None:
+    def take(part: Partial) -> None:  # a partial without "missing": written before volumes took a hull (none)
         stack[part["angle"]] = _floats(part["projection_bits"])  # each projection in its place: no sum
         sec = _floats(part["seconds_bits"])
         add_projection_book(book, {"protons_exited": int(part["n_exited"].sum()),
                                    "simulation_time_s": float(sec[:, 0].sum()),
                                    "protons_kept": {m: int(part["kept"].sum())},
+                                   "protons_missing_hull": {m: int(part["missing"].sum()) if "missing" in part else 0},
                                    "binning_time_s": {m: float(sec[:, 1].sum())}})
 
     n_reused = _run_tasks(client, job, out, volume_task, take, resume, progress)

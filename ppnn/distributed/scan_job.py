@@ -56,7 +56,7 @@ from ppnn.reco.registry import estimator_for_tracks
 from ppnn.sim.transport import SimulationConfig, plane_depths_mm
 
 __all__ = ["Progress", "StageStats", "ScanReport", "resolve_backend", "run_simulate", "run_reco_bin",
-           "run_fused", "run_scan"]
+           "run_fused", "cluster_peak_rss", "run_scan"]
 # Progress and StageStats are defined in ppnn.distributed.stages; they are part of this
 # module's interface (run_scan's progress argument, ScanReport.stages).
 
@@ -273,7 +273,7 @@ def run_fused(client: Client, config: SimulationConfig, out: str | Path, *, reco
 
 
 # ----------------------------------------------------------------------------- the whole scan
-def _peak_rss(client: Client, info: ClusterInfo) -> dict[str, Any]:
+def cluster_peak_rss(client: Client, info: ClusterInfo) -> dict[str, Any]:
     """Peak resident memory (MB) of this process, the workers and the scheduler; ``sum_of_peaks_MB``
     adds each distinct process once (an upper bound of the peak of the sum)."""
     import os
@@ -367,7 +367,7 @@ def run_scan(out: str | Path, *, cluster: ClusterConfig = ClusterConfig(), track
             result, st2 = run_reco_bin(client, source, out, reco=reco, bins=bins, rows_per_task=rows_per_task,
                                        resume=resume, progress=progress)
             stages += st2
-        rss = _peak_rss(client, info)
+        rss = cluster_peak_rss(client, info)
     run = {"cluster": info.to_json_dict(), "stages": [s.to_json_dict() for s in stages],
            "seconds": time.perf_counter() - t0, "peak_rss": rss, "rows_per_task": rows_per_task,
            "protons_per_task": protons_per_task, "software_version": __version__}

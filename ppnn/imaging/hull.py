@@ -9,8 +9,11 @@ positions stay at the depth planes the binning uses.  The measured WEPL is binne
 (it includes the air's few tenths of a mm).
 
 Hull geometry (:class:`Hull`): a 2-D convex region of the object frame's (x, z) plane,
-invariant along y (every shipped phantom in air is a y-invariant slice; a phantom with a y range
-gets the hull of its voxels projected along y).  Kinds:
+invariant along y.  A phantom with a y range (``ctp404-3d``, ``forbild-head-3d``, a DICOM series in
+3-D) gets an extruded hull: that of its non-air voxels projected along y (the layers a volume's rows
+see, ``phantom_hull(y_range_mm=...)``), the same at every y - exact for a y-invariant body, and
+conservative (wider than the object's own section) where the section changes with y, as a head's
+does.  Kinds:
 
 * ``ellipse`` - axis-aligned ellipse (centre, semi-axes; a circle when equal);
 * ``polygon`` - convex polygon (vertices counter-clockwise in (x, z)).
@@ -200,10 +203,19 @@ class Hull:
         return d
 
 
-def _non_air(grid: VoxelGrid, air_density_g_cm3: float) -> np.ndarray:
-    """(nz, nx) mask of the columns of the grid's (x, z) plane holding a non-air voxel."""
+def _non_air(grid: VoxelGrid, air_density_g_cm3: float, y_range_mm: tuple[float, float] | None) -> np.ndarray:
+    """(nz, nx) mask of the columns of the grid's (x, z) plane holding a non-air voxel in a layer whose y extent
+    meets ``y_range_mm`` (None, or a grid invariant in y: every layer)."""
     dense = np.array([get_material(m).density_g_cm3 >= air_density_g_cm3 for m in grid.material_names])
-    return dense[grid.material_index].any(axis=1)
+    index = grid.material_index
+    dy = grid.voxel_mm[1]
+    if y_range_mm is not None and math.isfinite(dy):
+        lo = grid.origin_mm[1] + np.arange(index.shape[1]) * dy  # each layer's lower edge (the edge layers extend)
+        meets = (lo < y_range_mm[1]) & (lo + dy > y_range_mm[0])
+        meets[0] |= y_range_mm[0] < lo[0]
+        meets[-1] |= y_range_mm[1] > lo[-1] + dy
+        index = index[:, meets]
+    return dense[index].any(axis=1)
 
 
 def check_in_air(phantom: VoxelPhantom, air_density_g_cm3: float = AIR_DENSITY_G_CM3) -> None:
@@ -215,18 +227,23 @@ def check_in_air(phantom: VoxelPhantom, air_density_g_cm3: float = AIR_DENSITY_G
 
 
 def phantom_hull(phantom: VoxelPhantom, *, grid: VoxelGrid | None = None,
-                 air_density_g_cm3: float = AIR_DENSITY_G_CM3) -> Hull:
+                 air_density_g_cm3: float = AIR_DENSITY_G_CM3, y_range_mm: tuple[float, float] | None = None) -> Hull:
     """The known hull of a phantom in air (module docstring): its outermost y-axis cylinder when that
     holds every non-air voxel, else the convex hull of the non-air voxels (their corners).
 
-    ``grid``: the phantom rasterised (default :func:`~ppnn.sim.voxel_phantom.rasterise`).  A background
-    that is not air, or no non-air voxel -> :class:`PPNNError` (one line).
+    ``grid``: the phantom rasterised (default :func:`~ppnn.sim.voxel_phantom.rasterise`).  A 3-D grid's
+    non-air voxels are projected along y onto the (x, z) plane, over the layers that meet ``y_range_mm``
+    (low, high; mm; None: every layer; a grid invariant in y ignores it): the hull is y-invariant, the
+    extrusion of the widest section over those layers, so conservative for an object whose section
+    changes with y (a head).  A background that is not air, or no non-air voxel (in those layers) ->
+    :class:`PPNNError` (one line).
     """
     check_in_air(phantom, air_density_g_cm3)
     grid = rasterise(phantom) if grid is None else grid
-    mask = _non_air(grid, air_density_g_cm3)
+    mask = _non_air(grid, air_density_g_cm3, y_range_mm)
     if not mask.any():
-        raise PPNNError(f"--hull known: phantom {phantom.name} has no voxel denser than air: no hull")
+        where = "" if y_range_mm is None else f" at y {y_range_mm[0]:g}..{y_range_mm[1]:g} mm"
+        raise PPNNError(f"--hull known: phantom {phantom.name} has no voxel denser than air{where}: no hull")
     zc, xc = grid.axis_centres_mm("z"), grid.axis_centres_mm("x")
     iz, ix = np.nonzero(mask)
     cyl = [p for p in phantom.primitives if isinstance(p, Cylinder) and p.axis == "y"
@@ -460,16 +477,18 @@ class HullPaths:
         return {"hull": {"mode": self.mode, **self.hull.to_json_dict()}, "protons_missing_hull": self.protons_missing}
 
 
-def hull_paths_for(config: Any, paths: dict[str, PathModel], tables: Any, mc_planes: bool) -> dict[str, HullPaths]:
+def hull_paths_for(config: Any, paths: dict[str, PathModel], tables: Any, mc_planes: bool, *,
+                   y_range_mm: tuple[float, float] | None = None) -> dict[str, HullPaths]:
     """Per method its :class:`HullPaths` on the hull of a CT scan's ``config`` (a
-    :class:`~ppnn.imaging.ct.CTConfig` with ``hull`` known or carve): the phantom's hull, or the one
-    carved from a first pass over the projections.  Refused (:class:`PPNNError`) for a method without a
-    segment model, or a hull that no line of the field crosses."""
+    :class:`~ppnn.imaging.ct.CTConfig` with ``hull`` known or carve): the phantom's hull (of its layers
+    that meet ``y_range_mm``, mm: a volume's rows, :func:`phantom_hull`), or the one carved from a first
+    pass over the projections.  Refused (:class:`PPNNError`) for a method without a segment model, or a
+    hull that no line of the field crosses."""
     for m in paths:
         check_hull_method(m)
     ph = config.phantom
     if config.hull == "known":
-        hull = phantom_hull(ph, grid=tables.grid)
+        hull = phantom_hull(ph, grid=tables.grid, y_range_mm=y_range_mm)
     else:
         u_edges = ph.rotation_center_mm[0] + (np.arange(config.n_u + 1) - config.n_u / 2) * config.pixel_mm
         e_in = None if config.scanner is None else entry_energy_MeV(config.scanner, config.energy_MeV)

@@ -27,6 +27,7 @@ import numpy as np
 from ppnn.core.errors import PPNNError
 from ppnn.nn.shipped import select_shipped_model
 from ppnn.reco.measured import has_measurement, measured_inputs
+from ppnn.reco.mlp_coefficients import box_coefficients
 from ppnn.reco.registry import ESTIMATORS, make_estimator
 from ppnn.sim.phantom import water_phantom
 from ppnn.sim.scanner import Scanner, entry_energy_MeV
@@ -149,7 +150,9 @@ def path_model(method: str, z_mm: np.ndarray, *, energy_MeV: float, thickness_mm
     a shipped PPNN+); the returned :attr:`PathModel.z_mm` then differs from ``z_mm`` (pick
     the nearest plane).  ``scanner``: a non-ideal scanner whose measurement the paths use
     (None or an ideal scanner: the true entry and exit).  ``in_air``: the paths run on hull segments
-    of an object in air, so ``ppnn-plus`` is the shipped segment model (a learned path for any object).
+    of an object in air, so ``ppnn-plus`` is the shipped segment model (a learned path for any object) and
+    the MLP family takes coefficients that cover the whole box
+    (:func:`ppnn.reco.mlp_coefficients.box_coefficients`: a segment may span it).
     """
     sc = None if scanner is None or scanner.is_ideal else scanner
     e_in = None if sc is None else entry_energy_MeV(sc, energy_MeV)
@@ -159,7 +162,9 @@ def path_model(method: str, z_mm: np.ndarray, *, energy_MeV: float, thickness_mm
     if info is None:
         raise PPNNError(f"method: expected one of {', '.join(imaging_methods())}, got {method!r}")
     # the methods built for a scanner model its trackers (default: the shipped silicon-strip one)
-    opts = {"scanner": sc} if sc is not None and method in ("mlp-tracker", "mlp-energy") else {}
+    opts: dict = {"scanner": sc} if sc is not None and method in ("mlp-tracker", "mlp-energy") else {}
+    if in_air and info.uses_mlp_coefficients and not info.needs_model:
+        opts["mlp_coefficients"] = box_coefficients(energy_MeV, np.asarray(z_mm, dtype=np.float64))
     if info.needs_model:
         z = plane_depths_mm(thickness_mm, 1.0)
         if model is None:

@@ -55,6 +55,17 @@ each pixel's ray (:func:`background_wepl_mm`).  RTK: ``AddProjection(D, 2 D, phi
 with the pixels scaled by 2 and the columns reversed (:func:`ppnn.imaging.rtk_volume.rtk_geometry`), the
 rows padded for the cone's magnification (:func:`ppnn.imaging.rtk_volume.cone_pad_rows`); RTK's FDK
 applies the cone weights.
+
+Objects in air (``CTConfig.hull`` ``"known"``, :mod:`ppnn.imaging.hull`): the hull is the phantom's, extruded
+along y - the (x, z) hull of its non-air voxels in the layers that the rows' rays cross (for a cone the rows
+widened by its magnification at the faces, :func:`hull_y_range_mm`) - so every proton's hull segment comes
+from its x-z entry and exit lines alone, and the same segment carries its path in x and in y
+(:meth:`ppnn.imaging.hull.HullPaths.positions` at the projection's angle; the estimator's segment model
+inside, straight lines in air); both binnings use those paths.  The hull is y-invariant: conservative for
+an object whose section changes with y (a head: its widest section over the rows).  The metadata record the
+hull and ``protons_missing_hull`` as a slice's do.  ``"carve"`` is refused: the slice's carving bins
+parallel straight lines at one depth over one row, and a volume's lines (a cone's diverge) cross several
+rows whose air must be tested row by row.
 """
 
 from __future__ import annotations
@@ -78,6 +89,7 @@ from ppnn.core.progress import Progress
 from ppnn.imaging.ct import CTConfig
 from ppnn.imaging.distance_driven import bin_along_paths, mean_projection
 from ppnn.imaging.h5file import read_result_h5, write_result_h5
+from ppnn.imaging.hull import HullPaths, hull_paths_for
 from ppnn.imaging.path_models import TRUE_PATH, PathModel, block_inputs, path_model
 from ppnn.imaging.rtk_volume import SART_LAMBDA, rtk_image, rtk_reconstructions
 from ppnn.imaging.wepl import reference_energy_MeV, rsp_of_material, true_rsp_map, wepl_mm
@@ -88,7 +100,7 @@ from ppnn.sim.voxel_transport import VoxelSimulationConfig, VoxelTables, iterate
 
 __all__ = ["VOLUME_FORMAT", "DEFAULT_ROWS", "CONE_MARGIN_MM", "BINNINGS", "VolumeConfig", "CTVolume",
            "detector_positions_mm", "bin_volume_block", "scan_simulation", "background_wepl_mm", "centred_rows_mm",
-           "VolumeSetup", "volume_setup", "volume_projection", "add_projection_book", "make_volume", "make_volume_multi",
+           "hull_y_range_mm", "VolumeSetup", "volume_tables", "volume_setup", "volume_projection", "add_projection_book", "make_volume", "make_volume_multi",
            "volume_from_projections", "write_volume", "read_volume", "write_volume_mha"]
 
 VOLUME_FORMAT = "ppnn-ct-volume"
@@ -126,6 +138,9 @@ class VolumeConfig:
         ``"axis"``: each proton into the pixel where its path crosses the plane nearest the rotation
         axis; ``"depth"``: into the pixel its path crosses at every depth plane, averaged over the
         planes (module docstring, "Binning").  Recorded in the config when not ``"axis"``.
+
+    ``ct.hull``: ``"none"`` or ``"known"`` (the phantom's hull extruded along y: module docstring, "Objects
+    in air"); ``"carve"`` -> :class:`PPNNError`.
     """
 
     ct: CTConfig
@@ -139,8 +154,9 @@ class VolumeConfig:
             raise PhysicsConfigError(f"VolumeConfig.ct must be a CTConfig, got {type(self.ct).__name__}")
         if self.source_distance_mm is not None:
             object.__setattr__(self, "source_distance_mm", self._checked_source_distance())
-        if self.ct.hull != "none":
-            raise PPNNError(f"hull {self.ct.hull}: not yet for a volume (a slice takes it: ppnn.imaging.ct)")
+        if self.ct.hull == "carve":
+            raise PPNNError("hull carve: not for a volume (its lines cross several rows; a slice carves: "
+                            "ppnn ct without --volume); give known or none")
         d = self.ct.pixel_mm
         if self.binning not in BINNINGS:
             raise PhysicsConfigError(f"binning must be one of {', '.join(BINNINGS)}, got {self.binning!r}")
@@ -251,18 +267,24 @@ def detector_positions_mm(xs: np.ndarray, ys: np.ndarray, z_mm: np.ndarray, cent
 
 
 def bin_volume_block(setup: VolumeSetup, method: str, rows: dict[str, np.ndarray], w: np.ndarray,
-                     cuts: list[np.ndarray], s_w: np.ndarray, s_n: np.ndarray) -> int:
+                     cuts: list[np.ndarray], s_w: np.ndarray, s_n: np.ndarray, *, hull: HullPaths | None = None,
+                     angle_rad: float = 0.0) -> int:
     """Bin one block of protons along ``method``'s paths in x and y into ``s_w``, ``s_n`` in place
     (:func:`ppnn.imaging.distance_driven.bin_along_paths` in 3-D); returns the protons kept.
 
     ``rows``: the transport's rows; ``w`` (m,) WEPL, mm; ``cuts`` the (m,) variables cut per pixel.
+    ``hull``: the method's paths on the hull (:class:`~ppnn.imaging.hull.HullPaths`, at the projection's
+    ``angle_rad``; it counts the protons that miss it) for both x and y; None: over the whole box.
     Binning ``"axis"``: the paths at the plane nearest the axis (``s_w`` (1, n_v, n_u)); ``"depth"``: at
     every plane of the method, their images on the detector (:func:`detector_positions_mm`), ``s_w``
     (P, n_v, n_u); the cuts in both at the axis plane.
     """
     config = setup.config
     pm, d_c = setup.paths[method], setup.d_c[method]
-    xs, ys = pm.positions(rows, "x"), pm.positions(rows, "y")
+    if hull is None:
+        xs, ys = pm.positions(rows, "x"), pm.positions(rows, "y")
+    else:
+        xs, ys = hull.positions(rows, angle_rad, axes=("x", "y"))
     if config.binning == "axis":
         xs, ys, d_c = xs[:, d_c:d_c + 1], ys[:, d_c:d_c + 1], 0
     else:
@@ -311,12 +333,26 @@ def centred_rows_mm(phantom: VoxelPhantom, pixel_mm: float, n_rows: int) -> tupl
     return mid - half, mid + half
 
 
+def hull_y_range_mm(config: VolumeConfig) -> tuple[float, float]:
+    """The y range (low, high), mm, that the rays through the rows cross between the faces: the rows'
+    (parallel beam); a cone's ray to row height v at the axis has ``y = v (D + z - c_z) / D`` at depth z,
+    so the rows widened to the extremes of ``(D - c_z) / D`` and ``(D + L - c_z) / D`` times their edges."""
+    lo, hi = config.y_range_mm
+    if config.source_distance_mm is None:
+        return lo, hi
+    dist, ph = config.source_distance_mm, config.ct.phantom
+    cz = ph.rotation_center_mm[1]
+    ends = [v * f for v in (lo, hi) for f in ((dist - cz) / dist, (dist + ph.thickness_mm - cz) / dist)]
+    return min(ends), max(ends)
+
+
 @dataclass(frozen=True, eq=False)
 class VolumeSetup:
     """What every projection of a volume scan shares (:func:`volume_setup`): per method its path model
     (``paths``) and its plane ``d_c`` nearest the rotation axis, ``mc_planes`` (method ``true``), the
-    scanner's entry energy ``e_in`` (MeV, None: ideal), the first detector column's lower edge ``u0_mm``
-    and ``background_rsp``."""
+    scanner's entry energy ``e_in`` (MeV, None: ideal), the first detector column's lower edge ``u0_mm``,
+    ``background_rsp`` and per method its paths on the hull (``hull_paths``; None: ``hull`` none; their
+    counts stay 0: each projection counts on its own copy, :func:`volume_projection`)."""
 
     config: VolumeConfig
     paths: dict[str, PathModel]
@@ -325,14 +361,24 @@ class VolumeSetup:
     e_in: float | None
     u0_mm: float
     background_rsp: float
+    hull_paths: dict[str, HullPaths] | None = None
 
     def simulation(self, k: int) -> VoxelSimulationConfig:
         """The transport of projection ``k``: the slice's, its field over the rows."""
         return scan_simulation(self.config, k, mc_planes=self.mc_planes)
 
 
-def volume_setup(config: VolumeConfig, methods: list[str] | None = None) -> VolumeSetup:
-    """The :class:`VolumeSetup` of ``config`` for ``methods`` (default: its ``ct.method``); none -> PPNNError."""
+def volume_tables(config: VolumeConfig, methods: list[str] | None = None) -> VoxelTables:
+    """The voxel kernel tables every projection of ``config``'s scan for ``methods`` (default its ``ct.method``)
+    uses (the Monte Carlo scores the depth planes when one is ``true``)."""
+    return voxel_tables(scan_simulation(config, 0, mc_planes=TRUE_PATH in (methods or [config.ct.method])))
+
+
+def volume_setup(config: VolumeConfig, methods: list[str] | None = None, *,
+                 tables: VoxelTables | None = None) -> VolumeSetup:
+    """The :class:`VolumeSetup` of ``config`` for ``methods`` (default: its ``ct.method``); none -> PPNNError.
+    With a hull, its paths on the phantom's hull over :func:`hull_y_range_mm` (``tables``: the scan's
+    :func:`volume_tables`, whose grid it takes; default: built here)."""
     methods = list(dict.fromkeys(methods or [config.ct.method]))
     if not methods:
         raise PPNNError("make_volume_multi: no method given")
@@ -341,20 +387,28 @@ def volume_setup(config: VolumeConfig, methods: list[str] | None = None) -> Volu
     L = ph.thickness_mm
     planes = np.linspace(0.0, L, int(round(L / cfg.plane_mm)) + 1)
     pms = {m: path_model(m, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
-                         model=cfg.model, scanner=cfg.scanner) for m in methods}
+                         model=cfg.model, scanner=cfg.scanner, in_air=cfg.hull != "none") for m in methods}
     d_c = {m: int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1]))) for m, pm in pms.items()}
+    hulls = None
+    if cfg.hull != "none":
+        tables = volume_tables(config, methods) if tables is None else tables
+        hulls = hull_paths_for(cfg, pms, tables, TRUE_PATH in pms, y_range_mm=hull_y_range_mm(config))
     return VolumeSetup(config, pms, d_c, TRUE_PATH in pms,
                        None if cfg.scanner is None else entry_energy_MeV(cfg.scanner, cfg.energy_MeV),
                        float(ph.rotation_center_mm[0] + cfg.u_centres_mm[0] - 0.5 * cfg.pixel_mm),
-                       rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L)))
+                       rsp_of_material(ph.background, reference_energy_MeV(cfg.energy_MeV, L)), hulls)
 
 
 def volume_projection(setup: VolumeSetup, k: int, tables: VoxelTables) -> tuple[dict[str, np.ndarray], dict]:
     """Simulate projection ``k`` and bin it along each method's paths (:func:`bin_volume_block`): per method
     its (n_v, n_u) mean WEPL (over the planes, binning ``"depth"``) less the background's, mm, and the bookkeeping ``protons_exited``,
-    ``simulation_time_s`` and per method ``protons_kept``, ``binning_time_s``."""
+    ``simulation_time_s`` and per method ``protons_kept``, ``binning_time_s``, ``protons_missing_hull`` (0
+    without a hull; counted on this projection's own copy of the hull paths)."""
     config = setup.config
     cfg = config.ct
+    angle = float(cfg.angles_rad[k])
+    hulls = {m: None if setup.hull_paths is None else dataclasses.replace(setup.hull_paths[m], protons_missing=0,
+                                                                          protons_seen=0) for m in setup.paths}
     planes = {m: 1 if config.binning == "axis" else pm.z_mm.size for m, pm in setup.paths.items()}
     sums = {m: (np.zeros((planes[m], config.n_v, cfg.n_u)), np.zeros((planes[m], config.n_v, cfg.n_u)))
             for m in setup.paths}
@@ -370,20 +424,22 @@ def volume_projection(setup: VolumeSetup, k: int, tables: VoxelTables) -> tuple[
             cuts = [w, f["theta_out_rad"] - f["theta_in_rad"], f["phi_out_rad"] - f["phi_in_rad"]]
             for m in setup.paths:
                 t2 = time.perf_counter()
-                book["protons_kept"][m] += bin_volume_block(setup, m, rows, w, cuts, *sums[m])
+                book["protons_kept"][m] += bin_volume_block(setup, m, rows, w, cuts, *sums[m], hull=hulls[m],
+                                                            angle_rad=angle)
                 book["binning_time_s"][m] += time.perf_counter() - t2
         t1 = time.perf_counter()
+    book["protons_missing_hull"] = {m: 0 if h is None else h.protons_missing for m, h in hulls.items()}
     b_wepl = background_wepl_mm(config, setup.background_rsp)
     return {m: mean_projection(s_w.sum(axis=0), s_n.sum(axis=0), b_wepl) for m, (s_w, s_n) in sums.items()}, book
 
 
-def _scan_projections(setup: VolumeSetup, progress: Progress) -> tuple[dict, dict]:
+def _scan_projections(setup: VolumeSetup, tables: VoxelTables, progress: Progress) -> tuple[dict, dict]:
     """Every projection of the scan (:func:`volume_projection`): ({method: stack}, the summed bookkeeping)."""
     cfg = setup.config.ct
-    tables = voxel_tables(setup.simulation(0))
     stacks = {m: np.zeros((cfg.n_angles, setup.config.n_v, cfg.n_u)) for m in setup.paths}
     book = {"protons_exited": 0, "simulation_time_s": 0.0, "protons_kept": dict.fromkeys(setup.paths, 0),
-            "binning_time_s": dict.fromkeys(setup.paths, 0.0), "grid": tables.grid}
+            "binning_time_s": dict.fromkeys(setup.paths, 0.0), "protons_missing_hull": dict.fromkeys(setup.paths, 0),
+            "grid": tables.grid}
     bar = None
     if progress is True:
         bar = tqdm(total=cfg.n_angles, unit="proj", desc=f"volume {','.join(setup.paths)}", leave=False)
@@ -408,6 +464,7 @@ def add_projection_book(book: dict, b: dict) -> None:
     for m in b["protons_kept"]:
         book["protons_kept"][m] += b["protons_kept"][m]
         book["binning_time_s"][m] += b["binning_time_s"][m]
+        book["protons_missing_hull"][m] += b["protons_missing_hull"][m]
 
 
 def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume:
@@ -427,15 +484,17 @@ def make_volume_multi(config: VolumeConfig, methods: list[str], *, progress: Pro
     t0 = time.perf_counter()
     if not list(methods):
         raise PPNNError("make_volume_multi: no method given")
-    setup = volume_setup(config, list(methods))
-    stacks, book = _scan_projections(setup, progress)
+    tables = volume_tables(config, list(methods))
+    setup = volume_setup(config, list(methods), tables=tables)
+    stacks, book = _scan_projections(setup, tables, progress)
     return volume_from_projections(setup, stacks, book, t0)
 
 
 def volume_from_projections(setup: VolumeSetup, stacks: dict[str, np.ndarray], book: dict,
                             t0: float) -> dict[str, CTVolume]:
     """Per method the RTK reconstructions of its projections ``stacks[m]`` (n_angles, n_v, n_u), mm, with the
-    truth on ``book["grid"]`` and ``book``'s counts and times in the metadata (``t0``: the run's start)."""
+    truth on ``book["grid"]`` and ``book``'s counts and times in the metadata (``t0``: the run's start); with a
+    hull, its description and ``protons_missing_hull`` (every exited proton missed it -> :class:`PPNNError`)."""
     config = setup.config
     cfg = config.ct
     ph = cfg.phantom
@@ -449,6 +508,12 @@ def volume_from_projections(setup: VolumeSetup, stacks: dict[str, np.ndarray], b
                       for y in y_c], axis=1)
     out = {}
     for m, stack in stacks.items():
+        hull = {}
+        if setup.hull_paths is not None:
+            hp = dataclasses.replace(setup.hull_paths[m], protons_missing=book["protons_missing_hull"][m],
+                                     protons_seen=book["protons_exited"])
+            hp.check_crossed()
+            hull = hp.metadata()
         t1 = time.perf_counter()
         fdk, sart = rtk_reconstructions(stack, cfg.angles_rad, cfg.pixel_mm, float(y_c[0]), cfg.filter_name,
                                         cfg.sart_iterations, config.sart_lambda,
@@ -467,7 +532,7 @@ def volume_from_projections(setup: VolumeSetup, stacks: dict[str, np.ndarray], b
             "algorithm": "RTK FDKConeBeamReconstructionFilter (rsp), SARTConeBeamReconstructionFilter (rsp_sart)",
             "methods_of_the_scan": list(setup.paths), "simulation_time_s": round(book["simulation_time_s"], 3),
             "binning_time_s": round(book["binning_time_s"][m], 3), "rtk_time_s": round(t_rtk, 3),
-            "software_version": __version__,
+            "software_version": __version__, **hull,
         }  # fmt: skip
         out[m] = CTVolume(fdk + b, truth, {"rsp_sart": sart + b}, stack.astype(np.float32), cx + u_c, y_c, cz + u_c,
                           cfg.pixel_mm, meta)
@@ -479,9 +544,11 @@ def volume_from_projections(setup: VolumeSetup, stacks: dict[str, np.ndarray], b
 
 def write_volume(path: str | os.PathLike, vol: CTVolume) -> Path:
     """Write ``vol`` to HDF5 (atomic): ``rsp``, ``rsp_true``, ``rsp_sart`` (nz, ny, nx), the projections and
-    the voxel centres; attributes ``spacing_mm`` and ``origin_mm`` (first voxel's centre), both (z, y, x)."""
+    the voxel centres; attributes ``spacing_mm`` and ``origin_mm`` (first voxel's centre), both (z, y, x), and
+    with a hull ``hull`` (its mode)."""
     d = vol.pixel_mm
-    attrs = {"pixel_mm": d, "spacing_mm": [d, d, d], "origin_mm": list(vol.origin_mm[::-1]), "axes": "z, y, x"}
+    attrs = {"pixel_mm": d, "spacing_mm": [d, d, d], "origin_mm": list(vol.origin_mm[::-1]), "axes": "z, y, x",
+             **({"hull": str(vol.meta["hull"]["mode"])} if "hull" in vol.meta else {})}
     return write_result_h5(
         path, VOLUME_FORMAT, attrs, vol.meta,
         (("rsp", vol.rsp, "1"), ("rsp_true", vol.rsp_true, "1"), *((k, v, "1") for k, v in vol.extra.items()),

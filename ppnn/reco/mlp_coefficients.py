@@ -34,6 +34,7 @@ __all__ = [
     "builtin_coefficients",
     "fit_mlp_coefficients",
     "coefficients_for",
+    "box_coefficients",
     "load_coefficients_json",
     "E0_MEV",
     "X0_WATER_MM",
@@ -305,6 +306,28 @@ def csda_inv_beta2p2_MeV2(z_mm: np.ndarray, energy_MeV: float) -> np.ndarray:
         raise PhysicsConfigError(f"MLP calibration: a {energy_MeV:g} MeV proton stops in water before "
                                  f"{z[-1] - z[0]:g} mm (CSDA)")
     return np.asarray(inv_beta2p2_MeV2(t), dtype=np.float64)
+
+
+def box_coefficients(energy_MeV: float, z_mm: np.ndarray, *, log_factor: bool = True) -> MLPCoefficients:
+    """The MLP coefficients for paths anywhere inside the box of planes ``z_mm`` (mm; an object in air, whose
+    hull segments may span the whole box): the built-in water set for the energy where its depth range
+    covers the box (``ctp404-air``: 200 mm), else a fit to 1/(beta^2 p^2) of the CSDA energy in water over
+    the box at about 5 mm steps, the last at the exit plane (``spiral-rods``: 220 mm, ``forbild-head``: 256 mm;
+    rule 4 of :func:`coefficients_for`).  Fewer than 2 planes -> :class:`PhysicsConfigError`."""
+    z = np.asarray(z_mm, dtype=np.float64)
+    if z.ndim != 1 or z.size < 2:
+        raise PhysicsConfigError(f"box_coefficients: expected (P,) plane depths, P >= 2, got shape {z.shape}")
+    span = float(z[-1] - z[0])
+    try:
+        c = builtin_coefficients(energy_MeV, log_factor=log_factor)
+        if c.depth_range_mm[1] >= span - 1e-6:
+            return c
+    except PhysicsConfigError:
+        pass
+    step = span / max(6, round(span / 5.0))
+    return fit_mlp_coefficients(z, csda_inv_beta2p2_MeV2(z, energy_MeV), step, energy_MeV=energy_MeV,
+                                source="fit to 1/(beta^2 p^2) of the CSDA energy in water over the box",
+                                log_factor=log_factor)
 
 
 def coefficients_for(energy_MeV: float, *, phantom: dict | None = None,
