@@ -10,7 +10,7 @@ from ppnn.core.errors import PPNNError
 
 ctx = shell.page_setup("imaging", "Imaging", show=())
 st.session_state.setdefault("imaging_protons", ctx.settings.imaging_protons)
-st.caption("Ideal scanner, 200 MeV (forbild-head: 230 MeV), full physics; one simulation binned along every "
+st.caption("Ideal scanner, 200 MeV (forbild-head, forbild-head-3d: 230 MeV), full physics; one simulation binned along every "
            "chosen path (docs/imaging.md). Radiograph: each proton's WEPL at the pixel where its path crosses the "
            "depth plane; CT: distance-driven filtered back-projection over 360 degrees; CT volume: RTK's FDK "
            "(parallel or cone beam) of the projections binned at the plane through the axis or at every depth, as "
@@ -81,16 +81,17 @@ with st.form("imaging_form"):
     c2.selectbox("Phantom", list(options), key="imaging_phantom", format_func=imaging_view.uploaded_label,
                  help="ctp404: water cylinder with 8 tissue inserts in a 200 mm water box; ctp404-air: the "
                       "CTP404 module in air; spiral-rods: aluminium rods on a spiral in a water cylinder in air; "
-                      "forbild-head: the 2-D FORBILD head in air; resolution_d*: Al edge and line pairs at "
+                      "forbild-head: the 2-D FORBILD head in air; *-3d (volumes): the CTP404 module's 25 mm height, the "
+                      "spiral rods' and the FORBILD head in 3-D, in air; resolution_d*: Al edge and line pairs at "
                       "50/100/150 mm depth; uploaded: a DICOM CT slice in air")
     methods = c3.multiselect("Path estimators", list(imaging_view.IMAGING_METHODS), key="imaging_methods",
                              format_func=imaging_view.IMAGING_LABELS.get)
-    if mode != "volume":
-        st.radio("Hull", list(hulls), horizontal=True, key="imaging_hull",
-                 help="the object's hull (objects in air; docs/imaging.md): none: paths over the whole box; known: "
-                      "the phantom's own outline; carve (CT): carved from the scan's straight lines of air. "
-                      "Straight lines in air, the estimator between the hull points; PPNN has no hull model, PPNN+ "
-                      "is the learned path for any object there")
+    st.radio("Hull", list(hulls), horizontal=True, key="imaging_hull",
+             help="the object's hull (objects in air; docs/imaging.md): none: paths over the whole box; known: "
+                  "the phantom's own outline (a volume: extruded along y); carve (CT slice): carved from the "
+                  "scan's straight lines of air. "
+                  "Straight lines in air, the estimator between the hull points; PPNN has no hull model, PPNN+ "
+                  "is the learned path for any object there")
     if mode == "volume":
         vol_inputs = _volume_inputs()
         seed = st.number_input("Seed", min_value=0, max_value=2**20 - 1, step=1, key="imaging_seed")
@@ -111,12 +112,15 @@ if (st.session_state["imaging_run"][0] == "volume") != (mode == "volume"):
 if mode == "volume":
     phantom = st.session_state["imaging_run"][1]
     vargs = (phantom, tuple(m for m in imaging_view.IMAGING_METHODS if m in methods), *vol_inputs, int(seed),
-             st.session_state["imaging_vol_beam"], st.session_state["imaging_vol_binning"])
+             st.session_state["imaging_vol_beam"], st.session_state["imaging_vol_binning"],
+             st.session_state["imaging_hull"])
     vol = panels.run_with_progress(f"Simulating {vol_inputs[0]:,} protons ({phantom}, CT volume):", "CT volume",
                                    lambda cb: cached.volume_run(*vargs, _progress=cb))
     if vol is None:  # the error stays, the bar goes
         st.stop()
     st.caption(volume_view.volume_caption(vol))
+    if vol["left_out"]:
+        st.info("Left out: " + "; ".join(f"{imaging_view.IMAGING_LABELS[m]}: {why}" for m, why in vol["left_out"].items()))
     at_mm = []
     for col, (axis, lo, hi, step, mid) in zip(st.columns(3), volume_view.cursor_sliders(vol)):
         if not lo <= float(st.session_state.get(f"imaging_vol_{axis}_mm", lo - 1)) <= hi:

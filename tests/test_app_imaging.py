@@ -163,6 +163,27 @@ def test_cone_beam_depth_binned_volume_is_the_librarys(tmp_path):
         volume_view.volume_config("ctp404-3d", 2000, 4, 2, 5, beam="fan")
 
 
+def test_head_volume_needs_the_hull_and_takes_the_librarys_with_it():
+    """The 3-D FORBILD head (230 MeV, its 256 mm box) as a page volume: with the known hull the
+    library's volume of that config, bytes equal, the caption says so; without it the water MLP over the
+    whole box is refused in one line; carve is not offered for a volume."""
+    from ppnn.app import imaging_view, volume_view
+    from ppnn.imaging.volume import make_volume
+
+    assert imaging_view.HULL_BY_MODE["volume"] == ("none", "known")
+    cfg = volume_view.volume_config("forbild-head-3d", 3000, 4, 2, 5, hull="known")
+    assert cfg.ct.energy_MeV == 230.0 and cfg.ct.hull == "known" and cfg.ct.field_half_mm == 128.0
+    res = volume_view.run_volume("forbild-head-3d", ["mlp", "ppnn"], 3000, 4, 2, 5, hull="known")
+    assert list(res["volumes"]) == ["mlp"] and "no path model on a hull segment" in res["left_out"]["ppnn"]
+    np.testing.assert_array_equal(res["volumes"]["mlp"].rsp, make_volume(cfg).rsp)
+    assert res["volumes"]["mlp"].rsp.shape == (65, 2, 65)  # the +-128 mm field in 4 mm voxels, odd about the axis
+    assert "hull known (" in volume_view.volume_caption(res)
+    with pytest.raises(PPNNError, match="no chosen path estimator works here: MLP: .*256 mm"):
+        volume_view.run_volume("forbild-head-3d", ["mlp"], 3000, 4, 2, 5)
+    with pytest.raises(PPNNError, match="hull: expected one of none, known"):
+        volume_view.volume_config("forbild-head-3d", 3000, 4, 2, 5, hull="carve")
+
+
 def test_volume_mha_download_reads_back_with_itk(tiny_volume, tmp_path):
     """The downloaded bytes are a MetaImage that ITK reads as the volume: array, spacing, origin."""
     import itk

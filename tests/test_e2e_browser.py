@@ -730,6 +730,7 @@ def test_imaging_page(ui, tmp_path):
     ui.slider("imaging_vol_slices", -6)  # 8 -> 2
     ui.radio("imaging_vol_beam", "cone")  # the 3-D CTP404 (the mode's first phantom) in a cone beam
     ui.radio("imaging_vol_binning", "depth")
+    ui.radio("imaging_hull", "known")  # the module's cylinder, extruded along y
     ui.submit("imaging_form", "Compute")
     # RTK and the volume's kernels load on this first volume: wait for its two figures
     ui.page.wait_for_function("document.querySelectorAll('div.stPlotlyChart .js-plotly-plot').length == 2",
@@ -737,6 +738,7 @@ def test_imaging_page(ui, tmp_path):
     ui.settle()
     cap = _caption(ui.page, "41 x ")
     assert "x 2 x" in cap and "cone beam (source 1000 mm" in cap and "binning depth" in cap, cap  # 41 x 2 x 41
+    assert "hull known (" in cap, cap
     # a cursor slider changes a plane's values and the cursor lines, not the traces' axes: poll the lines
     lines_js = ("() => JSON.stringify(Array.from(document.querySelectorAll('div.stPlotlyChart .js-plotly-plot'))"
                 ".map(g => ((g.layout || {}).shapes || []).map(s => [s.name, s.x0, s.y0])))")

@@ -80,15 +80,15 @@ def imaging_export(key: tuple, _result: dict[str, Any], method: str, fmt: str) -
 
 
 def volume_run(phantom: str, methods: tuple, protons: int, angles: int, slices: int, seed: int,
-               beam: str = "parallel", binning: str = "axis",
+               beam: str = "parallel", binning: str = "axis", hull: str = "none",
                _progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """``volume_view.run_volume`` keyed on the page's widget values, in the imaging store (shared, never mutated)."""
     from ppnn.app import volume_view  # function-level import: it imports the imaging view (see above)
 
-    key = ("volume", phantom, tuple(methods), int(protons), int(angles), int(slices), int(seed), beam, binning)
+    key = ("volume", phantom, tuple(methods), int(protons), int(angles), int(slices), int(seed), beam, binning, hull)
     return _imaging_store().get_or_create(key, lambda: volume_view.run_volume(
         phantom, list(methods), int(protons), int(angles), int(slices), int(seed), progress=_progress,
-        beam=beam, binning=binning))
+        beam=beam, binning=binning, hull=hull))
 
 
 @st.cache_data(max_entries=16, show_spinner=False)

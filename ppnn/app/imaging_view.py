@@ -42,6 +42,7 @@ __all__ = [
     "uploaded_phantoms",
     "phantom_slug",
     "method_paths",
+    "usable_methods",
     "hull_outline",
     "radiograph_config",
     "ct_config",
@@ -66,7 +67,7 @@ PHANTOMS_BY_MODE: dict[str, tuple[str, ...]] = {
            "resolution_d150"),
 }
 #: a volume: the 3-D phantoms first (the CTP404 module's height in air), then the slices' (invariant in y)
-PHANTOMS_BY_MODE["volume"] = ("ctp404-3d", *PHANTOMS_BY_MODE["ct"])
+PHANTOMS_BY_MODE["volume"] = ("ctp404-3d", "spiral-rods-3d", "forbild-head-3d", *PHANTOMS_BY_MODE["ct"])
 #: every phantom the page offers
 PHANTOMS: tuple[str, ...] = tuple(dict.fromkeys(p for ps in PHANTOMS_BY_MODE.values() for p in ps))
 #: methods offered: the registry's SLP, CSP, MLP, PPNN and the Monte Carlo path
@@ -75,11 +76,12 @@ IMAGING_METHODS: tuple[str, ...] = tuple(m for m in ("slp", "csp", "mlp", "ppnn"
 IMAGING_LABELS: dict[str, str] = {"slp": "SLP", "csp": "CSP", "mlp": "MLP", "ppnn": "PPNN", "ppnn-plus": "PPNN+",
                                   TRUE_PATH: "true path"}
 EXPORT_FORMATS: tuple[str, ...] = ("h5", "mha")
-#: the object's hull offered per mode (:mod:`ppnn.imaging.hull`): carving needs a CT's projections, and the
-#: volume takes none yet (:mod:`ppnn.imaging.volume` refuses it)
-HULL_BY_MODE: dict[str, tuple[str, ...]] = {"radiograph": ("none", "known"), "ct": HULL_MODES, "volume": ("none",)}
+#: the object's hull offered per mode (:mod:`ppnn.imaging.hull`): carving needs a CT slice's projections (a
+#: volume takes the known hull, extruded along y: :mod:`ppnn.imaging.volume`)
+HULL_BY_MODE: dict[str, tuple[str, ...]] = {"radiograph": ("none", "known"), "ct": HULL_MODES,
+                                            "volume": ("none", "known")}
 #: beam energy per phantom, MeV (default 200): 200 MeV protons stop in the FORBILD head's 240 mm long axis
-PHANTOM_ENERGY_MeV: dict[str, float] = {"forbild-head": 230.0}
+PHANTOM_ENERGY_MeV: dict[str, float] = {"forbild-head": 230.0, "forbild-head-3d": 230.0}
 #: the CT's field (and reconstructed square) spans at least +-this around the axis, mm (the CLI default),
 #: or the phantom's whole x range where that is wider (spiral-rods: 110 mm, forbild-head: 128 mm)
 CT_FIELD_HALF_MM = 80.0
@@ -155,6 +157,18 @@ def ct_config(phantom: str, protons: int, angles: int, seed: int, hull: str = "n
                     field_half_mm=half, hull=hull, energy_MeV=PHANTOM_ENERGY_MeV.get(phantom, 200.0))
 
 
+def usable_methods(cfg: RadiographConfig | CTConfig, methods: Sequence[str]
+                   ) -> tuple[dict[str, PathModel], list[str], dict[str, str]]:
+    """(path models, the methods that run, method -> why it is left out) of ``methods`` for ``cfg``
+    (:func:`method_paths`); none left to run -> :class:`PPNNError` naming each one's reason."""
+    paths, left_out = method_paths(cfg, methods)
+    run = [m for m in methods if m not in left_out]
+    if not run:
+        raise PPNNError("no chosen path estimator works here: " + "; ".join(
+            f"{IMAGING_LABELS.get(m, m)}: {why}" for m, why in left_out.items()))
+    return paths, run, left_out
+
+
 def run_imaging(mode: str, phantom: str, methods: Sequence[str], protons: int, depth_mm: float, angles: int,
                 seed: int, progress: Callable[[int, int], None] | None = None, hull: str = "none") -> Result:
     """One simulation binned along each of ``methods``: ``{"mode", "phantom", "hull", "images": method ->
@@ -173,11 +187,7 @@ def run_imaging(mode: str, phantom: str, methods: Sequence[str], protons: int, d
         raise PPNNError("pick at least one path estimator")
     cfg = (radiograph_config(phantom, depth_mm, protons, seed, hull) if mode == "radiograph"
            else ct_config(phantom, protons, angles, seed, hull))
-    paths, left_out = method_paths(cfg, methods)
-    run = [m for m in methods if m not in left_out]
-    if not run:
-        raise PPNNError("no chosen path estimator works here: " + "; ".join(
-            f"{IMAGING_LABELS.get(m, m)}: {why}" for m, why in left_out.items()))
+    paths, run, left_out = usable_methods(cfg, methods)
     make = make_radiograph_multi if mode == "radiograph" else make_ct_multi
     images: Mapping[str, Any] = make(cfg, run, progress=progress or False, paths=paths)
     return {"mode": mode, "phantom": phantom, "hull": hull, "images": dict(images), "left_out": left_out}

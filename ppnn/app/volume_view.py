@@ -9,6 +9,7 @@ keyed on the widget values, and ``pages/12_Imaging.py`` only draws.
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -19,11 +20,9 @@ import numpy as np
 from ppnn.analysis import volume_figures as vf
 from ppnn.analysis.figure_views import FigureView
 from ppnn.analysis.style import method_label
-from ppnn.app.imaging_view import IMAGING_LABELS, IMAGING_METHODS
+from ppnn.app.imaging_view import HULL_BY_MODE, IMAGING_LABELS, IMAGING_METHODS, ct_config, usable_methods
 from ppnn.core.errors import PPNNError
-from ppnn.imaging.ct import CTConfig
 from ppnn.imaging.volume import BINNINGS, CTVolume, VolumeConfig, centred_rows_mm, make_volume_multi, write_volume_mha
-from ppnn.sim.voxel_phantom import load_phantom
 
 __all__ = [
     "VOLUME_VOXEL_MM",
@@ -69,35 +68,40 @@ Result = dict[str, Any]
 
 
 def volume_config(phantom: str, protons: int, angles: int, slices: int, seed: int, *, beam: str = "parallel",
-                  binning: str = "axis") -> VolumeConfig:
-    """The page's volume: ``slices`` rows of :data:`VOLUME_VOXEL_MM` centred on the phantom, ``angles``
-    projections over 360 degrees, ``protons`` over all of them, a ``beam`` of :data:`VOLUME_BEAMS` and a
-    ``binning`` of :data:`VOLUME_BINNINGS` (a value outside the sliders' ranges or an unknown beam ->
-    :class:`PPNNError`)."""
+                  binning: str = "axis", hull: str = "none") -> VolumeConfig:
+    """The page's volume: the page's CT (:func:`ppnn.app.imaging_view.ct_config`: its field, energy and
+    ``hull``, none or known) with :data:`VOLUME_VOXEL_MM` voxels, ``slices`` rows centred on the phantom,
+    ``angles`` projections over 360 degrees, ``protons`` over all of them, a ``beam`` of
+    :data:`VOLUME_BEAMS` and a ``binning`` of :data:`VOLUME_BINNINGS` (a value outside the sliders'
+    ranges, an unknown beam or a hull the volume cannot take -> :class:`PPNNError`)."""
     if beam not in VOLUME_BEAMS:
         raise PPNNError(f"CT volume beam: expected one of {', '.join(VOLUME_BEAMS)}, found {beam!r}")
     for name, value, (lo, hi, _step) in (("protons", protons, VOLUME_PROTONS), ("angles", angles, VOLUME_ANGLES),
                                          ("slices", slices, VOLUME_SLICES)):
         if not lo <= int(value) <= hi:
             raise PPNNError(f"CT volume {name}: expected {lo} to {hi}, found {value}")
-    ph = load_phantom(phantom)
-    ct = CTConfig(ph, n_protons=int(protons), n_angles=int(angles), seed=int(seed), pixel_mm=VOLUME_VOXEL_MM,
-                  sart_iterations=_SART_ITERATIONS)
-    return VolumeConfig(ct, y_range_mm=centred_rows_mm(ph, VOLUME_VOXEL_MM, int(slices)), binning=binning,
+    if hull not in HULL_BY_MODE["volume"]:
+        raise PPNNError(f"CT volume hull: expected one of {', '.join(HULL_BY_MODE['volume'])}, found {hull!r}")
+    ct = dataclasses.replace(ct_config(phantom, protons, angles, seed, hull=hull), pixel_mm=VOLUME_VOXEL_MM,
+                             sart_iterations=_SART_ITERATIONS)
+    return VolumeConfig(ct, y_range_mm=centred_rows_mm(ct.phantom, VOLUME_VOXEL_MM, int(slices)), binning=binning,
                         source_distance_mm=VOLUME_SOURCE_DISTANCE_MM if beam == "cone" else None)
 
 
 def run_volume(phantom: str, methods: Sequence[str], protons: int, angles: int, slices: int, seed: int,
                progress: Callable[[int, int], None] | None = None, *, beam: str = "parallel",
-               binning: str = "axis") -> Result:
-    """One simulated scan reconstructed along each of ``methods``: ``{"phantom", "volumes": method ->
-    CTVolume}`` (:func:`ppnn.imaging.volume.make_volume_multi`; ``beam``, ``binning``: :func:`volume_config`).
-    No method -> :class:`PPNNError`."""
+               binning: str = "axis", hull: str = "none") -> Result:
+    """One simulated scan reconstructed along each of ``methods`` that works for it: ``{"phantom", "hull",
+    "volumes": method -> CTVolume, "left_out": method -> why}`` (:func:`ppnn.imaging.volume.make_volume_multi`;
+    ``beam``, ``binning``, ``hull``: :func:`volume_config`; left out as the slice's page does:
+    :func:`ppnn.app.imaging_view.usable_methods`).  No method, or none that works -> :class:`PPNNError`."""
     methods = [m for m in IMAGING_METHODS if m in methods]
     if not methods:
         raise PPNNError("pick at least one path estimator")
-    cfg = volume_config(phantom, protons, angles, slices, seed, beam=beam, binning=binning)
-    return {"phantom": phantom, "volumes": make_volume_multi(cfg, methods, progress=progress or False)}
+    cfg = volume_config(phantom, protons, angles, slices, seed, beam=beam, binning=binning, hull=hull)
+    _paths, run, left_out = usable_methods(cfg.ct, methods)
+    return {"phantom": phantom, "hull": hull, "volumes": make_volume_multi(cfg, run, progress=progress or False),
+            "left_out": left_out}
 
 
 def _first(result: Result) -> CTVolume:
@@ -171,7 +175,8 @@ def mha_bytes(result: Result, image: str) -> bytes:
 
 
 def volume_caption(result: Result) -> str:
-    """One line: voxels, beam, binning, angles, protons kept per method, times."""
+    """One line: voxels, beam, binning, hull (and the protons that missed it), angles, protons kept per
+    method, times."""
     v = _first(result)
     nz, ny, nx = v.rsp.shape
     cfg = v.meta["config"]
@@ -179,7 +184,10 @@ def volume_caption(result: Result) -> str:
     dist = cfg.get("source_distance_mm")
     beam = "parallel beam" if dist is None else f"cone beam (source {dist:g} mm from the axis)"
     kept = ", ".join(f"{method_label(m)} {w.meta['protons_kept']:,}" for m, w in result["volumes"].items())
+    hull = ct.get("hull", "none")
+    if hull != "none":
+        hull = f"{hull} ({v.meta.get('protons_missing_hull', 0):,} protons missed it)"
     return (f"{nx} x {ny} x {nz} voxels of {v.pixel_mm:g} mm, {beam}, binning {cfg.get('binning', 'axis')}, "
-            f"{ct['n_angles']} angles, "
+            f"hull {hull}, {ct['n_angles']} angles, "
             f"{v.meta['protons_simulated']:,} protons simulated ({v.meta['protons_exited']:,} exited; kept: {kept}), "
             f"seed {v.meta['seed']}, {v.meta['wall_time_s']:.1f} s")
