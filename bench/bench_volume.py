@@ -12,8 +12,8 @@ central slice's (y = 0) mean |RSP error| over the inserts (:func:`ppnn.imaging.f
 RTK's FDK); mean and Student-t 95 % CI over the seeds.  Goal: at most 0.5 % (checked at the CI's
 upper bound and at the mean).
 
-``rods``: ``spiral-rods-3d`` (the spiral-rods cylinder and rods extruded over 6 mm of y), the same cone,
-one seed, 0.5 mm voxels: the blur sigma and MTF10 of each 1 mm Al rod on the central slice
+``rods``: ``spiral-rods-3d`` (the spiral-rods cylinder and rods extruded over 10 mm of y), the same cone,
+one seed, 1 mm voxels, 5 rows: the blur sigma and MTF10 of each 1 mm Al rod on the central slice
 (:func:`ppnn.imaging.fom.rod_fit`, as ``bench/bench_imaging.py air`` does for the slice) against
 its distance from the axis, along the MLP and the learned path with the hull, and of the truth image.
 
@@ -113,11 +113,11 @@ def run_rods(a: argparse.Namespace, out: dict) -> None:
     ph = load_phantom("spiral-rods-3d")
     cfg = CTConfig(ph, "mlp", a.rods_protons, a.rods_angles, a.seeds[0], 200.0, "full", a.rods_pixel_mm,
                    field_half_mm=110.0, sart_iterations=1, hull="known")
-    vc = VolumeConfig(cfg, centred_rows_mm(ph, a.rods_pixel_mm, 3), source_distance_mm=SOURCE_DISTANCE_MM)
+    vc = VolumeConfig(cfg, centred_rows_mm(ph, a.rods_pixel_mm, a.rods_rows), source_distance_mm=SOURCE_DISTANCE_MM)
     t0 = time.perf_counter()
     vols = make_volume_multi(vc, METHODS)
     d = {"phantom": ph.name, "energy_MeV": 200.0, "physics": "full", "protons": a.rods_protons,
-         "angles": a.rods_angles, "pixel_mm": a.rods_pixel_mm, "rows": 3, "seed": a.seeds[0],
+         "angles": a.rods_angles, "pixel_mm": a.rods_pixel_mm, "rows": a.rods_rows, "seed": a.seeds[0],
          "source_distance_mm": SOURCE_DISTANCE_MM, "wall_time_s": round(time.perf_counter() - t0, 3), "methods": {}}
     for m, vol in vols.items():
         j = _central(vol)
@@ -187,7 +187,9 @@ def rods_summary(d: dict) -> dict:
     """Per method (and the truth image) the median MTF10 over the rods whose fit stands and the fits at a bound."""
     out = {}
     for name, rods in [*((m, v["rods"]) for m, v in d["methods"].items()), ("truth image", d["truth_rods"])]:
-        ok = [r for r in rods if math.isfinite(r["sigma_mm"]) and not rod_fit_at_bound(r, 1.0)]
+        for r in rods:  # marked in the record: a fit that failed or stopped at a bound (1 mm rods)
+            r["at_bound"] = not math.isfinite(r["sigma_mm"]) or rod_fit_at_bound(r, 1.0)
+        ok = [r for r in rods if not r["at_bound"]]
         out[name] = {"median_mtf10_lp_cm": float(np.median([r["mtf10_lp_cm"] for r in ok])) if ok else float("nan"),
                      "fits_at_bound": len(rods) - len(ok), "rods": len(rods)}
     return out
@@ -259,9 +261,10 @@ def main() -> int:
     ap.add_argument("--angles", type=int, default=90, help="module: projections (default 90)")
     ap.add_argument("--pixel-mm", type=float, default=2.0, help="module: voxel edge, mm (default 2)")
     ap.add_argument("--rows", type=int, default=3, help="module: rows about y = 0 (default 3)")
-    ap.add_argument("--rods-protons", type=int, default=2_000_000)
-    ap.add_argument("--rods-angles", type=int, default=180)
-    ap.add_argument("--rods-pixel-mm", type=float, default=0.5)
+    ap.add_argument("--rods-protons", type=int, default=4_000_000)
+    ap.add_argument("--rods-angles", type=int, default=90)
+    ap.add_argument("--rods-pixel-mm", type=float, default=1.0)
+    ap.add_argument("--rods-rows", type=int, default=5, help="rods: rows about y = 0 (default 5)")
     ap.add_argument("--head-protons", type=int, nargs="+", default=[1_000_000, 4_000_000])
     ap.add_argument("--head-angles", type=int, default=90)
     ap.add_argument("--head-pixel-mm", type=float, default=2.0)

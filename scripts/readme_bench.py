@@ -12,12 +12,12 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-from readme_format import Missing, fmt_hhmm, fmt_int, fmt_load_average, load_result, md_table
+from readme_format import Missing, fmt_hhmm, fmt_int, fmt_load_average, fmt_mean_ci, load_result, md_table
 
 __all__ = ["SPEED_FILE", "QUIET_FILE", "APP_SIDE_RUNS", "BENCH_SECTIONS", "section_speed", "section_speed_figures",
            "section_peak_rss", "section_bench_run", "section_streaming", "section_simulator", "section_app_speed",
            "section_bench_latest_head", "section_bench_latest_pwl", "section_bench_quiet", "SEGMENTS_FILE",
-           "section_speed_segments"]
+           "section_speed_segments", "VOLUME_FILE", "VOLUME_RODS", "section_volume"]
 
 # ---------------------------------------------------------------- speed (ppnn bench)
 SPEED_FILE = "bench/results/latest.json"
@@ -326,6 +326,86 @@ def section_speed_segments(root: Path) -> str:
     return head + "\n" + tab + "\n" + "\n".join(notes) + "\n"
 
 
+# ---------------------------------------------------------------- 3-D volumes of objects in air
+VOLUME_FILE = "bench/results/volume.json"
+#: the rods shown in the volume's table (their distance from the axis: 4 mm x index)
+VOLUME_RODS: tuple[str, ...] = ("02", "05", "10", "15", "20", "24")
+
+
+def _ci_text(d: dict, nd: int) -> str:
+    """``mean [low, high]``, or the mean alone where there is no interval (fewer than 2 values)."""
+    lo, hi = d["ci95"]
+    return fmt_mean_ci(d, nd) if lo == lo and hi == hi else f"{d['mean']:.{nd}f}"
+
+
+def _volume_module(d: dict) -> str:
+    m, s = d["module"], d["summary"]["module"]
+    rows = []
+    for beam in ("cone", "parallel"):
+        for name, v in s.get(beam, {}).items():
+            ins = v["insert_error_percent"]
+            worst = max(ins, key=lambda i: abs(ins[i]["mean"]))
+            e = v["mean_abs_rsp_error_percent"]
+            goal = "-" if beam != "cone" else ("met" if e["ci95"][1] <= 0.5 else
+                                               "mean only" if e["mean"] <= 0.5 else "not met")
+            rows.append([beam, f"{name}+hull", _ci_text(e, 3), f"{worst} {_ci_text(ins[worst], 2)}", goal])
+    return (f"**{m['phantom']}** ({fmt_int(m['protons'])} protons per scan, {m['angles']} angles, {m['pixel_mm']:g} mm "
+            f"voxels, {m['rows']} rows about y = 0, {m['energy_MeV']:g} MeV, {m['physics']} physics; cone: source "
+            f"{m['source_distance_mm']:g} mm upstream of the axis; seeds {', '.join(m['per_seed'])}; the central "
+            f"slice's mean absolute RSP error over the inserts, FDK; goal: at most 0.5 % at the upper 95 % bound):\n\n"
+            + md_table(["beam", "path", "mean abs RSP error (%)", "largest insert error (%)", "goal"], rows, "lllll"))
+
+
+def _volume_rods(d: dict) -> str:
+    r, s = d["rods"], d["summary"]["rods"]
+    lists = {f"{k}+hull": v["rods"] for k, v in r["methods"].items()} | {"truth image": r["truth_rods"]}
+    radii = {x["rod"]: x["r_axis_mm"] for x in r["truth_rods"]}
+    rows = []
+    for name, rods in lists.items():
+        by = {x["rod"]: x for x in rods}
+        cells = ["-" if by[k].get("at_bound") else f"{by[k]['mtf10_lp_cm']:.1f}" for k in VOLUME_RODS if k in by]
+        key = name.removesuffix("+hull")
+        rows.append([name, *cells, f"{s[key]['median_mtf10_lp_cm']:.2f}", str(s[key]["fits_at_bound"])])
+    return (f"**{r['phantom']}** (cone, {fmt_int(r['protons'])} protons, {r['angles']} angles, {r['pixel_mm']:g} mm "
+            f"voxels, {r['rows']} rows, seed {r['seed']}; MTF10 in lp/cm of the Gaussian blur fitted to each 1 mm Al "
+            f"rod on the central slice, by its distance from the axis; a dash: the fit stopped at a bound; the "
+            f"median over the others):\n\n"
+            + md_table(["path", *(f"r {radii[k]:g} mm" for k in VOLUME_RODS if k in radii), "median (lp/cm)",
+                        "fits at a bound"], rows))
+
+
+def _volume_head(d: dict) -> str:
+    h, s = d["head"], d["summary"]["head"]
+    runs = sorted(h["runs"].values(), key=lambda r: r["protons"])
+    nz, ny, nx = runs[0]["shape_zyx"]
+    rows = [[fmt_int(r["protons"]), f"{r['process_seconds']:.0f}", f"{r['run_wall_time_s']:.0f}",
+             f"{r['simulation_time_s'] + r['binning_time_s']:.0f}", f"{r['rtk_time_s']:.0f}",
+             fmt_int(round(r["protons_per_s"])), f"{r['peak_rss_MB']['sum_of_peaks_MB']:.0f}"] for r in runs]
+    f, mdl = s["fit"], s["model"]["predicted_1e9_s"]
+    pred = "; ".join(f"{k.split('_')[0]} workers, {k.split('_')[2]} angles: {v / 60:.0f} min" for k, v in mdl.items())
+    return (f"**{h['phantom']}** ({h['energy_MeV']:g} MeV, {h['physics']} physics, {h['method']} on the hull, cone, "
+            f"{h['angles']} angles, {h['pixel_mm']:g} mm voxels: {nx} x {ny} x {nz}; `{h['command']}`):\n\n"
+            + md_table(["protons", "wall, end to end (s)", "wall, the run (s)", "tasks' simulation + binning (s)",
+                        "RTK (s)", "protons/s (end to end)", "peak memory, sum of the processes (MB)"], rows)
+            + f"\nThe line through the runs: {f['fixed_s']:.0f} s + N / {fmt_int(round(f['protons_per_s'] or 0))} "
+              f"per s, so 10^8 protons would take {s['predicted_1e8_min']:.0f} min on this machine (2 workers): the "
+              f"60-minute goal is {'met' if s['goal_1e8_met'] else 'not met'}. The scaling model of "
+              f"`bench/bench_dist.py` (`model_seconds`; {s['model']['c_s_per_proton_per_worker'] * 1e6:.0f} us per "
+              f"proton on one worker, inside the tasks) for 10^9 protons: {pred}.\n")
+
+
+def section_volume(root: Path) -> str:
+    """3-D cone-beam volumes of objects in air with the hull, from ``bench/results/volume.json``."""
+    d = load_result(root, VOLUME_FILE)
+    parts = [fn(d) for key, fn in (("module", _volume_module), ("rods", _volume_rods), ("head", _volume_head))
+             if key in d.get("summary", {})]
+    return (f"`{VOLUME_FILE}` (`bench/bench_volume.py`): commit {str(d.get('git_commit'))[:7]}, {d['cpu_count']} cores "
+            f"shared, load average {fmt_load_average(d['load_average_start'])} at the start, "
+            f"{fmt_load_average(d.get('load_average_end', []))} at the end, {d['wall_time_total_s'] / 60:.0f} min in "
+            f"all; every path on the known hull (extruded along y); mean and Student-t 95 % CI over the seeds.\n\n"
+            + "\n".join(parts))
+
+
 #: generated section name -> renderer (the repository root -> Markdown body)
 BENCH_SECTIONS: dict[str, Callable[[Path], str]] = {
     "speed": section_speed,
@@ -340,4 +420,5 @@ BENCH_SECTIONS: dict[str, Callable[[Path], str]] = {
     "bench-latest-pwl": section_bench_latest_pwl,
     "bench-quiet": section_bench_quiet,
     "speed-segments": section_speed_segments,
+    "volume": section_volume,
 }

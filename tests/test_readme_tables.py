@@ -215,3 +215,22 @@ def test_air_section_follows_the_json(tmp_path: Path) -> None:
     for target in ("docs/imaging.md", "docs/benchmarks.md"):
         assert readme_tables.main(["--root", str(root), str(root / target)]) == 0
         assert "| mlp+hull | 0.432 [0.301, 0.499] |" in (root / target).read_text(encoding="utf-8")
+
+
+def test_volume_section_follows_the_json(tmp_path: Path) -> None:
+    """The volume section (docs/imaging.md, docs/benchmarks.md) is rendered from bench/results/volume.json: a changed
+    central-slice error, rod MTF10 or head prediction changes the docs, and the goal follows the CI's upper bound."""
+    root = _result_copy(tmp_path)
+    p = root / "bench" / "results" / "volume.json"
+    d = json.loads(p.read_text(encoding="utf-8"))
+    d["summary"]["module"]["cone"]["mlp"]["mean_abs_rsp_error_percent"].update(mean=0.4321, ci95=[0.3012, 0.5123])
+    d["summary"]["rods"]["mlp"]["median_mtf10_lp_cm"] = 7.654
+    d["summary"]["head"]["predicted_1e8_min"] = 98.76
+    p.write_text(json.dumps(d), encoding="utf-8")
+    body = readme_tables.render_section("volume", root)
+    assert "| cone | mlp+hull | 0.432 [0.301, 0.512] |" in body and "| mean only |" in body
+    assert "| mlp+hull |" in body.split("**spiral-rods-3d**")[1] and "| 7.65 |" in body
+    assert "10^8 protons would take 99 min on this machine" in body
+    for target in ("docs/imaging.md", "docs/benchmarks.md"):
+        assert readme_tables.main(["--root", str(root), str(root / target)]) == 0
+        assert "| cone | mlp+hull | 0.432 [0.301, 0.512] |" in (root / target).read_text(encoding="utf-8")

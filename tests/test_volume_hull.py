@@ -11,16 +11,18 @@ import numpy as np
 import pytest
 
 from ppnn.cli.main import main
-from ppnn.core.errors import PPNNError
+from ppnn.core.errors import PhysicsConfigError, PPNNError
 from ppnn.imaging.binning import robust_keep
 from ppnn.imaging.ct import CTConfig
 from ppnn.imaging.fom import insert_rsp_table, mean_abs_rsp_error_percent
 from ppnn.imaging.hull import Hull, HullPaths, phantom_hull
+from ppnn.imaging.path_models import path_model
 from ppnn.imaging.volume import (
     VolumeConfig, background_wepl_mm, centred_rows_mm, hull_y_range_mm, make_volume_multi, read_volume,
     volume_projection, volume_setup, volume_tables,
 )  # fmt: skip
 from ppnn.imaging.wepl import wepl_mm
+from ppnn.reco.mlp_coefficients import box_coefficients, csda_inv_beta2p2_MeV2
 from ppnn.sim.voxel_phantom import Box, VoxelPhantom, load_phantom
 from ppnn.sim.voxel_transport import iterate_voxel
 
@@ -145,6 +147,23 @@ def test_a_small_cone_volume_of_the_3d_module_with_the_hull_is_near_the_truth_in
             paired = np.mean([abs(a["rsp_mean"] - b["rsp_mean"]) / b["rsp_true"] for a, b in zip(tab, own)])
             assert 100 * paired < 1.2, 100 * paired
     assert errors[2] < 7.0 and max(errors) < 9.0, errors
+
+
+def test_the_mlp_on_a_hull_takes_coefficients_over_the_whole_box() -> None:
+    """A segment may span an object in air's whole box: with a hull the MLP's coefficients cover it - the built-in
+    200 MeV set for 200 mm, else a fit over the box to the CSDA 1/(beta^2 p^2) in water (the 256 mm head at 230 MeV,
+    and 250 MeV, without a built-in set); without a hull the 256 mm box is refused as before."""
+    assert "Schulte" in box_coefficients(200.0, np.linspace(0.0, 200.0, 201)).source
+    z = np.linspace(0.0, 256.0, 257)
+    for energy in (230.0, 250.0):
+        c = box_coefficients(energy, z)
+        assert c.depth_range_mm == (0.0, 256.0) and c.energy_MeV == energy and "over the box" in c.source
+        fitted = np.polynomial.polynomial.polyval(z, c.a)
+        np.testing.assert_allclose(fitted, csda_inv_beta2p2_MeV2(z, energy), rtol=0.02)
+    pm = path_model("mlp", z, energy_MeV=230.0, thickness_mm=256.0, physics="full", in_air=True)
+    assert pm.estimator.coefficients == box_coefficients(230.0, z)
+    with pytest.raises(PhysicsConfigError, match="fitted over depths 0-200 mm but the geometry spans 256"):
+        path_model("mlp", z, energy_MeV=230.0, thickness_mm=256.0, physics="full")
 
 
 @pytest.mark.parametrize("extra, words", [
