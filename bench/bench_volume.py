@@ -62,6 +62,10 @@ METHODS = ["mlp", "ppnn-plus"]
 SOURCE_DISTANCE_MM = 1000.0
 GOAL_RSP_PERCENT = 0.5
 GOAL_1E8_MINUTES = 60.0
+#: where the head's peak memory goes (measured in a fresh process: imports 176 MB, after rasterising the head
+#: 1532 MB, after the voxel tables 1772 MB)
+HEAD_MEMORY_NOTE = ("each process's peak (about 1.5 GB) is the rasterisation of the 3-D head on its 256 x 255 x 256 "
+                    "grid (ppnn.sim.forbild_head3d), paid by the client and by each worker; it does not grow with N")
 
 
 def _ci(values: list[float]) -> dict:
@@ -157,7 +161,8 @@ def run_head(a: argparse.Namespace, out: dict) -> None:
     d = out.setdefault("head", {})
     d.update(phantom="forbild-head-3d", energy_MeV=230.0, physics="full", method="mlp", hull="known",
              angles=a.head_angles, pixel_mm=a.head_pixel_mm, source_distance_mm=SOURCE_DISTANCE_MM, workers=2,
-             angles_per_task=1, command="ppnn ct --volume --dask-dir --workers 2 (a fresh process per run)")
+             angles_per_task=1, command="ppnn ct --volume --dask-dir --workers 2 (a fresh process per run)",
+             memory_note=HEAD_MEMORY_NOTE)
     runs = d.setdefault("runs", {})
     with tempfile.TemporaryDirectory(prefix="bench_volume_") as td:
         for n in a.head_protons:
@@ -245,11 +250,16 @@ def summarize(out: dict) -> dict:
         out["summary"]["head"] = head_predictions(out["head"])
         goals["head_1e8_within_60_min"] = out["summary"]["head"]["goal_1e8_met"]
     out["goals"] = goals
+    loads = [la[0] for pair in out.get("part_load_average", {}).values() for la in pair]
+    loads += [la[0] for r in out.get("head", {}).get("runs", {}).values() for la in r["load_average_start_end"]]
+    out["load_average_max_1min"] = max(loads, default=None)
     return out
 
 
-def save(out: dict, path: str | Path) -> None:
-    out["load_average_end"] = list(os.getloadavg())
+def save(out: dict, path: str | Path, *, measured: bool = True) -> None:
+    """Write ``out`` with its summary (atomic); ``measured``: after a run (its load average is the end's)."""
+    if measured:
+        out["load_average_end"] = list(os.getloadavg())
     write_json_atomic(path, summarize(out), allow_nan=True)
 
 
@@ -274,7 +284,7 @@ def main() -> int:
     path = Path(a.json)
     out = json.loads(path.read_text()) if path.exists() else {}
     if a.summarize:
-        save(out, path)
+        save(out, path, measured=False)
         print(json.dumps({"goals": out["goals"], "head": out["summary"].get("head", {}).get("predicted_1e8_min")}))
         return 0
     parts = [p for p in a.parts.split(",") if p]
@@ -283,13 +293,16 @@ def main() -> int:
         ap.error(f"--parts: unknown {', '.join(bad)} (known: {', '.join(PARTS)})")
     set_threads(1)
     t0 = time.perf_counter()
-    out.update(schema=SCHEMA, git_commit=git_commit(), cpu_count=os.cpu_count(), threads=1,
-               load_average_start=list(os.getloadavg()),
+    out.setdefault("git_commit", git_commit())  # the first run's; a part rerun records its own
+    out.setdefault("load_average_start", list(os.getloadavg()))
+    out.update(schema=SCHEMA, cpu_count=os.cpu_count(), threads=1,
                note="2 cores shared with other jobs; every run niced; one thread per process")
     for p in parts:
-        t1 = time.perf_counter()
+        t1, load0 = time.perf_counter(), list(os.getloadavg())
         {"module": run_module, "rods": run_rods, "head": run_head}[p](a, out)
+        out[p]["git_commit"] = git_commit()
         out.setdefault("part_wall_time_s", {})[p] = round(time.perf_counter() - t1, 1)
+        out.setdefault("part_load_average", {})[p] = [load0, list(os.getloadavg())]
     out["wall_time_total_s"] = round(sum(out["part_wall_time_s"].values()), 1)
     out["last_run_wall_time_s"] = round(time.perf_counter() - t0, 1)
     save(out, path)

@@ -391,7 +391,7 @@ def _volume_head(d: dict) -> str:
               f"per s, so 10^8 protons would take {s['predicted_1e8_min']:.0f} min on this machine (2 workers): the "
               f"60-minute goal is {'met' if s['goal_1e8_met'] else 'not met'}. The scaling model of "
               f"`bench/bench_dist.py` (`model_seconds`; {s['model']['c_s_per_proton_per_worker'] * 1e6:.0f} us per "
-              f"proton on one worker, inside the tasks) for 10^9 protons: {pred}.\n")
+              f"proton on one worker, inside the tasks) for 10^9 protons: {pred}. Memory: {h.get('memory_note', '-')}.\n")
 
 
 def section_volume(root: Path) -> str:
@@ -399,10 +399,13 @@ def section_volume(root: Path) -> str:
     d = load_result(root, VOLUME_FILE)
     parts = [fn(d) for key, fn in (("module", _volume_module), ("rods", _volume_rods), ("head", _volume_head))
              if key in d.get("summary", {})]
-    return (f"`{VOLUME_FILE}` (`bench/bench_volume.py`): commit {str(d.get('git_commit'))[:7]}, {d['cpu_count']} cores "
-            f"shared, load average {fmt_load_average(d['load_average_start'])} at the start, "
-            f"{fmt_load_average(d.get('load_average_end', []))} at the end, {d['wall_time_total_s'] / 60:.0f} min in "
-            f"all; every path on the known hull (extruded along y); mean and Student-t 95 % CI over the seeds.\n\n"
+    commits = sorted({str(d[k].get("git_commit") or d.get("git_commit"))[:7] for k in ("module", "rods", "head") if k in d})
+    rejected = d.get("rods_rejected_attempt")
+    again = f" The rods' first attempt is on record ({rejected['why']})." if rejected else ""
+    return (f"`{VOLUME_FILE}` (`bench/bench_volume.py`): commit {', '.join(commits)}, {d['cpu_count']} cores "
+            f"shared, load average {fmt_load_average(d['load_average_start'])} at the start, up to "
+            f"{d.get('load_average_max_1min') or 0:.1f} (1 min) during the runs, {d['wall_time_total_s'] / 60:.0f} min in "
+            f"all; every path on the known hull (extruded along y); mean and Student-t 95 % CI over the seeds.{again}\n\n"
             + "\n".join(parts))
 
 
