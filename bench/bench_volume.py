@@ -12,8 +12,8 @@ central slice's (y = 0) mean |RSP error| over the inserts (:func:`ppnn.imaging.f
 RTK's FDK); mean and Student-t 95 % CI over the seeds.  Goal: at most 0.5 % (checked at the CI's
 upper bound and at the mean).
 
-``rods``: ``spiral-rods-3d`` (the spiral-rods cylinder and rods extruded over 6 mm of y), the same cone,
-one seed, 0.5 mm voxels: the blur sigma and MTF10 of each 1 mm Al rod on the central slice
+``rods``: ``spiral-rods-3d`` (the spiral-rods cylinder and rods extruded over 10 mm of y), the same cone,
+one seed, 1 mm voxels, 5 rows: the blur sigma and MTF10 of each 1 mm Al rod on the central slice
 (:func:`ppnn.imaging.fom.rod_fit`, as ``bench/bench_imaging.py air`` does for the slice) against
 its distance from the axis, along the MLP and the learned path with the hull, and of the truth image.
 
@@ -62,6 +62,10 @@ METHODS = ["mlp", "ppnn-plus"]
 SOURCE_DISTANCE_MM = 1000.0
 GOAL_RSP_PERCENT = 0.5
 GOAL_1E8_MINUTES = 60.0
+#: where the head's peak memory goes (measured in a fresh process: imports 176 MB, after rasterising the head
+#: 1532 MB, after the voxel tables 1772 MB)
+HEAD_MEMORY_NOTE = ("each process's peak (about 1.5 GB) is the rasterisation of the 3-D head on its 256 x 255 x 256 "
+                    "grid (ppnn.sim.forbild_head3d), paid by the client and by each worker; it does not grow with N")
 
 
 def _ci(values: list[float]) -> dict:
@@ -113,11 +117,11 @@ def run_rods(a: argparse.Namespace, out: dict) -> None:
     ph = load_phantom("spiral-rods-3d")
     cfg = CTConfig(ph, "mlp", a.rods_protons, a.rods_angles, a.seeds[0], 200.0, "full", a.rods_pixel_mm,
                    field_half_mm=110.0, sart_iterations=1, hull="known")
-    vc = VolumeConfig(cfg, centred_rows_mm(ph, a.rods_pixel_mm, 3), source_distance_mm=SOURCE_DISTANCE_MM)
+    vc = VolumeConfig(cfg, centred_rows_mm(ph, a.rods_pixel_mm, a.rods_rows), source_distance_mm=SOURCE_DISTANCE_MM)
     t0 = time.perf_counter()
     vols = make_volume_multi(vc, METHODS)
     d = {"phantom": ph.name, "energy_MeV": 200.0, "physics": "full", "protons": a.rods_protons,
-         "angles": a.rods_angles, "pixel_mm": a.rods_pixel_mm, "rows": 3, "seed": a.seeds[0],
+         "angles": a.rods_angles, "pixel_mm": a.rods_pixel_mm, "rows": a.rods_rows, "seed": a.seeds[0],
          "source_distance_mm": SOURCE_DISTANCE_MM, "wall_time_s": round(time.perf_counter() - t0, 3), "methods": {}}
     for m, vol in vols.items():
         j = _central(vol)
@@ -157,7 +161,8 @@ def run_head(a: argparse.Namespace, out: dict) -> None:
     d = out.setdefault("head", {})
     d.update(phantom="forbild-head-3d", energy_MeV=230.0, physics="full", method="mlp", hull="known",
              angles=a.head_angles, pixel_mm=a.head_pixel_mm, source_distance_mm=SOURCE_DISTANCE_MM, workers=2,
-             angles_per_task=1, command="ppnn ct --volume --dask-dir --workers 2 (a fresh process per run)")
+             angles_per_task=1, command="ppnn ct --volume --dask-dir --workers 2 (a fresh process per run)",
+             memory_note=HEAD_MEMORY_NOTE)
     runs = d.setdefault("runs", {})
     with tempfile.TemporaryDirectory(prefix="bench_volume_") as td:
         for n in a.head_protons:
@@ -187,7 +192,9 @@ def rods_summary(d: dict) -> dict:
     """Per method (and the truth image) the median MTF10 over the rods whose fit stands and the fits at a bound."""
     out = {}
     for name, rods in [*((m, v["rods"]) for m, v in d["methods"].items()), ("truth image", d["truth_rods"])]:
-        ok = [r for r in rods if math.isfinite(r["sigma_mm"]) and not rod_fit_at_bound(r, 1.0)]
+        for r in rods:  # marked in the record: a fit that failed or stopped at a bound (1 mm rods)
+            r["at_bound"] = not math.isfinite(r["sigma_mm"]) or rod_fit_at_bound(r, 1.0)
+        ok = [r for r in rods if not r["at_bound"]]
         out[name] = {"median_mtf10_lp_cm": float(np.median([r["mtf10_lp_cm"] for r in ok])) if ok else float("nan"),
                      "fits_at_bound": len(rods) - len(ok), "rods": len(rods)}
     return out
@@ -243,11 +250,16 @@ def summarize(out: dict) -> dict:
         out["summary"]["head"] = head_predictions(out["head"])
         goals["head_1e8_within_60_min"] = out["summary"]["head"]["goal_1e8_met"]
     out["goals"] = goals
+    loads = [la[0] for pair in out.get("part_load_average", {}).values() for la in pair]
+    loads += [la[0] for r in out.get("head", {}).get("runs", {}).values() for la in r["load_average_start_end"]]
+    out["load_average_max_1min"] = max(loads, default=None)
     return out
 
 
-def save(out: dict, path: str | Path) -> None:
-    out["load_average_end"] = list(os.getloadavg())
+def save(out: dict, path: str | Path, *, measured: bool = True) -> None:
+    """Write ``out`` with its summary (atomic); ``measured``: after a run (its load average is the end's)."""
+    if measured:
+        out["load_average_end"] = list(os.getloadavg())
     write_json_atomic(path, summarize(out), allow_nan=True)
 
 
@@ -259,9 +271,10 @@ def main() -> int:
     ap.add_argument("--angles", type=int, default=90, help="module: projections (default 90)")
     ap.add_argument("--pixel-mm", type=float, default=2.0, help="module: voxel edge, mm (default 2)")
     ap.add_argument("--rows", type=int, default=3, help="module: rows about y = 0 (default 3)")
-    ap.add_argument("--rods-protons", type=int, default=2_000_000)
-    ap.add_argument("--rods-angles", type=int, default=180)
-    ap.add_argument("--rods-pixel-mm", type=float, default=0.5)
+    ap.add_argument("--rods-protons", type=int, default=4_000_000)
+    ap.add_argument("--rods-angles", type=int, default=90)
+    ap.add_argument("--rods-pixel-mm", type=float, default=1.0)
+    ap.add_argument("--rods-rows", type=int, default=5, help="rods: rows about y = 0 (default 5)")
     ap.add_argument("--head-protons", type=int, nargs="+", default=[1_000_000, 4_000_000])
     ap.add_argument("--head-angles", type=int, default=90)
     ap.add_argument("--head-pixel-mm", type=float, default=2.0)
@@ -271,7 +284,7 @@ def main() -> int:
     path = Path(a.json)
     out = json.loads(path.read_text()) if path.exists() else {}
     if a.summarize:
-        save(out, path)
+        save(out, path, measured=False)
         print(json.dumps({"goals": out["goals"], "head": out["summary"].get("head", {}).get("predicted_1e8_min")}))
         return 0
     parts = [p for p in a.parts.split(",") if p]
@@ -280,13 +293,16 @@ def main() -> int:
         ap.error(f"--parts: unknown {', '.join(bad)} (known: {', '.join(PARTS)})")
     set_threads(1)
     t0 = time.perf_counter()
-    out.update(schema=SCHEMA, git_commit=git_commit(), cpu_count=os.cpu_count(), threads=1,
-               load_average_start=list(os.getloadavg()),
+    out.setdefault("git_commit", git_commit())  # the first run's; a part rerun records its own
+    out.setdefault("load_average_start", list(os.getloadavg()))
+    out.update(schema=SCHEMA, cpu_count=os.cpu_count(), threads=1,
                note="2 cores shared with other jobs; every run niced; one thread per process")
     for p in parts:
-        t1 = time.perf_counter()
+        t1, load0 = time.perf_counter(), list(os.getloadavg())
         {"module": run_module, "rods": run_rods, "head": run_head}[p](a, out)
+        out[p]["git_commit"] = git_commit()
         out.setdefault("part_wall_time_s", {})[p] = round(time.perf_counter() - t1, 1)
+        out.setdefault("part_load_average", {})[p] = [load0, list(os.getloadavg())]
     out["wall_time_total_s"] = round(sum(out["part_wall_time_s"].values()), 1)
     out["last_run_wall_time_s"] = round(time.perf_counter() - t0, 1)
     save(out, path)
