@@ -183,6 +183,22 @@ def _density_label(d: float) -> int:
     return int(np.argmin(np.abs(np.array(FORBILD_DENSITIES) - d)))
 
 
+#: points per chunk of a shape's bounding box in :func:`_inside_mask` (bounds its float64 temporaries,
+#: about 100 bytes per point, to some 100 MB whatever the grid)
+_CHUNK_POINTS = 1 << 20
+
+
+def _inside_mask(sh: _Shape, xs: np.ndarray, ys: np.ndarray, zs: np.ndarray) -> np.ndarray:
+    """(len(zs), len(ys), len(xs)) bool: the open grid's points inside ``sh``, in chunks of x columns of at
+    most :data:`_CHUNK_POINTS` points (each point's arithmetic is the same as in one piece)."""
+    m = np.empty((zs.size, ys.size, xs.size), dtype=bool)
+    step = max(1, _CHUNK_POINTS // max(1, ys.size * zs.size))
+    for a in range(0, xs.size, step):
+        p = np.stack(np.meshgrid(xs[a:a + step], ys, zs, indexing="ij"), axis=-1)  # (nx', ny', nz', 3)
+        m[:, :, a:a + step] = sh.inside(p).transpose(2, 1, 0)
+    return m
+
+
 def _paint(xf: np.ndarray, yf: np.ndarray, zf: np.ndarray, shapes: tuple[_Shape, ...]) -> np.ndarray:
     """(len(zf), len(yf), len(xf)) int16 labels on the open grid of FORBILD axes (cm): air, then each shape
     in order over the part of the grid its bounding sphere covers."""
@@ -198,8 +214,7 @@ def _paint(xf: np.ndarray, yf: np.ndarray, zf: np.ndarray, shapes: tuple[_Shape,
         if any(s.size == 0 for s in sel):
             continue
         ix, iy, iz = sel
-        p = np.stack(np.meshgrid(xf[ix], yf[iy], zf[iz], indexing="ij"), axis=-1)  # (nx', ny', nz', 3)
-        m = sh.inside(p).transpose(2, 1, 0)  # (nz', ny', nx')
+        m = _inside_mask(sh, xf[ix], yf[iy], zf[iz])  # (nz', ny', nx')
         block = out[np.ix_(iz, iy, ix)]
         block[m] = _density_label(sh.density)
         out[np.ix_(iz, iy, ix)] = block
