@@ -22,7 +22,8 @@ its distance from the axis, along the MLP and the learned path with the hull, an
 count: the wall time end to end (the process's), the run's own, the peak memory (the sum of the peaks
 of the client - where RTK runs -, the scheduler and the workers:
 :func:`ppnn.distributed.scan_job.cluster_peak_rss`, recorded by the command) and protons/s.  Then the
-line through the runs (wall = fixed + N / rate) predicts 10^8 protons on this machine (goal: 60 min),
+line through the runs (wall = fixed + N / rate) and the scaling model on this machine's 2 workers
+(the larger of the two) predict 10^8 protons on this machine (goal: 60 min),
 and the scaling model of ``bench/bench_dist.py`` (:func:`bench_dist.model_seconds`) predicts 10^9
 protons on 16 and 128 workers.
 
@@ -64,8 +65,9 @@ GOAL_RSP_PERCENT = 0.5
 GOAL_1E8_MINUTES = 60.0
 #: where the head's peak memory goes (measured in a fresh process: imports 176 MB, after rasterising the head
 #: 1532 MB, after the voxel tables 1772 MB)
-HEAD_MEMORY_NOTE = ("each process's peak (about 1.5 GB) is the rasterisation of the 3-D head on its 256 x 255 x 256 "
-                    "grid (ppnn.sim.forbild_head3d), paid by the client and by each worker; it does not grow with N")
+HEAD_MEMORY_NOTE = ("the client and each worker hold the 3-D head rasterised on its 256 x 255 x 256 grid and its voxel "
+                    "tables (ppnn.sim.forbild_head3d paints each shape in chunks of 2^20 points, so the painting's "
+                    "float64 temporaries stay near 100 MB); the sum does not grow with N")
 
 
 def _ci(values: list[float]) -> dict:
@@ -214,7 +216,11 @@ def head_predictions(d: dict) -> dict:
         sched = json.loads((ROOT / "bench" / "results" / "dist.json").read_text())["overheads"]["scheduling_s_per_task"]
     except (OSError, KeyError, ValueError):
         sched = 0.003
-    t8 = float(fixed + b * 1e8)
+    t8_line = float(fixed + b * 1e8)
+    # this machine: the same model on its 2 workers (the line through two runs under varying load can
+    # understate the slope: the tasks' own seconds per proton do not depend on the other runs' load history)
+    t8 = max(t8_line, model_seconds(10**8, 2, s_per_item=c, fixed_s=float(fixed),
+                                    per_task=math.ceil(1e8 / int(d["angles"])), sched_s=sched, reduce_node_s=0.0))
     model = {}
     for angles in sorted({int(d["angles"]), 360}):
         for w in (16, 128):
@@ -222,7 +228,7 @@ def head_predictions(d: dict) -> dict:
                                                                   per_task=math.ceil(1e9 / angles), sched_s=sched,
                                                                   reduce_node_s=0.0)
     return {"fit": {"fixed_s": float(fixed), "s_per_proton": float(b), "protons_per_s": float(1 / b) if b > 0 else None},
-            "predicted_1e8_s": t8, "predicted_1e8_min": t8 / 60, "goal_1e8_min": GOAL_1E8_MINUTES,
+            "predicted_1e8_s": t8, "predicted_1e8_min": t8 / 60, "line_1e8_s": t8_line, "goal_1e8_min": GOAL_1E8_MINUTES,
             "goal_1e8_met": bool(t8 <= 60 * GOAL_1E8_MINUTES),
             "peak_rss_sum_MB": {str(r["protons"]): r["peak_rss_MB"]["sum_of_peaks_MB"] for r in runs},
             "model": {"c_s_per_proton_per_worker": c, "fixed_s": float(fixed), "sched_s_per_task": sched,

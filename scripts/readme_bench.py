@@ -388,8 +388,10 @@ def _volume_head(d: dict) -> str:
             + md_table(["protons", "wall, end to end (s)", "wall, the run (s)", "tasks' simulation + binning (s)",
                         "RTK (s)", "protons/s (end to end)", "peak memory, sum of the processes (MB)"], rows)
             + f"\nThe line through the runs: {f['fixed_s']:.0f} s + N / {fmt_int(round(f['protons_per_s'] or 0))} "
-              f"per s, so 10^8 protons would take {s['predicted_1e8_min']:.0f} min on this machine (2 workers): the "
-              f"60-minute goal is {'met' if s['goal_1e8_met'] else 'not met'}. The scaling model of "
+              f"per s ({s.get('line_1e8_s', s['predicted_1e8_s']) / 60:.0f} min for 10^8 protons); the scaling model "
+              f"below on this machine's 2 workers, the larger of the two: 10^8 protons would take "
+              f"{s['predicted_1e8_min']:.0f} min end to end: the 60-minute goal is "
+              f"{'met' if s['goal_1e8_met'] else 'not met'} (predicted, not run). The scaling model of "
               f"`bench/bench_dist.py` (`model_seconds`; {s['model']['c_s_per_proton_per_worker'] * 1e6:.0f} us per "
               f"proton on one worker, inside the tasks) for 10^9 protons: {pred}. Memory: {h.get('memory_note', '-')}.\n")
 
