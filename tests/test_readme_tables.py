@@ -238,7 +238,7 @@ def test_volume_section_follows_the_json(tmp_path: Path) -> None:
     body = readme_tables.render_section("volume", root)
     assert "| cone | mlp+hull | 0.432 [0.301, 0.512] |" in body and "| mean only |" in body
     assert "| mlp+hull |" in body.split("**spiral-rods-3d**")[1] and "| 7.65 |" in body
-    assert "10^8 protons would take 99 min on this machine" in body
+    assert "10^8 protons would take 99 min end to end" in body
     for target in ("docs/imaging.md", "docs/benchmarks.md"):
         assert readme_tables.main(["--root", str(root), str(root / target)]) == 0
         assert "| cone | mlp+hull | 0.432 [0.301, 0.512] |" in (root / target).read_text(encoding="utf-8")
