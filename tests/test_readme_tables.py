@@ -242,3 +242,24 @@ def test_volume_section_follows_the_json(tmp_path: Path) -> None:
     for target in ("docs/imaging.md", "docs/benchmarks.md"):
         assert readme_tables.main(["--root", str(root), str(root / target)]) == 0
         assert "| cone | mlp+hull | 0.432 [0.301, 0.512] |" in (root / target).read_text(encoding="utf-8")
+
+
+def test_headline_names_the_images_in_air_and_the_volumes_from_their_files(tmp_path: Path) -> None:
+    """The README headline's sentence on images in air and 3-D volumes follows imaging_air.json and
+    volume.json; without those files the sentence is left out (the table stays)."""
+    root = _result_copy(tmp_path)
+    air_p = root / "bench" / "results" / "imaging_air.json"
+    air = json.loads(air_p.read_text(encoding="utf-8"))
+    air["summary"]["ctp404-air"]["methods"]["ppnn-plus+hull"]["mean_abs_rsp_error_percent"].update(
+        mean=0.3456, ci95=[0.1234, 0.5678])
+    air_p.write_text(json.dumps(air), encoding="utf-8")
+    vol_p = root / "bench" / "results" / "volume.json"
+    vol = json.loads(vol_p.read_text(encoding="utf-8"))
+    vol["summary"]["head"]["predicted_1e8_min"] = 43.21
+    vol_p.write_text(json.dumps(vol), encoding="utf-8")
+    body = readme_tables.render_section("headline", root)
+    assert "learned path 0.35 [0.12, 0.57] %" in body and "predicted 43 min end to end" in body
+    air_p.unlink()
+    vol_p.unlink()
+    body = readme_tables.render_section("headline", root)
+    assert "Images in air" not in body and "3-D cone-beam volumes" not in body and "| water200_full |" in body
