@@ -152,7 +152,9 @@ def test_segment_rows_time_the_segment_estimators_on_seeded_segments():
                       first_touch=False, segments=True, segment_min_mm=30.0)
     res = run_benchmark(cfg)
     seg = res["segments"]
-    assert set(seg["methods"]) == {"segment-slp", "segment-csp", "segment-mlp"}
+    assert set(seg["methods"]) == {"segment-slp", "segment-csp", "segment-mlp", "segment-ppnn-plus",
+                                   "segment-ppnn-plus-sigma"}
+    assert seg["methods"]["segment-ppnn-plus"]["kind"] == "ppnn-plus"
     assert seg["seed"] == cfg.seed and seg["length_mm"]["min"] >= 30.0 - 1e-9
     for e in seg["methods"].values():
         assert len(e["times_s"]) == 2
@@ -161,6 +163,30 @@ def test_segment_rows_time_the_segment_estimators_on_seeded_segments():
             e["median_s"] / res["memory_bound"]["regular_store"]["median_s"])
     dev = seg["full_box_max_abs_dev_mm"]  # full-box segments give the plain estimators' paths
     assert dev["mlp"] < 1e-11 and dev["slp"] < 1e-11 and dev["csp"] == 0.0
-    assert "segment-mlp" in format_table(res)
+    lr = seg["learned"]
+    assert "error" not in lr, lr.get("error")
+    ck = lr["check"]  # the learned path: finite, the measured lines in air, the torch reference to 1e-5 mm
+    assert ck["finite"] and ck["sigma_zero_in_air"] and ck["sigma_positive_inside_fraction"] == 1.0
+    assert ck["air_lines_max_abs_dev_mm"] < 1e-9 and ck["vs_torch_reference_max_abs_dev_mm"] < 1e-5
+    assert ck["float32_out_max_abs_dev_mm"] < 1e-5 and ck["check_tracks"] == 500
+    c = lr["compute"]
+    # the shipped segment network: 7 -> 64 -> 128 -> 128 trunk, two 128 -> 49 heads (multiply-adds x 2)
+    assert c["flops_per_path"] == 2 * (7 * 64 + 64 * 128 + 128 * 128 + 2 * 128 * 49)
+    assert c["flops_per_path_paths_only"] == 2 * (7 * 64 + 64 * 128 + 128 * 128 + 128 * 49)
+    rate = max(c["gemm_rate_network_GFLOP_s"], c["gemm_rate_square_GFLOP_s"]) * 1e9
+    assert c["compute_bound_paths_only_s"] == pytest.approx(c["flops_per_path_paths_only"] * 3000 / rate)
+    rows = seg["methods"]
+    assert lr["ratio_to_compute_bound"] == pytest.approx(rows["segment-ppnn-plus"]["median_s"]
+                                                         / c["compute_bound_paths_only_s"])
+    assert lr["sigma_ratio_to_compute_bound"] == pytest.approx(rows["segment-ppnn-plus-sigma"]["median_s"]
+                                                               / c["compute_bound_s"])
+    assert lr["goal_met"] == (lr["ratio_to_compute_bound"] <= 2.0)
+    steps = lr["breakdown"]["steps_s"]
+    assert set(steps) == {"features", "baseline_mlp", "network", "network_sigma", "interpolation",
+                          "interpolation_sigma"} and min(steps.values()) > 0
+    assert lr["breakdown"]["sum_s"] == pytest.approx(steps["features"] + steps["baseline_mlp"] + steps["network"]
+                                                     + steps["interpolation"])
+    table = format_table(res)
+    assert "segment-mlp" in table and "segment-ppnn-plus-sigma" in table and "learned path" in table
     with pytest.raises(PPNNError, match="segment_min_mm"):
         BenchConfig(segment_min_mm=300.0)

@@ -104,9 +104,10 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
             entry["error"] = f"{type(exc).__name__}: {exc}"
     segments: dict[str, Any] = {}
     seg_info: dict[str, Any] = {}
+    seg_after = None
     if cfg.segments:
         say(f"segments (>= {cfg.segment_min_mm:g} mm): build + warm-up")
-        segments, seg_info = segment_callables(cfg, data)
+        segments, seg_info, seg_after = segment_callables(cfg, data)
         for fn in segments.values():
             fn(out)
     seg_times: dict[str, list[float]] = {k: [] for k in segments}
@@ -143,7 +144,10 @@ def run_benchmark(cfg: BenchConfig, *, progress: Callable[[str], None] | None = 
     _compare_to_references(methods, check_out, m_check)
     res["methods"] = methods
     if segments:
-        res["segments"] = segment_summary(seg_times, seg_info, mb, methods)
+        if seg_after is not None:
+            say("segments: the learned path's breakdown and compute bound")
+        res["segments"] = segment_summary(seg_times, seg_info, mb, methods, seg_after,
+                                          int(res["threads"]) if res["threads"] else 1)
     if "ppnn-plus" in cache:
         say("PPNN+: compute bound")
         res["ppnn_plus"] = _plus_summary(cfg, cache["ppnn-plus"], methods, mb, res["threads"])
@@ -217,8 +221,10 @@ def _plus_summary(cfg: BenchConfig, loaded: LoadedModel, methods: dict, mb: dict
             out[f"{name}_s"] = e["median_s"]
             out[f"{name}_ratio_to_memory_bound"] = e["median_s"] / bound
     if cfg.compute_bound:
+        from ppnn.reco.ppnn_plus_fused import FusedPlus  # imports torch: only where PPNN+ is timed
+
         n_threads = int(threads) if threads else 1
-        cb = compute_bound(loaded.net, cfg.n_tracks, n_threads)
+        cb = compute_bound(FusedPlus(loaded.net), cfg.n_tracks, n_threads)
         out["compute"] = cb
         out["compute_bound_ratio_to_memory_bound"] = cb["compute_bound_s"] / bound
         out["compute_bound_paths_only_ratio_to_memory_bound"] = cb["compute_bound_paths_only_s"] / bound
@@ -233,10 +239,12 @@ def _plus_summary(cfg: BenchConfig, loaded: LoadedModel, methods: dict, mb: dict
 def format_table(res: dict[str, Any]) -> str:
     """Printable table: memory bound, each method's times and ratio to the bound."""
     mb = res["memory_bound"]
+    names = [*res["methods"], *res.get("segments", {}).get("methods", {})]
+    nw = max([16, *(len(k) + 1 for k in names)])  # the name column
     lines = [
         f"CPU {res.get('cpu_model')}, threads {res.get('threads')}, N = {res['n_tracks']} tracks x "
         f"{res['n_planes']} planes float32 ({mb['bytes'] / 1e9:.2f} GB), repeats {res['repeats']}",
-        f"{'method':<16}{'min s':>9}{'median s':>10}{'max s':>9}{'x bound':>9}{'x reg.':>8}{'Mtracks/s':>11}"
+        f"{'method':<{nw}}{'min s':>9}{'median s':>10}{'max s':>9}{'x bound':>9}{'x reg.':>8}{'Mtracks/s':>11}"
         f"{'max dev mm':>12}{'peak RSS MB':>13}",
     ]
     rss = res.get("peak_rss", {})
@@ -246,22 +254,22 @@ def format_table(res: dict[str, Any]) -> str:
         return f"{r['peak_rss_MB']:.0f}" if "peak_rss_MB" in r else "-"
 
     reg = mb.get("regular_store", mb)
-    lines.append(f"{'memory bound':<16}{mb['min_s']:>9.4f}{mb['median_s']:>10.4f}{mb['max_s']:>9.4f}"
+    lines.append(f"{'memory bound':<{nw}}{mb['min_s']:>9.4f}{mb['median_s']:>10.4f}{mb['max_s']:>9.4f}"
                  f"{1.0:>9.2f}{mb['median_s'] / reg['median_s']:>8.2f}{res['n_tracks'] / mb['median_s'] / 1e6:>11.1f}"
                  f"{'':>12}{rss_of('floor'):>13}   ({mb['variant']}, {mb['GB_per_s']:.1f} GB/s)")
     if "regular_store" in mb:
-        lines.append(f"{'  regular store':<16}{reg['min_s']:>9.4f}{reg['median_s']:>10.4f}{reg['max_s']:>9.4f}"
+        lines.append(f"{'  regular store':<{nw}}{reg['min_s']:>9.4f}{reg['median_s']:>10.4f}{reg['max_s']:>9.4f}"
                      f"{reg['median_s'] / mb['median_s']:>9.2f}{1.0:>8.2f}   ({reg['variant']})")
     if "first_touch" in mb:
         ft = mb["first_touch"]
-        lines.append(f"{'  first touch':<16}{ft['min_s']:>9.4f}{ft['median_s']:>10.4f}{ft['max_s']:>9.4f}"
+        lines.append(f"{'  first touch':<{nw}}{ft['min_s']:>9.4f}{ft['median_s']:>10.4f}{ft['max_s']:>9.4f}"
                      f"{ft['median_s'] / mb['median_s']:>9.2f}")
     for name, e in res["methods"].items():
         if "error" in e:
-            lines.append(f"{name:<16}  n/a: {e['error'][:90]}")
+            lines.append(f"{name:<{nw}}  n/a: {e['error'][:90]}")
             continue
         dev = f"{e['max_abs_dev_mm']:.2e}" if "max_abs_dev_mm" in e else "-"
-        lines.append(f"{name:<16}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
+        lines.append(f"{name:<{nw}}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
                      f"{e['ratio_to_memory_bound']:>9.2f}{e.get('ratio_to_regular_store_bound', float('nan')):>8.2f}"
                      f"{e['tracks_per_s'] / 1e6:>11.2f}{dev:>12}{rss_of(name):>13}")
     seg = res.get("segments")
@@ -269,12 +277,13 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(f"segments ({seg['length_mm']['min_requested']:g}-{seg['length_mm']['max_requested']:g} mm, "
                      f"mean {seg['length_mm']['mean']:.0f} mm, seed {seg['seed']}):{'x mlp':>13}")
         for name, e in seg["methods"].items():
-            lines.append(f"{name:<16}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
+            lines.append(f"{name:<{nw}}{e['min_s']:>9.4f}{e['median_s']:>10.4f}{e['max_s']:>9.4f}"
                          f"{e['ratio_to_memory_bound']:>9.2f}{e['ratio_to_regular_store_bound']:>8.2f}"
                          f"{res['n_tracks'] / e['median_s'] / 1e6:>11.2f}{e.get('ratio_to_mlp', float('nan')):>12.2f}")
         dev = seg["full_box_max_abs_dev_mm"]
         lines.append("  full-box segments vs the plain estimators, max dev mm: "
                      + ", ".join(f"{k} {v:.1e}" for k, v in dev.items()))
+        lines.extend(_learned_lines(seg.get("learned", {})))
     sim = res.get("simulator")
     if sim:
         if "error" in sim:
@@ -301,6 +310,24 @@ def format_table(res: dict[str, Any]) -> str:
     lines.append(f"study ({st['machine']}, 1.6 M tracks): PPNN {st['ppnn_s']} s, optimised MLP "
                  f"{st['mlp_optimised_s']} s")
     return "\n".join(lines)
+
+
+def _learned_lines(lr: dict[str, Any]) -> list[str]:
+    """The table's lines on the learned path on segments: its compute bound, ratio and breakdown."""
+    if "error" in lr:
+        return [f"  segment-ppnn-plus: n/a: {lr['error'][:100]}"]
+    lines = []
+    if "compute" in lr:
+        c = lr["compute"]
+        lines.append(f"  learned path: compute bound {c['compute_bound_paths_only_s']:.3f} s (with sigma "
+                     f"{c['compute_bound_s']:.3f} s; {c['flops_per_path_paths_only']} FLOP/path, "
+                     f"{max(c['gemm_rate_network_GFLOP_s'], c['gemm_rate_square_GFLOP_s']):.1f} GFLOP/s), "
+                     f"measured / bound {lr['ratio_to_compute_bound']:.2f} (with sigma "
+                     f"{lr['sigma_ratio_to_compute_bound']:.2f}); goal 2: {'met' if lr['goal_met'] else 'not met'}")
+    if "breakdown" in lr:
+        st = lr["breakdown"]["steps_s"]
+        lines.append("  learned path steps s: " + ", ".join(f"{k} {v:.3f}" for k, v in st.items()))
+    return lines
 
 
 def write_json(res: dict[str, Any], path: str | os.PathLike) -> Path:

@@ -8,8 +8,8 @@ path *and* its per-depth sigma (a preallocated (N, P-2) float32 buffer), the pro
 PPNN+ exists for; a track set is twice that (x and y).
 
 :func:`compute_bound` answers "how fast could this network be on this CPU": the
-floating-point operations per path (the five matrix products,
-:func:`ppnn.reco.ppnn_plus_fused.flops_per_sample`) times N, divided by the float32
+floating-point operations per path (the matrix products,
+:func:`ppnn.reco.ppnn_plus_fused.flops_per_sample`, from the layer shapes) times N, divided by the float32
 matrix-product rate torch reaches on the same threads, measured two ways - the
 network's own products at its batch size (the rate the fused evaluation can reach),
 and a large square product (the best torch does on these cores).  Next to the memory
@@ -20,12 +20,9 @@ PPNN+ goal (10x the memory bound) is reachable at all.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
-
-from ppnn.reco.ppnn_plus_fused import DEFAULT_FUSED_BATCH
 
 __all__ = ["PLUS_METHODS", "PlusBenchPredict", "plus_context", "compute_bound"]
 
@@ -88,40 +85,42 @@ def _median_time(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def compute_bound(net: Any, n_tracks: int, threads: int, *, sample_rows: int = 131_072, repeats: int = 3,
-                  batch_size: int = DEFAULT_FUSED_BATCH) -> dict[str, Any]:
-    """The compute bound of a PPNN+ network for ``n_tracks`` paths (one projection) on ``threads`` threads.
+def compute_bound(fused: Any, n_tracks: int, threads: int, *, sample_rows: int = 131_072,
+                  repeats: int = 3) -> dict[str, Any]:
+    """The compute bound of a network's fused evaluation for ``n_tracks`` paths (one projection) on ``threads`` threads.
 
     Parameters
     ----------
-    net : PPNNPlus
+    fused : a fused evaluation with ``trunk`` (:class:`ppnn.reco.ppnn_plus_fused.FoldedTrunk`: the
+        matrices and the batch size), ``flops_per_sample`` and ``flops_per_sample_paths`` (paths with
+        and without the sigma head, :func:`ppnn.reco.ppnn_plus_fused.flops_per_sample`):
+        :class:`ppnn.reco.ppnn_plus_fused.FusedPlus` or the segment network's
+        :class:`ppnn.reco.ppnn_segment.FusedSegment`
     n_tracks : paths N the bound is for
     threads : threads (workers of one torch thread each, as the fused evaluation runs)
     sample_rows : rows on which the rates are measured (scaled to N)
     repeats : timed repeats (median)
-    batch_size : the network's batch per worker
 
     Returns
     -------
     dict with ``flops_per_path`` (paths + sigma) and ``flops_per_path_paths_only``,
-    ``gemm_rate_network_GFLOP_s`` (the network's five products, in batches of
-    ``batch_size`` per worker), ``gemm_rate_square_GFLOP_s`` (a 2048 x 1024 x 1024
+    ``gemm_rate_network_GFLOP_s`` (the network's products, in batches of the trunk's
+    batch size per worker), ``gemm_rate_square_GFLOP_s`` (a 2048 x 1024 x 1024
     product, torch intra-op threads), and ``compute_bound_s`` = flops x N / the better of
     the two rates (``compute_bound_paths_only_s`` likewise).
     """
     import torch  # see ppnn.bench.machine: torch only where a network is timed
 
-    from ppnn.reco.ppnn_plus_fused import FusedPlus, flops_per_sample
+    from ppnn.reco.ppnn_plus_fused import run_parts
 
-    fused = FusedPlus(net, batch_size=batch_size)
-    f = fused._f
-    shapes = [w.shape for w in f.weights] + [f.head_w.shape]
+    trunk = fused.trunk
+    mats = [*trunk.weights, trunk.head_w]
+    shapes = trunk.gemm_shapes
+    batch_size = trunk.batch_size
     rows = int(sample_rows)
     rng = np.random.default_rng(0)
     x = torch.from_numpy(rng.standard_normal((rows, shapes[0][0])).astype(np.float32))
     w = max(1, int(threads))
-    edges = np.linspace(0, rows, w + 1).astype(np.int64)
-    parts = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
     def part(sl: slice) -> None:
         with torch.inference_mode():
@@ -130,15 +129,13 @@ def compute_bound(net: Any, n_tracks: int, threads: int, *, sample_rows: int = 1
             for s in range(0, xs.shape[0], batch_size):
                 a = xs[s:s + batch_size]
                 m = a.shape[0]
-                for (k, n_out), buf, wt in zip(shapes, bufs, [*f.weights, f.head_w]):
+                for (k, n_out), buf, wt in zip(shapes, bufs, mats):
                     torch.mm(a if a.shape[1] == k else a[:, :k], wt, out=buf[:m])
                     a = buf[:m]
 
     old = torch.get_num_threads()
     try:
-        torch.set_num_threads(1)
-        with ThreadPoolExecutor(w) as pool:
-            t_net = _median_time(lambda: list(pool.map(part, parts)), repeats)
+        t_net = _median_time(lambda: run_parts(rows, w, part), repeats)
         torch.set_num_threads(w)
         a = torch.randn(2048, 1024)
         b = torch.randn(1024, 1024)
@@ -150,15 +147,15 @@ def compute_bound(net: Any, n_tracks: int, threads: int, *, sample_rows: int = 1
     net_flops = 2 * rows * sum(k * n for k, n in shapes)
     rate_net = net_flops / t_net
     rate_sq = 2 * 2048 * 1024 * 1024 / t_sq
-    fp = flops_per_sample(net, sigma=True)
-    fp_paths = flops_per_sample(net, sigma=False)
+    fp = int(fused.flops_per_sample)
+    fp_paths = int(fused.flops_per_sample_paths)
     best = max(rate_net, rate_sq)
     return {
         "threads": w, "n_tracks": int(n_tracks), "flops_per_path": fp, "flops_per_path_paths_only": fp_paths,
         "total_GFLOP": fp * n_tracks / 1e9,
         "gemm_rate_network_GFLOP_s": rate_net / 1e9, "gemm_rate_square_GFLOP_s": rate_sq / 1e9,
-        "network_gemm_batch": batch_size, "sample_rows": rows,
+        "network_gemm_batch": batch_size, "sample_rows": rows, "gemm_shapes": [list(s) for s in shapes],
         "compute_bound_s": fp * n_tracks / best, "compute_bound_paths_only_s": fp_paths * n_tracks / best,
-        "definition": "FLOPs of the five matrix products per path (x with its sigma) x N / the better of the "
-                      "two measured float32 matrix-product rates of torch on these threads",
+        "definition": "FLOPs of the network's matrix products per path (x with its sigma) x N / the better of "
+                      "the two measured float32 matrix-product rates of torch on these threads",
     }

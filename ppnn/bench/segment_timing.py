@@ -6,7 +6,9 @@ track a seeded random segment inside the plane grid (lengths uniform in ``[min, 
 start uniform where it fits) and times ``segment_paths`` for the kinds slp, csp and mlp, each
 filling the harness's float32 (N, P) output, in the same rounds as the fixed-grid methods and the
 memory bound.  Accuracy check: on full-box segments the segment MLP (CSP, SLP) must give the
-plain ``mlp`` (``csp``, ``slp``) estimator's float64 paths (max |difference| in mm).
+plain ``mlp`` (``csp``, ``slp``) estimator's float64 paths (max |difference| in mm).  The learned
+path's rows (``segment-ppnn-plus``, ``segment-ppnn-plus-sigma``), their check, compute bound and
+time breakdown: :mod:`ppnn.bench.segment_learned`.
 Units: mm, MeV, rad; times in s.
 """
 
@@ -18,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ppnn.bench.config import BenchConfig
+from ppnn.bench.segment_learned import LEARNED_ROWS, LearnedSegments
 from ppnn.bench.timing import Timing
 from ppnn.reco.csp import csda_range_water_mm, lambda_factors
 from ppnn.reco.mlp_coefficients import builtin_coefficients
@@ -27,8 +30,8 @@ from ppnn.sim.synthetic import measurement_args
 
 __all__ = ["SEGMENT_ROWS", "random_segments", "segment_callables", "segment_summary"]
 
-#: benchmark row name -> segment kind
-SEGMENT_ROWS: dict[str, str] = {f"segment-{k}": k for k in SEGMENT_KINDS}
+#: benchmark row name -> segment kind (the analytic estimators, then the learned path)
+SEGMENT_ROWS: dict[str, str] = {**{f"segment-{k}": k for k in SEGMENT_KINDS}, **{k: "ppnn-plus" for k in LEARNED_ROWS}}
 
 
 def random_segments(n: int, z_mm: np.ndarray, *, min_mm: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -53,18 +56,22 @@ def _options(kind: str, cfg: BenchConfig, z_a: np.ndarray, z_b: np.ndarray) -> d
     return {}
 
 
-def segment_callables(cfg: BenchConfig, data: dict[str, np.ndarray]) -> tuple[dict[str, Callable[[np.ndarray], Any]],
-                                                                               dict[str, Any]]:
-    """The timed segment rows (name -> ``fn(out)`` filling the (N, P) ``out``) and the JSON block
-    describing the segments (seed, length range and statistics, accuracy on full-box segments)."""
+def segment_callables(cfg: BenchConfig, data: dict[str, np.ndarray]
+                      ) -> tuple[dict[str, Callable[[np.ndarray], Any]], dict[str, Any],
+                                 Callable[[dict[str, Any], int], dict[str, Any]] | None]:
+    """The timed segment rows (name -> ``fn(out)`` filling the (N, P) ``out``), the JSON block
+    describing the segments (seed, length range and statistics, accuracy on full-box segments, the
+    learned path's check) and ``after(rows, threads)``: the learned path's block once the rows are
+    timed (None when it could not be built: ``learned.error`` says why)."""
     z = cfg.z_mm
     n = int(cfg.n_tracks)
     z_a, z_b = random_segments(n, z, min_mm=cfg.segment_min_mm, seed=cfg.seed)
     args = tuple(np.asarray(a, dtype=np.float64) for a in measurement_args(data))
     fns: dict[str, Callable[[np.ndarray], Any]] = {}
-    for name, kind in SEGMENT_ROWS.items():
+    for kind in SEGMENT_KINDS:
         opts = _options(kind, cfg, z_a, z_b)
-        fns[name] = lambda out, kind=kind, opts=opts: segment_paths(kind, z, *args, z_a, z_b, out=out, **opts)
+        fns[f"segment-{kind}"] = lambda out, kind=kind, opts=opts: segment_paths(kind, z, *args, z_a, z_b, out=out,
+                                                                                 **opts)
     length = z_b - z_a
     info: dict[str, Any] = {
         "seed": cfg.seed, "rng": "numpy.random.default_rng([seed, 1])",
@@ -75,7 +82,15 @@ def segment_callables(cfg: BenchConfig, data: dict[str, np.ndarray]) -> tuple[di
         "mlp_coefficients": builtin_coefficients(cfg.energy_MeV).source,
         "full_box_max_abs_dev_mm": _full_box_check(cfg, args, min(n, cfg.check_tracks)),
     }
-    return fns, info
+    after = None
+    try:
+        learned = LearnedSegments(cfg, args, z_a, z_b)
+        info["learned"] = learned.info()
+        fns.update(learned.callables())
+        after = learned.summary
+    except Exception as exc:  # noqa: BLE001 - a missing model or torch must not stop the analytic rows
+        info["learned"] = {"error": f"{type(exc).__name__}: {exc}"}
+    return fns, info, after
 
 
 def _full_box_check(cfg: BenchConfig, args: tuple[np.ndarray, ...], m: int) -> dict[str, float]:
@@ -96,9 +111,11 @@ def _full_box_check(cfg: BenchConfig, args: tuple[np.ndarray, ...], m: int) -> d
 
 
 def segment_summary(times: dict[str, list[float]], info: dict[str, Any], mb: dict[str, Any],
-                    methods: dict[str, Any]) -> dict[str, Any]:
+                    methods: dict[str, Any], after: Callable[[dict[str, Any], int], dict[str, Any]] | None = None,
+                    threads: int = 1) -> dict[str, Any]:
     """The JSON block of the segment rows: per row its times and ratios to the memory bound, to the
-    ordinary-store fill and to the fixed-grid ``mlp`` row (when timed)."""
+    ordinary-store fill and to the fixed-grid ``mlp`` row (when timed); with ``after`` (from
+    :func:`segment_callables`) the learned path's compute bound, goal and breakdown in ``learned``."""
     mlp = methods.get("mlp", {}).get("median_s")
     rows: dict[str, Any] = {}
     for name, ts in times.items():
@@ -109,4 +126,7 @@ def segment_summary(times: dict[str, list[float]], info: dict[str, Any], mb: dic
         if mlp:
             e["ratio_to_mlp"] = t.median_s / mlp
         rows[name] = e
-    return {**info, "goal": "every analytic segment estimator within 3x the ordinary-store fill", "methods": rows}
+    res = {**info, "goal": "every analytic segment estimator within 3x the ordinary-store fill", "methods": rows}
+    if after is not None and all(k in rows for k in LEARNED_ROWS):
+        res["learned"] = {**info.get("learned", {}), **after(rows, threads)}
+    return res

@@ -38,8 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also measure peak resident memory per method (one subprocess each)")
     parser.add_argument("--no-first-touch", action="store_true", help="skip the fresh-allocation timings")
     parser.add_argument("--segments", action="store_true",
-                        help="also time the segment estimators (slp, csp, mlp), each track on its own seeded "
-                             "random in-object segment inside the planes")
+                        help="also time the segment estimators (slp, csp, mlp and the learned path ppnn-plus, with "
+                             "its compute bound and time breakdown), each track on its own seeded random in-object "
+                             "segment inside the planes")
     parser.add_argument("--segment-min-mm", type=float, default=20.0,
                         help="shortest segment in mm with --segments (the longest: the thickness; default 20)")
 
