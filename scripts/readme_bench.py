@@ -318,12 +318,43 @@ def section_speed_segments(root: Path) -> str:
         pp = meth["ppnn"]
         notes.append(f"- `ppnn` / `mlp`: {pp['median_s'] / mlp['median_s']:.2f} (medians), "
                      f"{pp['min_s'] / mlp['min_s']:.2f} (fastest rounds); goal 1.5.")
-    over = [f"`{k}` {e['ratio_to_regular_store_bound']:.1f}x" for k, e in seg["methods"].items()]
-    notes.append(f"- Segment rows against the ordinary-store fill (goal 3x): {', '.join(over)}.")
+    over = [f"`{k}` {e['ratio_to_regular_store_bound']:.1f}x" for k, e in seg["methods"].items()
+            if e["kind"] != "ppnn-plus"]
+    notes.append(f"- Analytic segment rows against the ordinary-store fill (goal 3x): {', '.join(over)}.")
     dev = seg["full_box_max_abs_dev_mm"]
     notes.append("- On full-box segments the segment estimators give the plain ones' float64 paths to "
                  + ", ".join(f"{v:.1e} mm ({k})" for k, v in dev.items()) + ".")
+    notes += _learned_notes(seg.get("learned", {}), seg["methods"])
     return head + "\n" + tab + "\n" + "\n".join(notes) + "\n"
+
+
+def _learned_notes(lr: dict, rows: dict) -> list[str]:
+    """The learned path's lines of the segments section: its compute bound, the 2x goal, where the time goes."""
+    if not lr or "error" in lr or "compute" not in lr:
+        return [f"- Learned path: not timed ({lr.get('error', 'no compute bound')})."] if lr else []
+    c, ck, st = lr["compute"], lr["check"], lr["breakdown"]["steps_s"]
+    rate = max(c["gemm_rate_network_GFLOP_s"], c["gemm_rate_square_GFLOP_s"])
+    paths = rows["segment-ppnn-plus"]["median_s"]
+    out = [f"- Learned path (`segment-ppnn-plus`, model `{lr['model']}`, {lr['engine']} evaluation, batch "
+           f"{fmt_int(lr['batch_size'])} x {lr['workers']} workers): the network's {fmt_int(c['flops_per_path_paths_only'])} "
+           f"FLOP per path ({fmt_int(c['flops_per_path'])} with the sigma head) x N at the measured {rate:.0f} GFLOP/s "
+           f"(float32 matrix products, {c['threads']} threads) is a compute bound of {c['compute_bound_paths_only_s']:.3f} s "
+           f"({c['compute_bound_s']:.3f} s with sigma); measured {paths:.3f} s = "
+           f"**{lr['ratio_to_compute_bound']:.2f}x** (fastest round {lr['fastest_ratio_to_compute_bound']:.2f}x), with "
+           f"sigma {lr['sigma_ratio_to_compute_bound']:.2f}x. Goal 2x: {'met' if lr['goal_met'] else 'not met'}."]
+    total = lr["breakdown"]["sum_s"]
+    parts = ", ".join(f"{name} {st[key]:.3f} s ({100 * st[key] / total:.0f} %)" for name, key in (
+        ("features", "features"), ("segment MLP baseline", "baseline_mlp"), ("network", "network"),
+        ("interpolation to the planes", "interpolation")))
+    out.append(f"- Where the learned path's time goes (each step alone on all tracks, medians of "
+               f"{lr['breakdown']['repeats']}): {parts}; sum {total:.3f} s. The segment MLP baseline alone is "
+               f"{lr['baseline_mlp_ratio_to_compute_bound']:.2f}x the network's compute bound.")
+    out.append(f"- Learned path check ({fmt_int(ck['check_tracks'])} tracks): finite, on the measured lines in air to "
+               f"{ck['air_lines_max_abs_dev_mm']:.1e} mm (sigma 0 there), the fused evaluation against the torch "
+               f"reference {ck['vs_torch_reference_max_abs_dev_mm']:.1e} mm (sigmas "
+               f"{ck['sigma_vs_torch_reference_max_rel_dev']:.1e} relative), the float32 output "
+               f"{ck['float32_out_max_abs_dev_mm']:.1e} mm from the float64 one.")
+    return out
 
 
 #: generated section name -> renderer (the repository root -> Markdown body)

@@ -174,6 +174,7 @@ def test_segment_rows_time_the_segment_estimators_on_seeded_segments():
     assert c["flops_per_path"] == 2 * (7 * 64 + 64 * 128 + 128 * 128 + 2 * 128 * 49)
     assert c["flops_per_path_paths_only"] == 2 * (7 * 64 + 64 * 128 + 128 * 128 + 128 * 49)
     rate = max(c["gemm_rate_network_GFLOP_s"], c["gemm_rate_square_GFLOP_s"]) * 1e9
+    assert c["compute_bound_s"] == min(lr["compute_measurements_s"])  # the better of two measurements
     assert c["compute_bound_paths_only_s"] == pytest.approx(c["flops_per_path_paths_only"] * 3000 / rate)
     rows = seg["methods"]
     assert lr["ratio_to_compute_bound"] == pytest.approx(rows["segment-ppnn-plus"]["median_s"]

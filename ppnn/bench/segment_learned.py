@@ -19,6 +19,7 @@ segments, the fused evaluation against the torch reference.  Units: mm, MeV, rad
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ import numpy as np
 
 from ppnn.bench.config import BenchConfig
 from ppnn.bench.plus_timing import compute_bound, plus_context
-from ppnn.bench.timing import time_repeats
+from ppnn.bench.timing import Timing
 from ppnn.nn.shipped import is_segment_model, select_shipped_model
 from ppnn.reco.registry import make_estimator
 from ppnn.reco.segments import segment_paths
@@ -121,7 +122,8 @@ class LearnedSegments:
                 "float32_out_max_abs_dev_mm": float(np.max(np.abs(out32 - pos)))}
 
     def breakdown(self, repeats: int) -> dict[str, Any]:
-        """Median seconds (over ``repeats``) of each step on all N tracks: ``features``
+        """Median seconds (over ``repeats`` rounds, each timing every step once) of each step on all N tracks:
+        ``features``
         (:meth:`~ppnn.reco.ppnn_segment.SegmentEstimator.segment_inputs`), ``baseline_mlp`` (the
         segment MLP into a float32 (N, P) buffer), ``network`` / ``network_sigma`` (the fused network
         without / with the sigma head), ``interpolation`` / ``interpolation_sigma`` (its outputs onto
@@ -145,7 +147,15 @@ class LearnedSegments:
             "interpolation_sigma": lambda: f.interpolate(head_s, scale, z_a, length, out, self.sigma_buffer,
                                                          workers=w),
         }
-        med = {name: time_repeats(fn, repeats).median_s for name, fn in steps.items()}
+        for fn in steps.values():
+            fn()  # warm-up
+        times: dict[str, list[float]] = {name: [] for name in steps}
+        for _ in range(repeats):  # round robin, as the rows: load from other processes is shared alike
+            for name, fn in steps.items():
+                t0 = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t0)
+        med = {name: Timing(tuple(ts)).median_s for name, ts in times.items()}
         common = med["features"] + med["baseline_mlp"]
         return {"repeats": int(repeats), "steps_s": med,
                 "sum_s": common + med["network"] + med["interpolation"],
@@ -154,11 +164,18 @@ class LearnedSegments:
                         "right after the network (outputs in cache)"}
 
     def summary(self, rows: dict[str, dict[str, Any]], threads: int) -> dict[str, Any]:
-        """The compute bound (``cfg.compute_bound``), the rows' ratios to it, the goal and the breakdown."""
-        res: dict[str, Any] = {"breakdown": self.breakdown(max(1, min(self.cfg.repeats, 3)))}
+        """The compute bound (``cfg.compute_bound``), the rows' ratios to it, the goal and the breakdown.
+
+        The bound is measured twice, before and after the breakdown, and the lower (the faster matrix
+        products) is kept: a short measurement that another process slows would loosen the bound
+        (both are in ``compute_measurements_s``)."""
         if not self.cfg.compute_bound:
-            return res
-        cb = compute_bound(self.estimator.fused, self.z_a.size, threads)
+            return {"breakdown": self.breakdown(self.cfg.repeats)}
+        first = compute_bound(self.estimator.fused, self.z_a.size, threads)
+        res: dict[str, Any] = {"breakdown": self.breakdown(self.cfg.repeats)}
+        second = compute_bound(self.estimator.fused, self.z_a.size, threads)
+        cb = min(first, second, key=lambda c: c["compute_bound_s"])
+        res["compute_measurements_s"] = [first["compute_bound_s"], second["compute_bound_s"]]
         paths, sig = rows["segment-ppnn-plus"]["median_s"], rows["segment-ppnn-plus-sigma"]["median_s"]
         ratio = paths / cb["compute_bound_paths_only_s"]
         res.update({
