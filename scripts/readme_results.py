@@ -374,11 +374,6 @@ def section_headline(root: Path) -> str:
     return text
 
 
-def _ci_text(rec: dict, unit: str) -> str:
-    lo, hi = rec["ci95"]
-    return f"{rec['mean']:.2f} [{lo:.2f}, {hi:.2f}]{unit}"
-
-
 def _images_sentence(root: Path) -> str:
     """One sentence on the images of objects in air (``imaging_air.json``) and the 3-D volumes
     (``volume.json``), each where its file is present: mean and 95 % CI over the seeds."""
@@ -387,8 +382,8 @@ def _images_sentence(root: Path) -> str:
         air = load_result(root, AIR_FILE)["summary"]
         ins, rods = air["ctp404-air"]["methods"], air["spiral-rods"]["methods"]
         out += (" Images in air (`" + AIR_FILE + "`, 3 seeds, slice FBP on the known hull): ctp404-air mean |RSP error| "
-                f"over the inserts MLP {_ci_text(ins['mlp+hull']['mean_abs_rsp_error_percent'], ' %')}, learned path "
-                f"{_ci_text(ins['ppnn-plus+hull']['mean_abs_rsp_error_percent'], ' %')}; spiral rods' median MTF10 MLP "
+                f"over the inserts MLP {fmt_mean_ci(ins['mlp+hull']['mean_abs_rsp_error_percent'])} %, learned path "
+                f"{fmt_mean_ci(ins['ppnn-plus+hull']['mean_abs_rsp_error_percent'])} %; spiral rods' median MTF10 MLP "
                 f"{rods['mlp+hull']['median_mtf10_lp_cm']['mean']:.2f}, learned "
                 f"{rods['ppnn-plus+hull']['median_mtf10_lp_cm']['mean']:.2f}, true path "
                 f"{rods['true']['median_mtf10_lp_cm']['mean']:.2f} lp/cm.")
@@ -399,8 +394,8 @@ def _images_sentence(root: Path) -> str:
         cone, head = vol["module"]["cone"], vol["head"]
         peak = max(head["peak_rss_sum_MB"].values()) / 1024
         out += (" 3-D cone-beam volumes (`bench/results/volume.json`, RTK FDK, source 1000 mm): ctp404-3d central "
-                f"slice MLP {_ci_text(cone['mlp']['mean_abs_rsp_error_percent'], ' %')}, learned path "
-                f"{_ci_text(cone['ppnn-plus']['mean_abs_rsp_error_percent'], ' %')}; the FORBILD head from 10^8 "
+                f"slice MLP {fmt_mean_ci(cone['mlp']['mean_abs_rsp_error_percent'])} %, learned path "
+                f"{fmt_mean_ci(cone['ppnn-plus']['mean_abs_rsp_error_percent'])} %; the FORBILD head from 10^8 "
                 f"protons predicted {head['predicted_1e8_min']:.0f} min end to end on 2 Dask workers here, peak "
                 f"memory {peak:.1f} GB.")
     except (Missing, KeyError):
