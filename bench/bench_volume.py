@@ -145,7 +145,7 @@ def head_run(a: argparse.Namespace, n: int, work: Path) -> dict:
            "--pixel-mm", str(a.head_pixel_mm), "--field-half-mm", "128", "--source-distance-mm",
            str(SOURCE_DISTANCE_MM), "--sart-iterations", "1", "--seed", "1", "--dask-dir", str(work / f"dask_{n}"),
            "--workers", "2", "--no-progress", "--out", str(out)]
-    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     load0, t0 = os.getloadavg(), time.perf_counter()
     subprocess.run(cmd, check=True, cwd=ROOT, env=env, stdout=subprocess.DEVNULL)  # niced as this process
     seconds = time.perf_counter() - t0

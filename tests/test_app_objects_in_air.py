@@ -168,8 +168,8 @@ def test_dicom_upload_valid_is_a_phantom_broken_is_one_line(app_env, dicom_files
         uploads.ingest_ct_phantom("disc.dcm", dicom_files["disc.dcm"], root / "phantoms", max_bytes=100)
 
 
-def test_volume_mode_offers_no_hull_and_no_upload(app_env):
-    assert imaging_view.HULL_BY_MODE["volume"] == ("none",)
+def test_volume_mode_offers_the_known_hull_and_no_upload(app_env):
+    assert imaging_view.HULL_BY_MODE["volume"] == ("none", "known")  # carving needs a slice's projections
     assert imaging_view.uploaded_phantoms("volume", [(True, "/x/a.dcm")]) == ()
     assert imaging_view.uploaded_phantoms("ct", [(True, "/x/a.dcm"), (False, "bad"), (True, "/x/a.dcm")]) == (
         "/x/a.dcm",)
