@@ -376,6 +376,16 @@ def _volume_rods(d: dict) -> str:
                         "fits at a bound"], rows))
 
 
+def _run_1e8_text(h: dict) -> str:
+    """Whether the 10^8-proton head volume was run: its wall time and peak memory, or "predicted, not run"."""
+    r = h["runs"].get(str(10**8))
+    if r is None:
+        return "predicted, not run"
+    return (f"run end to end: {r['process_seconds']:.0f} s = {r['process_seconds'] / 60:.0f} min, peak memory "
+            f"{r['peak_rss_MB']['sum_of_peaks_MB']:.0f} MB, goal at most 4 GB "
+            f"{'met' if r['peak_rss_MB']['sum_of_peaks_MB'] <= 4096 else 'not met'}")
+
+
 def _volume_head(d: dict) -> str:
     h, s = d["head"], d["summary"]["head"]
     runs = sorted(h["runs"].values(), key=lambda r: r["protons"])
@@ -393,7 +403,7 @@ def _volume_head(d: dict) -> str:
               f"per s ({s.get('line_1e8_s', s['predicted_1e8_s']) / 60:.0f} min for 10^8 protons); the scaling model "
               f"below on this machine's 2 workers, the larger of the two: 10^8 protons would take "
               f"{s['predicted_1e8_min']:.0f} min end to end: the 60-minute goal is "
-              f"{'met' if s['goal_1e8_met'] else 'not met'} (predicted, not run). The scaling model of "
+              f"{'met' if s['goal_1e8_met'] else 'not met'} ({_run_1e8_text(h)}). The scaling model of "
               f"`bench/bench_dist.py` (`model_seconds`; {s['model']['c_s_per_proton_per_worker'] * 1e6:.0f} us per "
               f"proton on one worker, inside the tasks) for 10^9 protons: {pred}. Memory: {h.get('memory_note', '-')}.\n")
 

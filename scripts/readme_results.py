@@ -390,14 +390,19 @@ def _images_sentence(root: Path) -> str:
     except (Missing, KeyError):
         pass
     try:
-        vol = load_result(root, "bench/results/volume.json")["summary"]
-        cone, head = vol["module"]["cone"], vol["head"]
-        peak = max(head["peak_rss_sum_MB"].values()) / 1024
+        d = load_result(root, "bench/results/volume.json")
+        cone, head = d["summary"]["module"]["cone"], d["summary"]["head"]
+        run = d["head"]["runs"].get(str(10**8))
+        if run is not None:  # the 10^8-proton volume as run, else its prediction
+            head_text = (f"the FORBILD head from 10^8 protons took {run['process_seconds'] / 60:.0f} min end to end "
+                         f"on 2 Dask workers here, peak memory {run['peak_rss_MB']['sum_of_peaks_MB'] / 1024:.1f} GB")
+        else:
+            peak = max(head["peak_rss_sum_MB"].values()) / 1024
+            head_text = (f"the FORBILD head from 10^8 protons predicted {head['predicted_1e8_min']:.0f} min end to "
+                         f"end on 2 Dask workers here, peak memory {peak:.1f} GB")
         out += (" 3-D cone-beam volumes (`bench/results/volume.json`, RTK FDK, source 1000 mm): ctp404-3d central "
                 f"slice MLP {fmt_mean_ci(cone['mlp']['mean_abs_rsp_error_percent'])} %, learned path "
-                f"{fmt_mean_ci(cone['ppnn-plus']['mean_abs_rsp_error_percent'])} %; the FORBILD head from 10^8 "
-                f"protons predicted {head['predicted_1e8_min']:.0f} min end to end on 2 Dask workers here, peak "
-                f"memory {peak:.1f} GB.")
+                f"{fmt_mean_ci(cone['ppnn-plus']['mean_abs_rsp_error_percent'])} %; {head_text}.")
     except (Missing, KeyError):
         pass
     return out

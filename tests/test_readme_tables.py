@@ -256,9 +256,14 @@ def test_headline_names_the_images_in_air_and_the_volumes_from_their_files(tmp_p
     vol_p = root / "bench" / "results" / "volume.json"
     vol = json.loads(vol_p.read_text(encoding="utf-8"))
     vol["summary"]["head"]["predicted_1e8_min"] = 43.21
+    run = vol["head"]["runs"].pop(str(10**8), None)
     vol_p.write_text(json.dumps(vol), encoding="utf-8")
     body = readme_tables.render_section("headline", root)
     assert "learned path 0.35 [0.12, 0.57] %" in body and "predicted 43 min end to end" in body
+    if run is not None:  # the run itself, where the file has one, instead of the prediction
+        vol["head"]["runs"][str(10**8)] = {**run, "process_seconds": 1234.0}
+        vol_p.write_text(json.dumps(vol), encoding="utf-8")
+        assert "10^8 protons took 21 min end to end" in readme_tables.render_section("headline", root)
     air_p.unlink()
     vol_p.unlink()
     body = readme_tables.render_section("headline", root)
