@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 import plotly.graph_objects as go
+from plotly.colors import qualitative
 from plotly.subplots import make_subplots
 
 from ppnn.analysis.style import apply_layout
@@ -57,13 +58,8 @@ def segment_ratio_figure(cases: Sequence[Mapping], *, title: str = "") -> go.Fig
             fig.add_trace(go.Scatter(x=normalised_depth(case), y=segment_ratios(case, cut=bool(key)),
                                      mode="lines+markers", name=str(case["case"]), legendgroup=str(case["case"]),
                                      showlegend=col == 1, marker=dict(size=4),
-                                     line=dict(color=_palette(i))), row=1, col=col)
+                                     line=dict(color=qualitative.D3[i % len(qualitative.D3)])), row=1, col=col)
         fig.add_hline(y=_GOALS[key], line=dict(color="black", dash="dash", width=1), row=1, col=col)
         fig.update_xaxes(title_text="depth / segment length", range=[0, 1], row=1, col=col)
     fig.update_yaxes(title_text="RMSE learned / MLP", row=1, col=1)
     return apply_layout(fig, title=title or "Learned path / MLP on held-out segments", width=1100, height=460)
-
-
-def _palette(i: int) -> str:
-    colors = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f")
-    return colors[i % len(colors)]

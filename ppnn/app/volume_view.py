@@ -99,9 +99,9 @@ def run_volume(phantom: str, methods: Sequence[str], protons: int, angles: int, 
     if not methods:
         raise PPNNError("pick at least one path estimator")
     cfg = volume_config(phantom, protons, angles, slices, seed, beam=beam, binning=binning, hull=hull)
-    _paths, run, left_out = usable_methods(cfg.ct, methods)
-    return {"phantom": phantom, "hull": hull, "volumes": make_volume_multi(cfg, run, progress=progress or False),
-            "left_out": left_out}
+    paths, run, left_out = usable_methods(cfg.ct, methods)  # the path models built once, for the scan too
+    return {"phantom": phantom, "hull": hull,
+            "volumes": make_volume_multi(cfg, run, progress=progress or False, paths=paths), "left_out": left_out}
 
 
 def _first(result: Result) -> CTVolume:

@@ -375,10 +375,11 @@ def volume_tables(config: VolumeConfig, methods: list[str] | None = None) -> Vox
 
 
 def volume_setup(config: VolumeConfig, methods: list[str] | None = None, *,
-                 tables: VoxelTables | None = None) -> VolumeSetup:
+                 tables: VoxelTables | None = None, paths: dict[str, PathModel] | None = None) -> VolumeSetup:
     """The :class:`VolumeSetup` of ``config`` for ``methods`` (default: its ``ct.method``); none -> PPNNError.
     With a hull, its paths on the phantom's hull over :func:`hull_y_range_mm` (``tables``: the scan's
-    :func:`volume_tables`, whose grid it takes; default: built here)."""
+    :func:`volume_tables`, whose grid it takes; default: built here).  ``paths``: path models already
+    built for these planes (as the slice's ``make_ct_multi`` takes them); the others are built here."""
     methods = list(dict.fromkeys(methods or [config.ct.method]))
     if not methods:
         raise PPNNError("make_volume_multi: no method given")
@@ -386,8 +387,10 @@ def volume_setup(config: VolumeConfig, methods: list[str] | None = None, *,
     ph = cfg.phantom
     L = ph.thickness_mm
     planes = np.linspace(0.0, L, int(round(L / cfg.plane_mm)) + 1)
-    pms = {m: path_model(m, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L, physics=cfg.physics,
-                         model=cfg.model, scanner=cfg.scanner, in_air=cfg.hull != "none") for m in methods}
+    given = paths or {}
+    pms = {m: given[m] if m in given else path_model(m, planes, energy_MeV=cfg.energy_MeV, thickness_mm=L,
+                                                     physics=cfg.physics, model=cfg.model, scanner=cfg.scanner,
+                                                     in_air=cfg.hull != "none") for m in methods}
     d_c = {m: int(np.argmin(np.abs(pm.z_mm - ph.rotation_center_mm[1]))) for m, pm in pms.items()}
     hulls = None
     if cfg.hull != "none":
@@ -473,19 +476,21 @@ def make_volume(config: VolumeConfig, *, progress: Progress = False) -> CTVolume
     return make_volume_multi(config, [config.ct.method], progress=progress)[config.ct.method]
 
 
-def make_volume_multi(config: VolumeConfig, methods: list[str], *, progress: Progress = False) -> dict[str, CTVolume]:
+def make_volume_multi(config: VolumeConfig, methods: list[str], *, progress: Progress = False,
+                      paths: dict[str, PathModel] | None = None) -> dict[str, CTVolume]:
     """One simulated scan binned along the paths of each of ``methods`` and reconstructed with RTK per method
     (the same protons and per-pixel cuts as :func:`make_volume` of each; ``config.ct.method`` is ignored).
 
     Returns ``{method: CTVolume}`` in the order given (duplicates once); each volume's ``meta`` records its
     own method in ``config``, its protons kept and its binning and RTK times, and the shared simulation time.
-    No method -> :class:`PPNNError`; an unknown one -> the registry's error.
+    No method -> :class:`PPNNError`; an unknown one -> the registry's error.  ``paths``: as
+    :func:`volume_setup` takes them.
     """
     t0 = time.perf_counter()
     if not list(methods):
         raise PPNNError("make_volume_multi: no method given")
     tables = volume_tables(config, list(methods))
-    setup = volume_setup(config, list(methods), tables=tables)
+    setup = volume_setup(config, list(methods), tables=tables, paths=paths)
     stacks, book = _scan_projections(setup, tables, progress)
     return volume_from_projections(setup, stacks, book, t0)
 
